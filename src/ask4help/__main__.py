@@ -1,0 +1,3 @@
+from ask4help.cli.app import main
+
+main()

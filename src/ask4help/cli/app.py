@@ -1,0 +1,67 @@
+"""The ``ask4help`` console script.
+
+Errors a user can cause (a bad flag value, an unknown scene, a bad checkpoint) are printed as one
+line on stderr, ``error: ...``, with exit code 2 and no traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+try:  # recent typer vendors click privately; older typer depends on click itself
+    from typer._click import exceptions as click_exceptions
+except ImportError:  # pragma: no cover
+    from click import exceptions as click_exceptions
+
+from ask4help.errors import Ask4HelpError
+
+app = typer.Typer(
+    name="ask4help",
+    help="Learn when a frozen embodied agent should ask an expert for help (Ask4Help).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        from ask4help import __version__
+
+        typer.echo(f"ask4help {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
+) -> None:
+    """Learn when a frozen embodied agent should ask an expert for help (Ask4Help)."""
+
+
+def _register() -> None:
+    from ask4help.cli import evaluate  # noqa: F401  (each module adds its command to ``app``)
+
+
+def main(argv: list[str] | None = None) -> None:
+    _register()
+    try:
+        app(args=argv, standalone_mode=False, prog_name="ask4help")
+    except click_exceptions.NoArgsIsHelpError:
+        sys.exit(0)  # typer has printed the help
+    except Ask4HelpError as e:
+        typer.echo(f"error: {e}", err=True)
+        sys.exit(2)
+    except click_exceptions.UsageError as e:
+        typer.echo(f"error: {e.format_message()}".replace("\n", " "), err=True)
+        sys.exit(2)
+    except typer.Abort:
+        typer.echo("error: aborted", err=True)
+        sys.exit(130)
+    except typer.Exit as e:
+        sys.exit(e.exit_code)
+    except KeyboardInterrupt:
+        typer.echo("error: interrupted", err=True)
+        sys.exit(130)

@@ -1,0 +1,195 @@
+"""The ObjectNav gymnasium environment: our RoboTHOR ObjectNav on Farama MiniGrid.
+
+* Actions: 0 MoveAhead, 1 RotateLeft, 2 RotateRight, 3 End. (RoboTHOR's LookUp/LookDown have no
+  meaning in a top-down grid.)
+* Observation: ``{"image": (V, V, 3) uint8`` MiniGrid symbolic egocentric view with occlusion,
+  ``"direction"``: heading 0..3, ``"target"``: category index}``. ``render()`` (``rgb_array``) and
+  :meth:`ObjectNavEnv.render_topdown` / :meth:`ObjectNavEnv.render_egocentric` give RGB images.
+* Success: End while an object of the target category is within one cell (Chebyshev distance 1)
+  and visible in the agent's view (in the view cone and not occluded).
+* The episode ends on End (terminated) or after ``max_steps`` actions (truncated).
+* Reward (for training agents): ``success_reward`` on success, ``step_penalty`` every step,
+  ``failed_end_penalty`` on a wrong End, plus ``shaping_weight`` x the reduction of the
+  shortest-path distance (in actions) to the nearest success pose.
+
+At episode end ``info["episode_metrics"]`` holds success, spl, episode_length and
+dist_to_target (actions still needed to reach a success pose).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from minigrid.core.mission import MissionSpace
+from minigrid.minigrid_env import MiniGridEnv
+
+from ask4help.config import ObjectNavConfig
+from ask4help.envs.objectnav.categories import CATEGORIES, NUM_CATEGORIES
+from ask4help.envs.objectnav.episodes import Episode, sample_episode, tables_for
+from ask4help.envs.objectnav.pose_tables import END, PoseTables, compute_pose_tables
+from ask4help.envs.objectnav.scenes import Scene, split_scene_ids
+from ask4help.errors import UnknownChoiceError
+from ask4help.evaluation.metrics import spl as spl_metric
+
+NUM_ACTIONS = 4
+
+
+class ObjectNavEnv(MiniGridEnv):
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+
+    def __init__(
+        self,
+        split: str = "train-agent",
+        config: ObjectNavConfig | None = None,
+        episodes: Sequence[Episode] | None = None,
+        render_mode: str | None = None,
+        tile_size: int = 32,
+    ):
+        self.cfg = config or ObjectNavConfig()
+        self.split = split
+        self.scene_ids = split_scene_ids(split, self.cfg.splits)  # validates the split name
+        self.episodes = list(episodes) if episodes is not None else None
+        self._cursor = 0
+        super().__init__(
+            mission_space=MissionSpace(
+                mission_func=lambda category: f"find the {category}", ordered_placeholders=[list(CATEGORIES)]
+            ),
+            grid_size=self.cfg.scene.size,
+            max_steps=self.cfg.max_steps,
+            see_through_walls=False,
+            agent_view_size=self.cfg.view_size,
+            render_mode=render_mode,
+            tile_size=tile_size,
+        )
+        v = self.cfg.view_size
+        self.action_space = spaces.Discrete(NUM_ACTIONS)
+        self.observation_space = spaces.Dict(
+            {
+                "image": spaces.Box(0, 255, (v, v, 3), dtype=np.uint8),
+                "direction": spaces.Discrete(4),
+                "target": spaces.Discrete(NUM_CATEGORIES),
+            }
+        )
+        self.episode: Episode | None = None
+        self.tables: PoseTables | None = None
+        self.pose_index = -1
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        gym.Env.reset(self, seed=seed)
+        options = options or {}
+        if seed is not None:
+            self._cursor = 0  # same seed, same episode sequence
+        if "episode" in options:
+            episode = options["episode"]
+        elif self.episodes is not None:
+            episode = self.episodes[self._cursor % len(self.episodes)]
+            self._cursor += 1
+        else:
+            scene_id = self.scene_ids[int(self.np_random.integers(len(self.scene_ids)))]
+            episode = sample_episode(scene_id, self.np_random, self.cfg)
+        scene: Scene | None = options.get("scene")
+        tables = compute_pose_tables(scene, self.cfg.view_size) if scene is not None else tables_for(episode.scene_id, self.cfg)
+        self._start(episode, tables)
+        return self._obs(), self._info()
+
+    def step(self, action):
+        if not self.action_space.contains(action):
+            raise UnknownChoiceError("action", action, range(NUM_ACTIONS))
+        action = int(action)
+        self.step_count += 1
+        r = self.cfg.reward
+        reward = r.step_penalty
+        terminated = action == END
+        if terminated:
+            self.success = bool(self.tables.is_success(self.pose_index, self.episode.category))
+            reward += r.success_reward if self.success else r.failed_end_penalty
+        else:
+            before = self._dist[self.pose_index]
+            self._set_pose(int(self.tables.next_pose[self.pose_index, action]))
+            reward += r.shaping_weight * float(before - self._dist[self.pose_index])
+        truncated = not terminated and self.step_count >= self.max_steps
+        info = self._info()
+        if terminated or truncated:
+            info["episode_metrics"] = self.episode_metrics()
+        return self._obs(), float(reward), terminated, truncated, info
+
+    # ------------------------------------------------------------------ task state
+    def _start(self, episode: Episode, tables: PoseTables) -> None:
+        self.episode = episode
+        self.tables = tables
+        self.grid = tables.scene.grid
+        self.carrying = None
+        self.mission = f"find the {episode.category_name}"
+        self._dist = tables.distance(episode.category)
+        self.step_count = 0
+        self.success = False
+        self._set_pose(tables.index(episode.x, episode.y, episode.direction))
+
+    def _set_pose(self, p: int) -> None:
+        self.pose_index = p
+        x, y, d = self.tables.pose(p)
+        self.agent_pos = (x, y)
+        self.agent_dir = d
+
+    def _obs(self) -> dict:
+        return {
+            "image": self.tables.obs_image[self.pose_index].copy(),
+            "direction": int(self.agent_dir),
+            "target": int(self.episode.category),
+        }
+
+    def _info(self) -> dict:
+        return {"episode_id": self.episode.episode_id, "scene_id": self.episode.scene_id}
+
+    @property
+    def distance_to_target(self) -> int:
+        """Actions (End excluded) still needed to reach a success pose from the current pose."""
+        return int(self._dist[self.pose_index])
+
+    def episode_metrics(self) -> dict[str, float]:
+        length = self.step_count
+        return {
+            "success": float(self.success),
+            "spl": spl_metric(self.success, self.episode.shortest_path_length, length),
+            "episode_length": float(length),
+            "dist_to_target": float(self.distance_to_target),
+        }
+
+    def get_state(self) -> dict:
+        """A JSON-able snapshot (episode, pose, step count, RNG) for exact resume."""
+        return {
+            "episode": asdict(self.episode) if self.episode else None,
+            "pose_index": self.pose_index,
+            "step_count": self.step_count,
+            "success": self.success,
+            "cursor": self._cursor,
+            "rng": self.np_random.bit_generator.state,
+        }
+
+    def set_state(self, state: dict) -> None:
+        self.np_random.bit_generator.state = state["rng"]
+        self._cursor = state["cursor"]
+        if state["episode"] is not None:
+            episode = Episode(**state["episode"])
+            self._start(episode, tables_for(episode.scene_id, self.cfg))
+            self.step_count = state["step_count"]
+            self.success = state["success"]
+            self._set_pose(state["pose_index"])
+
+    # ------------------------------------------------------------------ rendering
+    def render_topdown(self, tile_size: int | None = None) -> np.ndarray:
+        """Top-down RGB image of the whole house, the agent's view highlighted."""
+        return self.get_full_render(True, tile_size or self.tile_size)
+
+    def render_egocentric(self, tile_size: int | None = None) -> np.ndarray:
+        """RGB image of what the agent sees (its partial, occluded view)."""
+        return self.get_pov_render(tile_size or self.tile_size)
+
+    def _gen_grid(self, width, height):  # MiniGrid's hook; our reset places the scene itself
+        raise NotImplementedError("ObjectNavEnv.reset builds the scene from its episode")

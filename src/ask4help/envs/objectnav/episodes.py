@@ -1,0 +1,98 @@
+"""ObjectNav episodes: (scene, start pose, target category), generated deterministically.
+
+Training samples episodes on the fly from a seeded RNG. The ``val`` and ``test`` lists are fixed
+and versioned in the package (``ask4help/data/episodes/objectnav/<split>.json``): 15 scenes x 20
+episodes = 300 each (RoboTHOR ships 1,800 val episodes; 300 evaluate in about a minute here).
+``ask4help.envs.objectnav.episodes.write_fixed_lists`` regenerates them; a test checks that the
+shipped files equal a fresh generation.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ask4help.config import ObjectNavConfig, config_hash
+from ask4help.envs.objectnav.categories import CATEGORIES
+from ask4help.envs.objectnav.pose_tables import pose_tables
+from ask4help.envs.objectnav.scenes import load_scene, split_scene_ids
+
+FIXED_SPLITS = ("val", "test")
+
+
+@dataclass(frozen=True)
+class Episode:
+    episode_id: str
+    scene_id: str
+    x: int
+    y: int
+    direction: int
+    category: int
+    shortest_path_length: int  # L*: optimal number of actions from the start pose, End included
+
+    @property
+    def category_name(self) -> str:
+        return CATEGORIES[self.category]
+
+
+def tables_for(scene_id: str, cfg: ObjectNavConfig):
+    return pose_tables(scene_id, cfg.scene, cfg.splits, cfg.view_size)
+
+
+def sample_episode(scene_id: str, rng: np.random.Generator, cfg: ObjectNavConfig, episode_id: str = "") -> Episode:
+    """A random episode in ``scene_id``: a target category present in the scene and a free start
+    pose at least ``min_start_distance`` actions away from every success pose."""
+    scene = load_scene(scene_id, cfg.scene, cfg.splits)
+    tables = tables_for(scene_id, cfg)
+    category = int(scene.categories[rng.integers(len(scene.categories))])
+    dist = tables.distance(category)
+    poses = tables.free_poses()
+    poses = poses[dist[poses] >= cfg.splits.min_start_distance]
+    p = int(poses[rng.integers(len(poses))])
+    x, y, d = tables.pose(p)
+    return Episode(episode_id or f"{scene_id}/{p}/{category}", scene_id, x, y, d, category, int(dist[p]) + 1)
+
+
+def generate_episodes(split: str, cfg: ObjectNavConfig = ObjectNavConfig()) -> list[Episode]:
+    """The deterministic episode list of a split (``episodes_per_scene`` per scene)."""
+    episodes = []
+    for scene_id in split_scene_ids(split, cfg.splits):
+        rng = np.random.default_rng([cfg.splits.episode_seed, *scene_id.encode()])
+        for k in range(cfg.splits.episodes_per_scene):
+            episodes.append(sample_episode(scene_id, rng, cfg, episode_id=f"{scene_id}/{k}"))
+    return episodes
+
+
+def _fixed_path(split: str) -> Path:
+    return Path(str(resources.files("ask4help") / "data" / "episodes" / "objectnav" / f"{split}.json"))
+
+
+def write_fixed_lists(cfg: ObjectNavConfig = ObjectNavConfig(), root: Path | None = None) -> list[Path]:
+    paths = []
+    for split in FIXED_SPLITS:
+        path = (root / f"{split}.json") if root else _fixed_path(split)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        data = {
+            "split": split,
+            "config_hash": config_hash(cfg),
+            "episodes": [asdict(e) for e in generate_episodes(split, cfg)],
+        }
+        path.write_text(json.dumps(data, indent=0) + "\n")
+        paths.append(path)
+    return paths
+
+
+def load_episodes(split: str, cfg: ObjectNavConfig = ObjectNavConfig()) -> list[Episode]:
+    """Episodes of a split: the versioned list for val/test under the default config, otherwise a
+    deterministic generation (also for val/test under a non-default config)."""
+    if split in FIXED_SPLITS:
+        path = _fixed_path(split)
+        if path.exists():
+            data = json.loads(path.read_text())
+            if data["config_hash"] == config_hash(cfg):
+                return [Episode(**e) for e in data["episodes"]]
+    return generate_episodes(split, cfg)

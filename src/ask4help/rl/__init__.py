@@ -1,0 +1,25 @@
+"""Recurrent PPO, written once and used for embodied agents and Ask4Help policies.
+
+- :mod:`ask4help.rl.ppo`        ``PPOConfig``, ``PPOTrainer``, the ``RecurrentActorCritic`` interface
+- :mod:`ask4help.rl.buffer`     rollout storage and GAE
+- :mod:`ask4help.rl.recurrent`  ``masked_gru`` (a GRU that resets at episode starts)
+- :mod:`ask4help.rl.logging`    episode-metric hooks, TensorBoard and the progress bar
+"""
+
+from ask4help.rl.buffer import RolloutBuffer
+from ask4help.rl.logging import EpisodeWindow, default_episode_metrics
+from ask4help.rl.ppo import (PPOConfig, PPOTrainer, RecurrentActorCritic, latest_checkpoint,
+                             seed_everything)
+from ask4help.rl.recurrent import masked_gru
+
+__all__ = [
+    "EpisodeWindow",
+    "PPOConfig",
+    "PPOTrainer",
+    "RecurrentActorCritic",
+    "RolloutBuffer",
+    "default_episode_metrics",
+    "latest_checkpoint",
+    "masked_gru",
+    "seed_everything",
+]

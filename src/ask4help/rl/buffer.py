@@ -1,0 +1,91 @@
+"""Rollout storage for recurrent PPO and generalised advantage estimation (GAE).
+
+Everything is time-major: ``(T, B, ...)`` with T = rollout length, B = number of envs.
+
+Per step ``t`` the buffer holds the observation the policy acted on (``obs[t]``), whether that
+observation starts an episode (``episode_start[t]``), the action, its log-prob, the value
+estimate, and the result of the transition: ``rewards[t]``, ``terminated[t]``, ``truncated[t]``.
+
+``valid[t]`` is 0 for transitions that are not real environment steps: under gymnasium's
+NEXT_STEP autoreset, the step after a done only resets the env (the action is ignored, reward
+0); it is excluded from the loss and advantage normalisation, and GAE never crosses it because the
+done before it cuts the chain.
+
+``final_values[t]`` is the value of the final observation of an episode that was TRUNCATED at
+step t (time limit): truncation bootstraps from it, termination bootstraps from 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+
+@dataclass
+class RolloutBuffer:
+    obs: dict[str, torch.Tensor]
+    episode_start: torch.Tensor  # (T, B) bool
+    actions: torch.Tensor  # (T, B) long
+    logprobs: torch.Tensor  # (T, B)
+    values: torch.Tensor  # (T, B)
+    rewards: torch.Tensor  # (T, B)
+    terminated: torch.Tensor  # (T, B) bool
+    truncated: torch.Tensor  # (T, B) bool
+    valid: torch.Tensor  # (T, B) bool
+    final_values: torch.Tensor  # (T, B), used where truncated & ~terminated
+    initial_state: torch.Tensor  # (L, B, H): recurrent state before obs[0]
+    advantages: torch.Tensor | None = field(default=None)
+    returns: torch.Tensor | None = field(default=None)
+
+    @classmethod
+    def empty(cls, num_steps: int, num_envs: int, obs_example: dict[str, torch.Tensor],
+              initial_state: torch.Tensor, device: torch.device | str = "cpu") -> "RolloutBuffer":
+        """Allocate a buffer; ``obs_example`` holds one batch ``(B, ...)`` per key (dtype kept)."""
+        T, B = num_steps, num_envs
+
+        def z(dtype=torch.float32):
+            return torch.zeros((T, B), dtype=dtype, device=device)
+
+        return cls(
+            obs={k: torch.zeros((T, *v.shape), dtype=v.dtype, device=device)
+                 for k, v in obs_example.items()},
+            episode_start=z(torch.bool), actions=z(torch.long), logprobs=z(), values=z(),
+            rewards=z(), terminated=z(torch.bool), truncated=z(torch.bool), valid=z(torch.bool),
+            final_values=z(), initial_state=initial_state.detach().clone(),
+        )
+
+    @property
+    def num_steps(self) -> int:
+        return self.rewards.shape[0]
+
+    def compute_gae(self, last_value: torch.Tensor, gamma: float, gae_lambda: float
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Fill and return ``(advantages, returns)``; ``last_value`` (B,) is V(obs after step T-1).
+
+        delta_t = r_t + gamma * next_v_t - V(s_t), with next_v_t = 0 after a termination,
+        ``final_values[t]`` after a truncation and V(s_{t+1}) otherwise;
+        A_t = delta_t + gamma * lambda * (1 - done_t) * A_{t+1}.
+        """
+        T = self.num_steps
+        done = self.terminated | self.truncated
+        adv = torch.zeros_like(self.rewards)
+        next_adv = torch.zeros_like(last_value)
+        for t in reversed(range(T)):
+            next_v = last_value if t == T - 1 else self.values[t + 1]
+            next_v = torch.where(self.truncated[t], self.final_values[t], next_v)
+            next_v = torch.where(self.terminated[t], torch.zeros_like(next_v), next_v)
+            delta = self.rewards[t] + gamma * next_v - self.values[t]
+            next_adv = delta + gamma * gae_lambda * (~done[t]).to(delta.dtype) * next_adv
+            adv[t] = next_adv
+        self.advantages = adv
+        self.returns = adv + self.values
+        return self.advantages, self.returns
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    m = mask.to(x.dtype)
+    return (x * m).sum() / m.sum().clamp(min=1.0)
+
+
+__all__ = ["RolloutBuffer", "masked_mean"]
