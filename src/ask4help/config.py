@@ -20,11 +20,11 @@ T = TypeVar("T")
 class SceneConfig:
     """How the procedural multi-room houses are generated (see ``envs/objectnav/scenes.py``)."""
 
-    size: int = 15  # the house is size x size cells, outer walls included
+    size: int = 11  # the house is size x size cells, outer walls included
     min_room: int = 3  # smallest interior side of a room, in cells
-    max_rooms: int = 4
+    max_rooms: int = 3
     furniture_per_room: tuple[int, int] = (0, 2)  # inclusive range of furniture blocks per room
-    categories_per_scene: int = 6  # object categories present: one target + distractors
+    categories_per_scene: int = 4  # object categories present: one target + distractors
     layout_seed: int = 2022  # scene "<split>-<i>" is generated from (layout_seed, split, i)
 
 
@@ -49,7 +49,7 @@ class NavRewardConfig:
     step_penalty: float = -0.01
     failed_end_penalty: float = 0.0
     # weight on the reduction of the shortest-path distance (in actions) to the nearest success pose
-    shaping_weight: float = 0.1
+    shaping_weight: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ class ObjectNavConfig:
     scene: SceneConfig = field(default_factory=SceneConfig)
     splits: SplitConfig = field(default_factory=SplitConfig)
     reward: NavRewardConfig = field(default_factory=NavRewardConfig)
-    max_steps: int = 200
+    max_steps: int = 150
     view_size: int = 7  # MiniGrid's egocentric view (odd, >= 3)
 
 
@@ -87,3 +87,82 @@ def config_hash(cfg: Any) -> str:
     """Short stable hash of a config, used to tag cached tables and versioned episode files."""
     blob = json.dumps(to_dict(cfg), sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:12]
+
+
+# --------------------------------------------------------------------------- agents
+@dataclass(frozen=True)
+class AgentConfig:
+    """The built-in recurrent actor-critic (``agents/objectnav_agent.py``)."""
+
+    hidden_size: int = 128  # GRU size = belief size
+    cell_embed: int = 8  # per MiniGrid channel (type, colour, state)
+    conv_channels: tuple[int, int] = (16, 32)
+    target_embed: int = 16
+    direction_embed: int = 8
+    feature_size: int = 128
+
+
+# --------------------------------------------------------------------------- Ask4Help
+def _paper_fail_costs() -> tuple[float, ...]:
+    return tuple(float(i + 1) for i in range(30))  # configuration i: r_fail = -(i + 1)
+
+
+@dataclass(frozen=True)
+class AskRewardConfig:
+    """r_t = r_fail (episode ends in failure at t) + r_init_ask (first expert step of the episode)
+    + r_step_ask (every expert step). One configuration per entry of ``fail_costs``."""
+
+    fail_costs: tuple[float, ...] = field(default_factory=_paper_fail_costs)
+    r_init_ask: float = -1.0
+    r_step_ask: float = -0.01
+    r_success: float = 0.0
+
+    @classmethod
+    def single(cls, fail_cost: float = 10.0) -> AskRewardConfig:
+        """The paper's single fixed reward: r_fail = -10, r_init_ask = -1, r_step_ask = -0.01."""
+        return cls(fail_costs=(fail_cost,))
+
+
+@dataclass(frozen=True)
+class HelpLoopConfig:
+    agent_argmax: bool = False  # the agent's action: sampled from its distribution, or argmax
+    budget: int | None = None  # the expert is available for at most this many steps per episode
+    step_limit: int | None = None  # end episodes (as failures) after this many steps (M x N heuristic)
+
+
+@dataclass(frozen=True)
+class HelpPolicyConfig:
+    """The Ask4Help policy: embeddings -> MLP (in, in/2, in/4) -> GRU -> actor {agent, expert}, critic."""
+
+    prev_ask_embed: int = 6
+    expert_acted_embed: int = 6
+    reward_config_embed: int = 12
+    gru_size: int = 128
+    success_prob_repeat: int = 0  # 0: no success-predictor input; official code: 48
+
+
+# --------------------------------------------------------------------------- success predictor
+@dataclass(frozen=True)
+class SuccessPredictorConfig:
+    """The frozen success predictor (``help/success_predictor.py``): GRU over the frozen agent's
+    beliefs + MLP -> probability that the episode eventually succeeds (official code: GRU 512 ->
+    512, MLP 512 -> 128 -> 32 -> 8 -> 1). Trained with BCE on the agent's own train-ask episodes."""
+
+    # model (stored in the checkpoint's model_config, with the belief size)
+    hidden_size: int = 128  # GRU size
+    mlp_sizes: tuple[int, ...] = (128, 32, 8)  # hidden layers of the head (ReLU), then -> 1 logit
+    # data: the frozen agent alone on train-ask scenes (never val)
+    episodes: int = 600  # train-ask episodes collected (train + holdout)
+    holdout_fraction: float = 0.2  # of the collected episodes, for early stopping / model choice
+    holdout_by_scene: bool = False  # True: hold out whole train-ask scenes (honest, but few scenes)
+    num_envs: int = 16
+    agent_argmax: bool = False  # the agent acts as in the help loop (HelpLoopConfig.agent_argmax)
+    val_episodes: int | None = None  # fixed val episodes for the reported metrics (None: all)
+    # optimisation
+    lr: float = 1e-3
+    epochs: int = 40  # at most; early stopping on the holdout BCE
+    patience: int = 6  # epochs without holdout improvement before stopping
+    batch_size: int = 32  # episodes per minibatch
+    balance_classes: bool = False  # BCE pos_weight = negative/positive steps (probabilities lose calibration)
+    max_grad_norm: float = 1.0
+    seed: int = 0

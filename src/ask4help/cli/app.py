@@ -42,7 +42,7 @@ def root(
 
 
 def _register() -> None:
-    from ask4help.cli import evaluate  # noqa: F401  (each module adds its command to ``app``)
+    from ask4help.cli import evaluate, train_agent  # noqa: F401  (each module adds its command to ``app``)
 
 
 def main(argv: list[str] | None = None) -> None:

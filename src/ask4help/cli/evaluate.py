@@ -1,23 +1,63 @@
-"""``ask4help evaluate``: run a helper on a split and print its metrics."""
+"""``ask4help evaluate``: run a helper with the frozen agent and an expert on a split."""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.envs import make_task_env
+from ask4help.cli.common import load_agent_or_default, load_policy_or_default
 from ask4help.envs.registry import task_config
-from ask4help.errors import UnknownChoiceError
+from ask4help.errors import Ask4HelpError, UnknownChoiceError
+from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
-from ask4help.evaluation.metrics import aggregate
-from ask4help.evaluation.runner import run_episodes
+from ask4help.evaluation.evaluate import run_helper
+from ask4help.evaluation.metrics import aggregate, aggregate_repeats
 from ask4help.experts import ShortestPathExpert
+from ask4help.experts.corrupted import CorruptedExpert
+from ask4help.help.loop import HELP_METRICS
+from ask4help.help.train import HelpSetup
 
-HELPERS = ("expert",)
+HELPERS = ("ask4help", "none", "expert", "nh", "mc", "mn")
+EXPERTS = ("shortest-path", "corrupted")
+TABLE_KEYS = ("success", "spl", "expert_proportion", "expert_actions", "episode_length", "help_requests")
+
+
+def make_expert(name: str, eps: float | None, seed: int):
+    if name == "shortest-path":
+        if eps is not None:
+            raise Ask4HelpError("--expert-eps needs --expert corrupted")
+        return ShortestPathExpert()
+    if name == "corrupted":
+        if eps is None:
+            raise Ask4HelpError("--expert corrupted needs --expert-eps F (e.g. 0.2)")
+        return CorruptedExpert(ShortestPathExpert(), eps, seed=seed)
+    raise UnknownChoiceError("expert", name, EXPERTS)
+
+
+def make_helper(name: str, p, eps, m, n, policy, reward_config) -> H.Helper:
+    def need(flag, value):
+        if value is None:
+            raise Ask4HelpError(f"--helper {name} needs {flag}")
+        return value
+
+    if name == "none":
+        return H.NoHelp()
+    if name == "expert":
+        return H.ExpertOnly()
+    if name == "nh":
+        return H.NaiveHelper(need("--p", p))
+    if name == "mc":
+        return H.ModelConfusion(need("--eps", eps))
+    if name == "mn":
+        return H.HeuristicMN(need("--m", m), need("--n", n))
+    if name == "ask4help":
+        return H.Ask4HelpHelper(policy, reward_config)
+    raise UnknownChoiceError("helper", name, HELPERS)
 
 
 @app.command()
@@ -25,26 +65,67 @@ def evaluate(
     task: str = typer.Option("objectnav", help="Task: objectnav or objectnav-tiny."),
     split: str = typer.Option("val", help="Split: train-agent, train-ask, val or test."),
     helper: str = typer.Option("expert", help=f"Who acts: {', '.join(HELPERS)}."),
+    agent: Path = typer.Option(None, help="Frozen agent checkpoint [default: the shipped one]."),
+    policy: Path = typer.Option(None, help="Ask4Help policy checkpoint [default: the shipped one]."),
+    reward_config: int = typer.Option(None, help="Ask4Help reward configuration i (r_fail = -(i+1))."),
+    p: float = typer.Option(None, help="Naive Helper: probability of expert help per step."),
+    eps: float = typer.Option(None, help="Model Confusion: top-2 probability margin."),
+    m: int = typer.Option(None, help="M x N heuristic: agent steps."),
+    n: int = typer.Option(None, help="M x N heuristic: expert steps (then the episode ends)."),
+    budget: int = typer.Option(None, help="The expert is available for at most K steps per episode."),
+    expert: str = typer.Option("shortest-path", help=f"Expert: {', '.join(EXPERTS)}."),
+    expert_eps: float = typer.Option(None, help="Corrupted expert: probability of a random non-End action."),
     scene: str = typer.Option(None, help="Only episodes in this scene id (e.g. val-3)."),
     category: str = typer.Option(None, help="Only episodes with this target category (e.g. 'red ball')."),
     episodes: int = typer.Option(None, help="Evaluate only the first N episodes."),
+    repeats: int = typer.Option(1, help="Repeat with seeds seed..seed+R-1; adds <key>_std."),
+    seed: int = typer.Option(0, help="Seed of the first repeat."),
+    envs: int = typer.Option(16, help="Episodes run side by side (batched agent inference)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
 ) -> None:
-    """Evaluate a helper on a split's episodes: success, SPL, episode length, distance to target."""
+    """Evaluate who-acts-when on a split: success, SPL, expert proportion and the other help metrics."""
     cfg = task_config(task)
     if helper not in HELPERS:
         raise UnknownChoiceError("helper", helper, HELPERS)
+    if repeats < 1 or envs < 1:
+        raise Ask4HelpError("--repeats and --envs must be at least 1")
+    if budget is not None and budget < 0:
+        raise Ask4HelpError(f"--budget must be >= 0, got {budget}")
     chosen = select_episodes(split, cfg, scene=scene, category=category, limit=episodes)
-    env = make_task_env(task, split)
-    expert = ShortestPathExpert()
-    results = aggregate(run_episodes(env, chosen, expert.act))
-    results = {"task": task, "split": split, "helper": helper, **results}
+    frozen, agent_path = load_agent_or_default(task, agent, allow_random=helper == "expert")
+    setup, net = HelpSetup(task=task), None
+    if helper == "ask4help":
+        net, setup, _ = load_policy_or_default(task, policy, frozen)
+        if reward_config is None:
+            raise Ask4HelpError(f"--helper ask4help needs --reward-config I (0..{len(setup.rewards.fail_costs) - 1})")
+        if not 0 <= reward_config < len(setup.rewards.fail_costs):
+            raise Ask4HelpError(
+                f"--reward-config {reward_config} out of range; expected 0..{len(setup.rewards.fail_costs) - 1}"
+            )
+    elif reward_config is not None:
+        raise Ask4HelpError("--reward-config is for --helper ask4help")
+    if budget is not None:
+        from dataclasses import replace
+
+        setup = replace(setup, loop=replace(setup.loop, budget=budget))
+    runs = []
+    for r in range(repeats):
+        chooser = make_helper(helper, p, eps, m, n, net, reward_config or 0)
+        ex = make_expert(expert, expert_eps, seed + r)
+        per_episode = run_helper(
+            setup, frozen, chooser, chosen, split, expert=ex, num_envs=envs, seed=seed + r, reward_config=reward_config or 0
+        )
+        runs.append(aggregate(per_episode))
+    results = aggregate_repeats(runs) if repeats > 1 else runs[0]
+    results = {"task": task, "split": split, "helper": helper, "agent": agent_path, **results}
     if as_json:
         typer.echo(json.dumps(results))
         return
-    keys = ("success", "spl", "episode_length", "dist_to_target", "episodes")
-    table = Table(title=f"{helper} on {task}/{split}")
-    for key in keys:
+    table = Table(title=f"{helper} on {task}/{split} ({results['episodes']} episodes x {repeats})")
+    for key in TABLE_KEYS:
         table.add_column(key)
-    table.add_row(*(f"{results[k]:.3f}" if isinstance(results[k], float) else str(results[k]) for k in keys))
+    table.add_row(*(f"{results[k]:.3f}" for k in TABLE_KEYS))
     Console().print(table)
+
+
+__all__ = ["HELP_METRICS", "HELPERS", "evaluate", "make_expert", "make_helper"]

@@ -11,10 +11,10 @@ TASKS = ("objectnav", "objectnav-tiny")
 
 
 def tiny_objectnav_config() -> ObjectNavConfig:
-    """One 5x5 room, two object categories, 50 steps: PPO solves it in about a minute."""
+    """One 4x4 room, one target object, 30 steps: PPO learns it in about a minute."""
     base = ObjectNavConfig()
-    scene = SceneConfig(size=7, max_rooms=1, furniture_per_room=(0, 0), categories_per_scene=2)
-    return replace(base, scene=scene, max_steps=50, splits=replace(base.splits, min_start_distance=2))
+    scene = SceneConfig(size=6, max_rooms=1, furniture_per_room=(0, 0), categories_per_scene=1)
+    return replace(base, scene=scene, max_steps=30, splits=replace(base.splits, min_start_distance=1))
 
 
 def task_config(task: str) -> ObjectNavConfig:

@@ -34,13 +34,18 @@ it must include the env's RNG and everything wrappers would otherwise keep, e.g.
 for a time limit), or on the vector env itself (``get_state() -> list``, ``set_state(list)``).
 Without them resume still works but starts fresh episodes (a warning says it is not exact).
 
-Seeding: ``PPOTrainer`` seeds torch, numpy and ``random`` from ``cfg.seed`` (+ rank) and resets
-the envs with ``cfg.seed``; call :func:`seed_everything` yourself BEFORE building the policy so
-its initial weights are reproducible too.
+Seeding: ``PPOTrainer`` seeds torch, numpy and ``random`` from ``cfg.seed`` (+ rank), samples
+actions and minibatch orders from its own ``torch.Generator`` (seeded the same way, so trainers in
+one process do not disturb each other) and resets the envs with ``cfg.seed``; call
+:func:`seed_everything` yourself BEFORE building the policy so its initial weights are
+reproducible too. All of these RNG states are saved in checkpoints.
 
-Distributed (DD-PPO) seams: ``rank``/``world_size`` attributes (0/1), only rank 0 writes logs and
-checkpoints, and every gradient step goes through ``_apply_gradients`` which calls
-``_reduce_gradients`` (a no-op now; all-reduce later) between backward and clip+step.
+Distributed (DD-PPO) seams, used by :mod:`ask4help.rl.distributed`: ``rank``/``world_size``
+attributes (0/1), only rank 0 writes logs and the checkpoint directory (``save_checkpoint`` is
+still called on every rank, so DD-PPO ranks can add their own state file), every gradient step
+goes through ``_apply_gradients`` which calls ``_reduce_gradients`` (a no-op here) between
+backward and clip+step, and ``_mean_kl`` / ``_update_stats`` / ``_trainer_state`` /
+``_load_trainer_state`` are the points a distributed subclass overrides.
 """
 
 from __future__ import annotations
@@ -99,6 +104,9 @@ class PPOConfig:
     checkpoint_every: int = 100_000  # env steps; 0 = only the final checkpoint
     log_every: int = 10_000  # env steps; 0 = every update
     episode_window: int = 100  # episodes averaged for the logged episode statistics
+    # torch intra-op threads (0 = leave torch's setting). Small recurrent policies on CPU are
+    # often MUCH faster with 1: with 2 threads on a busy 2-core machine a toy run was 70x slower.
+    torch_threads: int = 0
 
     def batch_size(self, world_size: int = 1) -> int:
         return self.num_envs * self.num_steps * world_size
@@ -236,6 +244,9 @@ class PPOTrainer:
             optimizer only ever sees these, so a frozen sub-model is never updated.
         episode_metrics: hook ``infos -> {env_index: {name: value}}`` (see ``rl/logging.py``).
         rank, world_size: distributed seams (only rank 0 writes).
+
+    The trainer never calls ``policy.train()`` / ``policy.eval()``: a frozen sub-model keeps the
+    mode its owner set.
     """
 
     def __init__(self, policy: nn.Module, make_envs: Callable[[int], Any], cfg: PPOConfig,
@@ -254,7 +265,13 @@ class PPOTrainer:
         self._obs_to_tensor_fn = obs_to_tensor or default_obs_to_tensor
         self.episode_metrics = episode_metrics or default_episode_metrics
 
+        if cfg.torch_threads > 0:
+            torch.set_num_threads(cfg.torch_threads)
         seed_everything(cfg.seed + rank)
+        # the trainer's own RNG (action sampling, minibatch order): two trainers in one process
+        # do not disturb each other, and it is saved in checkpoints
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(cfg.seed + rank)
         self.policy = policy.to(self.device)
         if params is None:
             self.params = [p for p in self.policy.parameters() if p.requires_grad]
@@ -316,7 +333,7 @@ class PPOTrainer:
                 logits, value, new_state = self.policy(
                     {k: v.unsqueeze(0) for k, v in obs_t.items()}, self.state, start_t.unsqueeze(0))
                 dist = Categorical(logits=logits[0])
-                action = dist.sample()
+                action = torch.multinomial(dist.probs, 1, generator=self.generator).squeeze(-1)
                 buf.actions[t] = action
                 buf.logprobs[t] = dist.log_prob(action)
                 buf.values[t] = value[0]
@@ -438,7 +455,7 @@ class PPOTrainer:
         sums: dict[str, float] = {}
         count = 0
         for _ in range(cfg.update_epochs):
-            perm = torch.randperm(B, device=self.device)
+            perm = torch.randperm(B, device=self.device, generator=self.generator)
             epoch_kl = []
             for s in range(0, B, per_mb):
                 loss, info = self._minibatch_loss(buf, perm[s:s + per_mb])
@@ -447,7 +464,7 @@ class PPOTrainer:
                 for k, v in info.items():
                     sums[k] = sums.get(k, 0.0) + v
                 count += 1
-            if cfg.target_kl is not None and np.mean(epoch_kl) > cfg.target_kl:
+            if cfg.target_kl is not None and self._mean_kl(epoch_kl) > cfg.target_kl:
                 break
         stats = {f"train/{k}": v / count for k, v in sums.items()}
         m = buf.valid
@@ -456,6 +473,18 @@ class PPOTrainer:
         stats["train/explained_variance"] = (float("nan") if var_y == 0
                                              else float(1 - torch.var(y - v) / var_y))
         stats["train/lr"] = self.optimizer.param_groups[0]["lr"]
+        return stats
+
+    def _mean_kl(self, epoch_kl: list[float]) -> float:
+        """The epoch's mean approx KL for ``target_kl`` (DD-PPO: averaged over ranks so every
+        rank stops at the same epoch)."""
+        return float(np.mean(epoch_kl))
+
+    def _update_stats(self, train_stats: dict[str, float]) -> dict[str, float]:
+        """One update's logged stats: ``train/*`` plus the episode window (DD-PPO: over ranks)."""
+        stats = dict(train_stats)
+        stats.update({f"episode/{k}": v for k, v in self.window.means().items()})
+        stats["episode/count"] = self.window.episodes
         return stats
 
     def _set_lr(self) -> None:
@@ -485,9 +514,9 @@ class PPOTrainer:
                 buf = self.collect_rollout()
                 stats = self.ppo_update(buf)
                 self.update += 1
-                stats.update({f"episode/{k}": v for k, v in self.window.means().items()})
-                stats["perf/fps"] = logger.fps(self.global_step)
-                stats["episode/count"] = self.window.episodes
+                stats = self._update_stats(stats)
+                # a disabled logger (ranks > 0) has no clock: fps is only measured on rank 0
+                stats["perf/fps"] = logger.fps(self.global_step) if logger.enabled else float("nan")
                 last = self.update == num_updates
                 if last or not cfg.log_every or self.global_step // cfg.log_every > prev_step // cfg.log_every:
                     logger.scalars(stats, self.global_step)
@@ -495,9 +524,11 @@ class PPOTrainer:
                 stats["global_step"], stats["update"] = self.global_step, self.update
                 self.last_stats = stats
                 ce = cfg.checkpoint_every
-                if writes and (last or (ce and self.global_step // ce > prev_step // ce)):
+                due = last or (ce and self.global_step // ce > prev_step // ce)
+                if self.out_dir is not None and due:
+                    # every rank calls it; only rank 0 writes (DD-PPO ranks add their own state)
                     self.save_checkpoint(self.out_dir / "checkpoints" / f"step_{self.global_step:012d}")
-                    if last:
+                    if last and self.is_main:
                         self.save_model(self.out_dir / MODEL_FILE)
         finally:
             logger.close()
@@ -555,9 +586,30 @@ class PPOTrainer:
         path = Path(path)
         if not self.is_main:
             return path
+        tensors, trainer_meta = self._trainer_state()
+        tmp = path.parent / f".tmp-{path.name}"
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        save_checkpoint(tmp / TRAINER_STATE_FILE, tensors, trainer_meta)
+        self.save_model(tmp / MODEL_FILE)
+        if path.exists():  # re-saving the same step: swap the old directory out
+            old = path.parent / f".old-{path.name}"
+            if old.exists():
+                shutil.rmtree(old)
+            os.replace(path, old)
+            os.replace(tmp, path)
+            shutil.rmtree(old)
+        else:
+            os.replace(tmp, path)
+        return path
+
+    def _trainer_state(self) -> tuple[dict[str, torch.Tensor], dict]:
+        """(tensors, metadata) of ``trainer_state.safetensors``: this process's optimizer, RNG,
+        rollout and env state."""
         is_dict, obs_items = _obs_items(self.next_obs)
         tensors: dict[str, torch.Tensor] = {
             "rng/torch": torch.get_rng_state(),
+            "rng/trainer": self.generator.get_state(),
             "rollout/rnn_state": self.state,
             "rollout/episode_start": torch.from_numpy(self.next_episode_start.copy()),
             "rollout/autoreset": torch.from_numpy(self.autoreset.copy()),
@@ -590,27 +642,15 @@ class PPOTrainer:
                 "env_states": env_states,
                 "episode_window": self.window.state(),
                 "last_stats": self.last_stats,
+                "rank": self.rank,
+                "world_size": self.world_size,
             },
         }
-        tmp = path.parent / f".tmp-{path.name}"
-        if tmp.exists():
-            shutil.rmtree(tmp)
         try:
             json.dumps(trainer_meta)
         except TypeError as e:
             raise Ask4HelpError(f"env get_state() must return JSON-able data: {e}") from None
-        save_checkpoint(tmp / TRAINER_STATE_FILE, tensors, trainer_meta)
-        self.save_model(tmp / MODEL_FILE)
-        if path.exists():  # re-saving the same step: swap the old directory out
-            old = path.parent / f".old-{path.name}"
-            if old.exists():
-                shutil.rmtree(old)
-            os.replace(path, old)
-            os.replace(tmp, path)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, path)
-        return path
+        return tensors, trainer_meta
 
     def resume(self, path: str | os.PathLike | None = None) -> Path:
         """Load a checkpoint directory (or the latest under a run dir; default ``out_dir``) and
@@ -651,7 +691,12 @@ class PPOTrainer:
                                             "param_groups": extra["optim_param_groups"]})
         except (ValueError, KeyError) as e:
             raise CheckpointError(f"checkpoint {path}: optimizer state does not fit: {e}") from None
+        self._load_trainer_state(path, tensors, meta)
+        return path
 
+    def _load_trainer_state(self, path: Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+        """Restore counters, episode window, rollout/env state and RNGs (not model/optimizer)."""
+        extra = meta["extra"]
         self.global_step = int(meta["steps"])
         self.update = int(extra["update"])
         self.window.load_state(extra["episode_window"])
@@ -682,9 +727,9 @@ class PPOTrainer:
             self._reset_envs(seed=self.env_seed + self.update)
 
         torch.set_rng_state(tensors["rng/torch"])
+        self.generator.set_state(tensors["rng/trainer"])
         _set_rng_numpy(extra["rng_numpy"])
         _set_rng_python(extra["rng_python"])
-        return path
 
     def _check_config(self, saved: Mapping[str, Any], path: Path) -> None:
         now = dataclasses.asdict(self.cfg)
@@ -693,7 +738,7 @@ class PPOTrainer:
         if bad:
             raise CheckpointError(f"checkpoint {path} does not fit this PPO config ({'; '.join(bad)})")
         soft = [k for k in now if k not in must and k in saved and saved[k] != now[k]
-                and k not in ("checkpoint_every", "log_every")]
+                and k not in ("checkpoint_every", "log_every", "torch_threads")]
         if soft:
             warnings.warn(f"resume: PPO config differs from the checkpoint in {', '.join(soft)}; "
                           "the continuation is not identical to an uninterrupted run", stacklevel=3)

@@ -26,6 +26,8 @@ def masked_gru(gru: nn.GRU, x: torch.Tensor, state: torch.Tensor,
     starts = episode_start[1:].reshape(T - 1, -1).any(dim=1) if T > 1 else None
     if starts is None or not bool(starts.any()):
         return gru(x, state * keep[0].view(1, -1, 1))
+    if gru.num_layers == 1 and not gru.bidirectional and gru.bias:
+        return _unrolled_gru(gru, x, state, keep)
     cuts = [0] + (torch.nonzero(starts).flatten() + 1).tolist() + [T]
     outs = []
     h = state
@@ -33,6 +35,28 @@ def masked_gru(gru: nn.GRU, x: torch.Tensor, state: torch.Tensor,
         out, h = gru(x[a:b], h * keep[a].view(1, -1, 1))
         outs.append(out)
     return torch.cat(outs, dim=0), h
+
+
+def _unrolled_gru(gru: nn.GRU, x: torch.Tensor, state: torch.Tensor, keep: torch.Tensor):
+    """The same maths as a one-layer ``nn.GRU`` (its own weights), unrolled over time with the
+    state masked at every step. The input projection is one matmul for all T steps; each step is
+    one small matmul plus element-wise gates. Many short ``nn.GRU`` calls (one per episode
+    boundary) cost far more on CPU, mostly in autograd overhead."""
+    gi_all = torch.nn.functional.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)  # (T, B, 3H)
+    w_hh, b_hh = gru.weight_hh_l0, gru.bias_hh_l0
+    h = state[0]
+    outs = []
+    for t in range(x.shape[0]):
+        h = h * keep[t].unsqueeze(-1)
+        gh = torch.nn.functional.linear(h, w_hh, b_hh)
+        i_r, i_z, i_n = gi_all[t].chunk(3, dim=-1)
+        h_r, h_z, h_n = gh.chunk(3, dim=-1)
+        r = torch.sigmoid(i_r + h_r)
+        z = torch.sigmoid(i_z + h_z)
+        n = torch.tanh(i_n + r * h_n)
+        h = n + z * (h - n)  # = (1 - z) * n + z * h
+        outs.append(h)
+    return torch.stack(outs), h.unsqueeze(0)
 
 
 __all__ = ["masked_gru"]

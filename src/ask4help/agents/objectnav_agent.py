@@ -1,0 +1,84 @@
+"""The built-in ObjectNav agent (our EmbCLIP): view encoder + target embedding + GRU + heads.
+
+* View encoder: one embedding per MiniGrid symbolic channel (object type, colour, state), summed
+  into a (E, V, V) map; the target-category embedding is tiled over the map and concatenated (as
+  EmbCLIP's goal encoder does), so the convolutions can match cells against the target locally;
+  then two 3x3 convolutions and a linear layer.
+* A heading embedding, concatenated with the view features.
+* A single-layer GRU; its hidden state is the agent's **beliefs** (what Ask4Help reads).
+* Actor (logits over the 4 actions) and critic heads on the GRU output.
+
+The previous action is **not** an input (as in EmbCLIP). The agent's history is its observation
+sequence only, so a step taken by the expert reaches the agent exactly like one of its own: it
+sees the resulting observation, and its GRU advances as on every step. Nothing in its inputs can
+disagree with what was executed.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from ask4help.agents.base import AgentStep, FrozenAgent
+from ask4help.config import AgentConfig
+from ask4help.rl.recurrent import masked_gru
+
+# MiniGrid symbolic encoding ranges: 11 object types, 6 colours, 3 states
+_CHANNEL_SIZES = (11, 6, 3)
+
+
+class ObjectNavAgent(FrozenAgent):
+    def __init__(self, num_categories: int, num_actions: int = 4, view_size: int = 7, cfg: AgentConfig = AgentConfig()):
+        super().__init__()
+        self.cfg = cfg
+        self.num_actions = num_actions
+        self.belief_size = cfg.hidden_size
+        e = cfg.cell_embed
+        self.cell_embeds = nn.ModuleList(nn.Embedding(n, e) for n in _CHANNEL_SIZES)
+        c1, c2 = cfg.conv_channels
+        self.conv = nn.Sequential(
+            nn.Conv2d(e + cfg.target_embed, c1, 3, padding=1), nn.ReLU(), nn.Conv2d(c1, c2, 3), nn.ReLU()
+        )
+        conv_out = c2 * (view_size - 2) ** 2
+        self.view_fc = nn.Linear(conv_out, cfg.feature_size)
+        self.target_embed = nn.Embedding(num_categories, cfg.target_embed)
+        self.direction_embed = nn.Embedding(4, cfg.direction_embed)
+        self.gru = nn.GRU(cfg.feature_size + cfg.direction_embed, cfg.hidden_size)
+        self.actor = nn.Linear(cfg.hidden_size, num_actions)
+        self.critic = nn.Linear(cfg.hidden_size, 1)
+        for name, p in self.gru.named_parameters():
+            if "weight" in name:
+                nn.init.orthogonal_(p)
+            else:
+                nn.init.zeros_(p)
+        nn.init.orthogonal_(self.actor.weight, gain=0.01)
+        nn.init.zeros_(self.actor.bias)
+
+    def initial_state(self, batch_size: int) -> torch.Tensor:
+        return torch.zeros(1, batch_size, self.cfg.hidden_size, device=self.actor.weight.device)
+
+    def encode(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Features (N, F) from a flat batch of observations."""
+        image = obs["image"].long()  # (N, V, V, 3)
+        cells = sum(emb(image[..., i]) for i, emb in enumerate(self.cell_embeds))  # (N, V, V, E)
+        target = self.target_embed(obs["target"].long())  # (N, G)
+        tiled = target[:, None, None, :].expand(-1, image.shape[1], image.shape[2], -1)
+        view = self.conv(torch.cat([cells, tiled], dim=-1).permute(0, 3, 1, 2)).flatten(1)
+        view = F.relu(self.view_fc(view))
+        direction = self.direction_embed(obs["direction"].long())
+        return torch.cat([view, direction], dim=-1)
+
+    def forward(self, obs, state, episode_start):
+        """PPO interface: obs values (T, B, ...) -> logits (T, B, A), values (T, B), new state."""
+        T, B = episode_start.shape
+        flat = {k: v.reshape(T * B, *v.shape[2:]) for k, v in obs.items()}
+        x = self.encode(flat).view(T, B, -1)
+        out, new_state = masked_gru(self.gru, x, state, episode_start)
+        return self.actor(out), self.critic(out).squeeze(-1), new_state
+
+    def step(self, obs, state, episode_start) -> AgentStep:
+        """Frozen-agent interface: one step for a batch (B, ...)."""
+        x = self.encode(obs).unsqueeze(0)
+        out, new_state = masked_gru(self.gru, x, state, episode_start.view(1, -1))
+        return AgentStep(logits=self.actor(out[0]), state=new_state, beliefs=out[0])

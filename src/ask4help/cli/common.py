@@ -1,0 +1,40 @@
+"""What several commands share: resolving the frozen agent and the Ask4Help policy to use."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ask4help.agents.base import freeze
+from ask4help.agents.registry import build_agent, default_agent_path, load_agent
+from ask4help.envs import make_task_env
+from ask4help.errors import Ask4HelpError
+
+
+def default_policy_path(task: str) -> Path:
+    from ask4help.agents.registry import shipped_checkpoint
+
+    return shipped_checkpoint(f"ask4help_{task}.safetensors")
+
+
+def load_agent_or_default(task: str, path: Path | None, allow_random: bool = False):
+    """``(frozen agent, path used)``; the shipped agent when ``path`` is None. With
+    ``allow_random`` (the expert-only helper never executes the agent's actions) a missing
+    shipped agent falls back to an untrained one."""
+    env = make_task_env(task, "val")
+    if path is None:
+        path = default_agent_path(task)
+        if not path.exists():
+            if allow_random:
+                return freeze(build_agent(env)), "untrained"
+            raise Ask4HelpError(f"no shipped agent for task {task!r}; pass --agent PATH (see ask4help train-agent)")
+    return load_agent(path, task, env), str(path)
+
+
+def load_policy_or_default(task: str, path: Path | None, agent, success_predictor=None):
+    from ask4help.help.loading import load_help_policy
+
+    if path is None:
+        path = default_policy_path(task)
+        if not path.exists():
+            raise Ask4HelpError(f"no shipped Ask4Help policy for task {task!r}; pass --policy PATH (see ask4help train)")
+    return load_help_policy(path, task, agent, success_predictor)

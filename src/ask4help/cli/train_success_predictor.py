@@ -1,0 +1,92 @@
+"""``ask4help train-success-predictor``: train the frozen success predictor for a frozen agent.
+
+The agent acts alone on ``train-ask`` episodes; the predictor (GRU over the agent's beliefs + MLP)
+learns the probability that the episode eventually succeeds; a holdout of those episodes picks the
+epoch; AUC, accuracy and base rate are measured on the fixed ``val`` episodes and stored in the
+checkpoint. Progress goes to stderr, the metrics to stdout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import shlex
+import sys
+from pathlib import Path
+
+import typer
+
+from ask4help.cli.app import app
+from ask4help.config import SuccessPredictorConfig
+from ask4help.errors import Ask4HelpError
+
+DEFAULTS = SuccessPredictorConfig()
+
+
+def _round(obj):
+    if isinstance(obj, dict):
+        return {k: _round(v) for k, v in obj.items()}
+    if isinstance(obj, float):
+        return None if not math.isfinite(obj) else round(obj, 4)
+    return obj
+
+
+@app.command("train-success-predictor")
+def train_success_predictor_cmd(
+    task: str = typer.Option("objectnav", help="Task: objectnav or objectnav-tiny."),
+    agent: Path = typer.Option(None, help="Frozen agent checkpoint [default: the shipped agent of the task]."),
+    out: Path = typer.Option(None, help="Where to write the predictor (FILE.safetensors)."),
+    episodes: int = typer.Option(None, help=f"train-ask episodes to collect [default: {DEFAULTS.episodes}]."),
+    seed: int = typer.Option(None, help=f"Seed [default: {DEFAULTS.seed}]."),
+    envs: int = typer.Option(None, help=f"Parallel envs for collection [default: {DEFAULTS.num_envs}]."),
+    epochs: int = typer.Option(None, help=f"At most this many epochs [default: {DEFAULTS.epochs}]."),
+    val_episodes: int = typer.Option(None, help="Measure on this many val episodes, spread over the scenes "
+                                                "[default: all]."),
+    balance: bool = typer.Option(DEFAULTS.balance_classes, help="Class-balanced BCE (pos_weight)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a summary."),
+) -> None:
+    """Train the success predictor (P(episode succeeds) from the frozen agent's beliefs)."""
+    import torch
+
+    from ask4help.agents.registry import default_agent_path, load_agent
+    from ask4help.envs import make_task_env
+    from ask4help.envs.registry import task_config
+    from ask4help.help.success_predictor import save_success_predictor, train_success_predictor
+
+    task_config(task)  # validates the task name
+    if out is None:
+        raise Ask4HelpError("train-success-predictor needs --out FILE.safetensors")
+    if out.is_dir():
+        raise Ask4HelpError(f"--out {out} is a directory; give a file name (FILE.safetensors)")
+    for flag, value, least in (("--episodes", episodes, 2), ("--envs", envs, 1), ("--epochs", epochs, 1),
+                               ("--val-episodes", val_episodes, 1)):
+        if value is not None and value < least:
+            raise Ask4HelpError(f"{flag} must be at least {least}, got {value}")
+    if agent is None:
+        agent = default_agent_path(task)
+        if not agent.exists():
+            raise Ask4HelpError(f"no shipped agent for task {task!r} ({agent}); pass --agent PATH "
+                                "(train one with `ask4help train-agent`)")
+    changes = {k: v for k, v in (("episodes", episodes), ("seed", seed), ("num_envs", envs), ("epochs", epochs),
+                                 ("val_episodes", val_episodes)) if v is not None}
+    cfg = dataclasses.replace(DEFAULTS, balance_classes=balance, **changes)
+
+    torch.set_num_threads(1)
+    probe = make_task_env(task, "train-ask")
+    frozen = load_agent(agent, task, probe)
+    probe.close()
+    model, report = train_success_predictor(frozen, task, cfg, log=lambda s: typer.echo(s, err=True))
+    command = "ask4help " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    save_success_predictor(out, model, task, cfg, agent=frozen, agent_path=agent, metrics=report,
+                           steps=report["updates"], command=command)
+    result = _round({"task": task, "out": str(out), "agent": str(agent), **report})
+    if as_json:
+        typer.echo(json.dumps(result))
+        return
+    for part in ("val", "holdout"):
+        m = result[part]
+        typer.echo(f"{part:8s} AUC step {m['auc_step']}  AUC episode (last step) {m['auc_episode_last']}  "
+                   f"acc step {m['accuracy_step']}  acc episode {m['accuracy_episode_last']}  "
+                   f"base rate {m['base_rate']}  ({m['episodes']} episodes, {m['steps']} steps)")
+    typer.echo(f"best epoch {result['best_epoch']} of {result['epochs_run']}; wrote {out}")

@@ -1,0 +1,76 @@
+"""Evaluate a helper (who acts each step) with a frozen agent and an expert over fixed episodes.
+
+Episodes are spread over ``num_envs`` envs of one help loop (env i runs episodes i::num_envs);
+every step is one batched agent forward. Each env contributes exactly its share of episodes, so
+the result is the mean over exactly the requested episodes, whatever the batch size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
+
+from ask4help.agents.base import FrozenAgent
+from ask4help.envs.objectnav.episodes import Episode
+from ask4help.evaluation.helpers import Helper
+from ask4help.evaluation.metrics import aggregate
+from ask4help.experts.base import Expert
+from ask4help.help.loop import HELP_METRICS
+from ask4help.help.train import HelpSetup, make_help_env
+
+
+def run_helper(
+    setup: HelpSetup,
+    agent: FrozenAgent,
+    helper: Helper,
+    episodes: Sequence[Episode],
+    split: str,
+    expert: Expert | None = None,
+    num_envs: int = 16,
+    seed: int = 0,
+    reward_config: int = 0,
+    success_predictor=None,
+) -> list[dict[str, float]]:
+    """Per-episode metrics (in the order of ``episodes``) of ``helper`` on ``episodes``."""
+    num_envs = max(1, min(num_envs, len(episodes)))
+    if helper.step_limit is not None:
+        setup = replace(setup, loop=replace(setup.loop, step_limit=helper.step_limit))
+    loop = make_help_env(
+        setup,
+        agent,
+        split,
+        num_envs,
+        expert=expert,
+        success_predictor=success_predictor,
+        fixed_reward_config=reward_config,
+        episodes=episodes,
+    )
+    if expert is not None:
+        expert.seed(seed)
+    helper.reset(num_envs, seed)
+    obs, _ = loop.reset(seed=seed)
+    quota = [len(episodes[i::num_envs]) for i in range(num_envs)]
+    results: list[list[dict]] = [[] for _ in range(num_envs)]
+    episode_start = np.ones(num_envs, dtype=bool)
+    while any(len(r) < q for r, q in zip(results, quota)):
+        ask = helper.decide(loop, obs, episode_start)
+        obs, _, done, _, infos = loop.step(ask)
+        if infos:
+            block, mask = infos["episode_metrics"], infos["_episode_metrics"]
+            for i in np.flatnonzero(mask):
+                if len(results[i]) < quota[i]:
+                    results[i].append({k: float(block[k][i]) for k in HELP_METRICS})
+        episode_start = done
+    loop.close()
+    ordered: list[dict] = [{}] * len(episodes)
+    for i in range(num_envs):
+        for k, m in enumerate(results[i]):
+            ordered[i + k * num_envs] = m
+    return ordered
+
+
+def evaluate_helper(*args, **kwargs) -> dict[str, float]:
+    """:func:`run_helper` aggregated: means over episodes plus ``episodes``."""
+    return aggregate(run_helper(*args, **kwargs))

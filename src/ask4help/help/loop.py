@@ -1,0 +1,285 @@
+"""The help loop: at every step a helper decides who takes *this* step's action.
+
+:class:`HelpVectorEnv` runs ``num_envs`` task episodes side by side with a frozen agent and an
+expert. It is a gymnasium ``VectorEnv`` whose *action* is the help decision per env
+(``AGENT = 0``, ``EXPERT = 1``) and whose *observation* is what an Ask4Help policy reads:
+
+* ``beliefs``: the frozen agent's recurrent hidden state after seeing the current observation,
+* ``prev_ask``: the help decision of the previous step (0 at episode start),
+* ``expert_acted``: whether the expert executed the previous step (0 at episode start; differs
+  from ``prev_ask`` when a help budget denied the request),
+* ``reward_config``: the episode's reward-configuration index (sampled per episode from a seeded
+  RNG in training, or fixed by the caller),
+* ``success_prob`` (only with a success predictor): its probability of eventual success.
+
+Each step: the agent's action was computed when the observation arrived (one batched forward
+over all envs; sampled from its distribution, or argmax); where the decision is EXPERT (and the
+budget allows) the expert is queried for the env's current state, only there; the chosen actions
+execute; the agent then reads the new observations and its recurrent state advances, whoever
+acted. Who acted is recorded per step, so every help metric is exact. Episodes end on the task's
+End or step limit; the env then resets itself (gymnasium SAME_STEP autoreset: the returned
+observation is the next episode's first). A task time-out is reported as *terminated*: it is a
+failure charged with r_fail, not a cut-off to bootstrap over.
+
+The frozen agent lives here, outside the Ask4Help policy, so its weights can never reach an
+optimizer; it runs under ``torch.no_grad`` in eval mode.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from ask4help.agents.base import FrozenAgent
+from ask4help.config import AskRewardConfig, HelpLoopConfig
+from ask4help.experts.base import Expert
+from ask4help.help.rewards import ask_rewards
+
+AGENT, EXPERT = 0, 1
+HELP_METRICS = (
+    "success",
+    "spl",
+    "episode_length",
+    "dist_to_target",
+    "expert_proportion",
+    "expert_actions",
+    "asked_at_all",
+    "longest_expert_span",
+    "help_requests",
+)
+
+
+def episode_help_metrics(expert_steps: Sequence[bool]) -> dict[str, float]:
+    """Help metrics of one episode from its per-step record of who acted (True = expert)."""
+    flags = np.asarray(expert_steps, dtype=bool)
+    n = len(flags)
+    longest = run = requests = 0
+    prev = False
+    for f in flags:
+        run = run + 1 if f else 0
+        longest = max(longest, run)
+        requests += int(f and not prev)
+        prev = f
+    return {
+        "expert_proportion": float(flags.sum() / n) if n else 0.0,
+        "expert_actions": float(flags.sum()),
+        "asked_at_all": float(flags.any()),
+        "longest_expert_span": float(longest),
+        "help_requests": float(requests),
+    }
+
+
+class HelpVectorEnv(gym.vector.VectorEnv):
+    metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(
+        self,
+        envs: Sequence[gym.Env],
+        agent: FrozenAgent,
+        expert: Expert,
+        rewards: AskRewardConfig = AskRewardConfig(),
+        loop: HelpLoopConfig = HelpLoopConfig(),
+        obs_to_tensor: Callable | None = None,
+        success_predictor=None,
+        fixed_reward_config: int | None = None,
+        log_by_config: bool = True,
+    ):
+        self.envs = list(envs)
+        self.num_envs = len(self.envs)
+        self.agent = agent.eval()
+        self.expert = expert
+        self.rewards = rewards
+        self.loop = loop
+        self.success_predictor = success_predictor
+        self.fixed_reward_config = fixed_reward_config
+        self.log_by_config = log_by_config
+        self.num_configs = len(rewards.fail_costs)
+        if fixed_reward_config is not None and not 0 <= fixed_reward_config < self.num_configs:
+            raise ValueError(f"reward config {fixed_reward_config} out of range 0..{self.num_configs - 1}")
+        self._obs_to_tensor = obs_to_tensor or _default_obs_to_tensor
+        obs = {
+            "beliefs": spaces.Box(-np.inf, np.inf, (agent.belief_size,), np.float32),
+            "prev_ask": spaces.Discrete(2),
+            "expert_acted": spaces.Discrete(2),
+            "reward_config": spaces.Discrete(self.num_configs),
+        }
+        if success_predictor is not None:
+            obs["success_prob"] = spaces.Box(0.0, 1.0, (1,), np.float32)
+        self.single_observation_space = spaces.Dict(obs)
+        self.single_action_space = spaces.Discrete(2)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self._rng = np.random.default_rng(0)
+        self._torch_gen = torch.Generator().manual_seed(0)
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            self._torch_gen = torch.Generator().manual_seed(seed)
+        task_obs = []
+        for i, env in enumerate(self.envs):
+            o, _ = env.reset(seed=None if seed is None else seed + i)
+            task_obs.append(o)
+        b = self.num_envs
+        self.agent_state = self.agent.initial_state(b)
+        self.pred_state = self.success_predictor.initial_state(b) if self.success_predictor is not None else None
+        self.prev_ask = np.zeros(b, dtype=np.int64)
+        self.expert_acted = np.zeros(b, dtype=np.int64)
+        self.reward_config = np.array([self._draw_config() for _ in range(b)], dtype=np.int64)
+        self.who = [[] for _ in range(b)]  # per env, per step: True where the expert acted
+        self._read_observations(task_obs, np.ones(b, dtype=bool))
+        return self._observation(), {}
+
+    def step(self, ask):
+        ask = np.asarray(ask, dtype=np.int64).reshape(self.num_envs)
+        if not np.isin(ask, (AGENT, EXPERT)).all():
+            raise ValueError(f"help decisions must be 0 (agent) or 1 (expert), got {ask.tolist()}")
+        want = ask == EXPERT
+        if self.loop.budget is not None:
+            used = np.array([sum(w) for w in self.who])
+            expert_acts = want & (used < self.loop.budget)
+        else:
+            expert_acts = want
+        first = expert_acts & np.array([not any(w) for w in self.who])
+        actions = self.agent_action.copy()
+        for i in np.flatnonzero(expert_acts):  # the expert is queried only where it acts
+            actions[i] = self.expert.act(self.envs[i])
+
+        task_obs, done = [], np.zeros(self.num_envs, dtype=bool)
+        succeeded = np.zeros(self.num_envs, dtype=bool)
+        finished: dict[int, dict[str, float]] = {}
+        for i, env in enumerate(self.envs):
+            self.who[i].append(bool(expert_acts[i]))
+            o, _, term, trunc, info = env.step(int(actions[i]))
+            if not (term or trunc) and self.loop.step_limit is not None and len(self.who[i]) >= self.loop.step_limit:
+                trunc, info = True, {"episode_metrics": env.unwrapped.episode_metrics()}
+            if term or trunc:
+                metrics = dict(info["episode_metrics"])
+                metrics.update(episode_help_metrics(self.who[i]))
+                metrics["reward_config"] = float(self.reward_config[i])
+                finished[i] = metrics
+                done[i], succeeded[i] = True, metrics["success"] == 1.0
+                o, _ = env.reset()
+            task_obs.append(o)
+
+        reward = ask_rewards(self.rewards, self.reward_config, expert_acts, first, done & ~succeeded, succeeded)
+        self.prev_ask = np.where(done, 0, ask)
+        self.expert_acted = np.where(done, 0, expert_acts.astype(np.int64))
+        for i in np.flatnonzero(done):
+            self.who[i] = []
+            self.reward_config[i] = self._draw_config()
+        self._read_observations(task_obs, done)
+        infos = self._infos(finished)
+        return self._observation(), reward.astype(np.float64), done, np.zeros(self.num_envs, dtype=bool), infos
+
+    # ------------------------------------------------------------------ internals
+    def _draw_config(self) -> int:
+        if self.fixed_reward_config is not None:
+            return self.fixed_reward_config
+        return int(self._rng.integers(self.num_configs))
+
+    @torch.no_grad()
+    def _read_observations(self, task_obs: list[dict], episode_start: np.ndarray) -> None:
+        """One batched agent forward over the new observations: logits, beliefs, its action."""
+        batch = {k: np.stack([o[k] for o in task_obs]) for k in task_obs[0]}
+        self.task_obs = batch
+        start = torch.as_tensor(episode_start)
+        out = self.agent.step(self._obs_to_tensor(batch), self.agent_state, start)
+        self.agent_state = out.state
+        self.agent_logits = out.logits
+        self.beliefs = out.beliefs
+        if self.loop.agent_argmax:
+            action = out.logits.argmax(-1)
+        else:
+            probs = torch.softmax(out.logits.double(), -1)
+            action = torch.multinomial(probs, 1, generator=self._torch_gen).squeeze(-1)
+        self.agent_action = action.numpy().astype(np.int64)
+        if self.success_predictor is not None:
+            prob, self.pred_state = self.success_predictor.step(out.beliefs, self.pred_state, start)
+            self.success_prob = prob.reshape(-1, 1).float().numpy()
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        obs = {
+            "beliefs": self.beliefs.float().numpy().copy(),
+            "prev_ask": self.prev_ask.copy(),
+            "expert_acted": self.expert_acted.copy(),
+            "reward_config": self.reward_config.copy(),
+        }
+        if self.success_predictor is not None:
+            obs["success_prob"] = self.success_prob.copy()
+        return obs
+
+    def _infos(self, finished: dict[int, dict[str, float]]) -> dict:
+        if not finished:
+            return {}
+        b = self.num_envs
+        block: dict[str, np.ndarray] = {}
+        for i, metrics in finished.items():
+            items = dict(metrics)
+            if self.log_by_config:
+                c = int(metrics["reward_config"])
+                for k in ("success", "expert_proportion"):
+                    items[f"config_{c:02d}/{k}"] = metrics[k]
+            for k, v in items.items():
+                if k not in block:
+                    block[k] = np.zeros(b, dtype=np.float64)
+                    block["_" + k] = np.zeros(b, dtype=bool)
+                block[k][i] = v
+                block["_" + k][i] = True
+        mask = np.zeros(b, dtype=bool)
+        mask[list(finished)] = True
+        return {"episode_metrics": block, "_episode_metrics": mask}
+
+    # ------------------------------------------------------------------ exact resume
+    def get_state(self) -> list:
+        return [
+            {
+                "envs": [e.unwrapped.get_state() for e in self.envs],
+                "agent_state": self.agent_state.tolist(),
+                "pred_state": None if self.pred_state is None else self.pred_state.tolist(),
+                "agent_action": self.agent_action.tolist(),
+                "agent_logits": self.agent_logits.tolist(),
+                "beliefs": self.beliefs.tolist(),
+                "task_obs": {k: v.tolist() for k, v in self.task_obs.items()},
+                "success_prob": None if self.success_predictor is None else self.success_prob.tolist(),
+                "prev_ask": self.prev_ask.tolist(),
+                "expert_acted": self.expert_acted.tolist(),
+                "reward_config": self.reward_config.tolist(),
+                "who": self.who,
+                "rng": self._rng.bit_generator.state,
+                "torch_gen": self._torch_gen.get_state().tolist(),
+            }
+        ]
+
+    def set_state(self, states: list) -> None:
+        (s,) = states
+        for env, es in zip(self.envs, s["envs"], strict=True):
+            env.unwrapped.set_state(es)
+        self.agent_state = torch.tensor(s["agent_state"], dtype=torch.float32)
+        self.pred_state = None if s["pred_state"] is None else torch.tensor(s["pred_state"], dtype=torch.float32)
+        self.prev_ask = np.array(s["prev_ask"], dtype=np.int64)
+        self.expert_acted = np.array(s["expert_acted"], dtype=np.int64)
+        self.reward_config = np.array(s["reward_config"], dtype=np.int64)
+        self.who = [list(w) for w in s["who"]]
+        self._rng.bit_generator.state = s["rng"]
+        self._torch_gen.set_state(torch.tensor(s["torch_gen"], dtype=torch.uint8))
+        self.agent_action = np.array(s["agent_action"], dtype=np.int64)
+        self.agent_logits = torch.tensor(s["agent_logits"], dtype=torch.float32)
+        self.beliefs = torch.tensor(s["beliefs"], dtype=torch.float32)
+        if s["success_prob"] is not None:
+            self.success_prob = np.array(s["success_prob"], dtype=np.float32)
+        space = self.envs[0].observation_space
+        self.task_obs = {k: np.array(v, dtype=space[k].dtype) for k, v in s["task_obs"].items()}
+
+    def close_extras(self, **kwargs):
+        for env in self.envs:
+            env.close()
+
+
+def _default_obs_to_tensor(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    return {k: torch.as_tensor(v) for k, v in batch.items()}

@@ -1,0 +1,27 @@
+"""The Ask4Help reward (paper Eq. 1) for one step of a batch of episodes."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ask4help.config import AskRewardConfig
+
+
+def ask_rewards(
+    cfg: AskRewardConfig,
+    reward_config: np.ndarray,
+    expert_acted: np.ndarray,
+    first_expert_step: np.ndarray,
+    failed: np.ndarray,
+    succeeded: np.ndarray,
+) -> np.ndarray:
+    """Per-env reward: r_fail(config) where the episode ended in failure at this step (a wrong End
+    or the step limit), r_init_ask on the first expert step of the episode, r_step_ask on every
+    expert step, r_success where it ended in success. All inputs are (B,) arrays."""
+    fail_cost = np.asarray(cfg.fail_costs, dtype=np.float64)[reward_config]
+    return (
+        np.where(failed, -fail_cost, 0.0)
+        + np.where(first_expert_step, cfg.r_init_ask, 0.0)
+        + np.where(expert_acted, cfg.r_step_ask, 0.0)
+        + np.where(succeeded, cfg.r_success, 0.0)
+    )

@@ -1,0 +1,496 @@
+"""The success predictor: an optional Ask4Help input that the paper never mentions.
+
+The official Ask4Help code feeds the policy the output of a *frozen* success predictor: a GRU
+over the frozen agent's beliefs and an MLP (512 -> 128 -> 32 -> 8 -> 1, ReLUs) whose sigmoid is
+the probability that the current episode will eventually succeed. Its training code was never
+released; this module supplies one:
+
+1. **Data** (:func:`collect_episodes`): the frozen agent acts alone (no expert) on ``train-ask``
+   scenes, several envs batched in a :class:`~ask4help.help.loop.HelpVectorEnv` with every help
+   decision AGENT. Per episode we record the belief sequence the help loop would show a helper
+   (one belief per decision, i.e. ``episode_length`` of them) and the episode's success. The label
+   of every step is the episode's eventual success.
+2. **Training** (:func:`fit_success_predictor`): BCE on every step (optionally class-balanced with
+   ``pos_weight``), Adam, minibatches of whole episodes (packed sequences); a held-out part of the
+   train-ask episodes chooses the epoch (lowest holdout BCE) and stops training early.
+3. **Metrics** (:func:`evaluate_success_predictor`): ROC AUC (rank-based Mann-Whitney, ties
+   counted half; :func:`roc_auc`) per step and per episode at its last step, accuracy at 0.5 and
+   the base rates, on the fixed ``val`` episodes (never used for training or model choice).
+4. **Files**: :func:`save_success_predictor` / :func:`load_success_predictor` (kind
+   ``"success-predictor"``; the belief size, and the frozen agent's weights checksum so a
+   predictor is never used with an agent whose beliefs it was not trained on).
+
+In the help loop, pass the loaded predictor as ``HelpVectorEnv(..., success_predictor=p)``: it
+calls :meth:`SuccessPredictor.initial_state` and :meth:`SuccessPredictor.step`.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
+
+from ask4help.agents.base import FrozenAgent, freeze, weights_checksum
+from ask4help.checkpoint import load_checkpoint, save_checkpoint
+from ask4help.config import HelpLoopConfig, SuccessPredictorConfig, from_dict, to_dict
+from ask4help.errors import Ask4HelpError, CheckpointError
+from ask4help.experts.base import Expert
+from ask4help.rl.recurrent import masked_gru
+
+SUCCESS_PREDICTOR_KIND = "success-predictor"
+TRAIN_SPLIT = "train-ask"
+EVAL_SPLIT = "val"
+MODEL_FIELDS = ("hidden_size", "mlp_sizes")  # the SuccessPredictorConfig fields that shape the model
+
+
+# --------------------------------------------------------------------------- metrics
+def roc_auc(scores, labels) -> float:
+    """ROC AUC by the rank-based Mann-Whitney formula, tied scores given their average rank
+    (a tie between a positive and a negative counts one half). NaN when a class is absent."""
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    y = np.asarray(labels).reshape(-1).astype(bool)
+    if s.shape != y.shape:
+        raise ValueError(f"roc_auc: {s.size} scores but {y.size} labels")
+    if np.isnan(s).any():
+        raise ValueError("roc_auc: scores contain NaN")
+    n_pos = int(y.sum())
+    n_neg = y.size - n_pos
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    _, inverse, counts = np.unique(s, return_inverse=True, return_counts=True)
+    ends = np.cumsum(counts)  # 1-based rank of the last member of each tie group
+    average_rank = ends - (counts - 1) / 2.0
+    ranks = average_rank[inverse]
+    u = ranks[y].sum() - n_pos * (n_pos + 1) / 2.0
+    return float(u / (n_pos * n_neg))
+
+
+# --------------------------------------------------------------------------- model
+class SuccessPredictor(nn.Module):
+    """GRU over the frozen agent's beliefs, MLP head -> one logit (sigmoid: P(eventual success))."""
+
+    def __init__(self, belief_size: int, cfg: SuccessPredictorConfig = SuccessPredictorConfig()):
+        super().__init__()
+        self.belief_size = int(belief_size)
+        self.hidden_size = int(cfg.hidden_size)
+        self.mlp_sizes = tuple(int(h) for h in cfg.mlp_sizes)
+        self.gru = nn.GRU(self.belief_size, self.hidden_size)  # time-major, like every GRU here
+        layers: list[nn.Module] = []
+        width = self.hidden_size
+        for h in self.mlp_sizes:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        layers.append(nn.Linear(width, 1))
+        self.head = nn.Sequential(*layers)
+        for name, p in self.gru.named_parameters():
+            (nn.init.orthogonal_ if "weight" in name else nn.init.zeros_)(p)
+
+    def model_config(self) -> dict:
+        """What rebuilds this model (stored as the checkpoint's ``model_config``)."""
+        return {"belief_size": self.belief_size, "hidden_size": self.hidden_size, "mlp_sizes": list(self.mlp_sizes)}
+
+    def initial_state(self, batch_size: int) -> torch.Tensor:
+        return torch.zeros(1, batch_size, self.hidden_size, device=self.head[-1].weight.device)
+
+    @torch.no_grad()
+    def step(
+        self, beliefs: torch.Tensor, state: torch.Tensor, episode_start: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One help-loop step for a batch: beliefs (B, H), state (1, B, hidden), episode_start (B,)
+        (the state is zeroed there first) -> (probability (B,), new state)."""
+        x = beliefs.float().unsqueeze(0)
+        start = torch.as_tensor(episode_start, device=x.device).reshape(1, -1)
+        out, new_state = masked_gru(self.gru, x, state, start)
+        return torch.sigmoid(self.head(out[0]).squeeze(-1)), new_state
+
+    def forward(self, beliefs: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        """Training: a padded batch of whole episodes, beliefs (B, T, H) and lengths (B,), each
+        from its episode start -> logits (B, T) (entries past an episode's length are 0)."""
+        lengths = torch.as_tensor(lengths, dtype=torch.int64).cpu()
+        packed = pack_padded_sequence(beliefs.float(), lengths, batch_first=True, enforce_sorted=False)
+        out, _ = self.gru(packed)
+        out, _ = pad_packed_sequence(out, batch_first=True, total_length=beliefs.shape[1])
+        mask = _mask(lengths, beliefs.shape[1]).to(out.device)
+        return self.head(out).squeeze(-1) * mask
+
+
+def _mask(lengths: torch.Tensor, total: int) -> torch.Tensor:
+    return (torch.arange(total)[None, :] < torch.as_tensor(lengths)[:, None]).float()
+
+
+# --------------------------------------------------------------------------- data
+@dataclass(eq=False)  # numpy fields: compare by identity
+class EpisodeBeliefs:
+    """One episode of the frozen agent acting alone: the beliefs it showed at each decision."""
+
+    beliefs: np.ndarray  # (episode_length, belief_size) float32
+    success: bool
+    scene_id: str = ""
+    episode_id: str = ""
+
+    @property
+    def length(self) -> int:
+        return int(self.beliefs.shape[0])
+
+
+class _NoExpert(Expert):
+    """Collection runs the agent alone; an expert query would be a bug."""
+
+    name = "none"
+
+    def act(self, env) -> int:
+        raise RuntimeError("success-predictor data collection must never query an expert")
+
+
+def collect_episodes(
+    agent: FrozenAgent,
+    task: str,
+    split: str = TRAIN_SPLIT,
+    num_episodes: int | None = None,
+    episodes: Sequence | None = None,
+    num_envs: int = 16,
+    seed: int = 0,
+    agent_argmax: bool = False,
+) -> list[EpisodeBeliefs]:
+    """Run the frozen ``agent`` alone on ``split`` and record each episode's beliefs and success.
+
+    Either ``num_episodes`` episodes sampled from the split's scenes (seeded), or the given fixed
+    ``episodes`` (each exactly once). Every env has a fixed quota of episodes, its first ones, so
+    long (often failing) episodes are not under-sampled. The result is in a deterministic order.
+    """
+    from ask4help.envs import make_task_env
+    from ask4help.help.loop import AGENT, HelpVectorEnv
+
+    if (num_episodes is None) == (episodes is None):
+        raise ValueError("collect_episodes needs exactly one of num_episodes and episodes")
+    total = len(episodes) if episodes is not None else int(num_episodes)
+    if total < 1:
+        raise Ask4HelpError(f"need at least 1 episode to collect, got {total}")
+    n = max(1, min(int(num_envs), total))
+    if episodes is not None:
+        chunks = [list(episodes)[i::n] for i in range(n)]
+        envs = [make_task_env(task, split, episodes=c) for c in chunks]
+        quota = [len(c) for c in chunks]
+    else:
+        envs = [make_task_env(task, split) for _ in range(n)]
+        quota = [total // n + (i < total % n) for i in range(n)]
+    venv = HelpVectorEnv(envs, agent, _NoExpert(), loop=HelpLoopConfig(agent_argmax=agent_argmax),
+                         log_by_config=False)
+    done_eps: list[list[EpisodeBeliefs]] = [[] for _ in range(n)]
+    current: list[list[np.ndarray]] = [[] for _ in range(n)]
+    ids: list[tuple[str, str]] = [("", "")] * n
+    try:
+        obs, _ = venv.reset(seed=seed)
+        ask = np.full(n, AGENT, dtype=np.int64)
+        while any(len(d) < q for d, q in zip(done_eps, quota)):
+            for i in range(n):
+                if not current[i]:  # an episode starts: note where (the env resets before we see it end)
+                    ep = getattr(venv.envs[i].unwrapped, "episode", None)
+                    ids[i] = (getattr(ep, "scene_id", ""), getattr(ep, "episode_id", ""))
+                current[i].append(obs["beliefs"][i])
+            obs, _, done, _, info = venv.step(ask)
+            for i in np.flatnonzero(done):
+                metrics = info["episode_metrics"]
+                length = int(metrics["episode_length"][i])
+                if length != len(current[i]):  # the loop's contract; a mismatch would mislabel steps
+                    raise RuntimeError(f"env {i}: episode of {length} steps but {len(current[i])} beliefs")
+                if len(done_eps[i]) < quota[i]:
+                    done_eps[i].append(EpisodeBeliefs(np.stack(current[i]).astype(np.float32),
+                                                      bool(metrics["success"][i] == 1.0), *ids[i]))
+                current[i] = []
+    finally:
+        venv.close()
+    # interleave env by env: episode k of every env, then k + 1 (stable, seed-determined order)
+    return [d[k] for k in range(max(quota)) for d in done_eps if k < len(d)]
+
+
+def pad_episodes(episodes: Sequence[EpisodeBeliefs]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(beliefs (B, T, H), lengths (B,), labels (B,)) for a list of episodes, zero-padded."""
+    lengths = torch.tensor([e.length for e in episodes], dtype=torch.int64)
+    h = episodes[0].beliefs.shape[1]
+    x = torch.zeros(len(episodes), int(lengths.max()), h)
+    for i, e in enumerate(episodes):
+        x[i, : e.length] = torch.from_numpy(e.beliefs)
+    labels = torch.tensor([float(e.success) for e in episodes])
+    return x, lengths, labels
+
+
+def split_holdout(episodes: Sequence[EpisodeBeliefs], fraction: float, seed: int, by_scene: bool = False):
+    """A seeded random (train, holdout) split of episodes, both parts non-empty. ``by_scene``:
+    whole scenes are held out (about ``fraction`` of the episodes), so model choice rewards
+    generalising to unseen scenes, as val measures; it falls back to episodes with < 2 scenes."""
+    if len(episodes) < 2:
+        raise Ask4HelpError(f"need at least 2 episodes (train + holdout), got {len(episodes)}")
+    rng = np.random.default_rng(seed)
+    scenes = sorted({e.scene_id for e in episodes})
+    if by_scene and len(scenes) >= 2:
+        held: set[str] = set()
+        count = 0
+        for j in rng.permutation(len(scenes)):
+            if held and count >= fraction * len(episodes):
+                break
+            if len(held) == len(scenes) - 1:
+                break
+            held.add(scenes[j])
+            count += sum(e.scene_id == scenes[j] for e in episodes)
+        return [e for e in episodes if e.scene_id not in held], [e for e in episodes if e.scene_id in held]
+    k = min(len(episodes) - 1, max(1, round(len(episodes) * fraction)))
+    order = rng.permutation(len(episodes))
+    return [episodes[i] for i in order[k:]], [episodes[i] for i in order[:k]]
+
+
+# --------------------------------------------------------------------------- training
+def _loss(model: SuccessPredictor, episodes: Sequence[EpisodeBeliefs], pos_weight: torch.Tensor | None):
+    x, lengths, labels = pad_episodes(episodes)
+    logits = model(x, lengths)
+    mask = _mask(lengths, x.shape[1])
+    target = labels[:, None].expand_as(logits)
+    per_step = F.binary_cross_entropy_with_logits(logits, target, reduction="none", pos_weight=pos_weight)
+    return (per_step * mask).sum(), mask.sum()
+
+
+def fit_success_predictor(
+    train: Sequence[EpisodeBeliefs],
+    holdout: Sequence[EpisodeBeliefs],
+    cfg: SuccessPredictorConfig = SuccessPredictorConfig(),
+    log: Callable[[str], None] | None = None,
+) -> tuple[SuccessPredictor, dict]:
+    """Train on ``train`` (per-step BCE, Adam); keep the epoch with the lowest holdout BCE; stop
+    after ``cfg.patience`` epochs without improvement. Returns the (unfrozen) best model and a
+    history ``{"epochs": [...], "best_epoch", "updates", "pos_weight"}``."""
+    if not train or not holdout:
+        raise Ask4HelpError("success predictor training needs train and holdout episodes")
+    belief_size = train[0].beliefs.shape[1]
+    rng = np.random.default_rng(cfg.seed)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed)
+        model = SuccessPredictor(belief_size, cfg)
+    pos_weight = None
+    if cfg.balance_classes:
+        pos = sum(e.length for e in train if e.success)
+        neg = sum(e.length for e in train if not e.success)
+        pos_weight = torch.tensor(neg / pos if pos and neg else 1.0)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    best_loss, best_state, best_epoch, bad, updates = math.inf, None, -1, 0, 0
+    history = []
+    for epoch in range(cfg.epochs):
+        model.train()
+        order = rng.permutation(len(train))
+        total, steps = 0.0, 0.0
+        for a in range(0, len(order), cfg.batch_size):
+            batch = [train[i] for i in order[a : a + cfg.batch_size]]
+            loss_sum, count = _loss(model, batch, pos_weight)
+            opt.zero_grad()
+            (loss_sum / count).backward()
+            nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+            opt.step()
+            updates += 1
+            total, steps = total + float(loss_sum.detach()), steps + float(count)
+        model.eval()
+        with torch.no_grad():
+            h_sum, h_count = 0.0, 0.0
+            for a in range(0, len(holdout), 256):
+                s, c = _loss(model, holdout[a : a + 256], pos_weight)
+                h_sum, h_count = h_sum + float(s), h_count + float(c)
+        holdout_loss = h_sum / h_count
+        history.append({"epoch": epoch, "train_bce": total / steps, "holdout_bce": holdout_loss})
+        if log:
+            log(f"epoch {epoch:3d}  train bce {total / steps:.4f}  holdout bce {holdout_loss:.4f}")
+        if holdout_loss < best_loss - 1e-6:
+            best_loss, best_epoch, bad = holdout_loss, epoch, 0
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        else:
+            bad += 1
+            if bad >= cfg.patience:
+                break
+    if best_state is not None:  # None only if every holdout loss was NaN: keep the last epoch
+        model.load_state_dict(best_state)
+    model.eval()
+    return model, {
+        "epochs": history,
+        "best_epoch": best_epoch,
+        "updates": updates,
+        "pos_weight": None if pos_weight is None else float(pos_weight),
+    }
+
+
+@torch.no_grad()
+def predict_episodes(model: SuccessPredictor, episodes: Sequence[EpisodeBeliefs], batch: int = 256) -> list[np.ndarray]:
+    """Per episode, the probability of success at each of its steps (from its start)."""
+    model.eval()
+    out = []
+    for a in range(0, len(episodes), batch):
+        chunk = episodes[a : a + batch]
+        x, lengths, _ = pad_episodes(chunk)
+        probs = torch.sigmoid(model(x, lengths)).numpy()
+        out += [probs[i, : e.length].astype(np.float64) for i, e in enumerate(chunk)]
+    return out
+
+
+def evaluate_success_predictor(model: SuccessPredictor, episodes: Sequence[EpisodeBeliefs]) -> dict:
+    """AUC per step and per episode (at its last step), accuracy at 0.5, base rates, BCE."""
+    probs = predict_episodes(model, episodes)
+    labels = np.array([e.success for e in episodes], dtype=bool)
+    step_p = np.concatenate(probs)
+    step_y = np.concatenate([np.full(e.length, e.success, dtype=bool) for e in episodes])
+    last_p = np.array([p[-1] for p in probs])
+    eps = 1e-7
+    clipped = np.clip(step_p, eps, 1 - eps)
+    bce = -np.mean(np.where(step_y, np.log(clipped), np.log(1 - clipped)))
+    return {
+        "auc_step": roc_auc(step_p, step_y),
+        "auc_episode_last": roc_auc(last_p, labels),
+        "accuracy_step": float(np.mean((step_p >= 0.5) == step_y)),
+        "accuracy_episode_last": float(np.mean((last_p >= 0.5) == labels)),
+        "base_rate": float(labels.mean()),  # fraction of successful episodes
+        "base_rate_step": float(step_y.mean()),  # fraction of steps in successful episodes
+        "bce_step": float(bce),
+        "episodes": len(episodes),
+        "steps": int(step_y.size),
+    }
+
+
+def val_episode_subset(task: str, limit: int | None):
+    """The fixed val episodes of ``task``; with ``limit``, that many spread evenly over the list
+    (so over all val scenes, not only the first)."""
+    from ask4help.envs.objectnav.episodes import load_episodes
+    from ask4help.envs.registry import task_config
+
+    eps = load_episodes(EVAL_SPLIT, task_config(task))
+    if limit is None or limit >= len(eps):
+        return eps
+    if limit < 1:
+        raise Ask4HelpError(f"val episodes must be at least 1, got {limit}")
+    idx = np.linspace(0, len(eps) - 1, limit).round().astype(int)
+    return [eps[i] for i in idx]
+
+
+def train_success_predictor(
+    agent: FrozenAgent,
+    task: str,
+    cfg: SuccessPredictorConfig = SuccessPredictorConfig(),
+    log: Callable[[str], None] | None = None,
+) -> tuple[SuccessPredictor, dict]:
+    """Collect train-ask episodes with the frozen agent, fit with a holdout, measure on val.
+    Returns the frozen predictor and a report ``{"val": ..., "holdout": ..., "train": ..., ...}``."""
+    from ask4help.envs.registry import task_config
+
+    task_config(task)  # validates the task name
+    say = log or (lambda s: None)
+    say(f"collecting {cfg.episodes} {TRAIN_SPLIT} episodes with the frozen agent")
+    data = collect_episodes(agent, task, TRAIN_SPLIT, num_episodes=cfg.episodes, num_envs=cfg.num_envs,
+                            seed=cfg.seed, agent_argmax=cfg.agent_argmax)
+    train, holdout = split_holdout(data, cfg.holdout_fraction, cfg.seed, by_scene=cfg.holdout_by_scene)
+    say(f"{len(train)} train / {len(holdout)} holdout episodes, success rate "
+        f"{np.mean([e.success for e in data]):.3f}")
+    model, history = fit_success_predictor(train, holdout, cfg, log=log)
+    val_eps = val_episode_subset(task, cfg.val_episodes)
+    say(f"measuring on {len(val_eps)} {EVAL_SPLIT} episodes")
+    val = collect_episodes(agent, task, EVAL_SPLIT, episodes=val_eps, num_envs=cfg.num_envs,
+                           seed=cfg.seed + 1, agent_argmax=cfg.agent_argmax)
+    report = {
+        "val": evaluate_success_predictor(model, val),
+        "holdout": evaluate_success_predictor(model, holdout),
+        "train": evaluate_success_predictor(model, train),
+        "best_epoch": history["best_epoch"],
+        "epochs_run": len(history["epochs"]),
+        "updates": history["updates"],
+        "pos_weight": history["pos_weight"],
+    }
+    return freeze(model), report
+
+
+# --------------------------------------------------------------------------- files
+def save_success_predictor(
+    path: str | Path,
+    model: SuccessPredictor,
+    task: str,
+    cfg: SuccessPredictorConfig,
+    agent: FrozenAgent | None = None,
+    agent_path: str | Path | None = None,
+    metrics: dict | None = None,
+    steps: int | None = None,
+    command: str | None = None,
+) -> dict:
+    """Write the predictor (kind ``success-predictor``) with its model config, the agent it reads
+    (weights checksum and path), its training config and its measured metrics."""
+    extra = {
+        "train_config": to_dict(cfg),
+        "train_split": TRAIN_SPLIT,
+        "eval_split": EVAL_SPLIT,
+        "agent_checksum": None if agent is None else weights_checksum(agent),
+        "agent_path": None if agent_path is None else str(agent_path),
+        "metrics": _json_safe(metrics or {}),
+    }
+    return save_checkpoint(path, model.state_dict(), {
+        "kind": SUCCESS_PREDICTOR_KIND,
+        "task": task,
+        "model_config": model.model_config(),
+        "steps": steps,
+        "command": command or " ".join(sys.argv),
+        "extra": extra,
+    })
+
+
+def load_success_predictor(
+    path: str | Path, task: str, belief_size: int, agent: FrozenAgent | None = None
+) -> SuccessPredictor:
+    """A frozen (eval, no gradients) predictor from ``path``. One-line CheckpointError when the
+    file is not a success predictor for ``task``, reads another belief size, or (with ``agent``)
+    was trained on a different agent's beliefs."""
+    state, meta = load_checkpoint(path, expect_kind=SUCCESS_PREDICTOR_KIND, expect_task=task)
+    mc = dict(meta.get("model_config") or {})
+    found = mc.pop("belief_size", None)
+    if found != int(belief_size):
+        raise CheckpointError(f"success predictor {path} reads beliefs of size {found}, "
+                              f"the agent's beliefs have size {belief_size}")
+    if agent is not None:
+        want = (meta.get("extra") or {}).get("agent_checksum")
+        if want is not None and want != weights_checksum(agent):
+            raise CheckpointError(f"success predictor {path} was trained on another agent's beliefs "
+                                  f"(agent weights checksum {want[:12]}... differs)")
+    try:
+        cfg = from_dict(SuccessPredictorConfig, {k: v for k, v in mc.items() if k in MODEL_FIELDS})
+        model = SuccessPredictor(int(belief_size), cfg)
+        model.load_state_dict(state)
+    except (RuntimeError, ValueError, TypeError) as e:
+        first = str(e).strip().splitlines()[0]
+        raise CheckpointError(f"{path}: weights do not fit the success predictor ({first})") from None
+    return freeze(model)
+
+
+def _json_safe(obj):
+    """NaN (an AUC with one class absent) -> None, so the metadata stays strict JSON."""
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+__all__ = [
+    "SUCCESS_PREDICTOR_KIND",
+    "EpisodeBeliefs",
+    "SuccessPredictor",
+    "collect_episodes",
+    "evaluate_success_predictor",
+    "fit_success_predictor",
+    "load_success_predictor",
+    "pad_episodes",
+    "predict_episodes",
+    "roc_auc",
+    "save_success_predictor",
+    "split_holdout",
+    "train_success_predictor",
+    "val_episode_subset",
+]

@@ -1,0 +1,112 @@
+"""Train an Ask4Help policy with (DD-)PPO on a task's ``train-ask`` scenes, for a frozen agent.
+
+The frozen agent and the expert live inside :class:`HelpVectorEnv`; the trainer only ever sees
+the Ask4Help policy's parameters, so the agent cannot change (its checksum is stored in the
+checkpoint and checked by the tests).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ask4help.agents.base import FrozenAgent, weights_checksum
+from ask4help.config import AskRewardConfig, HelpLoopConfig, HelpPolicyConfig, to_dict
+from ask4help.envs import make_task_env
+from ask4help.envs.objectnav.episodes import Episode
+from ask4help.experts.base import Expert
+from ask4help.experts.shortest_path import ShortestPathExpert
+from ask4help.help.loop import HelpVectorEnv
+from ask4help.help.policy import Ask4HelpPolicy
+from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything
+
+POLICY_KIND = "ask4help-policy"
+TRAIN_SPLIT = "train-ask"
+
+
+@dataclass(frozen=True)
+class HelpSetup:
+    """Everything that defines an Ask4Help policy besides its weights (stored in its checkpoint)."""
+
+    task: str = "objectnav"
+    rewards: AskRewardConfig = field(default_factory=AskRewardConfig)
+    loop: HelpLoopConfig = field(default_factory=HelpLoopConfig)
+    policy: HelpPolicyConfig = field(default_factory=HelpPolicyConfig)
+
+
+def make_help_env(
+    setup: HelpSetup,
+    agent: FrozenAgent,
+    split: str,
+    num_envs: int,
+    expert: Expert | None = None,
+    success_predictor=None,
+    fixed_reward_config: int | None = None,
+    episodes: Sequence[Episode] | None = None,
+) -> HelpVectorEnv:
+    """``num_envs`` task envs in a help loop; with ``episodes``, env i runs episodes i::num_envs."""
+    envs = [
+        make_task_env(setup.task, split, episodes=None if episodes is None else list(episodes[i::num_envs]))
+        for i in range(num_envs)
+    ]
+    return HelpVectorEnv(
+        envs,
+        agent,
+        expert or ShortestPathExpert(),
+        setup.rewards,
+        setup.loop,
+        success_predictor=success_predictor,
+        fixed_reward_config=fixed_reward_config,
+    )
+
+
+def help_policy_trainer(
+    setup: HelpSetup,
+    agent: FrozenAgent,
+    ppo: PPOConfig,
+    out_dir: Path | None,
+    agent_path: str = "",
+    success_predictor=None,
+    success_predictor_path: str = "",
+    command: str = "",
+    trainer_factory=PPOTrainer,
+    **trainer_kwargs,
+) -> PPOTrainer:
+    seed_everything(ppo.seed)
+    probe = make_help_env(setup, agent, TRAIN_SPLIT, 1, success_predictor=success_predictor)
+    policy = Ask4HelpPolicy(probe.single_observation_space, setup.policy)
+    meta = {
+        "kind": POLICY_KIND,
+        "task": setup.task,
+        "model_config": {"help_setup": to_dict(setup)},
+        "command": command,
+        "extra": {
+            "agent": agent_path,
+            "agent_checksum": weights_checksum(agent),
+            "success_predictor": success_predictor_path,
+            "train_split": TRAIN_SPLIT,
+        },
+    }
+    return trainer_factory(
+        policy,
+        lambda seed: make_help_env(setup, agent, TRAIN_SPLIT, ppo.num_envs, success_predictor=success_predictor),
+        ppo,
+        out_dir=out_dir,
+        run_metadata=meta,
+        **trainer_kwargs,
+    )
+
+
+def setup_from_meta(meta: dict) -> HelpSetup:
+    """Rebuild the :class:`HelpSetup` stored in an Ask4Help checkpoint's metadata."""
+    raw = meta["model_config"]["help_setup"]
+    return HelpSetup(
+        task=raw["task"],
+        rewards=AskRewardConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw["rewards"].items()}),
+        loop=HelpLoopConfig(**raw["loop"]),
+        policy=HelpPolicyConfig(**raw["policy"]),
+    )
+
+
+__all__ = ["POLICY_KIND", "HelpSetup", "help_policy_trainer", "make_help_env", "setup_from_meta"]

@@ -1,0 +1,265 @@
+"""DD-PPO on 2 CPU ranks (gloo, localhost): gradient all-reduce, identical weights, rank-0-only
+files, per-rank state files and exact resume.
+
+One ``torch.multiprocessing.spawn`` (module fixture) runs every distributed scenario; each rank
+saves what it saw with ``torch.save`` and the tests compare the ranks' results.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import socket
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import torch.multiprocessing as mp
+from torch import nn
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec  # noqa: E402
+
+from ask4help.checkpoint import load_checkpoint  # noqa: E402
+from ask4help.errors import Ask4HelpError  # noqa: E402
+from ask4help.rl.distributed import (DistContext, DistributedPPOTrainer,  # noqa: E402
+                                     cleanup, init_distributed, latest_complete_checkpoint,
+                                     make_trainer, rank_state_file)
+from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
+
+WORLD = 2
+NUM_ENVS, NUM_STEPS, UPDATES = 4, 6, 6
+BATCH = NUM_ENVS * NUM_STEPS * WORLD
+
+
+def _cfg(**over) -> PPOConfig:
+    kw = dict(total_steps=UPDATES * BATCH, num_envs=NUM_ENVS, num_steps=NUM_STEPS, lr=1e-3,
+              num_minibatches=2, update_epochs=2, log_every=0, checkpoint_every=2 * BATCH,
+              seed=5, torch_threads=1)
+    kw.update(over)
+    return PPOConfig(**kw)
+
+
+def _trainer(ctx: DistContext, init_seed: int, out_dir, **over) -> PPOTrainer:
+    seed_everything(init_seed)  # different per rank below: the broadcast must make them equal
+    policy = TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=16)
+    envs = make_vec(lambda: MemoryEnv(3, 2, 5), NUM_ENVS)
+    return make_trainer(ctx, policy, envs, _cfg(**over), out_dir=out_dir,
+                        run_metadata={"kind": "agent", "task": "toy-memory"})
+
+
+def _weights(tr) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in tr.policy.state_dict().items()}
+
+
+def _optim(tr) -> dict:
+    return {(i, k): v.clone() for i, st in tr.optimizer.state_dict()["state"].items()
+            for k, v in st.items()}
+
+
+def _no_fps(stats: dict) -> dict:
+    return {k: v for k, v in stats.items() if k != "perf/fps"}
+
+
+# --------------------------------------------------------------------------- the rank program
+def _scenarios(ctx: DistContext, tmp: Path) -> dict:
+    r = ctx.rank
+    res: dict = {}
+
+    # 1. broadcast at construction + gradient all-reduce (+ a param used by rank 0 only, and one
+    #    nobody uses)
+    tr = _trainer(ctx, init_seed=100 + r, out_dir=None)
+    assert isinstance(tr, DistributedPPOTrainer)
+    res["env_seed"] = tr.env_seed
+    res["init"] = _weights(tr)
+    only0, unused = nn.Parameter(torch.zeros(3)), nn.Parameter(torch.zeros(2))
+    params = tr.params + [only0, unused]
+    buf = tr.collect_rollout()
+    loss, _ = tr._minibatch_loss(buf, torch.arange(NUM_ENVS))
+    if r == 0:
+        loss = loss + (only0 * torch.tensor([1.0, 2.0, 3.0])).sum()
+    for p in params:
+        p.grad = None
+    loss.backward()
+    res["local_grads"] = [None if p.grad is None else p.grad.clone() for p in params]
+    tr.params = params
+    tr._reduce_gradients()
+    res["reduced_grads"] = [None if p.grad is None else p.grad.clone() for p in params]
+    res["mean_kl"] = tr._mean_kl([float(r + 1), float(r + 1)])
+    tr.close()
+
+    # 2. an uninterrupted run (rank 1 is given its own out_dir: it must never be written)
+    full_dir = tmp / "full" if r == 0 else tmp / "rank1_out"
+    full = _trainer(ctx, init_seed=7 + r, out_dir=full_dir)
+    res["full_stats"] = full.train(progress=False)
+    res["full_weights"], res["full_optim"] = _weights(full), _optim(full)
+    res["full_window"] = full.window.state()
+    full.close()
+
+    # 3. killed after 3 updates (checkpoint at update 2), then resumed by fresh trainers
+    killed = _trainer(ctx, init_seed=7 + r, out_dir=tmp / "killed")
+    killed.train(progress=False, until_update=3)
+    killed.close()
+    resumed = _trainer(ctx, init_seed=999 + r, out_dir=tmp / "killed")
+    res["resumed_from"] = str(resumed.resume())
+    res["resumed_update"] = resumed.update
+    res["resumed_stats"] = resumed.train(progress=False)
+    res["resumed_weights"], res["resumed_optim"] = _weights(resumed), _optim(resumed)
+    res["resumed_window"] = resumed.window.state()
+    resumed.close()
+
+    # 4. target_kl early stopping stays in lockstep (else the ranks would deadlock)
+    kl = _trainer(ctx, init_seed=3, out_dir=None, target_kl=1e-4, update_epochs=4,
+                  total_steps=2 * BATCH)
+    kl.train(progress=False)
+    res["kl_weights"] = _weights(kl)
+    kl.close()
+    return res
+
+
+def _entry(rank: int, port: int, tmp: str) -> None:
+    torch.set_num_threads(1)
+    os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(WORLD),
+                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    ctx = init_distributed(backend="gloo", device="cpu", timeout=datetime.timedelta(seconds=60))
+    assert ctx.is_distributed and ctx.rank == rank and ctx.world_size == WORLD
+    try:
+        res = _scenarios(ctx, Path(tmp))
+        torch.save(res, Path(tmp) / f"result_rank{rank}.pt")
+    finally:
+        cleanup()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def ddp(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ddp")
+    mp.spawn(_entry, args=(_free_port(), str(tmp)), nprocs=WORLD, join=True)
+    res = [torch.load(tmp / f"result_rank{r}.pt", weights_only=False) for r in range(WORLD)]
+    return tmp, res
+
+
+# --------------------------------------------------------------------------- tests
+def test_allreduced_gradient_is_mean_of_rank_gradients(ddp):
+    _, res = ddp
+    local = [r["local_grads"] for r in res]
+    for i, (g0, g1) in enumerate(zip(*local)):
+        expect = None if g0 is None and g1 is None else (
+            (g0 if g0 is not None else 0) + (g1 if g1 is not None else 0)) / WORLD
+        for r in range(WORLD):
+            got = res[r]["reduced_grads"][i]
+            if expect is None:
+                assert got is None  # no rank had a gradient: stays None
+            else:
+                assert torch.equal(got, expect), i
+    # the ranks really had different data (own env seeds), so the test means something
+    assert any(not torch.equal(a, b) for a, b in zip(*local) if a is not None and b is not None)
+    assert res[0]["local_grads"][-2] is not None and res[1]["local_grads"][-2] is None
+    assert torch.equal(res[1]["reduced_grads"][-2], torch.tensor([0.5, 1.0, 1.5]))
+    assert [r["mean_kl"] for r in res] == [1.5, 1.5]
+
+
+def test_broadcast_and_per_rank_env_seeds(ddp):
+    _, res = ddp
+    w0, w1 = res[0]["init"], res[1]["init"]
+    assert all(torch.equal(w0[k], w1[k]) for k in w0)  # built from different seeds
+    assert [r["env_seed"] for r in res] == [5, 5 + NUM_ENVS]
+
+
+def test_weights_bit_identical_across_ranks(ddp):
+    _, res = ddp
+    for key in ("full_weights", "resumed_weights", "kl_weights"):
+        a, b = res[0][key], res[1][key]
+        assert all(torch.equal(a[k], b[k]) for k in a), key
+    assert not all(torch.equal(res[0]["full_weights"][k], res[0]["init"][k])
+                   for k in res[0]["init"])  # it trained
+    assert all(torch.equal(res[0]["full_optim"][k], res[1]["full_optim"][k])
+               for k in res[0]["full_optim"])
+
+
+def test_stats_are_global_and_identical_on_ranks(ddp):
+    _, res = ddp
+    s0, s1 = res[0]["full_stats"], res[1]["full_stats"]
+    assert _no_fps(s0) == _no_fps(s1)
+    assert s0["global_step"] == UPDATES * BATCH and s0["update"] == UPDATES
+    windows = [r["full_window"] for r in res]
+    assert s0["episode/count"] == sum(w["episodes"] for w in windows)
+    rets = [v for w in windows for v in w["values"]["return"]]
+    assert s0["episode/return"] == pytest.approx(sum(rets) / len(rets))
+    assert windows[0]["values"] != windows[1]["values"]  # each rank has its own episodes
+
+
+def test_only_rank0_writes_and_ranks_add_state_files(ddp):
+    tmp, _ = ddp
+    assert not (tmp / "rank1_out").exists()
+    full = tmp / "full"
+    files = sorted(str(p.relative_to(full)) for p in full.rglob("*") if p.is_file())
+    tb = [f for f in files if f.startswith("tb/")]
+    assert len(tb) == 1  # one TensorBoard writer
+    steps = [f"checkpoints/step_{u * BATCH:012d}" for u in (2, 4, 6)]
+    expect = ["config.json", "model.safetensors", *tb]
+    for s in steps:
+        expect += [f"{s}/model.safetensors", f"{s}/trainer_state.safetensors",
+                   f"{s}/trainer_state_rank1.safetensors"]
+    assert files == sorted(expect)
+    st0, meta0 = load_checkpoint(full / steps[0] / "trainer_state.safetensors")
+    st1, meta1 = load_checkpoint(full / steps[0] / "trainer_state_rank1.safetensors")
+    assert any(k.startswith("optim/") for k in st0) and not any(k.startswith("optim/") for k in st1)
+    assert (meta0["extra"]["rank"], meta1["extra"]["rank"]) == (0, 1)
+    assert meta0["extra"]["world_size"] == meta1["extra"]["world_size"] == WORLD
+    assert meta0["extra"]["env_states"] != meta1["extra"]["env_states"]
+
+
+def test_resume_under_ddp_equals_uninterrupted(ddp):
+    tmp, res = ddp
+    for r in res:
+        assert Path(r["resumed_from"]).name == f"step_{2 * BATCH:012d}"
+        assert r["resumed_update"] == 2
+        assert all(torch.equal(r["full_weights"][k], r["resumed_weights"][k])
+                   for k in r["full_weights"])
+        assert all(torch.equal(r["full_optim"][k], r["resumed_optim"][k]) for k in r["full_optim"])
+        assert r["full_window"] == r["resumed_window"]
+        assert _no_fps(r["full_stats"]) == _no_fps(r["resumed_stats"])
+
+
+# --------------------------------------------------------------------------- single process
+def test_single_process_context_and_plain_trainer(monkeypatch):
+    for k in ("RANK", "WORLD_SIZE", "LOCAL_RANK"):
+        monkeypatch.delenv(k, raising=False)
+    ctx = init_distributed(device="cpu")
+    assert (ctx.rank, ctx.world_size, ctx.is_distributed, ctx.backend) == (0, 1, False, None)
+    tr = _trainer(ctx, init_seed=0, out_dir=None)
+    assert type(tr) is PPOTrainer
+    tr.close()
+    # without a process group the distributed trainer is a plain single-process one
+    seed_everything(0)
+    solo = DistributedPPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=16),
+                                 make_vec(lambda: MemoryEnv(3, 2, 5), NUM_ENVS),
+                                 _cfg(total_steps=NUM_ENVS * NUM_STEPS))
+    assert solo.world_size == 1 and not solo.is_distributed
+    solo.train(progress=False)
+    solo.close()
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.delenv("MASTER_ADDR", raising=False)
+    with pytest.raises(Ask4HelpError, match="torchrun"):
+        init_distributed(device="cpu")
+    cleanup()  # no group: a no-op
+
+
+def test_latest_complete_checkpoint_skips_partial_saves(tmp_path):
+    for step, ranks in ((10, 2), (20, 2), (30, 1)):  # step 30: rank 1 never wrote its file
+        d = tmp_path / "checkpoints" / f"step_{step:012d}"
+        d.mkdir(parents=True)
+        (d / "model.safetensors").write_bytes(b"")
+        for r in range(ranks):
+            (d / rank_state_file(r)).write_bytes(b"")
+    assert latest_complete_checkpoint(tmp_path, 2).name == f"step_{20:012d}"
+    assert latest_complete_checkpoint(tmp_path, 1).name == f"step_{30:012d}"
+    assert latest_complete_checkpoint(tmp_path / "nowhere", 2) is None

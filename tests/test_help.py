@@ -1,0 +1,172 @@
+"""The help loop, the Ask4Help rewards and policy, and learning to ask (both ways)."""
+
+import numpy as np
+import pytest
+import torch
+
+from ask4help.agents.base import AgentStep, FrozenAgent, freeze, weights_checksum
+from ask4help.agents.registry import build_agent
+from ask4help.config import AskRewardConfig, HelpLoopConfig
+from ask4help.envs import make_task_env
+from ask4help.experts import ShortestPathExpert
+from ask4help.help.loop import AGENT, EXPERT, HelpVectorEnv, episode_help_metrics
+from ask4help.help.policy import Ask4HelpPolicy
+from ask4help.help.rewards import ask_rewards
+from ask4help.help.train import HelpSetup, help_policy_trainer
+from ask4help.rl.ppo import PPOConfig
+
+TINY = "objectnav-tiny"
+END = 3
+
+
+class AlwaysEnd(FrozenAgent):
+    """A frozen agent that never succeeds: it calls End at once (and has a trivial GRU belief)."""
+
+    num_actions, belief_size = 4, 8
+
+    def __init__(self):
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.zeros(1))
+
+    def initial_state(self, batch_size):
+        return torch.zeros(1, batch_size, self.belief_size)
+
+    def step(self, obs, state, episode_start):
+        b = obs["target"].shape[0]
+        logits = torch.full((b, 4), -20.0)
+        logits[:, END] = 20.0
+        state = state * (~episode_start).float().view(1, -1, 1) + 1.0
+        return AgentStep(logits=logits, state=state, beliefs=state[-1])
+
+
+class CountingExpert(ShortestPathExpert):
+    def __init__(self):
+        self.calls = 0
+
+    def act(self, env):
+        self.calls += 1
+        return super().act(env)
+
+
+def _loop(agent=None, n=2, rewards=AskRewardConfig.single(10.0), loop=HelpLoopConfig(), expert=None, **kw):
+    envs = [make_task_env(TINY, "train-ask") for _ in range(n)]
+    agent = agent or AlwaysEnd()
+    return HelpVectorEnv(envs, agent, expert or ShortestPathExpert(), rewards, loop, **kw)
+
+
+def test_reward_terms():
+    cfg = AskRewardConfig()
+    r = ask_rewards(
+        cfg,
+        reward_config=np.array([0, 4, 29, 2]),
+        expert_acted=np.array([True, True, False, False]),
+        first_expert_step=np.array([True, False, False, False]),
+        failed=np.array([False, True, True, False]),
+        succeeded=np.array([False, False, False, True]),
+    )
+    assert r.tolist() == pytest.approx([-1.01, -5.01, -30.0, 0.0])
+
+
+def test_rewards_on_a_constructed_episode():
+    """expert, expert, agent(End, fails): -1.01, -0.01, then r_fail."""
+    h = _loop(n=1)
+    h.reset(seed=0)
+    rewards, dones = [], []
+    for ask in (EXPERT, EXPERT, AGENT):
+        _, r, done, _, info = h.step(np.array([ask]))
+        rewards.append(float(r[0]))
+        dones.append(bool(done[0]))
+        if done[0]:
+            break
+    if dones[-1] and len(rewards) == 3:
+        assert rewards == pytest.approx([-1.01, -0.01, -10.0])
+        m = info["episode_metrics"]
+        assert m["expert_actions"][0] == 2 and m["expert_proportion"][0] == pytest.approx(2 / 3)
+        assert m["success"][0] == 0.0
+    else:  # the expert reached the target within two steps: End by the expert succeeds
+        assert rewards[0] == pytest.approx(-1.01)
+
+
+def test_bookkeeping_who_acted_prev_ask_reset_and_fixed_reward_config():
+    expert = CountingExpert()
+    h = _loop(n=3, rewards=AskRewardConfig(), expert=expert)
+    obs, _ = h.reset(seed=1)
+    assert (obs["prev_ask"] == 0).all() and (obs["expert_acted"] == 0).all()
+    rng = np.random.default_rng(0)
+    configs = obs["reward_config"].copy()
+    asked = 0
+    seen_configs = set()
+    for _ in range(200):
+        ask = rng.integers(2, size=3)
+        asked += int(ask.sum())
+        before = [list(w) for w in h.who]
+        obs, _, done, _, info = h.step(ask)
+        for i in range(3):
+            if done[i]:
+                assert obs["prev_ask"][i] == 0 and obs["expert_acted"][i] == 0  # reset at episode start
+                who = before[i] + [bool(ask[i])]
+                assert info["episode_metrics"]["expert_actions"][i] == sum(who)
+                assert info["episode_metrics"]["reward_config"][i] == configs[i]
+                seen_configs.add(int(configs[i]))
+                configs[i] = obs["reward_config"][i]
+            else:
+                assert obs["prev_ask"][i] == ask[i] and obs["expert_acted"][i] == ask[i]
+                assert obs["reward_config"][i] == configs[i]  # fixed within the episode
+                assert h.who[i] == before[i] + [bool(ask[i])]
+    assert expert.calls == asked  # the expert is queried exactly on the steps where it acts
+    assert len(seen_configs) > 10  # configurations are drawn per episode
+
+
+def test_budget_caps_expert_steps():
+    h = _loop(n=2, loop=HelpLoopConfig(budget=2), agent=freeze(build_agent(make_task_env(TINY, "val"))))
+    h.reset(seed=0)
+    for _ in range(100):
+        _, _, done, _, info = h.step(np.ones(2, dtype=int))
+        if info:
+            m = info["episode_metrics"]
+            assert (m["expert_actions"][m["_expert_actions"]] <= 2).all()
+        assert all(sum(w) <= 2 for w in h.who)
+
+
+def test_help_metrics_from_a_record():
+    m = episode_help_metrics([False, True, True, False, True, False])
+    assert m == {
+        "expert_proportion": 0.5,
+        "expert_actions": 3.0,
+        "asked_at_all": 1.0,
+        "longest_expert_span": 2.0,
+        "help_requests": 2.0,
+    }
+    assert episode_help_metrics([False, False])["asked_at_all"] == 0.0
+
+
+def test_policy_sizes_come_from_config_and_space():
+    h = _loop(n=1, rewards=AskRewardConfig())
+    policy = Ask4HelpPolicy(h.single_observation_space)
+    assert policy.input_size == 8 + 6 + 6 + 12
+    assert policy.mlp[0].out_features == policy.input_size // 2
+    assert policy.mlp[2].out_features == policy.input_size // 4
+    assert policy.reward_embed.num_embeddings == 30 and policy.gru.hidden_size == 128
+
+
+def _learn(fail_cost: float, steps=12_000):
+    agent = AlwaysEnd()
+    before = weights_checksum(agent)
+    setup = HelpSetup(task=TINY, rewards=AskRewardConfig.single(fail_cost))
+    cfg = PPOConfig(total_steps=steps, num_envs=8, num_steps=32, lr=1e-3, num_minibatches=2, checkpoint_every=0, seed=0)
+    trainer = help_policy_trainer(setup, agent, cfg, None)
+    stats = trainer.train(progress=False)
+    trainer.close()
+    assert weights_checksum(agent) == before  # the frozen agent never changes
+    assert not any(p is agent.w for p in trainer.params)
+    return stats
+
+
+def test_learns_to_ask_when_failure_is_expensive():
+    stats = _learn(fail_cost=10.0)
+    assert stats["episode/expert_proportion"] > 0.8 and stats["episode/success"] > 0.8, stats
+
+
+def test_learns_not_to_ask_when_failure_is_almost_free():
+    stats = _learn(fail_cost=0.05)
+    assert stats["episode/expert_proportion"] < 0.1 and stats["episode/asked_at_all"] < 0.2, stats

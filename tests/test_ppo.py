@@ -1,0 +1,284 @@
+"""Recurrent PPO: masked GRU, autoreset boundaries, learning, seeding, exact resume, frozen params."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from toy_envs import (BanditEnv, BoundaryEnv, MemoryEnv, TinyGRUPolicy,  # noqa: E402
+                      ValuePolicy, make_vec)
+
+from ask4help.checkpoint import load_checkpoint  # noqa: E402
+from ask4help.errors import Ask4HelpError, CheckpointError  # noqa: E402
+from ask4help.rl import default_episode_metrics, latest_checkpoint, masked_gru  # noqa: E402
+from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
+
+MODES = ["NextStep", "SameStep"]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _memory_trainer(seed=0, mode="NextStep", out_dir=None, **over):
+    kw = dict(total_steps=25_000, num_envs=16, num_steps=16, lr=1e-3, num_minibatches=2,
+              clip_coef=0.2, log_every=0, checkpoint_every=0, seed=seed)
+    kw.update(over)
+    cfg = PPOConfig(**kw)
+    seed_everything(seed)
+    policy = TinyGRUPolicy({"cue": 4, "last": 2}, 3)
+    envs = make_vec(lambda: MemoryEnv(num_cues=3, min_len=3, max_len=6), cfg.num_envs, mode)
+    return PPOTrainer(policy, envs, cfg, out_dir=out_dir,
+                      run_metadata={"kind": "agent", "task": "toy-memory"})
+
+
+# --------------------------------------------------------------------------- masked GRU
+def _reference_gru(gru, x, h, starts):
+    outs = []
+    for t in range(x.shape[0]):
+        h = h * (1 - starts[t].float()).view(1, -1, 1)
+        o, h = gru(x[t:t + 1], h)
+        outs.append(o)
+    return torch.cat(outs), h
+
+
+@pytest.mark.parametrize("pattern", ["none", "first_only", "random", "all"])
+def test_masked_gru_equals_per_step_reference(pattern):
+    torch.manual_seed(0)
+    T, B, F, H = 9, 5, 4, 6
+    gru = nn.GRU(F, H, num_layers=2)
+    x, h0 = torch.randn(T, B, F), torch.randn(2, B, H)
+    starts = torch.zeros(T, B, dtype=torch.bool)
+    if pattern == "first_only":
+        starts[0, ::2] = True
+    elif pattern == "random":
+        starts = torch.rand(T, B) < 0.3
+    elif pattern == "all":
+        starts[:] = True
+    with torch.no_grad():
+        out, h = masked_gru(gru, x, h0, starts)
+        ref_out, ref_h = _reference_gru(gru, x, h0, starts)
+    torch.testing.assert_close(out, ref_out, rtol=0, atol=1e-6)
+    torch.testing.assert_close(h, ref_h, rtol=0, atol=1e-6)
+    # T=1 acting path
+    with torch.no_grad():
+        o1, h1 = masked_gru(gru, x[:1], h0, starts[:1])
+        r1, rh1 = _reference_gru(gru, x[:1], h0, starts[:1])
+    torch.testing.assert_close(o1, r1, rtol=0, atol=1e-6)
+    torch.testing.assert_close(h1, rh1, rtol=0, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- autoreset / GAE
+def _ref_episode_adv(rewards, values, bootstrap, gamma, lam):
+    """Advantages of one (piece of an) episode computed the textbook way."""
+    adv, nxt = [], 0.0
+    for k in reversed(range(len(rewards))):
+        next_v = values[k + 1] if k + 1 < len(values) else bootstrap
+        delta = rewards[k] + gamma * next_v - values[k]
+        nxt = delta + gamma * lam * nxt
+        adv.append(nxt)
+    return adv[::-1]
+
+
+def V(t):
+    return 10.0 * t + 1.0
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_autoreset_boundaries_masking_and_gae(mode):
+    g, lam = 0.9, 0.8
+    cfg = PPOConfig(total_steps=20, num_envs=2, num_steps=10, gamma=g, gae_lambda=lam,
+                    log_every=0, checkpoint_every=0)
+    tr = PPOTrainer(ValuePolicy(), make_vec(lambda: BoundaryEnv(3, ("term", "trunc")), 2, mode),
+                    cfg)
+    buf = tr.collect_rollout()
+    t_obs = buf.obs["t"][:, 0, 0].tolist()
+    # episode 0 terminates, episode 1 is truncated (V(final obs t=3) = 31), episode 2 is cut off
+    ep0 = _ref_episode_adv([1, 2, 3], [V(0), V(1), V(2)], 0.0, g, lam)
+    ep1 = _ref_episode_adv([1, 2, 3], [V(0), V(1), V(2)], V(3), g, lam)
+    if mode == "NextStep":
+        # the step after each done only resets the env: it acts on the final obs (t=3), no reward
+        assert t_obs == [0, 1, 2, 3, 0, 1, 2, 3, 0, 1]
+        valid = [1, 1, 1, 0, 1, 1, 1, 0, 1, 1]
+        starts = [1, 0, 0, 0, 1, 0, 0, 0, 1, 0]
+        rewards = [1, 2, 3, 0, 1, 2, 3, 0, 1, 2]
+        ep2 = _ref_episode_adv([1, 2], [V(0), V(1)], V(2), g, lam)  # next obs is t=2
+    else:
+        assert t_obs == [0, 1, 2, 0, 1, 2, 0, 1, 2, 0]
+        valid = [1] * 10
+        starts = [1, 0, 0, 1, 0, 0, 1, 0, 0, 1]
+        rewards = [1, 2, 3, 1, 2, 3, 1, 2, 3, 1]
+        ep2 = _ref_episode_adv([1, 2, 3], [V(0), V(1), V(2)], 0.0, g, lam)  # "term" again
+        ep2 += _ref_episode_adv([1], [V(0)], V(1), g, lam)
+        assert buf.final_values[5, 0].item() == V(3)  # from infos["final_obs"]
+    for b in range(2):
+        assert buf.valid[:, b].int().tolist() == valid
+        assert buf.episode_start[:, b].int().tolist() == starts
+        assert buf.rewards[:, b].tolist() == rewards
+        adv = buf.advantages[:, b][buf.valid[:, b]]
+        torch.testing.assert_close(adv, torch.tensor(ep0 + ep1 + ep2), rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(buf.returns[:, b], buf.advantages[:, b] + buf.values[:, b])
+    # termination vs truncation flags and the episode window
+    assert buf.terminated[:, 0].nonzero().flatten().tolist() == ([2] if mode == "NextStep" else [2, 8])
+    assert buf.truncated[:, 0].nonzero().flatten().tolist() == ([6] if mode == "NextStep" else [5])
+    means = tr.window.means()
+    assert means["return"] == 6.0 and means["length"] == 3.0
+    assert tr.window.episodes == (4 if mode == "NextStep" else 6)
+    assert "end/term" in means and "end/trunc" in means
+    # the masked transitions have no effect on the loss: perturbing them changes nothing
+    loss_a, _ = tr._minibatch_loss(buf, torch.arange(2))
+    buf.advantages[~buf.valid] = 1e6
+    buf.returns[~buf.valid] = -1e6
+    loss_b, _ = tr._minibatch_loss(buf, torch.arange(2))
+    assert torch.equal(loss_a, loss_b)
+    tr.close()
+
+
+def test_autoreset_disabled_is_refused():
+    cfg = PPOConfig(total_steps=8, num_envs=2, num_steps=4)
+    with pytest.raises(Ask4HelpError, match="DISABLED"):
+        PPOTrainer(ValuePolicy(), make_vec(lambda: BoundaryEnv(), 2, "Disabled"), cfg)
+
+
+def test_default_episode_metrics_groups_and_masks():
+    infos = {"episode_metrics": {"success": np.array([1.0, 0.0, 0.0]),
+                                 "_success": np.array([True, False, True]),
+                                 "expert": {"config_3": np.array([0.0, 0.5, 0.0]),
+                                            "_config_3": np.array([False, True, False])}},
+             "_episode_metrics": np.array([True, True, True]),
+             "final_info": {"episode": {"r": np.array([0.0, 0.0, 2.5]), "l": np.array([0, 0, 7]),
+                                        "_r": np.array([False, False, True]),
+                                        "_l": np.array([False, False, True])},
+                            "_episode": np.array([False, False, True])}}
+    out = default_episode_metrics(infos)
+    assert out == {0: {"success": 1.0}, 1: {"expert/config_3": 0.5},
+                   2: {"success": 0.0, "return": 2.5, "length": 7.0}}
+
+
+# --------------------------------------------------------------------------- learning
+@pytest.mark.parametrize("mode", MODES)
+def test_ppo_learns_memory_task(mode):
+    tr = _memory_trainer(mode=mode)
+    stats = tr.train(progress=False)
+    assert stats["episode/success"] > 0.9, stats
+    assert tr.global_step == tr.cfg.num_updates() * tr.cfg.batch_size()
+
+
+def test_ppo_learns_bandit():
+    seed_everything(1)
+    cfg = PPOConfig(total_steps=4096, num_envs=8, num_steps=16, lr=3e-3, log_every=0,
+                    checkpoint_every=0, seed=1)
+    tr = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=16),
+                    make_vec(lambda: BanditEnv(3), 8, "SameStep"), cfg)
+    assert tr.train(progress=False)["episode/success"] > 0.9
+
+
+# --------------------------------------------------------------------------- seeding
+def _weights(trainer):
+    return {k: v.clone() for k, v in trainer.policy.state_dict().items()}
+
+
+def test_same_seed_same_weights():
+    kw = dict(total_steps=3 * 4 * 8, num_envs=4, num_steps=8)
+    a, b, c = (_memory_trainer(seed=s, **kw) for s in (3, 3, 4))
+    wa, wb, wc = (t.train(progress=False) and _weights(t) for t in (a, b, c))
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    assert not all(torch.equal(wa[k], wc[k]) for k in wa)
+
+
+# --------------------------------------------------------------------------- frozen params
+def test_only_given_params_are_optimised():
+    seed_everything(0)
+    policy = TinyGRUPolicy({"cue": 4, "last": 2}, 3)
+    policy.critic.requires_grad_(False)  # frozen via requires_grad: excluded by default
+    trainable = list(policy.gru.parameters()) + list(policy.actor.parameters())
+    frozen = {"encoder": [p.clone() for p in policy.encoder.parameters()],
+              "critic": [p.clone() for p in policy.critic.parameters()]}
+    cfg = PPOConfig(total_steps=2 * 4 * 8, num_envs=4, num_steps=8, log_every=0,
+                    checkpoint_every=0)
+    before = [p.clone() for p in trainable]
+    tr = PPOTrainer(policy, make_vec(lambda: MemoryEnv(3, 3, 6), 4), cfg, params=trainable)
+    opt_ids = {id(p) for g in tr.optimizer.param_groups for p in g["params"]}
+    assert opt_ids == {id(p) for p in trainable}
+    tr.train(progress=False)
+    for name, ps in frozen.items():
+        assert all(torch.equal(a, b) for a, b in zip(ps, getattr(policy, name).parameters())), name
+    assert any(not torch.equal(a, b) for a, b in zip(before, trainable))
+
+    default = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3), make_vec(
+        lambda: MemoryEnv(3, 3, 6), 4), cfg)
+    default.policy.critic.requires_grad_(False)
+    fresh = PPOTrainer(default.policy, make_vec(lambda: MemoryEnv(3, 3, 6), 4), cfg)
+    crit = {id(p) for p in default.policy.critic.parameters()}
+    assert not crit & {id(p) for g in fresh.optimizer.param_groups for p in g["params"]}
+
+
+# --------------------------------------------------------------------------- checkpoints + resume
+@pytest.mark.parametrize("mode", MODES)
+def test_kill_and_resume_equals_uninterrupted(tmp_path, mode):
+    # random episode lengths 2..5 so episodes end at all points of the rollouts
+    kw = dict(total_steps=6 * 4 * 6, num_envs=4, num_steps=6, checkpoint_every=2 * 4 * 6,
+              num_minibatches=2)
+
+    def make(seed, out):
+        cfg = PPOConfig(**{**dict(lr=1e-3, log_every=0, seed=3), **kw})
+        seed_everything(seed)
+        pol = TinyGRUPolicy({"cue": 4, "last": 2}, 3)
+        return PPOTrainer(pol, make_vec(lambda: MemoryEnv(3, 2, 5), 4, mode), cfg, out_dir=out,
+                          run_metadata={"kind": "agent", "task": "toy-memory"})
+
+    full = make(3, tmp_path / "full")
+    full_stats = full.train(progress=False)
+
+    killed = make(3, tmp_path / "killed")
+    killed.train(progress=False, until_update=3)  # checkpoint at update 2, then "killed"
+    ckpt = latest_checkpoint(tmp_path / "killed")
+    assert ckpt is not None and ckpt.name == f"step_{2 * 4 * 6:012d}"
+    if mode == "NextStep":  # the test covers a pending autoreset at the checkpoint boundary
+        state, _ = load_checkpoint(ckpt / "trainer_state.safetensors")
+        assert state["rollout/autoreset"].any()
+
+    resumed = make(99, tmp_path / "killed")  # other init: weights must come from the checkpoint
+    assert resumed.resume() == ckpt
+    assert resumed.update == 2 and resumed.global_step == 2 * 4 * 6
+    resumed_stats = resumed.train(progress=False)
+
+    wf, wr = _weights(full), _weights(resumed)
+    assert all(torch.equal(wf[k], wr[k]) for k in wf)
+    of, orr = full.optimizer.state_dict()["state"], resumed.optimizer.state_dict()["state"]
+    assert all(torch.equal(of[i][k], orr[i][k]) for i in of for k in of[i])
+    assert full.window.state() == resumed.window.state()
+    assert {k: v for k, v in full_stats.items() if k != "perf/fps"} == \
+           {k: v for k, v in resumed_stats.items() if k != "perf/fps"}
+
+    # the run directory: config, tensorboard, final model checkpoint with our metadata
+    cfg_json = json.loads((tmp_path / "full" / "config.json").read_text())
+    assert cfg_json["ppo"]["num_steps"] == 6 and cfg_json["autoreset_mode"] == mode
+    assert any((tmp_path / "full" / "tb").iterdir())
+    sd, meta = load_checkpoint(tmp_path / "full" / "model.safetensors", expect_kind="agent",
+                               expect_task="toy-memory")
+    assert meta["steps"] == 6 * 4 * 6 and "cue" in meta["observation_spec"]
+    assert all(torch.equal(sd[k], wf[k]) for k in wf)
+    full.close(), killed.close(), resumed.close()
+
+
+def test_resume_rejects_incompatible_config(tmp_path):
+    tr = _memory_trainer(out_dir=tmp_path, total_steps=2 * 4 * 4, num_envs=4, num_steps=4)
+    tr.train(progress=False)
+    other = _memory_trainer(out_dir=tmp_path, total_steps=2 * 4 * 8, num_envs=4, num_steps=8)
+    with pytest.raises(CheckpointError, match="num_steps"):
+        other.resume()
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        other.resume(tmp_path / "nowhere")

@@ -1,0 +1,267 @@
+"""The success predictor: AUC, learning a separable signal, data collection, files, CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from itertools import product
+
+import numpy as np
+import pytest
+import torch
+
+from ask4help.agents.base import freeze
+from ask4help.agents.registry import AGENT_KIND, build_agent
+from ask4help.checkpoint import observation_spec, read_checkpoint_meta, save_checkpoint
+from ask4help.config import AgentConfig, SuccessPredictorConfig, to_dict
+from ask4help.envs import make_task_env
+from ask4help.envs.objectnav.episodes import load_episodes
+from ask4help.envs.registry import task_config
+from ask4help.errors import CheckpointError
+from ask4help.help.success_predictor import (
+    EpisodeBeliefs,
+    SuccessPredictor,
+    collect_episodes,
+    evaluate_success_predictor,
+    fit_success_predictor,
+    load_success_predictor,
+    pad_episodes,
+    predict_episodes,
+    roc_auc,
+    save_success_predictor,
+    split_holdout,
+)
+
+torch.set_num_threads(1)
+TINY = "objectnav-tiny"
+SMALL = SuccessPredictorConfig(hidden_size=32, mlp_sizes=(16, 8), epochs=25, patience=25, batch_size=16)
+
+
+# --------------------------------------------------------------------------- AUC
+def _pairwise_auc(s, y):
+    pos, neg = s[y], s[~y]
+    return np.mean([1.0 if p > n else 0.5 if p == n else 0.0 for p, n in product(pos, neg)])
+
+
+def test_roc_auc_hand_cases():
+    y = np.array([0, 0, 1, 1])
+    assert roc_auc([0.1, 0.2, 0.8, 0.9], y) == 1.0
+    assert roc_auc([0.9, 0.8, 0.2, 0.1], y) == 0.0
+    assert roc_auc([0.5, 0.5, 0.5, 0.5], y) == 0.5
+    assert roc_auc([0.1, 0.5, 0.5, 0.9], y) == pytest.approx(0.875)  # one tied pair counts 1/2
+    assert np.isnan(roc_auc([0.1, 0.2], [1, 1]))
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        s = rng.integers(0, 5, 40).astype(float)  # many ties
+        lab = rng.random(40) < 0.4
+        assert roc_auc(s, lab) == pytest.approx(_pairwise_auc(s, lab))
+    with pytest.raises(ValueError):
+        roc_auc([0.1, 0.2], [1])
+
+
+# --------------------------------------------------------------------------- model
+def _synthetic(n, size=16, seed=0):
+    """Episodes whose belief mean encodes the label (a weak per-step signal under noise)."""
+    rng = np.random.default_rng(seed)
+    direction = np.random.default_rng(123).standard_normal(size).astype(np.float32)
+    direction /= np.linalg.norm(direction)
+    out = []
+    for _ in range(n):
+        success = bool(rng.random() < 0.4)
+        length = int(rng.integers(3, 20))
+        x = rng.standard_normal((length, size)).astype(np.float32) + (0.8 if success else -0.8) * direction
+        out.append(EpisodeBeliefs(x.astype(np.float32), success))
+    return out
+
+
+def test_predictor_learns_separable_signal():
+    train, holdout = split_holdout(_synthetic(200, seed=1), 0.2, seed=0)
+    model, history = fit_success_predictor(train, holdout, SMALL)
+    metrics = evaluate_success_predictor(model, _synthetic(100, seed=2))
+    assert metrics["auc_step"] > 0.9, metrics
+    assert metrics["auc_episode_last"] > 0.9, metrics
+    assert metrics["accuracy_episode_last"] > 0.8, metrics
+    assert 0.2 < metrics["base_rate"] < 0.6
+    assert history["epochs"][history["best_epoch"]]["holdout_bce"] == min(e["holdout_bce"] for e in history["epochs"])
+
+
+def test_step_matches_sequence_forward():
+    """The help loop's step-by-step use (resets at episode starts) equals the training forward."""
+    torch.manual_seed(0)
+    model = freeze(SuccessPredictor(16, SMALL))
+    eps = _synthetic(6, seed=3)
+    expected = predict_episodes(model, eps)
+    # two "envs", each running three episodes back to back, reset flags at their starts
+    streams = [[0, 2, 4], [1, 3, 5]]
+    seqs = [[(b, k == 0) for i in s for k, b in enumerate(eps[i].beliefs)] for s in streams]
+    T = min(len(q) for q in seqs)
+    state = model.initial_state(2)
+    got = [[], []]
+    for t in range(T):
+        beliefs = torch.tensor(np.stack([seqs[0][t][0], seqs[1][t][0]]))
+        start = torch.tensor([seqs[0][t][1], seqs[1][t][1]])
+        prob, state = model.step(beliefs, state, start)
+        assert prob.shape == (2,) and not prob.requires_grad
+        got[0].append(float(prob[0]))
+        got[1].append(float(prob[1]))
+    for j, s in enumerate(streams):
+        flat = np.concatenate([expected[i] for i in s])[:T]
+        np.testing.assert_allclose(got[j], flat, atol=1e-5)
+
+
+def test_sizes_come_from_config():
+    model = SuccessPredictor(24, SuccessPredictorConfig(hidden_size=20, mlp_sizes=(12, 6)))
+    linears = [m for m in model.head if isinstance(m, torch.nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in linears] == [(20, 12), (12, 6), (6, 1)]
+    assert model.gru.input_size == 24 and model.gru.hidden_size == 20
+    x, lengths, labels = pad_episodes(_synthetic(3, size=24))
+    assert model(x, lengths).shape == x.shape[:2]
+
+
+# --------------------------------------------------------------------------- collection
+@pytest.fixture(scope="module")
+def tiny_agent():
+    env = make_task_env(TINY, "train-ask")
+    torch.manual_seed(0)
+    return freeze(build_agent(env))
+
+
+def _run_alone(agent, episode):
+    """The agent alone, argmax, on one episode: beliefs before each action, and success."""
+    env = make_task_env(TINY, "val")
+    obs, _ = env.reset(options={"episode": episode})
+    state, beliefs, start = agent.initial_state(1), [], True
+    while True:
+        with torch.no_grad():
+            out = agent.step({k: torch.as_tensor(np.asarray(v))[None] for k, v in obs.items()}, state,
+                             torch.tensor([start]))
+        state, start = out.state, False
+        beliefs.append(out.beliefs[0].numpy())
+        obs, _, term, trunc, info = env.step(int(out.logits.argmax(-1)))
+        if term or trunc:
+            return np.stack(beliefs), info["episode_metrics"]
+
+
+def test_collection_labels_and_lengths(tiny_agent):
+    episodes = load_episodes("val", task_config(TINY))[:10]
+    got = collect_episodes(tiny_agent, TINY, "val", episodes=episodes, num_envs=3, agent_argmax=True)
+    assert len(got) == len(episodes)
+    for ep, rec in zip(episodes, got):  # fixed episodes come back in their order
+        beliefs, metrics = _run_alone(tiny_agent, ep)
+        assert rec.length == int(metrics["episode_length"]) == len(beliefs)
+        assert rec.success == (metrics["success"] == 1.0)
+        assert (rec.scene_id, rec.episode_id) == (ep.scene_id, ep.episode_id)
+        np.testing.assert_allclose(rec.beliefs, beliefs, atol=1e-5)
+
+
+def test_collection_train_ask_sampled(tiny_agent):
+    max_steps = task_config(TINY).max_steps
+    a = collect_episodes(tiny_agent, TINY, "train-ask", num_episodes=11, num_envs=4, seed=5)
+    b = collect_episodes(tiny_agent, TINY, "train-ask", num_episodes=11, num_envs=4, seed=5)
+    assert len(a) == 11
+    assert all(1 <= e.length <= max_steps and e.beliefs.shape[1] == tiny_agent.belief_size for e in a)
+    assert all(isinstance(e.success, bool) for e in a)
+    assert [e.length for e in a] == [e.length for e in b]  # seeded
+    assert all(np.array_equal(x.beliefs, y.beliefs) for x, y in zip(a, b))
+    with pytest.raises(Exception, match="split"):
+        collect_episodes(tiny_agent, TINY, "nope", num_episodes=2)
+    train, held = split_holdout(a, 0.3, seed=0, by_scene=True)
+    assert train and held and len(train) + len(held) == 11
+    assert not {e.scene_id for e in train} & {e.scene_id for e in held}
+    from ask4help.envs.objectnav.scenes import split_scene_ids
+
+    assert {e.scene_id for e in a} <= set(split_scene_ids("train-ask", task_config(TINY).splits))
+
+
+# --------------------------------------------------------------------------- files
+def test_save_load_round_trip_and_mismatches(tmp_path, tiny_agent):
+    torch.manual_seed(1)
+    model = freeze(SuccessPredictor(tiny_agent.belief_size, SMALL))
+    path = tmp_path / "sp.safetensors"
+    metrics = {"val": {"auc_step": 0.75, "auc_episode_last": float("nan")}}
+    save_success_predictor(path, model, TINY, SMALL, agent=tiny_agent, agent_path="agent.safetensors",
+                           metrics=metrics, steps=7)
+    meta = read_checkpoint_meta(path)
+    assert meta["kind"] == "success-predictor" and meta["task"] == TINY and meta["steps"] == 7
+    assert meta["model_config"] == {"belief_size": tiny_agent.belief_size, "hidden_size": 32, "mlp_sizes": [16, 8]}
+    assert meta["extra"]["metrics"]["val"] == {"auc_step": 0.75, "auc_episode_last": None}
+    assert meta["extra"]["agent_path"] == "agent.safetensors" and len(meta["extra"]["agent_checksum"]) == 64
+
+    loaded = load_success_predictor(path, TINY, tiny_agent.belief_size, agent=tiny_agent)
+    assert not loaded.training and not any(p.requires_grad for p in loaded.parameters())
+    eps = _synthetic(4, size=tiny_agent.belief_size, seed=4)
+    for p, q in zip(predict_episodes(model, eps), predict_episodes(loaded, eps)):
+        np.testing.assert_array_equal(p, q)
+
+    with pytest.raises(CheckpointError, match="task"):
+        load_success_predictor(path, "objectnav", tiny_agent.belief_size)
+    with pytest.raises(CheckpointError, match="size"):
+        load_success_predictor(path, TINY, tiny_agent.belief_size + 1)
+    other = freeze(build_agent(make_task_env(TINY, "train-ask")))
+    with pytest.raises(CheckpointError, match="another agent"):
+        load_success_predictor(path, TINY, tiny_agent.belief_size, agent=other)
+    agent_file = tmp_path / "agent.safetensors"
+    save_checkpoint(agent_file, tiny_agent.state_dict(), {"kind": AGENT_KIND, "task": TINY})
+    with pytest.raises(CheckpointError, match="success-predictor"):
+        load_success_predictor(agent_file, TINY, tiny_agent.belief_size)
+
+
+def test_help_loop_reads_the_predictor(tiny_agent):
+    from ask4help.help.loop import HelpVectorEnv
+    from ask4help.help.success_predictor import _NoExpert
+
+    torch.manual_seed(2)
+    model = freeze(SuccessPredictor(tiny_agent.belief_size, SMALL))
+    venv = HelpVectorEnv([make_task_env(TINY, "train-ask") for _ in range(2)], tiny_agent, _NoExpert(),
+                         success_predictor=model)
+    obs, _ = venv.reset(seed=0)
+    seen = [[obs["beliefs"][0]]]
+    probs = [float(obs["success_prob"][0, 0])]
+    for _ in range(12):
+        obs, _, done, _, _ = venv.step(np.zeros(2, dtype=np.int64))
+        if done[0]:
+            break
+        seen[0].append(obs["beliefs"][0])
+        probs.append(float(obs["success_prob"][0, 0]))
+    expected = predict_episodes(model, [EpisodeBeliefs(np.stack(seen[0]), False)])[0]
+    np.testing.assert_allclose(probs, expected, atol=1e-5)
+
+
+# --------------------------------------------------------------------------- CLI
+def test_cli_trains_and_writes(tmp_path, run_cli, tiny_agent):
+    import ask4help.cli.train_success_predictor  # noqa: F401  (registers the command)
+
+    env = make_task_env(TINY, "train-ask")
+    agent_file = tmp_path / "agent.safetensors"
+    save_checkpoint(agent_file, tiny_agent.state_dict(), {
+        "kind": AGENT_KIND, "task": TINY, "observation_spec": observation_spec(env.observation_space),
+        "model_config": to_dict(AgentConfig())})
+    out = tmp_path / "sp.safetensors"
+    code, stdout, stderr = run_cli("train-success-predictor", "--task", TINY, "--agent", str(agent_file),
+                                   "--out", str(out), "--episodes", "16", "--envs", "4", "--epochs", "2",
+                                   "--val-episodes", "8", "--seed", "3", "--json")
+    assert code == 0, stderr
+    result = json.loads(stdout)
+    assert result["val"]["episodes"] == 8 and set(result["val"]) >= {"auc_step", "auc_episode_last",
+                                                                        "accuracy_step", "base_rate"}
+    assert result["holdout"]["episodes"] + result["train"]["episodes"] == 16
+    meta = read_checkpoint_meta(out)
+    assert meta["extra"]["train_config"]["episodes"] == 16 and meta["extra"]["train_config"]["seed"] == 3
+    assert meta["extra"]["metrics"]["val"]["episodes"] == 8
+    load_success_predictor(out, TINY, tiny_agent.belief_size, agent=tiny_agent)
+
+    code, _, stderr = run_cli("train-success-predictor", "--task", TINY, "--agent", str(agent_file))
+    assert code == 2 and "--out" in stderr and len(stderr.strip().splitlines()) == 1
+    code, _, stderr = run_cli("train-success-predictor", "--task", TINY, "--agent", str(tmp_path / "none"),
+                              "--out", str(out))
+    assert code == 2 and "not found" in stderr and len(stderr.strip().splitlines()) == 1
+    code, _, stderr = run_cli("train-success-predictor", "--task", "objectnav", "--agent", str(agent_file),
+                              "--out", str(out), "--episodes", "4")
+    assert code == 2 and "task" in stderr
+
+
+def test_config_round_trip():
+    cfg = dataclasses.replace(SuccessPredictorConfig(), mlp_sizes=(64, 8), val_episodes=30)
+    from ask4help.config import from_dict
+
+    assert from_dict(SuccessPredictorConfig, to_dict(cfg)) == cfg
