@@ -79,8 +79,9 @@ def test_observation_renderings():
     obs, _ = env.reset(seed=0)
     assert obs["image"].shape == (7, 7, 3) and obs["target"] == env.episode.category
     top, ego = env.render_topdown(tile_size=8), env.render_egocentric(tile_size=8)
-    assert top.shape == (15 * 8, 15 * 8, 3) and ego.shape == (7 * 8, 7 * 8, 3)
-    assert env.render().shape == (15 * 32, 15 * 32, 3)
+    size = env.cfg.scene.size
+    assert top.shape == (size * 8, size * 8, 3) and ego.shape == (7 * 8, 7 * 8, 3)
+    assert env.render().shape == (size * 32, size * 32, 3)
 
 
 def test_invalid_action_is_a_clear_error():

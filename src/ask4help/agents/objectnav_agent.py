@@ -4,6 +4,10 @@
   into a (E, V, V) map; the target-category embedding is tiled over the map and concatenated (as
   EmbCLIP's goal encoder does), so the convolutions can match cells against the target locally;
   then two 3x3 convolutions and a linear layer.
+* A target detector: one binary channel marking the cells whose (type, colour) equal the target
+  category's, concatenated to the map. It stands in for EmbCLIP's image-goal similarity (CLIP
+  features against the goal embedding) and made PPO learn the house task several times faster
+  here (measured: without it, 8% success after 450k frames).
 * A heading embedding, concatenated with the view features.
 * A single-layer GRU; its hidden state is the agent's **beliefs** (what Ask4Help reads).
 * Actor (logits over the 4 actions) and critic heads on the GRU output.
@@ -28,6 +32,18 @@ from ask4help.rl.recurrent import masked_gru
 _CHANNEL_SIZES = (11, 6, 3)
 
 
+def _category_codes(num_categories: int) -> torch.Tensor:
+    from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX
+
+    from ask4help.envs.objectnav.categories import CATEGORIES
+
+    codes = []
+    for name in CATEGORIES[:num_categories]:
+        colour, obj_type = name.split(" ")
+        codes.append((OBJECT_TO_IDX[obj_type], COLOR_TO_IDX[colour]))
+    return torch.tensor(codes, dtype=torch.long)
+
+
 class ObjectNavAgent(FrozenAgent):
     def __init__(self, num_categories: int, num_actions: int = 4, view_size: int = 7, cfg: AgentConfig = AgentConfig()):
         super().__init__()
@@ -38,8 +54,10 @@ class ObjectNavAgent(FrozenAgent):
         self.cell_embeds = nn.ModuleList(nn.Embedding(n, e) for n in _CHANNEL_SIZES)
         c1, c2 = cfg.conv_channels
         self.conv = nn.Sequential(
-            nn.Conv2d(e + cfg.target_embed, c1, 3, padding=1), nn.ReLU(), nn.Conv2d(c1, c2, 3), nn.ReLU()
+            nn.Conv2d(e + cfg.target_embed + 1, c1, 3, padding=1), nn.ReLU(), nn.Conv2d(c1, c2, 3), nn.ReLU()
         )
+        # MiniGrid (type, colour) indices of every target category, for the target detector
+        self.register_buffer("category_codes", _category_codes(num_categories), persistent=False)
         conv_out = c2 * (view_size - 2) ** 2
         self.view_fc = nn.Linear(conv_out, cfg.feature_size)
         self.target_embed = nn.Embedding(num_categories, cfg.target_embed)
@@ -64,7 +82,9 @@ class ObjectNavAgent(FrozenAgent):
         cells = sum(emb(image[..., i]) for i, emb in enumerate(self.cell_embeds))  # (N, V, V, E)
         target = self.target_embed(obs["target"].long())  # (N, G)
         tiled = target[:, None, None, :].expand(-1, image.shape[1], image.shape[2], -1)
-        view = self.conv(torch.cat([cells, tiled], dim=-1).permute(0, 3, 1, 2)).flatten(1)
+        code = self.category_codes[obs["target"].long()]  # (N, 2)
+        match = (image[..., :2] == code[:, None, None, :]).all(-1, keepdim=True).float()  # (N, V, V, 1)
+        view = self.conv(torch.cat([cells, tiled, match], dim=-1).permute(0, 3, 1, 2)).flatten(1)
         view = F.relu(self.view_fc(view))
         direction = self.direction_embed(obs["direction"].long())
         return torch.cat([view, direction], dim=-1)

@@ -42,7 +42,8 @@ def root(
 
 
 def _register() -> None:
-    from ask4help.cli import evaluate, train_agent  # noqa: F401  (each module adds its command to ``app``)
+    # each module adds its command to ``app``
+    from ask4help.cli import evaluate, sweep, train, train_agent, train_success_predictor  # noqa: F401
 
 
 def main(argv: list[str] | None = None) -> None:

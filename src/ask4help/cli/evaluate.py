@@ -60,6 +60,17 @@ def make_helper(name: str, p, eps, m, n, policy, reward_config) -> H.Helper:
     raise UnknownChoiceError("helper", name, HELPERS)
 
 
+def config_for_max_help(task, policy_path, setup, agent, policy, max_help: float) -> int:
+    """The calibrated configuration for ``--max-help`` (calibrating on train-ask if no file)."""
+    from ask4help.cli.common import default_policy_path
+    from ask4help.evaluation.calibration import calibrate, load_calibration, select_config
+
+    calibration = load_calibration(policy_path or default_policy_path(task))
+    if calibration is None:
+        calibration = calibrate(setup, agent, policy)
+    return select_config(calibration, max_help)
+
+
 @app.command()
 def evaluate(
     task: str = typer.Option("objectnav", help="Task: objectnav or objectnav-tiny."),
@@ -68,6 +79,8 @@ def evaluate(
     agent: Path = typer.Option(None, help="Frozen agent checkpoint [default: the shipped one]."),
     policy: Path = typer.Option(None, help="Ask4Help policy checkpoint [default: the shipped one]."),
     reward_config: int = typer.Option(None, help="Ask4Help reward configuration i (r_fail = -(i+1))."),
+    max_help: float = typer.Option(None, help="Ask4Help: pick the configuration whose calibrated (train-ask) "
+                                              "expert proportion is the largest not above F."),
     p: float = typer.Option(None, help="Naive Helper: probability of expert help per step."),
     eps: float = typer.Option(None, help="Model Confusion: top-2 probability margin."),
     m: int = typer.Option(None, help="M x N heuristic: agent steps."),
@@ -96,14 +109,18 @@ def evaluate(
     setup, net = HelpSetup(task=task), None
     if helper == "ask4help":
         net, setup, _ = load_policy_or_default(task, policy, frozen)
+        if max_help is not None:
+            if reward_config is not None:
+                raise Ask4HelpError("give --reward-config or --max-help, not both")
+            reward_config = config_for_max_help(task, policy, setup, frozen, net, max_help)
         if reward_config is None:
             raise Ask4HelpError(f"--helper ask4help needs --reward-config I (0..{len(setup.rewards.fail_costs) - 1})")
         if not 0 <= reward_config < len(setup.rewards.fail_costs):
             raise Ask4HelpError(
                 f"--reward-config {reward_config} out of range; expected 0..{len(setup.rewards.fail_costs) - 1}"
             )
-    elif reward_config is not None:
-        raise Ask4HelpError("--reward-config is for --helper ask4help")
+    elif reward_config is not None or max_help is not None:
+        raise Ask4HelpError("--reward-config and --max-help are for --helper ask4help")
     if budget is not None:
         from dataclasses import replace
 
@@ -118,6 +135,8 @@ def evaluate(
         runs.append(aggregate(per_episode))
     results = aggregate_repeats(runs) if repeats > 1 else runs[0]
     results = {"task": task, "split": split, "helper": helper, "agent": agent_path, **results}
+    if helper == "ask4help":
+        results["reward_config"] = reward_config
     if as_json:
         typer.echo(json.dumps(results))
         return

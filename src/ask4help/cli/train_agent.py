@@ -11,22 +11,9 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
+from ask4help.config import AGENT_PPO as AGENT_DEFAULTS, PPOConfig
 from ask4help.errors import Ask4HelpError
-from ask4help.rl.ppo import PPOConfig
 
-# Measured here (see README): the official lr 3e-4 with one minibatch and value clipping learns
-# far too slowly on CPU budgets; lr 1e-3, 4 minibatches and an unclipped value loss learn the tiny
-# task ~3x faster.
-AGENT_DEFAULTS = PPOConfig(
-    total_steps=2_400_000,
-    num_envs=16,
-    num_steps=64,
-    lr=1e-3,
-    num_minibatches=4,
-    clip_vloss=False,
-    checkpoint_every=200_000,
-    torch_threads=1,
-)
 
 
 def resolve_ppo_config(

@@ -68,6 +68,7 @@ from torch.distributions import Categorical
 
 from ask4help.checkpoint import (atomic_write_bytes, load_checkpoint, observation_spec,
                                  save_checkpoint)
+from ask4help.config import PPOConfig
 from ask4help.errors import Ask4HelpError, CheckpointError
 from ask4help.rl.buffer import RolloutBuffer, masked_mean
 from ask4help.rl.logging import EpisodeMetricsHook, EpisodeWindow, RunLogger, default_episode_metrics
@@ -79,52 +80,6 @@ TRAINER_STATE_KIND = "trainer-state"
 
 
 # --------------------------------------------------------------------------- config
-@dataclass
-class PPOConfig:
-    """Every PPO default lives here. Step counts are environment steps summed over all envs."""
-
-    total_steps: int = 1_000_000
-    num_envs: int = 8
-    num_steps: int = 64  # rollout length per env
-    lr: float = 3e-4
-    anneal_lr: bool = True  # linear to 0 over total_steps
-    adam_eps: float = 1e-5
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_coef: float = 0.1
-    clip_vloss: bool = True
-    vf_coef: float = 0.5
-    ent_coef: float = 0.01
-    max_grad_norm: float = 0.5
-    update_epochs: int = 4
-    num_minibatches: int = 1  # splits the ENVS: each minibatch holds whole sequences
-    norm_adv: bool = True
-    target_kl: float | None = None  # stop the epochs early when approx KL exceeds it
-    seed: int = 0
-    checkpoint_every: int = 100_000  # env steps; 0 = only the final checkpoint
-    log_every: int = 10_000  # env steps; 0 = every update
-    episode_window: int = 100  # episodes averaged for the logged episode statistics
-    # torch intra-op threads (0 = leave torch's setting). Small recurrent policies on CPU are
-    # often MUCH faster with 1: with 2 threads on a busy 2-core machine a toy run was 70x slower.
-    torch_threads: int = 0
-
-    def batch_size(self, world_size: int = 1) -> int:
-        return self.num_envs * self.num_steps * world_size
-
-    def num_updates(self, world_size: int = 1) -> int:
-        return self.total_steps // self.batch_size(world_size)
-
-    def validate(self) -> None:
-        if self.num_envs < 1 or self.num_steps < 1:
-            raise Ask4HelpError("PPO needs num_envs >= 1 and num_steps >= 1")
-        if self.num_minibatches < 1 or self.num_envs % self.num_minibatches:
-            raise Ask4HelpError(f"num_envs ({self.num_envs}) must be a multiple of "
-                                f"num_minibatches ({self.num_minibatches}): minibatches split envs")
-        if self.num_updates() < 1:
-            raise Ask4HelpError(f"total_steps ({self.total_steps}) is smaller than one rollout "
-                                f"(num_envs * num_steps = {self.batch_size()})")
-
-
 # --------------------------------------------------------------------------- policy interface
 class RecurrentActorCritic(nn.Module):
     """What the trainer needs from a policy (subclass it, or duck-type the two methods).

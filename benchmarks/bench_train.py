@@ -1,0 +1,54 @@
+"""Training throughput (frames/s) of our recurrent PPO for the built-in agent, against a
+stable-baselines3 PPO (MultiInputPolicy, non-recurrent: SB3 has no recurrent PPO) on the same env
+and machine, measured in the same run. Needs `pip install stable-baselines3` (`make bench` does)."""
+
+from __future__ import annotations
+
+import platform
+import time
+from dataclasses import replace
+
+import torch
+
+from ask4help.agents.train import agent_trainer
+from ask4help.envs import make_task_env
+from ask4help.cli.train_agent import AGENT_DEFAULTS
+
+STEPS = 16 * 64 * 12
+
+
+def ours() -> float:
+    cfg = replace(AGENT_DEFAULTS, total_steps=STEPS, checkpoint_every=0)
+    trainer = agent_trainer("objectnav", None, cfg)
+    trainer.collect_rollout()  # warm the pose tables outside the timing
+    t = time.perf_counter()
+    trainer.train(progress=False)
+    dt = time.perf_counter() - t
+    trainer.close()
+    return STEPS / dt
+
+
+def sb3() -> float:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    env = DummyVecEnv([lambda: make_task_env("objectnav", "train-agent") for _ in range(16)])
+    model = PPO("MultiInputPolicy", env, n_steps=64, batch_size=256, n_epochs=4, learning_rate=1e-3, device="cpu", seed=0)
+    model.learn(1024)  # warm-up
+    t = time.perf_counter()
+    model.learn(STEPS)
+    return STEPS / (time.perf_counter() - t)
+
+
+def main():
+    torch.set_num_threads(1)
+    a, b = ours(), sb3()
+    print(f"machine: {platform.processor() or platform.machine()}, 1 torch thread, {STEPS} frames each")
+    print("| trainer | frames/s |\n|---|---|")
+    print(f"| ask4help recurrent PPO (GRU agent, 16 envs, 4 epochs x 4 minibatches) | {a:,.0f} |")
+    print(f"| stable-baselines3 PPO, MultiInputPolicy (MLP, no recurrence), same env and batch | {b:,.0f} |")
+    print(f"| ratio ours / SB3 | {a / b:.2f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,143 @@
+"""``ask4help sweep``, ``ask4help demo`` and ``ask4help calibrate``."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from ask4help.cli.app import app
+from ask4help.cli.common import default_policy_path, load_agent_or_default, load_policy_or_default
+from ask4help.envs.registry import task_config
+from ask4help.errors import Ask4HelpError
+from ask4help.evaluation.calibration import calibrate, calibration_path
+from ask4help.evaluation.episodes import select_episodes
+from ask4help.evaluation.report import help_needed, write_report, write_results
+from ask4help.evaluation.sweep import DEMO_SWEEP, SweepConfig, SweepInputs, count_points, run_sweep
+
+
+def spread(episodes, n: int | None):
+    """``n`` episodes spread evenly over the list (so over every scene), or all."""
+    if n is None or n >= len(episodes):
+        return list(episodes)
+    if n < 1:
+        raise Ask4HelpError(f"--episodes must be at least 1, got {n}")
+    step = len(episodes) / n
+    return [episodes[int(k * step)] for k in range(n)]
+
+
+def findings(results: dict) -> list[str]:
+    pts = results["points"]
+    out = []
+    alone = next(p for p in pts if p["method"] == "none")
+    out.append(f"The agent alone succeeds in {100 * alone['success']:.1f}% of episodes.")
+    for level in (0.8, 0.9):
+        a, nh, mc = (help_needed(pts, m, level) for m in ("ask4help", "nh", "mc"))
+        fmt = lambda v: "never (in this sweep)" if v is None else f"{100 * v:.1f}% expert proportion"  # noqa: E731
+        out.append(f"{level:.0%} success: Ask4Help needs {fmt(a)}, Naive Helper {fmt(nh)}, Model Confusion {fmt(mc)}.")
+    return out
+
+
+def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predictor_policy, success_predictor,
+           budget_policy, title: str) -> dict:
+    frozen, agent_path = load_agent_or_default(task, agent)
+    net, setup, _ = load_policy_or_default(task, policy, frozen)
+    chosen = spread(select_episodes(split, task_config(task)), episodes)
+    inputs = SweepInputs(setup=setup, agent=frozen, policy=net, episodes=chosen, split=split)
+    if predictor_policy is not None:
+        from ask4help.help.success_predictor import load_success_predictor
+
+        if success_predictor is None:
+            raise Ask4HelpError("--predictor-policy needs --success-predictor FILE")
+        pred = load_success_predictor(success_predictor, task, frozen.belief_size)
+        inputs.predictor_policy, inputs.predictor_setup, _ = load_policy_or_default(task, predictor_policy, frozen, pred)
+        inputs.success_predictor = pred
+    if budget_policy is not None:
+        inputs.budget_policy, inputs.budget_setup, _ = load_policy_or_default(task, budget_policy, frozen)
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=Console(stderr=True), transient=False) as bar:
+        job = bar.add_task(title, total=count_points(inputs, cfg))
+
+        def tick(label):
+            bar.update(job, description=f"{title}: {label}")
+            bar.advance(job, 1)
+
+        inputs.progress = tick
+        results = run_sweep(inputs, cfg)
+    meta = {"task": task, "split": split, "agent": agent_path,
+            "policy": str(policy or default_policy_path(task)), "episodes": len(chosen), "repeats": cfg.repeats,
+            "seed": cfg.seed}
+    write_results(out, results, meta)
+    write_report(out, results, meta, findings(results))
+    return results
+
+
+def _print_points(results: dict) -> None:
+    table = Table(title="success vs help (mean over repeats)")
+    for col in ("method", "param", "EP %", "SR %", "SPL %", "EA"):
+        table.add_column(col)
+    for p in sorted(results["points"], key=lambda r: (r["method"], r["expert_proportion"])):
+        table.add_row(p["method"], str(p["param"]), f"{100 * p['expert_proportion']:.1f}", f"{100 * p['success']:.1f}",
+                      f"{100 * p['spl']:.1f}", f"{p['expert_actions']:.1f}")
+    Console().print(table)
+    for line in findings(results):
+        typer.echo(line)
+
+
+@app.command()
+def sweep(
+    task: str = typer.Option("objectnav", help="Task."),
+    split: str = typer.Option("val", help="Split to evaluate on."),
+    out: Path = typer.Option(..., help="Output directory for results.json/.csv, plots and report.md."),
+    agent: Path = typer.Option(None, help="Frozen agent [default: shipped]."),
+    policy: Path = typer.Option(None, help="Ask4Help policy [default: shipped]."),
+    repeats: int = typer.Option(SweepConfig.repeats, help="Repeats per point (different seeds)."),
+    episodes: int = typer.Option(None, help="Use N episodes spread over the split's scenes [default: all]."),
+    seed: int = typer.Option(0, help="Seed of the first repeat."),
+    predictor_policy: Path = typer.Option(None, help="Ablation: a policy trained with the success predictor."),
+    success_predictor: Path = typer.Option(None, help="The success predictor that policy reads."),
+    budget_policy: Path = typer.Option(None, help="A policy trained under the 20-step help budget."),
+) -> None:
+    """The full success-versus-help sweep: Ask4Help configs, NH over p, MC over eps, none, expert."""
+    if repeats < 1:
+        raise Ask4HelpError("--repeats must be at least 1")
+    cfg = replace(SweepConfig(), repeats=repeats, seed=seed)
+    results = _sweep(task, split, agent, policy, out, cfg, episodes, predictor_policy, success_predictor,
+                     budget_policy, "sweep")
+    _print_points(results)
+    typer.echo(f"wrote {out}/results.json, results.csv, success_vs_help.png, spl_vs_help.png, report.md")
+
+
+@app.command()
+def demo(
+    out: Path = typer.Option(Path("ask4help-demo"), help="Output directory."),
+    episodes: int = typer.Option(90, help="Val episodes (spread over the 15 scenes)."),
+    repeats: int = typer.Option(DEMO_SWEEP.repeats, help="Repeats per point."),
+) -> None:
+    """The main job: a reduced success-versus-help sweep on val with the shipped checkpoints."""
+    cfg = replace(DEMO_SWEEP, repeats=repeats)
+    results = _sweep("objectnav", "val", None, None, out, cfg, episodes, None, None, None, "demo")
+    _print_points(results)
+    typer.echo(f"wrote {out}/results.json, results.csv, success_vs_help.png, spl_vs_help.png, report.md")
+
+
+@app.command("calibrate")
+def calibrate_cmd(
+    task: str = typer.Option("objectnav", help="Task."),
+    agent: Path = typer.Option(None, help="Frozen agent [default: shipped]."),
+    policy: Path = typer.Option(..., help="Ask4Help policy; writes <policy>.calibration.json beside it."),
+    episodes: int = typer.Option(150, help="Calibration episodes from train-ask scenes."),
+    seed: int = typer.Option(0, help="Seed."),
+) -> None:
+    """Measure each reward configuration's expert proportion on train-ask (for --max-help)."""
+    frozen, _ = load_agent_or_default(task, agent)
+    net, setup, _ = load_policy_or_default(task, policy, frozen)
+    result = calibrate(setup, frozen, net, episodes=episodes, seed=seed)
+    path = calibration_path(policy)
+    path.write_text(json.dumps(result, indent=1) + "\n")
+    typer.echo(f"wrote {path}")

@@ -1,0 +1,107 @@
+"""Sweep outputs: ``results.json``, ``results.csv``, ``success_vs_help.png``, ``spl_vs_help.png``
+and ``report.md`` (matplotlib with the headless Agg backend)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from ask4help.help.loop import HELP_METRICS  # noqa: E402
+
+COLUMNS = ("method", "param", *HELP_METRICS, "episodes", *(f"{k}_std" for k in HELP_METRICS))
+LABELS = {"ask4help": "Ask4Help", "nh": "Naive Helper", "mc": "Model Confusion", "none": "agent alone",
+          "expert": "expert alone"}
+STYLE = {"ask4help": "o-", "nh": "s--", "mc": "^--"}
+
+
+def write_results(out: Path, results: dict, meta: dict) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps({**meta, **results}, indent=1) + "\n")
+    with open(out / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=("table", *COLUMNS), extrasaction="ignore")
+        w.writeheader()
+        for table, rows in results.items():
+            for row in rows:
+                w.writerow({"table": table, **row})
+
+
+def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: list[dict] | None = None) -> None:
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for method in ("ask4help", "nh", "mc"):
+        rows = sorted((p for p in points if p["method"] == method), key=lambda p: p["expert_proportion"])
+        if rows:
+            ax.errorbar([100 * p["expert_proportion"] for p in rows], [100 * p[metric] for p in rows],
+                        yerr=[100 * p[f"{metric}_std"] for p in rows], fmt=STYLE[method], label=LABELS[method],
+                        capsize=2, markersize=4)
+    if ablation:
+        rows = sorted(ablation, key=lambda p: p["expert_proportion"])
+        ax.errorbar([100 * p["expert_proportion"] for p in rows], [100 * p[metric] for p in rows],
+                    yerr=[100 * p[f"{metric}_std"] for p in rows], fmt="d:", label="Ask4Help + success predictor",
+                    capsize=2, markersize=4)
+    for method, style in (("none", ":"), ("expert", "-.")):
+        for p in points:
+            if p["method"] == method:
+                ax.axhline(100 * p[metric], linestyle=style, color="grey", label=LABELS[method])
+    ax.set_xlabel("expert proportion EP (%)")
+    ax.set_ylabel({"success": "success rate (%)", "spl": "SPL (%)"}[metric])
+    ax.set_xlim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / filename, dpi=120)
+    plt.close(fig)
+
+
+def _pct(row: dict, key: str) -> str:
+    return f"{100 * row[key]:.1f} ± {100 * row[key + '_std']:.1f}"
+
+
+def _table(rows: list[dict], param_name: str) -> list[str]:
+    lines = [f"| method | {param_name} | EP (%) | SR (%) | SPL (%) | EA | EL | requests |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['method']} | {r['param']} | {_pct(r, 'expert_proportion')} | {_pct(r, 'success')} | "
+            f"{_pct(r, 'spl')} | {r['expert_actions']:.1f} | {r['episode_length']:.1f} | {r['help_requests']:.2f} |"
+        )
+    return lines
+
+
+def help_needed(points: list[dict], method: str, success: float) -> float | None:
+    """The least expert proportion at which ``method`` reaches ``success`` (None if never)."""
+    ok = [p["expert_proportion"] for p in points if p["method"] == method and p["success"] >= success]
+    return min(ok) if ok else None
+
+
+def write_report(out: Path, results: dict, meta: dict, findings: list[str] | None = None) -> Path:
+    points = results["points"]
+    plot(out, points, "success", "success_vs_help.png", results.get("ablation"))
+    plot(out, points, "spl", "spl_vs_help.png", results.get("ablation"))
+    lines = [f"# Ask4Help report: {meta.get('task')} / {meta.get('split')}", ""]
+    lines += [f"- {k}: {v}" for k, v in meta.items()]
+    lines += ["", "![success vs help](success_vs_help.png) ![spl vs help](spl_vs_help.png)", ""]
+    lines += ["## Help needed for a success level", "", "| success | Ask4Help EP | NH EP | MC EP |", "|---|---|---|---|"]
+    for level in (0.6, 0.7, 0.8, 0.9):
+        cells = [help_needed(points, m, level) for m in ("ask4help", "nh", "mc")]
+        lines.append(f"| {level:.0%} | " + " | ".join("never" if c is None else f"{100 * c:.1f}%" for c in cells) + " |")
+    lines += ["", "## Trade-off points (mean ± std over repeats)", ""]
+    lines += _table(points, "param (config i / p / eps)")
+    sections = (
+        ("ce", "Noisy experts CE-eps (Ask4Help at one configuration; paper Table 2 without the human row)", "eps"),
+        ("mn", "Heuristic: M agent steps, then N expert steps, then the episode ends", "M x N"),
+        ("budget", "Expert available for at most 20 steps per episode", "config / eps"),
+        ("ablation", "Ablation: Ask4Help trained with the success-predictor input", "config i"),
+    )
+    for key, title, param in sections:
+        if results.get(key):
+            lines += ["", f"## {title}", ""] + _table(results[key], param)
+    if findings:
+        lines += ["", "## Findings", ""] + [f"- {f}" for f in findings]
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path

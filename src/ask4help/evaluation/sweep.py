@@ -1,0 +1,134 @@
+"""The success-versus-help sweep: Ask4Help over its reward configurations, NH over p, MC over eps,
+plus the agent alone and the expert alone; every point the mean of R repeats with std.
+
+Also the report's extra tables: CE-eps (noisy experts), the M x N heuristic, the budget-20
+comparison, and the success-predictor ablation (when a policy trained with it is given).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+
+from ask4help.envs.objectnav.episodes import Episode
+from ask4help.evaluation import helpers as H
+from ask4help.evaluation.evaluate import run_helper
+from ask4help.evaluation.metrics import aggregate, aggregate_repeats
+from ask4help.experts import ShortestPathExpert
+from ask4help.experts.corrupted import CorruptedExpert
+from ask4help.help.train import HelpSetup
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    reward_configs: tuple[int, ...] = tuple(range(30))
+    nh_p: tuple[float, ...] = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8)
+    mc_eps: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+    ce_eps: tuple[float, ...] = (0.0, 0.2, 0.4, 0.6, 0.8)
+    mn: tuple[int, ...] = (10, 20, 30, 40)
+    budget: int = 20
+    report_config: int | None = None  # the Ask4Help configuration used in the extra tables
+    repeats: int = 5
+    seed: int = 0
+    envs: int = 16
+
+
+DEMO_SWEEP = SweepConfig(
+    reward_configs=(0, 1, 3, 6, 9, 14, 19, 29),
+    nh_p=(0.05, 0.1, 0.2, 0.4, 0.6),
+    mc_eps=(0.1, 0.3, 0.5, 0.7, 0.9),
+    ce_eps=(0.0, 0.4, 0.8),
+    mn=(10, 40),
+    repeats=2,
+)
+
+
+@dataclass
+class SweepInputs:
+    setup: HelpSetup
+    agent: object
+    policy: object
+    episodes: Sequence[Episode]
+    split: str
+    predictor_policy: object = None  # an Ask4Help policy trained with the success predictor
+    predictor_setup: HelpSetup | None = None
+    success_predictor: object = None
+    budget_policy: object = None  # an Ask4Help policy trained under the help budget
+    budget_setup: HelpSetup | None = None
+    progress: Callable[[str], None] = field(default=lambda label: None)
+
+
+def _point(inputs: SweepInputs, cfg: SweepConfig, make_helper, setup=None, expert_eps=None, reward_config=0,
+           success_predictor=None) -> dict:
+    runs = []
+    for r in range(cfg.repeats):
+        seed = cfg.seed + r
+        expert = ShortestPathExpert() if expert_eps is None else CorruptedExpert(ShortestPathExpert(), expert_eps, seed=seed)
+        metrics = run_helper(
+            setup or inputs.setup, inputs.agent, make_helper(), inputs.episodes, inputs.split, expert=expert,
+            num_envs=cfg.envs, seed=seed, reward_config=reward_config, success_predictor=success_predictor,
+        )
+        runs.append(aggregate(metrics))
+    return aggregate_repeats(runs)
+
+
+def count_points(inputs: SweepInputs, cfg: SweepConfig) -> int:
+    n = len(cfg.reward_configs) + len(cfg.nh_p) + len(cfg.mc_eps) + 2
+    n += len(cfg.ce_eps) + len(cfg.mn) ** 2 + 2
+    if inputs.budget_policy is not None:
+        n += 1
+    if inputs.predictor_policy is not None:
+        n += len(cfg.reward_configs)
+    return n
+
+
+def run_sweep(inputs: SweepInputs, cfg: SweepConfig) -> dict:
+    """Every point of the report; ``{"points": [...], "ce": [...], "mn": [...], "budget": [...],
+    "ablation": [...]}``, each entry ``{"method", "param", <metrics>}``."""
+    out = {"points": [], "ce": [], "mn": [], "budget": [], "ablation": []}
+
+    def add(table, method, param, **kw):
+        inputs.progress(f"{table}: {method} {param}")
+        out[table].append({"method": method, "param": param, **_point(inputs, cfg, **kw)})
+
+    for i in cfg.reward_configs:
+        add("points", "ask4help", i, make_helper=lambda i=i: H.Ask4HelpHelper(inputs.policy, i), reward_config=i)
+    for p in cfg.nh_p:
+        add("points", "nh", p, make_helper=lambda p=p: H.NaiveHelper(p))
+    for e in cfg.mc_eps:
+        add("points", "mc", e, make_helper=lambda e=e: H.ModelConfusion(e))
+    add("points", "none", None, make_helper=H.NoHelp)
+    add("points", "expert", None, make_helper=H.ExpertOnly)
+
+    chosen = cfg.report_config if cfg.report_config is not None else cfg.reward_configs[len(cfg.reward_configs) // 2]
+    for e in cfg.ce_eps:
+        add("ce", "ask4help", e, make_helper=lambda: H.Ask4HelpHelper(inputs.policy, chosen), expert_eps=e,
+            reward_config=chosen)
+    for m in cfg.mn:
+        for n in cfg.mn:
+            add("mn", "mn", f"{m}x{n}", make_helper=lambda m=m, n=n: H.HeuristicMN(m, n))
+
+    budget_setup = replace(inputs.setup, loop=replace(inputs.setup.loop, budget=cfg.budget))
+    add("budget", "ask4help (trained without budget)", chosen,
+        make_helper=lambda: H.Ask4HelpHelper(inputs.policy, chosen), setup=budget_setup, reward_config=chosen)
+    if inputs.budget_policy is not None:
+        bs = replace(inputs.budget_setup, loop=replace(inputs.budget_setup.loop, budget=cfg.budget))
+        add("budget", "ask4help (trained with budget)", chosen,
+            make_helper=lambda: H.Ask4HelpHelper(inputs.budget_policy, chosen), setup=bs, reward_config=chosen)
+    mc_eps = best_mc_eps(out["points"])
+    add("budget", "mc", mc_eps, make_helper=lambda: H.ModelConfusion(mc_eps), setup=budget_setup)
+
+    if inputs.predictor_policy is not None:
+        for i in cfg.reward_configs:
+            add("ablation", "ask4help + success predictor", i,
+                make_helper=lambda i=i: H.Ask4HelpHelper(inputs.predictor_policy, i), setup=inputs.predictor_setup,
+                reward_config=i, success_predictor=inputs.success_predictor)
+    return out
+
+
+def best_mc_eps(points: list[dict]) -> float:
+    """The MC margin with the highest success among those using at most 50% expert help."""
+    mc = [p for p in points if p["method"] == "mc" and p["expert_proportion"] <= 0.5] or [
+        p for p in points if p["method"] == "mc"
+    ]
+    return max(mc, key=lambda p: p["success"])["param"]
