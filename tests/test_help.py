@@ -170,3 +170,25 @@ def test_learns_to_ask_when_failure_is_expensive():
 def test_learns_not_to_ask_when_failure_is_almost_free():
     stats = _learn(fail_cost=0.05)
     assert stats["episode/expert_proportion"] < 0.1 and stats["episode/asked_at_all"] < 0.2, stats
+
+
+def test_one_policy_serves_two_preferences():
+    """Trained with two reward configurations (failure almost free / expensive), the same weights
+    never ask at the first and always ask at the second."""
+    from ask4help.envs.registry import task_config
+    from ask4help.evaluation.episodes import select_episodes
+    from ask4help.evaluation.evaluate import evaluate_helper
+    from ask4help.evaluation.helpers import Ask4HelpHelper
+
+    agent = AlwaysEnd()
+    setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(0.05, 10.0)))
+    cfg = PPOConfig(total_steps=16_000, num_envs=8, num_steps=32, lr=1e-3, num_minibatches=2, checkpoint_every=0,
+                    seed=0, clip_vloss=False)
+    trainer = help_policy_trainer(setup, agent, cfg, None)
+    trainer.train(progress=False)
+    trainer.close()
+    episodes = select_episodes("val", task_config(TINY), limit=40)
+    cheap = evaluate_helper(setup, agent, Ask4HelpHelper(trainer.policy, 0), episodes, "val", reward_config=0)
+    costly = evaluate_helper(setup, agent, Ask4HelpHelper(trainer.policy, 1), episodes, "val", reward_config=1)
+    assert cheap["expert_proportion"] < 0.1 and costly["expert_proportion"] > 0.8
+    assert costly["success"] > 0.9 > cheap["success"]

@@ -191,6 +191,9 @@ class PPOConfig:
     update_epochs: int = 4
     num_minibatches: int = 1  # splits the ENVS: each minibatch holds whole sequences
     norm_adv: bool = True
+    # rewards are multiplied by this for learning (logged returns stay unscaled); keeps the value
+    # loss from dominating the clipped gradient when returns are large
+    reward_scale: float = 1.0
     target_kl: float | None = None  # stop the epochs early when approx KL exceeds it
     seed: int = 0
     checkpoint_every: int = 100_000  # env steps; 0 = only the final checkpoint
@@ -232,13 +235,17 @@ AGENT_PPO = PPOConfig(
 )
 
 
-# Official Ask4Help config, but lr 1e-3 and 4 minibatches: measured to learn ~3x faster here.
+# Official Ask4Help config (rollout 64, 4 epochs, clip 0.1, entropy 0.01, grad norm 0.5), except
+# lr 1e-3, 4 minibatches and an unclipped value loss (returns reach -30: a value clipped to move
+# 0.1 per update cannot follow them), as for the agent. 1.5M frames: measured on train-ask, 600k
+# frames gave a policy whose expert proportion hardly depended on the reward configuration.
 HELP_PPO = PPOConfig(
-    total_steps=1_000_000,
+    total_steps=1_500_000,
     num_envs=16,
     num_steps=64,
     lr=1e-3,
     num_minibatches=4,
+    clip_vloss=False,
     checkpoint_every=100_000,
     torch_threads=1,
 )

@@ -17,3 +17,7 @@ class UnknownChoiceError(Ask4HelpError, ValueError):
 
 class CheckpointError(Ask4HelpError):
     """A checkpoint that is missing, truncated, not a checkpoint, or made for something else."""
+
+
+class InvalidValueError(Ask4HelpError, ValueError):
+    """A flag or parameter value outside its valid range."""

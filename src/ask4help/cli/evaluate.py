@@ -78,6 +78,7 @@ def evaluate(
     helper: str = typer.Option("expert", help=f"Who acts: {', '.join(HELPERS)}."),
     agent: Path = typer.Option(None, help="Frozen agent checkpoint [default: the shipped one]."),
     policy: Path = typer.Option(None, help="Ask4Help policy checkpoint [default: the shipped one]."),
+    success_predictor: Path = typer.Option(None, help="The success predictor the policy reads (if it was trained with one)."),
     reward_config: int = typer.Option(None, help="Ask4Help reward configuration i (r_fail = -(i+1))."),
     max_help: float = typer.Option(None, help="Ask4Help: pick the configuration whose calibrated (train-ask) "
                                               "expert proportion is the largest not above F."),
@@ -106,9 +107,13 @@ def evaluate(
         raise Ask4HelpError(f"--budget must be >= 0, got {budget}")
     chosen = select_episodes(split, cfg, scene=scene, category=category, limit=episodes)
     frozen, agent_path = load_agent_or_default(task, agent, allow_random=helper == "expert")
-    setup, net = HelpSetup(task=task), None
+    setup, net, predictor = HelpSetup(task=task), None, None
     if helper == "ask4help":
-        net, setup, _ = load_policy_or_default(task, policy, frozen)
+        if success_predictor is not None:
+            from ask4help.help.success_predictor import load_success_predictor
+
+            predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
+        net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
         if max_help is not None:
             if reward_config is not None:
                 raise Ask4HelpError("give --reward-config or --max-help, not both")
@@ -130,7 +135,8 @@ def evaluate(
         chooser = make_helper(helper, p, eps, m, n, net, reward_config or 0)
         ex = make_expert(expert, expert_eps, seed + r)
         per_episode = run_helper(
-            setup, frozen, chooser, chosen, split, expert=ex, num_envs=envs, seed=seed + r, reward_config=reward_config or 0
+            setup, frozen, chooser, chosen, split, expert=ex, num_envs=envs, seed=seed + r,
+            reward_config=reward_config or 0, success_predictor=predictor,
         )
         runs.append(aggregate(per_episode))
     results = aggregate_repeats(runs) if repeats > 1 else runs[0]

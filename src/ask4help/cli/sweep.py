@@ -14,7 +14,7 @@ from rich.table import Table
 from ask4help.cli.app import app
 from ask4help.cli.common import default_policy_path, load_agent_or_default, load_policy_or_default
 from ask4help.envs.registry import task_config
-from ask4help.errors import Ask4HelpError
+from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.calibration import calibrate, calibration_path
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.report import help_needed, write_report, write_results
@@ -102,11 +102,15 @@ def sweep(
     predictor_policy: Path = typer.Option(None, help="Ablation: a policy trained with the success predictor."),
     success_predictor: Path = typer.Option(None, help="The success predictor that policy reads."),
     budget_policy: Path = typer.Option(None, help="A policy trained under the 20-step help budget."),
+    grid: str = typer.Option("paper", help="paper: all 30 configs, 10 p, 10 eps, 4x4 M x N; reduced: the demo's grid."),
 ) -> None:
     """The full success-versus-help sweep: Ask4Help configs, NH over p, MC over eps, none, expert."""
     if repeats < 1:
         raise Ask4HelpError("--repeats must be at least 1")
-    cfg = replace(SweepConfig(), repeats=repeats, seed=seed)
+    grids = {"paper": SweepConfig(), "reduced": DEMO_SWEEP}
+    if grid not in grids:
+        raise UnknownChoiceError("--grid", grid, grids)
+    cfg = replace(grids[grid], repeats=repeats, seed=seed)
     results = _sweep(task, split, agent, policy, out, cfg, episodes, predictor_policy, success_predictor,
                      budget_policy, "sweep")
     _print_points(results)

@@ -20,6 +20,7 @@ from abc import ABC, abstractmethod
 import numpy as np
 import torch
 
+from ask4help.errors import InvalidValueError
 from ask4help.help.loop import AGENT, EXPERT, HelpVectorEnv
 
 
@@ -54,7 +55,7 @@ class NaiveHelper(Helper):
 
     def __init__(self, p: float):
         if not 0.0 <= p <= 1.0:
-            raise ValueError(f"--p must be in [0, 1], got {p}")
+            raise InvalidValueError(f"--p must be in [0, 1], got {p}")
         self.p = p
         self.rng = np.random.default_rng(0)
 
@@ -70,7 +71,7 @@ class ModelConfusion(Helper):
 
     def __init__(self, eps: float):
         if not 0.0 <= eps <= 1.0:
-            raise ValueError(f"--eps must be in [0, 1], got {eps}")
+            raise InvalidValueError(f"--eps must be in [0, 1], got {eps}")
         self.eps = eps
 
     def decide(self, loop, obs, episode_start):
@@ -84,7 +85,7 @@ class HeuristicMN(Helper):
 
     def __init__(self, m: int, n: int):
         if m < 0 or n < 0 or m + n < 1:
-            raise ValueError(f"--m and --n must be >= 0 with m + n >= 1, got {m} and {n}")
+            raise InvalidValueError(f"--m and --n must be >= 0 with m + n >= 1, got {m} and {n}")
         self.m, self.n = m, n
         self.step_limit = m + n
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from ask4help.errors import InvalidValueError
 from ask4help.experts.base import Expert
 
 
@@ -14,7 +15,7 @@ class CorruptedExpert(Expert):
 
     def __init__(self, expert: Expert, eps: float, non_end_actions=(0, 1, 2), seed: int = 0):
         if not 0.0 <= eps <= 1.0:
-            raise ValueError(f"--expert-eps must be in [0, 1], got {eps}")
+            raise InvalidValueError(f"--expert-eps must be in [0, 1], got {eps}")
         self.expert, self.eps = expert, eps
         self.non_end_actions = np.asarray(non_end_actions)
         self.rng = np.random.default_rng(seed)

@@ -300,7 +300,7 @@ class PPOTrainer:
                 self.global_step += B * self.world_size
                 term, trunc = np.asarray(term, dtype=bool), np.asarray(trunc, dtype=bool)
                 reward = np.asarray(reward, dtype=np.float64)
-                buf.rewards[t] = torch.as_tensor(reward, dtype=torch.float32, device=self.device)
+                buf.rewards[t] = torch.as_tensor(reward * cfg.reward_scale, dtype=torch.float32, device=self.device)
                 buf.terminated[t] = torch.as_tensor(term, device=self.device)
                 buf.truncated[t] = torch.as_tensor(trunc & ~term, device=self.device)
                 done = term | trunc

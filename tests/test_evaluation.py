@@ -1,0 +1,145 @@
+"""Helpers' decisions, the corrupted expert, --max-help selection, the sweep's files and the CLI."""
+
+import csv
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from ask4help.agents.base import freeze
+from ask4help.agents.registry import build_agent
+from ask4help.config import AskRewardConfig
+from ask4help.envs import make_task_env
+from ask4help.envs.registry import task_config
+from ask4help.errors import Ask4HelpError
+from ask4help.evaluation import helpers as H
+from ask4help.evaluation.calibration import select_config
+from ask4help.evaluation.episodes import select_episodes
+from ask4help.evaluation.evaluate import evaluate_helper
+from ask4help.evaluation.report import COLUMNS, write_report, write_results
+from ask4help.evaluation.sweep import SweepConfig, SweepInputs, run_sweep
+from ask4help.experts.base import Expert
+from ask4help.experts.corrupted import CorruptedExpert
+from ask4help.help.loop import HELP_METRICS
+from ask4help.help.policy import Ask4HelpPolicy
+from ask4help.help.train import HelpSetup, make_help_env
+
+TINY = "objectnav-tiny"
+
+
+def _fake_loop(b, logits=None, steps=None):
+    return SimpleNamespace(num_envs=b, agent_logits=logits, who=[[False] * s for s in (steps or [0] * b)])
+
+
+def test_naive_helper_asks_at_rate_p():
+    nh = H.NaiveHelper(0.3)
+    nh.reset(1000, seed=1)
+    asks = np.concatenate([nh.decide(_fake_loop(1000), {}, None) for _ in range(20)])
+    assert abs(asks.mean() - 0.3) < 0.01
+    assert H.NaiveHelper(0.0).decide(_fake_loop(5), {}, None).sum() == 0
+    with pytest.raises(ValueError):
+        H.NaiveHelper(1.5)
+
+
+def test_model_confusion_margin_rule():
+    probs = torch.tensor([[0.5, 0.45, 0.05, 0.0], [0.9, 0.05, 0.05, 0.0], [0.4, 0.3, 0.2, 0.1]])
+    logits = probs.clamp_min(1e-9).log()
+    mc = H.ModelConfusion(0.2)
+    assert mc.decide(_fake_loop(3, logits), {}, None).tolist() == [1, 0, 1]  # margins .05, .85, .10
+    assert H.ModelConfusion(0.08).decide(_fake_loop(3, logits), {}, None).tolist() == [1, 0, 0]
+
+
+def test_mn_heuristic_schedule_and_episode_cut():
+    mn = H.HeuristicMN(2, 3)
+    assert mn.step_limit == 5
+    assert mn.decide(_fake_loop(5, steps=[0, 1, 2, 4, 5]), {}, None).tolist() == [0, 0, 1, 1, 1]
+    agent = freeze(build_agent(make_task_env(TINY, "val")))
+    episodes = select_episodes("val", task_config(TINY), limit=20)
+    m = evaluate_helper(HelpSetup(task=TINY), agent, H.HeuristicMN(2, 3), episodes, "val")
+    assert m["episode_length"] <= 5 and m["longest_expert_span"] <= 3
+
+
+def test_budget_cut_off_in_evaluation():
+    agent = freeze(build_agent(make_task_env(TINY, "val")))
+    episodes = select_episodes("val", task_config(TINY), limit=20)
+    from dataclasses import replace
+
+    setup = HelpSetup(task=TINY)
+    setup = replace(setup, loop=replace(setup.loop, budget=1))
+    m = evaluate_helper(setup, agent, H.ExpertOnly(), episodes, "val")
+    assert m["expert_actions"] <= 1.0 and m["expert_proportion"] < 1.0
+
+
+class _AlwaysEndExpert(Expert):
+    def act(self, env):
+        return 3
+
+
+def test_corrupted_expert_noise_rate():
+    ce = CorruptedExpert(_AlwaysEndExpert(), 0.3, seed=0)
+    actions = np.array([ce.act(None) for _ in range(20_000)])
+    assert abs((actions != 3).mean() - 0.3) < 0.015  # random actions are never End
+    assert set(np.unique(actions[actions != 3])) == {0, 1, 2}
+    assert all(CorruptedExpert(_AlwaysEndExpert(), 0.0).act(None) == 3 for _ in range(100))
+
+
+def test_max_help_selects_largest_calibrated_proportion_not_above_target():
+    cal = {"configs": [{"reward_config": i, "expert_proportion": ep, "success": 0.5}
+                       for i, ep in enumerate([0.02, 0.05, 0.11, 0.18, 0.25])]}
+    assert select_config(cal, 0.2) == 3
+    assert select_config(cal, 0.05) == 1
+    assert select_config(cal, 1.0) == 4
+    with pytest.raises(Ask4HelpError, match="least is 0.020"):
+        select_config(cal, 0.01)
+    with pytest.raises(Ask4HelpError):
+        select_config(cal, 1.5)
+
+
+def test_tiny_sweep_writes_every_file(tmp_path):
+    agent = freeze(build_agent(make_task_env(TINY, "val")))
+    setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(1.0, 2.0, 3.0)))
+    probe = make_help_env(setup, agent, "train-ask", 1)
+    policy = Ask4HelpPolicy(probe.single_observation_space, setup.policy).eval()
+    episodes = select_episodes("val", task_config(TINY), limit=8)
+    cfg = SweepConfig(reward_configs=(0, 2), nh_p=(0.2,), mc_eps=(0.3,), ce_eps=(0.0, 0.5), mn=(2,), repeats=2,
+                      envs=4)
+    results = run_sweep(SweepInputs(setup=setup, agent=agent, policy=policy, episodes=episodes, split="val"), cfg)
+    meta = {"task": TINY, "split": "val"}
+    write_results(tmp_path, results, meta)
+    write_report(tmp_path, results, meta, ["a finding"])
+    for name in ("results.json", "results.csv", "success_vs_help.png", "spl_vs_help.png", "report.md"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    data = json.loads((tmp_path / "results.json").read_text())
+    methods = {p["method"] for p in data["points"]}
+    assert methods == {"ask4help", "nh", "mc", "none", "expert"}
+    for p in data["points"]:
+        assert {"method", "param", *HELP_METRICS, "episodes"} <= p.keys()
+        assert all(f"{k}_std" in p for k in HELP_METRICS)
+    with open(tmp_path / "results.csv") as f:
+        header = next(csv.reader(f))
+    assert header == ["table", *COLUMNS]
+    report = (tmp_path / "report.md").read_text()
+    for title in ("Trade-off points", "CE-eps", "M agent steps", "at most 20 steps"):
+        assert title in report
+
+
+def test_evaluate_json_keys_and_flag_errors(run_cli):
+    code, out, err = run_cli("evaluate", "--task", "objectnav", "--helper", "nh", "--p", "0.5", "--episodes", "6",
+                             "--repeats", "2", "--json")  # the shipped agent
+    assert code == 0, err
+    data = json.loads(out)
+    keys = {"success", "spl", "expert_proportion", "expert_actions", "episode_length", "asked_at_all",
+            "longest_expert_span", "help_requests", "episodes"}
+    assert keys <= data.keys() and all(f"{k}_std" in data for k in keys - {"episodes"})
+
+
+def test_bad_helper_flags_are_one_line_errors(run_cli):
+    for args, word in ((("--helper", "nh"), "--p"), (("--helper", "mc"), "--eps"), (("--helper", "mn", "--m", "3"), "--n"),
+                       (("--expert", "corrupted"), "--expert-eps"), (("--expert", "oracle"), "oracle"),
+                       (("--helper", "none", "--reward-config", "3"), "--reward-config"),
+                       (("--helper", "nh", "--p", "2"), "--p")):
+        code, _, err = run_cli("evaluate", *args, "--episodes", "2")
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and word in lines[0], (args, err)
