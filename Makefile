@@ -15,7 +15,7 @@ $(STAMP): requirements-lock.txt pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/ask4help evaluate --task objectnav --split val --helper expert
+	$(BIN)/ask4help demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -32,7 +32,20 @@ def sb3() -> float:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    env = DummyVecEnv([lambda: make_task_env("objectnav", "train-agent") for _ in range(16)])
+    import gymnasium as gym
+    import numpy as np
+
+    class FloatImage(gym.ObservationWrapper):  # uint8 7x7 would make SB3 pick NatureCNN (8x8 kernels)
+        def __init__(self, env):
+            super().__init__(env)
+            spaces = dict(env.observation_space.spaces)
+            spaces["image"] = gym.spaces.Box(0.0, 255.0, spaces["image"].shape, np.float32)
+            self.observation_space = gym.spaces.Dict(spaces)
+
+        def observation(self, obs):
+            return {**obs, "image": obs["image"].astype(np.float32)}
+
+    env = DummyVecEnv([lambda: FloatImage(make_task_env("objectnav", "train-agent")) for _ in range(16)])
     model = PPO("MultiInputPolicy", env, n_steps=64, batch_size=256, n_epochs=4, learning_rate=1e-3, device="cpu", seed=0)
     model.learn(1024)  # warm-up
     t = time.perf_counter()
