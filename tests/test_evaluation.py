@@ -2,6 +2,7 @@
 
 import csv
 import json
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -105,7 +106,13 @@ def test_tiny_sweep_writes_every_file(tmp_path):
     episodes = select_episodes("val", task_config(TINY), limit=8)
     cfg = SweepConfig(reward_configs=(0, 2), nh_p=(0.2,), mc_eps=(0.3,), ce_eps=(0.0, 0.5), mn=(2,), repeats=2,
                       envs=4)
-    results = run_sweep(SweepInputs(setup=setup, agent=agent, policy=policy, episodes=episodes, split="val"), cfg)
+    calibration = {"configs": [{"reward_config": 0, "expert_proportion": 0.04, "success": 0.4},
+                               {"reward_config": 1, "expert_proportion": 0.5, "success": 0.5},
+                               {"reward_config": 2, "expert_proportion": 0.09, "success": 0.6}]}
+    inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=episodes, split="val",
+                         calibration=calibration)
+    results = run_sweep(inputs, replace(cfg, max_help_targets=(0.05, 0.1)))
+    assert [(r["method"], r["param"]) for r in results["deploy"]] == [("--max-help 0.05", 0), ("--max-help 0.1", 2)]
     meta = {"task": TINY, "split": "val"}
     write_results(tmp_path, results, meta)
     write_report(tmp_path, results, meta, ["a finding"])
@@ -121,7 +128,7 @@ def test_tiny_sweep_writes_every_file(tmp_path):
         header = next(csv.reader(f))
     assert header == ["table", *COLUMNS]
     report = (tmp_path / "report.md").read_text()
-    for title in ("Trade-off points", "CE-eps", "M agent steps", "at most 20 steps"):
+    for title in ("Trade-off points", "CE-eps", "M agent steps", "at most 20 steps", "--max-help target"):
         assert title in report
 
 

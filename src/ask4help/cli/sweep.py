@@ -32,7 +32,7 @@ def spread(episodes, n: int | None):
 
 
 def findings(results: dict) -> list[str]:
-    pts = results["points"]
+    pts = results["points"] + [{**r, "method": "ask4help"} for r in results.get("deploy", [])]
     out = []
     alone = next(p for p in pts if p["method"] == "none")
     out.append(f"The agent alone succeeds in {100 * alone['success']:.1f}% of episodes.")
@@ -48,7 +48,10 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
     frozen, agent_path = load_agent_or_default(task, agent)
     net, setup, _ = load_policy_or_default(task, policy, frozen)
     chosen = spread(select_episodes(split, task_config(task)), episodes)
-    inputs = SweepInputs(setup=setup, agent=frozen, policy=net, episodes=chosen, split=split)
+    from ask4help.evaluation.calibration import load_calibration
+
+    inputs = SweepInputs(setup=setup, agent=frozen, policy=net, episodes=chosen, split=split,
+                         calibration=load_calibration(policy or default_policy_path(task)))
     if predictor_policy is not None:
         from ask4help.help.success_predictor import load_success_predictor
 

@@ -80,14 +80,16 @@ def help_needed(points: list[dict], method: str, success: float) -> float | None
 
 def write_report(out: Path, results: dict, meta: dict, findings: list[str] | None = None) -> Path:
     points = results["points"]
-    plot(out, points, "success", "success_vs_help.png", results.get("ablation"))
-    plot(out, points, "spl", "spl_vs_help.png", results.get("ablation"))
+    # the --max-help rows are Ask4Help points too (configurations the grid may not hold)
+    curve = points + [{**r, "method": "ask4help"} for r in results.get("deploy", [])]
+    plot(out, curve, "success", "success_vs_help.png", results.get("ablation"))
+    plot(out, curve, "spl", "spl_vs_help.png", results.get("ablation"))
     lines = [f"# Ask4Help report: {meta.get('task')} / {meta.get('split')}", ""]
     lines += [f"- {k}: {v}" for k, v in meta.items()]
     lines += ["", "![success vs help](success_vs_help.png) ![spl vs help](spl_vs_help.png)", ""]
     lines += ["## Help needed for a success level", "", "| success | Ask4Help EP | NH EP | MC EP |", "|---|---|---|---|"]
     for level in (0.6, 0.7, 0.8, 0.9):
-        cells = [help_needed(points, m, level) for m in ("ask4help", "nh", "mc")]
+        cells = [help_needed(curve, m, level) for m in ("ask4help", "nh", "mc")]
         lines.append(f"| {level:.0%} | " + " | ".join("never" if c is None else f"{100 * c:.1f}%" for c in cells) + " |")
     lines += ["", "## Trade-off points (mean ± std over repeats)", ""]
     lines += _table(points, "param (config i / p / eps)")
@@ -96,10 +98,14 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
         ("mn", "Heuristic: M agent steps, then N expert steps, then the episode ends", "M x N"),
         ("budget", "Expert available for at most 20 steps per episode", "config / eps"),
         ("ablation", "Ablation: Ask4Help trained with the success-predictor input", "config i"),
+        ("deploy", "Deployment by help budget: --max-help target (calibrated on train-ask) against help achieved on "
+                   "this split", "chosen config"),
     )
     for key, title, param in sections:
         if results.get(key):
             lines += ["", f"## {title}", ""] + _table(results[key], param)
+    if findings is None:
+        findings = []
     if findings:
         lines += ["", "## Findings", ""] + [f"- {f}" for f in findings]
     path = out / "report.md"

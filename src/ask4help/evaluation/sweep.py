@@ -11,6 +11,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 from ask4help.envs.objectnav.episodes import Episode
+from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.metrics import aggregate, aggregate_repeats
@@ -28,6 +29,7 @@ class SweepConfig:
     mn: tuple[int, ...] = (10, 20, 30, 40)
     budget: int = 20
     report_config: int | None = None  # the Ask4Help configuration used in the extra tables
+    max_help_targets: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2)
     repeats: int = 5
     seed: int = 0
     envs: int = 16
@@ -55,6 +57,7 @@ class SweepInputs:
     success_predictor: object = None
     budget_policy: object = None  # an Ask4Help policy trained under the help budget
     budget_setup: HelpSetup | None = None
+    calibration: dict | None = None  # train-ask calibration of ``policy`` (for --max-help targets)
     progress: Callable[[str], None] = field(default=lambda label: None)
 
 
@@ -79,13 +82,15 @@ def count_points(inputs: SweepInputs, cfg: SweepConfig) -> int:
         n += 1
     if inputs.predictor_policy is not None:
         n += len(cfg.reward_configs)
+    if inputs.calibration is not None:
+        n += len(cfg.max_help_targets)
     return n
 
 
 def run_sweep(inputs: SweepInputs, cfg: SweepConfig) -> dict:
     """Every point of the report; ``{"points": [...], "ce": [...], "mn": [...], "budget": [...],
     "ablation": [...]}``, each entry ``{"method", "param", <metrics>}``."""
-    out = {"points": [], "ce": [], "mn": [], "budget": [], "ablation": []}
+    out = {"points": [], "ce": [], "mn": [], "budget": [], "ablation": [], "deploy": []}
 
     def add(table, method, param, **kw):
         inputs.progress(f"{table}: {method} {param}")
@@ -117,6 +122,20 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig) -> dict:
             make_helper=lambda: H.Ask4HelpHelper(inputs.budget_policy, chosen), setup=bs, reward_config=chosen)
     mc_eps = best_mc_eps(out["points"])
     add("budget", "mc", mc_eps, make_helper=lambda: H.ModelConfusion(mc_eps), setup=budget_setup)
+
+    if inputs.calibration is not None:
+        from ask4help.evaluation.calibration import select_config
+
+        for target in cfg.max_help_targets:
+            try:
+                i = select_config(inputs.calibration, target)
+            except Ask4HelpError:  # no configuration asks that little
+                continue
+            known = [p for p in out["points"] if p["method"] == "ask4help" and p["param"] == i]
+            row = dict(known[0]) if known else {"method": "ask4help", "param": i, **_point(
+                inputs, cfg, make_helper=lambda i=i: H.Ask4HelpHelper(inputs.policy, i), reward_config=i)}
+            inputs.progress(f"deploy: max help {target}")
+            out["deploy"].append({**row, "method": f"--max-help {target}", "param": i})
 
     if inputs.predictor_policy is not None:
         for i in cfg.reward_configs:
