@@ -9,7 +9,6 @@ from ask4help.agents.base import freeze
 from ask4help.agents.objectnav_agent import ObjectNavAgent
 from ask4help.checkpoint import load_checkpoint, observation_spec
 from ask4help.config import AgentConfig, from_dict
-from ask4help.envs.objectnav.categories import NUM_CATEGORIES
 from ask4help.errors import CheckpointError
 
 AGENT_KIND = "agent"
@@ -48,4 +47,4 @@ def load_agent(path: str | Path, task: str, env) -> ObjectNavAgent:
     return freeze(agent)
 
 
-__all__ = ["AGENT_KIND", "NUM_CATEGORIES", "build_agent", "default_agent_path", "load_agent", "shipped_checkpoint"]
+__all__ = ["AGENT_KIND", "build_agent", "default_agent_path", "load_agent", "shipped_checkpoint"]

@@ -132,6 +132,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         self.expert_acted = np.zeros(b, dtype=np.int64)
         self.reward_config = np.array([self._draw_config() for _ in range(b)], dtype=np.int64)
         self.who = [[] for _ in range(b)]  # per env, per step: True where the expert acted
+        self.expert_steps = np.zeros(b, dtype=np.int64)  # = sum(who[i]), kept to avoid rescans
         self._read_observations(task_obs, np.ones(b, dtype=bool))
         return self._observation(), {}
 
@@ -141,11 +142,11 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             raise ValueError(f"help decisions must be 0 (agent) or 1 (expert), got {ask.tolist()}")
         want = ask == EXPERT
         if self.loop.budget is not None:
-            used = np.array([sum(w) for w in self.who])
-            expert_acts = want & (used < self.loop.budget)
+            expert_acts = want & (self.expert_steps < self.loop.budget)
         else:
             expert_acts = want
-        first = expert_acts & np.array([not any(w) for w in self.who])
+        first = expert_acts & (self.expert_steps == 0)
+        self.expert_steps += expert_acts
         actions = self.agent_action.copy()
         for i in np.flatnonzero(expert_acts):  # the expert is queried only where it acts
             actions[i] = self.expert.act(self.envs[i])
@@ -170,6 +171,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         reward = ask_rewards(self.rewards, self.reward_config, expert_acts, first, done & ~succeeded, succeeded)
         self.prev_ask = np.where(done, 0, ask)
         self.expert_acted = np.where(done, 0, expert_acts.astype(np.int64))
+        self.expert_steps[done] = 0
         for i in np.flatnonzero(done):
             self.who[i] = []
             self.reward_config[i] = self._draw_config()
@@ -266,6 +268,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         self.expert_acted = np.array(s["expert_acted"], dtype=np.int64)
         self.reward_config = np.array(s["reward_config"], dtype=np.int64)
         self.who = [list(w) for w in s["who"]]
+        self.expert_steps = np.array([sum(w) for w in self.who], dtype=np.int64)
         self._rng.bit_generator.state = s["rng"]
         self._torch_gen.set_state(torch.tensor(s["torch_gen"], dtype=torch.uint8))
         self.agent_action = np.array(s["agent_action"], dtype=np.int64)
