@@ -9,7 +9,7 @@ import torch
 
 from ask4help.agents.base import freeze, weights_checksum
 from ask4help.agents.registry import build_agent, load_agent
-from ask4help.agents.train import agent_trainer, make_vector_env
+from ask4help.agents.train import agent_trainer
 from ask4help.checkpoint import load_checkpoint
 from ask4help.cli.train_agent import AGENT_DEFAULTS
 from ask4help.envs import make_task_env
