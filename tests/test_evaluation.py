@@ -20,7 +20,7 @@ from ask4help.evaluation.calibration import select_config
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluate_helper
 from ask4help.evaluation.report import COLUMNS, write_report, write_results
-from ask4help.evaluation.sweep import SweepConfig, SweepInputs, run_sweep
+from ask4help.evaluation.sweep import SweepConfig, SweepInputs, count_points, run_sweep
 from ask4help.experts.base import Expert
 from ask4help.experts.corrupted import CorruptedExpert
 from ask4help.help.loop import HELP_METRICS
@@ -111,8 +111,16 @@ def test_tiny_sweep_writes_every_file(tmp_path):
                                {"reward_config": 2, "expert_proportion": 0.09, "success": 0.6}]}
     inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=episodes, split="val",
                          calibration=calibration)
-    results = run_sweep(inputs, replace(cfg, max_help_targets=(0.05, 0.1)))
-    assert [(r["method"], r["param"]) for r in results["deploy"]] == [("--max-help 0.05", 0), ("--max-help 0.1", 2)]
+    ticks = []
+    inputs.progress = ticks.append
+    results = run_sweep(inputs, replace(cfg, max_help_targets=(0.05, 0.1, 0.6)))
+    assert len(ticks) == count_points(inputs, replace(cfg, max_help_targets=(0.05, 0.1, 0.6)))
+    # 0.6 picks configuration 1, which the sweep did not cover: it is measured for its row
+    assert [(r["method"], r["param"]) for r in results["deploy"]] == [
+        ("--max-help 0.05", 0), ("--max-help 0.1", 2), ("--max-help 0.6", 1)]
+    assert [r["method"] for r in results["budget"]] == ["ask4help (trained without budget)", "mc"]
+    # points are independent and seeded: two forked workers give the same results in the same order
+    assert run_sweep(inputs, replace(cfg, max_help_targets=(0.05, 0.1, 0.6)), workers=2) == results
     meta = {"task": TINY, "split": "val"}
     write_results(tmp_path, results, meta)
     write_report(tmp_path, results, meta, ["a finding"])

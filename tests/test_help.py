@@ -65,6 +65,15 @@ def test_reward_terms():
         succeeded=np.array([False, False, False, True]),
     )
     assert r.tolist() == pytest.approx([-1.01, -5.01, -30.0, 0.0])
+    scaled = ask_rewards(
+        AskRewardConfig(scale_by_fail_cost=True),
+        reward_config=np.array([0, 4, 29, 2]),
+        expert_acted=np.array([True, True, False, False]),
+        first_expert_step=np.array([True, False, False, False]),
+        failed=np.array([False, True, True, False]),
+        succeeded=np.array([False, False, False, True]),
+    )
+    assert scaled.tolist() == pytest.approx([-1.01, -5.01 / 5, -1.0, 0.0])  # divided by 1, 5, 30, 3
 
 
 def test_rewards_on_a_constructed_episode():
@@ -143,7 +152,9 @@ def test_help_metrics_from_a_record():
 def test_policy_sizes_come_from_config_and_space():
     h = _loop(n=1, rewards=AskRewardConfig())
     policy = Ask4HelpPolicy(h.single_observation_space)
-    assert policy.input_size == 8 + 6 + 6 + 12
+    assert policy.progress_keys == ("elapsed",)  # no budget: no budget_left input
+    assert policy.uses_agent_action and policy.agent_action_embed.num_embeddings == 4
+    assert policy.input_size == 8 + 6 + 6 + 12 + 8 + 16
     assert policy.mlp[0].out_features == policy.input_size // 2
     assert policy.mlp[2].out_features == policy.input_size // 4
     assert policy.reward_embed.num_embeddings == 30 and policy.gru.hidden_size == 128
@@ -192,3 +203,70 @@ def test_one_policy_serves_two_preferences():
     costly = evaluate_helper(setup, agent, Ask4HelpHelper(trainer.policy, 1), episodes, "val", reward_config=1)
     assert cheap["expert_proportion"] < 0.1 and costly["expert_proportion"] > 0.8
     assert costly["success"] > 0.9 > cheap["success"]
+
+
+class Spinner(AlwaysEnd):
+    """Never ends an episode: always turns left; its belief is constant (it carries no time)."""
+
+    def step(self, obs, state, episode_start):
+        b = obs["target"].shape[0]
+        logits = torch.full((b, 4), -20.0)
+        logits[:, 0] = 20.0
+        return AgentStep(logits=logits, state=torch.zeros_like(state), beliefs=torch.zeros(b, self.belief_size))
+
+
+def test_elapsed_and_budget_left_observations():
+    """elapsed = steps taken / the env's max_steps; budget_left = expert steps left / budget, counting only
+    steps the expert really executed."""
+    class TurnRight(ShortestPathExpert):
+        def act(self, env):
+            return 1
+
+    h = _loop(agent=Spinner(), n=1, loop=HelpLoopConfig(budget=2), expert=TurnRight())
+    assert h.horizon == make_task_env(TINY, "train-ask").unwrapped.max_steps == 30
+    obs, _ = h.reset(seed=0)
+    elapsed, left = [obs["elapsed"][0, 0]], [obs["budget_left"][0, 0]]
+    for ask in (AGENT, EXPERT, AGENT, EXPERT, EXPERT, AGENT):
+        obs, _, done, _, _ = h.step(np.array([ask]))
+        assert not done[0]
+        elapsed.append(obs["elapsed"][0, 0])
+        left.append(obs["budget_left"][0, 0])
+    assert obs["agent_action"].tolist() == [0]  # the spinner proposes "left" at every step
+    np.testing.assert_allclose(elapsed, np.arange(7) / 30, atol=1e-6)
+    np.testing.assert_allclose(left, [1, 1, 0.5, 0.5, 0, 0, 0])  # the third request was denied
+    for _ in range(24):  # the spinner times out at 30 steps: the next episode starts at elapsed 0
+        obs, _, done, _, _ = h.step(np.array([AGENT]))
+    assert done[0] and obs["elapsed"][0, 0] == 0 and obs["budget_left"][0, 0] == 1
+
+
+def test_progress_inputs_follow_the_loop_config():
+    no_budget = _loop(n=1, rewards=AskRewardConfig())
+    assert "elapsed" in no_budget.single_observation_space.spaces
+    assert "budget_left" not in no_budget.single_observation_space.spaces
+    obs, _ = no_budget.reset(seed=0)
+    assert obs["agent_action"].tolist() == [END]  # AlwaysEnd proposes End; the policy may veto it
+    official = _loop(n=1, loop=HelpLoopConfig(progress_obs=False, action_obs=False))
+    assert not {"elapsed", "budget_left", "agent_action"} & set(official.single_observation_space.spaces)
+    official_policy = Ask4HelpPolicy(official.single_observation_space)
+    assert official_policy.progress_keys == () and not official_policy.uses_agent_action
+    assert official_policy.input_size == 8 + 6 + 6 + 12
+    assert _loop(n=1, loop=HelpLoopConfig(horizon=60)).horizon == 60
+    # a policy trained without a budget reads no budget_left, even when evaluated under one
+    policy = Ask4HelpPolicy(_loop(n=1).single_observation_space)
+    budgeted = _loop(n=2, loop=HelpLoopConfig(budget=3))
+    obs, _ = budgeted.reset(seed=0)
+    tensors = {k: torch.as_tensor(v) for k, v in obs.items()}
+    ask, p_expert, _ = policy.decide(tensors, policy.initial_state(2), torch.ones(2, dtype=torch.bool))
+    assert ask.shape == (2,) and torch.all((p_expert > 0) & (p_expert < 1))
+
+
+def test_checkpoints_from_before_progress_inputs_load_without_them():
+    from ask4help.config import to_dict
+    from ask4help.help.train import setup_from_meta
+
+    raw = to_dict(HelpSetup(task=TINY))
+    del raw["loop"]["progress_obs"], raw["loop"]["horizon"], raw["policy"]["progress_embed"]
+    del raw["loop"]["action_obs"], raw["policy"]["agent_action_embed"]
+    setup = setup_from_meta({"model_config": {"help_setup": raw}})
+    assert setup.loop.progress_obs is False and setup.loop.action_obs is False
+    assert setup_from_meta({"model_config": {"help_setup": to_dict(HelpSetup(task=TINY))}}).loop.progress_obs

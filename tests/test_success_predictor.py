@@ -265,3 +265,45 @@ def test_config_round_trip():
     from ask4help.config import from_dict
 
     assert from_dict(SuccessPredictorConfig, to_dict(cfg)) == cfg
+
+
+def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path, run_cli, tiny_agent):
+    """`calibrate --success-predictor` measures every configuration of a predictor-reading policy on
+    train-ask, and `evaluate --max-help` deploys it; without the predictor both refuse in one line."""
+    import ask4help.cli.sweep  # noqa: F401  (registers calibrate)
+    from ask4help.config import AskRewardConfig
+    from ask4help.help.train import HelpSetup, help_policy_trainer
+    from ask4help.rl.ppo import PPOConfig
+
+    env = make_task_env(TINY, "train-ask")
+    agent_file = tmp_path / "agent.safetensors"
+    save_checkpoint(agent_file, tiny_agent.state_dict(), {
+        "kind": AGENT_KIND, "task": TINY, "observation_spec": observation_spec(env.observation_space),
+        "model_config": to_dict(AgentConfig())})
+    torch.manual_seed(1)
+    model = freeze(SuccessPredictor(tiny_agent.belief_size, SMALL))
+    sp_file = tmp_path / "sp.safetensors"
+    save_success_predictor(sp_file, model, TINY, SMALL, agent=tiny_agent)
+    setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(0.5, 20.0)),
+                      policy=dataclasses.replace(HelpSetup().policy, success_prob_repeat=4))
+    ppo = PPOConfig(total_steps=256, num_envs=4, num_steps=32, checkpoint_every=0, seed=0)
+    trainer = help_policy_trainer(setup, tiny_agent, ppo, tmp_path / "run", success_predictor=model)
+    trainer.train(progress=False)
+    trainer.close()
+    policy_file = tmp_path / "run" / "model.safetensors"
+
+    common = ("--task", TINY, "--agent", str(agent_file), "--policy", str(policy_file))
+    code, _, stderr = run_cli("calibrate", *common, "--episodes", "4")
+    assert code == 2 and "--success-predictor" in stderr and len(stderr.strip().splitlines()) == 1
+    code, stdout, stderr = run_cli("calibrate", *common, "--success-predictor", str(sp_file), "--episodes", "6")
+    assert code == 0, stderr
+    calibration = json.loads((tmp_path / "run" / "model.calibration.json").read_text())
+    assert calibration["split"] == "train-ask" and calibration["episodes"] == 6
+    assert [r["reward_config"] for r in calibration["configs"]] == [0, 1]
+    assert calibration["success_predictor"] == str(sp_file)
+    target = max(r["expert_proportion"] for r in calibration["configs"])
+    code, stdout, stderr = run_cli("evaluate", *common, "--success-predictor", str(sp_file), "--split", "val",
+                                   "--helper", "ask4help", "--max-help", str(target), "--episodes", "4", "--json")
+    assert code == 0, stderr
+    chosen = max(calibration["configs"], key=lambda r: (r["expert_proportion"], -r["reward_config"]))
+    assert json.loads(stdout)["reward_config"] == chosen["reward_config"]

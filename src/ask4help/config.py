@@ -118,6 +118,11 @@ class AskRewardConfig:
     r_init_ask: float = -1.0
     r_step_ask: float = -0.01
     r_success: float = 0.0
+    # Divide every reward of an episode by its configuration's fail cost. Each configuration's
+    # optimal policy is unchanged (a positive scale of one episode's rewards), but the returns of all
+    # configurations then share one range ([-1 - ..., 0]) for the one critic and the one advantage
+    # normalisation, instead of 0..-30 where the costly configurations dominate every batch.
+    scale_by_fail_cost: bool = False
 
     @classmethod
     def single(cls, fail_cost: float = 10.0) -> AskRewardConfig:
@@ -130,6 +135,16 @@ class HelpLoopConfig:
     agent_argmax: bool = False  # the agent's action: sampled from its distribution, or argmax
     budget: int | None = None  # the expert is available for at most this many steps per episode
     step_limit: int | None = None  # end episodes (as failures) after this many steps (M x N heuristic)
+    # Time-aware inputs (Pardo et al., ICML 2018, "Time Limits in Reinforcement Learning"): the
+    # observation carries ``elapsed`` = steps taken / horizon and, under a budget, ``budget_left`` =
+    # expert steps left / budget. A time-out is charged r_fail, so without them the return is not a
+    # function of what the policy observes. False = the official inputs only.
+    progress_obs: bool = True
+    # The agent's proposed action for this step (drawn before the help decision) as an input: the
+    # policy can then veto an End the agent is about to call. Measured on train-ask with the time
+    # inputs alone, every remaining failure of the costly configurations was such a wrong End.
+    action_obs: bool = True
+    horizon: int | None = None  # steps that ``elapsed`` is divided by; None = the env's max_steps
 
 
 @dataclass(frozen=True)
@@ -141,6 +156,8 @@ class HelpPolicyConfig:
     reward_config_embed: int = 12
     gru_size: int = 128
     success_prob_repeat: int = 0  # 0: no success-predictor input; official code: 48
+    progress_embed: int = 16  # Linear(elapsed[, budget_left]) width, used when the loop observes them
+    agent_action_embed: int = 8  # embedding of the agent's proposed action, used when the loop observes it
 
 
 # --------------------------------------------------------------------------- success predictor

@@ -60,14 +60,14 @@ def make_helper(name: str, p, eps, m, n, policy, reward_config) -> H.Helper:
     raise UnknownChoiceError("helper", name, HELPERS)
 
 
-def config_for_max_help(task, policy_path, setup, agent, policy, max_help: float) -> int:
+def config_for_max_help(task, policy_path, setup, agent, policy, max_help: float, success_predictor=None) -> int:
     """The calibrated configuration for ``--max-help`` (calibrating on train-ask if no file)."""
     from ask4help.cli.common import default_policy_path
     from ask4help.evaluation.calibration import calibrate, load_calibration, select_config
 
     calibration = load_calibration(policy_path or default_policy_path(task))
     if calibration is None:
-        calibration = calibrate(setup, agent, policy)
+        calibration = calibrate(setup, agent, policy, success_predictor=success_predictor)
     return select_config(calibration, max_help)
 
 
@@ -117,7 +117,7 @@ def evaluate(
         if max_help is not None:
             if reward_config is not None:
                 raise Ask4HelpError("give --reward-config or --max-help, not both")
-            reward_config = config_for_max_help(task, policy, setup, frozen, net, max_help)
+            reward_config = config_for_max_help(task, policy, setup, frozen, net, max_help, predictor)
         if reward_config is None:
             raise Ask4HelpError(f"--helper ask4help needs --reward-config I (0..{len(setup.rewards.fail_costs) - 1})")
         if not 0 <= reward_config < len(setup.rewards.fail_costs):

@@ -44,7 +44,7 @@ def findings(results: dict) -> list[str]:
 
 
 def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predictor_policy, success_predictor,
-           budget_policy, title: str) -> dict:
+           budget_policy, title: str, workers: int = 1) -> dict:
     frozen, agent_path = load_agent_or_default(task, agent)
     net, setup, _ = load_policy_or_default(task, policy, frozen)
     chosen = spread(select_episodes(split, task_config(task)), episodes)
@@ -71,7 +71,7 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
             bar.advance(job, 1)
 
         inputs.progress = tick
-        results = run_sweep(inputs, cfg)
+        results = run_sweep(inputs, cfg, workers=workers)
     meta = {"task": task, "split": split, "agent": agent_path,
             "policy": str(policy or default_policy_path(task)), "episodes": len(chosen), "repeats": cfg.repeats,
             "seed": cfg.seed}
@@ -106,6 +106,7 @@ def sweep(
     success_predictor: Path = typer.Option(None, help="The success predictor that policy reads."),
     budget_policy: Path = typer.Option(None, help="A policy trained under the 20-step help budget."),
     grid: str = typer.Option("paper", help="paper: all 30 configs, 10 p, 10 eps, 4x4 M x N; reduced: the demo's grid."),
+    workers: int = typer.Option(1, help="Processes evaluating points in parallel (same results as 1)."),
 ) -> None:
     """The full success-versus-help sweep: Ask4Help configs, NH over p, MC over eps, none, expert."""
     if repeats < 1:
@@ -114,8 +115,10 @@ def sweep(
     if grid not in grids:
         raise UnknownChoiceError("--grid", grid, grids)
     cfg = replace(grids[grid], repeats=repeats, seed=seed)
+    if workers < 1:
+        raise Ask4HelpError(f"--workers must be at least 1, got {workers}")
     results = _sweep(task, split, agent, policy, out, cfg, episodes, predictor_policy, success_predictor,
-                     budget_policy, "sweep")
+                     budget_policy, "sweep", workers)
     _print_points(results)
     typer.echo(f"wrote {out}/results.json, results.csv, success_vs_help.png, spl_vs_help.png, report.md")
 
@@ -125,10 +128,13 @@ def demo(
     out: Path = typer.Option(Path("ask4help-demo"), help="Output directory."),
     episodes: int = typer.Option(90, help="Val episodes (spread over the 15 scenes)."),
     repeats: int = typer.Option(DEMO_SWEEP.repeats, help="Repeats per point."),
+    workers: int = typer.Option(1, help="Processes evaluating points in parallel (same results as 1)."),
 ) -> None:
     """The main job: a reduced success-versus-help sweep on val with the shipped checkpoints."""
+    if workers < 1:
+        raise Ask4HelpError(f"--workers must be at least 1, got {workers}")
     cfg = replace(DEMO_SWEEP, repeats=repeats)
-    results = _sweep("objectnav", "val", None, None, out, cfg, episodes, None, None, None, "demo")
+    results = _sweep("objectnav", "val", None, None, out, cfg, episodes, None, None, None, "demo", workers)
     _print_points(results)
     typer.echo(f"wrote {out}/results.json, results.csv, success_vs_help.png, spl_vs_help.png, report.md")
 
@@ -138,13 +144,21 @@ def calibrate_cmd(
     task: str = typer.Option("objectnav", help="Task."),
     agent: Path = typer.Option(None, help="Frozen agent [default: shipped]."),
     policy: Path = typer.Option(..., help="Ask4Help policy; writes <policy>.calibration.json beside it."),
+    success_predictor: Path = typer.Option(None, help="The success predictor the policy reads (if it was trained with one)."),
     episodes: int = typer.Option(150, help="Calibration episodes from train-ask scenes."),
     seed: int = typer.Option(0, help="Seed."),
 ) -> None:
     """Measure each reward configuration's expert proportion on train-ask (for --max-help)."""
     frozen, _ = load_agent_or_default(task, agent)
-    net, setup, _ = load_policy_or_default(task, policy, frozen)
-    result = calibrate(setup, frozen, net, episodes=episodes, seed=seed)
+    predictor = None
+    if success_predictor is not None:
+        from ask4help.help.success_predictor import load_success_predictor
+
+        predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
+    net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
+    result = calibrate(setup, frozen, net, episodes=episodes, seed=seed, success_predictor=predictor)
+    if success_predictor is not None:
+        result["success_predictor"] = str(success_predictor)
     path = calibration_path(policy)
     path.write_text(json.dumps(result, indent=1) + "\n")
     typer.echo(f"wrote {path}")

@@ -32,6 +32,8 @@ def train_cmd(
     out: Path = typer.Option(None, help="Run directory: config.json, tb/, checkpoints/, model.safetensors."),
     reward_configs: str = typer.Option("multi", help="multi: r_fail = -(i+1), i in 0..29, one per episode; "
                                                      "single: r_fail = -10."),
+    scale_by_fail_cost: bool = typer.Option(False, help="Divide each episode's rewards by its configuration's "
+                                                        "fail cost (same optimal policies, one return range)."),
     steps: int = typer.Option(None, help=f"Total env steps over all ranks [default: {HELP_DEFAULTS.total_steps:,}]."),
     envs: int = typer.Option(None, help=f"Envs per rank [default: {HELP_DEFAULTS.num_envs}]."),
     seed: int = typer.Option(None, help=f"Seed [default: {HELP_DEFAULTS.seed}]."),
@@ -60,7 +62,8 @@ def train_cmd(
         predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
     setup = HelpSetup(
         task=task,
-        rewards=AskRewardConfig() if reward_configs == "multi" else AskRewardConfig.single(),
+        rewards=replace(AskRewardConfig() if reward_configs == "multi" else AskRewardConfig.single(),
+                        scale_by_fail_cost=scale_by_fail_cost),
         loop=HelpLoopConfig(budget=budget),
         policy=replace(HelpPolicyConfig(), success_prob_repeat=48 if predictor is not None else 0),
     )

@@ -25,8 +25,10 @@ def calibration_path(policy_path: str | Path) -> Path:
     return p.with_name(p.name.removesuffix(".safetensors") + ".calibration.json")
 
 
-def calibrate(setup, agent, policy, episodes: int = 150, seed: int = 0, envs: int = 16, progress=None) -> dict:
-    """Expert proportion and success of every reward configuration on train-ask episodes."""
+def calibrate(setup, agent, policy, episodes: int = 150, seed: int = 0, envs: int = 16, progress=None,
+              success_predictor=None) -> dict:
+    """Expert proportion and success of every reward configuration on train-ask episodes (with the
+    success predictor the policy reads, if it was trained with one)."""
     pool = generate_episodes(CALIBRATION_SPLIT, task_config(setup.task))
     chosen = pool[:: max(1, len(pool) // episodes)][:episodes]
     rows = []
@@ -34,7 +36,7 @@ def calibrate(setup, agent, policy, episodes: int = 150, seed: int = 0, envs: in
         if progress:
             progress(i)
         m = evaluate_helper(setup, agent, Ask4HelpHelper(policy, i), chosen, CALIBRATION_SPLIT, num_envs=envs,
-                            seed=seed, reward_config=i)
+                            seed=seed, reward_config=i, success_predictor=success_predictor)
         rows.append({"reward_config": i, "expert_proportion": m["expert_proportion"], "success": m["success"]})
     return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "configs": rows}
 

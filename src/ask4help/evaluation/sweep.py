@@ -87,14 +87,17 @@ def count_points(inputs: SweepInputs, cfg: SweepConfig) -> int:
     return n
 
 
-def run_sweep(inputs: SweepInputs, cfg: SweepConfig) -> dict:
+def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
     """Every point of the report; ``{"points": [...], "ce": [...], "mn": [...], "budget": [...],
-    "ablation": [...]}``, each entry ``{"method", "param", <metrics>}``."""
+    "ablation": [...], "deploy": [...]}``, each entry ``{"method", "param", <metrics>}``.
+
+    Points are independent and seeded, so ``workers > 1`` evaluates them in forked processes
+    (one torch thread each) with identical results, in the same order."""
     out = {"points": [], "ce": [], "mn": [], "budget": [], "ablation": [], "deploy": []}
+    jobs: list[tuple[str, str, object, dict]] = []  # (table, method, param, _point kwargs)
 
     def add(table, method, param, **kw):
-        inputs.progress(f"{table}: {method} {param}")
-        out[table].append({"method": method, "param": param, **_point(inputs, cfg, **kw)})
+        jobs.append((table, method, param, kw))
 
     for i in cfg.reward_configs:
         add("points", "ask4help", i, make_helper=lambda i=i: H.Ask4HelpHelper(inputs.policy, i), reward_config=i)
@@ -120,9 +123,19 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig) -> dict:
         bs = replace(inputs.budget_setup, loop=replace(inputs.budget_setup.loop, budget=cfg.budget))
         add("budget", "ask4help (trained with budget)", chosen,
             make_helper=lambda: H.Ask4HelpHelper(inputs.budget_policy, chosen), setup=bs, reward_config=chosen)
+    if inputs.predictor_policy is not None:
+        for i in cfg.reward_configs:
+            add("ablation", "ask4help + success predictor", i,
+                make_helper=lambda i=i: H.Ask4HelpHelper(inputs.predictor_policy, i), setup=inputs.predictor_setup,
+                reward_config=i, success_predictor=inputs.success_predictor)
+    _run_jobs(inputs, cfg, jobs, out, workers)
+
+    # second phase: what depends on the first (the budget row of the best MC margin; deployment
+    # targets whose configuration was not swept)
+    jobs = []
     mc_eps = best_mc_eps(out["points"])
     add("budget", "mc", mc_eps, make_helper=lambda: H.ModelConfusion(mc_eps), setup=budget_setup)
-
+    deploy: list[tuple[float, int]] = []
     if inputs.calibration is not None:
         from ask4help.evaluation.calibration import select_config
 
@@ -131,18 +144,55 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig) -> dict:
                 i = select_config(inputs.calibration, target)
             except Ask4HelpError:  # no configuration asks that little
                 continue
-            known = [p for p in out["points"] if p["method"] == "ask4help" and p["param"] == i]
-            row = dict(known[0]) if known else {"method": "ask4help", "param": i, **_point(
-                inputs, cfg, make_helper=lambda i=i: H.Ask4HelpHelper(inputs.policy, i), reward_config=i)}
-            inputs.progress(f"deploy: max help {target}")
-            out["deploy"].append({**row, "method": f"--max-help {target}", "param": i})
-
-    if inputs.predictor_policy is not None:
-        for i in cfg.reward_configs:
-            add("ablation", "ask4help + success predictor", i,
-                make_helper=lambda i=i: H.Ask4HelpHelper(inputs.predictor_policy, i), setup=inputs.predictor_setup,
-                reward_config=i, success_predictor=inputs.success_predictor)
+            deploy.append((target, i))
+            swept = {p["param"] for p in out["points"] if p["method"] == "ask4help"}
+            if i not in swept and i not in {j[2] for j in jobs if j[0] == "extra"}:
+                add("extra", "ask4help", i, make_helper=lambda i=i: H.Ask4HelpHelper(inputs.policy, i), reward_config=i)
+    out["extra"] = []
+    _run_jobs(inputs, cfg, jobs, out, workers)
+    extra = out.pop("extra")
+    for target, i in deploy:
+        row = next(p for p in out["points"] + extra if p["method"] == "ask4help" and p["param"] == i)
+        inputs.progress(f"deploy: max help {target}")
+        out["deploy"].append({**row, "method": f"--max-help {target}", "param": i})
     return out
+
+
+_FORKED: tuple | None = None  # (inputs, cfg, jobs) inherited by forked sweep workers
+
+
+def _job_result(k: int) -> dict:
+    import torch
+
+    torch.set_num_threads(1)
+    inputs, cfg, jobs = _FORKED
+    return _point(inputs, cfg, **jobs[k][3])
+
+
+def _run_jobs(inputs: SweepInputs, cfg: SweepConfig, jobs: list, out: dict, workers: int) -> None:
+    global _FORKED
+    if workers < 1:
+        raise Ask4HelpError(f"--workers must be at least 1, got {workers}")
+    if workers == 1 or len(jobs) < 2:
+        results = (_point(inputs, cfg, **job[3]) for job in jobs)
+        for (table, method, param, _), metrics in zip(jobs, results):
+            _record(inputs, out, table, method, param, metrics)
+        return
+    import multiprocessing as mp
+
+    _FORKED = (inputs, cfg, jobs)
+    try:
+        with mp.get_context("fork").Pool(min(workers, len(jobs))) as pool:
+            for (table, method, param, _), metrics in zip(jobs, pool.imap(_job_result, range(len(jobs)))):
+                _record(inputs, out, table, method, param, metrics)
+    finally:
+        _FORKED = None
+
+
+def _record(inputs: SweepInputs, out: dict, table: str, method: str, param, metrics: dict) -> None:
+    out[table].append({"method": method, "param": param, **metrics})
+    if table != "extra":  # extra points are ticked as their deployment rows
+        inputs.progress(f"{table}: {method} {param}")
 
 
 def best_mc_eps(points: list[dict]) -> float:

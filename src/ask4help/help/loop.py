@@ -10,7 +10,16 @@ expert. It is a gymnasium ``VectorEnv`` whose *action* is the help decision per 
   from ``prev_ask`` when a help budget denied the request),
 * ``reward_config``: the episode's reward-configuration index (sampled per episode from a seeded
   RNG in training, or fixed by the caller),
-* ``success_prob`` (only with a success predictor): its probability of eventual success.
+* ``success_prob`` (only with a success predictor): its probability of eventual success,
+* ``agent_action`` (with ``HelpLoopConfig.action_obs``): the action the agent proposes for this
+  step (already drawn; it executes unless the expert takes the step),
+* ``elapsed`` (with ``HelpLoopConfig.progress_obs``): steps taken in the episode / horizon (the
+  env's ``max_steps``, or ``HelpLoopConfig.horizon``), clipped to 1,
+* ``budget_left`` (with ``progress_obs`` and a budget): expert steps still available / budget.
+
+The last two make the help problem Markov in what the policy observes: the task's step limit ends
+an episode in a charged failure, and the budget caps help, so the value of asking depends on how
+much time and budget remain (Pardo et al., 2018).
 
 Each step: the agent's action was computed when the observation arrived (one batched forward
 over all envs; sampled from its distribution, or argmax); where the decision is EXPERT (and the
@@ -109,6 +118,14 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         }
         if success_predictor is not None:
             obs["success_prob"] = spaces.Box(0.0, 1.0, (1,), np.float32)
+        if loop.action_obs:
+            obs["agent_action"] = spaces.Discrete(agent.num_actions)
+        self.horizon = None
+        if loop.progress_obs:
+            self.horizon = loop.horizon or _env_horizon(self.envs[0])
+            obs["elapsed"] = spaces.Box(0.0, 1.0, (1,), np.float32)
+            if loop.budget is not None:
+                obs["budget_left"] = spaces.Box(0.0, 1.0, (1,), np.float32)
         self.single_observation_space = spaces.Dict(obs)
         self.single_action_space = spaces.Discrete(2)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
@@ -214,6 +231,14 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         }
         if self.success_predictor is not None:
             obs["success_prob"] = self.success_prob.copy()
+        if self.loop.action_obs:
+            obs["agent_action"] = self.agent_action.copy()
+        if self.horizon is not None:
+            steps = np.array([len(w) for w in self.who], dtype=np.float32)
+            obs["elapsed"] = np.minimum(steps / self.horizon, 1.0).reshape(-1, 1)
+            if self.loop.budget is not None:
+                left = np.maximum(self.loop.budget - self.expert_steps, 0) / max(self.loop.budget, 1)
+                obs["budget_left"] = left.astype(np.float32).reshape(-1, 1)
         return obs
 
     def _infos(self, finished: dict[int, dict[str, float]]) -> dict:
@@ -282,6 +307,16 @@ class HelpVectorEnv(gym.vector.VectorEnv):
     def close_extras(self, **kwargs):
         for env in self.envs:
             env.close()
+
+
+def _env_horizon(env: gym.Env) -> int:
+    """The episode step limit of a task env: MiniGrid's ``max_steps`` or the registered
+    ``max_episode_steps``."""
+    steps = getattr(env.unwrapped, "max_steps", None) or (env.spec.max_episode_steps if env.spec else None)
+    if not steps:
+        raise ValueError("the help loop's elapsed-time input needs the episode step limit: the env has no "
+                         "max_steps or spec.max_episode_steps; set HelpLoopConfig.horizon (or progress_obs=False)")
+    return int(steps)
 
 
 def _default_obs_to_tensor(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:

@@ -4,8 +4,11 @@ and an actor over {agent, expert} with a critic (paper Fig. 2; official sizes).
 Inputs (all from :class:`ask4help.help.loop.HelpVectorEnv` observations): the frozen agent's
 beliefs (already detached: they come out of the frozen agent under ``no_grad``), an embedding of
 the previous help decision, an embedding of whether the expert acted at the previous step, the
-reward-configuration embedding (12-d), and optionally the success predictor's probability
-(repeated ``success_prob_repeat`` times, 48 in the official code). Every size is derived from the
+reward-configuration embedding (12-d), optionally the success predictor's probability
+(repeated ``success_prob_repeat`` times, 48 in the official code), and, when the loop observes
+them, an embedding of the action the agent proposes for this step and a learned linear embedding of the elapsed time and the help budget left (not in the
+official code: see ``HelpLoopConfig.progress_obs``). Which inputs a policy reads is fixed when it
+is built, so extra observation keys (say, a budget it was not trained with) are ignored. Every size is derived from the
 observation space and :class:`ask4help.config.HelpPolicyConfig`; none is written twice.
 """
 
@@ -29,12 +32,24 @@ class Ask4HelpPolicy(nn.Module):
         self.uses_success_prob = "success_prob" in observation_space.spaces
         if self.uses_success_prob and cfg.success_prob_repeat < 1:
             raise ValueError("the observations carry success_prob: set success_prob_repeat >= 1")
+        self.progress_keys = tuple(k for k in ("elapsed", "budget_left") if k in observation_space.spaces)
+        if self.progress_keys and cfg.progress_embed < 1:
+            raise ValueError(f"the observations carry {self.progress_keys}: set progress_embed >= 1")
+        self.uses_agent_action = "agent_action" in observation_space.spaces
+        if self.uses_agent_action and cfg.agent_action_embed < 1:
+            raise ValueError("the observations carry agent_action: set agent_action_embed >= 1")
         self.prev_ask_embed = nn.Embedding(2, cfg.prev_ask_embed)
         self.expert_acted_embed = nn.Embedding(2, cfg.expert_acted_embed)
         self.reward_embed = nn.Embedding(self.num_configs, cfg.reward_config_embed)
         width = self.belief_size + cfg.prev_ask_embed + cfg.expert_acted_embed + cfg.reward_config_embed
         if self.uses_success_prob:
             width += cfg.success_prob_repeat
+        if self.uses_agent_action:
+            self.agent_action_embed = nn.Embedding(int(observation_space["agent_action"].n), cfg.agent_action_embed)
+            width += cfg.agent_action_embed
+        if self.progress_keys:
+            self.progress_embed = nn.Sequential(nn.Linear(len(self.progress_keys), cfg.progress_embed), nn.ReLU())
+            width += cfg.progress_embed
         self.input_size = width
         self.mlp = nn.Sequential(nn.Linear(width, width // 2), nn.ReLU(), nn.Linear(width // 2, width // 4))
         self.gru = nn.GRU(width // 4, cfg.gru_size)
@@ -60,6 +75,10 @@ class Ask4HelpPolicy(nn.Module):
         if self.uses_success_prob:
             prob = obs["success_prob"].float()
             parts.append(prob.expand(*prob.shape[:-1], self.cfg.success_prob_repeat))
+        if self.uses_agent_action:
+            parts.append(self.agent_action_embed(obs["agent_action"].long()))
+        if self.progress_keys:
+            parts.append(self.progress_embed(torch.cat([obs[k].float() for k in self.progress_keys], dim=-1)))
         return self.mlp(torch.cat(parts, dim=-1))
 
     def forward(self, obs, state, episode_start):

@@ -17,9 +17,11 @@ def ask_rewards(
 ) -> np.ndarray:
     """Per-env reward: r_fail(config) where the episode ended in failure at this step (a wrong End
     or the step limit), r_init_ask on the first expert step of the episode, r_step_ask on every
-    expert step, r_success where it ended in success. All inputs are (B,) arrays."""
+    expert step, r_success where it ended in success, all divided by the configuration's fail cost
+    when ``cfg.scale_by_fail_cost``. All inputs are (B,) arrays."""
     fail_cost = np.asarray(cfg.fail_costs, dtype=np.float64)[reward_config]
-    return (
+    scale = 1.0 / fail_cost if cfg.scale_by_fail_cost else 1.0
+    return scale * (
         np.where(failed, -fail_cost, 0.0)
         + np.where(first_expert_step, cfg.r_init_ask, 0.0)
         + np.where(expert_acted, cfg.r_step_ask, 0.0)
