@@ -11,7 +11,7 @@ import torch
 
 from ask4help.agents.base import freeze
 from ask4help.agents.registry import build_agent
-from ask4help.config import AskRewardConfig
+from ask4help.config import AskRewardConfig, HelpLoopConfig
 from ask4help.envs import make_task_env
 from ask4help.envs.registry import task_config
 from ask4help.errors import Ask4HelpError
@@ -20,7 +20,7 @@ from ask4help.evaluation.calibration import select_config
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluate_helper
 from ask4help.evaluation.report import COLUMNS, write_report, write_results
-from ask4help.evaluation.sweep import SweepConfig, SweepInputs, count_points, run_sweep
+from ask4help.evaluation.sweep import Ablation, SweepConfig, SweepInputs, count_points, describe_inputs, run_sweep
 from ask4help.experts.base import Expert
 from ask4help.experts.corrupted import CorruptedExpert
 from ask4help.help.loop import HELP_METRICS
@@ -105,12 +105,16 @@ def test_tiny_sweep_writes_every_file(tmp_path):
     policy = Ask4HelpPolicy(probe.single_observation_space, setup.policy).eval()
     episodes = select_episodes("val", task_config(TINY), limit=8)
     cfg = SweepConfig(reward_configs=(0, 2), nh_p=(0.2,), mc_eps=(0.3,), ce_eps=(0.0, 0.5), mn=(2,), repeats=2,
-                      envs=4)
+                      ablation_configs=None, envs=4)
     calibration = {"configs": [{"reward_config": 0, "expert_proportion": 0.04, "success": 0.4},
                                {"reward_config": 1, "expert_proportion": 0.5, "success": 0.5},
                                {"reward_config": 2, "expert_proportion": 0.09, "success": 0.6}]}
+    official = replace(setup, loop=HelpLoopConfig(progress_obs=False, action_obs=False))
+    official_policy = Ask4HelpPolicy(make_help_env(official, agent, "train-ask", 1).single_observation_space).eval()
+    assert describe_inputs(official) == "ask4help, official inputs"
+    assert describe_inputs(setup) == "ask4help + elapsed + proposed action"
     inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=episodes, split="val",
-                         calibration=calibration)
+                         calibration=calibration, ablations=[Ablation("ask4help, official inputs", official_policy, official)])
     ticks = []
     inputs.progress = ticks.append
     results = run_sweep(inputs, replace(cfg, max_help_targets=(0.05, 0.1, 0.6)))
@@ -119,6 +123,8 @@ def test_tiny_sweep_writes_every_file(tmp_path):
     assert [(r["method"], r["param"]) for r in results["deploy"]] == [
         ("--max-help 0.05", 0), ("--max-help 0.1", 2), ("--max-help 0.6", 1)]
     assert [r["method"] for r in results["budget"]] == ["ask4help (trained without budget)", "mc"]
+    assert [(r["method"], r["param"]) for r in results["ablation"]] == [("ask4help, official inputs", 0),
+                                                                        ("ask4help, official inputs", 2)]
     # points are independent and seeded: two forked workers give the same results in the same order
     assert run_sweep(inputs, replace(cfg, max_help_targets=(0.05, 0.1, 0.6)), workers=2) == results
     meta = {"task": TINY, "split": "val"}
@@ -136,7 +142,8 @@ def test_tiny_sweep_writes_every_file(tmp_path):
         header = next(csv.reader(f))
     assert header == ["table", *COLUMNS]
     report = (tmp_path / "report.md").read_text()
-    for title in ("Trade-off points", "CE-eps", "M agent steps", "at most 20 steps", "--max-help target"):
+    for title in ("Trade-off points", "CE-eps", "M agent steps", "at most 20 steps", "--max-help target",
+                  "Ablations"):
         assert title in report
 
 
@@ -158,3 +165,18 @@ def test_bad_helper_flags_are_one_line_errors(run_cli):
         code, _, err = run_cli("evaluate", *args, "--episodes", "2")
         lines = err.strip().splitlines()
         assert code == 2 and len(lines) == 1 and word in lines[0], (args, err)
+
+
+def test_mean_return_matches_the_summed_rewards():
+    """The calibration's return per configuration equals the mean of the per-episode reward sums."""
+    from ask4help.evaluation.calibration import mean_return
+
+    rewards = AskRewardConfig()
+    episodes = [  # success, asked at all, expert actions -> summed reward for configuration 4 (r_fail -5)
+        (1.0, 1.0, 3.0, -1.0 - 0.03),
+        (0.0, 0.0, 0.0, -5.0),
+        (0.0, 1.0, 10.0, -5.0 - 1.0 - 0.10),
+        (1.0, 0.0, 0.0, 0.0),
+    ]
+    m = {k: np.mean([e[j] for e in episodes]) for j, k in enumerate(("success", "asked_at_all", "expert_actions"))}
+    assert mean_return(rewards, 4, m) == pytest.approx(np.mean([e[3] for e in episodes]))

@@ -18,7 +18,15 @@ from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.calibration import calibrate, calibration_path
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.report import help_needed, write_report, write_results
-from ask4help.evaluation.sweep import DEMO_SWEEP, SweepConfig, SweepInputs, count_points, run_sweep
+from ask4help.evaluation.sweep import (
+    DEMO_SWEEP,
+    Ablation,
+    SweepConfig,
+    SweepInputs,
+    count_points,
+    describe_inputs,
+    run_sweep,
+)
 
 
 def spread(episodes, n: int | None):
@@ -44,7 +52,7 @@ def findings(results: dict) -> list[str]:
 
 
 def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predictor_policy, success_predictor,
-           budget_policy, title: str, workers: int = 1) -> dict:
+           budget_policy, title: str, workers: int = 1, ablation_policies=()) -> dict:
     frozen, agent_path = load_agent_or_default(task, agent)
     net, setup, _ = load_policy_or_default(task, policy, frozen)
     chosen = spread(select_episodes(split, task_config(task)), episodes)
@@ -58,8 +66,14 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
         if success_predictor is None:
             raise Ask4HelpError("--predictor-policy needs --success-predictor FILE")
         pred = load_success_predictor(success_predictor, task, frozen.belief_size)
-        inputs.predictor_policy, inputs.predictor_setup, _ = load_policy_or_default(task, predictor_policy, frozen, pred)
-        inputs.success_predictor = pred
+        net_p, setup_p, _ = load_policy_or_default(task, predictor_policy, frozen, pred)
+        inputs.ablations.append(Ablation(describe_inputs(setup_p), net_p, setup_p, pred))
+    for path in ablation_policies:
+        net_a, setup_a, _ = load_policy_or_default(task, path, frozen)
+        inputs.ablations.append(Ablation(describe_inputs(setup_a), net_a, setup_a))
+    labels = [a.label for a in inputs.ablations]
+    if len(set(labels)) < len(labels):
+        raise Ask4HelpError(f"two ablation policies read the same inputs ({', '.join(labels)}): give each once")
     if budget_policy is not None:
         inputs.budget_policy, inputs.budget_setup, _ = load_policy_or_default(task, budget_policy, frozen)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
@@ -105,6 +119,8 @@ def sweep(
     predictor_policy: Path = typer.Option(None, help="Ablation: a policy trained with the success predictor."),
     success_predictor: Path = typer.Option(None, help="The success predictor that policy reads."),
     budget_policy: Path = typer.Option(None, help="A policy trained under the 20-step help budget."),
+    ablation_policy: list[Path] = typer.Option(None, help="Ablation: another policy (other inputs) over the same "
+                                                          "configurations; repeatable."),
     grid: str = typer.Option("paper", help="paper: all 30 configs, 10 p, 10 eps, 4x4 M x N; reduced: the demo's grid."),
     workers: int = typer.Option(1, help="Processes evaluating points in parallel (same results as 1)."),
 ) -> None:
@@ -118,7 +134,7 @@ def sweep(
     if workers < 1:
         raise Ask4HelpError(f"--workers must be at least 1, got {workers}")
     results = _sweep(task, split, agent, policy, out, cfg, episodes, predictor_policy, success_predictor,
-                     budget_policy, "sweep", workers)
+                     budget_policy, "sweep", workers, ablation_policy or ())
     _print_points(results)
     typer.echo(f"wrote {out}/results.json, results.csv, success_vs_help.png, spl_vs_help.png, report.md")
 

@@ -37,8 +37,17 @@ def calibrate(setup, agent, policy, episodes: int = 150, seed: int = 0, envs: in
             progress(i)
         m = evaluate_helper(setup, agent, Ask4HelpHelper(policy, i), chosen, CALIBRATION_SPLIT, num_envs=envs,
                             seed=seed, reward_config=i, success_predictor=success_predictor)
-        rows.append({"reward_config": i, "expert_proportion": m["expert_proportion"], "success": m["success"]})
+        rows.append({"reward_config": i, "expert_proportion": m["expert_proportion"], "success": m["success"],
+                     "asked_at_all": m["asked_at_all"], "expert_actions": m["expert_actions"],
+                     "return": mean_return(setup.rewards, i, m)})
     return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "configs": rows}
+
+
+def mean_return(rewards, i: int, m: dict) -> float:
+    """Mean unscaled Ask4Help return of configuration ``i`` from aggregated episode metrics (the
+    reward is linear in success, asked-at-all and expert actions, so the mean is exact)."""
+    return (-rewards.fail_costs[i] * (1.0 - m["success"]) + rewards.r_init_ask * m["asked_at_all"]
+            + rewards.r_step_ask * m["expert_actions"] + rewards.r_success * m["success"])
 
 
 def select_config(calibration: dict, max_help: float) -> int:

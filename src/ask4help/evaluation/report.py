@@ -39,11 +39,12 @@ def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: li
             ax.errorbar([100 * p["expert_proportion"] for p in rows], [100 * p[metric] for p in rows],
                         yerr=[100 * p[f"{metric}_std"] for p in rows], fmt=STYLE[method], label=LABELS[method],
                         capsize=2, markersize=4)
-    if ablation:
-        rows = sorted(ablation, key=lambda p: p["expert_proportion"])
+    labels = list(dict.fromkeys(p["method"] for p in ablation or []))
+    for label, fmt in zip(labels, ("d:", "v:", "P:", "X:", "*:", "h:"), strict=False):
+        rows = sorted((p for p in ablation if p["method"] == label), key=lambda p: p["expert_proportion"])
         ax.errorbar([100 * p["expert_proportion"] for p in rows], [100 * p[metric] for p in rows],
-                    yerr=[100 * p[f"{metric}_std"] for p in rows], fmt="d:", label="Ask4Help + success predictor",
-                    capsize=2, markersize=4)
+                    yerr=[100 * p[f"{metric}_std"] for p in rows], fmt=fmt, label=label.replace("ask4help", "Ask4Help"),
+                    capsize=2, markersize=4, alpha=0.8)
     for method, style in (("none", ":"), ("expert", "-.")):
         for p in points:
             if p["method"] == method:
@@ -97,7 +98,7 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
         ("ce", "Noisy experts CE-eps (Ask4Help at one configuration; paper Table 2 without the human row)", "eps"),
         ("mn", "Heuristic: M agent steps, then N expert steps, then the episode ends", "M x N"),
         ("budget", "Expert available for at most 20 steps per episode", "config / eps"),
-        ("ablation", "Ablation: Ask4Help trained with the success-predictor input", "config i"),
+        ("ablation", "Ablations: Ask4Help policies trained with other inputs, same configurations", "config i"),
         ("deploy", "Deployment by help budget: --max-help target (calibrated on train-ask) against help achieved on "
                    "this split", "chosen config"),
     )

@@ -2,7 +2,8 @@
 plus the agent alone and the expert alone; every point the mean of R repeats with std.
 
 Also the report's extra tables: CE-eps (noisy experts), the M x N heuristic, the budget-20
-comparison, and the success-predictor ablation (when a policy trained with it is given).
+comparison, and ablations: other Ask4Help policies (trained with the success predictor, or with
+other inputs) over the same configurations.
 """
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ class SweepConfig:
     budget: int = 20
     report_config: int | None = None  # the Ask4Help configuration used in the extra tables
     max_help_targets: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2)
+    # configurations swept for each ablation policy (None: reward_configs); a subset keeps the
+    # paper-size sweep affordable with several ablations
+    ablation_configs: tuple[int, ...] | None = (0, 1, 3, 6, 9, 14, 19, 29)
     repeats: int = 5
     seed: int = 0
     envs: int = 16
@@ -41,8 +45,33 @@ DEMO_SWEEP = SweepConfig(
     mc_eps=(0.1, 0.3, 0.5, 0.7, 0.9),
     ce_eps=(0.0, 0.4, 0.8),
     mn=(10, 40),
+    ablation_configs=None,
     repeats=2,
 )
+
+
+@dataclass
+class Ablation:
+    """Another Ask4Help policy (other inputs) swept over the same reward configurations."""
+
+    label: str
+    policy: object
+    setup: HelpSetup
+    success_predictor: object = None  # the predictor the policy reads, if it was trained with one
+
+
+def describe_inputs(setup: HelpSetup) -> str:
+    """What an Ask4Help policy reads beyond the official inputs (and how its rewards were scaled),
+    as a short label."""
+    extra = []
+    if setup.policy.success_prob_repeat > 0:
+        extra.append("success predictor")
+    if setup.loop.progress_obs:
+        extra.append("elapsed" + (" + budget left" if setup.loop.budget is not None else ""))
+    if setup.loop.action_obs:
+        extra.append("proposed action")
+    label = "ask4help, official inputs" if not extra else "ask4help + " + " + ".join(extra)
+    return label + (", rewards / fail cost" if setup.rewards.scale_by_fail_cost else "")
 
 
 @dataclass
@@ -52,9 +81,7 @@ class SweepInputs:
     policy: object
     episodes: Sequence[Episode]
     split: str
-    predictor_policy: object = None  # an Ask4Help policy trained with the success predictor
-    predictor_setup: HelpSetup | None = None
-    success_predictor: object = None
+    ablations: list[Ablation] = field(default_factory=list)  # e.g. trained with the success predictor
     budget_policy: object = None  # an Ask4Help policy trained under the help budget
     budget_setup: HelpSetup | None = None
     calibration: dict | None = None  # train-ask calibration of ``policy`` (for --max-help targets)
@@ -80,8 +107,7 @@ def count_points(inputs: SweepInputs, cfg: SweepConfig) -> int:
     n += len(cfg.ce_eps) + len(cfg.mn) ** 2 + 2
     if inputs.budget_policy is not None:
         n += 1
-    if inputs.predictor_policy is not None:
-        n += len(cfg.reward_configs)
+    n += len(inputs.ablations) * len(_ablation_configs(cfg))
     if inputs.calibration is not None:
         n += len(cfg.max_help_targets)
     return n
@@ -123,11 +149,10 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
         bs = replace(inputs.budget_setup, loop=replace(inputs.budget_setup.loop, budget=cfg.budget))
         add("budget", "ask4help (trained with budget)", chosen,
             make_helper=lambda: H.Ask4HelpHelper(inputs.budget_policy, chosen), setup=bs, reward_config=chosen)
-    if inputs.predictor_policy is not None:
-        for i in cfg.reward_configs:
-            add("ablation", "ask4help + success predictor", i,
-                make_helper=lambda i=i: H.Ask4HelpHelper(inputs.predictor_policy, i), setup=inputs.predictor_setup,
-                reward_config=i, success_predictor=inputs.success_predictor)
+    for ab in inputs.ablations:
+        for i in _ablation_configs(cfg):
+            add("ablation", ab.label, i, make_helper=lambda i=i, ab=ab: H.Ask4HelpHelper(ab.policy, i),
+                setup=ab.setup, reward_config=i, success_predictor=ab.success_predictor)
     _run_jobs(inputs, cfg, jobs, out, workers)
 
     # second phase: what depends on the first (the budget row of the best MC margin; deployment
@@ -156,6 +181,10 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
         inputs.progress(f"deploy: max help {target}")
         out["deploy"].append({**row, "method": f"--max-help {target}", "param": i})
     return out
+
+
+def _ablation_configs(cfg: SweepConfig) -> tuple[int, ...]:
+    return cfg.reward_configs if cfg.ablation_configs is None else cfg.ablation_configs
 
 
 _FORKED: tuple | None = None  # (inputs, cfg, jobs) inherited by forked sweep workers
