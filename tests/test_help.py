@@ -270,3 +270,30 @@ def test_checkpoints_from_before_progress_inputs_load_without_them():
     setup = setup_from_meta({"model_config": {"help_setup": raw}})
     assert setup.loop.progress_obs is False and setup.loop.action_obs is False
     assert setup_from_meta({"model_config": {"help_setup": to_dict(HelpSetup(task=TINY))}}).loop.progress_obs
+
+
+def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
+    """`ask4help train --no-time-inputs --no-action-input` trains (and records) the official inputs."""
+    import json
+
+    from ask4help.agents.registry import AGENT_KIND
+    from ask4help.checkpoint import observation_spec, read_checkpoint_meta, save_checkpoint
+    from ask4help.config import AgentConfig, to_dict
+    from ask4help.evaluation.sweep import describe_inputs
+    from ask4help.help.train import setup_from_meta
+
+    env = make_task_env(TINY, "train-ask")
+    torch.manual_seed(0)
+    agent_file = tmp_path / "agent.safetensors"
+    save_checkpoint(agent_file, build_agent(env).state_dict(), {
+        "kind": AGENT_KIND, "task": TINY, "observation_spec": observation_spec(env.observation_space),
+        "model_config": to_dict(AgentConfig())})
+    labels = {}
+    for name, flags in (("official", ("--no-time-inputs", "--no-action-input")), ("ours", ())):
+        out = tmp_path / name
+        code, stdout, stderr = run_cli("train", "--task", TINY, "--agent", str(agent_file), "--out", str(out),
+                                       "--steps", "512", "--envs", "4", "--no-progress", *flags)
+        assert code == 0, stderr
+        assert json.loads(stdout.strip().splitlines()[-1])["global_step"] == 512
+        labels[name] = describe_inputs(setup_from_meta(read_checkpoint_meta(out / "model.safetensors")))
+    assert labels == {"official": "ask4help, official inputs", "ours": "ask4help + elapsed + proposed action"}

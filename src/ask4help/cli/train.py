@@ -39,6 +39,8 @@ def train_cmd(
     seed: int = typer.Option(None, help=f"Seed [default: {HELP_DEFAULTS.seed}]."),
     budget: int = typer.Option(None, help="Train under a help budget: the expert acts at most K steps per episode."),
     success_predictor: Path = typer.Option(None, help="Feed this frozen success predictor's probability as an input."),
+    time_inputs: bool = typer.Option(True, help="Feed the elapsed time (and, with --budget, the budget left)."),
+    action_input: bool = typer.Option(True, help="Feed the action the agent proposes for this step."),
     resume: Path = typer.Option(None, help="Continue a run directory exactly where it stopped."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
@@ -64,7 +66,7 @@ def train_cmd(
         task=task,
         rewards=replace(AskRewardConfig() if reward_configs == "multi" else AskRewardConfig.single(),
                         scale_by_fail_cost=scale_by_fail_cost),
-        loop=HelpLoopConfig(budget=budget),
+        loop=HelpLoopConfig(budget=budget, progress_obs=time_inputs, action_obs=action_input),
         policy=replace(HelpPolicyConfig(), success_prob_repeat=48 if predictor is not None else 0),
     )
     command = "ask4help " + " ".join(shlex.quote(a) for a in sys.argv[1:])
