@@ -98,7 +98,7 @@ def test_max_help_selects_largest_calibrated_proportion_not_above_target():
         select_config(cal, 1.5)
 
 
-def test_tiny_sweep_writes_every_file(tmp_path):
+def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
     agent = freeze(build_agent(make_task_env(TINY, "val")))
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(1.0, 2.0, 3.0)))
     probe = make_help_env(setup, agent, "train-ask", 1)
@@ -145,6 +145,13 @@ def test_tiny_sweep_writes_every_file(tmp_path):
     for title in ("Trade-off points", "CE-eps", "M agent steps", "at most 20 steps", "--max-help target",
                   "Ablations"):
         assert title in report
+    # `ask4help report DIR` re-renders the same tables from results.json alone
+    (tmp_path / "report.md").unlink()
+    code, _, err = run_cli("report", str(tmp_path))
+    assert code == 0, err
+    assert (tmp_path / "report.md").read_text().split("## Findings")[0] == report.split("## Findings")[0]
+    code, _, err = run_cli("report", str(tmp_path / "missing"))
+    assert code == 2 and "results.json" in err and len(err.strip().splitlines()) == 1
 
 
 def test_evaluate_json_keys_and_flag_errors(run_cli):
@@ -180,3 +187,20 @@ def test_mean_return_matches_the_summed_rewards():
     ]
     m = {k: np.mean([e[j] for e in episodes]) for j, k in enumerate(("success", "asked_at_all", "expert_actions"))}
     assert mean_return(rewards, 4, m) == pytest.approx(np.mean([e[3] for e in episodes]))
+
+
+def test_findings_state_help_ratio_and_dominance():
+    from ask4help.cli.sweep import dominated, findings
+
+    def pt(method, param, ep, sr):
+        return {"method": method, "param": param, "expert_proportion": ep, "success": sr}
+
+    ours = [pt("ask4help", 0, 0.05, 0.6), pt("ask4help", 1, 0.1, 0.92)]
+    nh = [pt("nh", 0.02, 0.02, 0.45), pt("nh", 0.2, 0.2, 0.8), pt("nh", 0.4, 0.4, 0.95)]
+    assert not dominated(nh[0], ours) and dominated(nh[1], ours) and not dominated(nh[2], ours)
+    lines = findings({"points": ours + nh + [pt("none", None, 0.0, 0.4)]})
+    assert lines[0] == "The agent alone succeeds in 40.0% of episodes."
+    assert "90% success: Ask4Help needs 10.0% expert proportion, Naive Helper 40.0% expert proportion" in lines[2]
+    assert "(NH / Ask4Help = 4.0x)" in lines[2]
+    assert "92.0% at 10.0% (configuration 1)" in lines[3]
+    assert lines[4].startswith("1 of 3 Naive Helper points") and "nh 0.02 (2.0% EP, 45.0%)" in lines[4]

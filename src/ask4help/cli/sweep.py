@@ -40,6 +40,8 @@ def spread(episodes, n: int | None):
 
 
 def findings(results: dict) -> list[str]:
+    """The report's measured claims: help needed per success level, the NH/Ask4Help help ratio, and
+    the best Ask4Help success within 20% help."""
     pts = results["points"] + [{**r, "method": "ask4help"} for r in results.get("deploy", [])]
     out = []
     alone = next(p for p in pts if p["method"] == "none")
@@ -47,8 +49,33 @@ def findings(results: dict) -> list[str]:
     for level in (0.8, 0.9):
         a, nh, mc = (help_needed(pts, m, level) for m in ("ask4help", "nh", "mc"))
         fmt = lambda v: "never (in this sweep)" if v is None else f"{100 * v:.1f}% expert proportion"  # noqa: E731
-        out.append(f"{level:.0%} success: Ask4Help needs {fmt(a)}, Naive Helper {fmt(nh)}, Model Confusion {fmt(mc)}.")
+        line = f"{level:.0%} success: Ask4Help needs {fmt(a)}, Naive Helper {fmt(nh)}, Model Confusion {fmt(mc)}"
+        if a and nh:
+            line += f" (NH / Ask4Help = {nh / a:.1f}x)"
+        out.append(line + ".")
+    within = [p for p in pts if p["method"] == "ask4help" and p["expert_proportion"] <= 0.2]
+    if within:
+        best = max(within, key=lambda p: p["success"])
+        out.append(f"Best Ask4Help success with at most 20% expert proportion: {100 * best['success']:.1f}% "
+                   f"at {100 * best['expert_proportion']:.1f}% (configuration {best['param']}).")
+    ours = [p for p in pts if p["method"] == "ask4help"]
+    for method, name in (("nh", "Naive Helper"), ("mc", "Model Confusion")):
+        base = [p for p in pts if p["method"] == method]
+        if not ours or not base:
+            continue
+        beaten = [b for b in base if dominated(b, ours)]
+        line = f"{len(beaten)} of {len(base)} {name} points have an Ask4Help point with no more help and at least their success"
+        rest = [b for b in base if b not in beaten]
+        if rest:
+            line += "; not: " + ", ".join(f"{method} {b['param']} ({100 * b['expert_proportion']:.1f}% EP, "
+                                           f"{100 * b['success']:.1f}%)" for b in rest)
+        out.append(line + ".")
     return out
+
+
+def dominated(point: dict, ours: list[dict]) -> bool:
+    """Whether some Ask4Help point needs no more help than ``point`` and succeeds at least as often."""
+    return any(a["expert_proportion"] <= point["expert_proportion"] and a["success"] >= point["success"] for a in ours)
 
 
 def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predictor_policy, success_predictor,
@@ -153,6 +180,26 @@ def demo(
     results = _sweep("objectnav", "val", None, None, out, cfg, episodes, None, None, None, "demo", workers)
     _print_points(results)
     typer.echo(f"wrote {out}/results.json, results.csv, success_vs_help.png, spl_vs_help.png, report.md")
+
+
+@app.command("report")
+def report_cmd(
+    results: Path = typer.Argument(..., help="A sweep's output directory (holding results.json)."),
+) -> None:
+    """Re-render report.md and the plots of a sweep from its results.json (no evaluation)."""
+    path = results / "results.json"
+    if not path.is_file():
+        raise Ask4HelpError(f"no results.json in {results} (expected the --out directory of ask4help sweep)")
+    try:
+        data = json.loads(path.read_text())
+        tables = {k: data[k] for k in ("points", "ce", "mn", "budget", "ablation", "deploy") if k in data}
+        if "points" not in tables:
+            raise KeyError("points")
+    except (ValueError, KeyError) as e:
+        raise Ask4HelpError(f"{path} is not a sweep's results.json ({e})") from None
+    meta = {k: v for k, v in data.items() if k not in tables}
+    write_report(results, tables, meta, findings(tables))
+    typer.echo(f"wrote {results}/report.md, success_vs_help.png, spl_vs_help.png")
 
 
 @app.command("calibrate")

@@ -209,6 +209,8 @@ def _run_jobs(inputs: SweepInputs, cfg: SweepConfig, jobs: list, out: dict, work
         return
     import multiprocessing as mp
 
+    if "fork" not in mp.get_all_start_methods():
+        raise Ask4HelpError("--workers > 1 needs the 'fork' start method (Linux, macOS); use --workers 1 here")
     _FORKED = (inputs, cfg, jobs)
     try:
         with mp.get_context("fork").Pool(min(workers, len(jobs))) as pool:
