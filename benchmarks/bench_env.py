@@ -3,11 +3,12 @@ expert query cost. Prints a markdown table; run with `make bench` or directly.""
 
 from __future__ import annotations
 
-import platform
 import time
 
 import gymnasium as gym
 import numpy as np
+
+from table import print_table
 
 from ask4help.envs import make_task_env
 from ask4help.envs.objectnav.episodes import tables_for
@@ -69,10 +70,7 @@ def main() -> list[tuple[str, str]]:
         ("expert query", f"{1e6 * query:.2f} µs"),
         ("ratio: expert query / env step", f"{query * one:.3f}"),
     ]
-    print(f"machine: {platform.processor() or platform.machine()}, {platform.system()}, python {platform.python_version()}")
-    print("| measure | value |\n|---|---|")
-    for name, value in rows:
-        print(f"| {name} | {value} |")
+    print_table(rows)
     return rows
 
 

@@ -5,11 +5,11 @@ identical). Prints a markdown table; run with `make bench` or directly."""
 from __future__ import annotations
 
 import os
-import platform
 import time
 from dataclasses import replace
 
 import torch
+from table import print_table
 
 from ask4help.cli.common import load_agent_or_default, load_policy_or_default
 from ask4help.cli.sweep import spread
@@ -41,10 +41,7 @@ def main() -> list[tuple[str, str]]:
         ("speed-up workers 2 / workers 1", f"{times[1] / times[2]:.2f}x"),
         ("identical results", "yes"),
     ]
-    print(f"## Sweep speed ({platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__})\n")
-    print("| measure | value |\n|---|---|")
-    for k, v in rows:
-        print(f"| {k} | {v} |")
+    print_table(rows, f"{os.cpu_count()} CPUs, torch {torch.__version__}, 1 torch thread per process")
     return rows
 
 
