@@ -1,4 +1,4 @@
-"""``ask4help sweep``, ``ask4help demo`` and ``ask4help calibrate``."""
+"""``ask4help sweep``, ``ask4help demo``, ``ask4help report`` and ``ask4help calibrate``."""
 
 from __future__ import annotations
 
