@@ -142,7 +142,8 @@ class HelpLoopConfig:
     progress_obs: bool = True
     # The agent's proposed action for this step (drawn before the help decision) as an input: the
     # policy can then veto an End the agent is about to call. Measured on train-ask with the time
-    # inputs alone, nearly every remaining failure (27 of 31, 30 of 30 for configurations 9, 29) was such a wrong End.
+    # inputs alone, nearly every remaining failure (27 of 31, 30 of 30 for configurations 9, 29)
+    # was such a wrong End.
     action_obs: bool = True
     horizon: int | None = None  # steps that ``elapsed`` is divided by; None = the env's max_steps
 
