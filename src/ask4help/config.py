@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, TypeVar
 
 from ask4help.errors import Ask4HelpError
@@ -257,13 +257,4 @@ AGENT_PPO = PPOConfig(
 # lr 1e-3, 4 minibatches and an unclipped value loss (returns reach -30: a value clipped to move
 # 0.1 per update cannot follow them), as for the agent. 1.5M frames: measured on train-ask, 600k
 # frames gave a policy whose expert proportion hardly depended on the reward configuration.
-HELP_PPO = PPOConfig(
-    total_steps=1_500_000,
-    num_envs=16,
-    num_steps=64,
-    lr=1e-3,
-    num_minibatches=4,
-    clip_vloss=False,
-    checkpoint_every=100_000,
-    torch_threads=1,
-)
+HELP_PPO = replace(AGENT_PPO, total_steps=1_500_000, checkpoint_every=100_000)
