@@ -164,14 +164,15 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
     if inputs.calibration is not None:
         from ask4help.evaluation.calibration import select_config
 
+        swept = {p["param"] for p in out["points"] if p["method"] == "ask4help"}
         for target in cfg.max_help_targets:
             try:
                 i = select_config(inputs.calibration, target)
             except Ask4HelpError:  # no configuration asks that little
                 continue
             deploy.append((target, i))
-            swept = {p["param"] for p in out["points"] if p["method"] == "ask4help"}
-            if i not in swept and i not in {j[2] for j in jobs if j[0] == "extra"}:
+            if i not in swept:
+                swept.add(i)
                 add("extra", "ask4help", i, make_helper=lambda i=i: H.Ask4HelpHelper(inputs.policy, i), reward_config=i)
     out["extra"] = []
     _run_jobs(inputs, cfg, jobs, out, workers)
