@@ -6,10 +6,11 @@ beliefs (already detached: they come out of the frozen agent under ``no_grad``),
 the previous help decision, an embedding of whether the expert acted at the previous step, the
 reward-configuration embedding (12-d), optionally the success predictor's probability
 (repeated ``success_prob_repeat`` times, 48 in the official code), and, when the loop observes
-them, an embedding of the action the agent proposes for this step and a learned linear embedding of the elapsed time and the help budget left (not in the
-official code: see ``HelpLoopConfig.progress_obs``). Which inputs a policy reads is fixed when it
-is built, so extra observation keys (say, a budget it was not trained with) are ignored. Every size is derived from the
-observation space and :class:`ask4help.config.HelpPolicyConfig`; none is written twice.
+them (not in the official code: see ``HelpLoopConfig.progress_obs`` and ``action_obs``), an
+embedding of the action the agent proposes for this step and a Linear + ReLU embedding of the
+elapsed time and the help budget left. Which inputs a policy reads is fixed when it is built, so
+extra observation keys (say, a budget it was not trained with) are ignored. Every size is derived
+from the observation space and :class:`ask4help.config.HelpPolicyConfig`; none is written twice.
 """
 
 from __future__ import annotations
