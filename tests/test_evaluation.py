@@ -176,7 +176,7 @@ def test_bad_helper_flags_are_one_line_errors(run_cli):
 
 def test_mean_return_matches_the_summed_rewards():
     """The calibration's return per configuration equals the mean of the per-episode reward sums."""
-    from ask4help.evaluation.calibration import mean_return
+    from ask4help.help.rewards import mean_episode_return as mean_return
 
     rewards = AskRewardConfig()
     episodes = [  # success, asked at all, expert actions -> summed reward for configuration 4 (r_fail -5)

@@ -158,8 +158,6 @@ def sweep(
     if grid not in grids:
         raise UnknownChoiceError("--grid", grid, grids)
     cfg = replace(grids[grid], repeats=repeats, seed=seed)
-    if workers < 1:
-        raise Ask4HelpError(f"--workers must be at least 1, got {workers}")
     results = _sweep(task, split, agent, policy, out, cfg, episodes, predictor_policy, success_predictor,
                      budget_policy, "sweep", workers, ablation_policy or ())
     _print_points(results)
@@ -174,8 +172,6 @@ def demo(
     workers: int = typer.Option(1, help="Processes evaluating points in parallel (same results as 1)."),
 ) -> None:
     """The main job: a reduced success-versus-help sweep on val with the shipped checkpoints."""
-    if workers < 1:
-        raise Ask4HelpError(f"--workers must be at least 1, got {workers}")
     cfg = replace(DEMO_SWEEP, repeats=repeats)
     results = _sweep("objectnav", "val", None, None, out, cfg, episodes, None, None, None, "demo", workers)
     _print_points(results)

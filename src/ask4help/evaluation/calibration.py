@@ -16,6 +16,7 @@ from ask4help.envs.registry import task_config
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation.evaluate import evaluate_helper
 from ask4help.evaluation.helpers import Ask4HelpHelper
+from ask4help.help.rewards import mean_episode_return
 
 CALIBRATION_SPLIT = "train-ask"
 
@@ -39,15 +40,8 @@ def calibrate(setup, agent, policy, episodes: int = 150, seed: int = 0, envs: in
                             seed=seed, reward_config=i, success_predictor=success_predictor)
         rows.append({"reward_config": i, "expert_proportion": m["expert_proportion"], "success": m["success"],
                      "asked_at_all": m["asked_at_all"], "expert_actions": m["expert_actions"],
-                     "return": mean_return(setup.rewards, i, m)})
+                     "return": mean_episode_return(setup.rewards, i, m)})
     return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "configs": rows}
-
-
-def mean_return(rewards, i: int, m: dict) -> float:
-    """Mean unscaled Ask4Help return of configuration ``i`` from aggregated episode metrics (the
-    reward is linear in success, asked-at-all and expert actions, so the mean is exact)."""
-    return (-rewards.fail_costs[i] * (1.0 - m["success"]) + rewards.r_init_ask * m["asked_at_all"]
-            + rewards.r_step_ask * m["expert_actions"] + rewards.r_success * m["success"])
 
 
 def select_config(calibration: dict, max_help: float) -> int:

@@ -4,6 +4,7 @@ and ``report.md`` (matplotlib with the headless Agg backend)."""
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 from pathlib import Path
 
@@ -40,7 +41,7 @@ def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: li
                         yerr=[100 * p[f"{metric}_std"] for p in rows], fmt=STYLE[method], label=LABELS[method],
                         capsize=2, markersize=4)
     labels = list(dict.fromkeys(p["method"] for p in ablation or []))
-    for label, fmt in zip(labels, ("d:", "v:", "P:", "X:", "*:", "h:"), strict=False):
+    for label, fmt in zip(labels, itertools.cycle(("d:", "v:", "P:", "X:", "*:", "h:"))):
         rows = sorted((p for p in ablation if p["method"] == label), key=lambda p: p["expert_proportion"])
         ax.errorbar([100 * p["expert_proportion"] for p in rows], [100 * p[metric] for p in rows],
                     yerr=[100 * p[f"{metric}_std"] for p in rows], fmt=fmt, label=label.replace("ask4help", "Ask4Help"),

@@ -119,6 +119,8 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
 
     Points are independent and seeded, so ``workers > 1`` evaluates them in forked processes
     (one torch thread each) with identical results, in the same order."""
+    if workers < 1:
+        raise Ask4HelpError(f"--workers must be at least 1, got {workers}")
     out = {"points": [], "ce": [], "mn": [], "budget": [], "ablation": [], "deploy": []}
     jobs: list[tuple[str, str, object, dict]] = []  # (table, method, param, _point kwargs)
 
@@ -201,8 +203,6 @@ def _job_result(k: int) -> dict:
 
 def _run_jobs(inputs: SweepInputs, cfg: SweepConfig, jobs: list, out: dict, workers: int) -> None:
     global _FORKED
-    if workers < 1:
-        raise Ask4HelpError(f"--workers must be at least 1, got {workers}")
     if workers == 1 or len(jobs) < 2:
         results = (_point(inputs, cfg, **job[3]) for job in jobs)
         for (table, method, param, _), metrics in zip(jobs, results):

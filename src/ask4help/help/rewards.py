@@ -27,3 +27,11 @@ def ask_rewards(
         + np.where(expert_acted, cfg.r_step_ask, 0.0)
         + np.where(succeeded, cfg.r_success, 0.0)
     )
+
+
+def mean_episode_return(cfg: AskRewardConfig, i: int, metrics: dict) -> float:
+    """Mean unscaled return of configuration ``i`` over episodes, from aggregated help metrics:
+    the episode's summed reward is linear in ``success``, ``asked_at_all`` and ``expert_actions``
+    (the terms of :func:`ask_rewards`), so the mean of the sums is exact."""
+    return (-cfg.fail_costs[i] * (1.0 - metrics["success"]) + cfg.r_init_ask * metrics["asked_at_all"]
+            + cfg.r_step_ask * metrics["expert_actions"] + cfg.r_success * metrics["success"])
