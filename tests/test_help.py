@@ -6,8 +6,9 @@ import torch
 
 from ask4help.agents.base import AgentStep, FrozenAgent, freeze, weights_checksum
 from ask4help.agents.registry import build_agent
-from ask4help.config import AskRewardConfig, HelpLoopConfig
+from ask4help.config import AskRewardConfig, HelpLoopConfig, graded_fail_costs
 from ask4help.envs import make_task_env
+from ask4help.errors import Ask4HelpError
 from ask4help.experts import ShortestPathExpert
 from ask4help.help.loop import AGENT, EXPERT, HelpVectorEnv, episode_help_metrics
 from ask4help.help.policy import Ask4HelpPolicy
@@ -288,12 +289,29 @@ def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
     save_checkpoint(agent_file, build_agent(env).state_dict(), {
         "kind": AGENT_KIND, "task": TINY, "observation_spec": observation_spec(env.observation_space),
         "model_config": to_dict(AgentConfig())})
-    labels = {}
-    for name, flags in (("official", ("--no-time-inputs", "--no-action-input")), ("ours", ())):
+    labels, setups = {}, {}
+    for name, flags in (("official", ("--no-time-inputs", "--no-action-input")), ("ours", ()),
+                        ("graded", ("--reward-configs", "graded", "--per-config-adv-norm"))):
         out = tmp_path / name
         code, stdout, stderr = run_cli("train", "--task", TINY, "--agent", str(agent_file), "--out", str(out),
                                        "--steps", "512", "--envs", "4", "--no-progress", *flags)
         assert code == 0, stderr
         assert json.loads(stdout.strip().splitlines()[-1])["global_step"] == 512
-        labels[name] = describe_inputs(setup_from_meta(read_checkpoint_meta(out / "model.safetensors")))
-    assert labels == {"official": "ask4help, official inputs", "ours": "ask4help + elapsed + proposed action"}
+        setups[name] = setup_from_meta(read_checkpoint_meta(out / "model.safetensors"))
+        labels[name] = describe_inputs(setups[name])
+    assert labels == {"official": "ask4help, official inputs", "ours": "ask4help + elapsed + proposed action",
+                      "graded": "ask4help + elapsed + proposed action"}
+    assert setups["ours"].rewards.fail_costs == tuple(float(i + 1) for i in range(30))
+    assert setups["graded"].rewards.fail_costs == graded_fail_costs()
+    ppo = {name: json.loads((tmp_path / name / "config.json").read_text())["ppo"] for name in setups}
+    assert ppo["graded"]["adv_norm_key"] == "reward_config" and ppo["ours"]["adv_norm_key"] is None
+
+
+def test_graded_fail_costs():
+    costs = graded_fail_costs()
+    assert len(costs) == 30 and costs[0] == pytest.approx(1.02) and costs[-1] == pytest.approx(101.0)
+    margins = np.array(costs) - 1.0
+    assert np.allclose(margins[1:] / margins[:-1], margins[1] / margins[0], rtol=1e-3)  # log-spaced
+    assert sum(c < 1.3 for c in costs) >= 8  # the cheap end, where the best helper changes, is covered
+    with pytest.raises(Ask4HelpError, match="0 < lo < hi"):
+        graded_fail_costs(lo=2.0, hi=1.0)

@@ -13,8 +13,8 @@ from torch import nn
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from toy_envs import (BanditEnv, BoundaryEnv, MemoryEnv, TinyGRUPolicy,  # noqa: E402
-                      ValuePolicy, make_vec)
+from toy_envs import (BanditEnv, BoundaryEnv, MemoryEnv, ScaledBanditEnv,  # noqa: E402
+                      TinyGRUPolicy, ValuePolicy, make_vec)
 
 from ask4help.checkpoint import load_checkpoint  # noqa: E402
 from ask4help.errors import Ask4HelpError, CheckpointError  # noqa: E402
@@ -183,6 +183,51 @@ def test_ppo_learns_bandit():
     tr = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=16),
                     make_vec(lambda: BanditEnv(3), 8, "SameStep"), cfg)
     assert tr.train(progress=False)["episode/success"] > 0.9
+
+
+def test_per_group_advantage_normalisation_learns_the_small_scale_group():
+    """Group 0's rewards are 100x smaller than group 1's: with one normalisation for the batch its
+    advantages nearly vanish and it learns far slower; normalised per group (PPOConfig.adv_norm_key)
+    both groups learn in the same budget."""
+    success = {}
+    for key in (None, "group"):
+        seed_everything(2)
+        cfg = PPOConfig(total_steps=12_288, num_envs=8, num_steps=32, lr=3e-3, log_every=0, checkpoint_every=0,
+                        seed=2, episode_window=400, adv_norm_key=key)
+        tr = PPOTrainer(TinyGRUPolicy({"cue": 7, "group": 2}, 3, hidden=16),
+                        make_vec(lambda: ScaledBanditEnv(3, small=0.01), 8, "SameStep"), cfg)
+        stats = tr.train(progress=False)
+        assert stats["episode/success_group1"] > 0.9, stats
+        success[key] = stats["episode/success_group0"]
+    assert success["group"] > 0.8, success
+    assert success["group"] - success[None] > 0.2, success
+
+
+def test_group_normalized_statistics():
+    from ask4help.rl.buffer import group_normalized
+
+    x = torch.tensor([[1.0, 2.0, 3.0, 100.0], [5.0, 6.0, 200.0, 7.0]])
+    groups = torch.tensor([[0, 0, 0, 1], [0, 0, 1, 2]])
+    mask = torch.tensor([[True, True, True, True], [True, True, True, False]])
+    out = group_normalized(x, groups, mask, min_count=2)
+    g0 = out[groups == 0]
+    assert abs(float(g0.mean())) < 1e-6 and abs(float(g0.std()) - 1) < 1e-5
+    g1 = out[(groups == 1) & mask]
+    assert torch.allclose(g1, torch.tensor([-0.70710677, 0.70710677]))
+    assert out[1, 3] == 7.0  # masked out: unchanged
+    # a group below min_count falls back to the statistics of all masked entries
+    solo = group_normalized(x, torch.tensor([[0, 0, 0, 0], [0, 0, 0, 1]]), torch.ones(2, 4, dtype=torch.bool), 2)
+    xs = x.flatten()
+    assert torch.isclose(solo[1, 3], (7.0 - xs.mean()) / xs.std(), atol=1e-5)
+
+
+def test_unknown_advantage_group_key_is_refused():
+    cfg = PPOConfig(total_steps=64, num_envs=2, num_steps=32, log_every=0, checkpoint_every=0,
+                    adv_norm_key="nope")
+    tr = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8),
+                    make_vec(lambda: BanditEnv(3), 2, "SameStep"), cfg)
+    with pytest.raises(Ask4HelpError, match="adv_norm_key 'nope'.*expected one of"):
+        tr.train(progress=False)
 
 
 # --------------------------------------------------------------------------- seeding

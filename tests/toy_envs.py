@@ -3,6 +3,9 @@
 - ``MemoryEnv``: a cue is shown at t=0 only, then blank observations; at the step flagged
   ``last`` the agent must pick the cued action (reward 1, ``success`` metric). Needs memory.
 - ``BanditEnv``: one-step contextual bandit (action must equal the context). No memory needed.
+- ``ScaledBanditEnv``: two bandits in one env, told apart by the ``group`` input and their own cue
+  values; group 0 pays ``small`` for the right action, group 1 pays 1 (the per-group advantage
+  normalisation test).
 - ``BoundaryEnv``: deterministic rewards 1, 2, ..., ``length``; episodes alternate between
   termination and truncation (or always one of them), for checking GAE at episode boundaries.
 
@@ -92,6 +95,32 @@ class BanditEnv(_StatefulEnv):
     def step(self, action):
         success = float(int(action) == self.ctx)
         return self._obs(), success, True, False, {"episode_metrics": {"success": success}}
+
+
+class ScaledBanditEnv(_StatefulEnv):
+    _state_keys = ("ctx", "group")
+
+    def __init__(self, n: int = 3, small: float = 1e-3):
+        self.n, self.small = n, small
+        self.observation_space = spaces.Dict({"cue": spaces.Box(0, 2 * n, shape=(1,), dtype=np.uint8),
+                                              "group": spaces.Box(0, 1, shape=(1,), dtype=np.uint8)})
+        self.action_space = spaces.Discrete(n)
+        self.ctx = self.group = 0
+
+    def _obs(self):
+        cue = 1 + self.ctx + self.n * self.group
+        return {"cue": np.array([cue], dtype=np.uint8), "group": np.array([self.group], dtype=np.uint8)}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.ctx = int(self.np_random.integers(self.n))
+        self.group = int(self.np_random.integers(2))
+        return self._obs(), {}
+
+    def step(self, action):
+        success = float(int(action) == self.ctx)
+        reward = success * (self.small if self.group == 0 else 1.0)
+        return self._obs(), reward, True, False, {"episode_metrics": {f"success_group{self.group}": success}}
 
 
 class BoundaryEnv(_StatefulEnv):

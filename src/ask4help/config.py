@@ -109,6 +109,21 @@ def _paper_fail_costs() -> tuple[float, ...]:
     return tuple(float(i + 1) for i in range(30))  # configuration i: r_fail = -(i + 1)
 
 
+def graded_fail_costs(n: int = 30, lo: float = 0.02, hi: float = 100.0) -> tuple[float, ...]:
+    """Fail costs ``1 + m_i`` with ``m_i`` log-spaced from ``lo`` to ``hi``: how much worse a
+    failure is than one request for help (r_init_ask = -1).
+
+    Why not the paper's 1..30: a late rescue costs about |r_init_ask| + |r_step_ask| x (its expert
+    steps), ~1.1 here, so for every fail cost >= 2 the best helper is the same (rescue every episode
+    that is about to fail) and only fail cost 1 (never ask) differs; the cheap end of the trade-off
+    (rescue only the episodes that are cheap to save) lies between 1.0 and ~1.3, and the costly end
+    (also ask when failure is merely possible) above 30. Log spacing puts configurations in both."""
+    if n < 2 or not 0 < lo < hi:
+        raise Ask4HelpError(f"graded fail costs need n >= 2 and 0 < lo < hi, got n={n}, lo={lo}, hi={hi}")
+    ratio = (hi / lo) ** (1.0 / (n - 1))
+    return tuple(round(1.0 + lo * ratio**i, 6) for i in range(n))
+
+
 @dataclass(frozen=True)
 class AskRewardConfig:
     """r_t = r_fail (episode ends in failure at t) + r_init_ask (first expert step of the episode)
@@ -123,6 +138,11 @@ class AskRewardConfig:
     # configurations then share one range ([-1 - ..., 0]) for the one critic and the one advantage
     # normalisation, instead of 0..-30 where the costly configurations dominate every batch.
     scale_by_fail_cost: bool = False
+
+    @classmethod
+    def graded(cls, **kwargs) -> AskRewardConfig:
+        """30 configurations r_fail = -(1 + m_i), m_i log-spaced 0.02..100 (:func:`graded_fail_costs`)."""
+        return cls(fail_costs=graded_fail_costs(), **kwargs)
 
     @classmethod
     def single(cls, fail_cost: float = 10.0) -> AskRewardConfig:
@@ -209,6 +229,12 @@ class PPOConfig:
     update_epochs: int = 4
     num_minibatches: int = 1  # splits the ENVS: each minibatch holds whole sequences
     norm_adv: bool = True
+    # Normalise advantages per value of this integer observation (e.g. "reward_config"), with the
+    # statistics of the whole rollout, instead of per minibatch: every group then weighs the same in
+    # the policy gradient, whatever the scale of its returns (groups with fewer than
+    # ``adv_norm_min_group`` valid steps in the rollout use the rollout-wide statistics).
+    adv_norm_key: str | None = None
+    adv_norm_min_group: int = 32
     # rewards are multiplied by this for learning (logged returns stay unscaled); keeps the value
     # loss from dominating the clipped gradient when returns are large
     reward_scale: float = 1.0

@@ -79,7 +79,7 @@ def evaluate(
     agent: Path = typer.Option(None, help="Frozen agent checkpoint [default: the shipped one]."),
     policy: Path = typer.Option(None, help="Ask4Help policy checkpoint [default: the shipped one]."),
     success_predictor: Path = typer.Option(None, help="The success predictor the policy reads (if it was trained with one)."),
-    reward_config: int = typer.Option(None, help="Ask4Help reward configuration i (r_fail = -(i+1))."),
+    reward_config: int = typer.Option(None, help="Ask4Help reward configuration i (r_fail = -fail_costs[i], stored in the policy)."),
     max_help: float = typer.Option(None, help="Ask4Help: pick the configuration whose calibrated (train-ask) "
                                               "expert proportion is the largest not above F."),
     p: float = typer.Option(None, help="Naive Helper: probability of expert help per step."),

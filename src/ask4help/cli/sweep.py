@@ -115,7 +115,7 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
         results = run_sweep(inputs, cfg, workers=workers)
     meta = {"task": task, "split": split, "agent": agent_path,
             "policy": str(policy or default_policy_path(task)), "episodes": len(chosen), "repeats": cfg.repeats,
-            "seed": cfg.seed}
+            "seed": cfg.seed, "fail_costs": [round(c, 3) for c in setup.rewards.fail_costs]}
     write_results(out, results, meta)
     write_report(out, results, meta, findings(results))
     return results

@@ -22,7 +22,7 @@ from ask4help.config import AskRewardConfig, HelpLoopConfig, HelpPolicyConfig
 from ask4help.config import HELP_PPO as HELP_DEFAULTS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 
-REWARD_MODES = ("multi", "single")
+REWARD_MODES = ("multi", "graded", "single")
 
 
 @app.command("train")
@@ -30,10 +30,13 @@ def train_cmd(
     task: str = typer.Option("objectnav", help="Task: objectnav or objectnav-tiny."),
     agent: Path = typer.Option(None, help="Frozen agent checkpoint [default: the shipped one]."),
     out: Path = typer.Option(None, help="Run directory: config.json, tb/, checkpoints/, model.safetensors."),
-    reward_configs: str = typer.Option("multi", help="multi: r_fail = -(i+1), i in 0..29, one per episode; "
-                                                     "single: r_fail = -10."),
+    reward_configs: str = typer.Option("multi", help="multi: the paper's r_fail = -(i+1), i in 0..29, one per "
+                                                     "episode; graded: r_fail = -(1 + m_i), m_i log-spaced "
+                                                     "0.02..100; single: r_fail = -10."),
     scale_by_fail_cost: bool = typer.Option(False, help="Divide each episode's rewards by its configuration's "
                                                         "fail cost (same optimal policies, one return range)."),
+    per_config_adv_norm: bool = typer.Option(False, help="Normalise PPO advantages per reward configuration "
+                                                         "(each weighs the same in the gradient)."),
     steps: int = typer.Option(None, help=f"Total env steps over all ranks [default: {HELP_DEFAULTS.total_steps:,}]."),
     envs: int = typer.Option(None, help=f"Envs per rank [default: {HELP_DEFAULTS.num_envs}]."),
     seed: int = typer.Option(None, help=f"Seed [default: {HELP_DEFAULTS.seed}]."),
@@ -58,13 +61,16 @@ def train_cmd(
         raise Ask4HelpError(f"--budget must be >= 1, got {budget}")
     out = out or resume
     ppo = resolve_ppo_config(resume, HELP_DEFAULTS, steps, envs, seed)
+    if resume is None and per_config_adv_norm:
+        ppo = replace(ppo, adv_norm_key="reward_config")
     frozen, agent_path = load_agent_or_default(task, agent)
     predictor = None
     if success_predictor is not None:
         predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
     setup = HelpSetup(
         task=task,
-        rewards=replace(AskRewardConfig() if reward_configs == "multi" else AskRewardConfig.single(),
+        rewards=replace({"multi": AskRewardConfig, "graded": AskRewardConfig.graded,
+                         "single": AskRewardConfig.single}[reward_configs](),
                         scale_by_fail_cost=scale_by_fail_cost),
         loop=HelpLoopConfig(budget=budget, progress_obs=time_inputs, action_obs=action_input),
         policy=replace(HelpPolicyConfig(), success_prob_repeat=48 if predictor is not None else 0),

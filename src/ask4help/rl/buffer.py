@@ -37,6 +37,8 @@ class RolloutBuffer:
     initial_state: torch.Tensor  # (L, B, H): recurrent state before obs[0]
     advantages: torch.Tensor | None = field(default=None)
     returns: torch.Tensor | None = field(default=None)
+    # advantages already normalised over the whole rollout (PPOConfig.adv_norm_key), or None
+    normalized_advantages: torch.Tensor | None = field(default=None)
 
     @classmethod
     def empty(cls, num_steps: int, num_envs: int, obs_example: dict[str, torch.Tensor],
@@ -83,9 +85,33 @@ class RolloutBuffer:
         return self.advantages, self.returns
 
 
+def group_normalized(x: torch.Tensor, groups: torch.Tensor, mask: torch.Tensor,
+                     min_count: int = 32, eps: float = 1e-8) -> torch.Tensor:
+    """``(x - mean_g) / std_g`` per group id ``g`` (a non-negative integer tensor shaped like
+    ``x``), over the entries where ``mask`` holds; groups with fewer than ``min_count`` of them use
+    the statistics of all masked entries. Entries outside ``mask`` come back unchanged."""
+    m = mask.to(x.dtype).flatten()
+    g = groups.long().flatten()
+    xf = x.flatten()
+    n_groups = int(g.max()) + 1 if g.numel() else 1
+    count = torch.zeros(n_groups, dtype=x.dtype, device=x.device).index_add_(0, g, m)
+    total = torch.zeros_like(count).index_add_(0, g, xf * m)
+    sq = torch.zeros_like(count).index_add_(0, g, xf * xf * m)
+    n_all = m.sum()
+    mean_all = (xf * m).sum() / n_all.clamp(min=1)
+    var_all = (((xf - mean_all) ** 2) * m).sum() / (n_all - 1).clamp(min=1)
+    mean_g = total / count.clamp(min=1)
+    var_g = (sq - count * mean_g**2).clamp(min=0) / (count - 1).clamp(min=1)
+    enough = count >= max(min_count, 2)
+    mean = torch.where(enough, mean_g, mean_all)[g]
+    std = torch.where(enough, var_g, var_all).sqrt()[g]
+    out = torch.where(m > 0, (xf - mean) / (std + eps), xf)
+    return out.view_as(x)
+
+
 def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     m = mask.to(x.dtype)
     return (x * m).sum() / m.sum().clamp(min=1.0)
 
 
-__all__ = ["RolloutBuffer", "masked_mean"]
+__all__ = ["RolloutBuffer", "group_normalized", "masked_mean"]

@@ -69,7 +69,7 @@ from ask4help.checkpoint import (atomic_write_bytes, load_checkpoint, observatio
                                  save_checkpoint)
 from ask4help.config import PPOConfig
 from ask4help.errors import Ask4HelpError, CheckpointError
-from ask4help.rl.buffer import RolloutBuffer, masked_mean
+from ask4help.rl.buffer import RolloutBuffer, group_normalized, masked_mean
 from ask4help.rl.logging import EpisodeMetricsHook, EpisodeWindow, RunLogger, default_episode_metrics
 
 MODEL_FILE = "model.safetensors"
@@ -363,13 +363,17 @@ class PPOTrainer:
             approx_kl = masked_mean((ratio - 1) - logratio, mask)
             clipfrac = masked_mean(((ratio - 1).abs() > cfg.clip_coef).float(), mask)
 
-        adv = buf.advantages[:, mb]
-        if cfg.norm_adv:
+        if buf.normalized_advantages is not None:
+            adv = buf.normalized_advantages[:, mb]
+        elif cfg.norm_adv:
+            adv = buf.advantages[:, mb]
             m = mask.float()
             n = m.sum()
             mean = (adv * m).sum() / n.clamp(min=1)
             std = (((adv - mean) ** 2 * m).sum() / (n - 1).clamp(min=1)).sqrt()
             adv = (adv - mean) / (std + 1e-8)
+        else:
+            adv = buf.advantages[:, mb]
         pg_loss = masked_mean(torch.max(-adv * ratio,
                                         -adv * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)),
                               mask)
@@ -406,6 +410,12 @@ class PPOTrainer:
         cfg = self.cfg
         B = cfg.num_envs
         per_mb = B // cfg.num_minibatches
+        if cfg.norm_adv and cfg.adv_norm_key is not None:
+            if cfg.adv_norm_key not in buf.obs:
+                raise Ask4HelpError(f"adv_norm_key {cfg.adv_norm_key!r} is not an observation key; "
+                                    f"expected one of {sorted(buf.obs)}")
+            buf.normalized_advantages = group_normalized(
+                buf.advantages, buf.obs[cfg.adv_norm_key], buf.valid, cfg.adv_norm_min_group)
         sums: dict[str, float] = {}
         count = 0
         for _ in range(cfg.update_epochs):
