@@ -315,3 +315,40 @@ def test_graded_fail_costs():
     assert sum(c < 1.3 for c in costs) >= 8  # the cheap end, where the best helper changes, is covered
     with pytest.raises(Ask4HelpError, match="0 < lo < hi"):
         graded_fail_costs(lo=2.0, hi=1.0)
+
+
+def test_init_from_starts_from_another_policy_and_refuses_other_inputs(tmp_path):
+    """Fine-tuning (``train --init-from``): the new trainer's policy starts with the checkpoint's
+    weights even under other fail costs; a policy with other inputs is refused in one line."""
+    from dataclasses import replace
+
+    from ask4help.checkpoint import load_checkpoint
+    from ask4help.errors import CheckpointError
+
+    agent = AlwaysEnd()
+    setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(1.0, 5.0)))
+    cfg = PPOConfig(total_steps=256, num_envs=4, num_steps=32, checkpoint_every=0, seed=0)
+    trainer = help_policy_trainer(setup, agent, cfg, tmp_path / "a")
+    trainer.train(progress=False)
+    trainer.close()
+    source = tmp_path / "a" / "model.safetensors"
+    state, _ = load_checkpoint(source)
+    other = replace(setup, rewards=AskRewardConfig(fail_costs=(1.5, 3.0), scale_by_fail_cost=True))
+    tuned = help_policy_trainer(other, agent, replace(cfg, seed=1), None, init_from=source)
+    assert all(torch.equal(tuned.policy.state_dict()[k], v) for k, v in state.items())
+    fresh = help_policy_trainer(other, agent, replace(cfg, seed=1), None)
+    assert not all(torch.equal(fresh.policy.state_dict()[k], v) for k, v in state.items())
+    for t in (tuned, fresh):
+        t.close()
+    with pytest.raises(CheckpointError, match="--init-from .*do not fit"):
+        help_policy_trainer(replace(setup, loop=HelpLoopConfig(progress_obs=False)), agent, cfg, None,
+                            init_from=source)
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--out", "x", "--reward-configs", "linear"), "--reward-configs"),
+    (("--resume", "x", "--init-from", "y.safetensors"), "--init-from starts a new run"),
+])
+def test_train_cli_bad_flags_are_one_line_errors(run_cli, args, message):
+    code, _, stderr = run_cli("train", "--task", TINY, *args)
+    assert code == 2 and message in stderr and len(stderr.strip().splitlines()) == 1, stderr

@@ -44,6 +44,7 @@ def train_cmd(
     success_predictor: Path = typer.Option(None, help="Feed this frozen success predictor's probability as an input."),
     time_inputs: bool = typer.Option(True, help="Feed the elapsed time (and, with --budget, the budget left)."),
     action_input: bool = typer.Option(True, help="Feed the action the agent proposes for this step."),
+    init_from: Path = typer.Option(None, help="Start from this Ask4Help policy's weights (fine-tuning; same inputs)."),
     resume: Path = typer.Option(None, help="Continue a run directory exactly where it stopped."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
@@ -57,6 +58,8 @@ def train_cmd(
         raise UnknownChoiceError("--reward-configs", reward_configs, REWARD_MODES)
     if out is None and resume is None:
         raise Ask4HelpError("train needs --out DIR (or --resume DIR)")
+    if init_from is not None and resume is not None:
+        raise Ask4HelpError("--init-from starts a new run; --resume continues one: give one of them")
     if budget is not None and budget < 1:
         raise Ask4HelpError(f"--budget must be >= 1, got {budget}")
     out = out or resume
@@ -88,6 +91,7 @@ def train_cmd(
             success_predictor_path=str(success_predictor or ""),
             command=command,
             trainer_factory=lambda *a, **k: make_trainer(ctx, *a, **k),
+            init_from=init_from,
         )
         if resume is not None:
             trainer.resume(resume)

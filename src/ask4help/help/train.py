@@ -71,11 +71,17 @@ def help_policy_trainer(
     success_predictor_path: str = "",
     command: str = "",
     trainer_factory=PPOTrainer,
+    init_from: str | Path | None = None,
     **trainer_kwargs,
 ) -> PPOTrainer:
+    """A PPO trainer for a fresh Ask4Help policy, or (``init_from``) one whose initial weights are
+    another Ask4Help checkpoint's (fine-tuning: same inputs and sizes, a new optimizer; the reward
+    setup may differ, e.g. other fail costs for the same number of configurations)."""
     seed_everything(ppo.seed)
     probe = make_help_env(setup, agent, TRAIN_SPLIT, 1, success_predictor=success_predictor)
     policy = Ask4HelpPolicy(probe.single_observation_space, setup.policy)
+    if init_from is not None:
+        _load_initial_weights(policy, init_from, setup.task)
     meta = {
         "kind": POLICY_KIND,
         "task": setup.task,
@@ -86,6 +92,7 @@ def help_policy_trainer(
             "agent_checksum": weights_checksum(agent),
             "success_predictor": success_predictor_path,
             "train_split": TRAIN_SPLIT,
+            "init_from": str(init_from or ""),
         },
     }
     return trainer_factory(
@@ -96,6 +103,18 @@ def help_policy_trainer(
         run_metadata=meta,
         **trainer_kwargs,
     )
+
+
+def _load_initial_weights(policy: Ask4HelpPolicy, path: str | Path, task: str) -> None:
+    from ask4help.checkpoint import load_checkpoint
+    from ask4help.errors import CheckpointError
+
+    state, _ = load_checkpoint(path, expect_kind=POLICY_KIND, expect_task=task)
+    try:
+        policy.load_state_dict(state)
+    except RuntimeError as e:
+        raise CheckpointError(f"--init-from {path}: its weights do not fit this policy's inputs and sizes "
+                              f"({' '.join(str(e).split())[:160]})") from None
 
 
 def setup_from_meta(meta: dict) -> HelpSetup:
