@@ -111,8 +111,11 @@ def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
                                {"reward_config": 2, "expert_proportion": 0.09, "success": 0.6}]}
     official = replace(setup, loop=HelpLoopConfig(progress_obs=False, action_obs=False))
     official_policy = Ask4HelpPolicy(make_help_env(official, agent, "train-ask", 1).single_observation_space).eval()
-    assert describe_inputs(official) == "ask4help, official inputs"
-    assert describe_inputs(setup) == "ask4help + elapsed + proposed action"
+    assert describe_inputs(official) == "ask4help, official inputs, fail costs 1..3"
+    assert describe_inputs(setup) == "ask4help + elapsed + proposed action, fail costs 1..3"
+    assert describe_inputs(HelpSetup(task=TINY)) == "ask4help + elapsed + proposed action"  # the default recipe
+    assert describe_inputs(HelpSetup(task=TINY, rewards=AskRewardConfig.paper())) == (
+        "ask4help + elapsed + proposed action, fail costs 1..30, unscaled")
     inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=episodes, split="val",
                          calibration=calibration, ablations=[Ablation("ask4help, official inputs", official_policy, official)])
     ticks = []
@@ -178,7 +181,7 @@ def test_mean_return_matches_the_summed_rewards():
     """The calibration's return per configuration equals the mean of the per-episode reward sums."""
     from ask4help.help.rewards import mean_episode_return as mean_return
 
-    rewards = AskRewardConfig()
+    rewards = AskRewardConfig.paper()
     episodes = [  # success, asked at all, expert actions -> summed reward for configuration 4 (r_fail -5)
         (1.0, 1.0, 3.0, -1.0 - 0.03),
         (0.0, 0.0, 0.0, -5.0),

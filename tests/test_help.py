@@ -56,7 +56,7 @@ def _loop(agent=None, n=2, rewards=AskRewardConfig.single(10.0), loop=HelpLoopCo
 
 
 def test_reward_terms():
-    cfg = AskRewardConfig()
+    cfg = AskRewardConfig.paper()
     r = ask_rewards(
         cfg,
         reward_config=np.array([0, 4, 29, 2]),
@@ -67,7 +67,7 @@ def test_reward_terms():
     )
     assert r.tolist() == pytest.approx([-1.01, -5.01, -30.0, 0.0])
     scaled = ask_rewards(
-        AskRewardConfig(scale_by_fail_cost=True),
+        AskRewardConfig.paper(scale_by_fail_cost=True),
         reward_config=np.array([0, 4, 29, 2]),
         expert_acted=np.array([True, True, False, False]),
         first_expert_step=np.array([True, False, False, False]),
@@ -267,10 +267,12 @@ def test_checkpoints_from_before_progress_inputs_load_without_them():
 
     raw = to_dict(HelpSetup(task=TINY))
     del raw["loop"]["progress_obs"], raw["loop"]["horizon"], raw["policy"]["progress_embed"]
-    del raw["loop"]["action_obs"], raw["policy"]["agent_action_embed"]
+    del raw["loop"]["action_obs"], raw["policy"]["agent_action_embed"], raw["rewards"]["scale_by_fail_cost"]
     setup = setup_from_meta({"model_config": {"help_setup": raw}})
     assert setup.loop.progress_obs is False and setup.loop.action_obs is False
-    assert setup_from_meta({"model_config": {"help_setup": to_dict(HelpSetup(task=TINY))}}).loop.progress_obs
+    assert setup.rewards.scale_by_fail_cost is False  # rewards were unscaled before the option existed
+    current = setup_from_meta({"model_config": {"help_setup": to_dict(HelpSetup(task=TINY))}})
+    assert current.loop.progress_obs and current.rewards.scale_by_fail_cost
 
 
 def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
@@ -291,7 +293,7 @@ def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
         "model_config": to_dict(AgentConfig())})
     labels, setups = {}, {}
     for name, flags in (("official", ("--no-time-inputs", "--no-action-input")), ("ours", ()),
-                        ("graded", ("--reward-configs", "graded", "--per-config-adv-norm"))):
+                        ("paper", ("--reward-configs", "paper", "--per-config-adv-norm"))):
         out = tmp_path / name
         code, stdout, stderr = run_cli("train", "--task", TINY, "--agent", str(agent_file), "--out", str(out),
                                        "--steps", "512", "--envs", "4", "--no-progress", *flags)
@@ -300,11 +302,12 @@ def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
         setups[name] = setup_from_meta(read_checkpoint_meta(out / "model.safetensors"))
         labels[name] = describe_inputs(setups[name])
     assert labels == {"official": "ask4help, official inputs", "ours": "ask4help + elapsed + proposed action",
-                      "graded": "ask4help + elapsed + proposed action"}
-    assert setups["ours"].rewards.fail_costs == tuple(float(i + 1) for i in range(30))
-    assert setups["graded"].rewards.fail_costs == graded_fail_costs()
+                      "paper": "ask4help + elapsed + proposed action, fail costs 1..30, unscaled"}
+    assert setups["ours"].rewards.fail_costs == graded_fail_costs() and setups["ours"].rewards.scale_by_fail_cost
+    assert setups["paper"].rewards.fail_costs == tuple(float(i + 1) for i in range(30))
+    assert not setups["paper"].rewards.scale_by_fail_cost
     ppo = {name: json.loads((tmp_path / name / "config.json").read_text())["ppo"] for name in setups}
-    assert ppo["graded"]["adv_norm_key"] == "reward_config" and ppo["ours"]["adv_norm_key"] is None
+    assert ppo["paper"]["adv_norm_key"] == "reward_config" and ppo["ours"]["adv_norm_key"] is None
 
 
 def test_graded_fail_costs():

@@ -117,7 +117,7 @@ def graded_fail_costs(n: int = 30, lo: float = 0.02, hi: float = 100.0) -> tuple
     steps), ~1.1 here, so for every fail cost >= 2 the best helper is the same (rescue every episode
     that is about to fail) and only fail cost 1 (never ask) differs; the cheap end of the trade-off
     (rescue only the episodes that are cheap to save) lies between 1.0 and ~1.3, and the costly end
-    (also ask when failure is merely possible) above 30. Log spacing puts configurations in both."""
+    (also ask when failure is merely possible) far above 2. Log spacing puts configurations in both."""
     if n < 2 or not 0 < lo < hi:
         raise Ask4HelpError(f"graded fail costs need n >= 2 and 0 < lo < hi, got n={n}, lo={lo}, hi={hi}")
     ratio = (hi / lo) ** (1.0 / (n - 1))
@@ -127,27 +127,30 @@ def graded_fail_costs(n: int = 30, lo: float = 0.02, hi: float = 100.0) -> tuple
 @dataclass(frozen=True)
 class AskRewardConfig:
     """r_t = r_fail (episode ends in failure at t) + r_init_ask (first expert step of the episode)
-    + r_step_ask (every expert step). One configuration per entry of ``fail_costs``."""
+    + r_step_ask (every expert step). One configuration per entry of ``fail_costs``.
 
-    fail_costs: tuple[float, ...] = field(default_factory=_paper_fail_costs)
+    The defaults are the shipped recipe: the graded fail costs (:func:`graded_fail_costs`) with the
+    rewards divided by the fail cost; :meth:`paper` is the paper's 1..30, unscaled."""
+
+    fail_costs: tuple[float, ...] = field(default_factory=graded_fail_costs)
     r_init_ask: float = -1.0
     r_step_ask: float = -0.01
     r_success: float = 0.0
     # Divide every reward of an episode by its configuration's fail cost. Each configuration's
     # optimal policy is unchanged (a positive scale of one episode's rewards), but the returns of all
     # configurations then share one range ([-1 - ..., 0]) for the one critic and the one advantage
-    # normalisation, instead of 0..-30 where the costly configurations dominate every batch.
-    scale_by_fail_cost: bool = False
+    # normalisation, instead of 0..-101 where the costly configurations dominate every batch.
+    scale_by_fail_cost: bool = True
 
     @classmethod
-    def graded(cls, **kwargs) -> AskRewardConfig:
-        """30 configurations r_fail = -(1 + m_i), m_i log-spaced 0.02..100 (:func:`graded_fail_costs`)."""
-        return cls(fail_costs=graded_fail_costs(), **kwargs)
+    def paper(cls, **kwargs) -> AskRewardConfig:
+        """The paper's 30 configurations r_fail = -(i + 1), i = 0..29, unscaled (unless overridden)."""
+        return cls(**{"fail_costs": _paper_fail_costs(), "scale_by_fail_cost": False, **kwargs})
 
     @classmethod
     def single(cls, fail_cost: float = 10.0) -> AskRewardConfig:
         """The paper's single fixed reward: r_fail = -10, r_init_ask = -1, r_step_ask = -0.01."""
-        return cls(fail_costs=(fail_cost,))
+        return cls(fail_costs=(fail_cost,), scale_by_fail_cost=False)
 
 
 @dataclass(frozen=True)
@@ -280,7 +283,7 @@ AGENT_PPO = PPOConfig(
 
 
 # Official Ask4Help config (rollout 64, 4 epochs, clip 0.1, entropy 0.01, grad norm 0.5), except
-# lr 1e-3, 4 minibatches and an unclipped value loss (returns reach -30: a value clipped to move
-# 0.1 per update cannot follow them), as for the agent. 1.5M frames: measured on train-ask, 600k
+# lr 1e-3, 4 minibatches and an unclipped value loss (unscaled returns reach -30 or -101: a value
+# clipped to move 0.1 per update cannot follow them), as for the agent. 1.5M frames: measured on train-ask, 600k
 # frames gave a policy whose expert proportion hardly depended on the reward configuration.
 HELP_PPO = replace(AGENT_PPO, total_steps=1_500_000, checkpoint_every=100_000)

@@ -22,7 +22,12 @@ from ask4help.config import AskRewardConfig, HelpLoopConfig, HelpPolicyConfig
 from ask4help.config import HELP_PPO as HELP_DEFAULTS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 
-REWARD_MODES = ("multi", "graded", "single")
+REWARD_MODES = ("graded", "paper", "single")
+
+
+def _rewards(grid: str, scale: bool | None) -> AskRewardConfig:
+    rewards = {"graded": AskRewardConfig, "paper": AskRewardConfig.paper, "single": AskRewardConfig.single}[grid]()
+    return rewards if scale is None else replace(rewards, scale_by_fail_cost=scale)
 
 
 @app.command("train")
@@ -30,11 +35,12 @@ def train_cmd(
     task: str = typer.Option("objectnav", help="Task: objectnav or objectnav-tiny."),
     agent: Path = typer.Option(None, help="Frozen agent checkpoint [default: the shipped one]."),
     out: Path = typer.Option(None, help="Run directory: config.json, tb/, checkpoints/, model.safetensors."),
-    reward_configs: str = typer.Option("multi", help="multi: the paper's r_fail = -(i+1), i in 0..29, one per "
-                                                     "episode; graded: r_fail = -(1 + m_i), m_i log-spaced "
-                                                     "0.02..100; single: r_fail = -10."),
-    scale_by_fail_cost: bool = typer.Option(False, help="Divide each episode's rewards by its configuration's "
-                                                        "fail cost (same optimal policies, one return range)."),
+    reward_configs: str = typer.Option("graded", help="graded: r_fail = -(1 + m_i), m_i log-spaced 0.02..100, "
+                                                      "30 configurations, one per episode; paper: r_fail = -(i+1), "
+                                                      "i in 0..29; single: r_fail = -10."),
+    scale_by_fail_cost: bool = typer.Option(None, help="Divide each episode's rewards by its configuration's fail "
+                                                       "cost (same optimal policies, one return range) [default: on "
+                                                       "for graded, off for paper and single]."),
     per_config_adv_norm: bool = typer.Option(False, help="Normalise PPO advantages per reward configuration "
                                                          "(each weighs the same in the gradient)."),
     steps: int = typer.Option(None, help=f"Total env steps over all ranks [default: {HELP_DEFAULTS.total_steps:,}]."),
@@ -72,9 +78,7 @@ def train_cmd(
         predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
     setup = HelpSetup(
         task=task,
-        rewards=replace({"multi": AskRewardConfig, "graded": AskRewardConfig.graded,
-                         "single": AskRewardConfig.single}[reward_configs](),
-                        scale_by_fail_cost=scale_by_fail_cost),
+        rewards=_rewards(reward_configs, scale_by_fail_cost),
         loop=HelpLoopConfig(budget=budget, progress_obs=time_inputs, action_obs=action_input),
         policy=replace(HelpPolicyConfig(), success_prob_repeat=48 if predictor is not None else 0),
     )

@@ -61,8 +61,10 @@ class Ablation:
 
 
 def describe_inputs(setup: HelpSetup) -> str:
-    """What an Ask4Help policy reads beyond the official inputs (and how its rewards were scaled),
-    as a short label."""
+    """What an Ask4Help policy reads beyond the official inputs, and how its rewards differ from the
+    default recipe (graded fail costs, scaled), as a short label."""
+    from ask4help.config import AskRewardConfig
+
     extra = []
     if setup.policy.success_prob_repeat > 0:
         extra.append("success predictor")
@@ -71,7 +73,12 @@ def describe_inputs(setup: HelpSetup) -> str:
     if setup.loop.action_obs:
         extra.append("proposed action")
     label = "ask4help, official inputs" if not extra else "ask4help + " + " + ".join(extra)
-    return label + (", rewards / fail cost" if setup.rewards.scale_by_fail_cost else "")
+    costs, default = setup.rewards.fail_costs, AskRewardConfig()
+    if costs == AskRewardConfig.paper().fail_costs:
+        label += ", fail costs 1..30"
+    elif costs != default.fail_costs:
+        label += f", fail costs {min(costs):g}..{max(costs):g}"
+    return label + ("" if setup.rewards.scale_by_fail_cost else ", unscaled")
 
 
 @dataclass

@@ -121,7 +121,9 @@ def setup_from_meta(meta: dict) -> HelpSetup:
     """Rebuild the :class:`HelpSetup` stored in an Ask4Help checkpoint's metadata."""
     raw = meta["model_config"]["help_setup"]
     # checkpoints written before the time-aware inputs existed observed none of them
-    raw = {**raw, "loop": {"progress_obs": False, "action_obs": False, **raw["loop"]}}
+    raw = {**raw, "loop": {"progress_obs": False, "action_obs": False, **raw["loop"]},
+           # ... and before scaling existed, rewards were unscaled
+           "rewards": {"scale_by_fail_cost": False, **raw["rewards"]}}
     return HelpSetup(
         task=raw["task"],
         rewards=AskRewardConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw["rewards"].items()}),
