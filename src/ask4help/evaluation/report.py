@@ -54,9 +54,12 @@ def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: li
     ax.set_ylabel({"success": "success rate (%)", "spl": "SPL (%)"}[metric])
     ax.set_xlim(0, 100)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    if labels:  # long ablation labels: the legend goes below the axes, not over the curves
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=1, frameon=False)
+    else:
+        ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / filename, dpi=120)
+    fig.savefig(out / filename, dpi=120, bbox_inches="tight")
     plt.close(fig)
 
 
