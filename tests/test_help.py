@@ -308,6 +308,13 @@ def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
     assert not setups["paper"].rewards.scale_by_fail_cost
     ppo = {name: json.loads((tmp_path / name / "config.json").read_text())["ppo"] for name in setups}
     assert ppo["paper"]["adv_norm_key"] == "reward_config" and ppo["ours"]["adv_norm_key"] is None
+    # resuming with other reward flags than the run was started with is refused in one line
+    common = ("train", "--task", TINY, "--agent", str(agent_file), "--resume", str(tmp_path / "paper"), "--no-progress")
+    code, _, stderr = run_cli(*common)
+    assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
+    assert "fail costs 1..30, unscaled, flags give fail costs 1.02..101" in stderr
+    code, _, stderr = run_cli(*common, "--reward-configs", "paper")
+    assert code == 0, stderr
 
 
 def test_graded_fail_costs():

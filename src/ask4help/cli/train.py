@@ -25,6 +25,29 @@ from ask4help.errors import Ask4HelpError, UnknownChoiceError
 REWARD_MODES = ("graded", "paper", "single")
 
 
+def _check_resumed_setup(run_dir: Path, setup) -> None:
+    """A resumed run must keep the rewards, loop and policy it was started with: the flags are
+    compared with its config.json (the reward default changed once, so this is not hypothetical)."""
+    from ask4help.help.train import setup_from_meta
+
+    try:
+        saved = setup_from_meta(json.loads((run_dir / "config.json").read_text())["run"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return  # resolve_ppo_config / trainer.resume report an unreadable run directory
+    if saved == setup:
+        return
+
+    def rewards(r: AskRewardConfig) -> str:
+        return f"fail costs {min(r.fail_costs):g}..{max(r.fail_costs):g}" + ("" if r.scale_by_fail_cost else ", unscaled")
+
+    diffs = []
+    if saved.rewards != setup.rewards:
+        diffs.append(f"rewards ({rewards(saved.rewards)}, flags give {rewards(setup.rewards)})")
+    diffs += [name for name in ("task", "loop", "policy") if getattr(saved, name) != getattr(setup, name)]
+    raise Ask4HelpError(f"--resume {run_dir}: the run was started with another {'; '.join(diffs)}: "
+                        f"pass the flags it was started with (its command is in config.json)")
+
+
 def _rewards(grid: str, scale: bool | None) -> AskRewardConfig:
     rewards = {"graded": AskRewardConfig, "paper": AskRewardConfig.paper, "single": AskRewardConfig.single}[grid]()
     return rewards if scale is None else replace(rewards, scale_by_fail_cost=scale)
@@ -82,6 +105,8 @@ def train_cmd(
         loop=HelpLoopConfig(budget=budget, progress_obs=time_inputs, action_obs=action_input),
         policy=replace(HelpPolicyConfig(), success_prob_repeat=48 if predictor is not None else 0),
     )
+    if resume is not None:
+        _check_resumed_setup(Path(resume), setup)
     command = "ask4help " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     ctx = init_distributed()
     try:
