@@ -114,10 +114,11 @@ def graded_fail_costs(n: int = 30, lo: float = 0.02, hi: float = 100.0) -> tuple
     failure is than one request for help (r_init_ask = -1).
 
     Why not the paper's 1..30: a late rescue costs about |r_init_ask| + |r_step_ask| x (its expert
-    steps), ~1.1 here, so for every fail cost >= 2 the best helper is the same (rescue every episode
-    that is about to fail) and only fail cost 1 (never ask) differs; the cheap end of the trade-off
-    (rescue only the episodes that are cheap to save) lies between 1.0 and ~1.3, and the costly end
-    (also ask when failure is merely possible) far above 2. Log spacing puts configurations in both."""
+    steps), ~1.1 here, so for every fail cost >= 2 rescuing each episode about to fail pays and the
+    configurations differ only in what they spend on the last few percent of success (the policy
+    trained on 1..30 asked ~5% at all of them). The cheap end of the trade-off (rescue only the
+    episodes that are cheap to save) lies between 1.0 and ~1.3, the costly end (also ask when
+    failure is merely possible) far above 2. Log spacing puts configurations in both."""
     if n < 2 or not 0 < lo < hi:
         raise Ask4HelpError(f"graded fail costs need n >= 2 and 0 < lo < hi, got n={n}, lo={lo}, hi={hi}")
     ratio = (hi / lo) ** (1.0 / (n - 1))
@@ -284,6 +285,7 @@ AGENT_PPO = PPOConfig(
 
 # Official Ask4Help config (rollout 64, 4 epochs, clip 0.1, entropy 0.01, grad norm 0.5), except
 # lr 1e-3, 4 minibatches and an unclipped value loss (unscaled returns reach -30 or -101: a value
-# clipped to move 0.1 per update cannot follow them), as for the agent. 1.5M frames: measured on train-ask, 600k
-# frames gave a policy whose expert proportion hardly depended on the reward configuration.
+# clipped to move 0.1 per update cannot follow them), as for the agent. 1.5M frames: measured on
+# train-ask, 600k frames gave a policy whose expert proportion hardly depended on the reward
+# configuration.
 HELP_PPO = replace(AGENT_PPO, total_steps=1_500_000, checkpoint_every=100_000)
