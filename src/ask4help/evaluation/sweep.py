@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
+from ask4help.config import AskRewardConfig
 from ask4help.envs.objectnav.episodes import Episode
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
@@ -63,8 +64,6 @@ class Ablation:
 def describe_inputs(setup: HelpSetup) -> str:
     """What an Ask4Help policy reads beyond the official inputs, and how its rewards differ from the
     default recipe (graded fail costs, scaled), as a short label."""
-    from ask4help.config import AskRewardConfig
-
     extra = []
     if setup.policy.success_prob_repeat > 0:
         extra.append("success predictor")
@@ -73,10 +72,10 @@ def describe_inputs(setup: HelpSetup) -> str:
     if setup.loop.action_obs:
         extra.append("proposed action")
     label = "ask4help, official inputs" if not extra else "ask4help + " + " + ".join(extra)
-    costs, default = setup.rewards.fail_costs, AskRewardConfig()
+    costs = setup.rewards.fail_costs
     if costs == AskRewardConfig.paper().fail_costs:
         label += ", fail costs 1..30"
-    elif costs != default.fail_costs:
+    elif costs != AskRewardConfig().fail_costs:
         label += f", fail costs {min(costs):g}..{max(costs):g}"
     return label + ("" if setup.rewards.scale_by_fail_cost else ", unscaled")
 

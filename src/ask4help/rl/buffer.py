@@ -85,6 +85,15 @@ class RolloutBuffer:
         return self.advantages, self.returns
 
 
+def masked_moments(x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and (n - 1) standard deviation of ``x`` over the entries where ``mask`` holds."""
+    m = mask.to(x.dtype)
+    n = m.sum()
+    mean = (x * m).sum() / n.clamp(min=1)
+    std = (((x - mean) ** 2 * m).sum() / (n - 1).clamp(min=1)).sqrt()
+    return mean, std
+
+
 def group_normalized(x: torch.Tensor, groups: torch.Tensor, mask: torch.Tensor,
                      min_count: int = 32, eps: float = 1e-8) -> torch.Tensor:
     """``(x - mean_g) / std_g`` per group id ``g`` (a non-negative integer tensor shaped like
@@ -97,14 +106,12 @@ def group_normalized(x: torch.Tensor, groups: torch.Tensor, mask: torch.Tensor,
     count = torch.zeros(n_groups, dtype=x.dtype, device=x.device).index_add_(0, g, m)
     total = torch.zeros_like(count).index_add_(0, g, xf * m)
     sq = torch.zeros_like(count).index_add_(0, g, xf * xf * m)
-    n_all = m.sum()
-    mean_all = (xf * m).sum() / n_all.clamp(min=1)
-    var_all = (((xf - mean_all) ** 2) * m).sum() / (n_all - 1).clamp(min=1)
+    mean_all, std_all = masked_moments(xf, m)
     mean_g = total / count.clamp(min=1)
-    var_g = (sq - count * mean_g**2).clamp(min=0) / (count - 1).clamp(min=1)
+    std_g = ((sq - count * mean_g**2).clamp(min=0) / (count - 1).clamp(min=1)).sqrt()
     enough = count >= max(min_count, 2)
     mean = torch.where(enough, mean_g, mean_all)[g]
-    std = torch.where(enough, var_g, var_all).sqrt()[g]
+    std = torch.where(enough, std_g, std_all)[g]
     out = torch.where(m > 0, (xf - mean) / (std + eps), xf)
     return out.view_as(x)
 
@@ -114,4 +121,4 @@ def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (x * m).sum() / m.sum().clamp(min=1.0)
 
 
-__all__ = ["RolloutBuffer", "group_normalized", "masked_mean"]
+__all__ = ["RolloutBuffer", "group_normalized", "masked_mean", "masked_moments"]

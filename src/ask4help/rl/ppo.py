@@ -69,7 +69,7 @@ from ask4help.checkpoint import (atomic_write_bytes, load_checkpoint, observatio
                                  save_checkpoint)
 from ask4help.config import PPOConfig
 from ask4help.errors import Ask4HelpError, CheckpointError
-from ask4help.rl.buffer import RolloutBuffer, group_normalized, masked_mean
+from ask4help.rl.buffer import RolloutBuffer, group_normalized, masked_mean, masked_moments
 from ask4help.rl.logging import EpisodeMetricsHook, EpisodeWindow, RunLogger, default_episode_metrics
 
 MODEL_FILE = "model.safetensors"
@@ -363,17 +363,13 @@ class PPOTrainer:
             approx_kl = masked_mean((ratio - 1) - logratio, mask)
             clipfrac = masked_mean(((ratio - 1).abs() > cfg.clip_coef).float(), mask)
 
-        if buf.normalized_advantages is not None:
+        if buf.normalized_advantages is not None:  # normalised per group over the rollout
             adv = buf.normalized_advantages[:, mb]
-        elif cfg.norm_adv:
-            adv = buf.advantages[:, mb]
-            m = mask.float()
-            n = m.sum()
-            mean = (adv * m).sum() / n.clamp(min=1)
-            std = (((adv - mean) ** 2 * m).sum() / (n - 1).clamp(min=1)).sqrt()
-            adv = (adv - mean) / (std + 1e-8)
         else:
             adv = buf.advantages[:, mb]
+            if cfg.norm_adv:
+                mean, std = masked_moments(adv, mask)
+                adv = (adv - mean) / (std + 1e-8)
         pg_loss = masked_mean(torch.max(-adv * ratio,
                                         -adv * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)),
                               mask)
