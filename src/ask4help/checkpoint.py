@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import struct
 import sys
 import tempfile
@@ -26,14 +27,30 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import torch
+from pydantic import Field
 from safetensors import safe_open
 from safetensors.torch import save as _st_save
+from typing_extensions import Annotated, NotRequired, TypedDict
 
 from ask4help.errors import CheckpointError
 
 FORMAT_VERSION = 1
 META_KEY = "ask4help"
 _MAX_HEADER = 100 * 1024 * 1024  # safetensors' own limit on the JSON header
+
+
+class CheckpointMeta(TypedDict):
+    """The schema of the ``ask4help`` metadata (checked on every load; unknown keys are kept)."""
+
+    format_version: Annotated[int, Field(ge=1)]
+    kind: str
+    task: NotRequired[str | None]
+    observation_spec: NotRequired[Any]
+    model_config: NotRequired[dict[str, Any]]
+    steps: NotRequired[Annotated[int, Field(ge=0)] | None]
+    package_version: NotRequired[str | None]
+    command: NotRequired[str | None]
+    extra: NotRequired[dict[str, Any]]
 
 
 # --------------------------------------------------------------------------- observation specs
@@ -164,11 +181,17 @@ def save_checkpoint(path: str | os.PathLike, state_dict: Mapping[str, torch.Tens
 # --------------------------------------------------------------------------- load
 def _check_file(path: Path) -> None:
     """Cheap structural checks that give a precise message before safetensors is asked."""
-    if not path.exists():
-        raise CheckpointError(f"checkpoint not found: {path}")
-    if path.is_dir():
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint not found: {path}") from None
+    except OSError as e:
+        raise CheckpointError(f"checkpoint {path} cannot be read ({e.strerror})") from None
+    if stat.S_ISDIR(st.st_mode):
         raise CheckpointError(f"checkpoint path is a directory, not a .safetensors file: {path}")
-    size = path.stat().st_size
+    if not stat.S_ISREG(st.st_mode):  # a FIFO or device would block or never end
+        raise CheckpointError(f"checkpoint {path} is not a regular file (expected a .safetensors file)")
+    size = st.st_size
     with open(path, "rb") as f:
         head = f.read(8)
         if len(head) < 8:
@@ -219,7 +242,10 @@ def read_checkpoint_meta(path: str | os.PathLike) -> dict:
     if not isinstance(meta, dict) or "kind" not in meta or "format_version" not in meta:
         raise CheckpointError(f"checkpoint {path} has incomplete '{META_KEY}' metadata "
                               "(needs 'kind' and 'format_version')")
-    if not isinstance(meta["format_version"], int) or meta["format_version"] > FORMAT_VERSION:
+    from ask4help.validation import parse
+
+    parse(CheckpointMeta, meta, f"checkpoint {path} metadata", CheckpointError)
+    if meta["format_version"] > FORMAT_VERSION:
         raise CheckpointError(f"checkpoint {path} has format_version {meta['format_version']!r}; "
                               f"this ask4help reads up to {FORMAT_VERSION} (upgrade ask4help)")
     return meta
@@ -252,7 +278,8 @@ def load_checkpoint(path: str | os.PathLike, expect_kind: str | None = None,
     """Load ``(state_dict, meta)`` from a checkpoint written by :func:`save_checkpoint`.
 
     Raises :class:`CheckpointError` (one line) for a missing, truncated or corrupt file, a file that
-    is not a safetensors checkpoint or lacks our metadata, and a kind / task / observation-spec
+    is not a regular file, not a safetensors checkpoint or lacks our metadata (or whose metadata
+    does not fit :class:`CheckpointMeta`), a floating-point tensor with NaN or Inf, and a kind / task / observation-spec
     mismatch (the message names what was expected and what was found).
     """
     path = Path(path)
@@ -265,10 +292,14 @@ def load_checkpoint(path: str | os.PathLike, expect_kind: str | None = None,
                 tensors[k] = f.get_tensor(k)
     except Exception as e:
         raise CheckpointError(f"checkpoint {path} is corrupt ({_one_line(e)})") from None
+    for k, v in tensors.items():
+        if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            raise CheckpointError(f"checkpoint {path} is corrupt: tensor {k!r} holds NaN or Inf values")
     return tensors, meta
 
 
 __all__ = [
+    "CheckpointMeta",
     "FORMAT_VERSION",
     "META_KEY",
     "atomic_write_bytes",

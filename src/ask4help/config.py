@@ -10,11 +10,23 @@ import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass, field, replace
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
+
+from pydantic import Field
 
 from ask4help.errors import Ask4HelpError
 
 T = TypeVar("T")
+
+# Ranges of the fields below. They are checked (with pydantic, ``ask4help.validation``) wherever a
+# config is read from a file: checkpoint metadata, a run's config.json.
+PosInt = Annotated[int, Field(gt=0)]
+NonNegInt = Annotated[int, Field(ge=0)]
+Seed = Annotated[int, Field(ge=0, le=2**31 - 1)]  # numpy, torch and gymnasium all accept it
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Fraction = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
 
 
 # --------------------------------------------------------------------------- ObjectNav task
@@ -22,36 +34,36 @@ T = TypeVar("T")
 class SceneConfig:
     """How the procedural multi-room houses are generated (see ``envs/objectnav/scenes.py``)."""
 
-    size: int = 11  # the house is size x size cells, outer walls included
-    min_room: int = 3  # smallest interior side of a room, in cells
-    max_rooms: int = 3
-    furniture_per_room: tuple[int, int] = (0, 2)  # inclusive range of furniture blocks per room
-    categories_per_scene: int = 4  # object categories present: one target + distractors
-    layout_seed: int = 2022  # scene "<split>-<i>" is generated from (layout_seed, split, i)
+    size: Annotated[int, Field(ge=4)] = 11  # the house is size x size cells, outer walls included
+    min_room: PosInt = 3  # smallest interior side of a room, in cells
+    max_rooms: PosInt = 3
+    furniture_per_room: tuple[NonNegInt, NonNegInt] = (0, 2)  # inclusive range of furniture blocks per room
+    categories_per_scene: PosInt = 4  # object categories present: one target + distractors
+    layout_seed: Seed = 2022  # scene "<split>-<i>" is generated from (layout_seed, split, i)
 
 
 @dataclass(frozen=True)
 class SplitConfig:
     """Scene splits, mirroring RoboTHOR: 60 train (45 train-agent + 15 train-ask), 15 val, 15 test."""
 
-    n_train: int = 60
-    ask_fraction: float = 0.25  # the last 25% of train scenes are train-ask
-    n_val: int = 15
-    n_test: int = 15
-    episodes_per_scene: int = 20  # for the fixed val/test lists: 15 x 20 = 300 episodes each
-    episode_seed: int = 7
-    min_start_distance: int = 4  # start poses at least this many actions from any success pose
+    n_train: PosInt = 60
+    ask_fraction: Fraction = 0.25  # the last 25% of train scenes are train-ask
+    n_val: PosInt = 15
+    n_test: PosInt = 15
+    episodes_per_scene: PosInt = 20  # for the fixed val/test lists: 15 x 20 = 300 episodes each
+    episode_seed: Seed = 7
+    min_start_distance: NonNegInt = 4  # start poses at least this many actions from any success pose
 
 
 @dataclass(frozen=True)
 class NavRewardConfig:
     """RoboTHOR-style reward for training agents."""
 
-    success_reward: float = 10.0
-    step_penalty: float = -0.01
-    failed_end_penalty: float = 0.0
+    success_reward: Finite = 10.0
+    step_penalty: Finite = -0.01
+    failed_end_penalty: Finite = 0.0
     # weight on the reduction of the shortest-path distance (in actions) to the nearest success pose
-    shaping_weight: float = 0.25
+    shaping_weight: Finite = 0.25
 
 
 @dataclass(frozen=True)
@@ -59,8 +71,8 @@ class ObjectNavConfig:
     scene: SceneConfig = field(default_factory=SceneConfig)
     splits: SplitConfig = field(default_factory=SplitConfig)
     reward: NavRewardConfig = field(default_factory=NavRewardConfig)
-    max_steps: int = 150
-    view_size: int = 7  # MiniGrid's egocentric view (odd, >= 3)
+    max_steps: PosInt = 150
+    view_size: Annotated[int, Field(ge=3)] = 7  # MiniGrid's egocentric view (odd, >= 3)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -68,21 +80,13 @@ def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
 
 
-def from_dict(cls: type[T], data: dict) -> T:
-    """Rebuild a (nested) config dataclass from ``to_dict`` output; unknown keys are an error."""
-    kwargs = {}
-    hints = {f.name: f for f in dataclasses.fields(cls)}
-    for key, value in data.items():
-        if key not in hints:
-            raise ValueError(f"unknown field {key!r} for {cls.__name__}")
-        f = hints[key]
-        ftype = f.type if not isinstance(f.type, str) else eval(f.type, globals())  # noqa: S307
-        if dataclasses.is_dataclass(ftype) and isinstance(value, dict):
-            value = from_dict(ftype, value)
-        elif isinstance(value, list):
-            value = tuple(value)
-        kwargs[key] = value
-    return cls(**kwargs)
+def from_dict(cls: type[T], data: Any, where: str = "config", error: type[Exception] = Ask4HelpError) -> T:
+    """Rebuild a (nested) config dataclass from ``to_dict`` output (e.g. read from a file), every
+    field checked against its type and range; unknown keys are an error. A one-line ``error``
+    naming ``where`` and the field otherwise."""
+    from ask4help.validation import parse
+
+    return parse(cls, data, where, error)
 
 
 def config_hash(cfg: Any) -> str:
@@ -96,12 +100,12 @@ def config_hash(cfg: Any) -> str:
 class AgentConfig:
     """The built-in recurrent actor-critic (``agents/objectnav_agent.py``)."""
 
-    hidden_size: int = 128  # GRU size = belief size
-    cell_embed: int = 8  # per MiniGrid channel (type, colour, state)
-    conv_channels: tuple[int, int] = (16, 32)
-    target_embed: int = 16
-    direction_embed: int = 8
-    feature_size: int = 128
+    hidden_size: PosInt = 128  # GRU size = belief size
+    cell_embed: PosInt = 8  # per MiniGrid channel (type, colour, state)
+    conv_channels: tuple[PosInt, PosInt] = (16, 32)
+    target_embed: PosInt = 16
+    direction_embed: PosInt = 8
+    feature_size: PosInt = 128
 
 
 # --------------------------------------------------------------------------- Ask4Help
@@ -133,10 +137,10 @@ class AskRewardConfig:
     The defaults are the shipped recipe: the graded fail costs (:func:`graded_fail_costs`) with the
     rewards divided by the fail cost; :meth:`paper` is the paper's 1..30, unscaled."""
 
-    fail_costs: tuple[float, ...] = field(default_factory=graded_fail_costs)
-    r_init_ask: float = -1.0
-    r_step_ask: float = -0.01
-    r_success: float = 0.0
+    fail_costs: Annotated[tuple[PosFloat, ...], Field(min_length=1)] = field(default_factory=graded_fail_costs)
+    r_init_ask: Finite = -1.0
+    r_step_ask: Finite = -0.01
+    r_success: Finite = 0.0
     # Divide every reward of an episode by its configuration's fail cost. Each configuration's
     # optimal policy is unchanged (a positive scale of one episode's rewards), but the returns of all
     # configurations then share one range ([-1 - ..., 0]) for the one critic and the one advantage
@@ -157,8 +161,8 @@ class AskRewardConfig:
 @dataclass(frozen=True)
 class HelpLoopConfig:
     agent_argmax: bool = False  # the agent's action: sampled from its distribution, or argmax
-    budget: int | None = None  # the expert is available for at most this many steps per episode
-    step_limit: int | None = None  # end episodes (as failures) after this many steps (M x N heuristic)
+    budget: NonNegInt | None = None  # the expert is available for at most this many steps per episode
+    step_limit: PosInt | None = None  # end episodes (as failures) after this many steps (M x N heuristic)
     # Time-aware inputs (Pardo et al., ICML 2018, "Time Limits in Reinforcement Learning"): the
     # observation carries ``elapsed`` = steps taken / horizon and, under a budget, ``budget_left`` =
     # expert steps left / budget. A time-out is charged r_fail, so without them the return is not a
@@ -169,20 +173,20 @@ class HelpLoopConfig:
     # inputs alone, nearly every remaining failure (27 of 31, 30 of 30 for configurations 9, 29)
     # was such a wrong End.
     action_obs: bool = True
-    horizon: int | None = None  # steps that ``elapsed`` is divided by; None = the env's max_steps
+    horizon: PosInt | None = None  # steps that ``elapsed`` is divided by; None = the env's max_steps
 
 
 @dataclass(frozen=True)
 class HelpPolicyConfig:
     """The Ask4Help policy: embeddings -> MLP (in, in/2, in/4) -> GRU -> actor {agent, expert}, critic."""
 
-    prev_ask_embed: int = 6
-    expert_acted_embed: int = 6
-    reward_config_embed: int = 12
-    gru_size: int = 128
-    success_prob_repeat: int = 0  # 0: no success-predictor input; official code: 48
-    progress_embed: int = 16  # Linear(elapsed[, budget_left]) width, used when the loop observes them
-    agent_action_embed: int = 8  # embedding of the agent's proposed action, used when the loop observes it
+    prev_ask_embed: PosInt = 6
+    expert_acted_embed: PosInt = 6
+    reward_config_embed: PosInt = 12
+    gru_size: PosInt = 128
+    success_prob_repeat: NonNegInt = 0  # 0: no success-predictor input; official code: 48
+    progress_embed: PosInt = 16  # Linear(elapsed[, budget_left]) width, used when the loop observes them
+    agent_action_embed: PosInt = 8  # embedding of the agent's proposed action, used when the loop observes it
 
 
 # --------------------------------------------------------------------------- success predictor
@@ -193,23 +197,23 @@ class SuccessPredictorConfig:
     512, MLP 512 -> 128 -> 32 -> 8 -> 1). Trained with BCE on the agent's own train-ask episodes."""
 
     # model (stored in the checkpoint's model_config, with the belief size)
-    hidden_size: int = 128  # GRU size
-    mlp_sizes: tuple[int, ...] = (128, 32, 8)  # hidden layers of the head (ReLU), then -> 1 logit
+    hidden_size: PosInt = 128  # GRU size
+    mlp_sizes: tuple[PosInt, ...] = (128, 32, 8)  # hidden layers of the head (ReLU), then -> 1 logit
     # data: the frozen agent alone on train-ask scenes (never val)
-    episodes: int = 600  # train-ask episodes collected (train + holdout)
-    holdout_fraction: float = 0.2  # of the collected episodes, for early stopping / model choice
+    episodes: Annotated[int, Field(ge=2)] = 600  # train-ask episodes collected (train + holdout)
+    holdout_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.2  # of the collected episodes, for early stopping / model choice
     holdout_by_scene: bool = False  # True: hold out whole train-ask scenes (honest, but few scenes)
-    num_envs: int = 16
+    num_envs: PosInt = 16
     agent_argmax: bool = False  # the agent acts as in the help loop (HelpLoopConfig.agent_argmax)
-    val_episodes: int | None = None  # fixed val episodes for the reported metrics (None: all)
+    val_episodes: PosInt | None = None  # fixed val episodes for the reported metrics (None: all)
     # optimisation
-    lr: float = 1e-3
-    epochs: int = 40  # at most; early stopping on the holdout BCE
-    patience: int = 6  # epochs without holdout improvement before stopping
-    batch_size: int = 32  # episodes per minibatch
+    lr: PosFloat = 1e-3
+    epochs: PosInt = 40  # at most; early stopping on the holdout BCE
+    patience: PosInt = 6  # epochs without holdout improvement before stopping
+    batch_size: PosInt = 32  # episodes per minibatch
     balance_classes: bool = False  # BCE pos_weight = negative/positive steps (probabilities lose calibration)
-    max_grad_norm: float = 1.0
-    seed: int = 0
+    max_grad_norm: PosFloat = 1.0
+    seed: Seed = 0
 
 
 # --------------------------------------------------------------------------- PPO
@@ -217,39 +221,39 @@ class SuccessPredictorConfig:
 class PPOConfig:
     """Every PPO default lives here. Step counts are environment steps summed over all envs."""
 
-    total_steps: int = 1_000_000
-    num_envs: int = 8
-    num_steps: int = 64  # rollout length per env
-    lr: float = 3e-4
+    total_steps: PosInt = 1_000_000
+    num_envs: PosInt = 8
+    num_steps: PosInt = 64  # rollout length per env
+    lr: PosFloat = 3e-4
     anneal_lr: bool = True  # linear to 0 over total_steps
-    adam_eps: float = 1e-5
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_coef: float = 0.1
+    adam_eps: PosFloat = 1e-5
+    gamma: Fraction = 0.99
+    gae_lambda: Fraction = 0.95
+    clip_coef: PosFloat = 0.1
     clip_vloss: bool = True
-    vf_coef: float = 0.5
-    ent_coef: float = 0.01
-    max_grad_norm: float = 0.5
-    update_epochs: int = 4
-    num_minibatches: int = 1  # splits the ENVS: each minibatch holds whole sequences
+    vf_coef: NonNegFloat = 0.5
+    ent_coef: NonNegFloat = 0.01
+    max_grad_norm: PosFloat = 0.5
+    update_epochs: PosInt = 4
+    num_minibatches: PosInt = 1  # splits the ENVS: each minibatch holds whole sequences
     norm_adv: bool = True
     # Normalise advantages per value of this integer observation (e.g. "reward_config"), with the
     # statistics of the whole rollout, instead of per minibatch: every group then weighs the same in
     # the policy gradient, whatever the scale of its returns (groups with fewer than
     # ``adv_norm_min_group`` valid steps in the rollout use the rollout-wide statistics).
     adv_norm_key: str | None = None
-    adv_norm_min_group: int = 32
+    adv_norm_min_group: PosInt = 32
     # rewards are multiplied by this for learning (logged returns stay unscaled); keeps the value
     # loss from dominating the clipped gradient when returns are large
-    reward_scale: float = 1.0
-    target_kl: float | None = None  # stop the epochs early when approx KL exceeds it
-    seed: int = 0
-    checkpoint_every: int = 100_000  # env steps; 0 = only the final checkpoint
-    log_every: int = 10_000  # env steps; 0 = every update
-    episode_window: int = 100  # episodes averaged for the logged episode statistics
+    reward_scale: PosFloat = 1.0
+    target_kl: PosFloat | None = None  # stop the epochs early when approx KL exceeds it
+    seed: Seed = 0
+    checkpoint_every: NonNegInt = 100_000  # env steps; 0 = only the final checkpoint
+    log_every: NonNegInt = 10_000  # env steps; 0 = every update
+    episode_window: PosInt = 100  # episodes averaged for the logged episode statistics
     # torch intra-op threads (0 = leave torch's setting). Small recurrent policies on CPU are
     # often MUCH faster with 1: with 2 threads on a busy 2-core machine a toy run was 70x slower.
-    torch_threads: int = 0
+    torch_threads: NonNegInt = 0
 
     def batch_size(self, world_size: int = 1) -> int:
         return self.num_envs * self.num_steps * world_size

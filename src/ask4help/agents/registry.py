@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 
 from ask4help.agents.base import freeze
@@ -10,13 +9,9 @@ from ask4help.agents.objectnav_agent import ObjectNavAgent
 from ask4help.checkpoint import load_checkpoint, observation_spec
 from ask4help.config import AgentConfig, from_dict
 from ask4help.errors import CheckpointError
+from ask4help.shipped import shipped_checkpoint
 
 AGENT_KIND = "agent"
-
-
-def shipped_checkpoint(name: str) -> Path:
-    """Path of a checkpoint shipped in the package (``ask4help/data/checkpoints/``)."""
-    return Path(str(resources.files("ask4help") / "data" / "checkpoints" / name))
 
 
 def default_agent_path(task: str) -> Path:
@@ -38,8 +33,9 @@ def load_agent(path: str | Path, task: str, env) -> ObjectNavAgent:
     state, meta = load_checkpoint(
         path, expect_kind=AGENT_KIND, expect_task=task, expect_observation_spec=observation_spec(space)
     )
+    cfg = from_dict(AgentConfig, meta.get("model_config") or {}, f"agent {path} model_config", CheckpointError)
     try:
-        agent = build_agent(env, from_dict(AgentConfig, meta.get("model_config") or {}))
+        agent = build_agent(env, cfg)
         agent.load_state_dict(state)
     except (RuntimeError, ValueError, TypeError) as e:
         first = str(e).strip().splitlines()[0]

@@ -56,15 +56,16 @@ def agent_trainer(
 
 
 def train_agent(
-    task: str, out_dir: Path, ppo: PPOConfig, resume: Path | None = None, progress: bool = True, command: str | None = None
+    task: str, out_dir: Path, ppo: PPOConfig, resume: Path | None = None, progress: bool = True, command: str | None = None,
+    agent_cfg: AgentConfig = AgentConfig(),
 ) -> dict:
+    if resume is not None and not Path(resume).exists():
+        raise Ask4HelpError(f"--resume {resume}: no such run directory")
     ctx = init_distributed()
-    trainer = agent_trainer(task, out_dir, ppo, command=command, ctx=ctx)
-    if resume is not None:
-        if not Path(resume).exists():
-            raise Ask4HelpError(f"--resume {resume}: no such run directory")
-        trainer.resume(resume)
+    trainer = agent_trainer(task, out_dir, ppo, agent_cfg=agent_cfg, command=command, ctx=ctx)
     try:
+        if resume is not None:
+            trainer.resume(resume)
         return trainer.train(progress=progress and ctx.is_main)
     finally:
         trainer.close()

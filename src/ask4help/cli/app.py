@@ -1,7 +1,9 @@
 """The ``ask4help`` console script.
 
-Errors a user can cause (a bad flag value, an unknown scene, a bad checkpoint) are printed as one
-line on stderr, ``error: ...``, with exit code 2 and no traceback.
+Errors a user can cause (a bad flag value, an unknown scene, a bad checkpoint, an output that
+cannot be written: any ``OSError``) are printed as one line on stderr, ``error: ...``, with exit
+code 2 and no traceback. Warnings of ours (e.g. a resume that skipped a corrupt checkpoint) are
+one ``warning: ...`` line.
 """
 
 from __future__ import annotations
@@ -58,9 +60,35 @@ def _limit_threads() -> None:
         torch.set_num_threads(1)
 
 
+def _one_line_warnings() -> None:
+    import warnings
+
+    from ask4help.rl.ppo import ResumeWarning
+
+    default = warnings.showwarning
+    if getattr(default, "_ask4help", False):
+        return
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, ResumeWarning):
+            typer.echo(f"warning: {message}", err=True)
+        else:
+            default(message, category, filename, lineno, file, line)
+
+    show._ask4help = True
+    warnings.showwarning = show
+
+
+def _os_error(e: OSError) -> str:
+    what = e.strerror or " ".join(str(e).split()) or type(e).__name__
+    where = f": {e.filename}" if getattr(e, "filename", None) else ""
+    return f"{what}{where}"
+
+
 def main(argv: list[str] | None = None) -> None:
     _limit_threads()
     _register()
+    _one_line_warnings()
     try:
         app(args=argv, standalone_mode=False, prog_name="ask4help")
     except click_exceptions.NoArgsIsHelpError:
@@ -76,6 +104,9 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(130)
     except typer.Exit as e:
         sys.exit(e.exit_code)
+    except OSError as e:  # a full disk, a read-only or vanished directory: never a traceback
+        typer.echo(f"error: {_os_error(e)}", err=True)
+        sys.exit(2)
     except KeyboardInterrupt:
         typer.echo("error: interrupted", err=True)
         sys.exit(130)

@@ -8,16 +8,17 @@ from ask4help.agents.base import freeze
 from ask4help.agents.registry import build_agent, default_agent_path, load_agent
 from ask4help.envs import make_task_env
 from ask4help.errors import Ask4HelpError
+from ask4help.shipped import record_path, shipped_checkpoint
+
+MAX_SEED = 2**31 - 1  # every seed flag: numpy, torch and gymnasium all accept 0..2**31 - 1
 
 
 def default_policy_path(task: str) -> Path:
-    from ask4help.agents.registry import shipped_checkpoint
-
     return shipped_checkpoint(f"ask4help_{task}.safetensors")
 
 
 def load_agent_or_default(task: str, path: Path | None, allow_random: bool = False):
-    """``(frozen agent, path used)``; the shipped agent when ``path`` is None. With
+    """``(frozen agent, path used as recorded in metadata)``; the shipped agent when ``path`` is None. With
     ``allow_random`` (the expert-only helper never executes the agent's actions) a missing
     shipped agent falls back to an untrained one."""
     env = make_task_env(task, "val")
@@ -27,7 +28,7 @@ def load_agent_or_default(task: str, path: Path | None, allow_random: bool = Fal
             if allow_random:
                 return freeze(build_agent(env)), "untrained"
             raise Ask4HelpError(f"no shipped agent for task {task!r}; pass --agent PATH (see ask4help train-agent)")
-    return load_agent(path, task, env), str(path)
+    return load_agent(path, task, env), record_path(path)
 
 
 def load_policy_or_default(task: str, path: Path | None, agent, success_predictor=None):

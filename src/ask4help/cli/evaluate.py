@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import load_agent_or_default, load_policy_or_default
+from ask4help.cli.common import MAX_SEED, load_agent_or_default, load_policy_or_default
 from ask4help.envs.registry import task_config
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation import helpers as H
@@ -65,7 +65,7 @@ def config_for_max_help(task, policy_path, setup, agent, policy, max_help: float
     from ask4help.cli.common import default_policy_path
     from ask4help.evaluation.calibration import calibrate, load_calibration, select_config
 
-    calibration = load_calibration(policy_path or default_policy_path(task))
+    calibration = load_calibration(policy_path or default_policy_path(task), len(setup.rewards.fail_costs))
     if calibration is None:
         calibration = calibrate(setup, agent, policy, success_predictor=success_predictor)
     return select_config(calibration, max_help)
@@ -79,22 +79,22 @@ def evaluate(
     agent: Path = typer.Option(None, help="Frozen agent checkpoint [default: the shipped one]."),
     policy: Path = typer.Option(None, help="Ask4Help policy checkpoint [default: the shipped one]."),
     success_predictor: Path = typer.Option(None, help="The success predictor the policy reads (if it was trained with one)."),
-    reward_config: int = typer.Option(None, help="Ask4Help reward configuration i (r_fail = -fail_costs[i], stored in the policy)."),
-    max_help: float = typer.Option(None, help="Ask4Help: pick the configuration whose calibrated (train-ask) "
+    reward_config: int = typer.Option(None, min=0, help="Ask4Help reward configuration i (r_fail = -fail_costs[i], stored in the policy)."),
+    max_help: float = typer.Option(None, min=0.0, max=1.0, help="Ask4Help: pick the configuration whose calibrated (train-ask) "
                                               "expert proportion is the largest not above F."),
-    p: float = typer.Option(None, help="Naive Helper: probability of expert help per step."),
-    eps: float = typer.Option(None, help="Model Confusion: top-2 probability margin."),
-    m: int = typer.Option(None, help="M x N heuristic: agent steps."),
-    n: int = typer.Option(None, help="M x N heuristic: expert steps (then the episode ends)."),
-    budget: int = typer.Option(None, help="The expert is available for at most K steps per episode."),
+    p: float = typer.Option(None, min=0.0, max=1.0, help="Naive Helper: probability of expert help per step."),
+    eps: float = typer.Option(None, min=0.0, max=1.0, help="Model Confusion: top-2 probability margin."),
+    m: int = typer.Option(None, min=0, max=100_000, help="M x N heuristic: agent steps."),
+    n: int = typer.Option(None, min=1, max=100_000, help="M x N heuristic: expert steps (then the episode ends)."),
+    budget: int = typer.Option(None, min=0, max=100_000, help="The expert is available for at most K steps per episode."),
     expert: str = typer.Option("shortest-path", help=f"Expert: {', '.join(EXPERTS)}."),
-    expert_eps: float = typer.Option(None, help="Corrupted expert: probability of a random non-End action."),
+    expert_eps: float = typer.Option(None, min=0.0, max=1.0, help="Corrupted expert: probability of a random non-End action."),
     scene: str = typer.Option(None, help="Only episodes in this scene id (e.g. val-3)."),
     category: str = typer.Option(None, help="Only episodes with this target category (e.g. 'red ball')."),
-    episodes: int = typer.Option(None, help="Evaluate only the first N episodes."),
-    repeats: int = typer.Option(1, help="Repeat with seeds seed..seed+R-1; adds <key>_std."),
-    seed: int = typer.Option(0, help="Seed of the first repeat."),
-    envs: int = typer.Option(16, help="Episodes run side by side (batched agent inference)."),
+    episodes: int = typer.Option(None, min=1, help="Evaluate only the first N episodes."),
+    repeats: int = typer.Option(1, min=1, max=1000, help="Repeat with seeds seed..seed+R-1; adds <key>_std."),
+    seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed of the first repeat."),
+    envs: int = typer.Option(16, min=1, max=4096, help="Episodes run side by side (batched agent inference)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
 ) -> None:
     """Evaluate who-acts-when on a split: success, SPL, expert proportion and the other help metrics."""

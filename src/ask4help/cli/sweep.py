@@ -12,12 +12,14 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import default_policy_path, load_agent_or_default, load_policy_or_default
+from ask4help.cli.common import MAX_SEED, default_policy_path, load_agent_or_default, load_policy_or_default
 from ask4help.envs.registry import task_config
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
+from ask4help.outputs import check_output_dir, check_output_file, write_text_atomic
+from ask4help.shipped import record_path
 from ask4help.evaluation.calibration import calibrate, calibration_path
 from ask4help.evaluation.episodes import select_episodes
-from ask4help.evaluation.report import help_needed, write_report, write_results
+from ask4help.evaluation.report import help_needed, read_results, write_report, write_results
 from ask4help.evaluation.sweep import (
     DEMO_SWEEP,
     Ablation,
@@ -44,8 +46,9 @@ def findings(results: dict) -> list[str]:
     the best Ask4Help success within 20% help."""
     pts = results["points"] + [{**r, "method": "ask4help"} for r in results.get("deploy", [])]
     out = []
-    alone = next(p for p in pts if p["method"] == "none")
-    out.append(f"The agent alone succeeds in {100 * alone['success']:.1f}% of episodes.")
+    alone = next((p for p in pts if p["method"] == "none"), None)
+    if alone is not None:
+        out.append(f"The agent alone succeeds in {100 * alone['success']:.1f}% of episodes.")
     for level in (0.8, 0.9):
         a, nh, mc = (help_needed(pts, m, level) for m in ("ask4help", "nh", "mc"))
         fmt = lambda v: "never (in this sweep)" if v is None else f"{100 * v:.1f}% expert proportion"  # noqa: E731
@@ -80,13 +83,15 @@ def dominated(point: dict, ours: list[dict]) -> bool:
 
 def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predictor_policy, success_predictor,
            budget_policy, title: str, workers: int = 1, ablation_policies=()) -> dict:
+    check_output_dir(out)  # before the work: a sweep can take half an hour
     frozen, agent_path = load_agent_or_default(task, agent)
     net, setup, _ = load_policy_or_default(task, policy, frozen)
     chosen = spread(select_episodes(split, task_config(task)), episodes)
     from ask4help.evaluation.calibration import load_calibration
 
     inputs = SweepInputs(setup=setup, agent=frozen, policy=net, episodes=chosen, split=split,
-                         calibration=load_calibration(policy or default_policy_path(task)))
+                         calibration=load_calibration(policy or default_policy_path(task),
+                                                      len(setup.rewards.fail_costs)))
     if predictor_policy is not None:
         from ask4help.help.success_predictor import load_success_predictor
 
@@ -114,7 +119,7 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
         inputs.progress = tick
         results = run_sweep(inputs, cfg, workers=workers)
     meta = {"task": task, "split": split, "agent": agent_path,
-            "policy": str(policy or default_policy_path(task)), "episodes": len(chosen), "repeats": cfg.repeats,
+            "policy": record_path(policy or default_policy_path(task)), "episodes": len(chosen), "repeats": cfg.repeats,
             "seed": cfg.seed, "fail_costs": [round(c, 3) for c in setup.rewards.fail_costs]}
     write_results(out, results, meta)
     write_report(out, results, meta, findings(results))
@@ -140,20 +145,18 @@ def sweep(
     out: Path = typer.Option(..., help="Output directory for results.json/.csv, plots and report.md."),
     agent: Path = typer.Option(None, help="Frozen agent [default: shipped]."),
     policy: Path = typer.Option(None, help="Ask4Help policy [default: shipped]."),
-    repeats: int = typer.Option(SweepConfig.repeats, help="Repeats per point (different seeds)."),
-    episodes: int = typer.Option(None, help="Use N episodes spread over the split's scenes [default: all]."),
-    seed: int = typer.Option(0, help="Seed of the first repeat."),
+    repeats: int = typer.Option(SweepConfig.repeats, min=1, max=1000, help="Repeats per point (different seeds)."),
+    episodes: int = typer.Option(None, min=1, help="Use N episodes spread over the split's scenes [default: all]."),
+    seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed of the first repeat."),
     predictor_policy: Path = typer.Option(None, help="Ablation: a policy trained with the success predictor."),
     success_predictor: Path = typer.Option(None, help="The success predictor that policy reads."),
     budget_policy: Path = typer.Option(None, help="A policy trained under the 20-step help budget."),
     ablation_policy: list[Path] = typer.Option(None, help="Ablation: another policy (other inputs) over the same "
                                                           "configurations; repeatable."),
     grid: str = typer.Option("paper", help="paper: all 30 configs, 10 p, 10 eps, 4x4 M x N; reduced: the demo's grid."),
-    workers: int = typer.Option(1, help="Processes evaluating points in parallel (same results as 1)."),
+    workers: int = typer.Option(1, min=1, max=256, help="Processes evaluating points in parallel (same results as 1)."),
 ) -> None:
     """The full success-versus-help sweep: Ask4Help configs, NH over p, MC over eps, none, expert."""
-    if repeats < 1:
-        raise Ask4HelpError("--repeats must be at least 1")
     grids = {"paper": SweepConfig(), "reduced": DEMO_SWEEP}
     if grid not in grids:
         raise UnknownChoiceError("--grid", grid, grids)
@@ -167,9 +170,9 @@ def sweep(
 @app.command()
 def demo(
     out: Path = typer.Option(Path("ask4help-demo"), help="Output directory."),
-    episodes: int = typer.Option(90, help="Val episodes (spread over the 15 scenes)."),
-    repeats: int = typer.Option(DEMO_SWEEP.repeats, help="Repeats per point."),
-    workers: int = typer.Option(1, help="Processes evaluating points in parallel (same results as 1)."),
+    episodes: int = typer.Option(90, min=1, help="Val episodes (spread over the 15 scenes)."),
+    repeats: int = typer.Option(DEMO_SWEEP.repeats, min=1, max=1000, help="Repeats per point."),
+    workers: int = typer.Option(1, min=1, max=256, help="Processes evaluating points in parallel (same results as 1)."),
 ) -> None:
     """The main job: a reduced success-versus-help sweep on val with the shipped checkpoints."""
     cfg = replace(DEMO_SWEEP, repeats=repeats)
@@ -186,14 +189,8 @@ def report_cmd(
     path = results / "results.json"
     if not path.is_file():
         raise Ask4HelpError(f"no results.json in {results} (expected the --out directory of ask4help sweep)")
-    try:
-        data = json.loads(path.read_text())
-        tables = {k: data[k] for k in ("points", "ce", "mn", "budget", "ablation", "deploy") if k in data}
-        if "points" not in tables:
-            raise KeyError("points")
-    except (ValueError, KeyError) as e:
-        raise Ask4HelpError(f"{path} is not a sweep's results.json ({e})") from None
-    meta = {k: v for k, v in data.items() if k not in tables}
+    tables, meta = read_results(path)
+    check_output_dir(results, "report")
     write_report(results, tables, meta, findings(tables))
     typer.echo(f"wrote {results}/report.md, success_vs_help.png, spl_vs_help.png")
 
@@ -204,10 +201,11 @@ def calibrate_cmd(
     agent: Path = typer.Option(None, help="Frozen agent [default: shipped]."),
     policy: Path = typer.Option(..., help="Ask4Help policy; writes <policy>.calibration.json beside it."),
     success_predictor: Path = typer.Option(None, help="The success predictor the policy reads (if it was trained with one)."),
-    episodes: int = typer.Option(150, help="Calibration episodes from train-ask scenes."),
-    seed: int = typer.Option(0, help="Seed."),
+    episodes: int = typer.Option(150, min=1, max=100_000, help="Calibration episodes from train-ask scenes."),
+    seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed."),
 ) -> None:
     """Measure each reward configuration's expert proportion on train-ask (for --max-help)."""
+    path = check_output_file(calibration_path(policy), "--policy")  # beside the policy, before the work
     frozen, _ = load_agent_or_default(task, agent)
     predictor = None
     if success_predictor is not None:
@@ -217,7 +215,6 @@ def calibrate_cmd(
     net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
     result = calibrate(setup, frozen, net, episodes=episodes, seed=seed, success_predictor=predictor)
     if success_predictor is not None:
-        result["success_predictor"] = str(success_predictor)
-    path = calibration_path(policy)
-    path.write_text(json.dumps(result, indent=1) + "\n")
+        result["success_predictor"] = record_path(success_predictor)
+    write_text_atomic(path, json.dumps(result, indent=1) + "\n")
     typer.echo(f"wrote {path}")

@@ -3,21 +3,25 @@
 Runs data-parallel under torchrun (DD-PPO; see ``ask4help.rl.distributed``)::
 
     torchrun --nproc-per-node 2 -m ask4help train --task objectnav --out runs/ask4help
+
+A resumed run (``--resume DIR``) takes everything from the run's config.json: task, rewards, loop,
+policy, PPO config, the frozen agent (its recorded path, checked by weights checksum) and the
+success predictor. A flag given with ``--resume`` must agree with the run, or it is refused.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import shlex
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.train_agent import resolve_ppo_config
+from ask4help.cli.common import MAX_SEED
+from ask4help.cli.train_agent import (command_line, lock_run_directory, resolve_ppo_config, resumed_task,
+                                      run_directory)
 from ask4help.config import AskRewardConfig, HelpLoopConfig, HelpPolicyConfig
 from ask4help.config import HELP_PPO as HELP_DEFAULTS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
@@ -25,109 +29,170 @@ from ask4help.errors import Ask4HelpError, UnknownChoiceError
 REWARD_MODES = ("graded", "paper", "single")
 
 
-def _check_resumed_setup(run_dir: Path, setup) -> None:
-    """A resumed run must keep the rewards, loop and policy it was started with: the flags are
-    compared with its config.json (the reward default changed once, so this is not hypothetical)."""
-    from ask4help.help.train import setup_from_meta
-
-    try:
-        saved = setup_from_meta(json.loads((run_dir / "config.json").read_text())["run"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return  # resolve_ppo_config / trainer.resume report an unreadable run directory
-    if saved == setup:
-        return
-
-    def rewards(r: AskRewardConfig) -> str:
-        return f"fail costs {min(r.fail_costs):g}..{max(r.fail_costs):g}" + ("" if r.scale_by_fail_cost else ", unscaled")
-
-    diffs = []
-    if saved.rewards != setup.rewards:
-        diffs.append(f"rewards ({rewards(saved.rewards)}, flags give {rewards(setup.rewards)})")
-    diffs += [name for name in ("task", "loop", "policy") if getattr(saved, name) != getattr(setup, name)]
-    raise Ask4HelpError(f"--resume {run_dir}: the run was started with another {'; '.join(diffs)}: "
-                        f"pass the flags it was started with (its command is in config.json)")
-
-
 def _rewards(grid: str, scale: bool | None) -> AskRewardConfig:
     rewards = {"graded": AskRewardConfig, "paper": AskRewardConfig.paper, "single": AskRewardConfig.single}[grid]()
     return rewards if scale is None else replace(rewards, scale_by_fail_cost=scale)
 
 
+def _check_resume_flags(resume: Path, saved, ppo, given: dict) -> None:
+    """Every flag given with --resume must say what the run already is (``given``: flag -> value,
+    only the flags on the command line)."""
+    diffs = []
+    if "--reward-configs" in given and _rewards(given["--reward-configs"], None).fail_costs != saved.rewards.fail_costs:
+        diffs.append(f"--reward-configs {given['--reward-configs']} (the run's fail costs are "
+                     f"{min(saved.rewards.fail_costs):g}..{max(saved.rewards.fail_costs):g}, "
+                     f"{len(saved.rewards.fail_costs)} configurations)")
+    checks = (("--scale-by-fail-cost", saved.rewards.scale_by_fail_cost),
+              ("--budget", saved.loop.budget),
+              ("--time-inputs", saved.loop.progress_obs),
+              ("--action-input", saved.loop.action_obs),
+              ("--per-config-adv-norm", ppo.adv_norm_key == "reward_config"))
+    for flag, value in checks:
+        if flag in given and given[flag] != value:
+            diffs.append(f"{flag} {given[flag]} (the run's: {value})")
+    if diffs:
+        raise Ask4HelpError(f"--resume {resume}: the run was started otherwise: {'; '.join(diffs)}; "
+                            "leave these flags out to continue it as it was started")
+
+
+def _resumed_file(resume: Path, recorded: str, given: Path | None, what: str, flag: str) -> Path:
+    """The file a resumed run uses: the one given, else the one its config.json records."""
+    from ask4help.shipped import resolve_recorded
+
+    if given is not None:
+        return given
+    if not recorded:
+        raise Ask4HelpError(f"--resume {resume}: config.json records no {what}; pass {flag} PATH")
+    path = resolve_recorded(recorded)
+    if not path.is_file():
+        raise Ask4HelpError(f"--resume {resume}: the run's {what} {recorded} is not found; pass {flag} PATH "
+                            "(the one it was trained with)")
+    return path
+
+
+def _check_checksum(resume: Path, recorded: str | None, module, what: str, flag: str) -> None:
+    from ask4help.agents.base import weights_checksum
+
+    if recorded and recorded != weights_checksum(module):
+        raise Ask4HelpError(f"--resume {resume}: this {what} is not the run's (weights checksum "
+                            f"{weights_checksum(module)[:12]}..., the run's {recorded[:12]}...); pass the {flag} "
+                            "it was started with, or leave it out")
+
+
 @app.command("train")
 def train_cmd(
-    task: str = typer.Option("objectnav", help="Task: objectnav or objectnav-tiny."),
-    agent: Path = typer.Option(None, help="Frozen agent checkpoint [default: the shipped one]."),
-    out: Path = typer.Option(None, help="Run directory: config.json, tb/, checkpoints/, model.safetensors."),
-    reward_configs: str = typer.Option("graded", help="graded: r_fail = -(1 + m_i), m_i log-spaced 0.02..100, "
-                                                      "30 configurations, one per episode; paper: r_fail = -(i+1), "
-                                                      "i in 0..29; single: r_fail = -10."),
+    task: str = typer.Option(None, help="Task: objectnav or objectnav-tiny [default: objectnav; with --resume, "
+                                        "the run's]."),
+    agent: Path = typer.Option(None, help="Frozen agent checkpoint [default: the shipped one; with --resume, "
+                                          "the run's]."),
+    out: Path = typer.Option(None, help="Run directory: config.json, tb/, checkpoints/, model.safetensors. Must be "
+                                        "empty or new (see --overwrite)."),
+    reward_configs: str = typer.Option(None, help="graded: r_fail = -(1 + m_i), m_i log-spaced 0.02..100, "
+                                                  "30 configurations, one per episode; paper: r_fail = -(i+1), "
+                                                  "i in 0..29; single: r_fail = -10 [default: graded]."),
     scale_by_fail_cost: bool = typer.Option(None, help="Divide each episode's rewards by its configuration's fail "
                                                        "cost (same optimal policies, one return range) [default: on "
                                                        "for graded, off for paper and single]."),
-    per_config_adv_norm: bool = typer.Option(False, help="Normalise PPO advantages per reward configuration "
-                                                         "(each weighs the same in the gradient)."),
-    steps: int = typer.Option(None, help=f"Total env steps over all ranks [default: {HELP_DEFAULTS.total_steps:,}]."),
-    envs: int = typer.Option(None, help=f"Envs per rank [default: {HELP_DEFAULTS.num_envs}]."),
-    seed: int = typer.Option(None, help=f"Seed [default: {HELP_DEFAULTS.seed}]."),
-    budget: int = typer.Option(None, help="Train under a help budget: the expert acts at most K steps per episode."),
+    per_config_adv_norm: bool = typer.Option(None, help="Normalise PPO advantages per reward configuration "
+                                                        "(each weighs the same in the gradient) [default: off]."),
+    steps: int = typer.Option(None, min=1, help=f"Total env steps over all ranks [default: {HELP_DEFAULTS.total_steps:,}]."),
+    envs: int = typer.Option(None, min=1, max=4096, help=f"Envs per rank [default: {HELP_DEFAULTS.num_envs}]."),
+    seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {HELP_DEFAULTS.seed}]."),
+    checkpoint_every: int = typer.Option(None, min=0, help="Write a resumable checkpoint every N env steps; 0: only "
+                                                           f"at the end [default: {HELP_DEFAULTS.checkpoint_every:,}]."),
+    budget: int = typer.Option(None, min=1, max=100_000, help="Train under a help budget: the expert acts at most K "
+                                                              "steps per episode."),
     success_predictor: Path = typer.Option(None, help="Feed this frozen success predictor's probability as an input."),
-    time_inputs: bool = typer.Option(True, help="Feed the elapsed time (and, with --budget, the budget left)."),
-    action_input: bool = typer.Option(True, help="Feed the action the agent proposes for this step."),
+    time_inputs: bool = typer.Option(None, help="Feed the elapsed time (and, with --budget, the budget left) "
+                                                "[default: on]."),
+    action_input: bool = typer.Option(None, help="Feed the action the agent proposes for this step [default: on]."),
     init_from: Path = typer.Option(None, help="Start from this Ask4Help policy's weights (fine-tuning; same inputs)."),
-    resume: Path = typer.Option(None, help="Continue a run directory exactly where it stopped."),
+    resume: Path = typer.Option(None, help="Continue this run directory exactly where it stopped (everything "
+                                           "comes from its config.json)."),
+    overwrite: bool = typer.Option(False, help="Replace the run in a non-empty --out (its config, model, "
+                                               "checkpoints and logs are deleted)."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Train the Ask4Help policy (DD-PPO under torchrun) on train-ask scenes; the agent stays frozen."""
     from ask4help.cli.common import load_agent_or_default
+    from ask4help.envs.registry import task_config
     from ask4help.help.success_predictor import load_success_predictor
-    from ask4help.help.train import HelpSetup, help_policy_trainer
+    from ask4help.help.train import HelpSetup, help_policy_trainer, setup_from_meta
     from ask4help.rl.distributed import cleanup, init_distributed, make_trainer
+    from ask4help.rl.ppo import read_run_config
+    from ask4help.shipped import record_path
 
-    if reward_configs not in REWARD_MODES:
+    if reward_configs is not None and reward_configs not in REWARD_MODES:
         raise UnknownChoiceError("--reward-configs", reward_configs, REWARD_MODES)
-    if out is None and resume is None:
-        raise Ask4HelpError("train needs --out DIR (or --resume DIR)")
     if init_from is not None and resume is not None:
         raise Ask4HelpError("--init-from starts a new run; --resume continues one: give one of them")
-    if budget is not None and budget < 1:
-        raise Ask4HelpError(f"--budget must be >= 1, got {budget}")
-    out = out or resume
-    ppo = resolve_ppo_config(resume, HELP_DEFAULTS, steps, envs, seed)
-    if resume is None and per_config_adv_norm:
-        ppo = replace(ppo, adv_norm_key="reward_config")
-    frozen, agent_path = load_agent_or_default(task, agent)
-    predictor = None
-    if success_predictor is not None:
-        predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
-    setup = HelpSetup(
-        task=task,
-        rewards=_rewards(reward_configs, scale_by_fail_cost),
-        loop=HelpLoopConfig(budget=budget, progress_obs=time_inputs, action_obs=action_input),
-        policy=replace(HelpPolicyConfig(), success_prob_repeat=48 if predictor is not None else 0),
-    )
-    if resume is not None:
-        _check_resumed_setup(Path(resume), setup)
-    command = "ask4help " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    run_dir = run_directory(out, resume, overwrite, "train")
+    task = resumed_task(resume, task)
+    task_config(task)  # validates the task name
+    ppo = resolve_ppo_config(resume, HELP_DEFAULTS, steps, envs, seed, checkpoint_every)
+    command = command_line()
+    if resume is None:
+        if per_config_adv_norm:
+            ppo = replace(ppo, adv_norm_key="reward_config")
+        frozen, agent_path = load_agent_or_default(task, agent)
+        predictor = None
+        if success_predictor is not None:
+            predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
+        setup = HelpSetup(
+            task=task,
+            rewards=_rewards(reward_configs or "graded", scale_by_fail_cost),
+            loop=HelpLoopConfig(budget=budget, progress_obs=True if time_inputs is None else time_inputs,
+                                action_obs=True if action_input is None else action_input),
+            policy=replace(HelpPolicyConfig(), success_prob_repeat=48 if predictor is not None else 0),
+        )
+    else:
+        _, run = read_run_config(resume)
+        setup = setup_from_meta(run, f"--resume {resume}: config.json run")
+        given = {flag: value for flag, value in (
+            ("--reward-configs", reward_configs), ("--scale-by-fail-cost", scale_by_fail_cost),
+            ("--budget", budget), ("--time-inputs", time_inputs), ("--action-input", action_input),
+            ("--per-config-adv-norm", per_config_adv_norm)) if value is not None}
+        _check_resume_flags(resume, setup, ppo, given)
+        extra = run.get("extra") or {}
+        agent_file = _resumed_file(resume, str(extra.get("agent") or ""), agent, "frozen agent", "--agent")
+        frozen, agent_path = load_agent_or_default(task, agent_file)
+        _check_checksum(resume, extra.get("agent_checksum"), frozen, "agent", "--agent")
+        predictor = None
+        if setup.policy.success_prob_repeat > 0:
+            sp_file = _resumed_file(resume, str(extra.get("success_predictor") or ""), success_predictor,
+                                    "success predictor", "--success-predictor")
+            predictor = load_success_predictor(sp_file, task, frozen.belief_size)
+            _check_checksum(resume, extra.get("success_predictor_checksum"), predictor, "success predictor",
+                            "--success-predictor")
+            success_predictor = sp_file
+        elif success_predictor is not None:
+            raise Ask4HelpError(f"--resume {resume}: the run reads no success predictor; leave out --success-predictor")
+        command = run.get("command") or command
+    lock = lock_run_directory(run_dir, resume is not None, overwrite)
     ctx = init_distributed()
     try:
         trainer = help_policy_trainer(
             setup,
             frozen,
             ppo,
-            Path(out),
+            run_dir,
             agent_path=agent_path,
             success_predictor=predictor,
-            success_predictor_path=str(success_predictor or ""),
+            success_predictor_path=record_path(success_predictor),
             command=command,
             trainer_factory=lambda *a, **k: make_trainer(ctx, *a, **k),
             init_from=init_from,
         )
-        if resume is not None:
-            trainer.resume(resume)
-        stats = trainer.train(progress=progress and ctx.is_main)
-        trainer.close()
+        try:
+            if resume is not None:
+                trainer.resume(resume)
+            stats = trainer.train(progress=progress and ctx.is_main)
+        finally:
+            trainer.close()
     finally:
         cleanup()
+        if lock is not None:
+            lock.release()
     if os.environ.get("RANK", "0") == "0":
         typer.echo(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in stats.items()
                                if not k.startswith("episode/config_")}))

@@ -18,6 +18,8 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
+from ask4help.cli.common import MAX_SEED
+from ask4help.outputs import check_output_file
 from ask4help.config import SuccessPredictorConfig
 from ask4help.errors import Ask4HelpError
 
@@ -37,11 +39,11 @@ def train_success_predictor_cmd(
     task: str = typer.Option("objectnav", help="Task: objectnav or objectnav-tiny."),
     agent: Path = typer.Option(None, help="Frozen agent checkpoint [default: the shipped agent of the task]."),
     out: Path = typer.Option(None, help="Where to write the predictor (FILE.safetensors)."),
-    episodes: int = typer.Option(None, help=f"train-ask episodes to collect [default: {DEFAULTS.episodes}]."),
-    seed: int = typer.Option(None, help=f"Seed [default: {DEFAULTS.seed}]."),
-    envs: int = typer.Option(None, help=f"Parallel envs for collection [default: {DEFAULTS.num_envs}]."),
-    epochs: int = typer.Option(None, help=f"At most this many epochs [default: {DEFAULTS.epochs}]."),
-    val_episodes: int = typer.Option(None, help="Measure on this many val episodes, spread over the scenes "
+    episodes: int = typer.Option(None, min=2, max=1_000_000, help=f"train-ask episodes to collect [default: {DEFAULTS.episodes}]."),
+    seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {DEFAULTS.seed}]."),
+    envs: int = typer.Option(None, min=1, max=4096, help=f"Parallel envs for collection [default: {DEFAULTS.num_envs}]."),
+    epochs: int = typer.Option(None, min=1, max=100_000, help=f"At most this many epochs [default: {DEFAULTS.epochs}]."),
+    val_episodes: int = typer.Option(None, min=1, help="Measure on this many val episodes, spread over the scenes "
                                                 "[default: all]."),
     balance: bool = typer.Option(DEFAULTS.balance_classes, help="Class-balanced BCE (pos_weight)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a summary."),
@@ -57,12 +59,7 @@ def train_success_predictor_cmd(
     task_config(task)  # validates the task name
     if out is None:
         raise Ask4HelpError("train-success-predictor needs --out FILE.safetensors")
-    if out.is_dir():
-        raise Ask4HelpError(f"--out {out} is a directory; give a file name (FILE.safetensors)")
-    for flag, value, least in (("--episodes", episodes, 2), ("--envs", envs, 1), ("--epochs", epochs, 1),
-                               ("--val-episodes", val_episodes, 1)):
-        if value is not None and value < least:
-            raise Ask4HelpError(f"{flag} must be at least {least}, got {value}")
+    check_output_file(out)  # before the collection and training, not after
     if agent is None:
         agent = default_agent_path(task)
         if not agent.exists():

@@ -8,8 +8,10 @@ proportion is the largest not above F. The calibration is stored next to the pol
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
+
+from pydantic import Field
+from typing_extensions import Annotated, NotRequired, TypedDict
 
 from ask4help.envs.objectnav.episodes import generate_episodes
 from ask4help.envs.registry import task_config
@@ -19,6 +21,26 @@ from ask4help.evaluation.helpers import Ask4HelpHelper
 from ask4help.help.rewards import mean_episode_return
 
 CALIBRATION_SPLIT = "train-ask"
+
+_Fraction = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
+CalibrationRow = TypedDict("CalibrationRow", {
+    "reward_config": Annotated[int, Field(ge=0)],
+    "expert_proportion": _Fraction,
+    "success": _Fraction,
+    "asked_at_all": NotRequired[_Fraction],
+    "expert_actions": NotRequired[Annotated[float, Field(ge=0, allow_inf_nan=False)]],
+    "return": NotRequired[float],
+})
+
+
+class CalibrationFile(TypedDict):
+    """The schema of ``<policy>.calibration.json`` (checked whenever it is read)."""
+
+    split: str
+    episodes: Annotated[int, Field(ge=1)]
+    seed: int
+    configs: Annotated[list[CalibrationRow], Field(min_length=1)]
+    success_predictor: NotRequired[str]
 
 
 def calibration_path(policy_path: str | Path) -> Path:
@@ -30,6 +52,8 @@ def calibrate(setup, agent, policy, episodes: int = 150, seed: int = 0, envs: in
               success_predictor=None) -> dict:
     """Expert proportion and success of every reward configuration on train-ask episodes (with the
     success predictor the policy reads, if it was trained with one)."""
+    if episodes < 1:
+        raise Ask4HelpError(f"--episodes must be at least 1, got {episodes}")
     pool = generate_episodes(CALIBRATION_SPLIT, task_config(setup.task))
     chosen = pool[:: max(1, len(pool) // episodes)][:episodes]
     rows = []
@@ -55,11 +79,20 @@ def select_config(calibration: dict, max_help: float) -> int:
     return max(ok, key=lambda r: (r["expert_proportion"], -r["reward_config"]))["reward_config"]
 
 
-def load_calibration(policy_path: str | Path) -> dict | None:
+def load_calibration(policy_path: str | Path, num_configs: int | None = None) -> dict | None:
+    """The calibration stored beside a policy (None when there is none), every field checked
+    (with ``num_configs``, also that each row's configuration exists in the policy)."""
+    from ask4help.validation import parse, read_json_file
+
     path = calibration_path(policy_path)
     if not path.exists():
         return None
-    try:
-        return json.loads(path.read_text())
-    except (ValueError, OSError) as e:
-        raise Ask4HelpError(f"unreadable calibration file {path} ({e})") from None
+    where = f"calibration file {path}"
+    data = read_json_file(path, where)
+    parse(CalibrationFile, data, where)
+    if num_configs is not None:
+        bad = [r["reward_config"] for r in data["configs"] if r["reward_config"] >= num_configs]
+        if bad:
+            raise Ask4HelpError(f"{where}: configs: reward_config {bad[0]} does not exist in the policy "
+                                f"(it has 0..{num_configs - 1}); recalibrate with ask4help calibrate")
+    return data

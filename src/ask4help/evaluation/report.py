@@ -1,9 +1,11 @@
 """Sweep outputs: ``results.json``, ``results.csv``, ``success_vs_help.png``, ``spl_vs_help.png``
-and ``report.md`` (matplotlib with the headless Agg backend)."""
+and ``report.md`` (matplotlib with the headless Agg backend), each written atomically.
+:func:`read_results` reads a ``results.json`` back, checked against :data:`ResultsFile`."""
 
 from __future__ import annotations
 
 import csv
+import io
 import itertools
 import json
 from pathlib import Path
@@ -13,9 +15,39 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from pydantic import Field  # noqa: E402
+from typing_extensions import Annotated, NotRequired, TypedDict  # noqa: E402
+
 from ask4help.help.loop import HELP_METRICS  # noqa: E402
+from ask4help.outputs import write_bytes_atomic, write_text_atomic  # noqa: E402
 
 COLUMNS = ("method", "param", *HELP_METRICS, "episodes", *(f"{k}_std" for k in HELP_METRICS))
+TABLES = ("points", "ce", "mn", "budget", "ablation", "deploy")
+
+# one row of a results table: the method, its parameter, every help metric and its std over repeats
+ResultRow = TypedDict("ResultRow", {
+    "method": str,
+    "param": int | float | str | None,
+    "episodes": Annotated[int, Field(ge=1)],
+    **{k: float for k in HELP_METRICS},
+    **{f"{k}_std": float for k in HELP_METRICS},
+})
+Rows = list[ResultRow]
+ResultsFile = TypedDict("ResultsFile", {
+    "points": Annotated[Rows, Field(min_length=1)],
+    **{k: NotRequired[Rows] for k in TABLES if k != "points"},
+})
+
+
+def read_results(path: Path) -> tuple[dict, dict]:
+    """``(tables, meta)`` of a sweep's ``results.json``; one-line error naming the bad field."""
+    from ask4help.validation import parse, read_json_file
+
+    data = read_json_file(path, str(path))
+    parse(ResultsFile, data, f"{path} is not a sweep's results.json")
+    tables = {k: data[k] for k in TABLES if k in data}
+    return tables, {k: v for k, v in data.items() if k not in tables}
+
 LABELS = {"ask4help": "Ask4Help", "nh": "Naive Helper", "mc": "Model Confusion", "none": "agent alone",
           "expert": "expert alone"}
 STYLE = {"ask4help": "o-", "nh": "s--", "mc": "^--"}
@@ -23,13 +55,14 @@ STYLE = {"ask4help": "o-", "nh": "s--", "mc": "^--"}
 
 def write_results(out: Path, results: dict, meta: dict) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps({**meta, **results}, indent=1) + "\n")
-    with open(out / "results.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=("table", *COLUMNS), extrasaction="ignore")
-        w.writeheader()
-        for table, rows in results.items():
-            for row in rows:
-                w.writerow({"table": table, **row})
+    write_text_atomic(out / "results.json", json.dumps({**meta, **results}, indent=1) + "\n")
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=("table", *COLUMNS), extrasaction="ignore")
+    w.writeheader()
+    for table, rows in results.items():
+        for row in rows:
+            w.writerow({"table": table, **row})
+    write_text_atomic(out / "results.csv", buf.getvalue())
 
 
 def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: list[dict] | None = None) -> None:
@@ -59,8 +92,10 @@ def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: li
     else:
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / filename, dpi=120, bbox_inches="tight")
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=120, bbox_inches="tight")
     plt.close(fig)
+    write_bytes_atomic(out / filename, png.getvalue())
 
 
 def _pct(row: dict, key: str) -> str:
@@ -114,5 +149,5 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
     if findings:
         lines += ["", "## Findings", ""] + [f"- {f}" for f in findings]
     path = out / "report.md"
-    path.write_text("\n".join(lines) + "\n")
+    write_text_atomic(path, "\n".join(lines) + "\n")
     return path

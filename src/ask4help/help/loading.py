@@ -20,10 +20,7 @@ def load_help_policy(path: str | Path, task: str, agent: FrozenAgent, success_pr
             f"policy {path} was trained for another frozen agent (weights checksum {expected[:12]}..., "
             f"this agent {weights_checksum(agent)[:12]}...); pass the --agent it was trained with"
         )
-    try:
-        setup: HelpSetup = setup_from_meta(meta)
-    except (KeyError, TypeError) as e:
-        raise CheckpointError(f"policy {path} has no readable help setup ({e})") from None
+    setup: HelpSetup = setup_from_meta(meta, f"policy {path}")
     uses_predictor = setup.policy.success_prob_repeat > 0
     if uses_predictor and success_predictor is None:
         raise CheckpointError(f"policy {path} reads a success predictor: pass --success-predictor")

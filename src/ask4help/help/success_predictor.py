@@ -44,6 +44,7 @@ from ask4help.config import HelpLoopConfig, SuccessPredictorConfig, from_dict, t
 from ask4help.errors import Ask4HelpError, CheckpointError
 from ask4help.experts.base import Expert
 from ask4help.rl.recurrent import masked_gru
+from ask4help.shipped import record_path
 
 SUCCESS_PREDICTOR_KIND = "success-predictor"
 TRAIN_SPLIT = "train-ask"
@@ -427,7 +428,7 @@ def save_success_predictor(
         "train_split": TRAIN_SPLIT,
         "eval_split": EVAL_SPLIT,
         "agent_checksum": None if agent is None else weights_checksum(agent),
-        "agent_path": None if agent_path is None else str(agent_path),
+        "agent_path": None if agent_path is None else record_path(agent_path),
         "metrics": _json_safe(metrics or {}),
     }
     return save_checkpoint(path, model.state_dict(), {
@@ -457,8 +458,9 @@ def load_success_predictor(
         if want is not None and want != weights_checksum(agent):
             raise CheckpointError(f"success predictor {path} was trained on another agent's beliefs "
                                   f"(agent weights checksum {want[:12]}... differs)")
+    cfg = from_dict(SuccessPredictorConfig, {k: v for k, v in mc.items() if k in MODEL_FIELDS},
+                    f"success predictor {path} model_config", CheckpointError)
     try:
-        cfg = from_dict(SuccessPredictorConfig, {k: v for k, v in mc.items() if k in MODEL_FIELDS})
         model = SuccessPredictor(int(belief_size), cfg)
         model.load_state_dict(state)
     except (RuntimeError, ValueError, TypeError) as e:

@@ -20,6 +20,7 @@ from ask4help.experts.shortest_path import ShortestPathExpert
 from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything
+from ask4help.shipped import record_path
 
 POLICY_KIND = "ask4help-policy"
 TRAIN_SPLIT = "train-ask"
@@ -91,8 +92,9 @@ def help_policy_trainer(
             "agent": agent_path,
             "agent_checksum": weights_checksum(agent),
             "success_predictor": success_predictor_path,
+            "success_predictor_checksum": None if success_predictor is None else weights_checksum(success_predictor),
             "train_split": TRAIN_SPLIT,
-            "init_from": str(init_from or ""),
+            "init_from": record_path(init_from),
         },
     }
     return trainer_factory(
@@ -117,19 +119,26 @@ def _load_initial_weights(policy: Ask4HelpPolicy, path: str | Path, task: str) -
                               f"({' '.join(str(e).split())[:160]})") from None
 
 
-def setup_from_meta(meta: dict) -> HelpSetup:
-    """Rebuild the :class:`HelpSetup` stored in an Ask4Help checkpoint's metadata."""
-    raw = meta["model_config"]["help_setup"]
-    # checkpoints written before the time-aware inputs existed observed none of them
-    raw = {**raw, "loop": {"progress_obs": False, "action_obs": False, **raw["loop"]},
-           # ... and before scaling existed, rewards were unscaled
-           "rewards": {"scale_by_fail_cost": False, **raw["rewards"]}}
-    return HelpSetup(
-        task=raw["task"],
-        rewards=AskRewardConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw["rewards"].items()}),
-        loop=HelpLoopConfig(**raw["loop"]),
-        policy=HelpPolicyConfig(**raw["policy"]),
-    )
+def setup_from_meta(meta: dict, where: str = "checkpoint") -> HelpSetup:
+    """Rebuild the :class:`HelpSetup` stored in an Ask4Help checkpoint's (or run's) metadata, every
+    field validated (one-line :class:`CheckpointError` naming the field otherwise)."""
+    from ask4help.errors import CheckpointError
+    from ask4help.validation import parse
+
+    raw = (meta.get("model_config") or {}).get("help_setup") if isinstance(meta.get("model_config"), dict) else None
+    if not isinstance(raw, dict):
+        raise CheckpointError(f"{where}: model_config.help_setup is missing or not an object")
+    # checkpoints written before the time-aware inputs existed observed none of them ...
+    if isinstance(raw.get("loop"), dict):
+        raw = {**raw, "loop": {"progress_obs": False, "action_obs": False, **raw["loop"]}}
+    # ... and before scaling existed, rewards were unscaled
+    if isinstance(raw.get("rewards"), dict):
+        raw = {**raw, "rewards": {"scale_by_fail_cost": False, **raw["rewards"]}}
+    setup = parse(HelpSetup, raw, f"{where}: model_config.help_setup", CheckpointError)
+    if meta.get("task") is not None and setup.task != meta["task"]:
+        raise CheckpointError(f"{where}: model_config.help_setup.task {setup.task!r} differs from the "
+                              f"checkpoint's task {meta['task']!r}")
+    return setup
 
 
 __all__ = ["POLICY_KIND", "HelpSetup", "help_policy_trainer", "make_help_env", "setup_from_meta"]

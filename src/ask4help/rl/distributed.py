@@ -78,7 +78,8 @@ from torch import nn
 
 from ask4help.checkpoint import load_checkpoint, read_checkpoint_meta, save_checkpoint
 from ask4help.errors import Ask4HelpError, CheckpointError
-from ask4help.rl.ppo import (MODEL_FILE, TRAINER_STATE_FILE, TRAINER_STATE_KIND, PPOConfig,
+from ask4help.rl.ppo import (MODEL_FILE, TRAINER_STATE_FILE, TRAINER_STATE_KIND, PPOConfig, checkpoint_dirs,
+                             first_readable,
                              PPOTrainer)
 
 
@@ -223,17 +224,15 @@ def is_complete_checkpoint(path: str | os.PathLike, world_size: int) -> bool:
 
 def latest_complete_checkpoint(out_dir: str | os.PathLike, world_size: int) -> Path | None:
     """The newest ``checkpoints/step_*`` under ``out_dir`` with every rank's state (or None)."""
-    root = Path(out_dir) / "checkpoints"
-    if not root.is_dir():
-        return None
-    found = []
-    for d in root.iterdir():
-        if d.is_dir() and d.name.startswith("step_") and d.name[5:].isdigit():
-            found.append((int(d.name[5:]), d))
-    for _, d in sorted(found, reverse=True):
-        if is_complete_checkpoint(d, world_size):
-            return d
-    return None
+    dirs = checkpoint_dirs(out_dir, [MODEL_FILE, *(rank_state_file(r) for r in range(world_size))])
+    return dirs[0] if dirs else None
+
+
+def _read_all_ranks(ckpt: Path, world_size: int) -> None:
+    """Every rank's file of ``ckpt`` loads (one-line CheckpointError otherwise)."""
+    load_checkpoint(ckpt / MODEL_FILE)
+    for r in range(world_size):
+        load_checkpoint(ckpt / rank_state_file(r), expect_kind=TRAINER_STATE_KIND)
 
 
 # --------------------------------------------------------------------------- trainer
@@ -352,10 +351,11 @@ class DistributedPPOTrainer(PPOTrainer):
         if (path / TRAINER_STATE_FILE).is_file():
             ckpt = path
         else:
-            ckpt = latest_complete_checkpoint(path, self.world_size)
-            if ckpt is None:
+            dirs = checkpoint_dirs(path, [MODEL_FILE, *(rank_state_file(r) for r in range(self.world_size))])
+            if not dirs:
                 raise CheckpointError(f"no complete {self.world_size}-rank checkpoint to resume "
                                       f"from in {path}")
+            ckpt, _ = first_readable(dirs, lambda d: _read_all_ranks(d, self.world_size), path)
         meta = read_checkpoint_meta(ckpt / TRAINER_STATE_FILE)
         saved = meta.get("extra", {}).get("world_size", 1)
         if saved != self.world_size:

@@ -58,16 +58,18 @@ import shutil
 import warnings
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
 from torch import nn
+from pydantic import Field
 from torch.distributions import Categorical
+from typing_extensions import Annotated, TypedDict
 
 from ask4help.checkpoint import (atomic_write_bytes, load_checkpoint, observation_spec,
                                  save_checkpoint)
-from ask4help.config import PPOConfig
+from ask4help.config import PPOConfig, from_dict
 from ask4help.errors import Ask4HelpError, CheckpointError
 from ask4help.rl.buffer import RolloutBuffer, group_normalized, masked_mean, masked_moments
 from ask4help.rl.logging import EpisodeMetricsHook, EpisodeWindow, RunLogger, default_episode_metrics
@@ -76,6 +78,28 @@ MODEL_FILE = "model.safetensors"
 TRAINER_STATE_FILE = "trainer_state.safetensors"
 CONFIG_FILE = "config.json"
 TRAINER_STATE_KIND = "trainer-state"
+
+
+class ResumeWarning(UserWarning):
+    """A resume that works but is not what the user may assume (a skipped checkpoint, a
+    continuation that is not exact). The CLI prints it as one ``warning:`` line."""
+
+
+class TrainerStateExtra(TypedDict):
+    """The schema of ``trainer_state.safetensors``'s ``extra`` metadata (checked before resuming)."""
+
+    update: Annotated[int, Field(ge=0)]
+    ppo_config: dict[str, Any]
+    autoreset_mode: Literal["NextStep", "SameStep"]
+    optim_param_groups: list[dict[str, Any]]
+    rng_numpy: dict[str, Any]
+    rng_python: list[Any]
+    obs_is_dict: bool
+    env_states: list[Any] | None
+    episode_window: Any
+    last_stats: dict[str, float | int | None]
+    rank: Annotated[int, Field(ge=0)]
+    world_size: Annotated[int, Field(ge=1)]
 
 
 # --------------------------------------------------------------------------- config
@@ -164,22 +188,74 @@ def _set_rng_python(s: list) -> None:
     random.setstate((s[0], tuple(s[1]), s[2]))
 
 
-def latest_checkpoint(out_dir: str | os.PathLike) -> Path | None:
-    """The newest complete ``checkpoints/step_*`` directory under ``out_dir`` (or None)."""
+def checkpoint_dirs(out_dir: str | os.PathLike, required: Iterable[str] = (MODEL_FILE, TRAINER_STATE_FILE)
+                    ) -> list[Path]:
+    """The ``checkpoints/step_*`` directories under ``out_dir`` holding every ``required`` file,
+    newest first (a directory half written by a killed process is never among them)."""
     root = Path(out_dir) / "checkpoints"
     if not root.is_dir():
-        return None
-    best, best_step = None, -1
+        return []
+    found = []
     for d in root.iterdir():
-        if not d.name.startswith("step_") or not d.is_dir():
-            continue
+        name = d.name
+        if name.startswith("step_") and name[5:].isdigit() and d.is_dir():
+            if all((d / f).is_file() for f in required):
+                found.append((int(name[5:]), d))
+    return [d for _, d in sorted(found, reverse=True)]
+
+
+def latest_checkpoint(out_dir: str | os.PathLike) -> Path | None:
+    """The newest complete ``checkpoints/step_*`` directory under ``out_dir`` (or None)."""
+    dirs = checkpoint_dirs(out_dir)
+    return dirs[0] if dirs else None
+
+
+def first_readable(candidates: list[Path], read: Callable[[Path], Any], where: Path) -> tuple[Path, Any]:
+    """``(directory, read(directory))`` for the newest candidate that reads without a
+    :class:`CheckpointError`; a :class:`ResumeWarning` names the ones skipped."""
+    if not candidates:
+        raise CheckpointError(f"no checkpoint to resume from in {where}")
+    skipped = []
+    for d in candidates:
         try:
-            step = int(d.name[len("step_"):])
-        except ValueError:
+            got = read(d)
+        except CheckpointError as e:
+            skipped.append((d, e))
             continue
-        if (d / MODEL_FILE).is_file() and (d / TRAINER_STATE_FILE).is_file() and step > best_step:
-            best, best_step = d, step
-    return best
+        if skipped:
+            names = ", ".join(x.name for x, _ in skipped)
+            warnings.warn(f"resume: skipped the newer checkpoint(s) {names}, unreadable ({skipped[0][1]}); "
+                          f"resuming from {d.name}", ResumeWarning, stacklevel=3)
+        return d, got
+    raise CheckpointError(f"no readable checkpoint in {where}: {len(skipped)} tried, the newest: {skipped[0][1]}")
+
+
+class RunConfigFile(TypedDict):
+    """The schema of a run directory's ``config.json`` (written by :meth:`PPOTrainer.write_config`)."""
+
+    ppo: dict[str, Any]
+    run: dict[str, Any]
+    autoreset_mode: Literal["NextStep", "SameStep"]
+    world_size: Annotated[int, Field(ge=1)]
+
+
+def read_run_config(run_dir: str | os.PathLike, flag: str = "--resume") -> tuple[PPOConfig, dict]:
+    """``(PPO config, run metadata)`` of a run directory's config.json, every field checked; a
+    one-line :class:`Ask4HelpError` when the directory is not a run or its config is damaged."""
+    from ask4help.validation import parse, read_json_file
+
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise Ask4HelpError(f"{flag} {run_dir}: no such run directory")
+    path = run_dir / CONFIG_FILE
+    if not path.exists():
+        raise Ask4HelpError(f"{flag} {run_dir}: not a run directory (no {CONFIG_FILE})")
+    data = parse(RunConfigFile, read_json_file(path, f"{flag} {path}"), f"{flag} {path}")
+    ppo = from_dict(PPOConfig, data["ppo"], f"{flag} {path}: ppo")
+    run = data["run"]
+    if not isinstance(run.get("task"), str) or not isinstance(run.get("kind"), str):
+        raise Ask4HelpError(f"{flag} {path}: run.task and run.kind must be strings")
+    return ppo, run
 
 
 # --------------------------------------------------------------------------- trainer
@@ -465,6 +541,7 @@ class PPOTrainer:
         logger = RunLogger(self.out_dir / "tb" if writes else None, total_steps=cfg.total_steps,
                            start_step=self.global_step, progress=progress, enabled=self.is_main)
         stats = dict(self.last_stats)
+        wrote_model = False
         try:
             while self.update < num_updates:
                 if until_update is not None and self.update >= until_update:
@@ -490,9 +567,23 @@ class PPOTrainer:
                     self.save_checkpoint(self.out_dir / "checkpoints" / f"step_{self.global_step:012d}")
                     if last and self.is_main:
                         self.save_model(self.out_dir / MODEL_FILE)
+                        wrote_model = True
+            # a run killed after its final checkpoint and before its model: resuming that
+            # checkpoint runs no update, so the model is written here
+            if writes and self.update >= num_updates and not wrote_model and not self._model_is_current():
+                self.save_model(self.out_dir / MODEL_FILE)
         finally:
             logger.close()
         return stats
+
+    def _model_is_current(self) -> bool:
+        """Whether ``out_dir/model.safetensors`` holds this trainer's current step."""
+        from ask4help.checkpoint import read_checkpoint_meta
+
+        try:
+            return read_checkpoint_meta(self.out_dir / MODEL_FILE).get("steps") == self.global_step
+        except CheckpointError:
+            return False
 
     def close(self) -> None:
         self.envs.close()
@@ -612,25 +703,47 @@ class PPOTrainer:
             raise Ask4HelpError(f"env get_state() must return JSON-able data: {e}") from None
         return tensors, trainer_meta
 
-    def resume(self, path: str | os.PathLike | None = None) -> Path:
-        """Load a checkpoint directory (or the latest under a run dir; default ``out_dir``) and
-        continue from it: ``trainer.resume(); trainer.train()``. Returns the directory used."""
-        path = Path(path) if path is not None else self.out_dir
-        if path is None:
-            raise CheckpointError("resume() needs a path when the trainer has no out_dir")
-        if not (path / TRAINER_STATE_FILE).exists():
-            found = latest_checkpoint(path)
-            if found is None:
-                raise CheckpointError(f"no checkpoint to resume from in {path}")
-            path = found
+    def _read_resume_point(self, path: Path) -> tuple[dict, dict, dict]:
+        """``(trainer tensors, trainer meta, model weights)`` of checkpoint directory ``path``, every
+        file and field checked; nothing of the trainer is changed yet."""
+        from ask4help.validation import parse
+
         tensors, meta = load_checkpoint(path / TRAINER_STATE_FILE, expect_kind=TRAINER_STATE_KIND)
         weights, model_meta = load_checkpoint(
             path / MODEL_FILE, expect_kind=self.run_metadata["kind"],
             expect_observation_spec=self.run_metadata.get("observation_spec"))
-        extra = meta["extra"]
+        where = f"checkpoint {path / TRAINER_STATE_FILE}"
+        if not isinstance(meta.get("steps"), int):
+            raise CheckpointError(f"{where}: steps: missing")
+        parse(TrainerStateExtra, meta.get("extra"), f"{where}: extra", CheckpointError)
+        from_dict(PPOConfig, meta["extra"]["ppo_config"], f"{where}: extra.ppo_config", CheckpointError)
         if model_meta.get("steps") != meta.get("steps"):
             raise CheckpointError(f"checkpoint {path}: model and trainer state are from different "
                                   f"steps ({model_meta.get('steps')} vs {meta.get('steps')})")
+        needed = ["rng/torch", "rng/trainer", "rollout/rnn_state", "rollout/episode_start", "rollout/autoreset",
+                  "rollout/ep_return", "rollout/ep_length"]
+        missing = [k for k in needed if k not in tensors]
+        if missing:
+            raise CheckpointError(f"{where}: tensor {missing[0]!r} is missing")
+        return tensors, meta, weights
+
+    def resume(self, path: str | os.PathLike | None = None) -> Path:
+        """Load a checkpoint directory (or the newest readable one under a run dir; default
+        ``out_dir``) and continue from it: ``trainer.resume(); trainer.train()``. Under a run dir,
+        a newest checkpoint that is corrupt is skipped with a :class:`ResumeWarning`. Returns the
+        directory used."""
+        path = Path(path) if path is not None else self.out_dir
+        if path is None:
+            raise CheckpointError("resume() needs a path when the trainer has no out_dir")
+        if (path / TRAINER_STATE_FILE).exists():
+            tensors, meta, weights = self._read_resume_point(path)
+        else:
+            path, (tensors, meta, weights) = first_readable(checkpoint_dirs(path), self._read_resume_point, path)
+        self._apply_resume_point(path, tensors, meta, weights)
+        return path
+
+    def _apply_resume_point(self, path: Path, tensors: dict, meta: dict, weights: dict) -> None:
+        extra = meta["extra"]
         self._check_config(extra["ppo_config"], path)
         if extra["autoreset_mode"] != self.autoreset_mode:
             raise CheckpointError(f"checkpoint {path} was made with autoreset mode "
@@ -644,15 +757,21 @@ class PPOTrainer:
         opt_state: dict[int, dict[str, torch.Tensor]] = {}
         for k, v in tensors.items():
             if k.startswith("optim/state/"):
-                pid, name = k[len("optim/state/"):].split("/", 1)
-                opt_state.setdefault(int(pid), {})[name] = v.to(self.device) if name != "step" else v
+                try:
+                    pid, name = k[len("optim/state/"):].split("/", 1)
+                    opt_state.setdefault(int(pid), {})[name] = v.to(self.device) if name != "step" else v
+                except ValueError:
+                    raise CheckpointError(f"checkpoint {path}: bad optimizer tensor name {k!r}") from None
         try:
             self.optimizer.load_state_dict({"state": opt_state,
                                             "param_groups": extra["optim_param_groups"]})
-        except (ValueError, KeyError) as e:
+        except (ValueError, KeyError, TypeError) as e:
             raise CheckpointError(f"checkpoint {path}: optimizer state does not fit: {e}") from None
-        self._load_trainer_state(path, tensors, meta)
-        return path
+        try:
+            self._load_trainer_state(path, tensors, meta)
+        except (KeyError, TypeError, ValueError, IndexError, RuntimeError) as e:
+            raise CheckpointError(f"checkpoint {path}: trainer state does not fit this run "
+                                  f"({type(e).__name__}: {' '.join(str(e).split())[:200]})") from None
 
     def _load_trainer_state(self, path: Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:
         """Restore counters, episode window, rollout/env state and RNGs (not model/optimizer)."""
@@ -680,10 +799,10 @@ class PPOTrainer:
                 base._autoreset_envs = self.autoreset.copy()
             elif self.autoreset_mode == "NextStep" and self.autoreset.any():
                 warnings.warn("resume: cannot restore the vector env's pending autoresets; "
-                              "the continuation is not exact", stacklevel=2)
+                              "the continuation is not exact", ResumeWarning, stacklevel=2)
         else:
             warnings.warn("resume: the envs have no get_state()/set_state(); continuing with fresh "
-                          "episodes (not an exact continuation)", stacklevel=2)
+                          "episodes (not an exact continuation)", ResumeWarning, stacklevel=2)
             self._reset_envs(seed=self.env_seed + self.update)
 
         torch.set_rng_state(tensors["rng/torch"])
@@ -701,13 +820,18 @@ class PPOTrainer:
                 and k not in ("checkpoint_every", "log_every", "torch_threads")]
         if soft:
             warnings.warn(f"resume: PPO config differs from the checkpoint in {', '.join(soft)}; "
-                          "the continuation is not identical to an uninterrupted run", stacklevel=3)
+                          "the continuation is not identical to an uninterrupted run", ResumeWarning, stacklevel=3)
 
 
 __all__ = [
     "PPOConfig",
     "PPOTrainer",
     "RecurrentActorCritic",
+    "ResumeWarning",
+    "RunConfigFile",
+    "read_run_config",
+    "checkpoint_dirs",
+    "first_readable",
     "default_obs_to_tensor",
     "latest_checkpoint",
     "seed_everything",
