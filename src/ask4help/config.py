@@ -80,13 +80,14 @@ def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
 
 
-def from_dict(cls: type[T], data: Any, where: str = "config", error: type[Exception] = Ask4HelpError) -> T:
+def from_dict(cls: type[T], data: Any, where: str = "config", error: type[Exception] = Ask4HelpError,
+              field: str = "") -> T:
     """Rebuild a (nested) config dataclass from ``to_dict`` output (e.g. read from a file), every
     field checked against its type and range; unknown keys are an error. A one-line ``error``
-    naming ``where`` and the field otherwise."""
+    naming ``where`` and the field (under ``field``, where ``data`` sits in its file) otherwise."""
     from ask4help.validation import parse
 
-    return parse(cls, data, where, error)
+    return parse(cls, data, where, error, field)
 
 
 def config_hash(cfg: Any) -> str:

@@ -37,10 +37,10 @@ def _shown(value: Any, limit: int = 60) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def describe_error(e: ValidationError) -> str:
-    """The first error of a pydantic ValidationError as ``field.path: message (found value)``."""
+def describe_error(e: ValidationError, prefix: str = "") -> str:
+    """The first error of a pydantic ValidationError as ``prefix.field.path: message (found value)``."""
     err = e.errors()[0]
-    loc = ".".join(str(p) for p in err.get("loc", ())) or "value"
+    loc = ".".join([prefix] * bool(prefix) + [str(p) for p in err.get("loc", ())]) or "value"
     msg = err.get("msg", "invalid")
     if "input" in err and err.get("type") != "missing":
         msg += f" (found {_shown(err['input'])})"
@@ -53,9 +53,11 @@ def _finite_json(data: Any) -> str:
     return json.dumps(data, allow_nan=True)
 
 
-def parse(schema: type[T] | Any, data: Any, where: str, error: type[Exception] = Ask4HelpError) -> T:
+def parse(schema: type[T] | Any, data: Any, where: str, error: type[Exception] = Ask4HelpError,
+          field: str = "") -> T:
     """``data`` (parsed JSON) validated against ``schema``; a one-line ``error`` naming ``where``
-    (e.g. ``"calibration file x.json"``) and the first bad field otherwise."""
+    (e.g. ``"calibration file x.json"``) and the first bad field (under ``field``, the path of
+    ``data`` in its file, e.g. ``"extra"``) otherwise."""
     try:
         text = _finite_json(data)
     except (TypeError, ValueError) as e:
@@ -63,7 +65,7 @@ def parse(schema: type[T] | Any, data: Any, where: str, error: type[Exception] =
     try:
         return _adapter(schema).validate_json(text, strict=True)
     except ValidationError as e:
-        raise error(f"{where}: {describe_error(e)}") from None
+        raise error(f"{where}: {describe_error(e, field)}") from None
 
 
 def read_json_file(path, where: str, error: type[Exception] = Ask4HelpError) -> Any:

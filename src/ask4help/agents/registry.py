@@ -33,7 +33,7 @@ def load_agent(path: str | Path, task: str, env) -> ObjectNavAgent:
     state, meta = load_checkpoint(
         path, expect_kind=AGENT_KIND, expect_task=task, expect_observation_spec=observation_spec(space)
     )
-    cfg = from_dict(AgentConfig, meta.get("model_config") or {}, f"agent {path} model_config", CheckpointError)
+    cfg = from_dict(AgentConfig, meta.get("model_config") or {}, f"agent {path}", CheckpointError, "model_config")
     try:
         agent = build_agent(env, cfg)
         agent.load_state_dict(state)

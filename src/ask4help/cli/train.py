@@ -114,13 +114,7 @@ def train_cmd(
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Train the Ask4Help policy (DD-PPO under torchrun) on train-ask scenes; the agent stays frozen."""
-    from ask4help.cli.common import load_agent_or_default
     from ask4help.envs.registry import task_config
-    from ask4help.help.success_predictor import load_success_predictor
-    from ask4help.help.train import HelpSetup, help_policy_trainer, setup_from_meta
-    from ask4help.rl.distributed import cleanup, init_distributed, make_trainer
-    from ask4help.rl.ppo import read_run_config
-    from ask4help.shipped import record_path
 
     if reward_configs is not None and reward_configs not in REWARD_MODES:
         raise UnknownChoiceError("--reward-configs", reward_configs, REWARD_MODES)
@@ -130,6 +124,28 @@ def train_cmd(
     task = resumed_task(resume, task)
     task_config(task)  # validates the task name
     ppo = resolve_ppo_config(resume, HELP_DEFAULTS, steps, envs, seed, checkpoint_every)
+    # the run directory is checked and locked before anything is loaded or trained
+    lock = lock_run_directory(run_dir, resume is not None, overwrite)
+    try:
+        stats = _train(resume, task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_adv_norm, budget,
+                       success_predictor, time_inputs, action_input, init_from, run_dir, progress)
+    finally:
+        if lock is not None:
+            lock.release()
+    if os.environ.get("RANK", "0") == "0":
+        typer.echo(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in stats.items()
+                               if not k.startswith("episode/config_")}))
+
+
+def _train(resume, task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_adv_norm, budget,
+           success_predictor, time_inputs, action_input, init_from, run_dir, progress) -> dict:
+    from ask4help.cli.common import load_agent_or_default
+    from ask4help.help.success_predictor import load_success_predictor
+    from ask4help.help.train import HelpSetup, help_policy_trainer, setup_from_meta
+    from ask4help.rl.distributed import cleanup, init_distributed, make_trainer
+    from ask4help.rl.ppo import read_run_config
+    from ask4help.shipped import record_path
+
     command = command_line()
     if resume is None:
         if per_config_adv_norm:
@@ -168,7 +184,6 @@ def train_cmd(
         elif success_predictor is not None:
             raise Ask4HelpError(f"--resume {resume}: the run reads no success predictor; leave out --success-predictor")
         command = run.get("command") or command
-    lock = lock_run_directory(run_dir, resume is not None, overwrite)
     ctx = init_distributed()
     try:
         trainer = help_policy_trainer(
@@ -191,8 +206,4 @@ def train_cmd(
             trainer.close()
     finally:
         cleanup()
-        if lock is not None:
-            lock.release()
-    if os.environ.get("RANK", "0") == "0":
-        typer.echo(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in stats.items()
-                               if not k.startswith("episode/config_")}))
+    return stats

@@ -111,7 +111,7 @@ def train_agent_cmd(
     agent_cfg, command = AgentConfig(), command_line()
     if resume is not None:  # the run's own model config and command
         _, run = read_run_config(resume)
-        agent_cfg = from_dict(AgentConfig, run.get("model_config") or {}, f"--resume {resume}: run.model_config")
+        agent_cfg = from_dict(AgentConfig, run.get("model_config") or {}, f"--resume {resume}: config.json", field="run.model_config")
         command = run.get("command") or command
     lock = lock_run_directory(run_dir, resume is not None, overwrite)
     try:

@@ -459,7 +459,7 @@ def load_success_predictor(
             raise CheckpointError(f"success predictor {path} was trained on another agent's beliefs "
                                   f"(agent weights checksum {want[:12]}... differs)")
     cfg = from_dict(SuccessPredictorConfig, {k: v for k, v in mc.items() if k in MODEL_FIELDS},
-                    f"success predictor {path} model_config", CheckpointError)
+                    f"success predictor {path}", CheckpointError, "model_config")
     try:
         model = SuccessPredictor(int(belief_size), cfg)
         model.load_state_dict(state)

@@ -134,7 +134,7 @@ def setup_from_meta(meta: dict, where: str = "checkpoint") -> HelpSetup:
     # ... and before scaling existed, rewards were unscaled
     if isinstance(raw.get("rewards"), dict):
         raw = {**raw, "rewards": {"scale_by_fail_cost": False, **raw["rewards"]}}
-    setup = parse(HelpSetup, raw, f"{where}: model_config.help_setup", CheckpointError)
+    setup = parse(HelpSetup, raw, where, CheckpointError, "model_config.help_setup")
     if meta.get("task") is not None and setup.task != meta["task"]:
         raise CheckpointError(f"{where}: model_config.help_setup.task {setup.task!r} differs from the "
                               f"checkpoint's task {meta['task']!r}")

@@ -227,7 +227,9 @@ def first_readable(candidates: list[Path], read: Callable[[Path], Any], where: P
             warnings.warn(f"resume: skipped the newer checkpoint(s) {names}, unreadable ({skipped[0][1]}); "
                           f"resuming from {d.name}", ResumeWarning, stacklevel=3)
         return d, got
-    raise CheckpointError(f"no readable checkpoint in {where}: {len(skipped)} tried, the newest: {skipped[0][1]}")
+    if len(skipped) == 1:
+        raise skipped[0][1]
+    raise CheckpointError(f"no readable checkpoint in {where} ({len(skipped)} tried); the newest: {skipped[0][1]}")
 
 
 class RunConfigFile(TypedDict):
@@ -251,7 +253,7 @@ def read_run_config(run_dir: str | os.PathLike, flag: str = "--resume") -> tuple
     if not path.exists():
         raise Ask4HelpError(f"{flag} {run_dir}: not a run directory (no {CONFIG_FILE})")
     data = parse(RunConfigFile, read_json_file(path, f"{flag} {path}"), f"{flag} {path}")
-    ppo = from_dict(PPOConfig, data["ppo"], f"{flag} {path}: ppo")
+    ppo = from_dict(PPOConfig, data["ppo"], f"{flag} {path}", field="ppo")
     run = data["run"]
     if not isinstance(run.get("task"), str) or not isinstance(run.get("kind"), str):
         raise Ask4HelpError(f"{flag} {path}: run.task and run.kind must be strings")
@@ -715,8 +717,8 @@ class PPOTrainer:
         where = f"checkpoint {path / TRAINER_STATE_FILE}"
         if not isinstance(meta.get("steps"), int):
             raise CheckpointError(f"{where}: steps: missing")
-        parse(TrainerStateExtra, meta.get("extra"), f"{where}: extra", CheckpointError)
-        from_dict(PPOConfig, meta["extra"]["ppo_config"], f"{where}: extra.ppo_config", CheckpointError)
+        parse(TrainerStateExtra, meta.get("extra"), where, CheckpointError, "extra")
+        from_dict(PPOConfig, meta["extra"]["ppo_config"], where, CheckpointError, "extra.ppo_config")
         if model_meta.get("steps") != meta.get("steps"):
             raise CheckpointError(f"checkpoint {path}: model and trainer state are from different "
                                   f"steps ({model_meta.get('steps')} vs {meta.get('steps')})")
