@@ -13,6 +13,18 @@ from ask4help.shipped import record_path, shipped_checkpoint
 MAX_SEED = 2**31 - 1  # every seed flag: numpy, torch and gymnasium all accept 0..2**31 - 1
 
 
+def path_arg(value) -> Path:
+    """The parser of every path flag: ``''`` is refused (click would turn it into ``.``, the
+    current directory, and a run or a sweep would silently write there)."""
+    import typer
+
+    if isinstance(value, Path):
+        return value
+    if not str(value).strip():
+        raise typer.BadParameter("is empty; expected a path")
+    return Path(value)
+
+
 def default_policy_path(task: str) -> Path:
     return shipped_checkpoint(f"ask4help_{task}.safetensors")
 

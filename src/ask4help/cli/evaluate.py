@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import MAX_SEED, load_agent_or_default, load_policy_or_default
+from ask4help.cli.common import MAX_SEED, load_agent_or_default, load_policy_or_default, path_arg
 from ask4help.envs.registry import task_config
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation import helpers as H
@@ -76,9 +76,10 @@ def evaluate(
     task: str = typer.Option("objectnav", help="Task: objectnav or objectnav-tiny."),
     split: str = typer.Option("val", help="Split: train-agent, train-ask, val or test."),
     helper: str = typer.Option("expert", help=f"Who acts: {', '.join(HELPERS)}."),
-    agent: Path = typer.Option(None, help="Frozen agent checkpoint [default: the shipped one]."),
-    policy: Path = typer.Option(None, help="Ask4Help policy checkpoint [default: the shipped one]."),
-    success_predictor: Path = typer.Option(None, help="The success predictor the policy reads (if it was trained with one)."),
+    agent: Path = typer.Option(None, parser=path_arg, help="Frozen agent checkpoint [default: the shipped one]."),
+    policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy checkpoint [default: the shipped one]."),
+    success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads (if "
+                                                                       "it was trained with one)."),
     reward_config: int = typer.Option(None, min=0, help="Ask4Help reward configuration i (r_fail = -fail_costs[i], stored in the policy)."),
     max_help: float = typer.Option(None, min=0.0, max=1.0, help="Ask4Help: pick the configuration whose calibrated (train-ask) "
                                               "expert proportion is the largest not above F."),

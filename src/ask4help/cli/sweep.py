@@ -12,7 +12,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import MAX_SEED, default_policy_path, load_agent_or_default, load_policy_or_default
+from ask4help.cli.common import (MAX_SEED, default_policy_path, load_agent_or_default, load_policy_or_default,
+                                 path_arg)
 from ask4help.envs.registry import task_config
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.outputs import check_output_dir, check_output_file, write_text_atomic
@@ -142,15 +143,15 @@ def _print_points(results: dict) -> None:
 def sweep(
     task: str = typer.Option("objectnav", help="Task."),
     split: str = typer.Option("val", help="Split to evaluate on."),
-    out: Path = typer.Option(..., help="Output directory for results.json/.csv, plots and report.md."),
-    agent: Path = typer.Option(None, help="Frozen agent [default: shipped]."),
-    policy: Path = typer.Option(None, help="Ask4Help policy [default: shipped]."),
+    out: Path = typer.Option(..., parser=path_arg, help="Output directory for results.json/.csv, plots and report.md."),
+    agent: Path = typer.Option(None, parser=path_arg, help="Frozen agent [default: shipped]."),
+    policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy [default: shipped]."),
     repeats: int = typer.Option(SweepConfig.repeats, min=1, max=1000, help="Repeats per point (different seeds)."),
     episodes: int = typer.Option(None, min=1, help="Use N episodes spread over the split's scenes [default: all]."),
     seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed of the first repeat."),
-    predictor_policy: Path = typer.Option(None, help="Ablation: a policy trained with the success predictor."),
-    success_predictor: Path = typer.Option(None, help="The success predictor that policy reads."),
-    budget_policy: Path = typer.Option(None, help="A policy trained under the 20-step help budget."),
+    predictor_policy: Path = typer.Option(None, parser=path_arg, help="Ablation: a policy trained with the success predictor."),
+    success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor that policy reads."),
+    budget_policy: Path = typer.Option(None, parser=path_arg, help="A policy trained under the 20-step help budget."),
     ablation_policy: list[Path] = typer.Option(None, help="Ablation: another policy (other inputs) over the same "
                                                           "configurations; repeatable."),
     grid: str = typer.Option("paper", help="paper: all 30 configs, 10 p, 10 eps, 4x4 M x N; reduced: the demo's grid."),
@@ -169,7 +170,7 @@ def sweep(
 
 @app.command()
 def demo(
-    out: Path = typer.Option(Path("ask4help-demo"), help="Output directory."),
+    out: Path = typer.Option(Path("ask4help-demo"), parser=path_arg, help="Output directory."),
     episodes: int = typer.Option(90, min=1, help="Val episodes (spread over the 15 scenes)."),
     repeats: int = typer.Option(DEMO_SWEEP.repeats, min=1, max=1000, help="Repeats per point."),
     workers: int = typer.Option(1, min=1, max=256, help="Processes evaluating points in parallel (same results as 1)."),
@@ -183,7 +184,7 @@ def demo(
 
 @app.command("report")
 def report_cmd(
-    results: Path = typer.Argument(..., help="A sweep's output directory (holding results.json)."),
+    results: Path = typer.Argument(..., parser=path_arg, help="A sweep's output directory (holding results.json)."),
 ) -> None:
     """Re-render report.md and the plots of a sweep from its results.json (no evaluation)."""
     path = results / "results.json"
@@ -198,9 +199,9 @@ def report_cmd(
 @app.command("calibrate")
 def calibrate_cmd(
     task: str = typer.Option("objectnav", help="Task."),
-    agent: Path = typer.Option(None, help="Frozen agent [default: shipped]."),
-    policy: Path = typer.Option(..., help="Ask4Help policy; writes <policy>.calibration.json beside it."),
-    success_predictor: Path = typer.Option(None, help="The success predictor the policy reads (if it was trained with one)."),
+    agent: Path = typer.Option(None, parser=path_arg, help="Frozen agent [default: shipped]."),
+    policy: Path = typer.Option(..., parser=path_arg, help="Ask4Help policy; writes <policy>.calibration.json beside it."),
+    success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads (if it was trained with one)."),
     episodes: int = typer.Option(150, min=1, max=100_000, help="Calibration episodes from train-ask scenes."),
     seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed."),
 ) -> None:

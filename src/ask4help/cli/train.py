@@ -19,7 +19,7 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import MAX_SEED
+from ask4help.cli.common import MAX_SEED, path_arg
 from ask4help.cli.train_agent import (command_line, lock_run_directory, resolve_ppo_config, resumed_task,
                                       run_directory)
 from ask4help.config import AskRewardConfig, HelpLoopConfig, HelpPolicyConfig
@@ -83,9 +83,9 @@ def _check_checksum(resume: Path, recorded: str | None, module, what: str, flag:
 def train_cmd(
     task: str = typer.Option(None, help="Task: objectnav or objectnav-tiny [default: objectnav; with --resume, "
                                         "the run's]."),
-    agent: Path = typer.Option(None, help="Frozen agent checkpoint [default: the shipped one; with --resume, "
+    agent: Path = typer.Option(None, parser=path_arg, help="Frozen agent checkpoint [default: the shipped one; with --resume, "
                                           "the run's]."),
-    out: Path = typer.Option(None, help="Run directory: config.json, tb/, checkpoints/, model.safetensors. Must be "
+    out: Path = typer.Option(None, parser=path_arg, help="Run directory: config.json, tb/, checkpoints/, model.safetensors. Must be "
                                         "empty or new (see --overwrite)."),
     reward_configs: str = typer.Option(None, help="graded: r_fail = -(1 + m_i), m_i log-spaced 0.02..100, "
                                                   "30 configurations, one per episode; paper: r_fail = -(i+1), "
@@ -102,12 +102,12 @@ def train_cmd(
                                                            f"at the end [default: {HELP_DEFAULTS.checkpoint_every:,}]."),
     budget: int = typer.Option(None, min=1, max=100_000, help="Train under a help budget: the expert acts at most K "
                                                               "steps per episode."),
-    success_predictor: Path = typer.Option(None, help="Feed this frozen success predictor's probability as an input."),
+    success_predictor: Path = typer.Option(None, parser=path_arg, help="Feed this frozen success predictor's probability as an input."),
     time_inputs: bool = typer.Option(None, help="Feed the elapsed time (and, with --budget, the budget left) "
                                                 "[default: on]."),
     action_input: bool = typer.Option(None, help="Feed the action the agent proposes for this step [default: on]."),
-    init_from: Path = typer.Option(None, help="Start from this Ask4Help policy's weights (fine-tuning; same inputs)."),
-    resume: Path = typer.Option(None, help="Continue this run directory exactly where it stopped (everything "
+    init_from: Path = typer.Option(None, parser=path_arg, help="Start from this Ask4Help policy's weights (fine-tuning; same inputs)."),
+    resume: Path = typer.Option(None, parser=path_arg, help="Continue this run directory exactly where it stopped (everything "
                                            "comes from its config.json)."),
     overwrite: bool = typer.Option(False, help="Replace the run in a non-empty --out (its config, model, "
                                                "checkpoints and logs are deleted)."),

@@ -15,7 +15,7 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import MAX_SEED
+from ask4help.cli.common import MAX_SEED, path_arg
 from ask4help.config import AGENT_PPO as AGENT_DEFAULTS, PPOConfig
 from ask4help.errors import Ask4HelpError
 
@@ -85,14 +85,14 @@ def command_line() -> str:
 def train_agent_cmd(
     task: str = typer.Option(None, help="Task: objectnav or objectnav-tiny [default: objectnav; with --resume, "
                                         "the run's]."),
-    out: Path = typer.Option(None, help="Run directory: config.json, tb/ logs, checkpoints/, model.safetensors. "
+    out: Path = typer.Option(None, parser=path_arg, help="Run directory: config.json, tb/ logs, checkpoints/, model.safetensors. "
                                         "Must be empty or new (see --overwrite)."),
     steps: int = typer.Option(None, min=1, help=f"Total env steps [default: {AGENT_DEFAULTS.total_steps:,}]."),
     envs: int = typer.Option(None, min=1, max=4096, help=f"Parallel envs [default: {AGENT_DEFAULTS.num_envs}]."),
     seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {AGENT_DEFAULTS.seed}]."),
     checkpoint_every: int = typer.Option(None, min=0, help="Write a resumable checkpoint every N env steps; 0: only "
                                                            f"at the end [default: {AGENT_DEFAULTS.checkpoint_every:,}]."),
-    resume: Path = typer.Option(None, help="Continue this run directory exactly where it stopped (everything "
+    resume: Path = typer.Option(None, parser=path_arg, help="Continue this run directory exactly where it stopped (everything "
                                            "comes from its config.json)."),
     overwrite: bool = typer.Option(False, help="Replace the run in a non-empty --out (its config, model, "
                                                "checkpoints and logs are deleted)."),

@@ -18,7 +18,7 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import MAX_SEED
+from ask4help.cli.common import MAX_SEED, path_arg
 from ask4help.outputs import check_output_file
 from ask4help.config import SuccessPredictorConfig
 from ask4help.errors import Ask4HelpError
@@ -37,8 +37,8 @@ def _round(obj):
 @app.command("train-success-predictor")
 def train_success_predictor_cmd(
     task: str = typer.Option("objectnav", help="Task: objectnav or objectnav-tiny."),
-    agent: Path = typer.Option(None, help="Frozen agent checkpoint [default: the shipped agent of the task]."),
-    out: Path = typer.Option(None, help="Where to write the predictor (FILE.safetensors)."),
+    agent: Path = typer.Option(None, parser=path_arg, help="Frozen agent checkpoint [default: the shipped agent of the task]."),
+    out: Path = typer.Option(None, parser=path_arg, help="Where to write the predictor (FILE.safetensors)."),
     episodes: int = typer.Option(None, min=2, max=1_000_000, help=f"train-ask episodes to collect [default: {DEFAULTS.episodes}]."),
     seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {DEFAULTS.seed}]."),
     envs: int = typer.Option(None, min=1, max=4096, help=f"Parallel envs for collection [default: {DEFAULTS.num_envs}]."),
