@@ -1,4 +1,5 @@
-"""Building, saving and loading the built-in agent, and the shipped checkpoints."""
+"""Building, saving and loading a task's built-in agent (ObjectNav's: ``ObjectNavAgent``), and
+agents given as ``module:attribute``."""
 
 from __future__ import annotations
 
@@ -8,14 +9,17 @@ from ask4help.agents.base import freeze
 from ask4help.agents.objectnav_agent import ObjectNavAgent
 from ask4help.checkpoint import load_checkpoint, observation_spec
 from ask4help.config import AgentConfig, from_dict
-from ask4help.errors import CheckpointError
+from ask4help.errors import Ask4HelpError, CheckpointError
 from ask4help.shipped import shipped_checkpoint
+from ask4help.tasks import get_task
 
 AGENT_KIND = "agent"
 
 
-def default_agent_path(task: str) -> Path:
-    return shipped_checkpoint(f"agent_{task}.safetensors")
+def default_agent_path(task) -> Path | None:
+    """The task's shipped agent checkpoint (None when it ships none)."""
+    name = get_task(task).shipped.get("agent")
+    return shipped_checkpoint(name) if name else None
 
 
 def build_agent(env, cfg: AgentConfig = AgentConfig()) -> ObjectNavAgent:
@@ -27,15 +31,20 @@ def build_agent(env, cfg: AgentConfig = AgentConfig()) -> ObjectNavAgent:
     )
 
 
-def load_agent(path: str | Path, task: str, env) -> ObjectNavAgent:
-    """Load a frozen agent checkpoint made for ``task`` and ``env``'s observation spec."""
+def load_agent(path: str | Path, task, env):
+    """Load a frozen agent: a checkpoint of the task's built-in agent made for ``task`` and
+    ``env``'s observation spec, or ``module:attribute`` (a FrozenAgent or a function returning one)."""
+    task = get_task(task)
+    if ":" in str(path) and not Path(path).exists():
+        return agent_from_ref(str(path))
     space = env.single_observation_space if hasattr(env, "single_observation_space") else env.observation_space
     state, meta = load_checkpoint(
-        path, expect_kind=AGENT_KIND, expect_task=task, expect_observation_spec=observation_spec(space)
+        path, expect_kind=AGENT_KIND, expect_task=task.name, expect_observation_spec=observation_spec(space)
     )
-    cfg = from_dict(AgentConfig, meta.get("model_config") or {}, f"agent {path}", CheckpointError, "model_config")
+    cfg_cls = task.agent_config or AgentConfig
+    cfg = from_dict(cfg_cls, meta.get("model_config") or {}, f"agent {path}", CheckpointError, "model_config")
     try:
-        agent = build_agent(env, cfg)
+        agent = task.new_agent(env, cfg)
         agent.load_state_dict(state)
     except (RuntimeError, ValueError, TypeError) as e:
         first = str(e).strip().splitlines()[0]
@@ -43,4 +52,18 @@ def load_agent(path: str | Path, task: str, env) -> ObjectNavAgent:
     return freeze(agent)
 
 
-__all__ = ["AGENT_KIND", "build_agent", "default_agent_path", "load_agent", "shipped_checkpoint"]
+def agent_from_ref(ref: str):
+    """The frozen agent ``module:attribute`` names (a FrozenAgent, or a function returning one)."""
+    from ask4help.agents.base import FrozenAgent
+    from ask4help.tasks import import_ref
+
+    obj = import_ref(ref, "--agent")
+    if not isinstance(obj, FrozenAgent) and callable(obj) and not isinstance(obj, type):
+        obj = obj()
+    if not isinstance(obj, FrozenAgent):
+        raise Ask4HelpError(f"--agent {ref!r} is a {type(obj).__name__}, not an ask4help FrozenAgent "
+                            "(or a function returning one)")
+    return freeze(obj)
+
+
+__all__ = ["AGENT_KIND", "agent_from_ref", "build_agent", "default_agent_path", "load_agent", "shipped_checkpoint"]

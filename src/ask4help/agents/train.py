@@ -1,4 +1,4 @@
-"""Train the built-in agent with PPO on a task's ``train-agent`` scenes."""
+"""Train a task's built-in agent with PPO on its ``train-agent`` split."""
 
 from __future__ import annotations
 
@@ -7,20 +7,20 @@ import sys
 from pathlib import Path
 
 import gymnasium as gym
-from ask4help.agents.registry import AGENT_KIND, build_agent
+from ask4help.agents.registry import AGENT_KIND
 from ask4help.config import AgentConfig, to_dict
-from ask4help.envs import make_task_env
-from ask4help.envs.registry import task_config
 from ask4help.errors import Ask4HelpError
 from ask4help.rl.distributed import DistContext, cleanup, init_distributed, make_trainer
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything
+from ask4help.tasks import get_task
 
 TRAIN_SPLIT = "train-agent"
 
 
-def make_vector_env(task: str, split: str, num_envs: int, **env_kwargs) -> gym.vector.VectorEnv:
+def make_vector_env(task, split: str, num_envs: int) -> gym.vector.VectorEnv:
     """``num_envs`` task envs in one process, gymnasium SAME_STEP autoreset."""
-    fns = [lambda: make_task_env(task, split, **env_kwargs) for _ in range(num_envs)]
+    task = get_task(task)
+    fns = [lambda i=i: task.env(split, i) for i in range(num_envs)]
     return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
 
@@ -33,17 +33,22 @@ def agent_trainer(
     ctx: DistContext | None = None,
 ) -> PPOTrainer:
     """A (DD-)PPO trainer for a fresh built-in agent; distributed when ``ctx`` is a process group."""
-    task_cfg = task_config(task)  # validates the task name
+    ref = task if isinstance(task, str) else None
+    task = get_task(task)
+    task.check_split(TRAIN_SPLIT)
     seed_everything(ppo.seed)
     probe = make_vector_env(task, TRAIN_SPLIT, 1)
-    agent = build_agent(probe, agent_cfg)
+    agent = task.new_agent(probe, agent_cfg)
     probe.close()
+    extra = {"train_split": TRAIN_SPLIT, "task_ref": ref or task.name}
+    if dataclasses.is_dataclass(task.config):
+        extra["task_config"] = dataclasses.asdict(task.config)
     meta = {
         "kind": AGENT_KIND,
-        "task": task,
+        "task": task.name,
         "model_config": to_dict(agent_cfg),
         "command": command or " ".join(sys.argv),
-        "extra": {"task_config": dataclasses.asdict(task_cfg), "train_split": TRAIN_SPLIT},
+        "extra": extra,
     }
     return make_trainer(
         ctx or init_distributed(),

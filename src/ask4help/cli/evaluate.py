@@ -11,7 +11,6 @@ from rich.table import Table
 
 from ask4help.cli.app import app
 from ask4help.cli.common import MAX_SEED, load_agent_or_default, load_policy_or_default, path_arg
-from ask4help.envs.registry import task_config
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
@@ -21,6 +20,7 @@ from ask4help.experts import ShortestPathExpert
 from ask4help.experts.corrupted import CorruptedExpert
 from ask4help.help.loop import HELP_METRICS
 from ask4help.help.train import HelpSetup
+from ask4help.tasks import get_task
 
 HELPERS = ("ask4help", "none", "expert", "nh", "mc", "mn")
 EXPERTS = ("shortest-path", "corrupted")
@@ -99,15 +99,17 @@ def evaluate(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
 ) -> None:
     """Evaluate who-acts-when on a split: success, SPL, expert proportion and the other help metrics."""
-    cfg = task_config(task)
+    task_obj = get_task(task)
+    task_obj.check_split(split)
     if helper not in HELPERS:
         raise UnknownChoiceError("helper", helper, HELPERS)
     if repeats < 1 or envs < 1:
         raise Ask4HelpError("--repeats and --envs must be at least 1")
     if budget is not None and budget < 0:
         raise Ask4HelpError(f"--budget must be >= 0, got {budget}")
-    chosen = select_episodes(split, cfg, scene=scene, category=category, limit=episodes)
-    frozen, agent_path = load_agent_or_default(task, agent, allow_random=helper == "expert")
+    chosen = select_episodes(task_obj, split, scene=scene, category=category, limit=episodes, seed=seed)
+    frozen, agent_path = load_agent_or_default(task_obj, agent, allow_random=helper == "expert")
+    task = task_obj.name
     setup, net, predictor = HelpSetup(task=task), None, None
     if helper == "ask4help":
         if success_predictor is not None:

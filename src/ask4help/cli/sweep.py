@@ -14,10 +14,10 @@ from rich.table import Table
 from ask4help.cli.app import app
 from ask4help.cli.common import (MAX_SEED, default_policy_path, load_agent_or_default, load_policy_or_default,
                                  path_arg)
-from ask4help.envs.registry import task_config
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.outputs import check_output_dir, check_output_file, write_text_atomic
 from ask4help.shipped import record_path
+from ask4help.tasks import get_task
 from ask4help.evaluation.calibration import calibrate, calibration_path
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.report import help_needed, read_results, write_report, write_results
@@ -85,9 +85,15 @@ def dominated(point: dict, ours: list[dict]) -> bool:
 def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predictor_policy, success_predictor,
            budget_policy, title: str, workers: int = 1, ablation_policies=()) -> dict:
     check_output_dir(out)  # before the work: a sweep can take half an hour
-    frozen, agent_path = load_agent_or_default(task, agent)
+    task_obj = get_task(task)
+    task_obj.check_split(split)
+    task = task_obj.name
+    frozen, agent_path = load_agent_or_default(task_obj, agent)
     net, setup, _ = load_policy_or_default(task, policy, frozen)
-    chosen = spread(select_episodes(split, task_config(task)), episodes)
+    if task_obj.has_fixed_episodes(split):
+        chosen = spread(select_episodes(task_obj, split), episodes)
+    else:
+        chosen = select_episodes(task_obj, split, limit=episodes, seed=cfg.seed)
     from ask4help.evaluation.calibration import load_calibration
 
     inputs = SweepInputs(setup=setup, agent=frozen, policy=net, episodes=chosen, split=split,
@@ -207,6 +213,7 @@ def calibrate_cmd(
 ) -> None:
     """Measure each reward configuration's expert proportion on train-ask (for --max-help)."""
     path = check_output_file(calibration_path(policy), "--policy")  # beside the policy, before the work
+    task = get_task(task).name
     frozen, _ = load_agent_or_default(task, agent)
     predictor = None
     if success_predictor is not None:

@@ -114,7 +114,7 @@ def train_cmd(
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Train the Ask4Help policy (DD-PPO under torchrun) on train-ask scenes; the agent stays frozen."""
-    from ask4help.envs.registry import task_config
+    from ask4help.tasks import get_task
 
     if reward_configs is not None and reward_configs not in REWARD_MODES:
         raise UnknownChoiceError("--reward-configs", reward_configs, REWARD_MODES)
@@ -122,13 +122,13 @@ def train_cmd(
         raise Ask4HelpError("--init-from starts a new run; --resume continues one: give one of them")
     run_dir = run_directory(out, resume, overwrite, "train")
     task = resumed_task(resume, task)
-    task_config(task)  # validates the task name
+    task_ref, task = task, get_task(task).name
     ppo = resolve_ppo_config(resume, HELP_DEFAULTS, steps, envs, seed, checkpoint_every)
     # the run directory is checked and locked before anything is loaded or trained
     lock = lock_run_directory(run_dir, resume is not None, overwrite)
     try:
         stats = _train(resume, task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_adv_norm, budget,
-                       success_predictor, time_inputs, action_input, init_from, run_dir, progress)
+                       success_predictor, time_inputs, action_input, init_from, run_dir, progress, task_ref)
     finally:
         if lock is not None:
             lock.release()
@@ -138,7 +138,7 @@ def train_cmd(
 
 
 def _train(resume, task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_adv_norm, budget,
-           success_predictor, time_inputs, action_input, init_from, run_dir, progress) -> dict:
+           success_predictor, time_inputs, action_input, init_from, run_dir, progress, task_ref) -> dict:
     from ask4help.cli.common import load_agent_or_default
     from ask4help.help.success_predictor import load_success_predictor
     from ask4help.help.train import HelpSetup, help_policy_trainer, setup_from_meta
@@ -197,6 +197,7 @@ def _train(resume, task, agent, ppo, reward_configs, scale_by_fail_cost, per_con
             command=command,
             trainer_factory=lambda *a, **k: make_trainer(ctx, *a, **k),
             init_from=init_from,
+            task_ref=task_ref,
         )
         try:
             if resume is not None:

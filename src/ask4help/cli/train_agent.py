@@ -71,10 +71,13 @@ def resumed_task(resume: Path | None, task: str | None, default: str = "objectna
         return task or default
     from ask4help.rl.ppo import read_run_config
 
+    from ask4help.tasks import get_task
+
     _, run = read_run_config(resume)
-    if task is not None and task != run["task"]:
+    ref = (run.get("extra") or {}).get("task_ref") or run["task"]  # module:attribute for a user's task
+    if task is not None and task not in (ref, run["task"]) and get_task(task).name != run["task"]:
         raise Ask4HelpError(f"--task {task} differs from the resumed run's task {run['task']!r}")
-    return run["task"]
+    return ref
 
 
 def command_line() -> str:
@@ -101,12 +104,12 @@ def train_agent_cmd(
     """Train the built-in agent (view CNN + GRU actor-critic) with recurrent PPO on train-agent scenes."""
     from ask4help.agents.train import train_agent
     from ask4help.config import AgentConfig, from_dict
-    from ask4help.envs.registry import task_config
+    from ask4help.tasks import get_task
     from ask4help.rl.ppo import read_run_config
 
     run_dir = run_directory(out, resume, overwrite, "train-agent")
     task = resumed_task(resume, task)
-    task_config(task)  # validates the task name
+    get_task(task)  # validates the task (a name or module:attribute, recorded as given)
     ppo = resolve_ppo_config(resume, AGENT_DEFAULTS, steps, envs, seed, checkpoint_every)
     agent_cfg, command = AgentConfig(), command_line()
     if resume is not None:  # the run's own model config and command

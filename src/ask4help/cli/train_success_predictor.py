@@ -52,17 +52,17 @@ def train_success_predictor_cmd(
     import torch
 
     from ask4help.agents.registry import default_agent_path, load_agent
-    from ask4help.envs import make_task_env
-    from ask4help.envs.registry import task_config
     from ask4help.help.success_predictor import save_success_predictor, train_success_predictor
+    from ask4help.tasks import get_task
 
-    task_config(task)  # validates the task name
+    task_obj = get_task(task)
+    task = task_obj.name
     if out is None:
         raise Ask4HelpError("train-success-predictor needs --out FILE.safetensors")
     check_output_file(out)  # before the collection and training, not after
     if agent is None:
         agent = default_agent_path(task)
-        if not agent.exists():
+        if agent is None or not agent.exists():
             raise Ask4HelpError(f"no shipped agent for task {task!r} ({agent}); pass --agent PATH "
                                 "(train one with `ask4help train-agent`)")
     changes = {k: v for k, v in (("episodes", episodes), ("seed", seed), ("num_envs", envs), ("epochs", epochs),
@@ -70,7 +70,7 @@ def train_success_predictor_cmd(
     cfg = dataclasses.replace(DEFAULTS, balance_classes=balance, **changes)
 
     torch.set_num_threads(1)
-    probe = make_task_env(task, "train-ask")
+    probe = task_obj.env("train-ask")
     frozen = load_agent(agent, task, probe)
     probe.close()
     model, report = train_success_predictor(frozen, task, cfg, log=lambda s: typer.echo(s, err=True))

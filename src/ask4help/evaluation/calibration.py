@@ -13,12 +13,11 @@ from pathlib import Path
 from pydantic import Field
 from typing_extensions import Annotated, NotRequired, TypedDict
 
-from ask4help.envs.objectnav.episodes import generate_episodes
-from ask4help.envs.registry import task_config
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation.evaluate import evaluate_helper
 from ask4help.evaluation.helpers import Ask4HelpHelper
 from ask4help.help.rewards import mean_episode_return
+from ask4help.tasks import get_task
 
 CALIBRATION_SPLIT = "train-ask"
 
@@ -54,8 +53,12 @@ def calibrate(setup, agent, policy, episodes: int = 150, seed: int = 0, envs: in
     success predictor the policy reads, if it was trained with one)."""
     if episodes < 1:
         raise Ask4HelpError(f"--episodes must be at least 1, got {episodes}")
-    pool = generate_episodes(CALIBRATION_SPLIT, task_config(setup.task))
-    chosen = pool[:: max(1, len(pool) // episodes)][:episodes]
+    task = get_task(setup.task)
+    if task.has_fixed_episodes(CALIBRATION_SPLIT):  # spread over the whole list (every scene)
+        pool = task.episodes(CALIBRATION_SPLIT)
+        chosen = pool[:: max(1, len(pool) // episodes)][:episodes]
+    else:
+        chosen = task.episodes(CALIBRATION_SPLIT, episodes, seed)
     rows = []
     for i in range(len(setup.rewards.fail_costs)):
         if progress:

@@ -1,40 +1,36 @@
-"""Choosing the evaluation episodes of a split (optionally filtered by scene and category)."""
+"""Choosing the evaluation episodes of a split: a task's fixed list (optionally filtered, e.g. by
+scene and category), or episodes drawn from the split by seed where the task has no fixed list."""
 
 from __future__ import annotations
 
-from ask4help.config import ObjectNavConfig
-from ask4help.envs.objectnav.categories import category_index
-from ask4help.envs.objectnav.episodes import Episode, load_episodes
-from ask4help.envs.objectnav.scenes import split_scene_ids
-from ask4help.errors import Ask4HelpError, UnknownChoiceError
+from ask4help.errors import Ask4HelpError
+from ask4help.tasks import Task, get_task
+
+DRAWN_DEFAULT = 100  # episodes drawn by seed when a task without fixed lists is given no --episodes
 
 
 def select_episodes(
+    task: Task | str,
     split: str,
-    cfg: ObjectNavConfig,
     scene: str | None = None,
     category: str | None = None,
     limit: int | None = None,
-) -> list[Episode]:
-    scenes = split_scene_ids(split, cfg.splits)  # validates the split
-    if split.startswith("train"):
-        # train splits have no fixed list: a deterministic generation, never used for training
-        from ask4help.envs.objectnav.episodes import generate_episodes
-
-        episodes = generate_episodes(split, cfg)
-    else:
-        episodes = load_episodes(split, cfg)
-    if scene is not None:
-        if scene not in scenes:
-            raise UnknownChoiceError(f"{split} scene id", scene, scenes)
-        episodes = [e for e in episodes if e.scene_id == scene]
-    if category is not None:
-        c = category_index(category)
-        episodes = [e for e in episodes if e.category == c]
-        if not episodes:
-            raise Ask4HelpError(f"no {split} episode has target category {category!r}")
-    if limit is not None:
-        if limit < 1:
-            raise Ask4HelpError(f"--episodes must be at least 1, got {limit}")
-        episodes = episodes[:limit]
-    return episodes
+    seed: int = 0,
+) -> list:
+    """The episodes to evaluate on ``split``: the task's fixed episodes (filtered, then the first
+    ``limit``), or ``limit`` (default :data:`DRAWN_DEFAULT`) episodes drawn by ``seed``."""
+    task = get_task(task)
+    if limit is not None and limit < 1:
+        raise Ask4HelpError(f"--episodes must be at least 1, got {limit}")
+    filters = {k: v for k, v in (("scene", scene), ("category", category)) if v is not None}
+    if not task.has_fixed_episodes(split):
+        if filters:
+            raise Ask4HelpError(f"task {task.name!r} has no fixed {split} episodes to filter by "
+                                f"{' or '.join('--' + k for k in filters)}")
+        return task.episodes(split, limit or DRAWN_DEFAULT, seed)
+    episodes = task.episodes(split)
+    if filters:
+        if task.filter_episodes is None:
+            raise Ask4HelpError(f"task {task.name!r} cannot filter episodes by {' or '.join('--' + k for k in filters)}")
+        episodes = task.filter_episodes(episodes, split, **filters)
+    return episodes[:limit] if limit is not None else episodes

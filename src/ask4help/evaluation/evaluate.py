@@ -13,7 +13,6 @@ from dataclasses import replace
 import numpy as np
 
 from ask4help.agents.base import FrozenAgent
-from ask4help.envs.objectnav.episodes import Episode
 from ask4help.evaluation.helpers import Helper
 from ask4help.evaluation.metrics import aggregate
 from ask4help.experts.base import Expert
@@ -25,7 +24,7 @@ def run_helper(
     setup: HelpSetup,
     agent: FrozenAgent,
     helper: Helper,
-    episodes: Sequence[Episode],
+    episodes: Sequence,
     split: str,
     expert: Expert | None = None,
     num_envs: int = 16,
@@ -33,7 +32,8 @@ def run_helper(
     reward_config: int = 0,
     success_predictor=None,
 ) -> list[dict[str, float]]:
-    """Per-episode metrics (in the order of ``episodes``) of ``helper`` on ``episodes``."""
+    """Per-episode metrics (in the order of ``episodes``: fixed episodes of the task, or drawn
+    seeds, see :func:`ask4help.evaluation.episodes.select_episodes`) of ``helper``."""
     num_envs = max(1, min(num_envs, len(episodes)))
     if helper.step_limit is not None:
         setup = replace(setup, loop=replace(setup.loop, step_limit=helper.step_limit))
@@ -52,6 +52,7 @@ def run_helper(
     helper.reset(num_envs, seed)
     obs, _ = loop.reset(seed=seed)
     quota = [len(episodes[i::num_envs]) for i in range(num_envs)]
+    keys = (*HELP_METRICS, *loop.metric_keys)
     results: list[list[dict]] = [[] for _ in range(num_envs)]
     episode_start = np.ones(num_envs, dtype=bool)
     while any(len(r) < q for r, q in zip(results, quota)):
@@ -61,7 +62,7 @@ def run_helper(
             block, mask = infos["episode_metrics"], infos["_episode_metrics"]
             for i in np.flatnonzero(mask):
                 if len(results[i]) < quota[i]:
-                    results[i].append({k: float(block[k][i]) for k in HELP_METRICS})
+                    results[i].append({k: float(block[k][i]) for k in keys})
         episode_start = done
     loop.close()
     ordered: list[dict] = [{}] * len(episodes)

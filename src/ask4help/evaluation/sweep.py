@@ -12,7 +12,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 from ask4help.config import AskRewardConfig
-from ask4help.envs.objectnav.episodes import Episode
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.evaluate import run_helper
@@ -85,7 +84,7 @@ class SweepInputs:
     setup: HelpSetup
     agent: object
     policy: object
-    episodes: Sequence[Episode]
+    episodes: Sequence  # fixed episodes of the task, or drawn seeds
     split: str
     ablations: list[Ablation] = field(default_factory=list)  # e.g. trained with the success predictor
     budget_policy: object = None  # an Ask4Help policy trained under the help budget

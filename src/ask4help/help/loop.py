@@ -36,7 +36,9 @@ optimizer; it runs under ``torch.no_grad`` in eval mode.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -45,6 +47,8 @@ from gymnasium import spaces
 
 from ask4help.agents.base import FrozenAgent
 from ask4help.config import AskRewardConfig, HelpLoopConfig
+from ask4help.errors import Ask4HelpError
+from ask4help.evaluation.metrics import spl as spl_metric
 from ask4help.experts.base import Expert
 from ask4help.help.rewards import ask_rewards
 
@@ -96,8 +100,20 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         success_predictor=None,
         fixed_reward_config: int | None = None,
         log_by_config: bool = True,
+        episodes: Sequence[Sequence[Any]] | None = None,
+        reset_kwargs: Callable[[Any], dict] | None = None,
+        metric_keys: Sequence[str] = (),
     ):
         self.envs = list(envs)
+        # env i plays episodes[i] in order (``env.reset(**reset_kwargs(episode))``), cycling; None:
+        # the env picks its own episodes
+        self.schedule = None if episodes is None else [list(e) for e in episodes]
+        if self.schedule is not None and (len(self.schedule) != len(self.envs) or not all(self.schedule)):
+            raise ValueError("episodes needs one non-empty episode list per env")
+        self._reset_kwargs = reset_kwargs or (lambda e: {"options": {"episode": e}})
+        self._cursor = [0] * len(self.envs)
+        self.metric_keys = tuple(metric_keys)
+        _check_actions(self.envs[0], agent)
         self.num_envs = len(self.envs)
         self.agent = agent.eval()
         self.expert = expert
@@ -120,9 +136,8 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             obs["success_prob"] = spaces.Box(0.0, 1.0, (1,), np.float32)
         if loop.action_obs:
             obs["agent_action"] = spaces.Discrete(agent.num_actions)
-        self.horizon = None
+        self.horizon = loop.horizon  # else read from the env after its first reset
         if loop.progress_obs:
-            self.horizon = loop.horizon or _env_horizon(self.envs[0])
             obs["elapsed"] = spaces.Box(0.0, 1.0, (1,), np.float32)
             if loop.budget is not None:
                 obs["budget_left"] = spaces.Box(0.0, 1.0, (1,), np.float32)
@@ -139,9 +154,12 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             self._rng = np.random.default_rng(seed)
             self._torch_gen = torch.Generator().manual_seed(seed)
         task_obs = []
+        self._cursor = [0] * self.num_envs
         for i, env in enumerate(self.envs):
-            o, _ = env.reset(seed=None if seed is None else seed + i)
+            o, _ = env.reset(**{"seed": None if seed is None else seed + i, **self._next_episode(i)})
             task_obs.append(o)
+        if self.loop.progress_obs and self.horizon is None:
+            self.horizon = _env_horizon(self.envs[0])
         b = self.num_envs
         self.agent_state = self.agent.initial_state(b)
         self.pred_state = self.success_predictor.initial_state(b) if self.success_predictor is not None else None
@@ -174,15 +192,15 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         for i, env in enumerate(self.envs):
             self.who[i].append(bool(expert_acts[i]))
             o, _, term, trunc, info = env.step(int(actions[i]))
-            if not (term or trunc) and self.loop.step_limit is not None and len(self.who[i]) >= self.loop.step_limit:
-                trunc, info = True, {"episode_metrics": env.unwrapped.episode_metrics()}
-            if term or trunc:
-                metrics = dict(info["episode_metrics"])
+            cut = not (term or trunc) and self.loop.step_limit is not None and len(self.who[i]) >= self.loop.step_limit
+            if term or trunc or cut:
+                # a cut by the step limit (the M x N heuristic) is a failure, whatever the env says
+                metrics = episode_metrics(info, len(self.who[i]), self.metric_keys, failed=cut)
                 metrics.update(episode_help_metrics(self.who[i]))
                 metrics["reward_config"] = float(self.reward_config[i])
                 finished[i] = metrics
                 done[i], succeeded[i] = True, metrics["success"] == 1.0
-                o, _ = env.reset()
+                o, _ = env.reset(**self._next_episode(i))
             task_obs.append(o)
 
         reward = ask_rewards(self.rewards, self.reward_config, expert_acts, first, done & ~succeeded, succeeded)
@@ -197,6 +215,15 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         return self._observation(), reward.astype(np.float64), done, np.zeros(self.num_envs, dtype=bool), infos
 
     # ------------------------------------------------------------------ internals
+    def _next_episode(self, i: int) -> dict:
+        """The reset kwargs of env i's next scheduled episode ({} when it picks its own)."""
+        if self.schedule is None:
+            return {}
+        episodes = self.schedule[i]
+        kwargs = self._reset_kwargs(episodes[self._cursor[i] % len(episodes)])
+        self._cursor[i] += 1
+        return kwargs
+
     def _draw_config(self) -> int:
         if self.fixed_reward_config is not None:
             return self.fixed_reward_config
@@ -205,7 +232,10 @@ class HelpVectorEnv(gym.vector.VectorEnv):
     @torch.no_grad()
     def _read_observations(self, task_obs: list[dict], episode_start: np.ndarray) -> None:
         """One batched agent forward over the new observations: logits, beliefs, its action."""
-        batch = {k: np.stack([o[k] for o in task_obs]) for k in task_obs[0]}
+        if isinstance(task_obs[0], dict):
+            batch = {k: np.stack([o[k] for o in task_obs]) for k in task_obs[0]}
+        else:  # a plain (Box) observation reaches the agent as {"obs": ...}
+            batch = {"obs": np.stack(task_obs)}
         self.task_obs = batch
         start = torch.as_tensor(episode_start)
         out = self.agent.step(self._obs_to_tensor(batch), self.agent_state, start)
@@ -233,7 +263,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             obs["success_prob"] = self.success_prob.copy()
         if self.loop.action_obs:
             obs["agent_action"] = self.agent_action.copy()
-        if self.horizon is not None:
+        if self.loop.progress_obs:
             steps = np.array([len(w) for w in self.who], dtype=np.float32)
             obs["elapsed"] = np.minimum(steps / self.horizon, 1.0).reshape(-1, 1)
             if self.loop.budget is not None:
@@ -263,10 +293,19 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         return {"episode_metrics": block, "_episode_metrics": mask}
 
     # ------------------------------------------------------------------ exact resume
+    @property
+    def can_save_state(self) -> bool:
+        """Whether every task env offers ``get_state()`` / ``set_state()`` (through wrappers)."""
+        return all(_env_method(e, "get_state") and _env_method(e, "set_state") for e in self.envs)
+
     def get_state(self) -> list:
+        if not self.can_save_state:
+            raise Ask4HelpError("the task's envs have no get_state()/set_state(): this loop cannot be saved")
         return [
             {
-                "envs": [e.unwrapped.get_state() for e in self.envs],
+                "envs": [_env_method(e, "get_state")() for e in self.envs],
+                "cursors": list(self._cursor),
+                "horizon": self.horizon,
                 "agent_state": self.agent_state.tolist(),
                 "pred_state": None if self.pred_state is None else self.pred_state.tolist(),
                 "agent_action": self.agent_action.tolist(),
@@ -286,7 +325,9 @@ class HelpVectorEnv(gym.vector.VectorEnv):
     def set_state(self, states: list) -> None:
         (s,) = states
         for env, es in zip(self.envs, s["envs"], strict=True):
-            env.unwrapped.set_state(es)
+            _env_method(env, "set_state")(es)
+        self._cursor = list(s.get("cursors", self._cursor))
+        self.horizon = s.get("horizon", self.horizon)
         self.agent_state = torch.tensor(s["agent_state"], dtype=torch.float32)
         self.pred_state = None if s["pred_state"] is None else torch.tensor(s["pred_state"], dtype=torch.float32)
         self.prev_ask = np.array(s["prev_ask"], dtype=np.int64)
@@ -302,11 +343,54 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         if s["success_prob"] is not None:
             self.success_prob = np.array(s["success_prob"], dtype=np.float32)
         space = self.envs[0].observation_space
-        self.task_obs = {k: np.array(v, dtype=space[k].dtype) for k, v in s["task_obs"].items()}
+        dtype = (lambda k: space[k].dtype) if isinstance(space, spaces.Dict) else (lambda k: space.dtype)
+        self.task_obs = {k: np.array(v, dtype=dtype(k)) for k, v in s["task_obs"].items()}
 
     def close_extras(self, **kwargs):
         for env in self.envs:
             env.close()
+
+
+def _env_method(env: gym.Env, name: str):
+    """``env``'s method ``name``, found through gymnasium wrappers (None when it has none)."""
+    try:
+        fn = env.get_wrapper_attr(name)
+    except AttributeError:
+        return None
+    return fn if callable(fn) else None
+
+
+def _check_actions(env: gym.Env, agent: FrozenAgent) -> None:
+    space = env.action_space
+    if not isinstance(space, spaces.Discrete):
+        raise Ask4HelpError(f"the help loop needs a Discrete action space, the task env has {space}")
+    if int(space.n) != int(agent.num_actions):
+        raise Ask4HelpError(f"the agent has {agent.num_actions} actions, the task env {int(space.n)}: "
+                            "they must be the same action set")
+
+
+def episode_metrics(info: dict, length: int, extra_keys: Sequence[str] = (), failed: bool = False) -> dict[str, float]:
+    """The per-episode task metrics from the last step's ``info`` (see ``ask4help.tasks`` for the
+    contract): ``success`` is required; SPL, distance to target and the task's own metrics are
+    read where given (SPL also from ``shortest_path_length``), NaN otherwise."""
+    given = {**info, **(info.get("episode_metrics") or {})}
+    if "success" not in given and not failed:
+        raise Ask4HelpError("the task env ended an episode without info['success'] (see ask4help.tasks: "
+                            "the last step's info must say whether the episode succeeded)")
+    success = 0.0 if failed else float(given["success"])
+    if failed:
+        spl = 0.0
+    elif "spl" in given:
+        spl = float(given["spl"])
+    elif "shortest_path_length" in given:
+        spl = spl_metric(bool(success), int(given["shortest_path_length"]), length)
+    else:
+        spl = math.nan
+    out = {"success": success, "spl": spl, "episode_length": float(given.get("episode_length", length)),
+           "dist_to_target": float(given.get("dist_to_target", math.nan))}
+    for k in extra_keys:
+        out[k] = float(given.get(k, math.nan))
+    return out
 
 
 def _env_horizon(env: gym.Env) -> int:
@@ -320,4 +404,13 @@ def _env_horizon(env: gym.Env) -> int:
 
 
 def _default_obs_to_tensor(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    return {k: torch.as_tensor(v) for k, v in batch.items()}
+    """Every observation key as a tensor; a key that is not numeric (a text mission, say) needs the
+    task's own ``obs_to_tensor``."""
+    out = {}
+    for k, v in batch.items():
+        try:
+            out[k] = torch.as_tensor(v)
+        except (TypeError, ValueError, RuntimeError):
+            raise Ask4HelpError(f"observation {k!r} ({np.asarray(v).dtype}) cannot become a tensor: give the "
+                                "Task an obs_to_tensor that turns it into numbers") from None
+    return out

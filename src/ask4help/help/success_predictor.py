@@ -167,8 +167,10 @@ def collect_episodes(
     ``episodes`` (each exactly once). Every env has a fixed quota of episodes, its first ones, so
     long (often failing) episodes are not under-sampled. The result is in a deterministic order.
     """
-    from ask4help.envs import make_task_env
     from ask4help.help.loop import AGENT, HelpVectorEnv
+    from ask4help.tasks import get_task
+
+    task_obj = get_task(task)
 
     if (num_episodes is None) == (episodes is None):
         raise ValueError("collect_episodes needs exactly one of num_episodes and episodes")
@@ -176,15 +178,16 @@ def collect_episodes(
     if total < 1:
         raise Ask4HelpError(f"need at least 1 episode to collect, got {total}")
     n = max(1, min(int(num_envs), total))
+    envs = [task_obj.env(split, i) for i in range(n)]
+    schedule = None
     if episodes is not None:
-        chunks = [list(episodes)[i::n] for i in range(n)]
-        envs = [make_task_env(task, split, episodes=c) for c in chunks]
-        quota = [len(c) for c in chunks]
-    else:
-        envs = [make_task_env(task, split) for _ in range(n)]
+        schedule = [list(episodes)[i::n] for i in range(n)]
+        quota = [len(c) for c in schedule]
+    else:  # each env draws its own episodes, seeded by the loop's reset
         quota = [total // n + (i < total % n) for i in range(n)]
     venv = HelpVectorEnv(envs, agent, _NoExpert(), loop=HelpLoopConfig(agent_argmax=agent_argmax),
-                         log_by_config=False)
+                         obs_to_tensor=task_obj.obs_to_tensor, log_by_config=False, episodes=schedule,
+                         reset_kwargs=lambda e: task_obj.reset_kwargs(split, e))
     done_eps: list[list[EpisodeBeliefs]] = [[] for _ in range(n)]
     current: list[list[np.ndarray]] = [[] for _ in range(n)]
     ids: list[tuple[str, str]] = [("", "")] * n
@@ -362,10 +365,13 @@ def evaluate_success_predictor(model: SuccessPredictor, episodes: Sequence[Episo
 def val_episode_subset(task: str, limit: int | None):
     """The fixed val episodes of ``task``; with ``limit``, that many spread evenly over the list
     (so over all val scenes, not only the first)."""
-    from ask4help.envs.objectnav.episodes import load_episodes
-    from ask4help.envs.registry import task_config
+    from ask4help.evaluation.episodes import DRAWN_DEFAULT
+    from ask4help.tasks import get_task
 
-    eps = load_episodes(EVAL_SPLIT, task_config(task))
+    task_obj = get_task(task)
+    if not task_obj.has_fixed_episodes(EVAL_SPLIT):
+        return task_obj.episodes(EVAL_SPLIT, limit or DRAWN_DEFAULT)
+    eps = task_obj.episodes(EVAL_SPLIT)
     if limit is None or limit >= len(eps):
         return eps
     if limit < 1:
@@ -382,9 +388,9 @@ def train_success_predictor(
 ) -> tuple[SuccessPredictor, dict]:
     """Collect train-ask episodes with the frozen agent, fit with a holdout, measure on val.
     Returns the frozen predictor and a report ``{"val": ..., "holdout": ..., "train": ..., ...}``."""
-    from ask4help.envs.registry import task_config
+    from ask4help.tasks import get_task
 
-    task_config(task)  # validates the task name
+    get_task(task)  # validates the task
     say = log or (lambda s: None)
     say(f"collecting {cfg.episodes} {TRAIN_SPLIT} episodes with the frozen agent")
     data = collect_episodes(agent, task, TRAIN_SPLIT, num_episodes=cfg.episodes, num_envs=cfg.num_envs,

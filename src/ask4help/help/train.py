@@ -13,14 +13,12 @@ from pathlib import Path
 
 from ask4help.agents.base import FrozenAgent, weights_checksum
 from ask4help.config import AskRewardConfig, HelpLoopConfig, HelpPolicyConfig, to_dict
-from ask4help.envs import make_task_env
-from ask4help.envs.objectnav.episodes import Episode
 from ask4help.experts.base import Expert
-from ask4help.experts.shortest_path import ShortestPathExpert
 from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything
 from ask4help.shipped import record_path
+from ask4help.tasks import Task, get_task
 
 POLICY_KIND = "ask4help-policy"
 TRAIN_SPLIT = "train-ask"
@@ -44,21 +42,28 @@ def make_help_env(
     expert: Expert | None = None,
     success_predictor=None,
     fixed_reward_config: int | None = None,
-    episodes: Sequence[Episode] | None = None,
+    episodes: Sequence | None = None,
+    task: Task | None = None,
 ) -> HelpVectorEnv:
-    """``num_envs`` task envs in a help loop; with ``episodes``, env i runs episodes i::num_envs."""
-    envs = [
-        make_task_env(setup.task, split, episodes=None if episodes is None else list(episodes[i::num_envs]))
-        for i in range(num_envs)
-    ]
+    """``num_envs`` envs of the task in a help loop; with ``episodes`` (the split's fixed episodes,
+    or drawn seeds: :meth:`Task.episodes`), env i runs episodes i::num_envs in order."""
+    task = task or get_task(setup.task)
+    envs = [task.env(split, i) for i in range(num_envs)]
+    schedule = None
+    if episodes is not None:
+        schedule = [list(episodes[i::num_envs]) for i in range(num_envs)]
     return HelpVectorEnv(
         envs,
         agent,
-        expert or ShortestPathExpert(),
+        expert or task.make_expert(),
         setup.rewards,
         setup.loop,
+        obs_to_tensor=task.obs_to_tensor,
         success_predictor=success_predictor,
         fixed_reward_config=fixed_reward_config,
+        episodes=schedule,
+        reset_kwargs=lambda e: task.reset_kwargs(split, e),
+        metric_keys=task.metric_keys,
     )
 
 
@@ -73,6 +78,7 @@ def help_policy_trainer(
     command: str = "",
     trainer_factory=PPOTrainer,
     init_from: str | Path | None = None,
+    task_ref: str | None = None,
     **trainer_kwargs,
 ) -> PPOTrainer:
     """A PPO trainer for a fresh Ask4Help policy, or (``init_from``) one whose initial weights are
@@ -95,6 +101,7 @@ def help_policy_trainer(
             "success_predictor_checksum": None if success_predictor is None else weights_checksum(success_predictor),
             "train_split": TRAIN_SPLIT,
             "init_from": record_path(init_from),
+            "task_ref": task_ref or setup.task,  # how the task was given (module:attribute for a user's)
         },
     }
     return trainer_factory(

@@ -145,7 +145,8 @@ class ObjectNavEnv(MiniGridEnv):
         }
 
     def _info(self) -> dict:
-        return {"episode_id": self.episode.episode_id, "scene_id": self.episode.scene_id}
+        return {"episode_id": self.episode.episode_id, "scene_id": self.episode.scene_id,
+                "dist_to_target": float(self.distance_to_target)}
 
     @property
     def distance_to_target(self) -> int:

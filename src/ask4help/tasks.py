@@ -1,0 +1,208 @@
+"""``ask4help.Task``: one object that says everything a task is, and the registry of tasks.
+
+Every command takes a task by registered name (``objectnav``, ``objectnav-tiny``) or as
+``module:attribute`` naming an :class:`Task` (or a function without arguments that returns one)
+in a module importable from the current directory or ``PYTHONPATH``. Nothing above the task layer
+(``help/``, ``evaluation/``, ``rl/``) knows which task it runs.
+
+What a task's env must give (everything else has a default):
+
+==========================  =========================================================================
+``info`` key (last step)    meaning, and the default when the env does not give it
+==========================  =========================================================================
+``success`` (required)      bool: the episode succeeded. (Or ``info["episode_metrics"]["success"]``.)
+``spl``                     success weighted by path length; default: from ``shortest_path_length``
+                            when the env gives it (``S * L* / max(L, L*)``), else NaN (shown n/a)
+``shortest_path_length``    L*, optimal number of actions from the start (End included)
+``dist_to_target``          remaining distance to the goal at the end; default NaN
+``episode_metrics``         a dict with any of the above (ObjectNav gives all of them here)
+==========================  =========================================================================
+
+``episode_length`` is counted by the help loop. A task's own extra metrics (``Task.metric_keys``)
+are read from the same places. ``get_state()`` / ``set_state()`` on the env (through wrappers) are
+optional: without them training still writes its checkpoints and model, and ``--resume`` says
+that the continuation is not exact.
+
+Episodes: a task with fixed evaluation episodes returns them from ``fixed_episodes(split)`` and
+starts one with ``env.reset(**episode_reset(episode))`` (default: ``options={"episode": e}``).
+Without fixed lists, an episode is a reset seed drawn from the split by the evaluation seed, so
+the same seed gives the same episodes whatever the number of envs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import zlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ask4help.errors import Ask4HelpError, UnknownChoiceError
+
+
+def _seed_reset(episode: Any) -> dict:
+    return {"seed": int(episode)}
+
+
+def _options_reset(episode: Any) -> dict:
+    return {"options": {"episode": episode}}
+
+
+@dataclass(frozen=True)
+class Task:
+    """Everything a task is. Build it with keyword arguments::
+
+        Task(name="my-grid", make_env=lambda split, seed: MyEnv(split), make_expert=MyPlanner,
+             splits=("train-agent", "train-ask", "val"))
+
+    Attributes:
+        name: recorded in every checkpoint made for the task.
+        make_env: ``(split, seed) -> gymnasium.Env`` (seed: the env's construction seed, may be None).
+        make_expert: ``() -> ask4help.experts.Expert``.
+        splits: the split names; at least ``train-ask`` (Ask4Help training, calibration) and ``val``.
+        fixed_episodes: ``split -> list`` of the split's fixed episodes, or None where a split has none.
+        episode_reset: ``episode -> env.reset kwargs`` (default: ``options={"episode": e}`` for fixed
+            episodes; a drawn episode is a seed, reset with ``seed=e``).
+        obs_to_tensor: ``numpy obs batch -> dict of tensors`` for the agent (default: every key of a
+            Dict observation as a tensor); needed where observations are not plain arrays.
+        metric_keys: the task's own per-episode metrics beyond success, SPL, episode length and
+            distance to target (read from the last step's ``info``).
+        filter_episodes: ``(episodes, split, **filters) -> episodes`` for ``evaluate --scene/--category``.
+        build_agent: ``env -> FrozenAgent``: the task's built-in agent (for ``train-agent`` and to load
+            its checkpoints); None when the task has none (give ``--agent module:attribute``).
+        agent_config: the config dataclass of the built-in agent (stored in its checkpoints).
+        shipped: names of checkpoints shipped for the task: ``{"agent": ..., "policy": ...}``.
+        config: the task's own config (a dataclass), recorded in the built-in agent's checkpoints.
+    """
+
+    name: str
+    make_env: Callable[[str, int | None], Any]
+    make_expert: Callable[[], Any]
+    splits: tuple[str, ...] = ("train-ask", "val")
+    fixed_episodes: Callable[[str], Sequence | None] | None = None
+    episode_reset: Callable[[Any], dict] = _options_reset
+    obs_to_tensor: Callable | None = None
+    metric_keys: tuple[str, ...] = ()
+    filter_episodes: Callable[..., list] | None = None
+    build_agent: Callable[[Any], Any] | None = None
+    agent_config: type | None = None
+    shipped: dict[str, str] = field(default_factory=dict)
+    config: Any = None
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise Ask4HelpError("a Task needs a non-empty name")
+        for need in ("train-ask", "val"):
+            if need not in self.splits:
+                raise Ask4HelpError(f"task {self.name!r} has splits {list(self.splits)}; it needs at least "
+                                    "'train-ask' and 'val'")
+
+    def check_split(self, split: str) -> str:
+        if split not in self.splits:
+            raise UnknownChoiceError(f"{self.name} split", split, self.splits)
+        return split
+
+    def env(self, split: str, seed: int | None = None):
+        return self.make_env(self.check_split(split), seed)
+
+    def has_fixed_episodes(self, split: str) -> bool:
+        return self.fixed_episodes is not None and self.fixed_episodes(self.check_split(split)) is not None
+
+    def episodes(self, split: str, n: int | None = None, seed: int = 0) -> list:
+        """The split's fixed episodes (the first ``n``), or ``n`` episodes drawn by ``seed``: reset
+        seeds, the same for the same (split, seed, n) whatever the number of envs."""
+        self.check_split(split)
+        fixed = self.fixed_episodes(split) if self.fixed_episodes is not None else None
+        if fixed is not None:
+            return list(fixed)[:n] if n is not None else list(fixed)
+        if n is None:
+            raise Ask4HelpError(f"task {self.name!r} has no fixed {split} episodes: give --episodes N "
+                                "(drawn from the split by seed)")
+        rng = np.random.default_rng([int(seed), zlib.crc32(split.encode()), 2022])
+        return [int(s) for s in rng.integers(0, 2**31 - 1, size=int(n))]
+
+    def new_agent(self, env, cfg: Any = None):
+        """A fresh built-in agent of the task for ``env`` (``cfg``: its ``agent_config``)."""
+        if self.build_agent is None:
+            raise Ask4HelpError(f"task {self.name!r} has no built-in agent: give --agent module:attribute "
+                                "(a FrozenAgent, or a function returning one)")
+        return self.build_agent(env) if cfg is None else self.build_agent(env, cfg)
+
+    def reset_kwargs(self, split: str, episode: Any) -> dict:
+        """How ``env.reset`` starts ``episode`` of ``split`` (a fixed episode, or a drawn seed)."""
+        return self.episode_reset(episode) if self.has_fixed_episodes(split) else _seed_reset(episode)
+
+
+# --------------------------------------------------------------------------- registry
+_BUILTIN = {
+    "objectnav": "ask4help.envs.objectnav.task:OBJECTNAV",
+    "objectnav-tiny": "ask4help.envs.objectnav.task:OBJECTNAV_TINY",
+}
+_REGISTRY: dict[str, Task] = {}
+
+
+def register_task(task: Task) -> Task:
+    """Make ``task`` available by its name in this process (a name may be registered once)."""
+    if not isinstance(task, Task):
+        raise Ask4HelpError(f"register_task needs an ask4help.Task, got {type(task).__name__}")
+    known = _REGISTRY.get(task.name)
+    if known is not None and known is not task:
+        raise Ask4HelpError(f"another task is already registered as {task.name!r}")
+    _REGISTRY[task.name] = task
+    return task
+
+
+def task_names() -> list[str]:
+    return sorted(set(_BUILTIN) | set(_REGISTRY))
+
+
+def import_ref(ref: str, what: str) -> Any:
+    """The object ``module:attribute`` names (called when it is a function without arguments
+    and not already what the caller wants is left to the caller)."""
+    module_name, _, attr = ref.partition(":")
+    if not module_name or not attr:
+        raise Ask4HelpError(f"{what} {ref!r}: expected module:attribute")
+    import sys
+
+    if "" not in sys.path:  # the current directory, as `python -m` would have it
+        sys.path.insert(0, "")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as e:
+        raise Ask4HelpError(f"{what} {ref!r}: cannot import module {module_name!r} ({e})") from None
+    obj = module
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise Ask4HelpError(f"{what} {ref!r}: module {module_name!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def get_task(ref: str | Task) -> Task:
+    """A task by registered name, as ``module:attribute``, or the Task itself."""
+    if isinstance(ref, Task):
+        return register_task(ref)
+    if not isinstance(ref, str):
+        raise Ask4HelpError(f"a task is a name or module:attribute, got {type(ref).__name__}")
+    if ref in _REGISTRY:
+        return _REGISTRY[ref]
+    if ref in _BUILTIN:
+        return register_task(_load(_BUILTIN[ref], "task"))
+    if ":" in ref:
+        return register_task(_load(ref, "--task"))
+    raise UnknownChoiceError("task", ref, [*task_names(), "module:attribute"])
+
+
+def _load(ref: str, what: str) -> Task:
+    obj = import_ref(ref, what)
+    if not isinstance(obj, Task) and callable(obj):
+        obj = obj()
+    if not isinstance(obj, Task):
+        raise Ask4HelpError(f"{what} {ref!r} is a {type(obj).__name__}, not an ask4help.Task "
+                            "(or a function returning one)")
+    return obj
+
+
+__all__ = ["Task", "get_task", "import_ref", "register_task", "task_names"]
