@@ -2,6 +2,7 @@
 
 Layout (one job per sub-package):
 
+- ``ask4help.Task``        one object that says everything a task is (``ask4help.tasks``)
 - ``ask4help.envs``        embodied tasks (MiniGrid ObjectNav) and their scenes/episodes
 - ``ask4help.experts``     experts that give the action for an env's current state
 - ``ask4help.agents``      frozen recurrent agents (interface + the built-in one)
@@ -12,3 +13,7 @@ Layout (one job per sub-package):
 """
 
 __version__ = "0.1.0"
+
+from ask4help.tasks import Task, get_task, register_task  # noqa: E402
+
+__all__ = ["Task", "__version__", "get_task", "register_task"]

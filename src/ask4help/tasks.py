@@ -75,6 +75,8 @@ class Task:
         agent_config: the config dataclass of the built-in agent (stored in its checkpoints).
         shipped: names of checkpoints shipped for the task: ``{"agent": ..., "policy": ...}``.
         config: the task's own config (a dataclass), recorded in the built-in agent's checkpoints.
+        noise_actions: the actions the corrupted expert CE-eps draws from (default: every action;
+            ObjectNav: every action but End).
     """
 
     name: str
@@ -90,6 +92,7 @@ class Task:
     agent_config: type | None = None
     shipped: dict[str, str] = field(default_factory=dict)
     config: Any = None
+    noise_actions: tuple[int, ...] | None = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -130,6 +133,18 @@ class Task:
                                 "(a FrozenAgent, or a function returning one)")
         return self.build_agent(env) if cfg is None else self.build_agent(env, cfg)
 
+    def corrupted_expert(self, eps: float, seed: int = 0):
+        """CE-eps: the task's expert, replaced with probability eps by a uniformly random action of
+        :attr:`noise_actions` (default: every action of the env)."""
+        from ask4help.experts.corrupted import CorruptedExpert
+
+        actions = self.noise_actions
+        if actions is None:
+            env = self.env("val")
+            actions = tuple(range(int(env.action_space.n)))
+            env.close()
+        return CorruptedExpert(self.make_expert(), eps, non_end_actions=actions, seed=seed)
+
     def reset_kwargs(self, split: str, episode: Any) -> dict:
         """How ``env.reset`` starts ``episode`` of ``split`` (a fixed episode, or a drawn seed)."""
         return self.episode_reset(episode) if self.has_fixed_episodes(split) else _seed_reset(episode)
@@ -141,6 +156,7 @@ _BUILTIN = {
     "objectnav-tiny": "ask4help.envs.objectnav.task:OBJECTNAV_TINY",
 }
 _REGISTRY: dict[str, Task] = {}
+_BY_REF: dict[str, Task] = {}
 
 
 def register_task(task: Task) -> Task:
@@ -191,7 +207,9 @@ def get_task(ref: str | Task) -> Task:
     if ref in _BUILTIN:
         return register_task(_load(_BUILTIN[ref], "task"))
     if ":" in ref:
-        return register_task(_load(ref, "--task"))
+        if ref not in _BY_REF:  # imported once per process
+            _BY_REF[ref] = register_task(_load(ref, "--task"))
+        return _BY_REF[ref]
     raise UnknownChoiceError("task", ref, [*task_names(), "module:attribute"])
 
 

@@ -16,26 +16,24 @@ from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.metrics import aggregate, aggregate_repeats
-from ask4help.experts import ShortestPathExpert
-from ask4help.experts.corrupted import CorruptedExpert
 from ask4help.help.loop import HELP_METRICS
 from ask4help.help.train import HelpSetup
 from ask4help.tasks import get_task
 
 HELPERS = ("ask4help", "none", "expert", "nh", "mc", "mn")
-EXPERTS = ("shortest-path", "corrupted")
+EXPERTS = ("shortest-path", "corrupted")  # the task's own expert (ObjectNav's: shortest paths), or CE-eps
 TABLE_KEYS = ("success", "spl", "expert_proportion", "expert_actions", "episode_length", "help_requests")
 
 
-def make_expert(name: str, eps: float | None, seed: int):
+def make_expert(name: str, eps: float | None, seed: int, task="objectnav"):
     if name == "shortest-path":
         if eps is not None:
             raise Ask4HelpError("--expert-eps needs --expert corrupted")
-        return ShortestPathExpert()
+        return get_task(task).make_expert()
     if name == "corrupted":
         if eps is None:
             raise Ask4HelpError("--expert corrupted needs --expert-eps F (e.g. 0.2)")
-        return CorruptedExpert(ShortestPathExpert(), eps, seed=seed)
+        return get_task(task).corrupted_expert(eps, seed=seed)
     raise UnknownChoiceError("expert", name, EXPERTS)
 
 
@@ -88,7 +86,8 @@ def evaluate(
     m: int = typer.Option(None, min=0, max=100_000, help="M x N heuristic: agent steps."),
     n: int = typer.Option(None, min=1, max=100_000, help="M x N heuristic: expert steps (then the episode ends)."),
     budget: int = typer.Option(None, min=0, max=100_000, help="The expert is available for at most K steps per episode."),
-    expert: str = typer.Option("shortest-path", help=f"Expert: {', '.join(EXPERTS)}."),
+    expert: str = typer.Option("shortest-path", help="Expert: shortest-path (the task's own expert) or corrupted "
+                                                     "(CE-eps: a random action with probability --expert-eps)."),
     expert_eps: float = typer.Option(None, min=0.0, max=1.0, help="Corrupted expert: probability of a random non-End action."),
     scene: str = typer.Option(None, help="Only episodes in this scene id (e.g. val-3)."),
     category: str = typer.Option(None, help="Only episodes with this target category (e.g. 'red ball')."),
@@ -136,7 +135,7 @@ def evaluate(
     runs = []
     for r in range(repeats):
         chooser = make_helper(helper, p, eps, m, n, net, reward_config or 0)
-        ex = make_expert(expert, expert_eps, seed + r)
+        ex = make_expert(expert, expert_eps, seed + r, task)
         per_episode = run_helper(
             setup, frozen, chooser, chosen, split, expert=ex, num_envs=envs, seed=seed + r,
             reward_config=reward_config or 0, success_predictor=predictor,

@@ -64,6 +64,8 @@ def _resumed_file(resume: Path, recorded: str, given: Path | None, what: str, fl
     if not recorded:
         raise Ask4HelpError(f"--resume {resume}: config.json records no {what}; pass {flag} PATH")
     path = resolve_recorded(recorded)
+    if ":" in recorded and not recorded.startswith("shipped:") and not path.exists():
+        return path  # module:attribute, imported by the loader
     if not path.is_file():
         raise Ask4HelpError(f"--resume {resume}: the run's {what} {recorded} is not found; pass {flag} PATH "
                             "(the one it was trained with)")

@@ -16,9 +16,8 @@ from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.metrics import aggregate, aggregate_repeats
-from ask4help.experts import ShortestPathExpert
-from ask4help.experts.corrupted import CorruptedExpert
 from ask4help.help.train import HelpSetup
+from ask4help.tasks import get_task
 
 
 @dataclass(frozen=True)
@@ -98,7 +97,8 @@ def _point(inputs: SweepInputs, cfg: SweepConfig, make_helper, setup=None, exper
     runs = []
     for r in range(cfg.repeats):
         seed = cfg.seed + r
-        expert = ShortestPathExpert() if expert_eps is None else CorruptedExpert(ShortestPathExpert(), expert_eps, seed=seed)
+        task = get_task((setup or inputs.setup).task)
+        expert = task.make_expert() if expert_eps is None else task.corrupted_expert(expert_eps, seed=seed)
         metrics = run_helper(
             setup or inputs.setup, inputs.agent, make_helper(), inputs.episodes, inputs.split, expert=expert,
             num_envs=cfg.envs, seed=seed, reward_config=reward_config, success_predictor=success_predictor,

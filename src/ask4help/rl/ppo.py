@@ -616,6 +616,8 @@ class PPOTrainer:
         """(get, set) for the envs' internal state, or (None, None) when they do not offer it."""
         for v in (self.envs, self.envs.unwrapped):
             if callable(getattr(v, "get_state", None)) and callable(getattr(v, "set_state", None)):
+                if not getattr(v, "can_save_state", True):  # e.g. a help loop over envs without state
+                    return None, None
                 return (lambda: list(v.get_state())), (lambda s: v.set_state(s))
         subs = getattr(self.envs.unwrapped, "envs", None)
         if subs is None:

@@ -77,6 +77,7 @@ def objectnav_task(name: str) -> Task:
         agent_config=AgentConfig,
         shipped={"agent": f"agent_{name}.safetensors", "policy": f"ask4help_{name}.safetensors"},
         config=task_config(name),
+        noise_actions=(0, 1, 2),  # every action but End (paper Sec. 4.3.3)
     )
 
 
