@@ -66,7 +66,8 @@ def _flatten_into(out: dict[int, dict[str, float]], block: Mapping, mask: Any, p
 
 
 def default_episode_metrics(infos: Mapping) -> dict[int, dict[str, float]]:
-    """Per finished episode (keyed by env index): ``return``, ``length`` and the env's metrics."""
+    """Per finished episode (keyed by env index): ``return``, ``length`` and the env's metrics
+    (``info["episode_metrics"]``, or a plain ``info["success"]``)."""
     out: dict[int, dict[str, float]] = {}
     sources = [infos]
     if isinstance(infos.get("final_info"), Mapping):
@@ -81,6 +82,8 @@ def default_episode_metrics(infos: Mapping) -> dict[int, dict[str, float]]:
         em = src.get("episode_metrics")
         if isinstance(em, Mapping):
             _flatten_into(out, em, src.get("_episode_metrics"), "")
+        elif "success" in src and "_success" in src:  # the task contract's plain info["success"]
+            _flatten_into(out, {"success": src["success"], "_success": src["_success"]}, None, "")
     return out
 
 

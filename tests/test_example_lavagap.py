@@ -1,0 +1,77 @@
+"""The worked example (examples/minigrid_lavagap, README "Bring your own task") end to end at small
+size: train its agent with its own script, then evaluate the baselines, train an Ask4Help policy,
+calibrate, sweep and report, all through the real CLI by module:attribute."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLE = Path(__file__).parents[1] / "examples" / "minigrid_lavagap"
+
+
+@pytest.fixture
+def example(monkeypatch, tmp_path):
+    monkeypatch.chdir(EXAMPLE)  # the README runs the commands from the example's folder
+    monkeypatch.syspath_prepend(str(EXAMPLE))
+    agent = tmp_path / "agent.safetensors"
+    monkeypatch.setenv("LAVAGAP_AGENT", str(agent))
+    yield tmp_path, agent
+    for name in ("lavagap", "train_agent"):
+        sys.modules.pop(name, None)
+
+
+def test_the_expert_solves_every_episode_from_any_state():
+    sys.path.insert(0, str(EXAMPLE))
+    try:
+        import numpy as np
+
+        from lavagap import TASK, plan
+
+        env = TASK.env("val")
+        rng = np.random.default_rng(0)
+        for seed in range(20):
+            env.reset(seed=seed)
+            for _ in range(int(rng.integers(0, 4))):  # wander first: the expert takes over mid-episode
+                _, _, term, trunc, _ = env.step(int(rng.integers(0, 2)))  # turns only: never into lava
+            shortest = len(plan(env))
+            expert, done, info, steps = TASK.make_expert(), False, {}, 0
+            while not done:
+                _, _, term, trunc, info = env.step(expert.act(env))
+                done, steps = term or trunc, steps + 1
+            assert info["success"] and steps == shortest > 0  # reached, along a shortest path
+    finally:
+        sys.path.remove(str(EXAMPLE))
+        sys.modules.pop("lavagap", None)
+
+
+def test_the_example_runs_end_to_end(example, run_cli, capsys):
+    tmp, agent = example
+    import train_agent
+
+    out = train_agent.main(["--steps", "2048", "--envs", "4", "--out", str(agent)])
+    assert out["steps"] == 2048 and agent.is_file()
+    capsys.readouterr()  # the script's own line
+    T = ("--task", "lavagap:TASK", "--agent", "lavagap:make_agent")
+
+    def ok(*args):
+        code, stdout, err = run_cli(*args)
+        assert code == 0, (args, err)
+        return stdout
+
+    expert = json.loads(ok("evaluate", *T, "--helper", "expert", "--episodes", "20", "--json"))
+    alone = json.loads(ok("evaluate", *T, "--helper", "none", "--episodes", "20", "--json"))
+    assert expert["success"] == 1.0 and expert["spl"] == 1.0 and alone["success"] < 1.0
+    run = tmp / "run"
+    ok("train", *T, "--out", str(run), "--steps", "1024", "--envs", "4", "--no-progress")
+    policy = ("--policy", str(run / "model.safetensors"))
+    ok("calibrate", *T, *policy, "--episodes", "6")
+    sweep = tmp / "sweep"
+    ok("sweep", *T, *policy, "--grid", "reduced", "--episodes", "4", "--repeats", "1", "--out", str(sweep))
+    ok("report", str(sweep))
+    results = json.loads((sweep / "results.json").read_text())
+    assert results["task"] == "lavagap" and (sweep / "success_vs_help.png").stat().st_size > 1000
+    assert {"ask4help", "nh", "mc", "none", "expert"} <= {p["method"] for p in results["points"]}
