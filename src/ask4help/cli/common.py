@@ -1,11 +1,16 @@
-"""What several commands share: resolving the frozen agent and the Ask4Help policy to use."""
+"""What several commands share: path flags, resolving the task, the frozen agent and the Ask4Help
+policy to use, and (for the training commands) run directories and resume."""
 
 from __future__ import annotations
 
+import os
+import shlex
+import sys
 from pathlib import Path
 
 from ask4help.agents.base import freeze
 from ask4help.agents.registry import default_agent_path, load_agent
+from ask4help.config import PPOConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.shipped import record_path, shipped_checkpoint
 from ask4help.tasks import Task, get_task
@@ -58,3 +63,68 @@ def load_policy_or_default(task: str | Task, path: Path | None, agent, success_p
             raise Ask4HelpError(f"no shipped Ask4Help policy for task {task.name!r}; pass --policy PATH "
                                 "(see ask4help train)")
     return load_help_policy(path, task.name, agent, success_predictor)
+
+
+# --------------------------------------------------------------------------- training runs
+def run_directory(out: Path | None, resume: Path | None, overwrite: bool, command: str) -> Path:
+    """The run directory of a training command: ``--out`` for a new run, ``--resume`` for a
+    continued one (both, only when they agree)."""
+    if out is None and resume is None:
+        raise Ask4HelpError(f"{command} needs --out DIR (or --resume DIR)")
+    if resume is not None and overwrite:
+        raise Ask4HelpError("--overwrite replaces a run; --resume continues one: give one of them")
+    if out is not None and resume is not None and Path(out).resolve() != Path(resume).resolve():
+        raise Ask4HelpError(f"--out {out} and --resume {resume} name different directories; a resumed run "
+                            "continues in its own directory")
+    return Path(resume if resume is not None else out)
+
+
+def lock_run_directory(path: Path, resume: bool, overwrite: bool):
+    """The run directory's lock (only rank 0 of a torchrun job takes it), held until exit."""
+    from ask4help.outputs import RunDirectory
+
+    if os.environ.get("RANK", "0") != "0":
+        return None
+    return RunDirectory(path, resume=resume, overwrite=overwrite, flag="--resume" if resume else "--out")
+
+
+def resolve_ppo_config(
+    resume: Path | None, defaults: PPOConfig, steps: int | None, envs: int | None, seed: int | None,
+    checkpoint_every: int | None = None,
+) -> PPOConfig:
+    """The run's PPO config: the saved one when resuming (flags must agree; only
+    ``--checkpoint-every`` may change), else flags on defaults."""
+    import dataclasses
+
+    from ask4help.rl.ppo import read_run_config
+
+    if resume is None:
+        changes = {k: v for k, v in (("total_steps", steps), ("num_envs", envs), ("seed", seed),
+                                     ("checkpoint_every", checkpoint_every)) if v is not None}
+        return dataclasses.replace(defaults, **changes)
+    saved, _ = read_run_config(resume)
+    for name, flag, value in (("total_steps", "--steps", steps), ("num_envs", "--envs", envs), ("seed", "--seed", seed)):
+        if value is not None and getattr(saved, name) != value:
+            raise Ask4HelpError(f"{flag} {value} differs from the resumed run's {getattr(saved, name)}")
+    if checkpoint_every is not None:
+        saved = dataclasses.replace(saved, checkpoint_every=checkpoint_every)
+    return saved
+
+
+def resumed_task(resume: Path | None, task: str | None, default: str = "objectnav") -> str:
+    """The task of the run: the resumed run's own (``--task`` must agree), else the flag."""
+    if resume is None:
+        return task or default
+    from ask4help.rl.ppo import read_run_config
+
+    from ask4help.tasks import get_task
+
+    _, run = read_run_config(resume)
+    ref = (run.get("extra") or {}).get("task_ref") or run["task"]  # module:attribute for a user's task
+    if task is not None and task not in (ref, run["task"]) and get_task(task).name != run["task"]:
+        raise Ask4HelpError(f"--task {task} differs from the resumed run's task {run['task']!r}")
+    return ref
+
+
+def command_line() -> str:
+    return "ask4help " + " ".join(shlex.quote(a) for a in sys.argv[1:])

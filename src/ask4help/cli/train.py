@@ -19,9 +19,8 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import MAX_SEED, path_arg
-from ask4help.cli.train_agent import (command_line, lock_run_directory, resolve_ppo_config, resumed_task,
-                                      run_directory)
+from ask4help.cli.common import (MAX_SEED, command_line, lock_run_directory, path_arg, resolve_ppo_config,
+                                 resumed_task, run_directory)
 from ask4help.config import AskRewardConfig, HelpLoopConfig, HelpPolicyConfig
 from ask4help.config import HELP_PPO as HELP_DEFAULTS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
