@@ -118,6 +118,46 @@ def help_needed(points: list[dict], method: str, success: float) -> float | None
     return min(ok) if ok else None
 
 
+def findings(results: dict) -> list[str]:
+    """The report's measured claims: help needed per success level, the NH/Ask4Help help ratio, and
+    the best Ask4Help success within 20% help."""
+    pts = results["points"] + [{**r, "method": "ask4help"} for r in results.get("deploy", [])]
+    out = []
+    alone = next((p for p in pts if p["method"] == "none"), None)
+    if alone is not None:
+        out.append(f"The agent alone succeeds in {100 * alone['success']:.1f}% of episodes.")
+    for level in (0.8, 0.9):
+        a, nh, mc = (help_needed(pts, m, level) for m in ("ask4help", "nh", "mc"))
+        fmt = lambda v: "never (in this sweep)" if v is None else f"{100 * v:.1f}% expert proportion"  # noqa: E731
+        line = f"{level:.0%} success: Ask4Help needs {fmt(a)}, Naive Helper {fmt(nh)}, Model Confusion {fmt(mc)}"
+        if a and nh:
+            line += f" (NH / Ask4Help = {nh / a:.1f}x)"
+        out.append(line + ".")
+    within = [p for p in pts if p["method"] == "ask4help" and p["expert_proportion"] <= 0.2]
+    if within:
+        best = max(within, key=lambda p: p["success"])
+        out.append(f"Best Ask4Help success with at most 20% expert proportion: {100 * best['success']:.1f}% "
+                   f"at {100 * best['expert_proportion']:.1f}% (configuration {best['param']}).")
+    ours = [p for p in pts if p["method"] == "ask4help"]
+    for method, name in (("nh", "Naive Helper"), ("mc", "Model Confusion")):
+        base = [p for p in pts if p["method"] == method]
+        if not ours or not base:
+            continue
+        beaten = [b for b in base if dominated(b, ours)]
+        line = f"{len(beaten)} of {len(base)} {name} points have an Ask4Help point with no more help and at least their success"
+        rest = [b for b in base if b not in beaten]
+        if rest:
+            line += "; not: " + ", ".join(f"{method} {b['param']} ({100 * b['expert_proportion']:.1f}% EP, "
+                                           f"{100 * b['success']:.1f}%)" for b in rest)
+        out.append(line + ".")
+    return out
+
+
+def dominated(point: dict, ours: list[dict]) -> bool:
+    """Whether some Ask4Help point needs no more help than ``point`` and succeeds at least as often."""
+    return any(a["expert_proportion"] <= point["expert_proportion"] and a["success"] >= point["success"] for a in ours)
+
+
 def write_report(out: Path, results: dict, meta: dict, findings: list[str] | None = None) -> Path:
     points = results["points"]
     # the --max-help rows are Ask4Help points too (configurations the grid may not hold)
