@@ -15,6 +15,7 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+from typing_extensions import TypedDict
 
 from ask4help.config import ObjectNavConfig, config_hash
 from ask4help.envs.objectnav.categories import CATEGORIES
@@ -37,6 +38,14 @@ class Episode:
     @property
     def category_name(self) -> str:
         return CATEGORIES[self.category]
+
+
+class EpisodeFile(TypedDict):
+    """The schema of a versioned episode list (checked when it is read)."""
+
+    split: str
+    config_hash: str
+    episodes: list[Episode]
 
 
 def tables_for(scene_id: str, cfg: ObjectNavConfig):
@@ -92,7 +101,10 @@ def load_episodes(split: str, cfg: ObjectNavConfig = ObjectNavConfig()) -> list[
     if split in FIXED_SPLITS:
         path = _fixed_path(split)
         if path.exists():
-            data = json.loads(path.read_text())
+            from ask4help.validation import parse, read_json_file
+
+            where = f"episode list {path}"
+            data = parse(EpisodeFile, read_json_file(path, where), where)
             if data["config_hash"] == config_hash(cfg):
-                return [Episode(**e) for e in data["episodes"]]
+                return list(data["episodes"])
     return generate_episodes(split, cfg)
