@@ -49,8 +49,6 @@ def train_success_predictor_cmd(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a summary."),
 ) -> None:
     """Train the success predictor (P(episode succeeds) from the frozen agent's beliefs)."""
-    import torch
-
     from ask4help.agents.registry import default_agent_path, load_agent
     from ask4help.help.success_predictor import save_success_predictor, train_success_predictor
     from ask4help.tasks import get_task
@@ -69,7 +67,6 @@ def train_success_predictor_cmd(
                                  ("val_episodes", val_episodes)) if v is not None}
     cfg = dataclasses.replace(DEFAULTS, balance_classes=balance, **changes)
 
-    torch.set_num_threads(1)
     probe = task_obj.env("train-ask")
     frozen = load_agent(agent, task, probe)
     probe.close()
