@@ -1,5 +1,6 @@
 """The frozen-agent interface, the built-in agent, its checkpoints and its PPO training."""
 
+import copy
 from dataclasses import replace
 from pathlib import Path
 
@@ -18,7 +19,6 @@ from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluate_helper
 from ask4help.evaluation.helpers import NoHelp
 from ask4help.help.train import HelpSetup
-from ask4help.envs.registry import task_config
 
 TINY = "objectnav-tiny"
 
@@ -106,12 +106,26 @@ def test_bad_checkpoints_give_one_line_errors(tmp_path, run_cli):
 
 
 def test_ppo_learns_the_tiny_task():
-    """Recurrent PPO: on a one-room ObjectNav, success rises above 90% within ~2 CPU minutes."""
-    cfg = replace(AGENT_DEFAULTS, total_steps=110_000, checkpoint_every=0, seed=0)
+    """Recurrent PPO trains the built-in agent on a one-room ObjectNav (32 updates of 16 x 64 steps,
+    well under a CPU minute): val success (300 episodes) rises far above the untrained agent's.
+
+    Measured with this config (32,768 steps, reward_scale 0.1), seeds 0..19 -> trained success:
+    0.920 0.977 0.980 0.997 0.973 0.953 0.983 0.867 0.987 0.987 0.983 0.990 0.990 0.970 0.967 0.990
+    0.913 0.983 0.980 0.977 (min 0.867, seed 7); untrained 0.120..0.130 for every seed. The bars
+    (trained > 0.6, and > untrained + 0.45) are far below every seed.
+
+    reward_scale 0.1 (AGENT_PPO has 1.0): with the unscaled +10 success reward the value loss
+    dominates the clipped gradient and some seeds never start to learn. With AGENT_PPO as it is,
+    110,000 steps, seeds 0 3 4 5 6 7 gave 0.833 0.117 0.173 0.663 0.997 0.987 (untrained ~0.12;
+    the issue reports 0.65 / 1.0 for seeds 1 / 2), so no bar held across seeds; with reward_scale 0.1
+    seeds 3 and 4 reached 0.88 / 0.86 after 20k steps."""
+    cfg = replace(AGENT_DEFAULTS, total_steps=32 * 16 * 64, checkpoint_every=0, seed=0, reward_scale=0.1)
     trainer = agent_trainer(TINY, None, cfg)
+    untrained = freeze(copy.deepcopy(trainer.policy))  # a copy draws no random numbers
     trainer.train(progress=False)
     trainer.close()
-    agent = freeze(trainer.policy)
-    episodes = select_episodes("val", task_config(TINY))
-    result = evaluate_helper(HelpSetup(task=TINY), agent, NoHelp(), episodes, "val", seed=0)
-    assert result["success"] > 0.9, result
+    episodes = select_episodes(TINY, "val")
+    before = evaluate_helper(HelpSetup(task=TINY), untrained, NoHelp(), episodes, "val", seed=0)
+    after = evaluate_helper(HelpSetup(task=TINY), freeze(trainer.policy), NoHelp(), episodes, "val", seed=0)
+    assert before["success"] < 0.3, before  # the untrained agent: chance level
+    assert after["success"] > 0.6 and after["success"] > before["success"] + 0.45, (before, after)

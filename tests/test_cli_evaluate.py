@@ -1,4 +1,5 @@
 import json
+import re
 
 
 def test_evaluate_expert_json(run_cli):
@@ -34,8 +35,59 @@ def test_bad_input_gives_one_line_errors(run_cli):
     _one_line_error(run_cli, "evaluate", "--no-such-flag", expect=["--no-such-flag"])
 
 
+KNOWN_COMMANDS = {"train", "train-agent", "evaluate", "sweep", "demo", "report", "calibrate",
+                  "train-success-predictor"}
+
+
+def _registered_commands():
+    """The click commands of the typer app, after every CLI module has registered its own."""
+    import typer
+
+    from ask4help.cli.app import _register, app
+
+    _register()
+    return typer.main.get_command(app).commands
+
+
+def _declared(help_text: str) -> set[str]:
+    """The names a help page declares in its Options / Arguments / Commands lists: the first column
+    of each entry (``  --progress / --no-progress <type>``), split into its words. Description
+    text (the command's docstring, wrapped option help) is not counted."""
+    names, section = set(), None
+    for line in help_text.splitlines():
+        if line and not line[0].isspace():
+            section = line.rstrip(":") if line.endswith(":") else None
+        elif section in ("Options", "Arguments", "Commands") and re.match(r"  \S", line):
+            first = re.split(r"\s{2,}", line.strip())[0]
+            names.update(w for w in re.split(r"[\s,/]+", first) if w)
+    return names
+
+
 def test_every_command_has_help(run_cli):
-    code, out, _ = run_cli("--help")
-    assert code == 0 and "evaluate" in out
-    code, out, _ = run_cli("evaluate", "--help")
-    assert code == 0 and "--split" in out
+    """`ask4help --help` lists every registered command, and every command's `--help` exits 0 with a
+    usage line naming the command and declares each of its options (both spellings of a flag pair)
+    and arguments. The commands are enumerated from the app, so a new one is covered the day it is
+    added; the known ones must be among them."""
+    commands = _registered_commands()
+    assert KNOWN_COMMANDS <= commands.keys(), sorted(commands)
+    code, out, err = run_cli("--help")
+    assert code == 0, err
+    assert out.lstrip().startswith("Usage: ask4help"), out
+    assert set(commands) <= _declared(out), out
+    for name, command in commands.items():
+        code, out, err = run_cli(name, "--help")
+        assert code == 0, (name, err)
+        usage = out.lstrip().splitlines()[0]
+        assert usage.startswith(f"Usage: ask4help {name} "), (name, out)
+        declared = _declared(out)
+        assert "--help" in declared, (name, out)
+        expected = set()
+        for param in command.params:
+            if getattr(param, "hidden", False):
+                continue
+            if param.param_type_name == "option":
+                expected.update(param.opts, param.secondary_opts)
+            else:  # an argument: named in the usage line and in the Arguments list
+                assert param.name in usage, (name, param.name, usage)
+                expected.add(param.name)
+        assert expected <= declared, (name, sorted(expected - declared), out)

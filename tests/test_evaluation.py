@@ -57,14 +57,14 @@ def test_mn_heuristic_schedule_and_episode_cut():
     assert mn.step_limit == 5
     assert mn.decide(_fake_loop(5, steps=[0, 1, 2, 4, 5]), {}, None).tolist() == [0, 0, 1, 1, 1]
     agent = freeze(build_agent(make_task_env(TINY, "val")))
-    episodes = select_episodes("val", task_config(TINY), limit=20)
+    episodes = select_episodes(TINY, "val", limit=20)
     m = evaluate_helper(HelpSetup(task=TINY), agent, H.HeuristicMN(2, 3), episodes, "val")
     assert m["episode_length"] <= 5 and m["longest_expert_span"] <= 3
 
 
 def test_budget_cut_off_in_evaluation():
     agent = freeze(build_agent(make_task_env(TINY, "val")))
-    episodes = select_episodes("val", task_config(TINY), limit=20)
+    episodes = select_episodes(TINY, "val", limit=20)
     from dataclasses import replace
 
     setup = HelpSetup(task=TINY)
@@ -103,7 +103,7 @@ def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(1.0, 2.0, 3.0)))
     probe = make_help_env(setup, agent, "train-ask", 1)
     policy = Ask4HelpPolicy(probe.single_observation_space, setup.policy).eval()
-    episodes = select_episodes("val", task_config(TINY), limit=8)
+    episodes = select_episodes(TINY, "val", limit=8)
     cfg = SweepConfig(reward_configs=(0, 2), nh_p=(0.2,), mc_eps=(0.3,), ce_eps=(0.0, 0.5), mn=(2,), repeats=2,
                       ablation_configs=None, envs=4)
     calibration = {"configs": [{"reward_config": 0, "expert_proportion": 0.04, "success": 0.4},
@@ -177,19 +177,47 @@ def test_bad_helper_flags_are_one_line_errors(run_cli):
         assert code == 2 and len(lines) == 1 and word in lines[0], (args, err)
 
 
-def test_mean_return_matches_the_summed_rewards():
-    """The calibration's return per configuration equals the mean of the per-episode reward sums."""
-    from ask4help.help.rewards import mean_episode_return as mean_return
+@pytest.mark.parametrize("rewards, config", [(AskRewardConfig.paper(), 4),  # unscaled, r_fail = -5
+                                             (AskRewardConfig(fail_costs=(2.0, 7.5)), 1)])  # scaled by 1/7.5
+def test_mean_return_matches_the_summed_rewards(rewards, config):
+    """The calibration's return of a configuration (mean_episode_return, from aggregated help
+    metrics) equals the mean over real help-loop episodes of the rewards the loop emitted
+    (ask_rewards at every step), summed per episode and unscaled. Each episode's helper is drawn:
+    never ask, always ask, or ask at random, so successes and failures (wrong End and time-out),
+    with and without help, are all among the episodes; a step limit of 8 (the M x N heuristic's
+    cut) ends the long ones as failures."""
+    from ask4help.experts import ShortestPathExpert
+    from ask4help.help.loop import HelpVectorEnv
+    from ask4help.help.rewards import mean_episode_return
 
-    rewards = AskRewardConfig.paper()
-    episodes = [  # success, asked at all, expert actions -> summed reward for configuration 4 (r_fail -5)
-        (1.0, 1.0, 3.0, -1.0 - 0.03),
-        (0.0, 0.0, 0.0, -5.0),
-        (0.0, 1.0, 10.0, -5.0 - 1.0 - 0.10),
-        (1.0, 0.0, 0.0, 0.0),
-    ]
-    m = {k: np.mean([e[j] for e in episodes]) for j, k in enumerate(("success", "asked_at_all", "expert_actions"))}
-    assert mean_return(rewards, 4, m) == pytest.approx(np.mean([e[3] for e in episodes]))
+    torch.manual_seed(0)
+    agent = freeze(build_agent(make_task_env(TINY, "val")))
+    n = 4
+    loop = HelpVectorEnv([make_task_env(TINY, "val") for _ in range(n)], agent, ShortestPathExpert(), rewards,
+                         HelpLoopConfig(step_limit=8), fixed_reward_config=config)
+    rng = np.random.default_rng(0)
+    p_ask = rng.choice([0.0, 1.0, 0.2], size=n)
+    loop.reset(seed=0)
+    running, sums, episodes = np.zeros(n), [], []
+    while len(episodes) < 80:
+        _, r, done, _, info = loop.step((rng.random(n) < p_ask).astype(np.int64))
+        running += r
+        for i in np.flatnonzero(done):
+            m = info["episode_metrics"]
+            episodes.append({k: m[k][i] for k in ("success", "asked_at_all", "expert_actions", "episode_length")})
+            sums.append(running[i])
+            running[i] = 0.0
+            p_ask[i] = rng.choice([0.0, 1.0, 0.2])
+    loop.close()
+    mean = {k: np.mean([e[k] for e in episodes]) for k in episodes[0]}
+    scale = rewards.fail_costs[config] if rewards.scale_by_fail_cost else 1.0
+    assert mean_episode_return(rewards, config, mean) == pytest.approx(np.mean(sums) * scale, rel=1e-9)
+    # every term of the return is exercised
+    kinds = {(e["success"], e["asked_at_all"]) for e in episodes}
+    assert {(1.0, 1.0), (0.0, 1.0), (0.0, 0.0)} <= kinds, kinds
+    assert any(e["success"] == 0.0 and e["episode_length"] == 8 for e in episodes)  # cut: a failure too
+    assert any(e["success"] == 0.0 and e["episode_length"] < 8 for e in episodes)  # a wrong End
+    assert np.std(sums) > 0
 
 
 def test_findings_state_help_ratio_and_dominance():

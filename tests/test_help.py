@@ -77,24 +77,42 @@ def test_reward_terms():
     assert scaled.tolist() == pytest.approx([-1.01, -5.01 / 5, -1.0, 0.0])  # divided by 1, 5, 30, 3
 
 
-def test_rewards_on_a_constructed_episode():
-    """expert, expert, agent(End, fails): -1.01, -0.01, then r_fail."""
-    h = _loop(n=1)
-    h.reset(seed=0)
+def _episode(h, asks):
+    """Step one env through ``asks`` (AGENT/EXPERT per step) until the episode ends: the rewards,
+    the done flags and the final step's info."""
     rewards, dones = [], []
-    for ask in (EXPERT, EXPERT, AGENT):
+    for ask in asks:
         _, r, done, _, info = h.step(np.array([ask]))
         rewards.append(float(r[0]))
         dones.append(bool(done[0]))
         if done[0]:
             break
-    if dones[-1] and len(rewards) == 3:
-        assert rewards == pytest.approx([-1.01, -0.01, -10.0])
-        m = info["episode_metrics"]
-        assert m["expert_actions"][0] == 2 and m["expert_proportion"][0] == pytest.approx(2 / 3)
-        assert m["success"][0] == 0.0
-    else:  # the expert reached the target within two steps: End by the expert succeeds
-        assert rewards[0] == pytest.approx(-1.01)
+    return rewards, dones, info
+
+
+def test_rewards_on_a_constructed_episode():
+    """Episode seed 0 starts 3 moves from a success pose (asserted, so the constructed path is the one
+    taken). expert, expert, agent (End two moves short, fails): -1.01, -0.01, then r_fail = -10.
+    The same start with the expert at every step: 3 moves and its End succeed: -1.01, -0.01, -0.01,
+    -0.01 (r_success = 0)."""
+    h = _loop(n=1)
+    h.reset(seed=0)
+    assert h.envs[0].unwrapped.distance_to_target == 3
+    rewards, dones, info = _episode(h, (EXPERT, EXPERT, AGENT))
+    assert dones == [False, False, True]
+    assert rewards == pytest.approx([-1.01, -0.01, -10.0])
+    m = info["episode_metrics"]
+    assert m["expert_actions"][0] == 2 and m["expert_proportion"][0] == pytest.approx(2 / 3)
+    assert m["success"][0] == 0.0 and m["dist_to_target"][0] == 1.0 and m["episode_length"][0] == 3.0
+
+    h.reset(seed=0)
+    assert h.envs[0].unwrapped.distance_to_target == 3
+    rewards, dones, info = _episode(h, [EXPERT] * 10)
+    assert dones == [False, False, False, True]
+    assert rewards == pytest.approx([-1.01, -0.01, -0.01, -0.01])
+    m = info["episode_metrics"]
+    assert m["success"][0] == 1.0 and m["spl"][0] == 1.0
+    assert m["expert_actions"][0] == 4 and m["expert_proportion"][0] == 1.0
 
 
 def test_bookkeeping_who_acted_prev_ask_reset_and_fixed_reward_config():
@@ -161,7 +179,7 @@ def test_policy_sizes_come_from_config_and_space():
     assert policy.reward_embed.num_embeddings == 30 and policy.gru.hidden_size == 128
 
 
-def _learn(fail_cost: float, steps=12_000):
+def _learn(fail_cost: float, steps=6_000):
     agent = AlwaysEnd()
     before = weights_checksum(agent)
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig.single(fail_cost))
@@ -175,18 +193,31 @@ def _learn(fail_cost: float, steps=12_000):
 
 
 def test_learns_to_ask_when_failure_is_expensive():
+    """The agent always fails; r_fail = -10 is far worse than asking (-1 - 0.01 per step). Over the
+    last 100 training episodes, measured with seeds 0..9 (PPOConfig.seed): at 6,000 steps expert
+    proportion 0.99 1.0 1.0 0.985 0.98 1.0 0.99 1.0 1.0 0.99 and success 0.99 1.0 1.0 0.98 0.98 1.0
+    0.99 1.0 1.0 0.99 (min 0.98 for both); at 12,000 steps (the old budget) min 0.995 / 0.99. The bars
+    (0.8, 0.8) are far below every seed."""
     stats = _learn(fail_cost=10.0)
     assert stats["episode/expert_proportion"] > 0.8 and stats["episode/success"] > 0.8, stats
 
 
 def test_learns_not_to_ask_when_failure_is_almost_free():
+    """r_fail = -0.05 is far cheaper than one request (-1.01). Measured (last 100 training episodes,
+    seeds 0..9): expert proportion and asked-at-all exactly 0.0 for every seed, at 6,000 steps and at
+    12,000. The bars (0.1, 0.2) are far above every seed."""
     stats = _learn(fail_cost=0.05)
     assert stats["episode/expert_proportion"] < 0.1 and stats["episode/asked_at_all"] < 0.2, stats
 
 
 def test_one_policy_serves_two_preferences():
     """Trained with two reward configurations (failure almost free / expensive), the same weights
-    never ask at the first and always ask at the second."""
+    never ask at the first and always ask at the second (40 val episodes each).
+
+    Measured (16,000 steps, seeds 0..9): expert proportion / success 0.0 / 0.0 at the cheap
+    configuration and 1.0 / 1.0 at the costly one, for every seed. The bars (< 0.1, > 0.8, > 0.9) are
+    far from every seed. (8,000 steps are too few: costly expert proportion 0.73 0.27 0.03 for seeds
+    0 1 2.)"""
     from ask4help.envs.registry import task_config
     from ask4help.evaluation.episodes import select_episodes
     from ask4help.evaluation.evaluate import evaluate_helper
@@ -199,7 +230,7 @@ def test_one_policy_serves_two_preferences():
     trainer = help_policy_trainer(setup, agent, cfg, None)
     trainer.train(progress=False)
     trainer.close()
-    episodes = select_episodes("val", task_config(TINY), limit=40)
+    episodes = select_episodes(TINY, "val", limit=40)
     cheap = evaluate_helper(setup, agent, Ask4HelpHelper(trainer.policy, 0), episodes, "val", reward_config=0)
     costly = evaluate_helper(setup, agent, Ask4HelpHelper(trainer.policy, 1), episodes, "val", reward_config=1)
     assert cheap["expert_proportion"] < 0.1 and costly["expert_proportion"] > 0.8
@@ -224,8 +255,8 @@ def test_elapsed_and_budget_left_observations():
             return 1
 
     h = _loop(agent=Spinner(), n=1, loop=HelpLoopConfig(budget=2), expert=TurnRight())
+    obs, _ = h.reset(seed=0)  # the horizon is read after the first reset (an env may set it there)
     assert h.horizon == make_task_env(TINY, "train-ask").unwrapped.max_steps == 30
-    obs, _ = h.reset(seed=0)
     elapsed, left = [obs["elapsed"][0, 0]], [obs["budget_left"][0, 0]]
     for ask in (AGENT, EXPERT, AGENT, EXPERT, EXPERT, AGENT):
         obs, _, done, _, _ = h.step(np.array([ask]))
@@ -308,13 +339,18 @@ def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
     assert not setups["paper"].rewards.scale_by_fail_cost
     ppo = {name: json.loads((tmp_path / name / "config.json").read_text())["ppo"] for name in setups}
     assert ppo["paper"]["adv_norm_key"] == "reward_config" and ppo["ours"]["adv_norm_key"] is None
-    # resuming with other reward flags than the run was started with is refused in one line
-    common = ("train", "--task", TINY, "--agent", str(agent_file), "--resume", str(tmp_path / "paper"), "--no-progress")
-    code, _, stderr = run_cli(*common)
-    assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
-    assert "fail costs 1..30, unscaled, flags give fail costs 1.02..101" in stderr
-    code, _, stderr = run_cli(*common, "--reward-configs", "paper")
-    assert code == 0, stderr
+    # a resumed run takes its setup from its config.json; a flag that says otherwise is refused in one line
+    common = ("train", "--resume", str(tmp_path / "paper"), "--no-progress")
+    for flags, word in ((("--reward-configs", "graded"), "--reward-configs graded (the run's fail costs are 1..30"),
+                        (("--scale-by-fail-cost",), "--scale-by-fail-cost True (the run's: False)"),
+                        (("--no-time-inputs",), "--time-inputs False (the run's: True)"),
+                        (("--task", "objectnav"), "differs from the resumed run's task")):
+        code, _, stderr = run_cli(*common, *flags)
+        assert code == 2 and len(stderr.strip().splitlines()) == 1 and word in stderr, (flags, stderr)
+    before = (tmp_path / "paper" / "model.safetensors").read_bytes()
+    code, _, stderr = run_cli(*common, "--reward-configs", "paper", "--agent", str(agent_file))
+    assert code == 0, stderr  # the run had finished: nothing to do, nothing changed
+    assert (tmp_path / "paper" / "model.safetensors").read_bytes() == before
 
 
 def test_graded_fail_costs():

@@ -54,30 +54,94 @@ def _reference_gru(gru, x, h, starts):
     return torch.cat(outs), h
 
 
-@pytest.mark.parametrize("pattern", ["none", "first_only", "random", "all"])
-def test_masked_gru_equals_per_step_reference(pattern):
-    torch.manual_seed(0)
-    T, B, F, H = 9, 5, 4, 6
-    gru = nn.GRU(F, H, num_layers=2)
-    x, h0 = torch.randn(T, B, F), torch.randn(2, B, H)
+def _starts(pattern, T, B):
     starts = torch.zeros(T, B, dtype=torch.bool)
     if pattern == "first_only":
         starts[0, ::2] = True
     elif pattern == "random":
         starts = torch.rand(T, B) < 0.3
+        starts[4, 0] = True  # at least one start after t=0, whatever the draw
     elif pattern == "all":
         starts[:] = True
-    with torch.no_grad():
-        out, h = masked_gru(gru, x, h0, starts)
-        ref_out, ref_h = _reference_gru(gru, x, h0, starts)
+    return starts
+
+
+def test_every_real_policy_gru_takes_the_unrolled_path():
+    """Every masked_gru user in the package (the built-in agent, the Ask4Help policy, the success
+    predictor) and the toy policy here has a one-layer, unidirectional, biased GRU: its rollouts with
+    episode starts go through _unrolled_gru, which the test below covers (num_layers=1)."""
+    from ask4help.agents.registry import build_agent
+    from ask4help.config import HelpLoopConfig
+    from ask4help.envs import make_task_env
+    from ask4help.help.policy import Ask4HelpPolicy
+    from ask4help.help.success_predictor import SuccessPredictor
+    from ask4help.help.train import HelpSetup, make_help_env
+
+    agent = build_agent(make_task_env("objectnav-tiny", "val"))
+    help_env = make_help_env(HelpSetup(task="objectnav-tiny", loop=HelpLoopConfig()), agent, "train-ask", 1)
+    grus = {"agent": agent.gru, "help policy": Ask4HelpPolicy(help_env.single_observation_space).gru,
+            "success predictor": SuccessPredictor(agent.belief_size).gru,
+            "toy policy": TinyGRUPolicy({"cue": 4, "last": 2}, 3).gru}
+    help_env.close()
+    for name, gru in grus.items():
+        assert gru.num_layers == 1 and not gru.bidirectional and gru.bias and not gru.batch_first, name
+
+
+@pytest.mark.parametrize("num_layers", [1, 2])
+@pytest.mark.parametrize("pattern", ["none", "first_only", "random", "all"])
+def test_masked_gru_equals_per_step_reference(pattern, num_layers, monkeypatch):
+    """masked_gru equals a step-by-step reference (outputs, final state and gradients) on each of
+    its three branches; a spy on _unrolled_gru and a count of the nn.GRU calls prove which branch ran."""
+    import ask4help.rl.recurrent as recurrent
+
+    torch.manual_seed(0)
+    T, B, F, H = 9, 5, 4, 6
+    gru = nn.GRU(F, H, num_layers=num_layers)
+    x, h0 = torch.randn(T, B, F), torch.randn(num_layers, B, H)
+    starts = _starts(pattern, T, B)
+    unrolled_calls, gru_calls = [], []
+    real_unrolled = recurrent._unrolled_gru
+
+    def spy(*args):
+        unrolled_calls.append(1)
+        return real_unrolled(*args)
+
+    monkeypatch.setattr(recurrent, "_unrolled_gru", spy)
+    hook = gru.register_forward_hook(lambda *_: gru_calls.append(1))
+    x_a, h_a = x.clone().requires_grad_(), h0.clone().requires_grad_()
+    out, h = masked_gru(gru, x_a, h_a, starts)
+    hook.remove()
+    # the branch masked_gru must take (rl/recurrent.py): one nn.GRU call when no episode starts
+    # after t=0; else the unrolled cell for a one-layer GRU (every real policy); else one nn.GRU
+    # call per piece between start steps
+    branch = "single_call" if pattern in ("none", "first_only") else "unrolled" if num_layers == 1 else "pieces"
+    assert bool(starts[1:].any()) == (branch != "single_call")
+    if branch == "single_call":
+        assert not unrolled_calls and len(gru_calls) == 1
+    elif branch == "unrolled":
+        assert len(unrolled_calls) == 1 and not gru_calls  # the cell is unrolled, nn.GRU never called
+    else:
+        assert not unrolled_calls and len(gru_calls) == 1 + int(starts[1:].any(dim=1).sum())
+
+    x_b, h_b = x.clone().requires_grad_(), h0.clone().requires_grad_()
+    ref_out, ref_h = _reference_gru(gru, x_b, h_b, starts)
     torch.testing.assert_close(out, ref_out, rtol=0, atol=1e-6)
     torch.testing.assert_close(h, ref_h, rtol=0, atol=1e-6)
-    # T=1 acting path
+    # gradients (training backpropagates through this path): w.r.t. the input, the initial state
+    # and every GRU weight
+    w = torch.randn_like(out)
+    params = list(gru.parameters())
+    grads = torch.autograd.grad((out * w).sum() + h.sum(), [x_a, h_a, *params])
+    ref_grads = torch.autograd.grad((ref_out * w).sum() + ref_h.sum(), [x_b, h_b, *params])
+    for g, r in zip(grads, ref_grads):
+        torch.testing.assert_close(g, r, rtol=1e-5, atol=1e-5)
+    # T=1 acting path: always one nn.GRU call
     with torch.no_grad():
         o1, h1 = masked_gru(gru, x[:1], h0, starts[:1])
         r1, rh1 = _reference_gru(gru, x[:1], h0, starts[:1])
     torch.testing.assert_close(o1, r1, rtol=0, atol=1e-6)
     torch.testing.assert_close(h1, rh1, rtol=0, atol=1e-6)
+    assert len(unrolled_calls) == (1 if branch == "unrolled" else 0)
 
 
 # --------------------------------------------------------------------------- autoreset / GAE
@@ -170,37 +234,60 @@ def test_default_episode_metrics_groups_and_masks():
 # --------------------------------------------------------------------------- learning
 @pytest.mark.parametrize("mode", MODES)
 def test_ppo_learns_memory_task(mode):
+    """The cue is shown at t=0 only and asked for 2..5 steps later: a policy without memory succeeds
+    in 1/3 of the episodes at best. Success over the last 100 training episodes, measured (25k steps,
+    seeds 0..9): NextStep 0.99 0.92 0.99 0.99 0.99 0.98 1.0 0.99 1.0 1.0 (min 0.92, seed 1);
+    SameStep 0.98 0.99 0.99 0.98 1.0 0.99 0.99 1.0 1.0 1.0 (min 0.98). The bar, 0.75, is far above
+    the memoryless 1/3 and far below every measured seed."""
     tr = _memory_trainer(mode=mode)
     stats = tr.train(progress=False)
-    assert stats["episode/success"] > 0.9, stats
+    assert stats["episode/success"] > 0.75, stats
     assert tr.global_step == tr.cfg.num_updates() * tr.cfg.batch_size()
 
 
 def test_ppo_learns_bandit():
+    """A 3-armed contextual bandit (chance 1/3). Success over the last 100 training episodes, which
+    still explore (entropy bonus), measured (4096 steps, seeds 0..9): 0.85 0.94 0.81 0.88 0.83 0.83
+    0.96 0.85 0.90 0.83 (min 0.81). The bar, 0.6, is far below every seed and far above chance."""
     seed_everything(1)
     cfg = PPOConfig(total_steps=4096, num_envs=8, num_steps=16, lr=3e-3, log_every=0,
                     checkpoint_every=0, seed=1)
     tr = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=16),
                     make_vec(lambda: BanditEnv(3), 8, "SameStep"), cfg)
-    assert tr.train(progress=False)["episode/success"] > 0.9
+    stats = tr.train(progress=False)
+    assert stats["episode/success"] > 0.6, stats
 
 
 def test_per_group_advantage_normalisation_learns_the_small_scale_group():
     """Group 0's rewards are 100x smaller than group 1's: with one normalisation for the batch its
     advantages nearly vanish and it learns far slower; normalised per group (PPOConfig.adv_norm_key)
-    both groups learn in the same budget."""
-    success = {}
-    for key in (None, "group"):
-        seed_everything(2)
-        cfg = PPOConfig(total_steps=12_288, num_envs=8, num_steps=32, lr=3e-3, log_every=0, checkpoint_every=0,
-                        seed=2, episode_window=400, adv_norm_key=key)
-        tr = PPOTrainer(TinyGRUPolicy({"cue": 7, "group": 2}, 3, hidden=16),
-                        make_vec(lambda: ScaledBanditEnv(3, small=0.01), 8, "SameStep"), cfg)
-        stats = tr.train(progress=False)
-        assert stats["episode/success_group1"] > 0.9, stats
-        success[key] = stats["episode/success_group0"]
-    assert success["group"] > 0.8, success
-    assert success["group"] - success[None] > 0.2, success
+    both groups learn in the same budget.
+
+    How fast group 0 learns varies a lot between seeds, so the test compares medians over three
+    seeds (0, 1, 2), each a pair of runs with the same seed. Measured per seed (12,288 steps,
+    success over the last 400 training episodes; seeds 0..9), group 0 with per-group / batch
+    normalisation: 0.86/0.29 0.89/0.58 0.89/0.57 0.70/0.33 0.91/0.59 0.77/0.50 0.85/0.51 0.96/0.42
+    0.70/0.36 0.85/0.69, per-seed difference min 0.165 (seed 9), next 0.28; group 1 >= 0.97 in every
+    run. Over every choice of three of these seeds the per-group median is >= 0.70 and the difference
+    of the medians >= 0.26 (seeds 0 1 2: 0.89 - 0.565); the bars (0.6 and 0.15; group 1 > 0.85 in
+    every run) are far inside. (Not longer runs: at 16,384 steps batch normalisation catches up and
+    seed 9's difference is 0.04. Not small=0.001: per-group success of group 0 then falls to
+    0.30..0.65, seeds 0..9.)"""
+    success = {None: [], "group": []}
+    for seed in (0, 1, 2):
+        for key in (None, "group"):
+            seed_everything(seed)
+            cfg = PPOConfig(total_steps=12_288, num_envs=8, num_steps=32, lr=3e-3, log_every=0, checkpoint_every=0,
+                            seed=seed, episode_window=400, adv_norm_key=key)
+            tr = PPOTrainer(TinyGRUPolicy({"cue": 7, "group": 2}, 3, hidden=16),
+                            make_vec(lambda: ScaledBanditEnv(3, small=0.01), 8, "SameStep"), cfg)
+            stats = tr.train(progress=False)
+            tr.close()
+            assert stats["episode/success_group1"] > 0.85, (seed, key, stats)
+            success[key].append(stats["episode/success_group0"])
+    median = {key: float(np.median(v)) for key, v in success.items()}
+    assert median["group"] > 0.6, success
+    assert median["group"] - median[None] > 0.15, success
 
 
 def test_group_normalized_statistics():
