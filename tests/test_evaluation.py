@@ -3,7 +3,6 @@
 import csv
 import json
 from dataclasses import replace
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -31,7 +30,8 @@ TINY = "objectnav-tiny"
 
 
 def _fake_loop(b, logits=None, steps=None):
-    return SimpleNamespace(num_envs=b, agent_logits=logits, who=[[False] * s for s in (steps or [0] * b)])
+    """A helper's inputs for ``b`` envs (the loop itself is never passed to a helper)."""
+    return H.HelperInputs(agent_logits=logits, steps=np.array(steps or [0] * b))
 
 
 def test_naive_helper_asks_at_rate_p():

@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 
 from ask4help.agents.base import FrozenAgent
-from ask4help.evaluation.helpers import Helper
+from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.evaluation.metrics import aggregate
 from ask4help.experts.base import Expert
 from ask4help.help.loop import HELP_METRICS
@@ -56,7 +56,7 @@ def run_helper(
     results: list[list[dict]] = [[] for _ in range(num_envs)]
     episode_start = np.ones(num_envs, dtype=bool)
     while any(len(r) < q for r, q in zip(results, quota)):
-        ask = helper.decide(loop, obs, episode_start)
+        ask = helper.decide(HelperInputs.of(loop), obs, episode_start)
         obs, _, done, _, infos = loop.step(ask)
         if infos:
             block, mask = infos["episode_metrics"], infos["_episode_metrics"]

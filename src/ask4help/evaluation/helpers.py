@@ -1,8 +1,10 @@
 """Helpers: who acts at each step of the help loop (agent = 0, expert = 1).
 
-Every helper sees the same thing at each step: the help loop (its agent logits, its per-episode
-record of who acted), the Ask4Help observation batch, and which envs start an episode. The
-baselines follow the paper's definitions (the official code has none of them):
+Every helper sees the same thing at each step, as plain inputs (not the loop object, so a helper
+can run wherever the step's data comes from, a web page included): the Ask4Help observation
+batch, which envs start an episode, and :class:`HelperInputs` (the agent's action logits and the
+steps taken so far in each episode). The baselines follow the paper's definitions (the official
+code has none of them):
 
 * ``none``: the agent alone; ``expert``: the expert alone.
 * ``nh`` Naive Helper: the expert acts with probability ``p`` at each step.
@@ -16,12 +18,30 @@ baselines follow the paper's definitions (the official code has none of them):
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from ask4help.errors import InvalidValueError
-from ask4help.help.loop import AGENT, EXPERT, HelpVectorEnv
+from ask4help.help.loop import AGENT, EXPERT
+
+
+@dataclass(frozen=True)
+class HelperInputs:
+    """What a helper may read at a step besides the Ask4Help observation."""
+
+    agent_logits: torch.Tensor  # (B, A): the frozen agent's action logits for this step
+    steps: np.ndarray  # (B,): steps already taken in each env's episode
+
+    @property
+    def num_envs(self) -> int:
+        return len(self.steps)
+
+    @classmethod
+    def of(cls, loop) -> HelperInputs:
+        """The inputs a help loop (``HelpVectorEnv``) provides for its current step."""
+        return cls(agent_logits=loop.agent_logits, steps=loop.episode_steps)
 
 
 class Helper(ABC):
@@ -32,22 +52,22 @@ class Helper(ABC):
         """Start a fresh evaluation over ``num_envs`` envs."""
 
     @abstractmethod
-    def decide(self, loop: HelpVectorEnv, obs: dict[str, np.ndarray], episode_start: np.ndarray) -> np.ndarray:
+    def decide(self, inputs: HelperInputs, obs: dict[str, np.ndarray], episode_start: np.ndarray) -> np.ndarray:
         """Help decisions (B,) for the current step: 0 = agent acts, 1 = expert acts."""
 
 
 class NoHelp(Helper):
     name = "none"
 
-    def decide(self, loop, obs, episode_start):
-        return np.full(loop.num_envs, AGENT)
+    def decide(self, inputs, obs, episode_start):
+        return np.full(inputs.num_envs, AGENT)
 
 
 class ExpertOnly(Helper):
     name = "expert"
 
-    def decide(self, loop, obs, episode_start):
-        return np.full(loop.num_envs, EXPERT)
+    def decide(self, inputs, obs, episode_start):
+        return np.full(inputs.num_envs, EXPERT)
 
 
 class NaiveHelper(Helper):
@@ -62,8 +82,8 @@ class NaiveHelper(Helper):
     def reset(self, num_envs, seed):
         self.rng = np.random.default_rng(seed)
 
-    def decide(self, loop, obs, episode_start):
-        return (self.rng.random(loop.num_envs) < self.p).astype(np.int64)
+    def decide(self, inputs, obs, episode_start):
+        return (self.rng.random(inputs.num_envs) < self.p).astype(np.int64)
 
 
 class ModelConfusion(Helper):
@@ -74,8 +94,8 @@ class ModelConfusion(Helper):
             raise InvalidValueError(f"--eps must be in [0, 1], got {eps}")
         self.eps = eps
 
-    def decide(self, loop, obs, episode_start):
-        probs = torch.softmax(loop.agent_logits.double(), -1)
+    def decide(self, inputs, obs, episode_start):
+        probs = torch.softmax(inputs.agent_logits.double(), -1)
         top2 = probs.topk(2, dim=-1).values
         return ((top2[:, 0] - top2[:, 1]) < self.eps).numpy().astype(np.int64)
 
@@ -89,9 +109,8 @@ class HeuristicMN(Helper):
         self.m, self.n = m, n
         self.step_limit = m + n
 
-    def decide(self, loop, obs, episode_start):
-        t = np.array([len(w) for w in loop.who])  # steps already taken this episode
-        return (t >= self.m).astype(np.int64)
+    def decide(self, inputs, obs, episode_start):
+        return (inputs.steps >= self.m).astype(np.int64)
 
 
 class Ask4HelpHelper(Helper):
@@ -106,7 +125,7 @@ class Ask4HelpHelper(Helper):
         self.state = self.policy.initial_state(num_envs)
         self.gen = torch.Generator().manual_seed(seed)
 
-    def decide(self, loop, obs, episode_start):
+    def decide(self, inputs, obs, episode_start):
         tensors = {k: torch.as_tensor(v) for k, v in obs.items()}
         ask, _, self.state = self.policy.decide(
             tensors, self.state, torch.as_tensor(episode_start), self.deterministic, self.gen

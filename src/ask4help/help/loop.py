@@ -214,6 +214,11 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         infos = self._infos(finished)
         return self._observation(), reward.astype(np.float64), done, np.zeros(self.num_envs, dtype=bool), infos
 
+    @property
+    def episode_steps(self) -> np.ndarray:
+        """(B,): steps already taken in each env's current episode."""
+        return np.array([len(w) for w in self.who], dtype=np.int64)
+
     # ------------------------------------------------------------------ internals
     def _next_episode(self, i: int) -> dict:
         """The reset kwargs of env i's next scheduled episode ({} when it picks its own)."""
@@ -264,7 +269,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         if self.loop.action_obs:
             obs["agent_action"] = self.agent_action.copy()
         if self.loop.progress_obs:
-            steps = np.array([len(w) for w in self.who], dtype=np.float32)
+            steps = self.episode_steps.astype(np.float32)
             obs["elapsed"] = np.minimum(steps / self.horizon, 1.0).reshape(-1, 1)
             if self.loop.budget is not None:
                 left = np.maximum(self.loop.budget - self.expert_steps, 0) / max(self.loop.budget, 1)
