@@ -159,6 +159,18 @@ def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run
     assert results["task"] == "corridor" and {p["method"] for p in results["points"]} >= {"ask4help", "nh", "mc"}
     code, _, err = run_cli("report", str(out_dir))
     assert code == 0, err
+    # the success predictor on the user's agent, and a policy that reads it
+    sp = in_user_dir / "sp.safetensors"
+    code, out, err = run_cli("train-success-predictor", *T, "--out", str(sp), "--episodes", "30", "--epochs", "2",
+                             "--val-episodes", "10", "--json")
+    assert code == 0, err
+    assert json.loads(out)["val"]["episodes"] == 10 and read_checkpoint_meta(sp)["task"] == "corridor"
+    code, _, err = run_cli("train", *T, "--success-predictor", str(sp), "--out", str(in_user_dir / "run_sp"),
+                           "--steps", "512", "--envs", "4", "--no-progress")
+    assert code == 0, err
+    r = _json(run_cli, "evaluate", *T, "--helper", "ask4help", "--policy", str(in_user_dir / "run_sp" / "model.safetensors"),
+              "--success-predictor", str(sp), "--reward-config", "3", "--episodes", "8", "--json")
+    assert r["episodes"] == 8
     # resume without get_state(): the model exists again, and the warning says it was not exact
     (run / "model.safetensors").unlink()
     for d in (run / "checkpoints").iterdir():
@@ -170,6 +182,13 @@ def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run
     assert code == 0, err
     assert "warning: resume: the envs have no get_state()" in err and "not an exact continuation" in err
     assert read_checkpoint_meta(run / "model.safetensors")["steps"] == 2048
+
+
+def test_a_task_without_a_built_in_agent_cannot_train_one(in_user_dir, run_cli):
+    code, _, err = run_cli("train-agent", "--task", "mycorridor:TASK", "--out", str(in_user_dir / "agent_run"),
+                           "--steps", "256", "--no-progress")
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "no built-in agent" in lines[0] and "module:attribute" in lines[0], err
 
 
 @pytest.mark.parametrize("args,words", [

@@ -35,6 +35,8 @@ def agent_trainer(
     """A (DD-)PPO trainer for a fresh built-in agent; distributed when ``ctx`` is a process group."""
     ref = task if isinstance(task, str) else None
     task = get_task(task)
+    if task.build_agent is None:
+        task.new_agent(None)  # the one-line error: this task has no built-in agent to train
     task.check_split(TRAIN_SPLIT)
     seed_everything(ppo.seed)
     probe = make_vector_env(task, TRAIN_SPLIT, 1)
