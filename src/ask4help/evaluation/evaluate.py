@@ -10,13 +10,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import replace
 
-import numpy as np
 
 from ask4help.agents.base import FrozenAgent
 from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.evaluation.metrics import aggregate
 from ask4help.experts.base import Expert
 from ask4help.help.loop import HELP_METRICS
+from ask4help.help.runner import interleave, run_episodes
 from ask4help.help.train import HelpSetup, make_help_env
 
 
@@ -50,26 +50,13 @@ def run_helper(
     if expert is not None:
         expert.seed(seed)
     helper.reset(num_envs, seed)
-    obs, _ = loop.reset(seed=seed)
     quota = [len(episodes[i::num_envs]) for i in range(num_envs)]
     keys = (*HELP_METRICS, *loop.metric_keys)
-    results: list[list[dict]] = [[] for _ in range(num_envs)]
-    episode_start = np.ones(num_envs, dtype=bool)
-    while any(len(r) < q for r, q in zip(results, quota)):
-        ask = helper.decide(HelperInputs.of(loop), obs, episode_start)
-        obs, _, done, _, infos = loop.step(ask)
-        if infos:
-            block, mask = infos["episode_metrics"], infos["_episode_metrics"]
-            for i in np.flatnonzero(mask):
-                if len(results[i]) < quota[i]:
-                    results[i].append({k: float(block[k][i]) for k in keys})
-        episode_start = done
-    loop.close()
-    ordered: list[dict] = [{}] * len(episodes)
-    for i in range(num_envs):
-        for k, m in enumerate(results[i]):
-            ordered[i + k * num_envs] = m
-    return ordered
+    try:
+        per_env = run_episodes(loop, quota, lambda obs, start: helper.decide(HelperInputs.of(loop), obs, start), seed)
+    finally:
+        loop.close()
+    return [{k: m[k] for k in keys} for m in interleave(per_env)]
 
 
 def evaluate_helper(*args, **kwargs) -> dict[str, float]:

@@ -164,10 +164,12 @@ def collect_episodes(
     """Run the frozen ``agent`` alone on ``split`` and record each episode's beliefs and success.
 
     Either ``num_episodes`` episodes sampled from the split's scenes (seeded), or the given fixed
-    ``episodes`` (each exactly once). Every env has a fixed quota of episodes, its first ones, so
-    long (often failing) episodes are not under-sampled. The result is in a deterministic order.
+    ``episodes`` (each exactly once), through the one episode runner (``help/runner.py``): every
+    env has a fixed quota of episodes, its first ones, so long (often failing) episodes are not
+    under-sampled. The result is in a deterministic order.
     """
     from ask4help.help.loop import AGENT, HelpVectorEnv
+    from ask4help.help.runner import interleave, run_episodes
     from ask4help.tasks import get_task
 
     task_obj = get_task(task)
@@ -188,32 +190,31 @@ def collect_episodes(
     venv = HelpVectorEnv(envs, agent, _NoExpert(), loop=HelpLoopConfig(agent_argmax=agent_argmax),
                          obs_to_tensor=task_obj.obs_to_tensor, log_by_config=False, episodes=schedule,
                          reset_kwargs=lambda e: task_obj.reset_kwargs(split, e))
-    done_eps: list[list[EpisodeBeliefs]] = [[] for _ in range(n)]
-    current: list[list[np.ndarray]] = [[] for _ in range(n)]
-    ids: list[tuple[str, str]] = [("", "")] * n
+    # the beliefs of each env's episodes, cut at episode starts (the loop resets an env itself, so
+    # an episode's first observation is the one seen with episode_start set)
+    seqs: list[list[tuple[list[np.ndarray], tuple[str, str]]]] = [[] for _ in range(n)]
+
+    def record(loop, obs, episode_start):
+        for i in range(n):
+            if episode_start[i]:
+                ep = getattr(loop.envs[i].unwrapped, "episode", None)
+                seqs[i].append(([], (getattr(ep, "scene_id", ""), getattr(ep, "episode_id", ""))))
+            seqs[i][-1][0].append(obs["beliefs"][i])
+
     try:
-        obs, _ = venv.reset(seed=seed)
-        ask = np.full(n, AGENT, dtype=np.int64)
-        while any(len(d) < q for d, q in zip(done_eps, quota)):
-            for i in range(n):
-                if not current[i]:  # an episode starts: note where (the env resets before we see it end)
-                    ep = getattr(venv.envs[i].unwrapped, "episode", None)
-                    ids[i] = (getattr(ep, "scene_id", ""), getattr(ep, "episode_id", ""))
-                current[i].append(obs["beliefs"][i])
-            obs, _, done, _, info = venv.step(ask)
-            for i in np.flatnonzero(done):
-                metrics = info["episode_metrics"]
-                length = int(metrics["episode_length"][i])
-                if length != len(current[i]):  # the loop's contract; a mismatch would mislabel steps
-                    raise RuntimeError(f"env {i}: episode of {length} steps but {len(current[i])} beliefs")
-                if len(done_eps[i]) < quota[i]:
-                    done_eps[i].append(EpisodeBeliefs(np.stack(current[i]).astype(np.float32),
-                                                      bool(metrics["success"][i] == 1.0), *ids[i]))
-                current[i] = []
+        per_env = run_episodes(venv, quota, lambda obs, start: np.full(n, AGENT, dtype=np.int64), seed, record)
     finally:
         venv.close()
+    done_eps: list[list[EpisodeBeliefs]] = []
+    for i in range(n):
+        eps = []
+        for metrics, (beliefs, ids) in zip(per_env[i], seqs[i]):
+            if int(metrics["episode_length"]) != len(beliefs):  # the loop's contract; a mismatch would mislabel steps
+                raise RuntimeError(f"env {i}: episode of {int(metrics['episode_length'])} steps but {len(beliefs)} beliefs")
+            eps.append(EpisodeBeliefs(np.stack(beliefs).astype(np.float32), bool(metrics["success"] == 1.0), *ids))
+        done_eps.append(eps)
     # interleave env by env: episode k of every env, then k + 1 (stable, seed-determined order)
-    return [d[k] for k in range(max(quota)) for d in done_eps if k < len(d)]
+    return interleave(done_eps)
 
 
 def pad_episodes(episodes: Sequence[EpisodeBeliefs]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

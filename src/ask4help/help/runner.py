@@ -1,0 +1,48 @@
+"""The one episode runner: step a help loop until every env has finished its quota of episodes.
+
+Used by evaluation (every helper, calibration, sweeps) and by the success predictor's data
+collection, so all of them count, order and cut episodes the same way: env ``i`` contributes
+exactly its first ``quota[i]`` episodes, whatever the other envs are still doing, so long (often
+failing) episodes are never under-sampled and results do not depend on the batch size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+Decide = Callable[[dict, np.ndarray], np.ndarray]  # (Ask4Help observation, episode starts) -> asks (B,)
+OnStep = Callable[[object, dict, np.ndarray], None]  # (loop, observation, episode starts), before each step
+
+
+def run_episodes(loop, quota: Sequence[int], decide: Decide, seed: int | None = 0,
+                 on_step: OnStep | None = None) -> list[list[dict[str, float]]]:
+    """Reset ``loop`` with ``seed`` and step it with ``decide`` until env ``i`` has finished
+    ``quota[i]`` episodes. Returns, per env, the metrics of its first ``quota[i]`` episodes in
+    order (every key the loop reported for that episode). ``on_step`` sees each observation
+    before the decision on it."""
+    obs, _ = loop.reset(seed=seed)
+    results: list[list[dict[str, float]]] = [[] for _ in range(loop.num_envs)]
+    episode_start = np.ones(loop.num_envs, dtype=bool)
+    while any(len(r) < q for r, q in zip(results, quota)):
+        if on_step is not None:
+            on_step(loop, obs, episode_start)
+        obs, _, done, _, infos = loop.step(decide(obs, episode_start))
+        if infos:
+            block, mask = infos["episode_metrics"], infos["_episode_metrics"]
+            for i in np.flatnonzero(mask):
+                if len(results[i]) < quota[i]:
+                    results[i].append({k: float(v[i]) for k, v in block.items()
+                                       if not k.startswith("_") and block["_" + k][i]})
+        episode_start = done
+    return results
+
+
+def interleave(per_env: Sequence[Sequence]) -> list:
+    """Episode k of env 0, 1, ..., then episode k + 1: the order of ``episodes[i::num_envs]``."""
+    longest = max((len(r) for r in per_env), default=0)
+    return [r[k] for k in range(longest) for r in per_env if k < len(r)]
+
+
+__all__ = ["interleave", "run_episodes"]
