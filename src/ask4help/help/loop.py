@@ -30,6 +30,12 @@ End or step limit; the env then resets itself (gymnasium SAME_STEP autoreset: th
 observation is the next episode's first). A task time-out is reported as *terminated*: it is a
 failure charged with r_fail, not a cut-off to bootstrap over.
 
+Any task env works (see ``ask4help.tasks`` for the contract): at an episode's end the loop reads
+``info["success"]`` (and SPL, distance to target and the task's own metrics where given) through
+:func:`episode_metrics`; with ``episodes``, env i plays its scheduled episodes in order through
+``env.reset(**reset_kwargs(episode))``; ``get_state`` / ``set_state`` are found through wrappers
+and are optional (:attr:`HelpVectorEnv.can_save_state`).
+
 The frozen agent lives here, outside the Ask4Help policy, so its weights can never reach an
 optimizer; it runs under ``torch.no_grad`` in eval mode.
 """
