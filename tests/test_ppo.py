@@ -6,9 +6,11 @@ import json
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from gymnasium import spaces
 from torch import nn
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -414,3 +416,43 @@ def test_resume_rejects_incompatible_config(tmp_path):
         other.resume()
     with pytest.raises(CheckpointError, match="no checkpoint"):
         other.resume(tmp_path / "nowhere")
+
+
+class _MissionBandit(gym.Wrapper):
+    """BanditEnv with a text mission in its observation (as MiniGrid has)."""
+
+    def __init__(self):
+        super().__init__(BanditEnv(3))
+        self.observation_space = spaces.Dict({**self.env.observation_space.spaces, "mission": spaces.Text(40)})
+
+    def reset(self, **kw):
+        obs, info = self.env.reset(**kw)
+        return {**obs, "mission": "pick the cued arm"}, info
+
+    def step(self, a):
+        obs, *rest = self.env.step(a)
+        return ({**obs, "mission": "pick the cued arm"}, *rest)
+
+
+def test_text_observations_need_an_obs_to_tensor_and_survive_checkpoints(tmp_path):
+    """A text key in the observation: the default conversion says so in one line; with the
+    policy's own obs_to_tensor, training writes checkpoints and resumes (the text is kept in the
+    checkpoint's JSON metadata, not as a tensor)."""
+    cfg = PPOConfig(total_steps=256, num_envs=2, num_steps=32, log_every=0, checkpoint_every=64, seed=0)
+    make = make_vec(_MissionBandit, 2, "SameStep")
+    with pytest.raises(Ask4HelpError, match="'mission'.*obs_to_tensor"):
+        PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8), make, cfg).train(progress=False)
+
+    def numeric(obs, device):
+        return {k: torch.as_tensor(np.asarray(v)) for k, v in obs.items() if k != "mission"}
+
+    tr = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8), make, cfg, out_dir=tmp_path,
+                    obs_to_tensor=numeric)
+    tr.train(progress=False, until_update=2)
+    tr.close()
+    again = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8), make, cfg, out_dir=tmp_path,
+                       obs_to_tensor=numeric)
+    again.resume()
+    assert again.global_step == 128 and list(again.next_obs["mission"]) == ["pick the cued arm"] * 2
+    again.train(progress=False)
+    assert (tmp_path / "model.safetensors").is_file()

@@ -65,7 +65,7 @@ import torch
 from torch import nn
 from pydantic import Field
 from torch.distributions import Categorical
-from typing_extensions import Annotated, TypedDict
+from typing_extensions import Annotated, NotRequired, TypedDict
 
 from ask4help.checkpoint import (atomic_write_bytes, load_checkpoint, observation_spec,
                                  save_checkpoint)
@@ -95,6 +95,7 @@ class TrainerStateExtra(TypedDict):
     rng_numpy: dict[str, Any]
     rng_python: list[Any]
     obs_is_dict: bool
+    text_obs: NotRequired[dict[str, Any]]  # non-numeric observation keys (a text mission), as lists
     env_states: list[Any] | None
     episode_window: Any
     last_stats: dict[str, float | int | None]
@@ -134,7 +135,14 @@ def default_obs_to_tensor(obs: Any, device: torch.device | str) -> dict[str, tor
     """numpy batch -> dict of tensors ``(B, ...)``, dtypes kept (the policy casts as it likes)."""
     if not isinstance(obs, Mapping):
         obs = {"obs": obs}
-    return {k: torch.as_tensor(np.asarray(v), device=device) for k, v in obs.items()}
+    out = {}
+    for k, v in obs.items():
+        v = np.asarray(v)
+        if v.dtype.kind in "USO":  # a text mission, say: the policy needs its own obs_to_tensor
+            raise Ask4HelpError(f"observation {k!r} ({v.dtype}) cannot become a tensor: pass PPOTrainer an "
+                                "obs_to_tensor that turns it into numbers (or drop it with a wrapper)")
+        out[k] = torch.as_tensor(v, device=device)
+    return out
 
 
 def _autoreset_mode(envs) -> str:
@@ -671,8 +679,12 @@ class PPOTrainer:
             "rollout/ep_return": torch.from_numpy(self.ep_return.copy()),
             "rollout/ep_length": torch.from_numpy(self.ep_length.copy()),
         }
+        text_obs = {}
         for k, v in obs_items.items():
-            tensors[f"rollout/obs/{k}"] = torch.from_numpy(np.ascontiguousarray(v).copy())
+            if v.dtype.kind in "USO":  # text (a mission): kept in the JSON metadata, not as a tensor
+                text_obs[k] = v.tolist()
+            else:
+                tensors[f"rollout/obs/{k}"] = torch.from_numpy(np.ascontiguousarray(v).copy())
         opt = self.optimizer.state_dict()
         for pid, st in opt["state"].items():
             for k, v in st.items():
@@ -694,6 +706,7 @@ class PPOTrainer:
                 "rng_numpy": _json_rng_numpy(),
                 "rng_python": _json_rng_python(),
                 "obs_is_dict": is_dict,
+                "text_obs": text_obs,
                 "env_states": env_states,
                 "episode_window": self.window.state(),
                 "last_stats": self.last_stats,
@@ -790,6 +803,7 @@ class PPOTrainer:
             if extra["obs_is_dict"]:
                 self.next_obs = {k[len("rollout/obs/"):]: v.numpy() for k, v in tensors.items()
                                  if k.startswith("rollout/obs/")}
+                self.next_obs.update({k: np.array(v) for k, v in (extra.get("text_obs") or {}).items()})
             else:
                 self.next_obs = tensors["rollout/obs/obs"].numpy()
             self.state = tensors["rollout/rnn_state"].to(self.device)
