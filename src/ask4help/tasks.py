@@ -32,6 +32,7 @@ the same seed gives the same episodes whatever the number of envs.
 from __future__ import annotations
 
 import importlib
+import math
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -40,6 +41,9 @@ from typing import Any
 import numpy as np
 
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
+
+
+DRAWN_DEFAULT = 100  # episodes drawn by seed when a task without fixed lists is given no --episodes
 
 
 def _seed_reset(episode: Any) -> dict:
@@ -150,6 +154,40 @@ class Task:
         return self.episode_reset(episode) if self.has_fixed_episodes(split) else _seed_reset(episode)
 
 
+# --------------------------------------------------------------------------- the env contract
+def spl(success: bool, shortest_path_length: int, path_length: int) -> float:
+    """Success weighted by path length: S * L* / max(L, L*), with lengths counted in actions."""
+    if not success:
+        return 0.0
+    if shortest_path_length <= 0:
+        raise ValueError("shortest_path_length must be positive (End counts as an action)")
+    return float(shortest_path_length / max(path_length, shortest_path_length))
+
+
+def episode_metrics(info: dict, length: int, extra_keys: Sequence[str] = (), failed: bool = False) -> dict[str, float]:
+    """The per-episode task metrics from the last step's ``info`` (see ``ask4help.tasks`` for the
+    contract): ``success`` is required; SPL, distance to target and the task's own metrics are
+    read where given (SPL also from ``shortest_path_length``), NaN otherwise."""
+    given = {**info, **(info.get("episode_metrics") or {})}
+    if "success" not in given and not failed:
+        raise Ask4HelpError("the task env ended an episode without info['success'] (see ask4help.tasks: "
+                            "the last step's info must say whether the episode succeeded)")
+    success = 0.0 if failed else float(given["success"])
+    if failed:
+        value = 0.0
+    elif "spl" in given:
+        value = float(given["spl"])
+    elif "shortest_path_length" in given:
+        value = spl(bool(success), int(given["shortest_path_length"]), length)
+    else:
+        value = math.nan
+    out = {"success": success, "spl": value, "episode_length": float(given.get("episode_length", length)),
+           "dist_to_target": float(given.get("dist_to_target", math.nan))}
+    for k in extra_keys:
+        out[k] = float(given.get(k, math.nan))
+    return out
+
+
 # --------------------------------------------------------------------------- registry
 _BUILTIN = {
     "objectnav": "ask4help.envs.objectnav.task:OBJECTNAV",
@@ -223,4 +261,4 @@ def _load(ref: str, what: str) -> Task:
     return obj
 
 
-__all__ = ["Task", "get_task", "import_ref", "register_task", "task_names"]
+__all__ = ["DRAWN_DEFAULT", "Task", "episode_metrics", "get_task", "import_ref", "register_task", "spl", "task_names"]

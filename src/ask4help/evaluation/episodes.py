@@ -4,9 +4,7 @@ scene and category), or episodes drawn from the split by seed where the task has
 from __future__ import annotations
 
 from ask4help.errors import Ask4HelpError
-from ask4help.tasks import Task, get_task
-
-DRAWN_DEFAULT = 100  # episodes drawn by seed when a task without fixed lists is given no --episodes
+from ask4help.tasks import DRAWN_DEFAULT, Task, get_task
 
 
 def select_episodes(

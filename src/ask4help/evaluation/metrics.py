@@ -6,14 +6,7 @@ from collections.abc import Iterable, Mapping
 
 import numpy as np
 
-
-def spl(success: bool, shortest_path_length: int, path_length: int) -> float:
-    """Success weighted by path length: S * L* / max(L, L*), with lengths counted in actions."""
-    if not success:
-        return 0.0
-    if shortest_path_length <= 0:
-        raise ValueError("shortest_path_length must be positive (End counts as an action)")
-    return float(shortest_path_length / max(path_length, shortest_path_length))
+from ask4help.tasks import spl  # noqa: F401  (SPL is part of the task contract; re-exported here)
 
 
 def aggregate(episodes: Iterable[Mapping[str, float]]) -> dict[str, float]:

@@ -42,7 +42,6 @@ optimizer; it runs under ``torch.no_grad`` in eval mode.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -54,9 +53,9 @@ from gymnasium import spaces
 from ask4help.agents.base import FrozenAgent
 from ask4help.config import AskRewardConfig, HelpLoopConfig
 from ask4help.errors import Ask4HelpError
-from ask4help.evaluation.metrics import spl as spl_metric
 from ask4help.experts.base import Expert
 from ask4help.help.rewards import ask_rewards
+from ask4help.tasks import episode_metrics
 
 AGENT, EXPERT = 0, 1
 HELP_METRICS = (
@@ -378,30 +377,6 @@ def _check_actions(env: gym.Env, agent: FrozenAgent) -> None:
     if int(space.n) != int(agent.num_actions):
         raise Ask4HelpError(f"the agent has {agent.num_actions} actions, the task env {int(space.n)}: "
                             "they must be the same action set")
-
-
-def episode_metrics(info: dict, length: int, extra_keys: Sequence[str] = (), failed: bool = False) -> dict[str, float]:
-    """The per-episode task metrics from the last step's ``info`` (see ``ask4help.tasks`` for the
-    contract): ``success`` is required; SPL, distance to target and the task's own metrics are
-    read where given (SPL also from ``shortest_path_length``), NaN otherwise."""
-    given = {**info, **(info.get("episode_metrics") or {})}
-    if "success" not in given and not failed:
-        raise Ask4HelpError("the task env ended an episode without info['success'] (see ask4help.tasks: "
-                            "the last step's info must say whether the episode succeeded)")
-    success = 0.0 if failed else float(given["success"])
-    if failed:
-        spl = 0.0
-    elif "spl" in given:
-        spl = float(given["spl"])
-    elif "shortest_path_length" in given:
-        spl = spl_metric(bool(success), int(given["shortest_path_length"]), length)
-    else:
-        spl = math.nan
-    out = {"success": success, "spl": spl, "episode_length": float(given.get("episode_length", length)),
-           "dist_to_target": float(given.get("dist_to_target", math.nan))}
-    for k in extra_keys:
-        out[k] = float(given.get(k, math.nan))
-    return out
 
 
 def _env_horizon(env: gym.Env) -> int:

@@ -366,8 +366,7 @@ def evaluate_success_predictor(model: SuccessPredictor, episodes: Sequence[Episo
 def val_episode_subset(task: str, limit: int | None):
     """The fixed val episodes of ``task``; with ``limit``, that many spread evenly over the list
     (so over all val scenes, not only the first)."""
-    from ask4help.evaluation.episodes import DRAWN_DEFAULT
-    from ask4help.tasks import get_task
+    from ask4help.tasks import DRAWN_DEFAULT, get_task
 
     task_obj = get_task(task)
     if not task_obj.has_fixed_episodes(EVAL_SPLIT):
