@@ -16,6 +16,9 @@ from ask4help.shipped import record_path, shipped_checkpoint
 from ask4help.tasks import Task, get_task
 
 MAX_SEED = 2**31 - 1  # every seed flag: numpy, torch and gymnasium all accept 0..2**31 - 1
+TASK_HELP = "Task: objectnav, objectnav-tiny, or module:attribute (an ask4help.Task, or a function returning one)"
+AGENT_HELP = ("Frozen agent: a checkpoint of the task's built-in agent, or module:attribute (a FrozenAgent, or a "
+              "function returning one)")
 
 
 def path_arg(value) -> Path:

@@ -10,7 +10,8 @@ from rich.console import Console
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import MAX_SEED, load_agent_or_default, load_policy_or_default, path_arg
+from ask4help.cli.common import (AGENT_HELP, MAX_SEED, TASK_HELP, load_agent_or_default, load_policy_or_default,
+                                 path_arg)
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
@@ -71,10 +72,10 @@ def config_for_max_help(task, policy_path, setup, agent, policy, max_help: float
 
 @app.command()
 def evaluate(
-    task: str = typer.Option("objectnav", help="Task: objectnav or objectnav-tiny."),
+    task: str = typer.Option("objectnav", help=TASK_HELP + "."),
     split: str = typer.Option("val", help="Split: train-agent, train-ask, val or test."),
     helper: str = typer.Option("expert", help=f"Who acts: {', '.join(HELPERS)}."),
-    agent: Path = typer.Option(None, parser=path_arg, help="Frozen agent checkpoint [default: the shipped one]."),
+    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
     policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy checkpoint [default: the shipped one]."),
     success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads (if "
                                                                        "it was trained with one)."),

@@ -12,7 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import (MAX_SEED, default_policy_path, load_agent_or_default, load_policy_or_default,
+from ask4help.cli.common import (AGENT_HELP, MAX_SEED, TASK_HELP, default_policy_path, load_agent_or_default, load_policy_or_default,
                                  path_arg)
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.outputs import check_output_dir, check_output_file, write_text_atomic
@@ -107,10 +107,10 @@ def _print_points(results: dict) -> None:
 
 @app.command()
 def sweep(
-    task: str = typer.Option("objectnav", help="Task."),
+    task: str = typer.Option("objectnav", help=TASK_HELP + "."),
     split: str = typer.Option("val", help="Split to evaluate on."),
     out: Path = typer.Option(..., parser=path_arg, help="Output directory for results.json/.csv, plots and report.md."),
-    agent: Path = typer.Option(None, parser=path_arg, help="Frozen agent [default: shipped]."),
+    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
     policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy [default: shipped]."),
     repeats: int = typer.Option(SweepConfig.repeats, min=1, max=1000, help="Repeats per point (different seeds)."),
     episodes: int = typer.Option(None, min=1, help="Use N episodes spread over the split's scenes [default: all]."),
@@ -164,8 +164,8 @@ def report_cmd(
 
 @app.command("calibrate")
 def calibrate_cmd(
-    task: str = typer.Option("objectnav", help="Task."),
-    agent: Path = typer.Option(None, parser=path_arg, help="Frozen agent [default: shipped]."),
+    task: str = typer.Option("objectnav", help=TASK_HELP + "."),
+    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
     policy: Path = typer.Option(..., parser=path_arg, help="Ask4Help policy; writes <policy>.calibration.json beside it."),
     success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads (if it was trained with one)."),
     episodes: int = typer.Option(150, min=1, max=100_000, help="Calibration episodes from train-ask scenes."),

@@ -19,7 +19,7 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import (MAX_SEED, command_line, lock_run_directory, path_arg, resolve_ppo_config,
+from ask4help.cli.common import (AGENT_HELP, MAX_SEED, TASK_HELP, command_line, lock_run_directory, path_arg, resolve_ppo_config,
                                  resumed_task, run_directory)
 from ask4help.config import AskRewardConfig, HelpLoopConfig, HelpPolicyConfig
 from ask4help.config import HELP_PPO as HELP_DEFAULTS
@@ -82,9 +82,9 @@ def _check_checksum(resume: Path, recorded: str | None, module, what: str, flag:
 
 @app.command("train")
 def train_cmd(
-    task: str = typer.Option(None, help="Task: objectnav or objectnav-tiny [default: objectnav; with --resume, "
+    task: str = typer.Option(None, help=TASK_HELP + " [default: objectnav; with --resume, "
                                         "the run's]."),
-    agent: Path = typer.Option(None, parser=path_arg, help="Frozen agent checkpoint [default: the shipped one; with --resume, "
+    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one; with --resume, "
                                           "the run's]."),
     out: Path = typer.Option(None, parser=path_arg, help="Run directory: config.json, tb/, checkpoints/, model.safetensors. Must be "
                                         "empty or new (see --overwrite)."),

@@ -13,14 +13,14 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import (MAX_SEED, command_line, lock_run_directory, path_arg, resolve_ppo_config,
+from ask4help.cli.common import (MAX_SEED, TASK_HELP, command_line, lock_run_directory, path_arg, resolve_ppo_config,
                                  resumed_task, run_directory)
 from ask4help.config import AGENT_PPO as AGENT_DEFAULTS
 
 
 @app.command("train-agent")
 def train_agent_cmd(
-    task: str = typer.Option(None, help="Task: objectnav or objectnav-tiny [default: objectnav; with --resume, "
+    task: str = typer.Option(None, help=TASK_HELP + " [default: objectnav; with --resume, "
                                         "the run's]."),
     out: Path = typer.Option(None, parser=path_arg, help="Run directory: config.json, tb/ logs, checkpoints/, model.safetensors. "
                                         "Must be empty or new (see --overwrite)."),

@@ -18,7 +18,7 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import MAX_SEED, path_arg
+from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg
 from ask4help.outputs import check_output_file
 from ask4help.config import SuccessPredictorConfig
 from ask4help.errors import Ask4HelpError
@@ -36,8 +36,8 @@ def _round(obj):
 
 @app.command("train-success-predictor")
 def train_success_predictor_cmd(
-    task: str = typer.Option("objectnav", help="Task: objectnav or objectnav-tiny."),
-    agent: Path = typer.Option(None, parser=path_arg, help="Frozen agent checkpoint [default: the shipped agent of the task]."),
+    task: str = typer.Option("objectnav", help=TASK_HELP + "."),
+    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
     out: Path = typer.Option(None, parser=path_arg, help="Where to write the predictor (FILE.safetensors)."),
     episodes: int = typer.Option(None, min=2, max=1_000_000, help=f"train-ask episodes to collect [default: {DEFAULTS.episodes}]."),
     seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {DEFAULTS.seed}]."),
