@@ -13,7 +13,6 @@ from table import print_table
 
 from ask4help.cli.common import load_agent_or_default, load_policy_or_default
 from ask4help.cli.sweep import spread
-from ask4help.envs.registry import task_config
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.sweep import DEMO_SWEEP, SweepInputs, count_points, run_sweep
 
@@ -24,7 +23,7 @@ def main() -> list[tuple[str, str]]:
     torch.set_num_threads(1)
     agent, _ = load_agent_or_default("objectnav", None)
     policy, setup, _ = load_policy_or_default("objectnav", None, agent)
-    episodes = spread(select_episodes("val", task_config("objectnav")), EPISODES)
+    episodes = spread(select_episodes("objectnav", "val"), EPISODES)
     cfg = replace(DEMO_SWEEP, repeats=1)
     inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=episodes, split="val")
     times, results = {}, {}
