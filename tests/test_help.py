@@ -341,10 +341,12 @@ def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
     assert ppo["paper"]["adv_norm_key"] == "reward_config" and ppo["ours"]["adv_norm_key"] is None
     # a resumed run takes its setup from its config.json; a flag that says otherwise is refused in one line
     common = ("train", "--resume", str(tmp_path / "paper"), "--no-progress")
-    for flags, word in ((("--reward-configs", "graded"), "--reward-configs graded (the run's fail costs are 1..30"),
-                        (("--scale-by-fail-cost",), "--scale-by-fail-cost True (the run's: False)"),
-                        (("--no-time-inputs",), "--time-inputs False (the run's: True)"),
-                        (("--task", "objectnav"), "differs from the resumed run's task")):
+    for flags, word in ((("--reward-configs", "graded"),
+                         "--reward-configs graded (the run's setup.rewards.fail_costs: 30 values 1..30)"),
+                        (("--scale-by-fail-cost",), "--scale-by-fail-cost True (the run's setup.rewards.scale_by_fail_cost: False)"),
+                        (("--no-time-inputs",), "--time-inputs False (the run's setup.loop.progress_obs: True)"),
+                        (("--no-per-config-adv-norm",), "--per-config-adv-norm False (the run's ppo.adv_norm_key: reward_config)"),
+                        (("--task", "objectnav"), "--task objectnav (the run's task: objectnav-tiny)")):
         code, _, stderr = run_cli(*common, *flags)
         assert code == 2 and len(stderr.strip().splitlines()) == 1 and word in stderr, (flags, stderr)
     before = (tmp_path / "paper" / "model.safetensors").read_bytes()

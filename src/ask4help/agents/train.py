@@ -32,7 +32,10 @@ def agent_trainer(
     command: str | None = None,
     ctx: DistContext | None = None,
 ) -> PPOTrainer:
-    """A (DD-)PPO trainer for a fresh built-in agent; distributed when ``ctx`` is a process group."""
+    """A (DD-)PPO trainer for a fresh built-in agent; distributed when ``ctx`` is a process group.
+    The run (:class:`ask4help.runs.AgentRun`) is stored in every checkpoint and in config.json."""
+    from ask4help.runs import AgentRun, run_to_dict
+
     ref = task if isinstance(task, str) else None
     task = get_task(task)
     if task.build_agent is None:
@@ -42,7 +45,8 @@ def agent_trainer(
     probe = make_vector_env(task, TRAIN_SPLIT, 1)
     agent = task.new_agent(probe, agent_cfg)
     probe.close()
-    extra = {"train_split": TRAIN_SPLIT, "task_ref": ref or task.name}
+    extra = {"train_split": TRAIN_SPLIT, "task_ref": ref or task.name,
+             "run": run_to_dict(AgentRun(task=ref or task.name, ppo=ppo, agent=agent_cfg))}
     if dataclasses.is_dataclass(task.config):
         extra["task_config"] = dataclasses.asdict(task.config)
     meta = {
@@ -62,14 +66,13 @@ def agent_trainer(
     )
 
 
-def train_agent(
-    task: str, out_dir: Path, ppo: PPOConfig, resume: Path | None = None, progress: bool = True, command: str | None = None,
-    agent_cfg: AgentConfig = AgentConfig(),
-) -> dict:
+def train_agent(run, out_dir: Path, resume: Path | None = None, progress: bool = True,
+                command: str | None = None) -> dict:
+    """Train (or, with ``resume``, continue) the :class:`ask4help.runs.AgentRun` ``run``."""
     if resume is not None and not Path(resume).exists():
         raise Ask4HelpError(f"--resume {resume}: no such run directory")
     ctx = init_distributed()
-    trainer = agent_trainer(task, out_dir, ppo, agent_cfg=agent_cfg, command=command, ctx=ctx)
+    trainer = agent_trainer(run.task, out_dir, run.ppo, agent_cfg=run.agent, command=command, ctx=ctx)
     try:
         if resume is not None:
             trainer.resume(resume)

@@ -91,42 +91,35 @@ def lock_run_directory(path: Path, resume: bool, overwrite: bool):
     return RunDirectory(path, resume=resume, overwrite=overwrite, flag="--resume" if resume else "--out")
 
 
-def resolve_ppo_config(
-    resume: Path | None, defaults: PPOConfig, steps: int | None, envs: int | None, seed: int | None,
-    checkpoint_every: int | None = None,
-) -> PPOConfig:
-    """The run's PPO config: the saved one when resuming (flags must agree; only
-    ``--checkpoint-every`` may change), else flags on defaults."""
+def new_ppo_config(defaults: PPOConfig, steps: int | None, envs: int | None, seed: int | None,
+                   checkpoint_every: int | None) -> PPOConfig:
+    """A new run's PPO config: the flags given, on the defaults."""
     import dataclasses
 
-    from ask4help.rl.ppo import read_run_config
-
-    if resume is None:
-        changes = {k: v for k, v in (("total_steps", steps), ("num_envs", envs), ("seed", seed),
-                                     ("checkpoint_every", checkpoint_every)) if v is not None}
-        return dataclasses.replace(defaults, **changes)
-    saved, _ = read_run_config(resume)
-    for name, flag, value in (("total_steps", "--steps", steps), ("num_envs", "--envs", envs), ("seed", "--seed", seed)):
-        if value is not None and getattr(saved, name) != value:
-            raise Ask4HelpError(f"{flag} {value} differs from the resumed run's {getattr(saved, name)}")
-    if checkpoint_every is not None:
-        saved = dataclasses.replace(saved, checkpoint_every=checkpoint_every)
-    return saved
+    changes = {k: v for k, v in (("total_steps", steps), ("num_envs", envs), ("seed", seed),
+                                 ("checkpoint_every", checkpoint_every)) if v is not None}
+    return dataclasses.replace(defaults, **changes)
 
 
-def resumed_task(resume: Path | None, task: str | None, default: str = "objectnav") -> str:
-    """The task of the run: the resumed run's own (``--task`` must agree), else the flag."""
-    if resume is None:
-        return task or default
-    from ask4help.rl.ppo import read_run_config
-
+def resumed_run(resume: Path, kind: type, task: str | None, steps: int | None, envs: int | None, seed: int | None,
+                checkpoint_every: int | None, given: dict | None = None):
+    """``(run, metadata)`` of the run ``--resume`` continues; every flag given must say what the
+    run is (``given``: the command's own flags, see :func:`ask4help.runs.refuse_differing`), only
+    ``--checkpoint-every`` may change."""
+    from ask4help.runs import read_run, refuse_differing, with_checkpoint_every
     from ask4help.tasks import get_task
 
-    _, run = read_run_config(resume)
-    ref = (run.get("extra") or {}).get("task_ref") or run["task"]  # module:attribute for a user's task
-    if task is not None and task not in (ref, run["task"]) and get_task(task).name != run["task"]:
-        raise Ask4HelpError(f"--task {task} differs from the resumed run's task {run['task']!r}")
-    return ref
+    run, meta = read_run(resume)
+    if not isinstance(run, kind):
+        raise Ask4HelpError(f"--resume {resume} is a {type(run).__name__} directory, not a {kind.__name__} one")
+    flags = dict(given or {})
+    if task is not None:  # a name and a module:attribute for the same task agree
+        flags["--task"] = ("task", task, run.task if get_task(task).name == get_task(run.task).name else task)
+    for flag, name, value in (("--steps", "total_steps", steps), ("--envs", "num_envs", envs), ("--seed", "seed", seed)):
+        if value is not None:
+            flags[flag] = (f"ppo.{name}", value, value)
+    refuse_differing(resume, run, flags)
+    return with_checkpoint_every(run, checkpoint_every), meta
 
 
 def command_line() -> str:

@@ -19,8 +19,8 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import (AGENT_HELP, MAX_SEED, TASK_HELP, command_line, lock_run_directory, path_arg, resolve_ppo_config,
-                                 resumed_task, run_directory)
+from ask4help.cli.common import (AGENT_HELP, MAX_SEED, TASK_HELP, command_line, lock_run_directory, new_ppo_config,
+                                 path_arg, resumed_run, run_directory)
 from ask4help.config import AskRewardConfig, HelpLoopConfig, HelpPolicyConfig
 from ask4help.config import HELP_PPO as HELP_DEFAULTS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
@@ -31,27 +31,6 @@ REWARD_MODES = ("graded", "paper", "single")
 def _rewards(grid: str, scale: bool | None) -> AskRewardConfig:
     rewards = {"graded": AskRewardConfig, "paper": AskRewardConfig.paper, "single": AskRewardConfig.single}[grid]()
     return rewards if scale is None else replace(rewards, scale_by_fail_cost=scale)
-
-
-def _check_resume_flags(resume: Path, saved, ppo, given: dict) -> None:
-    """Every flag given with --resume must say what the run already is (``given``: flag -> value,
-    only the flags on the command line)."""
-    diffs = []
-    if "--reward-configs" in given and _rewards(given["--reward-configs"], None).fail_costs != saved.rewards.fail_costs:
-        diffs.append(f"--reward-configs {given['--reward-configs']} (the run's fail costs are "
-                     f"{min(saved.rewards.fail_costs):g}..{max(saved.rewards.fail_costs):g}, "
-                     f"{len(saved.rewards.fail_costs)} configurations)")
-    checks = (("--scale-by-fail-cost", saved.rewards.scale_by_fail_cost),
-              ("--budget", saved.loop.budget),
-              ("--time-inputs", saved.loop.progress_obs),
-              ("--action-input", saved.loop.action_obs),
-              ("--per-config-adv-norm", ppo.adv_norm_key == "reward_config"))
-    for flag, value in checks:
-        if flag in given and given[flag] != value:
-            diffs.append(f"{flag} {given[flag]} (the run's: {value})")
-    if diffs:
-        raise Ask4HelpError(f"--resume {resume}: the run was started otherwise: {'; '.join(diffs)}; "
-                            "leave these flags out to continue it as it was started")
 
 
 def _resumed_file(resume: Path, recorded: str, given: Path | None, what: str, flag: str) -> Path:
@@ -115,6 +94,7 @@ def train_cmd(
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Train the Ask4Help policy (DD-PPO under torchrun) on train-ask scenes; the agent stays frozen."""
+    from ask4help.runs import HelpRun
     from ask4help.tasks import get_task
 
     if reward_configs is not None and reward_configs not in REWARD_MODES:
@@ -122,14 +102,34 @@ def train_cmd(
     if init_from is not None and resume is not None:
         raise Ask4HelpError("--init-from starts a new run; --resume continues one: give one of them")
     run_dir = run_directory(out, resume, overwrite, "train")
-    task = resumed_task(resume, task)
-    task_ref, task = task, get_task(task).name
-    ppo = resolve_ppo_config(resume, HELP_DEFAULTS, steps, envs, seed, checkpoint_every)
+    saved = meta = None
+    if resume is not None:  # the saved run; a flag that says otherwise is refused
+        given = {flag: (path, shown, value) for flag, path, shown, value in (
+            ("--reward-configs", "setup.rewards.fail_costs", reward_configs,
+             None if reward_configs is None else _rewards(reward_configs, None).fail_costs),
+            ("--scale-by-fail-cost", "setup.rewards.scale_by_fail_cost", scale_by_fail_cost, scale_by_fail_cost),
+            ("--budget", "setup.loop.budget", budget, budget),
+            ("--time-inputs", "setup.loop.progress_obs", time_inputs, time_inputs),
+            ("--action-input", "setup.loop.action_obs", action_input, action_input),
+            ("--per-config-adv-norm", "ppo.adv_norm_key", per_config_adv_norm,
+             "reward_config" if per_config_adv_norm else None)) if shown is not None}
+        saved, meta = resumed_run(resume, HelpRun, task, steps, envs, seed, checkpoint_every, given)
+        task = saved.task
+    task = task or "objectnav"
+    get_task(task)  # validates the task (a name or module:attribute, recorded as given)
     # the run directory is checked and locked before anything is loaded or trained
     lock = lock_run_directory(run_dir, resume is not None, overwrite)
     try:
-        stats = _train(resume, task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_adv_norm, budget,
-                       success_predictor, time_inputs, action_input, init_from, run_dir, progress, task_ref)
+        if saved is None:
+            run, frozen, predictor = _new_run(task, agent, new_ppo_config(HELP_DEFAULTS, steps, envs, seed,
+                                                                          checkpoint_every),
+                                              reward_configs, scale_by_fail_cost, per_config_adv_norm, budget,
+                                              success_predictor, time_inputs, action_input, init_from)
+            command = command_line()
+        else:
+            run, frozen, predictor = _resumed_inputs(resume, saved, agent, success_predictor)
+            command = meta.get("command") or command_line()
+        stats = _train(run, frozen, predictor, run_dir, resume, command, progress)
     finally:
         if lock is not None:
             lock.release()
@@ -138,67 +138,78 @@ def train_cmd(
                                if not k.startswith("episode/config_")}))
 
 
-def _train(resume, task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_adv_norm, budget,
-           success_predictor, time_inputs, action_input, init_from, run_dir, progress, task_ref) -> dict:
+def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_adv_norm, budget, success_predictor,
+             time_inputs, action_input, init_from):
+    """``(HelpRun, frozen agent, success predictor)`` for a new run, from its flags."""
+    from ask4help.agents.base import weights_checksum
     from ask4help.cli.common import load_agent_or_default
     from ask4help.help.success_predictor import load_success_predictor
-    from ask4help.help.train import HelpSetup, help_policy_trainer, setup_from_meta
-    from ask4help.rl.distributed import cleanup, init_distributed, make_trainer
-    from ask4help.rl.ppo import read_run_config
+    from ask4help.help.train import HelpSetup
+    from ask4help.runs import HelpRun
     from ask4help.shipped import record_path
+    from ask4help.tasks import get_task
 
-    command = command_line()
-    if resume is None:
-        if per_config_adv_norm:
-            ppo = replace(ppo, adv_norm_key="reward_config")
-        frozen, agent_path = load_agent_or_default(task, agent)
-        predictor = None
-        if success_predictor is not None:
-            predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
-        setup = HelpSetup(
-            task=task,
-            rewards=_rewards(reward_configs or "graded", scale_by_fail_cost),
-            loop=HelpLoopConfig(budget=budget, progress_obs=True if time_inputs is None else time_inputs,
-                                action_obs=True if action_input is None else action_input),
-            policy=replace(HelpPolicyConfig(), success_prob_repeat=48 if predictor is not None else 0),
-        )
-    else:
-        _, run = read_run_config(resume)
-        setup = setup_from_meta(run, f"--resume {resume}: config.json run")
-        given = {flag: value for flag, value in (
-            ("--reward-configs", reward_configs), ("--scale-by-fail-cost", scale_by_fail_cost),
-            ("--budget", budget), ("--time-inputs", time_inputs), ("--action-input", action_input),
-            ("--per-config-adv-norm", per_config_adv_norm)) if value is not None}
-        _check_resume_flags(resume, setup, ppo, given)
-        extra = run.get("extra") or {}
-        agent_file = _resumed_file(resume, str(extra.get("agent") or ""), agent, "frozen agent", "--agent")
-        frozen, agent_path = load_agent_or_default(task, agent_file)
-        _check_checksum(resume, extra.get("agent_checksum"), frozen, "agent", "--agent")
-        predictor = None
-        if setup.policy.success_prob_repeat > 0:
-            sp_file = _resumed_file(resume, str(extra.get("success_predictor") or ""), success_predictor,
-                                    "success predictor", "--success-predictor")
-            predictor = load_success_predictor(sp_file, task, frozen.belief_size)
-            _check_checksum(resume, extra.get("success_predictor_checksum"), predictor, "success predictor",
-                            "--success-predictor")
-            success_predictor = sp_file
-        elif success_predictor is not None:
-            raise Ask4HelpError(f"--resume {resume}: the run reads no success predictor; leave out --success-predictor")
-        command = run.get("command") or command
+    name = get_task(task).name
+    if per_config_adv_norm:
+        ppo = replace(ppo, adv_norm_key="reward_config")
+    frozen, agent_path = load_agent_or_default(task, agent)
+    predictor = None
+    if success_predictor is not None:
+        predictor = load_success_predictor(success_predictor, name, frozen.belief_size)
+    setup = HelpSetup(
+        task=name,
+        rewards=_rewards(reward_configs or "graded", scale_by_fail_cost),
+        loop=HelpLoopConfig(budget=budget, progress_obs=True if time_inputs is None else time_inputs,
+                            action_obs=True if action_input is None else action_input),
+        policy=replace(HelpPolicyConfig(), success_prob_repeat=48 if predictor is not None else 0),
+    )
+    run = HelpRun(task=task, ppo=ppo, setup=setup, agent=agent_path, agent_checksum=weights_checksum(frozen),
+                  success_predictor=record_path(success_predictor),
+                  success_predictor_checksum=None if predictor is None else weights_checksum(predictor),
+                  init_from=record_path(init_from))
+    return run, frozen, predictor
+
+
+def _resumed_inputs(resume: Path, run, agent: Path | None, success_predictor: Path | None):
+    """``(run, frozen agent, success predictor)`` of a resumed run: the files it records (or the
+    ones given), checked by weights checksum."""
+    from ask4help.cli.common import load_agent_or_default
+    from ask4help.help.success_predictor import load_success_predictor
+    from ask4help.tasks import get_task
+
+    agent_file = _resumed_file(resume, run.agent, agent, "frozen agent", "--agent")
+    frozen, _ = load_agent_or_default(run.task, agent_file)
+    _check_checksum(resume, run.agent_checksum, frozen, "agent", "--agent")
+    predictor = None
+    if run.setup.policy.success_prob_repeat > 0:
+        sp_file = _resumed_file(resume, run.success_predictor, success_predictor, "success predictor",
+                                "--success-predictor")
+        predictor = load_success_predictor(sp_file, get_task(run.task).name, frozen.belief_size)
+        _check_checksum(resume, run.success_predictor_checksum, predictor, "success predictor", "--success-predictor")
+    elif success_predictor is not None:
+        raise Ask4HelpError(f"--resume {resume}: the run reads no success predictor; leave out --success-predictor")
+    return run, frozen, predictor
+
+
+def _train(run, frozen, predictor, run_dir: Path, resume: Path | None, command: str, progress: bool) -> dict:
+    from ask4help.help.train import help_policy_trainer
+    from ask4help.rl.distributed import cleanup, init_distributed, make_trainer
+
     ctx = init_distributed()
     try:
         trainer = help_policy_trainer(
-            setup,
+            run.setup,
             frozen,
-            ppo,
+            run.ppo,
             run_dir,
-            agent_path=agent_path,
+            agent_path=run.agent,
             success_predictor=predictor,
-            success_predictor_path=record_path(success_predictor),
+            success_predictor_path=run.success_predictor,
             command=command,
             trainer_factory=lambda *a, **k: make_trainer(ctx, *a, **k),
-            init_from=init_from,
-            task_ref=task_ref,
+            init_from=run.init_from or None,
+            task_ref=run.task,
+            run=run,
         )
         try:
             if resume is not None:

@@ -13,8 +13,8 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import (MAX_SEED, TASK_HELP, command_line, lock_run_directory, path_arg, resolve_ppo_config,
-                                 resumed_task, run_directory)
+from ask4help.cli.common import (MAX_SEED, TASK_HELP, command_line, lock_run_directory, new_ppo_config, path_arg,
+                                 resumed_run, run_directory)
 from ask4help.config import AGENT_PPO as AGENT_DEFAULTS
 
 
@@ -37,23 +37,20 @@ def train_agent_cmd(
 ) -> None:
     """Train the built-in agent (view CNN + GRU actor-critic) with recurrent PPO on train-agent scenes."""
     from ask4help.agents.train import train_agent
-    from ask4help.config import AgentConfig, from_dict
+    from ask4help.runs import AgentRun
     from ask4help.tasks import get_task
-    from ask4help.rl.ppo import read_run_config
 
     run_dir = run_directory(out, resume, overwrite, "train-agent")
-    task = resumed_task(resume, task)
-    get_task(task)  # validates the task (a name or module:attribute, recorded as given)
-    ppo = resolve_ppo_config(resume, AGENT_DEFAULTS, steps, envs, seed, checkpoint_every)
-    agent_cfg, command = AgentConfig(), command_line()
-    if resume is not None:  # the run's own model config and command
-        _, run = read_run_config(resume)
-        agent_cfg = from_dict(AgentConfig, run.get("model_config") or {}, f"--resume {resume}: config.json", field="run.model_config")
-        command = run.get("command") or command
+    if resume is None:
+        run = AgentRun(task=task or "objectnav", ppo=new_ppo_config(AGENT_DEFAULTS, steps, envs, seed, checkpoint_every))
+        command = command_line()
+    else:  # the saved run, with its own command; a flag that differs is refused
+        run, meta = resumed_run(resume, AgentRun, task, steps, envs, seed, checkpoint_every)
+        command = meta.get("command") or command_line()
+    get_task(run.task)  # validates the task (a name or module:attribute, recorded as given)
     lock = lock_run_directory(run_dir, resume is not None, overwrite)
     try:
-        stats = train_agent(task, run_dir, ppo, resume=resume, progress=progress, command=command,
-                            agent_cfg=agent_cfg)
+        stats = train_agent(run, run_dir, resume=resume, progress=progress, command=command)
     finally:
         if lock is not None:
             lock.release()

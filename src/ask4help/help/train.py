@@ -79,6 +79,7 @@ def help_policy_trainer(
     trainer_factory=PPOTrainer,
     init_from: str | Path | None = None,
     task_ref: str | None = None,
+    run=None,
     **trainer_kwargs,
 ) -> PPOTrainer:
     """A PPO trainer for a fresh Ask4Help policy, or (``init_from``) one whose initial weights are
@@ -102,6 +103,7 @@ def help_policy_trainer(
             "train_split": TRAIN_SPLIT,
             "init_from": record_path(init_from),
             "task_ref": task_ref or setup.task,  # how the task was given (module:attribute for a user's)
+            "run": _run_record(run),  # the whole run (ask4help.runs.HelpRun), to resume it from any checkpoint
         },
     }
     return trainer_factory(
@@ -112,6 +114,14 @@ def help_policy_trainer(
         run_metadata=meta,
         **trainer_kwargs,
     )
+
+
+def _run_record(run) -> dict | None:
+    if run is None:
+        return None
+    from ask4help.runs import run_to_dict
+
+    return run_to_dict(run)
 
 
 def _load_initial_weights(policy: Ask4HelpPolicy, path: str | Path, task: str) -> None:

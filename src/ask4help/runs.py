@@ -1,0 +1,116 @@
+"""A training run is a value: :class:`AgentRun` (``train-agent``) and :class:`HelpRun` (``train``).
+
+Each command maps its flags onto a run; the run is stored in the run directory's ``config.json``
+and in every checkpoint's metadata (``extra.run``), and :func:`read_run` reads either kind back
+with one schema check. ``--resume DIR`` continues the saved run and :func:`refuse_differing`
+refuses, in one line, any flag that says something else than the run it continues.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ask4help.config import AgentConfig, PPOConfig, to_dict
+from ask4help.errors import Ask4HelpError
+from ask4help.help.train import HelpSetup
+
+
+@dataclass(frozen=True)
+class AgentRun:
+    """Everything that defines a ``train-agent`` run."""
+
+    task: str  # as given: a registered name or module:attribute
+    ppo: PPOConfig
+    agent: AgentConfig = field(default_factory=AgentConfig)
+
+
+@dataclass(frozen=True)
+class HelpRun:
+    """Everything that defines a ``train`` run (an Ask4Help policy for a frozen agent)."""
+
+    task: str  # as given: a registered name or module:attribute
+    ppo: PPOConfig
+    setup: HelpSetup
+    agent: str = ""  # as recorded: a path, shipped:NAME, or module:attribute
+    agent_checksum: str = ""
+    success_predictor: str = ""
+    success_predictor_checksum: str | None = None
+    init_from: str = ""
+
+
+KINDS: dict[str, type] = {"agent-run": AgentRun, "help-run": HelpRun}
+
+
+def run_to_dict(run: AgentRun | HelpRun) -> dict:
+    kind = next(k for k, cls in KINDS.items() if isinstance(run, cls))
+    return {"kind": kind, **to_dict(run)}
+
+
+def run_from_dict(data: Any, where: str) -> AgentRun | HelpRun:
+    """A run read back from its dict (one-line error naming the field when it does not fit)."""
+    from ask4help.validation import parse
+
+    if not isinstance(data, dict) or data.get("kind") not in KINDS:
+        raise Ask4HelpError(f"{where}: run.kind must be one of {', '.join(KINDS)}")
+    fields = {k: v for k, v in data.items() if k != "kind"}
+    return parse(KINDS[data["kind"]], fields, where, Ask4HelpError, "run")
+
+
+def read_run(run_dir: Path | str) -> tuple[AgentRun | HelpRun, dict]:
+    """``(run, checkpoint metadata)`` of a run directory. Runs written before runs were values
+    are rebuilt from their config.json's PPO config and metadata."""
+    from ask4help.help.train import setup_from_meta
+    from ask4help.rl.trainer_state import read_run_config
+
+    ppo, meta = read_run_config(run_dir)
+    where = f"--resume {run_dir}: config.json"
+    extra = meta.get("extra") or {}
+    if extra.get("run") is not None:
+        return run_from_dict(extra["run"], where), meta
+    task = extra.get("task_ref") or meta["task"]
+    if meta.get("kind") == "ask4help-policy":
+        return HelpRun(task=task, ppo=ppo, setup=setup_from_meta(meta, where), agent=str(extra.get("agent") or ""),
+                       agent_checksum=str(extra.get("agent_checksum") or ""),
+                       success_predictor=str(extra.get("success_predictor") or ""),
+                       success_predictor_checksum=extra.get("success_predictor_checksum"),
+                       init_from=str(extra.get("init_from") or "")), meta
+    from ask4help.config import from_dict
+
+    return AgentRun(task=task, ppo=ppo, agent=from_dict(AgentConfig, meta.get("model_config") or {}, where,
+                                                        field="run.model_config")), meta
+
+
+def value_at(run: Any, path: str) -> Any:
+    """``run.a.b`` for ``path`` ``"a.b"``."""
+    for part in path.split("."):
+        run = getattr(run, part)
+    return run
+
+
+def refuse_differing(resume: Path, run: AgentRun | HelpRun, given: dict[str, tuple[str, Any, Any]]) -> None:
+    """``given``: flag -> (field path in the run, the flag's value, the value it means for that
+    field). One line naming every flag that says otherwise than the saved run."""
+    diffs = []
+    for flag, (path, shown, value) in given.items():
+        saved = value_at(run, path)
+        if saved != value:
+            if isinstance(saved, tuple) and len(saved) > 4:
+                saved = f"{len(saved)} values {min(saved):g}..{max(saved):g}"
+            diffs.append(f"{flag} {shown} (the run's {path}: {saved})")
+    if diffs:
+        raise Ask4HelpError(f"--resume {resume}: the run was started otherwise: {'; '.join(diffs)}; leave these "
+                            "flags out to continue it as it was started")
+
+
+def with_checkpoint_every(run, every: int | None):
+    """The run with another checkpoint interval (the one setting a resumed run may change)."""
+    if every is None:
+        return run
+    return dataclasses.replace(run, ppo=dataclasses.replace(run.ppo, checkpoint_every=every))
+
+
+__all__ = ["AgentRun", "HelpRun", "read_run", "refuse_differing", "run_from_dict", "run_to_dict", "value_at",
+           "with_checkpoint_every"]
