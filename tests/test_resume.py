@@ -72,6 +72,11 @@ def test_train_agent_resume_takes_the_task_from_the_run(full_run, tmp_path, run_
     assert _same_weights(full_run / "model.safetensors", cut / "model.safetensors")
     cfg = json.loads((cut / "config.json").read_text())
     assert cfg["run"]["task"] == TINY and cfg["ppo"] == json.loads((full_run / "config.json").read_text())["ppo"]
+    from ask4help.runs import AgentRun, read_run
+
+    run, _ = read_run(cut)
+    assert run == read_run(full_run)[0] and isinstance(run, AgentRun) and run.task == TINY
+    assert run.ppo.total_steps == 1024 and run.ppo.checkpoint_every == 256
     assert cfg["run"]["command"] == json.loads((full_run / "config.json").read_text())["run"]["command"]
 
 

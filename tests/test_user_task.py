@@ -139,6 +139,11 @@ def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run
     assert code == 0, err
     meta = read_checkpoint_meta(run / "model.safetensors")
     assert meta["task"] == "corridor" and meta["extra"]["task_ref"] == "mycorridor:TASK"
+    from ask4help.runs import HelpRun, read_run
+
+    help_run, _ = read_run(run)  # the run as a value: what --resume continues
+    assert isinstance(help_run, HelpRun) and help_run.task == "mycorridor:TASK" and help_run.ppo.total_steps == 2048
+    assert help_run.agent == "mycorridor:make_agent" and help_run.agent_checksum == meta["extra"]["agent_checksum"]
     assert meta["extra"]["agent"] == "mycorridor:make_agent" and len(meta["extra"]["agent_checksum"]) == 64
     policy = ("--policy", str(run / "model.safetensors"))
     r = _json(run_cli, "evaluate", *T, *policy, "--helper", "ask4help", "--reward-config", "29", "--episodes",
@@ -157,6 +162,11 @@ def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run
     assert code == 0, err
     results = json.loads((out_dir / "results.json").read_text())
     assert results["task"] == "corridor" and {p["method"] for p in results["points"]} >= {"ask4help", "nh", "mc"}
+    from ask4help.runs import SweepRun, run_from_dict
+
+    sweep_run = run_from_dict(results["run"], "results.json")  # the sweep as a value, read back
+    assert isinstance(sweep_run, SweepRun) and sweep_run.task == "mycorridor:TASK" and sweep_run.episodes == 6
+    assert sweep_run.sweep.repeats == 1 and sweep_run.agent == "mycorridor:make_agent"
     code, _, err = run_cli("report", str(out_dir))
     assert code == 0, err
     # the success predictor on the user's agent, and a policy that reads it

@@ -1,8 +1,9 @@
-"""A training run is a value: :class:`AgentRun` (``train-agent``) and :class:`HelpRun` (``train``).
+"""A run is a value: :class:`AgentRun` (``train-agent``), :class:`HelpRun` (``train``) and
+:class:`SweepRun` (``sweep`` / ``demo``).
 
-Each command maps its flags onto a run; the run is stored in the run directory's ``config.json``
-and in every checkpoint's metadata (``extra.run``), and :func:`read_run` reads either kind back
-with one schema check. ``--resume DIR`` continues the saved run and :func:`refuse_differing`
+Each command maps its flags onto a run. A training run is stored in the run directory's
+``config.json`` and in every checkpoint's metadata (``extra.run``), a sweep in its
+``results.json`` (``run``); :func:`run_from_dict` reads any kind back with one schema check. ``--resume DIR`` continues the saved run and :func:`refuse_differing`
 refuses, in one line, any flag that says something else than the run it continues.
 """
 
@@ -15,6 +16,7 @@ from typing import Any
 
 from ask4help.config import AgentConfig, PPOConfig, to_dict
 from ask4help.errors import Ask4HelpError
+from ask4help.evaluation.sweep import SweepConfig
 from ask4help.help.train import HelpSetup
 
 
@@ -41,7 +43,23 @@ class HelpRun:
     init_from: str = ""
 
 
-KINDS: dict[str, type] = {"agent-run": AgentRun, "help-run": HelpRun}
+@dataclass(frozen=True)
+class SweepRun:
+    """Everything that defines a sweep (``sweep`` / ``demo``), recorded in its results.json."""
+
+    task: str
+    split: str
+    agent: str  # as recorded
+    policy: str
+    sweep: SweepConfig
+    episodes: int | None = None  # None: every episode of the split
+    predictor_policy: str = ""
+    success_predictor: str = ""
+    budget_policy: str = ""
+    ablation_policies: tuple[str, ...] = ()
+
+
+KINDS: dict[str, type] = {"agent-run": AgentRun, "help-run": HelpRun, "sweep-run": SweepRun}
 
 
 def run_to_dict(run: AgentRun | HelpRun) -> dict:
@@ -112,5 +130,5 @@ def with_checkpoint_every(run, every: int | None):
     return dataclasses.replace(run, ppo=dataclasses.replace(run.ppo, checkpoint_every=every))
 
 
-__all__ = ["AgentRun", "HelpRun", "read_run", "refuse_differing", "run_from_dict", "run_to_dict", "value_at",
+__all__ = ["AgentRun", "HelpRun", "SweepRun", "read_run", "refuse_differing", "run_from_dict", "run_to_dict", "value_at",
            "with_checkpoint_every"]

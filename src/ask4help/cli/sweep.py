@@ -45,7 +45,7 @@ def spread(episodes, n: int | None):
 def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predictor_policy, success_predictor,
            budget_policy, title: str, workers: int = 1, ablation_policies=()) -> dict:
     check_output_dir(out)  # before the work: a sweep can take half an hour
-    task_obj = get_task(task)
+    task_ref, task_obj = task, get_task(task)
     task_obj.check_split(split)
     task = task_obj.name
     frozen, agent_path = load_agent_or_default(task_obj, agent)
@@ -85,10 +85,16 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
 
         inputs.progress = tick
         results = run_sweep(inputs, cfg, workers=workers)
+    from ask4help.runs import SweepRun, run_to_dict
+
+    run = SweepRun(task=task_ref, split=split, agent=agent_path, policy=record_path(policy or default_policy_path(task)),
+                   sweep=cfg, episodes=episodes, predictor_policy=record_path(predictor_policy),
+                   success_predictor=record_path(success_predictor), budget_policy=record_path(budget_policy),
+                   ablation_policies=tuple(record_path(p) for p in ablation_policies))
     meta = {"task": task, "split": split, "agent": agent_path,
-            "policy": record_path(policy or default_policy_path(task)), "episodes": len(chosen), "repeats": cfg.repeats,
+            "policy": run.policy, "episodes": len(chosen), "repeats": cfg.repeats,
             "seed": cfg.seed, "fail_costs": [round(c, 3) for c in setup.rewards.fail_costs]}
-    write_results(out, results, meta)
+    write_results(out, results, {**meta, "run": run_to_dict(run)})
     write_report(out, results, meta, findings(results))
     return results
 

@@ -165,7 +165,7 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
     plot(out, curve, "success", "success_vs_help.png", results.get("ablation"))
     plot(out, curve, "spl", "spl_vs_help.png", results.get("ablation"))
     lines = [f"# Ask4Help report: {meta.get('task')} / {meta.get('split')}", ""]
-    lines += [f"- {k}: {v}" for k, v in meta.items()]
+    lines += [f"- {k}: {v}" for k, v in meta.items() if k != "run"]  # the whole run is in results.json
     lines += ["", "![success vs help](success_vs_help.png) ![spl vs help](spl_vs_help.png)", ""]
     lines += ["## Help needed for a success level", "", "| success | Ask4Help EP | NH EP | MC EP |", "|---|---|---|---|"]
     for level in (0.6, 0.7, 0.8, 0.9):
