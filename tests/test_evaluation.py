@@ -12,7 +12,6 @@ from ask4help.agents.base import freeze
 from ask4help.agents.registry import build_agent
 from ask4help.config import AskRewardConfig, HelpLoopConfig
 from ask4help.envs import make_task_env
-from ask4help.envs.registry import task_config
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.calibration import select_config

@@ -218,7 +218,6 @@ def test_one_policy_serves_two_preferences():
     configuration and 1.0 / 1.0 at the costly one, for every seed. The bars (< 0.1, > 0.8, > 0.9) are
     far from every seed. (8,000 steps are too few: costly expert proportion 0.73 0.27 0.03 for seeds
     0 1 2.)"""
-    from ask4help.envs.registry import task_config
     from ask4help.evaluation.episodes import select_episodes
     from ask4help.evaluation.evaluate import evaluate_helper
     from ask4help.evaluation.helpers import Ask4HelpHelper
