@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import os
-import stat
 import struct
 import sys
 import tempfile
@@ -181,17 +180,9 @@ def save_checkpoint(path: str | os.PathLike, state_dict: Mapping[str, torch.Tens
 # --------------------------------------------------------------------------- load
 def _check_file(path: Path) -> None:
     """Cheap structural checks that give a precise message before safetensors is asked."""
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise CheckpointError(f"checkpoint not found: {path}") from None
-    except OSError as e:
-        raise CheckpointError(f"checkpoint {path} cannot be read ({e.strerror})") from None
-    if stat.S_ISDIR(st.st_mode):
-        raise CheckpointError(f"checkpoint path is a directory, not a .safetensors file: {path}")
-    if not stat.S_ISREG(st.st_mode):  # a FIFO or device would block or never end
-        raise CheckpointError(f"checkpoint {path} is not a regular file (expected a .safetensors file)")
-    size = st.st_size
+    from ask4help.validation import stat_regular_file
+
+    size = stat_regular_file(path, f"checkpoint {path}", CheckpointError, "a .safetensors file").st_size
     with open(path, "rb") as f:
         head = f.read(8)
         if len(head) < 8:

@@ -13,7 +13,6 @@ first problem into ONE line that names the file and the field, e.g.::
 from __future__ import annotations
 
 import json
-import math
 from functools import lru_cache
 from typing import Any, TypeVar
 
@@ -68,22 +67,32 @@ def parse(schema: type[T] | Any, data: Any, where: str, error: type[Exception] =
         raise error(f"{where}: {describe_error(e, field)}") from None
 
 
-def read_json_file(path, where: str, error: type[Exception] = Ask4HelpError) -> Any:
-    """The parsed JSON of a regular file, or a one-line ``error`` (missing, not a regular file,
-    unreadable, not JSON)."""
+def stat_regular_file(path, where: str, error: type[Exception] = Ask4HelpError, what: str = "a file"):
+    """``os.stat`` of ``path`` when it is a regular file; a one-line ``error`` when it is missing,
+    unreadable, a directory, or anything else (a FIFO or a device would block a reader)."""
     import os
     import stat
-    from pathlib import Path
 
-    path = Path(path)
     try:
         st = os.stat(path)
     except FileNotFoundError:
-        raise error(f"{where}: no such file") from None
+        raise error(f"{where}: not found") from None
     except OSError as e:
-        raise error(f"{where}: cannot read ({e.strerror})") from None
+        raise error(f"{where}: cannot be read ({e.strerror})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise error(f"{where}: is a directory, expected {what}")
     if not stat.S_ISREG(st.st_mode):
-        raise error(f"{where}: not a regular file")
+        raise error(f"{where}: not a regular file (expected {what})")
+    return st
+
+
+def read_json_file(path, where: str, error: type[Exception] = Ask4HelpError) -> Any:
+    """The parsed JSON of a regular file, or a one-line ``error`` (missing, not a regular file,
+    unreadable, not JSON)."""
+    from pathlib import Path
+
+    path = Path(path)
+    stat_regular_file(path, where, error, "a JSON file")
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
@@ -94,10 +103,4 @@ def read_json_file(path, where: str, error: type[Exception] = Ask4HelpError) -> 
         raise error(f"{where}: not valid JSON ({e.msg} at line {e.lineno})") from None
 
 
-def check_finite(value: float, name: str) -> float:
-    if not math.isfinite(value):
-        raise Ask4HelpError(f"{name} must be a finite number, got {value}")
-    return value
-
-
-__all__ = ["check_finite", "describe_error", "parse", "read_json_file"]
+__all__ = ["describe_error", "parse", "read_json_file", "stat_regular_file"]
