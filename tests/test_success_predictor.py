@@ -18,16 +18,16 @@ from ask4help.envs import make_task_env
 from ask4help.envs.objectnav.episodes import load_episodes
 from ask4help.envs.registry import task_config
 from ask4help.errors import CheckpointError
+from ask4help.evaluation.metrics import roc_auc
+from ask4help.evaluation.success_predictor import evaluate_success_predictor
 from ask4help.help.success_predictor import (
     EpisodeBeliefs,
     SuccessPredictor,
     collect_episodes,
-    evaluate_success_predictor,
     fit_success_predictor,
     load_success_predictor,
     pad_episodes,
     predict_episodes,
-    roc_auc,
     save_success_predictor,
     split_holdout,
 )

@@ -50,7 +50,8 @@ def train_success_predictor_cmd(
 ) -> None:
     """Train the success predictor (P(episode succeeds) from the frozen agent's beliefs)."""
     from ask4help.agents.registry import default_agent_path, load_agent
-    from ask4help.help.success_predictor import save_success_predictor, train_success_predictor
+    from ask4help.evaluation.success_predictor import train_success_predictor
+    from ask4help.help.success_predictor import save_success_predictor
     from ask4help.tasks import get_task
 
     task_obj = get_task(task)

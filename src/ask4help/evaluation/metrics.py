@@ -1,4 +1,4 @@
-"""Episode metrics and their aggregation (means over episodes, std across repeats)."""
+"""Episode metrics and their aggregation (means over episodes, std across repeats), and ROC AUC."""
 
 from __future__ import annotations
 
@@ -31,3 +31,24 @@ def aggregate_repeats(repeats: list[dict[str, float]]) -> dict[str, float]:
         out[k] = float(values.mean())
         out[f"{k}_std"] = float(values.std())
     return out
+
+
+def roc_auc(scores, labels) -> float:
+    """ROC AUC by the rank-based Mann-Whitney formula, tied scores given their average rank
+    (a tie between a positive and a negative counts one half). NaN when a class is absent."""
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    y = np.asarray(labels).reshape(-1).astype(bool)
+    if s.shape != y.shape:
+        raise ValueError(f"roc_auc: {s.size} scores but {y.size} labels")
+    if np.isnan(s).any():
+        raise ValueError("roc_auc: scores contain NaN")
+    n_pos = int(y.sum())
+    n_neg = y.size - n_pos
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    _, inverse, counts = np.unique(s, return_inverse=True, return_counts=True)
+    ends = np.cumsum(counts)  # 1-based rank of the last member of each tie group
+    average_rank = ends - (counts - 1) / 2.0
+    ranks = average_rank[inverse]
+    u = ranks[y].sum() - n_pos * (n_pos + 1) / 2.0
+    return float(u / (n_pos * n_neg))
