@@ -220,7 +220,7 @@ def test_mean_return_matches_the_summed_rewards(rewards, config):
 
 
 def test_findings_state_help_ratio_and_dominance():
-    from ask4help.cli.sweep import dominated, findings
+    from ask4help.evaluation.report import dominated, findings
 
     def pt(method, param, ep, sr):
         return {"method": method, "param": param, "expert_proportion": ep, "success": sr}

@@ -88,8 +88,7 @@ def check_output_file(path: Path | str, flag: str = "--out") -> Path:
     return path
 
 
-def write_bytes_atomic(path: Path | str, data: bytes) -> None:
-    atomic_write_bytes(path, data)
+write_bytes_atomic = atomic_write_bytes
 
 
 def write_text_atomic(path: Path | str, text: str) -> None:

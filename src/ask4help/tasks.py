@@ -149,9 +149,10 @@ class Task:
             env.close()
         return CorruptedExpert(self.make_expert(), eps, non_end_actions=actions, seed=seed)
 
-    def reset_kwargs(self, split: str, episode: Any) -> dict:
-        """How ``env.reset`` starts ``episode`` of ``split`` (a fixed episode, or a drawn seed)."""
-        return self.episode_reset(episode) if self.has_fixed_episodes(split) else _seed_reset(episode)
+    def episode_resetter(self, split: str) -> Callable[[Any], dict]:
+        """How ``env.reset`` starts an episode of ``split``: ``episode -> reset kwargs`` (a fixed
+        episode, or a drawn seed)."""
+        return self.episode_reset if self.has_fixed_episodes(split) else _seed_reset
 
 
 # --------------------------------------------------------------------------- the env contract

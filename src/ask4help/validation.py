@@ -47,18 +47,13 @@ def describe_error(e: ValidationError, prefix: str = "") -> str:
     return f"{loc}: {msg}" + (f"; and {more} more problem(s)" if more > 0 else "")
 
 
-def _finite_json(data: Any) -> str:
-    """JSON text of ``data``; NaN / Inf are written as JSON's NaN / Infinity tokens."""
-    return json.dumps(data, allow_nan=True)
-
-
 def parse(schema: type[T] | Any, data: Any, where: str, error: type[Exception] = Ask4HelpError,
           field: str = "") -> T:
     """``data`` (parsed JSON) validated against ``schema``; a one-line ``error`` naming ``where``
     (e.g. ``"calibration file x.json"``) and the first bad field (under ``field``, the path of
     ``data`` in its file, e.g. ``"extra"``) otherwise."""
     try:
-        text = _finite_json(data)
+        text = json.dumps(data)  # NaN / Inf as JSON's NaN / Infinity tokens, which pydantic reads
     except (TypeError, ValueError) as e:
         raise error(f"{where}: not JSON data ({e})") from None
     try:

@@ -107,7 +107,6 @@ def resumed_run(resume: Path, kind: type, task: str | None, steps: int | None, e
     run is (``given``: the command's own flags, see :func:`ask4help.runs.refuse_differing`), only
     ``--checkpoint-every`` may change."""
     from ask4help.runs import read_run, refuse_differing, with_checkpoint_every
-    from ask4help.tasks import get_task
 
     run, meta = read_run(resume)
     if not isinstance(run, kind):

@@ -20,7 +20,7 @@ from ask4help.shipped import record_path
 from ask4help.tasks import get_task
 from ask4help.evaluation.calibration import calibrate, calibration_path
 from ask4help.evaluation.episodes import select_episodes
-from ask4help.evaluation.report import dominated, findings, read_results, write_report, write_results  # noqa: F401
+from ask4help.evaluation.report import findings, read_results, write_report, write_results
 from ask4help.evaluation.sweep import (
     DEMO_SWEEP,
     Ablation,

@@ -53,9 +53,10 @@ def _resumed_file(resume: Path, recorded: str, given: Path | None, what: str, fl
 def _check_checksum(resume: Path, recorded: str | None, module, what: str, flag: str) -> None:
     from ask4help.agents.base import weights_checksum
 
-    if recorded and recorded != weights_checksum(module):
+    found = weights_checksum(module)
+    if recorded and recorded != found:
         raise Ask4HelpError(f"--resume {resume}: this {what} is not the run's (weights checksum "
-                            f"{weights_checksum(module)[:12]}..., the run's {recorded[:12]}...); pass the {flag} "
+                            f"{found[:12]}..., the run's {recorded[:12]}...); pass the {flag} "
                             "it was started with, or leave it out")
 
 

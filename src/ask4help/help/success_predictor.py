@@ -168,7 +168,7 @@ def collect_episodes(
         quota = [total // n + (i < total % n) for i in range(n)]
     venv = HelpVectorEnv(envs, agent, _NoExpert(), loop=HelpLoopConfig(agent_argmax=agent_argmax),
                          obs_to_tensor=task_obj.obs_to_tensor, log_by_config=False, episodes=schedule,
-                         reset_kwargs=lambda e: task_obj.reset_kwargs(split, e))
+                         reset_kwargs=task_obj.episode_resetter(split))
     # the beliefs of each env's episodes, cut at episode starts (the loop resets an env itself, so
     # an episode's first observation is the one seen with episode_start set)
     seqs: list[list[tuple[list[np.ndarray], tuple[str, str]]]] = [[] for _ in range(n)]

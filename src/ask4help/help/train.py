@@ -62,7 +62,7 @@ def make_help_env(
         success_predictor=success_predictor,
         fixed_reward_config=fixed_reward_config,
         episodes=schedule,
-        reset_kwargs=lambda e: task.reset_kwargs(split, e),
+        reset_kwargs=task.episode_resetter(split),
         metric_keys=task.metric_keys,
     )
 

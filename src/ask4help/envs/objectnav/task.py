@@ -71,7 +71,7 @@ def objectnav_task(name: str) -> Task:
         make_env=_make_env(name),
         make_expert=_expert,
         splits=tuple(SPLITS),
-        fixed_episodes=lambda split: list(_episodes(name, split)),
+        fixed_episodes=lambda split: _episodes(name, split),  # cached; Task.episodes copies
         filter_episodes=_filter(name),
         build_agent=_build_agent,
         agent_config=AgentConfig,
