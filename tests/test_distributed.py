@@ -23,11 +23,12 @@ sys.path.insert(0, str(Path(__file__).parent))
 from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec  # noqa: E402
 
 from ask4help.checkpoint import load_checkpoint  # noqa: E402
-from ask4help.errors import Ask4HelpError  # noqa: E402
-from ask4help.rl.distributed import (DistContext, DistributedPPOTrainer,  # noqa: E402
-                                     cleanup, init_distributed, latest_complete_checkpoint,
-                                     make_trainer, rank_state_file)
+from ask4help.errors import Ask4HelpError, CheckpointError  # noqa: E402
+from ask4help.rl.buffer import group_normalized, masked_moments  # noqa: E402
+from ask4help.rl.collective import Local, TorchDistributed  # noqa: E402
+from ask4help.rl.distributed import DistContext, cleanup, init_distributed, make_trainer  # noqa: E402
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
+from ask4help.rl.trainer_state import latest_complete_checkpoint, rank_state_file  # noqa: E402
 
 WORLD = 2
 NUM_ENVS, NUM_STEPS, UPDATES = 4, 6, 6
@@ -63,6 +64,15 @@ def _no_fps(stats: dict) -> dict:
     return {k: v for k, v in stats.items() if k != "perf/fps"}
 
 
+def _adv_batch():
+    """One (T=5, B=12) advantage batch with a mask and 3 groups; rank r holds envs 6r..6r+5."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(5, 12, generator=g) * torch.arange(1, 13)  # the halves differ in scale
+    mask = torch.rand(5, 12, generator=g) > 0.2
+    groups = torch.randint(0, 3, (5, 12), generator=g)
+    return x, mask, groups
+
+
 # --------------------------------------------------------------------------- the rank program
 def _scenarios(ctx: DistContext, tmp: Path) -> dict:
     r = ctx.rank
@@ -71,7 +81,7 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
     # 1. broadcast at construction + gradient all-reduce (+ a param used by rank 0 only, and one
     #    nobody uses)
     tr = _trainer(ctx, init_seed=100 + r, out_dir=None)
-    assert isinstance(tr, DistributedPPOTrainer)
+    assert isinstance(tr.collective, TorchDistributed)
     res["env_seed"] = tr.env_seed
     res["init"] = _weights(tr)
     only0, unused = nn.Parameter(torch.zeros(3)), nn.Parameter(torch.zeros(2))
@@ -84,10 +94,15 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
         p.grad = None
     loss.backward()
     res["local_grads"] = [None if p.grad is None else p.grad.clone() for p in params]
-    tr.params = params
-    tr._reduce_gradients()
+    tr.collective.reduce_gradients(params)
     res["reduced_grads"] = [None if p.grad is None else p.grad.clone() for p in params]
-    res["mean_kl"] = tr._mean_kl([float(r + 1), float(r + 1)])
+    res["mean_kl"] = tr.collective.mean(float(r + 1))
+    # global advantage statistics: each rank's half of one batch, normalised with the whole batch's
+    x, mask, groups = _adv_batch()
+    half = slice(r * 6, (r + 1) * 6)
+    res["moments"] = masked_moments(x[:, half], mask[:, half], tr.collective.all_sum)
+    res["group_norm"] = group_normalized(x[:, half], groups[:, half], mask[:, half], min_count=4,
+                                         all_sum=tr.collective.all_sum, num_groups=3)
     tr.close()
 
     # 2. an uninterrupted run (rank 1 is given its own out_dir: it must never be written)
@@ -166,6 +181,21 @@ def test_allreduced_gradient_is_mean_of_rank_gradients(ddp):
     assert [r["mean_kl"] for r in res] == [1.5, 1.5]
 
 
+def test_advantage_statistics_are_those_of_all_ranks(ddp):
+    _, res = ddp
+    x, mask, groups = _adv_batch()
+    mean, std = masked_moments(x, mask)
+    whole = group_normalized(x, groups, mask, min_count=4)
+    for r in range(WORLD):
+        got_mean, got_std = res[r]["moments"]
+        assert float(got_mean) == pytest.approx(float(mean), rel=1e-5)
+        assert float(got_std) == pytest.approx(float(std), rel=1e-5)
+        assert torch.allclose(res[r]["group_norm"], whole[:, r * 6:(r + 1) * 6], atol=1e-5)
+    # one rank's own statistics are not the run's (the test can fail)
+    own_mean, _ = masked_moments(x[:, :6], mask[:, :6])
+    assert abs(float(own_mean) - float(mean)) > 1e-3
+
+
 def test_broadcast_and_per_rank_env_seeds(ddp):
     _, res = ddp
     w0, w1 = res[0]["init"], res[1]["init"]
@@ -236,21 +266,23 @@ def test_single_process_context_and_plain_trainer(monkeypatch):
     ctx = init_distributed(device="cpu")
     assert (ctx.rank, ctx.world_size, ctx.is_distributed, ctx.backend) == (0, 1, False, None)
     tr = _trainer(ctx, init_seed=0, out_dir=None)
-    assert type(tr) is PPOTrainer
+    assert type(tr.collective) is Local and (tr.rank, tr.world_size, tr.is_main) == (0, 1, True)
     tr.close()
-    # without a process group the distributed trainer is a plain single-process one
-    seed_everything(0)
-    solo = DistributedPPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=16),
-                                 make_vec(lambda: MemoryEnv(3, 2, 5), NUM_ENVS),
-                                 _cfg(total_steps=NUM_ENVS * NUM_STEPS))
-    assert solo.world_size == 1 and not solo.is_distributed
-    solo.train(progress=False)
-    solo.close()
+    with pytest.raises(Ask4HelpError, match="process group"):  # no group: no distributed collective
+        TorchDistributed()
     monkeypatch.setenv("WORLD_SIZE", "2")
     monkeypatch.delenv("MASTER_ADDR", raising=False)
     with pytest.raises(Ask4HelpError, match="torchrun"):
         init_distributed(device="cpu")
     cleanup()  # no group: a no-op
+
+
+def test_one_process_refuses_a_two_rank_checkpoint(ddp):
+    tmp, _ = ddp
+    tr = _trainer(DistContext(0, 1, 0, torch.device("cpu"), None, False), init_seed=0, out_dir=None)
+    with pytest.raises(CheckpointError, match="written by 2 rank"):
+        tr.resume(tmp / "full")
+    tr.close()
 
 
 def test_latest_complete_checkpoint_skips_partial_saves(tmp_path):

@@ -49,17 +49,6 @@ def _register() -> None:
     from ask4help.cli import evaluate, sweep, train, train_agent, train_success_predictor  # noqa: F401
 
 
-def _limit_threads() -> None:
-    """One intra-op thread unless the user chose (OMP_NUM_THREADS): the models are small, and with
-    two threads on a busy 2-core machine torch ran up to 50x slower (measured)."""
-    import os
-
-    if "OMP_NUM_THREADS" not in os.environ:
-        import torch
-
-        torch.set_num_threads(1)
-
-
 def _one_line_warnings() -> None:
     import warnings
 
@@ -86,7 +75,9 @@ def _os_error(e: OSError) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    _limit_threads()
+    from ask4help.threads import limit_torch_threads
+
+    limit_torch_threads()
     _register()
     _one_line_warnings()
     try:

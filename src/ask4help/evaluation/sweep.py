@@ -1,6 +1,9 @@
 """The success-versus-help sweep: Ask4Help over its reward configurations, NH over p, MC over eps,
 plus the agent alone and the expert alone; every point the mean of R repeats with std.
 
+A sweep is a plan of :class:`Point` values (:func:`plan`, then :func:`plan_dependent` for what
+needs the first results) measured by a serial or forked executor (:func:`run_sweep`).
+
 Also the report's extra tables: CE-eps (noisy experts), the M x N heuristic, the budget-20
 comparison, and ablations: other Ask4Help policies (trained with the success predictor, or with
 other inputs) over the same configurations.
@@ -10,11 +13,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 from ask4help.config import AskRewardConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.evaluate import run_helper
+from ask4help.evaluation.executor import make_executor
 from ask4help.evaluation.metrics import aggregate, aggregate_repeats
 from ask4help.help.train import HelpSetup
 from ask4help.tasks import get_task
@@ -92,81 +97,72 @@ class SweepInputs:
     progress: Callable[[str], None] = field(default=lambda label: None)
 
 
-def _point(inputs: SweepInputs, cfg: SweepConfig, make_helper, setup=None, expert_eps=None, reward_config=0,
-           success_predictor=None) -> dict:
+@dataclass(frozen=True)
+class Point:
+    """One point of the sweep: a helper on the task's episodes, ``repeats`` times, in a table row."""
+
+    table: str  # points, ce, mn, budget, ablation (or extra: a deployment target's configuration)
+    method: str
+    param: object
+    make_helper: Callable[[], object]
+    setup: HelpSetup | None = None  # None: the inputs' setup
+    expert_eps: float | None = None  # a corrupted expert CE-eps
+    reward_config: int = 0
+    success_predictor: object = None
+
+
+def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
+    """The mean and std over ``cfg.repeats`` seeded repeats of one point."""
+    setup = point.setup or inputs.setup
+    task = get_task(setup.task)
     runs = []
     for r in range(cfg.repeats):
         seed = cfg.seed + r
-        task = get_task((setup or inputs.setup).task)
-        expert = task.make_expert() if expert_eps is None else task.corrupted_expert(expert_eps, seed=seed)
-        metrics = run_helper(
-            setup or inputs.setup, inputs.agent, make_helper(), inputs.episodes, inputs.split, expert=expert,
-            num_envs=cfg.envs, seed=seed, reward_config=reward_config, success_predictor=success_predictor,
-        )
+        expert = task.make_expert() if point.expert_eps is None else task.corrupted_expert(point.expert_eps, seed=seed)
+        metrics = run_helper(setup, inputs.agent, point.make_helper(), inputs.episodes, inputs.split, expert=expert,
+                             num_envs=cfg.envs, seed=seed, reward_config=point.reward_config,
+                             success_predictor=point.success_predictor)
         runs.append(aggregate(metrics))
     return aggregate_repeats(runs)
 
 
-def count_points(inputs: SweepInputs, cfg: SweepConfig) -> int:
-    n = len(cfg.reward_configs) + len(cfg.nh_p) + len(cfg.mc_eps) + 2
-    n += len(cfg.ce_eps) + len(cfg.mn) ** 2 + 2
-    if inputs.budget_policy is not None:
-        n += 1
-    n += len(inputs.ablations) * len(_ablation_configs(cfg))
-    if inputs.calibration is not None:
-        n += len(cfg.max_help_targets)
-    return n
+def _chosen(cfg: SweepConfig) -> int:
+    return cfg.report_config if cfg.report_config is not None else cfg.reward_configs[len(cfg.reward_configs) // 2]
 
 
-def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
-    """Every point of the report; ``{"points": [...], "ce": [...], "mn": [...], "budget": [...],
-    "ablation": [...], "deploy": [...]}``, each entry ``{"method", "param", <metrics>}``.
+def _budget_setup(inputs: SweepInputs, cfg: SweepConfig) -> HelpSetup:
+    return replace(inputs.setup, loop=replace(inputs.setup.loop, budget=cfg.budget))
 
-    Points are independent and seeded, so ``workers > 1`` evaluates them in forked processes
-    (one torch thread each) with identical results, in the same order."""
-    if workers < 1:
-        raise Ask4HelpError(f"--workers must be at least 1, got {workers}")
-    out = {"points": [], "ce": [], "mn": [], "budget": [], "ablation": [], "deploy": []}
-    jobs: list[tuple[str, str, object, dict]] = []  # (table, method, param, _point kwargs)
 
-    def add(table, method, param, **kw):
-        jobs.append((table, method, param, kw))
-
-    for i in cfg.reward_configs:
-        add("points", "ask4help", i, make_helper=lambda i=i: H.Ask4HelpHelper(inputs.policy, i), reward_config=i)
-    for p in cfg.nh_p:
-        add("points", "nh", p, make_helper=lambda p=p: H.NaiveHelper(p))
-    for e in cfg.mc_eps:
-        add("points", "mc", e, make_helper=lambda e=e: H.ModelConfusion(e))
-    add("points", "none", None, make_helper=H.NoHelp)
-    add("points", "expert", None, make_helper=H.ExpertOnly)
-
-    chosen = cfg.report_config if cfg.report_config is not None else cfg.reward_configs[len(cfg.reward_configs) // 2]
-    for e in cfg.ce_eps:
-        add("ce", "ask4help", e, make_helper=lambda: H.Ask4HelpHelper(inputs.policy, chosen), expert_eps=e,
-            reward_config=chosen)
-    for m in cfg.mn:
-        for n in cfg.mn:
-            add("mn", "mn", f"{m}x{n}", make_helper=lambda m=m, n=n: H.HeuristicMN(m, n))
-
-    budget_setup = replace(inputs.setup, loop=replace(inputs.setup.loop, budget=cfg.budget))
-    add("budget", "ask4help (trained without budget)", chosen,
-        make_helper=lambda: H.Ask4HelpHelper(inputs.policy, chosen), setup=budget_setup, reward_config=chosen)
+def plan(inputs: SweepInputs, cfg: SweepConfig) -> list[Point]:
+    """Every point that depends on nothing else, in report order."""
+    pol, chosen = inputs.policy, _chosen(cfg)
+    pts = [Point("points", "ask4help", i, partial(H.Ask4HelpHelper, pol, i), reward_config=i)
+           for i in cfg.reward_configs]
+    pts += [Point("points", "nh", p, partial(H.NaiveHelper, p)) for p in cfg.nh_p]
+    pts += [Point("points", "mc", e, partial(H.ModelConfusion, e)) for e in cfg.mc_eps]
+    pts += [Point("points", "none", None, H.NoHelp), Point("points", "expert", None, H.ExpertOnly)]
+    pts += [Point("ce", "ask4help", e, partial(H.Ask4HelpHelper, pol, chosen), expert_eps=e, reward_config=chosen)
+            for e in cfg.ce_eps]
+    pts += [Point("mn", "mn", f"{m}x{n}", partial(H.HeuristicMN, m, n)) for m in cfg.mn for n in cfg.mn]
+    pts.append(Point("budget", "ask4help (trained without budget)", chosen, partial(H.Ask4HelpHelper, pol, chosen),
+                     setup=_budget_setup(inputs, cfg), reward_config=chosen))
     if inputs.budget_policy is not None:
         bs = replace(inputs.budget_setup, loop=replace(inputs.budget_setup.loop, budget=cfg.budget))
-        add("budget", "ask4help (trained with budget)", chosen,
-            make_helper=lambda: H.Ask4HelpHelper(inputs.budget_policy, chosen), setup=bs, reward_config=chosen)
-    for ab in inputs.ablations:
-        for i in _ablation_configs(cfg):
-            add("ablation", ab.label, i, make_helper=lambda i=i, ab=ab: H.Ask4HelpHelper(ab.policy, i),
-                setup=ab.setup, reward_config=i, success_predictor=ab.success_predictor)
-    _run_jobs(inputs, cfg, jobs, out, workers)
+        pts.append(Point("budget", "ask4help (trained with budget)", chosen,
+                         partial(H.Ask4HelpHelper, inputs.budget_policy, chosen), setup=bs, reward_config=chosen))
+    pts += [Point("ablation", ab.label, i, partial(H.Ask4HelpHelper, ab.policy, i), setup=ab.setup, reward_config=i,
+                  success_predictor=ab.success_predictor)
+            for ab in inputs.ablations for i in _ablation_configs(cfg)]
+    return pts
 
-    # second phase: what depends on the first (the budget row of the best MC margin; deployment
-    # targets whose configuration was not swept)
-    jobs = []
+
+def plan_dependent(inputs: SweepInputs, cfg: SweepConfig, out: dict) -> tuple[list[Point], list[tuple[float, int]]]:
+    """The points that depend on the first results: the budget row of the best MC margin, and the
+    configurations of deployment targets (``--max-help``) that were not swept; with the
+    ``(target, configuration)`` pairs of the deployment rows."""
     mc_eps = best_mc_eps(out["points"])
-    add("budget", "mc", mc_eps, make_helper=lambda: H.ModelConfusion(mc_eps), setup=budget_setup)
+    pts = [Point("budget", "mc", mc_eps, partial(H.ModelConfusion, mc_eps), setup=_budget_setup(inputs, cfg))]
     deploy: list[tuple[float, int]] = []
     if inputs.calibration is not None:
         from ask4help.evaluation.calibration import select_config
@@ -180,9 +176,33 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
             deploy.append((target, i))
             if i not in swept:
                 swept.add(i)
-                add("extra", "ask4help", i, make_helper=lambda i=i: H.Ask4HelpHelper(inputs.policy, i), reward_config=i)
-    out["extra"] = []
-    _run_jobs(inputs, cfg, jobs, out, workers)
+                pts.append(Point("extra", "ask4help", i, partial(H.Ask4HelpHelper, inputs.policy, i), reward_config=i))
+    return pts, deploy
+
+
+def count_points(inputs: SweepInputs, cfg: SweepConfig) -> int:
+    """How many progress ticks :func:`run_sweep` gives (for a progress bar)."""
+    return len(plan(inputs, cfg)) + 1 + (len(cfg.max_help_targets) if inputs.calibration is not None else 0)
+
+
+def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
+    """Every point of the report; ``{"points": [...], "ce": [...], "mn": [...], "budget": [...],
+    "ablation": [...], "deploy": [...]}``, each entry ``{"method", "param", <metrics>}``.
+
+    Points are independent and seeded, so ``workers > 1`` measures them in forked processes
+    (:mod:`ask4help.evaluation.executor`) with identical results, in the same order."""
+    executor = make_executor(workers)
+    out: dict[str, list] = {"points": [], "ce": [], "mn": [], "budget": [], "ablation": [], "deploy": [], "extra": []}
+
+    def execute(points: list[Point]) -> None:
+        for pt, metrics in zip(points, executor.map(partial(measure, inputs, cfg), points)):
+            out[pt.table].append({"method": pt.method, "param": pt.param, **metrics})
+            if pt.table != "extra":  # extra points are ticked as their deployment rows
+                inputs.progress(f"{pt.table}: {pt.method} {pt.param}")
+
+    execute(plan(inputs, cfg))
+    dependent, deploy = plan_dependent(inputs, cfg, out)
+    execute(dependent)
     extra = out.pop("extra")
     for target, i in deploy:
         row = next(p for p in out["points"] + extra if p["method"] == "ask4help" and p["param"] == i)
@@ -193,43 +213,6 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
 
 def _ablation_configs(cfg: SweepConfig) -> tuple[int, ...]:
     return cfg.reward_configs if cfg.ablation_configs is None else cfg.ablation_configs
-
-
-_FORKED: tuple | None = None  # (inputs, cfg, jobs) inherited by forked sweep workers
-
-
-def _job_result(k: int) -> dict:
-    import torch
-
-    torch.set_num_threads(1)
-    inputs, cfg, jobs = _FORKED
-    return _point(inputs, cfg, **jobs[k][3])
-
-
-def _run_jobs(inputs: SweepInputs, cfg: SweepConfig, jobs: list, out: dict, workers: int) -> None:
-    global _FORKED
-    if workers == 1 or len(jobs) < 2:
-        results = (_point(inputs, cfg, **job[3]) for job in jobs)
-        for (table, method, param, _), metrics in zip(jobs, results):
-            _record(inputs, out, table, method, param, metrics)
-        return
-    import multiprocessing as mp
-
-    if "fork" not in mp.get_all_start_methods():
-        raise Ask4HelpError("--workers > 1 needs the 'fork' start method (Linux, macOS); use --workers 1 here")
-    _FORKED = (inputs, cfg, jobs)
-    try:
-        with mp.get_context("fork").Pool(min(workers, len(jobs))) as pool:
-            for (table, method, param, _), metrics in zip(jobs, pool.imap(_job_result, range(len(jobs)))):
-                _record(inputs, out, table, method, param, metrics)
-    finally:
-        _FORKED = None
-
-
-def _record(inputs: SweepInputs, out: dict, table: str, method: str, param, metrics: dict) -> None:
-    out[table].append({"method": method, "param": param, **metrics})
-    if table != "extra":  # extra points are ticked as their deployment rows
-        inputs.progress(f"{table}: {method} {param}")
 
 
 def best_mc_eps(points: list[dict]) -> float:

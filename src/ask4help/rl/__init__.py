@@ -1,9 +1,13 @@
 """Recurrent PPO, written once and used for embodied agents and Ask4Help policies.
 
-- :mod:`ask4help.rl.ppo`        ``PPOConfig``, ``PPOTrainer``, the ``RecurrentActorCritic`` interface
-- :mod:`ask4help.rl.buffer`     rollout storage and GAE
-- :mod:`ask4help.rl.recurrent`  ``masked_gru`` (a GRU that resets at episode starts)
-- :mod:`ask4help.rl.logging`    episode-metric hooks, TensorBoard and the progress bar
+- :mod:`ask4help.rl.ppo`            ``PPOTrainer`` (the loop), the ``RecurrentActorCritic`` interface
+- :mod:`ask4help.rl.autoreset`      one step shape for gymnasium's NEXT_STEP and SAME_STEP autoreset
+- :mod:`ask4help.rl.collective`     ``Local`` / ``TorchDistributed``: what the loop asks of other ranks
+- :mod:`ask4help.rl.trainer_state`  checkpoints, exact resume, the run directory's files
+- :mod:`ask4help.rl.distributed`    joining a torchrun process group (DD-PPO)
+- :mod:`ask4help.rl.buffer`         rollout storage and GAE
+- :mod:`ask4help.rl.recurrent`      ``masked_gru`` (a GRU that resets at episode starts)
+- :mod:`ask4help.rl.logging`        episode-metric hooks, TensorBoard and the progress bar
 """
 
 from ask4help.rl.buffer import RolloutBuffer

@@ -17,6 +17,7 @@ step t (time limit): truncation bootstraps from it, termination bootstraps from 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
@@ -85,28 +86,39 @@ class RolloutBuffer:
         return self.advantages, self.returns
 
 
-def masked_moments(x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mean and (n - 1) standard deviation of ``x`` over the entries where ``mask`` holds."""
+def _identity(t: torch.Tensor) -> torch.Tensor:
+    return t
+
+
+def masked_moments(x: torch.Tensor, mask: torch.Tensor, all_sum: Callable[[torch.Tensor], torch.Tensor] = _identity
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and (n - 1) standard deviation of ``x`` over the entries where ``mask`` holds;
+    ``all_sum`` sums the sufficient statistics over ranks (DD-PPO: the moments of every rank's
+    entries; the identity for one process)."""
     m = mask.to(x.dtype)
-    n = m.sum()
-    mean = (x * m).sum() / n.clamp(min=1)
-    std = (((x - mean) ** 2 * m).sum() / (n - 1).clamp(min=1)).sqrt()
+    total, n = all_sum(torch.stack([(x * m).sum(), m.sum()]))
+    mean = total / n.clamp(min=1)
+    std = (all_sum(((x - mean) ** 2 * m).sum()) / (n - 1).clamp(min=1)).sqrt()
     return mean, std
 
 
 def group_normalized(x: torch.Tensor, groups: torch.Tensor, mask: torch.Tensor,
-                     min_count: int = 32, eps: float = 1e-8) -> torch.Tensor:
+                     min_count: int = 32, eps: float = 1e-8,
+                     all_sum: Callable[[torch.Tensor], torch.Tensor] = _identity,
+                     num_groups: int | None = None) -> torch.Tensor:
     """``(x - mean_g) / std_g`` per group id ``g`` (a non-negative integer tensor shaped like
     ``x``), over the entries where ``mask`` holds; groups with fewer than ``min_count`` of them use
-    the statistics of all masked entries. Entries outside ``mask`` come back unchanged."""
+    the statistics of all masked entries. Entries outside ``mask`` come back unchanged.
+    ``all_sum`` and ``num_groups`` (the same on every rank) make the statistics global in DD-PPO."""
     m = mask.to(x.dtype).flatten()
     g = groups.long().flatten()
     xf = x.flatten()
-    n_groups = int(g.max()) + 1 if g.numel() else 1
+    n_groups = num_groups if num_groups is not None else (int(g.max()) + 1 if g.numel() else 1)
     count = torch.zeros(n_groups, dtype=x.dtype, device=x.device).index_add_(0, g, m)
     total = torch.zeros_like(count).index_add_(0, g, xf * m)
     sq = torch.zeros_like(count).index_add_(0, g, xf * xf * m)
-    mean_all, std_all = masked_moments(xf, m)
+    count, total, sq = all_sum(torch.stack([count, total, sq]))
+    mean_all, std_all = masked_moments(xf, m, all_sum)
     mean_g = total / count.clamp(min=1)
     std_g = ((sq - count * mean_g**2).clamp(min=0) / (count - 1).clamp(min=1)).sqrt()
     enough = count >= max(min_count, 2)

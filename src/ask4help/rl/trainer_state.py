@@ -1,23 +1,48 @@
-"""Trainer state on disk: the run directory's layout, the schemas of what a checkpoint and a run's
-``config.json`` hold, finding the checkpoint to resume from, and the JSON forms of RNG states.
+"""Checkpoints and exact resume of a :class:`~ask4help.rl.ppo.PPOTrainer` (single process or DD-PPO).
 
-Everything here is about files; :class:`ask4help.rl.ppo.PPOTrainer` decides when to write them
-and how a resumed trainer continues (its ``_trainer_state`` / ``_apply_resume_point``).
+A run directory::
+
+    out_dir/config.json                    the run (PPO config, run metadata, autoreset mode, world size)
+    out_dir/model.safetensors              the final policy
+    out_dir/tb/                            TensorBoard scalars
+    out_dir/checkpoints/step_<N>/          one resumable checkpoint per ``checkpoint_every`` frames:
+        model.safetensors                  the policy + run metadata (loadable on its own)
+        trainer_state.safetensors          optimizer tensors, torch RNGs, the current observation batch,
+                                           recurrent state, episode-start / pending-autoreset flags,
+                                           running episode counters; its JSON metadata holds counters,
+                                           Adam's param groups, numpy / python RNG states, the episode
+                                           window and the envs' states
+        trainer_state_rank<r>.safetensors  (DD-PPO, r > 0) rank r's own rollout, env and RNG state
+
+Checkpoints are taken at rollout boundaries. Rank 0 writes the directory (to a temporary name,
+then renamed), then every other rank adds its state file; the collective makes a failure on any
+rank an error on all. Env internals come from the envs' optional ``get_state()`` /
+``set_state(state)`` (:class:`~ask4help.rl.autoreset.AutoresetAdapter`); without them resume
+still works but starts fresh episodes, with a :class:`ResumeWarning` saying it is not exact.
+
+Resume: rank 0 picks the newest checkpoint with every rank's file that reads back (a newer,
+unreadable one is skipped with a :class:`ResumeWarning`) and tells the others; every rank loads
+the model and optimizer from it and its own state. The world size must be the one that wrote it.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import random
+import shutil
 import warnings
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+import torch
 from pydantic import Field
 from typing_extensions import Annotated, NotRequired, TypedDict
 
+from ask4help.checkpoint import load_checkpoint, read_checkpoint_meta, save_checkpoint
 from ask4help.config import PPOConfig, from_dict
 from ask4help.errors import Ask4HelpError, CheckpointError
 
@@ -25,6 +50,11 @@ MODEL_FILE = "model.safetensors"
 TRAINER_STATE_FILE = "trainer_state.safetensors"
 CONFIG_FILE = "config.json"
 TRAINER_STATE_KIND = "trainer-state"
+
+
+def rank_state_file(rank: int) -> str:
+    """The trainer-state file of ``rank`` inside a checkpoint directory (rank 0: the usual one)."""
+    return TRAINER_STATE_FILE if rank == 0 else f"trainer_state_rank{rank}.safetensors"
 
 
 class ResumeWarning(UserWarning):
@@ -151,6 +181,279 @@ def read_run_config(run_dir: str | os.PathLike, flag: str = "--resume") -> tuple
     return ppo, run
 
 
+def is_complete_checkpoint(path: str | os.PathLike, world_size: int) -> bool:
+    """True when ``path`` holds the model and the state file of each of ``world_size`` ranks."""
+    path = Path(path)
+    return (path / MODEL_FILE).is_file() and all((path / rank_state_file(r)).is_file() for r in range(world_size))
+
+
+def latest_complete_checkpoint(out_dir: str | os.PathLike, world_size: int) -> Path | None:
+    """The newest ``checkpoints/step_*`` under ``out_dir`` with every rank's state (or None)."""
+    dirs = checkpoint_dirs(out_dir, [MODEL_FILE, *(rank_state_file(r) for r in range(world_size))])
+    return dirs[0] if dirs else None
+
+
+def model_is_current(path: Path, step: int) -> bool:
+    """Whether the model checkpoint ``path`` holds step ``step``."""
+    try:
+        return read_checkpoint_meta(path).get("steps") == step
+    except CheckpointError:
+        return False
+
+
+# --------------------------------------------------------------------------- saving
+def _agree(collective, error: BaseException | None, what: str) -> None:
+    """Raise on every rank when some rank failed (its own error where it has one)."""
+    if not collective.all_true(error is None):
+        if error is not None:
+            raise error
+        raise CheckpointError(what)
+
+
+def state_of(tr) -> tuple[dict[str, torch.Tensor], dict]:
+    """(tensors, metadata) of this process's ``trainer_state`` file: optimizer, RNGs, rollout, envs."""
+    is_dict, obs_items = _obs_items(tr.next_obs)
+    tensors: dict[str, torch.Tensor] = {
+        "rng/torch": torch.get_rng_state(),
+        "rng/trainer": tr.generator.get_state(),
+        "rollout/rnn_state": tr.state,
+        "rollout/episode_start": torch.from_numpy(tr.adapter.episode_start.copy()),
+        "rollout/autoreset": torch.from_numpy(tr.adapter.pending.copy()),
+        "rollout/ep_return": torch.from_numpy(tr.ep_return.copy()),
+        "rollout/ep_length": torch.from_numpy(tr.ep_length.copy()),
+    }
+    text_obs = {}
+    for k, v in obs_items.items():
+        if v.dtype.kind in "USO":  # text (a mission): kept in the JSON metadata, not as a tensor
+            text_obs[k] = v.tolist()
+        else:
+            tensors[f"rollout/obs/{k}"] = torch.from_numpy(np.ascontiguousarray(v).copy())
+    opt = tr.optimizer.state_dict()
+    for pid, st in opt["state"].items():
+        for k, v in st.items():
+            tensors[f"optim/state/{pid}/{k}"] = v if isinstance(v, torch.Tensor) else torch.tensor(v)
+    meta = {
+        "kind": TRAINER_STATE_KIND,
+        "task": tr.run_metadata.get("task"),
+        "observation_spec": tr.run_metadata.get("observation_spec"),
+        "steps": tr.global_step,
+        "extra": {
+            "update": tr.update,
+            "ppo_config": dataclasses.asdict(tr.cfg),
+            "autoreset_mode": tr.autoreset_mode,
+            "optim_param_groups": opt["param_groups"],
+            "rng_numpy": _json_rng_numpy(),
+            "rng_python": _json_rng_python(),
+            "obs_is_dict": is_dict,
+            "text_obs": text_obs,
+            "env_states": tr.adapter.get_state(),
+            "episode_window": tr.window.state(),
+            "last_stats": tr.last_stats,
+            "rank": tr.rank,
+            "world_size": tr.world_size,
+        },
+    }
+    try:
+        json.dumps(meta)
+    except TypeError as e:
+        raise Ask4HelpError(f"env get_state() must return JSON-able data: {e}") from None
+    return tensors, meta
+
+
+def _write_directory(tr, path: Path) -> None:
+    """Rank 0: model + trainer state into ``path``, written under a temporary name and renamed."""
+    tensors, meta = state_of(tr)
+    tmp = path.parent / f".tmp-{path.name}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    save_checkpoint(tmp / TRAINER_STATE_FILE, tensors, meta)
+    tr.save_model(tmp / MODEL_FILE)
+    if path.exists():  # re-saving the same step: swap the old directory out
+        old = path.parent / f".old-{path.name}"
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(path, old)
+        os.replace(tmp, path)
+        shutil.rmtree(old)
+    else:
+        os.replace(tmp, path)
+
+
+def save(tr, path: Path) -> Path:
+    """Write checkpoint directory ``path`` (a collective: every rank calls it)."""
+    coll, error = tr.collective, None
+    if coll.is_main:
+        try:
+            _write_directory(tr, path)
+        except BaseException as e:  # noqa: BLE001 - re-raised by _agree, after telling the others
+            error = e
+    _agree(coll, error, f"rank 0 failed to write checkpoint {path}")
+    if not coll.is_main:
+        try:
+            tensors, meta = state_of(tr)
+            tensors = {k: v for k, v in tensors.items() if not k.startswith("optim/")}  # identical on all ranks
+            meta["extra"].pop("optim_param_groups", None)
+            save_checkpoint(path / rank_state_file(coll.rank), tensors, meta)
+        except BaseException as e:  # noqa: BLE001
+            error = e
+    _agree(coll, error, f"another rank failed to write its state into {path}")
+    return path
+
+
+# --------------------------------------------------------------------------- resuming
+def _read_point(tr, path: Path) -> tuple[dict, dict, dict]:
+    """``(trainer tensors, trainer meta, model weights)`` of rank 0's files in ``path``, every file
+    and field checked; nothing of the trainer is changed."""
+    from ask4help.validation import parse
+
+    tensors, meta = load_checkpoint(path / TRAINER_STATE_FILE, expect_kind=TRAINER_STATE_KIND)
+    weights, model_meta = load_checkpoint(path / MODEL_FILE, expect_kind=tr.run_metadata["kind"],
+                                          expect_observation_spec=tr.run_metadata.get("observation_spec"))
+    where = f"checkpoint {path / TRAINER_STATE_FILE}"
+    if not isinstance(meta.get("steps"), int):
+        raise CheckpointError(f"{where}: steps: missing")
+    parse(TrainerStateExtra, meta.get("extra"), where, CheckpointError, "extra")
+    from_dict(PPOConfig, meta["extra"]["ppo_config"], where, CheckpointError, "extra.ppo_config")
+    if model_meta.get("steps") != meta.get("steps"):
+        raise CheckpointError(f"checkpoint {path}: model and trainer state are from different "
+                              f"steps ({model_meta.get('steps')} vs {meta.get('steps')})")
+    needed = ["rng/torch", "rng/trainer", "rollout/rnn_state", "rollout/episode_start", "rollout/autoreset",
+              "rollout/ep_return", "rollout/ep_length"]
+    missing = [k for k in needed if k not in tensors]
+    if missing:
+        raise CheckpointError(f"{where}: tensor {missing[0]!r} is missing")
+    return tensors, meta, weights
+
+
+def _pick(tr, where: Path | None) -> tuple[Path, tuple[dict, dict, dict]]:
+    """Rank 0: the checkpoint to resume from (a directory, or the newest readable under a run) and
+    its rank-0 files."""
+    world = tr.world_size
+    if where is None:
+        raise CheckpointError("resume() needs a path when the trainer has no out_dir")
+
+    def read_all(d: Path):
+        point = _read_point(tr, d)
+        for r in range(1, world):
+            load_checkpoint(d / rank_state_file(r), expect_kind=TRAINER_STATE_KIND)
+        return point
+
+    if (where / TRAINER_STATE_FILE).exists():
+        ckpt, point = where, read_all(where)
+    else:
+        dirs = checkpoint_dirs(where, [MODEL_FILE, *(rank_state_file(r) for r in range(world))])
+        if not dirs and world > 1:
+            raise CheckpointError(f"no complete {world}-rank checkpoint to resume from in {where}")
+        ckpt, point = first_readable(dirs, read_all, where)
+    saved = point[1]["extra"]["world_size"]
+    if saved != world:
+        raise CheckpointError(f"checkpoint {ckpt} was written by {saved} rank(s), this run has {world}: "
+                              "resume with the same world size")
+    return ckpt, point
+
+
+def resume(tr, path: Path | None) -> Path:
+    """Load a checkpoint into ``tr`` (a collective) and return its directory."""
+    coll = tr.collective
+    picked, point, error = None, None, None
+    if coll.is_main:
+        try:
+            ckpt, point = _pick(tr, path if path is not None else tr.out_dir)
+            picked = str(ckpt)
+        except Ask4HelpError as e:
+            error = str(e)
+    picked, error = coll.broadcast_object((picked, error))
+    if error is not None:
+        raise CheckpointError(error)
+    ckpt, failure = Path(picked), None
+    try:
+        _load(tr, ckpt, point if point is not None else _read_point(tr, ckpt))
+    except BaseException as e:  # noqa: BLE001
+        failure = e
+    _agree(coll, failure, f"another rank failed to resume from {ckpt}")
+    return ckpt
+
+
+def _load(tr, path: Path, point: tuple[dict, dict, dict]) -> None:
+    tensors, meta, weights = point
+    extra = meta["extra"]
+    _check_config(tr.cfg, extra["ppo_config"], path)
+    if extra["autoreset_mode"] != tr.autoreset_mode:
+        raise CheckpointError(f"checkpoint {path} was made with autoreset mode {extra['autoreset_mode']}, "
+                              f"the envs use {tr.autoreset_mode}")
+    try:
+        tr.policy.load_state_dict({k: v.to(tr.device) for k, v in weights.items()})
+    except RuntimeError as e:
+        raise CheckpointError(f"checkpoint {path} does not fit this policy: {' '.join(str(e).split())[:300]}") from None
+    opt_state: dict[int, dict[str, torch.Tensor]] = {}
+    for k, v in tensors.items():
+        if k.startswith("optim/state/"):
+            try:
+                pid, name = k[len("optim/state/"):].split("/", 1)
+                opt_state.setdefault(int(pid), {})[name] = v.to(tr.device) if name != "step" else v
+            except ValueError:
+                raise CheckpointError(f"checkpoint {path}: bad optimizer tensor name {k!r}") from None
+    try:
+        tr.optimizer.load_state_dict({"state": opt_state, "param_groups": extra["optim_param_groups"]})
+    except (ValueError, KeyError, TypeError) as e:
+        raise CheckpointError(f"checkpoint {path}: optimizer state does not fit: {e}") from None
+    if tr.rank > 0:  # this rank's own rollout, env and RNG state
+        own_path = path / rank_state_file(tr.rank)
+        tensors, own = load_checkpoint(own_path, expect_kind=TRAINER_STATE_KIND)
+        if own.get("steps") != meta.get("steps") or own.get("extra", {}).get("rank") != tr.rank:
+            raise CheckpointError(f"{own_path} does not belong to rank {tr.rank} at step {meta.get('steps')}")
+        meta = own
+    try:
+        _load_rollout(tr, tensors, meta)
+    except (KeyError, TypeError, ValueError, IndexError, RuntimeError) as e:
+        raise CheckpointError(f"checkpoint {path}: trainer state does not fit this run "
+                              f"({type(e).__name__}: {' '.join(str(e).split())[:200]})") from None
+
+
+def _load_rollout(tr, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    """Counters, episode window, rollout and env state, RNGs (not the model or optimizer)."""
+    extra = meta["extra"]
+    tr.global_step, tr.update = int(meta["steps"]), int(extra["update"])
+    tr.window.load_state(extra["episode_window"])
+    tr.last_stats = dict(extra.get("last_stats") or {})
+    if extra["env_states"] is not None and tr.adapter.can_save_state:
+        if extra["obs_is_dict"]:
+            tr.next_obs = {k[len("rollout/obs/"):]: v.numpy() for k, v in tensors.items()
+                           if k.startswith("rollout/obs/")}
+            tr.next_obs.update({k: np.array(v) for k, v in (extra.get("text_obs") or {}).items()})
+        else:
+            tr.next_obs = tensors["rollout/obs/obs"].numpy()
+        tr.state = tensors["rollout/rnn_state"].to(tr.device)
+        tr.ep_return = tensors["rollout/ep_return"].numpy().copy()
+        tr.ep_length = tensors["rollout/ep_length"].numpy().copy()
+        if not tr.adapter.set_state(extra["env_states"], tensors["rollout/episode_start"].numpy(),
+                                    tensors["rollout/autoreset"].numpy()):
+            warnings.warn("resume: cannot restore the vector env's pending autoresets; the continuation is "
+                          "not exact", ResumeWarning, stacklevel=2)
+    else:
+        warnings.warn("resume: the envs have no get_state()/set_state(); continuing with fresh episodes "
+                      "(not an exact continuation)", ResumeWarning, stacklevel=2)
+        tr.reset_envs(seed=tr.env_seed + tr.update)
+    torch.set_rng_state(tensors["rng/torch"])
+    tr.generator.set_state(tensors["rng/trainer"])
+    _set_rng_numpy(extra["rng_numpy"])
+    _set_rng_python(extra["rng_python"])
+
+
+def _check_config(cfg: PPOConfig, saved: Mapping[str, Any], path: Path) -> None:
+    now = dataclasses.asdict(cfg)
+    must = ("num_envs", "num_steps", "seed")
+    bad = [f"{k}: checkpoint {saved.get(k)!r}, now {now[k]!r}" for k in must if saved.get(k) != now[k]]
+    if bad:
+        raise CheckpointError(f"checkpoint {path} does not fit this PPO config ({'; '.join(bad)})")
+    soft = [k for k in now if k not in must and k in saved and saved[k] != now[k]
+            and k not in ("checkpoint_every", "log_every", "torch_threads")]
+    if soft:
+        warnings.warn(f"resume: PPO config differs from the checkpoint in {', '.join(soft)}; the continuation "
+                      "is not identical to an uninterrupted run", ResumeWarning, stacklevel=3)
+
+
 __all__ = ["CONFIG_FILE", "MODEL_FILE", "TRAINER_STATE_FILE", "TRAINER_STATE_KIND", "ResumeWarning",
-           "RunConfigFile", "TrainerStateExtra", "checkpoint_dirs", "first_readable", "latest_checkpoint",
-           "read_run_config"]
+           "RunConfigFile", "TrainerStateExtra", "checkpoint_dirs", "first_readable", "is_complete_checkpoint",
+           "latest_checkpoint", "latest_complete_checkpoint", "model_is_current", "rank_state_file",
+           "read_run_config", "resume", "save", "state_of"]
