@@ -85,6 +85,31 @@ def test_corrupted_expert_noise_rate():
     assert all(CorruptedExpert(_AlwaysEndExpert(), 0.0).act(None) == 3 for _ in range(100))
 
 
+def test_target_success_takes_the_least_help_whose_lower_bound_clears_the_target():
+    from ask4help.evaluation.bounds import success_lower_bound
+    from ask4help.evaluation.calibration import select_for_success
+
+    n = 400  # successes per configuration; more help, more success (as calibrated)
+    rows = [(0, 0.01, 300), (1, 0.04, 368), (2, 0.06, 372), (3, 0.09, 386), (4, 0.15, 395), (5, 0.30, 400)]
+    cal = {"episodes": n, "configs": [{"reward_config": i, "expert_proportion": ep, "success": k / n, "successes": k,
+                                       "expert_proportion_var": 0.01} for i, ep, k in rows]}
+    # 372 / 400 = 0.93 but its bound is below 0.92; 386 / 400 clears 0.95 (bound 0.951)
+    assert success_lower_bound(372, n, 0.9) < 0.92 < success_lower_bound(386, n, 0.9)
+    assert success_lower_bound(368, n, 0.9) < 0.90  # 0.92 measured is not enough for 0.90 ...
+    assert select_for_success(cal, 0.90) == 2  # ... 0.93 is (bound 0.911)
+    assert select_for_success(cal, 0.92) == 3
+    assert select_for_success(cal, 0.95) == 3
+    assert select_for_success(cal, 0.97) == 4
+    assert select_for_success(cal, 0.95, confidence=0.99) == 4  # a higher confidence costs help
+    with pytest.raises(Ask4HelpError, match="best lower bound is 0.994"):
+        select_for_success(cal, 0.999)
+    # --max-help with a bound: the upper bound of the expert proportion must be under the target
+    assert select_config(cal, 0.1) == 3 and select_config(cal, 0.1, confidence=0.9) == 2
+    old = {"episodes": n, "configs": [{"reward_config": 0, "expert_proportion": 0.1, "success": 0.5}]}
+    with pytest.raises(Ask4HelpError, match="recalibrate"):
+        select_for_success(old, 0.9)
+
+
 def test_max_help_selects_largest_calibrated_proportion_not_above_target():
     cal = {"configs": [{"reward_config": i, "expert_proportion": ep, "success": 0.5}
                        for i, ep in enumerate([0.02, 0.05, 0.11, 0.18, 0.25])]}
@@ -136,7 +161,7 @@ def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
         assert (tmp_path / name).stat().st_size > 0, name
     data = json.loads((tmp_path / "results.json").read_text())
     methods = {p["method"] for p in data["points"]}
-    assert methods == {"ask4help", "nh", "mc", "none", "expert"}
+    assert methods == {"ask4help", "nh", "mc", "none", "expert", "oracle"}
     for p in data["points"]:
         assert {"method", "param", *HELP_METRICS, "episodes"} <= p.keys()
         assert all(f"{k}_std" in p for k in HELP_METRICS)
@@ -144,7 +169,7 @@ def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
         header = next(csv.reader(f))
     assert header == ["table", *COLUMNS]
     report = (tmp_path / "report.md").read_text()
-    for title in ("Trade-off points", "CE-eps", "M agent steps", "at most 20 steps", "--max-help target",
+    for title in ("Trade-off points", "CE-eps", "M agent steps", "at most 20 steps", "Deployment by target",
                   "Ablations"):
         assert title in report
     # `ask4help report DIR` re-renders the same tables from results.json alone

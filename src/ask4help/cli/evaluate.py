@@ -59,15 +59,20 @@ def make_helper(name: str, p, eps, m, n, policy, reward_config) -> H.Helper:
     raise UnknownChoiceError("helper", name, HELPERS)
 
 
-def config_for_max_help(task, policy_path, setup, agent, policy, max_help: float, success_predictor=None) -> int:
-    """The calibrated configuration for ``--max-help`` (calibrating on train-ask if no file)."""
+def config_for_target(task, policy_path, setup, agent, policy, max_help: float | None = None,
+                      target_success: float | None = None, confidence: float | None = None,
+                      success_predictor=None) -> int:
+    """The calibrated configuration for ``--max-help`` or ``--target-success`` (calibrating on
+    train-ask if the policy has no calibration file)."""
     from ask4help.cli.common import default_policy_path
-    from ask4help.evaluation.calibration import calibrate, load_calibration, select_config
+    from ask4help.evaluation.calibration import calibrate, load_calibration, select_config, select_for_success
 
     calibration = load_calibration(policy_path or default_policy_path(task), len(setup.rewards.fail_costs))
     if calibration is None:
         calibration = calibrate(setup, agent, policy, success_predictor=success_predictor)
-    return select_config(calibration, max_help)
+    if target_success is not None:
+        return select_for_success(calibration, target_success, 0.9 if confidence is None else confidence)
+    return select_config(calibration, max_help, confidence)
 
 
 @app.command()
@@ -81,7 +86,13 @@ def evaluate(
                                                                        "it was trained with one)."),
     reward_config: int = typer.Option(None, min=0, help="Ask4Help reward configuration i (r_fail = -fail_costs[i], stored in the policy)."),
     max_help: float = typer.Option(None, min=0.0, max=1.0, help="Ask4Help: pick the configuration whose calibrated (train-ask) "
-                                              "expert proportion is the largest not above F."),
+                                              "expert proportion is the largest not above F (with --confidence: "
+                                              "whose upper confidence bound is not above F)."),
+    target_success: float = typer.Option(None, min=0.0, max=1.0, help="Ask4Help: pick the configuration with the least "
+                                         "calibrated help whose train-ask success has a lower confidence bound "
+                                         "(exact binomial) of at least S."),
+    confidence: float = typer.Option(None, min=0.5, max=0.999, help="Confidence of the bound for --target-success "
+                                     "[default: 0.9] and --max-help [default: none, the point estimate]."),
     p: float = typer.Option(None, min=0.0, max=1.0, help="Naive Helper: probability of expert help per step."),
     eps: float = typer.Option(None, min=0.0, max=1.0, help="Model Confusion: top-2 probability margin."),
     m: int = typer.Option(None, min=0, max=100_000, help="M x N heuristic: agent steps."),
@@ -117,18 +128,23 @@ def evaluate(
 
             predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
         net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
-        if max_help is not None:
-            if reward_config is not None:
-                raise Ask4HelpError("give --reward-config or --max-help, not both")
-            reward_config = config_for_max_help(task, policy, setup, frozen, net, max_help, predictor)
+        given = [f for f, v in (("--reward-config", reward_config), ("--max-help", max_help),
+                                ("--target-success", target_success)) if v is not None]
+        if len(given) > 1:
+            raise Ask4HelpError(f"give one of --reward-config, --max-help and --target-success, not {' and '.join(given)}")
+        if confidence is not None and max_help is None and target_success is None:
+            raise Ask4HelpError("--confidence needs --max-help or --target-success")
+        if max_help is not None or target_success is not None:
+            reward_config = config_for_target(task, policy, setup, frozen, net, max_help, target_success, confidence,
+                                              predictor)
         if reward_config is None:
             raise Ask4HelpError(f"--helper ask4help needs --reward-config I (0..{len(setup.rewards.fail_costs) - 1})")
         if not 0 <= reward_config < len(setup.rewards.fail_costs):
             raise Ask4HelpError(
                 f"--reward-config {reward_config} out of range; expected 0..{len(setup.rewards.fail_costs) - 1}"
             )
-    elif reward_config is not None or max_help is not None:
-        raise Ask4HelpError("--reward-config and --max-help are for --helper ask4help")
+    elif any(v is not None for v in (reward_config, max_help, target_success, confidence)):
+        raise Ask4HelpError("--reward-config, --max-help, --target-success and --confidence are for --helper ask4help")
     if budget is not None:
         from dataclasses import replace
 

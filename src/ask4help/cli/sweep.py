@@ -18,7 +18,7 @@ from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.outputs import check_output_dir, check_output_file, write_text_atomic
 from ask4help.shipped import record_path
 from ask4help.tasks import get_task
-from ask4help.evaluation.calibration import calibrate, calibration_path
+from ask4help.evaluation.calibration import CALIBRATION_EPISODES, calibrate, calibration_path
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.report import findings, read_results, write_report, write_results
 from ask4help.evaluation.sweep import (
@@ -174,10 +174,12 @@ def calibrate_cmd(
     agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
     policy: Path = typer.Option(..., parser=path_arg, help="Ask4Help policy; writes <policy>.calibration.json beside it."),
     success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads (if it was trained with one)."),
-    episodes: int = typer.Option(150, min=1, max=100_000, help="Calibration episodes from train-ask scenes."),
+    episodes: int = typer.Option(CALIBRATION_EPISODES, min=1, max=100_000, help="Calibration episodes from train-ask "
+                                 "scenes (about 400 are needed for a 0.9-confidence bound to clear 0.95 success)."),
     seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed."),
 ) -> None:
-    """Measure each reward configuration's expert proportion on train-ask (for --max-help)."""
+    """Measure each reward configuration's success and expert proportion on train-ask (for --max-help and
+    --target-success)."""
     path = check_output_file(calibration_path(policy), "--policy")  # beside the policy, before the work
     task = get_task(task).name
     frozen, _ = load_agent_or_default(task, agent)

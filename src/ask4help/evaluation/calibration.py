@@ -1,9 +1,21 @@
-"""Deployment by help budget: pick the reward configuration for a target expert proportion.
+"""Deployment by target: pick the reward configuration for what the user needs.
 
-Each configuration's expert proportion is measured on calibration episodes from the
-``train-ask`` scenes (never val); ``--max-help F`` picks the configuration whose measured
-proportion is the largest not above F. The calibration is stored next to the policy as
-``<policy>.calibration.json`` by ``ask4help calibrate``.
+Each configuration's success and expert proportion are measured on calibration episodes from the
+``train-ask`` scenes (never val or test) and stored next to the policy as
+``<policy>.calibration.json`` by ``ask4help calibrate`` (with the success count and the
+proportion's sample variance, so bounds can be taken at any confidence later):
+
+- ``--target-success S --confidence C``: the configuration with the least calibrated help whose
+  success has an exact (Clopper-Pearson) lower confidence bound >= S: if the calibration
+  episodes are a fair sample of the deployment episodes, the chosen configuration's success falls
+  below S with probability at most 1 - C (see :mod:`ask4help.evaluation.bounds`).
+- ``--max-help F --confidence C``: the configuration with the most calibrated help whose expert
+  proportion has an empirical-Bernstein upper bound <= F. Without ``--confidence`` the point
+  estimate is used (the largest measured proportion not above F), as before bounds existed.
+
+How many episodes: with no failure at all, the lower bound at 90% confidence reaches 0.95 only from
+45 episodes and 0.99 from 230; a configuration with true success 0.97 needs about 400 for its
+bound to clear 0.95, hence ``calibrate --episodes 400`` by default (KnowNo used ~400 too).
 """
 
 from __future__ import annotations
@@ -13,9 +25,13 @@ from pathlib import Path
 from pydantic import Field
 from typing_extensions import Annotated, NotRequired, TypedDict
 
+import numpy as np
+
 from ask4help.errors import Ask4HelpError
-from ask4help.evaluation.evaluate import evaluate_helper
+from ask4help.evaluation.bounds import mean_upper_bound, success_lower_bound
+from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.helpers import Ask4HelpHelper
+from ask4help.evaluation.metrics import aggregate
 from ask4help.help.rewards import mean_episode_return
 from ask4help.tasks import get_task
 
@@ -26,6 +42,8 @@ CalibrationRow = TypedDict("CalibrationRow", {
     "reward_config": Annotated[int, Field(ge=0)],
     "expert_proportion": _Fraction,
     "success": _Fraction,
+    "successes": NotRequired[Annotated[int, Field(ge=0)]],  # of ``episodes`` (files from before bounds lack it)
+    "expert_proportion_var": NotRequired[Annotated[float, Field(ge=0, allow_inf_nan=False)]],  # sample variance
     "asked_at_all": NotRequired[_Fraction],
     "expert_actions": NotRequired[Annotated[float, Field(ge=0, allow_inf_nan=False)]],
     "return": NotRequired[float],
@@ -47,7 +65,10 @@ def calibration_path(policy_path: str | Path) -> Path:
     return p.with_name(p.name.removesuffix(".safetensors") + ".calibration.json")
 
 
-def calibrate(setup, agent, policy, episodes: int = 150, seed: int = 0, envs: int = 16, progress=None,
+CALIBRATION_EPISODES = 400
+
+
+def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: int = 0, envs: int = 16, progress=None,
               success_predictor=None) -> dict:
     """Expert proportion and success of every reward configuration on train-ask episodes (with the
     success predictor the policy reads, if it was trained with one)."""
@@ -63,23 +84,69 @@ def calibrate(setup, agent, policy, episodes: int = 150, seed: int = 0, envs: in
     for i in range(len(setup.rewards.fail_costs)):
         if progress:
             progress(i)
-        m = evaluate_helper(setup, agent, Ask4HelpHelper(policy, i), chosen, CALIBRATION_SPLIT, num_envs=envs,
-                            seed=seed, reward_config=i, success_predictor=success_predictor)
+        per_episode = run_helper(setup, agent, Ask4HelpHelper(policy, i), chosen, CALIBRATION_SPLIT, num_envs=envs,
+                                 seed=seed, reward_config=i, success_predictor=success_predictor)
+        m = aggregate(per_episode)
+        ep = np.array([e["expert_proportion"] for e in per_episode])
         rows.append({"reward_config": i, "expert_proportion": m["expert_proportion"], "success": m["success"],
+                     "successes": int(sum(e["success"] == 1.0 for e in per_episode)),
+                     "expert_proportion_var": float(ep.var(ddof=1)) if len(ep) > 1 else 0.0,
                      "asked_at_all": m["asked_at_all"], "expert_actions": m["expert_actions"],
                      "return": mean_episode_return(setup.rewards, i, m)})
     return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "configs": rows}
 
 
-def select_config(calibration: dict, max_help: float) -> int:
-    """The configuration with the largest calibrated expert proportion not above ``max_help``."""
+def _needs_counts(calibration: dict, what: str) -> None:
+    if any("successes" not in r or "expert_proportion_var" not in r for r in calibration["configs"]):
+        raise Ask4HelpError(f"{what} with a bound needs a calibration with success counts and variances (written "
+                            "before bounds existed); recalibrate with ask4help calibrate")
+
+
+def help_upper_bound(calibration: dict, row: dict, confidence: float) -> float:
+    """The empirical-Bernstein upper bound of a row's expert proportion."""
+    return mean_upper_bound(row["expert_proportion"], row["expert_proportion_var"], calibration["episodes"], confidence)
+
+
+def success_bound(calibration: dict, row: dict, confidence: float) -> float:
+    """The Clopper-Pearson lower bound of a row's success."""
+    return success_lower_bound(row["successes"], calibration["episodes"], confidence)
+
+
+def select_config(calibration: dict, max_help: float, confidence: float | None = None) -> int:
+    """The configuration with the largest calibrated expert proportion not above ``max_help``; with
+    ``confidence``, whose upper confidence bound is not above it."""
     if not 0.0 <= max_help <= 1.0:
         raise Ask4HelpError(f"--max-help must be a fraction in [0, 1], got {max_help}")
-    ok = [r for r in calibration["configs"] if r["expert_proportion"] <= max_help]
+    rows = calibration["configs"]
+    if confidence is None:
+        help_of = {r["reward_config"]: r["expert_proportion"] for r in rows}
+    else:
+        _needs_counts(calibration, "--max-help")
+        help_of = {r["reward_config"]: help_upper_bound(calibration, r, confidence) for r in rows}
+    ok = [r for r in rows if help_of[r["reward_config"]] <= max_help]
     if not ok:
-        least = min(r["expert_proportion"] for r in calibration["configs"])
-        raise Ask4HelpError(f"no reward configuration asks for at most {max_help:.3f} help (the least is {least:.3f})")
+        least = min(help_of.values())
+        what = "asks for" if confidence is None else f"has a {confidence:g}-confidence upper bound of"
+        raise Ask4HelpError(f"no reward configuration {what} at most {max_help:.3f} help (the least is {least:.3f})")
     return max(ok, key=lambda r: (r["expert_proportion"], -r["reward_config"]))["reward_config"]
+
+
+def select_for_success(calibration: dict, target: float, confidence: float = 0.9) -> int:
+    """The configuration with the least calibrated expert proportion whose success has a
+    ``confidence`` lower bound of at least ``target``."""
+    if not 0.0 <= target <= 1.0:
+        raise Ask4HelpError(f"--target-success must be a fraction in [0, 1], got {target}")
+    _needs_counts(calibration, "--target-success")
+    rows = calibration["configs"]
+    bound = {r["reward_config"]: success_bound(calibration, r, confidence) for r in rows}
+    ok = [r for r in rows if bound[r["reward_config"]] >= target]
+    if not ok:
+        best = max(rows, key=lambda r: bound[r["reward_config"]])
+        raise Ask4HelpError(f"no reward configuration reaches success {target:.3f} at confidence {confidence:g} on "
+                            f"{calibration['episodes']} calibration episodes (the best lower bound is "
+                            f"{bound[best['reward_config']]:.3f}, configuration {best['reward_config']}); lower the "
+                            "target or calibrate on more episodes")
+    return min(ok, key=lambda r: (r["expert_proportion"], r["reward_config"]))["reward_config"]
 
 
 def load_calibration(policy_path: str | Path, num_configs: int | None = None) -> dict | None:

@@ -15,7 +15,7 @@ from ask4help.agents.base import FrozenAgent
 from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.evaluation.metrics import aggregate
 from ask4help.experts.base import Expert
-from ask4help.help.loop import HELP_METRICS
+from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS
 from ask4help.help.runner import interleave, run_episodes
 from ask4help.help.train import HelpSetup, make_help_env
 
@@ -51,7 +51,7 @@ def run_helper(
         expert.seed(seed)
     helper.reset(num_envs, seed)
     quota = [len(episodes[i::num_envs]) for i in range(num_envs)]
-    keys = (*HELP_METRICS, *loop.metric_keys)
+    keys = (*HELP_METRICS, *BURDEN_METRICS, *loop.metric_keys)
     try:
         per_env = run_episodes(loop, quota, lambda obs, start: helper.decide(HelperInputs.of(loop), obs, start), seed)
     finally:

@@ -18,10 +18,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 from pydantic import Field  # noqa: E402
 from typing_extensions import Annotated, NotRequired, TypedDict  # noqa: E402
 
-from ask4help.help.loop import HELP_METRICS  # noqa: E402
+from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS  # noqa: E402
 from ask4help.outputs import write_bytes_atomic, write_text_atomic  # noqa: E402
 
-COLUMNS = ("method", "param", *HELP_METRICS, "episodes", *(f"{k}_std" for k in HELP_METRICS))
+METRICS = (*HELP_METRICS, *BURDEN_METRICS)
+COLUMNS = ("method", "param", *METRICS, "episodes", *(f"{k}_std" for k in METRICS))
 TABLES = ("points", "ce", "mn", "budget", "ablation", "deploy")
 
 # one row of a results table: the method, its parameter, every help metric and its std over repeats
@@ -31,6 +32,8 @@ ResultRow = TypedDict("ResultRow", {
     "episodes": Annotated[int, Field(ge=1)],
     **{k: float for k in HELP_METRICS},
     **{f"{k}_std": float for k in HELP_METRICS},
+    **{k: NotRequired[float] for k in BURDEN_METRICS},  # results written before they existed lack them
+    **{f"{k}_std": NotRequired[float] for k in BURDEN_METRICS},
 })
 Rows = list[ResultRow]
 ResultsFile = TypedDict("ResultsFile", {
@@ -49,8 +52,9 @@ def read_results(path: Path) -> tuple[dict, dict]:
     return tables, {k: v for k, v in data.items() if k not in tables}
 
 LABELS = {"ask4help": "Ask4Help", "nh": "Naive Helper", "mc": "Model Confusion", "none": "agent alone",
-          "expert": "expert alone"}
-STYLE = {"ask4help": "o-", "nh": "s--", "mc": "^--"}
+          "expert": "expert alone", "oracle": "takeover oracle (bound)"}
+STYLE = {"ask4help": "o-", "nh": "s--", "mc": "^--", "oracle": "k-"}
+SUCCESS_LEVELS = (0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
 
 
 def write_results(out: Path, results: dict, meta: dict) -> None:
@@ -67,7 +71,7 @@ def write_results(out: Path, results: dict, meta: dict) -> None:
 
 def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: list[dict] | None = None) -> None:
     fig, ax = plt.subplots(figsize=(6, 4.5))
-    for method in ("ask4help", "nh", "mc"):
+    for method in ("oracle", "ask4help", "nh", "mc"):
         rows = sorted((p for p in points if p["method"] == method), key=lambda p: p["expert_proportion"])
         if rows:
             ax.errorbar([100 * p["expert_proportion"] for p in rows], [100 * p[metric] for p in rows],
@@ -103,11 +107,14 @@ def _pct(row: dict, key: str) -> str:
 
 
 def _table(rows: list[dict], param_name: str) -> list[str]:
-    lines = [f"| method | {param_name} | EP (%) | SR (%) | SPL (%) | EA | EL | requests |", "|---|---|---|---|---|---|---|---|"]
+    lines = [f"| method | {param_name} | EP (%) | SR (%) | SPL (%) | EA | EL | requests | hand-back (%) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        handback = f"{100 * r['handback_success']:.1f}" if "handback_success" in r else "n/a"
         lines.append(
             f"| {r['method']} | {r['param']} | {_pct(r, 'expert_proportion')} | {_pct(r, 'success')} | "
-            f"{_pct(r, 'spl')} | {r['expert_actions']:.1f} | {r['episode_length']:.1f} | {r['help_requests']:.2f} |"
+            f"{_pct(r, 'spl')} | {r['expert_actions']:.1f} | {r['episode_length']:.1f} | {r['help_requests']:.2f} | "
+            f"{handback} |"
         )
     return lines
 
@@ -138,6 +145,12 @@ def findings(results: dict) -> list[str]:
         best = max(within, key=lambda p: p["success"])
         out.append(f"Best Ask4Help success with at most 20% expert proportion: {100 * best['success']:.1f}% "
                    f"at {100 * best['expert_proportion']:.1f}% (configuration {best['param']}).")
+    for row in results.get("deploy", []):
+        flag, _, target = row["method"].partition(" ")
+        if flag == "--target-success":
+            met = "met" if row["success"] >= float(target) else "MISSED"
+            out.append(f"--target-success {target}: configuration {row['param']} reached {100 * row['success']:.1f}% "
+                       f"success at {100 * row['expert_proportion']:.1f}% expert proportion on this split ({met}).")
     ours = [p for p in pts if p["method"] == "ask4help"]
     for method, name in (("nh", "Naive Helper"), ("mc", "Model Confusion")):
         base = [p for p in pts if p["method"] == method]
@@ -167,10 +180,16 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
     lines = [f"# Ask4Help report: {meta.get('task')} / {meta.get('split')}", ""]
     lines += [f"- {k}: {v}" for k, v in meta.items() if k != "run"]  # the whole run is in results.json
     lines += ["", "![success vs help](success_vs_help.png) ![spl vs help](spl_vs_help.png)", ""]
-    lines += ["## Help needed for a success level", "", "| success | Ask4Help EP | NH EP | MC EP |", "|---|---|---|---|"]
-    for level in (0.6, 0.7, 0.8, 0.9):
-        cells = [help_needed(curve, m, level) for m in ("ask4help", "nh", "mc")]
-        lines.append(f"| {level:.0%} | " + " | ".join("never" if c is None else f"{100 * c:.1f}%" for c in cells) + " |")
+    lines += ["## Help needed for a success level", "",
+              "The least expert proportion at which each method reaches the success level; the oracle is the "
+              "hindsight takeover bound (see evaluation/oracle.py), and the last column Ask4Help's help over the "
+              "oracle's.", "",
+              "| success | Ask4Help EP | NH EP | MC EP | oracle EP | Ask4Help / oracle |", "|---|---|---|---|---|---|"]
+    for level in SUCCESS_LEVELS:
+        cells = [help_needed(curve, m, level) for m in ("ask4help", "nh", "mc", "oracle")]
+        ratio = "n/a" if cells[0] is None or not cells[3] else f"{cells[0] / cells[3]:.1f}x"
+        lines.append(f"| {level:.0%} | " + " | ".join("never" if c is None else f"{100 * c:.1f}%" for c in cells)
+                     + f" | {ratio} |")
     lines += ["", "## Trade-off points (mean ± std over repeats)", ""]
     lines += _table(points, "param (config i / p / eps)")
     sections = (
@@ -178,8 +197,8 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
         ("mn", "Heuristic: M agent steps, then N expert steps, then the episode ends", "M x N"),
         ("budget", "Expert available for at most 20 steps per episode", "config / eps"),
         ("ablation", "Ablations: Ask4Help policies trained with other inputs, same configurations", "config i"),
-        ("deploy", "Deployment by help budget: --max-help target (calibrated on train-ask) against help achieved on "
-                   "this split", "chosen config"),
+        ("deploy", "Deployment by target: --max-help / --target-success (calibrated on train-ask) against what "
+                   "was achieved on this split", "chosen config"),
     )
     for key, title, param in sections:
         if results.get(key):

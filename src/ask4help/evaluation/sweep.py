@@ -1,5 +1,6 @@
 """The success-versus-help sweep: Ask4Help over its reward configurations, NH over p, MC over eps,
-plus the agent alone and the expert alone; every point the mean of R repeats with std.
+plus the agent alone, the expert alone and the hindsight takeover oracle's frontier
+(:mod:`ask4help.evaluation.oracle`); every point the mean of R repeats with std.
 
 A sweep is a plan of :class:`Point` values (:func:`plan`, then :func:`plan_dependent` for what
 needs the first results) measured by a serial or forked executor (:func:`run_sweep`).
@@ -21,6 +22,7 @@ from ask4help.evaluation import helpers as H
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.executor import make_executor
 from ask4help.evaluation.metrics import aggregate, aggregate_repeats
+from ask4help.evaluation.oracle import OracleUnavailable, oracle_points
 from ask4help.help.train import HelpSetup
 from ask4help.tasks import get_task
 
@@ -35,6 +37,9 @@ class SweepConfig:
     budget: int = 20
     report_config: int | None = None  # the Ask4Help configuration used in the extra tables
     max_help_targets: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2)
+    success_targets: tuple[float, ...] = (0.9, 0.95)  # --target-success rows (a calibration with counts)
+    confidence: float = 0.9  # of the --target-success bound
+    oracle: bool = True  # the hindsight takeover oracle's curve (evaluation/oracle.py)
     # configurations swept for each ablation policy (None: reward_configs); a subset keeps the
     # paper-size sweep affordable with several ablations
     ablation_configs: tuple[int, ...] | None = (0, 1, 3, 6, 9, 14, 19, 29)
@@ -157,32 +162,43 @@ def plan(inputs: SweepInputs, cfg: SweepConfig) -> list[Point]:
     return pts
 
 
-def plan_dependent(inputs: SweepInputs, cfg: SweepConfig, out: dict) -> tuple[list[Point], list[tuple[float, int]]]:
+def plan_dependent(inputs: SweepInputs, cfg: SweepConfig, out: dict) -> tuple[list[Point], list[tuple[str, float, int]]]:
     """The points that depend on the first results: the budget row of the best MC margin, and the
-    configurations of deployment targets (``--max-help``) that were not swept; with the
-    ``(target, configuration)`` pairs of the deployment rows."""
+    configurations of deployment targets (``--max-help``, ``--target-success``) that were not
+    swept; with the ``(flag, target, configuration)`` of the deployment rows."""
     mc_eps = best_mc_eps(out["points"])
     pts = [Point("budget", "mc", mc_eps, partial(H.ModelConfusion, mc_eps), setup=_budget_setup(inputs, cfg))]
-    deploy: list[tuple[float, int]] = []
+    deploy: list[tuple[str, float, int]] = []
     if inputs.calibration is not None:
-        from ask4help.evaluation.calibration import select_config
+        from ask4help.evaluation.calibration import select_config, select_for_success
 
         swept = {p["param"] for p in out["points"] if p["method"] == "ask4help"}
-        for target in cfg.max_help_targets:
+        wanted = [("--max-help", t, lambda t: select_config(inputs.calibration, t)) for t in cfg.max_help_targets]
+        if _has_counts(inputs.calibration):
+            wanted += [("--target-success", t, lambda t: select_for_success(inputs.calibration, t, cfg.confidence))
+                       for t in cfg.success_targets]
+        for flag, target, select in wanted:
             try:
-                i = select_config(inputs.calibration, target)
-            except Ask4HelpError:  # no configuration asks that little
+                i = select(target)
+            except Ask4HelpError:  # no configuration asks that little (or reaches that success)
                 continue
-            deploy.append((target, i))
+            deploy.append((flag, target, i))
             if i not in swept:
                 swept.add(i)
                 pts.append(Point("extra", "ask4help", i, partial(H.Ask4HelpHelper, inputs.policy, i), reward_config=i))
     return pts, deploy
 
 
+def _has_counts(calibration: dict) -> bool:
+    return all("successes" in r and "expert_proportion_var" in r for r in calibration["configs"])
+
+
 def count_points(inputs: SweepInputs, cfg: SweepConfig) -> int:
     """How many progress ticks :func:`run_sweep` gives (for a progress bar)."""
-    return len(plan(inputs, cfg)) + 1 + (len(cfg.max_help_targets) if inputs.calibration is not None else 0)
+    n = len(plan(inputs, cfg)) + 1 + int(cfg.oracle)
+    if inputs.calibration is not None:
+        n += len(cfg.max_help_targets) + (len(cfg.success_targets) if _has_counts(inputs.calibration) else 0)
+    return n
 
 
 def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
@@ -201,13 +217,20 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
                 inputs.progress(f"{pt.table}: {pt.method} {pt.param}")
 
     execute(plan(inputs, cfg))
+    if cfg.oracle:
+        try:
+            out["points"] += oracle_points(inputs.setup, inputs.agent, inputs.episodes, inputs.split, cfg.repeats,
+                                           cfg.seed)
+            inputs.progress("points: oracle")
+        except OracleUnavailable as e:  # a task whose env has no get_state / set_state
+            inputs.progress(f"points: oracle skipped ({e})")
     dependent, deploy = plan_dependent(inputs, cfg, out)
     execute(dependent)
     extra = out.pop("extra")
-    for target, i in deploy:
+    for flag, target, i in deploy:
         row = next(p for p in out["points"] + extra if p["method"] == "ask4help" and p["param"] == i)
-        inputs.progress(f"deploy: max help {target}")
-        out["deploy"].append({**row, "method": f"--max-help {target}", "param": i})
+        inputs.progress(f"deploy: {flag} {target}")
+        out["deploy"].append({**row, "method": f"{flag} {target}", "param": i})
     return out
 
 

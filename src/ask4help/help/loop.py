@@ -69,6 +69,9 @@ HELP_METRICS = (
     "longest_expert_span",
     "help_requests",
 )
+# what a person serving the agent bears, per episode: separate help requests (= help_requests), and
+# whether the agent finished the job itself after the expert's last step (a successful hand-back)
+BURDEN_METRICS = ("interruptions", "handback_success")
 
 
 def episode_help_metrics(expert_steps: Sequence[bool]) -> dict[str, float]:
@@ -202,6 +205,9 @@ class HelpVectorEnv(gym.vector.VectorEnv):
                 # a cut by the step limit (the M x N heuristic) is a failure, whatever the env says
                 metrics = episode_metrics(info, len(self.who[i]), self.metric_keys, failed=cut)
                 metrics.update(episode_help_metrics(self.who[i]))
+                metrics["interruptions"] = metrics["help_requests"]
+                metrics["handback_success"] = float(metrics["success"] == 1.0 and metrics["asked_at_all"] == 1.0
+                                                    and not self.who[i][-1])
                 metrics["reward_config"] = float(self.reward_config[i])
                 finished[i] = metrics
                 done[i], succeeded[i] = True, metrics["success"] == 1.0

@@ -1,0 +1,167 @@
+"""The oracle frontier: the least help a takeover helper could need, found in hindsight.
+
+For each episode the oracle first watches the agent alone, its randomness fixed per episode (the
+help loop seeded with ``(seed, episode index)``, one env), and keeps the env's state before every
+step. If the agent succeeds the episode costs nothing. If it fails (a wrong End, or the step
+limit), the oracle looks back at every state ``s_t`` the agent reached (after ``t`` agent steps)
+and runs the task's expert from a copy of it to the end: the expert takes over at the step where
+that is cheapest, by expert proportion ``d / (t + d)`` (``objective="proportion"``, the default)
+or by expert steps ``d`` (``objective="steps"``). An episode the expert cannot finish from any of
+those states stays a failure.
+
+The curve: rescuing the ``k`` cheapest failing episodes gives success ``(S0 + k) / N`` at expert
+proportion ``(sum of their costs) / N`` (the mean over episodes of each one's proportion, as every
+other helper is measured), the least for that success. Points are taken at fractions ``q`` of
+the rescuable failures (``param``) and averaged over seeds like every other point.
+
+What the oracle knows: the agent's own trajectory with its randomness (so whether it will fail,
+and every state it passes through), and the expert's exact result from each of those states.
+What it does not know, and so never does: what the agent would do after the expert handed control
+back (the agent's beliefs after expert steps are another trajectory), so it takes over at most
+once per episode and keeps the expert to the end.
+
+Why it is a bound: a helper that hands over to the expert once (at step ``t``) and never back, on
+the same agent randomness, sees exactly the agent's first ``t`` steps alone, and then needs the
+expert's steps from ``s_t``; the oracle takes the cheapest ``t`` for each episode and the
+cheapest episodes for each success level, so no such helper reaches a success level with less
+help. For helpers that hand back (Ask4Help may) it is not a strict bound: a single expert step
+that puts the agent back on track can cost less than a takeover. How often that happens is what
+``handback_success`` measures. Ask4Help and the baselines are evaluated with the help loop's batch
+randomness, so the comparison is on the same episodes and agent, in distribution, not draw for draw.
+
+The task's env must offer ``get_state()`` / ``set_state()`` (through wrappers), as ObjectNav does.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ask4help.errors import Ask4HelpError
+from ask4help.evaluation.metrics import aggregate, aggregate_repeats
+from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS
+from ask4help.help.train import HelpSetup, make_help_env
+from ask4help.tasks import episode_metrics, get_task
+
+OBJECTIVES = ("proportion", "steps")
+FRACTIONS = tuple(np.round(np.linspace(0.0, 1.0, 21), 3))  # of the rescuable failures
+
+
+@dataclass(frozen=True)
+class OracleEpisode:
+    """One episode in hindsight: the agent alone, and the cheapest takeover when it fails."""
+
+    alone: dict  # the episode's metrics with the agent alone (every HELP_METRICS key)
+    rescued: dict | None  # the metrics with the expert taking over at ``takeover_step`` (None: none works)
+    takeover_step: int | None = None
+
+    @property
+    def cost(self) -> float:
+        """The rescue's expert proportion (inf when it cannot be rescued, 0 when it needs none)."""
+        if self.alone["success"] == 1.0:
+            return 0.0
+        return math.inf if self.rescued is None else self.rescued["expert_proportion"]
+
+
+class OracleUnavailable(Ask4HelpError):
+    """The task's env cannot give the oracle what it needs (``get_state`` / ``set_state``)."""
+
+
+def _episode_seed(seed: int, index: int) -> int:
+    return zlib.crc32(f"oracle/{seed}/{index}".encode()) & 0x7FFFFFFF
+
+
+def _state_io(env):
+    try:
+        get, set_ = env.get_wrapper_attr("get_state"), env.get_wrapper_attr("set_state")
+        if callable(get) and callable(set_):
+            return get, set_
+    except AttributeError:
+        pass
+    raise OracleUnavailable("the oracle needs get_state() / set_state() on the task's env (to run the expert from "
+                            "the states the agent reached); this task's env has none")
+
+
+def _expert_from(env, expert, state: dict, t: int, keys: Sequence[str]) -> dict | None:
+    """The metrics of the episode when the expert takes over from ``state`` (after ``t`` agent steps)
+    and acts to the end; None when it fails."""
+    _, set_state = _state_io(env)
+    set_state(state)
+    d = 0
+    while True:
+        _, _, term, trunc, info = env.step(int(expert.act(env)))
+        d += 1
+        if term or trunc:
+            m = episode_metrics(info, t + d, keys)
+            if m["success"] != 1.0:
+                return None
+            m.update({"expert_proportion": d / (t + d), "expert_actions": float(d), "asked_at_all": 1.0,
+                      "longest_expert_span": float(d), "help_requests": 1.0, "interruptions": 1.0,
+                      "handback_success": 0.0})
+            return m
+
+
+def trace_episode(setup: HelpSetup, agent, episode, index: int, split: str, seed: int = 0,
+                  objective: str = "proportion", expert=None) -> OracleEpisode:
+    """The agent alone on one episode (its randomness from ``(seed, index)``), then the cheapest takeover."""
+    if objective not in OBJECTIVES:
+        raise Ask4HelpError(f"unknown oracle objective {objective!r}; expected one of: {', '.join(OBJECTIVES)}")
+    task = get_task(setup.task)
+    expert = expert or task.make_expert()
+    loop = make_help_env(setup, agent, split, 1, expert=expert, fixed_reward_config=0, episodes=[episode])
+    keys = (*HELP_METRICS, *BURDEN_METRICS, *loop.metric_keys)
+    try:
+        env = loop.envs[0]
+        get_state, _ = _state_io(env)
+        loop.reset(seed=_episode_seed(seed, index))
+        states, alone = [], None
+        while alone is None:
+            states.append(get_state())
+            _, _, _, _, infos = loop.step(np.zeros(1, dtype=np.int64))
+            if infos:
+                block = infos["episode_metrics"]
+                alone = {k: float(block[k][0]) for k in keys if block.get("_" + k, [False])[0]}
+        if alone["success"] == 1.0:
+            return OracleEpisode(alone, None)
+        best, best_t, best_key = None, None, math.inf
+        for t, state in enumerate(states):
+            m = _expert_from(env, expert, state, t, loop.metric_keys)
+            if m is None:
+                continue
+            key = m["expert_proportion"] if objective == "proportion" else m["expert_actions"]
+            if key < best_key:
+                best, best_t, best_key = m, t, key
+        if best is not None:
+            best = {k: best.get(k, alone.get(k, float("nan"))) for k in keys}
+        return OracleEpisode(alone, best, best_t)
+    finally:
+        loop.close()
+
+
+def frontier(traced: Sequence[OracleEpisode], fractions: Sequence[float] = FRACTIONS) -> list[dict]:
+    """Per fraction ``q`` of the rescuable failures (cheapest first): the mean metrics over episodes."""
+    order = sorted((i for i, e in enumerate(traced) if math.isfinite(e.cost) and e.cost > 0),
+                   key=lambda i: (traced[i].cost, i))
+    rows = []
+    for q in fractions:
+        rescued = set(order[:int(round(q * len(order)))])
+        rows.append(aggregate([e.rescued if i in rescued else e.alone for i, e in enumerate(traced)]))
+    return rows
+
+
+def oracle_points(setup: HelpSetup, agent, episodes: Sequence, split: str, repeats: int = 1, seed: int = 0,
+                  objective: str = "proportion") -> list[dict]:
+    """The oracle's curve as results rows (method ``"oracle"``, param ``q``), mean and std over ``repeats`` seeds."""
+    per_seed = []
+    for r in range(repeats):
+        traced = [trace_episode(setup, agent, e, i, split, seed + r, objective) for i, e in enumerate(episodes)]
+        per_seed.append(frontier(traced))
+    return [{"method": "oracle", "param": float(q), **aggregate_repeats([rows[j] for rows in per_seed])}
+            for j, q in enumerate(FRACTIONS)]
+
+
+__all__ = ["FRACTIONS", "OBJECTIVES", "OracleEpisode", "OracleUnavailable", "frontier", "oracle_points", "trace_episode"]

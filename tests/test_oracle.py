@@ -1,0 +1,179 @@
+"""The hindsight takeover oracle on hand-made episodes: a corridor of G cells, an expert that walks
+right and calls Done, and scripted agents whose failures happen at known steps."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+from ask4help import Task
+from ask4help.agents.base import AgentStep, FrozenAgent
+from ask4help.evaluation.oracle import FRACTIONS, frontier, oracle_points, trace_episode
+from ask4help.experts.base import Expert
+from ask4help.help.train import HelpSetup
+from ask4help.config import HelpLoopConfig
+
+G, H = 6, 20  # the goal cell, the step limit
+RIGHT, STAY, DONE = 0, 1, 2
+
+
+class Corridor(gym.Env):
+    """Start at 0; RIGHT moves one cell, DONE ends (success at the goal), H steps at most."""
+
+    def __init__(self):
+        self.max_steps = H
+        self.observation_space = spaces.Dict({"pos": spaces.Box(0, G, (1,), np.float32)})
+        self.action_space = spaces.Discrete(3)
+        self.pos = self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.pos, self.t = 0, 0
+        return self._obs(), {}
+
+    def _obs(self):
+        return {"pos": np.array([self.pos], np.float32)}
+
+    def step(self, a):
+        self.t += 1
+        if a == DONE:
+            return self._obs(), 0.0, True, False, {"success": self.pos == G, "shortest_path_length": G + 1}
+        if a == RIGHT:
+            self.pos = min(self.pos + 1, G)
+        return self._obs(), 0.0, False, self.t >= H, {"success": False} if self.t >= H else {}
+
+    def get_state(self):
+        return {"pos": self.pos, "t": self.t}
+
+    def set_state(self, s):
+        self.pos, self.t = s["pos"], s["t"]
+
+
+class WalkRight(Expert):
+    def act(self, env):
+        return DONE if env.unwrapped.pos == G else RIGHT
+
+
+class Scripted(FrozenAgent):
+    """Walks right until cell ``stop`` then calls Done there (``stop=None``: stays forever)."""
+
+    def __init__(self, stop: int | None):
+        super().__init__()
+        self.stop, self.num_actions, self.belief_size = stop, 3, 2
+
+    def initial_state(self, b):
+        return torch.zeros(1, b, 2)
+
+    def step(self, obs, state, episode_start):
+        pos = obs["pos"][:, 0]
+        logits = torch.full((len(pos), 3), -30.0)
+        if self.stop is None:
+            logits[:, STAY] = 30.0
+        else:
+            logits[torch.arange(len(pos)), torch.where(pos >= self.stop, DONE, RIGHT)] = 30.0
+        return AgentStep(logits, state, torch.zeros(len(pos), 2))
+
+
+TASK = Task(name="oracle-corridor", make_env=lambda split, seed: Corridor(), make_expert=WalkRight,
+            splits=("train-ask", "val"))
+SETUP = HelpSetup(task="oracle-corridor", loop=HelpLoopConfig(progress_obs=False, action_obs=False))
+
+
+@pytest.fixture(autouse=True)
+def _registered():
+    from ask4help.tasks import get_task
+
+    get_task(TASK)
+
+
+def test_a_wrong_end_at_a_known_step_is_taken_over_just_before_it():
+    # the agent walks to cell 2 (2 steps) and calls Done there at step 3: a failure
+    ep = trace_episode(SETUP, Scripted(stop=2), 0, 0, "val")
+    assert ep.alone["success"] == 0.0 and ep.alone["episode_length"] == 3
+    # the cheapest takeover: after the 2 good steps, the expert walks 4 cells and calls Done
+    assert ep.takeover_step == 2
+    assert ep.rescued["success"] == 1.0 and ep.rescued["expert_actions"] == 5 and ep.rescued["episode_length"] == 7
+    assert ep.rescued["expert_proportion"] == pytest.approx(5 / 7)
+    assert ep.rescued["spl"] == pytest.approx(1.0)  # 7 actions is the shortest path
+
+
+def test_a_time_out_is_taken_over_at_the_last_step_that_still_leaves_the_expert_time():
+    ep = trace_episode(SETUP, Scripted(stop=None), 0, 0, "val")
+    assert ep.alone["success"] == 0.0 and ep.alone["episode_length"] == H
+    # the expert needs G + 1 = 7 steps; the latest start that fits in H = 20 steps is t = 13
+    assert ep.takeover_step == H - (G + 1)
+    assert ep.rescued["expert_proportion"] == pytest.approx(7 / 20)
+    # by expert steps every start costs 7: the first is kept
+    by_steps = trace_episode(SETUP, Scripted(stop=None), 0, 0, "val", objective="steps")
+    assert by_steps.takeover_step == 0 and by_steps.rescued["expert_actions"] == 7
+
+
+def test_an_agent_that_succeeds_costs_nothing():
+    ep = trace_episode(SETUP, Scripted(stop=G), 0, 0, "val")
+    assert ep.alone["success"] == 1.0 and ep.rescued is None and ep.cost == 0.0
+
+
+def test_the_frontier_rescues_the_cheapest_failures_first():
+    traced = [trace_episode(SETUP, Scripted(stop=s), 0, 0, "val") for s in (G, 2, None, 5)]
+    costs = sorted(e.cost for e in traced if e.cost > 0)
+    assert costs == pytest.approx([2 / 7, 7 / 20, 5 / 7])  # stop=5, the time-out, stop=2
+    rows = frontier(traced, fractions=(0.0, 1 / 3, 2 / 3, 1.0))
+    assert [r["success"] for r in rows] == pytest.approx([0.25, 0.5, 0.75, 1.0])
+    # cheapest first: stop=5 (2/7), then the time-out (7/20), then stop=2 (5/7)
+    assert [r["expert_proportion"] for r in rows] == pytest.approx(
+        [0.0, 2 / 7 / 4, (2 / 7 + 7 / 20) / 4, (2 / 7 + 7 / 20 + 5 / 7) / 4])
+
+
+def test_oracle_points_are_results_rows():
+    rows = oracle_points(SETUP, Scripted(stop=2), [0, 1, 2], "val", repeats=2)
+    assert [r["param"] for r in rows] == list(FRACTIONS) and all(r["method"] == "oracle" for r in rows)
+    assert rows[0]["success"] == 0.0 and rows[-1]["success"] == 1.0 and rows[-1]["success_std"] == 0.0
+    assert rows[-1]["expert_proportion"] == pytest.approx(5 / 7)
+
+
+def test_a_task_without_state_is_refused_in_one_line():
+    from ask4help.errors import Ask4HelpError
+    from ask4help.tasks import get_task
+
+    bare = Task(name="oracle-corridor-nostate", make_env=lambda split, seed: _Bare(), make_expert=WalkRight,
+                splits=("train-ask", "val"))
+    get_task(bare)
+    with pytest.raises(Ask4HelpError, match="get_state"):
+        trace_episode(HelpSetup(task=bare.name, loop=SETUP.loop), Scripted(stop=2), 0, 0, "val")
+
+
+class _Bare(Corridor):
+    get_state = None
+    set_state = None
+
+
+def _play(asks_at: set[int]) -> dict:
+    """One corridor episode of the agent that succeeds alone (walks right, Done at the goal), with
+    the expert taking the steps in ``asks_at``."""
+    from ask4help.help.train import make_help_env
+
+    loop = make_help_env(SETUP, Scripted(stop=G), "val", 1, fixed_reward_config=0, episodes=[0])
+    loop.reset(seed=0)
+    t = 0
+    while True:
+        _, _, _, _, infos = loop.step(np.array([int(t in asks_at)]))
+        t += 1
+        if infos:
+            return {k: float(v[0]) for k, v in infos["episode_metrics"].items() if not k.startswith("_")}
+
+
+@pytest.mark.parametrize("asks, interruptions, handback", [
+    (set(), 0, 0),          # no help: nothing to hand back
+    ({1, 2}, 1, 1),         # one request of two steps, then the agent finishes the job
+    ({1, 3}, 2, 1),         # two separate requests
+    ({1, G}, 2, 0),         # the expert takes the final Done: no hand-back
+])
+def test_burden_metrics_on_hand_computed_episodes(asks, interruptions, handback):
+    m = _play(asks)
+    assert m["success"] == 1.0 and m["episode_length"] == G + 1
+    assert m["interruptions"] == m["help_requests"] == interruptions
+    assert m["handback_success"] == handback
+    assert m["expert_proportion"] == pytest.approx(len(asks) / (G + 1))
