@@ -46,7 +46,7 @@ def root(
 
 def _register() -> None:
     # each module adds its command to ``app``
-    from ask4help.cli import evaluate, sweep, train, train_agent, train_success_predictor  # noqa: F401
+    from ask4help.cli import evaluate, human, replay, sweep, train, train_agent, train_success_predictor  # noqa: F401
 
 
 def _one_line_warnings() -> None:

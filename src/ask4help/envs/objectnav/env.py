@@ -41,6 +41,10 @@ NUM_ACTIONS = 4
 
 class ObjectNavEnv(MiniGridEnv):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+    # the names of the actions, and the keys a person answers a help request with
+    # (``ask4help human serve``: W / ArrowUp, A / ArrowLeft, D / ArrowRight, E; keys in lower case)
+    action_names = ("MoveAhead", "RotateLeft", "RotateRight", "End")
+    human_keys = {"w": 0, "arrowup": 0, "a": 1, "arrowleft": 1, "d": 2, "arrowright": 2, "e": 3}
 
     def __init__(
         self,

@@ -1,0 +1,158 @@
+"""``ask4help human serve`` and ``ask4help human report``: a person as the expert."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import typer
+
+from ask4help.cli.app import app
+from ask4help.cli.common import (AGENT_HELP, MAX_SEED, TASK_HELP, default_policy_path, load_agent_or_default,
+                                 load_policy_or_default, path_arg)
+from ask4help.errors import Ask4HelpError
+from ask4help.shipped import record_path
+from ask4help.tasks import Task, get_task
+
+human_app = typer.Typer(help="A person as the expert: a local web page for trials, and their report.",
+                        no_args_is_help=True, rich_markup_mode=None)
+app.add_typer(human_app, name="human")
+
+
+def load_ask4help(task: Task, agent: Path | None, policy: Path | None, success_predictor: Path | None,
+                  reward_config: int | None, max_help: float | None) -> dict:
+    """The frozen agent and the Ask4Help policy at one reward configuration (``--reward-config``,
+    or the calibrated one for ``--max-help``), as ``ask4help evaluate --helper ask4help`` loads them."""
+    from ask4help.cli.evaluate import config_for_max_help
+
+    frozen, agent_path = load_agent_or_default(task, agent)
+    predictor = None
+    if success_predictor is not None:
+        from ask4help.help.success_predictor import load_success_predictor
+
+        predictor = load_success_predictor(success_predictor, task.name, frozen.belief_size)
+    net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
+    n = len(setup.rewards.fail_costs)
+    if reward_config is not None and max_help is not None:
+        raise Ask4HelpError("give --reward-config or --max-help, not both")
+    if max_help is not None:
+        reward_config = config_for_max_help(task.name, policy, setup, frozen, net, max_help, predictor)
+    if reward_config is None:
+        raise Ask4HelpError(f"give --reward-config I (0..{n - 1}) or --max-help F")
+    if not 0 <= reward_config < n:
+        raise Ask4HelpError(f"--reward-config {reward_config} out of range; expected 0..{n - 1}")
+    return {"agent": frozen, "agent_path": agent_path, "policy": net, "setup": setup, "predictor": predictor,
+            "reward_config": reward_config, "policy_path": record_path(policy or default_policy_path(task))}
+
+
+def study_episodes(task: Task, split: str, n: int, seed: int) -> tuple[list, list[dict]]:
+    """``n`` episodes of ``split`` (spread over the fixed list, so over its scenes; or drawn by
+    seed) and how to find each again."""
+    from ask4help.cli.sweep import spread
+
+    task.check_split(split)
+    if task.has_fixed_episodes(split):
+        full = task.episodes(split)
+        idx = spread(list(range(len(full))), n)
+        return [full[i] for i in idx], [{"list_index": i} for i in idx]
+    seeds = task.episodes(split, n, seed)
+    return seeds, [{"seed": s} for s in seeds]
+
+
+def build_study(task: str, split: str, agent, policy, success_predictor, reward_config, max_help, episodes: int,
+                seed: int, step_delay: float):
+    from ask4help.agents.base import weights_checksum
+    from ask4help.human.keys import action_keys
+    from ask4help.human.session import Study
+
+    task_obj = get_task(task)
+    chosen, refs = study_episodes(task_obj, split, episodes, seed)
+    env = task_obj.env(split, 0)
+    names, keys = action_keys(env)
+    env.close()
+    loaded = load_ask4help(task_obj, agent, policy, success_predictor, reward_config, max_help)
+    return Study(task=task_obj, split=split, episodes=chosen, episode_refs=refs, setup=loaded["setup"],
+                 agent=loaded["agent"], agent_path=loaded["agent_path"], agent_checksum=weights_checksum(loaded["agent"]),
+                 policy=loaded["policy"], policy_path=loaded["policy_path"],
+                 policy_checksum=weights_checksum(loaded["policy"]), reward_config=loaded["reward_config"],
+                 action_names=names, keys=keys, max_help=max_help, success_predictor=loaded["predictor"], seed=seed,
+                 step_delay=step_delay)
+
+
+@human_app.command("serve")
+def serve(
+    task: str = typer.Option("objectnav", help=TASK_HELP + "."),
+    split: str = typer.Option("val", help="Split the episodes come from."),
+    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
+    policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy checkpoint [default: the shipped one]."),
+    success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads (if "
+                                                                       "it was trained with one)."),
+    reward_config: int = typer.Option(None, min=0, help="Reward configuration i of the policy."),
+    max_help: float = typer.Option(None, min=0.0, max=1.0, help="Pick the configuration whose calibrated (train-ask) "
+                                                                "expert proportion is the largest not above F."),
+    db: Path = typer.Option(Path("trials.sqlite"), parser=path_arg, help="The SQLite file the trials are recorded in "
+                                                                         "(created; an existing one is continued)."),
+    host: str = typer.Option("127.0.0.1", help="Address to listen on (localhost only by default)."),
+    port: int = typer.Option(8000, min=1, max=65535, help="Port."),
+    episodes: int = typer.Option(12, min=1, max=10_000, help="Episodes per participant (spread over the split's "
+                                                             "scenes), the same list for everyone."),
+    seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Episode k is played with help-loop seed SEED + k."),
+    step_delay: float = typer.Option(0.3, min=0.0, max=10.0, help="Seconds between the agent's own steps on the page."),
+    max_connections: int = typer.Option(32, min=1, max=1000, help="Pages open at once, at most."),
+) -> None:
+    """Serve the page where a person answers the policy's help requests (one session per participant)."""
+    from ask4help.outputs import check_output_file
+
+    check_output_file(db, "--db")
+    if not host.strip():
+        raise Ask4HelpError("--host is empty; expected an address such as 127.0.0.1")
+    study = build_study(task, split, agent, policy, success_predictor, reward_config, max_help, episodes, seed,
+                        step_delay)
+    import uvicorn
+
+    from ask4help.human.app import create_app
+    from ask4help.human.db import TrialDB
+
+    trials = TrialDB(db)
+    shown = f"[{host}]" if ":" in host else host
+    typer.echo(f"serving http://{shown}:{port}  ({len(study.episodes)} {study.task.name}/{split} episodes per "
+               f"participant, reward configuration {study.reward_config}; trials in {db}; Ctrl+C stops)")
+    try:
+        uvicorn.run(create_app(study, trials, max_connections), host=host, port=port, log_level="warning",
+                    ws_max_size=65536, lifespan="on")
+    finally:
+        trials.close()
+
+
+@human_app.command("report")
+def report(
+    db: Path = typer.Option(..., parser=path_arg, help="The trials SQLite file of ask4help human serve."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
+) -> None:
+    """The human row: EP, SR, SPL, EL per participant and overall, the algorithmic expert on the same
+    episodes, and the median response time per help request."""
+    from ask4help.human.db import TrialDB
+    from ask4help.human.report import human_report, render_table
+
+    trials = TrialDB(db, create=False)
+    try:
+        result = human_report(trials)
+    finally:
+        trials.close()
+    if as_json:
+        def clean(x):
+            if isinstance(x, float) and math.isnan(x):
+                return None
+            if isinstance(x, dict):
+                return {k: clean(v) for k, v in x.items()}
+            if isinstance(x, list):
+                return [clean(v) for v in x]
+            return x
+
+        typer.echo(json.dumps(clean(result)))
+        return
+    typer.echo(render_table(result))
+
+
+__all__ = ["build_study", "human_app", "load_ask4help", "study_episodes"]

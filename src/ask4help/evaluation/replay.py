@@ -1,0 +1,86 @@
+"""Episode replays anyone can watch: an animated GIF per episode (the egocentric view and the map
+side by side, the expert's steps framed red) and an ``index.html`` to browse them.
+
+Why GIF (imageio's Pillow writer): it plays in every browser and in a README with nothing else
+installed (MP4 would need ffmpeg). Each frame is the state a step starts from, framed by who takes
+that step; the last frame (the state the episode ended in) is held a little longer.
+"""
+
+from __future__ import annotations
+
+import html
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ask4help.evaluation.frames import composed, views
+from ask4help.evaluation.stepper import EpisodeStepper
+
+TILE = 16  # pixels per grid cell in replays (the page uses the env's own, 32)
+FRAME_MS = 250
+
+
+def gif_bytes(frames: list[np.ndarray], frame_ms: int = FRAME_MS) -> bytes:
+    import imageio.v3 as iio
+
+    if not frames:
+        raise ValueError("a replay needs at least one frame")
+    durations = [frame_ms] * (len(frames) - 1) + [frame_ms * 6]
+    buf = io.BytesIO()
+    iio.imwrite(buf, np.stack(frames), extension=".gif", duration=durations, loop=0)
+    return buf.getvalue()
+
+
+def frame_of(env, expert: bool) -> np.ndarray:
+    ego, topdown = views(env, TILE)
+    return composed(ego, topdown, expert)
+
+
+def play_recorded(stepper: EpisodeStepper) -> tuple[list[np.ndarray], list[bool], dict[str, float]]:
+    """Step an episode to its end, drawing each step's starting state: ``(frames, expert per
+    step, metrics)``. The state the episode ends in is drawn from a copy of the env's state before
+    the autoreset where the env can save it, else the last frame is the last step's start."""
+    frames, who = [], []
+    while not stepper.done:
+        frames.append(frame_of(stepper.env, stepper.expert_acts))
+        who.append(stepper.expert_acts)
+        stepper.step()
+    return frames, who, stepper.metrics
+
+
+def write_replays(out: Path, episodes: list, make_stepper, title: str, about: dict | None = None) -> list[dict]:
+    """Per episode ``k``: ``episode_{k:03d}.gif`` from ``make_stepper(k)``; then ``index.html`` and
+    ``replays.json`` (every episode's metrics). Returns the rows of the index."""
+    from ask4help.outputs import write_bytes_atomic, write_text_atomic
+
+    out = Path(out)
+    rows = []
+    for k, episode in enumerate(episodes):
+        frames, who, metrics = play_recorded(make_stepper(k))
+        name = f"episode_{k:03d}.gif"
+        write_bytes_atomic(out / name, gif_bytes(frames))
+        rows.append({"file": name, "episode": str(getattr(episode, "episode_id", episode)),
+                     "expert_steps": [int(w) for w in who], **metrics})
+    write_text_atomic(out / "replays.json", json.dumps({**(about or {}), "episodes": rows}, indent=1) + "\n")
+    write_text_atomic(out / "index.html", index_html(rows, title))
+    return rows
+
+
+def index_html(rows: list[dict], title: str) -> str:
+    cells = []
+    for r in rows:
+        spl = "n/a" if r["spl"] != r["spl"] else f"{r['spl']:.2f}"
+        caption = (f"{html.escape(r['episode'])}: {'success' if r['success'] else 'failure'}, SPL {spl}, "
+                   f"{int(r['episode_length'])} steps, expert {r['expert_proportion']:.0%}")
+        cells.append(f"<figure><img src='{html.escape(r['file'])}' alt='{caption}'><figcaption>{caption}"
+                     "</figcaption></figure>")
+    return ("<!doctype html><meta charset='utf-8'><title>" + html.escape(title) + "</title><style>body{font-family:"
+            "sans-serif;margin:1em}figure{display:inline-block;margin:.5em;vertical-align:top}figcaption{font-size:"
+            ".85em;max-width:320px}</style><h1>" + html.escape(title) + "</h1><p>Each replay: the agent's egocentric "
+            "view and the map; steps the expert took are framed red, the agent's grey. The last frame is held."
+            "</p>\n" + "\n".join(cells) + "\n")
+
+
+__all__ = ["FRAME_MS", "TILE", "frame_of", "gif_bytes", "index_html", "play_recorded", "write_replays"]
