@@ -192,6 +192,28 @@ CASES = [
     ("report {res_bad_point}", ["points.0", "Field required"]),
     ("report {res_missing}", ["no results.json"]),
     ("report {file}", ["no results.json"]),
+    # human serve / human report / replay
+    ("human serve --port 0", ["--port"]),
+    ("human serve --port 70000", ["--port"]),
+    ("human serve --step-delay -1", ["--step-delay"]),
+    ("human serve --episodes 0", ["--episodes"]),
+    ("human serve --db ''", ["--db", "is empty"]),
+    ("human serve --db {dir}", ["--db", "is a directory"]),
+    ("human serve --db {dir}/missing/trials.sqlite", ["does not exist"]),
+    ("human serve --host ''", ["--host is empty"]),
+    ("human serve --db {dir}/t.sqlite --reward-config 30", ["--reward-config 30", "0..29"]),
+    ("human serve --db {dir}/t.sqlite --reward-config 1 --max-help 0.1", ["not both"]),
+    ("human serve --db {dir}/t.sqlite", ["--reward-config I", "--max-help F"]),
+    ("human serve --db {dir}/t.sqlite --split nope --reward-config 1", ["unknown objectnav split 'nope'"]),
+    ("human report --db {dir}/missing.sqlite", ["no such trials database"]),
+    ("human report --db {file}", ["not an ask4help trials database"]),
+    ("human report --db ''", ["--db", "is empty"]),
+    ("replay --out ''", ["--out", "is empty"]),
+    ("replay --out {file}", ["is a file"]),
+    ("replay --episodes 0 --out {dir}/rp", ["--episodes"]),
+    ("replay --helper nope --out {dir}/rp", ["unknown helper 'nope'"]),
+    ("replay --helper nh --out {dir}/rp", ["--helper nh needs --p"]),
+    ("replay --helper none --reward-config 3 --out {dir}/rp", ["are for --helper ask4help"]),
 ]
 
 

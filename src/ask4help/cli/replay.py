@@ -61,14 +61,14 @@ def replay(
     chosen, _ = study_episodes(task_obj, split, episodes, seed)
     make_helper(helper, p, eps, m, n, None, 0) if helper != "ask4help" else None  # flags checked before the work
     make_expert(expert, expert_eps, seed, task_obj.name)
+    if helper != "ask4help" and (reward_config is not None or max_help is not None):
+        raise Ask4HelpError("--reward-config and --max-help are for --helper ask4help")
     check_output_dir(out)
     if helper == "ask4help":
         loaded = load_ask4help(task_obj, agent, policy, success_predictor, reward_config, max_help)
         frozen, agent_path, net, setup = loaded["agent"], loaded["agent_path"], loaded["policy"], loaded["setup"]
         predictor, config = loaded["predictor"], loaded["reward_config"]
     else:
-        if reward_config is not None or max_help is not None:
-            raise Ask4HelpError("--reward-config and --max-help are for --helper ask4help")
         frozen, agent_path = load_agent_or_default(task_obj, agent, allow_random=helper == "expert")
         net, setup, predictor, config = None, HelpSetup(task=task_obj.name), None, 0
     rows = write_helper_replays(out, task_obj, split, helper, frozen, agent_path, net, setup, predictor, config, chosen,

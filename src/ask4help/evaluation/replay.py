@@ -3,7 +3,7 @@ side by side, the expert's steps framed red) and an ``index.html`` to browse the
 
 Why GIF (imageio's Pillow writer): it plays in every browser and in a README with nothing else
 installed (MP4 would need ffmpeg). Each frame is the state a step starts from, framed by who takes
-that step; the last frame (the state the episode ended in) is held a little longer.
+that step, with a progress bar below; the last frame is held a little longer.
 """
 
 from __future__ import annotations
@@ -22,6 +22,19 @@ TILE = 16  # pixels per grid cell in replays (the page uses the env's own, 32)
 FRAME_MS = 250
 
 
+def with_progress(frames: list[np.ndarray]) -> np.ndarray:
+    """The frames with a progress bar below them (step k of n: the first (k + 1) / n dark). It also
+    keeps one GIF frame per step: Pillow merges identical consecutive frames (an agent bumping into
+    a wall), and the bar differs at every step of episodes up to the frame's width in steps."""
+    n = len(frames)
+    stack = np.stack(frames)
+    h, w = stack.shape[1:3]
+    bar = np.full((n, 5, w, 3), 235, dtype=np.uint8)
+    for k in range(n):
+        bar[k, :, : int(round((k + 1) * w / n))] = 60
+    return np.concatenate([stack, bar], axis=1)
+
+
 def gif_bytes(frames: list[np.ndarray], frame_ms: int = FRAME_MS) -> bytes:
     import imageio.v3 as iio
 
@@ -29,7 +42,7 @@ def gif_bytes(frames: list[np.ndarray], frame_ms: int = FRAME_MS) -> bytes:
         raise ValueError("a replay needs at least one frame")
     durations = [frame_ms] * (len(frames) - 1) + [frame_ms * 6]
     buf = io.BytesIO()
-    iio.imwrite(buf, np.stack(frames), extension=".gif", duration=durations, loop=0)
+    iio.imwrite(buf, with_progress(frames), extension=".gif", duration=durations, loop=0)
     return buf.getvalue()
 
 
@@ -83,4 +96,4 @@ def index_html(rows: list[dict], title: str) -> str:
             "</p>\n" + "\n".join(cells) + "\n")
 
 
-__all__ = ["FRAME_MS", "TILE", "frame_of", "gif_bytes", "index_html", "play_recorded", "write_replays"]
+__all__ = ["FRAME_MS", "TILE", "frame_of", "gif_bytes", "index_html", "play_recorded", "with_progress", "write_replays"]
