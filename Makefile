@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench clean-venv
+.PHONY: demo test bench browser clean-venv
 
 $(STAMP): requirements-lock.txt pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (Python 3.11 is required)"; exit 2; }
@@ -17,7 +17,17 @@ $(STAMP): requirements-lock.txt pyproject.toml
 demo: $(STAMP)
 	$(BIN)/ask4help demo
 
-test: $(STAMP)
+# The real-browser test of `ask4help human serve` drives Debian's chromium (Playwright cannot download its
+# own browser here): installed when missing and apt-get is usable; otherwise that test says why it skips.
+browser:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  if command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
+	    echo "installing Debian's chromium for the browser test"; \
+	    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } \
+	      || echo "warning: apt-get could not install chromium: the browser test will be skipped"; \
+	  else echo "warning: chromium is missing and apt-get is not usable here: the browser test will be skipped"; fi; }
+
+test: $(STAMP) browser
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -140,3 +140,22 @@ def test_served_trials_page_and_replay_of_a_recorded_trial(study, tmp_path):
             assert e.value.code == 404
         assert "Ask4Help: you are the expert" in urllib.request.urlopen(live.url, timeout=30).read().decode()
     assert {p.name for p in tmp_path.iterdir()} <= {"trials.sqlite", "trials.sqlite-wal", "trials.sqlite-shm"}
+
+
+def test_demo_writes_replays_next_to_its_report(tmp_path, run_cli, monkeypatch):
+    """The sweep part of the demo is the sweep's own tests' business (it takes minutes): here it
+    is replaced, and the replays the demo adds are real."""
+    import ask4help.cli.sweep as sweep_cli
+
+    def quick_sweep(task, split, agent, policy, out, *rest, **kw):
+        out.mkdir(parents=True, exist_ok=True)
+        return {}
+
+    monkeypatch.setattr(sweep_cli, "_sweep", quick_sweep)
+    monkeypatch.setattr(sweep_cli, "_print_points", lambda results: None)
+    code, out, err = run_cli("demo", "--out", str(tmp_path / "demo"))
+    assert code == 0, err
+    meta = json.loads((tmp_path / "demo" / "replays" / "replays.json").read_text())
+    assert len(meta["episodes"]) == 3 and meta["helper"] == "ask4help"
+    assert all((tmp_path / "demo" / "replays" / r["file"]).stat().st_size > 1000 for r in meta["episodes"])
+    assert "replays in" in out

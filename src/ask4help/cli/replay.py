@@ -29,6 +29,30 @@ def write_helper_replays(out: Path, task_obj, split: str, helper: str, frozen, a
     return write_replays(out, episodes, stepper, title, about)
 
 
+DEMO_REPLAYS = 3
+DEMO_MAX_HELP = 0.15  # about the expert proportion of the paper's human study (12.3%)
+
+
+def demo_replays(out: Path, episodes: int = DEMO_REPLAYS) -> Path:
+    """``ask4help demo``'s replays: the shipped policy at the calibrated configuration for
+    ``--max-help 0.15`` on ``episodes`` val episodes spread over the scenes, in ``out``."""
+    from ask4help.cli.evaluate import make_expert
+    from ask4help.cli.human import load_ask4help, study_episodes
+    from ask4help.evaluation.helpers import Ask4HelpHelper
+    from ask4help.outputs import check_output_dir
+
+    task_obj = get_task("objectnav")
+    check_output_dir(out)
+    loaded = load_ask4help(task_obj, None, None, None, None, DEMO_MAX_HELP)
+    chosen, _ = study_episodes(task_obj, "val", episodes, 0)
+    config = loaded["reward_config"]
+    write_helper_replays(out, task_obj, "val", "ask4help", loaded["agent"], loaded["agent_path"], loaded["policy"],
+                         loaded["setup"], None, config, chosen, 0, lambda: Ask4HelpHelper(loaded["policy"], config),
+                         lambda s: make_expert("shortest-path", None, s, task_obj.name),
+                         f"ask4help (reward configuration {config}, --max-help {DEMO_MAX_HELP}) on objectnav/val")
+    return out / "index.html"
+
+
 @app.command("replay")
 def replay(
     task: str = typer.Option("objectnav", help=TASK_HELP + "."),
@@ -79,4 +103,4 @@ def replay(
     typer.echo(f"wrote {len(rows)} replays ({ok:.0f} successes) and {out}/index.html")
 
 
-__all__ = ["replay", "write_helper_replays"]
+__all__ = ["demo_replays", "replay", "write_helper_replays"]

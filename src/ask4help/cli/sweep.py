@@ -147,11 +147,16 @@ def demo(
     repeats: int = typer.Option(DEMO_SWEEP.repeats, min=1, max=1000, help="Repeats per point."),
     workers: int = typer.Option(1, min=1, max=256, help="Processes evaluating points in parallel (same results as 1)."),
 ) -> None:
-    """The main job: a reduced success-versus-help sweep on val with the shipped checkpoints."""
+    """The main job: a reduced success-versus-help sweep on val with the shipped checkpoints, and a few
+    episode replays (GIFs) of the shipped policy next to its report."""
+    from ask4help.cli.replay import demo_replays
+
     cfg = replace(DEMO_SWEEP, repeats=repeats)
     results = _sweep("objectnav", "val", None, None, out, cfg, episodes, None, None, None, "demo", workers)
     _print_points(results)
-    typer.echo(f"wrote {out}/results.json, results.csv, success_vs_help.png, spl_vs_help.png, report.md")
+    index = demo_replays(out / "replays")
+    typer.echo(f"wrote {out}/results.json, results.csv, success_vs_help.png, spl_vs_help.png, report.md, and "
+               f"replays in {index}")
 
 
 @app.command("report")
