@@ -36,17 +36,22 @@ def _check_trial_steps(db, trial: dict) -> list[dict]:
 
 def test_eight_participants_at_once_lose_and_mix_up_no_step(study, tmp_path):
     """8 participants play both episodes at the same time; 4 answer like the shortest-path expert,
-    4 always press W / ArrowUp. Every trial is complete; each trial's steps are exactly the frames
+    4 turn right (ArrowRight) at a trial's first help request. Every trial is complete; each trial's steps are exactly the frames
     its own page saw (help asked exactly where the page showed the border); the expert-like
     participants reproduce the algorithmic expert's recorded run exactly, which a single lost,
     reordered or crossed step would break."""
     db_path = tmp_path / "trials.sqlite"
     with LiveServer(study, db_path) as live:
-        def forward(lv, p, frame):
-            return "ArrowUp" if frame["t"] % 2 else "w"
+        turned: set[int] = set()
+
+        def turner(lv, p, frame):  # turns right at a trial's first help request, then answers like the expert
+            if frame["trial"] in turned:
+                return lv.expert_key(p)
+            turned.add(frame["trial"])
+            return "ArrowRight"
 
         async def everyone():
-            return await asyncio.gather(*(play(live, f"p{i}", None if i < 4 else forward) for i in range(8)))
+            return await asyncio.gather(*(play(live, f"p{i}", None if i < 4 else turner) for i in range(8)))
 
         seen = asyncio.run(everyone())
         trials = live.db.trials()
@@ -131,7 +136,7 @@ def test_untrusted_messages_are_refused_and_change_nothing(study, tmp_path):
                 with pytest.raises(websockets.ConnectionClosed) as closed:
                     while True:
                         await ws.recv()
-                assert closed.value.rcvd is None or closed.value.rcvd.code == 1009
+                assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009
             # a page from another site may not drive a session
             async with websockets.connect(live.ws_url, origin="http://evil.example") as ws:
                 await ws.send(json.dumps({"type": "join", "participant": "p3"}))
