@@ -107,9 +107,14 @@ def serve(
     check_output_file(db, "--db")
     if not host.strip():
         raise Ask4HelpError("--host is empty; expected an address such as 127.0.0.1")
+    try:
+        import starlette  # noqa: F401
+        import uvicorn
+    except ImportError:
+        raise Ask4HelpError("ask4help human serve needs the web stack: pip install 'ask4help[human]' "
+                            "(make test / make demo install it from requirements-lock.txt)") from None
     study = build_study(task, split, agent, policy, success_predictor, reward_config, max_help, episodes, seed,
                         step_delay)
-    import uvicorn
 
     from ask4help.human.app import create_app
     from ask4help.human.db import TrialDB
