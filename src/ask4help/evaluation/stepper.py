@@ -18,7 +18,7 @@ import numpy as np
 
 from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.experts.base import Expert
-from ask4help.help.loop import EXPERT, HELP_METRICS
+from ask4help.help.loop import BURDEN_METRICS, EXPERT, HELP_METRICS
 from ask4help.help.train import HelpSetup, make_help_env
 from ask4help.tasks import Task
 
@@ -59,7 +59,7 @@ class EpisodeStepper:
         self.loop = make_help_env(setup, agent, split, 1, expert=self.expert, success_predictor=success_predictor,
                                   fixed_reward_config=reward_config, episodes=[episode], task=task)
         self.helper = helper
-        self.keys = (*HELP_METRICS, *self.loop.metric_keys)
+        self.keys = (*HELP_METRICS, *BURDEN_METRICS, *self.loop.metric_keys)
         expert.seed(seed)
         helper.reset(1, seed)
         self.obs, _ = self.loop.reset(seed=seed)
