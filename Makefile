@@ -28,7 +28,7 @@ browser:
 	  else echo "warning: chromium is missing and apt-get is not usable here: the browser test will be skipped"; fi; }
 
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -ra
 
 bench: $(STAMP)
 	$(BIN)/pip install --quiet stable-baselines3==2.9.2

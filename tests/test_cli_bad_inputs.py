@@ -202,7 +202,7 @@ CASES = [
     ("human serve --db {dir}/missing/trials.sqlite", ["does not exist"]),
     ("human serve --host ''", ["--host is empty"]),
     ("human serve --db {dir}/t.sqlite --reward-config 30", ["--reward-config 30", "0..29"]),
-    ("human serve --db {dir}/t.sqlite --reward-config 1 --max-help 0.1", ["not both"]),
+    ("human serve --db {dir}/t.sqlite --reward-config 1 --max-help 0.1", ["not --reward-config and --max-help"]),
     ("human serve --db {dir}/t.sqlite", ["--reward-config I", "--max-help F"]),
     ("human serve --db {dir}/t.sqlite --split nope --reward-config 1", ["unknown objectnav split 'nope'"]),
     ("human report --db {dir}/missing.sqlite", ["no such trials database"]),

@@ -138,9 +138,14 @@ def test_untrusted_messages_are_refused_and_change_nothing(study, tmp_path):
                         await ws.recv()
                 assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009
             # a page from another site may not drive a session
+            # (the server refuses it on connect: read the refusal, then the close; sending first would
+            # race the close)
             async with websockets.connect(live.ws_url, origin="http://evil.example") as ws:
-                await ws.send(json.dumps({"type": "join", "participant": "p3"}))
                 assert json.loads(await ws.recv())["code"] == "origin"
+                with pytest.raises(websockets.ConnectionClosed) as closed:
+                    await ws.send(json.dumps({"type": "join", "participant": "p3"}))
+                    await ws.recv()
+                assert closed.value.rcvd is not None and closed.value.rcvd.code == 1008
             assert "p3" not in live.state.sessions
 
         asyncio.run(scenario())
