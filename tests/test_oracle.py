@@ -177,3 +177,41 @@ def test_burden_metrics_on_hand_computed_episodes(asks, interruptions, handback)
     assert m["interruptions"] == m["help_requests"] == interruptions
     assert m["handback_success"] == handback
     assert m["expert_proportion"] == pytest.approx(len(asks) / (G + 1))
+
+
+def test_over_ask_is_asking_where_the_agent_alone_would_have_succeeded():
+    from ask4help.evaluation.evaluate import run_helper
+    from ask4help.evaluation.helpers import ExpertOnly, NoHelp
+
+    for stop, alone_succeeds in ((G, True), (2, False)):
+        rows = run_helper(SETUP, Scripted(stop=stop), ExpertOnly(), [0, 1], "val", agent_noise="episode")
+        assert [r["over_ask"] for r in rows] == [float(alone_succeeds)] * 2
+        assert all(r["success"] == 1.0 for r in rows)
+        quiet = run_helper(SETUP, Scripted(stop=stop), NoHelp(), [0, 1], "val", agent_noise="episode")
+        assert [r["over_ask"] for r in quiet] == [0.0, 0.0]  # never asked
+    assert "over_ask" not in run_helper(SETUP, Scripted(stop=G), ExpertOnly(), [0], "val")[0]  # batch noise
+
+
+def test_per_episode_agent_noise_is_the_episodes_own_and_the_oracles():
+    """With agent_noise="episode" an episode's agent randomness depends on its place in the list only:
+    the same per-episode results for 1 or 4 envs, and the oracle's agent-alone run is the same one."""
+    from ask4help.agents.registry import build_agent
+    from ask4help.agents.base import freeze
+    from ask4help.envs import make_task_env
+    from ask4help.evaluation.episodes import select_episodes
+    from ask4help.evaluation.evaluate import run_helper
+    from ask4help.evaluation.helpers import NoHelp
+
+    torch.manual_seed(3)
+    agent = freeze(build_agent(make_task_env("objectnav-tiny", "val")))  # untrained: it wanders at random
+    setup = HelpSetup(task="objectnav-tiny")
+    episodes = select_episodes("objectnav-tiny", "val", limit=8)
+    keys = ("success", "episode_length", "dist_to_target")
+    one = run_helper(setup, agent, NoHelp(), episodes, "val", num_envs=1, seed=5, agent_noise="episode")
+    four = run_helper(setup, agent, NoHelp(), episodes, "val", num_envs=4, seed=5, agent_noise="episode")
+    assert [[r[k] for k in keys] for r in one] == [[r[k] for k in keys] for r in four]
+    batch = run_helper(setup, agent, NoHelp(), episodes, "val", num_envs=4, seed=5)
+    assert [r["episode_length"] for r in batch] != [r["episode_length"] for r in four]  # the noise differs
+    for i in (0, 5):
+        traced = trace_episode(setup, agent, episodes[i], i, "val", seed=5)
+        assert [traced.alone[k] for k in keys] == [one[i][k] for k in keys]

@@ -17,7 +17,7 @@ from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.metrics import aggregate, aggregate_repeats
-from ask4help.help.loop import HELP_METRICS
+from ask4help.help.loop import AGENT_NOISE, HELP_METRICS
 from ask4help.help.train import HelpSetup
 from ask4help.tasks import get_task
 
@@ -107,11 +107,16 @@ def evaluate(
     repeats: int = typer.Option(1, min=1, max=1000, help="Repeat with seeds seed..seed+R-1; adds <key>_std."),
     seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed of the first repeat."),
     envs: int = typer.Option(16, min=1, max=4096, help="Episodes run side by side (batched agent inference)."),
+    agent_noise: str = typer.Option("batch", help="How the agent's actions are drawn: batch (one generator for all "
+                                    "envs, as in training) or episode (each episode its own, seeded by its place in "
+                                    "the list: the same for every helper; adds over_ask)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
 ) -> None:
     """Evaluate who-acts-when on a split: success, SPL, expert proportion and the other help metrics."""
     task_obj = get_task(task)
     task_obj.check_split(split)
+    if agent_noise not in AGENT_NOISE:
+        raise UnknownChoiceError("--agent-noise", agent_noise, AGENT_NOISE)
     if helper not in HELPERS:
         raise UnknownChoiceError("helper", helper, HELPERS)
     if repeats < 1 or envs < 1:
@@ -155,7 +160,7 @@ def evaluate(
         ex = make_expert(expert, expert_eps, seed + r, task)
         per_episode = run_helper(
             setup, frozen, chooser, chosen, split, expert=ex, num_envs=envs, seed=seed + r,
-            reward_config=reward_config or 0, success_predictor=predictor,
+            reward_config=reward_config or 0, success_predictor=predictor, agent_noise=agent_noise,
         )
         runs.append(aggregate(per_episode))
     results = aggregate_repeats(runs) if repeats > 1 else runs[0]
@@ -166,9 +171,10 @@ def evaluate(
         typer.echo(json.dumps(results))
         return
     table = Table(title=f"{helper} on {task}/{split} ({results['episodes']} episodes x {repeats})")
-    for key in TABLE_KEYS:
+    keys = [*TABLE_KEYS, *(k for k in ("handback_success", "over_ask") if k in results)]
+    for key in keys:
         table.add_column(key)
-    table.add_row(*(f"{results[k]:.3f}" for k in TABLE_KEYS))
+    table.add_row(*(f"{results[k]:.3f}" for k in keys))
     Console().print(table)
 
 

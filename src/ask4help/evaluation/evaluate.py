@@ -31,10 +31,17 @@ def run_helper(
     seed: int = 0,
     reward_config: int = 0,
     success_predictor=None,
+    agent_noise: str = "batch",
 ) -> list[dict[str, float]]:
     """Per-episode metrics (in the order of ``episodes``: fixed episodes of the task, or drawn
-    seeds, see :func:`ask4help.evaluation.episodes.select_episodes`) of ``helper``."""
+    seeds, see :func:`ask4help.evaluation.episodes.select_episodes`) of ``helper``.
+
+    With ``agent_noise="episode"`` each episode's agent randomness is its own (seeded by the
+    episode's place in the list), the same for every helper, so the agent alone is run on the same
+    episodes too and ``over_ask`` says whether the helper asked in an episode the agent alone
+    (same randomness) would have succeeded."""
     num_envs = max(1, min(num_envs, len(episodes)))
+    given_setup = setup  # the agent alone runs without a helper's step limit
     if helper.step_limit is not None:
         setup = replace(setup, loop=replace(setup.loop, step_limit=helper.step_limit))
     loop = make_help_env(
@@ -46,6 +53,7 @@ def run_helper(
         success_predictor=success_predictor,
         fixed_reward_config=reward_config,
         episodes=episodes,
+        agent_noise=agent_noise,
     )
     if expert is not None:
         expert.seed(seed)
@@ -56,7 +64,16 @@ def run_helper(
         per_env = run_episodes(loop, quota, lambda obs, start: helper.decide(HelperInputs.of(loop), obs, start), seed)
     finally:
         loop.close()
-    return [{k: m[k] for k in keys} for m in interleave(per_env)]
+    rows = [{k: m[k] for k in keys} for m in interleave(per_env)]
+    if agent_noise == "episode":
+        from ask4help.evaluation.helpers import NoHelp
+
+        alone = rows if isinstance(helper, NoHelp) else run_helper(
+            given_setup, agent, NoHelp(), episodes, split, expert=expert, num_envs=num_envs, seed=seed,
+            reward_config=reward_config, success_predictor=success_predictor, agent_noise="episode")
+        for r, a in zip(rows, alone, strict=True):
+            r["over_ask"] = float(r["asked_at_all"] == 1.0 and a["success"] == 1.0)
+    return rows
 
 
 def evaluate_helper(*args, **kwargs) -> dict[str, float]:

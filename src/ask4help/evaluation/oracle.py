@@ -35,7 +35,6 @@ The task's env must offer ``get_state()`` / ``set_state()`` (through wrappers), 
 from __future__ import annotations
 
 import math
-import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -43,7 +42,7 @@ import numpy as np
 
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation.metrics import aggregate, aggregate_repeats
-from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS
+from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS, episode_noise_seed
 from ask4help.help.train import HelpSetup, make_help_env
 from ask4help.tasks import episode_metrics, get_task
 
@@ -69,10 +68,6 @@ class OracleEpisode:
 
 class OracleUnavailable(Ask4HelpError):
     """The task's env cannot give the oracle what it needs (``get_state`` / ``set_state``)."""
-
-
-def _episode_seed(seed: int, index: int) -> int:
-    return zlib.crc32(f"oracle/{seed}/{index}".encode()) & 0x7FFFFFFF
 
 
 def _state_io(env):
@@ -117,7 +112,7 @@ def trace_episode(setup: HelpSetup, agent, episode, index: int, split: str, seed
     try:
         env = loop.envs[0]
         get_state, _ = _state_io(env)
-        loop.reset(seed=_episode_seed(seed, index))
+        loop.reset(seed=episode_noise_seed(seed, index))
         states, alone = [], None
         while alone is None:
             states.append(get_state())

@@ -72,6 +72,17 @@ HELP_METRICS = (
 # what a person serving the agent bears, per episode: separate help requests (= help_requests), and
 # whether the agent finished the job itself after the expert's last step (a successful hand-back)
 BURDEN_METRICS = ("interruptions", "handback_success")
+# how the agent's actions are drawn: "batch", one generator for all envs (training, and evaluation by
+# default); "episode", one generator per episode, seeded by (seed, the episode's index in the list), so
+# an episode's agent randomness is the same whatever the helper, the batch or the other episodes do
+AGENT_NOISE = ("batch", "episode")
+
+
+def episode_noise_seed(seed: int, index: int) -> int:
+    """The agent-noise seed of episode ``index`` of an evaluation list under seed ``seed``."""
+    import zlib
+
+    return zlib.crc32(f"oracle/{seed}/{index}".encode()) & 0x7FFFFFFF
 
 
 def episode_help_metrics(expert_steps: Sequence[bool]) -> dict[str, float]:
@@ -111,7 +122,11 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         episodes: Sequence[Sequence[Any]] | None = None,
         reset_kwargs: Callable[[Any], dict] | None = None,
         metric_keys: Sequence[str] = (),
+        agent_noise: str = "batch",
     ):
+        if agent_noise not in AGENT_NOISE:
+            raise Ask4HelpError(f"unknown agent noise {agent_noise!r}; expected one of: {', '.join(AGENT_NOISE)}")
+        self.agent_noise = agent_noise
         self.envs = list(envs)
         # env i plays episodes[i] in order (``env.reset(**reset_kwargs(episode))``), cycling; None:
         # the env picks its own episodes
@@ -155,12 +170,15 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
         self._rng = np.random.default_rng(0)
         self._torch_gen = torch.Generator().manual_seed(0)
+        self._noise_seed = 0
+        self._episode_gens = [torch.Generator() for _ in self.envs]  # agent_noise="episode"
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
             self._torch_gen = torch.Generator().manual_seed(seed)
+            self._noise_seed = seed
         task_obs = []
         self._cursor = [0] * self.num_envs
         for i, env in enumerate(self.envs):
@@ -232,8 +250,14 @@ class HelpVectorEnv(gym.vector.VectorEnv):
 
     # ------------------------------------------------------------------ internals
     def _next_episode(self, i: int) -> dict:
-        """The reset kwargs of env i's next scheduled episode ({} when it picks its own)."""
+        """The reset kwargs of env i's next scheduled episode ({} when it picks its own); with
+        per-episode agent noise, env i's generator is seeded for that episode."""
+        if self.agent_noise == "episode":  # episode index i + c * num_envs: its place in episodes[i::num_envs]
+            index = i + self._cursor[i] * self.num_envs
+            self._episode_gens[i].manual_seed(episode_noise_seed(self._noise_seed, index))
         if self.schedule is None:
+            if self.agent_noise == "episode":
+                self._cursor[i] += 1
             return {}
         episodes = self.schedule[i]
         kwargs = self._reset_kwargs(episodes[self._cursor[i] % len(episodes)])
@@ -260,6 +284,10 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         self.beliefs = out.beliefs
         if self.loop.agent_argmax:
             action = out.logits.argmax(-1)
+        elif self.agent_noise == "episode":  # each env's row from its episode's own generator
+            probs = torch.softmax(out.logits.double(), -1)
+            action = torch.cat([torch.multinomial(probs[i:i + 1], 1, generator=g).squeeze(-1)
+                                for i, g in enumerate(self._episode_gens)])
         else:
             probs = torch.softmax(out.logits.double(), -1)
             action = torch.multinomial(probs, 1, generator=self._torch_gen).squeeze(-1)

@@ -44,6 +44,7 @@ def make_help_env(
     fixed_reward_config: int | None = None,
     episodes: Sequence | None = None,
     task: Task | None = None,
+    agent_noise: str = "batch",
 ) -> HelpVectorEnv:
     """``num_envs`` envs of the task in a help loop; with ``episodes`` (the split's fixed episodes,
     or drawn seeds: :meth:`Task.episodes`), env i runs episodes i::num_envs in order."""
@@ -64,6 +65,7 @@ def make_help_env(
         episodes=schedule,
         reset_kwargs=task.episode_resetter(split),
         metric_keys=task.metric_keys,
+        agent_noise=agent_noise,
     )
 
 
