@@ -66,3 +66,52 @@ def test_bad_inputs_are_refused():
         success_lower_bound(3, 10, 1.0)
     with pytest.raises(Ask4HelpError, match="successes"):
         success_lower_bound(11, 10)
+
+
+def _calibration(rates_and_help, n=300, seed=0):
+    rng = np.random.default_rng(seed)
+    rows = []
+    for i, (p, h) in enumerate(rates_and_help):
+        wins = np.zeros(n, dtype=bool)
+        wins[rng.permutation(n)[:round(p * n)]] = True
+        rows.append({"reward_config": i, "expert_proportion": h, "success": wins.mean(), "successes": int(wins.sum()),
+                     "expert_proportion_var": 0.0, "outcomes": "".join("1" if w else "0" for w in wins),
+                     "proportions": [h] * n})
+    return {"episodes": n, "configs": rows}
+
+
+def test_resampled_target_checks_count_misses_on_the_pool_and_on_a_split():
+    from ask4help.evaluation.coverage import target_misses
+
+    # configuration 1 has a pool rate just under the target: picking it is a miss
+    cal = _calibration([(0.80, 0.01), (0.89, 0.03), (0.95, 0.08), (0.99, 0.2)])
+    got = target_misses(cal, 0.9, 0.9, measured={0: 0.8, 1: 0.9, 2: 0.87, 3: 0.99}, resamples=2000)
+    assert got["abstained"] == 0.0
+    assert 0.0 < got["missed_on_pool"] <= got["allowed"] == pytest.approx(0.1)  # the promise, measured
+    # on the split, configuration 2 (the usual pick) is below the target: the bound says nothing there
+    assert got["missed_on_split"] > 0.5
+    # a target nothing can reach with that confidence abstains every time
+    assert target_misses(cal, 0.999, 0.9, resamples=50)["abstained"] == 1.0
+    with pytest.raises(Ask4HelpError, match="recalibrate"):
+        target_misses({"episodes": 3, "configs": [{"reward_config": 0, "success": 1.0}]}, 0.9)
+
+
+def test_the_report_shows_how_often_each_success_target_is_missed(tmp_path):
+    from ask4help.evaluation.report import target_checks, write_report
+    from ask4help.help.loop import HELP_METRICS
+
+    def row(method, param, success, ep):
+        r = {k: 0.0 for k in HELP_METRICS} | {f"{k}_std": 0.0 for k in HELP_METRICS}
+        return r | {"method": method, "param": param, "success": success, "expert_proportion": ep, "episodes": 10}
+
+    cal = _calibration([(0.80, 0.01), (0.89, 0.03), (0.95, 0.08), (0.99, 0.2)])
+    points = [row("ask4help", i, s, h) for i, s, h in ((0, 0.8, 0.01), (1, 0.9, 0.03), (2, 0.87, 0.08), (3, 0.99, 0.2))]
+    results = {"points": points + [row("nh", 0.1, 0.5, 0.1)],
+               "deploy": [row("--target-success 0.9", 2, 0.87, 0.08), row("--max-help 0.05", 1, 0.9, 0.03)]}
+    checks = target_checks(results, cal)
+    assert [c["target"] for c in checks] == [0.9] and checks[0]["chosen"] == 2
+    assert checks[0]["missed_on_split"] > 0.5 and checks[0]["missed_on_pool"] <= 0.1
+    write_report(tmp_path, results, {"task": "t", "split": "val"}, [], cal)
+    text = (tmp_path / "report.md").read_text()
+    assert "how often the target is missed" in text and "| 0.9 | 0.9 | 2 | 87.0% |" in text
+    assert target_checks(results, None) == []  # no calibration: no section

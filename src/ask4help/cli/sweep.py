@@ -95,7 +95,7 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
             "policy": run.policy, "episodes": len(chosen), "repeats": cfg.repeats,
             "seed": cfg.seed, "fail_costs": [round(c, 3) for c in setup.rewards.fail_costs]}
     write_results(out, results, {**meta, "run": run_to_dict(run)})
-    write_report(out, results, meta, findings(results))
+    write_report(out, results, meta, findings(results), inputs.calibration)
     return results
 
 
@@ -159,6 +159,20 @@ def demo(
                f"replays in {index}")
 
 
+def _recorded_calibration(meta: dict) -> dict | None:
+    """The calibration beside the sweep's recorded policy, when it is there and readable."""
+    from ask4help.evaluation.calibration import load_calibration
+    from ask4help.shipped import resolve_recorded
+
+    policy = meta.get("policy")
+    if not isinstance(policy, str):
+        return None
+    try:
+        return load_calibration(resolve_recorded(policy))
+    except Ask4HelpError:
+        return None
+
+
 @app.command("report")
 def report_cmd(
     results: Path = typer.Argument(..., parser=path_arg, help="A sweep's output directory (holding results.json)."),
@@ -169,7 +183,7 @@ def report_cmd(
         raise Ask4HelpError(f"no results.json in {results} (expected the --out directory of ask4help sweep)")
     tables, meta = read_results(path)
     check_output_dir(results, "report")
-    write_report(results, tables, meta, findings(tables))
+    write_report(results, tables, meta, findings(tables), _recorded_calibration(meta))
     typer.echo(f"wrote {results}/report.md, success_vs_help.png, spl_vs_help.png")
 
 

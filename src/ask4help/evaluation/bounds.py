@@ -21,6 +21,9 @@ binomial tail (log-space sums) rather than with SciPy's beta quantile: 30 lines 
 from __future__ import annotations
 
 import math
+from functools import lru_cache
+
+import numpy as np
 
 from ask4help.errors import Ask4HelpError
 
@@ -32,22 +35,25 @@ def _check(k: int, n: int, confidence: float) -> None:
         raise Ask4HelpError(f"--confidence must be in (0, 1), got {confidence}")
 
 
-def _log_pmf(i: int, n: int, p: float) -> float:
-    return (math.lgamma(n + 1) - math.lgamma(i + 1) - math.lgamma(n - i + 1)
-            + i * math.log(p) + (n - i) * math.log1p(-p))
+@lru_cache(maxsize=64)
+def _log_choose(n: int) -> np.ndarray:
+    """log C(n, i) for i = 0..n."""
+    lg = np.array([math.lgamma(i + 1) for i in range(n + 1)])
+    return lg[n] - lg - lg[::-1]
 
 
 def binomial_tail_at_least(k: int, n: int, p: float) -> float:
-    """P(X >= k) for X ~ Binomial(n, p)."""
+    """P(X >= k) for X ~ Binomial(n, p) (the pmf summed in log space, largest term factored out)."""
     if k <= 0:
         return 1.0
     if p <= 0.0:
         return 0.0
     if p >= 1.0:
         return 1.0
-    logs = [_log_pmf(i, n, p) for i in range(k, n + 1)]
-    top = max(logs)
-    return min(1.0, math.exp(top) * sum(math.exp(v - top) for v in logs))
+    i = np.arange(k, n + 1)
+    logs = _log_choose(n)[k:] + i * math.log(p) + (n - i) * math.log1p(-p)
+    top = logs.max()
+    return min(1.0, float(math.exp(top) * np.exp(logs - top).sum()))
 
 
 def _bisect(f, lo: float, hi: float) -> float:

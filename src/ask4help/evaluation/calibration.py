@@ -44,6 +44,9 @@ CalibrationRow = TypedDict("CalibrationRow", {
     "success": _Fraction,
     "successes": NotRequired[Annotated[int, Field(ge=0)]],  # of ``episodes`` (files from before bounds lack it)
     "expert_proportion_var": NotRequired[Annotated[float, Field(ge=0, allow_inf_nan=False)]],  # sample variance
+    # per calibration episode, in order: "1" / "0" for success, and the expert proportion (for resampling)
+    "outcomes": NotRequired[Annotated[str, Field(pattern=r"^[01]*$")]],
+    "proportions": NotRequired[list[_Fraction]],
     "asked_at_all": NotRequired[_Fraction],
     "expert_actions": NotRequired[Annotated[float, Field(ge=0, allow_inf_nan=False)]],
     "return": NotRequired[float],
@@ -91,6 +94,8 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
         rows.append({"reward_config": i, "expert_proportion": m["expert_proportion"], "success": m["success"],
                      "successes": int(sum(e["success"] == 1.0 for e in per_episode)),
                      "expert_proportion_var": float(ep.var(ddof=1)) if len(ep) > 1 else 0.0,
+                     "outcomes": "".join("1" if e["success"] == 1.0 else "0" for e in per_episode),
+                     "proportions": [round(float(x), 5) for x in ep],
                      "asked_at_all": m["asked_at_all"], "expert_actions": m["expert_actions"],
                      "return": mean_episode_return(setup.rewards, i, m)})
     return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "configs": rows}
@@ -160,6 +165,11 @@ def load_calibration(policy_path: str | Path, num_configs: int | None = None) ->
     where = f"calibration file {path}"
     data = read_json_file(path, where)
     parse(CalibrationFile, data, where)
+    for k, r in enumerate(data["configs"]):
+        for key in ("outcomes", "proportions"):
+            if key in r and len(r[key]) != data["episodes"]:
+                raise Ask4HelpError(f"{where}: configs.{k}.{key}: {len(r[key])} entries, expected one per episode "
+                                    f"({data['episodes']})")
     if num_configs is not None:
         bad = [r["reward_config"] for r in data["configs"] if r["reward_config"] >= num_configs]
         if bad:

@@ -171,7 +171,39 @@ def dominated(point: dict, ours: list[dict]) -> bool:
     return any(a["expert_proportion"] <= point["expert_proportion"] and a["success"] >= point["success"] for a in ours)
 
 
-def write_report(out: Path, results: dict, meta: dict, findings: list[str] | None = None) -> Path:
+def target_checks(results: dict, calibration: dict | None, confidence: float = 0.9) -> list[dict]:
+    """For each ``--target-success`` deployment row: the resampled check of its promise
+    (:func:`ask4help.evaluation.coverage.target_misses`) against this split's measured success
+    per configuration. Empty without a calibration that holds per-episode outcomes."""
+    from ask4help.evaluation.coverage import has_outcomes, target_misses
+
+    if calibration is None or not has_outcomes(calibration):
+        return []
+    rows = [r for r in results.get("deploy", []) if r["method"].startswith("--target-success ")]
+    measured = {int(p["param"]): p["success"] for p in results["points"] + results.get("deploy", [])
+                if (p["method"] == "ask4help" or p["method"].startswith("--")) and isinstance(p["param"], int)}
+    out = []
+    for r in rows:
+        target = float(r["method"].split()[1])
+        check = target_misses(calibration, target, confidence, measured)
+        out.append({**check, "chosen": r["param"], "success": r["success"], "expert_proportion": r["expert_proportion"]})
+    return out
+
+
+def _target_table(checks: list[dict]) -> list[str]:
+    lines = ["| target | confidence | chosen config | success here | EP here | missed (train-ask pool) | "
+             "missed (this split) | abstained | allowed |", "|---|---|---|---|---|---|---|---|---|"]
+    for c in checks:
+        split_miss = c.get("missed_on_split", float("nan"))
+        lines.append(f"| {c['target']:g} | {c['confidence']:g} | {c['chosen']} | {100 * c['success']:.1f}% | "
+                     f"{100 * c['expert_proportion']:.1f}% | {100 * c['missed_on_pool']:.1f}% | "
+                     f"{'n/a' if split_miss != split_miss else f'{100 * split_miss:.1f}%'} | "
+                     f"{100 * c['abstained']:.1f}% | {100 * c['allowed']:.0f}% |")
+    return lines
+
+
+def write_report(out: Path, results: dict, meta: dict, findings: list[str] | None = None,
+                 calibration: dict | None = None) -> Path:
     points = results["points"]
     # the --max-help rows are Ask4Help points too (configurations the grid may not hold)
     curve = points + [{**r, "method": "ask4help"} for r in results.get("deploy", [])]
@@ -203,6 +235,15 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
     for key, title, param in sections:
         if results.get(key):
             lines += ["", f"## {title}", ""] + _table(results[key], param)
+    checks = target_checks(results, calibration)
+    if checks:
+        lines += ["", "## Deployment by target: how often the target is missed", "",
+                  f"Over {checks[0]['resamples']} bootstrap resamples of the {checks[0]['episodes']} train-ask "
+                  "calibration episodes, `--target-success` picks a configuration on each; a miss is a pick whose "
+                  "success is below the target, on the whole calibration pool (what the bound promises at most "
+                  "1 - confidence of the time) and on this split (unseen scenes: not covered by the bound). "
+                  "Abstained: no configuration's bound cleared the target.", ""]
+        lines += _target_table(checks)
     if findings is None:
         findings = []
     if findings:
