@@ -15,8 +15,8 @@ from ask4help.cli.common import (AGENT_HELP, MAX_SEED, TASK_HELP, load_agent_or_
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
-from ask4help.evaluation.evaluate import run_helper
-from ask4help.evaluation.metrics import aggregate, aggregate_repeats
+from ask4help.evaluation.evaluate import aggregate_with_burden, run_helper
+from ask4help.evaluation.metrics import aggregate_repeats
 from ask4help.help.loop import AGENT_NOISE, HELP_METRICS
 from ask4help.help.train import HelpSetup
 from ask4help.tasks import get_task
@@ -158,11 +158,12 @@ def evaluate(
     for r in range(repeats):
         chooser = make_helper(helper, p, eps, m, n, net, reward_config or 0)
         ex = make_expert(expert, expert_eps, seed + r, task)
+        who: list = []
         per_episode = run_helper(
             setup, frozen, chooser, chosen, split, expert=ex, num_envs=envs, seed=seed + r,
-            reward_config=reward_config or 0, success_predictor=predictor, agent_noise=agent_noise,
+            reward_config=reward_config or 0, success_predictor=predictor, agent_noise=agent_noise, who_out=who,
         )
-        runs.append(aggregate(per_episode))
+        runs.append(aggregate_with_burden(per_episode, who, seed + r))
     results = aggregate_repeats(runs) if repeats > 1 else runs[0]
     results = {"task": task, "split": split, "helper": helper, "agent": agent_path, **results}
     if helper == "ask4help":
@@ -171,7 +172,7 @@ def evaluate(
         typer.echo(json.dumps(results))
         return
     table = Table(title=f"{helper} on {task}/{split} ({results['episodes']} episodes x {repeats})")
-    keys = [*TABLE_KEYS, *(k for k in ("handback_success", "over_ask") if k in results)]
+    keys = [*TABLE_KEYS, *(k for k in ("handback_success", "over_ask", "idle_share_4") if k in results)]
     for key in keys:
         table.add_column(key)
     table.add_row(*(f"{results[k]:.3f}" for k in keys))

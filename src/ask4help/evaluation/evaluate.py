@@ -32,6 +32,7 @@ def run_helper(
     reward_config: int = 0,
     success_predictor=None,
     agent_noise: str = "batch",
+    who_out: list | None = None,
 ) -> list[dict[str, float]]:
     """Per-episode metrics (in the order of ``episodes``: fixed episodes of the task, or drawn
     seeds, see :func:`ask4help.evaluation.episodes.select_episodes`) of ``helper``.
@@ -39,7 +40,8 @@ def run_helper(
     With ``agent_noise="episode"`` each episode's agent randomness is its own (seeded by the
     episode's place in the list), the same for every helper, so the agent alone is run on the same
     episodes too and ``over_ask`` says whether the helper asked in an episode the agent alone
-    (same randomness) would have succeeded."""
+    (same randomness) would have succeeded. ``who_out``, if given, receives each episode's per-step
+    record of who acted (True = the expert), in the same order."""
     num_envs = max(1, min(num_envs, len(episodes)))
     given_setup = setup  # the agent alone runs without a helper's step limit
     if helper.step_limit is not None:
@@ -60,11 +62,15 @@ def run_helper(
     helper.reset(num_envs, seed)
     quota = [len(episodes[i::num_envs]) for i in range(num_envs)]
     keys = (*HELP_METRICS, *BURDEN_METRICS, *loop.metric_keys)
+    who = [[] for _ in range(num_envs)]
     try:
-        per_env = run_episodes(loop, quota, lambda obs, start: helper.decide(HelperInputs.of(loop), obs, start), seed)
+        per_env = run_episodes(loop, quota, lambda obs, start: helper.decide(HelperInputs.of(loop), obs, start), seed,
+                               who=who)
     finally:
         loop.close()
     rows = [{k: m[k] for k in keys} for m in interleave(per_env)]
+    if who_out is not None:
+        who_out.extend(interleave(who))
     if agent_noise == "episode":
         from ask4help.evaluation.helpers import NoHelp
 
@@ -79,3 +85,11 @@ def run_helper(
 def evaluate_helper(*args, **kwargs) -> dict[str, float]:
     """:func:`run_helper` aggregated: means over episodes plus ``episodes``."""
     return aggregate(run_helper(*args, **kwargs))
+
+
+def aggregate_with_burden(rows: list[dict[str, float]], who: list[list[bool]], seed: int = 0) -> dict[str, float]:
+    """Means over episodes plus the person's idle (and the agents' wait) share at each fleet size
+    (:mod:`ask4help.evaluation.burden`), simulated on these episodes."""
+    from ask4help.evaluation.burden import idle_shares
+
+    return {**aggregate(rows), **idle_shares(who, seed=seed)}

@@ -18,10 +18,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 from pydantic import Field  # noqa: E402
 from typing_extensions import Annotated, NotRequired, TypedDict  # noqa: E402
 
+from ask4help.evaluation.burden import BURDEN_FLEET_KEYS  # noqa: E402
 from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS  # noqa: E402
 from ask4help.outputs import write_bytes_atomic, write_text_atomic  # noqa: E402
 
-METRICS = (*HELP_METRICS, *BURDEN_METRICS)
+METRICS = (*HELP_METRICS, *BURDEN_METRICS, *BURDEN_FLEET_KEYS)
 COLUMNS = ("method", "param", *METRICS, "episodes", *(f"{k}_std" for k in METRICS))
 TABLES = ("points", "ce", "mn", "budget", "ablation", "deploy")
 
@@ -32,8 +33,8 @@ ResultRow = TypedDict("ResultRow", {
     "episodes": Annotated[int, Field(ge=1)],
     **{k: float for k in HELP_METRICS},
     **{f"{k}_std": float for k in HELP_METRICS},
-    **{k: NotRequired[float] for k in BURDEN_METRICS},  # results written before they existed lack them
-    **{f"{k}_std": NotRequired[float] for k in BURDEN_METRICS},
+    **{k: NotRequired[float] for k in (*BURDEN_METRICS, *BURDEN_FLEET_KEYS)},  # results from before lack them
+    **{f"{k}_std": NotRequired[float] for k in (*BURDEN_METRICS, *BURDEN_FLEET_KEYS)},
 })
 Rows = list[ResultRow]
 ResultsFile = TypedDict("ResultsFile", {
@@ -107,14 +108,15 @@ def _pct(row: dict, key: str) -> str:
 
 
 def _table(rows: list[dict], param_name: str) -> list[str]:
-    lines = [f"| method | {param_name} | EP (%) | SR (%) | SPL (%) | EA | EL | requests | hand-back (%) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [f"| method | {param_name} | EP (%) | SR (%) | SPL (%) | EA | EL | requests | hand-back (%) | "
+             "idle, 4 agents (%) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         handback = f"{100 * r['handback_success']:.1f}" if "handback_success" in r else "n/a"
+        idle = f"{100 * r['idle_share_4']:.1f}" if "idle_share_4" in r else "n/a"
         lines.append(
             f"| {r['method']} | {r['param']} | {_pct(r, 'expert_proportion')} | {_pct(r, 'success')} | "
             f"{_pct(r, 'spl')} | {r['expert_actions']:.1f} | {r['episode_length']:.1f} | {r['help_requests']:.2f} | "
-            f"{handback} |"
+            f"{handback} | {idle} |"
         )
     return lines
 

@@ -19,9 +19,9 @@ from functools import partial
 from ask4help.config import AskRewardConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
-from ask4help.evaluation.evaluate import run_helper
+from ask4help.evaluation.evaluate import aggregate_with_burden, run_helper
 from ask4help.evaluation.executor import make_executor
-from ask4help.evaluation.metrics import aggregate, aggregate_repeats
+from ask4help.evaluation.metrics import aggregate_repeats
 from ask4help.evaluation.oracle import OracleUnavailable, oracle_points
 from ask4help.help.train import HelpSetup
 from ask4help.tasks import get_task
@@ -124,10 +124,11 @@ def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
     for r in range(cfg.repeats):
         seed = cfg.seed + r
         expert = task.make_expert() if point.expert_eps is None else task.corrupted_expert(point.expert_eps, seed=seed)
+        who: list = []
         metrics = run_helper(setup, inputs.agent, point.make_helper(), inputs.episodes, inputs.split, expert=expert,
                              num_envs=cfg.envs, seed=seed, reward_config=point.reward_config,
-                             success_predictor=point.success_predictor)
-        runs.append(aggregate(metrics))
+                             success_predictor=point.success_predictor, who_out=who)
+        runs.append(aggregate_with_burden(metrics, who, seed))
     return aggregate_repeats(runs)
 
 

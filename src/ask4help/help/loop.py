@@ -236,6 +236,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         self.prev_ask = np.where(done, 0, ask)
         self.expert_acted = np.where(done, 0, expert_acts.astype(np.int64))
         self.expert_steps[done] = 0
+        self.finished_who = {int(i): self.who[i] for i in np.flatnonzero(done)}  # who acted, per finished episode
         for i in np.flatnonzero(done):
             self.who[i] = []
             self.reward_config[i] = self._draw_config()

@@ -17,11 +17,13 @@ OnStep = Callable[[object, dict, np.ndarray], None]  # (loop, observation, episo
 
 
 def run_episodes(loop, quota: Sequence[int], decide: Decide, seed: int | None = 0,
-                 on_step: OnStep | None = None) -> list[list[dict[str, float]]]:
+                 on_step: OnStep | None = None, who: list[list[list[bool]]] | None = None
+                 ) -> list[list[dict[str, float]]]:
     """Reset ``loop`` with ``seed`` and step it with ``decide`` until env ``i`` has finished
     ``quota[i]`` episodes. Returns, per env, the metrics of its first ``quota[i]`` episodes in
     order (every key the loop reported for that episode). ``on_step`` sees each observation
-    before the decision on it."""
+    before the decision on it; ``who`` (one list per env), if given, receives each of those
+    episodes' per-step record of who acted (True = the expert)."""
     obs, _ = loop.reset(seed=seed)
     results: list[list[dict[str, float]]] = [[] for _ in range(loop.num_envs)]
     episode_start = np.ones(loop.num_envs, dtype=bool)
@@ -35,6 +37,8 @@ def run_episodes(loop, quota: Sequence[int], decide: Decide, seed: int | None = 
                 if len(results[i]) < quota[i]:
                     results[i].append({k: float(v[i]) for k, v in block.items()
                                        if not k.startswith("_") and block["_" + k][i]})
+                    if who is not None:
+                        who[i].append(list(loop.finished_who[int(i)]))
         episode_start = done
     return results
 
