@@ -22,6 +22,15 @@ REWARD_CONFIG = 22
 KEY_OF_ACTION = {0: "w", 1: "a", 2: "d", 3: "e"}
 
 
+def two_episode_study():
+    """Two short val episodes (list positions 0 and 2, about 20 steps each with help requests)."""
+    import dataclasses
+
+    s = make_study(2)
+    full = s.task.episodes("val")
+    return dataclasses.replace(s, episodes=[full[0], full[2]], episode_refs=[{"list_index": 0}, {"list_index": 2}])
+
+
 def make_study(episodes: int = 2, step_delay: float = 0.0):
     from ask4help.cli.human import build_study
 

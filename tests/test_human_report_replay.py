@@ -4,7 +4,6 @@ recorded trials' replays served by ``human serve``, and the one-step driver unde
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import io
 import json
 import statistics
@@ -18,16 +17,14 @@ from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.helpers import Ask4HelpHelper, NaiveHelper
 from ask4help.evaluation.stepper import EpisodeStepper
 from ask4help.human.db import TrialDB
-from human_server import REWARD_CONFIG, LiveServer, make_study, play
+from human_server import REWARD_CONFIG, LiveServer, play, two_episode_study
 
 pytestmark = pytest.mark.timeout(120)
 
 
 @pytest.fixture(scope="module")
 def study():
-    s = make_study(2)
-    full = s.task.episodes("val")
-    return dataclasses.replace(s, episodes=[full[0], full[2]], episode_refs=[{"list_index": 0}, {"list_index": 2}])
+    return two_episode_study()
 
 
 def test_stepping_one_episode_gives_run_helpers_metrics(study):

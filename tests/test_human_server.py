@@ -4,23 +4,19 @@ participants at once, untrusted messages, a tab closed mid-episode, a server sto
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import json
 
 import pytest
 import websockets
 
-from human_server import REWARD_CONFIG, LiveServer, make_study, play
+from human_server import REWARD_CONFIG, LiveServer, play, two_episode_study
 
 pytestmark = pytest.mark.timeout(120)
 
 
 @pytest.fixture(scope="module")
 def study():
-    """Two short val episodes (list positions 0 and 2, about 20 steps each with help requests)."""
-    s = make_study(2)
-    full = s.task.episodes("val")
-    return dataclasses.replace(s, episodes=[full[0], full[2]], episode_refs=[{"list_index": 0}, {"list_index": 2}])
+    return two_episode_study()
 
 
 def _check_trial_steps(db, trial: dict) -> list[dict]:
