@@ -259,3 +259,18 @@ def test_findings_state_help_ratio_and_dominance():
     assert "(NH / Ask4Help = 4.0x)" in lines[2]
     assert "92.0% at 10.0% (configuration 1)" in lines[3]
     assert lines[4].startswith("1 of 3 Naive Helper points") and "nh 0.02 (2.0% EP, 45.0%)" in lines[4]
+
+
+def test_a_sweep_with_per_episode_agent_noise_measures_over_asking():
+    agent = freeze(build_agent(make_task_env(TINY, "val")))
+    setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(1.0, 2.0)))
+    policy = Ask4HelpPolicy(make_help_env(setup, agent, "train-ask", 1).single_observation_space, setup.policy).eval()
+    inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=select_episodes(TINY, "val", limit=6),
+                         split="val")
+    cfg = SweepConfig(reward_configs=(0,), nh_p=(0.5,), mc_eps=(0.9,), ce_eps=(), mn=(), repeats=1, envs=3,
+                      oracle=False, agent_noise="episode")
+    results = run_sweep(inputs, cfg)
+    rows = {r["method"]: r for r in results["points"]}
+    assert rows["none"]["over_ask"] == 0.0 and rows["expert"]["over_ask"] == rows["none"]["success"]
+    assert all(0.0 <= r["over_ask"] <= r["asked_at_all"] for r in results["points"])
+    assert "over_ask" not in run_sweep(inputs, replace(cfg, agent_noise="batch"))["points"][0]

@@ -128,12 +128,18 @@ def sweep(
                                                           "configurations; repeatable."),
     grid: str = typer.Option("paper", help="paper: all 30 configs, 10 p, 10 eps, 4x4 M x N; reduced: the demo's grid."),
     workers: int = typer.Option(1, min=1, max=256, help="Processes evaluating points in parallel (same results as 1)."),
+    agent_noise: str = typer.Option("batch", help="batch (one generator for all envs) or episode (each episode its "
+                                    "own agent randomness, the same under every helper; adds over_ask, twice the cost)."),
 ) -> None:
     """The full success-versus-help sweep: Ask4Help configs, NH over p, MC over eps, none, expert."""
+    from ask4help.help.loop import AGENT_NOISE
+
     grids = {"paper": SweepConfig(), "reduced": DEMO_SWEEP}
     if grid not in grids:
         raise UnknownChoiceError("--grid", grid, grids)
-    cfg = replace(grids[grid], repeats=repeats, seed=seed)
+    if agent_noise not in AGENT_NOISE:
+        raise UnknownChoiceError("--agent-noise", agent_noise, AGENT_NOISE)
+    cfg = replace(grids[grid], repeats=repeats, seed=seed, agent_noise=agent_noise)
     results = _sweep(task, split, agent, policy, out, cfg, episodes, predictor_policy, success_predictor,
                      budget_policy, "sweep", workers, ablation_policy or ())
     _print_points(results)

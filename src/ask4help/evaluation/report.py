@@ -22,7 +22,7 @@ from ask4help.evaluation.burden import BURDEN_FLEET_KEYS  # noqa: E402
 from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS  # noqa: E402
 from ask4help.outputs import write_bytes_atomic, write_text_atomic  # noqa: E402
 
-METRICS = (*HELP_METRICS, *BURDEN_METRICS, *BURDEN_FLEET_KEYS)
+METRICS = (*HELP_METRICS, *BURDEN_METRICS, *BURDEN_FLEET_KEYS, "over_ask")
 COLUMNS = ("method", "param", *METRICS, "episodes", *(f"{k}_std" for k in METRICS))
 TABLES = ("points", "ce", "mn", "budget", "ablation", "deploy")
 
@@ -33,8 +33,8 @@ ResultRow = TypedDict("ResultRow", {
     "episodes": Annotated[int, Field(ge=1)],
     **{k: float for k in HELP_METRICS},
     **{f"{k}_std": float for k in HELP_METRICS},
-    **{k: NotRequired[float] for k in (*BURDEN_METRICS, *BURDEN_FLEET_KEYS)},  # results from before lack them
-    **{f"{k}_std": NotRequired[float] for k in (*BURDEN_METRICS, *BURDEN_FLEET_KEYS)},
+    **{k: NotRequired[float] for k in (*BURDEN_METRICS, *BURDEN_FLEET_KEYS, "over_ask")},  # older results lack them
+    **{f"{k}_std": NotRequired[float] for k in (*BURDEN_METRICS, *BURDEN_FLEET_KEYS, "over_ask")},
 })
 Rows = list[ResultRow]
 ResultsFile = TypedDict("ResultsFile", {
@@ -153,6 +153,13 @@ def findings(results: dict) -> list[str]:
             met = "met" if row["success"] >= float(target) else "MISSED"
             out.append(f"--target-success {target}: configuration {row['param']} reached {100 * row['success']:.1f}% "
                        f"success at {100 * row['expert_proportion']:.1f}% expert proportion on this split ({met}).")
+    for level in (0.8, 0.9):  # over-asking at equal success (sweeps with --agent-noise episode)
+        first = {m: min((p for p in pts if p["method"] == m and p["success"] >= level and "over_ask" in p),
+                        key=lambda p: p["expert_proportion"], default=None) for m in ("ask4help", "mc")}
+        if all(first.values()):
+            a, mc = first["ask4help"], first["mc"]
+            out.append(f"Over-asking at {level:.0%} success: Ask4Help asks in {100 * a['over_ask']:.1f}% of episodes "
+                       f"the agent alone would have succeeded, Model Confusion in {100 * mc['over_ask']:.1f}%.")
     ours = [p for p in pts if p["method"] == "ask4help"]
     for method, name in (("nh", "Naive Helper"), ("mc", "Model Confusion")):
         base = [p for p in pts if p["method"] == method]

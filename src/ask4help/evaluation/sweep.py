@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from functools import partial
+from typing import Literal
 
 from ask4help.config import AskRewardConfig
 from ask4help.errors import Ask4HelpError
@@ -40,6 +41,9 @@ class SweepConfig:
     success_targets: tuple[float, ...] = (0.9, 0.95)  # --target-success rows (a calibration with counts)
     confidence: float = 0.9  # of the --target-success bound
     oracle: bool = True  # the hindsight takeover oracle's curve (evaluation/oracle.py)
+    # how the agent's actions are drawn (help/loop.py AGENT_NOISE): "episode" gives every episode its
+    # own randomness, the same under every helper, and adds over_ask (at twice the cost)
+    agent_noise: Literal["batch", "episode"] = "batch"
     # configurations swept for each ablation policy (None: reward_configs); a subset keeps the
     # paper-size sweep affordable with several ablations
     ablation_configs: tuple[int, ...] | None = (0, 1, 3, 6, 9, 14, 19, 29)
@@ -127,7 +131,7 @@ def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
         who: list = []
         metrics = run_helper(setup, inputs.agent, point.make_helper(), inputs.episodes, inputs.split, expert=expert,
                              num_envs=cfg.envs, seed=seed, reward_config=point.reward_config,
-                             success_predictor=point.success_predictor, who_out=who)
+                             success_predictor=point.success_predictor, who_out=who, agent_noise=cfg.agent_noise)
         runs.append(aggregate_with_burden(metrics, who, seed))
     return aggregate_repeats(runs)
 
