@@ -75,6 +75,41 @@ class ObjectNavConfig:
     view_size: Annotated[int, Field(ge=3)] = 7  # MiniGrid's egocentric view (odd, >= 3)
 
 
+# --------------------------------------------------------------------------- rearrangement task
+@dataclass(frozen=True)
+class RoomConfig:
+    """How the single-room rearrangement scenes are generated (see ``envs/rearrangement/scenes.py``)."""
+
+    size: Annotated[int, Field(ge=5)] = 9  # the room is size x size cells, outer walls included
+    furniture: tuple[NonNegInt, NonNegInt] = (2, 4)  # inclusive range of furniture blocks (1x1 to 2x2)
+    pickupables: PosInt = 6  # pickupable objects per scene, distinct (type, colour)
+    openables: NonNegInt = 2  # openable containers per scene (MiniGrid doors standing as cabinets)
+    layout_seed: Seed = 2022  # scene "<split>-<i>" is generated from (layout_seed, split, i)
+
+
+@dataclass(frozen=True)
+class RearrangementSplitConfig:
+    """Scene splits, like ObjectNav's: 60 train (45 train-agent + 15 train-ask), 15 val, 15 test."""
+
+    n_train: PosInt = 60
+    ask_fraction: Fraction = 0.25  # the last 25% of train scenes are train-ask
+    n_val: PosInt = 15
+    n_test: PosInt = 15
+    episodes_per_scene: PosInt = 20  # for the fixed val/test lists: 15 x 20 = 300 episodes each
+    episode_seed: Seed = 11
+
+
+@dataclass(frozen=True)
+class RearrangementConfig:
+    room: RoomConfig = field(default_factory=RoomConfig)
+    splits: RearrangementSplitConfig = field(default_factory=RearrangementSplitConfig)
+    max_steps: PosInt = 200  # the episode ends on Done or after this many actions (THOR: 500)
+    view_size: Annotated[int, Field(ge=3)] = 7  # MiniGrid's egocentric view (odd, >= 3)
+    max_changed: PosInt = 5  # objects differing from the goal per episode: 1..max_changed (THOR: 1..5)
+    # energy of a misplaced pickupable: 0.5 + 0.5 * min(d / barrier, 1), d the L1 cell distance to its goal
+    energy_barrier: PosFloat = 4.0
+
+
 # --------------------------------------------------------------------------- helpers
 def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)

@@ -193,6 +193,8 @@ def episode_metrics(info: dict, length: int, extra_keys: Sequence[str] = (), fai
 _BUILTIN = {
     "objectnav": "ask4help.envs.objectnav.task:OBJECTNAV",
     "objectnav-tiny": "ask4help.envs.objectnav.task:OBJECTNAV_TINY",
+    "rearrangement": "ask4help.envs.rearrangement.task:REARRANGEMENT",
+    "rearrangement-tiny": "ask4help.envs.rearrangement.task:REARRANGEMENT_TINY",
 }
 _REGISTRY: dict[str, Task] = {}
 _BY_REF: dict[str, Task] = {}

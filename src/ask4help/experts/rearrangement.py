@@ -1,0 +1,181 @@
+"""The rearrangement expert: THOR's greedy unshuffle expert, exact where a grid allows.
+
+From privileged state (the env's object cells, openness and goals), at every query:
+
+* **Holding an object**: the first action of a shortest path (breadth-first search over poses
+  ``(x, y, heading)`` on the current free floor, so exact) to a pose from which Drop snaps it to
+  its goal (``rules.snap_cells``), then Drop. When no such pose can be reached (the goal cell is
+  taken by another object, or walled off by dropped objects), that counts as a failure for the
+  object and the expert *parks* it instead: the nearest pose whose front cell is free and no
+  object's goal, then Drop (THOR's expert drops at once).
+* **Hands empty**: among the misplaced objects (energy > 0) not given up, the one with the least
+  ``(priority, path length to face it + L1 distance from it to its goal)``, the current target
+  winning ties; walk to face it, then PickUp (pickupable) or OpenClose (openable). An object that
+  cannot be faced from the agent's free region counts a failure.
+* An object's ``priority`` is its failures; after 3 (THOR's ``max_priority_per_object``) it is
+  given up. A failure counts once per arrangement of the objects (the same arrangement fails the
+  same way, so a repeat is no new attempt).
+* **Done** when nothing is left to fix (or nothing left can be reached).
+
+It works from any state mid-episode: everything but the failure counts is read from the env at
+each query. The counts are kept per env and episode, and forgotten when the env's step count goes
+back (a restored state).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+
+from ask4help.envs.rearrangement import rules
+from ask4help.envs.rearrangement.env import (DONE, DROP, EMPTY, MOVE_AHEAD, OPEN_CLOSE, PICKUP, ROTATE_LEFT,
+                                             ROTATE_RIGHT)
+from ask4help.experts.base import Expert
+
+MAX_PRIORITY = 3
+_UNREACHED = 1 << 30
+
+
+def pose_bfs(walk: np.ndarray, x0: int, y0: int, d0: int) -> tuple[np.ndarray, np.ndarray]:
+    """Shortest paths from pose (x0, y0, d0) over the free cells ``walk`` (S, S): ``(dist, first)``
+    (S, S, 4) arrays, the number of actions to each pose and the first action of a shortest path
+    (MoveAhead preferred to rotations on ties); unreachable poses have dist ``2**30``."""
+    s = walk.shape[0]
+    free = walk.ravel().tolist()
+    dist = [_UNREACHED] * (s * s * 4)
+    first = [-1] * (s * s * 4)
+    start = (x0 * s + y0) * 4 + d0
+    dist[start] = 0
+    step = [(dx * s + dy) for dx, dy in rules.DIR_VEC]
+    queue = deque([start])
+    while queue:
+        p = queue.popleft()
+        cell, d = divmod(p, 4)
+        nd = dist[p] + 1
+        fa = first[p]
+        nxt = cell + step[d]
+        for q, a in (((nxt * 4 + d) if free[nxt] else -1, MOVE_AHEAD),
+                     (cell * 4 + (d - 1) % 4, ROTATE_LEFT), (cell * 4 + (d + 1) % 4, ROTATE_RIGHT)):
+            if q >= 0 and dist[q] == _UNREACHED:
+                dist[q] = nd
+                first[q] = a if fa < 0 else fa
+                queue.append(q)
+    return np.array(dist).reshape(s, s, 4), np.array(first).reshape(s, s, 4)
+
+
+def facing_poses(cell: tuple[int, int]) -> list[tuple[int, int, int]]:
+    """The poses whose front cell is ``cell``."""
+    x, y = cell
+    return [(x - dx, y - dy, d) for d, (dx, dy) in enumerate(rules.DIR_VEC)]
+
+
+def snap_poses(goal: tuple[int, int]) -> list[tuple[int, int, int]]:
+    """The poses from which a Drop can snap to ``goal`` (``goal`` among their ``snap_cells``)."""
+    gx, gy = goal
+    out = []
+    for d, (fx, fy) in enumerate(rules.DIR_VEC):
+        lx, ly = rules.DIR_VEC[(d - 1) % 4]
+        for ox, oy in ((0, 0), (lx, ly), (-lx, -ly)):
+            out.append((gx - fx - ox, gy - fy - oy, d))
+    return out
+
+
+@dataclass
+class _Memory:
+    episode_id: str
+    last_step: int = -1
+    priority: dict[int, int] = field(default_factory=dict)
+    failed_at: dict[int, bytes] = field(default_factory=dict)
+    target: int | None = None
+    parking: bool = False
+
+
+class RearrangementExpert(Expert):
+    name = "rearrangement-greedy"
+
+    def __init__(self):
+        self._memory: dict[int, _Memory] = {}
+
+    def _mem(self, task) -> _Memory:
+        m = self._memory.get(id(task))
+        if m is None or m.episode_id != task.episode.episode_id or task.step_count < m.last_step:
+            m = self._memory[id(task)] = _Memory(task.episode.episode_id)
+        m.last_step = task.step_count
+        return m
+
+    def given_up(self, env: gym.Env) -> list[int]:
+        """The objects (pickupables, then openables) the expert has given up in ``env``'s episode."""
+        m = self._memory.get(id(env.unwrapped))
+        return sorted(i for i, p in (m.priority.items() if m else ()) if p >= MAX_PRIORITY)
+
+    @staticmethod
+    def _fail(m: _Memory, i: int, key: bytes) -> None:
+        if m.failed_at.get(i) != key:
+            m.failed_at[i] = key
+            m.priority[i] = m.priority.get(i, 0) + 1
+
+    @staticmethod
+    def _go(poses, walk, dist, first, final: int) -> tuple[int, int] | None:
+        """``(cost, action)`` towards the nearest reachable pose of ``poses`` (``final`` when
+        there), None when none is reachable."""
+        s = walk.shape[0]
+        best = None
+        for x, y, d in poses:
+            if 0 <= x < s and 0 <= y < s and walk[x, y] and dist[x, y, d] < _UNREACHED:
+                if best is None or dist[x, y, d] < best[0]:
+                    best = (int(dist[x, y, d]), final if dist[x, y, d] == 0 else int(first[x, y, d]))
+        return best
+
+    def act(self, env: gym.Env) -> int:
+        task = env.unwrapped
+        m = self._mem(task)
+        walk = task.cell_kind == EMPTY
+        x0, y0 = task.agent_pos
+        dist, first = pose_bfs(walk, int(x0), int(y0), int(task.agent_dir))
+        key = task.cells.tobytes() + bytes([task.held + 1]) + task.open.tobytes()
+        goals = task.goal_cells
+        if task.held >= 0:
+            j = task.held
+            if not m.parking and m.priority.get(j, 0) < MAX_PRIORITY:
+                free_goal = task.cell_kind[goals[j]] == EMPTY
+                go = self._go(snap_poses(goals[j]), walk, dist, first, DROP) if free_goal else None
+                if go is not None:
+                    return go[1]
+                self._fail(m, j, key)
+                m.parking = True
+            not_goal = walk.copy()
+            for g in goals:
+                not_goal[g] = False
+            s = walk.shape[0]
+            park = [(x, y, d) for x in range(s) for y in range(s) for d in range(4)
+                    if walk[x, y] and not_goal[rules.front(x, y, d)]]
+            go = self._go(park, walk, dist, first, DROP)
+            return DONE if go is None else go[1]
+        m.parking = False
+        energies = task.energies()
+        n_pick = len(task.cells)
+        best = None
+        for i in np.flatnonzero(energies > 0).tolist():
+            if m.priority.get(i, 0) >= MAX_PRIORITY:
+                continue
+            if i < n_pick:
+                cell = tuple(int(v) for v in task.cells[i])
+                extra = abs(cell[0] - goals[i][0]) + abs(cell[1] - goals[i][1])
+                final = PICKUP
+            else:
+                cell = tuple(task.scene.openables[i - n_pick][:2])
+                extra, final = 0, OPEN_CLOSE
+            go = self._go(facing_poses(cell), walk, dist, first, final)
+            if go is None:
+                self._fail(m, i, key)
+                continue
+            rank = (m.priority.get(i, 0), go[0] + extra, 0 if i == m.target else 1, i)
+            if best is None or rank < best[0]:
+                best = (rank, i, go[1])
+        if best is None:
+            return DONE
+        m.target = best[1]
+        return best[2]
