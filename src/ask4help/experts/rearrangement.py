@@ -6,16 +6,19 @@ From privileged state (the env's object cells, openness and goals), at every que
   ``(x, y, heading)`` on the current free floor, so exact) to a pose from which Drop snaps it to
   its goal (``rules.snap_cells``), then Drop. When no such pose can be reached (the goal cell is
   taken by another object, or walled off by dropped objects), that counts as a failure for the
-  object and the expert *parks* it instead: the nearest pose whose front cell is free and no
-  object's goal, then Drop (THOR's expert drops at once).
+  object and the expert *parks* it instead: the nearest pose whose front cell is free, no object's
+  goal, not where it was picked up, and whose occupation keeps the free floor in one piece, then
+  Drop (THOR's expert drops at once; parking well matters here, where a wrongly placed object can
+  be the very thing that walls off another's goal).
 * **Hands empty**: among the misplaced objects (energy > 0) not given up, the one with the least
   ``(priority, path length to face it + L1 distance from it to its goal)``, the current target
   winning ties; walk to face it, then PickUp (pickupable) or OpenClose (openable). An object that
-  cannot be faced from the agent's free region counts a failure.
+  cannot be faced from the agent's free region now is skipped (moving others may free it).
 * An object's ``priority`` is its failures; after 3 (THOR's ``max_priority_per_object``) it is
-  given up. A failure counts once per arrangement of the objects (the same arrangement fails the
-  same way, so a repeat is no new attempt).
-* **Done** when nothing is left to fix (or nothing left can be reached).
+  given up. A failure is a pick-up that had to be parked, so the expert always ends: each pick-up
+  either fixes an object for good (it never moves a fixed one) or counts a failure.
+* **Done** when nothing is left to fix (or nothing left can be reached, or the held object cannot
+  be put down anywhere).
 
 It works from any state mid-episode: everything but the failure counts is read from the env at
 each query. The counts are kept per env and episode, and forgotten when the env's step count goes
@@ -33,6 +36,7 @@ import numpy as np
 from ask4help.envs.rearrangement import rules
 from ask4help.envs.rearrangement.env import (DONE, DROP, EMPTY, MOVE_AHEAD, OPEN_CLOSE, PICKUP, ROTATE_LEFT,
                                              ROTATE_RIGHT)
+from ask4help.envs.rearrangement.scenes import connected
 from ask4help.experts.base import Expert
 
 MAX_PRIORITY = 3
@@ -88,9 +92,9 @@ class _Memory:
     episode_id: str
     last_step: int = -1
     priority: dict[int, int] = field(default_factory=dict)
-    failed_at: dict[int, bytes] = field(default_factory=dict)
     target: int | None = None
     parking: bool = False
+    picked_from: tuple[int, int] | None = None
 
 
 class RearrangementExpert(Expert):
@@ -112,10 +116,8 @@ class RearrangementExpert(Expert):
         return sorted(i for i, p in (m.priority.items() if m else ()) if p >= MAX_PRIORITY)
 
     @staticmethod
-    def _fail(m: _Memory, i: int, key: bytes) -> None:
-        if m.failed_at.get(i) != key:
-            m.failed_at[i] = key
-            m.priority[i] = m.priority.get(i, 0) + 1
+    def _fail(m: _Memory, i: int) -> None:
+        m.priority[i] = m.priority.get(i, 0) + 1
 
     @staticmethod
     def _go(poses, walk, dist, first, final: int) -> tuple[int, int] | None:
@@ -135,7 +137,6 @@ class RearrangementExpert(Expert):
         walk = task.cell_kind == EMPTY
         x0, y0 = task.agent_pos
         dist, first = pose_bfs(walk, int(x0), int(y0), int(task.agent_dir))
-        key = task.cells.tobytes() + bytes([task.held + 1]) + task.open.tobytes()
         goals = task.goal_cells
         if task.held >= 0:
             j = task.held
@@ -144,15 +145,9 @@ class RearrangementExpert(Expert):
                 go = self._go(snap_poses(goals[j]), walk, dist, first, DROP) if free_goal else None
                 if go is not None:
                     return go[1]
-                self._fail(m, j, key)
+                self._fail(m, j)  # one failure per pick-up that cannot be placed
                 m.parking = True
-            not_goal = walk.copy()
-            for g in goals:
-                not_goal[g] = False
-            s = walk.shape[0]
-            park = [(x, y, d) for x in range(s) for y in range(s) for d in range(4)
-                    if walk[x, y] and not_goal[rules.front(x, y, d)]]
-            go = self._go(park, walk, dist, first, DROP)
+            go = self._park(task, m, walk, dist, first)
             return DONE if go is None else go[1]
         m.parking = False
         energies = task.energies()
@@ -169,8 +164,7 @@ class RearrangementExpert(Expert):
                 cell = tuple(task.scene.openables[i - n_pick][:2])
                 extra, final = 0, OPEN_CLOSE
             go = self._go(facing_poses(cell), walk, dist, first, final)
-            if go is None:
-                self._fail(m, i, key)
+            if go is None:  # walled off for now: skipped, not a failure (nothing was tried)
                 continue
             rank = (m.priority.get(i, 0), go[0] + extra, 0 if i == m.target else 1, i)
             if best is None or rank < best[0]:
@@ -178,4 +172,29 @@ class RearrangementExpert(Expert):
         if best is None:
             return DONE
         m.target = best[1]
+        if best[2] == PICKUP:
+            m.picked_from = tuple(int(v) for v in task.cells[best[1]])
         return best[2]
+
+    def _park(self, task, m: _Memory, walk, dist, first):
+        """Towards the nearest pose whose Drop puts the held object on a free cell that is no
+        object's goal, not where it was picked up, and leaves the free floor in one piece (the
+        first two rules alone where no such cell is reachable)."""
+        s = walk.shape[0]
+        ok = walk.copy()
+        ok[tuple(task.agent_pos)] = False
+        for g in task.goal_cells:
+            ok[g] = False
+        if m.picked_from is not None:
+            ok[m.picked_from] = False
+        poses = [(x, y, d) for x in range(s) for y in range(s) for d in range(4)
+                 if walk[x, y] and dist[x, y, d] < _UNREACHED and ok[rules.front(x, y, d)]]
+        keeps: dict[tuple[int, int], bool] = {}
+        for x, y, d in poses:
+            c = rules.front(x, y, d)
+            if c not in keeps:
+                rest = walk.copy()
+                rest[c] = False
+                keeps[c] = connected(rest)
+        go = self._go([p for p in poses if keeps[rules.front(*p)]], walk, dist, first, DROP)
+        return go if go is not None else self._go(poses, walk, dist, first, DROP)
