@@ -1,0 +1,89 @@
+"""The rearrangement env and task: gymnasium's checker, the versioned episode lists, exact
+get_state / set_state, the registered tasks and their bad inputs."""
+
+from __future__ import annotations
+
+import collections
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ask4help.envs.rearrangement.env import RearrangementEnv
+from ask4help.errors import Ask4HelpError, UnknownChoiceError
+from ask4help.tasks import get_task
+
+
+def test_gymnasium_env_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    for split in ("train-agent", "val"):
+        env = RearrangementEnv(split)
+        check_env(env, skip_render_check=True)
+        env.close()
+
+
+def test_observation_is_numpy_current_and_goal_views():
+    env = RearrangementEnv("val")
+    obs, _ = env.reset(options={"episode": get_task("rearrangement").episodes("val", 1)[0]})
+    assert set(obs) == {"image", "goal_image", "direction", "held"}
+    assert all(isinstance(v, (np.ndarray, np.integer)) for v in obs.values())
+    assert obs["image"].shape == obs["goal_image"].shape == (7, 7, 3) and obs["held"] == 0
+    assert env.observation_space.contains(obs)
+
+
+def test_episode_lists_regenerate_identically():
+    from importlib import resources
+
+    from ask4help.envs.rearrangement.episodes import FIXED_SPLITS, episode_file
+
+    root = Path(str(resources.files("ask4help") / "data" / "episodes" / "rearrangement"))
+    for split in FIXED_SPLITS:
+        assert (root / f"{split}.json").read_text() == episode_file(split), f"{split}.json is stale"
+
+
+def test_fixed_lists_change_one_to_five_objects():
+    episodes = get_task("rearrangement").episodes("val")
+    assert len(episodes) == 300 and len({e.episode_id for e in episodes}) == 300
+    assert collections.Counter(e.num_changed for e in episodes) == {k: 60 for k in range(1, 6)}
+    assert any(s != g for e in episodes for s, g in zip(e.start_open, e.goal_open))
+    assert get_task("rearrangement").fixed_episodes("train-ask") is None  # drawn by seed
+
+
+def test_state_round_trips_through_json_exactly():
+    env, other = RearrangementEnv("train-agent"), RearrangementEnv("train-agent")
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for a in rng.integers(0, 6, size=40):
+        env.step(int(a))
+    state = json.loads(json.dumps(env.get_state()))
+    other.reset(seed=99)
+    other.set_state(state)
+    for a in [*rng.integers(0, 6, size=30).tolist(), 6]:
+        o1, r1, t1, _, i1 = env.step(a)
+        o2, r2, t2, _, i2 = other.step(a)
+        assert r1 == r2 and t1 == t2 and all(np.array_equal(o1[k], o2[k]) for k in o1)
+    assert i1["episode_metrics"] == pytest.approx(i2["episode_metrics"], nan_ok=True)
+    assert env.reset()[0]["image"].tolist() == other.reset()[0]["image"].tolist()  # the RNG came along
+
+
+def test_tasks_are_registered_with_their_metrics():
+    for name in ("rearrangement", "rearrangement-tiny"):
+        task = get_task(name)
+        assert {"fixed_strict", "misplaced", "energy"} <= set(task.metric_keys)
+        assert task.has_fixed_episodes("val") and not task.has_fixed_episodes("train-agent")
+
+
+def test_bad_inputs_are_one_line_errors():
+    with pytest.raises(UnknownChoiceError):
+        RearrangementEnv("nope")
+    from ask4help.envs.rearrangement.scenes import load_scene
+
+    with pytest.raises(UnknownChoiceError):
+        load_scene("val-99")
+    task = get_task("rearrangement")
+    with pytest.raises(UnknownChoiceError):
+        task.filter_episodes(task.episodes("val"), "val", scene="train-1")
+    with pytest.raises(Ask4HelpError):
+        RearrangementEnv("val").reset(options={"episode": {"scene_id": "val-0"}})
