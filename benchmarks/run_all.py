@@ -1,11 +1,14 @@
 """Run every benchmark and print their tables (copy them into BENCHMARKS.md)."""
 
+import bench_engine
 import bench_env
 import bench_sweep
 import bench_train
 
 if __name__ == "__main__":
     bench_env.main()
+    print()
+    bench_engine.main()
     print()
     bench_train.main()
     print()

@@ -1,0 +1,60 @@
+"""The batched ObjectNav engine (envs/objectnav/batched.py) against gymnasium's SyncVectorEnv of
+ObjectNavEnv, in the same run: env steps/s with an expert query per env step, autoreset included.
+Prints a markdown table; run with `make bench` or directly."""
+
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+import numpy as np
+
+from table import print_table
+
+from ask4help.envs.objectnav.batched import BatchedObjectNav
+from ask4help.envs.objectnav.env import ObjectNavEnv
+from ask4help.envs.objectnav.episodes import load_episodes
+from ask4help.experts import ShortestPathExpert
+
+
+def sync_rate(n: int, steps: int, episodes) -> float:
+    """SyncVectorEnv x n with one expert query per env step."""
+    venv = gym.vector.SyncVectorEnv([lambda i=i: ObjectNavEnv("val", episodes=episodes[i::n]) for i in range(n)],
+                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    venv.reset(seed=0)
+    expert = ShortestPathExpert()
+    rng = np.random.default_rng(0)
+    t = time.perf_counter()
+    for _ in range(steps):
+        ex = np.array([expert.act(e) for e in venv.envs])
+        venv.step(np.where(rng.random(n) < 0.5, ex, rng.integers(3, size=n)))
+    return n * steps / (time.perf_counter() - t)
+
+
+def batched_rate(n: int, steps: int, episodes) -> float:
+    engine = BatchedObjectNav([episodes[i % len(episodes)::n] or [episodes[i % len(episodes)]] for i in range(n)])
+    engine.reset()
+    rng = np.random.default_rng(0)
+    coin, rand = rng.random((64, n)) < 0.5, rng.integers(3, size=(64, n))
+    t = time.perf_counter()
+    for k in range(steps):
+        ex = engine.expert_actions()
+        engine.step(np.where(coin[k % 64], ex, rand[k % 64]))
+    return n * steps / (time.perf_counter() - t)
+
+
+def main() -> list[tuple[str, str]]:
+    episodes = load_episodes("val")
+    BatchedObjectNav([episodes])  # builds the pose tables outside the timing
+    sync16 = sync_rate(16, 3000, episodes)
+    rows = [("SyncVectorEnv x16 + expert per step, env steps/s", f"{sync16:,.0f}")]
+    for n in (16, 256, 4096):
+        rate = batched_rate(n, max(200, 400_000 // n), episodes)
+        rows.append((f"batched engine x{n} + expert per step, env steps/s", f"{rate:,.0f}"))
+        rows.append((f"ratio batched x{n} / SyncVectorEnv x16", f"{rate / sync16:.1f}x"))
+    print_table(rows, note="1 process, numpy")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
