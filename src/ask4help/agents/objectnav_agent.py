@@ -24,9 +24,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from ask4help.agents.base import AgentStep, FrozenAgent
+from ask4help.agents.gru_actor_critic import GRUActorCritic
 from ask4help.config import AgentConfig
-from ask4help.rl.recurrent import masked_gru
 
 # MiniGrid symbolic encoding ranges: 11 object types, 6 colours, 3 states
 _CHANNEL_SIZES = (11, 6, 3)
@@ -44,7 +43,7 @@ def _category_codes(num_categories: int) -> torch.Tensor:
     return torch.tensor(codes, dtype=torch.long)
 
 
-class ObjectNavAgent(FrozenAgent):
+class ObjectNavAgent(GRUActorCritic):
     def __init__(self, num_categories: int, num_actions: int = 4, view_size: int = 7, cfg: AgentConfig = AgentConfig()):
         super().__init__()
         self.cfg = cfg
@@ -62,19 +61,7 @@ class ObjectNavAgent(FrozenAgent):
         self.view_fc = nn.Linear(conv_out, cfg.feature_size)
         self.target_embed = nn.Embedding(num_categories, cfg.target_embed)
         self.direction_embed = nn.Embedding(4, cfg.direction_embed)
-        self.gru = nn.GRU(cfg.feature_size + cfg.direction_embed, cfg.hidden_size)
-        self.actor = nn.Linear(cfg.hidden_size, num_actions)
-        self.critic = nn.Linear(cfg.hidden_size, 1)
-        for name, p in self.gru.named_parameters():
-            if "weight" in name:
-                nn.init.orthogonal_(p)
-            else:
-                nn.init.zeros_(p)
-        nn.init.orthogonal_(self.actor.weight, gain=0.01)
-        nn.init.zeros_(self.actor.bias)
-
-    def initial_state(self, batch_size: int) -> torch.Tensor:
-        return torch.zeros(1, batch_size, self.cfg.hidden_size, device=self.actor.weight.device)
+        self.build_core(cfg.feature_size + cfg.direction_embed, cfg.hidden_size, num_actions)
 
     def encode(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """Features (N, F) from a flat batch of observations."""
@@ -88,17 +75,3 @@ class ObjectNavAgent(FrozenAgent):
         view = F.relu(self.view_fc(view))
         direction = self.direction_embed(obs["direction"].long())
         return torch.cat([view, direction], dim=-1)
-
-    def forward(self, obs, state, episode_start):
-        """PPO interface: obs values (T, B, ...) -> logits (T, B, A), values (T, B), new state."""
-        T, B = episode_start.shape
-        flat = {k: v.reshape(T * B, *v.shape[2:]) for k, v in obs.items()}
-        x = self.encode(flat).view(T, B, -1)
-        out, new_state = masked_gru(self.gru, x, state, episode_start)
-        return self.actor(out), self.critic(out).squeeze(-1), new_state
-
-    def step(self, obs, state, episode_start) -> AgentStep:
-        """Frozen-agent interface: one step for a batch (B, ...)."""
-        x = self.encode(obs).unsqueeze(0)
-        out, new_state = masked_gru(self.gru, x, state, episode_start.view(1, -1))
-        return AgentStep(logits=self.actor(out[0]), state=new_state, beliefs=out[0])

@@ -16,14 +16,13 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from ask4help.agents.base import AgentStep, FrozenAgent
+from ask4help.agents.gru_actor_critic import GRUActorCritic
 from ask4help.config import AgentConfig
-from ask4help.rl.recurrent import masked_gru
 
 _CHANNEL_SIZES = (11, 6, 3)  # MiniGrid symbolic encoding: 11 object types, 6 colours, 3 states
 
 
-class RearrangementAgent(FrozenAgent):
+class RearrangementAgent(GRUActorCritic):
     def __init__(self, num_held: int, num_actions: int = 7, view_size: int = 7, cfg: AgentConfig = AgentConfig()):
         super().__init__()
         self.cfg = cfg
@@ -36,19 +35,7 @@ class RearrangementAgent(FrozenAgent):
         self.view_fc = nn.Linear(c2 * (view_size - 2) ** 2, cfg.feature_size)
         self.held_embed = nn.Embedding(num_held, cfg.target_embed)
         self.direction_embed = nn.Embedding(4, cfg.direction_embed)
-        self.gru = nn.GRU(cfg.feature_size + cfg.direction_embed + cfg.target_embed, cfg.hidden_size)
-        self.actor = nn.Linear(cfg.hidden_size, num_actions)
-        self.critic = nn.Linear(cfg.hidden_size, 1)
-        for name, p in self.gru.named_parameters():
-            if "weight" in name:
-                nn.init.orthogonal_(p)
-            else:
-                nn.init.zeros_(p)
-        nn.init.orthogonal_(self.actor.weight, gain=0.01)
-        nn.init.zeros_(self.actor.bias)
-
-    def initial_state(self, batch_size: int) -> torch.Tensor:
-        return torch.zeros(1, batch_size, self.cfg.hidden_size, device=self.actor.weight.device)
+        self.build_core(cfg.feature_size + cfg.direction_embed + cfg.target_embed, cfg.hidden_size, num_actions)
 
     def _cells(self, image: torch.Tensor) -> torch.Tensor:
         image = image.long().clamp(min=0)
@@ -61,20 +48,6 @@ class RearrangementAgent(FrozenAgent):
         x = torch.cat([self._cells(now), self._cells(goal), differs], dim=-1).permute(0, 3, 1, 2)
         view = F.relu(self.view_fc(self.conv(x).flatten(1)))
         return torch.cat([view, self.direction_embed(obs["direction"].long()), self.held_embed(obs["held"].long())], -1)
-
-    def forward(self, obs, state, episode_start):
-        """PPO interface: obs values (T, B, ...) -> logits (T, B, A), values (T, B), new state."""
-        T, B = episode_start.shape
-        flat = {k: v.reshape(T * B, *v.shape[2:]) for k, v in obs.items()}
-        x = self.encode(flat).view(T, B, -1)
-        out, new_state = masked_gru(self.gru, x, state, episode_start)
-        return self.actor(out), self.critic(out).squeeze(-1), new_state
-
-    def step(self, obs, state, episode_start) -> AgentStep:
-        """Frozen-agent interface: one step for a batch (B, ...)."""
-        x = self.encode(obs).unsqueeze(0)
-        out, new_state = masked_gru(self.gru, x, state, episode_start.view(1, -1))
-        return AgentStep(logits=self.actor(out[0]), state=new_state, beliefs=out[0])
 
 
 def build_rearrangement_agent(env, cfg: AgentConfig = AgentConfig()) -> RearrangementAgent:
