@@ -22,10 +22,12 @@ from minigrid.core.world_object import Wall
 
 from ask4help.config import SceneConfig, SplitConfig
 from ask4help.envs.objectnav.categories import NUM_CATEGORIES, make_object
+from ask4help.envs.splits import SPLIT_CODE as _SPLIT_CODE
+from ask4help.envs.splits import SPLITS  # noqa: F401  (the task modules read it here)
+from ask4help.envs.splits import split_scene_ids as scene_ids_of
 from ask4help.errors import UnknownChoiceError
 
-SPLITS = ("train", "train-agent", "train-ask", "val", "test")
-_SPLIT_CODE = {"train": 0, "val": 1, "test": 2}
+
 FURNITURE_COLOUR = "yellow"
 
 
@@ -42,18 +44,7 @@ class Scene:
 
 def split_scene_ids(split: str, splits: SplitConfig = SplitConfig()) -> list[str]:
     """Scene ids of a split, e.g. ``split_scene_ids("val") == ["val-0", ..., "val-14"]``."""
-    n_agent = round(splits.n_train * (1 - splits.ask_fraction))
-    if split == "train":
-        return [f"train-{i}" for i in range(splits.n_train)]
-    if split == "train-agent":
-        return [f"train-{i}" for i in range(n_agent)]
-    if split == "train-ask":
-        return [f"train-{i}" for i in range(n_agent, splits.n_train)]
-    if split == "val":
-        return [f"val-{i}" for i in range(splits.n_val)]
-    if split == "test":
-        return [f"test-{i}" for i in range(splits.n_test)]
-    raise UnknownChoiceError("split", split, SPLITS)
+    return scene_ids_of(split, splits)
 
 
 def parse_scene_id(scene_id: str, splits: SplitConfig = SplitConfig()) -> tuple[str, int]:

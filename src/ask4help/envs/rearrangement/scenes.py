@@ -25,10 +25,12 @@ from functools import lru_cache
 import numpy as np
 
 from ask4help.config import RearrangementSplitConfig, RoomConfig
+from ask4help.envs.splits import SPLIT_CODE as _SPLIT_CODE
+from ask4help.envs.splits import SPLITS  # noqa: F401  (the task modules read it here)
+from ask4help.envs.splits import split_scene_ids as scene_ids_of
 from ask4help.errors import UnknownChoiceError
 
-SPLITS = ("train", "train-agent", "train-ask", "val", "test")
-_SPLIT_CODE = {"train": 0, "val": 1, "test": 2}
+
 FURNITURE_COLOUR = "yellow"
 PICKUP_TYPES = ("ball", "key", "box")
 COLOURS = ("red", "green", "blue", "purple", "yellow", "grey")
@@ -51,18 +53,7 @@ class RoomScene:
 
 def split_scene_ids(split: str, splits: RearrangementSplitConfig = RearrangementSplitConfig()) -> list[str]:
     """Scene ids of a split, e.g. ``split_scene_ids("val") == ["val-0", ..., "val-14"]``."""
-    n_agent = round(splits.n_train * (1 - splits.ask_fraction))
-    if split == "train":
-        return [f"train-{i}" for i in range(splits.n_train)]
-    if split == "train-agent":
-        return [f"train-{i}" for i in range(n_agent)]
-    if split == "train-ask":
-        return [f"train-{i}" for i in range(n_agent, splits.n_train)]
-    if split == "val":
-        return [f"val-{i}" for i in range(splits.n_val)]
-    if split == "test":
-        return [f"test-{i}" for i in range(splits.n_test)]
-    raise UnknownChoiceError("split", split, SPLITS)
+    return scene_ids_of(split, splits)
 
 
 def parse_scene_id(scene_id: str, splits: RearrangementSplitConfig = RearrangementSplitConfig()) -> tuple[str, int]:
