@@ -34,12 +34,23 @@ def train_agent_cmd(
     overwrite: bool = typer.Option(False, help="Replace the run in a non-empty --out (its config, model, "
                                                "checkpoints and logs are deleted)."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
+    algo: str = typer.Option("ppo", help="ppo (recurrent PPO on the task's reward) or dagger (imitation of "
+                                         "the task's expert with DAgger; not resumable)."),
 ) -> None:
-    """Train the built-in agent (view CNN + GRU actor-critic) with recurrent PPO on train-agent scenes."""
+    """Train the built-in agent (view CNN + GRU actor-critic) with recurrent PPO (or, with --algo dagger,
+    by imitating the task's expert) on train-agent scenes."""
     from ask4help.agents.train import train_agent
+    from ask4help.errors import Ask4HelpError
     from ask4help.runs import AgentRun
     from ask4help.tasks import get_task
 
+    if algo not in ("ppo", "dagger"):
+        raise Ask4HelpError(f"--algo {algo!r}: expected ppo or dagger")
+    if algo == "dagger":
+        if resume is not None:
+            raise Ask4HelpError("--algo dagger runs are not resumable: start a new run with --out")
+        _train_dagger(task or "objectnav", out, overwrite, steps, envs, seed, checkpoint_every, progress)
+        return
     run_dir = run_directory(out, resume, overwrite, "train-agent")
     if resume is None:
         run = AgentRun(task=task or "objectnav", ppo=new_ppo_config(AGENT_DEFAULTS, steps, envs, seed, checkpoint_every))
@@ -56,3 +67,22 @@ def train_agent_cmd(
             lock.release()
     if os.environ.get("RANK", "0") == "0":  # under torchrun only rank 0 reports
         typer.echo(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in stats.items()}))
+
+
+def _train_dagger(task: str, out: Path | None, overwrite: bool, steps, envs, seed, checkpoint_every,
+                  progress: bool) -> None:
+    from dataclasses import replace
+
+    from ask4help.agents.dagger import DAggerConfig, check_dagger_task, train_agent_dagger
+
+    check_dagger_task(task)
+    run_dir = run_directory(out, None, overwrite, "train-agent")
+    given = {"total_steps": steps, "num_envs": envs, "seed": seed, "checkpoint_every": checkpoint_every}
+    cfg = replace(DAggerConfig(), **{k: v for k, v in given.items() if v is not None})
+    lock = lock_run_directory(run_dir, False, overwrite)
+    try:
+        stats = train_agent_dagger(task, run_dir, cfg, command=command_line(), progress=progress)
+    finally:
+        if lock is not None:
+            lock.release()
+    typer.echo(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in stats.items()}))

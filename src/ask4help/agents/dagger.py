@@ -1,0 +1,183 @@
+"""Train a task's built-in agent by imitating the task's expert with DAgger (``train-agent --algo dagger``).
+
+The original RoomR baselines (``allenai/ai2thor-rearrangement``) train their agents by imitation of
+the greedy expert with DAgger-style teacher forcing; this is that route, for any task that has a
+built-in agent and an expert. Online DAgger, as AllenAct runs it:
+
+* ``num_envs`` envs of the ``train-agent`` split step side by side for ``num_steps`` steps per
+  rollout. At every step the expert labels the state (``expert.act(env)``: it answers from any
+  state), and the action executed is the expert's with probability ``beta`` (teacher forcing),
+  else one sampled from the agent's distribution; ``beta`` falls linearly from 1 to 0 over the first
+  ``teacher_forcing_steps`` env steps, so the agent learns from the states its own mistakes lead to.
+* After each rollout, ``epochs`` passes of cross-entropy between the agent's logits and the expert's
+  labels over the whole rollout, through the GRU (truncated back-propagation over the rollout, from
+  the recurrent state it started with). The critic head is not trained (a frozen agent is read
+  through its logits and beliefs only).
+* Every ``checkpoint_every`` env steps the weights are written as
+  ``checkpoints/step_N/model.safetensors`` (the same kind of agent checkpoint as PPO's, loadable with
+  ``--agent``), and at the end ``model.safetensors``. A DAgger run is not resumable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from ask4help.agents.registry import AGENT_KIND
+from ask4help.checkpoint import atomic_write_bytes, observation_spec, save_checkpoint
+from ask4help.config import AgentConfig, to_dict
+from ask4help.errors import Ask4HelpError
+from ask4help.rl.ppo import default_obs_to_tensor, seed_everything
+from ask4help.tasks import get_task
+from ask4help.threads import limit_torch_threads
+
+TRAIN_SPLIT = "train-agent"
+
+
+@dataclass(frozen=True)
+class DAggerConfig:
+    """Every DAgger default. Step counts are env steps summed over all envs."""
+
+    total_steps: int = 400_000
+    num_envs: int = 16
+    num_steps: int = 64  # rollout length per env (= back-propagation length)
+    lr: float = 1e-3
+    adam_eps: float = 1e-5
+    epochs: int = 2  # passes over each rollout
+    max_grad_norm: float = 0.5
+    teacher_forcing_steps: int = 200_000  # beta: 1 -> 0 linearly over these env steps, then 0
+    seed: int = 0
+    checkpoint_every: int = 25_000  # env steps; 0 = only the final model
+    torch_threads: int = 1
+
+
+def beta_at(cfg: DAggerConfig, step: int) -> float:
+    """Probability that the expert's action is the one executed, at env step ``step``."""
+    if cfg.teacher_forcing_steps <= 0:
+        return 0.0
+    return float(max(0.0, 1.0 - step / cfg.teacher_forcing_steps))
+
+
+def _stack(obs_list: list[dict]) -> dict[str, np.ndarray]:
+    return {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
+
+
+def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentConfig = AgentConfig(),
+                       command: str | None = None, progress: bool = True) -> dict:
+    """Train a fresh built-in agent of ``task`` by DAgger; returns the last window's statistics."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    ref = task if isinstance(task, str) else None
+    task = get_task(task)
+    task.check_split(TRAIN_SPLIT)
+    if cfg.torch_threads:
+        limit_torch_threads(cfg.torch_threads)
+    seed_everything(cfg.seed)
+    envs = [task.env(TRAIN_SPLIT, cfg.seed + i) for i in range(cfg.num_envs)]
+    expert = task.make_expert()
+    agent = task.new_agent(envs[0], agent_cfg)
+    to_tensor = task.obs_to_tensor or default_obs_to_tensor
+    opt = torch.optim.Adam(agent.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
+    rng = np.random.default_rng([cfg.seed, 2022])
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    extra = {"train_split": TRAIN_SPLIT, "task_ref": ref or task.name, "algo": "dagger",
+             "dagger_config": dataclasses.asdict(cfg), "expert": getattr(expert, "name", type(expert).__name__)}
+    if dataclasses.is_dataclass(task.config):
+        extra["task_config"] = dataclasses.asdict(task.config)
+    meta = {"kind": AGENT_KIND, "task": task.name, "observation_spec": observation_spec(envs[0].observation_space),
+            "model_config": to_dict(agent_cfg), "command": command or " ".join(sys.argv), "extra": extra}
+    atomic_write_bytes(out_dir / "config.json", (json.dumps({"dagger": dataclasses.asdict(cfg), "run": meta},
+                                                            indent=2, sort_keys=True, default=str) + "\n").encode())
+    writer = SummaryWriter(log_dir=str(out_dir / "tb"))
+
+    def save(path: Path, step: int) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_checkpoint(path, agent.state_dict(), {**meta, "steps": step})
+
+    obs = [env.reset(seed=cfg.seed * 10_000 + i)[0] for i, env in enumerate(envs)]
+    state = agent.initial_state(cfg.num_envs)
+    starts = np.ones(cfg.num_envs, dtype=bool)
+    step, next_ckpt = 0, cfg.checkpoint_every or None
+    window: list[dict] = []
+    stats: dict = {}
+    t0 = time.time()
+    while step < cfg.total_steps:
+        beta = beta_at(cfg, step)
+        h0 = state.detach().clone()
+        b_obs, b_starts, b_labels = [], [], []
+        agent.eval()
+        for _ in range(cfg.num_steps):
+            batch = _stack(obs)
+            b_obs.append(batch)
+            b_starts.append(starts.copy())
+            with torch.no_grad():
+                out = agent.step(to_tensor(batch, "cpu"), state, torch.as_tensor(starts))
+                state = out.state
+                sampled = torch.distributions.Categorical(logits=out.logits).sample().numpy()
+            labels = np.array([expert.act(env) for env in envs], dtype=np.int64)
+            b_labels.append(labels)
+            forced = rng.random(cfg.num_envs) < beta
+            actions = np.where(forced, labels, sampled)
+            for i, env in enumerate(envs):
+                o, _, term, trunc, info = env.step(int(actions[i]))
+                starts[i] = term or trunc
+                if starts[i]:
+                    window.append(dict(info.get("episode_metrics") or {}))
+                    o, _ = env.reset()
+                obs[i] = o
+            step += cfg.num_envs
+        agent.train()
+        seq = {k: torch.as_tensor(np.stack([b[k] for b in b_obs])) for k in b_obs[0]}  # (T, B, ...)
+        seq_starts = torch.as_tensor(np.stack(b_starts))
+        target = torch.as_tensor(np.stack(b_labels)).reshape(-1)
+        for _ in range(cfg.epochs):
+            logits, _, _ = agent(seq, h0, seq_starts)
+            loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target)
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
+            opt.step()
+        with torch.no_grad():
+            accuracy = float((logits.argmax(-1).reshape(-1) == target).float().mean())
+        writer.add_scalar("train/loss", loss.item(), step)
+        writer.add_scalar("train/accuracy", accuracy, step)
+        writer.add_scalar("train/beta", beta, step)
+        writer.add_scalar("perf/fps", step / max(time.time() - t0, 1e-9), step)
+        window = window[-200:]
+        if window:
+            keys = ("success", "fixed_strict", "misplaced", "energy", "episode_length")
+            stats = {k: float(np.nanmean([w.get(k, np.nan) for w in window])) for k in keys}
+            for k, v in stats.items():
+                writer.add_scalar(f"episode/{k}", v, step)
+        stats.update(steps=step, loss=round(loss.item(), 4), accuracy=round(accuracy, 4), beta=round(beta, 4))
+        if progress:
+            print(json.dumps(stats), file=sys.stderr, flush=True)
+        if next_ckpt is not None and step >= next_ckpt:
+            save(out_dir / "checkpoints" / f"step_{step:012d}" / "model.safetensors", step)
+            while next_ckpt <= step:
+                next_ckpt += cfg.checkpoint_every
+    save(out_dir / "model.safetensors", step)
+    writer.close()
+    for env in envs:
+        env.close()
+    return stats
+
+
+def check_dagger_task(task) -> None:
+    task = get_task(task)
+    if task.build_agent is None:
+        task.new_agent(None)  # the one-line error: no built-in agent
+    if task.make_expert is None:
+        raise Ask4HelpError(f"task {task.name!r} has no expert to imitate")
+
+
+__all__ = ["DAggerConfig", "beta_at", "check_dagger_task", "train_agent_dagger"]
