@@ -2,7 +2,7 @@
 
 Everything task-specific that commands need lives here: the env, the heuristic expert, the fixed
 episodes (the versioned val/test lists; train splits are drawn by seed), the ``--scene`` filter,
-the built-in agent and the task's metrics (``fixed_strict``, ``misplaced``, ``energy``).
+the built-in agent, the shipped checkpoints and the task's metrics (``fixed_strict``, ``misplaced``, ``energy``).
 """
 
 from __future__ import annotations
@@ -93,7 +93,9 @@ def rearrangement_task(name: str) -> Task:
         filter_episodes=_filter(name),
         build_agent=_build_agent,
         agent_config=AgentConfig,
-        shipped={},  # phase 2 of issue 12: no trained agent or policy yet
+        # the frozen agent is shipped for `rearrangement` (none for -tiny: a missing file means none);
+        # no Ask4Help policy yet (issue 12, phase 2)
+        shipped={"agent": f"agent_{name}.safetensors"},
         config=task_config(name),
         noise_actions=(0, 1, 2, 3, 4, 5),  # every action but Done
     )
