@@ -87,3 +87,23 @@ def test_bad_inputs_are_one_line_errors():
         task.filter_episodes(task.episodes("val"), "val", scene="train-1")
     with pytest.raises(Ask4HelpError):
         RearrangementEnv("val").reset(options={"episode": {"scene_id": "val-0"}})
+
+
+def test_an_episode_cut_by_a_helpers_step_limit_still_reports_the_task_metrics():
+    """The M x N heuristic ends episodes itself (a failure): the env is asked for its metrics then."""
+    import math
+
+    from ask4help.agents.base import freeze
+    from ask4help.evaluation.episodes import select_episodes
+    from ask4help.evaluation.evaluate import run_helper
+    from ask4help.evaluation.helpers import HeuristicMN
+    from ask4help.help.train import HelpSetup
+    from ask4help.tasks import get_task
+
+    task = "rearrangement-tiny"
+    agent = freeze(get_task(task).new_agent(get_task(task).env("val", 0)))
+    rows = run_helper(HelpSetup(task=task), agent, HeuristicMN(2, 1), select_episodes(task, "val", limit=4), "val")
+    assert all(r["episode_length"] <= 3 for r in rows)
+    cut = [r for r in rows if r["episode_length"] == 3]
+    assert cut and all(r["success"] == 0.0 for r in cut)
+    assert all(not math.isnan(r[k]) for r in cut for k in ("fixed_strict", "misplaced", "energy"))

@@ -221,6 +221,9 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             cut = not (term or trunc) and self.loop.step_limit is not None and len(self.who[i]) >= self.loop.step_limit
             if term or trunc or cut:
                 # a cut by the step limit (the M x N heuristic) is a failure, whatever the env says
+                if cut and _env_method(env, "episode_metrics") is not None:
+                    # the env reports its metrics only when it ends an episode itself: ask it for them
+                    info = {**info, "episode_metrics": _env_method(env, "episode_metrics")()}
                 metrics = episode_metrics(info, len(self.who[i]), self.metric_keys, failed=cut)
                 metrics.update(episode_help_metrics(self.who[i]))
                 metrics["interruptions"] = metrics["help_requests"]
