@@ -168,7 +168,9 @@ def graded_fail_costs(n: int = 30, lo: float = 0.02, hi: float = 100.0) -> tuple
 @dataclass(frozen=True)
 class AskRewardConfig:
     """r_t = r_fail (episode ends in failure at t) + r_init_ask (first expert step of the episode)
-    + r_step_ask (every expert step). One configuration per entry of ``fail_costs``.
+    + r_step_ask (every expert step) + r_success (episode ends in success at t)
+    + task_reward_weight x the task env's own reward of step t (the optional dense task term; the
+    paper keeps it on RoomR). One configuration per entry of ``fail_costs``.
 
     The defaults are the shipped recipe: the graded fail costs (:func:`graded_fail_costs`) with the
     rewards divided by the fail cost; :meth:`paper` is the paper's 1..30, unscaled."""
@@ -177,6 +179,10 @@ class AskRewardConfig:
     r_init_ask: Finite = -1.0
     r_step_ask: Finite = -0.01
     r_success: Finite = 0.0
+    # Weight of the dense task term: the task env's own ``step()`` reward of the step, whoever acted.
+    # 0 (the default): no task term, the reward is the paper's Eq. 1 alone (ObjectNav). The task's
+    # default recipe (``Task.ask_rewards``) may set it: rearrangement keeps its energy term (1.0).
+    task_reward_weight: Finite = 0.0
     # Divide every reward of an episode by its configuration's fail cost. Each configuration's
     # optimal policy is unchanged (a positive scale of one episode's rewards), but the returns of all
     # configurations then share one range ([-1 - ..., 0]) for the one critic and the one advantage

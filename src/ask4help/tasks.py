@@ -81,6 +81,10 @@ class Task:
         config: the task's own config (a dataclass), recorded in the built-in agent's checkpoints.
         noise_actions: the actions the corrupted expert CE-eps draws from (default: every action;
             ObjectNav: every action but End).
+        ask_rewards: ``() -> ask4help.config.AskRewardConfig``: the task's default Ask4Help reward
+            recipe, used by ``ask4help train --task`` when no ``--reward-configs`` is given (its dense
+            task term, ``task_reward_weight``, included); None: the graded recipe without a task term.
+            The policy's checkpoint records the configuration it was trained with.
     """
 
     name: str
@@ -97,6 +101,7 @@ class Task:
     shipped: dict[str, str] = field(default_factory=dict)
     config: Any = None
     noise_actions: tuple[int, ...] | None = None
+    ask_rewards: Callable[[], Any] | None = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -105,6 +110,19 @@ class Task:
             if need not in self.splits:
                 raise Ask4HelpError(f"task {self.name!r} has splits {list(self.splits)}; it needs at least "
                                     "'train-ask' and 'val'")
+
+    def default_ask_rewards(self):
+        """The task's default Ask4Help reward configuration (:attr:`ask_rewards`, else the graded
+        recipe, ``AskRewardConfig()``)."""
+        from ask4help.config import AskRewardConfig
+
+        if self.ask_rewards is None:
+            return AskRewardConfig()
+        cfg = self.ask_rewards()
+        if not isinstance(cfg, AskRewardConfig):
+            raise Ask4HelpError(f"task {self.name!r}: ask_rewards() returned a {type(cfg).__name__}, "
+                                "not an ask4help.config.AskRewardConfig")
+        return cfg
 
     def check_split(self, split: str) -> str:
         if split not in self.splits:

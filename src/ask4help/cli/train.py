@@ -28,8 +28,13 @@ from ask4help.errors import Ask4HelpError, UnknownChoiceError
 REWARD_MODES = ("graded", "paper", "single")
 
 
-def _rewards(grid: str, scale: bool | None) -> AskRewardConfig:
-    rewards = {"graded": AskRewardConfig, "paper": AskRewardConfig.paper, "single": AskRewardConfig.single}[grid]()
+def _rewards(grid: str | None, scale: bool | None, task=None) -> AskRewardConfig:
+    """The reward configuration of ``--reward-configs grid`` (None: the task's default recipe,
+    ``Task.ask_rewards``, else graded), with ``--scale-by-fail-cost`` applied when given."""
+    if grid is None:
+        rewards = task.default_ask_rewards() if task is not None else AskRewardConfig()
+    else:
+        rewards = {"graded": AskRewardConfig, "paper": AskRewardConfig.paper, "single": AskRewardConfig.single}[grid]()
     return rewards if scale is None else replace(rewards, scale_by_fail_cost=scale)
 
 
@@ -70,7 +75,9 @@ def train_cmd(
                                         "empty or new (see --overwrite)."),
     reward_configs: str = typer.Option(None, help="graded: r_fail = -(1 + m_i), m_i log-spaced 0.02..100, "
                                                   "30 configurations, one per episode; paper: r_fail = -(i+1), "
-                                                  "i in 0..29; single: r_fail = -10 [default: graded]."),
+                                                  "i in 0..29; single: r_fail = -10 [default: the task's "
+                                                  "recipe (rearrangement: graded with r_init_ask -0.5, "
+                                                  "r_step_ask -0.02 and its dense energy term), else graded]."),
     scale_by_fail_cost: bool = typer.Option(None, help="Divide each episode's rewards by its configuration's fail "
                                                        "cost (same optimal policies, one return range) [default: on "
                                                        "for graded, off for paper and single]."),
@@ -150,7 +157,8 @@ def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_ad
     from ask4help.shipped import record_path
     from ask4help.tasks import get_task
 
-    name = get_task(task).name
+    task_obj = get_task(task)
+    name = task_obj.name
     if per_config_adv_norm:
         ppo = replace(ppo, adv_norm_key="reward_config")
     frozen, agent_path = load_agent_or_default(task, agent)
@@ -159,7 +167,7 @@ def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_ad
         predictor = load_success_predictor(success_predictor, name, frozen.belief_size)
     setup = HelpSetup(
         task=name,
-        rewards=_rewards(reward_configs or "graded", scale_by_fail_cost),
+        rewards=_rewards(reward_configs, scale_by_fail_cost, task_obj),
         loop=HelpLoopConfig(budget=budget, progress_obs=True if time_inputs is None else time_inputs,
                             action_obs=True if action_input is None else action_input),
         policy=replace(HelpPolicyConfig(), success_prob_repeat=48 if predictor is not None else 0),

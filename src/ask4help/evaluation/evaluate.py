@@ -62,6 +62,8 @@ def run_helper(
     helper.reset(num_envs, seed)
     quota = [len(episodes[i::num_envs]) for i in range(num_envs)]
     keys = (*HELP_METRICS, *BURDEN_METRICS, *loop.metric_keys)
+    if setup.rewards.task_reward_weight != 0.0:  # the episode's summed task reward (its exact return)
+        keys = (*keys, "task_return")
     who = [[] for _ in range(num_envs)]
     try:
         per_env = run_episodes(loop, quota, lambda obs, start: helper.decide(HelperInputs.of(loop), obs, start), seed,

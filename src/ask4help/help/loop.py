@@ -194,6 +194,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         self.reward_config = np.array([self._draw_config() for _ in range(b)], dtype=np.int64)
         self.who = [[] for _ in range(b)]  # per env, per step: True where the expert acted
         self.expert_steps = np.zeros(b, dtype=np.int64)  # = sum(who[i]), kept to avoid rescans
+        self.task_return = np.zeros(b, dtype=np.float64)  # the task env's summed reward, this episode
         self._read_observations(task_obs, np.ones(b, dtype=bool))
         return self._observation(), {}
 
@@ -214,10 +215,14 @@ class HelpVectorEnv(gym.vector.VectorEnv):
 
         task_obs, done = [], np.zeros(self.num_envs, dtype=bool)
         succeeded = np.zeros(self.num_envs, dtype=bool)
+        task_reward = np.zeros(self.num_envs, dtype=np.float64)  # the task env's own reward of this step
         finished: dict[int, dict[str, float]] = {}
+        dense = self.rewards.task_reward_weight != 0.0
         for i, env in enumerate(self.envs):
             self.who[i].append(bool(expert_acts[i]))
-            o, _, term, trunc, info = env.step(int(actions[i]))
+            o, r, term, trunc, info = env.step(int(actions[i]))
+            task_reward[i] = float(r)
+            self.task_return[i] += task_reward[i]
             cut = not (term or trunc) and self.loop.step_limit is not None and len(self.who[i]) >= self.loop.step_limit
             if term or trunc or cut:
                 # a cut by the step limit (the M x N heuristic) is a failure, whatever the env says
@@ -227,15 +232,19 @@ class HelpVectorEnv(gym.vector.VectorEnv):
                 metrics["handback_success"] = float(metrics["success"] == 1.0 and metrics["asked_at_all"] == 1.0
                                                     and not self.who[i][-1])
                 metrics["reward_config"] = float(self.reward_config[i])
+                if dense:  # the episode's summed task term, for its exact return (mean_episode_return)
+                    metrics["task_return"] = float(self.task_return[i])
                 finished[i] = metrics
                 done[i], succeeded[i] = True, metrics["success"] == 1.0
                 o, _ = env.reset(**self._next_episode(i))
             task_obs.append(o)
 
-        reward = ask_rewards(self.rewards, self.reward_config, expert_acts, first, done & ~succeeded, succeeded)
+        reward = ask_rewards(self.rewards, self.reward_config, expert_acts, first, done & ~succeeded, succeeded,
+                             task_reward)
         self.prev_ask = np.where(done, 0, ask)
         self.expert_acted = np.where(done, 0, expert_acts.astype(np.int64))
         self.expert_steps[done] = 0
+        self.task_return[done] = 0.0
         self.finished_who = {int(i): self.who[i] for i in np.flatnonzero(done)}  # who acted, per finished episode
         for i in np.flatnonzero(done):
             self.who[i] = []
@@ -362,6 +371,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
                 "expert_acted": self.expert_acted.tolist(),
                 "reward_config": self.reward_config.tolist(),
                 "who": self.who,
+                "task_return": self.task_return.tolist(),
                 "rng": self._rng.bit_generator.state,
                 "torch_gen": self._torch_gen.get_state().tolist(),
             }
@@ -380,6 +390,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         self.reward_config = np.array(s["reward_config"], dtype=np.int64)
         self.who = [list(w) for w in s["who"]]
         self.expert_steps = np.array([sum(w) for w in self.who], dtype=np.int64)
+        self.task_return = np.array(s.get("task_return", [0.0] * len(self.who)), dtype=np.float64)
         self._rng.bit_generator.state = s["rng"]
         self._torch_gen.set_state(torch.tensor(s["torch_gen"], dtype=torch.uint8))
         self.agent_action = np.array(s["agent_action"], dtype=np.int64)

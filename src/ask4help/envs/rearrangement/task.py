@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import replace
 from functools import lru_cache
 
-from ask4help.config import AgentConfig, RearrangementConfig, RoomConfig
+from ask4help.config import AgentConfig, AskRewardConfig, RearrangementConfig, RoomConfig
 from ask4help.envs.rearrangement.scenes import SPLITS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.tasks import Task
@@ -81,6 +81,14 @@ def _build_agent(env, cfg: AgentConfig = AgentConfig()):
     return build_rearrangement_agent(env, cfg)
 
 
+def roomr_ask_rewards() -> AskRewardConfig:
+    """The paper's RoomR Ask4Help reward on top of the graded fail costs (scaled by the fail cost,
+    like the default recipe): r_init_ask = -0.5, r_step_ask = -0.02, and the dense task term kept
+    (weight 1: the env's own per-step reward, the drop in total energy minus the remaining energy
+    at the end)."""
+    return AskRewardConfig(r_init_ask=-0.5, r_step_ask=-0.02, task_reward_weight=1.0)
+
+
 def rearrangement_task(name: str) -> Task:
     task_config(name)  # validates the name
     return Task(
@@ -98,10 +106,12 @@ def rearrangement_task(name: str) -> Task:
         shipped={"agent": f"agent_{name}.safetensors"},
         config=task_config(name),
         noise_actions=(0, 1, 2, 3, 4, 5),  # every action but Done
+        ask_rewards=roomr_ask_rewards,  # the paper's RoomR Ask4Help reward (issue 12)
     )
 
 
 REARRANGEMENT = rearrangement_task("rearrangement")
 REARRANGEMENT_TINY = rearrangement_task("rearrangement-tiny")
 
-__all__ = ["METRIC_KEYS", "REARRANGEMENT", "REARRANGEMENT_TINY", "rearrangement_task", "task_config", "tiny_config"]
+__all__ = ["METRIC_KEYS", "REARRANGEMENT", "REARRANGEMENT_TINY", "rearrangement_task", "roomr_ask_rewards",
+           "task_config", "tiny_config"]
