@@ -101,8 +101,14 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
     return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "configs": rows}
 
 
+def has_counts(calibration: dict) -> bool:
+    """Whether every row holds the success count and proportion variance the bounds need (files
+    written before bounds existed do not)."""
+    return all("successes" in r and "expert_proportion_var" in r for r in calibration["configs"])
+
+
 def _needs_counts(calibration: dict, what: str) -> None:
-    if any("successes" not in r or "expert_proportion_var" not in r for r in calibration["configs"]):
+    if not has_counts(calibration):
         raise Ask4HelpError(f"{what} with a bound needs a calibration with success counts and variances (written "
                             "before bounds existed); recalibrate with ask4help calibrate")
 

@@ -20,6 +20,7 @@ from typing import Literal
 from ask4help.config import AskRewardConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
+from ask4help.evaluation.calibration import has_counts
 from ask4help.evaluation.evaluate import aggregate_with_burden, run_helper
 from ask4help.evaluation.executor import make_executor
 from ask4help.evaluation.metrics import aggregate_repeats
@@ -179,7 +180,7 @@ def plan_dependent(inputs: SweepInputs, cfg: SweepConfig, out: dict) -> tuple[li
 
         swept = {p["param"] for p in out["points"] if p["method"] == "ask4help"}
         wanted = [("--max-help", t, lambda t: select_config(inputs.calibration, t)) for t in cfg.max_help_targets]
-        if _has_counts(inputs.calibration):
+        if has_counts(inputs.calibration):
             wanted += [("--target-success", t, lambda t: select_for_success(inputs.calibration, t, cfg.confidence))
                        for t in cfg.success_targets]
         for flag, target, select in wanted:
@@ -194,15 +195,11 @@ def plan_dependent(inputs: SweepInputs, cfg: SweepConfig, out: dict) -> tuple[li
     return pts, deploy
 
 
-def _has_counts(calibration: dict) -> bool:
-    return all("successes" in r and "expert_proportion_var" in r for r in calibration["configs"])
-
-
 def count_points(inputs: SweepInputs, cfg: SweepConfig) -> int:
     """How many progress ticks :func:`run_sweep` gives (for a progress bar)."""
     n = len(plan(inputs, cfg)) + 1 + int(cfg.oracle)
     if inputs.calibration is not None:
-        n += len(cfg.max_help_targets) + (len(cfg.success_targets) if _has_counts(inputs.calibration) else 0)
+        n += len(cfg.max_help_targets) + (len(cfg.success_targets) if has_counts(inputs.calibration) else 0)
     return n
 
 

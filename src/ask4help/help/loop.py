@@ -42,6 +42,7 @@ optimizer; it runs under ``torch.no_grad`` in eval mode.
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -80,8 +81,6 @@ AGENT_NOISE = ("batch", "episode")
 
 def episode_noise_seed(seed: int, index: int) -> int:
     """The agent-noise seed of episode ``index`` of an evaluation list under seed ``seed``."""
-    import zlib
-
     return zlib.crc32(f"oracle/{seed}/{index}".encode()) & 0x7FFFFFFF
 
 
