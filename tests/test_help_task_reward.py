@@ -1,5 +1,5 @@
 """The optional dense task term of the Ask4Help reward (``AskRewardConfig.task_reward_weight``) and
-the task-level reward defaults (``Task.ask_rewards``; rearrangement: the paper's RoomR recipe)."""
+the paper's RoomR recipe (``AskRewardConfig.roomr``) and task-level reward defaults (``Task.ask_rewards``)."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from safetensors.torch import load_file
 from ask4help.config import AskRewardConfig, HelpLoopConfig, graded_fail_costs
 from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.rewards import ask_rewards, mean_episode_return
+from ask4help.errors import Ask4HelpError
 from ask4help.tasks import get_task
 
 TINY = "rearrangement-tiny"
@@ -115,16 +116,27 @@ def test_dense_term_through_the_help_loop_is_weight_times_the_envs_reward():
     assert nonzero > 5 and finished >= 2
 
 
-def test_task_level_defaults_rearrangement_carries_the_roomr_recipe():
-    for name in ("rearrangement", TINY):
-        cfg = get_task(name).default_ask_rewards()
-        assert (cfg.r_init_ask, cfg.r_step_ask, cfg.task_reward_weight) == (-0.5, -0.02, 1.0)
-        assert cfg.fail_costs == graded_fail_costs() and cfg.scale_by_fail_cost and cfg.r_success == 0.0
-    for name in ("objectnav", "objectnav-tiny"):  # no recipe: the graded default, no task term
+def test_roomr_recipe_and_task_level_defaults():
+    cfg = AskRewardConfig.roomr()
+    assert (cfg.r_init_ask, cfg.r_step_ask, cfg.task_reward_weight) == (-0.5, -0.02, 1.0)
+    assert cfg.fail_costs == graded_fail_costs() and cfg.scale_by_fail_cost and cfg.r_success == 0.0
+    # no task ships a recipe today: every default is the graded one, without a task term (the RoomR
+    # recipe made rearrangement's policy over-ask; README, "Rearrangement")
+    for name in ("objectnav", "objectnav-tiny", "rearrangement", TINY):
         assert get_task(name).ask_rewards is None and get_task(name).default_ask_rewards() == AskRewardConfig()
+    # a task's own recipe (Task.ask_rewards) is the default of `ask4help train --task`
+    from ask4help.cli.train import _rewards
+
+    own = replace(get_task(TINY), ask_rewards=lambda: AskRewardConfig.roomr(r_step_ask=-0.05))
+    assert _rewards(None, None, own) == AskRewardConfig.roomr(r_step_ask=-0.05)
+    assert _rewards(None, False, own).scale_by_fail_cost is False
+    assert _rewards("graded", None, own) == AskRewardConfig()  # an explicit --reward-configs replaces it
+    bad = replace(get_task(TINY), ask_rewards=lambda: {"r_init_ask": -1})
+    with pytest.raises(Ask4HelpError, match="not an ask4help.config.AskRewardConfig"):
+        bad.default_ask_rewards()
 
 
-def test_train_cli_records_the_task_recipe_and_resume_and_evaluate_use_it(tmp_path, run_cli):
+def test_train_cli_records_the_roomr_recipe_and_resume_and_evaluate_use_it(tmp_path, run_cli):
     from ask4help.agents.registry import AGENT_KIND
     from ask4help.checkpoint import observation_spec, read_checkpoint_meta, save_checkpoint
     from ask4help.config import AgentConfig, to_dict
@@ -139,14 +151,15 @@ def test_train_cli_records_the_task_recipe_and_resume_and_evaluate_use_it(tmp_pa
         "model_config": to_dict(AgentConfig())})
     out = tmp_path / "roomr"
     code, stdout, stderr = run_cli("train", "--task", TINY, "--agent", str(agent_file), "--out", str(out),
-                                   "--steps", "512", "--envs", "4", "--checkpoint-every", "256", "--no-progress")
+                                   "--steps", "512", "--envs", "4", "--checkpoint-every", "256",
+                                   "--reward-configs", "roomr", "--no-progress")
     assert code == 0, stderr
     setup = setup_from_meta(read_checkpoint_meta(out / "model.safetensors"))
-    assert setup.rewards == task.default_ask_rewards()
+    assert setup.rewards == AskRewardConfig.roomr()
     assert json.loads((out / "config.json").read_text())["run"]["model_config"]["help_setup"]["rewards"]["task_reward_weight"] == 1.0
-    # an explicit --reward-configs replaces the task's recipe
+    # without --reward-configs: the task's default, graded without a task term
     code, _, stderr = run_cli("train", "--task", TINY, "--agent", str(agent_file), "--out", str(tmp_path / "graded"),
-                              "--steps", "256", "--envs", "4", "--reward-configs", "graded", "--no-progress")
+                              "--steps", "256", "--envs", "4", "--no-progress")
     assert code == 0, stderr
     assert setup_from_meta(read_checkpoint_meta(tmp_path / "graded" / "model.safetensors")).rewards == AskRewardConfig()
     # resume (the run killed after its checkpoint at 256) continues with the recorded recipe, exactly
@@ -157,7 +170,7 @@ def test_train_cli_records_the_task_recipe_and_resume_and_evaluate_use_it(tmp_pa
     code, stdout, stderr = run_cli("train", "--resume", str(cut), "--no-progress")
     assert code == 0, stderr
     assert json.loads(stdout.strip().splitlines()[-1])["global_step"] == 512
-    assert setup_from_meta(read_checkpoint_meta(cut / "model.safetensors")).rewards == task.default_ask_rewards()
+    assert setup_from_meta(read_checkpoint_meta(cut / "model.safetensors")).rewards == AskRewardConfig.roomr()
     full, resumed = load_file(out / "model.safetensors"), load_file(cut / "model.safetensors")
     assert full.keys() == resumed.keys() and all(torch.equal(full[k], resumed[k]) for k in full)
     # evaluate takes the policy's setup from its checkpoint

@@ -139,20 +139,30 @@ def test_served_trials_page_and_replay_of_a_recorded_trial(study, tmp_path):
     assert {p.name for p in tmp_path.iterdir()} <= {"trials.sqlite", "trials.sqlite-wal", "trials.sqlite-shm"}
 
 
-def test_demo_writes_replays_next_to_its_report(tmp_path, run_cli, monkeypatch):
+def test_demo_writes_replays_next_to_its_report_for_every_task(tmp_path, run_cli, monkeypatch):
     """The sweep part of the demo is the sweep's own tests' business (it takes minutes): here it
-    is replaced, and the replays the demo adds are real."""
+    is replaced, and the replays the demo adds are real, one folder per task."""
     import ask4help.cli.sweep as sweep_cli
 
+    swept = []
+
     def quick_sweep(task, split, agent, policy, out, *rest, **kw):
+        swept.append((task, split, out.name))
         out.mkdir(parents=True, exist_ok=True)
         return {}
 
     monkeypatch.setattr(sweep_cli, "_sweep", quick_sweep)
-    monkeypatch.setattr(sweep_cli, "_print_points", lambda results: None)
+    monkeypatch.setattr(sweep_cli, "_print_points", lambda results, metrics: None)
     code, out, err = run_cli("demo", "--out", str(tmp_path / "demo"))
     assert code == 0, err
-    meta = json.loads((tmp_path / "demo" / "replays" / "replays.json").read_text())
-    assert len(meta["episodes"]) == 3 and meta["helper"] == "ask4help"
-    assert all((tmp_path / "demo" / "replays" / r["file"]).stat().st_size > 1000 for r in meta["episodes"])
-    assert "replays in" in out
+    assert swept == [("objectnav", "val", "objectnav"), ("rearrangement", "val", "rearrangement")]
+    for task in ("objectnav", "rearrangement"):
+        meta = json.loads((tmp_path / "demo" / task / "replays" / "replays.json").read_text())
+        assert len(meta["episodes"]) == 3 and meta["helper"] == "ask4help"
+        assert meta["task"] == task and meta["split"] == "val"
+        assert f"--target-success 0.9) on {task}/val" in (tmp_path / "demo" / task / "replays" / "index.html").read_text()
+        assert all((tmp_path / "demo" / task / "replays" / r["file"]).stat().st_size > 1000 for r in meta["episodes"])
+    assert out.count("replays in") == 2
+    # a task without a shipped policy is refused before anything runs, nothing written
+    code, _, err = run_cli("demo", "--task", "rearrangement-tiny", "--out", str(tmp_path / "none"))
+    assert code != 0 and "ships no Ask4Help policy" in err and not (tmp_path / "none").exists()

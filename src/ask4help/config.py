@@ -180,8 +180,8 @@ class AskRewardConfig:
     r_step_ask: Finite = -0.01
     r_success: Finite = 0.0
     # Weight of the dense task term: the task env's own ``step()`` reward of the step, whoever acted.
-    # 0 (the default): no task term, the reward is the paper's Eq. 1 alone (ObjectNav). The task's
-    # default recipe (``Task.ask_rewards``) may set it: rearrangement keeps its energy term (1.0).
+    # 0 (the default): no task term, the reward is the paper's Eq. 1 alone. :meth:`roomr` (the
+    # paper's RoomR recipe) or a task's default recipe (``Task.ask_rewards``) may set it.
     task_reward_weight: Finite = 0.0
     # Divide every reward of an episode by its configuration's fail cost. Each configuration's
     # optimal policy is unchanged (a positive scale of one episode's rewards), but the returns of all
@@ -193,6 +193,13 @@ class AskRewardConfig:
     def paper(cls, **kwargs) -> AskRewardConfig:
         """The paper's 30 configurations r_fail = -(i + 1), i = 0..29, unscaled (unless overridden)."""
         return cls(**{"fail_costs": _paper_fail_costs(), "scale_by_fail_cost": False, **kwargs})
+
+    @classmethod
+    def roomr(cls, **kwargs) -> AskRewardConfig:
+        """The paper's RoomR recipe on the graded fail costs (scaled): r_init_ask = -0.5,
+        r_step_ask = -0.02 and the task env's own reward as a dense term (weight 1; on
+        rearrangement the drop in total energy minus the remaining energy at the end)."""
+        return cls(**{"r_init_ask": -0.5, "r_step_ask": -0.02, "task_reward_weight": 1.0, **kwargs})
 
     @classmethod
     def single(cls, fail_cost: float = 10.0) -> AskRewardConfig:

@@ -73,6 +73,8 @@ class Task:
             Dict observation as a tensor); needed where observations are not plain arrays.
         metric_keys: the task's own per-episode metrics beyond success, SPL, episode length and
             distance to target (read from the last step's ``info``).
+        plot_metrics: the metrics (fractions, drawn in %) the sweep's report plots against help beside
+            success, one ``<metric>_vs_help.png`` each (default SPL; rearrangement: Fixed Strict).
         filter_episodes: ``(episodes, split, **filters) -> episodes`` for ``evaluate --scene/--category``.
         build_agent: ``env -> FrozenAgent``: the task's built-in agent (for ``train-agent`` and to load
             its checkpoints); None when the task has none (give ``--agent module:attribute``).
@@ -95,6 +97,7 @@ class Task:
     episode_reset: Callable[[Any], dict] = _options_reset
     obs_to_tensor: Callable | None = None
     metric_keys: tuple[str, ...] = ()
+    plot_metrics: tuple[str, ...] = ("spl",)
     filter_episodes: Callable[..., list] | None = None
     build_agent: Callable[[Any], Any] | None = None
     agent_config: type | None = None

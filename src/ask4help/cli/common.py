@@ -13,10 +13,11 @@ from ask4help.agents.registry import default_agent_path, load_agent
 from ask4help.config import PPOConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.shipped import record_path, shipped_checkpoint
-from ask4help.tasks import Task, get_task
+from ask4help.tasks import Task, get_task, task_names
 
 MAX_SEED = 2**31 - 1  # every seed flag: numpy, torch and gymnasium all accept 0..2**31 - 1
-TASK_HELP = "Task: objectnav, objectnav-tiny, or module:attribute (an ask4help.Task, or a function returning one)"
+TASK_HELP = (f"Task: {', '.join(task_names())}, or module:attribute (an ask4help.Task, or a function "
+             "returning one)")
 AGENT_HELP = ("Frozen agent: a checkpoint of the task's built-in agent, or module:attribute (a FrozenAgent, or a "
               "function returning one)")
 

@@ -30,26 +30,26 @@ def write_helper_replays(out: Path, task_obj, split: str, helper: str, frozen, a
 
 
 DEMO_REPLAYS = 3
-DEMO_MAX_HELP = 0.15  # about the expert proportion of the paper's human study (12.3%)
+DEMO_TARGET = 0.9  # the replays' deployment: --target-success 0.9 (calibrated, confidence 0.9)
 
 
-def demo_replays(out: Path, episodes: int = DEMO_REPLAYS) -> Path:
-    """``ask4help demo``'s replays: the shipped policy at the calibrated configuration for
-    ``--max-help 0.15`` on ``episodes`` val episodes spread over the scenes, in ``out``."""
+def demo_replays(out: Path, task: str = "objectnav", episodes: int = DEMO_REPLAYS) -> Path:
+    """``ask4help demo``'s replays: the task's shipped policy at the calibrated configuration for
+    ``--target-success 0.9`` on ``episodes`` val episodes spread over the scenes, in ``out``."""
     from ask4help.cli.evaluate import make_expert
     from ask4help.cli.human import load_ask4help, study_episodes
     from ask4help.evaluation.helpers import Ask4HelpHelper
     from ask4help.outputs import check_output_dir
 
-    task_obj = get_task("objectnav")
+    task_obj = get_task(task)
     check_output_dir(out)
-    loaded = load_ask4help(task_obj, None, None, None, None, DEMO_MAX_HELP)
+    loaded = load_ask4help(task_obj, None, None, None, None, None, target_success=DEMO_TARGET)
     chosen, _ = study_episodes(task_obj, "val", episodes, 0)
     config = loaded["reward_config"]
     write_helper_replays(out, task_obj, "val", "ask4help", loaded["agent"], loaded["agent_path"], loaded["policy"],
                          loaded["setup"], None, config, chosen, 0, lambda: Ask4HelpHelper(loaded["policy"], config),
                          lambda s: make_expert("shortest-path", None, s, task_obj.name),
-                         f"ask4help (reward configuration {config}, --max-help {DEMO_MAX_HELP}) on objectnav/val")
+                         f"ask4help (reward configuration {config}, --target-success {DEMO_TARGET}) on {task_obj.name}/val")
     return out / "index.html"
 
 

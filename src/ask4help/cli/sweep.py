@@ -93,19 +93,22 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
                    ablation_policies=tuple(record_path(p) for p in ablation_policies))
     meta = {"task": task, "split": split, "agent": agent_path,
             "policy": run.policy, "episodes": len(chosen), "repeats": cfg.repeats,
-            "seed": cfg.seed, "fail_costs": [round(c, 3) for c in setup.rewards.fail_costs]}
+            "seed": cfg.seed, "fail_costs": [round(c, 3) for c in setup.rewards.fail_costs],
+            "plot_metrics": list(task_obj.plot_metrics)}
     write_results(out, results, {**meta, "run": run_to_dict(run)})
     write_report(out, results, meta, findings(results), inputs.calibration)
     return results
 
 
-def _print_points(results: dict) -> None:
+def _print_points(results: dict, metrics: list[str]) -> None:
+    from ask4help.evaluation.report import metric_label
+
     table = Table(title="success vs help (mean over repeats)")
-    for col in ("method", "param", "EP %", "SR %", "SPL %", "EA"):
+    for col in ("method", "param", "EP %", "SR %", *(f"{metric_label(m)} %" for m in metrics), "EA"):
         table.add_column(col)
     for p in sorted(results["points"], key=lambda r: (r["method"], r["expert_proportion"])):
         table.add_row(p["method"], str(p["param"]), f"{100 * p['expert_proportion']:.1f}", f"{100 * p['success']:.1f}",
-                      f"{100 * p['spl']:.1f}", f"{p['expert_actions']:.1f}")
+                      *(f"{100 * p[m]:.1f}" if m in p else "n/a" for m in metrics), f"{p['expert_actions']:.1f}")
     Console().print(table)
     for line in findings(results):
         typer.echo(line)
@@ -142,27 +145,44 @@ def sweep(
     cfg = replace(grids[grid], repeats=repeats, seed=seed, agent_noise=agent_noise)
     results = _sweep(task, split, agent, policy, out, cfg, episodes, predictor_policy, success_predictor,
                      budget_policy, "sweep", workers, ablation_policy or ())
-    _print_points(results)
-    typer.echo(f"wrote {out}/results.json, results.csv, success_vs_help.png, spl_vs_help.png, report.md")
+    _print_points(results, list(get_task(task).plot_metrics))
+    typer.echo(f"wrote {out}/results.json, results.csv, the plots and report.md")
+
+
+DEMO_TASKS = {"objectnav": 90, "rearrangement": 60}  # each task's demo size (val episodes): ~5 min in all
 
 
 @app.command()
 def demo(
+    task: list[str] = typer.Option(None, help="Task(s) to demo [default: " + ", ".join(DEMO_TASKS) + "]; "
+                                              "repeatable, each into OUT/<task>/."),
     out: Path = typer.Option(Path("ask4help-demo"), parser=path_arg, help="Output directory."),
-    episodes: int = typer.Option(90, min=1, help="Val episodes (spread over the 15 scenes)."),
+    episodes: int = typer.Option(None, min=1, help="Val episodes per task, spread over its scenes [default: "
+                                                   + ", ".join(f"{t} {n}" for t, n in DEMO_TASKS.items()) + "]."),
     repeats: int = typer.Option(DEMO_SWEEP.repeats, min=1, max=1000, help="Repeats per point."),
     workers: int = typer.Option(1, min=1, max=256, help="Processes evaluating points in parallel (same results as 1)."),
 ) -> None:
-    """The main job: a reduced success-versus-help sweep on val with the shipped checkpoints, and a few
-    episode replays (GIFs) of the shipped policy next to its report."""
+    """The main job: for each task, a reduced success-versus-help sweep on val with the shipped
+    checkpoints (OUT/<task>/: results, plots, report.md) and a few replays (GIFs) of the shipped
+    policy at --target-success 0.9."""
     from ask4help.cli.replay import demo_replays
 
+    tasks = list(dict.fromkeys(task or DEMO_TASKS))
+    for name in tasks:  # every task is checked before the first one runs for minutes
+        path = default_policy_path(get_task(name))
+        if path is None or not path.is_file():
+            raise Ask4HelpError(f"task {name!r} ships no Ask4Help policy to demo; expected one of "
+                                f"{', '.join(DEMO_TASKS)} (or run `ask4help sweep --task {name} --policy FILE`)")
+        check_output_dir(out / get_task(name).name)
     cfg = replace(DEMO_SWEEP, repeats=repeats)
-    results = _sweep("objectnav", "val", None, None, out, cfg, episodes, None, None, None, "demo", workers)
-    _print_points(results)
-    index = demo_replays(out / "replays")
-    typer.echo(f"wrote {out}/results.json, results.csv, success_vs_help.png, spl_vs_help.png, report.md, and "
-               f"replays in {index}")
+    for name in tasks:
+        name = get_task(name).name
+        where = out / name
+        n = episodes or DEMO_TASKS.get(name, 90)
+        results = _sweep(name, "val", None, None, where, cfg, n, None, None, None, f"demo {name}", workers)
+        _print_points(results, list(get_task(name).plot_metrics))
+        index = demo_replays(where / "replays", name)
+        typer.echo(f"wrote {where}/results.json, results.csv, the plots, report.md, and replays in {index}")
 
 
 def _recorded_calibration(meta: dict) -> dict | None:
@@ -190,7 +210,7 @@ def report_cmd(
     tables, meta = read_results(path)
     check_output_dir(results, "report")
     write_report(results, tables, meta, findings(tables), _recorded_calibration(meta))
-    typer.echo(f"wrote {results}/report.md, success_vs_help.png, spl_vs_help.png")
+    typer.echo(f"wrote {results}/report.md and the plots")
 
 
 @app.command("calibrate")

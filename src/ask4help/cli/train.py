@@ -25,7 +25,7 @@ from ask4help.config import AskRewardConfig, HelpLoopConfig, HelpPolicyConfig
 from ask4help.config import HELP_PPO as HELP_DEFAULTS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 
-REWARD_MODES = ("graded", "paper", "single")
+REWARD_MODES = ("graded", "paper", "roomr", "single")
 
 
 def _rewards(grid: str | None, scale: bool | None, task=None) -> AskRewardConfig:
@@ -34,7 +34,8 @@ def _rewards(grid: str | None, scale: bool | None, task=None) -> AskRewardConfig
     if grid is None:
         rewards = task.default_ask_rewards() if task is not None else AskRewardConfig()
     else:
-        rewards = {"graded": AskRewardConfig, "paper": AskRewardConfig.paper, "single": AskRewardConfig.single}[grid]()
+        rewards = {"graded": AskRewardConfig, "paper": AskRewardConfig.paper, "roomr": AskRewardConfig.roomr,
+                   "single": AskRewardConfig.single}[grid]()
     return rewards if scale is None else replace(rewards, scale_by_fail_cost=scale)
 
 
@@ -75,12 +76,13 @@ def train_cmd(
                                         "empty or new (see --overwrite)."),
     reward_configs: str = typer.Option(None, help="graded: r_fail = -(1 + m_i), m_i log-spaced 0.02..100, "
                                                   "30 configurations, one per episode; paper: r_fail = -(i+1), "
-                                                  "i in 0..29; single: r_fail = -10 [default: the task's "
-                                                  "recipe (rearrangement: graded with r_init_ask -0.5, "
-                                                  "r_step_ask -0.02 and its dense energy term), else graded]."),
+                                                  "i in 0..29; roomr: the paper's RoomR recipe, graded "
+                                                  "with r_init_ask -0.5, r_step_ask -0.02 and the env's own "
+                                                  "reward as a dense term; single: r_fail = -10 [default: "
+                                                  "the task's recipe (Task.ask_rewards), else graded]."),
     scale_by_fail_cost: bool = typer.Option(None, help="Divide each episode's rewards by its configuration's fail "
                                                        "cost (same optimal policies, one return range) [default: on "
-                                                       "for graded, off for paper and single]."),
+                                                       "for graded and roomr, off for paper and single]."),
     per_config_adv_norm: bool = typer.Option(None, help="Normalise PPO advantages per reward configuration "
                                                         "(each weighs the same in the gradient) [default: off]."),
     steps: int = typer.Option(None, min=1, help=f"Total env steps over all ranks [default: {HELP_DEFAULTS.total_steps:,}]."),

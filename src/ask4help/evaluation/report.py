@@ -1,4 +1,5 @@
-"""Sweep outputs: ``results.json``, ``results.csv``, ``success_vs_help.png``, ``spl_vs_help.png``
+"""Sweep outputs: ``results.json``, ``results.csv``, ``success_vs_help.png``, one
+``<metric>_vs_help.png`` per metric of the task's ``plot_metrics`` (``spl_vs_help.png`` by default),
 and ``report.md`` (matplotlib with the headless Agg backend), each written atomically.
 :func:`read_results` reads a ``results.json`` back, checked against :data:`ResultsFile`."""
 
@@ -70,7 +71,21 @@ def write_results(out: Path, results: dict, meta: dict) -> None:
     write_text_atomic(out / "results.csv", buf.getvalue())
 
 
+def metric_label(metric: str) -> str:
+    return {"success": "success rate", "spl": "SPL"}.get(metric, metric.replace("_", " "))
+
+
+def plot_metrics(meta: dict) -> list[str]:
+    """The metrics plotted against help beside success (recorded by the sweep; SPL for older results)."""
+    found = meta.get("plot_metrics")
+    return [m for m in found if isinstance(m, str)] if isinstance(found, list) else ["spl"]
+
+
 def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: list[dict] | None = None) -> None:
+    """``metric`` against expert proportion for every method; rows without the metric (an oracle
+    that does not measure a task metric) are left out."""
+    points = [p for p in points if metric in p]
+    ablation = [p for p in ablation or [] if metric in p]
     fig, ax = plt.subplots(figsize=(6, 4.5))
     for method in ("oracle", "ask4help", "nh", "mc"):
         rows = sorted((p for p in points if p["method"] == method), key=lambda p: p["expert_proportion"])
@@ -89,7 +104,7 @@ def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: li
             if p["method"] == method:
                 ax.axhline(100 * p[metric], linestyle=style, color="grey", label=LABELS[method])
     ax.set_xlabel("expert proportion EP (%)")
-    ax.set_ylabel({"success": "success rate (%)", "spl": "SPL (%)"}[metric])
+    ax.set_ylabel(metric_label(metric) + " (%)")
     ax.set_xlim(0, 100)
     ax.grid(alpha=0.3)
     if labels:  # long ablation labels: the legend goes below the axes, not over the curves
@@ -107,15 +122,17 @@ def _pct(row: dict, key: str) -> str:
     return f"{100 * row[key]:.1f} ± {100 * row[key + '_std']:.1f}"
 
 
-def _table(rows: list[dict], param_name: str) -> list[str]:
-    lines = [f"| method | {param_name} | EP (%) | SR (%) | SPL (%) | EA | EL | requests | hand-back (%) | "
-             "idle, 4 agents (%) |", "|---|---|---|---|---|---|---|---|---|---|"]
+def _table(rows: list[dict], param_name: str, metrics: list[str]) -> list[str]:
+    heads = "".join(f" {metric_label(m)} (%) |" for m in metrics)
+    lines = [f"| method | {param_name} | EP (%) | SR (%) |{heads} EA | EL | requests | hand-back (%) | "
+             "idle, 4 agents (%) |", "|---|---|---|---|" + "---|" * len(metrics) + "---|---|---|---|---|"]
     for r in rows:
         handback = f"{100 * r['handback_success']:.1f}" if "handback_success" in r else "n/a"
         idle = f"{100 * r['idle_share_4']:.1f}" if "idle_share_4" in r else "n/a"
+        cells = "".join(f" {_pct(r, m) if m in r else 'n/a'} |" for m in metrics)
         lines.append(
-            f"| {r['method']} | {r['param']} | {_pct(r, 'expert_proportion')} | {_pct(r, 'success')} | "
-            f"{_pct(r, 'spl')} | {r['expert_actions']:.1f} | {r['episode_length']:.1f} | {r['help_requests']:.2f} | "
+            f"| {r['method']} | {r['param']} | {_pct(r, 'expert_proportion')} | {_pct(r, 'success')} |{cells} "
+            f"{r['expert_actions']:.1f} | {r['episode_length']:.1f} | {r['help_requests']:.2f} | "
             f"{handback} | {idle} |"
         )
     return lines
@@ -216,11 +233,14 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
     points = results["points"]
     # the --max-help rows are Ask4Help points too (configurations the grid may not hold)
     curve = points + [{**r, "method": "ask4help"} for r in results.get("deploy", [])]
+    metrics = plot_metrics(meta)
     plot(out, curve, "success", "success_vs_help.png", results.get("ablation"))
-    plot(out, curve, "spl", "spl_vs_help.png", results.get("ablation"))
+    for metric in metrics:
+        plot(out, curve, metric, f"{metric}_vs_help.png", results.get("ablation"))
     lines = [f"# Ask4Help report: {meta.get('task')} / {meta.get('split')}", ""]
     lines += [f"- {k}: {v}" for k, v in meta.items() if k != "run"]  # the whole run is in results.json
-    lines += ["", "![success vs help](success_vs_help.png) ![spl vs help](spl_vs_help.png)", ""]
+    lines += ["", " ".join(["![success vs help](success_vs_help.png)"]
+                           + [f"![{metric_label(m)} vs help]({m}_vs_help.png)" for m in metrics]), ""]
     lines += ["## Help needed for a success level", "",
               "The least expert proportion at which each method reaches the success level; the oracle is the "
               "hindsight takeover bound (see evaluation/oracle.py), and the last column Ask4Help's help over the "
@@ -232,7 +252,7 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
         lines.append(f"| {level:.0%} | " + " | ".join("never" if c is None else f"{100 * c:.1f}%" for c in cells)
                      + f" | {ratio} |")
     lines += ["", "## Trade-off points (mean ± std over repeats)", ""]
-    lines += _table(points, "param (config i / p / eps)")
+    lines += _table(points, "param (config i / p / eps)", metrics)
     sections = (
         ("ce", "Noisy experts CE-eps (Ask4Help at one configuration; paper Table 2 without the human row)", "eps"),
         ("mn", "Heuristic: M agent steps, then N expert steps, then the episode ends", "M x N"),
@@ -243,7 +263,7 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
     )
     for key, title, param in sections:
         if results.get(key):
-            lines += ["", f"## {title}", ""] + _table(results[key], param)
+            lines += ["", f"## {title}", ""] + _table(results[key], param, metrics)
     checks = target_checks(results, calibration)
     if checks:
         lines += ["", "## Deployment by target: how often the target is missed", "",

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import replace
 from functools import lru_cache
 
-from ask4help.config import AgentConfig, AskRewardConfig, RearrangementConfig, RoomConfig
+from ask4help.config import AgentConfig, RearrangementConfig, RoomConfig
 from ask4help.envs.rearrangement.scenes import SPLITS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.tasks import Task
@@ -81,14 +81,6 @@ def _build_agent(env, cfg: AgentConfig = AgentConfig()):
     return build_rearrangement_agent(env, cfg)
 
 
-def roomr_ask_rewards() -> AskRewardConfig:
-    """The paper's RoomR Ask4Help reward on top of the graded fail costs (scaled by the fail cost,
-    like the default recipe): r_init_ask = -0.5, r_step_ask = -0.02, and the dense task term kept
-    (weight 1: the env's own per-step reward, the drop in total energy minus the remaining energy
-    at the end)."""
-    return AskRewardConfig(r_init_ask=-0.5, r_step_ask=-0.02, task_reward_weight=1.0)
-
-
 def rearrangement_task(name: str) -> Task:
     task_config(name)  # validates the name
     return Task(
@@ -98,20 +90,21 @@ def rearrangement_task(name: str) -> Task:
         splits=tuple(SPLITS),
         fixed_episodes=lambda split: _episodes(name, split),
         metric_keys=METRIC_KEYS,
+        plot_metrics=("fixed_strict",),  # success and FS against help, like the paper's RoomR figure
         filter_episodes=_filter(name),
         build_agent=_build_agent,
         agent_config=AgentConfig,
-        # the frozen agent is shipped for `rearrangement` (none for -tiny: a missing file means none);
-        # no Ask4Help policy yet (issue 12, phase 2)
-        shipped={"agent": f"agent_{name}.safetensors"},
+        # shipped for `rearrangement` (none for -tiny: a missing file means none)
+        shipped={"agent": f"agent_{name}.safetensors", "policy": f"ask4help_{name}.safetensors"},
         config=task_config(name),
         noise_actions=(0, 1, 2, 3, 4, 5),  # every action but Done
-        ask_rewards=roomr_ask_rewards,  # the paper's RoomR Ask4Help reward (issue 12)
+        # no ask_rewards: the graded default. The paper's RoomR recipe (`--reward-configs roomr`, its
+        # dense energy term at weight 1) made the policy ask on 71-88% of steps (README, "Rearrangement")
     )
 
 
 REARRANGEMENT = rearrangement_task("rearrangement")
 REARRANGEMENT_TINY = rearrangement_task("rearrangement-tiny")
 
-__all__ = ["METRIC_KEYS", "REARRANGEMENT", "REARRANGEMENT_TINY", "rearrangement_task", "roomr_ask_rewards",
+__all__ = ["METRIC_KEYS", "REARRANGEMENT", "REARRANGEMENT_TINY", "rearrangement_task",
            "task_config", "tiny_config"]
