@@ -3,6 +3,8 @@ right and calls Done, and scripted agents whose failures happen at known steps."
 
 from __future__ import annotations
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -132,6 +134,11 @@ def test_oracle_points_are_results_rows():
     assert [r["param"] for r in rows] == list(FRACTIONS) and all(r["method"] == "oracle" for r in rows)
     assert rows[0]["success"] == 0.0 and rows[-1]["success"] == 1.0 and rows[-1]["success_std"] == 0.0
     assert rows[-1]["expert_proportion"] == pytest.approx(5 / 7)
+    # every (seed, episode) is traced on its own: forked workers give the same rows
+    from ask4help.evaluation.executor import ForkedExecutor
+
+    forked = oracle_points(SETUP, Scripted(stop=2), [0, 1, 2], "val", repeats=2, executor=ForkedExecutor(2))
+    assert json.dumps(forked) == json.dumps(rows)  # NaN metrics (no distance to a target) compare as text
 
 
 def test_a_task_without_state_is_refused_in_one_line():
@@ -143,6 +150,8 @@ def test_a_task_without_state_is_refused_in_one_line():
     get_task(bare)
     with pytest.raises(Ask4HelpError, match="get_state"):
         trace_episode(HelpSetup(task=bare.name, loop=SETUP.loop), Scripted(stop=2), 0, 0, "val")
+    with pytest.raises(Ask4HelpError, match="get_state"):
+        oracle_points(HelpSetup(task=bare.name, loop=SETUP.loop), Scripted(stop=2), [0, 1], "val")
 
 
 class _Bare(Corridor):

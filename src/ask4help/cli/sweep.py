@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -149,7 +150,7 @@ def sweep(
     typer.echo(f"wrote {out}/results.json, results.csv, the plots and report.md")
 
 
-DEMO_TASKS = {"objectnav": 90, "rearrangement": 60}  # each task's demo size (val episodes): ~5 min in all
+DEMO_TASKS = {"objectnav": 90, "rearrangement": 30}  # each task's demo size (val episodes): ~5 min in all
 
 
 @app.command()
@@ -160,7 +161,9 @@ def demo(
     episodes: int = typer.Option(None, min=1, help="Val episodes per task, spread over its scenes [default: "
                                                    + ", ".join(f"{t} {n}" for t, n in DEMO_TASKS.items()) + "]."),
     repeats: int = typer.Option(DEMO_SWEEP.repeats, min=1, max=1000, help="Repeats per point."),
-    workers: int = typer.Option(1, min=1, max=256, help="Processes evaluating points in parallel (same results as 1)."),
+    workers: int = typer.Option(None, min=1, max=256, help="Processes evaluating points in parallel (same results "
+                                                           "as 1) [default: the CPU cores this process may use, "
+                                                           "at most 8]."),
 ) -> None:
     """The main job: for each task, a reduced success-versus-help sweep on val with the shipped
     checkpoints (OUT/<task>/: results, plots, report.md) and a few replays (GIFs) of the shipped
@@ -175,6 +178,7 @@ def demo(
                                 f"{', '.join(DEMO_TASKS)} (or run `ask4help sweep --task {name} --policy FILE`)")
         check_output_dir(out / get_task(name).name)
     cfg = replace(DEMO_SWEEP, repeats=repeats)
+    workers = workers or min(8, len(os.sched_getaffinity(0)))
     for name in tasks:
         name = get_task(name).name
         where = out / name

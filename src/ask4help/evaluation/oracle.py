@@ -149,12 +149,21 @@ def frontier(traced: Sequence[OracleEpisode], fractions: Sequence[float] = FRACT
 
 
 def oracle_points(setup: HelpSetup, agent, episodes: Sequence, split: str, repeats: int = 1, seed: int = 0,
-                  objective: str = "proportion") -> list[dict]:
-    """The oracle's curve as results rows (method ``"oracle"``, param ``q``), mean and std over ``repeats`` seeds."""
-    per_seed = []
-    for r in range(repeats):
-        traced = [trace_episode(setup, agent, e, i, split, seed + r, objective) for i, e in enumerate(episodes)]
-        per_seed.append(frontier(traced))
+                  objective: str = "proportion", executor=None) -> list[dict]:
+    """The oracle's curve as results rows (method ``"oracle"``, param ``q``), mean and std over ``repeats`` seeds.
+
+    Every (seed, episode) is traced on its own, so an ``executor`` (:mod:`ask4help.evaluation.executor`)
+    spreads them over its workers with the same result as one process."""
+    _state_io(get_task(setup.task).env(split))  # refuse an env without get_state / set_state before any work
+    jobs = [(r, i) for r in range(repeats) for i in range(len(episodes))]
+
+    def trace(job: tuple[int, int]) -> OracleEpisode:
+        r, i = job
+        return trace_episode(setup, agent, episodes[i], i, split, seed + r, objective)
+
+    traced = list((executor.map if executor is not None else map)(trace, jobs))
+    n = len(episodes)
+    per_seed = [frontier(traced[r * n:(r + 1) * n]) for r in range(repeats)]
     return [{"method": "oracle", "param": float(q), **aggregate_repeats([rows[j] for rows in per_seed])}
             for j, q in enumerate(FRACTIONS)]
 

@@ -54,7 +54,7 @@ def read_results(path: Path) -> tuple[dict, dict]:
     return tables, {k: v for k, v in data.items() if k not in tables}
 
 LABELS = {"ask4help": "Ask4Help", "nh": "Naive Helper", "mc": "Model Confusion", "none": "agent alone",
-          "expert": "expert alone", "oracle": "takeover oracle (bound)"}
+          "expert": "expert alone", "oracle": "takeover oracle"}
 STYLE = {"ask4help": "o-", "nh": "s--", "mc": "^--", "oracle": "k-"}
 SUCCESS_LEVELS = (0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
 
@@ -243,7 +243,8 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
                            + [f"![{metric_label(m)} vs help]({m}_vs_help.png)" for m in metrics]), ""]
     lines += ["## Help needed for a success level", "",
               "The least expert proportion at which each method reaches the success level; the oracle is the "
-              "hindsight takeover bound (see evaluation/oracle.py), and the last column Ask4Help's help over the "
+              "hindsight takeover oracle (a bound for helpers that take over once and keep the expert to the end; a "
+              "helper that hands back can need less, see evaluation/oracle.py), and the last column Ask4Help's help over the "
               "oracle's.", "",
               "| success | Ask4Help EP | NH EP | MC EP | oracle EP | Ask4Help / oracle |", "|---|---|---|---|---|---|"]
     for level in SUCCESS_LEVELS:

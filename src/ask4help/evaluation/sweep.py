@@ -222,7 +222,7 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
     if cfg.oracle:
         try:
             out["points"] += oracle_points(inputs.setup, inputs.agent, inputs.episodes, inputs.split, cfg.repeats,
-                                           cfg.seed)
+                                           cfg.seed, executor=executor)
             inputs.progress("points: oracle")
         except OracleUnavailable as e:  # a task whose env has no get_state / set_state
             inputs.progress(f"points: oracle skipped ({e})")
