@@ -85,6 +85,12 @@ class Task:
             recipe, used by ``ask4help train --task`` when no ``--reward-configs`` is given (its dense
             task term, ``task_reward_weight``, included); None: the graded recipe without a task term.
             The policy's checkpoint records the configuration it was trained with.
+        make_batched_engine: ``(split, num_envs, schedule) -> ask4help.envs.batched_engine.BatchedEngine``:
+            all ``num_envs`` envs of the split as one batched engine, playing ``schedule`` (one
+            episode list per env) or, with ``schedule=None``, drawing episodes as ``make_env``'s envs
+            do. Optional: with it, ``ask4help train`` runs the batched help loop (``--engine
+            batched``, :mod:`ask4help.help.batched_loop`); without it, the reference loop over
+            ``make_env``'s envs.
     """
 
     name: str
@@ -102,6 +108,7 @@ class Task:
     config: Any = None
     noise_actions: tuple[int, ...] | None = None
     ask_rewards: Callable[[], Any] | None = None
+    make_batched_engine: Callable[[str, int, Sequence | None], Any] | None = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -123,6 +130,24 @@ class Task:
             raise Ask4HelpError(f"task {self.name!r}: ask_rewards() returned a {type(cfg).__name__}, "
                                 "not an ask4help.config.AskRewardConfig")
         return cfg
+
+    @property
+    def engines(self) -> tuple[str, ...]:
+        """The help-loop engines this task can train on: ``batched`` (when it offers
+        :attr:`make_batched_engine`) and ``reference`` (always)."""
+        return ("batched", "reference") if self.make_batched_engine is not None else ("reference",)
+
+    @property
+    def default_engine(self) -> str:
+        """``batched`` where the task offers a batched engine, else ``reference``."""
+        return self.engines[0]
+
+    def batched_engine(self, split: str, num_envs: int, schedule: Sequence | None = None):
+        """The task's batched engine over ``num_envs`` envs of ``split`` (see :attr:`make_batched_engine`)."""
+        if self.make_batched_engine is None:
+            raise Ask4HelpError(f"task {self.name!r} has no batched engine: use the reference engine "
+                                "(--engine reference)")
+        return self.make_batched_engine(self.check_split(split), num_envs, schedule)
 
     def check_split(self, split: str) -> str:
         if split not in self.splits:

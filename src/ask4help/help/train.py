@@ -1,8 +1,10 @@
 """Train an Ask4Help policy with (DD-)PPO on a task's ``train-ask`` scenes, for a frozen agent.
 
-The frozen agent and the expert live inside :class:`HelpVectorEnv`; the trainer only ever sees
-the Ask4Help policy's parameters, so the agent cannot change (its checksum is stored in the
-checkpoint and checked by the tests).
+The frozen agent and the expert live inside the help loop (:class:`HelpVectorEnv` over the task's
+envs, the ``reference`` engine, or :class:`BatchedHelpVectorEnv` over the task's batched engine,
+``batched``); the trainer only ever sees the Ask4Help policy's parameters, so the agent cannot
+change (its checksum is stored in the checkpoint and checked by the tests). Both engines give the
+trainer the same observations, rewards and episode metrics (``tests/test_batched_help_loop.py``).
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ from pathlib import Path
 from ask4help.agents.base import FrozenAgent, weights_checksum
 from ask4help.config import AskRewardConfig, HelpLoopConfig, HelpPolicyConfig, to_dict
 from ask4help.experts.base import Expert
+from ask4help.errors import Ask4HelpError, UnknownChoiceError
+from ask4help.help.batched_loop import BatchedHelpVectorEnv
 from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything
@@ -22,6 +26,7 @@ from ask4help.tasks import Task, get_task
 
 POLICY_KIND = "ask4help-policy"
 TRAIN_SPLIT = "train-ask"
+ENGINES = ("batched", "reference")  # the help loop over the task's batched engine, or over its envs one by one
 
 
 @dataclass(frozen=True)
@@ -45,14 +50,35 @@ def make_help_env(
     episodes: Sequence | None = None,
     task: Task | None = None,
     agent_noise: str = "batch",
-) -> HelpVectorEnv:
+    engine: str = "reference",
+    device: str = "cpu",
+) -> HelpVectorEnv | BatchedHelpVectorEnv:
     """``num_envs`` envs of the task in a help loop; with ``episodes`` (the split's fixed episodes,
-    or drawn seeds: :meth:`Task.episodes`), env i runs episodes i::num_envs in order."""
+    or drawn seeds: :meth:`Task.episodes`), env i runs episodes i::num_envs in order. ``engine``:
+    ``reference`` (the task's envs, one by one) or ``batched`` (the task's batched engine, with the
+    agent on ``device``; the task's own expert)."""
     task = task or get_task(setup.task)
-    envs = [task.env(split, i) for i in range(num_envs)]
     schedule = None
     if episodes is not None:
         schedule = [list(episodes[i::num_envs]) for i in range(num_envs)]
+    if engine not in ENGINES:
+        raise UnknownChoiceError("--engine", engine, ENGINES)
+    if engine == "batched":
+        if expert is not None:
+            raise Ask4HelpError("the batched engine answers with the task's own expert; another expert needs "
+                                "the reference engine")
+        return BatchedHelpVectorEnv(
+            task.batched_engine(split, num_envs, schedule),
+            agent,
+            setup.rewards,
+            setup.loop,
+            obs_to_tensor=task.obs_to_tensor,
+            success_predictor=success_predictor,
+            fixed_reward_config=fixed_reward_config,
+            agent_noise=agent_noise,
+            device=device,
+        )
+    envs = [task.env(split, i) for i in range(num_envs)]
     return HelpVectorEnv(
         envs,
         agent,
@@ -82,11 +108,15 @@ def help_policy_trainer(
     init_from: str | Path | None = None,
     task_ref: str | None = None,
     run=None,
+    engine: str = "reference",
+    device: str = "cpu",
     **trainer_kwargs,
 ) -> PPOTrainer:
     """A PPO trainer for a fresh Ask4Help policy, or (``init_from``) one whose initial weights are
     another Ask4Help checkpoint's (fine-tuning: same inputs and sizes, a new optimizer; the reward
-    setup may differ, e.g. other fail costs for the same number of configurations)."""
+    setup may differ, e.g. other fail costs for the same number of configurations). ``engine``:
+    the help loop it collects with (:data:`ENGINES`); ``device``: where the batched loop runs the
+    frozen agent (the trainer's ``device`` is where the policy runs)."""
     seed_everything(ppo.seed)
     probe = make_help_env(setup, agent, TRAIN_SPLIT, 1, success_predictor=success_predictor)
     policy = Ask4HelpPolicy(probe.single_observation_space, setup.policy)
@@ -110,7 +140,8 @@ def help_policy_trainer(
     }
     return trainer_factory(
         policy,
-        lambda seed: make_help_env(setup, agent, TRAIN_SPLIT, ppo.num_envs, success_predictor=success_predictor),
+        lambda seed: make_help_env(setup, agent, TRAIN_SPLIT, ppo.num_envs, success_predictor=success_predictor,
+                                   engine=engine, device=device),
         ppo,
         out_dir=out_dir,
         run_metadata=meta,
@@ -160,4 +191,4 @@ def setup_from_meta(meta: dict, where: str = "checkpoint") -> HelpSetup:
     return setup
 
 
-__all__ = ["POLICY_KIND", "HelpSetup", "help_policy_trainer", "make_help_env", "setup_from_meta"]
+__all__ = ["ENGINES", "POLICY_KIND", "HelpSetup", "help_policy_trainer", "make_help_env", "setup_from_meta"]

@@ -11,55 +11,66 @@ observations, rewards (the same float64 operations in the same order), terminati
 truncations, episode metrics and expert actions (``tests/test_objectnav_batched.py`` checks it
 over long random action sequences on every val and test scene).
 
-Autoreset is in the batch: each env plays its row of a schedule of episodes in order (cycling);
-the step that ends an episode returns that episode's metrics and the next episode's first
-observation (gymnasium's SAME_STEP convention, as the help loop uses).
+Autoreset is in the batch; the step that ends an episode returns that episode's metrics and the
+next episode's first observation (gymnasium's SAME_STEP convention, as the help loop uses). Where
+the episodes come from, one of:
 
-Not yet here (issue 13): the help loop and PPO on top of this engine; today they still step
-``ObjectNavEnv`` per env.
+* a **schedule**: each env plays its row of a list of episodes in order (cycling), as
+  ``ObjectNavEnv.reset(options={"episode": e})`` does for the fixed val/test lists;
+* **drawn from a split** (:meth:`BatchedObjectNav.drawn`, training): env i draws its episodes from
+  its own generator, seeded by ``reset(seed)`` with ``seed + i``, with exactly the draws of
+  :func:`~ask4help.envs.objectnav.episodes.sample_episode` (scene, then category, then start
+  pose), so env i plays the very episodes an ``ObjectNavEnv`` reset with ``seed + i`` plays. The
+  draw runs once per *finished episode* (three bounded integers from that env's generator; one
+  generator per env cannot be vectorised), never per step.
+
+:meth:`BatchedObjectNav.get_state` / :meth:`set_state` hold the whole batch (poses, step counts,
+schedule cursors, generators) as JSON, for exact resume.
+
+The help loop on top of this engine is :mod:`ask4help.help.batched_loop`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
 from ask4help.config import ObjectNavConfig
+from ask4help.envs.batched_engine import BatchStep
 from ask4help.envs.objectnav.categories import NUM_CATEGORIES
 from ask4help.envs.objectnav.episodes import Episode, tables_for
 from ask4help.envs.objectnav.pose_tables import END
+from ask4help.envs.objectnav.scenes import load_scene, split_scene_ids
 from ask4help.errors import Ask4HelpError
 
-
-@dataclass
-class BatchStep:
-    """One batched step (arrays over the N envs)."""
-
-    obs: dict[str, np.ndarray]  # after autoreset: the next episode's first observation where done
-    reward: np.ndarray  # float64
-    terminated: np.ndarray
-    truncated: np.ndarray
-    # metrics of the episodes that ended here (valid where terminated | truncated)
-    success: np.ndarray
-    spl: np.ndarray
-    episode_length: np.ndarray
-    dist_to_target: np.ndarray
+NUM_ACTIONS = END + 1
 
 
 class BatchedObjectNav:
-    """``num_envs`` ObjectNav episodes as arrays, over the scenes of ``scene_ids``.
+    """``num_envs`` ObjectNav episodes as arrays.
 
-    ``schedule`` is a list per env of the episodes it plays in order (cycling); call
-    :meth:`reset` before stepping."""
+    ``episodes`` is a list per env of the episodes it plays in order (cycling); or build one that
+    draws its episodes from a split with :meth:`drawn`. Call :meth:`reset` before stepping."""
 
-    def __init__(self, episodes: Sequence[Sequence[Episode]], cfg: ObjectNavConfig = ObjectNavConfig()):
-        if not episodes or not all(episodes):
+    num_actions = NUM_ACTIONS
+
+    def __init__(self, episodes: Sequence[Sequence[Episode]] | None = None, cfg: ObjectNavConfig = ObjectNavConfig(),
+                 *, split: str | None = None, num_envs: int | None = None):
+        if (episodes is None) == (split is None):
+            raise Ask4HelpError("BatchedObjectNav needs either a schedule of episodes or a split to draw them from")
+        if episodes is not None and (not episodes or not all(episodes)):
             raise Ask4HelpError("BatchedObjectNav needs one non-empty episode list per env")
+        if split is not None and (num_envs is None or num_envs < 1):
+            raise Ask4HelpError("BatchedObjectNav drawing from a split needs num_envs >= 1")
         self.cfg = cfg
-        self.num_envs = len(episodes)
-        scene_ids = sorted({e.scene_id for row in episodes for e in row})
+        self.split = split
+        self.num_envs = len(episodes) if episodes is not None else int(num_envs)
+        self.max_steps = cfg.max_steps
+        if split is not None:
+            scene_ids = split_scene_ids(split, cfg.splits)  # the order ObjectNavEnv draws scenes in
+        else:
+            scene_ids = sorted({e.scene_id for row in episodes for e in row})
         tables = [tables_for(s, cfg) for s in scene_ids]
         sizes = [len(t.visible_categories) for t in tables]
         offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
@@ -71,37 +82,98 @@ class BatchedObjectNav:
         # (categories, poses): the distance field and the expert's action of every category
         self.dist = np.stack([np.concatenate([t.distance(c) for t in tables]) for c in range(NUM_CATEGORIES)])
         self.expert = np.stack([np.concatenate([t.expert_actions(c) for t in tables]) for c in range(NUM_CATEGORIES)])
-        # the episodes as arrays: start pose (global), target, L*; each env's schedule as indices
-        flat = [e for row in episodes for e in row]
-        self.ep_pose = np.array([self._offset[e.scene_id] + self._tables[e.scene_id].index(e.x, e.y, e.direction)
-                                 for e in flat], dtype=np.int64)
-        self.ep_cat = np.array([e.category for e in flat], dtype=np.int64)
-        self.ep_len = np.array([e.shortest_path_length for e in flat], dtype=np.int64)
-        starts = np.concatenate([[0], np.cumsum([len(r) for r in episodes])[:-1]])
-        self._row_start = starts.astype(np.int64)
-        self._row_len = np.array([len(r) for r in episodes], dtype=np.int64)
         n = self.num_envs
         self.cursor = np.zeros(n, dtype=np.int64)
-        self.episode = np.zeros(n, dtype=np.int64)
+        self.episode = np.zeros(n, dtype=np.int64)  # the schedule index of each env's episode
         self.pose = np.zeros(n, dtype=np.int64)
         self.target = np.zeros(n, dtype=np.int64)
+        self.lstar = np.zeros(n, dtype=np.int64)  # the episode's shortest path length (End included)
         self.steps = np.zeros(n, dtype=np.int64)
         self._rows = np.arange(n)
+        if episodes is not None:
+            # the episodes as arrays: start pose (global), target, L*; each env's schedule as indices
+            flat = [e for row in episodes for e in row]
+            self.ep_pose = np.array([self._offset[e.scene_id] + self._tables[e.scene_id].index(e.x, e.y, e.direction)
+                                     for e in flat], dtype=np.int64)
+            self.ep_cat = np.array([e.category for e in flat], dtype=np.int64)
+            self.ep_len = np.array([e.shortest_path_length for e in flat], dtype=np.int64)
+            starts = np.concatenate([[0], np.cumsum([len(r) for r in episodes])[:-1]])
+            self._row_start = starts.astype(np.int64)
+            self._row_len = np.array([len(r) for r in episodes], dtype=np.int64)
+        else:
+            self._draw_tables(scene_ids, offsets)
+            self.rngs = [np.random.default_rng() for _ in range(n)]  # reseeded by reset(seed)
+
+    @classmethod
+    def drawn(cls, split: str, num_envs: int, cfg: ObjectNavConfig = ObjectNavConfig()) -> BatchedObjectNav:
+        """``num_envs`` envs drawing their episodes from ``split`` as ``ObjectNavEnv`` does."""
+        return cls(None, cfg, split=split, num_envs=num_envs)
+
+    def _draw_tables(self, scene_ids: list[str], offsets: np.ndarray) -> None:
+        """Per scene, its categories; per (scene, category), the start poses sample_episode draws
+        from (free poses at least ``min_start_distance`` from success, in the same order)."""
+        self._scene_categories: list[tuple[int, ...]] = []
+        self._start_poses: list[dict[int, np.ndarray]] = []
+        for s, off in zip(scene_ids, offsets.tolist()):
+            t = self._tables[s]
+            cats = load_scene(s, self.cfg.scene, self.cfg.splits).categories
+            free = t.free_poses()
+            self._scene_categories.append(cats)
+            self._start_poses.append({c: free[t.distance(c)[free] >= self.cfg.splits.min_start_distance] + off
+                                      for c in cats})
 
     # ----------------------------------------------------------------- episodes
     def _start(self, idx: np.ndarray) -> None:
-        ep = self._row_start[idx] + self.cursor[idx] % self._row_len[idx]
+        if self.split is None:
+            ep = self._row_start[idx] + self.cursor[idx] % self._row_len[idx]
+            self.episode[idx] = ep
+            self.pose[idx] = self.ep_pose[ep]
+            self.target[idx] = self.ep_cat[ep]
+            self.lstar[idx] = self.ep_len[ep]
+        else:
+            for i in np.asarray(idx).tolist():  # once per finished episode: sample_episode's three draws
+                rng = self.rngs[i]
+                s = int(rng.integers(len(self._scene_categories)))
+                cats = self._scene_categories[s]
+                c = int(cats[rng.integers(len(cats))])
+                starts = self._start_poses[s][c]
+                p = int(starts[rng.integers(len(starts))])
+                self.pose[i], self.target[i], self.lstar[i] = p, c, self.dist[c, p] + 1
         self.cursor[idx] += 1
-        self.episode[idx] = ep
-        self.pose[idx] = self.ep_pose[ep]
-        self.target[idx] = self.ep_cat[ep]
         self.steps[idx] = 0
 
-    def reset(self) -> dict[str, np.ndarray]:
-        """Every env starts the first episode of its schedule."""
+    def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
+        """Every env starts the first episode of its schedule; drawing from a split, env i's
+        generator is first seeded with ``seed + i`` (when a seed is given)."""
+        if self.split is not None and seed is not None:
+            from gymnasium.utils.seeding import np_random
+
+            self.rngs = [np_random(seed + i)[0] for i in range(self.num_envs)]
         self.cursor[:] = 0
         self._start(self._rows)
         return self.observations()
+
+    def restart(self, idx: np.ndarray) -> None:
+        """Envs ``idx`` leave their episode and start their next one (an episode cut from outside,
+        e.g. by the help loop's step limit)."""
+        self._start(np.asarray(idx, dtype=np.int64))
+
+    def get_state(self) -> dict:
+        """The whole batch as JSON-able data (for exact resume)."""
+        state = {k: getattr(self, k).tolist() for k in ("cursor", "episode", "pose", "target", "lstar", "steps")}
+        if self.split is not None:
+            state["rngs"] = [r.bit_generator.state for r in self.rngs]
+        return state
+
+    def set_state(self, state: dict) -> None:
+        for k in ("cursor", "episode", "pose", "target", "lstar", "steps"):
+            value = np.asarray(state[k], dtype=np.int64)
+            if value.shape != (self.num_envs,):
+                raise Ask4HelpError(f"batched ObjectNav state {k!r} has shape {value.shape}, expected ({self.num_envs},)")
+            setattr(self, k, value.copy())
+        if self.split is not None:
+            for r, s in zip(self.rngs, state["rngs"], strict=True):
+                r.bit_generator.state = s
 
     def observations(self) -> dict[str, np.ndarray]:
         return {"image": self.obs_image[self.pose], "direction": self.pose % 4, "target": self.target.copy()}
@@ -132,7 +204,7 @@ class BatchedObjectNav:
         truncated = ~end & (self.steps >= self.cfg.max_steps)
         done = end | truncated
         length = self.steps.copy()
-        lstar = self.ep_len[self.episode]
+        lstar = self.lstar.copy()
         spl = np.where(success, lstar / np.maximum(length, lstar), 0.0)
         dist = after.copy()
         if done.any():

@@ -2,7 +2,8 @@
 
 Everything task-specific that commands need lives here: the env, the shortest-path expert, the
 fixed episodes (the versioned val/test lists; train splits have a deterministic generation), the
-``--scene`` / ``--category`` filters, the built-in agent and the shipped checkpoints.
+``--scene`` / ``--category`` filters, the built-in agent, the shipped checkpoints and the batched
+engine (``envs/objectnav/batched.py``) that ``ask4help train`` runs on by default.
 """
 
 from __future__ import annotations
@@ -52,6 +53,17 @@ def _make_env(task: str):
     return make_env
 
 
+def _batched_engine(task: str):
+    def make_batched_engine(split, num_envs, schedule=None):
+        from ask4help.envs.objectnav.batched import BatchedObjectNav
+
+        if schedule is not None:
+            return BatchedObjectNav(schedule, task_config(task))
+        return BatchedObjectNav.drawn(split, num_envs, task_config(task))
+
+    return make_batched_engine
+
+
 def _expert():
     from ask4help.experts.shortest_path import ShortestPathExpert
 
@@ -78,6 +90,7 @@ def objectnav_task(name: str) -> Task:
         shipped={"agent": f"agent_{name}.safetensors", "policy": f"ask4help_{name}.safetensors"},
         config=task_config(name),
         noise_actions=(0, 1, 2),  # every action but End (paper Sec. 4.3.3)
+        make_batched_engine=_batched_engine(name),
     )
 
 

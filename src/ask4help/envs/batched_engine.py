@@ -1,0 +1,58 @@
+"""What a batched task engine offers the batched help loop (:mod:`ask4help.help.batched_loop`).
+
+A batched engine holds every env of a run as rows of arrays and steps them all at once (ObjectNav's
+is :class:`~ask4help.envs.objectnav.batched.BatchedObjectNav`). A task offers one through
+``Task.make_batched_engine``; the help loop and training then run with no Python per env step.
+Everything is a NumPy array over the ``num_envs`` envs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass
+class BatchStep:
+    """One batched step (arrays over the N envs)."""
+
+    obs: dict[str, np.ndarray]  # after autoreset: the next episode's first observation where done
+    reward: np.ndarray  # float64: the task's own reward of the step
+    terminated: np.ndarray
+    truncated: np.ndarray
+    # metrics of the episodes that ended here (valid where terminated | truncated); episode_length
+    # and dist_to_target are given for every env (the steps taken, the distance after this step)
+    success: np.ndarray
+    spl: np.ndarray
+    episode_length: np.ndarray
+    dist_to_target: np.ndarray
+
+
+class BatchedEngine(Protocol):
+    """The batched env contract. Episodes autoreset inside :meth:`step` (SAME_STEP)."""
+
+    num_envs: int
+    num_actions: int
+    max_steps: int  # the episode step limit (the help loop's horizon for its elapsed-time input)
+
+    def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
+        """Start every env's first episode; returns the observations (N, ...)."""
+
+    def step(self, actions: np.ndarray) -> BatchStep: ...
+
+    def expert_actions(self) -> np.ndarray:
+        """(N,) the task expert's action in every env's current state."""
+
+    def observations(self) -> dict[str, np.ndarray]: ...
+
+    def restart(self, idx: np.ndarray) -> None:
+        """Envs ``idx`` abandon their episode and start their next one."""
+
+    def get_state(self) -> dict: ...
+
+    def set_state(self, state: dict) -> None: ...
+
+
+__all__ = ["BatchStep", "BatchedEngine"]

@@ -1,0 +1,315 @@
+"""The help loop on a batched task engine: every step is array operations over all envs.
+
+:class:`BatchedHelpVectorEnv` is :class:`~ask4help.help.loop.HelpVectorEnv` (same observation and
+action spaces, rewards, done flags, infos and exact-resume state) for a task that offers a
+:class:`~ask4help.envs.batched_engine.BatchedEngine` (``Task.make_batched_engine``), with no
+Python per env in a step:
+
+* the frozen agent runs once for the batch (as in ``HelpVectorEnv``);
+* the expert's actions are the engine's for the whole batch (a table lookup), taken where the
+  expert acts;
+* the Ask4Help rewards (:func:`~ask4help.help.rewards.ask_rewards`) are computed on the arrays;
+* the help metrics of each episode (expert steps, longest expert span, help requests, whether
+  the last step was the expert's) are running counters per env, so an episode's metrics exist
+  the moment it ends without a per-step record;
+* autoreset is the engine's (SAME_STEP); the reward configuration of each new episode is drawn
+  from the loop's seeded generator exactly as ``HelpVectorEnv`` draws it (same generator, same
+  order: the finished envs by index).
+
+**Equivalence.** Fed the same episodes (the same schedule, or an engine that draws the episodes
+the reference envs draw, as ``BatchedObjectNav.drawn`` does), the same asks and the same seed,
+it gives exactly what ``HelpVectorEnv`` over the per-env envs gives: observations, rewards,
+done flags and episode metrics, step for step (``tests/test_batched_help_loop.py``). The agent's
+randomness is the same stream, not merely the same distribution: ``HelpVectorEnv`` draws the
+whole batch's actions with one ``torch.multinomial`` call on one seeded generator
+(``agent_noise="batch"``), and so does this loop. Per-episode agent noise
+(``agent_noise="episode"``, one generator per episode, an evaluation option) would need a call per
+env per step, so it is refused here: evaluation runs on the reference loop.
+
+Not here: ``finished_who`` (the reference's per-step record of who acted in each finished
+episode, used by the evaluation runner); the task's own extra ``metric_keys``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from ask4help.agents.base import FrozenAgent
+from ask4help.config import AskRewardConfig, HelpLoopConfig
+from ask4help.envs.batched_engine import BatchedEngine
+from ask4help.errors import Ask4HelpError
+from ask4help.help.loop import AGENT, EXPERT, _default_obs_to_tensor
+from ask4help.help.rewards import ask_rewards
+
+_COUNTERS = ("steps", "expert_steps", "run", "longest", "requests")  # per env, this episode
+
+
+class BatchedHelpVectorEnv(gym.vector.VectorEnv):
+    metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(
+        self,
+        engine: BatchedEngine,
+        agent: FrozenAgent,
+        rewards: AskRewardConfig = AskRewardConfig(),
+        loop: HelpLoopConfig = HelpLoopConfig(),
+        obs_to_tensor: Callable | None = None,
+        success_predictor=None,
+        fixed_reward_config: int | None = None,
+        log_by_config: bool = True,
+        agent_noise: str = "batch",
+        device: str | torch.device = "cpu",
+    ):
+        if agent_noise != "batch":
+            raise Ask4HelpError(f"the batched help loop draws the agent's actions for the whole batch (agent noise "
+                                f"'batch'), not {agent_noise!r}: use the reference loop (--engine reference)")
+        if int(engine.num_actions) != int(agent.num_actions):
+            raise Ask4HelpError(f"the agent has {agent.num_actions} actions, the task engine {engine.num_actions}: "
+                                "they must be the same action set")
+        self.engine = engine
+        self.num_envs = int(engine.num_envs)
+        self.device = torch.device(device)
+        self.agent = agent.eval().to(self.device)
+        self.rewards = rewards
+        self.loop = loop
+        self.success_predictor = success_predictor
+        if success_predictor is not None:
+            success_predictor.to(self.device)
+        self.fixed_reward_config = fixed_reward_config
+        self.log_by_config = log_by_config
+        self.num_configs = len(rewards.fail_costs)
+        if fixed_reward_config is not None and not 0 <= fixed_reward_config < self.num_configs:
+            raise ValueError(f"reward config {fixed_reward_config} out of range 0..{self.num_configs - 1}")
+        self._obs_to_tensor = obs_to_tensor or _default_obs_to_tensor
+        self.horizon = loop.horizon or int(engine.max_steps)
+        obs = {
+            "beliefs": spaces.Box(-np.inf, np.inf, (agent.belief_size,), np.float32),
+            "prev_ask": spaces.Discrete(2),
+            "expert_acted": spaces.Discrete(2),
+            "reward_config": spaces.Discrete(self.num_configs),
+        }
+        if success_predictor is not None:
+            obs["success_prob"] = spaces.Box(0.0, 1.0, (1,), np.float32)
+        if loop.action_obs:
+            obs["agent_action"] = spaces.Discrete(agent.num_actions)
+        if loop.progress_obs:
+            obs["elapsed"] = spaces.Box(0.0, 1.0, (1,), np.float32)
+            if loop.budget is not None:
+                obs["budget_left"] = spaces.Box(0.0, 1.0, (1,), np.float32)
+        self.single_observation_space = spaces.Dict(obs)
+        self.single_action_space = spaces.Discrete(2)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self._rng = np.random.default_rng(0)
+        self._torch_gen = torch.Generator(device=self.device).manual_seed(0)
+        self._dense = rewards.task_reward_weight != 0.0
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            self._torch_gen = torch.Generator(device=self.device).manual_seed(seed)
+        task_obs = self.engine.reset(seed=seed)
+        b = self.num_envs
+        self.agent_state = self.agent.initial_state(b).to(self.device)
+        self.pred_state = None
+        if self.success_predictor is not None:
+            self.pred_state = self.success_predictor.initial_state(b).to(self.device)
+        self.prev_ask = np.zeros(b, dtype=np.int64)
+        self.expert_acted = np.zeros(b, dtype=np.int64)
+        self.reward_config = self._draw_configs(b)
+        for k in _COUNTERS:
+            setattr(self, k, np.zeros(b, dtype=np.int64))
+        self.last_expert = np.zeros(b, dtype=bool)  # the expert acted at the episode's latest step
+        self.task_return = np.zeros(b, dtype=np.float64)
+        self._read_observations(task_obs, np.ones(b, dtype=bool))
+        return self._observation(), {}
+
+    def step(self, ask):
+        ask = np.asarray(ask, dtype=np.int64).reshape(self.num_envs)
+        if not ((ask == AGENT) | (ask == EXPERT)).all():
+            raise ValueError(f"help decisions must be 0 (agent) or 1 (expert), got {ask.tolist()}")
+        want = ask == EXPERT
+        expert_acts = want if self.loop.budget is None else want & (self.expert_steps < self.loop.budget)
+        first = expert_acts & (self.expert_steps == 0)
+        actions = np.where(expert_acts, self.engine.expert_actions(), self.agent_action)
+        # the episode's help record, as running counters
+        self.steps += 1
+        self.expert_steps += expert_acts
+        self.requests += expert_acts & ~self.last_expert
+        self.run = np.where(expert_acts, self.run + 1, 0)
+        np.maximum(self.longest, self.run, out=self.longest)
+        self.last_expert = expert_acts
+
+        out = self.engine.step(actions)
+        self.task_return += out.reward
+        ended = out.terminated | out.truncated
+        cut = np.zeros_like(ended)
+        if self.loop.step_limit is not None:  # the M x N heuristic: a failure, whatever the task says
+            cut = ~ended & (self.steps >= self.loop.step_limit)
+        done = ended | cut
+        succeeded = done & ~cut & (out.success == 1.0)
+        reward = ask_rewards(self.rewards, self.reward_config, expert_acts, first, done & ~succeeded, succeeded,
+                             out.reward)
+        infos = self._infos(done, cut, out) if done.any() else {}
+
+        task_obs = out.obs
+        if cut.any():
+            self.engine.restart(np.flatnonzero(cut))
+            task_obs = self.engine.observations()
+        self.prev_ask = np.where(done, 0, ask)
+        self.expert_acted = np.where(done, 0, expert_acts.astype(np.int64))
+        if done.any():
+            for k in _COUNTERS:
+                getattr(self, k)[done] = 0
+            self.last_expert = self.last_expert & ~done
+            self.task_return[done] = 0.0
+            idx = np.flatnonzero(done)
+            self.reward_config[idx] = self._draw_configs(len(idx))
+        self._read_observations(task_obs, done)
+        return self._observation(), reward.astype(np.float64), done, np.zeros(self.num_envs, dtype=bool), infos
+
+    @property
+    def episode_steps(self) -> np.ndarray:
+        """(B,): steps already taken in each env's current episode."""
+        return self.steps.copy()
+
+    # ------------------------------------------------------------------ internals
+    def _draw_configs(self, n: int) -> np.ndarray:
+        """``n`` reward configurations: the same values, from the same generator, as ``n`` calls of
+        ``HelpVectorEnv._draw_config`` (numpy's bounded integers give one stream either way)."""
+        if self.fixed_reward_config is not None:
+            return np.full(n, self.fixed_reward_config, dtype=np.int64)
+        return self._rng.integers(self.num_configs, size=n).astype(np.int64)
+
+    @torch.no_grad()
+    def _read_observations(self, task_obs: dict[str, np.ndarray], episode_start: np.ndarray) -> None:
+        """One batched agent forward over the new observations: logits, beliefs, its action."""
+        self.task_obs = task_obs
+        tensors = self._obs_to_tensor(task_obs)
+        start = torch.as_tensor(episode_start)
+        if self.device.type != "cpu":
+            tensors = {k: v.to(self.device, non_blocking=True) for k, v in tensors.items()}
+            start = start.to(self.device)
+        out = self.agent.step(tensors, self.agent_state, start)
+        self.agent_state = out.state
+        self.agent_logits = out.logits
+        self.beliefs = out.beliefs
+        if self.loop.agent_argmax:
+            action = out.logits.argmax(-1)
+        else:
+            probs = torch.softmax(out.logits.double(), -1)
+            action = torch.multinomial(probs, 1, generator=self._torch_gen).squeeze(-1)
+        self.agent_action = action.cpu().numpy().astype(np.int64)
+        if self.success_predictor is not None:
+            prob, self.pred_state = self.success_predictor.step(out.beliefs, self.pred_state, start)
+            self.success_prob = prob.reshape(-1, 1).float().cpu().numpy()
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        obs = {
+            "beliefs": self.beliefs.float().cpu().numpy(),
+            "prev_ask": self.prev_ask,
+            "expert_acted": self.expert_acted,
+            "reward_config": self.reward_config.copy(),  # changed in place at the next episode ends
+        }
+        if self.success_predictor is not None:
+            obs["success_prob"] = self.success_prob
+        if self.loop.action_obs:
+            obs["agent_action"] = self.agent_action
+        if self.loop.progress_obs:
+            obs["elapsed"] = np.minimum(self.steps.astype(np.float32) / self.horizon, 1.0).reshape(-1, 1)
+            if self.loop.budget is not None:
+                left = np.maximum(self.loop.budget - self.expert_steps, 0) / max(self.loop.budget, 1)
+                obs["budget_left"] = left.astype(np.float32).reshape(-1, 1)
+        return obs
+
+    def _infos(self, done: np.ndarray, cut: np.ndarray, out) -> dict:
+        """The finished episodes' metrics, laid out as ``HelpVectorEnv._infos`` lays them out:
+        one float64 array per metric with a ``_name`` mask of the envs that report it."""
+        n = np.maximum(self.steps, 1)
+        success = np.where(cut, 0.0, out.success.astype(np.float64))
+        asked = self.expert_steps > 0
+        metrics = {
+            "success": success,
+            "spl": np.where(cut, 0.0, out.spl.astype(np.float64)),
+            "episode_length": out.episode_length.astype(np.float64),
+            "dist_to_target": out.dist_to_target.astype(np.float64),
+            "expert_proportion": self.expert_steps / n,
+            "expert_actions": self.expert_steps.astype(np.float64),
+            "asked_at_all": asked.astype(np.float64),
+            "longest_expert_span": self.longest.astype(np.float64),
+            "help_requests": self.requests.astype(np.float64),
+        }
+        metrics["interruptions"] = metrics["help_requests"]
+        metrics["handback_success"] = ((success == 1.0) & asked & ~self.last_expert).astype(np.float64)
+        metrics["reward_config"] = self.reward_config.astype(np.float64)
+        if self._dense:
+            metrics["task_return"] = self.task_return.copy()
+        block: dict[str, np.ndarray] = {}
+        for k, v in metrics.items():
+            block[k] = np.where(done, v, 0.0)
+            block["_" + k] = done.copy()
+        if self.log_by_config:
+            for c in np.unique(self.reward_config[done]).tolist():
+                mask = done & (self.reward_config == c)
+                for k in ("success", "expert_proportion"):
+                    block[f"config_{c:02d}/{k}"] = np.where(mask, metrics[k], 0.0)
+                    block[f"_config_{c:02d}/{k}"] = mask
+        return {"episode_metrics": block, "_episode_metrics": done.copy()}
+
+    # ------------------------------------------------------------------ exact resume
+    can_save_state = True
+
+    def get_state(self) -> list:
+        return [
+            {
+                "engine": self.engine.get_state(),
+                "agent_state": self.agent_state.cpu().tolist(),
+                "pred_state": None if self.pred_state is None else self.pred_state.cpu().tolist(),
+                "agent_action": self.agent_action.tolist(),
+                "agent_logits": self.agent_logits.cpu().tolist(),
+                "beliefs": self.beliefs.cpu().tolist(),
+                "task_obs": {k: v.tolist() for k, v in self.task_obs.items()},
+                "success_prob": None if self.success_predictor is None else self.success_prob.tolist(),
+                "prev_ask": self.prev_ask.tolist(),
+                "expert_acted": self.expert_acted.tolist(),
+                "reward_config": self.reward_config.tolist(),
+                "counters": {k: getattr(self, k).tolist() for k in _COUNTERS},
+                "last_expert": self.last_expert.tolist(),
+                "task_return": self.task_return.tolist(),
+                "rng": self._rng.bit_generator.state,
+                "torch_gen": self._torch_gen.get_state().tolist(),
+            }
+        ]
+
+    def set_state(self, states: list) -> None:
+        (s,) = states
+        self.engine.set_state(s["engine"])
+        dev = self.device
+        self.agent_state = torch.tensor(s["agent_state"], dtype=torch.float32, device=dev)
+        self.pred_state = None if s["pred_state"] is None else torch.tensor(s["pred_state"], dtype=torch.float32,
+                                                                            device=dev)
+        self.prev_ask = np.array(s["prev_ask"], dtype=np.int64)
+        self.expert_acted = np.array(s["expert_acted"], dtype=np.int64)
+        self.reward_config = np.array(s["reward_config"], dtype=np.int64)
+        for k in _COUNTERS:
+            setattr(self, k, np.array(s["counters"][k], dtype=np.int64))
+        self.last_expert = np.array(s["last_expert"], dtype=bool)
+        self.task_return = np.array(s["task_return"], dtype=np.float64)
+        self._rng.bit_generator.state = s["rng"]
+        self._torch_gen.set_state(torch.tensor(s["torch_gen"], dtype=torch.uint8))
+        self.agent_action = np.array(s["agent_action"], dtype=np.int64)
+        self.agent_logits = torch.tensor(s["agent_logits"], dtype=torch.float32, device=dev)
+        self.beliefs = torch.tensor(s["beliefs"], dtype=torch.float32, device=dev)
+        if s["success_prob"] is not None:
+            self.success_prob = np.array(s["success_prob"], dtype=np.float32)
+        example = self.engine.observations()
+        self.task_obs = {k: np.array(v, dtype=example[k].dtype) for k, v in s["task_obs"].items()}
+
+
+__all__ = ["BatchedHelpVectorEnv"]

@@ -1,0 +1,171 @@
+"""The batched help loop is the reference help loop: fed the same episodes, asks and seed, it gives
+the policy the same observations, the same rewards, the same done flags and the same episode
+metrics, step for step; its state round-trips through JSON; and PPO training on it gives the very
+weights that training on the reference loop gives."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from ask4help.agents.base import freeze
+from ask4help.config import AskRewardConfig, HelpLoopConfig, PPOConfig
+from ask4help.envs.objectnav.batched import BatchedObjectNav
+from ask4help.errors import Ask4HelpError
+from ask4help.help.batched_loop import BatchedHelpVectorEnv
+from ask4help.help.loop import HelpVectorEnv
+from ask4help.help.success_predictor import load_success_predictor
+from ask4help.help.train import HelpSetup, help_policy_trainer, make_help_env
+from ask4help.shipped import shipped_checkpoint
+from ask4help.tasks import get_task
+
+
+def _untrained_agent(task):
+    torch.manual_seed(0)
+    return freeze(task.new_agent(task.env("val")))
+
+
+def _shipped_agent():
+    from ask4help.cli.common import load_agent_or_default
+
+    return load_agent_or_default("objectnav", None)[0]
+
+
+def _assert_same_infos(a: dict, b: dict, where) -> None:
+    assert set(a) == set(b), where
+    if not a:
+        return
+    assert np.array_equal(a["_episode_metrics"], b["_episode_metrics"]), where
+    ea, eb = a["episode_metrics"], b["episode_metrics"]
+    assert set(ea) == set(eb), (where, sorted(set(ea) ^ set(eb)))
+    for k in ea:
+        assert ea[k].dtype == eb[k].dtype and np.array_equal(ea[k], eb[k]), (where, k, ea[k], eb[k])
+
+
+def _run_both(ref: HelpVectorEnv, fast: BatchedHelpVectorEnv, steps: int, seed: int, ask_p: float) -> int:
+    """Step both loops with the same random asks; assert everything the policy and the trainer see
+    is equal. Returns the number of episodes that ended."""
+    rng = np.random.default_rng(seed)
+    obs_r, _ = ref.reset(seed=seed)
+    obs_f, _ = fast.reset(seed=seed)
+    ended = 0
+    for t in range(steps):
+        assert set(obs_r) == set(obs_f)
+        for k in obs_r:
+            assert obs_r[k].dtype == obs_f[k].dtype and np.array_equal(obs_r[k], obs_f[k]), (t, k)
+        assert np.array_equal(ref.episode_steps, fast.episode_steps), t
+        ask = (rng.random(ref.num_envs) < ask_p).astype(np.int64)
+        obs_r, r_r, d_r, tr_r, info_r = ref.step(ask)
+        obs_f, r_f, d_f, tr_f, info_f = fast.step(ask)
+        assert r_r.dtype == r_f.dtype and np.array_equal(r_r, r_f), (t, r_r, r_f)
+        assert np.array_equal(d_r, d_f) and np.array_equal(tr_r, tr_f), t
+        _assert_same_infos(info_r, info_f, t)
+        ended += int(d_r.sum())
+    return ended
+
+
+def test_tiny_training_episodes_step_for_step():
+    """objectnav-tiny's train-ask, episodes drawn by each env as in training; an untrained agent
+    (nearly uniform actions: wrong Ends and time-outs), graded scaled rewards, time and action inputs."""
+    task = get_task("objectnav-tiny")
+    agent = _untrained_agent(task)
+    setup = HelpSetup(task=task.name)
+    ref = make_help_env(setup, agent, "train-ask", 8, task=task)
+    fast = make_help_env(setup, agent, "train-ask", 8, task=task, engine="batched")
+    assert isinstance(fast, BatchedHelpVectorEnv) and fast.single_observation_space == ref.single_observation_space
+    assert _run_both(ref, fast, 400, seed=3, ask_p=0.3) > 150
+
+
+def test_val_slice_with_budget_step_limit_dense_term_and_success_predictor():
+    """A slice of objectnav val (the fixed episodes, scheduled), the shipped agent and success
+    predictor, under a budget and the M x N step limit, with the paper's unscaled costs and a dense
+    task term: every option of the loop at once."""
+    task = get_task("objectnav")
+    agent = _shipped_agent()
+    predictor = load_success_predictor(shipped_checkpoint("success_predictor_objectnav.safetensors"), "objectnav",
+                                       agent.belief_size)
+    setup = HelpSetup(task="objectnav", rewards=AskRewardConfig.paper(task_reward_weight=0.5),
+                      loop=HelpLoopConfig(budget=6, step_limit=40))
+    episodes = task.episodes("val")[:90]
+    kw = dict(task=task, episodes=episodes, success_predictor=predictor)
+    ref = make_help_env(setup, agent, "val", 10, **kw)
+    fast = make_help_env(setup, agent, "val", 10, engine="batched", **kw)
+    assert "success_prob" in fast.single_observation_space.spaces
+    assert _run_both(ref, fast, 300, seed=11, ask_p=0.15) > 60
+
+
+def test_fixed_reward_config_and_argmax_agent():
+    task = get_task("objectnav")
+    agent = _shipped_agent()
+    setup = HelpSetup(task="objectnav", loop=HelpLoopConfig(agent_argmax=True, progress_obs=False, action_obs=False))
+    episodes = task.episodes("test")[:40]
+    kw = dict(task=task, episodes=episodes, fixed_reward_config=7)
+    ref = make_help_env(setup, agent, "test", 8, **kw)
+    fast = make_help_env(setup, agent, "test", 8, engine="batched", **kw)
+    assert _run_both(ref, fast, 300, seed=0, ask_p=0.1) >= 16
+
+
+def test_state_round_trips_through_json():
+    task = get_task("objectnav-tiny")
+    agent = _untrained_agent(task)
+    setup = HelpSetup(task=task.name, loop=HelpLoopConfig(budget=3))
+
+    def loop():
+        return make_help_env(setup, agent, "train-ask", 6, task=task, engine="batched")
+
+    a = loop()
+    a.reset(seed=1)
+    rng = np.random.default_rng(0)
+    for _ in range(37):
+        a.step(rng.integers(0, 2, 6))
+    b = loop()
+    b.reset(seed=99)  # another run altogether, overwritten by the state
+    b.set_state(json.loads(json.dumps(a.get_state())))
+    for t in range(120):
+        ask = rng.integers(0, 2, 6)
+        oa, ra, da, _, ia = a.step(ask)
+        ob, rb, db, _, ib = b.step(ask)
+        assert all(np.array_equal(oa[k], ob[k]) for k in oa) and np.array_equal(ra, rb) and np.array_equal(da, db), t
+        _assert_same_infos(ia, ib, t)
+
+
+def test_training_on_either_engine_gives_the_same_weights():
+    """PPO over the batched loop and over the reference loop: the same rollouts, so bit-identical
+    weights after several updates."""
+    task = get_task("objectnav-tiny")
+    agent = _untrained_agent(task)
+    setup = HelpSetup(task=task.name)
+    cfg = PPOConfig(total_steps=3 * 8 * 32, num_envs=8, num_steps=32, num_minibatches=2, update_epochs=2,
+                    lr=1e-3, checkpoint_every=0, log_every=0, seed=4, torch_threads=1)
+    weights, stats = [], []
+    for engine in ("reference", "batched"):
+        tr = help_policy_trainer(setup, agent, cfg, None, engine=engine)
+        s = tr.train(progress=False)
+        tr.close()
+        weights.append(tr.policy.state_dict())
+        stats.append({k: v for k, v in s.items() if k != "perf/fps"})
+    assert stats[0] == stats[1] and stats[0]["episode/count"] > 20
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+
+
+def test_refusals():
+    task = get_task("objectnav-tiny")
+    agent = _untrained_agent(task)
+    engine = BatchedObjectNav.drawn("train-ask", 2, task.config)
+    with pytest.raises(Ask4HelpError, match="agent noise"):
+        BatchedHelpVectorEnv(engine, agent, agent_noise="episode")
+    with pytest.raises(Ask4HelpError, match="own expert"):
+        make_help_env(HelpSetup(task=task.name), agent, "train-ask", 2, task=task, engine="batched",
+                      expert=task.make_expert())
+    no_engine = replace(task, name="objectnav-tiny-no-engine", make_batched_engine=None)
+    assert no_engine.engines == ("reference",) and task.default_engine == "batched"
+    with pytest.raises(Ask4HelpError, match="no batched engine"):
+        no_engine.batched_engine("train-ask", 2)
+    loop = BatchedHelpVectorEnv(engine, agent)
+    loop.reset(seed=0)
+    with pytest.raises(ValueError, match="0 \\(agent\\) or 1"):
+        loop.step(np.array([0, 2]))
