@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from ask4help.agents.base import freeze
+from ask4help.checkpoint import load_checkpoint
 from ask4help.config import AskRewardConfig, HelpLoopConfig, PPOConfig
 from ask4help.envs.objectnav.batched import BatchedObjectNav
 from ask4help.errors import Ask4HelpError
@@ -169,3 +170,51 @@ def test_refusals():
     loop.reset(seed=0)
     with pytest.raises(ValueError, match="0 \\(agent\\) or 1"):
         loop.step(np.array([0, 2]))
+
+
+def _agent_file(tmp_path):
+    from ask4help.agents.registry import AGENT_KIND
+    from ask4help.checkpoint import observation_spec, save_checkpoint
+    from ask4help.config import AgentConfig, to_dict
+
+    task = get_task("objectnav-tiny")
+    env = task.env("train-ask")
+    path = tmp_path / "agent.safetensors"
+    save_checkpoint(path, _untrained_agent(task).state_dict(), {
+        "kind": AGENT_KIND, "task": task.name,
+        "observation_spec": observation_spec(env.observation_space), "model_config": to_dict(AgentConfig())})
+    return path
+
+
+def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, run_cli):
+    """`ask4help train` runs on the batched engine by default and records it; --engine reference gives
+    the same model; a resume continues on the run's engine and refuses another."""
+    agent = _agent_file(tmp_path)
+    base = ("train", "--task", "objectnav-tiny", "--agent", str(agent), "--steps", "1024", "--envs", "8",
+            "--checkpoint-every", "512", "--no-progress")
+    models = {}
+    for name, flags in (("default", ()), ("reference", ("--engine", "reference"))):
+        code, _, err = run_cli(*base, "--out", str(tmp_path / name), *flags)
+        assert code == 0, err
+        config = json.loads((tmp_path / name / "config.json").read_text())
+        assert config["run"]["extra"]["run"]["engine"] == ("batched" if name == "default" else "reference")
+        models[name] = load_checkpoint(tmp_path / name / "model.safetensors")[0]
+    assert all(torch.equal(models["default"][k], models["reference"][k]) for k in models["default"])
+    code, _, err = run_cli("train", "--resume", str(tmp_path / "default"), "--engine", "reference", "--no-progress")
+    assert code == 2 and "--engine reference (the run's engine: batched)" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--engine", "fast"), "unknown --engine 'fast'"),
+    (("--device", "tpu"), "unknown --device 'tpu'"),
+])
+def test_train_cli_bad_engine_and_device(run_cli, tmp_path, args, message):
+    code, _, err = run_cli("train", "--task", "objectnav-tiny", "--out", str(tmp_path / "x"), *args)
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is present: --device cuda is usable here")
+def test_train_cli_device_cuda_without_cuda_is_one_line(run_cli, tmp_path):
+    code, _, err = run_cli("train", "--task", "objectnav-tiny", "--out", str(tmp_path / "x"), "--device", "cuda")
+    assert code == 2 and "--device cuda: CUDA is not available" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "x").exists()

@@ -218,6 +218,11 @@ class HelpLoopConfig:
     horizon: PosInt | None = None  # steps that ``elapsed`` is divided by; None = the env's max_steps
 
 
+# The help loops ``ask4help train`` can collect with: "batched", the task's batched engine (every env
+# as arrays, ``help/batched_loop.py``), or "reference", the task's envs one by one (``help/loop.py``).
+ENGINES = ("batched", "reference")
+
+
 @dataclass(frozen=True)
 class HelpPolicyConfig:
     """The Ask4Help policy: embeddings -> MLP (in, in/2, in/4) -> GRU -> actor {agent, expert}, critic."""

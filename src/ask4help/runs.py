@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from ask4help.config import AgentConfig, PPOConfig, to_dict
 from ask4help.errors import Ask4HelpError
@@ -41,6 +41,9 @@ class HelpRun:
     success_predictor: str = ""
     success_predictor_checksum: str | None = None
     init_from: str = ""
+    # the help loop it collects with (ask4help.help.train.ENGINES). A new run takes the task's
+    # default (Task.default_engine); "reference" here is what runs recorded before engines existed used
+    engine: Literal["batched", "reference"] = "reference"
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,8 @@ Runs data-parallel under torchrun (DD-PPO; see ``ask4help.rl.distributed``)::
 
 A resumed run (``--resume DIR``) takes everything from the run's config.json: task, rewards, loop,
 policy, PPO config, the frozen agent (its recorded path, checked by weights checksum) and the
-success predictor. A flag given with ``--resume`` must agree with the run, or it is refused.
+success predictor, and the engine it collects with (``--engine``). A flag given with ``--resume`` must agree
+with the run, or it is refused.
 """
 
 from __future__ import annotations
@@ -21,11 +22,12 @@ import typer
 from ask4help.cli.app import app
 from ask4help.cli.common import (AGENT_HELP, MAX_SEED, TASK_HELP, command_line, lock_run_directory, new_ppo_config,
                                  path_arg, resumed_run, run_directory)
-from ask4help.config import AskRewardConfig, HelpLoopConfig, HelpPolicyConfig
+from ask4help.config import ENGINES, AskRewardConfig, HelpLoopConfig, HelpPolicyConfig
 from ask4help.config import HELP_PPO as HELP_DEFAULTS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 
 REWARD_MODES = ("graded", "paper", "single")
+DEVICES = ("cpu", "cuda")
 
 
 def _rewards(grid: str | None, scale: bool | None, task=None) -> AskRewardConfig:
@@ -99,6 +101,13 @@ def train_cmd(
                                            "comes from its config.json)."),
     overwrite: bool = typer.Option(False, help="Replace the run in a non-empty --out (its config, model, "
                                                "checkpoints and logs are deleted)."),
+    engine: str = typer.Option(None, help="The help loop to collect with: batched (the task's batched engine, "
+                                          "every env as arrays, exactly the reference loop's episodes, rewards and "
+                                          "metrics) or reference (the task's envs one by one) [default: batched "
+                                          "where the task offers it (objectnav, objectnav-tiny), else reference; "
+                                          "with --resume, the run's]."),
+    device: str = typer.Option("cpu", help="Where the policy (and, on the batched engine, the frozen agent) runs: "
+                                           "cpu or cuda (cuda:LOCAL_RANK under torchrun)."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Train the Ask4Help policy (DD-PPO under torchrun) on train-ask scenes; the agent stays frozen."""
@@ -109,6 +118,9 @@ def train_cmd(
         raise UnknownChoiceError("--reward-configs", reward_configs, REWARD_MODES)
     if init_from is not None and resume is not None:
         raise Ask4HelpError("--init-from starts a new run; --resume continues one: give one of them")
+    if engine is not None and engine not in ENGINES:
+        raise UnknownChoiceError("--engine", engine, ENGINES)
+    _check_device(device)
     run_dir = run_directory(out, resume, overwrite, "train")
     saved = meta = None
     if resume is not None:  # the saved run; a flag that says otherwise is refused
@@ -120,7 +132,8 @@ def train_cmd(
             ("--time-inputs", "setup.loop.progress_obs", time_inputs, time_inputs),
             ("--action-input", "setup.loop.action_obs", action_input, action_input),
             ("--per-config-adv-norm", "ppo.adv_norm_key", per_config_adv_norm,
-             "reward_config" if per_config_adv_norm else None)) if shown is not None}
+             "reward_config" if per_config_adv_norm else None),
+            ("--engine", "engine", engine, engine)) if shown is not None}
         saved, meta = resumed_run(resume, HelpRun, task, steps, envs, seed, checkpoint_every, given)
         task = saved.task
     task = task or "objectnav"
@@ -132,12 +145,12 @@ def train_cmd(
             run, frozen, predictor = _new_run(task, agent, new_ppo_config(HELP_DEFAULTS, steps, envs, seed,
                                                                           checkpoint_every),
                                               reward_configs, scale_by_fail_cost, per_config_adv_norm, budget,
-                                              success_predictor, time_inputs, action_input, init_from)
+                                              success_predictor, time_inputs, action_input, init_from, engine)
             command = command_line()
         else:
             run, frozen, predictor = _resumed_inputs(resume, saved, agent, success_predictor)
             command = meta.get("command") or command_line()
-        stats = _train(run, frozen, predictor, run_dir, resume, command, progress)
+        stats = _train(run, frozen, predictor, run_dir, resume, command, progress, device)
     finally:
         if lock is not None:
             lock.release()
@@ -146,8 +159,19 @@ def train_cmd(
                                if not k.startswith("episode/config_")}))
 
 
+def _check_device(device: str) -> None:
+    """``cpu`` or ``cuda`` (one-line error otherwise, and for cuda on a machine without CUDA)."""
+    import torch
+
+    if device not in DEVICES:
+        raise UnknownChoiceError("--device", device, DEVICES)
+    if device == "cuda" and not torch.cuda.is_available():
+        raise Ask4HelpError("--device cuda: CUDA is not available here (torch.cuda.is_available() is False; "
+                            f"this torch is {torch.__version__}); use --device cpu")
+
+
 def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_adv_norm, budget, success_predictor,
-             time_inputs, action_input, init_from):
+             time_inputs, action_input, init_from, engine=None):
     """``(HelpRun, frozen agent, success predictor)`` for a new run, from its flags."""
     from ask4help.agents.base import weights_checksum
     from ask4help.cli.common import load_agent_or_default
@@ -175,7 +199,10 @@ def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_ad
     run = HelpRun(task=task, ppo=ppo, setup=setup, agent=agent_path, agent_checksum=weights_checksum(frozen),
                   success_predictor=record_path(success_predictor),
                   success_predictor_checksum=None if predictor is None else weights_checksum(predictor),
-                  init_from=record_path(init_from))
+                  init_from=record_path(init_from), engine=engine or task_obj.default_engine)
+    if run.engine not in task_obj.engines:
+        raise Ask4HelpError(f"--engine {run.engine}: task {name!r} has no batched engine (Task.make_batched_engine); "
+                            "use --engine reference")
     return run, frozen, predictor
 
 
@@ -200,11 +227,12 @@ def _resumed_inputs(resume: Path, run, agent: Path | None, success_predictor: Pa
     return run, frozen, predictor
 
 
-def _train(run, frozen, predictor, run_dir: Path, resume: Path | None, command: str, progress: bool) -> dict:
+def _train(run, frozen, predictor, run_dir: Path, resume: Path | None, command: str, progress: bool,
+           device: str = "cpu") -> dict:
     from ask4help.help.train import help_policy_trainer
     from ask4help.rl.distributed import cleanup, init_distributed, make_trainer
 
-    ctx = init_distributed()
+    ctx = init_distributed(device="cpu" if device == "cpu" else None)  # cuda: cuda:LOCAL_RANK
     try:
         trainer = help_policy_trainer(
             run.setup,
@@ -219,6 +247,8 @@ def _train(run, frozen, predictor, run_dir: Path, resume: Path | None, command: 
             init_from=run.init_from or None,
             task_ref=run.task,
             run=run,
+            engine=run.engine,
+            device=str(ctx.device),
         )
         try:
             if resume is not None:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ask4help.agents.base import FrozenAgent, weights_checksum
-from ask4help.config import AskRewardConfig, HelpLoopConfig, HelpPolicyConfig, to_dict
+from ask4help.config import ENGINES, AskRewardConfig, HelpLoopConfig, HelpPolicyConfig, to_dict
 from ask4help.experts.base import Expert
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.help.batched_loop import BatchedHelpVectorEnv
@@ -26,7 +26,6 @@ from ask4help.tasks import Task, get_task
 
 POLICY_KIND = "ask4help-policy"
 TRAIN_SPLIT = "train-ask"
-ENGINES = ("batched", "reference")  # the help loop over the task's batched engine, or over its envs one by one
 
 
 @dataclass(frozen=True)
