@@ -41,15 +41,20 @@ def _unrolled_gru(gru: nn.GRU, x: torch.Tensor, state: torch.Tensor, keep: torch
     """The same maths as a one-layer ``nn.GRU`` (its own weights), unrolled over time with the
     state masked at every step. The input projection is one matmul for all T steps; each step is
     one small matmul plus element-wise gates. Many short ``nn.GRU`` calls (one per episode
-    boundary) cost far more on CPU, mostly in autograd overhead."""
+    boundary) cost far more on CPU, mostly in autograd overhead.
+
+    The per-step slices of the input projection and of the mask come from ``unbind``: its backward
+    stacks the T slice gradients once, where indexing (``gi_all[t]``) would make every step's
+    backward write a zero tensor of the whole (T, B, 3H) projection (O(T^2) memory traffic;
+    measured: 51% of the Ask4Help PPO update at 64 envs was that zero-filling). Same values."""
     gi_all = torch.nn.functional.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)  # (T, B, 3H)
     w_hh, b_hh = gru.weight_hh_l0, gru.bias_hh_l0
     h = state[0]
     outs = []
-    for t in range(x.shape[0]):
-        h = h * keep[t].unsqueeze(-1)
+    for gi, k in zip(gi_all.unbind(0), keep.unsqueeze(-1).unbind(0)):
+        h = h * k
         gh = torch.nn.functional.linear(h, w_hh, b_hh)
-        i_r, i_z, i_n = gi_all[t].chunk(3, dim=-1)
+        i_r, i_z, i_n = gi.chunk(3, dim=-1)
         h_r, h_z, h_n = gh.chunk(3, dim=-1)
         r = torch.sigmoid(i_r + h_r)
         z = torch.sigmoid(i_z + h_z)
