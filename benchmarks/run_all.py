@@ -1,7 +1,9 @@
-"""Run every benchmark and print their tables (copy them into BENCHMARKS.md)."""
+"""Run every benchmark and print their tables (copy them into BENCHMARKS.md). The learning-per-second
+sweep (`sweep_help_ppo.py`, ~15 minutes on one core) runs on its own."""
 
 import bench_engine
 import bench_env
+import bench_help_train
 import bench_sweep
 import bench_train
 
@@ -11,5 +13,7 @@ if __name__ == "__main__":
     bench_engine.main()
     print()
     bench_train.main()
+    print()
+    bench_help_train.main()
     print()
     bench_sweep.main()

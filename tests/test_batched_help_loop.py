@@ -218,3 +218,12 @@ def test_train_cli_device_cuda_without_cuda_is_one_line(run_cli, tmp_path):
     code, _, err = run_cli("train", "--task", "objectnav-tiny", "--out", str(tmp_path / "x"), "--device", "cuda")
     assert code == 2 and "--device cuda: CUDA is not available" in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA here: --device cuda is checked for its error above")
+def test_train_cli_device_cuda_trains_where_present(run_cli, tmp_path):
+    agent = _agent_file(tmp_path)
+    code, _, err = run_cli("train", "--task", "objectnav-tiny", "--agent", str(agent), "--out", str(tmp_path / "gpu"),
+                           "--steps", "512", "--envs", "8", "--device", "cuda", "--no-progress")
+    assert code == 0, err
+    assert (tmp_path / "gpu" / "model.safetensors").exists()

@@ -131,7 +131,29 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
     kl.train(progress=False)
     res["kl_weights"] = _weights(kl)
     kl.close()
+
+    # 5. Ask4Help training on the batched engine (the fast path) and on the reference engine
+    res["help"] = {engine: _help_run(ctx, engine) for engine in ("batched", "reference")}
     return res
+
+
+def _help_run(ctx: DistContext, engine: str) -> dict:
+    """A short Ask4Help DD-PPO run on objectnav-tiny (untrained frozen agent) on one engine."""
+    from ask4help.agents.base import freeze
+    from ask4help.help.train import HelpSetup, help_policy_trainer
+    from ask4help.tasks import get_task
+
+    task = get_task("objectnav-tiny")
+    torch.manual_seed(0)
+    agent = freeze(task.new_agent(task.env("val")))
+    cfg = _cfg(total_steps=3 * BATCH * 4, num_steps=4 * NUM_STEPS)
+    tr = help_policy_trainer(HelpSetup(task=task.name), agent, cfg, None, engine=engine,
+                             trainer_factory=lambda *a, **k: make_trainer(ctx, *a, **k))
+    first_beliefs = tr.next_obs["beliefs"][:, :4].copy()
+    stats = tr.train(progress=False)
+    tr.close()
+    return {"weights": _weights(tr), "stats": _no_fps(stats), "first_beliefs": first_beliefs,
+            "loop": type(tr.envs).__name__}
 
 
 def _entry(rank: int, port: int, tmp: str) -> None:
@@ -260,6 +282,25 @@ def test_resume_under_ddp_equals_uninterrupted(ddp):
 
 
 # --------------------------------------------------------------------------- single process
+def test_help_training_on_the_batched_engine_under_ddp(ddp):
+    """DD-PPO on the fast path: ranks stay bit-identical, play their own episodes, and train exactly
+    the weights the reference engine trains."""
+    _, res = ddp
+    runs = [r["help"] for r in res]
+    assert runs[0]["batched"]["loop"] == "BatchedHelpVectorEnv" and runs[0]["reference"]["loop"] == "HelpVectorEnv"
+    for engine in ("batched", "reference"):
+        w0, w1 = runs[0][engine]["weights"], runs[1][engine]["weights"]
+        assert all(torch.equal(w0[k], w1[k]) for k in w0)
+        assert runs[0][engine]["stats"] == runs[1][engine]["stats"]
+        assert runs[0][engine]["stats"]["global_step"] == 3 * BATCH * 4
+    # per-rank env seeds: the ranks' first observations differ (other episodes)
+    assert not torch.equal(torch.as_tensor(runs[0]["batched"]["first_beliefs"]),
+                           torch.as_tensor(runs[1]["batched"]["first_beliefs"]))
+    wb, wr = runs[0]["batched"]["weights"], runs[0]["reference"]["weights"]
+    assert all(torch.equal(wb[k], wr[k]) for k in wb)
+    assert runs[0]["batched"]["stats"] == runs[0]["reference"]["stats"]
+
+
 def test_single_process_context_and_plain_trainer(monkeypatch):
     for k in ("RANK", "WORLD_SIZE", "LOCAL_RANK"):
         monkeypatch.delenv(k, raising=False)

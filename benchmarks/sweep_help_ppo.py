@@ -1,0 +1,131 @@
+"""Learning per second of Ask4Help training on the batched engine: a sweep over num_envs,
+update_epochs and num_minibatches (everything else as `ask4help train`'s defaults, HELP_PPO).
+
+Each setting trains a fresh policy for the shipped agent on objectnav's train-ask scenes for
+``--frames`` frames (learning rate annealed over that length, so every setting gets the same
+schedule per frame) and records, every ``--every`` frames, the wall-clock time and the training
+window's episode statistics (last 100 episodes per key): success and expert proportion overall,
+for the cheap-failure configurations 0-9 and the costly ones 20-29, and the return. Results go to
+``OUT.json`` (rewritten after each setting, so an interrupted sweep keeps what it finished) and
+``OUT.png`` (success and help against frames and against seconds, one line per setting).
+
+    taskset -c 1 python benchmarks/sweep_help_ppo.py            # the committed sweep (1 core)
+    python benchmarks/sweep_help_ppo.py --plot-only             # redraw OUT.png from OUT.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+DEFAULT_OUT = HERE / "results" / "help_ppo_sweep"
+# (num_envs, update_epochs, num_minibatches); the first is today's default
+SETTINGS = ((16, 4, 4), (32, 4, 4), (64, 4, 4), (64, 2, 2), (128, 4, 4), (128, 2, 4), (256, 4, 4), (256, 4, 8))
+GROUPS = {"all": None, "configs 0-9": range(0, 10), "configs 20-29": range(20, 30)}
+
+
+def label(s) -> str:
+    return f"{s[0]} envs, {s[1]} epochs, {s[2]} minibatches"
+
+
+def group_mean(stats: dict, key: str, configs) -> float:
+    if configs is None:
+        return float(stats.get(f"episode/{key}", np.nan))
+    vals = [stats[f"episode/config_{c:02d}/{key}"] for c in configs if f"episode/config_{c:02d}/{key}" in stats]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def run_setting(setting, frames: int, every: int, seed: int) -> list[dict]:
+    import torch
+
+    from ask4help.cli.common import load_agent_or_default
+    from ask4help.config import HELP_PPO
+    from ask4help.help.train import HelpSetup, help_policy_trainer
+
+    torch.set_num_threads(1)
+    envs, epochs, minibatches = setting
+    agent, _ = load_agent_or_default("objectnav", None)
+    cfg = replace(HELP_PPO, total_steps=frames, num_envs=envs, update_epochs=epochs, num_minibatches=minibatches,
+                  checkpoint_every=0, seed=seed)
+    t0 = time.perf_counter()
+    tr = help_policy_trainer(HelpSetup(), agent, cfg, None, engine="batched")
+    per_update = cfg.batch_size()
+    chunk = max(1, every // per_update)
+    curve = []
+    while tr.update < cfg.num_updates():
+        stats = tr.train(progress=False, until_update=min(tr.update + chunk, cfg.num_updates()))
+        point = {"frames": tr.global_step, "seconds": time.perf_counter() - t0,
+                 "return": float(stats.get("episode/return", np.nan))}
+        for g, configs in GROUPS.items():
+            point[f"success/{g}"] = group_mean(stats, "success", configs)
+            point[f"help/{g}"] = group_mean(stats, "expert_proportion", configs)
+        curve.append(point)
+    tr.close()
+    return curve
+
+
+def plot(results: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 4, figsize=(22, 13))
+    for r, g in enumerate(GROUPS):
+        for c, (metric, xkey) in enumerate((("success", "frames"), ("help", "frames"), ("success", "seconds"),
+                                            ("help", "seconds"))):
+            ax = axes[r, c]
+            for name, run in results["runs"].items():
+                xs = [p[xkey] for p in run["curve"]]
+                ax.plot(xs, [p[f"{metric}/{g}"] for p in run["curve"]], label=name,
+                        lw=2.5 if run["setting"] == list(SETTINGS[0]) else 1.2)
+            ax.set_title(f"{metric} ({'expert proportion' if metric == 'help' else 'rate'}), {g}")
+            ax.set_xlabel("frames" if xkey == "frames" else "seconds (1 core)")
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(f"Ask4Help training on the batched engine, objectnav train-ask, {results['frames']:,} frames per "
+                 f"setting, seed {results['seed']} (training window: last 100 episodes per key)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=400_000)
+    ap.add_argument("--every", type=int, default=16_384, help="frames between curve points")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="path without suffix (.json, .png)")
+    ap.add_argument("--only", type=str, default=None, help="settings as E-P-M,E-P-M (default: all)")
+    ap.add_argument("--plot-only", action="store_true")
+    args = ap.parse_args()
+    json_path, png_path = args.out.with_suffix(".json"), args.out.with_suffix(".png")
+    if args.plot_only:
+        plot(json.loads(json_path.read_text()), png_path)
+        return
+    settings = SETTINGS if args.only is None else [tuple(int(x) for x in s.split("-")) for s in args.only.split(",")]
+    results = {"frames": args.frames, "seed": args.seed, "runs": {}}
+    if json_path.exists():  # keep the settings already measured with the same length and seed
+        old = json.loads(json_path.read_text())
+        if (old.get("frames"), old.get("seed")) == (args.frames, args.seed):
+            results = old
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    for s in settings:
+        curve = run_setting(s, args.frames, args.every, args.seed)
+        results["runs"][label(s)] = {"setting": list(s), "curve": curve}
+        last = curve[-1]
+        print(f"{label(s)}: {last['seconds']:.0f} s, {last['frames'] / last['seconds']:,.0f} frames/s, final success "
+              f"{last['success/all']:.3f} help {last['help/all']:.3f} (0-9: {last['success/configs 0-9']:.3f} / "
+              f"{last['help/configs 0-9']:.3f}; 20-29: {last['success/configs 20-29']:.3f} / "
+              f"{last['help/configs 20-29']:.3f})", flush=True)
+        json_path.write_text(json.dumps(results, indent=1) + "\n")
+        plot(results, png_path)
+
+
+if __name__ == "__main__":
+    main()
