@@ -9,7 +9,9 @@ and where the batched path's time goes.
    forwards and buffer writes, and the PPO update.
 
 Run from the repository root or benchmarks/: `python benchmarks/bench_help_train.py` (FRAMES=N to
-change the end-to-end length). Pin it with `taskset -c 1` to measure one core.
+change the end-to-end length; ENVS=N adds a batched row with --envs N; BEFORE=DIR adds a row for the
+code in DIR/src, e.g. `git archive` of the commit before the batched loop, run with this venv). Pin
+it with `taskset -c 1` to measure one core.
 """
 
 from __future__ import annotations
@@ -24,7 +26,12 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 FRAMES = int(os.environ.get("FRAMES", 16 * 64 * 24))  # 24 updates of the default 16 envs x 64 steps
+# every measurement is repeated, the commands interleaved, and the median kept: on a shared machine one
+# run can be 20% off
+REPEATS = int(os.environ.get("REPEATS", 3))
 
 
 def machine() -> str:
@@ -40,14 +47,17 @@ def machine() -> str:
     return f"{model}, nproc {os.cpu_count()}, {cores} core(s) available to this process, {platform.python_version()}"
 
 
-def end_to_end(engine: str, frames: int) -> tuple[float, float]:
-    """(frames/s wall-clock with start-up, the trainer's perf/fps) of `ask4help train --engine ENGINE`."""
-    exe = Path(sys.executable).with_name("ask4help")
+def end_to_end(flags: list[str], frames: int, src: str | None = None) -> tuple[float, float]:
+    """(frames/s wall-clock with start-up, the trainer's perf/fps) of `ask4help train FLAGS` (with the
+    code in ``src`` first on the path when given)."""
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    if src is not None:
+        env["PYTHONPATH"] = src
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [str(exe), "train", "--task", "objectnav", "--out", f"{tmp}/run", "--steps", str(frames),
-               "--checkpoint-every", "0", "--engine", engine, "--no-progress"]
+        cmd = [sys.executable, "-m", "ask4help", "train", "--task", "objectnav", "--out", f"{tmp}/run", "--steps",
+               str(frames), "--checkpoint-every", "0", "--no-progress", *flags]
         t = time.perf_counter()
-        out = subprocess.run(cmd, check=True, capture_output=True, text=True)
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
         wall = time.perf_counter() - t
     stats = json.loads(out.stdout.strip().splitlines()[-1])
     return stats["global_step"] / wall, stats["perf/fps"]
@@ -68,8 +78,8 @@ class Timer:
         return timed
 
 
-def breakdown(engine: str, updates: int = 8) -> dict[str, float]:
-    """Seconds per 1,000 frames in each part of a training iteration, default settings."""
+def breakdown(engine: str, num_envs: int, updates: int = 8) -> dict[str, float]:
+    """Seconds per 1,000 frames in each part of a training iteration (default settings but ``num_envs``)."""
     import torch
 
     from ask4help.cli.common import load_agent_or_default
@@ -78,7 +88,7 @@ def breakdown(engine: str, updates: int = 8) -> dict[str, float]:
 
     torch.set_num_threads(1)
     agent, _ = load_agent_or_default("objectnav", None)
-    cfg = replace(HELP_PPO, checkpoint_every=0)
+    cfg = replace(HELP_PPO, checkpoint_every=0, num_envs=num_envs)
     tr = help_policy_trainer(HelpSetup(), agent, cfg, None, engine=engine)
     tr.ppo_update(tr.collect_rollout())  # warm-up (pose tables, allocations)
     timer = Timer()
@@ -113,21 +123,39 @@ def breakdown(engine: str, updates: int = 8) -> dict[str, float]:
 
 def main() -> None:
     print(f"machine: {machine()}; 1 torch thread per process")
-    print(f"\n`ask4help train --task objectnav` (its defaults), {FRAMES:,} frames each, same run:\n")
-    print("| engine | frames/s, wall-clock incl. start-up | frames/s, training loop (perf/fps) |\n|---|---|---|")
-    rows = {}
-    for engine in ("reference", "batched"):
-        rows[engine] = end_to_end(engine, FRAMES)
-        print(f"| {engine} | {rows[engine][0]:,.0f} | {rows[engine][1]:,.0f} |", flush=True)
-    print(f"| ratio batched / reference | {rows['batched'][0] / rows['reference'][0]:.2f}x | "
-          f"{rows['batched'][1] / rows['reference'][1]:.2f}x |")
-    print("\nWhere the time goes (ms per 1,000 frames, default settings, after a warm-up):\n")
-    parts = {e: breakdown(e) for e in ("reference", "batched")}
-    print("| part | reference | batched | share of batched |\n|---|---|---|---|")
-    for name in parts["batched"]:
-        ref, fast = parts["reference"][name], parts["batched"][name]
-        share = fast / parts["batched"]["total"]
-        print(f"| {name} | {1000 * ref:,.1f} | {1000 * fast:,.1f} | {100 * share:.0f}% |")
+    print(f"\n`ask4help train --task objectnav` (its defaults), {FRAMES:,} frames each, same run, median of "
+          f"{REPEATS} interleaved runs:\n")
+    print("| command | frames/s, wall-clock incl. start-up | frames/s, training loop (perf/fps) |\n|---|---|---|")
+    runs = [("--engine reference", ["--engine", "reference"], None), ("--engine batched", ["--engine", "batched"], None)]
+    if os.environ.get("ENVS"):
+        runs.append((f"--engine batched --envs {os.environ['ENVS']}", ["--engine", "batched", "--envs",
+                                                                       os.environ["ENVS"]], None))
+    if os.environ.get("BEFORE"):
+        runs.insert(0, (f"before this branch ({os.environ['BEFORE']})", [], str(Path(os.environ["BEFORE"]) / "src")))
+    samples: dict[str, list] = {name: [] for name, _, _ in runs}
+    for _ in range(REPEATS):
+        for name, flags, src in runs:
+            samples[name].append(end_to_end(flags, FRAMES, src))
+    rows = {name: tuple(float(np.median([x[i] for x in v])) for i in (0, 1)) for name, v in samples.items()}
+    for name in rows:
+        print(f"| {name} | {rows[name][0]:,.0f} | {rows[name][1]:,.0f} |", flush=True)
+    ref = rows["--engine reference"]
+    for name in rows:
+        if name != "--engine reference":
+            print(f"| ratio {name} / --engine reference | {rows[name][0] / ref[0]:.2f}x | {rows[name][1] / ref[1]:.2f}x |")
+    envs = int(os.environ.get("ENVS", 64))
+    print(f"\nWhere the time goes (ms per 1,000 frames, default settings at 16 and {envs} envs, 8 updates after a "
+          f"warm-up; the median of {REPEATS} runs; share: of that column's total):\n")
+    cols = [(e, n) for n in (16, envs) for e in ("reference", "batched")]
+    tries: dict = {c: [] for c in cols}
+    for _ in range(REPEATS):
+        for c in cols:
+            tries[c].append(breakdown(*c))
+    parts = {c: sorted(v, key=lambda p: p["total"])[len(v) // 2] for c, v in tries.items()}  # the median run
+    print("| part | " + " | ".join(f"{e} x{n} (share)" for e, n in cols) + " |\n|---|" + "---|" * len(cols))
+    for name in parts[cols[0]]:
+        cells = [f"{1000 * parts[c][name]:,.1f} ({100 * parts[c][name] / parts[c]['total']:.0f}%)" for c in cols]
+        print(f"| {name} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":
