@@ -204,13 +204,15 @@ def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, 
     assert code == 2 and "--engine reference (the run's engine: batched)" in err and len(err.strip().splitlines()) == 1
 
 
-@pytest.mark.parametrize("args, message", [
-    (("--engine", "fast"), "unknown --engine 'fast'"),
-    (("--device", "tpu"), "unknown --device 'tpu'"),
+@pytest.mark.parametrize("task, args, message", [
+    ("objectnav-tiny", ("--engine", "fast"), "unknown --engine 'fast'"),
+    ("objectnav-tiny", ("--device", "tpu"), "unknown --device 'tpu'"),
+    ("rearrangement-tiny", ("--engine", "batched"), "has no batched engine"),
 ])
-def test_train_cli_bad_engine_and_device(run_cli, tmp_path, args, message):
-    code, _, err = run_cli("train", "--task", "objectnav-tiny", "--out", str(tmp_path / "x"), *args)
+def test_train_cli_bad_engine_and_device(run_cli, tmp_path, task, args, message):
+    code, _, err = run_cli("train", "--task", task, "--out", str(tmp_path / "x"), *args)
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "x").exists()
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is present: --device cuda is usable here")

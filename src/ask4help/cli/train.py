@@ -137,7 +137,10 @@ def train_cmd(
         saved, meta = resumed_run(resume, HelpRun, task, steps, envs, seed, checkpoint_every, given)
         task = saved.task
     task = task or "objectnav"
-    get_task(task)  # validates the task (a name or module:attribute, recorded as given)
+    task_obj = get_task(task)  # validates the task (a name or module:attribute, recorded as given)
+    if engine is not None and engine not in task_obj.engines:
+        raise Ask4HelpError(f"--engine {engine}: task {task_obj.name!r} has no batched engine "
+                            "(Task.make_batched_engine); use --engine reference")
     # the run directory is checked and locked before anything is loaded or trained
     lock = lock_run_directory(run_dir, resume is not None, overwrite)
     try:
@@ -200,9 +203,6 @@ def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_ad
                   success_predictor=record_path(success_predictor),
                   success_predictor_checksum=None if predictor is None else weights_checksum(predictor),
                   init_from=record_path(init_from), engine=engine or task_obj.default_engine)
-    if run.engine not in task_obj.engines:
-        raise Ask4HelpError(f"--engine {run.engine}: task {name!r} has no batched engine (Task.make_batched_engine); "
-                            "use --engine reference")
     return run, frozen, predictor
 
 
