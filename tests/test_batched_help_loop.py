@@ -162,6 +162,9 @@ def test_refusals():
     with pytest.raises(Ask4HelpError, match="own expert"):
         make_help_env(HelpSetup(task=task.name), agent, "train-ask", 2, task=task, engine="batched",
                       expert=task.make_expert())
+    with_metrics = replace(task, name="objectnav-tiny-with-metrics", metric_keys=("energy",))
+    with pytest.raises(Ask4HelpError, match="its own episode metrics"):
+        make_help_env(HelpSetup(task=task.name), agent, "train-ask", 2, task=with_metrics, engine="batched")
     no_engine = replace(task, name="objectnav-tiny-no-engine", make_batched_engine=None)
     assert no_engine.engines == ("reference",) and task.default_engine == "batched"
     with pytest.raises(Ask4HelpError, match="no batched engine"):

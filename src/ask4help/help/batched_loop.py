@@ -27,7 +27,9 @@ whole batch's actions with one ``torch.multinomial`` call on one seeded generato
 env per step, so it is refused here: evaluation runs on the reference loop.
 
 Not here: ``finished_who`` (the reference's per-step record of who acted in each finished
-episode, used by the evaluation runner); the task's own extra ``metric_keys``.
+episode, used by the evaluation runner); the task's own extra ``metric_keys`` (a task with them is
+refused by ``make_help_env``: a :class:`~ask4help.envs.batched_engine.BatchStep` does not carry
+them).
 """
 
 from __future__ import annotations

@@ -66,6 +66,9 @@ def make_help_env(
         if expert is not None:
             raise Ask4HelpError("the batched engine answers with the task's own expert; another expert needs "
                                 "the reference engine")
+        if task.metric_keys:
+            raise Ask4HelpError(f"task {task.name!r} reports its own episode metrics ({', '.join(task.metric_keys)}), "
+                                "which a batched engine's step does not carry: use the reference engine")
         return BatchedHelpVectorEnv(
             task.batched_engine(split, num_envs, schedule),
             agent,
