@@ -1,0 +1,162 @@
+"""`ask4help train` end to end on the batched engine against the reference engine, in the same run,
+and where the batched path's time goes.
+
+1. End to end: the real command (`ask4help train --task objectnav`, its defaults, shipped agent),
+   as a subprocess, once per engine; wall-clock frames/s with start-up included, and the
+   trainer's own frames/s (`perf/fps`, the training loop alone).
+2. Breakdown: one trainer per engine at the default settings, timers around the engine step, the
+   frozen agent's forward (+ its action draw), the rest of the help loop, the policy's rollout
+   forwards and buffer writes, and the PPO update.
+
+Run from the repository root or benchmarks/: `python benchmarks/bench_help_train.py` (FRAMES=N to
+change the end-to-end length; ENVS=N adds a batched row with --envs N; BEFORE=DIR adds a row for the
+code in DIR/src, e.g. `git archive` of the commit before the batched loop, run with this venv). Pin
+it with `taskset -c 1` to measure one core.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+FRAMES = int(os.environ.get("FRAMES", 16 * 64 * 24))  # 24 updates of the default 16 envs x 64 steps
+# every measurement is repeated, the commands interleaved, and the median kept: on a shared machine one
+# run can be 20% off
+REPEATS = int(os.environ.get("REPEATS", 3))
+
+
+def machine() -> str:
+    model = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{model}, nproc {os.cpu_count()}, {cores} core(s) available to this process, {platform.python_version()}"
+
+
+def end_to_end(flags: list[str], frames: int, src: str | None = None) -> tuple[float, float]:
+    """(frames/s wall-clock with start-up, the trainer's perf/fps) of `ask4help train FLAGS` (with the
+    code in ``src`` first on the path when given)."""
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    if src is not None:
+        env["PYTHONPATH"] = src
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", "ask4help", "train", "--task", "objectnav", "--out", f"{tmp}/run", "--steps",
+               str(frames), "--checkpoint-every", "0", "--no-progress", *flags]
+        t = time.perf_counter()
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
+        wall = time.perf_counter() - t
+    stats = json.loads(out.stdout.strip().splitlines()[-1])
+    return stats["global_step"] / wall, stats["perf/fps"]
+
+
+class Timer:
+    def __init__(self):
+        self.total: dict[str, float] = {}
+
+    def wrap(self, name: str, fn):
+        def timed(*a, **k):
+            t = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                self.total[name] = self.total.get(name, 0.0) + time.perf_counter() - t
+
+        return timed
+
+
+def breakdown(engine: str, num_envs: int, updates: int = 8) -> dict[str, float]:
+    """Seconds per 1,000 frames in each part of a training iteration (default settings but ``num_envs``)."""
+    import torch
+
+    from ask4help.cli.common import load_agent_or_default
+    from ask4help.config import HELP_PPO
+    from ask4help.help.train import HelpSetup, help_policy_trainer
+
+    torch.set_num_threads(1)
+    agent, _ = load_agent_or_default("objectnav", None)
+    cfg = replace(HELP_PPO, checkpoint_every=0, num_envs=num_envs)
+    tr = help_policy_trainer(HelpSetup(), agent, cfg, None, engine=engine)
+    tr.ppo_update(tr.collect_rollout())  # warm-up (pose tables, allocations)
+    timer = Timer()
+    loop = tr.envs
+    if engine == "batched":
+        loop.engine.step = timer.wrap("task engine step (+ expert)", loop.engine.step)
+    else:
+        for env in loop.envs:
+            env.step = timer.wrap("task engine step (+ expert)", env.step)
+            env.reset = timer.wrap("task engine step (+ expert)", env.reset)
+        loop.expert.act = timer.wrap("task engine step (+ expert)", loop.expert.act)
+    loop._read_observations = timer.wrap("frozen agent forward + action draw", loop._read_observations)
+    loop.step = timer.wrap("help loop step", loop.step)
+    tr.collect_rollout = timer.wrap("rollout", tr.collect_rollout)
+    tr.ppo_update = timer.wrap("PPO update", tr.ppo_update)
+    for _ in range(updates):
+        tr.ppo_update(tr.collect_rollout())
+    tr.close()
+    k = updates * cfg.num_envs * cfg.num_steps / 1000
+    t = {name: v / k for name, v in timer.total.items()}
+    engine_s = t["task engine step (+ expert)"]
+    agent_s = t["frozen agent forward + action draw"]
+    return {
+        "task engine step (+ expert)": engine_s,
+        "frozen agent forward + action draw": agent_s,
+        "help loop bookkeeping (rewards, metrics, infos)": t["help loop step"] - engine_s - agent_s,
+        "policy forward + action + buffers (rollout rest)": t["rollout"] - t["help loop step"],
+        "PPO update": t["PPO update"],
+        "total": t["rollout"] + t["PPO update"],
+    }
+
+
+def main() -> None:
+    print(f"machine: {machine()}; 1 torch thread per process")
+    print(f"\n`ask4help train --task objectnav` (its defaults), {FRAMES:,} frames each, same run, median of "
+          f"{REPEATS} interleaved runs:\n")
+    print("| command | frames/s, wall-clock incl. start-up | frames/s, training loop (perf/fps) |\n|---|---|---|")
+    runs = [("--engine reference", ["--engine", "reference"], None), ("--engine batched", ["--engine", "batched"], None)]
+    if os.environ.get("ENVS"):
+        runs.append((f"--engine batched --envs {os.environ['ENVS']}", ["--engine", "batched", "--envs",
+                                                                       os.environ["ENVS"]], None))
+    if os.environ.get("BEFORE"):
+        runs.insert(0, (f"before this branch ({os.environ['BEFORE']})", [], str(Path(os.environ["BEFORE"]) / "src")))
+    samples: dict[str, list] = {name: [] for name, _, _ in runs}
+    for _ in range(REPEATS):
+        for name, flags, src in runs:
+            samples[name].append(end_to_end(flags, FRAMES, src))
+    rows = {name: tuple(float(np.median([x[i] for x in v])) for i in (0, 1)) for name, v in samples.items()}
+    for name in rows:
+        print(f"| {name} | {rows[name][0]:,.0f} | {rows[name][1]:,.0f} |", flush=True)
+    ref = rows["--engine reference"]
+    for name in rows:
+        if name != "--engine reference":
+            print(f"| ratio {name} / --engine reference | {rows[name][0] / ref[0]:.2f}x | {rows[name][1] / ref[1]:.2f}x |")
+    envs = int(os.environ.get("ENVS", 64))
+    print(f"\nWhere the time goes (ms per 1,000 frames, default settings at 16 and {envs} envs, 8 updates after a "
+          f"warm-up; the median of {REPEATS} runs; share: of that column's total):\n")
+    cols = [(e, n) for n in (16, envs) for e in ("reference", "batched")]
+    tries: dict = {c: [] for c in cols}
+    for _ in range(REPEATS):
+        for c in cols:
+            tries[c].append(breakdown(*c))
+    parts = {c: sorted(v, key=lambda p: p["total"])[len(v) // 2] for c, v in tries.items()}  # the median run
+    print("| part | " + " | ".join(f"{e} x{n} (share)" for e, n in cols) + " |\n|---|" + "---|" * len(cols))
+    for name in parts[cols[0]]:
+        cells = [f"{1000 * parts[c][name]:,.1f} ({100 * parts[c][name] / parts[c]['total']:.0f}%)" for c in cols]
+        print(f"| {name} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
