@@ -45,7 +45,7 @@ from ask4help.agents.base import FrozenAgent
 from ask4help.config import AskRewardConfig, HelpLoopConfig
 from ask4help.envs.batched_engine import BatchedEngine
 from ask4help.errors import Ask4HelpError
-from ask4help.help.loop import AGENT, EXPERT, _default_obs_to_tensor
+from ask4help.help.loop import AGENT, EXPERT, _default_obs_to_tensor, policy_observation_space
 from ask4help.help.rewards import ask_rewards
 
 _COUNTERS = ("steps", "expert_steps", "run", "longest", "requests")  # per env, this episode
@@ -89,21 +89,8 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
             raise ValueError(f"reward config {fixed_reward_config} out of range 0..{self.num_configs - 1}")
         self._obs_to_tensor = obs_to_tensor or _default_obs_to_tensor
         self.horizon = loop.horizon or int(engine.max_steps)
-        obs = {
-            "beliefs": spaces.Box(-np.inf, np.inf, (agent.belief_size,), np.float32),
-            "prev_ask": spaces.Discrete(2),
-            "expert_acted": spaces.Discrete(2),
-            "reward_config": spaces.Discrete(self.num_configs),
-        }
-        if success_predictor is not None:
-            obs["success_prob"] = spaces.Box(0.0, 1.0, (1,), np.float32)
-        if loop.action_obs:
-            obs["agent_action"] = spaces.Discrete(agent.num_actions)
-        if loop.progress_obs:
-            obs["elapsed"] = spaces.Box(0.0, 1.0, (1,), np.float32)
-            if loop.budget is not None:
-                obs["budget_left"] = spaces.Box(0.0, 1.0, (1,), np.float32)
-        self.single_observation_space = spaces.Dict(obs)
+        self.single_observation_space = policy_observation_space(agent, self.num_configs, loop,
+                                                                 success_predictor is not None)
         self.single_action_space = spaces.Discrete(2)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)

@@ -148,22 +148,9 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         if fixed_reward_config is not None and not 0 <= fixed_reward_config < self.num_configs:
             raise ValueError(f"reward config {fixed_reward_config} out of range 0..{self.num_configs - 1}")
         self._obs_to_tensor = obs_to_tensor or _default_obs_to_tensor
-        obs = {
-            "beliefs": spaces.Box(-np.inf, np.inf, (agent.belief_size,), np.float32),
-            "prev_ask": spaces.Discrete(2),
-            "expert_acted": spaces.Discrete(2),
-            "reward_config": spaces.Discrete(self.num_configs),
-        }
-        if success_predictor is not None:
-            obs["success_prob"] = spaces.Box(0.0, 1.0, (1,), np.float32)
-        if loop.action_obs:
-            obs["agent_action"] = spaces.Discrete(agent.num_actions)
         self.horizon = loop.horizon  # else read from the env after its first reset
-        if loop.progress_obs:
-            obs["elapsed"] = spaces.Box(0.0, 1.0, (1,), np.float32)
-            if loop.budget is not None:
-                obs["budget_left"] = spaces.Box(0.0, 1.0, (1,), np.float32)
-        self.single_observation_space = spaces.Dict(obs)
+        self.single_observation_space = policy_observation_space(agent, self.num_configs, loop,
+                                                                 success_predictor is not None)
         self.single_action_space = spaces.Discrete(2)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
@@ -407,6 +394,28 @@ class HelpVectorEnv(gym.vector.VectorEnv):
     def close_extras(self, **kwargs):
         for env in self.envs:
             env.close()
+
+
+def policy_observation_space(agent: FrozenAgent, num_configs: int, loop: HelpLoopConfig,
+                             success_prob: bool) -> spaces.Dict:
+    """What the Ask4Help policy reads at each step, for any help loop: the agent's beliefs, the last
+    ask, whether the expert acted, the reward configuration, and the optional inputs the loop
+    config turns on (success probability, the agent's proposed action, elapsed time, budget left)."""
+    obs = {
+        "beliefs": spaces.Box(-np.inf, np.inf, (agent.belief_size,), np.float32),
+        "prev_ask": spaces.Discrete(2),
+        "expert_acted": spaces.Discrete(2),
+        "reward_config": spaces.Discrete(num_configs),
+    }
+    if success_prob:
+        obs["success_prob"] = spaces.Box(0.0, 1.0, (1,), np.float32)
+    if loop.action_obs:
+        obs["agent_action"] = spaces.Discrete(agent.num_actions)
+    if loop.progress_obs:
+        obs["elapsed"] = spaces.Box(0.0, 1.0, (1,), np.float32)
+        if loop.budget is not None:
+            obs["budget_left"] = spaces.Box(0.0, 1.0, (1,), np.float32)
+    return spaces.Dict(obs)
 
 
 def _env_method(env: gym.Env, name: str):
