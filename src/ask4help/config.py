@@ -75,6 +75,48 @@ class ObjectNavConfig:
     view_size: Annotated[int, Field(ge=3)] = 7  # MiniGrid's egocentric view (odd, >= 3)
 
 
+# --------------------------------------------------------------------------- 3D ObjectNav task (MiniWorld)
+@dataclass(frozen=True)
+class House3DConfig:
+    """How the procedural MiniWorld houses are generated (``envs/objectnav3d/houses.py``). Sizes are
+    in lattice cells of ``Nav3DConfig.step`` metres; walls lie on cell boundaries, the agent's
+    positions are cell centres, objects and furniture stand on cell corners."""
+
+    width: Annotated[int, Field(ge=6)] = 16  # the house is width x depth cells (16 x 0.5 m = 8 m)
+    depth: Annotated[int, Field(ge=6)] = 16
+    min_room: Annotated[int, Field(ge=4)] = 6  # smallest room side, in cells (3 m)
+    max_rooms: PosInt = 3
+    furniture_per_room: tuple[NonNegInt, NonNegInt] = (0, 2)  # inclusive range of furniture meshes per room
+    categories_per_scene: PosInt = 4  # target objects of distinct categories: one target + distractors
+    door_width: PosFloat = 1.0  # metres, centred on a cell centre (the agent passes one lattice column)
+    wall_height: PosFloat = 2.5  # metres
+    layout_seed: Seed = 2022  # scene "<split>-<i>" is generated from (layout_seed, split, i)
+
+
+@dataclass(frozen=True)
+class Nav3DConfig:
+    """The agent's body, camera and actions, and the success rule (``envs/objectnav3d/``)."""
+
+    step: PosFloat = 0.5  # MoveAhead, metres (the lattice spacing)
+    turn_degrees: Annotated[int, Field(ge=90, le=90)] = 90  # RotateLeft/Right; 90 keeps poses on the lattice
+    agent_radius: PosFloat = 0.3  # MiniWorld's collision circle of the agent
+    success_distance: PosFloat = 1.0  # metres from the agent to the target's centre (RoboTHOR: 1.0 m)
+    frame_width: PosInt = 80  # the RGB observation (measured trade-off on one CPU core: README)
+    frame_height: PosInt = 60
+    fov_y: PosFloat = 73.74  # vertical field of view, degrees: 90 degrees horizontal at 4:3
+    camera_height: PosFloat = 0.8  # metres (MiniWorld's default is 1.5; lower sees the floor objects close up)
+    map_size: PosInt = 320  # render(): the top-down map for people, pixels per side
+
+
+@dataclass(frozen=True)
+class ObjectNav3DConfig:
+    house: House3DConfig = field(default_factory=House3DConfig)
+    nav: Nav3DConfig = field(default_factory=Nav3DConfig)
+    splits: SplitConfig = field(default_factory=lambda: SplitConfig(episode_seed=13, min_start_distance=4))
+    reward: NavRewardConfig = field(default_factory=NavRewardConfig)
+    max_steps: PosInt = 150
+
+
 # --------------------------------------------------------------------------- rearrangement task
 @dataclass(frozen=True)
 class RoomConfig:

@@ -216,6 +216,8 @@ _BUILTIN = {
     "objectnav-tiny": "ask4help.envs.objectnav.task:OBJECTNAV_TINY",
     "rearrangement": "ask4help.envs.rearrangement.task:REARRANGEMENT",
     "rearrangement-tiny": "ask4help.envs.rearrangement.task:REARRANGEMENT_TINY",
+    "objectnav3d": "ask4help.envs.objectnav3d.task:OBJECTNAV3D",
+    "objectnav3d-tiny": "ask4help.envs.objectnav3d.task:OBJECTNAV3D_TINY",
 }
 _REGISTRY: dict[str, Task] = {}
 _BY_REF: dict[str, Task] = {}

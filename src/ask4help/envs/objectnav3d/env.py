@@ -1,0 +1,167 @@
+"""The 3D ObjectNav gymnasium environment: RGB egocentric ObjectNav in MiniWorld houses.
+
+* Actions: 0 MoveAhead (``Nav3DConfig.step`` = 0.5 m), 1 RotateLeft, 2 RotateRight (90 degrees),
+  3 End. A MoveAhead into a wall or an object leaves the agent where it is (MiniWorld's collision
+  rule) and costs its step.
+* Observation: a Dict, ``"rgb"`` (frame_height, frame_width, 3) uint8, MiniWorld's render of the
+  agent's camera (80 x 60, 90 degrees horizontal field of view), and ``"target"``, the category
+  index. ``render()`` (``render_mode="rgb_array"``) is a top-down map of the house for people;
+  :meth:`render_egocentric` the camera at 320 x 240.
+* Success: End while a target-category object is within ``success_distance`` (1.0 m, centre to
+  centre) and in the camera's view (``pose_graph.sees``: its centre inside the field of view, the
+  line to it crossing no wall and no other object).
+* The episode ends on End (terminated) or after ``max_steps`` actions (truncated).
+* Reward (for training agents, ``NavRewardConfig``): the success reward on success, a step penalty,
+  and the shaping weight x the drop of the shortest-path distance (in actions) to success.
+
+At episode end ``info["episode_metrics"]`` holds success, spl, episode_length and dist_to_target
+(metres along the lattice to the nearest position with a success pose; on every step it is also in
+``info``). ``get_state()`` / ``set_state()`` snapshot the episode, pose, step count and RNG.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ask4help.config import ObjectNav3DConfig
+from ask4help.envs.objectnav3d.categories import NUM_CATEGORIES
+from ask4help.envs.objectnav3d.episodes import Episode, as_episode, sample_episode
+from ask4help.envs.objectnav3d.pose_graph import END, PoseGraph
+from ask4help.envs.objectnav3d.scenes import load_house, scene_graph, split_scene_ids
+from ask4help.envs.objectnav3d.world import HouseWorld
+from ask4help.errors import UnknownChoiceError
+from ask4help.tasks import spl as spl_metric
+
+NUM_ACTIONS = 4
+
+
+class ObjectNav3DEnv(HouseWorld):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    action_names = ("MoveAhead", "RotateLeft", "RotateRight", "End")
+    human_keys = {"w": 0, "arrowup": 0, "a": 1, "arrowleft": 1, "d": 2, "arrowright": 2, "e": 3}
+
+    def __init__(self, split: str = "train-agent", config: ObjectNav3DConfig | None = None,
+                 episodes: Sequence[Episode] | None = None, render_mode: str | None = None):
+        self.cfg = config or ObjectNav3DConfig()
+        self.split = split
+        self.scene_ids = split_scene_ids(split, self.cfg.splits)  # validates the split name
+        self.episodes = list(episodes) if episodes is not None else None
+        self._cursor = 0
+        super().__init__(self.cfg.nav, self.cfg.house, render_mode=render_mode)
+        nav = self.cfg.nav
+        self.max_steps = self.cfg.max_steps
+        self.action_space = spaces.Discrete(NUM_ACTIONS)
+        self.observation_space = spaces.Dict({
+            "rgb": spaces.Box(0, 255, (nav.frame_height, nav.frame_width, 3), dtype=np.uint8),
+            "target": spaces.Discrete(NUM_CATEGORIES),
+        })
+        self.episode: Episode | None = None
+        self.graph: PoseGraph | None = None
+        self.pose_index = -1
+        self.step_count = 0
+        self.success = False
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        gym.Env.reset(self, seed=seed)
+        options = options or {}
+        if seed is not None:
+            self._cursor = 0  # same seed, same episode sequence
+        if "episode" in options:
+            episode = as_episode(options["episode"])
+        elif self.episodes is not None:
+            episode = self.episodes[self._cursor % len(self.episodes)]
+            self._cursor += 1
+        else:
+            scene_id = self.scene_ids[int(self.np_random.integers(len(self.scene_ids)))]
+            episode = sample_episode(scene_id, self.np_random, self.cfg)
+        self._start(episode)
+        return self._obs(), self._info()
+
+    def step(self, action):
+        if not self.action_space.contains(action):
+            raise UnknownChoiceError("action", action, range(NUM_ACTIONS))
+        action = int(action)
+        self.step_count += 1
+        r = self.cfg.reward
+        reward = r.step_penalty
+        terminated = action == END
+        if terminated:
+            self.success = bool(self.graph.is_success(self.pose_index, self.episode.category))
+            reward += r.success_reward if self.success else r.failed_end_penalty
+        else:
+            before = self._dist[self.pose_index]
+            self._set_pose(int(self.graph.next_pose[self.pose_index, action]))
+            reward += r.shaping_weight * float(before - self._dist[self.pose_index])
+        truncated = not terminated and self.step_count >= self.max_steps
+        info = self._info()
+        if terminated or truncated:
+            info["episode_metrics"] = self.episode_metrics()
+        return self._obs(), float(reward), terminated, truncated, info
+
+    # ------------------------------------------------------------------ task state
+    def _start(self, episode: Episode, pose_index: int | None = None, step_count: int = 0,
+               success: bool = False) -> None:
+        self.build(load_house(episode.scene_id, self.cfg))
+        self.episode = episode
+        self.graph = scene_graph(episode.scene_id, self.cfg)
+        self._dist = self.graph.distance(episode.category)
+        self.step_count = int(step_count)
+        self.success = bool(success)
+        start = self.graph.index(episode.i, episode.j, episode.heading)
+        self._set_pose(start if pose_index is None else int(pose_index))
+
+    def _set_pose(self, p: int) -> None:
+        self.pose_index = p
+        self.place(*self.graph.pose(p))
+
+    def _obs(self) -> dict:
+        return {"rgb": self.render_frame(), "target": int(self.episode.category)}
+
+    @property
+    def distance_to_target(self) -> float:
+        """Metres along the lattice from the agent's cell to the nearest cell with a success pose."""
+        return float(self.graph.geodesic(self.episode.category)[self.pose_index // 4])
+
+    def _info(self) -> dict:
+        return {"episode_id": self.episode.episode_id, "scene_id": self.episode.scene_id,
+                "dist_to_target": self.distance_to_target}
+
+    def episode_metrics(self) -> dict[str, float]:
+        return {
+            "success": float(self.success),
+            "spl": spl_metric(self.success, self.episode.shortest_path_length, self.step_count),
+            "episode_length": float(self.step_count),
+            "dist_to_target": self.distance_to_target,
+        }
+
+    def get_state(self) -> dict:
+        """A JSON-able snapshot (episode, pose, step count, RNG) for exact resume."""
+        return {
+            "episode": asdict(self.episode) if self.episode else None,
+            "pose_index": self.pose_index,
+            "step_count": self.step_count,
+            "success": self.success,
+            "cursor": self._cursor,
+            "rng": self.np_random.bit_generator.state,
+        }
+
+    def set_state(self, state: dict) -> None:
+        self.np_random.bit_generator.state = state["rng"]
+        self._cursor = state["cursor"]
+        if state["episode"] is not None:
+            self._start(as_episode(state["episode"]), state["pose_index"], state["step_count"], state["success"])
+
+    # ------------------------------------------------------------------ rendering
+    def render(self):
+        """The top-down map of the house (``rgb_array``), for people."""
+        return self.render_topdown()
+
+
+__all__ = ["NUM_ACTIONS", "ObjectNav3DEnv"]

@@ -1,0 +1,110 @@
+"""3D ObjectNav and 3D ObjectNav-tiny as registered :class:`ask4help.Task` objects.
+
+Everything task-specific that commands need lives here: the env, the pose-graph expert, the fixed
+episodes (the versioned val/test lists; train splits are drawn by seed), the ``--scene`` /
+``--category`` filters and the built-in agent (a CNN over the RGB frame, ``agents/objectnav3d_agent.py``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from functools import lru_cache
+
+from ask4help.config import AgentConfig, House3DConfig, ObjectNav3DConfig, SplitConfig
+from ask4help.envs.splits import SPLITS
+from ask4help.errors import Ask4HelpError, UnknownChoiceError
+from ask4help.tasks import Task
+
+TASKS = ("objectnav3d", "objectnav3d-tiny")
+
+
+def tiny_config() -> ObjectNav3DConfig:
+    """One empty 3 m x 3 m room with one target object, 40 steps, a few scenes: for tests and quick
+    learning checks."""
+    base = ObjectNav3DConfig()
+    house = House3DConfig(width=6, depth=6, min_room=6, max_rooms=1, furniture_per_room=(0, 0),
+                          categories_per_scene=1)
+    splits = SplitConfig(n_train=8, n_val=2, n_test=2, episodes_per_scene=5, episode_seed=13, min_start_distance=2)
+    return replace(base, house=house, splits=splits, max_steps=40)
+
+
+def task_config(name: str) -> ObjectNav3DConfig:
+    if name == "objectnav3d":
+        return ObjectNav3DConfig()
+    if name == "objectnav3d-tiny":
+        return tiny_config()
+    raise UnknownChoiceError("task", name, TASKS)
+
+
+@lru_cache(maxsize=None)
+def _episodes(name: str, split: str) -> tuple | None:
+    from ask4help.envs.objectnav3d.episodes import FIXED_SPLITS, load_episodes
+
+    if split not in FIXED_SPLITS:
+        return None  # train splits: episodes drawn by seed
+    return tuple(load_episodes(split, task_config(name)))
+
+
+def _filter(name: str):
+    def filter_episodes(episodes, split, scene=None, category=None):
+        from ask4help.envs.objectnav3d.categories import category_index
+        from ask4help.envs.objectnav3d.scenes import split_scene_ids
+
+        if scene is not None:
+            scenes = split_scene_ids(split, task_config(name).splits)
+            if scene not in scenes:
+                raise UnknownChoiceError(f"{split} scene id", scene, scenes)
+            episodes = [e for e in episodes if e.scene_id == scene]
+        if category is not None:
+            c = category_index(category)
+            episodes = [e for e in episodes if e.category == c]
+            if not episodes:
+                raise Ask4HelpError(f"no {split} episode has target category {category!r}")
+        return episodes
+
+    return filter_episodes
+
+
+def _make_env(name: str):
+    def make_env(split, seed=None):
+        from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
+
+        return ObjectNav3DEnv(split=split, config=task_config(name))
+
+    return make_env
+
+
+def _expert():
+    from ask4help.experts.objectnav3d import PoseGraphExpert
+
+    return PoseGraphExpert()
+
+
+def _build_agent(env, cfg: AgentConfig = AgentConfig()):
+    from ask4help.agents.objectnav3d_agent import build_objectnav3d_agent
+
+    return build_objectnav3d_agent(env, cfg)
+
+
+def objectnav3d_task(name: str) -> Task:
+    task_config(name)  # validates the name
+    return Task(
+        name=name,
+        make_env=_make_env(name),
+        make_expert=_expert,
+        splits=tuple(SPLITS),
+        fixed_episodes=lambda split: _episodes(name, split),
+        filter_episodes=_filter(name),
+        build_agent=_build_agent,
+        agent_config=AgentConfig,
+        # none shipped yet (a missing file means none)
+        shipped={"agent": f"agent_{name}.safetensors", "policy": f"ask4help_{name}.safetensors"},
+        config=task_config(name),
+        noise_actions=(0, 1, 2),  # every action but End
+    )
+
+
+OBJECTNAV3D = objectnav3d_task("objectnav3d")
+OBJECTNAV3D_TINY = objectnav3d_task("objectnav3d-tiny")
+
+__all__ = ["OBJECTNAV3D", "OBJECTNAV3D_TINY", "TASKS", "objectnav3d_task", "task_config", "tiny_config"]
