@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench browser clean-venv
+.PHONY: demo test bench browser gl clean-venv
 
 $(STAMP): requirements-lock.txt pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (Python 3.11 is required)"; exit 2; }
@@ -27,10 +27,21 @@ browser:
 	      || echo "warning: apt-get could not install chromium: the browser test will be skipped"; \
 	  else echo "warning: chromium is missing and apt-get is not usable here: the browser test will be skipped"; fi; }
 
-test: $(STAMP) browser
+# MiniWorld (the objectnav3d task) renders headless through EGL with Mesa's software rasteriser; the
+# wheels do not bring it, Debian does. Installed when missing; without them its tests fail (never skip).
+GL_PACKAGES := libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libglu1-mesa
+gl:
+	@missing="$$(for p in $(GL_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done | tr '\n' ' ')"; \
+	if [ -n "$${missing% }" ]; then \
+	  if command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
+	    echo "installing Mesa's EGL for MiniWorld: $$missing"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
+	  else echo "error: MiniWorld's headless rendering needs the Debian packages: $$missing"; exit 2; fi; fi
+
+test: $(STAMP) browser gl
 	$(BIN)/python -m pytest -q -ra
 
-bench: $(STAMP)
+bench: $(STAMP) gl
 	$(BIN)/pip install --quiet stable-baselines3==2.9.2
 	cd benchmarks && ../$(BIN)/python run_all.py
 

@@ -2,6 +2,7 @@
 
 import bench_engine
 import bench_env
+import bench_objectnav3d
 import bench_sweep
 import bench_train
 
@@ -9,6 +10,8 @@ if __name__ == "__main__":
     bench_env.main()
     print()
     bench_engine.main()
+    print()
+    bench_objectnav3d.main()
     print()
     bench_train.main()
     print()

@@ -1,0 +1,219 @@
+"""3D ObjectNav env: collisions, the success geometry (within distance and in view, checked against
+MiniWorld's rendering), determinism of scenes and episodes, the versioned lists, state round trips,
+gymnasium's env checker and the task's command-line use."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+
+from ask4help.config import House3DConfig, Nav3DConfig, ObjectNav3DConfig
+from ask4help.envs.objectnav3d.houses import Door, House, Room3D
+from ask4help.envs.objectnav3d.pose_graph import END, MOVE_AHEAD, ROTATE_LEFT, build_pose_graph, sees
+from ask4help.envs.objectnav3d.world import HouseWorld, horizontal_fov
+
+NAV = Nav3DConfig()
+HFOV = horizontal_fov(NAV)
+
+
+@pytest.fixture(scope="module")
+def world():
+    w = HouseWorld(NAV, House3DConfig())
+    yield w
+    w.close()
+
+
+def test_camera_sees_90_degrees_across():
+    assert HFOV == pytest.approx(90.0, abs=0.01)  # four headings cover every direction
+
+
+def wall_house() -> House:
+    """Two rooms with a red ball (category 0) 0.5 m behind their dividing wall (x = 3 m)."""
+    rooms = (Room3D(0, 0, 6, 6, "drywall", "wood_planks", "ceiling_tiles"),
+             Room3D(6, 0, 12, 6, "drywall", "wood_planks", "ceiling_tiles"))
+    return House("built-wall", 12, 6, rooms, (Door(0, 1, True, 6, 4.5),), objects=((3.5, 1.5, 0, 0.0),))
+
+
+def _frame_without_target(world, house, i, j, h):
+    world.build(House(house.scene_id + "-empty", house.width, house.depth, house.rooms, house.doors))
+    world.place(i, j, h)
+    frame = world.render_frame()
+    world.build(house)
+    return frame
+
+
+def _target_pixels(world, house, i, j, h) -> int:
+    """How many pixels of the frame at (i, j, h) the target object changes (rendered with and without it)."""
+    world.build(house)
+    world.place(i, j, h)
+    with_target = world.render_frame()
+    without = _frame_without_target(world, house, i, j, h)
+    return int((np.abs(with_target.astype(int) - without.astype(int)).sum(-1) > 30).sum())
+
+
+def test_success_needs_the_target_within_distance_and_in_view(world):
+    house = wall_house()
+    world.build(house)
+    graph = build_pose_graph(world, NAV, HFOV)
+    s = NAV.step
+    ball = np.array([3.5, 1.5])
+    success = graph.success[0]
+    assert success.any()
+    for p in graph.free_poses():
+        i, j, h = graph.pose(p)
+        xz = np.array([(i + 0.5) * s, (j + 0.5) * s])
+        rel = ball - xz
+        dist = np.linalg.norm(rel)
+        angle = h * np.pi / 2
+        bearing = np.degrees(np.arccos(rel @ np.array([np.cos(angle), -np.sin(angle)]) / dist))
+        if success[p]:
+            assert dist <= NAV.success_distance and bearing <= HFOV / 2 and xz[0] > 3.0  # same side of the wall
+        elif dist <= NAV.success_distance and bearing <= HFOV / 2:
+            assert xz[0] < 3.0  # only the wall hides it
+    # the rule agrees with what the camera shows: the target's pixels are in the frame at a success
+    # pose, absent at a pose within reach but facing away, and hidden by the wall across it
+    i, j, h = graph.pose(int(np.flatnonzero(success)[0]))
+    assert _target_pixels(world, house, i, j, h) > 50
+    assert _target_pixels(world, house, i, j, (h + 2) % 4) == 0
+    assert sees(world, np.array([2.75, 1.25]), 0, 0, NAV, HFOV) is False  # 0.79 m away, in the cone, behind the wall
+    assert _target_pixels(world, house, 5, 2, 0) == 0
+    # within the cone and visible, but too far: not a success
+    assert not success[graph.index(10, 1, 2)] and _target_pixels(world, house, 10, 1, 2) > 0
+
+
+def test_move_ahead_into_a_wall_or_object_stays_put(world):
+    house = wall_house()
+    world.build(house)
+    graph = build_pose_graph(world, NAV, HFOV)
+    # facing the outer wall (-z) from the first free row: MiniWorld's move_agent refuses, so do we
+    p = graph.index(2, 1, 1)
+    assert graph.free[2, 1] and graph.next_pose[p, MOVE_AHEAD] == p
+    world.place(2, 1, 1)
+    assert world.move_agent(NAV.step, 0.0) is False
+    # facing the ball from the cell below it: blocked by the object
+    assert not graph.free[7, 2] and graph.next_pose[graph.index(7, 1, 3), MOVE_AHEAD] == graph.index(7, 1, 3)
+    # through the doorway (x = 3 m at z = 2.25 m): free on both sides, MoveAhead crosses
+    assert graph.next_pose[graph.index(5, 4, 0), MOVE_AHEAD] == graph.index(6, 4, 0)
+    assert graph.next_pose[p, ROTATE_LEFT] == graph.index(2, 1, 2)
+
+
+def test_scenes_and_episodes_are_deterministic():
+    from ask4help.envs.objectnav3d import scenes
+    from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
+
+    cfg = ObjectNav3DConfig()
+    a = scenes.load_house("train-5", cfg)
+    scenes.load_house.cache_clear()
+    assert scenes.load_house("train-5", cfg) == a
+    assert scenes.load_house("train-6", cfg) != a
+    assert len({r.wall_tex for h in (scenes.load_house(f"train-{k}", cfg) for k in range(6)) for r in h.rooms}) > 2
+    e1, e2 = ObjectNav3DEnv("train-agent"), ObjectNav3DEnv("train-agent")
+    for seed in (3, 4):
+        o1, i1 = e1.reset(seed=seed)
+        o2, i2 = e2.reset(seed=seed)
+        assert i1 == i2 and np.array_equal(o1["rgb"], o2["rgb"]) and o1["target"] == o2["target"]
+        assert e1.get_state() == e2.get_state()
+        for action in (0, 1, 0, 2, 0):
+            s1, s2 = e1.step(action), e2.step(action)
+            assert np.array_equal(s1[0]["rgb"], s2[0]["rgb"]) and s1[1:] == s2[1:]
+    # two envs in one process each draw their own house (MiniWorld's display list is per world here)
+    frame = e1.render_frame()
+    e2.reset(options={"episode": scenes_episode("val", 1)})
+    e1.set_state(e1.get_state())
+    assert np.array_equal(e1.render_frame(), frame)
+    assert not np.array_equal(e2.render_frame(), frame)
+    e1.close()
+    e2.close()
+
+
+def scenes_episode(split, k):
+    from ask4help.envs.objectnav3d.episodes import load_episodes
+
+    return load_episodes(split)[k * 20]
+
+
+def test_versioned_lists_regenerate_identically():
+    """The shipped val/test lists are the generator's output (the first scenes of each, regenerated
+    here; ``write_fixed_lists`` rewrites all), under the config they record."""
+    from dataclasses import replace
+    from importlib import resources
+
+    from ask4help.config import config_hash
+    from ask4help.envs.objectnav3d.episodes import generate_episodes
+
+    cfg = ObjectNav3DConfig()
+    for split in ("val", "test"):
+        data = json.loads((resources.files("ask4help") / "data" / "episodes" / "objectnav3d" / f"{split}.json").read_text())
+        assert data["config_hash"] == config_hash(cfg) and len(data["episodes"]) == 300
+        # the generator's first two scenes: the same episodes (a split's scenes do not depend on its size)
+        fewer = replace(cfg, splits=replace(cfg.splits, n_val=2, n_test=2))
+        fresh = [asdict(e) for e in generate_episodes(split, fewer)]
+        assert fresh == data["episodes"][:40]
+        assert all(e["shortest_path_length"] >= cfg.splits.min_start_distance + 1 for e in data["episodes"])
+
+
+def test_state_round_trip_continues_exactly():
+    from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
+
+    env, other = ObjectNav3DEnv("val"), ObjectNav3DEnv("train-ask")
+    env.reset(options={"episode": scenes_episode("val", 2)})
+    for action in (1, 0, 0, 2):
+        env.step(action)
+    state = json.loads(json.dumps(env.get_state()))  # JSON-able
+    other.set_state(state)
+    assert other.pose_index == env.pose_index and other.step_count == env.step_count
+    for action in (0, 1, 0, 3):
+        a, b = env.step(action), other.step(action)
+        assert np.array_equal(a[0]["rgb"], b[0]["rgb"]) and a[1:] == b[1:]
+    assert a[2] and "episode_metrics" in a[4]
+    assert set(a[4]["episode_metrics"]) == {"success", "spl", "episode_length", "dist_to_target"}
+    env.close()
+    other.close()
+
+
+def test_gymnasium_env_checker_and_render():
+    from gymnasium.utils.env_checker import check_env
+
+    from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
+    from ask4help.envs.objectnav3d.task import tiny_config
+
+    env = ObjectNav3DEnv("train-agent", config=tiny_config(), render_mode="rgb_array")
+    check_env(env, skip_render_check=False)
+    obs, _ = env.reset(seed=0)
+    assert obs["rgb"].shape == (60, 80, 3) and obs["rgb"].dtype == np.uint8 and obs["rgb"].std() > 5
+    top = env.render()
+    assert top.shape == (NAV.map_size, NAV.map_size, 3) and top.dtype == np.uint8
+    assert env.render_egocentric().shape == (240, 320, 3)
+    env.close()
+
+
+def test_evaluate_command_runs_the_task_through_the_task_interface(run_cli):
+    code, out, err = run_cli("evaluate", "--task", "objectnav3d", "--helper", "expert", "--episodes", "5", "--json")
+    assert code == 0, err
+    data = json.loads(out)
+    assert data["task"] == "objectnav3d" and data["episodes"] == 5
+    assert data["success"] == 1.0 and data["spl"] == 1.0 and data["expert_proportion"] == 1.0
+    code, out, err = run_cli("evaluate", "--task", "objectnav3d-tiny", "--helper", "expert", "--split", "test", "--json")
+    assert code == 0, err
+    data = json.loads(out)
+    assert data["episodes"] == 10 and data["success"] == 1.0  # the tiny task's fixed list: 2 scenes x 5
+
+
+def test_built_in_agent_steps_on_frames():
+    import torch
+
+    from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
+    from ask4help.envs.objectnav3d.task import OBJECTNAV3D_TINY
+    from ask4help.rl.ppo import default_obs_to_tensor
+
+    env = ObjectNav3DEnv("train-agent", config=OBJECTNAV3D_TINY.config)
+    obs, _ = env.reset(seed=1)
+    agent = OBJECTNAV3D_TINY.new_agent(env)
+    batch = default_obs_to_tensor({k: np.stack([v, v]) for k, v in obs.items()}, "cpu")
+    out = agent.step(batch, agent.initial_state(2), torch.ones(2, dtype=torch.bool))
+    assert out.logits.shape == (2, 4) and out.beliefs.shape == (2, agent.belief_size)
+    assert sum(p.numel() for p in agent.parameters()) * 4 < 5 * 2**20  # < 5 MB as float32
+    env.close()
