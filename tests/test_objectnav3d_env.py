@@ -187,6 +187,10 @@ def test_gymnasium_env_checker_and_render():
     top = env.render()
     assert top.shape == (NAV.map_size, NAV.map_size, 3) and top.dtype == np.uint8
     assert env.render_egocentric().shape == (240, 320, 3)
+    from ask4help.evaluation.frames import views  # what replays and the human page draw
+
+    ego, top = views(env, 16)
+    assert ego.shape == (120, 160, 3) and top.shape == (96, 96, 3)  # 16 px per lattice cell, 6 x 6 cells
     env.close()
 
 

@@ -95,10 +95,10 @@ class House3DConfig:
 
 @dataclass(frozen=True)
 class Nav3DConfig:
-    """The agent's body, camera and actions, and the success rule (``envs/objectnav3d/``)."""
+    """The agent's body, camera and actions, and the success rule (``envs/objectnav3d/``). RotateLeft /
+    RotateRight turn 90 degrees (not a setting: the pose graph's lattice needs it)."""
 
     step: PosFloat = 0.5  # MoveAhead, metres (the lattice spacing)
-    turn_degrees: Annotated[int, Field(ge=90, le=90)] = 90  # RotateLeft/Right; 90 keeps poses on the lattice
     agent_radius: PosFloat = 0.3  # MiniWorld's collision circle of the agent
     success_distance: PosFloat = 1.0  # metres from the agent to the target's centre (RoboTHOR: 1.0 m)
     frame_width: PosInt = 80  # the RGB observation (measured trade-off on one CPU core: README)

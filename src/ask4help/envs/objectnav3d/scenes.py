@@ -25,7 +25,7 @@ import numpy as np
 from ask4help.config import Nav3DConfig, ObjectNav3DConfig, SplitConfig
 from ask4help.envs.objectnav3d.categories import FURNITURE, NUM_CATEGORIES, make_furniture, make_target
 from ask4help.envs.objectnav3d.houses import House, generate_layout
-from ask4help.envs.splits import SPLIT_CODE, SPLITS  # noqa: F401  (the task module reads SPLITS here)
+from ask4help.envs.splits import SPLIT_CODE
 from ask4help.envs.splits import split_scene_ids as scene_ids_of
 from ask4help.errors import UnknownChoiceError
 

@@ -58,14 +58,14 @@ class HouseWorld(miniworld.MiniWorldEnv):
         gl.glEnable(gl.GL_CULL_FACE)
         self.obs_fb = opengl.FrameBuffer(nav.frame_width, nav.frame_height, 1)
         self.vis_fb = opengl.FrameBuffer(nav.map_size, nav.map_size, 1)
-        self._ego_fb = None  # the larger egocentric view for people, made on first use
+        self._people_fbs: dict = {}  # frame buffers of the views for people, by size
         self._list_id = int(gl.glGenLists(1))
         self.house: House | None = None
 
     # ------------------------------------------------------------------ the house
     def build(self, house: House) -> None:
         """Replace the world with ``house`` (no-op when it is already built)."""
-        if self.house is not None and self.house.scene_id == house.scene_id and self.house == house:
+        if self.house == house:
             return
         self.shadow_window.switch_to()
         self.agent = self._new_agent()
@@ -170,10 +170,22 @@ class HouseWorld(miniworld.MiniWorldEnv):
         """The agent's RGB camera frame (frame_height, frame_width, 3) uint8."""
         return self.render_obs(self.obs_fb)
 
-    def render_topdown(self) -> np.ndarray:
+    def _frame_buffer(self, width: int, height: int):
+        """A frame buffer of this size for the views for people (made once per size)."""
+        key = (int(width), int(height))
+        if key not in self._people_fbs:
+            self._people_fbs[key] = opengl.FrameBuffer(*key, 1)
+        return self._people_fbs[key]
+
+    def render_topdown(self, tile_size: int | None = None) -> np.ndarray:
         """Top-down RGB map of the house (MiniWorld's top view: floors, objects, furniture, the agent
-        as a red triangle), with the walls drawn in dark grey (seen from above they have no area)."""
-        img, scale = self.render_top_view(self.vis_fb, render_agent=True, return_scale=True)
+        as a red triangle), with the walls drawn in dark grey (seen from above they have no area).
+        ``map_size`` pixels a side, or ``tile_size`` pixels per lattice cell (as the grid tasks' maps)."""
+        fb = self.vis_fb
+        if tile_size:
+            side = int(tile_size) * max(self.house.width, self.house.depth)
+            fb = self._frame_buffer(side, side)
+        img, scale = self.render_top_view(fb, render_agent=True, return_scale=True)
         img = np.array(img)
         h, w = img.shape[:2]
         for (x0, _, z0), (x1, _, z1) in np.asarray(self.wall_segs):
@@ -186,12 +198,12 @@ class HouseWorld(miniworld.MiniWorldEnv):
                     img[np.clip(pz + dz, 0, h - 1), np.clip(px + dx, 0, w - 1)] = (40, 40, 40)
         return img
 
-    def render_egocentric(self, width: int = 320) -> np.ndarray:
-        """The agent's camera at a size a person can read (the same camera as the observation)."""
-        if self._ego_fb is None:
-            height = round(width * self.nav.frame_height / self.nav.frame_width)
-            self._ego_fb = opengl.FrameBuffer(width, height, 1)
-        return self.render_obs(self._ego_fb)
+    def render_egocentric(self, tile_size: int | None = None) -> np.ndarray:
+        """The agent's camera at a size a person can read (the same camera as the observation):
+        ``10 x tile_size`` pixels wide (default 32: 320 x 240)."""
+        width = 10 * int(tile_size or 32)
+        height = round(width * self.nav.frame_height / self.nav.frame_width)
+        return self.render_obs(self._frame_buffer(width, height))
 
     def close(self):
         if getattr(self, "shadow_window", None) is not None:
