@@ -26,6 +26,27 @@ def world():
     w.close()
 
 
+def test_textures_load_as_miniworld_loads_them(world):
+    """The Pillow loader (``gl.py``) uploads the same pixels as MiniWorld's own ``Texture.load``."""
+    from pyglet import gl as pgl
+
+    from ask4help.envs.objectnav3d import gl as task_gl
+    from miniworld.utils import get_file_path
+
+    def pixels(tex):
+        data = (pgl.GLubyte * (tex.width * tex.height * 4))()
+        pgl.glBindTexture(pgl.GL_TEXTURE_2D, tex.id)
+        pgl.glGetTexImage(pgl.GL_TEXTURE_2D, 0, pgl.GL_RGBA, pgl.GL_UNSIGNED_BYTE, data)
+        pgl.glBindTexture(pgl.GL_TEXTURE_2D, 0)
+        return np.frombuffer(data, dtype=np.uint8).reshape(tex.height, tex.width, 4)
+
+    world.shadow_window.switch_to()
+    path = get_file_path("textures", "cardboard_4", "png")  # a small one: MiniWorld's loader is slow
+    ours, theirs = task_gl.opengl.Texture.load(path), task_gl.miniworld_texture_load(path)
+    assert (ours.width, ours.height) == (theirs.width, theirs.height) == (256, 256)
+    assert np.array_equal(pixels(ours), pixels(theirs))
+
+
 def test_camera_sees_90_degrees_across():
     assert HFOV == pytest.approx(90.0, abs=0.01)  # four headings cover every direction
 

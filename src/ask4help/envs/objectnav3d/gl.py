@@ -51,6 +51,7 @@ def _load_with_pillow(cls, tex_path: str) -> _GLTexture:
     return _GLTexture(tex_id.value, w, h)
 
 
+miniworld_texture_load = opengl.Texture.load  # MiniWorld's own (the tests compare the two)
 opengl.Texture.load = classmethod(_load_with_pillow)
 
 __all__ = ["entity", "miniworld", "mw_math", "opengl"]
