@@ -4,6 +4,7 @@ sweep (`sweep_help_ppo.py`, ~15 minutes on one core) runs on its own."""
 import bench_engine
 import bench_env
 import bench_help_train
+import bench_objectnav3d
 import bench_sweep
 import bench_train
 
@@ -11,6 +12,8 @@ if __name__ == "__main__":
     bench_env.main()
     print()
     bench_engine.main()
+    print()
+    bench_objectnav3d.main()
     print()
     bench_train.main()
     print()
