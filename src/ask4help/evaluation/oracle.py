@@ -81,15 +81,24 @@ def _state_io(env):
                             "the states the agent reached); this task's env has none")
 
 
-def _expert_from(env, expert, state: dict, t: int, keys: Sequence[str]) -> dict | None:
+def _objective(objective: str, t: int, d: int) -> float:
+    """A takeover's cost: its expert proportion ``d / (t + d)``, or its expert steps ``d``."""
+    return d / (t + d) if objective == "proportion" else float(d)
+
+
+def _expert_from(env, expert, state: dict, t: int, keys: Sequence[str], objective: str = "proportion",
+                 worse_than: float = math.inf) -> dict | None:
     """The metrics of the episode when the expert takes over from ``state`` (after ``t`` agent steps)
-    and acts to the end; None when it fails."""
+    and acts to the end; None when it fails, or when its cost (which only grows with every expert
+    step) already exceeds ``worse_than`` (it could not be the cheapest)."""
     _, set_state = _state_io(env)
     set_state(state)
     d = 0
     while True:
         _, _, term, trunc, info = env.step(int(expert.act(env)))
         d += 1
+        if not (term or trunc) and _objective(objective, t, d) > worse_than:
+            return None
         if term or trunc:
             m = episode_metrics(info, t + d, keys)
             if m["success"] != 1.0:
@@ -122,13 +131,16 @@ def trace_episode(setup: HelpSetup, agent, episode, index: int, split: str, seed
                 alone = {k: float(block[k][0]) for k in keys if block.get("_" + k, [False])[0]}
         if alone["success"] == 1.0:
             return OracleEpisode(alone, None)
+        # the cheapest takeover, the earliest among equals. Latest states first: their takeovers are
+        # usually the cheapest, and a rollout stops as soon as its cost exceeds the best so far
+        # (exact: a cost only grows with every expert step).
         best, best_t, best_key = None, None, math.inf
-        for t, state in enumerate(states):
-            m = _expert_from(env, expert, state, t, loop.metric_keys)
+        for t in range(len(states) - 1, -1, -1):
+            m = _expert_from(env, expert, states[t], t, loop.metric_keys, objective, best_key)
             if m is None:
                 continue
-            key = m["expert_proportion"] if objective == "proportion" else m["expert_actions"]
-            if key < best_key:
+            key = _objective(objective, t, int(m["expert_actions"]))
+            if key <= best_key:
                 best, best_t, best_key = m, t, key
         if best is not None:
             best = {k: best.get(k, alone.get(k, float("nan"))) for k in keys}
