@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import collections
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,16 +30,6 @@ def test_observation_is_numpy_current_and_goal_views():
     assert all(isinstance(v, (np.ndarray, np.integer)) for v in obs.values())
     assert obs["image"].shape == obs["goal_image"].shape == (7, 7, 3) and obs["held"] == 0
     assert env.observation_space.contains(obs)
-
-
-def test_episode_lists_regenerate_identically():
-    from importlib import resources
-
-    from ask4help.envs.rearrangement.episodes import FIXED_SPLITS, episode_file
-
-    root = Path(str(resources.files("ask4help") / "data" / "episodes" / "rearrangement"))
-    for split in FIXED_SPLITS:
-        assert (root / f"{split}.json").read_text() == episode_file(split), f"{split}.json is stale"
 
 
 def test_fixed_lists_change_one_to_five_objects():

@@ -9,15 +9,14 @@ shipped files equal a fresh generation.
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict, dataclass
-from importlib import resources
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from typing_extensions import TypedDict
 
-from ask4help.config import ObjectNavConfig, config_hash
+from ask4help.config import ObjectNavConfig
+from ask4help.envs.episode_lists import EpisodeLists
 from ask4help.envs.objectnav.categories import CATEGORIES
 from ask4help.envs.objectnav.pose_tables import pose_tables
 from ask4help.envs.objectnav.scenes import load_scene, split_scene_ids
@@ -76,35 +75,20 @@ def generate_episodes(split: str, cfg: ObjectNavConfig = ObjectNavConfig()) -> l
     return episodes
 
 
-def _fixed_path(split: str) -> Path:
-    return Path(str(resources.files("ask4help") / "data" / "episodes" / "objectnav" / f"{split}.json"))
+LISTS = EpisodeLists("objectnav", FIXED_SPLITS, generate_episodes, EpisodeFile, one_per_line=False)
+
+
+def episode_file(split: str, cfg: ObjectNavConfig = ObjectNavConfig()) -> str:
+    """The text of a split's versioned list (what :func:`write_fixed_lists` writes)."""
+    return LISTS.text(split, cfg)
 
 
 def write_fixed_lists(cfg: ObjectNavConfig = ObjectNavConfig(), root: Path | None = None) -> list[Path]:
-    paths = []
-    for split in FIXED_SPLITS:
-        path = (root / f"{split}.json") if root else _fixed_path(split)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        data = {
-            "split": split,
-            "config_hash": config_hash(cfg),
-            "episodes": [asdict(e) for e in generate_episodes(split, cfg)],
-        }
-        path.write_text(json.dumps(data, indent=0) + "\n")
-        paths.append(path)
-    return paths
+    return LISTS.write(cfg, root)
 
 
 def load_episodes(split: str, cfg: ObjectNavConfig = ObjectNavConfig()) -> list[Episode]:
     """Episodes of a split: the versioned list for val/test under the default config, otherwise a
     deterministic generation (also for val/test under a non-default config)."""
-    if split in FIXED_SPLITS:
-        path = _fixed_path(split)
-        if path.exists():
-            from ask4help.validation import parse, read_json_file
+    return LISTS.load(split, cfg)
 
-            where = f"episode list {path}"
-            data = parse(EpisodeFile, read_json_file(path, where), where)
-            if data["config_hash"] == config_hash(cfg):
-                return list(data["episodes"])
-    return generate_episodes(split, cfg)
