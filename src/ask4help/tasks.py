@@ -75,6 +75,8 @@ class Task:
             distance to target (read from the last step's ``info``).
         plot_metrics: the metrics (fractions, drawn in %) the sweep's report plots against help beside
             success, one ``<metric>_vs_help.png`` each (default SPL; rearrangement: Fixed Strict).
+        demo_episodes: how many val episodes ``ask4help demo`` sweeps for the task (its share of a
+            demo that stays within 5 minutes on 2 cores).
         filter_episodes: ``(episodes, split, **filters) -> episodes`` for ``evaluate --scene/--category``.
         build_agent: ``env -> FrozenAgent``: the task's built-in agent (for ``train-agent`` and to load
             its checkpoints); None when the task has none (give ``--agent module:attribute``).
@@ -104,6 +106,7 @@ class Task:
     obs_to_tensor: Callable | None = None
     metric_keys: tuple[str, ...] = ()
     plot_metrics: tuple[str, ...] = ("spl",)
+    demo_episodes: int = 90
     filter_episodes: Callable[..., list] | None = None
     build_agent: Callable[[Any], Any] | None = None
     agent_config: type | None = None
@@ -261,6 +264,11 @@ def register_task(task: Task) -> Task:
 
 def task_names() -> list[str]:
     return sorted(set(_BUILTIN) | set(_REGISTRY))
+
+
+def builtin_task_names() -> list[str]:
+    """The tasks shipped with the package, in the order they were added."""
+    return list(_BUILTIN)
 
 
 def import_ref(ref: str, what: str) -> Any:

@@ -150,16 +150,18 @@ def sweep(
     typer.echo(f"wrote {out}/results.json, results.csv, the plots and report.md")
 
 
-DEMO_TASKS = {"objectnav": 90, "rearrangement": 30}  # each task's demo size (val episodes): ~5 min in all
+def _ships_policy(name: str) -> bool:
+    path = default_policy_path(get_task(name))
+    return path is not None and path.is_file()
 
 
 @app.command()
 def demo(
-    task: list[str] = typer.Option(None, help="Task(s) to demo [default: " + ", ".join(DEMO_TASKS) + "]; "
-                                              "repeatable, each into OUT/<task>/."),
+    task: list[str] = typer.Option(None, help="Task(s) to demo [default: every built-in task that ships an Ask4Help "
+                                              "policy]; repeatable, each into OUT/<task>/."),
     out: Path = typer.Option(Path("ask4help-demo"), parser=path_arg, help="Output directory."),
-    episodes: int = typer.Option(None, min=1, help="Val episodes per task, spread over its scenes [default: "
-                                                   + ", ".join(f"{t} {n}" for t, n in DEMO_TASKS.items()) + "]."),
+    episodes: int = typer.Option(None, min=1, help="Val episodes per task, spread over its scenes [default: the "
+                                                   "task's demo size, Task.demo_episodes]."),
     repeats: int = typer.Option(DEMO_SWEEP.repeats, min=1, max=1000, help="Repeats per point."),
     workers: int = typer.Option(None, min=1, max=256, help="Processes evaluating points in parallel (same results "
                                                            "as 1) [default: the CPU cores this process may use, "
@@ -169,23 +171,23 @@ def demo(
     checkpoints (OUT/<task>/: results, plots, report.md) and a few replays (GIFs) of the shipped
     policy at --target-success 0.9."""
     from ask4help.cli.replay import demo_replays
+    from ask4help.tasks import builtin_task_names
 
-    tasks = list(dict.fromkeys(task or DEMO_TASKS))
-    for name in tasks:  # every task is checked before the first one runs for minutes
-        path = default_policy_path(get_task(name))
-        if path is None or not path.is_file():
-            raise Ask4HelpError(f"task {name!r} ships no Ask4Help policy to demo; expected one of "
-                                f"{', '.join(DEMO_TASKS)} (or run `ask4help sweep --task {name} --policy FILE`)")
-        check_output_dir(out / get_task(name).name)
+    shipping = [name for name in builtin_task_names() if _ships_policy(name)]
+    tasks = [get_task(name) for name in dict.fromkeys(task or shipping)]
+    for t in tasks:  # every task is checked before the first one runs for minutes
+        if not _ships_policy(t.name):
+            raise Ask4HelpError(f"task {t.name!r} ships no Ask4Help policy to demo; expected one of "
+                                f"{', '.join(shipping)} (or run `ask4help sweep --task {t.name} --policy FILE`)")
+        check_output_dir(out / t.name)
     cfg = replace(DEMO_SWEEP, repeats=repeats)
     workers = workers or min(8, len(os.sched_getaffinity(0)))
-    for name in tasks:
-        name = get_task(name).name
-        where = out / name
-        n = episodes or DEMO_TASKS.get(name, 90)
-        results = _sweep(name, "val", None, None, where, cfg, n, None, None, None, f"demo {name}", workers)
-        _print_points(results, list(get_task(name).plot_metrics))
-        index = demo_replays(where / "replays", name)
+    for t in tasks:
+        where = out / t.name
+        results = _sweep(t.name, "val", None, None, where, cfg, episodes or t.demo_episodes, None, None, None,
+                         f"demo {t.name}", workers)
+        _print_points(results, list(t.plot_metrics))
+        index = demo_replays(where / "replays", t.name)
         typer.echo(f"wrote {where}/results.json, results.csv, the plots, report.md, and replays in {index}")
 
 

@@ -166,7 +166,11 @@ def oracle_points(setup: HelpSetup, agent, episodes: Sequence, split: str, repea
 
     Every (seed, episode) is traced on its own, so an ``executor`` (:mod:`ask4help.evaluation.executor`)
     spreads them over its workers with the same result as one process."""
-    _state_io(get_task(setup.task).env(split))  # refuse an env without get_state / set_state before any work
+    probe = get_task(setup.task).env(split)
+    try:
+        _state_io(probe)  # refuse an env without get_state / set_state before any work
+    finally:
+        probe.close()
     jobs = [(r, i) for r in range(repeats) for i in range(len(episodes))]
 
     def trace(job: tuple[int, int]) -> OracleEpisode:

@@ -91,6 +91,7 @@ def rearrangement_task(name: str) -> Task:
         fixed_episodes=lambda split: _episodes(name, split),
         metric_keys=METRIC_KEYS,
         plot_metrics=("fixed_strict",),  # success and FS against help, like the paper's RoomR figure
+        demo_episodes=30,  # its episodes and oracle cost ~4x ObjectNav's: 30 keep the demo in ~3.5 min
         filter_episodes=_filter(name),
         build_agent=_build_agent,
         agent_config=AgentConfig,
