@@ -43,23 +43,37 @@ def spread(episodes, n: int | None):
     return [episodes[int(k * step)] for k in range(n)]
 
 
+def _split_episodes(task, split: str, episodes: int | None, seed: int):
+    """A sweep's episodes of ``split``: ``episodes`` spread over its fixed list, or drawn by seed."""
+    if task.has_fixed_episodes(split):
+        return spread(select_episodes(task, split), episodes)
+    return select_episodes(task, split, limit=episodes, seed=seed)
+
+
 def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predictor_policy, success_predictor,
            budget_policy, title: str, workers: int = 1, ablation_policies=()) -> dict:
-    check_output_dir(out)  # before the work: a sweep can take half an hour
     task_ref, task_obj = task, get_task(task)
     task_obj.check_split(split)
+    for other in cfg.deploy_splits:
+        if other not in task_obj.splits:
+            raise UnknownChoiceError("--deploy-on", other, task_obj.splits)
+        if other == split:
+            raise Ask4HelpError(f"--deploy-on {other} is the sweep's own --split; give another split (e.g. test)")
+    check_output_dir(out)  # before the work: a sweep can take half an hour
     task = task_obj.name
     frozen, agent_path = load_agent_or_default(task_obj, agent)
     net, setup, _ = load_policy_or_default(task, policy, frozen)
-    if task_obj.has_fixed_episodes(split):
-        chosen = spread(select_episodes(task_obj, split), episodes)
-    else:
-        chosen = select_episodes(task_obj, split, limit=episodes, seed=cfg.seed)
+    chosen = _split_episodes(task_obj, split, episodes, cfg.seed)
     from ask4help.evaluation.calibration import load_calibration
 
     inputs = SweepInputs(setup=setup, agent=frozen, policy=net, episodes=chosen, split=split,
                          calibration=load_calibration(policy or default_policy_path(task),
                                                       len(setup.rewards.fail_costs)))
+    for other in cfg.deploy_splits:
+        inputs.deploy_episodes[other] = _split_episodes(task_obj, other, episodes, cfg.seed)
+    if cfg.deploy_splits and inputs.calibration is None:
+        raise Ask4HelpError("--deploy-on measures the --max-help / --target-success rows, which need the policy's "
+                            "calibration: run ask4help calibrate first")
     if predictor_policy is not None:
         from ask4help.help.success_predictor import load_success_predictor
 
@@ -134,6 +148,8 @@ def sweep(
     workers: int = typer.Option(1, min=1, max=256, help="Processes evaluating points in parallel (same results as 1)."),
     agent_noise: str = typer.Option("batch", help="batch (one generator for all envs) or episode (each episode its "
                                     "own agent randomness, the same under every helper; adds over_ask, twice the cost)."),
+    deploy_on: list[str] = typer.Option(None, help="Also measure the deployment rows (--max-help / --target-success, "
+                                        "chosen on train-ask) on this split, e.g. test; repeatable."),
 ) -> None:
     """The full success-versus-help sweep: Ask4Help configs, NH over p, MC over eps, none, expert."""
     from ask4help.help.loop import AGENT_NOISE
@@ -143,7 +159,8 @@ def sweep(
         raise UnknownChoiceError("--grid", grid, grids)
     if agent_noise not in AGENT_NOISE:
         raise UnknownChoiceError("--agent-noise", agent_noise, AGENT_NOISE)
-    cfg = replace(grids[grid], repeats=repeats, seed=seed, agent_noise=agent_noise)
+    cfg = replace(grids[grid], repeats=repeats, seed=seed, agent_noise=agent_noise,
+                  deploy_splits=tuple(dict.fromkeys(deploy_on or ())))
     results = _sweep(task, split, agent, policy, out, cfg, episodes, predictor_policy, success_predictor,
                      budget_policy, "sweep", workers, ablation_policy or ())
     _print_points(results, list(get_task(task).plot_metrics))

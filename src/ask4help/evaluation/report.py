@@ -24,14 +24,16 @@ from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS  # noqa: E402
 from ask4help.outputs import write_bytes_atomic, write_text_atomic  # noqa: E402
 
 METRICS = (*HELP_METRICS, *BURDEN_METRICS, *BURDEN_FLEET_KEYS, "over_ask")
-COLUMNS = ("method", "param", *METRICS, "episodes", *(f"{k}_std" for k in METRICS))
-TABLES = ("points", "ce", "mn", "budget", "ablation", "deploy")
+COLUMNS = ("method", "param", "split", *METRICS, "episodes", *(f"{k}_std" for k in METRICS))
+# deploy_other: the deployment rows measured on other splits than the sweep's (each row names its split)
+TABLES = ("points", "ce", "mn", "budget", "ablation", "deploy", "deploy_other")
 
 # one row of a results table: the method, its parameter, every help metric and its std over repeats
 ResultRow = TypedDict("ResultRow", {
     "method": str,
     "param": int | float | str | None,
     "episodes": Annotated[int, Field(ge=1)],
+    "split": NotRequired[str],  # deploy_other rows only
     **{k: float for k in HELP_METRICS},
     **{f"{k}_std": float for k in HELP_METRICS},
     **{k: NotRequired[float] for k in (*BURDEN_METRICS, *BURDEN_FLEET_KEYS, "over_ask")},  # older results lack them
@@ -170,6 +172,13 @@ def findings(results: dict) -> list[str]:
             met = "met" if row["success"] >= float(target) else "MISSED"
             out.append(f"--target-success {target}: configuration {row['param']} reached {100 * row['success']:.1f}% "
                        f"success at {100 * row['expert_proportion']:.1f}% expert proportion on this split ({met}).")
+    for row in results.get("deploy_other", []):
+        flag, _, target = row["method"].partition(" ")
+        if flag == "--target-success":
+            met = "met" if row["success"] >= float(target) else "MISSED"
+            out.append(f"--target-success {target} on {row['split']}: configuration {row['param']} reached "
+                       f"{100 * row['success']:.1f}% success at {100 * row['expert_proportion']:.1f}% expert proportion "
+                       f"({met}).")
     for level in (0.8, 0.9):  # over-asking at equal success (sweeps with --agent-noise episode)
         first = {m: min((p for p in pts if p["method"] == m and p["success"] >= level and "over_ask" in p),
                         key=lambda p: p["expert_proportion"], default=None) for m in ("ask4help", "mc")}
@@ -212,17 +221,32 @@ def target_checks(results: dict, calibration: dict | None, confidence: float = 0
     for r in rows:
         target = float(r["method"].split()[1])
         check = target_misses(calibration, target, confidence, measured)
-        out.append({**check, "chosen": r["param"], "success": r["success"], "expert_proportion": r["expert_proportion"]})
+        other = {o["split"]: o for o in results.get("deploy_other", []) if o["method"] == r["method"]}
+        out.append({**check, "chosen": r["param"], "success": r["success"], "expert_proportion": r["expert_proportion"],
+                    "other_splits": {s: {"success": o["success"], "expert_proportion": o["expert_proportion"]}
+                                     for s, o in other.items()}})
     return out
 
 
-def _target_table(checks: list[dict]) -> list[str]:
-    lines = ["| target | confidence | chosen config | success here | EP here | missed (train-ask pool) | "
-             "missed (this split) | abstained | allowed |", "|---|---|---|---|---|---|---|---|---|"]
+def deploy_splits(results: dict) -> list[str]:
+    """The other splits the deployment rows were measured on, in order."""
+    return list(dict.fromkeys(r["split"] for r in results.get("deploy_other", [])))
+
+
+def _target_table(checks: list[dict], others: list[str]) -> list[str]:
+    extra_head = "".join(f" success on {s} | EP on {s} |" for s in others)
+    lines = ["| target | confidence | chosen config | success here | EP here |" + extra_head + " missed (train-ask pool) | "
+             "missed (this split) | abstained | allowed |", "|---|---|---|---|---|" + "---|---|" * len(others)
+             + "---|---|---|---|"]
     for c in checks:
         split_miss = c.get("missed_on_split", float("nan"))
+        extra = ""
+        for s in others:
+            o = c["other_splits"].get(s)
+            extra += (" n/a | n/a |" if o is None else
+                      f" {100 * o['success']:.1f}% | {100 * o['expert_proportion']:.1f}% |")
         lines.append(f"| {c['target']:g} | {c['confidence']:g} | {c['chosen']} | {100 * c['success']:.1f}% | "
-                     f"{100 * c['expert_proportion']:.1f}% | {100 * c['missed_on_pool']:.1f}% | "
+                     f"{100 * c['expert_proportion']:.1f}% |{extra} {100 * c['missed_on_pool']:.1f}% | "
                      f"{'n/a' if split_miss != split_miss else f'{100 * split_miss:.1f}%'} | "
                      f"{100 * c['abstained']:.1f}% | {100 * c['allowed']:.0f}% |")
     return lines
@@ -265,6 +289,10 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
     for key, title, param in sections:
         if results.get(key):
             lines += ["", f"## {title}", ""] + _table(results[key], param, metrics)
+    others = deploy_splits(results)
+    for split in others:
+        lines += ["", f"## Deployment by target on {split} (the same configurations, chosen on train-ask)", ""]
+        lines += _table([r for r in results["deploy_other"] if r["split"] == split], "chosen config", metrics)
     checks = target_checks(results, calibration)
     if checks:
         lines += ["", "## Deployment by target: how often the target is missed", "",
@@ -273,7 +301,7 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
                   "success is below the target, on the whole calibration pool (what the bound promises at most "
                   "1 - confidence of the time) and on this split (unseen scenes: not covered by the bound). "
                   "Abstained: no configuration's bound cleared the target.", ""]
-        lines += _target_table(checks)
+        lines += _target_table(checks, others)
     if findings is None:
         findings = []
     if findings:

@@ -42,6 +42,9 @@ class SweepConfig:
     success_targets: tuple[float, ...] = (0.9, 0.95)  # --target-success rows (a calibration with counts)
     confidence: float = 0.9  # of the --target-success bound
     oracle: bool = True  # the hindsight takeover oracle's curve (evaluation/oracle.py)
+    # other splits on which the deployment rows (--max-help / --target-success, chosen on train-ask)
+    # are measured too, e.g. ("test",): the report then shows each target on the sweep's split and on these
+    deploy_splits: tuple[str, ...] = ()
     # how the agent's actions are drawn (help/loop.py AGENT_NOISE): "episode" gives every episode its
     # own randomness, the same under every helper, and adds over_ask (at twice the cost)
     agent_noise: Literal["batch", "episode"] = "batch"
@@ -104,6 +107,7 @@ class SweepInputs:
     budget_policy: object = None  # an Ask4Help policy trained under the help budget
     budget_setup: HelpSetup | None = None
     calibration: dict | None = None  # train-ask calibration of ``policy`` (for --max-help targets)
+    deploy_episodes: dict[str, Sequence] = field(default_factory=dict)  # episodes of each cfg.deploy_splits split
     progress: Callable[[str], None] = field(default=lambda label: None)
 
 
@@ -119,18 +123,21 @@ class Point:
     expert_eps: float | None = None  # a corrupted expert CE-eps
     reward_config: int = 0
     success_predictor: object = None
+    split: str | None = None  # None: the inputs' split (a deployment row on another split names it)
 
 
 def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
     """The mean and std over ``cfg.repeats`` seeded repeats of one point."""
     setup = point.setup or inputs.setup
     task = get_task(setup.task)
+    split = point.split or inputs.split
+    episodes = inputs.episodes if point.split is None else inputs.deploy_episodes[point.split]
     runs = []
     for r in range(cfg.repeats):
         seed = cfg.seed + r
         expert = task.make_expert() if point.expert_eps is None else task.corrupted_expert(point.expert_eps, seed=seed)
         who: list = []
-        metrics = run_helper(setup, inputs.agent, point.make_helper(), inputs.episodes, inputs.split, expert=expert,
+        metrics = run_helper(setup, inputs.agent, point.make_helper(), episodes, split, expert=expert,
                              num_envs=cfg.envs, seed=seed, reward_config=point.reward_config,
                              success_predictor=point.success_predictor, who_out=who, agent_noise=cfg.agent_noise)
         runs.append(aggregate_with_burden(metrics, who, seed))
@@ -192,6 +199,10 @@ def plan_dependent(inputs: SweepInputs, cfg: SweepConfig, out: dict) -> tuple[li
             if i not in swept:
                 swept.add(i)
                 pts.append(Point("extra", "ask4help", i, partial(H.Ask4HelpHelper, inputs.policy, i), reward_config=i))
+        for split in cfg.deploy_splits:
+            for i in sorted({i for _, _, i in deploy}):
+                pts.append(Point("extra", "ask4help", i, partial(H.Ask4HelpHelper, inputs.policy, i), reward_config=i,
+                                 split=split))
     return pts, deploy
 
 
@@ -199,22 +210,27 @@ def count_points(inputs: SweepInputs, cfg: SweepConfig) -> int:
     """How many progress ticks :func:`run_sweep` gives (for a progress bar)."""
     n = len(plan(inputs, cfg)) + 1 + int(cfg.oracle)
     if inputs.calibration is not None:
-        n += len(cfg.max_help_targets) + (len(cfg.success_targets) if has_counts(inputs.calibration) else 0)
+        targets = len(cfg.max_help_targets) + (len(cfg.success_targets) if has_counts(inputs.calibration) else 0)
+        n += targets * (1 + len(cfg.deploy_splits))
     return n
 
 
 def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
     """Every point of the report; ``{"points": [...], "ce": [...], "mn": [...], "budget": [...],
-    "ablation": [...], "deploy": [...]}``, each entry ``{"method", "param", <metrics>}``.
+    "ablation": [...], "deploy": [...], "deploy_other": [...]}``, each entry ``{"method", "param",
+    <metrics>}``; ``deploy_other`` holds the deployment rows measured on ``cfg.deploy_splits``, each
+    with its ``split``.
 
     Points are independent and seeded, so ``workers > 1`` measures them in forked processes
     (:mod:`ask4help.evaluation.executor`) with identical results, in the same order."""
     executor = make_executor(workers)
-    out: dict[str, list] = {"points": [], "ce": [], "mn": [], "budget": [], "ablation": [], "deploy": [], "extra": []}
+    out: dict[str, list] = {"points": [], "ce": [], "mn": [], "budget": [], "ablation": [], "deploy": [],
+                            "deploy_other": [], "extra": []}
 
     def execute(points: list[Point]) -> None:
         for pt, metrics in zip(points, executor.map(partial(measure, inputs, cfg), points)):
-            out[pt.table].append({"method": pt.method, "param": pt.param, **metrics})
+            out[pt.table].append({"method": pt.method, "param": pt.param, **metrics,
+                                  **({} if pt.split is None else {"split": pt.split})})
             if pt.table != "extra":  # extra points are ticked as their deployment rows
                 inputs.progress(f"{pt.table}: {pt.method} {pt.param}")
 
@@ -230,9 +246,16 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
     execute(dependent)
     extra = out.pop("extra")
     for flag, target, i in deploy:
-        row = next(p for p in out["points"] + extra if p["method"] == "ask4help" and p["param"] == i)
+        row = next(p for p in out["points"] + extra if p["method"] == "ask4help" and p["param"] == i and "split" not in p)
         inputs.progress(f"deploy: {flag} {target}")
         out["deploy"].append({**row, "method": f"{flag} {target}", "param": i})
+    for split in cfg.deploy_splits:
+        for flag, target, i in deploy:
+            row = next(p for p in extra if p["param"] == i and p.get("split") == split)
+            inputs.progress(f"deploy on {split}: {flag} {target}")
+            out["deploy_other"].append({**row, "method": f"{flag} {target}", "param": i})
+    if not cfg.deploy_splits:
+        del out["deploy_other"]
     return out
 
 
