@@ -245,6 +245,11 @@ def calibrate_cmd(
     episodes: int = typer.Option(CALIBRATION_EPISODES, min=1, max=100_000, help="Calibration episodes from train-ask "
                                  "scenes (about 400 are needed for a 0.9-confidence bound to clear 0.95 success)."),
     seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed."),
+    oracle: bool = typer.Option(False, "--oracle/--no-oracle", help="Also trace the hindsight takeover oracle on the "
+                                "same episodes and print each success level's calibrated help over the oracle's "
+                                "(compares policies without touching val)."),
+    workers: int = typer.Option(1, min=1, max=256, help="Processes tracing the oracle's episodes in parallel (same "
+                                "result as 1)."),
 ) -> None:
     """Measure each reward configuration's success and expert proportion on train-ask (for --max-help and
     --target-success)."""
@@ -260,5 +265,27 @@ def calibrate_cmd(
     result = calibrate(setup, frozen, net, episodes=episodes, seed=seed, success_predictor=predictor)
     if success_predictor is not None:
         result["success_predictor"] = record_path(success_predictor)
+    if oracle:
+        from ask4help.evaluation.calibration import calibration_oracle
+        from ask4help.evaluation.executor import make_executor
+
+        result["oracle"] = calibration_oracle(setup, frozen, episodes, seed, executor=make_executor(workers))
     write_text_atomic(path, json.dumps(result, indent=1) + "\n")
+    if oracle:
+        _print_oracle_ratios(result)
     typer.echo(f"wrote {path}")
+
+
+def _print_oracle_ratios(calibration: dict) -> None:
+    from ask4help.evaluation.calibration import largest_success_gap, oracle_ratios
+
+    table = Table(title=f"help needed on {calibration['episodes']} train-ask episodes")
+    for col in ("success", "Ask4Help EP %", "oracle EP %", "Ask4Help / oracle"):
+        table.add_column(col)
+    pct = lambda v: "never" if v is None else f"{100 * v:.1f}"  # noqa: E731
+    for r in oracle_ratios(calibration):
+        table.add_row(f"{100 * r['success']:.0f}%", pct(r["ask4help"]), pct(r["oracle"]),
+                      "n/a" if r["ratio"] is None else f"{r['ratio']:.2f}x")
+    Console().print(table)
+    lo, hi = largest_success_gap(calibration)
+    typer.echo(f"largest success gap between neighbouring configurations: {100 * lo:.1f}% -> {100 * hi:.1f}%")

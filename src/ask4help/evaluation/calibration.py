@@ -53,6 +53,13 @@ CalibrationRow = TypedDict("CalibrationRow", {
 })
 
 
+class OracleRow(TypedDict):
+    """One point of the takeover oracle's frontier on the calibration episodes (``calibrate --oracle``)."""
+
+    success: _Fraction
+    expert_proportion: _Fraction
+
+
 class CalibrationFile(TypedDict):
     """The schema of ``<policy>.calibration.json`` (checked whenever it is read)."""
 
@@ -61,6 +68,7 @@ class CalibrationFile(TypedDict):
     seed: int
     configs: Annotated[list[CalibrationRow], Field(min_length=1)]
     success_predictor: NotRequired[str]
+    oracle: NotRequired[list[OracleRow]]
 
 
 def calibration_path(policy_path: str | Path) -> Path:
@@ -71,18 +79,61 @@ def calibration_path(policy_path: str | Path) -> Path:
 CALIBRATION_EPISODES = 400
 
 
+def calibration_episodes(task, episodes: int, seed: int) -> list:
+    """The calibration's train-ask episodes: ``episodes`` spread over a fixed list (every scene), or drawn by seed."""
+    if episodes < 1:
+        raise Ask4HelpError(f"--episodes must be at least 1, got {episodes}")
+    task = get_task(task)
+    if task.has_fixed_episodes(CALIBRATION_SPLIT):
+        pool = task.episodes(CALIBRATION_SPLIT)
+        return pool[:: max(1, len(pool) // episodes)][:episodes]
+    return task.episodes(CALIBRATION_SPLIT, episodes, seed)
+
+
+def calibration_oracle(setup, agent, episodes: int, seed: int = 0, executor=None) -> list[dict]:
+    """The hindsight takeover oracle's frontier (:mod:`ask4help.evaluation.oracle`) on the same
+    calibration episodes: ``[{"success", "expert_proportion"}, ...]``, the yardstick a policy's
+    calibrated curve is compared with before any val episode is seen (:func:`oracle_ratios`)."""
+    from ask4help.evaluation.oracle import oracle_points
+
+    chosen = calibration_episodes(setup.task, episodes, seed)
+    rows = oracle_points(setup, agent, chosen, CALIBRATION_SPLIT, 1, seed, executor=executor)
+    return [{"success": r["success"], "expert_proportion": r["expert_proportion"]} for r in rows]
+
+
+RATIO_LEVELS = (0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
+
+
+def oracle_ratios(calibration: dict, levels=RATIO_LEVELS) -> list[dict]:
+    """Per success level: the least calibrated expert proportion of a configuration reaching it,
+    the oracle's (from ``calibrate --oracle``) and their ratio (None where either never reaches it)."""
+    def least(rows, level):
+        ok = [r["expert_proportion"] for r in rows if r["success"] >= level - 1e-12]
+        return min(ok) if ok else None
+
+    out = []
+    for level in levels:
+        ours, oracle = least(calibration["configs"], level), least(calibration.get("oracle", []), level)
+        ratio = ours / oracle if ours is not None and oracle else None
+        out.append({"success": level, "ask4help": ours, "oracle": oracle, "ratio": ratio})
+    return out
+
+
+def largest_success_gap(calibration: dict) -> tuple[float, float]:
+    """The widest gap of success between neighbouring configurations (sorted by success), as
+    ``(lower, upper)``: where no configuration offers a success level in between."""
+    succ = sorted(r["success"] for r in calibration["configs"])
+    if len(succ) < 2:
+        return (succ[0], succ[0])
+    k = max(range(len(succ) - 1), key=lambda j: succ[j + 1] - succ[j])
+    return (succ[k], succ[k + 1])
+
+
 def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: int = 0, envs: int = 16, progress=None,
               success_predictor=None) -> dict:
     """Expert proportion and success of every reward configuration on train-ask episodes (with the
     success predictor the policy reads, if it was trained with one)."""
-    if episodes < 1:
-        raise Ask4HelpError(f"--episodes must be at least 1, got {episodes}")
-    task = get_task(setup.task)
-    if task.has_fixed_episodes(CALIBRATION_SPLIT):  # spread over the whole list (every scene)
-        pool = task.episodes(CALIBRATION_SPLIT)
-        chosen = pool[:: max(1, len(pool) // episodes)][:episodes]
-    else:
-        chosen = task.episodes(CALIBRATION_SPLIT, episodes, seed)
+    chosen = calibration_episodes(setup.task, episodes, seed)
     rows = []
     for i in range(len(setup.rewards.fail_costs)):
         if progress:

@@ -1,0 +1,49 @@
+"""``calibrate --oracle``: the takeover oracle traced on the calibration's own train-ask episodes, so a
+policy's calibrated curve can be compared with the best takeover helper before val is seen (issue 16)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+from ask4help.evaluation.calibration import largest_success_gap, load_calibration, oracle_ratios
+from ask4help.shipped import shipped_checkpoint
+
+
+def test_oracle_ratios_and_gaps_on_a_constructed_calibration():
+    cal = {"configs": [{"reward_config": 0, "success": 0.5, "expert_proportion": 0.01},
+                       {"reward_config": 1, "success": 0.62, "expert_proportion": 0.04},
+                       {"reward_config": 2, "success": 0.93, "expert_proportion": 0.08},
+                       {"reward_config": 3, "success": 0.95, "expert_proportion": 0.12}],
+           "oracle": [{"success": 0.5, "expert_proportion": 0.0}, {"success": 0.7, "expert_proportion": 0.01},
+                      {"success": 0.9, "expert_proportion": 0.04}, {"success": 1.0, "expert_proportion": 0.06}]}
+    rows = {r["success"]: r for r in oracle_ratios(cal, levels=(0.6, 0.7, 0.9, 0.95, 0.99))}
+    assert rows[0.6]["ask4help"] == 0.04 and rows[0.6]["oracle"] == 0.01 and abs(rows[0.6]["ratio"] - 4.0) < 1e-12
+    assert rows[0.7]["ask4help"] == 0.08 and rows[0.7]["ratio"] == 8.0
+    assert rows[0.9]["ask4help"] == 0.08 and rows[0.9]["oracle"] == 0.04 and rows[0.9]["ratio"] == 2.0
+    assert rows[0.95]["ask4help"] == 0.12 and rows[0.95]["oracle"] == 0.06
+    assert rows[0.99]["ask4help"] is None and rows[0.99]["ratio"] is None  # never reached: no ratio
+    assert largest_success_gap(cal) == (0.62, 0.93)
+    assert oracle_ratios({"configs": cal["configs"]})[0]["ratio"] is None  # no oracle traced
+
+
+def test_calibrate_with_oracle_stores_and_prints_the_frontier(tmp_path, run_cli):
+    policy = tmp_path / "policy.safetensors"
+    shutil.copy(shipped_checkpoint("ask4help_objectnav.safetensors"), policy)
+    code, stdout, stderr = run_cli("calibrate", "--policy", str(policy), "--episodes", "4", "--oracle")
+    assert code == 0, stderr
+    cal = load_calibration(policy, 30)  # the file passes its schema with the oracle rows
+    oracle = cal["oracle"]
+    assert len(oracle) == 21
+    succ = [r["success"] for r in oracle]
+    help_ = [r["expert_proportion"] for r in oracle]
+    assert succ == sorted(succ) and help_ == sorted(help_)  # each point rescues more failures, at more help
+    assert oracle[0]["expert_proportion"] == 0.0 and succ[-1] == 1.0  # the expert finishes every episode
+    assert "Ask4Help / oracle" in stdout and "largest success gap" in stdout
+    # a corrupted oracle row is refused with the field named
+    data = json.loads(policy.with_name("policy.calibration.json").read_text())
+    data["oracle"][3]["success"] = 1.7
+    policy.with_name("policy.calibration.json").write_text(json.dumps(data))
+    code, _, stderr = run_cli("evaluate", "--policy", str(policy), "--helper", "ask4help", "--max-help", "0.1",
+                              "--episodes", "2")
+    assert code != 0 and "oracle" in stderr and len(stderr.strip().splitlines()) == 1
