@@ -392,6 +392,23 @@ def test_init_from_starts_from_another_policy_and_refuses_other_inputs(tmp_path)
                             init_from=source)
 
 
+def test_init_from_a_shipped_policy_through_the_cli(tmp_path, run_cli):
+    """A shipped file given to ``--init-from`` is recorded as ``shipped:NAME`` and loaded from there
+    (it once failed with "not found": the recorded name was opened as a path)."""
+    from ask4help.checkpoint import load_checkpoint, read_checkpoint_meta
+    from ask4help.shipped import shipped_checkpoint
+
+    source = shipped_checkpoint("ask4help_objectnav_paper_costs.safetensors")
+    code, _, stderr = run_cli("train", "--out", str(tmp_path / "ft"), "--init-from", str(source), "--steps", "256",
+                              "--envs", "4", "--no-progress")
+    assert code == 0, stderr
+    meta = read_checkpoint_meta(tmp_path / "ft" / "model.safetensors")
+    assert meta["extra"]["init_from"] == "shipped:ask4help_objectnav_paper_costs.safetensors"
+    tuned, _ = load_checkpoint(tmp_path / "ft" / "model.safetensors")
+    start, _ = load_checkpoint(source)
+    assert tuned.keys() == start.keys()
+
+
 @pytest.mark.parametrize("args, message", [
     (("--out", "x", "--reward-configs", "linear"), "--reward-configs"),
     (("--resume", "x", "--init-from", "y.safetensors"), "--init-from starts a new run"),

@@ -123,7 +123,9 @@ def help_policy_trainer(
     probe = make_help_env(setup, agent, TRAIN_SPLIT, 1, success_predictor=success_predictor)
     policy = Ask4HelpPolicy(probe.single_observation_space, setup.policy)
     if init_from is not None:
-        _load_initial_weights(policy, init_from, setup.task)
+        from ask4help.shipped import resolve_recorded
+
+        _load_initial_weights(policy, resolve_recorded(str(init_from)), setup.task)  # as recorded: shipped:NAME
     meta = {
         "kind": POLICY_KIND,
         "task": setup.task,
