@@ -274,3 +274,34 @@ def test_a_sweep_with_per_episode_agent_noise_measures_over_asking():
     assert rows["none"]["over_ask"] == 0.0 and rows["expert"]["over_ask"] == rows["none"]["success"]
     assert all(0.0 <= r["over_ask"] <= r["asked_at_all"] for r in results["points"])
     assert "over_ask" not in run_sweep(inputs, replace(cfg, agent_noise="batch"))["points"][0]
+
+
+def test_the_agent_alone_is_run_once_per_episode_list_and_reused(monkeypatch):
+    """Under episode noise every point's over_ask compares with the agent alone on the same
+    episodes; it is computed once per (setup, agent, split, episodes, seed) and reused, with the
+    same rows as a fresh run (whatever the reward configuration, expert or batch size asked)."""
+    import ask4help.evaluation.evaluate as E
+    from ask4help.evaluation.helpers import ExpertOnly, NaiveHelper, NoHelp
+
+    agent = freeze(build_agent(make_task_env(TINY, "val")))
+    setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(1.0, 2.0)))
+    episodes = select_episodes(TINY, "val", limit=5)
+    monkeypatch.setattr(E, "_ALONE", {})
+    calls = []
+    real = E.run_helper
+
+    def counting(s, a, helper, *args, **kwargs):
+        calls.append(type(helper).__name__)
+        return real(s, a, helper, *args, **kwargs)
+
+    monkeypatch.setattr(E, "run_helper", counting)
+    first = E.run_helper(setup, agent, ExpertOnly(), episodes, "val", agent_noise="episode", num_envs=2)
+    second = E.run_helper(setup, agent, NaiveHelper(0.5), episodes, "val", agent_noise="episode", num_envs=3,
+                          reward_config=1)
+    assert calls.count("NoHelp") == 1  # the second point reused the first one's agent alone
+    alone = real(setup, agent, NoHelp(), episodes, "val", agent_noise="episode", num_envs=5)
+    assert [r["over_ask"] for r in first] == [float(a["success"] == 1.0) for a in alone]
+    assert all(r["over_ask"] == float(r["asked_at_all"] == 1.0 and a["success"] == 1.0)
+               for r, a in zip(second, alone))
+    E.run_helper(setup, agent, ExpertOnly(), episodes, "val", agent_noise="episode", seed=1)
+    assert calls.count("NoHelp") == 2  # another seed is another agent randomness

@@ -83,8 +83,10 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
         net_p, setup_p, _ = load_policy_or_default(task, predictor_policy, frozen, pred)
         inputs.ablations.append(Ablation(describe_inputs(setup_p), net_p, setup_p, pred))
     for path in ablation_policies:
-        net_a, setup_a, _ = load_policy_or_default(task, path, frozen)
-        inputs.ablations.append(Ablation(describe_inputs(setup_a), net_a, setup_a))
+        net_a, setup_a, meta_a = load_policy_or_default(task, path, frozen)
+        start = (meta_a.get("extra") or {}).get("init_from") or ""
+        tuned = f", fine-tuned from {Path(start.removeprefix('shipped:')).stem}" if start else ""
+        inputs.ablations.append(Ablation(describe_inputs(setup_a) + tuned, net_a, setup_a))
     labels = [a.label for a in inputs.ablations]
     if len(set(labels)) < len(labels):
         raise Ask4HelpError(f"two ablation policies read the same inputs ({', '.join(labels)}): give each once")

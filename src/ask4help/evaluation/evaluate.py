@@ -76,11 +76,37 @@ def run_helper(
     if agent_noise == "episode":
         from ask4help.evaluation.helpers import NoHelp
 
-        alone = rows if isinstance(helper, NoHelp) else run_helper(
-            given_setup, agent, NoHelp(), episodes, split, expert=expert, num_envs=num_envs, seed=seed,
-            reward_config=reward_config, success_predictor=success_predictor, agent_noise="episode")
+        alone = rows if isinstance(helper, NoHelp) else agent_alone(given_setup, agent, episodes, split, num_envs, seed)
         for r, a in zip(rows, alone, strict=True):
             r["over_ask"] = float(r["asked_at_all"] == 1.0 and a["success"] == 1.0)
+    return rows
+
+
+_ALONE: dict = {}  # agent_alone's rows, most recent last
+_ALONE_SIZE = 64
+
+
+def agent_alone(setup: HelpSetup, agent: FrozenAgent, episodes: Sequence, split: str, num_envs: int = 16,
+                seed: int = 0) -> list[dict[str, float]]:
+    """The agent alone's per-episode rows under episode noise (what ``over_ask`` compares with),
+    computed once per (setup, agent, split, episodes, seed) in a process and reused: under episode
+    noise they do not depend on the helper, the reward configuration, the expert (never asked), the
+    success predictor or the batch size, so a sweep's points share them instead of each running the
+    agent alone again (it was half a sweep's cost)."""
+    from ask4help.evaluation.helpers import NoHelp
+
+    try:
+        key = (setup, agent, split, tuple(episodes), seed)
+        hash(key)
+    except TypeError:  # episodes of a user's task that are not hashable: no reuse
+        key = None
+    if key is not None and key in _ALONE:
+        return _ALONE[key]
+    rows = run_helper(setup, agent, NoHelp(), episodes, split, num_envs=num_envs, seed=seed, agent_noise="episode")
+    if key is not None:
+        _ALONE[key] = rows
+        while len(_ALONE) > _ALONE_SIZE:
+            _ALONE.pop(next(iter(_ALONE)))
     return rows
 
 
