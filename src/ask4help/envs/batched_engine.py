@@ -1,14 +1,15 @@
 """What a batched task engine offers the batched help loop (:mod:`ask4help.help.batched_loop`).
 
 A batched engine holds every env of a run as rows of arrays and steps them all at once (ObjectNav's
-is :class:`~ask4help.envs.objectnav.batched.BatchedObjectNav`). A task offers one through
+is :class:`~ask4help.envs.objectnav.batched.BatchedObjectNav`, rearrangement's
+:class:`~ask4help.envs.rearrangement.batched.BatchedRearrangement`). A task offers one through
 ``Task.make_batched_engine``; the help loop and training then run with no Python per env step.
 Everything is a NumPy array over the ``num_envs`` envs.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -23,11 +24,16 @@ class BatchStep:
     terminated: np.ndarray
     truncated: np.ndarray
     # metrics of the episodes that ended here (valid where terminated | truncated); episode_length
-    # and dist_to_target are given for every env (the steps taken, the distance after this step)
+    # and dist_to_target are given for every env (the steps taken, the distance after this step).
+    # A task without a single shortest path or target distance (rearrangement) gives NaN there
     success: np.ndarray
     spl: np.ndarray
     episode_length: np.ndarray
     dist_to_target: np.ndarray
+    # the task's own episode metrics (its ``Task.metric_keys``, the engine's ``metric_keys``), float64,
+    # given for every env: the values after this step (the help loop reads them where an episode ends
+    # or is cut by its step limit, as the reference loop asks a per-env env for its metrics then)
+    metrics: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 class BatchedEngine(Protocol):
@@ -36,14 +42,17 @@ class BatchedEngine(Protocol):
     num_envs: int
     num_actions: int
     max_steps: int  # the episode step limit (the help loop's horizon for its elapsed-time input)
+    metric_keys: tuple[str, ...]  # the keys of BatchStep.metrics (the task's own metrics; may be empty)
 
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
         """Start every env's first episode; returns the observations (N, ...)."""
 
     def step(self, actions: np.ndarray) -> BatchStep: ...
 
-    def expert_actions(self) -> np.ndarray:
-        """(N,) the task expert's action in every env's current state."""
+    def expert_actions(self, mask: np.ndarray | None = None) -> np.ndarray:
+        """(N,) the task expert's action in the current state of the envs of ``mask`` (every env
+        when None; any value elsewhere). An expert with a memory (rearrangement's) remembers each
+        query, as it does on a per-env env: the help loop asks only where the expert acts."""
 
     def observations(self) -> dict[str, np.ndarray]: ...
 

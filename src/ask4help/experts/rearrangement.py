@@ -70,6 +70,67 @@ def pose_bfs(walk: np.ndarray, x0: int, y0: int, d0: int) -> tuple[np.ndarray, n
     return np.array(dist).reshape(s, s, 4), np.array(first).reshape(s, s, 4)
 
 
+_RANK_ACTION = np.array([MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, -1], dtype=np.int64)
+_DX = np.array([v[0] for v in rules.DIR_VEC])
+_DY = np.array([v[1] for v in rules.DIR_VEC])
+_AFTER_LEFT = [1, 2, 3, 0]  # heading e is reached by a RotateLeft from e + 1
+_AFTER_RIGHT = [3, 0, 1, 2]  # and by a RotateRight from e - 1
+
+
+def pose_bfs_batch(walk: np.ndarray, x0: np.ndarray, y0: np.ndarray, d0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`pose_bfs` for M searches at once, one breadth-first layer per iteration as array
+    operations: ``walk`` (M, S, S), start poses (M,); returns ``(dist, first)`` (M, S, S, 4), equal
+    to M calls of :func:`pose_bfs`.
+
+    Why the first actions agree: :func:`pose_bfs` queues the start's successors in the order
+    MoveAhead, RotateLeft, RotateRight, and a pose's first action is that of the pose that found
+    it, so every layer of its queue holds first the poses whose first action is MoveAhead, then
+    RotateLeft, then RotateRight. A pose is found by the first of its predecessors in the previous
+    layer, i.e. one of the lowest group: its first action is the least, in that order, of its
+    predecessors' in the previous layer. That minimum is what each layer here takes."""
+    walk = np.asarray(walk, dtype=bool)
+    m, s = walk.shape[0], walk.shape[1]
+    rows = np.arange(m)
+    x0, y0, d0 = (np.asarray(v, dtype=np.int64).reshape(m) for v in (x0, y0, d0))
+    # heading-major (M, 4, S, S) internally; rank: 0 MoveAhead, 1 RotateLeft, 2 RotateRight first, 3 none
+    layer = np.zeros((m, 4, s, s), dtype=np.int16)  # 1 + distance where reached
+    rank = np.full((m, 4, s, s), 3, dtype=np.int8)
+    layer[rows, d0, x0, y0] = 1
+    # layer 1: the start's own successors, each its own first action
+    fx = x0 + _DX[d0]
+    fy = y0 + _DY[d0]
+    ok = walk[rows, fx, fy]
+    layer[rows[ok], d0[ok], fx[ok], fy[ok]] = 2
+    rank[rows[ok], d0[ok], fx[ok], fy[ok]] = 0
+    for r, nd in ((1, (d0 - 1) % 4), (2, (d0 + 1) % 4)):
+        layer[rows, nd, x0, y0] = 2
+        rank[rows, nd, x0, y0] = r
+    unreached = layer == 0
+    src = np.where(layer == 2, rank, np.int8(3))
+    blocked = np.repeat(~walk[:, None], 4, axis=1)
+    moved = np.full_like(src, 3)
+    k = 2
+    while True:
+        cand = np.minimum(src[:, _AFTER_LEFT], src[:, _AFTER_RIGHT])
+        moved[:, 0, 1:, :] = src[:, 0, :-1, :]  # east: from x - 1
+        moved[:, 1, :, 1:] = src[:, 1, :, :-1]  # south: from y - 1
+        moved[:, 2, :-1, :] = src[:, 2, 1:, :]  # west: from x + 1
+        moved[:, 3, :, :-1] = src[:, 3, :, 1:]  # north: from y + 1
+        np.putmask(moved, blocked, 3)
+        np.minimum(cand, moved, out=cand)
+        np.putmask(cand, ~unreached, 3)
+        new = cand < 3
+        if not new.any():
+            break
+        k += 1
+        np.putmask(layer, new, k)
+        np.putmask(rank, new, cand)
+        unreached &= ~new
+        src = cand
+    dist = np.where(layer > 0, layer.astype(np.int64) - 1, _UNREACHED).transpose(0, 2, 3, 1)
+    return np.ascontiguousarray(dist), np.ascontiguousarray(_RANK_ACTION[rank].transpose(0, 2, 3, 1))
+
+
 def facing_poses(cell: tuple[int, int]) -> list[tuple[int, int, int]]:
     """The poses whose front cell is ``cell``."""
     x, y = cell
@@ -133,10 +194,16 @@ class RearrangementExpert(Expert):
 
     def act(self, env: gym.Env) -> int:
         task = env.unwrapped
-        m = self._mem(task)
         walk = task.cell_kind == EMPTY
         x0, y0 = task.agent_pos
         dist, first = pose_bfs(walk, int(x0), int(y0), int(task.agent_dir))
+        return self.decide(task, walk, dist, first)
+
+    def decide(self, task, walk: np.ndarray, dist: np.ndarray, first: np.ndarray) -> int:
+        """The action for ``task``'s state given its free floor ``walk`` and the shortest paths
+        from the agent's pose (:func:`pose_bfs`, or a row of :func:`pose_bfs_batch`): everything
+        :meth:`act` does after the search (the batched engine searches for many envs at once)."""
+        m = self._mem(task)
         goals = task.goal_cells
         if task.held >= 0:
             j = task.held

@@ -6,8 +6,8 @@ action spaces, rewards, done flags, infos and exact-resume state) for a task tha
 Python per env in a step:
 
 * the frozen agent runs once for the batch (as in ``HelpVectorEnv``);
-* the expert's actions are the engine's for the whole batch (a table lookup), taken where the
-  expert acts;
+* the expert's actions are the engine's for the whole batch, asked where the expert acts (a table
+  lookup for ObjectNav; for rearrangement a batched search plus the expert's per-env decision);
 * the Ask4Help rewards (:func:`~ask4help.help.rewards.ask_rewards`) are computed on the arrays;
 * the help metrics of each episode (expert steps, longest expert span, help requests, whether
   the last step was the expert's) are running counters per env, so an episode's metrics exist
@@ -26,10 +26,12 @@ whole batch's actions with one ``torch.multinomial`` call on one seeded generato
 (``agent_noise="episode"``, one generator per episode, an evaluation option) would need a call per
 env per step, so it is refused here: evaluation runs on the reference loop.
 
+The task's own episode metrics (``Task.metric_keys``: rearrangement's ``fixed_strict``,
+``misplaced``, ``energy``) are whatever the engine's :class:`~ask4help.envs.batched_engine.BatchStep`
+carries in ``metrics``, passed on for every ended or cut episode with no name known here.
+
 Not here: ``finished_who`` (the reference's per-step record of who acted in each finished
-episode, used by the evaluation runner); the task's own extra ``metric_keys`` (a task with them is
-refused by ``make_help_env``: a :class:`~ask4help.envs.batched_engine.BatchStep` does not carry
-them).
+episode, used by the evaluation runner).
 """
 
 from __future__ import annotations
@@ -126,7 +128,7 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
         want = ask == EXPERT
         expert_acts = want if self.loop.budget is None else want & (self.expert_steps < self.loop.budget)
         first = expert_acts & (self.expert_steps == 0)
-        actions = np.where(expert_acts, self.engine.expert_actions(), self.agent_action)
+        actions = np.where(expert_acts, self.engine.expert_actions(expert_acts), self.agent_action)
         # the episode's help record, as running counters
         self.steps += 1
         self.expert_steps += expert_acts
@@ -228,6 +230,7 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
             "spl": np.where(cut, 0.0, out.spl.astype(np.float64)),
             "episode_length": out.episode_length.astype(np.float64),
             "dist_to_target": out.dist_to_target.astype(np.float64),
+            **{k: np.asarray(v, dtype=np.float64) for k, v in out.metrics.items()},
             "expert_proportion": self.expert_steps / n,
             "expert_actions": self.expert_steps.astype(np.float64),
             "asked_at_all": asked.astype(np.float64),

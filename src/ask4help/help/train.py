@@ -66,11 +66,14 @@ def make_help_env(
         if expert is not None:
             raise Ask4HelpError("the batched engine answers with the task's own expert; another expert needs "
                                 "the reference engine")
-        if task.metric_keys:
-            raise Ask4HelpError(f"task {task.name!r} reports its own episode metrics ({', '.join(task.metric_keys)}), "
-                                "which a batched engine's step does not carry: use the reference engine")
+        batch = task.batched_engine(split, num_envs, schedule)
+        given = tuple(getattr(batch, "metric_keys", ()))
+        if set(given) != set(task.metric_keys):
+            raise Ask4HelpError(f"task {task.name!r} reports its own episode metrics "
+                                f"({', '.join(task.metric_keys) or 'none'}) but its batched engine gives "
+                                f"{', '.join(given) or 'none'}: they must be the same (or use the reference engine)")
         return BatchedHelpVectorEnv(
-            task.batched_engine(split, num_envs, schedule),
+            batch,
             agent,
             setup.rewards,
             setup.loop,

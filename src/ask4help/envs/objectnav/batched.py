@@ -54,6 +54,7 @@ class BatchedObjectNav:
     draws its episodes from a split with :meth:`drawn`. Call :meth:`reset` before stepping."""
 
     num_actions = NUM_ACTIONS
+    metric_keys: tuple[str, ...] = ()
 
     def __init__(self, episodes: Sequence[Sequence[Episode]] | None = None, cfg: ObjectNavConfig = ObjectNavConfig(),
                  *, split: str | None = None, num_envs: int | None = None):
@@ -178,8 +179,9 @@ class BatchedObjectNav:
     def observations(self) -> dict[str, np.ndarray]:
         return {"image": self.obs_image[self.pose], "direction": self.pose % 4, "target": self.target.copy()}
 
-    def expert_actions(self) -> np.ndarray:
-        """(N,) the shortest-path expert's action in every env (a table lookup)."""
+    def expert_actions(self, mask: np.ndarray | None = None) -> np.ndarray:
+        """(N,) the shortest-path expert's action in every env (a table lookup; it has no memory,
+        so ``mask`` changes nothing)."""
         return self.expert[self.target, self.pose]
 
     def distance_to_target(self) -> np.ndarray:

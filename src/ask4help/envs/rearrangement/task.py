@@ -2,7 +2,8 @@
 
 Everything task-specific that commands need lives here: the env, the heuristic expert, the fixed
 episodes (the versioned val/test lists; train splits are drawn by seed), the ``--scene`` filter,
-the built-in agent, the shipped checkpoints and the task's metrics (``fixed_strict``, ``misplaced``, ``energy``).
+the built-in agent, the shipped checkpoints, the task's metrics (``fixed_strict``, ``misplaced``, ``energy``)
+and the batched engine (``envs/rearrangement/batched.py``) that ``ask4help train`` runs on by default.
 """
 
 from __future__ import annotations
@@ -69,6 +70,17 @@ def _make_env(name: str):
     return make_env
 
 
+def _batched_engine(name: str):
+    def make_batched_engine(split, num_envs, schedule=None):
+        from ask4help.envs.rearrangement.batched import BatchedRearrangement
+
+        if schedule is not None:
+            return BatchedRearrangement(schedule, task_config(name))
+        return BatchedRearrangement.drawn(split, num_envs, task_config(name))
+
+    return make_batched_engine
+
+
 def _expert():
     from ask4help.experts.rearrangement import RearrangementExpert
 
@@ -99,6 +111,7 @@ def rearrangement_task(name: str) -> Task:
         shipped={"agent": f"agent_{name}.safetensors", "policy": f"ask4help_{name}.safetensors"},
         config=task_config(name),
         noise_actions=(0, 1, 2, 3, 4, 5),  # every action but Done
+        make_batched_engine=_batched_engine(name),  # envs/rearrangement/batched.py: `train` runs on it by default
         # no ask_rewards: the graded default. The paper's RoomR recipe (`--reward-configs roomr`, its
         # dense energy term at weight 1) made the policy ask on 71-88% of steps (README, "Rearrangement")
     )

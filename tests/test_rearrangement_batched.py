@@ -1,0 +1,174 @@
+"""The batched rearrangement engine is exactly RearrangementEnv, step for step, on every val and test
+scene: observations, rewards, terminations, truncations, episode metrics (fixed_strict, misplaced,
+energy, success) and the expert's actions, over random action sequences with autoreset; drawn
+training episodes too; its state round-trips through JSON, the expert's memory included."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ask4help.config import RearrangementConfig
+from ask4help.envs.rearrangement.batched import BatchedRearrangement
+from ask4help.envs.rearrangement.env import RearrangementEnv
+from ask4help.envs.rearrangement.episodes import load_episodes
+from ask4help.envs.rearrangement.task import tiny_config
+from ask4help.errors import Ask4HelpError
+from ask4help.experts.rearrangement import RearrangementExpert, pose_bfs, pose_bfs_batch
+
+KEYS = ("success", "fixed_strict", "misplaced", "energy", "episode_length")
+
+
+def _same(a: float, b: float) -> bool:
+    return a == b or (math.isnan(a) and math.isnan(b))
+
+
+class _Reference:
+    """N RearrangementEnvs playing a schedule (or drawing), one expert, as the help loop runs them."""
+
+    def __init__(self, split, cfg, schedule=None, num_envs=None):
+        self.schedule = schedule
+        n = len(schedule) if schedule is not None else num_envs
+        self.envs = [RearrangementEnv(split, cfg) for _ in range(n)]
+        self.cursor = [0] * n
+        self.expert = RearrangementExpert()
+
+    def reset(self, i, seed=None):
+        if self.schedule is None:
+            obs, _ = self.envs[i].reset(seed=seed)
+            return obs
+        row = self.schedule[i]
+        obs, _ = self.envs[i].reset(options={"episode": row[self.cursor[i] % len(row)]})
+        self.cursor[i] += 1
+        return obs
+
+
+def _check(batch: BatchedRearrangement, ref: _Reference, steps: int, seed: int, expert_p: float,
+           ask_p=1.0, seed_reset: int | None = None, p_done: float = 0.02) -> tuple[int, int]:
+    """Step both with the same actions (the expert's where it is asked and acts, else random);
+    assert everything equal. Returns (episodes ended, of which truncated)."""
+    n = batch.num_envs
+    rng = np.random.default_rng(seed)
+    ref_obs = [ref.reset(i, None if seed_reset is None else seed_reset + i) for i in range(n)]
+    obs = batch.reset(seed=seed_reset)
+    ended = truncated = 0
+    for t in range(steps):
+        for i in range(n):
+            for k in ("image", "goal_image"):
+                assert np.array_equal(obs[k][i], ref_obs[i][k]), (t, i, k)
+            assert obs["direction"][i] == ref_obs[i]["direction"] and obs["held"][i] == ref_obs[i]["held"], (t, i)
+        assert obs["image"].dtype == np.uint8 and obs["direction"].dtype == obs["held"].dtype == np.int64
+        asked = rng.random(n) < ask_p
+        expert = batch.expert_actions(asked)
+        assert expert[asked].tolist() == [ref.expert.act(ref.envs[i]) for i in np.flatnonzero(asked)], t
+        follow = asked & (rng.random(n) < expert_p)
+        # random actions with a rare Done, so episodes also run to the step limit
+        p = np.array([0.2, 0.2, 0.3, 0.1, 0.1, 0.1, 0.0])
+        p[:6] *= (1 - p_done) / p[:6].sum()
+        p[6] = p_done
+        actions = np.where(follow, expert, rng.choice(7, n, p=p))
+        out = batch.step(actions)
+        obs = out.obs
+        for i, env in enumerate(ref.envs):
+            o, r, term, trunc, info = env.step(int(actions[i]))
+            assert out.reward[i] == r and out.terminated[i] == term and out.truncated[i] == trunc, (t, i)
+            m = info["episode_metrics"] if term or trunc else env.episode_metrics()  # a cut reads them too
+            got = {"success": out.success[i], "episode_length": out.episode_length[i],
+                   **{k: v[i] for k, v in out.metrics.items()}}
+            if term or trunc:
+                assert all(_same(got[k], m[k]) for k in KEYS), (t, i, got, m)
+                assert math.isnan(out.spl[i]) and math.isnan(out.dist_to_target[i])
+                o = ref.reset(i)
+                ended += 1
+                truncated += bool(trunc)
+            else:
+                assert all(_same(got[k], m[k]) for k in KEYS if k != "success"), (t, i, got, m)
+            ref_obs[i] = o
+    return ended, truncated
+
+
+@pytest.mark.parametrize("split", ["val", "test"])
+def test_every_scene_step_for_step(split):
+    """30 envs, two per scene (episodes 0-9 and 10-19 of each scene, in order), 70 steps: every
+    val / test scene, the expert asked at random and mostly followed where asked."""
+    cfg = RearrangementConfig()
+    episodes = load_episodes(split, cfg)
+    num_envs = 30
+    schedule = [episodes[(i // 2) * 20 + (i % 2) * 10:][:10] for i in range(num_envs)]
+    assert len({row[0].scene_id for row in schedule}) == 15
+    ended, _ = _check(BatchedRearrangement(schedule, cfg), _Reference(split, cfg, schedule), 70, seed=1,
+                      expert_p=0.8, ask_p=0.5)
+    assert ended > 20
+
+
+def test_long_sequences_to_the_step_limit():
+    """Five val scenes over 450 steps: episodes end by Done (the expert's, right or wrong, and
+    rare random ones) and by the 200-step limit; objects are picked up, parked, dropped and toggled."""
+    cfg = RearrangementConfig()
+    episodes = load_episodes("val", cfg)
+    schedule = [episodes[i * 20 + 10:i * 20 + 20] for i in (0, 3, 7, 11, 14)]
+    ended, truncated = _check(BatchedRearrangement(schedule, cfg), _Reference("val", cfg, schedule), 450, seed=2,
+                              expert_p=0.9, ask_p=np.array([1.0, 1.0, 0.3, 0.05, 0.0]), p_done=0.002)
+    assert ended > 10 and truncated >= 3
+
+
+def test_drawn_training_episodes_tiny():
+    """rearrangement-tiny's train-ask, each env drawing its episodes from its seeded generator."""
+    cfg = tiny_config()
+    ended, truncated = _check(BatchedRearrangement.drawn("train-ask", 8, cfg), _Reference("train-ask", cfg, None, 8),
+                              300, seed=3, expert_p=0.6, ask_p=0.7, seed_reset=5)
+    assert ended > 30 and truncated >= 1
+
+
+def test_batched_search_is_the_per_env_search():
+    rng = np.random.default_rng(0)
+    for s in (6, 9, 11):
+        walk = np.zeros((40, s, s), dtype=bool)
+        walk[:, 1:-1, 1:-1] = rng.random((40, s - 2, s - 2)) < 0.7
+        starts = []
+        for w in walk:
+            w[1, 1] = True
+            c = np.argwhere(w)
+            starts.append((*c[rng.integers(len(c))], int(rng.integers(4))))
+        x, y, d = np.array(starts).T
+        dist, first = pose_bfs_batch(walk, x, y, d)
+        for k in range(len(walk)):
+            rd, rf = pose_bfs(walk[k], int(x[k]), int(y[k]), int(d[k]))
+            assert np.array_equal(dist[k], rd) and np.array_equal(first[k], rf), (s, k)
+
+
+def test_state_round_trips_through_json():
+    cfg = tiny_config()
+
+    def run(engine, steps, rng):
+        outs = []
+        for _ in range(steps):
+            ask = rng.random(engine.num_envs) < 0.6
+            ex = engine.expert_actions(ask)
+            out = engine.step(np.where(ask, ex, rng.integers(0, 6, engine.num_envs)))
+            outs.append((out, ex))
+        return outs
+
+    a = BatchedRearrangement.drawn("train-ask", 5, cfg)
+    a.reset(seed=1)
+    run(a, 45, np.random.default_rng(0))
+    b = BatchedRearrangement.drawn("train-ask", 5, cfg)
+    b.reset(seed=77)
+    b.set_state(json.loads(json.dumps(a.get_state())))
+    for (oa, ea), (ob, eb) in zip(run(a, 150, np.random.default_rng(9)), run(b, 150, np.random.default_rng(9))):
+        assert np.array_equal(ea, eb) and np.array_equal(oa.reward, ob.reward)
+        assert np.array_equal(oa.terminated, ob.terminated) and np.array_equal(oa.truncated, ob.truncated)
+        assert all(np.array_equal(oa.obs[k], ob.obs[k]) for k in oa.obs)
+        assert all(np.array_equal(oa.metrics[k], ob.metrics[k]) for k in oa.metrics)
+
+
+def test_bad_actions_and_schedules_are_refused():
+    batch = BatchedRearrangement([load_episodes("val")[:2]] * 2)
+    batch.reset()
+    with pytest.raises(Ask4HelpError, match="0..6"):
+        batch.step(np.array([0, 7]))
+    with pytest.raises(Ask4HelpError, match="episode list per env"):
+        BatchedRearrangement([[], []])
