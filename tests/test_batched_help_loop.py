@@ -30,10 +30,10 @@ def _untrained_agent(task):
     return freeze(task.new_agent(task.env("val")))
 
 
-def _shipped_agent():
+def _shipped_agent(task: str = "objectnav"):
     from ask4help.cli.common import load_agent_or_default
 
-    return load_agent_or_default("objectnav", None)[0]
+    return load_agent_or_default(task, None)[0]
 
 
 def _assert_same_infos(a: dict, b: dict, where) -> None:
@@ -44,7 +44,9 @@ def _assert_same_infos(a: dict, b: dict, where) -> None:
     ea, eb = a["episode_metrics"], b["episode_metrics"]
     assert set(ea) == set(eb), (where, sorted(set(ea) ^ set(eb)))
     for k in ea:
-        assert ea[k].dtype == eb[k].dtype and np.array_equal(ea[k], eb[k]), (where, k, ea[k], eb[k])
+        # NaN where a task has no such metric (rearrangement's spl and dist_to_target)
+        assert ea[k].dtype == eb[k].dtype and np.array_equal(ea[k], eb[k], equal_nan=ea[k].dtype.kind == "f"), (
+            where, k, ea[k], eb[k])
 
 
 def _run_both(ref: HelpVectorEnv, fast: BatchedHelpVectorEnv, steps: int, seed: int, ask_p: float) -> int:
@@ -110,6 +112,34 @@ def test_fixed_reward_config_and_argmax_agent():
     assert _run_both(ref, fast, 300, seed=0, ask_p=0.1) >= 16
 
 
+def test_rearrangement_tiny_training_episodes_step_for_step():
+    """rearrangement-tiny's train-ask, episodes drawn by each env; an untrained agent (random Dones,
+    time-outs, objects moved about), the expert asked at random (its memory depends on where it was
+    asked), the task's own metrics (fixed_strict, misplaced, energy) in the infos."""
+    task = get_task("rearrangement-tiny")
+    agent = _untrained_agent(task)
+    setup = HelpSetup(task=task.name)
+    ref = make_help_env(setup, agent, "train-ask", 8, task=task)
+    fast = make_help_env(setup, agent, "train-ask", 8, task=task, engine="batched")
+    assert isinstance(fast, BatchedHelpVectorEnv) and fast.single_observation_space == ref.single_observation_space
+    assert _run_both(ref, fast, 250, seed=3, ask_p=0.3) > 30
+
+
+def test_rearrangement_val_slice_with_budget_step_limit_and_dense_term():
+    """A slice of rearrangement val (the fixed episodes, scheduled), the shipped agent, a budget,
+    the M x N step limit (a cut episode still reports its fixed_strict / misplaced / energy) and the
+    dense energy term."""
+    task = get_task("rearrangement")
+    agent = _shipped_agent("rearrangement")
+    setup = HelpSetup(task="rearrangement", rewards=AskRewardConfig.paper(task_reward_weight=1.0),
+                      loop=HelpLoopConfig(budget=25, step_limit=60))
+    episodes = task.episodes("val")[::10]
+    kw = dict(task=task, episodes=episodes)
+    ref = make_help_env(setup, agent, "val", 10, **kw)
+    fast = make_help_env(setup, agent, "val", 10, engine="batched", **kw)
+    assert _run_both(ref, fast, 150, seed=12, ask_p=0.4) > 15
+
+
 def test_state_round_trips_through_json():
     task = get_task("objectnav-tiny")
     agent = _untrained_agent(task)
@@ -153,6 +183,25 @@ def test_training_on_either_engine_gives_the_same_weights():
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
 
 
+def test_rearrangement_training_on_either_engine_gives_the_same_weights():
+    task = get_task("rearrangement-tiny")
+    agent = _untrained_agent(task)
+    setup = HelpSetup(task=task.name)
+    cfg = PPOConfig(total_steps=2 * 8 * 32, num_envs=8, num_steps=32, num_minibatches=2, update_epochs=2,
+                    lr=1e-3, checkpoint_every=0, log_every=0, seed=4, torch_threads=1)
+    weights, stats = [], []
+    for engine in ("reference", "batched"):
+        tr = help_policy_trainer(setup, agent, cfg, None, engine=engine)
+        s = tr.train(progress=False)
+        tr.close()
+        weights.append(tr.policy.state_dict())
+        stats.append({k: v for k, v in s.items() if k != "perf/fps"})
+    assert stats[0].keys() == stats[1].keys() and "episode/fixed_strict" in stats[0], sorted(stats[0])
+    assert all(v == stats[1][k] or (v != v and stats[1][k] != stats[1][k]) for k, v in stats[0].items())
+    assert stats[0]["episode/count"] > 10
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+
+
 def test_refusals():
     task = get_task("objectnav-tiny")
     agent = _untrained_agent(task)
@@ -163,7 +212,7 @@ def test_refusals():
         make_help_env(HelpSetup(task=task.name), agent, "train-ask", 2, task=task, engine="batched",
                       expert=task.make_expert())
     with_metrics = replace(task, name="objectnav-tiny-with-metrics", metric_keys=("energy",))
-    with pytest.raises(Ask4HelpError, match="its own episode metrics"):
+    with pytest.raises(Ask4HelpError, match="its batched engine gives none"):
         make_help_env(HelpSetup(task=task.name), agent, "train-ask", 2, task=with_metrics, engine="batched")
     no_engine = replace(task, name="objectnav-tiny-no-engine", make_batched_engine=None)
     assert no_engine.engines == ("reference",) and task.default_engine == "batched"
@@ -210,7 +259,7 @@ def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, 
 @pytest.mark.parametrize("task, args, message", [
     ("objectnav-tiny", ("--engine", "fast"), "unknown --engine 'fast'"),
     ("objectnav-tiny", ("--device", "tpu"), "unknown --device 'tpu'"),
-    ("rearrangement-tiny", ("--engine", "batched"), "has no batched engine"),
+    ("objectnav3d-tiny", ("--engine", "batched"), "has no batched engine"),
 ])
 def test_train_cli_bad_engine_and_device(run_cli, tmp_path, task, args, message):
     code, _, err = run_cli("train", "--task", task, "--out", str(tmp_path / "x"), *args)

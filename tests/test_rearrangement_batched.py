@@ -47,13 +47,17 @@ class _Reference:
 
 
 def _check(batch: BatchedRearrangement, ref: _Reference, steps: int, seed: int, expert_p: float,
-           ask_p=1.0, seed_reset: int | None = None, p_done: float = 0.02) -> tuple[int, int]:
+           ask_p=1.0, seed_reset: int | None = None, p_done: float = 0.02, prepare=None) -> tuple[int, int]:
     """Step both with the same actions (the expert's where it is asked and acts, else random);
-    assert everything equal. Returns (episodes ended, of which truncated)."""
+    assert everything equal. Returns (episodes ended, of which truncated). ``prepare(batch, ref)``
+    may set both to other states after the reset."""
     n = batch.num_envs
     rng = np.random.default_rng(seed)
     ref_obs = [ref.reset(i, None if seed_reset is None else seed_reset + i) for i in range(n)]
     obs = batch.reset(seed=seed_reset)
+    if prepare is not None:
+        prepare(batch, ref)
+        ref_obs, obs = [e._obs() for e in ref.envs], batch.observations()
     ended = truncated = 0
     for t in range(steps):
         for i in range(n):
@@ -113,6 +117,45 @@ def test_long_sequences_to_the_step_limit():
     ended, truncated = _check(BatchedRearrangement(schedule, cfg), _Reference("val", cfg, schedule), 450, seed=2,
                               expert_p=0.9, ask_p=np.array([1.0, 1.0, 0.3, 0.05, 0.0]), p_done=0.002)
     assert ended > 10 and truncated >= 3
+
+
+def _blocked_goal_states(batch: BatchedRearrangement, ref: _Reference) -> None:
+    """In every env: a moved object j held, another object standing on j's goal cell, so the expert
+    must give j up for now and park it (and, later, fail again or come back to it). Set through
+    both ``set_state`` (the batch's from the env's)."""
+    state = batch.get_state()
+    for i, env in enumerate(ref.envs):
+        s = env.get_state()
+        e = env.episode
+        j = next(j for j in range(len(e.goal_cells))
+                 if e.start_cells[j] != e.goal_cells[j] and tuple(s["pose"][:2]) != e.goal_cells[j])
+        k = (j + 1) % len(e.goal_cells)
+        cells = [list(c) for c in s["cells"]]
+        cells[j], cells[k] = [-1, -1], list(e.goal_cells[j])
+        s.update(cells=cells, held=j)
+        env.set_state(s)
+        for key, value in (("cells", cells), ("held", j), ("steps", s["step_count"])):
+            state[key][i] = value
+    batch.set_state(state)
+
+
+def test_expert_parks_and_gives_up_step_for_step():
+    """The expert's failure and parking path (a held object whose goal cell is taken), one episode
+    of every val scene, the expert in charge: its memory (failures, parking, target) agrees."""
+    from ask4help.experts.rearrangement import RearrangementExpert
+
+    cfg = RearrangementConfig()
+    episodes = load_episodes("val", cfg)
+    schedule = [[episodes[i * 20 + 19]] for i in range(15)]
+    parks = []
+    original = RearrangementExpert._park
+    RearrangementExpert._park = lambda self, *a: parks.append(1) or original(self, *a)
+    try:
+        ref = _Reference("val", cfg, schedule)
+        _check(BatchedRearrangement(schedule, cfg), ref, 40, seed=5, expert_p=1.0, prepare=_blocked_goal_states)
+    finally:
+        RearrangementExpert._park = original
+    assert len(parks) > 2 * 15  # both sides parked in every env
 
 
 def test_drawn_training_episodes_tiny():
