@@ -224,14 +224,14 @@ def test_refusals():
         loop.step(np.array([0, 2]))
 
 
-def _agent_file(tmp_path):
+def _agent_file(tmp_path, name: str = "objectnav-tiny"):
     from ask4help.agents.registry import AGENT_KIND
     from ask4help.checkpoint import observation_spec, save_checkpoint
     from ask4help.config import AgentConfig, to_dict
 
-    task = get_task("objectnav-tiny")
+    task = get_task(name)
     env = task.env("train-ask")
-    path = tmp_path / "agent.safetensors"
+    path = tmp_path / f"agent_{name}.safetensors"
     save_checkpoint(path, _untrained_agent(task).state_dict(), {
         "kind": AGENT_KIND, "task": task.name,
         "observation_spec": observation_spec(env.observation_space), "model_config": to_dict(AgentConfig())})
@@ -254,6 +254,31 @@ def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, 
     assert all(torch.equal(models["default"][k], models["reference"][k]) for k in models["default"])
     code, _, err = run_cli("train", "--resume", str(tmp_path / "default"), "--engine", "reference", "--no-progress")
     assert code == 2 and "--engine reference (the run's engine: batched)" in err and len(err.strip().splitlines()) == 1
+
+
+def test_train_cli_rearrangement_runs_batched_by_default_and_resumes_exactly(tmp_path, run_cli):
+    """`ask4help train --task rearrangement-tiny` runs on the batched engine, records it, and a run
+    killed after its first checkpoint resumes (engine state, expert memory and all) to the very
+    weights of the uninterrupted run."""
+    import shutil
+
+    agent = _agent_file(tmp_path, "rearrangement-tiny")
+    full = tmp_path / "full"
+    code, _, err = run_cli("train", "--task", "rearrangement-tiny", "--agent", str(agent), "--steps", "512",
+                           "--envs", "4", "--checkpoint-every", "256", "--no-progress", "--out", str(full))
+    assert code == 0, err
+    config = json.loads((full / "config.json").read_text())
+    assert config["run"]["extra"]["run"]["engine"] == "batched"
+    cut = tmp_path / "cut"
+    shutil.copytree(full, cut)
+    for d in (cut / "checkpoints").iterdir():
+        if int(d.name[5:]) > 256:
+            shutil.rmtree(d)
+    (cut / "model.safetensors").unlink()
+    code, _, err = run_cli("train", "--resume", str(cut), "--no-progress")
+    assert code == 0, err
+    a, b = load_checkpoint(full / "model.safetensors")[0], load_checkpoint(cut / "model.safetensors")[0]
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
 @pytest.mark.parametrize("task, args, message", [
