@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from ask4help.config import RearrangementConfig
+from ask4help.envs.rearrangement import batched
 from ask4help.envs.rearrangement.batched import BatchedRearrangement
 from ask4help.envs.rearrangement.env import RearrangementEnv
 from ask4help.envs.rearrangement.episodes import load_episodes
@@ -94,10 +95,13 @@ def _check(batch: BatchedRearrangement, ref: _Reference, steps: int, seed: int, 
     return ended, truncated
 
 
-@pytest.mark.parametrize("split", ["val", "test"])
-def test_every_scene_step_for_step(split):
+@pytest.mark.parametrize("split, search_from", [("val", None), ("test", 2)])
+def test_every_scene_step_for_step(split, search_from, monkeypatch):
     """30 envs, two per scene (episodes 0-9 and 10-19 of each scene, in order), 70 steps: every
-    val / test scene, the expert asked at random and mostly followed where asked."""
+    val / test scene, the expert asked at random and mostly followed where asked (its pose search
+    per env on val, batched over the queried envs on test)."""
+    if search_from is not None:
+        monkeypatch.setattr(batched, "BATCHED_SEARCH_FROM", search_from)
     cfg = RearrangementConfig()
     episodes = load_episodes(split, cfg)
     num_envs = 30
@@ -108,9 +112,11 @@ def test_every_scene_step_for_step(split):
     assert ended > 20
 
 
-def test_long_sequences_to_the_step_limit():
+def test_long_sequences_to_the_step_limit(monkeypatch):
     """Five val scenes over 450 steps: episodes end by Done (the expert's, right or wrong, and
-    rare random ones) and by the 200-step limit; objects are picked up, parked, dropped and toggled."""
+    rare random ones) and by the 200-step limit; objects are picked up, dropped and toggled. The
+    expert's search is batched (over however many envs ask)."""
+    monkeypatch.setattr(batched, "BATCHED_SEARCH_FROM", 2)
     cfg = RearrangementConfig()
     episodes = load_episodes("val", cfg)
     schedule = [episodes[i * 20 + 10:i * 20 + 20] for i in (0, 3, 7, 11, 14)]
@@ -139,9 +145,11 @@ def _blocked_goal_states(batch: BatchedRearrangement, ref: _Reference) -> None:
     batch.set_state(state)
 
 
-def test_expert_parks_and_gives_up_step_for_step():
+def test_expert_parks_and_gives_up_step_for_step(monkeypatch):
     """The expert's failure and parking path (a held object whose goal cell is taken), one episode
-    of every val scene, the expert in charge: its memory (failures, parking, target) agrees."""
+    of every val scene, the expert in charge (its search batched): its memory (failures, parking,
+    target) agrees."""
+    monkeypatch.setattr(batched, "BATCHED_SEARCH_FROM", 2)
     from ask4help.experts.rearrangement import RearrangementExpert
 
     cfg = RearrangementConfig()

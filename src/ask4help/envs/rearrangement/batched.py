@@ -24,14 +24,18 @@ random action sequences on every val and test scene).
 **The expert** (:class:`~ask4help.experts.rearrangement.RearrangementExpert`) is a planner, not a
 table: its answer depends on the current object layout and on what it remembers of the episode
 (failure counts, its target, whether it is parking). What is vectorised: the breadth-first
-search over poses, the bulk of a query, runs for all queried envs at once
-(:func:`~ask4help.experts.rearrangement.pose_bfs_batch`, one array step per BFS layer; a single
-query uses the per-env search, which is faster alone). What stays per env, and why: the
-decision after the search (ranking the misplaced objects by priority and path cost, and parking,
-which tests for each candidate drop cell that the free floor stays connected) is the expert's own
-:meth:`~ask4help.experts.rearrangement.RearrangementExpert.decide`, run on a light view of row i,
-because it branches on the per-episode memory and on a handful of objects; it is a few hundred
-microseconds per queried env (``benchmarks/bench_engine.py`` measures it). Because the expert
+search over poses, the bulk of a query (about 2/3 of its time), can run for all queried envs at
+once (:func:`~ask4help.experts.rearrangement.pose_bfs_batch`, one array step per BFS layer, equal
+to the per-env search). Its cost is set by the number of layers (the room's pose-graph diameter,
+~40 sequential array steps) more than by the number of envs, so it only pays from
+``BATCHED_SEARCH_FROM`` (32) queried envs at once; below that each queried env runs the per-env
+search (equal cost at 16, the batched one 1.6x faster at 64, on one core). What stays per env,
+and why: the decision after the search (ranking the misplaced objects by priority and path cost,
+and parking, which tests for each candidate drop cell that the free floor stays connected) is the
+expert's own :meth:`~ask4help.experts.rearrangement.RearrangementExpert.decide`, run on a light
+view of row i, because it branches on the per-episode memory and on a handful of objects
+(~130 µs per queried env; ``benchmarks/bench_rearrangement_engine.py`` measures both parts). The
+expert is only asked where it acts, so in training its cost scales with the help asked for. Because the expert
 remembers its queries, :meth:`expert_actions` answers only the envs it is asked for (the help
 loop asks where the expert acts, as the reference loop queries only there), and its memory is
 part of :meth:`get_state`.
@@ -67,6 +71,9 @@ METRIC_KEYS = ("fixed_strict", "misplaced", "energy")
 _DX = np.array([v[0] for v in rules.DIR_VEC], dtype=np.int64)
 _DY = np.array([v[1] for v in rules.DIR_VEC], dtype=np.int64)
 _EMPTY_ENC = (OBJECT_TO_IDX["empty"], 0, 0)
+# from this many queried envs the pose search runs batched (pose_bfs_batch); below, one search per env
+# is as fast or faster (measured on the default 9 x 9 rooms: equal at 16, batched 1.6x faster at 64)
+BATCHED_SEARCH_FROM = 32
 
 
 def view_offsets(v: int) -> tuple[np.ndarray, np.ndarray]:
@@ -399,14 +406,14 @@ class BatchedRearrangement:
         if len(idx) == 0:
             return out
         walk = self.cell_kind[idx] == EMPTY
-        if len(idx) == 1:
-            i = int(idx[0])
-            dist, first = pose_bfs(walk[0], int(self.x[i]), int(self.y[i]), int(self.d[i]))
-            dist, first = dist[None], first[None]
-        else:
+        if len(idx) >= BATCHED_SEARCH_FROM:
             dist, first = pose_bfs_batch(walk, self.x[idx], self.y[idx], self.d[idx])
+            for k, i in enumerate(idx.tolist()):
+                out[i] = self.expert.decide(self._views[i], walk[k], dist[k], first[k])
+            return out
         for k, i in enumerate(idx.tolist()):
-            out[i] = self.expert.decide(self._views[i], walk[k], dist[k], first[k])
+            dist, first = pose_bfs(walk[k], int(self.x[i]), int(self.y[i]), int(self.d[i]))
+            out[i] = self.expert.decide(self._views[i], walk[k], dist, first)
         return out
 
     # ----------------------------------------------------------------- step
