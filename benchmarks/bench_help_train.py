@@ -8,8 +8,9 @@ and where the batched path's time goes.
    frozen agent's forward (+ its action draw), the rest of the help loop, the policy's rollout
    forwards and buffer writes, and the PPO update.
 
-Run from the repository root or benchmarks/: `python benchmarks/bench_help_train.py` (FRAMES=N to
-change the end-to-end length; ENVS=N adds a batched row with --envs N; BEFORE=DIR adds a row for the
+Run from the repository root or benchmarks/: `python benchmarks/bench_help_train.py` (TASK=NAME for
+another task than objectnav, e.g. rearrangement; FRAMES=N to change the end-to-end length; REPEATS=N;
+BREAKDOWN=0 to skip part 2; ENVS=N adds a batched row with --envs N; BEFORE=DIR adds a row for the
 code in DIR/src, e.g. `git archive` of the commit before the batched loop, run with this venv). Pin
 it with `taskset -c 1` to measure one core.
 """
@@ -32,6 +33,7 @@ FRAMES = int(os.environ.get("FRAMES", 16 * 64 * 24))  # 24 updates of the defaul
 # every measurement is repeated, the commands interleaved, and the median kept: on a shared machine one
 # run can be 20% off
 REPEATS = int(os.environ.get("REPEATS", 3))
+TASK = os.environ.get("TASK", "objectnav")
 
 
 def machine() -> str:
@@ -54,7 +56,7 @@ def end_to_end(flags: list[str], frames: int, src: str | None = None) -> tuple[f
     if src is not None:
         env["PYTHONPATH"] = src
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "ask4help", "train", "--task", "objectnav", "--out", f"{tmp}/run", "--steps",
+        cmd = [sys.executable, "-m", "ask4help", "train", "--task", TASK, "--out", f"{tmp}/run", "--steps",
                str(frames), "--checkpoint-every", "0", "--no-progress", *flags]
         t = time.perf_counter()
         out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
@@ -87,14 +89,15 @@ def breakdown(engine: str, num_envs: int, updates: int = 8) -> dict[str, float]:
     from ask4help.help.train import HelpSetup, help_policy_trainer
 
     torch.set_num_threads(1)
-    agent, _ = load_agent_or_default("objectnav", None)
+    agent, _ = load_agent_or_default(TASK, None)
     cfg = replace(HELP_PPO, checkpoint_every=0, num_envs=num_envs)
-    tr = help_policy_trainer(HelpSetup(), agent, cfg, None, engine=engine)
+    tr = help_policy_trainer(HelpSetup(task=TASK), agent, cfg, None, engine=engine)
     tr.ppo_update(tr.collect_rollout())  # warm-up (pose tables, allocations)
     timer = Timer()
     loop = tr.envs
     if engine == "batched":
         loop.engine.step = timer.wrap("task engine step (+ expert)", loop.engine.step)
+        loop.engine.expert_actions = timer.wrap("task engine step (+ expert)", loop.engine.expert_actions)
     else:
         for env in loop.envs:
             env.step = timer.wrap("task engine step (+ expert)", env.step)
@@ -123,7 +126,7 @@ def breakdown(engine: str, num_envs: int, updates: int = 8) -> dict[str, float]:
 
 def main() -> None:
     print(f"machine: {machine()}; 1 torch thread per process")
-    print(f"\n`ask4help train --task objectnav` (its defaults), {FRAMES:,} frames each, same run, median of "
+    print(f"\n`ask4help train --task {TASK}` (its defaults), {FRAMES:,} frames each, same run, median of "
           f"{REPEATS} interleaved runs:\n")
     print("| command | frames/s, wall-clock incl. start-up | frames/s, training loop (perf/fps) |\n|---|---|---|")
     runs = [("--engine reference", ["--engine", "reference"], None), ("--engine batched", ["--engine", "batched"], None)]
@@ -143,6 +146,8 @@ def main() -> None:
     for name in rows:
         if name != "--engine reference":
             print(f"| ratio {name} / --engine reference | {rows[name][0] / ref[0]:.2f}x | {rows[name][1] / ref[1]:.2f}x |")
+    if os.environ.get("BREAKDOWN", "1") == "0":
+        return
     envs = int(os.environ.get("ENVS", 64))
     print(f"\nWhere the time goes (ms per 1,000 frames, default settings at 16 and {envs} envs, 8 updates after a "
           f"warm-up; the median of {REPEATS} runs; share: of that column's total):\n")

@@ -134,16 +134,18 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
 
     # 5. Ask4Help training on the batched engine (the fast path) and on the reference engine
     res["help"] = {engine: _help_run(ctx, engine) for engine in ("batched", "reference")}
+    res["help_rearrangement"] = {engine: _help_run(ctx, engine, "rearrangement-tiny")
+                                 for engine in ("batched", "reference")}
     return res
 
 
-def _help_run(ctx: DistContext, engine: str) -> dict:
-    """A short Ask4Help DD-PPO run on objectnav-tiny (untrained frozen agent) on one engine."""
+def _help_run(ctx: DistContext, engine: str, task_name: str = "objectnav-tiny") -> dict:
+    """A short Ask4Help DD-PPO run on a tiny task (untrained frozen agent) on one engine."""
     from ask4help.agents.base import freeze
     from ask4help.help.train import HelpSetup, help_policy_trainer
     from ask4help.tasks import get_task
 
-    task = get_task("objectnav-tiny")
+    task = get_task(task_name)
     torch.manual_seed(0)
     agent = freeze(task.new_agent(task.env("val")))
     cfg = _cfg(total_steps=3 * BATCH * 4, num_steps=4 * NUM_STEPS)
@@ -299,6 +301,27 @@ def test_help_training_on_the_batched_engine_under_ddp(ddp):
     wb, wr = runs[0]["batched"]["weights"], runs[0]["reference"]["weights"]
     assert all(torch.equal(wb[k], wr[k]) for k in wb)
     assert runs[0]["batched"]["stats"] == runs[0]["reference"]["stats"]
+
+
+def _same_stats(a: dict, b: dict) -> bool:
+    """Equal, NaN equal to NaN (rearrangement's spl and dist_to_target are NaN)."""
+    return a.keys() == b.keys() and all(v == b[k] or (v != v and b[k] != b[k]) for k, v in a.items())
+
+
+def test_rearrangement_help_training_on_the_batched_engine_under_ddp(ddp):
+    """The same on rearrangement-tiny: the batched rearrangement engine under DD-PPO trains the
+    reference engine's weights, ranks identical, with the task's own metrics in the stats."""
+    _, res = ddp
+    runs = [r["help_rearrangement"] for r in res]
+    assert runs[0]["batched"]["loop"] == "BatchedHelpVectorEnv"
+    for engine in ("batched", "reference"):
+        w0, w1 = runs[0][engine]["weights"], runs[1][engine]["weights"]
+        assert all(torch.equal(w0[k], w1[k]) for k in w0)
+        assert _same_stats(runs[0][engine]["stats"], runs[1][engine]["stats"])
+    wb, wr = runs[0]["batched"]["weights"], runs[0]["reference"]["weights"]
+    assert all(torch.equal(wb[k], wr[k]) for k in wb)
+    assert _same_stats(runs[0]["batched"]["stats"], runs[0]["reference"]["stats"])
+    assert "episode/fixed_strict" in runs[0]["batched"]["stats"]
 
 
 def test_single_process_context_and_plain_trainer(monkeypatch):

@@ -191,6 +191,22 @@ def test_batched_search_is_the_per_env_search():
             assert np.array_equal(dist[k], rd) and np.array_equal(first[k], rf), (s, k)
 
 
+@pytest.mark.parametrize("v", [3, 7, 11])
+def test_batched_occlusion_is_minigrids(v):
+    """process_vis (a table per view row; cell by cell above 9 x 9) against MiniGrid's own."""
+    from minigrid.core.grid import Grid
+    from minigrid.core.world_object import Wall
+
+    rng = np.random.default_rng(v)
+    see = rng.random((300, v, v)) < 0.6
+    got = batched.process_vis(see)
+    for k in range(len(see)):
+        grid = Grid(v, v)
+        for i, j in np.argwhere(~see[k]):
+            grid.set(int(i), int(j), Wall())
+        assert np.array_equal(grid.process_vis((v // 2, v - 1)), got[k]), k
+
+
 def test_state_round_trips_through_json():
     cfg = tiny_config()
 
