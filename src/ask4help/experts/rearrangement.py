@@ -73,8 +73,6 @@ def pose_bfs(walk: np.ndarray, x0: int, y0: int, d0: int) -> tuple[np.ndarray, n
 _RANK_ACTION = np.array([MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, -1], dtype=np.int64)
 _DX = np.array([v[0] for v in rules.DIR_VEC])
 _DY = np.array([v[1] for v in rules.DIR_VEC])
-_AFTER_LEFT = [1, 2, 3, 0]  # heading e is reached by a RotateLeft from e + 1
-_AFTER_RIGHT = [3, 0, 1, 2]  # and by a RotateRight from e - 1
 
 
 def pose_bfs_batch(walk: np.ndarray, x0: np.ndarray, y0: np.ndarray, d0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -95,6 +93,10 @@ def pose_bfs_batch(walk: np.ndarray, x0: np.ndarray, y0: np.ndarray, d0: np.ndar
     # heading-major (M, 4, S, S) internally; rank: 0 MoveAhead, 1 RotateLeft, 2 RotateRight first, 3 none
     layer = np.zeros((m, 4, s, s), dtype=np.int16)  # 1 + distance where reached
     rank = np.full((m, 4, s, s), 3, dtype=np.int8)
+    # the last layer's ranks (3 elsewhere), headings padded cyclically: [3, 0, 1, 2, 3, 0], so that
+    # the poses a RotateLeft (from heading e + 1) and a RotateRight (from e - 1) come from are views
+    src = np.full((m, 6, s, s), 3, dtype=np.int8)
+    core, after_left, after_right = src[:, 1:5], src[:, 2:6], src[:, 0:4]
     layer[rows, d0, x0, y0] = 1
     # layer 1: the start's own successors, each its own first action
     fx = x0 + _DX[d0]
@@ -105,28 +107,29 @@ def pose_bfs_batch(walk: np.ndarray, x0: np.ndarray, y0: np.ndarray, d0: np.ndar
     for r, nd in ((1, (d0 - 1) % 4), (2, (d0 + 1) % 4)):
         layer[rows, nd, x0, y0] = 2
         rank[rows, nd, x0, y0] = r
-    unreached = layer == 0
-    src = np.where(layer == 2, rank, np.int8(3))
-    blocked = np.repeat(~walk[:, None], 4, axis=1)
-    moved = np.full_like(src, 3)
+    closed = np.repeat(~walk[:, None], 4, axis=1) | (layer > 0)  # walls and reached poses
+    core[...] = np.where(layer == 2, rank, np.int8(3))
+    src[:, 0], src[:, 5] = src[:, 4], src[:, 1]
+    cand = np.empty((m, 4, s, s), dtype=np.int8)
+    new = np.empty((m, 4, s, s), dtype=bool)
     k = 2
     while True:
-        cand = np.minimum(src[:, _AFTER_LEFT], src[:, _AFTER_RIGHT])
-        moved[:, 0, 1:, :] = src[:, 0, :-1, :]  # east: from x - 1
-        moved[:, 1, :, 1:] = src[:, 1, :, :-1]  # south: from y - 1
-        moved[:, 2, :-1, :] = src[:, 2, 1:, :]  # west: from x + 1
-        moved[:, 3, :, :-1] = src[:, 3, :, 1:]  # north: from y + 1
-        np.putmask(moved, blocked, 3)
-        np.minimum(cand, moved, out=cand)
-        np.putmask(cand, ~unreached, 3)
-        new = cand < 3
+        np.minimum(after_left, after_right, out=cand)
+        # a MoveAhead: east from x - 1, south from y - 1, west from x + 1, north from y + 1
+        np.minimum(cand[:, 0, 1:, :], core[:, 0, :-1, :], out=cand[:, 0, 1:, :])
+        np.minimum(cand[:, 1, :, 1:], core[:, 1, :, :-1], out=cand[:, 1, :, 1:])
+        np.minimum(cand[:, 2, :-1, :], core[:, 2, 1:, :], out=cand[:, 2, :-1, :])
+        np.minimum(cand[:, 3, :, :-1], core[:, 3, :, 1:], out=cand[:, 3, :, :-1])
+        np.putmask(cand, closed, 3)
+        np.less(cand, 3, out=new)
         if not new.any():
             break
         k += 1
         np.putmask(layer, new, k)
         np.putmask(rank, new, cand)
-        unreached &= ~new
-        src = cand
+        closed |= new
+        core[...] = cand
+        src[:, 0], src[:, 5] = src[:, 4], src[:, 1]
     dist = np.where(layer > 0, layer.astype(np.int64) - 1, _UNREACHED).transpose(0, 2, 3, 1)
     return np.ascontiguousarray(dist), np.ascontiguousarray(_RANK_ACTION[rank].transpose(0, 2, 3, 1))
 

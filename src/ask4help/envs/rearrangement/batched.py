@@ -28,8 +28,8 @@ search over poses, the bulk of a query (about 2/3 of its time), can run for all 
 once (:func:`~ask4help.experts.rearrangement.pose_bfs_batch`, one array step per BFS layer, equal
 to the per-env search). Its cost is set by the number of layers (the room's pose-graph diameter,
 ~40 sequential array steps) more than by the number of envs, so it only pays from
-``BATCHED_SEARCH_FROM`` (32) queried envs at once; below that each queried env runs the per-env
-search (equal cost at 16, the batched one 1.6x faster at 64, on one core). What stays per env,
+``BATCHED_SEARCH_FROM`` (12) queried envs at once; below that each queried env runs the per-env
+search (the batched one is 1.3x faster at 16 envs asking, 2x at 64, on one core). What stays per env,
 and why: the decision after the search (ranking the misplaced objects by priority and path cost,
 and parking, which tests for each candidate drop cell that the free floor stays connected) is the
 expert's own :meth:`~ask4help.experts.rearrangement.RearrangementExpert.decide`, run on a light
@@ -73,8 +73,9 @@ _DX = np.array([v[0] for v in rules.DIR_VEC], dtype=np.int64)
 _DY = np.array([v[1] for v in rules.DIR_VEC], dtype=np.int64)
 _EMPTY_ENC = (OBJECT_TO_IDX["empty"], 0, 0)
 # from this many queried envs the pose search runs batched (pose_bfs_batch); below, one search per env
-# is as fast or faster (measured on the default 9 x 9 rooms: equal at 16, batched 1.6x faster at 64)
-BATCHED_SEARCH_FROM = 32
+# is as fast or faster (measured on the default 9 x 9 rooms, one core: equal at ~12, batched 1.3x faster
+# at 16, 1.7x at 32, 2x at 64)
+BATCHED_SEARCH_FROM = 12
 
 
 def view_offsets(v: int) -> tuple[np.ndarray, np.ndarray]:
