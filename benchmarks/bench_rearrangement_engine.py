@@ -1,7 +1,7 @@
 """The batched rearrangement engine (envs/rearrangement/batched.py) against gymnasium's SyncVectorEnv
 of RearrangementEnv, in the same run: env steps/s with random actions (autoreset included), then
-with an expert query in every env at every step, and where a batched expert query's time goes (the
-batched pose search against the per-env decision). Prints markdown tables; run it directly
+with an expert query in every env at every step, and where an expert query's time goes (the pose
+search, the reference's and the engine's, and the decision). Prints markdown tables; run it directly
 (`python benchmarks/bench_rearrangement_engine.py`, pinned with `taskset -c 0` for one core)."""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from table import print_table
 from ask4help.envs.rearrangement.batched import BatchedRearrangement
 from ask4help.envs.rearrangement.env import RearrangementEnv
 from ask4help.envs.rearrangement.episodes import load_episodes
-from ask4help.experts.rearrangement import RearrangementExpert, pose_bfs, pose_bfs_batch
+from ask4help.experts.rearrangement import RearrangementExpert, pose_bfs, pose_bfs_fast
 
 # random actions: few Dones (episodes run ~100 steps, as a trained agent's do), picks, drops and toggles
 P = np.array([0.2, 0.2, 0.33, 0.1, 0.07, 0.09, 0.01])
@@ -52,25 +52,25 @@ def batched_rate(n: int, steps: int, episodes, expert: bool) -> float:
 
 
 def expert_split(n: int, steps: int, episodes) -> tuple[float, float, float]:
-    """µs per queried env, every env queried at every step: the per-env pose search, the batched
-    pose search (over the n envs), the per-env decision."""
+    """µs per queried env, every env queried at every step: the reference's pose search
+    (pose_bfs), the batched engine's (pose_bfs_fast, equal), the per-env decision."""
     engine = BatchedRearrangement([episodes[i::n] for i in range(n)])
     engine.reset()
     rng = np.random.default_rng(0)
-    per_env = search = decide = 0.0
+    ref = fast = decide = 0.0
     for _ in range(steps):
         walk = engine.cell_kind == 0
         t = time.perf_counter()
         for i in range(n):
             pose_bfs(walk[i], int(engine.x[i]), int(engine.y[i]), int(engine.d[i]))
         t0 = time.perf_counter()
-        dist, first = pose_bfs_batch(walk, engine.x, engine.y, engine.d)
+        searches = [pose_bfs_fast(walk[i], int(engine.x[i]), int(engine.y[i]), int(engine.d[i])) for i in range(n)]
         t1 = time.perf_counter()
-        e = np.array([engine.expert.decide(engine._views[i], walk[i], dist[i], first[i]) for i in range(n)])
+        e = np.array([engine.expert.decide(engine._views[i], walk[i], *searches[i]) for i in range(n)])
         t2 = time.perf_counter()
-        per_env, search, decide = per_env + t0 - t, search + t1 - t0, decide + t2 - t1
+        ref, fast, decide = ref + t0 - t, fast + t1 - t0, decide + t2 - t1
         engine.step(np.where(rng.random(n) < 0.5, e, rng.choice(7, n, p=P)))
-    return tuple(1e6 * v / (n * steps) for v in (per_env, search, decide))
+    return tuple(1e6 * v / (n * steps) for v in (ref, fast, decide))
 
 
 def main() -> list[tuple[str, str]]:
@@ -86,12 +86,10 @@ def main() -> list[tuple[str, str]]:
                  (f"ratio batched x{n} / SyncVectorEnv x16", f"{rate / sync:.1f}x"),
                  (f"batched engine x{n} + expert per step, env steps/s", f"{rate_ex:,.0f}"),
                  (f"ratio batched x{n} + expert / SyncVectorEnv x16 + expert", f"{rate_ex / sync_ex:.1f}x")]
-    for n in (16, 64):
-        per_env, search, decide = expert_split(n, max(20, 1600 // n), episodes)
-        rows += [(f"expert query, {n} envs asking: pose search per env, µs per env", f"{per_env:,.0f}"),
-                 (f"expert query, {n} envs asking: pose search batched, µs per env", f"{search:,.0f}"),
-                 (f"expert query, {n} envs asking: decision per env (RearrangementExpert.decide), µs per env",
-                  f"{decide:,.0f}")]
+    ref, fast, decide = expert_split(16, 100, episodes)
+    rows += [("expert query: reference pose search (pose_bfs), µs", f"{ref:,.0f}"),
+             ("expert query: batched engine's pose search (pose_bfs_fast), µs", f"{fast:,.0f}"),
+             ("expert query: decision (RearrangementExpert.decide), µs", f"{decide:,.0f}")]
     print_table(rows, note="1 process, numpy")
     return rows
 

@@ -18,7 +18,7 @@ from ask4help.envs.rearrangement.env import RearrangementEnv
 from ask4help.envs.rearrangement.episodes import load_episodes
 from ask4help.envs.rearrangement.task import tiny_config
 from ask4help.errors import Ask4HelpError
-from ask4help.experts.rearrangement import RearrangementExpert, pose_bfs, pose_bfs_batch
+from ask4help.experts.rearrangement import RearrangementExpert, pose_bfs, pose_bfs_fast
 
 KEYS = ("success", "fixed_strict", "misplaced", "energy", "episode_length")
 
@@ -95,13 +95,10 @@ def _check(batch: BatchedRearrangement, ref: _Reference, steps: int, seed: int, 
     return ended, truncated
 
 
-@pytest.mark.parametrize("split, search_from", [("val", None), ("test", 2)])
-def test_every_scene_step_for_step(split, search_from, monkeypatch):
+@pytest.mark.parametrize("split", ["val", "test"])
+def test_every_scene_step_for_step(split):
     """30 envs, two per scene (episodes 0-9 and 10-19 of each scene, in order), 70 steps: every
-    val / test scene, the expert asked at random and mostly followed where asked (its pose search
-    per env on val, batched over the queried envs on test)."""
-    if search_from is not None:
-        monkeypatch.setattr(batched, "BATCHED_SEARCH_FROM", search_from)
+    val / test scene, the expert asked at random and mostly followed where asked."""
     cfg = RearrangementConfig()
     episodes = load_episodes(split, cfg)
     num_envs = 30
@@ -112,11 +109,9 @@ def test_every_scene_step_for_step(split, search_from, monkeypatch):
     assert ended > 20
 
 
-def test_long_sequences_to_the_step_limit(monkeypatch):
+def test_long_sequences_to_the_step_limit():
     """Five val scenes over 450 steps: episodes end by Done (the expert's, right or wrong, and
-    rare random ones) and by the 200-step limit; objects are picked up, dropped and toggled. The
-    expert's search is batched (over however many envs ask)."""
-    monkeypatch.setattr(batched, "BATCHED_SEARCH_FROM", 2)
+    rare random ones) and by the 200-step limit; objects are picked up, dropped and toggled."""
     cfg = RearrangementConfig()
     episodes = load_episodes("val", cfg)
     schedule = [episodes[i * 20 + 10:i * 20 + 20] for i in (0, 3, 7, 11, 14)]
@@ -145,11 +140,9 @@ def _blocked_goal_states(batch: BatchedRearrangement, ref: _Reference) -> None:
     batch.set_state(state)
 
 
-def test_expert_parks_and_gives_up_step_for_step(monkeypatch):
+def test_expert_parks_and_gives_up_step_for_step():
     """The expert's failure and parking path (a held object whose goal cell is taken), one episode
-    of every val scene, the expert in charge (its search batched): its memory (failures, parking,
-    target) agrees."""
-    monkeypatch.setattr(batched, "BATCHED_SEARCH_FROM", 2)
+    of every val scene, the expert in charge: its memory (failures, parking, target) agrees."""
     from ask4help.experts.rearrangement import RearrangementExpert
 
     cfg = RearrangementConfig()
@@ -174,21 +167,20 @@ def test_drawn_training_episodes_tiny():
     assert ended > 30 and truncated >= 1
 
 
-def test_batched_search_is_the_per_env_search():
+def test_the_layered_search_is_the_reference_search():
+    """pose_bfs_fast (the batched engine's) gives pose_bfs's distances and first actions."""
     rng = np.random.default_rng(0)
     for s in (6, 9, 11):
-        walk = np.zeros((40, s, s), dtype=bool)
-        walk[:, 1:-1, 1:-1] = rng.random((40, s - 2, s - 2)) < 0.7
-        starts = []
-        for w in walk:
-            w[1, 1] = True
-            c = np.argwhere(w)
-            starts.append((*c[rng.integers(len(c))], int(rng.integers(4))))
-        x, y, d = np.array(starts).T
-        dist, first = pose_bfs_batch(walk, x, y, d)
-        for k in range(len(walk)):
-            rd, rf = pose_bfs(walk[k], int(x[k]), int(y[k]), int(d[k]))
-            assert np.array_equal(dist[k], rd) and np.array_equal(first[k], rf), (s, k)
+        for _ in range(60):
+            walk = np.zeros((s, s), dtype=bool)
+            walk[1:-1, 1:-1] = rng.random((s - 2, s - 2)) < 0.7
+            walk[1, 1] = True
+            c = np.argwhere(walk)
+            x, y = (int(v) for v in c[rng.integers(len(c))])
+            d = int(rng.integers(4))
+            fd, ff = pose_bfs_fast(walk, x, y, d)
+            rd, rf = pose_bfs(walk, x, y, d)
+            assert np.array_equal(fd, rd) and np.array_equal(ff, rf), (s, x, y, d)
 
 
 @pytest.mark.parametrize("v", [3, 7, 11])

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import gymnasium as gym
 import numpy as np
@@ -70,68 +71,61 @@ def pose_bfs(walk: np.ndarray, x0: int, y0: int, d0: int) -> tuple[np.ndarray, n
     return np.array(dist).reshape(s, s, 4), np.array(first).reshape(s, s, 4)
 
 
-_RANK_ACTION = np.array([MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, -1], dtype=np.int64)
-_DX = np.array([v[0] for v in rules.DIR_VEC])
-_DY = np.array([v[1] for v in rules.DIR_VEC])
+@lru_cache(maxsize=16)
+def _pose_successors(s: int) -> tuple[list[int], list[int], list[int], list[int]]:
+    """Per flat pose ``(x * s + y) * 4 + d`` of an s x s room: the pose a MoveAhead leads to and
+    its cell (a corner, always a wall, where that would leave the room), and the poses after a
+    RotateLeft and a RotateRight."""
+    move, cell, left, right = [], [], [], []
+    for x in range(s):
+        for y in range(s):
+            for d, (dx, dy) in enumerate(rules.DIR_VEC):
+                nx, ny = x + dx, y + dy
+                inside = 0 <= nx < s and 0 <= ny < s
+                move.append((nx * s + ny) * 4 + d if inside else 0)
+                cell.append(nx * s + ny if inside else 0)
+                left.append((x * s + y) * 4 + (d - 1) % 4)
+                right.append((x * s + y) * 4 + (d + 1) % 4)
+    return move, cell, left, right
 
 
-def pose_bfs_batch(walk: np.ndarray, x0: np.ndarray, y0: np.ndarray, d0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`pose_bfs` for M searches at once, one breadth-first layer per iteration as array
-    operations: ``walk`` (M, S, S), start poses (M,); returns ``(dist, first)`` (M, S, S, 4), equal
-    to M calls of :func:`pose_bfs`.
-
-    Why the first actions agree: :func:`pose_bfs` queues the start's successors in the order
-    MoveAhead, RotateLeft, RotateRight, and a pose's first action is that of the pose that found
-    it, so every layer of its queue holds first the poses whose first action is MoveAhead, then
-    RotateLeft, then RotateRight. A pose is found by the first of its predecessors in the previous
-    layer, i.e. one of the lowest group: its first action is the least, in that order, of its
-    predecessors' in the previous layer. That minimum is what each layer here takes."""
-    walk = np.asarray(walk, dtype=bool)
-    m, s = walk.shape[0], walk.shape[1]
-    rows = np.arange(m)
-    x0, y0, d0 = (np.asarray(v, dtype=np.int64).reshape(m) for v in (x0, y0, d0))
-    # heading-major (M, 4, S, S) internally; rank: 0 MoveAhead, 1 RotateLeft, 2 RotateRight first, 3 none
-    layer = np.zeros((m, 4, s, s), dtype=np.int16)  # 1 + distance where reached
-    rank = np.full((m, 4, s, s), 3, dtype=np.int8)
-    # the last layer's ranks (3 elsewhere), headings padded cyclically: [3, 0, 1, 2, 3, 0], so that
-    # the poses a RotateLeft (from heading e + 1) and a RotateRight (from e - 1) come from are views
-    src = np.full((m, 6, s, s), 3, dtype=np.int8)
-    core, after_left, after_right = src[:, 1:5], src[:, 2:6], src[:, 0:4]
-    layer[rows, d0, x0, y0] = 1
-    # layer 1: the start's own successors, each its own first action
-    fx = x0 + _DX[d0]
-    fy = y0 + _DY[d0]
-    ok = walk[rows, fx, fy]
-    layer[rows[ok], d0[ok], fx[ok], fy[ok]] = 2
-    rank[rows[ok], d0[ok], fx[ok], fy[ok]] = 0
-    for r, nd in ((1, (d0 - 1) % 4), (2, (d0 + 1) % 4)):
-        layer[rows, nd, x0, y0] = 2
-        rank[rows, nd, x0, y0] = r
-    closed = np.repeat(~walk[:, None], 4, axis=1) | (layer > 0)  # walls and reached poses
-    core[...] = np.where(layer == 2, rank, np.int8(3))
-    src[:, 0], src[:, 5] = src[:, 4], src[:, 1]
-    cand = np.empty((m, 4, s, s), dtype=np.int8)
-    new = np.empty((m, 4, s, s), dtype=bool)
-    k = 2
-    while True:
-        np.minimum(after_left, after_right, out=cand)
-        # a MoveAhead: east from x - 1, south from y - 1, west from x + 1, north from y + 1
-        np.minimum(cand[:, 0, 1:, :], core[:, 0, :-1, :], out=cand[:, 0, 1:, :])
-        np.minimum(cand[:, 1, :, 1:], core[:, 1, :, :-1], out=cand[:, 1, :, 1:])
-        np.minimum(cand[:, 2, :-1, :], core[:, 2, 1:, :], out=cand[:, 2, :-1, :])
-        np.minimum(cand[:, 3, :, :-1], core[:, 3, :, 1:], out=cand[:, 3, :, :-1])
-        np.putmask(cand, closed, 3)
-        np.less(cand, 3, out=new)
-        if not new.any():
-            break
+def pose_bfs_fast(walk: np.ndarray, x0: int, y0: int, d0: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`pose_bfs`, the same search in the same order (so the same ``dist`` and ``first``),
+    layer by layer over precomputed successor lists: about twice as fast in Python."""
+    s = walk.shape[0]
+    free = walk.ravel().tolist()
+    move, cell, left, right = _pose_successors(s)
+    n = s * s * 4
+    dist = [_UNREACHED] * n
+    first = [-1] * n
+    start = (x0 * s + y0) * 4 + d0
+    dist[start] = 0
+    frontier = []
+    for q, ok, a in ((move[start], free[cell[start]], MOVE_AHEAD), (left[start], True, ROTATE_LEFT),
+                     (right[start], True, ROTATE_RIGHT)):
+        if ok:
+            dist[q], first[q] = 1, a
+            frontier.append(q)
+    k = 1
+    while frontier:
         k += 1
-        np.putmask(layer, new, k)
-        np.putmask(rank, new, cand)
-        closed |= new
-        core[...] = cand
-        src[:, 0], src[:, 5] = src[:, 4], src[:, 1]
-    dist = np.where(layer > 0, layer.astype(np.int64) - 1, _UNREACHED).transpose(0, 2, 3, 1)
-    return np.ascontiguousarray(dist), np.ascontiguousarray(_RANK_ACTION[rank].transpose(0, 2, 3, 1))
+        found = []
+        for p in frontier:
+            fa = first[p]
+            q = move[p]
+            if free[cell[p]] and dist[q] == _UNREACHED:
+                dist[q], first[q] = k, fa
+                found.append(q)
+            q = left[p]
+            if dist[q] == _UNREACHED:
+                dist[q], first[q] = k, fa
+                found.append(q)
+            q = right[p]
+            if dist[q] == _UNREACHED:
+                dist[q], first[q] = k, fa
+                found.append(q)
+        frontier = found
+    return np.array(dist).reshape(s, s, 4), np.array(first).reshape(s, s, 4)
 
 
 def facing_poses(cell: tuple[int, int]) -> list[tuple[int, int, int]]:
@@ -204,8 +198,8 @@ class RearrangementExpert(Expert):
 
     def decide(self, task, walk: np.ndarray, dist: np.ndarray, first: np.ndarray) -> int:
         """The action for ``task``'s state given its free floor ``walk`` and the shortest paths
-        from the agent's pose (:func:`pose_bfs`, or a row of :func:`pose_bfs_batch`): everything
-        :meth:`act` does after the search (the batched engine searches for many envs at once)."""
+        from the agent's pose (:func:`pose_bfs`, or :func:`pose_bfs_fast`, equal): everything
+        :meth:`act` does after the search (the batched engine searches with the faster one)."""
         m = self._mem(task)
         goals = task.goal_cells
         if task.held >= 0:

@@ -23,22 +23,20 @@ random action sequences on every val and test scene).
 
 **The expert** (:class:`~ask4help.experts.rearrangement.RearrangementExpert`) is a planner, not a
 table: its answer depends on the current object layout and on what it remembers of the episode
-(failure counts, its target, whether it is parking). What is vectorised: the breadth-first
-search over poses, the bulk of a query (about 2/3 of its time), can run for all queried envs at
-once (:func:`~ask4help.experts.rearrangement.pose_bfs_batch`, one array step per BFS layer, equal
-to the per-env search). Its cost is set by the number of layers (the room's pose-graph diameter,
-~40 sequential array steps) more than by the number of envs, so it only pays from
-``BATCHED_SEARCH_FROM`` (12) queried envs at once; below that each queried env runs the per-env
-search (the batched one is 1.3x faster at 16 envs asking, 2x at 64, on one core). What stays per env,
-and why: the decision after the search (ranking the misplaced objects by priority and path cost,
-and parking, which tests for each candidate drop cell that the free floor stays connected) is the
-expert's own :meth:`~ask4help.experts.rearrangement.RearrangementExpert.decide`, run on a light
-view of row i, because it branches on the per-episode memory and on a handful of objects
-(~130 µs per queried env; ``benchmarks/bench_rearrangement_engine.py`` measures both parts). The
-expert is only asked where it acts, so in training its cost scales with the help asked for. Because the expert
-remembers its queries, :meth:`expert_actions` answers only the envs it is asked for (the help
-loop asks where the expert acts, as the reference loop queries only there), and its memory is
-part of :meth:`get_state`.
+(failure counts, its target, whether it is parking), so it is answered per queried env, on a
+light view of row i (no env object), by the expert's own code: the breadth-first search over
+poses (:func:`~ask4help.experts.rearrangement.pose_bfs_fast`, the reference's search in the same
+order, layer by layer over precomputed successor lists: the same answer, 2.1x faster), then
+:meth:`~ask4help.experts.rearrangement.RearrangementExpert.decide` (ranking the misplaced
+objects, parking). Why not as arrays: a search vectorised over the queried envs (one array step
+per BFS layer, every env at once) was built, checked equal and measured; the ~40 sequential
+layers of a 9 x 9 room's pose graph cost more than the envs do, so it was 4x slower than the
+per-env search at 4 envs asking, 1.7x at 16, and only equal from 64 to 256 (on one core), and it
+was dropped. The decision branches on each episode's memory and a handful of objects (about
+110 µs per query; ``benchmarks/bench_rearrangement_engine.py`` measures both parts). Because the
+expert remembers its queries, :meth:`expert_actions` answers only the envs it is asked for (the
+help loop asks where the expert acts, as the reference loop queries only there), and its memory
+is part of :meth:`get_state`, so resume is exact.
 
 Episodes, autoreset and state are as in :class:`~ask4help.envs.objectnav.batched.BatchedObjectNav`:
 a **schedule** (env i plays its list in order, cycling, as ``reset(options={"episode": e})``), or
@@ -72,10 +70,6 @@ METRIC_KEYS = ("fixed_strict", "misplaced", "energy")
 _DX = np.array([v[0] for v in rules.DIR_VEC], dtype=np.int64)
 _DY = np.array([v[1] for v in rules.DIR_VEC], dtype=np.int64)
 _EMPTY_ENC = (OBJECT_TO_IDX["empty"], 0, 0)
-# from this many queried envs the pose search runs batched (pose_bfs_batch); below, one search per env
-# is as fast or faster (measured on the default 9 x 9 rooms, one core: equal at ~12, batched 1.3x faster
-# at 16, 1.7x at 32, 2x at 64)
-BATCHED_SEARCH_FROM = 12
 
 
 def view_offsets(v: int) -> tuple[np.ndarray, np.ndarray]:
@@ -451,20 +445,15 @@ class BatchedRearrangement:
         """(N,) the rearrangement expert's action in the envs of ``mask`` (every env when None;
         -1 elsewhere). A query updates the expert's memory of the episode, as
         ``RearrangementExpert.act`` does: ask only where the expert acts."""
-        from ask4help.experts.rearrangement import pose_bfs, pose_bfs_batch
+        from ask4help.experts.rearrangement import pose_bfs_fast
 
         idx = self._rows if mask is None else np.flatnonzero(mask)
         out = np.full(self.num_envs, -1, dtype=np.int64)
         if len(idx) == 0:
             return out
         walk = self.cell_kind[idx] == EMPTY
-        if len(idx) >= BATCHED_SEARCH_FROM:
-            dist, first = pose_bfs_batch(walk, self.x[idx], self.y[idx], self.d[idx])
-            for k, i in enumerate(idx.tolist()):
-                out[i] = self.expert.decide(self._views[i], walk[k], dist[k], first[k])
-            return out
         for k, i in enumerate(idx.tolist()):
-            dist, first = pose_bfs(walk[k], int(self.x[i]), int(self.y[i]), int(self.d[i]))
+            dist, first = pose_bfs_fast(walk[k], int(self.x[i]), int(self.y[i]), int(self.d[i]))
             out[i] = self.expert.decide(self._views[i], walk[k], dist, first)
         return out
 
