@@ -94,7 +94,8 @@ class Task:
             episode list per env) or, with ``schedule=None``, drawing episodes as ``make_env``'s envs
             do. Optional: with it, ``ask4help train`` runs the batched help loop (``--engine
             batched``, :mod:`ask4help.help.batched_loop`); without it, the reference loop over
-            ``make_env``'s envs.
+            ``make_env``'s envs. The engine's ``metric_keys`` must be the task's ``metric_keys``
+            (its ``BatchStep.metrics`` carry them).
     """
 
     name: str

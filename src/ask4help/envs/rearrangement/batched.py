@@ -11,10 +11,10 @@ metrics (``fixed_strict``, ``misplaced``, ``energy``, success; SPL and distance 
 NaN as in the env); only the rows whose objects changed are re-encoded.
 
 **Observations are rendered in batch**: each view cell is a gather from the padded encoded room
-at an offset per heading (MiniGrid's slice and rotations, precomputed), the occlusion is MiniGrid's
-``process_vis`` run as array operations over the current and goal views of all N envs together
-(a loop over the 7 x 7 view cells, not over envs), then the held object is drawn at the agent's
-cell. No MiniGrid ``Grid`` is built.
+at an offset per heading (MiniGrid's slice and rotations, precomputed); the occlusion is MiniGrid's
+``process_vis`` for the current and goal views of all N envs together, one table lookup per view
+row (:func:`process_vis`); then the held object is drawn at the agent's cell. No MiniGrid
+``Grid`` is built.
 
 It is *exactly* :class:`~ask4help.envs.rearrangement.env.RearrangementEnv`, step for step: the
 same observations, rewards (the same float64 operations in the same order), terminations,
@@ -26,14 +26,14 @@ table: its answer depends on the current object layout and on what it remembers 
 (failure counts, its target, whether it is parking), so it is answered per queried env, on a
 light view of row i (no env object), by the expert's own code: the breadth-first search over
 poses (:func:`~ask4help.experts.rearrangement.pose_bfs_fast`, the reference's search in the same
-order, layer by layer over precomputed successor lists: the same answer, 2.1x faster), then
+order, layer by layer over precomputed successor lists: the same answer, about 2x faster), then
 :meth:`~ask4help.experts.rearrangement.RearrangementExpert.decide` (ranking the misplaced
 objects, parking). Why not as arrays: a search vectorised over the queried envs (one array step
 per BFS layer, every env at once) was built, checked equal and measured; the ~40 sequential
 layers of a 9 x 9 room's pose graph cost more than the envs do, so it was 4x slower than the
-per-env search at 4 envs asking, 1.7x at 16, and only equal from 64 to 256 (on one core), and it
+per-env search at 4 envs asking, 1.6x at 16, and only equal from 64 to 256 (on one core), and it
 was dropped. The decision branches on each episode's memory and a handful of objects (about
-110 µs per query; ``benchmarks/bench_rearrangement_engine.py`` measures both parts). Because the
+110-170 µs per query; ``benchmarks/bench_rearrangement_engine.py`` measures both parts). Because the
 expert remembers its queries, :meth:`expert_actions` answers only the envs it is asked for (the
 help loop asks where the expert acts, as the reference loop queries only there), and its memory
 is part of :meth:`get_state`, so resume is exact.
