@@ -5,6 +5,7 @@ import bench_engine
 import bench_env
 import bench_help_train
 import bench_objectnav3d
+import bench_rearrangement_engine
 import bench_sweep
 import bench_train
 
@@ -12,6 +13,8 @@ if __name__ == "__main__":
     bench_env.main()
     print()
     bench_engine.main()
+    print()
+    bench_rearrangement_engine.main()
     print()
     bench_objectnav3d.main()
     print()

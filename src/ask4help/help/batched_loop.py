@@ -3,11 +3,11 @@
 :class:`BatchedHelpVectorEnv` is :class:`~ask4help.help.loop.HelpVectorEnv` (same observation and
 action spaces, rewards, done flags, infos and exact-resume state) for a task that offers a
 :class:`~ask4help.envs.batched_engine.BatchedEngine` (``Task.make_batched_engine``), with no
-Python per env in a step:
+Python per env in a step (other than what an engine's expert does in the envs that ask it):
 
 * the frozen agent runs once for the batch (as in ``HelpVectorEnv``);
 * the expert's actions are the engine's for the whole batch, asked where the expert acts (a table
-  lookup for ObjectNav; for rearrangement a batched search plus the expert's per-env decision);
+  lookup for ObjectNav; for rearrangement the expert's own search and decision in each asked env);
 * the Ask4Help rewards (:func:`~ask4help.help.rewards.ask_rewards`) are computed on the arrays;
 * the help metrics of each episode (expert steps, longest expert span, help requests, whether
   the last step was the expert's) are running counters per env, so an episode's metrics exist
