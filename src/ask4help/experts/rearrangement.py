@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import gymnasium as gym
 import numpy as np
@@ -67,6 +68,63 @@ def pose_bfs(walk: np.ndarray, x0: int, y0: int, d0: int) -> tuple[np.ndarray, n
                 dist[q] = nd
                 first[q] = a if fa < 0 else fa
                 queue.append(q)
+    return np.array(dist).reshape(s, s, 4), np.array(first).reshape(s, s, 4)
+
+
+@lru_cache(maxsize=16)
+def _pose_successors(s: int) -> tuple[list[int], list[int], list[int], list[int]]:
+    """Per flat pose ``(x * s + y) * 4 + d`` of an s x s room: the pose a MoveAhead leads to and
+    its cell (a corner, always a wall, where that would leave the room), and the poses after a
+    RotateLeft and a RotateRight."""
+    move, cell, left, right = [], [], [], []
+    for x in range(s):
+        for y in range(s):
+            for d, (dx, dy) in enumerate(rules.DIR_VEC):
+                nx, ny = x + dx, y + dy
+                inside = 0 <= nx < s and 0 <= ny < s
+                move.append((nx * s + ny) * 4 + d if inside else 0)
+                cell.append(nx * s + ny if inside else 0)
+                left.append((x * s + y) * 4 + (d - 1) % 4)
+                right.append((x * s + y) * 4 + (d + 1) % 4)
+    return move, cell, left, right
+
+
+def pose_bfs_fast(walk: np.ndarray, x0: int, y0: int, d0: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`pose_bfs`, the same search in the same order (so the same ``dist`` and ``first``),
+    layer by layer over precomputed successor lists: about twice as fast in Python."""
+    s = walk.shape[0]
+    free = walk.ravel().tolist()
+    move, cell, left, right = _pose_successors(s)
+    n = s * s * 4
+    dist = [_UNREACHED] * n
+    first = [-1] * n
+    start = (x0 * s + y0) * 4 + d0
+    dist[start] = 0
+    frontier = []
+    for q, ok, a in ((move[start], free[cell[start]], MOVE_AHEAD), (left[start], True, ROTATE_LEFT),
+                     (right[start], True, ROTATE_RIGHT)):
+        if ok:
+            dist[q], first[q] = 1, a
+            frontier.append(q)
+    k = 1
+    while frontier:
+        k += 1
+        found = []
+        for p in frontier:
+            fa = first[p]
+            q = move[p]
+            if free[cell[p]] and dist[q] == _UNREACHED:
+                dist[q], first[q] = k, fa
+                found.append(q)
+            q = left[p]
+            if dist[q] == _UNREACHED:
+                dist[q], first[q] = k, fa
+                found.append(q)
+            q = right[p]
+            if dist[q] == _UNREACHED:
+                dist[q], first[q] = k, fa
+                found.append(q)
+        frontier = found
     return np.array(dist).reshape(s, s, 4), np.array(first).reshape(s, s, 4)
 
 
@@ -133,10 +191,16 @@ class RearrangementExpert(Expert):
 
     def act(self, env: gym.Env) -> int:
         task = env.unwrapped
-        m = self._mem(task)
         walk = task.cell_kind == EMPTY
         x0, y0 = task.agent_pos
         dist, first = pose_bfs(walk, int(x0), int(y0), int(task.agent_dir))
+        return self.decide(task, walk, dist, first)
+
+    def decide(self, task, walk: np.ndarray, dist: np.ndarray, first: np.ndarray) -> int:
+        """The action for ``task``'s state given its free floor ``walk`` and the shortest paths
+        from the agent's pose (:func:`pose_bfs`, or :func:`pose_bfs_fast`, equal): everything
+        :meth:`act` does after the search (the batched engine searches with the faster one)."""
+        m = self._mem(task)
         goals = task.goal_cells
         if task.held >= 0:
             j = task.held
