@@ -383,6 +383,34 @@ AGENT_PPO = PPOConfig(
 )
 
 
+# --------------------------------------------------------------------------- DAgger (train-agent --algo dagger)
+@dataclass(frozen=True)
+class DAggerConfig:
+    """Every DAgger default (``agents/dagger.py``). Step counts are env steps summed over all envs.
+    A task may carry its own (``Task.dagger``); these are the rearrangement agent's (shipped)."""
+
+    total_steps: PosInt = 400_000
+    num_envs: PosInt = 16
+    num_steps: PosInt = 64  # rollout length per env (= back-propagation length)
+    lr: PosFloat = 1e-3
+    adam_eps: PosFloat = 1e-5
+    epochs: PosInt = 2  # passes over each rollout
+    num_minibatches: PosInt = 1  # each pass splits the ENVS into this many minibatches (whole sequences)
+    max_grad_norm: PosFloat = 0.5
+    teacher_forcing_steps: NonNegInt = 200_000  # beta: 1 -> 0 linearly over these env steps, then 0
+    seed: Seed = 0
+    checkpoint_every: NonNegInt = 25_000  # env steps; 0 = only the final model
+    torch_threads: NonNegInt = 1
+
+
+# 3D ObjectNav (pixels): the rearrangement defaults give the CNN 2 gradient steps per 1,024 frames
+# collected, too few. Measured on objectnav3d-tiny (30k env steps, beta 1 -> 0 over 10k, one core),
+# success of the last 200 training episodes (label accuracy): 2 full-batch epochs 7% (41%), 8
+# full-batch epochs 76% (74%), 4 epochs x 4 minibatches 98.5% (87%) in 133 s. See README, "The 3D
+# ObjectNav task".
+OBJECTNAV3D_DAGGER = DAggerConfig(epochs=4, num_minibatches=4, checkpoint_every=50_000)
+
+
 # Official Ask4Help config (rollout 64, 4 epochs, clip 0.1, entropy 0.01, grad norm 0.5), except
 # lr 1e-3, 4 minibatches and an unclipped value loss (unscaled returns reach -30 or -101: a value
 # clipped to move 0.1 per update cannot follow them), as for the agent. 1.5M frames: measured on

@@ -95,6 +95,8 @@ class Task:
             do. Optional: with it, ``ask4help train`` runs the batched help loop (``--engine
             batched``, :mod:`ask4help.help.batched_loop`); without it, the reference loop over
             ``make_env``'s envs.
+        dagger: the task's ``ask4help.config.DAggerConfig`` defaults for ``train-agent --algo dagger``
+            (None: ``DAggerConfig()``).
     """
 
     name: str
@@ -115,6 +117,7 @@ class Task:
     noise_actions: tuple[int, ...] | None = None
     ask_rewards: Callable[[], Any] | None = None
     make_batched_engine: Callable[[str, int, Sequence | None], Any] | None = None
+    dagger: Any = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:

@@ -10,8 +10,9 @@ built-in agent and an expert. Online DAgger, as AllenAct runs it:
   else one sampled from the agent's distribution; ``beta`` falls linearly from 1 to 0 over the first
   ``teacher_forcing_steps`` env steps, so the agent learns from the states its own mistakes lead to.
 * After each rollout, ``epochs`` passes of cross-entropy between the agent's logits and the expert's
-  labels over the whole rollout, through the GRU (truncated back-propagation over the rollout, from
-  the recurrent state it started with). The critic head is not trained (a frozen agent is read
+  labels over the rollout, through the GRU (truncated back-propagation over the rollout, from
+  the recurrent state it started with); each pass is one step on the whole rollout, or with
+  ``num_minibatches`` > 1 one step per minibatch of whole env sequences (envs shuffled per pass). The critic head is not trained (a frozen agent is read
   through its logits and beliefs only).
 * Every ``checkpoint_every`` env steps the weights are written as
   ``checkpoints/step_N/model.safetensors`` (the same kind of agent checkpoint as PPO's, loadable with
@@ -24,7 +25,6 @@ import dataclasses
 import json
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,30 +33,13 @@ from torch.nn import functional as F
 
 from ask4help.agents.registry import AGENT_KIND
 from ask4help.checkpoint import atomic_write_bytes, observation_spec, save_checkpoint
-from ask4help.config import AgentConfig, to_dict
+from ask4help.config import AgentConfig, DAggerConfig, to_dict
 from ask4help.errors import Ask4HelpError
 from ask4help.rl.ppo import default_obs_to_tensor, seed_everything
 from ask4help.tasks import get_task
 from ask4help.threads import limit_torch_threads
 
 TRAIN_SPLIT = "train-agent"
-
-
-@dataclass(frozen=True)
-class DAggerConfig:
-    """Every DAgger default. Step counts are env steps summed over all envs."""
-
-    total_steps: int = 400_000
-    num_envs: int = 16
-    num_steps: int = 64  # rollout length per env (= back-propagation length)
-    lr: float = 1e-3
-    adam_eps: float = 1e-5
-    epochs: int = 2  # passes over each rollout
-    max_grad_norm: float = 0.5
-    teacher_forcing_steps: int = 200_000  # beta: 1 -> 0 linearly over these env steps, then 0
-    seed: int = 0
-    checkpoint_every: int = 25_000  # env steps; 0 = only the final model
-    torch_threads: int = 1
 
 
 def beta_at(cfg: DAggerConfig, step: int) -> float:
@@ -78,6 +61,9 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
     ref = task if isinstance(task, str) else None
     task = get_task(task)
     task.check_split(TRAIN_SPLIT)
+    if cfg.num_envs % cfg.num_minibatches:
+        raise Ask4HelpError(f"DAgger: num_envs ({cfg.num_envs}) must be a multiple of num_minibatches "
+                            f"({cfg.num_minibatches}): minibatches split envs")
     if cfg.torch_threads:
         limit_torch_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
@@ -139,15 +125,24 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
         seq = {k: torch.as_tensor(np.stack([b[k] for b in b_obs])) for k in b_obs[0]}  # (T, B, ...)
         seq_starts = torch.as_tensor(np.stack(b_starts))
         target = torch.as_tensor(np.stack(b_labels)).reshape(-1)
+        labels_tb = target.view(cfg.num_steps, cfg.num_envs)
         for _ in range(cfg.epochs):
-            logits, _, _ = agent(seq, h0, seq_starts)
-            loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target)
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
-            opt.step()
-        with torch.no_grad():
-            accuracy = float((logits.argmax(-1).reshape(-1) == target).float().mean())
+            # minibatches of whole env sequences; one minibatch is the whole rollout (no RNG drawn)
+            groups = (np.split(rng.permutation(cfg.num_envs), cfg.num_minibatches) if cfg.num_minibatches > 1
+                      else [slice(None)])
+            hits = 0
+            for idx in groups:
+                idx_t = torch.as_tensor(idx) if not isinstance(idx, slice) else idx
+                logits, _, _ = agent({k: v[:, idx_t] for k, v in seq.items()}, h0[:, idx_t], seq_starts[:, idx_t])
+                mb_target = labels_tb[:, idx_t].reshape(-1)
+                loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), mb_target)
+                opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
+                opt.step()
+                with torch.no_grad():
+                    hits += int((logits.argmax(-1).reshape(-1) == mb_target).sum())
+        accuracy = hits / target.numel()  # of the last pass, each minibatch before its own step
         writer.add_scalar("train/loss", loss.item(), step)
         writer.add_scalar("train/accuracy", accuracy, step)
         writer.add_scalar("train/beta", beta, step)

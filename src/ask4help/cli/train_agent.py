@@ -74,11 +74,13 @@ def _train_dagger(task: str, out: Path | None, overwrite: bool, steps, envs, see
     from dataclasses import replace
 
     from ask4help.agents.dagger import DAggerConfig, check_dagger_task, train_agent_dagger
+    from ask4help.tasks import get_task
 
     check_dagger_task(task)
     run_dir = run_directory(out, None, overwrite, "train-agent")
     given = {"total_steps": steps, "num_envs": envs, "seed": seed, "checkpoint_every": checkpoint_every}
-    cfg = replace(DAggerConfig(), **{k: v for k, v in given.items() if v is not None})
+    defaults = get_task(task).dagger or DAggerConfig()  # the task's own DAgger defaults, if it has them
+    cfg = replace(defaults, **{k: v for k, v in given.items() if v is not None})
     lock = lock_run_directory(run_dir, False, overwrite)
     try:
         stats = train_agent_dagger(task, run_dir, cfg, command=command_line(), progress=progress)

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import replace
 from functools import lru_cache
 
-from ask4help.config import AgentConfig, House3DConfig, ObjectNav3DConfig, SplitConfig
+from ask4help.config import OBJECTNAV3D_DAGGER, AgentConfig, DAggerConfig, House3DConfig, ObjectNav3DConfig, SplitConfig
 from ask4help.envs.splits import SPLITS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.tasks import Task
@@ -34,6 +34,14 @@ def task_config(name: str) -> ObjectNav3DConfig:
     if name == "objectnav3d-tiny":
         return tiny_config()
     raise UnknownChoiceError("task", name, TASKS)
+
+
+def dagger_config(name: str) -> DAggerConfig:
+    """The task's ``train-agent --algo dagger`` defaults (``config.OBJECTNAV3D_DAGGER``); the tiny task
+    hands over to the student within its short runs."""
+    if name == "objectnav3d-tiny":
+        return replace(OBJECTNAV3D_DAGGER, total_steps=30_000, teacher_forcing_steps=10_000, checkpoint_every=0)
+    return OBJECTNAV3D_DAGGER
 
 
 @lru_cache(maxsize=None)
@@ -101,6 +109,7 @@ def objectnav3d_task(name: str) -> Task:
         shipped={"agent": f"agent_{name}.safetensors", "policy": f"ask4help_{name}.safetensors"},
         config=task_config(name),
         noise_actions=(0, 1, 2),  # every action but End
+        dagger=dagger_config(name),
     )
 
 
