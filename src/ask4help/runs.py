@@ -27,6 +27,7 @@ class AgentRun:
     task: str  # as given: a registered name or module:attribute
     ppo: PPOConfig
     agent: AgentConfig = field(default_factory=AgentConfig)
+    init_from: str = ""  # the agent checkpoint whose weights it started from (as recorded); "": a fresh agent
 
 
 @dataclass(frozen=True)

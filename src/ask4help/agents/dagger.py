@@ -36,6 +36,7 @@ from ask4help.checkpoint import atomic_write_bytes, observation_spec, save_check
 from ask4help.config import AgentConfig, DAggerConfig, to_dict
 from ask4help.errors import Ask4HelpError
 from ask4help.rl.ppo import default_obs_to_tensor, seed_everything
+from ask4help.shipped import record_path
 from ask4help.tasks import get_task
 from ask4help.threads import limit_torch_threads
 
@@ -54,8 +55,10 @@ def _stack(obs_list: list[dict]) -> dict[str, np.ndarray]:
 
 
 def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentConfig = AgentConfig(),
-                       command: str | None = None, progress: bool = True) -> dict:
-    """Train a fresh built-in agent of ``task`` by DAgger; returns the last window's statistics."""
+                       command: str | None = None, progress: bool = True, init_from: str | Path | None = None) -> dict:
+    """Train a fresh built-in agent of ``task`` by DAgger (or, with ``init_from``, continue from the
+    weights of an agent checkpoint of the task, its model config included; a new optimizer and beta
+    schedule); returns the last window's statistics."""
     from torch.utils.tensorboard import SummaryWriter
 
     ref = task if isinstance(task, str) else None
@@ -69,14 +72,21 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
     seed_everything(cfg.seed)
     envs = [task.env(TRAIN_SPLIT, cfg.seed + i) for i in range(cfg.num_envs)]
     expert = task.make_expert()
-    agent = task.new_agent(envs[0], agent_cfg)
+    if init_from is not None:
+        from ask4help.agents.registry import load_agent
+
+        agent = load_agent(init_from, task, envs[0]).requires_grad_(True)  # loaded frozen: train it again
+        agent_cfg = agent.cfg
+    else:
+        agent = task.new_agent(envs[0], agent_cfg)
     to_tensor = task.obs_to_tensor or default_obs_to_tensor
     opt = torch.optim.Adam(agent.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
     rng = np.random.default_rng([cfg.seed, 2022])
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     extra = {"train_split": TRAIN_SPLIT, "task_ref": ref or task.name, "algo": "dagger",
-             "dagger_config": dataclasses.asdict(cfg), "expert": getattr(expert, "name", type(expert).__name__)}
+             "dagger_config": dataclasses.asdict(cfg), "expert": getattr(expert, "name", type(expert).__name__),
+             "init_from": record_path(init_from)}
     if dataclasses.is_dataclass(task.config):
         extra["task_config"] = dataclasses.asdict(task.config)
     meta = {"kind": AGENT_KIND, "task": task.name, "observation_spec": observation_spec(envs[0].observation_space),

@@ -12,6 +12,7 @@ from ask4help.config import AgentConfig, to_dict
 from ask4help.errors import Ask4HelpError
 from ask4help.rl.distributed import DistContext, cleanup, init_distributed, make_trainer
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything
+from ask4help.shipped import record_path
 from ask4help.tasks import get_task
 
 TRAIN_SPLIT = "train-agent"
@@ -31,9 +32,12 @@ def agent_trainer(
     agent_cfg: AgentConfig = AgentConfig(),
     command: str | None = None,
     ctx: DistContext | None = None,
+    init_from: str | Path | None = None,
 ) -> PPOTrainer:
-    """A (DD-)PPO trainer for a fresh built-in agent; distributed when ``ctx`` is a process group.
-    The run (:class:`ask4help.runs.AgentRun`) is stored in every checkpoint and in config.json."""
+    """A (DD-)PPO trainer for a fresh built-in agent (or, with ``init_from``, one starting from the
+    weights of an agent checkpoint of the task, e.g. a DAgger agent; a new optimizer, and the critic
+    as that checkpoint has it); distributed when ``ctx`` is a process group. The run
+    (:class:`ask4help.runs.AgentRun`) is stored in every checkpoint and in config.json."""
     from ask4help.runs import AgentRun, run_to_dict
 
     ref = task if isinstance(task, str) else None
@@ -43,10 +47,20 @@ def agent_trainer(
     task.check_split(TRAIN_SPLIT)
     seed_everything(ppo.seed)
     probe = make_vector_env(task, TRAIN_SPLIT, 1)
-    agent = task.new_agent(probe, agent_cfg)
+    if init_from:
+        from ask4help.agents.registry import load_agent
+
+        from ask4help.shipped import resolve_recorded
+
+        agent = load_agent(resolve_recorded(str(init_from)), task, probe).requires_grad_(True).train()  # loaded frozen
+        if to_dict(agent.cfg) != to_dict(agent_cfg):
+            raise Ask4HelpError(f"--init-from {init_from}: its model config differs from this run's")
+    else:
+        agent = task.new_agent(probe, agent_cfg)
     probe.close()
     extra = {"train_split": TRAIN_SPLIT, "task_ref": ref or task.name,
-             "run": run_to_dict(AgentRun(task=ref or task.name, ppo=ppo, agent=agent_cfg))}
+             "run": run_to_dict(AgentRun(task=ref or task.name, ppo=ppo, agent=agent_cfg,
+                                         init_from=record_path(init_from)))}
     if dataclasses.is_dataclass(task.config):
         extra["task_config"] = dataclasses.asdict(task.config)
     meta = {
@@ -72,7 +86,9 @@ def train_agent(run, out_dir: Path, resume: Path | None = None, progress: bool =
     if resume is not None and not Path(resume).exists():
         raise Ask4HelpError(f"--resume {resume}: no such run directory")
     ctx = init_distributed()
-    trainer = agent_trainer(run.task, out_dir, run.ppo, agent_cfg=run.agent, command=command, ctx=ctx)
+    # a resumed run takes its weights from its checkpoint; a new one may start from init_from's
+    trainer = agent_trainer(run.task, out_dir, run.ppo, agent_cfg=run.agent, command=command, ctx=ctx,
+                            init_from=(run.init_from or None) if resume is None else None)
     try:
         if resume is not None:
             trainer.resume(resume)

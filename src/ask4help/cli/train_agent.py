@@ -16,6 +16,9 @@ from ask4help.cli.app import app
 from ask4help.cli.common import (MAX_SEED, TASK_HELP, command_line, lock_run_directory, new_ppo_config, path_arg,
                                  resumed_run, run_directory)
 from ask4help.config import AGENT_PPO as AGENT_DEFAULTS
+from ask4help.config import DAggerConfig
+
+DAGGER_DEFAULTS = DAggerConfig()
 
 
 @app.command("train-agent")
@@ -24,11 +27,15 @@ def train_agent_cmd(
                                         "the run's]."),
     out: Path = typer.Option(None, parser=path_arg, help="Run directory: config.json, tb/ logs, checkpoints/, model.safetensors. "
                                         "Must be empty or new (see --overwrite)."),
-    steps: int = typer.Option(None, min=1, help=f"Total env steps [default: {AGENT_DEFAULTS.total_steps:,}]."),
-    envs: int = typer.Option(None, min=1, max=4096, help=f"Parallel envs [default: {AGENT_DEFAULTS.num_envs}]."),
+    steps: int = typer.Option(None, min=1, help=f"Total env steps [default: {AGENT_DEFAULTS.total_steps:,}; --algo dagger: "
+                                                f"the task's DAgger default, {DAGGER_DEFAULTS.total_steps:,} for the built-in "
+                                                "tasks but objectnav3d-tiny]."),
+    envs: int = typer.Option(None, min=1, max=4096, help=f"Parallel envs [default: {AGENT_DEFAULTS.num_envs}; --algo dagger: "
+                                                         f"{DAGGER_DEFAULTS.num_envs}]."),
     seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {AGENT_DEFAULTS.seed}]."),
     checkpoint_every: int = typer.Option(None, min=0, help="Write a resumable checkpoint every N env steps; 0: only "
-                                                           f"at the end [default: {AGENT_DEFAULTS.checkpoint_every:,}]."),
+                                                           f"at the end [default: {AGENT_DEFAULTS.checkpoint_every:,}; --algo "
+                                                           "dagger: the task's DAgger default]."),
     resume: Path = typer.Option(None, parser=path_arg, help="Continue this run directory exactly where it stopped (everything "
                                            "comes from its config.json)."),
     overwrite: bool = typer.Option(False, help="Replace the run in a non-empty --out (its config, model, "
@@ -36,12 +43,21 @@ def train_agent_cmd(
     progress: bool = typer.Option(True, help="Show a progress bar."),
     algo: str = typer.Option("ppo", help="ppo (recurrent PPO on the task's reward) or dagger (imitation of "
                                          "the task's expert with DAgger; not resumable)."),
+    init_from: Path = typer.Option(None, parser=path_arg, help="Start from this agent checkpoint's weights (of the same task, "
+                                                               "e.g. a DAgger agent to fine-tune with PPO) instead of a "
+                                                               "fresh agent; a new run."),
+    teacher_forcing_steps: int = typer.Option(None, min=0, help="--algo dagger: beta (the probability that the expert's action "
+                                                                "is executed) falls 1 -> 0 over these env steps; 0: the "
+                                                                "agent acts from the start [default: the task's DAgger "
+                                                                f"default, {DAGGER_DEFAULTS.teacher_forcing_steps:,} for "
+                                                                "the built-in tasks but objectnav3d-tiny]."),
 ) -> None:
     """Train the built-in agent (view CNN + GRU actor-critic) with recurrent PPO (or, with --algo dagger,
     by imitating the task's expert) on train-agent scenes."""
     from ask4help.agents.train import train_agent
     from ask4help.errors import Ask4HelpError
     from ask4help.runs import AgentRun
+    from ask4help.shipped import record_path
     from ask4help.tasks import get_task
 
     if algo not in ("ppo", "dagger"):
@@ -49,11 +65,17 @@ def train_agent_cmd(
     if algo == "dagger":
         if resume is not None:
             raise Ask4HelpError("--algo dagger runs are not resumable: start a new run with --out")
-        _train_dagger(task or "objectnav", out, overwrite, steps, envs, seed, checkpoint_every, progress)
+        _train_dagger(task or "objectnav", out, overwrite, steps, envs, seed, checkpoint_every, progress, init_from,
+                      teacher_forcing_steps)
         return
+    if teacher_forcing_steps is not None:
+        raise Ask4HelpError("--teacher-forcing-steps is an --algo dagger option")
+    if init_from is not None and resume is not None:
+        raise Ask4HelpError("--init-from starts a new run; --resume continues one: give one of them")
     run_dir = run_directory(out, resume, overwrite, "train-agent")
     if resume is None:
-        run = AgentRun(task=task or "objectnav", ppo=new_ppo_config(AGENT_DEFAULTS, steps, envs, seed, checkpoint_every))
+        run = AgentRun(task=task or "objectnav", ppo=new_ppo_config(AGENT_DEFAULTS, steps, envs, seed, checkpoint_every),
+                       init_from=record_path(init_from))
         command = command_line()
     else:  # the saved run, with its own command; a flag that differs is refused
         run, meta = resumed_run(resume, AgentRun, task, steps, envs, seed, checkpoint_every)
@@ -70,7 +92,7 @@ def train_agent_cmd(
 
 
 def _train_dagger(task: str, out: Path | None, overwrite: bool, steps, envs, seed, checkpoint_every,
-                  progress: bool) -> None:
+                  progress: bool, init_from: Path | None = None, teacher_forcing_steps: int | None = None) -> None:
     from dataclasses import replace
 
     from ask4help.agents.dagger import DAggerConfig, check_dagger_task, train_agent_dagger
@@ -78,12 +100,13 @@ def _train_dagger(task: str, out: Path | None, overwrite: bool, steps, envs, see
 
     check_dagger_task(task)
     run_dir = run_directory(out, None, overwrite, "train-agent")
-    given = {"total_steps": steps, "num_envs": envs, "seed": seed, "checkpoint_every": checkpoint_every}
+    given = {"total_steps": steps, "num_envs": envs, "seed": seed, "checkpoint_every": checkpoint_every,
+             "teacher_forcing_steps": teacher_forcing_steps}
     defaults = get_task(task).dagger or DAggerConfig()  # the task's own DAgger defaults, if it has them
     cfg = replace(defaults, **{k: v for k, v in given.items() if v is not None})
     lock = lock_run_directory(run_dir, False, overwrite)
     try:
-        stats = train_agent_dagger(task, run_dir, cfg, command=command_line(), progress=progress)
+        stats = train_agent_dagger(task, run_dir, cfg, command=command_line(), progress=progress, init_from=init_from)
     finally:
         if lock is not None:
             lock.release()

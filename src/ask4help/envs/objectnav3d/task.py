@@ -40,7 +40,7 @@ def dagger_config(name: str) -> DAggerConfig:
     """The task's ``train-agent --algo dagger`` defaults (``config.OBJECTNAV3D_DAGGER``); the tiny task
     hands over to the student within its short runs."""
     if name == "objectnav3d-tiny":
-        return replace(OBJECTNAV3D_DAGGER, total_steps=30_000, teacher_forcing_steps=10_000, checkpoint_every=0)
+        return replace(OBJECTNAV3D_DAGGER, total_steps=12_288, teacher_forcing_steps=4_096, checkpoint_every=0)
     return OBJECTNAV3D_DAGGER
 
 
