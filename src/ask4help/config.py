@@ -406,8 +406,8 @@ class DAggerConfig:
 # 3D ObjectNav (pixels): the rearrangement defaults give the CNN 2 gradient steps per 1,024 frames
 # collected, too few. Measured on objectnav3d-tiny (30k env steps, beta 1 -> 0 over 10k, one core),
 # success of the last 200 training episodes (label accuracy): 2 full-batch epochs 7% (41%), 8
-# full-batch epochs 76% (74%), 4 epochs x 4 minibatches 98.5% (87%) in 133 s. See README, "The 3D
-# ObjectNav task".
+# full-batch epochs 76% (74%), 4 epochs x 4 minibatches 98.5% (87%) in 133 s. On objectnav3d itself
+# (400k env steps) these reach 18% val success, the old ones 0.3%. See README, "The 3D ObjectNav task".
 OBJECTNAV3D_DAGGER = DAggerConfig(epochs=4, num_minibatches=4, checkpoint_every=50_000)
 
 

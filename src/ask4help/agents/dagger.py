@@ -159,7 +159,8 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
         writer.add_scalar("perf/fps", step / max(time.time() - t0, 1e-9), step)
         window = window[-200:]
         if window:
-            keys = ("success", "fixed_strict", "misplaced", "energy", "episode_length")
+            keys = [k for k in ("success", "fixed_strict", "misplaced", "energy", "episode_length")
+                    if any(k in w for w in window)]  # the task's own metrics only
             stats = {k: float(np.nanmean([w.get(k, np.nan) for w in window])) for k in keys}
             for k, v in stats.items():
                 writer.add_scalar(f"episode/{k}", v, step)

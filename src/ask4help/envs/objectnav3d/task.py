@@ -37,10 +37,13 @@ def task_config(name: str) -> ObjectNav3DConfig:
 
 
 def dagger_config(name: str) -> DAggerConfig:
-    """The task's ``train-agent --algo dagger`` defaults (``config.OBJECTNAV3D_DAGGER``); the tiny task
-    hands over to the student within its short runs."""
+    """The task's ``train-agent --algo dagger`` defaults (``config.OBJECTNAV3D_DAGGER``). The tiny task's
+    run is short enough for a test (``tests/test_objectnav3d_agent.py``): 16,384 env steps on 8 envs
+    (twice the gradient steps per frame of 16), beta 1 -> 0 over the first 4,096, lr 3e-3 (at 1e-3 one
+    seed in five was still at the start's plateau after 16k steps: README)."""
     if name == "objectnav3d-tiny":
-        return replace(OBJECTNAV3D_DAGGER, total_steps=12_288, teacher_forcing_steps=4_096, checkpoint_every=0)
+        return replace(OBJECTNAV3D_DAGGER, total_steps=16_384, num_envs=8, teacher_forcing_steps=4_096, lr=3e-3,
+                       checkpoint_every=0)
     return OBJECTNAV3D_DAGGER
 
 
