@@ -12,8 +12,9 @@ built-in agent and an expert. Online DAgger, as AllenAct runs it:
 * After each rollout, ``epochs`` passes of cross-entropy between the agent's logits and the expert's
   labels over the rollout, through the GRU (truncated back-propagation over the rollout, from
   the recurrent state it started with); each pass is one step on the whole rollout, or with
-  ``num_minibatches`` > 1 one step per minibatch of whole env sequences (envs shuffled per pass). The critic head is not trained (a frozen agent is read
-  through its logits and beliefs only).
+  ``num_minibatches`` > 1 one step per minibatch of whole env sequences (envs shuffled per pass).
+  The critic head is not trained (a frozen agent is read through its logits and beliefs only).
+* Defaults: ``config.DAggerConfig``, or the task's own (``Task.dagger``, e.g. objectnav3d's).
 * Every ``checkpoint_every`` env steps the weights are written as
   ``checkpoints/step_N/model.safetensors`` (the same kind of agent checkpoint as PPO's, loadable with
   ``--agent``), and at the end ``model.safetensors``. A DAgger run is not resumable.

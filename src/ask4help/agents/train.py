@@ -49,7 +49,6 @@ def agent_trainer(
     probe = make_vector_env(task, TRAIN_SPLIT, 1)
     if init_from:
         from ask4help.agents.registry import load_agent
-
         from ask4help.shipped import resolve_recorded
 
         agent = load_agent(resolve_recorded(str(init_from)), task, probe).requires_grad_(True).train()  # loaded frozen

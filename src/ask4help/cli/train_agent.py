@@ -31,7 +31,8 @@ def train_agent_cmd(
                                                 f"the task's DAgger default, {DAGGER_DEFAULTS.total_steps:,} for the built-in "
                                                 "tasks but objectnav3d-tiny]."),
     envs: int = typer.Option(None, min=1, max=4096, help=f"Parallel envs [default: {AGENT_DEFAULTS.num_envs}; --algo dagger: "
-                                                         f"{DAGGER_DEFAULTS.num_envs}]."),
+                                                         f"the task's DAgger default, {DAGGER_DEFAULTS.num_envs} for "
+                                                         "the built-in tasks but objectnav3d-tiny]."),
     seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {AGENT_DEFAULTS.seed}]."),
     checkpoint_every: int = typer.Option(None, min=0, help="Write a resumable checkpoint every N env steps; 0: only "
                                                            f"at the end [default: {AGENT_DEFAULTS.checkpoint_every:,}; --algo "
