@@ -96,6 +96,8 @@ class Task:
             batched``, :mod:`ask4help.help.batched_loop`); without it, the reference loop over
             ``make_env``'s envs. The engine's ``metric_keys`` must be the task's ``metric_keys``
             (its ``BatchStep.metrics`` carry them).
+        dagger: the task's ``ask4help.config.DAggerConfig`` defaults for ``train-agent --algo dagger``
+            (None: ``DAggerConfig()``).
     """
 
     name: str
@@ -116,6 +118,7 @@ class Task:
     noise_actions: tuple[int, ...] | None = None
     ask_rewards: Callable[[], Any] | None = None
     make_batched_engine: Callable[[str, int, Sequence | None], Any] | None = None
+    dagger: Any = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:

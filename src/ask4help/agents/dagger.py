@@ -10,9 +10,11 @@ built-in agent and an expert. Online DAgger, as AllenAct runs it:
   else one sampled from the agent's distribution; ``beta`` falls linearly from 1 to 0 over the first
   ``teacher_forcing_steps`` env steps, so the agent learns from the states its own mistakes lead to.
 * After each rollout, ``epochs`` passes of cross-entropy between the agent's logits and the expert's
-  labels over the whole rollout, through the GRU (truncated back-propagation over the rollout, from
-  the recurrent state it started with). The critic head is not trained (a frozen agent is read
-  through its logits and beliefs only).
+  labels over the rollout, through the GRU (truncated back-propagation over the rollout, from
+  the recurrent state it started with); each pass is one step on the whole rollout, or with
+  ``num_minibatches`` > 1 one step per minibatch of whole env sequences (envs shuffled per pass).
+  The critic head is not trained (a frozen agent is read through its logits and beliefs only).
+* Defaults: ``config.DAggerConfig``, or the task's own (``Task.dagger``, e.g. objectnav3d's).
 * Every ``checkpoint_every`` env steps the weights are written as
   ``checkpoints/step_N/model.safetensors`` (the same kind of agent checkpoint as PPO's, loadable with
   ``--agent``), and at the end ``model.safetensors``. A DAgger run is not resumable.
@@ -24,7 +26,6 @@ import dataclasses
 import json
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,30 +34,14 @@ from torch.nn import functional as F
 
 from ask4help.agents.registry import AGENT_KIND
 from ask4help.checkpoint import atomic_write_bytes, observation_spec, save_checkpoint
-from ask4help.config import AgentConfig, to_dict
+from ask4help.config import AgentConfig, DAggerConfig, to_dict
 from ask4help.errors import Ask4HelpError
 from ask4help.rl.ppo import default_obs_to_tensor, seed_everything
+from ask4help.shipped import record_path
 from ask4help.tasks import get_task
 from ask4help.threads import limit_torch_threads
 
 TRAIN_SPLIT = "train-agent"
-
-
-@dataclass(frozen=True)
-class DAggerConfig:
-    """Every DAgger default. Step counts are env steps summed over all envs."""
-
-    total_steps: int = 400_000
-    num_envs: int = 16
-    num_steps: int = 64  # rollout length per env (= back-propagation length)
-    lr: float = 1e-3
-    adam_eps: float = 1e-5
-    epochs: int = 2  # passes over each rollout
-    max_grad_norm: float = 0.5
-    teacher_forcing_steps: int = 200_000  # beta: 1 -> 0 linearly over these env steps, then 0
-    seed: int = 0
-    checkpoint_every: int = 25_000  # env steps; 0 = only the final model
-    torch_threads: int = 1
 
 
 def beta_at(cfg: DAggerConfig, step: int) -> float:
@@ -71,26 +56,38 @@ def _stack(obs_list: list[dict]) -> dict[str, np.ndarray]:
 
 
 def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentConfig = AgentConfig(),
-                       command: str | None = None, progress: bool = True) -> dict:
-    """Train a fresh built-in agent of ``task`` by DAgger; returns the last window's statistics."""
+                       command: str | None = None, progress: bool = True, init_from: str | Path | None = None) -> dict:
+    """Train a fresh built-in agent of ``task`` by DAgger (or, with ``init_from``, continue from the
+    weights of an agent checkpoint of the task, its model config included; a new optimizer and beta
+    schedule); returns the last window's statistics."""
     from torch.utils.tensorboard import SummaryWriter
 
     ref = task if isinstance(task, str) else None
     task = get_task(task)
     task.check_split(TRAIN_SPLIT)
+    if cfg.num_envs % cfg.num_minibatches:
+        raise Ask4HelpError(f"DAgger: num_envs ({cfg.num_envs}) must be a multiple of num_minibatches "
+                            f"({cfg.num_minibatches}): minibatches split envs")
     if cfg.torch_threads:
         limit_torch_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
     envs = [task.env(TRAIN_SPLIT, cfg.seed + i) for i in range(cfg.num_envs)]
     expert = task.make_expert()
-    agent = task.new_agent(envs[0], agent_cfg)
+    if init_from is not None:
+        from ask4help.agents.registry import load_agent
+
+        agent = load_agent(init_from, task, envs[0]).requires_grad_(True)  # loaded frozen: train it again
+        agent_cfg = agent.cfg
+    else:
+        agent = task.new_agent(envs[0], agent_cfg)
     to_tensor = task.obs_to_tensor or default_obs_to_tensor
     opt = torch.optim.Adam(agent.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
     rng = np.random.default_rng([cfg.seed, 2022])
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     extra = {"train_split": TRAIN_SPLIT, "task_ref": ref or task.name, "algo": "dagger",
-             "dagger_config": dataclasses.asdict(cfg), "expert": getattr(expert, "name", type(expert).__name__)}
+             "dagger_config": dataclasses.asdict(cfg), "expert": getattr(expert, "name", type(expert).__name__),
+             "init_from": record_path(init_from)}
     if dataclasses.is_dataclass(task.config):
         extra["task_config"] = dataclasses.asdict(task.config)
     meta = {"kind": AGENT_KIND, "task": task.name, "observation_spec": observation_spec(envs[0].observation_space),
@@ -139,22 +136,32 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
         seq = {k: torch.as_tensor(np.stack([b[k] for b in b_obs])) for k in b_obs[0]}  # (T, B, ...)
         seq_starts = torch.as_tensor(np.stack(b_starts))
         target = torch.as_tensor(np.stack(b_labels)).reshape(-1)
+        labels_tb = target.view(cfg.num_steps, cfg.num_envs)
         for _ in range(cfg.epochs):
-            logits, _, _ = agent(seq, h0, seq_starts)
-            loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target)
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
-            opt.step()
-        with torch.no_grad():
-            accuracy = float((logits.argmax(-1).reshape(-1) == target).float().mean())
+            # minibatches of whole env sequences; one minibatch is the whole rollout (no RNG drawn)
+            groups = (np.split(rng.permutation(cfg.num_envs), cfg.num_minibatches) if cfg.num_minibatches > 1
+                      else [slice(None)])
+            hits = 0
+            for idx in groups:
+                idx_t = torch.as_tensor(idx) if not isinstance(idx, slice) else idx
+                logits, _, _ = agent({k: v[:, idx_t] for k, v in seq.items()}, h0[:, idx_t], seq_starts[:, idx_t])
+                mb_target = labels_tb[:, idx_t].reshape(-1)
+                loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), mb_target)
+                opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
+                opt.step()
+                with torch.no_grad():
+                    hits += int((logits.argmax(-1).reshape(-1) == mb_target).sum())
+        accuracy = hits / target.numel()  # of the last pass, each minibatch before its own step
         writer.add_scalar("train/loss", loss.item(), step)
         writer.add_scalar("train/accuracy", accuracy, step)
         writer.add_scalar("train/beta", beta, step)
         writer.add_scalar("perf/fps", step / max(time.time() - t0, 1e-9), step)
         window = window[-200:]
         if window:
-            keys = ("success", "fixed_strict", "misplaced", "energy", "episode_length")
+            keys = [k for k in ("success", "fixed_strict", "misplaced", "energy", "episode_length")
+                    if any(k in w for w in window)]  # the task's own metrics only
             stats = {k: float(np.nanmean([w.get(k, np.nan) for w in window])) for k in keys}
             for k, v in stats.items():
                 writer.add_scalar(f"episode/{k}", v, step)

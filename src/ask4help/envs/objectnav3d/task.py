@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import replace
 from functools import lru_cache
 
-from ask4help.config import AgentConfig, House3DConfig, ObjectNav3DConfig, SplitConfig
+from ask4help.config import OBJECTNAV3D_DAGGER, AgentConfig, DAggerConfig, House3DConfig, ObjectNav3DConfig, SplitConfig
 from ask4help.envs.splits import SPLITS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.tasks import Task
@@ -34,6 +34,17 @@ def task_config(name: str) -> ObjectNav3DConfig:
     if name == "objectnav3d-tiny":
         return tiny_config()
     raise UnknownChoiceError("task", name, TASKS)
+
+
+def dagger_config(name: str) -> DAggerConfig:
+    """The task's ``train-agent --algo dagger`` defaults (``config.OBJECTNAV3D_DAGGER``). The tiny task's
+    run is short enough for a test (``tests/test_objectnav3d_agent.py``): 16,384 env steps on 8 envs
+    (twice the gradient steps per frame of 16), beta 1 -> 0 over the first 4,096, lr 3e-3 (at 1e-3 one
+    seed in five was still at the start's plateau after 16k steps: README)."""
+    if name == "objectnav3d-tiny":
+        return replace(OBJECTNAV3D_DAGGER, total_steps=16_384, num_envs=8, teacher_forcing_steps=4_096, lr=3e-3,
+                       checkpoint_every=0)
+    return OBJECTNAV3D_DAGGER
 
 
 @lru_cache(maxsize=None)
@@ -101,6 +112,7 @@ def objectnav3d_task(name: str) -> Task:
         shipped={"agent": f"agent_{name}.safetensors", "policy": f"ask4help_{name}.safetensors"},
         config=task_config(name),
         noise_actions=(0, 1, 2),  # every action but End
+        dagger=dagger_config(name),
     )
 
 
