@@ -64,4 +64,27 @@ class BatchedEngine(Protocol):
     def set_state(self, state: dict) -> None: ...
 
 
-__all__ = ["BatchStep", "BatchedEngine"]
+class ScheduledEngine:
+    """``reset`` and ``restart`` of an engine whose envs play a schedule (one episode list per env)
+    or draw from a split with one generator per env. The engine provides ``split`` (None when it
+    plays a schedule), ``rngs``, ``cursor`` (each env's place in its schedule), ``_rows`` (every
+    env's index), ``_start(idx)`` (envs ``idx`` start their next episode) and ``observations()``."""
+
+    def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
+        """Every env starts the first episode of its schedule; drawing from a split, env i's
+        generator is first seeded with ``seed + i`` (when a seed is given)."""
+        if self.split is not None and seed is not None:
+            from gymnasium.utils.seeding import np_random
+
+            self.rngs = [np_random(seed + i)[0] for i in range(self.num_envs)]
+        self.cursor[:] = 0
+        self._start(self._rows)
+        return self.observations()
+
+    def restart(self, idx: np.ndarray) -> None:
+        """Envs ``idx`` leave their episode and start their next one (an episode cut from outside,
+        e.g. by the help loop's step limit)."""
+        self._start(np.asarray(idx, dtype=np.int64))
+
+
+__all__ = ["BatchStep", "BatchedEngine", "ScheduledEngine"]

@@ -37,7 +37,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ask4help.config import ObjectNavConfig
-from ask4help.envs.batched_engine import BatchStep
+from ask4help.envs.batched_engine import BatchStep, ScheduledEngine
 from ask4help.envs.objectnav.categories import NUM_CATEGORIES
 from ask4help.envs.objectnav.episodes import Episode, tables_for
 from ask4help.envs.objectnav.pose_tables import END
@@ -47,7 +47,7 @@ from ask4help.errors import Ask4HelpError
 NUM_ACTIONS = END + 1
 
 
-class BatchedObjectNav:
+class BatchedObjectNav(ScheduledEngine):
     """``num_envs`` ObjectNav episodes as arrays.
 
     ``episodes`` is a list per env of the episodes it plays in order (cycling); or build one that
@@ -142,22 +142,6 @@ class BatchedObjectNav:
                 self.pose[i], self.target[i], self.lstar[i] = p, c, self.dist[c, p] + 1
         self.cursor[idx] += 1
         self.steps[idx] = 0
-
-    def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
-        """Every env starts the first episode of its schedule; drawing from a split, env i's
-        generator is first seeded with ``seed + i`` (when a seed is given)."""
-        if self.split is not None and seed is not None:
-            from gymnasium.utils.seeding import np_random
-
-            self.rngs = [np_random(seed + i)[0] for i in range(self.num_envs)]
-        self.cursor[:] = 0
-        self._start(self._rows)
-        return self.observations()
-
-    def restart(self, idx: np.ndarray) -> None:
-        """Envs ``idx`` leave their episode and start their next one (an episode cut from outside,
-        e.g. by the help loop's step limit)."""
-        self._start(np.asarray(idx, dtype=np.int64))
 
     def get_state(self) -> dict:
         """The whole batch as JSON-able data (for exact resume)."""

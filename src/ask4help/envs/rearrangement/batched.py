@@ -57,7 +57,7 @@ from minigrid.core.constants import OBJECT_TO_IDX
 from minigrid.core.world_object import Door, Wall
 
 from ask4help.config import RearrangementConfig
-from ask4help.envs.batched_engine import BatchStep
+from ask4help.envs.batched_engine import BatchStep, ScheduledEngine
 from ask4help.envs.rearrangement import rules
 from ask4help.envs.rearrangement.env import (DONE, DROP, EMPTY, MOVE_AHEAD, NUM_ACTIONS, OPEN_CLOSE, OPENABLE,
                                              PICKUP, PICKUPABLE, ROTATE_LEFT, ROTATE_RIGHT, WALL, as_episode,
@@ -215,7 +215,7 @@ class _Row:
         return np.concatenate([pick, rules.openable_energies(e.open[self._i], e.goal_open[self._i])])
 
 
-class BatchedRearrangement:
+class BatchedRearrangement(ScheduledEngine):
     """``num_envs`` rearrangement episodes as arrays.
 
     ``episodes`` is a list per env of the episodes it plays in order (cycling); or build one that
@@ -408,21 +408,6 @@ class BatchedRearrangement:
         self.goal_cells[i] = episode.goal_cells
         self.open[i] = episode.start_open
         self.goal_open[i] = episode.goal_open
-
-    def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
-        """Every env starts the first episode of its schedule; drawing from a split, env i's
-        generator is first seeded with ``seed + i`` (when a seed is given)."""
-        if self.split is not None and seed is not None:
-            from gymnasium.utils.seeding import np_random
-
-            self.rngs = [np_random(seed + i)[0] for i in range(self.num_envs)]
-        self.cursor[:] = 0
-        self._start(self._rows)
-        return self.observations()
-
-    def restart(self, idx: np.ndarray) -> None:
-        """Envs ``idx`` leave their episode and start their next one."""
-        self._start(np.asarray(idx, dtype=np.int64))
 
     # ----------------------------------------------------------------- observations
     def observations(self) -> dict[str, np.ndarray]:
