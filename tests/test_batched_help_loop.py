@@ -164,13 +164,12 @@ def test_state_round_trips_through_json():
         _assert_same_infos(ia, ib, t)
 
 
-def test_training_on_either_engine_gives_the_same_weights():
-    """PPO over the batched loop and over the reference loop: the same rollouts, so bit-identical
-    weights after several updates."""
-    task = get_task("objectnav-tiny")
+def _train_on_both_engines(task_name: str, updates: int):
+    """``(weights, stats)`` of the same PPO run over the reference loop and over the batched loop."""
+    task = get_task(task_name)
     agent = _untrained_agent(task)
     setup = HelpSetup(task=task.name)
-    cfg = PPOConfig(total_steps=3 * 8 * 32, num_envs=8, num_steps=32, num_minibatches=2, update_epochs=2,
+    cfg = PPOConfig(total_steps=updates * 8 * 32, num_envs=8, num_steps=32, num_minibatches=2, update_epochs=2,
                     lr=1e-3, checkpoint_every=0, log_every=0, seed=4, torch_threads=1)
     weights, stats = [], []
     for engine in ("reference", "batched"):
@@ -179,23 +178,19 @@ def test_training_on_either_engine_gives_the_same_weights():
         tr.close()
         weights.append(tr.policy.state_dict())
         stats.append({k: v for k, v in s.items() if k != "perf/fps"})
+    return weights, stats
+
+
+def test_training_on_either_engine_gives_the_same_weights():
+    """PPO over the batched loop and over the reference loop: the same rollouts, so bit-identical
+    weights after several updates."""
+    weights, stats = _train_on_both_engines("objectnav-tiny", 3)
     assert stats[0] == stats[1] and stats[0]["episode/count"] > 20
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
 
 
 def test_rearrangement_training_on_either_engine_gives_the_same_weights():
-    task = get_task("rearrangement-tiny")
-    agent = _untrained_agent(task)
-    setup = HelpSetup(task=task.name)
-    cfg = PPOConfig(total_steps=2 * 8 * 32, num_envs=8, num_steps=32, num_minibatches=2, update_epochs=2,
-                    lr=1e-3, checkpoint_every=0, log_every=0, seed=4, torch_threads=1)
-    weights, stats = [], []
-    for engine in ("reference", "batched"):
-        tr = help_policy_trainer(setup, agent, cfg, None, engine=engine)
-        s = tr.train(progress=False)
-        tr.close()
-        weights.append(tr.policy.state_dict())
-        stats.append({k: v for k, v in s.items() if k != "perf/fps"})
+    weights, stats = _train_on_both_engines("rearrangement-tiny", 2)
     assert stats[0].keys() == stats[1].keys() and "episode/fixed_strict" in stats[0], sorted(stats[0])
     assert all(v == stats[1][k] or (v != v and stats[1][k] != stats[1][k]) for k, v in stats[0].items())
     assert stats[0]["episode/count"] > 10
