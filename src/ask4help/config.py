@@ -401,6 +401,7 @@ class DAggerConfig:
     seed: Seed = 0
     checkpoint_every: NonNegInt = 25_000  # env steps; 0 = only the final model
     torch_threads: NonNegInt = 1
+    teacher: str = "expert"  # who labels the states: the task's expert, or one of its Task.teachers
 
 
 # 3D ObjectNav (pixels): the rearrangement defaults give the CNN 2 gradient steps per 1,024 frames

@@ -98,6 +98,9 @@ class Task:
             (its ``BatchStep.metrics`` carry them).
         dagger: the task's ``ask4help.config.DAggerConfig`` defaults for ``train-agent --algo dagger``
             (None: ``DAggerConfig()``).
+        teachers: ``{name: () -> Expert}``: DAgger teachers besides the task's expert (``train-agent
+            --teacher NAME``; ``expert`` is always one), e.g. objectnav3d's ``search``, which only
+            uses what the student could have seen.
     """
 
     name: str
@@ -119,6 +122,7 @@ class Task:
     ask_rewards: Callable[[], Any] | None = None
     make_batched_engine: Callable[[str, int, Sequence | None], Any] | None = None
     dagger: Any = None
+    teachers: dict[str, Callable[[], Any]] = field(default_factory=dict)
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -140,6 +144,17 @@ class Task:
             raise Ask4HelpError(f"task {self.name!r}: ask_rewards() returned a {type(cfg).__name__}, "
                                 "not an ask4help.config.AskRewardConfig")
         return cfg
+
+    def check_teacher(self, name: str) -> str:
+        """``name`` if it is one of the task's DAgger teachers (``expert`` and :attr:`teachers`), else
+        the one-line error naming them."""
+        if name != "expert" and name not in self.teachers:
+            raise UnknownChoiceError(f"DAgger teacher of task {self.name!r}", name, ("expert", *self.teachers))
+        return name
+
+    def make_teacher(self, name: str = "expert"):
+        """A fresh DAgger teacher: ``expert`` (the task's expert) or one of :attr:`teachers`."""
+        return self.make_expert() if self.check_teacher(name) == "expert" else self.teachers[name]()
 
     @property
     def engines(self) -> tuple[str, ...]:

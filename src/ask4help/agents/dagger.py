@@ -14,6 +14,9 @@ built-in agent and an expert. Online DAgger, as AllenAct runs it:
   the recurrent state it started with); each pass is one step on the whole rollout, or with
   ``num_minibatches`` > 1 one step per minibatch of whole env sequences (envs shuffled per pass).
   The critic head is not trained (a frozen agent is read through its logits and beliefs only).
+* The teacher (``DAggerConfig.teacher``) is the task's expert, or one of the task's own
+  ``Task.teachers`` (objectnav3d's ``search``: it looks for the target before it walks to it, so a
+  camera-only student can imitate it). The help loop's expert is never changed by this.
 * Defaults: ``config.DAggerConfig``, or the task's own (``Task.dagger``, e.g. objectnav3d's).
 * Every ``checkpoint_every`` env steps the weights are written as
   ``checkpoints/step_N/model.safetensors`` (the same kind of agent checkpoint as PPO's, loadable with
@@ -71,8 +74,8 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
     if cfg.torch_threads:
         limit_torch_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
+    expert = task.make_teacher(cfg.teacher)  # before the envs: an unknown teacher fails fast
     envs = [task.env(TRAIN_SPLIT, cfg.seed + i) for i in range(cfg.num_envs)]
-    expert = task.make_expert()
     if init_from is not None:
         from ask4help.agents.registry import load_agent
 
@@ -87,6 +90,7 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
     out_dir.mkdir(parents=True, exist_ok=True)
     extra = {"train_split": TRAIN_SPLIT, "task_ref": ref or task.name, "algo": "dagger",
              "dagger_config": dataclasses.asdict(cfg), "expert": getattr(expert, "name", type(expert).__name__),
+             "teacher": cfg.teacher,
              "init_from": record_path(init_from)}
     if dataclasses.is_dataclass(task.config):
         extra["task_config"] = dataclasses.asdict(task.config)

@@ -52,6 +52,10 @@ def train_agent_cmd(
                                                                 "agent acts from the start [default: the task's DAgger "
                                                                 f"default, {DAGGER_DEFAULTS.teacher_forcing_steps:,} for "
                                                                 "the built-in tasks but objectnav3d-tiny]."),
+    teacher: str = typer.Option(None, help="--algo dagger: who labels the states: expert (the task's expert) or "
+                                           "one of the task's own teachers (objectnav3d: search, which looks for "
+                                           "the target before it walks to it) [default: the task's DAgger "
+                                           "default]."),
 ) -> None:
     """Train the built-in agent (view CNN + GRU actor-critic) with recurrent PPO (or, with --algo dagger,
     by imitating the task's expert) on train-agent scenes."""
@@ -67,10 +71,11 @@ def train_agent_cmd(
         if resume is not None:
             raise Ask4HelpError("--algo dagger runs are not resumable: start a new run with --out")
         _train_dagger(task or "objectnav", out, overwrite, steps, envs, seed, checkpoint_every, progress, init_from,
-                      teacher_forcing_steps)
+                      teacher_forcing_steps, teacher)
         return
-    if teacher_forcing_steps is not None:
-        raise Ask4HelpError("--teacher-forcing-steps is an --algo dagger option")
+    for flag, value in (("--teacher-forcing-steps", teacher_forcing_steps), ("--teacher", teacher)):
+        if value is not None:
+            raise Ask4HelpError(f"{flag} is an --algo dagger option")
     if init_from is not None and resume is not None:
         raise Ask4HelpError("--init-from starts a new run; --resume continues one: give one of them")
     run_dir = run_directory(out, resume, overwrite, "train-agent")
@@ -93,16 +98,19 @@ def train_agent_cmd(
 
 
 def _train_dagger(task: str, out: Path | None, overwrite: bool, steps, envs, seed, checkpoint_every,
-                  progress: bool, init_from: Path | None = None, teacher_forcing_steps: int | None = None) -> None:
+                  progress: bool, init_from: Path | None = None, teacher_forcing_steps: int | None = None,
+                  teacher: str | None = None) -> None:
     from dataclasses import replace
 
     from ask4help.agents.dagger import DAggerConfig, check_dagger_task, train_agent_dagger
     from ask4help.tasks import get_task
 
     check_dagger_task(task)
+    if teacher is not None:
+        get_task(task).check_teacher(teacher)  # an unknown one is refused before --out is touched
     run_dir = run_directory(out, None, overwrite, "train-agent")
     given = {"total_steps": steps, "num_envs": envs, "seed": seed, "checkpoint_every": checkpoint_every,
-             "teacher_forcing_steps": teacher_forcing_steps}
+             "teacher_forcing_steps": teacher_forcing_steps, "teacher": teacher}
     defaults = get_task(task).dagger or DAggerConfig()  # the task's own DAgger defaults, if it has them
     cfg = replace(defaults, **{k: v for k, v in given.items() if v is not None})
     lock = lock_run_directory(run_dir, False, overwrite)

@@ -91,6 +91,12 @@ def _expert():
     return PoseGraphExpert()
 
 
+def _search_teacher():
+    from ask4help.experts.objectnav3d_search import SearchTeacher
+
+    return SearchTeacher()
+
+
 def _build_agent(env, cfg: AgentConfig = AgentConfig()):
     from ask4help.agents.objectnav3d_agent import build_objectnav3d_agent
 
@@ -113,6 +119,7 @@ def objectnav3d_task(name: str) -> Task:
         config=task_config(name),
         noise_actions=(0, 1, 2),  # every action but End
         dagger=dagger_config(name),
+        teachers={"search": _search_teacher},
     )
 
 
