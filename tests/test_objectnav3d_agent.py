@@ -67,3 +67,42 @@ def test_init_from_continues_from_the_agent_weights(run_cli, tiny_agent, tmp_pat
     code, _, err = run_cli("train-agent", "--task", "objectnav3d-tiny", "--teacher-forcing-steps", "0",
                            "--out", str(tmp_path / "x"), "--no-progress")
     assert code != 0 and "--algo dagger" in err
+
+
+def test_ask4help_on_the_3d_agents_beliefs_end_to_end(run_cli, tiny_agent, tmp_path):
+    """Every command runs on the pixel task through the Task interface alone: Ask4Help trained on
+    the CNN + GRU agent's beliefs, calibrated, every helper evaluated, a sweep with its report, and
+    a replay. (Sizes for CI; what a policy learns on objectnav3d is in the README.)"""
+    agent = str(tiny_agent / "model.safetensors")
+    policy = tmp_path / "policy"
+    code, _, err = run_cli("train", "--task", "objectnav3d-tiny", "--agent", agent, "--steps", "512", "--envs", "4",
+                           "--out", str(policy), "--no-progress")
+    assert code == 0, err
+    meta = read_checkpoint_meta(policy / "model.safetensors")
+    assert meta["task"] == "objectnav3d-tiny"
+    p = str(policy / "model.safetensors")
+    code, _, err = run_cli("calibrate", "--task", "objectnav3d-tiny", "--agent", agent, "--policy", p, "--episodes", "4")
+    assert code == 0, err
+    calibration = json.loads((policy / "model.calibration.json").read_text())
+    assert len(calibration["configs"]) == 30
+    results = {}
+    for helper in (["none"], ["expert"], ["ask4help", "--reward-config", "0"], ["ask4help", "--max-help", "1.0"],
+                   ["nh", "--p", "0.2"], ["mc", "--eps", "0.2"], ["mn", "--m", "2", "--n", "2"]):
+        code, out, err = run_cli("evaluate", "--task", "objectnav3d-tiny", "--agent", agent, "--policy", p,
+                                 "--helper", *helper, "--episodes", "4", "--json")
+        assert code == 0, (helper, err)
+        results[" ".join(helper)] = json.loads(out)
+    assert results["none"]["expert_proportion"] == 0.0 and results["expert"]["expert_proportion"] == 1.0
+    assert results["expert"]["success"] == 1.0
+    for r in results.values():
+        assert r["episodes"] == 4 and 0.0 <= r["success"] <= 1.0 and "interruptions" in r
+    code, _, err = run_cli("sweep", "--task", "objectnav3d-tiny", "--agent", agent, "--policy", p, "--grid", "reduced",
+                           "--episodes", "2", "--repeats", "1", "--out", str(tmp_path / "sweep"))
+    assert code == 0, err
+    sweep = json.loads((tmp_path / "sweep" / "results.json").read_text())
+    assert {"ask4help", "nh", "mc", "none", "expert", "oracle"} <= {pt["method"] for pt in sweep["points"]}
+    assert (tmp_path / "sweep" / "report.md").exists() and (tmp_path / "sweep" / "success_vs_help.png").exists()
+    code, _, err = run_cli("replay", "--task", "objectnav3d-tiny", "--agent", agent, "--policy", p, "--reward-config",
+                           "0", "--episodes", "1", "--out", str(tmp_path / "replay"))
+    assert code == 0, err
+    assert (tmp_path / "replay" / "episode_000.gif").stat().st_size > 0

@@ -211,3 +211,22 @@ def test_dagger_with_the_search_teacher_records_it(tmp_path):
     assert run["dagger"]["teacher"] == "search" and run["run"]["extra"]["teacher"] == "search"
     assert run["run"]["extra"]["expert"] == "search-teacher"
     assert (tmp_path / "model.safetensors").exists()
+
+
+def test_dagger_replay_trains_on_the_kept_rollouts(tmp_path):
+    """replay_rollouts K: each update trains on the newest rollout and up to K - 1 before it, so a
+    pass makes num_minibatches x (rollouts kept) steps: 2 rollouts, 1 epoch, 2 minibatches give
+    2 + 4 steps with K = 2 and 2 + 2 with K = 1; K is recorded in the run's config."""
+    import json
+    from dataclasses import replace
+
+    from ask4help.agents.dagger import train_agent_dagger
+    from ask4help.tasks import get_task
+
+    task = get_task("objectnav3d-tiny")
+    base = replace(task.dagger, total_steps=128, num_envs=4, num_steps=16, num_minibatches=2, epochs=1)
+    for k, steps in ((1, 4), (2, 6), (5, 6)):
+        out = tmp_path / f"k{k}"
+        stats = train_agent_dagger("objectnav3d-tiny", out, replace(base, replay_rollouts=k), progress=False)
+        assert stats["gradient_steps"] == steps, k
+        assert json.loads((out / "config.json").read_text())["dagger"]["replay_rollouts"] == k

@@ -402,6 +402,7 @@ class DAggerConfig:
     checkpoint_every: NonNegInt = 25_000  # env steps; 0 = only the final model
     torch_threads: NonNegInt = 1
     teacher: str = "expert"  # who labels the states: the task's expert, or one of its Task.teachers
+    replay_rollouts: PosInt = 1  # each update trains on the newest rollout and the ones before it, this many in all
 
 
 # 3D ObjectNav (pixels): the rearrangement defaults give the CNN 2 gradient steps per 1,024 frames

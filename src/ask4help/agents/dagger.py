@@ -13,6 +13,10 @@ built-in agent and an expert. Online DAgger, as AllenAct runs it:
   labels over the rollout, through the GRU (truncated back-propagation over the rollout, from
   the recurrent state it started with); each pass is one step on the whole rollout, or with
   ``num_minibatches`` > 1 one step per minibatch of whole env sequences (envs shuffled per pass).
+  With ``replay_rollouts`` K > 1 each update trains on the newest rollout and the K - 1 before
+  it (DAgger's data aggregation, over a window: Ross et al. train on every state visited so far),
+  as K times the envs, each old sequence from the recurrent state it started with when it was
+  collected; a pass then makes K times the minibatches.
   The critic head is not trained (a frozen agent is read through its logits and beliefs only).
 * The teacher (``DAggerConfig.teacher``) is the task's expert, or one of the task's own
   ``Task.teachers`` (objectnav3d's ``search``: it looks for the target before it walks to it, so a
@@ -29,6 +33,7 @@ import dataclasses
 import json
 import sys
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -109,6 +114,8 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
     starts = np.ones(cfg.num_envs, dtype=bool)
     step, next_ckpt = 0, cfg.checkpoint_every or None
     window: list[dict] = []
+    replay: deque = deque(maxlen=cfg.replay_rollouts)
+    gradient_steps = 0  # the rollouts each update trains on, newest last
     stats: dict = {}
     t0 = time.time()
     while step < cfg.total_steps:
@@ -137,27 +144,33 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
                 obs[i] = o
             step += cfg.num_envs
         agent.train()
-        seq = {k: torch.as_tensor(np.stack([b[k] for b in b_obs])) for k in b_obs[0]}  # (T, B, ...)
-        seq_starts = torch.as_tensor(np.stack(b_starts))
-        target = torch.as_tensor(np.stack(b_labels)).reshape(-1)
-        labels_tb = target.view(cfg.num_steps, cfg.num_envs)
+        replay.append(({k: torch.as_tensor(np.stack([b[k] for b in b_obs])) for k in b_obs[0]},  # (T, B, ...)
+                       torch.as_tensor(np.stack(b_starts)), torch.as_tensor(np.stack(b_labels)), h0))
+        if len(replay) == 1:
+            seq, seq_starts, labels_tb, h_start = replay[0]
+        else:  # the newest rollout and the ones kept before it, side by side as more envs
+            seq = {k: torch.cat([r[0][k] for r in replay], dim=1) for k in replay[0][0]}
+            seq_starts, labels_tb, h_start = (torch.cat([r[i] for r in replay], dim=1) for i in (1, 2, 3))
+        n_seq = seq_starts.shape[1]
         for _ in range(cfg.epochs):
-            # minibatches of whole env sequences; one minibatch is the whole rollout (no RNG drawn)
-            groups = (np.split(rng.permutation(cfg.num_envs), cfg.num_minibatches) if cfg.num_minibatches > 1
-                      else [slice(None)])
+            # minibatches of whole env sequences (num_envs / num_minibatches each); one minibatch is the
+            # whole rollout (no RNG drawn)
+            n_groups = cfg.num_minibatches * len(replay)
+            groups = np.split(rng.permutation(n_seq), n_groups) if n_groups > 1 else [slice(None)]
             hits = 0
             for idx in groups:
                 idx_t = torch.as_tensor(idx) if not isinstance(idx, slice) else idx
-                logits, _, _ = agent({k: v[:, idx_t] for k, v in seq.items()}, h0[:, idx_t], seq_starts[:, idx_t])
+                logits, _, _ = agent({k: v[:, idx_t] for k, v in seq.items()}, h_start[:, idx_t], seq_starts[:, idx_t])
                 mb_target = labels_tb[:, idx_t].reshape(-1)
                 loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), mb_target)
                 opt.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
                 opt.step()
+                gradient_steps += 1
                 with torch.no_grad():
                     hits += int((logits.argmax(-1).reshape(-1) == mb_target).sum())
-        accuracy = hits / target.numel()  # of the last pass, each minibatch before its own step
+        accuracy = hits / labels_tb.numel()  # of the last pass, each minibatch before its own step
         writer.add_scalar("train/loss", loss.item(), step)
         writer.add_scalar("train/accuracy", accuracy, step)
         writer.add_scalar("train/beta", beta, step)
@@ -169,7 +182,9 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
             stats = {k: float(np.nanmean([w.get(k, np.nan) for w in window])) for k in keys}
             for k, v in stats.items():
                 writer.add_scalar(f"episode/{k}", v, step)
-        stats.update(steps=step, loss=round(loss.item(), 4), accuracy=round(accuracy, 4), beta=round(beta, 4))
+        writer.add_scalar("train/gradient_steps", gradient_steps, step)
+        stats.update(steps=step, loss=round(loss.item(), 4), accuracy=round(accuracy, 4), beta=round(beta, 4),
+                     gradient_steps=gradient_steps)
         if progress:
             print(json.dumps(stats), file=sys.stderr, flush=True)
         if next_ckpt is not None and step >= next_ckpt:
