@@ -230,3 +230,24 @@ def test_dagger_replay_trains_on_the_kept_rollouts(tmp_path):
         stats = train_agent_dagger("objectnav3d-tiny", out, replace(base, replay_rollouts=k), progress=False)
         assert stats["gradient_steps"] == steps, k
         assert json.loads((out / "config.json").read_text())["dagger"]["replay_rollouts"] == k
+
+
+def test_random_shift_moves_each_frame_within_the_pad():
+    import torch
+
+    from ask4help.agents.dagger import random_shift
+
+    h, w = 6, 8
+    base = torch.arange(h * w, dtype=torch.int64).reshape(h, w)
+    frames = torch.stack([base + 1000 * k for k in range(12)]).reshape(3, 4, h, w, 1).to(torch.int64)
+    out = random_shift(frames, 2, torch.Generator().manual_seed(0))
+    assert out.shape == frames.shape and out.dtype == frames.dtype
+    seen = set()
+    for k in range(12):
+        f, o = frames.reshape(12, h, w)[k], out.reshape(12, h, w)[k]
+        matches = [(dy, dx) for dy in range(-2, 3) for dx in range(-2, 3)
+                   if torch.equal(o, f[(torch.arange(h) + dy).clamp(0, h - 1)][:, (torch.arange(w) + dx).clamp(0, w - 1)])]
+        assert len(matches) == 1  # an in-range shift with the border repeated, of its own frame
+        seen.add(matches[0])
+    assert len(seen) > 3  # frames get different offsets
+    assert torch.equal(random_shift(frames, 0, torch.Generator()), frames)

@@ -403,6 +403,7 @@ class DAggerConfig:
     torch_threads: NonNegInt = 1
     teacher: str = "expert"  # who labels the states: the task's expert, or one of its Task.teachers
     replay_rollouts: PosInt = 1  # each update trains on the newest rollout and the ones before it, this many in all
+    shift_pixels: NonNegInt = 0  # augmentation: each image frame of a minibatch moved by up to this many pixels
 
 
 # 3D ObjectNav (pixels): the rearrangement defaults give the CNN 2 gradient steps per 1,024 frames

@@ -17,6 +17,9 @@ built-in agent and an expert. Online DAgger, as AllenAct runs it:
   it (DAgger's data aggregation, over a window: Ross et al. train on every state visited so far),
   as K times the envs, each old sequence from the recurrent state it started with when it was
   collected; a pass then makes K times the minibatches.
+  With ``shift_pixels`` P > 0 every image frame of a minibatch is moved by its own random offset
+  of up to P pixels (DrQ's random shift; the labels are unchanged), against fitting the training
+  houses' exact pixels.
   The critic head is not trained (a frozen agent is read through its logits and beliefs only).
 * The teacher (``DAggerConfig.teacher``) is the task's expert, or one of the task's own
   ``Task.teachers`` (objectnav3d's ``search``: it looks for the target before it walks to it, so a
@@ -57,6 +60,30 @@ def beta_at(cfg: DAggerConfig, step: int) -> float:
     if cfg.teacher_forcing_steps <= 0:
         return 0.0
     return float(max(0.0, 1.0 - step / cfg.teacher_forcing_steps))
+
+
+def random_shift(frames: torch.Tensor, pad: int, generator: torch.Generator) -> torch.Tensor:
+    """Each frame of ``frames`` (..., H, W, C), any dtype, moved by its own random offset of up to
+    ``pad`` pixels along each axis, the border repeated (DrQ's random shift: pad by replication,
+    crop back to H x W at a random corner). One gather for the whole batch."""
+    *lead, h, w, c = frames.shape
+    flat = frames.reshape(-1, h, w, c)
+    n = flat.shape[0]
+    dy = torch.randint(-pad, pad + 1, (n, 1), generator=generator)
+    dx = torch.randint(-pad, pad + 1, (n, 1), generator=generator)
+    rows = (torch.arange(h)[None] + dy).clamp(0, h - 1)  # (n, H): the source row of each output row
+    cols = (torch.arange(w)[None] + dx).clamp(0, w - 1)
+    out = flat[torch.arange(n)[:, None, None], rows[:, :, None], cols[:, None, :]]
+    return out.reshape(*lead, h, w, c)
+
+
+def _augment(obs: dict, cfg: DAggerConfig, generator: torch.Generator) -> dict:
+    """The minibatch's image observations (uint8 arrays of rank 5: T, B, H, W, C) randomly shifted
+    by up to ``cfg.shift_pixels`` (0: unchanged); other keys as they are."""
+    if cfg.shift_pixels <= 0:
+        return obs
+    return {k: random_shift(v, cfg.shift_pixels, generator) if v.dtype == torch.uint8 and v.dim() == 5 else v
+            for k, v in obs.items()}
 
 
 def _stack(obs_list: list[dict]) -> dict[str, np.ndarray]:
@@ -115,7 +142,8 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
     step, next_ckpt = 0, cfg.checkpoint_every or None
     window: list[dict] = []
     replay: deque = deque(maxlen=cfg.replay_rollouts)
-    gradient_steps = 0  # the rollouts each update trains on, newest last
+    gradient_steps = 0
+    shift_gen = torch.Generator().manual_seed(cfg.seed + 7)  # the augmentation's own draws (none when off)  # the rollouts each update trains on, newest last
     stats: dict = {}
     t0 = time.time()
     while step < cfg.total_steps:
@@ -160,7 +188,8 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
             hits = 0
             for idx in groups:
                 idx_t = torch.as_tensor(idx) if not isinstance(idx, slice) else idx
-                logits, _, _ = agent({k: v[:, idx_t] for k, v in seq.items()}, h_start[:, idx_t], seq_starts[:, idx_t])
+                mb_obs = _augment({k: v[:, idx_t] for k, v in seq.items()}, cfg, shift_gen)
+                logits, _, _ = agent(mb_obs, h_start[:, idx_t], seq_starts[:, idx_t])
                 mb_target = labels_tb[:, idx_t].reshape(-1)
                 loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), mb_target)
                 opt.zero_grad()
