@@ -251,3 +251,13 @@ def test_random_shift_moves_each_frame_within_the_pad():
         seen.add(matches[0])
     assert len(seen) > 3  # frames get different offsets
     assert torch.equal(random_shift(frames, 0, torch.Generator()), frames)
+
+
+def test_beta_schedule_ends_at_final_beta():
+    from ask4help.agents.dagger import beta_at
+    from ask4help.config import DAggerConfig
+
+    cfg = DAggerConfig(teacher_forcing_steps=100, final_beta=0.3)
+    assert [round(beta_at(cfg, s), 6) for s in (0, 50, 100, 1000)] == [1.0, 0.65, 0.3, 0.3]
+    assert beta_at(DAggerConfig(teacher_forcing_steps=100), 100) == 0.0  # the default ends at 0
+    assert beta_at(DAggerConfig(teacher_forcing_steps=0, final_beta=0.5), 10) == 0.5

@@ -397,7 +397,8 @@ class DAggerConfig:
     epochs: PosInt = 2  # passes over each rollout
     num_minibatches: PosInt = 1  # each pass splits the ENVS into this many minibatches (whole sequences)
     max_grad_norm: PosFloat = 0.5
-    teacher_forcing_steps: NonNegInt = 200_000  # beta: 1 -> 0 linearly over these env steps, then 0
+    teacher_forcing_steps: NonNegInt = 200_000  # beta: 1 -> final_beta linearly over these env steps, then final_beta
+    final_beta: Fraction = 0.0  # the teacher's share of executed actions once the schedule is over
     seed: Seed = 0
     checkpoint_every: NonNegInt = 25_000  # env steps; 0 = only the final model
     torch_threads: NonNegInt = 1

@@ -7,8 +7,8 @@ built-in agent and an expert. Online DAgger, as AllenAct runs it:
 * ``num_envs`` envs of the ``train-agent`` split step side by side for ``num_steps`` steps per
   rollout. At every step the expert labels the state (``expert.act(env)``: it answers from any
   state), and the action executed is the expert's with probability ``beta`` (teacher forcing),
-  else one sampled from the agent's distribution; ``beta`` falls linearly from 1 to 0 over the first
-  ``teacher_forcing_steps`` env steps, so the agent learns from the states its own mistakes lead to.
+  else one sampled from the agent's distribution; ``beta`` falls linearly from 1 to ``final_beta`` (default 0) over the
+  first ``teacher_forcing_steps`` env steps, so the agent learns from the states its own mistakes lead to.
 * After each rollout, ``epochs`` passes of cross-entropy between the agent's logits and the expert's
   labels over the rollout, through the GRU (truncated back-propagation over the rollout, from
   the recurrent state it started with); each pass is one step on the whole rollout, or with
@@ -56,10 +56,11 @@ TRAIN_SPLIT = "train-agent"
 
 
 def beta_at(cfg: DAggerConfig, step: int) -> float:
-    """Probability that the expert's action is the one executed, at env step ``step``."""
+    """Probability that the expert's action is the one executed, at env step ``step``: 1 falling
+    linearly to ``final_beta`` over ``teacher_forcing_steps``, then ``final_beta``."""
     if cfg.teacher_forcing_steps <= 0:
-        return 0.0
-    return float(max(0.0, 1.0 - step / cfg.teacher_forcing_steps))
+        return float(cfg.final_beta)
+    return float(max(cfg.final_beta, 1.0 - (1.0 - cfg.final_beta) * step / cfg.teacher_forcing_steps))
 
 
 def random_shift(frames: torch.Tensor, pad: int, generator: torch.Generator) -> torch.Tensor:

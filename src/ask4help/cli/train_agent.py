@@ -65,6 +65,10 @@ def train_agent_cmd(
                                                               "pixels (DrQ's random shift); 0: none [default: the "
                                                               "task's DAgger default, "
                                                               f"{DAGGER_DEFAULTS.shift_pixels}]."),
+    final_beta: float = typer.Option(None, min=0.0, max=1.0, help="--algo dagger: beta falls to this, not 0, and stays "
+                                                                  "there (the teacher keeps this share of the executed "
+                                                                  "actions) [default: the task's DAgger default, "
+                                                                  f"{DAGGER_DEFAULTS.final_beta:g}]."),
 ) -> None:
     """Train the built-in agent (view CNN + GRU actor-critic) with recurrent PPO (or, with --algo dagger,
     by imitating the task's expert) on train-agent scenes."""
@@ -80,10 +84,11 @@ def train_agent_cmd(
         if resume is not None:
             raise Ask4HelpError("--algo dagger runs are not resumable: start a new run with --out")
         _train_dagger(task or "objectnav", out, overwrite, steps, envs, seed, checkpoint_every, progress, init_from,
-                      teacher_forcing_steps, teacher, replay_rollouts, shift_pixels)
+                      teacher_forcing_steps, teacher, replay_rollouts, shift_pixels, final_beta)
         return
     for flag, value in (("--teacher-forcing-steps", teacher_forcing_steps), ("--teacher", teacher),
-                        ("--replay-rollouts", replay_rollouts), ("--shift-pixels", shift_pixels)):
+                        ("--replay-rollouts", replay_rollouts), ("--shift-pixels", shift_pixels),
+                        ("--final-beta", final_beta)):
         if value is not None:
             raise Ask4HelpError(f"{flag} is an --algo dagger option")
     if init_from is not None and resume is not None:
@@ -110,7 +115,7 @@ def train_agent_cmd(
 def _train_dagger(task: str, out: Path | None, overwrite: bool, steps, envs, seed, checkpoint_every,
                   progress: bool, init_from: Path | None = None, teacher_forcing_steps: int | None = None,
                   teacher: str | None = None, replay_rollouts: int | None = None,
-                  shift_pixels: int | None = None) -> None:
+                  shift_pixels: int | None = None, final_beta: float | None = None) -> None:
     from dataclasses import replace
 
     from ask4help.agents.dagger import DAggerConfig, check_dagger_task, train_agent_dagger
@@ -122,7 +127,7 @@ def _train_dagger(task: str, out: Path | None, overwrite: bool, steps, envs, see
     run_dir = run_directory(out, None, overwrite, "train-agent")
     given = {"total_steps": steps, "num_envs": envs, "seed": seed, "checkpoint_every": checkpoint_every,
              "teacher_forcing_steps": teacher_forcing_steps, "teacher": teacher, "replay_rollouts": replay_rollouts,
-             "shift_pixels": shift_pixels}
+             "shift_pixels": shift_pixels, "final_beta": final_beta}
     defaults = get_task(task).dagger or DAggerConfig()  # the task's own DAgger defaults, if it has them
     cfg = replace(defaults, **{k: v for k, v in given.items() if v is not None})
     lock = lock_run_directory(run_dir, False, overwrite)
