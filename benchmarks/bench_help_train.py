@@ -11,8 +11,15 @@ and where the batched path's time goes.
 Run from the repository root or benchmarks/: `python benchmarks/bench_help_train.py` (TASK=NAME for
 another task than objectnav, e.g. rearrangement; FRAMES=N to change the end-to-end length; REPEATS=N;
 BREAKDOWN=0 to skip part 2; ENVS=N adds a batched row with --envs N; BEFORE=DIR adds a row for the
-code in DIR/src, e.g. `git archive` of the commit before the batched loop, run with this venv). Pin
-it with `taskset -c 1` to measure one core.
+code in DIR/src, e.g. `git archive` of the commit before the batched loop, run with this venv;
+SB3=1 adds stable-baselines3's PPO on the same help env, below). Pin it with `taskset -c 1` to
+measure one core.
+
+3. The reference a new user would reach for (SB3=1, in the same run): stable-baselines3's PPO
+   (``MultiInputPolicy``: an MLP, no recurrence; 16 ``DummyVecEnv`` envs, rollout 64, batch 256,
+   4 epochs, the issue's settings) on our help env, each of its envs a one-env help loop (the
+   shipped frozen agent, the task's expert, the default reward configurations) seen through a
+   plain ``gymnasium.Env``; wall-clock frames/s with start-up included, as for ours.
 """
 
 from __future__ import annotations
@@ -124,6 +131,42 @@ def breakdown(engine: str, num_envs: int, updates: int = 8) -> dict[str, float]:
     }
 
 
+def sb3_help(frames: int) -> float:
+    """Frames/s (wall-clock, construction included) of stable-baselines3 PPO on 16 one-env help loops."""
+    import gymnasium as gym
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from ask4help.cli.common import load_agent_or_default
+    from ask4help.help.train import HelpSetup, make_help_env
+
+    torch.set_num_threads(1)
+    t = time.perf_counter()
+    agent, _ = load_agent_or_default(TASK, None)
+    setup = HelpSetup(task=TASK)
+
+    class OneHelpEnv(gym.Env):  # a one-env help loop as the single env SB3 expects
+        def __init__(self, seed: int):
+            self.loop = make_help_env(setup, agent, "train-ask", 1)
+            self.observation_space, self.action_space = self.loop.single_observation_space, self.loop.single_action_space
+            self.seed0 = seed
+
+        def reset(self, *, seed=None, options=None):
+            obs, _ = self.loop.reset(seed=self.seed0 if seed is None else seed)
+            self.seed0 = None
+            return {k: v[0] for k, v in obs.items()}, {}
+
+        def step(self, action):
+            obs, r, term, trunc, _ = self.loop.step(np.array([int(action)]))
+            return {k: v[0] for k, v in obs.items()}, float(r[0]), bool(term[0]), bool(trunc[0]), {}
+
+    venv = DummyVecEnv([lambda i=i: OneHelpEnv(i) for i in range(16)])
+    model = PPO("MultiInputPolicy", venv, n_steps=64, batch_size=256, n_epochs=4, device="cpu", seed=0, verbose=0)
+    model.learn(total_timesteps=frames)
+    return model.num_timesteps / (time.perf_counter() - t)
+
+
 def main() -> None:
     print(f"machine: {machine()}; 1 torch thread per process")
     print(f"\n`ask4help train --task {TASK}` (its defaults), {FRAMES:,} frames each, same run, median of "
@@ -146,6 +189,12 @@ def main() -> None:
     for name in rows:
         if name != "--engine reference":
             print(f"| ratio {name} / --engine reference | {rows[name][0] / ref[0]:.2f}x | {rows[name][1] / ref[1]:.2f}x |")
+    if os.environ.get("SB3") == "1":
+        sb3 = float(np.median([sb3_help(FRAMES) for _ in range(REPEATS)]))
+        print(f"| stable-baselines3 PPO (MLP, no recurrence), 16 DummyVecEnv one-env help loops, rollout 64, batch "
+              f"256, 4 epochs | {sb3:,.0f} | - |")
+        for name in rows:
+            print(f"| ratio {name} / stable-baselines3 | {rows[name][0] / sb3:.2f}x | - |")
     if os.environ.get("BREAKDOWN", "1") == "0":
         return
     envs = int(os.environ.get("ENVS", 64))
