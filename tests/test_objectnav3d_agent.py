@@ -106,3 +106,19 @@ def test_ask4help_on_the_3d_agents_beliefs_end_to_end(run_cli, tiny_agent, tmp_p
                            "0", "--episodes", "1", "--out", str(tmp_path / "replay"))
     assert code == 0, err
     assert (tmp_path / "replay" / "episode_000.gif").stat().st_size > 0
+
+
+def test_shipped_3d_agent_is_the_default_and_not_inert(run_cli):
+    """Without --agent the task's shipped agent acts (recorded by its package name, not a path). On
+    40 val episodes (two houses) it scored 37.5, 40, 20, 32.5 and 30% for seeds 0-4 (all 300 val
+    episodes: 36.3%, checkpoints' README); the bar, 10%, is half the worst seed."""
+    code, out, err = run_cli("evaluate", "--task", "objectnav3d", "--helper", "none", "--episodes", "40", "--json")
+    assert code == 0, err
+    data = json.loads(out)
+    assert data["agent"] == "shipped:agent_objectnav3d.safetensors"
+    assert 0.1 <= data["success"] < 1.0
+    from ask4help.shipped import shipped_checkpoint
+
+    meta = read_checkpoint_meta(shipped_checkpoint("agent_objectnav3d.safetensors"))
+    assert meta["task"] == "objectnav3d" and meta["extra"]["teacher"] == "search"
+    assert "/work/" not in json.dumps(meta) and meta["command"].startswith("ask4help train-agent --task objectnav3d")
