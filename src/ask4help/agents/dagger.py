@@ -7,8 +7,9 @@ built-in agent and an expert. Online DAgger, as AllenAct runs it:
 * ``num_envs`` envs of the ``train-agent`` split step side by side for ``num_steps`` steps per
   rollout. At every step the expert labels the state (``expert.act(env)``: it answers from any
   state), and the action executed is the expert's with probability ``beta`` (teacher forcing),
-  else one sampled from the agent's distribution; ``beta`` falls linearly from 1 to ``final_beta`` (default 0) over the
-  first ``teacher_forcing_steps`` env steps, so the agent learns from the states its own mistakes lead to.
+  else one sampled from the agent's distribution; ``beta`` falls linearly from 1 to ``final_beta``
+  (default 0) over the first ``teacher_forcing_steps`` env steps, so the agent learns from the
+  states its own mistakes lead to.
 * After each rollout, ``epochs`` passes of cross-entropy between the agent's logits and the expert's
   labels over the rollout, through the GRU (truncated back-propagation over the rollout, from
   the recurrent state it started with); each pass is one step on the whole rollout, or with
@@ -142,9 +143,9 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
     starts = np.ones(cfg.num_envs, dtype=bool)
     step, next_ckpt = 0, cfg.checkpoint_every or None
     window: list[dict] = []
-    replay: deque = deque(maxlen=cfg.replay_rollouts)
+    replay: deque = deque(maxlen=cfg.replay_rollouts)  # the rollouts each update trains on, newest last
     gradient_steps = 0
-    shift_gen = torch.Generator().manual_seed(cfg.seed + 7)  # the augmentation's own draws (none when off)  # the rollouts each update trains on, newest last
+    shift_gen = torch.Generator().manual_seed(cfg.seed + 7)  # the augmentation's own draws (none when off)
     stats: dict = {}
     t0 = time.time()
     while step < cfg.total_steps:
