@@ -48,8 +48,8 @@ def train_agent_cmd(
                                                                "e.g. a DAgger agent to fine-tune with PPO) instead of a "
                                                                "fresh agent; a new run."),
     teacher_forcing_steps: int = typer.Option(None, min=0, help="--algo dagger: beta (the probability that the expert's action "
-                                                                "is executed) falls 1 -> 0 over these env steps; 0: the "
-                                                                "agent acts from the start [default: the task's DAgger "
+                                                                "is executed) falls from 1 to --final-beta over these env "
+                                                                "steps; 0: it is --final-beta from the start [default: the task's DAgger "
                                                                 f"default, {DAGGER_DEFAULTS.teacher_forcing_steps:,} for "
                                                                 "the built-in tasks but objectnav3d-tiny]."),
     teacher: str = typer.Option(None, help="--algo dagger: who labels the states: expert (the task's expert) or "
@@ -80,17 +80,18 @@ def train_agent_cmd(
 
     if algo not in ("ppo", "dagger"):
         raise Ask4HelpError(f"--algo {algo!r}: expected ppo or dagger")
+    dagger_only = {"teacher_forcing_steps": teacher_forcing_steps, "teacher": teacher,
+                   "replay_rollouts": replay_rollouts, "shift_pixels": shift_pixels, "final_beta": final_beta}
     if algo == "dagger":
         if resume is not None:
             raise Ask4HelpError("--algo dagger runs are not resumable: start a new run with --out")
-        _train_dagger(task or "objectnav", out, overwrite, steps, envs, seed, checkpoint_every, progress, init_from,
-                      teacher_forcing_steps, teacher, replay_rollouts, shift_pixels, final_beta)
+        _train_dagger(task or "objectnav", out, overwrite, progress, init_from,
+                      {"total_steps": steps, "num_envs": envs, "seed": seed, "checkpoint_every": checkpoint_every,
+                       **dagger_only})
         return
-    for flag, value in (("--teacher-forcing-steps", teacher_forcing_steps), ("--teacher", teacher),
-                        ("--replay-rollouts", replay_rollouts), ("--shift-pixels", shift_pixels),
-                        ("--final-beta", final_beta)):
+    for name, value in dagger_only.items():
         if value is not None:
-            raise Ask4HelpError(f"{flag} is an --algo dagger option")
+            raise Ask4HelpError(f"--{name.replace('_', '-')} is an --algo dagger option")
     if init_from is not None and resume is not None:
         raise Ask4HelpError("--init-from starts a new run; --resume continues one: give one of them")
     run_dir = run_directory(out, resume, overwrite, "train-agent")
@@ -112,22 +113,18 @@ def train_agent_cmd(
         typer.echo(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in stats.items()}))
 
 
-def _train_dagger(task: str, out: Path | None, overwrite: bool, steps, envs, seed, checkpoint_every,
-                  progress: bool, init_from: Path | None = None, teacher_forcing_steps: int | None = None,
-                  teacher: str | None = None, replay_rollouts: int | None = None,
-                  shift_pixels: int | None = None, final_beta: float | None = None) -> None:
+def _train_dagger(task: str, out: Path | None, overwrite: bool, progress: bool, init_from: Path | None,
+                  given: dict) -> None:
+    """A DAgger run: the task's DAgger defaults with the ``DAggerConfig`` fields ``given`` (None: default)."""
     from dataclasses import replace
 
     from ask4help.agents.dagger import DAggerConfig, check_dagger_task, train_agent_dagger
     from ask4help.tasks import get_task
 
     check_dagger_task(task)
-    if teacher is not None:
-        get_task(task).check_teacher(teacher)  # an unknown one is refused before --out is touched
+    if given["teacher"] is not None:
+        get_task(task).check_teacher(given["teacher"])  # an unknown one is refused before --out is touched
     run_dir = run_directory(out, None, overwrite, "train-agent")
-    given = {"total_steps": steps, "num_envs": envs, "seed": seed, "checkpoint_every": checkpoint_every,
-             "teacher_forcing_steps": teacher_forcing_steps, "teacher": teacher, "replay_rollouts": replay_rollouts,
-             "shift_pixels": shift_pixels, "final_beta": final_beta}
     defaults = get_task(task).dagger or DAggerConfig()  # the task's own DAgger defaults, if it has them
     cfg = replace(defaults, **{k: v for k, v in given.items() if v is not None})
     lock = lock_run_directory(run_dir, False, overwrite)
