@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 from safetensors.torch import load_file
@@ -85,6 +86,14 @@ def test_ask4help_on_the_3d_agents_beliefs_end_to_end(run_cli, tiny_agent, tmp_p
     assert code == 0, err
     calibration = json.loads((policy / "model.calibration.json").read_text())
     assert len(calibration["configs"]) == 30
+    # the configurations measured in forked processes (each renders its own frames): the same file
+    copy = tmp_path / "copy" / "model.safetensors"
+    copy.parent.mkdir()
+    shutil.copy(p, copy)
+    code, _, err = run_cli("calibrate", "--task", "objectnav3d-tiny", "--agent", agent, "--policy", str(copy),
+                           "--episodes", "4", "--workers", "2")
+    assert code == 0, err
+    assert json.loads((copy.parent / "model.calibration.json").read_text()) == calibration
     results = {}
     for helper in (["none"], ["expert"], ["ask4help", "--reward-config", "0"], ["ask4help", "--max-help", "1.0"],
                    ["nh", "--p", "0.2"], ["mc", "--eps", "0.2"], ["mn", "--m", "2", "--n", "2"]):

@@ -250,8 +250,8 @@ def calibrate_cmd(
     oracle: bool = typer.Option(False, "--oracle/--no-oracle", help="Also trace the hindsight takeover oracle on the "
                                 "same episodes and print each success level's calibrated help over the oracle's "
                                 "(compares policies without touching val)."),
-    workers: int = typer.Option(1, min=1, max=256, help="Processes tracing the oracle's episodes in parallel (same "
-                                "result as 1)."),
+    workers: int = typer.Option(1, min=1, max=256, help="Processes measuring the configurations (and tracing the "
+                                "oracle's episodes) in parallel (same result as 1)."),
 ) -> None:
     """Measure each reward configuration's success and expert proportion on train-ask (for --max-help and
     --target-success)."""
@@ -264,12 +264,14 @@ def calibrate_cmd(
 
         predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
     net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
-    result = calibrate(setup, frozen, net, episodes=episodes, seed=seed, success_predictor=predictor)
+    from ask4help.evaluation.executor import make_executor
+
+    result = calibrate(setup, frozen, net, episodes=episodes, seed=seed, success_predictor=predictor,
+                       executor=make_executor(workers))
     if success_predictor is not None:
         result["success_predictor"] = record_path(success_predictor)
     if oracle:
         from ask4help.evaluation.calibration import calibration_oracle
-        from ask4help.evaluation.executor import make_executor
 
         result["oracle"] = calibration_oracle(setup, frozen, episodes, seed, executor=make_executor(workers))
     write_text_atomic(path, json.dumps(result, indent=1) + "\n")

@@ -130,25 +130,33 @@ def largest_success_gap(calibration: dict) -> tuple[float, float]:
 
 
 def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: int = 0, envs: int = 16, progress=None,
-              success_predictor=None) -> dict:
+              success_predictor=None, executor=None) -> dict:
     """Expert proportion and success of every reward configuration on train-ask episodes (with the
-    success predictor the policy reads, if it was trained with one)."""
+    success predictor the policy reads, if it was trained with one). Each configuration is its own
+    seeded job, so ``executor`` (:func:`ask4help.evaluation.executor.make_executor`) may spread them
+    over processes with the same result."""
+    from ask4help.evaluation.executor import SerialExecutor
+
     chosen = calibration_episodes(setup.task, episodes, seed)
-    rows = []
-    for i in range(len(setup.rewards.fail_costs)):
-        if progress:
-            progress(i)
+
+    def measure(i: int) -> dict:
         per_episode = run_helper(setup, agent, Ask4HelpHelper(policy, i), chosen, CALIBRATION_SPLIT, num_envs=envs,
                                  seed=seed, reward_config=i, success_predictor=success_predictor)
         m = aggregate(per_episode)
         ep = np.array([e["expert_proportion"] for e in per_episode])
-        rows.append({"reward_config": i, "expert_proportion": m["expert_proportion"], "success": m["success"],
-                     "successes": int(sum(e["success"] == 1.0 for e in per_episode)),
-                     "expert_proportion_var": float(ep.var(ddof=1)) if len(ep) > 1 else 0.0,
-                     "outcomes": "".join("1" if e["success"] == 1.0 else "0" for e in per_episode),
-                     "proportions": [round(float(x), 5) for x in ep],
-                     "asked_at_all": m["asked_at_all"], "expert_actions": m["expert_actions"],
-                     "return": mean_episode_return(setup.rewards, i, m)})
+        return {"reward_config": i, "expert_proportion": m["expert_proportion"], "success": m["success"],
+                "successes": int(sum(e["success"] == 1.0 for e in per_episode)),
+                "expert_proportion_var": float(ep.var(ddof=1)) if len(ep) > 1 else 0.0,
+                "outcomes": "".join("1" if e["success"] == 1.0 else "0" for e in per_episode),
+                "proportions": [round(float(x), 5) for x in ep],
+                "asked_at_all": m["asked_at_all"], "expert_actions": m["expert_actions"],
+                "return": mean_episode_return(setup.rewards, i, m)}
+
+    rows = []
+    for i, row in enumerate((executor or SerialExecutor()).map(measure, range(len(setup.rewards.fail_costs)))):
+        if progress:
+            progress(i)
+        rows.append(row)
     return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "configs": rows}
 
 

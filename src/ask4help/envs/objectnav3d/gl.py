@@ -9,11 +9,22 @@ MiniWorld's ``Texture.load`` (used for room textures and mesh materials alike) i
 that makes the same GL texture but reads the PNG with Pillow: MiniWorld's converts the pixels
 through pyglet's pure-Python format conversion, measured at 2.4 s per texture here (about a minute
 per process for the textures of the houses and meshes); Pillow takes milliseconds.
+
+Mesa's llvmpipe rasterises with worker threads by default, and threads do not survive ``fork``:
+a process forked after the parent rendered (``sweep --workers``, ``calibrate --workers``) hung on
+its first frame. ``LP_NUM_THREADS=0`` (unless the user set it) rasterises in the rendering thread
+itself; at 80x60 that was about as fast on one core (747 and 625 steps/s against 740 and 743 with
+threads, measured here while training used both cores: within the noise), and each
+of our rendering processes runs on one core anyway.
 """
 
 from __future__ import annotations
 
-import pyglet
+import os
+
+os.environ.setdefault("LP_NUM_THREADS", "0")  # before Mesa starts (module docstring)
+
+import pyglet  # noqa: E402
 
 pyglet.options["headless"] = True
 
