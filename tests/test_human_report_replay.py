@@ -155,14 +155,15 @@ def test_demo_writes_replays_next_to_its_report_for_every_task(tmp_path, run_cli
     monkeypatch.setattr(sweep_cli, "_print_points", lambda results, metrics: None)
     code, out, err = run_cli("demo", "--out", str(tmp_path / "demo"))
     assert code == 0, err
-    assert swept == [("objectnav", "val", "objectnav"), ("rearrangement", "val", "rearrangement")]
-    for task in ("objectnav", "rearrangement"):
+    assert swept == [("objectnav", "val", "objectnav"), ("rearrangement", "val", "rearrangement"),
+                     ("objectnav3d", "val", "objectnav3d")]
+    for task in ("objectnav", "rearrangement", "objectnav3d"):
         meta = json.loads((tmp_path / "demo" / task / "replays" / "replays.json").read_text())
         assert len(meta["episodes"]) == 3 and meta["helper"] == "ask4help"
         assert meta["task"] == task and meta["split"] == "val"
         assert f"--target-success 0.9) on {task}/val" in (tmp_path / "demo" / task / "replays" / "index.html").read_text()
         assert all((tmp_path / "demo" / task / "replays" / r["file"]).stat().st_size > 1000 for r in meta["episodes"])
-    assert out.count("replays in") == 2
+    assert out.count("replays in") == 3
     # a task without a shipped policy is refused before anything runs, nothing written
     code, _, err = run_cli("demo", "--task", "rearrangement-tiny", "--out", str(tmp_path / "none"))
     assert code != 0 and "ships no Ask4Help policy" in err and not (tmp_path / "none").exists()

@@ -131,3 +131,25 @@ def test_shipped_3d_agent_is_the_default_and_not_inert(run_cli):
     meta = read_checkpoint_meta(shipped_checkpoint("agent_objectnav3d.safetensors"))
     assert meta["task"] == "objectnav3d" and meta["extra"]["teacher"] == "search"
     assert "/work/" not in json.dumps(meta) and meta["command"].startswith("ask4help train-agent --task objectnav3d")
+
+
+def test_shipped_3d_policy_is_calibrated_and_rescues_the_agent(run_cli):
+    """The shipped Ask4Help policy on the 3D agent's beliefs is the task's default, its calibration
+    (400 train-ask episodes) holds the counts the bounds need, and at --target-success 0.9 it
+    turns the agent's ~36% into far more on val. On 20 val episodes that deployment scored
+    100, 100, 100, 100 and 95% for seeds 0-4 (the agent alone about 36%); the bar, 70%,
+    is far inside them and far above the agent."""
+    from ask4help.evaluation.bounds import success_lower_bound
+    from ask4help.evaluation.calibration import load_calibration, select_for_success
+    from ask4help.shipped import shipped_checkpoint
+
+    cal = load_calibration(shipped_checkpoint("ask4help_objectnav3d.safetensors"), 30)
+    assert cal["split"] == "train-ask" and cal["episodes"] == 400 and "oracle" in cal
+    chosen = select_for_success(cal, 0.9, 0.9)
+    assert success_lower_bound(cal["configs"][chosen]["successes"], 400, 0.9) >= 0.9
+    code, out, err = run_cli("evaluate", "--task", "objectnav3d", "--helper", "ask4help", "--target-success", "0.9",
+                             "--episodes", "20", "--json")
+    assert code == 0, err
+    data = json.loads(out)
+    assert data["policy"] == "shipped:ask4help_objectnav3d.safetensors" and data["reward_config"] == chosen
+    assert data["success"] >= 0.7 and 0.0 < data["expert_proportion"] < 1.0

@@ -10,8 +10,8 @@ from rich.console import Console
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import (AGENT_HELP, MAX_SEED, TASK_HELP, load_agent_or_default, load_policy_or_default,
-                                 path_arg)
+from ask4help.cli.common import (AGENT_HELP, MAX_SEED, TASK_HELP, default_policy_path, load_agent_or_default,
+                                 load_policy_or_default, path_arg)
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
@@ -64,7 +64,6 @@ def config_for_target(task, policy_path, setup, agent, policy, max_help: float |
                       success_predictor=None) -> int:
     """The calibrated configuration for ``--max-help`` or ``--target-success`` (calibrating on
     train-ask if the policy has no calibration file)."""
-    from ask4help.cli.common import default_policy_path
     from ask4help.evaluation.calibration import calibrate, load_calibration, select_config, select_for_success
 
     calibration = load_calibration(policy_path or default_policy_path(task), len(setup.rewards.fail_costs))
@@ -167,6 +166,9 @@ def evaluate(
     results = aggregate_repeats(runs) if repeats > 1 else runs[0]
     results = {"task": task, "split": split, "helper": helper, "agent": agent_path, **results}
     if helper == "ask4help":
+        from ask4help.shipped import record_path
+
+        results["policy"] = record_path(policy if policy is not None else default_policy_path(task_obj))
         results["reward_config"] = reward_config
     if as_json:
         typer.echo(json.dumps(results))

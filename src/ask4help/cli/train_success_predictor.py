@@ -75,7 +75,9 @@ def train_success_predictor_cmd(
     command = "ask4help " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     save_success_predictor(out, model, task, cfg, agent=frozen, agent_path=agent, metrics=report,
                            steps=report["updates"], command=command)
-    result = _round({"task": task, "out": str(out), "agent": str(agent), **report})
+    from ask4help.shipped import record_path
+
+    result = _round({"task": task, "out": str(out), "agent": record_path(agent), **report})
     if as_json:
         typer.echo(json.dumps(result))
         return
