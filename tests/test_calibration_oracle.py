@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 
-from ask4help.evaluation.calibration import largest_success_gap, load_calibration, oracle_ratios
+from ask4help.evaluation.calibration import largest_success_gap, load_calibration, oracle_ratios, spread_configs
 from ask4help.shipped import shipped_checkpoint
 
 
@@ -25,6 +25,22 @@ def test_oracle_ratios_and_gaps_on_a_constructed_calibration():
     assert rows[0.99]["ask4help"] is None and rows[0.99]["ratio"] is None  # never reached: no ratio
     assert largest_success_gap(cal) == (0.62, 0.93)
     assert oracle_ratios({"configs": cal["configs"]})[0]["ratio"] is None  # no oracle traced
+
+
+def test_spread_configs_takes_the_frontier_by_success_level_then_fills_by_help():
+    def row(i, success, ep):
+        return {"reward_config": i, "success": success, "expert_proportion": ep}
+
+    # 0-2 and 5: the frontier (success 0.3, 0.6, 0.9, 1.0); 3 is beaten by 2; 4 repeats 1's point
+    cal = {"configs": [row(0, 0.3, 0.0), row(1, 0.6, 0.05), row(2, 0.9, 0.1), row(3, 0.8, 0.2), row(4, 0.6, 0.05),
+                       row(5, 1.0, 0.5), row(6, 0.95, 0.6)]}
+    assert spread_configs(cal, 2) == (0, 5)  # the least and the most success on the frontier
+    assert spread_configs(cal, 3) == (0, 1, 5)  # 0.65 is nearest to 1's 0.6 (2's 0.9 is further)
+    assert spread_configs(cal, 4) == (0, 1, 2, 5)  # the whole frontier, duplicate 4 left out
+    # more than the frontier: the rest (3, 4, 6) are added evenly by calibrated help
+    assert spread_configs(cal, 5) == (0, 1, 2, 4, 5)
+    assert spread_configs(cal, 7) == (0, 1, 2, 3, 4, 5, 6)
+    assert spread_configs(cal, 8) == (0, 1, 2, 3, 4, 5, 6)  # no more than there are
 
 
 def test_calibrate_with_oracle_stores_and_prints_the_frontier(tmp_path, run_cli):

@@ -146,8 +146,11 @@ def test_demo_writes_replays_next_to_its_report_for_every_task(tmp_path, run_cli
 
     swept = []
 
-    def quick_sweep(task, split, agent, policy, out, *rest, **kw):
+    grids = {}
+
+    def quick_sweep(task, split, agent, policy, out, cfg, *rest, **kw):
         swept.append((task, split, out.name))
+        grids[task] = cfg.reward_configs
         out.mkdir(parents=True, exist_ok=True)
         return {}
 
@@ -164,6 +167,13 @@ def test_demo_writes_replays_next_to_its_report_for_every_task(tmp_path, run_cli
         assert f"--target-success 0.9) on {task}/val" in (tmp_path / "demo" / task / "replays" / "index.html").read_text()
         assert all((tmp_path / "demo" / task / "replays" / r["file"]).stat().st_size > 1000 for r in meta["episodes"])
     assert out.count("replays in") == 3
+    # each task's Ask4Help points spread over its shipped policy's calibrated frontier (train-ask)
+    from ask4help.evaluation.calibration import load_calibration, spread_configs
+    from ask4help.shipped import shipped_checkpoint
+
+    for task in grids:
+        assert grids[task] == spread_configs(load_calibration(shipped_checkpoint(f"ask4help_{task}.safetensors")), 8)
+    assert grids["objectnav3d"] == (0, 9, 12, 13, 14, 15, 16, 27)
     # a task without a shipped policy is refused before anything runs, nothing written
     code, _, err = run_cli("demo", "--task", "rearrangement-tiny", "--out", str(tmp_path / "none"))
     assert code != 0 and "ships no Ask4Help policy" in err and not (tmp_path / "none").exists()

@@ -146,7 +146,9 @@ def sweep(
     budget_policy: Path = typer.Option(None, parser=path_arg, help="A policy trained under the 20-step help budget."),
     ablation_policy: list[Path] = typer.Option(None, help="Ablation: another policy (other inputs) over the same "
                                                           "configurations; repeatable."),
-    grid: str = typer.Option("paper", help="paper: all 30 configs, 10 p, 10 eps, 4x4 M x N; reduced: the demo's grid."),
+    grid: str = typer.Option("paper", help="paper: all 30 configs, 10 p, 10 eps, 4x4 M x N; reduced: configs 0, 1, "
+                                           "3, 6, 9, 14, 19, 29, 5 p, 5 eps, 2x2 M x N (the demo's, which picks "
+                                           "its 8 configs from the calibration)."),
     workers: int = typer.Option(1, min=1, max=256, help="Processes evaluating points in parallel (same results as 1)."),
     agent_noise: str = typer.Option("batch", help="batch (one generator for all envs) or episode (each episode its "
                                     "own agent randomness, the same under every helper; adds over_ask, twice the cost)."),
@@ -187,8 +189,9 @@ def demo(
                                                            "at most 8]."),
 ) -> None:
     """The main job: for each task, a reduced success-versus-help sweep on val with the shipped
-    checkpoints (OUT/<task>/: results, plots, report.md) and a few replays (GIFs) of the shipped
-    policy at --target-success 0.9."""
+    checkpoints (OUT/<task>/: results, plots, report.md; 8 Ask4Help configurations spread over the
+    policy's calibrated train-ask frontier) and a few replays (GIFs) of the shipped policy at
+    --target-success 0.9."""
     from ask4help.cli.replay import demo_replays
     from ask4help.tasks import builtin_task_names
 
@@ -203,11 +206,22 @@ def demo(
     workers = workers or min(8, len(os.sched_getaffinity(0)))
     for t in tasks:
         where = out / t.name
-        results = _sweep(t.name, "val", None, None, where, cfg, episodes or t.demo_episodes, None, None, None,
-                         f"demo {t.name}", workers)
+        results = _sweep(t.name, "val", None, None, where, _demo_grid(t, cfg), episodes or t.demo_episodes, None,
+                         None, None, f"demo {t.name}", workers)
         _print_points(results, list(t.plot_metrics))
         index = demo_replays(where / "replays", t.name)
         typer.echo(f"wrote {where}/results.json, results.csv, the plots, report.md, and replays in {index}")
+
+
+def _demo_grid(task, cfg: SweepConfig) -> SweepConfig:
+    """The demo's grid for a task: its Ask4Help configurations spread over the shipped policy's
+    calibrated frontier (train-ask) when it has a calibration, else the grid's own."""
+    from ask4help.evaluation.calibration import load_calibration, spread_configs
+
+    calibration = load_calibration(default_policy_path(task))
+    if calibration is None:
+        return cfg
+    return replace(cfg, reward_configs=spread_configs(calibration, len(cfg.reward_configs)))
 
 
 def _recorded_calibration(meta: dict) -> dict | None:

@@ -160,6 +160,35 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
     return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "configs": rows}
 
 
+def spread_configs(calibration: dict, k: int = 8) -> tuple[int, ...]:
+    """``k`` configurations that spread over the calibrated success-versus-help frontier (what
+    ``ask4help demo`` sweeps when the policy has a calibration): the configurations no other one
+    beats on both success and help (the lowest index among equal points), the nearest to ``k``
+    evenly spaced success levels from the least to the most; then, if the frontier has fewer than
+    ``k``, the others evenly by calibrated help. Chosen on train-ask, so a demo on val peeks at
+    nothing; an index-based grid misses the informative configurations of a policy whose
+    configurations are not monotone in their index."""
+    rows = calibration["configs"]
+    key = {r["reward_config"]: (r["expert_proportion"], r["success"]) for r in rows}
+    front = []
+    for r in rows:
+        ep, sr = key[r["reward_config"]]
+        beaten = any((e <= ep and s >= sr and (e, s) != (ep, sr)) for e, s in key.values())
+        if not beaten and all(key[c] != (ep, sr) for c in front):
+            front.append(r["reward_config"])
+    lo, hi = min(key[c][1] for c in front), max(key[c][1] for c in front)
+    chosen: list[int] = []
+    for j in range(min(k, len(front))):
+        level = lo + (hi - lo) * j / max(1, k - 1)
+        left = [c for c in front if c not in chosen]
+        chosen.append(min(left, key=lambda c: (abs(key[c][1] - level), key[c][0], c)))
+    rest = sorted((c for c in key if c not in chosen), key=lambda c: (key[c][0], c))
+    need = min(k - len(chosen), len(rest))
+    if need > 0:
+        chosen += [rest[round(j * (len(rest) - 1) / max(1, need - 1))] for j in range(need)]
+    return tuple(sorted(set(chosen)))
+
+
 def has_counts(calibration: dict) -> bool:
     """Whether every row holds the success count and proportion variance the bounds need (files
     written before bounds existed do not)."""
