@@ -147,8 +147,8 @@ def sweep(
     ablation_policy: list[Path] = typer.Option(None, help="Ablation: another policy (other inputs) over the same "
                                                           "configurations; repeatable."),
     grid: str = typer.Option("paper", help="paper: all 30 configs, 10 p, 10 eps, 4x4 M x N; reduced: configs 0, 1, "
-                                           "3, 6, 9, 14, 19, 29, 5 p, 5 eps, 2x2 M x N (the demo's, which picks "
-                                           "its 8 configs from the calibration)."),
+                                           "3, 6, 9, 14, 19, 29, 5 p, 5 eps, 2x2 M x N (the demo's grid, but the "
+                                           "demo picks its 8 configs from the calibration)."),
     workers: int = typer.Option(1, min=1, max=256, help="Processes evaluating points in parallel (same results as 1)."),
     agent_noise: str = typer.Option("batch", help="batch (one generator for all envs) or episode (each episode its "
                                     "own agent randomness, the same under every helper; adds over_ask, twice the cost)."),
@@ -280,14 +280,15 @@ def calibrate_cmd(
     net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
     from ask4help.evaluation.executor import make_executor
 
+    executor = make_executor(workers)
     result = calibrate(setup, frozen, net, episodes=episodes, seed=seed, success_predictor=predictor,
-                       executor=make_executor(workers))
+                       executor=executor)
     if success_predictor is not None:
         result["success_predictor"] = record_path(success_predictor)
     if oracle:
         from ask4help.evaluation.calibration import calibration_oracle
 
-        result["oracle"] = calibration_oracle(setup, frozen, episodes, seed, executor=make_executor(workers))
+        result["oracle"] = calibration_oracle(setup, frozen, episodes, seed, executor=executor)
     write_text_atomic(path, json.dumps(result, indent=1) + "\n")
     if oracle:
         _print_oracle_ratios(result)
