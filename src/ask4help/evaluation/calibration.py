@@ -129,7 +129,7 @@ def largest_success_gap(calibration: dict) -> tuple[float, float]:
     return (succ[k], succ[k + 1])
 
 
-def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: int = 0, envs: int = 16, progress=None,
+def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: int = 0, envs: int = 16,
               success_predictor=None, executor=None) -> dict:
     """Expert proportion and success of every reward configuration on train-ask episodes (with the
     success predictor the policy reads, if it was trained with one). Each configuration is its own
@@ -152,11 +152,7 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
                 "asked_at_all": m["asked_at_all"], "expert_actions": m["expert_actions"],
                 "return": mean_episode_return(setup.rewards, i, m)}
 
-    rows = []
-    for i, row in enumerate((executor or SerialExecutor()).map(measure, range(len(setup.rewards.fail_costs)))):
-        if progress:
-            progress(i)
-        rows.append(row)
+    rows = list((executor or SerialExecutor()).map(measure, range(len(setup.rewards.fail_costs))))
     return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "configs": rows}
 
 
