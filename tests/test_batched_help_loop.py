@@ -251,6 +251,18 @@ def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, 
     assert code == 2 and "--engine reference (the run's engine: batched)" in err and len(err.strip().splitlines()) == 1
 
 
+def test_train_cli_seq_len_is_recorded_and_a_resume_keeps_it(tmp_path, run_cli):
+    """`--seq-len` goes into the run's PPO config; a resume that names another is refused."""
+    agent = _agent_file(tmp_path)
+    run = tmp_path / "chunks"
+    code, _, err = run_cli("train", "--task", "objectnav-tiny", "--agent", str(agent), "--steps", "1024", "--envs", "8",
+                           "--seq-len", "16", "--no-progress", "--out", str(run))
+    assert code == 0, err
+    assert json.loads((run / "config.json").read_text())["ppo"]["seq_len"] == 16
+    code, _, err = run_cli("train", "--resume", str(run), "--seq-len", "8", "--no-progress")
+    assert code == 2 and "--seq-len 8" in err and len(err.strip().splitlines()) == 1, err
+
+
 def test_train_cli_rearrangement_runs_batched_by_default_and_resumes_exactly(tmp_path, run_cli):
     """`ask4help train --task rearrangement-tiny` runs on the batched engine, records it, and a run
     killed after its first checkpoint resumes (engine state, expert memory and all) to the very

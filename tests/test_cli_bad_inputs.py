@@ -112,6 +112,8 @@ CASES = [
     ("train --budget 0 --out {dir}/r8", ["--budget"]),
     ("train --seed -1 --out {dir}/r9", ["--seed"]),
     ("train --reward-configs fancy --out {dir}/r10", ["fancy", "graded"]),
+    ("train --seq-len 5 --out {dir}/r11", ["seq_len (5) must divide", "64"]),
+    ("train --seq-len 0 --out {dir}/r12", ["--seq-len"]),
     ("calibrate --policy {cal_empty} --episodes 0", ["--episodes"]),
     ("calibrate --policy {cal_empty} --episodes -1", ["--episodes"]),
     ("demo --repeats 0 --out {dir}/d1", ["--repeats"]),

@@ -12,6 +12,7 @@ import pytest
 import torch
 from gymnasium import spaces
 from torch import nn
+from torch.distributions import Categorical
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -212,6 +213,36 @@ def test_autoreset_boundaries_masking_and_gae(mode):
     tr.close()
 
 
+@pytest.mark.parametrize("mode", MODES)
+def test_chunked_replay_reproduces_the_rollout(mode):
+    """``seq_len`` cuts each env's rollout into chunks replayed from the stored state: before any
+    update the replay gives the rollout's own log-probs and values exactly (episodes cross the
+    chunk boundaries here), and chunk ``c`` of env ``b`` is sequence ``c * B + b``."""
+    tr = _memory_trainer(mode=mode, seq_len=4)
+    buf = tr.collect_rollout()
+    ch = buf.chunked(4)
+    T, B = buf.valid.shape
+    assert ch.valid.shape == (4, (T // 4) * B) and ch.initial_state.shape == (1, (T // 4) * B, 32)
+    torch.testing.assert_close(ch.obs["cue"][:, 2 * B + 5], buf.obs["cue"][8:12, 5])
+    torch.testing.assert_close(ch.advantages[:, 3 * B + 1], buf.advantages[12:16, 1])
+    torch.testing.assert_close(ch.initial_state[0, 0], buf.initial_state[0, 0])
+    assert buf.episode_start[1:].any(), "no episode boundary inside the rollout"
+    with torch.no_grad():
+        for b_ in (buf, ch):
+            logits, values, _ = tr.policy(b_.obs, b_.initial_state, b_.episode_start)
+            logp = Categorical(logits=logits).log_prob(b_.actions)
+            m = b_.valid
+            torch.testing.assert_close(logp[m], b_.logprobs[m], rtol=1e-5, atol=1e-5)
+            torch.testing.assert_close(values[m], b_.values[m], rtol=1e-5, atol=1e-5)
+    tr.ppo_update(buf)  # the update runs on the chunks
+    tr.close()
+
+
+def test_seq_len_must_divide_the_rollout():
+    with pytest.raises(Ask4HelpError, match="seq_len .5. must divide num_steps .16."):
+        PPOConfig(num_envs=2, num_steps=16, seq_len=5, total_steps=64).validate()
+
+
 def test_autoreset_disabled_is_refused():
     cfg = PPOConfig(total_steps=8, num_envs=2, num_steps=4)
     with pytest.raises(Ask4HelpError, match="DISABLED"):
@@ -245,6 +276,17 @@ def test_ppo_learns_memory_task(mode):
     stats = tr.train(progress=False)
     assert stats["episode/success"] > 0.75, stats
     assert tr.global_step == tr.cfg.num_updates() * tr.cfg.batch_size()
+
+
+def test_ppo_learns_memory_task_with_chunked_replay():
+    """The same memory task with the update replaying chunks of 8 of the 16 rollout steps from
+    the stored states (``seq_len``), so the cue and the question can fall in different chunks.
+    Success over the last 100 training episodes, measured (25k steps, seeds 0..5): 0.97 0.90 0.99
+    0.99 0.99 0.98 (min 0.90); with chunks of 4 (truncation often cuts the cue off) 0.97 0.93 0.96
+    0.95 1.0 0.99. The bar, 0.75, is far below every seed and far above the memoryless 1/3."""
+    tr = _memory_trainer(mode="SameStep", seq_len=8)
+    stats = tr.train(progress=False)
+    assert stats["episode/success"] > 0.75, stats
 
 
 def test_ppo_learns_bandit():

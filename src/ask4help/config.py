@@ -331,7 +331,14 @@ class PPOConfig:
     ent_coef: NonNegFloat = 0.01
     max_grad_norm: PosFloat = 0.5
     update_epochs: PosInt = 4
-    num_minibatches: PosInt = 1  # splits the ENVS: each minibatch holds whole sequences
+    num_minibatches: PosInt = 1  # splits the ENVS (or the seq_len chunks): each minibatch holds whole sequences
+    # Replay length of the recurrent update. None: every env's whole rollout is one sequence from
+    # the state at the rollout start (CleanRL's LSTM PPO). An int L (dividing num_steps): the rollout
+    # is cut into num_steps / L chunks per env, each replayed from the recurrent state the policy
+    # had there during the rollout (stored per step; R2D2's "stored state"), so back-propagation
+    # through time is truncated to L steps and a minibatch is L sequential steps over more
+    # sequences: on CPU the replay's cost is mostly per step, not per sequence (BENCHMARKS.md).
+    seq_len: PosInt | None = None
     norm_adv: bool = True
     # Normalise advantages per value of this integer observation (e.g. "reward_config"), with the
     # statistics of the whole rollout, instead of per minibatch: every group then weighs the same in
@@ -363,6 +370,9 @@ class PPOConfig:
         if self.num_minibatches < 1 or self.num_envs % self.num_minibatches:
             raise Ask4HelpError(f"num_envs ({self.num_envs}) must be a multiple of "
                                 f"num_minibatches ({self.num_minibatches}): minibatches split envs")
+        if self.seq_len is not None and self.num_steps % self.seq_len:
+            raise Ask4HelpError(f"seq_len ({self.seq_len}) must divide num_steps ({self.num_steps}): "
+                                "the update cuts each env's rollout into chunks of seq_len steps")
         if self.num_updates() < 1:
             raise Ask4HelpError(f"total_steps ({self.total_steps}) is smaller than one rollout "
                                 f"(num_envs * num_steps = {self.batch_size()})")

@@ -90,6 +90,11 @@ def train_cmd(
     steps: int = typer.Option(None, min=1, help=f"Total env steps over all ranks [default: {HELP_DEFAULTS.total_steps:,}]."),
     envs: int = typer.Option(None, min=1, max=4096, help=f"Envs per rank [default: {HELP_DEFAULTS.num_envs}]."),
     seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {HELP_DEFAULTS.seed}]."),
+    seq_len: int = typer.Option(None, min=1, help="Replay the rollout in the PPO update as chunks of this many steps, "
+                                                  "each from the recurrent state stored in the rollout (truncated "
+                                                  "back-propagation through time; must divide the rollout length, "
+                                                  f"{HELP_DEFAULTS.num_steps}) [default: "
+                                                  f"{HELP_DEFAULTS.seq_len or 'the whole rollout'}]."),
     checkpoint_every: int = typer.Option(None, min=0, help="Write a resumable checkpoint every N env steps; 0: only "
                                                            f"at the end [default: {HELP_DEFAULTS.checkpoint_every:,}]."),
     budget: int = typer.Option(None, min=1, max=100_000, help="Train under a help budget: the expert acts at most K "
@@ -123,6 +128,8 @@ def train_cmd(
     if engine is not None and engine not in ENGINES:
         raise UnknownChoiceError("--engine", engine, ENGINES)
     _check_device(device)
+    if seq_len is not None and resume is None:  # before any directory is made
+        replace(HELP_DEFAULTS, seq_len=seq_len).validate()
     run_dir = run_directory(out, resume, overwrite, "train")
     saved = meta = None
     if resume is not None:  # the saved run; a flag that says otherwise is refused
@@ -135,7 +142,8 @@ def train_cmd(
             ("--action-input", "setup.loop.action_obs", action_input, action_input),
             ("--per-config-adv-norm", "ppo.adv_norm_key", per_config_adv_norm,
              "reward_config" if per_config_adv_norm else None),
-            ("--engine", "engine", engine, engine)) if shown is not None}
+            ("--engine", "engine", engine, engine),
+            ("--seq-len", "ppo.seq_len", seq_len, seq_len)) if shown is not None}
         saved, meta = resumed_run(resume, HelpRun, task, steps, envs, seed, checkpoint_every, given)
         task = saved.task
     task = task or "objectnav"
@@ -147,8 +155,10 @@ def train_cmd(
     lock = lock_run_directory(run_dir, resume is not None, overwrite)
     try:
         if saved is None:
-            run, frozen, predictor = _new_run(task, agent, new_ppo_config(HELP_DEFAULTS, steps, envs, seed,
-                                                                          checkpoint_every),
+            ppo = new_ppo_config(HELP_DEFAULTS, steps, envs, seed, checkpoint_every)
+            if seq_len is not None:
+                ppo = replace(ppo, seq_len=seq_len)
+            run, frozen, predictor = _new_run(task, agent, ppo,
                                               reward_configs, scale_by_fail_cost, per_config_adv_norm, budget,
                                               success_predictor, time_inputs, action_input, init_from, engine)
             command = command_line()

@@ -40,11 +40,16 @@ class RolloutBuffer:
     returns: torch.Tensor | None = field(default=None)
     # advantages already normalised over the whole rollout (PPOConfig.adv_norm_key), or None
     normalized_advantages: torch.Tensor | None = field(default=None)
+    # (T, L, B, H): the recurrent state before obs[t] (before its episode-start reset), stored when
+    # the update replays chunks (PPOConfig.seq_len); None otherwise
+    states: torch.Tensor | None = field(default=None)
 
     @classmethod
     def empty(cls, num_steps: int, num_envs: int, obs_example: dict[str, torch.Tensor],
-              initial_state: torch.Tensor, device: torch.device | str = "cpu") -> "RolloutBuffer":
-        """Allocate a buffer; ``obs_example`` holds one batch ``(B, ...)`` per key (dtype kept)."""
+              initial_state: torch.Tensor, device: torch.device | str = "cpu",
+              store_states: bool = False) -> "RolloutBuffer":
+        """Allocate a buffer; ``obs_example`` holds one batch ``(B, ...)`` per key (dtype kept).
+        ``store_states`` also allocates ``states`` (the recurrent state before every step)."""
         T, B = num_steps, num_envs
 
         def z(dtype=torch.float32):
@@ -56,6 +61,36 @@ class RolloutBuffer:
             episode_start=z(torch.bool), actions=z(torch.long), logprobs=z(), values=z(),
             rewards=z(), terminated=z(torch.bool), truncated=z(torch.bool), valid=z(torch.bool),
             final_values=z(), initial_state=initial_state.detach().clone(),
+            states=(torch.zeros((T, *initial_state.shape), dtype=initial_state.dtype, device=device)
+                    if store_states else None),
+        )
+
+    def chunked(self, seq_len: int) -> "RolloutBuffer":
+        """The same transitions as ``C = T / seq_len`` chunks per env: a buffer of ``seq_len`` steps
+        and ``C * B`` sequences (chunk-major: sequence ``c * B + b`` is env ``b``'s steps
+        ``c * seq_len ...``), each starting from the stored recurrent state before its first step.
+        Needs ``states`` and the advantages (call after :meth:`compute_gae`)."""
+        T = self.num_steps
+        if self.states is None or T % seq_len:
+            raise ValueError(f"chunked({seq_len}) needs stored states and a rollout length ({T}) it divides")
+        C = T // seq_len
+
+        def cut(x: torch.Tensor | None) -> torch.Tensor | None:
+            if x is None:
+                return None
+            B, rest = x.shape[1], x.shape[2:]
+            return x.reshape(C, seq_len, B, *rest).transpose(0, 1).reshape(seq_len, C * B, *rest)
+
+        L, B, H = self.initial_state.shape
+        start = self.states[::seq_len]  # (C, L, B, H)
+        return RolloutBuffer(
+            obs={k: cut(v) for k, v in self.obs.items()}, episode_start=cut(self.episode_start),
+            actions=cut(self.actions), logprobs=cut(self.logprobs), values=cut(self.values),
+            rewards=cut(self.rewards), terminated=cut(self.terminated), truncated=cut(self.truncated),
+            valid=cut(self.valid), final_values=cut(self.final_values),
+            initial_state=start.permute(1, 0, 2, 3).reshape(L, C * B, H),
+            advantages=cut(self.advantages), returns=cut(self.returns),
+            normalized_advantages=cut(self.normalized_advantages),
         )
 
     @property

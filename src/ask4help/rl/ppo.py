@@ -10,6 +10,8 @@ One update (``PPOTrainer.train`` loops over these until ``cfg.total_steps``):
 3. ``update_epochs`` epochs of clipped PPO over minibatches that split the ENVS, so each minibatch
    holds whole length-``num_steps`` sequences replayed from the recurrent state at the rollout
    start (``episode_start`` resets the state inside a sequence exactly as during the rollout).
+   With ``cfg.seq_len`` the sequences are the rollout's chunks of ``seq_len`` steps instead, each
+   replayed from the state the policy had there in the rollout (:meth:`RolloutBuffer.chunked`).
 
 The other ranks of a DD-PPO run are reached only through the injected collective
 (:mod:`ask4help.rl.collective`: gradients, advantage statistics, KL, logged metrics);
@@ -170,7 +172,8 @@ class PPOTrainer:
         """Run ``num_steps`` batched steps and return the buffer with advantages and returns."""
         cfg, dev = self.cfg, self.device
         obs_t = self.obs_to_tensor(self.next_obs)
-        buf = RolloutBuffer.empty(cfg.num_steps, cfg.num_envs, obs_t, self.state, dev)
+        buf = RolloutBuffer.empty(cfg.num_steps, cfg.num_envs, obs_t, self.state, dev,
+                                  store_states=cfg.seq_len is not None)
         explicit_final = torch.zeros_like(buf.truncated)
         for t in range(cfg.num_steps):
             start = torch.as_tensor(self.adapter.episode_start, device=dev)
@@ -178,6 +181,8 @@ class PPOTrainer:
                 buf.obs[k][t] = v
             buf.episode_start[t] = start
             buf.valid[t] = torch.as_tensor(self.adapter.valid, device=dev)
+            if buf.states is not None:
+                buf.states[t] = self.state
             logits, value, self.state = self.policy(_t1(obs_t), self.state, start.unsqueeze(0))
             dist = Categorical(logits=logits[0])
             action = torch.multinomial(dist.probs, 1, generator=self.generator).squeeze(-1)
@@ -263,10 +268,9 @@ class PPOTrainer:
         return grad_norm
 
     def ppo_update(self, buf: RolloutBuffer) -> dict[str, float]:
-        """``update_epochs`` epochs of clipped PPO over env-split minibatches."""
+        """``update_epochs`` epochs of clipped PPO over minibatches of whole sequences (the envs'
+        rollouts, or their ``seq_len`` chunks)."""
         cfg, coll = self.cfg, self.collective
-        B = cfg.num_envs
-        per_mb = B // cfg.num_minibatches
         if cfg.norm_adv and cfg.adv_norm_key is not None:
             if cfg.adv_norm_key not in buf.obs:
                 raise Ask4HelpError(f"adv_norm_key {cfg.adv_norm_key!r} is not an observation key; "
@@ -275,6 +279,11 @@ class PPOTrainer:
             n_groups = int(coll.all_max(groups.max().long().reshape(1))) + 1
             buf.normalized_advantages = group_normalized(buf.advantages, groups, buf.valid, cfg.adv_norm_min_group,
                                                          all_sum=coll.all_sum, num_groups=n_groups)
+        stats_buf = buf
+        if cfg.seq_len is not None and cfg.seq_len < buf.num_steps:
+            buf = buf.chunked(cfg.seq_len)
+        B = buf.valid.shape[1]  # sequences
+        per_mb = B // cfg.num_minibatches
         sums: dict[str, float] = {}
         count = 0
         for _ in range(cfg.update_epochs):
@@ -290,7 +299,7 @@ class PPOTrainer:
             if cfg.target_kl is not None and coll.mean(float(np.mean(epoch_kl))) > cfg.target_kl:
                 break  # on every rank at once: the KL is the ranks' mean
         stats = {f"train/{k}": v / count for k, v in sums.items()}
-        y, v = buf.returns[buf.valid], buf.values[buf.valid]
+        y, v = stats_buf.returns[stats_buf.valid], stats_buf.values[stats_buf.valid]
         var_y = torch.var(y) if y.numel() > 1 else torch.tensor(0.0)
         stats["train/explained_variance"] = float("nan") if var_y == 0 else float(1 - torch.var(y - v) / var_y)
         stats["train/lr"] = self.optimizer.param_groups[0]["lr"]
