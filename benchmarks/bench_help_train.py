@@ -12,7 +12,8 @@ Run from the repository root or benchmarks/: `python benchmarks/bench_help_train
 another task than objectnav, e.g. rearrangement; FRAMES=N to change the end-to-end length; REPEATS=N;
 BREAKDOWN=0 to skip part 2; ENVS=N adds a batched row with --envs N; BEFORE=DIR adds a row for the
 code in DIR/src, e.g. `git archive` of the commit before the batched loop, run with this venv;
-SB3=1 adds stable-baselines3's PPO on the same help env, below). Pin it with `taskset -c 1` to
+SB3=1 adds stable-baselines3's PPO on the same help env, below; SEQ_LEN=L adds `--seq-len L` to the
+ENVS row and gives the breakdown's batched columns chunked replay). Pin it with `taskset -c 1` to
 measure one core.
 
 3. The reference a new user would reach for (SB3=1, in the same run): stable-baselines3's PPO
@@ -41,6 +42,7 @@ FRAMES = int(os.environ.get("FRAMES", 16 * 64 * 24))  # 24 updates of the defaul
 # run can be 20% off
 REPEATS = int(os.environ.get("REPEATS", 3))
 TASK = os.environ.get("TASK", "objectnav")
+SEQ_LEN = int(os.environ["SEQ_LEN"]) if os.environ.get("SEQ_LEN") else None
 
 
 def machine() -> str:
@@ -87,8 +89,11 @@ class Timer:
         return timed
 
 
-def breakdown(engine: str, num_envs: int, updates: int = 8) -> dict[str, float]:
-    """Seconds per 1,000 frames in each part of a training iteration (default settings but ``num_envs``)."""
+def breakdown(engine: str, num_envs: int, updates: int = 8, seq_len: int | None = None,
+              feature_cache: bool = True) -> dict[str, float]:
+    """Seconds per 1,000 frames in each part of a training iteration (default settings but ``num_envs``
+    and ``seq_len``; the batched engine with the agent's feature cache, as `ask4help train` runs it,
+    unless ``feature_cache`` is False)."""
     import torch
 
     from ask4help.cli.common import load_agent_or_default
@@ -97,8 +102,9 @@ def breakdown(engine: str, num_envs: int, updates: int = 8) -> dict[str, float]:
 
     torch.set_num_threads(1)
     agent, _ = load_agent_or_default(TASK, None)
-    cfg = replace(HELP_PPO, checkpoint_every=0, num_envs=num_envs)
-    tr = help_policy_trainer(HelpSetup(task=TASK), agent, cfg, None, engine=engine)
+    cfg = replace(HELP_PPO, checkpoint_every=0, num_envs=num_envs, seq_len=seq_len)
+    tr = help_policy_trainer(HelpSetup(task=TASK), agent, cfg, None, engine=engine,
+                             feature_cache=feature_cache and engine == "batched")
     tr.ppo_update(tr.collect_rollout())  # warm-up (pose tables, allocations)
     timer = Timer()
     loop = tr.envs
@@ -174,8 +180,9 @@ def main() -> None:
     print("| command | frames/s, wall-clock incl. start-up | frames/s, training loop (perf/fps) |\n|---|---|---|")
     runs = [("--engine reference", ["--engine", "reference"], None), ("--engine batched", ["--engine", "batched"], None)]
     if os.environ.get("ENVS"):
-        runs.append((f"--engine batched --envs {os.environ['ENVS']}", ["--engine", "batched", "--envs",
-                                                                       os.environ["ENVS"]], None))
+        extra = ["--seq-len", str(SEQ_LEN)] if SEQ_LEN else []
+        runs.append((" ".join(["--engine batched --envs", os.environ["ENVS"], *extra]),
+                     ["--engine", "batched", "--envs", os.environ["ENVS"], *extra], None))
     if os.environ.get("BEFORE"):
         runs.insert(0, (f"before this branch ({os.environ['BEFORE']})", [], str(Path(os.environ["BEFORE"]) / "src")))
     samples: dict[str, list] = {name: [] for name, _, _ in runs}
@@ -201,10 +208,12 @@ def main() -> None:
     print(f"\nWhere the time goes (ms per 1,000 frames, default settings at 16 and {envs} envs, 8 updates after a "
           f"warm-up; the median of {REPEATS} runs; share: of that column's total):\n")
     cols = [(e, n) for n in (16, envs) for e in ("reference", "batched")]
+    if SEQ_LEN:
+        print(f"(batched columns: --seq-len {SEQ_LEN})\n")
     tries: dict = {c: [] for c in cols}
     for _ in range(REPEATS):
         for c in cols:
-            tries[c].append(breakdown(*c))
+            tries[c].append(breakdown(*c, seq_len=SEQ_LEN if c[0] == "batched" else None))
     parts = {c: sorted(v, key=lambda p: p["total"])[len(v) // 2] for c, v in tries.items()}  # the median run
     print("| part | " + " | ".join(f"{e} x{n} (share)" for e, n in cols) + " |\n|---|" + "---|" * len(cols))
     for name in parts[cols[0]]:

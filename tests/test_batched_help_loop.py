@@ -234,21 +234,25 @@ def _agent_file(tmp_path, name: str = "objectnav-tiny"):
 
 
 def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, run_cli):
-    """`ask4help train` runs on the batched engine by default and records it; --engine reference gives
-    the same model; a resume continues on the run's engine and refuses another."""
+    """`ask4help train` runs on the batched engine by default, with the agent's feature cache, and
+    records both; with --no-feature-cache it gives the very model of --engine reference; a resume
+    continues on the run's engine and refuses another, and likewise for the cache."""
     agent = _agent_file(tmp_path)
     base = ("train", "--task", "objectnav-tiny", "--agent", str(agent), "--steps", "1024", "--envs", "8",
             "--checkpoint-every", "512", "--no-progress")
     models = {}
-    for name, flags in (("default", ()), ("reference", ("--engine", "reference"))):
+    for name, flags in (("default", ()), ("no-cache", ("--no-feature-cache",)), ("reference", ("--engine", "reference"))):
         code, _, err = run_cli(*base, "--out", str(tmp_path / name), *flags)
         assert code == 0, err
-        config = json.loads((tmp_path / name / "config.json").read_text())
-        assert config["run"]["extra"]["run"]["engine"] == ("batched" if name == "default" else "reference")
+        run = json.loads((tmp_path / name / "config.json").read_text())["run"]["extra"]["run"]
+        assert run["engine"] == ("reference" if name == "reference" else "batched")
+        assert run["feature_cache"] == (name != "no-cache")
         models[name] = load_checkpoint(tmp_path / name / "model.safetensors")[0]
-    assert all(torch.equal(models["default"][k], models["reference"][k]) for k in models["default"])
+    assert all(torch.equal(models["no-cache"][k], models["reference"][k]) for k in models["reference"])
     code, _, err = run_cli("train", "--resume", str(tmp_path / "default"), "--engine", "reference", "--no-progress")
     assert code == 2 and "--engine reference (the run's engine: batched)" in err and len(err.strip().splitlines()) == 1
+    code, _, err = run_cli("train", "--resume", str(tmp_path / "default"), "--no-feature-cache", "--no-progress")
+    assert code == 2 and "--feature-cache off (the run's feature_cache: True)" in err, err
 
 
 def test_train_cli_seq_len_is_recorded_and_a_resume_keeps_it(tmp_path, run_cli):

@@ -45,6 +45,9 @@ class HelpRun:
     # the help loop it collects with (ask4help.help.train.ENGINES). A new run takes the task's
     # default (Task.default_engine); "reference" here is what runs recorded before engines existed used
     engine: Literal["batched", "reference"] = "reference"
+    # the batched loop looks the agent's encoder features up per observation id
+    # (ask4help.agents.feature_cache); new runs: on; runs recorded before it existed: off
+    feature_cache: bool = False
 
 
 @dataclass(frozen=True)

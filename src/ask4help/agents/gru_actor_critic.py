@@ -48,8 +48,11 @@ class GRUActorCritic(FrozenAgent):
 
     def step(self, obs, state, episode_start) -> AgentStep:
         """Frozen-agent interface: one step for a batch (B, ...)."""
-        x = self.encode(obs).unsqueeze(0)
-        out, new_state = masked_gru(self.gru, x, state, episode_start.view(1, -1))
+        return self.step_features(self.encode(obs), state, episode_start)
+
+    def step_features(self, features, state, episode_start) -> AgentStep:
+        """:meth:`step` from the encoder's features (B, F) (:mod:`ask4help.agents.feature_cache`)."""
+        out, new_state = masked_gru(self.gru, features.unsqueeze(0), state, episode_start.view(1, -1))
         return AgentStep(logits=self.actor(out[0]), state=new_state, beliefs=out[0])
 
 

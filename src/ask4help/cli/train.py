@@ -113,6 +113,11 @@ def train_cmd(
                                           "metrics) or reference (the task's envs one by one) [default: batched "
                                           "where the task offers it (objectnav, objectnav-tiny), else reference; "
                                           "with --resume, the run's]."),
+    feature_cache: bool = typer.Option(None, help="On the batched engine, look the frozen agent's encoder features up "
+                                                  "per observation (computed once per block of observations) "
+                                                  "instead of running its encoder every step: same features up to "
+                                                  "float rounding; --no-feature-cache gives the reference engine's "
+                                                  "bits [default: on; with --resume, the run's]."),
     device: str = typer.Option("cpu", help="Where the policy (and, on the batched engine, the frozen agent) runs: "
                                            "cpu or cuda (cuda:LOCAL_RANK under torchrun)."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
@@ -143,7 +148,9 @@ def train_cmd(
             ("--per-config-adv-norm", "ppo.adv_norm_key", per_config_adv_norm,
              "reward_config" if per_config_adv_norm else None),
             ("--engine", "engine", engine, engine),
-            ("--seq-len", "ppo.seq_len", seq_len, seq_len)) if shown is not None}
+            ("--seq-len", "ppo.seq_len", seq_len, seq_len),
+            ("--feature-cache", "feature_cache", None if feature_cache is None else ("on" if feature_cache else "off"),
+             feature_cache)) if shown is not None}
         saved, meta = resumed_run(resume, HelpRun, task, steps, envs, seed, checkpoint_every, given)
         task = saved.task
     task = task or "objectnav"
@@ -160,7 +167,8 @@ def train_cmd(
                 ppo = replace(ppo, seq_len=seq_len)
             run, frozen, predictor = _new_run(task, agent, ppo,
                                               reward_configs, scale_by_fail_cost, per_config_adv_norm, budget,
-                                              success_predictor, time_inputs, action_input, init_from, engine)
+                                              success_predictor, time_inputs, action_input, init_from, engine,
+                                              feature_cache)
             command = command_line()
         else:
             run, frozen, predictor = _resumed_inputs(resume, saved, agent, success_predictor)
@@ -186,7 +194,7 @@ def _check_device(device: str) -> None:
 
 
 def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_adv_norm, budget, success_predictor,
-             time_inputs, action_input, init_from, engine=None):
+             time_inputs, action_input, init_from, engine=None, feature_cache=None):
     """``(HelpRun, frozen agent, success predictor)`` for a new run, from its flags."""
     from ask4help.agents.base import weights_checksum
     from ask4help.cli.common import load_agent_or_default
@@ -214,7 +222,8 @@ def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_ad
     run = HelpRun(task=task, ppo=ppo, setup=setup, agent=agent_path, agent_checksum=weights_checksum(frozen),
                   success_predictor=record_path(success_predictor),
                   success_predictor_checksum=None if predictor is None else weights_checksum(predictor),
-                  init_from=record_path(init_from), engine=engine or task_obj.default_engine)
+                  init_from=record_path(init_from), engine=engine or task_obj.default_engine,
+                  feature_cache=True if feature_cache is None else feature_cache)
     return run, frozen, predictor
 
 
@@ -261,6 +270,7 @@ def _train(run, frozen, predictor, run_dir: Path, resume: Path | None, command: 
             run=run,
             engine=run.engine,
             device=str(ctx.device),
+            feature_cache=run.feature_cache,
         )
         try:
             if resume is not None:

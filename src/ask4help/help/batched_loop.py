@@ -44,6 +44,7 @@ import torch
 from gymnasium import spaces
 
 from ask4help.agents.base import FrozenAgent
+from ask4help.agents.feature_cache import EncoderFeatureCache, agent_splits_encoder, engine_offers_ids
 from ask4help.config import AskRewardConfig, HelpLoopConfig
 from ask4help.envs.batched_engine import BatchedEngine
 from ask4help.errors import Ask4HelpError
@@ -68,6 +69,7 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
         log_by_config: bool = True,
         agent_noise: str = "batch",
         device: str | torch.device = "cpu",
+        feature_cache: bool = False,
     ):
         if agent_noise != "batch":
             raise Ask4HelpError(f"the batched help loop draws the agent's actions for the whole batch (agent noise "
@@ -90,6 +92,12 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
         if fixed_reward_config is not None and not 0 <= fixed_reward_config < self.num_configs:
             raise ValueError(f"reward config {fixed_reward_config} out of range 0..{self.num_configs - 1}")
         self._obs_to_tensor = obs_to_tensor or _default_obs_to_tensor
+        # the agent's encoder features looked up per observation id (ask4help.agents.feature_cache):
+        # only where the engine names its observations and the agent's encoder is separable
+        self.feature_cache = None
+        if feature_cache and engine_offers_ids(engine) and agent_splits_encoder(self.agent):
+            self.feature_cache = EncoderFeatureCache(self.agent.encode, engine.observations_of, self._obs_to_tensor,
+                                                     engine.num_observation_ids, self.device)
         self.horizon = loop.horizon or int(engine.max_steps)
         self.single_observation_space = policy_observation_space(agent, self.num_configs, loop,
                                                                  success_predictor is not None)
@@ -182,12 +190,17 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
     def _read_observations(self, task_obs: dict[str, np.ndarray], episode_start: np.ndarray) -> None:
         """One batched agent forward over the new observations: logits, beliefs, its action."""
         self.task_obs = task_obs
-        tensors = self._obs_to_tensor(task_obs)
         start = torch.as_tensor(episode_start)
         if self.device.type != "cpu":
-            tensors = {k: v.to(self.device, non_blocking=True) for k, v in tensors.items()}
             start = start.to(self.device)
-        out = self.agent.step(tensors, self.agent_state, start)
+        if self.feature_cache is not None:
+            features = self.feature_cache.features(self.engine.observation_ids())
+            out = self.agent.step_features(features, self.agent_state, start)
+        else:
+            tensors = self._obs_to_tensor(task_obs)
+            if self.device.type != "cpu":
+                tensors = {k: v.to(self.device, non_blocking=True) for k, v in tensors.items()}
+            out = self.agent.step(tensors, self.agent_state, start)
         self.agent_state = out.state
         self.agent_logits = out.logits
         self.beliefs = out.beliefs

@@ -51,11 +51,14 @@ def make_help_env(
     agent_noise: str = "batch",
     engine: str = "reference",
     device: str = "cpu",
+    feature_cache: bool = False,
 ) -> HelpVectorEnv | BatchedHelpVectorEnv:
     """``num_envs`` envs of the task in a help loop; with ``episodes`` (the split's fixed episodes,
     or drawn seeds: :meth:`Task.episodes`), env i runs episodes i::num_envs in order. ``engine``:
     ``reference`` (the task's envs, one by one) or ``batched`` (the task's batched engine, with the
-    agent on ``device``; the task's own expert)."""
+    agent on ``device``; the task's own expert). ``feature_cache`` (batched only): look the agent's
+    encoder features up per observation id where the engine names its observations
+    (:mod:`ask4help.agents.feature_cache`)."""
     task = task or get_task(setup.task)
     schedule = None
     if episodes is not None:
@@ -82,6 +85,7 @@ def make_help_env(
             fixed_reward_config=fixed_reward_config,
             agent_noise=agent_noise,
             device=device,
+            feature_cache=feature_cache,
         )
     envs = [task.env(split, i) for i in range(num_envs)]
     return HelpVectorEnv(
@@ -115,13 +119,15 @@ def help_policy_trainer(
     run=None,
     engine: str = "reference",
     device: str = "cpu",
+    feature_cache: bool = False,
     **trainer_kwargs,
 ) -> PPOTrainer:
     """A PPO trainer for a fresh Ask4Help policy, or (``init_from``) one whose initial weights are
     another Ask4Help checkpoint's (fine-tuning: same inputs and sizes, a new optimizer; the reward
     setup may differ, e.g. other fail costs for the same number of configurations). ``engine``:
     the help loop it collects with (:data:`ENGINES`); ``device``: where the batched loop runs the
-    frozen agent (the trainer's ``device`` is where the policy runs)."""
+    frozen agent (the trainer's ``device`` is where the policy runs); ``feature_cache``: see
+    :func:`make_help_env`."""
     seed_everything(ppo.seed)
     probe = make_help_env(setup, agent, TRAIN_SPLIT, 1, success_predictor=success_predictor)
     policy = Ask4HelpPolicy(probe.single_observation_space, setup.policy)
@@ -148,7 +154,7 @@ def help_policy_trainer(
     return trainer_factory(
         policy,
         lambda seed: make_help_env(setup, agent, TRAIN_SPLIT, ppo.num_envs, success_predictor=success_predictor,
-                                   engine=engine, device=device),
+                                   engine=engine, device=device, feature_cache=feature_cache),
         ppo,
         out_dir=out_dir,
         run_metadata=meta,

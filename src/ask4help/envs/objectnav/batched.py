@@ -163,6 +163,19 @@ class BatchedObjectNav(ScheduledEngine):
     def observations(self) -> dict[str, np.ndarray]:
         return {"image": self.obs_image[self.pose], "direction": self.pose % 4, "target": self.target.copy()}
 
+    # An observation is fixed by (pose, target): its id, for caching what a frozen agent makes of it
+    # (ask4help.agents.feature_cache). observations_of(observation_ids()) == observations().
+    @property
+    def num_observation_ids(self) -> int:
+        return len(self.obs_image) * NUM_CATEGORIES
+
+    def observation_ids(self) -> np.ndarray:
+        return self.pose * NUM_CATEGORIES + self.target
+
+    def observations_of(self, ids: np.ndarray) -> dict[str, np.ndarray]:
+        pose, target = np.divmod(np.asarray(ids, dtype=np.int64), NUM_CATEGORIES)
+        return {"image": self.obs_image[pose], "direction": pose % 4, "target": target}
+
     def expert_actions(self, mask: np.ndarray | None = None) -> np.ndarray:
         """(N,) the shortest-path expert's action in every env (a table lookup; it has no memory,
         so ``mask`` changes nothing)."""
