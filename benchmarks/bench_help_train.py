@@ -13,7 +13,8 @@ another task than objectnav, e.g. rearrangement; FRAMES=N to change the end-to-e
 BREAKDOWN=0 to skip part 2; ENVS=N adds a batched row with --envs N; BEFORE=DIR adds a row for the
 code in DIR/src, e.g. `git archive` of the commit before the batched loop, run with this venv;
 SB3=1 adds stable-baselines3's PPO on the same help env, below; SEQ_LEN=L adds `--seq-len L` to the
-ENVS row and gives the breakdown's batched columns chunked replay). Pin it with `taskset -c 1` to
+ENVS row and gives the breakdown's batched columns chunked replay; NOCACHE=1 adds a batched row with
+`--no-feature-cache`). Pin it with `taskset -c 1` to
 measure one core.
 
 3. The reference a new user would reach for (SB3=1, in the same run): stable-baselines3's PPO
@@ -179,6 +180,8 @@ def main() -> None:
           f"{REPEATS} interleaved runs:\n")
     print("| command | frames/s, wall-clock incl. start-up | frames/s, training loop (perf/fps) |\n|---|---|---|")
     runs = [("--engine reference", ["--engine", "reference"], None), ("--engine batched", ["--engine", "batched"], None)]
+    if os.environ.get("NOCACHE") == "1":
+        runs.append(("--engine batched --no-feature-cache", ["--engine", "batched", "--no-feature-cache"], None))
     if os.environ.get("ENVS"):
         extra = ["--seq-len", str(SEQ_LEN)] if SEQ_LEN else []
         runs.append((" ".join(["--engine batched --envs", os.environ["ENVS"], *extra]),
