@@ -109,6 +109,8 @@ def breakdown(engine: str, num_envs: int, updates: int = 8, seq_len: int | None 
     tr.ppo_update(tr.collect_rollout())  # warm-up (pose tables, allocations)
     timer = Timer()
     loop = tr.envs
+    if getattr(loop, "feature_cache", None) is not None:  # a long run's table: every block filled
+        loop.feature_cache.features(np.arange(loop.feature_cache.num_ids))
     if engine == "batched":
         loop.engine.step = timer.wrap("task engine step (+ expert)", loop.engine.step)
         loop.engine.expert_actions = timer.wrap("task engine step (+ expert)", loop.engine.expert_actions)
