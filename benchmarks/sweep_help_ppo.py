@@ -26,14 +26,15 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_OUT = HERE / "results" / "help_ppo_sweep"
-# (num_envs, update_epochs, num_minibatches[, seq_len]); the first is today's default (no seq_len:
-# each env's whole rollout is one replayed sequence)
+# (num_envs, update_epochs, num_minibatches[, seq_len[, refresh_chunk_states]]); the first is today's
+# default (no seq_len: each env's whole rollout is one replayed sequence)
 SETTINGS = ((16, 4, 4), (32, 4, 4), (64, 4, 4), (64, 2, 2), (128, 4, 4), (128, 2, 4), (256, 4, 4), (256, 4, 8))
 GROUPS = {"all": None, "configs 0-9": range(0, 10), "configs 20-29": range(20, 30)}
 
 
 def label(s) -> str:
-    return f"{s[0]} envs, {s[1]} epochs, {s[2]} minibatches" + (f", seq_len {s[3]}" if len(s) > 3 else "")
+    return (f"{s[0]} envs, {s[1]} epochs, {s[2]} minibatches" + (f", seq_len {s[3]}" if len(s) > 3 else "")
+            + (", refreshed chunk states" if len(s) > 4 and s[4] else ""))
 
 
 def group_mean(stats: dict, key: str, configs) -> float:
@@ -53,9 +54,10 @@ def run_setting(setting, frames: int, every: int, seed: int) -> list[dict]:
     torch.set_num_threads(1)
     envs, epochs, minibatches = setting[:3]
     seq_len = setting[3] if len(setting) > 3 else None
+    refresh = bool(setting[4]) if len(setting) > 4 else False
     agent, _ = load_agent_or_default("objectnav", None)
     cfg = replace(HELP_PPO, total_steps=frames, num_envs=envs, update_epochs=epochs, num_minibatches=minibatches,
-                  seq_len=seq_len, checkpoint_every=0, seed=seed)
+                  seq_len=seq_len, refresh_chunk_states=refresh, checkpoint_every=0, seed=seed)
     t0 = time.perf_counter()
     tr = help_policy_trainer(HelpSetup(), agent, cfg, None, engine="batched")
     per_update = cfg.batch_size()
@@ -104,7 +106,7 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=16_384, help="frames between curve points")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="path without suffix (.json, .png)")
-    ap.add_argument("--only", type=str, default=None, help="settings as E-P-M[-L],E-P-M[-L] (default: all)")
+    ap.add_argument("--only", type=str, default=None, help="settings as E-P-M[-L[-R]],... (L: seq_len, R=1: refresh_chunk_states; default: all)")
     ap.add_argument("--plot-only", action="store_true")
     args = ap.parse_args()
     json_path, png_path = args.out.with_suffix(".json"), args.out.with_suffix(".png")

@@ -234,7 +234,12 @@ def test_chunked_replay_reproduces_the_rollout(mode):
             m = b_.valid
             torch.testing.assert_close(logp[m], b_.logprobs[m], rtol=1e-5, atol=1e-5)
             torch.testing.assert_close(values[m], b_.values[m], rtol=1e-5, atol=1e-5)
+    # the chunks' states recomputed with the weights of the rollout are the stored ones
+    torch.testing.assert_close(tr._chunk_states(buf, 4), ch.initial_state, rtol=1e-5, atol=1e-5)
     tr.ppo_update(buf)  # the update runs on the chunks
+    moved = tr._chunk_states(buf, 4)  # after an update the weights moved: so did the states
+    assert not torch.allclose(moved[:, B:], ch.initial_state[:, B:], atol=1e-4)
+    torch.testing.assert_close(moved[:, :B], ch.initial_state[:, :B])  # chunk 0: the rollout's start
     tr.close()
 
 

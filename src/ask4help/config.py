@@ -339,6 +339,10 @@ class PPOConfig:
     # through time is truncated to L steps and a minibatch is L sequential steps over more
     # sequences: on CPU the replay's cost is mostly per step, not per sequence (BENCHMARKS.md).
     seq_len: PosInt | None = None
+    # with seq_len: before every epoch after the first, recompute the chunks' starting states by
+    # replaying the rollout with the current weights (no gradient), instead of the states the
+    # rollout stored (which go stale as the weights move; R2D2 answers that with a burn-in)
+    refresh_chunk_states: bool = False
     norm_adv: bool = True
     # Normalise advantages per value of this integer observation (e.g. "reward_config"), with the
     # statistics of the whole rollout, instead of per minibatch: every group then weighs the same in

@@ -280,13 +280,16 @@ class PPOTrainer:
             buf.normalized_advantages = group_normalized(buf.advantages, groups, buf.valid, cfg.adv_norm_min_group,
                                                          all_sum=coll.all_sum, num_groups=n_groups)
         stats_buf = buf
-        if cfg.seq_len is not None and cfg.seq_len < buf.num_steps:
+        chunked = cfg.seq_len is not None and cfg.seq_len < buf.num_steps
+        if chunked:
             buf = buf.chunked(cfg.seq_len)
         B = buf.valid.shape[1]  # sequences
         per_mb = B // cfg.num_minibatches
         sums: dict[str, float] = {}
         count = 0
-        for _ in range(cfg.update_epochs):
+        for epoch in range(cfg.update_epochs):
+            if chunked and cfg.refresh_chunk_states and epoch > 0:
+                buf.initial_state = self._chunk_states(stats_buf, cfg.seq_len)
             perm = torch.randperm(B, device=self.device, generator=self.generator)
             epoch_kl = []
             for s in range(0, B, per_mb):
@@ -304,6 +307,18 @@ class PPOTrainer:
         stats["train/explained_variance"] = float("nan") if var_y == 0 else float(1 - torch.var(y - v) / var_y)
         stats["train/lr"] = self.optimizer.param_groups[0]["lr"]
         return stats
+
+    @torch.no_grad()
+    def _chunk_states(self, buf: RolloutBuffer, seq_len: int) -> torch.Tensor:
+        """The recurrent state before each ``seq_len`` chunk of the rollout under the CURRENT
+        weights (``(L, C * B, H)``, chunk-major as :meth:`RolloutBuffer.chunked`): the rollout
+        replayed chunk by chunk from its initial state."""
+        h, states = buf.initial_state, []
+        for a in range(0, buf.num_steps, seq_len):
+            states.append(h)
+            _, _, h = self.policy({k: v[a:a + seq_len] for k, v in buf.obs.items()}, h,
+                                  buf.episode_start[a:a + seq_len])
+        return torch.cat(states, dim=1)
 
     def _update_stats(self, train_stats: dict[str, float]) -> dict[str, float]:
         """``train/*`` averaged over ranks plus ``episode/*`` over the union of the ranks' windows."""
