@@ -106,7 +106,9 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=16_384, help="frames between curve points")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="path without suffix (.json, .png)")
-    ap.add_argument("--only", type=str, default=None, help="settings as E-P-M[-L[-R]],... (L: seq_len, R=1: refresh_chunk_states; default: all)")
+    ap.add_argument("--only", type=str, default=None, help="settings as E-P-M[-L[-R]],... (L: seq_len; R=1: refresh the chunks' states, "
+                                                     "PPOConfig's default; R=0 or absent: the stored states, as the "
+                                                     "committed rows without 'refreshed' in their label; default: all)")
     ap.add_argument("--plot-only", action="store_true")
     args = ap.parse_args()
     json_path, png_path = args.out.with_suffix(".json"), args.out.with_suffix(".png")

@@ -284,14 +284,16 @@ def test_ppo_learns_memory_task(mode):
 
 
 def test_ppo_learns_memory_task_with_chunked_replay():
-    """The same memory task with the update replaying chunks of 8 of the 16 rollout steps from
-    the stored states (``seq_len``), so the cue and the question can fall in different chunks.
-    Success over the last 100 training episodes, measured (25k steps, seeds 0..5): 0.97 0.90 0.99
-    0.99 0.99 0.98 (min 0.90); with chunks of 4 (truncation often cuts the cue off) 0.97 0.93 0.96
-    0.95 1.0 0.99. The bar, 0.75, is far below every seed and far above the memoryless 1/3."""
+    """The same memory task with the update replaying chunks of 8 of the 16 rollout steps
+    (``seq_len``; the chunks' states refreshed before each later epoch, the default), so the cue
+    and the question can fall in different chunks. Success over the last 100 training episodes,
+    measured (25k steps, seeds 0..5): 0.98 0.84 0.99 0.99 0.99 0.98 (min 0.84); from the stored
+    states without the refresh 0.97 0.90 0.99 0.99 0.99 0.98. The bar, 0.7, is far below every seed
+    and far above the memoryless 1/3."""
     tr = _memory_trainer(mode="SameStep", seq_len=8)
+    assert tr.cfg.refresh_chunk_states
     stats = tr.train(progress=False)
-    assert stats["episode/success"] > 0.75, stats
+    assert stats["episode/success"] > 0.7, stats
 
 
 def test_ppo_learns_bandit():

@@ -341,8 +341,10 @@ class PPOConfig:
     seq_len: PosInt | None = None
     # with seq_len: before every epoch after the first, recompute the chunks' starting states by
     # replaying the rollout with the current weights (no gradient), instead of the states the
-    # rollout stored (which go stale as the weights move; R2D2 answers that with a burn-in)
-    refresh_chunk_states: bool = False
+    # rollout stored, which go stale as the weights move (R2D2 answers that with a burn-in).
+    # Measured (BENCHMARKS.md): without it 2 of 2 Ask4Help runs at 16 envs collapsed to never
+    # asking, with it 0 of 2; it costs 14% of the chunked update
+    refresh_chunk_states: bool = True
     norm_adv: bool = True
     # Normalise advantages per value of this integer observation (e.g. "reward_config"), with the
     # statistics of the whole rollout, instead of per minibatch: every group then weighs the same in

@@ -91,7 +91,8 @@ def train_cmd(
     envs: int = typer.Option(None, min=1, max=4096, help=f"Envs per rank [default: {HELP_DEFAULTS.num_envs}]."),
     seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {HELP_DEFAULTS.seed}]."),
     seq_len: int = typer.Option(None, min=1, help="Replay the rollout in the PPO update as chunks of this many steps, "
-                                                  "each from the recurrent state stored in the rollout (truncated "
+                                                  "each from the recurrent state of the rollout, recomputed with "
+                                                  "the current weights before each epoch after the first (truncated "
                                                   "back-propagation through time; must divide the rollout length, "
                                                   f"{HELP_DEFAULTS.num_steps}) [default: "
                                                   f"{HELP_DEFAULTS.seq_len or 'the whole rollout'}]."),
