@@ -37,7 +37,12 @@ class BatchStep:
 
 
 class BatchedEngine(Protocol):
-    """The batched env contract. Episodes autoreset inside :meth:`step` (SAME_STEP)."""
+    """The batched env contract. Episodes autoreset inside :meth:`step` (SAME_STEP).
+
+    Optional, for an engine whose observation is fixed by a small integer (a static world: pose and
+    target): ``num_observation_ids``, ``observation_ids() -> (N,)`` and ``observations_of(ids) ->
+    dict`` with ``observations_of(observation_ids()) == observations()``. The batched help loop then
+    looks the frozen agent's encoder features up per id (:mod:`ask4help.agents.feature_cache`)."""
 
     num_envs: int
     num_actions: int
