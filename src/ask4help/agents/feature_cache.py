@@ -29,7 +29,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-DEFAULT_BLOCK = 192  # 16 ObjectNav poses x 12 categories
+DEFAULT_BLOCK = 192  # 48 neighbouring ObjectNav cells x 4 headings, for one target
 
 
 class EncoderFeatureCache:

@@ -164,16 +164,18 @@ class BatchedObjectNav(ScheduledEngine):
         return {"image": self.obs_image[self.pose], "direction": self.pose % 4, "target": self.target.copy()}
 
     # An observation is fixed by (pose, target): its id, for caching what a frozen agent makes of it
-    # (ask4help.agents.feature_cache). observations_of(observation_ids()) == observations().
+    # (ask4help.agents.feature_cache). observations_of(observation_ids()) == observations(). Target
+    # major, so a block of consecutive ids is neighbouring poses of one scene for one target: only
+    # the (scene, target) pairs that episodes use get encoded (a scene has ~4 of the 12 categories)
     @property
     def num_observation_ids(self) -> int:
         return len(self.obs_image) * NUM_CATEGORIES
 
     def observation_ids(self) -> np.ndarray:
-        return self.pose * NUM_CATEGORIES + self.target
+        return self.target * len(self.obs_image) + self.pose
 
     def observations_of(self, ids: np.ndarray) -> dict[str, np.ndarray]:
-        pose, target = np.divmod(np.asarray(ids, dtype=np.int64), NUM_CATEGORIES)
+        target, pose = np.divmod(np.asarray(ids, dtype=np.int64), len(self.obs_image))
         return {"image": self.obs_image[pose], "direction": pose % 4, "target": target}
 
     def expert_actions(self, mask: np.ndarray | None = None) -> np.ndarray:
