@@ -1,6 +1,9 @@
-"""Sweep speed: the demo's grid on val with the shipped checkpoints, ``--workers 1`` against
-``--workers 2`` in the same run (points are independent and seeded, so the results must be
-identical). Prints a markdown table; run with `make bench` or directly."""
+"""Sweep speed: the demo's grid on val with the shipped checkpoints, each episode with its own agent
+randomness (``--agent-noise episode``, as the committed sweep), on the reference loop against the
+batched engine (``--engine``), then ``--workers 2`` on the batched engine, in the same run. Points
+are independent and seeded and both loops give the same numbers, so every result must be
+identical. The oracle's points (reference envs only, the same on both) are left out, so the rows
+compare the loops. Prints a markdown table; run with `make bench` or directly."""
 
 from __future__ import annotations
 
@@ -24,23 +27,29 @@ def main() -> list[tuple[str, str]]:
     agent, _ = load_agent_or_default("objectnav", None)
     policy, setup, _ = load_policy_or_default("objectnav", None, agent)
     episodes = spread(select_episodes("objectnav", "val"), EPISODES)
-    cfg = replace(DEMO_SWEEP, repeats=1)
+    base = replace(DEMO_SWEEP, repeats=1, oracle=False, agent_noise="episode")
     inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=episodes, split="val")
+    run_sweep(inputs, replace(base, reward_configs=(0,)), workers=1)  # scene tables built once, outside the timings
     times, results = {}, {}
-    for workers in (1, 2):
+    for label, engine, workers in (("reference", "reference", 1), ("batched", "batched", 1),
+                                   ("batched, 2 workers", "batched", 2)):
+        from ask4help.evaluation import evaluate
+
+        evaluate._ALONE.clear()  # every run computes the agent alone for over_ask itself
         t = time.perf_counter()
-        results[workers] = run_sweep(inputs, cfg, workers=workers)
-        times[workers] = time.perf_counter() - t
-    assert results[1] == results[2], "workers changed the results"
+        results[label] = run_sweep(inputs, replace(base, engine=engine), workers=workers)
+        times[label] = time.perf_counter() - t
+    first = results["reference"]
+    assert all(r == first for r in results.values()), "the engine or the workers changed the results"
+    ref = times["reference"]
     rows = [
-        ("points (demo grid, 1 repeat)", str(count_points(inputs, cfg))),
+        ("points (demo grid, 1 repeat, no oracle)", str(count_points(inputs, base))),
         ("val episodes per point", str(EPISODES)),
-        ("--workers 1, s", f"{times[1]:.1f}"),
-        ("--workers 2, s", f"{times[2]:.1f}"),
-        ("speed-up workers 2 / workers 1", f"{times[1] / times[2]:.2f}x"),
+        *((f"--engine {label}, s", f"{t:.1f} ({ref / t:.2f}x)") for label, t in times.items()),
         ("identical results", "yes"),
     ]
-    print_table(rows, f"{os.cpu_count()} CPUs, torch {torch.__version__}, 1 torch thread per process")
+    print_table(rows, f"{os.cpu_count()} CPUs, torch {torch.__version__}, 1 torch thread per process; "
+                      "ratios against the reference loop with 1 worker")
     return rows
 
 

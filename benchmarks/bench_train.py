@@ -1,6 +1,8 @@
-"""Training throughput (frames/s) of our recurrent PPO for the built-in agent, against a
-stable-baselines3 PPO (MultiInputPolicy, non-recurrent: SB3 has no recurrent PPO) on the same env
-and machine, measured in the same run. Needs `pip install stable-baselines3` (`make bench` does)."""
+"""Training throughput (frames/s) of our recurrent PPO for the built-in agent, on the task's per-env
+envs (``train-agent --engine reference``) and on its batched engine (``--engine batched``, the
+default), against a stable-baselines3 PPO (MultiInputPolicy, non-recurrent: SB3 has no recurrent
+PPO) on the same env and machine, measured in the same run. Needs `pip install stable-baselines3`
+(`make bench` does)."""
 
 from __future__ import annotations
 
@@ -17,9 +19,9 @@ from ask4help.cli.train_agent import AGENT_DEFAULTS
 STEPS = 16 * 64 * 12
 
 
-def ours() -> float:
+def ours(engine: str) -> float:
     cfg = replace(AGENT_DEFAULTS, total_steps=STEPS, checkpoint_every=0)
-    trainer = agent_trainer("objectnav", None, cfg)
+    trainer = agent_trainer("objectnav", None, cfg, engine=engine)
     trainer.collect_rollout()  # warm the pose tables outside the timing
     t = time.perf_counter()
     trainer.train(progress=False)
@@ -55,12 +57,13 @@ def sb3() -> float:
 
 def main():
     torch.set_num_threads(1)
-    a, b = ours(), sb3()
+    ref, fast, b = ours("reference"), ours("batched"), sb3()
     print(f"machine: {platform.processor() or platform.machine()}, 1 torch thread, {STEPS} frames each")
     print("| trainer | frames/s |\n|---|---|")
-    print(f"| ask4help recurrent PPO (GRU agent, 16 envs, 4 epochs x 4 minibatches) | {a:,.0f} |")
+    print(f"| ask4help recurrent PPO (GRU agent, 16 envs, 4 epochs x 4 minibatches), --engine reference | {ref:,.0f} |")
+    print(f"| the same, --engine batched (the default) | {fast:,.0f} ({fast / ref:.2f}x) |")
     print(f"| stable-baselines3 PPO, MultiInputPolicy (MLP, no recurrence), same env and batch | {b:,.0f} |")
-    print(f"| ratio ours / SB3 | {a / b:.2f} |")
+    print(f"| ratio ours (batched) / SB3 | {fast / b:.2f} |")
 
 
 if __name__ == "__main__":

@@ -201,8 +201,8 @@ def test_refusals():
     task = get_task("objectnav-tiny")
     agent = _untrained_agent(task)
     engine = BatchedObjectNav.drawn("train-ask", 2, task.config)
-    with pytest.raises(Ask4HelpError, match="agent noise"):
-        BatchedHelpVectorEnv(engine, agent, agent_noise="episode")
+    with pytest.raises(Ask4HelpError, match="unknown agent noise 'step'; expected one of: batch, episode"):
+        BatchedHelpVectorEnv(engine, agent, agent_noise="step")
     with pytest.raises(Ask4HelpError, match="own expert"):
         make_help_env(HelpSetup(task=task.name), agent, "train-ask", 2, task=task, engine="batched",
                       expert=task.make_expert())

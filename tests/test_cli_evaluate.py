@@ -91,3 +91,22 @@ def test_every_command_has_help(run_cli):
                 assert param.name in usage, (name, param.name, usage)
                 expected.add(param.name)
         assert expected <= declared, (name, sorted(expected - declared), out)
+
+
+def test_evaluate_engine_gives_the_same_numbers_and_refuses_what_it_cannot_run(run_cli):
+    args = ("evaluate", "--helper", "nh", "--p", "0.2", "--episodes", "24", "--envs", "5", "--agent-noise", "episode",
+            "--json")
+    results = {}
+    for engine in ("auto", "batched", "reference"):
+        code, out, err = run_cli(*args, "--engine", engine)
+        assert code == 0, err
+        results[engine] = json.loads(out)
+    assert results["auto"] == results["batched"] == results["reference"]
+    assert 0 < results["auto"]["expert_proportion"] < 1 and "idle_share_4" in results["auto"]
+    _one_line_error(run_cli, "evaluate", "--engine", "fast", expect=["--engine", "fast", "auto, batched, reference"])
+    _one_line_error(run_cli, "evaluate", "--engine", "batched", "--expert", "corrupted", "--expert-eps", "0.2",
+                    expect=["--engine batched", "--engine reference"])
+    _one_line_error(run_cli, "evaluate", "--task", "objectnav3d", "--engine", "batched",
+                    expect=["objectnav3d", "no batched engine"])
+    _one_line_error(run_cli, "calibrate", "--task", "rearrangement-tiny", "--policy", "x.safetensors", "--engine",
+                    "batched", expect=["fixed episodes", "train-ask"])

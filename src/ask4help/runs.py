@@ -28,6 +28,9 @@ class AgentRun:
     ppo: PPOConfig
     agent: AgentConfig = field(default_factory=AgentConfig)
     init_from: str = ""  # the agent checkpoint whose weights it started from (as recorded); "": a fresh agent
+    # the envs it trains on: the task's batched engine or its per-env envs (ask4help.help.train.ENGINES).
+    # A new run takes the task's default (Task.default_engine); runs recorded before engines existed: reference
+    engine: Literal["batched", "reference"] = "reference"
 
 
 @dataclass(frozen=True)

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import gymnasium as gym
 from ask4help.agents.registry import AGENT_KIND
-from ask4help.config import AgentConfig, to_dict
-from ask4help.errors import Ask4HelpError
+from ask4help.config import ENGINES, AgentConfig, to_dict
+from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.rl.distributed import DistContext, cleanup, init_distributed, make_trainer
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything
 from ask4help.shipped import record_path
@@ -18,9 +18,21 @@ from ask4help.tasks import get_task
 TRAIN_SPLIT = "train-agent"
 
 
-def make_vector_env(task, split: str, num_envs: int) -> gym.vector.VectorEnv:
-    """``num_envs`` task envs in one process, gymnasium SAME_STEP autoreset."""
+def make_vector_env(task, split: str, num_envs: int, engine: str = "reference") -> gym.vector.VectorEnv:
+    """``num_envs`` envs of the task in one process, gymnasium SAME_STEP autoreset: its per-env envs
+    in a ``SyncVectorEnv`` (``reference``), or its batched engine drawing the same episodes
+    (``batched``, :class:`~ask4help.envs.engine_vector_env.EngineVectorEnv`; the same steps)."""
     task = get_task(task)
+    if engine not in ENGINES:
+        raise UnknownChoiceError("--engine", engine, ENGINES)
+    if engine == "batched":
+        from ask4help.envs.engine_vector_env import EngineVectorEnv
+
+        probe = task.env(split)
+        try:
+            return EngineVectorEnv(task.batched_engine(split, num_envs), probe.observation_space, probe.action_space)
+        finally:
+            probe.close()
     fns = [lambda i=i: task.env(split, i) for i in range(num_envs)]
     return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
@@ -33,10 +45,12 @@ def agent_trainer(
     command: str | None = None,
     ctx: DistContext | None = None,
     init_from: str | Path | None = None,
+    engine: str = "reference",
 ) -> PPOTrainer:
     """A (DD-)PPO trainer for a fresh built-in agent (or, with ``init_from``, one starting from the
     weights of an agent checkpoint of the task, e.g. a DAgger agent; a new optimizer, and the critic
-    as that checkpoint has it); distributed when ``ctx`` is a process group. The run
+    as that checkpoint has it); distributed when ``ctx`` is a process group; ``engine``: the envs it
+    trains on (:func:`make_vector_env`). The run
     (:class:`ask4help.runs.AgentRun`) is stored in every checkpoint and in config.json."""
     from ask4help.runs import AgentRun, run_to_dict
 
@@ -59,7 +73,7 @@ def agent_trainer(
     probe.close()
     extra = {"train_split": TRAIN_SPLIT, "task_ref": ref or task.name,
              "run": run_to_dict(AgentRun(task=ref or task.name, ppo=ppo, agent=agent_cfg,
-                                         init_from=record_path(init_from)))}
+                                         init_from=record_path(init_from), engine=engine))}
     if dataclasses.is_dataclass(task.config):
         extra["task_config"] = dataclasses.asdict(task.config)
     meta = {
@@ -72,7 +86,7 @@ def agent_trainer(
     return make_trainer(
         ctx or init_distributed(),
         agent,
-        lambda seed: make_vector_env(task, TRAIN_SPLIT, ppo.num_envs),
+        lambda seed: make_vector_env(task, TRAIN_SPLIT, ppo.num_envs, engine),
         ppo,
         out_dir=out_dir,
         run_metadata=meta,
@@ -87,7 +101,7 @@ def train_agent(run, out_dir: Path, resume: Path | None = None, progress: bool =
     ctx = init_distributed()
     # a resumed run takes its weights from its checkpoint; a new one may start from init_from's
     trainer = agent_trainer(run.task, out_dir, run.ppo, agent_cfg=run.agent, command=command, ctx=ctx,
-                            init_from=(run.init_from or None) if resume is None else None)
+                            init_from=(run.init_from or None) if resume is None else None, engine=run.engine)
     try:
         if resume is not None:
             trainer.resume(resume)

@@ -20,6 +20,9 @@ TASK_HELP = (f"Task: {', '.join(task_names())}, or module:attribute (an ask4help
              "returning one)")
 AGENT_HELP = ("Frozen agent: a checkpoint of the task's built-in agent, or module:attribute (a FrozenAgent, or a "
               "function returning one)")
+ENGINE_HELP = ("The help loop: batched (the task's batched engine), reference (its envs one by one) or auto "
+               "(batched where the task has one, the expert is its own and the episodes are the split's fixed "
+               "ones); the numbers are the same on either, batched is faster.")
 
 
 def path_arg(value) -> Path:

@@ -10,12 +10,12 @@ from rich.console import Console
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import (AGENT_HELP, MAX_SEED, TASK_HELP, default_policy_path, load_agent_or_default,
+from ask4help.cli.common import (AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, default_policy_path, load_agent_or_default,
                                  load_policy_or_default, path_arg)
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
-from ask4help.evaluation.evaluate import aggregate_with_burden, run_helper
+from ask4help.evaluation.evaluate import aggregate_with_burden, evaluation_engine, run_helper
 from ask4help.evaluation.metrics import aggregate_repeats
 from ask4help.help.loop import AGENT_NOISE, HELP_METRICS
 from ask4help.help.train import HelpSetup
@@ -109,6 +109,7 @@ def evaluate(
     agent_noise: str = typer.Option("batch", help="How the agent's actions are drawn: batch (one generator for all "
                                     "envs, as in training) or episode (each episode its own, seeded by its place in "
                                     "the list: the same for every helper; adds over_ask)."),
+    engine: str = typer.Option("auto", help=ENGINE_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
 ) -> None:
     """Evaluate who-acts-when on a split: success, SPL, expert proportion and the other help metrics."""
@@ -118,6 +119,7 @@ def evaluate(
         raise UnknownChoiceError("--agent-noise", agent_noise, AGENT_NOISE)
     if helper not in HELPERS:
         raise UnknownChoiceError("helper", helper, HELPERS)
+    evaluation_engine(task_obj.name, engine, None if expert == "shortest-path" else expert, split)  # before any work
     if repeats < 1 or envs < 1:
         raise Ask4HelpError("--repeats and --envs must be at least 1")
     if budget is not None and budget < 0:
@@ -157,10 +159,12 @@ def evaluate(
     for r in range(repeats):
         chooser = make_helper(helper, p, eps, m, n, net, reward_config or 0)
         ex = make_expert(expert, expert_eps, seed + r, task)
+        ex = None if expert == "shortest-path" else ex  # the task's own: the batched engine may answer
         who: list = []
         per_episode = run_helper(
             setup, frozen, chooser, chosen, split, expert=ex, num_envs=envs, seed=seed + r,
             reward_config=reward_config or 0, success_predictor=predictor, agent_noise=agent_noise, who_out=who,
+            engine=engine,
         )
         runs.append(aggregate_with_burden(per_episode, who, seed + r))
     results = aggregate_repeats(runs) if repeats > 1 else runs[0]

@@ -13,7 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import (AGENT_HELP, MAX_SEED, TASK_HELP, default_policy_path, load_agent_or_default, load_policy_or_default,
+from ask4help.cli.common import (AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, default_policy_path, load_agent_or_default, load_policy_or_default,
                                  path_arg)
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.outputs import check_output_dir, check_output_file, write_text_atomic
@@ -154,6 +154,7 @@ def sweep(
                                     "own agent randomness, the same under every helper; adds over_ask, twice the cost)."),
     deploy_on: list[str] = typer.Option(None, help="Also measure the deployment rows (--max-help / --target-success, "
                                         "chosen on train-ask) on this split, e.g. test; repeatable."),
+    engine: str = typer.Option("auto", help=ENGINE_HELP),
 ) -> None:
     """The full success-versus-help sweep: Ask4Help configs, NH over p, MC over eps, none, expert."""
     from ask4help.help.loop import AGENT_NOISE
@@ -163,7 +164,12 @@ def sweep(
         raise UnknownChoiceError("--grid", grid, grids)
     if agent_noise not in AGENT_NOISE:
         raise UnknownChoiceError("--agent-noise", agent_noise, AGENT_NOISE)
-    cfg = replace(grids[grid], repeats=repeats, seed=seed, agent_noise=agent_noise,
+    from ask4help.evaluation.evaluate import evaluation_engine
+
+    known = get_task(task).splits  # (an unknown split gets its own error below)
+    for s in (split, *(deploy_on or ())):
+        evaluation_engine(task, engine, None, s if s in known else None)  # a bad --engine fails before the minutes
+    cfg = replace(grids[grid], repeats=repeats, seed=seed, agent_noise=agent_noise, engine=engine,
                   deploy_splits=tuple(dict.fromkeys(deploy_on or ())))
     results = _sweep(task, split, agent, policy, out, cfg, episodes, predictor_policy, success_predictor,
                      budget_policy, "sweep", workers, ablation_policy or ())
@@ -266,11 +272,16 @@ def calibrate_cmd(
                                 "(compares policies without touching val)."),
     workers: int = typer.Option(1, min=1, max=256, help="Processes measuring the configurations (and tracing the "
                                 "oracle's episodes) in parallel (same result as 1)."),
+    engine: str = typer.Option("auto", help=ENGINE_HELP),
 ) -> None:
     """Measure each reward configuration's success and expert proportion on train-ask (for --max-help and
     --target-success)."""
+    from ask4help.evaluation.calibration import CALIBRATION_SPLIT
+    from ask4help.evaluation.evaluate import evaluation_engine
+
     path = check_output_file(calibration_path(policy), "--policy")  # beside the policy, before the work
     task = get_task(task).name
+    evaluation_engine(task, engine, None, CALIBRATION_SPLIT)
     frozen, _ = load_agent_or_default(task, agent)
     predictor = None
     if success_predictor is not None:
@@ -282,7 +293,7 @@ def calibrate_cmd(
 
     executor = make_executor(workers)
     result = calibrate(setup, frozen, net, episodes=episodes, seed=seed, success_predictor=predictor,
-                       executor=executor)
+                       executor=executor, engine=engine)
     if success_predictor is not None:
         result["success_predictor"] = record_path(success_predictor)
     if oracle:

@@ -65,6 +65,9 @@ def train_agent_cmd(
                                                               "pixels (DrQ's random shift); 0: none [default: the "
                                                               "task's DAgger default, "
                                                               f"{DAGGER_DEFAULTS.shift_pixels}]."),
+    engine: str = typer.Option(None, help="The envs to train on: batched (the task's batched engine) or reference "
+                                          "(its envs one by one, in a SyncVectorEnv); the same steps and weights "
+                                          "[default: batched where the task has an engine; with --resume, the run's]."),
     final_beta: float = typer.Option(None, min=0.0, max=1.0, help="--algo dagger: beta falls to this, not 0, and stays "
                                                                   "there (the teacher keeps this share of the executed "
                                                                   "actions) [default: the task's DAgger default, "
@@ -73,7 +76,8 @@ def train_agent_cmd(
     """Train the built-in agent (view CNN + GRU actor-critic) with recurrent PPO (or, with --algo dagger,
     by imitating the task's expert) on train-agent scenes."""
     from ask4help.agents.train import train_agent
-    from ask4help.errors import Ask4HelpError
+    from ask4help.config import ENGINES
+    from ask4help.errors import Ask4HelpError, UnknownChoiceError
     from ask4help.runs import AgentRun
     from ask4help.shipped import record_path
     from ask4help.tasks import get_task
@@ -82,7 +86,11 @@ def train_agent_cmd(
         raise Ask4HelpError(f"--algo {algo!r}: expected ppo or dagger")
     dagger_only = {"teacher_forcing_steps": teacher_forcing_steps, "teacher": teacher,
                    "replay_rollouts": replay_rollouts, "shift_pixels": shift_pixels, "final_beta": final_beta}
+    if engine is not None and engine not in ENGINES:
+        raise UnknownChoiceError("--engine", engine, ENGINES)
     if algo == "dagger":
+        if engine is not None:
+            raise Ask4HelpError("--engine is an --algo ppo option (DAgger steps the task's envs)")
         if resume is not None:
             raise Ask4HelpError("--algo dagger runs are not resumable: start a new run with --out")
         _train_dagger(task or "objectnav", out, overwrite, progress, init_from,
@@ -96,11 +104,16 @@ def train_agent_cmd(
         raise Ask4HelpError("--init-from starts a new run; --resume continues one: give one of them")
     run_dir = run_directory(out, resume, overwrite, "train-agent")
     if resume is None:
+        task_obj = get_task(task or "objectnav")
+        if engine is not None and engine not in task_obj.engines:
+            raise Ask4HelpError(f"--engine {engine}: task {task_obj.name!r} has no batched engine "
+                                "(Task.make_batched_engine); use --engine reference")
         run = AgentRun(task=task or "objectnav", ppo=new_ppo_config(AGENT_DEFAULTS, steps, envs, seed, checkpoint_every),
-                       init_from=record_path(init_from))
+                       init_from=record_path(init_from), engine=engine or task_obj.default_engine)
         command = command_line()
     else:  # the saved run, with its own command; a flag that differs is refused
-        run, meta = resumed_run(resume, AgentRun, task, steps, envs, seed, checkpoint_every)
+        given = {"--engine": ("engine", engine, engine)} if engine is not None else None
+        run, meta = resumed_run(resume, AgentRun, task, steps, envs, seed, checkpoint_every, given)
         command = meta.get("command") or command_line()
     get_task(run.task)  # validates the task (a name or module:attribute, recorded as given)
     lock = lock_run_directory(run_dir, resume is not None, overwrite)

@@ -34,6 +34,10 @@ class BatchStep:
     # given for every env: the values after this step (the help loop reads them where an episode ends
     # or is cut by its step limit, as the reference loop asks a per-env env for its metrics then)
     metrics: dict[str, np.ndarray] = field(default_factory=dict)
+    # the observations every env saw before the autoreset (rows valid where terminated | truncated),
+    # for a trainer that bootstraps a truncated episode from V(final observation); None when no
+    # episode ended at this step
+    final_obs: dict[str, np.ndarray] | None = None
 
 
 class BatchedEngine(Protocol):

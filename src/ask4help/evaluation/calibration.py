@@ -130,18 +130,19 @@ def largest_success_gap(calibration: dict) -> tuple[float, float]:
 
 
 def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: int = 0, envs: int = 16,
-              success_predictor=None, executor=None) -> dict:
+              success_predictor=None, executor=None, engine: str = "auto") -> dict:
     """Expert proportion and success of every reward configuration on train-ask episodes (with the
     success predictor the policy reads, if it was trained with one). Each configuration is its own
     seeded job, so ``executor`` (:func:`ask4help.evaluation.executor.make_executor`) may spread them
-    over processes with the same result."""
+    over processes with the same result; ``engine`` is the help loop's (the same result on either,
+    :func:`ask4help.evaluation.evaluate.evaluation_engine`)."""
     from ask4help.evaluation.executor import SerialExecutor
 
     chosen = calibration_episodes(setup.task, episodes, seed)
 
     def measure(i: int) -> dict:
         per_episode = run_helper(setup, agent, Ask4HelpHelper(policy, i), chosen, CALIBRATION_SPLIT, num_envs=envs,
-                                 seed=seed, reward_config=i, success_predictor=success_predictor)
+                                 seed=seed, reward_config=i, success_predictor=success_predictor, engine=engine)
         m = aggregate(per_episode)
         ep = np.array([e["expert_proportion"] for e in per_episode])
         return {"reward_config": i, "expert_proportion": m["expert_proportion"], "success": m["success"],

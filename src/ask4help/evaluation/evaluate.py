@@ -3,6 +3,13 @@
 Episodes are spread over ``num_envs`` envs of one help loop (env i runs episodes i::num_envs);
 every step is one batched agent forward. Each env contributes exactly its share of episodes, so
 the result is the mean over exactly the requested episodes, whatever the batch size.
+
+The loop runs on the task's batched engine where it has one and the expert is the task's own
+(``engine="auto"``), else on the reference loop over the task's envs. Both give the same episodes,
+the same agent draws (batch or episode noise) and so the same metrics, bit for bit
+(``tests/test_batched_evaluation.py``); the batched engine is only faster. It runs without the
+agent's feature cache, whose features round differently in the 5th digit, so that an evaluation
+never depends on the engine. A corrupted expert (CE-eps) and the oracle need the reference envs.
 """
 
 from __future__ import annotations
@@ -12,12 +19,41 @@ from dataclasses import replace
 
 
 from ask4help.agents.base import FrozenAgent
+from ask4help.config import ENGINES
+from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.evaluation.metrics import aggregate
 from ask4help.experts.base import Expert
 from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS
 from ask4help.help.runner import interleave, run_episodes
 from ask4help.help.train import HelpSetup, make_help_env
+from ask4help.tasks import get_task
+
+EVAL_ENGINES = ("auto", *ENGINES)
+
+
+def evaluation_engine(task_name: str, engine: str = "auto", expert: Expert | None = None,
+                      split: str | None = None) -> str:
+    """The help loop an evaluation runs on: ``batched`` or ``reference``. ``auto``: batched where the
+    task has a batched engine, ``expert`` is None (the task's own expert) and the episodes of
+    ``split`` are the task's fixed ones (episodes drawn by seed are reset seeds of per-env envs)."""
+    if engine not in EVAL_ENGINES:
+        raise UnknownChoiceError("--engine", engine, EVAL_ENGINES)
+    task = get_task(task_name)
+    has_engine = task.make_batched_engine is not None
+    fixed = split is None or task.has_fixed_episodes(split)
+    if engine == "auto":
+        return "batched" if has_engine and expert is None and fixed else "reference"
+    if engine == "batched":
+        if not has_engine:
+            raise Ask4HelpError(f"--engine batched: task {task.name!r} has no batched engine; use --engine reference")
+        if expert is not None:
+            raise Ask4HelpError("--engine batched answers with the task's own expert; another expert (a corrupted "
+                                "one) needs --engine reference")
+        if not fixed:
+            raise Ask4HelpError(f"--engine batched plays the task's fixed episodes; task {task.name!r} has none for "
+                                f"{split!r} (its episodes are drawn reset seeds): use --engine reference")
+    return engine
 
 
 def run_helper(
@@ -33,6 +69,7 @@ def run_helper(
     success_predictor=None,
     agent_noise: str = "batch",
     who_out: list | None = None,
+    engine: str = "auto",
 ) -> list[dict[str, float]]:
     """Per-episode metrics (in the order of ``episodes``: fixed episodes of the task, or drawn
     seeds, see :func:`ask4help.evaluation.episodes.select_episodes`) of ``helper``.
@@ -41,7 +78,9 @@ def run_helper(
     episode's place in the list), the same for every helper, so the agent alone is run on the same
     episodes too and ``over_ask`` says whether the helper asked in an episode the agent alone
     (same randomness) would have succeeded. ``who_out``, if given, receives each episode's per-step
-    record of who acted (True = the expert), in the same order."""
+    record of who acted (True = the expert), in the same order. ``expert`` None: the task's own;
+    ``engine``: see :func:`evaluation_engine` (the result is the same on either)."""
+    engine = evaluation_engine(setup.task, engine, expert, split)
     num_envs = max(1, min(num_envs, len(episodes)))
     given_setup = setup  # the agent alone runs without a helper's step limit
     if helper.step_limit is not None:
@@ -56,6 +95,7 @@ def run_helper(
         fixed_reward_config=reward_config,
         episodes=episodes,
         agent_noise=agent_noise,
+        engine=engine,
     )
     if expert is not None:
         expert.seed(seed)
@@ -76,7 +116,8 @@ def run_helper(
     if agent_noise == "episode":
         from ask4help.evaluation.helpers import NoHelp
 
-        alone = rows if isinstance(helper, NoHelp) else agent_alone(given_setup, agent, episodes, split, num_envs, seed)
+        alone = rows if isinstance(helper, NoHelp) else agent_alone(given_setup, agent, episodes, split, num_envs, seed,
+                                                                    engine)
         for r, a in zip(rows, alone, strict=True):
             r["over_ask"] = float(r["asked_at_all"] == 1.0 and a["success"] == 1.0)
     return rows
@@ -87,7 +128,7 @@ _ALONE_SIZE = 64
 
 
 def agent_alone(setup: HelpSetup, agent: FrozenAgent, episodes: Sequence, split: str, num_envs: int = 16,
-                seed: int = 0) -> list[dict[str, float]]:
+                seed: int = 0, engine: str = "auto") -> list[dict[str, float]]:
     """The agent alone's per-episode rows under episode noise (what ``over_ask`` compares with),
     computed once per (setup, agent, split, episodes, seed) in a process and reused: under episode
     noise they do not depend on the helper, the reward configuration, the expert (never asked), the
@@ -102,7 +143,8 @@ def agent_alone(setup: HelpSetup, agent: FrozenAgent, episodes: Sequence, split:
         key = None
     if key is not None and key in _ALONE:
         return _ALONE[key]
-    rows = run_helper(setup, agent, NoHelp(), episodes, split, num_envs=num_envs, seed=seed, agent_noise="episode")
+    rows = run_helper(setup, agent, NoHelp(), episodes, split, num_envs=num_envs, seed=seed, agent_noise="episode",
+                      engine="reference" if engine == "reference" else "auto")
     if key is not None:
         _ALONE[key] = rows
         while len(_ALONE) > _ALONE_SIZE:

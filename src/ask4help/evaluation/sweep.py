@@ -51,6 +51,8 @@ class SweepConfig:
     # configurations swept for each ablation policy (None: reward_configs); a subset keeps the
     # paper-size sweep affordable with several ablations
     ablation_configs: tuple[int, ...] | None = (0, 1, 3, 6, 9, 14, 19, 29)
+    # the help loop the points run on (evaluation.evaluate.EVAL_ENGINES; the numbers are the same on either)
+    engine: Literal["auto", "batched", "reference"] = "auto"
     repeats: int = 5
     seed: int = 0
     envs: int = 16
@@ -135,11 +137,13 @@ def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
     runs = []
     for r in range(cfg.repeats):
         seed = cfg.seed + r
-        expert = task.make_expert() if point.expert_eps is None else task.corrupted_expert(point.expert_eps, seed=seed)
+        # None: the task's own expert (so the point may run on the batched engine)
+        expert = None if point.expert_eps is None else task.corrupted_expert(point.expert_eps, seed=seed)
         who: list = []
         metrics = run_helper(setup, inputs.agent, point.make_helper(), episodes, split, expert=expert,
                              num_envs=cfg.envs, seed=seed, reward_config=point.reward_config,
-                             success_predictor=point.success_predictor, who_out=who, agent_noise=cfg.agent_noise)
+                             success_predictor=point.success_predictor, who_out=who, agent_noise=cfg.agent_noise,
+                             engine="reference" if expert is not None else cfg.engine)  # CE: per-env experts
         runs.append(aggregate_with_burden(metrics, who, seed))
     return aggregate_repeats(runs)
 

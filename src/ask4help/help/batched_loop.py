@@ -22,16 +22,22 @@ it gives exactly what ``HelpVectorEnv`` over the per-env envs gives: observation
 done flags and episode metrics, step for step (``tests/test_batched_help_loop.py``). The agent's
 randomness is the same stream, not merely the same distribution: ``HelpVectorEnv`` draws the
 whole batch's actions with one ``torch.multinomial`` call on one seeded generator
-(``agent_noise="batch"``), and so does this loop. Per-episode agent noise
-(``agent_noise="episode"``, one generator per episode, an evaluation option) would need a call per
-env per step, so it is refused here: evaluation runs on the reference loop.
+(``agent_noise="batch"``), and so does this loop. Per-episode agent noise (``agent_noise="episode"``,
+the evaluation option: one generator per episode, seeded by the episode's place in the list) is the
+same stream too, with no call per env per step: torch draws one sample as ``argmax(probs / q)``,
+``q`` exponential draws of the generator (its CPU path for one sample), and a generator gives the
+same exponential draws whether asked one step at a time or for all steps at once. So each
+episode's draws for every step are drawn when it starts (a ``(max_steps, actions)`` tape, one call
+per episode) and a step reads row ``t`` of every env's tape at once. The tests compare both loops
+step for step, so a torch that samples otherwise would show.
 
 The task's own episode metrics (``Task.metric_keys``: rearrangement's ``fixed_strict``,
 ``misplaced``, ``energy``) are whatever the engine's :class:`~ask4help.envs.batched_engine.BatchStep`
 carries in ``metrics``, passed on for every ended or cut episode with no name known here.
 
-Not here: ``finished_who`` (the reference's per-step record of who acted in each finished
-episode, used by the evaluation runner).
+Who acted at each step of an episode (``finished_who``, the evaluation runner's record for the
+person's idle share) is a ``(N, max_steps)`` array written once per step and read out per finished
+episode, as the reference loop's per-env lists give it.
 """
 
 from __future__ import annotations
@@ -48,7 +54,8 @@ from ask4help.agents.feature_cache import EncoderFeatureCache, agent_splits_enco
 from ask4help.config import AskRewardConfig, HelpLoopConfig
 from ask4help.envs.batched_engine import BatchedEngine
 from ask4help.errors import Ask4HelpError
-from ask4help.help.loop import AGENT, EXPERT, _default_obs_to_tensor, policy_observation_space
+from ask4help.help.loop import (AGENT, AGENT_NOISE, EXPERT, _default_obs_to_tensor, episode_noise_seed,
+                                policy_observation_space)
 from ask4help.help.rewards import ask_rewards
 
 _COUNTERS = ("steps", "expert_steps", "run", "longest", "requests")  # per env, this episode
@@ -71,9 +78,9 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
         device: str | torch.device = "cpu",
         feature_cache: bool = False,
     ):
-        if agent_noise != "batch":
-            raise Ask4HelpError(f"the batched help loop draws the agent's actions for the whole batch (agent noise "
-                                f"'batch'), not {agent_noise!r}: use the reference loop (--engine reference)")
+        if agent_noise not in AGENT_NOISE:
+            raise Ask4HelpError(f"unknown agent noise {agent_noise!r}; expected one of: {', '.join(AGENT_NOISE)}")
+        self.agent_noise = agent_noise
         if int(engine.num_actions) != int(agent.num_actions):
             raise Ask4HelpError(f"the agent has {agent.num_actions} actions, the task engine {engine.num_actions}: "
                                 "they must be the same action set")
@@ -107,14 +114,22 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
         self._rng = np.random.default_rng(0)
         self._torch_gen = torch.Generator(device=self.device).manual_seed(0)
         self._dense = rewards.task_reward_weight != 0.0
+        self.metric_keys = tuple(getattr(engine, "metric_keys", ()))
+        self.finished_who: dict[int, list[bool]] = {}  # who acted, per episode finished at the last step
+        self._noise_seed = 0  # agent_noise="episode": the seed of the episode draws
+        self._episode_gens = [torch.Generator() for _ in range(self.num_envs)]
+        self._new_records()
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
             self._torch_gen = torch.Generator(device=self.device).manual_seed(seed)
+            self._noise_seed = seed
         task_obs = self.engine.reset(seed=seed)
         b = self.num_envs
+        self._new_records()
+        self._start_episodes(np.arange(b))
         self.agent_state = self.agent.initial_state(b).to(self.device)
         self.pred_state = None
         if self.success_predictor is not None:
@@ -144,6 +159,9 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
         self.run = np.where(expert_acts, self.run + 1, 0)
         np.maximum(self.longest, self.run, out=self.longest)
         self.last_expert = expert_acts
+        if int(self.steps.max()) > self._who.shape[1]:  # longer than the engine's step limit said
+            self._who = np.concatenate([self._who, np.zeros_like(self._who)], axis=1)
+        self._who[np.arange(self.num_envs), self.steps - 1] = expert_acts
 
         out = self.engine.step(actions)
         self.task_return += out.reward
@@ -163,7 +181,9 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
             task_obs = self.engine.observations()
         self.prev_ask = np.where(done, 0, ask)
         self.expert_acted = np.where(done, 0, expert_acts.astype(np.int64))
+        self.finished_who = {int(i): self._who[i, :self.steps[i]].tolist() for i in np.flatnonzero(done)}
         if done.any():
+            self._start_episodes(np.flatnonzero(done))
             for k in _COUNTERS:
                 getattr(self, k)[done] = 0
             self.last_expert = self.last_expert & ~done
@@ -179,6 +199,35 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
         return self.steps.copy()
 
     # ------------------------------------------------------------------ internals
+    def _new_records(self) -> None:
+        """Empty who-records, episode counts and (under episode noise) noise tapes."""
+        b = self.num_envs
+        self._who = np.zeros((b, max(int(self.engine.max_steps), 1)), dtype=bool)
+        self.finished_who = {}
+        self._started = np.zeros(b, dtype=np.int64)  # episodes each env has started
+        self._tapes = None
+        if self.agent_noise == "episode" and not self.loop.agent_argmax:
+            self._tapes = torch.empty(b, self._who.shape[1], int(self.engine.num_actions), dtype=torch.float64)
+
+    def _start_episodes(self, idx: np.ndarray) -> None:
+        """Envs ``idx`` start an episode. Under episode noise each one draws its agent noise for
+        every step of it, from its generator seeded as ``HelpVectorEnv`` seeds it: the k-th episode
+        of env i is episode ``i + k * N`` of the evaluation (its place in ``episodes[i::N]``)."""
+        for i in idx.tolist():
+            if self._tapes is not None:
+                index = i + int(self._started[i]) * self.num_envs
+                gen = self._episode_gens[i].manual_seed(episode_noise_seed(self._noise_seed, index))
+                self._tapes[i] = torch.empty(self._tapes.shape[1:], dtype=torch.float64).exponential_(generator=gen)
+            self._started[i] += 1
+
+    def _extend_tapes(self) -> None:
+        """Episodes longer than the tapes (longer than the engine's step limit said): every env's
+        tape goes on from where its generator stands, the same stream."""
+        _, h, a = self._tapes.shape
+        more = torch.stack([torch.empty(h, a, dtype=torch.float64).exponential_(generator=g)
+                            for g in self._episode_gens])
+        self._tapes = torch.cat([self._tapes, more], dim=1)
+
     def _draw_configs(self, n: int) -> np.ndarray:
         """``n`` reward configurations: the same values, from the same generator, as ``n`` calls of
         ``HelpVectorEnv._draw_config`` (numpy's bounded integers give one stream either way)."""
@@ -206,6 +255,11 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
         self.beliefs = out.beliefs
         if self.loop.agent_argmax:
             action = out.logits.argmax(-1)
+        elif self._tapes is not None:  # each env's draw for this step, read from its episode's tape
+            probs = torch.softmax(out.logits.double(), -1).cpu()
+            while int(self.steps.max()) >= self._tapes.shape[1]:
+                self._extend_tapes()
+            action = (probs / self._tapes[torch.arange(self.num_envs), torch.as_tensor(self.steps)]).argmax(-1)
         else:
             probs = torch.softmax(out.logits.double(), -1)
             action = torch.multinomial(probs, 1, generator=self._torch_gen).squeeze(-1)
@@ -289,6 +343,9 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
                 "task_return": self.task_return.tolist(),
                 "rng": self._rng.bit_generator.state,
                 "torch_gen": self._torch_gen.get_state().tolist(),
+                "noise_seed": self._noise_seed,
+                "started": self._started.tolist(),
+                "who": [self._who[i, :n].tolist() for i, n in enumerate(self.steps.tolist())],
             }
         ]
 
@@ -308,6 +365,15 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
         self.task_return = np.array(s["task_return"], dtype=np.float64)
         self._rng.bit_generator.state = s["rng"]
         self._torch_gen.set_state(torch.tensor(s["torch_gen"], dtype=torch.uint8))
+        if "started" in s:  # states saved before episode noise and who-records existed have neither
+            self._noise_seed = int(s["noise_seed"])
+            self._started = np.array(s["started"], dtype=np.int64)
+            self._who[:] = False
+            for i, row in enumerate(s["who"]):
+                self._who[i, :len(row)] = row
+            if self._tapes is not None:  # each episode's tape drawn again from its seed
+                self._started -= 1
+                self._start_episodes(np.arange(self.num_envs))
         self.agent_action = np.array(s["agent_action"], dtype=np.int64)
         self.agent_logits = torch.tensor(s["agent_logits"], dtype=torch.float32, device=dev)
         self.beliefs = torch.tensor(s["beliefs"], dtype=torch.float32, device=dev)

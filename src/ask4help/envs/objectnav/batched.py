@@ -208,10 +208,12 @@ class BatchedObjectNav(ScheduledEngine):
         lstar = self.lstar.copy()
         spl = np.where(success, lstar / np.maximum(length, lstar), 0.0)
         dist = after.copy()
+        final = None
         if done.any():
+            final = self.observations()
             self._start(np.flatnonzero(done))
         return BatchStep(self.observations(), reward, end, truncated, success, spl, length.astype(np.float64),
-                         dist.astype(np.float64))
+                         dist.astype(np.float64), final_obs=final)
 
 
 __all__ = ["BatchStep", "BatchedObjectNav"]

@@ -495,10 +495,12 @@ class BatchedRearrangement(ScheduledEngine):
         success = metrics.pop("success")
         length = self.steps.astype(np.float64)
         nan = np.full(self.num_envs, np.nan)
+        final = None
         if done.any():
+            final = self.observations()
             self._start(np.flatnonzero(done))
         return BatchStep(self.observations(), reward, terminated, truncated, success, nan, length, nan.copy(),
-                         metrics)
+                         metrics, final_obs=final)
 
     # ----------------------------------------------------------------- exact resume
     _ARRAYS = ("scene", "x", "y", "d", "steps", "cursor", "held", "cells", "open", "start_energies")

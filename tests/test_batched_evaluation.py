@@ -1,0 +1,132 @@
+"""Evaluation runs on the batched engine and gives exactly what the reference loop gives: the same
+per-episode metrics and who-acted records for every kind of helper, under both agent-noise modes
+(episode noise included: each episode's draws are read from a tape drawn when it starts), with
+step limits and budgets; a corrupted expert and tasks without an engine stay on the reference."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from ask4help.agents.base import freeze
+from ask4help.errors import Ask4HelpError
+from ask4help.evaluation import helpers as H
+from ask4help.evaluation.episodes import select_episodes
+from ask4help.evaluation.evaluate import evaluation_engine, run_helper
+from ask4help.help.batched_loop import BatchedHelpVectorEnv
+from ask4help.help.train import HelpSetup
+from ask4help.tasks import get_task
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    from ask4help.cli.common import load_agent_or_default, load_policy_or_default
+
+    agent = load_agent_or_default("objectnav", None)[0]
+    policy, setup, _ = load_policy_or_default("objectnav", None, agent, None)
+    return agent, policy, setup
+
+
+def _both(setup, agent, make_helper, episodes, split="val", **kw):
+    out = {}
+    for engine in ("reference", "batched"):
+        who: list = []
+        rows = run_helper(setup, agent, make_helper(), episodes, split, who_out=who, engine=engine, **kw)
+        out[engine] = (rows, who)
+    return out
+
+
+def _same_rows(a: list[dict], b: list[dict]) -> bool:
+    """Equal rows, NaN equal to NaN (rearrangement has no SPL)."""
+    return len(a) == len(b) and all(
+        x.keys() == y.keys() and all(np.array_equal(x[k], y[k], equal_nan=True) for k in x) for x, y in zip(a, b))
+
+
+HELPERS = {
+    "none": H.NoHelp,
+    "nh": lambda: H.NaiveHelper(0.2),
+    "mc": lambda: H.ModelConfusion(0.3),
+    "mn": lambda: H.HeuristicMN(10, 20),
+}
+
+
+@pytest.mark.parametrize("noise", ["batch", "episode"])
+@pytest.mark.parametrize("name", [*HELPERS, "ask4help", "ask4help-budget"])
+def test_objectnav_val_rows_and_who_records_equal_the_reference(shipped, name, noise):
+    agent, policy, setup = shipped
+    episodes = select_episodes(get_task("objectnav"), "val", limit=36)
+    if name.startswith("ask4help"):
+        make = lambda: H.Ask4HelpHelper(policy, 13)  # noqa: E731
+        if name.endswith("budget"):
+            setup = replace(setup, loop=replace(setup.loop, budget=5))
+    else:
+        make = HELPERS[name]
+    out = _both(setup, agent, make, episodes, num_envs=7, seed=3, reward_config=13, agent_noise=noise)
+    (ref, who_r), (fast, who_f) = out["reference"], out["batched"]
+    assert len(ref) == len(fast) == 36
+    assert ref == fast  # every metric of every episode, bit for bit (over_ask too, under episode noise)
+    assert who_r == who_f and [len(w) for w in who_r] == [r["episode_length"] for r in ref]
+    if noise == "episode":
+        assert all("over_ask" in r for r in fast)
+    if name == "mn":
+        assert max(r["episode_length"] for r in fast) <= 30
+
+
+def test_episode_noise_does_not_depend_on_the_batch(shipped):
+    """Under episode noise the agent alone gives each episode the same draws at any batch size, on
+    the batched engine as on the reference loop."""
+    agent, _, setup = shipped
+    episodes = select_episodes(get_task("objectnav"), "val", limit=20)
+    rows = [run_helper(setup, agent, H.NoHelp(), episodes, "val", num_envs=n, seed=1, agent_noise="episode")
+            for n in (1, 6, 20)]
+    assert rows[0] == rows[1] == rows[2]
+    assert 0 < np.mean([r["success"] for r in rows[0]]) < 1
+
+
+def test_rearrangement_tiny_rows_equal_the_reference_under_episode_noise():
+    task = get_task("rearrangement-tiny")
+    torch.manual_seed(0)
+    agent = freeze(task.new_agent(task.env("val")))
+    episodes = select_episodes(task, "val", limit=10)
+    out = _both(HelpSetup(task=task.name), agent, lambda: H.NaiveHelper(0.3), episodes, num_envs=4, seed=2,
+                agent_noise="episode")
+    (ref, who_r), (fast, who_f) = out["reference"], out["batched"]
+    assert _same_rows(ref, fast) and who_r == who_f
+    assert set(task.metric_keys) <= set(out["batched"][0][0])
+
+
+def test_engine_choice_and_refusals():
+    assert evaluation_engine("objectnav") == "batched"
+    assert evaluation_engine("objectnav", "reference") == "reference"
+    corrupted = get_task("objectnav").corrupted_expert(0.2, seed=0)
+    assert evaluation_engine("objectnav", "auto", corrupted) == "reference"
+    assert evaluation_engine("objectnav3d") == "reference"  # no batched engine
+    with pytest.raises(Ask4HelpError, match="another expert .* needs --engine reference"):
+        evaluation_engine("objectnav", "batched", corrupted)
+    with pytest.raises(Ask4HelpError, match="task 'objectnav3d' has no batched engine"):
+        evaluation_engine("objectnav3d", "batched")
+    with pytest.raises(Ask4HelpError, match="--engine.*'fast'.*auto, batched, reference"):
+        evaluation_engine("objectnav", "fast")
+
+
+def test_tapes_outlast_the_engines_step_limit(shipped):
+    """An episode longer than the tapes were drawn for goes on with the same stream."""
+    agent, _, setup = shipped
+    task = get_task("objectnav")
+    episodes = select_episodes(task, "val", limit=4)
+    ref_rows = run_helper(setup, agent, H.NoHelp(), episodes, "val", num_envs=4, seed=0, agent_noise="episode",
+                          engine="reference")
+    engine = task.batched_engine("val", 4, [[e] for e in episodes])
+    engine.max_steps = 7  # the tapes (and who-records) start 7 rows long and must grow
+    loop = BatchedHelpVectorEnv(engine, agent, setup.rewards, setup.loop, obs_to_tensor=task.obs_to_tensor,
+                                fixed_reward_config=0, agent_noise="episode")
+    loop.reset(seed=0)
+    ended = {}
+    while len(ended) < 4:
+        _, _, done, _, infos = loop.step(np.zeros(4, dtype=np.int64))
+        for i in np.flatnonzero(done):
+            ended.setdefault(int(i), float(infos["episode_metrics"]["episode_length"][i]))
+    assert [ended[i] for i in range(4)] == [r["episode_length"] for r in ref_rows]
