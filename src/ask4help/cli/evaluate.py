@@ -38,7 +38,7 @@ def make_expert(name: str, eps: float | None, seed: int, task="objectnav"):
     raise UnknownChoiceError("expert", name, EXPERTS)
 
 
-def make_helper(name: str, p, eps, m, n, policy, reward_config) -> H.Helper:
+def make_helper(name: str, p, eps, m, n, policy, reward_config, ask_threshold: float | None = None) -> H.Helper:
     def need(flag, value):
         if value is None:
             raise Ask4HelpError(f"--helper {name} needs {flag}")
@@ -55,23 +55,27 @@ def make_helper(name: str, p, eps, m, n, policy, reward_config) -> H.Helper:
     if name == "mn":
         return H.HeuristicMN(need("--m", m), need("--n", n))
     if name == "ask4help":
-        return H.Ask4HelpHelper(policy, reward_config)
+        return H.Ask4HelpHelper(policy, reward_config, ask_threshold=ask_threshold)
     raise UnknownChoiceError("helper", name, HELPERS)
 
 
 def config_for_target(task, policy_path, setup, agent, policy, max_help: float | None = None,
                       target_success: float | None = None, confidence: float | None = None,
-                      success_predictor=None) -> int:
-    """The calibrated configuration for ``--max-help`` or ``--target-success`` (calibrating on
-    train-ask if the policy has no calibration file)."""
+                      success_predictor=None, thresholds: bool = True) -> tuple[int, float | None]:
+    """The calibrated operating point for ``--max-help`` or ``--target-success`` (calibrating on
+    train-ask if the policy has no calibration file): ``(reward_config, ask_threshold or None)``;
+    ``thresholds=False``: a configuration with sampled decisions (ask_threshold None)."""
     from ask4help.evaluation.calibration import calibrate, load_calibration, select_config, select_for_success
 
     calibration = load_calibration(policy_path or default_policy_path(task), len(setup.rewards.fail_costs))
     if calibration is None:
         calibration = calibrate(setup, agent, policy, success_predictor=success_predictor)
+    from ask4help.evaluation.operating_points import parse_point
+
     if target_success is not None:
-        return select_for_success(calibration, target_success, 0.9 if confidence is None else confidence)
-    return select_config(calibration, max_help, confidence)
+        return parse_point(select_for_success(calibration, target_success, 0.9 if confidence is None else confidence,
+                                              thresholds))
+    return parse_point(select_config(calibration, max_help, confidence, thresholds))
 
 
 @app.command()
@@ -92,6 +96,10 @@ def evaluate(
                                          "(exact binomial) of at least S."),
     confidence: float = typer.Option(None, min=0.5, max=0.999, help="Confidence of the bound for --target-success "
                                      "[default: 0.9] and --max-help [default: none, the point estimate]."),
+    ask_threshold: float = typer.Option(None, help="Ask4Help: ask exactly when the policy's P(expert) is above T "
+                                        "(0 < T < 1; a dial between configurations) instead of sampling the "
+                                        "decision [default: sampled, or the calibrated point --max-help / "
+                                        "--target-success chose]."),
     p: float = typer.Option(None, min=0.0, max=1.0, help="Naive Helper: probability of expert help per step."),
     eps: float = typer.Option(None, min=0.0, max=1.0, help="Model Confusion: top-2 probability margin."),
     m: int = typer.Option(None, min=0, max=100_000, help="M x N heuristic: agent steps."),
@@ -140,24 +148,32 @@ def evaluate(
             raise Ask4HelpError(f"give one of --reward-config, --max-help and --target-success, not {' and '.join(given)}")
         if confidence is not None and max_help is None and target_success is None:
             raise Ask4HelpError("--confidence needs --max-help or --target-success")
+        if ask_threshold is not None:
+            from ask4help.evaluation.operating_points import check_threshold
+
+            check_threshold(ask_threshold)
+            if max_help is not None or target_success is not None:
+                raise Ask4HelpError("--ask-threshold goes with --reward-config; --max-help and --target-success "
+                                    "choose the calibrated threshold themselves")
         if max_help is not None or target_success is not None:
-            reward_config = config_for_target(task, policy, setup, frozen, net, max_help, target_success, confidence,
-                                              predictor)
+            reward_config, ask_threshold = config_for_target(task, policy, setup, frozen, net, max_help,
+                                                             target_success, confidence, predictor)
         if reward_config is None:
             raise Ask4HelpError(f"--helper ask4help needs --reward-config I (0..{len(setup.rewards.fail_costs) - 1})")
         if not 0 <= reward_config < len(setup.rewards.fail_costs):
             raise Ask4HelpError(
                 f"--reward-config {reward_config} out of range; expected 0..{len(setup.rewards.fail_costs) - 1}"
             )
-    elif any(v is not None for v in (reward_config, max_help, target_success, confidence)):
-        raise Ask4HelpError("--reward-config, --max-help, --target-success and --confidence are for --helper ask4help")
+    elif any(v is not None for v in (reward_config, max_help, target_success, confidence, ask_threshold)):
+        raise Ask4HelpError("--reward-config, --max-help, --target-success, --confidence and --ask-threshold are for "
+                            "--helper ask4help")
     if budget is not None:
         from dataclasses import replace
 
         setup = replace(setup, loop=replace(setup.loop, budget=budget))
     runs = []
     for r in range(repeats):
-        chooser = make_helper(helper, p, eps, m, n, net, reward_config or 0)
+        chooser = make_helper(helper, p, eps, m, n, net, reward_config or 0, ask_threshold)
         ex = make_expert(expert, expert_eps, seed + r, task)
         ex = None if expert == "shortest-path" else ex  # the task's own: the batched engine may answer
         who: list = []
@@ -174,6 +190,7 @@ def evaluate(
 
         results["policy"] = record_path(policy if policy is not None else default_policy_path(task_obj))
         results["reward_config"] = reward_config
+        results["ask_threshold"] = ask_threshold  # None: sampled decisions
     if as_json:
         typer.echo(json.dumps(results))
         return

@@ -41,8 +41,9 @@ def load_ask4help(task: Task, agent: Path | None, policy: Path | None, success_p
     if len(given) > 1:
         raise Ask4HelpError(f"give one of --reward-config, --max-help and --target-success, not {' and '.join(given)}")
     if max_help is not None or target_success is not None:
-        reward_config = config_for_target(task.name, policy, setup, frozen, net, max_help, target_success, confidence,
-                                          predictor)
+        # the page deploys a configuration's sampled decisions (its trials record the configuration)
+        reward_config, _ = config_for_target(task.name, policy, setup, frozen, net, max_help, target_success,
+                                             confidence, predictor, thresholds=False)
     if reward_config is None:
         raise Ask4HelpError(f"give --reward-config I (0..{n - 1}), --max-help F or --target-success S")
     if not 0 <= reward_config < n:

@@ -20,6 +20,7 @@ from ask4help.outputs import check_output_dir, check_output_file, write_text_ato
 from ask4help.shipped import record_path
 from ask4help.tasks import get_task
 from ask4help.evaluation.calibration import CALIBRATION_EPISODES, calibrate, calibration_path
+from ask4help.evaluation.operating_points import DEFAULT_THRESHOLDS
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.report import findings, read_results, write_report, write_results
 from ask4help.evaluation.sweep import (
@@ -155,6 +156,9 @@ def sweep(
     deploy_on: list[str] = typer.Option(None, help="Also measure the deployment rows (--max-help / --target-success, "
                                         "chosen on train-ask) on this split, e.g. test; repeatable."),
     engine: str = typer.Option("auto", help=ENGINE_HELP),
+    threshold_points: int = typer.Option(SweepConfig.threshold_points, min=0, max=1000, help="Also sweep up to N "
+                                         "Ask4Help points at an ask threshold: those on the policy's calibrated "
+                                         "train-ask frontier (calibrate --thresholds), spread over success; 0: none."),
 ) -> None:
     """The full success-versus-help sweep: Ask4Help configs, NH over p, MC over eps, none, expert."""
     from ask4help.help.loop import AGENT_NOISE
@@ -170,6 +174,7 @@ def sweep(
     for s in (split, *(deploy_on or ())):
         evaluation_engine(task, engine, None, s if s in known else None)  # a bad --engine fails before the minutes
     cfg = replace(grids[grid], repeats=repeats, seed=seed, agent_noise=agent_noise, engine=engine,
+                  threshold_points=threshold_points,
                   deploy_splits=tuple(dict.fromkeys(deploy_on or ())))
     results = _sweep(task, split, agent, policy, out, cfg, episodes, predictor_policy, success_predictor,
                      budget_policy, "sweep", workers, ablation_policy or ())
@@ -273,6 +278,11 @@ def calibrate_cmd(
     workers: int = typer.Option(1, min=1, max=256, help="Processes measuring the configurations (and tracing the "
                                 "oracle's episodes) in parallel (same result as 1)."),
     engine: str = typer.Option("auto", help=ENGINE_HELP),
+    thresholds: bool = typer.Option(False, "--thresholds/--no-thresholds", help="Also measure every configuration "
+                                    "at each ask threshold (ask exactly when P(expert) > t, for t = "
+                                    + ", ".join(f"{t:g}" for t in DEFAULT_THRESHOLDS) + "): operating points "
+                                    "between the configurations, which --max-help and --target-success then pick "
+                                    "from too (10x the work)."),
 ) -> None:
     """Measure each reward configuration's success and expert proportion on train-ask (for --max-help and
     --target-success)."""
@@ -293,7 +303,7 @@ def calibrate_cmd(
 
     executor = make_executor(workers)
     result = calibrate(setup, frozen, net, episodes=episodes, seed=seed, success_predictor=predictor,
-                       executor=executor, engine=engine)
+                       executor=executor, engine=engine, thresholds=DEFAULT_THRESHOLDS if thresholds else ())
     if success_predictor is not None:
         result["success_predictor"] = record_path(success_predictor)
     if oracle:
@@ -318,4 +328,4 @@ def _print_oracle_ratios(calibration: dict) -> None:
                       "n/a" if r["ratio"] is None else f"{r['ratio']:.2f}x")
     Console().print(table)
     lo, hi = largest_success_gap(calibration)
-    typer.echo(f"largest success gap between neighbouring configurations: {100 * lo:.1f}% -> {100 * hi:.1f}%")
+    typer.echo(f"largest success gap between neighbouring operating points: {100 * lo:.1f}% -> {100 * hi:.1f}%")

@@ -13,6 +13,11 @@ proportion's sample variance, so bounds can be taken at any confidence later):
   proportion has an empirical-Bernstein upper bound <= F. Without ``--confidence`` the point
   estimate is used (the largest measured proportion not above F), as before bounds existed.
 
+Rows are operating points (:mod:`ask4help.evaluation.operating_points`): every configuration with
+sampled decisions, and, with ``calibrate --thresholds``, every configuration at each ask threshold
+(a row with ``ask_threshold``). A selection returns the point's label (``i`` or ``"i@t"``) and
+picks among all rows.
+
 How many episodes: with no failure at all, the lower bound at 90% confidence reaches 0.95 only from
 45 episodes and 0.99 from 230; a configuration with true success 0.97 needs about 400 for its
 bound to clear 0.95, hence ``calibrate --episodes 400`` by default (KnowNo used ~400 too).
@@ -32,6 +37,7 @@ from ask4help.evaluation.bounds import mean_upper_bound, success_lower_bound
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.helpers import Ask4HelpHelper
 from ask4help.evaluation.metrics import aggregate
+from ask4help.evaluation.operating_points import check_threshold, describe, point_label, sort_key
 from ask4help.help.rewards import mean_episode_return
 from ask4help.tasks import get_task
 
@@ -40,6 +46,8 @@ CALIBRATION_SPLIT = "train-ask"
 _Fraction = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
 CalibrationRow = TypedDict("CalibrationRow", {
     "reward_config": Annotated[int, Field(ge=0)],
+    # decisions: ask exactly when P(expert) > ask_threshold (absent: sampled, the paper's)
+    "ask_threshold": NotRequired[Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)]],
     "expert_proportion": _Fraction,
     "success": _Fraction,
     "successes": NotRequired[Annotated[int, Field(ge=0)]],  # of ``episodes`` (files from before bounds lack it)
@@ -119,6 +127,11 @@ def oracle_ratios(calibration: dict, levels=RATIO_LEVELS) -> list[dict]:
     return out
 
 
+def row_label(row: dict):
+    """The operating point a calibration row measured (``i`` or ``"i@t"``)."""
+    return point_label(row["reward_config"], row.get("ask_threshold"))
+
+
 def largest_success_gap(calibration: dict) -> tuple[float, float]:
     """The widest gap of success between neighbouring configurations (sorted by success), as
     ``(lower, upper)``: where no configuration offers a success level in between."""
@@ -130,22 +143,29 @@ def largest_success_gap(calibration: dict) -> tuple[float, float]:
 
 
 def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: int = 0, envs: int = 16,
-              success_predictor=None, executor=None, engine: str = "auto") -> dict:
+              success_predictor=None, executor=None, engine: str = "auto", thresholds=()) -> dict:
     """Expert proportion and success of every reward configuration on train-ask episodes (with the
-    success predictor the policy reads, if it was trained with one). Each configuration is its own
-    seeded job, so ``executor`` (:func:`ask4help.evaluation.executor.make_executor`) may spread them
-    over processes with the same result; ``engine`` is the help loop's (the same result on either,
+    success predictor the policy reads, if it was trained with one), and of every configuration at
+    each ask threshold in ``thresholds``. Each row is its own seeded job, so ``executor``
+    (:func:`ask4help.evaluation.executor.make_executor`) may spread them over processes with the
+    same result; ``engine`` is the help loop's (the same result on either,
     :func:`ask4help.evaluation.evaluate.evaluation_engine`)."""
     from ask4help.evaluation.executor import SerialExecutor
 
     chosen = calibration_episodes(setup.task, episodes, seed)
+    thresholds = tuple(dict.fromkeys(check_threshold(t) for t in thresholds))
+    configs = range(len(setup.rewards.fail_costs))
+    jobs = [(i, None) for i in configs] + [(i, t) for i in configs for t in thresholds]
 
-    def measure(i: int) -> dict:
-        per_episode = run_helper(setup, agent, Ask4HelpHelper(policy, i), chosen, CALIBRATION_SPLIT, num_envs=envs,
-                                 seed=seed, reward_config=i, success_predictor=success_predictor, engine=engine)
+    def measure(job: tuple[int, float | None]) -> dict:
+        i, t = job
+        per_episode = run_helper(setup, agent, Ask4HelpHelper(policy, i, ask_threshold=t), chosen, CALIBRATION_SPLIT,
+                                 num_envs=envs, seed=seed, reward_config=i, success_predictor=success_predictor,
+                                 engine=engine)
         m = aggregate(per_episode)
         ep = np.array([e["expert_proportion"] for e in per_episode])
-        return {"reward_config": i, "expert_proportion": m["expert_proportion"], "success": m["success"],
+        return {"reward_config": i, **({} if t is None else {"ask_threshold": t}),
+                "expert_proportion": m["expert_proportion"], "success": m["success"],
                 "successes": int(sum(e["success"] == 1.0 for e in per_episode)),
                 "expert_proportion_var": float(ep.var(ddof=1)) if len(ep) > 1 else 0.0,
                 "outcomes": "".join("1" if e["success"] == 1.0 else "0" for e in per_episode),
@@ -153,7 +173,7 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
                 "asked_at_all": m["asked_at_all"], "expert_actions": m["expert_actions"],
                 "return": mean_episode_return(setup.rewards, i, m)}
 
-    rows = list((executor or SerialExecutor()).map(measure, range(len(setup.rewards.fail_costs))))
+    rows = list((executor or SerialExecutor()).map(measure, jobs))
     return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "configs": rows}
 
 
@@ -162,10 +182,11 @@ def spread_configs(calibration: dict, k: int = 8) -> tuple[int, ...]:
     ``ask4help demo`` sweeps when the policy has a calibration): the configurations no other one
     beats on both success and help (the lowest index among equal points), the nearest to ``k``
     evenly spaced success levels from the least to the most; then, if the frontier has fewer than
-    ``k``, the others evenly by calibrated help. Chosen on train-ask, so a demo on val peeks at
-    nothing; an index-based grid misses the informative configurations of a policy whose
-    configurations are not monotone in their index."""
-    rows = calibration["configs"]
+    ``k``, the others evenly by calibrated help (rows at an ask threshold are not configurations:
+    see :func:`frontier_points`). Chosen on train-ask, so a demo on val peeks at nothing; an
+    index-based grid misses the informative configurations of a policy whose configurations are
+    not monotone in their index."""
+    rows = [r for r in calibration["configs"] if "ask_threshold" not in r]  # the configurations themselves
     key = {r["reward_config"]: (r["expert_proportion"], r["success"]) for r in rows}
     front = []
     for r in rows:
@@ -184,6 +205,28 @@ def spread_configs(calibration: dict, k: int = 8) -> tuple[int, ...]:
     if need > 0:
         chosen += [rest[round(j * (len(rest) - 1) / max(1, need - 1))] for j in range(need)]
     return tuple(sorted(set(chosen)))
+
+
+def frontier_points(calibration: dict, k: int | None = None) -> list:
+    """The labels of the calibrated operating points at an ask threshold that no other operating
+    point beats on both success and help (the least help for its success), in order of help; with
+    ``k``, at most ``k`` of them, the nearest to ``k`` evenly spaced success levels (what a sweep
+    adds to the configurations it sweeps: chosen on train-ask)."""
+    rows = calibration["configs"]
+    front = []
+    for r in sorted(rows, key=lambda r: (r["expert_proportion"], -r["success"], sort_key(row_label(r)))):
+        if not front or r["success"] > front[-1]["success"]:
+            front.append(r)
+    front = [r for r in front if "ask_threshold" in r]
+    if k is not None and len(front) > k:
+        lo, hi = front[0]["success"], front[-1]["success"]
+        chosen: list[int] = []
+        for j in range(k):
+            level = lo + (hi - lo) * j / max(1, k - 1)
+            left = [n for n in range(len(front)) if n not in chosen]
+            chosen.append(min(left, key=lambda n: (abs(front[n]["success"] - level), n)))
+        front = [front[n] for n in sorted(chosen)]
+    return [row_label(r) for r in front]
 
 
 def has_counts(calibration: dict) -> bool:
@@ -208,41 +251,51 @@ def success_bound(calibration: dict, row: dict, confidence: float) -> float:
     return success_lower_bound(row["successes"], calibration["episodes"], confidence)
 
 
-def select_config(calibration: dict, max_help: float, confidence: float | None = None) -> int:
-    """The configuration with the largest calibrated expert proportion not above ``max_help``; with
-    ``confidence``, whose upper confidence bound is not above it."""
+def _candidates(calibration: dict, thresholds: bool) -> list[dict]:
+    """The rows a selection picks from: every operating point, or (``thresholds=False``) only the
+    configurations with sampled decisions (for what can deploy nothing else, the human page)."""
+    return [r for r in calibration["configs"] if thresholds or "ask_threshold" not in r]
+
+
+def select_config(calibration: dict, max_help: float, confidence: float | None = None, thresholds: bool = True):
+    """The operating point (label) with the largest calibrated expert proportion not above
+    ``max_help``; with ``confidence``, whose upper confidence bound is not above it
+    (``thresholds=False``: among the sampled configurations only)."""
     if not 0.0 <= max_help <= 1.0:
         raise Ask4HelpError(f"--max-help must be a fraction in [0, 1], got {max_help}")
-    rows = calibration["configs"]
+    rows = _candidates(calibration, thresholds)
     if confidence is None:
-        help_of = {r["reward_config"]: r["expert_proportion"] for r in rows}
+        help_of = [r["expert_proportion"] for r in rows]
     else:
         _needs_counts(calibration, "--max-help")
-        help_of = {r["reward_config"]: help_upper_bound(calibration, r, confidence) for r in rows}
-    ok = [r for r in rows if help_of[r["reward_config"]] <= max_help]
+        help_of = [help_upper_bound(calibration, r, confidence) for r in rows]
+    ok = [k for k, r in enumerate(rows) if help_of[k] <= max_help]
     if not ok:
-        least = min(help_of.values())
         what = "asks for" if confidence is None else f"has a {confidence:g}-confidence upper bound of"
-        raise Ask4HelpError(f"no reward configuration {what} at most {max_help:.3f} help (the least is {least:.3f})")
-    return max(ok, key=lambda r: (r["expert_proportion"], -r["reward_config"]))["reward_config"]
+        raise Ask4HelpError(f"no reward configuration {what} at most {max_help:.3f} help (the least is "
+                            f"{min(help_of):.3f})")
+    best = max(ok, key=lambda k: (rows[k]["expert_proportion"], tuple(-x for x in sort_key(row_label(rows[k])))))
+    return row_label(rows[best])
 
 
-def select_for_success(calibration: dict, target: float, confidence: float = 0.9) -> int:
-    """The configuration with the least calibrated expert proportion whose success has a
-    ``confidence`` lower bound of at least ``target``."""
+def select_for_success(calibration: dict, target: float, confidence: float = 0.9, thresholds: bool = True):
+    """The operating point (label) with the least calibrated expert proportion whose success has a
+    ``confidence`` lower bound of at least ``target`` (``thresholds=False``: among the sampled
+    configurations only)."""
     if not 0.0 <= target <= 1.0:
         raise Ask4HelpError(f"--target-success must be a fraction in [0, 1], got {target}")
     _needs_counts(calibration, "--target-success")
-    rows = calibration["configs"]
-    bound = {r["reward_config"]: success_bound(calibration, r, confidence) for r in rows}
-    ok = [r for r in rows if bound[r["reward_config"]] >= target]
+    rows = _candidates(calibration, thresholds)
+    bound = [success_bound(calibration, r, confidence) for r in rows]
+    ok = [k for k in range(len(rows)) if bound[k] >= target]
     if not ok:
-        best = max(rows, key=lambda r: bound[r["reward_config"]])
+        best = max(range(len(rows)), key=lambda k: bound[k])
         raise Ask4HelpError(f"no reward configuration reaches success {target:.3f} at confidence {confidence:g} on "
                             f"{calibration['episodes']} calibration episodes (the best lower bound is "
-                            f"{bound[best['reward_config']]:.3f}, configuration {best['reward_config']}); lower the "
+                            f"{bound[best]:.3f}, {describe(row_label(rows[best]))}); lower the "
                             "target or calibrate on more episodes")
-    return min(ok, key=lambda r: (r["expert_proportion"], r["reward_config"]))["reward_config"]
+    chosen = min(ok, key=lambda k: (rows[k]["expert_proportion"], sort_key(row_label(rows[k]))))
+    return row_label(rows[chosen])
 
 
 def load_calibration(policy_path: str | Path, num_configs: int | None = None) -> dict | None:

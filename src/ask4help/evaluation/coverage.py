@@ -34,14 +34,21 @@ def has_outcomes(calibration: Mapping) -> bool:
 
 
 def target_misses(calibration: Mapping, target: float, confidence: float = 0.9,
-                  measured: Mapping[int, float] | None = None, resamples: int = RESAMPLES, seed: int = 0) -> dict:
+                  measured: Mapping | None = None, resamples: int = RESAMPLES, seed: int = 0) -> dict:
     """Over ``resamples`` bootstrap calibration sets: how often ``--target-success target`` abstains, and
-    how often the configuration it picks has success below ``target`` on the pool and on ``measured``."""
+    how often the operating point it picks has success below ``target`` on the pool and on ``measured``
+    (success by operating-point label, :mod:`ask4help.evaluation.operating_points`)."""
+    from ask4help.evaluation.calibration import row_label
+    from ask4help.evaluation.operating_points import sort_key
+
     if not has_outcomes(calibration):
         raise Ask4HelpError("the target check needs a calibration with per-episode outcomes; recalibrate with "
                             "ask4help calibrate")
     rows = calibration["configs"]
-    ids = np.array([r["reward_config"] for r in rows])
+    labels = [row_label(r) for r in rows]
+    order = sorted(range(len(rows)), key=lambda k: sort_key(labels[k]))
+    rank = np.empty(len(rows), dtype=np.int64)
+    rank[order] = np.arange(len(rows))  # the selection's tie-break: the lower configuration, sampled first
     wins = np.array([[c == "1" for c in r["outcomes"]] for r in rows], dtype=np.int64)  # (configs, n)
     props = np.array([r["proportions"] for r in rows], dtype=np.float64)
     n = wins.shape[1]
@@ -58,15 +65,15 @@ def target_misses(calibration: Mapping, target: float, confidence: float = 0.9,
             chosen.append(-1)
             continue
         help_ = np.where(ok, props[:, idx].mean(axis=1), np.inf)
-        chosen.append(int(np.lexsort((ids, help_))[0]))  # least help, then the lower configuration
+        chosen.append(int(np.lexsort((rank, help_))[0]))  # least help, then the lower configuration
     picked = np.array([c for c in chosen if c >= 0], dtype=np.int64)
     out = {"target": target, "confidence": confidence, "resamples": resamples, "episodes": n,
            "allowed": 1.0 - confidence, "abstained": float(np.mean(np.array(chosen) < 0))}
     out["missed_on_pool"] = float(np.mean(pool[picked] < target)) if len(picked) else float("nan")
     if measured is not None and len(picked):
-        known = [i for i in picked if int(ids[i]) in measured]
-        out["measured_configs"] = len({int(ids[i]) for i in known})
-        out["missed_on_split"] = (float(np.mean([measured[int(ids[i])] < target for i in known]))
+        known = [i for i in picked if labels[i] in measured]
+        out["measured_configs"] = len({labels[i] for i in known})
+        out["missed_on_split"] = (float(np.mean([measured[labels[i]] < target for i in known]))
                                   if len(known) == len(picked) else float("nan"))
     return out
 

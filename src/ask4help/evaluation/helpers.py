@@ -12,7 +12,8 @@ code has none of them):
   probabilities differ by less than ``eps``.
 * ``mn`` heuristic: ``M`` agent steps, then ``N`` expert steps, then the episode ends.
 * ``ask4help``: the learned policy at reward configuration ``i`` (sampled decisions, as in the
-  official evaluation).
+  official evaluation), or, with an ask threshold ``t``, asking exactly when its ``P(expert) > t``
+  (:mod:`ask4help.evaluation.operating_points`).
 """
 
 from __future__ import annotations
@@ -116,10 +117,13 @@ class HeuristicMN(Helper):
 class Ask4HelpHelper(Helper):
     name = "ask4help"
 
-    def __init__(self, policy, reward_config: int, deterministic: bool = False):
+    def __init__(self, policy, reward_config: int, deterministic: bool = False, ask_threshold: float | None = None):
+        from ask4help.evaluation.operating_points import check_threshold
+
         self.policy = policy.eval()
         self.reward_config = reward_config
-        self.deterministic = deterministic
+        self.ask_threshold = None if ask_threshold is None else check_threshold(ask_threshold)
+        self.deterministic = deterministic or self.ask_threshold is not None
 
     def reset(self, num_envs, seed):
         self.state = self.policy.initial_state(num_envs)
@@ -127,7 +131,17 @@ class Ask4HelpHelper(Helper):
 
     def decide(self, inputs, obs, episode_start):
         tensors = {k: torch.as_tensor(v) for k, v in obs.items()}
-        ask, _, self.state = self.policy.decide(
+        ask, p_expert, self.state = self.policy.decide(
             tensors, self.state, torch.as_tensor(episode_start), self.deterministic, self.gen
         )
+        if self.ask_threshold is not None:
+            return (p_expert > self.ask_threshold).numpy().astype(np.int64)
         return ask.numpy().astype(np.int64)
+
+
+def ask4help_at(policy, label) -> Ask4HelpHelper:
+    """The Ask4Help helper at an operating point's label (``i`` or ``"i@t"``)."""
+    from ask4help.evaluation.operating_points import parse_point
+
+    i, t = parse_point(label)
+    return Ask4HelpHelper(policy, i, ask_threshold=t)

@@ -19,6 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from pydantic import Field  # noqa: E402
 from typing_extensions import Annotated, NotRequired, TypedDict  # noqa: E402
 
+from ask4help.errors import Ask4HelpError  # noqa: E402
 from ask4help.evaluation.burden import BURDEN_FLEET_KEYS  # noqa: E402
 from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS  # noqa: E402
 from ask4help.outputs import write_bytes_atomic, write_text_atomic  # noqa: E402
@@ -55,9 +56,9 @@ def read_results(path: Path) -> tuple[dict, dict]:
     tables = {k: data[k] for k in TABLES if k in data}
     return tables, {k: v for k, v in data.items() if k not in tables}
 
-LABELS = {"ask4help": "Ask4Help", "nh": "Naive Helper", "mc": "Model Confusion", "none": "agent alone",
-          "expert": "expert alone", "oracle": "takeover oracle"}
-STYLE = {"ask4help": "o-", "nh": "s--", "mc": "^--", "oracle": "k-"}
+LABELS = {"ask4help": "Ask4Help", "ask4help@": "Ask4Help at an ask threshold", "nh": "Naive Helper",
+          "mc": "Model Confusion", "none": "agent alone", "expert": "expert alone", "oracle": "takeover oracle"}
+STYLE = {"ask4help": "o-", "ask4help@": "D-", "nh": "s--", "mc": "^--", "oracle": "k-"}
 SUCCESS_LEVELS = (0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
 
 
@@ -89,7 +90,9 @@ def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: li
     points = [p for p in points if metric in p]
     ablation = [p for p in ablation or [] if metric in p]
     fig, ax = plt.subplots(figsize=(6, 4.5))
-    for method in ("oracle", "ask4help", "nh", "mc"):
+    thresholded = [p for p in points if p["method"] == "ask4help" and _at_threshold(p)]
+    points = [p for p in points if p not in thresholded] + [{**p, "method": "ask4help@"} for p in thresholded]
+    for method in ("oracle", "ask4help", "ask4help@", "nh", "mc"):
         rows = sorted((p for p in points if p["method"] == method), key=lambda p: p["expert_proportion"])
         if rows:
             ax.errorbar([100 * p["expert_proportion"] for p in rows], [100 * p[metric] for p in rows],
@@ -118,6 +121,11 @@ def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: li
     fig.savefig(png, format="png", dpi=120, bbox_inches="tight")
     plt.close(fig)
     write_bytes_atomic(out / filename, png.getvalue())
+
+
+def _at_threshold(row: dict) -> bool:
+    """Whether a result row is an Ask4Help operating point at an ask threshold (param ``"i@t"``)."""
+    return isinstance(row.get("param"), str) and "@" in row["param"]
 
 
 def _pct(row: dict, key: str) -> str:
@@ -165,18 +173,18 @@ def findings(results: dict) -> list[str]:
     if within:
         best = max(within, key=lambda p: p["success"])
         out.append(f"Best Ask4Help success with at most 20% expert proportion: {100 * best['success']:.1f}% "
-                   f"at {100 * best['expert_proportion']:.1f}% (configuration {best['param']}).")
+                   f"at {100 * best['expert_proportion']:.1f}% ({_describe(best['param'])}).")
     for row in results.get("deploy", []):
         flag, _, target = row["method"].partition(" ")
         if flag == "--target-success":
             met = "met" if row["success"] >= float(target) else "MISSED"
-            out.append(f"--target-success {target}: configuration {row['param']} reached {100 * row['success']:.1f}% "
+            out.append(f"--target-success {target}: {_describe(row['param'])} reached {100 * row['success']:.1f}% "
                        f"success at {100 * row['expert_proportion']:.1f}% expert proportion on this split ({met}).")
     for row in results.get("deploy_other", []):
         flag, _, target = row["method"].partition(" ")
         if flag == "--target-success":
             met = "met" if row["success"] >= float(target) else "MISSED"
-            out.append(f"--target-success {target} on {row['split']}: configuration {row['param']} reached "
+            out.append(f"--target-success {target} on {row['split']}: {_describe(row['param'])} reached "
                        f"{100 * row['success']:.1f}% success at {100 * row['expert_proportion']:.1f}% expert proportion "
                        f"({met}).")
     for level in (0.8, 0.9):  # over-asking at equal success (sweeps with --agent-noise episode)
@@ -201,6 +209,16 @@ def findings(results: dict) -> list[str]:
     return out
 
 
+def _describe(param) -> str:
+    """``configuration 13`` or ``configuration 13 at ask threshold 0.88`` (an Ask4Help row's param)."""
+    from ask4help.evaluation.operating_points import describe
+
+    try:
+        return describe(param)
+    except Ask4HelpError:
+        return f"configuration {param}"
+
+
 def dominated(point: dict, ours: list[dict]) -> bool:
     """Whether some Ask4Help point needs no more help than ``point`` and succeeds at least as often."""
     return any(a["expert_proportion"] <= point["expert_proportion"] and a["success"] >= point["success"] for a in ours)
@@ -215,8 +233,9 @@ def target_checks(results: dict, calibration: dict | None, confidence: float = 0
     if calibration is None or not has_outcomes(calibration):
         return []
     rows = [r for r in results.get("deploy", []) if r["method"].startswith("--target-success ")]
-    measured = {int(p["param"]): p["success"] for p in results["points"] + results.get("deploy", [])
-                if (p["method"] == "ask4help" or p["method"].startswith("--")) and isinstance(p["param"], int)}
+    # success by operating point: a configuration i, or "i@t" at an ask threshold
+    measured = {p["param"]: p["success"] for p in results["points"] + results.get("deploy", [])
+                if (p["method"] == "ask4help" or p["method"].startswith("--")) and isinstance(p["param"], (int, str))}
     out = []
     for r in rows:
         target = float(r["method"].split()[1])

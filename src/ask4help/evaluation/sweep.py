@@ -42,6 +42,10 @@ class SweepConfig:
     success_targets: tuple[float, ...] = (0.9, 0.95)  # --target-success rows (a calibration with counts)
     confidence: float = 0.9  # of the --target-success bound
     oracle: bool = True  # the hindsight takeover oracle's curve (evaluation/oracle.py)
+    # Ask4Help points at an ask threshold (evaluation/operating_points.py): up to this many of the
+    # calibration's thresholded points on its train-ask frontier, spread over success (0: none; a
+    # calibration without thresholds has none)
+    threshold_points: int = 8
     # other splits on which the deployment rows (--max-help / --target-success, chosen on train-ask)
     # are measured too, e.g. ("test",): the report then shows each target on the sweep's split and on these
     deploy_splits: tuple[str, ...] = ()
@@ -161,6 +165,10 @@ def plan(inputs: SweepInputs, cfg: SweepConfig) -> list[Point]:
     pol, chosen = inputs.policy, _chosen(cfg)
     pts = [Point("points", "ask4help", i, partial(H.Ask4HelpHelper, pol, i), reward_config=i)
            for i in cfg.reward_configs]
+    if inputs.calibration is not None and cfg.threshold_points > 0:
+        from ask4help.evaluation.calibration import frontier_points
+
+        pts += [_at(pol, label) for label in frontier_points(inputs.calibration, cfg.threshold_points)]
     pts += [Point("points", "nh", p, partial(H.NaiveHelper, p)) for p in cfg.nh_p]
     pts += [Point("points", "mc", e, partial(H.ModelConfusion, e)) for e in cfg.mc_eps]
     pts += [Point("points", "none", None, H.NoHelp), Point("points", "expert", None, H.ExpertOnly)]
@@ -179,13 +187,21 @@ def plan(inputs: SweepInputs, cfg: SweepConfig) -> list[Point]:
     return pts
 
 
+def _at(policy, label, table: str = "points", split: str | None = None) -> Point:
+    """The Ask4Help point at an operating point's label (a configuration ``i``, or ``"i@t"``)."""
+    from ask4help.evaluation.operating_points import parse_point
+
+    return Point(table, "ask4help", label, partial(H.ask4help_at, policy, label), reward_config=parse_point(label)[0],
+                 split=split)
+
+
 def plan_dependent(inputs: SweepInputs, cfg: SweepConfig, out: dict) -> tuple[list[Point], list[tuple[str, float, int]]]:
     """The points that depend on the first results: the budget row of the best MC margin, and the
     configurations of deployment targets (``--max-help``, ``--target-success``) that were not
     swept; with the ``(flag, target, configuration)`` of the deployment rows."""
     mc_eps = best_mc_eps(out["points"])
     pts = [Point("budget", "mc", mc_eps, partial(H.ModelConfusion, mc_eps), setup=_budget_setup(inputs, cfg))]
-    deploy: list[tuple[str, float, int]] = []
+    deploy: list[tuple[str, float, object]] = []  # (flag, target, the operating point's label)
     if inputs.calibration is not None:
         from ask4help.evaluation.calibration import select_config, select_for_success
 
@@ -202,11 +218,12 @@ def plan_dependent(inputs: SweepInputs, cfg: SweepConfig, out: dict) -> tuple[li
             deploy.append((flag, target, i))
             if i not in swept:
                 swept.add(i)
-                pts.append(Point("extra", "ask4help", i, partial(H.Ask4HelpHelper, inputs.policy, i), reward_config=i))
+                pts.append(_at(inputs.policy, i, "extra"))
         for split in cfg.deploy_splits:
-            for i in sorted({i for _, _, i in deploy}):
-                pts.append(Point("extra", "ask4help", i, partial(H.Ask4HelpHelper, inputs.policy, i), reward_config=i,
-                                 split=split))
+            from ask4help.evaluation.operating_points import sort_key
+
+            for i in sorted({i for _, _, i in deploy}, key=sort_key):
+                pts.append(_at(inputs.policy, i, "extra", split))
     return pts, deploy
 
 

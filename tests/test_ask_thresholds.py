@@ -1,0 +1,172 @@
+"""Operating points at an ask threshold: the policy asks exactly when its P(expert) > t. Labels,
+the helper's decisions, the dial's direction on the shipped policy, calibration rows, selection by
+target among them (and without them for the human page), the resampled check, the sweep's points
+and the report, and the CLI's one-line errors."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from ask4help.errors import Ask4HelpError
+from ask4help.evaluation import helpers as H
+from ask4help.evaluation.episodes import select_episodes
+from ask4help.evaluation.calibration import (calibrate, calibration_episodes, frontier_points, load_calibration,
+                                             select_config, select_for_success)
+from ask4help.evaluation.evaluate import run_helper
+from ask4help.evaluation.metrics import aggregate
+from ask4help.evaluation.operating_points import DEFAULT_THRESHOLDS, describe, parse_point, point_label, sort_key
+from ask4help.help.train import make_help_env
+from ask4help.shipped import shipped_checkpoint
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    from ask4help.cli.common import load_agent_or_default, load_policy_or_default
+
+    agent = load_agent_or_default("objectnav", None)[0]
+    policy, setup, _ = load_policy_or_default("objectnav", None, agent, None)
+    return agent, policy, setup
+
+
+def test_labels_round_trip_and_refuse_what_is_not_one():
+    assert point_label(13) == 13 and parse_point(13) == (13, None)
+    assert point_label(13, 0.88) == "13@0.88" and parse_point("13@0.88") == (13, 0.88)
+    assert describe("13@0.88") == "configuration 13 at ask threshold 0.88" and describe(4) == "configuration 4"
+    assert sorted([3, "2@0.5", 2, "2@0.1"], key=sort_key) == [2, "2@0.1", "2@0.5", 3]
+    for bad, words in (("13@1.5", "strictly between 0 and 1"), ("x@0.5", "'i@t'"), ("-1", ">= 0"),
+                       ("3@0", "strictly between")):
+        with pytest.raises(Ask4HelpError, match=words):
+            parse_point(bad)
+    with pytest.raises(Ask4HelpError, match="strictly between"):
+        point_label(0, 1.0)
+
+
+def test_the_helper_asks_exactly_where_p_expert_is_above_the_threshold(shipped):
+    agent, policy, setup = shipped
+    loop = make_help_env(setup, agent, "train-ask", 6, fixed_reward_config=13,
+                         episodes=calibration_episodes("objectnav", 12, 0), engine="batched")
+    helper = H.Ask4HelpHelper(policy, 13, ask_threshold=0.05)
+    probe = H.Ask4HelpHelper(policy, 13)  # the same policy state, for P(expert)
+    helper.reset(6, 0)
+    probe.reset(6, 0)
+    obs, _ = loop.reset(seed=0)
+    start = np.ones(6, dtype=bool)
+    seen = set()
+    for _ in range(150):
+        tensors = {k: torch.as_tensor(v) for k, v in obs.items()}
+        _, p_expert, probe.state = policy.decide(tensors, probe.state, torch.as_tensor(start))
+        ask = helper.decide(H.HelperInputs.of(loop), obs, start)
+        assert np.array_equal(ask, (p_expert > 0.05).numpy().astype(np.int64))
+        seen |= set(ask.tolist())
+        obs, _, start, _, _ = loop.step(ask)
+    assert seen == {0, 1}
+
+
+def test_lowering_the_threshold_asks_more_and_succeeds_more(shipped):
+    """The dial's direction on the shipped policy (train-ask): configuration 13 at 0.98, 0.5, 0.02."""
+    agent, policy, setup = shipped
+    episodes = calibration_episodes("objectnav", 60, 0)
+    got = [aggregate(run_helper(setup, agent, H.Ask4HelpHelper(policy, 13, ask_threshold=t), episodes, "train-ask",
+                                reward_config=13)) for t in (0.98, 0.5, 0.02)]
+    help_, success = [g["expert_proportion"] for g in got], [g["success"] for g in got]
+    assert help_[0] < help_[1] < help_[2] and success[0] < success[2]
+    assert help_[2] > 2 * help_[0]
+
+
+def _row(label, success, ep, n=400):
+    i, t = parse_point(label)
+    return {"reward_config": i, **({} if t is None else {"ask_threshold": t}), "expert_proportion": ep,
+            "success": success, "successes": round(success * n), "expert_proportion_var": 0.001}
+
+
+def test_selection_picks_among_thresholded_points_and_the_page_gets_configurations_only():
+    cal = {"episodes": 400, "configs": [_row(0, 0.55, 0.02), _row(1, 0.70, 0.05), _row(2, 0.94, 0.08),
+                                        _row("1@0.88", 0.80, 0.045), _row("2@0.5", 0.95, 0.075),
+                                        _row("2@0.12", 0.98, 0.09)]}
+    assert select_for_success(cal, 0.9) == "2@0.5"  # less help than configuration 2, more success
+    assert select_for_success(cal, 0.9, thresholds=False) == 2
+    assert select_config(cal, 0.05) == 1 and select_config(cal, 0.046) == "1@0.88"
+    assert select_config(cal, 0.046, thresholds=False) == 0
+    assert frontier_points(cal) == ["1@0.88", "2@0.5", "2@0.12"]
+    assert frontier_points(cal, 2) == ["1@0.88", "2@0.12"]
+    with pytest.raises(Ask4HelpError, match="configuration 2 at ask threshold 0.12"):
+        select_for_success(cal, 0.999)
+
+
+def test_the_resampled_check_names_operating_points():
+    from ask4help.evaluation.coverage import target_misses
+
+    n, rng = 300, np.random.default_rng(0)
+    rows = []
+    for label, p, h in ((0, 0.8, 0.02), ("0@0.3", 0.95, 0.04), (1, 0.97, 0.1)):
+        wins = rng.permutation(np.arange(n) < round(p * n))
+        rows.append({**_row(label, wins.mean(), h, n), "outcomes": "".join("1" if w else "0" for w in wins),
+                     "proportions": [h] * n})
+    got = target_misses({"episodes": n, "configs": rows}, 0.9, 0.9, measured={0: 0.8, "0@0.3": 0.85, 1: 0.96},
+                        resamples=300)
+    # the usual pick is "0@0.3" (below the target on the split); now and then configuration 1 (above)
+    assert got["abstained"] == 0.0 and got["missed_on_pool"] == 0.0 and got["missed_on_split"] > 0.9
+    assert got["measured_configs"] == 2
+
+
+def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, run_cli, shipped):
+    agent, policy, setup = shipped
+    # the CLI: a thresholded calibration beside a copy of the policy
+    pol = tmp_path / "policy.safetensors"
+    shutil.copy(shipped_checkpoint("ask4help_objectnav.safetensors"), pol)
+    code, out, err = run_cli("calibrate", "--policy", str(pol), "--episodes", "3", "--thresholds", "--workers", "2")
+    assert code == 0, err
+    written = load_calibration(pol, 30)
+    labels = [(r["reward_config"], r.get("ask_threshold")) for r in written["configs"]]
+    assert len(labels) == 30 * (1 + len(DEFAULT_THRESHOLDS)) and labels[:30] == [(i, None) for i in range(30)]
+    assert labels[30:30 + len(DEFAULT_THRESHOLDS)] == [(0, t) for t in DEFAULT_THRESHOLDS]
+    # its sampled rows are what a calibration without thresholds measures
+    plain = calibrate(setup, agent, policy, episodes=3)
+    assert written["configs"][:30] == plain["configs"]
+    code, out, err = run_cli("evaluate", "--helper", "ask4help", "--policy", str(pol), "--reward-config", "13",
+                             "--ask-threshold", "0.5", "--episodes", "8", "--split", "train-ask", "--json")
+    assert code == 0, err
+    data = json.loads(out)
+    assert data["reward_config"] == 13 and data["ask_threshold"] == 0.5
+    direct = aggregate(run_helper(setup, agent, H.Ask4HelpHelper(policy, 13, ask_threshold=0.5),
+                                  select_episodes("objectnav", "train-ask", limit=8), "train-ask", reward_config=13))
+    assert data["success"] == direct["success"] and data["expert_proportion"] == direct["expert_proportion"]
+    # a sweep adds the calibration's thresholded frontier points to the configurations it sweeps
+    from ask4help.evaluation.sweep import DEMO_SWEEP, SweepInputs, plan
+
+    inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=[], split="val", calibration=written)
+    labels = [pt.param for pt in plan(inputs, DEMO_SWEEP) if pt.table == "points" and pt.method == "ask4help"]
+    wanted = frontier_points(written, DEMO_SWEEP.threshold_points)
+    assert wanted and labels == [*DEMO_SWEEP.reward_configs, *wanted]
+    assert all(isinstance(x, str) and "@" in x for x in wanted)
+    for args, words in ((("--ask-threshold", "1.5", "--reward-config", "13"), ("--ask-threshold", "between 0 and 1")),
+                        (("--ask-threshold", "0.5", "--max-help", "0.1"), ("--ask-threshold", "--reward-config")),
+                        (("--helper", "nh", "--p", "0.1", "--ask-threshold", "0.5"), ("--ask-threshold",
+                                                                                      "--helper ask4help"))):
+        full = ("evaluate", "--helper", "ask4help", "--policy", str(pol), *args) if args[0] != "--helper" \
+            else ("evaluate", *args)
+        code, _, err = run_cli(*full)
+        assert code == 2 and len(err.strip().splitlines()) == 1 and all(w in err for w in words), (args, err)
+
+
+def test_the_report_draws_thresholded_points_as_their_own_curve(tmp_path):
+    from ask4help.evaluation.report import help_needed, write_report
+
+    def row(method, param, success, ep):
+        r = {"method": method, "param": param, "episodes": 10}
+        for k in ("success", "spl", "episode_length", "dist_to_target", "expert_proportion", "expert_actions",
+                  "asked_at_all", "longest_expert_span", "help_requests"):
+            r[k] = r[k + "_std"] = 0.0
+        return {**r, "success": success, "expert_proportion": ep}
+
+    points = [row("ask4help", 12, 0.7, 0.05), row("ask4help", 13, 0.91, 0.08), row("ask4help", "13@0.88", 0.8, 0.05),
+              row("nh", 0.1, 0.6, 0.1), row("mc", 0.3, 0.6, 0.2), row("none", None, 0.4, 0.0)]
+    path = write_report(tmp_path, {"points": points}, {"task": "objectnav", "split": "val"})
+    text = path.read_text()
+    assert "| ask4help | 13@0.88 |" in text and (tmp_path / "success_vs_help.png").stat().st_size > 1000
+    assert help_needed(points, "ask4help", 0.8) == 0.05  # the thresholded point is on Ask4Help's curve
