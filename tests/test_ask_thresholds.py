@@ -88,14 +88,14 @@ def test_selection_picks_among_thresholded_points_and_the_page_gets_configuratio
     cal = {"episodes": 400, "configs": [_row(0, 0.55, 0.02), _row(1, 0.70, 0.05), _row(2, 0.94, 0.08),
                                         _row("1@0.88", 0.80, 0.045), _row("2@0.5", 0.95, 0.075),
                                         _row("2@0.12", 0.98, 0.09)]}
-    assert select_for_success(cal, 0.9) == "2@0.5"  # less help than configuration 2, more success
-    assert select_for_success(cal, 0.9, thresholds=False) == 2
-    assert select_config(cal, 0.05) == 1 and select_config(cal, 0.046) == "1@0.88"
-    assert select_config(cal, 0.046, thresholds=False) == 0
+    assert select_for_success(cal, 0.9, thresholds=True) == "2@0.5"  # less help than configuration 2, more success
+    assert select_for_success(cal, 0.9) == 2  # the default: configurations only
+    assert select_config(cal, 0.05, thresholds=True) == 1 and select_config(cal, 0.046, thresholds=True) == "1@0.88"
+    assert select_config(cal, 0.046) == 0
     assert frontier_points(cal) == ["1@0.88", "2@0.5", "2@0.12"]
     assert frontier_points(cal, 2) == ["1@0.88", "2@0.12"]
     with pytest.raises(Ask4HelpError, match="configuration 2 at ask threshold 0.12"):
-        select_for_success(cal, 0.999)
+        select_for_success(cal, 0.999, thresholds=True)
 
 
 def test_the_resampled_check_names_operating_points():
@@ -108,10 +108,13 @@ def test_the_resampled_check_names_operating_points():
         rows.append({**_row(label, wins.mean(), h, n), "outcomes": "".join("1" if w else "0" for w in wins),
                      "proportions": [h] * n})
     got = target_misses({"episodes": n, "configs": rows}, 0.9, 0.9, measured={0: 0.8, "0@0.3": 0.85, 1: 0.96},
-                        resamples=300)
+                        resamples=300, thresholds=True)
     # the usual pick is "0@0.3" (below the target on the split); now and then configuration 1 (above)
     assert got["abstained"] == 0.0 and got["missed_on_pool"] == 0.0 and got["missed_on_split"] > 0.9
     assert got["measured_configs"] == 2
+    # picking among the configurations only, as deployment does by default: configuration 1, no miss
+    plain = target_misses({"episodes": n, "configs": rows}, 0.9, 0.9, measured={0: 0.8, 1: 0.96}, resamples=300)
+    assert plain["missed_on_split"] == 0.0 and plain["measured_configs"] == 1
 
 
 def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, run_cli, shipped):
@@ -136,6 +139,17 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
     direct = aggregate(run_helper(setup, agent, H.Ask4HelpHelper(policy, 13, ask_threshold=0.5),
                                   select_episodes("objectnav", "train-ask", limit=8), "train-ask", reward_config=13))
     assert data["success"] == direct["success"] and data["expert_proportion"] == direct["expert_proportion"]
+    # --max-help picks among the configurations unless --pick-thresholds lets it pick thresholded points
+    picks = {}
+    for extra in ((), ("--pick-thresholds",)):
+        code, out, err = run_cli("evaluate", "--helper", "ask4help", "--policy", str(pol), "--max-help", "0.05",
+                                 "--episodes", "2", "--json", *extra)
+        assert code == 0, err
+        picks[extra] = json.loads(out)
+    assert picks[()]["ask_threshold"] is None
+    chosen = select_config(written, 0.05, thresholds=True)
+    assert (picks[("--pick-thresholds",)]["reward_config"], picks[("--pick-thresholds",)]["ask_threshold"]) == \
+        parse_point(chosen)
     # a sweep adds the calibration's thresholded frontier points to the configurations it sweeps
     from ask4help.evaluation.sweep import DEMO_SWEEP, SweepInputs, plan
 

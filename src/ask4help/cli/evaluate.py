@@ -61,10 +61,11 @@ def make_helper(name: str, p, eps, m, n, policy, reward_config, ask_threshold: f
 
 def config_for_target(task, policy_path, setup, agent, policy, max_help: float | None = None,
                       target_success: float | None = None, confidence: float | None = None,
-                      success_predictor=None, thresholds: bool = True) -> tuple[int, float | None]:
+                      success_predictor=None, thresholds: bool = False) -> tuple[int, float | None]:
     """The calibrated operating point for ``--max-help`` or ``--target-success`` (calibrating on
     train-ask if the policy has no calibration file): ``(reward_config, ask_threshold or None)``;
-    ``thresholds=False``: a configuration with sampled decisions (ask_threshold None)."""
+    ``thresholds``: among every calibrated operating point, else (the default) among the
+    configurations with sampled decisions (ask_threshold None)."""
     from ask4help.evaluation.calibration import calibrate, load_calibration, select_config, select_for_success
 
     calibration = load_calibration(policy_path or default_policy_path(task), len(setup.rewards.fail_costs))
@@ -96,6 +97,7 @@ def evaluate(
                                          "(exact binomial) of at least S."),
     confidence: float = typer.Option(None, min=0.5, max=0.999, help="Confidence of the bound for --target-success "
                                      "[default: 0.9] and --max-help [default: none, the point estimate]."),
+    pick_thresholds: bool = typer.Option(False, "--pick-thresholds/--no-pick-thresholds", help="Let --max-help / --target-success pick operating points at an ask threshold too (a calibration written by calibrate --thresholds); off: configurations only. Measured on ObjectNav val, thresholded picks transfer from train-ask less reliably (README)."),
     ask_threshold: float = typer.Option(None, help="Ask4Help: ask exactly when the policy's P(expert) is above T "
                                         "(0 < T < 1; a dial between configurations) instead of sampling the "
                                         "decision [default: sampled, or the calibrated point --max-help / "
@@ -157,7 +159,7 @@ def evaluate(
                                     "choose the calibrated threshold themselves")
         if max_help is not None or target_success is not None:
             reward_config, ask_threshold = config_for_target(task, policy, setup, frozen, net, max_help,
-                                                             target_success, confidence, predictor)
+                                                             target_success, confidence, predictor, pick_thresholds)
         if reward_config is None:
             raise Ask4HelpError(f"--helper ask4help needs --reward-config I (0..{len(setup.rewards.fail_costs) - 1})")
         if not 0 <= reward_config < len(setup.rewards.fail_costs):

@@ -43,7 +43,7 @@ def load_ask4help(task: Task, agent: Path | None, policy: Path | None, success_p
     if max_help is not None or target_success is not None:
         # the page deploys a configuration's sampled decisions (its trials record the configuration)
         reward_config, _ = config_for_target(task.name, policy, setup, frozen, net, max_help, target_success,
-                                             confidence, predictor, thresholds=False)
+                                             confidence, predictor)
     if reward_config is None:
         raise Ask4HelpError(f"give --reward-config I (0..{n - 1}), --max-help F or --target-success S")
     if not 0 <= reward_config < n:

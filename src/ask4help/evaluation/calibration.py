@@ -15,8 +15,8 @@ proportion's sample variance, so bounds can be taken at any confidence later):
 
 Rows are operating points (:mod:`ask4help.evaluation.operating_points`): every configuration with
 sampled decisions, and, with ``calibrate --thresholds``, every configuration at each ask threshold
-(a row with ``ask_threshold``). A selection returns the point's label (``i`` or ``"i@t"``) and
-picks among all rows.
+(a row with ``ask_threshold``). A selection returns the point's label (``i`` or ``"i@t"``); it
+picks among the configurations, or, asked to (``--pick-thresholds``), among all rows.
 
 How many episodes: with no failure at all, the lower bound at 90% confidence reaches 0.95 only from
 45 episodes and 0.99 from 230; a configuration with true success 0.97 needs about 400 for its
@@ -253,14 +253,14 @@ def success_bound(calibration: dict, row: dict, confidence: float) -> float:
 
 def _candidates(calibration: dict, thresholds: bool) -> list[dict]:
     """The rows a selection picks from: every operating point, or (``thresholds=False``) only the
-    configurations with sampled decisions (for what can deploy nothing else, the human page)."""
+    configurations with sampled decisions."""
     return [r for r in calibration["configs"] if thresholds or "ask_threshold" not in r]
 
 
-def select_config(calibration: dict, max_help: float, confidence: float | None = None, thresholds: bool = True):
+def select_config(calibration: dict, max_help: float, confidence: float | None = None, thresholds: bool = False):
     """The operating point (label) with the largest calibrated expert proportion not above
-    ``max_help``; with ``confidence``, whose upper confidence bound is not above it
-    (``thresholds=False``: among the sampled configurations only)."""
+    ``max_help``; with ``confidence``, whose upper confidence bound is not above it. Among the
+    sampled configurations, or with ``thresholds`` among every calibrated operating point."""
     if not 0.0 <= max_help <= 1.0:
         raise Ask4HelpError(f"--max-help must be a fraction in [0, 1], got {max_help}")
     rows = _candidates(calibration, thresholds)
@@ -278,10 +278,11 @@ def select_config(calibration: dict, max_help: float, confidence: float | None =
     return row_label(rows[best])
 
 
-def select_for_success(calibration: dict, target: float, confidence: float = 0.9, thresholds: bool = True):
+def select_for_success(calibration: dict, target: float, confidence: float = 0.9, thresholds: bool = False):
     """The operating point (label) with the least calibrated expert proportion whose success has a
-    ``confidence`` lower bound of at least ``target`` (``thresholds=False``: among the sampled
-    configurations only)."""
+    ``confidence`` lower bound of at least ``target``. Among the sampled configurations, or with
+    ``thresholds`` among every calibrated operating point (measured on ObjectNav val, those picks
+    transfer from train-ask less reliably: README, "Between configurations")."""
     if not 0.0 <= target <= 1.0:
         raise Ask4HelpError(f"--target-success must be a fraction in [0, 1], got {target}")
     _needs_counts(calibration, "--target-success")

@@ -34,17 +34,19 @@ def has_outcomes(calibration: Mapping) -> bool:
 
 
 def target_misses(calibration: Mapping, target: float, confidence: float = 0.9,
-                  measured: Mapping | None = None, resamples: int = RESAMPLES, seed: int = 0) -> dict:
+                  measured: Mapping | None = None, resamples: int = RESAMPLES, seed: int = 0,
+                  thresholds: bool = False) -> dict:
     """Over ``resamples`` bootstrap calibration sets: how often ``--target-success target`` abstains, and
     how often the operating point it picks has success below ``target`` on the pool and on ``measured``
-    (success by operating-point label, :mod:`ask4help.evaluation.operating_points`)."""
+    (success by operating-point label, :mod:`ask4help.evaluation.operating_points`); ``thresholds``:
+    the selection picks among every calibrated point, as ``select_for_success(thresholds=True)``."""
     from ask4help.evaluation.calibration import row_label
     from ask4help.evaluation.operating_points import sort_key
 
     if not has_outcomes(calibration):
         raise Ask4HelpError("the target check needs a calibration with per-episode outcomes; recalibrate with "
                             "ask4help calibrate")
-    rows = calibration["configs"]
+    rows = [r for r in calibration["configs"] if thresholds or "ask_threshold" not in r]
     labels = [row_label(r) for r in rows]
     order = sorted(range(len(rows)), key=lambda k: sort_key(labels[k]))
     rank = np.empty(len(rows), dtype=np.int64)

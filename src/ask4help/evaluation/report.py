@@ -224,7 +224,7 @@ def dominated(point: dict, ours: list[dict]) -> bool:
     return any(a["expert_proportion"] <= point["expert_proportion"] and a["success"] >= point["success"] for a in ours)
 
 
-def target_checks(results: dict, calibration: dict | None, confidence: float = 0.9) -> list[dict]:
+def target_checks(results: dict, calibration: dict | None, confidence: float = 0.9, thresholds: bool = False) -> list[dict]:
     """For each ``--target-success`` deployment row: the resampled check of its promise
     (:func:`ask4help.evaluation.coverage.target_misses`) against this split's measured success
     per configuration. Empty without a calibration that holds per-episode outcomes."""
@@ -239,7 +239,7 @@ def target_checks(results: dict, calibration: dict | None, confidence: float = 0
     out = []
     for r in rows:
         target = float(r["method"].split()[1])
-        check = target_misses(calibration, target, confidence, measured)
+        check = target_misses(calibration, target, confidence, measured, thresholds=thresholds)
         other = {o["split"]: o for o in results.get("deploy_other", []) if o["method"] == r["method"]}
         out.append({**check, "chosen": r["param"], "success": r["success"], "expert_proportion": r["expert_proportion"],
                     "other_splits": {s: {"success": o["success"], "expert_proportion": o["expert_proportion"]}
@@ -312,7 +312,8 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
     for split in others:
         lines += ["", f"## Deployment by target on {split} (the same configurations, chosen on train-ask)", ""]
         lines += _table([r for r in results["deploy_other"] if r["split"] == split], "chosen config", metrics)
-    checks = target_checks(results, calibration)
+    sweep = (meta.get("run") or {}).get("sweep") or {}
+    checks = target_checks(results, calibration, thresholds=bool(sweep.get("deploy_thresholds", False)))
     if checks:
         lines += ["", "## Deployment by target: how often the target is missed", "",
                   f"Over {checks[0]['resamples']} bootstrap resamples of the {checks[0]['episodes']} train-ask "

@@ -46,6 +46,9 @@ class SweepConfig:
     # calibration's thresholded points on its train-ask frontier, spread over success (0: none; a
     # calibration without thresholds has none)
     threshold_points: int = 8
+    # whether the deployment rows (--max-help / --target-success) may pick thresholded points too
+    # (evaluate --pick-thresholds); off: configurations only, which transferred to val more reliably
+    deploy_thresholds: bool = False
     # other splits on which the deployment rows (--max-help / --target-success, chosen on train-ask)
     # are measured too, e.g. ("test",): the report then shows each target on the sweep's split and on these
     deploy_splits: tuple[str, ...] = ()
@@ -206,9 +209,10 @@ def plan_dependent(inputs: SweepInputs, cfg: SweepConfig, out: dict) -> tuple[li
         from ask4help.evaluation.calibration import select_config, select_for_success
 
         swept = {p["param"] for p in out["points"] if p["method"] == "ask4help"}
-        wanted = [("--max-help", t, lambda t: select_config(inputs.calibration, t)) for t in cfg.max_help_targets]
+        cal, pick = inputs.calibration, cfg.deploy_thresholds
+        wanted = [("--max-help", t, lambda t: select_config(cal, t, thresholds=pick)) for t in cfg.max_help_targets]
         if has_counts(inputs.calibration):
-            wanted += [("--target-success", t, lambda t: select_for_success(inputs.calibration, t, cfg.confidence))
+            wanted += [("--target-success", t, lambda t: select_for_success(cal, t, cfg.confidence, thresholds=pick))
                        for t in cfg.success_targets]
         for flag, target, select in wanted:
             try:
