@@ -368,7 +368,8 @@ class BatchedHelpVectorEnv(gym.vector.VectorEnv):
         if "started" in s:  # states saved before episode noise and who-records existed have neither
             self._noise_seed = int(s["noise_seed"])
             self._started = np.array(s["started"], dtype=np.int64)
-            self._who[:] = False
+            width = max([self._who.shape[1], *(len(row) for row in s["who"])])
+            self._who = np.zeros((self.num_envs, width), dtype=bool)
             for i, row in enumerate(s["who"]):
                 self._who[i, :len(row)] = row
             if self._tapes is not None:  # each episode's tape drawn again from its seed
