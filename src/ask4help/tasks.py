@@ -162,6 +162,13 @@ class Task:
         :attr:`make_batched_engine`) and ``reference`` (always)."""
         return ("batched", "reference") if self.make_batched_engine is not None else ("reference",)
 
+    def check_engine(self, engine: str) -> str:
+        """``engine`` when this task can run on it; a one-line error for ``batched`` on a task without one."""
+        if engine not in self.engines:
+            raise Ask4HelpError(f"--engine {engine}: task {self.name!r} has no batched engine "
+                                "(Task.make_batched_engine); use --engine reference")
+        return engine
+
     @property
     def default_engine(self) -> str:
         """``batched`` where the task offers a batched engine, else ``reference``."""

@@ -156,9 +156,8 @@ def train_cmd(
         task = saved.task
     task = task or "objectnav"
     task_obj = get_task(task)  # validates the task (a name or module:attribute, recorded as given)
-    if engine is not None and engine not in task_obj.engines:
-        raise Ask4HelpError(f"--engine {engine}: task {task_obj.name!r} has no batched engine "
-                            "(Task.make_batched_engine); use --engine reference")
+    if engine is not None:
+        task_obj.check_engine(engine)
     # the run directory is checked and locked before anything is loaded or trained
     lock = lock_run_directory(run_dir, resume is not None, overwrite)
     try:

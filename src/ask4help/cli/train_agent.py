@@ -105,9 +105,8 @@ def train_agent_cmd(
     run_dir = run_directory(out, resume, overwrite, "train-agent")
     if resume is None:
         task_obj = get_task(task or "objectnav")
-        if engine is not None and engine not in task_obj.engines:
-            raise Ask4HelpError(f"--engine {engine}: task {task_obj.name!r} has no batched engine "
-                                "(Task.make_batched_engine); use --engine reference")
+        if engine is not None:
+            task_obj.check_engine(engine)
         run = AgentRun(task=task or "objectnav", ppo=new_ppo_config(AGENT_DEFAULTS, steps, envs, seed, checkpoint_every),
                        init_from=record_path(init_from), engine=engine or task_obj.default_engine)
         command = command_line()

@@ -45,8 +45,7 @@ def evaluation_engine(task_name: str, engine: str = "auto", expert: Expert | Non
     if engine == "auto":
         return "batched" if has_engine and expert is None and fixed else "reference"
     if engine == "batched":
-        if not has_engine:
-            raise Ask4HelpError(f"--engine batched: task {task.name!r} has no batched engine; use --engine reference")
+        task.check_engine(engine)
         if expert is not None:
             raise Ask4HelpError("--engine batched answers with the task's own expert; another expert (a corrupted "
                                 "one) needs --engine reference")
