@@ -88,14 +88,16 @@ def test_selection_picks_among_thresholded_points_and_the_page_gets_configuratio
     cal = {"episodes": 400, "configs": [_row(0, 0.55, 0.02), _row(1, 0.70, 0.05), _row(2, 0.94, 0.08),
                                         _row("1@0.88", 0.80, 0.045), _row("2@0.5", 0.95, 0.075),
                                         _row("2@0.12", 0.98, 0.09)]}
-    assert select_for_success(cal, 0.9, thresholds=True) == "2@0.5"  # less help than configuration 2, more success
+    # one bound per candidate (held out, the default among thresholded points: test_held_out_selection.py)
+    assert select_for_success(cal, 0.9, thresholds=True, selection="bound") == "2@0.5"  # less help than 2, more success
     assert select_for_success(cal, 0.9) == 2  # the default: configurations only
-    assert select_config(cal, 0.05, thresholds=True) == 1 and select_config(cal, 0.046, thresholds=True) == "1@0.88"
+    assert select_config(cal, 0.05, thresholds=True, selection="bound") == 1
+    assert select_config(cal, 0.046, thresholds=True, selection="bound") == "1@0.88"
     assert select_config(cal, 0.046) == 0
     assert frontier_points(cal) == ["1@0.88", "2@0.5", "2@0.12"]
     assert frontier_points(cal, 2) == ["1@0.88", "2@0.12"]
     with pytest.raises(Ask4HelpError, match="configuration 2 at ask threshold 0.12"):
-        select_for_success(cal, 0.999, thresholds=True)
+        select_for_success(cal, 0.999, thresholds=True, selection="bound")
 
 
 def test_the_resampled_check_names_operating_points():
@@ -108,7 +110,7 @@ def test_the_resampled_check_names_operating_points():
         rows.append({**_row(label, wins.mean(), h, n), "outcomes": "".join("1" if w else "0" for w in wins),
                      "proportions": [h] * n})
     got = target_misses({"episodes": n, "configs": rows}, 0.9, 0.9, measured={0: 0.8, "0@0.3": 0.85, 1: 0.96},
-                        resamples=300, thresholds=True)
+                        resamples=300, thresholds=True, selection="bound")
     # the usual pick is "0@0.3" (below the target on the split); now and then configuration 1 (above)
     assert got["abstained"] == 0.0 and got["missed_on_pool"] == 0.0 and got["missed_on_split"] > 0.9
     assert got["measured_configs"] == 2
@@ -155,8 +157,8 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
 
     inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=[], split="val", calibration=written)
     labels = [pt.param for pt in plan(inputs, DEMO_SWEEP) if pt.table == "points" and pt.method == "ask4help"]
-    wanted = frontier_points(written, DEMO_SWEEP.threshold_points)
-    assert wanted and labels == [*DEMO_SWEEP.reward_configs, *wanted]
+    wanted = frontier_points(written, DEMO_SWEEP.threshold_points, DEMO_SWEEP.reward_configs)
+    assert labels == [*DEMO_SWEEP.reward_configs, *wanted]  # (with 3 episodes, maybe none: no gap to fill)
     assert all(isinstance(x, str) and "@" in x for x in wanted)
     for args, words in ((("--ask-threshold", "1.5", "--reward-config", "13"), ("--ask-threshold", "between 0 and 1")),
                         (("--ask-threshold", "0.5", "--max-help", "0.1"), ("--ask-threshold", "--reward-config")),

@@ -187,6 +187,9 @@ CASES = [
      ["calibration", "configs.3.expert_proportion", "less than or equal to 1"]),
     ("evaluate --helper ask4help --max-help 0.1 --policy {cal_not_json}", ["calibration", "not valid JSON"]),
     ("evaluate --helper ask4help --max-help 0.1 --policy {cal_range}", ["reward_config 99", "0..29"]),
+    ("evaluate --helper ask4help --target-success 0.9 --selection greedy", ["--selection", "'greedy'", "held-out"]),
+    ("evaluate --helper ask4help --reward-config 1 --selection bound", ["--selection goes with --max-help"]),
+    ("sweep --selection greedy --out {dir}/sw", ["--selection", "'greedy'", "held-out"]),
     # files: results.json
     ("report {res_int}", ["results.json", "object"]),
     ("report {res_list}", ["results.json", "object"]),

@@ -61,11 +61,13 @@ def make_helper(name: str, p, eps, m, n, policy, reward_config, ask_threshold: f
 
 def config_for_target(task, policy_path, setup, agent, policy, max_help: float | None = None,
                       target_success: float | None = None, confidence: float | None = None,
-                      success_predictor=None, thresholds: bool = False) -> tuple[int, float | None]:
+                      success_predictor=None, thresholds: bool = False,
+                      selection: str = "auto") -> tuple[int, float | None]:
     """The calibrated operating point for ``--max-help`` or ``--target-success`` (calibrating on
     train-ask if the policy has no calibration file): ``(reward_config, ask_threshold or None)``;
     ``thresholds``: among every calibrated operating point, else (the default) among the
-    configurations with sampled decisions (ask_threshold None)."""
+    configurations with sampled decisions (ask_threshold None); ``selection``: how
+    (:data:`ask4help.evaluation.calibration.SELECTIONS`)."""
     from ask4help.evaluation.calibration import calibrate, load_calibration, select_config, select_for_success
 
     calibration = load_calibration(policy_path or default_policy_path(task), len(setup.rewards.fail_costs))
@@ -75,8 +77,8 @@ def config_for_target(task, policy_path, setup, agent, policy, max_help: float |
 
     if target_success is not None:
         return parse_point(select_for_success(calibration, target_success, 0.9 if confidence is None else confidence,
-                                              thresholds))
-    return parse_point(select_config(calibration, max_help, confidence, thresholds))
+                                              thresholds, selection))
+    return parse_point(select_config(calibration, max_help, confidence, thresholds, selection))
 
 
 @app.command()
@@ -97,7 +99,11 @@ def evaluate(
                                          "(exact binomial) of at least S."),
     confidence: float = typer.Option(None, min=0.5, max=0.999, help="Confidence of the bound for --target-success "
                                      "[default: 0.9] and --max-help [default: none, the point estimate]."),
-    pick_thresholds: bool = typer.Option(False, "--pick-thresholds/--no-pick-thresholds", help="Let --max-help / --target-success pick operating points at an ask threshold too (a calibration written by calibrate --thresholds); off: configurations only. Measured on ObjectNav val, thresholded picks transfer from train-ask less reliably (README)."),
+    pick_thresholds: bool = typer.Option(False, "--pick-thresholds/--no-pick-thresholds", help="Let --max-help / --target-success pick operating points at an ask threshold too (a calibration written by calibrate --thresholds); off: configurations only. Measured on ObjectNav val, the cheapest of 300 single bounds broke its promise, hence --selection auto picks thresholded points held-out (README)."),
+    selection: str = typer.Option("auto", help="How --max-help / --target-success pick: bound (the least help whose own "
+                                  "bound clears the target), held-out (one half of the calibration episodes orders the "
+                                  "candidates, the other tests them in order: the guarantee holds for the pick however "
+                                  "many candidates), or auto (held-out with --pick-thresholds, else bound)."),
     ask_threshold: float = typer.Option(None, help="Ask4Help: ask exactly when the policy's P(expert) is above T "
                                         "(0 < T < 1; a dial between configurations) instead of sampling the "
                                         "decision [default: sampled, or the calibrated point --max-help / "
@@ -130,6 +136,11 @@ def evaluate(
     if helper not in HELPERS:
         raise UnknownChoiceError("helper", helper, HELPERS)
     evaluation_engine(task_obj.name, engine, None if expert == "shortest-path" else expert, split)  # before any work
+    from ask4help.evaluation.calibration import resolve_selection
+
+    resolve_selection(selection, pick_thresholds)  # an unknown --selection fails before any work
+    if selection != "auto" and max_help is None and target_success is None:
+        raise Ask4HelpError("--selection goes with --max-help or --target-success")
     if repeats < 1 or envs < 1:
         raise Ask4HelpError("--repeats and --envs must be at least 1")
     if budget is not None and budget < 0:
@@ -159,7 +170,8 @@ def evaluate(
                                     "choose the calibrated threshold themselves")
         if max_help is not None or target_success is not None:
             reward_config, ask_threshold = config_for_target(task, policy, setup, frozen, net, max_help,
-                                                             target_success, confidence, predictor, pick_thresholds)
+                                                             target_success, confidence, predictor, pick_thresholds,
+                                                             selection)
         if reward_config is None:
             raise Ask4HelpError(f"--helper ask4help needs --reward-config I (0..{len(setup.rewards.fail_costs) - 1})")
         if not 0 <= reward_config < len(setup.rewards.fail_costs):

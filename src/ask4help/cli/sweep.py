@@ -162,6 +162,8 @@ def sweep(
     pick_thresholds: bool = typer.Option(False, "--pick-thresholds/--no-pick-thresholds", help="The deployment rows: "
                                          "let --max-help / --target-success pick thresholded points too (as "
                                          "evaluate --pick-thresholds); off: configurations only."),
+    selection: str = typer.Option("auto", help="The deployment rows: how they pick (as evaluate --selection): bound, "
+                                  "held-out, or auto (held-out with --pick-thresholds, else bound)."),
 ) -> None:
     """The full success-versus-help sweep: Ask4Help configs, NH over p, MC over eps, none, expert."""
     from ask4help.help.loop import AGENT_NOISE
@@ -171,13 +173,16 @@ def sweep(
         raise UnknownChoiceError("--grid", grid, grids)
     if agent_noise not in AGENT_NOISE:
         raise UnknownChoiceError("--agent-noise", agent_noise, AGENT_NOISE)
+    from ask4help.evaluation.calibration import resolve_selection
     from ask4help.evaluation.evaluate import evaluation_engine
+
+    resolve_selection(selection, pick_thresholds)
 
     known = get_task(task).splits  # (an unknown split gets its own error below)
     for s in (split, *(deploy_on or ())):
         evaluation_engine(task, engine, None, s if s in known else None)  # a bad --engine fails before the minutes
     cfg = replace(grids[grid], repeats=repeats, seed=seed, agent_noise=agent_noise, engine=engine,
-                  threshold_points=threshold_points, deploy_thresholds=pick_thresholds,
+                  threshold_points=threshold_points, deploy_thresholds=pick_thresholds, deploy_selection=selection,
                   deploy_splits=tuple(dict.fromkeys(deploy_on or ())))
     results = _sweep(task, split, agent, policy, out, cfg, episodes, predictor_policy, success_predictor,
                      budget_policy, "sweep", workers, ablation_policy or ())

@@ -18,6 +18,26 @@ sampled decisions, and, with ``calibrate --thresholds``, every configuration at 
 (a row with ``ask_threshold``). A selection returns the point's label (``i`` or ``"i@t"``); it
 picks among the configurations, or, asked to (``--pick-thresholds``), among all rows.
 
+Two ways to select (``--selection``):
+
+- ``bound``: one bound per candidate, and the least help whose bound clears the target. Each
+  bound holds at its confidence on its own, but the cheapest of many candidates that clear is the
+  one the calibration episodes flatter most (the winner's curse): with K candidates the chance
+  that the chosen one is below the target can approach K times ``1 - confidence``. Fine for the
+  30 configurations (measured on ObjectNav val and test: every target met), not for 300 points.
+- ``held-out``: the calibration episodes are split in two halves (even and odd positions; the
+  episodes are spread over every train-ask scene in order, so both halves cover every scene).
+  The first half only *orders* the candidates: its success-versus-help frontier, from the most
+  help to the least (``--max-help``: from the least to the most). The second half *tests* them in
+  that order, each at level ``1 - confidence``, and the walk stops at the first that fails; the
+  pick is the last that passed. This is fixed-sequence testing (the ordering does not depend on
+  the tested half), as in Learn then Test (Angelopoulos et al., 2021): with probability at least
+  ``confidence`` *every* point that passed is at the target, so the pick is too, however many
+  candidates there are. It costs half the episodes for each bound.
+
+``auto`` (the default) is ``held-out`` when picking among thresholded points and ``bound`` among
+the configurations.
+
 How many episodes: with no failure at all, the lower bound at 90% confidence reaches 0.95 only from
 45 episodes and 0.99 from 230; a configuration with true success 0.97 needs about 400 for its
 bound to clear 0.95, hence ``calibrate --episodes 400`` by default (KnowNo used ~400 too).
@@ -207,26 +227,45 @@ def spread_configs(calibration: dict, k: int = 8) -> tuple[int, ...]:
     return tuple(sorted(set(chosen)))
 
 
-def frontier_points(calibration: dict, k: int | None = None) -> list:
+def frontier_points(calibration: dict, k: int | None = None, around=()) -> list:
     """The labels of the calibrated operating points at an ask threshold that no other operating
-    point beats on both success and help (the least help for its success), in order of help; with
-    ``k``, at most ``k`` of them, the nearest to ``k`` evenly spaced success levels (what a sweep
-    adds to the configurations it sweeps: chosen on train-ask)."""
+    point beats on both success and help (the least help for its success), in order of help.
+
+    With ``k``, at most ``k`` of them, chosen to fill the widest gaps of calibrated success among
+    the points ``around`` (the configurations a sweep already sweeps, by label) and those chosen so
+    far: each time the frontier point nearest the middle of the widest gap that has one inside (the
+    nearer to the middle, then the less help). A sweep adds these to its configurations (chosen on
+    train-ask), so that no stretch of success levels is left without an operating point (issue 16:
+    at most 10 points of success between neighbours). Without ``around``, the gaps are those among
+    the chosen points, starting from the frontier's two ends. Fewer than ``k`` when no gap has a
+    frontier point left inside."""
     rows = calibration["configs"]
-    front = []
-    for r in sorted(rows, key=lambda r: (r["expert_proportion"], -r["success"], sort_key(row_label(r)))):
-        if not front or r["success"] > front[-1]["success"]:
-            front.append(r)
-    front = [r for r in front if "ask_threshold" in r]
-    if k is not None and len(front) > k:
-        lo, hi = front[0]["success"], front[-1]["success"]
-        chosen: list[int] = []
-        for j in range(k):
-            level = lo + (hi - lo) * j / max(1, k - 1)
-            left = [n for n in range(len(front)) if n not in chosen]
-            chosen.append(min(left, key=lambda n: (abs(front[n]["success"] - level), n)))
-        front = [front[n] for n in sorted(chosen)]
-    return [row_label(r) for r in front]
+    keys = [sort_key(row_label(r)) for r in rows]
+    order = frontier_order(np.array([r["success"] for r in rows]), np.array([r["expert_proportion"] for r in rows]), keys)
+    front = [rows[j] for j in order if "ask_threshold" in rows[j]]
+    if k is None or not front:
+        return [row_label(r) for r in front]
+    success = {row_label(r): r["success"] for r in rows}
+    missing = [x for x in around if x not in success]
+    if missing:
+        raise Ask4HelpError(f"operating point {missing[0]!r} has no row in the calibration")
+    chosen: list[int] = []
+    if not around:
+        chosen = list(dict.fromkeys((0, len(front) - 1)))[:k]
+    while len(chosen) < k:
+        levels = sorted({success[x] for x in around} | {front[n]["success"] for n in chosen})
+        gaps = sorted(zip(levels, levels[1:]), key=lambda g: g[0] - g[1])  # the widest first
+        pick = None
+        for lo, hi in gaps:
+            inside = [n for n in range(len(front)) if n not in chosen and lo < front[n]["success"] < hi]
+            if inside:
+                mid = (lo + hi) / 2
+                pick = min(inside, key=lambda n: (abs(front[n]["success"] - mid), front[n]["expert_proportion"], n))
+                break
+        if pick is None:
+            break
+        chosen.append(pick)
+    return [row_label(front[n]) for n in sorted(chosen)]
 
 
 def has_counts(calibration: dict) -> bool:
@@ -251,19 +290,76 @@ def success_bound(calibration: dict, row: dict, confidence: float) -> float:
     return success_lower_bound(row["successes"], calibration["episodes"], confidence)
 
 
+SELECTIONS = ("auto", "bound", "held-out")
+
+
+def resolve_selection(selection: str, thresholds: bool) -> str:
+    """``bound`` or ``held-out`` for a ``--selection`` value (``auto``: held-out among thresholded points)."""
+    if selection not in SELECTIONS:
+        from ask4help.errors import UnknownChoiceError
+
+        raise UnknownChoiceError("--selection", selection, SELECTIONS)
+    if selection == "auto":
+        return "held-out" if thresholds else "bound"
+    return selection
+
+
+def held_out_halves(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The calibration episodes that order the candidates (even positions) and those that test them (odd)."""
+    if n < 2:
+        raise Ask4HelpError(f"the held-out selection needs at least 2 calibration episodes, got {n}")
+    idx = np.arange(n)
+    return idx[0::2], idx[1::2]
+
+
+def frontier_order(success: np.ndarray, help_: np.ndarray, keys: list) -> list[int]:
+    """The indices no other beats on both success and help, in increasing help (and success): the
+    least help first, a tie to the lower ``keys`` entry (the operating points' sort keys)."""
+    front: list[int] = []
+    for k in sorted(range(len(keys)), key=lambda k: (help_[k], -success[k], keys[k])):
+        if not front or success[k] > success[front[-1]]:
+            front.append(k)
+    return front
+
+
+def fixed_sequence(order: list[int], passes) -> int | None:
+    """The last index of ``order`` that ``passes``, walking from the first and stopping at the
+    first that does not (None when the first fails)."""
+    last = None
+    for k in order:
+        if not passes(k):
+            break
+        last = k
+    return last
+
+
+def _per_episode(rows: list[dict], n: int, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """The rows' per-episode outcomes ``(rows, n)`` as 0/1 and their expert proportions."""
+    if not all("outcomes" in r and "proportions" in r for r in rows):
+        raise Ask4HelpError(f"{what} with --selection held-out needs a calibration with per-episode outcomes "
+                            "(written before they were stored); recalibrate with ask4help calibrate")
+    wins = np.array([[c == "1" for c in r["outcomes"]] for r in rows], dtype=np.int64).reshape(len(rows), n)
+    return wins, np.array([r["proportions"] for r in rows], dtype=np.float64).reshape(len(rows), n)
+
+
 def _candidates(calibration: dict, thresholds: bool) -> list[dict]:
     """The rows a selection picks from: every operating point, or (``thresholds=False``) only the
     configurations with sampled decisions."""
     return [r for r in calibration["configs"] if thresholds or "ask_threshold" not in r]
 
 
-def select_config(calibration: dict, max_help: float, confidence: float | None = None, thresholds: bool = False):
+def select_config(calibration: dict, max_help: float, confidence: float | None = None, thresholds: bool = False,
+                  selection: str = "auto"):
     """The operating point (label) with the largest calibrated expert proportion not above
     ``max_help``; with ``confidence``, whose upper confidence bound is not above it. Among the
-    sampled configurations, or with ``thresholds`` among every calibrated operating point."""
+    sampled configurations, or with ``thresholds`` among every calibrated operating point;
+    ``selection`` as in the module's docstring (held-out: the first half's frontier walked from the
+    least help up, each point's help on the second half, its mean or bound, at most ``max_help``)."""
     if not 0.0 <= max_help <= 1.0:
         raise Ask4HelpError(f"--max-help must be a fraction in [0, 1], got {max_help}")
     rows = _candidates(calibration, thresholds)
+    if resolve_selection(selection, thresholds) == "held-out":
+        return _held_out_max_help(calibration, rows, max_help, confidence)
     if confidence is None:
         help_of = [r["expert_proportion"] for r in rows]
     else:
@@ -278,15 +374,19 @@ def select_config(calibration: dict, max_help: float, confidence: float | None =
     return row_label(rows[best])
 
 
-def select_for_success(calibration: dict, target: float, confidence: float = 0.9, thresholds: bool = False):
+def select_for_success(calibration: dict, target: float, confidence: float = 0.9, thresholds: bool = False,
+                       selection: str = "auto"):
     """The operating point (label) with the least calibrated expert proportion whose success has a
     ``confidence`` lower bound of at least ``target``. Among the sampled configurations, or with
-    ``thresholds`` among every calibrated operating point (measured on ObjectNav val, those picks
-    transfer from train-ask less reliably: README, "Between configurations")."""
+    ``thresholds`` among every calibrated operating point; ``selection`` as in the module's
+    docstring (``auto``: held-out among thresholded points, whose single bounds the cheapest
+    candidate flatters: measured on ObjectNav val, README "Between configurations")."""
     if not 0.0 <= target <= 1.0:
         raise Ask4HelpError(f"--target-success must be a fraction in [0, 1], got {target}")
     _needs_counts(calibration, "--target-success")
     rows = _candidates(calibration, thresholds)
+    if resolve_selection(selection, thresholds) == "held-out":
+        return _held_out_success(calibration, rows, target, confidence)
     bound = [success_bound(calibration, r, confidence) for r in rows]
     ok = [k for k in range(len(rows)) if bound[k] >= target]
     if not ok:
@@ -296,6 +396,48 @@ def select_for_success(calibration: dict, target: float, confidence: float = 0.9
                             f"{bound[best]:.3f}, {describe(row_label(rows[best]))}); lower the "
                             "target or calibrate on more episodes")
     chosen = min(ok, key=lambda k: (rows[k]["expert_proportion"], sort_key(row_label(rows[k]))))
+    return row_label(rows[chosen])
+
+
+def _halves(calibration: dict, rows: list[dict], what: str):
+    n = calibration["episodes"]
+    wins, props = _per_episode(rows, n, what)
+    order_half, test_half = held_out_halves(n)
+    keys = [sort_key(row_label(r)) for r in rows]
+    front = frontier_order(wins[:, order_half].mean(axis=1), props[:, order_half].mean(axis=1), keys)
+    return wins[:, test_half], props[:, test_half], front
+
+
+def _held_out_success(calibration: dict, rows: list[dict], target: float, confidence: float):
+    wins, _, front = _halves(calibration, rows, "--target-success")
+    m = wins.shape[1]
+    bound = {k: success_lower_bound(int(wins[k].sum()), m, confidence) for k in front}
+    chosen = fixed_sequence(front[::-1], lambda k: bound[k] >= target)  # from the most help down
+    if chosen is None:
+        first = front[-1]
+        raise Ask4HelpError(f"no operating point reaches success {target:.3f} at confidence {confidence:g} on the "
+                            f"held-out half of the calibration ({m} episodes): the first tested, "
+                            f"{describe(row_label(rows[first]))}, has a lower bound of {bound[first]:.3f}; lower the "
+                            "target or calibrate on more episodes")
+    return row_label(rows[chosen])
+
+
+def _held_out_max_help(calibration: dict, rows: list[dict], max_help: float, confidence: float | None):
+    _, props, front = _halves(calibration, rows, "--max-help")
+    m = props.shape[1]
+
+    def help_of(k: int) -> float:
+        mean = float(props[k].mean())
+        if confidence is None:
+            return mean
+        return mean_upper_bound(mean, float(props[k].var(ddof=1)) if m > 1 else 0.0, m, confidence)
+
+    chosen = fixed_sequence(front, lambda k: help_of(k) <= max_help)  # from the least help up
+    if chosen is None:
+        what = "asks for" if confidence is None else f"has a {confidence:g}-confidence upper bound of"
+        raise Ask4HelpError(f"no operating point {what} at most {max_help:.3f} help on the held-out half of the "
+                            f"calibration ({m} episodes): the first tested, {describe(row_label(rows[front[0]]))}, "
+                            f"gives {help_of(front[0]):.3f}")
     return row_label(rows[chosen])
 
 

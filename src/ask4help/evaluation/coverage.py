@@ -12,6 +12,9 @@ and counts how often the chosen configuration's success is below S:
 - on a measured split (each configuration's success there, e.g. from a sweep on val or test: the
   promise carried over to unseen scenes, which the bound does not cover).
 
+With ``selection="held-out"`` (:mod:`ask4help.evaluation.calibration`) each resample is split into
+its halves as a calibration file is, and the held-out walk picks.
+
 A resample where no configuration's bound clears S abstains (the user would be told so); it is not
 a miss. Bootstrap draws from the pool's empirical distribution, so the pool rate plays the true
 rate; with few calibration episodes that makes the check approximate.
@@ -35,12 +38,13 @@ def has_outcomes(calibration: Mapping) -> bool:
 
 def target_misses(calibration: Mapping, target: float, confidence: float = 0.9,
                   measured: Mapping | None = None, resamples: int = RESAMPLES, seed: int = 0,
-                  thresholds: bool = False) -> dict:
+                  thresholds: bool = False, selection: str = "auto") -> dict:
     """Over ``resamples`` bootstrap calibration sets: how often ``--target-success target`` abstains, and
     how often the operating point it picks has success below ``target`` on the pool and on ``measured``
     (success by operating-point label, :mod:`ask4help.evaluation.operating_points`); ``thresholds``:
-    the selection picks among every calibrated point, as ``select_for_success(thresholds=True)``."""
-    from ask4help.evaluation.calibration import row_label
+    the selection picks among every calibrated point, as ``select_for_success(thresholds=True)``;
+    ``selection``: ``bound`` or ``held-out``, as ``select_for_success`` (``auto``: held-out with ``thresholds``)."""
+    from ask4help.evaluation.calibration import fixed_sequence, frontier_order, resolve_selection, row_label
     from ask4help.evaluation.operating_points import sort_key
 
     if not has_outcomes(calibration):
@@ -56,12 +60,24 @@ def target_misses(calibration: Mapping, target: float, confidence: float = 0.9,
     n = wins.shape[1]
     if n == 0 or props.shape != wins.shape:
         raise Ask4HelpError("the calibration's per-episode outcomes and proportions do not match")
-    bound = np.array([success_lower_bound(k, n, confidence) for k in range(n + 1)])  # by success count
+    held_out = resolve_selection(selection, thresholds) == "held-out"
+    if held_out and n < 2:
+        raise Ask4HelpError(f"the held-out selection needs at least 2 calibration episodes, got {n}")
+    bound = np.array([success_lower_bound(k, n // 2 if held_out else n, confidence)
+                      for k in range((n // 2 if held_out else n) + 1)])  # by success count
+    keys = [sort_key(x) for x in labels]
     pool = wins.mean(axis=1)
     rng = np.random.default_rng(seed)
     chosen = []
     for _ in range(resamples):
         idx = rng.integers(0, n, n)
+        if held_out:  # the halves of the resample, as held_out_halves splits a calibration
+            first, second = idx[0::2], idx[1::2]
+            front = frontier_order(wins[:, first].mean(axis=1), props[:, first].mean(axis=1), keys)
+            count = wins[:, second].sum(axis=1)
+            pick = fixed_sequence(front[::-1], lambda k: bound[count[k]] >= target)
+            chosen.append(-1 if pick is None else pick)
+            continue
         ok = bound[wins[:, idx].sum(axis=1)] >= target
         if not ok.any():
             chosen.append(-1)
@@ -70,7 +86,8 @@ def target_misses(calibration: Mapping, target: float, confidence: float = 0.9,
         chosen.append(int(np.lexsort((rank, help_))[0]))  # least help, then the lower configuration
     picked = np.array([c for c in chosen if c >= 0], dtype=np.int64)
     out = {"target": target, "confidence": confidence, "resamples": resamples, "episodes": n,
-           "allowed": 1.0 - confidence, "abstained": float(np.mean(np.array(chosen) < 0))}
+           "allowed": 1.0 - confidence, "abstained": float(np.mean(np.array(chosen) < 0)),
+           "selection": "held-out" if held_out else "bound"}
     out["missed_on_pool"] = float(np.mean(pool[picked] < target)) if len(picked) else float("nan")
     if measured is not None and len(picked):
         known = [i for i in picked if labels[i] in measured]

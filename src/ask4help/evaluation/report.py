@@ -224,7 +224,8 @@ def dominated(point: dict, ours: list[dict]) -> bool:
     return any(a["expert_proportion"] <= point["expert_proportion"] and a["success"] >= point["success"] for a in ours)
 
 
-def target_checks(results: dict, calibration: dict | None, confidence: float = 0.9, thresholds: bool = False) -> list[dict]:
+def target_checks(results: dict, calibration: dict | None, confidence: float = 0.9, thresholds: bool = False,
+                  selection: str = "auto") -> list[dict]:
     """For each ``--target-success`` deployment row: the resampled check of its promise
     (:func:`ask4help.evaluation.coverage.target_misses`) against this split's measured success
     per configuration. Empty without a calibration that holds per-episode outcomes."""
@@ -239,7 +240,7 @@ def target_checks(results: dict, calibration: dict | None, confidence: float = 0
     out = []
     for r in rows:
         target = float(r["method"].split()[1])
-        check = target_misses(calibration, target, confidence, measured, thresholds=thresholds)
+        check = target_misses(calibration, target, confidence, measured, thresholds=thresholds, selection=selection)
         other = {o["split"]: o for o in results.get("deploy_other", []) if o["method"] == r["method"]}
         out.append({**check, "chosen": r["param"], "success": r["success"], "expert_proportion": r["expert_proportion"],
                     "other_splits": {s: {"success": o["success"], "expert_proportion": o["expert_proportion"]}
@@ -313,11 +314,17 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
         lines += ["", f"## Deployment by target on {split} (the same configurations, chosen on train-ask)", ""]
         lines += _table([r for r in results["deploy_other"] if r["split"] == split], "chosen config", metrics)
     sweep = (meta.get("run") or {}).get("sweep") or {}
-    checks = target_checks(results, calibration, thresholds=bool(sweep.get("deploy_thresholds", False)))
+    checks = target_checks(results, calibration, float(sweep.get("confidence", 0.9)),
+                           thresholds=bool(sweep.get("deploy_thresholds", False)),
+                           selection=sweep.get("deploy_selection", "auto"))
     if checks:
+        among = "an operating point (configurations and ask thresholds)" if sweep.get("deploy_thresholds") else \
+            "a configuration"
+        how = ("halved as a calibration is, ordering on one half and testing on the other (`--selection held-out`)"
+               if checks[0]["selection"] == "held-out" else "one bound per candidate (`--selection bound`)")
         lines += ["", "## Deployment by target: how often the target is missed", "",
                   f"Over {checks[0]['resamples']} bootstrap resamples of the {checks[0]['episodes']} train-ask "
-                  "calibration episodes, `--target-success` picks a configuration on each; a miss is a pick whose "
+                  f"calibration episodes, `--target-success` picks {among} on each, {how}; a miss is a pick whose "
                   "success is below the target, on the whole calibration pool (what the bound promises at most "
                   "1 - confidence of the time) and on this split (unseen scenes: not covered by the bound). "
                   "Abstained: no configuration's bound cleared the target.", ""]

@@ -43,12 +43,15 @@ class SweepConfig:
     confidence: float = 0.9  # of the --target-success bound
     oracle: bool = True  # the hindsight takeover oracle's curve (evaluation/oracle.py)
     # Ask4Help points at an ask threshold (evaluation/operating_points.py): up to this many of the
-    # calibration's thresholded points on its train-ask frontier, spread over success (0: none; a
-    # calibration without thresholds has none)
+    # calibration's thresholded points on its train-ask frontier, each filling the widest gap of
+    # success left between the swept points (0: none; a calibration without thresholds has none)
     threshold_points: int = 8
     # whether the deployment rows (--max-help / --target-success) may pick thresholded points too
     # (evaluate --pick-thresholds); off: configurations only, which transferred to val more reliably
     deploy_thresholds: bool = False
+    # how they pick (evaluation/calibration.py SELECTIONS): "auto" is "held-out" with deploy_thresholds
+    # (the halves of the calibration: one orders, one tests), else "bound" (one bound per candidate)
+    deploy_selection: Literal["auto", "bound", "held-out"] = "auto"
     # other splits on which the deployment rows (--max-help / --target-success, chosen on train-ask)
     # are measured too, e.g. ("test",): the report then shows each target on the sweep's split and on these
     deploy_splits: tuple[str, ...] = ()
@@ -171,7 +174,8 @@ def plan(inputs: SweepInputs, cfg: SweepConfig) -> list[Point]:
     if inputs.calibration is not None and cfg.threshold_points > 0:
         from ask4help.evaluation.calibration import frontier_points
 
-        pts += [_at(pol, label) for label in frontier_points(inputs.calibration, cfg.threshold_points)]
+        pts += [_at(pol, label) for label in frontier_points(inputs.calibration, cfg.threshold_points,
+                                                             cfg.reward_configs)]
     pts += [Point("points", "nh", p, partial(H.NaiveHelper, p)) for p in cfg.nh_p]
     pts += [Point("points", "mc", e, partial(H.ModelConfusion, e)) for e in cfg.mc_eps]
     pts += [Point("points", "none", None, H.NoHelp), Point("points", "expert", None, H.ExpertOnly)]
@@ -209,10 +213,12 @@ def plan_dependent(inputs: SweepInputs, cfg: SweepConfig, out: dict) -> tuple[li
         from ask4help.evaluation.calibration import select_config, select_for_success
 
         swept = {p["param"] for p in out["points"] if p["method"] == "ask4help"}
-        cal, pick = inputs.calibration, cfg.deploy_thresholds
-        wanted = [("--max-help", t, lambda t: select_config(cal, t, thresholds=pick)) for t in cfg.max_help_targets]
+        cal, pick, how = inputs.calibration, cfg.deploy_thresholds, cfg.deploy_selection
+        wanted = [("--max-help", t, lambda t: select_config(cal, t, thresholds=pick, selection=how))
+                  for t in cfg.max_help_targets]
         if has_counts(inputs.calibration):
-            wanted += [("--target-success", t, lambda t: select_for_success(cal, t, cfg.confidence, thresholds=pick))
+            wanted += [("--target-success", t, lambda t: select_for_success(cal, t, cfg.confidence, thresholds=pick,
+                                                                            selection=how))
                        for t in cfg.success_targets]
         for flag, target, select in wanted:
             try:
