@@ -157,8 +157,8 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
 
     inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=[], split="val", calibration=written)
     labels = [pt.param for pt in plan(inputs, DEMO_SWEEP) if pt.table == "points" and pt.method == "ask4help"]
-    wanted = frontier_points(written, DEMO_SWEEP.threshold_points, DEMO_SWEEP.reward_configs)
-    assert labels == [*DEMO_SWEEP.reward_configs, *wanted]  # (with 3 episodes, maybe none: no gap to fill)
+    wanted = frontier_points(written, DEMO_SWEEP.threshold_points)
+    assert wanted and labels == [*DEMO_SWEEP.reward_configs, *wanted]
     assert all(isinstance(x, str) and "@" in x for x in wanted)
     for args, words in ((("--ask-threshold", "1.5", "--reward-config", "13"), ("--ask-threshold", "between 0 and 1")),
                         (("--ask-threshold", "0.5", "--max-help", "0.1"), ("--ask-threshold", "--reward-config")),

@@ -1,18 +1,16 @@
 """Deployment by target with ``--selection held-out``: one half of the calibration episodes orders
 the candidates (its frontier), the other tests them in that order and the walk stops at the first
 failure (fixed-sequence testing). On constructed calibrations: the pick, the stop rule, the
-max-help walk, that the promise holds over many flattered candidates where one bound per
-candidate breaks it, and the sweep's gap-filling threshold points."""
+max-help walk, and that the promise holds over many flattered candidates where one bound per
+candidate breaks it."""
 
 from __future__ import annotations
-
-from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from ask4help.errors import Ask4HelpError
-from ask4help.evaluation.calibration import (frontier_points, held_out_halves, resolve_selection, select_config,
+from ask4help.evaluation.calibration import (held_out_halves, resolve_selection, select_config,
                                              select_for_success)
 from ask4help.evaluation.coverage import target_misses
 from ask4help.evaluation.operating_points import parse_point
@@ -105,32 +103,3 @@ def test_the_held_out_promise_holds_over_many_flattered_candidates():
     assert plain["missed_on_pool"] > 0.5  # the winner's curse
     assert held["missed_on_pool"] <= held["allowed"]
     assert held["abstained"] < 0.5  # and it still picks, mostly the safe configuration
-
-
-def test_sweep_threshold_points_fill_the_widest_gaps():
-    # configurations at 50%, 60% and 95% success; thresholded frontier points at 55, 70, 76, 81, 86%
-    def row(label, success, help_):
-        i, t = parse_point(label)
-        return {"reward_config": i, **({} if t is None else {"ask_threshold": t}), "success": success,
-                "expert_proportion": help_}
-
-    cal = {"episodes": 100, "configs": [row(0, 0.5, 0.01), row(1, 0.6, 0.02), row(2, 0.95, 0.1),
-                                        row("1@0.9", 0.55, 0.015), row("1@0.5", 0.7, 0.03), row("2@0.9", 0.76, 0.04),
-                                        row("2@0.7", 0.81, 0.05), row("2@0.5", 0.86, 0.06)]}
-    assert frontier_points(cal) == ["1@0.9", "1@0.5", "2@0.9", "2@0.7", "2@0.5"]
-    # the widest gap (60-95) first, nearest its middle (77.5: 76), then 76-95 (86), then 60-76 (70)
-    assert frontier_points(cal, 1, around=(0, 1, 2)) == ["2@0.9"]
-    assert frontier_points(cal, 3, around=(0, 1, 2)) == ["1@0.5", "2@0.9", "2@0.5"]
-    # without swept points: the frontier's two ends, then the middle of what lies between (70.5: 70)
-    assert frontier_points(cal, 3) == ["1@0.9", "1@0.5", "2@0.5"]
-    assert len(frontier_points(cal, 10, around=(0, 1, 2))) == 5  # no more than the frontier has
-    # what a sweep plans: its configurations, then the points that fill their gaps
-    from ask4help.evaluation.sweep import DEMO_SWEEP, SweepInputs, plan
-    from ask4help.help.train import HelpSetup
-
-    inputs = SweepInputs(setup=HelpSetup(task="objectnav"), agent=None, policy=None, episodes=[], split="val", calibration=cal)
-    cfg = replace(DEMO_SWEEP, reward_configs=(0, 1, 2), threshold_points=3)
-    assert [pt.param for pt in plan(inputs, cfg) if pt.table == "points" and pt.method == "ask4help"] == \
-        [0, 1, 2, "1@0.5", "2@0.9", "2@0.5"]
-    with pytest.raises(Ask4HelpError, match="'7' has no row"):
-        frontier_points(cal, 2, around=(0, "7"))

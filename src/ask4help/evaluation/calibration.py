@@ -227,45 +227,30 @@ def spread_configs(calibration: dict, k: int = 8) -> tuple[int, ...]:
     return tuple(sorted(set(chosen)))
 
 
-def frontier_points(calibration: dict, k: int | None = None, around=()) -> list:
+def frontier_points(calibration: dict, k: int | None = None) -> list:
     """The labels of the calibrated operating points at an ask threshold that no other operating
-    point beats on both success and help (the least help for its success), in order of help.
+    point beats on both success and help (the least help for its success), in order of help; with
+    ``k``, at most ``k`` of them, the nearest to ``k`` evenly spaced success levels (what a sweep
+    adds to the configurations it sweeps: chosen on train-ask).
 
-    With ``k``, at most ``k`` of them, chosen to fill the widest gaps of calibrated success among
-    the points ``around`` (the configurations a sweep already sweeps, by label) and those chosen so
-    far: each time the frontier point nearest the middle of the widest gap that has one inside (the
-    nearer to the middle, then the less help). A sweep adds these to its configurations (chosen on
-    train-ask), so that no stretch of success levels is left without an operating point (issue 16:
-    at most 10 points of success between neighbours). Without ``around``, the gaps are those among
-    the chosen points, starting from the frontier's two ends. Fewer than ``k`` when no gap has a
-    frontier point left inside."""
+    Also tried: choosing each point to fill the widest success gap left between the swept
+    configurations. On the shipped ObjectNav calibration it left the same widest gap (9.0 points,
+    between two configurations with no frontier point between them) and was further from the
+    calibrated frontier at 60, 70, 90 and 99% success (e.g. 2.47x against 2.12x the oracle's help
+    at 90%), so evenly spaced levels stayed."""
     rows = calibration["configs"]
-    keys = [sort_key(row_label(r)) for r in rows]
-    order = frontier_order(np.array([r["success"] for r in rows]), np.array([r["expert_proportion"] for r in rows]), keys)
+    order = frontier_order(np.array([r["success"] for r in rows]), np.array([r["expert_proportion"] for r in rows]),
+                           [sort_key(row_label(r)) for r in rows])
     front = [rows[j] for j in order if "ask_threshold" in rows[j]]
-    if k is None or not front:
-        return [row_label(r) for r in front]
-    success = {row_label(r): r["success"] for r in rows}
-    missing = [x for x in around if x not in success]
-    if missing:
-        raise Ask4HelpError(f"operating point {missing[0]!r} has no row in the calibration")
-    chosen: list[int] = []
-    if not around:
-        chosen = list(dict.fromkeys((0, len(front) - 1)))[:k]
-    while len(chosen) < k:
-        levels = sorted({success[x] for x in around} | {front[n]["success"] for n in chosen})
-        gaps = sorted(zip(levels, levels[1:]), key=lambda g: g[0] - g[1])  # the widest first
-        pick = None
-        for lo, hi in gaps:
-            inside = [n for n in range(len(front)) if n not in chosen and lo < front[n]["success"] < hi]
-            if inside:
-                mid = (lo + hi) / 2
-                pick = min(inside, key=lambda n: (abs(front[n]["success"] - mid), front[n]["expert_proportion"], n))
-                break
-        if pick is None:
-            break
-        chosen.append(pick)
-    return [row_label(front[n]) for n in sorted(chosen)]
+    if k is not None and len(front) > k:
+        lo, hi = front[0]["success"], front[-1]["success"]
+        chosen: list[int] = []
+        for j in range(k):
+            level = lo + (hi - lo) * j / max(1, k - 1)
+            left = [n for n in range(len(front)) if n not in chosen]
+            chosen.append(min(left, key=lambda n: (abs(front[n]["success"] - level), n)))
+        front = [front[n] for n in sorted(chosen)]
+    return [row_label(r) for r in front]
 
 
 def has_counts(calibration: dict) -> bool:

@@ -43,8 +43,8 @@ class SweepConfig:
     confidence: float = 0.9  # of the --target-success bound
     oracle: bool = True  # the hindsight takeover oracle's curve (evaluation/oracle.py)
     # Ask4Help points at an ask threshold (evaluation/operating_points.py): up to this many of the
-    # calibration's thresholded points on its train-ask frontier, each filling the widest gap of
-    # success left between the swept points (0: none; a calibration without thresholds has none)
+    # calibration's thresholded points on its train-ask frontier, spread over success (0: none; a
+    # calibration without thresholds has none)
     threshold_points: int = 8
     # whether the deployment rows (--max-help / --target-success) may pick thresholded points too
     # (evaluate --pick-thresholds); off: configurations only, which transferred to val more reliably
@@ -174,8 +174,7 @@ def plan(inputs: SweepInputs, cfg: SweepConfig) -> list[Point]:
     if inputs.calibration is not None and cfg.threshold_points > 0:
         from ask4help.evaluation.calibration import frontier_points
 
-        pts += [_at(pol, label) for label in frontier_points(inputs.calibration, cfg.threshold_points,
-                                                             cfg.reward_configs)]
+        pts += [_at(pol, label) for label in frontier_points(inputs.calibration, cfg.threshold_points)]
     pts += [Point("points", "nh", p, partial(H.NaiveHelper, p)) for p in cfg.nh_p]
     pts += [Point("points", "mc", e, partial(H.ModelConfusion, e)) for e in cfg.mc_eps]
     pts += [Point("points", "none", None, H.NoHelp), Point("points", "expert", None, H.ExpertOnly)]
