@@ -103,3 +103,39 @@ def test_the_held_out_promise_holds_over_many_flattered_candidates():
     assert plain["missed_on_pool"] > 0.5  # the winner's curse
     assert held["missed_on_pool"] <= held["allowed"]
     assert held["abstained"] < 0.5  # and it still picks, mostly the safe configuration
+
+
+def test_gap_points_fill_the_widest_gaps_a_sweep_leaves():
+    from dataclasses import replace
+
+    from ask4help.evaluation.calibration import frontier_points, gap_points
+    from ask4help.evaluation.sweep import DEMO_SWEEP, SweepInputs, plan
+    from ask4help.help.train import HelpSetup
+
+    # configurations at 50%, 60% and 95% success; thresholded frontier points at 55, 70, 77, 81, 86%
+    def row(label, success, help_):
+        i, t = parse_point(label)
+        return {"reward_config": i, **({} if t is None else {"ask_threshold": t}), "success": success,
+                "expert_proportion": help_}
+
+    cal = {"episodes": 100, "configs": [row(0, 0.5, 0.01), row(1, 0.6, 0.02), row(2, 0.95, 0.1),
+                                        row("1@0.9", 0.55, 0.015), row("1@0.5", 0.7, 0.03), row("2@0.9", 0.77, 0.04),
+                                        row("2@0.7", 0.81, 0.05), row("2@0.5", 0.86, 0.06)]}
+    assert frontier_points(cal) == ["1@0.9", "1@0.5", "2@0.9", "2@0.7", "2@0.5"]
+    assert frontier_points(cal, 2) == ["1@0.9", "2@0.5"]  # evenly spaced: the two ends
+    # the widest gap (60-95) first, nearest its middle (77.5: 77), then 77-95 (86), then 60-77 (70)
+    assert gap_points(cal, 1, around=(0, 1, 2)) == ["2@0.9"]
+    assert gap_points(cal, 3, around=(0, 1, 2)) == ["1@0.5", "2@0.9", "2@0.5"]
+    # the points already swept are not chosen again: around 0, 1, 2, 1@0.9 and 2@0.9 the widest gap
+    # is 77-95 (86), then 60-77 (70)
+    assert gap_points(cal, 2, around=(0, 1, 2, "1@0.9", "2@0.9")) == ["1@0.5", "2@0.5"]
+    assert len(gap_points(cal, 10, around=(0, 1, 2))) == 5  # no more than the frontier has
+    assert gap_points(cal, 0, around=(0, 1)) == []
+    with pytest.raises(Ask4HelpError, match="'7' has no row"):
+        gap_points(cal, 2, around=(0, "7"))
+    # what a sweep plans: its configurations, the evenly spaced points, then the gap points
+    inputs = SweepInputs(setup=HelpSetup(task="objectnav"), agent=None, policy=None, episodes=[], split="val",
+                         calibration=cal)
+    cfg = replace(DEMO_SWEEP, reward_configs=(0, 1, 2), threshold_points=2, gap_points=2)
+    assert [pt.param for pt in plan(inputs, cfg) if pt.table == "points" and pt.method == "ask4help"] == \
+        [0, 1, 2, "1@0.9", "2@0.5", "1@0.5", "2@0.9"]  # 60-86 (73: 70), then 70-86 (78: 77)

@@ -159,6 +159,9 @@ def sweep(
     threshold_points: int = typer.Option(SweepConfig.threshold_points, min=0, max=1000, help="Also sweep up to N "
                                          "Ask4Help points at an ask threshold: those on the policy's calibrated "
                                          "train-ask frontier (calibrate --thresholds), spread over success; 0: none."),
+    gap_points: int = typer.Option(SweepConfig.gap_points, min=0, max=1000, help="Then up to N more thresholded "
+                                   "frontier points, each filling the widest gap of calibrated success left between "
+                                   "the swept points (with --threshold-points > 0)."),
     pick_thresholds: bool = typer.Option(False, "--pick-thresholds/--no-pick-thresholds", help="The deployment rows: "
                                          "let --max-help / --target-success pick thresholded points too (as "
                                          "evaluate --pick-thresholds); off: configurations only."),
@@ -182,7 +185,8 @@ def sweep(
     for s in (split, *(deploy_on or ())):
         evaluation_engine(task, engine, None, s if s in known else None)  # a bad --engine fails before the minutes
     cfg = replace(grids[grid], repeats=repeats, seed=seed, agent_noise=agent_noise, engine=engine,
-                  threshold_points=threshold_points, deploy_thresholds=pick_thresholds, deploy_selection=selection,
+                  threshold_points=threshold_points, gap_points=gap_points, deploy_thresholds=pick_thresholds,
+                  deploy_selection=selection,
                   deploy_splits=tuple(dict.fromkeys(deploy_on or ())))
     results = _sweep(task, split, agent, policy, out, cfg, episodes, predictor_policy, success_predictor,
                      budget_policy, "sweep", workers, ablation_policy or ())

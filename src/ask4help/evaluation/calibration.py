@@ -231,13 +231,8 @@ def frontier_points(calibration: dict, k: int | None = None) -> list:
     """The labels of the calibrated operating points at an ask threshold that no other operating
     point beats on both success and help (the least help for its success), in order of help; with
     ``k``, at most ``k`` of them, the nearest to ``k`` evenly spaced success levels (what a sweep
-    adds to the configurations it sweeps: chosen on train-ask).
-
-    Also tried: choosing each point to fill the widest success gap left between the swept
-    configurations. On the shipped ObjectNav calibration it left the same widest gap (9.0 points,
-    between two configurations with no frontier point between them) and was further from the
-    calibrated frontier at 60, 70, 90 and 99% success (e.g. 2.47x against 2.12x the oracle's help
-    at 90%), so evenly spaced levels stayed."""
+    adds to the configurations it sweeps: chosen on train-ask; :func:`gap_points` adds more where
+    success levels are still far apart)."""
     rows = calibration["configs"]
     order = frontier_order(np.array([r["success"] for r in rows]), np.array([r["expert_proportion"] for r in rows]),
                            [sort_key(row_label(r)) for r in rows])
@@ -251,6 +246,45 @@ def frontier_points(calibration: dict, k: int | None = None) -> list:
             chosen.append(min(left, key=lambda n: (abs(front[n]["success"] - level), n)))
         front = [front[n] for n in sorted(chosen)]
     return [row_label(r) for r in front]
+
+
+def gap_points(calibration: dict, k: int, around=()) -> list:
+    """Up to ``k`` more thresholded frontier points (:func:`frontier_points`), each filling the
+    widest gap of calibrated success left between the points ``around`` (labels: the
+    configurations a sweep sweeps and the points it already adds) and those chosen so far: the
+    frontier point nearest the middle of the widest gap that has one inside (then the less help).
+    In order of help; fewer than ``k`` when no gap has a frontier point left inside.
+
+    Why both rules (measured on ObjectNav, the paper grid's 30 configurations): the 8 evenly spaced
+    points left 12.2 points of success between neighbours on test (72.9 -> 85.1%; on train-ask
+    8.7, 82.3 -> 91.0%, besides 9.0 between two configurations with no frontier point inside);
+    8 gap-filling points instead left 7.9 on test but were further from the frontier (2.6x the
+    oracle's help at 90% success on test against 2.2x). Sweeps take the evenly spaced points,
+    then these (4 by default: on train-ask the widest fillable gap is then 4.0 points)."""
+    if k < 0:
+        raise Ask4HelpError(f"the number of gap points must be >= 0, got {k}")
+    rows = calibration["configs"]
+    success = {row_label(r): r["success"] for r in rows}
+    help_of = {row_label(r): r["expert_proportion"] for r in rows}
+    missing = [x for x in around if x not in success]
+    if missing:
+        raise Ask4HelpError(f"operating point {missing[0]!r} has no row in the calibration")
+    taken = set(around)
+    front = [x for x in frontier_points(calibration) if x not in taken]
+    chosen: list = []
+    while len(chosen) < k:
+        levels = sorted({success[x] for x in around} | {success[x] for x in chosen})
+        pick = None
+        for lo, hi in sorted(zip(levels, levels[1:]), key=lambda g: g[0] - g[1]):  # the widest first
+            inside = [x for x in front if x not in chosen and lo < success[x] < hi]
+            if inside:
+                mid = (lo + hi) / 2
+                pick = min(inside, key=lambda x: (abs(success[x] - mid), help_of[x], sort_key(x)))
+                break
+        if pick is None:
+            break
+        chosen.append(pick)
+    return [x for x in front if x in chosen]
 
 
 def has_counts(calibration: dict) -> bool:

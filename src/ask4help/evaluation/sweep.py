@@ -46,6 +46,9 @@ class SweepConfig:
     # calibration's thresholded points on its train-ask frontier, spread over success (0: none; a
     # calibration without thresholds has none)
     threshold_points: int = 8
+    # then up to this many more, each filling the widest gap of calibrated success left between the
+    # swept points (calibration.gap_points; only with threshold_points > 0)
+    gap_points: int = 4
     # whether the deployment rows (--max-help / --target-success) may pick thresholded points too
     # (evaluate --pick-thresholds); off: configurations only, which transferred to val more reliably
     deploy_thresholds: bool = False
@@ -172,9 +175,11 @@ def plan(inputs: SweepInputs, cfg: SweepConfig) -> list[Point]:
     pts = [Point("points", "ask4help", i, partial(H.Ask4HelpHelper, pol, i), reward_config=i)
            for i in cfg.reward_configs]
     if inputs.calibration is not None and cfg.threshold_points > 0:
-        from ask4help.evaluation.calibration import frontier_points
+        from ask4help.evaluation.calibration import frontier_points, gap_points
 
-        pts += [_at(pol, label) for label in frontier_points(inputs.calibration, cfg.threshold_points)]
+        even = frontier_points(inputs.calibration, cfg.threshold_points)
+        fill = gap_points(inputs.calibration, cfg.gap_points, (*cfg.reward_configs, *even))
+        pts += [_at(pol, label) for label in even + fill]
     pts += [Point("points", "nh", p, partial(H.NaiveHelper, p)) for p in cfg.nh_p]
     pts += [Point("points", "mc", e, partial(H.ModelConfusion, e)) for e in cfg.mc_eps]
     pts += [Point("points", "none", None, H.NoHelp), Point("points", "expert", None, H.ExpertOnly)]
