@@ -186,3 +186,15 @@ def test_the_report_draws_thresholded_points_as_their_own_curve(tmp_path):
     text = path.read_text()
     assert "| ask4help | 13@0.88 |" in text and (tmp_path / "success_vs_help.png").stat().st_size > 1000
     assert help_needed(points, "ask4help", 0.8) == 0.05  # the thresholded point is on Ask4Help's curve
+
+
+def test_calibrate_measures_the_thresholds_it_is_given(tmp_path, run_cli):
+    """``calibrate --threshold T`` (repeatable) measures those thresholds instead of the default nine."""
+    pol = tmp_path / "policy.safetensors"
+    shutil.copy(shipped_checkpoint("ask4help_objectnav.safetensors"), pol)
+    code, out, err = run_cli("calibrate", "--policy", str(pol), "--episodes", "2", "--threshold", "0.999",
+                             "--threshold", "0.5", "--workers", "2")
+    assert code == 0, err
+    rows = load_calibration(pol, 30)["configs"]
+    assert [(r["reward_config"], r.get("ask_threshold")) for r in rows] == \
+        [(i, None) for i in range(30)] + [(i, t) for i in range(30) for t in (0.999, 0.5)]

@@ -190,6 +190,7 @@ CASES = [
     ("evaluate --helper ask4help --target-success 0.9 --selection greedy", ["--selection", "'greedy'", "held-out"]),
     ("evaluate --helper ask4help --reward-config 1 --selection bound", ["--selection goes with --max-help"]),
     ("sweep --selection greedy --out {dir}/sw", ["--selection", "'greedy'", "held-out"]),
+    ("calibrate --policy {dir}/p.safetensors --threshold 1.5", ["--threshold must be", "strictly between 0 and 1"]),
     # files: results.json
     ("report {res_int}", ["results.json", "object"]),
     ("report {res_list}", ["results.json", "object"]),

@@ -295,12 +295,18 @@ def calibrate_cmd(
                                     + ", ".join(f"{t:g}" for t in DEFAULT_THRESHOLDS) + "): operating points "
                                     "between the configurations, which --max-help and --target-success then pick "
                                     "from too (10x the work)."),
+    threshold: list[float] = typer.Option(None, help="An ask threshold to measure instead of those of --thresholds, "
+                                          "strictly between 0 and 1; repeatable. For a policy whose P(expert) "
+                                          "saturates, e.g. 0.999 and 0.9999 (README, \"Between configurations\")."),
 ) -> None:
     """Measure each reward configuration's success and expert proportion on train-ask (for --max-help and
     --target-success)."""
     from ask4help.evaluation.calibration import CALIBRATION_SPLIT
     from ask4help.evaluation.evaluate import evaluation_engine
 
+    from ask4help.evaluation.operating_points import check_threshold
+
+    chosen = tuple(check_threshold(t, "--threshold") for t in threshold) if threshold else DEFAULT_THRESHOLDS if thresholds else ()
     path = check_output_file(calibration_path(policy), "--policy")  # beside the policy, before the work
     task = get_task(task).name
     evaluation_engine(task, engine, None, CALIBRATION_SPLIT)
@@ -315,7 +321,7 @@ def calibrate_cmd(
 
     executor = make_executor(workers)
     result = calibrate(setup, frozen, net, episodes=episodes, seed=seed, success_predictor=predictor,
-                       executor=executor, engine=engine, thresholds=DEFAULT_THRESHOLDS if thresholds else ())
+                       executor=executor, engine=engine, thresholds=chosen)
     if success_predictor is not None:
         result["success_predictor"] = record_path(success_predictor)
     if oracle:

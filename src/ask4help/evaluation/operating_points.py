@@ -50,9 +50,9 @@ def parse_point(label: Label) -> tuple[int, float | None]:
     return i, t
 
 
-def check_threshold(t: float) -> float:
+def check_threshold(t: float, flag: str = "--ask-threshold") -> float:
     if not 0.0 < float(t) < 1.0:
-        raise InvalidValueError(f"--ask-threshold must be a probability strictly between 0 and 1, got {t:g}")
+        raise InvalidValueError(f"{flag} must be a probability strictly between 0 and 1, got {t:g}")
     return float(t)
 
 
