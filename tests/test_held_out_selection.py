@@ -131,8 +131,7 @@ def test_gap_points_fill_the_widest_gaps_a_sweep_leaves():
     assert gap_points(cal, 2, around=(0, 1, 2, "1@0.9", "2@0.9")) == ["1@0.5", "2@0.5"]
     assert len(gap_points(cal, 10, around=(0, 1, 2))) == 5  # no more than the frontier has
     assert gap_points(cal, 0, around=(0, 1)) == []
-    with pytest.raises(Ask4HelpError, match="'7' has no row"):
-        gap_points(cal, 2, around=(0, "7"))
+    assert gap_points(cal, 1, around=(0, 1, 2, 7)) == ["2@0.9"]  # 7 is not calibrated: no level of its own
     # what a sweep plans: its configurations, the evenly spaced points, then the gap points
     inputs = SweepInputs(setup=HelpSetup(task="objectnav"), agent=None, policy=None, episodes=[], split="val",
                          calibration=cal)

@@ -303,10 +303,12 @@ def calibrate_cmd(
     --target-success)."""
     from ask4help.evaluation.calibration import CALIBRATION_SPLIT
     from ask4help.evaluation.evaluate import evaluation_engine
-
     from ask4help.evaluation.operating_points import check_threshold
 
-    chosen = tuple(check_threshold(t, "--threshold") for t in threshold) if threshold else DEFAULT_THRESHOLDS if thresholds else ()
+    if threshold:
+        chosen = tuple(check_threshold(t, "--threshold") for t in threshold)
+    else:
+        chosen = DEFAULT_THRESHOLDS if thresholds else ()
     path = check_output_file(calibration_path(policy), "--policy")  # beside the policy, before the work
     task = get_task(task).name
     evaluation_engine(task, engine, None, CALIBRATION_SPLIT)

@@ -253,7 +253,8 @@ def gap_points(calibration: dict, k: int, around=()) -> list:
     widest gap of calibrated success left between the points ``around`` (labels: the
     configurations a sweep sweeps and the points it already adds) and those chosen so far: the
     frontier point nearest the middle of the widest gap that has one inside (then the less help).
-    In order of help; fewer than ``k`` when no gap has a frontier point left inside.
+    In order of help; fewer than ``k`` when no gap has a frontier point left inside. Points of
+    ``around`` the calibration has no row for are left out of the gaps.
 
     Why both rules (measured on ObjectNav, the paper grid's 30 configurations): the 8 evenly spaced
     points left 12.2 points of success between neighbours on test (72.9 -> 85.1%; on train-ask
@@ -266,9 +267,7 @@ def gap_points(calibration: dict, k: int, around=()) -> list:
     rows = calibration["configs"]
     success = {row_label(r): r["success"] for r in rows}
     help_of = {row_label(r): r["expert_proportion"] for r in rows}
-    missing = [x for x in around if x not in success]
-    if missing:
-        raise Ask4HelpError(f"operating point {missing[0]!r} has no row in the calibration")
+    around = [x for x in around if x in success]  # a swept point the calibration lacks has no level to keep apart
     taken = set(around)
     front = [x for x in frontier_points(calibration) if x not in taken]
     chosen: list = []
