@@ -52,7 +52,7 @@ from typing_extensions import Annotated, NotRequired, TypedDict
 
 import numpy as np
 
-from ask4help.errors import Ask4HelpError
+from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.bounds import mean_upper_bound, success_lower_bound
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.helpers import Ask4HelpHelper
@@ -314,8 +314,6 @@ SELECTIONS = ("auto", "bound", "held-out")
 def resolve_selection(selection: str, thresholds: bool) -> str:
     """``bound`` or ``held-out`` for a ``--selection`` value (``auto``: held-out among thresholded points)."""
     if selection not in SELECTIONS:
-        from ask4help.errors import UnknownChoiceError
-
         raise UnknownChoiceError("--selection", selection, SELECTIONS)
     if selection == "auto":
         return "held-out" if thresholds else "bound"
