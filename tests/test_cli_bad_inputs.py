@@ -112,6 +112,8 @@ CASES = [
     ("train --budget 0 --out {dir}/r8", ["--budget"]),
     ("train --seed -1 --out {dir}/r9", ["--seed"]),
     ("train --reward-configs fancy --out {dir}/r10", ["fancy", "graded"]),
+    ("train --r-step-ask 0.5 --out {dir}/r13", ["--r-step-ask", "<= 0", "0.5"]),
+    ("train --r-init-ask nan --out {dir}/r14", ["--r-init-ask", "finite"]),
     ("train --seq-len 5 --out {dir}/r11", ["seq_len (5) must divide", "64"]),
     ("train --seq-len 0 --out {dir}/r12", ["--seq-len"]),
     ("calibrate --policy {cal_empty} --episodes 0", ["--episodes"]),

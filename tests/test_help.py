@@ -323,7 +323,8 @@ def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
         "model_config": to_dict(AgentConfig())})
     labels, setups = {}, {}
     for name, flags in (("official", ("--no-time-inputs", "--no-action-input")), ("ours", ()),
-                        ("paper", ("--reward-configs", "paper", "--per-config-adv-norm"))):
+                        ("paper", ("--reward-configs", "paper", "--per-config-adv-norm")),
+                        ("steps", ("--r-init-ask", "0", "--r-step-ask", "-0.1"))):
         out = tmp_path / name
         code, stdout, stderr = run_cli("train", "--task", TINY, "--agent", str(agent_file), "--out", str(out),
                                        "--steps", "512", "--envs", "4", "--no-progress", *flags)
@@ -332,7 +333,10 @@ def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
         setups[name] = setup_from_meta(read_checkpoint_meta(out / "model.safetensors"))
         labels[name] = describe_inputs(setups[name])
     assert labels == {"official": "ask4help, official inputs", "ours": "ask4help + elapsed + proposed action",
-                      "paper": "ask4help + elapsed + proposed action, fail costs 1..30, unscaled"}
+                      "paper": "ask4help + elapsed + proposed action, fail costs 1..30, unscaled",
+                      "steps": "ask4help + elapsed + proposed action, ask costs 0 + -0.1/step"}
+    assert (setups["steps"].rewards.r_init_ask, setups["steps"].rewards.r_step_ask) == (0.0, -0.1)
+    assert (setups["ours"].rewards.r_init_ask, setups["ours"].rewards.r_step_ask) == (-1.0, -0.01)
     assert setups["ours"].rewards.fail_costs == graded_fail_costs() and setups["ours"].rewards.scale_by_fail_cost
     assert setups["paper"].rewards.fail_costs == tuple(float(i + 1) for i in range(30))
     assert not setups["paper"].rewards.scale_by_fail_cost
@@ -344,6 +348,7 @@ def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
                          "--reward-configs graded (the run's setup.rewards.fail_costs: 30 values 1..30)"),
                         (("--scale-by-fail-cost",), "--scale-by-fail-cost True (the run's setup.rewards.scale_by_fail_cost: False)"),
                         (("--no-time-inputs",), "--time-inputs False (the run's setup.loop.progress_obs: True)"),
+                        (("--r-step-ask", "-0.1"), "--r-step-ask -0.1 (the run's setup.rewards.r_step_ask: -0.01)"),
                         (("--no-per-config-adv-norm",), "--per-config-adv-norm False (the run's ppo.adv_norm_key: reward_config)"),
                         (("--task", "objectnav"), "--task objectnav (the run's task: objectnav-tiny)")):
         code, _, stderr = run_cli(*common, *flags)

@@ -13,6 +13,7 @@ with the run, or it is refused.
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import replace
 from pathlib import Path
@@ -30,15 +31,19 @@ REWARD_MODES = ("graded", "paper", "roomr", "single")
 DEVICES = ("cpu", "cuda")
 
 
-def _rewards(grid: str | None, scale: bool | None, task=None) -> AskRewardConfig:
+def _rewards(grid: str | None, scale: bool | None, task=None, r_init_ask: float | None = None,
+             r_step_ask: float | None = None) -> AskRewardConfig:
     """The reward configuration of ``--reward-configs grid`` (None: the task's default recipe,
-    ``Task.ask_rewards``, else graded), with ``--scale-by-fail-cost`` applied when given."""
+    ``Task.ask_rewards``, else graded), with ``--scale-by-fail-cost``, ``--r-init-ask`` and
+    ``--r-step-ask`` applied when given."""
     if grid is None:
         rewards = task.default_ask_rewards() if task is not None else AskRewardConfig()
     else:
         rewards = {"graded": AskRewardConfig, "paper": AskRewardConfig.paper, "roomr": AskRewardConfig.roomr,
                    "single": AskRewardConfig.single}[grid]()
-    return rewards if scale is None else replace(rewards, scale_by_fail_cost=scale)
+    given = {k: v for k, v in (("scale_by_fail_cost", scale), ("r_init_ask", r_init_ask), ("r_step_ask", r_step_ask))
+             if v is not None}
+    return replace(rewards, **given) if given else rewards
 
 
 def _resumed_file(resume: Path, recorded: str, given: Path | None, what: str, flag: str) -> Path:
@@ -85,6 +90,10 @@ def train_cmd(
     scale_by_fail_cost: bool = typer.Option(None, help="Divide each episode's rewards by its configuration's fail "
                                                        "cost (same optimal policies, one return range) [default: on "
                                                        "for graded and roomr, off for paper and single]."),
+    r_init_ask: float = typer.Option(None, help="Reward of the first expert step of an episode (the cost of asking "
+                                                "at all; <= 0) [default: the recipe's, -1]."),
+    r_step_ask: float = typer.Option(None, help="Reward of every expert step (the cost of each step of help; <= 0) "
+                                                "[default: the recipe's, -0.01; roomr -0.02]."),
     per_config_adv_norm: bool = typer.Option(None, help="Normalise PPO advantages per reward configuration "
                                                         "(each weighs the same in the gradient) [default: off]."),
     steps: int = typer.Option(None, min=1, help=f"Total env steps over all ranks [default: {HELP_DEFAULTS.total_steps:,}]."),
@@ -134,6 +143,9 @@ def train_cmd(
     if engine is not None and engine not in ENGINES:
         raise UnknownChoiceError("--engine", engine, ENGINES)
     _check_device(device)
+    for flag, value in (("--r-init-ask", r_init_ask), ("--r-step-ask", r_step_ask)):
+        if value is not None and not (math.isfinite(value) and value <= 0.0):
+            raise Ask4HelpError(f"{flag} is a cost: a finite number <= 0, got {value}")
     if seq_len is not None and resume is None:  # before any directory is made
         replace(HELP_DEFAULTS, seq_len=seq_len).validate()
     run_dir = run_directory(out, resume, overwrite, "train")
@@ -143,6 +155,8 @@ def train_cmd(
             ("--reward-configs", "setup.rewards.fail_costs", reward_configs,
              None if reward_configs is None else _rewards(reward_configs, None).fail_costs),
             ("--scale-by-fail-cost", "setup.rewards.scale_by_fail_cost", scale_by_fail_cost, scale_by_fail_cost),
+            ("--r-init-ask", "setup.rewards.r_init_ask", r_init_ask, r_init_ask),
+            ("--r-step-ask", "setup.rewards.r_step_ask", r_step_ask, r_step_ask),
             ("--budget", "setup.loop.budget", budget, budget),
             ("--time-inputs", "setup.loop.progress_obs", time_inputs, time_inputs),
             ("--action-input", "setup.loop.action_obs", action_input, action_input),
@@ -168,7 +182,7 @@ def train_cmd(
             run, frozen, predictor = _new_run(task, agent, ppo,
                                               reward_configs, scale_by_fail_cost, per_config_adv_norm, budget,
                                               success_predictor, time_inputs, action_input, init_from, engine,
-                                              feature_cache)
+                                              feature_cache, r_init_ask, r_step_ask)
             command = command_line()
         else:
             run, frozen, predictor = _resumed_inputs(resume, saved, agent, success_predictor)
@@ -194,7 +208,8 @@ def _check_device(device: str) -> None:
 
 
 def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_adv_norm, budget, success_predictor,
-             time_inputs, action_input, init_from, engine=None, feature_cache=None):
+             time_inputs, action_input, init_from, engine=None, feature_cache=None, r_init_ask=None,
+             r_step_ask=None):
     """``(HelpRun, frozen agent, success predictor)`` for a new run, from its flags."""
     from ask4help.agents.base import weights_checksum
     from ask4help.cli.common import load_agent_or_default
@@ -214,7 +229,7 @@ def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_ad
         predictor = load_success_predictor(success_predictor, name, frozen.belief_size)
     setup = HelpSetup(
         task=name,
-        rewards=_rewards(reward_configs, scale_by_fail_cost, task_obj),
+        rewards=_rewards(reward_configs, scale_by_fail_cost, task_obj, r_init_ask, r_step_ask),
         loop=HelpLoopConfig(budget=budget, progress_obs=True if time_inputs is None else time_inputs,
                             action_obs=True if action_input is None else action_input),
         policy=replace(HelpPolicyConfig(), success_prob_repeat=48 if predictor is not None else 0),

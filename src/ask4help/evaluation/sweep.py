@@ -108,6 +108,9 @@ def describe_inputs(setup: HelpSetup) -> str:
         label += ", fail costs 1..30"
     elif costs != AskRewardConfig().fail_costs:
         label += f", fail costs {min(costs):g}..{max(costs):g}"
+    default = AskRewardConfig()
+    if (setup.rewards.r_init_ask, setup.rewards.r_step_ask) != (default.r_init_ask, default.r_step_ask):
+        label += f", ask costs {setup.rewards.r_init_ask:g} + {setup.rewards.r_step_ask:g}/step"
     return label + ("" if setup.rewards.scale_by_fail_cost else ", unscaled")
 
 
