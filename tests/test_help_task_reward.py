@@ -120,10 +120,19 @@ def test_roomr_recipe_and_task_level_defaults():
     cfg = AskRewardConfig.roomr()
     assert (cfg.r_init_ask, cfg.r_step_ask, cfg.task_reward_weight) == (-0.5, -0.02, 1.0)
     assert cfg.fail_costs == graded_fail_costs() and cfg.scale_by_fail_cost and cfg.r_success == 0.0
-    # no task ships a recipe today: every default is the graded one, without a task term (the RoomR
+    # objectnav ships the per-step recipe; the others the graded one, without a task term (the RoomR
     # recipe made rearrangement's policy over-ask; README, "Rearrangement")
-    for name in ("objectnav", "objectnav-tiny", "rearrangement", TINY):
+    for name in ("objectnav-tiny", "rearrangement", TINY):
         assert get_task(name).ask_rewards is None and get_task(name).default_ask_rewards() == AskRewardConfig()
+    per_step = get_task("objectnav").default_ask_rewards()
+    assert per_step == AskRewardConfig.per_step() and per_step.fail_costs == graded_fail_costs()
+    assert (per_step.r_init_ask, per_step.r_step_ask, per_step.scale_by_fail_cost) == (0.0, -0.1, True)
+    from ask4help.checkpoint import read_checkpoint_meta
+    from ask4help.help.train import setup_from_meta
+    from ask4help.shipped import shipped_checkpoint
+
+    # the shipped default policy was trained with it, by the default command
+    assert setup_from_meta(read_checkpoint_meta(shipped_checkpoint("ask4help_objectnav.safetensors"))).rewards == per_step
     # a task's own recipe (Task.ask_rewards) is the default of `ask4help train --task`
     from ask4help.cli.train import _rewards
 

@@ -244,6 +244,19 @@ class AskRewardConfig:
         return cls(**{"r_init_ask": -0.5, "r_step_ask": -0.02, "task_reward_weight": 1.0, **kwargs})
 
     @classmethod
+    def per_step(cls, **kwargs) -> AskRewardConfig:
+        """The graded fail costs (scaled) with help charged per expert step: r_init_ask = 0,
+        r_step_ask = -0.1, so a failure at fail cost c costs as much as 10 c expert steps
+        (10.2 at i = 0 to 1010 at i = 29). objectnav's recipe (``Task.ask_rewards``).
+
+        Why: the yardstick of help is the expert proportion (expert steps / steps), while the
+        paper's r_init_ask = -1, r_step_ask = -0.01 charges a request 100 expert steps' worth, so
+        its policy learns to ask in few episodes but then for many steps (ObjectNav, train-ask:
+        2.0-21x the takeover oracle's expert proportion from 99% down to 60% success, against
+        1.1-4.1x with this recipe; README, "Rewards and one policy for many users")."""
+        return cls(**{"r_init_ask": 0.0, "r_step_ask": -0.1, **kwargs})
+
+    @classmethod
     def single(cls, fail_cost: float = 10.0) -> AskRewardConfig:
         """The paper's single fixed reward: r_fail = -10, r_init_ask = -1, r_step_ask = -0.01."""
         return cls(fail_costs=(fail_cost,), scale_by_fail_cost=False)

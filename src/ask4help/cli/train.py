@@ -27,7 +27,7 @@ from ask4help.config import ENGINES, AskRewardConfig, HelpLoopConfig, HelpPolicy
 from ask4help.config import HELP_PPO as HELP_DEFAULTS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 
-REWARD_MODES = ("graded", "paper", "roomr", "single")
+REWARD_MODES = ("graded", "per-step", "paper", "roomr", "single")
 DEVICES = ("cpu", "cuda")
 
 
@@ -39,8 +39,8 @@ def _rewards(grid: str | None, scale: bool | None, task=None, r_init_ask: float 
     if grid is None:
         rewards = task.default_ask_rewards() if task is not None else AskRewardConfig()
     else:
-        rewards = {"graded": AskRewardConfig, "paper": AskRewardConfig.paper, "roomr": AskRewardConfig.roomr,
-                   "single": AskRewardConfig.single}[grid]()
+        rewards = {"graded": AskRewardConfig, "per-step": AskRewardConfig.per_step, "paper": AskRewardConfig.paper,
+                   "roomr": AskRewardConfig.roomr, "single": AskRewardConfig.single}[grid]()
     given = {k: v for k, v in (("scale_by_fail_cost", scale), ("r_init_ask", r_init_ask), ("r_step_ask", r_step_ask))
              if v is not None}
     return replace(rewards, **given) if given else rewards
@@ -82,7 +82,10 @@ def train_cmd(
     out: Path = typer.Option(None, parser=path_arg, help="Run directory: config.json, tb/, checkpoints/, model.safetensors. Must be "
                                         "empty or new (see --overwrite)."),
     reward_configs: str = typer.Option(None, help="graded: r_fail = -(1 + m_i), m_i log-spaced 0.02..100, "
-                                                  "30 configurations, one per episode; paper: r_fail = -(i+1), "
+                                                  "30 configurations, one per episode, r_init_ask -1, r_step_ask "
+                                                  "-0.01; per-step: graded with r_init_ask 0, r_step_ask -0.1 "
+                                                  "(help charged per expert step; objectnav's recipe); "
+                                                  "paper: r_fail = -(i+1), "
                                                   "i in 0..29; roomr: the paper's RoomR recipe, graded "
                                                   "with r_init_ask -0.5, r_step_ask -0.02 and the env's own "
                                                   "reward as a dense term; single: r_fail = -10 [default: "
@@ -91,9 +94,9 @@ def train_cmd(
                                                        "cost (same optimal policies, one return range) [default: on "
                                                        "for graded and roomr, off for paper and single]."),
     r_init_ask: float = typer.Option(None, help="Reward of the first expert step of an episode (the cost of asking "
-                                                "at all; <= 0) [default: the recipe's, -1]."),
+                                                "at all; <= 0) [default: the recipe's]."),
     r_step_ask: float = typer.Option(None, help="Reward of every expert step (the cost of each step of help; <= 0) "
-                                                "[default: the recipe's, -0.01; roomr -0.02]."),
+                                                "[default: the recipe's]."),
     per_config_adv_norm: bool = typer.Option(None, help="Normalise PPO advantages per reward configuration "
                                                         "(each weighs the same in the gradient) [default: off]."),
     steps: int = typer.Option(None, min=1, help=f"Total env steps over all ranks [default: {HELP_DEFAULTS.total_steps:,}]."),

@@ -91,7 +91,16 @@ def objectnav_task(name: str) -> Task:
         config=task_config(name),
         noise_actions=(0, 1, 2),  # every action but End (paper Sec. 4.3.3)
         make_batched_engine=_batched_engine(name),
+        # help charged per expert step (AskRewardConfig.per_step): the shipped policy's recipe. The
+        # tiny task, which the learning tests train on, keeps the graded one they were measured with.
+        ask_rewards=_per_step_rewards if name == "objectnav" else None,
     )
+
+
+def _per_step_rewards():
+    from ask4help.config import AskRewardConfig
+
+    return AskRewardConfig.per_step()
 
 
 OBJECTNAV = objectnav_task("objectnav")
