@@ -76,7 +76,9 @@ class LiveServer:
 async def play(live: LiveServer, participant: str, answer=None, stop_after_steps: int | None = None) -> dict:
     """A participant playing every episode over a WebSocket: starts each episode, answers each
     help request with ``answer(live, participant, frame)`` (default: the expert's key). Returns
-    what the page saw: frames (trial, t, asking), episode ends, errors."""
+    what the page saw: frames (trial, t, asking), episode ends, errors. With ``stop_after_steps``
+    the tab closes at the first help request from that step on (``stopped_at``: its step), where
+    the server is waiting for the person, not stepping the agent on."""
     answer = answer or (lambda lv, p, frame: lv.expert_key(p))
     seen = {"frames": [], "ends": [], "errors": [], "joined": None, "finished": False}
     async with websockets.connect(live.ws_url, max_size=2**22) as ws:
@@ -90,8 +92,9 @@ async def play(live: LiveServer, participant: str, answer=None, stop_after_steps
                 await ws.send(json.dumps({"type": "start"}))
             elif kind == "frame":
                 seen["frames"].append((msg["trial"], msg["t"], msg["asking"]))
-                if stop_after_steps is not None and msg["t"] >= stop_after_steps:
-                    return seen  # the tab closes mid-episode
+                if stop_after_steps is not None and msg["t"] >= stop_after_steps and msg["asking"]:
+                    seen["stopped_at"] = msg["t"]  # the server waits for this step's key:
+                    return seen  # the tab closes mid-episode, with exactly t steps taken
                 if msg["asking"]:
                     key = await asyncio.to_thread(answer, live, participant, msg)
                     await ws.send(json.dumps({"type": "key", "key": key, "trial": msg["trial"], "t": msg["t"]}))

@@ -151,23 +151,24 @@ def test_untrusted_messages_are_refused_and_change_nothing(study, tmp_path):
 def test_closed_tab_resumes_the_episode_and_a_stopped_server_aborts_it(study, tmp_path):
     db_path = tmp_path / "trials.sqlite"
     with LiveServer(study, db_path) as live:
-        first = asyncio.run(play(live, "p1", stop_after_steps=3))  # the tab closes at step 3
+        first = asyncio.run(play(live, "p1", stop_after_steps=3))  # the tab closes at a request from step 3 on
+        k = first["stopped_at"]
         (trial,) = live.db.trials()
-        assert trial["status"] == "running" and len(live.db.steps(trial["id"])) == 3
+        assert trial["status"] == "running" and len(live.db.steps(trial["id"])) == k
         again = asyncio.run(play(live, "p1"))  # the page is reopened
         assert again["joined"]["episode_index"] == 0
-        assert again["frames"][0][:2] == (trial["id"], 3), "the episode did not resume where it was"
+        assert again["frames"][0][:2] == (trial["id"], k), "the episode did not resume where it was"
         trials = live.db.trials()
         assert len(trials) == 2 and all(t["status"] == "complete" for t in trials)
         steps = _check_trial_steps(live.db, trials[0])
         seen = [f for f in first["frames"] + again["frames"] if f[0] == trials[0]["id"]]
-        assert [f[1] for f in seen] == [0, 1, 2, 3] + list(range(3, len(steps)))
+        assert [f[1] for f in seen] == list(range(k + 1)) + list(range(k, len(steps)))
         assert trials[0]["metrics"] == trials[0]["expert_metrics"]  # resuming changed nothing
-        asyncio.run(play(live, "p2", stop_after_steps=2))
+        k2 = asyncio.run(play(live, "p2", stop_after_steps=2))["stopped_at"]
     # the server stopped with p2 mid-episode: a clean abort, the steps taken kept
     with LiveServer(study, db_path) as live:
         (t2,) = [t for t in live.db.trials() if t["participant"] == "p2"]
-        assert t2["status"] == "aborted" and "stopped" in t2["abort_reason"] and len(live.db.steps(t2["id"])) == 2
+        assert t2["status"] == "aborted" and "stopped" in t2["abort_reason"] and len(live.db.steps(t2["id"])) == k2
         # a crash leaves a trial running: the next server aborts it when it starts
         crashed = live.db.start_trial(participant="p2", episode_index=1, task="objectnav", split="val", scene="val-0",
                                       episode_id="val-0/2", episode_ref={"list_index": 2}, seed=1, reward_config=22,
