@@ -349,10 +349,15 @@ def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
                         (("--scale-by-fail-cost",), "--scale-by-fail-cost True (the run's setup.rewards.scale_by_fail_cost: False)"),
                         (("--no-time-inputs",), "--time-inputs False (the run's setup.loop.progress_obs: True)"),
                         (("--r-step-ask", "-0.1"), "--r-step-ask -0.1 (the run's setup.rewards.r_step_ask: -0.01)"),
+                        (("--reward-configs", "paper", "--r-init-ask", "0"), "--r-init-ask 0.0 (the run's setup.rewards.r_init_ask: -1.0)"),
                         (("--no-per-config-adv-norm",), "--per-config-adv-norm False (the run's ppo.adv_norm_key: reward_config)"),
                         (("--task", "objectnav"), "--task objectnav (the run's task: objectnav-tiny)")):
         code, _, stderr = run_cli(*common, *flags)
         assert code == 2 and len(stderr.strip().splitlines()) == 1 and word in stderr, (flags, stderr)
+    # per-step and graded share their fail costs: the ask costs a recipe names are checked too
+    code, _, stderr = run_cli("train", "--resume", str(tmp_path / "ours"), "--no-progress", "--reward-configs", "per-step")
+    assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
+    assert "--reward-configs per-step (r_init_ask 0, r_step_ask -0.1; the run's: -1, -0.01)" in stderr
     before = (tmp_path / "paper" / "model.safetensors").read_bytes()
     code, _, stderr = run_cli(*common, "--reward-configs", "paper", "--agent", str(agent_file))
     assert code == 0, stderr  # the run had finished: nothing to do, nothing changed

@@ -170,6 +170,14 @@ def train_cmd(
             ("--feature-cache", "feature_cache", None if feature_cache is None else ("on" if feature_cache else "off"),
              feature_cache)) if shown is not None}
         saved, meta = resumed_run(resume, HelpRun, task, steps, envs, seed, checkpoint_every, given)
+        if reward_configs is not None:  # the recipe also names ask costs (per-step and graded share fail costs)
+            implied = _rewards(reward_configs, None, None, r_init_ask, r_step_ask)
+            had = saved.setup.rewards
+            if (implied.r_init_ask, implied.r_step_ask) != (had.r_init_ask, had.r_step_ask):
+                raise Ask4HelpError(f"--resume {resume}: the run was started otherwise: --reward-configs "
+                                    f"{reward_configs} (r_init_ask {implied.r_init_ask:g}, r_step_ask "
+                                    f"{implied.r_step_ask:g}; the run's: {had.r_init_ask:g}, {had.r_step_ask:g}); "
+                                    "leave it out to continue the run as it was started")
         task = saved.task
     task = task or "objectnav"
     task_obj = get_task(task)  # validates the task (a name or module:attribute, recorded as given)
