@@ -253,7 +253,8 @@ class AskRewardConfig:
         paper's r_init_ask = -1, r_step_ask = -0.01 charges a request 100 expert steps' worth, so
         its policy learns to ask in few episodes but then for many steps (ObjectNav, train-ask:
         2.0-21x the takeover oracle's expert proportion from 99% down to 60% success, against
-        1.1-4.1x with this recipe; README, "Rewards and one policy for many users")."""
+        1.1-4.1x with this recipe at 1.5M frames and 0.7-4.4x at 3M, the shipped default; README,
+        "Why help is charged per step on ObjectNav")."""
         return cls(**{"r_init_ask": 0.0, "r_step_ask": -0.1, **kwargs})
 
     @classmethod
