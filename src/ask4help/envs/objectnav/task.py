@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-from ask4help.config import AgentConfig, ObjectNavConfig
+from ask4help.config import AgentConfig, AskRewardConfig, ObjectNavConfig
 from ask4help.envs.objectnav.scenes import SPLITS
 from ask4help.envs.registry import task_config
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
@@ -93,14 +93,8 @@ def objectnav_task(name: str) -> Task:
         make_batched_engine=_batched_engine(name),
         # help charged per expert step (AskRewardConfig.per_step): the shipped policy's recipe. The
         # tiny task, which the learning tests train on, keeps the graded one they were measured with.
-        ask_rewards=_per_step_rewards if name == "objectnav" else None,
+        ask_rewards=AskRewardConfig.per_step if name == "objectnav" else None,
     )
-
-
-def _per_step_rewards():
-    from ask4help.config import AskRewardConfig
-
-    return AskRewardConfig.per_step()
 
 
 OBJECTNAV = objectnav_task("objectnav")
