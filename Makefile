@@ -12,6 +12,7 @@ $(STAMP): requirements-lock.txt pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -r requirements-lock.txt
 	$(BIN)/pip install --quiet --no-deps -e .
+	$(BIN)/python -c "from ask4help.rl.gru_kernel import main; main()"
 	@touch $(STAMP)
 
 demo: $(STAMP)

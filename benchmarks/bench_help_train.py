@@ -14,8 +14,9 @@ BREAKDOWN=0 to skip part 2; ENVS=N adds a batched row with --envs N; BEFORE=DIR 
 code in DIR/src, e.g. `git archive` of the commit before the batched loop, run with this venv;
 SB3=1 adds stable-baselines3's PPO on the same help env, below; SEQ_LEN=L adds `--seq-len L` to the
 ENVS row and gives the breakdown's batched columns chunked replay; NOCACHE=1 adds a batched row with
-`--no-feature-cache`). Pin it with `taskset -c 1` to
-measure one core.
+`--no-feature-cache`; KERNEL=1 adds a batched row and breakdown columns with
+ASK4HELP_GRU_KERNEL=python, the pure-torch masked GRU instead of the compiled one of
+`rl/gru_kernel.py`). Pin it with `taskset -c 1` to measure one core.
 
 3. The reference a new user would reach for (SB3=1, in the same run): stable-baselines3's PPO
    (``MultiInputPolicy``: an MLP, no recurrence; 16 ``DummyVecEnv`` envs, rollout 64, batch 256,
@@ -59,10 +60,11 @@ def machine() -> str:
     return f"{model}, nproc {os.cpu_count()}, {cores} core(s) available to this process, {platform.python_version()}"
 
 
-def end_to_end(flags: list[str], frames: int, src: str | None = None) -> tuple[float, float]:
+def end_to_end(flags: list[str], frames: int, src: str | None = None,
+               extra_env: dict[str, str] | None = None) -> tuple[float, float]:
     """(frames/s wall-clock with start-up, the trainer's perf/fps) of `ask4help train FLAGS` (with the
-    code in ``src`` first on the path when given)."""
-    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    code in ``src`` first on the path when given, and ``extra_env`` in its environment)."""
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", **(extra_env or {}))
     if src is not None:
         env["PYTHONPATH"] = src
     with tempfile.TemporaryDirectory() as tmp:
@@ -91,10 +93,19 @@ class Timer:
 
 
 def breakdown(engine: str, num_envs: int, updates: int = 8, seq_len: int | None = None,
-              feature_cache: bool = True) -> dict[str, float]:
+              feature_cache: bool = True, gru: str = "auto") -> dict[str, float]:
     """Seconds per 1,000 frames in each part of a training iteration (default settings but ``num_envs``
     and ``seq_len``; the batched engine with the agent's feature cache, as `ask4help train` runs it,
-    unless ``feature_cache`` is False)."""
+    unless ``feature_cache`` is False; ``gru``: the masked GRU's mode, rl/gru_kernel.py)."""
+    import torch
+
+    from ask4help.rl import gru_kernel
+
+    with gru_kernel.use(gru):
+        return _breakdown(engine, num_envs, updates, seq_len, feature_cache)
+
+
+def _breakdown(engine, num_envs, updates, seq_len, feature_cache):
     import torch
 
     from ask4help.cli.common import load_agent_or_default
@@ -181,19 +192,28 @@ def main() -> None:
     print(f"\n`ask4help train --task {TASK}` (its defaults), {FRAMES:,} frames each, same run, median of "
           f"{REPEATS} interleaved runs:\n")
     print("| command | frames/s, wall-clock incl. start-up | frames/s, training loop (perf/fps) |\n|---|---|---|")
-    runs = [("--engine reference", ["--engine", "reference"], None), ("--engine batched", ["--engine", "batched"], None)]
+    kernel = os.environ.get("KERNEL") == "1"
+    runs = [("--engine reference", ["--engine", "reference"], None, None),
+            ("--engine batched", ["--engine", "batched"], None, None)]
+    if kernel:
+        runs.append(("--engine batched, ASK4HELP_GRU_KERNEL=python", ["--engine", "batched"], None,
+                     {"ASK4HELP_GRU_KERNEL": "python"}))
     if os.environ.get("NOCACHE") == "1":
-        runs.append(("--engine batched --no-feature-cache", ["--engine", "batched", "--no-feature-cache"], None))
+        runs.append(("--engine batched --no-feature-cache", ["--engine", "batched", "--no-feature-cache"], None, None))
     if os.environ.get("ENVS"):
         extra = ["--seq-len", str(SEQ_LEN)] if SEQ_LEN else []
         runs.append((" ".join(["--engine batched --envs", os.environ["ENVS"], *extra]),
-                     ["--engine", "batched", "--envs", os.environ["ENVS"], *extra], None))
+                     ["--engine", "batched", "--envs", os.environ["ENVS"], *extra], None, None))
+        if kernel:
+            runs.append((" ".join(["--engine batched --envs", os.environ["ENVS"], *extra, ", ASK4HELP_GRU_KERNEL=python"]),
+                         ["--engine", "batched", "--envs", os.environ["ENVS"], *extra], None,
+                         {"ASK4HELP_GRU_KERNEL": "python"}))
     if os.environ.get("BEFORE"):
-        runs.insert(0, (f"before this branch ({os.environ['BEFORE']})", [], str(Path(os.environ["BEFORE"]) / "src")))
-    samples: dict[str, list] = {name: [] for name, _, _ in runs}
+        runs.insert(0, (f"before this branch ({os.environ['BEFORE']})", [], str(Path(os.environ["BEFORE"]) / "src"), None))
+    samples: dict[str, list] = {name: [] for name, _, _, _ in runs}
     for _ in range(REPEATS):
-        for name, flags, src in runs:
-            samples[name].append(end_to_end(flags, FRAMES, src))
+        for name, flags, src, extra_env in runs:
+            samples[name].append(end_to_end(flags, FRAMES, src, extra_env))
     rows = {name: tuple(float(np.median([x[i] for x in v])) for i in (0, 1)) for name, v in samples.items()}
     for name in rows:
         print(f"| {name} | {rows[name][0]:,.0f} | {rows[name][1]:,.0f} |", flush=True)
@@ -212,15 +232,18 @@ def main() -> None:
     envs = int(os.environ.get("ENVS", 64))
     print(f"\nWhere the time goes (ms per 1,000 frames, default settings at 16 and {envs} envs, 8 updates after a "
           f"warm-up; the median of {REPEATS} runs; share: of that column's total):\n")
-    cols = [(e, n) for n in (16, envs) for e in ("reference", "batched")]
+    cols = [(e, n, "auto") for n in (16, envs) for e in ("reference", "batched")]
+    if kernel:  # the batched columns again with the pure-torch GRU
+        cols = [c for n in (16, envs) for c in (("batched", n, "python"), ("batched", n, "auto"))]
     if SEQ_LEN:
         print(f"(batched columns: --seq-len {SEQ_LEN})\n")
     tries: dict = {c: [] for c in cols}
     for _ in range(REPEATS):
         for c in cols:
-            tries[c].append(breakdown(*c, seq_len=SEQ_LEN if c[0] == "batched" else None))
+            tries[c].append(breakdown(c[0], c[1], seq_len=SEQ_LEN if c[0] == "batched" else None, gru=c[2]))
     parts = {c: sorted(v, key=lambda p: p["total"])[len(v) // 2] for c, v in tries.items()}  # the median run
-    print("| part | " + " | ".join(f"{e} x{n} (share)" for e, n in cols) + " |\n|---|" + "---|" * len(cols))
+    label = {"auto": "", "python": ", pure-torch GRU"}
+    print("| part | " + " | ".join(f"{e} x{n}{label[g]} (share)" for e, n, g in cols) + " |\n|---|" + "---|" * len(cols))
     for name in parts[cols[0]]:
         cells = [f"{1000 * parts[c][name]:,.1f} ({100 * parts[c][name] / parts[c]['total']:.0f}%)" for c in cols]
         print(f"| {name} | " + " | ".join(cells) + " |")

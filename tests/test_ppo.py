@@ -93,10 +93,18 @@ def test_every_real_policy_gru_takes_the_unrolled_path():
 @pytest.mark.parametrize("num_layers", [1, 2])
 @pytest.mark.parametrize("pattern", ["none", "first_only", "random", "all"])
 def test_masked_gru_equals_per_step_reference(pattern, num_layers, monkeypatch):
-    """masked_gru equals a step-by-step reference (outputs, final state and gradients) on each of
-    its three branches; a spy on _unrolled_gru and a count of the nn.GRU calls prove which branch ran."""
+    """masked_gru's pure-torch path (ASK4HELP_GRU_KERNEL=python; the compiled kernel has its own
+    tests in test_gru_kernel.py) equals a step-by-step reference (outputs, final state and
+    gradients) on each of its three branches; a spy on _unrolled_gru and a count of the nn.GRU
+    calls prove which branch ran."""
     import ask4help.rl.recurrent as recurrent
+    from ask4help.rl import gru_kernel
 
+    with gru_kernel.use("python"):
+        _check_torch_paths(pattern, num_layers, monkeypatch, recurrent)
+
+
+def _check_torch_paths(pattern, num_layers, monkeypatch, recurrent):
     torch.manual_seed(0)
     T, B, F, H = 9, 5, 4, 6
     gru = nn.GRU(F, H, num_layers=num_layers)

@@ -5,16 +5,21 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from ask4help.rl import gru_kernel
+
 
 def masked_gru(gru: nn.GRU, x: torch.Tensor, state: torch.Tensor,
                episode_start: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Run ``gru`` over ``x`` (T, B, F) from ``state`` (L, B, H), zeroing the state of env ``b``
     before step ``t`` wherever ``episode_start[t, b]`` is 1.
 
-    Fast path: when no episode starts after t=0 (always true for T=1 acting), the whole sequence
-    is one ``nn.GRU`` call. Otherwise the sequence is cut at every time step where SOME env starts
-    an episode and each piece is one call (the loop is over T only; B stays vectorised).
-    Returns ``(out (T, B, H), new_state (L, B, H))``.
+    Paths, in order: a float32 CPU sequence of more than one step (a training replay) of a
+    one-layer GRU runs on the compiled kernel of :mod:`ask4help.rl.gru_kernel` when it is built;
+    when no episode starts after t=0 (always true for T=1 acting), the whole sequence is one
+    ``nn.GRU`` call; a one-layer GRU is unrolled in torch (:func:`_unrolled_gru`); otherwise the
+    sequence is cut at every time step where SOME env starts an episode and each piece is one
+    call (the loop is over T only; B stays vectorised). All give the same values (to float
+    rounding) and gradients. Returns ``(out (T, B, H), new_state (L, B, H))``.
     """
     if gru.batch_first:
         raise ValueError("masked_gru expects a time-major GRU (batch_first=False)")
@@ -22,6 +27,8 @@ def masked_gru(gru: nn.GRU, x: torch.Tensor, state: torch.Tensor,
         raise ValueError(f"masked_gru: x must be (T, B, F) and episode_start (T, B); "
                          f"got {tuple(x.shape)} and {tuple(episode_start.shape)}")
     keep = 1.0 - episode_start.to(dtype=state.dtype)  # (T, B)
+    if gru_kernel.applies(x, state, gru) and gru_kernel.kernel() is not None:
+        return gru_kernel.masked_gru_compiled(gru, x, state, keep)
     T = x.shape[0]
     starts = episode_start[1:].reshape(T - 1, -1).any(dim=1) if T > 1 else None
     if starts is None or not bool(starts.any()):

@@ -1,0 +1,146 @@
+"""The compiled masked GRU (rl/gru_kernel.py, rl/csrc/masked_gru.cpp): it builds on this machine,
+equals the pure-torch path (values and gradients) on every episode-start pattern, is the path
+training takes, and falls back (auto) or fails (cpp) clearly when it cannot be built."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+import ask4help.rl.gru_kernel as gru_kernel
+from ask4help.errors import Ask4HelpError
+from ask4help.rl.recurrent import masked_gru
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_kernel_builds_here():
+    """The set-up (make) builds it: a missing compiler or ninja must fail here, not slow CI silently."""
+    with gru_kernel.use("cpp"):
+        assert gru_kernel.kernel() is not None
+
+
+def _starts(pattern, T, B, gen):
+    if pattern == "none":
+        return torch.zeros(T, B, dtype=torch.bool)
+    if pattern == "first_only":
+        s = torch.zeros(T, B, dtype=torch.bool)
+        s[0, ::2] = True
+        return s
+    if pattern == "all":
+        return torch.ones(T, B, dtype=torch.bool)
+    s = torch.rand(T, B, generator=gen) < 0.2
+    s[T - 1, 0] = True
+    return s
+
+
+@pytest.mark.parametrize("pattern", ["none", "first_only", "random", "all"])
+@pytest.mark.parametrize("shape", [(2, 1, 3, 5), (17, 6, 9, 12), (64, 4, 40, 128)])
+def test_kernel_equals_torch_path(pattern, shape, monkeypatch):
+    T, B, F, H = shape
+    gen = torch.Generator().manual_seed(T * 100 + B)
+    torch.manual_seed(T + B)
+    gru = nn.GRU(F, H)
+    x = torch.randn(T, B, F, generator=gen)
+    h0 = torch.randn(1, B, H, generator=gen)
+    starts = _starts(pattern, T, B, gen)
+    w_out, w_h = torch.randn(T, B, H, generator=gen), torch.randn(1, B, H, generator=gen)
+
+    calls = []
+    real = gru_kernel.masked_gru_compiled
+    monkeypatch.setattr(gru_kernel, "masked_gru_compiled", lambda *a: calls.append(1) or real(*a))
+
+    def run(mode):
+        xa, ha = x.clone().requires_grad_(), h0.clone().requires_grad_()
+        with gru_kernel.use(mode):
+            out, h = masked_gru(gru, xa, ha, starts)
+        loss = (out * w_out).sum() + (h * w_h).sum()
+        grads = torch.autograd.grad(loss, [xa, ha, *gru.parameters()])
+        return out.detach(), h.detach(), grads
+
+    ref = run("python")
+    assert not calls
+    got = run("cpp")
+    assert len(calls) == 1  # the kernel ran, whatever the pattern
+    torch.testing.assert_close(got[0], ref[0], rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(got[1], ref[1], rtol=1e-5, atol=1e-6)
+    names = ["x", "h0", "weight_ih", "weight_hh", "bias_ih", "bias_hh"]
+    for name, g, r in zip(names, got[2], ref[2]):
+        torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-5, msg=lambda m, n=name: f"grad of {n}: {m}")
+
+
+def test_kernel_is_deterministic():
+    torch.manual_seed(0)
+    gru = nn.GRU(8, 16)
+    x, h0 = torch.randn(20, 3, 8, requires_grad=True), torch.randn(1, 3, 16)
+    starts = torch.rand(20, 3) < 0.2
+    with gru_kernel.use("cpp"):
+        a = masked_gru(gru, x, h0, starts)[0]
+        ga = torch.autograd.grad(a.sum(), [x, gru.weight_hh_l0])
+        b = masked_gru(gru, x, h0, starts)[0]
+        gb = torch.autograd.grad(b.sum(), [x, gru.weight_hh_l0])
+    assert torch.equal(a, b) and all(torch.equal(u, v) for u, v in zip(ga, gb))
+
+
+def test_kernel_leaves_other_calls_to_torch(monkeypatch):
+    """One-step acting, float64, and two-layer GRUs keep the torch path."""
+    calls = []
+    monkeypatch.setattr(gru_kernel, "masked_gru_compiled", lambda *a: calls.append(1))
+    gru = nn.GRU(4, 6)
+    with gru_kernel.use("cpp"):
+        masked_gru(gru, torch.randn(1, 2, 4), torch.zeros(1, 2, 6), torch.zeros(1, 2, dtype=torch.bool))
+        masked_gru(gru.double(), torch.randn(5, 2, 4, dtype=torch.float64), torch.zeros(1, 2, 6, dtype=torch.float64),
+                   torch.ones(5, 2, dtype=torch.bool))
+        masked_gru(nn.GRU(4, 6, num_layers=2), torch.randn(5, 2, 4), torch.zeros(2, 2, 6),
+                   torch.ones(5, 2, dtype=torch.bool))
+    assert not calls
+
+
+def test_training_replay_takes_the_kernel(monkeypatch):
+    """The Ask4Help policy's and the agent's recurrent replay (T > 1) go through the kernel."""
+    from ask4help.agents.registry import build_agent
+    from ask4help.envs import make_task_env
+
+    calls = []
+    real = gru_kernel.masked_gru_compiled
+    monkeypatch.setattr(gru_kernel, "masked_gru_compiled", lambda *a: calls.append(1) or real(*a))
+    agent = build_agent(make_task_env("objectnav-tiny", "val"))
+    with gru_kernel.use("auto"):
+        x = torch.randn(8, 2, agent.gru.input_size)
+        masked_gru(agent.gru, x, torch.zeros(1, 2, agent.gru.hidden_size), torch.zeros(8, 2, dtype=torch.bool))
+    assert calls == [1]
+
+
+def test_build_failure_falls_back_or_fails_clearly(monkeypatch, capsys):
+    def broken():
+        raise RuntimeError("Error building extension 'ask4help_masked_gru'\nlong compiler log")
+
+    monkeypatch.setattr(gru_kernel, "_module", None)
+    monkeypatch.setattr(gru_kernel, "_failure", None)
+    monkeypatch.setattr(gru_kernel, "_warned", False)
+    monkeypatch.setattr(gru_kernel, "_build", broken)
+    with gru_kernel.use("auto"):
+        assert gru_kernel.kernel() is None
+        assert gru_kernel.kernel() is None  # said once
+        torch.manual_seed(0)
+        gru = nn.GRU(3, 4)
+        out, _ = masked_gru(gru, torch.randn(6, 2, 3), torch.zeros(1, 2, 4), torch.ones(6, 2, dtype=torch.bool))
+        assert out.shape == (6, 2, 4)  # the pure-torch path served it
+    err = capsys.readouterr().err
+    assert err.count("could not be built") == 1 and "Error building extension" in err
+    assert "long compiler log" not in err and len(err.strip().splitlines()) == 1
+    with gru_kernel.use("cpp"), pytest.raises(Ask4HelpError, match="could not be built"):
+        gru_kernel.kernel()
+
+
+def test_bad_mode_is_one_clear_error(monkeypatch):
+    monkeypatch.setenv(gru_kernel.ENV_VAR, "fast")
+    with pytest.raises(Ask4HelpError, match="expected one of auto, cpp, python"):
+        gru_kernel.mode()
