@@ -144,3 +144,43 @@ def test_bad_mode_is_one_clear_error(monkeypatch):
     monkeypatch.setenv(gru_kernel.ENV_VAR, "fast")
     with pytest.raises(Ask4HelpError, match="expected one of auto, cpp, python"):
         gru_kernel.mode()
+
+
+def test_one_step_calls_take_the_kernel_only_while_acting(monkeypatch):
+    """Evaluation acts on the torch path (its numbers stay those bits); a trainer's rollout, inside
+    acting(), on the kernel, with the same values to float rounding."""
+    calls = []
+    real = gru_kernel.masked_gru_compiled
+    monkeypatch.setattr(gru_kernel, "masked_gru_compiled", lambda *a: calls.append(1) or real(*a))
+    torch.manual_seed(0)
+    gru = nn.GRU(10, 16)
+    x, h0 = torch.randn(1, 5, 10), torch.randn(1, 5, 16)
+    start = torch.tensor([[True, False, False, True, False]])
+    with torch.no_grad(), gru_kernel.use("cpp"):
+        ref = masked_gru(gru, x, h0, start)
+        assert not calls
+        with gru_kernel.acting():
+            got = masked_gru(gru, x, h0, start)
+        assert calls == [1]
+    for g, r in zip(got, ref):
+        torch.testing.assert_close(g, r, rtol=1e-5, atol=1e-6)
+
+
+def test_ppo_rollout_acts_on_the_kernel(monkeypatch):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec
+
+    from ask4help.rl.ppo import PPOConfig, PPOTrainer
+
+    calls = []
+    real = gru_kernel.masked_gru_compiled
+    monkeypatch.setattr(gru_kernel, "masked_gru_compiled", lambda *a: calls.append(a[1].shape[0]) or real(*a))
+    cfg = PPOConfig(total_steps=64, num_envs=4, num_steps=8, log_every=0, checkpoint_every=0, seed=0)
+    tr = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3), make_vec(lambda: MemoryEnv(3, 3, 6), 4, "NextStep"), cfg)
+    with gru_kernel.use("cpp"):
+        tr.collect_rollout()
+    tr.close()
+    assert calls and set(calls) == {1} and len(calls) >= cfg.num_steps

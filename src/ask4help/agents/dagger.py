@@ -48,6 +48,7 @@ from ask4help.agents.registry import AGENT_KIND
 from ask4help.checkpoint import atomic_write_bytes, observation_spec, save_checkpoint
 from ask4help.config import AgentConfig, DAggerConfig, to_dict
 from ask4help.errors import Ask4HelpError
+from ask4help.rl import gru_kernel
 from ask4help.rl.ppo import default_obs_to_tensor, seed_everything
 from ask4help.shipped import record_path
 from ask4help.tasks import get_task
@@ -157,7 +158,7 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
             batch = _stack(obs)
             b_obs.append(batch)
             b_starts.append(starts.copy())
-            with torch.no_grad():
+            with torch.no_grad(), gru_kernel.acting():
                 out = agent.step(to_tensor(batch, "cpu"), state, torch.as_tensor(starts))
                 state = out.state
                 sampled = torch.distributions.Categorical(logits=out.logits).sample().numpy()

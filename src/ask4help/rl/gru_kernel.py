@@ -22,8 +22,10 @@ every process, rebuilt when the source changes). ``ASK4HELP_GRU_KERNEL`` chooses
 - ``cpp``: it must build; a failure is an error.
 - ``python``: never build or use it.
 
-It serves float32 CPU tensors with more than one time step; everything else (CUDA, float64,
-acting one step at a time) keeps the torch path. :func:`main` builds it and says whether it is
+It serves float32 CPU tensors with more than one time step, and one-step calls inside
+:func:`acting` (the trainers' rollouts: a one-step ``nn.GRU`` call on CPU took ~260 us at 16
+envs, the kernel a fraction of that); everything else (CUDA, float64, acting one step at a time
+in evaluation, whose numbers stay those of the torch path bit for bit) keeps the torch path. :func:`main` builds it and says whether it is
 in use (``make`` runs it at set-up: ``python -c "from ask4help.rl.gru_kernel import main; main()"``).
 """
 
@@ -46,6 +48,7 @@ SOURCE = Path(__file__).with_name("csrc") / "masked_gru.cpp"
 
 _lock = threading.Lock()
 _mode_override: str | None = None
+_acting = 0  # > 0 inside acting(): one-step calls take the kernel too
 _module = None  # the built extension, once loaded
 _failure: str | None = None  # why it could not be built (auto mode), once known
 _warned = False
@@ -76,6 +79,18 @@ def use(new_mode: str) -> Iterator[None]:
         yield
     finally:
         _mode_override = old
+
+
+@contextmanager
+def acting() -> Iterator[None]:
+    """Let one-step calls (a rollout acting one step at a time) take the kernel too. The trainers
+    wrap their rollouts in it; evaluation does not, so its numbers stay the torch path's."""
+    global _acting
+    _acting += 1
+    try:
+        yield
+    finally:
+        _acting -= 1
 
 
 def _build():
@@ -126,9 +141,9 @@ def kernel():
 
 def applies(x: torch.Tensor, state: torch.Tensor, gru: torch.nn.GRU) -> bool:
     """Whether the kernel serves this call: a one-layer biased unidirectional GRU, float32 on CPU,
-    more than one step (the caller checks the layout)."""
+    more than one step or inside :func:`acting` (the caller checks the layout)."""
     w = gru.weight_hh_l0
-    return (x.shape[0] > 1 and x.device.type == "cpu" and x.dtype == torch.float32
+    return ((x.shape[0] > 1 or _acting > 0) and x.device.type == "cpu" and x.dtype == torch.float32
             and state.dtype == torch.float32 and w.dtype == torch.float32 and w.device.type == "cpu"
             and gru.num_layers == 1 and gru.bias and not gru.bidirectional and gru.proj_size == 0)
 
@@ -155,8 +170,13 @@ def masked_gru_compiled(gru: torch.nn.GRU, x: torch.Tensor, state: torch.Tensor,
     (T, B) before each step, on the compiled kernel (call :func:`kernel` first). Returns
     ``(out (T, B, H), new_state (1, B, H))`` as :func:`ask4help.rl.recurrent.masked_gru`."""
     gi = torch.nn.functional.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)  # (T, B, 3H): one matmul
-    out = _MaskedGRUFunction.apply(gi, state[0], keep.to(torch.float32).contiguous(),
-                                   gru.weight_hh_l0, gru.bias_hh_l0)
+    keep = keep.to(torch.float32).contiguous()
+    if not (torch.is_grad_enabled() and (gi.requires_grad or state.requires_grad)):
+        with torch.no_grad():  # acting or a refresh: the forward alone, nothing kept for a backward
+            out = _module.forward(gi.contiguous(), state[0].contiguous(), keep,
+                                  gru.weight_hh_l0.contiguous(), gru.bias_hh_l0.contiguous())[0]
+        return out, out[-1:]
+    out = _MaskedGRUFunction.apply(gi, state[0], keep, gru.weight_hh_l0, gru.bias_hh_l0)
     return out, out[-1:]
 
 
@@ -174,4 +194,4 @@ def main() -> None:
         print("ask4help: the compiled masked GRU is built and in use")
 
 
-__all__ = ["ENV_VAR", "GRUKernelError", "MODES", "applies", "kernel", "masked_gru_compiled", "mode", "use"]
+__all__ = ["ENV_VAR", "GRUKernelError", "MODES", "acting", "applies", "kernel", "masked_gru_compiled", "mode", "use"]

@@ -42,7 +42,7 @@ from torch.distributions import Categorical
 from ask4help.checkpoint import atomic_write_bytes, observation_spec, save_checkpoint
 from ask4help.config import PPOConfig
 from ask4help.errors import Ask4HelpError
-from ask4help.rl import trainer_state
+from ask4help.rl import gru_kernel, trainer_state
 from ask4help.rl.autoreset import AutoresetAdapter
 from ask4help.rl.buffer import RolloutBuffer, group_normalized, masked_mean, masked_moments
 from ask4help.rl.collective import Local
@@ -169,7 +169,13 @@ class PPOTrainer:
     # ----------------------------------------------------------------- rollout
     @torch.no_grad()
     def collect_rollout(self) -> RolloutBuffer:
-        """Run ``num_steps`` batched steps and return the buffer with advantages and returns."""
+        """Run ``num_steps`` batched steps and return the buffer with advantages and returns (the
+        one-step GRU calls of the policy, and of a frozen agent inside the envs, on the compiled
+        kernel: :func:`ask4help.rl.gru_kernel.acting`)."""
+        with gru_kernel.acting():
+            return self._collect_rollout()
+
+    def _collect_rollout(self) -> RolloutBuffer:
         cfg, dev = self.cfg, self.device
         obs_t = self.obs_to_tensor(self.next_obs)
         buf = RolloutBuffer.empty(cfg.num_steps, cfg.num_envs, obs_t, self.state, dev,
