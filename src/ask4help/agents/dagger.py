@@ -49,7 +49,7 @@ from ask4help.checkpoint import atomic_write_bytes, observation_spec, save_check
 from ask4help.config import AgentConfig, DAggerConfig, to_dict
 from ask4help.errors import Ask4HelpError
 from ask4help.rl import gru_kernel
-from ask4help.rl.ppo import default_obs_to_tensor, seed_everything
+from ask4help.rl.ppo import default_obs_to_tensor, make_adam, seed_everything
 from ask4help.shipped import record_path
 from ask4help.tasks import get_task
 from ask4help.threads import limit_torch_threads
@@ -119,7 +119,7 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
     else:
         agent = task.new_agent(envs[0], agent_cfg)
     to_tensor = task.obs_to_tensor or default_obs_to_tensor
-    opt = torch.optim.Adam(agent.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
+    opt = make_adam(agent.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
     rng = np.random.default_rng([cfg.seed, 2022])
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
