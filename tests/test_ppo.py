@@ -513,3 +513,23 @@ def test_text_observations_need_an_obs_to_tensor_and_survive_checkpoints(tmp_pat
     assert again.global_step == 128 and list(again.next_obs["mission"]) == ["pick the cued arm"] * 2
     again.train(progress=False)
     assert (tmp_path / "model.safetensors").is_file()
+
+
+def test_make_adam_is_fused_on_cpu_and_steps_like_adam():
+    """The trainers' Adam is torch's fused kernel on CPU, with the for-loop Adam's update to float
+    rounding."""
+    from ask4help.rl.ppo import make_adam
+
+    torch.manual_seed(0)
+    a, b = nn.Linear(5, 3), nn.Linear(5, 3)
+    b.load_state_dict(a.state_dict())
+    fused, plain = make_adam(a.parameters(), lr=1e-2, eps=1e-5), torch.optim.Adam(b.parameters(), lr=1e-2, eps=1e-5)
+    assert fused.defaults["fused"] is True
+    x = torch.randn(8, 5)
+    for _ in range(5):
+        for net, opt in ((a, fused), (b, plain)):
+            opt.zero_grad()
+            net(x).square().sum().backward()
+            opt.step()
+    for p, q in zip(a.parameters(), b.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
