@@ -202,7 +202,7 @@ class PPOTrainer:
             if buf.states is not None:
                 buf.states[t] = self.state
             logits, value, self.state = self.policy(_t1(obs_t), self.state, start.unsqueeze(0))
-            dist = Categorical(logits=logits[0])
+            dist = Categorical(logits=logits[0], validate_args=False)  # our own logits: no argument checks
             action = torch.multinomial(dist.probs, 1, generator=self.generator).squeeze(-1)
             buf.actions[t], buf.logprobs[t], buf.values[t] = action, dist.log_prob(action), value[0]
 
@@ -247,7 +247,7 @@ class PPOTrainer:
         logits, values, _ = self.policy({k: v[:, mb] for k, v in buf.obs.items()},
                                         buf.initial_state[:, mb], buf.episode_start[:, mb])
         mask = buf.valid[:, mb]
-        dist = Categorical(logits=logits)
+        dist = Categorical(logits=logits, validate_args=False)
         logratio = dist.log_prob(buf.actions[:, mb]) - buf.logprobs[:, mb]
         ratio = logratio.exp()
         with torch.no_grad():
