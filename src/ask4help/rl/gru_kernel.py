@@ -135,7 +135,7 @@ def kernel():
     if not _warned:
         _warned = True
         print(f"ask4help: the compiled masked GRU could not be built ({_failure}); training uses the "
-              f"pure-torch GRU (same results, slower; set {ENV_VAR}=python to silence)", file=sys.stderr)
+              f"pure-torch GRU (the same maths, slower; set {ENV_VAR}=python to silence)", file=sys.stderr)
     return None
 
 
