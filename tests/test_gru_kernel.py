@@ -13,14 +13,6 @@ from ask4help.errors import Ask4HelpError
 from ask4help.rl.recurrent import masked_gru
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def test_kernel_builds_here():
     """The set-up (make) builds it: a missing compiler or ninja must fail here, not slow CI silently."""
     with gru_kernel.use("cpp"):
