@@ -14,7 +14,8 @@ def masked_gru(gru: nn.GRU, x: torch.Tensor, state: torch.Tensor,
     before step ``t`` wherever ``episode_start[t, b]`` is 1.
 
     Paths, in order: a float32 CPU sequence of more than one step (a training replay) of a
-    one-layer GRU runs on the compiled kernel of :mod:`ask4help.rl.gru_kernel` when it is built;
+    one-layer GRU, or a one-step call inside :func:`ask4help.rl.gru_kernel.acting` (a trainer's
+    rollout), runs on the compiled kernel of :mod:`ask4help.rl.gru_kernel` when it is built;
     when no episode starts after t=0 (always true for T=1 acting), the whole sequence is one
     ``nn.GRU`` call; a one-layer GRU is unrolled in torch (:func:`_unrolled_gru`); otherwise the
     sequence is cut at every time step where SOME env starts an episode and each piece is one
