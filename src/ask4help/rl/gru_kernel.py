@@ -4,8 +4,8 @@ Why hand-written: on CPU at our sizes (4-64 envs, 128 units) the unrolled GRU of
 :mod:`ask4help.rl.recurrent` costs ~40 dispatched torch ops per time step (forward, autograd's
 backward, the gradient bookkeeping), 150-270 us a step, while the arithmetic is a few us: the
 PPO update was 55-70% of an Ask4Help training iteration, most of it this replay (BENCHMARKS.md).
-``nn.GRU`` cannot reset its state inside a sequence, its CPU training path was no faster here
-(8.4 ms against 10-12 ms for (64, 4) forward + backward), ``torch.jit.script`` of the loop was
+``nn.GRU`` cannot reset its state inside a sequence (its CPU training path took 8.4 ms for a
+(64, 4) forward + backward without resets, the unrolled GRU 10-12 ms and this kernel 2.7 ms), ``torch.jit.script`` of the loop was
 slower (0.5-0.9x) and ``torch.compile`` too (0.87x, BENCHMARKS.md). No library we could find has a
 masked-reset GRU sequence kernel for CPU. So ``csrc/masked_gru.cpp`` runs the time loop in C++,
 calling ATen for the matrix products and the vectorised sigmoid / tanh and plain loops for the
@@ -148,12 +148,15 @@ def applies(x: torch.Tensor, state: torch.Tensor, gru: torch.nn.GRU) -> bool:
             and gru.num_layers == 1 and gru.bias and not gru.bidirectional and gru.proj_size == 0)
 
 
+def _forward(gi, h0, keep, w_hh, b_hh):
+    """The kernel's forward: (out, and what its backward needs)."""
+    return _module.forward(gi.contiguous(), h0.contiguous(), keep, w_hh.contiguous(), b_hh.contiguous())
+
+
 class _MaskedGRUFunction(torch.autograd.Function):
     @staticmethod
     def forward(ctx, gi, h0, keep, w_hh, b_hh):  # noqa: D102 - see masked_gru_compiled
-        ext = _module
-        out, hprev, rz, n, hn = ext.forward(gi.contiguous(), h0.contiguous(), keep, w_hh.contiguous(),
-                                            b_hh.contiguous())
+        out, hprev, rz, n, hn = _forward(gi, h0, keep, w_hh, b_hh)
         ctx.save_for_backward(hprev, rz, n, hn, keep, w_hh)
         return out
 
@@ -173,8 +176,7 @@ def masked_gru_compiled(gru: torch.nn.GRU, x: torch.Tensor, state: torch.Tensor,
     keep = keep.to(torch.float32).contiguous()
     if not (torch.is_grad_enabled() and (gi.requires_grad or state.requires_grad)):
         with torch.no_grad():  # acting or a refresh: the forward alone, nothing kept for a backward
-            out = _module.forward(gi.contiguous(), state[0].contiguous(), keep,
-                                  gru.weight_hh_l0.contiguous(), gru.bias_hh_l0.contiguous())[0]
+            out = _forward(gi, state[0], keep, gru.weight_hh_l0, gru.bias_hh_l0)[0]
         return out, out[-1:]
     out = _MaskedGRUFunction.apply(gi, state[0], keep, gru.weight_hh_l0, gru.bias_hh_l0)
     return out, out[-1:]
