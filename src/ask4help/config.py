@@ -377,6 +377,9 @@ class PPOConfig:
     # torch intra-op threads (0 = leave torch's setting). Small recurrent policies on CPU are
     # often MUCH faster with 1: with 2 threads on a busy 2-core machine a toy run was 70x slower.
     torch_threads: NonNegInt = 0
+    # collect the next rollout in a forked process while the update trains on this one (rl/overlap.py):
+    # both cores busy, the rollout acting with weights one update old (APPO's lag); CPU only
+    overlap: bool = False
 
     def batch_size(self, world_size: int = 1) -> int:
         return self.num_envs * self.num_steps * world_size

@@ -108,6 +108,10 @@ def train_cmd(
                                                   "back-propagation through time; must divide the rollout length, "
                                                   f"{HELP_DEFAULTS.num_steps}) [default: "
                                                   f"{HELP_DEFAULTS.seq_len or 'the whole rollout'}]."),
+    overlap: bool = typer.Option(None, help="Collect the next rollout in a second process while the PPO update "
+                                            "trains on this one: both cores busy, the rollout acting with the "
+                                            "weights one update old (APPO's lag; the same run on resume); CPU only "
+                                            "[default: off; with --resume, the run's]."),
     checkpoint_every: int = typer.Option(None, min=0, help="Write a resumable checkpoint every N env steps; 0: only "
                                                            f"at the end [default: {HELP_DEFAULTS.checkpoint_every:,}]."),
     budget: int = typer.Option(None, min=1, max=100_000, help="Train under a help budget: the expert acts at most K "
@@ -146,6 +150,9 @@ def train_cmd(
     if engine is not None and engine not in ENGINES:
         raise UnknownChoiceError("--engine", engine, ENGINES)
     _check_device(device)
+    if overlap and device != "cpu":
+        raise Ask4HelpError(f"--overlap forks a CPU rollout process; --device {device} puts the policy elsewhere: "
+                            "leave one of them out")
     for flag, value in (("--r-init-ask", r_init_ask), ("--r-step-ask", r_step_ask)):
         if value is not None and not (math.isfinite(value) and value <= 0.0):
             raise Ask4HelpError(f"{flag} is a cost: a finite number <= 0, got {value}")
@@ -167,6 +174,7 @@ def train_cmd(
              "reward_config" if per_config_adv_norm else None),
             ("--engine", "engine", engine, engine),
             ("--seq-len", "ppo.seq_len", seq_len, seq_len),
+            ("--overlap", "ppo.overlap", None if overlap is None else ("on" if overlap else "off"), overlap),
             ("--feature-cache", "feature_cache", None if feature_cache is None else ("on" if feature_cache else "off"),
              feature_cache)) if shown is not None}
         saved, meta = resumed_run(resume, HelpRun, task, steps, envs, seed, checkpoint_every, given)
@@ -190,6 +198,8 @@ def train_cmd(
             ppo = new_ppo_config(HELP_DEFAULTS, steps, envs, seed, checkpoint_every)
             if seq_len is not None:
                 ppo = replace(ppo, seq_len=seq_len)
+            if overlap:
+                ppo = replace(ppo, overlap=True)
             run, frozen, predictor = _new_run(task, agent, ppo,
                                               reward_configs, scale_by_fail_cost, per_config_adv_norm, budget,
                                               success_predictor, time_inputs, action_input, init_from, engine,

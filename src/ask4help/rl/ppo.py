@@ -42,7 +42,7 @@ from torch.distributions import Categorical
 from ask4help.checkpoint import atomic_write_bytes, observation_spec, save_checkpoint
 from ask4help.config import PPOConfig
 from ask4help.errors import Ask4HelpError
-from ask4help.rl import gru_kernel, trainer_state
+from ask4help.rl import gru_kernel, overlap, trainer_state
 from ask4help.rl.autoreset import AutoresetAdapter
 from ask4help.rl.buffer import RolloutBuffer, group_normalized, masked_mean, masked_moments
 from ask4help.rl.collective import Local
@@ -133,6 +133,8 @@ class PPOTrainer:
         cfg.validate()
         self.cfg, self.collective = cfg, collective or Local()
         self.device = torch.device(device)
+        if cfg.overlap:
+            overlap.check_supported(self.device)
         out = self.collective.broadcast_object(str(out_dir) if out_dir is not None else None)
         self.out_dir = Path(out) if out is not None else None  # rank 0's: the others add their state files
         self.run_metadata = {"kind": "agent", **(run_metadata or {})}
@@ -141,8 +143,12 @@ class PPOTrainer:
 
         limit_torch_threads(cfg.torch_threads)  # 0: leave it as the process set it
         seed_everything(cfg.seed + self.rank)
-        self.generator = torch.Generator(device=self.device)
+        self.generator = torch.Generator(device=self.device)  # actions (and, without overlap, minibatches)
         self.generator.manual_seed(cfg.seed + self.rank)
+        self.update_generator = self.generator
+        if cfg.overlap:  # the rollout runs in another process: the update draws from its own stream
+            self.update_generator = torch.Generator(device=self.device)
+            self.update_generator.manual_seed(overlap.update_generator_seed(cfg.seed, self.rank))
         self.policy = policy.to(self.device)
         self.params = [p for p in self.policy.parameters() if p.requires_grad] if params is None \
             else list(dict.fromkeys(params))  # dedupe, keep order
@@ -308,7 +314,7 @@ class PPOTrainer:
         for epoch in range(cfg.update_epochs):
             if chunked and cfg.refresh_chunk_states and epoch > 0:
                 buf.initial_state = self._chunk_states(stats_buf, cfg.seq_len)
-            perm = torch.randperm(B, device=self.device, generator=self.generator)
+            perm = torch.randperm(B, device=self.device, generator=self.update_generator)
             epoch_kl = []
             for s in range(0, B, per_mb):
                 loss, info = self._minibatch_loss(buf, perm[s:s + per_mb])
@@ -364,16 +370,32 @@ class PPOTrainer:
         num_updates = cfg.num_updates(self.world_size)
         self.write_config()
         writes = self.is_main and self.out_dir is not None
-        logger = RunLogger(self.out_dir / "tb" if writes else None, total_steps=cfg.total_steps,
-                           start_step=self.global_step, progress=progress, enabled=self.is_main)
+        stop = num_updates if until_update is None else min(num_updates, until_update)
+        # forked before the logger starts TensorBoard's writer thread
+        actor = overlap.RolloutProcess(self) if cfg.overlap and self.update < stop else None
+        try:
+            logger = RunLogger(self.out_dir / "tb" if writes else None, total_steps=cfg.total_steps,
+                               start_step=self.global_step, progress=progress, enabled=self.is_main)
+        except BaseException:
+            if actor is not None:
+                actor.close()
+            raise
         stats, wrote_model = dict(self.last_stats), False
         try:
-            while self.update < num_updates and (until_update is None or self.update < until_update):
+            while self.update < stop:
                 if cfg.anneal_lr:
                     for g in self.optimizer.param_groups:
                         g["lr"] = (1.0 - self.update / num_updates) * cfg.lr
                 prev_step = self.global_step
-                stats = self.ppo_update(self.collect_rollout())
+                if actor is None:
+                    buf = self.collect_rollout()
+                else:  # this update's rollout, then (unless a checkpoint or the end drains) the next one's
+                    if not actor.in_flight:
+                        actor.request(self.policy)
+                    buf = actor.receive(self)
+                    if not self._drains(prev_step, num_updates, stop):
+                        actor.request(self.policy)  # acts with the weights before this update
+                stats = self.ppo_update(buf)
                 self.update += 1
                 stats = self._update_stats(stats)
                 stats["perf/fps"] = logger.fps(self.global_step) if logger.enabled else float("nan")
@@ -385,6 +407,8 @@ class PPOTrainer:
                 self.last_stats = stats
                 ce = cfg.checkpoint_every
                 if self.out_dir is not None and (last or (ce and self.global_step // ce > prev_step // ce)):
+                    if actor is not None:  # drained: the checkpoint is the sequential trainer's state
+                        actor.sync_into(self)
                     self.save_checkpoint(self.out_dir / "checkpoints" / f"step_{self.global_step:012d}")
                     if last and self.is_main:
                         self.save_model(self.out_dir / MODEL_FILE)
@@ -393,9 +417,21 @@ class PPOTrainer:
             if writes and self.update >= num_updates and not wrote_model \
                     and not trainer_state.model_is_current(self.out_dir / MODEL_FILE, self.global_step):
                 self.save_model(self.out_dir / MODEL_FILE)
+            if actor is not None and not actor.in_flight:  # the trainer holds the rollout state again
+                actor.sync_into(self)
         finally:
+            if actor is not None:
+                actor.close()
             logger.close()
         return stats
+
+    def _drains(self, prev_step: int, num_updates: int, stop: int) -> bool:
+        """Whether the overlapped pipeline empties after this update (its checkpoint, or the end
+        of this ``train`` call): then no next rollout is started before it."""
+        if self.update + 1 >= stop:
+            return True
+        ce = self.cfg.checkpoint_every
+        return self.out_dir is not None and bool(ce) and self.global_step // ce > prev_step // ce
 
     def close(self) -> None:
         self.adapter.close()

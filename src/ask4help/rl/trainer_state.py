@@ -210,12 +210,43 @@ def _agree(collective, error: BaseException | None, what: str) -> None:
         raise CheckpointError(what)
 
 
+def rollout_state(tr) -> dict:
+    """What the rollout side of a trainer owns, as one picklable dict: the envs (where they can say),
+    the next observation, the recurrent state, episode accumulators, the action generator and the
+    global RNGs. The overlapped rollout process sends it back before a checkpoint
+    (:mod:`ask4help.rl.overlap`); :func:`apply_rollout_state` sets it."""
+    can = tr.adapter.can_save_state
+    return {
+        "env_states": tr.adapter.get_state() if can else None,
+        "episode_start": tr.adapter.episode_start.copy(), "pending": tr.adapter.pending.copy(),
+        "next_obs": tr.next_obs, "rnn_state": tr.state.cpu(), "ep_return": tr.ep_return.copy(),
+        "ep_length": tr.ep_length.copy(), "global_step": tr.global_step,
+        "rng_trainer": tr.generator.get_state(), "rng_torch": torch.get_rng_state(),
+        "rng_numpy": np.random.get_state(), "rng_python": random.getstate(),
+    }
+
+
+def apply_rollout_state(tr, s: Mapping) -> None:
+    """Set what :func:`rollout_state` returned on ``tr``. Envs that cannot set their state keep
+    theirs: their checkpoints resume with fresh episodes anyway (a warning says so)."""
+    if s["env_states"] is not None and not tr.adapter.set_state(s["env_states"], s["episode_start"], s["pending"]):
+        warnings.warn("overlap: cannot restore the vector env's pending autoresets in the trainer; a checkpoint "
+                      "of it does not continue exactly", ResumeWarning, stacklevel=2)
+    tr.next_obs, tr.state = s["next_obs"], s["rnn_state"].to(tr.device)
+    tr.ep_return, tr.ep_length, tr.global_step = s["ep_return"], s["ep_length"], s["global_step"]
+    tr.generator.set_state(s["rng_trainer"])
+    torch.set_rng_state(s["rng_torch"])
+    np.random.set_state(s["rng_numpy"])
+    random.setstate(s["rng_python"])
+
+
 def state_of(tr) -> tuple[dict[str, torch.Tensor], dict]:
     """(tensors, metadata) of this process's ``trainer_state`` file: optimizer, RNGs, rollout, envs."""
     is_dict, obs_items = _obs_items(tr.next_obs)
     tensors: dict[str, torch.Tensor] = {
         "rng/torch": torch.get_rng_state(),
         "rng/trainer": tr.generator.get_state(),
+        **({"rng/update": tr.update_generator.get_state()} if tr.update_generator is not tr.generator else {}),
         "rollout/rnn_state": tr.state,
         "rollout/episode_start": torch.from_numpy(tr.adapter.episode_start.copy()),
         "rollout/autoreset": torch.from_numpy(tr.adapter.pending.copy()),
@@ -436,6 +467,12 @@ def _load_rollout(tr, tensors: dict[str, torch.Tensor], meta: dict) -> None:
         tr.reset_envs(seed=tr.env_seed + tr.update)
     torch.set_rng_state(tensors["rng/torch"])
     tr.generator.set_state(tensors["rng/trainer"])
+    if tr.update_generator is not tr.generator:  # overlap: the update's own minibatch orders
+        if "rng/update" not in tensors:
+            warnings.warn("resume: the checkpoint has no update generator (it was made without overlap); the "
+                          "continuation is not identical to an uninterrupted run", ResumeWarning, stacklevel=2)
+        else:
+            tr.update_generator.set_state(tensors["rng/update"])
     _set_rng_numpy(extra["rng_numpy"])
     _set_rng_python(extra["rng_python"])
 
@@ -456,4 +493,4 @@ def _check_config(cfg: PPOConfig, saved: Mapping[str, Any], path: Path) -> None:
 __all__ = ["CONFIG_FILE", "MODEL_FILE", "TRAINER_STATE_FILE", "TRAINER_STATE_KIND", "ResumeWarning",
            "RunConfigFile", "TrainerStateExtra", "checkpoint_dirs", "first_readable", "is_complete_checkpoint",
            "latest_checkpoint", "latest_complete_checkpoint", "model_is_current", "rank_state_file",
-           "read_run_config", "resume", "save", "state_of"]
+           "read_run_config", "resume", "rollout_state", "apply_rollout_state", "save", "state_of"]

@@ -131,6 +131,7 @@ std::vector<torch::Tensor> masked_gru_backward(torch::Tensor gout, torch::Tensor
 }
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
-  m.def("forward", &masked_gru_forward, "masked GRU forward");
-  m.def("backward", &masked_gru_backward, "masked GRU backward");
+  // no Python object is touched inside: another Python thread (an overlapped rollout) runs meanwhile
+  m.def("forward", &masked_gru_forward, "masked GRU forward", py::call_guard<py::gil_scoped_release>());
+  m.def("backward", &masked_gru_backward, "masked GRU backward", py::call_guard<py::gil_scoped_release>());
 }

@@ -1,0 +1,205 @@
+"""Overlapped rollouts (``PPOConfig.overlap``): the next rollout is collected in a second process
+while this one's PPO update runs, so both cores work.
+
+On a CPU the rollout (task engine, frozen agent, policy forward) and the update take about the same
+time for Ask4Help (BENCHMARKS.md), and one process leaves the second core idle. With ``overlap``
+the trainer forks one **rollout process** at the start of :meth:`PPOTrainer.train`; it holds a copy
+of everything the rollout touches (envs, recurrent state, the action generator, ...) and collects
+rollout ``k + 1`` with the weights of update ``k - 1`` while the trainer updates on rollout ``k``:
+one update of policy lag, as Sample Factory's APPO or IMPALA's actors have. PPO's ratio is taken
+against the log-probabilities the rollout stored, so the behaviour policy's lag is corrected for;
+the clipped step starts one update away from it. Threads were measured first and dropped: the
+GIL serialises the two halves' Python (1.0-1.3x at 16 envs, BENCHMARKS.md).
+
+Determinism and exact resume: before every checkpoint, and at the end of ``train``, the pipeline
+is drained (nothing in flight) and the rollout process's state is copied back into the trainer
+(:func:`ask4help.rl.trainer_state.rollout_state`), so the checkpoint is what a sequential trainer's
+would be; the first rollout after a drain acts with the current weights. A resumed run drains at the
+same points, so it continues exactly (same machine). The update's minibatch order comes from its
+own generator (``rng/update`` in the checkpoint), the actions from the rollout's.
+
+Written by hand (one pipe, one process) because the libraries that do this (Sample Factory, TorchRL's
+``MultiaSyncDataCollector``, RLlib) bring their own trainers, envs and configs; ours keeps
+:class:`PPOTrainer` and its checkpoints. Needs ``fork`` (Linux, macOS) and a CPU policy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing as mp
+import traceback
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+from ask4help.errors import Ask4HelpError
+from ask4help.rl.buffer import RolloutBuffer
+
+if TYPE_CHECKING:
+    from ask4help.rl.ppo import PPOTrainer
+
+
+class RolloutProcessError(Ask4HelpError):
+    """The rollout process failed or died."""
+
+
+def check_supported(device: torch.device) -> None:
+    """One-line errors for setups overlap cannot serve."""
+    if device.type != "cpu":
+        raise Ask4HelpError(f"overlapped rollouts run in a forked CPU process; the policy is on {device}: "
+                            "leave --overlap off on a GPU")
+    if "fork" not in mp.get_all_start_methods():
+        raise Ask4HelpError("overlapped rollouts need the 'fork' start method, which this platform lacks: "
+                            "leave --overlap off")
+
+
+def _weights(module: torch.nn.Module) -> dict[str, np.ndarray]:
+    return {k: v.detach().cpu().numpy().copy() for k, v in module.state_dict().items()}
+
+
+def _buffer_to_numpy(buf: RolloutBuffer) -> dict:
+    out = {}
+    for f in dataclasses.fields(buf):
+        v = getattr(buf, f.name)
+        if isinstance(v, dict):
+            out[f.name] = {k: t.numpy() for k, t in v.items()}
+        else:
+            out[f.name] = None if v is None else v.numpy()
+    return out
+
+
+def _buffer_from_numpy(d: dict) -> RolloutBuffer:
+    kw = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            kw[k] = {n: torch.from_numpy(a) for n, a in v.items()}
+        else:
+            kw[k] = None if v is None else torch.from_numpy(v)
+    return RolloutBuffer(**kw)
+
+
+class _Recorder:
+    """Stands in for the rollout process's episode window: keeps the finished episodes to send."""
+
+    def __init__(self):
+        self.finished: list[dict] = []
+
+    def add(self, metrics) -> None:
+        self.finished.append(dict(metrics))
+
+
+def _serve(tr: "PPOTrainer", conn, parent_end) -> None:
+    """The rollout process: answer ``collect``, ``state`` and ``stop`` until told to stop or the
+    trainer's end of the pipe closes."""
+    from ask4help.rl import trainer_state
+
+    parent_end.close()  # so that the trainer's death reads here as EOF
+    torch.set_num_threads(1)
+    tr.window = _Recorder()
+    try:
+        while True:
+            try:
+                msg, payload = conn.recv()
+            except EOFError:
+                return
+            if msg == "collect":
+                tr.policy.load_state_dict({k: torch.from_numpy(v) for k, v in payload.items()})
+                buf = tr.collect_rollout()
+                finished, tr.window.finished = tr.window.finished, []
+                conn.send(("rollout", (_buffer_to_numpy(buf), finished, tr.global_step)))
+            elif msg == "state":
+                conn.send(("state", trainer_state.rollout_state(tr)))
+            elif msg == "stop":
+                return
+    except BaseException:  # noqa: BLE001 - reported to the trainer, which raises it
+        try:
+            conn.send(("error", traceback.format_exc()))
+        except OSError:
+            pass
+    finally:
+        conn.close()
+
+
+class RolloutProcess:
+    """The forked rollout process of one trainer (see the module docstring)."""
+
+    def __init__(self, tr: "PPOTrainer"):
+        check_supported(tr.device)
+        ctx = mp.get_context("fork")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_serve, args=(tr, child, self.conn), daemon=True,
+                                name=f"ask4help-rollout-{tr.rank}")
+        self.proc.start()
+        child.close()
+        self.in_flight = False
+
+    def request(self, policy: torch.nn.Module) -> None:
+        """Start the next rollout with ``policy``'s current weights."""
+        self._send(("collect", _weights(policy)))
+        self.in_flight = True
+
+    def receive(self, tr: "PPOTrainer") -> RolloutBuffer:
+        """The rollout in flight; its finished episodes go into ``tr.window``, its frames into
+        ``tr.global_step``."""
+        buf, finished, step = self._recv("rollout")
+        self.in_flight = False
+        for metrics in finished:
+            tr.window.add(metrics)
+        tr.global_step = step
+        return _buffer_from_numpy(buf)
+
+    def sync_into(self, tr: "PPOTrainer") -> None:
+        """Copy the rollout process's state (envs, recurrent state, RNGs, ...) into ``tr`` (nothing
+        may be in flight)."""
+        from ask4help.rl import trainer_state
+
+        if self.in_flight:
+            raise RuntimeError("sync_into with a rollout in flight")
+        self._send(("state", None))
+        trainer_state.apply_rollout_state(tr, self._recv("state"))
+
+    def close(self) -> None:
+        """Stop the process (at once when a rollout is in flight: an error path; else within 10 s)."""
+        if not self.in_flight:
+            try:
+                self.conn.send(("stop", None))
+            except (OSError, ValueError):
+                pass
+            self.proc.join(timeout=10)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join()
+        self.conn.close()
+
+    def _send(self, msg) -> None:
+        try:
+            self.conn.send(msg)
+        except (OSError, ValueError) as e:
+            raise RolloutProcessError(f"the rollout process is gone ({self._exit()}): {e}") from None
+
+    def _recv(self, expect: str):
+        try:
+            kind, payload = self.conn.recv()
+        except (EOFError, OSError):
+            raise RolloutProcessError(f"the rollout process died ({self._exit()})") from None
+        if kind == "error":
+            last = payload.strip().splitlines()[-1] if payload.strip() else "no traceback"
+            raise RolloutProcessError(f"the rollout process failed: {last}\n{payload}")
+        if kind != expect:
+            raise RolloutProcessError(f"the rollout process answered {kind!r}, expected {expect!r}")
+        return payload
+
+    def _exit(self) -> str:
+        self.proc.join(timeout=1)
+        code = self.proc.exitcode
+        return "still running" if code is None else f"exit code {code}"
+
+
+def update_generator_seed(seed: int, rank: int) -> int:
+    """The seed of the update's own generator under overlap (minibatch orders), apart from the
+    rollout's (actions)."""
+    return int(np.random.SeedSequence([seed, rank, 0x0FE1]).generate_state(1)[0])
+
+
+__all__ = ["RolloutProcess", "RolloutProcessError", "check_supported", "update_generator_seed"]

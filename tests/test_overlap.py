@@ -1,0 +1,193 @@
+"""Overlapped rollouts (``PPOConfig.overlap``, ``train --overlap``): the rollout runs in a forked
+process with one update of policy lag; it learns, it is deterministic, it resumes exactly (toy envs
+and the batched help loops), and its failures are one clear error."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from test_batched_help_loop import _agent_file  # noqa: E402
+from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec  # noqa: E402
+
+from ask4help.checkpoint import load_checkpoint  # noqa: E402
+from ask4help.errors import Ask4HelpError  # noqa: E402
+from ask4help.rl import latest_checkpoint  # noqa: E402
+from ask4help.rl.overlap import RolloutProcessError  # noqa: E402
+from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
+
+MODES = ["NextStep", "SameStep"]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _trainer(seed=0, mode="NextStep", out_dir=None, env_fn=None, init_seed=None, **over):
+    kw = dict(total_steps=25_000, num_envs=16, num_steps=16, lr=1e-3, num_minibatches=2, clip_coef=0.2,
+              log_every=0, checkpoint_every=0, seed=seed, overlap=True)
+    kw.update(over)
+    cfg = PPOConfig(**kw)
+    seed_everything(seed if init_seed is None else init_seed)
+    policy = TinyGRUPolicy({"cue": 4, "last": 2}, 3)
+    envs = make_vec(env_fn or (lambda: MemoryEnv(num_cues=3, min_len=3, max_len=6)), cfg.num_envs, mode)
+    return PPOTrainer(policy, envs, cfg, out_dir=out_dir, run_metadata={"kind": "agent", "task": "toy-memory"})
+
+
+def _weights(tr):
+    return {k: v.clone() for k, v in tr.policy.state_dict().items()}
+
+
+def test_overlap_learns_memory_task():
+    """The memory task of test_ppo (cue at t=0, asked 2..5 steps later; memoryless 1/3), trained with
+    overlapped rollouts. Success over the last 100 training episodes, measured (25k steps, seeds
+    0..5): NextStep 1.0 0.95 0.99 0.98 0.99 0.99, SameStep 0.99 0.99 1.0 0.99 0.99 0.99 (min 0.95).
+    The bar, 0.75 (the sequential test's), is far below every seed and far above the memoryless 1/3."""
+    tr = _trainer()
+    stats = tr.train(progress=False)
+    tr.close()
+    assert stats["episode/success"] > 0.75, stats
+    assert tr.global_step == tr.cfg.num_updates() * tr.cfg.batch_size()
+
+
+def test_rollouts_run_in_another_process_and_the_trainer_gets_their_state_back():
+    """The rollouts are collected in a forked process (the PIDs they ran in), the trainer's episode
+    window counts every episode they finished, and after ``train`` the trainer holds the rollout
+    side's state (global step, envs' next observation) again."""
+    pids = []
+
+    class Recording(MemoryEnv):
+        def step(self, action):
+            pids.append(os.getpid())
+            return super().step(action)
+
+    tr = _trainer(total_steps=4 * 16 * 16, env_fn=lambda: Recording(3, 3, 6))
+    seq = _trainer(total_steps=4 * 16 * 16, overlap=False)
+    stats, seq_stats = tr.train(progress=False), seq.train(progress=False)
+    assert pids == [], "the trainer's own envs stepped: the rollouts did not run elsewhere"
+    assert tr.global_step == seq.global_step == 4 * 16 * 16
+    # same envs, same seeds, different policies in flight: both saw about 4*16*16 / 4.5 episodes
+    assert abs(stats["episode/count"] - seq_stats["episode/count"]) < 60, (stats, seq_stats)
+    assert tr.window.episodes == stats["episode/count"] > 150
+    # the trainer's envs were set to the rollout process's: stepping them now continues its episodes
+    obs = tr.next_obs
+    assert obs is not None and set(obs) == {"cue", "last"}
+    tr.close(), seq.close()
+
+
+def test_overlap_is_deterministic_and_not_the_sequential_run():
+    kw = dict(total_steps=6 * 4 * 8, num_envs=4, num_steps=8)
+    a, b, s = _trainer(seed=3, **kw), _trainer(seed=3, **kw), _trainer(seed=3, overlap=False, **kw)
+    for t in (a, b, s):
+        t.train(progress=False)
+    wa, wb, ws = _weights(a), _weights(b), _weights(s)
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    assert not all(torch.equal(wa[k], ws[k]) for k in wa)  # one update of lag changes the run
+    for t in (a, b, s):
+        t.close()
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_overlap_kill_and_resume_equals_uninterrupted(tmp_path, mode):
+    kw = dict(total_steps=8 * 4 * 6, num_envs=4, num_steps=6, checkpoint_every=3 * 4 * 6)
+
+    def make(init_seed, out):  # the run's seed is 3; init_seed gives the policy's initial weights
+        return _trainer(seed=3, init_seed=init_seed, mode=mode, out_dir=out, env_fn=lambda: MemoryEnv(3, 2, 5), **kw)
+
+    full = make(3, tmp_path / "full")
+    full_stats = full.train(progress=False)
+    killed = make(3, tmp_path / "killed")
+    killed.train(progress=False, until_update=5)  # checkpoint at update 3, then "killed" mid-pipeline
+    ckpt = latest_checkpoint(tmp_path / "killed")
+    assert ckpt is not None and ckpt.name == f"step_{3 * 4 * 6:012d}"
+    state, _ = load_checkpoint(ckpt / "trainer_state.safetensors")
+    assert "rng/update" in state  # the update's own generator
+    resumed = make(99, tmp_path / "killed")  # other initial weights: they must come from the checkpoint
+    assert resumed.resume() == ckpt and resumed.update == 3
+    resumed_stats = resumed.train(progress=False)
+    wf, wr = _weights(full), _weights(resumed)
+    assert all(torch.equal(wf[k], wr[k]) for k in wf)
+    assert full.window.state() == resumed.window.state()
+    assert {k: v for k, v in full_stats.items() if k != "perf/fps"} == \
+           {k: v for k, v in resumed_stats.items() if k != "perf/fps"}
+    for t in (full, killed, resumed):
+        t.close()
+
+
+class _Broken(MemoryEnv):
+    def step(self, action):
+        if self.t == 2:
+            raise ValueError("the simulator lost its scene")
+        return super().step(action)
+
+
+def test_a_failing_rollout_is_one_clear_error():
+    tr = _trainer(total_steps=4 * 4 * 8, num_envs=4, num_steps=8, env_fn=lambda: _Broken(3, 4, 6))
+    with pytest.raises(RolloutProcessError, match="rollout process failed: ValueError: the simulator lost its scene"):
+        tr.train(progress=False)
+    tr.close()
+
+
+def test_a_killed_rollout_process_is_one_clear_error():
+    class Dying(MemoryEnv):
+        def step(self, action):
+            os._exit(3)  # the rollout process dies without a word (out of memory, say)
+
+    tr = _trainer(total_steps=4 * 4 * 8, num_envs=4, num_steps=8, env_fn=lambda: Dying(3, 4, 6))
+    with pytest.raises(RolloutProcessError, match=r"the rollout process died \(exit code 3\)"):
+        tr.train(progress=False)
+    tr.close()
+
+
+def test_overlap_on_a_gpu_is_refused():
+    with pytest.raises(Ask4HelpError, match="overlapped rollouts run in a forked CPU process; the policy is on meta"):
+        PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3), make_vec(lambda: MemoryEnv(3, 3, 6), 4),
+                   PPOConfig(total_steps=64, num_envs=4, num_steps=8, overlap=True), device="meta")
+
+
+@pytest.mark.parametrize("task", ["objectnav-tiny", "rearrangement-tiny"])
+def test_train_cli_overlap_records_it_and_resumes_exactly(tmp_path, run_cli, task):
+    """`ask4help train --overlap` on the batched help loops (engine state, the frozen agent's
+    feature cache and expert memory in the rollout process): recorded in the run, and a run killed
+    after its first checkpoint resumes to the very weights of the uninterrupted run; a resume that
+    says --no-overlap is refused."""
+    agent = _agent_file(tmp_path, task)
+    full = tmp_path / "full"
+    code, _, err = run_cli("train", "--task", task, "--agent", str(agent), "--steps", "1024", "--envs", "4",
+                           "--checkpoint-every", "512", "--overlap", "--no-progress", "--out", str(full))
+    assert code == 0, err
+    assert json.loads((full / "config.json").read_text())["ppo"]["overlap"] is True
+    cut = tmp_path / "cut"
+    shutil.copytree(full, cut)
+    for d in (cut / "checkpoints").iterdir():
+        if int(d.name[5:]) > 512:
+            shutil.rmtree(d)
+    (cut / "model.safetensors").unlink()
+    code, _, err = run_cli("train", "--resume", str(cut), "--no-overlap", "--no-progress")
+    assert code == 2 and "--no-overlap" not in err and "--overlap off (the run's ppo.overlap: True)" in err, err
+    assert len(err.strip().splitlines()) == 1, err
+    code, _, err = run_cli("train", "--resume", str(cut), "--no-progress")
+    assert code == 0, err
+    a, b = load_checkpoint(full / "model.safetensors")[0], load_checkpoint(cut / "model.safetensors")[0]
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_train_cli_overlap_with_cuda_is_one_line(run_cli, tmp_path):
+    code, _, err = run_cli("train", "--task", "objectnav-tiny", "--out", str(tmp_path / "x"), "--overlap",
+                           "--device", "cuda")
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert ("--overlap forks a CPU rollout process" in err) or ("CUDA is not available" in err), err
+    assert not (tmp_path / "x").exists()
+
