@@ -16,7 +16,9 @@ SB3=1 adds stable-baselines3's PPO on the same help env, below; SEQ_LEN=L adds `
 ENVS row and gives the breakdown's batched columns chunked replay; NOCACHE=1 adds a batched row with
 `--no-feature-cache`; KERNEL=1 adds a batched row and breakdown columns with
 ASK4HELP_GRU_KERNEL=python, the pure-torch masked GRU instead of the compiled one of
-`rl/gru_kernel.py`). Pin it with `taskset -c 1` to measure one core.
+`rl/gru_kernel.py`; OVERLAP=1 adds rows with `--overlap`, the rollout in a second process, at 16 envs
+and, with ENVS, at ENVS). Pin it with `taskset -c 1` to measure one core (not with OVERLAP=1, whose
+point is the second core: `taskset -c 0,1`).
 
 3. The reference a new user would reach for (SB3=1, in the same run): stable-baselines3's PPO
    (``MultiInputPolicy``: an MLP, no recurrence; 16 ``DummyVecEnv`` envs, rollout 64, batch 256,
@@ -208,6 +210,11 @@ def main() -> None:
             runs.append((" ".join(["--engine batched --envs", os.environ["ENVS"], *extra, ", ASK4HELP_GRU_KERNEL=python"]),
                          ["--engine", "batched", "--envs", os.environ["ENVS"], *extra], None,
                          {"ASK4HELP_GRU_KERNEL": "python"}))
+    if os.environ.get("OVERLAP") == "1":  # the rollout in a second process (both cores; rl/overlap.py)
+        runs.append(("--engine batched --overlap", ["--engine", "batched", "--overlap"], None, None))
+        if os.environ.get("ENVS"):
+            runs.append((f"--engine batched --envs {os.environ['ENVS']} --overlap",
+                         ["--engine", "batched", "--envs", os.environ["ENVS"], "--overlap"], None, None))
     if os.environ.get("BEFORE"):
         runs.insert(0, (f"before this branch ({os.environ['BEFORE']})", [], str(Path(os.environ["BEFORE"]) / "src"), None))
     samples: dict[str, list] = {name: [] for name, _, _, _ in runs}

@@ -132,6 +132,19 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
     res["kl_weights"] = _weights(kl)
     kl.close()
 
+    # 4b. overlapped rollouts (each rank forks its own rollout process): uninterrupted against
+    #     killed after 3 updates (checkpoint at update 2) and resumed
+    ov = _trainer(ctx, init_seed=7 + r, out_dir=tmp / "ov_full" if r == 0 else tmp / "ov_rank1", overlap=True)
+    res["ov_full_stats"], res["ov_full_weights"] = _no_fps(ov.train(progress=False)), _weights(ov)
+    ov.close()
+    ov = _trainer(ctx, init_seed=7 + r, out_dir=tmp / "ov_killed", overlap=True)
+    ov.train(progress=False, until_update=3)
+    ov.close()
+    ov = _trainer(ctx, init_seed=999 + r, out_dir=tmp / "ov_killed", overlap=True)
+    ov.resume()
+    res["ov_resumed_stats"], res["ov_resumed_weights"] = _no_fps(ov.train(progress=False)), _weights(ov)
+    ov.close()
+
     # 5. Ask4Help training on the batched engine (the fast path) and on the reference engine
     res["help"] = {engine: _help_run(ctx, engine) for engine in ("batched", "reference")}
     res["help_rearrangement"] = {engine: _help_run(ctx, engine, "rearrangement-tiny")
@@ -281,6 +294,17 @@ def test_resume_under_ddp_equals_uninterrupted(ddp):
         assert all(torch.equal(r["full_optim"][k], r["resumed_optim"][k]) for k in r["full_optim"])
         assert r["full_window"] == r["resumed_window"]
         assert _no_fps(r["full_stats"]) == _no_fps(r["resumed_stats"])
+
+
+def test_overlapped_rollouts_under_ddp_stay_identical_across_ranks_and_resume_exactly(ddp):
+    _, res = ddp
+    for r in res:
+        assert all(torch.equal(r["ov_full_weights"][k], r["ov_resumed_weights"][k]) for k in r["ov_full_weights"])
+        assert r["ov_full_stats"] == r["ov_resumed_stats"]
+        assert r["ov_full_stats"]["global_step"] == UPDATES * BATCH
+    w0, w1 = res[0]["ov_full_weights"], res[1]["ov_full_weights"]
+    assert all(torch.equal(w0[k], w1[k]) for k in w0)
+    assert not all(torch.equal(w0[k], res[0]["full_weights"][k]) for k in w0)  # the lag changes the run
 
 
 # --------------------------------------------------------------------------- single process

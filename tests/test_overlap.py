@@ -191,3 +191,16 @@ def test_train_cli_overlap_with_cuda_is_one_line(run_cli, tmp_path):
     assert ("--overlap forks a CPU rollout process" in err) or ("CUDA is not available" in err), err
     assert not (tmp_path / "x").exists()
 
+
+
+def test_train_agent_cli_overlap_is_recorded_and_refused_for_dagger(tmp_path, run_cli):
+    run = tmp_path / "agent"
+    code, _, err = run_cli("train-agent", "--task", "objectnav-tiny", "--steps", "1024", "--envs", "4", "--overlap",
+                           "--no-progress", "--out", str(run))
+    assert code == 0, err
+    assert json.loads((run / "config.json").read_text())["ppo"]["overlap"] is True
+    assert (run / "model.safetensors").exists()
+    code, _, err = run_cli("train-agent", "--task", "objectnav-tiny", "--algo", "dagger", "--overlap",
+                           "--out", str(tmp_path / "d"))
+    assert code == 2 and "--overlap is an --algo ppo option" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "d").exists()

@@ -42,6 +42,9 @@ def train_agent_cmd(
     overwrite: bool = typer.Option(False, help="Replace the run in a non-empty --out (its config, model, "
                                                "checkpoints and logs are deleted)."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
+    overlap: bool = typer.Option(None, help="--algo ppo: collect the next rollout in a second process while the "
+                                            "update trains on this one (both cores busy; the rollout acts with the "
+                                            "weights one update old) [default: off; with --resume, the run's]."),
     algo: str = typer.Option("ppo", help="ppo (recurrent PPO on the task's reward) or dagger (imitation of "
                                          "the task's expert with DAgger; not resumable)."),
     init_from: Path = typer.Option(None, parser=path_arg, help="Start from this agent checkpoint's weights (of the same task, "
@@ -75,6 +78,8 @@ def train_agent_cmd(
 ) -> None:
     """Train the built-in agent (view CNN + GRU actor-critic) with recurrent PPO (or, with --algo dagger,
     by imitating the task's expert) on train-agent scenes."""
+    from dataclasses import replace
+
     from ask4help.agents.train import train_agent
     from ask4help.config import ENGINES
     from ask4help.errors import Ask4HelpError, UnknownChoiceError
@@ -86,6 +91,8 @@ def train_agent_cmd(
         raise Ask4HelpError(f"--algo {algo!r}: expected ppo or dagger")
     dagger_only = {"teacher_forcing_steps": teacher_forcing_steps, "teacher": teacher,
                    "replay_rollouts": replay_rollouts, "shift_pixels": shift_pixels, "final_beta": final_beta}
+    if algo == "dagger" and overlap is not None:
+        raise Ask4HelpError("--overlap is an --algo ppo option (DAgger collects and learns in one loop)")
     if engine is not None and engine not in ENGINES:
         raise UnknownChoiceError("--engine", engine, ENGINES)
     if algo == "dagger":
@@ -107,11 +114,15 @@ def train_agent_cmd(
         task_obj = get_task(task or "objectnav")
         if engine is not None:
             task_obj.check_engine(engine)
-        run = AgentRun(task=task or "objectnav", ppo=new_ppo_config(AGENT_DEFAULTS, steps, envs, seed, checkpoint_every),
+        ppo = new_ppo_config(AGENT_DEFAULTS, steps, envs, seed, checkpoint_every)
+        run = AgentRun(task=task or "objectnav", ppo=replace(ppo, overlap=True) if overlap else ppo,
                        init_from=record_path(init_from), engine=engine or task_obj.default_engine)
         command = command_line()
     else:  # the saved run, with its own command; a flag that differs is refused
-        given = {"--engine": ("engine", engine, engine)} if engine is not None else None
+        given = {flag: (path, shown, value) for flag, path, shown, value in (
+            ("--engine", "engine", engine, engine),
+            ("--overlap", "ppo.overlap", None if overlap is None else ("on" if overlap else "off"), overlap))
+            if shown is not None}
         run, meta = resumed_run(resume, AgentRun, task, steps, envs, seed, checkpoint_every, given)
         command = meta.get("command") or command_line()
     get_task(run.task)  # validates the task (a name or module:attribute, recorded as given)
