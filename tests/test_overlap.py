@@ -135,8 +135,10 @@ class _Broken(MemoryEnv):
 
 def test_a_failing_rollout_is_one_clear_error():
     tr = _trainer(total_steps=4 * 4 * 8, num_envs=4, num_steps=8, env_fn=lambda: _Broken(3, 4, 6))
-    with pytest.raises(RolloutProcessError, match="rollout process failed: ValueError: the simulator lost its scene"):
+    with pytest.raises(RolloutProcessError, match="rollout process failed: ValueError: the simulator lost its scene") \
+            as info:
         tr.train(progress=False)
+    assert "\n" not in str(info.value)  # one line; the rollout process printed its traceback
     tr.close()
 
 

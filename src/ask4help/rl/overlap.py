@@ -112,9 +112,10 @@ def _serve(tr: "PPOTrainer", conn, parent_end) -> None:
                 conn.send(("state", trainer_state.rollout_state(tr)))
             elif msg == "stop":
                 return
-    except BaseException:  # noqa: BLE001 - reported to the trainer, which raises it
+    except BaseException as e:  # noqa: BLE001 - reported to the trainer, which raises it
+        traceback.print_exc()  # the whole story on stderr; the trainer's error is its last line
         try:
-            conn.send(("error", traceback.format_exc()))
+            conn.send(("error", f"{type(e).__name__}: {' '.join(str(e).split())[:300]}"))
         except OSError:
             pass
     finally:
@@ -184,8 +185,7 @@ class RolloutProcess:
         except (EOFError, OSError):
             raise RolloutProcessError(f"the rollout process died ({self._exit()})") from None
         if kind == "error":
-            last = payload.strip().splitlines()[-1] if payload.strip() else "no traceback"
-            raise RolloutProcessError(f"the rollout process failed: {last}\n{payload}")
+            raise RolloutProcessError(f"the rollout process failed: {payload} (its traceback is above, on stderr)")
         if kind != expect:
             raise RolloutProcessError(f"the rollout process answered {kind!r}, expected {expect!r}")
         return payload
