@@ -16,9 +16,10 @@ SB3=1 adds stable-baselines3's PPO on the same help env, below; SEQ_LEN=L adds `
 ENVS row and gives the breakdown's batched columns chunked replay; NOCACHE=1 adds a batched row with
 `--no-feature-cache`; KERNEL=1 adds a batched row and breakdown columns with
 ASK4HELP_GRU_KERNEL=python, the pure-torch masked GRU instead of the compiled one of
-`rl/gru_kernel.py`; OVERLAP=1 adds rows with `--overlap`, the rollout in a second process, at 16 envs
-and, with ENVS, at ENVS). Pin it with `taskset -c 1` to measure one core (not with OVERLAP=1, whose
-point is the second core: `taskset -c 0,1`).
+`rl/gru_kernel.py`; every row above runs `--no-overlap`, one process; OVERLAP=1 adds rows with
+`--overlap`, the default since 2026-12-18, the rollout in a second process, at 16 envs and, with
+ENVS, at ENVS). Pin it with `taskset -c 1` to measure one core (not with OVERLAP=1, whose point is
+the second core).
 
 3. The reference a new user would reach for (SB3=1, in the same run): stable-baselines3's PPO
    (``MultiInputPolicy``: an MLP, no recurrence; 16 ``DummyVecEnv`` envs, rollout 64, batch 256,
@@ -195,15 +196,18 @@ def main() -> None:
           f"{REPEATS} interleaved runs:\n")
     print("| command | frames/s, wall-clock incl. start-up | frames/s, training loop (perf/fps) |\n|---|---|---|")
     kernel = os.environ.get("KERNEL") == "1"
-    runs = [("--engine reference", ["--engine", "reference"], None, None),
-            ("--engine batched", ["--engine", "batched"], None, None)]
+    # one process each (--no-overlap), as the earlier committed tables; OVERLAP=1 adds the default
+    # (overlapped rollouts: a second process, the second core)
+    runs = [("--engine reference", ["--engine", "reference", "--no-overlap"], None, None),
+            ("--engine batched", ["--engine", "batched", "--no-overlap"], None, None)]
     if kernel:
-        runs.append(("--engine batched, ASK4HELP_GRU_KERNEL=python", ["--engine", "batched"], None,
+        runs.append(("--engine batched, ASK4HELP_GRU_KERNEL=python", ["--engine", "batched", "--no-overlap"], None,
                      {"ASK4HELP_GRU_KERNEL": "python"}))
     if os.environ.get("NOCACHE") == "1":
-        runs.append(("--engine batched --no-feature-cache", ["--engine", "batched", "--no-feature-cache"], None, None))
+        runs.append(("--engine batched --no-feature-cache", ["--engine", "batched", "--no-feature-cache", "--no-overlap"],
+                     None, None))
     if os.environ.get("ENVS"):
-        extra = ["--seq-len", str(SEQ_LEN)] if SEQ_LEN else []
+        extra = (["--seq-len", str(SEQ_LEN)] if SEQ_LEN else []) + ["--no-overlap"]
         runs.append((" ".join(["--engine batched --envs", os.environ["ENVS"], *extra]),
                      ["--engine", "batched", "--envs", os.environ["ENVS"], *extra], None, None))
         if kernel:
@@ -211,7 +215,7 @@ def main() -> None:
                          ["--engine", "batched", "--envs", os.environ["ENVS"], *extra], None,
                          {"ASK4HELP_GRU_KERNEL": "python"}))
     if os.environ.get("OVERLAP") == "1":  # the rollout in a second process (both cores; rl/overlap.py)
-        runs.append(("--engine batched --overlap", ["--engine", "batched", "--overlap"], None, None))
+        runs.append(("--engine batched --overlap (the default)", ["--engine", "batched", "--overlap"], None, None))
         if os.environ.get("ENVS"):
             runs.append((f"--engine batched --envs {os.environ['ENVS']} --overlap",
                          ["--engine", "batched", "--envs", os.environ["ENVS"], "--overlap"], None, None))

@@ -3,7 +3,8 @@ envs (``train-agent --engine reference``) and on its batched engine (``--engine 
 default), against a stable-baselines3 PPO (MultiInputPolicy, non-recurrent: SB3 has no recurrent
 PPO) on the same env and machine, measured in the same run. Needs `pip install stable-baselines3`
 (`make bench` does). The batched row is measured twice, with the compiled masked GRU
-(rl/gru_kernel.py, the default) and with the pure-torch one (ASK4HELP_GRU_KERNEL=python)."""
+(rl/gru_kernel.py, the default) and with the pure-torch one (ASK4HELP_GRU_KERNEL=python), and once
+more with ``overlap`` (rl/overlap.py: the rollout in a forked process, so it uses a second core)."""
 
 from __future__ import annotations
 
@@ -20,11 +21,11 @@ from ask4help.cli.train_agent import AGENT_DEFAULTS
 STEPS = 16 * 64 * 12
 
 
-def ours(engine: str, gru: str = "auto") -> float:
+def ours(engine: str, gru: str = "auto", overlap: bool = False) -> float:
     from ask4help.rl import gru_kernel
 
     with gru_kernel.use(gru):
-        cfg = replace(AGENT_DEFAULTS, total_steps=STEPS, checkpoint_every=0)
+        cfg = replace(AGENT_DEFAULTS, total_steps=STEPS, checkpoint_every=0, overlap=overlap)
         trainer = agent_trainer("objectnav", None, cfg, engine=engine)
         trainer.collect_rollout()  # warm the pose tables outside the timing
         t = time.perf_counter()
@@ -62,12 +63,15 @@ def sb3() -> float:
 def main():
     torch.set_num_threads(1)
     ref, fast, torch_gru, b = ours("reference"), ours("batched"), ours("batched", "python"), sb3()
+    both = ours("batched", overlap=True)
     print(f"machine: {platform.processor() or platform.machine()}, 1 torch thread, {STEPS} frames each")
     print("| trainer | frames/s |\n|---|---|")
     print(f"| ask4help recurrent PPO (GRU agent, 16 envs, 4 epochs x 4 minibatches), --engine reference | {ref:,.0f} |")
     print(f"| the same, --engine batched (the default) | {fast:,.0f} ({fast / ref:.2f}x) |")
     print(f"| the same, --engine batched, ASK4HELP_GRU_KERNEL=python (the pure-torch GRU) | {torch_gru:,.0f} "
           f"(compiled / pure-torch: {fast / torch_gru:.2f}x) |")
+    print(f"| the same, --engine batched --overlap (the rollout in a second process: 2 cores) | {both:,.0f} "
+          f"({both / fast:.2f}x the default) |")
     print(f"| stable-baselines3 PPO, MultiInputPolicy (MLP, no recurrence), same env and batch | {b:,.0f} |")
     print(f"| ratio ours (batched) / SB3 | {fast / b:.2f} |")
 

@@ -57,7 +57,8 @@ def run_setting(setting, frames: int, every: int, seed: int) -> list[dict]:
     refresh = bool(setting[4]) if len(setting) > 4 else False
     agent, _ = load_agent_or_default("objectnav", None)
     cfg = replace(HELP_PPO, total_steps=frames, num_envs=envs, update_epochs=epochs, num_minibatches=minibatches,
-                  seq_len=seq_len, refresh_chunk_states=refresh, checkpoint_every=0, seed=seed)
+                  seq_len=seq_len, refresh_chunk_states=refresh, checkpoint_every=0, seed=seed,
+                  overlap=False)  # one process, one core: the committed sweep's setting
     t0 = time.perf_counter()
     tr = help_policy_trainer(HelpSetup(), agent, cfg, None, engine="batched")
     per_update = cfg.batch_size()

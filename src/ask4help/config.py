@@ -452,5 +452,8 @@ OBJECTNAV3D_DAGGER = DAggerConfig(epochs=4, num_minibatches=4, checkpoint_every=
 # lr 1e-3, 4 minibatches and an unclipped value loss (unscaled returns reach -30 or -101: a value
 # clipped to move 0.1 per update cannot follow them), as for the agent. 1.5M frames: measured on
 # train-ask, 600k frames gave a policy whose expert proportion hardly depended on the reward
-# configuration.
-HELP_PPO = replace(AGENT_PPO, total_steps=1_500_000, checkpoint_every=100_000)
+# configuration. Overlapped rollouts (rl/overlap.py, both cores): measured on objectnav's per-step
+# recipe, 1.5M frames, seeds 0 and 1, train-ask calibration against the takeover oracle, they learn
+# as well per frame as the sequential loop (README, "Overlapped rollouts") in ~0.6x its time; CPU
+# only (the CLI turns it off with --device cuda).
+HELP_PPO = replace(AGENT_PPO, total_steps=1_500_000, checkpoint_every=100_000, overlap=True)

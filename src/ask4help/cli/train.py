@@ -111,7 +111,8 @@ def train_cmd(
     overlap: bool = typer.Option(None, help="Collect the next rollout in a second process while the PPO update "
                                             "trains on this one: both cores busy, the rollout acting with the "
                                             "weights one update old (APPO's lag; the same run on resume); CPU only "
-                                            "[default: off; with --resume, the run's]."),
+                                            f"[default: {'on' if HELP_DEFAULTS.overlap else 'off'} with --device cpu, "
+                                            "off with cuda; with --resume, the run's]."),
     checkpoint_every: int = typer.Option(None, min=0, help="Write a resumable checkpoint every N env steps; 0: only "
                                                            f"at the end [default: {HELP_DEFAULTS.checkpoint_every:,}]."),
     budget: int = typer.Option(None, min=1, max=100_000, help="Train under a help budget: the expert acts at most K "
@@ -198,8 +199,8 @@ def train_cmd(
             ppo = new_ppo_config(HELP_DEFAULTS, steps, envs, seed, checkpoint_every)
             if seq_len is not None:
                 ppo = replace(ppo, seq_len=seq_len)
-            if overlap:
-                ppo = replace(ppo, overlap=True)
+            if overlap is not None or device != "cpu":  # the default overlaps on CPU only
+                ppo = replace(ppo, overlap=bool(overlap))
             run, frozen, predictor = _new_run(task, agent, ppo,
                                               reward_configs, scale_by_fail_cost, per_config_adv_norm, budget,
                                               success_predictor, time_inputs, action_input, init_from, engine,
