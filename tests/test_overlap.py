@@ -206,3 +206,21 @@ def test_train_agent_cli_overlap_is_recorded_and_refused_for_dagger(tmp_path, ru
                            "--out", str(tmp_path / "d"))
     assert code == 2 and "--overlap is an --algo ppo option" in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "d").exists()
+
+
+def test_train_calls_continue_in_one_rollout_process_and_close_stops_it(tmp_path):
+    """A run cut into ``train(until_update=...)`` calls keeps its rollout process (so envs that cannot
+    save their state continue too); cut where it checkpoints (the pipeline drains there either way)
+    it ends with the weights of one call. ``close`` stops the process."""
+    kw = dict(total_steps=6 * 4 * 8, num_envs=4, num_steps=8, seed=5, checkpoint_every=2 * 4 * 8)
+    cut, whole = _trainer(out_dir=tmp_path / "cut", **kw), _trainer(out_dir=tmp_path / "whole", **kw)
+    cut.train(progress=False, until_update=2)
+    proc = cut._rollout_process.proc
+    cut.train(progress=False, until_update=4)
+    cut.train(progress=False)
+    assert cut._rollout_process.proc is proc and proc.is_alive()
+    whole.train(progress=False)
+    wc, ww = _weights(cut), _weights(whole)
+    assert all(torch.equal(wc[k], ww[k]) for k in wc)
+    cut.close(), whole.close()
+    assert cut._rollout_process is None and not proc.is_alive()

@@ -11,11 +11,16 @@ against the log-probabilities the rollout stored, so the behaviour policy's lag 
 the clipped step starts one update away from it. Threads were measured first and dropped: the
 GIL serialises the two halves' Python (1.0-1.3x at 16 envs, BENCHMARKS.md).
 
+The process lives as long as the trainer (``close()``, ``resume()`` and ``reset_envs()`` stop it),
+so envs that cannot save their state still continue across ``train`` calls.
+
 Determinism and exact resume: before every checkpoint, and at the end of ``train``, the pipeline
 is drained (nothing in flight) and the rollout process's state is copied back into the trainer
 (:func:`ask4help.rl.trainer_state.rollout_state`), so the checkpoint is what a sequential trainer's
 would be; the first rollout after a drain acts with the current weights. A resumed run drains at the
-same points, so it continues exactly (same machine). The update's minibatch order comes from its
+same points, so it continues exactly (same machine). A ``train(until_update=...)`` call also
+ends drained, so a run cut into calls elsewhere than at its checkpoints is another (deterministic)
+run than one call. The update's minibatch order comes from its
 own generator (``rng/update`` in the checkpoint), the actions from the rollout's.
 
 Written by hand (one pipe, one process) because the libraries that do this (Sample Factory, TorchRL's
@@ -28,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing as mp
 import traceback
+import weakref
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -134,6 +140,23 @@ class RolloutProcess:
         self.proc.start()
         child.close()
         self.in_flight = False
+        # a trainer dropped without close() stops its process when it is collected
+        self._finalizer = weakref.finalize(tr, RolloutProcess._stop, self.conn, self.proc)
+
+    @staticmethod
+    def _stop(conn, proc) -> None:
+        try:
+            conn.send(("stop", None))
+        except (OSError, ValueError):
+            pass
+        proc.join(timeout=5)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+
+    @property
+    def alive(self) -> bool:
+        return self.proc.is_alive()
 
     def request(self, policy: torch.nn.Module) -> None:
         """Start the next rollout with ``policy``'s current weights."""
@@ -161,16 +184,13 @@ class RolloutProcess:
         trainer_state.apply_rollout_state(tr, self._recv("state"))
 
     def close(self) -> None:
-        """Stop the process (at once when a rollout is in flight: an error path; else within 10 s)."""
-        if not self.in_flight:
-            try:
-                self.conn.send(("stop", None))
-            except (OSError, ValueError):
-                pass
-            self.proc.join(timeout=10)
-        if self.proc.is_alive():
+        """Stop the process (at once when a rollout is in flight: an error path; else within 5 s)."""
+        self._finalizer.detach()
+        if self.in_flight:
             self.proc.kill()
             self.proc.join()
+        else:
+            RolloutProcess._stop(self.conn, self.proc)
         self.conn.close()
 
     def _send(self, msg) -> None:

@@ -13,6 +13,9 @@ One update (``PPOTrainer.train`` loops over these until ``cfg.total_steps``):
    With ``cfg.seq_len`` the sequences are the rollout's chunks of ``seq_len`` steps instead, each
    replayed from the state the policy had there in the rollout (:meth:`RolloutBuffer.chunked`).
 
+With ``cfg.overlap`` step 1 of update k + 1 runs in a forked process during steps 2-3 of update k
+(:mod:`ask4help.rl.overlap`: one update of policy lag; drained before checkpoints).
+
 The other ranks of a DD-PPO run are reached only through the injected collective
 (:mod:`ask4help.rl.collective`: gradients, advantage statistics, KL, logged metrics);
 checkpoints and exact resume live in :mod:`ask4help.rl.trainer_state`.
@@ -165,6 +168,7 @@ class PPOTrainer:
         self.adapter = AutoresetAdapter(self.envs)
         self.run_metadata.setdefault("observation_spec", observation_spec(self.envs.single_observation_space))
         self.global_step = self.update = 0
+        self._rollout_process: overlap.RolloutProcess | None = None  # kept across train() calls
         self.window = EpisodeWindow(cfg.episode_window)
         self.last_stats: dict[str, float] = {}
         self.reset_envs(seed=self.env_seed)
@@ -175,6 +179,7 @@ class PPOTrainer:
     autoreset_mode = property(lambda self: self.adapter.mode)
 
     def reset_envs(self, seed: int | None) -> None:
+        self._stop_rollout_process()  # its copy of the envs is no longer this trainer's
         self.next_obs = self.adapter.reset(seed=seed)
         self.ep_return = np.zeros(self.cfg.num_envs, dtype=np.float64)
         self.ep_length = np.zeros(self.cfg.num_envs, dtype=np.int64)
@@ -371,16 +376,19 @@ class PPOTrainer:
         self.write_config()
         writes = self.is_main and self.out_dir is not None
         stop = num_updates if until_update is None else min(num_updates, until_update)
-        # forked before the logger starts TensorBoard's writer thread
-        actor = overlap.RolloutProcess(self) if cfg.overlap and self.update < stop else None
+        actor = None
+        if cfg.overlap and self.update < stop:  # forked before the logger starts TensorBoard's writer thread
+            if self._rollout_process is None or not self._rollout_process.alive:
+                self._stop_rollout_process()
+                self._rollout_process = overlap.RolloutProcess(self)
+            actor = self._rollout_process
         try:
             logger = RunLogger(self.out_dir / "tb" if writes else None, total_steps=cfg.total_steps,
                                start_step=self.global_step, progress=progress, enabled=self.is_main)
         except BaseException:
-            if actor is not None:
-                actor.close()
+            self._stop_rollout_process()
             raise
-        stats, wrote_model = dict(self.last_stats), False
+        stats, wrote_model, synced = dict(self.last_stats), False, None
         try:
             while self.update < stop:
                 if cfg.anneal_lr:
@@ -393,7 +401,7 @@ class PPOTrainer:
                     if not actor.in_flight:
                         actor.request(self.policy)
                     buf = actor.receive(self)
-                    if not self._drains(prev_step, num_updates, stop):
+                    if not self._drains(prev_step, stop):
                         actor.request(self.policy)  # acts with the weights before this update
                 stats = self.ppo_update(buf)
                 self.update += 1
@@ -409,6 +417,7 @@ class PPOTrainer:
                 if self.out_dir is not None and (last or (ce and self.global_step // ce > prev_step // ce)):
                     if actor is not None:  # drained: the checkpoint is the sequential trainer's state
                         actor.sync_into(self)
+                        synced = self.update
                     self.save_checkpoint(self.out_dir / "checkpoints" / f"step_{self.global_step:012d}")
                     if last and self.is_main:
                         self.save_model(self.out_dir / MODEL_FILE)
@@ -417,15 +426,16 @@ class PPOTrainer:
             if writes and self.update >= num_updates and not wrote_model \
                     and not trainer_state.model_is_current(self.out_dir / MODEL_FILE, self.global_step):
                 self.save_model(self.out_dir / MODEL_FILE)
-            if actor is not None and not actor.in_flight:  # the trainer holds the rollout state again
-                actor.sync_into(self)
+            if actor is not None and not actor.in_flight and synced != self.update:
+                actor.sync_into(self)  # the trainer holds the rollout state again
+        except BaseException:
+            self._stop_rollout_process()  # a rollout may be in flight: the process is not reusable
+            raise
         finally:
-            if actor is not None:
-                actor.close()
             logger.close()
         return stats
 
-    def _drains(self, prev_step: int, num_updates: int, stop: int) -> bool:
+    def _drains(self, prev_step: int, stop: int) -> bool:
         """Whether the overlapped pipeline empties after this update (its checkpoint, or the end
         of this ``train`` call): then no next rollout is started before it."""
         if self.update + 1 >= stop:
@@ -433,7 +443,13 @@ class PPOTrainer:
         ce = self.cfg.checkpoint_every
         return self.out_dir is not None and bool(ce) and self.global_step // ce > prev_step // ce
 
+    def _stop_rollout_process(self) -> None:
+        if getattr(self, "_rollout_process", None) is not None:
+            self._rollout_process.close()
+            self._rollout_process = None
+
     def close(self) -> None:
+        self._stop_rollout_process()
         self.adapter.close()
 
     # ----------------------------------------------------------------- files
@@ -459,6 +475,7 @@ class PPOTrainer:
     def resume(self, path: str | os.PathLike | None = None) -> Path:
         """Continue from a checkpoint directory, or the newest readable one under a run directory
         (default ``out_dir``): ``trainer.resume(); trainer.train()``. Returns the directory used."""
+        self._stop_rollout_process()  # the next train() forks from the loaded state
         return trainer_state.resume(self, Path(path) if path is not None else None)
 
 
