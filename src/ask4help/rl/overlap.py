@@ -3,10 +3,11 @@ while this one's PPO update runs, so both cores work.
 
 On a CPU the rollout (task engine, frozen agent, policy forward) and the update take about the same
 time for Ask4Help (BENCHMARKS.md), and one process leaves the second core idle. With ``overlap``
-the trainer forks one **rollout process** at the start of :meth:`PPOTrainer.train`; it holds a copy
-of everything the rollout touches (envs, recurrent state, the action generator, ...) and collects
-rollout ``k + 1`` with the weights of update ``k - 1`` while the trainer updates on rollout ``k``:
-one update of policy lag, as Sample Factory's APPO or IMPALA's actors have. PPO's ratio is taken
+the trainer forks one **rollout process** in its first :meth:`PPOTrainer.train` call (each DD-PPO
+rank its own); it holds a copy of everything the rollout touches (envs, recurrent state, the action
+generator, ...) and collects rollout ``k + 1`` with the weights update ``k`` starts from while the
+trainer runs update ``k`` on rollout ``k``: one update of policy lag, as Sample Factory's APPO or
+IMPALA's actors have. PPO's ratio is taken
 against the log-probabilities the rollout stored, so the behaviour policy's lag is corrected for;
 the clipped step starts one update away from it. Threads were measured first and dropped: the
 GIL serialises the two halves' Python (1.0-1.3x at 16 envs, BENCHMARKS.md).
@@ -101,7 +102,7 @@ def _serve(tr: "PPOTrainer", conn, parent_end) -> None:
     from ask4help.rl import trainer_state
 
     parent_end.close()  # so that the trainer's death reads here as EOF
-    torch.set_num_threads(1)
+    torch.set_num_threads(tr.cfg.torch_threads or 1)  # one core's work, whatever the trainer's setting
     tr.window = _Recorder()
     try:
         while True:
