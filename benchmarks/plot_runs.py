@@ -43,7 +43,10 @@ def read_curve(run_dir: Path) -> list[dict]:
     return curve
 
 
-def plot(curves: dict[str, list[dict]], path: Path, title: str) -> None:
+def plot(curves: dict[str, list[dict]], path: Path, title: str, bold: str | None = None,
+         seconds_label: str = "seconds since the first log") -> None:
+    """Success and help per group against frames and seconds, one line per curve (``bold``: the one
+    drawn thicker). ``benchmarks/sweep_help_ppo.py`` draws its sweeps with it too."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -55,9 +58,10 @@ def plot(curves: dict[str, list[dict]], path: Path, title: str) -> None:
                                             ("help", "seconds"))):
             ax = axes[r, c]
             for name, curve in curves.items():
-                ax.plot([p[xkey] for p in curve], [p[f"{metric}/{g}"] for p in curve], label=name, lw=1.4)
+                ax.plot([p[xkey] for p in curve], [p[f"{metric}/{g}"] for p in curve], label=name,
+                        lw=2.5 if name == bold else 1.4)
             ax.set_title(f"{metric} ({'expert proportion' if metric == 'help' else 'rate'}), {g}")
-            ax.set_xlabel("frames" if xkey == "frames" else "seconds since the first log")
+            ax.set_xlabel("frames" if xkey == "frames" else seconds_label)
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=9)
     fig.suptitle(title)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -25,11 +26,13 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from plot_runs import GROUPS, plot as plot_curves  # noqa: E402  (the groups and the figure of every curve plot)
+
 DEFAULT_OUT = HERE / "results" / "help_ppo_sweep"
 # (num_envs, update_epochs, num_minibatches[, seq_len[, refresh_chunk_states]]); the first is today's
 # default (no seq_len: each env's whole rollout is one replayed sequence)
 SETTINGS = ((16, 4, 4), (32, 4, 4), (64, 4, 4), (64, 2, 2), (128, 4, 4), (128, 2, 4), (256, 4, 4), (256, 4, 8))
-GROUPS = {"all": None, "configs 0-9": range(0, 10), "configs 20-29": range(20, 30)}
 
 
 def label(s) -> str:
@@ -77,28 +80,11 @@ def run_setting(setting, frames: int, every: int, seed: int) -> list[dict]:
 
 
 def plot(results: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(3, 4, figsize=(22, 13))
-    for r, g in enumerate(GROUPS):
-        for c, (metric, xkey) in enumerate((("success", "frames"), ("help", "frames"), ("success", "seconds"),
-                                            ("help", "seconds"))):
-            ax = axes[r, c]
-            for name, run in results["runs"].items():
-                xs = [p[xkey] for p in run["curve"]]
-                ax.plot(xs, [p[f"{metric}/{g}"] for p in run["curve"]], label=name,
-                        lw=2.5 if run["setting"] == list(SETTINGS[0]) else 1.2)
-            ax.set_title(f"{metric} ({'expert proportion' if metric == 'help' else 'rate'}), {g}")
-            ax.set_xlabel("frames" if xkey == "frames" else "seconds (1 core)")
-            ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8)
-    fig.suptitle(f"Ask4Help training on the batched engine, objectnav train-ask, {results['frames']:,} frames per "
-                 f"setting, seed {results['seed']} (training window: last 100 episodes per key)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
+    default = label(SETTINGS[0])
+    plot_curves({name: run["curve"] for name, run in results["runs"].items()}, path,
+                f"Ask4Help training on the batched engine, objectnav train-ask, {results['frames']:,} frames per "
+                f"setting, seed {results['seed']} (training window: last 100 episodes per key)",
+                bold=default, seconds_label="seconds (1 core)")
 
 
 def main() -> None:

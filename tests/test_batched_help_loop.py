@@ -267,12 +267,23 @@ def test_train_cli_seq_len_is_recorded_and_a_resume_keeps_it(tmp_path, run_cli):
     assert code == 2 and "--seq-len 8" in err and len(err.strip().splitlines()) == 1, err
 
 
+def cut_after(full, cut, step: int):
+    """A copy of run directory ``full`` as if killed after its checkpoint at ``step``: the later
+    checkpoints and the model removed."""
+    import shutil
+
+    shutil.copytree(full, cut)
+    for d in (cut / "checkpoints").iterdir():
+        if int(d.name[5:]) > step:
+            shutil.rmtree(d)
+    (cut / "model.safetensors").unlink()
+    return cut
+
+
 def test_train_cli_rearrangement_runs_batched_by_default_and_resumes_exactly(tmp_path, run_cli):
     """`ask4help train --task rearrangement-tiny` runs on the batched engine, records it, and a run
     killed after its first checkpoint resumes (engine state, expert memory and all) to the very
     weights of the uninterrupted run."""
-    import shutil
-
     agent = _agent_file(tmp_path, "rearrangement-tiny")
     full = tmp_path / "full"
     code, _, err = run_cli("train", "--task", "rearrangement-tiny", "--agent", str(agent), "--steps", "512",
@@ -280,12 +291,7 @@ def test_train_cli_rearrangement_runs_batched_by_default_and_resumes_exactly(tmp
     assert code == 0, err
     config = json.loads((full / "config.json").read_text())
     assert config["run"]["extra"]["run"]["engine"] == "batched"
-    cut = tmp_path / "cut"
-    shutil.copytree(full, cut)
-    for d in (cut / "checkpoints").iterdir():
-        if int(d.name[5:]) > 256:
-            shutil.rmtree(d)
-    (cut / "model.safetensors").unlink()
+    cut = cut_after(full, tmp_path / "cut", 256)
     code, _, err = run_cli("train", "--resume", str(cut), "--no-progress")
     assert code == 0, err
     a, b = load_checkpoint(full / "model.safetensors")[0], load_checkpoint(cut / "model.safetensors")[0]

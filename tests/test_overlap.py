@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import sys
 from pathlib import Path
 
@@ -15,7 +14,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from test_batched_help_loop import _agent_file  # noqa: E402
+from test_batched_help_loop import _agent_file, cut_after  # noqa: E402
 from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec  # noqa: E402
 
 from ask4help.checkpoint import load_checkpoint  # noqa: E402
@@ -25,14 +24,6 @@ from ask4help.rl.overlap import RolloutProcessError  # noqa: E402
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
 
 MODES = ["NextStep", "SameStep"]
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def _trainer(seed=0, mode="NextStep", out_dir=None, env_fn=None, init_seed=None, **over):
@@ -171,12 +162,7 @@ def test_train_cli_overlap_records_it_and_resumes_exactly(tmp_path, run_cli, tas
                            "--checkpoint-every", "512", "--overlap", "--no-progress", "--out", str(full))
     assert code == 0, err
     assert json.loads((full / "config.json").read_text())["ppo"]["overlap"] is True
-    cut = tmp_path / "cut"
-    shutil.copytree(full, cut)
-    for d in (cut / "checkpoints").iterdir():
-        if int(d.name[5:]) > 512:
-            shutil.rmtree(d)
-    (cut / "model.safetensors").unlink()
+    cut = cut_after(full, tmp_path / "cut", 512)
     code, _, err = run_cli("train", "--resume", str(cut), "--no-overlap", "--no-progress")
     assert code == 2 and "--no-overlap" not in err and "--overlap off (the run's ppo.overlap: True)" in err, err
     assert len(err.strip().splitlines()) == 1, err
