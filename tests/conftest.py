@@ -22,3 +22,35 @@ def run_cli(capsys):
         return code, out.out, out.err
 
     return run
+
+
+@pytest.fixture(scope="session")
+def engineless_task():
+    """The name of a registered task without a batched engine (every built-in task has one): a
+    corridor walked to its right end, for the refusals of ``--engine batched``."""
+    import gymnasium as gym
+    import numpy as np
+
+    from ask4help.experts.base import Expert
+    from ask4help.tasks import Task, register_task
+
+    class Corridor(gym.Env):
+        observation_space = gym.spaces.Box(0, 4, (1,), dtype=np.float32)
+        action_space = gym.spaces.Discrete(2)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            self.x = 0
+            return np.zeros(1, dtype=np.float32), {}
+
+        def step(self, action):
+            self.x += 1 if int(action) == 1 else 0
+            done = self.x >= 4
+            return np.array([self.x], dtype=np.float32), float(done), done, False, {}
+
+    class GoRight(Expert):
+        def act(self, env) -> int:
+            return 1
+
+    register_task(Task(name="corridor-no-engine", make_env=lambda split, seed: Corridor(), make_expert=GoRight))
+    return "corridor-no-engine"

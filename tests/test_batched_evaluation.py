@@ -98,16 +98,18 @@ def test_rearrangement_tiny_rows_equal_the_reference_under_episode_noise():
     assert set(task.metric_keys) <= set(out["batched"][0][0])
 
 
-def test_engine_choice_and_refusals():
+def test_engine_choice_and_refusals(engineless_task):
     assert evaluation_engine("objectnav") == "batched"
     assert evaluation_engine("objectnav", "reference") == "reference"
     corrupted = get_task("objectnav").corrupted_expert(0.2, seed=0)
     assert evaluation_engine("objectnav", "auto", corrupted) == "reference"
-    assert evaluation_engine("objectnav3d") == "reference"  # no batched engine
+    assert evaluation_engine(engineless_task) == "reference"  # no batched engine
+    assert evaluation_engine("objectnav3d", split="train-ask") == "batched"  # its engine plays reset seeds
+    assert evaluation_engine("rearrangement", split="train-ask") == "reference"  # drawn seeds: per-env envs
     with pytest.raises(Ask4HelpError, match="another expert .* needs --engine reference"):
         evaluation_engine("objectnav", "batched", corrupted)
-    with pytest.raises(Ask4HelpError, match="task 'objectnav3d' has no batched engine"):
-        evaluation_engine("objectnav3d", "batched")
+    with pytest.raises(Ask4HelpError, match=f"task '{engineless_task}' has no batched engine"):
+        evaluation_engine(engineless_task, "batched")
     with pytest.raises(Ask4HelpError, match="--engine.*'fast'.*auto, batched, reference"):
         evaluation_engine("objectnav", "fast")
 
@@ -130,3 +132,21 @@ def test_tapes_outlast_the_engines_step_limit(shipped):
         for i in np.flatnonzero(done):
             ended.setdefault(int(i), float(infos["episode_metrics"]["episode_length"][i]))
     assert [ended[i] for i in range(4)] == [r["episode_length"] for r in ref_rows]
+
+
+@pytest.mark.parametrize("split, limit", [("val", 10), ("train-ask", 5)])
+def test_objectnav3d_rows_equal_the_reference_on_fixed_episodes_and_reset_seeds(split, limit):
+    """The 3D engine's looked-up frames give the shipped agent and policy exactly the reference
+    loop's episodes, on the fixed val list and on reset seeds drawn from train-ask."""
+    from ask4help.cli.common import load_agent_or_default, load_policy_or_default
+
+    task = get_task("objectnav3d")
+    agent = load_agent_or_default("objectnav3d", None)[0]
+    policy, setup, _ = load_policy_or_default("objectnav3d", None, agent, None)
+    episodes = select_episodes(task, split, limit=limit)
+    assert evaluation_engine("objectnav3d", split=split) == "batched"
+    out = _both(setup, agent, lambda: H.Ask4HelpHelper(policy, 12), episodes, split=split, num_envs=5, seed=1,
+                reward_config=12, agent_noise="episode")
+    (ref, who_r), (fast, who_f) = out["reference"], out["batched"]
+    assert len(ref) == limit and ref == fast and who_r == who_f
+    assert 0 < sum(r["expert_proportion"] for r in fast)  # the policy asked: both loops answered alike

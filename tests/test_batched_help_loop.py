@@ -301,9 +301,9 @@ def test_train_cli_rearrangement_runs_batched_by_default_and_resumes_exactly(tmp
 @pytest.mark.parametrize("task, args, message", [
     ("objectnav-tiny", ("--engine", "fast"), "unknown --engine 'fast'"),
     ("objectnav-tiny", ("--device", "tpu"), "unknown --device 'tpu'"),
-    ("objectnav3d-tiny", ("--engine", "batched"), "has no batched engine"),
+    ("corridor-no-engine", ("--engine", "batched"), "has no batched engine"),
 ])
-def test_train_cli_bad_engine_and_device(run_cli, tmp_path, task, args, message):
+def test_train_cli_bad_engine_and_device(run_cli, tmp_path, task, args, message, engineless_task):
     code, _, err = run_cli("train", "--task", task, "--out", str(tmp_path / "x"), *args)
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "x").exists()

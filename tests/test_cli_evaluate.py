@@ -93,7 +93,7 @@ def test_every_command_has_help(run_cli):
         assert expected <= declared, (name, sorted(expected - declared), out)
 
 
-def test_evaluate_engine_gives_the_same_numbers_and_refuses_what_it_cannot_run(run_cli):
+def test_evaluate_engine_gives_the_same_numbers_and_refuses_what_it_cannot_run(run_cli, engineless_task):
     args = ("evaluate", "--helper", "nh", "--p", "0.2", "--episodes", "24", "--envs", "5", "--agent-noise", "episode",
             "--json")
     results = {}
@@ -106,7 +106,7 @@ def test_evaluate_engine_gives_the_same_numbers_and_refuses_what_it_cannot_run(r
     _one_line_error(run_cli, "evaluate", "--engine", "fast", expect=["--engine", "fast", "auto, batched, reference"])
     _one_line_error(run_cli, "evaluate", "--engine", "batched", "--expert", "corrupted", "--expert-eps", "0.2",
                     expect=["--engine batched", "--engine reference"])
-    _one_line_error(run_cli, "evaluate", "--task", "objectnav3d", "--engine", "batched",
-                    expect=["objectnav3d", "no batched engine"])
+    _one_line_error(run_cli, "evaluate", "--task", engineless_task, "--engine", "batched",
+                    expect=[engineless_task, "no batched engine"])
     _one_line_error(run_cli, "calibrate", "--task", "rearrangement-tiny", "--policy", "x.safetensors", "--engine",
                     "batched", expect=["fixed episodes", "train-ask"])

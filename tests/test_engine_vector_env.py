@@ -80,7 +80,7 @@ def test_training_on_either_engine_gives_the_same_weights():
     assert learned(s_r) == learned(s_f) and "train/policy_loss" in learned(s_r)
 
 
-def test_train_agent_cli_records_the_engine_and_a_resume_keeps_it(tmp_path, run_cli):
+def test_train_agent_cli_records_the_engine_and_a_resume_keeps_it(tmp_path, run_cli, engineless_task):
     run = tmp_path / "run"
     code, _, err = run_cli("train-agent", "--task", "objectnav-tiny", "--out", str(run), "--steps", "256", "--envs",
                            "4", "--no-progress")
@@ -88,7 +88,7 @@ def test_train_agent_cli_records_the_engine_and_a_resume_keeps_it(tmp_path, run_
     assert json.loads((run / "config.json").read_text())["run"]["extra"]["run"]["engine"] == "batched"
     code, _, err = run_cli("train-agent", "--resume", str(run), "--engine", "reference", "--no-progress")
     assert code == 2 and "--engine reference" in err and "batched" in err and len(err.strip().splitlines()) == 1
-    code, _, err = run_cli("train-agent", "--task", "objectnav3d-tiny", "--out", str(tmp_path / "r3"), "--engine",
+    code, _, err = run_cli("train-agent", "--task", engineless_task, "--out", str(tmp_path / "r3"), "--engine",
                            "batched", "--no-progress")
     assert code == 2 and "no batched engine" in err and not (tmp_path / "r3").exists()
     code, _, err = run_cli("train-agent", "--out", str(tmp_path / "r4"), "--engine", "fast")

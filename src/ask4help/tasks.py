@@ -96,6 +96,10 @@ class Task:
             batched``, :mod:`ask4help.help.batched_loop`); without it, the reference loop over
             ``make_env``'s envs. The engine's ``metric_keys`` must be the task's ``metric_keys``
             (its ``BatchStep.metrics`` carry them).
+        engine_plays_seeds: whether :attr:`make_batched_engine` also takes reset seeds in its schedule
+            (the episodes drawn from a split without fixed episodes, :meth:`episodes`), playing the
+            episode ``make_env``'s env plays after ``reset(seed=s)``; then evaluation and calibration
+            on such a split run on the engine too (objectnav3d's train splits).
         dagger: the task's ``ask4help.config.DAggerConfig`` defaults for ``train-agent --algo dagger``
             (None: ``DAggerConfig()``).
         teachers: ``{name: () -> Expert}``: DAgger teachers besides the task's expert (``train-agent
@@ -121,6 +125,7 @@ class Task:
     noise_actions: tuple[int, ...] | None = None
     ask_rewards: Callable[[], Any] | None = None
     make_batched_engine: Callable[[str, int, Sequence | None], Any] | None = None
+    engine_plays_seeds: bool = False
     dagger: Any = None
     teachers: dict[str, Callable[[], Any]] = field(default_factory=dict)
 

@@ -2,7 +2,8 @@
 
 Everything task-specific that commands need lives here: the env, the pose-graph expert, the fixed
 episodes (the versioned val/test lists; train splits are drawn by seed), the ``--scene`` /
-``--category`` filters and the built-in agent (a CNN over the RGB frame, ``agents/objectnav3d_agent.py``).
+``--category`` filters, the built-in agent (a CNN over the RGB frame, ``agents/objectnav3d_agent.py``)
+and the batched engine (``envs/objectnav3d/batched.py``) that training and evaluation run on by default.
 """
 
 from __future__ import annotations
@@ -85,6 +86,17 @@ def _make_env(name: str):
     return make_env
 
 
+def _batched_engine(name: str):
+    def make_batched_engine(split, num_envs, schedule=None):
+        from ask4help.envs.objectnav3d.batched import BatchedObjectNav3D
+
+        if schedule is not None:  # fixed episodes, or reset seeds of a train split
+            return BatchedObjectNav3D(schedule, task_config(name), split=split)
+        return BatchedObjectNav3D.drawn(split, num_envs, task_config(name))
+
+    return make_batched_engine
+
+
 def _expert():
     from ask4help.experts.objectnav3d import PoseGraphExpert
 
@@ -121,6 +133,10 @@ def objectnav3d_task(name: str) -> Task:
         noise_actions=(0, 1, 2),  # every action but End
         dagger=dagger_config(name),
         teachers={"search": _search_teacher},
+        # envs/objectnav3d/batched.py: frames rendered once per pose, then looked up; it also plays
+        # reset seeds, so evaluation and calibration on the drawn train splits run on it too
+        make_batched_engine=_batched_engine(name),
+        engine_plays_seeds=True,
     )
 
 

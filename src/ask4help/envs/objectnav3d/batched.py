@@ -1,0 +1,272 @@
+"""3D ObjectNav for a whole batch at once: every env is a row of arrays, frames looked up, not rendered.
+
+The 3D world is static and the agent always stands on the lattice (``HouseWorld.place`` puts it at
+a cell centre with one of four headings), so the camera frame is a function of the scene and the
+pose. This engine renders each free pose of a scene **once**, with MiniWorld, the first time an env
+of the batch is in that scene (0.65 s a scene on one core, measured: 536 free poses of ``val-0``
+at 820 frames/s), and from then on an observation is an array lookup. Everything else is the pose
+graph's tables (``pose_graph.py``), concatenated over the scenes of the run with pose indices offset
+per scene: the next pose, the success poses, the distance fields (reward shaping), the expert's
+action and the lattice distance to the target. A batch step is a handful of lookups for all N
+envs; there is no Python per env step and no rendering after a scene's first visit.
+
+It is *exactly* :class:`~ask4help.envs.objectnav3d.env.ObjectNav3DEnv`, step for step: the same
+frames (bit for bit: the same MiniWorld render of the same pose), rewards (the same float64
+operations in the same order), terminations, truncations, episode metrics and expert actions
+(``tests/test_objectnav3d_batched.py`` checks it over long random action sequences; run it on
+every val and test scene with ``benchmarks/bench_objectnav3d.py --check-all``).
+
+Where the episodes come from, one of:
+
+* a **schedule**: each env plays its row of a list of episodes in order (cycling). An entry is an
+  ``Episode`` (the fixed val/test lists) or an int **reset seed** (episodes drawn from a train
+  split, as evaluation and calibration draw them): a seed plays the episode
+  ``ObjectNav3DEnv.reset(seed=s)`` draws, so the reference loop and this engine play the same ones;
+* **drawn from a split** (:meth:`BatchedObjectNav3D.drawn`, training): env i draws with its own
+  generator, seeded by ``reset(seed)`` with ``seed + i``, exactly the draws of the env's ``reset``
+  (the scene, then :func:`~ask4help.envs.objectnav3d.episodes.sample_episode`'s category and start
+  pose), once per finished episode.
+
+Observation ids (for the frozen agent's feature cache, ``agents/feature_cache.py``): ``target x F +
+k`` for the k-th free pose of the run (F free poses in all), so a block of consecutive ids is
+neighbouring poses of one scene for one target and no id names a pose nobody can stand on.
+
+Written by hand: no library batches MiniWorld (its envs render and step one at a time).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ask4help.config import ObjectNav3DConfig
+from ask4help.envs.batched_engine import BatchStep, ScheduledEngine
+from ask4help.envs.objectnav3d.categories import NUM_CATEGORIES
+from ask4help.envs.objectnav3d.episodes import Episode, as_episode, sample_episode
+from ask4help.envs.objectnav3d.pose_graph import END
+from ask4help.envs.objectnav3d.scenes import load_house, probe_world, scene_graph, split_scene_ids
+from ask4help.errors import Ask4HelpError
+
+NUM_ACTIONS = END + 1
+
+
+def episode_of_seed(split: str, seed: int, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> Episode:
+    """The episode ``ObjectNav3DEnv(split).reset(seed=seed)`` plays (its scene draw, then
+    ``sample_episode`` with the same generator)."""
+    from gymnasium.utils.seeding import np_random
+
+    rng = np_random(int(seed))[0]
+    scene_ids = split_scene_ids(split, cfg.splits)
+    return sample_episode(scene_ids[int(rng.integers(len(scene_ids)))], rng, cfg)
+
+
+class BatchedObjectNav3D(ScheduledEngine):
+    """``num_envs`` 3D ObjectNav episodes as arrays (module docstring).
+
+    ``episodes``: one list per env of the episodes (or reset seeds of ``split``) it plays in order,
+    cycling; or build one that draws from a split with :meth:`drawn`. Call :meth:`reset` first."""
+
+    num_actions = NUM_ACTIONS
+    metric_keys: tuple[str, ...] = ()
+
+    def __init__(self, episodes: Sequence[Sequence[Episode | int]] | None = None,
+                 cfg: ObjectNav3DConfig = ObjectNav3DConfig(), *, split: str | None = None,
+                 num_envs: int | None = None):
+        if episodes is not None and (not episodes or not all(episodes)):
+            raise Ask4HelpError("BatchedObjectNav3D needs one non-empty episode list per env")
+        if episodes is None and (split is None or num_envs is None or num_envs < 1):
+            raise Ask4HelpError("BatchedObjectNav3D drawing from a split needs the split and num_envs >= 1")
+        self.cfg = cfg
+        self.num_envs = len(episodes) if episodes is not None else int(num_envs)
+        self.max_steps = cfg.max_steps
+        rows = None
+        if episodes is not None:
+            rows = [[self._resolve(e, split) for e in row] for row in episodes]
+            scene_ids = sorted({e.scene_id for row in rows for e in row})
+            self.split = None  # plays its schedule
+        else:
+            scene_ids = split_scene_ids(split, cfg.splits)  # the order ObjectNav3DEnv draws scenes in
+            self.split = split
+        self.scene_ids = scene_ids
+        self._build_tables(scene_ids)
+        n = self.num_envs
+        self.cursor = np.zeros(n, dtype=np.int64)
+        self.episode = np.zeros(n, dtype=np.int64)  # the schedule index of each env's episode
+        self.pose = np.zeros(n, dtype=np.int64)
+        self.target = np.zeros(n, dtype=np.int64)
+        self.lstar = np.zeros(n, dtype=np.int64)  # the episode's shortest path length (End included)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self._rows = np.arange(n)
+        if rows is not None:
+            flat = [e for row in rows for e in row]
+            scene_index = {s: k for k, s in enumerate(scene_ids)}
+            self.ep_pose = np.array([scene_index[e.scene_id] * self._poses + self._graphs[scene_index[e.scene_id]]
+                                     .index(e.i, e.j, e.heading) for e in flat], dtype=np.int64)
+            self.ep_cat = np.array([e.category for e in flat], dtype=np.int64)
+            self.ep_len = np.array([e.shortest_path_length for e in flat], dtype=np.int64)
+            self._row_start = np.concatenate([[0], np.cumsum([len(r) for r in rows])[:-1]]).astype(np.int64)
+            self._row_len = np.array([len(r) for r in rows], dtype=np.int64)
+        else:
+            self._draw_tables()
+            self.rngs = [np.random.default_rng() for _ in range(n)]  # reseeded by reset(seed)
+
+    @classmethod
+    def drawn(cls, split: str, num_envs: int, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> BatchedObjectNav3D:
+        """``num_envs`` envs drawing their episodes from ``split`` as ``ObjectNav3DEnv`` does."""
+        return cls(None, cfg, split=split, num_envs=num_envs)
+
+    def _resolve(self, entry, split: str | None) -> Episode:
+        if isinstance(entry, (int, np.integer)) and not isinstance(entry, bool):
+            if split is None:
+                raise Ask4HelpError("BatchedObjectNav3D plays reset seeds only with the split they draw from")
+            return episode_of_seed(split, int(entry), self.cfg)
+        return as_episode(entry)
+
+    # ----------------------------------------------------------------- tables
+    def _build_tables(self, scene_ids: list[str]) -> None:
+        graphs = [scene_graph(s, self.cfg) for s in scene_ids]
+        sizes = {g.num_poses for g in graphs}
+        if len(sizes) != 1:  # every house of a config has the same lattice
+            raise Ask4HelpError(f"the scenes of a BatchedObjectNav3D need one lattice size, got {sorted(sizes)}")
+        self._graphs = graphs
+        self._poses = P = sizes.pop()
+        offsets = np.arange(len(graphs), dtype=np.int64) * P
+        self.next_pose = np.concatenate([g.next_pose + o for g, o in zip(graphs, offsets)])
+        none = np.zeros(P, dtype=bool)
+        # (categories, poses): success poses, distance fields, the expert's action; (categories, cells) metres
+        self.success = np.stack([np.concatenate([g.success.get(c, none) for g in graphs]) for c in range(NUM_CATEGORIES)])
+        self.dist = np.stack([np.concatenate([g.distance(c) for g in graphs]) for c in range(NUM_CATEGORIES)])
+        self.expert = np.stack([np.concatenate([g.expert_actions(c) for g in graphs]) for c in range(NUM_CATEGORIES)])
+        self.geodesic = np.stack([np.concatenate([g.geodesic(c) for g in graphs]) for c in range(NUM_CATEGORIES)])
+        free = np.concatenate([g.free_poses() + o for g, o in zip(graphs, offsets)])
+        self.free_index = np.full(len(graphs) * P, -1, dtype=np.int64)
+        self.free_index[free] = np.arange(len(free))
+        self.free_pose = free  # (F,) the global pose of each free index
+        nav = self.cfg.nav
+        # frames of the free poses, rendered one scene at a time on its first visit (np.zeros: the OS
+        # backs only the pages written)
+        self.frames = np.zeros((len(free), nav.frame_height, nav.frame_width, 3), dtype=np.uint8)
+        self.rendered = np.zeros(len(graphs), dtype=bool)
+
+    def _draw_tables(self) -> None:
+        """Per scene, its categories (the house's order, as sample_episode draws them); per (scene,
+        category), the start poses sample_episode draws from (global indices, in the same order)."""
+        self._scene_categories: list[tuple[int, ...]] = []
+        self._start_poses: list[dict[int, np.ndarray]] = []
+        for k, (s, g) in enumerate(zip(self.scene_ids, self._graphs)):
+            cats = tuple(int(c) for c in load_house(s, self.cfg).categories)
+            free = g.free_poses()
+            self._scene_categories.append(cats)
+            self._start_poses.append({c: free[g.distance(c)[free] >= self.cfg.splits.min_start_distance] + k * self._poses
+                                      for c in cats})
+
+    def render_scenes(self, scenes: np.ndarray) -> None:
+        """Render every free pose of the scenes ``scenes`` (indices into :attr:`scene_ids`) not
+        rendered yet, with MiniWorld (this process's probe world), into :attr:`frames`."""
+        todo = [int(k) for k in np.unique(scenes) if not self.rendered[k]]
+        if not todo:
+            return
+        world = probe_world(self.cfg.nav, self.cfg.house)
+        for k in todo:
+            g = self._graphs[k]
+            world.build(load_house(self.scene_ids[k], self.cfg))
+            for p in g.free_poses().tolist():
+                world.place(*g.pose(p))
+                self.frames[self.free_index[k * self._poses + p]] = world.render_frame()
+            self.rendered[k] = True
+
+    # ----------------------------------------------------------------- episodes
+    def _start(self, idx: np.ndarray) -> None:
+        if self.split is None:
+            ep = self._row_start[idx] + self.cursor[idx] % self._row_len[idx]
+            self.episode[idx] = ep
+            self.pose[idx] = self.ep_pose[ep]
+            self.target[idx] = self.ep_cat[ep]
+            self.lstar[idx] = self.ep_len[ep]
+        else:
+            for i in np.asarray(idx).tolist():  # once per finished episode: the env's reset draws
+                rng = self.rngs[i]
+                s = int(rng.integers(len(self.scene_ids)))
+                cats = self._scene_categories[s]
+                c = int(cats[int(rng.integers(len(cats)))])
+                starts = self._start_poses[s][c]
+                p = int(starts[int(rng.integers(len(starts)))])
+                self.pose[i], self.target[i], self.lstar[i] = p, c, self.dist[c, p] + 1
+        self.cursor[idx] += 1
+        self.steps[idx] = 0
+
+    def get_state(self) -> dict:
+        """The whole batch as JSON-able data (for exact resume; frames are re-rendered on demand)."""
+        state = {k: getattr(self, k).tolist() for k in ("cursor", "episode", "pose", "target", "lstar", "steps")}
+        if self.split is not None:
+            state["rngs"] = [r.bit_generator.state for r in self.rngs]
+        return state
+
+    def set_state(self, state: dict) -> None:
+        for k in ("cursor", "episode", "pose", "target", "lstar", "steps"):
+            value = np.asarray(state[k], dtype=np.int64)
+            if value.shape != (self.num_envs,):
+                raise Ask4HelpError(f"batched objectnav3d state {k!r} has shape {value.shape}, expected ({self.num_envs},)")
+            setattr(self, k, value.copy())
+        if self.split is not None:
+            for r, s in zip(self.rngs, state["rngs"], strict=True):
+                r.bit_generator.state = s
+
+    # ----------------------------------------------------------------- observations
+    def observations(self) -> dict[str, np.ndarray]:
+        self.render_scenes(self.pose // self._poses)
+        return {"rgb": self.frames[self.free_index[self.pose]], "target": self.target.copy()}
+
+    @property
+    def num_observation_ids(self) -> int:
+        return len(self.free_pose) * NUM_CATEGORIES
+
+    def observation_ids(self) -> np.ndarray:
+        return self.target * len(self.free_pose) + self.free_index[self.pose]
+
+    def observations_of(self, ids: np.ndarray) -> dict[str, np.ndarray]:
+        target, k = np.divmod(np.asarray(ids, dtype=np.int64), len(self.free_pose))
+        self.render_scenes(self.free_pose[k] // self._poses)
+        return {"rgb": self.frames[k], "target": target}
+
+    def expert_actions(self, mask: np.ndarray | None = None) -> np.ndarray:
+        """(N,) the pose-graph expert's action in every env (a table lookup; no memory, so ``mask``
+        changes nothing)."""
+        return self.expert[self.target, self.pose]
+
+    def distance_to_target(self) -> np.ndarray:
+        """(N,) metres along the lattice to the nearest cell with a success pose (``dist_to_target``)."""
+        return self.geodesic[self.target, self.pose // 4]
+
+    # ----------------------------------------------------------------- step
+    def step(self, actions: np.ndarray) -> BatchStep:
+        a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
+        if ((a < 0) | (a > END)).any():
+            raise Ask4HelpError(f"objectnav3d actions are 0..{END}, got {a[(a < 0) | (a > END)][:3].tolist()}")
+        r = self.cfg.reward
+        self.steps += 1
+        end = a == END
+        success = end & self.success[self.target, self.pose]
+        before = self.dist[self.target, self.pose]
+        moved = self.next_pose[self.pose, np.minimum(a, END - 1)]
+        self.pose = np.where(end, self.pose, moved)
+        after = self.dist[self.target, self.pose]
+        reward = np.full(self.num_envs, r.step_penalty, dtype=np.float64)
+        reward = np.where(end, reward + np.where(success, r.success_reward, r.failed_end_penalty),
+                          reward + r.shaping_weight * (before - after).astype(np.float64))
+        truncated = ~end & (self.steps >= self.max_steps)
+        done = end | truncated
+        length = self.steps.copy()
+        lstar = self.lstar.copy()
+        spl = np.where(success, lstar / np.maximum(length, lstar), 0.0)
+        dist = self.distance_to_target()
+        final = None
+        if done.any():
+            final = self.observations()
+            self._start(np.flatnonzero(done))
+        return BatchStep(self.observations(), reward, end, truncated, success, spl, length.astype(np.float64),
+                         dist.astype(np.float64), final_obs=final)
+
+
+__all__ = ["BatchedObjectNav3D", "episode_of_seed"]
