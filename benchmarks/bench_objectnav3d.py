@@ -1,17 +1,27 @@
 """3D ObjectNav speed on one process (pin it to one core: ``taskset -c 0``): env steps/s with the
 RGB frame rendered (Mesa's software EGL) at several frame sizes, house generation + pose graph per
-scene, reset, and the expert's query. Prints a markdown table; run directly or with `make bench`."""
+scene, reset, the expert's query, and the batched engine (``envs/objectnav3d/batched.py``: a
+scene's frames rendered once, then looked up) against ``SyncVectorEnv`` of the env in the same run.
+Prints a markdown table; run directly or with `make bench`.
+
+``--check-all``: instead, check the batched engine against ``ObjectNav3DEnv`` step for step on every
+val and test scene (``tests/test_objectnav3d_batched.py``'s comparison; the test covers val)."""
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import replace
+from pathlib import Path
+
+import gymnasium as gym
 
 import numpy as np
 
 from table import print_table
 
 from ask4help.config import ObjectNav3DConfig
+from ask4help.envs.objectnav3d.batched import BatchedObjectNav3D
 from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
 from ask4help.envs.objectnav3d.episodes import load_episodes
 from ask4help.envs.objectnav3d.scenes import load_house, scene_graph
@@ -45,6 +55,60 @@ def steps_per_s(cfg: ObjectNav3DConfig, n: int = 1500) -> float:
     return rate
 
 
+def sync_rate(n: int, steps: int, episodes) -> float:
+    """SyncVectorEnv x n of ObjectNav3DEnv with one expert query per env step."""
+    venv = gym.vector.SyncVectorEnv([lambda i=i: ObjectNav3DEnv("val", episodes=episodes[i::n]) for i in range(n)],
+                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    venv.reset(seed=0)
+    expert = PoseGraphExpert()
+    rng = np.random.default_rng(0)
+    t = time.perf_counter()
+    for _ in range(steps):
+        ex = np.array([expert.act(e) for e in venv.envs])
+        venv.step(np.where(rng.random(n) < 0.5, ex, rng.integers(3, size=n)))
+    return n * steps / (time.perf_counter() - t)
+
+
+def batched_rate(n: int, steps: int, episodes) -> tuple[float, float]:
+    """(steps/s, seconds to render the scenes first visited) of the batched engine x n, one expert
+    query per env step; the scenes are rendered in the first reset, outside the timed steps."""
+    engine = BatchedObjectNav3D([episodes[i % len(episodes)::n] or [episodes[i % len(episodes)]] for i in range(n)])
+    t = time.perf_counter()
+    engine.render_scenes(np.arange(len(engine.scene_ids)))
+    render = time.perf_counter() - t
+    engine.reset()
+    rng = np.random.default_rng(0)
+    coin, rand = rng.random((64, n)) < 0.5, rng.integers(3, size=(64, n))
+    t = time.perf_counter()
+    for k in range(steps):
+        ex = engine.expert_actions()
+        engine.step(np.where(coin[k % 64], ex, rand[k % 64]))
+    return n * steps / (time.perf_counter() - t), render
+
+
+def check_all() -> None:
+    """The engine against the reference env on every val and test scene (15 envs, one per scene)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_objectnav3d_batched import _compare
+
+    cfg = ObjectNav3DConfig()
+    for split in ("val", "test"):
+        episodes = load_episodes(split)
+        schedule = [episodes[20 * i:20 * (i + 1)] for i in range(15)]
+        envs = [ObjectNav3DEnv(split, cfg) for _ in range(15)]
+        cursor = [0] * 15
+
+        def reset(i, envs=envs, schedule=schedule, cursor=cursor):
+            obs, _ = envs[i].reset(options={"episode": schedule[i][cursor[i] % 20]})
+            cursor[i] += 1
+            return obs
+
+        t = time.perf_counter()
+        ended, truncated = _compare(BatchedObjectNav3D(schedule, cfg), envs, reset, 600, np.random.default_rng(0), 8)
+        print(f"{split}: 15 scenes x 600 steps equal to the reference env ({ended} episodes ended, {truncated} by the "
+              f"step limit; {time.perf_counter() - t:.0f} s)")
+
+
 def main() -> list[tuple[str, str]]:
     base = ObjectNav3DConfig()
     rows = []
@@ -72,9 +136,16 @@ def main() -> list[tuple[str, str]]:
     rows.append(("reset, another house (world rebuilt)", f"{timed(switch, 20) * 1e3:.1f} ms"))
     expert = PoseGraphExpert()
     rows.append(("expert query", f"{timed(lambda: expert.act(env), 20_000) * 1e6:.2f} µs"))
+    for n in (16, 256):
+        sync = sync_rate(n, max(2, 1600 // n), episodes)
+        fast, render = batched_rate(n, max(50, 40_000 // n), episodes)
+        rows.append((f"batched engine x{n}, steps/s with expert queries (scenes rendered; SyncVectorEnv x{n}: "
+                     f"{sync:.0f})", f"{fast:,.0f} ({fast / sync:.0f}x)"))
+    rows.append(("batched engine: rendering a scene's free poses on its first visit",
+                 f"{render / len(set(e.scene_id for e in episodes)):.2f} s"))
     print_table(rows, note="one process")
     return rows
 
 
 if __name__ == "__main__":
-    main()
+    check_all() if "--check-all" in sys.argv[1:] else main()
