@@ -150,3 +150,22 @@ def test_objectnav3d_rows_equal_the_reference_on_fixed_episodes_and_reset_seeds(
     (ref, who_r), (fast, who_f) = out["reference"], out["batched"]
     assert len(ref) == limit and ref == fast and who_r == who_f
     assert 0 < sum(r["expert_proportion"] for r in fast)  # the policy asked: both loops answered alike
+
+
+def test_cached_engine_is_the_batched_engine_but_for_rare_rounding(shipped):
+    """--engine cached looks the agent's encoder features up: the rows are the batched engine's but
+    where float rounding flips a sampled action (measured: 36 of 36 val episodes identical here)."""
+    agent, policy, setup = shipped
+    episodes = select_episodes(get_task("objectnav"), "val", limit=36)
+    rows = {engine: run_helper(setup, agent, H.Ask4HelpHelper(policy, 13), episodes, "val", num_envs=6, seed=3,
+                               reward_config=13, agent_noise="episode", engine=engine)
+            for engine in ("batched", "cached")}
+    same = sum(a == b for a, b in zip(rows["batched"], rows["cached"]))
+    assert same >= 30, same
+    assert evaluation_engine("objectnav", "cached") == "cached"
+    task = get_task("rearrangement-tiny")
+    torch.manual_seed(0)
+    tiny = freeze(task.new_agent(task.env("val")))
+    with pytest.raises(Ask4HelpError, match="--engine cached: task 'rearrangement-tiny'.*names no observations"):
+        run_helper(HelpSetup(task=task.name), tiny, H.NoHelp(), select_episodes(task, "val", limit=2), "val",
+                   engine="cached")

@@ -48,7 +48,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pydantic import Field
-from typing_extensions import Annotated, NotRequired, TypedDict
+from typing_extensions import Annotated, Literal, NotRequired, TypedDict
 
 import numpy as np
 
@@ -97,6 +97,9 @@ class CalibrationFile(TypedDict):
     configs: Annotated[list[CalibrationRow], Field(min_length=1)]
     success_predictor: NotRequired[str]
     oracle: NotRequired[list[OracleRow]]
+    # the help loop the rows were measured on (files from before 2026-12-18 lack it); "cached" rows may
+    # differ from the others' where float rounding flips a rare sample (evaluation/evaluate.py)
+    engine: NotRequired[Literal["batched", "reference", "cached"]]
 
 
 def calibration_path(policy_path: str | Path) -> Path:
@@ -168,10 +171,12 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
     success predictor the policy reads, if it was trained with one), and of every configuration at
     each ask threshold in ``thresholds``. Each row is its own seeded job, so ``executor``
     (:func:`ask4help.evaluation.executor.make_executor`) may spread them over processes with the
-    same result; ``engine`` is the help loop's (the same result on either,
-    :func:`ask4help.evaluation.evaluate.evaluation_engine`)."""
+    same result; ``engine`` is the help loop's (the same result on either, but for ``cached``:
+    :func:`ask4help.evaluation.evaluate.evaluation_engine`), recorded in the result."""
+    from ask4help.evaluation.evaluate import evaluation_engine
     from ask4help.evaluation.executor import SerialExecutor
 
+    engine = evaluation_engine(setup.task, engine, None, CALIBRATION_SPLIT)
     chosen = calibration_episodes(setup.task, episodes, seed)
     thresholds = tuple(dict.fromkeys(check_threshold(t) for t in thresholds))
     configs = range(len(setup.rewards.fail_costs))
@@ -194,7 +199,7 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
                 "return": mean_episode_return(setup.rewards, i, m)}
 
     rows = list((executor or SerialExecutor()).map(measure, jobs))
-    return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "configs": rows}
+    return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "engine": engine, "configs": rows}
 
 
 def spread_configs(calibration: dict, k: int = 8) -> tuple[int, ...]:

@@ -9,7 +9,12 @@ The loop runs on the task's batched engine where it has one and the expert is th
 the same agent draws (batch or episode noise) and so the same metrics, bit for bit
 (``tests/test_batched_evaluation.py``); the batched engine is only faster. It runs without the
 agent's feature cache, whose features round differently in the 5th digit, so that an evaluation
-never depends on the engine. A corrupted expert (CE-eps) and the oracle need the reference envs.
+never depends on the engine; ``engine="cached"`` asks for it (the batched engine with the frozen
+agent's encoder features looked up per observation, :mod:`ask4help.agents.feature_cache`): on a
+task whose frames cost most of a step (objectnav3d's CNN) it is several times faster, and its
+numbers differ from the other engines' only where that rounding flips a sampled action or a tie
+(rare: statistically the same, not bit for bit). A corrupted expert (CE-eps) and the oracle need the
+reference envs.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ from ask4help.help.runner import interleave, run_episodes
 from ask4help.help.train import HelpSetup, make_help_env
 from ask4help.tasks import get_task
 
-EVAL_ENGINES = ("auto", *ENGINES)
+EVAL_ENGINES = ("auto", *ENGINES, "cached")
 
 
 def evaluation_engine(task_name: str, engine: str = "auto", expert: Expert | None = None,
@@ -46,13 +51,13 @@ def evaluation_engine(task_name: str, engine: str = "auto", expert: Expert | Non
     fixed = split is None or task.has_fixed_episodes(split) or (has_engine and task.engine_plays_seeds)
     if engine == "auto":
         return "batched" if has_engine and expert is None and fixed else "reference"
-    if engine == "batched":
-        task.check_engine(engine)
+    if engine in ("batched", "cached"):
+        task.check_engine("batched")
         if expert is not None:
-            raise Ask4HelpError("--engine batched answers with the task's own expert; another expert (a corrupted "
+            raise Ask4HelpError(f"--engine {engine} answers with the task's own expert; another expert (a corrupted "
                                 "one) needs --engine reference")
         if not fixed:
-            raise Ask4HelpError(f"--engine batched plays the task's fixed episodes; task {task.name!r} has none for "
+            raise Ask4HelpError(f"--engine {engine} plays the task's fixed episodes; task {task.name!r} has none for "
                                 f"{split!r} (its episodes are drawn reset seeds): use --engine reference")
     return engine
 
@@ -80,7 +85,8 @@ def run_helper(
     episodes too and ``over_ask`` says whether the helper asked in an episode the agent alone
     (same randomness) would have succeeded. ``who_out``, if given, receives each episode's per-step
     record of who acted (True = the expert), in the same order. ``expert`` None: the task's own;
-    ``engine``: see :func:`evaluation_engine` (the result is the same on either)."""
+    ``engine``: see :func:`evaluation_engine` (the result is the same on either, but for ``cached``:
+    module docstring)."""
     engine = evaluation_engine(setup.task, engine, expert, split)
     num_envs = max(1, min(num_envs, len(episodes)))
     given_setup = setup  # the agent alone runs without a helper's step limit
@@ -96,8 +102,13 @@ def run_helper(
         fixed_reward_config=reward_config,
         episodes=episodes,
         agent_noise=agent_noise,
-        engine=engine,
+        engine="batched" if engine == "cached" else engine,
+        feature_cache=engine == "cached",
     )
+    if engine == "cached" and getattr(loop, "feature_cache", None) is None:
+        loop.close()
+        raise Ask4HelpError(f"--engine cached: task {setup.task!r}'s batched engine names no observations, or the "
+                            "agent has no separate encoder (FrozenAgent.encode / step_features): use --engine batched")
     if expert is not None:
         expert.seed(seed)
     helper.reset(num_envs, seed)
@@ -138,14 +149,14 @@ def agent_alone(setup: HelpSetup, agent: FrozenAgent, episodes: Sequence, split:
     from ask4help.evaluation.helpers import NoHelp
 
     try:
-        key = (setup, agent, split, tuple(episodes), seed)
+        key = (setup, agent, split, tuple(episodes), seed, engine == "cached")
         hash(key)
     except TypeError:  # episodes of a user's task that are not hashable: no reuse
         key = None
     if key is not None and key in _ALONE:
         return _ALONE[key]
     rows = run_helper(setup, agent, NoHelp(), episodes, split, num_envs=num_envs, seed=seed, agent_noise="episode",
-                      engine="reference" if engine == "reference" else "auto")
+                      engine=engine if engine in ("reference", "cached") else "auto")
     if key is not None:
         _ALONE[key] = rows
         while len(_ALONE) > _ALONE_SIZE:

@@ -64,8 +64,9 @@ class SweepConfig:
     # configurations swept for each ablation policy (None: reward_configs); a subset keeps the
     # paper-size sweep affordable with several ablations
     ablation_configs: tuple[int, ...] | None = (0, 1, 3, 6, 9, 14, 19, 29)
-    # the help loop the points run on (evaluation.evaluate.EVAL_ENGINES; the numbers are the same on either)
-    engine: Literal["auto", "batched", "reference"] = "auto"
+    # the help loop the points run on (evaluation.evaluate.EVAL_ENGINES; the numbers are the same on
+    # either, but for "cached", where float rounding can flip a rare sample)
+    engine: Literal["auto", "batched", "reference", "cached"] = "auto"
     repeats: int = 5
     seed: int = 0
     envs: int = 16
