@@ -173,7 +173,7 @@ def test_demo_writes_replays_next_to_its_report_for_every_task(tmp_path, run_cli
 
     for task in grids:
         assert grids[task] == spread_configs(load_calibration(shipped_checkpoint(f"ask4help_{task}.safetensors")), 8)
-    assert grids["objectnav3d"] == (0, 9, 12, 13, 14, 15, 16, 27)
+    assert grids["objectnav3d"] == (3, 13, 14, 15, 17, 18, 19, 27)
     # a task without a shipped policy is refused before anything runs, nothing written
     code, _, err = run_cli("demo", "--task", "rearrangement-tiny", "--out", str(tmp_path / "none"))
     assert code != 0 and "ships no Ask4Help policy" in err and not (tmp_path / "none").exists()

@@ -136,9 +136,10 @@ def test_shipped_3d_agent_is_the_default_and_not_inert(run_cli):
 def test_shipped_3d_policy_is_calibrated_and_rescues_the_agent(run_cli):
     """The shipped Ask4Help policy on the 3D agent's beliefs is the task's default, its calibration
     (400 train-ask episodes) holds the counts the bounds need, and at --target-success 0.9 it
-    turns the agent's ~36% into far more on val. On 20 val episodes that deployment scored
-    100, 100, 100, 100 and 95% for seeds 0-4 (the agent alone about 36%); the bar, 70%,
-    is far inside them and far above the agent."""
+    turns the agent's ~36% into far more on val. On 20 val episodes that deployment (configuration
+    18 of the per-step policy shipped since 2026-12-18) scored 100, 100, 95, 95 and 100% for seeds
+    0-4 at 8.7-12.8% expert proportion (the agent alone about 36%); the bar, 70%, is far inside them
+    and far above the agent."""
     from ask4help.evaluation.bounds import success_lower_bound
     from ask4help.evaluation.calibration import load_calibration, select_for_success
     from ask4help.shipped import shipped_checkpoint

@@ -247,7 +247,9 @@ class AskRewardConfig:
     def per_step(cls, **kwargs) -> AskRewardConfig:
         """The graded fail costs (scaled) with help charged per expert step: r_init_ask = 0,
         r_step_ask = -0.1, so a failure at fail cost c costs as much as 10 c expert steps
-        (10.2 at i = 0 to 1010 at i = 29). objectnav's recipe (``Task.ask_rewards``).
+        (10.2 at i = 0 to 1010 at i = 29). objectnav's and objectnav3d's recipe
+        (``Task.ask_rewards``; on objectnav3d, train-ask: 12.2% expert proportion for 93% success,
+        against 36.9% for 90.5% with the paper's ask costs).
 
         Why: the yardstick of help is the expert proportion (expert steps / steps), while the
         paper's r_init_ask = -1, r_step_ask = -0.01 charges a request 100 expert steps' worth, so

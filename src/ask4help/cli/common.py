@@ -23,8 +23,8 @@ AGENT_HELP = ("Frozen agent: a checkpoint of the task's built-in agent, or modul
 ENGINE_HELP = ("The help loop: batched (the task's batched engine), reference (its envs one by one) or auto "
                "(batched where the task has one, the expert is its own and the episodes are the split's fixed "
                "ones); the numbers are the same on either, batched is faster. cached: batched with the agent's "
-               "encoder features looked up per observation (objectnav, objectnav3d): faster still where the "
-               "encoder is the cost, the same numbers but where float rounding flips a rare sample.")
+               "encoder features looked up per observation (objectnav, objectnav3d), for tasks whose encoder is "
+               "the cost: the same numbers but where float rounding flips a rare sample.")
 
 
 def path_arg(value) -> Path:

@@ -10,10 +10,10 @@ the same agent draws (batch or episode noise) and so the same metrics, bit for b
 (``tests/test_batched_evaluation.py``); the batched engine is only faster. It runs without the
 agent's feature cache, whose features round differently in the 5th digit, so that an evaluation
 never depends on the engine; ``engine="cached"`` asks for it (the batched engine with the frozen
-agent's encoder features looked up per observation, :mod:`ask4help.agents.feature_cache`): on a
-task whose frames cost most of a step (objectnav3d's CNN) it is several times faster, and its
-numbers differ from the other engines' only where that rounding flips a sampled action or a tie
-(rare: statistically the same, not bit for bit). A corrupted expert (CE-eps) and the oracle need the
+agent's encoder features looked up per observation, :mod:`ask4help.agents.feature_cache`), meant
+for a task whose encoder costs most of a step (objectnav3d's CNN; the speed-up is not measured);
+its numbers differ from the other engines' only where that rounding flips a sampled action or a
+tie (rare: statistically the same, not bit for bit). A corrupted expert (CE-eps) and the oracle need the
 reference envs.
 """
 

@@ -11,7 +11,8 @@ from __future__ import annotations
 from dataclasses import replace
 from functools import lru_cache
 
-from ask4help.config import OBJECTNAV3D_DAGGER, AgentConfig, DAggerConfig, House3DConfig, ObjectNav3DConfig, SplitConfig
+from ask4help.config import (OBJECTNAV3D_DAGGER, AgentConfig, AskRewardConfig, DAggerConfig, House3DConfig,
+                             ObjectNav3DConfig, SplitConfig)
 from ask4help.envs.splits import SPLITS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.tasks import Task
@@ -137,6 +138,10 @@ def objectnav3d_task(name: str) -> Task:
         # reset seeds, so evaluation and calibration on the drawn train splits run on it too
         make_batched_engine=_batched_engine(name),
         engine_plays_seeds=True,
+        # help charged per expert step (AskRewardConfig.per_step), the shipped policy's recipe since
+        # 2026-12-18 (README, "Ask4Help on the 3D agent"); the tiny task keeps the graded one its test
+        # was measured with
+        ask_rewards=AskRewardConfig.per_step if name == "objectnav3d" else None,
     )
 
 
