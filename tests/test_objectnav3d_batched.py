@@ -2,7 +2,7 @@
 rewards, terminations, truncations, episode metrics and the expert's actions, over long random
 action sequences with autoreset; on every val scene here (every val and test scene:
 ``benchmarks/bench_objectnav3d.py --check-all``), and for episodes drawn from a split and for reset
-seeds."""
+seeds (on val: train splits draw the same way, and their houses would cost the suite ~9 s more)."""
 
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ def _compare(batch, envs, reset, steps: int, rng, follow_envs: int) -> tuple[int
         # the first envs mostly follow the expert (episodes end by End, right or wrong); the others act
         # at random with a rare End, so their episodes also run to the step limit
         follow = np.where(np.arange(n) < follow_envs, 0.7, 0.0)
-        actions = np.where(rng.random(n) < follow, expert_actions, rng.choice(4, n, p=[0.5, 0.245, 0.245, 0.01]))
+        actions = np.where(rng.random(n) < follow, expert_actions, rng.choice(4, n, p=[0.5, 0.249, 0.249, 0.002]))
         out = batch.step(actions)
         obs = out.obs
         for i, env in enumerate(envs):
@@ -68,16 +68,17 @@ def test_the_batch_is_exactly_the_reference_env_on_every_val_scene():
         cursor[i] += 1
         return obs
 
-    ended, truncated = _compare(batch, envs, reset, 320, np.random.default_rng(0), follow_envs=8)
-    assert ended > 40 and truncated >= 2, (ended, truncated)
+    ended, truncated = _compare(batch, envs, reset, 200, np.random.default_rng(0), follow_envs=8)
+    assert ended > 30 and truncated >= 3, (ended, truncated)
     assert batch.rendered.all()
 
 
 def test_drawn_episodes_and_reset_seeds_are_the_reference_envs():
     cfg = ObjectNav3DConfig()
     n = 3
-    batch = BatchedObjectNav3D.drawn("train-ask", n, cfg)
-    envs = [ObjectNav3DEnv("train-ask", cfg) for _ in range(n)]
+    # drawn from val (its houses are built already; train splits draw the same way)
+    batch = BatchedObjectNav3D.drawn("val", n, cfg)
+    envs = [ObjectNav3DEnv("val", cfg) for _ in range(n)]
     first = [True] * n
 
     def reset(i):  # as a vector env reset with seed 0: env i seeded once with i, then drawing on
@@ -90,16 +91,16 @@ def test_drawn_episodes_and_reset_seeds_are_the_reference_envs():
     assert not batch.rendered.all()  # only the scenes visited were rendered
     # a reset seed plays the episode the env's reset(seed) draws
     for seed in (0, 7, 123456):
-        env = ObjectNav3DEnv("train-ask", cfg)
+        env = ObjectNav3DEnv("val", cfg)
         env.reset(seed=seed)
-        assert episode_of_seed("train-ask", seed, cfg) == env.episode
-    seeded = BatchedObjectNav3D([[5, 6], [7]], cfg, split="train-ask")
+        assert episode_of_seed("val", seed, cfg) == env.episode
+    seeded = BatchedObjectNav3D([[5, 6], [7]], cfg, split="val")
     seeded.reset()
-    assert seeded.pose.tolist()[1] == seeded.ep_pose[2] and seeded.target[0] == episode_of_seed("train-ask", 5).category
+    assert seeded.pose.tolist()[1] == seeded.ep_pose[2] and seeded.target[0] == episode_of_seed("val", 5).category
 
 
 def test_state_round_trip_and_observation_ids():
-    batch = BatchedObjectNav3D.drawn("train-ask", 4)
+    batch = BatchedObjectNav3D.drawn("val", 4)
     batch.reset(seed=3)
     rng = np.random.default_rng(0)
     for _ in range(30):

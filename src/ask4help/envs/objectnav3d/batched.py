@@ -2,9 +2,10 @@
 
 The 3D world is static and the agent always stands on the lattice (``HouseWorld.place`` puts it at
 a cell centre with one of four headings), so the camera frame is a function of the scene and the
-pose. This engine renders each free pose of a scene **once**, with MiniWorld, the first time an env
-of the batch is in that scene (0.65 s a scene on one core, measured: 536 free poses of ``val-0``
-at 820 frames/s), and from then on an observation is an array lookup. Everything else is the pose
+pose. This engine renders each free pose of a scene **once** per process, with MiniWorld, the first
+time an env of a batch is in that scene (:func:`scene_frames`: 0.65-1.3 s a scene on one core,
+measured: 536 free poses of ``val-0`` at 820 frames/s), and from then on an observation is an
+array lookup; later engines of the process (a sweep's points, a calibration's rows) copy them. Everything else is the pose
 graph's tables (``pose_graph.py``), concatenated over the scenes of the run with pose indices offset
 per scene: the next pose, the success poses, the distance fields (reward shaping), the expert's
 action and the lattice distance to the target. A batch step is a handful of lookups for all N
@@ -37,6 +38,7 @@ Written by hand: no library batches MiniWorld (its envs render and step one at a
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import lru_cache
 
 import numpy as np
 
@@ -49,6 +51,24 @@ from ask4help.envs.objectnav3d.scenes import load_house, probe_world, scene_grap
 from ask4help.errors import Ask4HelpError
 
 NUM_ACTIONS = END + 1
+
+
+@lru_cache(maxsize=64)
+def scene_frames(scene_id: str, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> np.ndarray:
+    """(F_s, H, W, 3) uint8, read-only: the camera frame at every free pose of the scene, in the
+    order of ``scene_graph(scene_id).free_poses()``, rendered with this process's MiniWorld probe
+    world and kept for the process (64 scenes at most, ~8 MB each), so the many engines of a sweep
+    or a calibration render each scene once, not once per engine."""
+    g = scene_graph(scene_id, cfg)
+    world = probe_world(cfg.nav, cfg.house)
+    world.build(load_house(scene_id, cfg))
+    poses = g.free_poses().tolist()
+    frames = np.empty((len(poses), cfg.nav.frame_height, cfg.nav.frame_width, 3), dtype=np.uint8)
+    for k, p in enumerate(poses):
+        world.place(*g.pose(p))
+        frames[k] = world.render_frame()
+    frames.setflags(write=False)
+    return frames
 
 
 def episode_of_seed(split: str, seed: int, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> Episode:
@@ -162,18 +182,14 @@ class BatchedObjectNav3D(ScheduledEngine):
                                       for c in cats})
 
     def render_scenes(self, scenes: np.ndarray) -> None:
-        """Render every free pose of the scenes ``scenes`` (indices into :attr:`scene_ids`) not
-        rendered yet, with MiniWorld (this process's probe world), into :attr:`frames`."""
-        todo = [int(k) for k in np.unique(scenes) if not self.rendered[k]]
-        if not todo:
-            return
-        world = probe_world(self.cfg.nav, self.cfg.house)
-        for k in todo:
-            g = self._graphs[k]
-            world.build(load_house(self.scene_ids[k], self.cfg))
-            for p in g.free_poses().tolist():
-                world.place(*g.pose(p))
-                self.frames[self.free_index[k * self._poses + p]] = world.render_frame()
+        """Fill :attr:`frames` for the scenes ``scenes`` (indices into :attr:`scene_ids`) not done
+        yet: every free pose's frame (:func:`scene_frames`, rendered once per process)."""
+        for k in np.unique(scenes).tolist():
+            if self.rendered[k]:
+                continue
+            first = self.free_index[k * self._poses + self._graphs[k].free_poses()[0]]  # a scene's free poses are consecutive
+            frames = scene_frames(self.scene_ids[k], self.cfg)
+            self.frames[first:first + len(frames)] = frames
             self.rendered[k] = True
 
     # ----------------------------------------------------------------- episodes
@@ -269,4 +285,4 @@ class BatchedObjectNav3D(ScheduledEngine):
                          dist.astype(np.float64), final_obs=final)
 
 
-__all__ = ["BatchedObjectNav3D", "episode_of_seed"]
+__all__ = ["BatchedObjectNav3D", "episode_of_seed", "scene_frames"]
