@@ -1,8 +1,9 @@
 """What a batched task engine offers the batched help loop (:mod:`ask4help.help.batched_loop`).
 
 A batched engine holds every env of a run as rows of arrays and steps them all at once (ObjectNav's
-is :class:`~ask4help.envs.objectnav.batched.BatchedObjectNav`, rearrangement's
-:class:`~ask4help.envs.rearrangement.batched.BatchedRearrangement`). A task offers one through
+is :class:`~ask4help.envs.objectnav.batched.BatchedObjectNav`, objectnav3d's
+:class:`~ask4help.envs.objectnav3d.batched.BatchedObjectNav3D`, both on :class:`PoseTableEngine`,
+rearrangement's :class:`~ask4help.envs.rearrangement.batched.BatchedRearrangement`). A task offers one through
 ``Task.make_batched_engine``; the help loop and training then run with no Python per env step.
 Everything is a NumPy array over the ``num_envs`` envs.
 """
@@ -96,4 +97,113 @@ class ScheduledEngine:
         self._start(np.asarray(idx, dtype=np.int64))
 
 
-__all__ = ["BatchStep", "BatchedEngine", "ScheduledEngine"]
+class PoseTableEngine(ScheduledEngine):
+    """What the static-world engines share (ObjectNav's and objectnav3d's): an env's state is a
+    pose index into tables concatenated over the run's scenes and its episode's target, so
+    episodes, state, the expert and the step are the same array code. A subclass builds the tables
+    ``next_pose`` (P, 3), ``dist`` and ``expert`` (categories, P), ``cfg`` (``reward``,
+    ``max_steps``), the schedule (:meth:`_set_schedule`) or the draw tables ``_scene_categories``
+    and ``_start_poses`` (per scene, per category: the start poses in the order the per-env env
+    draws them), and provides ``observations()``, ``_is_success(pose)`` ((N,) bool: a success pose
+    of each env's target) and ``distance_to_target()`` ((N,) float: the episode's metric)."""
+
+    _STATE = ("cursor", "episode", "pose", "target", "lstar", "steps")
+    num_actions = 4  # MoveAhead, RotateLeft, RotateRight, End
+    END = 3
+
+    def _init_state(self, n: int) -> None:
+        self.cursor = np.zeros(n, dtype=np.int64)
+        self.episode = np.zeros(n, dtype=np.int64)  # the schedule index of each env's episode
+        self.pose = np.zeros(n, dtype=np.int64)
+        self.target = np.zeros(n, dtype=np.int64)
+        self.lstar = np.zeros(n, dtype=np.int64)  # the episode's shortest path length (End included)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self._rows = np.arange(n)
+
+    def _set_schedule(self, rows, start_pose, category, length) -> None:
+        """The episodes of ``rows`` (one list per env) as arrays: global start pose, target and L*
+        of each (the functions of an episode), and each env's row as a range of indices."""
+        flat = [e for row in rows for e in row]
+        self.ep_pose = np.array([start_pose(e) for e in flat], dtype=np.int64)
+        self.ep_cat = np.array([category(e) for e in flat], dtype=np.int64)
+        self.ep_len = np.array([length(e) for e in flat], dtype=np.int64)
+        self._row_start = np.concatenate([[0], np.cumsum([len(r) for r in rows])[:-1]]).astype(np.int64)
+        self._row_len = np.array([len(r) for r in rows], dtype=np.int64)
+
+    def _start(self, idx: np.ndarray) -> None:
+        if self.split is None:
+            ep = self._row_start[idx] + self.cursor[idx] % self._row_len[idx]
+            self.episode[idx] = ep
+            self.pose[idx] = self.ep_pose[ep]
+            self.target[idx] = self.ep_cat[ep]
+            self.lstar[idx] = self.ep_len[ep]
+        else:
+            for i in np.asarray(idx).tolist():  # once per finished episode: the per-env env's draws
+                rng = self.rngs[i]
+                s = int(rng.integers(len(self._scene_categories)))
+                cats = self._scene_categories[s]
+                c = int(cats[int(rng.integers(len(cats)))])
+                starts = self._start_poses[s][c]
+                p = int(starts[int(rng.integers(len(starts)))])
+                self.pose[i], self.target[i], self.lstar[i] = p, c, self.dist[c, p] + 1
+        self.cursor[idx] += 1
+        self.steps[idx] = 0
+
+    def get_state(self) -> dict:
+        """The whole batch as JSON-able data (for exact resume)."""
+        state = {k: getattr(self, k).tolist() for k in self._STATE}
+        if self.split is not None:
+            state["rngs"] = [r.bit_generator.state for r in self.rngs]
+        return state
+
+    def set_state(self, state: dict) -> None:
+        from ask4help.errors import Ask4HelpError
+
+        for k in self._STATE:
+            value = np.asarray(state[k], dtype=np.int64)
+            if value.shape != (self.num_envs,):
+                raise Ask4HelpError(f"batched {self.name} state {k!r} has shape {value.shape}, expected ({self.num_envs},)")
+            setattr(self, k, value.copy())
+        if self.split is not None:
+            for r, s in zip(self.rngs, state["rngs"], strict=True):
+                r.bit_generator.state = s
+
+    def expert_actions(self, mask: np.ndarray | None = None) -> np.ndarray:
+        """(N,) the shortest-path expert's action in every env (a table lookup; it has no memory,
+        so ``mask`` changes nothing)."""
+        return self.expert[self.target, self.pose]
+
+    def step(self, actions: np.ndarray) -> BatchStep:
+        from ask4help.errors import Ask4HelpError
+
+        end_action = self.END
+        a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
+        if ((a < 0) | (a > end_action)).any():
+            raise Ask4HelpError(f"{self.name} actions are 0..{end_action}, got {a[(a < 0) | (a > end_action)][:3].tolist()}")
+        r = self.cfg.reward
+        self.steps += 1
+        end = a == end_action
+        success = end & self._is_success(self.pose)
+        before = self.dist[self.target, self.pose]
+        moved = self.next_pose[self.pose, np.minimum(a, end_action - 1)]
+        self.pose = np.where(end, self.pose, moved)
+        after = self.dist[self.target, self.pose]
+        # the per-env env's float64 operations in its order
+        reward = np.full(self.num_envs, r.step_penalty, dtype=np.float64)
+        reward = np.where(end, reward + np.where(success, r.success_reward, r.failed_end_penalty),
+                          reward + r.shaping_weight * (before - after).astype(np.float64))
+        truncated = ~end & (self.steps >= self.cfg.max_steps)
+        done = end | truncated
+        length = self.steps.copy()
+        lstar = self.lstar.copy()
+        spl = np.where(success, lstar / np.maximum(length, lstar), 0.0)
+        dist = np.asarray(self.distance_to_target(), dtype=np.float64).copy()
+        final = None
+        if done.any():
+            final = self.observations()
+            self._start(np.flatnonzero(done))
+        return BatchStep(self.observations(), reward, end, truncated, success, spl, length.astype(np.float64), dist,
+                         final_obs=final)
+
+
+__all__ = ["BatchStep", "BatchedEngine", "PoseTableEngine", "ScheduledEngine"]

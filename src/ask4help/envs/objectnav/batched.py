@@ -37,7 +37,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ask4help.config import ObjectNavConfig
-from ask4help.envs.batched_engine import BatchStep, ScheduledEngine
+from ask4help.envs.batched_engine import BatchStep, PoseTableEngine
 from ask4help.envs.objectnav.categories import NUM_CATEGORIES
 from ask4help.envs.objectnav.episodes import Episode, tables_for
 from ask4help.envs.objectnav.pose_tables import END
@@ -47,13 +47,15 @@ from ask4help.errors import Ask4HelpError
 NUM_ACTIONS = END + 1
 
 
-class BatchedObjectNav(ScheduledEngine):
+class BatchedObjectNav(PoseTableEngine):
     """``num_envs`` ObjectNav episodes as arrays.
 
     ``episodes`` is a list per env of the episodes it plays in order (cycling); or build one that
     draws its episodes from a split with :meth:`drawn`. Call :meth:`reset` before stepping."""
 
+    name = "ObjectNav"
     num_actions = NUM_ACTIONS
+    END = END
     metric_keys: tuple[str, ...] = ()
 
     def __init__(self, episodes: Sequence[Sequence[Episode]] | None = None, cfg: ObjectNavConfig = ObjectNavConfig(),
@@ -83,27 +85,15 @@ class BatchedObjectNav(ScheduledEngine):
         # (categories, poses): the distance field and the expert's action of every category
         self.dist = np.stack([np.concatenate([t.distance(c) for t in tables]) for c in range(NUM_CATEGORIES)])
         self.expert = np.stack([np.concatenate([t.expert_actions(c) for t in tables]) for c in range(NUM_CATEGORIES)])
-        n = self.num_envs
-        self.cursor = np.zeros(n, dtype=np.int64)
-        self.episode = np.zeros(n, dtype=np.int64)  # the schedule index of each env's episode
-        self.pose = np.zeros(n, dtype=np.int64)
-        self.target = np.zeros(n, dtype=np.int64)
-        self.lstar = np.zeros(n, dtype=np.int64)  # the episode's shortest path length (End included)
-        self.steps = np.zeros(n, dtype=np.int64)
-        self._rows = np.arange(n)
+        self._init_state(self.num_envs)
         if episodes is not None:
-            # the episodes as arrays: start pose (global), target, L*; each env's schedule as indices
-            flat = [e for row in episodes for e in row]
-            self.ep_pose = np.array([self._offset[e.scene_id] + self._tables[e.scene_id].index(e.x, e.y, e.direction)
-                                     for e in flat], dtype=np.int64)
-            self.ep_cat = np.array([e.category for e in flat], dtype=np.int64)
-            self.ep_len = np.array([e.shortest_path_length for e in flat], dtype=np.int64)
-            starts = np.concatenate([[0], np.cumsum([len(r) for r in episodes])[:-1]])
-            self._row_start = starts.astype(np.int64)
-            self._row_len = np.array([len(r) for r in episodes], dtype=np.int64)
+            def start(e):
+                return self._offset[e.scene_id] + self._tables[e.scene_id].index(e.x, e.y, e.direction)
+
+            self._set_schedule(episodes, start, lambda e: e.category, lambda e: e.shortest_path_length)
         else:
             self._draw_tables(scene_ids, offsets)
-            self.rngs = [np.random.default_rng() for _ in range(n)]  # reseeded by reset(seed)
+            self.rngs = [np.random.default_rng() for _ in range(self.num_envs)]  # reseeded by reset(seed)
 
     @classmethod
     def drawn(cls, split: str, num_envs: int, cfg: ObjectNavConfig = ObjectNavConfig()) -> BatchedObjectNav:
@@ -123,43 +113,6 @@ class BatchedObjectNav(ScheduledEngine):
             self._start_poses.append({c: free[t.distance(c)[free] >= self.cfg.splits.min_start_distance] + off
                                       for c in cats})
 
-    # ----------------------------------------------------------------- episodes
-    def _start(self, idx: np.ndarray) -> None:
-        if self.split is None:
-            ep = self._row_start[idx] + self.cursor[idx] % self._row_len[idx]
-            self.episode[idx] = ep
-            self.pose[idx] = self.ep_pose[ep]
-            self.target[idx] = self.ep_cat[ep]
-            self.lstar[idx] = self.ep_len[ep]
-        else:
-            for i in np.asarray(idx).tolist():  # once per finished episode: sample_episode's three draws
-                rng = self.rngs[i]
-                s = int(rng.integers(len(self._scene_categories)))
-                cats = self._scene_categories[s]
-                c = int(cats[rng.integers(len(cats))])
-                starts = self._start_poses[s][c]
-                p = int(starts[rng.integers(len(starts))])
-                self.pose[i], self.target[i], self.lstar[i] = p, c, self.dist[c, p] + 1
-        self.cursor[idx] += 1
-        self.steps[idx] = 0
-
-    def get_state(self) -> dict:
-        """The whole batch as JSON-able data (for exact resume)."""
-        state = {k: getattr(self, k).tolist() for k in ("cursor", "episode", "pose", "target", "lstar", "steps")}
-        if self.split is not None:
-            state["rngs"] = [r.bit_generator.state for r in self.rngs]
-        return state
-
-    def set_state(self, state: dict) -> None:
-        for k in ("cursor", "episode", "pose", "target", "lstar", "steps"):
-            value = np.asarray(state[k], dtype=np.int64)
-            if value.shape != (self.num_envs,):
-                raise Ask4HelpError(f"batched ObjectNav state {k!r} has shape {value.shape}, expected ({self.num_envs},)")
-            setattr(self, k, value.copy())
-        if self.split is not None:
-            for r, s in zip(self.rngs, state["rngs"], strict=True):
-                r.bit_generator.state = s
-
     def observations(self) -> dict[str, np.ndarray]:
         return {"image": self.obs_image[self.pose], "direction": self.pose % 4, "target": self.target.copy()}
 
@@ -178,42 +131,11 @@ class BatchedObjectNav(ScheduledEngine):
         target, pose = np.divmod(np.asarray(ids, dtype=np.int64), len(self.obs_image))
         return {"image": self.obs_image[pose], "direction": pose % 4, "target": target}
 
-    def expert_actions(self, mask: np.ndarray | None = None) -> np.ndarray:
-        """(N,) the shortest-path expert's action in every env (a table lookup; it has no memory,
-        so ``mask`` changes nothing)."""
-        return self.expert[self.target, self.pose]
+    def _is_success(self, pose: np.ndarray) -> np.ndarray:
+        return ((self.visible[pose] >> self.target) & 1) == 1
 
     def distance_to_target(self) -> np.ndarray:
         return self.dist[self.target, self.pose]
-
-    # ----------------------------------------------------------------- step
-    def step(self, actions: np.ndarray) -> BatchStep:
-        a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
-        if ((a < 0) | (a > END)).any():
-            raise Ask4HelpError(f"ObjectNav actions are 0..{END}, got {a[(a < 0) | (a > END)][:3].tolist()}")
-        r = self.cfg.reward
-        self.steps += 1
-        end = a == END
-        success = end & (((self.visible[self.pose] >> self.target) & 1) == 1)
-        before = self.dist[self.target, self.pose]
-        moved = self.next_pose[self.pose, np.minimum(a, END - 1)]
-        self.pose = np.where(end, self.pose, moved)
-        after = self.dist[self.target, self.pose]
-        reward = np.full(self.num_envs, r.step_penalty, dtype=np.float64)
-        reward = np.where(end, reward + np.where(success, r.success_reward, r.failed_end_penalty),
-                          reward + r.shaping_weight * (before - after).astype(np.float64))
-        truncated = ~end & (self.steps >= self.cfg.max_steps)
-        done = end | truncated
-        length = self.steps.copy()
-        lstar = self.lstar.copy()
-        spl = np.where(success, lstar / np.maximum(length, lstar), 0.0)
-        dist = after.copy()
-        final = None
-        if done.any():
-            final = self.observations()
-            self._start(np.flatnonzero(done))
-        return BatchStep(self.observations(), reward, end, truncated, success, spl, length.astype(np.float64),
-                         dist.astype(np.float64), final_obs=final)
 
 
 __all__ = ["BatchStep", "BatchedObjectNav"]

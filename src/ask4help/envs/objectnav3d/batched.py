@@ -43,7 +43,7 @@ from functools import lru_cache
 import numpy as np
 
 from ask4help.config import ObjectNav3DConfig
-from ask4help.envs.batched_engine import BatchStep, ScheduledEngine
+from ask4help.envs.batched_engine import PoseTableEngine
 from ask4help.envs.objectnav3d.categories import NUM_CATEGORIES
 from ask4help.envs.objectnav3d.episodes import Episode, as_episode, sample_episode
 from ask4help.envs.objectnav3d.pose_graph import END
@@ -81,13 +81,15 @@ def episode_of_seed(split: str, seed: int, cfg: ObjectNav3DConfig = ObjectNav3DC
     return sample_episode(scene_ids[int(rng.integers(len(scene_ids)))], rng, cfg)
 
 
-class BatchedObjectNav3D(ScheduledEngine):
+class BatchedObjectNav3D(PoseTableEngine):
     """``num_envs`` 3D ObjectNav episodes as arrays (module docstring).
 
     ``episodes``: one list per env of the episodes (or reset seeds of ``split``) it plays in order,
     cycling; or build one that draws from a split with :meth:`drawn`. Call :meth:`reset` first."""
 
+    name = "objectnav3d"
     num_actions = NUM_ACTIONS
+    END = END
     metric_keys: tuple[str, ...] = ()
 
     def __init__(self, episodes: Sequence[Sequence[Episode | int]] | None = None,
@@ -110,26 +112,18 @@ class BatchedObjectNav3D(ScheduledEngine):
             self.split = split
         self.scene_ids = scene_ids
         self._build_tables(scene_ids)
-        n = self.num_envs
-        self.cursor = np.zeros(n, dtype=np.int64)
-        self.episode = np.zeros(n, dtype=np.int64)  # the schedule index of each env's episode
-        self.pose = np.zeros(n, dtype=np.int64)
-        self.target = np.zeros(n, dtype=np.int64)
-        self.lstar = np.zeros(n, dtype=np.int64)  # the episode's shortest path length (End included)
-        self.steps = np.zeros(n, dtype=np.int64)
-        self._rows = np.arange(n)
+        self._init_state(self.num_envs)
         if rows is not None:
-            flat = [e for row in rows for e in row]
             scene_index = {s: k for k, s in enumerate(scene_ids)}
-            self.ep_pose = np.array([scene_index[e.scene_id] * self._poses + self._graphs[scene_index[e.scene_id]]
-                                     .index(e.i, e.j, e.heading) for e in flat], dtype=np.int64)
-            self.ep_cat = np.array([e.category for e in flat], dtype=np.int64)
-            self.ep_len = np.array([e.shortest_path_length for e in flat], dtype=np.int64)
-            self._row_start = np.concatenate([[0], np.cumsum([len(r) for r in rows])[:-1]]).astype(np.int64)
-            self._row_len = np.array([len(r) for r in rows], dtype=np.int64)
+
+            def start(e):
+                k = scene_index[e.scene_id]
+                return k * self._poses + self._graphs[k].index(e.i, e.j, e.heading)
+
+            self._set_schedule(rows, start, lambda e: e.category, lambda e: e.shortest_path_length)
         else:
             self._draw_tables()
-            self.rngs = [np.random.default_rng() for _ in range(n)]  # reseeded by reset(seed)
+            self.rngs = [np.random.default_rng() for _ in range(self.num_envs)]  # reseeded by reset(seed)
 
     @classmethod
     def drawn(cls, split: str, num_envs: int, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> BatchedObjectNav3D:
@@ -192,43 +186,6 @@ class BatchedObjectNav3D(ScheduledEngine):
             self.frames[first:first + len(frames)] = frames
             self.rendered[k] = True
 
-    # ----------------------------------------------------------------- episodes
-    def _start(self, idx: np.ndarray) -> None:
-        if self.split is None:
-            ep = self._row_start[idx] + self.cursor[idx] % self._row_len[idx]
-            self.episode[idx] = ep
-            self.pose[idx] = self.ep_pose[ep]
-            self.target[idx] = self.ep_cat[ep]
-            self.lstar[idx] = self.ep_len[ep]
-        else:
-            for i in np.asarray(idx).tolist():  # once per finished episode: the env's reset draws
-                rng = self.rngs[i]
-                s = int(rng.integers(len(self.scene_ids)))
-                cats = self._scene_categories[s]
-                c = int(cats[int(rng.integers(len(cats)))])
-                starts = self._start_poses[s][c]
-                p = int(starts[int(rng.integers(len(starts)))])
-                self.pose[i], self.target[i], self.lstar[i] = p, c, self.dist[c, p] + 1
-        self.cursor[idx] += 1
-        self.steps[idx] = 0
-
-    def get_state(self) -> dict:
-        """The whole batch as JSON-able data (for exact resume; frames are re-rendered on demand)."""
-        state = {k: getattr(self, k).tolist() for k in ("cursor", "episode", "pose", "target", "lstar", "steps")}
-        if self.split is not None:
-            state["rngs"] = [r.bit_generator.state for r in self.rngs]
-        return state
-
-    def set_state(self, state: dict) -> None:
-        for k in ("cursor", "episode", "pose", "target", "lstar", "steps"):
-            value = np.asarray(state[k], dtype=np.int64)
-            if value.shape != (self.num_envs,):
-                raise Ask4HelpError(f"batched objectnav3d state {k!r} has shape {value.shape}, expected ({self.num_envs},)")
-            setattr(self, k, value.copy())
-        if self.split is not None:
-            for r, s in zip(self.rngs, state["rngs"], strict=True):
-                r.bit_generator.state = s
-
     # ----------------------------------------------------------------- observations
     def observations(self) -> dict[str, np.ndarray]:
         self.render_scenes(self.pose // self._poses)
@@ -246,43 +203,12 @@ class BatchedObjectNav3D(ScheduledEngine):
         self.render_scenes(self.free_pose[k] // self._poses)
         return {"rgb": self.frames[k], "target": target}
 
-    def expert_actions(self, mask: np.ndarray | None = None) -> np.ndarray:
-        """(N,) the pose-graph expert's action in every env (a table lookup; no memory, so ``mask``
-        changes nothing)."""
-        return self.expert[self.target, self.pose]
+    def _is_success(self, pose: np.ndarray) -> np.ndarray:
+        return self.success[self.target, pose]
 
     def distance_to_target(self) -> np.ndarray:
         """(N,) metres along the lattice to the nearest cell with a success pose (``dist_to_target``)."""
         return self.geodesic[self.target, self.pose // 4]
-
-    # ----------------------------------------------------------------- step
-    def step(self, actions: np.ndarray) -> BatchStep:
-        a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
-        if ((a < 0) | (a > END)).any():
-            raise Ask4HelpError(f"objectnav3d actions are 0..{END}, got {a[(a < 0) | (a > END)][:3].tolist()}")
-        r = self.cfg.reward
-        self.steps += 1
-        end = a == END
-        success = end & self.success[self.target, self.pose]
-        before = self.dist[self.target, self.pose]
-        moved = self.next_pose[self.pose, np.minimum(a, END - 1)]
-        self.pose = np.where(end, self.pose, moved)
-        after = self.dist[self.target, self.pose]
-        reward = np.full(self.num_envs, r.step_penalty, dtype=np.float64)
-        reward = np.where(end, reward + np.where(success, r.success_reward, r.failed_end_penalty),
-                          reward + r.shaping_weight * (before - after).astype(np.float64))
-        truncated = ~end & (self.steps >= self.max_steps)
-        done = end | truncated
-        length = self.steps.copy()
-        lstar = self.lstar.copy()
-        spl = np.where(success, lstar / np.maximum(length, lstar), 0.0)
-        dist = self.distance_to_target()
-        final = None
-        if done.any():
-            final = self.observations()
-            self._start(np.flatnonzero(done))
-        return BatchStep(self.observations(), reward, end, truncated, success, spl, length.astype(np.float64),
-                         dist.astype(np.float64), final_obs=final)
 
 
 __all__ = ["BatchedObjectNav3D", "episode_of_seed", "scene_frames"]
