@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import time
 
-import gymnasium as gym
 import numpy as np
 
+import rates
 from table import print_table
 
 from ask4help.envs.objectnav.batched import BatchedObjectNav
@@ -18,17 +18,8 @@ from ask4help.experts import ShortestPathExpert
 
 
 def sync_rate(n: int, steps: int, episodes) -> float:
-    """SyncVectorEnv x n with one expert query per env step."""
-    venv = gym.vector.SyncVectorEnv([lambda i=i: ObjectNavEnv("val", episodes=episodes[i::n]) for i in range(n)],
-                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-    venv.reset(seed=0)
-    expert = ShortestPathExpert()
-    rng = np.random.default_rng(0)
-    t = time.perf_counter()
-    for _ in range(steps):
-        ex = np.array([expert.act(e) for e in venv.envs])
-        venv.step(np.where(rng.random(n) < 0.5, ex, rng.integers(3, size=n)))
-    return n * steps / (time.perf_counter() - t)
+    """SyncVectorEnv x n of ObjectNavEnv with one expert query per env step."""
+    return rates.sync_rate(lambda eps: ObjectNavEnv("val", episodes=eps), ShortestPathExpert(), n, steps, episodes)
 
 
 def batched_rate(n: int, steps: int, episodes) -> float:

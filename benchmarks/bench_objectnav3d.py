@@ -14,10 +14,10 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import gymnasium as gym
 
 import numpy as np
 
+import rates
 from table import print_table
 
 from ask4help.config import ObjectNav3DConfig
@@ -57,16 +57,7 @@ def steps_per_s(cfg: ObjectNav3DConfig, n: int = 1500) -> float:
 
 def sync_rate(n: int, steps: int, episodes) -> float:
     """SyncVectorEnv x n of ObjectNav3DEnv with one expert query per env step."""
-    venv = gym.vector.SyncVectorEnv([lambda i=i: ObjectNav3DEnv("val", episodes=episodes[i::n]) for i in range(n)],
-                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-    venv.reset(seed=0)
-    expert = PoseGraphExpert()
-    rng = np.random.default_rng(0)
-    t = time.perf_counter()
-    for _ in range(steps):
-        ex = np.array([expert.act(e) for e in venv.envs])
-        venv.step(np.where(rng.random(n) < 0.5, ex, rng.integers(3, size=n)))
-    return n * steps / (time.perf_counter() - t)
+    return rates.sync_rate(lambda eps: ObjectNav3DEnv("val", episodes=eps), PoseGraphExpert(), n, steps, episodes)
 
 
 def batched_rate(n: int, steps: int, episodes) -> tuple[float, float]:
