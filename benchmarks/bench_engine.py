@@ -4,9 +4,7 @@ Prints a markdown table; run with `make bench` or directly."""
 
 from __future__ import annotations
 
-import time
 
-import numpy as np
 
 import rates
 from table import print_table
@@ -24,14 +22,7 @@ def sync_rate(n: int, steps: int, episodes) -> float:
 
 def batched_rate(n: int, steps: int, episodes) -> float:
     engine = BatchedObjectNav([episodes[i % len(episodes)::n] or [episodes[i % len(episodes)]] for i in range(n)])
-    engine.reset()
-    rng = np.random.default_rng(0)
-    coin, rand = rng.random((64, n)) < 0.5, rng.integers(3, size=(64, n))
-    t = time.perf_counter()
-    for k in range(steps):
-        ex = engine.expert_actions()
-        engine.step(np.where(coin[k % 64], ex, rand[k % 64]))
-    return n * steps / (time.perf_counter() - t)
+    return rates.batched_rate(engine, steps)
 
 
 def main() -> list[tuple[str, str]]:

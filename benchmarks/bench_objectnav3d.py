@@ -61,20 +61,14 @@ def sync_rate(n: int, steps: int, episodes) -> float:
 
 
 def batched_rate(n: int, steps: int, episodes) -> tuple[float, float]:
-    """(steps/s, seconds to render the scenes first visited) of the batched engine x n, one expert
-    query per env step; the scenes are rendered in the first reset, outside the timed steps."""
+    """(steps/s, seconds to fill its frames) of the batched engine x n, one expert query per env
+    step; the frames are filled before the timed steps (rendered by the first engine of the
+    process, copied by later ones: ``scene_frames``)."""
     engine = BatchedObjectNav3D([episodes[i % len(episodes)::n] or [episodes[i % len(episodes)]] for i in range(n)])
     t = time.perf_counter()
     engine.render_scenes(np.arange(len(engine.scene_ids)))
     render = time.perf_counter() - t
-    engine.reset()
-    rng = np.random.default_rng(0)
-    coin, rand = rng.random((64, n)) < 0.5, rng.integers(3, size=(64, n))
-    t = time.perf_counter()
-    for k in range(steps):
-        ex = engine.expert_actions()
-        engine.step(np.where(coin[k % 64], ex, rand[k % 64]))
-    return n * steps / (time.perf_counter() - t), render
+    return rates.batched_rate(engine, steps), render
 
 
 def check_all() -> None:
@@ -127,13 +121,17 @@ def main() -> list[tuple[str, str]]:
     rows.append(("reset, another house (world rebuilt)", f"{timed(switch, 20) * 1e3:.1f} ms"))
     expert = PoseGraphExpert()
     rows.append(("expert query", f"{timed(lambda: expert.act(env), 20_000) * 1e6:.2f} µs"))
+    renders = []
     for n in (16, 256):
         sync = sync_rate(n, max(2, 1600 // n), episodes)
         fast, render = batched_rate(n, max(50, 40_000 // n), episodes)
+        renders.append(render)
         rows.append((f"batched engine x{n}, steps/s with expert queries (scenes rendered; SyncVectorEnv x{n}: "
                      f"{sync:.0f})", f"{fast:,.0f} ({fast / sync:.0f}x)"))
-    rows.append(("batched engine: rendering a scene's free poses on its first visit",
-                 f"{render / len(set(e.scene_id for e in episodes)):.2f} s"))
+    scenes = len(set(e.scene_id for e in episodes))
+    rows.append(("batched engine: rendering a scene's free poses (the process's first engine)",
+                 f"{renders[0] / scenes:.2f} s"))
+    rows.append(("batched engine: copying a scene's frames (a later engine)", f"{renders[1] / scenes * 1e3:.1f} ms"))
     print_table(rows, note="one process")
     return rows
 

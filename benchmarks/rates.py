@@ -23,3 +23,17 @@ def sync_rate(make_env, expert, n: int, steps: int, episodes) -> float:
         ex = np.array([expert.act(e) for e in venv.envs])
         venv.step(np.where(rng.random(n) < 0.5, ex, rng.integers(3, size=n)))
     return n * steps / (time.perf_counter() - t)
+
+
+def batched_rate(engine, steps: int) -> float:
+    """Steps/s of a batched engine over ``steps`` batch steps after its reset, with the same mix
+    as :func:`sync_rate`: the expert's action or, half of the time, a random non-End action."""
+    n = engine.num_envs
+    engine.reset()
+    rng = np.random.default_rng(0)
+    coin, rand = rng.random((64, n)) < 0.5, rng.integers(3, size=(64, n))
+    t = time.perf_counter()
+    for k in range(steps):
+        ex = engine.expert_actions()
+        engine.step(np.where(coin[k % 64], ex, rand[k % 64]))
+    return n * steps / (time.perf_counter() - t)
