@@ -4,8 +4,6 @@ Prints a markdown table; run with `make bench` or directly."""
 
 from __future__ import annotations
 
-
-
 import rates
 from table import print_table
 
