@@ -15,6 +15,8 @@ from typing import Protocol
 
 import numpy as np
 
+from ask4help.errors import Ask4HelpError
+
 
 @dataclass
 class BatchStep:
@@ -157,8 +159,6 @@ class PoseTableEngine(ScheduledEngine):
         return state
 
     def set_state(self, state: dict) -> None:
-        from ask4help.errors import Ask4HelpError
-
         for k in self._STATE:
             value = np.asarray(state[k], dtype=np.int64)
             if value.shape != (self.num_envs,):
@@ -174,8 +174,6 @@ class PoseTableEngine(ScheduledEngine):
         return self.expert[self.target, self.pose]
 
     def step(self, actions: np.ndarray) -> BatchStep:
-        from ask4help.errors import Ask4HelpError
-
         end_action = self.END
         a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
         if ((a < 0) | (a > end_action)).any():
