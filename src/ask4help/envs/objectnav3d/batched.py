@@ -158,8 +158,8 @@ class BatchedObjectNav3D(PoseTableEngine):
         self.free_index[free] = np.arange(len(free))
         self.free_pose = free  # (F,) the global pose of each free index
         nav = self.cfg.nav
-        # frames of the free poses, rendered one scene at a time on its first visit (np.zeros: the OS
-        # backs only the pages written)
+        # frames of the free poses, filled one scene at a time on its first visit from scene_frames
+        # (np.zeros: the OS backs only the pages written)
         self.frames = np.zeros((len(free), nav.frame_height, nav.frame_width, 3), dtype=np.uint8)
         self.rendered = np.zeros(len(graphs), dtype=bool)
 
@@ -178,6 +178,8 @@ class BatchedObjectNav3D(PoseTableEngine):
     def render_scenes(self, scenes: np.ndarray) -> None:
         """Fill :attr:`frames` for the scenes ``scenes`` (indices into :attr:`scene_ids`) not done
         yet: every free pose's frame (:func:`scene_frames`, rendered once per process)."""
+        if self.rendered[scenes].all():  # every step once the scenes are in: no np.unique, no loop
+            return
         for k in np.unique(scenes).tolist():
             if self.rendered[k]:
                 continue
