@@ -242,3 +242,32 @@ def test_built_in_agent_steps_on_frames():
     assert out.logits.shape == (2, 4) and out.beliefs.shape == (2, agent.belief_size)
     assert sum(p.numel() for p in agent.parameters()) * 4 < 5 * 2**20  # < 5 MB as float32
     env.close()
+
+
+_FORKED_RENDER = """
+import multiprocessing as mp
+from ask4help.envs.objectnav3d.batched import scene_frames
+from ask4help.envs.objectnav3d.task import tiny_config
+
+cfg = tiny_config()
+def child(scene):
+    return int(scene_frames(scene, cfg).shape[0])
+with mp.get_context("fork").Pool(2) as pool:
+    print(pool.map_async(child, ["val-0", "val-1"]).get(timeout=60))
+"""
+
+
+def test_forked_workers_render_on_a_fresh_machine(tmp_path):
+    """Workers forked from a process that imported the 3D task render their frames with an empty
+    Mesa shader cache (a fresh machine's): with the cache on they hung on their first frame
+    (``gl.py``); ``calibrate``/``sweep --workers`` fork such workers."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("MESA_SHADER_CACHE_DISABLE", "MESA_SHADER_CACHE_DIR")}
+    env["XDG_CACHE_HOME"] = str(tmp_path)  # no cached shaders
+    r = subprocess.run([sys.executable, "-c", _FORKED_RENDER], env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    counts = json.loads(r.stdout.strip())
+    assert len(counts) == 2 and min(counts) > 0

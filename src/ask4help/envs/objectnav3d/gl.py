@@ -16,6 +16,13 @@ its first frame. ``LP_NUM_THREADS=0`` (unless the user set it) rasterises in the
 itself; at 80x60 that was about as fast on one core (747 and 625 steps/s against 740 and 743 with
 threads, measured here while training used both cores: within the noise), and each
 of our rendering processes runs on one core anyway.
+
+Mesa's shader disk cache (``~/.cache/mesa_shader_cache``) writes through a background thread of
+the process that opened the display, which pyglet does at import: a forked worker that compiled a
+shader the cache did not hold yet waited forever for that thread (``calibrate --workers 2`` on a
+fresh machine hung in its workers' first frame; with a warm cache it ran). ``MESA_SHADER_CACHE_DISABLE``
+(unless the user set it) turns the cache off: our few fixed-function shaders compile in
+milliseconds (a scene's 536 frames took 1.81 s without the cache and 1.90 s with it, measured here).
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("LP_NUM_THREADS", "0")  # before Mesa starts (module docstring)
+os.environ.setdefault("MESA_SHADER_CACHE_DISABLE", "true")  # forked workers (module docstring)
 
 import pyglet  # noqa: E402
 
