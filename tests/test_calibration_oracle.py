@@ -56,6 +56,7 @@ def test_calibrate_with_oracle_stores_and_prints_the_frontier(tmp_path, run_cli)
     assert succ == sorted(succ) and help_ == sorted(help_)  # each point rescues more failures, at more help
     assert oracle[0]["expert_proportion"] == 0.0 and succ[-1] == 1.0  # the expert finishes every episode
     assert "Ask4Help / oracle" in stdout and "largest success gap" in stdout
+    assert "30/30" in stderr and "oracle traces" in stderr and "4/4" in stderr  # the progress bars, finished
     # a corrupted oracle row is refused with the field named
     data = json.loads(policy.with_name("policy.calibration.json").read_text())
     data["oracle"][3]["success"] = 1.7

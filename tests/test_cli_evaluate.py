@@ -110,3 +110,6 @@ def test_evaluate_engine_gives_the_same_numbers_and_refuses_what_it_cannot_run(r
                     expect=[engineless_task, "no batched engine"])
     _one_line_error(run_cli, "calibrate", "--task", "rearrangement-tiny", "--policy", "x.safetensors", "--engine",
                     "batched", expect=["fixed episodes", "train-ask"])
+    # the oracle's needs are checked before the rows are measured, not after
+    _one_line_error(run_cli, "calibrate", "--task", engineless_task, "--policy", "x.safetensors", "--oracle",
+                    expect=["get_state()", "oracle"])

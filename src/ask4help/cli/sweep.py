@@ -298,6 +298,7 @@ def calibrate_cmd(
     threshold: list[float] = typer.Option(None, help="An ask threshold to measure instead of those of --thresholds, "
                                           "strictly between 0 and 1; repeatable. For a policy whose P(expert) "
                                           "saturates, e.g. 0.999 and 0.9999 (README, \"Between configurations\")."),
+    progress: bool = typer.Option(True, help="Show a progress bar (on stderr)."),
 ) -> None:
     """Measure each reward configuration's success and expert proportion on train-ask (for --max-help and
     --target-success)."""
@@ -312,6 +313,10 @@ def calibrate_cmd(
     path = check_output_file(calibration_path(policy), "--policy")  # beside the policy, before the work
     task = get_task(task).name
     evaluation_engine(task, engine, None, CALIBRATION_SPLIT)
+    if oracle:
+        from ask4help.evaluation.oracle import require_state_io
+
+        require_state_io(task, CALIBRATION_SPLIT)  # before the hours of work, not after them
     frozen, _ = load_agent_or_default(task, agent)
     predictor = None
     if success_predictor is not None:
@@ -321,15 +326,25 @@ def calibrate_cmd(
     net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
     from ask4help.evaluation.executor import make_executor
 
-    executor = make_executor(workers)
-    result = calibrate(setup, frozen, net, episodes=episodes, seed=seed, success_predictor=predictor,
-                       executor=executor, engine=engine, thresholds=chosen)
-    if success_predictor is not None:
-        result["success_predictor"] = record_path(success_predictor)
-    if oracle:
-        from ask4help.evaluation.calibration import calibration_oracle
+    from ask4help.evaluation.calibration import calibration_oracle
 
-        result["oracle"] = calibration_oracle(setup, frozen, episodes, seed, executor=executor)
+    executor = make_executor(workers)
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=Console(stderr=True), transient=False, disable=not progress) as bar:
+        rows = bar.add_task("operating points", total=len(setup.rewards.fail_costs) * (1 + len(set(chosen))))
+        traces = bar.add_task("oracle traces", total=episodes, visible=oracle)
+
+        def tick(label):
+            bar.update(rows, description=f"operating points: {label}")
+            bar.advance(rows, 1)
+
+        result = calibrate(setup, frozen, net, episodes=episodes, seed=seed, success_predictor=predictor,
+                           executor=executor, engine=engine, thresholds=chosen, progress=tick)
+        if success_predictor is not None:
+            result["success_predictor"] = record_path(success_predictor)
+        if oracle:
+            result["oracle"] = calibration_oracle(setup, frozen, episodes, seed, executor=executor,
+                                                  progress=lambda k: bar.advance(traces, 1))
     write_text_atomic(path, json.dumps(result, indent=1) + "\n")
     if oracle:
         _print_oracle_ratios(result)

@@ -121,14 +121,15 @@ def calibration_episodes(task, episodes: int, seed: int) -> list:
     return task.episodes(CALIBRATION_SPLIT, episodes, seed)
 
 
-def calibration_oracle(setup, agent, episodes: int, seed: int = 0, executor=None) -> list[dict]:
+def calibration_oracle(setup, agent, episodes: int, seed: int = 0, executor=None, progress=None) -> list[dict]:
     """The hindsight takeover oracle's frontier (:mod:`ask4help.evaluation.oracle`) on the same
     calibration episodes: ``[{"success", "expert_proportion"}, ...]``, the yardstick a policy's
-    calibrated curve is compared with before any val episode is seen (:func:`oracle_ratios`)."""
+    calibrated curve is compared with before any val episode is seen (:func:`oracle_ratios`);
+    ``progress(i)`` is called as each episode's trace comes back."""
     from ask4help.evaluation.oracle import oracle_points
 
     chosen = calibration_episodes(setup.task, episodes, seed)
-    rows = oracle_points(setup, agent, chosen, CALIBRATION_SPLIT, 1, seed, executor=executor)
+    rows = oracle_points(setup, agent, chosen, CALIBRATION_SPLIT, 1, seed, executor=executor, progress=progress)
     return [{"success": r["success"], "expert_proportion": r["expert_proportion"]} for r in rows]
 
 
@@ -166,13 +167,14 @@ def largest_success_gap(calibration: dict) -> tuple[float, float]:
 
 
 def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: int = 0, envs: int = 16,
-              success_predictor=None, executor=None, engine: str = "auto", thresholds=()) -> dict:
+              success_predictor=None, executor=None, engine: str = "auto", thresholds=(), progress=None) -> dict:
     """Expert proportion and success of every reward configuration on train-ask episodes (with the
     success predictor the policy reads, if it was trained with one), and of every configuration at
     each ask threshold in ``thresholds``. Each row is its own seeded job, so ``executor``
     (:func:`ask4help.evaluation.executor.make_executor`) may spread them over processes with the
     same result; ``engine`` is the help loop's (the same result on either, but for ``cached``:
-    :func:`ask4help.evaluation.evaluate.evaluation_engine`), recorded in the result."""
+    :func:`ask4help.evaluation.evaluate.evaluation_engine`), recorded in the result;
+    ``progress(label)`` is called with each row's operating point as it comes back."""
     from ask4help.evaluation.evaluate import evaluation_engine
     from ask4help.evaluation.executor import SerialExecutor
 
@@ -198,7 +200,11 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
                 "asked_at_all": m["asked_at_all"], "expert_actions": m["expert_actions"],
                 "return": mean_episode_return(setup.rewards, i, m)}
 
-    rows = list((executor or SerialExecutor()).map(measure, jobs))
+    rows = []
+    for row in (executor or SerialExecutor()).map(measure, jobs):
+        rows.append(row)
+        if progress is not None:
+            progress(row_label(row))
     return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "engine": engine, "configs": rows}
 
 

@@ -81,6 +81,16 @@ def _state_io(env):
                             "the states the agent reached); this task's env has none")
 
 
+def require_state_io(task: str, split: str) -> None:
+    """Raise :class:`OracleUnavailable` (one line) unless the task's env offers ``get_state`` /
+    ``set_state``: the oracle's check, for commands that want it before their other work."""
+    probe = get_task(task).env(split)
+    try:
+        _state_io(probe)
+    finally:
+        probe.close()
+
+
 def _objective(objective: str, t: int, d: int) -> float:
     """A takeover's cost: its expert proportion ``d / (t + d)``, or its expert steps ``d``."""
     return d / (t + d) if objective == "proportion" else float(d)
@@ -161,27 +171,28 @@ def frontier(traced: Sequence[OracleEpisode], fractions: Sequence[float] = FRACT
 
 
 def oracle_points(setup: HelpSetup, agent, episodes: Sequence, split: str, repeats: int = 1, seed: int = 0,
-                  objective: str = "proportion", executor=None) -> list[dict]:
+                  objective: str = "proportion", executor=None, progress=None) -> list[dict]:
     """The oracle's curve as results rows (method ``"oracle"``, param ``q``), mean and std over ``repeats`` seeds.
 
     Every (seed, episode) is traced on its own, so an ``executor`` (:mod:`ask4help.evaluation.executor`)
-    spreads them over its workers with the same result as one process."""
-    probe = get_task(setup.task).env(split)
-    try:
-        _state_io(probe)  # refuse an env without get_state / set_state before any work
-    finally:
-        probe.close()
+    spreads them over its workers with the same result as one process; ``progress(k)`` is called
+    as the k-th trace comes back."""
+    require_state_io(setup.task, split)  # refuse an env without get_state / set_state before any work
     jobs = [(r, i) for r in range(repeats) for i in range(len(episodes))]
 
     def trace(job: tuple[int, int]) -> OracleEpisode:
         r, i = job
         return trace_episode(setup, agent, episodes[i], i, split, seed + r, objective)
 
-    traced = list((executor.map if executor is not None else map)(trace, jobs))
+    traced = []
+    for k, t in enumerate((executor.map if executor is not None else map)(trace, jobs)):
+        traced.append(t)
+        if progress is not None:
+            progress(k)
     n = len(episodes)
     per_seed = [frontier(traced[r * n:(r + 1) * n]) for r in range(repeats)]
     return [{"method": "oracle", "param": float(q), **aggregate_repeats([rows[j] for rows in per_seed])}
             for j, q in enumerate(FRACTIONS)]
 
 
-__all__ = ["FRACTIONS", "OBJECTIVES", "OracleEpisode", "OracleUnavailable", "frontier", "oracle_points", "trace_episode"]
+__all__ = ["FRACTIONS", "OBJECTIVES", "OracleEpisode", "OracleUnavailable", "frontier", "oracle_points", "require_state_io", "trace_episode"]
