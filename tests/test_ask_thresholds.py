@@ -198,3 +198,31 @@ def test_calibrate_measures_the_thresholds_it_is_given(tmp_path, run_cli):
     rows = load_calibration(pol, 30)["configs"]
     assert [(r["reward_config"], r.get("ask_threshold")) for r in rows] == \
         [(i, None) for i in range(30)] + [(i, t) for i in range(30) for t in (0.999, 0.5)]
+    # --extend keeps those rows and measures only the new threshold's: the file of one run measuring all three
+    code, _, err = run_cli("calibrate", "--policy", str(pol), "--episodes", "2", "--threshold", "0.9", "--extend",
+                           "--workers", "2")
+    assert code == 0, err
+    assert "30/30" in err  # only the 30 new operating points were measured
+    fresh = tmp_path / "fresh" / "policy.safetensors"
+    fresh.parent.mkdir()
+    shutil.copy(pol, fresh)
+    code, _, err = run_cli("calibrate", "--policy", str(fresh), "--episodes", "2", "--threshold", "0.5",
+                           "--threshold", "0.999", "--threshold", "0.9", "--workers", "2")
+    assert code == 0, err
+    extended = pol.with_name("policy.calibration.json").read_text()
+    assert extended == fresh.with_name("policy.calibration.json").read_text()
+    assert len(json.loads(extended)["policy_checksum"]) == 64
+    # what it cannot extend: other episodes, another seed, other weights, no file
+    for args, words in ((("--episodes", "3"), ["episodes 2", "3"]), (("--seed", "1"), ["seed 0", "1"])):
+        code, _, err = run_cli("calibrate", "--policy", str(pol), "--episodes", "2", *args, "--extend")
+        assert code == 2 and len(err.strip().splitlines()) == 1 and all(w in err for w in words), err
+    data = json.loads(extended)
+    data["agent_checksum"] = "0" * 64
+    pol.with_name("policy.calibration.json").write_text(json.dumps(data))
+    code, _, err = run_cli("calibrate", "--policy", str(pol), "--episodes", "2", "--extend")
+    assert code == 2 and "agent_checksum" in err and len(err.strip().splitlines()) == 1, err
+    other = tmp_path / "other.safetensors"
+    shutil.copy(pol, other)
+    code, _, err = run_cli("calibrate", "--policy", str(other), "--extend")
+    assert code == 2 and "no calibration beside the policy" in err, err
+    assert json.loads(pol.with_name("policy.calibration.json").read_text()) == data  # refused: the file is untouched

@@ -298,6 +298,10 @@ def calibrate_cmd(
     threshold: list[float] = typer.Option(None, help="An ask threshold to measure instead of those of --thresholds, "
                                           "strictly between 0 and 1; repeatable. For a policy whose P(expert) "
                                           "saturates, e.g. 0.999 and 0.9999 (README, \"Between configurations\")."),
+    extend: bool = typer.Option(False, "--extend/--no-extend", help="Keep the rows of the calibration beside the "
+                                "policy and measure only the operating points it lacks (e.g. more --threshold "
+                                "values): the same file one run measuring them all writes. Its episodes, seed, "
+                                "engine and weights must be this run's."),
     progress: bool = typer.Option(True, help="Show a progress bar (on stderr)."),
 ) -> None:
     """Measure each reward configuration's success and expert proportion on train-ask (for --max-help and
@@ -324,29 +328,46 @@ def calibrate_cmd(
 
         predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
     net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
+    from ask4help.agents.base import weights_checksum
+    from ask4help.evaluation.calibration import calibration_episodes, calibration_oracle, check_extendable, load_calibration
     from ask4help.evaluation.executor import make_executor
 
-    from ask4help.evaluation.calibration import calibration_oracle
-
+    checksums = {"policy_checksum": weights_checksum(net), "agent_checksum": weights_checksum(frozen)}
+    if predictor is not None:
+        checksums["success_predictor_checksum"] = weights_checksum(predictor)
+    keep = None
+    if extend:
+        keep = load_calibration(policy, len(setup.rewards.fail_costs))
+        if keep is None:
+            raise Ask4HelpError(f"--extend: no calibration beside the policy ({path}); run calibrate without --extend")
+        check_extendable(keep, episodes=len(calibration_episodes(task, episodes, seed)), seed=seed,
+                         engine=evaluation_engine(task, engine, None, CALIBRATION_SPLIT), checksums=checksums)
     executor = make_executor(workers)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=Console(stderr=True), transient=False, disable=not progress) as bar:
-        rows = bar.add_task("operating points", total=len(setup.rewards.fail_costs) * (1 + len(set(chosen))))
-        traces = bar.add_task("oracle traces", total=episodes, visible=oracle)
+        kept = keep["configs"] if keep else []
+        thresholds_all = set(chosen) | {r["ask_threshold"] for r in kept if "ask_threshold" in r}
+        rows = bar.add_task("operating points",
+                            total=len(setup.rewards.fail_costs) * (1 + len(thresholds_all)) - len(kept))
+        reuse_oracle = bool(keep and "oracle" in keep)
+        traces = bar.add_task("oracle traces", total=episodes, visible=oracle and not reuse_oracle)
 
         def tick(label):
             bar.update(rows, description=f"operating points: {label}")
             bar.advance(rows, 1)
 
         result = calibrate(setup, frozen, net, episodes=episodes, seed=seed, success_predictor=predictor,
-                           executor=executor, engine=engine, thresholds=chosen, progress=tick)
+                           executor=executor, engine=engine, thresholds=chosen, progress=tick, keep=keep)
+        result.update(checksums)
         if success_predictor is not None:
             result["success_predictor"] = record_path(success_predictor)
-        if oracle:
+        if reuse_oracle:
+            result["oracle"] = keep["oracle"]  # the same episodes and seed: the same traces
+        elif oracle:
             result["oracle"] = calibration_oracle(setup, frozen, episodes, seed, executor=executor,
                                                   progress=lambda k: bar.advance(traces, 1))
     write_text_atomic(path, json.dumps(result, indent=1) + "\n")
-    if oracle:
+    if "oracle" in result:
         _print_oracle_ratios(result)
     typer.echo(f"wrote {path}")
 

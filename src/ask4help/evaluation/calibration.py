@@ -100,6 +100,10 @@ class CalibrationFile(TypedDict):
     # the help loop the rows were measured on (files from before 2026-12-18 lack it); "cached" rows may
     # differ from the others' where float rounding flips a rare sample (evaluation/evaluate.py)
     engine: NotRequired[Literal["batched", "reference", "cached"]]
+    # ``weights_checksum`` of what the rows were measured with (files from before 2026-12-19 lack them)
+    policy_checksum: NotRequired[str]
+    agent_checksum: NotRequired[str]
+    success_predictor_checksum: NotRequired[str]
 
 
 def calibration_path(policy_path: str | Path) -> Path:
@@ -167,22 +171,38 @@ def largest_success_gap(calibration: dict) -> tuple[float, float]:
 
 
 def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: int = 0, envs: int = 16,
-              success_predictor=None, executor=None, engine: str = "auto", thresholds=(), progress=None) -> dict:
+              success_predictor=None, executor=None, engine: str = "auto", thresholds=(), progress=None,
+              keep: dict | None = None) -> dict:
     """Expert proportion and success of every reward configuration on train-ask episodes (with the
     success predictor the policy reads, if it was trained with one), and of every configuration at
     each ask threshold in ``thresholds``. Each row is its own seeded job, so ``executor``
     (:func:`ask4help.evaluation.executor.make_executor`) may spread them over processes with the
     same result; ``engine`` is the help loop's (the same result on either, but for ``cached``:
     :func:`ask4help.evaluation.evaluate.evaluation_engine`), recorded in the result;
-    ``progress(label)`` is called with each row's operating point as it comes back."""
+    ``progress(label)`` is called with each row's operating point as it comes back.
+
+    ``keep``: a calibration of the same policy and agent on the same episodes (``calibrate
+    --extend``; :func:`check_extendable`): its rows are reused, its thresholds join ``thresholds``
+    and only the operating points it lacks are measured. Rows are in a fixed order (the
+    configurations, then each configuration's thresholds from the highest), so the result is the
+    file one run measuring every point would write."""
     from ask4help.evaluation.evaluate import evaluation_engine
     from ask4help.evaluation.executor import SerialExecutor
 
     engine = evaluation_engine(setup.task, engine, None, CALIBRATION_SPLIT)
     chosen = calibration_episodes(setup.task, episodes, seed)
-    thresholds = tuple(dict.fromkeys(check_threshold(t) for t in thresholds))
+    kept = {row_label(r): r for r in (keep or {}).get("configs", [])}
+    thresholds = [check_threshold(t) for t in thresholds] + [r["ask_threshold"] for r in kept.values()
+                                                              if "ask_threshold" in r]
+    thresholds = sorted(set(thresholds), reverse=True)
     configs = range(len(setup.rewards.fail_costs))
     jobs = [(i, None) for i in configs] + [(i, t) for i in configs for t in thresholds]
+    if keep is not None:
+        check_extendable(keep, episodes=len(chosen), seed=seed, engine=engine)
+        unknown = set(kept) - {point_label(i, t) for i, t in jobs}
+        if unknown:
+            raise Ask4HelpError(f"--extend: the calibration beside the policy has operating points the policy lacks "
+                                f"({', '.join(map(str, sorted(unknown, key=sort_key)[:3]))}): recalibrate without --extend")
 
     def measure(job: tuple[int, float | None]) -> dict:
         i, t = job
@@ -200,12 +220,29 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
                 "asked_at_all": m["asked_at_all"], "expert_actions": m["expert_actions"],
                 "return": mean_episode_return(setup.rewards, i, m)}
 
-    rows = []
-    for row in (executor or SerialExecutor()).map(measure, jobs):
-        rows.append(row)
+    todo = [job for job in jobs if point_label(*job) not in kept]
+    measured = {}
+    for row in (executor or SerialExecutor()).map(measure, todo):
+        measured[row_label(row)] = row
         if progress is not None:
             progress(row_label(row))
+    rows = [kept.get(point_label(*job)) or measured[point_label(*job)] for job in jobs]
     return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "engine": engine, "configs": rows}
+
+
+def check_extendable(calibration: dict, *, episodes: int, seed: int, engine: str, checksums: dict | None = None) -> None:
+    """Refuse (one line) to extend a calibration measured on other episodes, with another seed or
+    engine, or (where it records them: files from 2026-12-19 on) for other weights: its rows would
+    not be the rows of this run."""
+    numbers = lambda e: "cached" if e == "cached" else "exact"  # noqa: E731: batched == reference, tested
+    want = {"split": CALIBRATION_SPLIT, "episodes": episodes, "seed": seed, "engine": engine, **(checksums or {})}
+    for key, value in want.items():
+        have = calibration.get(key)
+        if have is None and key.endswith("_checksum"):
+            continue  # written before calibrations recorded the weights: trusted
+        if have != value and not (key == "engine" and numbers(have) == numbers(value)):
+            raise Ask4HelpError(f"--extend: the calibration beside the policy has {key} {have!r}, this run {value!r}: "
+                                f"extend it with the same settings, or recalibrate without --extend")
 
 
 def spread_configs(calibration: dict, k: int = 8) -> tuple[int, ...]:
