@@ -64,3 +64,28 @@ def test_calibrate_with_oracle_stores_and_prints_the_frontier(tmp_path, run_cli)
     code, _, stderr = run_cli("evaluate", "--policy", str(policy), "--helper", "ask4help", "--max-help", "0.1",
                               "--episodes", "2")
     assert code != 0 and "oracle" in stderr and len(stderr.strip().splitlines()) == 1
+
+
+def test_shipped_calibrations_fit_their_schema_and_their_weights():
+    """Every shipped calibration parses, and one that records weights checksums (``calibrate``
+    since 2026-12-19) was measured with the shipped policy and the task's shipped agent."""
+    from ask4help.agents.base import weights_checksum
+    from ask4help.checkpoint import read_checkpoint_meta
+    from ask4help.cli.common import load_agent_or_default, load_policy_or_default
+    from ask4help.shipped import shipped_dir
+
+    files = sorted(shipped_dir().glob("*.calibration.json"))
+    assert len(files) >= 5
+    checked = 0
+    for f in files:
+        policy = f.with_name(f.name.removesuffix(".calibration.json") + ".safetensors")
+        cal = load_calibration(policy)
+        assert cal is not None and cal["split"] == "train-ask", f.name
+        if "policy_checksum" in cal and "success_predictor_checksum" not in cal:
+            task = read_checkpoint_meta(policy)["task"]
+            agent = load_agent_or_default(task, None)[0]
+            net = load_policy_or_default(task, policy, agent, None)[0]
+            assert cal["policy_checksum"] == weights_checksum(net), f.name
+            assert cal["agent_checksum"] == weights_checksum(agent), f.name
+            checked += 1
+    assert checked >= 1  # the 3D policy's, at least
