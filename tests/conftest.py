@@ -54,3 +54,15 @@ def engineless_task():
 
     register_task(Task(name="corridor-no-engine", make_env=lambda split, seed: Corridor(), make_expert=GoRight))
     return "corridor-no-engine"
+
+
+@pytest.fixture(scope="session")
+def seedless_engine_task():
+    """A registered task whose batched engine plays fixed episodes only, not reset seeds
+    (``Task.engine_plays_seeds`` off): rearrangement-tiny under another name."""
+    from dataclasses import replace
+
+    from ask4help.tasks import get_task, register_task
+
+    register_task(replace(get_task("rearrangement-tiny"), name="rearrangement-tiny-no-seeds", engine_plays_seeds=False))
+    return "rearrangement-tiny-no-seeds"

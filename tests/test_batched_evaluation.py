@@ -86,13 +86,16 @@ def test_episode_noise_does_not_depend_on_the_batch(shipped):
     assert 0 < np.mean([r["success"] for r in rows[0]]) < 1
 
 
-def test_rearrangement_tiny_rows_equal_the_reference_under_episode_noise():
+@pytest.mark.parametrize("split", ["val", "train-ask"])
+def test_rearrangement_tiny_rows_equal_the_reference_under_episode_noise(split):
+    """On the fixed val list and on reset seeds drawn from train-ask (the engine plays them)."""
     task = get_task("rearrangement-tiny")
     torch.manual_seed(0)
     agent = freeze(task.new_agent(task.env("val")))
-    episodes = select_episodes(task, "val", limit=10)
-    out = _both(HelpSetup(task=task.name), agent, lambda: H.NaiveHelper(0.3), episodes, num_envs=4, seed=2,
-                agent_noise="episode")
+    episodes = select_episodes(task, split, limit=10)
+    assert evaluation_engine(task.name, split=split) == "batched"
+    out = _both(HelpSetup(task=task.name), agent, lambda: H.NaiveHelper(0.3), episodes, split=split, num_envs=4,
+                seed=2, agent_noise="episode")
     (ref, who_r), (fast, who_f) = out["reference"], out["batched"]
     assert _same_rows(ref, fast) and who_r == who_f
     assert set(task.metric_keys) <= set(out["batched"][0][0])
@@ -105,7 +108,7 @@ def test_engine_choice_and_refusals(engineless_task):
     assert evaluation_engine("objectnav", "auto", corrupted) == "reference"
     assert evaluation_engine(engineless_task) == "reference"  # no batched engine
     assert evaluation_engine("objectnav3d", split="train-ask") == "batched"  # its engine plays reset seeds
-    assert evaluation_engine("rearrangement", split="train-ask") == "reference"  # drawn seeds: per-env envs
+    assert evaluation_engine("rearrangement", split="train-ask") == "batched"  # so does rearrangement's
     with pytest.raises(Ask4HelpError, match="another expert .* needs --engine reference"):
         evaluation_engine("objectnav", "batched", corrupted)
     with pytest.raises(Ask4HelpError, match=f"task '{engineless_task}' has no batched engine"):

@@ -93,7 +93,8 @@ def test_every_command_has_help(run_cli):
         assert expected <= declared, (name, sorted(expected - declared), out)
 
 
-def test_evaluate_engine_gives_the_same_numbers_and_refuses_what_it_cannot_run(run_cli, engineless_task):
+def test_evaluate_engine_gives_the_same_numbers_and_refuses_what_it_cannot_run(run_cli, engineless_task,
+                                                                                 seedless_engine_task):
     args = ("evaluate", "--helper", "nh", "--p", "0.2", "--episodes", "24", "--envs", "5", "--agent-noise", "episode",
             "--json")
     results = {}
@@ -108,7 +109,7 @@ def test_evaluate_engine_gives_the_same_numbers_and_refuses_what_it_cannot_run(r
                     expect=["--engine batched", "--engine reference"])
     _one_line_error(run_cli, "evaluate", "--task", engineless_task, "--engine", "batched",
                     expect=[engineless_task, "no batched engine"])
-    _one_line_error(run_cli, "calibrate", "--task", "rearrangement-tiny", "--policy", "x.safetensors", "--engine",
+    _one_line_error(run_cli, "calibrate", "--task", seedless_engine_task, "--policy", "x.safetensors", "--engine",
                     "batched", expect=["fixed episodes", "train-ask"])
     # the oracle's needs are checked before the rows are measured, not after
     _one_line_error(run_cli, "calibrate", "--task", engineless_task, "--policy", "x.safetensors", "--oracle",

@@ -39,7 +39,10 @@ help loop asks where the expert acts, as the reference loop queries only there),
 is part of :meth:`get_state`, so resume is exact.
 
 Episodes, autoreset and state are as in :class:`~ask4help.envs.objectnav.batched.BatchedObjectNav`:
-a **schedule** (env i plays its list in order, cycling, as ``reset(options={"episode": e})``), or
+a **schedule** (env i plays its list in order, cycling, as ``reset(options={"episode": e})``; an
+entry may be an int **reset seed** of the split given, which plays the episode
+``RearrangementEnv.reset(seed=s)`` draws: :func:`episode_of_seed`, how evaluation and calibration
+draw train-ask episodes), or
 **drawn from a split** (:meth:`BatchedRearrangement.drawn`): env i's generator is seeded with
 ``seed + i`` and draws exactly what ``RearrangementEnv.reset`` draws (the scene, then
 :func:`~ask4help.envs.rearrangement.episodes.sample_episode`), once per finished episode. The step
@@ -215,6 +218,16 @@ class _Row:
         return np.concatenate([pick, rules.openable_energies(e.open[self._i], e.goal_open[self._i])])
 
 
+def episode_of_seed(split: str, seed: int, cfg: RearrangementConfig = RearrangementConfig()) -> Episode:
+    """The episode ``RearrangementEnv(split).reset(seed=seed)`` plays (its scene draw, then
+    ``sample_episode`` with the same generator)."""
+    from gymnasium.utils.seeding import np_random
+
+    rng = np_random(int(seed))[0]
+    scene_ids = split_scene_ids(split, cfg.splits)
+    return sample_episode(scene_ids[int(rng.integers(len(scene_ids)))], rng, cfg)
+
+
 class BatchedRearrangement(ScheduledEngine):
     """``num_envs`` rearrangement episodes as arrays.
 
@@ -224,27 +237,27 @@ class BatchedRearrangement(ScheduledEngine):
     num_actions = NUM_ACTIONS
     metric_keys = METRIC_KEYS
 
-    def __init__(self, episodes: Sequence[Sequence[Episode]] | None = None,
+    def __init__(self, episodes: Sequence[Sequence[Episode | int]] | None = None,
                  cfg: RearrangementConfig = RearrangementConfig(), *, split: str | None = None,
                  num_envs: int | None = None):
         from ask4help.experts.rearrangement import RearrangementExpert
 
-        if (episodes is None) == (split is None):
+        if episodes is None and split is None:
             raise Ask4HelpError("BatchedRearrangement needs either a schedule of episodes or a split to draw them from")
         if episodes is not None and (not episodes or not all(episodes)):
             raise Ask4HelpError("BatchedRearrangement needs one non-empty episode list per env")
-        if split is not None and (num_envs is None or num_envs < 1):
+        if episodes is None and (num_envs is None or num_envs < 1):
             raise Ask4HelpError("BatchedRearrangement drawing from a split needs num_envs >= 1")
         self.cfg = cfg
-        self.split = split
+        self.split = None if episodes is not None else split  # set: draws its episodes from the split
         self.num_envs = n = len(episodes) if episodes is not None else int(num_envs)
         self.max_steps = cfg.max_steps
-        if split is not None:
+        if episodes is None:
             self.scene_ids = split_scene_ids(split, cfg.splits)  # the order RearrangementEnv draws scenes in
             self.schedule = None
         else:
-            self.scene_ids = sorted({e.scene_id for row in episodes for e in row})
-            self.schedule = [[as_episode(e) for e in row] for row in episodes]
+            self.schedule = [[self._resolve(e, split) for e in row] for row in episodes]
+            self.scene_ids = sorted({e.scene_id for row in self.schedule for e in row})
         self.scenes = [scene_for(s, cfg) for s in self.scene_ids]
         self._scene_index = {s: k for k, s in enumerate(self.scene_ids)}
         self._build_scene_tables()
@@ -272,13 +285,21 @@ class BatchedRearrangement(ScheduledEngine):
         self.current: list[Episode | None] = [None] * n
         self.expert = RearrangementExpert()
         self._views = [_Row(self, i) for i in range(n)]
-        if split is not None:
+        if self.split is not None:
             self.rngs = [np.random.default_rng() for _ in range(n)]  # reseeded by reset(seed)
 
     @classmethod
     def drawn(cls, split: str, num_envs: int, cfg: RearrangementConfig = RearrangementConfig()) -> BatchedRearrangement:
         """``num_envs`` envs drawing their episodes from ``split`` as ``RearrangementEnv`` does."""
         return cls(None, cfg, split=split, num_envs=num_envs)
+
+    def _resolve(self, entry, split: str | None) -> Episode:
+        """A schedule's entry: an episode, or a reset seed of ``split`` (the episode it draws)."""
+        if isinstance(entry, (int, np.integer)) and not isinstance(entry, bool):
+            if split is None:
+                raise Ask4HelpError("BatchedRearrangement plays reset seeds only with the split they draw from")
+            return episode_of_seed(split, int(entry), self.cfg)
+        return as_episode(entry)
 
     def _build_scene_tables(self) -> None:
         """Per scene: the padded encoding and see-behind of its fixed room (walls, furniture, empty

@@ -74,8 +74,8 @@ def _batched_engine(name: str):
     def make_batched_engine(split, num_envs, schedule=None):
         from ask4help.envs.rearrangement.batched import BatchedRearrangement
 
-        if schedule is not None:
-            return BatchedRearrangement(schedule, task_config(name))
+        if schedule is not None:  # fixed episodes, or reset seeds of a train split
+            return BatchedRearrangement(schedule, task_config(name), split=split)
         return BatchedRearrangement.drawn(split, num_envs, task_config(name))
 
     return make_batched_engine
@@ -112,6 +112,7 @@ def rearrangement_task(name: str) -> Task:
         config=task_config(name),
         noise_actions=(0, 1, 2, 3, 4, 5),  # every action but Done
         make_batched_engine=_batched_engine(name),  # envs/rearrangement/batched.py: `train` runs on it by default
+        engine_plays_seeds=True,  # evaluation and calibrate on the drawn train-ask split run on it too
         # no ask_rewards: the graded default. The paper's RoomR recipe (`--reward-configs roomr`, its
         # dense energy term at weight 1) made the policy ask on 71-88% of steps (README, "Rearrangement")
     )
