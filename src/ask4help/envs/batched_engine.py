@@ -76,6 +76,17 @@ class BatchedEngine(Protocol):
     def set_state(self, state: dict) -> None: ...
 
 
+def schedule_entry(entry, split: str | None, of_seed, as_episode, engine: str):
+    """A schedule's entry as an episode: an int is a reset seed of ``split``, played as the task's
+    env's ``reset(seed=entry)`` would (``of_seed(split, seed)``); anything else goes through
+    ``as_episode``. ``engine`` names the engine in the error for a seed without a split."""
+    if isinstance(entry, (int, np.integer)) and not isinstance(entry, bool):
+        if split is None:
+            raise Ask4HelpError(f"{engine} plays reset seeds only with the split they draw from")
+        return of_seed(split, int(entry))
+    return as_episode(entry)
+
+
 class ScheduledEngine:
     """``reset`` and ``restart`` of an engine whose envs play a schedule (one episode list per env)
     or draw from a split with one generator per env. The engine provides ``split`` (None when it

@@ -43,7 +43,7 @@ from functools import lru_cache
 import numpy as np
 
 from ask4help.config import ObjectNav3DConfig
-from ask4help.envs.batched_engine import PoseTableEngine
+from ask4help.envs.batched_engine import PoseTableEngine, schedule_entry
 from ask4help.envs.objectnav3d.categories import NUM_CATEGORIES
 from ask4help.envs.objectnav3d.episodes import Episode, as_episode, sample_episode
 from ask4help.envs.objectnav3d.pose_graph import END
@@ -131,11 +131,9 @@ class BatchedObjectNav3D(PoseTableEngine):
         return cls(None, cfg, split=split, num_envs=num_envs)
 
     def _resolve(self, entry, split: str | None) -> Episode:
-        if isinstance(entry, (int, np.integer)) and not isinstance(entry, bool):
-            if split is None:
-                raise Ask4HelpError("BatchedObjectNav3D plays reset seeds only with the split they draw from")
-            return episode_of_seed(split, int(entry), self.cfg)
-        return as_episode(entry)
+        """A schedule's entry: an episode, or a reset seed of ``split`` (the episode it draws)."""
+        return schedule_entry(entry, split, lambda sp, seed: episode_of_seed(sp, seed, self.cfg), as_episode,
+                              "BatchedObjectNav3D")
 
     # ----------------------------------------------------------------- tables
     def _build_tables(self, scene_ids: list[str]) -> None:

@@ -60,7 +60,7 @@ from minigrid.core.constants import OBJECT_TO_IDX
 from minigrid.core.world_object import Door, Wall
 
 from ask4help.config import RearrangementConfig
-from ask4help.envs.batched_engine import BatchStep, ScheduledEngine
+from ask4help.envs.batched_engine import BatchStep, ScheduledEngine, schedule_entry
 from ask4help.envs.rearrangement import rules
 from ask4help.envs.rearrangement.env import (DONE, DROP, EMPTY, MOVE_AHEAD, NUM_ACTIONS, OPEN_CLOSE, OPENABLE,
                                              PICKUP, PICKUPABLE, ROTATE_LEFT, ROTATE_RIGHT, WALL, as_episode,
@@ -295,11 +295,8 @@ class BatchedRearrangement(ScheduledEngine):
 
     def _resolve(self, entry, split: str | None) -> Episode:
         """A schedule's entry: an episode, or a reset seed of ``split`` (the episode it draws)."""
-        if isinstance(entry, (int, np.integer)) and not isinstance(entry, bool):
-            if split is None:
-                raise Ask4HelpError("BatchedRearrangement plays reset seeds only with the split they draw from")
-            return episode_of_seed(split, int(entry), self.cfg)
-        return as_episode(entry)
+        return schedule_entry(entry, split, lambda sp, seed: episode_of_seed(sp, seed, self.cfg), as_episode,
+                              "BatchedRearrangement")
 
     def _build_scene_tables(self) -> None:
         """Per scene: the padded encoding and see-behind of its fixed room (walls, furniture, empty
