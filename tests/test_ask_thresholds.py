@@ -15,8 +15,8 @@ import torch
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
-from ask4help.evaluation.calibration import (calibrate, calibration_episodes, frontier_points, load_calibration,
-                                             select_config, select_for_success)
+from ask4help.evaluation.calibration import (calibrate, calibration_episodes, check_extendable, frontier_points,
+                                             load_calibration, select_config, select_for_success)
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.metrics import aggregate
 from ask4help.evaluation.operating_points import DEFAULT_THRESHOLDS, describe, parse_point, point_label, sort_key
@@ -221,6 +221,12 @@ def test_calibrate_measures_the_thresholds_it_is_given(tmp_path, run_cli):
     pol.with_name("policy.calibration.json").write_text(json.dumps(data))
     code, _, err = run_cli("calibrate", "--policy", str(pol), "--episodes", "2", "--extend")
     assert code == 2 and "agent_checksum" in err and len(err.strip().splitlines()) == 1, err
+    # a run with a success predictor does not extend rows measured without one
+    mine = {k: data[k] for k in ("policy_checksum", "agent_checksum")}
+    with pytest.raises(Ask4HelpError, match="success_predictor_checksum"):
+        check_extendable(data, episodes=2, seed=0, engine=data["engine"],
+                         checksums={**mine, "agent_checksum": "0" * 64, "success_predictor_checksum": "1" * 64})
+    check_extendable(data, episodes=2, seed=0, engine="reference", checksums={**mine, "agent_checksum": "0" * 64})
     other = tmp_path / "other.safetensors"
     shutil.copy(pol, other)
     code, _, err = run_cli("calibrate", "--policy", str(other), "--extend")

@@ -336,11 +336,12 @@ def calibrate_cmd(
     if predictor is not None:
         checksums["success_predictor_checksum"] = weights_checksum(predictor)
     keep = None
+    measured = len(calibration_episodes(task, episodes, seed))  # fewer than asked where the split's list is shorter
     if extend:
         keep = load_calibration(policy, len(setup.rewards.fail_costs))
         if keep is None:
             raise Ask4HelpError(f"--extend: no calibration beside the policy ({path}); run calibrate without --extend")
-        check_extendable(keep, episodes=len(calibration_episodes(task, episodes, seed)), seed=seed,
+        check_extendable(keep, episodes=measured, seed=seed,
                          engine=evaluation_engine(task, engine, None, CALIBRATION_SPLIT), checksums=checksums)
     executor = make_executor(workers)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
@@ -350,7 +351,7 @@ def calibrate_cmd(
         rows = bar.add_task("operating points",
                             total=len(setup.rewards.fail_costs) * (1 + len(thresholds_all)) - len(kept))
         reuse_oracle = bool(keep and "oracle" in keep)
-        traces = bar.add_task("oracle traces", total=episodes, visible=oracle and not reuse_oracle)
+        traces = bar.add_task("oracle traces", total=measured, visible=oracle and not reuse_oracle)
 
         def tick(label):
             bar.update(rows, description=f"operating points: {label}")

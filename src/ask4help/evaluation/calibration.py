@@ -235,11 +235,11 @@ def check_extendable(calibration: dict, *, episodes: int, seed: int, engine: str
     engine, or (where it records them: files from 2026-12-19 on) for other weights: its rows would
     not be the rows of this run."""
     numbers = lambda e: "cached" if e == "cached" else "exact"  # noqa: E731: batched == reference, tested
-    want = {"split": CALIBRATION_SPLIT, "episodes": episodes, "seed": seed, "engine": engine, **(checksums or {})}
+    want = {"split": CALIBRATION_SPLIT, "episodes": episodes, "seed": seed, "engine": engine}
+    if checksums is not None and "policy_checksum" in calibration:  # files before 2026-12-19 have none: trusted
+        want |= {k: checksums.get(k) for k in ("policy_checksum", "agent_checksum", "success_predictor_checksum")}
     for key, value in want.items():
         have = calibration.get(key)
-        if have is None and key.endswith("_checksum"):
-            continue  # written before calibrations recorded the weights: trusted
         if have != value and not (key == "engine" and numbers(have) == numbers(value)):
             raise Ask4HelpError(f"--extend: the calibration beside the policy has {key} {have!r}, this run {value!r}: "
                                 f"extend it with the same settings, or recalibrate without --extend")
