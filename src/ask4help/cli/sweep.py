@@ -316,7 +316,7 @@ def calibrate_cmd(
         chosen = DEFAULT_THRESHOLDS if thresholds else ()
     path = check_output_file(calibration_path(policy), "--policy")  # beside the policy, before the work
     task = get_task(task).name
-    evaluation_engine(task, engine, None, CALIBRATION_SPLIT)
+    resolved = evaluation_engine(task, engine, None, CALIBRATION_SPLIT)  # refuses what it cannot run, first
     if oracle:
         from ask4help.evaluation.oracle import require_state_io
 
@@ -341,8 +341,7 @@ def calibrate_cmd(
         keep = load_calibration(policy, len(setup.rewards.fail_costs))
         if keep is None:
             raise Ask4HelpError(f"--extend: no calibration beside the policy ({path}); run calibrate without --extend")
-        check_extendable(keep, episodes=measured, seed=seed,
-                         engine=evaluation_engine(task, engine, None, CALIBRATION_SPLIT), checksums=checksums)
+        check_extendable(keep, episodes=measured, seed=seed, engine=resolved, checksums=checksums)
     executor = make_executor(workers)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=Console(stderr=True), transient=False, disable=not progress) as bar:
