@@ -39,8 +39,11 @@ gl:
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
 	  else echo "error: MiniWorld's headless rendering needs the Debian packages: $$missing"; exit 2; fi; fi
 
+# Two pytest workers (pytest-xdist), one per core; a test file stays on one worker (its module fixtures
+# are built once). TEST_WORKERS=0 runs the suite in this process.
+TEST_WORKERS ?= 2
 test: $(STAMP) browser gl
-	$(BIN)/python -m pytest -q -ra
+	$(BIN)/python -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile
 
 bench: $(STAMP) gl
 	$(BIN)/pip install --quiet stable-baselines3==2.9.2
