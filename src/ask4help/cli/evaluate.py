@@ -99,7 +99,7 @@ def evaluate(
                                          "(exact binomial) of at least S."),
     confidence: float = typer.Option(None, min=0.5, max=0.999, help="Confidence of the bound for --target-success "
                                      "[default: 0.9] and --max-help [default: none, the point estimate]."),
-    pick_thresholds: bool = typer.Option(False, "--pick-thresholds/--no-pick-thresholds", help="Let --max-help / --target-success pick operating points at an ask threshold too (a calibration written by calibrate --thresholds); off: configurations only. Measured on ObjectNav val, the cheapest of 300 single bounds broke its promise, hence --selection auto picks thresholded points held-out (README)."),
+    pick_thresholds: bool = typer.Option(False, "--pick-thresholds/--no-pick-thresholds", help="Let --max-help / --target-success pick operating points at an ask threshold too (a calibration written by calibrate --thresholds); off: configurations only. Measured on ObjectNav val, the cheapest of 300 single bounds broke its promise, hence --selection auto picks thresholded points held-out; the guarantee covers calibration-like episodes only: on the shipped ObjectNav calibration's 420 points its 0.95 pick misses 0.95 on val and test (README)."),
     selection: str = typer.Option("auto", help="How --max-help / --target-success pick: bound (the least help whose own "
                                   "bound clears the target), held-out (one half of the calibration episodes orders the "
                                   "candidates, the other tests them in order: the guarantee holds for the pick however "
