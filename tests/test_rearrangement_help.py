@@ -50,10 +50,13 @@ def test_the_shipped_policy_is_calibrated_for_deployment_by_target():
 
     cal = load_calibration(shipped_checkpoint("ask4help_rearrangement.safetensors"), 30)
     assert cal["split"] == "train-ask" and cal["episodes"] == 400
-    assert len(cal["configs"]) == 30 and all(len(c["outcomes"]) == 400 for c in cal["configs"])
-    chosen = cal["configs"][select_for_success(cal, 0.9, 0.9)]
+    assert all(len(c["outcomes"]) == 400 for c in cal["configs"])
+    base = [c for c in cal["configs"] if "ask_threshold" not in c]  # the sampled configurations, in order
+    assert [c["reward_config"] for c in base] == list(range(30))
+    assert len(cal["configs"]) == 30 * 10  # and each at the nine thresholds of --thresholds
+    chosen = base[select_for_success(cal, 0.9, 0.9)]
     assert success_lower_bound(chosen["successes"], 400, 0.9) >= 0.9 and chosen["expert_proportion"] <= 0.30
-    cleared = [c for c in cal["configs"] if success_lower_bound(c["successes"], 400, 0.9) >= 0.9]
+    cleared = [c for c in base if success_lower_bound(c["successes"], 400, 0.9) >= 0.9]
     assert chosen["expert_proportion"] == min(c["expert_proportion"] for c in cleared)
 
 
