@@ -49,7 +49,7 @@ def test_labels_round_trip_and_refuse_what_is_not_one():
 def test_the_helper_asks_exactly_where_p_expert_is_above_the_threshold(shipped):
     agent, policy, setup = shipped
     loop = make_help_env(setup, agent, "train-ask", 6, fixed_reward_config=13,
-                         episodes=calibration_episodes("objectnav", 12, 0), engine="batched")
+                         episodes=calibration_episodes("objectnav", 12, 0, "train-ask"), engine="batched")
     helper = H.Ask4HelpHelper(policy, 13, ask_threshold=0.05)
     probe = H.Ask4HelpHelper(policy, 13)  # the same policy state, for P(expert)
     helper.reset(6, 0)
@@ -70,7 +70,7 @@ def test_the_helper_asks_exactly_where_p_expert_is_above_the_threshold(shipped):
 def test_lowering_the_threshold_asks_more_and_succeeds_more(shipped):
     """The dial's direction on the shipped policy (train-ask): configuration 13 at 0.98, 0.5, 0.02."""
     agent, policy, setup = shipped
-    episodes = calibration_episodes("objectnav", 60, 0)
+    episodes = calibration_episodes("objectnav", 60, 0, "train-ask")
     got = [aggregate(run_helper(setup, agent, H.Ask4HelpHelper(policy, 13, ask_threshold=t), episodes, "train-ask",
                                 reward_config=13)) for t in (0.98, 0.5, 0.02)]
     help_, success = [g["expert_proportion"] for g in got], [g["success"] for g in got]
@@ -213,7 +213,8 @@ def test_calibrate_measures_the_thresholds_it_is_given(tmp_path, run_cli):
     assert extended == fresh.with_name("policy.calibration.json").read_text()
     assert len(json.loads(extended)["policy_checksum"]) == 64
     # what it cannot extend: other episodes, another seed, other weights, no file
-    for args, words in ((("--episodes", "3"), ["episodes 2", "3"]), (("--seed", "1"), ["seed 0", "1"])):
+    for args, words in ((("--episodes", "3"), ["episodes 2", "3"]), (("--seed", "1"), ["seed 0", "1"]),
+                        (("--split", "train-ask"), ["split 'calib'", "'train-ask'"])):
         code, _, err = run_cli("calibrate", "--policy", str(pol), "--episodes", "2", *args, "--extend")
         assert code == 2 and len(err.strip().splitlines()) == 1 and all(w in err for w in words), err
     data = json.loads(extended)
@@ -224,9 +225,9 @@ def test_calibrate_measures_the_thresholds_it_is_given(tmp_path, run_cli):
     # a run with a success predictor does not extend rows measured without one
     mine = {k: data[k] for k in ("policy_checksum", "agent_checksum")}
     with pytest.raises(Ask4HelpError, match="success_predictor_checksum"):
-        check_extendable(data, episodes=2, seed=0, engine=data["engine"],
+        check_extendable(data, episodes=2, seed=0, engine=data["engine"], split="calib",
                          checksums={**mine, "agent_checksum": "0" * 64, "success_predictor_checksum": "1" * 64})
-    check_extendable(data, episodes=2, seed=0, engine="reference", checksums={**mine, "agent_checksum": "0" * 64})
+    check_extendable(data, episodes=2, seed=0, engine="reference", split="calib", checksums={**mine, "agent_checksum": "0" * 64})
     other = tmp_path / "other.safetensors"
     shutil.copy(pol, other)
     code, _, err = run_cli("calibrate", "--policy", str(other), "--extend")

@@ -80,7 +80,7 @@ def test_shipped_calibrations_fit_their_schema_and_their_weights():
     for f in files:
         policy = f.with_name(f.name.removesuffix(".calibration.json") + ".safetensors")
         cal = load_calibration(policy)
-        assert cal is not None and cal["split"] == "train-ask", f.name
+        assert cal is not None and cal["split"] in ("calib", "train-ask"), f.name
         if "policy_checksum" in cal and "success_predictor_checksum" not in cal:
             task = read_checkpoint_meta(policy)["task"]
             agent = load_agent_or_default(task, None)[0]

@@ -118,6 +118,7 @@ CASES = [
     ("train --seq-len 0 --out {dir}/r12", ["--seq-len"]),
     ("calibrate --policy {cal_empty} --episodes 0", ["--episodes"]),
     ("calibrate --policy {cal_empty} --episodes -1", ["--episodes"]),
+    ("calibrate --policy {cal_empty} --split val", ["calibration split", "'val'", "calib", "train-ask"]),
     ("demo --repeats 0 --out {dir}/d1", ["--repeats"]),
     ("demo --repeats -2 --out {dir}/d2", ["--repeats"]),
     ("demo --workers 0 --out {dir}/d3", ["--workers"]),

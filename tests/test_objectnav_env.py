@@ -28,6 +28,23 @@ def test_splits_mirror_robothor():
     assert len(CATEGORIES) >= 8
 
 
+def test_calib_scenes_are_new_scenes_of_the_same_generator():
+    """``calib``: 20 scenes no other split has, as varied as val's, 400 episodes; ids validate like the others."""
+    from ask4help.envs.objectnav.scenes import parse_scene_id
+
+    calib = split_scene_ids("calib")
+    assert calib == [f"calib-{i}" for i in range(20)]
+    others = {sid: load_scene(sid).grid.encode().tobytes() for split in ("train", "val", "test")
+              for sid in split_scene_ids(split)}
+    mine = [load_scene(sid).grid.encode().tobytes() for sid in calib]
+    assert len(set(mine)) == 20 and set(mine).isdisjoint(others.values())
+    assert parse_scene_id("calib-19") == ("calib", 19)
+    with pytest.raises(Ask4HelpError, match="calib-20"):
+        parse_scene_id("calib-20")
+    episodes = load_episodes("calib")
+    assert len(episodes) == 400 and {e.scene_id for e in episodes} == set(calib)
+
+
 def test_scene_is_fixed_by_its_id():
     a, b = load_scene.__wrapped__("val-3"), load_scene.__wrapped__("val-3")
     assert np.array_equal(a.grid.encode(), b.grid.encode()) and a.objects == b.objects

@@ -153,6 +153,10 @@ def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run
     assert code == 0, err
     cal = json.loads((run / "model.calibration.json").read_text())
     assert len(cal["configs"]) == 30 and cal["episodes"] == 10
+    assert cal["split"] == "train-ask"  # the task defines no calib split: the default falls back
+    code, _, err = run_cli("calibrate", *T, *policy, "--episodes", "10", "--split", "calib")
+    assert code == 2 and "calib" in err and "train-ask" in err and len(err.strip().splitlines()) == 1, err
+    assert json.loads((run / "model.calibration.json").read_text()) == cal  # refused: the file is untouched
     r = _json(run_cli, "evaluate", *T, *policy, "--helper", "ask4help", "--max-help", "1.0", "--episodes", "10",
               "--json")
     assert r["episodes"] == 10

@@ -64,7 +64,7 @@ def config_for_target(task, policy_path, setup, agent, policy, max_help: float |
                       success_predictor=None, thresholds: bool = False,
                       selection: str = "auto") -> tuple[int, float | None]:
     """The calibrated operating point for ``--max-help`` or ``--target-success`` (calibrating on
-    train-ask if the policy has no calibration file): ``(reward_config, ask_threshold or None)``;
+    the calib scenes if the policy has no calibration file): ``(reward_config, ask_threshold or None)``;
     ``thresholds``: among every calibrated operating point, else (the default) among the
     configurations with sampled decisions (ask_threshold None); ``selection``: how
     (:data:`ask4help.evaluation.calibration.SELECTIONS`)."""
@@ -84,18 +84,18 @@ def config_for_target(task, policy_path, setup, agent, policy, max_help: float |
 @app.command()
 def evaluate(
     task: str = typer.Option("objectnav", help=TASK_HELP + "."),
-    split: str = typer.Option("val", help="Split: train-agent, train-ask, val or test."),
+    split: str = typer.Option("val", help="Split: train-agent, train-ask, calib, val or test."),
     helper: str = typer.Option("expert", help=f"Who acts: {', '.join(HELPERS)}."),
     agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
     policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy checkpoint [default: the shipped one]."),
     success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads (if "
                                                                        "it was trained with one)."),
     reward_config: int = typer.Option(None, min=0, help="Ask4Help reward configuration i (r_fail = -fail_costs[i], stored in the policy)."),
-    max_help: float = typer.Option(None, min=0.0, max=1.0, help="Ask4Help: pick the configuration whose calibrated (train-ask) "
+    max_help: float = typer.Option(None, min=0.0, max=1.0, help="Ask4Help: pick the configuration whose calibrated "
                                               "expert proportion is the largest not above F (with --confidence: "
                                               "whose upper confidence bound is not above F)."),
     target_success: float = typer.Option(None, min=0.0, max=1.0, help="Ask4Help: pick the configuration with the least "
-                                         "calibrated help whose train-ask success has a lower confidence bound "
+                                         "calibrated help whose calibration success has a lower confidence bound "
                                          "(exact binomial) of at least S."),
     confidence: float = typer.Option(None, min=0.5, max=0.999, help="Confidence of the bound for --target-success "
                                      "[default: 0.9] and --max-help [default: none, the point estimate]."),

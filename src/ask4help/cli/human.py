@@ -96,10 +96,10 @@ def serve(
     success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads (if "
                                                                        "it was trained with one)."),
     reward_config: int = typer.Option(None, min=0, help="Reward configuration i of the policy."),
-    max_help: float = typer.Option(None, min=0.0, max=1.0, help="Pick the configuration whose calibrated (train-ask) "
+    max_help: float = typer.Option(None, min=0.0, max=1.0, help="Pick the configuration whose calibrated "
                                                                 "expert proportion is the largest not above F."),
     target_success: float = typer.Option(None, min=0.0, max=1.0, help="Pick the configuration with the least calibrated "
-                                         "help whose train-ask success has a lower confidence bound of at least S."),
+                                         "help whose calibration success has a lower confidence bound of at least S."),
     confidence: float = typer.Option(None, min=0.5, max=0.999, help="Confidence of the bound for --target-success "
                                      "[default: 0.9] and --max-help [default: none, the point estimate]."),
     db: Path = typer.Option(Path("trials.sqlite"), parser=path_arg, help="The SQLite file the trials are recorded in "

@@ -154,11 +154,11 @@ def sweep(
     agent_noise: str = typer.Option("batch", help="batch (one generator for all envs) or episode (each episode its "
                                     "own agent randomness, the same under every helper; adds over_ask, twice the cost)."),
     deploy_on: list[str] = typer.Option(None, help="Also measure the deployment rows (--max-help / --target-success, "
-                                        "chosen on train-ask) on this split, e.g. test; repeatable."),
+                                        "chosen on the calibration) on this split, e.g. test; repeatable."),
     engine: str = typer.Option("auto", help=ENGINE_HELP),
     threshold_points: int = typer.Option(SweepConfig.threshold_points, min=0, max=1000, help="Also sweep up to N "
-                                         "Ask4Help points at an ask threshold: those on the policy's calibrated "
-                                         "train-ask frontier (calibrate --thresholds), spread over success; 0: none."),
+                                         "Ask4Help points at an ask threshold: those on the frontier of the policy's "
+                                         "calibration (calibrate --thresholds), spread over success; 0: none."),
     gap_points: int = typer.Option(SweepConfig.gap_points, min=0, max=1000, help="Then up to N more thresholded "
                                    "frontier points, each filling the widest gap of calibrated success left between "
                                    "the swept points (with --threshold-points > 0)."),
@@ -213,7 +213,7 @@ def demo(
 ) -> None:
     """The main job: for each task, a reduced success-versus-help sweep on val with the shipped
     checkpoints (OUT/<task>/: results, plots, report.md; 8 Ask4Help configurations spread over the
-    policy's calibrated train-ask frontier) and a few replays (GIFs) of the shipped policy at
+    frontier of the policy's calibration) and a few replays (GIFs) of the shipped policy at
     --target-success 0.9."""
     from ask4help.cli.replay import demo_replays
     from ask4help.tasks import builtin_task_names
@@ -238,7 +238,7 @@ def demo(
 
 def _demo_grid(task, cfg: SweepConfig) -> SweepConfig:
     """The demo's grid for a task: its Ask4Help configurations spread over the shipped policy's
-    calibrated frontier (train-ask) when it has a calibration, else the grid's own."""
+    calibrated frontier (calib or train-ask scenes, never val) when it has a calibration, else the grid's own."""
     from ask4help.evaluation.calibration import load_calibration, spread_configs
 
     calibration = load_calibration(default_policy_path(task))
@@ -281,8 +281,13 @@ def calibrate_cmd(
     agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
     policy: Path = typer.Option(..., parser=path_arg, help="Ask4Help policy; writes <policy>.calibration.json beside it."),
     success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads (if it was trained with one)."),
-    episodes: int = typer.Option(CALIBRATION_EPISODES, min=1, max=100_000, help="Calibration episodes from train-ask "
-                                 "scenes (about 400 are needed for a 0.9-confidence bound to clear 0.95 success)."),
+    split: str = typer.Option(None, help="Where the calibration episodes come from: calib (unseen scenes no "
+                              "training sees and no result reports on) or train-ask (the policy's own training "
+                              "scenes, which flatter it: what calibrations before 2026-12-22 used) [default: calib, "
+                              "or train-ask for a task without a calib split]."),
+    episodes: int = typer.Option(CALIBRATION_EPISODES, min=1, max=100_000, help="Calibration episodes, spread over "
+                                 "the split's scenes (about 400 are needed for a 0.9-confidence bound to clear 0.95 "
+                                 "success; calib has 20 scenes x 20 episodes on the gridworld tasks)."),
     seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed."),
     oracle: bool = typer.Option(False, "--oracle/--no-oracle", help="Also trace the hindsight takeover oracle on the "
                                 "same episodes and print each success level's calibrated help over the oracle's "
@@ -304,9 +309,9 @@ def calibrate_cmd(
                                 "engine and weights must be this run's."),
     progress: bool = typer.Option(True, help="Show a progress bar (on stderr)."),
 ) -> None:
-    """Measure each reward configuration's success and expert proportion on train-ask (for --max-help and
-    --target-success)."""
-    from ask4help.evaluation.calibration import CALIBRATION_SPLIT
+    """Measure each reward configuration's success and expert proportion on unseen calib scenes (for
+    --max-help and --target-success)."""
+    from ask4help.evaluation.calibration import calibration_split
     from ask4help.evaluation.evaluate import evaluation_engine
     from ask4help.evaluation.operating_points import check_threshold
 
@@ -316,11 +321,12 @@ def calibrate_cmd(
         chosen = DEFAULT_THRESHOLDS if thresholds else ()
     path = check_output_file(calibration_path(policy), "--policy")  # beside the policy, before the work
     task = get_task(task).name
-    resolved = evaluation_engine(task, engine, None, CALIBRATION_SPLIT)  # refuses what it cannot run, first
+    split = calibration_split(task, split)
+    resolved = evaluation_engine(task, engine, None, split)  # refuses what it cannot run, first
     if oracle:
         from ask4help.evaluation.oracle import require_state_io
 
-        require_state_io(task, CALIBRATION_SPLIT)  # before the hours of work, not after them
+        require_state_io(task, split)  # before the hours of work, not after them
     frozen, _ = load_agent_or_default(task, agent)
     predictor = None
     if success_predictor is not None:
@@ -336,12 +342,12 @@ def calibrate_cmd(
     if predictor is not None:
         checksums["success_predictor_checksum"] = weights_checksum(predictor)
     keep = None
-    measured = len(calibration_episodes(task, episodes, seed))  # fewer than asked where the split's list is shorter
+    measured = len(calibration_episodes(task, episodes, seed, split))  # fewer than asked where the split's list is shorter
     if extend:
         keep = load_calibration(policy, len(setup.rewards.fail_costs))
         if keep is None:
             raise Ask4HelpError(f"--extend: no calibration beside the policy ({path}); run calibrate without --extend")
-        check_extendable(keep, episodes=measured, seed=seed, engine=resolved, checksums=checksums)
+        check_extendable(keep, episodes=measured, seed=seed, engine=resolved, checksums=checksums, split=split)
     executor = make_executor(workers)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=Console(stderr=True), transient=False, disable=not progress) as bar:
@@ -357,7 +363,8 @@ def calibrate_cmd(
             bar.advance(rows, 1)
 
         result = calibrate(setup, frozen, net, episodes=episodes, seed=seed, success_predictor=predictor,
-                           executor=executor, engine=engine, thresholds=chosen, progress=tick, keep=keep)
+                           executor=executor, engine=engine, thresholds=chosen, progress=tick, keep=keep,
+                           split=split)
         result.update(checksums)
         if success_predictor is not None:
             result["success_predictor"] = record_path(success_predictor)
@@ -365,7 +372,7 @@ def calibrate_cmd(
             result["oracle"] = keep["oracle"]  # the same episodes and seed: the same traces
         elif oracle:
             result["oracle"] = calibration_oracle(setup, frozen, episodes, seed, executor=executor,
-                                                  progress=lambda k: bar.advance(traces, 1))
+                                                  progress=lambda k: bar.advance(traces, 1), split=split)
     write_text_atomic(path, json.dumps(result, indent=1) + "\n")
     if "oracle" in result:
         _print_oracle_ratios(result)
@@ -375,7 +382,7 @@ def calibrate_cmd(
 def _print_oracle_ratios(calibration: dict) -> None:
     from ask4help.evaluation.calibration import largest_success_gap, oracle_ratios
 
-    table = Table(title=f"help needed on {calibration['episodes']} train-ask episodes")
+    table = Table(title=f"help needed on {calibration['episodes']} {calibration['split']} episodes")
     for col in ("success", "Ask4Help EP %", "oracle EP %", "Ask4Help / oracle"):
         table.add_column(col)
     pct = lambda v: "never" if v is None else f"{100 * v:.1f}"  # noqa: E731

@@ -1,9 +1,16 @@
 """Deployment by target: pick the reward configuration for what the user needs.
 
-Each configuration's success and expert proportion are measured on calibration episodes from the
-``train-ask`` scenes (never val or test) and stored next to the policy as
-``<policy>.calibration.json`` by ``ask4help calibrate`` (with the success count and the
-proportion's sample variance, so bounds can be taken at any confidence later):
+Each configuration's success and expert proportion are measured on calibration episodes and
+stored next to the policy as ``<policy>.calibration.json`` by ``ask4help calibrate`` (with the
+success count and the proportion's sample variance, so bounds can be taken at any confidence
+later). The episodes come from the ``calib`` scenes (``--split calib``, the default): unseen
+scenes from the val/test generator that no training sees and no result is reported on. A bound
+promises nothing for episodes unlike the calibration's, and the policy's own training scenes
+(``train-ask``, what calibrations before 2026-12-22 used, still accepted with ``--split
+train-ask``) are unlike unseen ones for the policy: on ObjectNav the agent alone succeeds as
+often on train-ask as on val (42.3% / 42.7%), but the shipped policy at ``22@0.995`` succeeds in
+98.0% of train-ask, 93.5% of calib and 91.5% of val episodes, and the held-out pick on a
+train-ask calibration missed ``--target-success 0.95`` on val and test. Never val or test.
 
 - ``--target-success S --confidence C``: the configuration with the least calibrated help whose
   success has an exact (Clopper-Pearson) lower confidence bound >= S: if the calibration
@@ -26,7 +33,7 @@ Two ways to select (``--selection``):
   that the chosen one is below the target can approach K times ``1 - confidence``. Fine for the
   30 configurations (measured on ObjectNav val and test: every target met), not for 300 points.
 - ``held-out``: the calibration episodes are split in two halves (even and odd positions; the
-  episodes are spread over every train-ask scene in order, so both halves cover every scene).
+  episodes are spread over every calibration scene in order, so both halves cover every scene).
   The first half only *orders* the candidates: its success-versus-help frontier, from the most
   help to the least (``--max-help``: from the least to the most). The second half *tests* them in
   that order, each at level ``1 - confidence``, and the walk stops at the first that fails; the
@@ -61,7 +68,20 @@ from ask4help.evaluation.operating_points import check_threshold, describe, poin
 from ask4help.help.rewards import mean_episode_return
 from ask4help.tasks import get_task
 
-CALIBRATION_SPLIT = "train-ask"
+CALIBRATION_SPLIT = "calib"  # the default: unseen scenes no training sees (envs/splits.py)
+CALIBRATION_SPLITS = ("calib", "train-ask")  # train-ask: what files from before 2026-12-22 were measured on
+
+
+def calibration_split(task, split: str | None = None) -> str:
+    """Where a calibration of ``task`` is measured: ``split`` if a calibration may be (calib or
+    train-ask; never val or test, which report results) and the task has it; by default calib, or
+    train-ask for a task that defines no calib split (a user's task may not)."""
+    task = get_task(task)
+    if split is None:
+        return CALIBRATION_SPLIT if CALIBRATION_SPLIT in task.splits else "train-ask"
+    if split not in CALIBRATION_SPLITS:
+        raise UnknownChoiceError("calibration split", split, CALIBRATION_SPLITS)
+    return task.check_split(split)
 
 _Fraction = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
 CalibrationRow = TypedDict("CalibrationRow", {
@@ -91,7 +111,7 @@ class OracleRow(TypedDict):
 class CalibrationFile(TypedDict):
     """The schema of ``<policy>.calibration.json`` (checked whenever it is read)."""
 
-    split: str
+    split: Literal["calib", "train-ask"]  # CALIBRATION_SPLITS
     episodes: Annotated[int, Field(ge=1)]
     seed: int
     configs: Annotated[list[CalibrationRow], Field(min_length=1)]
@@ -114,26 +134,29 @@ def calibration_path(policy_path: str | Path) -> Path:
 CALIBRATION_EPISODES = 400
 
 
-def calibration_episodes(task, episodes: int, seed: int) -> list:
-    """The calibration's train-ask episodes: ``episodes`` spread over a fixed list (every scene), or drawn by seed."""
+def calibration_episodes(task, episodes: int, seed: int, split: str | None = None) -> list:
+    """The calibration's episodes on ``split``: ``episodes`` spread over a fixed list (every scene), or drawn by seed."""
     if episodes < 1:
         raise Ask4HelpError(f"--episodes must be at least 1, got {episodes}")
+    split = calibration_split(task, split)
     task = get_task(task)
-    if task.has_fixed_episodes(CALIBRATION_SPLIT):
-        pool = task.episodes(CALIBRATION_SPLIT)
+    if task.has_fixed_episodes(split):
+        pool = task.episodes(split)
         return pool[:: max(1, len(pool) // episodes)][:episodes]
-    return task.episodes(CALIBRATION_SPLIT, episodes, seed)
+    return task.episodes(split, episodes, seed)
 
 
-def calibration_oracle(setup, agent, episodes: int, seed: int = 0, executor=None, progress=None) -> list[dict]:
+def calibration_oracle(setup, agent, episodes: int, seed: int = 0, executor=None, progress=None,
+                       split: str | None = None) -> list[dict]:
     """The hindsight takeover oracle's frontier (:mod:`ask4help.evaluation.oracle`) on the same
     calibration episodes: ``[{"success", "expert_proportion"}, ...]``, the yardstick a policy's
     calibrated curve is compared with before any val episode is seen (:func:`oracle_ratios`);
     ``progress(i)`` is called as each episode's trace comes back."""
     from ask4help.evaluation.oracle import oracle_points
 
-    chosen = calibration_episodes(setup.task, episodes, seed)
-    rows = oracle_points(setup, agent, chosen, CALIBRATION_SPLIT, 1, seed, executor=executor, progress=progress)
+    split = calibration_split(setup.task, split)
+    chosen = calibration_episodes(setup.task, episodes, seed, split)
+    rows = oracle_points(setup, agent, chosen, split, 1, seed, executor=executor, progress=progress)
     return [{"success": r["success"], "expert_proportion": r["expert_proportion"]} for r in rows]
 
 
@@ -172,8 +195,8 @@ def largest_success_gap(calibration: dict) -> tuple[float, float]:
 
 def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: int = 0, envs: int = 16,
               success_predictor=None, executor=None, engine: str = "auto", thresholds=(), progress=None,
-              keep: dict | None = None) -> dict:
-    """Expert proportion and success of every reward configuration on train-ask episodes (with the
+              keep: dict | None = None, split: str | None = None) -> dict:
+    """Expert proportion and success of every reward configuration on ``split``'s episodes (with the
     success predictor the policy reads, if it was trained with one), and of every configuration at
     each ask threshold in ``thresholds``. Each row is its own seeded job, so ``executor``
     (:func:`ask4help.evaluation.executor.make_executor`) may spread them over processes with the
@@ -189,8 +212,9 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
     from ask4help.evaluation.evaluate import evaluation_engine
     from ask4help.evaluation.executor import SerialExecutor
 
-    engine = evaluation_engine(setup.task, engine, None, CALIBRATION_SPLIT)
-    chosen = calibration_episodes(setup.task, episodes, seed)
+    split = calibration_split(setup.task, split)
+    engine = evaluation_engine(setup.task, engine, None, split)
+    chosen = calibration_episodes(setup.task, episodes, seed, split)
     kept = {row_label(r): r for r in (keep or {}).get("configs", [])}
     thresholds = [check_threshold(t) for t in thresholds] + [r["ask_threshold"] for r in kept.values()
                                                               if "ask_threshold" in r]
@@ -198,7 +222,7 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
     configs = range(len(setup.rewards.fail_costs))
     jobs = [(i, None) for i in configs] + [(i, t) for i in configs for t in thresholds]
     if keep is not None:
-        check_extendable(keep, episodes=len(chosen), seed=seed, engine=engine)
+        check_extendable(keep, episodes=len(chosen), seed=seed, engine=engine, split=split)
         unknown = set(kept) - {point_label(i, t) for i, t in jobs}
         if unknown:
             raise Ask4HelpError(f"--extend: the calibration beside the policy has operating points the policy lacks "
@@ -206,7 +230,7 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
 
     def measure(job: tuple[int, float | None]) -> dict:
         i, t = job
-        per_episode = run_helper(setup, agent, Ask4HelpHelper(policy, i, ask_threshold=t), chosen, CALIBRATION_SPLIT,
+        per_episode = run_helper(setup, agent, Ask4HelpHelper(policy, i, ask_threshold=t), chosen, split,
                                  num_envs=envs, seed=seed, reward_config=i, success_predictor=success_predictor,
                                  engine=engine)
         m = aggregate(per_episode)
@@ -227,15 +251,16 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
         if progress is not None:
             progress(row_label(row))
     rows = [kept.get(point_label(*job)) or measured[point_label(*job)] for job in jobs]
-    return {"split": CALIBRATION_SPLIT, "episodes": len(chosen), "seed": seed, "engine": engine, "configs": rows}
+    return {"split": split, "episodes": len(chosen), "seed": seed, "engine": engine, "configs": rows}
 
 
-def check_extendable(calibration: dict, *, episodes: int, seed: int, engine: str, checksums: dict | None = None) -> None:
+def check_extendable(calibration: dict, *, episodes: int, seed: int, engine: str, split: str,
+                     checksums: dict | None = None) -> None:
     """Refuse (one line) to extend a calibration measured on other episodes, with another seed or
     engine, or (where it records them: files from 2026-12-19 on) for other weights: its rows would
     not be the rows of this run."""
     numbers = lambda e: "cached" if e == "cached" else "exact"  # noqa: E731: batched == reference, tested
-    want = {"split": CALIBRATION_SPLIT, "episodes": episodes, "seed": seed, "engine": engine}
+    want = {"split": split, "episodes": episodes, "seed": seed, "engine": engine}
     if checksums is not None and "policy_checksum" in calibration:  # files before 2026-12-19 have none: trusted
         want |= {k: checksums.get(k) for k in ("policy_checksum", "agent_checksum", "success_predictor_checksum")}
     for key, value in want.items():

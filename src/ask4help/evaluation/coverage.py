@@ -8,7 +8,7 @@ size, with replacement), selects a configuration on each exactly as ``--target-s
 and counts how often the chosen configuration's success is below S:
 
 - on the calibration pool itself (its per-configuration rate over all calibration episodes: the
-  promise as stated, for train-ask scenes), and
+  promise as stated, for the calibration's scenes), and
 - on a measured split (each configuration's success there, e.g. from a sweep on val or test: the
   promise carried over to unseen scenes, which the bound does not cover).
 

@@ -253,9 +253,9 @@ def deploy_splits(results: dict) -> list[str]:
     return list(dict.fromkeys(r["split"] for r in results.get("deploy_other", [])))
 
 
-def _target_table(checks: list[dict], others: list[str]) -> list[str]:
+def _target_table(checks: list[dict], others: list[str], pool: str) -> list[str]:
     extra_head = "".join(f" success on {s} | EP on {s} |" for s in others)
-    lines = ["| target | confidence | chosen config | success here | EP here |" + extra_head + " missed (train-ask pool) | "
+    lines = ["| target | confidence | chosen config | success here | EP here |" + extra_head + f" missed ({pool} pool) | "
              "missed (this split) | abstained | allowed |", "|---|---|---|---|---|" + "---|---|" * len(others)
              + "---|---|---|---|"]
     for c in checks:
@@ -278,6 +278,7 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
     # the --max-help rows are Ask4Help points too (configurations the grid may not hold)
     curve = points + [{**r, "method": "ask4help"} for r in results.get("deploy", [])]
     metrics = plot_metrics(meta)
+    cal_split = (calibration or {}).get("split", "train-ask")  # where deployment chose (files before 2026-12-22: train-ask)
     plot(out, curve, "success", "success_vs_help.png", results.get("ablation"))
     for metric in metrics:
         plot(out, curve, metric, f"{metric}_vs_help.png", results.get("ablation"))
@@ -303,7 +304,7 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
         ("mn", "Heuristic: M agent steps, then N expert steps, then the episode ends", "M x N"),
         ("budget", "Expert available for at most 20 steps per episode", "config / eps"),
         ("ablation", "Ablations: Ask4Help policies trained with other inputs, same configurations", "config i"),
-        ("deploy", "Deployment by target: --max-help / --target-success (calibrated on train-ask) against what "
+        ("deploy", f"Deployment by target: --max-help / --target-success (calibrated on {cal_split}) against what "
                    "was achieved on this split", "chosen config"),
     )
     for key, title, param in sections:
@@ -311,7 +312,7 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
             lines += ["", f"## {title}", ""] + _table(results[key], param, metrics)
     others = deploy_splits(results)
     for split in others:
-        lines += ["", f"## Deployment by target on {split} (the same configurations, chosen on train-ask)", ""]
+        lines += ["", f"## Deployment by target on {split} (the same configurations, chosen on {cal_split})", ""]
         lines += _table([r for r in results["deploy_other"] if r["split"] == split], "chosen config", metrics)
     sweep = (meta.get("run") or {}).get("sweep") or {}
     checks = target_checks(results, calibration, float(sweep.get("confidence", 0.9)),
@@ -323,12 +324,12 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
         how = ("halved as a calibration is, ordering on one half and testing on the other (`--selection held-out`)"
                if checks[0]["selection"] == "held-out" else "one bound per candidate (`--selection bound`)")
         lines += ["", "## Deployment by target: how often the target is missed", "",
-                  f"Over {checks[0]['resamples']} bootstrap resamples of the {checks[0]['episodes']} train-ask "
+                  f"Over {checks[0]['resamples']} bootstrap resamples of the {checks[0]['episodes']} {cal_split} "
                   f"calibration episodes, `--target-success` picks {among} on each, {how}; a miss is a pick whose "
                   "success is below the target, on the whole calibration pool (what the bound promises at most "
                   "1 - confidence of the time) and on this split (unseen scenes: not covered by the bound). "
                   "Abstained: no configuration's bound cleared the target.", ""]
-        lines += _target_table(checks, others)
+        lines += _target_table(checks, others, cal_split)
     if findings is None:
         findings = []
     if findings:

@@ -43,7 +43,7 @@ class SweepConfig:
     confidence: float = 0.9  # of the --target-success bound
     oracle: bool = True  # the hindsight takeover oracle's curve (evaluation/oracle.py)
     # Ask4Help points at an ask threshold (evaluation/operating_points.py): up to this many of the
-    # calibration's thresholded points on its train-ask frontier, spread over success (0: none; a
+    # calibration's thresholded points on its calibrated frontier, spread over success (0: none; a
     # calibration without thresholds has none)
     threshold_points: int = 8
     # then up to this many more, each filling the widest gap of calibrated success left between the
@@ -55,7 +55,7 @@ class SweepConfig:
     # how they pick (evaluation/calibration.py SELECTIONS): "auto" is "held-out" with deploy_thresholds
     # (the halves of the calibration: one orders, one tests), else "bound" (one bound per candidate)
     deploy_selection: Literal["auto", "bound", "held-out"] = "auto"
-    # other splits on which the deployment rows (--max-help / --target-success, chosen on train-ask)
+    # other splits on which the deployment rows (--max-help / --target-success, chosen on the calibration)
     # are measured too, e.g. ("test",): the report then shows each target on the sweep's split and on these
     deploy_splits: tuple[str, ...] = ()
     # how the agent's actions are drawn (help/loop.py AGENT_NOISE): "episode" gives every episode its
@@ -125,7 +125,7 @@ class SweepInputs:
     ablations: list[Ablation] = field(default_factory=list)  # e.g. trained with the success predictor
     budget_policy: object = None  # an Ask4Help policy trained under the help budget
     budget_setup: HelpSetup | None = None
-    calibration: dict | None = None  # train-ask calibration of ``policy`` (for --max-help targets)
+    calibration: dict | None = None  # the calibration of ``policy`` (calib or train-ask scenes) (for --max-help targets)
     deploy_episodes: dict[str, Sequence] = field(default_factory=dict)  # episodes of each cfg.deploy_splits split
     progress: Callable[[str], None] = field(default=lambda label: None)
 

@@ -26,7 +26,7 @@ def tiny_config() -> ObjectNav3DConfig:
     base = ObjectNav3DConfig()
     house = House3DConfig(width=6, depth=6, min_room=6, max_rooms=1, furniture_per_room=(0, 0),
                           categories_per_scene=1)
-    splits = SplitConfig(n_train=8, n_val=2, n_test=2, episodes_per_scene=5, episode_seed=13, min_start_distance=2)
+    splits = SplitConfig(n_train=8, n_val=2, n_test=2, n_calib=2, episodes_per_scene=5, episode_seed=13, min_start_distance=2)
     return replace(base, house=house, splits=splits, max_steps=40)
 
 
