@@ -110,7 +110,7 @@ def test_evaluate_engine_gives_the_same_numbers_and_refuses_what_it_cannot_run(r
     _one_line_error(run_cli, "evaluate", "--task", engineless_task, "--engine", "batched",
                     expect=[engineless_task, "no batched engine"])
     _one_line_error(run_cli, "calibrate", "--task", seedless_engine_task, "--policy", "x.safetensors", "--engine",
-                    "batched", expect=["fixed episodes", "train-ask"])
+                    "batched", expect=["fixed episodes", "'calib'"])
     # the oracle's needs are checked before the rows are measured, not after
     _one_line_error(run_cli, "calibrate", "--task", engineless_task, "--policy", "x.safetensors", "--oracle",
                     expect=["get_state()", "oracle"])

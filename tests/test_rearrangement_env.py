@@ -40,6 +40,23 @@ def test_fixed_lists_change_one_to_five_objects():
     assert get_task("rearrangement").fixed_episodes("train-ask") is None  # drawn by seed
 
 
+def test_calib_rooms_are_new_rooms_and_drawn_by_seed():
+    """The calibration split: 20 rooms no other split has; its episodes are drawn by seed like train-ask's."""
+    from ask4help.envs.rearrangement.scenes import load_scene, split_scene_ids
+
+    def room(sid):
+        return repr(load_scene(sid))
+
+    calib = split_scene_ids("calib")
+    assert calib == [f"calib-{i}" for i in range(20)]
+    others = {room(sid) for split in ("val", "test", "train-ask") for sid in split_scene_ids(split)}
+    mine = {room(sid) for sid in calib}
+    assert len(mine) == 20 and mine.isdisjoint(others)
+    task = get_task("rearrangement")
+    assert task.fixed_episodes("calib") is None and task.episodes("calib", 3, 0) == task.episodes("calib", 3, 0)
+    assert task.episodes("calib", 3, 0) != task.episodes("train-ask", 3, 0)
+
+
 def test_state_round_trips_through_json_exactly():
     env, other = RearrangementEnv("train-agent"), RearrangementEnv("train-agent")
     env.reset(seed=3)
