@@ -275,7 +275,7 @@ def test_config_round_trip():
 
 def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path, run_cli, tiny_agent):
     """`calibrate --success-predictor` measures every configuration of a predictor-reading policy on
-    train-ask, and `evaluate --max-help` deploys it; without the predictor both refuse in one line."""
+    the calib scenes, and `evaluate --max-help` deploys it; without the predictor both refuse in one line."""
     import ask4help.cli.sweep  # noqa: F401  (registers calibrate)
     from ask4help.config import AskRewardConfig
     from ask4help.help.train import HelpSetup, help_policy_trainer
@@ -304,7 +304,7 @@ def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path,
     code, stdout, stderr = run_cli("calibrate", *common, "--success-predictor", str(sp_file), "--episodes", "6")
     assert code == 0, stderr
     calibration = json.loads((tmp_path / "run" / "model.calibration.json").read_text())
-    assert calibration["split"] == "train-ask" and calibration["episodes"] == 6
+    assert calibration["split"] == "calib" and calibration["episodes"] == 6
     assert [r["reward_config"] for r in calibration["configs"]] == [0, 1]
     assert calibration["success_predictor"] == str(sp_file)
     target = max(r["expert_proportion"] for r in calibration["configs"])

@@ -287,7 +287,7 @@ def calibrate_cmd(
                               "or train-ask for a task without a calib split]."),
     episodes: int = typer.Option(CALIBRATION_EPISODES, min=1, max=100_000, help="Calibration episodes, spread over "
                                  "the split's scenes (about 400 are needed for a 0.9-confidence bound to clear 0.95 "
-                                 "success; calib has 20 scenes x 20 episodes on the gridworld tasks)."),
+                                 "success; ObjectNav's calib has 400 fixed episodes, 20 scenes x 20)."),
     seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed."),
     oracle: bool = typer.Option(False, "--oracle/--no-oracle", help="Also trace the hindsight takeover oracle on the "
                                 "same episodes and print each success level's calibrated help over the oracle's "
