@@ -140,7 +140,7 @@ class RearrangementSplitConfig:
     ask_fraction: Fraction = 0.25  # the last 25% of train scenes are train-ask
     n_val: PosInt = 15
     n_test: PosInt = 15
-    # unseen scenes for calibrate only (envs/splits.py): 20 x 20 = 400 calibration episodes
+    # unseen rooms for calibrate only (envs/splits.py); calibrate draws its episodes there by seed
     n_calib: PosInt = 20
     episodes_per_scene: PosInt = 20  # for the fixed val/test lists: 15 x 20 = 300 episodes each
     episode_seed: Seed = 11
