@@ -43,13 +43,13 @@ def test_every_helper_evaluates_rearrangement_with_its_metrics(args, run_cli):
 
 
 def test_the_shipped_policy_is_calibrated_for_deployment_by_target():
-    """The shipped calibration holds the counts the bounds need (400 train-ask episodes), and a
-    0.9 target picks a configuration whose train-ask success clears it."""
+    """The shipped calibration holds the counts the bounds need (400 episodes of the unseen calib
+    houses), and a 0.9 target picks a configuration whose calibrated success clears it."""
     from ask4help.evaluation.bounds import success_lower_bound
     from ask4help.evaluation.calibration import select_for_success
 
     cal = load_calibration(shipped_checkpoint("ask4help_rearrangement.safetensors"), 30)
-    assert cal["split"] == "train-ask" and cal["episodes"] == 400
+    assert cal["split"] == "calib" and cal["episodes"] == 400
     assert all(len(c["outcomes"]) == 400 for c in cal["configs"])
     base = [c for c in cal["configs"] if "ask_threshold" not in c]  # the sampled configurations, in order
     assert [c["reward_config"] for c in base] == list(range(30))
