@@ -8,6 +8,12 @@ multiply-accumulates as 2 FLOPs; the feature cache removes the agent's encoder, 
 counted. The GEMM rate is torch.mm on one thread at the replay's per-step shapes (a minibatch of
 envs x the GRU) and at the batched shapes (all steps of a minibatch at once).
 
+`train-agent` (the agent's own PPO, issue 13's 10,000 frames/s target) trains the encoder too, so
+its floor counts the two convolutions, the view layer, the GRU and the heads, forward and backward
+in every epoch, and times the convolutions directly at a minibatch's shape (forward and backward
+through torch's CPU kernels): they are what the update spends most on (torch.profiler of one
+iteration: `convolution_backward` 23% of the time, the convolutions' forward 12%).
+
 Run: `python benchmarks/compute_floor.py` (pin with `taskset -c 1` to measure one core).
 """
 
@@ -87,5 +93,53 @@ def main() -> None:
           f"25,000 frames/s needs {25_000 * total / 1e9:.1f} GFLOP/s sustained")
 
 
+def conv_seconds(agent, rows: int, reps: int = 20) -> float:
+    """Seconds of one forward + backward of the agent's convolutions over ``rows`` views."""
+    conv = agent.conv
+    x = torch.randn(rows, conv[0].in_channels, 7, 7, requires_grad=True)
+    for _ in range(3):
+        conv(x).sum().backward()
+    t = time.perf_counter()
+    for _ in range(reps):
+        conv(x).sum().backward()
+    return (time.perf_counter() - t) / reps
+
+
+def agent_floor() -> None:
+    """The same for ``train-agent``: the agent's encoder is trained, so its convolutions count."""
+    from ask4help.agents.registry import build_agent
+    from ask4help.config import AGENT_PPO
+    from ask4help.envs import make_task_env
+
+    torch.set_num_threads(1)
+    env = make_task_env("objectnav", "train-agent")
+    agent = build_agent(env)  # train-agent's: the shipped agent's sizes (config.AgentConfig)
+    env.close()
+    cfg = AGENT_PPO
+    conv_macs = 0
+    side = 7
+    for m in agent.conv:
+        if isinstance(m, nn.Conv2d):
+            side = side + 2 * m.padding[0] - m.kernel_size[0] + 1
+            conv_macs += side * side * m.out_channels * m.in_channels * m.kernel_size[0] * m.kernel_size[1]
+    rest_macs, _ = _linear_macs(agent)  # view layer, GRU, heads
+    fwd = 2 * (conv_macs + rest_macs)
+    update = cfg.update_epochs * 3 * fwd  # forward, and backward's input and weight gradients
+    rollout = fwd
+    rows = cfg.num_envs * cfg.num_steps // cfg.num_minibatches
+    conv_s = conv_seconds(agent, rows)  # one minibatch's convolutions, forward + backward
+    conv_per_frame = cfg.update_epochs * conv_s / rows
+    other = (update - cfg.update_epochs * 3 * 2 * conv_macs) + rollout
+    print(f"train-agent: {conv_macs:,} conv + {rest_macs:,} other MACs per frame forward; per frame "
+          f"{(update + rollout) / 1e6:.2f} MFLOP ({cfg.update_epochs} epochs x forward + backward, and the rollout)")
+    print(f"the convolutions' forward + backward over a minibatch ({rows} views): {conv_s * 1e3:.1f} ms, "
+          f"{3 * 2 * conv_macs * rows / conv_s / 1e9:.1f} GFLOP/s; they alone allow {1 / conv_per_frame:,.0f} "
+          f"frames/s per core")
+    best = gemm_gflops(rows, 128, 384)
+    print(f"floor with everything else at torch.mm's {best:.1f} GFLOP/s and no overhead: "
+          f"{1 / (conv_per_frame + other / (best * 1e9)):,.0f} frames/s per core")
+
+
 if __name__ == "__main__":
     main()
+    agent_floor()
