@@ -19,8 +19,8 @@ before training for it: ``--cap K`` (the expert acts at most K steps per episode
 
 Run (the committed numbers in README.md, "Why the low end stays above 1.5x"):
 
-    python benchmarks/where_help_goes.py --split calib --workers 2 \\
-        4@0.953 0@0.881 3@0.731 2@0.731 1@0.5
+    python benchmarks/where_help_goes.py --split val --workers 2 --json benchmarks/results/where_help_goes_val.json \\
+        4@0.881 0@0.881 10@0.982 0@0.731 2@0.731 9@0.953
 
 Prints one line per operating point; ``--json FILE`` writes the rows.
 """
