@@ -17,7 +17,8 @@ from table import print_table
 from ask4help.cli.common import load_agent_or_default, load_policy_or_default
 from ask4help.cli.sweep import spread
 from ask4help.evaluation.episodes import select_episodes
-from ask4help.evaluation.sweep import DEMO_SWEEP, SweepInputs, count_points, run_sweep
+from ask4help.config import DEMO_SWEEP
+from ask4help.evaluation.sweep import SweepInputs, count_points, run_sweep
 
 EPISODES = 60
 

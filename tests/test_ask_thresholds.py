@@ -153,7 +153,8 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
     assert (picks[("--pick-thresholds",)]["reward_config"], picks[("--pick-thresholds",)]["ask_threshold"]) == \
         parse_point(chosen)
     # a sweep adds the calibration's thresholded frontier points to the configurations it sweeps
-    from ask4help.evaluation.sweep import DEMO_SWEEP, SweepInputs, plan
+    from ask4help.config import DEMO_SWEEP
+    from ask4help.evaluation.sweep import SweepInputs, plan
 
     inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=[], split="val", calibration=written)
     labels = [pt.param for pt in plan(inputs, DEMO_SWEEP) if pt.table == "points" and pt.method == "ask4help"]

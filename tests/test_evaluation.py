@@ -18,7 +18,8 @@ from ask4help.evaluation.calibration import select_config
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluate_helper
 from ask4help.evaluation.report import COLUMNS, write_report, write_results
-from ask4help.evaluation.sweep import Ablation, SweepConfig, SweepInputs, count_points, describe_inputs, run_sweep
+from ask4help.config import SweepConfig
+from ask4help.evaluation.sweep import Ablation, SweepInputs, count_points, describe_inputs, run_sweep
 from ask4help.experts.base import Expert
 from ask4help.experts.corrupted import CorruptedExpert
 from ask4help.help.loop import HELP_METRICS

@@ -109,7 +109,8 @@ def test_gap_points_fill_the_widest_gaps_a_sweep_leaves():
     from dataclasses import replace
 
     from ask4help.evaluation.calibration import frontier_points, gap_points
-    from ask4help.evaluation.sweep import DEMO_SWEEP, SweepInputs, plan
+    from ask4help.config import DEMO_SWEEP
+    from ask4help.evaluation.sweep import SweepInputs, plan
     from ask4help.help.train import HelpSetup
 
     # configurations at 50%, 60% and 95% success; thresholded frontier points at 55, 70, 77, 81, 86%

@@ -14,10 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from ask4help.config import AgentConfig, PPOConfig, to_dict
+from ask4help.config import AgentConfig, HelpSetup, PPOConfig, SweepConfig, to_dict
 from ask4help.errors import Ask4HelpError
-from ask4help.evaluation.sweep import SweepConfig
-from ask4help.help.train import HelpSetup
 
 
 @dataclass(frozen=True)

@@ -23,10 +23,9 @@ from ask4help.evaluation.calibration import CALIBRATION_EPISODES, calibrate, cal
 from ask4help.evaluation.operating_points import DEFAULT_THRESHOLDS
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.report import findings, read_results, write_report, write_results
+from ask4help.config import DEMO_SWEEP, SweepConfig
 from ask4help.evaluation.sweep import (
-    DEMO_SWEEP,
     Ablation,
-    SweepConfig,
     SweepInputs,
     count_points,
     describe_inputs,

@@ -10,11 +10,10 @@ trainer the same observations, rewards and episode metrics (``tests/test_batched
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from ask4help.agents.base import FrozenAgent, weights_checksum
-from ask4help.config import ENGINES, AskRewardConfig, HelpLoopConfig, HelpPolicyConfig, to_dict
+from ask4help.config import ENGINES, HelpSetup, to_dict
 from ask4help.experts.base import Expert
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.help.batched_loop import BatchedHelpVectorEnv
@@ -26,16 +25,6 @@ from ask4help.tasks import Task, get_task
 
 POLICY_KIND = "ask4help-policy"
 TRAIN_SPLIT = "train-ask"
-
-
-@dataclass(frozen=True)
-class HelpSetup:
-    """Everything that defines an Ask4Help policy besides its weights (stored in its checkpoint)."""
-
-    task: str = "objectnav"
-    rewards: AskRewardConfig = field(default_factory=AskRewardConfig)
-    loop: HelpLoopConfig = field(default_factory=HelpLoopConfig)
-    policy: HelpPolicyConfig = field(default_factory=HelpPolicyConfig)
 
 
 def make_help_env(

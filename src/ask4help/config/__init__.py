@@ -1,0 +1,55 @@
+"""Typed configs for the whole project, with every default in this package (one module per layer
+of the project: the value types, the worlds, learning, evaluation); ``ask4help.config`` exports
+them all.
+
+Each run writes the config it used (``dataclasses.asdict``) next to its checkpoint, and every
+checkpoint carries it, so a run can be rebuilt from its files alone.
+"""
+
+from __future__ import annotations
+
+from ask4help.config.base import (  # noqa: F401
+    PosInt,
+    NonNegInt,
+    Seed,
+    Finite,
+    PosFloat,
+    NonNegFloat,
+    Fraction,
+    to_dict,
+    from_dict,
+    config_hash,
+)
+from ask4help.config.worlds import (  # noqa: F401
+    SceneConfig,
+    SplitConfig,
+    NavRewardConfig,
+    ObjectNavConfig,
+    House3DConfig,
+    Nav3DConfig,
+    ObjectNav3DConfig,
+    RoomConfig,
+    RearrangementSplitConfig,
+    RearrangementConfig,
+)
+from ask4help.config.learning import (  # noqa: F401
+    AgentConfig,
+    graded_fail_costs,
+    AskRewardConfig,
+    HelpLoopConfig,
+    ENGINES,
+    HelpPolicyConfig,
+    SuccessPredictorConfig,
+    PPOConfig,
+    AGENT_PPO,
+    DAggerConfig,
+    OBJECTNAV3D_DAGGER,
+    HELP_PPO,
+    HelpSetup,
+)
+from ask4help.config.evaluation import (  # noqa: F401
+    SweepConfig,
+    DEMO_SWEEP,
+)
+
+__all__ = ['AGENT_PPO', 'AgentConfig', 'AskRewardConfig', 'DAggerConfig', 'DEMO_SWEEP', 'ENGINES', 'Finite', 'Fraction', 'HELP_PPO', 'HelpLoopConfig', 'HelpPolicyConfig', 'HelpSetup', 'House3DConfig', 'Nav3DConfig', 'NavRewardConfig', 'NonNegFloat', 'NonNegInt', 'OBJECTNAV3D_DAGGER', 'ObjectNav3DConfig', 'ObjectNavConfig', 'PPOConfig', 'PosFloat', 'PosInt', 'RearrangementConfig', 'RearrangementSplitConfig', 'RoomConfig', 'SceneConfig', 'Seed', 'SplitConfig', 'SuccessPredictorConfig', 'SweepConfig', 'config_hash', 'from_dict', 'graded_fail_costs', 'to_dict']

@@ -1,0 +1,61 @@
+"""The evaluation configs: what a success-versus-help sweep measures (:class:`SweepConfig`) and the
+demo's reduced sweep."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    reward_configs: tuple[int, ...] = tuple(range(30))
+    nh_p: tuple[float, ...] = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8)
+    mc_eps: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+    ce_eps: tuple[float, ...] = (0.0, 0.2, 0.4, 0.6, 0.8)
+    mn: tuple[int, ...] = (10, 20, 30, 40)
+    budget: int = 20
+    report_config: int | None = None  # the Ask4Help configuration used in the extra tables
+    max_help_targets: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2)
+    success_targets: tuple[float, ...] = (0.9, 0.95)  # --target-success rows (a calibration with counts)
+    confidence: float = 0.9  # of the --target-success bound
+    oracle: bool = True  # the hindsight takeover oracle's curve (evaluation/oracle.py)
+    # Ask4Help points at an ask threshold (evaluation/operating_points.py): up to this many of the
+    # calibration's thresholded points on its calibrated frontier, spread over success (0: none; a
+    # calibration without thresholds has none)
+    threshold_points: int = 8
+    # then up to this many more, each filling the widest gap of calibrated success left between the
+    # swept points (calibration.gap_points; only with threshold_points > 0)
+    gap_points: int = 4
+    # whether the deployment rows (--max-help / --target-success) may pick thresholded points too
+    # (evaluate --pick-thresholds); off: configurations only, which transferred to val more reliably
+    deploy_thresholds: bool = False
+    # how they pick (evaluation/calibration.py SELECTIONS): "auto" is "held-out" with deploy_thresholds
+    # (the halves of the calibration: one orders, one tests), else "bound" (one bound per candidate)
+    deploy_selection: Literal["auto", "bound", "held-out"] = "auto"
+    # other splits on which the deployment rows (--max-help / --target-success, chosen on the calibration)
+    # are measured too, e.g. ("test",): the report then shows each target on the sweep's split and on these
+    deploy_splits: tuple[str, ...] = ()
+    # how the agent's actions are drawn (help/loop.py AGENT_NOISE): "episode" gives every episode its
+    # own randomness, the same under every helper, and adds over_ask (at twice the cost)
+    agent_noise: Literal["batch", "episode"] = "batch"
+    # configurations swept for each ablation policy (None: reward_configs); a subset keeps the
+    # paper-size sweep affordable with several ablations
+    ablation_configs: tuple[int, ...] | None = (0, 1, 3, 6, 9, 14, 19, 29)
+    # the help loop the points run on (evaluation.evaluate.EVAL_ENGINES; the numbers are the same on
+    # either, but for "cached", where float rounding can flip a rare sample)
+    engine: Literal["auto", "batched", "reference", "cached"] = "auto"
+    repeats: int = 5
+    seed: int = 0
+    envs: int = 16
+
+
+DEMO_SWEEP = SweepConfig(
+    reward_configs=(0, 1, 3, 6, 9, 14, 19, 29),
+    nh_p=(0.05, 0.1, 0.2, 0.4, 0.6),
+    mc_eps=(0.1, 0.3, 0.5, 0.7, 0.9),
+    ce_eps=(0.0, 0.4, 0.8),
+    mn=(10, 40),
+    ablation_configs=None,
+    repeats=2,
+)
