@@ -10,10 +10,9 @@ import numpy as np
 
 from table import print_table
 
-from ask4help.envs import make_task_env
+from ask4help.tasks import get_task
 from ask4help.envs.objectnav.episodes import tables_for
 from ask4help.envs.objectnav.scenes import split_scene_ids
-from ask4help.envs.registry import task_config
 from ask4help.experts import ShortestPathExpert
 
 
@@ -25,13 +24,13 @@ def timed(fn, n):
 
 
 def main() -> list[tuple[str, str]]:
-    cfg = task_config("objectnav")
+    cfg = get_task("objectnav").config
     t = time.perf_counter()
     for s in split_scene_ids("train-agent"):
         tables_for(s, cfg)
     warm = (time.perf_counter() - t) / len(split_scene_ids("train-agent"))
 
-    env = make_task_env("objectnav", "train-agent")
+    env = get_task("objectnav").env("train-agent")
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     actions = rng.integers(3, size=200_000)
@@ -50,7 +49,7 @@ def main() -> list[tuple[str, str]]:
 
     n = 16
     venv = gym.vector.SyncVectorEnv(
-        [lambda: make_task_env("objectnav", "train-agent") for _ in range(n)],
+        [lambda: get_task("objectnav").env("train-agent") for _ in range(n)],
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
     )
     venv.reset(seed=0)

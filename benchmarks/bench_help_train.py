@@ -111,12 +111,14 @@ def breakdown(engine: str, num_envs: int, updates: int = 8, seq_len: int | None 
 def _breakdown(engine, num_envs, updates, seq_len, feature_cache):
     import torch
 
-    from ask4help.cli.common import load_agent_or_default
+    from ask4help.help.loading import load_agent_or_default
+
+    from ask4help.tasks import get_task
     from ask4help.config import HELP_PPO
     from ask4help.help.train import HelpSetup, help_policy_trainer
 
     torch.set_num_threads(1)
-    agent, _ = load_agent_or_default(TASK, None)
+    agent, _ = load_agent_or_default(get_task(TASK), None)
     cfg = replace(HELP_PPO, checkpoint_every=0, num_envs=num_envs, seq_len=seq_len)
     tr = help_policy_trainer(HelpSetup(task=TASK), agent, cfg, None, engine=engine,
                              feature_cache=feature_cache and engine == "batched")
@@ -161,12 +163,14 @@ def sb3_help(frames: int) -> float:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from ask4help.cli.common import load_agent_or_default
+    from ask4help.help.loading import load_agent_or_default
+
+    from ask4help.tasks import get_task
     from ask4help.help.train import HelpSetup, make_help_env
 
     torch.set_num_threads(1)
     t = time.perf_counter()
-    agent, _ = load_agent_or_default(TASK, None)
+    agent, _ = load_agent_or_default(get_task(TASK), None)
     setup = HelpSetup(task=TASK)
 
     class OneHelpEnv(gym.Env):  # a one-env help loop as the single env SB3 expects

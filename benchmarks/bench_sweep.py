@@ -14,9 +14,10 @@ from dataclasses import replace
 import torch
 from table import print_table
 
-from ask4help.cli.common import load_agent_or_default, load_policy_or_default
-from ask4help.cli.sweep import spread
-from ask4help.evaluation.episodes import select_episodes
+from ask4help.help.loading import load_agent_or_default, load_policy_or_default
+
+from ask4help.tasks import get_task
+from ask4help.evaluation.episodes import select_episodes, spread
 from ask4help.config import DEMO_SWEEP
 from ask4help.evaluation.sweep import SweepInputs, count_points, run_sweep
 
@@ -25,9 +26,9 @@ EPISODES = 60
 
 def main() -> list[tuple[str, str]]:
     torch.set_num_threads(1)
-    agent, _ = load_agent_or_default("objectnav", None)
-    policy, setup, _ = load_policy_or_default("objectnav", None, agent)
-    episodes = spread(select_episodes("objectnav", "val"), EPISODES)
+    agent, _ = load_agent_or_default(get_task("objectnav"), None)
+    policy, setup, _ = load_policy_or_default(get_task("objectnav"), None, agent)
+    episodes = spread(select_episodes(get_task("objectnav"), "val"), EPISODES)
     base = replace(DEMO_SWEEP, repeats=1, oracle=False, agent_noise="episode")
     inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=episodes, split="val")
     run_sweep(inputs, replace(base, reward_configs=(0,)), workers=1)  # scene tables built once, outside the timings

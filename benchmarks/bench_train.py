@@ -15,7 +15,7 @@ from dataclasses import replace
 import torch
 
 from ask4help.agents.train import agent_trainer
-from ask4help.envs import make_task_env
+from ask4help.tasks import get_task
 from ask4help.cli.train_agent import AGENT_DEFAULTS
 
 STEPS = 16 * 64 * 12
@@ -26,7 +26,7 @@ def ours(engine: str, gru: str = "auto", overlap: bool = False) -> float:
 
     with gru_kernel.use(gru):
         cfg = replace(AGENT_DEFAULTS, total_steps=STEPS, checkpoint_every=0, overlap=overlap)
-        trainer = agent_trainer("objectnav", None, cfg, engine=engine)
+        trainer = agent_trainer(get_task("objectnav"), None, cfg, engine=engine)
         trainer.collect_rollout()  # warm the pose tables outside the timing
         t = time.perf_counter()
         trainer.train(progress=False)
@@ -52,7 +52,7 @@ def sb3() -> float:
         def observation(self, obs):
             return {**obs, "image": obs["image"].astype(np.float32)}
 
-    env = DummyVecEnv([lambda: FloatImage(make_task_env("objectnav", "train-agent")) for _ in range(16)])
+    env = DummyVecEnv([lambda: FloatImage(get_task("objectnav").env("train-agent")) for _ in range(16)])
     model = PPO("MultiInputPolicy", env, n_steps=64, batch_size=256, n_epochs=4, learning_rate=1e-3, device="cpu", seed=0)
     model.learn(1024)  # warm-up
     t = time.perf_counter()

@@ -52,12 +52,14 @@ def gemm_gflops(m: int, k: int, n: int, reps: int = 2000) -> float:
 def main() -> None:
     from dataclasses import replace
 
-    from ask4help.cli.common import load_agent_or_default
+    from ask4help.help.loading import load_agent_or_default
+
+    from ask4help.tasks import get_task
     from ask4help.config import HELP_PPO
     from ask4help.help.train import HelpSetup, help_policy_trainer
 
     torch.set_num_threads(1)
-    agent, _ = load_agent_or_default("objectnav", None)
+    agent, _ = load_agent_or_default(get_task("objectnav"), None)
     cfg = replace(HELP_PPO, checkpoint_every=0)
     tr = help_policy_trainer(HelpSetup(task="objectnav"), agent, cfg, None, engine="batched", feature_cache=True)
     policy = tr.policy
@@ -107,12 +109,12 @@ def conv_seconds(agent, rows: int, reps: int = 20) -> float:
 
 def agent_floor() -> None:
     """The same for ``train-agent``: the agent's encoder is trained, so its convolutions count."""
-    from ask4help.agents.registry import build_agent
+    from ask4help.tasks.objectnav import build_agent
     from ask4help.config import AGENT_PPO
-    from ask4help.envs import make_task_env
+    from ask4help.tasks import get_task
 
     torch.set_num_threads(1)
-    env = make_task_env("objectnav", "train-agent")
+    env = get_task("objectnav").env("train-agent")
     agent = build_agent(env)  # train-agent's: the shipped agent's sizes (config.AgentConfig)
     env.close()
     cfg = AGENT_PPO

@@ -50,7 +50,9 @@ def group_mean(stats: dict, key: str, configs) -> float:
 def run_setting(setting, frames: int, every: int, seed: int) -> list[dict]:
     import torch
 
-    from ask4help.cli.common import load_agent_or_default
+    from ask4help.help.loading import load_agent_or_default
+
+    from ask4help.tasks import get_task
     from ask4help.config import HELP_PPO
     from ask4help.help.train import HelpSetup, help_policy_trainer
 
@@ -58,7 +60,7 @@ def run_setting(setting, frames: int, every: int, seed: int) -> list[dict]:
     envs, epochs, minibatches = setting[:3]
     seq_len = setting[3] if len(setting) > 3 else None
     refresh = bool(setting[4]) if len(setting) > 4 else False
-    agent, _ = load_agent_or_default("objectnav", None)
+    agent, _ = load_agent_or_default(get_task("objectnav"), None)
     cfg = replace(HELP_PPO, total_steps=frames, num_envs=envs, update_epochs=epochs, num_minibatches=minibatches,
                   seq_len=seq_len, refresh_chunk_states=refresh, checkpoint_every=0, seed=seed,
                   overlap=False)  # one process, one core: the committed sweep's setting

@@ -35,7 +35,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from ask4help.cli.common import load_agent_or_default, load_policy_or_default
+from ask4help.help.loading import load_agent_or_default, load_policy_or_default
+
+from ask4help.tasks import get_task
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.executor import make_executor
@@ -88,9 +90,9 @@ def main() -> None:
     args = ap.parse_args()
 
     t0 = time.time()
-    frozen, _ = load_agent_or_default(args.task, None)
-    net, setup, _ = load_policy_or_default(args.task, None, frozen, None)
-    chosen = select_episodes(args.task, args.split, limit=args.episodes)  # calib: the calibration's 400
+    frozen, _ = load_agent_or_default(get_task(args.task), None)
+    net, setup, _ = load_policy_or_default(get_task(args.task), None, frozen, None)
+    chosen = select_episodes(get_task(args.task), args.split, limit=args.episodes)  # calib: the calibration's 400
     run_setup = setup if args.cap is None else replace(setup, loop=replace(setup.loop, budget=args.cap))
     labels = [parse_point(int(p) if p.isdigit() else p) for p in args.points]
     ex = make_executor(args.workers)

@@ -46,7 +46,7 @@ def engineless_task():
         def step(self, action):
             self.x += 1 if int(action) == 1 else 0
             done = self.x >= 4
-            return np.array([self.x], dtype=np.float32), float(done), done, False, {}
+            return np.array([self.x], dtype=np.float32), float(done), done, False, {"success": done}
 
     class GoRight(Expert):
         def act(self, env) -> int:
@@ -59,10 +59,11 @@ def engineless_task():
 @pytest.fixture(scope="session")
 def seedless_engine_task():
     """A registered task whose batched engine plays fixed episodes only, not reset seeds
-    (``Task.engine_plays_seeds`` off): rearrangement-tiny under another name."""
+    (``EngineSpec.plays_seeds`` off): rearrangement-tiny under another name."""
     from dataclasses import replace
 
     from ask4help.tasks import get_task, register_task
 
-    register_task(replace(get_task("rearrangement-tiny"), name="rearrangement-tiny-no-seeds", engine_plays_seeds=False))
+    register_task(replace(get_task("rearrangement-tiny"), name="rearrangement-tiny-no-seeds",
+                          engine=replace(get_task("rearrangement-tiny").engine, plays_seeds=False)))
     return "rearrangement-tiny-no-seeds"

@@ -32,9 +32,10 @@ def two_episode_study():
 
 
 def make_study(episodes: int = 2, step_delay: float = 0.0):
-    from ask4help.cli.human import build_study
+    from ask4help.human.study import build_study
+    from ask4help.tasks import get_task
 
-    return build_study("objectnav", "val", None, None, None, REWARD_CONFIG, None, episodes, 0, step_delay)
+    return build_study(get_task("objectnav"), "val", None, None, None, REWARD_CONFIG, None, episodes, 0, step_delay)
 
 
 class LiveServer:

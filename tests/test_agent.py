@@ -9,11 +9,12 @@ import pytest
 import torch
 
 from ask4help.agents.base import freeze, weights_checksum
-from ask4help.agents.registry import build_agent, load_agent
+from ask4help.agents.registry import load_agent
+from ask4help.tasks.objectnav import build_agent
 from ask4help.agents.train import agent_trainer
 from ask4help.checkpoint import load_checkpoint
 from ask4help.cli.train_agent import AGENT_DEFAULTS
-from ask4help.envs import make_task_env
+from ask4help.tasks import get_task
 from ask4help.errors import CheckpointError
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluate_helper
@@ -29,7 +30,7 @@ def _obs_batch(env, n=3, seed=0):
 
 
 def test_agent_interface_and_sequence_equivalence():
-    env = make_task_env("objectnav", "val")
+    env = get_task("objectnav").env("val")
     torch.manual_seed(0)
     agent = freeze(build_agent(env))
     obs = _obs_batch(env)
@@ -50,7 +51,7 @@ def test_agent_interface_and_sequence_equivalence():
 
 def _train(out: Path, updates: int, until: int | None = None, resume: bool = False, every: int = 0):
     cfg = replace(AGENT_DEFAULTS, total_steps=4 * 32 * updates, num_envs=4, num_steps=32, checkpoint_every=every, seed=3)
-    trainer = agent_trainer(TINY, out, cfg)
+    trainer = agent_trainer(get_task(TINY), out, cfg)
     if resume:
         trainer.resume()
     trainer.train(progress=False, until_update=until)
@@ -60,8 +61,8 @@ def _train(out: Path, updates: int, until: int | None = None, resume: bool = Fal
 
 def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):
     trainer = _train(tmp_path / "run", updates=2)
-    env = make_task_env(TINY, "val")
-    loaded = load_agent(tmp_path / "run" / "model.safetensors", TINY, env)
+    env = get_task(TINY).env("val")
+    loaded = load_agent(tmp_path / "run" / "model.safetensors", get_task(TINY), env)
     obs = _obs_batch(env)
     start = torch.ones(3, dtype=torch.bool)
     a = trainer.policy.step(obs, trainer.policy.initial_state(3), start)
@@ -86,16 +87,16 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
 def test_bad_checkpoints_give_one_line_errors(tmp_path, run_cli):
     _train(tmp_path / "run", updates=1)
     good = tmp_path / "run" / "model.safetensors"
-    env_full = make_task_env("objectnav", "val")
+    env_full = get_task("objectnav").env("val")
     truncated = tmp_path / "truncated.safetensors"
     truncated.write_bytes(good.read_bytes()[:200])
     junk = tmp_path / "junk.safetensors"
     junk.write_bytes(b"not a checkpoint at all")
     with pytest.raises(CheckpointError, match="task"):
-        load_agent(good, "objectnav", env_full)
+        load_agent(good, get_task("objectnav"), env_full)
     for path in (truncated, junk, tmp_path / "missing.safetensors"):
         with pytest.raises(CheckpointError):
-            load_agent(path, TINY, make_task_env(TINY, "val"))
+            load_agent(path, get_task(TINY), get_task(TINY).env("val"))
     before = truncated.read_bytes()
     for path, word in ((truncated, "truncated"), (junk, "junk"), (good, "task")):
         code, _, err = run_cli("evaluate", "--helper", "none", "--agent", str(path), "--episodes", "2")
@@ -120,11 +121,11 @@ def test_ppo_learns_the_tiny_task():
     the issue reports 0.65 / 1.0 for seeds 1 / 2), so no bar held across seeds; with reward_scale 0.1
     seeds 3 and 4 reached 0.88 / 0.86 after 20k steps."""
     cfg = replace(AGENT_DEFAULTS, total_steps=32 * 16 * 64, checkpoint_every=0, seed=0, reward_scale=0.1)
-    trainer = agent_trainer(TINY, None, cfg)
+    trainer = agent_trainer(get_task(TINY), None, cfg)
     untrained = freeze(copy.deepcopy(trainer.policy))  # a copy draws no random numbers
     trainer.train(progress=False)
     trainer.close()
-    episodes = select_episodes(TINY, "val")
+    episodes = select_episodes(get_task(TINY), "val")
     before = evaluate_helper(HelpSetup(task=TINY), untrained, NoHelp(), episodes, "val", seed=0)
     after = evaluate_helper(HelpSetup(task=TINY), freeze(trainer.policy), NoHelp(), episodes, "val", seed=0)
     assert before["success"] < 0.3, before  # the untrained agent: chance level

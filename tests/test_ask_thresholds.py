@@ -22,14 +22,16 @@ from ask4help.evaluation.metrics import aggregate
 from ask4help.evaluation.operating_points import DEFAULT_THRESHOLDS, describe, parse_point, point_label, sort_key
 from ask4help.help.train import make_help_env
 from ask4help.shipped import shipped_checkpoint
+from ask4help.tasks import get_task
 
 
 @pytest.fixture(scope="module")
 def shipped():
-    from ask4help.cli.common import load_agent_or_default, load_policy_or_default
+    from ask4help.help.loading import load_agent_or_default, load_policy_or_default
+    from ask4help.tasks import get_task
 
-    agent = load_agent_or_default("objectnav", None)[0]
-    policy, setup, _ = load_policy_or_default("objectnav", None, agent, None)
+    agent = load_agent_or_default(get_task("objectnav"), None)[0]
+    policy, setup, _ = load_policy_or_default(get_task("objectnav"), None, agent, None)
     return agent, policy, setup
 
 
@@ -139,7 +141,7 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
     data = json.loads(out)
     assert data["reward_config"] == 13 and data["ask_threshold"] == 0.5
     direct = aggregate(run_helper(setup, agent, H.Ask4HelpHelper(policy, 13, ask_threshold=0.5),
-                                  select_episodes("objectnav", "train-ask", limit=8), "train-ask", reward_config=13))
+                                  select_episodes(get_task("objectnav"), "train-ask", limit=8), "train-ask", reward_config=13))
     assert data["success"] == direct["success"] and data["expert_proportion"] == direct["expert_proportion"]
     # --max-help picks among the configurations unless --pick-thresholds lets it pick thresholded points
     picks = {}

@@ -23,10 +23,10 @@ from ask4help.tasks import get_task
 
 @pytest.fixture(scope="module")
 def shipped():
-    from ask4help.cli.common import load_agent_or_default, load_policy_or_default
+    from ask4help.help.loading import load_agent_or_default, load_policy_or_default
 
-    agent = load_agent_or_default("objectnav", None)[0]
-    policy, setup, _ = load_policy_or_default("objectnav", None, agent, None)
+    agent = load_agent_or_default(get_task("objectnav"), None)[0]
+    policy, setup, _ = load_policy_or_default(get_task("objectnav"), None, agent, None)
     return agent, policy, setup
 
 
@@ -92,7 +92,7 @@ def test_rearrangement_tiny_rows_equal_the_reference_under_episode_noise(split):
     task = get_task("rearrangement-tiny")
     torch.manual_seed(0)
     agent = freeze(task.new_agent(task.env("val")))
-    episodes = select_episodes(task, split, limit=10)
+    episodes = select_episodes(get_task(task), split, limit=10)
     assert evaluation_engine(task.name, split=split) == "batched"
     out = _both(HelpSetup(task=task.name), agent, lambda: H.NaiveHelper(0.3), episodes, split=split, num_envs=4,
                 seed=2, agent_noise="episode")
@@ -121,7 +121,7 @@ def test_tapes_outlast_the_engines_step_limit(shipped):
     """An episode longer than the tapes were drawn for goes on with the same stream."""
     agent, _, setup = shipped
     task = get_task("objectnav")
-    episodes = select_episodes(task, "val", limit=4)
+    episodes = select_episodes(get_task(task), "val", limit=4)
     ref_rows = run_helper(setup, agent, H.NoHelp(), episodes, "val", num_envs=4, seed=0, agent_noise="episode",
                           engine="reference")
     engine = task.batched_engine("val", 4, [[e] for e in episodes])
@@ -141,12 +141,12 @@ def test_tapes_outlast_the_engines_step_limit(shipped):
 def test_objectnav3d_rows_equal_the_reference_on_fixed_episodes_and_reset_seeds(split, limit):
     """The 3D engine's looked-up frames give the shipped agent and policy exactly the reference
     loop's episodes, on the fixed val list and on reset seeds drawn from train-ask."""
-    from ask4help.cli.common import load_agent_or_default, load_policy_or_default
+    from ask4help.help.loading import load_agent_or_default, load_policy_or_default
 
     task = get_task("objectnav3d")
-    agent = load_agent_or_default("objectnav3d", None)[0]
-    policy, setup, _ = load_policy_or_default("objectnav3d", None, agent, None)
-    episodes = select_episodes(task, split, limit=limit)
+    agent = load_agent_or_default(get_task("objectnav3d"), None)[0]
+    policy, setup, _ = load_policy_or_default(get_task("objectnav3d"), None, agent, None)
+    episodes = select_episodes(get_task(task), split, limit=limit)
     assert evaluation_engine("objectnav3d", split=split) == "batched"
     out = _both(setup, agent, lambda: H.Ask4HelpHelper(policy, 12), episodes, split=split, num_envs=5, seed=1,
                 reward_config=12, agent_noise="episode")
@@ -170,5 +170,5 @@ def test_cached_engine_is_the_batched_engine_but_for_rare_rounding(shipped):
     torch.manual_seed(0)
     tiny = freeze(task.new_agent(task.env("val")))
     with pytest.raises(Ask4HelpError, match="--engine cached: task 'rearrangement-tiny'.*names no observations"):
-        run_helper(HelpSetup(task=task.name), tiny, H.NoHelp(), select_episodes(task, "val", limit=2), "val",
+        run_helper(HelpSetup(task=task.name), tiny, H.NoHelp(), select_episodes(get_task(task), "val", limit=2), "val",
                    engine="cached")

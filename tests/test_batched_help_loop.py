@@ -31,9 +31,9 @@ def _untrained_agent(task):
 
 
 def _shipped_agent(task: str = "objectnav"):
-    from ask4help.cli.common import load_agent_or_default
+    from ask4help.help.loading import load_agent_or_default
 
-    return load_agent_or_default(task, None)[0]
+    return load_agent_or_default(get_task(task), None)[0]
 
 
 def _assert_same_infos(a: dict, b: dict, where) -> None:
@@ -209,7 +209,7 @@ def test_refusals():
     with_metrics = replace(task, name="objectnav-tiny-with-metrics", metric_keys=("energy",))
     with pytest.raises(Ask4HelpError, match="its batched engine gives none"):
         make_help_env(HelpSetup(task=task.name), agent, "train-ask", 2, task=with_metrics, engine="batched")
-    no_engine = replace(task, name="objectnav-tiny-no-engine", make_batched_engine=None)
+    no_engine = replace(task, name="objectnav-tiny-no-engine", engine=None)
     assert no_engine.engines == ("reference",) and task.default_engine == "batched"
     with pytest.raises(Ask4HelpError, match="no batched engine"):
         no_engine.batched_engine("train-ask", 2)

@@ -8,6 +8,7 @@ import shutil
 
 from ask4help.evaluation.calibration import largest_success_gap, load_calibration, oracle_ratios, spread_configs
 from ask4help.shipped import shipped_checkpoint
+from ask4help.tasks import get_task
 
 
 def test_oracle_ratios_and_gaps_on_a_constructed_calibration():
@@ -71,7 +72,7 @@ def test_shipped_calibrations_fit_their_schema_and_their_weights():
     since 2026-12-19) was measured with the shipped policy and the task's shipped agent."""
     from ask4help.agents.base import weights_checksum
     from ask4help.checkpoint import read_checkpoint_meta
-    from ask4help.cli.common import load_agent_or_default, load_policy_or_default
+    from ask4help.help.loading import load_agent_or_default, load_policy_or_default
     from ask4help.shipped import shipped_dir
 
     files = sorted(shipped_dir().glob("*.calibration.json"))
@@ -83,8 +84,8 @@ def test_shipped_calibrations_fit_their_schema_and_their_weights():
         assert cal is not None and cal["split"] in ("calib", "train-ask"), f.name
         if "policy_checksum" in cal and "success_predictor_checksum" not in cal:
             task = read_checkpoint_meta(policy)["task"]
-            agent = load_agent_or_default(task, None)[0]
-            net = load_policy_or_default(task, policy, agent, None)[0]
+            agent = load_agent_or_default(get_task(task), None)[0]
+            net = load_policy_or_default(get_task(task), policy, agent, None)[0]
             assert cal["policy_checksum"] == weights_checksum(net), f.name
             assert cal["agent_checksum"] == weights_checksum(agent), f.name
             checked += 1

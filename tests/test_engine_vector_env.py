@@ -32,6 +32,7 @@ def _same(a, b, where):
 @pytest.mark.parametrize("task", ["objectnav-tiny", "rearrangement-tiny"])
 def test_steps_equal_the_sync_vector_env(task):
     n, seed = 5, 11
+    task = get_task(task)
     ref, fast = make_vector_env(task, "train-agent", n), make_vector_env(task, "train-agent", n, "batched")
     assert ref.single_observation_space == fast.single_observation_space
     assert ref.metadata["autoreset_mode"] == fast.metadata["autoreset_mode"]
@@ -70,7 +71,7 @@ def test_training_on_either_engine_gives_the_same_weights():
     cfg = replace(AGENT_DEFAULTS, total_steps=4 * 32 * 3, num_envs=4, num_steps=32, checkpoint_every=0, seed=3)
     out = {}
     for engine in ("reference", "batched"):
-        trainer = agent_trainer("objectnav-tiny", None, cfg, engine=engine)
+        trainer = agent_trainer(get_task("objectnav-tiny"), None, cfg, engine=engine)
         stats = trainer.train(progress=False)
         trainer.close()
         out[engine] = (_weights(trainer), stats)

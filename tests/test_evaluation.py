@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from ask4help.agents.base import freeze
-from ask4help.agents.registry import build_agent
+from ask4help.tasks.objectnav import build_agent
 from ask4help.config import AskRewardConfig, HelpLoopConfig
-from ask4help.envs import make_task_env
+from ask4help.tasks import get_task
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.calibration import select_config
@@ -56,15 +56,15 @@ def test_mn_heuristic_schedule_and_episode_cut():
     mn = H.HeuristicMN(2, 3)
     assert mn.step_limit == 5
     assert mn.decide(_fake_loop(5, steps=[0, 1, 2, 4, 5]), {}, None).tolist() == [0, 0, 1, 1, 1]
-    agent = freeze(build_agent(make_task_env(TINY, "val")))
-    episodes = select_episodes(TINY, "val", limit=20)
+    agent = freeze(build_agent(get_task(TINY).env("val")))
+    episodes = select_episodes(get_task(TINY), "val", limit=20)
     m = evaluate_helper(HelpSetup(task=TINY), agent, H.HeuristicMN(2, 3), episodes, "val")
     assert m["episode_length"] <= 5 and m["longest_expert_span"] <= 3
 
 
 def test_budget_cut_off_in_evaluation():
-    agent = freeze(build_agent(make_task_env(TINY, "val")))
-    episodes = select_episodes(TINY, "val", limit=20)
+    agent = freeze(build_agent(get_task(TINY).env("val")))
+    episodes = select_episodes(get_task(TINY), "val", limit=20)
     from dataclasses import replace
 
     setup = HelpSetup(task=TINY)
@@ -124,11 +124,11 @@ def test_max_help_selects_largest_calibrated_proportion_not_above_target():
 
 
 def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
-    agent = freeze(build_agent(make_task_env(TINY, "val")))
+    agent = freeze(build_agent(get_task(TINY).env("val")))
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(1.0, 2.0, 3.0)))
     probe = make_help_env(setup, agent, "train-ask", 1)
     policy = Ask4HelpPolicy(probe.single_observation_space, setup.policy).eval()
-    episodes = select_episodes(TINY, "val", limit=8)
+    episodes = select_episodes(get_task(TINY), "val", limit=8)
     cfg = SweepConfig(reward_configs=(0, 2), nh_p=(0.2,), mc_eps=(0.3,), ce_eps=(0.0, 0.5), mn=(2,), repeats=2,
                       ablation_configs=None, envs=4)
     calibration = {"configs": [{"reward_config": 0, "expert_proportion": 0.04, "success": 0.4},
@@ -216,9 +216,9 @@ def test_mean_return_matches_the_summed_rewards(rewards, config):
     from ask4help.help.rewards import mean_episode_return
 
     torch.manual_seed(0)
-    agent = freeze(build_agent(make_task_env(TINY, "val")))
+    agent = freeze(build_agent(get_task(TINY).env("val")))
     n = 4
-    loop = HelpVectorEnv([make_task_env(TINY, "val") for _ in range(n)], agent, ShortestPathExpert(), rewards,
+    loop = HelpVectorEnv([get_task(TINY).env("val") for _ in range(n)], agent, ShortestPathExpert(), rewards,
                          HelpLoopConfig(step_limit=8), fixed_reward_config=config)
     rng = np.random.default_rng(0)
     p_ask = rng.choice([0.0, 1.0, 0.2], size=n)
@@ -263,10 +263,10 @@ def test_findings_state_help_ratio_and_dominance():
 
 
 def test_a_sweep_with_per_episode_agent_noise_measures_over_asking():
-    agent = freeze(build_agent(make_task_env(TINY, "val")))
+    agent = freeze(build_agent(get_task(TINY).env("val")))
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(1.0, 2.0)))
     policy = Ask4HelpPolicy(make_help_env(setup, agent, "train-ask", 1).single_observation_space, setup.policy).eval()
-    inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=select_episodes(TINY, "val", limit=6),
+    inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=select_episodes(get_task(TINY), "val", limit=6),
                          split="val")
     cfg = SweepConfig(reward_configs=(0,), nh_p=(0.5,), mc_eps=(0.9,), ce_eps=(), mn=(), repeats=1, envs=3,
                       oracle=False, agent_noise="episode")
@@ -284,9 +284,9 @@ def test_the_agent_alone_is_run_once_per_episode_list_and_reused(monkeypatch):
     import ask4help.evaluation.evaluate as E
     from ask4help.evaluation.helpers import ExpertOnly, NaiveHelper, NoHelp
 
-    agent = freeze(build_agent(make_task_env(TINY, "val")))
+    agent = freeze(build_agent(get_task(TINY).env("val")))
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(1.0, 2.0)))
-    episodes = select_episodes(TINY, "val", limit=5)
+    episodes = select_episodes(get_task(TINY), "val", limit=5)
     monkeypatch.setattr(E, "_ALONE", {})
     calls = []
     real = E.run_helper

@@ -97,13 +97,13 @@ def test_kernel_leaves_other_calls_to_torch(monkeypatch):
 
 def test_training_replay_takes_the_kernel(monkeypatch):
     """The Ask4Help policy's and the agent's recurrent replay (T > 1) go through the kernel."""
-    from ask4help.agents.registry import build_agent
-    from ask4help.envs import make_task_env
+    from ask4help.tasks.objectnav import build_agent
+    from ask4help.tasks import get_task
 
     calls = []
     real = gru_kernel.masked_gru_compiled
     monkeypatch.setattr(gru_kernel, "masked_gru_compiled", lambda *a: calls.append(1) or real(*a))
-    agent = build_agent(make_task_env("objectnav-tiny", "val"))
+    agent = build_agent(get_task("objectnav-tiny").env("val"))
     with gru_kernel.use("auto"):
         x = torch.randn(8, 2, agent.gru.input_size)
         masked_gru(agent.gru, x, torch.zeros(1, 2, agent.gru.hidden_size), torch.zeros(8, 2, dtype=torch.bool))

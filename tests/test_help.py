@@ -5,9 +5,9 @@ import pytest
 import torch
 
 from ask4help.agents.base import AgentStep, FrozenAgent, freeze, weights_checksum
-from ask4help.agents.registry import build_agent
+from ask4help.tasks.objectnav import build_agent
 from ask4help.config import AskRewardConfig, HelpLoopConfig, graded_fail_costs
-from ask4help.envs import make_task_env
+from ask4help.tasks import get_task
 from ask4help.errors import Ask4HelpError
 from ask4help.experts import ShortestPathExpert
 from ask4help.help.loop import AGENT, EXPERT, HelpVectorEnv, episode_help_metrics
@@ -50,7 +50,7 @@ class CountingExpert(ShortestPathExpert):
 
 
 def _loop(agent=None, n=2, rewards=AskRewardConfig.single(10.0), loop=HelpLoopConfig(), expert=None, **kw):
-    envs = [make_task_env(TINY, "train-ask") for _ in range(n)]
+    envs = [get_task(TINY).env("train-ask") for _ in range(n)]
     agent = agent or AlwaysEnd()
     return HelpVectorEnv(envs, agent, expert or ShortestPathExpert(), rewards, loop, **kw)
 
@@ -146,7 +146,7 @@ def test_bookkeeping_who_acted_prev_ask_reset_and_fixed_reward_config():
 
 
 def test_budget_caps_expert_steps():
-    h = _loop(n=2, loop=HelpLoopConfig(budget=2), agent=freeze(build_agent(make_task_env(TINY, "val"))))
+    h = _loop(n=2, loop=HelpLoopConfig(budget=2), agent=freeze(build_agent(get_task(TINY).env("val"))))
     h.reset(seed=0)
     for _ in range(100):
         _, _, done, _, info = h.step(np.ones(2, dtype=int))
@@ -229,7 +229,7 @@ def test_one_policy_serves_two_preferences():
     trainer = help_policy_trainer(setup, agent, cfg, None)
     trainer.train(progress=False)
     trainer.close()
-    episodes = select_episodes(TINY, "val", limit=40)
+    episodes = select_episodes(get_task(TINY), "val", limit=40)
     cheap = evaluate_helper(setup, agent, Ask4HelpHelper(trainer.policy, 0), episodes, "val", reward_config=0)
     costly = evaluate_helper(setup, agent, Ask4HelpHelper(trainer.policy, 1), episodes, "val", reward_config=1)
     assert cheap["expert_proportion"] < 0.1 and costly["expert_proportion"] > 0.8
@@ -255,7 +255,7 @@ def test_elapsed_and_budget_left_observations():
 
     h = _loop(agent=Spinner(), n=1, loop=HelpLoopConfig(budget=2), expert=TurnRight())
     obs, _ = h.reset(seed=0)  # the horizon is read after the first reset (an env may set it there)
-    assert h.horizon == make_task_env(TINY, "train-ask").unwrapped.max_steps == 30
+    assert h.horizon == get_task(TINY).env("train-ask").unwrapped.max_steps == 30
     elapsed, left = [obs["elapsed"][0, 0]], [obs["budget_left"][0, 0]]
     for ask in (AGENT, EXPERT, AGENT, EXPERT, EXPERT, AGENT):
         obs, _, done, _, _ = h.step(np.array([ask]))
@@ -315,7 +315,7 @@ def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
     from ask4help.evaluation.sweep import describe_inputs
     from ask4help.help.train import setup_from_meta
 
-    env = make_task_env(TINY, "train-ask")
+    env = get_task(TINY).env("train-ask")
     torch.manual_seed(0)
     agent_file = tmp_path / "agent.safetensors"
     save_checkpoint(agent_file, build_agent(env).state_dict(), {

@@ -199,9 +199,9 @@ def test_gymnasium_env_checker_and_render():
     from gymnasium.utils.env_checker import check_env
 
     from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
-    from ask4help.envs.objectnav3d.task import tiny_config
+    from ask4help.config import ObjectNav3DConfig
 
-    env = ObjectNav3DEnv("train-agent", config=tiny_config(), render_mode="rgb_array")
+    env = ObjectNav3DEnv("train-agent", config=ObjectNav3DConfig.tiny(), render_mode="rgb_array")
     check_env(env, skip_render_check=False)
     obs, _ = env.reset(seed=0)
     assert obs["rgb"].shape == (60, 80, 3) and obs["rgb"].dtype == np.uint8 and obs["rgb"].std() > 5
@@ -231,7 +231,7 @@ def test_built_in_agent_steps_on_frames():
     import torch
 
     from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
-    from ask4help.envs.objectnav3d.task import OBJECTNAV3D_TINY
+    from ask4help.tasks.objectnav3d import OBJECTNAV3D_TINY
     from ask4help.rl.ppo import default_obs_to_tensor
 
     env = ObjectNav3DEnv("train-agent", config=OBJECTNAV3D_TINY.config)
@@ -247,9 +247,9 @@ def test_built_in_agent_steps_on_frames():
 _FORKED_RENDER = """
 import multiprocessing as mp
 from ask4help.envs.objectnav3d.batched import scene_frames
-from ask4help.envs.objectnav3d.task import tiny_config
+from ask4help.config import ObjectNav3DConfig
 
-cfg = tiny_config()
+cfg = ObjectNav3DConfig.tiny()
 def child(scene):
     return int(scene_frames(scene, cfg).shape[0])
 with mp.get_context("fork").Pool(2) as pool:

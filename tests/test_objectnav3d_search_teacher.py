@@ -204,8 +204,8 @@ def test_dagger_with_the_search_teacher_records_it(tmp_path):
     from ask4help.tasks import get_task
 
     task = get_task("objectnav3d-tiny")
-    cfg = replace(task.dagger, total_steps=128, num_envs=4, num_steps=16, num_minibatches=2, teacher="search")
-    stats = train_agent_dagger("objectnav3d-tiny", tmp_path, cfg, progress=False)
+    cfg = replace(task.agent.dagger, total_steps=128, num_envs=4, num_steps=16, num_minibatches=2, teacher="search")
+    stats = train_agent_dagger(get_task("objectnav3d-tiny"), tmp_path, cfg, progress=False)
     assert stats["steps"] == 128
     run = json.loads((tmp_path / "config.json").read_text())
     assert run["dagger"]["teacher"] == "search" and run["run"]["extra"]["teacher"] == "search"
@@ -224,10 +224,10 @@ def test_dagger_replay_trains_on_the_kept_rollouts(tmp_path):
     from ask4help.tasks import get_task
 
     task = get_task("objectnav3d-tiny")
-    base = replace(task.dagger, total_steps=128, num_envs=4, num_steps=16, num_minibatches=2, epochs=1)
+    base = replace(task.agent.dagger, total_steps=128, num_envs=4, num_steps=16, num_minibatches=2, epochs=1)
     for k, steps in ((1, 4), (2, 6), (5, 6)):
         out = tmp_path / f"k{k}"
-        stats = train_agent_dagger("objectnav3d-tiny", out, replace(base, replay_rollouts=k), progress=False)
+        stats = train_agent_dagger(get_task("objectnav3d-tiny"), out, replace(base, replay_rollouts=k), progress=False)
         assert stats["gradient_steps"] == steps, k
         assert json.loads((out / "config.json").read_text())["dagger"]["replay_rollouts"] == k
 

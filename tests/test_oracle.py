@@ -204,17 +204,17 @@ def test_over_ask_is_asking_where_the_agent_alone_would_have_succeeded():
 def test_per_episode_agent_noise_is_the_episodes_own_and_the_oracles():
     """With agent_noise="episode" an episode's agent randomness depends on its place in the list only:
     the same per-episode results for 1 or 4 envs, and the oracle's agent-alone run is the same one."""
-    from ask4help.agents.registry import build_agent
+    from ask4help.tasks.objectnav import build_agent
     from ask4help.agents.base import freeze
-    from ask4help.envs import make_task_env
+    from ask4help.tasks import get_task
     from ask4help.evaluation.episodes import select_episodes
     from ask4help.evaluation.evaluate import run_helper
     from ask4help.evaluation.helpers import NoHelp
 
     torch.manual_seed(3)
-    agent = freeze(build_agent(make_task_env("objectnav-tiny", "val")))  # untrained: it wanders at random
+    agent = freeze(build_agent(get_task("objectnav-tiny").env("val")))  # untrained: it wanders at random
     setup = HelpSetup(task="objectnav-tiny")
-    episodes = select_episodes("objectnav-tiny", "val", limit=8)
+    episodes = select_episodes(get_task("objectnav-tiny"), "val", limit=8)
     keys = ("success", "episode_length", "dist_to_target")
     one = run_helper(setup, agent, NoHelp(), episodes, "val", num_envs=1, seed=5, agent_noise="episode")
     four = run_helper(setup, agent, NoHelp(), episodes, "val", num_envs=4, seed=5, agent_noise="episode")

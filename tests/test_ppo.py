@@ -73,14 +73,14 @@ def test_every_real_policy_gru_takes_the_unrolled_path():
     """Every masked_gru user in the package (the built-in agent, the Ask4Help policy, the success
     predictor) and the toy policy here has a one-layer, unidirectional, biased GRU: its rollouts with
     episode starts go through _unrolled_gru, which the test below covers (num_layers=1)."""
-    from ask4help.agents.registry import build_agent
+    from ask4help.tasks.objectnav import build_agent
     from ask4help.config import HelpLoopConfig
-    from ask4help.envs import make_task_env
+    from ask4help.tasks import get_task
     from ask4help.help.policy import Ask4HelpPolicy
     from ask4help.help.success_predictor import SuccessPredictor
     from ask4help.help.train import HelpSetup, make_help_env
 
-    agent = build_agent(make_task_env("objectnav-tiny", "val"))
+    agent = build_agent(get_task("objectnav-tiny").env("val"))
     help_env = make_help_env(HelpSetup(task="objectnav-tiny", loop=HelpLoopConfig()), agent, "train-ask", 1)
     grus = {"agent": agent.gru, "help policy": Ask4HelpPolicy(help_env.single_observation_space).gru,
             "success predictor": SuccessPredictor(agent.belief_size).gru,

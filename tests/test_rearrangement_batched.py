@@ -16,7 +16,6 @@ from ask4help.envs.rearrangement import batched
 from ask4help.envs.rearrangement.batched import BatchedRearrangement
 from ask4help.envs.rearrangement.env import RearrangementEnv
 from ask4help.envs.rearrangement.episodes import load_episodes
-from ask4help.envs.rearrangement.task import tiny_config
 from ask4help.errors import Ask4HelpError
 from ask4help.experts.rearrangement import RearrangementExpert, pose_bfs, pose_bfs_fast
 
@@ -161,7 +160,7 @@ def test_expert_parks_and_gives_up_step_for_step():
 
 def test_drawn_training_episodes_tiny():
     """rearrangement-tiny's train-ask, each env drawing its episodes from its seeded generator."""
-    cfg = tiny_config()
+    cfg = RearrangementConfig.tiny()
     ended, truncated = _check(BatchedRearrangement.drawn("train-ask", 8, cfg), _Reference("train-ask", cfg, None, 8),
                               300, seed=3, expert_p=0.6, ask_p=0.7, seed_reset=5)
     assert ended > 30 and truncated >= 1
@@ -200,7 +199,7 @@ def test_batched_occlusion_is_minigrids(v):
 
 
 def test_state_round_trips_through_json():
-    cfg = tiny_config()
+    cfg = RearrangementConfig.tiny()
 
     def run(engine, steps, rng):
         outs = []

@@ -11,12 +11,12 @@ import pytest
 import torch
 
 from ask4help.agents.base import freeze
-from ask4help.agents.registry import AGENT_KIND, build_agent
+from ask4help.agents.registry import AGENT_KIND
+from ask4help.tasks.objectnav import build_agent
 from ask4help.checkpoint import observation_spec, read_checkpoint_meta, save_checkpoint
 from ask4help.config import AgentConfig, SuccessPredictorConfig, to_dict
-from ask4help.envs import make_task_env
+from ask4help.tasks import get_task
 from ask4help.envs.objectnav.episodes import load_episodes
-from ask4help.envs.registry import task_config
 from ask4help.errors import CheckpointError
 from ask4help.evaluation.metrics import roc_auc
 from ask4help.evaluation.success_predictor import evaluate_success_predictor
@@ -127,14 +127,14 @@ def test_sizes_come_from_config():
 # --------------------------------------------------------------------------- collection
 @pytest.fixture(scope="module")
 def tiny_agent():
-    env = make_task_env(TINY, "train-ask")
+    env = get_task(TINY).env("train-ask")
     torch.manual_seed(0)
     return freeze(build_agent(env))
 
 
 def _run_alone(agent, episode):
     """The agent alone, argmax, on one episode: beliefs before each action, and success."""
-    env = make_task_env(TINY, "val")
+    env = get_task(TINY).env("val")
     obs, _ = env.reset(options={"episode": episode})
     state, beliefs, start = agent.initial_state(1), [], True
     while True:
@@ -149,7 +149,7 @@ def _run_alone(agent, episode):
 
 
 def test_collection_labels_and_lengths(tiny_agent):
-    episodes = load_episodes("val", task_config(TINY))[:10]
+    episodes = load_episodes("val", get_task(TINY).config)[:10]
     got = collect_episodes(tiny_agent, TINY, "val", episodes=episodes, num_envs=3, agent_argmax=True)
     assert len(got) == len(episodes)
     for ep, rec in zip(episodes, got):  # fixed episodes come back in their order
@@ -161,7 +161,7 @@ def test_collection_labels_and_lengths(tiny_agent):
 
 
 def test_collection_train_ask_sampled(tiny_agent):
-    max_steps = task_config(TINY).max_steps
+    max_steps = get_task(TINY).config.max_steps
     a = collect_episodes(tiny_agent, TINY, "train-ask", num_episodes=11, num_envs=4, seed=5)
     b = collect_episodes(tiny_agent, TINY, "train-ask", num_episodes=11, num_envs=4, seed=5)
     assert len(a) == 11
@@ -176,7 +176,7 @@ def test_collection_train_ask_sampled(tiny_agent):
     assert not {e.scene_id for e in train} & {e.scene_id for e in held}
     from ask4help.envs.objectnav.scenes import split_scene_ids
 
-    assert {e.scene_id for e in a} <= set(split_scene_ids("train-ask", task_config(TINY).splits))
+    assert {e.scene_id for e in a} <= set(split_scene_ids("train-ask", get_task(TINY).config.splits))
 
 
 # --------------------------------------------------------------------------- files
@@ -203,7 +203,7 @@ def test_save_load_round_trip_and_mismatches(tmp_path, tiny_agent):
         load_success_predictor(path, "objectnav", tiny_agent.belief_size)
     with pytest.raises(CheckpointError, match="size"):
         load_success_predictor(path, TINY, tiny_agent.belief_size + 1)
-    other = freeze(build_agent(make_task_env(TINY, "train-ask")))
+    other = freeze(build_agent(get_task(TINY).env("train-ask")))
     with pytest.raises(CheckpointError, match="another agent"):
         load_success_predictor(path, TINY, tiny_agent.belief_size, agent=other)
     agent_file = tmp_path / "agent.safetensors"
@@ -218,7 +218,7 @@ def test_help_loop_reads_the_predictor(tiny_agent):
 
     torch.manual_seed(2)
     model = freeze(SuccessPredictor(tiny_agent.belief_size, SMALL))
-    venv = HelpVectorEnv([make_task_env(TINY, "train-ask") for _ in range(2)], tiny_agent, _NoExpert(),
+    venv = HelpVectorEnv([get_task(TINY).env("train-ask") for _ in range(2)], tiny_agent, _NoExpert(),
                          success_predictor=model)
     obs, _ = venv.reset(seed=0)
     seen = [[obs["beliefs"][0]]]
@@ -237,7 +237,7 @@ def test_help_loop_reads_the_predictor(tiny_agent):
 def test_cli_trains_and_writes(tmp_path, run_cli, tiny_agent):
     import ask4help.cli.train_success_predictor  # noqa: F401  (registers the command)
 
-    env = make_task_env(TINY, "train-ask")
+    env = get_task(TINY).env("train-ask")
     agent_file = tmp_path / "agent.safetensors"
     save_checkpoint(agent_file, tiny_agent.state_dict(), {
         "kind": AGENT_KIND, "task": TINY, "observation_spec": observation_spec(env.observation_space),
@@ -281,7 +281,7 @@ def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path,
     from ask4help.help.train import HelpSetup, help_policy_trainer
     from ask4help.rl.ppo import PPOConfig
 
-    env = make_task_env(TINY, "train-ask")
+    env = get_task(TINY).env("train-ask")
     agent_file = tmp_path / "agent.safetensors"
     save_checkpoint(agent_file, tiny_agent.state_dict(), {
         "kind": AGENT_KIND, "task": TINY, "observation_spec": observation_spec(env.observation_space),

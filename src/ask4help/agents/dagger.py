@@ -23,9 +23,9 @@ built-in agent and an expert. Online DAgger, as AllenAct runs it:
   houses' exact pixels.
   The critic head is not trained (a frozen agent is read through its logits and beliefs only).
 * The teacher (``DAggerConfig.teacher``) is the task's expert, or one of the task's own
-  ``Task.teachers`` (objectnav3d's ``search``: it looks for the target before it walks to it, so a
+  ``AgentSpec.teachers`` (objectnav3d's ``search``: it looks for the target before it walks to it, so a
   camera-only student can imitate it). The help loop's expert is never changed by this.
-* Defaults: ``config.DAggerConfig``, or the task's own (``Task.dagger``, e.g. objectnav3d's).
+* Defaults: ``config.DAggerConfig``, or the task's own (``AgentSpec.dagger``, e.g. objectnav3d's).
 * Every ``checkpoint_every`` env steps the weights are written as
   ``checkpoints/step_N/model.safetensors`` (the same kind of agent checkpoint as PPO's, loadable with
   ``--agent``), and at the end ``model.safetensors``. A DAgger run is not resumable.
@@ -51,7 +51,6 @@ from ask4help.errors import Ask4HelpError
 from ask4help.rl import gru_kernel
 from ask4help.rl.ppo import default_obs_to_tensor, make_adam, seed_everything
 from ask4help.shipped import record_path
-from ask4help.tasks import get_task
 from ask4help.threads import limit_torch_threads
 
 TRAIN_SPLIT = "train-agent"
@@ -94,14 +93,15 @@ def _stack(obs_list: list[dict]) -> dict[str, np.ndarray]:
 
 
 def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentConfig = AgentConfig(),
-                       command: str | None = None, progress: bool = True, init_from: str | Path | None = None) -> dict:
-    """Train a fresh built-in agent of ``task`` by DAgger (or, with ``init_from``, continue from the
-    weights of an agent checkpoint of the task, its model config included; a new optimizer and beta
-    schedule); returns the last window's statistics."""
+                       command: str | None = None, progress: bool = True, init_from: str | Path | None = None,
+                       task_ref: str | None = None) -> dict:
+    """Train a fresh built-in agent of the :class:`ask4help.Task` ``task`` by DAgger (or, with
+    ``init_from``, continue from the weights of an agent checkpoint of the task, its model config
+    included; a new optimizer and beta schedule); returns the last window's statistics. ``task_ref``:
+    how the task was named (recorded; default its name)."""
     from torch.utils.tensorboard import SummaryWriter
 
-    ref = task if isinstance(task, str) else None
-    task = get_task(task)
+    ref = task_ref
     task.check_split(TRAIN_SPLIT)
     if cfg.num_envs % cfg.num_minibatches:
         raise Ask4HelpError(f"DAgger: num_envs ({cfg.num_envs}) must be a multiple of num_minibatches "
@@ -231,8 +231,7 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
 
 
 def check_dagger_task(task) -> None:
-    task = get_task(task)
-    if task.build_agent is None:
+    if task.agent is None:
         task.new_agent(None)  # the one-line error: no built-in agent
     if task.make_expert is None:
         raise Ask4HelpError(f"task {task.name!r} has no expert to imitate")

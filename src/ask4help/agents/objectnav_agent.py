@@ -31,21 +31,13 @@ from ask4help.config import AgentConfig
 _CHANNEL_SIZES = (11, 6, 3)
 
 
-def _category_codes(num_categories: int) -> torch.Tensor:
-    from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX
-
-    from ask4help.envs.objectnav.categories import CATEGORIES
-
-    codes = []
-    for name in CATEGORIES[:num_categories]:
-        colour, obj_type = name.split(" ")
-        codes.append((OBJECT_TO_IDX[obj_type], COLOR_TO_IDX[colour]))
-    return torch.tensor(codes, dtype=torch.long)
-
-
 class ObjectNavAgent(GRUActorCritic):
-    def __init__(self, num_categories: int, num_actions: int = 4, view_size: int = 7, cfg: AgentConfig = AgentConfig()):
+    def __init__(self, category_codes, num_actions: int = 4, view_size: int = 7, cfg: AgentConfig = AgentConfig()):
+        """``category_codes``: the MiniGrid ``(object type, colour)`` indices of each target category, in
+        the order of ``obs["target"]`` (the task gives them: ``ask4help.tasks.objectnav``)."""
         super().__init__()
+        codes = torch.as_tensor(category_codes, dtype=torch.long).reshape(-1, 2)
+        num_categories = int(codes.shape[0])
         self.cfg = cfg
         self.num_actions = num_actions
         self.belief_size = cfg.hidden_size
@@ -56,7 +48,7 @@ class ObjectNavAgent(GRUActorCritic):
             nn.Conv2d(e + cfg.target_embed + 1, c1, 3, padding=1), nn.ReLU(), nn.Conv2d(c1, c2, 3), nn.ReLU()
         )
         # MiniGrid (type, colour) indices of every target category, for the target detector
-        self.register_buffer("category_codes", _category_codes(num_categories), persistent=False)
+        self.register_buffer("category_codes", codes, persistent=False)
         conv_out = c2 * (view_size - 2) ** 2
         self.view_fc = nn.Linear(conv_out, cfg.feature_size)
         self.target_embed = nn.Embedding(num_categories, cfg.target_embed)
@@ -75,3 +67,14 @@ class ObjectNavAgent(GRUActorCritic):
         view = F.relu(self.view_fc(view))
         direction = self.direction_embed(obs["direction"].long())
         return torch.cat([view, direction], dim=-1)
+
+
+def build_objectnav_agent(env, cfg: AgentConfig, category_codes) -> ObjectNavAgent:
+    """A fresh agent sized for ``env``'s observation and action spaces (``env`` may be a vector env);
+    ``category_codes``: the task's ``(object type, colour)`` codes of its categories, the first
+    ``observation_space["target"].n`` of which are used."""
+    space = env.single_observation_space if hasattr(env, "single_observation_space") else env.observation_space
+    actions = env.single_action_space if hasattr(env, "single_action_space") else env.action_space
+    n = int(space["target"].n)
+    return ObjectNavAgent(list(category_codes)[:n], num_actions=int(actions.n), view_size=space["image"].shape[0],
+                          cfg=cfg)

@@ -1,47 +1,29 @@
-"""Building, saving and loading a task's built-in agent (ObjectNav's: ``ObjectNavAgent``), and
-agents given as ``module:attribute``."""
+"""Loading a frozen agent: a checkpoint of a task's built-in agent, or an agent given as
+``module:attribute``. The task is a resolved :class:`ask4help.Task` value (this layer imports no task)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from ask4help.agents.base import freeze
-from ask4help.agents.objectnav_agent import ObjectNavAgent
 from ask4help.checkpoint import load_checkpoint, observation_spec
-from ask4help.config import AgentConfig, from_dict
+from ask4help.config import from_dict
 from ask4help.errors import Ask4HelpError, CheckpointError
-from ask4help.shipped import shipped_checkpoint
-from ask4help.tasks import get_task
+from ask4help.refs import import_ref
 
 AGENT_KIND = "agent"
 
 
-def default_agent_path(task) -> Path | None:
-    """The task's shipped agent checkpoint (None when it ships none)."""
-    name = get_task(task).shipped.get("agent")
-    return shipped_checkpoint(name) if name else None
-
-
-def build_agent(env, cfg: AgentConfig = AgentConfig()) -> ObjectNavAgent:
-    """A fresh built-in agent sized for ``env``'s observation and action spaces."""
-    space = env.single_observation_space if hasattr(env, "single_observation_space") else env.observation_space
-    actions = env.single_action_space if hasattr(env, "single_action_space") else env.action_space
-    return ObjectNavAgent(
-        num_categories=int(space["target"].n), num_actions=int(actions.n), view_size=space["image"].shape[0], cfg=cfg
-    )
-
-
 def load_agent(path: str | Path, task, env):
-    """Load a frozen agent: a checkpoint of the task's built-in agent made for ``task`` and
+    """Load a frozen agent: a checkpoint of ``task``'s built-in agent made for ``task`` and
     ``env``'s observation spec, or ``module:attribute`` (a FrozenAgent or a function returning one)."""
-    task = get_task(task)
     if ":" in str(path) and not Path(path).exists():
         return agent_from_ref(str(path))
     space = env.single_observation_space if hasattr(env, "single_observation_space") else env.observation_space
     state, meta = load_checkpoint(
         path, expect_kind=AGENT_KIND, expect_task=task.name, expect_observation_spec=observation_spec(space)
     )
-    cfg_cls = task.agent_config or AgentConfig
+    cfg_cls = task.agent_config_class()
     cfg = from_dict(cfg_cls, meta.get("model_config") or {}, f"agent {path}", CheckpointError, "model_config")
     try:
         agent = task.new_agent(env, cfg)
@@ -55,7 +37,6 @@ def load_agent(path: str | Path, task, env):
 def agent_from_ref(ref: str):
     """The frozen agent ``module:attribute`` names (a FrozenAgent, or a function returning one)."""
     from ask4help.agents.base import FrozenAgent
-    from ask4help.tasks import import_ref
 
     obj = import_ref(ref, "--agent")
     if not isinstance(obj, FrozenAgent) and callable(obj) and not isinstance(obj, type):
@@ -66,4 +47,4 @@ def agent_from_ref(ref: str):
     return freeze(obj)
 
 
-__all__ = ["AGENT_KIND", "agent_from_ref", "build_agent", "default_agent_path", "load_agent", "shipped_checkpoint"]
+__all__ = ["AGENT_KIND", "agent_from_ref", "load_agent"]

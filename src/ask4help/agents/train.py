@@ -13,7 +13,6 @@ from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.rl.distributed import DistContext, cleanup, init_distributed, make_trainer
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything
 from ask4help.shipped import record_path
-from ask4help.tasks import get_task
 
 TRAIN_SPLIT = "train-agent"
 
@@ -22,7 +21,6 @@ def make_vector_env(task, split: str, num_envs: int, engine: str = "reference") 
     """``num_envs`` envs of the task in one process, gymnasium SAME_STEP autoreset: its per-env envs
     in a ``SyncVectorEnv`` (``reference``), or its batched engine drawing the same episodes
     (``batched``, :class:`~ask4help.envs.engine_vector_env.EngineVectorEnv`; the same steps)."""
-    task = get_task(task)
     if engine not in ENGINES:
         raise UnknownChoiceError("--engine", engine, ENGINES)
     if engine == "batched":
@@ -38,7 +36,7 @@ def make_vector_env(task, split: str, num_envs: int, engine: str = "reference") 
 
 
 def agent_trainer(
-    task: str,
+    task,
     out_dir: Path | None,
     ppo: PPOConfig,
     agent_cfg: AgentConfig = AgentConfig(),
@@ -46,17 +44,18 @@ def agent_trainer(
     ctx: DistContext | None = None,
     init_from: str | Path | None = None,
     engine: str = "reference",
+    task_ref: str | None = None,
 ) -> PPOTrainer:
     """A (DD-)PPO trainer for a fresh built-in agent (or, with ``init_from``, one starting from the
     weights of an agent checkpoint of the task, e.g. a DAgger agent; a new optimizer, and the critic
     as that checkpoint has it); distributed when ``ctx`` is a process group; ``engine``: the envs it
     trains on (:func:`make_vector_env`). The run
-    (:class:`ask4help.runs.AgentRun`) is stored in every checkpoint and in config.json."""
+    (:class:`ask4help.runs.AgentRun`, with ``task_ref``: how the task was named, default its name) is
+    stored in every checkpoint and in config.json."""
     from ask4help.runs import AgentRun, run_to_dict
 
-    ref = task if isinstance(task, str) else None
-    task = get_task(task)
-    if task.build_agent is None:
+    ref = task_ref
+    if task.agent is None:
         task.new_agent(None)  # the one-line error: this task has no built-in agent to train
     task.check_split(TRAIN_SPLIT)
     seed_everything(ppo.seed)
@@ -93,15 +92,17 @@ def agent_trainer(
     )
 
 
-def train_agent(run, out_dir: Path, resume: Path | None = None, progress: bool = True,
+def train_agent(run, task, out_dir: Path, resume: Path | None = None, progress: bool = True,
                 command: str | None = None) -> dict:
-    """Train (or, with ``resume``, continue) the :class:`ask4help.runs.AgentRun` ``run``."""
+    """Train (or, with ``resume``, continue) the :class:`ask4help.runs.AgentRun` ``run`` of ``task``
+    (its task resolved by the caller)."""
     if resume is not None and not Path(resume).exists():
         raise Ask4HelpError(f"--resume {resume}: no such run directory")
     ctx = init_distributed()
     # a resumed run takes its weights from its checkpoint; a new one may start from init_from's
-    trainer = agent_trainer(run.task, out_dir, run.ppo, agent_cfg=run.agent, command=command, ctx=ctx,
-                            init_from=(run.init_from or None) if resume is None else None, engine=run.engine)
+    trainer = agent_trainer(task, out_dir, run.ppo, agent_cfg=run.agent, command=command, ctx=ctx,
+                            init_from=(run.init_from or None) if resume is None else None, engine=run.engine,
+                            task_ref=run.task)
     try:
         if resume is not None:
             trainer.resume(resume)

@@ -10,75 +10,19 @@ from rich.console import Console
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import (AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, default_policy_path, load_agent_or_default,
-                                 load_policy_or_default, path_arg)
+from ask4help.cli.common import AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, path_arg
+from ask4help.help.loading import default_policy_path, load_agent_or_default, load_policy_or_default
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
-from ask4help.evaluation import helpers as H
+from ask4help.evaluation.deploy import config_for_target
+from ask4help.evaluation.helpers import HELPERS, make_expert, make_helper
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import aggregate_with_burden, evaluation_engine, run_helper
 from ask4help.evaluation.metrics import aggregate_repeats
-from ask4help.help.loop import AGENT_NOISE, HELP_METRICS
+from ask4help.help.loop import AGENT_NOISE
 from ask4help.help.train import HelpSetup
-from ask4help.tasks import get_task
+from ask4help.cli.common import resolve_task
 
-HELPERS = ("ask4help", "none", "expert", "nh", "mc", "mn")
-EXPERTS = ("shortest-path", "corrupted")  # the task's own expert (ObjectNav's: shortest paths), or CE-eps
 TABLE_KEYS = ("success", "spl", "expert_proportion", "expert_actions", "episode_length", "help_requests")
-
-
-def make_expert(name: str, eps: float | None, seed: int, task="objectnav"):
-    if name == "shortest-path":
-        if eps is not None:
-            raise Ask4HelpError("--expert-eps needs --expert corrupted")
-        return get_task(task).make_expert()
-    if name == "corrupted":
-        if eps is None:
-            raise Ask4HelpError("--expert corrupted needs --expert-eps F (e.g. 0.2)")
-        return get_task(task).corrupted_expert(eps, seed=seed)
-    raise UnknownChoiceError("expert", name, EXPERTS)
-
-
-def make_helper(name: str, p, eps, m, n, policy, reward_config, ask_threshold: float | None = None) -> H.Helper:
-    def need(flag, value):
-        if value is None:
-            raise Ask4HelpError(f"--helper {name} needs {flag}")
-        return value
-
-    if name == "none":
-        return H.NoHelp()
-    if name == "expert":
-        return H.ExpertOnly()
-    if name == "nh":
-        return H.NaiveHelper(need("--p", p))
-    if name == "mc":
-        return H.ModelConfusion(need("--eps", eps))
-    if name == "mn":
-        return H.HeuristicMN(need("--m", m), need("--n", n))
-    if name == "ask4help":
-        return H.Ask4HelpHelper(policy, reward_config, ask_threshold=ask_threshold)
-    raise UnknownChoiceError("helper", name, HELPERS)
-
-
-def config_for_target(task, policy_path, setup, agent, policy, max_help: float | None = None,
-                      target_success: float | None = None, confidence: float | None = None,
-                      success_predictor=None, thresholds: bool = False,
-                      selection: str = "auto") -> tuple[int, float | None]:
-    """The calibrated operating point for ``--max-help`` or ``--target-success`` (calibrating on
-    the calib scenes if the policy has no calibration file): ``(reward_config, ask_threshold or None)``;
-    ``thresholds``: among every calibrated operating point, else (the default) among the
-    configurations with sampled decisions (ask_threshold None); ``selection``: how
-    (:data:`ask4help.evaluation.calibration.SELECTIONS`)."""
-    from ask4help.evaluation.calibration import calibrate, load_calibration, select_config, select_for_success
-
-    calibration = load_calibration(policy_path or default_policy_path(task), len(setup.rewards.fail_costs))
-    if calibration is None:
-        calibration = calibrate(setup, agent, policy, success_predictor=success_predictor)
-    from ask4help.evaluation.operating_points import parse_point
-
-    if target_success is not None:
-        return parse_point(select_for_success(calibration, target_success, 0.9 if confidence is None else confidence,
-                                              thresholds, selection))
-    return parse_point(select_config(calibration, max_help, confidence, thresholds, selection))
 
 
 @app.command()
@@ -129,7 +73,7 @@ def evaluate(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
 ) -> None:
     """Evaluate who-acts-when on a split: success, SPL, expert proportion and the other help metrics."""
-    task_obj = get_task(task)
+    task_obj = resolve_task(task)
     task_obj.check_split(split)
     if agent_noise not in AGENT_NOISE:
         raise UnknownChoiceError("--agent-noise", agent_noise, AGENT_NOISE)
@@ -154,7 +98,7 @@ def evaluate(
             from ask4help.help.success_predictor import load_success_predictor
 
             predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
-        net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
+        net, setup, _ = load_policy_or_default(resolve_task(task), policy, frozen, predictor)
         given = [f for f, v in (("--reward-config", reward_config), ("--max-help", max_help),
                                 ("--target-success", target_success)) if v is not None]
         if len(given) > 1:
@@ -169,7 +113,7 @@ def evaluate(
                 raise Ask4HelpError("--ask-threshold goes with --reward-config; --max-help and --target-success "
                                     "choose the calibrated threshold themselves")
         if max_help is not None or target_success is not None:
-            reward_config, ask_threshold = config_for_target(task, policy, setup, frozen, net, max_help,
+            reward_config, ask_threshold = config_for_target(task_obj, policy, setup, frozen, net, max_help,
                                                              target_success, confidence, predictor, pick_thresholds,
                                                              selection)
         if reward_config is None:
@@ -188,7 +132,7 @@ def evaluate(
     runs = []
     for r in range(repeats):
         chooser = make_helper(helper, p, eps, m, n, net, reward_config or 0, ask_threshold)
-        ex = make_expert(expert, expert_eps, seed + r, task)
+        ex = make_expert(expert, expert_eps, seed + r, task_obj)
         ex = None if expert == "shortest-path" else ex  # the task's own: the batched engine may answer
         who: list = []
         per_episode = run_helper(
@@ -216,4 +160,4 @@ def evaluate(
     Console().print(table)
 
 
-__all__ = ["HELP_METRICS", "HELPERS", "evaluate", "make_expert", "make_helper"]
+__all__ = ["evaluate"]

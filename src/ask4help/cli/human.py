@@ -9,82 +9,13 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import (AGENT_HELP, MAX_SEED, TASK_HELP, default_policy_path, load_agent_or_default,
-                                 load_policy_or_default, path_arg)
+from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg
 from ask4help.errors import Ask4HelpError
-from ask4help.shipped import record_path
-from ask4help.tasks import Task, get_task
+from ask4help.cli.common import resolve_task
 
 human_app = typer.Typer(help="A person as the expert: a local web page for trials, and their report.",
                         no_args_is_help=True, rich_markup_mode=None)
 app.add_typer(human_app, name="human")
-
-
-def load_ask4help(task: Task, agent: Path | None, policy: Path | None, success_predictor: Path | None,
-                  reward_config: int | None, max_help: float | None, target_success: float | None = None,
-                  confidence: float | None = None) -> dict:
-    """The frozen agent and the Ask4Help policy at one reward configuration (``--reward-config``, or
-    the calibrated one for ``--max-help`` / ``--target-success``), as ``ask4help evaluate --helper
-    ask4help`` loads them."""
-    from ask4help.cli.evaluate import config_for_target
-
-    frozen, agent_path = load_agent_or_default(task, agent)
-    predictor = None
-    if success_predictor is not None:
-        from ask4help.help.success_predictor import load_success_predictor
-
-        predictor = load_success_predictor(success_predictor, task.name, frozen.belief_size)
-    net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
-    n = len(setup.rewards.fail_costs)
-    given = [f for f, v in (("--reward-config", reward_config), ("--max-help", max_help),
-                            ("--target-success", target_success)) if v is not None]
-    if len(given) > 1:
-        raise Ask4HelpError(f"give one of --reward-config, --max-help and --target-success, not {' and '.join(given)}")
-    if max_help is not None or target_success is not None:
-        # the page deploys a configuration's sampled decisions (its trials record the configuration)
-        reward_config, _ = config_for_target(task.name, policy, setup, frozen, net, max_help, target_success,
-                                             confidence, predictor)
-    if reward_config is None:
-        raise Ask4HelpError(f"give --reward-config I (0..{n - 1}), --max-help F or --target-success S")
-    if not 0 <= reward_config < n:
-        raise Ask4HelpError(f"--reward-config {reward_config} out of range; expected 0..{n - 1}")
-    return {"agent": frozen, "agent_path": agent_path, "policy": net, "setup": setup, "predictor": predictor,
-            "reward_config": reward_config, "policy_path": record_path(policy or default_policy_path(task))}
-
-
-def study_episodes(task: Task, split: str, n: int, seed: int) -> tuple[list, list[dict]]:
-    """``n`` episodes of ``split`` (spread over the fixed list, so over its scenes; or drawn by
-    seed) and how to find each again."""
-    from ask4help.cli.sweep import spread
-
-    task.check_split(split)
-    if task.has_fixed_episodes(split):
-        full = task.episodes(split)
-        idx = spread(list(range(len(full))), n)
-        return [full[i] for i in idx], [{"list_index": i} for i in idx]
-    seeds = task.episodes(split, n, seed)
-    return seeds, [{"seed": s} for s in seeds]
-
-
-def build_study(task: str, split: str, agent, policy, success_predictor, reward_config, max_help, episodes: int,
-                seed: int, step_delay: float, target_success: float | None = None, confidence: float | None = None):
-    from ask4help.agents.base import weights_checksum
-    from ask4help.human.keys import action_keys
-    from ask4help.human.session import Study
-
-    task_obj = get_task(task)
-    chosen, refs = study_episodes(task_obj, split, episodes, seed)
-    env = task_obj.env(split, 0)
-    names, keys = action_keys(env)
-    env.close()
-    loaded = load_ask4help(task_obj, agent, policy, success_predictor, reward_config, max_help, target_success,
-                           confidence)
-    return Study(task=task_obj, split=split, episodes=chosen, episode_refs=refs, setup=loaded["setup"],
-                 agent=loaded["agent"], agent_path=loaded["agent_path"], agent_checksum=weights_checksum(loaded["agent"]),
-                 policy=loaded["policy"], policy_path=loaded["policy_path"],
-                 policy_checksum=weights_checksum(loaded["policy"]), reward_config=loaded["reward_config"],
-                 action_names=names, keys=keys, max_help=max_help, success_predictor=loaded["predictor"], seed=seed,
-                 step_delay=step_delay)
 
 
 @human_app.command("serve")
@@ -124,7 +55,9 @@ def serve(
     except ImportError:
         raise Ask4HelpError("ask4help human serve needs the web stack: pip install 'ask4help[human]' "
                             "(make test / make demo install it from requirements-lock.txt)") from None
-    study = build_study(task, split, agent, policy, success_predictor, reward_config, max_help, episodes, seed,
+    from ask4help.human.study import build_study
+
+    study = build_study(resolve_task(task), split, agent, policy, success_predictor, reward_config, max_help, episodes, seed,
                         step_delay, target_success, confidence)
 
     from ask4help.human.app import create_app
@@ -171,4 +104,4 @@ def report(
     typer.echo(render_table(result))
 
 
-__all__ = ["build_study", "human_app", "load_ask4help", "study_episodes"]
+__all__ = ["human_app"]

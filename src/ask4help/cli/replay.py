@@ -7,50 +7,10 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, load_agent_or_default, path_arg
+from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg
+from ask4help.help.loading import load_agent_or_default
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
-from ask4help.tasks import get_task
-
-
-def write_helper_replays(out: Path, task_obj, split: str, helper: str, frozen, agent_path: str, net, setup,
-                         predictor, reward_config: int, episodes: list, seed: int, make_helper_fn, make_expert_fn,
-                         title: str) -> list[dict]:
-    """GIFs of ``episodes`` (episode k with help-loop seed ``seed + k``, as ``human serve`` plays
-    them), ``index.html`` and ``replays.json`` in ``out``."""
-    from ask4help.evaluation.replay import write_replays
-    from ask4help.evaluation.stepper import EpisodeStepper
-
-    def stepper(k):
-        return EpisodeStepper(task_obj, setup, frozen, make_helper_fn(), make_expert_fn(seed + k), split, episodes[k],
-                              seed + k, reward_config, predictor)
-
-    about = {"task": task_obj.name, "split": split, "helper": helper, "agent": agent_path, "seed": seed,
-             "reward_config": reward_config if helper == "ask4help" else None}
-    return write_replays(out, episodes, stepper, title, about)
-
-
-DEMO_REPLAYS = 3
-DEMO_TARGET = 0.9  # the replays' deployment: --target-success 0.9 (calibrated, confidence 0.9)
-
-
-def demo_replays(out: Path, task: str = "objectnav", episodes: int = DEMO_REPLAYS) -> Path:
-    """``ask4help demo``'s replays: the task's shipped policy at the calibrated configuration for
-    ``--target-success 0.9`` on ``episodes`` val episodes spread over the scenes, in ``out``."""
-    from ask4help.cli.evaluate import make_expert
-    from ask4help.cli.human import load_ask4help, study_episodes
-    from ask4help.evaluation.helpers import Ask4HelpHelper
-    from ask4help.outputs import check_output_dir
-
-    task_obj = get_task(task)
-    check_output_dir(out)
-    loaded = load_ask4help(task_obj, None, None, None, None, None, target_success=DEMO_TARGET)
-    chosen, _ = study_episodes(task_obj, "val", episodes, 0)
-    config = loaded["reward_config"]
-    write_helper_replays(out, task_obj, "val", "ask4help", loaded["agent"], loaded["agent_path"], loaded["policy"],
-                         loaded["setup"], None, config, chosen, 0, lambda: Ask4HelpHelper(loaded["policy"], config),
-                         lambda s: make_expert("shortest-path", None, s, task_obj.name),
-                         f"ask4help (reward configuration {config}, --target-success {DEMO_TARGET}) on {task_obj.name}/val")
-    return out / "index.html"
+from ask4help.cli.common import resolve_task
 
 
 @app.command("replay")
@@ -74,17 +34,19 @@ def replay(
     out: Path = typer.Option(..., parser=path_arg, help="Output directory (GIFs, index.html, replays.json)."),
 ) -> None:
     """Write one GIF per episode (egocentric view and map, the expert's steps framed red) and an index.html."""
-    from ask4help.cli.evaluate import HELPERS, make_expert, make_helper
-    from ask4help.cli.human import load_ask4help, study_episodes
+    from ask4help.evaluation.deploy import load_ask4help
+    from ask4help.evaluation.episodes import study_episodes
+    from ask4help.evaluation.helpers import HELPERS, make_expert, make_helper
+    from ask4help.evaluation.replay import write_helper_replays
     from ask4help.help.train import HelpSetup
     from ask4help.outputs import check_output_dir
 
     if helper not in HELPERS:
         raise UnknownChoiceError("helper", helper, HELPERS)
-    task_obj = get_task(task)
+    task_obj = resolve_task(task)
     chosen, _ = study_episodes(task_obj, split, episodes, seed)
     make_helper(helper, p, eps, m, n, None, 0) if helper != "ask4help" else None  # flags checked before the work
-    make_expert(expert, expert_eps, seed, task_obj.name)
+    make_expert(expert, expert_eps, seed, task_obj)
     if helper != "ask4help" and (reward_config is not None or max_help is not None):
         raise Ask4HelpError("--reward-config and --max-help are for --helper ask4help")
     check_output_dir(out)
@@ -97,10 +59,10 @@ def replay(
         net, setup, predictor, config = None, HelpSetup(task=task_obj.name), None, 0
     rows = write_helper_replays(out, task_obj, split, helper, frozen, agent_path, net, setup, predictor, config, chosen,
                                 seed, lambda: make_helper(helper, p, eps, m, n, net, config),
-                                lambda s: make_expert(expert, expert_eps, s, task_obj.name),
+                                lambda s: make_expert(expert, expert_eps, s, task_obj),
                                 f"{helper} on {task_obj.name}/{split}")
     ok = sum(r["success"] for r in rows)
     typer.echo(f"wrote {len(rows)} replays ({ok:.0f} successes) and {out}/index.html")
 
 
-__all__ = ["demo_replays", "replay", "write_helper_replays"]
+__all__ = ["replay"]

@@ -13,15 +13,15 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import (AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, default_policy_path, load_agent_or_default, load_policy_or_default,
-                                 path_arg)
+from ask4help.cli.common import AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, path_arg
+from ask4help.help.loading import default_policy_path, load_agent_or_default, load_policy_or_default
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.outputs import check_output_dir, check_output_file, write_text_atomic
 from ask4help.shipped import record_path
-from ask4help.tasks import get_task
+from ask4help.cli.common import resolve_task
 from ask4help.evaluation.calibration import CALIBRATION_EPISODES, calibrate, calibration_path
 from ask4help.evaluation.operating_points import DEFAULT_THRESHOLDS
-from ask4help.evaluation.episodes import select_episodes
+from ask4help.evaluation.episodes import select_episodes, spread
 from ask4help.evaluation.report import findings, read_results, write_report, write_results
 from ask4help.config import DEMO_SWEEP, SweepConfig
 from ask4help.evaluation.sweep import (
@@ -33,16 +33,6 @@ from ask4help.evaluation.sweep import (
 )
 
 
-def spread(episodes, n: int | None):
-    """``n`` episodes spread evenly over the list (so over every scene), or all."""
-    if n is None or n >= len(episodes):
-        return list(episodes)
-    if n < 1:
-        raise Ask4HelpError(f"--episodes must be at least 1, got {n}")
-    step = len(episodes) / n
-    return [episodes[int(k * step)] for k in range(n)]
-
-
 def _split_episodes(task, split: str, episodes: int | None, seed: int):
     """A sweep's episodes of ``split``: ``episodes`` spread over its fixed list, or drawn by seed."""
     if task.has_fixed_episodes(split):
@@ -52,7 +42,7 @@ def _split_episodes(task, split: str, episodes: int | None, seed: int):
 
 def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predictor_policy, success_predictor,
            budget_policy, title: str, workers: int = 1, ablation_policies=()) -> dict:
-    task_ref, task_obj = task, get_task(task)
+    task_ref, task_obj = task, resolve_task(task)
     task_obj.check_split(split)
     for other in cfg.deploy_splits:
         if other not in task_obj.splits:
@@ -62,12 +52,12 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
     check_output_dir(out)  # before the work: a sweep can take half an hour
     task = task_obj.name
     frozen, agent_path = load_agent_or_default(task_obj, agent)
-    net, setup, _ = load_policy_or_default(task, policy, frozen)
+    net, setup, _ = load_policy_or_default(resolve_task(task), policy, frozen)
     chosen = _split_episodes(task_obj, split, episodes, cfg.seed)
     from ask4help.evaluation.calibration import load_calibration
 
     inputs = SweepInputs(setup=setup, agent=frozen, policy=net, episodes=chosen, split=split,
-                         calibration=load_calibration(policy or default_policy_path(task),
+                         calibration=load_calibration(policy or default_policy_path(resolve_task(task)),
                                                       len(setup.rewards.fail_costs)))
     for other in cfg.deploy_splits:
         inputs.deploy_episodes[other] = _split_episodes(task_obj, other, episodes, cfg.seed)
@@ -80,10 +70,10 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
         if success_predictor is None:
             raise Ask4HelpError("--predictor-policy needs --success-predictor FILE")
         pred = load_success_predictor(success_predictor, task, frozen.belief_size)
-        net_p, setup_p, _ = load_policy_or_default(task, predictor_policy, frozen, pred)
+        net_p, setup_p, _ = load_policy_or_default(resolve_task(task), predictor_policy, frozen, pred)
         inputs.ablations.append(Ablation(describe_inputs(setup_p), net_p, setup_p, pred))
     for path in ablation_policies:
-        net_a, setup_a, meta_a = load_policy_or_default(task, path, frozen)
+        net_a, setup_a, meta_a = load_policy_or_default(resolve_task(task), path, frozen)
         start = (meta_a.get("extra") or {}).get("init_from") or ""
         tuned = f", fine-tuned from {Path(start.removeprefix('shipped:')).stem}" if start else ""
         inputs.ablations.append(Ablation(describe_inputs(setup_a) + tuned, net_a, setup_a))
@@ -91,7 +81,7 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
     if len(set(labels)) < len(labels):
         raise Ask4HelpError(f"two ablation policies read the same inputs ({', '.join(labels)}): give each once")
     if budget_policy is not None:
-        inputs.budget_policy, inputs.budget_setup, _ = load_policy_or_default(task, budget_policy, frozen)
+        inputs.budget_policy, inputs.budget_setup, _ = load_policy_or_default(resolve_task(task), budget_policy, frozen)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=Console(stderr=True), transient=False) as bar:
         job = bar.add_task(title, total=count_points(inputs, cfg))
@@ -104,14 +94,14 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
         results = run_sweep(inputs, cfg, workers=workers)
     from ask4help.runs import SweepRun, run_to_dict
 
-    run = SweepRun(task=task_ref, split=split, agent=agent_path, policy=record_path(policy or default_policy_path(task)),
+    run = SweepRun(task=task_ref, split=split, agent=agent_path, policy=record_path(policy or default_policy_path(resolve_task(task))),
                    sweep=cfg, episodes=episodes, predictor_policy=record_path(predictor_policy),
                    success_predictor=record_path(success_predictor), budget_policy=record_path(budget_policy),
                    ablation_policies=tuple(record_path(p) for p in ablation_policies))
     meta = {"task": task, "split": split, "agent": agent_path,
             "policy": run.policy, "episodes": len(chosen), "repeats": cfg.repeats,
             "seed": cfg.seed, "fail_costs": [round(c, 3) for c in setup.rewards.fail_costs],
-            "plot_metrics": list(task_obj.plot_metrics)}
+            "plot_metrics": list(task_obj.report.plot_metrics)}
     write_results(out, results, {**meta, "run": run_to_dict(run)})
     write_report(out, results, meta, findings(results), inputs.calibration)
     return results
@@ -180,7 +170,7 @@ def sweep(
 
     resolve_selection(selection, pick_thresholds)
 
-    known = get_task(task).splits  # (an unknown split gets its own error below)
+    known = resolve_task(task).splits  # (an unknown split gets its own error below)
     for s in (split, *(deploy_on or ())):
         evaluation_engine(task, engine, None, s if s in known else None)  # a bad --engine fails before the minutes
     cfg = replace(grids[grid], repeats=repeats, seed=seed, agent_noise=agent_noise, engine=engine,
@@ -189,12 +179,12 @@ def sweep(
                   deploy_splits=tuple(dict.fromkeys(deploy_on or ())))
     results = _sweep(task, split, agent, policy, out, cfg, episodes, predictor_policy, success_predictor,
                      budget_policy, "sweep", workers, ablation_policy or ())
-    _print_points(results, list(get_task(task).plot_metrics))
+    _print_points(results, list(resolve_task(task).report.plot_metrics))
     typer.echo(f"wrote {out}/results.json, results.csv, the plots and report.md")
 
 
 def _ships_policy(name: str) -> bool:
-    path = default_policy_path(get_task(name))
+    path = default_policy_path(resolve_task(name))
     return path is not None and path.is_file()
 
 
@@ -204,7 +194,7 @@ def demo(
                                               "policy]; repeatable, each into OUT/<task>/."),
     out: Path = typer.Option(Path("ask4help-demo"), parser=path_arg, help="Output directory."),
     episodes: int = typer.Option(None, min=1, help="Val episodes per task, spread over its scenes [default: the "
-                                                   "task's demo size, Task.demo_episodes]."),
+                                                   "task's demo size, ReportSpec.demo_episodes]."),
     repeats: int = typer.Option(DEMO_SWEEP.repeats, min=1, max=1000, help="Repeats per point."),
     workers: int = typer.Option(None, min=1, max=256, help="Processes evaluating points in parallel (same results "
                                                            "as 1) [default: the CPU cores this process may use, "
@@ -214,11 +204,11 @@ def demo(
     checkpoints (OUT/<task>/: results, plots, report.md; 8 Ask4Help configurations spread over the
     frontier of the policy's calibration) and a few replays (GIFs) of the shipped policy at
     --target-success 0.9."""
-    from ask4help.cli.replay import demo_replays
+    from ask4help.evaluation.replay import demo_replays
     from ask4help.tasks import builtin_task_names
 
     shipping = [name for name in builtin_task_names() if _ships_policy(name)]
-    tasks = [get_task(name) for name in dict.fromkeys(task or shipping)]
+    tasks = [resolve_task(name) for name in dict.fromkeys(task or shipping)]
     for t in tasks:  # every task is checked before the first one runs for minutes
         if not _ships_policy(t.name):
             raise Ask4HelpError(f"task {t.name!r} ships no Ask4Help policy to demo; expected one of "
@@ -228,10 +218,10 @@ def demo(
     workers = workers or min(8, len(os.sched_getaffinity(0)))
     for t in tasks:
         where = out / t.name
-        results = _sweep(t.name, "val", None, None, where, _demo_grid(t, cfg), episodes or t.demo_episodes, None,
+        results = _sweep(t.name, "val", None, None, where, _demo_grid(t, cfg), episodes or t.report.demo_episodes, None,
                          None, None, f"demo {t.name}", workers)
-        _print_points(results, list(t.plot_metrics))
-        index = demo_replays(where / "replays", t.name)
+        _print_points(results, list(t.report.plot_metrics))
+        index = demo_replays(where / "replays", t)
         typer.echo(f"wrote {where}/results.json, results.csv, the plots, report.md, and replays in {index}")
 
 
@@ -240,7 +230,7 @@ def _demo_grid(task, cfg: SweepConfig) -> SweepConfig:
     calibrated frontier (calib or train-ask scenes, never val) when it has a calibration, else the grid's own."""
     from ask4help.evaluation.calibration import load_calibration, spread_configs
 
-    calibration = load_calibration(default_policy_path(task))
+    calibration = load_calibration(default_policy_path(resolve_task(task)))
     if calibration is None:
         return cfg
     return replace(cfg, reward_configs=spread_configs(calibration, len(cfg.reward_configs)))
@@ -319,20 +309,20 @@ def calibrate_cmd(
     else:
         chosen = DEFAULT_THRESHOLDS if thresholds else ()
     path = check_output_file(calibration_path(policy), "--policy")  # beside the policy, before the work
-    task = get_task(task).name
+    task = resolve_task(task).name
     split = calibration_split(task, split)
     resolved = evaluation_engine(task, engine, None, split)  # refuses what it cannot run, first
     if oracle:
         from ask4help.evaluation.oracle import require_state_io
 
         require_state_io(task, split)  # before the hours of work, not after them
-    frozen, _ = load_agent_or_default(task, agent)
+    frozen, _ = load_agent_or_default(resolve_task(task), agent)
     predictor = None
     if success_predictor is not None:
         from ask4help.help.success_predictor import load_success_predictor
 
         predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
-    net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
+    net, setup, _ = load_policy_or_default(resolve_task(task), policy, frozen, predictor)
     from ask4help.agents.base import weights_checksum
     from ask4help.evaluation.calibration import calibration_episodes, calibration_oracle, check_extendable, load_calibration
     from ask4help.evaluation.executor import make_executor

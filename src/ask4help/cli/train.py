@@ -142,7 +142,7 @@ def train_cmd(
 ) -> None:
     """Train the Ask4Help policy (DD-PPO under torchrun) on train-ask scenes; the agent stays frozen."""
     from ask4help.runs import HelpRun
-    from ask4help.tasks import get_task
+    from ask4help.cli.common import resolve_task
 
     if reward_configs is not None and reward_configs not in REWARD_MODES:
         raise UnknownChoiceError("--reward-configs", reward_configs, REWARD_MODES)
@@ -189,7 +189,7 @@ def train_cmd(
                                     "leave it out to continue the run as it was started")
         task = saved.task
     task = task or "objectnav"
-    task_obj = get_task(task)  # validates the task (a name or module:attribute, recorded as given)
+    task_obj = resolve_task(task)  # validates the task (a name or module:attribute, recorded as given)
     if engine is not None:
         task_obj.check_engine(engine)
     # the run directory is checked and locked before anything is loaded or trained
@@ -234,18 +234,18 @@ def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_ad
              r_step_ask=None):
     """``(HelpRun, frozen agent, success predictor)`` for a new run, from its flags."""
     from ask4help.agents.base import weights_checksum
-    from ask4help.cli.common import load_agent_or_default
+    from ask4help.help.loading import load_agent_or_default
     from ask4help.help.success_predictor import load_success_predictor
     from ask4help.help.train import HelpSetup
     from ask4help.runs import HelpRun
     from ask4help.shipped import record_path
-    from ask4help.tasks import get_task
+    from ask4help.cli.common import resolve_task
 
-    task_obj = get_task(task)
+    task_obj = resolve_task(task)
     name = task_obj.name
     if per_config_adv_norm:
         ppo = replace(ppo, adv_norm_key="reward_config")
-    frozen, agent_path = load_agent_or_default(task, agent)
+    frozen, agent_path = load_agent_or_default(resolve_task(task), agent)
     predictor = None
     if success_predictor is not None:
         predictor = load_success_predictor(success_predictor, name, frozen.belief_size)
@@ -267,18 +267,18 @@ def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_ad
 def _resumed_inputs(resume: Path, run, agent: Path | None, success_predictor: Path | None):
     """``(run, frozen agent, success predictor)`` of a resumed run: the files it records (or the
     ones given), checked by weights checksum."""
-    from ask4help.cli.common import load_agent_or_default
+    from ask4help.help.loading import load_agent_or_default
     from ask4help.help.success_predictor import load_success_predictor
-    from ask4help.tasks import get_task
+    from ask4help.cli.common import resolve_task
 
     agent_file = _resumed_file(resume, run.agent, agent, "frozen agent", "--agent")
-    frozen, _ = load_agent_or_default(run.task, agent_file)
+    frozen, _ = load_agent_or_default(resolve_task(run.task), agent_file)
     _check_checksum(resume, run.agent_checksum, frozen, "agent", "--agent")
     predictor = None
     if run.setup.policy.success_prob_repeat > 0:
         sp_file = _resumed_file(resume, run.success_predictor, success_predictor, "success predictor",
                                 "--success-predictor")
-        predictor = load_success_predictor(sp_file, get_task(run.task).name, frozen.belief_size)
+        predictor = load_success_predictor(sp_file, resolve_task(run.task).name, frozen.belief_size)
         _check_checksum(resume, run.success_predictor_checksum, predictor, "success predictor", "--success-predictor")
     elif success_predictor is not None:
         raise Ask4HelpError(f"--resume {resume}: the run reads no success predictor; leave out --success-predictor")

@@ -85,7 +85,7 @@ def train_agent_cmd(
     from ask4help.errors import Ask4HelpError, UnknownChoiceError
     from ask4help.runs import AgentRun
     from ask4help.shipped import record_path
-    from ask4help.tasks import get_task
+    from ask4help.cli.common import resolve_task
 
     if algo not in ("ppo", "dagger"):
         raise Ask4HelpError(f"--algo {algo!r}: expected ppo or dagger")
@@ -111,7 +111,7 @@ def train_agent_cmd(
         raise Ask4HelpError("--init-from starts a new run; --resume continues one: give one of them")
     run_dir = run_directory(out, resume, overwrite, "train-agent")
     if resume is None:
-        task_obj = get_task(task or "objectnav")
+        task_obj = resolve_task(task or "objectnav")
         if engine is not None:
             task_obj.check_engine(engine)
         ppo = new_ppo_config(AGENT_DEFAULTS, steps, envs, seed, checkpoint_every)
@@ -125,10 +125,10 @@ def train_agent_cmd(
             if shown is not None}
         run, meta = resumed_run(resume, AgentRun, task, steps, envs, seed, checkpoint_every, given)
         command = meta.get("command") or command_line()
-    get_task(run.task)  # validates the task (a name or module:attribute, recorded as given)
+    task_obj = resolve_task(run.task)  # validates the task (a name or module:attribute, recorded as given)
     lock = lock_run_directory(run_dir, resume is not None, overwrite)
     try:
-        stats = train_agent(run, run_dir, resume=resume, progress=progress, command=command)
+        stats = train_agent(run, task_obj, run_dir, resume=resume, progress=progress, command=command)
     finally:
         if lock is not None:
             lock.release()
@@ -142,17 +142,19 @@ def _train_dagger(task: str, out: Path | None, overwrite: bool, progress: bool, 
     from dataclasses import replace
 
     from ask4help.agents.dagger import DAggerConfig, check_dagger_task, train_agent_dagger
-    from ask4help.tasks import get_task
+    from ask4help.cli.common import resolve_task
 
-    check_dagger_task(task)
+    task_obj = resolve_task(task)
+    check_dagger_task(task_obj)
     if given["teacher"] is not None:
-        get_task(task).check_teacher(given["teacher"])  # an unknown one is refused before --out is touched
+        task_obj.check_teacher(given["teacher"])  # an unknown one is refused before --out is touched
     run_dir = run_directory(out, None, overwrite, "train-agent")
-    defaults = get_task(task).dagger or DAggerConfig()  # the task's own DAgger defaults, if it has them
+    defaults = task_obj.agent.dagger or DAggerConfig()  # the task's own DAgger defaults, if it has them
     cfg = replace(defaults, **{k: v for k, v in given.items() if v is not None})
     lock = lock_run_directory(run_dir, False, overwrite)
     try:
-        stats = train_agent_dagger(task, run_dir, cfg, command=command_line(), progress=progress, init_from=init_from)
+        stats = train_agent_dagger(task_obj, run_dir, cfg, command=command_line(), progress=progress,
+                                   init_from=init_from, task_ref=task)
     finally:
         if lock is not None:
             lock.release()

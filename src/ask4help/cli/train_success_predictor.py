@@ -49,18 +49,19 @@ def train_success_predictor_cmd(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a summary."),
 ) -> None:
     """Train the success predictor (P(episode succeeds) from the frozen agent's beliefs)."""
-    from ask4help.agents.registry import default_agent_path, load_agent
+    from ask4help.agents.registry import load_agent
     from ask4help.evaluation.success_predictor import train_success_predictor
+    from ask4help.help.loading import default_agent_path
     from ask4help.help.success_predictor import save_success_predictor
-    from ask4help.tasks import get_task
+    from ask4help.cli.common import resolve_task
 
-    task_obj = get_task(task)
+    task_obj = resolve_task(task)
     task = task_obj.name
     if out is None:
         raise Ask4HelpError("train-success-predictor needs --out FILE.safetensors")
     check_output_file(out)  # before the collection and training, not after
     if agent is None:
-        agent = default_agent_path(task)
+        agent = default_agent_path(task_obj)
         if agent is None or not agent.exists():
             raise Ask4HelpError(f"no shipped agent for task {task!r} ({agent}); pass --agent PATH "
                                 "(train one with `ask4help train-agent`)")
@@ -69,7 +70,7 @@ def train_success_predictor_cmd(
     cfg = dataclasses.replace(DEFAULTS, balance_classes=balance, **changes)
 
     probe = task_obj.env("train-ask")
-    frozen = load_agent(agent, task, probe)
+    frozen = load_agent(agent, task_obj, probe)
     probe.close()
     model, report = train_success_predictor(frozen, task, cfg, log=lambda s: typer.echo(s, err=True))
     command = "ask4help " + " ".join(shlex.quote(a) for a in sys.argv[1:])

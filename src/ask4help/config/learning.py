@@ -262,7 +262,7 @@ AGENT_PPO = PPOConfig(
 @dataclass(frozen=True)
 class DAggerConfig:
     """Every DAgger default (``agents/dagger.py``). Step counts are env steps summed over all envs.
-    A task may carry its own (``Task.dagger``); these are the rearrangement agent's (shipped)."""
+    A task may carry its own (``AgentSpec.dagger``); these are the rearrangement agent's (shipped)."""
 
     total_steps: PosInt = 400_000
     num_envs: PosInt = 16
@@ -277,7 +277,7 @@ class DAggerConfig:
     seed: Seed = 0
     checkpoint_every: NonNegInt = 25_000  # env steps; 0 = only the final model
     torch_threads: NonNegInt = 1
-    teacher: str = "expert"  # who labels the states: the task's expert, or one of its Task.teachers
+    teacher: str = "expert"  # who labels the states: the task's expert, or one of its AgentSpec.teachers
     replay_rollouts: PosInt = 1  # each update trains on the newest rollout and the ones before it, this many in all
     shift_pixels: NonNegInt = 0  # augmentation: each image frame of a minibatch moved by up to this many pixels
 

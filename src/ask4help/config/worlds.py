@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Annotated
 
 from pydantic import Field
@@ -58,6 +58,13 @@ class ObjectNavConfig:
     max_steps: PosInt = 150
     view_size: Annotated[int, Field(ge=3)] = 7  # MiniGrid's egocentric view (odd, >= 3)
 
+    @classmethod
+    def tiny(cls) -> ObjectNavConfig:
+        """One 4x4 room, one target object, 30 steps (``objectnav-tiny``): PPO learns it in about a minute."""
+        base = cls()
+        scene = SceneConfig(size=6, max_rooms=1, furniture_per_room=(0, 0), categories_per_scene=1)
+        return replace(base, scene=scene, max_steps=30, splits=replace(base.splits, min_start_distance=1))
+
 
 # --------------------------------------------------------------------------- 3D ObjectNav task (MiniWorld)
 @dataclass(frozen=True)
@@ -100,6 +107,15 @@ class ObjectNav3DConfig:
     reward: NavRewardConfig = field(default_factory=NavRewardConfig)
     max_steps: PosInt = 150
 
+    @classmethod
+    def tiny(cls) -> ObjectNav3DConfig:
+        """One empty 3 m x 3 m room with one target object, 40 steps, a few scenes (``objectnav3d-tiny``)."""
+        house = House3DConfig(width=6, depth=6, min_room=6, max_rooms=1, furniture_per_room=(0, 0),
+                              categories_per_scene=1)
+        splits = SplitConfig(n_train=8, n_val=2, n_test=2, n_calib=2, episodes_per_scene=5, episode_seed=13,
+                             min_start_distance=2)
+        return replace(cls(), house=house, splits=splits, max_steps=40)
+
 
 # --------------------------------------------------------------------------- rearrangement task
 @dataclass(frozen=True)
@@ -137,4 +153,9 @@ class RearrangementConfig:
     # energy of a misplaced pickupable: 0.5 + 0.5 * min(d / barrier, 1), d the L1 cell distance to its goal
     energy_barrier: PosFloat = 4.0
 
-
+    @classmethod
+    def tiny(cls) -> RearrangementConfig:
+        """One empty 4x4 room, two pickupables and one openable, one change per episode, 60 steps
+        (``rearrangement-tiny``)."""
+        return replace(cls(), room=RoomConfig(size=6, furniture=(0, 0), pickupables=2, openables=1),
+                       max_steps=60, max_changed=1)

@@ -4,7 +4,7 @@ A batched engine holds every env of a run as rows of arrays and steps them all a
 is :class:`~ask4help.envs.objectnav.batched.BatchedObjectNav`, objectnav3d's
 :class:`~ask4help.envs.objectnav3d.batched.BatchedObjectNav3D`, both on :class:`PoseTableEngine`,
 rearrangement's :class:`~ask4help.envs.rearrangement.batched.BatchedRearrangement`). A task offers one through
-``Task.make_batched_engine``; the help loop and training then run with no Python per env step.
+``Task.engine`` (an ``EngineSpec``); the help loop and training then run with no Python per env step.
 Everything is a NumPy array over the ``num_envs`` envs.
 """
 

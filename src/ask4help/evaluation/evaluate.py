@@ -42,13 +42,13 @@ def evaluation_engine(task_name: str, engine: str = "auto", expert: Expert | Non
     """The help loop an evaluation runs on: ``batched`` or ``reference``. ``auto``: batched where the
     task has a batched engine, ``expert`` is None (the task's own expert) and the episodes of
     ``split`` are the task's fixed ones, or reset seeds that the task's engine plays
-    (``Task.engine_plays_seeds``; other tasks' drawn episodes are reset seeds of per-env envs)."""
+    (``EngineSpec.plays_seeds``; other tasks' drawn episodes are reset seeds of per-env envs)."""
     if engine not in EVAL_ENGINES:
         raise UnknownChoiceError("--engine", engine, EVAL_ENGINES)
     task = get_task(task_name)
-    has_engine = task.make_batched_engine is not None
+    has_engine = task.engine is not None
     # the engine plays the split's episodes: its fixed ones, or reset seeds where the engine takes them
-    fixed = split is None or task.has_fixed_episodes(split) or (has_engine and task.engine_plays_seeds)
+    fixed = split is None or task.has_fixed_episodes(split) or (has_engine and task.engine.plays_seeds)
     if engine == "auto":
         return "batched" if has_engine and expert is None and fixed else "reference"
     if engine in ("batched", "cached"):

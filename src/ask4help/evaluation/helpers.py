@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ask4help.errors import InvalidValueError
+from ask4help.errors import Ask4HelpError, InvalidValueError, UnknownChoiceError
 from ask4help.help.loop import AGENT, EXPERT
 
 
@@ -145,3 +145,44 @@ def ask4help_at(policy, label) -> Ask4HelpHelper:
 
     i, t = parse_point(label)
     return Ask4HelpHelper(policy, i, ask_threshold=t)
+
+
+# --------------------------------------------------------------------------- by name, as the commands give them
+HELPERS = ("ask4help", "none", "expert", "nh", "mc", "mn")
+EXPERTS = ("shortest-path", "corrupted")  # the task's own expert (ObjectNav's: shortest paths), or CE-eps
+
+
+def make_helper(name: str, p, eps, m, n, policy, reward_config, ask_threshold: float | None = None) -> Helper:
+    """The helper ``name`` (:data:`HELPERS`) with its flags' values (None where not given)."""
+    def need(flag, value):
+        if value is None:
+            raise Ask4HelpError(f"--helper {name} needs {flag}")
+        return value
+
+    if name == "none":
+        return NoHelp()
+    if name == "expert":
+        return ExpertOnly()
+    if name == "nh":
+        return NaiveHelper(need("--p", p))
+    if name == "mc":
+        return ModelConfusion(need("--eps", eps))
+    if name == "mn":
+        return HeuristicMN(need("--m", m), need("--n", n))
+    if name == "ask4help":
+        return Ask4HelpHelper(policy, reward_config, ask_threshold=ask_threshold)
+    raise UnknownChoiceError("helper", name, HELPERS)
+
+
+def make_expert(name: str, eps: float | None, seed: int, task):
+    """The expert ``name`` of the :class:`ask4help.Task` ``task``: its own (``shortest-path``), or CE-eps
+    (``corrupted``, with ``eps``)."""
+    if name == "shortest-path":
+        if eps is not None:
+            raise Ask4HelpError("--expert-eps needs --expert corrupted")
+        return task.make_expert()
+    if name == "corrupted":
+        if eps is None:
+            raise Ask4HelpError("--expert corrupted needs --expert-eps F (e.g. 0.2)")
+        return task.corrupted_expert(eps, seed=seed)
+    raise UnknownChoiceError("expert", name, EXPERTS)

@@ -96,4 +96,43 @@ def index_html(rows: list[dict], title: str) -> str:
             "</p>\n" + "\n".join(cells) + "\n")
 
 
-__all__ = ["FRAME_MS", "TILE", "frame_of", "gif_bytes", "index_html", "play_recorded", "with_progress", "write_replays"]
+def write_helper_replays(out: Path, task_obj, split: str, helper: str, frozen, agent_path: str, net, setup,
+                         predictor, reward_config: int, episodes: list, seed: int, make_helper_fn, make_expert_fn,
+                         title: str) -> list[dict]:
+    """GIFs of ``episodes`` (episode k with help-loop seed ``seed + k``, as ``human serve`` plays
+    them), ``index.html`` and ``replays.json`` in ``out``."""
+    def stepper(k):
+        return EpisodeStepper(task_obj, setup, frozen, make_helper_fn(), make_expert_fn(seed + k), split, episodes[k],
+                              seed + k, reward_config, predictor)
+
+    about = {"task": task_obj.name, "split": split, "helper": helper, "agent": agent_path, "seed": seed,
+             "reward_config": reward_config if helper == "ask4help" else None}
+    return write_replays(out, episodes, stepper, title, about)
+
+
+DEMO_REPLAYS = 3
+DEMO_TARGET = 0.9  # the replays' deployment: --target-success 0.9 (calibrated, confidence 0.9)
+
+
+def demo_replays(out: Path, task, episodes: int = DEMO_REPLAYS) -> Path:
+    """``ask4help demo``'s replays: the task's shipped policy at the calibrated configuration for
+    ``--target-success 0.9`` on ``episodes`` val episodes spread over the scenes, in ``out``."""
+    from ask4help.evaluation.deploy import load_ask4help
+    from ask4help.evaluation.episodes import study_episodes
+    from ask4help.evaluation.helpers import Ask4HelpHelper, make_expert
+    from ask4help.outputs import check_output_dir
+
+    task_obj = task
+    check_output_dir(out)
+    loaded = load_ask4help(task_obj, None, None, None, None, None, target_success=DEMO_TARGET)
+    chosen, _ = study_episodes(task_obj, "val", episodes, 0)
+    config = loaded["reward_config"]
+    write_helper_replays(out, task_obj, "val", "ask4help", loaded["agent"], loaded["agent_path"], loaded["policy"],
+                         loaded["setup"], None, config, chosen, 0, lambda: Ask4HelpHelper(loaded["policy"], config),
+                         lambda s: make_expert("shortest-path", None, s, task_obj),
+                         f"ask4help (reward configuration {config}, --target-success {DEMO_TARGET}) on {task_obj.name}/val")
+    return out / "index.html"
+
+
+__all__ = ["DEMO_REPLAYS", "DEMO_TARGET", "FRAME_MS", "TILE", "demo_replays", "frame_of", "gif_bytes", "index_html",
+           "play_recorded", "with_progress", "write_helper_replays", "write_replays"]

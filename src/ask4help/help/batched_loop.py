@@ -2,7 +2,7 @@
 
 :class:`BatchedHelpVectorEnv` is :class:`~ask4help.help.loop.HelpVectorEnv` (same observation and
 action spaces, rewards, done flags, infos and exact-resume state) for a task that offers a
-:class:`~ask4help.envs.batched_engine.BatchedEngine` (``Task.make_batched_engine``), with no
+:class:`~ask4help.envs.batched_engine.BatchedEngine` (``Task.engine``), with no
 Python per env in a step (other than what an engine's expert does in the envs that ask it):
 
 * the frozen agent runs once for the batch (as in ``HelpVectorEnv``);

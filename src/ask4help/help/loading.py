@@ -6,7 +6,7 @@ from pathlib import Path
 
 from ask4help.agents.base import FrozenAgent, weights_checksum
 from ask4help.checkpoint import load_checkpoint
-from ask4help.errors import CheckpointError
+from ask4help.errors import Ask4HelpError, CheckpointError
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.train import POLICY_KIND, TRAIN_SPLIT, HelpSetup, make_help_env, setup_from_meta
 
@@ -32,3 +32,51 @@ def load_help_policy(path: str | Path, task: str, agent: FrozenAgent, success_pr
         raise CheckpointError(f"policy {path} does not fit ({' '.join(str(e).split())[:200]})") from None
     policy.eval().requires_grad_(False)
     return policy, setup, meta
+
+
+def default_policy_path(task) -> Path | None:
+    """Where the :class:`ask4help.Task` ``task``'s shipped Ask4Help policy lives (None when it names none;
+    the file may be missing)."""
+    from ask4help.shipped import shipped_checkpoint
+
+    name = task.report.shipped.get("policy")
+    return shipped_checkpoint(name) if name else None
+
+
+def default_agent_path(task) -> Path | None:
+    """Where ``task``'s shipped agent checkpoint lives (None when it names none; the file may be missing)."""
+    from ask4help.shipped import shipped_checkpoint
+
+    name = task.report.shipped.get("agent")
+    return shipped_checkpoint(name) if name else None
+
+
+def load_agent_or_default(task, path: Path | None, allow_random: bool = False):
+    """``(frozen agent, path used as recorded in metadata)`` for the :class:`ask4help.Task` ``task``:
+    ``path`` is a checkpoint of the task's built-in agent or ``module:attribute``; the shipped agent
+    when None. With ``allow_random`` (the expert-only helper never executes the agent's actions) a
+    missing shipped agent falls back to an untrained one."""
+    from ask4help.agents.base import freeze
+    from ask4help.agents.registry import load_agent
+    from ask4help.shipped import record_path
+
+    env = task.env("val")
+    if path is None:
+        path = default_agent_path(task)
+        if path is None or not path.exists():
+            if allow_random and task.agent is not None:
+                return freeze(task.new_agent(env)), "untrained"
+            raise Ask4HelpError(f"no shipped agent for task {task.name!r}; pass --agent PATH (see ask4help "
+                                "train-agent) or --agent module:attribute")
+    return load_agent(path, task, env), record_path(path)
+
+
+def load_policy_or_default(task, path: Path | None, agent: FrozenAgent, success_predictor=None):
+    """``(policy, setup, meta)``: the Ask4Help checkpoint ``path`` made for ``task`` and ``agent``, or the
+    task's shipped one when None."""
+    if path is None:
+        path = default_policy_path(task)
+        if path is None or not path.exists():
+            raise Ask4HelpError(f"no shipped Ask4Help policy for task {task.name!r}; pass --policy PATH "
+                                "(see ask4help train)")
+    return load_help_policy(path, task.name, agent, success_predictor)

@@ -34,7 +34,7 @@ from ask4help.envs.objectnav.episodes import Episode, sample_episode, tables_for
 from ask4help.envs.objectnav.pose_tables import END, PoseTables, compute_pose_tables
 from ask4help.envs.objectnav.scenes import Scene, split_scene_ids
 from ask4help.errors import UnknownChoiceError
-from ask4help.tasks import spl as spl_metric
+from ask4help.envs.metrics import spl as spl_metric
 
 NUM_ACTIONS = 4
 

@@ -36,7 +36,7 @@ from ask4help.envs.objectnav3d.pose_graph import END, PoseGraph
 from ask4help.envs.objectnav3d.scenes import load_house, scene_graph, split_scene_ids
 from ask4help.envs.objectnav3d.world import HouseWorld
 from ask4help.errors import UnknownChoiceError
-from ask4help.tasks import spl as spl_metric
+from ask4help.envs.metrics import spl as spl_metric
 
 NUM_ACTIONS = 4
 
