@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench browser gl clean-venv
+.PHONY: demo test docs bench browser gl clean-venv
 
 $(STAMP): requirements-lock.txt pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (Python 3.11 is required)"; exit 2; }
@@ -44,6 +44,11 @@ gl:
 TEST_WORKERS ?= 2
 test: $(STAMP) browser gl
 	$(BIN)/python -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile
+
+# The docs site (MkDocs + Material, docs/ and mkdocs.yml) into site/; strict: a broken link, a page missing
+# from the nav or a bad API reference fails it. tests/test_docs.py runs the same strict build in `make test`.
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict
 
 bench: $(STAMP) gl
 	$(BIN)/pip install --quiet stable-baselines3==2.9.2
