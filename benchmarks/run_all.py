@@ -1,4 +1,4 @@
-"""Run every benchmark and print their tables (copy them into BENCHMARKS.md). The learning-per-second
+"""Run every benchmark and print their tables (copy them into docs/benchmarks.md). The learning-per-second
 sweep (`sweep_help_ppo.py`, ~15 minutes on one core) runs on its own."""
 
 import bench_engine

@@ -17,7 +17,7 @@ same success: how far selection alone could bring the ratio. Optional variants, 
 before training for it: ``--cap K`` (the expert acts at most K steps per episode) and
 ``--sticky K`` (once asked, the expert keeps acting for K steps).
 
-Run (the committed numbers in README.md, "Why the low end stays above 1.5x"):
+Run (the committed numbers in docs/findings/oracle-gap.md):
 
     python benchmarks/where_help_goes.py --split val --workers 2 --json benchmarks/results/where_help_goes_val.json \\
         4@0.881 0@0.881 10@0.982 0@0.731 2@0.731 9@0.953

@@ -3,7 +3,7 @@
 Ask4Help needs nothing of an agent but this: given a batch of observations, its recurrent state
 and episode-start flags, return its action logits, its new recurrent state and its *beliefs*
 (the recurrent hidden state that the Ask4Help policy reads). Wrap your own torch model in a thin
-adapter (see the README) and every helper, the help loop and Ask4Help training work with it.
+adapter (see docs/tutorial.md) and every helper, the help loop and Ask4Help training work with it.
 """
 
 from __future__ import annotations
@@ -17,12 +17,27 @@ from torch import nn
 
 @dataclass
 class AgentStep:
+    """What a frozen agent returns for one step of a batch.
+
+    Attributes:
+        logits: (B, A) action logits.
+        state: the new recurrent state (agent-defined shape, batch on dim 1).
+        beliefs: (B, belief_size), the input the Ask4Help policy reads.
+    """
+
     logits: torch.Tensor  # (B, A) action logits
     state: torch.Tensor  # the new recurrent state, agent-defined shape with batch on dim 1
     beliefs: torch.Tensor  # (B, belief_size), the input Ask4Help reads
 
 
 class FrozenAgent(nn.Module, ABC):
+    """A pretrained recurrent agent that Ask4Help reads and never trains.
+
+    Attributes:
+        num_actions: the size of its discrete action space (checked against the env's).
+        belief_size: the width of the beliefs its ``step`` returns.
+    """
+
     num_actions: int
     belief_size: int
 

@@ -27,6 +27,9 @@ from ask4help.errors import Ask4HelpError
 
 
 class RecurrentPPOAgent(FrozenAgent):
+    """An sb3-contrib ``RecurrentPPO`` model (or its policy) as a frozen agent: its own actor path
+    gives the action distribution, the actor LSTM's last-layer hidden state the beliefs."""
+
     def __init__(self, model):
         super().__init__()
         from gymnasium import spaces
