@@ -228,6 +228,13 @@ def run_block(lines: list[str], run_cli, cwd: Path, agent: Path | None) -> None:
         assert code == 0, (line, argv, err[-2000:])
 
 
+@pytest.fixture(autouse=True)
+def _torch_gru(monkeypatch):
+    """The pure-torch GRU: at tiny size a first build of the compiled kernel (tests/test_gru_kernel.py
+    checks it) would be most of these tests' time."""
+    monkeypatch.setenv("ASK4HELP_GRU_KERNEL", "python")
+
+
 @pytest.fixture
 def tiny_agent(tmp_path_factory, run_cli):
     """A frozen objectnav-tiny agent trained for a few hundred frames: the quickstart's shipped
