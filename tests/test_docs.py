@@ -122,6 +122,15 @@ def test_the_docs_site_builds_strict(tmp_path):
     assert "ask4help train" in cli_page and "--target-success" in cli_page
 
 
+def test_the_readme_is_short_and_the_pages_undated():
+    """The README stays an entry point (at most 300 lines); no hand-written page carries a date (the
+    generated sweep reports do: they record when they ran)."""
+    assert len((ROOT / "README.md").read_text().splitlines()) <= 300
+    dated = [f"{p.relative_to(ROOT)}:{i}" for p in doc_files() if p.name != "report.md"
+             for i, line in enumerate(p.read_text().splitlines(), 1) if re.search(r"\b20\d\d-\d\d-\d\d\b", line)]
+    assert not dated, dated
+
+
 def test_every_command_in_the_docs_exists_with_its_flags():
     """Each `ask4help CMD --flag` line of a shell block in the README or the docs names a command the
     CLI has and only flags that command accepts (read from the typer app, as `--help` prints them)."""
