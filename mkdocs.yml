@@ -41,7 +41,7 @@ plugins:
       default_handler: python
       handlers:
         python:
-          paths: [src, src/ask4help]  # ask4help.agents has no __init__.py: griffe reads it as the namespace package `agents`
+          paths: [src]
           options:
             docstring_style: google
             show_source: false
