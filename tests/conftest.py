@@ -1,4 +1,10 @@
+"""Fixtures shared by the tests; the toy envs, policies and small helpers are in ``toy_envs.py``.
+
+A test that trains, serves (a web server, a browser) or renders (MiniWorld frames, GIFs) is marked
+``@pytest.mark.slow``: ``make test-fast`` (``-m "not slow"``) leaves it out, ``make test`` runs it."""
+
 import os
+from pathlib import Path
 
 import pytest
 import torch
@@ -26,33 +32,15 @@ def run_cli(capsys):
 
 @pytest.fixture(scope="session")
 def engineless_task():
-    """The name of a registered task without a batched engine (every built-in task has one): a
-    corridor walked to its right end, for the refusals of ``--engine batched``."""
-    import gymnasium as gym
-    import numpy as np
+    """The name of a registered task without a batched engine (every built-in task has one), nor
+    ``get_state``: the corridor of ``toy_envs`` (``BareCorridor``), for the refusals of ``--engine
+    batched`` and of the oracle."""
+    from toy_envs import BareCorridor, WalkRight
 
-    from ask4help.experts.base import Expert
     from ask4help.tasks import Task, register_task
 
-    class Corridor(gym.Env):
-        observation_space = gym.spaces.Box(0, 4, (1,), dtype=np.float32)
-        action_space = gym.spaces.Discrete(2)
-
-        def reset(self, *, seed=None, options=None):
-            super().reset(seed=seed)
-            self.x = 0
-            return np.zeros(1, dtype=np.float32), {}
-
-        def step(self, action):
-            self.x += 1 if int(action) == 1 else 0
-            done = self.x >= 4
-            return np.array([self.x], dtype=np.float32), float(done), done, False, {}
-
-    class GoRight(Expert):
-        def act(self, env) -> int:
-            return 1
-
-    register_task(Task(name="corridor-no-engine", make_env=lambda split, seed: Corridor(), make_expert=GoRight))
+    register_task(Task(name="corridor-no-engine", make_env=lambda split, seed: BareCorridor(),
+                       make_expert=WalkRight))
     return "corridor-no-engine"
 
 
@@ -66,3 +54,38 @@ def seedless_engine_task():
 
     register_task(replace(get_task("rearrangement-tiny"), name="rearrangement-tiny-no-seeds", engine_plays_seeds=False))
     return "rearrangement-tiny-no-seeds"
+
+
+@pytest.fixture
+def agent_file(tmp_path):
+    """``agent_file(task="objectnav-tiny", agent=None) -> Path``: an agent checkpoint of ``task`` in
+    ``tmp_path``, as ``train-agent`` writes one; of ``agent``, or else of the untrained agent of seed 0."""
+    from toy_envs import untrained_agent
+
+    from ask4help.agents.registry import AGENT_KIND
+    from ask4help.checkpoint import observation_spec, save_checkpoint
+    from ask4help.config import AgentConfig, to_dict
+    from ask4help.tasks import get_task
+
+    def write(task_name: str = "objectnav-tiny", agent=None) -> Path:
+        task = get_task(task_name)
+        env = task.env("train-ask")
+        agent = untrained_agent(task_name) if agent is None else agent
+        path = tmp_path / f"agent_{task_name}.safetensors"
+        save_checkpoint(path, agent.state_dict(), {
+            "kind": AGENT_KIND, "task": task.name, "observation_spec": observation_spec(env.observation_space),
+            "model_config": to_dict(AgentConfig())})
+        return path
+
+    return write
+
+
+@pytest.fixture(scope="module")
+def shipped_objectnav():
+    """``(agent, policy, setup)``: ObjectNav's shipped agent, its shipped Ask4Help policy and the
+    policy's help setup (built once per test module)."""
+    from ask4help.cli.common import load_agent_or_default, load_policy_or_default
+
+    agent = load_agent_or_default("objectnav", None)[0]
+    policy, setup, _ = load_policy_or_default("objectnav", None, agent, None)
+    return agent, policy, setup

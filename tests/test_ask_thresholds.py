@@ -24,15 +24,6 @@ from ask4help.help.train import make_help_env
 from ask4help.shipped import shipped_checkpoint
 
 
-@pytest.fixture(scope="module")
-def shipped():
-    from ask4help.cli.common import load_agent_or_default, load_policy_or_default
-
-    agent = load_agent_or_default("objectnav", None)[0]
-    policy, setup, _ = load_policy_or_default("objectnav", None, agent, None)
-    return agent, policy, setup
-
-
 def test_labels_round_trip_and_refuse_what_is_not_one():
     assert point_label(13) == 13 and parse_point(13) == (13, None)
     assert point_label(13, 0.88) == "13@0.88" and parse_point("13@0.88") == (13, 0.88)
@@ -46,8 +37,8 @@ def test_labels_round_trip_and_refuse_what_is_not_one():
         point_label(0, 1.0)
 
 
-def test_the_helper_asks_exactly_where_p_expert_is_above_the_threshold(shipped):
-    agent, policy, setup = shipped
+def test_the_helper_asks_exactly_where_p_expert_is_above_the_threshold(shipped_objectnav):
+    agent, policy, setup = shipped_objectnav
     loop = make_help_env(setup, agent, "train-ask", 6, fixed_reward_config=13,
                          episodes=calibration_episodes("objectnav", 12, 0, "train-ask"), engine="batched")
     helper = H.Ask4HelpHelper(policy, 13, ask_threshold=0.05)
@@ -67,9 +58,9 @@ def test_the_helper_asks_exactly_where_p_expert_is_above_the_threshold(shipped):
     assert seen == {0, 1}
 
 
-def test_lowering_the_threshold_asks_more_and_succeeds_more(shipped):
+def test_lowering_the_threshold_asks_more_and_succeeds_more(shipped_objectnav):
     """The dial's direction on the shipped policy (train-ask): configuration 13 at 0.98, 0.5, 0.02."""
-    agent, policy, setup = shipped
+    agent, policy, setup = shipped_objectnav
     episodes = calibration_episodes("objectnav", 60, 0, "train-ask")
     got = [aggregate(run_helper(setup, agent, H.Ask4HelpHelper(policy, 13, ask_threshold=t), episodes, "train-ask",
                                 reward_config=13)) for t in (0.98, 0.5, 0.02)]
@@ -119,8 +110,8 @@ def test_the_resampled_check_names_operating_points():
     assert plain["missed_on_split"] == 0.0 and plain["measured_configs"] == 1
 
 
-def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, run_cli, shipped):
-    agent, policy, setup = shipped
+def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, run_cli, shipped_objectnav):
+    agent, policy, setup = shipped_objectnav
     # the CLI: a thresholded calibration beside a copy of the policy
     pol = tmp_path / "policy.safetensors"
     shutil.copy(shipped_checkpoint("ask4help_objectnav.safetensors"), pol)

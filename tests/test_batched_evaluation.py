@@ -9,9 +9,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-import torch
+from toy_envs import untrained_agent
 
-from ask4help.agents.base import freeze
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
@@ -19,15 +18,6 @@ from ask4help.evaluation.evaluate import evaluation_engine, run_helper
 from ask4help.help.batched_loop import BatchedHelpVectorEnv
 from ask4help.help.train import HelpSetup
 from ask4help.tasks import get_task
-
-
-@pytest.fixture(scope="module")
-def shipped():
-    from ask4help.cli.common import load_agent_or_default, load_policy_or_default
-
-    agent = load_agent_or_default("objectnav", None)[0]
-    policy, setup, _ = load_policy_or_default("objectnav", None, agent, None)
-    return agent, policy, setup
 
 
 def _both(setup, agent, make_helper, episodes, split="val", **kw):
@@ -55,8 +45,8 @@ HELPERS = {
 
 @pytest.mark.parametrize("noise", ["batch", "episode"])
 @pytest.mark.parametrize("name", [*HELPERS, "ask4help", "ask4help-budget"])
-def test_objectnav_val_rows_and_who_records_equal_the_reference(shipped, name, noise):
-    agent, policy, setup = shipped
+def test_objectnav_val_rows_and_who_records_equal_the_reference(shipped_objectnav, name, noise):
+    agent, policy, setup = shipped_objectnav
     episodes = select_episodes(get_task("objectnav"), "val", limit=36)
     if name.startswith("ask4help"):
         make = lambda: H.Ask4HelpHelper(policy, 13)  # noqa: E731
@@ -75,10 +65,10 @@ def test_objectnav_val_rows_and_who_records_equal_the_reference(shipped, name, n
         assert max(r["episode_length"] for r in fast) <= 30
 
 
-def test_episode_noise_does_not_depend_on_the_batch(shipped):
+def test_episode_noise_does_not_depend_on_the_batch(shipped_objectnav):
     """Under episode noise the agent alone gives each episode the same draws at any batch size, on
     the batched engine as on the reference loop."""
-    agent, _, setup = shipped
+    agent, _, setup = shipped_objectnav
     episodes = select_episodes(get_task("objectnav"), "val", limit=20)
     rows = [run_helper(setup, agent, H.NoHelp(), episodes, "val", num_envs=n, seed=1, agent_noise="episode")
             for n in (1, 6, 20)]
@@ -90,8 +80,7 @@ def test_episode_noise_does_not_depend_on_the_batch(shipped):
 def test_rearrangement_tiny_rows_equal_the_reference_under_episode_noise(split):
     """On the fixed val list and on reset seeds drawn from train-ask (the engine plays them)."""
     task = get_task("rearrangement-tiny")
-    torch.manual_seed(0)
-    agent = freeze(task.new_agent(task.env("val")))
+    agent = untrained_agent(task.name)
     episodes = select_episodes(task, split, limit=10)
     assert evaluation_engine(task.name, split=split) == "batched"
     out = _both(HelpSetup(task=task.name), agent, lambda: H.NaiveHelper(0.3), episodes, split=split, num_envs=4,
@@ -117,9 +106,9 @@ def test_engine_choice_and_refusals(engineless_task):
         evaluation_engine("objectnav", "fast")
 
 
-def test_tapes_outlast_the_engines_step_limit(shipped):
+def test_tapes_outlast_the_engines_step_limit(shipped_objectnav):
     """An episode longer than the tapes were drawn for goes on with the same stream."""
-    agent, _, setup = shipped
+    agent, _, setup = shipped_objectnav
     task = get_task("objectnav")
     episodes = select_episodes(task, "val", limit=4)
     ref_rows = run_helper(setup, agent, H.NoHelp(), episodes, "val", num_envs=4, seed=0, agent_noise="episode",
@@ -155,10 +144,10 @@ def test_objectnav3d_rows_equal_the_reference_on_fixed_episodes_and_reset_seeds(
     assert 0 < sum(r["expert_proportion"] for r in fast)  # the policy asked: both loops answered alike
 
 
-def test_cached_engine_is_the_batched_engine_but_for_rare_rounding(shipped):
+def test_cached_engine_is_the_batched_engine_but_for_rare_rounding(shipped_objectnav):
     """--engine cached looks the agent's encoder features up: the rows are the batched engine's but
     where float rounding flips a sampled action (measured: 36 of 36 val episodes identical here)."""
-    agent, policy, setup = shipped
+    agent, policy, setup = shipped_objectnav
     episodes = select_episodes(get_task("objectnav"), "val", limit=36)
     rows = {engine: run_helper(setup, agent, H.Ask4HelpHelper(policy, 13), episodes, "val", num_envs=6, seed=3,
                                reward_config=13, agent_noise="episode", engine=engine)
@@ -167,8 +156,7 @@ def test_cached_engine_is_the_batched_engine_but_for_rare_rounding(shipped):
     assert same >= 30, same
     assert evaluation_engine("objectnav", "cached") == "cached"
     task = get_task("rearrangement-tiny")
-    torch.manual_seed(0)
-    tiny = freeze(task.new_agent(task.env("val")))
+    tiny = untrained_agent(task.name)
     with pytest.raises(Ask4HelpError, match="--engine cached: task 'rearrangement-tiny'.*names no observations"):
         run_helper(HelpSetup(task=task.name), tiny, H.NoHelp(), select_episodes(task, "val", limit=2), "val",
                    engine="cached")

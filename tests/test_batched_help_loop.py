@@ -11,8 +11,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from toy_envs import killed_copy, same_weights, untrained_agent
 
-from ask4help.agents.base import freeze
 from ask4help.checkpoint import load_checkpoint
 from ask4help.config import AskRewardConfig, HelpLoopConfig, PPOConfig
 from ask4help.envs.objectnav.batched import BatchedObjectNav
@@ -23,11 +23,6 @@ from ask4help.help.success_predictor import load_success_predictor
 from ask4help.help.train import HelpSetup, help_policy_trainer, make_help_env
 from ask4help.shipped import shipped_checkpoint
 from ask4help.tasks import get_task
-
-
-def _untrained_agent(task):
-    torch.manual_seed(0)
-    return freeze(task.new_agent(task.env("val")))
 
 
 def _shipped_agent(task: str = "objectnav"):
@@ -75,7 +70,7 @@ def test_tiny_training_episodes_step_for_step():
     """objectnav-tiny's train-ask, episodes drawn by each env as in training; an untrained agent
     (nearly uniform actions: wrong Ends and time-outs), graded scaled rewards, time and action inputs."""
     task = get_task("objectnav-tiny")
-    agent = _untrained_agent(task)
+    agent = untrained_agent(task.name)
     setup = HelpSetup(task=task.name)
     ref = make_help_env(setup, agent, "train-ask", 8, task=task)
     fast = make_help_env(setup, agent, "train-ask", 8, task=task, engine="batched")
@@ -117,7 +112,7 @@ def test_rearrangement_tiny_training_episodes_step_for_step():
     time-outs, objects moved about), the expert asked at random (its memory depends on where it was
     asked), the task's own metrics (fixed_strict, misplaced, energy) in the infos."""
     task = get_task("rearrangement-tiny")
-    agent = _untrained_agent(task)
+    agent = untrained_agent(task.name)
     setup = HelpSetup(task=task.name)
     ref = make_help_env(setup, agent, "train-ask", 8, task=task)
     fast = make_help_env(setup, agent, "train-ask", 8, task=task, engine="batched")
@@ -142,7 +137,7 @@ def test_rearrangement_val_slice_with_budget_step_limit_and_dense_term():
 
 def test_state_round_trips_through_json():
     task = get_task("objectnav-tiny")
-    agent = _untrained_agent(task)
+    agent = untrained_agent(task.name)
     setup = HelpSetup(task=task.name, loop=HelpLoopConfig(budget=3))
 
     def loop():
@@ -167,7 +162,7 @@ def test_state_round_trips_through_json():
 def _train_on_both_engines(task_name: str, updates: int):
     """``(weights, stats)`` of the same PPO run over the reference loop and over the batched loop."""
     task = get_task(task_name)
-    agent = _untrained_agent(task)
+    agent = untrained_agent(task.name)
     setup = HelpSetup(task=task.name)
     cfg = PPOConfig(total_steps=updates * 8 * 32, num_envs=8, num_steps=32, num_minibatches=2, update_epochs=2,
                     lr=1e-3, checkpoint_every=0, log_every=0, seed=4, torch_threads=1)
@@ -186,7 +181,7 @@ def test_training_on_either_engine_gives_the_same_weights():
     weights after several updates."""
     weights, stats = _train_on_both_engines("objectnav-tiny", 3)
     assert stats[0] == stats[1] and stats[0]["episode/count"] > 20
-    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+    assert same_weights(weights[0], weights[1])
 
 
 def test_rearrangement_training_on_either_engine_gives_the_same_weights():
@@ -194,12 +189,12 @@ def test_rearrangement_training_on_either_engine_gives_the_same_weights():
     assert stats[0].keys() == stats[1].keys() and "episode/fixed_strict" in stats[0], sorted(stats[0])
     assert all(v == stats[1][k] or (v != v and stats[1][k] != stats[1][k]) for k, v in stats[0].items())
     assert stats[0]["episode/count"] > 10
-    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+    assert same_weights(weights[0], weights[1])
 
 
 def test_refusals():
     task = get_task("objectnav-tiny")
-    agent = _untrained_agent(task)
+    agent = untrained_agent(task.name)
     engine = BatchedObjectNav.drawn("train-ask", 2, task.config)
     with pytest.raises(Ask4HelpError, match="unknown agent noise 'step'; expected one of: batch, episode"):
         BatchedHelpVectorEnv(engine, agent, agent_noise="step")
@@ -219,25 +214,11 @@ def test_refusals():
         loop.step(np.array([0, 2]))
 
 
-def _agent_file(tmp_path, name: str = "objectnav-tiny"):
-    from ask4help.agents.registry import AGENT_KIND
-    from ask4help.checkpoint import observation_spec, save_checkpoint
-    from ask4help.config import AgentConfig, to_dict
-
-    task = get_task(name)
-    env = task.env("train-ask")
-    path = tmp_path / f"agent_{name}.safetensors"
-    save_checkpoint(path, _untrained_agent(task).state_dict(), {
-        "kind": AGENT_KIND, "task": task.name,
-        "observation_spec": observation_spec(env.observation_space), "model_config": to_dict(AgentConfig())})
-    return path
-
-
-def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, run_cli):
+def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, run_cli, agent_file):
     """`ask4help train` runs on the batched engine by default, with the agent's feature cache, and
     records both; with --no-feature-cache it gives the very model of --engine reference; a resume
     continues on the run's engine and refuses another, and likewise for the cache."""
-    agent = _agent_file(tmp_path)
+    agent = agent_file()
     base = ("train", "--task", "objectnav-tiny", "--agent", str(agent), "--steps", "1024", "--envs", "8",
             "--checkpoint-every", "512", "--no-progress")
     models = {}
@@ -248,16 +229,16 @@ def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, 
         assert run["engine"] == ("reference" if name == "reference" else "batched")
         assert run["feature_cache"] == (name != "no-cache")
         models[name] = load_checkpoint(tmp_path / name / "model.safetensors")[0]
-    assert all(torch.equal(models["no-cache"][k], models["reference"][k]) for k in models["reference"])
+    assert same_weights(models["no-cache"], models["reference"])
     code, _, err = run_cli("train", "--resume", str(tmp_path / "default"), "--engine", "reference", "--no-progress")
     assert code == 2 and "--engine reference (the run's engine: batched)" in err and len(err.strip().splitlines()) == 1
     code, _, err = run_cli("train", "--resume", str(tmp_path / "default"), "--no-feature-cache", "--no-progress")
     assert code == 2 and "--feature-cache off (the run's feature_cache: True)" in err, err
 
 
-def test_train_cli_seq_len_is_recorded_and_a_resume_keeps_it(tmp_path, run_cli):
+def test_train_cli_seq_len_is_recorded_and_a_resume_keeps_it(tmp_path, run_cli, agent_file):
     """`--seq-len` goes into the run's PPO config; a resume that names another is refused."""
-    agent = _agent_file(tmp_path)
+    agent = agent_file()
     run = tmp_path / "chunks"
     code, _, err = run_cli("train", "--task", "objectnav-tiny", "--agent", str(agent), "--steps", "1024", "--envs", "8",
                            "--seq-len", "16", "--no-progress", "--out", str(run))
@@ -267,35 +248,21 @@ def test_train_cli_seq_len_is_recorded_and_a_resume_keeps_it(tmp_path, run_cli):
     assert code == 2 and "--seq-len 8" in err and len(err.strip().splitlines()) == 1, err
 
 
-def cut_after(full, cut, step: int):
-    """A copy of run directory ``full`` as if killed after its checkpoint at ``step``: the later
-    checkpoints and the model removed."""
-    import shutil
-
-    shutil.copytree(full, cut)
-    for d in (cut / "checkpoints").iterdir():
-        if int(d.name[5:]) > step:
-            shutil.rmtree(d)
-    (cut / "model.safetensors").unlink()
-    return cut
-
-
-def test_train_cli_rearrangement_runs_batched_by_default_and_resumes_exactly(tmp_path, run_cli):
+def test_train_cli_rearrangement_runs_batched_by_default_and_resumes_exactly(tmp_path, run_cli, agent_file):
     """`ask4help train --task rearrangement-tiny` runs on the batched engine, records it, and a run
     killed after its first checkpoint resumes (engine state, expert memory and all) to the very
     weights of the uninterrupted run."""
-    agent = _agent_file(tmp_path, "rearrangement-tiny")
+    agent = agent_file("rearrangement-tiny")
     full = tmp_path / "full"
     code, _, err = run_cli("train", "--task", "rearrangement-tiny", "--agent", str(agent), "--steps", "512",
                            "--envs", "4", "--checkpoint-every", "256", "--no-progress", "--out", str(full))
     assert code == 0, err
     config = json.loads((full / "config.json").read_text())
     assert config["run"]["extra"]["run"]["engine"] == "batched"
-    cut = cut_after(full, tmp_path / "cut", 256)
+    cut = killed_copy(full, tmp_path / "cut", 256)
     code, _, err = run_cli("train", "--resume", str(cut), "--no-progress")
     assert code == 0, err
-    a, b = load_checkpoint(full / "model.safetensors")[0], load_checkpoint(cut / "model.safetensors")[0]
-    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert same_weights(full / "model.safetensors", cut / "model.safetensors")
 
 
 @pytest.mark.parametrize("task, args, message", [
@@ -317,8 +284,8 @@ def test_train_cli_device_cuda_without_cuda_is_one_line(run_cli, tmp_path):
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA here: --device cuda is checked for its error above")
-def test_train_cli_device_cuda_trains_where_present(run_cli, tmp_path):
-    agent = _agent_file(tmp_path)
+def test_train_cli_device_cuda_trains_where_present(run_cli, tmp_path, agent_file):
+    agent = agent_file()
     code, _, err = run_cli("train", "--task", "objectnav-tiny", "--agent", str(agent), "--out", str(tmp_path / "gpu"),
                            "--steps", "512", "--envs", "8", "--device", "cuda", "--no-progress")
     assert code == 0, err

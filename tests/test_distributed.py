@@ -20,7 +20,7 @@ from torch import nn
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec  # noqa: E402
+from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec, policy_weights, same_weights, untrained_agent  # noqa: E402
 
 from ask4help.checkpoint import load_checkpoint  # noqa: E402
 from ask4help.errors import Ask4HelpError, CheckpointError  # noqa: E402
@@ -51,10 +51,6 @@ def _trainer(ctx: DistContext, init_seed: int, out_dir, **over) -> PPOTrainer:
                         run_metadata={"kind": "agent", "task": "toy-memory"})
 
 
-def _weights(tr) -> dict[str, torch.Tensor]:
-    return {k: v.detach().clone() for k, v in tr.policy.state_dict().items()}
-
-
 def _optim(tr) -> dict:
     return {(i, k): v.clone() for i, st in tr.optimizer.state_dict()["state"].items()
             for k, v in st.items()}
@@ -83,7 +79,7 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
     tr = _trainer(ctx, init_seed=100 + r, out_dir=None)
     assert isinstance(tr.collective, TorchDistributed)
     res["env_seed"] = tr.env_seed
-    res["init"] = _weights(tr)
+    res["init"] = policy_weights(tr)
     only0, unused = nn.Parameter(torch.zeros(3)), nn.Parameter(torch.zeros(2))
     params = tr.params + [only0, unused]
     buf = tr.collect_rollout()
@@ -109,7 +105,7 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
     full_dir = tmp / "full" if r == 0 else tmp / "rank1_out"
     full = _trainer(ctx, init_seed=7 + r, out_dir=full_dir)
     res["full_stats"] = full.train(progress=False)
-    res["full_weights"], res["full_optim"] = _weights(full), _optim(full)
+    res["full_weights"], res["full_optim"] = policy_weights(full), _optim(full)
     res["full_window"] = full.window.state()
     full.close()
 
@@ -121,7 +117,7 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
     res["resumed_from"] = str(resumed.resume())
     res["resumed_update"] = resumed.update
     res["resumed_stats"] = resumed.train(progress=False)
-    res["resumed_weights"], res["resumed_optim"] = _weights(resumed), _optim(resumed)
+    res["resumed_weights"], res["resumed_optim"] = policy_weights(resumed), _optim(resumed)
     res["resumed_window"] = resumed.window.state()
     resumed.close()
 
@@ -129,20 +125,20 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
     kl = _trainer(ctx, init_seed=3, out_dir=None, target_kl=1e-4, update_epochs=4,
                   total_steps=2 * BATCH)
     kl.train(progress=False)
-    res["kl_weights"] = _weights(kl)
+    res["kl_weights"] = policy_weights(kl)
     kl.close()
 
     # 4b. overlapped rollouts (each rank forks its own rollout process): uninterrupted against
     #     killed after 3 updates (checkpoint at update 2) and resumed
     ov = _trainer(ctx, init_seed=7 + r, out_dir=tmp / "ov_full" if r == 0 else tmp / "ov_rank1", overlap=True)
-    res["ov_full_stats"], res["ov_full_weights"] = _no_fps(ov.train(progress=False)), _weights(ov)
+    res["ov_full_stats"], res["ov_full_weights"] = _no_fps(ov.train(progress=False)), policy_weights(ov)
     ov.close()
     ov = _trainer(ctx, init_seed=7 + r, out_dir=tmp / "ov_killed", overlap=True)
     ov.train(progress=False, until_update=3)
     ov.close()
     ov = _trainer(ctx, init_seed=999 + r, out_dir=tmp / "ov_killed", overlap=True)
     ov.resume()
-    res["ov_resumed_stats"], res["ov_resumed_weights"] = _no_fps(ov.train(progress=False)), _weights(ov)
+    res["ov_resumed_stats"], res["ov_resumed_weights"] = _no_fps(ov.train(progress=False)), policy_weights(ov)
     ov.close()
 
     # 5. Ask4Help training on the batched engine (the fast path) and on the reference engine
@@ -154,20 +150,18 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
 
 def _help_run(ctx: DistContext, engine: str, task_name: str = "objectnav-tiny") -> dict:
     """A short Ask4Help DD-PPO run on a tiny task (untrained frozen agent) on one engine."""
-    from ask4help.agents.base import freeze
     from ask4help.help.train import HelpSetup, help_policy_trainer
     from ask4help.tasks import get_task
 
     task = get_task(task_name)
-    torch.manual_seed(0)
-    agent = freeze(task.new_agent(task.env("val")))
+    agent = untrained_agent(task_name)
     cfg = _cfg(total_steps=3 * BATCH * 4, num_steps=4 * NUM_STEPS)
     tr = help_policy_trainer(HelpSetup(task=task.name), agent, cfg, None, engine=engine,
                              trainer_factory=lambda *a, **k: make_trainer(ctx, *a, **k))
     first_beliefs = tr.next_obs["beliefs"][:, :4].copy()
     stats = tr.train(progress=False)
     tr.close()
-    return {"weights": _weights(tr), "stats": _no_fps(stats), "first_beliefs": first_beliefs,
+    return {"weights": policy_weights(tr), "stats": _no_fps(stats), "first_beliefs": first_beliefs,
             "loop": type(tr.envs).__name__}
 
 
@@ -236,7 +230,7 @@ def test_advantage_statistics_are_those_of_all_ranks(ddp):
 def test_broadcast_and_per_rank_env_seeds(ddp):
     _, res = ddp
     w0, w1 = res[0]["init"], res[1]["init"]
-    assert all(torch.equal(w0[k], w1[k]) for k in w0)  # built from different seeds
+    assert same_weights(w0, w1)  # built from different seeds
     assert [r["env_seed"] for r in res] == [5, 5 + NUM_ENVS]
 
 
@@ -244,9 +238,8 @@ def test_weights_bit_identical_across_ranks(ddp):
     _, res = ddp
     for key in ("full_weights", "resumed_weights", "kl_weights"):
         a, b = res[0][key], res[1][key]
-        assert all(torch.equal(a[k], b[k]) for k in a), key
-    assert not all(torch.equal(res[0]["full_weights"][k], res[0]["init"][k])
-                   for k in res[0]["init"])  # it trained
+        assert same_weights(a, b), key
+    assert not same_weights(res[0]["full_weights"], res[0]["init"])  # it trained
     assert all(torch.equal(res[0]["full_optim"][k], res[1]["full_optim"][k])
                for k in res[0]["full_optim"])
 
@@ -289,8 +282,7 @@ def test_resume_under_ddp_equals_uninterrupted(ddp):
     for r in res:
         assert Path(r["resumed_from"]).name == f"step_{2 * BATCH:012d}"
         assert r["resumed_update"] == 2
-        assert all(torch.equal(r["full_weights"][k], r["resumed_weights"][k])
-                   for k in r["full_weights"])
+        assert same_weights(r["full_weights"], r["resumed_weights"])
         assert all(torch.equal(r["full_optim"][k], r["resumed_optim"][k]) for k in r["full_optim"])
         assert r["full_window"] == r["resumed_window"]
         assert _no_fps(r["full_stats"]) == _no_fps(r["resumed_stats"])
@@ -299,12 +291,12 @@ def test_resume_under_ddp_equals_uninterrupted(ddp):
 def test_overlapped_rollouts_under_ddp_stay_identical_across_ranks_and_resume_exactly(ddp):
     _, res = ddp
     for r in res:
-        assert all(torch.equal(r["ov_full_weights"][k], r["ov_resumed_weights"][k]) for k in r["ov_full_weights"])
+        assert same_weights(r["ov_full_weights"], r["ov_resumed_weights"])
         assert r["ov_full_stats"] == r["ov_resumed_stats"]
         assert r["ov_full_stats"]["global_step"] == UPDATES * BATCH
     w0, w1 = res[0]["ov_full_weights"], res[1]["ov_full_weights"]
-    assert all(torch.equal(w0[k], w1[k]) for k in w0)
-    assert not all(torch.equal(w0[k], res[0]["full_weights"][k]) for k in w0)  # the lag changes the run
+    assert same_weights(w0, w1)
+    assert not same_weights(w0, res[0]["full_weights"])  # the lag changes the run
 
 
 # --------------------------------------------------------------------------- single process
@@ -316,14 +308,14 @@ def test_help_training_on_the_batched_engine_under_ddp(ddp):
     assert runs[0]["batched"]["loop"] == "BatchedHelpVectorEnv" and runs[0]["reference"]["loop"] == "HelpVectorEnv"
     for engine in ("batched", "reference"):
         w0, w1 = runs[0][engine]["weights"], runs[1][engine]["weights"]
-        assert all(torch.equal(w0[k], w1[k]) for k in w0)
+        assert same_weights(w0, w1)
         assert runs[0][engine]["stats"] == runs[1][engine]["stats"]
         assert runs[0][engine]["stats"]["global_step"] == 3 * BATCH * 4
     # per-rank env seeds: the ranks' first observations differ (other episodes)
     assert not torch.equal(torch.as_tensor(runs[0]["batched"]["first_beliefs"]),
                            torch.as_tensor(runs[1]["batched"]["first_beliefs"]))
     wb, wr = runs[0]["batched"]["weights"], runs[0]["reference"]["weights"]
-    assert all(torch.equal(wb[k], wr[k]) for k in wb)
+    assert same_weights(wb, wr)
     assert runs[0]["batched"]["stats"] == runs[0]["reference"]["stats"]
 
 
@@ -340,10 +332,10 @@ def test_rearrangement_help_training_on_the_batched_engine_under_ddp(ddp):
     assert runs[0]["batched"]["loop"] == "BatchedHelpVectorEnv"
     for engine in ("batched", "reference"):
         w0, w1 = runs[0][engine]["weights"], runs[1][engine]["weights"]
-        assert all(torch.equal(w0[k], w1[k]) for k in w0)
+        assert same_weights(w0, w1)
         assert _same_stats(runs[0][engine]["stats"], runs[1][engine]["stats"])
     wb, wr = runs[0]["batched"]["weights"], runs[0]["reference"]["weights"]
-    assert all(torch.equal(wb[k], wr[k]) for k in wb)
+    assert same_weights(wb, wr)
     assert _same_stats(runs[0]["batched"]["stats"], runs[0]["reference"]["stats"])
     assert "episode/fixed_strict" in runs[0]["batched"]["stats"]
 

@@ -10,7 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-import torch
+from toy_envs import policy_weights, same_weights
 
 from ask4help.agents.train import agent_trainer, make_vector_env
 from ask4help.cli.train_agent import AGENT_DEFAULTS
@@ -62,10 +62,6 @@ def test_steps_equal_the_sync_vector_env(task):
     fast.close()
 
 
-def _weights(trainer):
-    return {k: v.clone() for k, v in trainer.policy.state_dict().items()}
-
-
 def test_training_on_either_engine_gives_the_same_weights():
     cfg = replace(AGENT_DEFAULTS, total_steps=4 * 32 * 3, num_envs=4, num_steps=32, checkpoint_every=0, seed=3)
     out = {}
@@ -73,9 +69,9 @@ def test_training_on_either_engine_gives_the_same_weights():
         trainer = agent_trainer("objectnav-tiny", None, cfg, engine=engine)
         stats = trainer.train(progress=False)
         trainer.close()
-        out[engine] = (_weights(trainer), stats)
+        out[engine] = (policy_weights(trainer), stats)
     (w_r, s_r), (w_f, s_f) = out["reference"], out["batched"]
-    assert w_r.keys() == w_f.keys() and all(torch.equal(w_r[k], w_f[k]) for k in w_r)
+    assert same_weights(w_r, w_f)
     learned = lambda s: {k: v for k, v in s.items() if not k.startswith("perf/")}  # noqa: E731 (timings differ)
     assert learned(s_r) == learned(s_f) and "train/policy_loss" in learned(s_r)
 

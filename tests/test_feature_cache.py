@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from toy_envs import untrained_agent
 
-from ask4help.agents.base import freeze
 from ask4help.agents.feature_cache import EncoderFeatureCache
 from ask4help.envs.objectnav.batched import BatchedObjectNav
 from ask4help.help.batched_loop import BatchedHelpVectorEnv
@@ -18,8 +18,7 @@ from ask4help.tasks import get_task
 
 def _setup(num_envs=8):
     task = get_task("objectnav-tiny")
-    torch.manual_seed(0)
-    agent = freeze(task.new_agent(task.env("val")))
+    agent = untrained_agent(task.name)
     return task, agent, BatchedObjectNav.drawn("train-ask", num_envs, task.config)
 
 
@@ -97,7 +96,6 @@ def test_the_help_loop_with_the_cache_is_the_loop_without_it_beliefs_aside():
 
 def test_no_cache_where_the_engine_does_not_name_its_observations():
     task = get_task("rearrangement-tiny")
-    torch.manual_seed(0)
-    agent = freeze(task.new_agent(task.env("val")))
+    agent = untrained_agent(task.name)
     loop = BatchedHelpVectorEnv(task.batched_engine("train-ask", 2), agent, feature_cache=True)
     assert loop.feature_cache is None  # its objects move: an observation is not a pose and a target

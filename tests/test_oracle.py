@@ -5,59 +5,16 @@ from __future__ import annotations
 
 import json
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from gymnasium import spaces
+from toy_envs import DONE, G, H, RIGHT, STAY, BareCorridor, Corridor, WalkRight
 
 from ask4help import Task
 from ask4help.agents.base import AgentStep, FrozenAgent
 from ask4help.evaluation.oracle import FRACTIONS, frontier, oracle_points, trace_episode
-from ask4help.experts.base import Expert
 from ask4help.help.train import HelpSetup
 from ask4help.config import HelpLoopConfig
-
-G, H = 6, 20  # the goal cell, the step limit
-RIGHT, STAY, DONE = 0, 1, 2
-
-
-class Corridor(gym.Env):
-    """Start at 0; RIGHT moves one cell, DONE ends (success at the goal), H steps at most."""
-
-    def __init__(self):
-        self.max_steps = H
-        self.observation_space = spaces.Dict({"pos": spaces.Box(0, G, (1,), np.float32)})
-        self.action_space = spaces.Discrete(3)
-        self.pos = self.t = 0
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.pos, self.t = 0, 0
-        return self._obs(), {}
-
-    def _obs(self):
-        return {"pos": np.array([self.pos], np.float32)}
-
-    def step(self, a):
-        self.t += 1
-        if a == DONE:
-            return self._obs(), 0.0, True, False, {"success": self.pos == G, "shortest_path_length": G + 1}
-        if a == RIGHT:
-            self.pos = min(self.pos + 1, G)
-        return self._obs(), 0.0, False, self.t >= H, {"success": False} if self.t >= H else {}
-
-    def get_state(self):
-        return {"pos": self.pos, "t": self.t}
-
-    def set_state(self, s):
-        self.pos, self.t = s["pos"], s["t"]
-
-
-class WalkRight(Expert):
-    def act(self, env):
-        return DONE if env.unwrapped.pos == G else RIGHT
-
 
 class Scripted(FrozenAgent):
     """Walks right until cell ``stop`` then calls Done there (``stop=None``: stays forever)."""
@@ -145,18 +102,13 @@ def test_a_task_without_state_is_refused_in_one_line():
     from ask4help.errors import Ask4HelpError
     from ask4help.tasks import get_task
 
-    bare = Task(name="oracle-corridor-nostate", make_env=lambda split, seed: _Bare(), make_expert=WalkRight,
+    bare = Task(name="oracle-corridor-nostate", make_env=lambda split, seed: BareCorridor(), make_expert=WalkRight,
                 splits=("train-ask", "val"))
     get_task(bare)
     with pytest.raises(Ask4HelpError, match="get_state"):
         trace_episode(HelpSetup(task=bare.name, loop=SETUP.loop), Scripted(stop=2), 0, 0, "val")
     with pytest.raises(Ask4HelpError, match="get_state"):
         oracle_points(HelpSetup(task=bare.name, loop=SETUP.loop), Scripted(stop=2), [0, 1], "val")
-
-
-class _Bare(Corridor):
-    get_state = None
-    set_state = None
 
 
 def _play(asks_at: set[int]) -> dict:

@@ -10,12 +10,10 @@ import sys
 from pathlib import Path
 
 import pytest
-import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from test_batched_help_loop import _agent_file, cut_after  # noqa: E402
-from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec  # noqa: E402
+from toy_envs import MemoryEnv, TinyGRUPolicy, killed_copy, make_vec, policy_weights, same_weights  # noqa: E402
 
 from ask4help.checkpoint import load_checkpoint  # noqa: E402
 from ask4help.errors import Ask4HelpError  # noqa: E402
@@ -35,10 +33,6 @@ def _trainer(seed=0, mode="NextStep", out_dir=None, env_fn=None, init_seed=None,
     policy = TinyGRUPolicy({"cue": 4, "last": 2}, 3)
     envs = make_vec(env_fn or (lambda: MemoryEnv(num_cues=3, min_len=3, max_len=6)), cfg.num_envs, mode)
     return PPOTrainer(policy, envs, cfg, out_dir=out_dir, run_metadata={"kind": "agent", "task": "toy-memory"})
-
-
-def _weights(tr):
-    return {k: v.clone() for k, v in tr.policy.state_dict().items()}
 
 
 def test_overlap_learns_memory_task():
@@ -83,9 +77,9 @@ def test_overlap_is_deterministic_and_not_the_sequential_run():
     a, b, s = _trainer(seed=3, **kw), _trainer(seed=3, **kw), _trainer(seed=3, overlap=False, **kw)
     for t in (a, b, s):
         t.train(progress=False)
-    wa, wb, ws = _weights(a), _weights(b), _weights(s)
-    assert all(torch.equal(wa[k], wb[k]) for k in wa)
-    assert not all(torch.equal(wa[k], ws[k]) for k in wa)  # one update of lag changes the run
+    wa, wb, ws = policy_weights(a), policy_weights(b), policy_weights(s)
+    assert same_weights(wa, wb)
+    assert not same_weights(wa, ws)  # one update of lag changes the run
     for t in (a, b, s):
         t.close()
 
@@ -108,8 +102,8 @@ def test_overlap_kill_and_resume_equals_uninterrupted(tmp_path, mode):
     resumed = make(99, tmp_path / "killed")  # other initial weights: they must come from the checkpoint
     assert resumed.resume() == ckpt and resumed.update == 3
     resumed_stats = resumed.train(progress=False)
-    wf, wr = _weights(full), _weights(resumed)
-    assert all(torch.equal(wf[k], wr[k]) for k in wf)
+    wf, wr = policy_weights(full), policy_weights(resumed)
+    assert same_weights(wf, wr)
     assert full.window.state() == resumed.window.state()
     assert {k: v for k, v in full_stats.items() if k != "perf/fps"} == \
            {k: v for k, v in resumed_stats.items() if k != "perf/fps"}
@@ -151,25 +145,24 @@ def test_overlap_on_a_gpu_is_refused():
 
 
 @pytest.mark.parametrize("task", ["objectnav-tiny", "rearrangement-tiny"])
-def test_train_cli_overlap_records_it_and_resumes_exactly(tmp_path, run_cli, task):
+def test_train_cli_overlap_records_it_and_resumes_exactly(tmp_path, run_cli, agent_file, task):
     """`ask4help train --overlap` on the batched help loops (engine state, the frozen agent's
     feature cache and expert memory in the rollout process): recorded in the run, and a run killed
     after its first checkpoint resumes to the very weights of the uninterrupted run; a resume that
     says --no-overlap is refused."""
-    agent = _agent_file(tmp_path, task)
+    agent = agent_file(task)
     full = tmp_path / "full"
     code, _, err = run_cli("train", "--task", task, "--agent", str(agent), "--steps", "1024", "--envs", "4",
                            "--checkpoint-every", "512", "--overlap", "--no-progress", "--out", str(full))
     assert code == 0, err
     assert json.loads((full / "config.json").read_text())["ppo"]["overlap"] is True
-    cut = cut_after(full, tmp_path / "cut", 512)
+    cut = killed_copy(full, tmp_path / "cut", 512)
     code, _, err = run_cli("train", "--resume", str(cut), "--no-overlap", "--no-progress")
     assert code == 2 and "--no-overlap" not in err and "--overlap off (the run's ppo.overlap: True)" in err, err
     assert len(err.strip().splitlines()) == 1, err
     code, _, err = run_cli("train", "--resume", str(cut), "--no-progress")
     assert code == 0, err
-    a, b = load_checkpoint(full / "model.safetensors")[0], load_checkpoint(cut / "model.safetensors")[0]
-    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert same_weights(full / "model.safetensors", cut / "model.safetensors")
 
 
 def test_train_cli_overlap_with_cuda_is_one_line(run_cli, tmp_path):
@@ -206,7 +199,7 @@ def test_train_calls_continue_in_one_rollout_process_and_close_stops_it(tmp_path
     cut.train(progress=False)
     assert cut._rollout_process.proc is proc and proc.is_alive()
     whole.train(progress=False)
-    wc, ww = _weights(cut), _weights(whole)
-    assert all(torch.equal(wc[k], ww[k]) for k in wc)
+    wc, ww = policy_weights(cut), policy_weights(whole)
+    assert same_weights(wc, ww)
     cut.close(), whole.close()
     assert cut._rollout_process is None and not proc.is_alive()

@@ -17,7 +17,7 @@ from torch.distributions import Categorical
 sys.path.insert(0, str(Path(__file__).parent))
 
 from toy_envs import (BanditEnv, BoundaryEnv, MemoryEnv, ScaledBanditEnv,  # noqa: E402
-                      TinyGRUPolicy, ValuePolicy, make_vec)
+                      TinyGRUPolicy, ValuePolicy, make_vec, policy_weights, same_weights)
 
 from ask4help.checkpoint import load_checkpoint  # noqa: E402
 from ask4help.errors import Ask4HelpError, CheckpointError  # noqa: E402
@@ -377,16 +377,12 @@ def test_unknown_advantage_group_key_is_refused():
 
 
 # --------------------------------------------------------------------------- seeding
-def _weights(trainer):
-    return {k: v.clone() for k, v in trainer.policy.state_dict().items()}
-
-
 def test_same_seed_same_weights():
     kw = dict(total_steps=3 * 4 * 8, num_envs=4, num_steps=8)
     a, b, c = (_memory_trainer(seed=s, **kw) for s in (3, 3, 4))
-    wa, wb, wc = (t.train(progress=False) and _weights(t) for t in (a, b, c))
-    assert all(torch.equal(wa[k], wb[k]) for k in wa)
-    assert not all(torch.equal(wa[k], wc[k]) for k in wa)
+    wa, wb, wc = (t.train(progress=False) and policy_weights(t) for t in (a, b, c))
+    assert same_weights(wa, wb)
+    assert not same_weights(wa, wc)
 
 
 # --------------------------------------------------------------------------- frozen params
@@ -446,8 +442,8 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path, mode):
     assert resumed.update == 2 and resumed.global_step == 2 * 4 * 6
     resumed_stats = resumed.train(progress=False)
 
-    wf, wr = _weights(full), _weights(resumed)
-    assert all(torch.equal(wf[k], wr[k]) for k in wf)
+    wf, wr = policy_weights(full), policy_weights(resumed)
+    assert same_weights(wf, wr)
     of, orr = full.optimizer.state_dict()["state"], resumed.optimizer.state_dict()["state"]
     assert all(torch.equal(of[i][k], orr[i][k]) for i in of for k in of[i])
     assert full.window.state() == resumed.window.state()

@@ -12,24 +12,14 @@ import os
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
-import torch
+from toy_envs import killed_copy, same_weights
 
 from ask4help.checkpoint import load_checkpoint, read_checkpoint_meta, save_checkpoint
 
 TINY = "objectnav-tiny"
 RUN = ("--steps", "1024", "--envs", "4", "--checkpoint-every", "256", "--no-progress")
-
-
-def _weights(path: Path) -> dict[str, torch.Tensor]:
-    return load_checkpoint(path)[0]
-
-
-def _same_weights(a: Path, b: Path) -> bool:
-    wa, wb = _weights(a), _weights(b)
-    return wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
 
 
 def _error_line(err: str) -> str:
@@ -51,24 +41,13 @@ def full_run(tmp_path_factory):
     return out
 
 
-def _killed_copy(full: Path, dst: Path, keep_steps: int | None, keep_model: bool = False) -> Path:
-    """``full`` as a run killed right after its checkpoint at ``keep_steps`` frames."""
-    shutil.copytree(full, dst)
-    for d in (dst / "checkpoints").iterdir():
-        if keep_steps is not None and int(d.name[5:]) > keep_steps:
-            shutil.rmtree(d)
-    if not keep_model:
-        (dst / "model.safetensors").unlink()
-    return dst
-
-
 def test_train_agent_resume_takes_the_task_from_the_run(full_run, tmp_path, run_cli):
     """`train-agent --resume DIR` (the README's form) continues the tiny-task run as a tiny-task run."""
-    cut = _killed_copy(full_run, tmp_path / "cut", keep_steps=512)
+    cut = killed_copy(full_run, tmp_path / "cut", keep_steps=512)
     code, out, err = run_cli("train-agent", "--resume", str(cut), "--no-progress")
     assert code == 0, err
     assert json.loads(out.strip().splitlines()[-1])["global_step"] == 1024
-    assert _same_weights(full_run / "model.safetensors", cut / "model.safetensors")
+    assert same_weights(full_run / "model.safetensors", cut / "model.safetensors")
     cfg = json.loads((cut / "config.json").read_text())
     assert cfg["run"]["task"] == TINY and cfg["ppo"] == json.loads((full_run / "config.json").read_text())["ppo"]
     from ask4help.runs import AgentRun, read_run
@@ -80,7 +59,7 @@ def test_train_agent_resume_takes_the_task_from_the_run(full_run, tmp_path, run_
 
 
 def test_resume_refuses_flags_that_differ(full_run, tmp_path, run_cli):
-    cut = _killed_copy(full_run, tmp_path / "cut", keep_steps=512)
+    cut = killed_copy(full_run, tmp_path / "cut", keep_steps=512)
     for flags, words in ((("--task", "objectnav"), ("--task objectnav", TINY)),
                          (("--steps", "2048"), ("--steps 2048", "1024")),
                          (("--seed", "5"), ("--seed 5",)),
@@ -93,26 +72,26 @@ def test_resume_refuses_flags_that_differ(full_run, tmp_path, run_cli):
 
 
 def test_a_run_killed_after_its_final_checkpoint_gets_its_model(full_run, tmp_path, run_cli):
-    cut = _killed_copy(full_run, tmp_path / "cut", keep_steps=None)  # every checkpoint, no model
+    cut = killed_copy(full_run, tmp_path / "cut", keep_steps=None)  # every checkpoint, no model
     code, _, err = run_cli("train-agent", "--resume", str(cut), "--no-progress")
     assert code == 0, err
     assert read_checkpoint_meta(cut / "model.safetensors")["steps"] == 1024
-    assert _same_weights(full_run / "model.safetensors", cut / "model.safetensors")
+    assert same_weights(full_run / "model.safetensors", cut / "model.safetensors")
 
 
 def test_a_corrupt_newest_checkpoint_is_skipped_with_a_warning(full_run, tmp_path, run_cli):
-    cut = _killed_copy(full_run, tmp_path / "cut", keep_steps=768)
+    cut = killed_copy(full_run, tmp_path / "cut", keep_steps=768)
     state = cut / "checkpoints" / "step_000000000768" / "trainer_state.safetensors"
     state.write_bytes(state.read_bytes()[:300])  # torn by a crash of the disk, not by our writer
     code, _, err = run_cli("train-agent", "--resume", str(cut), "--no-progress")
     assert code == 0, err
     warning = [line for line in err.splitlines() if line.startswith("warning:")]
     assert len(warning) == 1 and "step_000000000768" in warning[0] and "step_000000000512" in warning[0], err
-    assert _same_weights(full_run / "model.safetensors", cut / "model.safetensors")
+    assert same_weights(full_run / "model.safetensors", cut / "model.safetensors")
 
 
 def test_edited_trainer_state_is_refused_with_the_field(full_run, tmp_path, run_cli):
-    cut = _killed_copy(full_run, tmp_path / "cut", keep_steps=256)
+    cut = killed_copy(full_run, tmp_path / "cut", keep_steps=256)
     state = cut / "checkpoints" / "step_000000000256" / "trainer_state.safetensors"
     tensors, meta = load_checkpoint(state)
     meta["extra"]["update"] = "two"
@@ -187,7 +166,7 @@ def help_run(full_run, tmp_path_factory):
 
 def test_train_resume_uses_the_runs_agent_and_refuses_another(help_run, full_run, tmp_path, run_cli):
     run, agent = help_run
-    cut = _killed_copy(run, tmp_path / "cut", keep_steps=256)
+    cut = killed_copy(run, tmp_path / "cut", keep_steps=256)
     # another agent (same architecture, other weights): refused by checksum
     other = tmp_path / "other_agent.safetensors"
     tensors, meta = load_checkpoint(full_run / "checkpoints" / "step_000000000256" / "model.safetensors")
@@ -198,11 +177,11 @@ def test_train_resume_uses_the_runs_agent_and_refuses_another(help_run, full_run
     # no --agent: the run's own agent (recorded in config.json), and every setting of the run
     code, _, err = run_cli("train", "--resume", str(cut), "--no-progress")
     assert code == 0, err
-    assert _same_weights(run / "model.safetensors", cut / "model.safetensors")
+    assert same_weights(run / "model.safetensors", cut / "model.safetensors")
     meta = read_checkpoint_meta(cut / "model.safetensors")
     assert meta["model_config"] == read_checkpoint_meta(run / "model.safetensors")["model_config"]
     # the run's agent gone and none given: a clear refusal, not the shipped agent
-    cut2 = _killed_copy(run, tmp_path / "cut2", keep_steps=256)
+    cut2 = killed_copy(run, tmp_path / "cut2", keep_steps=256)
     moved = agent.with_name("moved.safetensors")
     os.replace(agent, moved)
     try:

@@ -1,4 +1,4 @@
-"""Tiny environments and policies for the PPO / checkpoint tests.
+"""Tiny environments, policies and helpers shared by the tests (the fixtures are in ``conftest.py``).
 
 - ``MemoryEnv``: a cue is shown at t=0 only, then blank observations; at the step flagged
   ``last`` the agent must pick the cued action (reward 1, ``success`` metric). Needs memory.
@@ -9,11 +9,22 @@
 - ``BoundaryEnv``: deterministic rewards 1, 2, ..., ``length``; episodes alternate between
   termination and truncation (or always one of them), for checking GAE at episode boundaries.
 
-All implement ``get_state()`` / ``set_state(state)`` with JSON-able dicts (incl. the RNG), so the
-trainer can resume them exactly.
+- ``Corridor``: a help task's world in miniature: start at 0, RIGHT moves one cell, DONE ends the
+  episode (success at the goal ``G``), ``H`` steps at most; ``WalkRight`` is its expert and
+  ``BareCorridor`` the same world without ``get_state`` / ``set_state`` (what the oracle refuses).
+
+All but ``BareCorridor`` implement ``get_state()`` / ``set_state(state)`` with JSON-able dicts (the
+first four incl. the RNG), so the trainer can resume them exactly.
+
+``untrained_agent`` builds a task's agent from a torch seed; ``policy_weights`` / ``same_weights``
+compare trained weights (of trainers or checkpoint files); ``killed_copy`` makes a run directory
+look killed after one of its checkpoints.
 """
 
 from __future__ import annotations
+
+import shutil
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -21,6 +32,7 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
+from ask4help.experts.base import Expert
 from ask4help.rl.ppo import RecurrentActorCritic
 from ask4help.rl.recurrent import masked_gru
 
@@ -150,6 +162,92 @@ class BoundaryEnv(_StatefulEnv):
         info = {"episode_metrics": {f"end/{kind}": 1.0}} if end else {}
         return ({"t": np.array([self.t], dtype=np.int64)}, reward,
                 end and kind == "term", end and kind == "trunc", info)
+
+
+G, H = 6, 20  # the corridor's goal cell, its step limit
+RIGHT, STAY, DONE = 0, 1, 2
+
+
+class Corridor(gym.Env):
+    """Start at 0; RIGHT moves one cell, DONE ends (success at the goal), H steps at most."""
+
+    def __init__(self):
+        self.max_steps = H
+        self.observation_space = spaces.Dict({"pos": spaces.Box(0, G, (1,), np.float32)})
+        self.action_space = spaces.Discrete(3)
+        self.pos = self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.pos, self.t = 0, 0
+        return self._obs(), {}
+
+    def _obs(self):
+        return {"pos": np.array([self.pos], np.float32)}
+
+    def step(self, a):
+        self.t += 1
+        if a == DONE:
+            return self._obs(), 0.0, True, False, {"success": self.pos == G, "shortest_path_length": G + 1}
+        if a == RIGHT:
+            self.pos = min(self.pos + 1, G)
+        return self._obs(), 0.0, False, self.t >= H, {"success": False} if self.t >= H else {}
+
+    def get_state(self):
+        return {"pos": self.pos, "t": self.t}
+
+    def set_state(self, s):
+        self.pos, self.t = s["pos"], s["t"]
+
+
+class BareCorridor(Corridor):
+    """The corridor without ``get_state`` / ``set_state``."""
+
+    get_state = None
+    set_state = None
+
+
+class WalkRight(Expert):
+    """The corridor's expert: walks right, calls DONE at the goal."""
+
+    def act(self, env):
+        return DONE if env.unwrapped.pos == G else RIGHT
+
+
+def untrained_agent(task_name: str = "objectnav-tiny", seed: int = 0):
+    """The task's built-in agent as built from torch seed ``seed`` (never trained), frozen."""
+    from ask4help.agents.base import freeze
+    from ask4help.tasks import get_task
+
+    task = get_task(task_name)
+    torch.manual_seed(seed)
+    return freeze(task.new_agent(task.env("val")))
+
+
+def policy_weights(trainer) -> dict[str, torch.Tensor]:
+    """A copy of the trainer's policy weights (later training does not change it)."""
+    return {k: v.detach().clone() for k, v in trainer.policy.state_dict().items()}
+
+
+def same_weights(a: dict[str, torch.Tensor] | Path, b: dict[str, torch.Tensor] | Path) -> bool:
+    """The same tensor names, each bit-identical; ``a`` / ``b``: weights, or a checkpoint file's path."""
+    from ask4help.checkpoint import load_checkpoint
+
+    a, b = (load_checkpoint(w)[0] if isinstance(w, (str, Path)) else w for w in (a, b))
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def killed_copy(full: Path, dst: Path, keep_steps: int | None, keep_model: bool = False) -> Path:
+    """A copy of run directory ``full`` as if killed right after its checkpoint at ``keep_steps``
+    frames (``None``: after the last one): the later checkpoints and (unless ``keep_model``) the model
+    removed."""
+    shutil.copytree(full, dst)
+    for d in (dst / "checkpoints").iterdir():
+        if keep_steps is not None and int(d.name[5:]) > keep_steps:
+            shutil.rmtree(d)
+    if not keep_model:
+        (dst / "model.safetensors").unlink()
+    return dst
 
 
 def make_vec(env_fn, num_envs: int, autoreset_mode: str = "NextStep"):
