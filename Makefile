@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench browser gl clean-venv
+.PHONY: demo test test-fast bench browser gl clean-venv
 
 $(STAMP): requirements-lock.txt pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (Python 3.11 is required)"; exit 2; }
@@ -44,6 +44,11 @@ gl:
 TEST_WORKERS ?= 2
 test: $(STAMP) browser gl
 	$(BIN)/python -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile
+
+# The edit loop: the suite without the tests marked slow (those that train, serve or render). CI runs
+# `make test`, which runs everything.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile -m "not slow"
 
 bench: $(STAMP) gl
 	$(BIN)/pip install --quiet stable-baselines3==2.9.2

@@ -58,6 +58,7 @@ def _train(out: Path, updates: int, until: int | None = None, resume: bool = Fal
     return trainer
 
 
+@pytest.mark.slow
 def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):
     trainer = _train(tmp_path / "run", updates=2)
     env = make_task_env(TINY, "val")
@@ -73,6 +74,7 @@ def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):
     assert (tmp_path / "run" / "config.json").exists()
 
 
+@pytest.mark.slow
 def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
     full = _train(tmp_path / "full", updates=6, every=4 * 32 * 2)
     _train(tmp_path / "cut", updates=6, until=3, every=4 * 32 * 2)  # "killed" after update 3
@@ -83,6 +85,7 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
     assert weights_checksum(full.policy) == weights_checksum(resumed.policy)
 
 
+@pytest.mark.slow
 def test_bad_checkpoints_give_one_line_errors(tmp_path, run_cli):
     _train(tmp_path / "run", updates=1)
     good = tmp_path / "run" / "model.safetensors"
@@ -105,6 +108,7 @@ def test_bad_checkpoints_give_one_line_errors(tmp_path, run_cli):
     assert truncated.read_bytes() == before  # never a lost or modified file
 
 
+@pytest.mark.slow
 def test_ppo_learns_the_tiny_task():
     """Recurrent PPO trains the built-in agent on a one-room ObjectNav (32 updates of 16 x 64 steps,
     well under a CPU minute): val success (300 episodes) rises far above the untrained agent's.

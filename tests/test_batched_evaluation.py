@@ -126,6 +126,7 @@ def test_tapes_outlast_the_engines_step_limit(shipped_objectnav):
     assert [ended[i] for i in range(4)] == [r["episode_length"] for r in ref_rows]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("split, limit", [("val", 10), ("train-ask", 5)])
 def test_objectnav3d_rows_equal_the_reference_on_fixed_episodes_and_reset_seeds(split, limit):
     """The 3D engine's looked-up frames give the shipped agent and policy exactly the reference

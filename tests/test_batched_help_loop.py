@@ -176,6 +176,7 @@ def _train_on_both_engines(task_name: str, updates: int):
     return weights, stats
 
 
+@pytest.mark.slow
 def test_training_on_either_engine_gives_the_same_weights():
     """PPO over the batched loop and over the reference loop: the same rollouts, so bit-identical
     weights after several updates."""
@@ -184,6 +185,7 @@ def test_training_on_either_engine_gives_the_same_weights():
     assert same_weights(weights[0], weights[1])
 
 
+@pytest.mark.slow
 def test_rearrangement_training_on_either_engine_gives_the_same_weights():
     weights, stats = _train_on_both_engines("rearrangement-tiny", 2)
     assert stats[0].keys() == stats[1].keys() and "episode/fixed_strict" in stats[0], sorted(stats[0])
@@ -214,6 +216,7 @@ def test_refusals():
         loop.step(np.array([0, 2]))
 
 
+@pytest.mark.slow
 def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, run_cli, agent_file):
     """`ask4help train` runs on the batched engine by default, with the agent's feature cache, and
     records both; with --no-feature-cache it gives the very model of --engine reference; a resume
@@ -236,6 +239,7 @@ def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, 
     assert code == 2 and "--feature-cache off (the run's feature_cache: True)" in err, err
 
 
+@pytest.mark.slow
 def test_train_cli_seq_len_is_recorded_and_a_resume_keeps_it(tmp_path, run_cli, agent_file):
     """`--seq-len` goes into the run's PPO config; a resume that names another is refused."""
     agent = agent_file()
@@ -248,6 +252,7 @@ def test_train_cli_seq_len_is_recorded_and_a_resume_keeps_it(tmp_path, run_cli, 
     assert code == 2 and "--seq-len 8" in err and len(err.strip().splitlines()) == 1, err
 
 
+@pytest.mark.slow
 def test_train_cli_rearrangement_runs_batched_by_default_and_resumes_exactly(tmp_path, run_cli, agent_file):
     """`ask4help train --task rearrangement-tiny` runs on the batched engine, records it, and a run
     killed after its first checkpoint resumes (engine state, expert memory and all) to the very
@@ -283,6 +288,7 @@ def test_train_cli_device_cuda_without_cuda_is_one_line(run_cli, tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA here: --device cuda is checked for its error above")
 def test_train_cli_device_cuda_trains_where_present(run_cli, tmp_path, agent_file):
     agent = agent_file()

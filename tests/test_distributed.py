@@ -193,6 +193,7 @@ def ddp(tmp_path_factory):
 
 
 # --------------------------------------------------------------------------- tests
+@pytest.mark.slow
 def test_allreduced_gradient_is_mean_of_rank_gradients(ddp):
     _, res = ddp
     local = [r["local_grads"] for r in res]
@@ -212,6 +213,7 @@ def test_allreduced_gradient_is_mean_of_rank_gradients(ddp):
     assert [r["mean_kl"] for r in res] == [1.5, 1.5]
 
 
+@pytest.mark.slow
 def test_advantage_statistics_are_those_of_all_ranks(ddp):
     _, res = ddp
     x, mask, groups = _adv_batch()
@@ -227,6 +229,7 @@ def test_advantage_statistics_are_those_of_all_ranks(ddp):
     assert abs(float(own_mean) - float(mean)) > 1e-3
 
 
+@pytest.mark.slow
 def test_broadcast_and_per_rank_env_seeds(ddp):
     _, res = ddp
     w0, w1 = res[0]["init"], res[1]["init"]
@@ -234,6 +237,7 @@ def test_broadcast_and_per_rank_env_seeds(ddp):
     assert [r["env_seed"] for r in res] == [5, 5 + NUM_ENVS]
 
 
+@pytest.mark.slow
 def test_weights_bit_identical_across_ranks(ddp):
     _, res = ddp
     for key in ("full_weights", "resumed_weights", "kl_weights"):
@@ -244,6 +248,7 @@ def test_weights_bit_identical_across_ranks(ddp):
                for k in res[0]["full_optim"])
 
 
+@pytest.mark.slow
 def test_stats_are_global_and_identical_on_ranks(ddp):
     _, res = ddp
     s0, s1 = res[0]["full_stats"], res[1]["full_stats"]
@@ -256,6 +261,7 @@ def test_stats_are_global_and_identical_on_ranks(ddp):
     assert windows[0]["values"] != windows[1]["values"]  # each rank has its own episodes
 
 
+@pytest.mark.slow
 def test_only_rank0_writes_and_ranks_add_state_files(ddp):
     tmp, _ = ddp
     assert not (tmp / "rank1_out").exists()
@@ -277,6 +283,7 @@ def test_only_rank0_writes_and_ranks_add_state_files(ddp):
     assert meta0["extra"]["env_states"] != meta1["extra"]["env_states"]
 
 
+@pytest.mark.slow
 def test_resume_under_ddp_equals_uninterrupted(ddp):
     tmp, res = ddp
     for r in res:
@@ -288,6 +295,7 @@ def test_resume_under_ddp_equals_uninterrupted(ddp):
         assert _no_fps(r["full_stats"]) == _no_fps(r["resumed_stats"])
 
 
+@pytest.mark.slow
 def test_overlapped_rollouts_under_ddp_stay_identical_across_ranks_and_resume_exactly(ddp):
     _, res = ddp
     for r in res:
@@ -300,6 +308,7 @@ def test_overlapped_rollouts_under_ddp_stay_identical_across_ranks_and_resume_ex
 
 
 # --------------------------------------------------------------------------- single process
+@pytest.mark.slow
 def test_help_training_on_the_batched_engine_under_ddp(ddp):
     """DD-PPO on the fast path: ranks stay bit-identical, play their own episodes, and train exactly
     the weights the reference engine trains."""
@@ -324,6 +333,7 @@ def _same_stats(a: dict, b: dict) -> bool:
     return a.keys() == b.keys() and all(v == b[k] or (v != v and b[k] != b[k]) for k, v in a.items())
 
 
+@pytest.mark.slow
 def test_rearrangement_help_training_on_the_batched_engine_under_ddp(ddp):
     """The same on rearrangement-tiny: the batched rearrangement engine under DD-PPO trains the
     reference engine's weights, ranks identical, with the task's own metrics in the stats."""
@@ -357,6 +367,7 @@ def test_single_process_context_and_plain_trainer(monkeypatch):
     cleanup()  # no group: a no-op
 
 
+@pytest.mark.slow
 def test_one_process_refuses_a_two_rank_checkpoint(ddp):
     tmp, _ = ddp
     tr = _trainer(DistContext(0, 1, 0, torch.device("cpu"), None, False), init_seed=0, out_dir=None)

@@ -62,6 +62,7 @@ def test_steps_equal_the_sync_vector_env(task):
     fast.close()
 
 
+@pytest.mark.slow
 def test_training_on_either_engine_gives_the_same_weights():
     cfg = replace(AGENT_DEFAULTS, total_steps=4 * 32 * 3, num_envs=4, num_steps=32, checkpoint_every=0, seed=3)
     out = {}
@@ -76,6 +77,7 @@ def test_training_on_either_engine_gives_the_same_weights():
     assert learned(s_r) == learned(s_f) and "train/policy_loss" in learned(s_r)
 
 
+@pytest.mark.slow
 def test_train_agent_cli_records_the_engine_and_a_resume_keeps_it(tmp_path, run_cli, engineless_task):
     run = tmp_path / "run"
     code, _, err = run_cli("train-agent", "--task", "objectnav-tiny", "--out", str(run), "--steps", "256", "--envs",

@@ -48,6 +48,7 @@ def test_the_expert_solves_every_episode_from_any_state():
         sys.modules.pop("lavagap", None)
 
 
+@pytest.mark.slow
 def test_the_example_runs_end_to_end(example, run_cli, capsys):
     tmp, agent = example
     import train_agent

@@ -192,6 +192,7 @@ def _learn(fail_cost: float, steps=6_000):
     return stats
 
 
+@pytest.mark.slow
 def test_learns_to_ask_when_failure_is_expensive():
     """The agent always fails; r_fail = -10 is far worse than asking (-1 - 0.01 per step). Over the
     last 100 training episodes, measured with seeds 0..9 (PPOConfig.seed): at 6,000 steps expert
@@ -202,6 +203,7 @@ def test_learns_to_ask_when_failure_is_expensive():
     assert stats["episode/expert_proportion"] > 0.8 and stats["episode/success"] > 0.8, stats
 
 
+@pytest.mark.slow
 def test_learns_not_to_ask_when_failure_is_almost_free():
     """r_fail = -0.05 is far cheaper than one request (-1.01). Measured (last 100 training episodes,
     seeds 0..9): expert proportion and asked-at-all exactly 0.0 for every seed, at 6,000 steps and at
@@ -210,6 +212,7 @@ def test_learns_not_to_ask_when_failure_is_almost_free():
     assert stats["episode/expert_proportion"] < 0.1 and stats["episode/asked_at_all"] < 0.2, stats
 
 
+@pytest.mark.slow
 def test_one_policy_serves_two_preferences():
     """Trained with two reward configurations (failure almost free / expensive), the same weights
     never ask at the first and always ask at the second (40 val episodes each).
@@ -305,6 +308,7 @@ def test_checkpoints_from_before_progress_inputs_load_without_them():
     assert current.loop.progress_obs and current.rewards.scale_by_fail_cost
 
 
+@pytest.mark.slow
 def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
     """`ask4help train --no-time-inputs --no-action-input` trains (and records) the official inputs."""
     import json
@@ -374,6 +378,7 @@ def test_graded_fail_costs():
         graded_fail_costs(lo=2.0, hi=1.0)
 
 
+@pytest.mark.slow
 def test_init_from_starts_from_another_policy_and_refuses_other_inputs(tmp_path):
     """Fine-tuning (``train --init-from``): the new trainer's policy starts with the checkpoint's
     weights even under other fail costs; a policy with other inputs is refused in one line."""
@@ -402,6 +407,7 @@ def test_init_from_starts_from_another_policy_and_refuses_other_inputs(tmp_path)
                             init_from=source)
 
 
+@pytest.mark.slow
 def test_init_from_a_shipped_policy_through_the_cli(tmp_path, run_cli):
     """A shipped file given to ``--init-from`` is recorded as ``shipped:NAME`` and loaded from there
     (it once failed with "not found": the recorded name was opened as a path)."""

@@ -145,6 +145,7 @@ def test_roomr_recipe_and_task_level_defaults():
         bad.default_ask_rewards()
 
 
+@pytest.mark.slow
 def test_train_cli_records_the_roomr_recipe_and_resume_and_evaluate_use_it(tmp_path, run_cli):
     from ask4help.agents.registry import AGENT_KIND
     from ask4help.checkpoint import observation_spec, read_checkpoint_meta, save_checkpoint

@@ -13,7 +13,7 @@ import pytest
 
 from human_server import LiveServer, make_study
 
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 RED = "rgb(220, 20, 20)"
 KEYS = {"w": "ArrowUp", "a": "a", "d": "ArrowRight", "e": "e"}  # arrows and letters both

@@ -104,6 +104,7 @@ def _gif_frames(data: bytes) -> list[tuple[int, int, int]]:
     return out
 
 
+@pytest.mark.slow
 def test_replay_writes_a_gif_per_episode_and_an_index(tmp_path, run_cli):
     out = tmp_path / "replays"
     code, stdout, err = run_cli("replay", "--episodes", "2", "--reward-config", str(REWARD_CONFIG), "--seed", "3",
@@ -122,6 +123,7 @@ def test_replay_writes_a_gif_per_episode_and_an_index(tmp_path, run_cli):
     assert sorted(p.name for p in out.iterdir()) == ["episode_000.gif", "episode_001.gif", "index.html", "replays.json"]
 
 
+@pytest.mark.slow
 def test_served_trials_page_and_replay_of_a_recorded_trial(study, tmp_path):
     with LiveServer(study, tmp_path / "trials.sqlite") as live:
         asyncio.run(play(live, "ann"))
@@ -139,6 +141,7 @@ def test_served_trials_page_and_replay_of_a_recorded_trial(study, tmp_path):
     assert {p.name for p in tmp_path.iterdir()} <= {"trials.sqlite", "trials.sqlite-wal", "trials.sqlite-shm"}
 
 
+@pytest.mark.slow
 def test_demo_writes_replays_next_to_its_report_for_every_task(tmp_path, run_cli, monkeypatch):
     """The sweep part of the demo is the sweep's own tests' business (it takes minutes): here it
     is replaced, and the replays the demo adds are real, one folder per task."""

@@ -11,7 +11,7 @@ import websockets
 
 from human_server import REWARD_CONFIG, LiveServer, play, two_episode_study
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
 
 @pytest.fixture(scope="module")

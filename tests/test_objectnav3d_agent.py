@@ -11,6 +11,8 @@ from safetensors.torch import load_file
 
 from ask4help.checkpoint import read_checkpoint_meta
 
+pytestmark = pytest.mark.slow
+
 
 def _success(run_cli, agent) -> float:
     code, out, err = run_cli("evaluate", "--task", "objectnav3d-tiny", "--helper", "none", "--split", "train-agent",

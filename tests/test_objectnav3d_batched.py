@@ -16,6 +16,8 @@ from ask4help.envs.objectnav3d.episodes import load_episodes
 from ask4help.errors import Ask4HelpError
 from ask4help.experts.objectnav3d import PoseGraphExpert
 
+pytestmark = pytest.mark.slow
+
 
 def _compare(batch, envs, reset, steps: int, rng, follow_envs: int) -> tuple[int, int]:
     """Step ``batch`` and the reference ``envs`` with the same actions; ``reset(i)`` starts env i's

@@ -26,6 +26,7 @@ def world():
     w.close()
 
 
+@pytest.mark.slow
 def test_textures_load_as_miniworld_loads_them(world):
     """The Pillow loader (``gl.py``) uploads the same pixels as MiniWorld's own ``Texture.load``."""
     from pyglet import gl as pgl
@@ -75,6 +76,7 @@ def _target_pixels(world, house, i, j, h) -> int:
     return int((np.abs(with_target.astype(int) - without.astype(int)).sum(-1) > 30).sum())
 
 
+@pytest.mark.slow
 def test_success_needs_the_target_within_distance_and_in_view(world):
     house = wall_house()
     world.build(house)
@@ -105,6 +107,7 @@ def test_success_needs_the_target_within_distance_and_in_view(world):
     assert not success[graph.index(10, 1, 2)] and _target_pixels(world, house, 10, 1, 2) > 0
 
 
+@pytest.mark.slow
 def test_move_ahead_into_a_wall_or_object_stays_put(world):
     house = wall_house()
     world.build(house)
@@ -121,6 +124,7 @@ def test_move_ahead_into_a_wall_or_object_stays_put(world):
     assert graph.next_pose[p, ROTATE_LEFT] == graph.index(2, 1, 2)
 
 
+@pytest.mark.slow
 def test_scenes_and_episodes_are_deterministic():
     from ask4help.envs.objectnav3d import scenes
     from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
@@ -156,6 +160,7 @@ def scenes_episode(split, k):
     return load_episodes(split)[k * 20]
 
 
+@pytest.mark.slow
 def test_versioned_lists_regenerate_identically():
     """The shipped val/test lists are the generator's output (the first scenes of each, regenerated
     here; ``write_fixed_lists`` rewrites all), under the config they record."""
@@ -176,6 +181,7 @@ def test_versioned_lists_regenerate_identically():
         assert all(e["shortest_path_length"] >= cfg.splits.min_start_distance + 1 for e in data["episodes"])
 
 
+@pytest.mark.slow
 def test_state_round_trip_continues_exactly():
     from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
 
@@ -195,6 +201,7 @@ def test_state_round_trip_continues_exactly():
     other.close()
 
 
+@pytest.mark.slow
 def test_gymnasium_env_checker_and_render():
     from gymnasium.utils.env_checker import check_env
 
@@ -215,6 +222,7 @@ def test_gymnasium_env_checker_and_render():
     env.close()
 
 
+@pytest.mark.slow
 def test_evaluate_command_runs_the_task_through_the_task_interface(run_cli):
     code, out, err = run_cli("evaluate", "--task", "objectnav3d", "--helper", "expert", "--episodes", "5", "--json")
     assert code == 0, err
@@ -227,6 +235,7 @@ def test_evaluate_command_runs_the_task_through_the_task_interface(run_cli):
     assert data["episodes"] == 10 and data["success"] == 1.0  # the tiny task's fixed list: 2 scenes x 5
 
 
+@pytest.mark.slow
 def test_built_in_agent_steps_on_frames():
     import torch
 
@@ -257,6 +266,7 @@ with mp.get_context("fork").Pool(2) as pool:
 """
 
 
+@pytest.mark.slow
 def test_forked_workers_render_on_a_fresh_machine(tmp_path):
     """Workers forked from a process that imported the 3D task render their frames with an empty
     Mesa shader cache (a fresh machine's): with the cache on they hung on their first frame

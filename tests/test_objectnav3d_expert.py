@@ -15,6 +15,8 @@ from ask4help.envs.objectnav3d.houses import Door, House, Room3D
 from ask4help.envs.objectnav3d.pose_graph import END, build_pose_graph, sees
 from ask4help.envs.objectnav3d.world import HouseWorld, horizontal_fov
 
+pytestmark = pytest.mark.slow
+
 NAV = Nav3DConfig()
 HFOV = horizontal_fov(NAV)
 

@@ -36,6 +36,7 @@ def world_graph():
     w.close()
 
 
+@pytest.mark.slow
 def test_view_table_respects_walls_field_of_view_and_range(world_graph):
     world, graph = world_graph
     view = cell_view_table(world, graph, HFOV, sight_range=4.0)
@@ -114,6 +115,7 @@ def _trajectory(env, teacher, episode, steps=40):
     return out
 
 
+@pytest.mark.slow
 def test_teacher_does_not_peek_and_finds_every_target():
     """Before it has seen a target, its actions cannot depend on where the target is: the same start
     with another target category gives the same actions until one of them is sighted. It finds the
@@ -166,6 +168,7 @@ def test_teacher_does_not_peek_and_finds_every_target():
     env.close()
 
 
+@pytest.mark.slow
 def test_teacher_memory_is_per_episode():
     from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
     from ask4help.envs.objectnav3d.episodes import load_episodes
@@ -196,6 +199,7 @@ def test_unknown_teacher_is_refused_with_the_choices(tmp_path, run_cli):
     assert code != 0 and "--teacher is an --algo dagger option" in err
 
 
+@pytest.mark.slow
 def test_dagger_with_the_search_teacher_records_it(tmp_path):
     import json
     from dataclasses import replace
@@ -213,6 +217,7 @@ def test_dagger_with_the_search_teacher_records_it(tmp_path):
     assert (tmp_path / "model.safetensors").exists()
 
 
+@pytest.mark.slow
 def test_dagger_replay_trains_on_the_kept_rollouts(tmp_path):
     """replay_rollouts K: each update trains on the newest rollout and up to K - 1 before it, so a
     pass makes num_minibatches x (rollouts kept) steps: 2 rollouts, 1 epoch, 2 minibatches give

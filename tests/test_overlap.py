@@ -35,6 +35,7 @@ def _trainer(seed=0, mode="NextStep", out_dir=None, env_fn=None, init_seed=None,
     return PPOTrainer(policy, envs, cfg, out_dir=out_dir, run_metadata={"kind": "agent", "task": "toy-memory"})
 
 
+@pytest.mark.slow
 def test_overlap_learns_memory_task():
     """The memory task of test_ppo (cue at t=0, asked 2..5 steps later; memoryless 1/3), trained with
     overlapped rollouts. Success over the last 100 training episodes, measured (25k steps, seeds
@@ -47,6 +48,7 @@ def test_overlap_learns_memory_task():
     assert tr.global_step == tr.cfg.num_updates() * tr.cfg.batch_size()
 
 
+@pytest.mark.slow
 def test_rollouts_run_in_another_process_and_the_trainer_gets_their_state_back():
     """The rollouts are collected in a forked process (the PIDs they ran in), the trainer's episode
     window counts every episode they finished, and after ``train`` the trainer holds the rollout
@@ -72,6 +74,7 @@ def test_rollouts_run_in_another_process_and_the_trainer_gets_their_state_back()
     tr.close(), seq.close()
 
 
+@pytest.mark.slow
 def test_overlap_is_deterministic_and_not_the_sequential_run():
     kw = dict(total_steps=6 * 4 * 8, num_envs=4, num_steps=8)
     a, b, s = _trainer(seed=3, **kw), _trainer(seed=3, **kw), _trainer(seed=3, overlap=False, **kw)
@@ -84,6 +87,7 @@ def test_overlap_is_deterministic_and_not_the_sequential_run():
         t.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", MODES)
 def test_overlap_kill_and_resume_equals_uninterrupted(tmp_path, mode):
     kw = dict(total_steps=8 * 4 * 6, num_envs=4, num_steps=6, checkpoint_every=3 * 4 * 6)
@@ -144,6 +148,7 @@ def test_overlap_on_a_gpu_is_refused():
                    PPOConfig(total_steps=64, num_envs=4, num_steps=8, overlap=True), device="meta")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["objectnav-tiny", "rearrangement-tiny"])
 def test_train_cli_overlap_records_it_and_resumes_exactly(tmp_path, run_cli, agent_file, task):
     """`ask4help train --overlap` on the batched help loops (engine state, the frozen agent's
@@ -174,6 +179,7 @@ def test_train_cli_overlap_with_cuda_is_one_line(run_cli, tmp_path):
 
 
 
+@pytest.mark.slow
 def test_train_agent_cli_overlap_is_recorded_and_refused_for_dagger(tmp_path, run_cli):
     run = tmp_path / "agent"
     code, _, err = run_cli("train-agent", "--task", "objectnav-tiny", "--steps", "1024", "--envs", "4", "--overlap",
@@ -187,6 +193,7 @@ def test_train_agent_cli_overlap_is_recorded_and_refused_for_dagger(tmp_path, ru
     assert not (tmp_path / "d").exists()
 
 
+@pytest.mark.slow
 def test_train_calls_continue_in_one_rollout_process_and_close_stops_it(tmp_path):
     """A run cut into ``train(until_update=...)`` calls keeps its rollout process (so envs that cannot
     save their state continue too); cut where it checkpoints (the pipeline drains there either way)

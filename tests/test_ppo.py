@@ -278,6 +278,7 @@ def test_default_episode_metrics_groups_and_masks():
 
 
 # --------------------------------------------------------------------------- learning
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", MODES)
 def test_ppo_learns_memory_task(mode):
     """The cue is shown at t=0 only and asked for 2..5 steps later: a policy without memory succeeds
@@ -291,6 +292,7 @@ def test_ppo_learns_memory_task(mode):
     assert tr.global_step == tr.cfg.num_updates() * tr.cfg.batch_size()
 
 
+@pytest.mark.slow
 def test_ppo_learns_memory_task_with_chunked_replay():
     """The same memory task with the update replaying chunks of 8 of the 16 rollout steps
     (``seq_len``; the chunks' states refreshed before each later epoch, the default), so the cue
@@ -304,6 +306,7 @@ def test_ppo_learns_memory_task_with_chunked_replay():
     assert stats["episode/success"] > 0.7, stats
 
 
+@pytest.mark.slow
 def test_ppo_learns_bandit():
     """A 3-armed contextual bandit (chance 1/3). Success over the last 100 training episodes, which
     still explore (entropy bonus), measured (4096 steps, seeds 0..9): 0.85 0.94 0.81 0.88 0.83 0.83
@@ -317,6 +320,7 @@ def test_ppo_learns_bandit():
     assert stats["episode/success"] > 0.6, stats
 
 
+@pytest.mark.slow
 def test_per_group_advantage_normalisation_learns_the_small_scale_group():
     """Group 0's rewards are 100x smaller than group 1's: with one normalisation for the batch its
     advantages nearly vanish and it learns far slower; normalised per group (PPOConfig.adv_norm_key)
@@ -377,6 +381,7 @@ def test_unknown_advantage_group_key_is_refused():
 
 
 # --------------------------------------------------------------------------- seeding
+@pytest.mark.slow
 def test_same_seed_same_weights():
     kw = dict(total_steps=3 * 4 * 8, num_envs=4, num_steps=8)
     a, b, c = (_memory_trainer(seed=s, **kw) for s in (3, 3, 4))
@@ -386,6 +391,7 @@ def test_same_seed_same_weights():
 
 
 # --------------------------------------------------------------------------- frozen params
+@pytest.mark.slow
 def test_only_given_params_are_optimised():
     seed_everything(0)
     policy = TinyGRUPolicy({"cue": 4, "last": 2}, 3)
@@ -413,6 +419,7 @@ def test_only_given_params_are_optimised():
 
 
 # --------------------------------------------------------------------------- checkpoints + resume
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", MODES)
 def test_kill_and_resume_equals_uninterrupted(tmp_path, mode):
     # random episode lengths 2..5 so episodes end at all points of the rollouts
@@ -461,6 +468,7 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path, mode):
     full.close(), killed.close(), resumed.close()
 
 
+@pytest.mark.slow
 def test_resume_rejects_incompatible_config(tmp_path):
     tr = _memory_trainer(out_dir=tmp_path, total_steps=2 * 4 * 4, num_envs=4, num_steps=4)
     tr.train(progress=False)
@@ -487,6 +495,7 @@ class _MissionBandit(gym.Wrapper):
         return ({**obs, "mission": "pick the cued arm"}, *rest)
 
 
+@pytest.mark.slow
 def test_text_observations_need_an_obs_to_tensor_and_survive_checkpoints(tmp_path):
     """A text key in the observation: the default conversion says so in one line; with the
     policy's own obs_to_tensor, training writes checkpoints and resumes (the text is kept in the

@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from ask4help.checkpoint import read_checkpoint_meta
 from ask4help.shipped import shipped_checkpoint
 
 
+@pytest.mark.slow
 def test_cli_dagger_tiny_makes_a_loadable_agent(run_cli, tmp_path):
     out = tmp_path / "dagger"
     code, _, err = run_cli("train-agent", "--task", "rearrangement-tiny", "--algo", "dagger", "--steps", "512",

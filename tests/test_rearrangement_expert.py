@@ -70,6 +70,7 @@ def test_expert_from_a_restored_state_is_the_same(task):
     assert expert.act(env) == first[0]
 
 
+@pytest.mark.slow
 def test_cli_evaluate_tiny_expert_and_none(run_cli, tmp_path):
     code, out, err = run_cli("evaluate", "--task", "rearrangement-tiny", "--helper", "expert", "--episodes", "5",
                              "--json")

@@ -41,6 +41,7 @@ def full_run(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_train_agent_resume_takes_the_task_from_the_run(full_run, tmp_path, run_cli):
     """`train-agent --resume DIR` (the README's form) continues the tiny-task run as a tiny-task run."""
     cut = killed_copy(full_run, tmp_path / "cut", keep_steps=512)
@@ -58,6 +59,7 @@ def test_train_agent_resume_takes_the_task_from_the_run(full_run, tmp_path, run_
     assert cfg["run"]["command"] == json.loads((full_run / "config.json").read_text())["run"]["command"]
 
 
+@pytest.mark.slow
 def test_resume_refuses_flags_that_differ(full_run, tmp_path, run_cli):
     cut = killed_copy(full_run, tmp_path / "cut", keep_steps=512)
     for flags, words in ((("--task", "objectnav"), ("--task objectnav", TINY)),
@@ -71,6 +73,7 @@ def test_resume_refuses_flags_that_differ(full_run, tmp_path, run_cli):
     assert not (cut / "model.safetensors").exists()  # nothing was trained
 
 
+@pytest.mark.slow
 def test_a_run_killed_after_its_final_checkpoint_gets_its_model(full_run, tmp_path, run_cli):
     cut = killed_copy(full_run, tmp_path / "cut", keep_steps=None)  # every checkpoint, no model
     code, _, err = run_cli("train-agent", "--resume", str(cut), "--no-progress")
@@ -79,6 +82,7 @@ def test_a_run_killed_after_its_final_checkpoint_gets_its_model(full_run, tmp_pa
     assert same_weights(full_run / "model.safetensors", cut / "model.safetensors")
 
 
+@pytest.mark.slow
 def test_a_corrupt_newest_checkpoint_is_skipped_with_a_warning(full_run, tmp_path, run_cli):
     cut = killed_copy(full_run, tmp_path / "cut", keep_steps=768)
     state = cut / "checkpoints" / "step_000000000768" / "trainer_state.safetensors"
@@ -90,6 +94,7 @@ def test_a_corrupt_newest_checkpoint_is_skipped_with_a_warning(full_run, tmp_pat
     assert same_weights(full_run / "model.safetensors", cut / "model.safetensors")
 
 
+@pytest.mark.slow
 def test_edited_trainer_state_is_refused_with_the_field(full_run, tmp_path, run_cli):
     cut = killed_copy(full_run, tmp_path / "cut", keep_steps=256)
     state = cut / "checkpoints" / "step_000000000256" / "trainer_state.safetensors"
@@ -107,6 +112,7 @@ def test_edited_trainer_state_is_refused_with_the_field(full_run, tmp_path, run_
     assert code == 2 and "ppo.num_envs" in line, line
 
 
+@pytest.mark.slow
 def test_a_finished_run_is_never_overwritten_unless_asked(full_run, tmp_path, run_cli):
     run = tmp_path / "run"
     shutil.copytree(full_run, run)
@@ -164,6 +170,7 @@ def help_run(full_run, tmp_path_factory):
     return out, agent
 
 
+@pytest.mark.slow
 def test_train_resume_uses_the_runs_agent_and_refuses_another(help_run, full_run, tmp_path, run_cli):
     run, agent = help_run
     cut = killed_copy(run, tmp_path / "cut", keep_steps=256)

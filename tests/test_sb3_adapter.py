@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch
 from gymnasium import spaces
 from sb3_contrib import RecurrentPPO
@@ -14,6 +15,8 @@ from ask4help.agents.sb3 import RecurrentPPOAgent
 from ask4help.config import HelpLoopConfig
 from ask4help.experts.base import Expert
 from ask4help.help.loop import EXPERT, HelpVectorEnv
+
+pytestmark = pytest.mark.slow
 
 
 class Walk(gym.Env):

@@ -74,6 +74,7 @@ def _synthetic(n, size=16, seed=0):
     return out
 
 
+@pytest.mark.slow
 def test_predictor_learns_separable_signal():
     """Measured over seeds 0..9 (seed 0: this test's data seeds 1 / 2, split seed 0, model seed 0;
     seed s > 0: data seeds 100 + s / 200 + s, split and model seed s): auc_step 0.987 0.985 0.994
@@ -234,6 +235,7 @@ def test_help_loop_reads_the_predictor(tiny_agent):
 
 
 # --------------------------------------------------------------------------- CLI
+@pytest.mark.slow
 def test_cli_trains_and_writes(tmp_path, run_cli, tiny_agent):
     import ask4help.cli.train_success_predictor  # noqa: F401  (registers the command)
 
@@ -273,6 +275,7 @@ def test_config_round_trip():
     assert from_dict(SuccessPredictorConfig, to_dict(cfg)) == cfg
 
 
+@pytest.mark.slow
 def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path, run_cli, tiny_agent):
     """`calibrate --success-predictor` measures every configuration of a predictor-reading policy on
     the calib scenes, and `evaluate --max-help` deploys it; without the predictor both refuse in one line."""

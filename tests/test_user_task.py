@@ -132,6 +132,7 @@ def test_evaluate_the_baselines_on_a_users_task(in_user_dir, run_cli):
     assert ce["success"] <= expert["success"]
 
 
+@pytest.mark.slow
 def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run_cli):
     run = in_user_dir / "run"
     code, out, err = run_cli("train", *T, "--out", str(run), "--steps", "2048", "--envs", "4",
