@@ -16,7 +16,7 @@ from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.calibration import select_config
 from ask4help.evaluation.episodes import select_episodes
-from ask4help.evaluation.evaluate import evaluate_helper
+from ask4help.evaluation.evaluate import evaluate_helper, run_helper
 from ask4help.evaluation.report import COLUMNS, write_report, write_results
 from ask4help.config import SweepConfig
 from ask4help.evaluation.sweep import Ablation, SweepInputs, count_points, describe_inputs, run_sweep
@@ -69,8 +69,11 @@ def test_budget_cut_off_in_evaluation():
 
     setup = HelpSetup(task=TINY)
     setup = replace(setup, loop=replace(setup.loop, budget=1))
-    m = evaluate_helper(setup, agent, H.ExpertOnly(), episodes, "val")
-    assert m["expert_actions"] <= 1.0 and m["expert_proportion"] < 1.0
+    rows = run_helper(setup, agent, H.ExpertOnly(), episodes, "val")
+    # the helper asks at every step, the budget grants the first: one expert step per episode
+    assert len(rows) == 20 and all(r["expert_actions"] == 1.0 for r in rows)
+    assert all(r["expert_proportion"] == pytest.approx(1 / r["episode_length"]) for r in rows)
+    assert any(r["episode_length"] > 1 for r in rows)  # the budget cut the expert off, not the episode
 
 
 class _AlwaysEndExpert(Expert):

@@ -105,8 +105,8 @@ def test_ask4help_on_the_3d_agents_beliefs_end_to_end(run_cli, tiny_agent, tmp_p
         results[" ".join(helper)] = json.loads(out)
     assert results["none"]["expert_proportion"] == 0.0 and results["expert"]["expert_proportion"] == 1.0
     assert results["expert"]["success"] == 1.0
-    for r in results.values():
-        assert r["episodes"] == 4 and 0.0 <= r["success"] <= 1.0 and "interruptions" in r
+    for r in results.values():  # success is each episode's 0 or 1: a share of the 4 episodes
+        assert r["episodes"] == 4 and r["success"] in (0.0, 0.25, 0.5, 0.75, 1.0) and "interruptions" in r
     code, _, err = run_cli("sweep", "--task", "objectnav3d-tiny", "--agent", agent, "--policy", p, "--grid", "reduced",
                            "--episodes", "2", "--repeats", "1", "--out", str(tmp_path / "sweep"))
     assert code == 0, err

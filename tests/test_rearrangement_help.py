@@ -32,9 +32,17 @@ def test_every_helper_evaluates_rearrangement_with_its_metrics(args, run_cli):
                              "--envs", "3", "--json")
     assert code == 0, err
     data = json.loads(out)
-    assert data["episodes"] == 3
-    for key in ("success", "expert_proportion", *TASK_KEYS):
-        assert f"{key}_std" in data and 0.0 <= data[key] <= (1.0 if key != "misplaced" else 10.0), key
+    assert data["episodes"] == 3 and all(f"{key}_std" in data for key in ("success", "expert_proportion", *TASK_KEYS))
+    # success is each episode's 0 or 1 (a share of the 3 episodes x 2 repeats); an episode succeeds
+    # when it ends with no energy left: then every object is fixed and none is misplaced
+    assert data["success"] * 6 == pytest.approx(round(data["success"] * 6)), data["success"]
+    assert data["success"] <= data["fixed_strict"]
+    solved = data["success"] == 1.0
+    assert (data["energy"] == 0.0) == solved and (data["misplaced"] == 0.0) == solved
+    if args[1] == "nh":  # asks at each step with probability 0.3 (measured: 0.274)
+        assert abs(data["expert_proportion"] - 0.3) < 0.15, data["expert_proportion"]
+    if "--budget" in args:  # at most 10 expert steps an episode (measured: 7.67)
+        assert 0.0 < data["expert_actions"] <= 10.0, data["expert_actions"]
     if args[1] == "expert":  # the expert alone fixes the room: no energy left, every object in place
         assert data["success"] == 1.0 and data["fixed_strict"] == 1.0 and data["energy"] == 0.0
         assert data["expert_proportion"] == 1.0
