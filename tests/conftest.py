@@ -1,7 +1,8 @@
 """Fixtures shared by the tests; the toy envs, policies and small helpers are in ``toy_envs.py``.
 
-A test that trains, serves (a web server, a browser) or renders (MiniWorld frames, GIFs) is marked
-``@pytest.mark.slow``: ``make test-fast`` (``-m "not slow"``) leaves it out, ``make test`` runs it."""
+A test that trains (PPO, DAgger or success-predictor updates, a ``train*`` command), serves (a web
+server, a browser) or renders (MiniWorld's 3D world, GIF replays) is marked ``@pytest.mark.slow``:
+``make test-fast`` (``-m "not slow"``) leaves it out, ``make test`` (CI) runs it."""
 
 import os
 from pathlib import Path
@@ -57,8 +58,8 @@ def seedless_engine_task():
 
 
 @pytest.fixture
-def agent_file(tmp_path):
-    """``agent_file(task="objectnav-tiny", agent=None) -> Path``: an agent checkpoint of ``task`` in
+def agent_checkpoint(tmp_path):
+    """``agent_checkpoint(task="objectnav-tiny", agent=None) -> Path``: an agent checkpoint of ``task`` in
     ``tmp_path``, as ``train-agent`` writes one; of ``agent``, or else of the untrained agent of seed 0."""
     from toy_envs import untrained_agent
 

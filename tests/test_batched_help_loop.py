@@ -217,11 +217,11 @@ def test_refusals():
 
 
 @pytest.mark.slow
-def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, run_cli, agent_file):
+def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, run_cli, agent_checkpoint):
     """`ask4help train` runs on the batched engine by default, with the agent's feature cache, and
     records both; with --no-feature-cache it gives the very model of --engine reference; a resume
     continues on the run's engine and refuses another, and likewise for the cache."""
-    agent = agent_file()
+    agent = agent_checkpoint()
     base = ("train", "--task", "objectnav-tiny", "--agent", str(agent), "--steps", "1024", "--envs", "8",
             "--checkpoint-every", "512", "--no-progress")
     models = {}
@@ -240,9 +240,9 @@ def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, 
 
 
 @pytest.mark.slow
-def test_train_cli_seq_len_is_recorded_and_a_resume_keeps_it(tmp_path, run_cli, agent_file):
+def test_train_cli_seq_len_is_recorded_and_a_resume_keeps_it(tmp_path, run_cli, agent_checkpoint):
     """`--seq-len` goes into the run's PPO config; a resume that names another is refused."""
-    agent = agent_file()
+    agent = agent_checkpoint()
     run = tmp_path / "chunks"
     code, _, err = run_cli("train", "--task", "objectnav-tiny", "--agent", str(agent), "--steps", "1024", "--envs", "8",
                            "--seq-len", "16", "--no-progress", "--out", str(run))
@@ -253,11 +253,11 @@ def test_train_cli_seq_len_is_recorded_and_a_resume_keeps_it(tmp_path, run_cli, 
 
 
 @pytest.mark.slow
-def test_train_cli_rearrangement_runs_batched_by_default_and_resumes_exactly(tmp_path, run_cli, agent_file):
+def test_train_cli_rearrangement_runs_batched_by_default_and_resumes_exactly(tmp_path, run_cli, agent_checkpoint):
     """`ask4help train --task rearrangement-tiny` runs on the batched engine, records it, and a run
     killed after its first checkpoint resumes (engine state, expert memory and all) to the very
     weights of the uninterrupted run."""
-    agent = agent_file("rearrangement-tiny")
+    agent = agent_checkpoint("rearrangement-tiny")
     full = tmp_path / "full"
     code, _, err = run_cli("train", "--task", "rearrangement-tiny", "--agent", str(agent), "--steps", "512",
                            "--envs", "4", "--checkpoint-every", "256", "--no-progress", "--out", str(full))
@@ -290,8 +290,8 @@ def test_train_cli_device_cuda_without_cuda_is_one_line(run_cli, tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA here: --device cuda is checked for its error above")
-def test_train_cli_device_cuda_trains_where_present(run_cli, tmp_path, agent_file):
-    agent = agent_file()
+def test_train_cli_device_cuda_trains_where_present(run_cli, tmp_path, agent_checkpoint):
+    agent = agent_checkpoint()
     code, _, err = run_cli("train", "--task", "objectnav-tiny", "--agent", str(agent), "--out", str(tmp_path / "gpu"),
                            "--steps", "512", "--envs", "8", "--device", "cuda", "--no-progress")
     assert code == 0, err

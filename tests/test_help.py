@@ -309,22 +309,15 @@ def test_checkpoints_from_before_progress_inputs_load_without_them():
 
 
 @pytest.mark.slow
-def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli):
+def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli, agent_checkpoint):
     """`ask4help train --no-time-inputs --no-action-input` trains (and records) the official inputs."""
     import json
 
-    from ask4help.agents.registry import AGENT_KIND
-    from ask4help.checkpoint import observation_spec, read_checkpoint_meta, save_checkpoint
-    from ask4help.config import AgentConfig, to_dict
+    from ask4help.checkpoint import read_checkpoint_meta
     from ask4help.evaluation.sweep import describe_inputs
     from ask4help.help.train import setup_from_meta
 
-    env = make_task_env(TINY, "train-ask")
-    torch.manual_seed(0)
-    agent_file = tmp_path / "agent.safetensors"
-    save_checkpoint(agent_file, build_agent(env).state_dict(), {
-        "kind": AGENT_KIND, "task": TINY, "observation_spec": observation_spec(env.observation_space),
-        "model_config": to_dict(AgentConfig())})
+    agent_file = agent_checkpoint(TINY)
     labels, setups = {}, {}
     for name, flags in (("official", ("--no-time-inputs", "--no-action-input")), ("ours", ()),
                         ("paper", ("--reward-configs", "paper", "--per-config-adv-norm")),

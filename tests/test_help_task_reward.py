@@ -146,19 +146,11 @@ def test_roomr_recipe_and_task_level_defaults():
 
 
 @pytest.mark.slow
-def test_train_cli_records_the_roomr_recipe_and_resume_and_evaluate_use_it(tmp_path, run_cli):
-    from ask4help.agents.registry import AGENT_KIND
-    from ask4help.checkpoint import observation_spec, read_checkpoint_meta, save_checkpoint
-    from ask4help.config import AgentConfig, to_dict
+def test_train_cli_records_the_roomr_recipe_and_resume_and_evaluate_use_it(tmp_path, run_cli, agent_checkpoint):
+    from ask4help.checkpoint import read_checkpoint_meta
     from ask4help.help.train import setup_from_meta
 
-    task = get_task(TINY)
-    env = task.env("train-ask")
-    torch.manual_seed(0)
-    agent_file = tmp_path / "agent.safetensors"
-    save_checkpoint(agent_file, task.new_agent(env).state_dict(), {
-        "kind": AGENT_KIND, "task": TINY, "observation_spec": observation_spec(env.observation_space),
-        "model_config": to_dict(AgentConfig())})
+    agent_file = agent_checkpoint(TINY)
     out = tmp_path / "roomr"
     code, stdout, stderr = run_cli("train", "--task", TINY, "--agent", str(agent_file), "--out", str(out),
                                    "--steps", "512", "--envs", "4", "--checkpoint-every", "256",

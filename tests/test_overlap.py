@@ -150,12 +150,12 @@ def test_overlap_on_a_gpu_is_refused():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["objectnav-tiny", "rearrangement-tiny"])
-def test_train_cli_overlap_records_it_and_resumes_exactly(tmp_path, run_cli, agent_file, task):
+def test_train_cli_overlap_records_it_and_resumes_exactly(tmp_path, run_cli, agent_checkpoint, task):
     """`ask4help train --overlap` on the batched help loops (engine state, the frozen agent's
     feature cache and expert memory in the rollout process): recorded in the run, and a run killed
     after its first checkpoint resumes to the very weights of the uninterrupted run; a resume that
     says --no-overlap is refused."""
-    agent = agent_file(task)
+    agent = agent_checkpoint(task)
     full = tmp_path / "full"
     code, _, err = run_cli("train", "--task", task, "--agent", str(agent), "--steps", "1024", "--envs", "4",
                            "--checkpoint-every", "512", "--overlap", "--no-progress", "--out", str(full))

@@ -12,8 +12,8 @@ import torch
 
 from ask4help.agents.base import freeze
 from ask4help.agents.registry import AGENT_KIND, build_agent
-from ask4help.checkpoint import observation_spec, read_checkpoint_meta, save_checkpoint
-from ask4help.config import AgentConfig, SuccessPredictorConfig, to_dict
+from ask4help.checkpoint import read_checkpoint_meta, save_checkpoint
+from ask4help.config import SuccessPredictorConfig, to_dict
 from ask4help.envs import make_task_env
 from ask4help.envs.objectnav.episodes import load_episodes
 from ask4help.envs.registry import task_config
@@ -236,14 +236,10 @@ def test_help_loop_reads_the_predictor(tiny_agent):
 
 # --------------------------------------------------------------------------- CLI
 @pytest.mark.slow
-def test_cli_trains_and_writes(tmp_path, run_cli, tiny_agent):
+def test_cli_trains_and_writes(tmp_path, run_cli, tiny_agent, agent_checkpoint):
     import ask4help.cli.train_success_predictor  # noqa: F401  (registers the command)
 
-    env = make_task_env(TINY, "train-ask")
-    agent_file = tmp_path / "agent.safetensors"
-    save_checkpoint(agent_file, tiny_agent.state_dict(), {
-        "kind": AGENT_KIND, "task": TINY, "observation_spec": observation_spec(env.observation_space),
-        "model_config": to_dict(AgentConfig())})
+    agent_file = agent_checkpoint(TINY, tiny_agent)
     out = tmp_path / "sp.safetensors"
     code, stdout, stderr = run_cli("train-success-predictor", "--task", TINY, "--agent", str(agent_file),
                                    "--out", str(out), "--episodes", "16", "--envs", "4", "--epochs", "2",
@@ -276,7 +272,8 @@ def test_config_round_trip():
 
 
 @pytest.mark.slow
-def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path, run_cli, tiny_agent):
+def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path, run_cli, tiny_agent,
+                                                                       agent_checkpoint):
     """`calibrate --success-predictor` measures every configuration of a predictor-reading policy on
     the calib scenes, and `evaluate --max-help` deploys it; without the predictor both refuse in one line."""
     import ask4help.cli.sweep  # noqa: F401  (registers calibrate)
@@ -284,11 +281,7 @@ def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path,
     from ask4help.help.train import HelpSetup, help_policy_trainer
     from ask4help.rl.ppo import PPOConfig
 
-    env = make_task_env(TINY, "train-ask")
-    agent_file = tmp_path / "agent.safetensors"
-    save_checkpoint(agent_file, tiny_agent.state_dict(), {
-        "kind": AGENT_KIND, "task": TINY, "observation_spec": observation_spec(env.observation_space),
-        "model_config": to_dict(AgentConfig())})
+    agent_file = agent_checkpoint(TINY, tiny_agent)
     torch.manual_seed(1)
     model = freeze(SuccessPredictor(tiny_agent.belief_size, SMALL))
     sp_file = tmp_path / "sp.safetensors"
