@@ -149,7 +149,10 @@ def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run
     policy = ("--policy", str(run / "model.safetensors"))
     r = _json(run_cli, "evaluate", *T, *policy, "--helper", "ask4help", "--reward-config", "29", "--episodes",
               "20", "--json")
-    assert r["episodes"] == 20 and 0.0 <= r["expert_proportion"] <= 1.0
+    alone = _json(run_cli, "evaluate", *T, "--helper", "none", "--episodes", "20", "--json")
+    # at the costliest failure the policy asks, and the expert's steps rescue episodes the agent fails
+    # alone (measured: success 0.75 at expert proportion 0.61, the agent alone 0.0)
+    assert r["episodes"] == 20 and r["expert_proportion"] > 0.0 and r["success"] > alone["success"], (r, alone)
     code, out, err = run_cli("calibrate", *T, *policy, "--episodes", "10")
     assert code == 0, err
     cal = json.loads((run / "model.calibration.json").read_text())
