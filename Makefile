@@ -46,8 +46,8 @@ test: $(STAMP) browser gl
 	$(BIN)/python -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile
 
 # The edit loop: the suite without the tests marked slow (those that train, serve or render). CI runs
-# `make test`, which runs everything.
-test-fast: $(STAMP)
+# `make test`, which runs everything. Mesa's EGL (gl) still: the 3D task's test files import pyglet's GL.
+test-fast: $(STAMP) gl
 	$(BIN)/python -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile -m "not slow"
 
 bench: $(STAMP) gl
