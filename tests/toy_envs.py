@@ -169,7 +169,7 @@ RIGHT, STAY, DONE = 0, 1, 2
 
 
 class Corridor(gym.Env):
-    """Start at 0; RIGHT moves one cell, DONE ends (success at the goal), H steps at most."""
+    """Start at 0; RIGHT moves one cell, STAY stays, DONE ends (success at the goal), H steps at most."""
 
     def __init__(self):
         self.max_steps = H
