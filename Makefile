@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test docs bench browser gl clean-venv
+.PHONY: demo test test-fast docs bench browser gl clean-venv
 
 $(STAMP): requirements-lock.txt pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (Python 3.11 is required)"; exit 2; }
@@ -49,6 +49,11 @@ test: $(STAMP) browser gl
 # from the nav or a bad API reference fails it. tests/test_docs.py runs the same strict build in `make test`.
 docs: $(STAMP)
 	$(BIN)/mkdocs build --strict
+
+# The edit loop: the suite without the tests marked slow (those that train, serve or render). CI runs
+# `make test`, which runs everything. Mesa's EGL (gl) still: the 3D task's test files import pyglet's GL.
+test-fast: $(STAMP) gl
+	$(BIN)/python -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile -m "not slow"
 
 bench: $(STAMP) gl
 	$(BIN)/pip install --quiet stable-baselines3==2.9.2

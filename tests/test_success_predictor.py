@@ -12,10 +12,10 @@ import torch
 
 from ask4help.agents.base import freeze
 from ask4help.agents.registry import AGENT_KIND
-from ask4help.tasks.objectnav import build_agent
-from ask4help.checkpoint import observation_spec, read_checkpoint_meta, save_checkpoint
-from ask4help.config import AgentConfig, SuccessPredictorConfig, to_dict
+from ask4help.checkpoint import read_checkpoint_meta, save_checkpoint
+from ask4help.config import SuccessPredictorConfig, to_dict
 from ask4help.tasks import get_task
+from ask4help.tasks.objectnav import build_agent
 from ask4help.envs.objectnav.episodes import load_episodes
 from ask4help.errors import CheckpointError
 from ask4help.evaluation.metrics import roc_auc
@@ -74,6 +74,7 @@ def _synthetic(n, size=16, seed=0):
     return out
 
 
+@pytest.mark.slow
 def test_predictor_learns_separable_signal():
     """Measured over seeds 0..9 (seed 0: this test's data seeds 1 / 2, split seed 0, model seed 0;
     seed s > 0: data seeds 100 + s / 200 + s, split and model seed s): auc_step 0.987 0.985 0.994
@@ -234,14 +235,11 @@ def test_help_loop_reads_the_predictor(tiny_agent):
 
 
 # --------------------------------------------------------------------------- CLI
-def test_cli_trains_and_writes(tmp_path, run_cli, tiny_agent):
+@pytest.mark.slow
+def test_cli_trains_and_writes(tmp_path, run_cli, tiny_agent, agent_checkpoint):
     import ask4help.cli.train_success_predictor  # noqa: F401  (registers the command)
 
-    env = get_task(TINY).env("train-ask")
-    agent_file = tmp_path / "agent.safetensors"
-    save_checkpoint(agent_file, tiny_agent.state_dict(), {
-        "kind": AGENT_KIND, "task": TINY, "observation_spec": observation_spec(env.observation_space),
-        "model_config": to_dict(AgentConfig())})
+    agent_file = agent_checkpoint(TINY, tiny_agent)
     out = tmp_path / "sp.safetensors"
     code, stdout, stderr = run_cli("train-success-predictor", "--task", TINY, "--agent", str(agent_file),
                                    "--out", str(out), "--episodes", "16", "--envs", "4", "--epochs", "2",
@@ -273,7 +271,9 @@ def test_config_round_trip():
     assert from_dict(SuccessPredictorConfig, to_dict(cfg)) == cfg
 
 
-def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path, run_cli, tiny_agent):
+@pytest.mark.slow
+def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path, run_cli, tiny_agent,
+                                                                       agent_checkpoint):
     """`calibrate --success-predictor` measures every configuration of a predictor-reading policy on
     the calib scenes, and `evaluate --max-help` deploys it; without the predictor both refuse in one line."""
     import ask4help.cli.sweep  # noqa: F401  (registers calibrate)
@@ -281,11 +281,7 @@ def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path,
     from ask4help.help.train import HelpSetup, help_policy_trainer
     from ask4help.rl.ppo import PPOConfig
 
-    env = get_task(TINY).env("train-ask")
-    agent_file = tmp_path / "agent.safetensors"
-    save_checkpoint(agent_file, tiny_agent.state_dict(), {
-        "kind": AGENT_KIND, "task": TINY, "observation_spec": observation_spec(env.observation_space),
-        "model_config": to_dict(AgentConfig())})
+    agent_file = agent_checkpoint(TINY, tiny_agent)
     torch.manual_seed(1)
     model = freeze(SuccessPredictor(tiny_agent.belief_size, SMALL))
     sp_file = tmp_path / "sp.safetensors"
