@@ -110,7 +110,7 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
     full = _trainer(ctx, init_seed=7 + r, out_dir=full_dir)
     res["full_stats"] = full.train(progress=False)
     res["full_weights"], res["full_optim"] = _weights(full), _optim(full)
-    res["full_window"] = full.window.state()
+    res["full_window"] = full.state.window.state()
     full.close()
 
     # 3. killed after 3 updates (checkpoint at update 2), then resumed by fresh trainers
@@ -122,7 +122,7 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
     res["resumed_update"] = resumed.update
     res["resumed_stats"] = resumed.train(progress=False)
     res["resumed_weights"], res["resumed_optim"] = _weights(resumed), _optim(resumed)
-    res["resumed_window"] = resumed.window.state()
+    res["resumed_window"] = resumed.state.window.state()
     resumed.close()
 
     # 4. target_kl early stopping stays in lockstep (else the ranks would deadlock)
@@ -164,7 +164,7 @@ def _help_run(ctx: DistContext, engine: str, task_name: str = "objectnav-tiny") 
     cfg = _cfg(total_steps=3 * BATCH * 4, num_steps=4 * NUM_STEPS)
     tr = help_policy_trainer(HelpSetup(task=task.name), agent, cfg, None, engine=engine,
                              trainer_factory=lambda *a, **k: make_trainer(ctx, *a, **k))
-    first_beliefs = tr.next_obs["beliefs"][:, :4].copy()
+    first_beliefs = tr.state.rollout.next_obs["beliefs"][:, :4].copy()
     stats = tr.train(progress=False)
     tr.close()
     return {"weights": _weights(tr), "stats": _no_fps(stats), "first_beliefs": first_beliefs,

@@ -71,9 +71,9 @@ def test_rollouts_run_in_another_process_and_the_trainer_gets_their_state_back()
     assert tr.global_step == seq.global_step == 4 * 16 * 16
     # same envs, same seeds, different policies in flight: both saw about 4*16*16 / 4.5 episodes
     assert abs(stats["episode/count"] - seq_stats["episode/count"]) < 60, (stats, seq_stats)
-    assert tr.window.episodes == stats["episode/count"] > 150
+    assert tr.state.window.episodes == stats["episode/count"] > 150
     # the trainer's envs were set to the rollout process's: stepping them now continues its episodes
-    obs = tr.next_obs
+    obs = tr.state.rollout.next_obs
     assert obs is not None and set(obs) == {"cue", "last"}
     tr.close(), seq.close()
 
@@ -110,7 +110,7 @@ def test_overlap_kill_and_resume_equals_uninterrupted(tmp_path, mode):
     resumed_stats = resumed.train(progress=False)
     wf, wr = _weights(full), _weights(resumed)
     assert all(torch.equal(wf[k], wr[k]) for k in wf)
-    assert full.window.state() == resumed.window.state()
+    assert full.state.window.state() == resumed.state.window.state()
     assert {k: v for k, v in full_stats.items() if k != "perf/fps"} == \
            {k: v for k, v in resumed_stats.items() if k != "perf/fps"}
     for t in (full, killed, resumed):

@@ -208,9 +208,9 @@ def test_autoreset_boundaries_masking_and_gae(mode):
     # termination vs truncation flags and the episode window
     assert buf.terminated[:, 0].nonzero().flatten().tolist() == ([2] if mode == "NextStep" else [2, 8])
     assert buf.truncated[:, 0].nonzero().flatten().tolist() == ([6] if mode == "NextStep" else [5])
-    means = tr.window.means()
+    means = tr.state.window.means()
     assert means["return"] == 6.0 and means["length"] == 3.0
-    assert tr.window.episodes == (4 if mode == "NextStep" else 6)
+    assert tr.state.window.episodes == (4 if mode == "NextStep" else 6)
     assert "end/term" in means and "end/trunc" in means
     # the masked transitions have no effect on the loss: perturbing them changes nothing
     loss_a, _ = tr._minibatch_loss(buf, torch.arange(2))
@@ -450,7 +450,7 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path, mode):
     assert all(torch.equal(wf[k], wr[k]) for k in wf)
     of, orr = full.optimizer.state_dict()["state"], resumed.optimizer.state_dict()["state"]
     assert all(torch.equal(of[i][k], orr[i][k]) for i in of for k in of[i])
-    assert full.window.state() == resumed.window.state()
+    assert full.state.window.state() == resumed.state.window.state()
     assert {k: v for k, v in full_stats.items() if k != "perf/fps"} == \
            {k: v for k, v in resumed_stats.items() if k != "perf/fps"}
 
@@ -510,7 +510,7 @@ def test_text_observations_need_an_obs_to_tensor_and_survive_checkpoints(tmp_pat
     again = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8), make, cfg, out_dir=tmp_path,
                        obs_to_tensor=numeric)
     again.resume()
-    assert again.global_step == 128 and list(again.next_obs["mission"]) == ["pick the cued arm"] * 2
+    assert again.global_step == 128 and list(again.state.rollout.next_obs["mission"]) == ["pick the cued arm"] * 2
     again.train(progress=False)
     assert (tmp_path / "model.safetensors").is_file()
 

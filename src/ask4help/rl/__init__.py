@@ -3,7 +3,10 @@
 - :mod:`ask4help.rl.ppo`            ``PPOTrainer`` (the loop), the ``RecurrentActorCritic`` interface
 - :mod:`ask4help.rl.autoreset`      one step shape for gymnasium's NEXT_STEP and SAME_STEP autoreset
 - :mod:`ask4help.rl.collective`     ``Local`` / ``TorchDistributed``: what the loop asks of other ranks
+- :mod:`ask4help.rl.state`          ``TrainerState``: the trainer's state as one value (its ``RolloutState``, ...)
+- :mod:`ask4help.rl.callbacks`      the loop's side concerns (logging, checkpoints) as SB3-shaped callbacks
 - :mod:`ask4help.rl.trainer_state`  checkpoints, exact resume, the run directory's files
+- :mod:`ask4help.rl.overlap`        overlapped rollouts: the next rollout collected in a forked process
 - :mod:`ask4help.rl.distributed`    joining a torchrun process group (DD-PPO)
 - :mod:`ask4help.rl.buffer`         rollout storage and GAE
 - :mod:`ask4help.rl.recurrent`      ``masked_gru`` (a GRU that resets at episode starts)

@@ -17,7 +17,7 @@ so envs that cannot save their state still continue across ``train`` calls.
 
 Determinism and exact resume: before every checkpoint, and at the end of ``train``, the pipeline
 is drained (nothing in flight) and the rollout process's state is copied back into the trainer
-(:func:`ask4help.rl.trainer_state.rollout_state`), so the checkpoint is what a sequential trainer's
+(:meth:`ask4help.rl.state.RolloutState.snapshot`), so the checkpoint is what a sequential trainer's
 would be; the first rollout after a drain acts with the current weights. A resumed run drains at the
 same points, so it continues exactly (same machine). A ``train(until_update=...)`` call also
 ends drained, so a run cut into calls elsewhere than at its checkpoints is another (deterministic)
@@ -35,16 +35,17 @@ import dataclasses
 import multiprocessing as mp
 import traceback
 import weakref
-from typing import TYPE_CHECKING
+from collections.abc import Callable
 
 import numpy as np
 import torch
 
 from ask4help.errors import Ask4HelpError
 from ask4help.rl.buffer import RolloutBuffer
+from ask4help.rl.state import RolloutState
 
-if TYPE_CHECKING:
-    from ask4help.rl.ppo import PPOTrainer
+#: one rollout with the policy's current weights: ``() -> (buffer, the finished episodes' metrics)``
+Collect = Callable[[], tuple[RolloutBuffer, list[dict]]]
 
 
 class RolloutProcessError(Ask4HelpError):
@@ -86,24 +87,12 @@ def _buffer_from_numpy(d: dict) -> RolloutBuffer:
     return RolloutBuffer(**kw)
 
 
-class _Recorder:
-    """Stands in for the rollout process's episode window: keeps the finished episodes to send."""
-
-    def __init__(self):
-        self.finished: list[dict] = []
-
-    def add(self, metrics) -> None:
-        self.finished.append(dict(metrics))
-
-
-def _serve(tr: "PPOTrainer", conn, parent_end) -> None:
-    """The rollout process: answer ``collect``, ``state`` and ``stop`` until told to stop or the
-    trainer's end of the pipe closes."""
-    from ask4help.rl import trainer_state
-
+def _serve(conn, parent_end, policy: torch.nn.Module, collect: Collect, state: RolloutState,
+           threads: int) -> None:
+    """The rollout process (its forked copy of the trainer's policy, rollout and state): answer
+    ``collect``, ``state`` and ``stop`` until told to stop or the trainer's end of the pipe closes."""
     parent_end.close()  # so that the trainer's death reads here as EOF
-    torch.set_num_threads(tr.cfg.torch_threads or 1)  # one core's work, whatever the trainer's setting
-    tr.window = _Recorder()
+    torch.set_num_threads(threads)  # one core's work, whatever the trainer's setting
     try:
         while True:
             try:
@@ -111,12 +100,11 @@ def _serve(tr: "PPOTrainer", conn, parent_end) -> None:
             except EOFError:
                 return
             if msg == "collect":
-                tr.policy.load_state_dict({k: torch.from_numpy(v) for k, v in payload.items()})
-                buf = tr.collect_rollout()
-                finished, tr.window.finished = tr.window.finished, []
-                conn.send(("rollout", (_buffer_to_numpy(buf), finished, tr.global_step)))
+                policy.load_state_dict({k: torch.from_numpy(v) for k, v in payload.items()})
+                buf, finished = collect()
+                conn.send(("rollout", (_buffer_to_numpy(buf), finished, state.global_step)))
             elif msg == "state":
-                conn.send(("state", trainer_state.rollout_state(tr)))
+                conn.send(("state", state.snapshot()))
             elif msg == "stop":
                 return
     except BaseException as e:  # noqa: BLE001 - reported to the trainer, which raises it
@@ -130,19 +118,21 @@ def _serve(tr: "PPOTrainer", conn, parent_end) -> None:
 
 
 class RolloutProcess:
-    """The forked rollout process of one trainer (see the module docstring)."""
+    """The forked rollout process of one trainer (see the module docstring): it runs ``collect``
+    on its copy of ``policy`` and ``state`` (``threads`` torch threads) and ships ``state`` back."""
 
-    def __init__(self, tr: "PPOTrainer"):
-        check_supported(tr.device)
+    def __init__(self, policy: torch.nn.Module, collect: Collect, state: RolloutState, threads: int = 1,
+                 name: str = "ask4help-rollout"):
         ctx = mp.get_context("fork")
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_serve, args=(tr, child, self.conn), daemon=True,
-                                name=f"ask4help-rollout-{tr.rank}")
+        self.proc = ctx.Process(target=_serve, args=(child, self.conn, policy, collect, state, threads),
+                                daemon=True, name=name)
         self.proc.start()
         child.close()
         self.in_flight = False
-        # a trainer dropped without close() stops its process when it is collected
-        self._finalizer = weakref.finalize(tr, RolloutProcess._stop, self.conn, self.proc)
+        self.synced = False  # whether the trainer got the process's state since the last rollout
+        # a trainer dropped without close() drops this object, which stops its process
+        self._finalizer = weakref.finalize(self, RolloutProcess._stop, self.conn, self.proc)
 
     @staticmethod
     def _stop(conn, proc) -> None:
@@ -164,25 +154,20 @@ class RolloutProcess:
         self._send(("collect", _weights(policy)))
         self.in_flight = True
 
-    def receive(self, tr: "PPOTrainer") -> RolloutBuffer:
-        """The rollout in flight; its finished episodes go into ``tr.window``, its frames into
-        ``tr.global_step``."""
+    def receive(self) -> tuple[RolloutBuffer, list[dict], int]:
+        """The rollout in flight: ``(buffer, its finished episodes' metrics, the frames counter after it)``."""
         buf, finished, step = self._recv("rollout")
-        self.in_flight = False
-        for metrics in finished:
-            tr.window.add(metrics)
-        tr.global_step = step
-        return _buffer_from_numpy(buf)
+        self.in_flight, self.synced = False, False
+        return _buffer_from_numpy(buf), finished, step
 
-    def sync_into(self, tr: "PPOTrainer") -> None:
-        """Copy the rollout process's state (envs, recurrent state, RNGs, ...) into ``tr`` (nothing
-        may be in flight)."""
-        from ask4help.rl import trainer_state
-
+    def sync_into(self, state: RolloutState) -> None:
+        """Copy the rollout process's state (envs, recurrent state, RNGs, ...) into the trainer's
+        ``state`` (nothing may be in flight)."""
         if self.in_flight:
             raise RuntimeError("sync_into with a rollout in flight")
         self._send(("state", None))
-        trainer_state.apply_rollout_state(tr, self._recv("state"))
+        state.restore(self._recv("state"))
+        self.synced = True
 
     def close(self) -> None:
         """Stop the process (at once when a rollout is in flight: an error path; else within 5 s)."""
@@ -223,4 +208,4 @@ def update_generator_seed(seed: int, rank: int) -> int:
     return int(np.random.SeedSequence([seed, rank, 0x0FE1]).generate_state(1)[0])
 
 
-__all__ = ["RolloutProcess", "RolloutProcessError", "check_supported", "update_generator_seed"]
+__all__ = ["Collect", "RolloutProcess", "RolloutProcessError", "check_supported", "update_generator_seed"]

@@ -16,9 +16,13 @@ One update (``PPOTrainer.train`` loops over these until ``cfg.total_steps``):
 With ``cfg.overlap`` step 1 of update k + 1 runs in a forked process during steps 2-3 of update k
 (:mod:`ask4help.rl.overlap`: one update of policy lag; drained before checkpoints).
 
+What changes while training (the weights and the optimizer aside) is one value, ``trainer.state``
+(:class:`~ask4help.rl.state.TrainerState`: the rollout state, the update counter, ...), which
+:mod:`ask4help.rl.trainer_state` saves and resumes and :mod:`ask4help.rl.overlap` ships. The side
+concerns (TensorBoard and the progress bar, the run directory's checkpoints and model) are
+callbacks (:mod:`ask4help.rl.callbacks`, Stable-Baselines3's ``BaseCallback`` shape).
 The other ranks of a DD-PPO run are reached only through the injected collective
-(:mod:`ask4help.rl.collective`: gradients, advantage statistics, KL, logged metrics);
-checkpoints and exact resume live in :mod:`ask4help.rl.trainer_state`.
+(:mod:`ask4help.rl.collective`: gradients, advantage statistics, KL, logged metrics).
 
 Seeding: the trainer seeds torch, numpy and ``random`` with ``cfg.seed + rank``, samples actions
 and minibatch orders from its own ``torch.Generator`` (so two trainers in one process do not
@@ -48,10 +52,12 @@ from ask4help.errors import Ask4HelpError
 from ask4help.rl import gru_kernel, overlap, trainer_state
 from ask4help.rl.autoreset import AutoresetAdapter
 from ask4help.rl.buffer import RolloutBuffer, group_normalized, masked_mean, masked_moments
+from ask4help.rl.callbacks import CallbackList, CheckpointCallback, LogCallback, TrainerCallback
 from ask4help.rl.collective import Local
-from ask4help.rl.logging import EpisodeMetricsHook, EpisodeWindow, RunLogger, default_episode_metrics
-from ask4help.rl.trainer_state import (CONFIG_FILE, MODEL_FILE, ResumeWarning, RunConfigFile, checkpoint_dirs,
-                                       first_readable, latest_checkpoint, read_run_config)
+from ask4help.rl.logging import EpisodeMetricsHook, EpisodeWindow, default_episode_metrics
+from ask4help.rl.state import ResumeWarning, RolloutState, TrainerState
+from ask4help.rl.trainer_state import (CONFIG_FILE, RunConfigFile, checkpoint_dirs, first_readable,
+                                       latest_checkpoint, read_run_config)
 from ask4help.threads import limit_torch_threads
 
 
@@ -146,12 +152,12 @@ class PPOTrainer:
 
         limit_torch_threads(cfg.torch_threads)  # 0: leave it as the process set it
         seed_everything(cfg.seed + self.rank)
-        self.generator = torch.Generator(device=self.device)  # actions (and, without overlap, minibatches)
-        self.generator.manual_seed(cfg.seed + self.rank)
-        self.update_generator = self.generator
+        generator = torch.Generator(device=self.device)  # actions (and, without overlap, minibatches)
+        generator.manual_seed(cfg.seed + self.rank)
+        update_generator = generator
         if cfg.overlap:  # the rollout runs in another process: the update draws from its own stream
-            self.update_generator = torch.Generator(device=self.device)
-            self.update_generator.manual_seed(overlap.update_generator_seed(cfg.seed, self.rank))
+            update_generator = torch.Generator(device=self.device)
+            update_generator.manual_seed(overlap.update_generator_seed(cfg.seed, self.rank))
         self.policy = policy.to(self.device)
         self.params = [p for p in self.policy.parameters() if p.requires_grad] if params is None \
             else list(dict.fromkeys(params))  # dedupe, keep order
@@ -165,26 +171,26 @@ class PPOTrainer:
         self.envs = make_envs(self.env_seed)
         if self.envs.num_envs != cfg.num_envs:
             raise Ask4HelpError(f"make_envs built {self.envs.num_envs} envs, cfg.num_envs is {cfg.num_envs}")
-        self.adapter = AutoresetAdapter(self.envs)
+        adapter = AutoresetAdapter(self.envs)
         self.run_metadata.setdefault("observation_spec", observation_spec(self.envs.single_observation_space))
-        self.global_step = self.update = 0
         self._rollout_process: overlap.RolloutProcess | None = None  # kept across train() calls
-        self.window = EpisodeWindow(cfg.episode_window)
-        self.last_stats: dict[str, float] = {}
+        self.state = TrainerState(RolloutState(adapter, generator, self.device), update_generator,
+                                  EpisodeWindow(cfg.episode_window))
         self.reset_envs(seed=self.env_seed)
 
     rank = property(lambda self: self.collective.rank)
     world_size = property(lambda self: self.collective.world_size)
     is_main = property(lambda self: self.collective.is_main)
-    autoreset_mode = property(lambda self: self.adapter.mode)
+    adapter = property(lambda self: self.state.rollout.adapter)
+    autoreset_mode = property(lambda self: self.state.rollout.adapter.mode)
+    global_step = property(lambda self: self.state.rollout.global_step, doc="Env frames so far (all ranks).")
+    update = property(lambda self: self.state.update, doc="PPO updates so far.")
 
     def reset_envs(self, seed: int | None) -> None:
         self._stop_rollout_process()  # its copy of the envs is no longer this trainer's
-        self.next_obs = self.adapter.reset(seed=seed)
-        self.ep_return = np.zeros(self.cfg.num_envs, dtype=np.float64)
-        self.ep_length = np.zeros(self.cfg.num_envs, dtype=np.int64)
+        obs = self.adapter.reset(seed=seed)
         with torch.no_grad():
-            self.state = self.policy.initial_state(self.cfg.num_envs).to(self.device)
+            self.state.rollout.new_episodes(obs, self.policy.initial_state(self.cfg.num_envs))
 
     def obs_to_tensor(self, obs: Any) -> dict[str, torch.Tensor]:
         return self._obs_to_tensor_fn(obs, self.device)
@@ -194,63 +200,78 @@ class PPOTrainer:
     def collect_rollout(self) -> RolloutBuffer:
         """Run ``num_steps`` batched steps and return the buffer with advantages and returns (the
         one-step GRU calls of the policy, and of a frozen agent inside the envs, on the compiled
-        kernel: :func:`ask4help.rl.gru_kernel.acting`)."""
+        kernel: :func:`ask4help.rl.gru_kernel.acting`); the finished episodes go into the window."""
+        buf, finished = self.collect_episodes()
+        self._record(finished)
+        return buf
+
+    @torch.no_grad()
+    def collect_episodes(self) -> tuple[RolloutBuffer, list[dict]]:
+        """:meth:`collect_rollout` without the window: ``(buffer, the finished episodes' metrics)``
+        (what the overlapped rollout process runs)."""
         with gru_kernel.acting():
             return self._collect_rollout()
 
-    def _collect_rollout(self) -> RolloutBuffer:
-        cfg, dev = self.cfg, self.device
-        obs_t = self.obs_to_tensor(self.next_obs)
-        buf = RolloutBuffer.empty(cfg.num_steps, cfg.num_envs, obs_t, self.state, dev,
+    def _record(self, finished: list[dict]) -> None:
+        for metrics in finished:
+            self.state.window.add(metrics)
+
+    def _collect_rollout(self) -> tuple[RolloutBuffer, list[dict]]:
+        cfg, dev, ro, finished = self.cfg, self.device, self.state.rollout, []
+        obs_t = self.obs_to_tensor(ro.next_obs)
+        buf = RolloutBuffer.empty(cfg.num_steps, cfg.num_envs, obs_t, ro.rnn, dev,
                                   store_states=cfg.seq_len is not None)
         explicit_final = torch.zeros_like(buf.truncated)
         for t in range(cfg.num_steps):
-            start = torch.as_tensor(self.adapter.episode_start, device=dev)
+            start = torch.as_tensor(ro.adapter.episode_start, device=dev)
             for k, v in obs_t.items():
                 buf.obs[k][t] = v
             buf.episode_start[t] = start
-            buf.valid[t] = torch.as_tensor(self.adapter.valid, device=dev)
+            buf.valid[t] = torch.as_tensor(ro.adapter.valid, device=dev)
             if buf.states is not None:
-                buf.states[t] = self.state
-            logits, value, self.state = self.policy(_t1(obs_t), self.state, start.unsqueeze(0))
+                buf.states[t] = ro.rnn
+            logits, value, ro.rnn = self.policy(_t1(obs_t), ro.rnn, start.unsqueeze(0))
             dist = Categorical(logits=logits[0], validate_args=False)  # our own logits: no argument checks
-            action = torch.multinomial(dist.probs, 1, generator=self.generator).squeeze(-1)
+            action = torch.multinomial(dist.probs, 1, generator=ro.generator).squeeze(-1)
             buf.actions[t], buf.logprobs[t], buf.values[t] = action, dist.log_prob(action), value[0]
 
-            step = self.adapter.step(action.cpu().numpy())
-            self.global_step += cfg.num_envs * self.world_size
+            step = ro.adapter.step(action.cpu().numpy())
+            ro.global_step += cfg.num_envs * self.world_size
             buf.rewards[t] = torch.as_tensor(step.reward * cfg.reward_scale, dtype=torch.float32, device=dev)
             buf.terminated[t] = torch.as_tensor(step.terminated, device=dev)
             buf.truncated[t] = torch.as_tensor(step.truncated, device=dev)
             if len(step.final_idx):  # the final obs is not the next one: bootstrap from V(final obs)
                 idx = torch.as_tensor(step.final_idx, device=dev)
                 no_start = torch.zeros((1, len(idx)), dtype=torch.bool, device=dev)
-                _, fv, _ = self.policy(_t1(self.obs_to_tensor(step.final_obs)), self.state[:, idx], no_start)
+                _, fv, _ = self.policy(_t1(self.obs_to_tensor(step.final_obs)), ro.rnn[:, idx], no_start)
                 buf.final_values[t, idx], explicit_final[t, idx] = fv[0], True
-            self._track_episodes(step.reward, step.valid, step.done, step.infos)
-            self.next_obs = step.obs
+            finished += self._track_episodes(step.reward, step.valid, step.done, step.infos)
+            ro.next_obs = step.obs
             obs_t = self.obs_to_tensor(step.obs)
 
-        start = torch.as_tensor(self.adapter.episode_start, device=dev)
-        last_value = self.policy(_t1(obs_t), self.state, start.unsqueeze(0))[1][0]
+        start = torch.as_tensor(ro.adapter.episode_start, device=dev)
+        last_value = self.policy(_t1(obs_t), ro.rnn, start.unsqueeze(0))[1][0]
         # otherwise the final obs is the next stored one (NEXT_STEP): its value is the bootstrap
         next_values = torch.cat([buf.values[1:], last_value.unsqueeze(0)])
         buf.final_values = torch.where(buf.truncated & ~explicit_final, next_values, buf.final_values)
         buf.compute_gae(last_value, cfg.gamma, cfg.gae_lambda)
-        return buf
+        return buf, finished
 
-    def _track_episodes(self, reward: np.ndarray, valid: np.ndarray, done: np.ndarray, infos: dict) -> None:
-        self.ep_return += np.where(valid, reward, 0.0)
-        self.ep_length += valid.astype(np.int64)
+    def _track_episodes(self, reward: np.ndarray, valid: np.ndarray, done: np.ndarray, infos: dict) -> list[dict]:
+        """Add a step to the running episode counters; the metrics of the episodes it finished."""
+        ro, finished = self.state.rollout, []
+        ro.ep_return += np.where(valid, reward, 0.0)
+        ro.ep_length += valid.astype(np.int64)
         if not done.any():
-            return
+            return finished
         reported = self.episode_metrics(infos)
         for i in np.flatnonzero(done):
             metrics = dict(reported.get(int(i), {}))
-            metrics.setdefault("return", float(self.ep_return[i]))
-            metrics.setdefault("length", float(self.ep_length[i]))
-            self.window.add(metrics)
-            self.ep_return[i], self.ep_length[i] = 0.0, 0
+            metrics.setdefault("return", float(ro.ep_return[i]))
+            metrics.setdefault("length", float(ro.ep_length[i]))
+            finished.append(metrics)
+            ro.ep_return[i], ro.ep_length[i] = 0.0, 0
+        return finished
 
     # ----------------------------------------------------------------- update
     def _minibatch_loss(self, buf: RolloutBuffer, mb: torch.Tensor) -> tuple[torch.Tensor, dict]:
@@ -319,7 +340,7 @@ class PPOTrainer:
         for epoch in range(cfg.update_epochs):
             if chunked and cfg.refresh_chunk_states and epoch > 0:
                 buf.initial_state = self._chunk_states(stats_buf, cfg.seq_len)
-            perm = torch.randperm(B, device=self.device, generator=self.update_generator)
+            perm = torch.randperm(B, device=self.device, generator=self.state.update_generator)
             epoch_kl = []
             for s in range(0, B, per_mb):
                 loss, info = self._minibatch_loss(buf, perm[s:s + per_mb])
@@ -351,8 +372,9 @@ class PPOTrainer:
 
     def _update_stats(self, train_stats: dict[str, float]) -> dict[str, float]:
         """``train/*`` averaged over ranks plus ``episode/*`` over the union of the ranks' windows."""
-        local = {"train": train_stats, "episodes": self.window.episodes,
-                 "window": {k: (float(np.sum(v)), len(v)) for k, v in self.window.values.items()}}
+        window = self.state.window
+        local = {"train": train_stats, "episodes": window.episodes,
+                 "window": {k: (float(np.sum(v)), len(v)) for k, v in window.values.items()}}
         gathered = self.collective.gather(local)
         stats: dict[str, float] = {}
         for k in train_stats:
@@ -368,80 +390,67 @@ class PPOTrainer:
         return stats
 
     # ----------------------------------------------------------------- main loop
-    def train(self, progress: bool = True, until_update: int | None = None) -> dict[str, float]:
+    def train(self, progress: bool = True, until_update: int | None = None,
+              callbacks: Iterable[TrainerCallback] = ()) -> dict[str, float]:
         """Train until ``cfg.total_steps`` (or until ``self.update == until_update``, to time-slice a
-        job or simulate a kill). Returns the last stats (losses, ``episode/*``, ``global_step``, ``update``)."""
-        cfg = self.cfg
+        job or simulate a kill). Returns the last stats (losses, ``episode/*``, ``global_step``, ``update``).
+        ``callbacks`` run after the trainer's own (:mod:`ask4help.rl.callbacks`)."""
+        cfg, st = self.cfg, self.state
         num_updates = cfg.num_updates(self.world_size)
-        self.write_config()
-        writes = self.is_main and self.out_dir is not None
         stop = num_updates if until_update is None else min(num_updates, until_update)
-        actor = None
-        if cfg.overlap and self.update < stop:  # forked before the logger starts TensorBoard's writer thread
-            if self._rollout_process is None or not self._rollout_process.alive:
-                self._stop_rollout_process()
-                self._rollout_process = overlap.RolloutProcess(self)
-            actor = self._rollout_process
+        actor = self._rollout_actor() if cfg.overlap and st.update < stop else None  # forked before
+        own = [LogCallback(progress), *([CheckpointCallback()] if self.out_dir is not None else [])]
+        cbs, stats = CallbackList([*own, *callbacks]), dict(st.last_stats)  # any callback starts a thread
         try:
-            logger = RunLogger(self.out_dir / "tb" if writes else None, total_steps=cfg.total_steps,
-                               start_step=self.global_step, progress=progress, enabled=self.is_main)
-        except BaseException:
-            self._stop_rollout_process()
-            raise
-        stats, wrote_model, synced = dict(self.last_stats), False, None
-        try:
-            while self.update < stop:
+            cbs.init_callback(self)
+            cbs.on_training_start(num_updates)
+            while st.update < stop:
                 if cfg.anneal_lr:
                     for g in self.optimizer.param_groups:
-                        g["lr"] = (1.0 - self.update / num_updates) * cfg.lr
-                prev_step = self.global_step
-                if actor is None:
-                    buf = self.collect_rollout()
-                else:  # this update's rollout, then (unless a checkpoint or the end drains) the next one's
-                    if not actor.in_flight:
-                        actor.request(self.policy)
-                    buf = actor.receive(self)
-                    if not self._drains(prev_step, stop):
-                        actor.request(self.policy)  # acts with the weights before this update
+                        g["lr"] = (1.0 - st.update / num_updates) * cfg.lr
+                buf = self.collect_rollout() if actor is None else self._receive(actor, stop, cbs)
                 stats = self.ppo_update(buf)
-                self.update += 1
+                st.update += 1
                 stats = self._update_stats(stats)
-                stats["perf/fps"] = logger.fps(self.global_step) if logger.enabled else float("nan")
-                last = self.update == num_updates
-                if last or not cfg.log_every or self.global_step // cfg.log_every > prev_step // cfg.log_every:
-                    logger.scalars(stats, self.global_step)
-                logger.progress(self.global_step, stats)
-                stats["global_step"], stats["update"] = self.global_step, self.update
-                self.last_stats = stats
-                ce = cfg.checkpoint_every
-                if self.out_dir is not None and (last or (ce and self.global_step // ce > prev_step // ce)):
-                    if actor is not None:  # drained: the checkpoint is the sequential trainer's state
-                        actor.sync_into(self)
-                        synced = self.update
-                    self.save_checkpoint(self.out_dir / "checkpoints" / f"step_{self.global_step:012d}")
-                    if last and self.is_main:
-                        self.save_model(self.out_dir / MODEL_FILE)
-                        wrote_model = True
-            # killed after its final checkpoint and before its model: resuming runs no update
-            if writes and self.update >= num_updates and not wrote_model \
-                    and not trainer_state.model_is_current(self.out_dir / MODEL_FILE, self.global_step):
-                self.save_model(self.out_dir / MODEL_FILE)
-            if actor is not None and not actor.in_flight and synced != self.update:
-                actor.sync_into(self)  # the trainer holds the rollout state again
+                cbs.on_metrics(stats)
+                stats["global_step"], stats["update"] = self.global_step, st.update
+                st.last_stats = stats
+                cbs.on_update_end()
+            if actor is not None and not actor.in_flight and not actor.synced:
+                actor.sync_into(st.rollout)  # the trainer holds the rollout state again
+            cbs.on_training_end()
         except BaseException:
             self._stop_rollout_process()  # a rollout may be in flight: the process is not reusable
             raise
         finally:
-            logger.close()
+            cbs.close()
         return stats
 
-    def _drains(self, prev_step: int, stop: int) -> bool:
-        """Whether the overlapped pipeline empties after this update (its checkpoint, or the end
-        of this ``train`` call): then no next rollout is started before it."""
-        if self.update + 1 >= stop:
-            return True
-        ce = self.cfg.checkpoint_every
-        return self.out_dir is not None and bool(ce) and self.global_step // ce > prev_step // ce
+    def _rollout_actor(self) -> overlap.RolloutProcess:
+        """The overlapped rollout process, forked now unless one from an earlier ``train`` lives."""
+        if self._rollout_process is None or not self._rollout_process.alive:
+            self._stop_rollout_process()
+            self._rollout_process = overlap.RolloutProcess(self.policy, self.collect_episodes, self.state.rollout,
+                                                           self.cfg.torch_threads or 1,
+                                                           name=f"ask4help-rollout-{self.rank}")
+        return self._rollout_process
+
+    def _receive(self, actor: overlap.RolloutProcess, stop: int, callbacks: TrainerCallback) -> RolloutBuffer:
+        """This update's rollout from the rollout process, then (unless a callback needs the state
+        after this update, or this ``train`` call ends with it: the pipeline drains) the next one's."""
+        if not actor.in_flight:
+            actor.request(self.policy)
+        buf, finished, self.state.rollout.global_step = actor.receive()
+        self._record(finished)
+        if not (self.state.update + 1 >= stop or callbacks.wants_state()):
+            actor.request(self.policy)  # acts with the weights before this update
+        return buf
+
+    def sync_rollout(self) -> None:
+        """Make the trainer's rollout state current: under overlap, copy the rollout process's state
+        back (nothing may be in flight: ask for it with :meth:`TrainerCallback.wants_state`)."""
+        if self._rollout_process is not None:
+            self._rollout_process.sync_into(self.state.rollout)
 
     def _stop_rollout_process(self) -> None:
         if getattr(self, "_rollout_process", None) is not None:
@@ -476,8 +485,9 @@ class PPOTrainer:
         """Continue from a checkpoint directory, or the newest readable one under a run directory
         (default ``out_dir``): ``trainer.resume(); trainer.train()``. Returns the directory used."""
         self._stop_rollout_process()  # the next train() forks from the loaded state
-        return trainer_state.resume(self, Path(path) if path is not None else None)
+        return trainer_state.resume(self, Path(path) if path is not None else self.out_dir)
 
 
-__all__ = ["PPOConfig", "PPOTrainer", "RecurrentActorCritic", "ResumeWarning", "RunConfigFile", "checkpoint_dirs",
-           "default_obs_to_tensor", "first_readable", "latest_checkpoint", "read_run_config", "seed_everything"]
+__all__ = ["PPOConfig", "PPOTrainer", "RecurrentActorCritic", "ResumeWarning", "RunConfigFile", "TrainerCallback",
+           "checkpoint_dirs", "default_obs_to_tensor", "first_readable", "latest_checkpoint", "read_run_config",
+           "seed_everything"]

@@ -35,7 +35,7 @@ import shutil
 import warnings
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import torch
@@ -45,6 +45,7 @@ from typing_extensions import Annotated, NotRequired, TypedDict
 from ask4help.checkpoint import load_checkpoint, read_checkpoint_meta, save_checkpoint
 from ask4help.config import PPOConfig, from_dict
 from ask4help.errors import Ask4HelpError, CheckpointError
+from ask4help.rl.state import ResumeWarning, TrainerState
 
 MODEL_FILE = "model.safetensors"
 TRAINER_STATE_FILE = "trainer_state.safetensors"
@@ -57,9 +58,23 @@ def rank_state_file(rank: int) -> str:
     return TRAINER_STATE_FILE if rank == 0 else f"trainer_state_rank{rank}.safetensors"
 
 
-class ResumeWarning(UserWarning):
-    """A resume that works but is not what the user may assume (a skipped checkpoint, a
-    continuation that is not exact). The CLI prints it as one ``warning:`` line."""
+class Checkpointable(Protocol):
+    """What this module reads of a trainer (:class:`~ask4help.rl.ppo.PPOTrainer`): its one
+    :class:`~ask4help.rl.state.TrainerState` (the only thing a resume writes, besides the weights
+    and the optimizer), and what a checkpoint holds or checks besides it."""
+
+    state: TrainerState
+    cfg: PPOConfig
+    collective: Any  # ask4help.rl.collective.Local or TorchDistributed
+    run_metadata: dict
+    policy: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    device: torch.device
+    env_seed: int
+
+    def save_model(self, path: str | os.PathLike) -> None: ...
+
+    def reset_envs(self, seed: int | None) -> None: ...
 
 
 class TrainerStateExtra(TypedDict):
@@ -210,48 +225,19 @@ def _agree(collective, error: BaseException | None, what: str) -> None:
         raise CheckpointError(what)
 
 
-def rollout_state(tr) -> dict:
-    """What the rollout side of a trainer owns, as one picklable dict: the envs (where they can say),
-    the next observation, the recurrent state, episode accumulators, the action generator and the
-    global RNGs. The overlapped rollout process sends it back before a checkpoint
-    (:mod:`ask4help.rl.overlap`); :func:`apply_rollout_state` sets it."""
-    can = tr.adapter.can_save_state
-    return {
-        "env_states": tr.adapter.get_state() if can else None,
-        "episode_start": tr.adapter.episode_start.copy(), "pending": tr.adapter.pending.copy(),
-        "next_obs": tr.next_obs, "rnn_state": tr.state.cpu(), "ep_return": tr.ep_return.copy(),
-        "ep_length": tr.ep_length.copy(), "global_step": tr.global_step,
-        "rng_trainer": tr.generator.get_state(), "rng_torch": torch.get_rng_state(),
-        "rng_numpy": np.random.get_state(), "rng_python": random.getstate(),
-    }
-
-
-def apply_rollout_state(tr, s: Mapping) -> None:
-    """Set what :func:`rollout_state` returned on ``tr``. Envs that cannot set their state keep
-    theirs: their checkpoints resume with fresh episodes anyway (a warning says so)."""
-    if s["env_states"] is not None and not tr.adapter.set_state(s["env_states"], s["episode_start"], s["pending"]):
-        warnings.warn("overlap: cannot restore the vector env's pending autoresets in the trainer; a checkpoint "
-                      "of it does not continue exactly", ResumeWarning, stacklevel=2)
-    tr.next_obs, tr.state = s["next_obs"], s["rnn_state"].to(tr.device)
-    tr.ep_return, tr.ep_length, tr.global_step = s["ep_return"], s["ep_length"], s["global_step"]
-    tr.generator.set_state(s["rng_trainer"])
-    torch.set_rng_state(s["rng_torch"])
-    np.random.set_state(s["rng_numpy"])
-    random.setstate(s["rng_python"])
-
-
-def state_of(tr) -> tuple[dict[str, torch.Tensor], dict]:
+def state_of(tr: Checkpointable) -> tuple[dict[str, torch.Tensor], dict]:
     """(tensors, metadata) of this process's ``trainer_state`` file: optimizer, RNGs, rollout, envs."""
-    is_dict, obs_items = _obs_items(tr.next_obs)
+    ts, ro = tr.state, tr.state.rollout
+    is_dict, obs_items = _obs_items(ro.next_obs)
     tensors: dict[str, torch.Tensor] = {
         "rng/torch": torch.get_rng_state(),
-        "rng/trainer": tr.generator.get_state(),
-        **({"rng/update": tr.update_generator.get_state()} if tr.update_generator is not tr.generator else {}),
-        "rollout/rnn_state": tr.state,
-        "rollout/episode_start": torch.from_numpy(tr.adapter.episode_start.copy()),
-        "rollout/autoreset": torch.from_numpy(tr.adapter.pending.copy()),
-        "rollout/ep_return": torch.from_numpy(tr.ep_return.copy()),
-        "rollout/ep_length": torch.from_numpy(tr.ep_length.copy()),
+        "rng/trainer": ro.generator.get_state(),
+        **({"rng/update": ts.update_generator.get_state()} if ts.own_update_generator else {}),
+        "rollout/rnn_state": ro.rnn,
+        "rollout/episode_start": torch.from_numpy(ro.adapter.episode_start.copy()),
+        "rollout/autoreset": torch.from_numpy(ro.adapter.pending.copy()),
+        "rollout/ep_return": torch.from_numpy(ro.ep_return.copy()),
+        "rollout/ep_length": torch.from_numpy(ro.ep_length.copy()),
     }
     text_obs = {}
     for k, v in obs_items.items():
@@ -267,21 +253,21 @@ def state_of(tr) -> tuple[dict[str, torch.Tensor], dict]:
         "kind": TRAINER_STATE_KIND,
         "task": tr.run_metadata.get("task"),
         "observation_spec": tr.run_metadata.get("observation_spec"),
-        "steps": tr.global_step,
+        "steps": ro.global_step,
         "extra": {
-            "update": tr.update,
+            "update": ts.update,
             "ppo_config": dataclasses.asdict(tr.cfg),
-            "autoreset_mode": tr.autoreset_mode,
+            "autoreset_mode": ro.adapter.mode,
             "optim_param_groups": opt["param_groups"],
             "rng_numpy": _json_rng_numpy(),
             "rng_python": _json_rng_python(),
             "obs_is_dict": is_dict,
             "text_obs": text_obs,
-            "env_states": tr.adapter.get_state(),
-            "episode_window": tr.window.state(),
-            "last_stats": tr.last_stats,
-            "rank": tr.rank,
-            "world_size": tr.world_size,
+            "env_states": ro.adapter.get_state(),
+            "episode_window": ts.window.state(),
+            "last_stats": ts.last_stats,
+            "rank": tr.collective.rank,
+            "world_size": tr.collective.world_size,
         },
     }
     try:
@@ -291,7 +277,7 @@ def state_of(tr) -> tuple[dict[str, torch.Tensor], dict]:
     return tensors, meta
 
 
-def _write_directory(tr, path: Path) -> None:
+def _write_directory(tr: Checkpointable, path: Path) -> None:
     """Rank 0: model + trainer state into ``path``, written under a temporary name and renamed."""
     tensors, meta = state_of(tr)
     tmp = path.parent / f".tmp-{path.name}"
@@ -310,7 +296,7 @@ def _write_directory(tr, path: Path) -> None:
         os.replace(tmp, path)
 
 
-def save(tr, path: Path) -> Path:
+def save(tr: Checkpointable, path: Path) -> Path:
     """Write checkpoint directory ``path`` (a collective: every rank calls it)."""
     coll, error = tr.collective, None
     if coll.is_main:
@@ -332,7 +318,7 @@ def save(tr, path: Path) -> Path:
 
 
 # --------------------------------------------------------------------------- resuming
-def _read_point(tr, path: Path) -> tuple[dict, dict, dict]:
+def _read_point(tr: Checkpointable, path: Path) -> tuple[dict, dict, dict]:
     """``(trainer tensors, trainer meta, model weights)`` of rank 0's files in ``path``, every file
     and field checked; nothing of the trainer is changed."""
     from ask4help.validation import parse
@@ -356,10 +342,10 @@ def _read_point(tr, path: Path) -> tuple[dict, dict, dict]:
     return tensors, meta, weights
 
 
-def _pick(tr, where: Path | None) -> tuple[Path, tuple[dict, dict, dict]]:
+def _pick(tr: Checkpointable, where: Path | None) -> tuple[Path, tuple[dict, dict, dict]]:
     """Rank 0: the checkpoint to resume from (a directory, or the newest readable under a run) and
     its rank-0 files."""
-    world = tr.world_size
+    world = tr.collective.world_size
     if where is None:
         raise CheckpointError("resume() needs a path when the trainer has no out_dir")
 
@@ -383,13 +369,14 @@ def _pick(tr, where: Path | None) -> tuple[Path, tuple[dict, dict, dict]]:
     return ckpt, point
 
 
-def resume(tr, path: Path | None) -> Path:
-    """Load a checkpoint into ``tr`` (a collective) and return its directory."""
+def resume(tr: Checkpointable, path: Path | None) -> Path:
+    """Load checkpoint directory ``path``, or the newest readable one under run directory ``path``,
+    into ``tr`` (a collective) and return its directory."""
     coll = tr.collective
     picked, point, error = None, None, None
     if coll.is_main:
         try:
-            ckpt, point = _pick(tr, path if path is not None else tr.out_dir)
+            ckpt, point = _pick(tr, path)
             picked = str(ckpt)
         except Ask4HelpError as e:
             error = str(e)
@@ -405,17 +392,18 @@ def resume(tr, path: Path | None) -> Path:
     return ckpt
 
 
-def _load(tr, path: Path, point: tuple[dict, dict, dict]) -> None:
+def _load(tr: Checkpointable, path: Path, point: tuple[dict, dict, dict]) -> None:
     tensors, meta, weights = point
-    extra = meta["extra"]
+    extra, mode, rank = meta["extra"], tr.state.rollout.adapter.mode, tr.collective.rank
     _check_config(tr.cfg, extra["ppo_config"], path)
-    if extra["autoreset_mode"] != tr.autoreset_mode:
+    if extra["autoreset_mode"] != mode:
         raise CheckpointError(f"checkpoint {path} was made with autoreset mode {extra['autoreset_mode']}, "
-                              f"the envs use {tr.autoreset_mode}")
+                              f"the envs use {mode}")
     try:
         tr.policy.load_state_dict({k: v.to(tr.device) for k, v in weights.items()})
     except RuntimeError as e:
-        raise CheckpointError(f"checkpoint {path} does not fit this policy: {' '.join(str(e).split())[:300]}") from None
+        why = " ".join(str(e).split())[:300]
+        raise CheckpointError(f"checkpoint {path} does not fit this policy: {why}") from None
     opt_state: dict[int, dict[str, torch.Tensor]] = {}
     for k, v in tensors.items():
         if k.startswith("optim/state/"):
@@ -428,11 +416,11 @@ def _load(tr, path: Path, point: tuple[dict, dict, dict]) -> None:
         tr.optimizer.load_state_dict({"state": opt_state, "param_groups": extra["optim_param_groups"]})
     except (ValueError, KeyError, TypeError) as e:
         raise CheckpointError(f"checkpoint {path}: optimizer state does not fit: {e}") from None
-    if tr.rank > 0:  # this rank's own rollout, env and RNG state
-        own_path = path / rank_state_file(tr.rank)
+    if rank > 0:  # this rank's own rollout, env and RNG state
+        own_path = path / rank_state_file(rank)
         tensors, own = load_checkpoint(own_path, expect_kind=TRAINER_STATE_KIND)
-        if own.get("steps") != meta.get("steps") or own.get("extra", {}).get("rank") != tr.rank:
-            raise CheckpointError(f"{own_path} does not belong to rank {tr.rank} at step {meta.get('steps')}")
+        if own.get("steps") != meta.get("steps") or own.get("extra", {}).get("rank") != rank:
+            raise CheckpointError(f"{own_path} does not belong to rank {rank} at step {meta.get('steps')}")
         meta = own
     try:
         _load_rollout(tr, tensors, meta)
@@ -441,38 +429,38 @@ def _load(tr, path: Path, point: tuple[dict, dict, dict]) -> None:
                               f"({type(e).__name__}: {' '.join(str(e).split())[:200]})") from None
 
 
-def _load_rollout(tr, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+def _load_rollout(tr: Checkpointable, tensors: dict[str, torch.Tensor], meta: dict) -> None:
     """Counters, episode window, rollout and env state, RNGs (not the model or optimizer)."""
-    extra = meta["extra"]
-    tr.global_step, tr.update = int(meta["steps"]), int(extra["update"])
-    tr.window.load_state(extra["episode_window"])
-    tr.last_stats = dict(extra.get("last_stats") or {})
-    if extra["env_states"] is not None and tr.adapter.can_save_state:
+    extra, st, ro = meta["extra"], tr.state, tr.state.rollout
+    ro.global_step, st.update = int(meta["steps"]), int(extra["update"])
+    st.window.load_state(extra["episode_window"])
+    st.last_stats = dict(extra.get("last_stats") or {})
+    if extra["env_states"] is not None and ro.adapter.can_save_state:
         if extra["obs_is_dict"]:
-            tr.next_obs = {k[len("rollout/obs/"):]: v.numpy() for k, v in tensors.items()
+            ro.next_obs = {k[len("rollout/obs/"):]: v.numpy() for k, v in tensors.items()
                            if k.startswith("rollout/obs/")}
-            tr.next_obs.update({k: np.array(v) for k, v in (extra.get("text_obs") or {}).items()})
+            ro.next_obs.update({k: np.array(v) for k, v in (extra.get("text_obs") or {}).items()})
         else:
-            tr.next_obs = tensors["rollout/obs/obs"].numpy()
-        tr.state = tensors["rollout/rnn_state"].to(tr.device)
-        tr.ep_return = tensors["rollout/ep_return"].numpy().copy()
-        tr.ep_length = tensors["rollout/ep_length"].numpy().copy()
-        if not tr.adapter.set_state(extra["env_states"], tensors["rollout/episode_start"].numpy(),
+            ro.next_obs = tensors["rollout/obs/obs"].numpy()
+        ro.rnn = tensors["rollout/rnn_state"].to(tr.device)
+        ro.ep_return = tensors["rollout/ep_return"].numpy().copy()
+        ro.ep_length = tensors["rollout/ep_length"].numpy().copy()
+        if not ro.adapter.set_state(extra["env_states"], tensors["rollout/episode_start"].numpy(),
                                     tensors["rollout/autoreset"].numpy()):
             warnings.warn("resume: cannot restore the vector env's pending autoresets; the continuation is "
                           "not exact", ResumeWarning, stacklevel=2)
     else:
         warnings.warn("resume: the envs have no get_state()/set_state(); continuing with fresh episodes "
                       "(not an exact continuation)", ResumeWarning, stacklevel=2)
-        tr.reset_envs(seed=tr.env_seed + tr.update)
+        tr.reset_envs(seed=tr.env_seed + st.update)
     torch.set_rng_state(tensors["rng/torch"])
-    tr.generator.set_state(tensors["rng/trainer"])
-    if tr.update_generator is not tr.generator:  # overlap: the update's own minibatch orders
+    ro.generator.set_state(tensors["rng/trainer"])
+    if st.own_update_generator:  # overlap: the update's own minibatch orders
         if "rng/update" not in tensors:
             warnings.warn("resume: the checkpoint has no update generator (it was made without overlap); the "
                           "continuation is not identical to an uninterrupted run", ResumeWarning, stacklevel=2)
         else:
-            tr.update_generator.set_state(tensors["rng/update"])
+            st.update_generator.set_state(tensors["rng/update"])
     _set_rng_numpy(extra["rng_numpy"])
     _set_rng_python(extra["rng_python"])
 
@@ -490,7 +478,7 @@ def _check_config(cfg: PPOConfig, saved: Mapping[str, Any], path: Path) -> None:
                       "is not identical to an uninterrupted run", ResumeWarning, stacklevel=3)
 
 
-__all__ = ["CONFIG_FILE", "MODEL_FILE", "TRAINER_STATE_FILE", "TRAINER_STATE_KIND", "ResumeWarning",
-           "RunConfigFile", "TrainerStateExtra", "checkpoint_dirs", "first_readable", "is_complete_checkpoint",
-           "latest_checkpoint", "latest_complete_checkpoint", "model_is_current", "rank_state_file",
-           "read_run_config", "resume", "rollout_state", "apply_rollout_state", "save", "state_of"]
+__all__ = ["CONFIG_FILE", "MODEL_FILE", "TRAINER_STATE_FILE", "TRAINER_STATE_KIND", "Checkpointable",
+           "ResumeWarning", "RunConfigFile", "TrainerStateExtra", "checkpoint_dirs", "first_readable",
+           "is_complete_checkpoint", "latest_checkpoint", "latest_complete_checkpoint", "model_is_current",
+           "rank_state_file", "read_run_config", "resume", "save", "state_of"]
