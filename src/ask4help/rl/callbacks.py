@@ -4,9 +4,10 @@ The shape is Stable-Baselines3's ``BaseCallback``: the trainer hands itself to
 :meth:`TrainerCallback.init_callback`, then calls the hooks at fixed points of its loop::
 
     on_training_start(num_updates)
-    per update:  wants_state()          after this update's rollout arrived, before the update;
-                                        True: the callback reads the rollout state after the update
-                                        (an overlapped pipeline then drains first)
+    per update:  wants_state()          (overlap only) after this update's rollout arrived, before
+                                        the update; True: the callback reads the rollout state after
+                                        the update (``trainer.sync_rollout()``), so the pipeline
+                                        drains: no next rollout is started before the update
                  on_metrics(stats)      the update's stats; a callback may add its own (perf/fps)
                  on_update_end()        the update is recorded (``trainer.state.update``,
                                         ``trainer.state.last_stats``): a checkpoint point
@@ -40,7 +41,8 @@ class TrainerCallback:
         """``train`` starts; the run ends after update ``num_updates`` (``cfg.num_updates``)."""
 
     def wants_state(self) -> bool:
-        """Whether :meth:`on_update_end` of the coming update reads the trainer's rollout state."""
+        """Whether :meth:`on_update_end` of the coming update reads the trainer's rollout state
+        (asked when the rollouts run overlapped; ``trainer.update`` is still the update before)."""
         return False
 
     def on_metrics(self, stats: dict[str, float]) -> None:
