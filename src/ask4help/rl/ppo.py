@@ -398,16 +398,16 @@ class PPOTrainer:
         cfg, st = self.cfg, self.state
         num_updates = cfg.num_updates(self.world_size)
         stop = num_updates if until_update is None else min(num_updates, until_update)
-        actor = self._rollout_actor() if cfg.overlap and st.update < stop else None  # forked before
-        own = [LogCallback(progress), *([CheckpointCallback()] if self.out_dir is not None else [])]
-        cbs, stats = CallbackList([*own, *callbacks]), dict(st.last_stats)  # any callback starts a thread
+        # the rollout process is forked before any callback starts a thread (TensorBoard's writer)
+        actor = self._rollout_actor() if cfg.overlap and st.update < stop else None
+        files = [CheckpointCallback()] if self.out_dir is not None else []
+        cbs, stats = CallbackList([LogCallback(progress), *files, *callbacks]), dict(st.last_stats)
         try:
             cbs.init_callback(self)
             cbs.on_training_start(num_updates)
             while st.update < stop:
                 if cfg.anneal_lr:
-                    for g in self.optimizer.param_groups:
-                        g["lr"] = (1.0 - st.update / num_updates) * cfg.lr
+                    self._set_lr((1.0 - st.update / num_updates) * cfg.lr)
                 buf = self.collect_rollout() if actor is None else self._receive(actor, stop, cbs)
                 stats = self.ppo_update(buf)
                 st.update += 1
@@ -425,6 +425,10 @@ class PPOTrainer:
         finally:
             cbs.close()
         return stats
+
+    def _set_lr(self, lr: float) -> None:
+        for g in self.optimizer.param_groups:
+            g["lr"] = lr
 
     def _rollout_actor(self) -> overlap.RolloutProcess:
         """The overlapped rollout process, forked now unless one from an earlier ``train`` lives."""
