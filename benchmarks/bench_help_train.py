@@ -120,7 +120,9 @@ def _breakdown(engine, num_envs, updates, seq_len, feature_cache):
     torch.set_num_threads(1)
     agent, _ = load_agent_or_default(get_task(TASK), None)
     cfg = replace(HELP_PPO, checkpoint_every=0, num_envs=num_envs, seq_len=seq_len)
-    tr = help_policy_trainer(HelpSetup(task=TASK), agent, cfg, None, engine=engine,
+    from ask4help.help.problem import HelpProblem
+
+    tr = help_policy_trainer(HelpProblem(get_task(TASK), HelpSetup(task=TASK), agent), cfg, None, engine=engine,
                              feature_cache=feature_cache and engine == "batched")
     tr.ppo_update(tr.collect_rollout())  # warm-up (pose tables, allocations)
     timer = Timer()
@@ -166,6 +168,7 @@ def sb3_help(frames: int) -> float:
     from ask4help.help.loading import load_agent_or_default
 
     from ask4help.tasks import get_task
+    from ask4help.help.problem import HelpProblem
     from ask4help.help.train import HelpSetup, make_help_env
 
     torch.set_num_threads(1)
@@ -175,7 +178,7 @@ def sb3_help(frames: int) -> float:
 
     class OneHelpEnv(gym.Env):  # a one-env help loop as the single env SB3 expects
         def __init__(self, seed: int):
-            self.loop = make_help_env(setup, agent, "train-ask", 1)
+            self.loop = make_help_env(HelpProblem(get_task(TASK), setup, agent), "train-ask", 1)
             self.observation_space, self.action_space = self.loop.single_observation_space, self.loop.single_action_space
             self.seed0 = seed
 

@@ -20,6 +20,7 @@ from ask4help.tasks import get_task
 from ask4help.evaluation.episodes import select_episodes, spread
 from ask4help.config import DEMO_SWEEP
 from ask4help.evaluation.sweep import SweepInputs, count_points, run_sweep
+from ask4help.help.problem import HelpProblem
 
 EPISODES = 60
 
@@ -30,7 +31,8 @@ def main() -> list[tuple[str, str]]:
     policy, setup, _ = load_policy_or_default(get_task("objectnav"), None, agent)
     episodes = spread(select_episodes(get_task("objectnav"), "val"), EPISODES)
     base = replace(DEMO_SWEEP, repeats=1, oracle=False, agent_noise="episode")
-    inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=episodes, split="val")
+    inputs = SweepInputs(problem=HelpProblem(get_task("objectnav"), setup, agent), policy=policy, episodes=episodes,
+                         split="val")
     run_sweep(inputs, replace(base, reward_configs=(0,)), workers=1)  # scene tables built once, outside the timings
     times, results = {}, {}
     for label, engine, workers in (("reference", "reference", 1), ("batched", "batched", 1),

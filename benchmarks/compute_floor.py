@@ -61,7 +61,10 @@ def main() -> None:
     torch.set_num_threads(1)
     agent, _ = load_agent_or_default(get_task("objectnav"), None)
     cfg = replace(HELP_PPO, checkpoint_every=0)
-    tr = help_policy_trainer(HelpSetup(task="objectnav"), agent, cfg, None, engine="batched", feature_cache=True)
+    from ask4help.help.problem import HelpProblem
+
+    problem = HelpProblem(get_task("objectnav"), HelpSetup(task="objectnav"), agent)
+    tr = help_policy_trainer(problem, cfg, None, engine="batched", feature_cache=True)
     policy = tr.policy
     p_macs, p_first = _linear_macs(policy)
     a_macs = 3 * agent.gru.hidden_size * (agent.gru.input_size + agent.gru.hidden_size) \

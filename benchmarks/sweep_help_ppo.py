@@ -65,7 +65,9 @@ def run_setting(setting, frames: int, every: int, seed: int) -> list[dict]:
                   seq_len=seq_len, refresh_chunk_states=refresh, checkpoint_every=0, seed=seed,
                   overlap=False)  # one process, one core: the committed sweep's setting
     t0 = time.perf_counter()
-    tr = help_policy_trainer(HelpSetup(), agent, cfg, None, engine="batched")
+    from ask4help.help.problem import HelpProblem
+
+    tr = help_policy_trainer(HelpProblem(get_task("objectnav"), HelpSetup(), agent), cfg, None, engine="batched")
     per_update = cfg.batch_size()
     chunk = max(1, every // per_update)
     curve = []

@@ -44,6 +44,7 @@ from ask4help.evaluation.executor import make_executor
 from ask4help.evaluation.helpers import Ask4HelpHelper, NoHelp
 from ask4help.evaluation.operating_points import parse_point
 from ask4help.evaluation.oracle import trace_episode
+from ask4help.help.problem import HelpProblem
 
 
 class StickyAsk(Ask4HelpHelper):
@@ -90,14 +91,15 @@ def main() -> None:
     args = ap.parse_args()
 
     t0 = time.time()
-    frozen, _ = load_agent_or_default(get_task(args.task), None)
-    net, setup, _ = load_policy_or_default(get_task(args.task), None, frozen, None)
-    chosen = select_episodes(get_task(args.task), args.split, limit=args.episodes)  # calib: the calibration's 400
+    task = get_task(args.task)
+    frozen, _ = load_agent_or_default(task, None)
+    net, setup, _ = load_policy_or_default(task, None, frozen, None)
+    chosen = select_episodes(task, args.split, limit=args.episodes)  # calib: the calibration's 400
     run_setup = setup if args.cap is None else replace(setup, loop=replace(setup.loop, budget=args.cap))
     labels = [parse_point(int(p) if p.isdigit() else p) for p in args.points]
     ex = make_executor(args.workers)
 
-    traced = list(ex.map(lambda i: trace_episode(setup, frozen, chosen[i], i, args.split), range(len(chosen))))
+    traced = list(ex.map(lambda i: trace_episode(HelpProblem(task, setup, frozen), chosen[i], i, args.split), range(len(chosen))))
     alone = np.array([e.alone["success"] for e in traced])
     costs = np.array([e.cost for e in traced])
     single = np.array([e.rescued is not None and e.cost > 0 and e.rescued["expert_actions"] == 1 for e in traced])
@@ -107,10 +109,11 @@ def main() -> None:
         i, t = label
         helper = (Ask4HelpHelper(net, i, ask_threshold=t) if args.sticky is None
                   else StickyAsk(net, i, t, args.sticky))
-        return run_helper(run_setup, frozen, helper, chosen, args.split, num_envs=16, seed=0, reward_config=i,
-                          agent_noise="episode")
+        return run_helper(HelpProblem(task, run_setup, frozen, agent_noise="episode"), helper, chosen, args.split,
+                          num_envs=16, seed=0, reward_config=i)
 
-    check = run_helper(setup, frozen, NoHelp(), chosen, args.split, num_envs=16, seed=0, agent_noise="episode")
+    check = run_helper(HelpProblem(task, setup, frozen, agent_noise="episode"), NoHelp(), chosen, args.split,
+                       num_envs=16, seed=0)
     assert np.array_equal(alone, [e["success"] for e in check]), "the oracle's draws are not the help loop's"
     rows = []
     n = len(chosen)

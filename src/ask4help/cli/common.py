@@ -97,7 +97,7 @@ def resumed_run(resume: Path, kind: type, task: str | None, steps: int | None, e
         raise Ask4HelpError(f"--resume {resume} is a {type(run).__name__} directory, not a {kind.__name__} one")
     flags = dict(given or {})
     if task is not None:  # a name and a module:attribute for the same task agree
-        flags["--task"] = ("task", task, run.task if get_task(task).name == get_task(run.task).name else task)
+        flags["--task"] = ("task", task, run.task if resolve_task(task).name == resolve_task(run.task).name else task)
     for flag, name, value in (("--steps", "total_steps", steps), ("--envs", "num_envs", envs), ("--seed", "seed", seed)):
         if value is not None:
             flags[flag] = (f"ppo.{name}", value, value)

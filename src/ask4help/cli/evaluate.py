@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import typer
@@ -19,6 +20,7 @@ from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import aggregate_with_burden, evaluation_engine, run_helper
 from ask4help.evaluation.metrics import aggregate_repeats
 from ask4help.help.loop import AGENT_NOISE
+from ask4help.help.problem import HelpProblem
 from ask4help.help.train import HelpSetup
 from ask4help.cli.common import resolve_task
 
@@ -79,7 +81,7 @@ def evaluate(
         raise UnknownChoiceError("--agent-noise", agent_noise, AGENT_NOISE)
     if helper not in HELPERS:
         raise UnknownChoiceError("helper", helper, HELPERS)
-    evaluation_engine(task_obj.name, engine, None if expert == "shortest-path" else expert, split)  # before any work
+    evaluation_engine(task_obj, engine, None if expert == "shortest-path" else expert, split)  # before any work
     from ask4help.evaluation.calibration import resolve_selection
 
     resolve_selection(selection, pick_thresholds)  # an unknown --selection fails before any work
@@ -98,7 +100,7 @@ def evaluate(
             from ask4help.help.success_predictor import load_success_predictor
 
             predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
-        net, setup, _ = load_policy_or_default(resolve_task(task), policy, frozen, predictor)
+        net, setup, _ = load_policy_or_default(task_obj, policy, frozen, predictor)
         given = [f for f, v in (("--reward-config", reward_config), ("--max-help", max_help),
                                 ("--target-success", target_success)) if v is not None]
         if len(given) > 1:
@@ -113,9 +115,9 @@ def evaluate(
                 raise Ask4HelpError("--ask-threshold goes with --reward-config; --max-help and --target-success "
                                     "choose the calibrated threshold themselves")
         if max_help is not None or target_success is not None:
-            reward_config, ask_threshold = config_for_target(task_obj, policy, setup, frozen, net, max_help,
-                                                             target_success, confidence, predictor, pick_thresholds,
-                                                             selection)
+            problem = HelpProblem(task_obj, setup, frozen, success_predictor=predictor)
+            reward_config, ask_threshold = config_for_target(problem, net, policy, max_help, target_success,
+                                                             confidence, pick_thresholds, selection)
         if reward_config is None:
             raise Ask4HelpError(f"--helper ask4help needs --reward-config I (0..{len(setup.rewards.fail_costs) - 1})")
         if not 0 <= reward_config < len(setup.rewards.fail_costs):
@@ -126,20 +128,16 @@ def evaluate(
         raise Ask4HelpError("--reward-config, --max-help, --target-success, --confidence and --ask-threshold are for "
                             "--helper ask4help")
     if budget is not None:
-        from dataclasses import replace
-
         setup = replace(setup, loop=replace(setup.loop, budget=budget))
+    problem = HelpProblem(task_obj, setup, frozen, success_predictor=predictor, agent_noise=agent_noise)
     runs = []
     for r in range(repeats):
         chooser = make_helper(helper, p, eps, m, n, net, reward_config or 0, ask_threshold)
         ex = make_expert(expert, expert_eps, seed + r, task_obj)
         ex = None if expert == "shortest-path" else ex  # the task's own: the batched engine may answer
         who: list = []
-        per_episode = run_helper(
-            setup, frozen, chooser, chosen, split, expert=ex, num_envs=envs, seed=seed + r,
-            reward_config=reward_config or 0, success_predictor=predictor, agent_noise=agent_noise, who_out=who,
-            engine=engine,
-        )
+        per_episode = run_helper(replace(problem, expert=ex), chooser, chosen, split, num_envs=envs, seed=seed + r,
+                                 reward_config=reward_config or 0, who_out=who, engine=engine)
         runs.append(aggregate_with_burden(per_episode, who, seed + r))
     results = aggregate_repeats(runs) if repeats > 1 else runs[0]
     results = {"task": task, "split": split, "helper": helper, "agent": agent_path, **results}

@@ -38,6 +38,7 @@ def replay(
     from ask4help.evaluation.episodes import study_episodes
     from ask4help.evaluation.helpers import HELPERS, make_expert, make_helper
     from ask4help.evaluation.replay import write_helper_replays
+    from ask4help.help.problem import HelpProblem
     from ask4help.help.train import HelpSetup
     from ask4help.outputs import check_output_dir
 
@@ -52,12 +53,11 @@ def replay(
     check_output_dir(out)
     if helper == "ask4help":
         loaded = load_ask4help(task_obj, agent, policy, success_predictor, reward_config, max_help)
-        frozen, agent_path, net, setup = loaded["agent"], loaded["agent_path"], loaded["policy"], loaded["setup"]
-        predictor, config = loaded["predictor"], loaded["reward_config"]
+        problem, agent_path, net, config = loaded["problem"], loaded["agent_path"], loaded["policy"], loaded["reward_config"]
     else:
         frozen, agent_path = load_agent_or_default(task_obj, agent, allow_random=helper == "expert")
-        net, setup, predictor, config = None, HelpSetup(task=task_obj.name), None, 0
-    rows = write_helper_replays(out, task_obj, split, helper, frozen, agent_path, net, setup, predictor, config, chosen,
+        problem, net, config = HelpProblem(task_obj, HelpSetup(task=task_obj.name), frozen), None, 0
+    rows = write_helper_replays(out, problem, split, helper, agent_path, config, chosen,
                                 seed, lambda: make_helper(helper, p, eps, m, n, net, config),
                                 lambda s: make_expert(expert, expert_eps, s, task_obj),
                                 f"{helper} on {task_obj.name}/{split}")

@@ -19,6 +19,9 @@ from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.outputs import check_output_dir, check_output_file, write_text_atomic
 from ask4help.shipped import record_path
 from ask4help.cli.common import resolve_task
+from ask4help.config import CalibrationPlan
+from ask4help.help.problem import HelpProblem
+from ask4help.tasks import Task
 from ask4help.evaluation.calibration import CALIBRATION_EPISODES, calibrate, calibration_path
 from ask4help.evaluation.operating_points import DEFAULT_THRESHOLDS
 from ask4help.evaluation.episodes import select_episodes, spread
@@ -42,7 +45,7 @@ def _split_episodes(task, split: str, episodes: int | None, seed: int):
 
 def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predictor_policy, success_predictor,
            budget_policy, title: str, workers: int = 1, ablation_policies=()) -> dict:
-    task_ref, task_obj = task, resolve_task(task)
+    task_ref, task_obj = (task.name, task) if isinstance(task, Task) else (task, resolve_task(task))
     task_obj.check_split(split)
     for other in cfg.deploy_splits:
         if other not in task_obj.splits:
@@ -52,12 +55,12 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
     check_output_dir(out)  # before the work: a sweep can take half an hour
     task = task_obj.name
     frozen, agent_path = load_agent_or_default(task_obj, agent)
-    net, setup, _ = load_policy_or_default(resolve_task(task), policy, frozen)
+    net, setup, _ = load_policy_or_default(task_obj, policy, frozen)
     chosen = _split_episodes(task_obj, split, episodes, cfg.seed)
     from ask4help.evaluation.calibration import load_calibration
 
-    inputs = SweepInputs(setup=setup, agent=frozen, policy=net, episodes=chosen, split=split,
-                         calibration=load_calibration(policy or default_policy_path(resolve_task(task)),
+    inputs = SweepInputs(problem=HelpProblem(task_obj, setup, frozen), policy=net, episodes=chosen, split=split,
+                         calibration=load_calibration(policy or default_policy_path(task_obj),
                                                       len(setup.rewards.fail_costs)))
     for other in cfg.deploy_splits:
         inputs.deploy_episodes[other] = _split_episodes(task_obj, other, episodes, cfg.seed)
@@ -70,10 +73,10 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
         if success_predictor is None:
             raise Ask4HelpError("--predictor-policy needs --success-predictor FILE")
         pred = load_success_predictor(success_predictor, task, frozen.belief_size)
-        net_p, setup_p, _ = load_policy_or_default(resolve_task(task), predictor_policy, frozen, pred)
+        net_p, setup_p, _ = load_policy_or_default(task_obj, predictor_policy, frozen, pred)
         inputs.ablations.append(Ablation(describe_inputs(setup_p), net_p, setup_p, pred))
     for path in ablation_policies:
-        net_a, setup_a, meta_a = load_policy_or_default(resolve_task(task), path, frozen)
+        net_a, setup_a, meta_a = load_policy_or_default(task_obj, path, frozen)
         start = (meta_a.get("extra") or {}).get("init_from") or ""
         tuned = f", fine-tuned from {Path(start.removeprefix('shipped:')).stem}" if start else ""
         inputs.ablations.append(Ablation(describe_inputs(setup_a) + tuned, net_a, setup_a))
@@ -81,7 +84,7 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
     if len(set(labels)) < len(labels):
         raise Ask4HelpError(f"two ablation policies read the same inputs ({', '.join(labels)}): give each once")
     if budget_policy is not None:
-        inputs.budget_policy, inputs.budget_setup, _ = load_policy_or_default(resolve_task(task), budget_policy, frozen)
+        inputs.budget_policy, inputs.budget_setup, _ = load_policy_or_default(task_obj, budget_policy, frozen)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=Console(stderr=True), transient=False) as bar:
         job = bar.add_task(title, total=count_points(inputs, cfg))
@@ -94,7 +97,7 @@ def _sweep(task, split, agent, policy, out, cfg: SweepConfig, episodes, predicto
         results = run_sweep(inputs, cfg, workers=workers)
     from ask4help.runs import SweepRun, run_to_dict
 
-    run = SweepRun(task=task_ref, split=split, agent=agent_path, policy=record_path(policy or default_policy_path(resolve_task(task))),
+    run = SweepRun(task=task_ref, split=split, agent=agent_path, policy=record_path(policy or default_policy_path(task_obj)),
                    sweep=cfg, episodes=episodes, predictor_policy=record_path(predictor_policy),
                    success_predictor=record_path(success_predictor), budget_policy=record_path(budget_policy),
                    ablation_policies=tuple(record_path(p) for p in ablation_policies))
@@ -170,21 +173,22 @@ def sweep(
 
     resolve_selection(selection, pick_thresholds)
 
-    known = resolve_task(task).splits  # (an unknown split gets its own error below)
+    task_obj = resolve_task(task)
+    known = task_obj.splits  # (an unknown split gets its own error below)
     for s in (split, *(deploy_on or ())):
-        evaluation_engine(task, engine, None, s if s in known else None)  # a bad --engine fails before the minutes
+        evaluation_engine(task_obj, engine, None, s if s in known else None)  # a bad --engine fails before the minutes
     cfg = replace(grids[grid], repeats=repeats, seed=seed, agent_noise=agent_noise, engine=engine,
                   threshold_points=threshold_points, gap_points=gap_points, deploy_thresholds=pick_thresholds,
                   deploy_selection=selection,
                   deploy_splits=tuple(dict.fromkeys(deploy_on or ())))
     results = _sweep(task, split, agent, policy, out, cfg, episodes, predictor_policy, success_predictor,
                      budget_policy, "sweep", workers, ablation_policy or ())
-    _print_points(results, list(resolve_task(task).report.plot_metrics))
+    _print_points(results, list(task_obj.report.plot_metrics))
     typer.echo(f"wrote {out}/results.json, results.csv, the plots and report.md")
 
 
-def _ships_policy(name: str) -> bool:
-    path = default_policy_path(resolve_task(name))
+def _ships_policy(task: Task) -> bool:
+    path = default_policy_path(task)
     return path is not None and path.is_file()
 
 
@@ -207,10 +211,10 @@ def demo(
     from ask4help.evaluation.replay import demo_replays
     from ask4help.tasks import builtin_task_names
 
-    shipping = [name for name in builtin_task_names() if _ships_policy(name)]
+    shipping = [name for name in builtin_task_names() if _ships_policy(resolve_task(name))]
     tasks = [resolve_task(name) for name in dict.fromkeys(task or shipping)]
     for t in tasks:  # every task is checked before the first one runs for minutes
-        if not _ships_policy(t.name):
+        if not _ships_policy(t):
             raise Ask4HelpError(f"task {t.name!r} ships no Ask4Help policy to demo; expected one of "
                                 f"{', '.join(shipping)} (or run `ask4help sweep --task {t.name} --policy FILE`)")
         check_output_dir(out / t.name)
@@ -218,7 +222,7 @@ def demo(
     workers = workers or min(8, len(os.sched_getaffinity(0)))
     for t in tasks:
         where = out / t.name
-        results = _sweep(t.name, "val", None, None, where, _demo_grid(t, cfg), episodes or t.report.demo_episodes, None,
+        results = _sweep(t, "val", None, None, where, _demo_grid(t, cfg), episodes or t.report.demo_episodes, None,
                          None, None, f"demo {t.name}", workers)
         _print_points(results, list(t.report.plot_metrics))
         index = demo_replays(where / "replays", t)
@@ -230,7 +234,7 @@ def _demo_grid(task, cfg: SweepConfig) -> SweepConfig:
     calibrated frontier (calib or train-ask scenes, never val) when it has a calibration, else the grid's own."""
     from ask4help.evaluation.calibration import load_calibration, spread_configs
 
-    calibration = load_calibration(default_policy_path(resolve_task(task)))
+    calibration = load_calibration(default_policy_path(task))
     if calibration is None:
         return cfg
     return replace(cfg, reward_configs=spread_configs(calibration, len(cfg.reward_configs)))
@@ -309,20 +313,21 @@ def calibrate_cmd(
     else:
         chosen = DEFAULT_THRESHOLDS if thresholds else ()
     path = check_output_file(calibration_path(policy), "--policy")  # beside the policy, before the work
-    task = resolve_task(task).name
-    split = calibration_split(task, split)
-    resolved = evaluation_engine(task, engine, None, split)  # refuses what it cannot run, first
+    task_obj = resolve_task(task)
+    split = calibration_split(task_obj, split)
+    resolved = evaluation_engine(task_obj, engine, None, split)  # refuses what it cannot run, first
     if oracle:
         from ask4help.evaluation.oracle import require_state_io
 
-        require_state_io(task, split)  # before the hours of work, not after them
-    frozen, _ = load_agent_or_default(resolve_task(task), agent)
+        require_state_io(task_obj, split)  # before the hours of work, not after them
+    frozen, _ = load_agent_or_default(task_obj, agent)
     predictor = None
     if success_predictor is not None:
         from ask4help.help.success_predictor import load_success_predictor
 
-        predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
-    net, setup, _ = load_policy_or_default(resolve_task(task), policy, frozen, predictor)
+        predictor = load_success_predictor(success_predictor, task_obj.name, frozen.belief_size)
+    net, setup, _ = load_policy_or_default(task_obj, policy, frozen, predictor)
+    problem = HelpProblem(task_obj, setup, frozen, success_predictor=predictor)
     from ask4help.agents.base import weights_checksum
     from ask4help.evaluation.calibration import calibration_episodes, calibration_oracle, check_extendable, load_calibration
     from ask4help.evaluation.executor import make_executor
@@ -331,7 +336,7 @@ def calibrate_cmd(
     if predictor is not None:
         checksums["success_predictor_checksum"] = weights_checksum(predictor)
     keep = None
-    measured = len(calibration_episodes(task, episodes, seed, split))  # fewer than asked where the split's list is shorter
+    measured = len(calibration_episodes(task_obj, episodes, seed, split))  # fewer than asked where the split's list is shorter
     if extend:
         keep = load_calibration(policy, len(setup.rewards.fail_costs))
         if keep is None:
@@ -351,16 +356,15 @@ def calibrate_cmd(
             bar.update(rows, description=f"operating points: {label}")
             bar.advance(rows, 1)
 
-        result = calibrate(setup, frozen, net, episodes=episodes, seed=seed, success_predictor=predictor,
-                           executor=executor, engine=engine, thresholds=chosen, progress=tick, keep=keep,
-                           split=split)
+        plan = CalibrationPlan(episodes=episodes, seed=seed, engine=engine, thresholds=chosen, split=split)
+        result = calibrate(problem, net, plan, executor=executor, progress=tick, keep=keep)
         result.update(checksums)
         if success_predictor is not None:
             result["success_predictor"] = record_path(success_predictor)
         if reuse_oracle:
             result["oracle"] = keep["oracle"]  # the same episodes and seed: the same traces
         elif oracle:
-            result["oracle"] = calibration_oracle(setup, frozen, episodes, seed, executor=executor,
+            result["oracle"] = calibration_oracle(problem, episodes, seed, executor=executor,
                                                   progress=lambda k: bar.advance(traces, 1), split=split)
     write_text_atomic(path, json.dumps(result, indent=1) + "\n")
     if "oracle" in result:

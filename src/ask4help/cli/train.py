@@ -209,7 +209,10 @@ def train_cmd(
         else:
             run, frozen, predictor = _resumed_inputs(resume, saved, agent, success_predictor)
             command = meta.get("command") or command_line()
-        stats = _train(run, frozen, predictor, run_dir, resume, command, progress, device)
+        from ask4help.help.problem import HelpProblem
+
+        problem = HelpProblem(task_obj, run.setup, frozen, success_predictor=predictor)
+        stats = _train(problem, run, run_dir, resume, command, progress, device)
     finally:
         if lock is not None:
             lock.release()
@@ -245,7 +248,7 @@ def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_ad
     name = task_obj.name
     if per_config_adv_norm:
         ppo = replace(ppo, adv_norm_key="reward_config")
-    frozen, agent_path = load_agent_or_default(resolve_task(task), agent)
+    frozen, agent_path = load_agent_or_default(task_obj, agent)
     predictor = None
     if success_predictor is not None:
         predictor = load_success_predictor(success_predictor, name, frozen.belief_size)
@@ -272,41 +275,37 @@ def _resumed_inputs(resume: Path, run, agent: Path | None, success_predictor: Pa
     from ask4help.cli.common import resolve_task
 
     agent_file = _resumed_file(resume, run.agent, agent, "frozen agent", "--agent")
-    frozen, _ = load_agent_or_default(resolve_task(run.task), agent_file)
+    task_obj = resolve_task(run.task)
+    frozen, _ = load_agent_or_default(task_obj, agent_file)
     _check_checksum(resume, run.agent_checksum, frozen, "agent", "--agent")
     predictor = None
     if run.setup.policy.success_prob_repeat > 0:
         sp_file = _resumed_file(resume, run.success_predictor, success_predictor, "success predictor",
                                 "--success-predictor")
-        predictor = load_success_predictor(sp_file, resolve_task(run.task).name, frozen.belief_size)
+        predictor = load_success_predictor(sp_file, task_obj.name, frozen.belief_size)
         _check_checksum(resume, run.success_predictor_checksum, predictor, "success predictor", "--success-predictor")
     elif success_predictor is not None:
         raise Ask4HelpError(f"--resume {resume}: the run reads no success predictor; leave out --success-predictor")
     return run, frozen, predictor
 
 
-def _train(run, frozen, predictor, run_dir: Path, resume: Path | None, command: str, progress: bool,
+def _train(problem, run, run_dir: Path, resume: Path | None, command: str, progress: bool,
            device: str = "cpu") -> dict:
-    from ask4help.help.train import help_policy_trainer
+    from ask4help.help.train import TrainedFrom, help_policy_trainer
     from ask4help.rl.distributed import cleanup, init_distributed, make_trainer
 
     ctx = init_distributed(device="cpu" if device == "cpu" else None)  # cuda: cuda:LOCAL_RANK
     try:
+        files = TrainedFrom(agent=run.agent, success_predictor=run.success_predictor, init_from=run.init_from or None,
+                            command=command, task_ref=run.task)
         trainer = help_policy_trainer(
-            run.setup,
-            frozen,
+            replace(problem, device=str(ctx.device)),
             run.ppo,
             run_dir,
-            agent_path=run.agent,
-            success_predictor=predictor,
-            success_predictor_path=run.success_predictor,
-            command=command,
+            files,
             trainer_factory=lambda *a, **k: make_trainer(ctx, *a, **k),
-            init_from=run.init_from or None,
-            task_ref=run.task,
             run=run,
             engine=run.engine,
-            device=str(ctx.device),
             feature_cache=run.feature_cache,
         )
         try:

@@ -72,7 +72,7 @@ def train_success_predictor_cmd(
     probe = task_obj.env("train-ask")
     frozen = load_agent(agent, task_obj, probe)
     probe.close()
-    model, report = train_success_predictor(frozen, task, cfg, log=lambda s: typer.echo(s, err=True))
+    model, report = train_success_predictor(frozen, task_obj, cfg, log=lambda s: typer.echo(s, err=True))
     command = "ask4help " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     save_success_predictor(out, model, task, cfg, agent=frozen, agent_path=agent, metrics=report,
                            steps=report["updates"], command=command)

@@ -48,8 +48,9 @@ from ask4help.config.learning import (  # noqa: F401
     HelpSetup,
 )
 from ask4help.config.evaluation import (  # noqa: F401
+    CalibrationPlan,
     SweepConfig,
     DEMO_SWEEP,
 )
 
-__all__ = ['AGENT_PPO', 'AgentConfig', 'AskRewardConfig', 'DAggerConfig', 'DEMO_SWEEP', 'ENGINES', 'Finite', 'Fraction', 'HELP_PPO', 'HelpLoopConfig', 'HelpPolicyConfig', 'HelpSetup', 'House3DConfig', 'Nav3DConfig', 'NavRewardConfig', 'NonNegFloat', 'NonNegInt', 'OBJECTNAV3D_DAGGER', 'ObjectNav3DConfig', 'ObjectNavConfig', 'PPOConfig', 'PosFloat', 'PosInt', 'RearrangementConfig', 'RearrangementSplitConfig', 'RoomConfig', 'SceneConfig', 'Seed', 'SplitConfig', 'SuccessPredictorConfig', 'SweepConfig', 'config_hash', 'from_dict', 'graded_fail_costs', 'to_dict']
+__all__ = ['AGENT_PPO', 'AgentConfig', 'AskRewardConfig', 'CalibrationPlan', 'DAggerConfig', 'DEMO_SWEEP', 'ENGINES', 'Finite', 'Fraction', 'HELP_PPO', 'HelpLoopConfig', 'HelpPolicyConfig', 'HelpSetup', 'House3DConfig', 'Nav3DConfig', 'NavRewardConfig', 'NonNegFloat', 'NonNegInt', 'OBJECTNAV3D_DAGGER', 'ObjectNav3DConfig', 'ObjectNavConfig', 'PPOConfig', 'PosFloat', 'PosInt', 'RearrangementConfig', 'RearrangementSplitConfig', 'RoomConfig', 'SceneConfig', 'Seed', 'SplitConfig', 'SuccessPredictorConfig', 'SweepConfig', 'config_hash', 'from_dict', 'graded_fail_costs', 'to_dict']

@@ -1,10 +1,26 @@
-"""The evaluation configs: what a success-versus-help sweep measures (:class:`SweepConfig`) and the
-demo's reduced sweep."""
+"""The evaluation configs: what a success-versus-help sweep measures (:class:`SweepConfig`), the
+demo's reduced sweep, and what a calibration measures (:class:`CalibrationPlan`)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Literal
+
+
+@dataclass(frozen=True)
+class CalibrationPlan:
+    """What ``calibrate`` measures: ``episodes`` of ``split`` (None: calib, or train-ask for a task
+    without calib; :func:`ask4help.evaluation.calibration.calibration_split`) drawn or spread with
+    ``seed``, on ``envs`` envs of the help loop ``engine`` (``auto``: the batched engine where the
+    task has one), every configuration with sampled decisions and at each ask threshold of
+    ``thresholds``."""
+
+    episodes: int = 400
+    seed: int = 0
+    envs: int = 16
+    engine: str = "auto"
+    thresholds: tuple[float, ...] = ()
+    split: str | None = None
 
 
 @dataclass(frozen=True)

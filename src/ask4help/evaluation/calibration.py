@@ -52,6 +52,7 @@ bound to clear 0.95, hence ``calibrate --episodes 400`` by default (KnowNo used 
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from pydantic import Field
@@ -66,17 +67,18 @@ from ask4help.evaluation.helpers import Ask4HelpHelper
 from ask4help.evaluation.metrics import aggregate
 from ask4help.evaluation.operating_points import check_threshold, describe, point_label, sort_key
 from ask4help.help.rewards import mean_episode_return
-from ask4help.tasks import get_task
+from ask4help.config import CalibrationPlan
+from ask4help.help.problem import HelpProblem
+from ask4help.tasks import Task
 
 CALIBRATION_SPLIT = "calib"  # the default: unseen scenes no training sees (envs/splits.py)
 CALIBRATION_SPLITS = ("calib", "train-ask")  # train-ask: what files from before 2026-12-22 were measured on
 
 
-def calibration_split(task, split: str | None = None) -> str:
+def calibration_split(task: Task, split: str | None = None) -> str:
     """Where a calibration of ``task`` is measured: ``split`` if a calibration may be (calib or
     train-ask; never val or test, which report results) and the task has it; by default calib, or
     train-ask for a task that defines no calib split (a user's task may not)."""
-    task = get_task(task)
     if split is None:
         return CALIBRATION_SPLIT if CALIBRATION_SPLIT in task.splits else "train-ask"
     if split not in CALIBRATION_SPLITS:
@@ -131,22 +133,21 @@ def calibration_path(policy_path: str | Path) -> Path:
     return p.with_name(p.name.removesuffix(".safetensors") + ".calibration.json")
 
 
-CALIBRATION_EPISODES = 400
+CALIBRATION_EPISODES = CalibrationPlan.episodes
 
 
-def calibration_episodes(task, episodes: int, seed: int, split: str | None = None) -> list:
+def calibration_episodes(task: Task, episodes: int, seed: int, split: str | None = None) -> list:
     """The calibration's episodes on ``split``: ``episodes`` spread over a fixed list (every scene), or drawn by seed."""
     if episodes < 1:
         raise Ask4HelpError(f"--episodes must be at least 1, got {episodes}")
     split = calibration_split(task, split)
-    task = get_task(task)
     if task.has_fixed_episodes(split):
         pool = task.episodes(split)
         return pool[:: max(1, len(pool) // episodes)][:episodes]
     return task.episodes(split, episodes, seed)
 
 
-def calibration_oracle(setup, agent, episodes: int, seed: int = 0, executor=None, progress=None,
+def calibration_oracle(problem: HelpProblem, episodes: int, seed: int = 0, executor=None, progress=None,
                        split: str | None = None) -> list[dict]:
     """The hindsight takeover oracle's frontier (:mod:`ask4help.evaluation.oracle`) on the same
     calibration episodes: ``[{"success", "expert_proportion"}, ...]``, the yardstick a policy's
@@ -154,9 +155,9 @@ def calibration_oracle(setup, agent, episodes: int, seed: int = 0, executor=None
     ``progress(i)`` is called as each episode's trace comes back."""
     from ask4help.evaluation.oracle import oracle_points
 
-    split = calibration_split(setup.task, split)
-    chosen = calibration_episodes(setup.task, episodes, seed, split)
-    rows = oracle_points(setup, agent, chosen, split, 1, seed, executor=executor, progress=progress)
+    split = calibration_split(problem.task, split)
+    chosen = calibration_episodes(problem.task, episodes, seed, split)
+    rows = oracle_points(problem, chosen, split, 1, seed, executor=executor, progress=progress)
     return [{"success": r["success"], "expert_proportion": r["expert_proportion"]} for r in rows]
 
 
@@ -193,16 +194,17 @@ def largest_success_gap(calibration: dict) -> tuple[float, float]:
     return (succ[k], succ[k + 1])
 
 
-def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: int = 0, envs: int = 16,
-              success_predictor=None, executor=None, engine: str = "auto", thresholds=(), progress=None,
-              keep: dict | None = None, split: str | None = None) -> dict:
-    """Expert proportion and success of every reward configuration on ``split``'s episodes (with the
-    success predictor the policy reads, if it was trained with one), and of every configuration at
-    each ask threshold in ``thresholds``. Each row is its own seeded job, so ``executor``
-    (:func:`ask4help.evaluation.executor.make_executor`) may spread them over processes with the
-    same result; ``engine`` is the help loop's (the same result on either, but for ``cached``:
-    :func:`ask4help.evaluation.evaluate.evaluation_engine`), recorded in the result;
-    ``progress(label)`` is called with each row's operating point as it comes back.
+def calibrate(problem: HelpProblem, policy, plan: CalibrationPlan = CalibrationPlan(), executor=None,
+              progress=None, keep: dict | None = None) -> dict:
+    """Expert proportion and success of every reward configuration of ``policy`` on the plan's
+    episodes (with the problem's success predictor, which the policy reads if it was trained with
+    one), and of every configuration at each ask threshold of the plan. A calibration is measured
+    with the task's own expert and the loop's batch agent noise, whatever the problem's. Each row is
+    its own seeded job, so ``executor`` (:func:`ask4help.evaluation.executor.make_executor`) may
+    spread them over processes with the same result; the plan's ``engine`` is the help loop's (the
+    same result on either, but for ``cached``: :func:`ask4help.evaluation.evaluate.evaluation_engine`),
+    recorded in the result; ``progress(label)`` is called with each row's operating point as it
+    comes back.
 
     ``keep``: a calibration of the same policy and agent on the same episodes (``calibrate
     --extend``; :func:`check_extendable`): its rows are reused, its thresholds join ``thresholds``
@@ -212,11 +214,13 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
     from ask4help.evaluation.evaluate import evaluation_engine
     from ask4help.evaluation.executor import SerialExecutor
 
-    split = calibration_split(setup.task, split)
-    engine = evaluation_engine(setup.task, engine, None, split)
-    chosen = calibration_episodes(setup.task, episodes, seed, split)
+    problem = replace(problem, expert=None, agent_noise="batch")
+    task, setup, seed = problem.task, problem.setup, plan.seed
+    split = calibration_split(task, plan.split)
+    engine = evaluation_engine(task, plan.engine, None, split)
+    chosen = calibration_episodes(task, plan.episodes, seed, split)
     kept = {row_label(r): r for r in (keep or {}).get("configs", [])}
-    thresholds = [check_threshold(t) for t in thresholds] + [r["ask_threshold"] for r in kept.values()
+    thresholds = [check_threshold(t) for t in plan.thresholds] + [r["ask_threshold"] for r in kept.values()
                                                               if "ask_threshold" in r]
     thresholds = sorted(set(thresholds), reverse=True)
     configs = range(len(setup.rewards.fail_costs))
@@ -230,9 +234,8 @@ def calibrate(setup, agent, policy, episodes: int = CALIBRATION_EPISODES, seed: 
 
     def measure(job: tuple[int, float | None]) -> dict:
         i, t = job
-        per_episode = run_helper(setup, agent, Ask4HelpHelper(policy, i, ask_threshold=t), chosen, split,
-                                 num_envs=envs, seed=seed, reward_config=i, success_predictor=success_predictor,
-                                 engine=engine)
+        per_episode = run_helper(problem, Ask4HelpHelper(policy, i, ask_threshold=t), chosen, split,
+                                 num_envs=plan.envs, seed=seed, reward_config=i, engine=engine)
         m = aggregate(per_episode)
         ep = np.array([e["expert_proportion"] for e in per_episode])
         return {"reward_config": i, **({} if t is None else {"ask_threshold": t}),

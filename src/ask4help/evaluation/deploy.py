@@ -6,25 +6,26 @@ from __future__ import annotations
 from pathlib import Path
 
 from ask4help.errors import Ask4HelpError
+from ask4help.help.problem import HelpProblem
 from ask4help.help.loading import default_policy_path, load_agent_or_default, load_policy_or_default
 from ask4help.shipped import record_path
 from ask4help.tasks import Task
 
 
-def config_for_target(task, policy_path, setup, agent, policy, max_help: float | None = None,
-                      target_success: float | None = None, confidence: float | None = None,
-                      success_predictor=None, thresholds: bool = False,
+def config_for_target(problem: HelpProblem, policy, policy_path, max_help: float | None = None,
+                      target_success: float | None = None, confidence: float | None = None, thresholds: bool = False,
                       selection: str = "auto") -> tuple[int, float | None]:
-    """The calibrated operating point for ``--max-help`` or ``--target-success`` (calibrating on
-    the calib scenes if the policy has no calibration file): ``(reward_config, ask_threshold or None)``;
+    """The calibrated operating point of ``policy`` (the checkpoint ``policy_path``, None: the task's
+    shipped one) for ``--max-help`` or ``--target-success`` (calibrating on the calib scenes if the
+    policy has no calibration file): ``(reward_config, ask_threshold or None)``;
     ``thresholds``: among every calibrated operating point, else (the default) among the
     configurations with sampled decisions (ask_threshold None); ``selection``: how
     (:data:`ask4help.evaluation.calibration.SELECTIONS`)."""
     from ask4help.evaluation.calibration import calibrate, load_calibration, select_config, select_for_success
 
-    calibration = load_calibration(policy_path or default_policy_path(task), len(setup.rewards.fail_costs))
+    calibration = load_calibration(policy_path or default_policy_path(problem.task), len(problem.setup.rewards.fail_costs))
     if calibration is None:
-        calibration = calibrate(setup, agent, policy, success_predictor=success_predictor)
+        calibration = calibrate(problem, policy)
     from ask4help.evaluation.operating_points import parse_point
 
     if target_success is not None:
@@ -46,6 +47,7 @@ def load_ask4help(task: Task, agent: Path | None, policy: Path | None, success_p
 
         predictor = load_success_predictor(success_predictor, task.name, frozen.belief_size)
     net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
+    problem = HelpProblem(task, setup, frozen, success_predictor=predictor)
     n = len(setup.rewards.fail_costs)
     given = [f for f, v in (("--reward-config", reward_config), ("--max-help", max_help),
                             ("--target-success", target_success)) if v is not None]
@@ -53,13 +55,13 @@ def load_ask4help(task: Task, agent: Path | None, policy: Path | None, success_p
         raise Ask4HelpError(f"give one of --reward-config, --max-help and --target-success, not {' and '.join(given)}")
     if max_help is not None or target_success is not None:
         # the page deploys a configuration's sampled decisions (its trials record the configuration)
-        reward_config, _ = config_for_target(task, policy, setup, frozen, net, max_help, target_success,
-                                             confidence, predictor)
+        reward_config, _ = config_for_target(problem, net, policy, max_help, target_success, confidence)
     if reward_config is None:
         raise Ask4HelpError(f"give --reward-config I (0..{n - 1}), --max-help F or --target-success S")
     if not 0 <= reward_config < n:
         raise Ask4HelpError(f"--reward-config {reward_config} out of range; expected 0..{n - 1}")
     return {"agent": frozen, "agent_path": agent_path, "policy": net, "setup": setup, "predictor": predictor,
+            "problem": problem,
             "reward_config": reward_config, "policy_path": record_path(policy or default_policy_path(task))}
 
 

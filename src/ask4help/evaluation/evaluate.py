@@ -23,7 +23,6 @@ from collections.abc import Sequence
 from dataclasses import replace
 
 
-from ask4help.agents.base import FrozenAgent
 from ask4help.config import ENGINES
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.helpers import Helper, HelperInputs
@@ -31,13 +30,14 @@ from ask4help.evaluation.metrics import aggregate
 from ask4help.experts.base import Expert
 from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS
 from ask4help.help.runner import interleave, run_episodes
-from ask4help.help.train import HelpSetup, make_help_env
-from ask4help.tasks import get_task
+from ask4help.help.problem import HelpProblem
+from ask4help.help.train import make_help_env
+from ask4help.tasks import Task
 
 EVAL_ENGINES = ("auto", *ENGINES, "cached")
 
 
-def evaluation_engine(task_name: str, engine: str = "auto", expert: Expert | None = None,
+def evaluation_engine(task: Task, engine: str = "auto", expert: Expert | None = None,
                       split: str | None = None) -> str:
     """The help loop an evaluation runs on: ``batched`` or ``reference``. ``auto``: batched where the
     task has a batched engine, ``expert`` is None (the task's own expert) and the episodes of
@@ -45,7 +45,6 @@ def evaluation_engine(task_name: str, engine: str = "auto", expert: Expert | Non
     (``EngineSpec.plays_seeds``; other tasks' drawn episodes are reset seeds of per-env envs)."""
     if engine not in EVAL_ENGINES:
         raise UnknownChoiceError("--engine", engine, EVAL_ENGINES)
-    task = get_task(task_name)
     has_engine = task.engine is not None
     # the engine plays the split's episodes: its fixed ones, or reset seeds where the engine takes them
     fixed = split is None or task.has_fixed_episodes(split) or (has_engine and task.engine.plays_seeds)
@@ -63,58 +62,43 @@ def evaluation_engine(task_name: str, engine: str = "auto", expert: Expert | Non
 
 
 def run_helper(
-    setup: HelpSetup,
-    agent: FrozenAgent,
+    problem: HelpProblem,
     helper: Helper,
     episodes: Sequence,
     split: str,
-    expert: Expert | None = None,
     num_envs: int = 16,
     seed: int = 0,
     reward_config: int = 0,
-    success_predictor=None,
-    agent_noise: str = "batch",
     who_out: list | None = None,
     engine: str = "auto",
 ) -> list[dict[str, float]]:
     """Per-episode metrics (in the order of ``episodes``: fixed episodes of the task, or drawn
-    seeds, see :func:`ask4help.evaluation.episodes.select_episodes`) of ``helper``.
+    seeds, see :func:`ask4help.evaluation.episodes.select_episodes`) of ``helper`` on ``problem``.
 
-    With ``agent_noise="episode"`` each episode's agent randomness is its own (seeded by the
-    episode's place in the list), the same for every helper, so the agent alone is run on the same
-    episodes too and ``over_ask`` says whether the helper asked in an episode the agent alone
+    With the problem's ``agent_noise="episode"`` each episode's agent randomness is its own (seeded
+    by the episode's place in the list), the same for every helper, so the agent alone is run on the
+    same episodes too and ``over_ask`` says whether the helper asked in an episode the agent alone
     (same randomness) would have succeeded. ``who_out``, if given, receives each episode's per-step
-    record of who acted (True = the expert), in the same order. ``expert`` None: the task's own;
-    ``engine``: see :func:`evaluation_engine` (the result is the same on either, but for ``cached``:
-    module docstring)."""
-    engine = evaluation_engine(setup.task, engine, expert, split)
+    record of who acted (True = the expert), in the same order. ``engine``: see
+    :func:`evaluation_engine` (the result is the same on either, but for ``cached``: module
+    docstring)."""
+    expert = problem.expert
+    engine = evaluation_engine(problem.task, engine, expert, split)
     num_envs = max(1, min(num_envs, len(episodes)))
-    given_setup = setup  # the agent alone runs without a helper's step limit
-    if helper.step_limit is not None:
-        setup = replace(setup, loop=replace(setup.loop, step_limit=helper.step_limit))
-    loop = make_help_env(
-        setup,
-        agent,
-        split,
-        num_envs,
-        expert=expert,
-        success_predictor=success_predictor,
-        fixed_reward_config=reward_config,
-        episodes=episodes,
-        agent_noise=agent_noise,
-        engine="batched" if engine == "cached" else engine,
-        feature_cache=engine == "cached",
-    )
+    # the agent alone (problem) runs without a helper's step limit
+    limited = problem.with_step_limit(helper.step_limit)
+    loop = make_help_env(limited, split, num_envs, episodes=episodes, fixed_reward_config=reward_config,
+                         engine="batched" if engine == "cached" else engine, feature_cache=engine == "cached")
     if engine == "cached" and getattr(loop, "feature_cache", None) is None:
         loop.close()
-        raise Ask4HelpError(f"--engine cached: task {setup.task!r}'s batched engine names no observations, or the "
+        raise Ask4HelpError(f"--engine cached: task {problem.task.name!r}'s batched engine names no observations, or the "
                             "agent has no separate encoder (FrozenAgent.encode / step_features): use --engine batched")
     if expert is not None:
         expert.seed(seed)
     helper.reset(num_envs, seed)
     quota = [len(episodes[i::num_envs]) for i in range(num_envs)]
     keys = (*HELP_METRICS, *BURDEN_METRICS, *loop.metric_keys)
-    if setup.rewards.task_reward_weight != 0.0:  # the episode's summed task reward (its exact return)
+    if problem.setup.rewards.task_reward_weight != 0.0:  # the episode's summed task reward (its exact return)
         keys = (*keys, "task_return")
     who = [[] for _ in range(num_envs)]
     try:
@@ -125,11 +109,10 @@ def run_helper(
     rows = [{k: m[k] for k in keys} for m in interleave(per_env)]
     if who_out is not None:
         who_out.extend(interleave(who))
-    if agent_noise == "episode":
+    if problem.agent_noise == "episode":
         from ask4help.evaluation.helpers import NoHelp
 
-        alone = rows if isinstance(helper, NoHelp) else agent_alone(given_setup, agent, episodes, split, num_envs, seed,
-                                                                    engine)
+        alone = rows if isinstance(helper, NoHelp) else agent_alone(problem, episodes, split, num_envs, seed, engine)
         for r, a in zip(rows, alone, strict=True):
             r["over_ask"] = float(r["asked_at_all"] == 1.0 and a["success"] == 1.0)
     return rows
@@ -139,23 +122,24 @@ _ALONE: dict = {}  # agent_alone's rows, most recent last
 _ALONE_SIZE = 64
 
 
-def agent_alone(setup: HelpSetup, agent: FrozenAgent, episodes: Sequence, split: str, num_envs: int = 16,
-                seed: int = 0, engine: str = "auto") -> list[dict[str, float]]:
+def agent_alone(problem: HelpProblem, episodes: Sequence, split: str, num_envs: int = 16, seed: int = 0,
+                engine: str = "auto") -> list[dict[str, float]]:
     """The agent alone's per-episode rows under episode noise (what ``over_ask`` compares with),
-    computed once per (setup, agent, split, episodes, seed) in a process and reused: under episode
+    computed once per (task, setup, agent, split, episodes, seed) in a process and reused: under episode
     noise they do not depend on the helper, the reward configuration, the expert (never asked), the
     success predictor or the batch size, so a sweep's points share them instead of each running the
     agent alone again (it was half a sweep's cost)."""
     from ask4help.evaluation.helpers import NoHelp
 
     try:
-        key = (setup, agent, split, tuple(episodes), seed, engine == "cached")
+        key = (problem.task.name, problem.setup, problem.agent, split, tuple(episodes), seed, engine == "cached")
         hash(key)
     except TypeError:  # episodes of a user's task that are not hashable: no reuse
         key = None
     if key is not None and key in _ALONE:
         return _ALONE[key]
-    rows = run_helper(setup, agent, NoHelp(), episodes, split, num_envs=num_envs, seed=seed, agent_noise="episode",
+    alone = replace(problem, expert=None, success_predictor=None, agent_noise="episode")
+    rows = run_helper(alone, NoHelp(), episodes, split, num_envs=num_envs, seed=seed,
                       engine=engine if engine in ("reference", "cached") else "auto")
     if key is not None:
         _ALONE[key] = rows

@@ -36,15 +36,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation.metrics import aggregate, aggregate_repeats
 from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS, episode_noise_seed
-from ask4help.help.train import HelpSetup, make_help_env
-from ask4help.tasks import episode_metrics, get_task
+from ask4help.help.problem import HelpProblem
+from ask4help.help.train import make_help_env
+from ask4help.tasks import Task, episode_metrics
 
 OBJECTIVES = ("proportion", "steps")
 FRACTIONS = tuple(np.round(np.linspace(0.0, 1.0, 21), 3))  # of the rescuable failures
@@ -81,10 +82,10 @@ def _state_io(env):
                             "the states the agent reached); this task's env has none")
 
 
-def require_state_io(task: str, split: str) -> None:
+def require_state_io(task: Task, split: str) -> None:
     """Raise :class:`OracleUnavailable` (one line) unless the task's env offers ``get_state`` /
     ``set_state``: the oracle's check, for commands that want it before their other work."""
-    probe = get_task(task).env(split)
+    probe = task.env(split)
     try:
         _state_io(probe)
     finally:
@@ -119,14 +120,15 @@ def _expert_from(env, expert, state: dict, t: int, keys: Sequence[str], objectiv
             return m
 
 
-def trace_episode(setup: HelpSetup, agent, episode, index: int, split: str, seed: int = 0,
-                  objective: str = "proportion", expert=None) -> OracleEpisode:
-    """The agent alone on one episode (its randomness from ``(seed, index)``), then the cheapest takeover."""
+def trace_episode(problem: HelpProblem, episode, index: int, split: str, seed: int = 0,
+                  objective: str = "proportion") -> OracleEpisode:
+    """The agent alone on one episode (its randomness from ``(seed, index)``), then the cheapest
+    takeover by the problem's expert (None: the task's own)."""
     if objective not in OBJECTIVES:
         raise Ask4HelpError(f"unknown oracle objective {objective!r}; expected one of: {', '.join(OBJECTIVES)}")
-    task = get_task(setup.task)
-    expert = expert or task.make_expert()
-    loop = make_help_env(setup, agent, split, 1, expert=expert, fixed_reward_config=0, episodes=[episode])
+    expert = problem.expert or problem.task.make_expert()
+    problem = replace(problem, expert=expert, success_predictor=None, agent_noise="batch")
+    loop = make_help_env(problem, split, 1, episodes=[episode], fixed_reward_config=0)
     keys = (*HELP_METRICS, *BURDEN_METRICS, *loop.metric_keys)
     try:
         env = loop.envs[0]
@@ -170,19 +172,19 @@ def frontier(traced: Sequence[OracleEpisode], fractions: Sequence[float] = FRACT
     return rows
 
 
-def oracle_points(setup: HelpSetup, agent, episodes: Sequence, split: str, repeats: int = 1, seed: int = 0,
+def oracle_points(problem: HelpProblem, episodes: Sequence, split: str, repeats: int = 1, seed: int = 0,
                   objective: str = "proportion", executor=None, progress=None) -> list[dict]:
     """The oracle's curve as results rows (method ``"oracle"``, param ``q``), mean and std over ``repeats`` seeds.
 
     Every (seed, episode) is traced on its own, so an ``executor`` (:mod:`ask4help.evaluation.executor`)
     spreads them over its workers with the same result as one process; ``progress(k)`` is called
     as the k-th trace comes back."""
-    require_state_io(setup.task, split)  # refuse an env without get_state / set_state before any work
+    require_state_io(problem.task, split)  # refuse an env without get_state / set_state before any work
     jobs = [(r, i) for r in range(repeats) for i in range(len(episodes))]
 
     def trace(job: tuple[int, int]) -> OracleEpisode:
         r, i = job
-        return trace_episode(setup, agent, episodes[i], i, split, seed + r, objective)
+        return trace_episode(problem, episodes[i], i, split, seed + r, objective)
 
     traced = []
     for k, t in enumerate((executor.map if executor is not None else map)(trace, jobs)):

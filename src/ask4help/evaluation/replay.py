@@ -11,6 +11,7 @@ from __future__ import annotations
 import html
 import io
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -96,16 +97,16 @@ def index_html(rows: list[dict], title: str) -> str:
             "</p>\n" + "\n".join(cells) + "\n")
 
 
-def write_helper_replays(out: Path, task_obj, split: str, helper: str, frozen, agent_path: str, net, setup,
-                         predictor, reward_config: int, episodes: list, seed: int, make_helper_fn, make_expert_fn,
-                         title: str) -> list[dict]:
-    """GIFs of ``episodes`` (episode k with help-loop seed ``seed + k``, as ``human serve`` plays
-    them), ``index.html`` and ``replays.json`` in ``out``."""
+def write_helper_replays(out: Path, problem, split: str, helper: str, agent_path: str, reward_config: int,
+                         episodes: list, seed: int, make_helper_fn, make_expert_fn, title: str) -> list[dict]:
+    """GIFs of ``episodes`` of ``problem`` (episode k with help-loop seed ``seed + k`` and expert
+    ``make_expert_fn(seed + k)``, as ``human serve`` plays them), ``index.html`` and
+    ``replays.json`` in ``out``."""
     def stepper(k):
-        return EpisodeStepper(task_obj, setup, frozen, make_helper_fn(), make_expert_fn(seed + k), split, episodes[k],
-                              seed + k, reward_config, predictor)
+        return EpisodeStepper(replace(problem, expert=make_expert_fn(seed + k)), make_helper_fn(), split, episodes[k],
+                              seed + k, reward_config)
 
-    about = {"task": task_obj.name, "split": split, "helper": helper, "agent": agent_path, "seed": seed,
+    about = {"task": problem.task.name, "split": split, "helper": helper, "agent": agent_path, "seed": seed,
              "reward_config": reward_config if helper == "ask4help" else None}
     return write_replays(out, episodes, stepper, title, about)
 
@@ -127,8 +128,8 @@ def demo_replays(out: Path, task, episodes: int = DEMO_REPLAYS) -> Path:
     loaded = load_ask4help(task_obj, None, None, None, None, None, target_success=DEMO_TARGET)
     chosen, _ = study_episodes(task_obj, "val", episodes, 0)
     config = loaded["reward_config"]
-    write_helper_replays(out, task_obj, "val", "ask4help", loaded["agent"], loaded["agent_path"], loaded["policy"],
-                         loaded["setup"], None, config, chosen, 0, lambda: Ask4HelpHelper(loaded["policy"], config),
+    write_helper_replays(out, replace(loaded["problem"], success_predictor=None), "val", "ask4help",
+                         loaded["agent_path"], config, chosen, 0, lambda: Ask4HelpHelper(loaded["policy"], config),
                          lambda s: make_expert("shortest-path", None, s, task_obj),
                          f"ask4help (reward configuration {config}, --target-success {DEMO_TARGET}) on {task_obj.name}/val")
     return out / "index.html"

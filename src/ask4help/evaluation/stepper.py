@@ -19,8 +19,8 @@ import numpy as np
 from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.experts.base import Expert
 from ask4help.help.loop import BURDEN_METRICS, EXPERT, HELP_METRICS
-from ask4help.help.train import HelpSetup, make_help_env
-from ask4help.tasks import Task
+from ask4help.help.problem import HelpProblem
+from ask4help.help.train import make_help_env
 
 
 @dataclass(frozen=True)
@@ -47,17 +47,16 @@ class _Recorded(Expert):
 
 
 class EpisodeStepper:
-    """Episode ``episode`` of ``split`` with a frozen agent, a helper and an expert, seeded by
-    ``seed``. After construction (and after each :meth:`step`) :attr:`asked` and
-    :attr:`expert_acts` say who takes the next step; :meth:`step` takes it."""
+    """Episode ``episode`` of ``split`` of ``problem`` (its frozen agent and expert: None is the
+    task's own) with a helper, seeded by ``seed``. After construction (and after each :meth:`step`)
+    :attr:`asked` and :attr:`expert_acts` say who takes the next step; :meth:`step` takes it."""
 
-    def __init__(self, task: Task, setup: HelpSetup, agent, helper: Helper, expert: Expert, split: str,
-                 episode: Any, seed: int, reward_config: int = 0, success_predictor=None):
-        if helper.step_limit is not None:
-            setup = replace(setup, loop=replace(setup.loop, step_limit=helper.step_limit))
+    def __init__(self, problem: HelpProblem, helper: Helper, split: str, episode: Any, seed: int,
+                 reward_config: int = 0):
+        expert = problem.expert or problem.task.make_expert()
         self.expert = _Recorded(expert)
-        self.loop = make_help_env(setup, agent, split, 1, expert=self.expert, success_predictor=success_predictor,
-                                  fixed_reward_config=reward_config, episodes=[episode], task=task)
+        problem = replace(problem.with_step_limit(helper.step_limit), expert=self.expert)
+        self.loop = make_help_env(problem, split, 1, episodes=[episode], fixed_reward_config=reward_config)
         self.helper = helper
         self.keys = (*HELP_METRICS, *BURDEN_METRICS, *self.loop.metric_keys)
         expert.seed(seed)

@@ -12,6 +12,7 @@ from ask4help.agents.base import FrozenAgent, freeze
 from ask4help.config import SuccessPredictorConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation.metrics import roc_auc
+from ask4help.tasks import Task
 from ask4help.help.success_predictor import (EVAL_SPLIT, TRAIN_SPLIT, EpisodeBeliefs, SuccessPredictor,
                                              collect_episodes, fit_success_predictor, predict_episodes,
                                              split_holdout)
@@ -40,12 +41,11 @@ def evaluate_success_predictor(model: SuccessPredictor, episodes: Sequence[Episo
     }
 
 
-def val_episode_subset(task: str, limit: int | None):
-    """The fixed val episodes of ``task``; with ``limit``, that many spread evenly over the list
+def val_episode_subset(task_obj: Task, limit: int | None):
+    """The fixed val episodes of ``task_obj``; with ``limit``, that many spread evenly over the list
     (so over all val scenes, not only the first)."""
-    from ask4help.tasks import DRAWN_DEFAULT, get_task
+    from ask4help.tasks import DRAWN_DEFAULT
 
-    task_obj = get_task(task)
     if not task_obj.has_fixed_episodes(EVAL_SPLIT):
         return task_obj.episodes(EVAL_SPLIT, limit or DRAWN_DEFAULT)
     eps = task_obj.episodes(EVAL_SPLIT)
@@ -59,15 +59,12 @@ def val_episode_subset(task: str, limit: int | None):
 
 def train_success_predictor(
     agent: FrozenAgent,
-    task: str,
+    task: Task,
     cfg: SuccessPredictorConfig = SuccessPredictorConfig(),
     log: Callable[[str], None] | None = None,
 ) -> tuple[SuccessPredictor, dict]:
     """Collect train-ask episodes with the frozen agent, fit with a holdout, measure on val.
     Returns the frozen predictor and a report ``{"val": ..., "holdout": ..., "train": ..., ...}``."""
-    from ask4help.tasks import get_task
-
-    get_task(task)  # validates the task
     say = log or (lambda s: None)
     say(f"collecting {cfg.episodes} {TRAIN_SPLIT} episodes with the frozen agent")
     data = collect_episodes(agent, task, TRAIN_SPLIT, num_episodes=cfg.episodes, num_envs=cfg.num_envs,

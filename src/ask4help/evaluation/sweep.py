@@ -24,7 +24,7 @@ from ask4help.evaluation.evaluate import aggregate_with_burden, run_helper
 from ask4help.evaluation.executor import make_executor
 from ask4help.evaluation.metrics import aggregate_repeats
 from ask4help.evaluation.oracle import OracleUnavailable, oracle_points
-from ask4help.tasks import get_task
+from ask4help.help.problem import HelpProblem
 
 
 @dataclass
@@ -61,8 +61,7 @@ def describe_inputs(setup: HelpSetup) -> str:
 
 @dataclass
 class SweepInputs:
-    setup: HelpSetup
-    agent: object
+    problem: HelpProblem  # the task, the policy's help setup and the frozen agent
     policy: object
     episodes: Sequence  # fixed episodes of the task, or drawn seeds
     split: str
@@ -91,19 +90,18 @@ class Point:
 
 def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
     """The mean and std over ``cfg.repeats`` seeded repeats of one point."""
-    setup = point.setup or inputs.setup
-    task = get_task(setup.task)
+    base = inputs.problem.with_setup(point.setup or inputs.problem.setup)
     split = point.split or inputs.split
     episodes = inputs.episodes if point.split is None else inputs.deploy_episodes[point.split]
     runs = []
     for r in range(cfg.repeats):
         seed = cfg.seed + r
         # None: the task's own expert (so the point may run on the batched engine)
-        expert = None if point.expert_eps is None else task.corrupted_expert(point.expert_eps, seed=seed)
+        expert = None if point.expert_eps is None else base.task.corrupted_expert(point.expert_eps, seed=seed)
+        problem = replace(base, expert=expert, success_predictor=point.success_predictor, agent_noise=cfg.agent_noise)
         who: list = []
-        metrics = run_helper(setup, inputs.agent, point.make_helper(), episodes, split, expert=expert,
-                             num_envs=cfg.envs, seed=seed, reward_config=point.reward_config,
-                             success_predictor=point.success_predictor, who_out=who, agent_noise=cfg.agent_noise,
+        metrics = run_helper(problem, point.make_helper(), episodes, split, num_envs=cfg.envs, seed=seed,
+                             reward_config=point.reward_config, who_out=who,
                              engine="reference" if expert is not None else cfg.engine)  # CE: per-env experts
         runs.append(aggregate_with_burden(metrics, who, seed))
     return aggregate_repeats(runs)
@@ -114,7 +112,8 @@ def _chosen(cfg: SweepConfig) -> int:
 
 
 def _budget_setup(inputs: SweepInputs, cfg: SweepConfig) -> HelpSetup:
-    return replace(inputs.setup, loop=replace(inputs.setup.loop, budget=cfg.budget))
+    setup = inputs.problem.setup
+    return replace(setup, loop=replace(setup.loop, budget=cfg.budget))
 
 
 def plan(inputs: SweepInputs, cfg: SweepConfig) -> list[Point]:
@@ -220,7 +219,7 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
     execute(plan(inputs, cfg))
     if cfg.oracle:
         try:
-            out["points"] += oracle_points(inputs.setup, inputs.agent, inputs.episodes, inputs.split, cfg.repeats,
+            out["points"] += oracle_points(inputs.problem, inputs.episodes, inputs.split, cfg.repeats,
                                            cfg.seed, executor=executor)
             inputs.progress("points: oracle")
         except OracleUnavailable as e:  # a task whose env has no get_state / set_state

@@ -8,12 +8,14 @@ from ask4help.agents.base import FrozenAgent, weights_checksum
 from ask4help.checkpoint import load_checkpoint
 from ask4help.errors import Ask4HelpError, CheckpointError
 from ask4help.help.policy import Ask4HelpPolicy
+from ask4help.help.problem import HelpProblem
 from ask4help.help.train import POLICY_KIND, TRAIN_SPLIT, HelpSetup, make_help_env, setup_from_meta
+from ask4help.tasks import Task
 
 
-def load_help_policy(path: str | Path, task: str, agent: FrozenAgent, success_predictor=None):
+def load_help_policy(path: str | Path, task: Task, agent: FrozenAgent, success_predictor=None):
     """``(policy, setup, meta)`` for an Ask4Help checkpoint made for ``task`` and ``agent``."""
-    state, meta = load_checkpoint(path, expect_kind=POLICY_KIND, expect_task=task)
+    state, meta = load_checkpoint(path, expect_kind=POLICY_KIND, expect_task=task.name)
     expected = (meta.get("extra") or {}).get("agent_checksum")
     if expected and expected != weights_checksum(agent):
         raise CheckpointError(
@@ -24,7 +26,8 @@ def load_help_policy(path: str | Path, task: str, agent: FrozenAgent, success_pr
     uses_predictor = setup.policy.success_prob_repeat > 0
     if uses_predictor and success_predictor is None:
         raise CheckpointError(f"policy {path} reads a success predictor: pass --success-predictor")
-    probe = make_help_env(setup, agent, TRAIN_SPLIT, 1, success_predictor=success_predictor if uses_predictor else None)
+    problem = HelpProblem(task, setup, agent, success_predictor=success_predictor if uses_predictor else None)
+    probe = make_help_env(problem, TRAIN_SPLIT, 1)
     policy = Ask4HelpPolicy(probe.single_observation_space, setup.policy)
     try:
         policy.load_state_dict(state)
@@ -79,4 +82,4 @@ def load_policy_or_default(task, path: Path | None, agent: FrozenAgent, success_
         if path is None or not path.exists():
             raise Ask4HelpError(f"no shipped Ask4Help policy for task {task.name!r}; pass --policy PATH "
                                 "(see ask4help train)")
-    return load_help_policy(path, task.name, agent, success_predictor)
+    return load_help_policy(path, task, agent, success_predictor)

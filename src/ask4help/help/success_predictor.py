@@ -46,6 +46,7 @@ from ask4help.errors import Ask4HelpError, CheckpointError
 from ask4help.experts.base import Expert
 from ask4help.rl.recurrent import masked_gru
 from ask4help.shipped import record_path
+from ask4help.tasks import Task
 
 SUCCESS_PREDICTOR_KIND = "success-predictor"
 TRAIN_SPLIT = "train-ask"
@@ -132,7 +133,7 @@ class _NoExpert(Expert):
 
 def collect_episodes(
     agent: FrozenAgent,
-    task: str,
+    task_obj: Task,
     split: str = TRAIN_SPLIT,
     num_episodes: int | None = None,
     episodes: Sequence | None = None,
@@ -149,9 +150,6 @@ def collect_episodes(
     """
     from ask4help.help.loop import AGENT, HelpVectorEnv
     from ask4help.help.runner import interleave, run_episodes
-    from ask4help.tasks import get_task
-
-    task_obj = get_task(task)
 
     if (num_episodes is None) == (episodes is None):
         raise ValueError("collect_episodes needs exactly one of num_episodes and episodes")

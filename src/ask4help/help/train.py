@@ -10,45 +10,53 @@ trainer the same observations, rewards and episode metrics (``tests/test_batched
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
-from ask4help.agents.base import FrozenAgent, weights_checksum
+from ask4help.agents.base import weights_checksum
 from ask4help.config import ENGINES, HelpSetup, to_dict
-from ask4help.experts.base import Expert
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.help.batched_loop import BatchedHelpVectorEnv
 from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.policy import Ask4HelpPolicy
+from ask4help.help.problem import HelpProblem
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything
 from ask4help.shipped import record_path
-from ask4help.tasks import Task, get_task
 
 POLICY_KIND = "ask4help-policy"
 TRAIN_SPLIT = "train-ask"
 
 
+@dataclass(frozen=True)
+class TrainedFrom:
+    """What a policy checkpoint records of where its inputs came from: the agent's and the success
+    predictor's files, the initial weights (``init_from``), the command line, and how the task was
+    given (``task_ref``: ``module:attribute`` for a user's task; default: the task's name)."""
+
+    agent: str = ""
+    success_predictor: str = ""
+    init_from: str | Path | None = None
+    command: str = ""
+    task_ref: str | None = None
+
+
 def make_help_env(
-    setup: HelpSetup,
-    agent: FrozenAgent,
+    problem: HelpProblem,
     split: str,
     num_envs: int,
-    expert: Expert | None = None,
-    success_predictor=None,
-    fixed_reward_config: int | None = None,
     episodes: Sequence | None = None,
-    task: Task | None = None,
-    agent_noise: str = "batch",
+    fixed_reward_config: int | None = None,
     engine: str = "reference",
-    device: str = "cpu",
     feature_cache: bool = False,
 ) -> HelpVectorEnv | BatchedHelpVectorEnv:
-    """``num_envs`` envs of the task in a help loop; with ``episodes`` (the split's fixed episodes,
-    or drawn seeds: :meth:`Task.episodes`), env i runs episodes i::num_envs in order. ``engine``:
-    ``reference`` (the task's envs, one by one) or ``batched`` (the task's batched engine, with the
-    agent on ``device``; the task's own expert). ``feature_cache`` (batched only): look the agent's
-    encoder features up per observation id where the engine names its observations
-    (:mod:`ask4help.agents.feature_cache`)."""
-    task = task or get_task(setup.task)
+    """``num_envs`` envs of ``problem``'s task in a help loop; with ``episodes`` (the split's fixed
+    episodes, or drawn seeds: :meth:`Task.episodes`), env i runs episodes i::num_envs in order.
+    ``engine``: ``reference`` (the task's envs, one by one) or ``batched`` (the task's batched
+    engine, with the agent on the problem's device; the task's own expert). ``feature_cache``
+    (batched only): look the agent's encoder features up per observation id where the engine names
+    its observations (:mod:`ask4help.agents.feature_cache`)."""
+    task, setup, agent, expert = problem.task, problem.setup, problem.agent, problem.expert
+    success_predictor, agent_noise = problem.success_predictor, problem.agent_noise
     schedule = None
     if episodes is not None:
         schedule = [list(episodes[i::num_envs]) for i in range(num_envs)]
@@ -73,7 +81,7 @@ def make_help_env(
             success_predictor=success_predictor,
             fixed_reward_config=fixed_reward_config,
             agent_noise=agent_noise,
-            device=device,
+            device=problem.device,
             feature_cache=feature_cache,
         )
     envs = [task.env(split, i) for i in range(num_envs)]
@@ -94,31 +102,27 @@ def make_help_env(
 
 
 def help_policy_trainer(
-    setup: HelpSetup,
-    agent: FrozenAgent,
+    problem: HelpProblem,
     ppo: PPOConfig,
     out_dir: Path | None,
-    agent_path: str = "",
-    success_predictor=None,
-    success_predictor_path: str = "",
-    command: str = "",
+    files: TrainedFrom = TrainedFrom(),
     trainer_factory=PPOTrainer,
-    init_from: str | Path | None = None,
-    task_ref: str | None = None,
     run=None,
     engine: str = "reference",
-    device: str = "cpu",
     feature_cache: bool = False,
     **trainer_kwargs,
 ) -> PPOTrainer:
-    """A PPO trainer for a fresh Ask4Help policy, or (``init_from``) one whose initial weights are
-    another Ask4Help checkpoint's (fine-tuning: same inputs and sizes, a new optimizer; the reward
-    setup may differ, e.g. other fail costs for the same number of configurations). ``engine``:
-    the help loop it collects with (:data:`ENGINES`); ``device``: where the batched loop runs the
-    frozen agent (the trainer's ``device`` is where the policy runs); ``feature_cache``: see
-    :func:`make_help_env`."""
+    """A PPO trainer for a fresh Ask4Help policy of ``problem``, or (``files.init_from``) one whose
+    initial weights are another Ask4Help checkpoint's (fine-tuning: same inputs and sizes, a new
+    optimizer; the reward setup may differ, e.g. other fail costs for the same number of
+    configurations). ``files`` says where the agent and predictor came from (recorded in the
+    checkpoint); ``engine``: the help loop it collects with (:data:`ENGINES`); the problem's
+    ``device`` is where the batched loop runs the frozen agent (the trainer's ``device`` is where
+    the policy runs); ``feature_cache``: see :func:`make_help_env`."""
+    setup, agent, success_predictor = problem.setup, problem.agent, problem.success_predictor
+    init_from = files.init_from
     seed_everything(ppo.seed)
-    probe = make_help_env(setup, agent, TRAIN_SPLIT, 1, success_predictor=success_predictor)
+    probe = make_help_env(problem, TRAIN_SPLIT, 1)
     policy = Ask4HelpPolicy(probe.single_observation_space, setup.policy)
     if init_from is not None:
         from ask4help.shipped import resolve_recorded
@@ -128,22 +132,21 @@ def help_policy_trainer(
         "kind": POLICY_KIND,
         "task": setup.task,
         "model_config": {"help_setup": to_dict(setup)},
-        "command": command,
+        "command": files.command,
         "extra": {
-            "agent": agent_path,
+            "agent": files.agent,
             "agent_checksum": weights_checksum(agent),
-            "success_predictor": success_predictor_path,
+            "success_predictor": files.success_predictor,
             "success_predictor_checksum": None if success_predictor is None else weights_checksum(success_predictor),
             "train_split": TRAIN_SPLIT,
             "init_from": record_path(init_from),
-            "task_ref": task_ref or setup.task,  # how the task was given (module:attribute for a user's)
+            "task_ref": files.task_ref or setup.task,  # how the task was given (module:attribute for a user's)
             "run": _run_record(run),  # the whole run (ask4help.runs.HelpRun), to resume it from any checkpoint
         },
     }
     return trainer_factory(
         policy,
-        lambda seed: make_help_env(setup, agent, TRAIN_SPLIT, ppo.num_envs, success_predictor=success_predictor,
-                                   engine=engine, device=device, feature_cache=feature_cache),
+        lambda seed: make_help_env(problem, TRAIN_SPLIT, ppo.num_envs, engine=engine, feature_cache=feature_cache),
         ppo,
         out_dir=out_dir,
         run_metadata=meta,
@@ -193,4 +196,5 @@ def setup_from_meta(meta: dict, where: str = "checkpoint") -> HelpSetup:
     return setup
 
 
-__all__ = ["ENGINES", "POLICY_KIND", "HelpSetup", "help_policy_trainer", "make_help_env", "setup_from_meta"]
+__all__ = ["ENGINES", "POLICY_KIND", "HelpProblem", "HelpSetup", "TrainedFrom", "help_policy_trainer", "make_help_env",
+           "setup_from_meta"]

@@ -24,6 +24,7 @@ from typing import Any
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.frames import png_data_url, views
 from ask4help.evaluation.helpers import Ask4HelpHelper
+from ask4help.help.problem import HelpProblem
 from ask4help.evaluation.stepper import EpisodeStepper
 from ask4help.experts.person import PersonExpert
 from ask4help.human.db import TrialDB
@@ -61,16 +62,19 @@ class Study:
     def __post_init__(self):
         self.keys_help = key_help(self.action_names, self.keys)
 
+    def problem(self, expert) -> HelpProblem:
+        """The study's task, setup and agent with ``expert`` (the person, or the task's own)."""
+        return HelpProblem(self.task, self.setup, self.agent, expert=expert, success_predictor=self.success_predictor)
+
     def stepper(self, k: int, expert) -> EpisodeStepper:
-        return EpisodeStepper(self.task, self.setup, self.agent, Ask4HelpHelper(self.policy, self.reward_config),
-                              expert, self.split, self.episodes[k], self.seed + k, self.reward_config,
-                              self.success_predictor)
+        return EpisodeStepper(self.problem(expert), Ask4HelpHelper(self.policy, self.reward_config), self.split,
+                              self.episodes[k], self.seed + k, self.reward_config)
 
     def algorithmic(self, k: int) -> dict[str, float]:
         """The task's expert in the person's place on episode ``k``, same seed."""
-        return run_helper(self.setup, self.agent, Ask4HelpHelper(self.policy, self.reward_config), [self.episodes[k]],
-                          self.split, expert=self.task.make_expert(), num_envs=1, seed=self.seed + k,
-                          reward_config=self.reward_config, success_predictor=self.success_predictor)[0]
+        return run_helper(self.problem(self.task.make_expert()), Ask4HelpHelper(self.policy, self.reward_config),
+                          [self.episodes[k]], self.split, num_envs=1, seed=self.seed + k,
+                          reward_config=self.reward_config)[0]
 
 
 def _episode_id(episode) -> tuple[str, str | None]:
