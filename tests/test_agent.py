@@ -20,6 +20,7 @@ from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluate_helper
 from ask4help.evaluation.helpers import NoHelp
 from ask4help.help.train import HelpSetup
+from toy_envs import problem
 
 TINY = "objectnav-tiny"
 
@@ -130,7 +131,7 @@ def test_ppo_learns_the_tiny_task():
     trainer.train(progress=False)
     trainer.close()
     episodes = select_episodes(get_task(TINY), "val")
-    before = evaluate_helper(HelpSetup(task=TINY), untrained, NoHelp(), episodes, "val", seed=0)
-    after = evaluate_helper(HelpSetup(task=TINY), freeze(trainer.policy), NoHelp(), episodes, "val", seed=0)
+    before = evaluate_helper(problem(HelpSetup(task=TINY), untrained), NoHelp(), episodes, "val", seed=0)
+    after = evaluate_helper(problem(HelpSetup(task=TINY), freeze(trainer.policy)), NoHelp(), episodes, "val", seed=0)
     assert before["success"] < 0.3, before  # the untrained agent: chance level
     assert after["success"] > 0.6 and after["success"] > before["success"] + 0.45, (before, after)

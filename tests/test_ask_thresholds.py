@@ -23,6 +23,8 @@ from ask4help.evaluation.operating_points import DEFAULT_THRESHOLDS, describe, p
 from ask4help.help.train import make_help_env
 from ask4help.shipped import shipped_checkpoint
 from ask4help.tasks import get_task
+from ask4help.config import CalibrationPlan
+from toy_envs import problem
 
 
 def test_labels_round_trip_and_refuse_what_is_not_one():
@@ -40,8 +42,7 @@ def test_labels_round_trip_and_refuse_what_is_not_one():
 
 def test_the_helper_asks_exactly_where_p_expert_is_above_the_threshold(shipped_objectnav):
     agent, policy, setup = shipped_objectnav
-    loop = make_help_env(setup, agent, "train-ask", 6, fixed_reward_config=13,
-                         episodes=calibration_episodes("objectnav", 12, 0, "train-ask"), engine="batched")
+    loop = make_help_env(problem(setup, agent), "train-ask", 6, fixed_reward_config=13, episodes=calibration_episodes(get_task("objectnav"), 12, 0, "train-ask"), engine="batched")
     helper = H.Ask4HelpHelper(policy, 13, ask_threshold=0.05)
     probe = H.Ask4HelpHelper(policy, 13)  # the same policy state, for P(expert)
     helper.reset(6, 0)
@@ -62,9 +63,8 @@ def test_the_helper_asks_exactly_where_p_expert_is_above_the_threshold(shipped_o
 def test_lowering_the_threshold_asks_more_and_succeeds_more(shipped_objectnav):
     """The dial's direction on the shipped policy (train-ask): configuration 13 at 0.98, 0.5, 0.02."""
     agent, policy, setup = shipped_objectnav
-    episodes = calibration_episodes("objectnav", 60, 0, "train-ask")
-    got = [aggregate(run_helper(setup, agent, H.Ask4HelpHelper(policy, 13, ask_threshold=t), episodes, "train-ask",
-                                reward_config=13)) for t in (0.98, 0.5, 0.02)]
+    episodes = calibration_episodes(get_task("objectnav"), 60, 0, "train-ask")
+    got = [aggregate(run_helper(problem(setup, agent), H.Ask4HelpHelper(policy, 13, ask_threshold=t), episodes, "train-ask", reward_config=13)) for t in (0.98, 0.5, 0.02)]
     help_, success = [g["expert_proportion"] for g in got], [g["success"] for g in got]
     assert help_[0] < help_[1] < help_[2] and success[0] < success[2]
     assert help_[2] > 2 * help_[0]
@@ -123,15 +123,14 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
     assert len(labels) == 30 * (1 + len(DEFAULT_THRESHOLDS)) and labels[:30] == [(i, None) for i in range(30)]
     assert labels[30:30 + len(DEFAULT_THRESHOLDS)] == [(0, t) for t in DEFAULT_THRESHOLDS]
     # its sampled rows are what a calibration without thresholds measures
-    plain = calibrate(setup, agent, policy, episodes=3)
+    plain = calibrate(problem(setup, agent), policy, CalibrationPlan(episodes=3))
     assert written["configs"][:30] == plain["configs"]
     code, out, err = run_cli("evaluate", "--helper", "ask4help", "--policy", str(pol), "--reward-config", "13",
                              "--ask-threshold", "0.5", "--episodes", "8", "--split", "train-ask", "--json")
     assert code == 0, err
     data = json.loads(out)
     assert data["reward_config"] == 13 and data["ask_threshold"] == 0.5
-    direct = aggregate(run_helper(setup, agent, H.Ask4HelpHelper(policy, 13, ask_threshold=0.5),
-                                  select_episodes(get_task("objectnav"), "train-ask", limit=8), "train-ask", reward_config=13))
+    direct = aggregate(run_helper(problem(setup, agent), H.Ask4HelpHelper(policy, 13, ask_threshold=0.5), select_episodes(get_task("objectnav"), "train-ask", limit=8), "train-ask", reward_config=13))
     assert data["success"] == direct["success"] and data["expert_proportion"] == direct["expert_proportion"]
     # --max-help picks among the configurations unless --pick-thresholds lets it pick thresholded points
     picks = {}
@@ -148,7 +147,7 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
     from ask4help.config import DEMO_SWEEP
     from ask4help.evaluation.sweep import SweepInputs, plan
 
-    inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=[], split="val", calibration=written)
+    inputs = SweepInputs(problem=problem(setup, agent), policy=policy, episodes=[], split="val", calibration=written)
     labels = [pt.param for pt in plan(inputs, DEMO_SWEEP) if pt.table == "points" and pt.method == "ask4help"]
     wanted = frontier_points(written, DEMO_SWEEP.threshold_points)
     assert wanted and labels == [*DEMO_SWEEP.reward_configs, *wanted]

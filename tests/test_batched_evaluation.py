@@ -18,13 +18,15 @@ from ask4help.evaluation.evaluate import evaluation_engine, run_helper
 from ask4help.help.batched_loop import BatchedHelpVectorEnv
 from ask4help.help.train import HelpSetup
 from ask4help.tasks import get_task
+from toy_envs import problem
 
 
-def _both(setup, agent, make_helper, episodes, split="val", **kw):
+def _both(setup, agent, make_helper, episodes, split="val", agent_noise="batch", **kw):
     out = {}
     for engine in ("reference", "batched"):
         who: list = []
-        rows = run_helper(setup, agent, make_helper(), episodes, split, who_out=who, engine=engine, **kw)
+        rows = run_helper(problem(setup, agent, agent_noise=agent_noise), make_helper(), episodes, split, who_out=who,
+                          engine=engine, **kw)
         out[engine] = (rows, who)
     return out
 
@@ -70,7 +72,7 @@ def test_episode_noise_does_not_depend_on_the_batch(shipped_objectnav):
     the batched engine as on the reference loop."""
     agent, _, setup = shipped_objectnav
     episodes = select_episodes(get_task("objectnav"), "val", limit=20)
-    rows = [run_helper(setup, agent, H.NoHelp(), episodes, "val", num_envs=n, seed=1, agent_noise="episode")
+    rows = [run_helper(problem(setup, agent, agent_noise="episode"), H.NoHelp(), episodes, "val", num_envs=n, seed=1)
             for n in (1, 6, 20)]
     assert rows[0] == rows[1] == rows[2]
     assert 0 < np.mean([r["success"] for r in rows[0]]) < 1
@@ -82,7 +84,7 @@ def test_rearrangement_tiny_rows_equal_the_reference_under_episode_noise(split):
     task = get_task("rearrangement-tiny")
     agent = untrained_agent(task.name)
     episodes = select_episodes(task, split, limit=10)
-    assert evaluation_engine(task.name, split=split) == "batched"
+    assert evaluation_engine(get_task(task.name), split=split) == "batched"
     out = _both(HelpSetup(task=task.name), agent, lambda: H.NaiveHelper(0.3), episodes, split=split, num_envs=4,
                 seed=2, agent_noise="episode")
     (ref, who_r), (fast, who_f) = out["reference"], out["batched"]
@@ -91,19 +93,19 @@ def test_rearrangement_tiny_rows_equal_the_reference_under_episode_noise(split):
 
 
 def test_engine_choice_and_refusals(engineless_task):
-    assert evaluation_engine("objectnav") == "batched"
-    assert evaluation_engine("objectnav", "reference") == "reference"
+    assert evaluation_engine(get_task("objectnav")) == "batched"
+    assert evaluation_engine(get_task("objectnav"), "reference") == "reference"
     corrupted = get_task("objectnav").corrupted_expert(0.2, seed=0)
-    assert evaluation_engine("objectnav", "auto", corrupted) == "reference"
-    assert evaluation_engine(engineless_task) == "reference"  # no batched engine
-    assert evaluation_engine("objectnav3d", split="train-ask") == "batched"  # its engine plays reset seeds
-    assert evaluation_engine("rearrangement", split="train-ask") == "batched"  # so does rearrangement's
+    assert evaluation_engine(get_task("objectnav"), "auto", corrupted) == "reference"
+    assert evaluation_engine(get_task(engineless_task)) == "reference"  # no batched engine
+    assert evaluation_engine(get_task("objectnav3d"), split="train-ask") == "batched"  # its engine plays reset seeds
+    assert evaluation_engine(get_task("rearrangement"), split="train-ask") == "batched"  # so does rearrangement's
     with pytest.raises(Ask4HelpError, match="another expert .* needs --engine reference"):
-        evaluation_engine("objectnav", "batched", corrupted)
+        evaluation_engine(get_task("objectnav"), "batched", corrupted)
     with pytest.raises(Ask4HelpError, match=f"task '{engineless_task}' has no batched engine"):
-        evaluation_engine(engineless_task, "batched")
+        evaluation_engine(get_task(engineless_task), "batched")
     with pytest.raises(Ask4HelpError, match="--engine.*'fast'.*auto, batched, reference"):
-        evaluation_engine("objectnav", "fast")
+        evaluation_engine(get_task("objectnav"), "fast")
 
 
 def test_tapes_outlast_the_engines_step_limit(shipped_objectnav):
@@ -111,8 +113,7 @@ def test_tapes_outlast_the_engines_step_limit(shipped_objectnav):
     agent, _, setup = shipped_objectnav
     task = get_task("objectnav")
     episodes = select_episodes(get_task(task), "val", limit=4)
-    ref_rows = run_helper(setup, agent, H.NoHelp(), episodes, "val", num_envs=4, seed=0, agent_noise="episode",
-                          engine="reference")
+    ref_rows = run_helper(problem(setup, agent, agent_noise="episode"), H.NoHelp(), episodes, "val", num_envs=4, seed=0, engine="reference")
     engine = task.batched_engine("val", 4, [[e] for e in episodes])
     engine.max_steps = 7  # the tapes (and who-records) start 7 rows long and must grow
     loop = BatchedHelpVectorEnv(engine, agent, setup.rewards, setup.loop, obs_to_tensor=task.obs_to_tensor,
@@ -137,7 +138,7 @@ def test_objectnav3d_rows_equal_the_reference_on_fixed_episodes_and_reset_seeds(
     agent = load_agent_or_default(get_task("objectnav3d"), None)[0]
     policy, setup, _ = load_policy_or_default(get_task("objectnav3d"), None, agent, None)
     episodes = select_episodes(get_task(task), split, limit=limit)
-    assert evaluation_engine("objectnav3d", split=split) == "batched"
+    assert evaluation_engine(get_task("objectnav3d"), split=split) == "batched"
     out = _both(setup, agent, lambda: H.Ask4HelpHelper(policy, 12), episodes, split=split, num_envs=5, seed=1,
                 reward_config=12, agent_noise="episode")
     (ref, who_r), (fast, who_f) = out["reference"], out["batched"]
@@ -150,14 +151,12 @@ def test_cached_engine_is_the_batched_engine_but_for_rare_rounding(shipped_objec
     where float rounding flips a sampled action (measured: 36 of 36 val episodes identical here)."""
     agent, policy, setup = shipped_objectnav
     episodes = select_episodes(get_task("objectnav"), "val", limit=36)
-    rows = {engine: run_helper(setup, agent, H.Ask4HelpHelper(policy, 13), episodes, "val", num_envs=6, seed=3,
-                               reward_config=13, agent_noise="episode", engine=engine)
+    rows = {engine: run_helper(problem(setup, agent, agent_noise="episode"), H.Ask4HelpHelper(policy, 13), episodes, "val", num_envs=6, seed=3, reward_config=13, engine=engine)
             for engine in ("batched", "cached")}
     same = sum(a == b for a, b in zip(rows["batched"], rows["cached"]))
     assert same >= 30, same
-    assert evaluation_engine("objectnav", "cached") == "cached"
+    assert evaluation_engine(get_task("objectnav"), "cached") == "cached"
     task = get_task("rearrangement-tiny")
     tiny = untrained_agent(task.name)
     with pytest.raises(Ask4HelpError, match="--engine cached: task 'rearrangement-tiny'.*names no observations"):
-        run_helper(HelpSetup(task=task.name), tiny, H.NoHelp(), select_episodes(get_task(task), "val", limit=2), "val",
-                   engine="cached")
+        run_helper(problem(HelpSetup(task=task.name), tiny), H.NoHelp(), select_episodes(get_task(task), "val", limit=2), "val", engine="cached")

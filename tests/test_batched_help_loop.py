@@ -23,6 +23,8 @@ from ask4help.help.success_predictor import load_success_predictor
 from ask4help.help.train import HelpSetup, help_policy_trainer, make_help_env
 from ask4help.shipped import shipped_checkpoint
 from ask4help.tasks import get_task
+from ask4help.help.problem import HelpProblem
+from toy_envs import problem
 
 
 def _shipped_agent(task: str = "objectnav"):
@@ -72,8 +74,8 @@ def test_tiny_training_episodes_step_for_step():
     task = get_task("objectnav-tiny")
     agent = untrained_agent(task.name)
     setup = HelpSetup(task=task.name)
-    ref = make_help_env(setup, agent, "train-ask", 8, task=task)
-    fast = make_help_env(setup, agent, "train-ask", 8, task=task, engine="batched")
+    ref = make_help_env(HelpProblem(task, setup, agent), "train-ask", 8)
+    fast = make_help_env(HelpProblem(task, setup, agent), "train-ask", 8, engine="batched")
     assert isinstance(fast, BatchedHelpVectorEnv) and fast.single_observation_space == ref.single_observation_space
     assert _run_both(ref, fast, 400, seed=3, ask_p=0.3) > 150
 
@@ -89,9 +91,9 @@ def test_val_slice_with_budget_step_limit_dense_term_and_success_predictor():
     setup = HelpSetup(task="objectnav", rewards=AskRewardConfig.paper(task_reward_weight=0.5),
                       loop=HelpLoopConfig(budget=6, step_limit=40))
     episodes = task.episodes("val")[:90]
-    kw = dict(task=task, episodes=episodes, success_predictor=predictor)
-    ref = make_help_env(setup, agent, "val", 10, **kw)
-    fast = make_help_env(setup, agent, "val", 10, engine="batched", **kw)
+    p = HelpProblem(task, setup, agent, success_predictor=predictor)
+    ref = make_help_env(p, "val", 10, episodes=episodes)
+    fast = make_help_env(p, "val", 10, episodes=episodes, engine="batched")
     assert "success_prob" in fast.single_observation_space.spaces
     assert _run_both(ref, fast, 300, seed=11, ask_p=0.15) > 60
 
@@ -101,9 +103,9 @@ def test_fixed_reward_config_and_argmax_agent():
     agent = _shipped_agent()
     setup = HelpSetup(task="objectnav", loop=HelpLoopConfig(agent_argmax=True, progress_obs=False, action_obs=False))
     episodes = task.episodes("test")[:40]
-    kw = dict(task=task, episodes=episodes, fixed_reward_config=7)
-    ref = make_help_env(setup, agent, "test", 8, **kw)
-    fast = make_help_env(setup, agent, "test", 8, engine="batched", **kw)
+    kw = dict(episodes=episodes, fixed_reward_config=7)
+    ref = make_help_env(HelpProblem(task, setup, agent), "test", 8, **kw)
+    fast = make_help_env(HelpProblem(task, setup, agent), "test", 8, engine="batched", **kw)
     assert _run_both(ref, fast, 300, seed=0, ask_p=0.1) >= 16
 
 
@@ -114,8 +116,8 @@ def test_rearrangement_tiny_training_episodes_step_for_step():
     task = get_task("rearrangement-tiny")
     agent = untrained_agent(task.name)
     setup = HelpSetup(task=task.name)
-    ref = make_help_env(setup, agent, "train-ask", 8, task=task)
-    fast = make_help_env(setup, agent, "train-ask", 8, task=task, engine="batched")
+    ref = make_help_env(HelpProblem(task, setup, agent), "train-ask", 8)
+    fast = make_help_env(HelpProblem(task, setup, agent), "train-ask", 8, engine="batched")
     assert isinstance(fast, BatchedHelpVectorEnv) and fast.single_observation_space == ref.single_observation_space
     assert _run_both(ref, fast, 250, seed=3, ask_p=0.3) > 30
 
@@ -129,9 +131,8 @@ def test_rearrangement_val_slice_with_budget_step_limit_and_dense_term():
     setup = HelpSetup(task="rearrangement", rewards=AskRewardConfig.paper(task_reward_weight=1.0),
                       loop=HelpLoopConfig(budget=25, step_limit=60))
     episodes = task.episodes("val")[::10]
-    kw = dict(task=task, episodes=episodes)
-    ref = make_help_env(setup, agent, "val", 10, **kw)
-    fast = make_help_env(setup, agent, "val", 10, engine="batched", **kw)
+    ref = make_help_env(HelpProblem(task, setup, agent), "val", 10, episodes=episodes)
+    fast = make_help_env(HelpProblem(task, setup, agent), "val", 10, episodes=episodes, engine="batched")
     assert _run_both(ref, fast, 150, seed=12, ask_p=0.4) > 15
 
 
@@ -141,7 +142,7 @@ def test_state_round_trips_through_json():
     setup = HelpSetup(task=task.name, loop=HelpLoopConfig(budget=3))
 
     def loop():
-        return make_help_env(setup, agent, "train-ask", 6, task=task, engine="batched")
+        return make_help_env(HelpProblem(task, setup, agent), "train-ask", 6, engine="batched")
 
     a = loop()
     a.reset(seed=1)
@@ -168,7 +169,7 @@ def _train_on_both_engines(task_name: str, updates: int):
                     lr=1e-3, checkpoint_every=0, log_every=0, seed=4, torch_threads=1)
     weights, stats = [], []
     for engine in ("reference", "batched"):
-        tr = help_policy_trainer(setup, agent, cfg, None, engine=engine)
+        tr = help_policy_trainer(problem(setup, agent), cfg, None, engine=engine)
         s = tr.train(progress=False)
         tr.close()
         weights.append(tr.policy.state_dict())
@@ -201,11 +202,10 @@ def test_refusals():
     with pytest.raises(Ask4HelpError, match="unknown agent noise 'step'; expected one of: batch, episode"):
         BatchedHelpVectorEnv(engine, agent, agent_noise="step")
     with pytest.raises(Ask4HelpError, match="own expert"):
-        make_help_env(HelpSetup(task=task.name), agent, "train-ask", 2, task=task, engine="batched",
-                      expert=task.make_expert())
+        make_help_env(HelpProblem(task, HelpSetup(task=task.name), agent, expert=task.make_expert()), "train-ask", 2, engine="batched")
     with_metrics = replace(task, name="objectnav-tiny-with-metrics", metric_keys=("energy",))
     with pytest.raises(Ask4HelpError, match="its batched engine gives none"):
-        make_help_env(HelpSetup(task=task.name), agent, "train-ask", 2, task=with_metrics, engine="batched")
+        make_help_env(HelpProblem(with_metrics, HelpSetup(task=with_metrics.name), agent), "train-ask", 2, engine="batched")
     no_engine = replace(task, name="objectnav-tiny-no-engine", engine=None)
     assert no_engine.engines == ("reference",) and task.default_engine == "batched"
     with pytest.raises(Ask4HelpError, match="no batched engine"):

@@ -29,6 +29,7 @@ from ask4help.rl.collective import Local, TorchDistributed  # noqa: E402
 from ask4help.rl.distributed import DistContext, cleanup, init_distributed, make_trainer  # noqa: E402
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
 from ask4help.rl.trainer_state import latest_complete_checkpoint, rank_state_file  # noqa: E402
+from toy_envs import problem
 
 WORLD = 2
 NUM_ENVS, NUM_STEPS, UPDATES = 4, 6, 6
@@ -156,8 +157,7 @@ def _help_run(ctx: DistContext, engine: str, task_name: str = "objectnav-tiny") 
     task = get_task(task_name)
     agent = untrained_agent(task_name)
     cfg = _cfg(total_steps=3 * BATCH * 4, num_steps=4 * NUM_STEPS)
-    tr = help_policy_trainer(HelpSetup(task=task.name), agent, cfg, None, engine=engine,
-                             trainer_factory=lambda *a, **k: make_trainer(ctx, *a, **k))
+    tr = help_policy_trainer(problem(HelpSetup(task=task.name), agent), cfg, None, engine=engine, trainer_factory=lambda *a, **k: make_trainer(ctx, *a, **k))
     first_beliefs = tr.state.rollout.next_obs["beliefs"][:, :4].copy()
     stats = tr.train(progress=False)
     tr.close()

@@ -25,6 +25,7 @@ from ask4help.experts.corrupted import CorruptedExpert
 from ask4help.help.loop import HELP_METRICS
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.train import HelpSetup, make_help_env
+from toy_envs import problem
 
 TINY = "objectnav-tiny"
 
@@ -58,7 +59,7 @@ def test_mn_heuristic_schedule_and_episode_cut():
     assert mn.decide(_fake_loop(5, steps=[0, 1, 2, 4, 5]), {}, None).tolist() == [0, 0, 1, 1, 1]
     agent = freeze(build_agent(get_task(TINY).env("val")))
     episodes = select_episodes(get_task(TINY), "val", limit=20)
-    m = evaluate_helper(HelpSetup(task=TINY), agent, H.HeuristicMN(2, 3), episodes, "val")
+    m = evaluate_helper(problem(HelpSetup(task=TINY), agent), H.HeuristicMN(2, 3), episodes, "val")
     assert m["episode_length"] <= 5 and m["longest_expert_span"] <= 3
 
 
@@ -69,7 +70,7 @@ def test_budget_cut_off_in_evaluation():
 
     setup = HelpSetup(task=TINY)
     setup = replace(setup, loop=replace(setup.loop, budget=1))
-    rows = run_helper(setup, agent, H.ExpertOnly(), episodes, "val")
+    rows = run_helper(problem(setup, agent), H.ExpertOnly(), episodes, "val")
     # the helper asks at every step, the budget grants the first: one expert step per episode
     assert len(rows) == 20 and all(r["expert_actions"] == 1.0 for r in rows)
     assert all(r["expert_proportion"] == pytest.approx(1 / r["episode_length"]) for r in rows)
@@ -129,7 +130,7 @@ def test_max_help_selects_largest_calibrated_proportion_not_above_target():
 def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
     agent = freeze(build_agent(get_task(TINY).env("val")))
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(1.0, 2.0, 3.0)))
-    probe = make_help_env(setup, agent, "train-ask", 1)
+    probe = make_help_env(problem(setup, agent), "train-ask", 1)
     policy = Ask4HelpPolicy(probe.single_observation_space, setup.policy).eval()
     episodes = select_episodes(get_task(TINY), "val", limit=8)
     cfg = SweepConfig(reward_configs=(0, 2), nh_p=(0.2,), mc_eps=(0.3,), ce_eps=(0.0, 0.5), mn=(2,), repeats=2,
@@ -138,13 +139,13 @@ def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
                                {"reward_config": 1, "expert_proportion": 0.5, "success": 0.5},
                                {"reward_config": 2, "expert_proportion": 0.09, "success": 0.6}]}
     official = replace(setup, loop=HelpLoopConfig(progress_obs=False, action_obs=False))
-    official_policy = Ask4HelpPolicy(make_help_env(official, agent, "train-ask", 1).single_observation_space).eval()
+    official_policy = Ask4HelpPolicy(make_help_env(problem(official, agent), "train-ask", 1).single_observation_space).eval()
     assert describe_inputs(official) == "ask4help, official inputs, fail costs 1..3"
     assert describe_inputs(setup) == "ask4help + elapsed + proposed action, fail costs 1..3"
     assert describe_inputs(HelpSetup(task=TINY)) == "ask4help + elapsed + proposed action"  # the default recipe
     assert describe_inputs(HelpSetup(task=TINY, rewards=AskRewardConfig.paper())) == (
         "ask4help + elapsed + proposed action, fail costs 1..30, unscaled")
-    inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=episodes, split="val",
+    inputs = SweepInputs(problem=problem(setup, agent), policy=policy, episodes=episodes, split="val",
                          calibration=calibration, ablations=[Ablation("ask4help, official inputs", official_policy, official)])
     ticks = []
     inputs.progress = ticks.append
@@ -268,8 +269,8 @@ def test_findings_state_help_ratio_and_dominance():
 def test_a_sweep_with_per_episode_agent_noise_measures_over_asking():
     agent = freeze(build_agent(get_task(TINY).env("val")))
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(1.0, 2.0)))
-    policy = Ask4HelpPolicy(make_help_env(setup, agent, "train-ask", 1).single_observation_space, setup.policy).eval()
-    inputs = SweepInputs(setup=setup, agent=agent, policy=policy, episodes=select_episodes(get_task(TINY), "val", limit=6),
+    policy = Ask4HelpPolicy(make_help_env(problem(setup, agent), "train-ask", 1).single_observation_space, setup.policy).eval()
+    inputs = SweepInputs(problem=problem(setup, agent), policy=policy, episodes=select_episodes(get_task(TINY), "val", limit=6),
                          split="val")
     cfg = SweepConfig(reward_configs=(0,), nh_p=(0.5,), mc_eps=(0.9,), ce_eps=(), mn=(), repeats=1, envs=3,
                       oracle=False, agent_noise="episode")
@@ -294,18 +295,17 @@ def test_the_agent_alone_is_run_once_per_episode_list_and_reused(monkeypatch):
     calls = []
     real = E.run_helper
 
-    def counting(s, a, helper, *args, **kwargs):
+    def counting(p, helper, *args, **kwargs):
         calls.append(type(helper).__name__)
-        return real(s, a, helper, *args, **kwargs)
+        return real(p, helper, *args, **kwargs)
 
     monkeypatch.setattr(E, "run_helper", counting)
-    first = E.run_helper(setup, agent, ExpertOnly(), episodes, "val", agent_noise="episode", num_envs=2)
-    second = E.run_helper(setup, agent, NaiveHelper(0.5), episodes, "val", agent_noise="episode", num_envs=3,
-                          reward_config=1)
+    first = E.run_helper(problem(setup, agent, agent_noise="episode"), ExpertOnly(), episodes, "val", num_envs=2)
+    second = E.run_helper(problem(setup, agent, agent_noise="episode"), NaiveHelper(0.5), episodes, "val", num_envs=3, reward_config=1)
     assert calls.count("NoHelp") == 1  # the second point reused the first one's agent alone
-    alone = real(setup, agent, NoHelp(), episodes, "val", agent_noise="episode", num_envs=5)
+    alone = real(problem(setup, agent, agent_noise="episode"), NoHelp(), episodes, "val", num_envs=5)
     assert [r["over_ask"] for r in first] == [float(a["success"] == 1.0) for a in alone]
     assert all(r["over_ask"] == float(r["asked_at_all"] == 1.0 and a["success"] == 1.0)
                for r, a in zip(second, alone))
-    E.run_helper(setup, agent, ExpertOnly(), episodes, "val", agent_noise="episode", seed=1)
+    E.run_helper(problem(setup, agent, agent_noise="episode"), ExpertOnly(), episodes, "val", seed=1)
     assert calls.count("NoHelp") == 2  # another seed is another agent randomness

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from ask4help.errors import Ask4HelpError
+from toy_envs import problem
 from ask4help.evaluation.calibration import (held_out_halves, resolve_selection, select_config,
                                              select_for_success)
 from ask4help.evaluation.coverage import target_misses
@@ -134,7 +135,7 @@ def test_gap_points_fill_the_widest_gaps_a_sweep_leaves():
     assert gap_points(cal, 0, around=(0, 1)) == []
     assert gap_points(cal, 1, around=(0, 1, 2, 7)) == ["2@0.9"]  # 7 is not calibrated: no level of its own
     # what a sweep plans: its configurations, the evenly spaced points, then the gap points
-    inputs = SweepInputs(setup=HelpSetup(task="objectnav"), agent=None, policy=None, episodes=[], split="val",
+    inputs = SweepInputs(problem=problem(HelpSetup(task="objectnav"), None), policy=None, episodes=[], split="val",
                          calibration=cal)
     cfg = replace(DEMO_SWEEP, reward_configs=(0, 1, 2), threshold_points=2, gap_points=2)
     assert [pt.param for pt in plan(inputs, cfg) if pt.table == "points" and pt.method == "ask4help"] == \

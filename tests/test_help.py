@@ -15,6 +15,8 @@ from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.rewards import ask_rewards
 from ask4help.help.train import HelpSetup, help_policy_trainer
 from ask4help.rl.ppo import PPOConfig
+from ask4help.help.train import TrainedFrom
+from toy_envs import problem
 
 TINY = "objectnav-tiny"
 END = 3
@@ -184,7 +186,7 @@ def _learn(fail_cost: float, steps=6_000):
     before = weights_checksum(agent)
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig.single(fail_cost))
     cfg = PPOConfig(total_steps=steps, num_envs=8, num_steps=32, lr=1e-3, num_minibatches=2, checkpoint_every=0, seed=0)
-    trainer = help_policy_trainer(setup, agent, cfg, None)
+    trainer = help_policy_trainer(problem(setup, agent), cfg, None)
     stats = trainer.train(progress=False)
     trainer.close()
     assert weights_checksum(agent) == before  # the frozen agent never changes
@@ -229,12 +231,12 @@ def test_one_policy_serves_two_preferences():
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(0.05, 10.0)))
     cfg = PPOConfig(total_steps=16_000, num_envs=8, num_steps=32, lr=1e-3, num_minibatches=2, checkpoint_every=0,
                     seed=0, clip_vloss=False)
-    trainer = help_policy_trainer(setup, agent, cfg, None)
+    trainer = help_policy_trainer(problem(setup, agent), cfg, None)
     trainer.train(progress=False)
     trainer.close()
     episodes = select_episodes(get_task(TINY), "val", limit=40)
-    cheap = evaluate_helper(setup, agent, Ask4HelpHelper(trainer.policy, 0), episodes, "val", reward_config=0)
-    costly = evaluate_helper(setup, agent, Ask4HelpHelper(trainer.policy, 1), episodes, "val", reward_config=1)
+    cheap = evaluate_helper(problem(setup, agent), Ask4HelpHelper(trainer.policy, 0), episodes, "val", reward_config=0)
+    costly = evaluate_helper(problem(setup, agent), Ask4HelpHelper(trainer.policy, 1), episodes, "val", reward_config=1)
     assert cheap["expert_proportion"] < 0.1 and costly["expert_proportion"] > 0.8
     assert costly["success"] > 0.9 > cheap["success"]
 
@@ -383,21 +385,20 @@ def test_init_from_starts_from_another_policy_and_refuses_other_inputs(tmp_path)
     agent = AlwaysEnd()
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(1.0, 5.0)))
     cfg = PPOConfig(total_steps=256, num_envs=4, num_steps=32, checkpoint_every=0, seed=0)
-    trainer = help_policy_trainer(setup, agent, cfg, tmp_path / "a")
+    trainer = help_policy_trainer(problem(setup, agent), cfg, tmp_path / "a")
     trainer.train(progress=False)
     trainer.close()
     source = tmp_path / "a" / "model.safetensors"
     state, _ = load_checkpoint(source)
     other = replace(setup, rewards=AskRewardConfig(fail_costs=(1.5, 3.0), scale_by_fail_cost=True))
-    tuned = help_policy_trainer(other, agent, replace(cfg, seed=1), None, init_from=source)
+    tuned = help_policy_trainer(problem(other, agent), replace(cfg, seed=1), None, files=TrainedFrom(init_from=source))
     assert all(torch.equal(tuned.policy.state_dict()[k], v) for k, v in state.items())
-    fresh = help_policy_trainer(other, agent, replace(cfg, seed=1), None)
+    fresh = help_policy_trainer(problem(other, agent), replace(cfg, seed=1), None)
     assert not all(torch.equal(fresh.policy.state_dict()[k], v) for k, v in state.items())
     for t in (tuned, fresh):
         t.close()
     with pytest.raises(CheckpointError, match="--init-from .*do not fit"):
-        help_policy_trainer(replace(setup, loop=HelpLoopConfig(progress_obs=False)), agent, cfg, None,
-                            init_from=source)
+        help_policy_trainer(problem(replace(setup, loop=HelpLoopConfig(progress_obs=False)), agent), cfg, None, files=TrainedFrom(init_from=source))
 
 
 @pytest.mark.slow

@@ -18,6 +18,8 @@ from ask4help.evaluation.helpers import Ask4HelpHelper, NaiveHelper
 from ask4help.evaluation.stepper import EpisodeStepper
 from ask4help.human.db import TrialDB
 from human_server import REWARD_CONFIG, LiveServer, play, two_episode_study
+from ask4help.help.problem import HelpProblem
+from toy_envs import problem
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -30,13 +32,11 @@ def study():
 def test_stepping_one_episode_gives_run_helpers_metrics(study):
     """The driver of the page and the replays is the evaluation itself, one step at a time."""
     for k, helper in ((0, lambda: Ask4HelpHelper(study.policy, REWARD_CONFIG)), (1, lambda: NaiveHelper(0.3))):
-        stepper = EpisodeStepper(study.task, study.setup, study.agent, helper(), study.task.make_expert(), "val",
-                                 study.episodes[k], 7 + k, REWARD_CONFIG)
+        stepper = EpisodeStepper(HelpProblem(study.task, study.setup, study.agent, expert=study.task.make_expert()), helper(), "val", study.episodes[k], 7 + k, REWARD_CONFIG)
         records = []
         while not stepper.done:
             records.append(stepper.step())
-        ref = run_helper(study.setup, study.agent, helper(), [study.episodes[k]], "val",
-                         expert=study.task.make_expert(), num_envs=1, seed=7 + k, reward_config=REWARD_CONFIG)[0]
+        ref = run_helper(problem(study.setup, study.agent, expert=study.task.make_expert()), helper(), [study.episodes[k]], "val", num_envs=1, seed=7 + k, reward_config=REWARD_CONFIG)[0]
         assert stepper.metrics == ref
         assert [r.t for r in records] == list(range(int(ref["episode_length"])))
         assert sum(r.expert_acted for r in records) == ref["expert_actions"] > 0

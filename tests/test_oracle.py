@@ -15,6 +15,7 @@ from ask4help.agents.base import AgentStep, FrozenAgent
 from ask4help.evaluation.oracle import FRACTIONS, frontier, oracle_points, trace_episode
 from ask4help.help.train import HelpSetup
 from ask4help.config import HelpLoopConfig
+from toy_envs import problem
 
 class Scripted(FrozenAgent):
     """Walks right until cell ``stop`` then calls Done there (``stop=None``: stays forever)."""
@@ -50,7 +51,7 @@ def _registered():
 
 def test_a_wrong_end_at_a_known_step_is_taken_over_just_before_it():
     # the agent walks to cell 2 (2 steps) and calls Done there at step 3: a failure
-    ep = trace_episode(SETUP, Scripted(stop=2), 0, 0, "val")
+    ep = trace_episode(problem(SETUP, Scripted(stop=2)), 0, 0, "val")
     assert ep.alone["success"] == 0.0 and ep.alone["episode_length"] == 3
     # the cheapest takeover: after the 2 good steps, the expert walks 4 cells and calls Done
     assert ep.takeover_step == 2
@@ -60,23 +61,23 @@ def test_a_wrong_end_at_a_known_step_is_taken_over_just_before_it():
 
 
 def test_a_time_out_is_taken_over_at_the_last_step_that_still_leaves_the_expert_time():
-    ep = trace_episode(SETUP, Scripted(stop=None), 0, 0, "val")
+    ep = trace_episode(problem(SETUP, Scripted(stop=None)), 0, 0, "val")
     assert ep.alone["success"] == 0.0 and ep.alone["episode_length"] == H
     # the expert needs G + 1 = 7 steps; the latest start that fits in H = 20 steps is t = 13
     assert ep.takeover_step == H - (G + 1)
     assert ep.rescued["expert_proportion"] == pytest.approx(7 / 20)
     # by expert steps every start costs 7: the first is kept
-    by_steps = trace_episode(SETUP, Scripted(stop=None), 0, 0, "val", objective="steps")
+    by_steps = trace_episode(problem(SETUP, Scripted(stop=None)), 0, 0, "val", objective="steps")
     assert by_steps.takeover_step == 0 and by_steps.rescued["expert_actions"] == 7
 
 
 def test_an_agent_that_succeeds_costs_nothing():
-    ep = trace_episode(SETUP, Scripted(stop=G), 0, 0, "val")
+    ep = trace_episode(problem(SETUP, Scripted(stop=G)), 0, 0, "val")
     assert ep.alone["success"] == 1.0 and ep.rescued is None and ep.cost == 0.0
 
 
 def test_the_frontier_rescues_the_cheapest_failures_first():
-    traced = [trace_episode(SETUP, Scripted(stop=s), 0, 0, "val") for s in (G, 2, None, 5)]
+    traced = [trace_episode(problem(SETUP, Scripted(stop=s)), 0, 0, "val") for s in (G, 2, None, 5)]
     costs = sorted(e.cost for e in traced if e.cost > 0)
     assert costs == pytest.approx([2 / 7, 7 / 20, 5 / 7])  # stop=5, the time-out, stop=2
     rows = frontier(traced, fractions=(0.0, 1 / 3, 2 / 3, 1.0))
@@ -87,14 +88,14 @@ def test_the_frontier_rescues_the_cheapest_failures_first():
 
 
 def test_oracle_points_are_results_rows():
-    rows = oracle_points(SETUP, Scripted(stop=2), [0, 1, 2], "val", repeats=2)
+    rows = oracle_points(problem(SETUP, Scripted(stop=2)), [0, 1, 2], "val", repeats=2)
     assert [r["param"] for r in rows] == list(FRACTIONS) and all(r["method"] == "oracle" for r in rows)
     assert rows[0]["success"] == 0.0 and rows[-1]["success"] == 1.0 and rows[-1]["success_std"] == 0.0
     assert rows[-1]["expert_proportion"] == pytest.approx(5 / 7)
     # every (seed, episode) is traced on its own: forked workers give the same rows
     from ask4help.evaluation.executor import ForkedExecutor
 
-    forked = oracle_points(SETUP, Scripted(stop=2), [0, 1, 2], "val", repeats=2, executor=ForkedExecutor(2))
+    forked = oracle_points(problem(SETUP, Scripted(stop=2)), [0, 1, 2], "val", repeats=2, executor=ForkedExecutor(2))
     assert json.dumps(forked) == json.dumps(rows)  # NaN metrics (no distance to a target) compare as text
 
 
@@ -106,9 +107,9 @@ def test_a_task_without_state_is_refused_in_one_line():
                 splits=("train-ask", "val"))
     get_task(bare)
     with pytest.raises(Ask4HelpError, match="get_state"):
-        trace_episode(HelpSetup(task=bare.name, loop=SETUP.loop), Scripted(stop=2), 0, 0, "val")
+        trace_episode(problem(HelpSetup(task=bare.name, loop=SETUP.loop), Scripted(stop=2)), 0, 0, "val")
     with pytest.raises(Ask4HelpError, match="get_state"):
-        oracle_points(HelpSetup(task=bare.name, loop=SETUP.loop), Scripted(stop=2), [0, 1], "val")
+        oracle_points(problem(HelpSetup(task=bare.name, loop=SETUP.loop), Scripted(stop=2)), [0, 1], "val")
 
 
 def _play(asks_at: set[int]) -> dict:
@@ -116,7 +117,7 @@ def _play(asks_at: set[int]) -> dict:
     the expert taking the steps in ``asks_at``."""
     from ask4help.help.train import make_help_env
 
-    loop = make_help_env(SETUP, Scripted(stop=G), "val", 1, fixed_reward_config=0, episodes=[0])
+    loop = make_help_env(problem(SETUP, Scripted(stop=G)), "val", 1, fixed_reward_config=0, episodes=[0])
     loop.reset(seed=0)
     t = 0
     while True:
@@ -145,12 +146,12 @@ def test_over_ask_is_asking_where_the_agent_alone_would_have_succeeded():
     from ask4help.evaluation.helpers import ExpertOnly, NoHelp
 
     for stop, alone_succeeds in ((G, True), (2, False)):
-        rows = run_helper(SETUP, Scripted(stop=stop), ExpertOnly(), [0, 1], "val", agent_noise="episode")
+        rows = run_helper(problem(SETUP, Scripted(stop=stop), agent_noise="episode"), ExpertOnly(), [0, 1], "val")
         assert [r["over_ask"] for r in rows] == [float(alone_succeeds)] * 2
         assert all(r["success"] == 1.0 for r in rows)
-        quiet = run_helper(SETUP, Scripted(stop=stop), NoHelp(), [0, 1], "val", agent_noise="episode")
+        quiet = run_helper(problem(SETUP, Scripted(stop=stop), agent_noise="episode"), NoHelp(), [0, 1], "val")
         assert [r["over_ask"] for r in quiet] == [0.0, 0.0]  # never asked
-    assert "over_ask" not in run_helper(SETUP, Scripted(stop=G), ExpertOnly(), [0], "val")[0]  # batch noise
+    assert "over_ask" not in run_helper(problem(SETUP, Scripted(stop=G)), ExpertOnly(), [0], "val")[0]  # batch noise
 
 
 def test_per_episode_agent_noise_is_the_episodes_own_and_the_oracles():
@@ -168,11 +169,11 @@ def test_per_episode_agent_noise_is_the_episodes_own_and_the_oracles():
     setup = HelpSetup(task="objectnav-tiny")
     episodes = select_episodes(get_task("objectnav-tiny"), "val", limit=8)
     keys = ("success", "episode_length", "dist_to_target")
-    one = run_helper(setup, agent, NoHelp(), episodes, "val", num_envs=1, seed=5, agent_noise="episode")
-    four = run_helper(setup, agent, NoHelp(), episodes, "val", num_envs=4, seed=5, agent_noise="episode")
+    one = run_helper(problem(setup, agent, agent_noise="episode"), NoHelp(), episodes, "val", num_envs=1, seed=5)
+    four = run_helper(problem(setup, agent, agent_noise="episode"), NoHelp(), episodes, "val", num_envs=4, seed=5)
     assert [[r[k] for k in keys] for r in one] == [[r[k] for k in keys] for r in four]
-    batch = run_helper(setup, agent, NoHelp(), episodes, "val", num_envs=4, seed=5)
+    batch = run_helper(problem(setup, agent), NoHelp(), episodes, "val", num_envs=4, seed=5)
     assert [r["episode_length"] for r in batch] != [r["episode_length"] for r in four]  # the noise differs
     for i in (0, 5):
-        traced = trace_episode(setup, agent, episodes[i], i, "val", seed=5)
+        traced = trace_episode(problem(setup, agent), episodes[i], i, "val", seed=5)
         assert [traced.alone[k] for k in keys] == [one[i][k] for k in keys]

@@ -23,6 +23,7 @@ from ask4help.checkpoint import load_checkpoint  # noqa: E402
 from ask4help.errors import Ask4HelpError, CheckpointError  # noqa: E402
 from ask4help.rl import default_episode_metrics, latest_checkpoint, masked_gru  # noqa: E402
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
+from toy_envs import problem
 
 MODES = ["NextStep", "SameStep"]
 
@@ -81,7 +82,7 @@ def test_every_real_policy_gru_takes_the_unrolled_path():
     from ask4help.help.train import HelpSetup, make_help_env
 
     agent = build_agent(get_task("objectnav-tiny").env("val"))
-    help_env = make_help_env(HelpSetup(task="objectnav-tiny", loop=HelpLoopConfig()), agent, "train-ask", 1)
+    help_env = make_help_env(problem(HelpSetup(task="objectnav-tiny", loop=HelpLoopConfig()), agent), "train-ask", 1)
     grus = {"agent": agent.gru, "help policy": Ask4HelpPolicy(help_env.single_observation_space).gru,
             "success predictor": SuccessPredictor(agent.belief_size).gru,
             "toy policy": TinyGRUPolicy({"cue": 4, "last": 2}, 3).gru}

@@ -31,6 +31,7 @@ from ask4help.help.success_predictor import (
     save_success_predictor,
     split_holdout,
 )
+from toy_envs import problem
 
 torch.set_num_threads(1)
 TINY = "objectnav-tiny"
@@ -151,7 +152,7 @@ def _run_alone(agent, episode):
 
 def test_collection_labels_and_lengths(tiny_agent):
     episodes = load_episodes("val", get_task(TINY).config)[:10]
-    got = collect_episodes(tiny_agent, TINY, "val", episodes=episodes, num_envs=3, agent_argmax=True)
+    got = collect_episodes(tiny_agent, get_task(TINY), "val", episodes=episodes, num_envs=3, agent_argmax=True)
     assert len(got) == len(episodes)
     for ep, rec in zip(episodes, got):  # fixed episodes come back in their order
         beliefs, metrics = _run_alone(tiny_agent, ep)
@@ -163,15 +164,15 @@ def test_collection_labels_and_lengths(tiny_agent):
 
 def test_collection_train_ask_sampled(tiny_agent):
     max_steps = get_task(TINY).config.max_steps
-    a = collect_episodes(tiny_agent, TINY, "train-ask", num_episodes=11, num_envs=4, seed=5)
-    b = collect_episodes(tiny_agent, TINY, "train-ask", num_episodes=11, num_envs=4, seed=5)
+    a = collect_episodes(tiny_agent, get_task(TINY), "train-ask", num_episodes=11, num_envs=4, seed=5)
+    b = collect_episodes(tiny_agent, get_task(TINY), "train-ask", num_episodes=11, num_envs=4, seed=5)
     assert len(a) == 11
     assert all(1 <= e.length <= max_steps and e.beliefs.shape[1] == tiny_agent.belief_size for e in a)
     assert all(isinstance(e.success, bool) for e in a)
     assert [e.length for e in a] == [e.length for e in b]  # seeded
     assert all(np.array_equal(x.beliefs, y.beliefs) for x, y in zip(a, b))
     with pytest.raises(Exception, match="split"):
-        collect_episodes(tiny_agent, TINY, "nope", num_episodes=2)
+        collect_episodes(tiny_agent, get_task(TINY), "nope", num_episodes=2)
     train, held = split_holdout(a, 0.3, seed=0, by_scene=True)
     assert train and held and len(train) + len(held) == 11
     assert not {e.scene_id for e in train} & {e.scene_id for e in held}
@@ -289,7 +290,7 @@ def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path,
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(0.5, 20.0)),
                       policy=dataclasses.replace(HelpSetup().policy, success_prob_repeat=4))
     ppo = PPOConfig(total_steps=256, num_envs=4, num_steps=32, checkpoint_every=0, seed=0)
-    trainer = help_policy_trainer(setup, tiny_agent, ppo, tmp_path / "run", success_predictor=model)
+    trainer = help_policy_trainer(problem(setup, tiny_agent, success_predictor=model), ppo, tmp_path / "run")
     trainer.train(progress=False)
     trainer.close()
     policy_file = tmp_path / "run" / "model.safetensors"

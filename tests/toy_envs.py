@@ -299,3 +299,12 @@ class ValuePolicy(RecurrentActorCritic):
         t = obs["t"][..., 0].float()
         return (torch.zeros((*t.shape, 2)) + 0 * self.dummy, 10 * t + 1 + 0 * self.dummy,
                 state)
+
+
+def problem(setup, agent, **kw):
+    """The :class:`ask4help.help.problem.HelpProblem` of ``setup``'s registered task (looked up by
+    name, as a command resolves it at its edge), the frozen ``agent`` and ``kw``."""
+    from ask4help.help.problem import HelpProblem
+    from ask4help.tasks import get_task
+
+    return HelpProblem(get_task(setup.task), setup, agent, **kw)
