@@ -9,9 +9,8 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg
+from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg, resolve_task
 from ask4help.errors import Ask4HelpError
-from ask4help.cli.common import resolve_task
 
 human_app = typer.Typer(help="A person as the expert: a local web page for trials, and their report.",
                         no_args_is_help=True, rich_markup_mode=None)
@@ -26,29 +25,41 @@ def serve(
     policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy checkpoint [default: the shipped one]."),
     success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads (if "
                                                                        "it was trained with one)."),
-    reward_config: int = typer.Option(None, min=0, help="Reward configuration i of the policy."),
+    reward_config: int = typer.Option(None, min=0, help="Reward configuration i of the policy. With none of "
+                                      "--reward-config, --max-help and --target-success: --target-success 0.9."),
     max_help: float = typer.Option(None, min=0.0, max=1.0, help="Pick the configuration whose calibrated "
                                                                 "expert proportion is the largest not above F."),
-    target_success: float = typer.Option(None, min=0.0, max=1.0, help="Pick the configuration with the least calibrated "
-                                         "help whose calibration success has a lower confidence bound of at least S."),
+    target_success: float = typer.Option(None, min=0.0, max=1.0, help="Pick the configuration with the least "
+                                         "calibrated help whose calibration success has a lower confidence bound of "
+                                         "at least S [default: 0.9 when no rule is given]."),
     confidence: float = typer.Option(None, min=0.5, max=0.999, help="Confidence of the bound for --target-success "
                                      "[default: 0.9] and --max-help [default: none, the point estimate]."),
     db: Path = typer.Option(Path("trials.sqlite"), parser=path_arg, help="The SQLite file the trials are recorded in "
                                                                          "(created; an existing one is continued)."),
-    host: str = typer.Option("127.0.0.1", help="Address to listen on (localhost only by default)."),
+    host: str = typer.Option("127.0.0.1", help="Address to listen on (localhost only by default; any other "
+                             "address needs each participant's token, by their own link)."),
     port: int = typer.Option(8000, min=1, max=65535, help="Port."),
     episodes: int = typer.Option(12, min=1, max=10_000, help="Episodes per participant (spread over the split's "
                                                              "scenes), the same list for everyone."),
     seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Episode k is played with help-loop seed SEED + k."),
     step_delay: float = typer.Option(0.3, min=0.0, max=10.0, help="Seconds between the agent's own steps on the page."),
     max_connections: int = typer.Option(32, min=1, max=1000, help="Pages open at once, at most."),
+    participants: Path = typer.Option(None, parser=path_arg, help="Participants file: one 'NAME TOKEN' a line "
+                                      "(# comments); each plays by their own link http://HOST:PORT/#token=TOKEN. "
+                                      "Needs tokens on loopback too."),
+    new_participants: int = typer.Option(None, min=1, max=1000, help="Make N participants p1..pN with fresh tokens "
+                                         "and print their links [default: 8 beyond loopback without --participants]."),
 ) -> None:
     """Serve the page where a person answers the policy's help requests (one session per participant)."""
+    from ask4help.human.access import study_access
+    from ask4help.human.serving import banner, base_url, deployment_rule
     from ask4help.outputs import check_output_file
 
     check_output_file(db, "--db")
     if not host.strip():
         raise Ask4HelpError("--host is empty; expected an address such as 127.0.0.1")
+    access = study_access(host, participants, new_participants)
+    rule = deployment_rule(reward_config, max_help, target_success, confidence)
     try:
         import starlette  # noqa: F401
         import uvicorn
@@ -57,19 +68,19 @@ def serve(
                             "(make test / make demo install it from requirements-lock.txt)") from None
     from ask4help.human.study import build_study
 
-    study = build_study(resolve_task(task), split, agent, policy, success_predictor, reward_config, max_help, episodes, seed,
-                        step_delay, target_success, confidence)
+    study = build_study(resolve_task(task), split, agent, policy, success_predictor, rule.reward_config, rule.max_help,
+                        episodes, seed, step_delay, rule.target_success, rule.confidence)
 
     from ask4help.human.app import create_app
     from ask4help.human.db import TrialDB
 
     trials = TrialDB(db)
-    shown = f"[{host}]" if ":" in host else host
-    typer.echo(f"serving http://{shown}:{port}  ({len(study.episodes)} {study.task.name}/{split} episodes per "
-               f"participant, reward configuration {study.reward_config}; trials in {db}; Ctrl+C stops)")
+    for line in banner(base_url(host, port), host, rule, study.reward_config,
+                       f"{len(study.episodes)} {study.task.name}/{split}", str(db), access):
+        typer.echo(line)
     try:
-        uvicorn.run(create_app(study, trials, max_connections), host=host, port=port, log_level="warning",
-                    ws_max_size=65536, lifespan="on")
+        uvicorn.run(create_app(study, trials, max_connections, access), host=host, port=port, log_level="warning",
+                    ws_max_size=65536, lifespan="on", access_log=False)
     finally:
         trials.close()
 

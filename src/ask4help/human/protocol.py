@@ -4,10 +4,17 @@ Everything from a page is untrusted: a message is text JSON of at most :data:`MA
 characters, one of the types below with exactly their fields (``extra="forbid"``); anything else
 gets a one-line ``error`` reply and changes nothing.
 
-* ``{"type": "join", "participant": ID}``: first message; ID is 1-32 of ``A-Z a-z 0-9 _ -``.
-* ``{"type": "start"}``: start the participant's next episode.
-* ``{"type": "key", "key": K, "trial": N, "t": T, "client_ms": MS}``: the answer to the help request
-  of step T of trial N (``client_ms``: the page's own time from the border to the key, optional).
+* ``{"type": "join", "participant": ID, "token": TOKEN}``: first message; ID is 1-32 of
+  ``A-Z a-z 0-9 _ -``, TOKEN 16-128 of them. A server with participants' tokens (``access.py``)
+  needs the token (the ID, if given, must be the token's participant); an open one needs the ID.
+  The reply ``joined`` carries the connection's ``session`` id, fresh at each join.
+* ``{"type": "start", "session": S}``: start the participant's next episode.
+* ``{"type": "key", "key": K, "trial": N, "t": T, "client_ms": MS, "session": S}``: the answer to the
+  help request of step T of trial N (``client_ms``: the page's own time from the border to the key,
+  optional).
+
+``start`` and ``key`` name the session they belong to: a message of a closed session (an earlier
+connection of the same participant, replayed) is refused, even for a help request shown again.
 """
 
 from __future__ import annotations
@@ -18,6 +25,8 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 MAX_MESSAGE = 1024  # characters; uvicorn itself drops a connection sending more than 64 KiB in one message
 PARTICIPANT_PATTERN = r"^[A-Za-z0-9_-]{1,32}$"
+TOKEN_PATTERN = r"^[A-Za-z0-9_-]{16,128}$"
+SESSION_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 
 
 class _Message(BaseModel):
@@ -26,11 +35,13 @@ class _Message(BaseModel):
 
 class Join(_Message):
     type: Literal["join"]
-    participant: Annotated[str, Field(pattern=PARTICIPANT_PATTERN)]
+    participant: Annotated[str, Field(pattern=PARTICIPANT_PATTERN)] | None = None
+    token: Annotated[str, Field(pattern=TOKEN_PATTERN)] | None = None
 
 
 class Start(_Message):
     type: Literal["start"]
+    session: Annotated[str, Field(pattern=SESSION_PATTERN)]
 
 
 class Key(_Message):
@@ -39,6 +50,7 @@ class Key(_Message):
     trial: Annotated[int, Field(ge=0)]
     t: Annotated[int, Field(ge=0)]
     client_ms: Annotated[float, Field(ge=0, le=3_600_000, allow_inf_nan=False)] | None = None
+    session: Annotated[str, Field(pattern=SESSION_PATTERN)]
 
 
 Message = Annotated[Union[Join, Start, Key], Field(discriminator="type")]
@@ -72,7 +84,10 @@ def parse_message(raw: dict) -> Join | Start | Key:
             raise Refused("malformed", "not valid JSON") from None
         if where.startswith("join.participant"):
             raise Refused("bad_participant", "a participant id is 1 to 32 letters, digits, '_' or '-'") from None
+        if where.startswith("join.token"):
+            raise Refused("bad_token", "not a valid token: open your own link again") from None
         raise Refused("malformed", f"{where}: {first.get('msg', 'invalid')}"[:200]) from None
 
 
-__all__ = ["MAX_MESSAGE", "PARTICIPANT_PATTERN", "Join", "Key", "Refused", "Start", "parse_message"]
+__all__ = ["MAX_MESSAGE", "PARTICIPANT_PATTERN", "SESSION_PATTERN", "TOKEN_PATTERN",
+           "Join", "Key", "Refused", "Start", "parse_message"]

@@ -11,11 +11,18 @@ lost: every executed step is already in the DB) and a reopened page resumes it, 
 help request again (its response time then counts from the new showing). Each step is executed
 and recorded with no ``await`` in between, so a disconnect can only ever cancel a step that was
 not taken.
+
+Each connection (each ``join``) opens a *session* of the participant with a fresh random id; the
+page's ``start`` and ``key`` messages name it. When the connection goes the session is closed for
+good: its id opens nothing again, so a message of the closed session (replayed on a new
+connection, even for the same help request shown again) is refused and changes nothing.
 """
 
 from __future__ import annotations
 
 import asyncio
+import hmac
+import secrets
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
@@ -90,14 +97,30 @@ class Session:
         self.stepper: EpisodeStepper | None = None
         self.trial: int | None = None
         self.person = PersonExpert()
-        self.connected = False
+        self.session_id: str | None = None  # the open session (connection), None while none is
         self._start = asyncio.Event()
         self._answer: asyncio.Future | None = None  # set while a help request waits for its key
         self._shown_at = 0.0
 
+    @property
+    def connected(self) -> bool:
+        return self.session_id is not None
+
+    def open(self) -> str:
+        """Open a session for a new connection: its fresh id."""
+        self.session_id = secrets.token_urlsafe(16)
+        return self.session_id
+
+    def close(self) -> None:
+        """The connection went: its session is closed for good."""
+        self.session_id = None
+
     # ------------------------------------------------------------------ messages from the page
     def handle(self, msg) -> None:
         """Act on a checked message (``Start`` or ``Key``), or raise :class:`Refused`."""
+        if isinstance(msg, (Start, Key)) and (
+                self.session_id is None or not hmac.compare_digest(msg.session.encode(), self.session_id.encode())):
+            raise Refused("closed_session", "that message is of a closed session; reload the page")
         if isinstance(msg, Start):
             if self.stepper is not None:
                 raise Refused("in_episode", "an episode is already under way")
@@ -121,7 +144,8 @@ class Session:
 
     # ------------------------------------------------------------------ the episode loop
     def status(self) -> dict:
-        return {"type": "joined", "participant": self.participant, "episode_index": self.episode_index,
+        return {"type": "joined", "participant": self.participant, "session": self.session_id,
+                "episode_index": self.episode_index,
                 "episodes": len(self.study.episodes), "keys": self.study.keys_help,
                 "actions": list(self.study.action_names), "key_names": sorted(self.study.keys)}
 
