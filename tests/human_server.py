@@ -39,11 +39,12 @@ def make_study(episodes: int = 2, step_delay: float = 0.0):
 
 
 class LiveServer:
-    """``create_app(study, TrialDB(db))`` served by uvicorn on 127.0.0.1:<free port> in a thread."""
+    """``create_app(study, TrialDB(db), participants=...)`` served by uvicorn on 127.0.0.1:<free
+    port> in a thread (``participants``: tokens needed, as beyond loopback)."""
 
-    def __init__(self, study, db_path, max_connections: int = 32):
+    def __init__(self, study, db_path, max_connections: int = 32, participants=None):
         self.db = TrialDB(db_path)
-        self.app = create_app(study, self.db, max_connections)
+        self.app = create_app(study, self.db, max_connections, participants)
         self.state = self.app.state.server
         config = uvicorn.Config(self.app, host="127.0.0.1", port=0, log_level="warning", ws_max_size=65536,
                                 lifespan="on")
@@ -74,23 +75,27 @@ class LiveServer:
         return KEY_OF_ACTION[ShortestPathExpert().act(env)]
 
 
-async def play(live: LiveServer, participant: str, answer=None, stop_after_steps: int | None = None) -> dict:
+async def play(live: LiveServer, participant: str, answer=None, stop_after_steps: int | None = None,
+               token: str | None = None) -> dict:
     """A participant playing every episode over a WebSocket: starts each episode, answers each
     help request with ``answer(live, participant, frame)`` (default: the expert's key). Returns
     what the page saw: frames (trial, t, asking), episode ends, errors. With ``stop_after_steps``
     the tab closes at the first help request from that step on (``stopped_at``: its step), where
-    the server is waiting for the person, not stepping the agent on."""
+    the server is waiting for the person, not stepping the agent on. With ``token`` the join
+    carries it."""
     answer = answer or (lambda lv, p, frame: lv.expert_key(p))
     seen = {"frames": [], "ends": [], "errors": [], "joined": None, "finished": False}
     async with websockets.connect(live.ws_url, max_size=2**22) as ws:
-        await ws.send(json.dumps({"type": "join", "participant": participant}))
+        join = {"type": "join", "participant": participant} | ({"token": token} if token else {})
+        await ws.send(json.dumps(join))
+        session = None
         while True:
             msg = json.loads(await asyncio.wait_for(ws.recv(), 60))
             kind = msg["type"]
             if kind == "joined":
-                seen["joined"] = msg
+                seen["joined"], session = msg, msg["session"]
             elif kind == "ready":
-                await ws.send(json.dumps({"type": "start"}))
+                await ws.send(json.dumps({"type": "start", "session": session}))
             elif kind == "frame":
                 seen["frames"].append((msg["trial"], msg["t"], msg["asking"]))
                 if stop_after_steps is not None and msg["t"] >= stop_after_steps and msg["asking"]:
@@ -98,7 +103,8 @@ async def play(live: LiveServer, participant: str, answer=None, stop_after_steps
                     return seen  # the tab closes mid-episode, with exactly t steps taken
                 if msg["asking"]:
                     key = await asyncio.to_thread(answer, live, participant, msg)
-                    await ws.send(json.dumps({"type": "key", "key": key, "trial": msg["trial"], "t": msg["t"]}))
+                    await ws.send(json.dumps({"type": "key", "key": key, "trial": msg["trial"], "t": msg["t"],
+                                              "session": session}))
             elif kind == "episode_end":
                 seen["ends"].append(msg)
             elif kind == "finished":
@@ -106,3 +112,5 @@ async def play(live: LiveServer, participant: str, answer=None, stop_after_steps
                 return seen
             elif kind == "error":
                 seen["errors"].append(msg)
+                if seen["joined"] is None:  # a join refused: the server closes the connection
+                    return seen

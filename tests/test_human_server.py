@@ -86,31 +86,43 @@ def test_untrusted_messages_are_refused_and_change_nothing(study, tmp_path):
                     assert msg["type"] == "error" and msg["code"] == code, (payload, msg)
 
                 await refused("{nope", "malformed")
-                await refused({"type": "start"}, "not_joined")
+                await refused({"type": "start", "session": "s"}, "not_joined")
                 await refused({"type": "join", "participant": "../../etc/passwd"}, "bad_participant")
                 await refused({"type": "join", "participant": "x" * 33}, "bad_participant")
                 await refused({"type": "join", "participant": "p1", "admin": True}, "malformed")
+                async with websockets.connect(live.ws_url) as tab0:  # no id (a token): refused, closed
+                    await tab0.send(json.dumps({"type": "join", "token": "t" * 20}))
+                    assert json.loads(await tab0.recv())["code"] == "no_tokens"
+                    with pytest.raises(websockets.ConnectionClosed):
+                        await tab0.recv()
                 await ws.send(json.dumps({"type": "join", "participant": "p1"}))
-                assert (await _recv(ws, "joined"))["participant"] == "p1"
+                joined = await _recv(ws, "joined")
+                assert joined["participant"] == "p1"
+                sid = joined["session"]
                 assert (await _recv(ws, "ready"))["episode_index"] == 0
                 await refused(b"\x00\x01", "binary")
-                await refused(json.dumps({"type": "start", "pad": "x" * 5000}), "too_large")
+                await refused(json.dumps({"type": "start", "session": sid, "pad": "x" * 5000}), "too_large")
                 await refused({"type": "fly"}, "malformed")
                 await refused([1, 2], "malformed")
-                await refused({"type": "key", "key": "w", "trial": 1, "t": 0}, "not_asked")
+                await refused({"type": "key", "key": "w", "trial": 1, "t": 0, "session": sid}, "not_asked")
+                await refused({"type": "start"}, "malformed")  # no session named
+                await refused({"type": "start", "session": "an-old-session"}, "closed_session")
                 await refused({"type": "join", "participant": "p2"}, "joined")
-                await ws.send(json.dumps({"type": "start"}))
+                await ws.send(json.dumps({"type": "start", "session": sid}))
                 while True:  # the agent's own steps: keys are refused until help is asked
                     frame = await _recv(ws, "frame")
                     if frame["asking"]:
                         break
                 trial, t = frame["trial"], frame["t"]
-                await refused({"type": "key", "key": "q", "trial": trial, "t": t}, "unknown_key")
-                await refused({"type": "key", "key": "w", "trial": trial, "t": t + 1}, "stale")
-                await refused({"type": "key", "key": "w", "trial": trial + 99, "t": t}, "stale")
-                await refused({"type": "key", "key": "w", "trial": trial, "t": -1}, "malformed")
-                await refused({"type": "key", "key": "w", "trial": trial, "t": t, "client_ms": -5}, "malformed")
-                await refused({"type": "start"}, "in_episode")
+                await refused({"type": "key", "key": "q", "trial": trial, "t": t, "session": sid}, "unknown_key")
+                await refused({"type": "key", "key": "w", "trial": trial, "t": t + 1, "session": sid}, "stale")
+                await refused({"type": "key", "key": "w", "trial": trial + 99, "t": t, "session": sid}, "stale")
+                await refused({"type": "key", "key": "w", "trial": trial, "t": -1, "session": sid}, "malformed")
+                await refused({"type": "key", "key": "w", "trial": trial, "t": t, "client_ms": -5, "session": sid},
+                              "malformed")
+                await refused({"type": "start", "session": sid}, "in_episode")
+                await refused({"type": "key", "key": "w", "trial": trial, "t": t, "session": sid + "x"},
+                              "closed_session")
                 assert len(live.db.steps(trial)) == t  # nothing refused was recorded, the request still open
                 # a second tab for the same participant is refused; this one is not disturbed
                 async with websockets.connect(live.ws_url) as tab2:
@@ -121,7 +133,8 @@ def test_untrusted_messages_are_refused_and_change_nothing(study, tmp_path):
                         await tab2.recv()
                     assert closed.value.rcvd.code == 1008
                 key = live.expert_key("p1")
-                await ws.send(json.dumps({"type": "key", "key": key.upper(), "trial": trial, "t": t, "client_ms": 321.5}))
+                await ws.send(json.dumps({"type": "key", "key": key.upper(), "trial": trial, "t": t, "client_ms": 321.5,
+                                          "session": sid}))
                 nxt = await _recv(ws)
                 assert nxt["type"] in ("frame", "episode_end") and (nxt["type"] == "episode_end" or nxt["t"] == t + 1)
                 step = live.db.steps(trial)[t]
