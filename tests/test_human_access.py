@@ -132,3 +132,32 @@ def test_the_banner_says_the_rule_and_who_may_play():
     assert "deployment rule: --reward-config 5" in text and "default" not in text.split("\n")[1]
     assert "participants.txt (ann, bob)" in text and "#token=TOKEN" in text
     assert ANN not in text and BOB not in text  # a file's tokens are in the file, not printed again
+
+
+def test_serve_starts_with_the_default_rule_and_prints_links_beyond_loopback(tmp_path, run_cli, monkeypatch):
+    """``human serve`` with no rule deploys --target-success 0.9 (the shipped calibration's pick) and
+    says so; on 0.0.0.0 it makes participants' tokens and prints their links. uvicorn is replaced:
+    nothing is served, the app it would serve is kept."""
+    import uvicorn
+
+    from ask4help.evaluation.deploy import load_ask4help
+    from ask4help.tasks import get_task
+
+    served = {}
+    monkeypatch.setattr(uvicorn, "run", lambda app, **kw: served.update(app=app, **kw))
+    code, out, err = run_cli("human", "serve", "--db", str(tmp_path / "t.sqlite"), "--host", "0.0.0.0",
+                             "--new-participants", "3", "--episodes", "1")
+    assert code == 0, err
+    expected = load_ask4help(get_task("objectnav"), None, None, None, None, None, 0.9, 0.9)["reward_config"]
+    lines = out.splitlines()
+    assert lines[1] == ("deployment rule: --target-success 0.9 at confidence 0.9 (the default: none of "
+                        f"--reward-config, --max-help and --target-success was given): reward configuration {expected}")
+    server = served["app"].state.server
+    assert server.study.reward_config == expected and served["host"] == "0.0.0.0"
+    assert served["access_log"] is False  # request lines (with ?token=) are never logged
+    assert server.participants.names == ("p1", "p2", "p3")
+    for name, token in server.participants.entries:
+        assert any(line.startswith(f"  {name}  http://") and line.endswith(f":8000/#token={token}") for line in lines)
+    code, out, err = run_cli("human", "serve", "--db", str(tmp_path / "t.sqlite"), "--episodes", "1")
+    assert code == 0, err
+    assert served["app"].state.server.participants is None and "any participant id" in out and "#token" not in out
