@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
+import shutil
 import threading
 import time
 
@@ -20,6 +22,14 @@ from ask4help.human.db import TrialDB
 # calibration): every episode has help requests, and an episode is short
 REWARD_CONFIG = 22
 KEY_OF_ACTION = {0: "w", 1: "a", 2: "d", 3: "e"}
+
+
+def chromium() -> str | None:
+    """Debian's chromium (or ``$ASK4HELP_CHROMIUM``), for the real-browser tests; None if none."""
+    for path in (os.environ.get("ASK4HELP_CHROMIUM"), "/usr/bin/chromium", shutil.which("chromium")):
+        if path and os.path.exists(path):
+            return path
+    return None
 
 
 def two_episode_study():

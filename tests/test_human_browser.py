@@ -6,12 +6,11 @@ Chromium can be found."""
 from __future__ import annotations
 
 import os
-import shutil
 from pathlib import Path
 
 import pytest
 
-from human_server import LiveServer, make_study
+from human_server import LiveServer, chromium, make_study
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
@@ -19,15 +18,8 @@ RED = "rgb(220, 20, 20)"
 KEYS = {"w": "ArrowUp", "a": "a", "d": "ArrowRight", "e": "e"}  # arrows and letters both
 
 
-def _chromium() -> str | None:
-    for path in (os.environ.get("ASK4HELP_CHROMIUM"), "/usr/bin/chromium", shutil.which("chromium")):
-        if path and os.path.exists(path):
-            return path
-    return None
-
-
 def test_a_person_in_a_real_browser_plays_an_episode_as_the_expert(tmp_path):
-    browser_path = _chromium()
+    browser_path = chromium()
     if browser_path is None:
         pytest.skip("SKIPPED: no Chromium: install Debian's chromium package (make test does: apt-get install -y "
                     "chromium) to run the real-browser test of ask4help human serve")
