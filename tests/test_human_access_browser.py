@@ -164,7 +164,8 @@ def test_no_token_is_refused_and_logged(live, browser, caplog):
     assert any(m.startswith("refused GET /trials from 127.0.0.1:") and "no token" in m for m in logged), logged
 
 
-@pytest.mark.parametrize("wrong", ["W" * 32, "short", secrets.token_urlsafe(24)])
+# a token of the right form that no participant has (fixed, so that every xdist worker collects the same ids)
+@pytest.mark.parametrize("wrong", ["W" * 32, "short", "q3N8x0Vb7LkR2mTz9YcF1hJd6sWp4AeG"], ids=["wrong", "short", "unknown"])
 def test_a_wrong_token_is_refused_and_never_logged(wrong, live, browser, people, caplog):
     caplog.set_level(logging.WARNING, logger="ask4help.human")
     page = browser.new_page()

@@ -14,8 +14,7 @@ Layout (one job per sub-package; imports run down this list, never up):
 - ``ask4help.cli``         the ``ask4help`` command line (commands only)
 """
 
-__version__ = "0.1.0"
-
-from ask4help.tasks import AgentSpec, EngineSpec, ReportSpec, Task, check_task, get_task, register_task  # noqa: E402
+from ask4help._version import __version__
+from ask4help.tasks import AgentSpec, EngineSpec, ReportSpec, Task, check_task, get_task, register_task
 
 __all__ = ["AgentSpec", "EngineSpec", "ReportSpec", "Task", "__version__", "check_task", "get_task", "register_task"]

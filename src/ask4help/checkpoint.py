@@ -103,7 +103,7 @@ def build_meta(meta: Mapping[str, Any]) -> dict:
     meta = dict(meta)
     if "kind" not in meta:
         raise ValueError("checkpoint metadata needs a 'kind' (e.g. 'agent', 'ask4help-policy')")
-    from ask4help import __version__
+    from ask4help._version import __version__
 
     out: dict[str, Any] = {
         "format_version": FORMAT_VERSION,

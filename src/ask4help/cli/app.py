@@ -31,7 +31,7 @@ app = typer.Typer(
 
 def _version(value: bool) -> None:
     if value:
-        from ask4help import __version__
+        from ask4help._version import __version__
 
         typer.echo(f"ask4help {__version__}")
         raise typer.Exit()
