@@ -16,7 +16,7 @@ from table import print_table
 from ask4help.envs.rearrangement.batched import BatchedRearrangement
 from ask4help.envs.rearrangement.env import RearrangementEnv
 from ask4help.envs.rearrangement.episodes import load_episodes
-from ask4help.experts.rearrangement import RearrangementExpert, pose_bfs, pose_bfs_fast
+from ask4help.envs.rearrangement.expert import RearrangementExpert, pose_bfs, pose_bfs_fast
 
 # random actions: few Dones (episodes run ~100 steps, as a trained agent's do), picks, drops and toggles
 P = np.array([0.2, 0.2, 0.33, 0.1, 0.07, 0.09, 0.01])

@@ -1,4 +1,4 @@
-"""3D ObjectNav's search teacher (``experts/objectnav3d_search.py``): its view table against
+"""3D ObjectNav's search teacher (``envs/objectnav3d/search_expert.py``): its view table against
 MiniWorld's walls, its breadth-first search against a brute force, that it does not peek at the
 target before it has seen it, and that it always finds it (the DAgger teacher of ``--teacher search``)."""
 
@@ -14,7 +14,7 @@ from ask4help.envs.objectnav3d.houses import Door, House, Room3D
 from ask4help.envs.objectnav3d.pose_graph import END, build_pose_graph
 from ask4help.envs.objectnav3d.world import HouseWorld, horizontal_fov
 from ask4help.errors import Ask4HelpError
-from ask4help.experts.objectnav3d_search import SearchTeacher, bfs_first_actions, cell_view_table
+from ask4help.envs.objectnav3d.search_expert import SearchTeacher, bfs_first_actions, cell_view_table
 
 NAV = Nav3DConfig()
 HFOV = horizontal_fov(NAV)

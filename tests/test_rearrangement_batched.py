@@ -17,7 +17,7 @@ from ask4help.envs.rearrangement.batched import BatchedRearrangement
 from ask4help.envs.rearrangement.env import RearrangementEnv
 from ask4help.envs.rearrangement.episodes import load_episodes
 from ask4help.errors import Ask4HelpError
-from ask4help.experts.rearrangement import RearrangementExpert, pose_bfs, pose_bfs_fast
+from ask4help.envs.rearrangement.expert import RearrangementExpert, pose_bfs, pose_bfs_fast
 
 KEYS = ("success", "fixed_strict", "misplaced", "energy", "episode_length")
 
@@ -142,7 +142,7 @@ def _blocked_goal_states(batch: BatchedRearrangement, ref: _Reference) -> None:
 def test_expert_parks_and_gives_up_step_for_step():
     """The expert's failure and parking path (a held object whose goal cell is taken), one episode
     of every val scene, the expert in charge: its memory (failures, parking, target) agrees."""
-    from ask4help.experts.rearrangement import RearrangementExpert
+    from ask4help.envs.rearrangement.expert import RearrangementExpert
 
     cfg = RearrangementConfig()
     episodes = load_episodes("val", cfg)

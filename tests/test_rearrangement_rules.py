@@ -108,7 +108,7 @@ def test_pickup_reach_is_the_facing_cell(env):
 
 
 def test_open_close_reach_is_the_facing_cell(env):
-    from ask4help.experts.rearrangement import facing_poses
+    from ask4help.envs.rearrangement.expert import facing_poses
 
     _start(env, (1, 1, 0), [(4, 4), (2, 1)], [(4, 4), (2, 1)], start_open=(True,), goal_open=(False,))
     ox, oy, _ = env.scene.openables[0]

@@ -20,11 +20,11 @@ TRAIN_SPLIT = "train-agent"
 def make_vector_env(task, split: str, num_envs: int, engine: str = "reference") -> gym.vector.VectorEnv:
     """``num_envs`` envs of the task in one process, gymnasium SAME_STEP autoreset: its per-env envs
     in a ``SyncVectorEnv`` (``reference``), or its batched engine drawing the same episodes
-    (``batched``, :class:`~ask4help.envs.engine_vector_env.EngineVectorEnv`; the same steps)."""
+    (``batched``, :class:`~ask4help.rl.engine_vector_env.EngineVectorEnv`; the same steps)."""
     if engine not in ENGINES:
         raise UnknownChoiceError("--engine", engine, ENGINES)
     if engine == "batched":
-        from ask4help.envs.engine_vector_env import EngineVectorEnv
+        from ask4help.rl.engine_vector_env import EngineVectorEnv
 
         probe = task.env(split)
         try:

@@ -2,7 +2,7 @@
 
 :class:`BatchedHelpVectorEnv` is :class:`~ask4help.help.loop.HelpVectorEnv` (same observation and
 action spaces, rewards, done flags, infos and exact-resume state) for a task that offers a
-:class:`~ask4help.envs.batched_engine.BatchedEngine` (``Task.engine``), with no
+:class:`~ask4help.rl.batched_engine.BatchedEngine` (``Task.engine``), with no
 Python per env in a step (other than what an engine's expert does in the envs that ask it):
 
 * the frozen agent runs once for the batch (as in ``HelpVectorEnv``);
@@ -32,7 +32,7 @@ per episode) and a step reads row ``t`` of every env's tape at once. The tests c
 step for step, so a torch that samples otherwise would show.
 
 The task's own episode metrics (``Task.metric_keys``: rearrangement's ``fixed_strict``,
-``misplaced``, ``energy``) are whatever the engine's :class:`~ask4help.envs.batched_engine.BatchStep`
+``misplaced``, ``energy``) are whatever the engine's :class:`~ask4help.rl.batched_engine.BatchStep`
 carries in ``metrics``, passed on for every ended or cut episode with no name known here.
 
 Who acted at each step of an episode (``finished_who``, the evaluation runner's record for the
@@ -52,7 +52,7 @@ from gymnasium import spaces
 from ask4help.agents.base import FrozenAgent
 from ask4help.agents.feature_cache import EncoderFeatureCache, agent_splits_encoder, engine_offers_ids
 from ask4help.config import AskRewardConfig, HelpLoopConfig
-from ask4help.envs.batched_engine import BatchedEngine
+from ask4help.rl.batched_engine import BatchedEngine
 from ask4help.errors import Ask4HelpError
 from ask4help.help.loop import (AGENT, AGENT_NOISE, EXPERT, _default_obs_to_tensor, episode_noise_seed,
                                 policy_observation_space)

@@ -68,7 +68,7 @@ class EngineSpec:
     """A task's batched engine.
 
     Attributes:
-        make: ``(split, num_envs, schedule) -> ask4help.envs.batched_engine.BatchedEngine``: all
+        make: ``(split, num_envs, schedule) -> ask4help.rl.batched_engine.BatchedEngine``: all
             ``num_envs`` envs of the split as one engine, playing ``schedule`` (one episode list per env)
             or, with ``schedule=None``, drawing episodes as ``make_env``'s envs do. Its ``metric_keys``
             must be the task's.

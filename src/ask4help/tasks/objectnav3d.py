@@ -3,7 +3,7 @@
 * World: ``envs/objectnav3d`` (RGB frames; fixed val/test episode lists, train splits drawn by
   seed), ``--scene`` / ``--category`` filters.
 * Expert: the pose-graph planner (``experts/objectnav3d.py``); DAgger may also be taught by the
-  ``search`` teacher (``experts/objectnav3d_search.py``), which looks for the target first.
+  ``search`` teacher (``envs/objectnav3d/search_expert.py``), which looks for the target first.
 * Agent: a CNN over the RGB frame (``agents/objectnav3d_agent.py``), trained with DAgger; its
   defaults are ``config.OBJECTNAV3D_DAGGER`` (a short variant for the tiny task, for tests).
 * Engine: ``envs/objectnav3d/batched.py`` (a frame rendered once per pose, then looked up); it also
@@ -33,7 +33,7 @@ TINY_DAGGER: DAggerConfig = replace(OBJECTNAV3D_DAGGER, total_steps=16_384, num_
 
 def objectnav3d_task(name: str, cfg: ObjectNav3DConfig, dagger: DAggerConfig, **fields) -> Task:
     agent = AgentSpec(build=lazy("ask4help.agents.objectnav3d_agent:build_objectnav3d_agent"), config=AgentConfig,
-                      dagger=dagger, teachers={"search": lazy("ask4help.experts.objectnav3d_search:SearchTeacher")})
+                      dagger=dagger, teachers={"search": lazy("ask4help.envs.objectnav3d.search_expert:SearchTeacher")})
     # every step renders a frame: the demo sweeps 30 episodes
     report = ReportSpec(demo_episodes=30, shipped=shipped_for(name))
     return world_task(name, WORLD, cfg, make_expert=lazy("ask4help.experts.objectnav3d:PoseGraphExpert"),

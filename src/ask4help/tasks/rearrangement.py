@@ -3,7 +3,7 @@
 * World: ``envs/rearrangement`` (one room per scene; fixed val/test episode lists, train splits
   drawn by seed), the ``--scene`` filter, and the task's own metrics ``fixed_strict``,
   ``misplaced`` and ``energy``.
-* Expert: the heuristic planner (``experts/rearrangement.py``).
+* Expert: the heuristic planner (``envs/rearrangement/expert.py``).
 * Agent: ``agents/rearrangement_agent.py``.
 * Engine: ``envs/rearrangement/batched.py``; it also plays reset seeds, so evaluation and
   calibration on the drawn train-ask split run on it too.
@@ -28,7 +28,7 @@ def rearrangement_task(name: str, cfg: RearrangementConfig) -> Task:
     # success and FS against help, like the paper's RoomR figure; its episodes and oracle cost ~4x
     # ObjectNav's, so the demo sweeps 30 of them
     report = ReportSpec(plot_metrics=("fixed_strict",), demo_episodes=30, shipped=shipped_for(name))
-    return world_task(name, WORLD, cfg, make_expert=lazy("ask4help.experts.rearrangement:RearrangementExpert"),
+    return world_task(name, WORLD, cfg, make_expert=lazy("ask4help.envs.rearrangement.expert:RearrangementExpert"),
                       agent=agent, report=report, engine_plays_seeds=True, metric_keys=METRIC_KEYS,
                       noise_actions=(0, 1, 2, 3, 4, 5))  # every action but Done
 

@@ -37,7 +37,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ask4help.config import ObjectNavConfig
-from ask4help.envs.batched_engine import BatchStep, PoseTableEngine
+from ask4help.rl.batched_engine import BatchStep, PoseTableEngine
 from ask4help.envs.objectnav.categories import NUM_CATEGORIES
 from ask4help.envs.objectnav.episodes import Episode, tables_for
 from ask4help.envs.objectnav.pose_tables import END

@@ -43,7 +43,7 @@ from functools import lru_cache
 import numpy as np
 
 from ask4help.config import ObjectNav3DConfig
-from ask4help.envs.batched_engine import PoseTableEngine, schedule_entry
+from ask4help.rl.batched_engine import PoseTableEngine, schedule_entry
 from ask4help.envs.objectnav3d.categories import NUM_CATEGORIES
 from ask4help.envs.objectnav3d.episodes import Episode, as_episode, sample_episode
 from ask4help.envs.objectnav3d.pose_graph import END

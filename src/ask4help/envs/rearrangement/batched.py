@@ -21,13 +21,13 @@ same observations, rewards (the same float64 operations in the same order), term
 truncations, episode metrics and expert actions (``tests/test_rearrangement_batched.py``, over long
 random action sequences on every val and test scene).
 
-**The expert** (:class:`~ask4help.experts.rearrangement.RearrangementExpert`) is a planner, not a
+**The expert** (:class:`~ask4help.envs.rearrangement.expert.RearrangementExpert`) is a planner, not a
 table: its answer depends on the current object layout and on what it remembers of the episode
 (failure counts, its target, whether it is parking), so it is answered per queried env, on a
 light view of row i (no env object), by the expert's own code: the breadth-first search over
-poses (:func:`~ask4help.experts.rearrangement.pose_bfs_fast`, the reference's search in the same
+poses (:func:`~ask4help.envs.rearrangement.expert.pose_bfs_fast`, the reference's search in the same
 order, layer by layer over precomputed successor lists: the same answer, about 2x faster), then
-:meth:`~ask4help.experts.rearrangement.RearrangementExpert.decide` (ranking the misplaced
+:meth:`~ask4help.envs.rearrangement.expert.RearrangementExpert.decide` (ranking the misplaced
 objects, parking). Why not as arrays: a search vectorised over the queried envs (one array step
 per BFS layer, every env at once) was built, checked equal and measured; the ~40 sequential
 layers of a 9 x 9 room's pose graph cost more than the envs do, so it was 4x slower than the
@@ -60,7 +60,7 @@ from minigrid.core.constants import OBJECT_TO_IDX
 from minigrid.core.world_object import Door, Wall
 
 from ask4help.config import RearrangementConfig
-from ask4help.envs.batched_engine import BatchStep, ScheduledEngine, schedule_entry
+from ask4help.rl.batched_engine import BatchStep, ScheduledEngine, schedule_entry
 from ask4help.envs.rearrangement import rules
 from ask4help.envs.rearrangement.env import (DONE, DROP, EMPTY, MOVE_AHEAD, NUM_ACTIONS, OPEN_CLOSE, OPENABLE,
                                              PICKUP, PICKUPABLE, ROTATE_LEFT, ROTATE_RIGHT, WALL, as_episode,
@@ -240,7 +240,7 @@ class BatchedRearrangement(ScheduledEngine):
     def __init__(self, episodes: Sequence[Sequence[Episode | int]] | None = None,
                  cfg: RearrangementConfig = RearrangementConfig(), *, split: str | None = None,
                  num_envs: int | None = None):
-        from ask4help.experts.rearrangement import RearrangementExpert
+        from ask4help.envs.rearrangement.expert import RearrangementExpert
 
         if episodes is None and split is None:
             raise Ask4HelpError("BatchedRearrangement needs either a schedule of episodes or a split to draw them from")
@@ -448,7 +448,7 @@ class BatchedRearrangement(ScheduledEngine):
         """(N,) the rearrangement expert's action in the envs of ``mask`` (every env when None;
         -1 elsewhere). A query updates the expert's memory of the episode, as
         ``RearrangementExpert.act`` does: ask only where the expert acts."""
-        from ask4help.experts.rearrangement import pose_bfs_fast
+        from ask4help.envs.rearrangement.expert import pose_bfs_fast
 
         idx = self._rows if mask is None else np.flatnonzero(mask)
         out = np.full(self.num_envs, -1, dtype=np.int64)
@@ -562,7 +562,7 @@ class BatchedRearrangement(ScheduledEngine):
                 "picked_from": None if m.picked_from is None else list(m.picked_from)}
 
     def _set_memory_state(self, i: int, s: dict | None) -> None:
-        from ask4help.experts.rearrangement import _Memory
+        from ask4help.envs.rearrangement.expert import _Memory
 
         key = id(self._views[i])
         if s is None:

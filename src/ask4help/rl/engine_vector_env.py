@@ -17,7 +17,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from ask4help.envs.batched_engine import BatchedEngine
+from ask4help.rl.batched_engine import BatchedEngine
 
 EPISODE_KEYS = ("success", "spl", "episode_length", "dist_to_target")
 
