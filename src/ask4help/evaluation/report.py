@@ -15,12 +15,22 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-
 from pydantic import Field  # noqa: E402
 from typing_extensions import Annotated, NotRequired, TypedDict  # noqa: E402
 
 from ask4help.errors import Ask4HelpError  # noqa: E402
 from ask4help.evaluation.burden import BURDEN_FLEET_KEYS  # noqa: E402
+from ask4help.evaluation.compare import (  # noqa: E402
+    REFERENCES,
+    baseline_rows,
+    beaten_summary,
+    compare,
+    dominance_findings,
+    families,
+    frontier,
+    level_finding,
+    point_name,
+)
 from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS  # noqa: E402
 from ask4help.outputs import write_bytes_atomic, write_text_atomic  # noqa: E402
 
@@ -58,7 +68,8 @@ def read_results(path: Path) -> tuple[dict, dict]:
 
 LABELS = {"ask4help": "Ask4Help", "ask4help@": "Ask4Help at an ask threshold", "nh": "Naive Helper",
           "mc": "Model Confusion", "none": "agent alone", "expert": "expert alone", "oracle": "takeover oracle"}
-STYLE = {"ask4help": "o-", "ask4help@": "D-", "nh": "s--", "mc": "^--", "oracle": "k-"}
+STYLE = {"ask4help": "o-", "ask4help@": "D-", "oracle": "k-"}
+BASELINE_STYLE = {"Naive Helper": "s--", "Model Confusion": "^--"}  # other families: the next of a cycle
 SUCCESS_LEVELS = (0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
 
 
@@ -84,20 +95,37 @@ def plot_metrics(meta: dict) -> list[str]:
     return [m for m in found if isinstance(m, str)] if isinstance(found, list) else ["spl"]
 
 
-def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: list[dict] | None = None) -> None:
+def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: list[dict] | None = None,
+         baselines: list[dict] | None = None) -> list[str]:
     """``metric`` against expert proportion for every method; rows without the metric (an oracle
-    that does not measure a task metric) are left out."""
+    that does not measure a task metric) are left out. Every baseline family of ``baselines``
+    (:func:`ask4help.evaluation.compare.baseline_rows`; default: those of ``points``) is drawn as its
+    frontier, its other points as faint markers. Returns the legend's labels."""
+    base = baseline_rows({"points": points}) if baselines is None else baselines
+    base = [b for b in base if metric in b and b["family"] not in REFERENCES]
     points = [p for p in points if metric in p]
     ablation = [p for p in ablation or [] if metric in p]
     fig, ax = plt.subplots(figsize=(6, 4.5))
     thresholded = [p for p in points if p["method"] == "ask4help" and _at_threshold(p)]
     points = [p for p in points if p not in thresholded] + [{**p, "method": "ask4help@"} for p in thresholded]
-    for method in ("oracle", "ask4help", "ask4help@", "nh", "mc"):
+    for method in ("oracle", "ask4help", "ask4help@"):
         rows = sorted((p for p in points if p["method"] == method), key=lambda p: p["expert_proportion"])
         if rows:
             ax.errorbar([100 * p["expert_proportion"] for p in rows], [100 * p[metric] for p in rows],
                         yerr=[100 * p[f"{metric}_std"] for p in rows], fmt=STYLE[method], label=LABELS[method],
                         capsize=2, markersize=4)
+    others = itertools.cycle(("v--", "<--", ">--", "p--", "h--", "8--"))
+    for fam in families(base):
+        rows = [b for b in base if b["family"] == fam]
+        front = frontier(rows, metric)
+        drawn = ax.errorbar([100 * p["expert_proportion"] for p in front], [100 * p[metric] for p in front],
+                            yerr=[100 * p.get(f"{metric}_std", 0.0) for p in front],
+                            fmt=BASELINE_STYLE.get(fam) or next(others), capsize=2, markersize=4,
+                            label=fam if len(front) == len(rows) else f"{fam} (frontier of {len(rows)} points)")
+        rest = [r for r in rows if r not in front]
+        if rest:
+            ax.plot([100 * p["expert_proportion"] for p in rest], [100 * p[metric] for p in rest], linestyle="none",
+                    marker=drawn.lines[0].get_marker(), color=drawn.lines[0].get_color(), alpha=0.3, markersize=4)
     labels = list(dict.fromkeys(p["method"] for p in ablation or []))
     for label, fmt in zip(labels, itertools.cycle(("d:", "v:", "P:", "X:", "*:", "h:"))):
         rows = sorted((p for p in ablation if p["method"] == label), key=lambda p: p["expert_proportion"])
@@ -112,6 +140,7 @@ def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: li
     ax.set_ylabel(metric_label(metric) + " (%)")
     ax.set_xlim(0, 100)
     ax.grid(alpha=0.3)
+    legend = ax.get_legend_handles_labels()[1]
     if labels:  # long ablation labels: the legend goes below the axes, not over the curves
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=1, frameon=False)
     else:
@@ -121,6 +150,7 @@ def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: li
     fig.savefig(png, format="png", dpi=120, bbox_inches="tight")
     plt.close(fig)
     write_bytes_atomic(out / filename, png.getvalue())
+    return legend
 
 
 def _at_threshold(row: dict) -> bool:
@@ -155,20 +185,21 @@ def help_needed(points: list[dict], method: str, success: float) -> float | None
 
 
 def findings(results: dict) -> list[str]:
-    """The report's measured claims: help needed per success level, the NH/Ask4Help help ratio, and
-    the best Ask4Help success within 20% help."""
+    """The report's measured claims: at each success level of the report, the help Ask4Help needs
+    against the best of every measured baseline (:mod:`ask4help.evaluation.compare`), said plainly
+    where a baseline beats it; the best Ask4Help success within 20% help; the deployment rows;
+    over-asking; and how many points of each baseline family an Ask4Help point matches."""
     pts = results["points"] + [{**r, "method": "ask4help"} for r in results.get("deploy", [])]
+    ours, baselines = [p for p in pts if p["method"] == "ask4help"], baseline_rows(results)
     out = []
     alone = next((p for p in pts if p["method"] == "none"), None)
     if alone is not None:
         out.append(f"The agent alone succeeds in {100 * alone['success']:.1f}% of episodes.")
-    for level in (0.8, 0.9):
-        a, nh, mc = (help_needed(pts, m, level) for m in ("ask4help", "nh", "mc"))
-        fmt = lambda v: "never (in this sweep)" if v is None else f"{100 * v:.1f}% expert proportion"  # noqa: E731
-        line = f"{level:.0%} success: Ask4Help needs {fmt(a)}, Naive Helper {fmt(nh)}, Model Confusion {fmt(mc)}"
-        if a and nh:
-            line += f" (NH / Ask4Help = {nh / a:.1f}x)"
-        out.append(line + ".")
+    levels = [compare(ours, baselines, level) for level in SUCCESS_LEVELS]
+    summary = beaten_summary(levels)
+    if summary:
+        out.append(summary)
+    out += [level_finding(c) for c in levels]
     within = [p for p in pts if p["method"] == "ask4help" and p["expert_proportion"] <= 0.2]
     if within:
         best = max(within, key=lambda p: p["success"])
@@ -194,18 +225,7 @@ def findings(results: dict) -> list[str]:
             a, mc = first["ask4help"], first["mc"]
             out.append(f"Over-asking at {level:.0%} success: Ask4Help asks in {100 * a['over_ask']:.1f}% of episodes "
                        f"the agent alone would have succeeded, Model Confusion in {100 * mc['over_ask']:.1f}%.")
-    ours = [p for p in pts if p["method"] == "ask4help"]
-    for method, name in (("nh", "Naive Helper"), ("mc", "Model Confusion")):
-        base = [p for p in pts if p["method"] == method]
-        if not ours or not base:
-            continue
-        beaten = [b for b in base if dominated(b, ours)]
-        line = f"{len(beaten)} of {len(base)} {name} points have an Ask4Help point with no more help and at least their success"
-        rest = [b for b in base if b not in beaten]
-        if rest:
-            line += "; not: " + ", ".join(f"{method} {b['param']} ({100 * b['expert_proportion']:.1f}% EP, "
-                                           f"{100 * b['success']:.1f}%)" for b in rest)
-        out.append(line + ".")
+    out += dominance_findings(ours, baselines)
     return out
 
 
@@ -272,6 +292,35 @@ def _target_table(checks: list[dict], others: list[str], pool: str) -> list[str]
     return lines
 
 
+def _help_needed_table(curve: list[dict], baselines: list[dict]) -> list[str]:
+    """The least help each method needs per success level: Ask4Help, every measured baseline family,
+    the best of them with Ask4Help's ratio to it, and the oracle."""
+    fams = families(baselines)
+    lines = ["## Help needed for a success level", "",
+             "The least expert proportion at which each method reaches the success level. Every baseline the sweep "
+             "measured has a column (M x N and the budget rows included); the best baseline is the one needing the "
+             "least help, and Ask4Help / best baseline above 1 means that baseline beats Ask4Help there. The oracle "
+             "is the hindsight takeover oracle (a bound for helpers that take over once and keep the expert to the "
+             "end; a helper that hands back can need less, see evaluation/oracle.py), and the last column Ask4Help's "
+             "help over the oracle's.", "",
+             "| success | Ask4Help EP |" + "".join(f" {f} EP |" for f in fams)
+             + " best baseline | Ask4Help / best baseline | oracle EP | Ask4Help / oracle |",
+             "|---|---|" + "---|" * len(fams) + "---|---|---|---|"]
+    ours = [p for p in curve if p["method"] == "ask4help"]
+    for level in SUCCESS_LEVELS:
+        c = compare(ours, baselines, level)
+        oracle = help_needed(curve, "oracle", level)
+        a = None if c.ours is None else c.ours["expert_proportion"]
+        cells = ["never" if v is None else f"{100 * v:.1f}%"
+                 for v in (a, *(None if r is None else r["expert_proportion"] for r in c.per_family.values()))]
+        best = "none reaches it" if c.best is None else point_name(c.best)
+        vs_best = "n/a" if c.ratio is None else f"{c.ratio:.2f}x"
+        vs_oracle = "n/a" if a is None or not oracle else f"{a / oracle:.1f}x"
+        lines.append(f"| {level:.0%} | " + " | ".join(cells) + f" | {best} | {vs_best} | "
+                     + ("never" if oracle is None else f"{100 * oracle:.1f}%") + f" | {vs_oracle} |")
+    return lines
+
+
 def write_report(out: Path, results: dict, meta: dict, findings: list[str] | None = None,
                  calibration: dict | None = None) -> Path:
     points = results["points"]
@@ -279,24 +328,15 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
     curve = points + [{**r, "method": "ask4help"} for r in results.get("deploy", [])]
     metrics = plot_metrics(meta)
     cal_split = (calibration or {}).get("split", "train-ask")  # where deployment chose (files before 2026-12-22: train-ask)
-    plot(out, curve, "success", "success_vs_help.png", results.get("ablation"))
+    baselines = baseline_rows(results)
+    plot(out, curve, "success", "success_vs_help.png", results.get("ablation"), baselines)
     for metric in metrics:
-        plot(out, curve, metric, f"{metric}_vs_help.png", results.get("ablation"))
+        plot(out, curve, metric, f"{metric}_vs_help.png", results.get("ablation"), baselines)
     lines = [f"# Ask4Help report: {meta.get('task')} / {meta.get('split')}", ""]
     lines += [f"- {k}: {v}" for k, v in meta.items() if k != "run"]  # the whole run is in results.json
     lines += ["", " ".join(["![success vs help](success_vs_help.png)"]
                            + [f"![{metric_label(m)} vs help]({m}_vs_help.png)" for m in metrics]), ""]
-    lines += ["## Help needed for a success level", "",
-              "The least expert proportion at which each method reaches the success level; the oracle is the "
-              "hindsight takeover oracle (a bound for helpers that take over once and keep the expert to the end; a "
-              "helper that hands back can need less, see evaluation/oracle.py), and the last column Ask4Help's help over the "
-              "oracle's.", "",
-              "| success | Ask4Help EP | NH EP | MC EP | oracle EP | Ask4Help / oracle |", "|---|---|---|---|---|---|"]
-    for level in SUCCESS_LEVELS:
-        cells = [help_needed(curve, m, level) for m in ("ask4help", "nh", "mc", "oracle")]
-        ratio = "n/a" if cells[0] is None or not cells[3] else f"{cells[0] / cells[3]:.1f}x"
-        lines.append(f"| {level:.0%} | " + " | ".join("never" if c is None else f"{100 * c:.1f}%" for c in cells)
-                     + f" | {ratio} |")
+    lines += _help_needed_table(curve, baselines)
     lines += ["", "## Trade-off points (mean ± std over repeats)", ""]
     lines += _table(points, "param (config i / p / eps)", metrics)
     sections = (
