@@ -259,10 +259,11 @@ def test_findings_state_help_ratio_and_dominance():
     assert not dominated(nh[0], ours) and dominated(nh[1], ours) and not dominated(nh[2], ours)
     lines = findings({"points": ours + nh + [pt("none", None, 0.0, 0.4)]})
     assert lines[0] == "The agent alone succeeds in 40.0% of episodes."
-    assert "90% success: Ask4Help needs 10.0% expert proportion, Naive Helper 40.0% expert proportion" in lines[2]
-    assert "(NH / Ask4Help = 4.0x)" in lines[2]
-    assert "92.0% at 10.0% (configuration 1)" in lines[3]
-    assert lines[4].startswith("1 of 3 Naive Helper points") and "nh 0.02 (2.0% EP, 45.0%)" in lines[4]
+    at90 = next(x for x in lines if x.startswith("90% success:"))
+    assert at90.startswith("90% success: Ask4Help needs 10.0% expert proportion; the best baseline is Naive Helper "
+                           "p=0.4 at 40.0% (Ask4Help / best baseline = 0.25x: Ask4Help needs less)"), at90
+    assert any("92.0% at 10.0% (configuration 1)" in x for x in lines)
+    assert lines[-1].startswith("1 of 3 Naive Helper points") and "Naive Helper p=0.02 (2.0% EP, 45.0%)" in lines[-1]
 
 
 def test_a_sweep_with_per_episode_agent_noise_measures_over_asking():
