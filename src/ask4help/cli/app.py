@@ -52,6 +52,7 @@ def _register() -> None:
 def _one_line_warnings() -> None:
     import warnings
 
+    from ask4help.evaluation.frames import FrameWarning
     from ask4help.rl.ppo import ResumeWarning
 
     default = warnings.showwarning
@@ -59,7 +60,7 @@ def _one_line_warnings() -> None:
         return
 
     def show(message, category, filename, lineno, file=None, line=None):
-        if issubclass(category, ResumeWarning):
+        if issubclass(category, (ResumeWarning, FrameWarning)):
             typer.echo(f"warning: {message}", err=True)
         else:
             default(message, category, filename, lineno, file, line)

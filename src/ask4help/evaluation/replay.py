@@ -1,5 +1,10 @@
-"""Episode replays anyone can watch: an animated GIF per episode (the egocentric view and the map
-side by side, the expert's steps framed red) and an ``index.html`` to browse them.
+"""Episode replays anyone can watch: an animated GIF per episode (the env's views side by side, the
+expert's steps framed red) and an ``index.html`` to browse them, which names the views drawn.
+
+The views are the first source :mod:`ask4help.evaluation.frames` finds on the first episode's env
+(the egocentric view and the map, ``render()`` in ``rgb_array`` mode, a MiniGrid ``get_frame()``,
+or the observation's image); a fallback is said once on stderr, and an env with nothing to draw is
+refused before any GIF is written.
 
 Why GIF (imageio's Pillow writer): it plays in every browser and in a README with nothing else
 installed (MP4 would need ffmpeg). Each frame is the state a step starts from, framed by who takes
@@ -15,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ask4help.evaluation.frames import composed, views
+from ask4help.evaluation.frames import FrameSource, composed, draw, replay_source, views
 from ask4help.evaluation.stepper import EpisodeStepper
 
 TILE = 16  # pixels per grid cell in replays (the page uses the env's own, 32)
@@ -46,18 +51,20 @@ def gif_bytes(frames: list[np.ndarray], frame_ms: int = FRAME_MS) -> bytes:
     return buf.getvalue()
 
 
-def frame_of(env, expert: bool) -> np.ndarray:
-    ego, topdown = views(env, TILE)
+def frame_of(env, expert: bool, source: FrameSource | None = None, obs=None) -> np.ndarray:
+    """One replay frame of ``env``'s current state from ``source`` (None: the first source that has
+    one, a blank tile if none), framed by who takes the step."""
+    ego, topdown = views(env, TILE, obs) if source is None else draw(source, env, obs, TILE)
     return composed(ego, topdown, expert)
 
 
-def play_recorded(stepper: EpisodeStepper) -> tuple[list[np.ndarray], list[bool], dict[str, float]]:
-    """Step an episode to its end, drawing each step's starting state: ``(frames, expert per
-    step, metrics)``. The state the episode ends in is drawn from a copy of the env's state before
-    the autoreset where the env can save it, else the last frame is the last step's start."""
+def play_recorded(stepper: EpisodeStepper, source: FrameSource | None = None
+                  ) -> tuple[list[np.ndarray], list[bool], dict[str, float]]:
+    """Step an episode to its end, drawing each step's starting state (from ``source``): ``(frames,
+    expert per step, metrics)``. The last frame is the last step's start."""
     frames, who = [], []
     while not stepper.done:
-        frames.append(frame_of(stepper.env, stepper.expert_acts))
+        frames.append(frame_of(stepper.env, stepper.expert_acts, source, stepper.task_obs))
         who.append(stepper.expert_acts)
         stepper.step()
     return frames, who, stepper.metrics
@@ -65,23 +72,31 @@ def play_recorded(stepper: EpisodeStepper) -> tuple[list[np.ndarray], list[bool]
 
 def write_replays(out: Path, episodes: list, make_stepper, title: str, about: dict | None = None) -> list[dict]:
     """Per episode ``k``: ``episode_{k:03d}.gif`` from ``make_stepper(k)``; then ``index.html`` and
-    ``replays.json`` (every episode's metrics). Returns the rows of the index."""
+    ``replays.json`` (every episode's metrics and the views drawn). Returns the rows of the index."""
     from ask4help.outputs import write_bytes_atomic, write_text_atomic
 
     out = Path(out)
-    rows = []
+    rows, source = [], None
     for k, episode in enumerate(episodes):
-        frames, who, metrics = play_recorded(make_stepper(k))
+        stepper = make_stepper(k)
+        if source is None:  # chosen (and a fallback said) once, on the first episode's first state
+            source = replay_source(stepper.env, stepper.task_obs)
+        frames, who, metrics = play_recorded(stepper, source)
         name = f"episode_{k:03d}.gif"
         write_bytes_atomic(out / name, gif_bytes(frames))
         rows.append({"file": name, "episode": str(getattr(episode, "episode_id", episode)),
                      "expert_steps": [int(w) for w in who], **metrics})
-    write_text_atomic(out / "replays.json", json.dumps({**(about or {}), "episodes": rows}, indent=1) + "\n")
-    write_text_atomic(out / "index.html", index_html(rows, title))
+    names = list(source.names) if source is not None else []
+    write_text_atomic(out / "replays.json", json.dumps({**(about or {}), "views": names, "episodes": rows},
+                                                       indent=1) + "\n")
+    write_text_atomic(out / "index.html", index_html(rows, title, names))
     return rows
 
 
-def index_html(rows: list[dict], title: str) -> str:
+def index_html(rows: list[dict], title: str, names: list[str] | tuple[str, ...] = ()) -> str:
+    """The page of the replays; ``names``: the views each GIF draws, in order (said on the page)."""
+    shown = (" and ".join(names) + (" side by side" if len(names) > 1 else "")) if names else "no view"
+    count = f"{len(names)} view{'s' if len(names) != 1 else ''}"
     cells = []
     for r in rows:
         spl = "n/a" if r["spl"] != r["spl"] else f"{r['spl']:.2f}"
@@ -91,9 +106,9 @@ def index_html(rows: list[dict], title: str) -> str:
                      "</figcaption></figure>")
     return ("<!doctype html><meta charset='utf-8'><title>" + html.escape(title) + "</title><style>body{font-family:"
             "sans-serif;margin:1em}figure{display:inline-block;margin:.5em;vertical-align:top}figcaption{font-size:"
-            ".85em;max-width:320px}</style><h1>" + html.escape(title) + "</h1><p>Each replay: the agent's egocentric "
-            "view and the map; steps the expert took are framed red, the agent's grey. The last frame is held."
-            "</p>\n" + "\n".join(cells) + "\n")
+            ".85em;max-width:320px}</style><h1>" + html.escape(title) + f"</h1><p class='views'>Each replay draws "
+            f"{count}: {html.escape(shown)}. Steps the expert took are framed red, the agent's grey; the last frame "
+            "is held.</p>\n" + "\n".join(cells) + "\n")
 
 
 def write_helper_replays(out: Path, task_obj, split: str, helper: str, frozen, agent_path: str, net, setup,

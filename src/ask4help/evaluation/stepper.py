@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
 from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.experts.base import Expert
@@ -72,6 +73,12 @@ class EpisodeStepper:
     def env(self):
         """The task env, at the state the next step starts from."""
         return self.loop.envs[0]
+
+    @property
+    def task_obs(self):
+        """The task env's observation of that state (a dict of arrays, or the array the env gives)."""
+        one = {k: v[0] for k, v in self.loop.task_obs.items()}
+        return one if isinstance(self.env.observation_space, spaces.Dict) else one.get("obs")
 
     def _decide(self, episode_start: np.ndarray) -> None:
         ask = self.helper.decide(HelperInputs.of(self.loop), self.obs, episode_start)
