@@ -113,6 +113,8 @@ def test_replay_writes_a_gif_per_episode_and_an_index(tmp_path, run_cli):
     meta = json.loads((out / "replays.json").read_text())
     index = (out / "index.html").read_text()
     assert meta["reward_config"] == REWARD_CONFIG and len(meta["episodes"]) == 2
+    assert meta["views"] == ["the agent's egocentric view", "the top-down map"]  # what index.html says it draws
+    assert "draws 2 views: the agent&#x27;s egocentric view and the top-down map side by side." in index
     for row in meta["episodes"]:
         assert f"src='{row['file']}'" in index
         frames = _gif_frames((out / row["file"]).read_bytes())

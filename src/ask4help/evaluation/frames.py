@@ -89,7 +89,8 @@ def observation_image(obs) -> np.ndarray | None:
 
 
 def _render(env) -> np.ndarray | None:
-    if getattr(env, "render_mode", "rgb_array") not in ("rgb_array", None) or not callable(getattr(env, "render", None)):
+    mode = getattr(env, "render_mode", "rgb_array")
+    if mode not in ("rgb_array", None) or not callable(getattr(env, "render", None)):
         return None  # "human" would open a window, "ansi" gives text
     try:
         return _rgb(env.render())

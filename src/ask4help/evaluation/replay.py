@@ -145,7 +145,8 @@ def demo_replays(out: Path, task, episodes: int = DEMO_REPLAYS) -> Path:
     write_helper_replays(out, task_obj, "val", "ask4help", loaded["agent"], loaded["agent_path"], loaded["policy"],
                          loaded["setup"], None, config, chosen, 0, lambda: Ask4HelpHelper(loaded["policy"], config),
                          lambda s: make_expert("shortest-path", None, s, task_obj),
-                         f"ask4help (reward configuration {config}, --target-success {DEMO_TARGET}) on {task_obj.name}/val")
+                         f"ask4help (reward configuration {config}, --target-success {DEMO_TARGET}) on "
+                         f"{task_obj.name}/val")
     return out / "index.html"
 
 
