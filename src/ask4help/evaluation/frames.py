@@ -108,18 +108,23 @@ def _minigrid(env, tile_size: int | None) -> np.ndarray | None:
         return _rgb(fn())
 
 
-def frame_source(env, obs=None) -> FrameSource | None:
-    """The first source of :mod:`this module's <ask4help.evaluation.frames>` order that gives a
-    frame of ``env`` (at its current state, with observation ``obs``); None if none does."""
+def _first(env, obs, tile_size: int | None) -> tuple[FrameSource, np.ndarray, np.ndarray | None] | None:
+    """The first source (in this module's order) with a frame of ``env``'s current state, and its views."""
     if find_hook(env, "render_egocentric") and find_hook(env, "render_topdown"):
-        return VIEWS
-    if _render(env) is not None:
-        return RENDER
-    if _minigrid(env, None) is not None:
-        return MINIGRID
-    if observation_image(obs) is not None:
-        return OBSERVATION
+        return (VIEWS, *draw(VIEWS, env, obs, tile_size))
+    for source, frame in ((RENDER, lambda: _render(env)), (MINIGRID, lambda: _minigrid(env, tile_size)),
+                          (OBSERVATION, lambda: observation_image(obs))):
+        image = frame()
+        if image is not None:
+            return source, image, None
     return None
+
+
+def frame_source(env, obs=None) -> FrameSource | None:
+    """The first source of this module's order that gives a frame of ``env`` (at its current
+    state, with observation ``obs``); None if none does."""
+    found = _first(env, obs, None)
+    return None if found is None else found[0]
 
 
 def draw(source: FrameSource, env, obs=None, tile_size: int | None = None) -> tuple[np.ndarray, np.ndarray | None]:
@@ -157,8 +162,8 @@ def replay_source(env, obs=None) -> FrameSource:
 def views(env, tile_size: int | None = None, obs=None) -> tuple[np.ndarray, np.ndarray | None]:
     """``(egocentric or only view, top-down map or None)`` RGB images of ``env``'s current state, from
     the first source that has one (a blank grey tile if none does)."""
-    source = frame_source(env, obs)
-    return (BLANK, None) if source is None else draw(source, env, obs, tile_size)
+    found = _first(env, obs, tile_size)
+    return (BLANK, None) if found is None else found[1:]
 
 
 def _framed(image: np.ndarray, colour, width: int) -> np.ndarray:

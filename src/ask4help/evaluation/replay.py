@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ask4help.errors import Ask4HelpError
 from ask4help.evaluation.frames import FrameSource, composed, draw, replay_source, views
 from ask4help.evaluation.stepper import EpisodeStepper
 
@@ -80,7 +81,11 @@ def write_replays(out: Path, episodes: list, make_stepper, title: str, about: di
     for k, episode in enumerate(episodes):
         stepper = make_stepper(k)
         if source is None:  # chosen (and a fallback said) once, on the first episode's first state
-            source = replay_source(stepper.env, stepper.task_obs)
+            try:
+                source = replay_source(stepper.env, stepper.task_obs)
+            except Ask4HelpError:
+                stepper.loop.close()
+                raise
         frames, who, metrics = play_recorded(stepper, source)
         name = f"episode_{k:03d}.gif"
         write_bytes_atomic(out / name, gif_bytes(frames))
