@@ -95,6 +95,17 @@ class TwoViews(gym.Wrapper):
         return strip(self.env.unwrapped.pos, GREEN)
 
 
+class ImageOnly(gym.ObservationWrapper):
+    """The observation is the picture alone (a Box, not a dict)."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.observation_space = env.observation_space["image"]
+
+    def observation(self, obs):
+        return obs["image"]
+
+
 class Walker(Expert):
     def act(self, env):
         return DONE if env.unwrapped.pos == GOAL else RIGHT
@@ -108,6 +119,7 @@ def task(name, make_env):
 OBS = task("line-frames-obs", lambda: Line(image_obs=True))
 HOOK = task("line-frames-hook", lambda: MiniGridStyle(Line(image_obs=True)))
 VIEWS2 = task("line-frames-views", lambda: TwoViews(Line()))
+BOX = task("line-frames-box", lambda: ImageOnly(Line(image_obs=True)))
 RGB = task("line-frames-rgb", lambda: Line(render_mode="rgb_array"))
 NONE = task("line-frames-none", lambda: Line())
 
@@ -185,7 +197,7 @@ class AlwaysRight(FrozenAgent):
         return torch.zeros(1, b, 2)
 
     def step(self, obs, state, episode_start):
-        b = obs["pos"].shape[0]
+        b = next(iter(obs.values())).shape[0]  # a dict observation, or {"obs": ...} for a plain one
         return AgentStep(self.bias.expand(b, 2), state, torch.zeros(b, 2))
 
 
@@ -221,6 +233,13 @@ def test_replays_of_an_env_without_frames_fall_back_to_its_observation(replay, t
     page = (tmp_path / "r" / "index.html").read_text()
     assert "draws 1 view: the observation&#x27;s image." in page and "map" not in page
     assert json.loads((tmp_path / "r" / "replays.json").read_text())["views"] == ["the observation's image"]
+
+
+@pytest.mark.slow
+def test_a_plain_image_observation_is_drawn_too(replay, tmp_path):
+    code, _, err = replay(BOX, tmp_path / "r")
+    assert code == 0 and "observation's image" in err, err
+    assert has(gif_frames(tmp_path / "r" / "episode_000.gif"), BLUE)
 
 
 @pytest.mark.slow
