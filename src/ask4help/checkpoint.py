@@ -214,8 +214,10 @@ def _check_file(path: Path) -> None:
             f"checkpoint {path} is truncated: data needs {8 + n + end} bytes, file has {size}")
 
 
-def read_checkpoint_meta(path: str | os.PathLike) -> dict:
-    """Only the ``ask4help`` metadata of a checkpoint (no tensors are read)."""
+def read_checkpoint_meta(path: str | os.PathLike, allow_older: bool = False) -> dict:
+    """Only the ``ask4help`` metadata of a checkpoint (no tensors are read). Metadata an older
+    ask4help wrote (:func:`ask4help.formats.older_parts`) is refused in one line naming
+    ``ask4help migrate``, unless ``allow_older`` (the migration itself reads it)."""
     path = Path(path)
     _check_file(path)
     try:
@@ -239,6 +241,12 @@ def read_checkpoint_meta(path: str | os.PathLike) -> dict:
     if meta["format_version"] > FORMAT_VERSION:
         raise CheckpointError(f"checkpoint {path} has format_version {meta['format_version']!r}; "
                               f"this ask4help reads up to {FORMAT_VERSION} (upgrade ask4help)")
+    if not allow_older:
+        from ask4help.formats import older_message, older_parts
+
+        parts = older_parts(meta)
+        if parts:
+            raise CheckpointError(older_message(f"checkpoint {path}", parts, path))
     return meta
 
 
@@ -270,8 +278,8 @@ def load_checkpoint(path: str | os.PathLike, expect_kind: str | None = None,
 
     Raises :class:`CheckpointError` (one line) for a missing, truncated or corrupt file, a file that
     is not a regular file, not a safetensors checkpoint or lacks our metadata (or whose metadata
-    does not fit :class:`CheckpointMeta`), a floating-point tensor with NaN or Inf, and a kind / task / observation-spec
-    mismatch (the message names what was expected and what was found).
+    does not fit :class:`CheckpointMeta`, or an older ask4help wrote), a floating-point tensor with NaN or Inf, and a
+    kind / task / observation-spec mismatch (the message names what was expected and what was found).
     """
     path = Path(path)
     meta = read_checkpoint_meta(path)

@@ -26,8 +26,8 @@ class AgentRun:
     ppo: PPOConfig
     agent: AgentConfig = field(default_factory=AgentConfig)
     init_from: str = ""  # the agent checkpoint whose weights it started from (as recorded); "": a fresh agent
-    # the envs it trains on: the task's batched engine or its per-env envs (ask4help.help.train.ENGINES).
-    # A new run takes the task's default (Task.default_engine); runs recorded before engines existed: reference
+    # the envs it trains on: the task's batched engine or its per-env envs (ask4help.help.train.ENGINES);
+    # a new run takes the task's default (Task.default_engine)
     engine: Literal["batched", "reference"] = "reference"
 
 
@@ -43,11 +43,11 @@ class HelpRun:
     success_predictor: str = ""
     success_predictor_checksum: str | None = None
     init_from: str = ""
-    # the help loop it collects with (ask4help.help.train.ENGINES). A new run takes the task's
-    # default (Task.default_engine); "reference" here is what runs recorded before engines existed used
+    # the help loop it collects with (ask4help.help.train.ENGINES); a new run takes the task's
+    # default (Task.default_engine)
     engine: Literal["batched", "reference"] = "reference"
     # the batched loop looks the agent's encoder features up per observation id
-    # (ask4help.agents.feature_cache); new runs: on; runs recorded before it existed: off
+    # (ask4help.agents.feature_cache); new runs: on
     feature_cache: bool = False
 
 
@@ -75,38 +75,33 @@ def run_to_dict(run: AgentRun | HelpRun) -> dict:
     return {"kind": kind, **to_dict(run)}
 
 
-def run_from_dict(data: Any, where: str) -> AgentRun | HelpRun:
-    """A run read back from its dict (one-line error naming the field when it does not fit)."""
+def run_from_dict(data: Any, where: str, file: Any = None) -> AgentRun | HelpRun | SweepRun:
+    """A run read back from its dict (one-line error naming the field when it does not fit; a run
+    an older ask4help stored, lacking fields, names ``ask4help migrate file``)."""
+    from ask4help.formats import older_message, run_missing
     from ask4help.validation import parse
 
     if not isinstance(data, dict) or data.get("kind") not in KINDS:
         raise Ask4HelpError(f"{where}: run.kind must be one of {', '.join(KINDS)}")
+    missing = run_missing(data)
+    if missing:
+        raise Ask4HelpError(older_message(where, missing, where if file is None else file))
     fields = {k: v for k, v in data.items() if k != "kind"}
     return parse(KINDS[data["kind"]], fields, where, Ask4HelpError, "run")
 
 
 def read_run(run_dir: Path | str) -> tuple[AgentRun | HelpRun, dict]:
-    """``(run, checkpoint metadata)`` of a run directory. Runs written before runs were values
-    are rebuilt from their config.json's PPO config and metadata."""
-    from ask4help.help.train import setup_from_meta
+    """``(run, checkpoint metadata)`` of a run directory (its config.json's ``run.extra.run``)."""
+    from ask4help.formats import older_message, older_parts
     from ask4help.rl.trainer_state import read_run_config
 
-    ppo, meta = read_run_config(run_dir)
+    _, meta = read_run_config(run_dir)
     where = f"--resume {run_dir}: config.json"
-    extra = meta.get("extra") or {}
-    if extra.get("run") is not None:
-        return run_from_dict(extra["run"], where), meta
-    task = extra.get("task_ref") or meta["task"]
-    if meta.get("kind") == "ask4help-policy":
-        return HelpRun(task=task, ppo=ppo, setup=setup_from_meta(meta, where), agent=str(extra.get("agent") or ""),
-                       agent_checksum=str(extra.get("agent_checksum") or ""),
-                       success_predictor=str(extra.get("success_predictor") or ""),
-                       success_predictor_checksum=extra.get("success_predictor_checksum"),
-                       init_from=str(extra.get("init_from") or "")), meta
-    from ask4help.config import from_dict
-
-    return AgentRun(task=task, ppo=ppo, agent=from_dict(AgentConfig, meta.get("model_config") or {}, where,
-                                                        field="run.model_config")), meta
+    run = (meta.get("extra") or {}).get("run")
+    parts = older_parts(meta) if run is not None else ["run.extra.run"]  # none: written before runs were values
+    if parts:
+        raise Ask4HelpError(older_message(where, parts, run_dir))
+    return run_from_dict(run, where, run_dir), meta
 
 
 def value_at(run: Any, path: str) -> Any:

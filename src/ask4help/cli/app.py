@@ -46,7 +46,8 @@ def root(
 
 def _register() -> None:
     # each module adds its command to ``app``
-    from ask4help.cli import evaluate, human, replay, sweep, train, train_agent, train_success_predictor  # noqa: F401
+    from ask4help.cli import (  # noqa: F401
+        evaluate, human, migrate, replay, sweep, train, train_agent, train_success_predictor)
 
 
 def _one_line_warnings() -> None:
@@ -81,7 +82,9 @@ def main(argv: list[str] | None = None) -> None:
     _register()
     _one_line_warnings()
     try:
-        app(args=argv, standalone_mode=False, prog_name="ask4help")
+        code = app(args=argv, standalone_mode=False, prog_name="ask4help")  # a command's typer.Exit(code)
+        if isinstance(code, int) and code:
+            sys.exit(code)
     except click_exceptions.NoArgsIsHelpError:
         sys.exit(0)  # typer has printed the help
     except Ask4HelpError as e:

@@ -53,6 +53,11 @@ def read_results(path: Path) -> tuple[dict, dict]:
 
     data = read_json_file(path, str(path))
     parse(ResultsFile, data, f"{path} is not a sweep's results.json")
+    from ask4help.formats import older_message, run_missing
+
+    older = ["plot_metrics"] * ("plot_metrics" not in data) + run_missing(data.get("run"))
+    if older:
+        raise Ask4HelpError(older_message(str(path), older, path))
     tables = {k: data[k] for k in TABLES if k in data}
     return tables, {k: v for k, v in data.items() if k not in tables}
 
@@ -79,7 +84,8 @@ def metric_label(metric: str) -> str:
 
 
 def plot_metrics(meta: dict) -> list[str]:
-    """The metrics plotted against help beside success (recorded by the sweep; SPL for older results)."""
+    """The metrics plotted against help beside success (recorded by the sweep; SPL, the task default, when
+    ``meta`` names none)."""
     found = meta.get("plot_metrics")
     return [m for m in found if isinstance(m, str)] if isinstance(found, list) else ["spl"]
 

@@ -173,19 +173,14 @@ def _load_initial_weights(policy: Ask4HelpPolicy, path: str | Path, task: str) -
 
 def setup_from_meta(meta: dict, where: str = "checkpoint") -> HelpSetup:
     """Rebuild the :class:`HelpSetup` stored in an Ask4Help checkpoint's (or run's) metadata, every
-    field validated (one-line :class:`CheckpointError` naming the field otherwise)."""
+    field validated (one-line :class:`CheckpointError` naming the field otherwise; metadata an older
+    ask4help wrote is refused when it is read, :func:`ask4help.checkpoint.read_checkpoint_meta`)."""
     from ask4help.errors import CheckpointError
     from ask4help.validation import parse
 
     raw = (meta.get("model_config") or {}).get("help_setup") if isinstance(meta.get("model_config"), dict) else None
     if not isinstance(raw, dict):
         raise CheckpointError(f"{where}: model_config.help_setup is missing or not an object")
-    # checkpoints written before the time-aware inputs existed observed none of them ...
-    if isinstance(raw.get("loop"), dict):
-        raw = {**raw, "loop": {"progress_obs": False, "action_obs": False, **raw["loop"]}}
-    # ... and before scaling existed, rewards were unscaled
-    if isinstance(raw.get("rewards"), dict):
-        raw = {**raw, "rewards": {"scale_by_fail_cost": False, **raw["rewards"]}}
     setup = parse(HelpSetup, raw, where, CheckpointError, "model_config.help_setup")
     if meta.get("task") is not None and setup.task != meta["task"]:
         raise CheckpointError(f"{where}: model_config.help_setup.task {setup.task!r} differs from the "
