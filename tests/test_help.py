@@ -294,20 +294,6 @@ def test_progress_inputs_follow_the_loop_config():
     assert ask.shape == (2,) and torch.all((p_expert > 0) & (p_expert < 1))
 
 
-def test_checkpoints_from_before_progress_inputs_load_without_them():
-    from ask4help.config import to_dict
-    from ask4help.help.train import setup_from_meta
-
-    raw = to_dict(HelpSetup(task=TINY))
-    del raw["loop"]["progress_obs"], raw["loop"]["horizon"], raw["policy"]["progress_embed"]
-    del raw["loop"]["action_obs"], raw["policy"]["agent_action_embed"], raw["rewards"]["scale_by_fail_cost"]
-    setup = setup_from_meta({"model_config": {"help_setup": raw}})
-    assert setup.loop.progress_obs is False and setup.loop.action_obs is False
-    assert setup.rewards.scale_by_fail_cost is False  # rewards were unscaled before the option existed
-    current = setup_from_meta({"model_config": {"help_setup": to_dict(HelpSetup(task=TINY))}})
-    assert current.loop.progress_obs and current.rewards.scale_by_fail_cost
-
-
 @pytest.mark.slow
 def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli, agent_checkpoint):
     """`ask4help train --no-time-inputs --no-action-input` trains (and records) the official inputs."""

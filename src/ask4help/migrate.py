@@ -27,8 +27,7 @@ from typing import Any, Mapping
 from ask4help.checkpoint import META_KEY, atomic_write_bytes, read_checkpoint_meta
 from ask4help.config import AgentConfig, HelpSetup, PPOConfig, from_dict, to_dict
 from ask4help.errors import Ask4HelpError, CheckpointError
-from ask4help.formats import (HELP_SETUP_ADDED, completed, missing_fields, older_parts, run_class,
-                              run_missing)
+from ask4help.formats import HELP_SETUP_ADDED, completed, missing_fields, older_parts, run_class, run_missing
 from ask4help.runs import AgentRun, HelpRun, run_to_dict
 
 POLICY_KIND = "ask4help-policy"  # ask4help.help.train.POLICY_KIND (this module sits below help/)

@@ -46,8 +46,7 @@ def root(
 
 def _register() -> None:
     # each module adds its command to ``app``
-    from ask4help.cli import (  # noqa: F401
-        evaluate, human, migrate, replay, sweep, train, train_agent, train_success_predictor)
+    from ask4help.cli import evaluate, human, migrate, replay, sweep, train, train_agent, train_success_predictor  # noqa: F401
 
 
 def _one_line_warnings() -> None:
