@@ -158,7 +158,7 @@ def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
                                                                         ("ask4help, official inputs", 2)]
     # points are independent and seeded: two forked workers give the same results in the same order
     assert run_sweep(inputs, replace(cfg, max_help_targets=(0.05, 0.1, 0.6)), workers=2) == results
-    meta = {"task": TINY, "split": "val"}
+    meta = {"task": TINY, "split": "val", "plot_metrics": ["spl"]}  # as the sweep records it
     write_results(tmp_path, results, meta)
     write_report(tmp_path, results, meta, ["a finding"])
     for name in ("results.json", "results.csv", "success_vs_help.png", "spl_vs_help.png", "report.md"):
