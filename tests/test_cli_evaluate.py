@@ -35,7 +35,7 @@ def test_bad_input_gives_one_line_errors(run_cli):
     _one_line_error(run_cli, "evaluate", "--no-such-flag", expect=["--no-such-flag"])
 
 
-KNOWN_COMMANDS = {"train", "train-agent", "evaluate", "sweep", "demo", "report", "calibrate",
+KNOWN_COMMANDS = {"train", "train-agent", "evaluate", "sweep", "demo", "report", "calibrate", "migrate",
                   "train-success-predictor"}
 
 
@@ -59,7 +59,7 @@ def _declared(help_text: str) -> set[str]:
             section = line.rstrip(":") if line.endswith(":") else None
         elif section in ("Options", "Arguments", "Commands") and re.match(r"  \S", line):
             first = re.split(r"\s{2,}", line.strip())[0]
-            names.update(w for w in re.split(r"[\s,/]+", first) if w)
+            names.update(w.removesuffix("...") for w in re.split(r"[\s,/]+", first) if w)  # PATHS...: variadic
     return names
 
 

@@ -19,6 +19,7 @@ with the meaning the readers gave them before migration existed (:func:`complete
 from __future__ import annotations
 
 import dataclasses
+import functools
 import typing
 from typing import Any, Mapping
 
@@ -30,6 +31,7 @@ HELP_SETUP_ADDED: dict[str, Any] = {"loop.progress_obs": False, "loop.action_obs
                                     "rewards.scale_by_fail_cost": False}
 
 
+@functools.cache
 def _field_types(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
 
