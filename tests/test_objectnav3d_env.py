@@ -12,7 +12,7 @@ import pytest
 
 from ask4help.config import House3DConfig, Nav3DConfig, ObjectNav3DConfig
 from ask4help.envs.objectnav3d.houses import Door, House, Room3D
-from ask4help.envs.objectnav3d.pose_graph import END, MOVE_AHEAD, ROTATE_LEFT, build_pose_graph, sees
+from ask4help.envs.objectnav3d.pose_graph import MOVE_AHEAD, ROTATE_LEFT, build_pose_graph, sees
 from ask4help.envs.objectnav3d.world import HouseWorld, horizontal_fov
 
 NAV = Nav3DConfig()

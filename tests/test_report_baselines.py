@@ -20,7 +20,7 @@ from ask4help.experts.base import Expert
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.problem import HelpProblem
 from ask4help.help.train import HelpSetup, make_help_env
-from ask4help.tasks import Task, get_task, register_task
+from ask4help.tasks import Task, register_task
 
 GOAL, LIMIT = 5, 16
 RIGHT, STAY, DONE = 0, 1, 2

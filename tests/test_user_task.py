@@ -140,7 +140,8 @@ def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run
     assert code == 0, err
     meta = read_checkpoint_meta(run / "model.safetensors")
     assert meta["task"] == "corridor" and meta["extra"]["task_ref"] == "mycorridor:TASK"
-    from ask4help.runs import HelpRun, read_run
+    from ask4help.rl.trainer_state import read_run
+    from ask4help.runs import HelpRun
 
     help_run, _ = read_run(run)  # the run as a value: what --resume continues
     assert isinstance(help_run, HelpRun) and help_run.task == "mycorridor:TASK" and help_run.ppo.total_steps == 2048
@@ -170,7 +171,8 @@ def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run
     assert code == 0, err
     results = json.loads((out_dir / "results.json").read_text())
     assert results["task"] == "corridor" and {p["method"] for p in results["points"]} >= {"ask4help", "nh", "mc"}
-    from ask4help.runs import SweepRun, run_from_dict
+    from ask4help.formats import run_from_dict
+    from ask4help.runs import SweepRun
 
     sweep_run = run_from_dict(results["run"], "results.json")  # the sweep as a value, read back
     assert isinstance(sweep_run, SweepRun) and sweep_run.task == "mycorridor:TASK" and sweep_run.episodes == 6

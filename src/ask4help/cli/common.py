@@ -90,7 +90,8 @@ def resumed_run(resume: Path, kind: type, task: str | None, steps: int | None, e
     """``(run, metadata)`` of the run ``--resume`` continues; every flag given must say what the
     run is (``given``: the command's own flags, see :func:`ask4help.runs.refuse_differing`), only
     ``--checkpoint-every`` may change."""
-    from ask4help.runs import read_run, refuse_differing, with_checkpoint_every
+    from ask4help.rl.trainer_state import read_run
+    from ask4help.runs import refuse_differing, with_checkpoint_every
 
     run, meta = read_run(resume)
     if not isinstance(run, kind):

@@ -43,6 +43,7 @@ from pydantic import Field
 from typing_extensions import Annotated, NotRequired, TypedDict
 
 from ask4help.checkpoint import load_checkpoint, read_checkpoint_meta, save_checkpoint
+from ask4help.runs import AgentRun, HelpRun, SweepRun
 from ask4help.config import PPOConfig, from_dict
 from ask4help.errors import Ask4HelpError, CheckpointError
 from ask4help.rl.state import ResumeWarning, TrainerState
@@ -478,7 +479,21 @@ def _check_config(cfg: PPOConfig, saved: Mapping[str, Any], path: Path) -> None:
                       "is not identical to an uninterrupted run", ResumeWarning, stacklevel=3)
 
 
-__all__ = ["CONFIG_FILE", "MODEL_FILE", "TRAINER_STATE_FILE", "TRAINER_STATE_KIND", "Checkpointable",
+def read_run(run_dir: Path | str) -> tuple[AgentRun | HelpRun | SweepRun, dict]:
+    """``(run, checkpoint metadata)`` of a run directory (its config.json's ``run.extra.run``)."""
+    from ask4help.errors import Ask4HelpError
+    from ask4help.formats import older_message, older_parts, run_from_dict
+
+    _, meta = read_run_config(run_dir)
+    where = f"--resume {run_dir}: config.json"
+    run = (meta.get("extra") or {}).get("run")
+    parts = older_parts(meta) if run is not None else ["run.extra.run"]  # none: written before runs were values
+    if parts:
+        raise Ask4HelpError(older_message(where, parts, run_dir))
+    return run_from_dict(run, where, run_dir), meta
+
+
+__all__ = ["read_run", "CONFIG_FILE", "MODEL_FILE", "TRAINER_STATE_FILE", "TRAINER_STATE_KIND", "Checkpointable",
            "ResumeWarning", "RunConfigFile", "TrainerStateExtra", "checkpoint_dirs", "first_readable",
            "is_complete_checkpoint", "latest_checkpoint", "latest_complete_checkpoint", "model_is_current",
            "rank_state_file", "read_run_config", "resume", "save", "state_of"]
