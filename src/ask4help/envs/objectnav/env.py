@@ -19,10 +19,8 @@ dist_to_target (actions still needed to reach a success pose).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from minigrid.core.mission import MissionSpace
@@ -31,15 +29,14 @@ from minigrid.minigrid_env import MiniGridEnv
 from ask4help.config import ObjectNavConfig
 from ask4help.envs.objectnav.categories import CATEGORIES, NUM_CATEGORIES
 from ask4help.envs.objectnav.episodes import Episode, sample_episode, tables_for
-from ask4help.envs.objectnav.pose_tables import END, PoseTables, compute_pose_tables
+from ask4help.envs.objectnav.pose_tables import PoseTables, compute_pose_tables
+from ask4help.envs.episodic import PoseLatticeNav
 from ask4help.envs.objectnav.scenes import Scene, split_scene_ids
-from ask4help.errors import UnknownChoiceError
-from ask4help.envs.metrics import spl as spl_metric
 
 NUM_ACTIONS = 4
 
 
-class ObjectNavEnv(MiniGridEnv):
+class ObjectNavEnv(PoseLatticeNav, MiniGridEnv):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
     # the names of the actions, and the keys a person answers a help request with
     # (``ask4help human serve``: W / ArrowUp, A / ArrowLeft, D / ArrowRight, E; keys in lower case)
@@ -85,43 +82,17 @@ class ObjectNavEnv(MiniGridEnv):
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        gym.Env.reset(self, seed=seed)
-        options = options or {}
-        if seed is not None:
-            self._cursor = 0  # same seed, same episode sequence
-        if "episode" in options:
-            episode = options["episode"]
-        elif self.episodes is not None:
-            episode = self.episodes[self._cursor % len(self.episodes)]
-            self._cursor += 1
-        else:
-            scene_id = self.scene_ids[int(self.np_random.integers(len(self.scene_ids)))]
-            episode = sample_episode(scene_id, self.np_random, self.cfg)
-        scene: Scene | None = options.get("scene")
+        episode = self._next_episode(seed, options)
+        scene: Scene | None = (options or {}).get("scene")
         tables = compute_pose_tables(scene, self.cfg.view_size) if scene is not None else tables_for(episode.scene_id, self.cfg)
         self._start(episode, tables)
         return self._obs(), self._info()
 
-    def step(self, action):
-        if not self.action_space.contains(action):
-            raise UnknownChoiceError("action", action, range(NUM_ACTIONS))
-        action = int(action)
-        self.step_count += 1
-        r = self.cfg.reward
-        reward = r.step_penalty
-        terminated = action == END
-        if terminated:
-            self.success = bool(self.tables.is_success(self.pose_index, self.episode.category))
-            reward += r.success_reward if self.success else r.failed_end_penalty
-        else:
-            before = self._dist[self.pose_index]
-            self._set_pose(int(self.tables.next_pose[self.pose_index, action]))
-            reward += r.shaping_weight * float(before - self._dist[self.pose_index])
-        truncated = not terminated and self.step_count >= self.max_steps
-        info = self._info()
-        if terminated or truncated:
-            info["episode_metrics"] = self.episode_metrics()
-        return self._obs(), float(reward), terminated, truncated, info
+    _sampler = staticmethod(sample_episode)
+
+    @property
+    def _poses(self) -> PoseTables:
+        return self.tables
 
     # ------------------------------------------------------------------ task state
     def _start(self, episode: Episode, tables: PoseTables) -> None:
@@ -157,29 +128,8 @@ class ObjectNavEnv(MiniGridEnv):
         """Actions (End excluded) still needed to reach a success pose from the current pose."""
         return int(self._dist[self.pose_index])
 
-    def episode_metrics(self) -> dict[str, float]:
-        length = self.step_count
-        return {
-            "success": float(self.success),
-            "spl": spl_metric(self.success, self.episode.shortest_path_length, length),
-            "episode_length": float(length),
-            "dist_to_target": float(self.distance_to_target),
-        }
-
-    def get_state(self) -> dict:
-        """A JSON-able snapshot (episode, pose, step count, RNG) for exact resume."""
-        return {
-            "episode": asdict(self.episode) if self.episode else None,
-            "pose_index": self.pose_index,
-            "step_count": self.step_count,
-            "success": self.success,
-            "cursor": self._cursor,
-            "rng": self.np_random.bit_generator.state,
-        }
-
     def set_state(self, state: dict) -> None:
-        self.np_random.bit_generator.state = state["rng"]
-        self._cursor = state["cursor"]
+        self._set_source_state(state)
         if state["episode"] is not None:
             episode = Episode(**state["episode"])
             self._start(episode, tables_for(episode.scene_id, self.cfg))

@@ -22,26 +22,22 @@ At episode end ``info["episode_metrics"]`` holds success, spl, episode_length an
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict
-from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from ask4help.config import ObjectNav3DConfig
+from ask4help.envs.episodic import PoseLatticeNav
 from ask4help.envs.objectnav3d.categories import NUM_CATEGORIES
 from ask4help.envs.objectnav3d.episodes import Episode, as_episode, sample_episode
-from ask4help.envs.objectnav3d.pose_graph import END, PoseGraph
+from ask4help.envs.objectnav3d.pose_graph import PoseGraph
 from ask4help.envs.objectnav3d.scenes import load_house, scene_graph, split_scene_ids
 from ask4help.envs.objectnav3d.world import HouseWorld
-from ask4help.errors import UnknownChoiceError
-from ask4help.envs.metrics import spl as spl_metric
 
 NUM_ACTIONS = 4
 
 
-class ObjectNav3DEnv(HouseWorld):
+class ObjectNav3DEnv(PoseLatticeNav, HouseWorld):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     action_names = ("MoveAhead", "RotateLeft", "RotateRight", "End")
     human_keys = {"w": 0, "arrowup": 0, "a": 1, "arrowleft": 1, "d": 2, "arrowright": 2, "e": 3}
@@ -68,42 +64,12 @@ class ObjectNav3DEnv(HouseWorld):
         self.success = False
 
     # ------------------------------------------------------------------ gymnasium API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        gym.Env.reset(self, seed=seed)
-        options = options or {}
-        if seed is not None:
-            self._cursor = 0  # same seed, same episode sequence
-        if "episode" in options:
-            episode = as_episode(options["episode"])
-        elif self.episodes is not None:
-            episode = self.episodes[self._cursor % len(self.episodes)]
-            self._cursor += 1
-        else:
-            scene_id = self.scene_ids[int(self.np_random.integers(len(self.scene_ids)))]
-            episode = sample_episode(scene_id, self.np_random, self.cfg)
-        self._start(episode)
-        return self._obs(), self._info()
+    _episode_from = staticmethod(as_episode)
+    _sampler = staticmethod(sample_episode)
 
-    def step(self, action):
-        if not self.action_space.contains(action):
-            raise UnknownChoiceError("action", action, range(NUM_ACTIONS))
-        action = int(action)
-        self.step_count += 1
-        r = self.cfg.reward
-        reward = r.step_penalty
-        terminated = action == END
-        if terminated:
-            self.success = bool(self.graph.is_success(self.pose_index, self.episode.category))
-            reward += r.success_reward if self.success else r.failed_end_penalty
-        else:
-            before = self._dist[self.pose_index]
-            self._set_pose(int(self.graph.next_pose[self.pose_index, action]))
-            reward += r.shaping_weight * float(before - self._dist[self.pose_index])
-        truncated = not terminated and self.step_count >= self.max_steps
-        info = self._info()
-        if terminated or truncated:
-            info["episode_metrics"] = self.episode_metrics()
-        return self._obs(), float(reward), terminated, truncated, info
+    @property
+    def _poses(self) -> PoseGraph:
+        return self.graph
 
     # ------------------------------------------------------------------ task state
     def _start(self, episode: Episode, pose_index: int | None = None, step_count: int = 0,
@@ -133,28 +99,8 @@ class ObjectNav3DEnv(HouseWorld):
         return {"episode_id": self.episode.episode_id, "scene_id": self.episode.scene_id,
                 "dist_to_target": self.distance_to_target}
 
-    def episode_metrics(self) -> dict[str, float]:
-        return {
-            "success": float(self.success),
-            "spl": spl_metric(self.success, self.episode.shortest_path_length, self.step_count),
-            "episode_length": float(self.step_count),
-            "dist_to_target": self.distance_to_target,
-        }
-
-    def get_state(self) -> dict:
-        """A JSON-able snapshot (episode, pose, step count, RNG) for exact resume."""
-        return {
-            "episode": asdict(self.episode) if self.episode else None,
-            "pose_index": self.pose_index,
-            "step_count": self.step_count,
-            "success": self.success,
-            "cursor": self._cursor,
-            "rng": self.np_random.bit_generator.state,
-        }
-
     def set_state(self, state: dict) -> None:
-        self.np_random.bit_generator.state = state["rng"]
-        self._cursor = state["cursor"]
+        self._set_source_state(state)
         if state["episode"] is not None:
             self._start(as_episode(state["episode"]), state["pose_index"], state["step_count"], state["success"])
 

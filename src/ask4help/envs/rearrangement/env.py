@@ -29,7 +29,6 @@ from collections.abc import Sequence
 from dataclasses import asdict
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from minigrid.core.grid import Grid
@@ -38,6 +37,7 @@ from minigrid.core.world_object import Ball, Box, Door, Key, Wall
 from minigrid.minigrid_env import MiniGridEnv
 
 from ask4help.config import RearrangementConfig
+from ask4help.envs.episodic import EpisodicWorld
 from ask4help.envs.rearrangement import rules
 from ask4help.envs.rearrangement.episodes import Episode, sample_episode, scene_for
 from ask4help.envs.rearrangement.scenes import COLOURS, FURNITURE_COLOUR, NUM_KINDS, PICKUP_TYPES, RoomScene, split_scene_ids
@@ -70,7 +70,7 @@ def as_episode(episode: Any) -> Episode:
     raise Ask4HelpError(f"not a rearrangement episode: {type(episode).__name__}")
 
 
-class RearrangementEnv(MiniGridEnv):
+class RearrangementEnv(EpisodicWorld, MiniGridEnv):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
     action_names = ("RotateLeft", "RotateRight", "MoveAhead", "PickUp", "OpenClose", "Drop", "Done")
     human_keys = {"a": 0, "arrowleft": 0, "d": 1, "arrowright": 1, "w": 2, "arrowup": 2, "p": 3, "o": 4, "l": 5, "e": 6}
@@ -99,21 +99,8 @@ class RearrangementEnv(MiniGridEnv):
         self.scene: RoomScene | None = None
 
     # ------------------------------------------------------------------ gymnasium API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        gym.Env.reset(self, seed=seed)
-        options = options or {}
-        if seed is not None:
-            self._cursor = 0  # same seed, same episode sequence
-        if "episode" in options:
-            episode = as_episode(options["episode"])
-        elif self.episodes is not None:
-            episode = self.episodes[self._cursor % len(self.episodes)]
-            self._cursor += 1
-        else:
-            scene_id = self.scene_ids[int(self.np_random.integers(len(self.scene_ids)))]
-            episode = sample_episode(scene_id, self.np_random, self.cfg)
-        self._start(episode)
-        return self._obs(), self._info()
+    _episode_from = staticmethod(as_episode)
+    _sampler = staticmethod(sample_episode)
 
     def step(self, action):
         if not self.action_space.contains(action):
@@ -276,13 +263,11 @@ class RearrangementEnv(MiniGridEnv):
             "pose": [int(self.agent_pos[0]), int(self.agent_pos[1]), int(self.agent_dir)] if self.episode else None,
             "step_count": self.step_count,
             "start_energies": [float(v) for v in self.start_energies] if self.episode else None,
-            "cursor": self._cursor,
-            "rng": self.np_random.bit_generator.state,
+            **self._source_state(),
         }
 
     def set_state(self, state: dict) -> None:
-        self.np_random.bit_generator.state = state["rng"]
-        self._cursor = state["cursor"]
+        self._set_source_state(state)
         if state["episode"] is not None:
             episode = as_episode(state["episode"])
             self._start(episode, state["cells"], state["open"], state["held"], state["pose"], state["step_count"])
