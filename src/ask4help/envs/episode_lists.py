@@ -17,6 +17,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ask4help.config import config_hash
 
 
@@ -29,21 +31,24 @@ class EpisodeLists:
     splits: Sequence[str]
     generate: Callable[[str, Any], list]
     schema: Any
+    default: Any  # the task's default config (the one its committed lists were made with)
     one_per_line: bool = True  # one episode per line; else json's indent=0 (ObjectNav's files)
 
     def path(self, split: str) -> Path:
         return Path(str(resources.files("ask4help") / "data" / "episodes" / self.folder / f"{split}.json"))
 
-    def text(self, split: str, cfg) -> str:
-        """The text of a split's list under ``cfg`` (what :meth:`write` writes)."""
+    def text(self, split: str, cfg=None) -> str:
+        """The text of a split's list under ``cfg`` (None: the default; what :meth:`write` writes)."""
+        cfg = self.default if cfg is None else cfg
         data = {"split": split, "config_hash": config_hash(cfg),
                 "episodes": [asdict(e) for e in self.generate(split, cfg)]}
         if not self.one_per_line:
             return json.dumps(data, indent=0) + "\n"
         return json.dumps(data, separators=(",", ":")).replace('{"episode_id"', '\n{"episode_id"') + "\n"
 
-    def write(self, cfg, root: Path | None = None) -> list[Path]:
+    def write(self, cfg=None, root: Path | None = None) -> list[Path]:
         """Regenerate every fixed split's file (into ``root``, else the package's folder)."""
+        cfg = self.default if cfg is None else cfg
         paths = []
         for split in self.splits:
             path = (root / f"{split}.json") if root else self.path(split)
@@ -52,9 +57,10 @@ class EpisodeLists:
             paths.append(path)
         return paths
 
-    def load(self, split: str, cfg) -> list:
+    def load(self, split: str, cfg=None) -> list:
         """A split's episodes: the versioned list for a fixed split under the config it was made
         with, otherwise a deterministic generation (also a fixed split under another config)."""
+        cfg = self.default if cfg is None else cfg
         if split in self.splits:
             path = self.path(split)
             if path.exists():
@@ -67,4 +73,15 @@ class EpisodeLists:
         return self.generate(split, cfg)
 
 
-__all__ = ["EpisodeLists"]
+def per_scene(scene_ids: Sequence[str], splits_cfg, sample: Callable[[str, Any, int], Any]) -> list:
+    """``splits_cfg.episodes_per_scene`` episodes of each scene, ``sample(scene_id, rng, k)`` with
+    one generator per scene seeded by ``splits_cfg.episode_seed`` and the scene id (so a scene's
+    episodes do not depend on the others)."""
+    episodes = []
+    for scene_id in scene_ids:
+        rng = np.random.default_rng([splits_cfg.episode_seed, *scene_id.encode()])
+        episodes.extend(sample(scene_id, rng, k) for k in range(splits_cfg.episodes_per_scene))
+    return episodes
+
+
+__all__ = ["EpisodeLists", "per_scene"]

@@ -10,13 +10,12 @@ shipped files equal a fresh generation.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from typing_extensions import TypedDict
 
 from ask4help.config import ObjectNavConfig
-from ask4help.envs.episode_lists import EpisodeLists
+from ask4help.envs.episode_lists import EpisodeLists, per_scene
 from ask4help.envs.objectnav.categories import CATEGORIES
 from ask4help.envs.objectnav.pose_tables import pose_tables
 from ask4help.envs.objectnav.scenes import load_scene, split_scene_ids
@@ -67,28 +66,11 @@ def sample_episode(scene_id: str, rng: np.random.Generator, cfg: ObjectNavConfig
 
 def generate_episodes(split: str, cfg: ObjectNavConfig = ObjectNavConfig()) -> list[Episode]:
     """The deterministic episode list of a split (``episodes_per_scene`` per scene)."""
-    episodes = []
-    for scene_id in split_scene_ids(split, cfg.splits):
-        rng = np.random.default_rng([cfg.splits.episode_seed, *scene_id.encode()])
-        for k in range(cfg.splits.episodes_per_scene):
-            episodes.append(sample_episode(scene_id, rng, cfg, episode_id=f"{scene_id}/{k}"))
-    return episodes
+    return per_scene(split_scene_ids(split, cfg.splits), cfg.splits,
+                     lambda scene_id, rng, k: sample_episode(scene_id, rng, cfg, episode_id=f"{scene_id}/{k}"))
 
 
-LISTS = EpisodeLists("objectnav", FIXED_SPLITS, generate_episodes, EpisodeFile, one_per_line=False)
-
-
-def episode_file(split: str, cfg: ObjectNavConfig = ObjectNavConfig()) -> str:
-    """The text of a split's versioned list (what :func:`write_fixed_lists` writes)."""
-    return LISTS.text(split, cfg)
-
-
-def write_fixed_lists(cfg: ObjectNavConfig = ObjectNavConfig(), root: Path | None = None) -> list[Path]:
-    return LISTS.write(cfg, root)
-
-
-def load_episodes(split: str, cfg: ObjectNavConfig = ObjectNavConfig()) -> list[Episode]:
-    """Episodes of a split: the versioned list for val/test under the default config, otherwise a
-    deterministic generation (also for val/test under a non-default config)."""
-    return LISTS.load(split, cfg)
+LISTS = EpisodeLists("objectnav", FIXED_SPLITS, generate_episodes, EpisodeFile, ObjectNavConfig(), one_per_line=False)
+# a split's versioned list as text, every fixed list rewritten, a split's episodes (see EpisodeLists)
+episode_file, write_fixed_lists, load_episodes = LISTS.text, LISTS.write, LISTS.load
 

@@ -10,13 +10,12 @@ from every success pose of the target.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from typing_extensions import TypedDict
 
 from ask4help.config import ObjectNav3DConfig
-from ask4help.envs.episode_lists import EpisodeLists
+from ask4help.envs.episode_lists import EpisodeLists, per_scene
 from ask4help.envs.objectnav3d.categories import CATEGORIES
 from ask4help.envs.objectnav3d.scenes import load_house, scene_graph, split_scene_ids
 
@@ -66,30 +65,13 @@ def sample_episode(scene_id: str, rng: np.random.Generator, cfg: ObjectNav3DConf
 
 def generate_episodes(split: str, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> list[Episode]:
     """The deterministic episode list of a split (``episodes_per_scene`` per scene)."""
-    episodes = []
-    for scene_id in split_scene_ids(split, cfg.splits):
-        rng = np.random.default_rng([cfg.splits.episode_seed, *scene_id.encode()])
-        for k in range(cfg.splits.episodes_per_scene):
-            episodes.append(sample_episode(scene_id, rng, cfg, episode_id=f"{scene_id}/{k}"))
-    return episodes
+    return per_scene(split_scene_ids(split, cfg.splits), cfg.splits,
+                     lambda scene_id, rng, k: sample_episode(scene_id, rng, cfg, episode_id=f"{scene_id}/{k}"))
 
 
-LISTS = EpisodeLists("objectnav3d", FIXED_SPLITS, generate_episodes, EpisodeFile)
-
-
-def episode_file(split: str, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> str:
-    """The text of a split's versioned list (what :func:`write_fixed_lists` writes)."""
-    return LISTS.text(split, cfg)
-
-
-def write_fixed_lists(cfg: ObjectNav3DConfig = ObjectNav3DConfig(), root: Path | None = None) -> list[Path]:
-    return LISTS.write(cfg, root)
-
-
-def load_episodes(split: str, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> list[Episode]:
-    """Episodes of a split: the versioned list for val/test under the default config, otherwise a
-    deterministic generation (also for val/test under a non-default config)."""
-    return LISTS.load(split, cfg)
+LISTS = EpisodeLists("objectnav3d", FIXED_SPLITS, generate_episodes, EpisodeFile, ObjectNav3DConfig())
+# a split's versioned list as text, every fixed list rewritten, a split's episodes (see EpisodeLists)
+episode_file, write_fixed_lists, load_episodes = LISTS.text, LISTS.write, LISTS.load
 
 
 __all__ = ["Episode", "FIXED_SPLITS", "as_episode", "episode_file", "generate_episodes", "load_episodes",

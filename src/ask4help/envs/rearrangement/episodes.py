@@ -20,13 +20,12 @@ fresh generation.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from typing_extensions import TypedDict
 
 from ask4help.config import RearrangementConfig
-from ask4help.envs.episode_lists import EpisodeLists
+from ask4help.envs.episode_lists import EpisodeLists, per_scene
 from ask4help.envs.rearrangement.scenes import RoomScene, connected, load_scene, split_scene_ids
 
 FIXED_SPLITS = ("val", "test")
@@ -153,28 +152,11 @@ def sample_episode(scene_id: str, rng: np.random.Generator, cfg: RearrangementCo
 
 def generate_episodes(split: str, cfg: RearrangementConfig = RearrangementConfig()) -> list[Episode]:
     """The deterministic episode list of a split (``episodes_per_scene`` per scene)."""
-    episodes = []
-    for scene_id in split_scene_ids(split, cfg.splits):
-        rng = np.random.default_rng([cfg.splits.episode_seed, *scene_id.encode()])
-        for k in range(cfg.splits.episodes_per_scene):
-            episodes.append(sample_episode(scene_id, rng, cfg, index=k, episode_id=f"{scene_id}/{k}"))
-    return episodes
+    return per_scene(split_scene_ids(split, cfg.splits), cfg.splits,
+                     lambda scene_id, rng, k: sample_episode(scene_id, rng, cfg, index=k, episode_id=f"{scene_id}/{k}"))
 
 
-LISTS = EpisodeLists("rearrangement", FIXED_SPLITS, generate_episodes, EpisodeFile)
-
-
-def episode_file(split: str, cfg: RearrangementConfig = RearrangementConfig()) -> str:
-    """The text of a split's versioned list (what :func:`write_fixed_lists` writes)."""
-    return LISTS.text(split, cfg)
-
-
-def write_fixed_lists(cfg: RearrangementConfig = RearrangementConfig(), root: Path | None = None) -> list[Path]:
-    return LISTS.write(cfg, root)
-
-
-def load_episodes(split: str, cfg: RearrangementConfig = RearrangementConfig()) -> list[Episode]:
-    """Episodes of a split: the versioned list for val/test under the default config, otherwise a
-    deterministic generation (also for val/test under a non-default config)."""
-    return LISTS.load(split, cfg)
+LISTS = EpisodeLists("rearrangement", FIXED_SPLITS, generate_episodes, EpisodeFile, RearrangementConfig())
+# a split's versioned list as text, every fixed list rewritten, a split's episodes (see EpisodeLists)
+episode_file, write_fixed_lists, load_episodes = LISTS.text, LISTS.write, LISTS.load
 
