@@ -12,7 +12,8 @@ from rich.table import Table
 
 from ask4help.cli.app import app
 from ask4help.cli.common import AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, path_arg
-from ask4help.help.loading import default_policy_path, load_agent_or_default, load_policy_or_default
+from ask4help.help.loading import (default_policy_path, load_agent_or_default, load_policy_or_default,
+                                   load_predictor)
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.deploy import config_for_target
 from ask4help.evaluation.helpers import HELPERS, make_expert, make_helper
@@ -96,10 +97,7 @@ def evaluate(
     task = task_obj.name
     setup, net, predictor = HelpSetup(task=task), None, None
     if helper == "ask4help":
-        if success_predictor is not None:
-            from ask4help.help.success_predictor import load_success_predictor
-
-            predictor = load_success_predictor(success_predictor, task, frozen.belief_size)
+        predictor = load_predictor(task_obj, success_predictor, frozen)
         net, setup, _ = load_policy_or_default(task_obj, policy, frozen, predictor)
         given = [f for f, v in (("--reward-config", reward_config), ("--max-help", max_help),
                                 ("--target-success", target_success)) if v is not None]

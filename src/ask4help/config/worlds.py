@@ -24,7 +24,7 @@ class SceneConfig:
 
 
 @dataclass(frozen=True)
-class SplitConfig:
+class SceneSplits:
     """Scene splits, mirroring RoboTHOR: 60 train (45 train-agent + 15 train-ask), 15 val, 15 test,
     and 20 calib scenes that only calibration sees."""
 
@@ -32,10 +32,17 @@ class SplitConfig:
     ask_fraction: Fraction = 0.25  # the last 25% of train scenes are train-ask
     n_val: PosInt = 15
     n_test: PosInt = 15
-    # unseen scenes for calibrate only (envs/splits.py): 20 x 20 = 400 calibration episodes
+    # unseen scenes for calibrate only (envs/splits.py): 20 x 20 = 400 calibration episodes (ObjectNav's
+    # fixed list; rearrangement's calibrate draws its episodes there by seed)
     n_calib: PosInt = 20
     episodes_per_scene: PosInt = 20  # for the fixed val/test lists: 15 x 20 = 300 episodes each
     episode_seed: Seed = 7
+
+
+@dataclass(frozen=True)
+class SplitConfig(SceneSplits):
+    """The ObjectNav worlds' splits (2D and 3D)."""
+
     min_start_distance: NonNegInt = 4  # start poses at least this many actions from any success pose
 
 
@@ -130,16 +137,9 @@ class RoomConfig:
 
 
 @dataclass(frozen=True)
-class RearrangementSplitConfig:
-    """Scene splits, like ObjectNav's: 60 train (45 train-agent + 15 train-ask), 15 val, 15 test, 20 calib."""
+class RearrangementSplitConfig(SceneSplits):
+    """The rearrangement rooms' splits: ObjectNav's counts, its own episode seed."""
 
-    n_train: PosInt = 60
-    ask_fraction: Fraction = 0.25  # the last 25% of train scenes are train-ask
-    n_val: PosInt = 15
-    n_test: PosInt = 15
-    # unseen rooms for calibrate only (envs/splits.py); calibrate draws its episodes there by seed
-    n_calib: PosInt = 20
-    episodes_per_scene: PosInt = 20  # for the fixed val/test lists: 15 x 20 = 300 episodes each
     episode_seed: Seed = 11
 
 

@@ -52,4 +52,16 @@ def all_scene_ids(splits: SplitCounts) -> list[str]:
     return [s for split in ("train", "calib", "val", "test") for s in split_scene_ids(split, splits)]
 
 
-__all__ = ["SPLITS", "SPLIT_CODE", "SplitCounts", "all_scene_ids", "split_scene_ids"]
+def parse_scene_id(scene_id: str, splits: SplitCounts) -> tuple[str, int]:
+    """``(split, index)`` of a scene id such as ``"val-3"``; a one-line error naming the valid ids
+    otherwise."""
+    from ask4help.errors import UnknownChoiceError
+
+    split, _, idx = str(scene_id).rpartition("-")
+    valid = all_scene_ids(splits)
+    if split not in SPLIT_CODE or not idx.isdigit() or scene_id not in valid:
+        raise UnknownChoiceError("scene id", scene_id, valid)
+    return split, int(idx)
+
+
+__all__ = ["SPLITS", "SPLIT_CODE", "SplitCounts", "all_scene_ids", "parse_scene_id", "split_scene_ids"]

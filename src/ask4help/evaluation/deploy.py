@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ask4help.errors import Ask4HelpError
 from ask4help.help.problem import HelpProblem
-from ask4help.help.loading import default_policy_path, load_agent_or_default, load_policy_or_default
+from ask4help.help.loading import (default_policy_path, load_deployment)
 from ask4help.shipped import record_path
 from ask4help.tasks import Task
 
@@ -40,14 +40,8 @@ def load_ask4help(task: Task, agent: Path | None, policy: Path | None, success_p
     """The frozen agent and the Ask4Help policy at one reward configuration (``--reward-config``, or
     the calibrated one for ``--max-help`` / ``--target-success``), as ``ask4help evaluate --helper
     ask4help`` loads them."""
-    frozen, agent_path = load_agent_or_default(task, agent)
-    predictor = None
-    if success_predictor is not None:
-        from ask4help.help.success_predictor import load_success_predictor
-
-        predictor = load_success_predictor(success_predictor, task.name, frozen.belief_size)
-    net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
-    problem = HelpProblem(task, setup, frozen, success_predictor=predictor)
+    problem, net, agent_path = load_deployment(task, agent, policy, success_predictor)
+    frozen, setup, predictor = problem.agent, problem.setup, problem.success_predictor
     n = len(setup.rewards.fail_costs)
     given = [f for f, v in (("--reward-config", reward_config), ("--max-help", max_help),
                             ("--target-success", target_success)) if v is not None]

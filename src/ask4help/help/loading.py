@@ -83,3 +83,22 @@ def load_policy_or_default(task, path: Path | None, agent: FrozenAgent, success_
             raise Ask4HelpError(f"no shipped Ask4Help policy for task {task.name!r}; pass --policy PATH "
                                 "(see ask4help train)")
     return load_help_policy(path, task, agent, success_predictor)
+
+
+def load_predictor(task: Task, path: Path | None, agent: FrozenAgent):
+    """The frozen success predictor in ``path`` made for ``task``'s ``agent`` (None when no path)."""
+    if path is None:
+        return None
+    from ask4help.help.success_predictor import load_success_predictor
+
+    return load_success_predictor(path, task.name, agent.belief_size)
+
+
+def load_deployment(task: Task, agent: Path | None, policy: Path | None, success_predictor: Path | None):
+    """``(problem, policy, agent path as recorded)``: the frozen agent (``task``'s shipped one when
+    None), the success predictor where given, and the Ask4Help policy (the shipped one when None)
+    checked against both, resolved once into a :class:`HelpProblem`."""
+    frozen, agent_path = load_agent_or_default(task, agent)
+    predictor = load_predictor(task, success_predictor, frozen)
+    net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
+    return HelpProblem(task, setup, frozen, success_predictor=predictor), net, agent_path

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from minigrid.core.world_object import Ball, Box, Key, WorldObj
 
-from ask4help.errors import UnknownChoiceError
+from ask4help.envs.categories import index_in
 
 OBJECT_TYPES = ("ball", "key", "box")
 COLOURS = ("red", "green", "blue", "purple")
@@ -15,14 +15,8 @@ _CLASSES = {"ball": Ball, "key": Key, "box": Box}
 
 
 def category_index(name_or_index: str | int) -> int:
-    """Index of a category given its name ("red ball") or index; raises a clear error otherwise."""
-    if isinstance(name_or_index, int) or (isinstance(name_or_index, str) and name_or_index.isdigit()):
-        i = int(name_or_index)
-        if 0 <= i < NUM_CATEGORIES:
-            return i
-    elif name_or_index in CATEGORIES:
-        return CATEGORIES.index(name_or_index)
-    raise UnknownChoiceError("category", name_or_index, CATEGORIES)
+    """Index of a category given its name ("red ball") or index; a clear error otherwise."""
+    return index_in(CATEGORIES, name_or_index)
 
 
 def make_object(category: int) -> WorldObj:

@@ -22,11 +22,10 @@ from minigrid.core.world_object import Wall
 
 from ask4help.config import SceneConfig, SplitConfig
 from ask4help.envs.objectnav.categories import NUM_CATEGORIES, make_object
+from ask4help.envs.splits import parse_scene_id as parse_ids
 from ask4help.envs.splits import SPLIT_CODE as _SPLIT_CODE
 from ask4help.envs.splits import SPLITS  # noqa: F401  (the task modules read it here)
-from ask4help.envs.splits import all_scene_ids
 from ask4help.envs.splits import split_scene_ids as scene_ids_of
-from ask4help.errors import UnknownChoiceError
 
 
 FURNITURE_COLOUR = "yellow"
@@ -49,11 +48,7 @@ def split_scene_ids(split: str, splits: SplitConfig = SplitConfig()) -> list[str
 
 
 def parse_scene_id(scene_id: str, splits: SplitConfig = SplitConfig()) -> tuple[str, int]:
-    split, _, idx = scene_id.rpartition("-")
-    valid = all_scene_ids(splits)
-    if split not in _SPLIT_CODE or not idx.isdigit() or scene_id not in valid:
-        raise UnknownChoiceError("scene id", scene_id, valid)
-    return split, int(idx)
+    return parse_ids(scene_id, splits)
 
 
 @lru_cache(maxsize=512)

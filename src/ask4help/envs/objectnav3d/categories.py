@@ -4,7 +4,7 @@ furniture meshes that stand in the rooms as obstacles."""
 from __future__ import annotations
 
 from ask4help.envs.objectnav3d.gl import entity
-from ask4help.errors import UnknownChoiceError
+from ask4help.envs.categories import index_in
 
 SHAPES = ("ball", "key", "box")
 COLOURS = ("red", "green", "blue", "purple")
@@ -21,13 +21,7 @@ FURNITURE = (("office_desk", 0.8), ("office_chair", 0.9), ("barrel", 0.9), ("con
 
 def category_index(name_or_index: str | int) -> int:
     """Index of a category given its name ("red ball") or index; a clear error otherwise."""
-    if isinstance(name_or_index, int) or (isinstance(name_or_index, str) and name_or_index.isdigit()):
-        i = int(name_or_index)
-        if 0 <= i < NUM_CATEGORIES:
-            return i
-    elif name_or_index in CATEGORIES:
-        return CATEGORIES.index(name_or_index)
-    raise UnknownChoiceError("category", name_or_index, CATEGORIES)
+    return index_in(CATEGORIES, name_or_index)
 
 
 class StaticBox(entity.Box):

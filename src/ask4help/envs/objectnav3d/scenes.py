@@ -17,7 +17,6 @@ a probe world (one per process and body config).
 
 from __future__ import annotations
 
-from collections import deque
 from functools import lru_cache
 
 import numpy as np
@@ -25,10 +24,10 @@ import numpy as np
 from ask4help.config import Nav3DConfig, ObjectNav3DConfig, SplitConfig
 from ask4help.envs.objectnav3d.categories import FURNITURE, NUM_CATEGORIES, make_furniture, make_target
 from ask4help.envs.objectnav3d.houses import House, generate_layout
+from ask4help.envs.grids import connected
+from ask4help.envs.splits import parse_scene_id as parse_ids
 from ask4help.envs.splits import SPLIT_CODE
-from ask4help.envs.splits import all_scene_ids
 from ask4help.envs.splits import split_scene_ids as scene_ids_of
-from ask4help.errors import UnknownChoiceError
 
 _PROBES: dict = {}
 
@@ -49,31 +48,7 @@ def split_scene_ids(split: str, splits: SplitConfig) -> list[str]:
 
 
 def parse_scene_id(scene_id: str, splits: SplitConfig) -> tuple[str, int]:
-    split, _, idx = str(scene_id).rpartition("-")
-    valid = all_scene_ids(splits)
-    if split not in SPLIT_CODE or not idx.isdigit() or scene_id not in valid:
-        raise UnknownChoiceError("scene id", scene_id, valid)
-    return split, int(idx)
-
-
-def connected(free: np.ndarray) -> bool:
-    """Whether the True cells of ``free`` form one 4-connected region (and there is one)."""
-    cells = np.argwhere(free)
-    if len(cells) == 0:
-        return False
-    seen = np.zeros_like(free, dtype=bool)
-    start = tuple(cells[0])
-    seen[start] = True
-    queue, n = deque([start]), 1
-    w, d = free.shape
-    while queue:
-        x, z = queue.popleft()
-        for nx, nz in ((x + 1, z), (x - 1, z), (x, z + 1), (x, z - 1)):
-            if 0 <= nx < w and 0 <= nz < d and free[nx, nz] and not seen[nx, nz]:
-                seen[nx, nz] = True
-                n += 1
-                queue.append((nx, nz))
-    return n == len(cells)
+    return parse_ids(scene_id, splits)
 
 
 def _blocked_by(world, ent, pos: np.ndarray) -> np.ndarray:
@@ -177,4 +152,4 @@ def scene_graph(scene_id: str, cfg: ObjectNav3DConfig = ObjectNav3DConfig()):
     return pose_graph_of(probe_world(cfg.nav, cfg.house), house, cfg)
 
 
-__all__ = ["connected", "load_house", "parse_scene_id", "probe_world", "scene_graph", "split_scene_ids"]
+__all__ = ["load_house", "parse_scene_id", "probe_world", "scene_graph", "split_scene_ids"]

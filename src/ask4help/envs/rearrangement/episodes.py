@@ -26,7 +26,8 @@ from typing_extensions import TypedDict
 
 from ask4help.config import RearrangementConfig
 from ask4help.envs.episode_lists import EpisodeLists, per_scene
-from ask4help.envs.rearrangement.scenes import RoomScene, connected, load_scene, split_scene_ids
+from ask4help.envs.grids import connected
+from ask4help.envs.rearrangement.scenes import RoomScene, load_scene, split_scene_ids
 
 FIXED_SPLITS = ("val", "test")
 Cell = tuple[int, int]

@@ -37,7 +37,7 @@ import numpy as np
 from ask4help.envs.rearrangement import rules
 from ask4help.envs.rearrangement.env import (DONE, DROP, EMPTY, MOVE_AHEAD, OPEN_CLOSE, PICKUP, ROTATE_LEFT,
                                              ROTATE_RIGHT)
-from ask4help.envs.rearrangement.scenes import connected
+from ask4help.envs.grids import connected
 from ask4help.experts.base import Expert
 
 MAX_PRIORITY = 3

@@ -18,18 +18,17 @@ The ``train`` scenes divide into ``train-agent`` (first 75%) and ``train-ask`` (
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 from ask4help.config import RearrangementSplitConfig, RoomConfig
+from ask4help.envs.grids import connected
+from ask4help.envs.splits import parse_scene_id as parse_ids
 from ask4help.envs.splits import SPLIT_CODE as _SPLIT_CODE
 from ask4help.envs.splits import SPLITS  # noqa: F401  (the task modules read it here)
-from ask4help.envs.splits import all_scene_ids
 from ask4help.envs.splits import split_scene_ids as scene_ids_of
-from ask4help.errors import UnknownChoiceError
 
 
 FURNITURE_COLOUR = "yellow"
@@ -58,31 +57,7 @@ def split_scene_ids(split: str, splits: RearrangementSplitConfig = Rearrangement
 
 
 def parse_scene_id(scene_id: str, splits: RearrangementSplitConfig = RearrangementSplitConfig()) -> tuple[str, int]:
-    split, _, idx = str(scene_id).rpartition("-")
-    valid = all_scene_ids(splits)
-    if split not in _SPLIT_CODE or not idx.isdigit() or scene_id not in valid:
-        raise UnknownChoiceError("scene id", scene_id, valid)
-    return split, int(idx)
-
-
-def connected(free: np.ndarray) -> bool:
-    """Whether the True cells of ``free`` form one 4-connected region (and there is one)."""
-    cells = np.argwhere(free)
-    if len(cells) == 0:
-        return False
-    seen = np.zeros_like(free, dtype=bool)
-    start = tuple(cells[0])
-    seen[start] = True
-    queue = deque([start])
-    n = 1
-    while queue:
-        x, y = queue.popleft()
-        for nx, ny in ((x + 1, y), (x - 1, y), (x, y + 1), (x, y - 1)):
-            if free[nx, ny] and not seen[nx, ny]:
-                seen[nx, ny] = True
-                n += 1
-                queue.append((nx, ny))
-    return n == len(cells)
+    return parse_ids(scene_id, splits)
 
 
 @lru_cache(maxsize=512)
