@@ -27,4 +27,27 @@ def connected(free: np.ndarray) -> bool:
     return n == len(cells)
 
 
-__all__ = ["connected"]
+UNREACHABLE = np.iinfo(np.int32).max // 2  # the distance of a pose from which no goal is reachable
+END = 3  # the End action of the pose-lattice worlds (after MoveAhead, RotateLeft, RotateRight)
+
+
+def lattice_distance(goal: np.ndarray, next_pose: np.ndarray) -> np.ndarray:
+    """(P,) the fewest actions (End excluded) from every pose to a ``goal`` pose, where action a
+    from pose p leads to ``next_pose[p, a]``: Bellman sweeps, which converge in (graph diameter)
+    iterations; ``UNREACHABLE`` where no goal can be reached."""
+    dist = np.where(goal, 0, UNREACHABLE).astype(np.int64)
+    while True:
+        new = np.minimum(dist, dist[next_pose].min(axis=1) + 1)
+        if np.array_equal(new, dist):
+            return dist
+        dist = new
+
+
+def first_actions(dist: np.ndarray, next_pose: np.ndarray) -> np.ndarray:
+    """(P,) the first action of a shortest path from every pose (``dist`` from
+    :func:`lattice_distance`): End at a goal pose, ties broken by the lowest action index (argmin
+    takes the first minimum)."""
+    return np.where(dist == 0, END, np.argmin(dist[next_pose], axis=1)).astype(np.int64)
+
+
+__all__ = ["END", "UNREACHABLE", "connected", "first_actions", "lattice_distance"]

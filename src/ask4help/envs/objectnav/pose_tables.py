@@ -23,10 +23,10 @@ from minigrid.minigrid_env import MiniGridEnv
 from ask4help.config import SceneConfig, SplitConfig
 from ask4help.envs.objectnav.categories import category_of
 from ask4help.envs.objectnav.scenes import Scene, load_scene
+from ask4help.envs.grids import first_actions, lattice_distance
 
 # MiniGrid headings: 0 = +x (east), 1 = +y (south), 2 = -x (west), 3 = -y (north)
 DIR_VEC = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)])
-UNREACHABLE = np.iinfo(np.int32).max // 2
 
 MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, END = 0, 1, 2, 3
 ACTION_NAMES = ("MoveAhead", "RotateLeft", "RotateRight", "End")
@@ -80,24 +80,14 @@ class PoseTables:
         """(P,) shortest number of actions (End excluded) to a success pose for ``category``."""
         if category not in self._distance:
             success = self.is_success(np.arange(len(self.visible_categories)), category)
-            dist = np.where(success, 0, UNREACHABLE).astype(np.int64)
-            while True:  # Bellman sweeps; converges in (graph diameter) iterations
-                best_next = dist[self.next_pose].min(axis=1) + 1
-                new = np.minimum(dist, best_next)
-                if np.array_equal(new, dist):
-                    break
-                dist = new
-            self._distance[category] = dist
+            self._distance[category] = lattice_distance(success, self.next_pose)
         return self._distance[category]
 
     def expert_actions(self, category: int) -> np.ndarray:
         """(P,) the shortest-path action from every pose: End at success poses, ties broken in
         the fixed order MoveAhead < RotateLeft < RotateRight."""
         if category not in self._expert:
-            dist = self.distance(category)
-            nxt = dist[self.next_pose]  # (P, 3)
-            action = np.argmin(nxt, axis=1)  # argmin takes the first minimum: deterministic ties
-            self._expert[category] = np.where(dist == 0, END, action).astype(np.int64)
+            self._expert[category] = first_actions(self.distance(category), self.next_pose)
         return self._expert[category]
 
 

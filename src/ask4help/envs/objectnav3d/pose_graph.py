@@ -25,10 +25,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ask4help.config import Nav3DConfig
+from ask4help.envs.grids import UNREACHABLE, first_actions, lattice_distance
 
 MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, END = 0, 1, 2, 3
 ACTION_NAMES = ("MoveAhead", "RotateLeft", "RotateRight", "End")
-UNREACHABLE = np.iinfo(np.int32).max // 2
 _STEPS = np.array([(1, 0), (0, -1), (-1, 0), (0, 1)])  # (di, dj) of headings 0..3 (world.HEADING_STEPS)
 
 
@@ -112,13 +112,7 @@ class PoseGraph:
         category = int(category)
         if category not in self._distance:
             goal = self.success.get(category, np.zeros(self.num_poses, dtype=bool))
-            dist = np.where(goal, 0, UNREACHABLE).astype(np.int64)
-            while True:  # Bellman sweeps; converge in (graph diameter) iterations
-                new = np.minimum(dist, dist[self.next_pose].min(axis=1) + 1)
-                if np.array_equal(new, dist):
-                    break
-                dist = new
-            self._distance[category] = dist
+            self._distance[category] = lattice_distance(goal, self.next_pose)
         return self._distance[category]
 
     def expert_actions(self, category: int) -> np.ndarray:
@@ -126,9 +120,7 @@ class PoseGraph:
         broken MoveAhead < RotateLeft < RotateRight."""
         category = int(category)
         if category not in self._expert:
-            dist = self.distance(category)
-            action = np.argmin(dist[self.next_pose], axis=1)  # the first minimum: deterministic ties
-            self._expert[category] = np.where(dist == 0, END, action).astype(np.int64)
+            self._expert[category] = first_actions(self.distance(category), self.next_pose)
         return self._expert[category]
 
     def geodesic(self, category: int) -> np.ndarray:
