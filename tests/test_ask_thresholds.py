@@ -15,8 +15,8 @@ import torch
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
-from ask4help.evaluation.calibration import (calibrate, calibration_episodes, check_extendable, frontier_points,
-                                             load_calibration, select_config, select_for_success)
+from ask4help.evaluation.calibration import calibrate, calibration_episodes, check_extendable, frontier_points, load_calibration
+from ask4help.evaluation.selection import select_config, select_for_success
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.metrics import aggregate
 from ask4help.evaluation.operating_points import DEFAULT_THRESHOLDS, describe, parse_point, point_label, sort_key

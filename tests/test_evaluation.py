@@ -14,7 +14,7 @@ from ask4help.config import AskRewardConfig, HelpLoopConfig
 from ask4help.tasks import get_task
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
-from ask4help.evaluation.calibration import select_config
+from ask4help.evaluation.selection import select_config
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluate_helper, run_helper
 from ask4help.evaluation.report import COLUMNS, write_report, write_results
@@ -92,7 +92,7 @@ def test_corrupted_expert_noise_rate():
 
 def test_target_success_takes_the_least_help_whose_lower_bound_clears_the_target():
     from ask4help.evaluation.bounds import success_lower_bound
-    from ask4help.evaluation.calibration import select_for_success
+    from ask4help.evaluation.selection import select_for_success
 
     n = 400  # successes per configuration; more help, more success (as calibrated)
     rows = [(0, 0.01, 300), (1, 0.04, 368), (2, 0.06, 372), (3, 0.09, 386), (4, 0.15, 395), (5, 0.30, 400)]

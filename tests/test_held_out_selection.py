@@ -11,8 +11,7 @@ import pytest
 
 from ask4help.errors import Ask4HelpError
 from toy_envs import problem
-from ask4help.evaluation.calibration import (held_out_halves, resolve_selection, select_config,
-                                             select_for_success)
+from ask4help.evaluation.selection import held_out_halves, resolve_selection, select_config, select_for_success
 from ask4help.evaluation.coverage import target_misses
 from ask4help.evaluation.operating_points import parse_point
 

@@ -143,7 +143,8 @@ def test_shipped_3d_policy_is_calibrated_and_rescues_the_agent(run_cli):
     0-4 at 8.7-12.8% expert proportion (the agent alone about 36%); the bar, 70%, is far inside them
     and far above the agent."""
     from ask4help.evaluation.bounds import success_lower_bound
-    from ask4help.evaluation.calibration import load_calibration, select_for_success
+    from ask4help.evaluation.calibration import load_calibration
+    from ask4help.evaluation.selection import select_for_success
     from ask4help.shipped import shipped_checkpoint
 
     cal = load_calibration(shipped_checkpoint("ask4help_objectnav3d.safetensors"), 30)

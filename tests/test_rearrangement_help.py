@@ -54,7 +54,7 @@ def test_the_shipped_policy_is_calibrated_for_deployment_by_target():
     """The shipped calibration holds the counts the bounds need (400 episodes of the unseen calib
     houses), and a 0.9 target picks a configuration whose calibrated success clears it."""
     from ask4help.evaluation.bounds import success_lower_bound
-    from ask4help.evaluation.calibration import select_for_success
+    from ask4help.evaluation.selection import select_for_success
 
     cal = load_calibration(shipped_checkpoint("ask4help_rearrangement.safetensors"), 30)
     assert cal["split"] == "calib" and cal["episodes"] == 400

@@ -83,7 +83,7 @@ def evaluate(
     if helper not in HELPERS:
         raise UnknownChoiceError("helper", helper, HELPERS)
     evaluation_engine(task_obj, engine, None if expert == "shortest-path" else expert, split)  # before any work
-    from ask4help.evaluation.calibration import resolve_selection
+    from ask4help.evaluation.selection import resolve_selection
 
     resolve_selection(selection, pick_thresholds)  # an unknown --selection fails before any work
     if selection != "auto" and max_help is None and target_success is None:

@@ -168,7 +168,7 @@ def sweep(
         raise UnknownChoiceError("--grid", grid, grids)
     if agent_noise not in AGENT_NOISE:
         raise UnknownChoiceError("--agent-noise", agent_noise, AGENT_NOISE)
-    from ask4help.evaluation.calibration import resolve_selection
+    from ask4help.evaluation.selection import resolve_selection
     from ask4help.evaluation.evaluate import evaluation_engine
 
     resolve_selection(selection, pick_thresholds)

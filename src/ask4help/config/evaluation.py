@@ -46,7 +46,7 @@ class SweepConfig:
     # whether the deployment rows (--max-help / --target-success) may pick thresholded points too
     # (evaluate --pick-thresholds); off: configurations only, which transferred to val more reliably
     deploy_thresholds: bool = False
-    # how they pick (evaluation/calibration.py SELECTIONS): "auto" is "held-out" with deploy_thresholds
+    # how they pick (evaluation/selection.py SELECTIONS): "auto" is "held-out" with deploy_thresholds
     # (the halves of the calibration: one orders, one tests), else "bound" (one bound per candidate)
     deploy_selection: Literal["auto", "bound", "held-out"] = "auto"
     # other splits on which the deployment rows (--max-help / --target-success, chosen on the calibration)

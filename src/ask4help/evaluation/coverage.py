@@ -44,7 +44,8 @@ def target_misses(calibration: Mapping, target: float, confidence: float = 0.9,
     (success by operating-point label, :mod:`ask4help.evaluation.operating_points`); ``thresholds``:
     the selection picks among every calibrated point, as ``select_for_success(thresholds=True)``;
     ``selection``: ``bound`` or ``held-out``, as ``select_for_success`` (``auto``: held-out with ``thresholds``)."""
-    from ask4help.evaluation.calibration import fixed_sequence, frontier_order, resolve_selection, row_label
+    from ask4help.evaluation.selection import fixed_sequence, frontier_order, resolve_selection
+    from ask4help.evaluation.operating_points import row_label
     from ask4help.evaluation.operating_points import sort_key
 
     if not has_outcomes(calibration):

@@ -20,8 +20,9 @@ def config_for_target(problem: HelpProblem, policy, policy_path, max_help: float
     policy has no calibration file): ``(reward_config, ask_threshold or None)``;
     ``thresholds``: among every calibrated operating point, else (the default) among the
     configurations with sampled decisions (ask_threshold None); ``selection``: how
-    (:data:`ask4help.evaluation.calibration.SELECTIONS`)."""
-    from ask4help.evaluation.calibration import calibrate, load_calibration, select_config, select_for_success
+    (:data:`ask4help.evaluation.selection.SELECTIONS`)."""
+    from ask4help.evaluation.calibration import calibrate, load_calibration
+    from ask4help.evaluation.selection import select_config, select_for_success
 
     calibration = load_calibration(policy_path or default_policy_path(problem.task), len(problem.setup.rewards.fail_costs))
     if calibration is None:

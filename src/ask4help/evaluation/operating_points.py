@@ -72,4 +72,9 @@ def sort_key(label: Label) -> tuple[int, float]:
 # logit margin b = -4..4 (0.98 .. 0.018), so every configuration's dial is traced evenly in its logits
 DEFAULT_THRESHOLDS = (0.982, 0.953, 0.881, 0.731, 0.5, 0.269, 0.119, 0.047, 0.018)
 
-__all__ = ["DEFAULT_THRESHOLDS", "Label", "check_threshold", "describe", "parse_point", "point_label", "sort_key"]
+def row_label(row: dict):
+    """The operating point a calibration row measured (``i`` or ``"i@t"``)."""
+    return point_label(row["reward_config"], row.get("ask_threshold"))
+
+
+__all__ = ["row_label", "DEFAULT_THRESHOLDS", "Label", "check_threshold", "describe", "parse_point", "point_label", "sort_key"]

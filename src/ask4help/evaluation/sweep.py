@@ -19,7 +19,7 @@ from functools import partial
 from ask4help.config import AskRewardConfig, HelpSetup, SweepConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
-from ask4help.evaluation.calibration import has_counts
+from ask4help.evaluation.selection import has_counts
 from ask4help.evaluation.evaluate import aggregate_with_burden, run_helper
 from ask4help.evaluation.executor import make_executor
 from ask4help.evaluation.metrics import aggregate_repeats
@@ -161,7 +161,7 @@ def plan_dependent(inputs: SweepInputs, cfg: SweepConfig, out: dict) -> tuple[li
     pts = [Point("budget", "mc", mc_eps, partial(H.ModelConfusion, mc_eps), setup=_budget_setup(inputs, cfg))]
     deploy: list[tuple[str, float, object]] = []  # (flag, target, the operating point's label)
     if inputs.calibration is not None:
-        from ask4help.evaluation.calibration import select_config, select_for_success
+        from ask4help.evaluation.selection import select_config, select_for_success
 
         swept = {p["param"] for p in out["points"] if p["method"] == "ask4help"}
         cal, pick, how = inputs.calibration, cfg.deploy_thresholds, cfg.deploy_selection
