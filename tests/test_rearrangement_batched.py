@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from ask4help.config import RearrangementConfig
-from ask4help.envs.rearrangement import batched
+from ask4help.envs.rearrangement import batched, visibility
 from ask4help.envs.rearrangement.batched import BatchedRearrangement
 from ask4help.envs.rearrangement.env import RearrangementEnv
 from ask4help.envs.rearrangement.episodes import load_episodes
@@ -190,7 +190,7 @@ def test_batched_occlusion_is_minigrids(v):
 
     rng = np.random.default_rng(v)
     see = rng.random((300, v, v)) < 0.6
-    got = batched.process_vis(see)
+    got = visibility.process_vis(see)
     for k in range(len(see)):
         grid = Grid(v, v)
         for i, j in np.argwhere(~see[k]):
