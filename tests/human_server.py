@@ -45,7 +45,10 @@ def make_study(episodes: int = 2, step_delay: float = 0.0):
     from ask4help.human.study import build_study
     from ask4help.tasks import get_task
 
-    return build_study(get_task("objectnav"), "val", None, None, None, REWARD_CONFIG, None, episodes, 0, step_delay)
+    from ask4help.evaluation.deploy import DeploymentRule
+    from ask4help.help.loading import ModelFiles
+
+    return build_study(get_task("objectnav"), "val", ModelFiles(), DeploymentRule(REWARD_CONFIG), episodes, 0, step_delay)
 
 
 class LiveServer:

@@ -140,7 +140,8 @@ def test_serve_starts_with_the_default_rule_and_prints_links_beyond_loopback(tmp
     nothing is served, the app it would serve is kept."""
     import uvicorn
 
-    from ask4help.evaluation.deploy import load_ask4help
+    from ask4help.evaluation.deploy import DeploymentRule, load_ask4help
+    from ask4help.help.loading import ModelFiles
     from ask4help.tasks import get_task
 
     served = {}
@@ -148,7 +149,7 @@ def test_serve_starts_with_the_default_rule_and_prints_links_beyond_loopback(tmp
     code, out, err = run_cli("human", "serve", "--db", str(tmp_path / "t.sqlite"), "--host", "0.0.0.0",
                              "--new-participants", "3", "--episodes", "1")
     assert code == 0, err
-    expected = load_ask4help(get_task("objectnav"), None, None, None, None, None, 0.9, 0.9)["reward_config"]
+    expected = load_ask4help(get_task("objectnav"), ModelFiles(), DeploymentRule(target_success=0.9, confidence=0.9))["reward_config"]
     lines = out.splitlines()
     assert lines[1] == ("deployment rule: --target-success 0.9 at confidence 0.9 (the default: none of "
                         f"--reward-config, --max-help and --target-success was given): reward configuration {expected}")

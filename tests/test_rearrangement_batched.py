@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from ask4help.config import RearrangementConfig
-from ask4help.envs.rearrangement import batched, visibility
+from ask4help.envs.rearrangement import visibility
 from ask4help.envs.rearrangement.batched import BatchedRearrangement
 from ask4help.envs.rearrangement.env import RearrangementEnv
 from ask4help.envs.rearrangement.episodes import load_episodes

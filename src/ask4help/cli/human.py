@@ -66,10 +66,11 @@ def serve(
     except ImportError:
         raise Ask4HelpError("ask4help human serve needs the web stack: pip install 'ask4help[human]' "
                             "(make test / make demo install it from requirements-lock.txt)") from None
+    from ask4help.help.loading import ModelFiles
     from ask4help.human.study import build_study
 
-    study = build_study(resolve_task(task), split, agent, policy, success_predictor, rule.reward_config, rule.max_help,
-                        episodes, seed, step_delay, rule.target_success, rule.confidence)
+    files = ModelFiles(agent, policy, success_predictor)
+    study = build_study(resolve_task(task), split, files, rule, episodes, seed, step_delay)
 
     from ask4help.human.app import create_app
     from ask4help.human.db import TrialDB

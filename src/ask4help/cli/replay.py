@@ -34,7 +34,8 @@ def replay(
     out: Path = typer.Option(..., parser=path_arg, help="Output directory (GIFs, index.html, replays.json)."),
 ) -> None:
     """Write one GIF per episode (egocentric view and map, the expert's steps framed red) and an index.html."""
-    from ask4help.evaluation.deploy import load_ask4help
+    from ask4help.evaluation.deploy import DeploymentRule, load_ask4help
+    from ask4help.help.loading import ModelFiles
     from ask4help.evaluation.episodes import study_episodes
     from ask4help.evaluation.helpers import HELPERS, make_expert, make_helper
     from ask4help.evaluation.replay import write_helper_replays
@@ -52,7 +53,8 @@ def replay(
         raise Ask4HelpError("--reward-config and --max-help are for --helper ask4help")
     check_output_dir(out)
     if helper == "ask4help":
-        loaded = load_ask4help(task_obj, agent, policy, success_predictor, reward_config, max_help)
+        files, rule = ModelFiles(agent, policy, success_predictor), DeploymentRule(reward_config, max_help)
+        loaded = load_ask4help(task_obj, files, rule)
         problem, agent_path, net, config = loaded["problem"], loaded["agent_path"], loaded["policy"], loaded["reward_config"]
     else:
         frozen, agent_path = load_agent_or_default(task_obj, agent, allow_random=helper == "expert")

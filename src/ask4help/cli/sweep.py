@@ -14,7 +14,8 @@ from rich.table import Table
 
 from ask4help.cli.app import app
 from ask4help.cli.common import AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, path_arg
-from ask4help.help.loading import (default_policy_path, load_agent_or_default, load_deployment, load_policy_or_default)
+from ask4help.help.loading import (ModelFiles, default_policy_path, load_agent_or_default, load_deployment,
+                                   load_policy_or_default)
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.outputs import check_output_dir, check_output_file, write_text_atomic
 from ask4help.shipped import record_path
@@ -320,7 +321,7 @@ def calibrate_cmd(
         from ask4help.evaluation.oracle import require_state_io
 
         require_state_io(task_obj, split)  # before the hours of work, not after them
-    problem, net, _ = load_deployment(task_obj, agent, policy, success_predictor)
+    problem, net, _ = load_deployment(task_obj, ModelFiles(agent, policy, success_predictor))
     frozen, setup, predictor = problem.agent, problem.setup, problem.success_predictor
     from ask4help.agents.base import weights_checksum
     from ask4help.evaluation.calibration import calibration_episodes, calibration_oracle, check_extendable, load_calibration

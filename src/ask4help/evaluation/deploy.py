@@ -3,11 +3,11 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+from dataclasses import dataclass
 
 from ask4help.errors import Ask4HelpError
 from ask4help.help.problem import HelpProblem
-from ask4help.help.loading import (default_policy_path, load_deployment)
+from ask4help.help.loading import ModelFiles, default_policy_path, load_deployment
 from ask4help.shipped import record_path
 from ask4help.tasks import Task
 
@@ -35,13 +35,37 @@ def config_for_target(problem: HelpProblem, policy, policy_path, max_help: float
     return parse_point(select_config(calibration, max_help, confidence, thresholds, selection))
 
 
-def load_ask4help(task: Task, agent: Path | None, policy: Path | None, success_predictor: Path | None,
-                  reward_config: int | None, max_help: float | None, target_success: float | None = None,
-                  confidence: float | None = None) -> dict:
+@dataclass(frozen=True)
+class DeploymentRule:
+    """How a deployment picks its reward configuration: one of ``--reward-config``, ``--max-help``
+    and ``--target-success`` (with ``confidence``; checked by :func:`load_ask4help`); ``default``:
+    none was given and the command deploys its default."""
+
+    reward_config: int | None = None
+    max_help: float | None = None
+    target_success: float | None = None
+    confidence: float | None = None
+    default: bool = False
+
+    def describe(self) -> str:
+        if self.target_success is not None:
+            text = f"--target-success {self.target_success:g} at confidence {self.confidence:g}"
+            if self.default:
+                text += " (the default: none of --reward-config, --max-help and --target-success was given)"
+            return text
+        if self.max_help is not None:
+            return f"--max-help {self.max_help:g}" + (f" at confidence {self.confidence:g}" if self.confidence
+                                                      is not None else " (the calibration's point estimate)")
+        return f"--reward-config {self.reward_config}"
+
+
+def load_ask4help(task: Task, files: ModelFiles, rule: DeploymentRule) -> dict:
     """The frozen agent and the Ask4Help policy at one reward configuration (``--reward-config``, or
     the calibrated one for ``--max-help`` / ``--target-success``), as ``ask4help evaluate --helper
     ask4help`` loads them."""
-    problem, net, agent_path = load_deployment(task, agent, policy, success_predictor)
+    problem, net, agent_path = load_deployment(task, files)
+    reward_config, max_help, target_success = rule.reward_config, rule.max_help, rule.target_success
+    policy = files.policy
     frozen, setup, predictor = problem.agent, problem.setup, problem.success_predictor
     n = len(setup.rewards.fail_costs)
     given = [f for f, v in (("--reward-config", reward_config), ("--max-help", max_help),
@@ -50,7 +74,7 @@ def load_ask4help(task: Task, agent: Path | None, policy: Path | None, success_p
         raise Ask4HelpError(f"give one of --reward-config, --max-help and --target-success, not {' and '.join(given)}")
     if max_help is not None or target_success is not None:
         # the page deploys a configuration's sampled decisions (its trials record the configuration)
-        reward_config, _ = config_for_target(problem, net, policy, max_help, target_success, confidence)
+        reward_config, _ = config_for_target(problem, net, policy, max_help, target_success, rule.confidence)
     if reward_config is None:
         raise Ask4HelpError(f"give --reward-config I (0..{n - 1}), --max-help F or --target-success S")
     if not 0 <= reward_config < n:
@@ -60,4 +84,4 @@ def load_ask4help(task: Task, agent: Path | None, policy: Path | None, success_p
             "reward_config": reward_config, "policy_path": record_path(policy or default_policy_path(task))}
 
 
-__all__ = ["config_for_target", "load_ask4help"]
+__all__ = ["DeploymentRule", "config_for_target", "load_ask4help"]

@@ -138,14 +138,15 @@ DEMO_TARGET = 0.9  # the replays' deployment: --target-success 0.9 (calibrated, 
 def demo_replays(out: Path, task, episodes: int = DEMO_REPLAYS) -> Path:
     """``ask4help demo``'s replays: the task's shipped policy at the calibrated configuration for
     ``--target-success 0.9`` on ``episodes`` val episodes spread over the scenes, in ``out``."""
-    from ask4help.evaluation.deploy import load_ask4help
+    from ask4help.evaluation.deploy import DeploymentRule, load_ask4help
+    from ask4help.help.loading import ModelFiles
     from ask4help.evaluation.episodes import study_episodes
     from ask4help.evaluation.helpers import Ask4HelpHelper, make_expert
     from ask4help.outputs import check_output_dir
 
     task_obj = task
     check_output_dir(out)
-    loaded = load_ask4help(task_obj, None, None, None, None, None, target_success=DEMO_TARGET)
+    loaded = load_ask4help(task_obj, ModelFiles(), DeploymentRule(target_success=DEMO_TARGET, confidence=0.9))
     chosen, _ = study_episodes(task_obj, "val", episodes, 0)
     config = loaded["reward_config"]
     write_helper_replays(out, replace(loaded["problem"], success_predictor=None), "val", "ask4help",

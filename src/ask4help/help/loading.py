@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from ask4help.agents.base import FrozenAgent, weights_checksum
@@ -94,11 +95,21 @@ def load_predictor(task: Task, path: Path | None, agent: FrozenAgent):
     return load_success_predictor(path, task.name, agent.belief_size)
 
 
-def load_deployment(task: Task, agent: Path | None, policy: Path | None, success_predictor: Path | None):
+@dataclass(frozen=True)
+class ModelFiles:
+    """The checkpoints a deployment loads (``--agent``, ``--policy``, ``--success-predictor``);
+    None: the task's shipped agent and policy, and no success predictor."""
+
+    agent: Path | None = None
+    policy: Path | None = None
+    success_predictor: Path | None = None
+
+
+def load_deployment(task: Task, files: ModelFiles = ModelFiles()):
     """``(problem, policy, agent path as recorded)``: the frozen agent (``task``'s shipped one when
     None), the success predictor where given, and the Ask4Help policy (the shipped one when None)
     checked against both, resolved once into a :class:`HelpProblem`."""
-    frozen, agent_path = load_agent_or_default(task, agent)
-    predictor = load_predictor(task, success_predictor, frozen)
-    net, setup, _ = load_policy_or_default(task, policy, frozen, predictor)
+    frozen, agent_path = load_agent_or_default(task, files.agent)
+    predictor = load_predictor(task, files.success_predictor, frozen)
+    net, setup, _ = load_policy_or_default(task, files.policy, frozen, predictor)
     return HelpProblem(task, setup, frozen, success_predictor=predictor), net, agent_path

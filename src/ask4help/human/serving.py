@@ -5,35 +5,12 @@ may play and, for tokens made at start, each participant's link)."""
 from __future__ import annotations
 
 import socket
-from dataclasses import dataclass
 
+from ask4help.evaluation.deploy import DeploymentRule
 from ask4help.human.access import Participants, is_loopback
 
 DEFAULT_TARGET_SUCCESS = 0.9  # the rule of a study page when none of the three is given
 DEFAULT_CONFIDENCE = 0.9  # of the bound for --target-success (ask4help evaluate's default too)
-
-
-@dataclass(frozen=True)
-class DeploymentRule:
-    """One of ``--reward-config``, ``--max-help`` and ``--target-success`` (checked by
-    ``load_ask4help``); ``default``: none was given and the page deploys the default."""
-
-    reward_config: int | None = None
-    max_help: float | None = None
-    target_success: float | None = None
-    confidence: float | None = None
-    default: bool = False
-
-    def describe(self) -> str:
-        if self.target_success is not None:
-            text = f"--target-success {self.target_success:g} at confidence {self.confidence:g}"
-            if self.default:
-                text += " (the default: none of --reward-config, --max-help and --target-success was given)"
-            return text
-        if self.max_help is not None:
-            return f"--max-help {self.max_help:g}" + (f" at confidence {self.confidence:g}" if self.confidence
-                                                      is not None else " (the calibration's point estimate)")
-        return f"--reward-config {self.reward_config}"
 
 
 def deployment_rule(reward_config: int | None, max_help: float | None, target_success: float | None,
@@ -76,5 +53,5 @@ def banner(url: str, host: str, rule: DeploymentRule, reward_config: int, episod
     return lines
 
 
-__all__ = ["DEFAULT_CONFIDENCE", "DEFAULT_TARGET_SUCCESS", "DeploymentRule", "banner", "base_url",
+__all__ = ["DEFAULT_CONFIDENCE", "DEFAULT_TARGET_SUCCESS", "banner", "base_url",
            "deployment_rule"]

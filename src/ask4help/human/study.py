@@ -3,13 +3,16 @@ and the keys a person presses (what ``ask4help human serve`` serves)."""
 
 from __future__ import annotations
 
-from ask4help.evaluation.deploy import load_ask4help
+from ask4help.evaluation.deploy import DeploymentRule, load_ask4help
+from ask4help.help.loading import ModelFiles
 from ask4help.evaluation.episodes import study_episodes
 from ask4help.tasks import Task
 
 
-def build_study(task: Task, split: str, agent, policy, success_predictor, reward_config, max_help, episodes: int,
-                seed: int, step_delay: float, target_success: float | None = None, confidence: float | None = None):
+def build_study(task: Task, split: str, files: ModelFiles, rule: DeploymentRule, episodes: int, seed: int,
+                step_delay: float):
+    """The study of ``episodes`` episodes of ``split`` (spread over its scenes, from ``seed``) with
+    the checkpoints ``files`` deployed by ``rule``; the agent takes a step every ``step_delay`` s."""
     from ask4help.agents.base import weights_checksum
     from ask4help.human.keys import action_keys
     from ask4help.human.session import Study
@@ -19,13 +22,12 @@ def build_study(task: Task, split: str, agent, policy, success_predictor, reward
     env = task_obj.env(split, 0)
     names, keys = action_keys(env)
     env.close()
-    loaded = load_ask4help(task_obj, agent, policy, success_predictor, reward_config, max_help, target_success,
-                           confidence)
+    loaded = load_ask4help(task_obj, files, rule)
     return Study(task=task_obj, split=split, episodes=chosen, episode_refs=refs, setup=loaded["setup"],
                  agent=loaded["agent"], agent_path=loaded["agent_path"], agent_checksum=weights_checksum(loaded["agent"]),
                  policy=loaded["policy"], policy_path=loaded["policy_path"],
                  policy_checksum=weights_checksum(loaded["policy"]), reward_config=loaded["reward_config"],
-                 action_names=names, keys=keys, max_help=max_help, success_predictor=loaded["predictor"], seed=seed,
+                 action_names=names, keys=keys, max_help=rule.max_help, success_predictor=loaded["predictor"], seed=seed,
                  step_delay=step_delay)
 
 
