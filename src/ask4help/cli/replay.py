@@ -38,7 +38,7 @@ def replay(
     from ask4help.help.loading import ModelFiles
     from ask4help.evaluation.episodes import study_episodes
     from ask4help.evaluation.helpers import HELPERS, make_expert, make_helper
-    from ask4help.evaluation.replay import write_helper_replays
+    from ask4help.evaluation.replay import ReplayPlay, write_helper_replays
     from ask4help.help.problem import HelpProblem
     from ask4help.help.train import HelpSetup
     from ask4help.outputs import check_output_dir
@@ -59,10 +59,10 @@ def replay(
     else:
         frozen, agent_path = load_agent_or_default(task_obj, agent, allow_random=helper == "expert")
         problem, net, config = HelpProblem(task_obj, HelpSetup(task=task_obj.name), frozen), None, 0
-    rows = write_helper_replays(out, problem, split, helper, agent_path, config, chosen,
-                                seed, lambda: make_helper(helper, p, eps, m, n, net, config),
-                                lambda s: make_expert(expert, expert_eps, s, task_obj),
-                                f"{helper} on {task_obj.name}/{split}")
+    play = ReplayPlay(helper, lambda: make_helper(helper, p, eps, m, n, net, config),
+                      lambda s: make_expert(expert, expert_eps, s, task_obj), config, seed, agent_path,
+                      f"{helper} on {task_obj.name}/{split}")
+    rows = write_helper_replays(out, problem, split, chosen, play)
     ok = sum(r["success"] for r in rows)
     typer.echo(f"wrote {len(rows)} replays ({ok:.0f} successes) and {out}/index.html")
 

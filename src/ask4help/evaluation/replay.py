@@ -16,7 +16,9 @@ from __future__ import annotations
 import html
 import io
 import json
-from dataclasses import replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -117,18 +119,32 @@ def index_html(rows: list[dict], title: str, names: list[str] | tuple[str, ...] 
             "is held.</p>\n" + "\n".join(cells) + "\n")
 
 
-def write_helper_replays(out: Path, problem, split: str, helper: str, agent_path: str, reward_config: int,
-                         episodes: list, seed: int, make_helper_fn, make_expert_fn, title: str) -> list[dict]:
-    """GIFs of ``episodes`` of ``problem`` (episode k with help-loop seed ``seed + k`` and expert
-    ``make_expert_fn(seed + k)``, as ``human serve`` plays them), ``index.html`` and
-    ``replays.json`` in ``out``."""
-    def stepper(k):
-        return EpisodeStepper(replace(problem, expert=make_expert_fn(seed + k)), make_helper_fn(), split, episodes[k],
-                              seed + k, reward_config)
+@dataclass(frozen=True)
+class ReplayPlay:
+    """Who plays the replayed episodes: the helper (its name, and a fresh one per episode), the
+    expert of episode k (``make_expert(seed + k)``), the reward configuration, the help-loop seed of
+    the first episode, the agent's file as recorded, and the page's title."""
 
-    about = {"task": problem.task.name, "split": split, "helper": helper, "agent": agent_path, "seed": seed,
-             "reward_config": reward_config if helper == "ask4help" else None}
-    return write_replays(out, episodes, stepper, title, about)
+    helper: str
+    make_helper: Callable[[], Any]
+    make_expert: Callable[[int], Any]
+    reward_config: int
+    seed: int
+    agent_path: str
+    title: str
+
+
+def write_helper_replays(out: Path, problem, split: str, episodes: list, play: ReplayPlay) -> list[dict]:
+    """GIFs of ``episodes`` of ``split`` of ``problem`` (episode k with help-loop seed ``play.seed + k``,
+    as ``human serve`` plays them), ``index.html`` and ``replays.json`` in ``out``."""
+    def stepper(k):
+        seed = play.seed + k
+        return EpisodeStepper(replace(problem, expert=play.make_expert(seed)), play.make_helper(), split, episodes[k],
+                              seed, play.reward_config)
+
+    about = {"task": problem.task.name, "split": split, "helper": play.helper, "agent": play.agent_path,
+             "seed": play.seed, "reward_config": play.reward_config if play.helper == "ask4help" else None}
+    return write_replays(out, episodes, stepper, play.title, about)
 
 
 DEMO_REPLAYS = 3
@@ -149,13 +165,12 @@ def demo_replays(out: Path, task, episodes: int = DEMO_REPLAYS) -> Path:
     loaded = load_ask4help(task_obj, ModelFiles(), DeploymentRule(target_success=DEMO_TARGET, confidence=0.9))
     chosen, _ = study_episodes(task_obj, "val", episodes, 0)
     config = loaded["reward_config"]
-    write_helper_replays(out, replace(loaded["problem"], success_predictor=None), "val", "ask4help",
-                         loaded["agent_path"], config, chosen, 0, lambda: Ask4HelpHelper(loaded["policy"], config),
-                         lambda s: make_expert("shortest-path", None, s, task_obj),
-                         f"ask4help (reward configuration {config}, --target-success {DEMO_TARGET}) on "
-                         f"{task_obj.name}/val")
+    play = ReplayPlay("ask4help", lambda: Ask4HelpHelper(loaded["policy"], config),
+                      lambda s: make_expert("shortest-path", None, s, task_obj), config, 0, loaded["agent_path"],
+                      f"ask4help (reward configuration {config}, --target-success {DEMO_TARGET}) on {task_obj.name}/val")
+    write_helper_replays(out, replace(loaded["problem"], success_predictor=None), "val", chosen, play)
     return out / "index.html"
 
 
-__all__ = ["DEMO_REPLAYS", "DEMO_TARGET", "FRAME_MS", "TILE", "demo_replays", "frame_of", "gif_bytes", "index_html",
+__all__ = ["DEMO_REPLAYS", "DEMO_TARGET", "FRAME_MS", "ReplayPlay", "TILE", "demo_replays", "frame_of", "gif_bytes", "index_html",
            "play_recorded", "with_progress", "write_helper_replays", "write_replays"]
