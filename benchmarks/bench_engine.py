@@ -5,12 +5,12 @@ Prints a markdown table; run with `make bench` or directly."""
 from __future__ import annotations
 
 import rates
-from table import print_table
-
 from ask4help.envs.objectnav.batched import BatchedObjectNav
 from ask4help.envs.objectnav.env import ObjectNavEnv
 from ask4help.envs.objectnav.episodes import load_episodes
 from ask4help.experts import ShortestPathExpert
+
+from table import print_table
 
 
 def sync_rate(n: int, steps: int, episodes) -> float:
@@ -19,7 +19,7 @@ def sync_rate(n: int, steps: int, episodes) -> float:
 
 
 def batched_rate(n: int, steps: int, episodes) -> float:
-    engine = BatchedObjectNav([episodes[i % len(episodes)::n] or [episodes[i % len(episodes)]] for i in range(n)])
+    engine = BatchedObjectNav([episodes[i % len(episodes) :: n] or [episodes[i % len(episodes)]] for i in range(n)])
     return rates.batched_rate(engine, steps)
 
 

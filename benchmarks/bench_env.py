@@ -8,12 +8,12 @@ import time
 import gymnasium as gym
 import numpy as np
 
-from table import print_table
-
-from ask4help.tasks import get_task
 from ask4help.envs.objectnav.episodes import tables_for
 from ask4help.envs.objectnav.scenes import split_scene_ids
 from ask4help.experts import ShortestPathExpert
+from ask4help.tasks import get_task
+
+from table import print_table
 
 
 def timed(fn, n):

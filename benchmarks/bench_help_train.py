@@ -63,16 +63,31 @@ def machine() -> str:
     return f"{model}, nproc {os.cpu_count()}, {cores} core(s) available to this process, {platform.python_version()}"
 
 
-def end_to_end(flags: list[str], frames: int, src: str | None = None,
-               extra_env: dict[str, str] | None = None) -> tuple[float, float]:
+def end_to_end(
+    flags: list[str], frames: int, src: str | None = None, extra_env: dict[str, str] | None = None
+) -> tuple[float, float]:
     """(frames/s wall-clock with start-up, the trainer's perf/fps) of `ask4help train FLAGS` (with the
     code in ``src`` first on the path when given, and ``extra_env`` in its environment)."""
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", **(extra_env or {}))
     if src is not None:
         env["PYTHONPATH"] = src
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "ask4help", "train", "--task", TASK, "--out", f"{tmp}/run", "--steps",
-               str(frames), "--checkpoint-every", "0", "--no-progress", *flags]
+        cmd = [
+            sys.executable,
+            "-m",
+            "ask4help",
+            "train",
+            "--task",
+            TASK,
+            "--out",
+            f"{tmp}/run",
+            "--steps",
+            str(frames),
+            "--checkpoint-every",
+            "0",
+            "--no-progress",
+            *flags,
+        ]
         t = time.perf_counter()
         out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
         wall = time.perf_counter() - t
@@ -95,12 +110,17 @@ class Timer:
         return timed
 
 
-def breakdown(engine: str, num_envs: int, updates: int = 8, seq_len: int | None = None,
-              feature_cache: bool = True, gru: str = "auto") -> dict[str, float]:
+def breakdown(
+    engine: str,
+    num_envs: int,
+    updates: int = 8,
+    seq_len: int | None = None,
+    feature_cache: bool = True,
+    gru: str = "auto",
+) -> dict[str, float]:
     """Seconds per 1,000 frames in each part of a training iteration (default settings but ``num_envs``
     and ``seq_len``; the batched engine with the agent's feature cache, as `ask4help train` runs it,
     unless ``feature_cache`` is False; ``gru``: the masked GRU's mode, rl/gru_kernel.py)."""
-    import torch
 
     from ask4help.rl import gru_kernel
 
@@ -111,19 +131,23 @@ def breakdown(engine: str, num_envs: int, updates: int = 8, seq_len: int | None 
 def _breakdown(engine, num_envs, updates, seq_len, feature_cache):
     import torch
 
-    from ask4help.help.loading import load_agent_or_default
-
-    from ask4help.tasks import get_task
     from ask4help.config import HELP_PPO
+    from ask4help.help.loading import load_agent_or_default
     from ask4help.help.train import HelpSetup, help_policy_trainer
+    from ask4help.tasks import get_task
 
     torch.set_num_threads(1)
     agent, _ = load_agent_or_default(get_task(TASK), None)
     cfg = replace(HELP_PPO, checkpoint_every=0, num_envs=num_envs, seq_len=seq_len)
     from ask4help.help.problem import HelpProblem
 
-    tr = help_policy_trainer(HelpProblem(get_task(TASK), HelpSetup(task=TASK), agent), cfg, None, engine=engine,
-                             feature_cache=feature_cache and engine == "batched")
+    tr = help_policy_trainer(
+        HelpProblem(get_task(TASK), HelpSetup(task=TASK), agent),
+        cfg,
+        None,
+        engine=engine,
+        feature_cache=feature_cache and engine == "batched",
+    )
     tr.ppo_update(tr.collect_rollout())  # warm-up (pose tables, allocations)
     timer = Timer()
     loop = tr.envs
@@ -166,10 +190,9 @@ def sb3_help(frames: int) -> float:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from ask4help.help.loading import load_agent_or_default
-
-    from ask4help.tasks import get_task
     from ask4help.help.problem import HelpProblem
     from ask4help.help.train import HelpSetup, make_help_env
+    from ask4help.tasks import get_task
 
     torch.set_num_threads(1)
     t = time.perf_counter()
@@ -179,7 +202,10 @@ def sb3_help(frames: int) -> float:
     class OneHelpEnv(gym.Env):  # a one-env help loop as the single env SB3 expects
         def __init__(self, seed: int):
             self.loop = make_help_env(HelpProblem(get_task(TASK), setup, agent), "train-ask", 1)
-            self.observation_space, self.action_space = self.loop.single_observation_space, self.loop.single_action_space
+            self.observation_space, self.action_space = (
+                self.loop.single_observation_space,
+                self.loop.single_action_space,
+            )
             self.seed0 = seed
 
         def reset(self, *, seed=None, options=None):
@@ -199,35 +225,70 @@ def sb3_help(frames: int) -> float:
 
 def main() -> None:
     print(f"machine: {machine()}; 1 torch thread per process")
-    print(f"\n`ask4help train --task {TASK}` (its defaults), {FRAMES:,} frames each, same run, median of "
-          f"{REPEATS} interleaved runs:\n")
+    print(
+        f"\n`ask4help train --task {TASK}` (its defaults), {FRAMES:,} frames each, same run, median of "
+        f"{REPEATS} interleaved runs:\n"
+    )
     print("| command | frames/s, wall-clock incl. start-up | frames/s, training loop (perf/fps) |\n|---|---|---|")
     kernel = os.environ.get("KERNEL") == "1"
     # one process each (--no-overlap), as the earlier committed tables; OVERLAP=1 adds the default
     # (overlapped rollouts: a second process, the second core)
-    runs = [("--engine reference", ["--engine", "reference", "--no-overlap"], None, None),
-            ("--engine batched", ["--engine", "batched", "--no-overlap"], None, None)]
+    runs = [
+        ("--engine reference", ["--engine", "reference", "--no-overlap"], None, None),
+        ("--engine batched", ["--engine", "batched", "--no-overlap"], None, None),
+    ]
     if kernel:
-        runs.append(("--engine batched, ASK4HELP_GRU_KERNEL=python", ["--engine", "batched", "--no-overlap"], None,
-                     {"ASK4HELP_GRU_KERNEL": "python"}))
+        runs.append(
+            (
+                "--engine batched, ASK4HELP_GRU_KERNEL=python",
+                ["--engine", "batched", "--no-overlap"],
+                None,
+                {"ASK4HELP_GRU_KERNEL": "python"},
+            )
+        )
     if os.environ.get("NOCACHE") == "1":
-        runs.append(("--engine batched --no-feature-cache", ["--engine", "batched", "--no-feature-cache", "--no-overlap"],
-                     None, None))
+        runs.append(
+            (
+                "--engine batched --no-feature-cache",
+                ["--engine", "batched", "--no-feature-cache", "--no-overlap"],
+                None,
+                None,
+            )
+        )
     if os.environ.get("ENVS"):
         extra = (["--seq-len", str(SEQ_LEN)] if SEQ_LEN else []) + ["--no-overlap"]
-        runs.append((" ".join(["--engine batched --envs", os.environ["ENVS"], *extra]),
-                     ["--engine", "batched", "--envs", os.environ["ENVS"], *extra], None, None))
+        runs.append(
+            (
+                " ".join(["--engine batched --envs", os.environ["ENVS"], *extra]),
+                ["--engine", "batched", "--envs", os.environ["ENVS"], *extra],
+                None,
+                None,
+            )
+        )
         if kernel:
-            runs.append((" ".join(["--engine batched --envs", os.environ["ENVS"], *extra, ", ASK4HELP_GRU_KERNEL=python"]),
-                         ["--engine", "batched", "--envs", os.environ["ENVS"], *extra], None,
-                         {"ASK4HELP_GRU_KERNEL": "python"}))
+            runs.append(
+                (
+                    " ".join(["--engine batched --envs", os.environ["ENVS"], *extra, ", ASK4HELP_GRU_KERNEL=python"]),
+                    ["--engine", "batched", "--envs", os.environ["ENVS"], *extra],
+                    None,
+                    {"ASK4HELP_GRU_KERNEL": "python"},
+                )
+            )
     if os.environ.get("OVERLAP") == "1":  # the rollout in a second process (both cores; rl/overlap.py)
         runs.append(("--engine batched --overlap (the default)", ["--engine", "batched", "--overlap"], None, None))
         if os.environ.get("ENVS"):
-            runs.append((f"--engine batched --envs {os.environ['ENVS']} --overlap",
-                         ["--engine", "batched", "--envs", os.environ["ENVS"], "--overlap"], None, None))
+            runs.append(
+                (
+                    f"--engine batched --envs {os.environ['ENVS']} --overlap",
+                    ["--engine", "batched", "--envs", os.environ["ENVS"], "--overlap"],
+                    None,
+                    None,
+                )
+            )
     if os.environ.get("BEFORE"):
-        runs.insert(0, (f"before this branch ({os.environ['BEFORE']})", [], str(Path(os.environ["BEFORE"]) / "src"), None))
+        runs.insert(
+            0, (f"before this branch ({os.environ['BEFORE']})", [], str(Path(os.environ["BEFORE"]) / "src"), None)
+        )
     samples: dict[str, list] = {name: [] for name, _, _, _ in runs}
     for _ in range(REPEATS):
         for name, flags, src, extra_env in runs:
@@ -238,18 +299,25 @@ def main() -> None:
     ref = rows["--engine reference"]
     for name in rows:
         if name != "--engine reference":
-            print(f"| ratio {name} / --engine reference | {rows[name][0] / ref[0]:.2f}x | {rows[name][1] / ref[1]:.2f}x |")
+            print(
+                f"| ratio {name} / --engine reference | {rows[name][0] / ref[0]:.2f}x "
+                f"| {rows[name][1] / ref[1]:.2f}x |"
+            )
     if os.environ.get("SB3") == "1":
         sb3 = float(np.median([sb3_help(FRAMES) for _ in range(REPEATS)]))
-        print(f"| stable-baselines3 PPO (MLP, no recurrence), 16 DummyVecEnv one-env help loops, rollout 64, batch "
-              f"256, 4 epochs | {sb3:,.0f} | - |")
+        print(
+            f"| stable-baselines3 PPO (MLP, no recurrence), 16 DummyVecEnv one-env help loops, rollout 64, batch "
+            f"256, 4 epochs | {sb3:,.0f} | - |"
+        )
         for name in rows:
             print(f"| ratio {name} / stable-baselines3 | {rows[name][0] / sb3:.2f}x | - |")
     if os.environ.get("BREAKDOWN", "1") == "0":
         return
     envs = int(os.environ.get("ENVS", 64))
-    print(f"\nWhere the time goes (ms per 1,000 frames, default settings at 16 and {envs} envs, 8 updates after a "
-          f"warm-up; the median of {REPEATS} runs; share: of that column's total):\n")
+    print(
+        f"\nWhere the time goes (ms per 1,000 frames, default settings at 16 and {envs} envs, 8 updates after a "
+        f"warm-up; the median of {REPEATS} runs; share: of that column's total):\n"
+    )
     cols = [(e, n, "auto") for n in (16, envs) for e in ("reference", "batched")]
     if kernel:  # the batched columns again with the pure-torch GRU
         cols = [c for n in (16, envs) for c in (("batched", n, "python"), ("batched", n, "auto"))]
@@ -261,7 +329,9 @@ def main() -> None:
             tries[c].append(breakdown(c[0], c[1], seq_len=SEQ_LEN if c[0] == "batched" else None, gru=c[2]))
     parts = {c: sorted(v, key=lambda p: p["total"])[len(v) // 2] for c, v in tries.items()}  # the median run
     label = {"auto": "", "python": ", pure-torch GRU"}
-    print("| part | " + " | ".join(f"{e} x{n}{label[g]} (share)" for e, n, g in cols) + " |\n|---|" + "---|" * len(cols))
+    print(
+        "| part | " + " | ".join(f"{e} x{n}{label[g]} (share)" for e, n, g in cols) + " |\n|---|" + "---|" * len(cols)
+    )
     for name in parts[cols[0]]:
         cells = [f"{1000 * parts[c][name]:,.1f} ({100 * parts[c][name] / parts[c]['total']:.0f}%)" for c in cols]
         print(f"| {name} | " + " | ".join(cells) + " |")

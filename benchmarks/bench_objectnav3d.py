@@ -14,18 +14,17 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-
 import numpy as np
 
 import rates
-from table import print_table
-
 from ask4help.config import ObjectNav3DConfig
 from ask4help.envs.objectnav3d.batched import BatchedObjectNav3D
 from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
 from ask4help.envs.objectnav3d.episodes import load_episodes
 from ask4help.envs.objectnav3d.scenes import load_house, scene_graph
 from ask4help.experts.objectnav3d import PoseGraphExpert
+
+from table import print_table
 
 SIZES = ((64, 48), (80, 60), (128, 96), (160, 120), (224, 168))
 
@@ -64,7 +63,7 @@ def batched_rate(n: int, steps: int, episodes) -> tuple[float, float]:
     """(steps/s, seconds to fill its frames) of the batched engine x n, one expert query per env
     step; the frames are filled before the timed steps (rendered by the first engine of the
     process, copied by later ones: ``scene_frames``)."""
-    engine = BatchedObjectNav3D([episodes[i % len(episodes)::n] or [episodes[i % len(episodes)]] for i in range(n)])
+    engine = BatchedObjectNav3D([episodes[i % len(episodes) :: n] or [episodes[i % len(episodes)]] for i in range(n)])
     t = time.perf_counter()
     engine.render_scenes(np.arange(len(engine.scene_ids)))
     render = time.perf_counter() - t
@@ -79,7 +78,7 @@ def check_all() -> None:
     cfg = ObjectNav3DConfig()
     for split in ("val", "test"):
         episodes = load_episodes(split)
-        schedule = [episodes[20 * i:20 * (i + 1)] for i in range(15)]
+        schedule = [episodes[20 * i : 20 * (i + 1)] for i in range(15)]
         envs = [ObjectNav3DEnv(split, cfg) for _ in range(15)]
         cursor = [0] * 15
 
@@ -90,8 +89,10 @@ def check_all() -> None:
 
         t = time.perf_counter()
         ended, truncated = _compare(BatchedObjectNav3D(schedule, cfg), envs, reset, 600, np.random.default_rng(0), 8)
-        print(f"{split}: 15 scenes x 600 steps equal to the reference env ({ended} episodes ended, {truncated} by the "
-              f"step limit; {time.perf_counter() - t:.0f} s)")
+        print(
+            f"{split}: 15 scenes x 600 steps equal to the reference env ({ended} episodes ended, {truncated} by the "
+            f"step limit; {time.perf_counter() - t:.0f} s)"
+        )
 
 
 def main() -> list[tuple[str, str]]:
@@ -102,15 +103,26 @@ def main() -> list[tuple[str, str]]:
     for s in ids:
         load_house(s, base)
         scene_graph(s, base)
-    rows.append(("house generation + pose graph, per scene (once per process)", f"{(time.perf_counter() - t) / len(ids):.2f} s"))
+    rows.append(
+        (
+            "house generation + pose graph, per scene (once per process)",
+            f"{(time.perf_counter() - t) / len(ids):.2f} s",
+        )
+    )
     for w, h in SIZES:
         cfg = replace(base, nav=replace(base.nav, frame_width=w, frame_height=h))
-        rows.append((f"env steps/s, {w}x{h} RGB frame" + (" (the task's)" if (w, h) == (80, 60) else ""),
-                     f"{steps_per_s(cfg):.0f}"))
+        rows.append(
+            (
+                f"env steps/s, {w}x{h} RGB frame" + (" (the task's)" if (w, h) == (80, 60) else ""),
+                f"{steps_per_s(cfg):.0f}",
+            )
+        )
     env = ObjectNav3DEnv("val")
     episodes = load_episodes("val")
     env.reset(options={"episode": episodes[0]})
-    rows.append(("reset, same house", f"{timed(lambda: env.reset(options={'episode': episodes[0]}), 50) * 1e3:.1f} ms"))
+    rows.append(
+        ("reset, same house", f"{timed(lambda: env.reset(options={'episode': episodes[0]}), 50) * 1e3:.1f} ms")
+    )
     k = [0]
 
     def switch():  # val-0 <-> val-1, both generated already: the world is rebuilt each time
@@ -126,11 +138,16 @@ def main() -> list[tuple[str, str]]:
         sync = sync_rate(n, max(2, 1600 // n), episodes)
         fast, render = batched_rate(n, max(50, 40_000 // n), episodes)
         renders.append(render)
-        rows.append((f"batched engine x{n}, steps/s with expert queries (scenes rendered; SyncVectorEnv x{n}: "
-                     f"{sync:.0f})", f"{fast:,.0f} ({fast / sync:.0f}x)"))
+        rows.append(
+            (
+                f"batched engine x{n}, steps/s with expert queries (scenes rendered; SyncVectorEnv x{n}: {sync:.0f})",
+                f"{fast:,.0f} ({fast / sync:.0f}x)",
+            )
+        )
     scenes = len(set(e.scene_id for e in episodes))
-    rows.append(("batched engine: rendering a scene's free poses (the process's first engine)",
-                 f"{renders[0] / scenes:.2f} s"))
+    rows.append(
+        ("batched engine: rendering a scene's free poses (the process's first engine)", f"{renders[0] / scenes:.2f} s")
+    )
     rows.append(("batched engine: copying a scene's frames (a later engine)", f"{renders[1] / scenes * 1e3:.1f} ms"))
     print_table(rows, note="one process")
     return rows

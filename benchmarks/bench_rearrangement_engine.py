@@ -11,20 +11,22 @@ import time
 import gymnasium as gym
 import numpy as np
 
-from table import print_table
-
 from ask4help.envs.rearrangement.batched import BatchedRearrangement
 from ask4help.envs.rearrangement.env import RearrangementEnv
 from ask4help.envs.rearrangement.episodes import load_episodes
 from ask4help.envs.rearrangement.expert import RearrangementExpert, pose_bfs, pose_bfs_fast
+
+from table import print_table
 
 # random actions: few Dones (episodes run ~100 steps, as a trained agent's do), picks, drops and toggles
 P = np.array([0.2, 0.2, 0.33, 0.1, 0.07, 0.09, 0.01])
 
 
 def sync_rate(n: int, steps: int, episodes, expert: bool) -> float:
-    venv = gym.vector.SyncVectorEnv([lambda i=i: RearrangementEnv("val", episodes=episodes[i::n]) for i in range(n)],
-                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    venv = gym.vector.SyncVectorEnv(
+        [lambda i=i: RearrangementEnv("val", episodes=episodes[i::n]) for i in range(n)],
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+    )
     venv.reset(seed=0)
     ex = RearrangementExpert()
     rng = np.random.default_rng(0)
@@ -39,7 +41,9 @@ def sync_rate(n: int, steps: int, episodes, expert: bool) -> float:
 
 
 def batched_rate(n: int, steps: int, episodes, expert: bool) -> float:
-    engine = BatchedRearrangement([episodes[i % len(episodes)::n] or [episodes[i % len(episodes)]] for i in range(n)])
+    engine = BatchedRearrangement(
+        [episodes[i % len(episodes) :: n] or [episodes[i % len(episodes)]] for i in range(n)]
+    )
     engine.reset()
     rng = np.random.default_rng(0)
     t = time.perf_counter()
@@ -77,19 +81,25 @@ def main() -> list[tuple[str, str]]:
     episodes = load_episodes("val")
     sync = sync_rate(16, 300, episodes, False)
     sync_ex = sync_rate(16, 200, episodes, True)
-    rows = [("SyncVectorEnv x16, env steps/s", f"{sync:,.0f}"),
-            ("SyncVectorEnv x16 + expert per step, env steps/s", f"{sync_ex:,.0f}")]
+    rows = [
+        ("SyncVectorEnv x16, env steps/s", f"{sync:,.0f}"),
+        ("SyncVectorEnv x16 + expert per step, env steps/s", f"{sync_ex:,.0f}"),
+    ]
     for n in (16, 256):
         rate = batched_rate(n, max(50, 8000 // n), episodes, False)
         rate_ex = batched_rate(n, max(20, 3000 // n), episodes, True)
-        rows += [(f"batched engine x{n}, env steps/s", f"{rate:,.0f}"),
-                 (f"ratio batched x{n} / SyncVectorEnv x16", f"{rate / sync:.1f}x"),
-                 (f"batched engine x{n} + expert per step, env steps/s", f"{rate_ex:,.0f}"),
-                 (f"ratio batched x{n} + expert / SyncVectorEnv x16 + expert", f"{rate_ex / sync_ex:.1f}x")]
+        rows += [
+            (f"batched engine x{n}, env steps/s", f"{rate:,.0f}"),
+            (f"ratio batched x{n} / SyncVectorEnv x16", f"{rate / sync:.1f}x"),
+            (f"batched engine x{n} + expert per step, env steps/s", f"{rate_ex:,.0f}"),
+            (f"ratio batched x{n} + expert / SyncVectorEnv x16 + expert", f"{rate_ex / sync_ex:.1f}x"),
+        ]
     ref, fast, decide = expert_split(16, 100, episodes)
-    rows += [("expert query: reference pose search (pose_bfs), µs", f"{ref:,.0f}"),
-             ("expert query: batched engine's pose search (pose_bfs_fast), µs", f"{fast:,.0f}"),
-             ("expert query: decision (RearrangementExpert.decide), µs", f"{decide:,.0f}")]
+    rows += [
+        ("expert query: reference pose search (pose_bfs), µs", f"{ref:,.0f}"),
+        ("expert query: batched engine's pose search (pose_bfs_fast), µs", f"{fast:,.0f}"),
+        ("expert query: decision (RearrangementExpert.decide), µs", f"{decide:,.0f}"),
+    ]
     print_table(rows, note="1 process, numpy")
     return rows
 

@@ -12,15 +12,15 @@ import time
 from dataclasses import replace
 
 import torch
-from table import print_table
 
-from ask4help.help.loading import load_agent_or_default, load_policy_or_default
-
-from ask4help.tasks import get_task
-from ask4help.evaluation.episodes import select_episodes, spread
 from ask4help.config import DEMO_SWEEP
+from ask4help.evaluation.episodes import select_episodes, spread
 from ask4help.evaluation.sweep import SweepInputs, count_points, run_sweep
+from ask4help.help.loading import load_agent_or_default, load_policy_or_default
 from ask4help.help.problem import HelpProblem
+from ask4help.tasks import get_task
+
+from table import print_table
 
 EPISODES = 60
 
@@ -31,12 +31,16 @@ def main() -> list[tuple[str, str]]:
     policy, setup, _ = load_policy_or_default(get_task("objectnav"), None, agent)
     episodes = spread(select_episodes(get_task("objectnav"), "val"), EPISODES)
     base = replace(DEMO_SWEEP, repeats=1, oracle=False, agent_noise="episode")
-    inputs = SweepInputs(problem=HelpProblem(get_task("objectnav"), setup, agent), policy=policy, episodes=episodes,
-                         split="val")
+    inputs = SweepInputs(
+        problem=HelpProblem(get_task("objectnav"), setup, agent), policy=policy, episodes=episodes, split="val"
+    )
     run_sweep(inputs, replace(base, reward_configs=(0,)), workers=1)  # scene tables built once, outside the timings
     times, results = {}, {}
-    for label, engine, workers in (("reference", "reference", 1), ("batched", "batched", 1),
-                                   ("batched, 2 workers", "batched", 2)):
+    for label, engine, workers in (
+        ("reference", "reference", 1),
+        ("batched", "batched", 1),
+        ("batched, 2 workers", "batched", 2),
+    ):
         from ask4help.evaluation import evaluate
 
         evaluate._ALONE.clear()  # every run computes the agent alone for over_ask itself
@@ -52,8 +56,11 @@ def main() -> list[tuple[str, str]]:
         *((f"--engine {label}, s", f"{t:.1f} ({ref / t:.2f}x)") for label, t in times.items()),
         ("identical results", "yes"),
     ]
-    print_table(rows, f"{os.cpu_count()} CPUs, torch {torch.__version__}, 1 torch thread per process; "
-                      "ratios against the reference loop with 1 worker")
+    print_table(
+        rows,
+        f"{os.cpu_count()} CPUs, torch {torch.__version__}, 1 torch thread per process; "
+        "ratios against the reference loop with 1 worker",
+    )
     return rows
 
 

@@ -15,8 +15,8 @@ from dataclasses import replace
 import torch
 
 from ask4help.agents.train import agent_trainer
-from ask4help.tasks import get_task
 from ask4help.cli.train_agent import AGENT_DEFAULTS
+from ask4help.tasks import get_task
 
 STEPS = 16 * 64 * 12
 
@@ -36,11 +36,10 @@ def ours(engine: str, gru: str = "auto", overlap: bool = False) -> float:
 
 
 def sb3() -> float:
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
     import gymnasium as gym
     import numpy as np
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
 
     class FloatImage(gym.ObservationWrapper):  # uint8 7x7 would make SB3 pick NatureCNN (8x8 kernels)
         def __init__(self, env):
@@ -53,7 +52,9 @@ def sb3() -> float:
             return {**obs, "image": obs["image"].astype(np.float32)}
 
     env = DummyVecEnv([lambda: FloatImage(get_task("objectnav").env("train-agent")) for _ in range(16)])
-    model = PPO("MultiInputPolicy", env, n_steps=64, batch_size=256, n_epochs=4, learning_rate=1e-3, device="cpu", seed=0)
+    model = PPO(
+        "MultiInputPolicy", env, n_steps=64, batch_size=256, n_epochs=4, learning_rate=1e-3, device="cpu", seed=0
+    )
     model.learn(1024)  # warm-up
     t = time.perf_counter()
     model.learn(STEPS)
@@ -66,12 +67,18 @@ def main():
     both = ours("batched", overlap=True)
     print(f"machine: {platform.processor() or platform.machine()}, 1 torch thread, {STEPS} frames each")
     print("| trainer | frames/s |\n|---|---|")
-    print(f"| ask4help recurrent PPO (GRU agent, 16 envs, 4 epochs x 4 minibatches), --engine reference | {ref:,.0f} |")
+    print(
+        f"| ask4help recurrent PPO (GRU agent, 16 envs, 4 epochs x 4 minibatches), --engine reference | {ref:,.0f} |"
+    )
     print(f"| the same, --engine batched (the default) | {fast:,.0f} ({fast / ref:.2f}x) |")
-    print(f"| the same, --engine batched, ASK4HELP_GRU_KERNEL=python (the pure-torch GRU) | {torch_gru:,.0f} "
-          f"(compiled / pure-torch: {fast / torch_gru:.2f}x) |")
-    print(f"| the same, --engine batched --overlap (the rollout in a second process: 2 cores) | {both:,.0f} "
-          f"({both / fast:.2f}x the default) |")
+    print(
+        f"| the same, --engine batched, ASK4HELP_GRU_KERNEL=python (the pure-torch GRU) | {torch_gru:,.0f} "
+        f"(compiled / pure-torch: {fast / torch_gru:.2f}x) |"
+    )
+    print(
+        f"| the same, --engine batched --overlap (the rollout in a second process: 2 cores) | {both:,.0f} "
+        f"({both / fast:.2f}x the default) |"
+    )
     print(f"| stable-baselines3 PPO, MultiInputPolicy (MLP, no recurrence), same env and batch | {b:,.0f} |")
     print(f"| ratio ours (batched) / SB3 | {fast / b:.2f} |")
 

@@ -52,11 +52,10 @@ def gemm_gflops(m: int, k: int, n: int, reps: int = 2000) -> float:
 def main() -> None:
     from dataclasses import replace
 
-    from ask4help.help.loading import load_agent_or_default
-
-    from ask4help.tasks import get_task
     from ask4help.config import HELP_PPO
+    from ask4help.help.loading import load_agent_or_default
     from ask4help.help.train import HelpSetup, help_policy_trainer
+    from ask4help.tasks import get_task
 
     torch.set_num_threads(1)
     agent, _ = load_agent_or_default(get_task("objectnav"), None)
@@ -67,8 +66,9 @@ def main() -> None:
     tr = help_policy_trainer(problem, cfg, None, engine="batched", feature_cache=True)
     policy = tr.policy
     p_macs, p_first = _linear_macs(policy)
-    a_macs = 3 * agent.gru.hidden_size * (agent.gru.input_size + agent.gru.hidden_size) \
-        + sum(m.in_features * m.out_features for m in (agent.actor, agent.critic))
+    a_macs = 3 * agent.gru.hidden_size * (agent.gru.input_size + agent.gru.hidden_size) + sum(
+        m.in_features * m.out_features for m in (agent.actor, agent.critic)
+    )
     fwd = 2 * p_macs
     bwd = 2 * (p_macs + p_macs - p_first)  # weight grads everywhere, input grads but for the first layer
     update = cfg.update_epochs * (fwd + bwd)
@@ -76,14 +76,21 @@ def main() -> None:
     total = update + rollout
     tr.close()
     print(f"policy: {sum(p.numel() for p in policy.parameters()):,} parameters, {p_macs:,} MACs per frame forward")
-    print(f"per frame: rollout {rollout / 1e6:.2f} MFLOP (policy + agent GRU and heads), update "
-          f"{update / 1e6:.2f} MFLOP ({cfg.update_epochs} epochs of forward + backward), total {total / 1e6:.2f}")
+    print(
+        f"per frame: rollout {rollout / 1e6:.2f} MFLOP (policy + agent GRU and heads), update "
+        f"{update / 1e6:.2f} MFLOP ({cfg.update_epochs} epochs of forward + backward), total {total / 1e6:.2f}"
+    )
     hidden = policy.cfg.gru_size
     per_mb = cfg.num_envs // cfg.num_minibatches
-    shapes = {f"replay step ({per_mb} envs x GRU {hidden}->{3 * hidden})": (per_mb, hidden, 3 * hidden),
-              f"rollout step ({cfg.num_envs} envs x GRU)": (cfg.num_envs, hidden, 3 * hidden),
-              f"a minibatch at once ({per_mb * cfg.num_steps} rows x MLP {policy.input_size}->"
-              f"{policy.input_size // 2})": (per_mb * cfg.num_steps, policy.input_size, policy.input_size // 2)}
+    shapes = {
+        f"replay step ({per_mb} envs x GRU {hidden}->{3 * hidden})": (per_mb, hidden, 3 * hidden),
+        f"rollout step ({cfg.num_envs} envs x GRU)": (cfg.num_envs, hidden, 3 * hidden),
+        f"a minibatch at once ({per_mb * cfg.num_steps} rows x MLP {policy.input_size}->{policy.input_size // 2})": (
+            per_mb * cfg.num_steps,
+            policy.input_size,
+            policy.input_size // 2,
+        ),
+    }
     rates = {}
     for name, (m, k, n) in shapes.items():
         rates[name] = gemm_gflops(m, k, n)
@@ -93,9 +100,11 @@ def main() -> None:
     # backward) at the minibatch's few rows; everything else of the update is batched over the steps
     sequential = cfg.update_epochs * 2 * 2 * 3 * hidden * hidden
     seconds = sequential / (replay * 1e9) + (update - sequential) / (batch * 1e9) + rollout / (roll * 1e9)
-    print(f"floor, each part at its shape's rate, no overhead at all: {1 / seconds:,.0f} frames/s per core "
-          f"(all at the best rate, {max(rates.values()):.1f} GFLOP/s: {max(rates.values()) * 1e9 / total:,.0f}); "
-          f"25,000 frames/s needs {25_000 * total / 1e9:.1f} GFLOP/s sustained")
+    print(
+        f"floor, each part at its shape's rate, no overhead at all: {1 / seconds:,.0f} frames/s per core "
+        f"(all at the best rate, {max(rates.values()):.1f} GFLOP/s: {max(rates.values()) * 1e9 / total:,.0f}); "
+        f"25,000 frames/s needs {25_000 * total / 1e9:.1f} GFLOP/s sustained"
+    )
 
 
 def conv_seconds(agent, rows: int, reps: int = 20) -> float:
@@ -112,9 +121,9 @@ def conv_seconds(agent, rows: int, reps: int = 20) -> float:
 
 def agent_floor() -> None:
     """The same for ``train-agent``: the agent's encoder is trained, so its convolutions count."""
-    from ask4help.tasks.objectnav import build_agent
     from ask4help.config import AGENT_PPO
     from ask4help.tasks import get_task
+    from ask4help.tasks.objectnav import build_agent
 
     torch.set_num_threads(1)
     env = get_task("objectnav").env("train-agent")
@@ -135,14 +144,20 @@ def agent_floor() -> None:
     conv_s = conv_seconds(agent, rows)  # one minibatch's convolutions, forward + backward
     conv_per_frame = cfg.update_epochs * conv_s / rows
     other = (update - cfg.update_epochs * 3 * 2 * conv_macs) + rollout
-    print(f"train-agent: {conv_macs:,} conv + {rest_macs:,} other MACs per frame forward; per frame "
-          f"{(update + rollout) / 1e6:.2f} MFLOP ({cfg.update_epochs} epochs x forward + backward, and the rollout)")
-    print(f"the convolutions' forward + backward over a minibatch ({rows} views): {conv_s * 1e3:.1f} ms, "
-          f"{3 * 2 * conv_macs * rows / conv_s / 1e9:.1f} GFLOP/s; they alone allow {1 / conv_per_frame:,.0f} "
-          f"frames/s per core")
+    print(
+        f"train-agent: {conv_macs:,} conv + {rest_macs:,} other MACs per frame forward; per frame "
+        f"{(update + rollout) / 1e6:.2f} MFLOP ({cfg.update_epochs} epochs x forward + backward, and the rollout)"
+    )
+    print(
+        f"the convolutions' forward + backward over a minibatch ({rows} views): {conv_s * 1e3:.1f} ms, "
+        f"{3 * 2 * conv_macs * rows / conv_s / 1e9:.1f} GFLOP/s; they alone allow {1 / conv_per_frame:,.0f} "
+        f"frames/s per core"
+    )
     best = gemm_gflops(rows, 128, 384)
-    print(f"floor with everything else at torch.mm's {best:.1f} GFLOP/s and no overhead: "
-          f"{1 / (conv_per_frame + other / (best * 1e9)):,.0f} frames/s per core")
+    print(
+        f"floor with everything else at torch.mm's {best:.1f} GFLOP/s and no overhead: "
+        f"{1 / (conv_per_frame + other / (best * 1e9)):,.0f} frames/s per core"
+    )
 
 
 if __name__ == "__main__":

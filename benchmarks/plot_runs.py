@@ -27,8 +27,7 @@ def read_curve(run_dir: Path) -> list[dict]:
     tags = set(acc.Tags()["scalars"])
     if "episode/success" not in tags:
         raise SystemExit(f"error: {run_dir}/tb has no episode/success scalars: not an `ask4help train` run")
-    series = {t: {e.step: (e.wall_time, e.value) for e in acc.Scalars(t)} for t in tags
-              if t.startswith("episode/")}
+    series = {t: {e.step: (e.wall_time, e.value) for e in acc.Scalars(t)} for t in tags if t.startswith("episode/")}
     steps = sorted(series["episode/success"])
     t0 = series["episode/success"][steps[0]][0]
     curve = []
@@ -43,8 +42,13 @@ def read_curve(run_dir: Path) -> list[dict]:
     return curve
 
 
-def plot(curves: dict[str, list[dict]], path: Path, title: str, bold: str | None = None,
-         seconds_label: str = "seconds since the first log") -> None:
+def plot(
+    curves: dict[str, list[dict]],
+    path: Path,
+    title: str,
+    bold: str | None = None,
+    seconds_label: str = "seconds since the first log",
+) -> None:
     """Success and help per group against frames and seconds, one line per curve (``bold``: the one
     drawn thicker). ``benchmarks/sweep_help_ppo.py`` draws its sweeps with it too."""
     import matplotlib
@@ -54,12 +58,17 @@ def plot(curves: dict[str, list[dict]], path: Path, title: str, bold: str | None
 
     fig, axes = plt.subplots(3, 4, figsize=(22, 13))
     for r, g in enumerate(GROUPS):
-        for c, (metric, xkey) in enumerate((("success", "frames"), ("help", "frames"), ("success", "seconds"),
-                                            ("help", "seconds"))):
+        for c, (metric, xkey) in enumerate(
+            (("success", "frames"), ("help", "frames"), ("success", "seconds"), ("help", "seconds"))
+        ):
             ax = axes[r, c]
             for name, curve in curves.items():
-                ax.plot([p[xkey] for p in curve], [p[f"{metric}/{g}"] for p in curve], label=name,
-                        lw=2.5 if name == bold else 1.4)
+                ax.plot(
+                    [p[xkey] for p in curve],
+                    [p[f"{metric}/{g}"] for p in curve],
+                    label=name,
+                    lw=2.5 if name == bold else 1.4,
+                )
             ax.set_title(f"{metric} ({'expert proportion' if metric == 'help' else 'rate'}), {g}")
             ax.set_xlabel("frames" if xkey == "frames" else seconds_label)
             ax.grid(alpha=0.3)
@@ -74,8 +83,9 @@ def main() -> None:
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--label", action="append", default=None, help="one per run (default: the directory name)")
     ap.add_argument("--out", type=Path, required=True, help="path without suffix (.json, .png)")
-    ap.add_argument("--title", default="Ask4Help training, objectnav train-ask (training window: last 100 "
-                                        "episodes per key)")
+    ap.add_argument(
+        "--title", default="Ask4Help training, objectnav train-ask (training window: last 100 episodes per key)"
+    )
     args = ap.parse_args()
     labels = args.label or [r.name for r in args.runs]
     if len(labels) != len(args.runs):
@@ -86,10 +96,12 @@ def main() -> None:
     plot(curves, args.out.with_suffix(".png"), args.title)
     for name, curve in curves.items():
         last = curve[-1]
-        print(f"{name}: {last['frames']:,} frames in {last['seconds']:.0f} s; final window success "
-              f"{last['success/all']:.3f} help {last['help/all']:.3f} (0-9: {last['success/configs 0-9']:.3f} / "
-              f"{last['help/configs 0-9']:.3f}; 20-29: {last['success/configs 20-29']:.3f} / "
-              f"{last['help/configs 20-29']:.3f})")
+        print(
+            f"{name}: {last['frames']:,} frames in {last['seconds']:.0f} s; final window success "
+            f"{last['success/all']:.3f} help {last['help/all']:.3f} (0-9: {last['success/configs 0-9']:.3f} / "
+            f"{last['help/configs 0-9']:.3f}; 20-29: {last['success/configs 20-29']:.3f} / "
+            f"{last['help/configs 20-29']:.3f})"
+        )
 
 
 if __name__ == "__main__":

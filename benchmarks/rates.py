@@ -14,8 +14,9 @@ def sync_rate(make_env, expert, n: int, steps: int, episodes) -> float:
     """``SyncVectorEnv`` of ``n`` envs ``make_env(their episodes)`` (env i plays episodes i::n),
     SAME_STEP autoreset; each step asks ``expert`` in every env and acts its action or, with
     probability 0.5, a random non-End action (0..2)."""
-    venv = gym.vector.SyncVectorEnv([lambda i=i: make_env(episodes[i::n]) for i in range(n)],
-                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    venv = gym.vector.SyncVectorEnv(
+        [lambda i=i: make_env(episodes[i::n]) for i in range(n)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+    )
     venv.reset(seed=0)
     rng = np.random.default_rng(0)
     t = time.perf_counter()

@@ -35,16 +35,15 @@ from dataclasses import replace
 
 import numpy as np
 
-from ask4help.help.loading import load_agent_or_default, load_policy_or_default
-
-from ask4help.tasks import get_task
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.executor import make_executor
 from ask4help.evaluation.helpers import Ask4HelpHelper, NoHelp
 from ask4help.evaluation.operating_points import parse_point
 from ask4help.evaluation.oracle import trace_episode
+from ask4help.help.loading import load_agent_or_default, load_policy_or_default
 from ask4help.help.problem import HelpProblem
+from ask4help.tasks import get_task
 
 
 class StickyAsk(Ask4HelpHelper):
@@ -99,7 +98,9 @@ def main() -> None:
     labels = [parse_point(int(p) if p.isdigit() else p) for p in args.points]
     ex = make_executor(args.workers)
 
-    traced = list(ex.map(lambda i: trace_episode(HelpProblem(task, setup, frozen), chosen[i], i, args.split), range(len(chosen))))
+    traced = list(
+        ex.map(lambda i: trace_episode(HelpProblem(task, setup, frozen), chosen[i], i, args.split), range(len(chosen)))
+    )
     alone = np.array([e.alone["success"] for e in traced])
     costs = np.array([e.cost for e in traced])
     single = np.array([e.rescued is not None and e.cost > 0 and e.rescued["expert_actions"] == 1 for e in traced])
@@ -107,28 +108,44 @@ def main() -> None:
 
     def measure(label):
         i, t = label
-        helper = (Ask4HelpHelper(net, i, ask_threshold=t) if args.sticky is None
-                  else StickyAsk(net, i, t, args.sticky))
-        return run_helper(HelpProblem(task, run_setup, frozen, agent_noise="episode"), helper, chosen, args.split,
-                          num_envs=16, seed=0, reward_config=i)
+        helper = Ask4HelpHelper(net, i, ask_threshold=t) if args.sticky is None else StickyAsk(net, i, t, args.sticky)
+        return run_helper(
+            HelpProblem(task, run_setup, frozen, agent_noise="episode"),
+            helper,
+            chosen,
+            args.split,
+            num_envs=16,
+            seed=0,
+            reward_config=i,
+        )
 
-    check = run_helper(HelpProblem(task, setup, frozen, agent_noise="episode"), NoHelp(), chosen, args.split,
-                       num_envs=16, seed=0)
+    check = run_helper(
+        HelpProblem(task, setup, frozen, agent_noise="episode"), NoHelp(), chosen, args.split, num_envs=16, seed=0
+    )
     assert np.array_equal(alone, [e["success"] for e in check]), "the oracle's draws are not the help loop's"
     rows = []
     n = len(chosen)
-    print(f"{args.task}/{args.split}, {n} episodes, agent alone {alone.mean():.1%}"
-          + (f", cap {args.cap}" if args.cap else "") + (f", sticky {args.sticky}" if args.sticky else ""))
-    print(f"the oracle rescues {one_step} failures ({one_step / n:.1%} of episodes) with one expert step (an End "
-          f"where the agent already stood at its target), for {one_step_help:.3%} EP in all")
+    print(
+        f"{args.task}/{args.split}, {n} episodes, agent alone {alone.mean():.1%}"
+        + (f", cap {args.cap}" if args.cap else "")
+        + (f", sticky {args.sticky}" if args.sticky else "")
+    )
+    print(
+        f"the oracle rescues {one_step} failures ({one_step / n:.1%} of episodes) with one expert step (an End "
+        f"where the agent already stood at its target), for {one_step_help:.3%} EP in all"
+    )
     for (i, t), per in zip(labels, ex.map(measure, labels)):
         s = np.array([e["success"] for e in per])
         ep = np.array([e["expert_proportion"] for e in per])
         rescued = (alone == 0) & (s == 1)
         row = {
-            "point": f"{i}" if t is None else f"{i}@{t:g}", "success": float(s.mean()), "help": float(ep.mean()),
-            "over_ask_help": float(ep[alone == 1].sum() / n), "rescue_help": float(ep[rescued].sum() / n),
-            "unrescued_help": float(ep[(alone == 0) & (s == 0)].sum() / n), "rescued": int(rescued.sum()),
+            "point": f"{i}" if t is None else f"{i}@{t:g}",
+            "success": float(s.mean()),
+            "help": float(ep.mean()),
+            "over_ask_help": float(ep[alone == 1].sum() / n),
+            "rescue_help": float(ep[rescued].sum() / n),
+            "unrescued_help": float(ep[(alone == 0) & (s == 0)].sum() / n),
+            "rescued": int(rescued.sum()),
             "broken": int(((alone == 1) & (s == 0)).sum()),
             "oracle_help": oracle_help_at(costs, alone, float(s.mean())),
             "oracle_same_rescues": float(costs[rescued].sum() / n),
@@ -138,17 +155,32 @@ def main() -> None:
         row["ratio"] = row["help"] / row["oracle_help"]
         row["ideal"] = row["rescue_help"] / row["oracle_help"]
         rows.append(row)
-        print(f"{row['point']:>9}: {row['success']:.1%} success at {row['help']:.3%} EP = over-ask "
-              f"{row['over_ask_help']:.3%} + rescues {row['rescue_help']:.3%} ({row['rescued']} episodes; the oracle "
-              f"would rescue them for {row['oracle_same_rescues']:.3%}; {row['one_step_rescued']} of its one-step ones, for "
-              f"{row['one_step_help']:.3%}) + unrescued {row['unrescued_help']:.3%}; "
-              f"oracle {row['oracle_help']:.3%}: {row['ratio']:.2f}x, without waste {row['ideal']:.2f}x")
+        print(
+            f"{row['point']:>9}: {row['success']:.1%} success at {row['help']:.3%} EP = over-ask "
+            f"{row['over_ask_help']:.3%} + rescues {row['rescue_help']:.3%} ({row['rescued']} episodes; the oracle "
+            f"would rescue them for {row['oracle_same_rescues']:.3%}; {row['one_step_rescued']} of its one-step ones, "
+            "for "
+            f"{row['one_step_help']:.3%}) + unrescued {row['unrescued_help']:.3%}; "
+            f"oracle {row['oracle_help']:.3%}: {row['ratio']:.2f}x, without waste {row['ideal']:.2f}x"
+        )
     print(f"{time.time() - t0:.0f} s")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"task": args.task, "split": args.split, "episodes": n, "agent_alone": float(alone.mean()),
-                       "cap": args.cap, "sticky": args.sticky,
-                       "oracle_one_step_rescues": one_step, "oracle_one_step_help": one_step_help, "rows": rows}, f, indent=1)
+            json.dump(
+                {
+                    "task": args.task,
+                    "split": args.split,
+                    "episodes": n,
+                    "agent_alone": float(alone.mean()),
+                    "cap": args.cap,
+                    "sticky": args.sticky,
+                    "oracle_one_step_rescues": one_step,
+                    "oracle_one_step_help": one_step_help,
+                    "rows": rows,
+                },
+                f,
+                indent=1,
+            )
 
 
 if __name__ == "__main__":

@@ -36,12 +36,11 @@ def engineless_task():
     """The name of a registered task without a batched engine (every built-in task has one), nor
     ``get_state``: the corridor of ``toy_envs`` (``BareCorridor``), for the refusals of ``--engine
     batched`` and of the oracle."""
-    from toy_envs import BareCorridor, WalkRight
-
     from ask4help.tasks import Task, register_task
 
-    register_task(Task(name="corridor-no-engine", make_env=lambda split, seed: BareCorridor(),
-                       make_expert=WalkRight))
+    from toy_envs import BareCorridor, WalkRight
+
+    register_task(Task(name="corridor-no-engine", make_env=lambda split, seed: BareCorridor(), make_expert=WalkRight))
     return "corridor-no-engine"
 
 
@@ -53,8 +52,13 @@ def seedless_engine_task():
 
     from ask4help.tasks import get_task, register_task
 
-    register_task(replace(get_task("rearrangement-tiny"), name="rearrangement-tiny-no-seeds",
-                          engine=replace(get_task("rearrangement-tiny").engine, plays_seeds=False)))
+    register_task(
+        replace(
+            get_task("rearrangement-tiny"),
+            name="rearrangement-tiny-no-seeds",
+            engine=replace(get_task("rearrangement-tiny").engine, plays_seeds=False),
+        )
+    )
     return "rearrangement-tiny-no-seeds"
 
 
@@ -62,21 +66,28 @@ def seedless_engine_task():
 def agent_checkpoint(tmp_path):
     """``agent_checkpoint(task="objectnav-tiny", agent=None) -> Path``: an agent checkpoint of ``task`` in
     ``tmp_path``, as ``train-agent`` writes one; of ``agent``, or else of the untrained agent of seed 0."""
-    from toy_envs import untrained_agent
-
     from ask4help.agents.registry import AGENT_KIND
     from ask4help.checkpoint import observation_spec, save_checkpoint
     from ask4help.config import AgentConfig, to_dict
     from ask4help.tasks import get_task
+
+    from toy_envs import untrained_agent
 
     def write(task_name: str = "objectnav-tiny", agent=None) -> Path:
         task = get_task(task_name)
         env = task.env("train-ask")
         agent = untrained_agent(task_name) if agent is None else agent
         path = tmp_path / f"agent_{task_name}.safetensors"
-        save_checkpoint(path, agent.state_dict(), {
-            "kind": AGENT_KIND, "task": task.name, "observation_spec": observation_spec(env.observation_space),
-            "model_config": to_dict(AgentConfig())})
+        save_checkpoint(
+            path,
+            agent.state_dict(),
+            {
+                "kind": AGENT_KIND,
+                "task": task.name,
+                "observation_spec": observation_spec(env.observation_space),
+                "model_config": to_dict(AgentConfig()),
+            },
+        )
         return path
 
     return write

@@ -42,13 +42,14 @@ def two_episode_study():
 
 
 def make_study(episodes: int = 2, step_delay: float = 0.0):
+    from ask4help.evaluation.deploy import DeploymentRule
+    from ask4help.help.loading import ModelFiles
     from ask4help.human.study import build_study
     from ask4help.tasks import get_task
 
-    from ask4help.evaluation.deploy import DeploymentRule
-    from ask4help.help.loading import ModelFiles
-
-    return build_study(get_task("objectnav"), "val", ModelFiles(), DeploymentRule(REWARD_CONFIG), episodes, 0, step_delay)
+    return build_study(
+        get_task("objectnav"), "val", ModelFiles(), DeploymentRule(REWARD_CONFIG), episodes, 0, step_delay
+    )
 
 
 class LiveServer:
@@ -59,8 +60,9 @@ class LiveServer:
         self.db = TrialDB(db_path)
         self.app = create_app(study, self.db, max_connections, participants)
         self.state = self.app.state.server
-        config = uvicorn.Config(self.app, host="127.0.0.1", port=0, log_level="warning", ws_max_size=65536,
-                                lifespan="on")
+        config = uvicorn.Config(
+            self.app, host="127.0.0.1", port=0, log_level="warning", ws_max_size=65536, lifespan="on"
+        )
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
 
@@ -88,8 +90,9 @@ class LiveServer:
         return KEY_OF_ACTION[ShortestPathExpert().act(env)]
 
 
-async def play(live: LiveServer, participant: str, answer=None, stop_after_steps: int | None = None,
-               token: str | None = None) -> dict:
+async def play(
+    live: LiveServer, participant: str, answer=None, stop_after_steps: int | None = None, token: str | None = None
+) -> dict:
     """A participant playing every episode over a WebSocket: starts each episode, answers each
     help request with ``answer(live, participant, frame)`` (default: the expert's key). Returns
     what the page saw: frames (trial, t, asking), episode ends, errors. With ``stop_after_steps``
@@ -116,8 +119,11 @@ async def play(live: LiveServer, participant: str, answer=None, stop_after_steps
                     return seen  # the tab closes mid-episode, with exactly t steps taken
                 if msg["asking"]:
                     key = await asyncio.to_thread(answer, live, participant, msg)
-                    await ws.send(json.dumps({"type": "key", "key": key, "trial": msg["trial"], "t": msg["t"],
-                                              "session": session}))
+                    await ws.send(
+                        json.dumps(
+                            {"type": "key", "key": key, "trial": msg["trial"], "t": msg["t"], "session": session}
+                        )
+                    )
             elif kind == "episode_end":
                 seen["ends"].append(msg)
             elif kind == "finished":

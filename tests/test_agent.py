@@ -10,16 +10,17 @@ import torch
 
 from ask4help.agents.base import freeze, weights_checksum
 from ask4help.agents.registry import load_agent
-from ask4help.tasks.objectnav import build_agent
 from ask4help.agents.train import agent_trainer
 from ask4help.checkpoint import load_checkpoint
 from ask4help.cli.train_agent import AGENT_DEFAULTS
-from ask4help.tasks import get_task
 from ask4help.errors import CheckpointError
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluate_helper
 from ask4help.evaluation.helpers import NoHelp
 from ask4help.help.train import HelpSetup
+from ask4help.tasks import get_task
+from ask4help.tasks.objectnav import build_agent
+
 from toy_envs import problem
 
 TINY = "objectnav-tiny"
@@ -51,7 +52,9 @@ def test_agent_interface_and_sequence_equivalence():
 
 
 def _train(out: Path, updates: int, until: int | None = None, resume: bool = False, every: int = 0):
-    cfg = replace(AGENT_DEFAULTS, total_steps=4 * 32 * updates, num_envs=4, num_steps=32, checkpoint_every=every, seed=3)
+    cfg = replace(
+        AGENT_DEFAULTS, total_steps=4 * 32 * updates, num_envs=4, num_steps=32, checkpoint_every=every, seed=3
+    )
     trainer = agent_trainer(get_task(TINY), out, cfg)
     if resume:
         trainer.resume()

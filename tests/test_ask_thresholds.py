@@ -12,18 +12,25 @@ import numpy as np
 import pytest
 import torch
 
+from ask4help.config import CalibrationPlan
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
+from ask4help.evaluation.calibration import (
+    calibrate,
+    calibration_episodes,
+    check_extendable,
+    frontier_points,
+    load_calibration,
+)
 from ask4help.evaluation.episodes import select_episodes
-from ask4help.evaluation.calibration import calibrate, calibration_episodes, check_extendable, frontier_points, load_calibration
-from ask4help.evaluation.selection import select_config, select_for_success
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.metrics import aggregate
 from ask4help.evaluation.operating_points import DEFAULT_THRESHOLDS, describe, parse_point, point_label, sort_key
+from ask4help.evaluation.selection import select_config, select_for_success
 from ask4help.help.train import make_help_env
 from ask4help.shipped import shipped_checkpoint
 from ask4help.tasks import get_task
-from ask4help.config import CalibrationPlan
+
 from toy_envs import problem
 
 
@@ -32,8 +39,12 @@ def test_labels_round_trip_and_refuse_what_is_not_one():
     assert point_label(13, 0.88) == "13@0.88" and parse_point("13@0.88") == (13, 0.88)
     assert describe("13@0.88") == "configuration 13 at ask threshold 0.88" and describe(4) == "configuration 4"
     assert sorted([3, "2@0.5", 2, "2@0.1"], key=sort_key) == [2, "2@0.1", "2@0.5", 3]
-    for bad, words in (("13@1.5", "strictly between 0 and 1"), ("x@0.5", "'i@t'"), ("-1", ">= 0"),
-                       ("3@0", "strictly between")):
+    for bad, words in (
+        ("13@1.5", "strictly between 0 and 1"),
+        ("x@0.5", "'i@t'"),
+        ("-1", ">= 0"),
+        ("3@0", "strictly between"),
+    ):
         with pytest.raises(Ask4HelpError, match=words):
             parse_point(bad)
     with pytest.raises(Ask4HelpError, match="strictly between"):
@@ -42,7 +53,14 @@ def test_labels_round_trip_and_refuse_what_is_not_one():
 
 def test_the_helper_asks_exactly_where_p_expert_is_above_the_threshold(shipped_objectnav):
     agent, policy, setup = shipped_objectnav
-    loop = make_help_env(problem(setup, agent), "train-ask", 6, fixed_reward_config=13, episodes=calibration_episodes(get_task("objectnav"), 12, 0, "train-ask"), engine="batched")
+    loop = make_help_env(
+        problem(setup, agent),
+        "train-ask",
+        6,
+        fixed_reward_config=13,
+        episodes=calibration_episodes(get_task("objectnav"), 12, 0, "train-ask"),
+        engine="batched",
+    )
     helper = H.Ask4HelpHelper(policy, 13, ask_threshold=0.05)
     probe = H.Ask4HelpHelper(policy, 13)  # the same policy state, for P(expert)
     helper.reset(6, 0)
@@ -64,7 +82,18 @@ def test_lowering_the_threshold_asks_more_and_succeeds_more(shipped_objectnav):
     """The dial's direction on the shipped policy (train-ask): configuration 13 at 0.98, 0.5, 0.02."""
     agent, policy, setup = shipped_objectnav
     episodes = calibration_episodes(get_task("objectnav"), 60, 0, "train-ask")
-    got = [aggregate(run_helper(problem(setup, agent), H.Ask4HelpHelper(policy, 13, ask_threshold=t), episodes, "train-ask", reward_config=13)) for t in (0.98, 0.5, 0.02)]
+    got = [
+        aggregate(
+            run_helper(
+                problem(setup, agent),
+                H.Ask4HelpHelper(policy, 13, ask_threshold=t),
+                episodes,
+                "train-ask",
+                reward_config=13,
+            )
+        )
+        for t in (0.98, 0.5, 0.02)
+    ]
     help_, success = [g["expert_proportion"] for g in got], [g["success"] for g in got]
     assert help_[0] < help_[1] < help_[2] and success[0] < success[2]
     assert help_[2] > 2 * help_[0]
@@ -72,16 +101,32 @@ def test_lowering_the_threshold_asks_more_and_succeeds_more(shipped_objectnav):
 
 def _row(label, success, ep, n=400):
     i, t = parse_point(label)
-    return {"reward_config": i, **({} if t is None else {"ask_threshold": t}), "expert_proportion": ep,
-            "success": success, "successes": round(success * n), "expert_proportion_var": 0.001}
+    return {
+        "reward_config": i,
+        **({} if t is None else {"ask_threshold": t}),
+        "expert_proportion": ep,
+        "success": success,
+        "successes": round(success * n),
+        "expert_proportion_var": 0.001,
+    }
 
 
 def test_selection_picks_among_thresholded_points_and_the_page_gets_configurations_only():
-    cal = {"episodes": 400, "configs": [_row(0, 0.55, 0.02), _row(1, 0.70, 0.05), _row(2, 0.94, 0.08),
-                                        _row("1@0.88", 0.80, 0.045), _row("2@0.5", 0.95, 0.075),
-                                        _row("2@0.12", 0.98, 0.09)]}
+    cal = {
+        "episodes": 400,
+        "configs": [
+            _row(0, 0.55, 0.02),
+            _row(1, 0.70, 0.05),
+            _row(2, 0.94, 0.08),
+            _row("1@0.88", 0.80, 0.045),
+            _row("2@0.5", 0.95, 0.075),
+            _row("2@0.12", 0.98, 0.09),
+        ],
+    }
     # one bound per candidate (held out, the default among thresholded points: test_held_out_selection.py)
-    assert select_for_success(cal, 0.9, thresholds=True, selection="bound") == "2@0.5"  # less help than 2, more success
+    assert (
+        select_for_success(cal, 0.9, thresholds=True, selection="bound") == "2@0.5"
+    )  # less help than 2, more success
     assert select_for_success(cal, 0.9) == 2  # the default: configurations only
     assert select_config(cal, 0.05, thresholds=True, selection="bound") == 1
     assert select_config(cal, 0.046, thresholds=True, selection="bound") == "1@0.88"
@@ -99,10 +144,22 @@ def test_the_resampled_check_names_operating_points():
     rows = []
     for label, p, h in ((0, 0.8, 0.02), ("0@0.3", 0.95, 0.04), (1, 0.97, 0.1)):
         wins = rng.permutation(np.arange(n) < round(p * n))
-        rows.append({**_row(label, wins.mean(), h, n), "outcomes": "".join("1" if w else "0" for w in wins),
-                     "proportions": [h] * n})
-    got = target_misses({"episodes": n, "configs": rows}, 0.9, 0.9, measured={0: 0.8, "0@0.3": 0.85, 1: 0.96},
-                        resamples=300, thresholds=True, selection="bound")
+        rows.append(
+            {
+                **_row(label, wins.mean(), h, n),
+                "outcomes": "".join("1" if w else "0" for w in wins),
+                "proportions": [h] * n,
+            }
+        )
+    got = target_misses(
+        {"episodes": n, "configs": rows},
+        0.9,
+        0.9,
+        measured={0: 0.8, "0@0.3": 0.85, 1: 0.96},
+        resamples=300,
+        thresholds=True,
+        selection="bound",
+    )
     # the usual pick is "0@0.3" (below the target on the split); now and then configuration 1 (above)
     assert got["abstained"] == 0.0 and got["missed_on_pool"] == 0.0 and got["missed_on_split"] > 0.9
     assert got["measured_configs"] == 2
@@ -121,28 +178,63 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
     written = load_calibration(pol, 30)
     labels = [(r["reward_config"], r.get("ask_threshold")) for r in written["configs"]]
     assert len(labels) == 30 * (1 + len(DEFAULT_THRESHOLDS)) and labels[:30] == [(i, None) for i in range(30)]
-    assert labels[30:30 + len(DEFAULT_THRESHOLDS)] == [(0, t) for t in DEFAULT_THRESHOLDS]
+    assert labels[30 : 30 + len(DEFAULT_THRESHOLDS)] == [(0, t) for t in DEFAULT_THRESHOLDS]
     # its sampled rows are what a calibration without thresholds measures
     plain = calibrate(problem(setup, agent), policy, CalibrationPlan(episodes=3))
     assert written["configs"][:30] == plain["configs"]
-    code, out, err = run_cli("evaluate", "--helper", "ask4help", "--policy", str(pol), "--reward-config", "13",
-                             "--ask-threshold", "0.5", "--episodes", "8", "--split", "train-ask", "--json")
+    code, out, err = run_cli(
+        "evaluate",
+        "--helper",
+        "ask4help",
+        "--policy",
+        str(pol),
+        "--reward-config",
+        "13",
+        "--ask-threshold",
+        "0.5",
+        "--episodes",
+        "8",
+        "--split",
+        "train-ask",
+        "--json",
+    )
     assert code == 0, err
     data = json.loads(out)
     assert data["reward_config"] == 13 and data["ask_threshold"] == 0.5
-    direct = aggregate(run_helper(problem(setup, agent), H.Ask4HelpHelper(policy, 13, ask_threshold=0.5), select_episodes(get_task("objectnav"), "train-ask", limit=8), "train-ask", reward_config=13))
+    direct = aggregate(
+        run_helper(
+            problem(setup, agent),
+            H.Ask4HelpHelper(policy, 13, ask_threshold=0.5),
+            select_episodes(get_task("objectnav"), "train-ask", limit=8),
+            "train-ask",
+            reward_config=13,
+        )
+    )
     assert data["success"] == direct["success"] and data["expert_proportion"] == direct["expert_proportion"]
     # --max-help picks among the configurations unless --pick-thresholds lets it pick thresholded points
     picks = {}
     for extra in ((), ("--pick-thresholds",)):
-        code, out, err = run_cli("evaluate", "--helper", "ask4help", "--policy", str(pol), "--max-help", "0.05",
-                                 "--episodes", "2", "--json", *extra)
+        code, out, err = run_cli(
+            "evaluate",
+            "--helper",
+            "ask4help",
+            "--policy",
+            str(pol),
+            "--max-help",
+            "0.05",
+            "--episodes",
+            "2",
+            "--json",
+            *extra,
+        )
         assert code == 0, err
         picks[extra] = json.loads(out)
     assert picks[()]["ask_threshold"] is None
     chosen = select_config(written, 0.05, thresholds=True)
-    assert (picks[("--pick-thresholds",)]["reward_config"], picks[("--pick-thresholds",)]["ask_threshold"]) == \
-        parse_point(chosen)
+    assert (
+        picks[("--pick-thresholds",)]["reward_config"],
+        picks[("--pick-thresholds",)]["ask_threshold"],
+    ) == parse_point(chosen)
     # a sweep adds the calibration's thresholded frontier points to the configurations it sweeps
     from ask4help.config import DEMO_SWEEP
     from ask4help.evaluation.sweep import SweepInputs, plan
@@ -152,12 +244,16 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
     wanted = frontier_points(written, DEMO_SWEEP.threshold_points)
     assert wanted and labels == [*DEMO_SWEEP.reward_configs, *wanted]
     assert all(isinstance(x, str) and "@" in x for x in wanted)
-    for args, words in ((("--ask-threshold", "1.5", "--reward-config", "13"), ("--ask-threshold", "between 0 and 1")),
-                        (("--ask-threshold", "0.5", "--max-help", "0.1"), ("--ask-threshold", "--reward-config")),
-                        (("--helper", "nh", "--p", "0.1", "--ask-threshold", "0.5"), ("--ask-threshold",
-                                                                                      "--helper ask4help"))):
-        full = ("evaluate", "--helper", "ask4help", "--policy", str(pol), *args) if args[0] != "--helper" \
+    for args, words in (
+        (("--ask-threshold", "1.5", "--reward-config", "13"), ("--ask-threshold", "between 0 and 1")),
+        (("--ask-threshold", "0.5", "--max-help", "0.1"), ("--ask-threshold", "--reward-config")),
+        (("--helper", "nh", "--p", "0.1", "--ask-threshold", "0.5"), ("--ask-threshold", "--helper ask4help")),
+    ):
+        full = (
+            ("evaluate", "--helper", "ask4help", "--policy", str(pol), *args)
+            if args[0] != "--helper"
             else ("evaluate", *args)
+        )
         code, _, err = run_cli(*full)
         assert code == 2 and len(err.strip().splitlines()) == 1 and all(w in err for w in words), (args, err)
 
@@ -167,13 +263,28 @@ def test_the_report_draws_thresholded_points_as_their_own_curve(tmp_path):
 
     def row(method, param, success, ep):
         r = {"method": method, "param": param, "episodes": 10}
-        for k in ("success", "spl", "episode_length", "dist_to_target", "expert_proportion", "expert_actions",
-                  "asked_at_all", "longest_expert_span", "help_requests"):
+        for k in (
+            "success",
+            "spl",
+            "episode_length",
+            "dist_to_target",
+            "expert_proportion",
+            "expert_actions",
+            "asked_at_all",
+            "longest_expert_span",
+            "help_requests",
+        ):
             r[k] = r[k + "_std"] = 0.0
         return {**r, "success": success, "expert_proportion": ep}
 
-    points = [row("ask4help", 12, 0.7, 0.05), row("ask4help", 13, 0.91, 0.08), row("ask4help", "13@0.88", 0.8, 0.05),
-              row("nh", 0.1, 0.6, 0.1), row("mc", 0.3, 0.6, 0.2), row("none", None, 0.4, 0.0)]
+    points = [
+        row("ask4help", 12, 0.7, 0.05),
+        row("ask4help", 13, 0.91, 0.08),
+        row("ask4help", "13@0.88", 0.8, 0.05),
+        row("nh", 0.1, 0.6, 0.1),
+        row("mc", 0.3, 0.6, 0.2),
+        row("none", None, 0.4, 0.0),
+    ]
     path = write_report(tmp_path, {"points": points}, {"task": "objectnav", "split": "val"})
     text = path.read_text()
     assert "| ask4help | 13@0.88 |" in text and (tmp_path / "success_vs_help.png").stat().st_size > 1000
@@ -184,29 +295,58 @@ def test_calibrate_measures_the_thresholds_it_is_given(tmp_path, run_cli):
     """``calibrate --threshold T`` (repeatable) measures those thresholds instead of the default nine."""
     pol = tmp_path / "policy.safetensors"
     shutil.copy(shipped_checkpoint("ask4help_objectnav.safetensors"), pol)
-    code, out, err = run_cli("calibrate", "--policy", str(pol), "--episodes", "2", "--threshold", "0.999",
-                             "--threshold", "0.5", "--workers", "2")
+    code, out, err = run_cli(
+        "calibrate",
+        "--policy",
+        str(pol),
+        "--episodes",
+        "2",
+        "--threshold",
+        "0.999",
+        "--threshold",
+        "0.5",
+        "--workers",
+        "2",
+    )
     assert code == 0, err
     rows = load_calibration(pol, 30)["configs"]
-    assert [(r["reward_config"], r.get("ask_threshold")) for r in rows] == \
-        [(i, None) for i in range(30)] + [(i, t) for i in range(30) for t in (0.999, 0.5)]
+    assert [(r["reward_config"], r.get("ask_threshold")) for r in rows] == [(i, None) for i in range(30)] + [
+        (i, t) for i in range(30) for t in (0.999, 0.5)
+    ]
     # --extend keeps those rows and measures only the new threshold's: the file of one run measuring all three
-    code, _, err = run_cli("calibrate", "--policy", str(pol), "--episodes", "2", "--threshold", "0.9", "--extend",
-                           "--workers", "2")
+    code, _, err = run_cli(
+        "calibrate", "--policy", str(pol), "--episodes", "2", "--threshold", "0.9", "--extend", "--workers", "2"
+    )
     assert code == 0, err
     assert "30/30" in err  # only the 30 new operating points were measured
     fresh = tmp_path / "fresh" / "policy.safetensors"
     fresh.parent.mkdir()
     shutil.copy(pol, fresh)
-    code, _, err = run_cli("calibrate", "--policy", str(fresh), "--episodes", "2", "--threshold", "0.5",
-                           "--threshold", "0.999", "--threshold", "0.9", "--workers", "2")
+    code, _, err = run_cli(
+        "calibrate",
+        "--policy",
+        str(fresh),
+        "--episodes",
+        "2",
+        "--threshold",
+        "0.5",
+        "--threshold",
+        "0.999",
+        "--threshold",
+        "0.9",
+        "--workers",
+        "2",
+    )
     assert code == 0, err
     extended = pol.with_name("policy.calibration.json").read_text()
     assert extended == fresh.with_name("policy.calibration.json").read_text()
     assert len(json.loads(extended)["policy_checksum"]) == 64
     # what it cannot extend: other episodes, another seed, other weights, no file
-    for args, words in ((("--episodes", "3"), ["episodes 2", "3"]), (("--seed", "1"), ["seed 0", "1"]),
-                        (("--split", "train-ask"), ["split 'calib'", "'train-ask'"])):
+    for args, words in (
+        (("--episodes", "3"), ["episodes 2", "3"]),
+        (("--seed", "1"), ["seed 0", "1"]),
+        (("--split", "train-ask"), ["split 'calib'", "'train-ask'"]),
+    ):
         code, _, err = run_cli("calibrate", "--policy", str(pol), "--episodes", "2", *args, "--extend")
         assert code == 2 and len(err.strip().splitlines()) == 1 and all(w in err for w in words), err
     data = json.loads(extended)
@@ -217,9 +357,17 @@ def test_calibrate_measures_the_thresholds_it_is_given(tmp_path, run_cli):
     # a run with a success predictor does not extend rows measured without one
     mine = {k: data[k] for k in ("policy_checksum", "agent_checksum")}
     with pytest.raises(Ask4HelpError, match="success_predictor_checksum"):
-        check_extendable(data, episodes=2, seed=0, engine=data["engine"], split="calib",
-                         checksums={**mine, "agent_checksum": "0" * 64, "success_predictor_checksum": "1" * 64})
-    check_extendable(data, episodes=2, seed=0, engine="reference", split="calib", checksums={**mine, "agent_checksum": "0" * 64})
+        check_extendable(
+            data,
+            episodes=2,
+            seed=0,
+            engine=data["engine"],
+            split="calib",
+            checksums={**mine, "agent_checksum": "0" * 64, "success_predictor_checksum": "1" * 64},
+        )
+    check_extendable(
+        data, episodes=2, seed=0, engine="reference", split="calib", checksums={**mine, "agent_checksum": "0" * 64}
+    )
     other = tmp_path / "other.safetensors"
     shutil.copy(pol, other)
     code, _, err = run_cli("calibrate", "--policy", str(other), "--extend")

@@ -10,9 +10,9 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from toy_envs import BoundaryEnv, make_vec  # noqa: E402
-
 from ask4help.rl.autoreset import AutoresetAdapter  # noqa: E402
+
+from toy_envs import BoundaryEnv, make_vec  # noqa: E402
 
 
 def _run(mode: str, steps: int):
@@ -25,8 +25,18 @@ def _run(mode: str, steps: int):
         tr = ad.step(np.zeros(1, dtype=np.int64))
         assert bool(tr.valid[0]) == valid_before
         final = None if tr.final_obs is None else int(tr.final_obs["t"][0, 0])
-        rows.append((int(tr.obs["t"][0, 0]), bool(tr.valid[0]), bool(tr.terminated[0]), bool(tr.truncated[0]),
-                     bool(tr.episode_start[0]), tr.final_idx.tolist(), final, tr.reward[0]))
+        rows.append(
+            (
+                int(tr.obs["t"][0, 0]),
+                bool(tr.valid[0]),
+                bool(tr.terminated[0]),
+                bool(tr.truncated[0]),
+                bool(tr.episode_start[0]),
+                tr.final_idx.tolist(),
+                final,
+                tr.reward[0],
+            )
+        )
     ad.close()
     return rows
 
@@ -37,10 +47,10 @@ def test_next_step_reset_steps_are_invalid_and_the_final_obs_is_the_next_one():
         ("reset", 0, True),
         # obs, valid, term, trunc, starts, final_idx, final_obs, reward
         (1, True, False, False, False, [], None, 1.0),
-        (2, True, True, False, False, [], None, 2.0),   # terminated: the final obs comes back
+        (2, True, True, False, False, [], None, 2.0),  # terminated: the final obs comes back
         (0, False, False, False, True, [], None, 0.0),  # the reset-only step
         (1, True, False, False, False, [], None, 1.0),
-        (2, True, False, True, False, [], None, 2.0),   # truncated: bootstrap from this obs
+        (2, True, False, True, False, [], None, 2.0),  # truncated: bootstrap from this obs
         (0, False, False, False, True, [], None, 0.0),
     ]
 
@@ -50,9 +60,9 @@ def test_same_step_gives_the_final_obs_of_truncated_episodes():
     assert rows == [
         ("reset", 0, True),
         (1, True, False, False, False, [], None, 1.0),
-        (0, True, True, False, True, [], None, 2.0),   # terminated: V = 0, no final obs needed
+        (0, True, True, False, True, [], None, 2.0),  # terminated: V = 0, no final obs needed
         (1, True, False, False, False, [], None, 1.0),
-        (0, True, False, True, True, [0], 2, 2.0),     # truncated: its final obs, t = 2
+        (0, True, False, True, True, [0], 2, 2.0),  # truncated: its final obs, t = 2
     ]
 
 

@@ -8,8 +8,12 @@ import numpy as np
 import pytest
 
 from ask4help.errors import Ask4HelpError
-from ask4help.evaluation.bounds import (binomial_tail_at_least, mean_upper_bound, success_lower_bound,
-                                        success_upper_bound)
+from ask4help.evaluation.bounds import (
+    binomial_tail_at_least,
+    mean_upper_bound,
+    success_lower_bound,
+    success_upper_bound,
+)
 
 
 @pytest.mark.parametrize("n", [1, 10, 400])
@@ -33,8 +37,9 @@ def test_published_clopper_pearson_values():
 def test_the_lower_bound_misses_at_most_one_minus_confidence(p):
     """Exact coverage: the probability over k ~ Binomial(n, p) that the bound lies above p."""
     n, confidence = 200, 0.9
-    miss = sum(math.comb(n, k) * p**k * (1 - p) ** (n - k)
-               for k in range(n + 1) if success_lower_bound(k, n, confidence) > p)
+    miss = sum(
+        math.comb(n, k) * p**k * (1 - p) ** (n - k) for k in range(n + 1) if success_lower_bound(k, n, confidence) > p
+    )
     assert miss <= 1 - confidence + 1e-12
     assert miss > 0.02  # and it is not vacuous: it comes close to the allowed rate
 
@@ -73,10 +78,18 @@ def _calibration(rates_and_help, n=300, seed=0):
     rows = []
     for i, (p, h) in enumerate(rates_and_help):
         wins = np.zeros(n, dtype=bool)
-        wins[rng.permutation(n)[:round(p * n)]] = True
-        rows.append({"reward_config": i, "expert_proportion": h, "success": wins.mean(), "successes": int(wins.sum()),
-                     "expert_proportion_var": 0.0, "outcomes": "".join("1" if w else "0" for w in wins),
-                     "proportions": [h] * n})
+        wins[rng.permutation(n)[: round(p * n)]] = True
+        rows.append(
+            {
+                "reward_config": i,
+                "expert_proportion": h,
+                "success": wins.mean(),
+                "successes": int(wins.sum()),
+                "expert_proportion_var": 0.0,
+                "outcomes": "".join("1" if w else "0" for w in wins),
+                "proportions": [h] * n,
+            }
+        )
     return {"episodes": n, "configs": rows}
 
 
@@ -105,9 +118,13 @@ def test_the_report_shows_how_often_each_success_target_is_missed(tmp_path):
         return r | {"method": method, "param": param, "success": success, "expert_proportion": ep, "episodes": 10}
 
     cal = _calibration([(0.80, 0.01), (0.89, 0.03), (0.95, 0.08), (0.99, 0.2)])
-    points = [row("ask4help", i, s, h) for i, s, h in ((0, 0.8, 0.01), (1, 0.9, 0.03), (2, 0.87, 0.08), (3, 0.99, 0.2))]
-    results = {"points": points + [row("nh", 0.1, 0.5, 0.1)],
-               "deploy": [row("--target-success 0.9", 2, 0.87, 0.08), row("--max-help 0.05", 1, 0.9, 0.03)]}
+    points = [
+        row("ask4help", i, s, h) for i, s, h in ((0, 0.8, 0.01), (1, 0.9, 0.03), (2, 0.87, 0.08), (3, 0.99, 0.2))
+    ]
+    results = {
+        "points": points + [row("nh", 0.1, 0.5, 0.1)],
+        "deploy": [row("--target-success 0.9", 2, 0.87, 0.08), row("--max-help 0.05", 1, 0.9, 0.03)],
+    }
     checks = target_checks(results, cal)
     assert [c["target"] for c in checks] == [0.9] and checks[0]["chosen"] == 2
     assert checks[0]["missed_on_split"] > 0.5 and checks[0]["missed_on_pool"] <= 0.1

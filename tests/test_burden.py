@@ -34,7 +34,11 @@ def test_a_second_agent_fills_the_persons_idle_time():
     assert one == pytest.approx(0.75) and two < one
     shares = idle_shares(traces, (1, 2))
     assert shares["idle_share_1"] == pytest.approx(one) and set(shares) == {
-        "idle_share_1", "wait_share_1", "idle_share_2", "wait_share_2"}
+        "idle_share_1",
+        "wait_share_1",
+        "idle_share_2",
+        "wait_share_2",
+    }
 
 
 def test_no_episodes_is_refused():

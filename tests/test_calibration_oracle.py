@@ -12,12 +12,20 @@ from ask4help.tasks import get_task
 
 
 def test_oracle_ratios_and_gaps_on_a_constructed_calibration():
-    cal = {"configs": [{"reward_config": 0, "success": 0.5, "expert_proportion": 0.01},
-                       {"reward_config": 1, "success": 0.62, "expert_proportion": 0.04},
-                       {"reward_config": 2, "success": 0.93, "expert_proportion": 0.08},
-                       {"reward_config": 3, "success": 0.95, "expert_proportion": 0.12}],
-           "oracle": [{"success": 0.5, "expert_proportion": 0.0}, {"success": 0.7, "expert_proportion": 0.01},
-                      {"success": 0.9, "expert_proportion": 0.04}, {"success": 1.0, "expert_proportion": 0.06}]}
+    cal = {
+        "configs": [
+            {"reward_config": 0, "success": 0.5, "expert_proportion": 0.01},
+            {"reward_config": 1, "success": 0.62, "expert_proportion": 0.04},
+            {"reward_config": 2, "success": 0.93, "expert_proportion": 0.08},
+            {"reward_config": 3, "success": 0.95, "expert_proportion": 0.12},
+        ],
+        "oracle": [
+            {"success": 0.5, "expert_proportion": 0.0},
+            {"success": 0.7, "expert_proportion": 0.01},
+            {"success": 0.9, "expert_proportion": 0.04},
+            {"success": 1.0, "expert_proportion": 0.06},
+        ],
+    }
     rows = {r["success"]: r for r in oracle_ratios(cal, levels=(0.6, 0.7, 0.9, 0.95, 0.99))}
     assert rows[0.6]["ask4help"] == 0.04 and rows[0.6]["oracle"] == 0.01 and abs(rows[0.6]["ratio"] - 4.0) < 1e-12
     assert rows[0.7]["ask4help"] == 0.08 and rows[0.7]["ratio"] == 8.0
@@ -33,8 +41,17 @@ def test_spread_configs_takes_the_frontier_by_success_level_then_fills_by_help()
         return {"reward_config": i, "success": success, "expert_proportion": ep}
 
     # 0-2 and 5: the frontier (success 0.3, 0.6, 0.9, 1.0); 3 is beaten by 2; 4 repeats 1's point
-    cal = {"configs": [row(0, 0.3, 0.0), row(1, 0.6, 0.05), row(2, 0.9, 0.1), row(3, 0.8, 0.2), row(4, 0.6, 0.05),
-                       row(5, 1.0, 0.5), row(6, 0.95, 0.6)]}
+    cal = {
+        "configs": [
+            row(0, 0.3, 0.0),
+            row(1, 0.6, 0.05),
+            row(2, 0.9, 0.1),
+            row(3, 0.8, 0.2),
+            row(4, 0.6, 0.05),
+            row(5, 1.0, 0.5),
+            row(6, 0.95, 0.6),
+        ]
+    }
     assert spread_configs(cal, 2) == (0, 5)  # the least and the most success on the frontier
     assert spread_configs(cal, 3) == (0, 1, 5)  # 0.65 is nearest to 1's 0.6 (2's 0.9 is further)
     assert spread_configs(cal, 4) == (0, 1, 2, 5)  # the whole frontier, duplicate 4 left out
@@ -62,8 +79,9 @@ def test_calibrate_with_oracle_stores_and_prints_the_frontier(tmp_path, run_cli)
     data = json.loads(policy.with_name("policy.calibration.json").read_text())
     data["oracle"][3]["success"] = 1.7
     policy.with_name("policy.calibration.json").write_text(json.dumps(data))
-    code, _, stderr = run_cli("evaluate", "--policy", str(policy), "--helper", "ask4help", "--max-help", "0.1",
-                              "--episodes", "2")
+    code, _, stderr = run_cli(
+        "evaluate", "--policy", str(policy), "--helper", "ask4help", "--max-help", "0.1", "--episodes", "2"
+    )
     assert code != 0 and "oracle" in stderr and len(stderr.strip().splitlines()) == 1
 
 

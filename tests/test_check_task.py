@@ -84,20 +84,26 @@ def test_a_task_that_keeps_the_contract_passes_with_its_metrics():
 
 
 def test_wrappers_are_seen_through():
-    task = Task(name="wrapped", make_env=lambda split, seed: gym.wrappers.RecordEpisodeStatistics(Corridor()),
-                make_expert=Right)
+    task = Task(
+        name="wrapped",
+        make_env=lambda split, seed: gym.wrappers.RecordEpisodeStatistics(Corridor()),
+        make_expert=Right,
+    )
     assert check_task(task)["success"] == 1.0
 
 
-@pytest.mark.parametrize(("env_cls", "expert", "words"), [
-    (NoSuccess, Right, ["info['success']"]),
-    (NumpyState, Right, ["get_state() is not JSON-able"]),
-    (ForgetfulState, Right, ["set_state(env.get_state())"]),
-    (OutOfSpace, Right, ["not in the env's observation space"]),
-    (BoxActions, Right, ["Discrete"]),
-    (Corridor, BadAction, ["expert's action 7"]),
-    (Corridor, Idle, ["did not end within 50 steps"]),
-])
+@pytest.mark.parametrize(
+    ("env_cls", "expert", "words"),
+    [
+        (NoSuccess, Right, ["info['success']"]),
+        (NumpyState, Right, ["get_state() is not JSON-able"]),
+        (ForgetfulState, Right, ["set_state(env.get_state())"]),
+        (OutOfSpace, Right, ["not in the env's observation space"]),
+        (BoxActions, Right, ["Discrete"]),
+        (Corridor, BadAction, ["expert's action 7"]),
+        (Corridor, Idle, ["did not end within 50 steps"]),
+    ],
+)
 def test_a_broken_contract_is_one_line_naming_it(env_cls, expert, words):
     with pytest.raises(TaskContractError) as e:
         check_task(_task(env_cls, expert), max_steps=50)

@@ -13,27 +13,36 @@ from safetensors.torch import save_file
 
 import ask4help
 from ask4help import checkpoint as ck
-from ask4help.checkpoint import (load_checkpoint, observation_spec, read_checkpoint_meta,
-                                 save_checkpoint)
+from ask4help.checkpoint import load_checkpoint, observation_spec, read_checkpoint_meta, save_checkpoint
 from ask4help.errors import CheckpointError
 
-SPACE = spaces.Dict({"image": spaces.Box(0, 255, (7, 7, 3), np.uint8),
-                     "goal": spaces.Discrete(6)})
+SPACE = spaces.Dict({"image": spaces.Box(0, 255, (7, 7, 3), np.uint8), "goal": spaces.Discrete(6)})
 
 
 def _tensors():
     g = torch.Generator().manual_seed(0)
     w = torch.randn(4, 3, generator=g)
-    return {"layer.weight": w, "layer.tied": w,  # shared storage is fine
-            "counts": torch.arange(5, dtype=torch.int64), "mask": torch.tensor([True, False]),
-            "img": torch.randint(0, 255, (2, 2), dtype=torch.uint8, generator=g),
-            "half": torch.randn(3, generator=g).to(torch.bfloat16), "scalar": torch.tensor(3.5)}
+    return {
+        "layer.weight": w,
+        "layer.tied": w,  # shared storage is fine
+        "counts": torch.arange(5, dtype=torch.int64),
+        "mask": torch.tensor([True, False]),
+        "img": torch.randint(0, 255, (2, 2), dtype=torch.uint8, generator=g),
+        "half": torch.randn(3, generator=g).to(torch.bfloat16),
+        "scalar": torch.tensor(3.5),
+    }
 
 
 def _meta(**over):
-    m = {"kind": "agent", "task": "objectnav", "observation_spec": observation_spec(SPACE),
-         "model_config": {"hidden": 32, "layers": (1, 2)}, "steps": 1234, "command": "ask4help x",
-         "extra": {"note": "hi"}}
+    m = {
+        "kind": "agent",
+        "task": "objectnav",
+        "observation_spec": observation_spec(SPACE),
+        "model_config": {"hidden": 32, "layers": (1, 2)},
+        "steps": 1234,
+        "command": "ask4help x",
+        "extra": {"note": "hi"},
+    }
     m.update(over)
     return m
 
@@ -54,8 +63,9 @@ def _error(path, **kw) -> str:
 
 
 def test_round_trip_identical_tensors_and_meta(good):
-    sd, meta = load_checkpoint(good, expect_kind="agent", expect_task="objectnav",
-                               expect_observation_spec=observation_spec(SPACE))
+    sd, meta = load_checkpoint(
+        good, expect_kind="agent", expect_task="objectnav", expect_observation_spec=observation_spec(SPACE)
+    )
     ref = _tensors()
     assert set(sd) == set(ref)
     for k, v in ref.items():
@@ -70,8 +80,9 @@ def test_round_trip_identical_tensors_and_meta(good):
 
 
 def test_unknown_meta_keys_go_to_extra_and_kind_is_required(tmp_path):
-    meta = save_checkpoint(tmp_path / "a.safetensors", {"x": torch.ones(1)},
-                           {"kind": "ask4help-policy", "reward_config": 3})
+    meta = save_checkpoint(
+        tmp_path / "a.safetensors", {"x": torch.ones(1)}, {"kind": "ask4help-policy", "reward_config": 3}
+    )
     assert meta["extra"] == {"reward_config": 3} and meta["task"] is None
     assert meta["command"]  # defaults to this process's command line
     with pytest.raises(ValueError, match="kind"):
@@ -112,8 +123,7 @@ def test_safetensors_without_our_metadata(tmp_path):
     assert "not an ask4help checkpoint" in _error(p)
     save_file({"w": torch.ones(2)}, str(p), metadata={"ask4help": "{not json"})
     assert "not JSON" in _error(p)
-    save_file({"w": torch.ones(2)}, str(p), metadata={"ask4help": json.dumps({"kind": "agent",
-                                                                              "format_version": 99})})
+    save_file({"w": torch.ones(2)}, str(p), metadata={"ask4help": json.dumps({"kind": "agent", "format_version": 99})})
     assert "format_version 99" in _error(p)
 
 
@@ -122,8 +132,9 @@ def test_kind_task_and_spec_mismatch_name_expected_and_found(good):
     assert "'agent'" in msg and "'ask4help-policy'" in msg
     msg = _error(good, expect_task="pointnav")
     assert "'objectnav'" in msg and "'pointnav'" in msg
-    other = observation_spec(spaces.Dict({"image": spaces.Box(0, 255, (5, 5, 3), np.uint8),
-                                          "goal": spaces.Discrete(6)}))
+    other = observation_spec(
+        spaces.Dict({"image": spaces.Box(0, 255, (5, 5, 3), np.uint8), "goal": spaces.Discrete(6)})
+    )
     msg = _error(good, expect_observation_spec=other)
     assert "image.shape" in msg and "[5, 5, 3]" in msg and "[7, 7, 3]" in msg
     msg = _error(good, expect_observation_spec={**other, "depth": {"type": "Box"}})

@@ -62,9 +62,11 @@ def files(tmp_path_factory) -> dict[str, Path]:
     f["agent_gru_str"] = _edited(AGENT, d / "agent_gru_str.safetensors", _set("model_config.hidden_size", "x"))
     f["agent_mc_list"] = _edited(AGENT, d / "agent_mc_list.safetensors", _set("model_config", [1, 2]))
     f["agent_nan"] = _edited(AGENT, d / "agent_nan.safetensors", edit_tensors=_nan)
-    f["agent_inf"] = _edited(AGENT, d / "agent_inf.safetensors",
-                             edit_tensors=lambda t: t.update({k: torch.full_like(v, float("inf"))
-                                                              for k, v in list(t.items())[:1]}))
+    f["agent_inf"] = _edited(
+        AGENT,
+        d / "agent_inf.safetensors",
+        edit_tensors=lambda t: t.update({k: torch.full_like(v, float("inf")) for k, v in list(t.items())[:1]}),
+    )
     f["agent_steps"] = _edited(AGENT, d / "agent_steps.safetensors", _set("steps", -3))
     hs = "model_config.help_setup"
     f["policy_gru_neg"] = _edited(POLICY, d / "policy_gru_neg.safetensors", _set(f"{hs}.policy.gru_size", -5))
@@ -75,8 +77,14 @@ def files(tmp_path_factory) -> dict[str, Path]:
     f["policy_task"] = _edited(POLICY, d / "policy_task.safetensors", _set(f"{hs}.task", "objectnav-tiny"))
     f["policy_budget"] = _edited(POLICY, d / "policy_budget.safetensors", _set(f"{hs}.loop.budget", -1))
     f["policy_nan"] = _edited(POLICY, d / "policy_nan.safetensors", edit_tensors=_nan)
-    for name, content in (("cal_empty", "{}"), ("cal_str", '"x"'), ("cal_no_configs", '{"configs": []}'),
-                          ("cal_bad_row", None), ("cal_not_json", "{nope"), ("cal_range", None)):
+    for name, content in (
+        ("cal_empty", "{}"),
+        ("cal_str", '"x"'),
+        ("cal_no_configs", '{"configs": []}'),
+        ("cal_bad_row", None),
+        ("cal_not_json", "{nope"),
+        ("cal_range", None),
+    ):
         policy = d / f"{name}.safetensors"
         shutil.copy(POLICY, policy)
         cal = policy.with_name(policy.name.removesuffix(".safetensors") + ".calibration.json")
@@ -89,8 +97,12 @@ def files(tmp_path_factory) -> dict[str, Path]:
             content = json.dumps(good)
         cal.write_text(content)
         f[name] = policy
-    for name, content in (("res_int", "5"), ("res_no_points", '{"points": []}'), ("res_list", "[1, 2]"),
-                          ("res_bad_point", '{"points": [{"method": "nh", "param": 0.1}]}')):
+    for name, content in (
+        ("res_int", "5"),
+        ("res_no_points", '{"points": []}'),
+        ("res_list", "[1, 2]"),
+        ("res_bad_point", '{"points": [{"method": "nh", "param": 0.1}]}'),
+    ):
         (d / name).mkdir()
         (d / name / "results.json").write_text(content)
         f[name] = d / name
@@ -167,17 +179,27 @@ CASES = [
     ("evaluate --helper none --agent {agent_inf}", ["NaN or Inf"]),
     ("evaluate --helper none --agent {agent_steps}", ["steps", "greater than or equal to 0"]),
     ("evaluate --helper ask4help --reward-config 0 --policy {fifo}", ["not a regular file"]),
-    ("evaluate --helper ask4help --reward-config 0 --policy {policy_gru_neg}",
-     ["model_config.help_setup.policy.gru_size", "greater than 0"]),
-    ("evaluate --helper ask4help --reward-config 0 --policy {policy_gru_str}",
-     ["model_config.help_setup.policy.gru_size", "valid integer"]),
-    ("evaluate --helper ask4help --reward-config 0 --policy {policy_no_costs}",
-     ["model_config.help_setup.rewards.fail_costs", "at least 1"]),
-    ("evaluate --helper ask4help --reward-config 0 --policy {policy_neg_cost}",
-     ["model_config.help_setup.rewards.fail_costs.0", "greater than 0"]),
+    (
+        "evaluate --helper ask4help --reward-config 0 --policy {policy_gru_neg}",
+        ["model_config.help_setup.policy.gru_size", "greater than 0"],
+    ),
+    (
+        "evaluate --helper ask4help --reward-config 0 --policy {policy_gru_str}",
+        ["model_config.help_setup.policy.gru_size", "valid integer"],
+    ),
+    (
+        "evaluate --helper ask4help --reward-config 0 --policy {policy_no_costs}",
+        ["model_config.help_setup.rewards.fail_costs", "at least 1"],
+    ),
+    (
+        "evaluate --helper ask4help --reward-config 0 --policy {policy_neg_cost}",
+        ["model_config.help_setup.rewards.fail_costs.0", "greater than 0"],
+    ),
     ("evaluate --helper ask4help --reward-config 0 --policy {policy_mc_list}", ["model_config", "object"]),
-    ("evaluate --helper ask4help --reward-config 0 --policy {policy_task}",
-     ["help_setup.task 'objectnav-tiny'", "'objectnav'"]),
+    (
+        "evaluate --helper ask4help --reward-config 0 --policy {policy_task}",
+        ["help_setup.task 'objectnav-tiny'", "'objectnav'"],
+    ),
     ("evaluate --helper ask4help --reward-config 0 --policy {policy_budget}", ["loop.budget"]),
     ("evaluate --helper ask4help --reward-config 0 --policy {policy_nan}", ["NaN or Inf"]),
     ("train --agent {fifo} --out {dir}/t1", ["not a regular file"]),
@@ -186,8 +208,10 @@ CASES = [
     ("evaluate --helper ask4help --max-help 0.1 --policy {cal_empty}", ["calibration", "split", "Field required"]),
     ("evaluate --helper ask4help --max-help 0.1 --policy {cal_str}", ["calibration", "object"]),
     ("evaluate --helper ask4help --max-help 0.1 --policy {cal_no_configs}", ["calibration", "split"]),
-    ("evaluate --helper ask4help --max-help 0.1 --policy {cal_bad_row}",
-     ["calibration", "configs.3.expert_proportion", "less than or equal to 1"]),
+    (
+        "evaluate --helper ask4help --max-help 0.1 --policy {cal_bad_row}",
+        ["calibration", "configs.3.expert_proportion", "less than or equal to 1"],
+    ),
     ("evaluate --helper ask4help --max-help 0.1 --policy {cal_not_json}", ["calibration", "not valid JSON"]),
     ("evaluate --helper ask4help --max-help 0.1 --policy {cal_range}", ["reward_config 99", "0..29"]),
     ("evaluate --helper ask4help --target-success 0.9 --selection greedy", ["--selection", "'greedy'", "held-out"]),

@@ -35,8 +35,17 @@ def test_bad_input_gives_one_line_errors(run_cli):
     _one_line_error(run_cli, "evaluate", "--no-such-flag", expect=["--no-such-flag"])
 
 
-KNOWN_COMMANDS = {"train", "train-agent", "evaluate", "sweep", "demo", "report", "calibrate", "migrate",
-                  "train-success-predictor"}
+KNOWN_COMMANDS = {
+    "train",
+    "train-agent",
+    "evaluate",
+    "sweep",
+    "demo",
+    "report",
+    "calibrate",
+    "migrate",
+    "train-success-predictor",
+}
 
 
 def _registered_commands():
@@ -93,10 +102,23 @@ def test_every_command_has_help(run_cli):
         assert expected <= declared, (name, sorted(expected - declared), out)
 
 
-def test_evaluate_engine_gives_the_same_numbers_and_refuses_what_it_cannot_run(run_cli, engineless_task,
-                                                                                 seedless_engine_task):
-    args = ("evaluate", "--helper", "nh", "--p", "0.2", "--episodes", "24", "--envs", "5", "--agent-noise", "episode",
-            "--json")
+def test_evaluate_engine_gives_the_same_numbers_and_refuses_what_it_cannot_run(
+    run_cli, engineless_task, seedless_engine_task
+):
+    args = (
+        "evaluate",
+        "--helper",
+        "nh",
+        "--p",
+        "0.2",
+        "--episodes",
+        "24",
+        "--envs",
+        "5",
+        "--agent-noise",
+        "episode",
+        "--json",
+    )
     results = {}
     for engine in ("auto", "batched", "reference"):
         code, out, err = run_cli(*args, "--engine", engine)
@@ -105,12 +127,45 @@ def test_evaluate_engine_gives_the_same_numbers_and_refuses_what_it_cannot_run(r
     assert results["auto"] == results["batched"] == results["reference"]
     assert 0 < results["auto"]["expert_proportion"] < 1 and "idle_share_4" in results["auto"]
     _one_line_error(run_cli, "evaluate", "--engine", "fast", expect=["--engine", "fast", "auto, batched, reference"])
-    _one_line_error(run_cli, "evaluate", "--engine", "batched", "--expert", "corrupted", "--expert-eps", "0.2",
-                    expect=["--engine batched", "--engine reference"])
-    _one_line_error(run_cli, "evaluate", "--task", engineless_task, "--engine", "batched",
-                    expect=[engineless_task, "no batched engine"])
-    _one_line_error(run_cli, "calibrate", "--task", seedless_engine_task, "--policy", "x.safetensors", "--engine",
-                    "batched", expect=["fixed episodes", "'calib'"])
+    _one_line_error(
+        run_cli,
+        "evaluate",
+        "--engine",
+        "batched",
+        "--expert",
+        "corrupted",
+        "--expert-eps",
+        "0.2",
+        expect=["--engine batched", "--engine reference"],
+    )
+    _one_line_error(
+        run_cli,
+        "evaluate",
+        "--task",
+        engineless_task,
+        "--engine",
+        "batched",
+        expect=[engineless_task, "no batched engine"],
+    )
+    _one_line_error(
+        run_cli,
+        "calibrate",
+        "--task",
+        seedless_engine_task,
+        "--policy",
+        "x.safetensors",
+        "--engine",
+        "batched",
+        expect=["fixed episodes", "'calib'"],
+    )
     # the oracle's needs are checked before the rows are measured, not after
-    _one_line_error(run_cli, "calibrate", "--task", engineless_task, "--policy", "x.safetensors", "--oracle",
-                    expect=["get_state()", "oracle"])
+    _one_line_error(
+        run_cli,
+        "calibrate",
+        "--task",
+        engineless_task,
+        "--policy",
+        "x.safetensors",
+        "--oracle",
+        expect=["get_state()", "oracle"],
+    )

@@ -8,8 +8,9 @@ import json
 
 def test_sweep_measures_the_deployment_rows_on_test_too(tmp_path, run_cli):
     out = tmp_path / "sweep"
-    code, stdout, err = run_cli("sweep", "--out", str(out), "--grid", "reduced", "--episodes", "4", "--repeats", "1",
-                                "--deploy-on", "test")
+    code, stdout, err = run_cli(
+        "sweep", "--out", str(out), "--grid", "reduced", "--episodes", "4", "--repeats", "1", "--deploy-on", "test"
+    )
     assert code == 0, err
     results = json.loads((out / "results.json").read_text())
     here, other = results["deploy"], results["deploy_other"]
@@ -19,8 +20,9 @@ def test_sweep_measures_the_deployment_rows_on_test_too(tmp_path, run_cli):
     assert any(r["method"].startswith("--target-success") for r in other)
     assert results["run"]["sweep"]["deploy_splits"] == ["test"]
     # test episodes, not val's: the same configuration measures differently on the two splits
-    assert any(a["success"] != b["success"] or a["expert_proportion"] != b["expert_proportion"]
-               for a, b in zip(here, other))
+    assert any(
+        a["success"] != b["success"] or a["expert_proportion"] != b["expert_proportion"] for a, b in zip(here, other)
+    )
     # the test rows are not points of the val curve
     assert all(p.get("split") is None for p in results["points"])
     report = (out / "report.md").read_text()

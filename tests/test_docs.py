@@ -88,7 +88,7 @@ def ask4help_argv(line: str) -> list[str] | None:
         return None
     for i, w in enumerate(words):
         if w == "ask4help" and (i == 0 or words[i - 1] == "-m"):
-            return words[i + 1:]
+            return words[i + 1 :]
     return None
 
 
@@ -114,8 +114,14 @@ def test_the_docs_site_builds_strict(tmp_path):
     """`mkdocs build --strict`: a broken link or anchor, a page not in the nav, a bad API reference
     or a hook that fails is an error."""
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), "NO_MKDOCS_2_WARNING": "1"}
-    res = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-d", str(tmp_path / "site")],
-                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
+    res = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-d", str(tmp_path / "site")],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert res.returncode == 0, res.stdout + res.stderr
     assert (tmp_path / "site" / "reference" / "cli" / "index.html").is_file()
     cli_page = (tmp_path / "site" / "reference" / "cli" / "index.html").read_text()
@@ -126,8 +132,13 @@ def test_the_readme_is_short_and_the_pages_undated():
     """The README stays an entry point (at most 300 lines); no hand-written page carries a date (the
     generated sweep reports do: they record when they ran)."""
     assert len((ROOT / "README.md").read_text().splitlines()) <= 300
-    dated = [f"{p.relative_to(ROOT)}:{i}" for p in doc_files() if p.name != "report.md"
-             for i, line in enumerate(p.read_text().splitlines(), 1) if re.search(r"\b20\d\d-\d\d-\d\d\b", line)]
+    dated = [
+        f"{p.relative_to(ROOT)}:{i}"
+        for p in doc_files()
+        if p.name != "report.md"
+        for i, line in enumerate(p.read_text().splitlines(), 1)
+        if re.search(r"\b20\d\d-\d\d-\d\d\b", line)
+    ]
     assert not dated, dated
 
 
@@ -203,8 +214,12 @@ def tiny(argv: list[str], agent: Path | None) -> list[str]:
         if flag not in out:
             out += [flag, value]
     out += [f for f in EXTRA.get(cmd, []) if f not in out]
-    if agent is not None and "objectnav-tiny" in out and "--agent" not in out and cmd in ("train", "calibrate",
-                                                                                         "evaluate", "sweep"):
+    if (
+        agent is not None
+        and "objectnav-tiny" in out
+        and "--agent" not in out
+        and cmd in ("train", "calibrate", "evaluate", "sweep")
+    ):
         out += ["--agent", str(agent)]
     return out
 
@@ -249,8 +264,9 @@ def tiny_agent(tmp_path_factory, run_cli):
     """A frozen objectnav-tiny agent trained for a few hundred frames: the quickstart's shipped
     agent at tiny size."""
     run = tmp_path_factory.mktemp("agent") / "agent"
-    code, _, err = run_cli("train-agent", "--task", "objectnav-tiny", "--out", str(run), "--steps", "256",
-                           "--envs", "4", "--no-progress")
+    code, _, err = run_cli(
+        "train-agent", "--task", "objectnav-tiny", "--out", str(run), "--steps", "256", "--envs", "4", "--no-progress"
+    )
     assert code == 0, err
     return run / "model.safetensors"
 

@@ -22,8 +22,13 @@ def test_committed_lists_carry_the_default_config_hash_and_load_from_file(task, 
         assert data["split"] == split and data["config_hash"] == config_hash(config()), f"{task}/{split}.json is stale"
     # the list is read from its file, never generated, under the default config
     generated = []
-    lists = type(module.LISTS)(module.LISTS.folder, module.LISTS.splits,
-                               lambda split, cfg: generated.append(split) or [], module.LISTS.schema, config())
+    lists = type(module.LISTS)(
+        module.LISTS.folder,
+        module.LISTS.splits,
+        lambda split, cfg: generated.append(split) or [],
+        module.LISTS.schema,
+        config(),
+    )
     assert len(lists.load("val", config())) == 300 and generated == []
     assert lists.load("train-ask", config()) == [] and generated == ["train-ask"]
 

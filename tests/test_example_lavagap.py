@@ -28,7 +28,6 @@ def test_the_expert_solves_every_episode_from_any_state():
     sys.path.insert(0, str(EXAMPLE))
     try:
         import numpy as np
-
         from lavagap import TASK, plan
 
         env = TASK.env("val")

@@ -88,17 +88,22 @@ def test_kernel_leaves_other_calls_to_torch(monkeypatch):
     gru = nn.GRU(4, 6)
     with gru_kernel.use("cpp"):
         masked_gru(gru, torch.randn(1, 2, 4), torch.zeros(1, 2, 6), torch.zeros(1, 2, dtype=torch.bool))
-        masked_gru(gru.double(), torch.randn(5, 2, 4, dtype=torch.float64), torch.zeros(1, 2, 6, dtype=torch.float64),
-                   torch.ones(5, 2, dtype=torch.bool))
-        masked_gru(nn.GRU(4, 6, num_layers=2), torch.randn(5, 2, 4), torch.zeros(2, 2, 6),
-                   torch.ones(5, 2, dtype=torch.bool))
+        masked_gru(
+            gru.double(),
+            torch.randn(5, 2, 4, dtype=torch.float64),
+            torch.zeros(1, 2, 6, dtype=torch.float64),
+            torch.ones(5, 2, dtype=torch.bool),
+        )
+        masked_gru(
+            nn.GRU(4, 6, num_layers=2), torch.randn(5, 2, 4), torch.zeros(2, 2, 6), torch.ones(5, 2, dtype=torch.bool)
+        )
     assert not calls
 
 
 def test_training_replay_takes_the_kernel(monkeypatch):
     """The Ask4Help policy's and the agent's recurrent replay (T > 1) go through the kernel."""
-    from ask4help.tasks.objectnav import build_agent
     from ask4help.tasks import get_task
+    from ask4help.tasks.objectnav import build_agent
 
     calls = []
     real = gru_kernel.masked_gru_compiled
@@ -163,9 +168,9 @@ def test_ppo_rollout_acts_on_the_kernel(monkeypatch):
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).parent))
-    from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec
-
     from ask4help.rl.ppo import PPOConfig, PPOTrainer
+
+    from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec
 
     calls = []
     real = gru_kernel.masked_gru_compiled

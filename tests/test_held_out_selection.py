@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from ask4help.errors import Ask4HelpError
-from toy_envs import problem
-from ask4help.evaluation.selection import held_out_halves, resolve_selection, select_config, select_for_success
 from ask4help.evaluation.coverage import target_misses
 from ask4help.evaluation.operating_points import parse_point
+from ask4help.evaluation.selection import held_out_halves, resolve_selection, select_config, select_for_success
+
+from toy_envs import problem
 
 N = 400  # calibration episodes: the even positions order, the odd ones test
 
@@ -33,22 +34,33 @@ def _row(label, success: tuple[float, float], help_: tuple[float, float], n: int
     props = np.zeros(n)
     a, b = held_out_halves(n)
     props[a], props[b] = help_
-    return {"reward_config": i, **({} if t is None else {"ask_threshold": t}), "success": float(wins.mean()),
-            "successes": int(wins.sum()), "expert_proportion": float(props.mean()),
-            "expert_proportion_var": float(props.var(ddof=1)), "outcomes": "".join("1" if w else "0" for w in wins),
-            "proportions": [float(x) for x in props]}
+    return {
+        "reward_config": i,
+        **({} if t is None else {"ask_threshold": t}),
+        "success": float(wins.mean()),
+        "successes": int(wins.sum()),
+        "expert_proportion": float(props.mean()),
+        "expert_proportion_var": float(props.var(ddof=1)),
+        "outcomes": "".join("1" if w else "0" for w in wins),
+        "proportions": [float(x) for x in props],
+    }
 
 
 @pytest.fixture
 def flattered():
     """``0@0.5`` looks best on the ordering half (99%) and is 86% on the other: over all 400 episodes
     (92.5%) its single bound clears 0.9. ``1@0.8`` would pass the tested half but comes after it."""
-    return {"episodes": N, "seed": 0, "split": "train-ask", "configs": [
-        _row(0, (0.80, 0.80), (0.02, 0.02)),
-        _row(1, (0.995, 0.97), (0.10, 0.10)),
-        _row("1@0.8", (0.85, 0.95), (0.03, 0.03)),
-        _row("0@0.5", (0.99, 0.86), (0.04, 0.07)),
-    ]}
+    return {
+        "episodes": N,
+        "seed": 0,
+        "split": "train-ask",
+        "configs": [
+            _row(0, (0.80, 0.80), (0.02, 0.02)),
+            _row(1, (0.995, 0.97), (0.10, 0.10)),
+            _row("1@0.8", (0.85, 0.95), (0.03, 0.03)),
+            _row("0@0.5", (0.99, 0.86), (0.04, 0.07)),
+        ],
+    }
 
 
 def test_the_held_out_walk_stops_at_the_first_failure(flattered):
@@ -81,8 +93,12 @@ def test_selection_names_and_old_files_get_one_line_errors(flattered):
     assert resolve_selection("auto", True) == "held-out" and resolve_selection("auto", False) == "bound"
     with pytest.raises(Ask4HelpError, match="--selection.*held-out"):
         resolve_selection("greedy", False)
-    old = {**flattered, "configs": [{k: v for k, v in r.items() if k not in ("outcomes", "proportions")}
-                                    for r in flattered["configs"]]}
+    old = {
+        **flattered,
+        "configs": [
+            {k: v for k, v in r.items() if k not in ("outcomes", "proportions")} for r in flattered["configs"]
+        ],
+    }
     assert select_for_success(old, 0.9) == 1  # one bound per configuration needs only the counts
     with pytest.raises(Ask4HelpError, match="held-out needs a calibration with per-episode outcomes"):
         select_for_success(old, 0.9, thresholds=True)
@@ -108,20 +124,34 @@ def test_the_held_out_promise_holds_over_many_flattered_candidates():
 def test_gap_points_fill_the_widest_gaps_a_sweep_leaves():
     from dataclasses import replace
 
-    from ask4help.evaluation.calibration import frontier_points, gap_points
     from ask4help.config import DEMO_SWEEP
+    from ask4help.evaluation.calibration import frontier_points, gap_points
     from ask4help.evaluation.sweep import SweepInputs, plan
     from ask4help.help.train import HelpSetup
 
     # configurations at 50%, 60% and 95% success; thresholded frontier points at 55, 70, 77, 81, 86%
     def row(label, success, help_):
         i, t = parse_point(label)
-        return {"reward_config": i, **({} if t is None else {"ask_threshold": t}), "success": success,
-                "expert_proportion": help_}
+        return {
+            "reward_config": i,
+            **({} if t is None else {"ask_threshold": t}),
+            "success": success,
+            "expert_proportion": help_,
+        }
 
-    cal = {"episodes": 100, "configs": [row(0, 0.5, 0.01), row(1, 0.6, 0.02), row(2, 0.95, 0.1),
-                                        row("1@0.9", 0.55, 0.015), row("1@0.5", 0.7, 0.03), row("2@0.9", 0.77, 0.04),
-                                        row("2@0.7", 0.81, 0.05), row("2@0.5", 0.86, 0.06)]}
+    cal = {
+        "episodes": 100,
+        "configs": [
+            row(0, 0.5, 0.01),
+            row(1, 0.6, 0.02),
+            row(2, 0.95, 0.1),
+            row("1@0.9", 0.55, 0.015),
+            row("1@0.5", 0.7, 0.03),
+            row("2@0.9", 0.77, 0.04),
+            row("2@0.7", 0.81, 0.05),
+            row("2@0.5", 0.86, 0.06),
+        ],
+    }
     assert frontier_points(cal) == ["1@0.9", "1@0.5", "2@0.9", "2@0.7", "2@0.5"]
     assert frontier_points(cal, 2) == ["1@0.9", "2@0.5"]  # evenly spaced: the two ends
     # the widest gap (60-95) first, nearest its middle (77.5: 77), then 77-95 (86), then 60-77 (70)
@@ -134,8 +164,16 @@ def test_gap_points_fill_the_widest_gaps_a_sweep_leaves():
     assert gap_points(cal, 0, around=(0, 1)) == []
     assert gap_points(cal, 1, around=(0, 1, 2, 7)) == ["2@0.9"]  # 7 is not calibrated: no level of its own
     # what a sweep plans: its configurations, the evenly spaced points, then the gap points
-    inputs = SweepInputs(problem=problem(HelpSetup(task="objectnav"), None), policy=None, episodes=[], split="val",
-                         calibration=cal)
+    inputs = SweepInputs(
+        problem=problem(HelpSetup(task="objectnav"), None), policy=None, episodes=[], split="val", calibration=cal
+    )
     cfg = replace(DEMO_SWEEP, reward_configs=(0, 1, 2), threshold_points=2, gap_points=2)
-    assert [pt.param for pt in plan(inputs, cfg) if pt.table == "points" and pt.method == "ask4help"] == \
-        [0, 1, 2, "1@0.9", "2@0.5", "1@0.5", "2@0.9"]  # 60-86 (73: 70), then 70-86 (78: 77)
+    assert [pt.param for pt in plan(inputs, cfg) if pt.table == "points" and pt.method == "ask4help"] == [
+        0,
+        1,
+        2,
+        "1@0.9",
+        "2@0.5",
+        "1@0.5",
+        "2@0.9",
+    ]  # 60-86 (73: 70), then 70-86 (78: 77)

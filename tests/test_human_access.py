@@ -27,24 +27,29 @@ def test_a_participants_file_gives_names_and_tokens():
     assert p.who(ANN) == "ann" and p.who(BOB) == "bob"
     assert p.who(ANN[:-1]) is None and p.who(ANN + "x") is None and p.who("") is None and p.who(None) is None
     assert p.who(ANN.upper()) is None  # tokens are case-sensitive
-    assert p.links("http://study.lab:8000") == [("ann", f"http://study.lab:8000/#token={ANN}"),
-                                                ("bob", f"http://study.lab:8000/#token={BOB}")]
+    assert p.links("http://study.lab:8000") == [
+        ("ann", f"http://study.lab:8000/#token={ANN}"),
+        ("bob", f"http://study.lab:8000/#token={BOB}"),
+    ]
 
 
-@pytest.mark.parametrize("text,words", [
-    ("", ["no participants", "'NAME TOKEN'"]),
-    ("# only a comment\n\n", ["no participants"]),
-    (f"ann {ANN} extra\n", ["line 1", "3 fields", "'NAME TOKEN'"]),
-    ("ann\n", ["line 1", "1 fields"]),
-    (f"\nann {ANN}\nbob\n", ["line 3", "1 fields"]),
-    (f"../etc {ANN}\n", ["line 1", "participant id '../etc'"]),
-    (f"{'x' * 33} {ANN}\n", ["line 1", "participant id"]),
-    ("ann short\n", ["line 1", "the token of ann", "16-128", "5 characters"]),
-    (f"ann {'a' * 129}\n", ["line 1", "129 characters"]),
-    ("ann tok/en+with=odd/chars\n", ["line 1", "the token of ann"]),
-    (f"ann {ANN}\nann {BOB}\n", ["line 2", "participant ann is already on line 1"]),
-    (f"ann {ANN}\nbob {ANN}\n", ["line 2", "bob has the same token as line 1"]),
-])
+@pytest.mark.parametrize(
+    "text,words",
+    [
+        ("", ["no participants", "'NAME TOKEN'"]),
+        ("# only a comment\n\n", ["no participants"]),
+        (f"ann {ANN} extra\n", ["line 1", "3 fields", "'NAME TOKEN'"]),
+        ("ann\n", ["line 1", "1 fields"]),
+        (f"\nann {ANN}\nbob\n", ["line 3", "1 fields"]),
+        (f"../etc {ANN}\n", ["line 1", "participant id '../etc'"]),
+        (f"{'x' * 33} {ANN}\n", ["line 1", "participant id"]),
+        ("ann short\n", ["line 1", "the token of ann", "16-128", "5 characters"]),
+        (f"ann {'a' * 129}\n", ["line 1", "129 characters"]),
+        ("ann tok/en+with=odd/chars\n", ["line 1", "the token of ann"]),
+        (f"ann {ANN}\nann {BOB}\n", ["line 2", "participant ann is already on line 1"]),
+        (f"ann {ANN}\nbob {ANN}\n", ["line 2", "bob has the same token as line 1"]),
+    ],
+)
 def test_a_bad_participants_file_is_one_line_naming_what_was_expected(text, words):
     with pytest.raises(Ask4HelpError) as e:
         parse_participants(text, "--participants p.txt")
@@ -126,8 +131,15 @@ def test_the_banner_says_the_rule_and_who_may_play():
         assert f"  {name}  http://study.lab:8000/#token={token}" in lines
     assert any("TLS-terminating proxy" in line for line in lines)
     from_file = Participants((("ann", ANN), ("bob", BOB)), "participants.txt")
-    lines = banner("http://127.0.0.1:8000", "127.0.0.1", deployment_rule(5, None, None, None), 5, "2 objectnav/val",
-                   "t.sqlite", from_file)
+    lines = banner(
+        "http://127.0.0.1:8000",
+        "127.0.0.1",
+        deployment_rule(5, None, None, None),
+        5,
+        "2 objectnav/val",
+        "t.sqlite",
+        from_file,
+    )
     text = "\n".join(lines)
     assert "deployment rule: --reward-config 5" in text and "default" not in text.split("\n")[1]
     assert "participants.txt (ann, bob)" in text and "#token=TOKEN" in text
@@ -146,13 +158,27 @@ def test_serve_starts_with_the_default_rule_and_prints_links_beyond_loopback(tmp
 
     served = {}
     monkeypatch.setattr(uvicorn, "run", lambda app, **kw: served.update(app=app, **kw))
-    code, out, err = run_cli("human", "serve", "--db", str(tmp_path / "t.sqlite"), "--host", "0.0.0.0",
-                             "--new-participants", "3", "--episodes", "1")
+    code, out, err = run_cli(
+        "human",
+        "serve",
+        "--db",
+        str(tmp_path / "t.sqlite"),
+        "--host",
+        "0.0.0.0",
+        "--new-participants",
+        "3",
+        "--episodes",
+        "1",
+    )
     assert code == 0, err
-    expected = load_ask4help(get_task("objectnav"), ModelFiles(), DeploymentRule(target_success=0.9, confidence=0.9))["reward_config"]
+    expected = load_ask4help(get_task("objectnav"), ModelFiles(), DeploymentRule(target_success=0.9, confidence=0.9))[
+        "reward_config"
+    ]
     lines = out.splitlines()
-    assert lines[1] == ("deployment rule: --target-success 0.9 at confidence 0.9 (the default: none of "
-                        f"--reward-config, --max-help and --target-success was given): reward configuration {expected}")
+    assert lines[1] == (
+        "deployment rule: --target-success 0.9 at confidence 0.9 (the default: none of "
+        f"--reward-config, --max-help and --target-success was given): reward configuration {expected}"
+    )
     server = served["app"].state.server
     assert server.study.reward_config == expected and served["host"] == "0.0.0.0"
     assert served["access_log"] is False  # request lines (with ?token=) are never logged

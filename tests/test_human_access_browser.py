@@ -12,6 +12,7 @@ import secrets
 import pytest
 
 from ask4help.human.access import Participants
+
 from human_server import LiveServer, chromium, make_study
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
@@ -63,13 +64,16 @@ def live(tmp_path_factory, people):
 def browser():
     path = chromium()
     if path is None:
-        pytest.skip("SKIPPED: no Chromium: install Debian's chromium package (make test does: apt-get install -y "
-                    "chromium) to run the real-browser tests of ask4help human serve")
+        pytest.skip(
+            "SKIPPED: no Chromium: install Debian's chromium package (make test does: apt-get install -y "
+            "chromium) to run the real-browser tests of ask4help human serve"
+        )
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=path, headless=True,
-                               args=["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"])
+        b = pw.chromium.launch(
+            executable_path=path, headless=True, args=["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"]
+        )
         yield b
         b.close()
 
@@ -79,8 +83,9 @@ def _token(people, name):
 
 
 def _error_shown(page, words: str) -> str:
-    page.wait_for_function("(w) => document.getElementById('error').textContent.includes(w)", arg=words,
-                           timeout=30_000)
+    page.wait_for_function(
+        "(w) => document.getElementById('error').textContent.includes(w)", arg=words, timeout=30_000
+    )
     return page.inner_text("#error")
 
 
@@ -95,8 +100,11 @@ def ann_played(live, browser, people):
     try:
         page.goto(f"{live.url}/#token={_token(people, 'ann')}")
         page.wait_for_selector("#start:not([hidden])")
-        seen = {"who": page.inner_text("#who"), "form_hidden": page.is_hidden("#join"),
-                "trials_href": page.get_attribute("#trials-link", "href")}
+        seen = {
+            "who": page.inner_text("#who"),
+            "form_hidden": page.is_hidden("#join"),
+            "trials_href": page.get_attribute("#trials-link", "href"),
+        }
         page.keyboard.press("Enter")
         answered: set[str] = set()
         while True:
@@ -107,7 +115,10 @@ def ann_played(live, browser, people):
                     const log = window.ask4helpLog, e = log[log.length - 1];
                     if (e && e.asking && !answered.includes(e.trial + ':' + e.t)) return e.trial + ':' + e.t;
                     return false;
-                }""", arg=sorted(answered), timeout=60_000).json_value()
+                }""",
+                arg=sorted(answered),
+                timeout=60_000,
+            ).json_value()
             if state == "done":
                 break
             page.keyboard.press(KEYS[live.expert_key("ann")])
@@ -165,7 +176,9 @@ def test_no_token_is_refused_and_logged(live, browser, caplog):
 
 
 # a token of the right form that no participant has (fixed, so that every xdist worker collects the same ids)
-@pytest.mark.parametrize("wrong", ["W" * 32, "short", "q3N8x0Vb7LkR2mTz9YcF1hJd6sWp4AeG"], ids=["wrong", "short", "unknown"])
+@pytest.mark.parametrize(
+    "wrong", ["W" * 32, "short", "q3N8x0Vb7LkR2mTz9YcF1hJd6sWp4AeG"], ids=["wrong", "short", "unknown"]
+)
 def test_a_wrong_token_is_refused_and_never_logged(wrong, live, browser, people, caplog):
     caplog.set_level(logging.WARNING, logger="ask4help.human")
     page = browser.new_page()
@@ -200,8 +213,11 @@ def test_another_participants_token_opens_only_their_own_session_and_trials(ann_
             assert other.locator(f"a[href^='/trials/{ann_trial}.gif']").count() == 0
             assert "ann" not in other.locator("table.trials td").all_inner_texts()
             got = other.evaluate(RAW_WS, [{"participant": "ann", "token": bob}, [], False])
-            assert got[0]["type"] == "error" and got[0]["code"] == "not_yours" and got[-1] == {"type": "closed",
-                                                                                                 "code": 1008}
+            assert (
+                got[0]["type"] == "error"
+                and got[0]["code"] == "not_yours"
+                and got[-1] == {"type": "closed", "code": 1008}
+            )
             assert other.goto(f"{live.url}/trials/{ann_trial}.gif?token={bob}").status == 404  # as if none
             assert other.goto(f"{live.url}{ann_played['gif_href']}").status == 200  # ann's own link still works
         finally:
@@ -221,9 +237,11 @@ def test_a_closed_session_cannot_be_replayed(live, browser, people):
         page.goto(f"{live.url}/#token={bob}")
         page.wait_for_selector("#start:not([hidden])")
         page.keyboard.press("Enter")
-        asked = page.wait_for_function("""() => { const log = window.ask4helpLog, e = log[log.length - 1];
+        asked = page.wait_for_function(
+            """() => { const log = window.ask4helpLog, e = log[log.length - 1];
                                           return e && e.asking ? [e.trial, e.t] : false; }""",
-                                       timeout=60_000).json_value()
+            timeout=60_000,
+        ).json_value()
         old = page.evaluate("window.ask4helpSession")
     finally:
         page.close()

@@ -21,15 +21,20 @@ KEYS = {"w": "ArrowUp", "a": "a", "d": "ArrowRight", "e": "e"}  # arrows and let
 def test_a_person_in_a_real_browser_plays_an_episode_as_the_expert(tmp_path):
     browser_path = chromium()
     if browser_path is None:
-        pytest.skip("SKIPPED: no Chromium: install Debian's chromium package (make test does: apt-get install -y "
-                    "chromium) to run the real-browser test of ask4help human serve")
+        pytest.skip(
+            "SKIPPED: no Chromium: install Debian's chromium package (make test does: apt-get install -y "
+            "chromium) to run the real-browser test of ask4help human serve"
+        )
     from playwright.sync_api import sync_playwright
 
     study = make_study(1, step_delay=0.02)
     shot = tmp_path / "human_page.png"
     with LiveServer(study, tmp_path / "trials.sqlite") as live, sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=browser_path, headless=True,
-                                     args=["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"])
+        browser = pw.chromium.launch(
+            executable_path=browser_path,
+            headless=True,
+            args=["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"],
+        )
         try:
             page = browser.new_page(viewport={"width": 1000, "height": 720})
             page.goto(live.url)
@@ -46,7 +51,10 @@ def test_a_person_in_a_real_browser_plays_an_episode_as_the_expert(tmp_path):
                         const log = window.ask4helpLog, e = log[log.length - 1];
                         if (e && e.asking && !answered.includes(e.trial + ':' + e.t)) return e.trial + ':' + e.t;
                         return false;
-                    }""", arg=[f"{a}:{b}" for a, b in answered], timeout=60_000).json_value()
+                    }""",
+                    arg=[f"{a}:{b}" for a, b in answered],
+                    timeout=60_000,
+                ).json_value()
                 if state == "done":
                     break
                 trial, t = map(int, state.split(":"))

@@ -16,9 +16,10 @@ from PIL import Image
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.helpers import Ask4HelpHelper, NaiveHelper
 from ask4help.evaluation.stepper import EpisodeStepper
-from ask4help.human.db import TrialDB
-from human_server import REWARD_CONFIG, LiveServer, play, two_episode_study
 from ask4help.help.problem import HelpProblem
+from ask4help.human.db import TrialDB
+
+from human_server import REWARD_CONFIG, LiveServer, play, two_episode_study
 from toy_envs import problem
 
 pytestmark = pytest.mark.timeout(120)
@@ -32,11 +33,26 @@ def study():
 def test_stepping_one_episode_gives_run_helpers_metrics(study):
     """The driver of the page and the replays is the evaluation itself, one step at a time."""
     for k, helper in ((0, lambda: Ask4HelpHelper(study.policy, REWARD_CONFIG)), (1, lambda: NaiveHelper(0.3))):
-        stepper = EpisodeStepper(HelpProblem(study.task, study.setup, study.agent, expert=study.task.make_expert()), helper(), "val", study.episodes[k], 7 + k, REWARD_CONFIG)
+        stepper = EpisodeStepper(
+            HelpProblem(study.task, study.setup, study.agent, expert=study.task.make_expert()),
+            helper(),
+            "val",
+            study.episodes[k],
+            7 + k,
+            REWARD_CONFIG,
+        )
         records = []
         while not stepper.done:
             records.append(stepper.step())
-        ref = run_helper(problem(study.setup, study.agent, expert=study.task.make_expert()), helper(), [study.episodes[k]], "val", num_envs=1, seed=7 + k, reward_config=REWARD_CONFIG)[0]
+        ref = run_helper(
+            problem(study.setup, study.agent, expert=study.task.make_expert()),
+            helper(),
+            [study.episodes[k]],
+            "val",
+            num_envs=1,
+            seed=7 + k,
+            reward_config=REWARD_CONFIG,
+        )[0]
         assert stepper.metrics == ref
         assert [r.t for r in records] == list(range(int(ref["episode_length"])))
         assert sum(r.expert_acted for r in records) == ref["expert_actions"] > 0
@@ -45,26 +61,68 @@ def test_stepping_one_episode_gives_run_helpers_metrics(study):
 
 def _fill(db: TrialDB) -> dict:
     """Two participants' trials written by hand: what the report must say about them."""
-    rows = {"ann": [(1.0, 0.5, 20, 0.2, [1.5, 2.5]), (0.0, 0.0, 150, 0.1, [4.0])],
-            "bob": [(1.0, 1.0, 10, 0.3, [0.5, 0.7, 0.9])]}
+    rows = {
+        "ann": [(1.0, 0.5, 20, 0.2, [1.5, 2.5]), (0.0, 0.0, 150, 0.1, [4.0])],
+        "bob": [(1.0, 1.0, 10, 0.3, [0.5, 0.7, 0.9])],
+    }
     expert = {"success": 1.0, "spl": 0.8, "episode_length": 12.0, "expert_proportion": 0.25}
     for p, trials in rows.items():
         db.ensure_participant(p)
         for k, (sr, spl, el, ep, rts) in enumerate(trials):
-            tid = db.start_trial(participant=p, episode_index=k, task="objectnav", split="val", scene="val-0",
-                                 episode_id=f"val-0/{k}", episode_ref={"list_index": k}, seed=k, reward_config=22,
-                                 policy="shipped:p", policy_checksum="c", agent="shipped:a", agent_checksum="c",
-                                 expert_metrics=expert)
+            tid = db.start_trial(
+                participant=p,
+                episode_index=k,
+                task="objectnav",
+                split="val",
+                scene="val-0",
+                episode_id=f"val-0/{k}",
+                episode_ref={"list_index": k},
+                seed=k,
+                reward_config=22,
+                policy="shipped:p",
+                policy_checksum="c",
+                agent="shipped:a",
+                agent_checksum="c",
+                expert_metrics=expert,
+            )
             for t in range(el):
                 last = t == el - 1
                 who = "expert" if t < len(rts) else "agent"
-                db.record_step(tid, t, who == "expert", who, 0, "MoveAhead", rts[t] if who == "expert" else None,
-                               None, {"success": sr, "spl": spl, "episode_length": float(el), "expert_proportion": ep,
-                                      "expert_actions": float(len(rts))} if last else None)
+                db.record_step(
+                    tid,
+                    t,
+                    who == "expert",
+                    who,
+                    0,
+                    "MoveAhead",
+                    rts[t] if who == "expert" else None,
+                    None,
+                    {
+                        "success": sr,
+                        "spl": spl,
+                        "episode_length": float(el),
+                        "expert_proportion": ep,
+                        "expert_actions": float(len(rts)),
+                    }
+                    if last
+                    else None,
+                )
     db.ensure_participant("cy")
-    db.start_trial(participant="cy", episode_index=0, task="objectnav", split="val", scene="val-0",
-                   episode_id="val-0/0", episode_ref={"list_index": 0}, seed=0, reward_config=22, policy="shipped:p",
-                   policy_checksum="c", agent="shipped:a", agent_checksum="c")
+    db.start_trial(
+        participant="cy",
+        episode_index=0,
+        task="objectnav",
+        split="val",
+        scene="val-0",
+        episode_id="val-0/0",
+        episode_ref={"list_index": 0},
+        seed=0,
+        reward_config=22,
+        policy="shipped:p",
+        policy_checksum="c",
+        agent="shipped:a",
+        agent_checksum="c",
+    )
     db.abort_running("tab closed for good")
     return rows
 
@@ -107,8 +165,9 @@ def _gif_frames(data: bytes) -> list[tuple[int, int, int]]:
 @pytest.mark.slow
 def test_replay_writes_a_gif_per_episode_and_an_index(tmp_path, run_cli):
     out = tmp_path / "replays"
-    code, stdout, err = run_cli("replay", "--episodes", "2", "--reward-config", str(REWARD_CONFIG), "--seed", "3",
-                                "--out", str(out))
+    code, stdout, err = run_cli(
+        "replay", "--episodes", "2", "--reward-config", str(REWARD_CONFIG), "--seed", "3", "--out", str(out)
+    )
     assert code == 0, err
     meta = json.loads((out / "replays.json").read_text())
     index = (out / "index.html").read_text()
@@ -122,7 +181,12 @@ def test_replay_writes_a_gif_per_episode_and_an_index(tmp_path, run_cli):
         assert [f == (220, 20, 20) for f in frames] == [bool(e) for e in row["expert_steps"]]
         assert sum(row["expert_steps"]) == row["expert_actions"]
     assert any(sum(r["expert_steps"]) for r in meta["episodes"])
-    assert sorted(p.name for p in out.iterdir()) == ["episode_000.gif", "episode_001.gif", "index.html", "replays.json"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "episode_000.gif",
+        "episode_001.gif",
+        "index.html",
+        "replays.json",
+    ]
 
 
 @pytest.mark.slow
@@ -163,13 +227,18 @@ def test_demo_writes_replays_next_to_its_report_for_every_task(tmp_path, run_cli
     monkeypatch.setattr(sweep_cli, "_print_points", lambda results, metrics: None)
     code, out, err = run_cli("demo", "--out", str(tmp_path / "demo"))
     assert code == 0, err
-    assert swept == [("objectnav", "val", "objectnav"), ("rearrangement", "val", "rearrangement"),
-                     ("objectnav3d", "val", "objectnav3d")]
+    assert swept == [
+        ("objectnav", "val", "objectnav"),
+        ("rearrangement", "val", "rearrangement"),
+        ("objectnav3d", "val", "objectnav3d"),
+    ]
     for task in ("objectnav", "rearrangement", "objectnav3d"):
         meta = json.loads((tmp_path / "demo" / task / "replays" / "replays.json").read_text())
         assert len(meta["episodes"]) == 3 and meta["helper"] == "ask4help"
         assert meta["task"] == task and meta["split"] == "val"
-        assert f"--target-success 0.9) on {task}/val" in (tmp_path / "demo" / task / "replays" / "index.html").read_text()
+        assert (
+            f"--target-success 0.9) on {task}/val" in (tmp_path / "demo" / task / "replays" / "index.html").read_text()
+        )
         assert all((tmp_path / "demo" / task / "replays" / r["file"]).stat().st_size > 1000 for r in meta["episodes"])
     assert out.count("replays in") == 3
     # each task's Ask4Help points spread over its shipped policy's calibrated frontier (train-ask)

@@ -32,7 +32,8 @@ def _check_trial_steps(db, trial: dict) -> list[dict]:
 
 def test_eight_participants_at_once_lose_and_mix_up_no_step(study, tmp_path):
     """8 participants play both episodes at the same time; 4 answer like the shortest-path expert,
-    4 turn right (ArrowRight) at a trial's first help request. Every trial is complete; each trial's steps are exactly the frames
+    4 turn right (ArrowRight) at a trial's first help request. Every trial is complete; each trial's steps
+    are exactly the frames
     its own page saw (help asked exactly where the page showed the border); the expert-like
     participants reproduce the algorithmic expert's recorded run exactly, which a single lost,
     reordered or crossed step would break."""
@@ -78,8 +79,10 @@ async def _recv(ws, kind=None):
 
 def test_untrusted_messages_are_refused_and_change_nothing(study, tmp_path):
     with LiveServer(study, tmp_path / "trials.sqlite") as live:
+
         async def scenario():
             async with websockets.connect(live.ws_url) as ws:
+
                 async def refused(payload, code):
                     await (ws.send(payload) if isinstance(payload, (str, bytes)) else ws.send(json.dumps(payload)))
                     msg = await _recv(ws)
@@ -118,11 +121,13 @@ def test_untrusted_messages_are_refused_and_change_nothing(study, tmp_path):
                 await refused({"type": "key", "key": "w", "trial": trial, "t": t + 1, "session": sid}, "stale")
                 await refused({"type": "key", "key": "w", "trial": trial + 99, "t": t, "session": sid}, "stale")
                 await refused({"type": "key", "key": "w", "trial": trial, "t": -1, "session": sid}, "malformed")
-                await refused({"type": "key", "key": "w", "trial": trial, "t": t, "client_ms": -5, "session": sid},
-                              "malformed")
+                await refused(
+                    {"type": "key", "key": "w", "trial": trial, "t": t, "client_ms": -5, "session": sid}, "malformed"
+                )
                 await refused({"type": "start", "session": sid}, "in_episode")
-                await refused({"type": "key", "key": "w", "trial": trial, "t": t, "session": sid + "x"},
-                              "closed_session")
+                await refused(
+                    {"type": "key", "key": "w", "trial": trial, "t": t, "session": sid + "x"}, "closed_session"
+                )
                 assert len(live.db.steps(trial)) == t  # nothing refused was recorded, the request still open
                 # a second tab for the same participant is refused; this one is not disturbed
                 async with websockets.connect(live.ws_url) as tab2:
@@ -133,13 +138,18 @@ def test_untrusted_messages_are_refused_and_change_nothing(study, tmp_path):
                         await tab2.recv()
                     assert closed.value.rcvd.code == 1008
                 key = live.expert_key("p1")
-                await ws.send(json.dumps({"type": "key", "key": key.upper(), "trial": trial, "t": t, "client_ms": 321.5,
-                                          "session": sid}))
+                await ws.send(
+                    json.dumps(
+                        {"type": "key", "key": key.upper(), "trial": trial, "t": t, "client_ms": 321.5, "session": sid}
+                    )
+                )
                 nxt = await _recv(ws)
                 assert nxt["type"] in ("frame", "episode_end") and (nxt["type"] == "episode_end" or nxt["t"] == t + 1)
                 step = live.db.steps(trial)[t]
                 assert step["who"] == "expert" and step["client_response_ms"] == 321.5
-                assert step["action_name"] == {"w": "MoveAhead", "a": "RotateLeft", "d": "RotateRight", "e": "End"}[key]
+                assert (
+                    step["action_name"] == {"w": "MoveAhead", "a": "RotateLeft", "d": "RotateRight", "e": "End"}[key]
+                )
                 # a message over the transport limit (64 KiB) ends the connection (close code 1009)
                 await ws.send("x" * 70_000)
                 with pytest.raises(websockets.ConnectionClosed) as closed:
@@ -183,9 +193,21 @@ def test_closed_tab_resumes_the_episode_and_a_stopped_server_aborts_it(study, tm
         (t2,) = [t for t in live.db.trials() if t["participant"] == "p2"]
         assert t2["status"] == "aborted" and "stopped" in t2["abort_reason"] and len(live.db.steps(t2["id"])) == k2
         # a crash leaves a trial running: the next server aborts it when it starts
-        crashed = live.db.start_trial(participant="p2", episode_index=1, task="objectnav", split="val", scene="val-0",
-                                      episode_id="val-0/2", episode_ref={"list_index": 2}, seed=1, reward_config=22,
-                                      policy="x", policy_checksum="x", agent="x", agent_checksum="x")
+        crashed = live.db.start_trial(
+            participant="p2",
+            episode_index=1,
+            task="objectnav",
+            split="val",
+            scene="val-0",
+            episode_id="val-0/2",
+            episode_ref={"list_index": 2},
+            seed=1,
+            reward_config=22,
+            policy="x",
+            policy_checksum="x",
+            agent="x",
+            agent_checksum="x",
+        )
     with LiveServer(study, db_path) as live:
         assert live.db.trial(crashed)["status"] == "aborted"
         assert "restarted" in live.db.trial(crashed)["abort_reason"]

@@ -44,14 +44,26 @@ def _one_line_naming_migrate(message: str, file: Path) -> None:
     assert "older ask4help" in message, message
 
 
-HELP_SETUP_OLD = tuple(f"model_config.help_setup.{k}" for k in (
-    "loop.progress_obs", "loop.action_obs", "loop.horizon", "policy.progress_embed", "policy.agent_action_embed",
-    "rewards.scale_by_fail_cost", "rewards.task_reward_weight"))
+HELP_SETUP_OLD = tuple(
+    f"model_config.help_setup.{k}"
+    for k in (
+        "loop.progress_obs",
+        "loop.action_obs",
+        "loop.horizon",
+        "policy.progress_embed",
+        "policy.agent_action_embed",
+        "rewards.scale_by_fail_cost",
+        "rewards.task_reward_weight",
+    )
+)
 RUN_OLD = ("extra.run.engine", "extra.run.feature_cache", "extra.run.ppo.overlap", "extra.run.ppo.seq_len")
 
 
-@pytest.mark.parametrize("src, paths", [(OFFICIAL, HELP_SETUP_OLD), (REARRANGEMENT, RUN_OLD)],
-                         ids=["help-setup-before-time-inputs-and-scaling", "run-before-engines"])
+@pytest.mark.parametrize(
+    "src, paths",
+    [(OFFICIAL, HELP_SETUP_OLD), (REARRANGEMENT, RUN_OLD)],
+    ids=["help-setup-before-time-inputs-and-scaling", "run-before-engines"],
+)
 def test_an_older_checkpoint_is_refused_then_migrated_to_the_current_file(tmp_path, run_cli, src, paths):
     from ask4help.help.loading import load_agent_or_default, load_help_policy
     from ask4help.tasks import get_task
@@ -62,8 +74,19 @@ def test_an_older_checkpoint_is_refused_then_migrated_to_the_current_file(tmp_pa
         read_checkpoint_meta(old)
     _one_line_naming_migrate(str(e.value), old)
     assert paths[0] in str(e.value)
-    code, _, err = run_cli("evaluate", "--task", read_checkpoint_meta(src)["task"], "--helper", "ask4help",
-                           "--policy", str(old), "--reward-config", "0", "--episodes", "1")
+    code, _, err = run_cli(
+        "evaluate",
+        "--task",
+        read_checkpoint_meta(src)["task"],
+        "--helper",
+        "ask4help",
+        "--policy",
+        str(old),
+        "--reward-config",
+        "0",
+        "--episodes",
+        "1",
+    )
     assert code == 2 and err.count("\n") == 1 and f"ask4help migrate {old}" in err, err
     assert old.read_bytes() == before  # a refusal changes nothing
 
@@ -156,13 +179,16 @@ def test_sweep_results_from_before_plot_metrics(tmp_path, run_cli):
     assert code == 0, err
 
 
-@pytest.mark.parametrize("name, content, words", [
-    ("notes.txt", "hello", "not a file ask4help migrates"),
-    ("missing.safetensors", None, "no such file or directory"),
-    ("foreign.safetensors", b"\x08\x00\x00\x00\x00\x00\x00\x00{}      ", "not an ask4help checkpoint"),
-    ("x.calibration.json", '{"configs": []}', "calibration file"),
-    ("results.json", "[1]", "not a sweep's results.json"),
-])
+@pytest.mark.parametrize(
+    "name, content, words",
+    [
+        ("notes.txt", "hello", "not a file ask4help migrates"),
+        ("missing.safetensors", None, "no such file or directory"),
+        ("foreign.safetensors", b"\x08\x00\x00\x00\x00\x00\x00\x00{}      ", "not an ask4help checkpoint"),
+        ("x.calibration.json", '{"configs": []}', "calibration file"),
+        ("results.json", "[1]", "not a sweep's results.json"),
+    ],
+)
 def test_unknown_or_broken_files_are_one_line_errors_and_nothing_is_written(tmp_path, run_cli, name, content, words):
     old = _older_checkpoint(OFFICIAL, tmp_path / "old.safetensors", *HELP_SETUP_OLD)
     before = old.read_bytes()
@@ -184,9 +210,12 @@ def test_a_directory_that_is_neither_a_run_nor_a_sweep(tmp_path, run_cli):
 
 def test_every_shipped_file_reads_as_current():
     """No shipped file needs a reader's branch for older files (none is left to need)."""
-    files = [*sorted(shipped_dir().glob("*.safetensors")), *sorted(shipped_dir().glob("*.calibration.json")),
-             *sorted((ROOT / "docs").glob("results*/results.json")),
-             ROOT / "examples" / "minigrid_lavagap" / "agent.safetensors"]
+    files = [
+        *sorted(shipped_dir().glob("*.safetensors")),
+        *sorted(shipped_dir().glob("*.calibration.json")),
+        *sorted((ROOT / "docs").glob("results*/results.json")),
+        ROOT / "examples" / "minigrid_lavagap" / "agent.safetensors",
+    ]
     assert len(files) >= 30
     older = [f"{c.path.name}: {c.older}" for f in files for c in plan(f) if not c.current]
     assert older == []

@@ -15,8 +15,20 @@ pytestmark = pytest.mark.slow
 
 
 def _success(run_cli, agent) -> float:
-    code, out, err = run_cli("evaluate", "--task", "objectnav3d-tiny", "--helper", "none", "--split", "train-agent",
-                             "--episodes", "50", "--agent", str(agent), "--json")
+    code, out, err = run_cli(
+        "evaluate",
+        "--task",
+        "objectnav3d-tiny",
+        "--helper",
+        "none",
+        "--split",
+        "train-agent",
+        "--episodes",
+        "50",
+        "--agent",
+        str(agent),
+        "--json",
+    )
     assert code == 0, err
     return json.loads(out)["success"]
 
@@ -54,9 +66,25 @@ def test_init_from_continues_from_the_agent_weights(run_cli, tiny_agent, tmp_pat
     for algo in ("dagger", "ppo"):
         out = tmp_path / algo
         extra = ["--teacher-forcing-steps", "0"] if algo == "dagger" else []
-        code, _, err = run_cli("train-agent", "--task", "objectnav3d-tiny", "--algo", algo, "--init-from", str(start),
-                               "--steps", "256", "--envs", "4", "--checkpoint-every", "0", "--out", str(out),
-                               "--no-progress", *extra)
+        code, _, err = run_cli(
+            "train-agent",
+            "--task",
+            "objectnav3d-tiny",
+            "--algo",
+            algo,
+            "--init-from",
+            str(start),
+            "--steps",
+            "256",
+            "--envs",
+            "4",
+            "--checkpoint-every",
+            "0",
+            "--out",
+            str(out),
+            "--no-progress",
+            *extra,
+        )
         assert code == 0, err
         meta = read_checkpoint_meta(out / "model.safetensors")
         if algo == "dagger":
@@ -67,8 +95,16 @@ def test_init_from_continues_from_the_agent_weights(run_cli, tiny_agent, tmp_pat
         b = load_file(str(out / "model.safetensors"))
         moved = max(float((a[k] - b[k]).abs().max()) for k in a if k in b and not k.startswith("critic"))
         assert 0 < moved < 0.1, (algo, moved)  # some Adam steps from the start, not a fresh agent
-    code, _, err = run_cli("train-agent", "--task", "objectnav3d-tiny", "--teacher-forcing-steps", "0",
-                           "--out", str(tmp_path / "x"), "--no-progress")
+    code, _, err = run_cli(
+        "train-agent",
+        "--task",
+        "objectnav3d-tiny",
+        "--teacher-forcing-steps",
+        "0",
+        "--out",
+        str(tmp_path / "x"),
+        "--no-progress",
+    )
     assert code != 0 and "--algo dagger" in err
 
 
@@ -78,13 +114,27 @@ def test_ask4help_on_the_3d_agents_beliefs_end_to_end(run_cli, tiny_agent, tmp_p
     a replay. (Sizes for CI; what a policy learns on objectnav3d is in the README.)"""
     agent = str(tiny_agent / "model.safetensors")
     policy = tmp_path / "policy"
-    code, _, err = run_cli("train", "--task", "objectnav3d-tiny", "--agent", agent, "--steps", "512", "--envs", "4",
-                           "--out", str(policy), "--no-progress")
+    code, _, err = run_cli(
+        "train",
+        "--task",
+        "objectnav3d-tiny",
+        "--agent",
+        agent,
+        "--steps",
+        "512",
+        "--envs",
+        "4",
+        "--out",
+        str(policy),
+        "--no-progress",
+    )
     assert code == 0, err
     meta = read_checkpoint_meta(policy / "model.safetensors")
     assert meta["task"] == "objectnav3d-tiny"
     p = str(policy / "model.safetensors")
-    code, _, err = run_cli("calibrate", "--task", "objectnav3d-tiny", "--agent", agent, "--policy", p, "--episodes", "4")
+    code, _, err = run_cli(
+        "calibrate", "--task", "objectnav3d-tiny", "--agent", agent, "--policy", p, "--episodes", "4"
+    )
     assert code == 0, err
     calibration = json.loads((policy / "model.calibration.json").read_text())
     assert len(calibration["configs"]) == 30
@@ -92,29 +142,87 @@ def test_ask4help_on_the_3d_agents_beliefs_end_to_end(run_cli, tiny_agent, tmp_p
     copy = tmp_path / "copy" / "model.safetensors"
     copy.parent.mkdir()
     shutil.copy(p, copy)
-    code, _, err = run_cli("calibrate", "--task", "objectnav3d-tiny", "--agent", agent, "--policy", str(copy),
-                           "--episodes", "4", "--workers", "2")
+    code, _, err = run_cli(
+        "calibrate",
+        "--task",
+        "objectnav3d-tiny",
+        "--agent",
+        agent,
+        "--policy",
+        str(copy),
+        "--episodes",
+        "4",
+        "--workers",
+        "2",
+    )
     assert code == 0, err
     assert json.loads((copy.parent / "model.calibration.json").read_text()) == calibration
     results = {}
-    for helper in (["none"], ["expert"], ["ask4help", "--reward-config", "0"], ["ask4help", "--max-help", "1.0"],
-                   ["nh", "--p", "0.2"], ["mc", "--eps", "0.2"], ["mn", "--m", "2", "--n", "2"]):
-        code, out, err = run_cli("evaluate", "--task", "objectnav3d-tiny", "--agent", agent, "--policy", p,
-                                 "--helper", *helper, "--episodes", "4", "--json")
+    for helper in (
+        ["none"],
+        ["expert"],
+        ["ask4help", "--reward-config", "0"],
+        ["ask4help", "--max-help", "1.0"],
+        ["nh", "--p", "0.2"],
+        ["mc", "--eps", "0.2"],
+        ["mn", "--m", "2", "--n", "2"],
+    ):
+        code, out, err = run_cli(
+            "evaluate",
+            "--task",
+            "objectnav3d-tiny",
+            "--agent",
+            agent,
+            "--policy",
+            p,
+            "--helper",
+            *helper,
+            "--episodes",
+            "4",
+            "--json",
+        )
         assert code == 0, (helper, err)
         results[" ".join(helper)] = json.loads(out)
     assert results["none"]["expert_proportion"] == 0.0 and results["expert"]["expert_proportion"] == 1.0
     assert results["expert"]["success"] == 1.0
     for r in results.values():  # success is each episode's 0 or 1: a share of the 4 episodes
         assert r["episodes"] == 4 and r["success"] in (0.0, 0.25, 0.5, 0.75, 1.0) and "interruptions" in r
-    code, _, err = run_cli("sweep", "--task", "objectnav3d-tiny", "--agent", agent, "--policy", p, "--grid", "reduced",
-                           "--episodes", "2", "--repeats", "1", "--out", str(tmp_path / "sweep"))
+    code, _, err = run_cli(
+        "sweep",
+        "--task",
+        "objectnav3d-tiny",
+        "--agent",
+        agent,
+        "--policy",
+        p,
+        "--grid",
+        "reduced",
+        "--episodes",
+        "2",
+        "--repeats",
+        "1",
+        "--out",
+        str(tmp_path / "sweep"),
+    )
     assert code == 0, err
     sweep = json.loads((tmp_path / "sweep" / "results.json").read_text())
     assert {"ask4help", "nh", "mc", "none", "expert", "oracle"} <= {pt["method"] for pt in sweep["points"]}
     assert (tmp_path / "sweep" / "report.md").exists() and (tmp_path / "sweep" / "success_vs_help.png").exists()
-    code, _, err = run_cli("replay", "--task", "objectnav3d-tiny", "--agent", agent, "--policy", p, "--reward-config",
-                           "0", "--episodes", "1", "--out", str(tmp_path / "replay"))
+    code, _, err = run_cli(
+        "replay",
+        "--task",
+        "objectnav3d-tiny",
+        "--agent",
+        agent,
+        "--policy",
+        p,
+        "--reward-config",
+        "0",
+        "--episodes",
+        "1",
+        "--out",
+        str(tmp_path / "replay"),
+    )
     assert code == 0, err
     assert (tmp_path / "replay" / "episode_000.gif").stat().st_size > 0
 
@@ -151,8 +259,18 @@ def test_shipped_3d_policy_is_calibrated_and_rescues_the_agent(run_cli):
     assert cal["split"] == "train-ask" and cal["episodes"] == 400 and "oracle" in cal
     chosen = select_for_success(cal, 0.9, 0.9)
     assert success_lower_bound(cal["configs"][chosen]["successes"], 400, 0.9) >= 0.9
-    code, out, err = run_cli("evaluate", "--task", "objectnav3d", "--helper", "ask4help", "--target-success", "0.9",
-                             "--episodes", "20", "--json")
+    code, out, err = run_cli(
+        "evaluate",
+        "--task",
+        "objectnav3d",
+        "--helper",
+        "ask4help",
+        "--target-success",
+        "0.9",
+        "--episodes",
+        "20",
+        "--json",
+    )
     assert code == 0, err
     data = json.loads(out)
     assert data["policy"] == "shipped:ask4help_objectnav3d.safetensors" and data["reward_config"] == chosen

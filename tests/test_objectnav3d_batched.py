@@ -46,7 +46,11 @@ def _compare(batch, envs, reset, steps: int, rng, follow_envs: int) -> tuple[int
             if term or trunc:
                 m = info["episode_metrics"]
                 assert (out.success[i], out.spl[i], out.episode_length[i], out.dist_to_target[i]) == (
-                    m["success"], m["spl"], m["episode_length"], m["dist_to_target"]), (t, i)
+                    m["success"],
+                    m["spl"],
+                    m["episode_length"],
+                    m["dist_to_target"],
+                ), (t, i)
                 assert np.array_equal(out.final_obs["rgb"][i], o["rgb"]), (t, i)
                 o = reset(i)
                 ended += 1
@@ -59,7 +63,7 @@ def test_the_batch_is_exactly_the_reference_env_on_every_val_scene():
     cfg = ObjectNav3DConfig()
     episodes = load_episodes("val")
     num_envs = 15  # env i starts in scene val-i (20 episodes a scene, in order)
-    schedule = [episodes[20 * i:20 * (i + 1)] for i in range(num_envs)]
+    schedule = [episodes[20 * i : 20 * (i + 1)] for i in range(num_envs)]
     assert len({e.scene_id for row in schedule for e in row}) == 15
     batch = BatchedObjectNav3D(schedule, cfg)
     envs = [ObjectNav3DEnv("val", cfg) for _ in range(num_envs)]

@@ -29,10 +29,10 @@ def world():
 @pytest.mark.slow
 def test_textures_load_as_miniworld_loads_them(world):
     """The Pillow loader (``gl.py``) uploads the same pixels as MiniWorld's own ``Texture.load``."""
+    from miniworld.utils import get_file_path
     from pyglet import gl as pgl
 
     from ask4help.envs.objectnav3d import gl as task_gl
-    from miniworld.utils import get_file_path
 
     def pixels(tex):
         data = (pgl.GLubyte * (tex.width * tex.height * 4))()
@@ -54,8 +54,10 @@ def test_camera_sees_90_degrees_across():
 
 def wall_house() -> House:
     """Two rooms with a red ball (category 0) 0.5 m behind their dividing wall (x = 3 m)."""
-    rooms = (Room3D(0, 0, 6, 6, "drywall", "wood_planks", "ceiling_tiles"),
-             Room3D(6, 0, 12, 6, "drywall", "wood_planks", "ceiling_tiles"))
+    rooms = (
+        Room3D(0, 0, 6, 6, "drywall", "wood_planks", "ceiling_tiles"),
+        Room3D(6, 0, 12, 6, "drywall", "wood_planks", "ceiling_tiles"),
+    )
     return House("built-wall", 12, 6, rooms, (Door(0, 1, True, 6, 4.5),), objects=((3.5, 1.5, 0, 0.0),))
 
 
@@ -172,7 +174,9 @@ def test_versioned_lists_regenerate_identically():
 
     cfg = ObjectNav3DConfig()
     for split in ("val", "test"):
-        data = json.loads((resources.files("ask4help") / "data" / "episodes" / "objectnav3d" / f"{split}.json").read_text())
+        data = json.loads(
+            (resources.files("ask4help") / "data" / "episodes" / "objectnav3d" / f"{split}.json").read_text()
+        )
         assert data["config_hash"] == config_hash(cfg) and len(data["episodes"]) == 300
         # the generator's first two scenes: the same episodes (a split's scenes do not depend on its size)
         fewer = replace(cfg, splits=replace(cfg.splits, n_val=2, n_test=2))
@@ -205,8 +209,8 @@ def test_state_round_trip_continues_exactly():
 def test_gymnasium_env_checker_and_render():
     from gymnasium.utils.env_checker import check_env
 
-    from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
     from ask4help.config import ObjectNav3DConfig
+    from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
 
     env = ObjectNav3DEnv("train-agent", config=ObjectNav3DConfig.tiny(), render_mode="rgb_array")
     check_env(env, skip_render_check=False)
@@ -229,7 +233,9 @@ def test_evaluate_command_runs_the_task_through_the_task_interface(run_cli):
     data = json.loads(out)
     assert data["task"] == "objectnav3d" and data["episodes"] == 5
     assert data["success"] == 1.0 and data["spl"] == 1.0 and data["expert_proportion"] == 1.0
-    code, out, err = run_cli("evaluate", "--task", "objectnav3d-tiny", "--helper", "expert", "--split", "test", "--json")
+    code, out, err = run_cli(
+        "evaluate", "--task", "objectnav3d-tiny", "--helper", "expert", "--split", "test", "--json"
+    )
     assert code == 0, err
     data = json.loads(out)
     assert data["episodes"] == 10 and data["success"] == 1.0  # the tiny task's fixed list: 2 scenes x 5
@@ -240,8 +246,8 @@ def test_built_in_agent_steps_on_frames():
     import torch
 
     from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
-    from ask4help.tasks.objectnav3d import OBJECTNAV3D_TINY
     from ask4help.rl.ppo import default_obs_to_tensor
+    from ask4help.tasks.objectnav3d import OBJECTNAV3D_TINY
 
     env = ObjectNav3DEnv("train-agent", config=OBJECTNAV3D_TINY.config)
     obs, _ = env.reset(seed=1)

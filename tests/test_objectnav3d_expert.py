@@ -24,20 +24,37 @@ HFOV = horizontal_fov(NAV)
 def two_rooms() -> House:
     """Two 3 m x 3 m rooms side by side (a doorway at z = 1.75 m), a barrel in the first room, a red
     ball (category 0) in the second and a blue key (category 6) in the first."""
-    rooms = (Room3D(0, 0, 6, 6, "brick_wall", "wood_planks", "ceiling_tiles"),
-             Room3D(6, 0, 12, 6, "drywall", "floor_tiles_bw", "ceiling_tiles"))
-    return House("built-two", 12, 6, rooms, (Door(0, 1, True, 6, 3.5),),
-                 objects=((4.5, 1.0, 0, 0.0), (1.0, 1.0, 6, 0.0)), furniture=((2.0, 2.5, 2, 0.0),))
+    rooms = (
+        Room3D(0, 0, 6, 6, "brick_wall", "wood_planks", "ceiling_tiles"),
+        Room3D(6, 0, 12, 6, "drywall", "floor_tiles_bw", "ceiling_tiles"),
+    )
+    return House(
+        "built-two",
+        12,
+        6,
+        rooms,
+        (Door(0, 1, True, 6, 3.5),),
+        objects=((4.5, 1.0, 0, 0.0), (1.0, 1.0, 6, 0.0)),
+        furniture=((2.0, 2.5, 2, 0.0),),
+    )
 
 
 def l_house() -> House:
     """Three rooms in an L (doorways on a vertical and a horizontal wall), a desk and a cone."""
-    rooms = (Room3D(0, 0, 6, 6, "stucco", "marble", "ceiling_tiles"),
-             Room3D(6, 0, 14, 6, "concrete", "wood", "concrete_tiles"),
-             Room3D(0, 6, 6, 12, "wood", "asphalt", "ceiling_tile_noborder"))
-    return House("built-l", 14, 12, rooms, (Door(0, 1, True, 6, 2.5), Door(0, 2, False, 6, 3.5)),
-                 objects=((6.0, 1.5, 3, 1.0), (1.5, 4.5, 8, 0.3)),
-                 furniture=((4.5, 2.0, 0, 0.0), (1.0, 1.0, 3, 2.0)))
+    rooms = (
+        Room3D(0, 0, 6, 6, "stucco", "marble", "ceiling_tiles"),
+        Room3D(6, 0, 14, 6, "concrete", "wood", "concrete_tiles"),
+        Room3D(0, 6, 6, 12, "wood", "asphalt", "ceiling_tile_noborder"),
+    )
+    return House(
+        "built-l",
+        14,
+        12,
+        rooms,
+        (Door(0, 1, True, 6, 2.5), Door(0, 2, False, 6, 3.5)),
+        objects=((6.0, 1.5, 3, 1.0), (1.5, 4.5, 8, 0.3)),
+        furniture=((4.5, 2.0, 0, 0.0), (1.0, 1.0, 3, 2.0)),
+    )
 
 
 @pytest.fixture(scope="module")

@@ -12,9 +12,9 @@ import pytest
 from ask4help.config import House3DConfig, Nav3DConfig
 from ask4help.envs.objectnav3d.houses import Door, House, Room3D
 from ask4help.envs.objectnav3d.pose_graph import END, build_pose_graph
+from ask4help.envs.objectnav3d.search_expert import SearchTeacher, bfs_first_actions, cell_view_table
 from ask4help.envs.objectnav3d.world import HouseWorld, horizontal_fov
 from ask4help.errors import Ask4HelpError
-from ask4help.envs.objectnav3d.search_expert import SearchTeacher, bfs_first_actions, cell_view_table
 
 NAV = Nav3DConfig()
 HFOV = horizontal_fov(NAV)
@@ -22,10 +22,13 @@ HFOV = horizontal_fov(NAV)
 
 def two_rooms() -> House:
     """Two 3 m x 3 m rooms side by side, joined by a doorway at z = 1.75 m (cells 6 | 7 on x)."""
-    rooms = (Room3D(0, 0, 6, 6, "brick_wall", "wood_planks", "ceiling_tiles"),
-             Room3D(6, 0, 12, 6, "drywall", "floor_tiles_bw", "ceiling_tiles"))
-    return House("built-two", 12, 6, rooms, (Door(0, 1, True, 6, 3.5),),
-                 objects=((4.5, 1.0, 0, 0.0), (1.0, 1.0, 6, 0.0)))
+    rooms = (
+        Room3D(0, 0, 6, 6, "brick_wall", "wood_planks", "ceiling_tiles"),
+        Room3D(6, 0, 12, 6, "drywall", "floor_tiles_bw", "ceiling_tiles"),
+    )
+    return House(
+        "built-two", 12, 6, rooms, (Door(0, 1, True, 6, 3.5),), objects=((4.5, 1.0, 0, 0.0), (1.0, 1.0, 6, 0.0))
+    )
 
 
 @pytest.fixture(scope="module")
@@ -191,8 +194,9 @@ def test_unknown_teacher_is_refused_with_the_choices(tmp_path, run_cli):
         get_task("objectnav").check_teacher("search")
     assert isinstance(get_task("objectnav3d").make_teacher("search"), SearchTeacher)
     out = tmp_path / "run"
-    code, _, err = run_cli("train-agent", "--task", "objectnav3d", "--algo", "dagger", "--teacher", "oracle",
-                           "--out", str(out))
+    code, _, err = run_cli(
+        "train-agent", "--task", "objectnav3d", "--algo", "dagger", "--teacher", "oracle", "--out", str(out)
+    )
     assert code != 0 and "expected one of: expert, search" in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
     code, _, err = run_cli("train-agent", "--task", "objectnav3d", "--teacher", "search", "--out", str(out))
@@ -250,8 +254,12 @@ def test_random_shift_moves_each_frame_within_the_pad():
     seen = set()
     for k in range(12):
         f, o = frames.reshape(12, h, w)[k], out.reshape(12, h, w)[k]
-        matches = [(dy, dx) for dy in range(-2, 3) for dx in range(-2, 3)
-                   if torch.equal(o, f[(torch.arange(h) + dy).clamp(0, h - 1)][:, (torch.arange(w) + dx).clamp(0, w - 1)])]
+        matches = [
+            (dy, dx)
+            for dy in range(-2, 3)
+            for dx in range(-2, 3)
+            if torch.equal(o, f[(torch.arange(h) + dy).clamp(0, h - 1)][:, (torch.arange(w) + dx).clamp(0, w - 1)])
+        ]
         assert len(matches) == 1  # an in-range shift with the border repeated, of its own frame
         seen.add(matches[0])
     assert len(seen) > 3  # frames get different offsets

@@ -49,8 +49,9 @@ def test_the_batch_is_exactly_the_reference_env(split):
         # the first 15 envs mostly follow the expert (episodes end by End, right or wrong); the others act
         # at random with a rare End, so their episodes also run to the step limit
         follow = np.where(np.arange(num_envs) < 15, 0.7, 0.0)
-        actions = np.where(rng.random(num_envs) < follow, expert_actions,
-                           rng.choice(4, num_envs, p=[0.4, 0.295, 0.295, 0.01]))
+        actions = np.where(
+            rng.random(num_envs) < follow, expert_actions, rng.choice(4, num_envs, p=[0.4, 0.295, 0.295, 0.01])
+        )
         out = batch.step(actions)
         obs = out.obs
         for i, env in enumerate(envs):
@@ -59,7 +60,11 @@ def test_the_batch_is_exactly_the_reference_env(split):
             if term or trunc:
                 m = info["episode_metrics"]
                 assert (out.success[i], out.spl[i], out.episode_length[i], out.dist_to_target[i]) == (
-                    m["success"], m["spl"], m["episode_length"], m["dist_to_target"]), (t, i)
+                    m["success"],
+                    m["spl"],
+                    m["episode_length"],
+                    m["dist_to_target"],
+                ), (t, i)
                 o = reset(i)
                 ended += 1
                 truncated += bool(trunc)

@@ -34,8 +34,11 @@ def test_calib_scenes_are_new_scenes_of_the_same_generator():
 
     calib = split_scene_ids("calib")
     assert calib == [f"calib-{i}" for i in range(20)]
-    others = {sid: load_scene(sid).grid.encode().tobytes() for split in ("train", "val", "test")
-              for sid in split_scene_ids(split)}
+    others = {
+        sid: load_scene(sid).grid.encode().tobytes()
+        for split in ("train", "val", "test")
+        for sid in split_scene_ids(split)
+    }
     mine = [load_scene(sid).grid.encode().tobytes() for sid in calib]
     assert len(set(mine)) == 20 and set(mine).isdisjoint(others.values())
     assert parse_scene_id("calib-19") == ("calib", 19)

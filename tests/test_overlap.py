@@ -13,20 +13,30 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from toy_envs import MemoryEnv, TinyGRUPolicy, killed_copy, make_vec, policy_weights, same_weights  # noqa: E402
-
 from ask4help.checkpoint import load_checkpoint  # noqa: E402
 from ask4help.errors import Ask4HelpError  # noqa: E402
 from ask4help.rl import latest_checkpoint  # noqa: E402
 from ask4help.rl.overlap import RolloutProcessError  # noqa: E402
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
 
+from toy_envs import MemoryEnv, TinyGRUPolicy, killed_copy, make_vec, policy_weights, same_weights  # noqa: E402
+
 MODES = ["NextStep", "SameStep"]
 
 
 def _trainer(seed=0, mode="NextStep", out_dir=None, env_fn=None, init_seed=None, **over):
-    kw = dict(total_steps=25_000, num_envs=16, num_steps=16, lr=1e-3, num_minibatches=2, clip_coef=0.2,
-              log_every=0, checkpoint_every=0, seed=seed, overlap=True)
+    kw = dict(
+        total_steps=25_000,
+        num_envs=16,
+        num_steps=16,
+        lr=1e-3,
+        num_minibatches=2,
+        clip_coef=0.2,
+        log_every=0,
+        checkpoint_every=0,
+        seed=seed,
+        overlap=True,
+    )
     kw.update(over)
     cfg = PPOConfig(**kw)
     seed_everything(seed if init_seed is None else init_seed)
@@ -109,8 +119,9 @@ def test_overlap_kill_and_resume_equals_uninterrupted(tmp_path, mode):
     wf, wr = policy_weights(full), policy_weights(resumed)
     assert same_weights(wf, wr)
     assert full.state.window.state() == resumed.state.window.state()
-    assert {k: v for k, v in full_stats.items() if k != "perf/fps"} == \
-           {k: v for k, v in resumed_stats.items() if k != "perf/fps"}
+    assert {k: v for k, v in full_stats.items() if k != "perf/fps"} == {
+        k: v for k, v in resumed_stats.items() if k != "perf/fps"
+    }
     for t in (full, killed, resumed):
         t.close()
 
@@ -124,8 +135,9 @@ class _Broken(MemoryEnv):
 
 def test_a_failing_rollout_is_one_clear_error():
     tr = _trainer(total_steps=4 * 4 * 8, num_envs=4, num_steps=8, env_fn=lambda: _Broken(3, 4, 6))
-    with pytest.raises(RolloutProcessError, match="rollout process failed: ValueError: the simulator lost its scene") \
-            as info:
+    with pytest.raises(
+        RolloutProcessError, match="rollout process failed: ValueError: the simulator lost its scene"
+    ) as info:
         tr.train(progress=False)
     assert "\n" not in str(info.value)  # one line; the rollout process printed its traceback
     tr.close()
@@ -144,8 +156,12 @@ def test_a_killed_rollout_process_is_one_clear_error():
 
 def test_overlap_on_a_gpu_is_refused():
     with pytest.raises(Ask4HelpError, match="overlapped rollouts run in a forked CPU process; the policy is on meta"):
-        PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3), make_vec(lambda: MemoryEnv(3, 3, 6), 4),
-                   PPOConfig(total_steps=64, num_envs=4, num_steps=8, overlap=True), device="meta")
+        PPOTrainer(
+            TinyGRUPolicy({"cue": 4, "last": 2}, 3),
+            make_vec(lambda: MemoryEnv(3, 3, 6), 4),
+            PPOConfig(total_steps=64, num_envs=4, num_steps=8, overlap=True),
+            device="meta",
+        )
 
 
 @pytest.mark.slow
@@ -157,8 +173,23 @@ def test_train_cli_overlap_records_it_and_resumes_exactly(tmp_path, run_cli, age
     says --no-overlap is refused."""
     agent = agent_checkpoint(task)
     full = tmp_path / "full"
-    code, _, err = run_cli("train", "--task", task, "--agent", str(agent), "--steps", "1024", "--envs", "4",
-                           "--checkpoint-every", "512", "--overlap", "--no-progress", "--out", str(full))
+    code, _, err = run_cli(
+        "train",
+        "--task",
+        task,
+        "--agent",
+        str(agent),
+        "--steps",
+        "1024",
+        "--envs",
+        "4",
+        "--checkpoint-every",
+        "512",
+        "--overlap",
+        "--no-progress",
+        "--out",
+        str(full),
+    )
     assert code == 0, err
     assert json.loads((full / "config.json").read_text())["ppo"]["overlap"] is True
     cut = killed_copy(full, tmp_path / "cut", 512)
@@ -171,24 +202,36 @@ def test_train_cli_overlap_records_it_and_resumes_exactly(tmp_path, run_cli, age
 
 
 def test_train_cli_overlap_with_cuda_is_one_line(run_cli, tmp_path):
-    code, _, err = run_cli("train", "--task", "objectnav-tiny", "--out", str(tmp_path / "x"), "--overlap",
-                           "--device", "cuda")
+    code, _, err = run_cli(
+        "train", "--task", "objectnav-tiny", "--out", str(tmp_path / "x"), "--overlap", "--device", "cuda"
+    )
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert ("--overlap forks a CPU rollout process" in err) or ("CUDA is not available" in err), err
     assert not (tmp_path / "x").exists()
 
 
-
 @pytest.mark.slow
 def test_train_agent_cli_overlap_is_recorded_and_refused_for_dagger(tmp_path, run_cli):
     run = tmp_path / "agent"
-    code, _, err = run_cli("train-agent", "--task", "objectnav-tiny", "--steps", "1024", "--envs", "4", "--overlap",
-                           "--no-progress", "--out", str(run))
+    code, _, err = run_cli(
+        "train-agent",
+        "--task",
+        "objectnav-tiny",
+        "--steps",
+        "1024",
+        "--envs",
+        "4",
+        "--overlap",
+        "--no-progress",
+        "--out",
+        str(run),
+    )
     assert code == 0, err
     assert json.loads((run / "config.json").read_text())["ppo"]["overlap"] is True
     assert (run / "model.safetensors").exists()
-    code, _, err = run_cli("train-agent", "--task", "objectnav-tiny", "--algo", "dagger", "--overlap",
-                           "--out", str(tmp_path / "d"))
+    code, _, err = run_cli(
+        "train-agent", "--task", "objectnav-tiny", "--algo", "dagger", "--overlap", "--out", str(tmp_path / "d")
+    )
     assert code == 2 and "--overlap is an --algo ppo option" in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "d").exists()
 

@@ -16,14 +16,23 @@ from torch.distributions import Categorical
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from toy_envs import (BanditEnv, BoundaryEnv, MemoryEnv, ScaledBanditEnv,  # noqa: E402
-                      TinyGRUPolicy, ValuePolicy, make_vec, policy_weights, same_weights)
-
 from ask4help.checkpoint import load_checkpoint  # noqa: E402
 from ask4help.errors import Ask4HelpError, CheckpointError  # noqa: E402
 from ask4help.rl import default_episode_metrics, latest_checkpoint, masked_gru  # noqa: E402
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
-from toy_envs import problem
+
+from toy_envs import (  # noqa: E402
+    BanditEnv,
+    BoundaryEnv,
+    MemoryEnv,
+    ScaledBanditEnv,
+    TinyGRUPolicy,
+    ValuePolicy,
+    make_vec,
+    policy_weights,
+    problem,
+    same_weights,
+)
 
 MODES = ["NextStep", "SameStep"]
 
@@ -37,15 +46,23 @@ def _one_thread():
 
 
 def _memory_trainer(seed=0, mode="NextStep", out_dir=None, **over):
-    kw = dict(total_steps=25_000, num_envs=16, num_steps=16, lr=1e-3, num_minibatches=2,
-              clip_coef=0.2, log_every=0, checkpoint_every=0, seed=seed)
+    kw = dict(
+        total_steps=25_000,
+        num_envs=16,
+        num_steps=16,
+        lr=1e-3,
+        num_minibatches=2,
+        clip_coef=0.2,
+        log_every=0,
+        checkpoint_every=0,
+        seed=seed,
+    )
     kw.update(over)
     cfg = PPOConfig(**kw)
     seed_everything(seed)
     policy = TinyGRUPolicy({"cue": 4, "last": 2}, 3)
     envs = make_vec(lambda: MemoryEnv(num_cues=3, min_len=3, max_len=6), cfg.num_envs, mode)
-    return PPOTrainer(policy, envs, cfg, out_dir=out_dir,
-                      run_metadata={"kind": "agent", "task": "toy-memory"})
+    return PPOTrainer(policy, envs, cfg, out_dir=out_dir, run_metadata={"kind": "agent", "task": "toy-memory"})
 
 
 # --------------------------------------------------------------------------- masked GRU
@@ -53,7 +70,7 @@ def _reference_gru(gru, x, h, starts):
     outs = []
     for t in range(x.shape[0]):
         h = h * (1 - starts[t].float()).view(1, -1, 1)
-        o, h = gru(x[t:t + 1], h)
+        o, h = gru(x[t : t + 1], h)
         outs.append(o)
     return torch.cat(outs), h
 
@@ -74,18 +91,21 @@ def test_every_real_policy_gru_takes_the_unrolled_path():
     """Every masked_gru user in the package (the built-in agent, the Ask4Help policy, the success
     predictor) and the toy policy here has a one-layer, unidirectional, biased GRU: its rollouts with
     episode starts go through _unrolled_gru, which the test below covers (num_layers=1)."""
-    from ask4help.tasks.objectnav import build_agent
     from ask4help.config import HelpLoopConfig
-    from ask4help.tasks import get_task
     from ask4help.help.policy import Ask4HelpPolicy
     from ask4help.help.success_predictor import SuccessPredictor
     from ask4help.help.train import HelpSetup, make_help_env
+    from ask4help.tasks import get_task
+    from ask4help.tasks.objectnav import build_agent
 
     agent = build_agent(get_task("objectnav-tiny").env("val"))
     help_env = make_help_env(problem(HelpSetup(task="objectnav-tiny", loop=HelpLoopConfig()), agent), "train-ask", 1)
-    grus = {"agent": agent.gru, "help policy": Ask4HelpPolicy(help_env.single_observation_space).gru,
-            "success predictor": SuccessPredictor(agent.belief_size).gru,
-            "toy policy": TinyGRUPolicy({"cue": 4, "last": 2}, 3).gru}
+    grus = {
+        "agent": agent.gru,
+        "help policy": Ask4HelpPolicy(help_env.single_observation_space).gru,
+        "success predictor": SuccessPredictor(agent.belief_size).gru,
+        "toy policy": TinyGRUPolicy({"cue": 4, "last": 2}, 3).gru,
+    }
     help_env.close()
     for name, gru in grus.items():
         assert gru.num_layers == 1 and not gru.bidirectional and gru.bias and not gru.batch_first, name
@@ -175,10 +195,8 @@ def V(t):
 @pytest.mark.parametrize("mode", MODES)
 def test_autoreset_boundaries_masking_and_gae(mode):
     g, lam = 0.9, 0.8
-    cfg = PPOConfig(total_steps=20, num_envs=2, num_steps=10, gamma=g, gae_lambda=lam,
-                    log_every=0, checkpoint_every=0)
-    tr = PPOTrainer(ValuePolicy(), make_vec(lambda: BoundaryEnv(3, ("term", "trunc")), 2, mode),
-                    cfg)
+    cfg = PPOConfig(total_steps=20, num_envs=2, num_steps=10, gamma=g, gae_lambda=lam, log_every=0, checkpoint_every=0)
+    tr = PPOTrainer(ValuePolicy(), make_vec(lambda: BoundaryEnv(3, ("term", "trunc")), 2, mode), cfg)
     buf = tr.collect_rollout()
     t_obs = buf.obs["t"][:, 0, 0].tolist()
     # episode 0 terminates, episode 1 is truncated (V(final obs t=3) = 31), episode 2 is cut off
@@ -264,18 +282,25 @@ def test_autoreset_disabled_is_refused():
 
 
 def test_default_episode_metrics_groups_and_masks():
-    infos = {"episode_metrics": {"success": np.array([1.0, 0.0, 0.0]),
-                                 "_success": np.array([True, False, True]),
-                                 "expert": {"config_3": np.array([0.0, 0.5, 0.0]),
-                                            "_config_3": np.array([False, True, False])}},
-             "_episode_metrics": np.array([True, True, True]),
-             "final_info": {"episode": {"r": np.array([0.0, 0.0, 2.5]), "l": np.array([0, 0, 7]),
-                                        "_r": np.array([False, False, True]),
-                                        "_l": np.array([False, False, True])},
-                            "_episode": np.array([False, False, True])}}
+    infos = {
+        "episode_metrics": {
+            "success": np.array([1.0, 0.0, 0.0]),
+            "_success": np.array([True, False, True]),
+            "expert": {"config_3": np.array([0.0, 0.5, 0.0]), "_config_3": np.array([False, True, False])},
+        },
+        "_episode_metrics": np.array([True, True, True]),
+        "final_info": {
+            "episode": {
+                "r": np.array([0.0, 0.0, 2.5]),
+                "l": np.array([0, 0, 7]),
+                "_r": np.array([False, False, True]),
+                "_l": np.array([False, False, True]),
+            },
+            "_episode": np.array([False, False, True]),
+        },
+    }
     out = default_episode_metrics(infos)
-    assert out == {0: {"success": 1.0}, 1: {"expert/config_3": 0.5},
-                   2: {"success": 0.0, "return": 2.5, "length": 7.0}}
+    assert out == {0: {"success": 1.0}, 1: {"expert/config_3": 0.5}, 2: {"success": 0.0, "return": 2.5, "length": 7.0}}
 
 
 # --------------------------------------------------------------------------- learning
@@ -313,10 +338,10 @@ def test_ppo_learns_bandit():
     still explore (entropy bonus), measured (4096 steps, seeds 0..9): 0.85 0.94 0.81 0.88 0.83 0.83
     0.96 0.85 0.90 0.83 (min 0.81). The bar, 0.6, is far below every seed and far above chance."""
     seed_everything(1)
-    cfg = PPOConfig(total_steps=4096, num_envs=8, num_steps=16, lr=3e-3, log_every=0,
-                    checkpoint_every=0, seed=1)
-    tr = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=16),
-                    make_vec(lambda: BanditEnv(3), 8, "SameStep"), cfg)
+    cfg = PPOConfig(total_steps=4096, num_envs=8, num_steps=16, lr=3e-3, log_every=0, checkpoint_every=0, seed=1)
+    tr = PPOTrainer(
+        TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=16), make_vec(lambda: BanditEnv(3), 8, "SameStep"), cfg
+    )
     stats = tr.train(progress=False)
     assert stats["episode/success"] > 0.6, stats
 
@@ -341,10 +366,22 @@ def test_per_group_advantage_normalisation_learns_the_small_scale_group():
     for seed in (0, 1, 2):
         for key in (None, "group"):
             seed_everything(seed)
-            cfg = PPOConfig(total_steps=12_288, num_envs=8, num_steps=32, lr=3e-3, log_every=0, checkpoint_every=0,
-                            seed=seed, episode_window=400, adv_norm_key=key)
-            tr = PPOTrainer(TinyGRUPolicy({"cue": 7, "group": 2}, 3, hidden=16),
-                            make_vec(lambda: ScaledBanditEnv(3, small=0.01), 8, "SameStep"), cfg)
+            cfg = PPOConfig(
+                total_steps=12_288,
+                num_envs=8,
+                num_steps=32,
+                lr=3e-3,
+                log_every=0,
+                checkpoint_every=0,
+                seed=seed,
+                episode_window=400,
+                adv_norm_key=key,
+            )
+            tr = PPOTrainer(
+                TinyGRUPolicy({"cue": 7, "group": 2}, 3, hidden=16),
+                make_vec(lambda: ScaledBanditEnv(3, small=0.01), 8, "SameStep"),
+                cfg,
+            )
             stats = tr.train(progress=False)
             tr.close()
             assert stats["episode/success_group1"] > 0.85, (seed, key, stats)
@@ -373,10 +410,10 @@ def test_group_normalized_statistics():
 
 
 def test_unknown_advantage_group_key_is_refused():
-    cfg = PPOConfig(total_steps=64, num_envs=2, num_steps=32, log_every=0, checkpoint_every=0,
-                    adv_norm_key="nope")
-    tr = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8),
-                    make_vec(lambda: BanditEnv(3), 2, "SameStep"), cfg)
+    cfg = PPOConfig(total_steps=64, num_envs=2, num_steps=32, log_every=0, checkpoint_every=0, adv_norm_key="nope")
+    tr = PPOTrainer(
+        TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8), make_vec(lambda: BanditEnv(3), 2, "SameStep"), cfg
+    )
     with pytest.raises(Ask4HelpError, match="adv_norm_key 'nope'.*expected one of"):
         tr.train(progress=False)
 
@@ -398,10 +435,11 @@ def test_only_given_params_are_optimised():
     policy = TinyGRUPolicy({"cue": 4, "last": 2}, 3)
     policy.critic.requires_grad_(False)  # frozen via requires_grad: excluded by default
     trainable = list(policy.gru.parameters()) + list(policy.actor.parameters())
-    frozen = {"encoder": [p.clone() for p in policy.encoder.parameters()],
-              "critic": [p.clone() for p in policy.critic.parameters()]}
-    cfg = PPOConfig(total_steps=2 * 4 * 8, num_envs=4, num_steps=8, log_every=0,
-                    checkpoint_every=0)
+    frozen = {
+        "encoder": [p.clone() for p in policy.encoder.parameters()],
+        "critic": [p.clone() for p in policy.critic.parameters()],
+    }
+    cfg = PPOConfig(total_steps=2 * 4 * 8, num_envs=4, num_steps=8, log_every=0, checkpoint_every=0)
     before = [p.clone() for p in trainable]
     tr = PPOTrainer(policy, make_vec(lambda: MemoryEnv(3, 3, 6), 4), cfg, params=trainable)
     opt_ids = {id(p) for g in tr.optimizer.param_groups for p in g["params"]}
@@ -411,8 +449,7 @@ def test_only_given_params_are_optimised():
         assert all(torch.equal(a, b) for a, b in zip(ps, getattr(policy, name).parameters())), name
     assert any(not torch.equal(a, b) for a, b in zip(before, trainable))
 
-    default = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3), make_vec(
-        lambda: MemoryEnv(3, 3, 6), 4), cfg)
+    default = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3), make_vec(lambda: MemoryEnv(3, 3, 6), 4), cfg)
     default.policy.critic.requires_grad_(False)
     fresh = PPOTrainer(default.policy, make_vec(lambda: MemoryEnv(3, 3, 6), 4), cfg)
     crit = {id(p) for p in default.policy.critic.parameters()}
@@ -424,15 +461,19 @@ def test_only_given_params_are_optimised():
 @pytest.mark.parametrize("mode", MODES)
 def test_kill_and_resume_equals_uninterrupted(tmp_path, mode):
     # random episode lengths 2..5 so episodes end at all points of the rollouts
-    kw = dict(total_steps=6 * 4 * 6, num_envs=4, num_steps=6, checkpoint_every=2 * 4 * 6,
-              num_minibatches=2)
+    kw = dict(total_steps=6 * 4 * 6, num_envs=4, num_steps=6, checkpoint_every=2 * 4 * 6, num_minibatches=2)
 
     def make(seed, out):
         cfg = PPOConfig(**{**dict(lr=1e-3, log_every=0, seed=3), **kw})
         seed_everything(seed)
         pol = TinyGRUPolicy({"cue": 4, "last": 2}, 3)
-        return PPOTrainer(pol, make_vec(lambda: MemoryEnv(3, 2, 5), 4, mode), cfg, out_dir=out,
-                          run_metadata={"kind": "agent", "task": "toy-memory"})
+        return PPOTrainer(
+            pol,
+            make_vec(lambda: MemoryEnv(3, 2, 5), 4, mode),
+            cfg,
+            out_dir=out,
+            run_metadata={"kind": "agent", "task": "toy-memory"},
+        )
 
     full = make(3, tmp_path / "full")
     full_stats = full.train(progress=False)
@@ -455,15 +496,15 @@ def test_kill_and_resume_equals_uninterrupted(tmp_path, mode):
     of, orr = full.optimizer.state_dict()["state"], resumed.optimizer.state_dict()["state"]
     assert all(torch.equal(of[i][k], orr[i][k]) for i in of for k in of[i])
     assert full.state.window.state() == resumed.state.window.state()
-    assert {k: v for k, v in full_stats.items() if k != "perf/fps"} == \
-           {k: v for k, v in resumed_stats.items() if k != "perf/fps"}
+    assert {k: v for k, v in full_stats.items() if k != "perf/fps"} == {
+        k: v for k, v in resumed_stats.items() if k != "perf/fps"
+    }
 
     # the run directory: config, tensorboard, final model checkpoint with our metadata
     cfg_json = json.loads((tmp_path / "full" / "config.json").read_text())
     assert cfg_json["ppo"]["num_steps"] == 6 and cfg_json["autoreset_mode"] == mode
     assert any((tmp_path / "full" / "tb").iterdir())
-    sd, meta = load_checkpoint(tmp_path / "full" / "model.safetensors", expect_kind="agent",
-                               expect_task="toy-memory")
+    sd, meta = load_checkpoint(tmp_path / "full" / "model.safetensors", expect_kind="agent", expect_task="toy-memory")
     assert meta["steps"] == 6 * 4 * 6 and "cue" in meta["observation_spec"]
     assert all(torch.equal(sd[k], wf[k]) for k in wf)
     full.close(), killed.close(), resumed.close()
@@ -509,12 +550,14 @@ def test_text_observations_need_an_obs_to_tensor_and_survive_checkpoints(tmp_pat
     def numeric(obs, device):
         return {k: torch.as_tensor(np.asarray(v)) for k, v in obs.items() if k != "mission"}
 
-    tr = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8), make, cfg, out_dir=tmp_path,
-                    obs_to_tensor=numeric)
+    tr = PPOTrainer(
+        TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8), make, cfg, out_dir=tmp_path, obs_to_tensor=numeric
+    )
     tr.train(progress=False, until_update=2)
     tr.close()
-    again = PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8), make, cfg, out_dir=tmp_path,
-                       obs_to_tensor=numeric)
+    again = PPOTrainer(
+        TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8), make, cfg, out_dir=tmp_path, obs_to_tensor=numeric
+    )
     again.resume()
     assert again.global_step == 128 and list(again.state.rollout.next_obs["mission"]) == ["pick the cued arm"] * 2
     again.train(progress=False)

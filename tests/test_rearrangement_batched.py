@@ -16,8 +16,8 @@ from ask4help.envs.rearrangement import visibility
 from ask4help.envs.rearrangement.batched import BatchedRearrangement
 from ask4help.envs.rearrangement.env import RearrangementEnv
 from ask4help.envs.rearrangement.episodes import load_episodes
-from ask4help.errors import Ask4HelpError
 from ask4help.envs.rearrangement.expert import RearrangementExpert, pose_bfs, pose_bfs_fast
+from ask4help.errors import Ask4HelpError
 
 KEYS = ("success", "fixed_strict", "misplaced", "energy", "episode_length")
 
@@ -46,8 +46,17 @@ class _Reference:
         return obs
 
 
-def _check(batch: BatchedRearrangement, ref: _Reference, steps: int, seed: int, expert_p: float,
-           ask_p=1.0, seed_reset: int | None = None, p_done: float = 0.02, prepare=None) -> tuple[int, int]:
+def _check(
+    batch: BatchedRearrangement,
+    ref: _Reference,
+    steps: int,
+    seed: int,
+    expert_p: float,
+    ask_p=1.0,
+    seed_reset: int | None = None,
+    p_done: float = 0.02,
+    prepare=None,
+) -> tuple[int, int]:
     """Step both with the same actions (the expert's where it is asked and acts, else random);
     assert everything equal. Returns (episodes ended, of which truncated). ``prepare(batch, ref)``
     may set both to other states after the reset."""
@@ -80,8 +89,11 @@ def _check(batch: BatchedRearrangement, ref: _Reference, steps: int, seed: int, 
             o, r, term, trunc, info = env.step(int(actions[i]))
             assert out.reward[i] == r and out.terminated[i] == term and out.truncated[i] == trunc, (t, i)
             m = info["episode_metrics"] if term or trunc else env.episode_metrics()  # a cut reads them too
-            got = {"success": out.success[i], "episode_length": out.episode_length[i],
-                   **{k: v[i] for k, v in out.metrics.items()}}
+            got = {
+                "success": out.success[i],
+                "episode_length": out.episode_length[i],
+                **{k: v[i] for k, v in out.metrics.items()},
+            }
             if term or trunc:
                 assert all(_same(got[k], m[k]) for k in KEYS), (t, i, got, m)
                 assert math.isnan(out.spl[i]) and math.isnan(out.dist_to_target[i])
@@ -101,10 +113,11 @@ def test_every_scene_step_for_step(split):
     cfg = RearrangementConfig()
     episodes = load_episodes(split, cfg)
     num_envs = 30
-    schedule = [episodes[(i // 2) * 20 + (i % 2) * 10:][:10] for i in range(num_envs)]
+    schedule = [episodes[(i // 2) * 20 + (i % 2) * 10 :][:10] for i in range(num_envs)]
     assert len({row[0].scene_id for row in schedule}) == 15
-    ended, _ = _check(BatchedRearrangement(schedule, cfg), _Reference(split, cfg, schedule), 70, seed=1,
-                      expert_p=0.8, ask_p=0.5)
+    ended, _ = _check(
+        BatchedRearrangement(schedule, cfg), _Reference(split, cfg, schedule), 70, seed=1, expert_p=0.8, ask_p=0.5
+    )
     assert ended > 20
 
 
@@ -113,9 +126,16 @@ def test_long_sequences_to_the_step_limit():
     rare random ones) and by the 200-step limit; objects are picked up, dropped and toggled."""
     cfg = RearrangementConfig()
     episodes = load_episodes("val", cfg)
-    schedule = [episodes[i * 20 + 10:i * 20 + 20] for i in (0, 3, 7, 11, 14)]
-    ended, truncated = _check(BatchedRearrangement(schedule, cfg), _Reference("val", cfg, schedule), 450, seed=2,
-                              expert_p=0.9, ask_p=np.array([1.0, 1.0, 0.3, 0.05, 0.0]), p_done=0.002)
+    schedule = [episodes[i * 20 + 10 : i * 20 + 20] for i in (0, 3, 7, 11, 14)]
+    ended, truncated = _check(
+        BatchedRearrangement(schedule, cfg),
+        _Reference("val", cfg, schedule),
+        450,
+        seed=2,
+        expert_p=0.9,
+        ask_p=np.array([1.0, 1.0, 0.3, 0.05, 0.0]),
+        p_done=0.002,
+    )
     assert ended > 10 and truncated >= 3
 
 
@@ -127,8 +147,11 @@ def _blocked_goal_states(batch: BatchedRearrangement, ref: _Reference) -> None:
     for i, env in enumerate(ref.envs):
         s = env.get_state()
         e = env.episode
-        j = next(j for j in range(len(e.goal_cells))
-                 if e.start_cells[j] != e.goal_cells[j] and tuple(s["pose"][:2]) != e.goal_cells[j])
+        j = next(
+            j
+            for j in range(len(e.goal_cells))
+            if e.start_cells[j] != e.goal_cells[j] and tuple(s["pose"][:2]) != e.goal_cells[j]
+        )
         k = (j + 1) % len(e.goal_cells)
         cells = [list(c) for c in s["cells"]]
         cells[j], cells[k] = [-1, -1], list(e.goal_cells[j])
@@ -161,8 +184,15 @@ def test_expert_parks_and_gives_up_step_for_step():
 def test_drawn_training_episodes_tiny():
     """rearrangement-tiny's train-ask, each env drawing its episodes from its seeded generator."""
     cfg = RearrangementConfig.tiny()
-    ended, truncated = _check(BatchedRearrangement.drawn("train-ask", 8, cfg), _Reference("train-ask", cfg, None, 8),
-                              300, seed=3, expert_p=0.6, ask_p=0.7, seed_reset=5)
+    ended, truncated = _check(
+        BatchedRearrangement.drawn("train-ask", 8, cfg),
+        _Reference("train-ask", cfg, None, 8),
+        300,
+        seed=3,
+        expert_p=0.6,
+        ask_p=0.7,
+        seed_reset=5,
+    )
     assert ended > 30 and truncated >= 1
 
 

@@ -12,6 +12,7 @@ import pytest
 from ask4help.envs.rearrangement.env import RearrangementEnv
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.tasks import get_task
+
 from toy_envs import problem
 
 
@@ -109,7 +110,9 @@ def test_an_episode_cut_by_a_helpers_step_limit_still_reports_the_task_metrics()
 
     task = "rearrangement-tiny"
     agent = freeze(get_task(task).new_agent(get_task(task).env("val", 0)))
-    rows = run_helper(problem(HelpSetup(task=task), agent), HeuristicMN(2, 1), select_episodes(get_task(task), "val", limit=4), "val")
+    rows = run_helper(
+        problem(HelpSetup(task=task), agent), HeuristicMN(2, 1), select_episodes(get_task(task), "val", limit=4), "val"
+    )
     assert all(r["episode_length"] <= 3 for r in rows)
     cut = [r for r in rows if r["episode_length"] == 3]
     assert cut and all(r["success"] == 0.0 for r in cut)

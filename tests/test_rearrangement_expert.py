@@ -72,18 +72,39 @@ def test_expert_from_a_restored_state_is_the_same(task):
 
 @pytest.mark.slow
 def test_cli_evaluate_tiny_expert_and_none(run_cli, tmp_path):
-    code, out, err = run_cli("evaluate", "--task", "rearrangement-tiny", "--helper", "expert", "--episodes", "5",
-                             "--json")
+    code, out, err = run_cli(
+        "evaluate", "--task", "rearrangement-tiny", "--helper", "expert", "--episodes", "5", "--json"
+    )
     assert code == 0, err
     r = json.loads(out)
     assert r["episodes"] == 5 and r["success"] == 1.0 and r["fixed_strict"] == 1.0
     assert r["misplaced"] == 0.0 and r["energy"] == 0.0 and r["expert_proportion"] == 1.0
     # --helper none needs an agent: a few PPO steps of train-agent make one (phase 2 starts here)
-    code, out, err = run_cli("train-agent", "--task", "rearrangement-tiny", "--steps", "256", "--envs", "4",
-                             "--out", str(tmp_path / "agent"), "--no-progress")
+    code, out, err = run_cli(
+        "train-agent",
+        "--task",
+        "rearrangement-tiny",
+        "--steps",
+        "256",
+        "--envs",
+        "4",
+        "--out",
+        str(tmp_path / "agent"),
+        "--no-progress",
+    )
     assert code == 0, err
-    code, out, err = run_cli("evaluate", "--task", "rearrangement-tiny", "--helper", "none", "--episodes", "5",
-                             "--agent", str(tmp_path / "agent" / "model.safetensors"), "--json")
+    code, out, err = run_cli(
+        "evaluate",
+        "--task",
+        "rearrangement-tiny",
+        "--helper",
+        "none",
+        "--episodes",
+        "5",
+        "--agent",
+        str(tmp_path / "agent" / "model.safetensors"),
+        "--json",
+    )
     assert code == 0, err
     r = json.loads(out)
     assert r["episodes"] == 5 and r["expert_proportion"] == 0.0

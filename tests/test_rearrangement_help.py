@@ -28,8 +28,9 @@ HELPERS = (
 
 @pytest.mark.parametrize("args", HELPERS, ids=lambda a: " ".join(a[1:]))
 def test_every_helper_evaluates_rearrangement_with_its_metrics(args, run_cli):
-    code, out, err = run_cli("evaluate", "--task", "rearrangement", *args, "--episodes", "3", "--repeats", "2",
-                             "--envs", "3", "--json")
+    code, out, err = run_cli(
+        "evaluate", "--task", "rearrangement", *args, "--episodes", "3", "--repeats", "2", "--envs", "3", "--json"
+    )
     assert code == 0, err
     data = json.loads(out)
     assert data["episodes"] == 3 and all(f"{key}_std" in data for key in ("success", "expert_proportion", *TASK_KEYS))
@@ -70,8 +71,9 @@ def test_the_shipped_policy_is_calibrated_for_deployment_by_target():
 
 def test_sweep_report_plots_success_and_fixed_strict(tmp_path, run_cli):
     out = tmp_path / "sweep"
-    code, stdout, err = run_cli("sweep", "--task", "rearrangement", "--out", str(out), "--grid", "reduced",
-                                "--episodes", "2", "--repeats", "1")
+    code, stdout, err = run_cli(
+        "sweep", "--task", "rearrangement", "--out", str(out), "--grid", "reduced", "--episodes", "2", "--repeats", "1"
+    )
     assert code == 0, err
     results = json.loads((out / "results.json").read_text())
     assert results["plot_metrics"] == ["fixed_strict"]

@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ask4help.config import RearrangementConfig
 from ask4help.envs.rearrangement import rules
 from ask4help.envs.rearrangement.env import DROP, MOVE_AHEAD, OPEN_CLOSE, PICKUP, RearrangementEnv
 from ask4help.envs.rearrangement.episodes import Episode
-from ask4help.config import RearrangementConfig
 
 # cells the constructed states below use (the tiny room: interior x, y in 1..4, no furniture)
 USED = {(2, 2), (3, 1), (3, 2), (3, 3), (1, 4), (4, 4), (2, 1), (1, 1)}

@@ -35,7 +35,7 @@ BLUE, GREEN, YELLOW, MAGENTA = (0, 0, 255), (0, 200, 0), (250, 220, 0), (230, 0,
 def strip(pos: int, colour) -> np.ndarray:
     """The line as a picture: grey cells, ``pos`` in ``colour``."""
     img = np.full((CELL, CELL * (GOAL + 1), 3), 40, np.uint8)
-    img[:, CELL * pos:CELL * (pos + 1)] = colour
+    img[:, CELL * pos : CELL * (pos + 1)] = colour
     return img
 
 
@@ -112,8 +112,13 @@ class Walker(Expert):
 
 
 def task(name, make_env):
-    return register_task(Task(name=name, make_env=lambda split, seed: gym.wrappers.RecordEpisodeStatistics(make_env()),
-                              make_expert=Walker))
+    return register_task(
+        Task(
+            name=name,
+            make_env=lambda split, seed: gym.wrappers.RecordEpisodeStatistics(make_env()),
+            make_expert=Walker,
+        )
+    )
 
 
 OBS = task("line-frames-obs", lambda: Line(image_obs=True))
@@ -214,8 +219,23 @@ def replay(run_cli, tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(tmp_path))
 
     def run(t: Task, out):
-        return run_cli("replay", "--task", t.name, "--agent", "linesagent:make_agent", "--helper", "mn", "--m", "2",
-                       "--n", "20", "--episodes", "2", "--out", str(out))
+        return run_cli(
+            "replay",
+            "--task",
+            t.name,
+            "--agent",
+            "linesagent:make_agent",
+            "--helper",
+            "mn",
+            "--m",
+            "2",
+            "--n",
+            "20",
+            "--episodes",
+            "2",
+            "--out",
+            str(out),
+        )
 
     return run
 

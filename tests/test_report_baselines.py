@@ -76,15 +76,29 @@ TASK = register_task(Task(name="line-report-baselines", make_env=lambda split, s
 
 
 def row(method, param, ep, sr):
-    return {"method": method, "param": param, "expert_proportion": ep, "success": sr, "episodes": 10,
-            "expert_proportion_std": 0.0, "success_std": 0.0}
+    return {
+        "method": method,
+        "param": param,
+        "expert_proportion": ep,
+        "success": sr,
+        "episodes": 10,
+        "expert_proportion_std": 0.0,
+        "success_std": 0.0,
+    }
 
 
 def test_the_findings_name_a_baseline_that_beats_ask4help_at_high_success():
     results = {  # M x N reaches 99% at 7.3%; Ask4Help only at 20.7% (the shape issue 41 reports)
-        "points": [row("ask4help", 3, 0.02, 0.6), row("ask4help", 9, 0.05, 0.86), row("ask4help", 14, 0.207, 0.995),
-                   row("nh", 0.2, 0.2, 0.7), row("nh", 0.6, 0.6, 0.99), row("mc", 0.5, 0.4, 0.8),
-                   row("none", None, 0.0, 0.4), row("expert", None, 1.0, 1.0)],
+        "points": [
+            row("ask4help", 3, 0.02, 0.6),
+            row("ask4help", 9, 0.05, 0.86),
+            row("ask4help", 14, 0.207, 0.995),
+            row("nh", 0.2, 0.2, 0.7),
+            row("nh", 0.6, 0.6, 0.99),
+            row("mc", 0.5, 0.4, 0.8),
+            row("none", None, 0.0, 0.4),
+            row("expert", None, 1.0, 1.0),
+        ],
         "mn": [row("mn", "10x10", 0.5, 0.9), row("mn", "40x40", 0.073, 1.0)],
         "budget": [row("ask4help (trained without budget)", 9, 0.04, 0.7), row("mc", 0.5, 0.05, 0.62)],
     }
@@ -104,8 +118,10 @@ def test_the_findings_name_a_baseline_that_beats_ask4help_at_high_success():
 
 
 def test_without_a_better_baseline_the_findings_say_ask4help_needs_less():
-    results = {"points": [row("ask4help", 1, 0.05, 0.95), row("nh", 0.5, 0.5, 0.95)],
-               "mn": [row("mn", "1x1", 0.5, 0.5)]}
+    results = {
+        "points": [row("ask4help", 1, 0.05, 0.95), row("nh", 0.5, 0.5, 0.95)],
+        "mn": [row("mn", "1x1", 0.5, 0.5)],
+    }
     lines = findings(results)
     assert not any(x.startswith("A baseline beats") for x in lines)
     at90 = next(x for x in lines if x.startswith("90% success:"))
@@ -122,8 +138,17 @@ def measured():
     problem = HelpProblem(TASK, setup, agent)
     policy = Ask4HelpPolicy(make_help_env(problem, "train-ask", 1).single_observation_space, setup.policy).eval()
     inputs = SweepInputs(problem=problem, policy=policy, split="val", episodes=select_episodes(TASK, "val", limit=6))
-    cfg = SweepConfig(reward_configs=(0, 1), nh_p=(0.1, 0.5), mc_eps=(0.5,), ce_eps=(), mn=(1, 5), repeats=1,
-                      envs=3, oracle=False, budget=3)
+    cfg = SweepConfig(
+        reward_configs=(0, 1),
+        nh_p=(0.1, 0.5),
+        mc_eps=(0.5,),
+        ce_eps=(),
+        mn=(1, 5),
+        repeats=1,
+        envs=3,
+        oracle=False,
+        budget=3,
+    )
     return run_sweep(inputs, cfg)
 
 
@@ -137,13 +162,22 @@ def test_a_sweep_of_a_users_task_reports_every_measured_baseline(measured, tmp_p
     write_report(tmp_path, measured, meta, findings(measured))
     report = (tmp_path / "report.md").read_text()
     table = report.split("## Help needed for a success level")[1].split("## Trade-off")[0]
-    for column in ("Naive Helper EP", "Model Confusion EP", "M x N EP", "Model Confusion (budget) EP",
-                   "best baseline", "Ask4Help / best baseline"):
+    for column in (
+        "Naive Helper EP",
+        "Model Confusion EP",
+        "M x N EP",
+        "Model Confusion (budget) EP",
+        "best baseline",
+        "Ask4Help / best baseline",
+    ):
         assert column in table, column
     # the findings' best baseline at 99% is the least help among every baseline row, computed here again
     ours = [p for p in measured["points"] if p["method"] == "ask4help"]
-    base = [r for r in measured["points"] if r["method"] in ("nh", "mc", "none", "expert")] + measured["mn"] + \
-        [r for r in measured["budget"] if r["method"] == "mc"]
+    base = (
+        [r for r in measured["points"] if r["method"] in ("nh", "mc", "none", "expert")]
+        + measured["mn"]
+        + [r for r in measured["budget"] if r["method"] == "mc"]
+    )
     best = min((r for r in base if r["success"] >= 0.99), key=lambda r: r["expert_proportion"])
     assert best["expert_proportion"] == pytest.approx(1 / 6) and best["param"] == "5x1"
     at99 = next(x for x in report.splitlines() if x.startswith("- 99% success:"))
@@ -167,7 +201,7 @@ def test_the_plot_draws_every_baseline_family(measured, tmp_path):
 
 
 def test_ask4help_report_rerenders_the_comparison(measured, tmp_path, run_cli):
-    meta = {"task": TASK.name, "split": "val"}
+    meta = {"task": TASK.name, "split": "val", "plot_metrics": list(TASK.report.plot_metrics)}  # as a sweep records
     write_results(tmp_path / "cli", measured, meta)
     code, _, err = run_cli("report", str(tmp_path / "cli"))
     assert code == 0, err

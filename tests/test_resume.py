@@ -14,9 +14,10 @@ import subprocess
 import sys
 
 import pytest
-from toy_envs import killed_copy, same_weights
 
 from ask4help.checkpoint import load_checkpoint, read_checkpoint_meta, save_checkpoint
+
+from toy_envs import killed_copy, same_weights
 
 TINY = "objectnav-tiny"
 RUN = ("--steps", "1024", "--envs", "4", "--checkpoint-every", "256", "--no-progress")
@@ -63,11 +64,13 @@ def test_train_agent_resume_takes_the_task_from_the_run(full_run, tmp_path, run_
 @pytest.mark.slow
 def test_resume_refuses_flags_that_differ(full_run, tmp_path, run_cli):
     cut = killed_copy(full_run, tmp_path / "cut", keep_steps=512)
-    for flags, words in ((("--task", "objectnav"), ("--task objectnav", TINY)),
-                         (("--steps", "2048"), ("--steps 2048", "1024")),
-                         (("--seed", "5"), ("--seed 5",)),
-                         (("--out", str(tmp_path / "elsewhere")), ("different directories",)),
-                         (("--overwrite",), ("--overwrite",))):
+    for flags, words in (
+        (("--task", "objectnav"), ("--task objectnav", TINY)),
+        (("--steps", "2048"), ("--steps 2048", "1024")),
+        (("--seed", "5"), ("--seed 5",)),
+        (("--out", str(tmp_path / "elsewhere")), ("different directories",)),
+        (("--overwrite",), ("--overwrite",)),
+    ):
         code, _, err = run_cli("train-agent", "--resume", str(cut), "--no-progress", *flags)
         line = _error_line(err)
         assert code == 2 and all(w in line for w in words), (flags, line)
@@ -123,8 +126,21 @@ def test_a_finished_run_is_never_overwritten_unless_asked(full_run, tmp_path, ru
     assert code == 2 and "not empty" in line and "--resume" in line and "--overwrite" in line, line
     assert (run / "model.safetensors").read_bytes() == before
     (run / "notes.txt").write_text("mine")
-    code, _, err = run_cli("train-agent", "--task", TINY, "--out", str(run), "--steps", "256", "--envs", "4",
-                           "--no-progress", "--overwrite", "--seed", "1")
+    code, _, err = run_cli(
+        "train-agent",
+        "--task",
+        TINY,
+        "--out",
+        str(run),
+        "--steps",
+        "256",
+        "--envs",
+        "4",
+        "--no-progress",
+        "--overwrite",
+        "--seed",
+        "1",
+    )
     assert code == 0, err
     assert read_checkpoint_meta(run / "model.safetensors")["steps"] == 256
     assert sorted(d.name for d in (run / "checkpoints").iterdir()) == ["step_000000000256"]  # old ones gone
@@ -135,9 +151,16 @@ def test_two_runs_never_share_a_directory(tmp_path, run_cli):
     """A second run into a directory another process is training in is refused, not lost."""
     out = tmp_path / "busy"
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from ask4help.outputs import RunDirectory; "
-                               f"r = RunDirectory({str(out)!r}); print('locked', flush=True); sys.stdin.read()"],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-c",
+            "import sys; from ask4help.outputs import RunDirectory; "
+            f"r = RunDirectory({str(out)!r}); print('locked', flush=True); sys.stdin.read()",
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "locked"
         code, _, err = run_cli("train-agent", "--task", TINY, "--out", str(out), *RUN)
@@ -149,8 +172,9 @@ def test_two_runs_never_share_a_directory(tmp_path, run_cli):
         holder.stdin.close()
         holder.wait(timeout=30)
     # the holder has exited: the kernel dropped its lock, the directory can be used
-    code, _, err = run_cli("train-agent", "--task", TINY, "--out", str(out), "--steps", "256", "--envs", "4",
-                           "--no-progress")
+    code, _, err = run_cli(
+        "train-agent", "--task", TINY, "--out", str(out), "--steps", "256", "--envs", "4", "--no-progress"
+    )
     assert code == 0, err
 
 
@@ -164,8 +188,26 @@ def help_run(full_run, tmp_path_factory):
     shutil.copy(full_run / "model.safetensors", agent)
     out = root / "run"
     try:
-        main(["train", "--task", TINY, "--agent", str(agent), "--out", str(out), "--steps", "512", "--envs", "4",
-              "--checkpoint-every", "256", "--reward-configs", "paper", "--no-progress"])
+        main(
+            [
+                "train",
+                "--task",
+                TINY,
+                "--agent",
+                str(agent),
+                "--out",
+                str(out),
+                "--steps",
+                "512",
+                "--envs",
+                "4",
+                "--checkpoint-every",
+                "256",
+                "--reward-configs",
+                "paper",
+                "--no-progress",
+            ]
+        )
     except SystemExit as e:
         assert not e.code
     return out, agent

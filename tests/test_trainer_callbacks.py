@@ -11,23 +11,29 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec  # noqa: E402
-
 from ask4help.rl.callbacks import TrainerCallback  # noqa: E402
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
 from ask4help.rl.state import RolloutState, TrainerState  # noqa: E402
+
+from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec  # noqa: E402
 
 FRAMES = 4 * 8  # one update: 4 envs x 8 steps
 
 
 def _trainer(out_dir=None, **over) -> PPOTrainer:
-    kw = dict(total_steps=3 * FRAMES, num_envs=4, num_steps=8, num_minibatches=2, log_every=0,
-              checkpoint_every=0, seed=5)
+    kw = dict(
+        total_steps=3 * FRAMES, num_envs=4, num_steps=8, num_minibatches=2, log_every=0, checkpoint_every=0, seed=5
+    )
     cfg = PPOConfig(**{**kw, **over})
     seed_everything(5)
     envs = make_vec(lambda: MemoryEnv(num_cues=3, min_len=2, max_len=5), cfg.num_envs)
-    return PPOTrainer(TinyGRUPolicy({"cue": 4, "last": 2}, 3), envs, cfg, out_dir=out_dir,
-                      run_metadata={"kind": "agent", "task": "toy-memory"})
+    return PPOTrainer(
+        TinyGRUPolicy({"cue": 4, "last": 2}, 3),
+        envs,
+        cfg,
+        out_dir=out_dir,
+        run_metadata={"kind": "agent", "task": "toy-memory"},
+    )
 
 
 class Recorder(TrainerCallback):
@@ -49,8 +55,14 @@ class Recorder(TrainerCallback):
     def on_update_end(self):
         tr = self.trainer
         proc = tr._rollout_process
-        self.events.append(("end", tr.update, tr.state.last_stats["global_step"] == tr.global_step,
-                            None if proc is None else proc.in_flight))
+        self.events.append(
+            (
+                "end",
+                tr.update,
+                tr.state.last_stats["global_step"] == tr.global_step,
+                None if proc is None else proc.in_flight,
+            )
+        )
 
     def on_training_end(self):
         self.events.append(("training_end", self.trainer.update))

@@ -58,17 +58,18 @@ class MemoryEnv(_StatefulEnv):
 
     def __init__(self, num_cues: int = 2, min_len: int = 3, max_len: int = 3):
         self.num_cues, self.min_len, self.max_len = num_cues, min_len, max_len
-        self.observation_space = spaces.Dict({
-            "cue": spaces.Box(0, num_cues, shape=(1,), dtype=np.uint8),  # 0 = blank
-            "last": spaces.Box(0, 1, shape=(1,), dtype=np.uint8),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "cue": spaces.Box(0, num_cues, shape=(1,), dtype=np.uint8),  # 0 = blank
+                "last": spaces.Box(0, 1, shape=(1,), dtype=np.uint8),
+            }
+        )
         self.action_space = spaces.Discrete(num_cues)
         self.cue = self.t = self.length = 0
 
     def _obs(self):
         cue = self.cue + 1 if self.t == 0 else 0
-        return {"cue": np.array([cue], dtype=np.uint8),
-                "last": np.array([self.t == self.length - 1], dtype=np.uint8)}
+        return {"cue": np.array([cue], dtype=np.uint8), "last": np.array([self.t == self.length - 1], dtype=np.uint8)}
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -91,8 +92,9 @@ class BanditEnv(_StatefulEnv):
 
     def __init__(self, n: int = 3):
         self.n = n
-        self.observation_space = spaces.Dict({"cue": spaces.Box(0, n, shape=(1,), dtype=np.uint8),
-                                              "last": spaces.Box(0, 1, shape=(1,), dtype=np.uint8)})
+        self.observation_space = spaces.Dict(
+            {"cue": spaces.Box(0, n, shape=(1,), dtype=np.uint8), "last": spaces.Box(0, 1, shape=(1,), dtype=np.uint8)}
+        )
         self.action_space = spaces.Discrete(n)
         self.ctx = 0
 
@@ -114,8 +116,12 @@ class ScaledBanditEnv(_StatefulEnv):
 
     def __init__(self, n: int = 3, small: float = 1e-3):
         self.n, self.small = n, small
-        self.observation_space = spaces.Dict({"cue": spaces.Box(0, 2 * n, shape=(1,), dtype=np.uint8),
-                                              "group": spaces.Box(0, 1, shape=(1,), dtype=np.uint8)})
+        self.observation_space = spaces.Dict(
+            {
+                "cue": spaces.Box(0, 2 * n, shape=(1,), dtype=np.uint8),
+                "group": spaces.Box(0, 1, shape=(1,), dtype=np.uint8),
+            }
+        )
         self.action_space = spaces.Discrete(n)
         self.ctx = self.group = 0
 
@@ -160,8 +166,13 @@ class BoundaryEnv(_StatefulEnv):
         end = self.t == self.length
         kind = self.ends[self.episode % len(self.ends)]
         info = {"episode_metrics": {f"end/{kind}": 1.0}} if end else {}
-        return ({"t": np.array([self.t], dtype=np.int64)}, reward,
-                end and kind == "term", end and kind == "trunc", info)
+        return (
+            {"t": np.array([self.t], dtype=np.int64)},
+            reward,
+            end and kind == "term",
+            end and kind == "trunc",
+            info,
+        )
 
 
 G, H = 6, 20  # the corridor's goal cell, its step limit
@@ -255,8 +266,7 @@ def make_vec(env_fn, num_envs: int, autoreset_mode: str = "NextStep"):
     from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
     def make_envs(seed: int):
-        return SyncVectorEnv([env_fn for _ in range(num_envs)],
-                             autoreset_mode=AutoresetMode(autoreset_mode))
+        return SyncVectorEnv([env_fn for _ in range(num_envs)], autoreset_mode=AutoresetMode(autoreset_mode))
 
     return make_envs
 
@@ -264,8 +274,7 @@ def make_vec(env_fn, num_envs: int, autoreset_mode: str = "NextStep"):
 class TinyGRUPolicy(RecurrentActorCritic):
     """One-hot every obs key -> (frozen-able) encoder -> GRU -> actor / critic heads."""
 
-    def __init__(self, obs_sizes: dict[str, int], num_actions: int, hidden: int = 32,
-                 num_layers: int = 1):
+    def __init__(self, obs_sizes: dict[str, int], num_actions: int, hidden: int = 32, num_layers: int = 1):
         super().__init__()
         self.obs_sizes = dict(obs_sizes)
         self.encoder = nn.Sequential(nn.Linear(sum(obs_sizes.values()), hidden), nn.Tanh())
@@ -278,8 +287,7 @@ class TinyGRUPolicy(RecurrentActorCritic):
         return torch.zeros(self.num_layers, batch_size, self.hidden)
 
     def forward(self, obs, state, episode_start):
-        feats = [nn.functional.one_hot(obs[k][..., 0].long(), n).float()
-                 for k, n in self.obs_sizes.items()]
+        feats = [nn.functional.one_hot(obs[k][..., 0].long(), n).float() for k, n in self.obs_sizes.items()]
         x = self.encoder(torch.cat(feats, dim=-1))
         out, state = masked_gru(self.gru, x, state, episode_start)
         return self.actor(out), self.critic(out).squeeze(-1), state
@@ -297,8 +305,7 @@ class ValuePolicy(RecurrentActorCritic):
 
     def forward(self, obs, state, episode_start):
         t = obs["t"][..., 0].float()
-        return (torch.zeros((*t.shape, 2)) + 0 * self.dummy, 10 * t + 1 + 0 * self.dummy,
-                state)
+        return (torch.zeros((*t.shape, 2)) + 0 * self.dummy, 10 * t + 1 + 0 * self.dummy, state)
 
 
 def problem(setup, agent, **kw):

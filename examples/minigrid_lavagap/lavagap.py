@@ -47,8 +47,12 @@ def plan(env: gym.Env) -> list[int]:
     """The shortest action sequence from the env's current state to the goal (BFS)."""
     u = env.unwrapped
     start = (*map(int, u.agent_pos), int(u.agent_dir))
-    goal = next((x, y) for x in range(u.width) for y in range(u.height)
-                if (c := u.grid.get(x, y)) is not None and c.type == "goal")
+    goal = next(
+        (x, y)
+        for x in range(u.width)
+        for y in range(u.height)
+        if (c := u.grid.get(x, y)) is not None and c.type == "goal"
+    )
     parent = {start: None}
     queue = deque([start])
     while queue:

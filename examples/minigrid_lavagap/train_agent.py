@@ -40,16 +40,27 @@ def main(argv=None) -> dict:
     cfg = replace(AGENT_PPO, total_steps=args.steps, num_envs=args.envs, seed=args.seed, checkpoint_every=0)
     make = lambda seed: gym.vector.SyncVectorEnv(  # noqa: E731
         [lambda i=i: TASK.env("train-agent", i) for i in range(args.envs)],
-        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+    )
     trainer = PPOTrainer(agent, make, cfg)
     stats = trainer.train(progress=False)
     trainer.close()
-    save_checkpoint(args.out, agent.state_dict(), {
-        "kind": "agent", "task": "lavagap", "steps": trainer.global_step,
-        "command": "python train_agent.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
-        "model_config": {"hidden": agent.belief_size}})
-    out = {"steps": trainer.global_step, "train_success": round(stats.get("episode/success", float("nan")), 3),
-           "out": str(args.out)}
+    save_checkpoint(
+        args.out,
+        agent.state_dict(),
+        {
+            "kind": "agent",
+            "task": "lavagap",
+            "steps": trainer.global_step,
+            "command": "python train_agent.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
+            "model_config": {"hidden": agent.belief_size},
+        },
+    )
+    out = {
+        "steps": trainer.global_step,
+        "train_success": round(stats.get("episode/success", float("nan")), 3),
+        "out": str(args.out),
+    }
     print(json.dumps(out))
     return out
 

@@ -22,14 +22,15 @@ import os
 import struct
 import sys
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Annotated, Any, NotRequired
 
 import torch
 from pydantic import Field
 from safetensors import safe_open
 from safetensors.torch import save as _st_save
-from typing_extensions import Annotated, NotRequired, TypedDict
+from typing_extensions import TypedDict
 
 from ask4help.errors import CheckpointError
 
@@ -69,8 +70,7 @@ def observation_spec(space: Any) -> Any:
     if isinstance(space, spaces.Discrete):
         return {"type": "Discrete", "n": int(space.n)}
     if isinstance(space, spaces.MultiDiscrete):
-        return {"type": "MultiDiscrete", "nvec": [int(n) for n in space.nvec.reshape(-1)],
-                "shape": list(space.shape)}
+        return {"type": "MultiDiscrete", "nvec": [int(n) for n in space.nvec.reshape(-1)], "shape": list(space.shape)}
     if isinstance(space, spaces.MultiBinary):
         return {"type": "MultiBinary", "shape": list(space.shape)}
     return {"type": type(space).__name__}
@@ -162,8 +162,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         pass
 
 
-def save_checkpoint(path: str | os.PathLike, state_dict: Mapping[str, torch.Tensor],
-                    meta: Mapping[str, Any]) -> dict:
+def save_checkpoint(path: str | os.PathLike, state_dict: Mapping[str, torch.Tensor], meta: Mapping[str, Any]) -> dict:
     """Save tensors + our metadata to ``path`` (a ``.safetensors`` file), atomically.
 
     ``meta`` must contain ``kind``; ``task``, ``observation_spec``, ``model_config``, ``steps``,
@@ -192,8 +191,7 @@ def _check_file(path: Path) -> None:
         if n == 0 or n > _MAX_HEADER or first != b"{":
             raise CheckpointError(f"checkpoint {path} is not a safetensors file (bad header)")
         if 8 + n > size:
-            raise CheckpointError(
-                f"checkpoint {path} is truncated: header needs {8 + n} bytes, file has {size}")
+            raise CheckpointError(f"checkpoint {path} is truncated: header needs {8 + n} bytes, file has {size}")
         raw = first + f.read(n - 1)
     try:
         header = json.loads(raw.decode("utf-8"))
@@ -210,8 +208,7 @@ def _check_file(path: Path) -> None:
         except (TypeError, KeyError, IndexError, ValueError):
             raise CheckpointError(f"checkpoint {path} is corrupt (bad entry {k!r} in header)") from None
     if 8 + n + end > size:
-        raise CheckpointError(
-            f"checkpoint {path} is truncated: data needs {8 + n + end} bytes, file has {size}")
+        raise CheckpointError(f"checkpoint {path} is truncated: data needs {8 + n + end} bytes, file has {size}")
 
 
 def read_checkpoint_meta(path: str | os.PathLike, allow_older: bool = False) -> dict:
@@ -226,21 +223,25 @@ def read_checkpoint_meta(path: str | os.PathLike, allow_older: bool = False) -> 
     except Exception as e:  # safetensors raises its own error types
         raise CheckpointError(f"checkpoint {path} is corrupt ({_one_line(e)})") from None
     if raw is None:
-        raise CheckpointError(f"{path} is a safetensors file but not an ask4help checkpoint "
-                              f"(no '{META_KEY}' metadata)")
+        raise CheckpointError(
+            f"{path} is a safetensors file but not an ask4help checkpoint (no '{META_KEY}' metadata)"
+        )
     try:
         meta = json.loads(raw)
     except json.JSONDecodeError:
         raise CheckpointError(f"checkpoint {path} has corrupt '{META_KEY}' metadata (not JSON)") from None
     if not isinstance(meta, dict) or "kind" not in meta or "format_version" not in meta:
-        raise CheckpointError(f"checkpoint {path} has incomplete '{META_KEY}' metadata "
-                              "(needs 'kind' and 'format_version')")
+        raise CheckpointError(
+            f"checkpoint {path} has incomplete '{META_KEY}' metadata (needs 'kind' and 'format_version')"
+        )
     from ask4help.validation import parse
 
     parse(CheckpointMeta, meta, f"checkpoint {path} metadata", CheckpointError)
     if meta["format_version"] > FORMAT_VERSION:
-        raise CheckpointError(f"checkpoint {path} has format_version {meta['format_version']!r}; "
-                              f"this ask4help reads up to {FORMAT_VERSION} (upgrade ask4help)")
+        raise CheckpointError(
+            f"checkpoint {path} has format_version {meta['format_version']!r}; "
+            f"this ask4help reads up to {FORMAT_VERSION} (upgrade ask4help)"
+        )
     if not allow_older:
         from ask4help.formats import older_message, older_parts
 
@@ -250,15 +251,20 @@ def read_checkpoint_meta(path: str | os.PathLike, allow_older: bool = False) -> 
     return meta
 
 
-def check_meta(meta: Mapping[str, Any], path: Any, expect_kind: str | None = None,
-               expect_task: str | None = None, expect_observation_spec: Any = None) -> None:
+def check_meta(
+    meta: Mapping[str, Any],
+    path: Any,
+    expect_kind: str | None = None,
+    expect_task: str | None = None,
+    expect_observation_spec: Any = None,
+) -> None:
     """Raise a one-line CheckpointError if ``meta`` does not match what the caller expects."""
     if expect_kind is not None and meta.get("kind") != expect_kind:
-        raise CheckpointError(f"checkpoint {path} is a {meta.get('kind')!r} checkpoint, "
-                              f"expected {expect_kind!r}")
+        raise CheckpointError(f"checkpoint {path} is a {meta.get('kind')!r} checkpoint, expected {expect_kind!r}")
     if expect_task is not None and meta.get("task") != expect_task:
-        raise CheckpointError(f"checkpoint {path} was made for task {meta.get('task')!r}, "
-                              f"expected task {expect_task!r}")
+        raise CheckpointError(
+            f"checkpoint {path} was made for task {meta.get('task')!r}, expected task {expect_task!r}"
+        )
     if expect_observation_spec is not None:
         expected = _normalise(expect_observation_spec)
         found = meta.get("observation_spec")
@@ -271,9 +277,13 @@ def _one_line(e: BaseException) -> str:
     return " ".join(str(e).split()) or type(e).__name__
 
 
-def load_checkpoint(path: str | os.PathLike, expect_kind: str | None = None,
-                    expect_task: str | None = None, expect_observation_spec: Any = None,
-                    device: str | torch.device = "cpu") -> tuple[dict[str, torch.Tensor], dict]:
+def load_checkpoint(
+    path: str | os.PathLike,
+    expect_kind: str | None = None,
+    expect_task: str | None = None,
+    expect_observation_spec: Any = None,
+    device: str | torch.device = "cpu",
+) -> tuple[dict[str, torch.Tensor], dict]:
     """Load ``(state_dict, meta)`` from a checkpoint written by :func:`save_checkpoint`.
 
     Raises :class:`CheckpointError` (one line) for a missing, truncated or corrupt file, a file that

@@ -21,15 +21,19 @@ from __future__ import annotations
 import dataclasses
 import functools
 import typing
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from ask4help.config import HelpSetup
 from ask4help.errors import Ask4HelpError
 from ask4help.runs import KINDS
 
 # fields added to HelpSetup whose default is not what a file written before them meant
-HELP_SETUP_ADDED: dict[str, Any] = {"loop.progress_obs": False, "loop.action_obs": False,
-                                    "rewards.scale_by_fail_cost": False}
+HELP_SETUP_ADDED: dict[str, Any] = {
+    "loop.progress_obs": False,
+    "loop.action_obs": False,
+    "rewards.scale_by_fail_cost": False,
+}
 
 
 @functools.cache
@@ -116,9 +120,19 @@ def older_parts(meta: Mapping) -> list[str]:
 def older_message(where: str, parts: list[str], file: Any) -> str:
     """The one line for a file an older ask4help wrote: what it lacks and the command that converts it."""
     shown = ", ".join(parts[:4]) + (f" and {len(parts) - 4} more" if len(parts) > 4 else "")
-    return (f"{where} was written by an older ask4help (expected every field of the current format; it lacks "
-            f"{shown}); convert it with: ask4help migrate {file}")
+    return (
+        f"{where} was written by an older ask4help (expected every field of the current format; it lacks "
+        f"{shown}); convert it with: ask4help migrate {file}"
+    )
 
 
-__all__ = ["HELP_SETUP_ADDED", "completed", "missing_fields", "older_message", "older_parts", "run_class",
-           "run_from_dict", "run_missing"]
+__all__ = [
+    "HELP_SETUP_ADDED",
+    "completed",
+    "missing_fields",
+    "older_message",
+    "older_parts",
+    "run_class",
+    "run_from_dict",
+    "run_missing",
+]

@@ -118,8 +118,10 @@ class RunDirectory:
             os.close(fd)
             if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
                 who = f" (pid {holder})" if holder.isdigit() else ""
-                raise Ask4HelpError(f"{flag} {self.path} is in use by another ask4help run{who}; "
-                                    "wait for it to end or choose another directory") from None
+                raise Ask4HelpError(
+                    f"{flag} {self.path} is in use by another ask4help run{who}; "
+                    "wait for it to end or choose another directory"
+                ) from None
             raise Ask4HelpError(f"{flag} {self.path}: cannot lock it ({_reason(e)})") from None
         self._fd = fd
         os.ftruncate(fd, 0)
@@ -131,8 +133,10 @@ class RunDirectory:
             self.release()
             shown = ", ".join(others[:4]) + (", ..." if len(others) > 4 else "")
             hint = f"continue the run with --resume {self.path}, " if "config.json" in others else ""
-            raise Ask4HelpError(f"{flag} {self.path} is not empty ({shown}): {hint}pass --overwrite to replace "
-                                "the run there, or choose an empty directory")
+            raise Ask4HelpError(
+                f"{flag} {self.path} is not empty ({shown}): {hint}pass --overwrite to replace "
+                "the run there, or choose an empty directory"
+            )
         if overwrite:
             for name in RUN_FILES:
                 p = self.path / name
@@ -160,5 +164,11 @@ class RunDirectory:
         self.release()
 
 
-__all__ = ["LOCK_FILE", "RunDirectory", "check_output_dir", "check_output_file", "write_bytes_atomic",
-           "write_text_atomic"]
+__all__ = [
+    "LOCK_FILE",
+    "RunDirectory",
+    "check_output_dir",
+    "check_output_file",
+    "write_bytes_atomic",
+    "write_text_atomic",
+]

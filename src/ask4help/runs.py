@@ -3,7 +3,8 @@
 
 Each command maps its flags onto a run. A training run is stored in the run directory's
 ``config.json`` and in every checkpoint's metadata (``extra.run``), a sweep in its
-``results.json`` (``run``); :func:`ask4help.formats.run_from_dict` reads any kind back with one schema check. ``--resume DIR`` continues the saved run and :func:`refuse_differing`
+``results.json`` (``run``); :func:`ask4help.formats.run_from_dict` reads any kind back with one schema check.
+``--resume DIR`` continues the saved run and :func:`refuse_differing`
 refuses, in one line, any flag that says something else than the run it continues.
 """
 
@@ -93,8 +94,10 @@ def refuse_differing(resume: Path, run: AgentRun | HelpRun, given: dict[str, tup
                 saved = f"{len(saved)} values {min(saved):g}..{max(saved):g}"
             diffs.append(f"{flag} {shown} (the run's {path}: {saved})")
     if diffs:
-        raise Ask4HelpError(f"--resume {resume}: the run was started otherwise: {'; '.join(diffs)}; leave these "
-                            "flags out to continue it as it was started")
+        raise Ask4HelpError(
+            f"--resume {resume}: the run was started otherwise: {'; '.join(diffs)}; leave these "
+            "flags out to continue it as it was started"
+        )
 
 
 def with_checkpoint_every(run, every: int | None):
@@ -104,5 +107,4 @@ def with_checkpoint_every(run, every: int | None):
     return dataclasses.replace(run, ppo=dataclasses.replace(run.ppo, checkpoint_every=every))
 
 
-__all__ = ["AgentRun", "HelpRun", "SweepRun", "refuse_differing", "run_to_dict", "value_at",
-           "with_checkpoint_every"]
+__all__ = ["AgentRun", "HelpRun", "SweepRun", "refuse_differing", "run_to_dict", "value_at", "with_checkpoint_every"]

@@ -40,7 +40,7 @@ def record_path(path: str | Path | None) -> str:
 def resolve_recorded(recorded: str) -> Path:
     """The path a recorded name stands for (``shipped:NAME`` -> the package's file)."""
     if recorded.startswith(SHIPPED_PREFIX):
-        return shipped_checkpoint(recorded[len(SHIPPED_PREFIX):])
+        return shipped_checkpoint(recorded[len(SHIPPED_PREFIX) :])
     return Path(recorded)
 
 

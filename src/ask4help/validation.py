@@ -13,7 +13,7 @@ first problem into ONE line that names the file and the field, e.g.::
 from __future__ import annotations
 
 import json
-from functools import lru_cache
+from functools import cache
 from typing import Any, TypeVar
 
 from pydantic import TypeAdapter, ValidationError
@@ -23,7 +23,7 @@ from ask4help.errors import Ask4HelpError
 T = TypeVar("T")
 
 
-@lru_cache(maxsize=None)
+@cache
 def _adapter(schema: Any) -> TypeAdapter:
     return TypeAdapter(schema)
 
@@ -47,8 +47,7 @@ def describe_error(e: ValidationError, prefix: str = "") -> str:
     return f"{loc}: {msg}" + (f"; and {more} more problem(s)" if more > 0 else "")
 
 
-def parse(schema: type[T] | Any, data: Any, where: str, error: type[Exception] = Ask4HelpError,
-          field: str = "") -> T:
+def parse(schema: type[T] | Any, data: Any, where: str, error: type[Exception] = Ask4HelpError, field: str = "") -> T:
     """``data`` (parsed JSON) validated against ``schema``; a one-line ``error`` naming ``where``
     (e.g. ``"calibration file x.json"``) and the first bad field (under ``field``, the path of
     ``data`` in its file, e.g. ``"extra"``) otherwise."""

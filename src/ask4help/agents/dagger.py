@@ -84,17 +84,26 @@ def _augment(obs: dict, cfg: DAggerConfig, generator: torch.Generator) -> dict:
     by up to ``cfg.shift_pixels`` (0: unchanged); other keys as they are."""
     if cfg.shift_pixels <= 0:
         return obs
-    return {k: random_shift(v, cfg.shift_pixels, generator) if v.dtype == torch.uint8 and v.dim() == 5 else v
-            for k, v in obs.items()}
+    return {
+        k: random_shift(v, cfg.shift_pixels, generator) if v.dtype == torch.uint8 and v.dim() == 5 else v
+        for k, v in obs.items()
+    }
 
 
 def _stack(obs_list: list[dict]) -> dict[str, np.ndarray]:
     return {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
 
 
-def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentConfig = AgentConfig(),
-                       command: str | None = None, progress: bool = True, init_from: str | Path | None = None,
-                       task_ref: str | None = None) -> dict:
+def train_agent_dagger(
+    task,
+    out_dir: Path,
+    cfg: DAggerConfig,
+    agent_cfg: AgentConfig = AgentConfig(),
+    command: str | None = None,
+    progress: bool = True,
+    init_from: str | Path | None = None,
+    task_ref: str | None = None,
+) -> dict:
     """Train a fresh built-in agent of the :class:`ask4help.Task` ``task`` by DAgger (or, with
     ``init_from``, continue from the weights of an agent checkpoint of the task, its model config
     included; a new optimizer and beta schedule); returns the last window's statistics. ``task_ref``:
@@ -104,8 +113,10 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
     ref = task_ref
     task.check_split(TRAIN_SPLIT)
     if cfg.num_envs % cfg.num_minibatches:
-        raise Ask4HelpError(f"DAgger: num_envs ({cfg.num_envs}) must be a multiple of num_minibatches "
-                            f"({cfg.num_minibatches}): minibatches split envs")
+        raise Ask4HelpError(
+            f"DAgger: num_envs ({cfg.num_envs}) must be a multiple of num_minibatches "
+            f"({cfg.num_minibatches}): minibatches split envs"
+        )
     if cfg.torch_threads:
         limit_torch_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
@@ -123,16 +134,31 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
     rng = np.random.default_rng([cfg.seed, 2022])
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    extra = {"train_split": TRAIN_SPLIT, "task_ref": ref or task.name, "algo": "dagger",
-             "dagger_config": dataclasses.asdict(cfg), "expert": getattr(expert, "name", type(expert).__name__),
-             "teacher": cfg.teacher,
-             "init_from": record_path(init_from)}
+    extra = {
+        "train_split": TRAIN_SPLIT,
+        "task_ref": ref or task.name,
+        "algo": "dagger",
+        "dagger_config": dataclasses.asdict(cfg),
+        "expert": getattr(expert, "name", type(expert).__name__),
+        "teacher": cfg.teacher,
+        "init_from": record_path(init_from),
+    }
     if dataclasses.is_dataclass(task.config):
         extra["task_config"] = dataclasses.asdict(task.config)
-    meta = {"kind": AGENT_KIND, "task": task.name, "observation_spec": observation_spec(envs[0].observation_space),
-            "model_config": to_dict(agent_cfg), "command": command or " ".join(sys.argv), "extra": extra}
-    atomic_write_bytes(out_dir / "config.json", (json.dumps({"dagger": dataclasses.asdict(cfg), "run": meta},
-                                                            indent=2, sort_keys=True, default=str) + "\n").encode())
+    meta = {
+        "kind": AGENT_KIND,
+        "task": task.name,
+        "observation_spec": observation_spec(envs[0].observation_space),
+        "model_config": to_dict(agent_cfg),
+        "command": command or " ".join(sys.argv),
+        "extra": extra,
+    }
+    atomic_write_bytes(
+        out_dir / "config.json",
+        (
+            json.dumps({"dagger": dataclasses.asdict(cfg), "run": meta}, indent=2, sort_keys=True, default=str) + "\n"
+        ).encode(),
+    )
     writer = SummaryWriter(log_dir=str(out_dir / "tb"))
 
     def save(path: Path, step: int) -> None:
@@ -175,8 +201,14 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
                 obs[i] = o
             step += cfg.num_envs
         agent.train()
-        replay.append(({k: torch.as_tensor(np.stack([b[k] for b in b_obs])) for k in b_obs[0]},  # (T, B, ...)
-                       torch.as_tensor(np.stack(b_starts)), torch.as_tensor(np.stack(b_labels)), h0))
+        replay.append(
+            (
+                {k: torch.as_tensor(np.stack([b[k] for b in b_obs])) for k in b_obs[0]},  # (T, B, ...)
+                torch.as_tensor(np.stack(b_starts)),
+                torch.as_tensor(np.stack(b_labels)),
+                h0,
+            )
+        )
         if len(replay) == 1:
             seq, seq_starts, labels_tb, h_start = replay[0]
         else:  # the newest rollout and the ones kept before it, side by side as more envs
@@ -209,14 +241,22 @@ def train_agent_dagger(task, out_dir: Path, cfg: DAggerConfig, agent_cfg: AgentC
         writer.add_scalar("perf/fps", step / max(time.time() - t0, 1e-9), step)
         window = window[-200:]
         if window:
-            keys = [k for k in ("success", "fixed_strict", "misplaced", "energy", "episode_length")
-                    if any(k in w for w in window)]  # the task's own metrics only
+            keys = [
+                k
+                for k in ("success", "fixed_strict", "misplaced", "energy", "episode_length")
+                if any(k in w for w in window)
+            ]  # the task's own metrics only
             stats = {k: float(np.nanmean([w.get(k, np.nan) for w in window])) for k in keys}
             for k, v in stats.items():
                 writer.add_scalar(f"episode/{k}", v, step)
         writer.add_scalar("train/gradient_steps", gradient_steps, step)
-        stats.update(steps=step, loss=round(loss.item(), 4), accuracy=round(accuracy, 4), beta=round(beta, 4),
-                     gradient_steps=gradient_steps)
+        stats.update(
+            steps=step,
+            loss=round(loss.item(), 4),
+            accuracy=round(accuracy, 4),
+            beta=round(beta, 4),
+            gradient_steps=gradient_steps,
+        )
         if progress:
             print(json.dumps(stats), file=sys.stderr, flush=True)
         if next_ckpt is not None and step >= next_ckpt:

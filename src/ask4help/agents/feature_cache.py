@@ -33,10 +33,15 @@ DEFAULT_BLOCK = 192  # 48 neighbouring ObjectNav cells x 4 headings, for one tar
 
 
 class EncoderFeatureCache:
-    def __init__(self, encode: Callable[[dict[str, torch.Tensor]], torch.Tensor],
-                 observations_of: Callable[[np.ndarray], dict[str, np.ndarray]],
-                 obs_to_tensor: Callable, num_ids: int, device: torch.device | str = "cpu",
-                 block: int = DEFAULT_BLOCK):
+    def __init__(
+        self,
+        encode: Callable[[dict[str, torch.Tensor]], torch.Tensor],
+        observations_of: Callable[[np.ndarray], dict[str, np.ndarray]],
+        obs_to_tensor: Callable,
+        num_ids: int,
+        device: torch.device | str = "cpu",
+        block: int = DEFAULT_BLOCK,
+    ):
         if num_ids < 1 or block < 1:
             raise ValueError(f"EncoderFeatureCache needs num_ids >= 1 and block >= 1, got {num_ids}, {block}")
         self.encode, self.observations_of, self.obs_to_tensor = encode, observations_of, obs_to_tensor
@@ -54,7 +59,9 @@ class EncoderFeatureCache:
         blocks = np.unique(ids // self.block)
         for b in blocks[~self.filled[blocks]].tolist():  # once per block over the whole run
             lo, hi = b * self.block, min((b + 1) * self.block, self.num_ids)
-            obs = {k: v.to(self.device) for k, v in self.obs_to_tensor(self.observations_of(np.arange(lo, hi))).items()}
+            obs = {
+                k: v.to(self.device) for k, v in self.obs_to_tensor(self.observations_of(np.arange(lo, hi))).items()
+            }
             f = self.encode(obs)
             if self.table is None:
                 self.table = torch.empty((self.num_ids, f.shape[1]), dtype=f.dtype, device=self.device)

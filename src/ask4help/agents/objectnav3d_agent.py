@@ -19,15 +19,22 @@ from ask4help.config import AgentConfig
 
 
 class ObjectNav3DAgent(GRUActorCritic):
-    def __init__(self, num_categories: int, frame_shape: tuple[int, int], num_actions: int = 4,
-                 cfg: AgentConfig = AgentConfig()):
+    def __init__(
+        self, num_categories: int, frame_shape: tuple[int, int], num_actions: int = 4, cfg: AgentConfig = AgentConfig()
+    ):
         super().__init__()
         self.cfg = cfg
         self.num_actions = num_actions
         self.belief_size = cfg.hidden_size
         c1, c2 = cfg.conv_channels
-        self.conv = nn.Sequential(nn.Conv2d(3, c1, 8, stride=4), nn.ReLU(), nn.Conv2d(c1, c2, 4, stride=2), nn.ReLU(),
-                                  nn.Conv2d(c2, c2, 3), nn.ReLU())
+        self.conv = nn.Sequential(
+            nn.Conv2d(3, c1, 8, stride=4),
+            nn.ReLU(),
+            nn.Conv2d(c1, c2, 4, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(c2, c2, 3),
+            nn.ReLU(),
+        )
         with torch.no_grad():
             conv_out = self.conv(torch.zeros(1, 3, *frame_shape)).numel()
         self.frame_fc = nn.Linear(conv_out, cfg.feature_size)
@@ -46,5 +53,6 @@ def build_objectnav3d_agent(env, cfg: AgentConfig = AgentConfig()) -> ObjectNav3
     space = env.single_observation_space if hasattr(env, "single_observation_space") else env.observation_space
     actions = env.single_action_space if hasattr(env, "single_action_space") else env.action_space
     h, w = space["rgb"].shape[:2]
-    return ObjectNav3DAgent(num_categories=int(space["target"].n), frame_shape=(h, w),
-                            num_actions=int(actions.n), cfg=cfg)
+    return ObjectNav3DAgent(
+        num_categories=int(space["target"].n), frame_shape=(h, w), num_actions=int(actions.n), cfg=cfg
+    )

@@ -76,5 +76,6 @@ def build_objectnav_agent(env, cfg: AgentConfig, category_codes) -> ObjectNavAge
     space = env.single_observation_space if hasattr(env, "single_observation_space") else env.observation_space
     actions = env.single_action_space if hasattr(env, "single_action_space") else env.action_space
     n = int(space["target"].n)
-    return ObjectNavAgent(list(category_codes)[:n], num_actions=int(actions.n), view_size=space["image"].shape[0],
-                          cfg=cfg)
+    return ObjectNavAgent(
+        list(category_codes)[:n], num_actions=int(actions.n), view_size=space["image"].shape[0], cfg=cfg
+    )

@@ -47,12 +47,15 @@ class RearrangementAgent(GRUActorCritic):
         differs = (now != goal).any(-1, keepdim=True).float()
         x = torch.cat([self._cells(now), self._cells(goal), differs], dim=-1).permute(0, 3, 1, 2)
         view = F.relu(self.view_fc(self.conv(x).flatten(1)))
-        return torch.cat([view, self.direction_embed(obs["direction"].long()), self.held_embed(obs["held"].long())], -1)
+        return torch.cat(
+            [view, self.direction_embed(obs["direction"].long()), self.held_embed(obs["held"].long())], -1
+        )
 
 
 def build_rearrangement_agent(env, cfg: AgentConfig = AgentConfig()) -> RearrangementAgent:
     """A fresh agent sized for ``env``'s observation and action spaces."""
     space = env.single_observation_space if hasattr(env, "single_observation_space") else env.observation_space
     actions = env.single_action_space if hasattr(env, "single_action_space") else env.action_space
-    return RearrangementAgent(num_held=int(space["held"].n), num_actions=int(actions.n),
-                              view_size=space["image"].shape[0], cfg=cfg)
+    return RearrangementAgent(
+        num_held=int(space["held"].n), num_actions=int(actions.n), view_size=space["image"].shape[0], cfg=cfg
+    )

@@ -42,8 +42,9 @@ def agent_from_ref(ref: str):
     if not isinstance(obj, FrozenAgent) and callable(obj) and not isinstance(obj, type):
         obj = obj()
     if not isinstance(obj, FrozenAgent):
-        raise Ask4HelpError(f"--agent {ref!r} is a {type(obj).__name__}, not an ask4help FrozenAgent "
-                            "(or a function returning one)")
+        raise Ask4HelpError(
+            f"--agent {ref!r} is a {type(obj).__name__}, not an ask4help FrozenAgent (or a function returning one)"
+        )
     return freeze(obj)
 
 

@@ -36,9 +36,13 @@ class RecurrentPPOAgent(FrozenAgent):
 
         policy = getattr(model, "policy", model)
         if not hasattr(policy, "lstm_actor"):
-            raise Ask4HelpError(f"RecurrentPPOAgent needs an sb3-contrib RecurrentPPO model, got {type(model).__name__}")
+            raise Ask4HelpError(
+                f"RecurrentPPOAgent needs an sb3-contrib RecurrentPPO model, got {type(model).__name__}"
+            )
         if not isinstance(policy.action_space, spaces.Discrete):
-            raise Ask4HelpError(f"RecurrentPPOAgent supports Discrete action spaces, the model has {policy.action_space}")
+            raise Ask4HelpError(
+                f"RecurrentPPOAgent supports Discrete action spaces, the model has {policy.action_space}"
+            )
         self.policy = policy
         self.num_actions = int(policy.action_space.n)
         self.belief_size = int(policy.lstm_actor.hidden_size)
@@ -58,8 +62,9 @@ class RecurrentPPOAgent(FrozenAgent):
         if not isinstance(p.observation_space, spaces.Dict):
             obs = obs["obs"]  # a plain (Box) observation reaches agents as {"obs": ...}
         features = super(ActorCriticPolicy, p).extract_features(obs, p.pi_features_extractor)
-        latent, (h, c) = p._process_sequence(features, (state[0], state[1]), episode_start.float().to(p.device),
-                                             p.lstm_actor)
+        latent, (h, c) = p._process_sequence(
+            features, (state[0], state[1]), episode_start.float().to(p.device), p.lstm_actor
+        )
         dist = p._get_action_dist_from_latent(p.mlp_extractor.forward_actor(latent))
         return AgentStep(logits=dist.distribution.logits, state=torch.stack([h, c]), beliefs=h[-1])
 

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import gymnasium as gym
+
 from ask4help.agents.registry import AGENT_KIND
 from ask4help.config import ENGINES, AgentConfig, to_dict
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
@@ -70,9 +71,13 @@ def agent_trainer(
     else:
         agent = task.new_agent(probe, agent_cfg)
     probe.close()
-    extra = {"train_split": TRAIN_SPLIT, "task_ref": ref or task.name,
-             "run": run_to_dict(AgentRun(task=ref or task.name, ppo=ppo, agent=agent_cfg,
-                                         init_from=record_path(init_from), engine=engine))}
+    extra = {
+        "train_split": TRAIN_SPLIT,
+        "task_ref": ref or task.name,
+        "run": run_to_dict(
+            AgentRun(task=ref or task.name, ppo=ppo, agent=agent_cfg, init_from=record_path(init_from), engine=engine)
+        ),
+    }
     if dataclasses.is_dataclass(task.config):
         extra["task_config"] = dataclasses.asdict(task.config)
     meta = {
@@ -92,17 +97,26 @@ def agent_trainer(
     )
 
 
-def train_agent(run, task, out_dir: Path, resume: Path | None = None, progress: bool = True,
-                command: str | None = None) -> dict:
+def train_agent(
+    run, task, out_dir: Path, resume: Path | None = None, progress: bool = True, command: str | None = None
+) -> dict:
     """Train (or, with ``resume``, continue) the :class:`ask4help.runs.AgentRun` ``run`` of ``task``
     (its task resolved by the caller)."""
     if resume is not None and not Path(resume).exists():
         raise Ask4HelpError(f"--resume {resume}: no such run directory")
     ctx = init_distributed()
     # a resumed run takes its weights from its checkpoint; a new one may start from init_from's
-    trainer = agent_trainer(task, out_dir, run.ppo, agent_cfg=run.agent, command=command, ctx=ctx,
-                            init_from=(run.init_from or None) if resume is None else None, engine=run.engine,
-                            task_ref=run.task)
+    trainer = agent_trainer(
+        task,
+        out_dir,
+        run.ppo,
+        agent_cfg=run.agent,
+        command=command,
+        ctx=ctx,
+        init_from=(run.init_from or None) if resume is None else None,
+        engine=run.engine,
+        task_ref=run.task,
+    )
     try:
         if resume is not None:
             trainer.resume(resume)

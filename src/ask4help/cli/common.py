@@ -13,15 +13,18 @@ from ask4help.errors import Ask4HelpError
 from ask4help.tasks import Task, builtin_task_names, check_task, get_task, task_names
 
 MAX_SEED = 2**31 - 1  # every seed flag: numpy, torch and gymnasium all accept 0..2**31 - 1
-TASK_HELP = (f"Task: {', '.join(task_names())}, or module:attribute (an ask4help.Task, or a function "
-             "returning one)")
-AGENT_HELP = ("Frozen agent: a checkpoint of the task's built-in agent, or module:attribute (a FrozenAgent, or a "
-              "function returning one)")
-ENGINE_HELP = ("The help loop: batched (the task's batched engine), reference (its envs one by one) or auto "
-               "(batched where the task has one, the expert is its own and the episodes are the split's fixed "
-               "ones); the numbers are the same on either, batched is faster. cached: batched with the agent's "
-               "encoder features looked up per observation (objectnav, objectnav3d), for tasks whose encoder is "
-               "the cost: the same numbers but where float rounding flips a rare sample.")
+TASK_HELP = f"Task: {', '.join(task_names())}, or module:attribute (an ask4help.Task, or a function returning one)"
+AGENT_HELP = (
+    "Frozen agent: a checkpoint of the task's built-in agent, or module:attribute (a FrozenAgent, or a "
+    "function returning one)"
+)
+ENGINE_HELP = (
+    "The help loop: batched (the task's batched engine), reference (its envs one by one) or auto "
+    "(batched where the task has one, the expert is its own and the episodes are the split's fixed "
+    "ones); the numbers are the same on either, batched is faster. cached: batched with the agent's "
+    "encoder features looked up per observation (objectnav, objectnav3d), for tasks whose encoder is "
+    "the cost: the same numbers but where float rounding flips a rare sample."
+)
 
 
 _CHECKED: set[str] = set()
@@ -61,8 +64,10 @@ def run_directory(out: Path | None, resume: Path | None, overwrite: bool, comman
     if resume is not None and overwrite:
         raise Ask4HelpError("--overwrite replaces a run; --resume continues one: give one of them")
     if out is not None and resume is not None and Path(out).resolve() != Path(resume).resolve():
-        raise Ask4HelpError(f"--out {out} and --resume {resume} name different directories; a resumed run "
-                            "continues in its own directory")
+        raise Ask4HelpError(
+            f"--out {out} and --resume {resume} name different directories; a resumed run "
+            "continues in its own directory"
+        )
     return Path(resume if resume is not None else out)
 
 
@@ -75,18 +80,35 @@ def lock_run_directory(path: Path, resume: bool, overwrite: bool):
     return RunDirectory(path, resume=resume, overwrite=overwrite, flag="--resume" if resume else "--out")
 
 
-def new_ppo_config(defaults: PPOConfig, steps: int | None, envs: int | None, seed: int | None,
-                   checkpoint_every: int | None) -> PPOConfig:
+def new_ppo_config(
+    defaults: PPOConfig, steps: int | None, envs: int | None, seed: int | None, checkpoint_every: int | None
+) -> PPOConfig:
     """A new run's PPO config: the flags given, on the defaults."""
     import dataclasses
 
-    changes = {k: v for k, v in (("total_steps", steps), ("num_envs", envs), ("seed", seed),
-                                 ("checkpoint_every", checkpoint_every)) if v is not None}
+    changes = {
+        k: v
+        for k, v in (
+            ("total_steps", steps),
+            ("num_envs", envs),
+            ("seed", seed),
+            ("checkpoint_every", checkpoint_every),
+        )
+        if v is not None
+    }
     return dataclasses.replace(defaults, **changes)
 
 
-def resumed_run(resume: Path, kind: type, task: str | None, steps: int | None, envs: int | None, seed: int | None,
-                checkpoint_every: int | None, given: dict | None = None):
+def resumed_run(
+    resume: Path,
+    kind: type,
+    task: str | None,
+    steps: int | None,
+    envs: int | None,
+    seed: int | None,
+    checkpoint_every: int | None,
+    given: dict | None = None,
+):
     """``(run, metadata)`` of the run ``--resume`` continues; every flag given must say what the
     run is (``given``: the command's own flags, see :func:`ask4help.runs.refuse_differing`), only
     ``--checkpoint-every`` may change."""
@@ -99,7 +121,11 @@ def resumed_run(resume: Path, kind: type, task: str | None, steps: int | None, e
     flags = dict(given or {})
     if task is not None:  # a name and a module:attribute for the same task agree
         flags["--task"] = ("task", task, run.task if resolve_task(task).name == resolve_task(run.task).name else task)
-    for flag, name, value in (("--steps", "total_steps", steps), ("--envs", "num_envs", envs), ("--seed", "seed", seed)):
+    for flag, name, value in (
+        ("--steps", "total_steps", steps),
+        ("--envs", "num_envs", envs),
+        ("--seed", "seed", seed),
+    ):
         if value is not None:
             flags[flag] = (f"ppo.{name}", value, value)
     refuse_differing(resume, run, flags)

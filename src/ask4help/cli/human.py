@@ -12,8 +12,11 @@ from ask4help.cli.app import app
 from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg, resolve_task
 from ask4help.errors import Ask4HelpError
 
-human_app = typer.Typer(help="A person as the expert: a local web page for trials, and their report.",
-                        no_args_is_help=True, rich_markup_mode=None)
+human_app = typer.Typer(
+    help="A person as the expert: a local web page for trials, and their report.",
+    no_args_is_help=True,
+    rich_markup_mode=None,
+)
 app.add_typer(human_app, name="human")
 
 
@@ -23,32 +26,72 @@ def serve(
     split: str = typer.Option("val", help="Split the episodes come from."),
     agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
     policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy checkpoint [default: the shipped one]."),
-    success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads (if "
-                                                                       "it was trained with one)."),
-    reward_config: int = typer.Option(None, min=0, help="Reward configuration i of the policy. With none of "
-                                      "--reward-config, --max-help and --target-success: --target-success 0.9."),
-    max_help: float = typer.Option(None, min=0.0, max=1.0, help="Pick the configuration whose calibrated "
-                                                                "expert proportion is the largest not above F."),
-    target_success: float = typer.Option(None, min=0.0, max=1.0, help="Pick the configuration with the least "
-                                         "calibrated help whose calibration success has a lower confidence bound of "
-                                         "at least S [default: 0.9 when no rule is given]."),
-    confidence: float = typer.Option(None, min=0.5, max=0.999, help="Confidence of the bound for --target-success "
-                                     "[default: 0.9] and --max-help [default: none, the point estimate]."),
-    db: Path = typer.Option(Path("trials.sqlite"), parser=path_arg, help="The SQLite file the trials are recorded in "
-                                                                         "(created; an existing one is continued)."),
-    host: str = typer.Option("127.0.0.1", help="Address to listen on (localhost only by default; any other "
-                             "address needs each participant's token, by their own link)."),
+    success_predictor: Path = typer.Option(
+        None, parser=path_arg, help="The success predictor the policy reads (if it was trained with one)."
+    ),
+    reward_config: int = typer.Option(
+        None,
+        min=0,
+        help="Reward configuration i of the policy. With none of "
+        "--reward-config, --max-help and --target-success: --target-success 0.9.",
+    ),
+    max_help: float = typer.Option(
+        None,
+        min=0.0,
+        max=1.0,
+        help="Pick the configuration whose calibrated expert proportion is the largest not above F.",
+    ),
+    target_success: float = typer.Option(
+        None,
+        min=0.0,
+        max=1.0,
+        help="Pick the configuration with the least "
+        "calibrated help whose calibration success has a lower confidence bound of "
+        "at least S [default: 0.9 when no rule is given].",
+    ),
+    confidence: float = typer.Option(
+        None,
+        min=0.5,
+        max=0.999,
+        help="Confidence of the bound for --target-success "
+        "[default: 0.9] and --max-help [default: none, the point estimate].",
+    ),
+    db: Path = typer.Option(
+        Path("trials.sqlite"),
+        parser=path_arg,
+        help="The SQLite file the trials are recorded in (created; an existing one is continued).",
+    ),
+    host: str = typer.Option(
+        "127.0.0.1",
+        help="Address to listen on (localhost only by default; any other "
+        "address needs each participant's token, by their own link).",
+    ),
     port: int = typer.Option(8000, min=1, max=65535, help="Port."),
-    episodes: int = typer.Option(12, min=1, max=10_000, help="Episodes per participant (spread over the split's "
-                                                             "scenes), the same list for everyone."),
+    episodes: int = typer.Option(
+        12,
+        min=1,
+        max=10_000,
+        help="Episodes per participant (spread over the split's scenes), the same list for everyone.",
+    ),
     seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Episode k is played with help-loop seed SEED + k."),
-    step_delay: float = typer.Option(0.3, min=0.0, max=10.0, help="Seconds between the agent's own steps on the page."),
+    step_delay: float = typer.Option(
+        0.3, min=0.0, max=10.0, help="Seconds between the agent's own steps on the page."
+    ),
     max_connections: int = typer.Option(32, min=1, max=1000, help="Pages open at once, at most."),
-    participants: Path = typer.Option(None, parser=path_arg, help="Participants file: one 'NAME TOKEN' a line "
-                                      "(# comments); each plays by their own link http://HOST:PORT/#token=TOKEN. "
-                                      "Needs tokens on loopback too."),
-    new_participants: int = typer.Option(None, min=1, max=1000, help="Make N participants p1..pN with fresh tokens "
-                                         "and print their links [default: 8 beyond loopback without --participants]."),
+    participants: Path = typer.Option(
+        None,
+        parser=path_arg,
+        help="Participants file: one 'NAME TOKEN' a line "
+        "(# comments); each plays by their own link http://HOST:PORT/#token=TOKEN. "
+        "Needs tokens on loopback too.",
+    ),
+    new_participants: int = typer.Option(
+        None,
+        min=1,
+        max=1000,
+        help="Make N participants p1..pN with fresh tokens "
+        "and print their links [default: 8 beyond loopback without --participants].",
+    ),
 ) -> None:
     """Serve the page where a person answers the policy's help requests (one session per participant)."""
     from ask4help.human.access import study_access
@@ -64,8 +107,10 @@ def serve(
         import starlette  # noqa: F401
         import uvicorn
     except ImportError:
-        raise Ask4HelpError("ask4help human serve needs the web stack: pip install 'ask4help[human]' "
-                            "(make test / make demo install it from requirements-lock.txt)") from None
+        raise Ask4HelpError(
+            "ask4help human serve needs the web stack: pip install 'ask4help[human]' "
+            "(make test / make demo install it from requirements-lock.txt)"
+        ) from None
     from ask4help.help.loading import ModelFiles
     from ask4help.human.study import build_study
 
@@ -76,12 +121,26 @@ def serve(
     from ask4help.human.db import TrialDB
 
     trials = TrialDB(db)
-    for line in banner(base_url(host, port), host, rule, study.reward_config,
-                       f"{len(study.episodes)} {study.task.name}/{split}", str(db), access):
+    for line in banner(
+        base_url(host, port),
+        host,
+        rule,
+        study.reward_config,
+        f"{len(study.episodes)} {study.task.name}/{split}",
+        str(db),
+        access,
+    ):
         typer.echo(line)
     try:
-        uvicorn.run(create_app(study, trials, max_connections, access), host=host, port=port, log_level="warning",
-                    ws_max_size=65536, lifespan="on", access_log=False)
+        uvicorn.run(
+            create_app(study, trials, max_connections, access),
+            host=host,
+            port=port,
+            log_level="warning",
+            ws_max_size=65536,
+            lifespan="on",
+            access_log=False,
+        )
     finally:
         trials.close()
 
@@ -102,6 +161,7 @@ def report(
     finally:
         trials.close()
     if as_json:
+
         def clean(x):
             if isinstance(x, float) and math.isnan(x):
                 return None

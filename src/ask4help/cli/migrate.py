@@ -12,10 +12,15 @@ from ask4help.cli.common import path_arg
 
 @app.command("migrate")
 def migrate_cmd(
-    paths: list[Path] = typer.Argument(..., parser=path_arg, help="Checkpoints (.safetensors), run directories, "
-                                       "sweep outputs (results.json or its directory) or .calibration.json files."),
-    check: bool = typer.Option(False, "--check", help="Only say what would change; write nothing (exit code 1 "
-                               "when a file would change)."),
+    paths: list[Path] = typer.Argument(
+        ...,
+        parser=path_arg,
+        help="Checkpoints (.safetensors), run directories, "
+        "sweep outputs (results.json or its directory) or .calibration.json files.",
+    ),
+    check: bool = typer.Option(
+        False, "--check", help="Only say what would change; write nothing (exit code 1 when a file would change)."
+    ),
     backup: bool = typer.Option(False, "--backup", help="Keep each changed file's old content as FILE.bak."),
 ) -> None:
     """Rewrite files an older ask4help wrote into what the current writers produce (atomically, the

@@ -7,10 +7,9 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg
-from ask4help.help.loading import load_agent_or_default
+from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg, resolve_task
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
-from ask4help.cli.common import resolve_task
+from ask4help.help.loading import load_agent_or_default
 
 
 @app.command("replay")
@@ -35,10 +34,10 @@ def replay(
 ) -> None:
     """Write one GIF per episode (egocentric view and map, the expert's steps framed red) and an index.html."""
     from ask4help.evaluation.deploy import DeploymentRule, load_ask4help
-    from ask4help.help.loading import ModelFiles
     from ask4help.evaluation.episodes import study_episodes
     from ask4help.evaluation.helpers import HELPERS, make_expert, make_helper
     from ask4help.evaluation.replay import ReplayPlay, write_helper_replays
+    from ask4help.help.loading import ModelFiles
     from ask4help.help.problem import HelpProblem
     from ask4help.help.train import HelpSetup
     from ask4help.outputs import check_output_dir
@@ -55,13 +54,24 @@ def replay(
     if helper == "ask4help":
         files, rule = ModelFiles(agent, policy, success_predictor), DeploymentRule(reward_config, max_help)
         loaded = load_ask4help(task_obj, files, rule)
-        problem, agent_path, net, config = loaded["problem"], loaded["agent_path"], loaded["policy"], loaded["reward_config"]
+        problem, agent_path, net, config = (
+            loaded["problem"],
+            loaded["agent_path"],
+            loaded["policy"],
+            loaded["reward_config"],
+        )
     else:
         frozen, agent_path = load_agent_or_default(task_obj, agent, allow_random=helper == "expert")
         problem, net, config = HelpProblem(task_obj, HelpSetup(task=task_obj.name), frozen), None, 0
-    play = ReplayPlay(helper, lambda: make_helper(helper, p, eps, m, n, net, config),
-                      lambda s: make_expert(expert, expert_eps, s, task_obj), config, seed, agent_path,
-                      f"{helper} on {task_obj.name}/{split}")
+    play = ReplayPlay(
+        helper,
+        lambda: make_helper(helper, p, eps, m, n, net, config),
+        lambda s: make_expert(expert, expert_eps, s, task_obj),
+        config,
+        seed,
+        agent_path,
+        f"{helper} on {task_obj.name}/{split}",
+    )
     rows = write_helper_replays(out, problem, split, chosen, play)
     ok = sum(r["success"] for r in rows)
     typer.echo(f"wrote {len(rows)} replays ({ok:.0f} successes) and {out}/index.html")

@@ -21,8 +21,17 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import (AGENT_HELP, MAX_SEED, TASK_HELP, command_line, lock_run_directory, new_ppo_config,
-                                 path_arg, resumed_run, run_directory)
+from ask4help.cli.common import (
+    AGENT_HELP,
+    MAX_SEED,
+    TASK_HELP,
+    command_line,
+    lock_run_directory,
+    new_ppo_config,
+    path_arg,
+    resumed_run,
+    run_directory,
+)
 from ask4help.config import ENGINES, AskRewardConfig, HelpLoopConfig, HelpPolicyConfig
 from ask4help.config import HELP_PPO as HELP_DEFAULTS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
@@ -31,18 +40,27 @@ REWARD_MODES = ("graded", "per-step", "paper", "roomr", "single")
 DEVICES = ("cpu", "cuda")
 
 
-def _rewards(grid: str | None, scale: bool | None, task=None, r_init_ask: float | None = None,
-             r_step_ask: float | None = None) -> AskRewardConfig:
+def _rewards(
+    grid: str | None, scale: bool | None, task=None, r_init_ask: float | None = None, r_step_ask: float | None = None
+) -> AskRewardConfig:
     """The reward configuration of ``--reward-configs grid`` (None: the task's default recipe,
     ``Task.ask_rewards``, else graded), with ``--scale-by-fail-cost``, ``--r-init-ask`` and
     ``--r-step-ask`` applied when given."""
     if grid is None:
         rewards = task.default_ask_rewards() if task is not None else AskRewardConfig()
     else:
-        rewards = {"graded": AskRewardConfig, "per-step": AskRewardConfig.per_step, "paper": AskRewardConfig.paper,
-                   "roomr": AskRewardConfig.roomr, "single": AskRewardConfig.single}[grid]()
-    given = {k: v for k, v in (("scale_by_fail_cost", scale), ("r_init_ask", r_init_ask), ("r_step_ask", r_step_ask))
-             if v is not None}
+        rewards = {
+            "graded": AskRewardConfig,
+            "per-step": AskRewardConfig.per_step,
+            "paper": AskRewardConfig.paper,
+            "roomr": AskRewardConfig.roomr,
+            "single": AskRewardConfig.single,
+        }[grid]()
+    given = {
+        k: v
+        for k, v in (("scale_by_fail_cost", scale), ("r_init_ask", r_init_ask), ("r_step_ask", r_step_ask))
+        if v is not None
+    }
     return replace(rewards, **given) if given else rewards
 
 
@@ -58,8 +76,10 @@ def _resumed_file(resume: Path, recorded: str, given: Path | None, what: str, fl
     if ":" in recorded and not recorded.startswith("shipped:") and not path.exists():
         return path  # module:attribute, imported by the loader
     if not path.is_file():
-        raise Ask4HelpError(f"--resume {resume}: the run's {what} {recorded} is not found; pass {flag} PATH "
-                            "(the one it was trained with)")
+        raise Ask4HelpError(
+            f"--resume {resume}: the run's {what} {recorded} is not found; pass {flag} PATH "
+            "(the one it was trained with)"
+        )
     return path
 
 
@@ -68,81 +88,132 @@ def _check_checksum(resume: Path, recorded: str | None, module, what: str, flag:
 
     found = weights_checksum(module)
     if recorded and recorded != found:
-        raise Ask4HelpError(f"--resume {resume}: this {what} is not the run's (weights checksum "
-                            f"{found[:12]}..., the run's {recorded[:12]}...); pass the {flag} "
-                            "it was started with, or leave it out")
+        raise Ask4HelpError(
+            f"--resume {resume}: this {what} is not the run's (weights checksum "
+            f"{found[:12]}..., the run's {recorded[:12]}...); pass the {flag} "
+            "it was started with, or leave it out"
+        )
 
 
 @app.command("train")
 def train_cmd(
-    task: str = typer.Option(None, help=TASK_HELP + " [default: objectnav; with --resume, "
-                                        "the run's]."),
-    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one; with --resume, "
-                                          "the run's]."),
-    out: Path = typer.Option(None, parser=path_arg, help="Run directory: config.json, tb/, checkpoints/, model.safetensors. Must be "
-                                        "empty or new (see --overwrite)."),
-    reward_configs: str = typer.Option(None, help="graded: r_fail = -(1 + m_i), m_i log-spaced 0.02..100, "
-                                                  "30 configurations, one per episode, r_init_ask -1, r_step_ask "
-                                                  "-0.01; per-step: graded with r_init_ask 0, r_step_ask -0.1 "
-                                                  "(help charged per expert step; objectnav's recipe); "
-                                                  "paper: r_fail = -(i+1), "
-                                                  "i in 0..29; roomr: the paper's RoomR recipe, graded "
-                                                  "with r_init_ask -0.5, r_step_ask -0.02 and the env's own "
-                                                  "reward as a dense term; single: r_fail = -10 [default: "
-                                                  "the task's recipe (Task.ask_rewards), else graded]."),
-    scale_by_fail_cost: bool = typer.Option(None, help="Divide each episode's rewards by its configuration's fail "
-                                                       "cost (same optimal policies, one return range) [default: on "
-                                                       "for graded and roomr, off for paper and single]."),
-    r_init_ask: float = typer.Option(None, help="Reward of the first expert step of an episode (the cost of asking "
-                                                "at all; <= 0) [default: the recipe's]."),
-    r_step_ask: float = typer.Option(None, help="Reward of every expert step (the cost of each step of help; <= 0) "
-                                                "[default: the recipe's]."),
-    per_config_adv_norm: bool = typer.Option(None, help="Normalise PPO advantages per reward configuration "
-                                                        "(each weighs the same in the gradient) [default: off]."),
-    steps: int = typer.Option(None, min=1, help=f"Total env steps over all ranks [default: {HELP_DEFAULTS.total_steps:,}]."),
+    task: str = typer.Option(None, help=TASK_HELP + " [default: objectnav; with --resume, the run's]."),
+    agent: Path = typer.Option(
+        None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one; with --resume, the run's]."
+    ),
+    out: Path = typer.Option(
+        None,
+        parser=path_arg,
+        help="Run directory: config.json, tb/, checkpoints/, model.safetensors. Must be "
+        "empty or new (see --overwrite).",
+    ),
+    reward_configs: str = typer.Option(
+        None,
+        help="graded: r_fail = -(1 + m_i), m_i log-spaced 0.02..100, "
+        "30 configurations, one per episode, r_init_ask -1, r_step_ask "
+        "-0.01; per-step: graded with r_init_ask 0, r_step_ask -0.1 "
+        "(help charged per expert step; objectnav's recipe); "
+        "paper: r_fail = -(i+1), "
+        "i in 0..29; roomr: the paper's RoomR recipe, graded "
+        "with r_init_ask -0.5, r_step_ask -0.02 and the env's own "
+        "reward as a dense term; single: r_fail = -10 [default: "
+        "the task's recipe (Task.ask_rewards), else graded].",
+    ),
+    scale_by_fail_cost: bool = typer.Option(
+        None,
+        help="Divide each episode's rewards by its configuration's fail "
+        "cost (same optimal policies, one return range) [default: on "
+        "for graded and roomr, off for paper and single].",
+    ),
+    r_init_ask: float = typer.Option(
+        None,
+        help="Reward of the first expert step of an episode (the cost of asking "
+        "at all; <= 0) [default: the recipe's].",
+    ),
+    r_step_ask: float = typer.Option(
+        None, help="Reward of every expert step (the cost of each step of help; <= 0) [default: the recipe's]."
+    ),
+    per_config_adv_norm: bool = typer.Option(
+        None,
+        help="Normalise PPO advantages per reward configuration "
+        "(each weighs the same in the gradient) [default: off].",
+    ),
+    steps: int = typer.Option(
+        None, min=1, help=f"Total env steps over all ranks [default: {HELP_DEFAULTS.total_steps:,}]."
+    ),
     envs: int = typer.Option(None, min=1, max=4096, help=f"Envs per rank [default: {HELP_DEFAULTS.num_envs}]."),
     seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {HELP_DEFAULTS.seed}]."),
-    seq_len: int = typer.Option(None, min=1, help="Replay the rollout in the PPO update as chunks of this many steps, "
-                                                  "each from the recurrent state of the rollout, recomputed with "
-                                                  "the current weights before each epoch after the first (truncated "
-                                                  "back-propagation through time; must divide the rollout length, "
-                                                  f"{HELP_DEFAULTS.num_steps}) [default: "
-                                                  f"{HELP_DEFAULTS.seq_len or 'the whole rollout'}]."),
-    overlap: bool = typer.Option(None, help="Collect the next rollout in a second process while the PPO update "
-                                            "trains on this one: both cores busy, the rollout acting with the "
-                                            "weights one update old (APPO's lag; the same run on resume); CPU only "
-                                            f"[default: {'on' if HELP_DEFAULTS.overlap else 'off'} with --device cpu, "
-                                            "off with cuda; with --resume, the run's]."),
-    checkpoint_every: int = typer.Option(None, min=0, help="Write a resumable checkpoint every N env steps; 0: only "
-                                                           f"at the end [default: {HELP_DEFAULTS.checkpoint_every:,}]."),
-    budget: int = typer.Option(None, min=1, max=100_000, help="Train under a help budget: the expert acts at most K "
-                                                              "steps per episode."),
-    success_predictor: Path = typer.Option(None, parser=path_arg, help="Feed this frozen success predictor's probability as an input."),
-    time_inputs: bool = typer.Option(None, help="Feed the elapsed time (and, with --budget, the budget left) "
-                                                "[default: on]."),
+    seq_len: int = typer.Option(
+        None,
+        min=1,
+        help="Replay the rollout in the PPO update as chunks of this many steps, "
+        "each from the recurrent state of the rollout, recomputed with "
+        "the current weights before each epoch after the first (truncated "
+        "back-propagation through time; must divide the rollout length, "
+        f"{HELP_DEFAULTS.num_steps}) [default: "
+        f"{HELP_DEFAULTS.seq_len or 'the whole rollout'}].",
+    ),
+    overlap: bool = typer.Option(
+        None,
+        help="Collect the next rollout in a second process while the PPO update "
+        "trains on this one: both cores busy, the rollout acting with the "
+        "weights one update old (APPO's lag; the same run on resume); CPU only "
+        f"[default: {'on' if HELP_DEFAULTS.overlap else 'off'} with --device cpu, "
+        "off with cuda; with --resume, the run's].",
+    ),
+    checkpoint_every: int = typer.Option(
+        None,
+        min=0,
+        help="Write a resumable checkpoint every N env steps; 0: only "
+        f"at the end [default: {HELP_DEFAULTS.checkpoint_every:,}].",
+    ),
+    budget: int = typer.Option(
+        None, min=1, max=100_000, help="Train under a help budget: the expert acts at most K steps per episode."
+    ),
+    success_predictor: Path = typer.Option(
+        None, parser=path_arg, help="Feed this frozen success predictor's probability as an input."
+    ),
+    time_inputs: bool = typer.Option(
+        None, help="Feed the elapsed time (and, with --budget, the budget left) [default: on]."
+    ),
     action_input: bool = typer.Option(None, help="Feed the action the agent proposes for this step [default: on]."),
-    init_from: Path = typer.Option(None, parser=path_arg, help="Start from this Ask4Help policy's weights (fine-tuning; same inputs)."),
-    resume: Path = typer.Option(None, parser=path_arg, help="Continue this run directory exactly where it stopped (everything "
-                                           "comes from its config.json)."),
-    overwrite: bool = typer.Option(False, help="Replace the run in a non-empty --out (its config, model, "
-                                               "checkpoints and logs are deleted)."),
-    engine: str = typer.Option(None, help="The help loop to collect with: batched (the task's batched engine, "
-                                          "every env as arrays, exactly the reference loop's episodes, rewards and "
-                                          "metrics) or reference (the task's envs one by one) [default: batched "
-                                          "where the task offers it (objectnav, objectnav-tiny), else reference; "
-                                          "with --resume, the run's]."),
-    feature_cache: bool = typer.Option(None, help="On the batched engine, look the frozen agent's encoder features up "
-                                                  "per observation (computed once per block of observations) "
-                                                  "instead of running its encoder every step: same features up to "
-                                                  "float rounding; --no-feature-cache gives the reference engine's "
-                                                  "bits [default: on; with --resume, the run's]."),
-    device: str = typer.Option("cpu", help="Where the policy (and, on the batched engine, the frozen agent) runs: "
-                                           "cpu or cuda (cuda:LOCAL_RANK under torchrun)."),
+    init_from: Path = typer.Option(
+        None, parser=path_arg, help="Start from this Ask4Help policy's weights (fine-tuning; same inputs)."
+    ),
+    resume: Path = typer.Option(
+        None,
+        parser=path_arg,
+        help="Continue this run directory exactly where it stopped (everything comes from its config.json).",
+    ),
+    overwrite: bool = typer.Option(
+        False, help="Replace the run in a non-empty --out (its config, model, checkpoints and logs are deleted)."
+    ),
+    engine: str = typer.Option(
+        None,
+        help="The help loop to collect with: batched (the task's batched engine, "
+        "every env as arrays, exactly the reference loop's episodes, rewards and "
+        "metrics) or reference (the task's envs one by one) [default: batched "
+        "where the task offers it (objectnav, objectnav-tiny), else reference; "
+        "with --resume, the run's].",
+    ),
+    feature_cache: bool = typer.Option(
+        None,
+        help="On the batched engine, look the frozen agent's encoder features up "
+        "per observation (computed once per block of observations) "
+        "instead of running its encoder every step: same features up to "
+        "float rounding; --no-feature-cache gives the reference engine's "
+        "bits [default: on; with --resume, the run's].",
+    ),
+    device: str = typer.Option(
+        "cpu",
+        help="Where the policy (and, on the batched engine, the frozen agent) runs: "
+        "cpu or cuda (cuda:LOCAL_RANK under torchrun).",
+    ),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Train the Ask4Help policy (DD-PPO under torchrun) on train-ask scenes; the agent stays frozen."""
-    from ask4help.runs import HelpRun
     from ask4help.cli.common import resolve_task
+    from ask4help.runs import HelpRun
 
     if reward_configs is not None and reward_configs not in REWARD_MODES:
         raise UnknownChoiceError("--reward-configs", reward_configs, REWARD_MODES)
@@ -152,8 +223,10 @@ def train_cmd(
         raise UnknownChoiceError("--engine", engine, ENGINES)
     _check_device(device)
     if overlap and device != "cpu":
-        raise Ask4HelpError(f"--overlap forks a CPU rollout process; --device {device} puts the policy elsewhere: "
-                            "leave one of them out")
+        raise Ask4HelpError(
+            f"--overlap forks a CPU rollout process; --device {device} puts the policy elsewhere: "
+            "leave one of them out"
+        )
     for flag, value in (("--r-init-ask", r_init_ask), ("--r-step-ask", r_step_ask)):
         if value is not None and not (math.isfinite(value) and value <= 0.0):
             raise Ask4HelpError(f"{flag} is a cost: a finite number <= 0, got {value}")
@@ -162,31 +235,50 @@ def train_cmd(
     run_dir = run_directory(out, resume, overwrite, "train")
     saved = meta = None
     if resume is not None:  # the saved run; a flag that says otherwise is refused
-        given = {flag: (path, shown, value) for flag, path, shown, value in (
-            ("--reward-configs", "setup.rewards.fail_costs", reward_configs,
-             None if reward_configs is None else _rewards(reward_configs, None).fail_costs),
-            ("--scale-by-fail-cost", "setup.rewards.scale_by_fail_cost", scale_by_fail_cost, scale_by_fail_cost),
-            ("--r-init-ask", "setup.rewards.r_init_ask", r_init_ask, r_init_ask),
-            ("--r-step-ask", "setup.rewards.r_step_ask", r_step_ask, r_step_ask),
-            ("--budget", "setup.loop.budget", budget, budget),
-            ("--time-inputs", "setup.loop.progress_obs", time_inputs, time_inputs),
-            ("--action-input", "setup.loop.action_obs", action_input, action_input),
-            ("--per-config-adv-norm", "ppo.adv_norm_key", per_config_adv_norm,
-             "reward_config" if per_config_adv_norm else None),
-            ("--engine", "engine", engine, engine),
-            ("--seq-len", "ppo.seq_len", seq_len, seq_len),
-            ("--overlap", "ppo.overlap", None if overlap is None else ("on" if overlap else "off"), overlap),
-            ("--feature-cache", "feature_cache", None if feature_cache is None else ("on" if feature_cache else "off"),
-             feature_cache)) if shown is not None}
+        given = {
+            flag: (path, shown, value)
+            for flag, path, shown, value in (
+                (
+                    "--reward-configs",
+                    "setup.rewards.fail_costs",
+                    reward_configs,
+                    None if reward_configs is None else _rewards(reward_configs, None).fail_costs,
+                ),
+                ("--scale-by-fail-cost", "setup.rewards.scale_by_fail_cost", scale_by_fail_cost, scale_by_fail_cost),
+                ("--r-init-ask", "setup.rewards.r_init_ask", r_init_ask, r_init_ask),
+                ("--r-step-ask", "setup.rewards.r_step_ask", r_step_ask, r_step_ask),
+                ("--budget", "setup.loop.budget", budget, budget),
+                ("--time-inputs", "setup.loop.progress_obs", time_inputs, time_inputs),
+                ("--action-input", "setup.loop.action_obs", action_input, action_input),
+                (
+                    "--per-config-adv-norm",
+                    "ppo.adv_norm_key",
+                    per_config_adv_norm,
+                    "reward_config" if per_config_adv_norm else None,
+                ),
+                ("--engine", "engine", engine, engine),
+                ("--seq-len", "ppo.seq_len", seq_len, seq_len),
+                ("--overlap", "ppo.overlap", None if overlap is None else ("on" if overlap else "off"), overlap),
+                (
+                    "--feature-cache",
+                    "feature_cache",
+                    None if feature_cache is None else ("on" if feature_cache else "off"),
+                    feature_cache,
+                ),
+            )
+            if shown is not None
+        }
         saved, meta = resumed_run(resume, HelpRun, task, steps, envs, seed, checkpoint_every, given)
         if reward_configs is not None:  # the recipe also names ask costs (per-step and graded share fail costs)
             implied = _rewards(reward_configs, None, None, r_init_ask, r_step_ask)
             had = saved.setup.rewards
             if (implied.r_init_ask, implied.r_step_ask) != (had.r_init_ask, had.r_step_ask):
-                raise Ask4HelpError(f"--resume {resume}: the run was started otherwise: --reward-configs "
-                                    f"{reward_configs} (r_init_ask {implied.r_init_ask:g}, r_step_ask "
-                                    f"{implied.r_step_ask:g}; the run's: {had.r_init_ask:g}, {had.r_step_ask:g}); "
-                                    "leave it out to continue the run as it was started")
+                raise Ask4HelpError(
+                    f"--resume {resume}: the run was started otherwise: --reward-configs "
+                    f"{reward_configs} (r_init_ask {implied.r_init_ask:g}, r_step_ask "
+                    f"{implied.r_step_ask:g}; the run's: {had.r_init_ask:g}, {had.r_step_ask:g}); "
+                    "leave it out to continue the run as it was started"
+                )
         task = saved.task
     task = task or "objectnav"
     task_obj = resolve_task(task)  # validates the task (a name or module:attribute, recorded as given)
@@ -201,10 +293,23 @@ def train_cmd(
                 ppo = replace(ppo, seq_len=seq_len)
             if overlap is not None or device != "cpu":  # the default overlaps on CPU only
                 ppo = replace(ppo, overlap=bool(overlap))
-            run, frozen, predictor = _new_run(task, agent, ppo,
-                                              reward_configs, scale_by_fail_cost, per_config_adv_norm, budget,
-                                              success_predictor, time_inputs, action_input, init_from, engine,
-                                              feature_cache, r_init_ask, r_step_ask)
+            run, frozen, predictor = _new_run(
+                task,
+                agent,
+                ppo,
+                reward_configs,
+                scale_by_fail_cost,
+                per_config_adv_norm,
+                budget,
+                success_predictor,
+                time_inputs,
+                action_input,
+                init_from,
+                engine,
+                feature_cache,
+                r_init_ask,
+                r_step_ask,
+            )
             command = command_line()
         else:
             run, frozen, predictor = _resumed_inputs(resume, saved, agent, success_predictor)
@@ -217,8 +322,15 @@ def train_cmd(
         if lock is not None:
             lock.release()
     if os.environ.get("RANK", "0") == "0":
-        typer.echo(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in stats.items()
-                               if not k.startswith("episode/config_")}))
+        typer.echo(
+            json.dumps(
+                {
+                    k: round(v, 4) if isinstance(v, float) else v
+                    for k, v in stats.items()
+                    if not k.startswith("episode/config_")
+                }
+            )
+        )
 
 
 def _check_device(device: str) -> None:
@@ -228,21 +340,37 @@ def _check_device(device: str) -> None:
     if device not in DEVICES:
         raise UnknownChoiceError("--device", device, DEVICES)
     if device == "cuda" and not torch.cuda.is_available():
-        raise Ask4HelpError("--device cuda: CUDA is not available here (torch.cuda.is_available() is False; "
-                            f"this torch is {torch.__version__}); use --device cpu")
+        raise Ask4HelpError(
+            "--device cuda: CUDA is not available here (torch.cuda.is_available() is False; "
+            f"this torch is {torch.__version__}); use --device cpu"
+        )
 
 
-def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_adv_norm, budget, success_predictor,
-             time_inputs, action_input, init_from, engine=None, feature_cache=None, r_init_ask=None,
-             r_step_ask=None):
+def _new_run(
+    task,
+    agent,
+    ppo,
+    reward_configs,
+    scale_by_fail_cost,
+    per_config_adv_norm,
+    budget,
+    success_predictor,
+    time_inputs,
+    action_input,
+    init_from,
+    engine=None,
+    feature_cache=None,
+    r_init_ask=None,
+    r_step_ask=None,
+):
     """``(HelpRun, frozen agent, success predictor)`` for a new run, from its flags."""
     from ask4help.agents.base import weights_checksum
+    from ask4help.cli.common import resolve_task
     from ask4help.help.loading import load_agent_or_default
     from ask4help.help.success_predictor import load_success_predictor
     from ask4help.help.train import HelpSetup
     from ask4help.runs import HelpRun
     from ask4help.shipped import record_path
-    from ask4help.cli.common import resolve_task
 
     task_obj = resolve_task(task)
     name = task_obj.name
@@ -255,24 +383,34 @@ def _new_run(task, agent, ppo, reward_configs, scale_by_fail_cost, per_config_ad
     setup = HelpSetup(
         task=name,
         rewards=_rewards(reward_configs, scale_by_fail_cost, task_obj, r_init_ask, r_step_ask),
-        loop=HelpLoopConfig(budget=budget, progress_obs=True if time_inputs is None else time_inputs,
-                            action_obs=True if action_input is None else action_input),
+        loop=HelpLoopConfig(
+            budget=budget,
+            progress_obs=True if time_inputs is None else time_inputs,
+            action_obs=True if action_input is None else action_input,
+        ),
         policy=replace(HelpPolicyConfig(), success_prob_repeat=48 if predictor is not None else 0),
     )
-    run = HelpRun(task=task, ppo=ppo, setup=setup, agent=agent_path, agent_checksum=weights_checksum(frozen),
-                  success_predictor=record_path(success_predictor),
-                  success_predictor_checksum=None if predictor is None else weights_checksum(predictor),
-                  init_from=record_path(init_from), engine=engine or task_obj.default_engine,
-                  feature_cache=True if feature_cache is None else feature_cache)
+    run = HelpRun(
+        task=task,
+        ppo=ppo,
+        setup=setup,
+        agent=agent_path,
+        agent_checksum=weights_checksum(frozen),
+        success_predictor=record_path(success_predictor),
+        success_predictor_checksum=None if predictor is None else weights_checksum(predictor),
+        init_from=record_path(init_from),
+        engine=engine or task_obj.default_engine,
+        feature_cache=True if feature_cache is None else feature_cache,
+    )
     return run, frozen, predictor
 
 
 def _resumed_inputs(resume: Path, run, agent: Path | None, success_predictor: Path | None):
     """``(run, frozen agent, success predictor)`` of a resumed run: the files it records (or the
     ones given), checked by weights checksum."""
+    from ask4help.cli.common import resolve_task
     from ask4help.help.loading import load_agent_or_default
     from ask4help.help.success_predictor import load_success_predictor
-    from ask4help.cli.common import resolve_task
 
     agent_file = _resumed_file(resume, run.agent, agent, "frozen agent", "--agent")
     task_obj = resolve_task(run.task)
@@ -280,8 +418,9 @@ def _resumed_inputs(resume: Path, run, agent: Path | None, success_predictor: Pa
     _check_checksum(resume, run.agent_checksum, frozen, "agent", "--agent")
     predictor = None
     if run.setup.policy.success_prob_repeat > 0:
-        sp_file = _resumed_file(resume, run.success_predictor, success_predictor, "success predictor",
-                                "--success-predictor")
+        sp_file = _resumed_file(
+            resume, run.success_predictor, success_predictor, "success predictor", "--success-predictor"
+        )
         predictor = load_success_predictor(sp_file, task_obj.name, frozen.belief_size)
         _check_checksum(resume, run.success_predictor_checksum, predictor, "success predictor", "--success-predictor")
     elif success_predictor is not None:
@@ -289,15 +428,21 @@ def _resumed_inputs(resume: Path, run, agent: Path | None, success_predictor: Pa
     return run, frozen, predictor
 
 
-def _train(problem, run, run_dir: Path, resume: Path | None, command: str, progress: bool,
-           device: str = "cpu") -> dict:
+def _train(
+    problem, run, run_dir: Path, resume: Path | None, command: str, progress: bool, device: str = "cpu"
+) -> dict:
     from ask4help.help.train import TrainedFrom, help_policy_trainer
     from ask4help.rl.distributed import cleanup, init_distributed, make_trainer
 
     ctx = init_distributed(device="cpu" if device == "cpu" else None)  # cuda: cuda:LOCAL_RANK
     try:
-        files = TrainedFrom(agent=run.agent, success_predictor=run.success_predictor, init_from=run.init_from or None,
-                            command=command, task_ref=run.task)
+        files = TrainedFrom(
+            agent=run.agent,
+            success_predictor=run.success_predictor,
+            init_from=run.init_from or None,
+            command=command,
+            task_ref=run.task,
+        )
         trainer = help_policy_trainer(
             replace(problem, device=str(ctx.device)),
             run.ppo,

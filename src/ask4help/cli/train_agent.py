@@ -13,8 +13,16 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import (MAX_SEED, TASK_HELP, command_line, lock_run_directory, new_ppo_config, path_arg,
-                                 resumed_run, run_directory)
+from ask4help.cli.common import (
+    MAX_SEED,
+    TASK_HELP,
+    command_line,
+    lock_run_directory,
+    new_ppo_config,
+    path_arg,
+    resumed_run,
+    run_directory,
+)
 from ask4help.config import AGENT_PPO as AGENT_DEFAULTS
 from ask4help.config import DAggerConfig
 
@@ -23,74 +31,134 @@ DAGGER_DEFAULTS = DAggerConfig()
 
 @app.command("train-agent")
 def train_agent_cmd(
-    task: str = typer.Option(None, help=TASK_HELP + " [default: objectnav; with --resume, "
-                                        "the run's]."),
-    out: Path = typer.Option(None, parser=path_arg, help="Run directory: config.json, tb/ logs, checkpoints/, model.safetensors. "
-                                        "Must be empty or new (see --overwrite)."),
-    steps: int = typer.Option(None, min=1, help=f"Total env steps [default: {AGENT_DEFAULTS.total_steps:,}; --algo dagger: "
-                                                f"the task's DAgger default, {DAGGER_DEFAULTS.total_steps:,} for the built-in "
-                                                "tasks but objectnav3d-tiny]."),
-    envs: int = typer.Option(None, min=1, max=4096, help=f"Parallel envs [default: {AGENT_DEFAULTS.num_envs}; --algo dagger: "
-                                                         f"the task's DAgger default, {DAGGER_DEFAULTS.num_envs} for "
-                                                         "the built-in tasks but objectnav3d-tiny]."),
+    task: str = typer.Option(None, help=TASK_HELP + " [default: objectnav; with --resume, the run's]."),
+    out: Path = typer.Option(
+        None,
+        parser=path_arg,
+        help="Run directory: config.json, tb/ logs, checkpoints/, model.safetensors. "
+        "Must be empty or new (see --overwrite).",
+    ),
+    steps: int = typer.Option(
+        None,
+        min=1,
+        help=f"Total env steps [default: {AGENT_DEFAULTS.total_steps:,}; --algo dagger: "
+        f"the task's DAgger default, {DAGGER_DEFAULTS.total_steps:,} for the built-in "
+        "tasks but objectnav3d-tiny].",
+    ),
+    envs: int = typer.Option(
+        None,
+        min=1,
+        max=4096,
+        help=f"Parallel envs [default: {AGENT_DEFAULTS.num_envs}; --algo dagger: "
+        f"the task's DAgger default, {DAGGER_DEFAULTS.num_envs} for "
+        "the built-in tasks but objectnav3d-tiny].",
+    ),
     seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {AGENT_DEFAULTS.seed}]."),
-    checkpoint_every: int = typer.Option(None, min=0, help="Write a resumable checkpoint every N env steps; 0: only "
-                                                           f"at the end [default: {AGENT_DEFAULTS.checkpoint_every:,}; --algo "
-                                                           "dagger: the task's DAgger default]."),
-    resume: Path = typer.Option(None, parser=path_arg, help="Continue this run directory exactly where it stopped (everything "
-                                           "comes from its config.json)."),
-    overwrite: bool = typer.Option(False, help="Replace the run in a non-empty --out (its config, model, "
-                                               "checkpoints and logs are deleted)."),
+    checkpoint_every: int = typer.Option(
+        None,
+        min=0,
+        help="Write a resumable checkpoint every N env steps; 0: only "
+        f"at the end [default: {AGENT_DEFAULTS.checkpoint_every:,}; --algo "
+        "dagger: the task's DAgger default].",
+    ),
+    resume: Path = typer.Option(
+        None,
+        parser=path_arg,
+        help="Continue this run directory exactly where it stopped (everything comes from its config.json).",
+    ),
+    overwrite: bool = typer.Option(
+        False, help="Replace the run in a non-empty --out (its config, model, checkpoints and logs are deleted)."
+    ),
     progress: bool = typer.Option(True, help="Show a progress bar."),
-    overlap: bool = typer.Option(None, help="--algo ppo: collect the next rollout in a second process while the "
-                                            "update trains on this one (both cores busy; the rollout acts with the "
-                                            "weights one update old) [default: off; with --resume, the run's]."),
-    algo: str = typer.Option("ppo", help="ppo (recurrent PPO on the task's reward) or dagger (imitation of "
-                                         "the task's expert with DAgger; not resumable)."),
-    init_from: Path = typer.Option(None, parser=path_arg, help="Start from this agent checkpoint's weights (of the same task, "
-                                                               "e.g. a DAgger agent to fine-tune with PPO) instead of a "
-                                                               "fresh agent; a new run."),
-    teacher_forcing_steps: int = typer.Option(None, min=0, help="--algo dagger: beta (the probability that the expert's action "
-                                                                "is executed) falls from 1 to --final-beta over these env "
-                                                                "steps; 0: it is --final-beta from the start [default: the task's DAgger "
-                                                                f"default, {DAGGER_DEFAULTS.teacher_forcing_steps:,} for "
-                                                                "the built-in tasks but objectnav3d-tiny]."),
-    teacher: str = typer.Option(None, help="--algo dagger: who labels the states: expert (the task's expert) or "
-                                           "one of the task's own teachers (objectnav3d: search, which looks for "
-                                           "the target before it walks to it) [default: the task's DAgger "
-                                           "default]."),
-    replay_rollouts: int = typer.Option(None, min=1, max=64, help="--algo dagger: each update trains on the newest "
-                                                                 "rollout and the ones before it, K in all (data "
-                                                                 "aggregation) [default: the task's DAgger default, "
-                                                                 f"{DAGGER_DEFAULTS.replay_rollouts}]."),
-    shift_pixels: int = typer.Option(None, min=0, max=32, help="--algo dagger: augmentation: each image frame of a "
-                                                              "minibatch moved by its own random offset of up to P "
-                                                              "pixels (DrQ's random shift); 0: none [default: the "
-                                                              "task's DAgger default, "
-                                                              f"{DAGGER_DEFAULTS.shift_pixels}]."),
-    engine: str = typer.Option(None, help="The envs to train on: batched (the task's batched engine) or reference "
-                                          "(its envs one by one, in a SyncVectorEnv); the same steps and weights "
-                                          "[default: batched where the task has an engine; with --resume, the run's]."),
-    final_beta: float = typer.Option(None, min=0.0, max=1.0, help="--algo dagger: beta falls to this, not 0, and stays "
-                                                                  "there (the teacher keeps this share of the executed "
-                                                                  "actions) [default: the task's DAgger default, "
-                                                                  f"{DAGGER_DEFAULTS.final_beta:g}]."),
+    overlap: bool = typer.Option(
+        None,
+        help="--algo ppo: collect the next rollout in a second process while the "
+        "update trains on this one (both cores busy; the rollout acts with the "
+        "weights one update old) [default: off; with --resume, the run's].",
+    ),
+    algo: str = typer.Option(
+        "ppo",
+        help="ppo (recurrent PPO on the task's reward) or dagger (imitation of "
+        "the task's expert with DAgger; not resumable).",
+    ),
+    init_from: Path = typer.Option(
+        None,
+        parser=path_arg,
+        help="Start from this agent checkpoint's weights (of the same task, "
+        "e.g. a DAgger agent to fine-tune with PPO) instead of a "
+        "fresh agent; a new run.",
+    ),
+    teacher_forcing_steps: int = typer.Option(
+        None,
+        min=0,
+        help="--algo dagger: beta (the probability that the expert's action "
+        "is executed) falls from 1 to --final-beta over these env "
+        "steps; 0: it is --final-beta from the start [default: the task's DAgger "
+        f"default, {DAGGER_DEFAULTS.teacher_forcing_steps:,} for "
+        "the built-in tasks but objectnav3d-tiny].",
+    ),
+    teacher: str = typer.Option(
+        None,
+        help="--algo dagger: who labels the states: expert (the task's expert) or "
+        "one of the task's own teachers (objectnav3d: search, which looks for "
+        "the target before it walks to it) [default: the task's DAgger "
+        "default].",
+    ),
+    replay_rollouts: int = typer.Option(
+        None,
+        min=1,
+        max=64,
+        help="--algo dagger: each update trains on the newest "
+        "rollout and the ones before it, K in all (data "
+        "aggregation) [default: the task's DAgger default, "
+        f"{DAGGER_DEFAULTS.replay_rollouts}].",
+    ),
+    shift_pixels: int = typer.Option(
+        None,
+        min=0,
+        max=32,
+        help="--algo dagger: augmentation: each image frame of a "
+        "minibatch moved by its own random offset of up to P "
+        "pixels (DrQ's random shift); 0: none [default: the "
+        "task's DAgger default, "
+        f"{DAGGER_DEFAULTS.shift_pixels}].",
+    ),
+    engine: str = typer.Option(
+        None,
+        help="The envs to train on: batched (the task's batched engine) or reference "
+        "(its envs one by one, in a SyncVectorEnv); the same steps and weights "
+        "[default: batched where the task has an engine; with --resume, the run's].",
+    ),
+    final_beta: float = typer.Option(
+        None,
+        min=0.0,
+        max=1.0,
+        help="--algo dagger: beta falls to this, not 0, and stays "
+        "there (the teacher keeps this share of the executed "
+        "actions) [default: the task's DAgger default, "
+        f"{DAGGER_DEFAULTS.final_beta:g}].",
+    ),
 ) -> None:
     """Train the built-in agent (view CNN + GRU actor-critic) with recurrent PPO (or, with --algo dagger,
     by imitating the task's expert) on train-agent scenes."""
     from dataclasses import replace
 
     from ask4help.agents.train import train_agent
+    from ask4help.cli.common import resolve_task
     from ask4help.config import ENGINES
     from ask4help.errors import Ask4HelpError, UnknownChoiceError
     from ask4help.runs import AgentRun
     from ask4help.shipped import record_path
-    from ask4help.cli.common import resolve_task
 
     if algo not in ("ppo", "dagger"):
         raise Ask4HelpError(f"--algo {algo!r}: expected ppo or dagger")
-    dagger_only = {"teacher_forcing_steps": teacher_forcing_steps, "teacher": teacher,
-                   "replay_rollouts": replay_rollouts, "shift_pixels": shift_pixels, "final_beta": final_beta}
+    dagger_only = {
+        "teacher_forcing_steps": teacher_forcing_steps,
+        "teacher": teacher,
+        "replay_rollouts": replay_rollouts,
+        "shift_pixels": shift_pixels,
+        "final_beta": final_beta,
+    }
     if algo == "dagger" and overlap is not None:
         raise Ask4HelpError("--overlap is an --algo ppo option (DAgger collects and learns in one loop)")
     if engine is not None and engine not in ENGINES:
@@ -100,9 +168,20 @@ def train_agent_cmd(
             raise Ask4HelpError("--engine is an --algo ppo option (DAgger steps the task's envs)")
         if resume is not None:
             raise Ask4HelpError("--algo dagger runs are not resumable: start a new run with --out")
-        _train_dagger(task or "objectnav", out, overwrite, progress, init_from,
-                      {"total_steps": steps, "num_envs": envs, "seed": seed, "checkpoint_every": checkpoint_every,
-                       **dagger_only})
+        _train_dagger(
+            task or "objectnav",
+            out,
+            overwrite,
+            progress,
+            init_from,
+            {
+                "total_steps": steps,
+                "num_envs": envs,
+                "seed": seed,
+                "checkpoint_every": checkpoint_every,
+                **dagger_only,
+            },
+        )
         return
     for name, value in dagger_only.items():
         if value is not None:
@@ -115,14 +194,22 @@ def train_agent_cmd(
         if engine is not None:
             task_obj.check_engine(engine)
         ppo = new_ppo_config(AGENT_DEFAULTS, steps, envs, seed, checkpoint_every)
-        run = AgentRun(task=task or "objectnav", ppo=replace(ppo, overlap=True) if overlap else ppo,
-                       init_from=record_path(init_from), engine=engine or task_obj.default_engine)
+        run = AgentRun(
+            task=task or "objectnav",
+            ppo=replace(ppo, overlap=True) if overlap else ppo,
+            init_from=record_path(init_from),
+            engine=engine or task_obj.default_engine,
+        )
         command = command_line()
     else:  # the saved run, with its own command; a flag that differs is refused
-        given = {flag: (path, shown, value) for flag, path, shown, value in (
-            ("--engine", "engine", engine, engine),
-            ("--overlap", "ppo.overlap", None if overlap is None else ("on" if overlap else "off"), overlap))
-            if shown is not None}
+        given = {
+            flag: (path, shown, value)
+            for flag, path, shown, value in (
+                ("--engine", "engine", engine, engine),
+                ("--overlap", "ppo.overlap", None if overlap is None else ("on" if overlap else "off"), overlap),
+            )
+            if shown is not None
+        }
         run, meta = resumed_run(resume, AgentRun, task, steps, envs, seed, checkpoint_every, given)
         command = meta.get("command") or command_line()
     task_obj = resolve_task(run.task)  # validates the task (a name or module:attribute, recorded as given)
@@ -136,8 +223,9 @@ def train_agent_cmd(
         typer.echo(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in stats.items()}))
 
 
-def _train_dagger(task: str, out: Path | None, overwrite: bool, progress: bool, init_from: Path | None,
-                  given: dict) -> None:
+def _train_dagger(
+    task: str, out: Path | None, overwrite: bool, progress: bool, init_from: Path | None, given: dict
+) -> None:
     """A DAgger run: the task's DAgger defaults with the ``DAggerConfig`` fields ``given`` (None: default)."""
     from dataclasses import replace
 
@@ -153,8 +241,9 @@ def _train_dagger(task: str, out: Path | None, overwrite: bool, progress: bool, 
     cfg = replace(defaults, **{k: v for k, v in given.items() if v is not None})
     lock = lock_run_directory(run_dir, False, overwrite)
     try:
-        stats = train_agent_dagger(task_obj, run_dir, cfg, command=command_line(), progress=progress,
-                                   init_from=init_from, task_ref=task)
+        stats = train_agent_dagger(
+            task_obj, run_dir, cfg, command=command_line(), progress=progress, init_from=init_from, task_ref=task
+        )
     finally:
         if lock is not None:
             lock.release()

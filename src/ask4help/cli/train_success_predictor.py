@@ -19,9 +19,9 @@ import typer
 
 from ask4help.cli.app import app
 from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg
-from ask4help.outputs import check_output_file
 from ask4help.config import SuccessPredictorConfig
 from ask4help.errors import Ask4HelpError
+from ask4help.outputs import check_output_file
 
 DEFAULTS = SuccessPredictorConfig()
 
@@ -39,21 +39,28 @@ def train_success_predictor_cmd(
     task: str = typer.Option("objectnav", help=TASK_HELP + "."),
     agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
     out: Path = typer.Option(None, parser=path_arg, help="Where to write the predictor (FILE.safetensors)."),
-    episodes: int = typer.Option(None, min=2, max=1_000_000, help=f"train-ask episodes to collect [default: {DEFAULTS.episodes}]."),
+    episodes: int = typer.Option(
+        None, min=2, max=1_000_000, help=f"train-ask episodes to collect [default: {DEFAULTS.episodes}]."
+    ),
     seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {DEFAULTS.seed}]."),
-    envs: int = typer.Option(None, min=1, max=4096, help=f"Parallel envs for collection [default: {DEFAULTS.num_envs}]."),
-    epochs: int = typer.Option(None, min=1, max=100_000, help=f"At most this many epochs [default: {DEFAULTS.epochs}]."),
-    val_episodes: int = typer.Option(None, min=1, help="Measure on this many val episodes, spread over the scenes "
-                                                "[default: all]."),
+    envs: int = typer.Option(
+        None, min=1, max=4096, help=f"Parallel envs for collection [default: {DEFAULTS.num_envs}]."
+    ),
+    epochs: int = typer.Option(
+        None, min=1, max=100_000, help=f"At most this many epochs [default: {DEFAULTS.epochs}]."
+    ),
+    val_episodes: int = typer.Option(
+        None, min=1, help="Measure on this many val episodes, spread over the scenes [default: all]."
+    ),
     balance: bool = typer.Option(DEFAULTS.balance_classes, help="Class-balanced BCE (pos_weight)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a summary."),
 ) -> None:
     """Train the success predictor (P(episode succeeds) from the frozen agent's beliefs)."""
     from ask4help.agents.registry import load_agent
+    from ask4help.cli.common import resolve_task
     from ask4help.evaluation.success_predictor import train_success_predictor
     from ask4help.help.loading import default_agent_path
     from ask4help.help.success_predictor import save_success_predictor
-    from ask4help.cli.common import resolve_task
 
     task_obj = resolve_task(task)
     task = task_obj.name
@@ -63,10 +70,21 @@ def train_success_predictor_cmd(
     if agent is None:
         agent = default_agent_path(task_obj)
         if agent is None or not agent.exists():
-            raise Ask4HelpError(f"no shipped agent for task {task!r} ({agent}); pass --agent PATH "
-                                "(train one with `ask4help train-agent`)")
-    changes = {k: v for k, v in (("episodes", episodes), ("seed", seed), ("num_envs", envs), ("epochs", epochs),
-                                 ("val_episodes", val_episodes)) if v is not None}
+            raise Ask4HelpError(
+                f"no shipped agent for task {task!r} ({agent}); pass --agent PATH "
+                "(train one with `ask4help train-agent`)"
+            )
+    changes = {
+        k: v
+        for k, v in (
+            ("episodes", episodes),
+            ("seed", seed),
+            ("num_envs", envs),
+            ("epochs", epochs),
+            ("val_episodes", val_episodes),
+        )
+        if v is not None
+    }
     cfg = dataclasses.replace(DEFAULTS, balance_classes=balance, **changes)
 
     probe = task_obj.env("train-ask")
@@ -74,8 +92,9 @@ def train_success_predictor_cmd(
     probe.close()
     model, report = train_success_predictor(frozen, task_obj, cfg, log=lambda s: typer.echo(s, err=True))
     command = "ask4help " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    save_success_predictor(out, model, task, cfg, agent=frozen, agent_path=agent, metrics=report,
-                           steps=report["updates"], command=command)
+    save_success_predictor(
+        out, model, task, cfg, agent=frozen, agent_path=agent, metrics=report, steps=report["updates"], command=command
+    )
     from ask4help.shipped import record_path
 
     result = _round({"task": task, "out": str(out), "agent": record_path(agent), **report})
@@ -84,7 +103,9 @@ def train_success_predictor_cmd(
         return
     for part in ("val", "holdout"):
         m = result[part]
-        typer.echo(f"{part:8s} AUC step {m['auc_step']}  AUC episode (last step) {m['auc_episode_last']}  "
-                   f"acc step {m['accuracy_step']}  acc episode {m['accuracy_episode_last']}  "
-                   f"base rate {m['base_rate']}  ({m['episodes']} episodes, {m['steps']} steps)")
+        typer.echo(
+            f"{part:8s} AUC step {m['auc_step']}  AUC episode (last step) {m['auc_episode_last']}  "
+            f"acc step {m['accuracy_step']}  acc episode {m['accuracy_episode_last']}  "
+            f"base rate {m['base_rate']}  ({m['episodes']} episodes, {m['steps']} steps)"
+        )
     typer.echo(f"best epoch {result['best_epoch']} of {result['epochs_run']}; wrote {out}")

@@ -27,8 +27,9 @@ def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
 
 
-def from_dict(cls: type[T], data: Any, where: str = "config", error: type[Exception] = Ask4HelpError,
-              field: str = "") -> T:
+def from_dict(
+    cls: type[T], data: Any, where: str = "config", error: type[Exception] = Ask4HelpError, field: str = ""
+) -> T:
     """Rebuild a (nested) config dataclass from ``to_dict`` output (e.g. read from a file), every
     field checked against its type and range; unknown keys are an error. A one-line ``error``
     naming ``where`` and the field (under ``field``, where ``data`` sits in its file) otherwise."""
@@ -41,5 +42,3 @@ def config_hash(cfg: Any) -> str:
     """Short stable hash of a config, used to tag cached tables and versioned episode files."""
     blob = json.dumps(to_dict(cfg), sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:12]
-
-

@@ -117,10 +117,12 @@ class ObjectNav3DConfig:
     @classmethod
     def tiny(cls) -> ObjectNav3DConfig:
         """One empty 3 m x 3 m room with one target object, 40 steps, a few scenes (``objectnav3d-tiny``)."""
-        house = House3DConfig(width=6, depth=6, min_room=6, max_rooms=1, furniture_per_room=(0, 0),
-                              categories_per_scene=1)
-        splits = SplitConfig(n_train=8, n_val=2, n_test=2, n_calib=2, episodes_per_scene=5, episode_seed=13,
-                             min_start_distance=2)
+        house = House3DConfig(
+            width=6, depth=6, min_room=6, max_rooms=1, furniture_per_room=(0, 0), categories_per_scene=1
+        )
+        splits = SplitConfig(
+            n_train=8, n_val=2, n_test=2, n_calib=2, episodes_per_scene=5, episode_seed=13, min_start_distance=2
+        )
         return replace(cls(), house=house, splits=splits, max_steps=40)
 
 
@@ -157,5 +159,6 @@ class RearrangementConfig:
     def tiny(cls) -> RearrangementConfig:
         """One empty 4x4 room, two pickupables and one openable, one change per episode, 60 steps
         (``rearrangement-tiny``)."""
-        return replace(cls(), room=RoomConfig(size=6, furniture=(0, 0), pickupables=2, openables=1),
-                       max_steps=60, max_changed=1)
+        return replace(
+            cls(), room=RoomConfig(size=6, furniture=(0, 0), pickupables=2, openables=1), max_steps=60, max_changed=1
+        )

@@ -40,8 +40,11 @@ class EpisodeLists:
     def text(self, split: str, cfg=None) -> str:
         """The text of a split's list under ``cfg`` (None: the default; what :meth:`write` writes)."""
         cfg = self.default if cfg is None else cfg
-        data = {"split": split, "config_hash": config_hash(cfg),
-                "episodes": [asdict(e) for e in self.generate(split, cfg)]}
+        data = {
+            "split": split,
+            "config_hash": config_hash(cfg),
+            "episodes": [asdict(e) for e in self.generate(split, cfg)],
+        }
         if not self.one_per_line:
             return json.dumps(data, indent=0) + "\n"
         return json.dumps(data, separators=(",", ":")).replace('{"episode_id"', '\n{"episode_id"') + "\n"

@@ -8,7 +8,8 @@ worlds one episode choice and one navigation step, MiniGrid's way: one base, one
 next of the env's fixed ``episodes`` (from the first after a seeded reset: same seed, same
 sequence), else a fresh episode of one of the split's scenes drawn from ``np_random``, and
 ``_start``s it. Hooks: ``_episode_from(raw)`` (an episode given in options, as the world's
-``Episode``), ``_sampler(scene_id, rng, cfg)`` (the world's episode sampler) and ``_start``. ``_source_state()`` / ``_set_source_state(state)`` are the part of
+``Episode``), ``_sampler(scene_id, rng, cfg)`` (the world's episode sampler) and ``_start``.
+``_source_state()`` / ``_set_source_state(state)`` are the part of
 ``get_state`` / ``set_state`` this choice owns (the cursor in the list and the RNG).
 
 :class:`PoseLatticeNav` (ObjectNav, 3D ObjectNav): ``step`` on a pose lattice (MoveAhead,

@@ -30,8 +30,9 @@ from ask4help.errors import Ask4HelpError
 FLEETS = (1, 2, 4, 8)
 
 
-def simulate_fleet(traces: Sequence[Sequence[bool]], agents: int, episodes_per_agent: int = 20,
-                   seed: int = 0) -> dict[str, float]:
+def simulate_fleet(
+    traces: Sequence[Sequence[bool]], agents: int, episodes_per_agent: int = 20, seed: int = 0
+) -> dict[str, float]:
     """``{"idle_share", "wait_share", "ticks"}`` for ``agents`` agents replaying ``traces``."""
     traces = [list(t) for t in traces if len(t)]
     if not traces:

@@ -19,21 +19,21 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
-
-from pydantic import Field
-from typing_extensions import Annotated, Literal, NotRequired, TypedDict
+from typing import Annotated, Literal, NotRequired
 
 import numpy as np
+from pydantic import Field
+from typing_extensions import TypedDict
 
+from ask4help.config import CalibrationPlan
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.helpers import Ask4HelpHelper
 from ask4help.evaluation.metrics import aggregate
 from ask4help.evaluation.operating_points import check_threshold, point_label, row_label, sort_key
 from ask4help.evaluation.selection import frontier_order
-from ask4help.help.rewards import mean_episode_return
-from ask4help.config import CalibrationPlan
 from ask4help.help.problem import HelpProblem
+from ask4help.help.rewards import mean_episode_return
 from ask4help.tasks import Task
 
 CALIBRATION_SPLIT = "calib"  # the default: unseen scenes no training sees (envs/splits.py)
@@ -50,22 +50,26 @@ def calibration_split(task: Task, split: str | None = None) -> str:
         raise UnknownChoiceError("calibration split", split, CALIBRATION_SPLITS)
     return task.check_split(split)
 
+
 _Fraction = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
-CalibrationRow = TypedDict("CalibrationRow", {
-    "reward_config": Annotated[int, Field(ge=0)],
-    # decisions: ask exactly when P(expert) > ask_threshold (absent: sampled, the paper's)
-    "ask_threshold": NotRequired[Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)]],
-    "expert_proportion": _Fraction,
-    "success": _Fraction,
-    "successes": NotRequired[Annotated[int, Field(ge=0)]],  # of ``episodes`` (files from before bounds lack it)
-    "expert_proportion_var": NotRequired[Annotated[float, Field(ge=0, allow_inf_nan=False)]],  # sample variance
-    # per calibration episode, in order: "1" / "0" for success, and the expert proportion (for resampling)
-    "outcomes": NotRequired[Annotated[str, Field(pattern=r"^[01]*$")]],
-    "proportions": NotRequired[list[_Fraction]],
-    "asked_at_all": NotRequired[_Fraction],
-    "expert_actions": NotRequired[Annotated[float, Field(ge=0, allow_inf_nan=False)]],
-    "return": NotRequired[float],
-})
+CalibrationRow = TypedDict(
+    "CalibrationRow",
+    {
+        "reward_config": Annotated[int, Field(ge=0)],
+        # decisions: ask exactly when P(expert) > ask_threshold (absent: sampled, the paper's)
+        "ask_threshold": NotRequired[Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)]],
+        "expert_proportion": _Fraction,
+        "success": _Fraction,
+        "successes": NotRequired[Annotated[int, Field(ge=0)]],  # of ``episodes`` (files from before bounds lack it)
+        "expert_proportion_var": NotRequired[Annotated[float, Field(ge=0, allow_inf_nan=False)]],  # sample variance
+        # per calibration episode, in order: "1" / "0" for success, and the expert proportion (for resampling)
+        "outcomes": NotRequired[Annotated[str, Field(pattern=r"^[01]*$")]],
+        "proportions": NotRequired[list[_Fraction]],
+        "asked_at_all": NotRequired[_Fraction],
+        "expert_actions": NotRequired[Annotated[float, Field(ge=0, allow_inf_nan=False)]],
+        "return": NotRequired[float],
+    },
+)
 
 
 class OracleRow(TypedDict):
@@ -102,7 +106,8 @@ CALIBRATION_EPISODES = CalibrationPlan.episodes
 
 
 def calibration_episodes(task: Task, episodes: int, seed: int, split: str | None = None) -> list:
-    """The calibration's episodes on ``split``: ``episodes`` spread over a fixed list (every scene), or drawn by seed."""
+    """The calibration's episodes on ``split``: ``episodes`` spread over a fixed list (every scene),
+    or drawn by seed."""
     if episodes < 1:
         raise Ask4HelpError(f"--episodes must be at least 1, got {episodes}")
     split = calibration_split(task, split)
@@ -112,8 +117,9 @@ def calibration_episodes(task: Task, episodes: int, seed: int, split: str | None
     return task.episodes(split, episodes, seed)
 
 
-def calibration_oracle(problem: HelpProblem, episodes: int, seed: int = 0, executor=None, progress=None,
-                       split: str | None = None) -> list[dict]:
+def calibration_oracle(
+    problem: HelpProblem, episodes: int, seed: int = 0, executor=None, progress=None, split: str | None = None
+) -> list[dict]:
     """The hindsight takeover oracle's frontier (:mod:`ask4help.evaluation.oracle`) on the same
     calibration episodes: ``[{"success", "expert_proportion"}, ...]``, the yardstick a policy's
     calibrated curve is compared with before any val episode is seen (:func:`oracle_ratios`);
@@ -132,6 +138,7 @@ RATIO_LEVELS = (0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
 def oracle_ratios(calibration: dict, levels=RATIO_LEVELS) -> list[dict]:
     """Per success level: the least calibrated expert proportion of a configuration reaching it,
     the oracle's (from ``calibrate --oracle``) and their ratio (None where either never reaches it)."""
+
     def least(rows, level):
         ok = [r["expert_proportion"] for r in rows if r["success"] >= level - 1e-12]
         return min(ok) if ok else None
@@ -154,8 +161,14 @@ def largest_success_gap(calibration: dict) -> tuple[float, float]:
     return (succ[k], succ[k + 1])
 
 
-def calibrate(problem: HelpProblem, policy, plan: CalibrationPlan = CalibrationPlan(), executor=None,
-              progress=None, keep: dict | None = None) -> dict:
+def calibrate(
+    problem: HelpProblem,
+    policy,
+    plan: CalibrationPlan = CalibrationPlan(),
+    executor=None,
+    progress=None,
+    keep: dict | None = None,
+) -> dict:
     """Expert proportion and success of every reward configuration of ``policy`` on the plan's
     episodes (with the problem's success predictor, which the policy reads if it was trained with
     one), and of every configuration at each ask threshold of the plan. A calibration is measured
@@ -180,8 +193,9 @@ def calibrate(problem: HelpProblem, policy, plan: CalibrationPlan = CalibrationP
     engine = evaluation_engine(task, plan.engine, None, split)
     chosen = calibration_episodes(task, plan.episodes, seed, split)
     kept = {row_label(r): r for r in (keep or {}).get("configs", [])}
-    thresholds = [check_threshold(t) for t in plan.thresholds] + [r["ask_threshold"] for r in kept.values()
-                                                              if "ask_threshold" in r]
+    thresholds = [check_threshold(t) for t in plan.thresholds] + [
+        r["ask_threshold"] for r in kept.values() if "ask_threshold" in r
+    ]
     thresholds = sorted(set(thresholds), reverse=True)
     configs = range(len(setup.rewards.fail_costs))
     jobs = [(i, None) for i in configs] + [(i, t) for i in configs for t in thresholds]
@@ -189,23 +203,38 @@ def calibrate(problem: HelpProblem, policy, plan: CalibrationPlan = CalibrationP
         check_extendable(keep, episodes=len(chosen), seed=seed, engine=engine, split=split)
         unknown = set(kept) - {point_label(i, t) for i, t in jobs}
         if unknown:
-            raise Ask4HelpError(f"--extend: the calibration beside the policy has operating points the policy lacks "
-                                f"({', '.join(map(str, sorted(unknown, key=sort_key)[:3]))}): recalibrate without --extend")
+            raise Ask4HelpError(
+                f"--extend: the calibration beside the policy has operating points the policy lacks "
+                f"({', '.join(map(str, sorted(unknown, key=sort_key)[:3]))}): recalibrate without --extend"
+            )
 
     def measure(job: tuple[int, float | None]) -> dict:
         i, t = job
-        per_episode = run_helper(problem, Ask4HelpHelper(policy, i, ask_threshold=t), chosen, split,
-                                 num_envs=plan.envs, seed=seed, reward_config=i, engine=engine)
+        per_episode = run_helper(
+            problem,
+            Ask4HelpHelper(policy, i, ask_threshold=t),
+            chosen,
+            split,
+            num_envs=plan.envs,
+            seed=seed,
+            reward_config=i,
+            engine=engine,
+        )
         m = aggregate(per_episode)
         ep = np.array([e["expert_proportion"] for e in per_episode])
-        return {"reward_config": i, **({} if t is None else {"ask_threshold": t}),
-                "expert_proportion": m["expert_proportion"], "success": m["success"],
-                "successes": int(sum(e["success"] == 1.0 for e in per_episode)),
-                "expert_proportion_var": float(ep.var(ddof=1)) if len(ep) > 1 else 0.0,
-                "outcomes": "".join("1" if e["success"] == 1.0 else "0" for e in per_episode),
-                "proportions": [round(float(x), 5) for x in ep],
-                "asked_at_all": m["asked_at_all"], "expert_actions": m["expert_actions"],
-                "return": mean_episode_return(setup.rewards, i, m)}
+        return {
+            "reward_config": i,
+            **({} if t is None else {"ask_threshold": t}),
+            "expert_proportion": m["expert_proportion"],
+            "success": m["success"],
+            "successes": int(sum(e["success"] == 1.0 for e in per_episode)),
+            "expert_proportion_var": float(ep.var(ddof=1)) if len(ep) > 1 else 0.0,
+            "outcomes": "".join("1" if e["success"] == 1.0 else "0" for e in per_episode),
+            "proportions": [round(float(x), 5) for x in ep],
+            "asked_at_all": m["asked_at_all"],
+            "expert_actions": m["expert_actions"],
+            "return": mean_episode_return(setup.rewards, i, m),
+        }
 
     todo = [job for job in jobs if point_label(*job) not in kept]
     measured = {}
@@ -217,20 +246,26 @@ def calibrate(problem: HelpProblem, policy, plan: CalibrationPlan = CalibrationP
     return {"split": split, "episodes": len(chosen), "seed": seed, "engine": engine, "configs": rows}
 
 
-def check_extendable(calibration: dict, *, episodes: int, seed: int, engine: str, split: str,
-                     checksums: dict | None = None) -> None:
+def check_extendable(
+    calibration: dict, *, episodes: int, seed: int, engine: str, split: str, checksums: dict | None = None
+) -> None:
     """Refuse (one line) to extend a calibration measured on other episodes, with another seed or
     engine, or (where it records them: files from 2026-12-19 on) for other weights: its rows would
     not be the rows of this run."""
-    numbers = lambda e: "cached" if e == "cached" else "exact"  # noqa: E731: batched == reference, tested
+
+    def numbers(e: str) -> str:  # batched == reference, tested
+        return "cached" if e == "cached" else "exact"
+
     want = {"split": split, "episodes": episodes, "seed": seed, "engine": engine}
     if checksums is not None and "policy_checksum" in calibration:  # files before 2026-12-19 have none: trusted
         want |= {k: checksums.get(k) for k in ("policy_checksum", "agent_checksum", "success_predictor_checksum")}
     for key, value in want.items():
         have = calibration.get(key)
         if have != value and not (key == "engine" and numbers(have) == numbers(value)):
-            raise Ask4HelpError(f"--extend: the calibration beside the policy has {key} {have!r}, this run {value!r}: "
-                                f"extend it with the same settings, or recalibrate without --extend")
+            raise Ask4HelpError(
+                f"--extend: the calibration beside the policy has {key} {have!r}, this run {value!r}: "
+                f"extend it with the same settings, or recalibrate without --extend"
+            )
 
 
 def spread_configs(calibration: dict, k: int = 8) -> tuple[int, ...]:
@@ -270,8 +305,11 @@ def frontier_points(calibration: dict, k: int | None = None) -> list:
     adds to the configurations it sweeps: chosen on train-ask; :func:`gap_points` adds more where
     success levels are still far apart)."""
     rows = calibration["configs"]
-    order = frontier_order(np.array([r["success"] for r in rows]), np.array([r["expert_proportion"] for r in rows]),
-                           [sort_key(row_label(r)) for r in rows])
+    order = frontier_order(
+        np.array([r["success"] for r in rows]),
+        np.array([r["expert_proportion"] for r in rows]),
+        [sort_key(row_label(r)) for r in rows],
+    )
     front = [rows[j] for j in order if "ask_threshold" in rows[j]]
     if k is not None and len(front) > k:
         lo, hi = front[0]["success"], front[-1]["success"]
@@ -336,11 +374,14 @@ def load_calibration(policy_path: str | Path, num_configs: int | None = None) ->
     for k, r in enumerate(data["configs"]):
         for key in ("outcomes", "proportions"):
             if key in r and len(r[key]) != data["episodes"]:
-                raise Ask4HelpError(f"{where}: configs.{k}.{key}: {len(r[key])} entries, expected one per episode "
-                                    f"({data['episodes']})")
+                raise Ask4HelpError(
+                    f"{where}: configs.{k}.{key}: {len(r[key])} entries, expected one per episode ({data['episodes']})"
+                )
     if num_configs is not None:
         bad = [r["reward_config"] for r in data["configs"] if r["reward_config"] >= num_configs]
         if bad:
-            raise Ask4HelpError(f"{where}: configs: reward_config {bad[0]} does not exist in the policy "
-                                f"(it has 0..{num_configs - 1}); recalibrate with ask4help calibrate")
+            raise Ask4HelpError(
+                f"{where}: configs: reward_config {bad[0]} does not exist in the policy "
+                f"(it has 0..{num_configs - 1}); recalibrate with ask4help calibrate"
+            )
     return data

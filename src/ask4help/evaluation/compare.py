@@ -13,8 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-NAMES = {"nh": "Naive Helper", "mc": "Model Confusion", "mn": "M x N", "none": "agent alone",
-         "expert": "expert alone"}
+NAMES = {"nh": "Naive Helper", "mc": "Model Confusion", "mn": "M x N", "none": "agent alone", "expert": "expert alone"}
 REFERENCES = ("agent alone", "expert alone")  # one-row baselines: in the best-baseline choice, not counted as curves
 _NOT_BASELINES = ("ask4help", "oracle")
 
@@ -49,9 +48,13 @@ def least_help(rows: list[dict], success: float) -> dict | None:
 def frontier(rows: list[dict], metric: str = "success") -> list[dict]:
     """The rows no other row beats (no more help and a higher ``metric``, or less help and at least
     as high), sorted by expert proportion."""
+
     def beaten(r):
-        return any((o["expert_proportion"] <= r["expert_proportion"] and o[metric] > r[metric])
-                   or (o["expert_proportion"] < r["expert_proportion"] and o[metric] >= r[metric]) for o in rows)
+        return any(
+            (o["expert_proportion"] <= r["expert_proportion"] and o[metric] > r[metric])
+            or (o["expert_proportion"] < r["expert_proportion"] and o[metric] >= r[metric])
+            for o in rows
+        )
 
     return sorted((r for r in rows if not beaten(r)), key=lambda r: r["expert_proportion"])
 
@@ -101,8 +104,11 @@ def point_name(row: dict) -> str:
 
 def level_finding(c: LevelComparison) -> str:
     """One line: Ask4Help's help at the level, the best baseline and the ratio, every family's help."""
-    head = f"{c.level:.0%} success: " + ("Ask4Help never reaches it (in this sweep)" if c.ours is None
-                                           else f"Ask4Help needs {_ep(c.ours)} expert proportion")
+    head = f"{c.level:.0%} success: " + (
+        "Ask4Help never reaches it (in this sweep)"
+        if c.ours is None
+        else f"Ask4Help needs {_ep(c.ours)} expert proportion"
+    )
     if c.best is None:
         line = head + "; no baseline reaches it"
     else:
@@ -111,11 +117,15 @@ def level_finding(c: LevelComparison) -> str:
         if c.ours is None:
             line += f": {fam} beats Ask4Help here"
         elif c.best["expert_proportion"] <= 0:
-            line += (f": {fam} reaches it without help and beats Ask4Help here" if c.baseline_wins
-                     else ", as Ask4Help does")
+            line += (
+                f": {fam} reaches it without help and beats Ask4Help here" if c.baseline_wins else ", as Ask4Help does"
+            )
         else:
-            verdict = f"{fam} beats Ask4Help here" if c.baseline_wins else (
-                "Ask4Help needs less" if c.ratio < 1 else "a tie")
+            verdict = (
+                f"{fam} beats Ask4Help here"
+                if c.baseline_wins
+                else ("Ask4Help needs less" if c.ratio < 1 else "a tie")
+            )
             line += f" (Ask4Help / best baseline = {c.ratio:.2f}x: {verdict})"
     others = [f"{f} {_ep(r)}" for f, r in c.per_family.items()]
     return line + (" [every baseline: " + ", ".join(others) + "]" if others else "") + "."
@@ -127,8 +137,10 @@ def beaten_summary(comparisons: list[LevelComparison]) -> str | None:
     if not lost:
         return None
     by = ", ".join(f"{c.level:.0%} ({point_name(c.best)})" for c in lost)
-    return f"A baseline beats Ask4Help (reaches the success level with less help) at {len(lost)} of " \
-           f"{len(comparisons)} success levels: {by}."
+    return (
+        f"A baseline beats Ask4Help (reaches the success level with less help) at {len(lost)} of "
+        f"{len(comparisons)} success levels: {by}."
+    )
 
 
 def dominance_findings(ours: list[dict], baselines: list[dict]) -> list[str]:
@@ -141,16 +153,34 @@ def dominance_findings(ours: list[dict], baselines: list[dict]) -> list[str]:
         if fam in REFERENCES:
             continue
         base = [b for b in baselines if b["family"] == fam]
-        rest = [b for b in base if not any(a["expert_proportion"] <= b["expert_proportion"]
-                                           and a["success"] >= b["success"] for a in ours)]
-        line = (f"{len(base) - len(rest)} of {len(base)} {fam} points have an Ask4Help point with no more help and "
-                "at least their success")
+        rest = [
+            b
+            for b in base
+            if not any(a["expert_proportion"] <= b["expert_proportion"] and a["success"] >= b["success"] for a in ours)
+        ]
+        line = (
+            f"{len(base) - len(rest)} of {len(base)} {fam} points have an Ask4Help point with no more help and "
+            "at least their success"
+        )
         if rest:
-            line += "; not: " + ", ".join(f"{point_name(b)} ({100 * b['expert_proportion']:.1f}% EP, "
-                                           f"{100 * b['success']:.1f}%)" for b in rest)
+            line += "; not: " + ", ".join(
+                f"{point_name(b)} ({100 * b['expert_proportion']:.1f}% EP, {100 * b['success']:.1f}%)" for b in rest
+            )
         out.append(line + ".")
     return out
 
 
-__all__ = ["LevelComparison", "NAMES", "REFERENCES", "baseline_rows", "beaten_summary", "compare", "dominance_findings",
-           "families", "frontier", "least_help", "level_finding", "point_name"]
+__all__ = [
+    "LevelComparison",
+    "NAMES",
+    "REFERENCES",
+    "baseline_rows",
+    "beaten_summary",
+    "compare",
+    "dominance_findings",
+    "families",
+    "frontier",
+    "least_help",
+    "level_finding",
+    "point_name",
+]

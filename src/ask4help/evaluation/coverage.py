@@ -36,21 +36,28 @@ def has_outcomes(calibration: Mapping) -> bool:
     return all("outcomes" in r and "proportions" in r for r in calibration["configs"])
 
 
-def target_misses(calibration: Mapping, target: float, confidence: float = 0.9,
-                  measured: Mapping | None = None, resamples: int = RESAMPLES, seed: int = 0,
-                  thresholds: bool = False, selection: str = "auto") -> dict:
+def target_misses(
+    calibration: Mapping,
+    target: float,
+    confidence: float = 0.9,
+    measured: Mapping | None = None,
+    resamples: int = RESAMPLES,
+    seed: int = 0,
+    thresholds: bool = False,
+    selection: str = "auto",
+) -> dict:
     """Over ``resamples`` bootstrap calibration sets: how often ``--target-success target`` abstains, and
     how often the operating point it picks has success below ``target`` on the pool and on ``measured``
     (success by operating-point label, :mod:`ask4help.evaluation.operating_points`); ``thresholds``:
     the selection picks among every calibrated point, as ``select_for_success(thresholds=True)``;
     ``selection``: ``bound`` or ``held-out``, as ``select_for_success`` (``auto``: held-out with ``thresholds``)."""
+    from ask4help.evaluation.operating_points import row_label, sort_key
     from ask4help.evaluation.selection import fixed_sequence, frontier_order, resolve_selection
-    from ask4help.evaluation.operating_points import row_label
-    from ask4help.evaluation.operating_points import sort_key
 
     if not has_outcomes(calibration):
-        raise Ask4HelpError("the target check needs a calibration with per-episode outcomes; recalibrate with "
-                            "ask4help calibrate")
+        raise Ask4HelpError(
+            "the target check needs a calibration with per-episode outcomes; recalibrate with ask4help calibrate"
+        )
     rows = [r for r in calibration["configs"] if thresholds or "ask_threshold" not in r]
     labels = [row_label(r) for r in rows]
     order = sorted(range(len(rows)), key=lambda k: sort_key(labels[k]))
@@ -64,8 +71,9 @@ def target_misses(calibration: Mapping, target: float, confidence: float = 0.9,
     held_out = resolve_selection(selection, thresholds) == "held-out"
     if held_out and n < 2:
         raise Ask4HelpError(f"the held-out selection needs at least 2 calibration episodes, got {n}")
-    bound = np.array([success_lower_bound(k, n // 2 if held_out else n, confidence)
-                      for k in range((n // 2 if held_out else n) + 1)])  # by success count
+    bound = np.array(
+        [success_lower_bound(k, n // 2 if held_out else n, confidence) for k in range((n // 2 if held_out else n) + 1)]
+    )  # by success count
     keys = [sort_key(x) for x in labels]
     pool = wins.mean(axis=1)
     rng = np.random.default_rng(seed)
@@ -76,7 +84,7 @@ def target_misses(calibration: Mapping, target: float, confidence: float = 0.9,
             first, second = idx[0::2], idx[1::2]
             front = frontier_order(wins[:, first].mean(axis=1), props[:, first].mean(axis=1), keys)
             count = wins[:, second].sum(axis=1)
-            pick = fixed_sequence(front[::-1], lambda k: bound[count[k]] >= target)
+            pick = fixed_sequence(front[::-1], lambda k, count=count: bound[count[k]] >= target)
             chosen.append(-1 if pick is None else pick)
             continue
         ok = bound[wins[:, idx].sum(axis=1)] >= target
@@ -86,15 +94,24 @@ def target_misses(calibration: Mapping, target: float, confidence: float = 0.9,
         help_ = np.where(ok, props[:, idx].mean(axis=1), np.inf)
         chosen.append(int(np.lexsort((rank, help_))[0]))  # least help, then the lower configuration
     picked = np.array([c for c in chosen if c >= 0], dtype=np.int64)
-    out = {"target": target, "confidence": confidence, "resamples": resamples, "episodes": n,
-           "allowed": 1.0 - confidence, "abstained": float(np.mean(np.array(chosen) < 0)),
-           "selection": "held-out" if held_out else "bound"}
+    out = {
+        "target": target,
+        "confidence": confidence,
+        "resamples": resamples,
+        "episodes": n,
+        "allowed": 1.0 - confidence,
+        "abstained": float(np.mean(np.array(chosen) < 0)),
+        "selection": "held-out" if held_out else "bound",
+    }
     out["missed_on_pool"] = float(np.mean(pool[picked] < target)) if len(picked) else float("nan")
     if measured is not None and len(picked):
         known = [i for i in picked if labels[i] in measured]
         out["measured_configs"] = len({labels[i] for i in known})
-        out["missed_on_split"] = (float(np.mean([measured[labels[i]] < target for i in known]))
-                                  if len(known) == len(picked) else float("nan"))
+        out["missed_on_split"] = (
+            float(np.mean([measured[labels[i]] < target for i in known]))
+            if len(known) == len(picked)
+            else float("nan")
+        )
     return out
 
 

@@ -22,13 +22,17 @@ def select_episodes(
     filters = {k: v for k, v in (("scene", scene), ("category", category)) if v is not None}
     if not task.has_fixed_episodes(split):
         if filters:
-            raise Ask4HelpError(f"task {task.name!r} has no fixed {split} episodes to filter by "
-                                f"{' or '.join('--' + k for k in filters)}")
+            raise Ask4HelpError(
+                f"task {task.name!r} has no fixed {split} episodes to filter by "
+                f"{' or '.join('--' + k for k in filters)}"
+            )
         return task.episodes(split, limit or DRAWN_DEFAULT, seed)
     episodes = task.episodes(split)
     if filters:
         if task.filter_episodes is None:
-            raise Ask4HelpError(f"task {task.name!r} cannot filter episodes by {' or '.join('--' + k for k in filters)}")
+            raise Ask4HelpError(
+                f"task {task.name!r} cannot filter episodes by {' or '.join('--' + k for k in filters)}"
+            )
         episodes = task.filter_episodes(episodes, split, **filters)
     return episodes[:limit] if limit is not None else episodes
 

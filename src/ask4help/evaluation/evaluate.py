@@ -22,23 +22,21 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import replace
 
-
 from ask4help.config import ENGINES
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.evaluation.metrics import aggregate
 from ask4help.experts.base import Expert
 from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS
-from ask4help.help.runner import interleave, run_episodes
 from ask4help.help.problem import HelpProblem
+from ask4help.help.runner import interleave, run_episodes
 from ask4help.help.train import make_help_env
 from ask4help.tasks import Task
 
 EVAL_ENGINES = ("auto", *ENGINES, "cached")
 
 
-def evaluation_engine(task: Task, engine: str = "auto", expert: Expert | None = None,
-                      split: str | None = None) -> str:
+def evaluation_engine(task: Task, engine: str = "auto", expert: Expert | None = None, split: str | None = None) -> str:
     """The help loop an evaluation runs on: ``batched`` or ``reference``. ``auto``: batched where the
     task has a batched engine, ``expert`` is None (the task's own expert) and the episodes of
     ``split`` are the task's fixed ones, or reset seeds that the task's engine plays
@@ -53,11 +51,15 @@ def evaluation_engine(task: Task, engine: str = "auto", expert: Expert | None = 
     if engine in ("batched", "cached"):
         task.check_engine("batched")
         if expert is not None:
-            raise Ask4HelpError(f"--engine {engine} answers with the task's own expert; another expert (a corrupted "
-                                "one) needs --engine reference")
+            raise Ask4HelpError(
+                f"--engine {engine} answers with the task's own expert; another expert (a corrupted "
+                "one) needs --engine reference"
+            )
         if not fixed:
-            raise Ask4HelpError(f"--engine {engine} plays the task's fixed episodes; task {task.name!r} has none for "
-                                f"{split!r} (its episodes are drawn reset seeds): use --engine reference")
+            raise Ask4HelpError(
+                f"--engine {engine} plays the task's fixed episodes; task {task.name!r} has none for "
+                f"{split!r} (its episodes are drawn reset seeds): use --engine reference"
+            )
     return engine
 
 
@@ -87,12 +89,21 @@ def run_helper(
     num_envs = max(1, min(num_envs, len(episodes)))
     # the agent alone (problem) runs without a helper's step limit
     limited = problem.with_step_limit(helper.step_limit)
-    loop = make_help_env(limited, split, num_envs, episodes=episodes, fixed_reward_config=reward_config,
-                         engine="batched" if engine == "cached" else engine, feature_cache=engine == "cached")
+    loop = make_help_env(
+        limited,
+        split,
+        num_envs,
+        episodes=episodes,
+        fixed_reward_config=reward_config,
+        engine="batched" if engine == "cached" else engine,
+        feature_cache=engine == "cached",
+    )
     if engine == "cached" and getattr(loop, "feature_cache", None) is None:
         loop.close()
-        raise Ask4HelpError(f"--engine cached: task {problem.task.name!r}'s batched engine names no observations, or the "
-                            "agent has no separate encoder (FrozenAgent.encode / step_features): use --engine batched")
+        raise Ask4HelpError(
+            f"--engine cached: task {problem.task.name!r}'s batched engine names no observations, or the "
+            "agent has no separate encoder (FrozenAgent.encode / step_features): use --engine batched"
+        )
     if expert is not None:
         expert.seed(seed)
     helper.reset(num_envs, seed)
@@ -102,8 +113,9 @@ def run_helper(
         keys = (*keys, "task_return")
     who = [[] for _ in range(num_envs)]
     try:
-        per_env = run_episodes(loop, quota, lambda obs, start: helper.decide(HelperInputs.of(loop), obs, start), seed,
-                               who=who)
+        per_env = run_episodes(
+            loop, quota, lambda obs, start: helper.decide(HelperInputs.of(loop), obs, start), seed, who=who
+        )
     finally:
         loop.close()
     rows = [{k: m[k] for k in keys} for m in interleave(per_env)]
@@ -122,8 +134,9 @@ _ALONE: dict = {}  # agent_alone's rows, most recent last
 _ALONE_SIZE = 64
 
 
-def agent_alone(problem: HelpProblem, episodes: Sequence, split: str, num_envs: int = 16, seed: int = 0,
-                engine: str = "auto") -> list[dict[str, float]]:
+def agent_alone(
+    problem: HelpProblem, episodes: Sequence, split: str, num_envs: int = 16, seed: int = 0, engine: str = "auto"
+) -> list[dict[str, float]]:
     """The agent alone's per-episode rows under episode noise (what ``over_ask`` compares with),
     computed once per (task, setup, agent, split, episodes, seed) in a process and reused: under episode
     noise they do not depend on the helper, the reward configuration, the expert (never asked), the
@@ -139,8 +152,15 @@ def agent_alone(problem: HelpProblem, episodes: Sequence, split: str, num_envs: 
     if key is not None and key in _ALONE:
         return _ALONE[key]
     alone = replace(problem, expert=None, success_predictor=None, agent_noise="episode")
-    rows = run_helper(alone, NoHelp(), episodes, split, num_envs=num_envs, seed=seed,
-                      engine=engine if engine in ("reference", "cached") else "auto")
+    rows = run_helper(
+        alone,
+        NoHelp(),
+        episodes,
+        split,
+        num_envs=num_envs,
+        seed=seed,
+        engine=engine if engine in ("reference", "cached") else "auto",
+    )
     if key is not None:
         _ALONE[key] = rows
         while len(_ALONE) > _ALONE_SIZE:

@@ -112,8 +112,11 @@ def _first(env, obs, tile_size: int | None) -> tuple[FrameSource, np.ndarray, np
     """The first source (in this module's order) with a frame of ``env``'s current state, and its views."""
     if find_hook(env, "render_egocentric") and find_hook(env, "render_topdown"):
         return (VIEWS, *draw(VIEWS, env, obs, tile_size))
-    for source, frame in ((RENDER, lambda: _render(env)), (MINIGRID, lambda: _minigrid(env, tile_size)),
-                          (OBSERVATION, lambda: observation_image(obs))):
+    for source, frame in (
+        (RENDER, lambda: _render(env)),
+        (MINIGRID, lambda: _minigrid(env, tile_size)),
+        (OBSERVATION, lambda: observation_image(obs)),
+    ):
         image = frame()
         if image is not None:
             return source, image, None
@@ -133,8 +136,11 @@ def draw(source: FrameSource, env, obs=None, tile_size: int | None = None) -> tu
     if source.kind == "views":
         ego, top = find_hook(env, "render_egocentric"), find_hook(env, "render_topdown")
         return _rgb(ego(tile_size)) if tile_size else _rgb(ego()), _rgb(top(tile_size)) if tile_size else _rgb(top())
-    image = {"render": lambda: _render(env), "minigrid": lambda: _minigrid(env, tile_size),
-             "observation": lambda: observation_image(obs)}[source.kind]()
+    image = {
+        "render": lambda: _render(env),
+        "minigrid": lambda: _minigrid(env, tile_size),
+        "observation": lambda: observation_image(obs),
+    }[source.kind]()
     return (BLANK if image is None else image), None
 
 
@@ -152,10 +158,16 @@ def replay_source(env, obs=None) -> FrameSource:
         raise Ask4HelpError(
             f"replay: env {name} has no frames to draw: no rgb_array render (render_mode={mode!r}; make it with "
             "render_mode='rgb_array'), no render_egocentric()/render_topdown() or MiniGrid get_frame(), and its "
-            "observation is not an image (H x W x 3 uint8, or a dict with one as 'image')")
+            "observation is not an image (H x W x 3 uint8, or a dict with one as 'image')"
+        )
     if source.fallback:
-        warnings.warn(FrameWarning(f"replay: env {name} gives no rgb_array frames (render_mode={mode!r}); drawing "
-                                   f"{source.names[0]} instead"), stacklevel=2)
+        warnings.warn(
+            FrameWarning(
+                f"replay: env {name} gives no rgb_array frames (render_mode={mode!r}); drawing "
+                f"{source.names[0]} instead"
+            ),
+            stacklevel=2,
+        )
     return source
 
 
@@ -170,7 +182,7 @@ def _framed(image: np.ndarray, colour, width: int) -> np.ndarray:
     h, w, _ = image.shape
     out = np.empty((h + 2 * width, w + 2 * width, 3), dtype=np.uint8)
     out[:] = colour
-    out[width:width + h, width:width + w] = image
+    out[width : width + h, width : width + w] = image
     return out
 
 
@@ -203,5 +215,18 @@ def png_data_url(image: np.ndarray | None) -> str | None:
     return "data:image/png;base64," + base64.b64encode(png_bytes(image)).decode("ascii")
 
 
-__all__ = ["BLANK", "FrameSource", "FrameWarning", "composed", "draw", "env_name", "find_hook", "frame_source",
-           "observation_image", "png_bytes", "png_data_url", "replay_source", "views"]
+__all__ = [
+    "BLANK",
+    "FrameSource",
+    "FrameWarning",
+    "composed",
+    "draw",
+    "env_name",
+    "find_hook",
+    "frame_source",
+    "observation_image",
+    "png_bytes",
+    "png_data_url",
+    "replay_source",
+    "views",
+]

@@ -154,6 +154,7 @@ EXPERTS = ("shortest-path", "corrupted")  # the task's own expert (ObjectNav's: 
 
 def make_helper(name: str, p, eps, m, n, policy, reward_config, ask_threshold: float | None = None) -> Helper:
     """The helper ``name`` (:data:`HELPERS`) with its flags' values (None where not given)."""
+
     def need(flag, value):
         if value is None:
             raise Ask4HelpError(f"--helper {name} needs {flag}")

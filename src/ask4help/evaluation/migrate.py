@@ -20,9 +20,10 @@ from __future__ import annotations
 import copy
 import json
 import struct
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from ask4help.checkpoint import META_KEY, atomic_write_bytes, read_checkpoint_meta
 from ask4help.config import AgentConfig, HelpSetup, PPOConfig, from_dict, to_dict
@@ -31,8 +32,10 @@ from ask4help.formats import HELP_SETUP_ADDED, completed, missing_fields, older_
 from ask4help.runs import AgentRun, HelpRun, run_to_dict
 
 POLICY_KIND = "ask4help-policy"  # ask4help.help.train.POLICY_KIND (this module sits below help/)
-WHAT = ("a .safetensors checkpoint, a run directory (config.json), a sweep's results.json (or its directory) "
-        "or a .calibration.json")
+WHAT = (
+    "a .safetensors checkpoint, a run directory (config.json), a sweep's results.json (or its directory) "
+    "or a .calibration.json"
+)
 
 
 @dataclass(frozen=True)
@@ -67,8 +70,10 @@ def upgrade_meta(meta: Mapping, where: str, error: type[Exception] = CheckpointE
     mc = out.get("model_config")
     if out.get("kind") == POLICY_KIND and isinstance(mc, dict) and missing_fields(HelpSetup, mc.get("help_setup")):
         raw = completed(HelpSetup, mc["help_setup"], HELP_SETUP_ADDED)
-        out["model_config"] = {**mc, "help_setup": to_dict(from_dict(HelpSetup, raw, where, error,
-                                                                     "model_config.help_setup"))}
+        out["model_config"] = {
+            **mc,
+            "help_setup": to_dict(from_dict(HelpSetup, raw, where, error, "model_config.help_setup")),
+        }
     extra = out.get("extra")
     if isinstance(extra, dict) and run_missing(extra.get("run")):
         extra["run"] = upgrade_run(extra["run"], where, error, "extra.run")
@@ -82,16 +87,25 @@ def rebuilt_run(ppo: Mapping, meta: Mapping, where: str) -> dict:
     task = extra.get("task_ref") or meta["task"]
     ppo_cfg = from_dict(PPOConfig, ppo, where, Ask4HelpError, "ppo")
     if meta.get("kind") == POLICY_KIND:
-        setup = from_dict(HelpSetup, meta["model_config"]["help_setup"], where, Ask4HelpError,
-                          "run.model_config.help_setup")
-        run = HelpRun(task=task, ppo=ppo_cfg, setup=setup, agent=str(extra.get("agent") or ""),
-                      agent_checksum=str(extra.get("agent_checksum") or ""),
-                      success_predictor=str(extra.get("success_predictor") or ""),
-                      success_predictor_checksum=extra.get("success_predictor_checksum"),
-                      init_from=str(extra.get("init_from") or ""))
+        setup = from_dict(
+            HelpSetup, meta["model_config"]["help_setup"], where, Ask4HelpError, "run.model_config.help_setup"
+        )
+        run = HelpRun(
+            task=task,
+            ppo=ppo_cfg,
+            setup=setup,
+            agent=str(extra.get("agent") or ""),
+            agent_checksum=str(extra.get("agent_checksum") or ""),
+            success_predictor=str(extra.get("success_predictor") or ""),
+            success_predictor_checksum=extra.get("success_predictor_checksum"),
+            init_from=str(extra.get("init_from") or ""),
+        )
     else:
-        run = AgentRun(task=task, ppo=ppo_cfg, agent=from_dict(AgentConfig, meta.get("model_config") or {}, where,
-                                                               Ask4HelpError, "run.model_config"))
+        run = AgentRun(
+            task=task,
+            ppo=ppo_cfg,
+            agent=from_dict(AgentConfig, meta.get("model_config") or {}, where, Ask4HelpError, "run.model_config"),
+        )
     return run_to_dict(run)
 
 
@@ -99,9 +113,12 @@ def rebuilt_run(ppo: Mapping, meta: Mapping, where: str) -> dict:
 def tensor_bytes(blob: bytes) -> dict[str, tuple[str, tuple[int, ...], bytes]]:
     """Each tensor of a safetensors file's bytes: ``name -> (dtype, shape, raw bytes)``."""
     (n,) = struct.unpack("<Q", blob[:8])
-    header, base = json.loads(blob[8:8 + n]), 8 + n
-    return {k: (v["dtype"], tuple(v["shape"]), blob[base + v["data_offsets"][0]:base + v["data_offsets"][1]])
-            for k, v in header.items() if k != "__metadata__"}
+    header, base = json.loads(blob[8 : 8 + n]), 8 + n
+    return {
+        k: (v["dtype"], tuple(v["shape"]), blob[base + v["data_offsets"][0] : base + v["data_offsets"][1]])
+        for k, v in header.items()
+        if k != "__metadata__"
+    }
 
 
 def _checkpoint(path: Path) -> Change:
@@ -175,8 +192,9 @@ def plan(path: str | Path) -> list[Change]:
     path = Path(path)
     if path.is_dir():
         if (path / "config.json").is_file():
-            return [_run_config(path / "config.json")] + [_checkpoint(p) for p in sorted(path.rglob("*.safetensors"))
-                                                          if not p.name.startswith(".")]
+            return [_run_config(path / "config.json")] + [
+                _checkpoint(p) for p in sorted(path.rglob("*.safetensors")) if not p.name.startswith(".")
+            ]
         if (path / "results.json").is_file():
             return [_results(path / "results.json")]
         raise Ask4HelpError(f"{path}: a directory without config.json or results.json; expected {WHAT}")
@@ -223,5 +241,14 @@ def as_changes(paths: list[Any]) -> list[Change]:
     return [c for p in paths for c in plan(p)]
 
 
-__all__ = ["Change", "apply", "as_changes", "describe", "plan", "rebuilt_run", "tensor_bytes", "upgrade_meta",
-           "upgrade_run"]
+__all__ = [
+    "Change",
+    "apply",
+    "as_changes",
+    "describe",
+    "plan",
+    "rebuilt_run",
+    "tensor_bytes",
+    "upgrade_meta",
+    "upgrade_run",
+]

@@ -41,8 +41,10 @@ def parse_point(label: Label) -> tuple[int, float | None]:
         i = int(config)
         t = float(threshold) if sep else None
     except ValueError:
-        raise InvalidValueError(f"operating point {label!r}: expected a configuration index or 'i@t' "
-                                "(configuration i at ask threshold t, e.g. 13@0.88)") from None
+        raise InvalidValueError(
+            f"operating point {label!r}: expected a configuration index or 'i@t' "
+            "(configuration i at ask threshold t, e.g. 13@0.88)"
+        ) from None
     if i < 0:
         raise InvalidValueError(f"operating point {label!r}: the configuration index must be >= 0")
     if t is not None:
@@ -72,9 +74,19 @@ def sort_key(label: Label) -> tuple[int, float]:
 # logit margin b = -4..4 (0.98 .. 0.018), so every configuration's dial is traced evenly in its logits
 DEFAULT_THRESHOLDS = (0.982, 0.953, 0.881, 0.731, 0.5, 0.269, 0.119, 0.047, 0.018)
 
+
 def row_label(row: dict):
     """The operating point a calibration row measured (``i`` or ``"i@t"``)."""
     return point_label(row["reward_config"], row.get("ask_threshold"))
 
 
-__all__ = ["row_label", "DEFAULT_THRESHOLDS", "Label", "check_threshold", "describe", "parse_point", "point_label", "sort_key"]
+__all__ = [
+    "row_label",
+    "DEFAULT_THRESHOLDS",
+    "Label",
+    "check_threshold",
+    "describe",
+    "parse_point",
+    "point_label",
+    "sort_key",
+]

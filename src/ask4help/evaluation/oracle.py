@@ -78,8 +78,10 @@ def _state_io(env):
             return get, set_
     except AttributeError:
         pass
-    raise OracleUnavailable("the oracle needs get_state() / set_state() on the task's env (to run the expert from "
-                            "the states the agent reached); this task's env has none")
+    raise OracleUnavailable(
+        "the oracle needs get_state() / set_state() on the task's env (to run the expert from "
+        "the states the agent reached); this task's env has none"
+    )
 
 
 def require_state_io(task: Task, split: str) -> None:
@@ -97,8 +99,9 @@ def _objective(objective: str, t: int, d: int) -> float:
     return d / (t + d) if objective == "proportion" else float(d)
 
 
-def _expert_from(env, expert, state: dict, t: int, keys: Sequence[str], objective: str = "proportion",
-                 worse_than: float = math.inf) -> dict | None:
+def _expert_from(
+    env, expert, state: dict, t: int, keys: Sequence[str], objective: str = "proportion", worse_than: float = math.inf
+) -> dict | None:
     """The metrics of the episode when the expert takes over from ``state`` (after ``t`` agent steps)
     and acts to the end; None when it fails, or when its cost (which only grows with every expert
     step) already exceeds ``worse_than`` (it could not be the cheapest)."""
@@ -114,14 +117,23 @@ def _expert_from(env, expert, state: dict, t: int, keys: Sequence[str], objectiv
             m = episode_metrics(info, t + d, keys)
             if m["success"] != 1.0:
                 return None
-            m.update({"expert_proportion": d / (t + d), "expert_actions": float(d), "asked_at_all": 1.0,
-                      "longest_expert_span": float(d), "help_requests": 1.0, "interruptions": 1.0,
-                      "handback_success": 0.0})
+            m.update(
+                {
+                    "expert_proportion": d / (t + d),
+                    "expert_actions": float(d),
+                    "asked_at_all": 1.0,
+                    "longest_expert_span": float(d),
+                    "help_requests": 1.0,
+                    "interruptions": 1.0,
+                    "handback_success": 0.0,
+                }
+            )
             return m
 
 
-def trace_episode(problem: HelpProblem, episode, index: int, split: str, seed: int = 0,
-                  objective: str = "proportion") -> OracleEpisode:
+def trace_episode(
+    problem: HelpProblem, episode, index: int, split: str, seed: int = 0, objective: str = "proportion"
+) -> OracleEpisode:
     """The agent alone on one episode (its randomness from ``(seed, index)``), then the cheapest
     takeover by the problem's expert (None: the task's own)."""
     if objective not in OBJECTIVES:
@@ -163,17 +175,26 @@ def trace_episode(problem: HelpProblem, episode, index: int, split: str, seed: i
 
 def frontier(traced: Sequence[OracleEpisode], fractions: Sequence[float] = FRACTIONS) -> list[dict]:
     """Per fraction ``q`` of the rescuable failures (cheapest first): the mean metrics over episodes."""
-    order = sorted((i for i, e in enumerate(traced) if math.isfinite(e.cost) and e.cost > 0),
-                   key=lambda i: (traced[i].cost, i))
+    order = sorted(
+        (i for i, e in enumerate(traced) if math.isfinite(e.cost) and e.cost > 0), key=lambda i: (traced[i].cost, i)
+    )
     rows = []
     for q in fractions:
-        rescued = set(order[:int(round(q * len(order)))])
+        rescued = set(order[: int(round(q * len(order)))])
         rows.append(aggregate([e.rescued if i in rescued else e.alone for i, e in enumerate(traced)]))
     return rows
 
 
-def oracle_points(problem: HelpProblem, episodes: Sequence, split: str, repeats: int = 1, seed: int = 0,
-                  objective: str = "proportion", executor=None, progress=None) -> list[dict]:
+def oracle_points(
+    problem: HelpProblem,
+    episodes: Sequence,
+    split: str,
+    repeats: int = 1,
+    seed: int = 0,
+    objective: str = "proportion",
+    executor=None,
+    progress=None,
+) -> list[dict]:
     """The oracle's curve as results rows (method ``"oracle"``, param ``q``), mean and std over ``repeats`` seeds.
 
     Every (seed, episode) is traced on its own, so an ``executor`` (:mod:`ask4help.evaluation.executor`)
@@ -192,9 +213,20 @@ def oracle_points(problem: HelpProblem, episodes: Sequence, split: str, repeats:
         if progress is not None:
             progress(k)
     n = len(episodes)
-    per_seed = [frontier(traced[r * n:(r + 1) * n]) for r in range(repeats)]
-    return [{"method": "oracle", "param": float(q), **aggregate_repeats([rows[j] for rows in per_seed])}
-            for j, q in enumerate(FRACTIONS)]
+    per_seed = [frontier(traced[r * n : (r + 1) * n]) for r in range(repeats)]
+    return [
+        {"method": "oracle", "param": float(q), **aggregate_repeats([rows[j] for rows in per_seed])}
+        for j, q in enumerate(FRACTIONS)
+    ]
 
 
-__all__ = ["FRACTIONS", "OBJECTIVES", "OracleEpisode", "OracleUnavailable", "frontier", "oracle_points", "require_state_io", "trace_episode"]
+__all__ = [
+    "FRACTIONS",
+    "OBJECTIVES",
+    "OracleEpisode",
+    "OracleUnavailable",
+    "frontier",
+    "oracle_points",
+    "require_state_io",
+    "trace_episode",
+]

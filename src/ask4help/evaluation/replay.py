@@ -18,8 +18,8 @@ import io
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -62,8 +62,9 @@ def frame_of(env, expert: bool, source: FrameSource | None = None, obs=None) -> 
     return composed(ego, topdown, expert)
 
 
-def play_recorded(stepper: EpisodeStepper, source: FrameSource | None = None
-                  ) -> tuple[list[np.ndarray], list[bool], dict[str, float]]:
+def play_recorded(
+    stepper: EpisodeStepper, source: FrameSource | None = None
+) -> tuple[list[np.ndarray], list[bool], dict[str, float]]:
     """Step an episode to its end, drawing each step's starting state (from ``source``): ``(frames,
     expert per step, metrics)``. The last frame is the last step's start."""
     frames, who = [], []
@@ -92,11 +93,18 @@ def write_replays(out: Path, episodes: list, make_stepper, title: str, about: di
         frames, who, metrics = play_recorded(stepper, source)
         name = f"episode_{k:03d}.gif"
         write_bytes_atomic(out / name, gif_bytes(frames))
-        rows.append({"file": name, "episode": str(getattr(episode, "episode_id", episode)),
-                     "expert_steps": [int(w) for w in who], **metrics})
+        rows.append(
+            {
+                "file": name,
+                "episode": str(getattr(episode, "episode_id", episode)),
+                "expert_steps": [int(w) for w in who],
+                **metrics,
+            }
+        )
     names = list(source.names) if source is not None else []
-    write_text_atomic(out / "replays.json", json.dumps({**(about or {}), "views": names, "episodes": rows},
-                                                       indent=1) + "\n")
+    write_text_atomic(
+        out / "replays.json", json.dumps({**(about or {}), "views": names, "episodes": rows}, indent=1) + "\n"
+    )
     write_text_atomic(out / "index.html", index_html(rows, title, names))
     return rows
 
@@ -108,15 +116,20 @@ def index_html(rows: list[dict], title: str, names: list[str] | tuple[str, ...] 
     cells = []
     for r in rows:
         spl = "n/a" if r["spl"] != r["spl"] else f"{r['spl']:.2f}"
-        caption = (f"{html.escape(r['episode'])}: {'success' if r['success'] else 'failure'}, SPL {spl}, "
-                   f"{int(r['episode_length'])} steps, expert {r['expert_proportion']:.0%}")
-        cells.append(f"<figure><img src='{html.escape(r['file'])}' alt='{caption}'><figcaption>{caption}"
-                     "</figcaption></figure>")
-    return ("<!doctype html><meta charset='utf-8'><title>" + html.escape(title) + "</title><style>body{font-family:"
-            "sans-serif;margin:1em}figure{display:inline-block;margin:.5em;vertical-align:top}figcaption{font-size:"
-            ".85em;max-width:320px}</style><h1>" + html.escape(title) + f"</h1><p class='views'>Each replay draws "
-            f"{count}: {html.escape(shown)}. Steps the expert took are framed red, the agent's grey; the last frame "
-            "is held.</p>\n" + "\n".join(cells) + "\n")
+        caption = (
+            f"{html.escape(r['episode'])}: {'success' if r['success'] else 'failure'}, SPL {spl}, "
+            f"{int(r['episode_length'])} steps, expert {r['expert_proportion']:.0%}"
+        )
+        cells.append(
+            f"<figure><img src='{html.escape(r['file'])}' alt='{caption}'><figcaption>{caption}</figcaption></figure>"
+        )
+    return (
+        "<!doctype html><meta charset='utf-8'><title>" + html.escape(title) + "</title><style>body{font-family:"
+        "sans-serif;margin:1em}figure{display:inline-block;margin:.5em;vertical-align:top}figcaption{font-size:"
+        ".85em;max-width:320px}</style><h1>" + html.escape(title) + f"</h1><p class='views'>Each replay draws "
+        f"{count}: {html.escape(shown)}. Steps the expert took are framed red, the agent's grey; the last frame "
+        "is held.</p>\n" + "\n".join(cells) + "\n"
+    )
 
 
 @dataclass(frozen=True)
@@ -137,13 +150,26 @@ class ReplayPlay:
 def write_helper_replays(out: Path, problem, split: str, episodes: list, play: ReplayPlay) -> list[dict]:
     """GIFs of ``episodes`` of ``split`` of ``problem`` (episode k with help-loop seed ``play.seed + k``,
     as ``human serve`` plays them), ``index.html`` and ``replays.json`` in ``out``."""
+
     def stepper(k):
         seed = play.seed + k
-        return EpisodeStepper(replace(problem, expert=play.make_expert(seed)), play.make_helper(), split, episodes[k],
-                              seed, play.reward_config)
+        return EpisodeStepper(
+            replace(problem, expert=play.make_expert(seed)),
+            play.make_helper(),
+            split,
+            episodes[k],
+            seed,
+            play.reward_config,
+        )
 
-    about = {"task": problem.task.name, "split": split, "helper": play.helper, "agent": play.agent_path,
-             "seed": play.seed, "reward_config": play.reward_config if play.helper == "ask4help" else None}
+    about = {
+        "task": problem.task.name,
+        "split": split,
+        "helper": play.helper,
+        "agent": play.agent_path,
+        "seed": play.seed,
+        "reward_config": play.reward_config if play.helper == "ask4help" else None,
+    }
     return write_replays(out, episodes, stepper, play.title, about)
 
 
@@ -155,9 +181,9 @@ def demo_replays(out: Path, task, episodes: int = DEMO_REPLAYS) -> Path:
     """``ask4help demo``'s replays: the task's shipped policy at the calibrated configuration for
     ``--target-success 0.9`` on ``episodes`` val episodes spread over the scenes, in ``out``."""
     from ask4help.evaluation.deploy import DeploymentRule, load_ask4help
-    from ask4help.help.loading import ModelFiles
     from ask4help.evaluation.episodes import study_episodes
     from ask4help.evaluation.helpers import Ask4HelpHelper, make_expert
+    from ask4help.help.loading import ModelFiles
     from ask4help.outputs import check_output_dir
 
     task_obj = task
@@ -165,12 +191,31 @@ def demo_replays(out: Path, task, episodes: int = DEMO_REPLAYS) -> Path:
     loaded = load_ask4help(task_obj, ModelFiles(), DeploymentRule(target_success=DEMO_TARGET, confidence=0.9))
     chosen, _ = study_episodes(task_obj, "val", episodes, 0)
     config = loaded["reward_config"]
-    play = ReplayPlay("ask4help", lambda: Ask4HelpHelper(loaded["policy"], config),
-                      lambda s: make_expert("shortest-path", None, s, task_obj), config, 0, loaded["agent_path"],
-                      f"ask4help (reward configuration {config}, --target-success {DEMO_TARGET}) on {task_obj.name}/val")
+    play = ReplayPlay(
+        "ask4help",
+        lambda: Ask4HelpHelper(loaded["policy"], config),
+        lambda s: make_expert("shortest-path", None, s, task_obj),
+        config,
+        0,
+        loaded["agent_path"],
+        f"ask4help (reward configuration {config}, --target-success {DEMO_TARGET}) on {task_obj.name}/val",
+    )
     write_helper_replays(out, replace(loaded["problem"], success_predictor=None), "val", chosen, play)
     return out / "index.html"
 
 
-__all__ = ["DEMO_REPLAYS", "DEMO_TARGET", "FRAME_MS", "ReplayPlay", "TILE", "demo_replays", "frame_of", "gif_bytes", "index_html",
-           "play_recorded", "with_progress", "write_helper_replays", "write_replays"]
+__all__ = [
+    "DEMO_REPLAYS",
+    "DEMO_TARGET",
+    "FRAME_MS",
+    "ReplayPlay",
+    "TILE",
+    "demo_replays",
+    "frame_of",
+    "gif_bytes",
+    "index_html",
+    "play_recorded",
+    "with_progress",
+    "write_helper_replays",
+    "write_replays",
+]

@@ -14,9 +14,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
+from typing import Annotated, NotRequired  # noqa: E402
+
 import matplotlib.pyplot as plt  # noqa: E402
 from pydantic import Field  # noqa: E402
-from typing_extensions import Annotated, NotRequired, TypedDict  # noqa: E402
+from typing_extensions import TypedDict
 
 from ask4help.errors import Ask4HelpError  # noqa: E402
 from ask4help.evaluation.burden import BURDEN_FLEET_KEYS  # noqa: E402
@@ -40,21 +42,33 @@ COLUMNS = ("method", "param", "split", *METRICS, "episodes", *(f"{k}_std" for k 
 TABLES = ("points", "ce", "mn", "budget", "ablation", "deploy", "deploy_other")
 
 # one row of a results table: the method, its parameter, every help metric and its std over repeats
-ResultRow = TypedDict("ResultRow", {
-    "method": str,
-    "param": int | float | str | None,
-    "episodes": Annotated[int, Field(ge=1)],
-    "split": NotRequired[str],  # deploy_other rows only
-    **{k: float for k in HELP_METRICS},
-    **{f"{k}_std": float for k in HELP_METRICS},
-    **{k: NotRequired[float] for k in (*BURDEN_METRICS, *BURDEN_FLEET_KEYS, "over_ask")},  # older results lack them
-    **{f"{k}_std": NotRequired[float] for k in (*BURDEN_METRICS, *BURDEN_FLEET_KEYS, "over_ask")},
-})
+ResultRow = TypedDict(
+    "ResultRow",
+    {
+        "method": str,
+        "param": int | float | str | None,
+        "episodes": Annotated[int, Field(ge=1)],
+        "split": NotRequired[str],  # deploy_other rows only
+        **{k: float for k in HELP_METRICS},
+        **{f"{k}_std": float for k in HELP_METRICS},
+        **{
+            k: NotRequired[float]
+            for k in (*BURDEN_METRICS, *BURDEN_FLEET_KEYS, "over_ask")  # noqa: F821 (a key, not a type)
+        },  # older results lack them
+        **{
+            f"{k}_std": NotRequired[float]
+            for k in (*BURDEN_METRICS, *BURDEN_FLEET_KEYS, "over_ask")  # noqa: F821 (a key, not a type)
+        },
+    },
+)
 Rows = list[ResultRow]
-ResultsFile = TypedDict("ResultsFile", {
-    "points": Annotated[Rows, Field(min_length=1)],
-    **{k: NotRequired[Rows] for k in TABLES if k != "points"},
-})
+ResultsFile = TypedDict(
+    "ResultsFile",
+    {
+        "points": Annotated[Rows, Field(min_length=1)],
+        **{k: NotRequired[Rows] for k in TABLES if k != "points"},  # noqa: F821 (a key, not a type)
+    },
+)
 
 
 def read_results(path: Path) -> tuple[dict, dict]:
@@ -71,8 +85,16 @@ def read_results(path: Path) -> tuple[dict, dict]:
     tables = {k: data[k] for k in TABLES if k in data}
     return tables, {k: v for k, v in data.items() if k not in tables}
 
-LABELS = {"ask4help": "Ask4Help", "ask4help@": "Ask4Help at an ask threshold", "nh": "Naive Helper",
-          "mc": "Model Confusion", "none": "agent alone", "expert": "expert alone", "oracle": "takeover oracle"}
+
+LABELS = {
+    "ask4help": "Ask4Help",
+    "ask4help@": "Ask4Help at an ask threshold",
+    "nh": "Naive Helper",
+    "mc": "Model Confusion",
+    "none": "agent alone",
+    "expert": "expert alone",
+    "oracle": "takeover oracle",
+}
 STYLE = {"ask4help": "o-", "ask4help@": "D-", "oracle": "k-"}
 BASELINE_STYLE = {"Naive Helper": "s--", "Model Confusion": "^--"}  # other families: the next of a cycle
 SUCCESS_LEVELS = (0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
@@ -101,8 +123,14 @@ def plot_metrics(meta: dict) -> list[str]:
     return [m for m in found if isinstance(m, str)] if isinstance(found, list) else ["spl"]
 
 
-def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: list[dict] | None = None,
-         baselines: list[dict] | None = None) -> list[str]:
+def plot(
+    out: Path,
+    points: list[dict],
+    metric: str,
+    filename: str,
+    ablation: list[dict] | None = None,
+    baselines: list[dict] | None = None,
+) -> list[str]:
     """``metric`` against expert proportion for every method; rows without the metric (an oracle
     that does not measure a task metric) are left out. Every baseline family of ``baselines``
     (:func:`ask4help.evaluation.compare.baseline_rows`; default: those of ``points``) is drawn as its
@@ -117,27 +145,52 @@ def plot(out: Path, points: list[dict], metric: str, filename: str, ablation: li
     for method in ("oracle", "ask4help", "ask4help@"):
         rows = sorted((p for p in points if p["method"] == method), key=lambda p: p["expert_proportion"])
         if rows:
-            ax.errorbar([100 * p["expert_proportion"] for p in rows], [100 * p[metric] for p in rows],
-                        yerr=[100 * p[f"{metric}_std"] for p in rows], fmt=STYLE[method], label=LABELS[method],
-                        capsize=2, markersize=4)
+            ax.errorbar(
+                [100 * p["expert_proportion"] for p in rows],
+                [100 * p[metric] for p in rows],
+                yerr=[100 * p[f"{metric}_std"] for p in rows],
+                fmt=STYLE[method],
+                label=LABELS[method],
+                capsize=2,
+                markersize=4,
+            )
     others = itertools.cycle(("v--", "<--", ">--", "p--", "h--", "8--"))
     for fam in families(base):
         rows = [b for b in base if b["family"] == fam]
         front = frontier(rows, metric)
-        drawn = ax.errorbar([100 * p["expert_proportion"] for p in front], [100 * p[metric] for p in front],
-                            yerr=[100 * p.get(f"{metric}_std", 0.0) for p in front],
-                            fmt=BASELINE_STYLE.get(fam) or next(others), capsize=2, markersize=4,
-                            label=fam if len(front) == len(rows) else f"{fam} (frontier of {len(rows)} points)")
+        drawn = ax.errorbar(
+            [100 * p["expert_proportion"] for p in front],
+            [100 * p[metric] for p in front],
+            yerr=[100 * p.get(f"{metric}_std", 0.0) for p in front],
+            fmt=BASELINE_STYLE.get(fam) or next(others),
+            capsize=2,
+            markersize=4,
+            label=fam if len(front) == len(rows) else f"{fam} (frontier of {len(rows)} points)",
+        )
         rest = [r for r in rows if r not in front]
         if rest:
-            ax.plot([100 * p["expert_proportion"] for p in rest], [100 * p[metric] for p in rest], linestyle="none",
-                    marker=drawn.lines[0].get_marker(), color=drawn.lines[0].get_color(), alpha=0.3, markersize=4)
+            ax.plot(
+                [100 * p["expert_proportion"] for p in rest],
+                [100 * p[metric] for p in rest],
+                linestyle="none",
+                marker=drawn.lines[0].get_marker(),
+                color=drawn.lines[0].get_color(),
+                alpha=0.3,
+                markersize=4,
+            )
     labels = list(dict.fromkeys(p["method"] for p in ablation or []))
     for label, fmt in zip(labels, itertools.cycle(("d:", "v:", "P:", "X:", "*:", "h:"))):
         rows = sorted((p for p in ablation if p["method"] == label), key=lambda p: p["expert_proportion"])
-        ax.errorbar([100 * p["expert_proportion"] for p in rows], [100 * p[metric] for p in rows],
-                    yerr=[100 * p[f"{metric}_std"] for p in rows], fmt=fmt, label=label.replace("ask4help", "Ask4Help"),
-                    capsize=2, markersize=4, alpha=0.8)
+        ax.errorbar(
+            [100 * p["expert_proportion"] for p in rows],
+            [100 * p[metric] for p in rows],
+            yerr=[100 * p[f"{metric}_std"] for p in rows],
+            fmt=fmt,
+            label=label.replace("ask4help", "Ask4Help"),
+            capsize=2,
+            markersize=4,
+            alpha=0.8,
+        )
     for method, style in (("none", ":"), ("expert", "-.")):
         for p in points:
             if p["method"] == method:
@@ -170,8 +223,11 @@ def _pct(row: dict, key: str) -> str:
 
 def _table(rows: list[dict], param_name: str, metrics: list[str]) -> list[str]:
     heads = "".join(f" {metric_label(m)} (%) |" for m in metrics)
-    lines = [f"| method | {param_name} | EP (%) | SR (%) |{heads} EA | EL | requests | hand-back (%) | "
-             "idle, 4 agents (%) |", "|---|---|---|---|" + "---|" * len(metrics) + "---|---|---|---|---|"]
+    lines = [
+        f"| method | {param_name} | EP (%) | SR (%) |{heads} EA | EL | requests | hand-back (%) | "
+        "idle, 4 agents (%) |",
+        "|---|---|---|---|" + "---|" * len(metrics) + "---|---|---|---|---|",
+    ]
     for r in rows:
         handback = f"{100 * r['handback_success']:.1f}" if "handback_success" in r else "n/a"
         idle = f"{100 * r['idle_share_4']:.1f}" if "idle_share_4" in r else "n/a"
@@ -209,28 +265,42 @@ def findings(results: dict) -> list[str]:
     within = [p for p in pts if p["method"] == "ask4help" and p["expert_proportion"] <= 0.2]
     if within:
         best = max(within, key=lambda p: p["success"])
-        out.append(f"Best Ask4Help success with at most 20% expert proportion: {100 * best['success']:.1f}% "
-                   f"at {100 * best['expert_proportion']:.1f}% ({_describe(best['param'])}).")
+        out.append(
+            f"Best Ask4Help success with at most 20% expert proportion: {100 * best['success']:.1f}% "
+            f"at {100 * best['expert_proportion']:.1f}% ({_describe(best['param'])})."
+        )
     for row in results.get("deploy", []):
         flag, _, target = row["method"].partition(" ")
         if flag == "--target-success":
             met = "met" if row["success"] >= float(target) else "MISSED"
-            out.append(f"--target-success {target}: {_describe(row['param'])} reached {100 * row['success']:.1f}% "
-                       f"success at {100 * row['expert_proportion']:.1f}% expert proportion on this split ({met}).")
+            out.append(
+                f"--target-success {target}: {_describe(row['param'])} reached {100 * row['success']:.1f}% "
+                f"success at {100 * row['expert_proportion']:.1f}% expert proportion on this split ({met})."
+            )
     for row in results.get("deploy_other", []):
         flag, _, target = row["method"].partition(" ")
         if flag == "--target-success":
             met = "met" if row["success"] >= float(target) else "MISSED"
-            out.append(f"--target-success {target} on {row['split']}: {_describe(row['param'])} reached "
-                       f"{100 * row['success']:.1f}% success at {100 * row['expert_proportion']:.1f}% expert proportion "
-                       f"({met}).")
+            out.append(
+                f"--target-success {target} on {row['split']}: {_describe(row['param'])} reached "
+                f"{100 * row['success']:.1f}% success at {100 * row['expert_proportion']:.1f}% expert proportion "
+                f"({met})."
+            )
     for level in (0.8, 0.9):  # over-asking at equal success (sweeps with --agent-noise episode)
-        first = {m: min((p for p in pts if p["method"] == m and p["success"] >= level and "over_ask" in p),
-                        key=lambda p: p["expert_proportion"], default=None) for m in ("ask4help", "mc")}
+        first = {
+            m: min(
+                (p for p in pts if p["method"] == m and p["success"] >= level and "over_ask" in p),
+                key=lambda p: p["expert_proportion"],
+                default=None,
+            )
+            for m in ("ask4help", "mc")
+        }
         if all(first.values()):
             a, mc = first["ask4help"], first["mc"]
-            out.append(f"Over-asking at {level:.0%} success: Ask4Help asks in {100 * a['over_ask']:.1f}% of episodes "
-                       f"the agent alone would have succeeded, Model Confusion in {100 * mc['over_ask']:.1f}%.")
+            out.append(
+                f"Over-asking at {level:.0%} success: Ask4Help asks in {100 * a['over_ask']:.1f}% of episodes "
+                f"the agent alone would have succeeded, Model Confusion in {100 * mc['over_ask']:.1f}%."
+            )
     out += dominance_findings(ours, baselines)
     return out
 
@@ -250,8 +320,9 @@ def dominated(point: dict, ours: list[dict]) -> bool:
     return any(a["expert_proportion"] <= point["expert_proportion"] and a["success"] >= point["success"] for a in ours)
 
 
-def target_checks(results: dict, calibration: dict | None, confidence: float = 0.9, thresholds: bool = False,
-                  selection: str = "auto") -> list[dict]:
+def target_checks(
+    results: dict, calibration: dict | None, confidence: float = 0.9, thresholds: bool = False, selection: str = "auto"
+) -> list[dict]:
     """For each ``--target-success`` deployment row: the resampled check of its promise
     (:func:`ask4help.evaluation.coverage.target_misses`) against this split's measured success
     per configuration. Empty without a calibration that holds per-episode outcomes."""
@@ -261,16 +332,27 @@ def target_checks(results: dict, calibration: dict | None, confidence: float = 0
         return []
     rows = [r for r in results.get("deploy", []) if r["method"].startswith("--target-success ")]
     # success by operating point: a configuration i, or "i@t" at an ask threshold
-    measured = {p["param"]: p["success"] for p in results["points"] + results.get("deploy", [])
-                if (p["method"] == "ask4help" or p["method"].startswith("--")) and isinstance(p["param"], (int, str))}
+    measured = {
+        p["param"]: p["success"]
+        for p in results["points"] + results.get("deploy", [])
+        if (p["method"] == "ask4help" or p["method"].startswith("--")) and isinstance(p["param"], (int, str))
+    }
     out = []
     for r in rows:
         target = float(r["method"].split()[1])
         check = target_misses(calibration, target, confidence, measured, thresholds=thresholds, selection=selection)
         other = {o["split"]: o for o in results.get("deploy_other", []) if o["method"] == r["method"]}
-        out.append({**check, "chosen": r["param"], "success": r["success"], "expert_proportion": r["expert_proportion"],
-                    "other_splits": {s: {"success": o["success"], "expert_proportion": o["expert_proportion"]}
-                                     for s, o in other.items()}})
+        out.append(
+            {
+                **check,
+                "chosen": r["param"],
+                "success": r["success"],
+                "expert_proportion": r["expert_proportion"],
+                "other_splits": {
+                    s: {"success": o["success"], "expert_proportion": o["expert_proportion"]} for s, o in other.items()
+                },
+            }
+        )
     return out
 
 
@@ -281,20 +363,25 @@ def deploy_splits(results: dict) -> list[str]:
 
 def _target_table(checks: list[dict], others: list[str], pool: str) -> list[str]:
     extra_head = "".join(f" success on {s} | EP on {s} |" for s in others)
-    lines = ["| target | confidence | chosen config | success here | EP here |" + extra_head + f" missed ({pool} pool) | "
-             "missed (this split) | abstained | allowed |", "|---|---|---|---|---|" + "---|---|" * len(others)
-             + "---|---|---|---|"]
+    lines = [
+        "| target | confidence | chosen config | success here | EP here |" + extra_head + f" missed ({pool} pool) | "
+        "missed (this split) | abstained | allowed |",
+        "|---|---|---|---|---|" + "---|---|" * len(others) + "---|---|---|---|",
+    ]
     for c in checks:
         split_miss = c.get("missed_on_split", float("nan"))
         extra = ""
         for s in others:
             o = c["other_splits"].get(s)
-            extra += (" n/a | n/a |" if o is None else
-                      f" {100 * o['success']:.1f}% | {100 * o['expert_proportion']:.1f}% |")
-        lines.append(f"| {c['target']:g} | {c['confidence']:g} | {c['chosen']} | {100 * c['success']:.1f}% | "
-                     f"{100 * c['expert_proportion']:.1f}% |{extra} {100 * c['missed_on_pool']:.1f}% | "
-                     f"{'n/a' if split_miss != split_miss else f'{100 * split_miss:.1f}%'} | "
-                     f"{100 * c['abstained']:.1f}% | {100 * c['allowed']:.0f}% |")
+            extra += (
+                " n/a | n/a |" if o is None else f" {100 * o['success']:.1f}% | {100 * o['expert_proportion']:.1f}% |"
+            )
+        lines.append(
+            f"| {c['target']:g} | {c['confidence']:g} | {c['chosen']} | {100 * c['success']:.1f}% | "
+            f"{100 * c['expert_proportion']:.1f}% |{extra} {100 * c['missed_on_pool']:.1f}% | "
+            f"{'n/a' if split_miss != split_miss else f'{100 * split_miss:.1f}%'} | "
+            f"{100 * c['abstained']:.1f}% | {100 * c['allowed']:.0f}% |"
+        )
     return lines
 
 
@@ -302,46 +389,67 @@ def _help_needed_table(curve: list[dict], baselines: list[dict]) -> list[str]:
     """The least help each method needs per success level: Ask4Help, every measured baseline family,
     the best of them with Ask4Help's ratio to it, and the oracle."""
     fams = families(baselines)
-    lines = ["## Help needed for a success level", "",
-             "The least expert proportion at which each method reaches the success level. Every baseline the sweep "
-             "measured has a column (M x N and the budget rows included); the best baseline is the one needing the "
-             "least help, and Ask4Help / best baseline above 1 means that baseline beats Ask4Help there. The oracle "
-             "is the hindsight takeover oracle (a bound for helpers that take over once and keep the expert to the "
-             "end; a helper that hands back can need less, see evaluation/oracle.py), and the last column Ask4Help's "
-             "help over the oracle's.", "",
-             "| success | Ask4Help EP |" + "".join(f" {f} EP |" for f in fams)
-             + " best baseline | Ask4Help / best baseline | oracle EP | Ask4Help / oracle |",
-             "|---|---|" + "---|" * len(fams) + "---|---|---|---|"]
+    lines = [
+        "## Help needed for a success level",
+        "",
+        "The least expert proportion at which each method reaches the success level. Every baseline the sweep "
+        "measured has a column (M x N and the budget rows included); the best baseline is the one needing the "
+        "least help, and Ask4Help / best baseline above 1 means that baseline beats Ask4Help there. The oracle "
+        "is the hindsight takeover oracle (a bound for helpers that take over once and keep the expert to the "
+        "end; a helper that hands back can need less, see evaluation/oracle.py), and the last column Ask4Help's "
+        "help over the oracle's.",
+        "",
+        "| success | Ask4Help EP |"
+        + "".join(f" {f} EP |" for f in fams)
+        + " best baseline | Ask4Help / best baseline | oracle EP | Ask4Help / oracle |",
+        "|---|---|" + "---|" * len(fams) + "---|---|---|---|",
+    ]
     ours = [p for p in curve if p["method"] == "ask4help"]
     for level in SUCCESS_LEVELS:
         c = compare(ours, baselines, level)
         oracle = help_needed(curve, "oracle", level)
         a = None if c.ours is None else c.ours["expert_proportion"]
-        cells = ["never" if v is None else f"{100 * v:.1f}%"
-                 for v in (a, *(None if r is None else r["expert_proportion"] for r in c.per_family.values()))]
+        cells = [
+            "never" if v is None else f"{100 * v:.1f}%"
+            for v in (a, *(None if r is None else r["expert_proportion"] for r in c.per_family.values()))
+        ]
         best = "none reaches it" if c.best is None else point_name(c.best)
         vs_best = "n/a" if c.ratio is None else f"{c.ratio:.2f}x"
         vs_oracle = "n/a" if a is None or not oracle else f"{a / oracle:.1f}x"
-        lines.append(f"| {level:.0%} | " + " | ".join(cells) + f" | {best} | {vs_best} | "
-                     + ("never" if oracle is None else f"{100 * oracle:.1f}%") + f" | {vs_oracle} |")
+        lines.append(
+            f"| {level:.0%} | "
+            + " | ".join(cells)
+            + f" | {best} | {vs_best} | "
+            + ("never" if oracle is None else f"{100 * oracle:.1f}%")
+            + f" | {vs_oracle} |"
+        )
     return lines
 
 
-def write_report(out: Path, results: dict, meta: dict, findings: list[str] | None = None,
-                 calibration: dict | None = None) -> Path:
+def write_report(
+    out: Path, results: dict, meta: dict, findings: list[str] | None = None, calibration: dict | None = None
+) -> Path:
     points = results["points"]
     # the --max-help rows are Ask4Help points too (configurations the grid may not hold)
     curve = points + [{**r, "method": "ask4help"} for r in results.get("deploy", [])]
     metrics = plot_metrics(meta)
-    cal_split = (calibration or {}).get("split", "train-ask")  # where deployment chose (files before 2026-12-22: train-ask)
+    cal_split = (calibration or {}).get(
+        "split", "train-ask"
+    )  # where deployment chose (files before 2026-12-22: train-ask)
     baselines = baseline_rows(results)
     plot(out, curve, "success", "success_vs_help.png", results.get("ablation"), baselines)
     for metric in metrics:
         plot(out, curve, metric, f"{metric}_vs_help.png", results.get("ablation"), baselines)
     lines = [f"# Ask4Help report: {meta.get('task')} / {meta.get('split')}", ""]
     lines += [f"- {k}: {v}" for k, v in meta.items() if k != "run"]  # the whole run is in results.json
-    lines += ["", " ".join(["![success vs help](success_vs_help.png)"]
-                           + [f"![{metric_label(m)} vs help]({m}_vs_help.png)" for m in metrics]), ""]
+    lines += [
+        "",
+        " ".join(
+            ["![success vs help](success_vs_help.png)"]
+            + [f"![{metric_label(m)} vs help]({m}_vs_help.png)" for m in metrics]
+        ),
+        "",
+    ]
     lines += _help_needed_table(curve, baselines)
     lines += ["", "## Trade-off points (mean ± std over repeats)", ""]
     lines += _table(points, "param (config i / p / eps)", metrics)
@@ -350,8 +458,12 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
         ("mn", "Heuristic: M agent steps, then N expert steps, then the episode ends", "M x N"),
         ("budget", "Expert available for at most 20 steps per episode", "config / eps"),
         ("ablation", "Ablations: Ask4Help policies trained with other inputs, same configurations", "config i"),
-        ("deploy", f"Deployment by target: --max-help / --target-success (calibrated on {cal_split}) against what "
-                   "was achieved on this split", "chosen config"),
+        (
+            "deploy",
+            f"Deployment by target: --max-help / --target-success (calibrated on {cal_split}) against what "
+            "was achieved on this split",
+            "chosen config",
+        ),
     )
     for key, title, param in sections:
         if results.get(key):
@@ -361,20 +473,35 @@ def write_report(out: Path, results: dict, meta: dict, findings: list[str] | Non
         lines += ["", f"## Deployment by target on {split} (the same configurations, chosen on {cal_split})", ""]
         lines += _table([r for r in results["deploy_other"] if r["split"] == split], "chosen config", metrics)
     sweep = (meta.get("run") or {}).get("sweep") or {}
-    checks = target_checks(results, calibration, float(sweep.get("confidence", 0.9)),
-                           thresholds=bool(sweep.get("deploy_thresholds", False)),
-                           selection=sweep.get("deploy_selection", "auto"))
+    checks = target_checks(
+        results,
+        calibration,
+        float(sweep.get("confidence", 0.9)),
+        thresholds=bool(sweep.get("deploy_thresholds", False)),
+        selection=sweep.get("deploy_selection", "auto"),
+    )
     if checks:
-        among = "an operating point (configurations and ask thresholds)" if sweep.get("deploy_thresholds") else \
-            "a configuration"
-        how = ("halved as a calibration is, ordering on one half and testing on the other (`--selection held-out`)"
-               if checks[0]["selection"] == "held-out" else "one bound per candidate (`--selection bound`)")
-        lines += ["", "## Deployment by target: how often the target is missed", "",
-                  f"Over {checks[0]['resamples']} bootstrap resamples of the {checks[0]['episodes']} {cal_split} "
-                  f"calibration episodes, `--target-success` picks {among} on each, {how}; a miss is a pick whose "
-                  "success is below the target, on the whole calibration pool (what the bound promises at most "
-                  "1 - confidence of the time) and on this split (unseen scenes: not covered by the bound). "
-                  "Abstained: no configuration's bound cleared the target.", ""]
+        among = (
+            "an operating point (configurations and ask thresholds)"
+            if sweep.get("deploy_thresholds")
+            else "a configuration"
+        )
+        how = (
+            "halved as a calibration is, ordering on one half and testing on the other (`--selection held-out`)"
+            if checks[0]["selection"] == "held-out"
+            else "one bound per candidate (`--selection bound`)"
+        )
+        lines += [
+            "",
+            "## Deployment by target: how often the target is missed",
+            "",
+            f"Over {checks[0]['resamples']} bootstrap resamples of the {checks[0]['episodes']} {cal_split} "
+            f"calibration episodes, `--target-success` picks {among} on each, {how}; a miss is a pick whose "
+            "success is below the target, on the whole calibration pool (what the bound promises at most "
+            "1 - confidence of the time) and on this split (unseen scenes: not covered by the bound). "
+            "Abstained: no configuration's bound cleared the target.",
+            "",
+        ]
         lines += _target_table(checks, others, cal_split)
     if findings is None:
         findings = []

@@ -56,13 +56,17 @@ def has_counts(calibration: dict) -> bool:
 
 def _needs_counts(calibration: dict, what: str) -> None:
     if not has_counts(calibration):
-        raise Ask4HelpError(f"{what} with a bound needs a calibration with success counts and variances (written "
-                            "before bounds existed); recalibrate with ask4help calibrate")
+        raise Ask4HelpError(
+            f"{what} with a bound needs a calibration with success counts and variances (written "
+            "before bounds existed); recalibrate with ask4help calibrate"
+        )
 
 
 def help_upper_bound(calibration: dict, row: dict, confidence: float) -> float:
     """The empirical-Bernstein upper bound of a row's expert proportion."""
-    return mean_upper_bound(row["expert_proportion"], row["expert_proportion_var"], calibration["episodes"], confidence)
+    return mean_upper_bound(
+        row["expert_proportion"], row["expert_proportion_var"], calibration["episodes"], confidence
+    )
 
 
 def success_bound(calibration: dict, row: dict, confidence: float) -> float:
@@ -114,8 +118,10 @@ def fixed_sequence(order: list[int], passes) -> int | None:
 def _per_episode(rows: list[dict], n: int, what: str) -> tuple[np.ndarray, np.ndarray]:
     """The rows' per-episode outcomes ``(rows, n)`` as 0/1 and their expert proportions."""
     if not all("outcomes" in r and "proportions" in r for r in rows):
-        raise Ask4HelpError(f"{what} with --selection held-out needs a calibration with per-episode outcomes "
-                            "(written before they were stored); recalibrate with ask4help calibrate")
+        raise Ask4HelpError(
+            f"{what} with --selection held-out needs a calibration with per-episode outcomes "
+            "(written before they were stored); recalibrate with ask4help calibrate"
+        )
     wins = np.array([[c == "1" for c in r["outcomes"]] for r in rows], dtype=np.int64).reshape(len(rows), n)
     return wins, np.array([r["proportions"] for r in rows], dtype=np.float64).reshape(len(rows), n)
 
@@ -126,8 +132,13 @@ def _candidates(calibration: dict, thresholds: bool) -> list[dict]:
     return [r for r in calibration["configs"] if thresholds or "ask_threshold" not in r]
 
 
-def select_config(calibration: dict, max_help: float, confidence: float | None = None, thresholds: bool = False,
-                  selection: str = "auto"):
+def select_config(
+    calibration: dict,
+    max_help: float,
+    confidence: float | None = None,
+    thresholds: bool = False,
+    selection: str = "auto",
+):
     """The operating point (label) with the largest calibrated expert proportion not above
     ``max_help``; with ``confidence``, whose upper confidence bound is not above it. Among the
     sampled configurations, or with ``thresholds`` among every calibrated operating point;
@@ -146,14 +157,16 @@ def select_config(calibration: dict, max_help: float, confidence: float | None =
     ok = [k for k, r in enumerate(rows) if help_of[k] <= max_help]
     if not ok:
         what = "asks for" if confidence is None else f"has a {confidence:g}-confidence upper bound of"
-        raise Ask4HelpError(f"no reward configuration {what} at most {max_help:.3f} help (the least is "
-                            f"{min(help_of):.3f})")
+        raise Ask4HelpError(
+            f"no reward configuration {what} at most {max_help:.3f} help (the least is {min(help_of):.3f})"
+        )
     best = max(ok, key=lambda k: (rows[k]["expert_proportion"], tuple(-x for x in sort_key(row_label(rows[k])))))
     return row_label(rows[best])
 
 
-def select_for_success(calibration: dict, target: float, confidence: float = 0.9, thresholds: bool = False,
-                       selection: str = "auto"):
+def select_for_success(
+    calibration: dict, target: float, confidence: float = 0.9, thresholds: bool = False, selection: str = "auto"
+):
     """The operating point (label) with the least calibrated expert proportion whose success has a
     ``confidence`` lower bound of at least ``target``. Among the sampled configurations, or with
     ``thresholds`` among every calibrated operating point; ``selection`` as in the module's
@@ -169,10 +182,12 @@ def select_for_success(calibration: dict, target: float, confidence: float = 0.9
     ok = [k for k in range(len(rows)) if bound[k] >= target]
     if not ok:
         best = max(range(len(rows)), key=lambda k: bound[k])
-        raise Ask4HelpError(f"no reward configuration reaches success {target:.3f} at confidence {confidence:g} on "
-                            f"{calibration['episodes']} calibration episodes (the best lower bound is "
-                            f"{bound[best]:.3f}, {describe(row_label(rows[best]))}); lower the "
-                            "target or calibrate on more episodes")
+        raise Ask4HelpError(
+            f"no reward configuration reaches success {target:.3f} at confidence {confidence:g} on "
+            f"{calibration['episodes']} calibration episodes (the best lower bound is "
+            f"{bound[best]:.3f}, {describe(row_label(rows[best]))}); lower the "
+            "target or calibrate on more episodes"
+        )
     chosen = min(ok, key=lambda k: (rows[k]["expert_proportion"], sort_key(row_label(rows[k]))))
     return row_label(rows[chosen])
 
@@ -193,10 +208,12 @@ def _held_out_success(calibration: dict, rows: list[dict], target: float, confid
     chosen = fixed_sequence(front[::-1], lambda k: bound[k] >= target)  # from the most help down
     if chosen is None:
         first = front[-1]
-        raise Ask4HelpError(f"no operating point reaches success {target:.3f} at confidence {confidence:g} on the "
-                            f"held-out half of the calibration ({m} episodes): the first tested, "
-                            f"{describe(row_label(rows[first]))}, has a lower bound of {bound[first]:.3f}; lower the "
-                            "target or calibrate on more episodes")
+        raise Ask4HelpError(
+            f"no operating point reaches success {target:.3f} at confidence {confidence:g} on the "
+            f"held-out half of the calibration ({m} episodes): the first tested, "
+            f"{describe(row_label(rows[first]))}, has a lower bound of {bound[first]:.3f}; lower the "
+            "target or calibrate on more episodes"
+        )
     return row_label(rows[chosen])
 
 
@@ -213,10 +230,23 @@ def _held_out_max_help(calibration: dict, rows: list[dict], max_help: float, con
     chosen = fixed_sequence(front, lambda k: help_of(k) <= max_help)  # from the least help up
     if chosen is None:
         what = "asks for" if confidence is None else f"has a {confidence:g}-confidence upper bound of"
-        raise Ask4HelpError(f"no operating point {what} at most {max_help:.3f} help on the held-out half of the "
-                            f"calibration ({m} episodes): the first tested, {describe(row_label(rows[front[0]]))}, "
-                            f"gives {help_of(front[0]):.3f}")
+        raise Ask4HelpError(
+            f"no operating point {what} at most {max_help:.3f} help on the held-out half of the "
+            f"calibration ({m} episodes): the first tested, {describe(row_label(rows[front[0]]))}, "
+            f"gives {help_of(front[0]):.3f}"
+        )
     return row_label(rows[chosen])
 
 
-__all__ = ["SELECTIONS", "fixed_sequence", "frontier_order", "has_counts", "held_out_halves", "help_upper_bound", "resolve_selection", "select_config", "select_for_success", "success_bound"]
+__all__ = [
+    "SELECTIONS",
+    "fixed_sequence",
+    "frontier_order",
+    "has_counts",
+    "held_out_halves",
+    "help_upper_bound",
+    "resolve_selection",
+    "select_config",
+    "select_for_success",
+    "success_bound",
+]

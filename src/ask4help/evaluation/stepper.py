@@ -52,8 +52,9 @@ class EpisodeStepper:
     task's own) with a helper, seeded by ``seed``. After construction (and after each :meth:`step`)
     :attr:`asked` and :attr:`expert_acts` say who takes the next step; :meth:`step` takes it."""
 
-    def __init__(self, problem: HelpProblem, helper: Helper, split: str, episode: Any, seed: int,
-                 reward_config: int = 0):
+    def __init__(
+        self, problem: HelpProblem, helper: Helper, split: str, episode: Any, seed: int, reward_config: int = 0
+    ):
         expert = problem.expert or problem.task.make_expert()
         self.expert = _Recorded(expert)
         problem = replace(problem.with_step_limit(helper.step_limit), expert=self.expert)

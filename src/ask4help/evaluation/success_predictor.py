@@ -12,10 +12,17 @@ from ask4help.agents.base import FrozenAgent, freeze
 from ask4help.config import SuccessPredictorConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation.metrics import roc_auc
+from ask4help.help.success_predictor import (
+    EVAL_SPLIT,
+    TRAIN_SPLIT,
+    EpisodeBeliefs,
+    SuccessPredictor,
+    collect_episodes,
+    fit_success_predictor,
+    predict_episodes,
+    split_holdout,
+)
 from ask4help.tasks import Task
-from ask4help.help.success_predictor import (EVAL_SPLIT, TRAIN_SPLIT, EpisodeBeliefs, SuccessPredictor,
-                                             collect_episodes, fit_success_predictor, predict_episodes,
-                                             split_holdout)
 
 
 def evaluate_success_predictor(model: SuccessPredictor, episodes: Sequence[EpisodeBeliefs]) -> dict:
@@ -67,16 +74,29 @@ def train_success_predictor(
     Returns the frozen predictor and a report ``{"val": ..., "holdout": ..., "train": ..., ...}``."""
     say = log or (lambda s: None)
     say(f"collecting {cfg.episodes} {TRAIN_SPLIT} episodes with the frozen agent")
-    data = collect_episodes(agent, task, TRAIN_SPLIT, num_episodes=cfg.episodes, num_envs=cfg.num_envs,
-                            seed=cfg.seed, agent_argmax=cfg.agent_argmax)
+    data = collect_episodes(
+        agent,
+        task,
+        TRAIN_SPLIT,
+        num_episodes=cfg.episodes,
+        num_envs=cfg.num_envs,
+        seed=cfg.seed,
+        agent_argmax=cfg.agent_argmax,
+    )
     train, holdout = split_holdout(data, cfg.holdout_fraction, cfg.seed, by_scene=cfg.holdout_by_scene)
-    say(f"{len(train)} train / {len(holdout)} holdout episodes, success rate "
-        f"{np.mean([e.success for e in data]):.3f}")
+    say(f"{len(train)} train / {len(holdout)} holdout episodes, success rate {np.mean([e.success for e in data]):.3f}")
     model, history = fit_success_predictor(train, holdout, cfg, log=log)
     val_eps = val_episode_subset(task, cfg.val_episodes)
     say(f"measuring on {len(val_eps)} {EVAL_SPLIT} episodes")
-    val = collect_episodes(agent, task, EVAL_SPLIT, episodes=val_eps, num_envs=cfg.num_envs,
-                           seed=cfg.seed + 1, agent_argmax=cfg.agent_argmax)
+    val = collect_episodes(
+        agent,
+        task,
+        EVAL_SPLIT,
+        episodes=val_eps,
+        num_envs=cfg.num_envs,
+        seed=cfg.seed + 1,
+        agent_argmax=cfg.agent_argmax,
+    )
     report = {
         "val": evaluate_success_predictor(model, val),
         "holdout": evaluate_success_predictor(model, holdout),

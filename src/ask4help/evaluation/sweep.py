@@ -19,11 +19,11 @@ from functools import partial
 from ask4help.config import AskRewardConfig, HelpSetup, SweepConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
-from ask4help.evaluation.selection import has_counts
 from ask4help.evaluation.evaluate import aggregate_with_burden, run_helper
 from ask4help.evaluation.executor import make_executor
 from ask4help.evaluation.metrics import aggregate_repeats
 from ask4help.evaluation.oracle import OracleUnavailable, oracle_points
+from ask4help.evaluation.selection import has_counts
 from ask4help.help.problem import HelpProblem
 
 
@@ -68,7 +68,9 @@ class SweepInputs:
     ablations: list[Ablation] = field(default_factory=list)  # e.g. trained with the success predictor
     budget_policy: object = None  # an Ask4Help policy trained under the help budget
     budget_setup: HelpSetup | None = None
-    calibration: dict | None = None  # the calibration of ``policy`` (calib or train-ask scenes) (for --max-help targets)
+    calibration: dict | None = (
+        None  # the calibration of ``policy`` (calib or train-ask scenes) (for --max-help targets)
+    )
     deploy_episodes: dict[str, Sequence] = field(default_factory=dict)  # episodes of each cfg.deploy_splits split
     progress: Callable[[str], None] = field(default=lambda label: None)
 
@@ -100,9 +102,17 @@ def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
         expert = None if point.expert_eps is None else base.task.corrupted_expert(point.expert_eps, seed=seed)
         problem = replace(base, expert=expert, success_predictor=point.success_predictor, agent_noise=cfg.agent_noise)
         who: list = []
-        metrics = run_helper(problem, point.make_helper(), episodes, split, num_envs=cfg.envs, seed=seed,
-                             reward_config=point.reward_config, who_out=who,
-                             engine="reference" if expert is not None else cfg.engine)  # CE: per-env experts
+        metrics = run_helper(
+            problem,
+            point.make_helper(),
+            episodes,
+            split,
+            num_envs=cfg.envs,
+            seed=seed,
+            reward_config=point.reward_config,
+            who_out=who,
+            engine="reference" if expert is not None else cfg.engine,
+        )  # CE: per-env experts
         runs.append(aggregate_with_burden(metrics, who, seed))
     return aggregate_repeats(runs)
 
@@ -119,8 +129,9 @@ def _budget_setup(inputs: SweepInputs, cfg: SweepConfig) -> HelpSetup:
 def plan(inputs: SweepInputs, cfg: SweepConfig) -> list[Point]:
     """Every point that depends on nothing else, in report order."""
     pol, chosen = inputs.policy, _chosen(cfg)
-    pts = [Point("points", "ask4help", i, partial(H.Ask4HelpHelper, pol, i), reward_config=i)
-           for i in cfg.reward_configs]
+    pts = [
+        Point("points", "ask4help", i, partial(H.Ask4HelpHelper, pol, i), reward_config=i) for i in cfg.reward_configs
+    ]
     if inputs.calibration is not None and cfg.threshold_points > 0:
         from ask4help.evaluation.calibration import frontier_points, gap_points
 
@@ -130,18 +141,46 @@ def plan(inputs: SweepInputs, cfg: SweepConfig) -> list[Point]:
     pts += [Point("points", "nh", p, partial(H.NaiveHelper, p)) for p in cfg.nh_p]
     pts += [Point("points", "mc", e, partial(H.ModelConfusion, e)) for e in cfg.mc_eps]
     pts += [Point("points", "none", None, H.NoHelp), Point("points", "expert", None, H.ExpertOnly)]
-    pts += [Point("ce", "ask4help", e, partial(H.Ask4HelpHelper, pol, chosen), expert_eps=e, reward_config=chosen)
-            for e in cfg.ce_eps]
+    pts += [
+        Point("ce", "ask4help", e, partial(H.Ask4HelpHelper, pol, chosen), expert_eps=e, reward_config=chosen)
+        for e in cfg.ce_eps
+    ]
     pts += [Point("mn", "mn", f"{m}x{n}", partial(H.HeuristicMN, m, n)) for m in cfg.mn for n in cfg.mn]
-    pts.append(Point("budget", "ask4help (trained without budget)", chosen, partial(H.Ask4HelpHelper, pol, chosen),
-                     setup=_budget_setup(inputs, cfg), reward_config=chosen))
+    pts.append(
+        Point(
+            "budget",
+            "ask4help (trained without budget)",
+            chosen,
+            partial(H.Ask4HelpHelper, pol, chosen),
+            setup=_budget_setup(inputs, cfg),
+            reward_config=chosen,
+        )
+    )
     if inputs.budget_policy is not None:
         bs = replace(inputs.budget_setup, loop=replace(inputs.budget_setup.loop, budget=cfg.budget))
-        pts.append(Point("budget", "ask4help (trained with budget)", chosen,
-                         partial(H.Ask4HelpHelper, inputs.budget_policy, chosen), setup=bs, reward_config=chosen))
-    pts += [Point("ablation", ab.label, i, partial(H.Ask4HelpHelper, ab.policy, i), setup=ab.setup, reward_config=i,
-                  success_predictor=ab.success_predictor)
-            for ab in inputs.ablations for i in _ablation_configs(cfg)]
+        pts.append(
+            Point(
+                "budget",
+                "ask4help (trained with budget)",
+                chosen,
+                partial(H.Ask4HelpHelper, inputs.budget_policy, chosen),
+                setup=bs,
+                reward_config=chosen,
+            )
+        )
+    pts += [
+        Point(
+            "ablation",
+            ab.label,
+            i,
+            partial(H.Ask4HelpHelper, ab.policy, i),
+            setup=ab.setup,
+            reward_config=i,
+            success_predictor=ab.success_predictor,
+        )
+        for ab in inputs.ablations
+        for i in _ablation_configs(cfg)
+    ]
     return pts
 
 
@@ -149,11 +188,19 @@ def _at(policy, label, table: str = "points", split: str | None = None) -> Point
     """The Ask4Help point at an operating point's label (a configuration ``i``, or ``"i@t"``)."""
     from ask4help.evaluation.operating_points import parse_point
 
-    return Point(table, "ask4help", label, partial(H.ask4help_at, policy, label), reward_config=parse_point(label)[0],
-                 split=split)
+    return Point(
+        table,
+        "ask4help",
+        label,
+        partial(H.ask4help_at, policy, label),
+        reward_config=parse_point(label)[0],
+        split=split,
+    )
 
 
-def plan_dependent(inputs: SweepInputs, cfg: SweepConfig, out: dict) -> tuple[list[Point], list[tuple[str, float, int]]]:
+def plan_dependent(
+    inputs: SweepInputs, cfg: SweepConfig, out: dict
+) -> tuple[list[Point], list[tuple[str, float, int]]]:
     """The points that depend on the first results: the budget row of the best MC margin, and the
     configurations of deployment targets (``--max-help``, ``--target-success``) that were not
     swept; with the ``(flag, target, configuration)`` of the deployment rows."""
@@ -165,12 +212,19 @@ def plan_dependent(inputs: SweepInputs, cfg: SweepConfig, out: dict) -> tuple[li
 
         swept = {p["param"] for p in out["points"] if p["method"] == "ask4help"}
         cal, pick, how = inputs.calibration, cfg.deploy_thresholds, cfg.deploy_selection
-        wanted = [("--max-help", t, lambda t: select_config(cal, t, thresholds=pick, selection=how))
-                  for t in cfg.max_help_targets]
+        wanted = [
+            ("--max-help", t, lambda t: select_config(cal, t, thresholds=pick, selection=how))
+            for t in cfg.max_help_targets
+        ]
         if has_counts(inputs.calibration):
-            wanted += [("--target-success", t, lambda t: select_for_success(cal, t, cfg.confidence, thresholds=pick,
-                                                                            selection=how))
-                       for t in cfg.success_targets]
+            wanted += [
+                (
+                    "--target-success",
+                    t,
+                    lambda t: select_for_success(cal, t, cfg.confidence, thresholds=pick, selection=how),
+                )
+                for t in cfg.success_targets
+            ]
         for flag, target, select in wanted:
             try:
                 i = select(target)
@@ -206,21 +260,36 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
     Points are independent and seeded, so ``workers > 1`` measures them in forked processes
     (:mod:`ask4help.evaluation.executor`) with identical results, in the same order."""
     executor = make_executor(workers)
-    out: dict[str, list] = {"points": [], "ce": [], "mn": [], "budget": [], "ablation": [], "deploy": [],
-                            "deploy_other": [], "extra": []}
+    out: dict[str, list] = {
+        "points": [],
+        "ce": [],
+        "mn": [],
+        "budget": [],
+        "ablation": [],
+        "deploy": [],
+        "deploy_other": [],
+        "extra": [],
+    }
 
     def execute(points: list[Point]) -> None:
         for pt, metrics in zip(points, executor.map(partial(measure, inputs, cfg), points)):
-            out[pt.table].append({"method": pt.method, "param": pt.param, **metrics,
-                                  **({} if pt.split is None else {"split": pt.split})})
+            out[pt.table].append(
+                {
+                    "method": pt.method,
+                    "param": pt.param,
+                    **metrics,
+                    **({} if pt.split is None else {"split": pt.split}),
+                }
+            )
             if pt.table != "extra":  # extra points are ticked as their deployment rows
                 inputs.progress(f"{pt.table}: {pt.method} {pt.param}")
 
     execute(plan(inputs, cfg))
     if cfg.oracle:
         try:
-            out["points"] += oracle_points(inputs.problem, inputs.episodes, inputs.split, cfg.repeats,
-                                           cfg.seed, executor=executor)
+            out["points"] += oracle_points(
+                inputs.problem, inputs.episodes, inputs.split, cfg.repeats, cfg.seed, executor=executor
+            )
             inputs.progress("points: oracle")
         except OracleUnavailable as e:  # a task whose env has no get_state / set_state
             inputs.progress(f"points: oracle skipped ({e})")
@@ -228,7 +297,9 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
     execute(dependent)
     extra = out.pop("extra")
     for flag, target, i in deploy:
-        row = next(p for p in out["points"] + extra if p["method"] == "ask4help" and p["param"] == i and "split" not in p)
+        row = next(
+            p for p in out["points"] + extra if p["method"] == "ask4help" and p["param"] == i and "split" not in p
+        )
         inputs.progress(f"deploy: {flag} {target}")
         out["deploy"].append({**row, "method": f"{flag} {target}", "param": i})
     for split in cfg.deploy_splits:

@@ -103,13 +103,17 @@ def parse_participants(text: str, label: str = "--participants") -> Participants
             shown = name if len(name) <= 40 else name[:40] + "..."
             raise Ask4HelpError(f"{source} line {i}: participant id {shown!r}; {_FORMAT}")
         if not _TOKEN.match(token):
-            raise Ask4HelpError(f"{source} line {i}: the token of {name} is not 16-128 letters, digits, '_' or '-' "
-                                f"(it has {len(token)} characters)")
+            raise Ask4HelpError(
+                f"{source} line {i}: the token of {name} is not 16-128 letters, digits, '_' or '-' "
+                f"(it has {len(token)} characters)"
+            )
         if name in names:
             raise Ask4HelpError(f"{source} line {i}: participant {name} is already on line {names[name]}")
         if token in tokens:
-            raise Ask4HelpError(f"{source} line {i}: {name} has the same token as line {tokens[token]}; "
-                                "each participant needs their own")
+            raise Ask4HelpError(
+                f"{source} line {i}: {name} has the same token as line {tokens[token]}; "
+                "each participant needs their own"
+            )
         names[name], tokens[token] = i, i
         entries.append((name, token))
     if not entries:
@@ -140,5 +144,12 @@ def study_access(host: str, participants_file: Path | None, new: int | None) -> 
     return new_participants(NEW_PARTICIPANTS if new is None else new)
 
 
-__all__ = ["NEW_PARTICIPANTS", "Participants", "is_loopback", "new_participants", "parse_participants",
-           "read_participants", "study_access"]
+__all__ = [
+    "NEW_PARTICIPANTS",
+    "Participants",
+    "is_loopback",
+    "new_participants",
+    "parse_participants",
+    "read_participants",
+    "study_access",
+]

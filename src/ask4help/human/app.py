@@ -49,8 +49,7 @@ class Server:
     """The state the routes share: the study, the DB, who may play (None: anyone with an id) and
     the participants' sessions."""
 
-    def __init__(self, study: Study, db: TrialDB, max_connections: int = 32,
-                 participants: Participants | None = None):
+    def __init__(self, study: Study, db: TrialDB, max_connections: int = 32, participants: Participants | None = None):
         self.study, self.db, self.max_connections = study, db, max_connections
         self.participants = participants
         self.sessions: dict[str, Session] = {}
@@ -60,8 +59,11 @@ class Server:
         """The participant a ``join`` message opens a session of, or :class:`Refused`."""
         if self.participants is None:
             if msg.participant is None:
-                raise Refused("no_tokens", "this server takes a participant id, not a token: open the page "
-                                           "without the token and enter your id")
+                raise Refused(
+                    "no_tokens",
+                    "this server takes a participant id, not a token: open the page "
+                    "without the token and enter your id",
+                )
             return msg.participant
         if msg.token is None:
             raise Refused("token_required", "this study needs your own link (with its token): ask the experimenter")
@@ -108,14 +110,18 @@ def _reader(request) -> tuple[str | None, Response | None]:
         return name, None
     why = "no token" if not token else "a wrong token"
     log.warning("refused %s %s from %s: %s", request.method, request.url.path, _client(request), why)
-    text = ("this study's trials need your link's token: /trials?token=TOKEN" if not token
-            else "not a valid token: open your own link again")
+    text = (
+        "this study's trials need your link's token: /trials?token=TOKEN"
+        if not token
+        else "not a valid token: open your own link again"
+    )
     return None, PlainTextResponse(text, status_code=403, headers=HEADERS)
 
 
 async def _page(request):
-    return HTMLResponse((resources.files("ask4help.human") / "static" / "index.html").read_text("utf-8"),
-                        headers=HEADERS)
+    return HTMLResponse(
+        (resources.files("ask4help.human") / "static" / "index.html").read_text("utf-8"), headers=HEADERS
+    )
 
 
 async def _trials(request):
@@ -125,16 +131,25 @@ async def _trials(request):
         return refused
     rows = [r for r in server.db.trials() if reader is None or r["participant"] == reader]
     suffix = "" if reader is None else "?token=" + quote(request.query_params["token"], safe="")
-    body = ["<!doctype html><meta charset='utf-8'><title>ask4help trials</title>",
-            "<link rel='stylesheet' href='/static/page.css'><h1>Recorded trials</h1>",
-            "<p>Each replay shows the egocentric view and the map; the person's (the expert's) steps are "
-            "framed red.</p><table class='trials'><tr><th>trial</th><th>participant</th><th>episode</th>"
-            "<th>status</th><th>success</th><th>SPL</th><th>steps</th><th>expert proportion</th><th>replay</th></tr>"]
+    body = [
+        "<!doctype html><meta charset='utf-8'><title>ask4help trials</title>",
+        "<link rel='stylesheet' href='/static/page.css'><h1>Recorded trials</h1>",
+        "<p>Each replay shows the egocentric view and the map; the person's (the expert's) steps are "
+        "framed red.</p><table class='trials'><tr><th>trial</th><th>participant</th><th>episode</th>"
+        "<th>status</th><th>success</th><th>SPL</th><th>steps</th><th>expert proportion</th><th>replay</th></tr>",
+    ]
     for r in rows:
         status = r["status"] + (f" ({r['abort_reason']})" if r["abort_reason"] else "")
-        cells = [r["id"], r["participant"], r["episode_id"], status,
-                 *("" if r[k] is None else f"{r[k]:.3f}"
-                   for k in ("success", "spl", "episode_length", "expert_proportion"))]
+        cells = [
+            r["id"],
+            r["participant"],
+            r["episode_id"],
+            status,
+            *(
+                "" if r[k] is None else f"{r[k]:.3f}"
+                for k in ("success", "spl", "episode_length", "expert_proportion")
+            ),
+        ]
         link = f"<a href='/trials/{int(r['id'])}.gif{html.escape(suffix)}'>GIF</a>"
         body.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + f"<td>{link}</td></tr>")
     body.append("</table>")
@@ -186,7 +201,7 @@ async def _ws(ws: WebSocket):
         while True:
             try:
                 raw = await asyncio.wait_for(ws.receive(), JOIN_TIMEOUT_S) if session is None else await ws.receive()
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 await refuse_and_close(Refused("timeout", "no join message"))
                 return
             if raw["type"] == "websocket.disconnect":
@@ -198,8 +213,12 @@ async def _ws(ws: WebSocket):
                         raise Refused("not_joined", "send a join message with a participant id first")
                     candidate = server.session(server.joiner(msg))
                     if candidate.connected:
-                        await refuse_and_close(Refused("already_connected", f"participant {candidate.participant} "
-                                                       "is already playing in another tab or window"))
+                        await refuse_and_close(
+                            Refused(
+                                "already_connected",
+                                f"participant {candidate.participant} is already playing in another tab or window",
+                            )
+                        )
                         return
                     session = candidate
                     session.open()
@@ -250,8 +269,9 @@ async def _drive(session: Session, send, ws: WebSocket) -> None:
             pass
 
 
-def create_app(study: Study, db: TrialDB, max_connections: int = 32,
-               participants: Participants | None = None) -> Starlette:
+def create_app(
+    study: Study, db: TrialDB, max_connections: int = 32, participants: Participants | None = None
+) -> Starlette:
     """The app for ``study``, recording into ``db``; ``participants``: who may play, by token (None:
     anyone with an id). Trials left running in the DB (a crash) are aborted when it starts; the
     ones under way are aborted when it stops."""
@@ -265,13 +285,16 @@ def create_app(study: Study, db: TrialDB, max_connections: int = 32,
         yield
         server.stop()
 
-    app = Starlette(routes=[
-        Route("/", _page),
-        Route("/trials", _trials),
-        Route("/trials/{trial}.gif", _trial_gif),
-        WebSocketRoute("/ws", _ws),
-        Mount("/static", StaticFiles(directory=_static_dir()), name="static"),
-    ], lifespan=lifespan)
+    app = Starlette(
+        routes=[
+            Route("/", _page),
+            Route("/trials", _trials),
+            Route("/trials/{trial}.gif", _trial_gif),
+            WebSocketRoute("/ws", _ws),
+            Mount("/static", StaticFiles(directory=_static_dir()), name="static"),
+        ],
+        lifespan=lifespan,
+    )
     app.state.server = server
     return app
 

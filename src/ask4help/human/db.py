@@ -101,7 +101,9 @@ class TrialDB:
         except sqlite3.DatabaseError as e:
             raise Ask4HelpError(f"--db {self.path}: not an ask4help trials database ({e})") from None
         if version is None or int(version[0]) != SCHEMA_VERSION:
-            raise Ask4HelpError(f"--db {self.path}: schema version {version and version[0]}, expected {SCHEMA_VERSION}")
+            raise Ask4HelpError(
+                f"--db {self.path}: schema version {version and version[0]}, expected {SCHEMA_VERSION}"
+            )
         self.lock = threading.Lock()
 
     def close(self) -> None:
@@ -122,14 +124,23 @@ class TrialDB:
     # ------------------------------------------------------------------ writing
     def abort_running(self, reason: str) -> int:
         """Abort every trial left running (a crash, a server stopped mid-episode)."""
-        return self._tx(lambda c: c.execute(
-            "UPDATE trials SET status = 'aborted', abort_reason = ?, ended_at = ? WHERE status = 'running'",
-            (reason, time.time())).rowcount)
+        return self._tx(
+            lambda c: (
+                c.execute(
+                    "UPDATE trials SET status = 'aborted', abort_reason = ?, ended_at = ? WHERE status = 'running'",
+                    (reason, time.time()),
+                ).rowcount
+            )
+        )
 
     def abort_trial(self, trial: int, reason: str) -> None:
-        self._tx(lambda c: c.execute(
-            "UPDATE trials SET status = 'aborted', abort_reason = ?, ended_at = ? WHERE id = ? AND status = 'running'",
-            (reason, time.time(), trial)))
+        self._tx(
+            lambda c: c.execute(
+                "UPDATE trials SET status = 'aborted', abort_reason = ?, ended_at = ? "
+                "WHERE id = ? AND status = 'running'",
+                (reason, time.time(), trial),
+            )
+        )
 
     def ensure_participant(self, participant: str) -> None:
         self._tx(lambda c: c.execute("INSERT OR IGNORE INTO participants VALUES (?, ?)", (participant, time.time())))
@@ -137,8 +148,9 @@ class TrialDB:
     def trials_played(self, participant: str) -> int:
         """Trials the participant has started (complete or aborted): the next episode's index."""
         with self.lock:
-            row = self.conn.execute("SELECT COALESCE(MAX(episode_index) + 1, 0) FROM trials WHERE participant = ?",
-                                    (participant,)).fetchone()
+            row = self.conn.execute(
+                "SELECT COALESCE(MAX(episode_index) + 1, 0) FROM trials WHERE participant = ?", (participant,)
+            ).fetchone()
         return int(row[0])
 
     def start_trial(self, **fields: Any) -> int:
@@ -148,30 +160,61 @@ class TrialDB:
                 fields[k] = json.dumps(fields[k])
         cols = ", ".join(fields)
         marks = ", ".join("?" for _ in fields)
-        return self._tx(lambda c: c.execute(f"INSERT INTO trials ({cols}) VALUES ({marks})",
-                                            tuple(fields.values())).lastrowid)
+        return self._tx(
+            lambda c: c.execute(f"INSERT INTO trials ({cols}) VALUES ({marks})", tuple(fields.values())).lastrowid
+        )
 
-    def record_step(self, trial: int, t: int, asked: bool, who: str, action: int, action_name: str,
-                    response_s: float | None = None, client_response_ms: float | None = None,
-                    metrics: dict[str, float] | None = None) -> None:
+    def record_step(
+        self,
+        trial: int,
+        t: int,
+        asked: bool,
+        who: str,
+        action: int,
+        action_name: str,
+        response_s: float | None = None,
+        client_response_ms: float | None = None,
+        metrics: dict[str, float] | None = None,
+    ) -> None:
         """One step, and (on the episode's last step) the trial's outcome: one transaction."""
 
         def write(c):
-            c.execute("INSERT INTO steps VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                      (trial, t, int(asked), who, int(action), action_name, _finite(response_s),
-                       _finite(client_response_ms), time.time()))
+            c.execute(
+                "INSERT INTO steps VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    trial,
+                    t,
+                    int(asked),
+                    who,
+                    int(action),
+                    action_name,
+                    _finite(response_s),
+                    _finite(client_response_ms),
+                    time.time(),
+                ),
+            )
             if metrics is not None:
-                c.execute("UPDATE trials SET status = 'complete', ended_at = ?, success = ?, spl = ?, "
-                          "episode_length = ?, expert_proportion = ?, metrics = ? WHERE id = ? AND status = 'running'",
-                          (time.time(), metrics["success"], _finite(metrics["spl"]), metrics["episode_length"],
-                           metrics["expert_proportion"],
-                           json.dumps({k: _finite(v) for k, v in metrics.items()}), trial))
+                c.execute(
+                    "UPDATE trials SET status = 'complete', ended_at = ?, success = ?, spl = ?, "
+                    "episode_length = ?, expert_proportion = ?, metrics = ? WHERE id = ? AND status = 'running'",
+                    (
+                        time.time(),
+                        metrics["success"],
+                        _finite(metrics["spl"]),
+                        metrics["episode_length"],
+                        metrics["expert_proportion"],
+                        json.dumps({k: _finite(v) for k, v in metrics.items()}),
+                        trial,
+                    ),
+                )
 
         self._tx(write)
 
     # ------------------------------------------------------------------ reading
     def trials(self, status: str | None = None) -> list[dict]:
-        query = "SELECT * FROM trials" + (" WHERE status = ?" if status else "") + " ORDER BY participant, episode_index"
+        query = (
+            "SELECT * FROM trials" + (" WHERE status = ?" if status else "") + " ORDER BY participant, episode_index"
+        )
         with self.lock:
             rows = self.conn.execute(query, (status,) if status else ()).fetchall()
         out = []

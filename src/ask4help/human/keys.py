@@ -16,8 +16,10 @@ def action_keys(env) -> tuple[tuple[str, ...], dict[str, int]]:
     keys = getattr(task_env, "human_keys", None)
     if keys is None:
         if n > 9:
-            raise Ask4HelpError(f"the task env has {n} actions: give its class a human_keys mapping "
-                                "(key -> action) for ask4help human serve")
+            raise Ask4HelpError(
+                f"the task env has {n} actions: give its class a human_keys mapping "
+                "(key -> action) for ask4help human serve"
+            )
         keys = {str(i + 1): i for i in range(n)}
     keys = {str(k).lower(): int(a) for k, a in keys.items()}
     if len(names) != n or any(not 0 <= a < n for a in keys.values()):

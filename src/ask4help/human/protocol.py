@@ -19,7 +19,7 @@ connection of the same participant, replayed) is refused, even for a help reques
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
@@ -53,7 +53,7 @@ class Key(_Message):
     session: Annotated[str, Field(pattern=SESSION_PATTERN)]
 
 
-Message = Annotated[Union[Join, Start, Key], Field(discriminator="type")]
+Message = Annotated[Join | Start | Key, Field(discriminator="type")]
 _ADAPTER = TypeAdapter(Message)
 
 
@@ -89,5 +89,14 @@ def parse_message(raw: dict) -> Join | Start | Key:
         raise Refused("malformed", f"{where}: {first.get('msg', 'invalid')}"[:200]) from None
 
 
-__all__ = ["MAX_MESSAGE", "PARTICIPANT_PATTERN", "SESSION_PATTERN", "TOKEN_PATTERN",
-           "Join", "Key", "Refused", "Start", "parse_message"]
+__all__ = [
+    "MAX_MESSAGE",
+    "PARTICIPANT_PATTERN",
+    "SESSION_PATTERN",
+    "TOKEN_PATTERN",
+    "Join",
+    "Key",
+    "Refused",
+    "Start",
+    "parse_message",
+]

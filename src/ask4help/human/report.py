@@ -26,9 +26,14 @@ def _mean(values) -> float:
 def _row(trials: list[dict], response_s: list[float], aborted: int) -> dict:
     human = {short: _mean(t["metrics"].get(key) for t in trials) for short, key in KEYS}
     expert = {short: _mean((t["expert_metrics"] or {}).get(key) for t in trials) for short, key in KEYS}
-    return {"episodes": len(trials), "aborted": aborted, "human": human, "algorithmic_expert": expert,
-            "help_requests": len(response_s),
-            "median_response_s": float(statistics.median(response_s)) if response_s else math.nan}
+    return {
+        "episodes": len(trials),
+        "aborted": aborted,
+        "human": human,
+        "algorithmic_expert": expert,
+        "help_requests": len(response_s),
+        "median_response_s": float(statistics.median(response_s)) if response_s else math.nan,
+    }
 
 
 def human_report(db: TrialDB) -> dict:
@@ -45,17 +50,25 @@ def human_report(db: TrialDB) -> dict:
         mine = [t for t in complete if t["participant"] == p]
         aborted = sum(1 for t in trials if t["participant"] == p and t["status"] == "aborted")
         rows[p] = _row(mine, [r for t in mine for r in by_trial.get(t["id"], [])], aborted)
-    overall = _row(complete, [r for t in complete for r in by_trial.get(t["id"], [])],
-                   sum(1 for t in trials if t["status"] == "aborted"))
+    overall = _row(
+        complete,
+        [r for t in complete for r in by_trial.get(t["id"], [])],
+        sum(1 for t in trials if t["status"] == "aborted"),
+    )
     configs = sorted({(t["task"], t["split"], t["reward_config"], t["policy"], t["agent"]) for t in trials})
-    return {"participants": rows, "overall": overall,
-            "configurations": [dict(zip(("task", "split", "reward_config", "policy", "agent"), c)) for c in configs]}
+    return {
+        "participants": rows,
+        "overall": overall,
+        "configurations": [dict(zip(("task", "split", "reward_config", "policy", "agent"), c)) for c in configs],
+    }
 
 
 def render_table(report: dict) -> str:
     """The report as a fixed-width text table."""
-    head = f"{'participant':<16}{'episodes':>9}{'aborted':>8}  {'EP':>6}{'SR':>7}{'SPL':>7}{'EL':>7}   " \
-           f"{'expert EP':>9}{'SR':>7}{'SPL':>7}{'EL':>7}  {'median RT s':>11}"
+    head = (
+        f"{'participant':<16}{'episodes':>9}{'aborted':>8}  {'EP':>6}{'SR':>7}{'SPL':>7}{'EL':>7}   "
+        f"{'expert EP':>9}{'SR':>7}{'SPL':>7}{'EL':>7}  {'median RT s':>11}"
+    )
     lines = [head, "-" * len(head)]
 
     def fmt(v, w=7, d=3):
@@ -63,19 +76,25 @@ def render_table(report: dict) -> str:
 
     def line(name, r):
         h, e = r["human"], r["algorithmic_expert"]
-        return (f"{name:<16}{r['episodes']:>9}{r['aborted']:>8}  {fmt(h['EP'], 6)}{fmt(h['SR'])}{fmt(h['SPL'])}"
-                f"{fmt(h['EL'], 7, 1)}   {fmt(e['EP'], 9)}{fmt(e['SR'])}{fmt(e['SPL'])}{fmt(e['EL'], 7, 1)}  "
-                f"{fmt(r['median_response_s'], 11, 2)}")
+        return (
+            f"{name:<16}{r['episodes']:>9}{r['aborted']:>8}  {fmt(h['EP'], 6)}{fmt(h['SR'])}{fmt(h['SPL'])}"
+            f"{fmt(h['EL'], 7, 1)}   {fmt(e['EP'], 9)}{fmt(e['SR'])}{fmt(e['SPL'])}{fmt(e['EL'], 7, 1)}  "
+            f"{fmt(r['median_response_s'], 11, 2)}"
+        )
 
     for p, r in report["participants"].items():
         lines.append(line(p, r))
     lines.append("-" * len(head))
     lines.append(line("overall", report["overall"]))
     for c in report["configurations"]:
-        lines.append(f"task {c['task']} / {c['split']}, reward configuration {c['reward_config']}, "
-                     f"policy {c['policy']}, agent {c['agent']}")
-    lines.append("EP expert proportion, SR success rate, EL episode length (means over complete episodes); "
-                 "expert: the algorithmic expert on the same episodes and seeds; RT: response time per help request.")
+        lines.append(
+            f"task {c['task']} / {c['split']}, reward configuration {c['reward_config']}, "
+            f"policy {c['policy']}, agent {c['agent']}"
+        )
+    lines.append(
+        "EP expert proportion, SR success rate, EL episode length (means over complete episodes); "
+        "expert: the algorithmic expert on the same episodes and seeds; RT: response time per help request."
+    )
     return "\n".join(lines)
 
 

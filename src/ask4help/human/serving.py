@@ -13,8 +13,9 @@ DEFAULT_TARGET_SUCCESS = 0.9  # the rule of a study page when none of the three 
 DEFAULT_CONFIDENCE = 0.9  # of the bound for --target-success (ask4help evaluate's default too)
 
 
-def deployment_rule(reward_config: int | None, max_help: float | None, target_success: float | None,
-                    confidence: float | None) -> DeploymentRule:
+def deployment_rule(
+    reward_config: int | None, max_help: float | None, target_success: float | None, confidence: float | None
+) -> DeploymentRule:
     """The rule of the flags given, or :data:`DEFAULT_TARGET_SUCCESS` at :data:`DEFAULT_CONFIDENCE`
     (or ``confidence``) when none of the three is given."""
     default = reward_config is None and max_help is None and target_success is None
@@ -31,27 +32,41 @@ def base_url(host: str, port: int) -> str:
     return f"http://[{shown}]:{port}" if ":" in shown else f"http://{shown}:{port}"
 
 
-def banner(url: str, host: str, rule: DeploymentRule, reward_config: int, episodes: str, db: str,
-           participants: Participants | None) -> list[str]:
+def banner(
+    url: str,
+    host: str,
+    rule: DeploymentRule,
+    reward_config: int,
+    episodes: str,
+    db: str,
+    participants: Participants | None,
+) -> list[str]:
     """The lines ``human serve`` prints at start (links with tokens only for tokens made at start)."""
-    lines = [f"serving {url}  ({episodes} episodes per participant; trials in {db}; Ctrl+C stops)",
-             f"deployment rule: {rule.describe()}: reward configuration {reward_config}"]
+    lines = [
+        f"serving {url}  ({episodes} episodes per participant; trials in {db}; Ctrl+C stops)",
+        f"deployment rule: {rule.describe()}: reward configuration {reward_config}",
+    ]
     if participants is None:
         lines.append("access: anyone who can reach the page, with any participant id (loopback, no --participants)")
         return lines
     if participants.source is None:
-        lines.append(f"access: {len(participants.entries)} participants, each by their own link (tokens made for "
-                     "this run: they stop working when the server stops; for lasting links give "
-                     "--participants FILE):")
+        lines.append(
+            f"access: {len(participants.entries)} participants, each by their own link (tokens made for "
+            "this run: they stop working when the server stops; for lasting links give "
+            "--participants FILE):"
+        )
         lines += [f"  {name}  {link}" for name, link in participants.links(url)]
     else:
-        lines.append(f"access: the {len(participants.entries)} participants of {participants.source} "
-                     f"({', '.join(participants.names)}), each by their own link {url}/#token=TOKEN")
+        lines.append(
+            f"access: the {len(participants.entries)} participants of {participants.source} "
+            f"({', '.join(participants.names)}), each by their own link {url}/#token=TOKEN"
+        )
     if not is_loopback(host):
-        lines.append("tokens over plain HTTP are only as private as the network: beyond a trusted network, serve "
-                     "behind a TLS-terminating proxy")
+        lines.append(
+            "tokens over plain HTTP are only as private as the network: beyond a trusted network, serve "
+            "behind a TLS-terminating proxy"
+        )
     return lines
 
 
-__all__ = ["DEFAULT_CONFIDENCE", "DEFAULT_TARGET_SUCCESS", "banner", "base_url",
-           "deployment_rule"]
+__all__ = ["DEFAULT_CONFIDENCE", "DEFAULT_TARGET_SUCCESS", "banner", "base_url", "deployment_rule"]

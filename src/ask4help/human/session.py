@@ -31,9 +31,9 @@ from typing import Any
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.frames import png_data_url, views
 from ask4help.evaluation.helpers import Ask4HelpHelper
-from ask4help.help.problem import HelpProblem
 from ask4help.evaluation.stepper import EpisodeStepper
 from ask4help.experts.person import PersonExpert
+from ask4help.help.problem import HelpProblem
 from ask4help.human.db import TrialDB
 from ask4help.human.keys import key_help
 from ask4help.human.protocol import Key, Refused, Start
@@ -74,14 +74,26 @@ class Study:
         return HelpProblem(self.task, self.setup, self.agent, expert=expert, success_predictor=self.success_predictor)
 
     def stepper(self, k: int, expert) -> EpisodeStepper:
-        return EpisodeStepper(self.problem(expert), Ask4HelpHelper(self.policy, self.reward_config), self.split,
-                              self.episodes[k], self.seed + k, self.reward_config)
+        return EpisodeStepper(
+            self.problem(expert),
+            Ask4HelpHelper(self.policy, self.reward_config),
+            self.split,
+            self.episodes[k],
+            self.seed + k,
+            self.reward_config,
+        )
 
     def algorithmic(self, k: int) -> dict[str, float]:
         """The task's expert in the person's place on episode ``k``, same seed."""
-        return run_helper(self.problem(self.task.make_expert()), Ask4HelpHelper(self.policy, self.reward_config),
-                          [self.episodes[k]], self.split, num_envs=1, seed=self.seed + k,
-                          reward_config=self.reward_config)[0]
+        return run_helper(
+            self.problem(self.task.make_expert()),
+            Ask4HelpHelper(self.policy, self.reward_config),
+            [self.episodes[k]],
+            self.split,
+            num_envs=1,
+            seed=self.seed + k,
+            reward_config=self.reward_config,
+        )[0]
 
 
 def _episode_id(episode) -> tuple[str, str | None]:
@@ -123,7 +135,8 @@ class Session:
     def handle(self, msg) -> None:
         """Act on a checked message (``Start`` or ``Key``), or raise :class:`Refused`."""
         if isinstance(msg, (Start, Key)) and (
-                self.session_id is None or not hmac.compare_digest(msg.session.encode(), self.session_id.encode())):
+            self.session_id is None or not hmac.compare_digest(msg.session.encode(), self.session_id.encode())
+        ):
             raise Refused("closed_session", "that message is of a closed session; reload the page")
         if isinstance(msg, Start):
             if self.stepper is not None:
@@ -136,29 +149,49 @@ class Session:
             if self._answer is None or self._answer.done():
                 raise Refused("not_asked", "no help was asked for: keys count only while the border is red")
             if msg.trial != self.trial or msg.t != self.stepper.t:
-                raise Refused("stale", f"that key answers step {msg.t} of trial {msg.trial}; help is asked "
-                                       f"at step {self.stepper.t} of trial {self.trial}")
+                raise Refused(
+                    "stale",
+                    f"that key answers step {msg.t} of trial {msg.trial}; help is asked "
+                    f"at step {self.stepper.t} of trial {self.trial}",
+                )
             action = self.study.keys.get(msg.key.lower())
             if action is None:
-                raise Refused("unknown_key", f"key {msg.key!r} is no action; use " + ", ".join(
-                    f"{'/'.join(h['keys'])} {h['action']}" for h in self.study.keys_help))
+                raise Refused(
+                    "unknown_key",
+                    f"key {msg.key!r} is no action; use "
+                    + ", ".join(f"{'/'.join(h['keys'])} {h['action']}" for h in self.study.keys_help),
+                )
             self._answer.set_result((action, msg.client_ms))
             return
         raise Refused("joined", "already joined")
 
     # ------------------------------------------------------------------ the episode loop
     def status(self) -> dict:
-        return {"type": "joined", "participant": self.participant, "session": self.session_id,
-                "episode_index": self.episode_index,
-                "episodes": len(self.study.episodes), "keys": self.study.keys_help,
-                "actions": list(self.study.action_names), "key_names": sorted(self.study.keys)}
+        return {
+            "type": "joined",
+            "participant": self.participant,
+            "session": self.session_id,
+            "episode_index": self.episode_index,
+            "episodes": len(self.study.episodes),
+            "keys": self.study.keys_help,
+            "actions": list(self.study.action_names),
+            "key_names": sorted(self.study.keys),
+        }
 
     def frame(self) -> dict:
         s = self.stepper
         ego, topdown = views(s.env)
-        return {"type": "frame", "trial": self.trial, "t": s.t, "episode_index": self.episode_index,
-                "episodes": len(self.study.episodes), "asking": s.expert_acts, "target": _target(s.env),
-                "ego": png_data_url(ego), "map": png_data_url(topdown)}
+        return {
+            "type": "frame",
+            "trial": self.trial,
+            "t": s.t,
+            "episode_index": self.episode_index,
+            "episodes": len(self.study.episodes),
+            "asking": s.expert_acts,
+            "target": _target(s.env),
+            "ego": png_data_url(ego),
+            "map": png_data_url(topdown),
+        }
 
     async def drive(self, send: Send) -> None:
         """Play the participant's episodes until they are all played (or the connection goes)."""
@@ -168,8 +201,9 @@ class Session:
                     await send({"type": "finished", "episodes": len(self.study.episodes)})
                     return
                 self._start.clear()
-                await send({"type": "ready", "episode_index": self.episode_index,
-                            "episodes": len(self.study.episodes)})
+                await send(
+                    {"type": "ready", "episode_index": self.episode_index, "episodes": len(self.study.episodes)}
+                )
                 await self._start.wait()
                 await self._begin()
             await send(self.frame())
@@ -194,25 +228,52 @@ class Session:
         episode_id, scene = _episode_id(self.study.episodes[k])
         st = self.study
         self.trial = self.db.start_trial(
-            participant=self.participant, episode_index=k, task=st.task.name, split=st.split, scene=scene,
-            episode_id=episode_id, episode_ref=st.episode_refs[k], seed=st.seed + k, reward_config=st.reward_config,
-            max_help=st.max_help, policy=st.policy_path, policy_checksum=st.policy_checksum, agent=st.agent_path,
-            agent_checksum=st.agent_checksum, expert_metrics=expert_metrics)
+            participant=self.participant,
+            episode_index=k,
+            task=st.task.name,
+            split=st.split,
+            scene=scene,
+            episode_id=episode_id,
+            episode_ref=st.episode_refs[k],
+            seed=st.seed + k,
+            reward_config=st.reward_config,
+            max_help=st.max_help,
+            policy=st.policy_path,
+            policy_checksum=st.policy_checksum,
+            agent=st.agent_path,
+            agent_checksum=st.agent_checksum,
+            expert_metrics=expert_metrics,
+        )
         self.stepper = stepper
 
     def _take_step(self, response: float | None, client_ms: float | None) -> dict | None:
         record = self.stepper.step()
-        self.db.record_step(self.trial, record.t, record.asked, "expert" if record.expert_acted else "agent",
-                            record.action, self.study.action_names[record.action], response, client_ms,
-                            record.metrics)
+        self.db.record_step(
+            self.trial,
+            record.t,
+            record.asked,
+            "expert" if record.expert_acted else "agent",
+            record.action,
+            self.study.action_names[record.action],
+            response,
+            client_ms,
+            record.metrics,
+        )
         if record.metrics is None:
             return None
         m = record.metrics
         self.stepper = None
         self.episode_index += 1
-        return {"type": "episode_end", "trial": self.trial, "success": m["success"], "spl": m["spl"],
-                "steps": int(m["episode_length"]), "expert_proportion": m["expert_proportion"],
-                "episode_index": self.episode_index - 1, "episodes": len(self.study.episodes)}
+        return {
+            "type": "episode_end",
+            "trial": self.trial,
+            "success": m["success"],
+            "spl": m["spl"],
+            "steps": int(m["episode_length"]),
+            "expert_proportion": m["expert_proportion"],
+            "episode_index": self.episode_index - 1,
+            "episodes": len(self.study.episodes),
+        }
 
     def abort(self, reason: str) -> None:
         """Record a clean abort of the episode under way (the server is stopping)."""

@@ -15,8 +15,7 @@
 
 from ask4help.rl.buffer import RolloutBuffer
 from ask4help.rl.logging import EpisodeWindow, default_episode_metrics
-from ask4help.rl.ppo import (PPOConfig, PPOTrainer, RecurrentActorCritic, latest_checkpoint,
-                             seed_everything)
+from ask4help.rl.ppo import PPOConfig, PPOTrainer, RecurrentActorCritic, latest_checkpoint, seed_everything
 from ask4help.rl.recurrent import masked_gru
 
 __all__ = [

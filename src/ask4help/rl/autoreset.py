@@ -40,12 +40,15 @@ def autoreset_mode(envs) -> str:
 
     mode = envs.metadata.get("autoreset_mode")
     if mode is None:
-        raise Ask4HelpError("vector env metadata has no 'autoreset_mode'; build it with gymnasium "
-                            ">= 1.0 (SyncVectorEnv/AsyncVectorEnv) or set metadata['autoreset_mode']")
+        raise Ask4HelpError(
+            "vector env metadata has no 'autoreset_mode'; build it with gymnasium "
+            ">= 1.0 (SyncVectorEnv/AsyncVectorEnv) or set metadata['autoreset_mode']"
+        )
     mode = AutoresetMode(mode)
     if mode == AutoresetMode.DISABLED:
-        raise Ask4HelpError("autoreset_mode DISABLED is not supported by PPOTrainer: use "
-                            "NEXT_STEP (gymnasium's default) or SAME_STEP")
+        raise Ask4HelpError(
+            "autoreset_mode DISABLED is not supported by PPOTrainer: use NEXT_STEP (gymnasium's default) or SAME_STEP"
+        )
     return mode.value
 
 
@@ -111,8 +114,17 @@ class AutoresetAdapter:
         else:
             self.episode_start = self.pending  # a reset step returns a fresh episode's obs
             self.pending = done
-        return Transition(obs, np.asarray(reward, dtype=np.float64), term, trunc, valid,
-                          self.episode_start.copy(), final_idx, final_obs, infos)
+        return Transition(
+            obs,
+            np.asarray(reward, dtype=np.float64),
+            term,
+            trunc,
+            valid,
+            self.episode_start.copy(),
+            final_idx,
+            final_obs,
+            infos,
+        )
 
     # ----------------------------------------------------------------- checkpoints
     def _state_io(self) -> tuple[Callable[[], list] | None, Callable[[list], None] | None]:
@@ -120,7 +132,7 @@ class AutoresetAdapter:
             if callable(getattr(v, "get_state", None)) and callable(getattr(v, "set_state", None)):
                 if not getattr(v, "can_save_state", True):  # e.g. a help loop over envs without state
                     return None, None
-                return (lambda: list(v.get_state())), (lambda s: v.set_state(s))
+                return (lambda v=v: list(v.get_state())), (lambda s, v=v: v.set_state(s))
         subs = getattr(self.envs.unwrapped, "envs", None)
         if subs is None:
             return None, None

@@ -45,9 +45,15 @@ class RolloutBuffer:
     states: torch.Tensor | None = field(default=None)
 
     @classmethod
-    def empty(cls, num_steps: int, num_envs: int, obs_example: dict[str, torch.Tensor],
-              initial_state: torch.Tensor, device: torch.device | str = "cpu",
-              store_states: bool = False) -> "RolloutBuffer":
+    def empty(
+        cls,
+        num_steps: int,
+        num_envs: int,
+        obs_example: dict[str, torch.Tensor],
+        initial_state: torch.Tensor,
+        device: torch.device | str = "cpu",
+        store_states: bool = False,
+    ) -> RolloutBuffer:
         """Allocate a buffer; ``obs_example`` holds one batch ``(B, ...)`` per key (dtype kept).
         ``store_states`` also allocates ``states`` (the recurrent state before every step)."""
         T, B = num_steps, num_envs
@@ -56,16 +62,25 @@ class RolloutBuffer:
             return torch.zeros((T, B), dtype=dtype, device=device)
 
         return cls(
-            obs={k: torch.zeros((T, *v.shape), dtype=v.dtype, device=device)
-                 for k, v in obs_example.items()},
-            episode_start=z(torch.bool), actions=z(torch.long), logprobs=z(), values=z(),
-            rewards=z(), terminated=z(torch.bool), truncated=z(torch.bool), valid=z(torch.bool),
-            final_values=z(), initial_state=initial_state.detach().clone(),
-            states=(torch.zeros((T, *initial_state.shape), dtype=initial_state.dtype, device=device)
-                    if store_states else None),
+            obs={k: torch.zeros((T, *v.shape), dtype=v.dtype, device=device) for k, v in obs_example.items()},
+            episode_start=z(torch.bool),
+            actions=z(torch.long),
+            logprobs=z(),
+            values=z(),
+            rewards=z(),
+            terminated=z(torch.bool),
+            truncated=z(torch.bool),
+            valid=z(torch.bool),
+            final_values=z(),
+            initial_state=initial_state.detach().clone(),
+            states=(
+                torch.zeros((T, *initial_state.shape), dtype=initial_state.dtype, device=device)
+                if store_states
+                else None
+            ),
         )
 
-    def chunked(self, seq_len: int) -> "RolloutBuffer":
+    def chunked(self, seq_len: int) -> RolloutBuffer:
         """The same transitions as ``C = T / seq_len`` chunks per env: a buffer of ``seq_len`` steps
         and ``C * B`` sequences (chunk-major: sequence ``c * B + b`` is env ``b``'s steps
         ``c * seq_len ...``), each starting from the stored recurrent state before its first step.
@@ -84,12 +99,19 @@ class RolloutBuffer:
         L, B, H = self.initial_state.shape
         start = self.states[::seq_len]  # (C, L, B, H)
         return RolloutBuffer(
-            obs={k: cut(v) for k, v in self.obs.items()}, episode_start=cut(self.episode_start),
-            actions=cut(self.actions), logprobs=cut(self.logprobs), values=cut(self.values),
-            rewards=cut(self.rewards), terminated=cut(self.terminated), truncated=cut(self.truncated),
-            valid=cut(self.valid), final_values=cut(self.final_values),
+            obs={k: cut(v) for k, v in self.obs.items()},
+            episode_start=cut(self.episode_start),
+            actions=cut(self.actions),
+            logprobs=cut(self.logprobs),
+            values=cut(self.values),
+            rewards=cut(self.rewards),
+            terminated=cut(self.terminated),
+            truncated=cut(self.truncated),
+            valid=cut(self.valid),
+            final_values=cut(self.final_values),
             initial_state=start.permute(1, 0, 2, 3).reshape(L, C * B, H),
-            advantages=cut(self.advantages), returns=cut(self.returns),
+            advantages=cut(self.advantages),
+            returns=cut(self.returns),
             normalized_advantages=cut(self.normalized_advantages),
         )
 
@@ -97,8 +119,9 @@ class RolloutBuffer:
     def num_steps(self) -> int:
         return self.rewards.shape[0]
 
-    def compute_gae(self, last_value: torch.Tensor, gamma: float, gae_lambda: float
-                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def compute_gae(
+        self, last_value: torch.Tensor, gamma: float, gae_lambda: float
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Fill and return ``(advantages, returns)``; ``last_value`` (B,) is V(obs after step T-1).
 
         delta_t = r_t + gamma * next_v_t - V(s_t), with next_v_t = 0 after a termination,
@@ -125,8 +148,9 @@ def _identity(t: torch.Tensor) -> torch.Tensor:
     return t
 
 
-def masked_moments(x: torch.Tensor, mask: torch.Tensor, all_sum: Callable[[torch.Tensor], torch.Tensor] = _identity
-                   ) -> tuple[torch.Tensor, torch.Tensor]:
+def masked_moments(
+    x: torch.Tensor, mask: torch.Tensor, all_sum: Callable[[torch.Tensor], torch.Tensor] = _identity
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean and (n - 1) standard deviation of ``x`` over the entries where ``mask`` holds;
     ``all_sum`` sums the sufficient statistics over ranks (DD-PPO: the moments of every rank's
     entries; the identity for one process)."""
@@ -137,10 +161,15 @@ def masked_moments(x: torch.Tensor, mask: torch.Tensor, all_sum: Callable[[torch
     return mean, std
 
 
-def group_normalized(x: torch.Tensor, groups: torch.Tensor, mask: torch.Tensor,
-                     min_count: int = 32, eps: float = 1e-8,
-                     all_sum: Callable[[torch.Tensor], torch.Tensor] = _identity,
-                     num_groups: int | None = None) -> torch.Tensor:
+def group_normalized(
+    x: torch.Tensor,
+    groups: torch.Tensor,
+    mask: torch.Tensor,
+    min_count: int = 32,
+    eps: float = 1e-8,
+    all_sum: Callable[[torch.Tensor], torch.Tensor] = _identity,
+    num_groups: int | None = None,
+) -> torch.Tensor:
     """``(x - mean_g) / std_g`` per group id ``g`` (a non-negative integer tensor shaped like
     ``x``), over the entries where ``mask`` holds; groups with fewer than ``min_count`` of them use
     the statistics of all masked entries. Entries outside ``mask`` come back unchanged.

@@ -109,8 +109,13 @@ class LogCallback(TrainerCallback):
         tr = self.trainer
         writes = tr.is_main and tr.out_dir is not None
         self.num_updates, self.last_step = num_updates, tr.global_step
-        self.logger = RunLogger(tr.out_dir / "tb" if writes else None, total_steps=tr.cfg.total_steps,
-                                start_step=tr.global_step, progress=self.progress, enabled=tr.is_main)
+        self.logger = RunLogger(
+            tr.out_dir / "tb" if writes else None,
+            total_steps=tr.cfg.total_steps,
+            start_step=tr.global_step,
+            progress=self.progress,
+            enabled=tr.is_main,
+        )
 
     def on_metrics(self, stats: dict[str, float]) -> None:
         tr, logger, step = self.trainer, self.logger, self.trainer.global_step
@@ -138,8 +143,9 @@ class CheckpointCallback(TrainerCallback):
         self.num_updates, self.last_step, self.wrote_model = num_updates, tr.global_step, False
 
     def _due(self, update: int) -> bool:
-        return update == self.num_updates or _crossed(self.trainer.cfg.checkpoint_every, self.last_step,
-                                                      self.trainer.global_step)
+        return update == self.num_updates or _crossed(
+            self.trainer.cfg.checkpoint_every, self.last_step, self.trainer.global_step
+        )
 
     def wants_state(self) -> bool:
         return self._due(self.trainer.state.update + 1)
@@ -157,8 +163,12 @@ class CheckpointCallback(TrainerCallback):
     def on_training_end(self) -> None:
         tr = self.trainer
         # killed after its final checkpoint and before its model: resuming runs no update
-        if tr.is_main and tr.state.update >= self.num_updates and not self.wrote_model \
-                and not model_is_current(tr.out_dir / MODEL_FILE, tr.global_step):
+        if (
+            tr.is_main
+            and tr.state.update >= self.num_updates
+            and not self.wrote_model
+            and not model_is_current(tr.out_dir / MODEL_FILE, tr.global_step)
+        ):
             tr.save_model(tr.out_dir / MODEL_FILE)
 
 

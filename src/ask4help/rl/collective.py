@@ -79,8 +79,10 @@ class TorchDistributed(Local):
 
     def __init__(self, device: torch.device | str = "cpu"):
         if not (dist.is_available() and dist.is_initialized()):
-            raise Ask4HelpError("TorchDistributed needs an initialised process group (call "
-                                "ask4help.rl.distributed.init_distributed() under torchrun)")
+            raise Ask4HelpError(
+                "TorchDistributed needs an initialised process group (call "
+                "ask4help.rl.distributed.init_distributed() under torchrun)"
+            )
         self.rank, self.world_size = dist.get_rank(), dist.get_world_size()
         self.device = torch.device(device)
 
@@ -138,7 +140,7 @@ def broadcast_tensors(tensors: Iterable[torch.Tensor], src: int = 0) -> None:
         dist.broadcast(flat, src=src)
         offset = 0
         for t in group:
-            t.copy_(flat[offset:offset + t.numel()].view_as(t))
+            t.copy_(flat[offset : offset + t.numel()].view_as(t))
             offset += t.numel()
 
 
@@ -157,15 +159,14 @@ def all_reduce_gradients(params: list[nn.Parameter], world_size: int) -> None:
                 raise Ask4HelpError("DD-PPO does not support sparse gradients")
             else:
                 parts.append(p.grad.reshape(-1))
-        flags = torch.tensor([p.grad is not None for p in group], dtype=group[0].dtype,
-                             device=group[0].device)
+        flags = torch.tensor([p.grad is not None for p in group], dtype=group[0].dtype, device=group[0].device)
         flat = torch.cat(parts + [flags])
         dist.all_reduce(flat, op=dist.ReduceOp.SUM)
         n = flat.numel() - len(group)
         grads = flat[:n].div_(world_size)
         offset = 0
         for p, had in zip(group, (flat[n:] > 0).tolist()):
-            g = grads[offset:offset + p.numel()].view_as(p)
+            g = grads[offset : offset + p.numel()].view_as(p)
             offset += p.numel()
             if not had:
                 continue

@@ -109,8 +109,9 @@ def _env_int(name: str, default: int) -> int:
         raise Ask4HelpError(f"environment variable {name}={value!r} is not an integer") from None
 
 
-def init_distributed(backend: str | None = None, device: str | torch.device | None = None,
-                     timeout: datetime.timedelta | None = None) -> DistContext:
+def init_distributed(
+    backend: str | None = None, device: str | torch.device | None = None, timeout: datetime.timedelta | None = None
+) -> DistContext:
     """Join the process group torchrun describes (``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK``,
     ``MASTER_ADDR``, ``MASTER_PORT``) or, without ``WORLD_SIZE > 1``, return a single-process
     context (no process group).
@@ -138,15 +139,16 @@ def init_distributed(backend: str | None = None, device: str | torch.device | No
         return DistContext(rank, world_size, local_rank, device, dist.get_backend(), True)
     missing = [k for k in ("MASTER_ADDR", "MASTER_PORT") if not os.environ.get(k)]
     if missing:
-        raise Ask4HelpError(f"WORLD_SIZE={world_size} but {', '.join(missing)} not set: launch "
-                            "with torchrun (see ask4help.rl.distributed)")
+        raise Ask4HelpError(
+            f"WORLD_SIZE={world_size} but {', '.join(missing)} not set: launch "
+            "with torchrun (see ask4help.rl.distributed)"
+        )
     kwargs: dict[str, Any] = {}
     if timeout is not None:
         kwargs["timeout"] = timeout
     if backend == "nccl":
         kwargs["device_id"] = device
-    dist.init_process_group(backend, init_method="env://", rank=rank, world_size=world_size,
-                            **kwargs)
+    dist.init_process_group(backend, init_method="env://", rank=rank, world_size=world_size, **kwargs)
     return DistContext(rank, world_size, local_rank, device, backend, True)
 
 
@@ -156,8 +158,9 @@ def cleanup() -> None:
         dist.destroy_process_group()
 
 
-def make_trainer(ctx: DistContext, policy: nn.Module, make_envs: Callable[[int], Any],
-                 cfg: PPOConfig, **kwargs: Any) -> PPOTrainer:
+def make_trainer(
+    ctx: DistContext, policy: nn.Module, make_envs: Callable[[int], Any], cfg: PPOConfig, **kwargs: Any
+) -> PPOTrainer:
     """The trainer for this process: a :class:`PPOTrainer` with the :class:`TorchDistributed`
     collective under a process group, with :class:`Local` otherwise. ``kwargs`` are PPOTrainer's
     (``device`` defaults to ``ctx.device``). Every rank must build it and call ``train`` /
@@ -165,8 +168,10 @@ def make_trainer(ctx: DistContext, policy: nn.Module, make_envs: Callable[[int],
     kwargs.setdefault("device", ctx.device)
     if ctx.is_distributed:
         if (ctx.rank, ctx.world_size) != (dist.get_rank(), dist.get_world_size()):
-            raise Ask4HelpError(f"rank/world_size {ctx.rank}/{ctx.world_size} do not match the process "
-                                f"group's {dist.get_rank()}/{dist.get_world_size()}")
+            raise Ask4HelpError(
+                f"rank/world_size {ctx.rank}/{ctx.world_size} do not match the process "
+                f"group's {dist.get_rank()}/{dist.get_world_size()}"
+            )
         kwargs["collective"] = TorchDistributed(kwargs["device"])
     else:
         kwargs["collective"] = Local()

@@ -42,8 +42,13 @@ class EngineVectorEnv(gym.vector.VectorEnv):
         done = out.terminated | out.truncated
         infos: dict = {}
         if done.any():
-            values = {"success": out.success, "spl": out.spl, "episode_length": out.episode_length,
-                      "dist_to_target": out.dist_to_target, **out.metrics}
+            values = {
+                "success": out.success,
+                "spl": out.spl,
+                "episode_length": out.episode_length,
+                "dist_to_target": out.dist_to_target,
+                **out.metrics,
+            }
             block: dict[str, np.ndarray] = {}
             for k in self._keys:
                 block[k] = np.where(done, np.asarray(values[k], dtype=np.float64), 0.0)
@@ -56,8 +61,13 @@ class EngineVectorEnv(gym.vector.VectorEnv):
                     rows[i] = {k: v[i] for k, v in final.items()}
                 infos["final_obs"] = rows
                 infos["_final_obs"] = done.copy()
-        return (self._typed(out.obs), np.asarray(out.reward, dtype=np.float64), out.terminated.copy(),
-                out.truncated.copy(), infos)
+        return (
+            self._typed(out.obs),
+            np.asarray(out.reward, dtype=np.float64),
+            out.terminated.copy(),
+            out.truncated.copy(),
+            infos,
+        )
 
     def _typed(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The observations in the dtypes of the observation space (as ``SyncVectorEnv`` batches them)."""

@@ -5,7 +5,8 @@ Why hand-written: on CPU at our sizes (4-64 envs, 128 units) the unrolled GRU of
 backward, the gradient bookkeeping), 150-270 us a step, while the arithmetic is a few us: the
 PPO update was 55-70% of an Ask4Help training iteration, most of it this replay (BENCHMARKS.md).
 ``nn.GRU`` cannot reset its state inside a sequence (its CPU training path took 8.4 ms for a
-(64, 4) forward + backward without resets, the unrolled GRU 10-12 ms and this kernel 2.7 ms), ``torch.jit.script`` of the loop was
+(64, 4) forward + backward without resets, the unrolled GRU 10-12 ms and this kernel 2.7 ms),
+``torch.jit.script`` of the loop was
 slower (0.5-0.9x) and ``torch.compile`` too (0.87x, BENCHMARKS.md). No library we could find has a
 masked-reset GRU sequence kernel for CPU. So ``csrc/masked_gru.cpp`` runs the time loop in C++,
 calling ATen for the matrix products and the vectorised sigmoid / tanh and plain loops for the
@@ -25,7 +26,8 @@ every process, rebuilt when the source changes). ``ASK4HELP_GRU_KERNEL`` chooses
 It serves float32 CPU tensors with more than one time step, and one-step calls inside
 :func:`acting` (the trainers' rollouts: a one-step ``nn.GRU`` call on CPU took ~260 us at 16
 envs, the kernel a fraction of that); everything else (CUDA, float64, acting one step at a time
-in evaluation, whose numbers stay those of the torch path bit for bit) keeps the torch path. :func:`main` builds it and says whether it is
+in evaluation, whose numbers stay those of the torch path bit for bit) keeps the torch path. :func:`main`
+builds it and says whether it is
 in use (``make`` runs it at set-up: ``python -c "from ask4help.rl.gru_kernel import main; main()"``).
 """
 
@@ -34,9 +36,9 @@ from __future__ import annotations
 import os
 import sys
 import threading
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 import torch
 
@@ -130,12 +132,17 @@ def kernel():
     if _module is not None:
         return _module
     if current == "cpp":
-        raise GRUKernelError(f"the compiled masked GRU could not be built ({_failure}); "
-                             f"unset {ENV_VAR} to fall back to the pure-torch GRU")
+        raise GRUKernelError(
+            f"the compiled masked GRU could not be built ({_failure}); "
+            f"unset {ENV_VAR} to fall back to the pure-torch GRU"
+        )
     if not _warned:
         _warned = True
-        print(f"ask4help: the compiled masked GRU could not be built ({_failure}); training uses the "
-              f"pure-torch GRU (the same maths, slower; set {ENV_VAR}=python to silence)", file=sys.stderr)
+        print(
+            f"ask4help: the compiled masked GRU could not be built ({_failure}); training uses the "
+            f"pure-torch GRU (the same maths, slower; set {ENV_VAR}=python to silence)",
+            file=sys.stderr,
+        )
     return None
 
 
@@ -143,9 +150,18 @@ def applies(x: torch.Tensor, state: torch.Tensor, gru: torch.nn.GRU) -> bool:
     """Whether the kernel serves this call: a one-layer biased unidirectional GRU, float32 on CPU,
     more than one step or inside :func:`acting` (the caller checks the layout)."""
     w = gru.weight_hh_l0
-    return ((x.shape[0] > 1 or _acting > 0) and x.device.type == "cpu" and x.dtype == torch.float32
-            and state.dtype == torch.float32 and w.dtype == torch.float32 and w.device.type == "cpu"
-            and gru.num_layers == 1 and gru.bias and not gru.bidirectional and gru.proj_size == 0)
+    return (
+        (x.shape[0] > 1 or _acting > 0)
+        and x.device.type == "cpu"
+        and x.dtype == torch.float32
+        and state.dtype == torch.float32
+        and w.dtype == torch.float32
+        and w.device.type == "cpu"
+        and gru.num_layers == 1
+        and gru.bias
+        and not gru.bidirectional
+        and gru.proj_size == 0
+    )
 
 
 def _forward(gi, h0, keep, w_hh, b_hh):
@@ -167,8 +183,9 @@ class _MaskedGRUFunction(torch.autograd.Function):
         return dgi, dh0, None, dw, db
 
 
-def masked_gru_compiled(gru: torch.nn.GRU, x: torch.Tensor, state: torch.Tensor,
-                        keep: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def masked_gru_compiled(
+    gru: torch.nn.GRU, x: torch.Tensor, state: torch.Tensor, keep: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``gru`` over ``x`` (T, B, F) from ``state`` (1, B, H), the state multiplied by ``keep``
     (T, B) before each step, on the compiled kernel (call :func:`kernel` first). Returns
     ``(out (T, B, H), new_state (1, B, H))`` as :func:`ask4help.rl.recurrent.masked_gru`."""

@@ -35,9 +35,9 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -77,8 +77,7 @@ def default_episode_metrics(infos: Mapping) -> dict[int, dict[str, float]]:
         if isinstance(ep, Mapping) and ep_mask is not None:
             for short, name in (("r", "return"), ("l", "length")):
                 if short in ep:
-                    _flatten_into(out, {name: ep[short], "_" + name: ep.get("_" + short, ep_mask)},
-                                  None, "")
+                    _flatten_into(out, {name: ep[short], "_" + name: ep.get("_" + short, ep_mask)}, None, "")
         em = src.get("episode_metrics")
         if isinstance(em, Mapping):
             _flatten_into(out, em, src.get("_episode_metrics"), "")
@@ -104,8 +103,7 @@ class EpisodeWindow:
         return {k: float(np.mean(v)) for k, v in self.values.items() if len(v)}
 
     def state(self) -> dict:
-        return {"size": self.size, "episodes": self.episodes,
-                "values": {k: list(v) for k, v in self.values.items()}}
+        return {"size": self.size, "episodes": self.episodes, "values": {k: list(v) for k, v in self.values.items()}}
 
     def load_state(self, state: Mapping) -> None:
         self.size = int(state["size"])
@@ -125,8 +123,15 @@ class RunLogger:
     Only rank 0 should create an enabled logger; ``enabled=False`` makes every call a no-op.
     """
 
-    def __init__(self, log_dir: Path | None, total_steps: int, start_step: int = 0,
-                 progress: bool = True, enabled: bool = True, description: str = "training"):
+    def __init__(
+        self,
+        log_dir: Path | None,
+        total_steps: int,
+        start_step: int = 0,
+        progress: bool = True,
+        enabled: bool = True,
+        description: str = "training",
+    ):
         self.enabled = enabled
         self.writer = None
         self._progress = None
@@ -138,16 +143,25 @@ class RunLogger:
 
             self.writer = SummaryWriter(log_dir=str(log_dir))
         if progress:
-            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                       TimeElapsedColumn, TimeRemainingColumn)
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
 
             self._progress = Progress(
-                TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[info]}"),
+                TextColumn("[bold]{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[info]}"),
             )
             self._progress.start()
-            self._task = self._progress.add_task(description, total=total_steps,
-                                                 completed=start_step, info="")
+            self._task = self._progress.add_task(description, total=total_steps, completed=start_step, info="")
         self._t0 = time.perf_counter()
         self._step0 = start_step
 

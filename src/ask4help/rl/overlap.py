@@ -55,11 +55,13 @@ class RolloutProcessError(Ask4HelpError):
 def check_supported(device: torch.device) -> None:
     """One-line errors for setups overlap cannot serve."""
     if device.type != "cpu":
-        raise Ask4HelpError(f"overlapped rollouts run in a forked CPU process; the policy is on {device}: "
-                            "leave --overlap off on a GPU")
+        raise Ask4HelpError(
+            f"overlapped rollouts run in a forked CPU process; the policy is on {device}: leave --overlap off on a GPU"
+        )
     if "fork" not in mp.get_all_start_methods():
-        raise Ask4HelpError("overlapped rollouts need the 'fork' start method, which this platform lacks: "
-                            "leave --overlap off")
+        raise Ask4HelpError(
+            "overlapped rollouts need the 'fork' start method, which this platform lacks: leave --overlap off"
+        )
 
 
 def _weights(module: torch.nn.Module) -> dict[str, np.ndarray]:
@@ -87,8 +89,7 @@ def _buffer_from_numpy(d: dict) -> RolloutBuffer:
     return RolloutBuffer(**kw)
 
 
-def _serve(conn, parent_end, policy: torch.nn.Module, collect: Collect, state: RolloutState,
-           threads: int) -> None:
+def _serve(conn, parent_end, policy: torch.nn.Module, collect: Collect, state: RolloutState, threads: int) -> None:
     """The rollout process (its forked copy of the trainer's policy, rollout and state): answer
     ``collect``, ``state`` and ``stop`` until told to stop or the trainer's end of the pipe closes."""
     parent_end.close()  # so that the trainer's death reads here as EOF
@@ -121,12 +122,19 @@ class RolloutProcess:
     """The forked rollout process of one trainer (see the module docstring): it runs ``collect``
     on its copy of ``policy`` and ``state`` (``threads`` torch threads) and ships ``state`` back."""
 
-    def __init__(self, policy: torch.nn.Module, collect: Collect, state: RolloutState, threads: int = 1,
-                 name: str = "ask4help-rollout"):
+    def __init__(
+        self,
+        policy: torch.nn.Module,
+        collect: Collect,
+        state: RolloutState,
+        threads: int = 1,
+        name: str = "ask4help-rollout",
+    ):
         ctx = mp.get_context("fork")
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_serve, args=(child, self.conn, policy, collect, state, threads),
-                                daemon=True, name=name)
+        self.proc = ctx.Process(
+            target=_serve, args=(child, self.conn, policy, collect, state, threads), daemon=True, name=name
+        )
         self.proc.start()
         child.close()
         self.in_flight = False

@@ -56,8 +56,14 @@ from ask4help.rl.callbacks import CallbackList, CheckpointCallback, LogCallback,
 from ask4help.rl.collective import Local
 from ask4help.rl.logging import EpisodeMetricsHook, EpisodeWindow, default_episode_metrics
 from ask4help.rl.state import ResumeWarning, RolloutState, TrainerState
-from ask4help.rl.trainer_state import (CONFIG_FILE, RunConfigFile, checkpoint_dirs, first_readable,
-                                       latest_checkpoint, read_run_config)
+from ask4help.rl.trainer_state import (
+    CONFIG_FILE,
+    RunConfigFile,
+    checkpoint_dirs,
+    first_readable,
+    latest_checkpoint,
+    read_run_config,
+)
 from ask4help.threads import limit_torch_threads
 
 
@@ -74,8 +80,9 @@ class RecurrentActorCritic(nn.Module):
     def initial_state(self, batch_size: int) -> torch.Tensor:
         raise NotImplementedError
 
-    def forward(self, obs: dict[str, torch.Tensor], state: torch.Tensor,
-                episode_start: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(
+        self, obs: dict[str, torch.Tensor], state: torch.Tensor, episode_start: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         raise NotImplementedError
 
 
@@ -106,8 +113,10 @@ def default_obs_to_tensor(obs: Any, device: torch.device | str) -> dict[str, tor
     for k, v in obs.items():
         v = np.asarray(v)
         if v.dtype.kind in "USO":  # a text mission, say: the policy needs its own obs_to_tensor
-            raise Ask4HelpError(f"observation {k!r} ({v.dtype}) cannot become a tensor: pass PPOTrainer an "
-                                "obs_to_tensor that turns it into numbers (or drop it with a wrapper)")
+            raise Ask4HelpError(
+                f"observation {k!r} ({v.dtype}) cannot become a tensor: pass PPOTrainer an "
+                "obs_to_tensor that turns it into numbers (or drop it with a wrapper)"
+            )
         out[k] = torch.as_tensor(v, device=device)
     return out
 
@@ -134,11 +143,19 @@ class PPOTrainer:
             only its rank 0 writes files.
     """
 
-    def __init__(self, policy: nn.Module, make_envs: Callable[[int], Any], cfg: PPOConfig,
-                 out_dir: str | os.PathLike | None = None, run_metadata: dict | None = None,
-                 obs_to_tensor: Callable[[Any, Any], dict[str, torch.Tensor]] | None = None,
-                 device: str | torch.device = "cpu", params: Iterable[nn.Parameter] | None = None,
-                 episode_metrics: EpisodeMetricsHook | None = None, collective: Local | None = None):
+    def __init__(
+        self,
+        policy: nn.Module,
+        make_envs: Callable[[int], Any],
+        cfg: PPOConfig,
+        out_dir: str | os.PathLike | None = None,
+        run_metadata: dict | None = None,
+        obs_to_tensor: Callable[[Any, Any], dict[str, torch.Tensor]] | None = None,
+        device: str | torch.device = "cpu",
+        params: Iterable[nn.Parameter] | None = None,
+        episode_metrics: EpisodeMetricsHook | None = None,
+        collective: Local | None = None,
+    ):
         cfg.validate()
         self.cfg, self.collective = cfg, collective or Local()
         self.device = torch.device(device)
@@ -159,8 +176,9 @@ class PPOTrainer:
             update_generator = torch.Generator(device=self.device)
             update_generator.manual_seed(overlap.update_generator_seed(cfg.seed, self.rank))
         self.policy = policy.to(self.device)
-        self.params = [p for p in self.policy.parameters() if p.requires_grad] if params is None \
-            else list(dict.fromkeys(params))  # dedupe, keep order
+        self.params = (
+            [p for p in self.policy.parameters() if p.requires_grad] if params is None else list(dict.fromkeys(params))
+        )  # dedupe, keep order
         if not self.params:
             raise Ask4HelpError("PPOTrainer got no parameters to optimise")
         unique = {id(t): t for t in [*self.policy.parameters(), *self.policy.buffers(), *self.params]}
@@ -174,8 +192,9 @@ class PPOTrainer:
         adapter = AutoresetAdapter(self.envs)
         self.run_metadata.setdefault("observation_spec", observation_spec(self.envs.single_observation_space))
         self._rollout_process: overlap.RolloutProcess | None = None  # kept across train() calls
-        self.state = TrainerState(RolloutState(adapter, generator, self.device), update_generator,
-                                  EpisodeWindow(cfg.episode_window))
+        self.state = TrainerState(
+            RolloutState(adapter, generator, self.device), update_generator, EpisodeWindow(cfg.episode_window)
+        )
         self.reset_envs(seed=self.env_seed)
 
     rank = property(lambda self: self.collective.rank)
@@ -219,8 +238,9 @@ class PPOTrainer:
     def _collect_rollout(self) -> tuple[RolloutBuffer, list[dict]]:
         cfg, dev, ro, finished = self.cfg, self.device, self.state.rollout, []
         obs_t = self.obs_to_tensor(ro.next_obs)
-        buf = RolloutBuffer.empty(cfg.num_steps, cfg.num_envs, obs_t, ro.rnn, dev,
-                                  store_states=cfg.seq_len is not None)
+        buf = RolloutBuffer.empty(
+            cfg.num_steps, cfg.num_envs, obs_t, ro.rnn, dev, store_states=cfg.seq_len is not None
+        )
         explicit_final = torch.zeros_like(buf.truncated)
         for t in range(cfg.num_steps):
             start = torch.as_tensor(ro.adapter.episode_start, device=dev)
@@ -276,8 +296,9 @@ class PPOTrainer:
     # ----------------------------------------------------------------- update
     def _minibatch_loss(self, buf: RolloutBuffer, mb: torch.Tensor) -> tuple[torch.Tensor, dict]:
         cfg = self.cfg
-        logits, values, _ = self.policy({k: v[:, mb] for k, v in buf.obs.items()},
-                                        buf.initial_state[:, mb], buf.episode_start[:, mb])
+        logits, values, _ = self.policy(
+            {k: v[:, mb] for k, v in buf.obs.items()}, buf.initial_state[:, mb], buf.episode_start[:, mb]
+        )
         mask = buf.valid[:, mb]
         dist = Categorical(logits=logits, validate_args=False)
         logratio = dist.log_prob(buf.actions[:, mb]) - buf.logprobs[:, mb]
@@ -292,8 +313,7 @@ class PPOTrainer:
             if cfg.norm_adv:  # over this minibatch of every rank
                 mean, std = masked_moments(adv, mask, self.collective.all_sum)
                 adv = (adv - mean) / (std + 1e-8)
-        pg_loss = masked_mean(torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)),
-                              mask)
+        pg_loss = masked_mean(torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)), mask)
         ret, old_v = buf.returns[:, mb], buf.values[:, mb]
         v_err = (values - ret) ** 2
         if cfg.clip_vloss:
@@ -301,8 +321,13 @@ class PPOTrainer:
         v_loss = 0.5 * masked_mean(v_err, mask)
         entropy = masked_mean(dist.entropy(), mask)
         loss = pg_loss - cfg.ent_coef * entropy + cfg.vf_coef * v_loss
-        return loss, {"policy_loss": pg_loss.item(), "value_loss": v_loss.item(), "entropy": entropy.item(),
-                      "approx_kl": approx_kl.item(), "clipfrac": clipfrac.item()}
+        return loss, {
+            "policy_loss": pg_loss.item(),
+            "value_loss": v_loss.item(),
+            "entropy": entropy.item(),
+            "approx_kl": approx_kl.item(),
+            "clipfrac": clipfrac.item(),
+        }
 
     def _apply_gradients(self, loss: torch.Tensor) -> float:
         """backward -> mean over ranks -> clip -> Adam step. Returns the grad norm."""
@@ -323,12 +348,14 @@ class PPOTrainer:
         cfg, coll = self.cfg, self.collective
         if cfg.norm_adv and cfg.adv_norm_key is not None:
             if cfg.adv_norm_key not in buf.obs:
-                raise Ask4HelpError(f"adv_norm_key {cfg.adv_norm_key!r} is not an observation key; "
-                                    f"expected one of {sorted(buf.obs)}")
+                raise Ask4HelpError(
+                    f"adv_norm_key {cfg.adv_norm_key!r} is not an observation key; expected one of {sorted(buf.obs)}"
+                )
             groups = buf.obs[cfg.adv_norm_key]
             n_groups = int(coll.all_max(groups.max().long().reshape(1))) + 1
-            buf.normalized_advantages = group_normalized(buf.advantages, groups, buf.valid, cfg.adv_norm_min_group,
-                                                         all_sum=coll.all_sum, num_groups=n_groups)
+            buf.normalized_advantages = group_normalized(
+                buf.advantages, groups, buf.valid, cfg.adv_norm_min_group, all_sum=coll.all_sum, num_groups=n_groups
+            )
         stats_buf = buf
         chunked = cfg.seq_len is not None and cfg.seq_len < buf.num_steps
         if chunked:
@@ -343,7 +370,7 @@ class PPOTrainer:
             perm = torch.randperm(B, device=self.device, generator=self.state.update_generator)
             epoch_kl = []
             for s in range(0, B, per_mb):
-                loss, info = self._minibatch_loss(buf, perm[s:s + per_mb])
+                loss, info = self._minibatch_loss(buf, perm[s : s + per_mb])
                 info["grad_norm"] = self._apply_gradients(loss)
                 epoch_kl.append(info["approx_kl"])
                 for k, v in info.items():
@@ -366,15 +393,19 @@ class PPOTrainer:
         h, states = buf.initial_state, []
         for a in range(0, buf.num_steps, seq_len):
             states.append(h)
-            _, _, h = self.policy({k: v[a:a + seq_len] for k, v in buf.obs.items()}, h,
-                                  buf.episode_start[a:a + seq_len])
+            _, _, h = self.policy(
+                {k: v[a : a + seq_len] for k, v in buf.obs.items()}, h, buf.episode_start[a : a + seq_len]
+            )
         return torch.cat(states, dim=1)
 
     def _update_stats(self, train_stats: dict[str, float]) -> dict[str, float]:
         """``train/*`` averaged over ranks plus ``episode/*`` over the union of the ranks' windows."""
         window = self.state.window
-        local = {"train": train_stats, "episodes": window.episodes,
-                 "window": {k: (float(np.sum(v)), len(v)) for k, v in window.values.items()}}
+        local = {
+            "train": train_stats,
+            "episodes": window.episodes,
+            "window": {k: (float(np.sum(v)), len(v)) for k, v in window.values.items()},
+        }
         gathered = self.collective.gather(local)
         stats: dict[str, float] = {}
         for k in train_stats:
@@ -390,8 +421,9 @@ class PPOTrainer:
         return stats
 
     # ----------------------------------------------------------------- main loop
-    def train(self, progress: bool = True, until_update: int | None = None,
-              callbacks: Iterable[TrainerCallback] = ()) -> dict[str, float]:
+    def train(
+        self, progress: bool = True, until_update: int | None = None, callbacks: Iterable[TrainerCallback] = ()
+    ) -> dict[str, float]:
         """Train until ``cfg.total_steps`` (or until ``self.update == until_update``, to time-slice a
         job or simulate a kill). Returns the last stats (losses, ``episode/*``, ``global_step``, ``update``).
         ``callbacks`` run after the trainer's own (:mod:`ask4help.rl.callbacks`)."""
@@ -434,9 +466,13 @@ class PPOTrainer:
         """The overlapped rollout process, forked now unless one from an earlier ``train`` lives."""
         if self._rollout_process is None or not self._rollout_process.alive:
             self._stop_rollout_process()
-            self._rollout_process = overlap.RolloutProcess(self.policy, self.collect_episodes, self.state.rollout,
-                                                           self.cfg.torch_threads or 1,
-                                                           name=f"ask4help-rollout-{self.rank}")
+            self._rollout_process = overlap.RolloutProcess(
+                self.policy,
+                self.collect_episodes,
+                self.state.rollout,
+                self.cfg.torch_threads or 1,
+                name=f"ask4help-rollout-{self.rank}",
+            )
         return self._rollout_process
 
     def _receive(self, actor: overlap.RolloutProcess, stop: int, callbacks: TrainerCallback) -> RolloutBuffer:
@@ -469,16 +505,24 @@ class PPOTrainer:
     def write_config(self) -> None:
         """``out_dir/config.json``: PPO config, run metadata, autoreset mode, world size."""
         if self.is_main and self.out_dir is not None:
-            blob = {"ppo": dataclasses.asdict(self.cfg), "run": self.run_metadata,
-                    "autoreset_mode": self.autoreset_mode, "world_size": self.world_size}
-            atomic_write_bytes(self.out_dir / CONFIG_FILE,
-                               (json.dumps(blob, indent=2, sort_keys=True, default=str) + "\n").encode())
+            blob = {
+                "ppo": dataclasses.asdict(self.cfg),
+                "run": self.run_metadata,
+                "autoreset_mode": self.autoreset_mode,
+                "world_size": self.world_size,
+            }
+            atomic_write_bytes(
+                self.out_dir / CONFIG_FILE, (json.dumps(blob, indent=2, sort_keys=True, default=str) + "\n").encode()
+            )
 
     def save_model(self, path: str | os.PathLike) -> None:
         """The policy weights alone, as a model checkpoint (kind from ``run_metadata``)."""
         meta = {**self.run_metadata, "steps": self.global_step}
-        meta["extra"] = {**(meta.get("extra") or {}), "update": self.update,
-                         "ppo_config": dataclasses.asdict(self.cfg)}
+        meta["extra"] = {
+            **(meta.get("extra") or {}),
+            "update": self.update,
+            "ppo_config": dataclasses.asdict(self.cfg),
+        }
         save_checkpoint(path, self.policy.state_dict(), meta)
 
     def save_checkpoint(self, path: str | os.PathLike) -> Path:
@@ -492,6 +536,17 @@ class PPOTrainer:
         return trainer_state.resume(self, Path(path) if path is not None else self.out_dir)
 
 
-__all__ = ["PPOConfig", "PPOTrainer", "RecurrentActorCritic", "ResumeWarning", "RunConfigFile", "TrainerCallback",
-           "checkpoint_dirs", "default_obs_to_tensor", "first_readable", "latest_checkpoint", "read_run_config",
-           "seed_everything"]
+__all__ = [
+    "PPOConfig",
+    "PPOTrainer",
+    "RecurrentActorCritic",
+    "ResumeWarning",
+    "RunConfigFile",
+    "TrainerCallback",
+    "checkpoint_dirs",
+    "default_obs_to_tensor",
+    "first_readable",
+    "latest_checkpoint",
+    "read_run_config",
+    "seed_everything",
+]

@@ -8,8 +8,9 @@ from torch import nn
 from ask4help.rl import gru_kernel
 
 
-def masked_gru(gru: nn.GRU, x: torch.Tensor, state: torch.Tensor,
-               episode_start: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def masked_gru(
+    gru: nn.GRU, x: torch.Tensor, state: torch.Tensor, episode_start: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Run ``gru`` over ``x`` (T, B, F) from ``state`` (L, B, H), zeroing the state of env ``b``
     before step ``t`` wherever ``episode_start[t, b]`` is 1.
 
@@ -25,8 +26,10 @@ def masked_gru(gru: nn.GRU, x: torch.Tensor, state: torch.Tensor,
     if gru.batch_first:
         raise ValueError("masked_gru expects a time-major GRU (batch_first=False)")
     if x.dim() != 3 or episode_start.shape != x.shape[:2]:
-        raise ValueError(f"masked_gru: x must be (T, B, F) and episode_start (T, B); "
-                         f"got {tuple(x.shape)} and {tuple(episode_start.shape)}")
+        raise ValueError(
+            f"masked_gru: x must be (T, B, F) and episode_start (T, B); "
+            f"got {tuple(x.shape)} and {tuple(episode_start.shape)}"
+        )
     keep = 1.0 - episode_start.to(dtype=state.dtype)  # (T, B)
     if gru_kernel.applies(x, state, gru) and gru_kernel.kernel() is not None:
         return gru_kernel.masked_gru_compiled(gru, x, state, keep)

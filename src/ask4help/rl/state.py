@@ -57,20 +57,31 @@ class RolloutState:
         can = self.adapter.can_save_state
         return {
             "env_states": self.adapter.get_state() if can else None,
-            "episode_start": self.adapter.episode_start.copy(), "pending": self.adapter.pending.copy(),
-            "next_obs": self.next_obs, "rnn_state": self.rnn.cpu(), "ep_return": self.ep_return.copy(),
-            "ep_length": self.ep_length.copy(), "global_step": self.global_step,
-            "rng_trainer": self.generator.get_state(), "rng_torch": torch.get_rng_state(),
-            "rng_numpy": np.random.get_state(), "rng_python": random.getstate(),
+            "episode_start": self.adapter.episode_start.copy(),
+            "pending": self.adapter.pending.copy(),
+            "next_obs": self.next_obs,
+            "rnn_state": self.rnn.cpu(),
+            "ep_return": self.ep_return.copy(),
+            "ep_length": self.ep_length.copy(),
+            "global_step": self.global_step,
+            "rng_trainer": self.generator.get_state(),
+            "rng_torch": torch.get_rng_state(),
+            "rng_numpy": np.random.get_state(),
+            "rng_python": random.getstate(),
         }
 
     def restore(self, s: Mapping) -> None:
         """Set what :meth:`snapshot` returned. Envs that cannot set their state keep theirs: their
         checkpoints resume with fresh episodes anyway (a warning says so)."""
-        if s["env_states"] is not None and not self.adapter.set_state(s["env_states"], s["episode_start"],
-                                                                      s["pending"]):
-            warnings.warn("overlap: cannot restore the vector env's pending autoresets in the trainer; a checkpoint "
-                          "of it does not continue exactly", ResumeWarning, stacklevel=2)
+        if s["env_states"] is not None and not self.adapter.set_state(
+            s["env_states"], s["episode_start"], s["pending"]
+        ):
+            warnings.warn(
+                "overlap: cannot restore the vector env's pending autoresets in the trainer; a checkpoint "
+                "of it does not continue exactly",
+                ResumeWarning,
+                stacklevel=2,
+            )
         self.next_obs, self.rnn = s["next_obs"], s["rnn_state"].to(self.device)
         self.ep_return, self.ep_length, self.global_step = s["ep_return"], s["ep_length"], s["global_step"]
         self.generator.set_state(s["rng_trainer"])

@@ -35,18 +35,18 @@ import shutil
 import warnings
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import Annotated, Any, Literal, NotRequired, Protocol
 
 import numpy as np
 import torch
 from pydantic import Field
-from typing_extensions import Annotated, NotRequired, TypedDict
+from typing_extensions import TypedDict
 
 from ask4help.checkpoint import load_checkpoint, read_checkpoint_meta, save_checkpoint
-from ask4help.runs import AgentRun, HelpRun, SweepRun
 from ask4help.config import PPOConfig, from_dict
 from ask4help.errors import Ask4HelpError, CheckpointError
 from ask4help.rl.state import ResumeWarning, TrainerState
+from ask4help.runs import AgentRun, HelpRun, SweepRun
 
 MODEL_FILE = "model.safetensors"
 TRAINER_STATE_FILE = "trainer_state.safetensors"
@@ -104,16 +104,23 @@ def _obs_items(obs: Any) -> tuple[bool, dict[str, np.ndarray]]:
 
 def _json_rng_numpy() -> dict:
     s = np.random.get_state(legacy=False)
-    return {"bit_generator": s["bit_generator"],
-            "state": {"key": [int(x) for x in s["state"]["key"]], "pos": int(s["state"]["pos"])},
-            "has_gauss": int(s["has_gauss"]), "gauss": float(s["gauss"])}
+    return {
+        "bit_generator": s["bit_generator"],
+        "state": {"key": [int(x) for x in s["state"]["key"]], "pos": int(s["state"]["pos"])},
+        "has_gauss": int(s["has_gauss"]),
+        "gauss": float(s["gauss"]),
+    }
 
 
 def _set_rng_numpy(s: Mapping) -> None:
-    np.random.set_state({"bit_generator": s["bit_generator"],
-                         "state": {"key": np.asarray(s["state"]["key"], dtype=np.uint32),
-                                   "pos": int(s["state"]["pos"])},
-                         "has_gauss": int(s["has_gauss"]), "gauss": float(s["gauss"])})
+    np.random.set_state(
+        {
+            "bit_generator": s["bit_generator"],
+            "state": {"key": np.asarray(s["state"]["key"], dtype=np.uint32), "pos": int(s["state"]["pos"])},
+            "has_gauss": int(s["has_gauss"]),
+            "gauss": float(s["gauss"]),
+        }
+    )
 
 
 def _json_rng_python() -> list:
@@ -125,8 +132,9 @@ def _set_rng_python(s: list) -> None:
     random.setstate((s[0], tuple(s[1]), s[2]))
 
 
-def checkpoint_dirs(out_dir: str | os.PathLike, required: Iterable[str] = (MODEL_FILE, TRAINER_STATE_FILE)
-                    ) -> list[Path]:
+def checkpoint_dirs(
+    out_dir: str | os.PathLike, required: Iterable[str] = (MODEL_FILE, TRAINER_STATE_FILE)
+) -> list[Path]:
     """The ``checkpoints/step_*`` directories under ``out_dir`` holding every ``required`` file,
     newest first (a directory half written by a killed process is never among them)."""
     root = Path(out_dir) / "checkpoints"
@@ -161,8 +169,12 @@ def first_readable(candidates: list[Path], read: Callable[[Path], Any], where: P
             continue
         if skipped:
             names = ", ".join(x.name for x, _ in skipped)
-            warnings.warn(f"resume: skipped the newer checkpoint(s) {names}, unreadable ({skipped[0][1]}); "
-                          f"resuming from {d.name}", ResumeWarning, stacklevel=3)
+            warnings.warn(
+                f"resume: skipped the newer checkpoint(s) {names}, unreadable ({skipped[0][1]}); "
+                f"resuming from {d.name}",
+                ResumeWarning,
+                stacklevel=3,
+            )
         return d, got
     if len(skipped) == 1:
         raise skipped[0][1]
@@ -325,18 +337,30 @@ def _read_point(tr: Checkpointable, path: Path) -> tuple[dict, dict, dict]:
     from ask4help.validation import parse
 
     tensors, meta = load_checkpoint(path / TRAINER_STATE_FILE, expect_kind=TRAINER_STATE_KIND)
-    weights, model_meta = load_checkpoint(path / MODEL_FILE, expect_kind=tr.run_metadata["kind"],
-                                          expect_observation_spec=tr.run_metadata.get("observation_spec"))
+    weights, model_meta = load_checkpoint(
+        path / MODEL_FILE,
+        expect_kind=tr.run_metadata["kind"],
+        expect_observation_spec=tr.run_metadata.get("observation_spec"),
+    )
     where = f"checkpoint {path / TRAINER_STATE_FILE}"
     if not isinstance(meta.get("steps"), int):
         raise CheckpointError(f"{where}: steps: missing")
     parse(TrainerStateExtra, meta.get("extra"), where, CheckpointError, "extra")
     from_dict(PPOConfig, meta["extra"]["ppo_config"], where, CheckpointError, "extra.ppo_config")
     if model_meta.get("steps") != meta.get("steps"):
-        raise CheckpointError(f"checkpoint {path}: model and trainer state are from different "
-                              f"steps ({model_meta.get('steps')} vs {meta.get('steps')})")
-    needed = ["rng/torch", "rng/trainer", "rollout/rnn_state", "rollout/episode_start", "rollout/autoreset",
-              "rollout/ep_return", "rollout/ep_length"]
+        raise CheckpointError(
+            f"checkpoint {path}: model and trainer state are from different "
+            f"steps ({model_meta.get('steps')} vs {meta.get('steps')})"
+        )
+    needed = [
+        "rng/torch",
+        "rng/trainer",
+        "rollout/rnn_state",
+        "rollout/episode_start",
+        "rollout/autoreset",
+        "rollout/ep_return",
+        "rollout/ep_length",
+    ]
     missing = [k for k in needed if k not in tensors]
     if missing:
         raise CheckpointError(f"{where}: tensor {missing[0]!r} is missing")
@@ -365,8 +389,9 @@ def _pick(tr: Checkpointable, where: Path | None) -> tuple[Path, tuple[dict, dic
         ckpt, point = first_readable(dirs, read_all, where)
     saved = point[1]["extra"]["world_size"]
     if saved != world:
-        raise CheckpointError(f"checkpoint {ckpt} was written by {saved} rank(s), this run has {world}: "
-                              "resume with the same world size")
+        raise CheckpointError(
+            f"checkpoint {ckpt} was written by {saved} rank(s), this run has {world}: resume with the same world size"
+        )
     return ckpt, point
 
 
@@ -398,8 +423,9 @@ def _load(tr: Checkpointable, path: Path, point: tuple[dict, dict, dict]) -> Non
     extra, mode, rank = meta["extra"], tr.state.rollout.adapter.mode, tr.collective.rank
     _check_config(tr.cfg, extra["ppo_config"], path)
     if extra["autoreset_mode"] != mode:
-        raise CheckpointError(f"checkpoint {path} was made with autoreset mode {extra['autoreset_mode']}, "
-                              f"the envs use {mode}")
+        raise CheckpointError(
+            f"checkpoint {path} was made with autoreset mode {extra['autoreset_mode']}, the envs use {mode}"
+        )
     try:
         tr.policy.load_state_dict({k: v.to(tr.device) for k, v in weights.items()})
     except RuntimeError as e:
@@ -409,7 +435,7 @@ def _load(tr: Checkpointable, path: Path, point: tuple[dict, dict, dict]) -> Non
     for k, v in tensors.items():
         if k.startswith("optim/state/"):
             try:
-                pid, name = k[len("optim/state/"):].split("/", 1)
+                pid, name = k[len("optim/state/") :].split("/", 1)
                 opt_state.setdefault(int(pid), {})[name] = v.to(tr.device) if name != "step" else v
             except ValueError:
                 raise CheckpointError(f"checkpoint {path}: bad optimizer tensor name {k!r}") from None
@@ -426,8 +452,10 @@ def _load(tr: Checkpointable, path: Path, point: tuple[dict, dict, dict]) -> Non
     try:
         _load_rollout(tr, tensors, meta)
     except (KeyError, TypeError, ValueError, IndexError, RuntimeError) as e:
-        raise CheckpointError(f"checkpoint {path}: trainer state does not fit this run "
-                              f"({type(e).__name__}: {' '.join(str(e).split())[:200]})") from None
+        raise CheckpointError(
+            f"checkpoint {path}: trainer state does not fit this run "
+            f"({type(e).__name__}: {' '.join(str(e).split())[:200]})"
+        ) from None
 
 
 def _load_rollout(tr: Checkpointable, tensors: dict[str, torch.Tensor], meta: dict) -> None:
@@ -438,28 +466,41 @@ def _load_rollout(tr: Checkpointable, tensors: dict[str, torch.Tensor], meta: di
     st.last_stats = dict(extra.get("last_stats") or {})
     if extra["env_states"] is not None and ro.adapter.can_save_state:
         if extra["obs_is_dict"]:
-            ro.next_obs = {k[len("rollout/obs/"):]: v.numpy() for k, v in tensors.items()
-                           if k.startswith("rollout/obs/")}
+            ro.next_obs = {
+                k[len("rollout/obs/") :]: v.numpy() for k, v in tensors.items() if k.startswith("rollout/obs/")
+            }
             ro.next_obs.update({k: np.array(v) for k, v in (extra.get("text_obs") or {}).items()})
         else:
             ro.next_obs = tensors["rollout/obs/obs"].numpy()
         ro.rnn = tensors["rollout/rnn_state"].to(tr.device)
         ro.ep_return = tensors["rollout/ep_return"].numpy().copy()
         ro.ep_length = tensors["rollout/ep_length"].numpy().copy()
-        if not ro.adapter.set_state(extra["env_states"], tensors["rollout/episode_start"].numpy(),
-                                    tensors["rollout/autoreset"].numpy()):
-            warnings.warn("resume: cannot restore the vector env's pending autoresets; the continuation is "
-                          "not exact", ResumeWarning, stacklevel=2)
+        if not ro.adapter.set_state(
+            extra["env_states"], tensors["rollout/episode_start"].numpy(), tensors["rollout/autoreset"].numpy()
+        ):
+            warnings.warn(
+                "resume: cannot restore the vector env's pending autoresets; the continuation is not exact",
+                ResumeWarning,
+                stacklevel=2,
+            )
     else:
-        warnings.warn("resume: the envs have no get_state()/set_state(); continuing with fresh episodes "
-                      "(not an exact continuation)", ResumeWarning, stacklevel=2)
+        warnings.warn(
+            "resume: the envs have no get_state()/set_state(); continuing with fresh episodes "
+            "(not an exact continuation)",
+            ResumeWarning,
+            stacklevel=2,
+        )
         tr.reset_envs(seed=tr.env_seed + st.update)
     torch.set_rng_state(tensors["rng/torch"])
     ro.generator.set_state(tensors["rng/trainer"])
     if st.own_update_generator:  # overlap: the update's own minibatch orders
         if "rng/update" not in tensors:
-            warnings.warn("resume: the checkpoint has no update generator (it was made without overlap); the "
-                          "continuation is not identical to an uninterrupted run", ResumeWarning, stacklevel=2)
+            warnings.warn(
+                "resume: the checkpoint has no update generator (it was made without overlap); the "
+                "continuation is not identical to an uninterrupted run",
+                ResumeWarning,
+                stacklevel=2,
+            )
         else:
             st.update_generator.set_state(tensors["rng/update"])
     _set_rng_numpy(extra["rng_numpy"])
@@ -472,11 +513,21 @@ def _check_config(cfg: PPOConfig, saved: Mapping[str, Any], path: Path) -> None:
     bad = [f"{k}: checkpoint {saved.get(k)!r}, now {now[k]!r}" for k in must if saved.get(k) != now[k]]
     if bad:
         raise CheckpointError(f"checkpoint {path} does not fit this PPO config ({'; '.join(bad)})")
-    soft = [k for k in now if k not in must and k in saved and saved[k] != now[k]
-            and k not in ("checkpoint_every", "log_every", "torch_threads")]
+    soft = [
+        k
+        for k in now
+        if k not in must
+        and k in saved
+        and saved[k] != now[k]
+        and k not in ("checkpoint_every", "log_every", "torch_threads")
+    ]
     if soft:
-        warnings.warn(f"resume: PPO config differs from the checkpoint in {', '.join(soft)}; the continuation "
-                      "is not identical to an uninterrupted run", ResumeWarning, stacklevel=3)
+        warnings.warn(
+            f"resume: PPO config differs from the checkpoint in {', '.join(soft)}; the continuation "
+            "is not identical to an uninterrupted run",
+            ResumeWarning,
+            stacklevel=3,
+        )
 
 
 def read_run(run_dir: Path | str) -> tuple[AgentRun | HelpRun | SweepRun, dict]:
@@ -493,7 +544,25 @@ def read_run(run_dir: Path | str) -> tuple[AgentRun | HelpRun | SweepRun, dict]:
     return run_from_dict(run, where, run_dir), meta
 
 
-__all__ = ["read_run", "CONFIG_FILE", "MODEL_FILE", "TRAINER_STATE_FILE", "TRAINER_STATE_KIND", "Checkpointable",
-           "ResumeWarning", "RunConfigFile", "TrainerStateExtra", "checkpoint_dirs", "first_readable",
-           "is_complete_checkpoint", "latest_checkpoint", "latest_complete_checkpoint", "model_is_current",
-           "rank_state_file", "read_run_config", "resume", "save", "state_of"]
+__all__ = [
+    "read_run",
+    "CONFIG_FILE",
+    "MODEL_FILE",
+    "TRAINER_STATE_FILE",
+    "TRAINER_STATE_KIND",
+    "Checkpointable",
+    "ResumeWarning",
+    "RunConfigFile",
+    "TrainerStateExtra",
+    "checkpoint_dirs",
+    "first_readable",
+    "is_complete_checkpoint",
+    "latest_checkpoint",
+    "latest_complete_checkpoint",
+    "model_is_current",
+    "rank_state_file",
+    "read_run_config",
+    "resume",
+    "save",
+    "state_of",
+]

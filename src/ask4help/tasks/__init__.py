@@ -22,5 +22,19 @@ from ask4help.tasks.check import TaskContractError, check_task
 from ask4help.tasks.contract import episode_metrics, spl
 from ask4help.tasks.registry import builtin_task_names, get_task, register_task, task_names
 
-__all__ = ["DRAWN_DEFAULT", "AgentSpec", "EngineSpec", "ReportSpec", "Task", "TaskContractError", "builtin_task_names",
-           "check_task", "episode_metrics", "get_task", "import_ref", "register_task", "spl", "task_names"]
+__all__ = [
+    "DRAWN_DEFAULT",
+    "AgentSpec",
+    "EngineSpec",
+    "ReportSpec",
+    "Task",
+    "TaskContractError",
+    "builtin_task_names",
+    "check_task",
+    "episode_metrics",
+    "get_task",
+    "import_ref",
+    "register_task",
+    "spl",
+    "task_names",
+]

@@ -148,13 +148,16 @@ class Task:
             raise Ask4HelpError("a Task needs a non-empty name")
         for need in ("train-ask", "val"):
             if need not in self.splits:
-                raise Ask4HelpError(f"task {self.name!r} has splits {list(self.splits)}; it needs at least "
-                                    "'train-ask' and 'val'")
+                raise Ask4HelpError(
+                    f"task {self.name!r} has splits {list(self.splits)}; it needs at least 'train-ask' and 'val'"
+                )
         for attr, cls in (("agent", AgentSpec), ("engine", EngineSpec), ("report", ReportSpec)):
             value = getattr(self, attr)
             if value is not None and not isinstance(value, cls):
-                raise Ask4HelpError(f"task {self.name!r}: Task.{attr} must be an ask4help.tasks.{cls.__name__}, "
-                                    f"not a {type(value).__name__}")
+                raise Ask4HelpError(
+                    f"task {self.name!r}: Task.{attr} must be an ask4help.tasks.{cls.__name__}, "
+                    f"not a {type(value).__name__}"
+                )
 
     # ------------------------------------------------------------------ splits and episodes
     def check_split(self, split: str) -> str:
@@ -176,8 +179,9 @@ class Task:
         if fixed is not None:
             return list(fixed)[:n] if n is not None else list(fixed)
         if n is None:
-            raise Ask4HelpError(f"task {self.name!r} has no fixed {split} episodes: give --episodes N "
-                                "(drawn from the split by seed)")
+            raise Ask4HelpError(
+                f"task {self.name!r} has no fixed {split} episodes: give --episodes N (drawn from the split by seed)"
+            )
         rng = np.random.default_rng([int(seed), zlib.crc32(split.encode()), 2022])
         return [int(s) for s in rng.integers(0, 2**31 - 1, size=int(n))]
 
@@ -208,8 +212,10 @@ class Task:
             return AskRewardConfig()
         cfg = self.ask_rewards()
         if not isinstance(cfg, AskRewardConfig):
-            raise Ask4HelpError(f"task {self.name!r}: ask_rewards() returned a {type(cfg).__name__}, "
-                                "not an ask4help.config.AskRewardConfig")
+            raise Ask4HelpError(
+                f"task {self.name!r}: ask_rewards() returned a {type(cfg).__name__}, "
+                "not an ask4help.config.AskRewardConfig"
+            )
         return cfg
 
     # ------------------------------------------------------------------ the built-in agent
@@ -225,8 +231,10 @@ class Task:
         """A fresh built-in agent of the task for ``env`` (``cfg``: an instance of its config class,
         default: the class's defaults)."""
         if self.agent is None:
-            raise Ask4HelpError(f"task {self.name!r} has no built-in agent: give --agent module:attribute "
-                                "(a FrozenAgent, or a function returning one)")
+            raise Ask4HelpError(
+                f"task {self.name!r} has no built-in agent: give --agent module:attribute "
+                "(a FrozenAgent, or a function returning one)"
+            )
         return self.agent.build(env, self.agent_config_class()() if cfg is None else cfg)
 
     def check_teacher(self, name: str) -> str:
@@ -251,8 +259,9 @@ class Task:
     def check_engine(self, engine: str) -> str:
         """``engine`` when this task can run on it; a one-line error for ``batched`` on a task without one."""
         if engine not in self.engines:
-            raise Ask4HelpError(f"--engine {engine}: task {self.name!r} has no batched engine "
-                                "(Task.engine); use --engine reference")
+            raise Ask4HelpError(
+                f"--engine {engine}: task {self.name!r} has no batched engine (Task.engine); use --engine reference"
+            )
         return engine
 
     @property
@@ -263,8 +272,9 @@ class Task:
     def batched_engine(self, split: str, num_envs: int, schedule: Sequence | None = None):
         """The task's batched engine over ``num_envs`` envs of ``split`` (see :class:`EngineSpec`)."""
         if self.engine is None:
-            raise Ask4HelpError(f"task {self.name!r} has no batched engine: use the reference engine "
-                                "(--engine reference)")
+            raise Ask4HelpError(
+                f"task {self.name!r} has no batched engine: use the reference engine (--engine reference)"
+            )
         return self.engine.make(self.check_split(split), num_envs, schedule)
 
     def engine_plays(self, split: str) -> bool:

@@ -41,17 +41,23 @@ def _same(a, b) -> bool:
 
 def _check_spaces(task: Task, env) -> None:
     if not isinstance(env.action_space, spaces.Discrete):
-        raise TaskContractError(f"task {task.name!r}: the env's action space is {env.action_space}, the help "
-                                "loop needs a gymnasium.spaces.Discrete")
+        raise TaskContractError(
+            f"task {task.name!r}: the env's action space is {env.action_space}, the help "
+            "loop needs a gymnasium.spaces.Discrete"
+        )
     if not isinstance(env.observation_space, (spaces.Dict, spaces.Box)):
-        raise TaskContractError(f"task {task.name!r}: the env's observation space is {env.observation_space}, "
-                                "expected a gymnasium.spaces.Dict or Box")
+        raise TaskContractError(
+            f"task {task.name!r}: the env's observation space is {env.observation_space}, "
+            "expected a gymnasium.spaces.Dict or Box"
+        )
 
 
 def _check_obs(task: Task, env, obs, when: str) -> None:
     if not env.observation_space.contains(obs):
-        raise TaskContractError(f"task {task.name!r}: the observation after {when} is not in the env's "
-                                f"observation space {env.observation_space}")
+        raise TaskContractError(
+            f"task {task.name!r}: the observation after {when} is not in the env's "
+            f"observation space {env.observation_space}"
+        )
 
 
 def _check_state_round_trip(task: Task, env, expert) -> None:
@@ -68,8 +74,10 @@ def _check_state_round_trip(task: Task, env, expert) -> None:
     set_state(json.loads(text))
     again = env.step(action)
     if not (_same(first[0], again[0]) and first[1] == again[1] and first[2:4] == again[2:4]):
-        raise TaskContractError(f"task {task.name!r}: after env.set_state(env.get_state()) the same action gave "
-                                "another step (observation, reward or done flags differ)")
+        raise TaskContractError(
+            f"task {task.name!r}: after env.set_state(env.get_state()) the same action gave "
+            "another step (observation, reward or done flags differ)"
+        )
     set_state(json.loads(text))
 
 
@@ -89,8 +97,10 @@ def check_task(task: Task, split: str = "val", max_steps: int = 10_000) -> dict[
         for step in range(1, max_steps + 1):
             action = expert.act(env)
             if not env.action_space.contains(int(action)):
-                raise TaskContractError(f"task {task.name!r}: the expert's action {action!r} is not in the env's "
-                                        f"action space {env.action_space}")
+                raise TaskContractError(
+                    f"task {task.name!r}: the expert's action {action!r} is not in the env's "
+                    f"action space {env.action_space}"
+                )
             obs, _, terminated, truncated, info = env.step(int(action))
             _check_obs(task, env, obs, f"step {step}")
             if step == 1 and not (terminated or truncated):
@@ -100,8 +110,10 @@ def check_task(task: Task, split: str = "val", max_steps: int = 10_000) -> dict[
                     return episode_metrics(info, step, task.metric_keys)
                 except Ask4HelpError as e:
                     raise TaskContractError(f"task {task.name!r}: {e}") from None
-        raise TaskContractError(f"task {task.name!r}: the expert's episode did not end within {max_steps} steps "
-                                "(the env must terminate or truncate)")
+        raise TaskContractError(
+            f"task {task.name!r}: the expert's episode did not end within {max_steps} steps "
+            "(the env must terminate or truncate)"
+        )
     finally:
         env.close()
 

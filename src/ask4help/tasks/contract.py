@@ -39,8 +39,10 @@ def episode_metrics(info: dict, length: int, extra_keys: Sequence[str] = (), fai
     read where given (SPL also from ``shortest_path_length``), NaN otherwise."""
     given = {**info, **(info.get("episode_metrics") or {})}
     if "success" not in given and not failed:
-        raise Ask4HelpError("the task env ended an episode without info['success'] (see ask4help.tasks: "
-                            "the last step's info must say whether the episode succeeded)")
+        raise Ask4HelpError(
+            "the task env ended an episode without info['success'] (see ask4help.tasks: "
+            "the last step's info must say whether the episode succeeded)"
+        )
     success = 0.0 if failed else float(given["success"])
     if failed:
         value = 0.0
@@ -50,10 +52,15 @@ def episode_metrics(info: dict, length: int, extra_keys: Sequence[str] = (), fai
         value = spl(bool(success), int(given["shortest_path_length"]), length)
     else:
         value = math.nan
-    out = {"success": success, "spl": value, "episode_length": float(given.get("episode_length", length)),
-           "dist_to_target": float(given.get("dist_to_target", math.nan))}
+    out = {
+        "success": success,
+        "spl": value,
+        "episode_length": float(given.get("episode_length", length)),
+        "dist_to_target": float(given.get("dist_to_target", math.nan)),
+    }
     for k in extra_keys:
         out[k] = float(given.get(k, math.nan))
     return out
+
 
 __all__ = ["episode_metrics", "spl"]

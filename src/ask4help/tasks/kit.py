@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from typing import Any
 
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
@@ -36,7 +36,7 @@ class World:
         return import_ref(f"{self.package}.{ref}", "built-in world")
 
 
-@lru_cache(maxsize=None)
+@cache
 def _episodes(world: World, cfg: Any, split: str) -> tuple | None:
     episodes = world.part("episodes:load_episodes")
     if not world.every_split_fixed and split not in world.part("episodes:FIXED_SPLITS"):
@@ -80,8 +80,17 @@ def _make_engine(world: World, cfg: Any) -> Callable:
     return make_batched_engine
 
 
-def world_task(name: str, world: World, cfg: Any, *, make_expert: Callable, agent: AgentSpec,
-               report: ReportSpec, engine_plays_seeds: bool = False, **task_fields) -> Task:
+def world_task(
+    name: str,
+    world: World,
+    cfg: Any,
+    *,
+    make_expert: Callable,
+    agent: AgentSpec,
+    report: ReportSpec,
+    engine_plays_seeds: bool = False,
+    **task_fields,
+) -> Task:
     """The built-in task ``name`` on ``world`` with world config ``cfg``: env, episodes, filters and
     batched engine from the world; the expert, agent, report and any other :class:`Task` field given."""
     return Task(

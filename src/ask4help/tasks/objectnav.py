@@ -17,8 +17,14 @@ from ask4help.envs.splits import SPLITS
 from ask4help.tasks.base import AgentSpec, ReportSpec, Task
 from ask4help.tasks.kit import World, shipped_for, world_task
 
-WORLD = World("ask4help.envs.objectnav", env_class="ObjectNavEnv", engine_class="BatchedObjectNav",
-              splits=SPLITS, every_split_fixed=True, engine_takes_split=False)
+WORLD = World(
+    "ask4help.envs.objectnav",
+    env_class="ObjectNavEnv",
+    engine_class="BatchedObjectNav",
+    splits=SPLITS,
+    every_split_fixed=True,
+    engine_takes_split=False,
+)
 
 
 def category_codes() -> list[tuple[int, int]]:
@@ -44,10 +50,16 @@ def _expert():
 
 
 def objectnav_task(name: str, cfg: ObjectNavConfig, **fields) -> Task:
-    return world_task(name, WORLD, cfg, make_expert=_expert, agent=AgentSpec(build=build_agent, config=AgentConfig),
-                      report=ReportSpec(shipped=shipped_for(name)),
-                      noise_actions=(0, 1, 2),  # every action but End (paper Sec. 4.3.3)
-                      **fields)
+    return world_task(
+        name,
+        WORLD,
+        cfg,
+        make_expert=_expert,
+        agent=AgentSpec(build=build_agent, config=AgentConfig),
+        report=ReportSpec(shipped=shipped_for(name)),
+        noise_actions=(0, 1, 2),  # every action but End (paper Sec. 4.3.3)
+        **fields,
+    )
 
 
 OBJECTNAV = objectnav_task("objectnav", ObjectNavConfig(), ask_rewards=AskRewardConfig.per_step)

@@ -21,29 +21,43 @@ from ask4help.envs.splits import SPLITS
 from ask4help.tasks.base import AgentSpec, ReportSpec, Task
 from ask4help.tasks.kit import World, lazy, shipped_for, world_task
 
-WORLD = World("ask4help.envs.objectnav3d", env_class="ObjectNav3DEnv", engine_class="BatchedObjectNav3D",
-              splits=SPLITS)
+WORLD = World(
+    "ask4help.envs.objectnav3d", env_class="ObjectNav3DEnv", engine_class="BatchedObjectNav3D", splits=SPLITS
+)
 
 # The tiny task's DAgger run is short enough for a test (tests/test_objectnav3d_agent.py): 16,384 env
 # steps on 8 envs, beta 1 -> 0 over the first 4,096, lr 3e-3 (at 1e-3 one seed in five stayed on the
 # start's plateau after 16k steps: see the 3D agent's findings page).
-TINY_DAGGER: DAggerConfig = replace(OBJECTNAV3D_DAGGER, total_steps=16_384, num_envs=8, teacher_forcing_steps=4_096,
-                                    lr=3e-3, checkpoint_every=0)
+TINY_DAGGER: DAggerConfig = replace(
+    OBJECTNAV3D_DAGGER, total_steps=16_384, num_envs=8, teacher_forcing_steps=4_096, lr=3e-3, checkpoint_every=0
+)
 
 
 def objectnav3d_task(name: str, cfg: ObjectNav3DConfig, dagger: DAggerConfig, **fields) -> Task:
-    agent = AgentSpec(build=lazy("ask4help.agents.objectnav3d_agent:build_objectnav3d_agent"), config=AgentConfig,
-                      dagger=dagger, teachers={"search": lazy("ask4help.envs.objectnav3d.search_expert:SearchTeacher")})
+    agent = AgentSpec(
+        build=lazy("ask4help.agents.objectnav3d_agent:build_objectnav3d_agent"),
+        config=AgentConfig,
+        dagger=dagger,
+        teachers={"search": lazy("ask4help.envs.objectnav3d.search_expert:SearchTeacher")},
+    )
     # every step renders a frame: the demo sweeps 30 episodes
     report = ReportSpec(demo_episodes=30, shipped=shipped_for(name))
-    return world_task(name, WORLD, cfg, make_expert=lazy("ask4help.experts.objectnav3d:PoseGraphExpert"),
-                      agent=agent, report=report, engine_plays_seeds=True,
-                      noise_actions=(0, 1, 2),  # every action but End
-                      **fields)
+    return world_task(
+        name,
+        WORLD,
+        cfg,
+        make_expert=lazy("ask4help.experts.objectnav3d:PoseGraphExpert"),
+        agent=agent,
+        report=report,
+        engine_plays_seeds=True,
+        noise_actions=(0, 1, 2),  # every action but End
+        **fields,
+    )
 
 
-OBJECTNAV3D = objectnav3d_task("objectnav3d", ObjectNav3DConfig(), OBJECTNAV3D_DAGGER,
-                               ask_rewards=AskRewardConfig.per_step)
+OBJECTNAV3D = objectnav3d_task(
+    "objectnav3d", ObjectNav3DConfig(), OBJECTNAV3D_DAGGER, ask_rewards=AskRewardConfig.per_step
+)
 OBJECTNAV3D_TINY = objectnav3d_task("objectnav3d-tiny", ObjectNav3DConfig.tiny(), TINY_DAGGER)
 
 __all__ = ["OBJECTNAV3D", "OBJECTNAV3D_TINY", "TINY_DAGGER", "WORLD", "objectnav3d_task"]

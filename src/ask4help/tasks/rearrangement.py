@@ -18,8 +18,13 @@ from ask4help.envs.splits import SPLITS
 from ask4help.tasks.base import AgentSpec, ReportSpec, Task
 from ask4help.tasks.kit import World, lazy, shipped_for, world_task
 
-WORLD = World("ask4help.envs.rearrangement", env_class="RearrangementEnv", engine_class="BatchedRearrangement",
-              splits=SPLITS, categories=False)
+WORLD = World(
+    "ask4help.envs.rearrangement",
+    env_class="RearrangementEnv",
+    engine_class="BatchedRearrangement",
+    splits=SPLITS,
+    categories=False,
+)
 METRIC_KEYS = ("fixed_strict", "misplaced", "energy")
 
 
@@ -28,9 +33,17 @@ def rearrangement_task(name: str, cfg: RearrangementConfig) -> Task:
     # success and FS against help, like the paper's RoomR figure; its episodes and oracle cost ~4x
     # ObjectNav's, so the demo sweeps 30 of them
     report = ReportSpec(plot_metrics=("fixed_strict",), demo_episodes=30, shipped=shipped_for(name))
-    return world_task(name, WORLD, cfg, make_expert=lazy("ask4help.envs.rearrangement.expert:RearrangementExpert"),
-                      agent=agent, report=report, engine_plays_seeds=True, metric_keys=METRIC_KEYS,
-                      noise_actions=(0, 1, 2, 3, 4, 5))  # every action but Done
+    return world_task(
+        name,
+        WORLD,
+        cfg,
+        make_expert=lazy("ask4help.envs.rearrangement.expert:RearrangementExpert"),
+        agent=agent,
+        report=report,
+        engine_plays_seeds=True,
+        metric_keys=METRIC_KEYS,
+        noise_actions=(0, 1, 2, 3, 4, 5),
+    )  # every action but Done
 
 
 REARRANGEMENT = rearrangement_task("rearrangement", RearrangementConfig())

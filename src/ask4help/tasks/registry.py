@@ -61,11 +61,10 @@ def _load(ref: str, what: str) -> Task:
     if not isinstance(obj, Task) and callable(obj):
         obj = obj()
     if not isinstance(obj, Task):
-        raise Ask4HelpError(f"{what} {ref!r} is a {type(obj).__name__}, not an ask4help.Task "
-                            "(or a function returning one)")
+        raise Ask4HelpError(
+            f"{what} {ref!r} is a {type(obj).__name__}, not an ask4help.Task (or a function returning one)"
+        )
     return obj
-
-
 
 
 __all__ = ["builtin_task_names", "get_task", "register_task", "task_names"]

@@ -27,10 +27,10 @@ from minigrid.core.mission import MissionSpace
 from minigrid.minigrid_env import MiniGridEnv
 
 from ask4help.config import ObjectNavConfig
+from ask4help.envs.episodic import PoseLatticeNav
 from ask4help.envs.objectnav.categories import CATEGORIES, NUM_CATEGORIES
 from ask4help.envs.objectnav.episodes import Episode, sample_episode, tables_for
 from ask4help.envs.objectnav.pose_tables import PoseTables, compute_pose_tables
-from ask4help.envs.episodic import PoseLatticeNav
 from ask4help.envs.objectnav.scenes import Scene, split_scene_ids
 
 NUM_ACTIONS = 4
@@ -84,7 +84,11 @@ class ObjectNavEnv(PoseLatticeNav, MiniGridEnv):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         episode = self._next_episode(seed, options)
         scene: Scene | None = (options or {}).get("scene")
-        tables = compute_pose_tables(scene, self.cfg.view_size) if scene is not None else tables_for(episode.scene_id, self.cfg)
+        tables = (
+            compute_pose_tables(scene, self.cfg.view_size)
+            if scene is not None
+            else tables_for(episode.scene_id, self.cfg)
+        )
         self._start(episode, tables)
         return self._obs(), self._info()
 
@@ -120,8 +124,11 @@ class ObjectNavEnv(PoseLatticeNav, MiniGridEnv):
         }
 
     def _info(self) -> dict:
-        return {"episode_id": self.episode.episode_id, "scene_id": self.episode.scene_id,
-                "dist_to_target": float(self.distance_to_target)}
+        return {
+            "episode_id": self.episode.episode_id,
+            "scene_id": self.episode.scene_id,
+            "dist_to_target": float(self.distance_to_target),
+        }
 
     @property
     def distance_to_target(self) -> int:

@@ -66,11 +66,13 @@ def sample_episode(scene_id: str, rng: np.random.Generator, cfg: ObjectNavConfig
 
 def generate_episodes(split: str, cfg: ObjectNavConfig = ObjectNavConfig()) -> list[Episode]:
     """The deterministic episode list of a split (``episodes_per_scene`` per scene)."""
-    return per_scene(split_scene_ids(split, cfg.splits), cfg.splits,
-                     lambda scene_id, rng, k: sample_episode(scene_id, rng, cfg, episode_id=f"{scene_id}/{k}"))
+    return per_scene(
+        split_scene_ids(split, cfg.splits),
+        cfg.splits,
+        lambda scene_id, rng, k: sample_episode(scene_id, rng, cfg, episode_id=f"{scene_id}/{k}"),
+    )
 
 
 LISTS = EpisodeLists("objectnav", FIXED_SPLITS, generate_episodes, EpisodeFile, ObjectNavConfig(), one_per_line=False)
 # a split's versioned list as text, every fixed list rewritten, a split's episodes (see EpisodeLists)
 episode_file, write_fixed_lists, load_episodes = LISTS.text, LISTS.write, LISTS.load
-

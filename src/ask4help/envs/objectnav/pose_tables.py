@@ -21,9 +21,9 @@ from minigrid.core.mission import MissionSpace
 from minigrid.minigrid_env import MiniGridEnv
 
 from ask4help.config import SceneConfig, SplitConfig
+from ask4help.envs.grids import first_actions, lattice_distance
 from ask4help.envs.objectnav.categories import category_of
 from ask4help.envs.objectnav.scenes import Scene, load_scene
-from ask4help.envs.grids import first_actions, lattice_distance
 
 # MiniGrid headings: 0 = +x (east), 1 = +y (south), 2 = -x (west), 3 = -y (north)
 DIR_VEC = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)])

@@ -22,11 +22,10 @@ from minigrid.core.world_object import Wall
 
 from ask4help.config import SceneConfig, SplitConfig
 from ask4help.envs.objectnav.categories import NUM_CATEGORIES, make_object
-from ask4help.envs.splits import parse_scene_id as parse_ids
 from ask4help.envs.splits import SPLIT_CODE as _SPLIT_CODE
 from ask4help.envs.splits import SPLITS  # noqa: F401  (the task modules read it here)
+from ask4help.envs.splits import parse_scene_id as parse_ids
 from ask4help.envs.splits import split_scene_ids as scene_ids_of
-
 
 FURNITURE_COLOUR = "yellow"
 

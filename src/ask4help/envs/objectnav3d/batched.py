@@ -5,7 +5,8 @@ a cell centre with one of four headings), so the camera frame is a function of t
 pose. This engine renders each free pose of a scene **once** per process, with MiniWorld, the first
 time an env of a batch is in that scene (:func:`scene_frames`: 0.65-1.3 s a scene on one core,
 measured: 536 free poses of ``val-0`` at 820 frames/s), and from then on an observation is an
-array lookup; later engines of the process (a sweep's points, a calibration's rows) copy them. Everything else is the pose
+array lookup; later engines of the process (a sweep's points, a calibration's rows) copy them. Everything
+else is the pose
 graph's tables (``pose_graph.py``), concatenated over the scenes of the run with pose indices offset
 per scene: the next pose, the success poses, the distance fields (reward shaping), the expert's
 action and the lattice distance to the target. A batch step is a handful of lookups for all N
@@ -43,12 +44,12 @@ from functools import lru_cache
 import numpy as np
 
 from ask4help.config import ObjectNav3DConfig
-from ask4help.rl.batched_engine import PoseTableEngine, schedule_entry
 from ask4help.envs.objectnav3d.categories import NUM_CATEGORIES
 from ask4help.envs.objectnav3d.episodes import Episode, as_episode, sample_episode
 from ask4help.envs.objectnav3d.pose_graph import END
 from ask4help.envs.objectnav3d.scenes import load_house, probe_world, scene_graph, split_scene_ids
 from ask4help.errors import Ask4HelpError
+from ask4help.rl.batched_engine import PoseTableEngine, schedule_entry
 
 NUM_ACTIONS = END + 1
 
@@ -92,9 +93,14 @@ class BatchedObjectNav3D(PoseTableEngine):
     END = END
     metric_keys: tuple[str, ...] = ()
 
-    def __init__(self, episodes: Sequence[Sequence[Episode | int]] | None = None,
-                 cfg: ObjectNav3DConfig = ObjectNav3DConfig(), *, split: str | None = None,
-                 num_envs: int | None = None):
+    def __init__(
+        self,
+        episodes: Sequence[Sequence[Episode | int]] | None = None,
+        cfg: ObjectNav3DConfig = ObjectNav3DConfig(),
+        *,
+        split: str | None = None,
+        num_envs: int | None = None,
+    ):
         if episodes is not None and (not episodes or not all(episodes)):
             raise Ask4HelpError("BatchedObjectNav3D needs one non-empty episode list per env")
         if episodes is None and (split is None or num_envs is None or num_envs < 1):
@@ -132,8 +138,9 @@ class BatchedObjectNav3D(PoseTableEngine):
 
     def _resolve(self, entry, split: str | None) -> Episode:
         """A schedule's entry: an episode, or a reset seed of ``split`` (the episode it draws)."""
-        return schedule_entry(entry, split, lambda sp, seed: episode_of_seed(sp, seed, self.cfg), as_episode,
-                              "BatchedObjectNav3D")
+        return schedule_entry(
+            entry, split, lambda sp, seed: episode_of_seed(sp, seed, self.cfg), as_episode, "BatchedObjectNav3D"
+        )
 
     # ----------------------------------------------------------------- tables
     def _build_tables(self, scene_ids: list[str]) -> None:
@@ -147,7 +154,9 @@ class BatchedObjectNav3D(PoseTableEngine):
         self.next_pose = np.concatenate([g.next_pose + o for g, o in zip(graphs, offsets)])
         none = np.zeros(P, dtype=bool)
         # (categories, poses): success poses, distance fields, the expert's action; (categories, cells) metres
-        self.success = np.stack([np.concatenate([g.success.get(c, none) for g in graphs]) for c in range(NUM_CATEGORIES)])
+        self.success = np.stack(
+            [np.concatenate([g.success.get(c, none) for g in graphs]) for c in range(NUM_CATEGORIES)]
+        )
         self.dist = np.stack([np.concatenate([g.distance(c) for g in graphs]) for c in range(NUM_CATEGORIES)])
         self.expert = np.stack([np.concatenate([g.expert_actions(c) for g in graphs]) for c in range(NUM_CATEGORIES)])
         self.geodesic = np.stack([np.concatenate([g.geodesic(c) for g in graphs]) for c in range(NUM_CATEGORIES)])
@@ -170,8 +179,9 @@ class BatchedObjectNav3D(PoseTableEngine):
             cats = tuple(int(c) for c in load_house(s, self.cfg).categories)
             free = g.free_poses()
             self._scene_categories.append(cats)
-            self._start_poses.append({c: free[g.distance(c)[free] >= self.cfg.splits.min_start_distance] + k * self._poses
-                                      for c in cats})
+            self._start_poses.append(
+                {c: free[g.distance(c)[free] >= self.cfg.splits.min_start_distance] + k * self._poses for c in cats}
+            )
 
     def render_scenes(self, scenes: np.ndarray) -> None:
         """Fill :attr:`frames` for the scenes ``scenes`` (indices into :attr:`scene_ids`) not done
@@ -181,9 +191,11 @@ class BatchedObjectNav3D(PoseTableEngine):
         for k in np.unique(scenes).tolist():
             if self.rendered[k]:
                 continue
-            first = self.free_index[k * self._poses + self._graphs[k].free_poses()[0]]  # a scene's free poses are consecutive
+            first = self.free_index[
+                k * self._poses + self._graphs[k].free_poses()[0]
+            ]  # a scene's free poses are consecutive
             frames = scene_frames(self.scene_ids[k], self.cfg)
-            self.frames[first:first + len(frames)] = frames
+            self.frames[first : first + len(frames)] = frames
             self.rendered[k] = True
 
     # ----------------------------------------------------------------- observations

@@ -3,8 +3,8 @@ furniture meshes that stand in the rooms as obstacles."""
 
 from __future__ import annotations
 
-from ask4help.envs.objectnav3d.gl import entity
 from ask4help.envs.categories import index_in
+from ask4help.envs.objectnav3d.gl import entity
 
 SHAPES = ("ball", "key", "box")
 COLOURS = ("red", "green", "blue", "purple")

@@ -42,8 +42,13 @@ class ObjectNav3DEnv(PoseLatticeNav, HouseWorld):
     action_names = ("MoveAhead", "RotateLeft", "RotateRight", "End")
     human_keys = {"w": 0, "arrowup": 0, "a": 1, "arrowleft": 1, "d": 2, "arrowright": 2, "e": 3}
 
-    def __init__(self, split: str = "train-agent", config: ObjectNav3DConfig | None = None,
-                 episodes: Sequence[Episode] | None = None, render_mode: str | None = None):
+    def __init__(
+        self,
+        split: str = "train-agent",
+        config: ObjectNav3DConfig | None = None,
+        episodes: Sequence[Episode] | None = None,
+        render_mode: str | None = None,
+    ):
         self.cfg = config or ObjectNav3DConfig()
         self.split = split
         self.scene_ids = split_scene_ids(split, self.cfg.splits)  # validates the split name
@@ -53,10 +58,12 @@ class ObjectNav3DEnv(PoseLatticeNav, HouseWorld):
         nav = self.cfg.nav
         self.max_steps = self.cfg.max_steps
         self.action_space = spaces.Discrete(NUM_ACTIONS)
-        self.observation_space = spaces.Dict({
-            "rgb": spaces.Box(0, 255, (nav.frame_height, nav.frame_width, 3), dtype=np.uint8),
-            "target": spaces.Discrete(NUM_CATEGORIES),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "rgb": spaces.Box(0, 255, (nav.frame_height, nav.frame_width, 3), dtype=np.uint8),
+                "target": spaces.Discrete(NUM_CATEGORIES),
+            }
+        )
         self.episode: Episode | None = None
         self.graph: PoseGraph | None = None
         self.pose_index = -1
@@ -72,8 +79,9 @@ class ObjectNav3DEnv(PoseLatticeNav, HouseWorld):
         return self.graph
 
     # ------------------------------------------------------------------ task state
-    def _start(self, episode: Episode, pose_index: int | None = None, step_count: int = 0,
-               success: bool = False) -> None:
+    def _start(
+        self, episode: Episode, pose_index: int | None = None, step_count: int = 0, success: bool = False
+    ) -> None:
         self.build(load_house(episode.scene_id, self.cfg))
         self.episode = episode
         self.graph = scene_graph(episode.scene_id, self.cfg)
@@ -96,8 +104,11 @@ class ObjectNav3DEnv(PoseLatticeNav, HouseWorld):
         return float(self.graph.geodesic(self.episode.category)[self.pose_index // 4])
 
     def _info(self) -> dict:
-        return {"episode_id": self.episode.episode_id, "scene_id": self.episode.scene_id,
-                "dist_to_target": self.distance_to_target}
+        return {
+            "episode_id": self.episode.episode_id,
+            "scene_id": self.episode.scene_id,
+            "dist_to_target": self.distance_to_target,
+        }
 
     def set_state(self, state: dict) -> None:
         self._set_source_state(state)

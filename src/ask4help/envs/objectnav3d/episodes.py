@@ -65,8 +65,11 @@ def sample_episode(scene_id: str, rng: np.random.Generator, cfg: ObjectNav3DConf
 
 def generate_episodes(split: str, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> list[Episode]:
     """The deterministic episode list of a split (``episodes_per_scene`` per scene)."""
-    return per_scene(split_scene_ids(split, cfg.splits), cfg.splits,
-                     lambda scene_id, rng, k: sample_episode(scene_id, rng, cfg, episode_id=f"{scene_id}/{k}"))
+    return per_scene(
+        split_scene_ids(split, cfg.splits),
+        cfg.splits,
+        lambda scene_id, rng, k: sample_episode(scene_id, rng, cfg, episode_id=f"{scene_id}/{k}"),
+    )
 
 
 LISTS = EpisodeLists("objectnav3d", FIXED_SPLITS, generate_episodes, EpisodeFile, ObjectNav3DConfig())
@@ -74,5 +77,13 @@ LISTS = EpisodeLists("objectnav3d", FIXED_SPLITS, generate_episodes, EpisodeFile
 episode_file, write_fixed_lists, load_episodes = LISTS.text, LISTS.write, LISTS.load
 
 
-__all__ = ["Episode", "FIXED_SPLITS", "as_episode", "episode_file", "generate_episodes", "load_episodes",
-           "sample_episode", "write_fixed_lists"]
+__all__ = [
+    "Episode",
+    "FIXED_SPLITS",
+    "as_episode",
+    "episode_file",
+    "generate_episodes",
+    "load_episodes",
+    "sample_episode",
+    "write_fixed_lists",
+]

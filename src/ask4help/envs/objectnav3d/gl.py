@@ -36,9 +36,9 @@ import pyglet  # noqa: E402
 
 pyglet.options["headless"] = True
 
+from miniworld import entity, miniworld, opengl  # noqa: E402
+from miniworld import math as mw_math  # noqa: E402
 from pyglet import gl  # noqa: E402
-
-from miniworld import entity, math as mw_math, miniworld, opengl  # noqa: E402
 
 
 class _GLTexture:

@@ -110,10 +110,18 @@ def generate_layout(rng: np.random.Generator, cfg: House3DConfig, step: float) -
             return None
         a, b, c = options[int(rng.integers(len(options)))]
         doors.append(Door(a, b, vertical, line, c + 0.5))
-    rooms = tuple(Room3D(x0, z0, x1, z1, WALL_TEXTURES[int(rng.integers(len(WALL_TEXTURES)))],
-                         FLOOR_TEXTURES[int(rng.integers(len(FLOOR_TEXTURES)))],
-                         CEILING_TEXTURES[int(rng.integers(len(CEILING_TEXTURES)))])
-                  for x0, z0, x1, z1 in regions)
+    rooms = tuple(
+        Room3D(
+            x0,
+            z0,
+            x1,
+            z1,
+            WALL_TEXTURES[int(rng.integers(len(WALL_TEXTURES)))],
+            FLOOR_TEXTURES[int(rng.integers(len(FLOOR_TEXTURES)))],
+            CEILING_TEXTURES[int(rng.integers(len(CEILING_TEXTURES)))],
+        )
+        for x0, z0, x1, z1 in regions
+    )
     return rooms, tuple(doors)
 
 

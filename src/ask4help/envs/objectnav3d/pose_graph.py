@@ -34,8 +34,11 @@ _STEPS = np.array([(1, 0), (0, -1), (-1, 0), (0, 1)])  # (di, dj) of headings 0.
 
 def _segments_cross(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
     """Whether segment a-b (2,) meets any segment c-d ((N, 2) each), touching included."""
+
     def orient(p, q, r):
-        return np.sign((q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0]))
+        return np.sign(
+            (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
+        )
 
     o1, o2 = orient(a, b, c), orient(a, b, d)
     o3, o4 = orient(c, d, a), orient(c, d, b)
@@ -175,5 +178,14 @@ def build_pose_graph(world, nav: Nav3DConfig, hfov: float) -> PoseGraph:
     return PoseGraph(w, d, nav.step, free, next_pose, success)
 
 
-__all__ = ["ACTION_NAMES", "END", "MOVE_AHEAD", "PoseGraph", "ROTATE_LEFT", "ROTATE_RIGHT", "UNREACHABLE",
-           "build_pose_graph", "sees"]
+__all__ = [
+    "ACTION_NAMES",
+    "END",
+    "MOVE_AHEAD",
+    "PoseGraph",
+    "ROTATE_LEFT",
+    "ROTATE_RIGHT",
+    "UNREACHABLE",
+    "build_pose_graph",
+    "sees",
+]

@@ -22,11 +22,11 @@ from functools import lru_cache
 import numpy as np
 
 from ask4help.config import Nav3DConfig, ObjectNav3DConfig, SplitConfig
+from ask4help.envs.grids import connected
 from ask4help.envs.objectnav3d.categories import FURNITURE, NUM_CATEGORIES, make_furniture, make_target
 from ask4help.envs.objectnav3d.houses import House, generate_layout
-from ask4help.envs.grids import connected
-from ask4help.envs.splits import parse_scene_id as parse_ids
 from ask4help.envs.splits import SPLIT_CODE
+from ask4help.envs.splits import parse_scene_id as parse_ids
 from ask4help.envs.splits import split_scene_ids as scene_ids_of
 
 _PROBES: dict = {}

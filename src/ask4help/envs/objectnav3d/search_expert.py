@@ -101,7 +101,7 @@ def bfs_first_actions(next_pose: np.ndarray, source: int) -> tuple[np.ndarray, n
     actions = np.arange(next_pose.shape[1])
     while frontier.size:
         nbrs = next_pose[frontier].reshape(-1)
-        via = (np.tile(actions, len(frontier)) if depth == 0 else np.repeat(first[frontier], len(actions)))
+        via = np.tile(actions, len(frontier)) if depth == 0 else np.repeat(first[frontier], len(actions))
         new = dist[nbrs] < 0
         nbrs, via = nbrs[new], via[new]
         uniq, at = np.unique(nbrs, return_index=True)
@@ -132,7 +132,8 @@ class SearchTeacher(Expert):
 
             self._tables[scene] = _SceneTables(
                 cell_view_table(task, task.graph, horizontal_fov(task.nav), self.sight_range),
-                task.graph.free.reshape(-1).copy())
+                task.graph.free.reshape(-1).copy(),
+            )
         tables = self._tables[scene]
         category = int(task.episode.category)
         if category not in tables.target_view:
@@ -158,10 +159,19 @@ class SearchTeacher(Expert):
         key = id(task)
         ep = task.episode
         mem = self._memory.get(key)
-        if (mem is None or task.step_count == 0 or task.step_count < mem.last_step
-                or mem.episode_id != ep.episode_id or mem.scene_id != ep.scene_id):
-            mem = _Memory(ep.episode_id, ep.scene_id, int(task.step_count),
-                          np.zeros(task.graph.width * task.graph.depth, dtype=bool))
+        if (
+            mem is None
+            or task.step_count == 0
+            or task.step_count < mem.last_step
+            or mem.episode_id != ep.episode_id
+            or mem.scene_id != ep.scene_id
+        ):
+            mem = _Memory(
+                ep.episode_id,
+                ep.scene_id,
+                int(task.step_count),
+                np.zeros(task.graph.width * task.graph.depth, dtype=bool),
+            )
             self._memory[key] = mem
         return mem
 

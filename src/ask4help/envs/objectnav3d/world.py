@@ -42,8 +42,12 @@ def horizontal_fov(nav: Nav3DConfig) -> float:
 class HouseWorld(miniworld.MiniWorldEnv):
     """A MiniWorld env holding one house at a time (see the module docstring)."""
 
-    def __init__(self, nav: Nav3DConfig = Nav3DConfig(), house_cfg: House3DConfig = House3DConfig(),
-                 render_mode: str | None = None):
+    def __init__(
+        self,
+        nav: Nav3DConfig = Nav3DConfig(),
+        house_cfg: House3DConfig = House3DConfig(),
+        render_mode: str | None = None,
+    ):
         import pyglet
 
         self.nav, self.house_cfg = nav, house_cfg
@@ -87,9 +91,19 @@ class HouseWorld(miniworld.MiniWorldEnv):
     def build_rooms(self, house: House) -> None:
         """The rooms and doorways of ``house`` (and MiniWorld's wall segments for collisions)."""
         s = self.nav.step
-        rooms = [self.add_rect_room(min_x=r.x0 * s, max_x=r.x1 * s, min_z=r.z0 * s, max_z=r.z1 * s,
-                                    wall_height=self.house_cfg.wall_height, wall_tex=r.wall_tex,
-                                    floor_tex=r.floor_tex, ceil_tex=r.ceil_tex) for r in house.rooms]
+        rooms = [
+            self.add_rect_room(
+                min_x=r.x0 * s,
+                max_x=r.x1 * s,
+                min_z=r.z0 * s,
+                max_z=r.z1 * s,
+                wall_height=self.house_cfg.wall_height,
+                wall_tex=r.wall_tex,
+                floor_tex=r.floor_tex,
+                ceil_tex=r.ceil_tex,
+            )
+            for r in house.rooms
+        ]
         half = self.house_cfg.door_width / 2
         for door in house.doors:
             a, b = rooms[door.room_a], rooms[door.room_b]
@@ -135,8 +149,9 @@ class HouseWorld(miniworld.MiniWorldEnv):
         for i in range(house.width):
             for j in range(house.depth):
                 pos = self.lattice_pos(i, j)
-                free[i, j] = (any(r.point_inside(pos) for r in self.rooms)
-                              and not self.intersect(self.agent, pos, self.agent.radius))
+                free[i, j] = any(r.point_inside(pos) for r in self.rooms) and not self.intersect(
+                    self.agent, pos, self.agent.radius
+                )
         return free
 
     # ------------------------------------------------------------------ rendering

@@ -59,15 +59,28 @@ from minigrid.core.constants import OBJECT_TO_IDX
 from minigrid.core.world_object import Door, Wall
 
 from ask4help.config import RearrangementConfig
-from ask4help.rl.batched_engine import BatchStep, ScheduledEngine, schedule_entry
 from ask4help.envs.rearrangement import rules
-from ask4help.envs.rearrangement.env import (DONE, DROP, EMPTY, MOVE_AHEAD, NUM_ACTIONS, OPEN_CLOSE, OPENABLE,
-                                             PICKUP, PICKUPABLE, ROTATE_LEFT, ROTATE_RIGHT, WALL, as_episode,
-                                             make_pickupable)
+from ask4help.envs.rearrangement.env import (
+    DONE,
+    DROP,
+    EMPTY,
+    MOVE_AHEAD,
+    NUM_ACTIONS,
+    OPEN_CLOSE,
+    OPENABLE,
+    PICKUP,
+    PICKUPABLE,
+    ROTATE_LEFT,
+    ROTATE_RIGHT,
+    WALL,
+    as_episode,
+    make_pickupable,
+)
 from ask4help.envs.rearrangement.episodes import Episode, sample_episode, scene_for
 from ask4help.envs.rearrangement.scenes import FURNITURE_COLOUR, NUM_KINDS, split_scene_ids
 from ask4help.envs.rearrangement.visibility import process_vis, view_offsets
 from ask4help.errors import Ask4HelpError
+from ask4help.rl.batched_engine import BatchStep, ScheduledEngine, schedule_entry
 
 METRIC_KEYS = ("fixed_strict", "misplaced", "energy")
 _DX = np.array([v[0] for v in rules.DIR_VEC], dtype=np.int64)
@@ -123,7 +136,9 @@ class _Row:
 
     def energies(self) -> np.ndarray:
         e = self._e
-        pick = rules.pickup_energies(self.cells, e.goal_cells[self._i], self.held, self.agent_pos, e.cfg.energy_barrier)
+        pick = rules.pickup_energies(
+            self.cells, e.goal_cells[self._i], self.held, self.agent_pos, e.cfg.energy_barrier
+        )
         return np.concatenate([pick, rules.openable_energies(e.open[self._i], e.goal_open[self._i])])
 
 
@@ -146,13 +161,20 @@ class BatchedRearrangement(ScheduledEngine):
     num_actions = NUM_ACTIONS
     metric_keys = METRIC_KEYS
 
-    def __init__(self, episodes: Sequence[Sequence[Episode | int]] | None = None,
-                 cfg: RearrangementConfig = RearrangementConfig(), *, split: str | None = None,
-                 num_envs: int | None = None):
+    def __init__(
+        self,
+        episodes: Sequence[Sequence[Episode | int]] | None = None,
+        cfg: RearrangementConfig = RearrangementConfig(),
+        *,
+        split: str | None = None,
+        num_envs: int | None = None,
+    ):
         from ask4help.envs.rearrangement.expert import RearrangementExpert
 
         if episodes is None and split is None:
-            raise Ask4HelpError("BatchedRearrangement needs either a schedule of episodes or a split to draw them from")
+            raise Ask4HelpError(
+                "BatchedRearrangement needs either a schedule of episodes or a split to draw them from"
+            )
         if episodes is not None and (not episodes or not all(episodes)):
             raise Ask4HelpError("BatchedRearrangement needs one non-empty episode list per env")
         if episodes is None and (num_envs is None or num_envs < 1):
@@ -198,14 +220,17 @@ class BatchedRearrangement(ScheduledEngine):
             self.rngs = [np.random.default_rng() for _ in range(n)]  # reseeded by reset(seed)
 
     @classmethod
-    def drawn(cls, split: str, num_envs: int, cfg: RearrangementConfig = RearrangementConfig()) -> BatchedRearrangement:
+    def drawn(
+        cls, split: str, num_envs: int, cfg: RearrangementConfig = RearrangementConfig()
+    ) -> BatchedRearrangement:
         """``num_envs`` envs drawing their episodes from ``split`` as ``RearrangementEnv`` does."""
         return cls(None, cfg, split=split, num_envs=num_envs)
 
     def _resolve(self, entry, split: str | None) -> Episode:
         """A schedule's entry: an episode, or a reset seed of ``split`` (the episode it draws)."""
-        return schedule_entry(entry, split, lambda sp, seed: episode_of_seed(sp, seed, self.cfg), as_episode,
-                              "BatchedRearrangement")
+        return schedule_entry(
+            entry, split, lambda sp, seed: episode_of_seed(sp, seed, self.cfg), as_episode, "BatchedRearrangement"
+        )
 
     def _build_scene_tables(self) -> None:
         """Per scene: the padded encoding and see-behind of its fixed room (walls, furniture, empty
@@ -229,9 +254,9 @@ class BatchedRearrangement(ScheduledEngine):
         self.kinds = np.zeros((k, self.num_pick), dtype=np.int64)
         self.kind_enc = np.array([make_pickupable(q).encode() for q in range(NUM_KINDS)], dtype=np.uint8)
         for q, sc in enumerate(scenes):
-            inner = self.base_enc[q, v:v + s, v:v + s]
+            inner = self.base_enc[q, v : v + s, v : v + s]
             inner[:] = _EMPTY_ENC
-            self.base_see[q, v:v + s, v:v + s] = True
+            self.base_see[q, v : v + s, v : v + s] = True
             furniture = set(sc.furniture)
             for x, y in np.argwhere(sc.walls):
                 colour = FURNITURE_COLOUR if (int(x), int(y)) in furniture else "grey"
@@ -303,8 +328,12 @@ class BatchedRearrangement(ScheduledEngine):
         prop_fixed = np.where(n0 > 0, fixed / safe_n0, 1.0)
         misplaced = np.where(n0 > 0, s1.sum(axis=1) / safe_n0, np.where(s1.any(axis=1), np.inf, 0.0))
         energy = np.where(e0 > 0, e1 / np.where(e0 > 0, e0, 1.0), np.where(e1 == 0, 0.0, np.inf))
-        return {"success": (e1 == 0.0).astype(np.float64),
-                "fixed_strict": np.where(newly == 0, prop_fixed, 0.0), "misplaced": misplaced, "energy": energy}
+        return {
+            "success": (e1 == 0.0).astype(np.float64),
+            "fixed_strict": np.where(newly == 0, prop_fixed, 0.0),
+            "misplaced": misplaced,
+            "energy": energy,
+        }
 
     # ----------------------------------------------------------------- episodes
     def _start(self, idx: np.ndarray) -> None:
@@ -349,8 +378,12 @@ class BatchedRearrangement(ScheduledEngine):
         kind = self.kinds[self.scene, np.maximum(self.held, 0)]
         enc[:n, v // 2, v - 1] = np.where(h[:, None], self.kind_enc[kind], np.array(_EMPTY_ENC, dtype=np.uint8))
         enc[n:, v // 2, v - 1] = _EMPTY_ENC
-        return {"image": enc[:n], "goal_image": enc[n:], "direction": self.d.copy(),
-                "held": np.where(h, 1 + kind, 0).astype(np.int64)}
+        return {
+            "image": enc[:n],
+            "goal_image": enc[n:],
+            "direction": self.d.copy(),
+            "held": np.where(h, 1 + kind, 0).astype(np.int64),
+        }
 
     # ----------------------------------------------------------------- expert
     def expert_actions(self, mask: np.ndarray | None = None) -> np.ndarray:
@@ -426,8 +459,18 @@ class BatchedRearrangement(ScheduledEngine):
         if done.any():
             final = self.observations()
             self._start(np.flatnonzero(done))
-        return BatchStep(self.observations(), reward, terminated, truncated, success, nan, length, nan.copy(),
-                         metrics, final_obs=final)
+        return BatchStep(
+            self.observations(),
+            reward,
+            terminated,
+            truncated,
+            success,
+            nan,
+            length,
+            nan.copy(),
+            metrics,
+            final_obs=final,
+        )
 
     # ----------------------------------------------------------------- exact resume
     _ARRAYS = ("scene", "x", "y", "d", "steps", "cursor", "held", "cells", "open", "start_energies")
@@ -444,7 +487,9 @@ class BatchedRearrangement(ScheduledEngine):
     def set_state(self, state: dict) -> None:
         n = self.num_envs
         if len(state.get("episodes", ())) != n:
-            raise Ask4HelpError(f"batched rearrangement state holds {len(state.get('episodes', ()))} envs, expected {n}")
+            raise Ask4HelpError(
+                f"batched rearrangement state holds {len(state.get('episodes', ()))} envs, expected {n}"
+            )
         for i, e in enumerate(state["episodes"]):
             if e is not None:
                 self._load(i, as_episode(e))
@@ -466,9 +511,14 @@ class BatchedRearrangement(ScheduledEngine):
         m = self.expert._memory.get(id(self._views[i]))
         if m is None:
             return None
-        return {"episode_id": m.episode_id, "last_step": m.last_step, "priority": [[k, v] for k, v in m.priority.items()],
-                "target": m.target, "parking": m.parking,
-                "picked_from": None if m.picked_from is None else list(m.picked_from)}
+        return {
+            "episode_id": m.episode_id,
+            "last_step": m.last_step,
+            "priority": [[k, v] for k, v in m.priority.items()],
+            "target": m.target,
+            "parking": m.parking,
+            "picked_from": None if m.picked_from is None else list(m.picked_from),
+        }
 
     def _set_memory_state(self, i: int, s: dict | None) -> None:
         from ask4help.envs.rearrangement.expert import _Memory
@@ -477,9 +527,14 @@ class BatchedRearrangement(ScheduledEngine):
         if s is None:
             self.expert._memory.pop(key, None)
             return
-        self.expert._memory[key] = _Memory(s["episode_id"], int(s["last_step"]), {int(k): int(v) for k, v in s["priority"]},
-                                           s["target"], bool(s["parking"]),
-                                           None if s["picked_from"] is None else tuple(s["picked_from"]))
+        self.expert._memory[key] = _Memory(
+            s["episode_id"],
+            int(s["last_step"]),
+            {int(k): int(v) for k, v in s["priority"]},
+            s["target"],
+            bool(s["parking"]),
+            None if s["picked_from"] is None else tuple(s["picked_from"]),
+        )
 
 
 __all__ = ["METRIC_KEYS", "BatchedRearrangement"]

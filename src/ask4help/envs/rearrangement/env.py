@@ -40,7 +40,14 @@ from ask4help.config import RearrangementConfig
 from ask4help.envs.episodic import EpisodicWorld
 from ask4help.envs.rearrangement import rules
 from ask4help.envs.rearrangement.episodes import Episode, sample_episode, scene_for
-from ask4help.envs.rearrangement.scenes import COLOURS, FURNITURE_COLOUR, NUM_KINDS, PICKUP_TYPES, RoomScene, split_scene_ids
+from ask4help.envs.rearrangement.scenes import (
+    COLOURS,
+    FURNITURE_COLOUR,
+    NUM_KINDS,
+    PICKUP_TYPES,
+    RoomScene,
+    split_scene_ids,
+)
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 
 ROTATE_LEFT, ROTATE_RIGHT, MOVE_AHEAD, PICKUP, OPEN_CLOSE, DROP, DONE = range(7)
@@ -73,10 +80,27 @@ def as_episode(episode: Any) -> Episode:
 class RearrangementEnv(EpisodicWorld, MiniGridEnv):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
     action_names = ("RotateLeft", "RotateRight", "MoveAhead", "PickUp", "OpenClose", "Drop", "Done")
-    human_keys = {"a": 0, "arrowleft": 0, "d": 1, "arrowright": 1, "w": 2, "arrowup": 2, "p": 3, "o": 4, "l": 5, "e": 6}
+    human_keys = {
+        "a": 0,
+        "arrowleft": 0,
+        "d": 1,
+        "arrowright": 1,
+        "w": 2,
+        "arrowup": 2,
+        "p": 3,
+        "o": 4,
+        "l": 5,
+        "e": 6,
+    }
 
-    def __init__(self, split: str = "train-agent", config: RearrangementConfig | None = None,
-                 episodes: Sequence[Episode] | None = None, render_mode: str | None = None, tile_size: int = 32):
+    def __init__(
+        self,
+        split: str = "train-agent",
+        config: RearrangementConfig | None = None,
+        episodes: Sequence[Episode] | None = None,
+        render_mode: str | None = None,
+        tile_size: int = 32,
+    ):
         self.cfg = config or RearrangementConfig()
         self.split = split
         self.scene_ids = split_scene_ids(split, self.cfg.splits)  # validates the split name
@@ -84,17 +108,23 @@ class RearrangementEnv(EpisodicWorld, MiniGridEnv):
         self._cursor = 0
         super().__init__(
             mission_space=MissionSpace(mission_func=lambda: "put the room back as it was"),
-            grid_size=self.cfg.room.size, max_steps=self.cfg.max_steps, see_through_walls=False,
-            agent_view_size=self.cfg.view_size, render_mode=render_mode, tile_size=tile_size,
+            grid_size=self.cfg.room.size,
+            max_steps=self.cfg.max_steps,
+            see_through_walls=False,
+            agent_view_size=self.cfg.view_size,
+            render_mode=render_mode,
+            tile_size=tile_size,
         )
         v = self.cfg.view_size
         self.action_space = spaces.Discrete(NUM_ACTIONS)
-        self.observation_space = spaces.Dict({
-            "image": spaces.Box(0, 255, (v, v, 3), dtype=np.uint8),
-            "goal_image": spaces.Box(0, 255, (v, v, 3), dtype=np.uint8),
-            "direction": spaces.Discrete(4),
-            "held": spaces.Discrete(NUM_KINDS + 1),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "image": spaces.Box(0, 255, (v, v, 3), dtype=np.uint8),
+                "goal_image": spaces.Box(0, 255, (v, v, 3), dtype=np.uint8),
+                "direction": spaces.Discrete(4),
+                "held": spaces.Discrete(NUM_KINDS + 1),
+            }
+        )
         self.episode: Episode | None = None
         self.scene: RoomScene | None = None
 
@@ -220,8 +250,9 @@ class RearrangementEnv(EpisodicWorld, MiniGridEnv):
 
     def energies(self) -> np.ndarray:
         """Per-object energies now: the pickupables (scene order), then the openables."""
-        pick = rules.pickup_energies(self.cells, np.array(self.goal_cells), self.held, self.agent_pos,
-                                     self.cfg.energy_barrier)
+        pick = rules.pickup_energies(
+            self.cells, np.array(self.goal_cells), self.held, self.agent_pos, self.cfg.energy_barrier
+        )
         return np.concatenate([pick, rules.openable_energies(self.open, self.goal_open)])
 
     def total_energy(self) -> float:

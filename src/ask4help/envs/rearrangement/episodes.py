@@ -85,12 +85,14 @@ def _place(rng, occupied: np.ndarray, allowed: np.ndarray) -> Cell | None:
 
 def _faceable(occupied: np.ndarray, cells) -> bool:
     """Whether every cell of ``cells`` has a free 4-neighbour (a pose that faces it)."""
-    return all(not (occupied[x + 1, y] and occupied[x - 1, y] and occupied[x, y + 1] and occupied[x, y - 1])
-               for x, y in cells)
+    return all(
+        not (occupied[x + 1, y] and occupied[x - 1, y] and occupied[x, y + 1] and occupied[x, y - 1]) for x, y in cells
+    )
 
 
-def _try_sample(scene: RoomScene, rng: np.random.Generator, cfg: RearrangementConfig, index: int,
-                episode_id: str) -> Episode | None:
+def _try_sample(
+    scene: RoomScene, rng: np.random.Generator, cfg: RearrangementConfig, index: int, episode_id: str
+) -> Episode | None:
     k_total = cfg.splits.episodes_per_scene
     n_changed = 1 + (cfg.max_changed * index) // k_total
     n_open, n_pick = len(scene.openables), len(scene.kinds)
@@ -133,12 +135,18 @@ def _try_sample(scene: RoomScene, rng: np.random.Generator, cfg: RearrangementCo
     if not (_faceable(occupied, start + openables) and _faceable(goal_occupied, goal + openables)):
         return None
     x, y = _pick(rng, ~occupied)
-    return Episode(episode_id, scene.scene_id, x, y, int(rng.integers(4)), tuple(start), tuple(goal),
-                   tuple(start_open), goal_open)
+    return Episode(
+        episode_id, scene.scene_id, x, y, int(rng.integers(4)), tuple(start), tuple(goal), tuple(start_open), goal_open
+    )
 
 
-def sample_episode(scene_id: str, rng: np.random.Generator, cfg: RearrangementConfig = RearrangementConfig(),
-                   index: int | None = None, episode_id: str = "") -> Episode:
+def sample_episode(
+    scene_id: str,
+    rng: np.random.Generator,
+    cfg: RearrangementConfig = RearrangementConfig(),
+    index: int | None = None,
+    episode_id: str = "",
+) -> Episode:
     """A random episode of ``scene_id``; ``index`` (0..episodes_per_scene-1) sets how many objects
     differ (drawn uniformly when None)."""
     scene = scene_for(scene_id, cfg)
@@ -153,11 +161,13 @@ def sample_episode(scene_id: str, rng: np.random.Generator, cfg: RearrangementCo
 
 def generate_episodes(split: str, cfg: RearrangementConfig = RearrangementConfig()) -> list[Episode]:
     """The deterministic episode list of a split (``episodes_per_scene`` per scene)."""
-    return per_scene(split_scene_ids(split, cfg.splits), cfg.splits,
-                     lambda scene_id, rng, k: sample_episode(scene_id, rng, cfg, index=k, episode_id=f"{scene_id}/{k}"))
+    return per_scene(
+        split_scene_ids(split, cfg.splits),
+        cfg.splits,
+        lambda scene_id, rng, k: sample_episode(scene_id, rng, cfg, index=k, episode_id=f"{scene_id}/{k}"),
+    )
 
 
 LISTS = EpisodeLists("rearrangement", FIXED_SPLITS, generate_episodes, EpisodeFile, RearrangementConfig())
 # a split's versioned list as text, every fixed list rewritten, a split's episodes (see EpisodeLists)
 episode_file, write_fixed_lists, load_episodes = LISTS.text, LISTS.write, LISTS.load
-

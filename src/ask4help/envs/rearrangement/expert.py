@@ -34,10 +34,18 @@ from functools import lru_cache
 import gymnasium as gym
 import numpy as np
 
-from ask4help.envs.rearrangement import rules
-from ask4help.envs.rearrangement.env import (DONE, DROP, EMPTY, MOVE_AHEAD, OPEN_CLOSE, PICKUP, ROTATE_LEFT,
-                                             ROTATE_RIGHT)
 from ask4help.envs.grids import connected
+from ask4help.envs.rearrangement import rules
+from ask4help.envs.rearrangement.env import (
+    DONE,
+    DROP,
+    EMPTY,
+    MOVE_AHEAD,
+    OPEN_CLOSE,
+    PICKUP,
+    ROTATE_LEFT,
+    ROTATE_RIGHT,
+)
 from ask4help.experts.base import Expert
 
 MAX_PRIORITY = 3
@@ -62,8 +70,11 @@ def pose_bfs(walk: np.ndarray, x0: int, y0: int, d0: int) -> tuple[np.ndarray, n
         nd = dist[p] + 1
         fa = first[p]
         nxt = cell + step[d]
-        for q, a in (((nxt * 4 + d) if free[nxt] else -1, MOVE_AHEAD),
-                     (cell * 4 + (d - 1) % 4, ROTATE_LEFT), (cell * 4 + (d + 1) % 4, ROTATE_RIGHT)):
+        for q, a in (
+            ((nxt * 4 + d) if free[nxt] else -1, MOVE_AHEAD),
+            (cell * 4 + (d - 1) % 4, ROTATE_LEFT),
+            (cell * 4 + (d + 1) % 4, ROTATE_RIGHT),
+        ):
             if q >= 0 and dist[q] == _UNREACHED:
                 dist[q] = nd
                 first[q] = a if fa < 0 else fa
@@ -101,8 +112,11 @@ def pose_bfs_fast(walk: np.ndarray, x0: int, y0: int, d0: int) -> tuple[np.ndarr
     start = (x0 * s + y0) * 4 + d0
     dist[start] = 0
     frontier = []
-    for q, ok, a in ((move[start], free[cell[start]], MOVE_AHEAD), (left[start], True, ROTATE_LEFT),
-                     (right[start], True, ROTATE_RIGHT)):
+    for q, ok, a in (
+        (move[start], free[cell[start]], MOVE_AHEAD),
+        (left[start], True, ROTATE_LEFT),
+        (right[start], True, ROTATE_RIGHT),
+    ):
         if ok:
             dist[q], first[q] = 1, a
             frontier.append(q)
@@ -251,8 +265,13 @@ class RearrangementExpert(Expert):
             ok[g] = False
         if m.picked_from is not None:
             ok[m.picked_from] = False
-        poses = [(x, y, d) for x in range(s) for y in range(s) for d in range(4)
-                 if walk[x, y] and dist[x, y, d] < _UNREACHED and ok[rules.front(x, y, d)]]
+        poses = [
+            (x, y, d)
+            for x in range(s)
+            for y in range(s)
+            for d in range(4)
+            if walk[x, y] and dist[x, y, d] < _UNREACHED and ok[rules.front(x, y, d)]
+        ]
         keeps: dict[tuple[int, int], bool] = {}
         for x, y, d in poses:
             c = rules.front(x, y, d)

@@ -36,8 +36,9 @@ def snap_cells(x: int, y: int, d: int) -> tuple[tuple[int, int], ...]:
     return (fx, fy), (fx + lx, fy + ly), (fx - lx, fy - ly)
 
 
-def pickup_energies(cells: np.ndarray, goals: np.ndarray, held: int, agent: tuple[int, int],
-                    barrier: float) -> np.ndarray:
+def pickup_energies(
+    cells: np.ndarray, goals: np.ndarray, held: int, agent: tuple[int, int], barrier: float
+) -> np.ndarray:
     """(P,) energies of the pickupables at ``cells`` (P, 2) with goals (P, 2); ``held`` is the
     index of the held object (-1: none), which counts as being at ``agent`` and never at its goal."""
     cells = np.array(cells, dtype=np.int64).reshape(-1, 2)

@@ -25,11 +25,10 @@ import numpy as np
 
 from ask4help.config import RearrangementSplitConfig, RoomConfig
 from ask4help.envs.grids import connected
-from ask4help.envs.splits import parse_scene_id as parse_ids
 from ask4help.envs.splits import SPLIT_CODE as _SPLIT_CODE
 from ask4help.envs.splits import SPLITS  # noqa: F401  (the task modules read it here)
+from ask4help.envs.splits import parse_scene_id as parse_ids
 from ask4help.envs.splits import split_scene_ids as scene_ids_of
-
 
 FURNITURE_COLOUR = "yellow"
 PICKUP_TYPES = ("ball", "key", "box")
@@ -61,8 +60,9 @@ def parse_scene_id(scene_id: str, splits: RearrangementSplitConfig = Rearrangeme
 
 
 @lru_cache(maxsize=512)
-def load_scene(scene_id: str, cfg: RoomConfig = RoomConfig(),
-               splits: RearrangementSplitConfig = RearrangementSplitConfig()) -> RoomScene:
+def load_scene(
+    scene_id: str, cfg: RoomConfig = RoomConfig(), splits: RearrangementSplitConfig = RearrangementSplitConfig()
+) -> RoomScene:
     """The scene with this id: the same room every time."""
     split, idx = parse_scene_id(scene_id, splits)
     rng = np.random.default_rng([cfg.layout_seed, _SPLIT_CODE[split], idx, 12])

@@ -41,7 +41,7 @@ def process_vis(see: np.ndarray) -> np.ndarray:
     if v > _TABLE_MAX_VIEW:
         return _process_vis_loop(see)
     final_row, next_row = _row_sweeps(v)
-    pow2 = (1 << np.arange(v, dtype=np.int64))
+    pow2 = 1 << np.arange(v, dtype=np.int64)
     flags = (see.astype(np.int64) * pow2[None, :, None]).sum(axis=1)  # (M, V): row j's flags as bits over i
     rows = np.zeros((m, v), dtype=np.int64)
     rows[:, v - 1] = 1 << (v // 2)
