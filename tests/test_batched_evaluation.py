@@ -15,7 +15,7 @@ from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluation_engine, run_helper
-from ask4help.help.batched_loop import BatchedHelpVectorEnv
+from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.train import HelpSetup
 from ask4help.tasks import get_task
 from toy_envs import problem
@@ -116,8 +116,8 @@ def test_tapes_outlast_the_engines_step_limit(shipped_objectnav):
     ref_rows = run_helper(problem(setup, agent, agent_noise="episode"), H.NoHelp(), episodes, "val", num_envs=4, seed=0, engine="reference")
     engine = task.batched_engine("val", 4, [[e] for e in episodes])
     engine.max_steps = 7  # the tapes (and who-records) start 7 rows long and must grow
-    loop = BatchedHelpVectorEnv(engine, agent, setup.rewards, setup.loop, obs_to_tensor=task.obs_to_tensor,
-                                fixed_reward_config=0, agent_noise="episode")
+    loop = HelpVectorEnv(engine, agent, setup.rewards, setup.loop, obs_to_tensor=task.obs_to_tensor,
+                         fixed_reward_config=0, agent_noise="episode")
     loop.reset(seed=0)
     ended = {}
     while len(ended) < 4:

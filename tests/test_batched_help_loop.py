@@ -17,8 +17,8 @@ from ask4help.checkpoint import load_checkpoint
 from ask4help.config import AskRewardConfig, HelpLoopConfig, PPOConfig
 from ask4help.envs.objectnav.batched import BatchedObjectNav
 from ask4help.errors import Ask4HelpError
-from ask4help.help.batched_loop import BatchedHelpVectorEnv
 from ask4help.help.loop import HelpVectorEnv
+from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.success_predictor import load_success_predictor
 from ask4help.help.train import HelpSetup, help_policy_trainer, make_help_env
 from ask4help.shipped import shipped_checkpoint
@@ -46,7 +46,7 @@ def _assert_same_infos(a: dict, b: dict, where) -> None:
             where, k, ea[k], eb[k])
 
 
-def _run_both(ref: HelpVectorEnv, fast: BatchedHelpVectorEnv, steps: int, seed: int, ask_p: float) -> int:
+def _run_both(ref: HelpVectorEnv, fast: HelpVectorEnv, steps: int, seed: int, ask_p: float) -> int:
     """Step both loops with the same random asks; assert everything the policy and the trainer see
     is equal. Returns the number of episodes that ended."""
     rng = np.random.default_rng(seed)
@@ -76,7 +76,8 @@ def test_tiny_training_episodes_step_for_step():
     setup = HelpSetup(task=task.name)
     ref = make_help_env(HelpProblem(task, setup, agent), "train-ask", 8)
     fast = make_help_env(HelpProblem(task, setup, agent), "train-ask", 8, engine="batched")
-    assert isinstance(fast, BatchedHelpVectorEnv) and fast.single_observation_space == ref.single_observation_space
+    assert isinstance(ref.engine, PerEnvEngine) and not isinstance(fast.engine, PerEnvEngine)
+    assert fast.single_observation_space == ref.single_observation_space
     assert _run_both(ref, fast, 400, seed=3, ask_p=0.3) > 150
 
 
@@ -118,7 +119,8 @@ def test_rearrangement_tiny_training_episodes_step_for_step():
     setup = HelpSetup(task=task.name)
     ref = make_help_env(HelpProblem(task, setup, agent), "train-ask", 8)
     fast = make_help_env(HelpProblem(task, setup, agent), "train-ask", 8, engine="batched")
-    assert isinstance(fast, BatchedHelpVectorEnv) and fast.single_observation_space == ref.single_observation_space
+    assert isinstance(ref.engine, PerEnvEngine) and not isinstance(fast.engine, PerEnvEngine)
+    assert fast.single_observation_space == ref.single_observation_space
     assert _run_both(ref, fast, 250, seed=3, ask_p=0.3) > 30
 
 
@@ -200,7 +202,7 @@ def test_refusals():
     agent = untrained_agent(task.name)
     engine = BatchedObjectNav.drawn("train-ask", 2, task.config)
     with pytest.raises(Ask4HelpError, match="unknown agent noise 'step'; expected one of: batch, episode"):
-        BatchedHelpVectorEnv(engine, agent, agent_noise="step")
+        HelpVectorEnv(engine, agent, agent_noise="step")
     with pytest.raises(Ask4HelpError, match="own expert"):
         make_help_env(HelpProblem(task, HelpSetup(task=task.name), agent, expert=task.make_expert()), "train-ask", 2, engine="batched")
     with_metrics = replace(task, name="objectnav-tiny-with-metrics", metric_keys=("energy",))
@@ -210,7 +212,7 @@ def test_refusals():
     assert no_engine.engines == ("reference",) and task.default_engine == "batched"
     with pytest.raises(Ask4HelpError, match="no batched engine"):
         no_engine.batched_engine("train-ask", 2)
-    loop = BatchedHelpVectorEnv(engine, agent)
+    loop = HelpVectorEnv(engine, agent)
     loop.reset(seed=0)
     with pytest.raises(ValueError, match="0 \\(agent\\) or 1"):
         loop.step(np.array([0, 2]))

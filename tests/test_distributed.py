@@ -162,7 +162,7 @@ def _help_run(ctx: DistContext, engine: str, task_name: str = "objectnav-tiny") 
     stats = tr.train(progress=False)
     tr.close()
     return {"weights": policy_weights(tr), "stats": _no_fps(stats), "first_beliefs": first_beliefs,
-            "loop": type(tr.envs).__name__}
+            "loop": type(tr.envs.engine).__name__}
 
 
 def _entry(rank: int, port: int, tmp: str) -> None:
@@ -314,7 +314,7 @@ def test_help_training_on_the_batched_engine_under_ddp(ddp):
     the weights the reference engine trains."""
     _, res = ddp
     runs = [r["help"] for r in res]
-    assert runs[0]["batched"]["loop"] == "BatchedHelpVectorEnv" and runs[0]["reference"]["loop"] == "HelpVectorEnv"
+    assert runs[0]["batched"]["loop"] == "BatchedObjectNav" and runs[0]["reference"]["loop"] == "PerEnvEngine"
     for engine in ("batched", "reference"):
         w0, w1 = runs[0][engine]["weights"], runs[1][engine]["weights"]
         assert same_weights(w0, w1)
@@ -339,7 +339,7 @@ def test_rearrangement_help_training_on_the_batched_engine_under_ddp(ddp):
     reference engine's weights, ranks identical, with the task's own metrics in the stats."""
     _, res = ddp
     runs = [r["help_rearrangement"] for r in res]
-    assert runs[0]["batched"]["loop"] == "BatchedHelpVectorEnv"
+    assert runs[0]["batched"]["loop"] == "BatchedRearrangement"
     for engine in ("batched", "reference"):
         w0, w1 = runs[0][engine]["weights"], runs[1][engine]["weights"]
         assert same_weights(w0, w1)

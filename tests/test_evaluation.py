@@ -23,6 +23,7 @@ from ask4help.evaluation.sweep import Ablation, SweepInputs, count_points, descr
 from ask4help.experts.base import Expert
 from ask4help.experts.corrupted import CorruptedExpert
 from ask4help.help.loop import HELP_METRICS
+from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.train import HelpSetup, make_help_env
 from toy_envs import problem
@@ -222,8 +223,8 @@ def test_mean_return_matches_the_summed_rewards(rewards, config):
     torch.manual_seed(0)
     agent = freeze(build_agent(get_task(TINY).env("val")))
     n = 4
-    loop = HelpVectorEnv([get_task(TINY).env("val") for _ in range(n)], agent, ShortestPathExpert(), rewards,
-                         HelpLoopConfig(step_limit=8), fixed_reward_config=config)
+    loop = HelpVectorEnv(PerEnvEngine([get_task(TINY).env("val") for _ in range(n)], ShortestPathExpert()), agent,
+                         rewards, HelpLoopConfig(step_limit=8), fixed_reward_config=config)
     rng = np.random.default_rng(0)
     p_ask = rng.choice([0.0, 1.0, 0.2], size=n)
     loop.reset(seed=0)

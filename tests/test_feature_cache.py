@@ -11,8 +11,7 @@ from toy_envs import untrained_agent
 
 from ask4help.agents.feature_cache import EncoderFeatureCache
 from ask4help.envs.objectnav.batched import BatchedObjectNav
-from ask4help.help.batched_loop import BatchedHelpVectorEnv
-from ask4help.help.loop import _default_obs_to_tensor
+from ask4help.help.loop import HelpVectorEnv, _default_obs_to_tensor
 from ask4help.tasks import get_task
 
 
@@ -74,7 +73,7 @@ def test_cached_features_are_the_encoders_and_independent_of_visiting_order():
 
 def test_the_help_loop_with_the_cache_is_the_loop_without_it_beliefs_aside():
     task, agent, _ = _setup()
-    loops = [BatchedHelpVectorEnv(BatchedObjectNav.drawn("train-ask", 8, task.config), agent, feature_cache=c)
+    loops = [HelpVectorEnv(BatchedObjectNav.drawn("train-ask", 8, task.config), agent, feature_cache=c)
              for c in (False, True)]
     assert loops[0].feature_cache is None and loops[1].feature_cache is not None
     obs = [lp.reset(seed=5)[0] for lp in loops]
@@ -97,5 +96,5 @@ def test_the_help_loop_with_the_cache_is_the_loop_without_it_beliefs_aside():
 def test_no_cache_where_the_engine_does_not_name_its_observations():
     task = get_task("rearrangement-tiny")
     agent = untrained_agent(task.name)
-    loop = BatchedHelpVectorEnv(task.batched_engine("train-ask", 2), agent, feature_cache=True)
+    loop = HelpVectorEnv(task.batched_engine("train-ask", 2), agent, feature_cache=True)
     assert loop.feature_cache is None  # its objects move: an observation is not a pose and a target

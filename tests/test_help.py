@@ -11,6 +11,7 @@ from ask4help.tasks import get_task
 from ask4help.errors import Ask4HelpError
 from ask4help.experts import ShortestPathExpert
 from ask4help.help.loop import AGENT, EXPERT, HelpVectorEnv, episode_help_metrics
+from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.rewards import ask_rewards
 from ask4help.help.train import HelpSetup, help_policy_trainer
@@ -54,7 +55,7 @@ class CountingExpert(ShortestPathExpert):
 def _loop(agent=None, n=2, rewards=AskRewardConfig.single(10.0), loop=HelpLoopConfig(), expert=None, **kw):
     envs = [get_task(TINY).env("train-ask") for _ in range(n)]
     agent = agent or AlwaysEnd()
-    return HelpVectorEnv(envs, agent, expert or ShortestPathExpert(), rewards, loop, **kw)
+    return HelpVectorEnv(PerEnvEngine(envs, expert or ShortestPathExpert()), agent, rewards, loop, **kw)
 
 
 def test_reward_terms():

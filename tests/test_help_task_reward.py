@@ -15,6 +15,7 @@ from safetensors.torch import load_file
 
 from ask4help.config import AskRewardConfig, HelpLoopConfig, graded_fail_costs
 from ask4help.help.loop import HelpVectorEnv
+from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.rewards import ask_rewards, mean_episode_return
 from ask4help.errors import Ask4HelpError
 from ask4help.tasks import get_task
@@ -81,8 +82,8 @@ def _loop(rewards: AskRewardConfig, n: int = 2):
     envs = [_Record(task.env("train-ask")) for _ in range(n)]
     torch.manual_seed(0)
     agent = task.new_agent(envs[0])
-    return HelpVectorEnv(envs, agent, task.make_expert(), rewards, HelpLoopConfig(),
-                         metric_keys=task.metric_keys), envs
+    return HelpVectorEnv(PerEnvEngine(envs, task.make_expert(), metric_keys=task.metric_keys), agent, rewards,
+                         HelpLoopConfig()), envs
 
 
 def test_dense_term_through_the_help_loop_is_weight_times_the_envs_reward():

@@ -15,6 +15,7 @@ from ask4help.agents.sb3 import RecurrentPPOAgent
 from ask4help.config import HelpLoopConfig
 from ask4help.experts.base import Expert
 from ask4help.help.loop import EXPERT, HelpVectorEnv
+from ask4help.help.per_env_engine import PerEnvEngine
 
 pytestmark = pytest.mark.slow
 
@@ -81,7 +82,7 @@ def test_action_distribution_matches_the_models_own():
 
 def test_runs_in_the_help_loop():
     agent = RecurrentPPOAgent(_model())
-    loop = HelpVectorEnv([Walk() for _ in range(3)], agent, Right(), loop=HelpLoopConfig())
+    loop = HelpVectorEnv(PerEnvEngine([Walk() for _ in range(3)], Right()), agent, loop=HelpLoopConfig())
     obs, _ = loop.reset(seed=0)
     assert obs["beliefs"].shape == (3, 16)
     successes = []

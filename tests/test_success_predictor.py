@@ -216,11 +216,12 @@ def test_save_load_round_trip_and_mismatches(tmp_path, tiny_agent):
 
 def test_help_loop_reads_the_predictor(tiny_agent):
     from ask4help.help.loop import HelpVectorEnv
+    from ask4help.help.per_env_engine import PerEnvEngine
     from ask4help.help.success_predictor import _NoExpert
 
     torch.manual_seed(2)
     model = freeze(SuccessPredictor(tiny_agent.belief_size, SMALL))
-    venv = HelpVectorEnv([get_task(TINY).env("train-ask") for _ in range(2)], tiny_agent, _NoExpert(),
+    venv = HelpVectorEnv(PerEnvEngine([get_task(TINY).env("train-ask") for _ in range(2)], _NoExpert()), tiny_agent,
                          success_predictor=model)
     obs, _ = venv.reset(seed=0)
     seen = [[obs["beliefs"][0]]]

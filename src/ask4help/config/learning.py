@@ -123,8 +123,8 @@ class HelpLoopConfig:
     horizon: PosInt | None = None  # steps that ``elapsed`` is divided by; None = the env's max_steps
 
 
-# The help loops ``ask4help train`` can collect with: "batched", the task's batched engine (every env
-# as arrays, ``help/batched_loop.py``), or "reference", the task's envs one by one (``help/loop.py``).
+# The engines the help loop (``help/loop.py``) runs on: "batched", the task's batched engine (every env
+# as arrays), or "reference", the task's envs one by one (``help/per_env_engine.py``).
 ENGINES = ("batched", "reference")
 
 

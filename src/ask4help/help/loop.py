@@ -1,8 +1,12 @@
 """The help loop: at every step a helper decides who takes *this* step's action.
 
 :class:`HelpVectorEnv` runs ``num_envs`` task episodes side by side with a frozen agent and an
-expert. It is a gymnasium ``VectorEnv`` whose *action* is the help decision per env
-(``AGENT = 0``, ``EXPERT = 1``) and whose *observation* is what an Ask4Help policy reads:
+expert, over a :class:`~ask4help.rl.batched_engine.BatchedEngine`: the task's own batched engine
+(``Task.engine``: every env as rows of arrays), or, for any task, the generic
+:class:`~ask4help.help.per_env_engine.PerEnvEngine` over its per-env gymnasium envs (the
+``reference`` engine, whose expert is any :class:`~ask4help.experts.base.Expert`). It is a gymnasium
+``VectorEnv`` whose *action* is the help decision per env (``AGENT = 0``, ``EXPERT = 1``) and whose
+*observation* is what an Ask4Help policy reads:
 
 * ``beliefs``: the frozen agent's recurrent hidden state after seeing the current observation,
 * ``prev_ask``: the help decision of the previous step (0 at episode start),
@@ -14,7 +18,7 @@ expert. It is a gymnasium ``VectorEnv`` whose *action* is the help decision per 
 * ``agent_action`` (with ``HelpLoopConfig.action_obs``): the action the agent proposes for this
   step (already drawn; it executes unless the expert takes the step),
 * ``elapsed`` (with ``HelpLoopConfig.progress_obs``): steps taken in the episode / horizon (the
-  env's ``max_steps``, or ``HelpLoopConfig.horizon``), clipped to 1,
+  engine's ``max_steps``, or ``HelpLoopConfig.horizon``), clipped to 1,
 * ``budget_left`` (with ``progress_obs`` and a budget): expert steps still available / budget.
 
 The last two make the help problem Markov in what the policy observes: the task's step limit ends
@@ -23,18 +27,30 @@ much time and budget remain (Pardo et al., 2018).
 
 Each step: the agent's action was computed when the observation arrived (one batched forward
 over all envs; sampled from its distribution, or argmax); where the decision is EXPERT (and the
-budget allows) the expert is queried for the env's current state, only there; the chosen actions
+budget allows) the engine's expert is asked for its action, only there; the chosen actions
 execute; the agent then reads the new observations and its recurrent state advances, whoever
-acted. Who acted is recorded per step, so every help metric is exact. Episodes end on the task's
-End or step limit; the env then resets itself (gymnasium SAME_STEP autoreset: the returned
-observation is the next episode's first). A task time-out is reported as *terminated*: it is a
-failure charged with r_fail, not a cut-off to bootstrap over.
+acted. Who acted is recorded per step (``finished_who`` gives each finished episode's record), and
+the help metrics of each episode (expert steps, longest expert span, help requests, whether the
+last step was the expert's) are running counters per env. Episodes end on the task's End or step
+limit; the engine then resets the env itself (SAME_STEP autoreset: the returned observation is the
+next episode's first); the loop's own step limit (``HelpLoopConfig.step_limit``, the M x N
+heuristic) restarts it. A time-out is reported as *terminated*: it is a failure charged with
+r_fail, not a cut-off to bootstrap over. The task's own episode metrics (``Task.metric_keys``) are
+whatever the engine's :class:`~ask4help.rl.batched_engine.BatchStep` carries in ``metrics``.
 
-Any task env works (see ``ask4help.tasks`` for the contract): at an episode's end the loop reads
-``info["success"]`` (and SPL, distance to target and the task's own metrics where given) through
-:func:`episode_metrics`; with ``episodes``, env i plays its scheduled episodes in order through
-``env.reset(**reset_kwargs(episode))``; ``get_state`` / ``set_state`` are found through wrappers
-and are optional (:attr:`HelpVectorEnv.can_save_state`).
+**Agent noise.** ``agent_noise="batch"`` draws the whole batch's actions with one
+``torch.multinomial`` call on one seeded generator. ``agent_noise="episode"`` (the evaluation
+option) gives each episode its own generator, seeded by the episode's place in the list
+(:func:`episode_noise_seed`), so an episode's draws do not depend on the helper, the batch or the
+other episodes; with no call per env per step: torch draws one sample as ``argmax(probs / q)``,
+``q`` exponential draws of the generator (its CPU path for one sample), and a generator gives the
+same exponential draws whether asked one step at a time or for all steps at once. So each
+episode's draws for every step are drawn when it starts (a ``(max_steps, actions)`` tape, one call
+per episode) and a step reads row ``t`` of every env's tape at once.
+
+**Equivalence.** Fed the same episodes, asks and seed, the loop over a task's batched engine gives
+exactly what it gives over the per-env envs: observations, rewards, done flags and episode
+metrics, step for step (``tests/test_batched_help_loop.py``).
 
 The frozen agent lives here, outside the Ask4Help policy, so its weights can never reach an
 optimizer; it runs under ``torch.no_grad`` in eval mode.
@@ -44,7 +60,7 @@ from __future__ import annotations
 
 import zlib
 from collections.abc import Callable, Sequence
-from typing import Any
+from dataclasses import dataclass, fields, replace
 
 import gymnasium as gym
 import numpy as np
@@ -52,11 +68,11 @@ import torch
 from gymnasium import spaces
 
 from ask4help.agents.base import FrozenAgent
+from ask4help.agents.feature_cache import EncoderFeatureCache, agent_splits_encoder, engine_offers_ids
 from ask4help.config import AskRewardConfig, HelpLoopConfig
 from ask4help.errors import Ask4HelpError
-from ask4help.experts.base import Expert
 from ask4help.help.rewards import ask_rewards
-from ask4help.tasks import episode_metrics
+from ask4help.rl.batched_engine import BatchedEngine
 
 AGENT, EXPERT = 0, 1
 HELP_METRICS = (
@@ -104,296 +120,366 @@ def episode_help_metrics(expert_steps: Sequence[bool]) -> dict[str, float]:
     }
 
 
+@dataclass(frozen=True)
+class LoopOptions:
+    """How a help loop runs, beside its rewards and :class:`HelpLoopConfig`: the task's
+    ``obs_to_tensor`` (None: every key as a tensor), a ``fixed_reward_config`` (None: drawn per
+    episode), whether infos break success and help down per configuration (``log_by_config``), the
+    agent noise (:data:`AGENT_NOISE`), the ``device`` the frozen agent runs on, and whether to look
+    its encoder features up per observation id (``feature_cache``, where the engine names its
+    observations: :mod:`ask4help.agents.feature_cache`)."""
+
+    obs_to_tensor: Callable | None = None
+    fixed_reward_config: int | None = None
+    log_by_config: bool = True
+    agent_noise: str = "batch"
+    device: str | torch.device = "cpu"
+    feature_cache: bool = False
+
+
+_COUNTERS = ("steps", "expert_steps", "run", "longest", "requests")  # per env, this episode
+
+
 class HelpVectorEnv(gym.vector.VectorEnv):
+    """The help loop over ``engine`` (a task's batched engine, or a :class:`PerEnvEngine` over its
+    envs) with the frozen ``agent``; ``options`` (or keyword overrides of its fields) say how it runs."""
+
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
 
-    def __init__(
-        self,
-        envs: Sequence[gym.Env],
-        agent: FrozenAgent,
-        expert: Expert,
-        rewards: AskRewardConfig = AskRewardConfig(),
-        loop: HelpLoopConfig = HelpLoopConfig(),
-        obs_to_tensor: Callable | None = None,
-        success_predictor=None,
-        fixed_reward_config: int | None = None,
-        log_by_config: bool = True,
-        episodes: Sequence[Sequence[Any]] | None = None,
-        reset_kwargs: Callable[[Any], dict] | None = None,
-        metric_keys: Sequence[str] = (),
-        agent_noise: str = "batch",
-    ):
-        if agent_noise not in AGENT_NOISE:
-            raise Ask4HelpError(f"unknown agent noise {agent_noise!r}; expected one of: {', '.join(AGENT_NOISE)}")
-        self.agent_noise = agent_noise
-        self.envs = list(envs)
-        # env i plays episodes[i] in order (``env.reset(**reset_kwargs(episode))``), cycling; None:
-        # the env picks its own episodes
-        self.schedule = None if episodes is None else [list(e) for e in episodes]
-        if self.schedule is not None and (len(self.schedule) != len(self.envs) or not all(self.schedule)):
-            raise ValueError("episodes needs one non-empty episode list per env")
-        self._reset_kwargs = reset_kwargs or (lambda e: {"options": {"episode": e}})
-        self._cursor = [0] * len(self.envs)
-        self.metric_keys = tuple(metric_keys)
-        _check_actions(self.envs[0], agent)
-        self.num_envs = len(self.envs)
-        self.agent = agent.eval()
-        self.expert = expert
-        self.rewards = rewards
-        self.loop = loop
+    def __init__(self, engine: BatchedEngine, agent: FrozenAgent, rewards: AskRewardConfig = AskRewardConfig(),
+                 loop: HelpLoopConfig = HelpLoopConfig(), success_predictor=None,
+                 options: LoopOptions = LoopOptions(), **overrides):
+        unknown = set(overrides) - {f.name for f in fields(LoopOptions)}
+        if unknown:
+            raise TypeError(f"HelpVectorEnv got unknown options: {', '.join(sorted(unknown))}")
+        options = replace(options, **overrides)
+        if options.agent_noise not in AGENT_NOISE:
+            raise Ask4HelpError(f"unknown agent noise {options.agent_noise!r}; expected one of: "
+                                f"{', '.join(AGENT_NOISE)}")
+        if int(engine.num_actions) != int(agent.num_actions):
+            raise Ask4HelpError(f"the agent has {agent.num_actions} actions, the task {int(engine.num_actions)}: "
+                                "they must be the same action set")
+        self.options, self.agent_noise = options, options.agent_noise
+        self.engine = engine
+        self.num_envs = int(engine.num_envs)
+        self.device = torch.device(options.device)
+        self.agent = agent.eval().to(self.device)
+        self.rewards, self.loop = rewards, loop
         self.success_predictor = success_predictor
-        self.fixed_reward_config = fixed_reward_config
-        self.log_by_config = log_by_config
+        if success_predictor is not None:
+            success_predictor.to(self.device)
+        self.fixed_reward_config, self.log_by_config = options.fixed_reward_config, options.log_by_config
         self.num_configs = len(rewards.fail_costs)
-        if fixed_reward_config is not None and not 0 <= fixed_reward_config < self.num_configs:
-            raise ValueError(f"reward config {fixed_reward_config} out of range 0..{self.num_configs - 1}")
-        self._obs_to_tensor = obs_to_tensor or _default_obs_to_tensor
-        self.horizon = loop.horizon  # else read from the env after its first reset
+        if self.fixed_reward_config is not None and not 0 <= self.fixed_reward_config < self.num_configs:
+            raise ValueError(f"reward config {self.fixed_reward_config} out of range 0..{self.num_configs - 1}")
+        self._obs_to_tensor = options.obs_to_tensor or _default_obs_to_tensor
+        # the agent's encoder features looked up per observation id (ask4help.agents.feature_cache):
+        # only where the engine names its observations and the agent's encoder is separable
+        self.feature_cache = None
+        if options.feature_cache and engine_offers_ids(engine) and agent_splits_encoder(self.agent):
+            self.feature_cache = EncoderFeatureCache(self.agent.encode, engine.observations_of, self._obs_to_tensor,
+                                                     engine.num_observation_ids, self.device)
+        self.horizon = loop.horizon or int(engine.max_steps) or None
         self.single_observation_space = policy_observation_space(agent, self.num_configs, loop,
                                                                  success_predictor is not None)
         self.single_action_space = spaces.Discrete(2)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
         self._rng = np.random.default_rng(0)
-        self._torch_gen = torch.Generator().manual_seed(0)
-        self._noise_seed = 0
-        self._episode_gens = [torch.Generator() for _ in self.envs]  # agent_noise="episode"
+        self._torch_gen = torch.Generator(device=self.device).manual_seed(0)
+        self._dense = rewards.task_reward_weight != 0.0
+        self.metric_keys = tuple(getattr(engine, "metric_keys", ()))
+        self.finished_who: dict[int, list[bool]] = {}  # who acted, per episode finished at the last step
+        self._noise_seed = 0  # agent_noise="episode": the seed of the episode draws
+        self._episode_gens = [torch.Generator() for _ in range(self.num_envs)]
+        self._new_records()
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-            self._torch_gen = torch.Generator().manual_seed(seed)
+            self._torch_gen = torch.Generator(device=self.device).manual_seed(seed)
             self._noise_seed = seed
-        task_obs = []
-        self._cursor = [0] * self.num_envs
-        for i, env in enumerate(self.envs):
-            o, _ = env.reset(**{"seed": None if seed is None else seed + i, **self._next_episode(i)})
-            task_obs.append(o)
-        if self.loop.progress_obs and self.horizon is None:
-            self.horizon = _env_horizon(self.envs[0])
+        task_obs = self.engine.reset(seed=seed)
+        if self.loop.progress_obs and self.horizon is None:  # a per-env env may set its step limit at reset
+            self.horizon = int(self.engine.max_steps) or None
+            if self.horizon is None:
+                raise ValueError("the help loop's elapsed-time input needs the episode step limit: the env has no "
+                                 "max_steps or spec.max_episode_steps; set HelpLoopConfig.horizon (or "
+                                 "progress_obs=False)")
         b = self.num_envs
-        self.agent_state = self.agent.initial_state(b)
-        self.pred_state = self.success_predictor.initial_state(b) if self.success_predictor is not None else None
+        self._new_records()
+        self._start_episodes(np.arange(b))
+        self.agent_state = self.agent.initial_state(b).to(self.device)
+        self.pred_state = None
+        if self.success_predictor is not None:
+            self.pred_state = self.success_predictor.initial_state(b).to(self.device)
         self.prev_ask = np.zeros(b, dtype=np.int64)
         self.expert_acted = np.zeros(b, dtype=np.int64)
-        self.reward_config = np.array([self._draw_config() for _ in range(b)], dtype=np.int64)
-        self.who = [[] for _ in range(b)]  # per env, per step: True where the expert acted
-        self.expert_steps = np.zeros(b, dtype=np.int64)  # = sum(who[i]), kept to avoid rescans
-        self.task_return = np.zeros(b, dtype=np.float64)  # the task env's summed reward, this episode
+        self.reward_config = self._draw_configs(b)
+        for k in _COUNTERS:
+            setattr(self, k, np.zeros(b, dtype=np.int64))
+        self.last_expert = np.zeros(b, dtype=bool)  # the expert acted at the episode's latest step
+        self.task_return = np.zeros(b, dtype=np.float64)
         self._read_observations(task_obs, np.ones(b, dtype=bool))
         return self._observation(), {}
 
     def step(self, ask):
         ask = np.asarray(ask, dtype=np.int64).reshape(self.num_envs)
-        if not np.isin(ask, (AGENT, EXPERT)).all():
+        if not ((ask == AGENT) | (ask == EXPERT)).all():
             raise ValueError(f"help decisions must be 0 (agent) or 1 (expert), got {ask.tolist()}")
         want = ask == EXPERT
-        if self.loop.budget is not None:
-            expert_acts = want & (self.expert_steps < self.loop.budget)
-        else:
-            expert_acts = want
+        expert_acts = want if self.loop.budget is None else want & (self.expert_steps < self.loop.budget)
         first = expert_acts & (self.expert_steps == 0)
+        actions = np.where(expert_acts, self.engine.expert_actions(expert_acts), self.agent_action)
+        # the episode's help record, as running counters
+        self.steps += 1
         self.expert_steps += expert_acts
-        actions = self.agent_action.copy()
-        for i in np.flatnonzero(expert_acts):  # the expert is queried only where it acts
-            actions[i] = self.expert.act(self.envs[i])
+        self.requests += expert_acts & ~self.last_expert
+        self.run = np.where(expert_acts, self.run + 1, 0)
+        np.maximum(self.longest, self.run, out=self.longest)
+        self.last_expert = expert_acts
+        if int(self.steps.max()) > self._who.shape[1]:  # longer than the engine's step limit said
+            self._who = np.concatenate([self._who, np.zeros_like(self._who)], axis=1)
+        self._who[np.arange(self.num_envs), self.steps - 1] = expert_acts
 
-        task_obs, done = [], np.zeros(self.num_envs, dtype=bool)
-        succeeded = np.zeros(self.num_envs, dtype=bool)
-        task_reward = np.zeros(self.num_envs, dtype=np.float64)  # the task env's own reward of this step
-        finished: dict[int, dict[str, float]] = {}
-        dense = self.rewards.task_reward_weight != 0.0
-        for i, env in enumerate(self.envs):
-            self.who[i].append(bool(expert_acts[i]))
-            o, r, term, trunc, info = env.step(int(actions[i]))
-            task_reward[i] = float(r)
-            self.task_return[i] += task_reward[i]
-            cut = not (term or trunc) and self.loop.step_limit is not None and len(self.who[i]) >= self.loop.step_limit
-            if term or trunc or cut:
-                # a cut by the step limit (the M x N heuristic) is a failure, whatever the env says
-                if cut and _env_method(env, "episode_metrics") is not None:
-                    # the env reports its metrics only when it ends an episode itself: ask it for them
-                    info = {**info, "episode_metrics": _env_method(env, "episode_metrics")()}
-                metrics = episode_metrics(info, len(self.who[i]), self.metric_keys, failed=cut)
-                metrics.update(episode_help_metrics(self.who[i]))
-                metrics["interruptions"] = metrics["help_requests"]
-                metrics["handback_success"] = float(metrics["success"] == 1.0 and metrics["asked_at_all"] == 1.0
-                                                    and not self.who[i][-1])
-                metrics["reward_config"] = float(self.reward_config[i])
-                if dense:  # the episode's summed task term, for its exact return (mean_episode_return)
-                    metrics["task_return"] = float(self.task_return[i])
-                finished[i] = metrics
-                done[i], succeeded[i] = True, metrics["success"] == 1.0
-                o, _ = env.reset(**self._next_episode(i))
-            task_obs.append(o)
-
+        out = self.engine.step(actions)
+        self.task_return += out.reward
+        ended = out.terminated | out.truncated
+        cut = np.zeros_like(ended)
+        if self.loop.step_limit is not None:  # the M x N heuristic: a failure, whatever the task says
+            cut = ~ended & (self.steps >= self.loop.step_limit)
+        done = ended | cut
+        succeeded = done & ~cut & (out.success == 1.0)
         reward = ask_rewards(self.rewards, self.reward_config, expert_acts, first, done & ~succeeded, succeeded,
-                             task_reward)
+                             out.reward)
+        infos = self._infos(done, cut, out) if done.any() else {}
+
+        task_obs = out.obs
+        if cut.any():
+            self.engine.restart(np.flatnonzero(cut))
+            task_obs = self.engine.observations()
         self.prev_ask = np.where(done, 0, ask)
         self.expert_acted = np.where(done, 0, expert_acts.astype(np.int64))
-        self.expert_steps[done] = 0
-        self.task_return[done] = 0.0
-        self.finished_who = {int(i): self.who[i] for i in np.flatnonzero(done)}  # who acted, per finished episode
-        for i in np.flatnonzero(done):
-            self.who[i] = []
-            self.reward_config[i] = self._draw_config()
+        self.finished_who = {int(i): self._who[i, :self.steps[i]].tolist() for i in np.flatnonzero(done)}
+        if done.any():
+            self._start_episodes(np.flatnonzero(done))
+            for k in _COUNTERS:
+                getattr(self, k)[done] = 0
+            self.last_expert = self.last_expert & ~done
+            self.task_return[done] = 0.0
+            idx = np.flatnonzero(done)
+            self.reward_config[idx] = self._draw_configs(len(idx))
         self._read_observations(task_obs, done)
-        infos = self._infos(finished)
         return self._observation(), reward.astype(np.float64), done, np.zeros(self.num_envs, dtype=bool), infos
 
     @property
     def episode_steps(self) -> np.ndarray:
         """(B,): steps already taken in each env's current episode."""
-        return np.array([len(w) for w in self.who], dtype=np.int64)
+        return self.steps.copy()
+
+    @property
+    def who(self) -> list[list[bool]]:
+        """Per env, per step of its current episode: True where the expert acted."""
+        return [self._who[i, :n].tolist() for i, n in enumerate(self.steps.tolist())]
 
     # ------------------------------------------------------------------ internals
-    def _next_episode(self, i: int) -> dict:
-        """The reset kwargs of env i's next scheduled episode ({} when it picks its own); with
-        per-episode agent noise, env i's generator is seeded for that episode."""
-        if self.agent_noise == "episode":  # episode index i + c * num_envs: its place in episodes[i::num_envs]
-            index = i + self._cursor[i] * self.num_envs
-            self._episode_gens[i].manual_seed(episode_noise_seed(self._noise_seed, index))
-        if self.schedule is None:
-            if self.agent_noise == "episode":
-                self._cursor[i] += 1
-            return {}
-        episodes = self.schedule[i]
-        kwargs = self._reset_kwargs(episodes[self._cursor[i] % len(episodes)])
-        self._cursor[i] += 1
-        return kwargs
+    def _new_records(self) -> None:
+        """Empty who-records, episode counts and (under episode noise) noise tapes."""
+        b = self.num_envs
+        self._who = np.zeros((b, max(int(self.engine.max_steps), 1)), dtype=bool)
+        self.finished_who = {}
+        self._started = np.zeros(b, dtype=np.int64)  # episodes each env has started
+        self._tapes = None
+        if self.agent_noise == "episode" and not self.loop.agent_argmax:
+            self._tapes = torch.empty(b, self._who.shape[1], int(self.engine.num_actions), dtype=torch.float64)
 
-    def _draw_config(self) -> int:
+    def _start_episodes(self, idx: np.ndarray) -> None:
+        """Envs ``idx`` start an episode. Under episode noise each one draws its agent noise for
+        every step of it, from its generator seeded by :func:`episode_noise_seed`: the k-th episode
+        of env i is episode ``i + k * N`` of the evaluation (its place in ``episodes[i::N]``)."""
+        for i in idx.tolist():
+            if self._tapes is not None:
+                index = i + int(self._started[i]) * self.num_envs
+                gen = self._episode_gens[i].manual_seed(episode_noise_seed(self._noise_seed, index))
+                self._tapes[i] = torch.empty(self._tapes.shape[1:], dtype=torch.float64).exponential_(generator=gen)
+            self._started[i] += 1
+
+    def _extend_tapes(self) -> None:
+        """Episodes longer than the tapes (longer than the engine's step limit said): every env's
+        tape goes on from where its generator stands, the same stream."""
+        _, h, a = self._tapes.shape
+        more = torch.stack([torch.empty(h, a, dtype=torch.float64).exponential_(generator=g)
+                            for g in self._episode_gens])
+        self._tapes = torch.cat([self._tapes, more], dim=1)
+
+    def _draw_configs(self, n: int) -> np.ndarray:
+        """``n`` reward configurations drawn from the loop's seeded generator (numpy's bounded integers
+        give the same stream as ``n`` single draws)."""
         if self.fixed_reward_config is not None:
-            return self.fixed_reward_config
-        return int(self._rng.integers(self.num_configs))
+            return np.full(n, self.fixed_reward_config, dtype=np.int64)
+        return self._rng.integers(self.num_configs, size=n).astype(np.int64)
 
     @torch.no_grad()
-    def _read_observations(self, task_obs: list[dict], episode_start: np.ndarray) -> None:
+    def _read_observations(self, task_obs: dict[str, np.ndarray], episode_start: np.ndarray) -> None:
         """One batched agent forward over the new observations: logits, beliefs, its action."""
-        if isinstance(task_obs[0], dict):
-            batch = {k: np.stack([o[k] for o in task_obs]) for k in task_obs[0]}
-        else:  # a plain (Box) observation reaches the agent as {"obs": ...}
-            batch = {"obs": np.stack(task_obs)}
-        self.task_obs = batch
+        self.task_obs = task_obs
         start = torch.as_tensor(episode_start)
-        out = self.agent.step(self._obs_to_tensor(batch), self.agent_state, start)
+        if self.device.type != "cpu":
+            start = start.to(self.device)
+        if self.feature_cache is not None:
+            features = self.feature_cache.features(self.engine.observation_ids())
+            out = self.agent.step_features(features, self.agent_state, start)
+        else:
+            tensors = self._obs_to_tensor(task_obs)
+            if self.device.type != "cpu":
+                tensors = {k: v.to(self.device, non_blocking=True) for k, v in tensors.items()}
+            out = self.agent.step(tensors, self.agent_state, start)
         self.agent_state = out.state
         self.agent_logits = out.logits
         self.beliefs = out.beliefs
         if self.loop.agent_argmax:
             action = out.logits.argmax(-1)
-        elif self.agent_noise == "episode":  # each env's row from its episode's own generator
-            probs = torch.softmax(out.logits.double(), -1)
-            action = torch.cat([torch.multinomial(probs[i:i + 1], 1, generator=g).squeeze(-1)
-                                for i, g in enumerate(self._episode_gens)])
+        elif self._tapes is not None:  # each env's draw for this step, read from its episode's tape
+            probs = torch.softmax(out.logits.double(), -1).cpu()
+            while int(self.steps.max()) >= self._tapes.shape[1]:
+                self._extend_tapes()
+            action = (probs / self._tapes[torch.arange(self.num_envs), torch.as_tensor(self.steps)]).argmax(-1)
         else:
             probs = torch.softmax(out.logits.double(), -1)
             action = torch.multinomial(probs, 1, generator=self._torch_gen).squeeze(-1)
-        self.agent_action = action.numpy().astype(np.int64)
+        self.agent_action = action.cpu().numpy().astype(np.int64)
         if self.success_predictor is not None:
             prob, self.pred_state = self.success_predictor.step(out.beliefs, self.pred_state, start)
-            self.success_prob = prob.reshape(-1, 1).float().numpy()
+            self.success_prob = prob.reshape(-1, 1).float().cpu().numpy()
 
     def _observation(self) -> dict[str, np.ndarray]:
         obs = {
-            "beliefs": self.beliefs.float().numpy().copy(),
-            "prev_ask": self.prev_ask.copy(),
-            "expert_acted": self.expert_acted.copy(),
-            "reward_config": self.reward_config.copy(),
+            "beliefs": self.beliefs.float().cpu().numpy(),
+            "prev_ask": self.prev_ask,
+            "expert_acted": self.expert_acted,
+            "reward_config": self.reward_config.copy(),  # changed in place at the next episode ends
         }
         if self.success_predictor is not None:
-            obs["success_prob"] = self.success_prob.copy()
+            obs["success_prob"] = self.success_prob
         if self.loop.action_obs:
-            obs["agent_action"] = self.agent_action.copy()
+            obs["agent_action"] = self.agent_action
         if self.loop.progress_obs:
-            steps = self.episode_steps.astype(np.float32)
-            obs["elapsed"] = np.minimum(steps / self.horizon, 1.0).reshape(-1, 1)
+            obs["elapsed"] = np.minimum(self.steps.astype(np.float32) / self.horizon, 1.0).reshape(-1, 1)
             if self.loop.budget is not None:
                 left = np.maximum(self.loop.budget - self.expert_steps, 0) / max(self.loop.budget, 1)
                 obs["budget_left"] = left.astype(np.float32).reshape(-1, 1)
         return obs
 
-    def _infos(self, finished: dict[int, dict[str, float]]) -> dict:
-        if not finished:
-            return {}
-        b = self.num_envs
+    def _infos(self, done: np.ndarray, cut: np.ndarray, out) -> dict:
+        """The finished episodes' metrics: one float64 array per metric with a ``_name`` mask of the
+        envs that report it (gymnasium's vector-info layout)."""
+        n = np.maximum(self.steps, 1)
+        success = np.where(cut, 0.0, out.success.astype(np.float64))
+        asked = self.expert_steps > 0
+        metrics = {
+            "success": success,
+            "spl": np.where(cut, 0.0, out.spl.astype(np.float64)),
+            "episode_length": out.episode_length.astype(np.float64),
+            "dist_to_target": out.dist_to_target.astype(np.float64),
+            **{k: np.asarray(v, dtype=np.float64) for k, v in out.metrics.items()},
+            "expert_proportion": self.expert_steps / n,
+            "expert_actions": self.expert_steps.astype(np.float64),
+            "asked_at_all": asked.astype(np.float64),
+            "longest_expert_span": self.longest.astype(np.float64),
+            "help_requests": self.requests.astype(np.float64),
+        }
+        metrics["interruptions"] = metrics["help_requests"]
+        metrics["handback_success"] = ((success == 1.0) & asked & ~self.last_expert).astype(np.float64)
+        metrics["reward_config"] = self.reward_config.astype(np.float64)
+        if self._dense:
+            metrics["task_return"] = self.task_return.copy()
         block: dict[str, np.ndarray] = {}
-        for i, metrics in finished.items():
-            items = dict(metrics)
-            if self.log_by_config:
-                c = int(metrics["reward_config"])
+        for k, v in metrics.items():
+            block[k] = np.where(done, v, 0.0)
+            block["_" + k] = done.copy()
+        if self.log_by_config:
+            for c in np.unique(self.reward_config[done]).tolist():
+                mask = done & (self.reward_config == c)
                 for k in ("success", "expert_proportion"):
-                    items[f"config_{c:02d}/{k}"] = metrics[k]
-            for k, v in items.items():
-                if k not in block:
-                    block[k] = np.zeros(b, dtype=np.float64)
-                    block["_" + k] = np.zeros(b, dtype=bool)
-                block[k][i] = v
-                block["_" + k][i] = True
-        mask = np.zeros(b, dtype=bool)
-        mask[list(finished)] = True
-        return {"episode_metrics": block, "_episode_metrics": mask}
+                    block[f"config_{c:02d}/{k}"] = np.where(mask, metrics[k], 0.0)
+                    block[f"_config_{c:02d}/{k}"] = mask
+        return {"episode_metrics": block, "_episode_metrics": done.copy()}
+
+    @property
+    def envs(self) -> list[gym.Env]:
+        """The per-env envs of a :class:`PerEnvEngine` (AttributeError for an engine without)."""
+        return self.engine.envs
 
     # ------------------------------------------------------------------ exact resume
     @property
     def can_save_state(self) -> bool:
-        """Whether every task env offers ``get_state()`` / ``set_state()`` (through wrappers)."""
-        return all(_env_method(e, "get_state") and _env_method(e, "set_state") for e in self.envs)
+        """Whether the engine can save its state (a per-env engine: whether every env can)."""
+        return bool(getattr(self.engine, "can_save_state", True))
 
     def get_state(self) -> list:
-        if not self.can_save_state:
-            raise Ask4HelpError("the task's envs have no get_state()/set_state(): this loop cannot be saved")
         return [
             {
-                "envs": [_env_method(e, "get_state")() for e in self.envs],
-                "cursors": list(self._cursor),
-                "horizon": self.horizon,
-                "agent_state": self.agent_state.tolist(),
-                "pred_state": None if self.pred_state is None else self.pred_state.tolist(),
+                "engine": self.engine.get_state(),
+                "agent_state": self.agent_state.cpu().tolist(),
+                "pred_state": None if self.pred_state is None else self.pred_state.cpu().tolist(),
                 "agent_action": self.agent_action.tolist(),
-                "agent_logits": self.agent_logits.tolist(),
-                "beliefs": self.beliefs.tolist(),
+                "agent_logits": self.agent_logits.cpu().tolist(),
+                "beliefs": self.beliefs.cpu().tolist(),
                 "task_obs": {k: v.tolist() for k, v in self.task_obs.items()},
                 "success_prob": None if self.success_predictor is None else self.success_prob.tolist(),
                 "prev_ask": self.prev_ask.tolist(),
                 "expert_acted": self.expert_acted.tolist(),
                 "reward_config": self.reward_config.tolist(),
-                "who": self.who,
+                "counters": {k: getattr(self, k).tolist() for k in _COUNTERS},
+                "last_expert": self.last_expert.tolist(),
                 "task_return": self.task_return.tolist(),
                 "rng": self._rng.bit_generator.state,
                 "torch_gen": self._torch_gen.get_state().tolist(),
+                "noise_seed": self._noise_seed,
+                "started": self._started.tolist(),
+                "who": self.who,
             }
         ]
 
     def set_state(self, states: list) -> None:
         (s,) = states
-        for env, es in zip(self.envs, s["envs"], strict=True):
-            _env_method(env, "set_state")(es)
-        self._cursor = list(s.get("cursors", self._cursor))
-        self.horizon = s.get("horizon", self.horizon)
-        self.agent_state = torch.tensor(s["agent_state"], dtype=torch.float32)
-        self.pred_state = None if s["pred_state"] is None else torch.tensor(s["pred_state"], dtype=torch.float32)
+        self.engine.set_state(s["engine"])
+        dev = self.device
+        self.agent_state = torch.tensor(s["agent_state"], dtype=torch.float32, device=dev)
+        self.pred_state = None if s["pred_state"] is None else torch.tensor(s["pred_state"], dtype=torch.float32,
+                                                                            device=dev)
         self.prev_ask = np.array(s["prev_ask"], dtype=np.int64)
         self.expert_acted = np.array(s["expert_acted"], dtype=np.int64)
         self.reward_config = np.array(s["reward_config"], dtype=np.int64)
-        self.who = [list(w) for w in s["who"]]
-        self.expert_steps = np.array([sum(w) for w in self.who], dtype=np.int64)
-        self.task_return = np.array(s.get("task_return", [0.0] * len(self.who)), dtype=np.float64)
+        for k in _COUNTERS:
+            setattr(self, k, np.array(s["counters"][k], dtype=np.int64))
+        self.last_expert = np.array(s["last_expert"], dtype=bool)
+        self.task_return = np.array(s["task_return"], dtype=np.float64)
         self._rng.bit_generator.state = s["rng"]
         self._torch_gen.set_state(torch.tensor(s["torch_gen"], dtype=torch.uint8))
+        if "started" in s:  # states saved before episode noise and who-records existed have neither
+            self._noise_seed = int(s["noise_seed"])
+            self._started = np.array(s["started"], dtype=np.int64)
+            width = max([self._who.shape[1], *(len(row) for row in s["who"])])
+            self._who = np.zeros((self.num_envs, width), dtype=bool)
+            for i, row in enumerate(s["who"]):
+                self._who[i, :len(row)] = row
+            if self._tapes is not None:  # each episode's tape drawn again from its seed
+                self._started -= 1
+                self._start_episodes(np.arange(self.num_envs))
         self.agent_action = np.array(s["agent_action"], dtype=np.int64)
-        self.agent_logits = torch.tensor(s["agent_logits"], dtype=torch.float32)
-        self.beliefs = torch.tensor(s["beliefs"], dtype=torch.float32)
+        self.agent_logits = torch.tensor(s["agent_logits"], dtype=torch.float32, device=dev)
+        self.beliefs = torch.tensor(s["beliefs"], dtype=torch.float32, device=dev)
         if s["success_prob"] is not None:
             self.success_prob = np.array(s["success_prob"], dtype=np.float32)
-        space = self.envs[0].observation_space
-        dtype = (lambda k: space[k].dtype) if isinstance(space, spaces.Dict) else (lambda k: space.dtype)
-        self.task_obs = {k: np.array(v, dtype=dtype(k)) for k, v in s["task_obs"].items()}
+        example = getattr(self, "task_obs", None) or self.engine.observations()
+        self.task_obs = {k: np.array(v, dtype=example[k].dtype) for k, v in s["task_obs"].items()}
 
     def close_extras(self, **kwargs):
-        for env in self.envs:
-            env.close()
+        close = getattr(self.engine, "close", None)
+        if close is not None:
+            close()
 
 
 def policy_observation_space(agent: FrozenAgent, num_configs: int, loop: HelpLoopConfig,
@@ -418,34 +504,6 @@ def policy_observation_space(agent: FrozenAgent, num_configs: int, loop: HelpLoo
     return spaces.Dict(obs)
 
 
-def _env_method(env: gym.Env, name: str):
-    """``env``'s method ``name``, found through gymnasium wrappers (None when it has none)."""
-    try:
-        fn = env.get_wrapper_attr(name)
-    except AttributeError:
-        return None
-    return fn if callable(fn) else None
-
-
-def _check_actions(env: gym.Env, agent: FrozenAgent) -> None:
-    space = env.action_space
-    if not isinstance(space, spaces.Discrete):
-        raise Ask4HelpError(f"the help loop needs a Discrete action space, the task env has {space}")
-    if int(space.n) != int(agent.num_actions):
-        raise Ask4HelpError(f"the agent has {agent.num_actions} actions, the task env {int(space.n)}: "
-                            "they must be the same action set")
-
-
-def _env_horizon(env: gym.Env) -> int:
-    """The episode step limit of a task env: MiniGrid's ``max_steps`` or the registered
-    ``max_episode_steps``."""
-    steps = getattr(env.unwrapped, "max_steps", None) or (env.spec.max_episode_steps if env.spec else None)
-    if not steps:
-        raise ValueError("the help loop's elapsed-time input needs the episode step limit: the env has no "
-                         "max_steps or spec.max_episode_steps; set HelpLoopConfig.horizon (or progress_obs=False)")
-    return int(steps)
-
-
 def _default_obs_to_tensor(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
     """Every observation key as a tensor; a key that is not numeric (a text mission, say) needs the
     task's own ``obs_to_tensor``."""
@@ -457,3 +515,7 @@ def _default_obs_to_tensor(batch: dict[str, np.ndarray]) -> dict[str, torch.Tens
             raise Ask4HelpError(f"observation {k!r} ({np.asarray(v).dtype}) cannot become a tensor: give the "
                                 "Task an obs_to_tensor that turns it into numbers") from None
     return out
+
+
+__all__ = ["AGENT", "AGENT_NOISE", "BURDEN_METRICS", "EXPERT", "HELP_METRICS", "HelpVectorEnv", "LoopOptions",
+           "episode_help_metrics", "episode_noise_seed", "policy_observation_space"]

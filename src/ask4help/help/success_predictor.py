@@ -149,6 +149,7 @@ def collect_episodes(
     under-sampled. The result is in a deterministic order.
     """
     from ask4help.help.loop import AGENT, HelpVectorEnv
+    from ask4help.help.per_env_engine import PerEnvEngine
     from ask4help.help.runner import interleave, run_episodes
 
     if (num_episodes is None) == (episodes is None):
@@ -164,9 +165,9 @@ def collect_episodes(
         quota = [len(c) for c in schedule]
     else:  # each env draws its own episodes, seeded by the loop's reset
         quota = [total // n + (i < total % n) for i in range(n)]
-    venv = HelpVectorEnv(envs, agent, _NoExpert(), loop=HelpLoopConfig(agent_argmax=agent_argmax),
-                         obs_to_tensor=task_obj.obs_to_tensor, log_by_config=False, episodes=schedule,
-                         reset_kwargs=task_obj.episode_resetter(split))
+    engine = PerEnvEngine(envs, _NoExpert(), schedule, task_obj.episode_resetter(split))
+    venv = HelpVectorEnv(engine, agent, loop=HelpLoopConfig(agent_argmax=agent_argmax),
+                         obs_to_tensor=task_obj.obs_to_tensor, log_by_config=False)
     # the beliefs of each env's episodes, cut at episode starts (the loop resets an env itself, so
     # an episode's first observation is the one seen with episode_start set)
     seqs: list[list[tuple[list[np.ndarray], tuple[str, str]]]] = [[] for _ in range(n)]

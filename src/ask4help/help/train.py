@@ -1,7 +1,7 @@
 """Train an Ask4Help policy with (DD-)PPO on a task's ``train-ask`` scenes, for a frozen agent.
 
-The frozen agent and the expert live inside the help loop (:class:`HelpVectorEnv` over the task's
-envs, the ``reference`` engine, or :class:`BatchedHelpVectorEnv` over the task's batched engine,
+The frozen agent and the expert live inside the help loop (:class:`HelpVectorEnv`, over the task's
+envs through :class:`PerEnvEngine`, the ``reference`` engine, or over the task's batched engine,
 ``batched``); the trainer only ever sees the Ask4Help policy's parameters, so the agent cannot
 change (its checksum is stored in the checkpoint and checked by the tests). Both engines give the
 trainer the same observations, rewards and episode metrics (``tests/test_batched_help_loop.py``).
@@ -10,14 +10,14 @@ trainer the same observations, rewards and episode metrics (``tests/test_batched
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from ask4help.agents.base import weights_checksum
 from ask4help.config import ENGINES, HelpSetup, to_dict
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
-from ask4help.help.batched_loop import BatchedHelpVectorEnv
-from ask4help.help.loop import HelpVectorEnv
+from ask4help.help.loop import HelpVectorEnv, LoopOptions
+from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.problem import HelpProblem
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything
@@ -48,20 +48,22 @@ def make_help_env(
     fixed_reward_config: int | None = None,
     engine: str = "reference",
     feature_cache: bool = False,
-) -> HelpVectorEnv | BatchedHelpVectorEnv:
-    """``num_envs`` envs of ``problem``'s task in a help loop; with ``episodes`` (the split's fixed
+) -> HelpVectorEnv:
+    """``num_envs`` envs of ``problem``'s task in the help loop; with ``episodes`` (the split's fixed
     episodes, or drawn seeds: :meth:`Task.episodes`), env i runs episodes i::num_envs in order.
-    ``engine``: ``reference`` (the task's envs, one by one) or ``batched`` (the task's batched
-    engine, with the agent on the problem's device; the task's own expert). ``feature_cache``
-    (batched only): look the agent's encoder features up per observation id where the engine names
-    its observations (:mod:`ask4help.agents.feature_cache`)."""
-    task, setup, agent, expert = problem.task, problem.setup, problem.agent, problem.expert
-    success_predictor, agent_noise = problem.success_predictor, problem.agent_noise
+    ``engine``: ``reference`` (the task's envs, one by one, through :class:`PerEnvEngine`, with the
+    problem's expert) or ``batched`` (the task's batched engine, with the agent on the problem's
+    device; the task's own expert). ``feature_cache`` (batched only): look the agent's encoder
+    features up per observation id where the engine names its observations
+    (:mod:`ask4help.agents.feature_cache`)."""
+    task, setup, expert = problem.task, problem.setup, problem.expert
     schedule = None
     if episodes is not None:
         schedule = [list(episodes[i::num_envs]) for i in range(num_envs)]
     if engine not in ENGINES:
         raise UnknownChoiceError("--engine", engine, ENGINES)
+    options = LoopOptions(obs_to_tensor=task.obs_to_tensor, fixed_reward_config=fixed_reward_config,
+                          agent_noise=problem.agent_noise)
     if engine == "batched":
         if expert is not None:
             raise Ask4HelpError("the batched engine answers with the task's own expert; another expert needs "
@@ -72,33 +74,11 @@ def make_help_env(
             raise Ask4HelpError(f"task {task.name!r} reports its own episode metrics "
                                 f"({', '.join(task.metric_keys) or 'none'}) but its batched engine gives "
                                 f"{', '.join(given) or 'none'}: they must be the same (or use the reference engine)")
-        return BatchedHelpVectorEnv(
-            batch,
-            agent,
-            setup.rewards,
-            setup.loop,
-            obs_to_tensor=task.obs_to_tensor,
-            success_predictor=success_predictor,
-            fixed_reward_config=fixed_reward_config,
-            agent_noise=agent_noise,
-            device=problem.device,
-            feature_cache=feature_cache,
-        )
-    envs = [task.env(split, i) for i in range(num_envs)]
-    return HelpVectorEnv(
-        envs,
-        agent,
-        expert or task.make_expert(),
-        setup.rewards,
-        setup.loop,
-        obs_to_tensor=task.obs_to_tensor,
-        success_predictor=success_predictor,
-        fixed_reward_config=fixed_reward_config,
-        episodes=schedule,
-        reset_kwargs=task.episode_resetter(split),
-        metric_keys=task.metric_keys,
-        agent_noise=agent_noise,
-    )
+        options = replace(options, device=problem.device, feature_cache=feature_cache)
+    else:
+        batch = PerEnvEngine([task.env(split, i) for i in range(num_envs)], expert or task.make_expert(), schedule,
+                             task.episode_resetter(split), task.metric_keys)
+    return HelpVectorEnv(batch, problem.agent, setup.rewards, setup.loop, problem.success_predictor, options)
 
 
 def help_policy_trainer(

@@ -1,11 +1,12 @@
-"""What a batched task engine offers the batched help loop (:mod:`ask4help.help.batched_loop`).
+"""What a batched task engine offers the help loop (:mod:`ask4help.help.loop`).
 
 A batched engine holds every env of a run as rows of arrays and steps them all at once (ObjectNav's
 is :class:`~ask4help.envs.objectnav.batched.BatchedObjectNav`, objectnav3d's
 :class:`~ask4help.envs.objectnav3d.batched.BatchedObjectNav3D`, both on :class:`PoseTableEngine`,
 rearrangement's :class:`~ask4help.envs.rearrangement.batched.BatchedRearrangement`). A task offers one through
 ``Task.engine`` (an ``EngineSpec``); the help loop and training then run with no Python per env step.
-Everything is a NumPy array over the ``num_envs`` envs.
+Everything is a NumPy array over the ``num_envs`` envs. A task without one runs through the generic
+:class:`~ask4help.help.per_env_engine.PerEnvEngine` over its per-env envs.
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ the episodes come from, one of:
 :meth:`BatchedObjectNav.get_state` / :meth:`set_state` hold the whole batch (poses, step counts,
 schedule cursors, generators) as JSON, for exact resume.
 
-The help loop on top of this engine is :mod:`ask4help.help.batched_loop`.
+The help loop on top of this engine is :mod:`ask4help.help.loop`.
 """
 
 from __future__ import annotations
