@@ -10,7 +10,7 @@ from ask4help.config import AskRewardConfig, HelpLoopConfig, graded_fail_costs
 from ask4help.tasks import get_task
 from ask4help.errors import Ask4HelpError
 from ask4help.experts import ShortestPathExpert
-from ask4help.help.loop import AGENT, EXPERT, HelpVectorEnv, episode_help_metrics
+from ask4help.help.loop import AGENT, EXPERT, HELP_METRICS, HelpVectorEnv
 from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.rewards import ask_rewards
@@ -160,15 +160,29 @@ def test_budget_caps_expert_steps():
 
 
 def test_help_metrics_from_a_record():
-    m = episode_help_metrics([False, True, True, False, True, False])
-    assert m == {
+    """An episode cut by the step limit after the asks agent, expert, expert, agent, expert, agent:
+    its help metrics and who-acted record; the next one, never asked, reports no help."""
+    class TurnRight(ShortestPathExpert):
+        def act(self, env):
+            return 1
+
+    h = _loop(agent=Spinner(), n=1, loop=HelpLoopConfig(step_limit=6), expert=TurnRight())
+    h.reset(seed=0)
+    for ask in (AGENT, EXPERT, EXPERT, AGENT, EXPERT, AGENT):
+        _, _, done, _, info = h.step(np.array([ask]))
+    assert done[0] and h.finished_who == {0: [False, True, True, False, True, False]}
+    m = {k: float(v[0]) for k, v in info["episode_metrics"].items() if not k.startswith("_")}
+    assert {k: m[k] for k in HELP_METRICS[4:]} == {
         "expert_proportion": 0.5,
         "expert_actions": 3.0,
         "asked_at_all": 1.0,
         "longest_expert_span": 2.0,
         "help_requests": 2.0,
     }
-    assert episode_help_metrics([False, False])["asked_at_all"] == 0.0
+    assert m["success"] == 0.0 and m["episode_length"] == 6.0 and m["handback_success"] == 0.0
+    for _ in range(6):
+        _, _, done, _, info = h.step(np.array([AGENT]))
+    assert done[0] and info["episode_metrics"]["asked_at_all"][0] == 0.0
 
 
 def test_policy_sizes_come_from_config_and_space():

@@ -38,20 +38,15 @@ heuristic) restarts it. A time-out is reported as *terminated*: it is a failure 
 r_fail, not a cut-off to bootstrap over. The task's own episode metrics (``Task.metric_keys``) are
 whatever the engine's :class:`~ask4help.rl.batched_engine.BatchStep` carries in ``metrics``.
 
-**Agent noise.** ``agent_noise="batch"`` draws the whole batch's actions with one
-``torch.multinomial`` call on one seeded generator. ``agent_noise="episode"`` (the evaluation
-option) gives each episode its own generator, seeded by the episode's place in the list
-(:func:`episode_noise_seed`), so an episode's draws do not depend on the helper, the batch or the
-other episodes; with no call per env per step: torch draws one sample as ``argmax(probs / q)``,
-``q`` exponential draws of the generator (its CPU path for one sample), and a generator gives the
-same exponential draws whether asked one step at a time or for all steps at once. So each
-episode's draws for every step are drawn when it starts (a ``(max_steps, actions)`` tape, one call
-per episode) and a step reads row ``t`` of every env's tape at once.
+**Agent noise.** ``batch``: the whole batch's actions in one ``torch.multinomial`` call on one
+seeded generator. ``episode`` (the evaluation option): each episode its own generator, seeded by
+its place in the list (:func:`episode_noise_seed`), with no call per env per step: torch draws one
+sample as ``argmax(probs / q)``, ``q`` exponential draws of the generator, and a generator gives
+the same draws one step at a time or all at once, so an episode's draws are drawn as a
+``(max_steps, actions)`` tape when it starts and each step reads its row.
 
 **Equivalence.** Fed the same episodes, asks and seed, the loop over a task's batched engine gives
-exactly what it gives over the per-env envs: observations, rewards, done flags and episode
-metrics, step for step (``tests/test_batched_help_loop.py``).
-
+exactly what it gives over the per-env envs, step for step (``tests/test_batched_help_loop.py``).
 The frozen agent lives here, outside the Ask4Help policy, so its weights can never reach an
 optimizer; it runs under ``torch.no_grad`` in eval mode.
 """
@@ -59,7 +54,7 @@ optimizer; it runs under ``torch.no_grad`` in eval mode.
 from __future__ import annotations
 
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 
 import gymnasium as gym
@@ -98,26 +93,6 @@ AGENT_NOISE = ("batch", "episode")
 def episode_noise_seed(seed: int, index: int) -> int:
     """The agent-noise seed of episode ``index`` of an evaluation list under seed ``seed``."""
     return zlib.crc32(f"oracle/{seed}/{index}".encode()) & 0x7FFFFFFF
-
-
-def episode_help_metrics(expert_steps: Sequence[bool]) -> dict[str, float]:
-    """Help metrics of one episode from its per-step record of who acted (True = expert)."""
-    flags = np.asarray(expert_steps, dtype=bool)
-    n = len(flags)
-    longest = run = requests = 0
-    prev = False
-    for f in flags:
-        run = run + 1 if f else 0
-        longest = max(longest, run)
-        requests += int(f and not prev)
-        prev = f
-    return {
-        "expert_proportion": float(flags.sum() / n) if n else 0.0,
-        "expert_actions": float(flags.sum()),
-        "asked_at_all": float(flags.any()),
-        "longest_expert_span": float(longest),
-        "help_requests": float(requests),
-    }
 
 
 @dataclass(frozen=True)
@@ -444,6 +419,9 @@ class HelpVectorEnv(gym.vector.VectorEnv):
 
     def set_state(self, states: list) -> None:
         (s,) = states
+        if "engine" not in s:  # the per-env loop's state before there was one loop
+            raise Ask4HelpError("this help-loop state was saved by an ask4help before the one help loop (its envs' "
+                                "states without an engine's); continue that run with the version that made it")
         self.engine.set_state(s["engine"])
         dev = self.device
         self.agent_state = torch.tensor(s["agent_state"], dtype=torch.float32, device=dev)
@@ -518,4 +496,4 @@ def _default_obs_to_tensor(batch: dict[str, np.ndarray]) -> dict[str, torch.Tens
 
 
 __all__ = ["AGENT", "AGENT_NOISE", "BURDEN_METRICS", "EXPERT", "HELP_METRICS", "HelpVectorEnv", "LoopOptions",
-           "episode_help_metrics", "episode_noise_seed", "policy_observation_space"]
+           "episode_noise_seed", "policy_observation_space"]
