@@ -197,6 +197,42 @@ def test_rearrangement_training_on_either_engine_gives_the_same_weights():
     assert same_weights(weights[0], weights[1])
 
 
+@pytest.mark.parametrize("name", ["objectnav-tiny", "rearrangement-tiny"])
+def test_per_env_engine_steps_as_the_tasks_batched_engine(name):
+    """The generic engine over the per-env envs honours the BatchedEngine contract exactly as the
+    task's own engine does: the same observations, rewards, done flags and episode metrics after
+    every step (SAME_STEP autoreset), the same expert actions where asked, the same state size."""
+    task = get_task(name)
+    n = 6
+    ref = PerEnvEngine([task.env("train-ask", i) for i in range(n)], task.make_expert(),
+                       metric_keys=task.metric_keys)
+    fast = task.batched_engine("train-ask", n)
+    assert (ref.num_envs, ref.num_actions, ref.max_steps) == (fast.num_envs, fast.num_actions, fast.max_steps)
+    obs_r, obs_f = ref.reset(seed=5), fast.reset(seed=5)
+    rng = np.random.default_rng(5)
+    ended = 0
+    for t in range(200):
+        assert obs_r.keys() == obs_f.keys() and all(np.array_equal(obs_r[k], obs_f[k]) for k in obs_r), t
+        mask = rng.random(n) < 0.5
+        expert = ref.expert_actions(mask)
+        assert np.array_equal(expert[mask], fast.expert_actions(mask)[mask]), t
+        actions = np.where(mask, expert, rng.integers(ref.num_actions, size=n))
+        a, b = ref.step(actions), fast.step(actions)
+        done = a.terminated | a.truncated
+        assert np.array_equal(a.reward, b.reward) and np.array_equal(done, b.terminated | b.truncated), t
+        for k in ("success", "spl"):
+            assert np.array_equal(getattr(a, k)[done], getattr(b, k)[done], equal_nan=True), (t, k)
+        for k in ("episode_length", "dist_to_target"):
+            assert np.array_equal(getattr(a, k), getattr(b, k), equal_nan=True), (t, k)
+        assert a.metrics.keys() == b.metrics.keys() == set(task.metric_keys), t
+        assert all(np.array_equal(a.metrics[k], b.metrics[k], equal_nan=True) for k in a.metrics), t
+        obs_r, obs_f = a.obs, b.obs
+        ended += int(done.sum())
+    assert ended > 10
+    state = json.loads(json.dumps(ref.get_state()))
+    assert len(state["envs"]) == n and state["cursors"] == ref.cursor
+
+
 def test_refusals():
     task = get_task("objectnav-tiny")
     agent = untrained_agent(task.name)
