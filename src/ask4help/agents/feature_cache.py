@@ -12,8 +12,8 @@ sizes (measured: up to 2e-5 between one row encoded alone and in a batch of 64),
 are computed in fixed blocks of ``block`` consecutive ids, always the whole block in one call: a
 block's features are the same whichever env first needed them and whenever, so a run and its
 resume, or two runs with the same seed, see the same features. They differ from encoding the
-whole env batch at once (the reference loop) by that rounding only; ``feature_cache=False`` on the
-batched loop gives the reference's bits.
+whole env batch at once (the reference engine) by that rounding only; ``feature_cache=False`` on
+the batched engine gives the reference's bits.
 
 Memory: ``num_observation_ids x feature size`` floats are reserved (``torch.empty``; the OS backs
 only the blocks written), e.g. 7,260 poses x 12 categories x 136 floats = 47 MB of address space

@@ -5,7 +5,7 @@ every step is one batched agent forward. Each env contributes exactly its share 
 the result is the mean over exactly the requested episodes, whatever the batch size.
 
 The loop runs on the task's batched engine where it has one and the expert is the task's own
-(``engine="auto"``), else on the reference loop over the task's envs. Both give the same episodes,
+(``engine="auto"``), else on the reference engine over the task's envs. Both give the same episodes,
 the same agent draws (batch or episode noise) and so the same metrics, bit for bit
 (``tests/test_batched_evaluation.py``); the batched engine is only faster. It runs without the
 agent's feature cache, whose features round differently in the 5th digit, so that an evaluation

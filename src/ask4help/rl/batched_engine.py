@@ -36,7 +36,7 @@ class BatchStep:
     dist_to_target: np.ndarray
     # the task's own episode metrics (its ``Task.metric_keys``, the engine's ``metric_keys``), float64,
     # given for every env: the values after this step (the help loop reads them where an episode ends
-    # or is cut by its step limit, as the reference loop asks a per-env env for its metrics then)
+    # or is cut by its step limit, as a per-env env's ``episode_metrics()`` gives them then)
     metrics: dict[str, np.ndarray] = field(default_factory=dict)
     # the observations every env saw before the autoreset (rows valid where terminated | truncated),
     # for a trainer that bootstraps a truncated episode from V(final observation); None when no

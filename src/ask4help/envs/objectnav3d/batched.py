@@ -22,7 +22,7 @@ Where the episodes come from, one of:
 * a **schedule**: each env plays its row of a list of episodes in order (cycling). An entry is an
   ``Episode`` (the fixed val/test lists) or an int **reset seed** (episodes drawn from a train
   split, as evaluation and calibration draw them): a seed plays the episode
-  ``ObjectNav3DEnv.reset(seed=s)`` draws, so the reference loop and this engine play the same ones;
+  ``ObjectNav3DEnv.reset(seed=s)`` draws, so the reference envs and this engine play the same ones;
 * **drawn from a split** (:meth:`BatchedObjectNav3D.drawn`, training): env i draws with its own
   generator, seeded by ``reset(seed)`` with ``seed + i``, exactly the draws of the env's ``reset``
   (the scene, then :func:`~ask4help.envs.objectnav3d.episodes.sample_episode`'s category and start

@@ -35,7 +35,7 @@ per-env search at 4 envs asking, 1.6x at 16, and only equal from 64 to 256 (on o
 was dropped. The decision branches on each episode's memory and a handful of objects (about
 110-170 µs per query; ``benchmarks/bench_rearrangement_engine.py`` measures both parts). Because the
 expert remembers its queries, :meth:`expert_actions` answers only the envs it is asked for (the
-help loop asks where the expert acts, as the reference loop queries only there), and its memory
+help loop asks where the expert acts, as the reference engine queries only there), and its memory
 is part of :meth:`get_state`, so resume is exact.
 
 Episodes, autoreset and state are as in :class:`~ask4help.envs.objectnav.batched.BatchedObjectNav`:
