@@ -17,8 +17,8 @@ from ask4help.checkpoint import load_checkpoint
 from ask4help.config import AskRewardConfig, HelpLoopConfig, PPOConfig
 from ask4help.envs.objectnav.batched import BatchedObjectNav
 from ask4help.errors import Ask4HelpError
-from ask4help.help.batched_loop import BatchedHelpVectorEnv
 from ask4help.help.loop import HelpVectorEnv
+from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.success_predictor import load_success_predictor
 from ask4help.help.train import HelpSetup, help_policy_trainer, make_help_env
 from ask4help.shipped import shipped_checkpoint
@@ -46,7 +46,7 @@ def _assert_same_infos(a: dict, b: dict, where) -> None:
             where, k, ea[k], eb[k])
 
 
-def _run_both(ref: HelpVectorEnv, fast: BatchedHelpVectorEnv, steps: int, seed: int, ask_p: float) -> int:
+def _run_both(ref: HelpVectorEnv, fast: HelpVectorEnv, steps: int, seed: int, ask_p: float) -> int:
     """Step both loops with the same random asks; assert everything the policy and the trainer see
     is equal. Returns the number of episodes that ended."""
     rng = np.random.default_rng(seed)
@@ -76,7 +76,8 @@ def test_tiny_training_episodes_step_for_step():
     setup = HelpSetup(task=task.name)
     ref = make_help_env(HelpProblem(task, setup, agent), "train-ask", 8)
     fast = make_help_env(HelpProblem(task, setup, agent), "train-ask", 8, engine="batched")
-    assert isinstance(fast, BatchedHelpVectorEnv) and fast.single_observation_space == ref.single_observation_space
+    assert isinstance(ref.engine, PerEnvEngine) and not isinstance(fast.engine, PerEnvEngine)
+    assert fast.single_observation_space == ref.single_observation_space
     assert _run_both(ref, fast, 400, seed=3, ask_p=0.3) > 150
 
 
@@ -118,7 +119,8 @@ def test_rearrangement_tiny_training_episodes_step_for_step():
     setup = HelpSetup(task=task.name)
     ref = make_help_env(HelpProblem(task, setup, agent), "train-ask", 8)
     fast = make_help_env(HelpProblem(task, setup, agent), "train-ask", 8, engine="batched")
-    assert isinstance(fast, BatchedHelpVectorEnv) and fast.single_observation_space == ref.single_observation_space
+    assert isinstance(ref.engine, PerEnvEngine) and not isinstance(fast.engine, PerEnvEngine)
+    assert fast.single_observation_space == ref.single_observation_space
     assert _run_both(ref, fast, 250, seed=3, ask_p=0.3) > 30
 
 
@@ -195,12 +197,48 @@ def test_rearrangement_training_on_either_engine_gives_the_same_weights():
     assert same_weights(weights[0], weights[1])
 
 
+@pytest.mark.parametrize("name", ["objectnav-tiny", "rearrangement-tiny"])
+def test_per_env_engine_steps_as_the_tasks_batched_engine(name):
+    """The generic engine over the per-env envs honours the BatchedEngine contract exactly as the
+    task's own engine does: the same observations, rewards, done flags and episode metrics after
+    every step (SAME_STEP autoreset), the same expert actions where asked, the same state size."""
+    task = get_task(name)
+    n = 6
+    ref = PerEnvEngine([task.env("train-ask", i) for i in range(n)], task.make_expert(),
+                       metric_keys=task.metric_keys)
+    fast = task.batched_engine("train-ask", n)
+    assert (ref.num_envs, ref.num_actions, ref.max_steps) == (fast.num_envs, fast.num_actions, fast.max_steps)
+    obs_r, obs_f = ref.reset(seed=5), fast.reset(seed=5)
+    rng = np.random.default_rng(5)
+    ended = 0
+    for t in range(200):
+        assert obs_r.keys() == obs_f.keys() and all(np.array_equal(obs_r[k], obs_f[k]) for k in obs_r), t
+        mask = rng.random(n) < 0.5
+        expert = ref.expert_actions(mask)
+        assert np.array_equal(expert[mask], fast.expert_actions(mask)[mask]), t
+        actions = np.where(mask, expert, rng.integers(ref.num_actions, size=n))
+        a, b = ref.step(actions), fast.step(actions)
+        done = a.terminated | a.truncated
+        assert np.array_equal(a.reward, b.reward) and np.array_equal(done, b.terminated | b.truncated), t
+        for k in ("success", "spl"):
+            assert np.array_equal(getattr(a, k)[done], getattr(b, k)[done], equal_nan=True), (t, k)
+        for k in ("episode_length", "dist_to_target"):
+            assert np.array_equal(getattr(a, k), getattr(b, k), equal_nan=True), (t, k)
+        assert a.metrics.keys() == b.metrics.keys() == set(task.metric_keys), t
+        assert all(np.array_equal(a.metrics[k], b.metrics[k], equal_nan=True) for k in a.metrics), t
+        obs_r, obs_f = a.obs, b.obs
+        ended += int(done.sum())
+    assert ended > 10
+    state = json.loads(json.dumps(ref.get_state()))
+    assert len(state["envs"]) == n and state["cursors"] == ref.cursor
+
+
 def test_refusals():
     task = get_task("objectnav-tiny")
     agent = untrained_agent(task.name)
     engine = BatchedObjectNav.drawn("train-ask", 2, task.config)
     with pytest.raises(Ask4HelpError, match="unknown agent noise 'step'; expected one of: batch, episode"):
-        BatchedHelpVectorEnv(engine, agent, agent_noise="step")
+        HelpVectorEnv(engine, agent, agent_noise="step")
     with pytest.raises(Ask4HelpError, match="own expert"):
         make_help_env(HelpProblem(task, HelpSetup(task=task.name), agent, expert=task.make_expert()), "train-ask", 2, engine="batched")
     with_metrics = replace(task, name="objectnav-tiny-with-metrics", metric_keys=("energy",))
@@ -210,7 +248,7 @@ def test_refusals():
     assert no_engine.engines == ("reference",) and task.default_engine == "batched"
     with pytest.raises(Ask4HelpError, match="no batched engine"):
         no_engine.batched_engine("train-ask", 2)
-    loop = BatchedHelpVectorEnv(engine, agent)
+    loop = HelpVectorEnv(engine, agent)
     loop.reset(seed=0)
     with pytest.raises(ValueError, match="0 \\(agent\\) or 1"):
         loop.step(np.array([0, 2]))
