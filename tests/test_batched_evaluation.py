@@ -9,7 +9,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from toy_envs import untrained_agent
 
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
@@ -18,15 +17,23 @@ from ask4help.evaluation.evaluate import evaluation_engine, run_helper
 from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.train import HelpSetup
 from ask4help.tasks import get_task
-from toy_envs import problem
+
+from toy_envs import problem, untrained_agent
 
 
 def _both(setup, agent, make_helper, episodes, split="val", agent_noise="batch", **kw):
     out = {}
     for engine in ("reference", "batched"):
         who: list = []
-        rows = run_helper(problem(setup, agent, agent_noise=agent_noise), make_helper(), episodes, split, who_out=who,
-                          engine=engine, **kw)
+        rows = run_helper(
+            problem(setup, agent, agent_noise=agent_noise),
+            make_helper(),
+            episodes,
+            split,
+            who_out=who,
+            engine=engine,
+            **kw,
+        )
         out[engine] = (rows, who)
     return out
 
@@ -34,7 +41,8 @@ def _both(setup, agent, make_helper, episodes, split="val", agent_noise="batch",
 def _same_rows(a: list[dict], b: list[dict]) -> bool:
     """Equal rows, NaN equal to NaN (rearrangement has no SPL)."""
     return len(a) == len(b) and all(
-        x.keys() == y.keys() and all(np.array_equal(x[k], y[k], equal_nan=True) for k in x) for x, y in zip(a, b))
+        x.keys() == y.keys() and all(np.array_equal(x[k], y[k], equal_nan=True) for k in x) for x, y in zip(a, b)
+    )
 
 
 HELPERS = {
@@ -72,8 +80,10 @@ def test_episode_noise_does_not_depend_on_the_batch(shipped_objectnav):
     the batched engine as on the reference loop."""
     agent, _, setup = shipped_objectnav
     episodes = select_episodes(get_task("objectnav"), "val", limit=20)
-    rows = [run_helper(problem(setup, agent, agent_noise="episode"), H.NoHelp(), episodes, "val", num_envs=n, seed=1)
-            for n in (1, 6, 20)]
+    rows = [
+        run_helper(problem(setup, agent, agent_noise="episode"), H.NoHelp(), episodes, "val", num_envs=n, seed=1)
+        for n in (1, 6, 20)
+    ]
     assert rows[0] == rows[1] == rows[2]
     assert 0 < np.mean([r["success"] for r in rows[0]]) < 1
 
@@ -85,8 +95,16 @@ def test_rearrangement_tiny_rows_equal_the_reference_under_episode_noise(split):
     agent = untrained_agent(task.name)
     episodes = select_episodes(task, split, limit=10)
     assert evaluation_engine(get_task(task.name), split=split) == "batched"
-    out = _both(HelpSetup(task=task.name), agent, lambda: H.NaiveHelper(0.3), episodes, split=split, num_envs=4,
-                seed=2, agent_noise="episode")
+    out = _both(
+        HelpSetup(task=task.name),
+        agent,
+        lambda: H.NaiveHelper(0.3),
+        episodes,
+        split=split,
+        num_envs=4,
+        seed=2,
+        agent_noise="episode",
+    )
     (ref, who_r), (fast, who_f) = out["reference"], out["batched"]
     assert _same_rows(ref, fast) and who_r == who_f
     assert set(task.metric_keys) <= set(out["batched"][0][0])
@@ -113,11 +131,26 @@ def test_tapes_outlast_the_engines_step_limit(shipped_objectnav):
     agent, _, setup = shipped_objectnav
     task = get_task("objectnav")
     episodes = select_episodes(get_task(task), "val", limit=4)
-    ref_rows = run_helper(problem(setup, agent, agent_noise="episode"), H.NoHelp(), episodes, "val", num_envs=4, seed=0, engine="reference")
+    ref_rows = run_helper(
+        problem(setup, agent, agent_noise="episode"),
+        H.NoHelp(),
+        episodes,
+        "val",
+        num_envs=4,
+        seed=0,
+        engine="reference",
+    )
     engine = task.batched_engine("val", 4, [[e] for e in episodes])
     engine.max_steps = 7  # the tapes (and who-records) start 7 rows long and must grow
-    loop = HelpVectorEnv(engine, agent, setup.rewards, setup.loop, obs_to_tensor=task.obs_to_tensor,
-                         fixed_reward_config=0, agent_noise="episode")
+    loop = HelpVectorEnv(
+        engine,
+        agent,
+        setup.rewards,
+        setup.loop,
+        obs_to_tensor=task.obs_to_tensor,
+        fixed_reward_config=0,
+        agent_noise="episode",
+    )
     loop.reset(seed=0)
     ended = {}
     while len(ended) < 4:
@@ -139,8 +172,17 @@ def test_objectnav3d_rows_equal_the_reference_on_fixed_episodes_and_reset_seeds(
     policy, setup, _ = load_policy_or_default(get_task("objectnav3d"), None, agent, None)
     episodes = select_episodes(get_task(task), split, limit=limit)
     assert evaluation_engine(get_task("objectnav3d"), split=split) == "batched"
-    out = _both(setup, agent, lambda: H.Ask4HelpHelper(policy, 12), episodes, split=split, num_envs=5, seed=1,
-                reward_config=12, agent_noise="episode")
+    out = _both(
+        setup,
+        agent,
+        lambda: H.Ask4HelpHelper(policy, 12),
+        episodes,
+        split=split,
+        num_envs=5,
+        seed=1,
+        reward_config=12,
+        agent_noise="episode",
+    )
     (ref, who_r), (fast, who_f) = out["reference"], out["batched"]
     assert len(ref) == limit and ref == fast and who_r == who_f
     assert 0 < sum(r["expert_proportion"] for r in fast)  # the policy asked: both loops answered alike
@@ -151,12 +193,29 @@ def test_cached_engine_is_the_batched_engine_but_for_rare_rounding(shipped_objec
     where float rounding flips a sampled action (measured: 36 of 36 val episodes identical here)."""
     agent, policy, setup = shipped_objectnav
     episodes = select_episodes(get_task("objectnav"), "val", limit=36)
-    rows = {engine: run_helper(problem(setup, agent, agent_noise="episode"), H.Ask4HelpHelper(policy, 13), episodes, "val", num_envs=6, seed=3, reward_config=13, engine=engine)
-            for engine in ("batched", "cached")}
+    rows = {
+        engine: run_helper(
+            problem(setup, agent, agent_noise="episode"),
+            H.Ask4HelpHelper(policy, 13),
+            episodes,
+            "val",
+            num_envs=6,
+            seed=3,
+            reward_config=13,
+            engine=engine,
+        )
+        for engine in ("batched", "cached")
+    }
     same = sum(a == b for a, b in zip(rows["batched"], rows["cached"]))
     assert same >= 30, same
     assert evaluation_engine(get_task("objectnav"), "cached") == "cached"
     task = get_task("rearrangement-tiny")
     tiny = untrained_agent(task.name)
     with pytest.raises(Ask4HelpError, match="--engine cached: task 'rearrangement-tiny'.*names no observations"):
-        run_helper(problem(HelpSetup(task=task.name), tiny), H.NoHelp(), select_episodes(get_task(task), "val", limit=2), "val", engine="cached")
+        run_helper(
+            problem(HelpSetup(task=task.name), tiny),
+            H.NoHelp(),
+            select_episodes(get_task(task), "val", limit=2),
+            "val",
+            engine="cached",
+        )

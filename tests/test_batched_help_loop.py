@@ -11,7 +11,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from toy_envs import killed_copy, same_weights, untrained_agent
 
 from ask4help.checkpoint import load_checkpoint
 from ask4help.config import AskRewardConfig, HelpLoopConfig, PPOConfig
@@ -19,12 +18,13 @@ from ask4help.envs.objectnav.batched import BatchedObjectNav
 from ask4help.errors import Ask4HelpError
 from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.per_env_engine import PerEnvEngine
+from ask4help.help.problem import HelpProblem
 from ask4help.help.success_predictor import load_success_predictor
 from ask4help.help.train import HelpSetup, help_policy_trainer, make_help_env
 from ask4help.shipped import shipped_checkpoint
 from ask4help.tasks import get_task
-from ask4help.help.problem import HelpProblem
-from toy_envs import problem
+
+from toy_envs import killed_copy, problem, same_weights, untrained_agent
 
 
 def _shipped_agent(task: str = "objectnav"):
@@ -43,7 +43,11 @@ def _assert_same_infos(a: dict, b: dict, where) -> None:
     for k in ea:
         # NaN where a task has no such metric (rearrangement's spl and dist_to_target)
         assert ea[k].dtype == eb[k].dtype and np.array_equal(ea[k], eb[k], equal_nan=ea[k].dtype.kind == "f"), (
-            where, k, ea[k], eb[k])
+            where,
+            k,
+            ea[k],
+            eb[k],
+        )
 
 
 def _run_both(ref: HelpVectorEnv, fast: HelpVectorEnv, steps: int, seed: int, ask_p: float) -> int:
@@ -87,10 +91,14 @@ def test_val_slice_with_budget_step_limit_dense_term_and_success_predictor():
     task term: every option of the loop at once."""
     task = get_task("objectnav")
     agent = _shipped_agent()
-    predictor = load_success_predictor(shipped_checkpoint("success_predictor_objectnav.safetensors"), "objectnav",
-                                       agent.belief_size)
-    setup = HelpSetup(task="objectnav", rewards=AskRewardConfig.paper(task_reward_weight=0.5),
-                      loop=HelpLoopConfig(budget=6, step_limit=40))
+    predictor = load_success_predictor(
+        shipped_checkpoint("success_predictor_objectnav.safetensors"), "objectnav", agent.belief_size
+    )
+    setup = HelpSetup(
+        task="objectnav",
+        rewards=AskRewardConfig.paper(task_reward_weight=0.5),
+        loop=HelpLoopConfig(budget=6, step_limit=40),
+    )
     episodes = task.episodes("val")[:90]
     p = HelpProblem(task, setup, agent, success_predictor=predictor)
     ref = make_help_env(p, "val", 10, episodes=episodes)
@@ -130,8 +138,11 @@ def test_rearrangement_val_slice_with_budget_step_limit_and_dense_term():
     dense energy term."""
     task = get_task("rearrangement")
     agent = _shipped_agent("rearrangement")
-    setup = HelpSetup(task="rearrangement", rewards=AskRewardConfig.paper(task_reward_weight=1.0),
-                      loop=HelpLoopConfig(budget=25, step_limit=60))
+    setup = HelpSetup(
+        task="rearrangement",
+        rewards=AskRewardConfig.paper(task_reward_weight=1.0),
+        loop=HelpLoopConfig(budget=25, step_limit=60),
+    )
     episodes = task.episodes("val")[::10]
     ref = make_help_env(HelpProblem(task, setup, agent), "val", 10, episodes=episodes)
     fast = make_help_env(HelpProblem(task, setup, agent), "val", 10, episodes=episodes, engine="batched")
@@ -167,8 +178,18 @@ def _train_on_both_engines(task_name: str, updates: int):
     task = get_task(task_name)
     agent = untrained_agent(task.name)
     setup = HelpSetup(task=task.name)
-    cfg = PPOConfig(total_steps=updates * 8 * 32, num_envs=8, num_steps=32, num_minibatches=2, update_epochs=2,
-                    lr=1e-3, checkpoint_every=0, log_every=0, seed=4, torch_threads=1)
+    cfg = PPOConfig(
+        total_steps=updates * 8 * 32,
+        num_envs=8,
+        num_steps=32,
+        num_minibatches=2,
+        update_epochs=2,
+        lr=1e-3,
+        checkpoint_every=0,
+        log_every=0,
+        seed=4,
+        torch_threads=1,
+    )
     weights, stats = [], []
     for engine in ("reference", "batched"):
         tr = help_policy_trainer(problem(setup, agent), cfg, None, engine=engine)
@@ -204,8 +225,7 @@ def test_per_env_engine_steps_as_the_tasks_batched_engine(name):
     every step (SAME_STEP autoreset), the same expert actions where asked, the same state size."""
     task = get_task(name)
     n = 6
-    ref = PerEnvEngine([task.env("train-ask", i) for i in range(n)], task.make_expert(),
-                       metric_keys=task.metric_keys)
+    ref = PerEnvEngine([task.env("train-ask", i) for i in range(n)], task.make_expert(), metric_keys=task.metric_keys)
     fast = task.batched_engine("train-ask", n)
     assert (ref.num_envs, ref.num_actions, ref.max_steps) == (fast.num_envs, fast.num_actions, fast.max_steps)
     obs_r, obs_f = ref.reset(seed=5), fast.reset(seed=5)
@@ -240,10 +260,17 @@ def test_refusals():
     with pytest.raises(Ask4HelpError, match="unknown agent noise 'step'; expected one of: batch, episode"):
         HelpVectorEnv(engine, agent, agent_noise="step")
     with pytest.raises(Ask4HelpError, match="own expert"):
-        make_help_env(HelpProblem(task, HelpSetup(task=task.name), agent, expert=task.make_expert()), "train-ask", 2, engine="batched")
+        make_help_env(
+            HelpProblem(task, HelpSetup(task=task.name), agent, expert=task.make_expert()),
+            "train-ask",
+            2,
+            engine="batched",
+        )
     with_metrics = replace(task, name="objectnav-tiny-with-metrics", metric_keys=("energy",))
     with pytest.raises(Ask4HelpError, match="its batched engine gives none"):
-        make_help_env(HelpProblem(with_metrics, HelpSetup(task=with_metrics.name), agent), "train-ask", 2, engine="batched")
+        make_help_env(
+            HelpProblem(with_metrics, HelpSetup(task=with_metrics.name), agent), "train-ask", 2, engine="batched"
+        )
     no_engine = replace(task, name="objectnav-tiny-no-engine", engine=None)
     assert no_engine.engines == ("reference",) and task.default_engine == "batched"
     with pytest.raises(Ask4HelpError, match="no batched engine"):
@@ -260,10 +287,26 @@ def test_train_cli_engine_is_recorded_resumed_and_both_give_one_model(tmp_path, 
     records both; with --no-feature-cache it gives the very model of --engine reference; a resume
     continues on the run's engine and refuses another, and likewise for the cache."""
     agent = agent_checkpoint()
-    base = ("train", "--task", "objectnav-tiny", "--agent", str(agent), "--steps", "1024", "--envs", "8",
-            "--checkpoint-every", "512", "--no-progress")
+    base = (
+        "train",
+        "--task",
+        "objectnav-tiny",
+        "--agent",
+        str(agent),
+        "--steps",
+        "1024",
+        "--envs",
+        "8",
+        "--checkpoint-every",
+        "512",
+        "--no-progress",
+    )
     models = {}
-    for name, flags in (("default", ()), ("no-cache", ("--no-feature-cache",)), ("reference", ("--engine", "reference"))):
+    for name, flags in (
+        ("default", ()),
+        ("no-cache", ("--no-feature-cache",)),
+        ("reference", ("--engine", "reference")),
+    ):
         code, _, err = run_cli(*base, "--out", str(tmp_path / name), *flags)
         assert code == 0, err
         run = json.loads((tmp_path / name / "config.json").read_text())["run"]["extra"]["run"]
@@ -282,8 +325,22 @@ def test_train_cli_seq_len_is_recorded_and_a_resume_keeps_it(tmp_path, run_cli, 
     """`--seq-len` goes into the run's PPO config; a resume that names another is refused."""
     agent = agent_checkpoint()
     run = tmp_path / "chunks"
-    code, _, err = run_cli("train", "--task", "objectnav-tiny", "--agent", str(agent), "--steps", "1024", "--envs", "8",
-                           "--seq-len", "16", "--no-progress", "--out", str(run))
+    code, _, err = run_cli(
+        "train",
+        "--task",
+        "objectnav-tiny",
+        "--agent",
+        str(agent),
+        "--steps",
+        "1024",
+        "--envs",
+        "8",
+        "--seq-len",
+        "16",
+        "--no-progress",
+        "--out",
+        str(run),
+    )
     assert code == 0, err
     assert json.loads((run / "config.json").read_text())["ppo"]["seq_len"] == 16
     code, _, err = run_cli("train", "--resume", str(run), "--seq-len", "8", "--no-progress")
@@ -297,8 +354,22 @@ def test_train_cli_rearrangement_runs_batched_by_default_and_resumes_exactly(tmp
     weights of the uninterrupted run."""
     agent = agent_checkpoint("rearrangement-tiny")
     full = tmp_path / "full"
-    code, _, err = run_cli("train", "--task", "rearrangement-tiny", "--agent", str(agent), "--steps", "512",
-                           "--envs", "4", "--checkpoint-every", "256", "--no-progress", "--out", str(full))
+    code, _, err = run_cli(
+        "train",
+        "--task",
+        "rearrangement-tiny",
+        "--agent",
+        str(agent),
+        "--steps",
+        "512",
+        "--envs",
+        "4",
+        "--checkpoint-every",
+        "256",
+        "--no-progress",
+        "--out",
+        str(full),
+    )
     assert code == 0, err
     config = json.loads((full / "config.json").read_text())
     assert config["run"]["extra"]["run"]["engine"] == "batched"
@@ -308,11 +379,14 @@ def test_train_cli_rearrangement_runs_batched_by_default_and_resumes_exactly(tmp
     assert same_weights(full / "model.safetensors", cut / "model.safetensors")
 
 
-@pytest.mark.parametrize("task, args, message", [
-    ("objectnav-tiny", ("--engine", "fast"), "unknown --engine 'fast'"),
-    ("objectnav-tiny", ("--device", "tpu"), "unknown --device 'tpu'"),
-    ("corridor-no-engine", ("--engine", "batched"), "has no batched engine"),
-])
+@pytest.mark.parametrize(
+    "task, args, message",
+    [
+        ("objectnav-tiny", ("--engine", "fast"), "unknown --engine 'fast'"),
+        ("objectnav-tiny", ("--device", "tpu"), "unknown --device 'tpu'"),
+        ("corridor-no-engine", ("--engine", "batched"), "has no batched engine"),
+    ],
+)
 def test_train_cli_bad_engine_and_device(run_cli, tmp_path, task, args, message, engineless_task):
     code, _, err = run_cli("train", "--task", task, "--out", str(tmp_path / "x"), *args)
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
@@ -330,7 +404,21 @@ def test_train_cli_device_cuda_without_cuda_is_one_line(run_cli, tmp_path):
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA here: --device cuda is checked for its error above")
 def test_train_cli_device_cuda_trains_where_present(run_cli, tmp_path, agent_checkpoint):
     agent = agent_checkpoint()
-    code, _, err = run_cli("train", "--task", "objectnav-tiny", "--agent", str(agent), "--out", str(tmp_path / "gpu"),
-                           "--steps", "512", "--envs", "8", "--device", "cuda", "--no-progress")
+    code, _, err = run_cli(
+        "train",
+        "--task",
+        "objectnav-tiny",
+        "--agent",
+        str(agent),
+        "--out",
+        str(tmp_path / "gpu"),
+        "--steps",
+        "512",
+        "--envs",
+        "8",
+        "--device",
+        "cuda",
+        "--no-progress",
+    )
     assert code == 0, err
     assert (tmp_path / "gpu" / "model.safetensors").exists()

@@ -20,8 +20,6 @@ from torch import nn
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec, policy_weights, same_weights, untrained_agent  # noqa: E402
-
 from ask4help.checkpoint import load_checkpoint  # noqa: E402
 from ask4help.errors import Ask4HelpError, CheckpointError  # noqa: E402
 from ask4help.rl.buffer import group_normalized, masked_moments  # noqa: E402
@@ -29,7 +27,8 @@ from ask4help.rl.collective import Local, TorchDistributed  # noqa: E402
 from ask4help.rl.distributed import DistContext, cleanup, init_distributed, make_trainer  # noqa: E402
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
 from ask4help.rl.trainer_state import latest_complete_checkpoint, rank_state_file  # noqa: E402
-from toy_envs import problem
+
+from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec, policy_weights, problem, same_weights, untrained_agent  # noqa: E402
 
 WORLD = 2
 NUM_ENVS, NUM_STEPS, UPDATES = 4, 6, 6
@@ -37,9 +36,18 @@ BATCH = NUM_ENVS * NUM_STEPS * WORLD
 
 
 def _cfg(**over) -> PPOConfig:
-    kw = dict(total_steps=UPDATES * BATCH, num_envs=NUM_ENVS, num_steps=NUM_STEPS, lr=1e-3,
-              num_minibatches=2, update_epochs=2, log_every=0, checkpoint_every=2 * BATCH,
-              seed=5, torch_threads=1)
+    kw = dict(
+        total_steps=UPDATES * BATCH,
+        num_envs=NUM_ENVS,
+        num_steps=NUM_STEPS,
+        lr=1e-3,
+        num_minibatches=2,
+        update_epochs=2,
+        log_every=0,
+        checkpoint_every=2 * BATCH,
+        seed=5,
+        torch_threads=1,
+    )
     kw.update(over)
     return PPOConfig(**kw)
 
@@ -48,13 +56,13 @@ def _trainer(ctx: DistContext, init_seed: int, out_dir, **over) -> PPOTrainer:
     seed_everything(init_seed)  # different per rank below: the broadcast must make them equal
     policy = TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=16)
     envs = make_vec(lambda: MemoryEnv(3, 2, 5), NUM_ENVS)
-    return make_trainer(ctx, policy, envs, _cfg(**over), out_dir=out_dir,
-                        run_metadata={"kind": "agent", "task": "toy-memory"})
+    return make_trainer(
+        ctx, policy, envs, _cfg(**over), out_dir=out_dir, run_metadata={"kind": "agent", "task": "toy-memory"}
+    )
 
 
 def _optim(tr) -> dict:
-    return {(i, k): v.clone() for i, st in tr.optimizer.state_dict()["state"].items()
-            for k, v in st.items()}
+    return {(i, k): v.clone() for i, st in tr.optimizer.state_dict()["state"].items() for k, v in st.items()}
 
 
 def _no_fps(stats: dict) -> dict:
@@ -98,8 +106,9 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
     x, mask, groups = _adv_batch()
     half = slice(r * 6, (r + 1) * 6)
     res["moments"] = masked_moments(x[:, half], mask[:, half], tr.collective.all_sum)
-    res["group_norm"] = group_normalized(x[:, half], groups[:, half], mask[:, half], min_count=4,
-                                         all_sum=tr.collective.all_sum, num_groups=3)
+    res["group_norm"] = group_normalized(
+        x[:, half], groups[:, half], mask[:, half], min_count=4, all_sum=tr.collective.all_sum, num_groups=3
+    )
     tr.close()
 
     # 2. an uninterrupted run (rank 1 is given its own out_dir: it must never be written)
@@ -123,8 +132,7 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
     resumed.close()
 
     # 4. target_kl early stopping stays in lockstep (else the ranks would deadlock)
-    kl = _trainer(ctx, init_seed=3, out_dir=None, target_kl=1e-4, update_epochs=4,
-                  total_steps=2 * BATCH)
+    kl = _trainer(ctx, init_seed=3, out_dir=None, target_kl=1e-4, update_epochs=4, total_steps=2 * BATCH)
     kl.train(progress=False)
     res["kl_weights"] = policy_weights(kl)
     kl.close()
@@ -144,8 +152,9 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
 
     # 5. Ask4Help training on the batched engine (the fast path) and on the reference engine
     res["help"] = {engine: _help_run(ctx, engine) for engine in ("batched", "reference")}
-    res["help_rearrangement"] = {engine: _help_run(ctx, engine, "rearrangement-tiny")
-                                 for engine in ("batched", "reference")}
+    res["help_rearrangement"] = {
+        engine: _help_run(ctx, engine, "rearrangement-tiny") for engine in ("batched", "reference")
+    }
     return res
 
 
@@ -157,18 +166,29 @@ def _help_run(ctx: DistContext, engine: str, task_name: str = "objectnav-tiny") 
     task = get_task(task_name)
     agent = untrained_agent(task_name)
     cfg = _cfg(total_steps=3 * BATCH * 4, num_steps=4 * NUM_STEPS)
-    tr = help_policy_trainer(problem(HelpSetup(task=task.name), agent), cfg, None, engine=engine, trainer_factory=lambda *a, **k: make_trainer(ctx, *a, **k))
+    tr = help_policy_trainer(
+        problem(HelpSetup(task=task.name), agent),
+        cfg,
+        None,
+        engine=engine,
+        trainer_factory=lambda *a, **k: make_trainer(ctx, *a, **k),
+    )
     first_beliefs = tr.state.rollout.next_obs["beliefs"][:, :4].copy()
     stats = tr.train(progress=False)
     tr.close()
-    return {"weights": policy_weights(tr), "stats": _no_fps(stats), "first_beliefs": first_beliefs,
-            "loop": type(tr.envs.engine).__name__}
+    return {
+        "weights": policy_weights(tr),
+        "stats": _no_fps(stats),
+        "first_beliefs": first_beliefs,
+        "loop": type(tr.envs.engine).__name__,
+    }
 
 
 def _entry(rank: int, port: int, tmp: str) -> None:
     torch.set_num_threads(1)
-    os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(WORLD),
-                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    os.environ.update(
+        RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(WORLD), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port)
+    )
     ctx = init_distributed(backend="gloo", device="cpu", timeout=datetime.timedelta(seconds=60))
     assert ctx.is_distributed and ctx.rank == rank and ctx.world_size == WORLD
     try:
@@ -198,8 +218,11 @@ def test_allreduced_gradient_is_mean_of_rank_gradients(ddp):
     _, res = ddp
     local = [r["local_grads"] for r in res]
     for i, (g0, g1) in enumerate(zip(*local)):
-        expect = None if g0 is None and g1 is None else (
-            (g0 if g0 is not None else 0) + (g1 if g1 is not None else 0)) / WORLD
+        expect = (
+            None
+            if g0 is None and g1 is None
+            else ((g0 if g0 is not None else 0) + (g1 if g1 is not None else 0)) / WORLD
+        )
         for r in range(WORLD):
             got = res[r]["reduced_grads"][i]
             if expect is None:
@@ -223,7 +246,7 @@ def test_advantage_statistics_are_those_of_all_ranks(ddp):
         got_mean, got_std = res[r]["moments"]
         assert float(got_mean) == pytest.approx(float(mean), rel=1e-5)
         assert float(got_std) == pytest.approx(float(std), rel=1e-5)
-        assert torch.allclose(res[r]["group_norm"], whole[:, r * 6:(r + 1) * 6], atol=1e-5)
+        assert torch.allclose(res[r]["group_norm"], whole[:, r * 6 : (r + 1) * 6], atol=1e-5)
     # one rank's own statistics are not the run's (the test can fail)
     own_mean, _ = masked_moments(x[:, :6], mask[:, :6])
     assert abs(float(own_mean) - float(mean)) > 1e-3
@@ -244,8 +267,7 @@ def test_weights_bit_identical_across_ranks(ddp):
         a, b = res[0][key], res[1][key]
         assert same_weights(a, b), key
     assert not same_weights(res[0]["full_weights"], res[0]["init"])  # it trained
-    assert all(torch.equal(res[0]["full_optim"][k], res[1]["full_optim"][k])
-               for k in res[0]["full_optim"])
+    assert all(torch.equal(res[0]["full_optim"][k], res[1]["full_optim"][k]) for k in res[0]["full_optim"])
 
 
 @pytest.mark.slow
@@ -272,8 +294,7 @@ def test_only_rank0_writes_and_ranks_add_state_files(ddp):
     steps = [f"checkpoints/step_{u * BATCH:012d}" for u in (2, 4, 6)]
     expect = ["config.json", "model.safetensors", *tb]
     for s in steps:
-        expect += [f"{s}/model.safetensors", f"{s}/trainer_state.safetensors",
-                   f"{s}/trainer_state_rank1.safetensors"]
+        expect += [f"{s}/model.safetensors", f"{s}/trainer_state.safetensors", f"{s}/trainer_state_rank1.safetensors"]
     assert files == sorted(expect)
     st0, meta0 = load_checkpoint(full / steps[0] / "trainer_state.safetensors")
     st1, meta1 = load_checkpoint(full / steps[0] / "trainer_state_rank1.safetensors")
@@ -321,8 +342,9 @@ def test_help_training_on_the_batched_engine_under_ddp(ddp):
         assert runs[0][engine]["stats"] == runs[1][engine]["stats"]
         assert runs[0][engine]["stats"]["global_step"] == 3 * BATCH * 4
     # per-rank env seeds: the ranks' first observations differ (other episodes)
-    assert not torch.equal(torch.as_tensor(runs[0]["batched"]["first_beliefs"]),
-                           torch.as_tensor(runs[1]["batched"]["first_beliefs"]))
+    assert not torch.equal(
+        torch.as_tensor(runs[0]["batched"]["first_beliefs"]), torch.as_tensor(runs[1]["batched"]["first_beliefs"])
+    )
     wb, wr = runs[0]["batched"]["weights"], runs[0]["reference"]["weights"]
     assert same_weights(wb, wr)
     assert runs[0]["batched"]["stats"] == runs[0]["reference"]["stats"]

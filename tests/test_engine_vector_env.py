@@ -10,12 +10,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from toy_envs import policy_weights, same_weights
 
 from ask4help.agents.train import agent_trainer, make_vector_env
 from ask4help.cli.train_agent import AGENT_DEFAULTS
 from ask4help.rl.logging import default_episode_metrics
 from ask4help.tasks import get_task
+
+from toy_envs import policy_weights, same_weights
 
 
 def _same(a, b, where):
@@ -44,7 +45,9 @@ def test_steps_equal_the_sync_vector_env(task):
     for t in range(400):
         _same(obs_r, obs_f, t)
         # mostly the task's non-ending actions, so that some episodes run into the step limit
-        actions = np.where(rng.random(n) < 0.97, rng.choice(moves, size=n), rng.integers(ref.single_action_space.n, size=n))
+        actions = np.where(
+            rng.random(n) < 0.97, rng.choice(moves, size=n), rng.integers(ref.single_action_space.n, size=n)
+        )
         obs_r, r_r, te_r, tr_r, info_r = ref.step(actions)
         obs_f, r_f, te_f, tr_f, info_f = fast.step(actions)
         _same(r_r, r_f, t)
@@ -81,14 +84,16 @@ def test_training_on_either_engine_gives_the_same_weights():
 @pytest.mark.slow
 def test_train_agent_cli_records_the_engine_and_a_resume_keeps_it(tmp_path, run_cli, engineless_task):
     run = tmp_path / "run"
-    code, _, err = run_cli("train-agent", "--task", "objectnav-tiny", "--out", str(run), "--steps", "256", "--envs",
-                           "4", "--no-progress")
+    code, _, err = run_cli(
+        "train-agent", "--task", "objectnav-tiny", "--out", str(run), "--steps", "256", "--envs", "4", "--no-progress"
+    )
     assert code == 0, err
     assert json.loads((run / "config.json").read_text())["run"]["extra"]["run"]["engine"] == "batched"
     code, _, err = run_cli("train-agent", "--resume", str(run), "--engine", "reference", "--no-progress")
     assert code == 2 and "--engine reference" in err and "batched" in err and len(err.strip().splitlines()) == 1
-    code, _, err = run_cli("train-agent", "--task", engineless_task, "--out", str(tmp_path / "r3"), "--engine",
-                           "batched", "--no-progress")
+    code, _, err = run_cli(
+        "train-agent", "--task", engineless_task, "--out", str(tmp_path / "r3"), "--engine", "batched", "--no-progress"
+    )
     assert code == 2 and "no batched engine" in err and not (tmp_path / "r3").exists()
     code, _, err = run_cli("train-agent", "--out", str(tmp_path / "r4"), "--engine", "fast")
     assert code == 2 and "--engine" in err and "batched, reference" in err

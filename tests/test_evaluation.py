@@ -9,16 +9,13 @@ import pytest
 import torch
 
 from ask4help.agents.base import freeze
-from ask4help.tasks.objectnav import build_agent
-from ask4help.config import AskRewardConfig, HelpLoopConfig
-from ask4help.tasks import get_task
+from ask4help.config import AskRewardConfig, HelpLoopConfig, SweepConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
-from ask4help.evaluation.selection import select_config
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluate_helper, run_helper
 from ask4help.evaluation.report import COLUMNS, write_report, write_results
-from ask4help.config import SweepConfig
+from ask4help.evaluation.selection import select_config
 from ask4help.evaluation.sweep import Ablation, SweepInputs, count_points, describe_inputs, run_sweep
 from ask4help.experts.base import Expert
 from ask4help.experts.corrupted import CorruptedExpert
@@ -26,6 +23,9 @@ from ask4help.help.loop import HELP_METRICS
 from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.train import HelpSetup, make_help_env
+from ask4help.tasks import get_task
+from ask4help.tasks.objectnav import build_agent
+
 from toy_envs import problem
 
 TINY = "objectnav-tiny"
@@ -97,8 +97,19 @@ def test_target_success_takes_the_least_help_whose_lower_bound_clears_the_target
 
     n = 400  # successes per configuration; more help, more success (as calibrated)
     rows = [(0, 0.01, 300), (1, 0.04, 368), (2, 0.06, 372), (3, 0.09, 386), (4, 0.15, 395), (5, 0.30, 400)]
-    cal = {"episodes": n, "configs": [{"reward_config": i, "expert_proportion": ep, "success": k / n, "successes": k,
-                                       "expert_proportion_var": 0.01} for i, ep, k in rows]}
+    cal = {
+        "episodes": n,
+        "configs": [
+            {
+                "reward_config": i,
+                "expert_proportion": ep,
+                "success": k / n,
+                "successes": k,
+                "expert_proportion_var": 0.01,
+            }
+            for i, ep, k in rows
+        ],
+    }
     # 372 / 400 = 0.93 but its bound is below 0.92; 386 / 400 clears 0.95 (bound 0.951)
     assert success_lower_bound(372, n, 0.9) < 0.92 < success_lower_bound(386, n, 0.9)
     assert success_lower_bound(368, n, 0.9) < 0.90  # 0.92 measured is not enough for 0.90 ...
@@ -117,8 +128,12 @@ def test_target_success_takes_the_least_help_whose_lower_bound_clears_the_target
 
 
 def test_max_help_selects_largest_calibrated_proportion_not_above_target():
-    cal = {"configs": [{"reward_config": i, "expert_proportion": ep, "success": 0.5}
-                       for i, ep in enumerate([0.02, 0.05, 0.11, 0.18, 0.25])]}
+    cal = {
+        "configs": [
+            {"reward_config": i, "expert_proportion": ep, "success": 0.5}
+            for i, ep in enumerate([0.02, 0.05, 0.11, 0.18, 0.25])
+        ]
+    }
     assert select_config(cal, 0.2) == 3
     assert select_config(cal, 0.05) == 1
     assert select_config(cal, 1.0) == 4
@@ -134,30 +149,56 @@ def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
     probe = make_help_env(problem(setup, agent), "train-ask", 1)
     policy = Ask4HelpPolicy(probe.single_observation_space, setup.policy).eval()
     episodes = select_episodes(get_task(TINY), "val", limit=8)
-    cfg = SweepConfig(reward_configs=(0, 2), nh_p=(0.2,), mc_eps=(0.3,), ce_eps=(0.0, 0.5), mn=(2,), repeats=2,
-                      ablation_configs=None, envs=4)
-    calibration = {"configs": [{"reward_config": 0, "expert_proportion": 0.04, "success": 0.4},
-                               {"reward_config": 1, "expert_proportion": 0.5, "success": 0.5},
-                               {"reward_config": 2, "expert_proportion": 0.09, "success": 0.6}]}
+    cfg = SweepConfig(
+        reward_configs=(0, 2),
+        nh_p=(0.2,),
+        mc_eps=(0.3,),
+        ce_eps=(0.0, 0.5),
+        mn=(2,),
+        repeats=2,
+        ablation_configs=None,
+        envs=4,
+    )
+    calibration = {
+        "configs": [
+            {"reward_config": 0, "expert_proportion": 0.04, "success": 0.4},
+            {"reward_config": 1, "expert_proportion": 0.5, "success": 0.5},
+            {"reward_config": 2, "expert_proportion": 0.09, "success": 0.6},
+        ]
+    }
     official = replace(setup, loop=HelpLoopConfig(progress_obs=False, action_obs=False))
-    official_policy = Ask4HelpPolicy(make_help_env(problem(official, agent), "train-ask", 1).single_observation_space).eval()
+    official_policy = Ask4HelpPolicy(
+        make_help_env(problem(official, agent), "train-ask", 1).single_observation_space
+    ).eval()
     assert describe_inputs(official) == "ask4help, official inputs, fail costs 1..3"
     assert describe_inputs(setup) == "ask4help + elapsed + proposed action, fail costs 1..3"
     assert describe_inputs(HelpSetup(task=TINY)) == "ask4help + elapsed + proposed action"  # the default recipe
     assert describe_inputs(HelpSetup(task=TINY, rewards=AskRewardConfig.paper())) == (
-        "ask4help + elapsed + proposed action, fail costs 1..30, unscaled")
-    inputs = SweepInputs(problem=problem(setup, agent), policy=policy, episodes=episodes, split="val",
-                         calibration=calibration, ablations=[Ablation("ask4help, official inputs", official_policy, official)])
+        "ask4help + elapsed + proposed action, fail costs 1..30, unscaled"
+    )
+    inputs = SweepInputs(
+        problem=problem(setup, agent),
+        policy=policy,
+        episodes=episodes,
+        split="val",
+        calibration=calibration,
+        ablations=[Ablation("ask4help, official inputs", official_policy, official)],
+    )
     ticks = []
     inputs.progress = ticks.append
     results = run_sweep(inputs, replace(cfg, max_help_targets=(0.05, 0.1, 0.6)))
     assert len(ticks) == count_points(inputs, replace(cfg, max_help_targets=(0.05, 0.1, 0.6)))
     # 0.6 picks configuration 1, which the sweep did not cover: it is measured for its row
     assert [(r["method"], r["param"]) for r in results["deploy"]] == [
-        ("--max-help 0.05", 0), ("--max-help 0.1", 2), ("--max-help 0.6", 1)]
+        ("--max-help 0.05", 0),
+        ("--max-help 0.1", 2),
+        ("--max-help 0.6", 1),
+    ]
     assert [r["method"] for r in results["budget"]] == ["ask4help (trained without budget)", "mc"]
-    assert [(r["method"], r["param"]) for r in results["ablation"]] == [("ask4help, official inputs", 0),
-                                                                        ("ask4help, official inputs", 2)]
+    assert [(r["method"], r["param"]) for r in results["ablation"]] == [
+        ("ask4help, official inputs", 0),
+        ("ask4help, official inputs", 2),
+    ]
     # points are independent and seeded: two forked workers give the same results in the same order
     assert run_sweep(inputs, replace(cfg, max_help_targets=(0.05, 0.1, 0.6)), workers=2) == results
     meta = {"task": TINY, "split": "val", "plot_metrics": ["spl"]}  # as the sweep records it
@@ -175,8 +216,14 @@ def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
         header = next(csv.reader(f))
     assert header == ["table", *COLUMNS]
     report = (tmp_path / "report.md").read_text()
-    for title in ("Trade-off points", "CE-eps", "M agent steps", "at most 20 steps", "Deployment by target",
-                  "Ablations"):
+    for title in (
+        "Trade-off points",
+        "CE-eps",
+        "M agent steps",
+        "at most 20 steps",
+        "Deployment by target",
+        "Ablations",
+    ):
         assert title in report
     # `ask4help report DIR` re-renders the same tables from results.json alone
     (tmp_path / "report.md").unlink()
@@ -188,27 +235,58 @@ def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
 
 
 def test_evaluate_json_keys_and_flag_errors(run_cli):
-    code, out, err = run_cli("evaluate", "--task", "objectnav", "--helper", "nh", "--p", "0.5", "--episodes", "6",
-                             "--repeats", "2", "--json")  # the shipped agent
+    code, out, err = run_cli(
+        "evaluate",
+        "--task",
+        "objectnav",
+        "--helper",
+        "nh",
+        "--p",
+        "0.5",
+        "--episodes",
+        "6",
+        "--repeats",
+        "2",
+        "--json",
+    )  # the shipped agent
     assert code == 0, err
     data = json.loads(out)
-    keys = {"success", "spl", "expert_proportion", "expert_actions", "episode_length", "asked_at_all",
-            "longest_expert_span", "help_requests", "episodes"}
+    keys = {
+        "success",
+        "spl",
+        "expert_proportion",
+        "expert_actions",
+        "episode_length",
+        "asked_at_all",
+        "longest_expert_span",
+        "help_requests",
+        "episodes",
+    }
     assert keys <= data.keys() and all(f"{k}_std" in data for k in keys - {"episodes"})
 
 
 def test_bad_helper_flags_are_one_line_errors(run_cli):
-    for args, word in ((("--helper", "nh"), "--p"), (("--helper", "mc"), "--eps"), (("--helper", "mn", "--m", "3"), "--n"),
-                       (("--expert", "corrupted"), "--expert-eps"), (("--expert", "oracle"), "oracle"),
-                       (("--helper", "none", "--reward-config", "3"), "--reward-config"),
-                       (("--helper", "nh", "--p", "2"), "--p")):
+    for args, word in (
+        (("--helper", "nh"), "--p"),
+        (("--helper", "mc"), "--eps"),
+        (("--helper", "mn", "--m", "3"), "--n"),
+        (("--expert", "corrupted"), "--expert-eps"),
+        (("--expert", "oracle"), "oracle"),
+        (("--helper", "none", "--reward-config", "3"), "--reward-config"),
+        (("--helper", "nh", "--p", "2"), "--p"),
+    ):
         code, _, err = run_cli("evaluate", *args, "--episodes", "2")
         lines = err.strip().splitlines()
         assert code == 2 and len(lines) == 1 and word in lines[0], (args, err)
 
 
-@pytest.mark.parametrize("rewards, config", [(AskRewardConfig.paper(), 4),  # unscaled, r_fail = -5
-                                             (AskRewardConfig(fail_costs=(2.0, 7.5)), 1)])  # scaled by 1/7.5
+@pytest.mark.parametrize(
+    "rewards, config",
+    [
+        (AskRewardConfig.paper(), 4),  # unscaled, r_fail = -5
+        (AskRewardConfig(fail_costs=(2.0, 7.5)), 1),
+    ],
+)  # scaled by 1/7.5
 def test_mean_return_matches_the_summed_rewards(rewards, config):
     """The calibration's return of a configuration (mean_episode_return, from aggregated help
     metrics) equals the mean over real help-loop episodes of the rewards the loop emitted
@@ -223,8 +301,13 @@ def test_mean_return_matches_the_summed_rewards(rewards, config):
     torch.manual_seed(0)
     agent = freeze(build_agent(get_task(TINY).env("val")))
     n = 4
-    loop = HelpVectorEnv(PerEnvEngine([get_task(TINY).env("val") for _ in range(n)], ShortestPathExpert()), agent,
-                         rewards, HelpLoopConfig(step_limit=8), fixed_reward_config=config)
+    loop = HelpVectorEnv(
+        PerEnvEngine([get_task(TINY).env("val") for _ in range(n)], ShortestPathExpert()),
+        agent,
+        rewards,
+        HelpLoopConfig(step_limit=8),
+        fixed_reward_config=config,
+    )
     rng = np.random.default_rng(0)
     p_ask = rng.choice([0.0, 1.0, 0.2], size=n)
     loop.reset(seed=0)
@@ -262,8 +345,10 @@ def test_findings_state_help_ratio_and_dominance():
     lines = findings({"points": ours + nh + [pt("none", None, 0.0, 0.4)]})
     assert lines[0] == "The agent alone succeeds in 40.0% of episodes."
     at90 = next(x for x in lines if x.startswith("90% success:"))
-    assert at90.startswith("90% success: Ask4Help needs 10.0% expert proportion; the best baseline is Naive Helper "
-                           "p=0.4 at 40.0% (Ask4Help / best baseline = 0.25x: Ask4Help needs less)"), at90
+    assert at90.startswith(
+        "90% success: Ask4Help needs 10.0% expert proportion; the best baseline is Naive Helper "
+        "p=0.4 at 40.0% (Ask4Help / best baseline = 0.25x: Ask4Help needs less)"
+    ), at90
     assert any("92.0% at 10.0% (configuration 1)" in x for x in lines)
     assert lines[-1].startswith("1 of 3 Naive Helper points") and "Naive Helper p=0.02 (2.0% EP, 45.0%)" in lines[-1]
 
@@ -271,11 +356,26 @@ def test_findings_state_help_ratio_and_dominance():
 def test_a_sweep_with_per_episode_agent_noise_measures_over_asking():
     agent = freeze(build_agent(get_task(TINY).env("val")))
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(1.0, 2.0)))
-    policy = Ask4HelpPolicy(make_help_env(problem(setup, agent), "train-ask", 1).single_observation_space, setup.policy).eval()
-    inputs = SweepInputs(problem=problem(setup, agent), policy=policy, episodes=select_episodes(get_task(TINY), "val", limit=6),
-                         split="val")
-    cfg = SweepConfig(reward_configs=(0,), nh_p=(0.5,), mc_eps=(0.9,), ce_eps=(), mn=(), repeats=1, envs=3,
-                      oracle=False, agent_noise="episode")
+    policy = Ask4HelpPolicy(
+        make_help_env(problem(setup, agent), "train-ask", 1).single_observation_space, setup.policy
+    ).eval()
+    inputs = SweepInputs(
+        problem=problem(setup, agent),
+        policy=policy,
+        episodes=select_episodes(get_task(TINY), "val", limit=6),
+        split="val",
+    )
+    cfg = SweepConfig(
+        reward_configs=(0,),
+        nh_p=(0.5,),
+        mc_eps=(0.9,),
+        ce_eps=(),
+        mn=(),
+        repeats=1,
+        envs=3,
+        oracle=False,
+        agent_noise="episode",
+    )
     results = run_sweep(inputs, cfg)
     rows = {r["method"]: r for r in results["points"]}
     assert rows["none"]["over_ask"] == 0.0 and rows["expert"]["over_ask"] == rows["none"]["success"]
@@ -303,11 +403,12 @@ def test_the_agent_alone_is_run_once_per_episode_list_and_reused(monkeypatch):
 
     monkeypatch.setattr(E, "run_helper", counting)
     first = E.run_helper(problem(setup, agent, agent_noise="episode"), ExpertOnly(), episodes, "val", num_envs=2)
-    second = E.run_helper(problem(setup, agent, agent_noise="episode"), NaiveHelper(0.5), episodes, "val", num_envs=3, reward_config=1)
+    second = E.run_helper(
+        problem(setup, agent, agent_noise="episode"), NaiveHelper(0.5), episodes, "val", num_envs=3, reward_config=1
+    )
     assert calls.count("NoHelp") == 1  # the second point reused the first one's agent alone
     alone = real(problem(setup, agent, agent_noise="episode"), NoHelp(), episodes, "val", num_envs=5)
     assert [r["over_ask"] for r in first] == [float(a["success"] == 1.0) for a in alone]
-    assert all(r["over_ask"] == float(r["asked_at_all"] == 1.0 and a["success"] == 1.0)
-               for r, a in zip(second, alone))
+    assert all(r["over_ask"] == float(r["asked_at_all"] == 1.0 and a["success"] == 1.0) for r, a in zip(second, alone))
     E.run_helper(problem(setup, agent, agent_noise="episode"), ExpertOnly(), episodes, "val", seed=1)
     assert calls.count("NoHelp") == 2  # another seed is another agent randomness

@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from toy_envs import untrained_agent
 
 from ask4help.agents.feature_cache import EncoderFeatureCache
 from ask4help.envs.objectnav.batched import BatchedObjectNav
 from ask4help.help.loop import HelpVectorEnv, _default_obs_to_tensor
 from ask4help.tasks import get_task
+
+from toy_envs import untrained_agent
 
 
 def _setup(num_envs=8):
@@ -45,8 +46,9 @@ def test_cached_features_are_the_encoders_and_independent_of_visiting_order():
         return agent.encode(obs)
 
     def cache():
-        return EncoderFeatureCache(encode, engine.observations_of, _default_obs_to_tensor,
-                                   engine.num_observation_ids, block=64)
+        return EncoderFeatureCache(
+            encode, engine.observations_of, _default_obs_to_tensor, engine.num_observation_ids, block=64
+        )
 
     engine.reset(seed=0)
     rng = np.random.default_rng(1)
@@ -73,8 +75,10 @@ def test_cached_features_are_the_encoders_and_independent_of_visiting_order():
 
 def test_the_help_loop_with_the_cache_is_the_loop_without_it_beliefs_aside():
     task, agent, _ = _setup()
-    loops = [HelpVectorEnv(BatchedObjectNav.drawn("train-ask", 8, task.config), agent, feature_cache=c)
-             for c in (False, True)]
+    loops = [
+        HelpVectorEnv(BatchedObjectNav.drawn("train-ask", 8, task.config), agent, feature_cache=c)
+        for c in (False, True)
+    ]
     assert loops[0].feature_cache is None and loops[1].feature_cache is not None
     obs = [lp.reset(seed=5)[0] for lp in loops]
     rng = np.random.default_rng(2)

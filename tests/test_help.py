@@ -5,18 +5,18 @@ import pytest
 import torch
 
 from ask4help.agents.base import AgentStep, FrozenAgent, freeze, weights_checksum
-from ask4help.tasks.objectnav import build_agent
 from ask4help.config import AskRewardConfig, HelpLoopConfig, graded_fail_costs
-from ask4help.tasks import get_task
 from ask4help.errors import Ask4HelpError
 from ask4help.experts import ShortestPathExpert
 from ask4help.help.loop import AGENT, EXPERT, HELP_METRICS, HelpVectorEnv
 from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.rewards import ask_rewards
-from ask4help.help.train import HelpSetup, help_policy_trainer
+from ask4help.help.train import HelpSetup, TrainedFrom, help_policy_trainer
 from ask4help.rl.ppo import PPOConfig
-from ask4help.help.train import TrainedFrom
+from ask4help.tasks import get_task
+from ask4help.tasks.objectnav import build_agent
+
 from toy_envs import problem
 
 TINY = "objectnav-tiny"
@@ -162,6 +162,7 @@ def test_budget_caps_expert_steps():
 def test_help_metrics_from_a_record():
     """An episode cut by the step limit after the asks agent, expert, expert, agent, expert, agent:
     its help metrics and who-acted record; the next one, never asked, reports no help."""
+
     class TurnRight(ShortestPathExpert):
         def act(self, env):
             return 1
@@ -200,7 +201,9 @@ def _learn(fail_cost: float, steps=6_000):
     agent = AlwaysEnd()
     before = weights_checksum(agent)
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig.single(fail_cost))
-    cfg = PPOConfig(total_steps=steps, num_envs=8, num_steps=32, lr=1e-3, num_minibatches=2, checkpoint_every=0, seed=0)
+    cfg = PPOConfig(
+        total_steps=steps, num_envs=8, num_steps=32, lr=1e-3, num_minibatches=2, checkpoint_every=0, seed=0
+    )
     trainer = help_policy_trainer(problem(setup, agent), cfg, None)
     stats = trainer.train(progress=False)
     trainer.close()
@@ -244,14 +247,24 @@ def test_one_policy_serves_two_preferences():
 
     agent = AlwaysEnd()
     setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(0.05, 10.0)))
-    cfg = PPOConfig(total_steps=16_000, num_envs=8, num_steps=32, lr=1e-3, num_minibatches=2, checkpoint_every=0,
-                    seed=0, clip_vloss=False)
+    cfg = PPOConfig(
+        total_steps=16_000,
+        num_envs=8,
+        num_steps=32,
+        lr=1e-3,
+        num_minibatches=2,
+        checkpoint_every=0,
+        seed=0,
+        clip_vloss=False,
+    )
     trainer = help_policy_trainer(problem(setup, agent), cfg, None)
     trainer.train(progress=False)
     trainer.close()
     episodes = select_episodes(get_task(TINY), "val", limit=40)
     cheap = evaluate_helper(problem(setup, agent), Ask4HelpHelper(trainer.policy, 0), episodes, "val", reward_config=0)
-    costly = evaluate_helper(problem(setup, agent), Ask4HelpHelper(trainer.policy, 1), episodes, "val", reward_config=1)
+    costly = evaluate_helper(
+        problem(setup, agent), Ask4HelpHelper(trainer.policy, 1), episodes, "val", reward_config=1
+    )
     assert cheap["expert_proportion"] < 0.1 and costly["expert_proportion"] > 0.8
     assert costly["success"] > 0.9 > cheap["success"]
 
@@ -269,6 +282,7 @@ class Spinner(AlwaysEnd):
 def test_elapsed_and_budget_left_observations():
     """elapsed = steps taken / the env's max_steps; budget_left = expert steps left / budget, counting only
     steps the expert really executed."""
+
     class TurnRight(ShortestPathExpert):
         def act(self, env):
             return 1
@@ -322,19 +336,38 @@ def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli, a
 
     agent_file = agent_checkpoint(TINY)
     labels, setups = {}, {}
-    for name, flags in (("official", ("--no-time-inputs", "--no-action-input")), ("ours", ()),
-                        ("paper", ("--reward-configs", "paper", "--per-config-adv-norm")),
-                        ("steps", ("--r-init-ask", "0", "--r-step-ask", "-0.1"))):
+    for name, flags in (
+        ("official", ("--no-time-inputs", "--no-action-input")),
+        ("ours", ()),
+        ("paper", ("--reward-configs", "paper", "--per-config-adv-norm")),
+        ("steps", ("--r-init-ask", "0", "--r-step-ask", "-0.1")),
+    ):
         out = tmp_path / name
-        code, stdout, stderr = run_cli("train", "--task", TINY, "--agent", str(agent_file), "--out", str(out),
-                                       "--steps", "512", "--envs", "4", "--no-progress", *flags)
+        code, stdout, stderr = run_cli(
+            "train",
+            "--task",
+            TINY,
+            "--agent",
+            str(agent_file),
+            "--out",
+            str(out),
+            "--steps",
+            "512",
+            "--envs",
+            "4",
+            "--no-progress",
+            *flags,
+        )
         assert code == 0, stderr
         assert json.loads(stdout.strip().splitlines()[-1])["global_step"] == 512
         setups[name] = setup_from_meta(read_checkpoint_meta(out / "model.safetensors"))
         labels[name] = describe_inputs(setups[name])
-    assert labels == {"official": "ask4help, official inputs", "ours": "ask4help + elapsed + proposed action",
-                      "paper": "ask4help + elapsed + proposed action, fail costs 1..30, unscaled",
-                      "steps": "ask4help + elapsed + proposed action, ask costs 0 + -0.1/step"}
+    assert labels == {
+        "official": "ask4help, official inputs",
+        "ours": "ask4help + elapsed + proposed action",
+        "paper": "ask4help + elapsed + proposed action, fail costs 1..30, unscaled",
+        "steps": "ask4help + elapsed + proposed action, ask costs 0 + -0.1/step",
+    }
     assert (setups["steps"].rewards.r_init_ask, setups["steps"].rewards.r_step_ask) == (0.0, -0.1)
     assert (setups["ours"].rewards.r_init_ask, setups["ours"].rewards.r_step_ask) == (-1.0, -0.01)
     assert setups["ours"].rewards.fail_costs == graded_fail_costs() and setups["ours"].rewards.scale_by_fail_cost
@@ -344,18 +377,27 @@ def test_train_cli_input_flags_are_stored_in_the_checkpoint(tmp_path, run_cli, a
     assert ppo["paper"]["adv_norm_key"] == "reward_config" and ppo["ours"]["adv_norm_key"] is None
     # a resumed run takes its setup from its config.json; a flag that says otherwise is refused in one line
     common = ("train", "--resume", str(tmp_path / "paper"), "--no-progress")
-    for flags, word in ((("--reward-configs", "graded"),
-                         "--reward-configs graded (the run's setup.rewards.fail_costs: 30 values 1..30)"),
-                        (("--scale-by-fail-cost",), "--scale-by-fail-cost True (the run's setup.rewards.scale_by_fail_cost: False)"),
-                        (("--no-time-inputs",), "--time-inputs False (the run's setup.loop.progress_obs: True)"),
-                        (("--r-step-ask", "-0.1"), "--r-step-ask -0.1 (the run's setup.rewards.r_step_ask: -0.01)"),
-                        (("--reward-configs", "paper", "--r-init-ask", "0"), "--r-init-ask 0.0 (the run's setup.rewards.r_init_ask: -1.0)"),
-                        (("--no-per-config-adv-norm",), "--per-config-adv-norm False (the run's ppo.adv_norm_key: reward_config)"),
-                        (("--task", "objectnav"), "--task objectnav (the run's task: objectnav-tiny)")):
+    for flags, word in (
+        (
+            ("--reward-configs", "graded"),
+            "--reward-configs graded (the run's setup.rewards.fail_costs: 30 values 1..30)",
+        ),
+        (("--scale-by-fail-cost",), "--scale-by-fail-cost True (the run's setup.rewards.scale_by_fail_cost: False)"),
+        (("--no-time-inputs",), "--time-inputs False (the run's setup.loop.progress_obs: True)"),
+        (("--r-step-ask", "-0.1"), "--r-step-ask -0.1 (the run's setup.rewards.r_step_ask: -0.01)"),
+        (
+            ("--reward-configs", "paper", "--r-init-ask", "0"),
+            "--r-init-ask 0.0 (the run's setup.rewards.r_init_ask: -1.0)",
+        ),
+        (("--no-per-config-adv-norm",), "--per-config-adv-norm False (the run's ppo.adv_norm_key: reward_config)"),
+        (("--task", "objectnav"), "--task objectnav (the run's task: objectnav-tiny)"),
+    ):
         code, _, stderr = run_cli(*common, *flags)
         assert code == 2 and len(stderr.strip().splitlines()) == 1 and word in stderr, (flags, stderr)
     # per-step and graded share their fail costs: the ask costs a recipe names are checked too
-    code, _, stderr = run_cli("train", "--resume", str(tmp_path / "ours"), "--no-progress", "--reward-configs", "per-step")
+    code, _, stderr = run_cli(
+        "train", "--resume", str(tmp_path / "ours"), "--no-progress", "--reward-configs", "per-step"
+    )
     assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
     assert "--reward-configs per-step (r_init_ask 0, r_step_ask -0.1; the run's: -1, -0.01)" in stderr
     before = (tmp_path / "paper" / "model.safetensors").read_bytes()
@@ -399,7 +441,12 @@ def test_init_from_starts_from_another_policy_and_refuses_other_inputs(tmp_path)
     for t in (tuned, fresh):
         t.close()
     with pytest.raises(CheckpointError, match="--init-from .*do not fit"):
-        help_policy_trainer(problem(replace(setup, loop=HelpLoopConfig(progress_obs=False)), agent), cfg, None, files=TrainedFrom(init_from=source))
+        help_policy_trainer(
+            problem(replace(setup, loop=HelpLoopConfig(progress_obs=False)), agent),
+            cfg,
+            None,
+            files=TrainedFrom(init_from=source),
+        )
 
 
 @pytest.mark.slow
@@ -410,8 +457,18 @@ def test_init_from_a_shipped_policy_through_the_cli(tmp_path, run_cli):
     from ask4help.shipped import shipped_checkpoint
 
     source = shipped_checkpoint("ask4help_objectnav_paper_costs.safetensors")
-    code, _, stderr = run_cli("train", "--out", str(tmp_path / "ft"), "--init-from", str(source), "--steps", "256",
-                              "--envs", "4", "--no-progress")
+    code, _, stderr = run_cli(
+        "train",
+        "--out",
+        str(tmp_path / "ft"),
+        "--init-from",
+        str(source),
+        "--steps",
+        "256",
+        "--envs",
+        "4",
+        "--no-progress",
+    )
     assert code == 0, stderr
     meta = read_checkpoint_meta(tmp_path / "ft" / "model.safetensors")
     assert meta["extra"]["init_from"] == "shipped:ask4help_objectnav_paper_costs.safetensors"
@@ -420,10 +477,13 @@ def test_init_from_a_shipped_policy_through_the_cli(tmp_path, run_cli):
     assert tuned.keys() == start.keys()
 
 
-@pytest.mark.parametrize("args, message", [
-    (("--out", "x", "--reward-configs", "linear"), "--reward-configs"),
-    (("--resume", "x", "--init-from", "y.safetensors"), "--init-from starts a new run"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("--out", "x", "--reward-configs", "linear"), "--reward-configs"),
+        (("--resume", "x", "--init-from", "y.safetensors"), "--init-from starts a new run"),
+    ],
+)
 def test_train_cli_bad_flags_are_one_line_errors(run_cli, args, message):
     code, _, stderr = run_cli("train", "--task", TINY, *args)
     assert code == 2 and message in stderr and len(stderr.strip().splitlines()) == 1, stderr

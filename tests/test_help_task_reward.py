@@ -14,10 +14,10 @@ import torch
 from safetensors.torch import load_file
 
 from ask4help.config import AskRewardConfig, HelpLoopConfig, graded_fail_costs
+from ask4help.errors import Ask4HelpError
 from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.rewards import ask_rewards, mean_episode_return
-from ask4help.errors import Ask4HelpError
 from ask4help.tasks import get_task
 
 TINY = "rearrangement-tiny"
@@ -35,8 +35,14 @@ def _constructed():
 
 @pytest.mark.parametrize("scale", [True, False])
 def test_dense_term_is_added_exactly_on_constructed_values(scale):
-    cfg = AskRewardConfig(fail_costs=(2.0, 4.0, 8.0), r_init_ask=-0.5, r_step_ask=-0.02, r_success=0.5,
-                          task_reward_weight=0.75, scale_by_fail_cost=scale)
+    cfg = AskRewardConfig(
+        fail_costs=(2.0, 4.0, 8.0),
+        r_init_ask=-0.5,
+        r_step_ask=-0.02,
+        r_success=0.5,
+        task_reward_weight=0.75,
+        scale_by_fail_cost=scale,
+    )
     rc, acted, first, failed, succeeded, task = _constructed()
     got = ask_rewards(cfg, rc, acted, first, failed, succeeded, task)
     c = np.array([2.0, 4.0, 8.0])[rc]
@@ -54,14 +60,20 @@ def test_weight_zero_changes_nothing_bit_for_bit():
     for cfg in (AskRewardConfig(), AskRewardConfig.paper(), AskRewardConfig.single()):
         fc = np.asarray(cfg.fail_costs, dtype=np.float64)[rc % len(cfg.fail_costs)]
         s = 1.0 / fc if cfg.scale_by_fail_cost else 1.0
-        old = s * (np.where(failed, -fc, 0.0) + np.where(first, cfg.r_init_ask, 0.0)
-                   + np.where(acted, cfg.r_step_ask, 0.0) + np.where(succeeded, cfg.r_success, 0.0))
+        old = s * (
+            np.where(failed, -fc, 0.0)
+            + np.where(first, cfg.r_init_ask, 0.0)
+            + np.where(acted, cfg.r_step_ask, 0.0)
+            + np.where(succeeded, cfg.r_success, 0.0)
+        )
         idx = rc % len(cfg.fail_costs)
         for t in (None, task, np.full(4, np.nan)):  # the task reward is not even read
             got = ask_rewards(cfg, idx, acted, first, failed, succeeded, t)
             assert got.tobytes() == old.tobytes()
     m = {"success": 0.5, "asked_at_all": 1.0, "expert_actions": 3.0}  # no task_return needed
-    assert mean_episode_return(AskRewardConfig(), 3, m) == mean_episode_return(AskRewardConfig(), 3, {**m, "task_return": 9.0})
+    assert mean_episode_return(AskRewardConfig(), 3, m) == mean_episode_return(
+        AskRewardConfig(), 3, {**m, "task_return": 9.0}
+    )
 
 
 class _Record(gym.Wrapper):
@@ -82,8 +94,9 @@ def _loop(rewards: AskRewardConfig, n: int = 2):
     envs = [_Record(task.env("train-ask")) for _ in range(n)]
     torch.manual_seed(0)
     agent = task.new_agent(envs[0])
-    return HelpVectorEnv(PerEnvEngine(envs, task.make_expert(), metric_keys=task.metric_keys), agent, rewards,
-                         HelpLoopConfig()), envs
+    return HelpVectorEnv(
+        PerEnvEngine(envs, task.make_expert(), metric_keys=task.metric_keys), agent, rewards, HelpLoopConfig()
+    ), envs
 
 
 def test_dense_term_through_the_help_loop_is_weight_times_the_envs_reward():
@@ -112,7 +125,9 @@ def test_dense_term_through_the_help_loop_is_weight_times_the_envs_reward():
         assert "task_return" not in (ib.get("episode_metrics") or {})  # recorded only with a task term
         for i in np.flatnonzero(dd):
             finished += 1
-            assert idn["episode_metrics"]["task_return"][i] == pytest.approx(sum(envs[i].rewards[start[i]:]), abs=1e-12)
+            assert idn["episode_metrics"]["task_return"][i] == pytest.approx(
+                sum(envs[i].rewards[start[i] :]), abs=1e-12
+            )
             start[i] = len(envs[i].rewards)
     assert nonzero > 5 and finished >= 2
 
@@ -133,7 +148,9 @@ def test_roomr_recipe_and_task_level_defaults():
     from ask4help.shipped import shipped_checkpoint
 
     # the shipped default policy was trained with it, by the default command
-    assert setup_from_meta(read_checkpoint_meta(shipped_checkpoint("ask4help_objectnav.safetensors"))).rewards == per_step
+    assert (
+        setup_from_meta(read_checkpoint_meta(shipped_checkpoint("ask4help_objectnav.safetensors"))).rewards == per_step
+    )
     # a task's own recipe (Task.ask_rewards) is the default of `ask4help train --task`
     from ask4help.cli.train import _rewards
 
@@ -153,18 +170,52 @@ def test_train_cli_records_the_roomr_recipe_and_resume_and_evaluate_use_it(tmp_p
 
     agent_file = agent_checkpoint(TINY)
     out = tmp_path / "roomr"
-    code, stdout, stderr = run_cli("train", "--task", TINY, "--agent", str(agent_file), "--out", str(out),
-                                   "--steps", "512", "--envs", "4", "--checkpoint-every", "256",
-                                   "--reward-configs", "roomr", "--no-progress")
+    code, stdout, stderr = run_cli(
+        "train",
+        "--task",
+        TINY,
+        "--agent",
+        str(agent_file),
+        "--out",
+        str(out),
+        "--steps",
+        "512",
+        "--envs",
+        "4",
+        "--checkpoint-every",
+        "256",
+        "--reward-configs",
+        "roomr",
+        "--no-progress",
+    )
     assert code == 0, stderr
     setup = setup_from_meta(read_checkpoint_meta(out / "model.safetensors"))
     assert setup.rewards == AskRewardConfig.roomr()
-    assert json.loads((out / "config.json").read_text())["run"]["model_config"]["help_setup"]["rewards"]["task_reward_weight"] == 1.0
+    assert (
+        json.loads((out / "config.json").read_text())["run"]["model_config"]["help_setup"]["rewards"][
+            "task_reward_weight"
+        ]
+        == 1.0
+    )
     # without --reward-configs: the task's default, graded without a task term
-    code, _, stderr = run_cli("train", "--task", TINY, "--agent", str(agent_file), "--out", str(tmp_path / "graded"),
-                              "--steps", "256", "--envs", "4", "--no-progress")
+    code, _, stderr = run_cli(
+        "train",
+        "--task",
+        TINY,
+        "--agent",
+        str(agent_file),
+        "--out",
+        str(tmp_path / "graded"),
+        "--steps",
+        "256",
+        "--envs",
+        "4",
+        "--no-progress",
+    )
     assert code == 0, stderr
-    assert setup_from_meta(read_checkpoint_meta(tmp_path / "graded" / "model.safetensors")).rewards == AskRewardConfig()
+    assert (
+        setup_from_meta(read_checkpoint_meta(tmp_path / "graded" / "model.safetensors")).rewards == AskRewardConfig()
+    )
     # resume (the run killed after its checkpoint at 256) continues with the recorded recipe, exactly
     cut = tmp_path / "cut"
     shutil.copytree(out, cut)
@@ -177,14 +228,37 @@ def test_train_cli_records_the_roomr_recipe_and_resume_and_evaluate_use_it(tmp_p
     full, resumed = load_file(out / "model.safetensors"), load_file(cut / "model.safetensors")
     assert full.keys() == resumed.keys() and all(torch.equal(full[k], resumed[k]) for k in full)
     # evaluate takes the policy's setup from its checkpoint
-    code, stdout, stderr = run_cli("evaluate", "--task", TINY, "--helper", "ask4help", "--agent", str(agent_file), "--policy",
-                                   str(out / "model.safetensors"), "--reward-config", "9", "--episodes", "3", "--json")
+    code, stdout, stderr = run_cli(
+        "evaluate",
+        "--task",
+        TINY,
+        "--helper",
+        "ask4help",
+        "--agent",
+        str(agent_file),
+        "--policy",
+        str(out / "model.safetensors"),
+        "--reward-config",
+        "9",
+        "--episodes",
+        "3",
+        "--json",
+    )
     assert code == 0, stderr
     result = json.loads(stdout)
     assert result["episodes"] == 3 and "fixed_strict" in result
     assert "task_return" in result  # recorded with a dense task term: calibrate's exact returns use it
-    code, _, stderr = run_cli("calibrate", "--task", TINY, "--agent", str(agent_file), "--policy",
-                              str(out / "model.safetensors"), "--episodes", "2")
+    code, _, stderr = run_cli(
+        "calibrate",
+        "--task",
+        TINY,
+        "--agent",
+        str(agent_file),
+        "--policy",
+        str(out / "model.safetensors"),
+        "--episodes",
+        "2",
+    )
     assert code == 0, stderr
     rows = json.loads((out / "model.calibration.json").read_text())["configs"]
     assert len(rows) == 30 and all(np.isfinite(r["return"]) for r in rows)

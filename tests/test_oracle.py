@@ -8,14 +8,15 @@ import json
 import numpy as np
 import pytest
 import torch
-from toy_envs import DONE, G, H, RIGHT, STAY, BareCorridor, Corridor, WalkRight
 
 from ask4help import Task
 from ask4help.agents.base import AgentStep, FrozenAgent
+from ask4help.config import HelpLoopConfig
 from ask4help.evaluation.oracle import FRACTIONS, frontier, oracle_points, trace_episode
 from ask4help.help.train import HelpSetup
-from ask4help.config import HelpLoopConfig
-from toy_envs import problem
+
+from toy_envs import DONE, RIGHT, STAY, BareCorridor, Corridor, G, H, WalkRight, problem
+
 
 class Scripted(FrozenAgent):
     """Walks right until cell ``stop`` then calls Done there (``stop=None``: stays forever)."""
@@ -37,8 +38,9 @@ class Scripted(FrozenAgent):
         return AgentStep(logits, state, torch.zeros(len(pos), 2))
 
 
-TASK = Task(name="oracle-corridor", make_env=lambda split, seed: Corridor(), make_expert=WalkRight,
-            splits=("train-ask", "val"))
+TASK = Task(
+    name="oracle-corridor", make_env=lambda split, seed: Corridor(), make_expert=WalkRight, splits=("train-ask", "val")
+)
 SETUP = HelpSetup(task="oracle-corridor", loop=HelpLoopConfig(progress_obs=False, action_obs=False))
 
 
@@ -84,7 +86,8 @@ def test_the_frontier_rescues_the_cheapest_failures_first():
     assert [r["success"] for r in rows] == pytest.approx([0.25, 0.5, 0.75, 1.0])
     # cheapest first: stop=5 (2/7), then the time-out (7/20), then stop=2 (5/7)
     assert [r["expert_proportion"] for r in rows] == pytest.approx(
-        [0.0, 2 / 7 / 4, (2 / 7 + 7 / 20) / 4, (2 / 7 + 7 / 20 + 5 / 7) / 4])
+        [0.0, 2 / 7 / 4, (2 / 7 + 7 / 20) / 4, (2 / 7 + 7 / 20 + 5 / 7) / 4]
+    )
 
 
 def test_oracle_points_are_results_rows():
@@ -103,8 +106,12 @@ def test_a_task_without_state_is_refused_in_one_line():
     from ask4help.errors import Ask4HelpError
     from ask4help.tasks import get_task
 
-    bare = Task(name="oracle-corridor-nostate", make_env=lambda split, seed: BareCorridor(), make_expert=WalkRight,
-                splits=("train-ask", "val"))
+    bare = Task(
+        name="oracle-corridor-nostate",
+        make_env=lambda split, seed: BareCorridor(),
+        make_expert=WalkRight,
+        splits=("train-ask", "val"),
+    )
     get_task(bare)
     with pytest.raises(Ask4HelpError, match="get_state"):
         trace_episode(problem(HelpSetup(task=bare.name, loop=SETUP.loop), Scripted(stop=2)), 0, 0, "val")
@@ -127,12 +134,15 @@ def _play(asks_at: set[int]) -> dict:
             return {k: float(v[0]) for k, v in infos["episode_metrics"].items() if not k.startswith("_")}
 
 
-@pytest.mark.parametrize("asks, interruptions, handback", [
-    (set(), 0, 0),          # no help: nothing to hand back
-    ({1, 2}, 1, 1),         # one request of two steps, then the agent finishes the job
-    ({1, 3}, 2, 1),         # two separate requests
-    ({1, G}, 2, 0),         # the expert takes the final Done: no hand-back
-])
+@pytest.mark.parametrize(
+    "asks, interruptions, handback",
+    [
+        (set(), 0, 0),  # no help: nothing to hand back
+        ({1, 2}, 1, 1),  # one request of two steps, then the agent finishes the job
+        ({1, 3}, 2, 1),  # two separate requests
+        ({1, G}, 2, 0),  # the expert takes the final Done: no hand-back
+    ],
+)
 def test_burden_metrics_on_hand_computed_episodes(asks, interruptions, handback):
     m = _play(asks)
     assert m["success"] == 1.0 and m["episode_length"] == G + 1
@@ -157,12 +167,12 @@ def test_over_ask_is_asking_where_the_agent_alone_would_have_succeeded():
 def test_per_episode_agent_noise_is_the_episodes_own_and_the_oracles():
     """With agent_noise="episode" an episode's agent randomness depends on its place in the list only:
     the same per-episode results for 1 or 4 envs, and the oracle's agent-alone run is the same one."""
-    from ask4help.tasks.objectnav import build_agent
     from ask4help.agents.base import freeze
-    from ask4help.tasks import get_task
     from ask4help.evaluation.episodes import select_episodes
     from ask4help.evaluation.evaluate import run_helper
     from ask4help.evaluation.helpers import NoHelp
+    from ask4help.tasks import get_task
+    from ask4help.tasks.objectnav import build_agent
 
     torch.manual_seed(3)
     agent = freeze(build_agent(get_task("objectnav-tiny").env("val")))  # untrained: it wanders at random

@@ -52,8 +52,14 @@ class Right(Expert):
 
 
 def _model():
-    model = RecurrentPPO("MultiInputLstmPolicy", Walk(), n_steps=32, batch_size=32, seed=0,
-                         policy_kwargs={"lstm_hidden_size": 16, "n_lstm_layers": 2})
+    model = RecurrentPPO(
+        "MultiInputLstmPolicy",
+        Walk(),
+        n_steps=32,
+        batch_size=32,
+        seed=0,
+        policy_kwargs={"lstm_hidden_size": 16, "n_lstm_layers": 2},
+    )
     model.learn(64)  # a few updates: weights that are not the initial ones
     return model
 
@@ -74,8 +80,9 @@ def test_action_distribution_matches_the_models_own():
         out = agent.step(obs, state, start)
         state = out.state
         with torch.no_grad():
-            dist, ref = model.policy.get_distribution(model.policy.obs_to_tensor(
-                {"pos": pos, "phase": obs["phase"].numpy()})[0], ref, start.float())
+            dist, ref = model.policy.get_distribution(
+                model.policy.obs_to_tensor({"pos": pos, "phase": obs["phase"].numpy()})[0], ref, start.float()
+            )
         np.testing.assert_allclose(torch.softmax(out.logits, -1).numpy(), dist.distribution.probs.numpy(), atol=1e-5)
         np.testing.assert_allclose(out.beliefs.numpy(), ref[0][-1].numpy(), atol=1e-5)
 

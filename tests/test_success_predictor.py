@@ -14,8 +14,6 @@ from ask4help.agents.base import freeze
 from ask4help.agents.registry import AGENT_KIND
 from ask4help.checkpoint import read_checkpoint_meta, save_checkpoint
 from ask4help.config import SuccessPredictorConfig, to_dict
-from ask4help.tasks import get_task
-from ask4help.tasks.objectnav import build_agent
 from ask4help.envs.objectnav.episodes import load_episodes
 from ask4help.errors import CheckpointError
 from ask4help.evaluation.metrics import roc_auc
@@ -31,6 +29,9 @@ from ask4help.help.success_predictor import (
     save_success_predictor,
     split_holdout,
 )
+from ask4help.tasks import get_task
+from ask4help.tasks.objectnav import build_agent
+
 from toy_envs import problem
 
 torch.set_num_threads(1)
@@ -141,8 +142,9 @@ def _run_alone(agent, episode):
     state, beliefs, start = agent.initial_state(1), [], True
     while True:
         with torch.no_grad():
-            out = agent.step({k: torch.as_tensor(np.asarray(v))[None] for k, v in obs.items()}, state,
-                             torch.tensor([start]))
+            out = agent.step(
+                {k: torch.as_tensor(np.asarray(v))[None] for k, v in obs.items()}, state, torch.tensor([start])
+            )
         state, start = out.state, False
         beliefs.append(out.beliefs[0].numpy())
         obs, _, term, trunc, info = env.step(int(out.logits.argmax(-1)))
@@ -187,8 +189,9 @@ def test_save_load_round_trip_and_mismatches(tmp_path, tiny_agent):
     model = freeze(SuccessPredictor(tiny_agent.belief_size, SMALL))
     path = tmp_path / "sp.safetensors"
     metrics = {"val": {"auc_step": 0.75, "auc_episode_last": float("nan")}}
-    save_success_predictor(path, model, TINY, SMALL, agent=tiny_agent, agent_path="agent.safetensors",
-                           metrics=metrics, steps=7)
+    save_success_predictor(
+        path, model, TINY, SMALL, agent=tiny_agent, agent_path="agent.safetensors", metrics=metrics, steps=7
+    )
     meta = read_checkpoint_meta(path)
     assert meta["kind"] == "success-predictor" and meta["task"] == TINY and meta["steps"] == 7
     assert meta["model_config"] == {"belief_size": tiny_agent.belief_size, "hidden_size": 32, "mlp_sizes": [16, 8]}
@@ -221,8 +224,11 @@ def test_help_loop_reads_the_predictor(tiny_agent):
 
     torch.manual_seed(2)
     model = freeze(SuccessPredictor(tiny_agent.belief_size, SMALL))
-    venv = HelpVectorEnv(PerEnvEngine([get_task(TINY).env("train-ask") for _ in range(2)], _NoExpert()), tiny_agent,
-                         success_predictor=model)
+    venv = HelpVectorEnv(
+        PerEnvEngine([get_task(TINY).env("train-ask") for _ in range(2)], _NoExpert()),
+        tiny_agent,
+        success_predictor=model,
+    )
     obs, _ = venv.reset(seed=0)
     seen = [[obs["beliefs"][0]]]
     probs = [float(obs["success_prob"][0, 0])]
@@ -243,13 +249,34 @@ def test_cli_trains_and_writes(tmp_path, run_cli, tiny_agent, agent_checkpoint):
 
     agent_file = agent_checkpoint(TINY, tiny_agent)
     out = tmp_path / "sp.safetensors"
-    code, stdout, stderr = run_cli("train-success-predictor", "--task", TINY, "--agent", str(agent_file),
-                                   "--out", str(out), "--episodes", "16", "--envs", "4", "--epochs", "2",
-                                   "--val-episodes", "8", "--seed", "3", "--json")
+    code, stdout, stderr = run_cli(
+        "train-success-predictor",
+        "--task",
+        TINY,
+        "--agent",
+        str(agent_file),
+        "--out",
+        str(out),
+        "--episodes",
+        "16",
+        "--envs",
+        "4",
+        "--epochs",
+        "2",
+        "--val-episodes",
+        "8",
+        "--seed",
+        "3",
+        "--json",
+    )
     assert code == 0, stderr
     result = json.loads(stdout)
-    assert result["val"]["episodes"] == 8 and set(result["val"]) >= {"auc_step", "auc_episode_last",
-                                                                        "accuracy_step", "base_rate"}
+    assert result["val"]["episodes"] == 8 and set(result["val"]) >= {
+        "auc_step",
+        "auc_episode_last",
+        "accuracy_step",
+        "base_rate",
+    }
     assert result["holdout"]["episodes"] + result["train"]["episodes"] == 16
     meta = read_checkpoint_meta(out)
     assert meta["extra"]["train_config"]["episodes"] == 16 and meta["extra"]["train_config"]["seed"] == 3
@@ -258,11 +285,21 @@ def test_cli_trains_and_writes(tmp_path, run_cli, tiny_agent, agent_checkpoint):
 
     code, _, stderr = run_cli("train-success-predictor", "--task", TINY, "--agent", str(agent_file))
     assert code == 2 and "--out" in stderr and len(stderr.strip().splitlines()) == 1
-    code, _, stderr = run_cli("train-success-predictor", "--task", TINY, "--agent", str(tmp_path / "none"),
-                              "--out", str(out))
+    code, _, stderr = run_cli(
+        "train-success-predictor", "--task", TINY, "--agent", str(tmp_path / "none"), "--out", str(out)
+    )
     assert code == 2 and "not found" in stderr and len(stderr.strip().splitlines()) == 1
-    code, _, stderr = run_cli("train-success-predictor", "--task", "objectnav", "--agent", str(agent_file),
-                              "--out", str(out), "--episodes", "4")
+    code, _, stderr = run_cli(
+        "train-success-predictor",
+        "--task",
+        "objectnav",
+        "--agent",
+        str(agent_file),
+        "--out",
+        str(out),
+        "--episodes",
+        "4",
+    )
     assert code == 2 and "task" in stderr
 
 
@@ -274,8 +311,9 @@ def test_config_round_trip():
 
 
 @pytest.mark.slow
-def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path, run_cli, tiny_agent,
-                                                                       agent_checkpoint):
+def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(
+    tmp_path, run_cli, tiny_agent, agent_checkpoint
+):
     """`calibrate --success-predictor` measures every configuration of a predictor-reading policy on
     the calib scenes, and `evaluate --max-help` deploys it; without the predictor both refuse in one line."""
     import ask4help.cli.sweep  # noqa: F401  (registers calibrate)
@@ -288,8 +326,11 @@ def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path,
     model = freeze(SuccessPredictor(tiny_agent.belief_size, SMALL))
     sp_file = tmp_path / "sp.safetensors"
     save_success_predictor(sp_file, model, TINY, SMALL, agent=tiny_agent)
-    setup = HelpSetup(task=TINY, rewards=AskRewardConfig(fail_costs=(0.5, 20.0)),
-                      policy=dataclasses.replace(HelpSetup().policy, success_prob_repeat=4))
+    setup = HelpSetup(
+        task=TINY,
+        rewards=AskRewardConfig(fail_costs=(0.5, 20.0)),
+        policy=dataclasses.replace(HelpSetup().policy, success_prob_repeat=4),
+    )
     ppo = PPOConfig(total_steps=256, num_envs=4, num_steps=32, checkpoint_every=0, seed=0)
     trainer = help_policy_trainer(problem(setup, tiny_agent, success_predictor=model), ppo, tmp_path / "run")
     trainer.train(progress=False)
@@ -306,8 +347,21 @@ def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(tmp_path,
     assert [r["reward_config"] for r in calibration["configs"]] == [0, 1]
     assert calibration["success_predictor"] == str(sp_file)
     target = max(r["expert_proportion"] for r in calibration["configs"])
-    code, stdout, stderr = run_cli("evaluate", *common, "--success-predictor", str(sp_file), "--split", "val",
-                                   "--helper", "ask4help", "--max-help", str(target), "--episodes", "4", "--json")
+    code, stdout, stderr = run_cli(
+        "evaluate",
+        *common,
+        "--success-predictor",
+        str(sp_file),
+        "--split",
+        "val",
+        "--helper",
+        "ask4help",
+        "--max-help",
+        str(target),
+        "--episodes",
+        "4",
+        "--json",
+    )
     assert code == 0, stderr
     chosen = max(calibration["configs"], key=lambda r: (r["expert_proportion"], -r["reward_config"]))
     assert json.loads(stdout)["reward_config"] == chosen["reward_config"]

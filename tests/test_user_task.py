@@ -135,8 +135,9 @@ def test_evaluate_the_baselines_on_a_users_task(in_user_dir, run_cli):
 @pytest.mark.slow
 def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run_cli):
     run = in_user_dir / "run"
-    code, out, err = run_cli("train", *T, "--out", str(run), "--steps", "2048", "--envs", "4",
-                             "--checkpoint-every", "1024", "--no-progress")
+    code, out, err = run_cli(
+        "train", *T, "--out", str(run), "--steps", "2048", "--envs", "4", "--checkpoint-every", "1024", "--no-progress"
+    )
     assert code == 0, err
     meta = read_checkpoint_meta(run / "model.safetensors")
     assert meta["task"] == "corridor" and meta["extra"]["task_ref"] == "mycorridor:TASK"
@@ -148,8 +149,9 @@ def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run
     assert help_run.agent == "mycorridor:make_agent" and help_run.agent_checksum == meta["extra"]["agent_checksum"]
     assert meta["extra"]["agent"] == "mycorridor:make_agent" and len(meta["extra"]["agent_checksum"]) == 64
     policy = ("--policy", str(run / "model.safetensors"))
-    r = _json(run_cli, "evaluate", *T, *policy, "--helper", "ask4help", "--reward-config", "29", "--episodes",
-              "20", "--json")
+    r = _json(
+        run_cli, "evaluate", *T, *policy, "--helper", "ask4help", "--reward-config", "29", "--episodes", "20", "--json"
+    )
     alone = _json(run_cli, "evaluate", *T, "--helper", "none", "--episodes", "20", "--json")
     # at the costliest failure the policy asks, and the expert's steps rescue episodes the agent fails
     # alone (measured: success 0.75 at expert proportion 0.61, the agent alone 0.0)
@@ -162,12 +164,14 @@ def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run
     code, _, err = run_cli("calibrate", *T, *policy, "--episodes", "10", "--split", "calib")
     assert code == 2 and "calib" in err and "train-ask" in err and len(err.strip().splitlines()) == 1, err
     assert json.loads((run / "model.calibration.json").read_text()) == cal  # refused: the file is untouched
-    r = _json(run_cli, "evaluate", *T, *policy, "--helper", "ask4help", "--max-help", "1.0", "--episodes", "10",
-              "--json")
+    r = _json(
+        run_cli, "evaluate", *T, *policy, "--helper", "ask4help", "--max-help", "1.0", "--episodes", "10", "--json"
+    )
     assert r["episodes"] == 10
     out_dir = in_user_dir / "sweep"
-    code, out, err = run_cli("sweep", *T, *policy, "--grid", "reduced", "--episodes", "6", "--repeats", "1",
-                             "--out", str(out_dir))
+    code, out, err = run_cli(
+        "sweep", *T, *policy, "--grid", "reduced", "--episodes", "6", "--repeats", "1", "--out", str(out_dir)
+    )
     assert code == 0, err
     results = json.loads((out_dir / "results.json").read_text())
     assert results["task"] == "corridor" and {p["method"] for p in results["points"]} >= {"ask4help", "nh", "mc"}
@@ -181,15 +185,51 @@ def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run
     assert code == 0, err
     # the success predictor on the user's agent, and a policy that reads it
     sp = in_user_dir / "sp.safetensors"
-    code, out, err = run_cli("train-success-predictor", *T, "--out", str(sp), "--episodes", "30", "--epochs", "2",
-                             "--val-episodes", "10", "--json")
+    code, out, err = run_cli(
+        "train-success-predictor",
+        *T,
+        "--out",
+        str(sp),
+        "--episodes",
+        "30",
+        "--epochs",
+        "2",
+        "--val-episodes",
+        "10",
+        "--json",
+    )
     assert code == 0, err
     assert json.loads(out)["val"]["episodes"] == 10 and read_checkpoint_meta(sp)["task"] == "corridor"
-    code, _, err = run_cli("train", *T, "--success-predictor", str(sp), "--out", str(in_user_dir / "run_sp"),
-                           "--steps", "512", "--envs", "4", "--no-progress")
+    code, _, err = run_cli(
+        "train",
+        *T,
+        "--success-predictor",
+        str(sp),
+        "--out",
+        str(in_user_dir / "run_sp"),
+        "--steps",
+        "512",
+        "--envs",
+        "4",
+        "--no-progress",
+    )
     assert code == 0, err
-    r = _json(run_cli, "evaluate", *T, "--helper", "ask4help", "--policy", str(in_user_dir / "run_sp" / "model.safetensors"),
-              "--success-predictor", str(sp), "--reward-config", "3", "--episodes", "8", "--json")
+    r = _json(
+        run_cli,
+        "evaluate",
+        *T,
+        "--helper",
+        "ask4help",
+        "--policy",
+        str(in_user_dir / "run_sp" / "model.safetensors"),
+        "--success-predictor",
+        str(sp),
+        "--reward-config",
+        "3",
+        "--episodes",
+        "8",
+        "--json",
+    )
     assert r["episodes"] == 8
     # resume without get_state(): the model exists again, and the warning says it was not exact
     (run / "model.safetensors").unlink()
@@ -205,22 +245,36 @@ def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run
 
 
 def test_a_task_without_a_built_in_agent_cannot_train_one(in_user_dir, run_cli):
-    code, _, err = run_cli("train-agent", "--task", "mycorridor:TASK", "--out", str(in_user_dir / "agent_run"),
-                           "--steps", "256", "--no-progress")
+    code, _, err = run_cli(
+        "train-agent",
+        "--task",
+        "mycorridor:TASK",
+        "--out",
+        str(in_user_dir / "agent_run"),
+        "--steps",
+        "256",
+        "--no-progress",
+    )
     lines = err.strip().splitlines()
     assert code == 2 and len(lines) == 1 and "no built-in agent" in lines[0] and "module:attribute" in lines[0], err
 
 
-@pytest.mark.parametrize("args,words", [
-    (("--task", "mycorridor:NOPE"), ["mycorridor:NOPE", "no attribute"]),
-    (("--task", "mycorridor:NOT_A_TASK"), ["not an ask4help.Task"]),
-    (("--task", "nosuchmodule:TASK"), ["cannot import module 'nosuchmodule'"]),
-    (("--task", "mycorridor:TASK", "--agent", "mycorridor:make_bad_agent"), ["5 actions", "3"]),
-    (("--task", "mycorridor:TASK", "--agent", "mycorridor:NOT_A_TASK"), ["not an ask4help FrozenAgent"]),
-    (("--task", "mycorridor:TASK"), ["no shipped agent", "module:attribute"]),
-    (("--task", "mycorridor:TASK", "--agent", "mycorridor:make_agent", "--split", "test"), ["test", "val"]),
-    (("--task", "mycorridor:TASK", "--agent", "mycorridor:make_agent", "--scene", "val-1"), ["no fixed val episodes"]),
-])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (("--task", "mycorridor:NOPE"), ["mycorridor:NOPE", "no attribute"]),
+        (("--task", "mycorridor:NOT_A_TASK"), ["not an ask4help.Task"]),
+        (("--task", "nosuchmodule:TASK"), ["cannot import module 'nosuchmodule'"]),
+        (("--task", "mycorridor:TASK", "--agent", "mycorridor:make_bad_agent"), ["5 actions", "3"]),
+        (("--task", "mycorridor:TASK", "--agent", "mycorridor:NOT_A_TASK"), ["not an ask4help FrozenAgent"]),
+        (("--task", "mycorridor:TASK"), ["no shipped agent", "module:attribute"]),
+        (("--task", "mycorridor:TASK", "--agent", "mycorridor:make_agent", "--split", "test"), ["test", "val"]),
+        (
+            ("--task", "mycorridor:TASK", "--agent", "mycorridor:make_agent", "--scene", "val-1"),
+            ["no fixed val episodes"],
+        ),
+    ],
+)
 def test_a_users_task_errors_are_one_line(in_user_dir, run_cli, args, words):
     code, _, err = run_cli("evaluate", *args, "--helper", "none", "--episodes", "4")
     lines = err.strip().splitlines()

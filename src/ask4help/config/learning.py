@@ -153,7 +153,9 @@ class SuccessPredictorConfig:
     mlp_sizes: tuple[PosInt, ...] = (128, 32, 8)  # hidden layers of the head (ReLU), then -> 1 logit
     # data: the frozen agent alone on train-ask scenes (never val)
     episodes: Annotated[int, Field(ge=2)] = 600  # train-ask episodes collected (train + holdout)
-    holdout_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.2  # of the collected episodes, for early stopping / model choice
+    holdout_fraction: Annotated[float, Field(gt=0, lt=1)] = (
+        0.2  # of the collected episodes, for early stopping / model choice
+    )
     holdout_by_scene: bool = False  # True: hold out whole train-ask scenes (honest, but few scenes)
     num_envs: PosInt = 16
     agent_argmax: bool = False  # the agent acts as in the help loop (HelpLoopConfig.agent_argmax)
@@ -233,14 +235,20 @@ class PPOConfig:
         if self.num_envs < 1 or self.num_steps < 1:
             raise Ask4HelpError("PPO needs num_envs >= 1 and num_steps >= 1")
         if self.num_minibatches < 1 or self.num_envs % self.num_minibatches:
-            raise Ask4HelpError(f"num_envs ({self.num_envs}) must be a multiple of "
-                                f"num_minibatches ({self.num_minibatches}): minibatches split envs")
+            raise Ask4HelpError(
+                f"num_envs ({self.num_envs}) must be a multiple of "
+                f"num_minibatches ({self.num_minibatches}): minibatches split envs"
+            )
         if self.seq_len is not None and self.num_steps % self.seq_len:
-            raise Ask4HelpError(f"seq_len ({self.seq_len}) must divide num_steps ({self.num_steps}): "
-                                "the update cuts each env's rollout into chunks of seq_len steps")
+            raise Ask4HelpError(
+                f"seq_len ({self.seq_len}) must divide num_steps ({self.num_steps}): "
+                "the update cuts each env's rollout into chunks of seq_len steps"
+            )
         if self.num_updates() < 1:
-            raise Ask4HelpError(f"total_steps ({self.total_steps}) is smaller than one rollout "
-                                f"(num_envs * num_steps = {self.batch_size()})")
+            raise Ask4HelpError(
+                f"total_steps ({self.total_steps}) is smaller than one rollout "
+                f"(num_envs * num_steps = {self.batch_size()})"
+            )
 
 
 # Measured here (see README): the official lr 3e-4 with one minibatch and value clipping learns

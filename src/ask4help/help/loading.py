@@ -70,8 +70,10 @@ def load_agent_or_default(task, path: Path | None, allow_random: bool = False):
         if path is None or not path.exists():
             if allow_random and task.agent is not None:
                 return freeze(task.new_agent(env)), "untrained"
-            raise Ask4HelpError(f"no shipped agent for task {task.name!r}; pass --agent PATH (see ask4help "
-                                "train-agent) or --agent module:attribute")
+            raise Ask4HelpError(
+                f"no shipped agent for task {task.name!r}; pass --agent PATH (see ask4help "
+                "train-agent) or --agent module:attribute"
+            )
     return load_agent(path, task, env), record_path(path)
 
 
@@ -81,8 +83,9 @@ def load_policy_or_default(task, path: Path | None, agent: FrozenAgent, success_
     if path is None:
         path = default_policy_path(task)
         if path is None or not path.exists():
-            raise Ask4HelpError(f"no shipped Ask4Help policy for task {task.name!r}; pass --policy PATH "
-                                "(see ask4help train)")
+            raise Ask4HelpError(
+                f"no shipped Ask4Help policy for task {task.name!r}; pass --policy PATH (see ask4help train)"
+            )
     return load_help_policy(path, task, agent, success_predictor)
 
 

@@ -121,19 +121,29 @@ class HelpVectorEnv(gym.vector.VectorEnv):
 
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
 
-    def __init__(self, engine: BatchedEngine, agent: FrozenAgent, rewards: AskRewardConfig = AskRewardConfig(),
-                 loop: HelpLoopConfig = HelpLoopConfig(), success_predictor=None,
-                 options: LoopOptions = LoopOptions(), **overrides):
+    def __init__(
+        self,
+        engine: BatchedEngine,
+        agent: FrozenAgent,
+        rewards: AskRewardConfig = AskRewardConfig(),
+        loop: HelpLoopConfig = HelpLoopConfig(),
+        success_predictor=None,
+        options: LoopOptions = LoopOptions(),
+        **overrides,
+    ):
         unknown = set(overrides) - {f.name for f in fields(LoopOptions)}
         if unknown:
             raise TypeError(f"HelpVectorEnv got unknown options: {', '.join(sorted(unknown))}")
         options = replace(options, **overrides)
         if options.agent_noise not in AGENT_NOISE:
-            raise Ask4HelpError(f"unknown agent noise {options.agent_noise!r}; expected one of: "
-                                f"{', '.join(AGENT_NOISE)}")
+            raise Ask4HelpError(
+                f"unknown agent noise {options.agent_noise!r}; expected one of: {', '.join(AGENT_NOISE)}"
+            )
         if int(engine.num_actions) != int(agent.num_actions):
-            raise Ask4HelpError(f"the agent has {agent.num_actions} actions, the task {int(engine.num_actions)}: "
-                                "they must be the same action set")
+            raise Ask4HelpError(
+                f"the agent has {agent.num_actions} actions, the task {int(engine.num_actions)}: "
+                "they must be the same action set"
+            )
         self.options, self.agent_noise = options, options.agent_noise
         self.engine = engine
         self.num_envs = int(engine.num_envs)
@@ -152,11 +162,13 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         # only where the engine names its observations and the agent's encoder is separable
         self.feature_cache = None
         if options.feature_cache and engine_offers_ids(engine) and agent_splits_encoder(self.agent):
-            self.feature_cache = EncoderFeatureCache(self.agent.encode, engine.observations_of, self._obs_to_tensor,
-                                                     engine.num_observation_ids, self.device)
+            self.feature_cache = EncoderFeatureCache(
+                self.agent.encode, engine.observations_of, self._obs_to_tensor, engine.num_observation_ids, self.device
+            )
         self.horizon = loop.horizon or int(engine.max_steps) or None
-        self.single_observation_space = policy_observation_space(agent, self.num_configs, loop,
-                                                                 success_predictor is not None)
+        self.single_observation_space = policy_observation_space(
+            agent, self.num_configs, loop, success_predictor is not None
+        )
         self.single_action_space = spaces.Discrete(2)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
@@ -179,9 +191,11 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         if self.loop.progress_obs and self.horizon is None:  # a per-env env may set its step limit at reset
             self.horizon = int(self.engine.max_steps) or None
             if self.horizon is None:
-                raise ValueError("the help loop's elapsed-time input needs the episode step limit: the env has no "
-                                 "max_steps or spec.max_episode_steps; set HelpLoopConfig.horizon (or "
-                                 "progress_obs=False)")
+                raise ValueError(
+                    "the help loop's elapsed-time input needs the episode step limit: the env has no "
+                    "max_steps or spec.max_episode_steps; set HelpLoopConfig.horizon (or "
+                    "progress_obs=False)"
+                )
         b = self.num_envs
         self._new_records()
         self._start_episodes(np.arange(b))
@@ -226,8 +240,9 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             cut = ~ended & (self.steps >= self.loop.step_limit)
         done = ended | cut
         succeeded = done & ~cut & (out.success == 1.0)
-        reward = ask_rewards(self.rewards, self.reward_config, expert_acts, first, done & ~succeeded, succeeded,
-                             out.reward)
+        reward = ask_rewards(
+            self.rewards, self.reward_config, expert_acts, first, done & ~succeeded, succeeded, out.reward
+        )
         infos = self._infos(done, cut, out) if done.any() else {}
 
         task_obs = out.obs
@@ -236,7 +251,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             task_obs = self.engine.observations()
         self.prev_ask = np.where(done, 0, ask)
         self.expert_acted = np.where(done, 0, expert_acts.astype(np.int64))
-        self.finished_who = {int(i): self._who[i, :self.steps[i]].tolist() for i in np.flatnonzero(done)}
+        self.finished_who = {int(i): self._who[i, : self.steps[i]].tolist() for i in np.flatnonzero(done)}
         if done.any():
             self._start_episodes(np.flatnonzero(done))
             for k in _COUNTERS:
@@ -284,8 +299,9 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         """Episodes longer than the tapes (longer than the engine's step limit said): every env's
         tape goes on from where its generator stands, the same stream."""
         _, h, a = self._tapes.shape
-        more = torch.stack([torch.empty(h, a, dtype=torch.float64).exponential_(generator=g)
-                            for g in self._episode_gens])
+        more = torch.stack(
+            [torch.empty(h, a, dtype=torch.float64).exponential_(generator=g) for g in self._episode_gens]
+        )
         self._tapes = torch.cat([self._tapes, more], dim=1)
 
     def _draw_configs(self, n: int) -> np.ndarray:
@@ -420,13 +436,16 @@ class HelpVectorEnv(gym.vector.VectorEnv):
     def set_state(self, states: list) -> None:
         (s,) = states
         if "engine" not in s:  # the per-env loop's state before there was one loop
-            raise Ask4HelpError("this help-loop state was saved by an ask4help before the one help loop (its envs' "
-                                "states without an engine's); continue that run with the version that made it")
+            raise Ask4HelpError(
+                "this help-loop state was saved by an ask4help before the one help loop (its envs' "
+                "states without an engine's); continue that run with the version that made it"
+            )
         self.engine.set_state(s["engine"])
         dev = self.device
         self.agent_state = torch.tensor(s["agent_state"], dtype=torch.float32, device=dev)
-        self.pred_state = None if s["pred_state"] is None else torch.tensor(s["pred_state"], dtype=torch.float32,
-                                                                            device=dev)
+        self.pred_state = (
+            None if s["pred_state"] is None else torch.tensor(s["pred_state"], dtype=torch.float32, device=dev)
+        )
         self.prev_ask = np.array(s["prev_ask"], dtype=np.int64)
         self.expert_acted = np.array(s["expert_acted"], dtype=np.int64)
         self.reward_config = np.array(s["reward_config"], dtype=np.int64)
@@ -442,7 +461,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             width = max([self._who.shape[1], *(len(row) for row in s["who"])])
             self._who = np.zeros((self.num_envs, width), dtype=bool)
             for i, row in enumerate(s["who"]):
-                self._who[i, :len(row)] = row
+                self._who[i, : len(row)] = row
             if self._tapes is not None:  # each episode's tape drawn again from its seed
                 self._started -= 1
                 self._start_episodes(np.arange(self.num_envs))
@@ -460,8 +479,9 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             close()
 
 
-def policy_observation_space(agent: FrozenAgent, num_configs: int, loop: HelpLoopConfig,
-                             success_prob: bool) -> spaces.Dict:
+def policy_observation_space(
+    agent: FrozenAgent, num_configs: int, loop: HelpLoopConfig, success_prob: bool
+) -> spaces.Dict:
     """What the Ask4Help policy reads at each step, for any help loop: the agent's beliefs, the last
     ask, whether the expert acted, the reward configuration, and the optional inputs the loop
     config turns on (success probability, the agent's proposed action, elapsed time, budget left)."""
@@ -490,10 +510,21 @@ def _default_obs_to_tensor(batch: dict[str, np.ndarray]) -> dict[str, torch.Tens
         try:
             out[k] = torch.as_tensor(v)
         except (TypeError, ValueError, RuntimeError):
-            raise Ask4HelpError(f"observation {k!r} ({np.asarray(v).dtype}) cannot become a tensor: give the "
-                                "Task an obs_to_tensor that turns it into numbers") from None
+            raise Ask4HelpError(
+                f"observation {k!r} ({np.asarray(v).dtype}) cannot become a tensor: give the "
+                "Task an obs_to_tensor that turns it into numbers"
+            ) from None
     return out
 
 
-__all__ = ["AGENT", "AGENT_NOISE", "BURDEN_METRICS", "EXPERT", "HELP_METRICS", "HelpVectorEnv", "LoopOptions",
-           "episode_noise_seed", "policy_observation_space"]
+__all__ = [
+    "AGENT",
+    "AGENT_NOISE",
+    "BURDEN_METRICS",
+    "EXPERT",
+    "HELP_METRICS",
+    "HelpVectorEnv",
+    "LoopOptions",
+    "episode_noise_seed",
+    "policy_observation_space",
+]

@@ -35,8 +35,14 @@ from ask4help.tasks import episode_metrics
 class PerEnvEngine:
     """``envs`` (one gymnasium env each) as a batched engine whose expert is ``expert``."""
 
-    def __init__(self, envs: Sequence[gym.Env], expert: Expert, episodes: Sequence[Sequence[Any]] | None = None,
-                 reset_kwargs: Callable[[Any], dict] | None = None, metric_keys: Sequence[str] = ()):
+    def __init__(
+        self,
+        envs: Sequence[gym.Env],
+        expert: Expert,
+        episodes: Sequence[Sequence[Any]] | None = None,
+        reset_kwargs: Callable[[Any], dict] | None = None,
+        metric_keys: Sequence[str] = (),
+    ):
         self.envs = list(envs)
         if not self.envs:
             raise ValueError("a per-env engine needs at least one env")
@@ -88,8 +94,10 @@ class PerEnvEngine:
         n = self.num_envs
         reward = np.zeros(n, dtype=np.float64)
         term, trunc = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-        cols = {k: np.zeros(n, dtype=np.float64)
-                for k in ("success", "spl", "episode_length", "dist_to_target", *self.metric_keys)}
+        cols = {
+            k: np.zeros(n, dtype=np.float64)
+            for k in ("success", "spl", "episode_length", "dist_to_target", *self.metric_keys)
+        }
         for i, env in enumerate(self.envs):
             self._obs[i], r, term[i], trunc[i], info = env.step(int(actions[i]))
             reward[i] = float(r)
@@ -101,8 +109,17 @@ class PerEnvEngine:
                 cols[k][i] = v
             if ended:
                 self.restart(np.array([i]))
-        return BatchStep(self.observations(), reward, term, trunc, cols.pop("success"), cols.pop("spl"),
-                         cols.pop("episode_length"), cols.pop("dist_to_target"), metrics=cols)
+        return BatchStep(
+            self.observations(),
+            reward,
+            term,
+            trunc,
+            cols.pop("success"),
+            cols.pop("spl"),
+            cols.pop("episode_length"),
+            cols.pop("dist_to_target"),
+            metrics=cols,
+        )
 
     def observations(self) -> dict[str, np.ndarray]:
         """The envs' current observations stacked; a plain (Box) observation as ``{"obs": ...}``."""
@@ -119,8 +136,11 @@ class PerEnvEngine:
     def get_state(self) -> dict:
         if not self.can_save_state:
             raise Ask4HelpError("the task's envs have no get_state()/set_state(): this loop cannot be saved")
-        return {"envs": [_env_method(e, "get_state")() for e in self.envs], "cursors": list(self.cursor),
-                "steps": self.steps.tolist()}
+        return {
+            "envs": [_env_method(e, "get_state")() for e in self.envs],
+            "cursors": list(self.cursor),
+            "steps": self.steps.tolist(),
+        }
 
     def set_state(self, state: dict) -> None:
         for env, s in zip(self.envs, state["envs"], strict=True):

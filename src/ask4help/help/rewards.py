@@ -56,8 +56,12 @@ def mean_episode_return(cfg: AskRewardConfig, i: int, metrics: dict) -> float:
     (the terms of :func:`ask_rewards`), so the mean of the sums is exact. With a dense task term
     the episode's summed task reward is read from ``metrics["task_return"]`` (recorded by the help
     loop when ``task_reward_weight`` is set)."""
-    value = (-cfg.fail_costs[i] * (1.0 - metrics["success"]) + cfg.r_init_ask * metrics["asked_at_all"]
-             + cfg.r_step_ask * metrics["expert_actions"] + cfg.r_success * metrics["success"])
+    value = (
+        -cfg.fail_costs[i] * (1.0 - metrics["success"])
+        + cfg.r_init_ask * metrics["asked_at_all"]
+        + cfg.r_step_ask * metrics["expert_actions"]
+        + cfg.r_success * metrics["success"]
+    )
     if cfg.task_reward_weight != 0.0:
         value += cfg.task_reward_weight * metrics["task_return"]
     return value

@@ -16,9 +16,14 @@ Decide = Callable[[dict, np.ndarray], np.ndarray]  # (Ask4Help observation, epis
 OnStep = Callable[[object, dict, np.ndarray], None]  # (loop, observation, episode starts), before each step
 
 
-def run_episodes(loop, quota: Sequence[int], decide: Decide, seed: int | None = 0,
-                 on_step: OnStep | None = None, who: list[list[list[bool]]] | None = None
-                 ) -> list[list[dict[str, float]]]:
+def run_episodes(
+    loop,
+    quota: Sequence[int],
+    decide: Decide,
+    seed: int | None = 0,
+    on_step: OnStep | None = None,
+    who: list[list[list[bool]]] | None = None,
+) -> list[list[dict[str, float]]]:
     """Reset ``loop`` with ``seed`` and step it with ``decide`` until env ``i`` has finished
     ``quota[i]`` episodes. Returns, per env, the metrics of its first ``quota[i]`` episodes in
     order (every key the loop reported for that episode). ``on_step`` sees each observation
@@ -35,8 +40,9 @@ def run_episodes(loop, quota: Sequence[int], decide: Decide, seed: int | None = 
             block, mask = infos["episode_metrics"], infos["_episode_metrics"]
             for i in np.flatnonzero(mask):
                 if len(results[i]) < quota[i]:
-                    results[i].append({k: float(v[i]) for k, v in block.items()
-                                       if not k.startswith("_") and block["_" + k][i]})
+                    results[i].append(
+                        {k: float(v[i]) for k, v in block.items() if not k.startswith("_") and block["_" + k][i]}
+                    )
                     if who is not None:
                         who[i].append(list(loop.finished_who[int(i)]))
         episode_start = done

@@ -166,8 +166,13 @@ def collect_episodes(
     else:  # each env draws its own episodes, seeded by the loop's reset
         quota = [total // n + (i < total % n) for i in range(n)]
     engine = PerEnvEngine(envs, _NoExpert(), schedule, task_obj.episode_resetter(split))
-    venv = HelpVectorEnv(engine, agent, loop=HelpLoopConfig(agent_argmax=agent_argmax),
-                         obs_to_tensor=task_obj.obs_to_tensor, log_by_config=False)
+    venv = HelpVectorEnv(
+        engine,
+        agent,
+        loop=HelpLoopConfig(agent_argmax=agent_argmax),
+        obs_to_tensor=task_obj.obs_to_tensor,
+        log_by_config=False,
+    )
     # the beliefs of each env's episodes, cut at episode starts (the loop resets an env itself, so
     # an episode's first observation is the one seen with episode_start set)
     seqs: list[list[tuple[list[np.ndarray], tuple[str, str]]]] = [[] for _ in range(n)]
@@ -188,7 +193,9 @@ def collect_episodes(
         eps = []
         for metrics, (beliefs, ids) in zip(per_env[i], seqs[i]):
             if int(metrics["episode_length"]) != len(beliefs):  # the loop's contract; a mismatch would mislabel steps
-                raise RuntimeError(f"env {i}: episode of {int(metrics['episode_length'])} steps but {len(beliefs)} beliefs")
+                raise RuntimeError(
+                    f"env {i}: episode of {int(metrics['episode_length'])} steps but {len(beliefs)} beliefs"
+                )
             eps.append(EpisodeBeliefs(np.stack(beliefs).astype(np.float32), bool(metrics["success"] == 1.0), *ids))
         done_eps.append(eps)
     # interleave env by env: episode k of every env, then k + 1 (stable, seed-determined order)
@@ -306,7 +313,9 @@ def fit_success_predictor(
 
 
 @torch.no_grad()
-def predict_episodes(model: SuccessPredictor, episodes: Sequence[EpisodeBeliefs], batch: int = 256) -> list[np.ndarray]:
+def predict_episodes(
+    model: SuccessPredictor, episodes: Sequence[EpisodeBeliefs], batch: int = 256
+) -> list[np.ndarray]:
     """Per episode, the probability of success at each of its steps (from its start)."""
     model.eval()
     out = []
@@ -340,14 +349,18 @@ def save_success_predictor(
         "agent_path": None if agent_path is None else record_path(agent_path),
         "metrics": _json_safe(metrics or {}),
     }
-    return save_checkpoint(path, model.state_dict(), {
-        "kind": SUCCESS_PREDICTOR_KIND,
-        "task": task,
-        "model_config": model.model_config(),
-        "steps": steps,
-        "command": command or " ".join(sys.argv),
-        "extra": extra,
-    })
+    return save_checkpoint(
+        path,
+        model.state_dict(),
+        {
+            "kind": SUCCESS_PREDICTOR_KIND,
+            "task": task,
+            "model_config": model.model_config(),
+            "steps": steps,
+            "command": command or " ".join(sys.argv),
+            "extra": extra,
+        },
+    )
 
 
 def load_success_predictor(
@@ -360,15 +373,23 @@ def load_success_predictor(
     mc = dict(meta.get("model_config") or {})
     found = mc.pop("belief_size", None)
     if found != int(belief_size):
-        raise CheckpointError(f"success predictor {path} reads beliefs of size {found}, "
-                              f"the agent's beliefs have size {belief_size}")
+        raise CheckpointError(
+            f"success predictor {path} reads beliefs of size {found}, the agent's beliefs have size {belief_size}"
+        )
     if agent is not None:
         want = (meta.get("extra") or {}).get("agent_checksum")
         if want is not None and want != weights_checksum(agent):
-            raise CheckpointError(f"success predictor {path} was trained on another agent's beliefs "
-                                  f"(agent weights checksum {want[:12]}... differs)")
-    cfg = from_dict(SuccessPredictorConfig, {k: v for k, v in mc.items() if k in MODEL_FIELDS},
-                    f"success predictor {path}", CheckpointError, "model_config")
+            raise CheckpointError(
+                f"success predictor {path} was trained on another agent's beliefs "
+                f"(agent weights checksum {want[:12]}... differs)"
+            )
+    cfg = from_dict(
+        SuccessPredictorConfig,
+        {k: v for k, v in mc.items() if k in MODEL_FIELDS},
+        f"success predictor {path}",
+        CheckpointError,
+        "model_config",
+    )
     try:
         model = SuccessPredictor(int(belief_size), cfg)
         model.load_state_dict(state)

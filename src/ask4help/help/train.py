@@ -62,22 +62,31 @@ def make_help_env(
         schedule = [list(episodes[i::num_envs]) for i in range(num_envs)]
     if engine not in ENGINES:
         raise UnknownChoiceError("--engine", engine, ENGINES)
-    options = LoopOptions(obs_to_tensor=task.obs_to_tensor, fixed_reward_config=fixed_reward_config,
-                          agent_noise=problem.agent_noise)
+    options = LoopOptions(
+        obs_to_tensor=task.obs_to_tensor, fixed_reward_config=fixed_reward_config, agent_noise=problem.agent_noise
+    )
     if engine == "batched":
         if expert is not None:
-            raise Ask4HelpError("the batched engine answers with the task's own expert; another expert needs "
-                                "the reference engine")
+            raise Ask4HelpError(
+                "the batched engine answers with the task's own expert; another expert needs the reference engine"
+            )
         batch = task.batched_engine(split, num_envs, schedule)
         given = tuple(getattr(batch, "metric_keys", ()))
         if set(given) != set(task.metric_keys):
-            raise Ask4HelpError(f"task {task.name!r} reports its own episode metrics "
-                                f"({', '.join(task.metric_keys) or 'none'}) but its batched engine gives "
-                                f"{', '.join(given) or 'none'}: they must be the same (or use the reference engine)")
+            raise Ask4HelpError(
+                f"task {task.name!r} reports its own episode metrics "
+                f"({', '.join(task.metric_keys) or 'none'}) but its batched engine gives "
+                f"{', '.join(given) or 'none'}: they must be the same (or use the reference engine)"
+            )
         options = replace(options, device=problem.device, feature_cache=feature_cache)
     else:
-        batch = PerEnvEngine([task.env(split, i) for i in range(num_envs)], expert or task.make_expert(), schedule,
-                             task.episode_resetter(split), task.metric_keys)
+        batch = PerEnvEngine(
+            [task.env(split, i) for i in range(num_envs)],
+            expert or task.make_expert(),
+            schedule,
+            task.episode_resetter(split),
+            task.metric_keys,
+        )
     return HelpVectorEnv(batch, problem.agent, setup.rewards, setup.loop, problem.success_predictor, options)
 
 
@@ -150,8 +159,10 @@ def _load_initial_weights(policy: Ask4HelpPolicy, path: str | Path, task: str) -
     try:
         policy.load_state_dict(state)
     except RuntimeError as e:
-        raise CheckpointError(f"--init-from {path}: its weights do not fit this policy's inputs and sizes "
-                              f"({' '.join(str(e).split())[:160]})") from None
+        raise CheckpointError(
+            f"--init-from {path}: its weights do not fit this policy's inputs and sizes "
+            f"({' '.join(str(e).split())[:160]})"
+        ) from None
 
 
 def setup_from_meta(meta: dict, where: str = "checkpoint") -> HelpSetup:
@@ -166,10 +177,19 @@ def setup_from_meta(meta: dict, where: str = "checkpoint") -> HelpSetup:
         raise CheckpointError(f"{where}: model_config.help_setup is missing or not an object")
     setup = parse(HelpSetup, raw, where, CheckpointError, "model_config.help_setup")
     if meta.get("task") is not None and setup.task != meta["task"]:
-        raise CheckpointError(f"{where}: model_config.help_setup.task {setup.task!r} differs from the "
-                              f"checkpoint's task {meta['task']!r}")
+        raise CheckpointError(
+            f"{where}: model_config.help_setup.task {setup.task!r} differs from the checkpoint's task {meta['task']!r}"
+        )
     return setup
 
 
-__all__ = ["ENGINES", "POLICY_KIND", "HelpProblem", "HelpSetup", "TrainedFrom", "help_policy_trainer", "make_help_env",
-           "setup_from_meta"]
+__all__ = [
+    "ENGINES",
+    "POLICY_KIND",
+    "HelpProblem",
+    "HelpSetup",
+    "TrainedFrom",
+    "help_policy_trainer",
+    "make_help_env",
+    "setup_from_meta",
+]

@@ -174,7 +174,9 @@ class PoseTableEngine(ScheduledEngine):
         for k in self._STATE:
             value = np.asarray(state[k], dtype=np.int64)
             if value.shape != (self.num_envs,):
-                raise Ask4HelpError(f"batched {self.name} state {k!r} has shape {value.shape}, expected ({self.num_envs},)")
+                raise Ask4HelpError(
+                    f"batched {self.name} state {k!r} has shape {value.shape}, expected ({self.num_envs},)"
+                )
             setattr(self, k, value.copy())
         if self.split is not None:
             for r, s in zip(self.rngs, state["rngs"], strict=True):
@@ -189,7 +191,9 @@ class PoseTableEngine(ScheduledEngine):
         end_action = self.END
         a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
         if ((a < 0) | (a > end_action)).any():
-            raise Ask4HelpError(f"{self.name} actions are 0..{end_action}, got {a[(a < 0) | (a > end_action)][:3].tolist()}")
+            raise Ask4HelpError(
+                f"{self.name} actions are 0..{end_action}, got {a[(a < 0) | (a > end_action)][:3].tolist()}"
+            )
         r = self.cfg.reward
         self.steps += 1
         end = a == end_action
@@ -200,8 +204,11 @@ class PoseTableEngine(ScheduledEngine):
         after = self.dist[self.target, self.pose]
         # the per-env env's float64 operations in its order
         reward = np.full(self.num_envs, r.step_penalty, dtype=np.float64)
-        reward = np.where(end, reward + np.where(success, r.success_reward, r.failed_end_penalty),
-                          reward + r.shaping_weight * (before - after).astype(np.float64))
+        reward = np.where(
+            end,
+            reward + np.where(success, r.success_reward, r.failed_end_penalty),
+            reward + r.shaping_weight * (before - after).astype(np.float64),
+        )
         truncated = ~end & (self.steps >= self.cfg.max_steps)
         done = end | truncated
         length = self.steps.copy()
@@ -212,8 +219,9 @@ class PoseTableEngine(ScheduledEngine):
         if done.any():
             final = self.observations()
             self._start(np.flatnonzero(done))
-        return BatchStep(self.observations(), reward, end, truncated, success, spl, length.astype(np.float64), dist,
-                         final_obs=final)
+        return BatchStep(
+            self.observations(), reward, end, truncated, success, spl, length.astype(np.float64), dist, final_obs=final
+        )
 
 
 __all__ = ["BatchStep", "BatchedEngine", "PoseTableEngine", "ScheduledEngine"]

@@ -37,12 +37,12 @@ from collections.abc import Sequence
 import numpy as np
 
 from ask4help.config import ObjectNavConfig
-from ask4help.rl.batched_engine import BatchStep, PoseTableEngine
 from ask4help.envs.objectnav.categories import NUM_CATEGORIES
 from ask4help.envs.objectnav.episodes import Episode, tables_for
 from ask4help.envs.objectnav.pose_tables import END
 from ask4help.envs.objectnav.scenes import load_scene, split_scene_ids
 from ask4help.errors import Ask4HelpError
+from ask4help.rl.batched_engine import BatchStep, PoseTableEngine
 
 NUM_ACTIONS = END + 1
 
@@ -58,8 +58,14 @@ class BatchedObjectNav(PoseTableEngine):
     END = END
     metric_keys: tuple[str, ...] = ()
 
-    def __init__(self, episodes: Sequence[Sequence[Episode]] | None = None, cfg: ObjectNavConfig = ObjectNavConfig(),
-                 *, split: str | None = None, num_envs: int | None = None):
+    def __init__(
+        self,
+        episodes: Sequence[Sequence[Episode]] | None = None,
+        cfg: ObjectNavConfig = ObjectNavConfig(),
+        *,
+        split: str | None = None,
+        num_envs: int | None = None,
+    ):
         if (episodes is None) == (split is None):
             raise Ask4HelpError("BatchedObjectNav needs either a schedule of episodes or a split to draw them from")
         if episodes is not None and (not episodes or not all(episodes)):
@@ -87,6 +93,7 @@ class BatchedObjectNav(PoseTableEngine):
         self.expert = np.stack([np.concatenate([t.expert_actions(c) for t in tables]) for c in range(NUM_CATEGORIES)])
         self._init_state(self.num_envs)
         if episodes is not None:
+
             def start(e):
                 return self._offset[e.scene_id] + self._tables[e.scene_id].index(e.x, e.y, e.direction)
 
@@ -110,8 +117,9 @@ class BatchedObjectNav(PoseTableEngine):
             cats = load_scene(s, self.cfg.scene, self.cfg.splits).categories
             free = t.free_poses()
             self._scene_categories.append(cats)
-            self._start_poses.append({c: free[t.distance(c)[free] >= self.cfg.splits.min_start_distance] + off
-                                      for c in cats})
+            self._start_poses.append(
+                {c: free[t.distance(c)[free] >= self.cfg.splits.min_start_distance] + off for c in cats}
+            )
 
     def observations(self) -> dict[str, np.ndarray]:
         return {"image": self.obs_image[self.pose], "direction": self.pose % 4, "target": self.target.copy()}
