@@ -13,7 +13,7 @@ import pytest
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
-from ask4help.evaluation.evaluate import evaluation_engine, run_helper
+from ask4help.evaluation.evaluate import evaluation_engine, run_helper, run_helper_who
 from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.train import HelpSetup
 from ask4help.tasks import get_task
@@ -24,15 +24,8 @@ from toy_envs import problem, untrained_agent
 def _both(setup, agent, make_helper, episodes, split="val", agent_noise="batch", **kw):
     out = {}
     for engine in ("reference", "batched"):
-        who: list = []
-        rows = run_helper(
-            problem(setup, agent, agent_noise=agent_noise),
-            make_helper(),
-            episodes,
-            split,
-            who_out=who,
-            engine=engine,
-            **kw,
+        rows, who = run_helper_who(
+            problem(setup, agent, agent_noise=agent_noise), make_helper(), episodes, split, engine=engine, **kw
         )
         out[engine] = (rows, who)
     return out

@@ -111,7 +111,7 @@ def test_resampled_target_checks_count_misses_on_the_pool_and_on_a_split():
 
 def test_the_report_shows_how_often_each_success_target_is_missed(tmp_path):
     from ask4help.evaluation.report import target_checks, write_report
-    from ask4help.help.loop import HELP_METRICS
+    from ask4help.help.terms import HELP_METRICS
 
     def row(method, param, success, ep):
         r = {k: 0.0 for k in HELP_METRICS} | {f"{k}_std": 0.0 for k in HELP_METRICS}

@@ -19,9 +19,9 @@ from ask4help.evaluation.selection import select_config
 from ask4help.evaluation.sweep import Ablation, SweepInputs, count_points, describe_inputs, run_sweep
 from ask4help.experts.base import Expert
 from ask4help.experts.corrupted import CorruptedExpert
-from ask4help.help.loop import HELP_METRICS
 from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.policy import Ask4HelpPolicy
+from ask4help.help.terms import HELP_METRICS
 from ask4help.help.train import HelpSetup, make_help_env
 from ask4help.tasks import get_task
 from ask4help.tasks.objectnav import build_agent

@@ -10,7 +10,8 @@ import torch
 
 from ask4help.agents.feature_cache import EncoderFeatureCache
 from ask4help.envs.objectnav.batched import BatchedObjectNav
-from ask4help.help.loop import HelpVectorEnv, _default_obs_to_tensor
+from ask4help.help.loop import HelpVectorEnv
+from ask4help.help.terms import _default_obs_to_tensor
 from ask4help.tasks import get_task
 
 from toy_envs import untrained_agent

@@ -8,10 +8,11 @@ from ask4help.agents.base import AgentStep, FrozenAgent, freeze, weights_checksu
 from ask4help.config import AskRewardConfig, HelpLoopConfig, graded_fail_costs
 from ask4help.errors import Ask4HelpError
 from ask4help.experts import ShortestPathExpert
-from ask4help.help.loop import AGENT, EXPERT, HELP_METRICS, HelpVectorEnv
+from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.rewards import ask_rewards
+from ask4help.help.terms import AGENT, EXPERT, HELP_METRICS
 from ask4help.help.train import HelpSetup, TrainedFrom, help_policy_trainer
 from ask4help.rl.ppo import PPOConfig
 from ask4help.tasks import get_task

@@ -15,7 +15,7 @@ from PIL import Image
 
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.helpers import Ask4HelpHelper, NaiveHelper
-from ask4help.evaluation.stepper import EpisodeStepper
+from ask4help.evaluation.stepper import EpisodeStepper, StepRecord
 from ask4help.help.problem import HelpProblem
 from ask4help.human.db import TrialDB
 
@@ -88,25 +88,15 @@ def _fill(db: TrialDB) -> dict:
             for t in range(el):
                 last = t == el - 1
                 who = "expert" if t < len(rts) else "agent"
-                db.record_step(
-                    tid,
-                    t,
-                    who == "expert",
-                    who,
-                    0,
-                    "MoveAhead",
-                    rts[t] if who == "expert" else None,
-                    None,
-                    {
-                        "success": sr,
-                        "spl": spl,
-                        "episode_length": float(el),
-                        "expert_proportion": ep,
-                        "expert_actions": float(len(rts)),
-                    }
-                    if last
-                    else None,
-                )
+                outcome = {
+                    "success": sr,
+                    "spl": spl,
+                    "episode_length": float(el),
+                    "expert_proportion": ep,
+                    "expert_actions": float(len(rts)),
+                }
+                step = StepRecord(t, who == "expert", who == "expert", 0, outcome if last else None)
+                db.record_step(tid, step, "MoveAhead", rts[t] if who == "expert" else None, None)
     db.ensure_participant("cy")
     db.start_trial(
         participant="cy",

@@ -14,8 +14,9 @@ from sb3_contrib import RecurrentPPO
 from ask4help.agents.sb3 import RecurrentPPOAgent
 from ask4help.config import HelpLoopConfig
 from ask4help.experts.base import Expert
-from ask4help.help.loop import EXPERT, HelpVectorEnv
+from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.per_env_engine import PerEnvEngine
+from ask4help.help.terms import EXPERT
 
 pytestmark = pytest.mark.slow
 

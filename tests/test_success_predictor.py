@@ -20,6 +20,7 @@ from ask4help.evaluation.metrics import roc_auc
 from ask4help.evaluation.success_predictor import evaluate_success_predictor
 from ask4help.help.success_predictor import (
     EpisodeBeliefs,
+    PredictorRecord,
     SuccessPredictor,
     collect_episodes,
     fit_success_predictor,
@@ -189,9 +190,8 @@ def test_save_load_round_trip_and_mismatches(tmp_path, tiny_agent):
     model = freeze(SuccessPredictor(tiny_agent.belief_size, SMALL))
     path = tmp_path / "sp.safetensors"
     metrics = {"val": {"auc_step": 0.75, "auc_episode_last": float("nan")}}
-    save_success_predictor(
-        path, model, TINY, SMALL, agent=tiny_agent, agent_path="agent.safetensors", metrics=metrics, steps=7
-    )
+    made = PredictorRecord(agent=tiny_agent, agent_path="agent.safetensors", metrics=metrics, steps=7)
+    save_success_predictor(path, model, TINY, SMALL, made)
     meta = read_checkpoint_meta(path)
     assert meta["kind"] == "success-predictor" and meta["task"] == TINY and meta["steps"] == 7
     assert meta["model_config"] == {"belief_size": tiny_agent.belief_size, "hidden_size": 32, "mlp_sizes": [16, 8]}
@@ -325,7 +325,7 @@ def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(
     torch.manual_seed(1)
     model = freeze(SuccessPredictor(tiny_agent.belief_size, SMALL))
     sp_file = tmp_path / "sp.safetensors"
-    save_success_predictor(sp_file, model, TINY, SMALL, agent=tiny_agent)
+    save_success_predictor(sp_file, model, TINY, SMALL, PredictorRecord(agent=tiny_agent))
     setup = HelpSetup(
         task=TINY,
         rewards=AskRewardConfig(fail_costs=(0.5, 20.0)),

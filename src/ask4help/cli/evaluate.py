@@ -15,12 +15,12 @@ from ask4help.cli.common import AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, pa
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.deploy import config_for_target
 from ask4help.evaluation.episodes import select_episodes
-from ask4help.evaluation.evaluate import aggregate_with_burden, evaluation_engine, run_helper
+from ask4help.evaluation.evaluate import aggregate_with_burden, evaluation_engine, run_helper_who
 from ask4help.evaluation.helpers import HELPERS, make_expert, make_helper
 from ask4help.evaluation.metrics import aggregate_repeats
 from ask4help.help.loading import default_policy_path, load_agent_or_default, load_policy_or_default, load_predictor
-from ask4help.help.loop import AGENT_NOISE
 from ask4help.help.problem import HelpProblem
+from ask4help.help.terms import AGENT_NOISE
 from ask4help.help.train import HelpSetup
 
 TABLE_KEYS = ("success", "spl", "expert_proportion", "expert_actions", "episode_length", "help_requests")
@@ -186,8 +186,7 @@ def evaluate(
         chooser = make_helper(helper, p, eps, m, n, net, reward_config or 0, ask_threshold)
         ex = make_expert(expert, expert_eps, seed + r, task_obj)
         ex = None if expert == "shortest-path" else ex  # the task's own: the batched engine may answer
-        who: list = []
-        per_episode = run_helper(
+        per_episode, who = run_helper_who(
             replace(problem, expert=ex),
             chooser,
             chosen,
@@ -195,7 +194,6 @@ def evaluate(
             num_envs=envs,
             seed=seed + r,
             reward_config=reward_config or 0,
-            who_out=who,
             engine=engine,
         )
         runs.append(aggregate_with_burden(per_episode, who, seed + r))

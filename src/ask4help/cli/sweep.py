@@ -238,7 +238,7 @@ def sweep(
     ),
 ) -> None:
     """The full success-versus-help sweep: Ask4Help configs, NH over p, MC over eps, none, expert."""
-    from ask4help.help.loop import AGENT_NOISE
+    from ask4help.help.terms import AGENT_NOISE
 
     grids = {"paper": SweepConfig(), "reduced": DEMO_SWEEP}
     if grid not in grids:

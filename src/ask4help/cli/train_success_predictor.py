@@ -60,7 +60,7 @@ def train_success_predictor_cmd(
     from ask4help.cli.common import resolve_task
     from ask4help.evaluation.success_predictor import train_success_predictor
     from ask4help.help.loading import default_agent_path
-    from ask4help.help.success_predictor import save_success_predictor
+    from ask4help.help.success_predictor import PredictorRecord, save_success_predictor
 
     task_obj = resolve_task(task)
     task = task_obj.name
@@ -92,9 +92,8 @@ def train_success_predictor_cmd(
     probe.close()
     model, report = train_success_predictor(frozen, task_obj, cfg, log=lambda s: typer.echo(s, err=True))
     command = "ask4help " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    save_success_predictor(
-        out, model, task, cfg, agent=frozen, agent_path=agent, metrics=report, steps=report["updates"], command=command
-    )
+    made = PredictorRecord(agent=frozen, agent_path=agent, metrics=report, steps=report["updates"], command=command)
+    save_success_predictor(out, model, task, cfg, made)
     from ask4help.shipped import record_path
 
     result = _round({"task": task, "out": str(out), "agent": record_path(agent), **report})

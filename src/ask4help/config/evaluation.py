@@ -52,7 +52,7 @@ class SweepConfig:
     # other splits on which the deployment rows (--max-help / --target-success, chosen on the calibration)
     # are measured too, e.g. ("test",): the report then shows each target on the sweep's split and on these
     deploy_splits: tuple[str, ...] = ()
-    # how the agent's actions are drawn (help/loop.py AGENT_NOISE): "episode" gives every episode its
+    # how the agent's actions are drawn (help/terms.py AGENT_NOISE): "episode" gives every episode its
     # own randomness, the same under every helper, and adds over_ask (at twice the cost)
     agent_noise: Literal["batch", "episode"] = "batch"
     # configurations swept for each ablation policy (None: reward_configs); a subset keeps the

@@ -27,9 +27,9 @@ from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.evaluation.metrics import aggregate
 from ask4help.experts.base import Expert
-from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS
 from ask4help.help.problem import HelpProblem
 from ask4help.help.runner import interleave, run_episodes
+from ask4help.help.terms import BURDEN_METRICS, HELP_METRICS
 from ask4help.help.train import make_help_env
 from ask4help.tasks import Task
 
@@ -71,7 +71,6 @@ def run_helper(
     num_envs: int = 16,
     seed: int = 0,
     reward_config: int = 0,
-    who_out: list | None = None,
     engine: str = "auto",
 ) -> list[dict[str, float]]:
     """Per-episode metrics (in the order of ``episodes``: fixed episodes of the task, or drawn
@@ -80,10 +79,23 @@ def run_helper(
     With the problem's ``agent_noise="episode"`` each episode's agent randomness is its own (seeded
     by the episode's place in the list), the same for every helper, so the agent alone is run on the
     same episodes too and ``over_ask`` says whether the helper asked in an episode the agent alone
-    (same randomness) would have succeeded. ``who_out``, if given, receives each episode's per-step
-    record of who acted (True = the expert), in the same order. ``engine``: see
-    :func:`evaluation_engine` (the result is the same on either, but for ``cached``: module
-    docstring)."""
+    (same randomness) would have succeeded. ``engine``: see :func:`evaluation_engine` (the result
+    is the same on either, but for ``cached``: module docstring)."""
+    return run_helper_who(problem, helper, episodes, split, num_envs, seed, reward_config, engine)[0]
+
+
+def run_helper_who(
+    problem: HelpProblem,
+    helper: Helper,
+    episodes: Sequence,
+    split: str,
+    num_envs: int = 16,
+    seed: int = 0,
+    reward_config: int = 0,
+    engine: str = "auto",
+) -> tuple[list[dict[str, float]], list[list[bool]]]:
+    """:func:`run_helper`'s rows and each episode's per-step record of who acted (True = the
+    expert), in the same order."""
     expert = problem.expert
     engine = evaluation_engine(problem.task, engine, expert, split)
     num_envs = max(1, min(num_envs, len(episodes)))
@@ -119,15 +131,13 @@ def run_helper(
     finally:
         loop.close()
     rows = [{k: m[k] for k in keys} for m in interleave(per_env)]
-    if who_out is not None:
-        who_out.extend(interleave(who))
     if problem.agent_noise == "episode":
         from ask4help.evaluation.helpers import NoHelp
 
         alone = rows if isinstance(helper, NoHelp) else agent_alone(problem, episodes, split, num_envs, seed, engine)
         for r, a in zip(rows, alone, strict=True):
             r["over_ask"] = float(r["asked_at_all"] == 1.0 and a["success"] == 1.0)
-    return rows
+    return rows, interleave(who)
 
 
 _ALONE: dict = {}  # agent_alone's rows, most recent last

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from ask4help.errors import Ask4HelpError, InvalidValueError, UnknownChoiceError
-from ask4help.help.loop import AGENT, EXPERT
+from ask4help.help.terms import AGENT, EXPERT
 
 
 @dataclass(frozen=True)

@@ -42,8 +42,8 @@ import numpy as np
 
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation.metrics import aggregate, aggregate_repeats
-from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS, episode_noise_seed
 from ask4help.help.problem import HelpProblem
+from ask4help.help.terms import BURDEN_METRICS, HELP_METRICS, episode_noise_seed
 from ask4help.help.train import make_help_env
 from ask4help.tasks import Task, episode_metrics
 

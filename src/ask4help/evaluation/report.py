@@ -33,7 +33,7 @@ from ask4help.evaluation.compare import (  # noqa: E402
     level_finding,
     point_name,
 )
-from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS  # noqa: E402
+from ask4help.help.terms import BURDEN_METRICS, HELP_METRICS  # noqa: E402
 from ask4help.outputs import write_bytes_atomic, write_text_atomic  # noqa: E402
 
 METRICS = (*HELP_METRICS, *BURDEN_METRICS, *BURDEN_FLEET_KEYS, "over_ask")

@@ -19,8 +19,8 @@ from gymnasium import spaces
 
 from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.experts.base import Expert
-from ask4help.help.loop import BURDEN_METRICS, EXPERT, HELP_METRICS
 from ask4help.help.problem import HelpProblem
+from ask4help.help.terms import BURDEN_METRICS, EXPERT, HELP_METRICS
 from ask4help.help.train import make_help_env
 
 

@@ -19,7 +19,7 @@ from functools import partial
 from ask4help.config import AskRewardConfig, HelpSetup, SweepConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
-from ask4help.evaluation.evaluate import aggregate_with_burden, run_helper
+from ask4help.evaluation.evaluate import aggregate_with_burden, run_helper_who
 from ask4help.evaluation.executor import make_executor
 from ask4help.evaluation.metrics import aggregate_repeats
 from ask4help.evaluation.oracle import OracleUnavailable, oracle_points
@@ -101,8 +101,7 @@ def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
         # None: the task's own expert (so the point may run on the batched engine)
         expert = None if point.expert_eps is None else base.task.corrupted_expert(point.expert_eps, seed=seed)
         problem = replace(base, expert=expert, success_predictor=point.success_predictor, agent_noise=cfg.agent_noise)
-        who: list = []
-        metrics = run_helper(
+        metrics, who = run_helper_who(
             problem,
             point.make_helper(),
             episodes,
@@ -110,7 +109,6 @@ def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
             num_envs=cfg.envs,
             seed=seed,
             reward_config=point.reward_config,
-            who_out=who,
             engine="reference" if expert is not None else cfg.engine,
         )  # CE: per-env experts
         runs.append(aggregate_with_burden(metrics, who, seed))

@@ -20,7 +20,7 @@ from gymnasium import spaces
 from torch import nn
 
 from ask4help.config import HelpPolicyConfig
-from ask4help.help.loop import EXPERT
+from ask4help.help.terms import EXPERT
 from ask4help.rl.recurrent import masked_gru
 
 

@@ -18,7 +18,7 @@ from ask4help.agents.base import FrozenAgent
 from ask4help.config import HelpSetup
 from ask4help.errors import Ask4HelpError
 from ask4help.experts.base import Expert
-from ask4help.help.loop import AGENT_NOISE
+from ask4help.help.terms import AGENT_NOISE
 from ask4help.tasks import Task
 
 

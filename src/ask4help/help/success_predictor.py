@@ -148,9 +148,10 @@ def collect_episodes(
     env has a fixed quota of episodes, its first ones, so long (often failing) episodes are not
     under-sampled. The result is in a deterministic order.
     """
-    from ask4help.help.loop import AGENT, HelpVectorEnv
+    from ask4help.help.loop import HelpVectorEnv
     from ask4help.help.per_env_engine import PerEnvEngine
     from ask4help.help.runner import interleave, run_episodes
+    from ask4help.help.terms import AGENT
 
     if (num_episodes is None) == (episodes is None):
         raise ValueError("collect_episodes needs exactly one of num_episodes and episodes")
@@ -328,19 +329,35 @@ def predict_episodes(
 
 
 # --------------------------------------------------------------------------- files
+@dataclass(frozen=True)
+class PredictorRecord:
+    """What a success predictor's file records of how it was made: the frozen agent it reads (its
+    weights checksum) and that agent's file, the measured metrics, the optimiser steps and the
+    command line (None: this process's)."""
+
+    agent: FrozenAgent | None = None
+    agent_path: str | Path | None = None
+    metrics: dict | None = None
+    steps: int | None = None
+    command: str | None = None
+
+
 def save_success_predictor(
     path: str | Path,
     model: SuccessPredictor,
     task: str,
     cfg: SuccessPredictorConfig,
-    agent: FrozenAgent | None = None,
-    agent_path: str | Path | None = None,
-    metrics: dict | None = None,
-    steps: int | None = None,
-    command: str | None = None,
+    record: PredictorRecord = PredictorRecord(),
 ) -> dict:
     """Write the predictor (kind ``success-predictor``) with its model config, the agent it reads
     (weights checksum and path), its training config and its measured metrics."""
+    agent, agent_path, metrics, steps, command = (
+        record.agent,
+        record.agent_path,
+        record.metrics,
+        record.steps,
+        record.command,
+    )
     extra = {
         "train_config": to_dict(cfg),
         "train_split": TRAIN_SPLIT,
@@ -413,6 +430,7 @@ def _json_safe(obj):
 __all__ = [
     "SUCCESS_PREDICTOR_KIND",
     "EpisodeBeliefs",
+    "PredictorRecord",
     "SuccessPredictor",
     "collect_episodes",
     "fit_success_predictor",

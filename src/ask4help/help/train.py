@@ -16,10 +16,11 @@ from pathlib import Path
 from ask4help.agents.base import weights_checksum
 from ask4help.config import ENGINES, HelpSetup, to_dict
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
-from ask4help.help.loop import HelpVectorEnv, LoopOptions
+from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.problem import HelpProblem
+from ask4help.help.terms import LoopOptions
 from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything
 from ask4help.shipped import record_path
 

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from ask4help.errors import Ask4HelpError
+from ask4help.evaluation.stepper import StepRecord
 
 SCHEMA_VERSION = 1
 
@@ -167,16 +168,16 @@ class TrialDB:
     def record_step(
         self,
         trial: int,
-        t: int,
-        asked: bool,
-        who: str,
-        action: int,
+        step: StepRecord,
         action_name: str,
         response_s: float | None = None,
         client_response_ms: float | None = None,
-        metrics: dict[str, float] | None = None,
     ) -> None:
-        """One step, and (on the episode's last step) the trial's outcome: one transaction."""
+        """One step of ``trial`` (who took it, the action named ``action_name``, the person's
+        response times), and (on the episode's last step, where ``step.metrics`` is set) the trial's
+        outcome: one transaction."""
+        t, asked, action, metrics = step.t, step.asked, step.action, step.metrics
+        who = "expert" if step.expert_acted else "agent"
 
         def write(c):
             c.execute(

@@ -21,6 +21,7 @@ connection, even for the same help request shown again) is refused and changes n
 from __future__ import annotations
 
 import asyncio
+import copy
 import hmac
 import secrets
 import time
@@ -84,10 +85,17 @@ class Study:
         )
 
     def algorithmic(self, k: int) -> dict[str, float]:
-        """The task's expert in the person's place on episode ``k``, same seed."""
+        """The task's expert in the person's place on episode ``k``, same seed. It runs in a worker
+        thread beside other sessions' (and the page's own steps), on copies of the agent and the
+        policy (and predictor): a torch module is not safe to call from two threads at once (``nn.GRU`` rechecks its
+        flat weights on every call)."""
+        agent, policy, predictor = copy.deepcopy((self.agent, self.policy, self.success_predictor))
+        problem = HelpProblem(
+            self.task, self.setup, agent, expert=self.task.make_expert(), success_predictor=predictor
+        )
         return run_helper(
-            self.problem(self.task.make_expert()),
-            Ask4HelpHelper(self.policy, self.reward_config),
+            problem,
+            Ask4HelpHelper(policy, self.reward_config),
             [self.episodes[k]],
             self.split,
             num_envs=1,
@@ -248,17 +256,7 @@ class Session:
 
     def _take_step(self, response: float | None, client_ms: float | None) -> dict | None:
         record = self.stepper.step()
-        self.db.record_step(
-            self.trial,
-            record.t,
-            record.asked,
-            "expert" if record.expert_acted else "agent",
-            record.action,
-            self.study.action_names[record.action],
-            response,
-            client_ms,
-            record.metrics,
-        )
+        self.db.record_step(self.trial, record, self.study.action_names[record.action], response, client_ms)
         if record.metrics is None:
             return None
         m = record.metrics

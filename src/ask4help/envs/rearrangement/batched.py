@@ -77,6 +77,7 @@ from ask4help.envs.rearrangement.env import (
     make_pickupable,
 )
 from ask4help.envs.rearrangement.episodes import Episode, sample_episode, scene_for
+from ask4help.envs.rearrangement.rows import RowView, episode_of_seed
 from ask4help.envs.rearrangement.scenes import FURNITURE_COLOUR, NUM_KINDS, split_scene_ids
 from ask4help.envs.rearrangement.visibility import process_vis, view_offsets
 from ask4help.errors import Ask4HelpError
@@ -86,70 +87,6 @@ METRIC_KEYS = ("fixed_strict", "misplaced", "energy")
 _DX = np.array([v[0] for v in rules.DIR_VEC], dtype=np.int64)
 _DY = np.array([v[1] for v in rules.DIR_VEC], dtype=np.int64)
 _EMPTY_ENC = (OBJECT_TO_IDX["empty"], 0, 0)
-
-
-class _Row:
-    """Env i of the batch as the expert reads a ``RearrangementEnv`` (its ``unwrapped`` state)."""
-
-    def __init__(self, engine: BatchedRearrangement, i: int):
-        self._e, self._i = engine, i
-
-    @property
-    def unwrapped(self):
-        return self
-
-    @property
-    def episode(self) -> Episode:
-        return self._e.current[self._i]
-
-    @property
-    def step_count(self) -> int:
-        return int(self._e.steps[self._i])
-
-    @property
-    def cell_kind(self) -> np.ndarray:
-        return self._e.cell_kind[self._i]
-
-    @property
-    def agent_pos(self) -> tuple[int, int]:
-        return int(self._e.x[self._i]), int(self._e.y[self._i])
-
-    @property
-    def agent_dir(self) -> int:
-        return int(self._e.d[self._i])
-
-    @property
-    def goal_cells(self) -> tuple[tuple[int, int], ...]:
-        return tuple((int(a), int(b)) for a, b in self._e.goal_cells[self._i])
-
-    @property
-    def held(self) -> int:
-        return int(self._e.held[self._i])
-
-    @property
-    def cells(self) -> np.ndarray:
-        return self._e.cells[self._i]
-
-    @property
-    def scene(self):
-        return self._e.scenes[int(self._e.scene[self._i])]
-
-    def energies(self) -> np.ndarray:
-        e = self._e
-        pick = rules.pickup_energies(
-            self.cells, e.goal_cells[self._i], self.held, self.agent_pos, e.cfg.energy_barrier
-        )
-        return np.concatenate([pick, rules.openable_energies(e.open[self._i], e.goal_open[self._i])])
-
-
-def episode_of_seed(split: str, seed: int, cfg: RearrangementConfig = RearrangementConfig()) -> Episode:
-    """The episode ``RearrangementEnv(split).reset(seed=seed)`` plays (its scene draw, then
-    ``sample_episode`` with the same generator)."""
-    from gymnasium.utils.seeding import np_random
-
-    rng = np_random(int(seed))[0]
-    scene_ids = split_scene_ids(split, cfg.splits)
-    return sample_episode(scene_ids[int(rng.integers(len(scene_ids)))], rng, cfg)
 
 
 class BatchedRearrangement(ScheduledEngine):
@@ -215,7 +152,7 @@ class BatchedRearrangement(ScheduledEngine):
         self.goal_see = np.zeros((n, w, w), dtype=bool)
         self.current: list[Episode | None] = [None] * n
         self.expert = RearrangementExpert()
-        self._views = [_Row(self, i) for i in range(n)]
+        self._views = [RowView(self, i) for i in range(n)]
         if self.split is not None:
             self.rngs = [np.random.default_rng() for _ in range(n)]  # reseeded by reset(seed)
 
