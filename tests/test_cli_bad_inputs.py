@@ -276,12 +276,13 @@ def test_bad_input_is_one_error_line(line, words, files, run_cli):
 def test_sweep_with_a_bad_output_does_no_work(files, run_cli, monkeypatch):
     """The output is checked before the sweep starts: the evaluation is never entered."""
     import ask4help.cli.sweep as sweep_cli
+    import ask4help.evaluation.sweep_inputs as sweep_inputs
 
     def must_not_run(*a, **k):
         raise AssertionError("the sweep ran before its output was checked")
 
     monkeypatch.setattr(sweep_cli, "run_sweep", must_not_run)
-    monkeypatch.setattr(sweep_cli, "load_agent_or_default", must_not_run)
+    monkeypatch.setattr(sweep_inputs, "load_agent_or_default", must_not_run)
     for line in ("sweep --out {file}", "demo --out {file}/x", "demo --out /proc/x"):
         code, _, err = run_cli(*_argv(line, files))
         assert code == 2 and err.startswith("error:") and len(err.strip().splitlines()) == 1, (line, err)

@@ -217,7 +217,7 @@ def test_demo_writes_replays_next_to_its_report_for_every_task(tmp_path, run_cli
 
     grids = {}
 
-    def quick_sweep(task, split, agent, policy, out, cfg, *rest, **kw):  # the demo hands down the resolved Task
+    def quick_sweep(task, split, files, out, cfg, *rest, **kw):  # the demo hands down the resolved Task
         swept.append((task.name, split, out.name))
         grids[task.name] = cfg.reward_configs
         out.mkdir(parents=True, exist_ok=True)

@@ -14,7 +14,8 @@ from ask4help.agents.base import AgentStep, FrozenAgent, freeze
 from ask4help.config import AskRewardConfig, SweepConfig
 from ask4help.evaluation.compare import baseline_rows, compare
 from ask4help.evaluation.episodes import select_episodes
-from ask4help.evaluation.report import findings, plot, write_report, write_results
+from ask4help.evaluation.plots import plot
+from ask4help.evaluation.report import findings, write_report, write_results
 from ask4help.evaluation.sweep import SweepInputs, run_sweep
 from ask4help.experts.base import Expert
 from ask4help.help.policy import Ask4HelpPolicy

@@ -316,7 +316,7 @@ def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(
 ):
     """`calibrate --success-predictor` measures every configuration of a predictor-reading policy on
     the calib scenes, and `evaluate --max-help` deploys it; without the predictor both refuse in one line."""
-    import ask4help.cli.sweep  # noqa: F401  (registers calibrate)
+    import ask4help.cli.calibrate  # noqa: F401  (registers calibrate)
     from ask4help.config import AskRewardConfig
     from ask4help.help.train import HelpSetup, help_policy_trainer
     from ask4help.rl.ppo import PPOConfig

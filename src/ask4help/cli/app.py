@@ -44,9 +44,27 @@ def root(
     """Learn when a frozen embodied agent should ask an expert for help (Ask4Help)."""
 
 
+# the command modules of ``ask4help.cli``; each adds its commands to ``app`` as it is imported, so
+# this order is the order of ``ask4help --help`` (sub-apps such as ``human`` are listed last)
+COMMAND_MODULES = (
+    "evaluate",
+    "human",
+    "migrate",
+    "replay",
+    "sweep",  # sweep, demo
+    "report",
+    "calibrate",
+    "train",
+    "train_agent",
+    "train_success_predictor",
+)
+
+
 def _register() -> None:
-    # each module adds its command to ``app``
-    from ask4help.cli import evaluate, human, migrate, replay, sweep, train, train_agent, train_success_predictor  # noqa: F401
+    import importlib
+
+    for name in COMMAND_MODULES:
+        importlib.import_module(f"ask4help.cli.{name}")
 
 
 def _one_line_warnings() -> None:

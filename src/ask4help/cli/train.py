@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import typer
@@ -293,23 +293,21 @@ def train_cmd(
                 ppo = replace(ppo, seq_len=seq_len)
             if overlap is not None or device != "cpu":  # the default overlaps on CPU only
                 ppo = replace(ppo, overlap=bool(overlap))
-            run, frozen, predictor = _new_run(
-                task,
-                agent,
-                ppo,
-                reward_configs,
-                scale_by_fail_cost,
-                per_config_adv_norm,
-                budget,
-                success_predictor,
-                time_inputs,
-                action_input,
-                init_from,
-                engine,
-                feature_cache,
-                r_init_ask,
-                r_step_ask,
+            flags = _NewRunFlags(
+                reward_configs=reward_configs,
+                scale_by_fail_cost=scale_by_fail_cost,
+                r_init_ask=r_init_ask,
+                r_step_ask=r_step_ask,
+                per_config_adv_norm=per_config_adv_norm,
+                budget=budget,
+                success_predictor=success_predictor,
+                time_inputs=time_inputs,
+                action_input=action_input,
+                init_from=init_from,
+                engine=engine,
+                feature_cache=feature_cache,
             )
+            run, frozen, predictor = _new_run(task, agent, ppo, flags)
             command = command_line()
         else:
             run, frozen, predictor = _resumed_inputs(resume, saved, agent, success_predictor)
@@ -346,23 +344,25 @@ def _check_device(device: str) -> None:
         )
 
 
-def _new_run(
-    task,
-    agent,
-    ppo,
-    reward_configs,
-    scale_by_fail_cost,
-    per_config_adv_norm,
-    budget,
-    success_predictor,
-    time_inputs,
-    action_input,
-    init_from,
-    engine=None,
-    feature_cache=None,
-    r_init_ask=None,
-    r_step_ask=None,
-):
+@dataclass(frozen=True)
+class _NewRunFlags:
+    """The flags of ``train`` that shape a new run (None: the task's or the recipe's default)."""
+
+    reward_configs: str | None = None
+    scale_by_fail_cost: bool | None = None
+    r_init_ask: float | None = None
+    r_step_ask: float | None = None
+    per_config_adv_norm: bool | None = None
+    budget: int | None = None
+    success_predictor: Path | None = None
+    time_inputs: bool | None = None
+    action_input: bool | None = None
+    init_from: Path | None = None
+    engine: str | None = None
+    feature_cache: bool | None = None
+
+
+def _new_run(task, agent, ppo, flags: _NewRunFlags):
     """``(HelpRun, frozen agent, success predictor)`` for a new run, from its flags."""
     from ask4help.agents.base import weights_checksum
     from ask4help.cli.common import resolve_task
@@ -374,19 +374,20 @@ def _new_run(
 
     task_obj = resolve_task(task)
     name = task_obj.name
-    if per_config_adv_norm:
+    if flags.per_config_adv_norm:
         ppo = replace(ppo, adv_norm_key="reward_config")
     frozen, agent_path = load_agent_or_default(task_obj, agent)
     predictor = None
-    if success_predictor is not None:
-        predictor = load_success_predictor(success_predictor, name, frozen.belief_size)
+    if flags.success_predictor is not None:
+        predictor = load_success_predictor(flags.success_predictor, name, frozen.belief_size)
+    rewards = _rewards(flags.reward_configs, flags.scale_by_fail_cost, task_obj, flags.r_init_ask, flags.r_step_ask)
     setup = HelpSetup(
         task=name,
-        rewards=_rewards(reward_configs, scale_by_fail_cost, task_obj, r_init_ask, r_step_ask),
+        rewards=rewards,
         loop=HelpLoopConfig(
-            budget=budget,
-            progress_obs=True if time_inputs is None else time_inputs,
-            action_obs=True if action_input is None else action_input,
+            budget=flags.budget,
+            progress_obs=True if flags.time_inputs is None else flags.time_inputs,
+            action_obs=True if flags.action_input is None else flags.action_input,
         ),
         policy=replace(HelpPolicyConfig(), success_prob_repeat=48 if predictor is not None else 0),
     )
@@ -396,11 +397,11 @@ def _new_run(
         setup=setup,
         agent=agent_path,
         agent_checksum=weights_checksum(frozen),
-        success_predictor=record_path(success_predictor),
+        success_predictor=record_path(flags.success_predictor),
         success_predictor_checksum=None if predictor is None else weights_checksum(predictor),
-        init_from=record_path(init_from),
-        engine=engine or task_obj.default_engine,
-        feature_cache=True if feature_cache is None else feature_cache,
+        init_from=record_path(flags.init_from),
+        engine=flags.engine or task_obj.default_engine,
+        feature_cache=True if flags.feature_cache is None else flags.feature_cache,
     )
     return run, frozen, predictor
 

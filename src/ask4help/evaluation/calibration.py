@@ -18,6 +18,7 @@ How a point is picked from a calibration for a target: :mod:`ask4help.evaluation
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from typing import Annotated, Literal, NotRequired
 
@@ -208,42 +209,48 @@ def calibrate(
                 f"({', '.join(map(str, sorted(unknown, key=sort_key)[:3]))}): recalibrate without --extend"
             )
 
-    def measure(job: tuple[int, float | None]) -> dict:
-        i, t = job
-        per_episode = run_helper(
-            problem,
-            Ask4HelpHelper(policy, i, ask_threshold=t),
-            chosen,
-            split,
-            num_envs=plan.envs,
-            seed=seed,
-            reward_config=i,
-            engine=engine,
-        )
-        m = aggregate(per_episode)
-        ep = np.array([e["expert_proportion"] for e in per_episode])
-        return {
-            "reward_config": i,
-            **({} if t is None else {"ask_threshold": t}),
-            "expert_proportion": m["expert_proportion"],
-            "success": m["success"],
-            "successes": int(sum(e["success"] == 1.0 for e in per_episode)),
-            "expert_proportion_var": float(ep.var(ddof=1)) if len(ep) > 1 else 0.0,
-            "outcomes": "".join("1" if e["success"] == 1.0 else "0" for e in per_episode),
-            "proportions": [round(float(x), 5) for x in ep],
-            "asked_at_all": m["asked_at_all"],
-            "expert_actions": m["expert_actions"],
-            "return": mean_episode_return(setup.rewards, i, m),
-        }
-
     todo = [job for job in jobs if point_label(*job) not in kept]
     measured = {}
+    measure = partial(_measure_row, problem, policy, chosen, split, plan, engine)
     for row in (executor or SerialExecutor()).map(measure, todo):
         measured[row_label(row)] = row
         if progress is not None:
             progress(row_label(row))
     rows = [kept.get(point_label(*job)) or measured[point_label(*job)] for job in jobs]
     return {"split": split, "episodes": len(chosen), "seed": seed, "engine": engine, "configs": rows}
+
+
+def _measure_row(
+    problem: HelpProblem, policy, episodes: list, split: str, plan: CalibrationPlan, engine: str, job
+) -> dict:
+    """One calibration row: configuration ``i`` of ``policy`` (at ask threshold ``t`` unless None, ``job
+    = (i, t)``) on ``episodes``, with its success count, outcomes and per-episode proportions."""
+    i, t = job
+    per_episode = run_helper(
+        problem,
+        Ask4HelpHelper(policy, i, ask_threshold=t),
+        episodes,
+        split,
+        num_envs=plan.envs,
+        seed=plan.seed,
+        reward_config=i,
+        engine=engine,
+    )
+    m = aggregate(per_episode)
+    ep = np.array([e["expert_proportion"] for e in per_episode])
+    return {
+        "reward_config": i,
+        **({} if t is None else {"ask_threshold": t}),
+        "expert_proportion": m["expert_proportion"],
+        "success": m["success"],
+        "successes": int(sum(e["success"] == 1.0 for e in per_episode)),
+        "expert_proportion_var": float(ep.var(ddof=1)) if len(ep) > 1 else 0.0,
+        "outcomes": "".join("1" if e["success"] == 1.0 else "0" for e in per_episode),
+        "proportions": [round(float(x), 5) for x in ep],
+        "asked_at_all": m["asked_at_all"],
+        "expert_actions": m["expert_actions"],
+        "return": mean_episode_return(problem.setup.rewards, i, m),
+    }
 
 
 def check_extendable(

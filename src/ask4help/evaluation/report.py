@@ -1,40 +1,32 @@
-"""Sweep outputs: ``results.json``, ``results.csv``, ``success_vs_help.png``, one
-``<metric>_vs_help.png`` per metric of the task's ``plot_metrics`` (``spl_vs_help.png`` by default),
-and ``report.md`` (matplotlib with the headless Agg backend), each written atomically.
-:func:`read_results` reads a ``results.json`` back, checked against :data:`ResultsFile`."""
+"""Sweep outputs: ``results.json``, ``results.csv``, the plots (:mod:`ask4help.evaluation.plots`) and
+``report.md``, each written atomically. :func:`read_results` reads a ``results.json`` back, checked
+against :data:`ResultsFile`."""
 
 from __future__ import annotations
 
 import csv
 import io
-import itertools
 import json
 from pathlib import Path
+from typing import Annotated, NotRequired
 
-import matplotlib
-
-matplotlib.use("Agg")
-from typing import Annotated, NotRequired  # noqa: E402
-
-import matplotlib.pyplot as plt  # noqa: E402
-from pydantic import Field  # noqa: E402
+from pydantic import Field
 from typing_extensions import TypedDict
 
-from ask4help.errors import Ask4HelpError  # noqa: E402
-from ask4help.evaluation.burden import BURDEN_FLEET_KEYS  # noqa: E402
-from ask4help.evaluation.compare import (  # noqa: E402
-    REFERENCES,
+from ask4help.errors import Ask4HelpError
+from ask4help.evaluation.burden import BURDEN_FLEET_KEYS
+from ask4help.evaluation.compare import (
     baseline_rows,
     beaten_summary,
     compare,
     dominance_findings,
     families,
-    frontier,
     level_finding,
     point_name,
 )
-from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS  # noqa: E402
-from ask4help.outputs import write_bytes_atomic, write_text_atomic  # noqa: E402
+from ask4help.evaluation.plots import metric_label, plot, plot_metrics
+from ask4help.help.loop import BURDEN_METRICS, HELP_METRICS
+from ask4help.outputs import write_text_atomic
 
 METRICS = (*HELP_METRICS, *BURDEN_METRICS, *BURDEN_FLEET_KEYS, "over_ask")
 COLUMNS = ("method", "param", "split", *METRICS, "episodes", *(f"{k}_std" for k in METRICS))
@@ -86,17 +78,6 @@ def read_results(path: Path) -> tuple[dict, dict]:
     return tables, {k: v for k, v in data.items() if k not in tables}
 
 
-LABELS = {
-    "ask4help": "Ask4Help",
-    "ask4help@": "Ask4Help at an ask threshold",
-    "nh": "Naive Helper",
-    "mc": "Model Confusion",
-    "none": "agent alone",
-    "expert": "expert alone",
-    "oracle": "takeover oracle",
-}
-STYLE = {"ask4help": "o-", "ask4help@": "D-", "oracle": "k-"}
-BASELINE_STYLE = {"Naive Helper": "s--", "Model Confusion": "^--"}  # other families: the next of a cycle
 SUCCESS_LEVELS = (0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
 
 
@@ -110,111 +91,6 @@ def write_results(out: Path, results: dict, meta: dict) -> None:
         for row in rows:
             w.writerow({"table": table, **row})
     write_text_atomic(out / "results.csv", buf.getvalue())
-
-
-def metric_label(metric: str) -> str:
-    return {"success": "success rate", "spl": "SPL"}.get(metric, metric.replace("_", " "))
-
-
-def plot_metrics(meta: dict) -> list[str]:
-    """The metrics plotted against help beside success (recorded by the sweep; SPL, the task default, when
-    ``meta`` names none)."""
-    found = meta.get("plot_metrics")
-    return [m for m in found if isinstance(m, str)] if isinstance(found, list) else ["spl"]
-
-
-def plot(
-    out: Path,
-    points: list[dict],
-    metric: str,
-    filename: str,
-    ablation: list[dict] | None = None,
-    baselines: list[dict] | None = None,
-) -> list[str]:
-    """``metric`` against expert proportion for every method; rows without the metric (an oracle
-    that does not measure a task metric) are left out. Every baseline family of ``baselines``
-    (:func:`ask4help.evaluation.compare.baseline_rows`; default: those of ``points``) is drawn as its
-    frontier, its other points as faint markers. Returns the legend's labels."""
-    base = baseline_rows({"points": points}) if baselines is None else baselines
-    base = [b for b in base if metric in b and b["family"] not in REFERENCES]
-    points = [p for p in points if metric in p]
-    ablation = [p for p in ablation or [] if metric in p]
-    fig, ax = plt.subplots(figsize=(6, 4.5))
-    thresholded = [p for p in points if p["method"] == "ask4help" and _at_threshold(p)]
-    points = [p for p in points if p not in thresholded] + [{**p, "method": "ask4help@"} for p in thresholded]
-    for method in ("oracle", "ask4help", "ask4help@"):
-        rows = sorted((p for p in points if p["method"] == method), key=lambda p: p["expert_proportion"])
-        if rows:
-            ax.errorbar(
-                [100 * p["expert_proportion"] for p in rows],
-                [100 * p[metric] for p in rows],
-                yerr=[100 * p[f"{metric}_std"] for p in rows],
-                fmt=STYLE[method],
-                label=LABELS[method],
-                capsize=2,
-                markersize=4,
-            )
-    others = itertools.cycle(("v--", "<--", ">--", "p--", "h--", "8--"))
-    for fam in families(base):
-        rows = [b for b in base if b["family"] == fam]
-        front = frontier(rows, metric)
-        drawn = ax.errorbar(
-            [100 * p["expert_proportion"] for p in front],
-            [100 * p[metric] for p in front],
-            yerr=[100 * p.get(f"{metric}_std", 0.0) for p in front],
-            fmt=BASELINE_STYLE.get(fam) or next(others),
-            capsize=2,
-            markersize=4,
-            label=fam if len(front) == len(rows) else f"{fam} (frontier of {len(rows)} points)",
-        )
-        rest = [r for r in rows if r not in front]
-        if rest:
-            ax.plot(
-                [100 * p["expert_proportion"] for p in rest],
-                [100 * p[metric] for p in rest],
-                linestyle="none",
-                marker=drawn.lines[0].get_marker(),
-                color=drawn.lines[0].get_color(),
-                alpha=0.3,
-                markersize=4,
-            )
-    labels = list(dict.fromkeys(p["method"] for p in ablation or []))
-    for label, fmt in zip(labels, itertools.cycle(("d:", "v:", "P:", "X:", "*:", "h:"))):
-        rows = sorted((p for p in ablation if p["method"] == label), key=lambda p: p["expert_proportion"])
-        ax.errorbar(
-            [100 * p["expert_proportion"] for p in rows],
-            [100 * p[metric] for p in rows],
-            yerr=[100 * p[f"{metric}_std"] for p in rows],
-            fmt=fmt,
-            label=label.replace("ask4help", "Ask4Help"),
-            capsize=2,
-            markersize=4,
-            alpha=0.8,
-        )
-    for method, style in (("none", ":"), ("expert", "-.")):
-        for p in points:
-            if p["method"] == method:
-                ax.axhline(100 * p[metric], linestyle=style, color="grey", label=LABELS[method])
-    ax.set_xlabel("expert proportion EP (%)")
-    ax.set_ylabel(metric_label(metric) + " (%)")
-    ax.set_xlim(0, 100)
-    ax.grid(alpha=0.3)
-    legend = ax.get_legend_handles_labels()[1]
-    if labels:  # long ablation labels: the legend goes below the axes, not over the curves
-        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=1, frameon=False)
-    else:
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    png = io.BytesIO()
-    fig.savefig(png, format="png", dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    write_bytes_atomic(out / filename, png.getvalue())
-    return legend
-
-
-def _at_threshold(row: dict) -> bool:
-    """Whether a result row is an Ask4Help operating point at an ask threshold (param ``"i@t"``)."""
-    return isinstance(row.get("param"), str) and "@" in row["param"]
 
 
 def _pct(row: dict, key: str) -> str:
@@ -453,6 +329,18 @@ def write_report(
     lines += _help_needed_table(curve, baselines)
     lines += ["", "## Trade-off points (mean ± std over repeats)", ""]
     lines += _table(points, "param (config i / p / eps)", metrics)
+    lines += _extra_tables(results, metrics, cal_split)
+    lines += _target_section(results, meta, calibration, cal_split)
+    if findings:
+        lines += ["", "## Findings", ""] + [f"- {f}" for f in findings]
+    path = out / "report.md"
+    write_text_atomic(path, "\n".join(lines) + "\n")
+    return path
+
+
+def _extra_tables(results: dict, metrics: list[str], cal_split: str) -> list[str]:
+    """The report's tables beyond the trade-off points: CE-eps, M x N, the budget, the ablations and
+    the deployment rows (on this split, then on each other split)."""
     sections = (
         ("ce", "Noisy experts CE-eps (Ask4Help at one configuration; paper Table 2 without the human row)", "eps"),
         ("mn", "Heuristic: M agent steps, then N expert steps, then the episode ends", "M x N"),
@@ -465,13 +353,18 @@ def write_report(
             "chosen config",
         ),
     )
+    lines = []
     for key, title, param in sections:
         if results.get(key):
             lines += ["", f"## {title}", ""] + _table(results[key], param, metrics)
-    others = deploy_splits(results)
-    for split in others:
+    for split in deploy_splits(results):
         lines += ["", f"## Deployment by target on {split} (the same configurations, chosen on {cal_split})", ""]
         lines += _table([r for r in results["deploy_other"] if r["split"] == split], "chosen config", metrics)
+    return lines
+
+
+def _target_section(results: dict, meta: dict, calibration: dict | None, cal_split: str) -> list[str]:
+    """How often ``--target-success`` misses its target (:func:`target_checks`); empty without checks."""
     sweep = (meta.get("run") or {}).get("sweep") or {}
     checks = target_checks(
         results,
@@ -480,33 +373,27 @@ def write_report(
         thresholds=bool(sweep.get("deploy_thresholds", False)),
         selection=sweep.get("deploy_selection", "auto"),
     )
-    if checks:
-        among = (
-            "an operating point (configurations and ask thresholds)"
-            if sweep.get("deploy_thresholds")
-            else "a configuration"
-        )
-        how = (
-            "halved as a calibration is, ordering on one half and testing on the other (`--selection held-out`)"
-            if checks[0]["selection"] == "held-out"
-            else "one bound per candidate (`--selection bound`)"
-        )
-        lines += [
-            "",
-            "## Deployment by target: how often the target is missed",
-            "",
-            f"Over {checks[0]['resamples']} bootstrap resamples of the {checks[0]['episodes']} {cal_split} "
-            f"calibration episodes, `--target-success` picks {among} on each, {how}; a miss is a pick whose "
-            "success is below the target, on the whole calibration pool (what the bound promises at most "
-            "1 - confidence of the time) and on this split (unseen scenes: not covered by the bound). "
-            "Abstained: no configuration's bound cleared the target.",
-            "",
-        ]
-        lines += _target_table(checks, others, cal_split)
-    if findings is None:
-        findings = []
-    if findings:
-        lines += ["", "## Findings", ""] + [f"- {f}" for f in findings]
-    path = out / "report.md"
-    write_text_atomic(path, "\n".join(lines) + "\n")
-    return path
+    if not checks:
+        return []
+    among = (
+        "an operating point (configurations and ask thresholds)"
+        if sweep.get("deploy_thresholds")
+        else "a configuration"
+    )
+    how = (
+        "halved as a calibration is, ordering on one half and testing on the other (`--selection held-out`)"
+        if checks[0]["selection"] == "held-out"
+        else "one bound per candidate (`--selection bound`)"
+    )
+    lines = [
+        "",
+        "## Deployment by target: how often the target is missed",
+        "",
+        f"Over {checks[0]['resamples']} bootstrap resamples of the {checks[0]['episodes']} {cal_split} "
+        f"calibration episodes, `--target-success` picks {among} on each, {how}; a miss is a pick whose "
+        "success is below the target, on the whole calibration pool (what the bound promises at most "
+        "1 - confidence of the time) and on this split (unseen scenes: not covered by the bound). "
+        "Abstained: no configuration's bound cleared the target.",
+        "",
+    ]
+    return lines + _target_table(checks, deploy_splits(results), cal_split)

@@ -1,0 +1,180 @@
+"""``ask4help calibrate``: measure an Ask4Help policy's operating points on calibration episodes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from ask4help.cli.app import app
+from ask4help.cli.common import AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, path_arg, resolve_task
+from ask4help.config import CalibrationPlan
+from ask4help.errors import Ask4HelpError
+from ask4help.evaluation.calibration import CALIBRATION_EPISODES, calibrate, calibration_path
+from ask4help.evaluation.operating_points import DEFAULT_THRESHOLDS
+from ask4help.help.loading import ModelFiles, load_deployment
+from ask4help.outputs import check_output_file, write_text_atomic
+from ask4help.shipped import record_path
+
+
+@app.command("calibrate")
+def calibrate_cmd(
+    task: str = typer.Option("objectnav", help=TASK_HELP + "."),
+    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
+    policy: Path = typer.Option(
+        ..., parser=path_arg, help="Ask4Help policy; writes <policy>.calibration.json beside it."
+    ),
+    success_predictor: Path = typer.Option(
+        None, parser=path_arg, help="The success predictor the policy reads (if it was trained with one)."
+    ),
+    split: str = typer.Option(
+        None,
+        help="Where the calibration episodes come from: calib (unseen scenes no "
+        "training sees and no result reports on) or train-ask (the policy's own training "
+        "scenes, which flatter it: what calibrations before 2026-12-22 used) [default: calib, "
+        "or train-ask for a task without a calib split].",
+    ),
+    episodes: int = typer.Option(
+        CALIBRATION_EPISODES,
+        min=1,
+        max=100_000,
+        help="Calibration episodes, spread over "
+        "the split's scenes (about 400 are needed for a 0.9-confidence bound to clear 0.95 "
+        "success; ObjectNav's calib has 400 fixed episodes, 20 scenes x 20).",
+    ),
+    seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed."),
+    oracle: bool = typer.Option(
+        False,
+        "--oracle/--no-oracle",
+        help="Also trace the hindsight takeover oracle on the "
+        "same episodes and print each success level's calibrated help over the oracle's "
+        "(compares policies without touching val).",
+    ),
+    workers: int = typer.Option(
+        1,
+        min=1,
+        max=256,
+        help="Processes measuring the configurations (and tracing the "
+        "oracle's episodes) in parallel (same result as 1).",
+    ),
+    engine: str = typer.Option("auto", help=ENGINE_HELP),
+    thresholds: bool = typer.Option(
+        False,
+        "--thresholds/--no-thresholds",
+        help="Also measure every configuration "
+        "at each ask threshold (ask exactly when P(expert) > t, for t = "
+        + ", ".join(f"{t:g}" for t in DEFAULT_THRESHOLDS)
+        + "): operating points "
+        "between the configurations, which --max-help and --target-success then pick "
+        "from too (10x the work).",
+    ),
+    threshold: list[float] = typer.Option(
+        None,
+        help="An ask threshold to measure instead of those of --thresholds, "
+        "strictly between 0 and 1; repeatable. For a policy whose P(expert) "
+        'saturates, e.g. 0.999 and 0.9999 (README, "Between configurations").',
+    ),
+    extend: bool = typer.Option(
+        False,
+        "--extend/--no-extend",
+        help="Keep the rows of the calibration beside the "
+        "policy and measure only the operating points it lacks (e.g. more --threshold "
+        "values): the same file one run measuring them all writes. Its episodes, seed, "
+        "engine and weights must be this run's.",
+    ),
+    progress: bool = typer.Option(True, help="Show a progress bar (on stderr)."),
+) -> None:
+    """Measure each reward configuration's success and expert proportion on unseen calib scenes (for
+    --max-help and --target-success)."""
+    from ask4help.evaluation.calibration import calibration_split
+    from ask4help.evaluation.evaluate import evaluation_engine
+    from ask4help.evaluation.operating_points import check_threshold
+
+    if threshold:
+        chosen = tuple(check_threshold(t, "--threshold") for t in threshold)
+    else:
+        chosen = DEFAULT_THRESHOLDS if thresholds else ()
+    path = check_output_file(calibration_path(policy), "--policy")  # beside the policy, before the work
+    task_obj = resolve_task(task)
+    split = calibration_split(task_obj, split)
+    resolved = evaluation_engine(task_obj, engine, None, split)  # refuses what it cannot run, first
+    if oracle:
+        from ask4help.evaluation.oracle import require_state_io
+
+        require_state_io(task_obj, split)  # before the hours of work, not after them
+    problem, net, _ = load_deployment(task_obj, ModelFiles(agent, policy, success_predictor))
+    frozen, setup, predictor = problem.agent, problem.setup, problem.success_predictor
+    from ask4help.agents.base import weights_checksum
+    from ask4help.evaluation.calibration import (
+        calibration_episodes,
+        calibration_oracle,
+        check_extendable,
+        load_calibration,
+    )
+    from ask4help.evaluation.executor import make_executor
+
+    checksums = {"policy_checksum": weights_checksum(net), "agent_checksum": weights_checksum(frozen)}
+    if predictor is not None:
+        checksums["success_predictor_checksum"] = weights_checksum(predictor)
+    keep = None
+    measured = len(
+        calibration_episodes(task_obj, episodes, seed, split)
+    )  # fewer than asked where the split's list is shorter
+    if extend:
+        keep = load_calibration(policy, len(setup.rewards.fail_costs))
+        if keep is None:
+            raise Ask4HelpError(f"--extend: no calibration beside the policy ({path}); run calibrate without --extend")
+        check_extendable(keep, episodes=measured, seed=seed, engine=resolved, checksums=checksums, split=split)
+    executor = make_executor(workers)
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=Console(stderr=True), transient=False, disable=not progress) as bar:
+        kept = keep["configs"] if keep else []
+        thresholds_all = set(chosen) | {r["ask_threshold"] for r in kept if "ask_threshold" in r}
+        rows = bar.add_task(
+            "operating points", total=len(setup.rewards.fail_costs) * (1 + len(thresholds_all)) - len(kept)
+        )
+        reuse_oracle = bool(keep and "oracle" in keep)
+        traces = bar.add_task("oracle traces", total=measured, visible=oracle and not reuse_oracle)
+
+        def tick(label):
+            bar.update(rows, description=f"operating points: {label}")
+            bar.advance(rows, 1)
+
+        plan = CalibrationPlan(episodes=episodes, seed=seed, engine=engine, thresholds=chosen, split=split)
+        result = calibrate(problem, net, plan, executor=executor, progress=tick, keep=keep)
+        result.update(checksums)
+        if success_predictor is not None:
+            result["success_predictor"] = record_path(success_predictor)
+        if reuse_oracle:
+            result["oracle"] = keep["oracle"]  # the same episodes and seed: the same traces
+        elif oracle:
+            result["oracle"] = calibration_oracle(
+                problem, episodes, seed, executor=executor, progress=lambda k: bar.advance(traces, 1), split=split
+            )
+    write_text_atomic(path, json.dumps(result, indent=1) + "\n")
+    if "oracle" in result:
+        _print_oracle_ratios(result)
+    typer.echo(f"wrote {path}")
+
+
+def _print_oracle_ratios(calibration: dict) -> None:
+    from ask4help.evaluation.calibration import largest_success_gap, oracle_ratios
+
+    table = Table(title=f"help needed on {calibration['episodes']} {calibration['split']} episodes")
+    for col in ("success", "Ask4Help EP %", "oracle EP %", "Ask4Help / oracle"):
+        table.add_column(col)
+    pct = lambda v: "never" if v is None else f"{100 * v:.1f}"  # noqa: E731
+    for r in oracle_ratios(calibration):
+        table.add_row(
+            f"{100 * r['success']:.0f}%",
+            pct(r["ask4help"]),
+            pct(r["oracle"]),
+            "n/a" if r["ratio"] is None else f"{r['ratio']:.2f}x",
+        )
+    Console().print(table)
+    lo, hi = largest_success_gap(calibration)
+    typer.echo(f"largest success gap between neighbouring operating points: {100 * lo:.1f}% -> {100 * hi:.1f}%")
