@@ -13,7 +13,7 @@ from rich.table import Table
 from ask4help.cli.app import app
 from ask4help.cli.common import AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, path_arg, resolve_task
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
-from ask4help.evaluation.deploy import config_for_target
+from ask4help.evaluation.deploy import DeploymentRule, config_for_target
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import aggregate_with_burden, evaluation_engine, run_helper_who
 from ask4help.evaluation.helpers import HELPERS, make_expert, make_helper
@@ -139,19 +139,7 @@ def evaluate(
     if helper == "ask4help":
         predictor = load_predictor(task_obj, success_predictor, frozen)
         net, setup, _ = load_policy_or_default(task_obj, policy, frozen, predictor)
-        given = [
-            f
-            for f, v in (
-                ("--reward-config", reward_config),
-                ("--max-help", max_help),
-                ("--target-success", target_success),
-            )
-            if v is not None
-        ]
-        if len(given) > 1:
-            raise Ask4HelpError(
-                f"give one of --reward-config, --max-help and --target-success, not {' and '.join(given)}"
-            )
+        DeploymentRule(reward_config, max_help, target_success, confidence).check_one()
         if confidence is not None and max_help is None and target_success is None:
             raise Ask4HelpError("--confidence needs --max-help or --target-success")
         if ask_threshold is not None:

@@ -39,6 +39,15 @@ class EpisodicWorld:
     scene_ids: list[str]
     _cursor: int
 
+    def _init_source(self, split: str, cfg: Any, episodes, scene_ids_of) -> None:
+        """The world's config, its split (validated: ``scene_ids_of(split, cfg.splits)``) and fixed
+        ``episodes`` (None: drawn), before the engine's own ``__init__``."""
+        self.cfg = cfg
+        self.split = split
+        self.scene_ids = scene_ids_of(split, cfg.splits)  # validates the split name
+        self.episodes = list(episodes) if episodes is not None else None
+        self._cursor = 0
+
     def _next_episode(self, seed: int | None, options: dict[str, Any] | None) -> Any:
         """The episode a ``reset(seed=seed, options=options)`` starts (seeds ``np_random`` first)."""
         gym.Env.reset(self, seed=seed)
@@ -74,6 +83,11 @@ class EpisodicWorld:
 
 class PoseLatticeNav(EpisodicWorld):
     """``step`` of the pose-lattice ObjectNav worlds (see the module docstring)."""
+
+    # the names of the actions, and the keys a person answers a help request with
+    # (``ask4help human serve``: W / ArrowUp, A / ArrowLeft, D / ArrowRight, E; keys in lower case)
+    action_names = ("MoveAhead", "RotateLeft", "RotateRight", "End")
+    human_keys = {"w": 0, "arrowup": 0, "a": 1, "arrowleft": 1, "d": 2, "arrowright": 2, "e": 3}
 
     @property
     def _poses(self):

@@ -59,6 +59,15 @@ class DeploymentRule:
     confidence: float | None = None
     default: bool = False
 
+    def check_one(self) -> None:
+        """Refuse (one line) more than one of ``--reward-config``, ``--max-help`` and ``--target-success``."""
+        flags = (("--reward-config", self.reward_config), ("--max-help", self.max_help))
+        given = [f for f, v in (*flags, ("--target-success", self.target_success)) if v is not None]
+        if len(given) > 1:
+            raise Ask4HelpError(
+                f"give one of --reward-config, --max-help and --target-success, not {' and '.join(given)}"
+            )
+
     def describe(self) -> str:
         if self.target_success is not None:
             text = f"--target-success {self.target_success:g} at confidence {self.confidence:g}"
@@ -83,17 +92,7 @@ def load_ask4help(task: Task, files: ModelFiles, rule: DeploymentRule) -> dict:
     policy = files.policy
     frozen, setup, predictor = problem.agent, problem.setup, problem.success_predictor
     n = len(setup.rewards.fail_costs)
-    given = [
-        f
-        for f, v in (
-            ("--reward-config", reward_config),
-            ("--max-help", max_help),
-            ("--target-success", target_success),
-        )
-        if v is not None
-    ]
-    if len(given) > 1:
-        raise Ask4HelpError(f"give one of --reward-config, --max-help and --target-success, not {' and '.join(given)}")
+    rule.check_one()
     if max_help is not None or target_success is not None:
         # the page deploys a configuration's sampled decisions (its trials record the configuration)
         reward_config, _ = config_for_target(problem, net, policy, max_help, target_success, rule.confidence)

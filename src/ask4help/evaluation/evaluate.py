@@ -63,25 +63,9 @@ def evaluation_engine(task: Task, engine: str = "auto", expert: Expert | None = 
     return engine
 
 
-def run_helper(
-    problem: HelpProblem,
-    helper: Helper,
-    episodes: Sequence,
-    split: str,
-    num_envs: int = 16,
-    seed: int = 0,
-    reward_config: int = 0,
-    engine: str = "auto",
-) -> list[dict[str, float]]:
-    """Per-episode metrics (in the order of ``episodes``: fixed episodes of the task, or drawn
-    seeds, see :func:`ask4help.evaluation.episodes.select_episodes`) of ``helper`` on ``problem``.
-
-    With the problem's ``agent_noise="episode"`` each episode's agent randomness is its own (seeded
-    by the episode's place in the list), the same for every helper, so the agent alone is run on the
-    same episodes too and ``over_ask`` says whether the helper asked in an episode the agent alone
-    (same randomness) would have succeeded. ``engine``: see :func:`evaluation_engine` (the result
-    is the same on either, but for ``cached``: module docstring)."""
-    return run_helper_who(problem, helper, episodes, split, num_envs, seed, reward_config, engine)[0]
+def run_helper(*args, **kwargs) -> list[dict[str, float]]:
+    """Per-episode metrics of a helper: :func:`run_helper_who`'s rows (the same arguments)."""
+    return run_helper_who(*args, **kwargs)[0]
 
 
 def run_helper_who(
@@ -94,8 +78,15 @@ def run_helper_who(
     reward_config: int = 0,
     engine: str = "auto",
 ) -> tuple[list[dict[str, float]], list[list[bool]]]:
-    """:func:`run_helper`'s rows and each episode's per-step record of who acted (True = the
-    expert), in the same order."""
+    """Per-episode metrics (in the order of ``episodes``: fixed episodes of the task, or drawn
+    seeds, see :func:`ask4help.evaluation.episodes.select_episodes`) of ``helper`` on ``problem``,
+    and each episode's per-step record of who acted (True = the expert), in the same order.
+
+    With the problem's ``agent_noise="episode"`` each episode's agent randomness is its own (seeded
+    by the episode's place in the list), the same for every helper, so the agent alone is run on the
+    same episodes too and ``over_ask`` says whether the helper asked in an episode the agent alone
+    (same randomness) would have succeeded. ``engine``: see :func:`evaluation_engine` (the result
+    is the same on either, but for ``cached``: module docstring)."""
     expert = problem.expert
     engine = evaluation_engine(problem.task, engine, expert, split)
     num_envs = max(1, min(num_envs, len(episodes)))

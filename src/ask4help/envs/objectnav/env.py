@@ -38,10 +38,6 @@ NUM_ACTIONS = 4
 
 class ObjectNavEnv(PoseLatticeNav, MiniGridEnv):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
-    # the names of the actions, and the keys a person answers a help request with
-    # (``ask4help human serve``: W / ArrowUp, A / ArrowLeft, D / ArrowRight, E; keys in lower case)
-    action_names = ("MoveAhead", "RotateLeft", "RotateRight", "End")
-    human_keys = {"w": 0, "arrowup": 0, "a": 1, "arrowleft": 1, "d": 2, "arrowright": 2, "e": 3}
 
     def __init__(
         self,
@@ -51,11 +47,7 @@ class ObjectNavEnv(PoseLatticeNav, MiniGridEnv):
         render_mode: str | None = None,
         tile_size: int = 32,
     ):
-        self.cfg = config or ObjectNavConfig()
-        self.split = split
-        self.scene_ids = split_scene_ids(split, self.cfg.splits)  # validates the split name
-        self.episodes = list(episodes) if episodes is not None else None
-        self._cursor = 0
+        self._init_source(split, config or ObjectNavConfig(), episodes, split_scene_ids)
         super().__init__(
             mission_space=MissionSpace(
                 mission_func=lambda category: f"find the {category}", ordered_placeholders=[list(CATEGORIES)]

@@ -39,8 +39,6 @@ NUM_ACTIONS = 4
 
 class ObjectNav3DEnv(PoseLatticeNav, HouseWorld):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
-    action_names = ("MoveAhead", "RotateLeft", "RotateRight", "End")
-    human_keys = {"w": 0, "arrowup": 0, "a": 1, "arrowleft": 1, "d": 2, "arrowright": 2, "e": 3}
 
     def __init__(
         self,
@@ -49,11 +47,7 @@ class ObjectNav3DEnv(PoseLatticeNav, HouseWorld):
         episodes: Sequence[Episode] | None = None,
         render_mode: str | None = None,
     ):
-        self.cfg = config or ObjectNav3DConfig()
-        self.split = split
-        self.scene_ids = split_scene_ids(split, self.cfg.splits)  # validates the split name
-        self.episodes = list(episodes) if episodes is not None else None
-        self._cursor = 0
+        self._init_source(split, config or ObjectNav3DConfig(), episodes, split_scene_ids)
         super().__init__(self.cfg.nav, self.cfg.house, render_mode=render_mode)
         nav = self.cfg.nav
         self.max_steps = self.cfg.max_steps

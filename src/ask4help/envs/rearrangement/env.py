@@ -101,11 +101,7 @@ class RearrangementEnv(EpisodicWorld, MiniGridEnv):
         render_mode: str | None = None,
         tile_size: int = 32,
     ):
-        self.cfg = config or RearrangementConfig()
-        self.split = split
-        self.scene_ids = split_scene_ids(split, self.cfg.splits)  # validates the split name
-        self.episodes = list(episodes) if episodes is not None else None
-        self._cursor = 0
+        self._init_source(split, config or RearrangementConfig(), episodes, split_scene_ids)
         super().__init__(
             mission_space=MissionSpace(mission_func=lambda: "put the room back as it was"),
             grid_size=self.cfg.room.size,
