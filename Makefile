@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast docs bench browser gl clean-venv
+.PHONY: demo test test-fast lint format docs bench browser gl clean-venv
 
 $(STAMP): requirements-lock.txt pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (Python 3.11 is required)"; exit 2; }
@@ -42,8 +42,18 @@ gl:
 # Two pytest workers (pytest-xdist), one per core; a test file stays on one worker (its module fixtures
 # are built once). TEST_WORKERS=0 runs the suite in this process.
 TEST_WORKERS ?= 2
-test: $(STAMP) browser gl
+test: $(STAMP) browser gl lint
 	$(BIN)/python -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile
+
+# ruff (configured in pyproject.toml): the lint rules and the formatting, checked; `make format` applies both.
+LINTED := src tests benchmarks examples docs/_hooks
+lint: $(STAMP)
+	$(BIN)/ruff check $(LINTED)
+	$(BIN)/ruff format --check $(LINTED)
+
+format: $(STAMP)
+	$(BIN)/ruff check --fix $(LINTED)
+	$(BIN)/ruff format $(LINTED)
 
 # The docs site (MkDocs + Material, docs/ and mkdocs.yml) into site/; strict: a broken link, a page missing
 # from the nav or a bad API reference fails it. tests/test_docs.py runs the same strict build in `make test`.
