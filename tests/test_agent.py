@@ -12,7 +12,7 @@ from ask4help.agents.base import freeze, weights_checksum
 from ask4help.agents.registry import load_agent
 from ask4help.agents.train import agent_trainer
 from ask4help.checkpoint import load_checkpoint
-from ask4help.cli.train_agent import AGENT_DEFAULTS
+from ask4help.config import AGENT_PPO as AGENT_DEFAULTS
 from ask4help.errors import CheckpointError
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluate_helper

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from ask4help.agents.train import agent_trainer, make_vector_env
-from ask4help.cli.train_agent import AGENT_DEFAULTS
+from ask4help.config import AGENT_PPO as AGENT_DEFAULTS
 from ask4help.rl.logging import default_episode_metrics
 from ask4help.tasks import get_task
 

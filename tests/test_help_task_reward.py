@@ -152,7 +152,7 @@ def test_roomr_recipe_and_task_level_defaults():
         setup_from_meta(read_checkpoint_meta(shipped_checkpoint("ask4help_objectnav.safetensors"))).rewards == per_step
     )
     # a task's own recipe (Task.ask_rewards) is the default of `ask4help train --task`
-    from ask4help.cli.train import _rewards
+    from ask4help.help.rewards import reward_recipe as _rewards
 
     own = replace(get_task(TINY), ask_rewards=lambda: AskRewardConfig.roomr(r_step_ask=-0.05))
     assert _rewards(None, None, own) == AskRewardConfig.roomr(r_step_ask=-0.05)

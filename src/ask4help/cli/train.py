@@ -32,36 +32,12 @@ from ask4help.cli.common import (
     resumed_run,
     run_directory,
 )
-from ask4help.config import ENGINES, AskRewardConfig, HelpLoopConfig, HelpPolicyConfig
+from ask4help.config import ENGINES, HelpLoopConfig, HelpPolicyConfig
 from ask4help.config import HELP_PPO as HELP_DEFAULTS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
+from ask4help.help.rewards import REWARD_MODES, reward_recipe
 
-REWARD_MODES = ("graded", "per-step", "paper", "roomr", "single")
 DEVICES = ("cpu", "cuda")
-
-
-def _rewards(
-    grid: str | None, scale: bool | None, task=None, r_init_ask: float | None = None, r_step_ask: float | None = None
-) -> AskRewardConfig:
-    """The reward configuration of ``--reward-configs grid`` (None: the task's default recipe,
-    ``Task.ask_rewards``, else graded), with ``--scale-by-fail-cost``, ``--r-init-ask`` and
-    ``--r-step-ask`` applied when given."""
-    if grid is None:
-        rewards = task.default_ask_rewards() if task is not None else AskRewardConfig()
-    else:
-        rewards = {
-            "graded": AskRewardConfig,
-            "per-step": AskRewardConfig.per_step,
-            "paper": AskRewardConfig.paper,
-            "roomr": AskRewardConfig.roomr,
-            "single": AskRewardConfig.single,
-        }[grid]()
-    given = {
-        k: v
-        for k, v in (("scale_by_fail_cost", scale), ("r_init_ask", r_init_ask), ("r_step_ask", r_step_ask))
-        if v is not None
-    }
-    return replace(rewards, **given) if given else rewards
 
 
 def _resumed_file(resume: Path, recorded: str, given: Path | None, what: str, flag: str) -> Path:
@@ -242,7 +218,7 @@ def train_cmd(
                     "--reward-configs",
                     "setup.rewards.fail_costs",
                     reward_configs,
-                    None if reward_configs is None else _rewards(reward_configs, None).fail_costs,
+                    None if reward_configs is None else reward_recipe(reward_configs, None).fail_costs,
                 ),
                 ("--scale-by-fail-cost", "setup.rewards.scale_by_fail_cost", scale_by_fail_cost, scale_by_fail_cost),
                 ("--r-init-ask", "setup.rewards.r_init_ask", r_init_ask, r_init_ask),
@@ -270,7 +246,7 @@ def train_cmd(
         }
         saved, meta = resumed_run(resume, HelpRun, task, steps, envs, seed, checkpoint_every, given)
         if reward_configs is not None:  # the recipe also names ask costs (per-step and graded share fail costs)
-            implied = _rewards(reward_configs, None, None, r_init_ask, r_step_ask)
+            implied = reward_recipe(reward_configs, None, None, r_init_ask, r_step_ask)
             had = saved.setup.rewards
             if (implied.r_init_ask, implied.r_step_ask) != (had.r_init_ask, had.r_step_ask):
                 raise Ask4HelpError(
@@ -380,7 +356,9 @@ def _new_run(task, agent, ppo, flags: _NewRunFlags):
     predictor = None
     if flags.success_predictor is not None:
         predictor = load_success_predictor(flags.success_predictor, name, frozen.belief_size)
-    rewards = _rewards(flags.reward_configs, flags.scale_by_fail_cost, task_obj, flags.r_init_ask, flags.r_step_ask)
+    rewards = reward_recipe(
+        flags.reward_configs, flags.scale_by_fail_cost, task_obj, flags.r_init_ask, flags.r_step_ask
+    )
     setup = HelpSetup(
         task=name,
         rewards=rewards,

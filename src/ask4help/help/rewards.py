@@ -15,6 +15,8 @@ unchanged bit for bit); the paper keeps it on RoomR, where rearrangement's task 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ask4help.config import AskRewardConfig
@@ -48,6 +50,33 @@ def ask_rewards(
             raise ValueError("task_reward_weight is set: ask_rewards needs the task env's reward of the step")
         total = total + cfg.task_reward_weight * np.asarray(task_reward, dtype=np.float64)
     return scale * total
+
+
+REWARD_MODES = ("graded", "per-step", "paper", "roomr", "single")  # the recipes of --reward-configs
+
+
+def reward_recipe(
+    grid: str | None, scale: bool | None, task=None, r_init_ask: float | None = None, r_step_ask: float | None = None
+) -> AskRewardConfig:
+    """The reward configuration of ``ask4help train --reward-configs grid`` (one of
+    :data:`REWARD_MODES`; None: the task's default recipe, ``Task.ask_rewards``, else graded), with
+    ``--scale-by-fail-cost``, ``--r-init-ask`` and ``--r-step-ask`` applied when given."""
+    if grid is None:
+        rewards = task.default_ask_rewards() if task is not None else AskRewardConfig()
+    else:
+        rewards = {
+            "graded": AskRewardConfig,
+            "per-step": AskRewardConfig.per_step,
+            "paper": AskRewardConfig.paper,
+            "roomr": AskRewardConfig.roomr,
+            "single": AskRewardConfig.single,
+        }[grid]()
+    given = {
+        k: v
+        for k, v in (("scale_by_fail_cost", scale), ("r_init_ask", r_init_ask), ("r_step_ask", r_step_ask))
+        if v is not None
+    }
+    return replace(rewards, **given) if given else rewards
 
 
 def mean_episode_return(cfg: AskRewardConfig, i: int, metrics: dict) -> float:
