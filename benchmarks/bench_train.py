@@ -16,6 +16,7 @@ import torch
 
 from ask4help.agents.train import agent_trainer
 from ask4help.cli.train_agent import AGENT_DEFAULTS
+from ask4help.runs import AgentRun
 from ask4help.tasks import get_task
 
 STEPS = 16 * 64 * 12
@@ -26,7 +27,7 @@ def ours(engine: str, gru: str = "auto", overlap: bool = False) -> float:
 
     with gru_kernel.use(gru):
         cfg = replace(AGENT_DEFAULTS, total_steps=STEPS, checkpoint_every=0, overlap=overlap)
-        trainer = agent_trainer(get_task("objectnav"), None, cfg, engine=engine)
+        trainer = agent_trainer(get_task("objectnav"), None, AgentRun("objectnav", cfg, engine=engine))
         trainer.collect_rollout()  # warm the pose tables outside the timing
         t = time.perf_counter()
         trainer.train(progress=False)

@@ -18,6 +18,7 @@ from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluate_helper
 from ask4help.evaluation.helpers import NoHelp
 from ask4help.help.train import HelpSetup
+from ask4help.runs import AgentRun
 from ask4help.tasks import get_task
 from ask4help.tasks.objectnav import build_agent
 
@@ -55,7 +56,7 @@ def _train(out: Path, updates: int, until: int | None = None, resume: bool = Fal
     cfg = replace(
         AGENT_DEFAULTS, total_steps=4 * 32 * updates, num_envs=4, num_steps=32, checkpoint_every=every, seed=3
     )
-    trainer = agent_trainer(get_task(TINY), out, cfg)
+    trainer = agent_trainer(get_task(TINY), out, AgentRun(task=TINY, ppo=cfg))
     if resume:
         trainer.resume()
     trainer.train(progress=False, until_update=until)
@@ -129,7 +130,7 @@ def test_ppo_learns_the_tiny_task():
     the issue reports 0.65 / 1.0 for seeds 1 / 2), so no bar held across seeds; with reward_scale 0.1
     seeds 3 and 4 reached 0.88 / 0.86 after 20k steps."""
     cfg = replace(AGENT_DEFAULTS, total_steps=32 * 16 * 64, checkpoint_every=0, seed=0, reward_scale=0.1)
-    trainer = agent_trainer(get_task(TINY), None, cfg)
+    trainer = agent_trainer(get_task(TINY), None, AgentRun(task=TINY, ppo=cfg))
     untrained = freeze(copy.deepcopy(trainer.policy))  # a copy draws no random numbers
     trainer.train(progress=False)
     trainer.close()

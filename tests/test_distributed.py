@@ -25,8 +25,10 @@ from ask4help.errors import Ask4HelpError, CheckpointError  # noqa: E402
 from ask4help.rl.buffer import group_normalized, masked_moments  # noqa: E402
 from ask4help.rl.collective import Local, TorchDistributed  # noqa: E402
 from ask4help.rl.distributed import DistContext, cleanup, init_distributed, make_trainer  # noqa: E402
-from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
-from ask4help.rl.trainer_state import latest_complete_checkpoint, rank_state_file  # noqa: E402
+from ask4help.rl.ppo import PPOConfig, PPOTrainer  # noqa: E402
+from ask4help.rl.ppo_loss import minibatch_loss  # noqa: E402
+from ask4help.rl.run_dir import latest_complete_checkpoint, rank_state_file  # noqa: E402
+from ask4help.rl.torch_helpers import seed_everything  # noqa: E402
 
 from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec, policy_weights, problem, same_weights, untrained_agent  # noqa: E402
 
@@ -92,7 +94,7 @@ def _scenarios(ctx: DistContext, tmp: Path) -> dict:
     only0, unused = nn.Parameter(torch.zeros(3)), nn.Parameter(torch.zeros(2))
     params = tr.params + [only0, unused]
     buf = tr.collect_rollout()
-    loss, _ = tr._minibatch_loss(buf, torch.arange(NUM_ENVS))
+    loss, _ = minibatch_loss(tr.policy, buf, torch.arange(NUM_ENVS), tr.cfg, tr.collective.all_sum)
     if r == 0:
         loss = loss + (only0 * torch.tensor([1.0, 2.0, 3.0])).sum()
     for p in params:

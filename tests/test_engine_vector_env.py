@@ -14,6 +14,7 @@ import pytest
 from ask4help.agents.train import agent_trainer, make_vector_env
 from ask4help.cli.train_agent import AGENT_DEFAULTS
 from ask4help.rl.logging import default_episode_metrics
+from ask4help.runs import AgentRun
 from ask4help.tasks import get_task
 
 from toy_envs import policy_weights, same_weights
@@ -71,7 +72,7 @@ def test_training_on_either_engine_gives_the_same_weights():
     cfg = replace(AGENT_DEFAULTS, total_steps=4 * 32 * 3, num_envs=4, num_steps=32, checkpoint_every=0, seed=3)
     out = {}
     for engine in ("reference", "batched"):
-        trainer = agent_trainer(get_task("objectnav-tiny"), None, cfg, engine=engine)
+        trainer = agent_trainer(get_task("objectnav-tiny"), None, AgentRun("objectnav-tiny", cfg, engine=engine))
         stats = trainer.train(progress=False)
         trainer.close()
         out[engine] = (policy_weights(trainer), stats)

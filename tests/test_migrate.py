@@ -131,7 +131,7 @@ def _run_dir(root: Path, src: Path) -> tuple[Path, dict]:
 
 
 def test_a_run_directory_from_before_runs_were_values(tmp_path, run_cli):
-    from ask4help.rl.trainer_state import read_run
+    from ask4help.rl.run_dir import read_run
 
     current, config = _run_dir(tmp_path / "current", REARRANGEMENT)
     want, _ = read_run(current)

@@ -246,7 +246,7 @@ def test_built_in_agent_steps_on_frames():
     import torch
 
     from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
-    from ask4help.rl.ppo import default_obs_to_tensor
+    from ask4help.rl.torch_helpers import default_obs_to_tensor
     from ask4help.tasks.objectnav3d import OBJECTNAV3D_TINY
 
     env = ObjectNav3DEnv("train-agent", config=OBJECTNAV3D_TINY.config)

@@ -17,7 +17,8 @@ from ask4help.checkpoint import load_checkpoint  # noqa: E402
 from ask4help.errors import Ask4HelpError  # noqa: E402
 from ask4help.rl import latest_checkpoint  # noqa: E402
 from ask4help.rl.overlap import RolloutProcessError  # noqa: E402
-from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
+from ask4help.rl.ppo import Placement, PPOConfig, PPOTrainer  # noqa: E402
+from ask4help.rl.torch_helpers import seed_everything  # noqa: E402
 
 from toy_envs import MemoryEnv, TinyGRUPolicy, killed_copy, make_vec, policy_weights, same_weights  # noqa: E402
 
@@ -160,7 +161,7 @@ def test_overlap_on_a_gpu_is_refused():
             TinyGRUPolicy({"cue": 4, "last": 2}, 3),
             make_vec(lambda: MemoryEnv(3, 3, 6), 4),
             PPOConfig(total_steps=64, num_envs=4, num_steps=8, overlap=True),
-            device="meta",
+            placement=Placement(device="meta"),
         )
 
 

@@ -19,7 +19,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 from ask4help.checkpoint import load_checkpoint  # noqa: E402
 from ask4help.errors import Ask4HelpError, CheckpointError  # noqa: E402
 from ask4help.rl import default_episode_metrics, latest_checkpoint, masked_gru  # noqa: E402
-from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
+from ask4help.rl.ppo import EnvHooks, PPOConfig, PPOTrainer  # noqa: E402
+from ask4help.rl.ppo_loss import chunk_states, minibatch_loss  # noqa: E402
+from ask4help.rl.torch_helpers import seed_everything  # noqa: E402
 
 from toy_envs import (  # noqa: E402
     BanditEnv,
@@ -232,10 +234,10 @@ def test_autoreset_boundaries_masking_and_gae(mode):
     assert tr.state.window.episodes == (4 if mode == "NextStep" else 6)
     assert "end/term" in means and "end/trunc" in means
     # the masked transitions have no effect on the loss: perturbing them changes nothing
-    loss_a, _ = tr._minibatch_loss(buf, torch.arange(2))
+    loss_a, _ = minibatch_loss(tr.policy, buf, torch.arange(2), tr.cfg, tr.collective.all_sum)
     buf.advantages[~buf.valid] = 1e6
     buf.returns[~buf.valid] = -1e6
-    loss_b, _ = tr._minibatch_loss(buf, torch.arange(2))
+    loss_b, _ = minibatch_loss(tr.policy, buf, torch.arange(2), tr.cfg, tr.collective.all_sum)
     assert torch.equal(loss_a, loss_b)
     tr.close()
 
@@ -262,9 +264,9 @@ def test_chunked_replay_reproduces_the_rollout(mode):
             torch.testing.assert_close(logp[m], b_.logprobs[m], rtol=1e-5, atol=1e-5)
             torch.testing.assert_close(values[m], b_.values[m], rtol=1e-5, atol=1e-5)
     # the chunks' states recomputed with the weights of the rollout are the stored ones
-    torch.testing.assert_close(tr._chunk_states(buf, 4), ch.initial_state, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(chunk_states(tr.policy, buf, 4), ch.initial_state, rtol=1e-5, atol=1e-5)
     tr.ppo_update(buf)  # the update runs on the chunks
-    moved = tr._chunk_states(buf, 4)  # after an update the weights moved: so did the states
+    moved = chunk_states(tr.policy, buf, 4)  # after an update the weights moved: so did the states
     assert not torch.allclose(moved[:, B:], ch.initial_state[:, B:], atol=1e-4)
     torch.testing.assert_close(moved[:, :B], ch.initial_state[:, :B])  # chunk 0: the rollout's start
     tr.close()
@@ -551,12 +553,20 @@ def test_text_observations_need_an_obs_to_tensor_and_survive_checkpoints(tmp_pat
         return {k: torch.as_tensor(np.asarray(v)) for k, v in obs.items() if k != "mission"}
 
     tr = PPOTrainer(
-        TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8), make, cfg, out_dir=tmp_path, obs_to_tensor=numeric
+        TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8),
+        make,
+        cfg,
+        out_dir=tmp_path,
+        hooks=EnvHooks(obs_to_tensor=numeric),
     )
     tr.train(progress=False, until_update=2)
     tr.close()
     again = PPOTrainer(
-        TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8), make, cfg, out_dir=tmp_path, obs_to_tensor=numeric
+        TinyGRUPolicy({"cue": 4, "last": 2}, 3, hidden=8),
+        make,
+        cfg,
+        out_dir=tmp_path,
+        hooks=EnvHooks(obs_to_tensor=numeric),
     )
     again.resume()
     assert again.global_step == 128 and list(again.state.rollout.next_obs["mission"]) == ["pick the cued arm"] * 2
@@ -567,7 +577,7 @@ def test_text_observations_need_an_obs_to_tensor_and_survive_checkpoints(tmp_pat
 def test_make_adam_is_fused_on_cpu_and_steps_like_adam():
     """The trainers' Adam is torch's fused kernel on CPU, with the for-loop Adam's update to float
     rounding."""
-    from ask4help.rl.ppo import make_adam
+    from ask4help.rl.torch_helpers import make_adam
 
     torch.manual_seed(0)
     a, b = nn.Linear(5, 3), nn.Linear(5, 3)

@@ -52,7 +52,7 @@ def test_train_agent_resume_takes_the_task_from_the_run(full_run, tmp_path, run_
     assert same_weights(full_run / "model.safetensors", cut / "model.safetensors")
     cfg = json.loads((cut / "config.json").read_text())
     assert cfg["run"]["task"] == TINY and cfg["ppo"] == json.loads((full_run / "config.json").read_text())["ppo"]
-    from ask4help.rl.trainer_state import read_run
+    from ask4help.rl.run_dir import read_run
     from ask4help.runs import AgentRun
 
     run, _ = read_run(cut)

@@ -12,8 +12,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 
 from ask4help.rl.callbacks import TrainerCallback  # noqa: E402
-from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything  # noqa: E402
+from ask4help.rl.ppo import PPOConfig, PPOTrainer  # noqa: E402
 from ask4help.rl.state import RolloutState, TrainerState  # noqa: E402
+from ask4help.rl.torch_helpers import seed_everything  # noqa: E402
 
 from toy_envs import MemoryEnv, TinyGRUPolicy, make_vec  # noqa: E402
 

@@ -141,7 +141,7 @@ def test_train_calibrate_evaluate_sweep_and_report_a_users_task(in_user_dir, run
     assert code == 0, err
     meta = read_checkpoint_meta(run / "model.safetensors")
     assert meta["task"] == "corridor" and meta["extra"]["task_ref"] == "mycorridor:TASK"
-    from ask4help.rl.trainer_state import read_run
+    from ask4help.rl.run_dir import read_run
     from ask4help.runs import HelpRun
 
     help_run, _ = read_run(run)  # the run as a value: what --resume continues

@@ -25,7 +25,7 @@ from lavagap import TASK, LavaAgent  # noqa: E402
 
 from ask4help.checkpoint import save_checkpoint  # noqa: E402
 from ask4help.config import AGENT_PPO  # noqa: E402
-from ask4help.rl.ppo import PPOTrainer, seed_everything  # noqa: E402
+from ask4help.rl import PPOTrainer, seed_everything  # noqa: E402
 
 
 def main(argv=None) -> dict:

@@ -9,10 +9,12 @@ from pathlib import Path
 import gymnasium as gym
 
 from ask4help.agents.registry import AGENT_KIND
-from ask4help.config import ENGINES, AgentConfig, to_dict
+from ask4help.config import ENGINES, to_dict
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.rl.distributed import DistContext, cleanup, init_distributed, make_trainer
-from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything
+from ask4help.rl.ppo import PPOTrainer
+from ask4help.rl.torch_helpers import seed_everything
+from ask4help.runs import AgentRun, run_to_dict
 from ask4help.shipped import record_path
 
 TRAIN_SPLIT = "train-agent"
@@ -37,25 +39,16 @@ def make_vector_env(task, split: str, num_envs: int, engine: str = "reference") 
 
 
 def agent_trainer(
-    task,
-    out_dir: Path | None,
-    ppo: PPOConfig,
-    agent_cfg: AgentConfig = AgentConfig(),
-    command: str | None = None,
-    ctx: DistContext | None = None,
-    init_from: str | Path | None = None,
-    engine: str = "reference",
-    task_ref: str | None = None,
+    task, out_dir: Path | None, run: AgentRun, command: str | None = None, ctx: DistContext | None = None
 ) -> PPOTrainer:
-    """A (DD-)PPO trainer for a fresh built-in agent (or, with ``init_from``, one starting from the
-    weights of an agent checkpoint of the task, e.g. a DAgger agent; a new optimizer, and the critic
-    as that checkpoint has it); distributed when ``ctx`` is a process group; ``engine``: the envs it
-    trains on (:func:`make_vector_env`). The run
-    (:class:`ask4help.runs.AgentRun`, with ``task_ref``: how the task was named, default its name) is
-    stored in every checkpoint and in config.json."""
-    from ask4help.runs import AgentRun, run_to_dict
-
-    ref = task_ref
+    """A (DD-)PPO trainer for the :class:`ask4help.runs.AgentRun` ``run`` of ``task`` (its task
+    resolved by the caller): a fresh built-in agent of ``run.agent`` (or, with ``run.init_from``, one
+    starting from the weights of an agent checkpoint of the task, e.g. a DAgger agent; a new
+    optimizer, and the critic as that checkpoint has it), trained with ``run.ppo`` on the envs of
+    ``run.engine`` (:func:`make_vector_env`); distributed when ``ctx`` is a process group. The run
+    (``run.task``: how the task was named, default its name) is stored in every checkpoint and in
+    config.json."""
+    ppo, agent_cfg, init_from, engine, ref = run.ppo, run.agent, run.init_from, run.engine, run.task
     if task.agent is None:
         task.new_agent(None)  # the one-line error: this task has no built-in agent to train
     task.check_split(TRAIN_SPLIT)
@@ -65,7 +58,7 @@ def agent_trainer(
         from ask4help.agents.registry import load_agent
         from ask4help.shipped import resolve_recorded
 
-        agent = load_agent(resolve_recorded(str(init_from)), task, probe).requires_grad_(True).train()  # loaded frozen
+        agent = load_agent(resolve_recorded(init_from), task, probe).requires_grad_(True).train()  # loaded frozen
         if to_dict(agent.cfg) != to_dict(agent_cfg):
             raise Ask4HelpError(f"--init-from {init_from}: its model config differs from this run's")
     else:
@@ -74,9 +67,7 @@ def agent_trainer(
     extra = {
         "train_split": TRAIN_SPLIT,
         "task_ref": ref or task.name,
-        "run": run_to_dict(
-            AgentRun(task=ref or task.name, ppo=ppo, agent=agent_cfg, init_from=record_path(init_from), engine=engine)
-        ),
+        "run": run_to_dict(dataclasses.replace(run, task=ref or task.name, init_from=record_path(init_from))),
     }
     if dataclasses.is_dataclass(task.config):
         extra["task_config"] = dataclasses.asdict(task.config)
@@ -106,17 +97,8 @@ def train_agent(
         raise Ask4HelpError(f"--resume {resume}: no such run directory")
     ctx = init_distributed()
     # a resumed run takes its weights from its checkpoint; a new one may start from init_from's
-    trainer = agent_trainer(
-        task,
-        out_dir,
-        run.ppo,
-        agent_cfg=run.agent,
-        command=command,
-        ctx=ctx,
-        init_from=(run.init_from or None) if resume is None else None,
-        engine=run.engine,
-        task_ref=run.task,
-    )
+    started = run if resume is None else dataclasses.replace(run, init_from="")
+    trainer = agent_trainer(task, out_dir, started, command=command, ctx=ctx)
     try:
         if resume is not None:
             trainer.resume(resume)

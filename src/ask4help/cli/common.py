@@ -112,7 +112,7 @@ def resumed_run(
     """``(run, metadata)`` of the run ``--resume`` continues; every flag given must say what the
     run is (``given``: the command's own flags, see :func:`ask4help.runs.refuse_differing`), only
     ``--checkpoint-every`` may change."""
-    from ask4help.rl.trainer_state import read_run
+    from ask4help.rl.run_dir import read_run
     from ask4help.runs import refuse_differing, with_checkpoint_every
 
     run, meta = read_run(resume)

@@ -141,7 +141,7 @@ def _checkpoint(path: Path) -> Change:
 
 
 def _run_config(path: Path) -> Change:
-    from ask4help.rl.trainer_state import RunConfigFile
+    from ask4help.rl.run_dir import RunConfigFile
     from ask4help.validation import parse, read_json_file
 
     where = f"run config {path}"

@@ -20,7 +20,8 @@ from ask4help.help.loop import HelpVectorEnv, LoopOptions
 from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.problem import HelpProblem
-from ask4help.rl.ppo import PPOConfig, PPOTrainer, seed_everything
+from ask4help.rl.ppo import PPOConfig, PPOTrainer
+from ask4help.rl.torch_helpers import seed_everything
 from ask4help.shipped import record_path
 
 POLICY_KIND = "ask4help-policy"

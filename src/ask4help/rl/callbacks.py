@@ -26,7 +26,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from ask4help.rl.logging import RunLogger
-from ask4help.rl.trainer_state import MODEL_FILE, model_is_current
+from ask4help.rl.run_dir import MODEL_FILE, model_is_current
 
 
 class TrainerCallback:

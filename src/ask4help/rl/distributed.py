@@ -81,7 +81,7 @@ from torch import nn
 
 from ask4help.errors import Ask4HelpError
 from ask4help.rl.collective import Local, TorchDistributed
-from ask4help.rl.ppo import PPOConfig, PPOTrainer
+from ask4help.rl.ppo import Placement, PPOConfig, PPOTrainer
 
 
 # --------------------------------------------------------------------------- process group
@@ -163,19 +163,19 @@ def make_trainer(
 ) -> PPOTrainer:
     """The trainer for this process: a :class:`PPOTrainer` with the :class:`TorchDistributed`
     collective under a process group, with :class:`Local` otherwise. ``kwargs`` are PPOTrainer's
-    (``device`` defaults to ``ctx.device``). Every rank must build it and call ``train`` /
-    ``resume`` / ``save_checkpoint`` the same way: they contain collectives."""
-    kwargs.setdefault("device", ctx.device)
+    (a ``placement``'s device only: its default is ``ctx.device``). Every rank must build it and call
+    ``train`` / ``resume`` / ``save_checkpoint`` the same way: they contain collectives."""
+    device = kwargs.pop("placement", Placement(ctx.device)).device
     if ctx.is_distributed:
         if (ctx.rank, ctx.world_size) != (dist.get_rank(), dist.get_world_size()):
             raise Ask4HelpError(
                 f"rank/world_size {ctx.rank}/{ctx.world_size} do not match the process "
                 f"group's {dist.get_rank()}/{dist.get_world_size()}"
             )
-        kwargs["collective"] = TorchDistributed(kwargs["device"])
+        collective = TorchDistributed(device)
     else:
-        kwargs["collective"] = Local()
-    return PPOTrainer(policy, make_envs, cfg, **kwargs)
+        collective = Local()
+    return PPOTrainer(policy, make_envs, cfg, placement=Placement(device, collective), **kwargs)
 
 
 __all__ = ["DistContext", "cleanup", "init_distributed", "make_trainer"]

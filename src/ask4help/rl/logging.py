@@ -27,7 +27,7 @@ env cannot compute itself (e.g. a group key from the env index), wrap the defaul
             m[f"success/config_{i % 4}"] = m.get("success", 0.0)
         return out
 
-    PPOTrainer(..., episode_metrics=my_metrics)
+    PPOTrainer(..., hooks=EnvHooks(episode_metrics=my_metrics))
 """
 
 from __future__ import annotations

@@ -27,8 +27,8 @@ The other ranks of a DD-PPO run are reached only through the injected collective
 Seeding: the trainer seeds torch, numpy and ``random`` with ``cfg.seed + rank``, samples actions
 and minibatch orders from its own ``torch.Generator`` (so two trainers in one process do not
 disturb each other) and resets its envs with ``cfg.seed + rank * num_envs``. Call
-:func:`seed_everything` yourself BEFORE building the policy so its initial weights are
-reproducible too.
+:func:`~ask4help.rl.torch_helpers.seed_everything` yourself BEFORE building the policy so its
+initial weights are reproducible too. The loss math is :mod:`ask4help.rl.ppo_loss`'s.
 """
 
 from __future__ import annotations
@@ -36,8 +36,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import random
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -51,19 +51,14 @@ from ask4help.config import PPOConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.rl import gru_kernel, overlap, trainer_state
 from ask4help.rl.autoreset import AutoresetAdapter
-from ask4help.rl.buffer import RolloutBuffer, group_normalized, masked_mean, masked_moments
+from ask4help.rl.buffer import RolloutBuffer, group_normalized
 from ask4help.rl.callbacks import CallbackList, CheckpointCallback, LogCallback, TrainerCallback
 from ask4help.rl.collective import Local
 from ask4help.rl.logging import EpisodeMetricsHook, EpisodeWindow, default_episode_metrics
+from ask4help.rl.ppo_loss import chunk_states, explained_variance, minibatch_loss
+from ask4help.rl.run_dir import CONFIG_FILE
 from ask4help.rl.state import ResumeWarning, RolloutState, TrainerState
-from ask4help.rl.trainer_state import (
-    CONFIG_FILE,
-    RunConfigFile,
-    checkpoint_dirs,
-    first_readable,
-    latest_checkpoint,
-    read_run_config,
-)
+from ask4help.rl.torch_helpers import default_obs_to_tensor, make_adam, seed_everything
 from ask4help.threads import limit_torch_threads
 
 
@@ -86,39 +81,23 @@ class RecurrentActorCritic(nn.Module):
         raise NotImplementedError
 
 
-def make_adam(params, lr: float, eps: float = 1e-8) -> torch.optim.Adam:
-    """Adam with torch's fused kernel where it has one for these tensors (CPU since torch 2.4,
-    CUDA): one call per step instead of ~10 ops per parameter tensor (measured: 169 against 581 us
-    per step for the Ask4Help policy's 18 tensors on CPU). The same update to float rounding;
-    the for-loop implementation otherwise."""
-    params = list(params)
-    try:
-        return torch.optim.Adam(params, lr=lr, eps=eps, fused=True)
-    except (RuntimeError, TypeError, ValueError):
-        return torch.optim.Adam(params, lr=lr, eps=eps)
+@dataclass(frozen=True)
+class EnvHooks:
+    """How a :class:`PPOTrainer` reads its envs' output (None: the default)."""
+
+    # (numpy obs batch, device) -> dict[str, Tensor (B, ...)]; default: default_obs_to_tensor
+    obs_to_tensor: Callable[[Any, Any], dict[str, torch.Tensor]] | None = None
+    # infos -> {env_index: {name: value}} (rl/logging.py); default: default_episode_metrics
+    episode_metrics: EpisodeMetricsHook | None = None
 
 
-def seed_everything(seed: int) -> None:
-    """Seed python ``random``, numpy's global RNG and torch."""
-    random.seed(seed)
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)
+@dataclass(frozen=True)
+class Placement:
+    """Where a :class:`PPOTrainer` runs: its torch device, and the collective that reaches the other
+    ranks (None: :class:`~ask4help.rl.collective.Local`, one process; or ``TorchDistributed``)."""
 
-
-def default_obs_to_tensor(obs: Any, device: torch.device | str) -> dict[str, torch.Tensor]:
-    """numpy batch -> dict of tensors ``(B, ...)``, dtypes kept (the policy casts as it likes)."""
-    if not isinstance(obs, Mapping):
-        obs = {"obs": obs}
-    out = {}
-    for k, v in obs.items():
-        v = np.asarray(v)
-        if v.dtype.kind in "USO":  # a text mission, say: the policy needs its own obs_to_tensor
-            raise Ask4HelpError(
-                f"observation {k!r} ({v.dtype}) cannot become a tensor: pass PPOTrainer an "
-                "obs_to_tensor that turns it into numbers (or drop it with a wrapper)"
-            )
-        out[k] = torch.as_tensor(v, device=device)
-    return out
+    device: str | torch.device = "cpu"
+    collective: Local | None = None
 
 
 def _t1(obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -135,12 +114,10 @@ class PPOTrainer:
         out_dir: where ``config.json``, ``tb/`` and ``checkpoints/`` go (None: write nothing).
         run_metadata: stored in every model checkpoint: ``kind`` (default ``"agent"``), ``task``,
             ``observation_spec`` (default: from the env), ``model_config``, ``command``, ``extra``.
-        obs_to_tensor: ``(numpy obs batch, device) -> dict[str, Tensor (B, ...)]``.
         params: the parameters to optimise (default: the policy's with ``requires_grad``); a frozen
             sub-model is never updated. The trainer never calls ``policy.train()/eval()``.
-        episode_metrics: hook ``infos -> {env_index: {name: value}}`` (``rl/logging.py``).
-        collective: :class:`~ask4help.rl.collective.Local` (default) or ``TorchDistributed``;
-            only its rank 0 writes files.
+        hooks: :class:`EnvHooks`: the observation batch as tensors, the finished episodes' metrics.
+        placement: :class:`Placement`: the device, and the collective (only its rank 0 writes files).
     """
 
     def __init__(
@@ -150,22 +127,20 @@ class PPOTrainer:
         cfg: PPOConfig,
         out_dir: str | os.PathLike | None = None,
         run_metadata: dict | None = None,
-        obs_to_tensor: Callable[[Any, Any], dict[str, torch.Tensor]] | None = None,
-        device: str | torch.device = "cpu",
         params: Iterable[nn.Parameter] | None = None,
-        episode_metrics: EpisodeMetricsHook | None = None,
-        collective: Local | None = None,
+        hooks: EnvHooks = EnvHooks(),
+        placement: Placement = Placement(),
     ):
         cfg.validate()
-        self.cfg, self.collective = cfg, collective or Local()
-        self.device = torch.device(device)
+        self.cfg, self.collective = cfg, placement.collective or Local()
+        self.device = torch.device(placement.device)
         if cfg.overlap:
             overlap.check_supported(self.device)
         out = self.collective.broadcast_object(str(out_dir) if out_dir is not None else None)
         self.out_dir = Path(out) if out is not None else None  # rank 0's: the others add their state files
         self.run_metadata = {"kind": "agent", **(run_metadata or {})}
-        self._obs_to_tensor_fn = obs_to_tensor or default_obs_to_tensor
-        self.episode_metrics = episode_metrics or default_episode_metrics
+        self._obs_to_tensor_fn = hooks.obs_to_tensor or default_obs_to_tensor
+        self.episode_metrics = hooks.episode_metrics or default_episode_metrics
 
         limit_torch_threads(cfg.torch_threads)  # 0: leave it as the process set it
         seed_everything(cfg.seed + self.rank)
@@ -294,41 +269,6 @@ class PPOTrainer:
         return finished
 
     # ----------------------------------------------------------------- update
-    def _minibatch_loss(self, buf: RolloutBuffer, mb: torch.Tensor) -> tuple[torch.Tensor, dict]:
-        cfg = self.cfg
-        logits, values, _ = self.policy(
-            {k: v[:, mb] for k, v in buf.obs.items()}, buf.initial_state[:, mb], buf.episode_start[:, mb]
-        )
-        mask = buf.valid[:, mb]
-        dist = Categorical(logits=logits, validate_args=False)
-        logratio = dist.log_prob(buf.actions[:, mb]) - buf.logprobs[:, mb]
-        ratio = logratio.exp()
-        with torch.no_grad():
-            approx_kl = masked_mean((ratio - 1) - logratio, mask)
-            clipfrac = masked_mean(((ratio - 1).abs() > cfg.clip_coef).float(), mask)
-        if buf.normalized_advantages is not None:  # normalised per group over the whole rollout
-            adv = buf.normalized_advantages[:, mb]
-        else:
-            adv = buf.advantages[:, mb]
-            if cfg.norm_adv:  # over this minibatch of every rank
-                mean, std = masked_moments(adv, mask, self.collective.all_sum)
-                adv = (adv - mean) / (std + 1e-8)
-        pg_loss = masked_mean(torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)), mask)
-        ret, old_v = buf.returns[:, mb], buf.values[:, mb]
-        v_err = (values - ret) ** 2
-        if cfg.clip_vloss:
-            v_err = torch.max(v_err, (old_v + (values - old_v).clamp(-cfg.clip_coef, cfg.clip_coef) - ret) ** 2)
-        v_loss = 0.5 * masked_mean(v_err, mask)
-        entropy = masked_mean(dist.entropy(), mask)
-        loss = pg_loss - cfg.ent_coef * entropy + cfg.vf_coef * v_loss
-        return loss, {
-            "policy_loss": pg_loss.item(),
-            "value_loss": v_loss.item(),
-            "entropy": entropy.item(),
-            "approx_kl": approx_kl.item(),
-            "clipfrac": clipfrac.item(),
-        }
-
     def _apply_gradients(self, loss: torch.Tensor) -> float:
         """backward -> mean over ranks -> clip -> Adam step. Returns the grad norm."""
         self.policy.zero_grad(set_to_none=True)
@@ -366,11 +306,11 @@ class PPOTrainer:
         count = 0
         for epoch in range(cfg.update_epochs):
             if chunked and cfg.refresh_chunk_states and epoch > 0:
-                buf.initial_state = self._chunk_states(stats_buf, cfg.seq_len)
+                buf.initial_state = chunk_states(self.policy, stats_buf, cfg.seq_len)
             perm = torch.randperm(B, device=self.device, generator=self.state.update_generator)
             epoch_kl = []
             for s in range(0, B, per_mb):
-                loss, info = self._minibatch_loss(buf, perm[s : s + per_mb])
+                loss, info = minibatch_loss(self.policy, buf, perm[s : s + per_mb], cfg, coll.all_sum)
                 info["grad_norm"] = self._apply_gradients(loss)
                 epoch_kl.append(info["approx_kl"])
                 for k, v in info.items():
@@ -379,24 +319,9 @@ class PPOTrainer:
             if cfg.target_kl is not None and coll.mean(float(np.mean(epoch_kl))) > cfg.target_kl:
                 break  # on every rank at once: the KL is the ranks' mean
         stats = {f"train/{k}": v / count for k, v in sums.items()}
-        y, v = stats_buf.returns[stats_buf.valid], stats_buf.values[stats_buf.valid]
-        var_y = torch.var(y) if y.numel() > 1 else torch.tensor(0.0)
-        stats["train/explained_variance"] = float("nan") if var_y == 0 else float(1 - torch.var(y - v) / var_y)
+        stats["train/explained_variance"] = explained_variance(stats_buf)
         stats["train/lr"] = self.optimizer.param_groups[0]["lr"]
         return stats
-
-    @torch.no_grad()
-    def _chunk_states(self, buf: RolloutBuffer, seq_len: int) -> torch.Tensor:
-        """The recurrent state before each ``seq_len`` chunk of the rollout under the CURRENT
-        weights (``(L, C * B, H)``, chunk-major as :meth:`RolloutBuffer.chunked`): the rollout
-        replayed chunk by chunk from its initial state."""
-        h, states = buf.initial_state, []
-        for a in range(0, buf.num_steps, seq_len):
-            states.append(h)
-            _, _, h = self.policy(
-                {k: v[a : a + seq_len] for k, v in buf.obs.items()}, h, buf.episode_start[a : a + seq_len]
-            )
-        return torch.cat(states, dim=1)
 
     def _update_stats(self, train_stats: dict[str, float]) -> dict[str, float]:
         """``train/*`` averaged over ranks plus ``episode/*`` over the union of the ranks' windows."""
@@ -537,16 +462,11 @@ class PPOTrainer:
 
 
 __all__ = [
+    "EnvHooks",
     "PPOConfig",
     "PPOTrainer",
+    "Placement",
     "RecurrentActorCritic",
     "ResumeWarning",
-    "RunConfigFile",
     "TrainerCallback",
-    "checkpoint_dirs",
-    "default_obs_to_tensor",
-    "first_readable",
-    "latest_checkpoint",
-    "read_run_config",
-    "seed_everything",
 ]

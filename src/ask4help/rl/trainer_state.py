@@ -1,18 +1,15 @@
 """Checkpoints and exact resume of a :class:`~ask4help.rl.ppo.PPOTrainer` (single process or DD-PPO).
 
-A run directory::
+A checkpoint directory, ``out_dir/checkpoints/step_<N>/`` of a run directory
+(:mod:`ask4help.rl.run_dir` names its files and finds the checkpoints)::
 
-    out_dir/config.json                    the run (PPO config, run metadata, autoreset mode, world size)
-    out_dir/model.safetensors              the final policy
-    out_dir/tb/                            TensorBoard scalars
-    out_dir/checkpoints/step_<N>/          one resumable checkpoint per ``checkpoint_every`` frames:
-        model.safetensors                  the policy + run metadata (loadable on its own)
-        trainer_state.safetensors          optimizer tensors, torch RNGs, the current observation batch,
-                                           recurrent state, episode-start / pending-autoreset flags,
-                                           running episode counters; its JSON metadata holds counters,
-                                           Adam's param groups, numpy / python RNG states, the episode
-                                           window and the envs' states
-        trainer_state_rank<r>.safetensors  (DD-PPO, r > 0) rank r's own rollout, env and RNG state
+    model.safetensors                  the policy + run metadata (loadable on its own)
+    trainer_state.safetensors          optimizer tensors, torch RNGs, the current observation batch,
+                                       recurrent state, episode-start / pending-autoreset flags,
+                                       running episode counters; its JSON metadata holds counters,
+                                       Adam's param groups, numpy / python RNG states, the episode
+                                       window and the envs' states
+    trainer_state_rank<r>.safetensors  (DD-PPO, r > 0) rank r's own rollout, env and RNG state
 
 Checkpoints are taken at rollout boundaries. Rank 0 writes the directory (to a temporary name,
 then renamed), then every other rank adds its state file; the collective makes a failure on any
@@ -33,7 +30,7 @@ import os
 import random
 import shutil
 import warnings
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal, NotRequired, Protocol
 
@@ -42,21 +39,13 @@ import torch
 from pydantic import Field
 from typing_extensions import TypedDict
 
-from ask4help.checkpoint import load_checkpoint, read_checkpoint_meta, save_checkpoint
+from ask4help.checkpoint import load_checkpoint, save_checkpoint
 from ask4help.config import PPOConfig, from_dict
 from ask4help.errors import Ask4HelpError, CheckpointError
+from ask4help.rl.run_dir import MODEL_FILE, TRAINER_STATE_FILE, checkpoint_dirs, first_readable, rank_state_file
 from ask4help.rl.state import ResumeWarning, TrainerState
-from ask4help.runs import AgentRun, HelpRun, SweepRun
 
-MODEL_FILE = "model.safetensors"
-TRAINER_STATE_FILE = "trainer_state.safetensors"
-CONFIG_FILE = "config.json"
 TRAINER_STATE_KIND = "trainer-state"
-
-
-def rank_state_file(rank: int) -> str:
-    """The trainer-state file of ``rank`` inside a checkpoint directory (rank 0: the usual one)."""
-    return TRAINER_STATE_FILE if rank == 0 else f"trainer_state_rank{rank}.safetensors"
 
 
 class Checkpointable(Protocol):
@@ -130,103 +119,6 @@ def _json_rng_python() -> list:
 
 def _set_rng_python(s: list) -> None:
     random.setstate((s[0], tuple(s[1]), s[2]))
-
-
-def checkpoint_dirs(
-    out_dir: str | os.PathLike, required: Iterable[str] = (MODEL_FILE, TRAINER_STATE_FILE)
-) -> list[Path]:
-    """The ``checkpoints/step_*`` directories under ``out_dir`` holding every ``required`` file,
-    newest first (a directory half written by a killed process is never among them)."""
-    root = Path(out_dir) / "checkpoints"
-    if not root.is_dir():
-        return []
-    found = []
-    for d in root.iterdir():
-        name = d.name
-        if name.startswith("step_") and name[5:].isdigit() and d.is_dir():
-            if all((d / f).is_file() for f in required):
-                found.append((int(name[5:]), d))
-    return [d for _, d in sorted(found, reverse=True)]
-
-
-def latest_checkpoint(out_dir: str | os.PathLike) -> Path | None:
-    """The newest complete ``checkpoints/step_*`` directory under ``out_dir`` (or None)."""
-    dirs = checkpoint_dirs(out_dir)
-    return dirs[0] if dirs else None
-
-
-def first_readable(candidates: list[Path], read: Callable[[Path], Any], where: Path) -> tuple[Path, Any]:
-    """``(directory, read(directory))`` for the newest candidate that reads without a
-    :class:`CheckpointError`; a :class:`ResumeWarning` names the ones skipped."""
-    if not candidates:
-        raise CheckpointError(f"no checkpoint to resume from in {where}")
-    skipped = []
-    for d in candidates:
-        try:
-            got = read(d)
-        except CheckpointError as e:
-            skipped.append((d, e))
-            continue
-        if skipped:
-            names = ", ".join(x.name for x, _ in skipped)
-            warnings.warn(
-                f"resume: skipped the newer checkpoint(s) {names}, unreadable ({skipped[0][1]}); "
-                f"resuming from {d.name}",
-                ResumeWarning,
-                stacklevel=3,
-            )
-        return d, got
-    if len(skipped) == 1:
-        raise skipped[0][1]
-    raise CheckpointError(f"no readable checkpoint in {where} ({len(skipped)} tried); the newest: {skipped[0][1]}")
-
-
-class RunConfigFile(TypedDict):
-    """The schema of a run directory's ``config.json`` (written by :meth:`PPOTrainer.write_config`)."""
-
-    ppo: dict[str, Any]
-    run: dict[str, Any]
-    autoreset_mode: Literal["NextStep", "SameStep"]
-    world_size: Annotated[int, Field(ge=1)]
-
-
-def read_run_config(run_dir: str | os.PathLike, flag: str = "--resume") -> tuple[PPOConfig, dict]:
-    """``(PPO config, run metadata)`` of a run directory's config.json, every field checked; a
-    one-line :class:`Ask4HelpError` when the directory is not a run or its config is damaged."""
-    from ask4help.validation import parse, read_json_file
-
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise Ask4HelpError(f"{flag} {run_dir}: no such run directory")
-    path = run_dir / CONFIG_FILE
-    if not path.exists():
-        raise Ask4HelpError(f"{flag} {run_dir}: not a run directory (no {CONFIG_FILE})")
-    data = parse(RunConfigFile, read_json_file(path, f"{flag} {path}"), f"{flag} {path}")
-    ppo = from_dict(PPOConfig, data["ppo"], f"{flag} {path}", field="ppo")
-    run = data["run"]
-    if not isinstance(run.get("task"), str) or not isinstance(run.get("kind"), str):
-        raise Ask4HelpError(f"{flag} {path}: run.task and run.kind must be strings")
-    return ppo, run
-
-
-def is_complete_checkpoint(path: str | os.PathLike, world_size: int) -> bool:
-    """True when ``path`` holds the model and the state file of each of ``world_size`` ranks."""
-    path = Path(path)
-    return (path / MODEL_FILE).is_file() and all((path / rank_state_file(r)).is_file() for r in range(world_size))
-
-
-def latest_complete_checkpoint(out_dir: str | os.PathLike, world_size: int) -> Path | None:
-    """The newest ``checkpoints/step_*`` under ``out_dir`` with every rank's state (or None)."""
-    dirs = checkpoint_dirs(out_dir, [MODEL_FILE, *(rank_state_file(r) for r in range(world_size))])
-    return dirs[0] if dirs else None
-
-
-def model_is_current(path: Path, step: int) -> bool:
-    """Whether the model checkpoint ``path`` holds step ``step``."""
-    try:
-        return read_checkpoint_meta(path).get("steps") == step
-    except CheckpointError:
-        return False
 
 
 # --------------------------------------------------------------------------- saving
@@ -530,38 +422,11 @@ def _check_config(cfg: PPOConfig, saved: Mapping[str, Any], path: Path) -> None:
         )
 
 
-def read_run(run_dir: Path | str) -> tuple[AgentRun | HelpRun | SweepRun, dict]:
-    """``(run, checkpoint metadata)`` of a run directory (its config.json's ``run.extra.run``)."""
-    from ask4help.errors import Ask4HelpError
-    from ask4help.formats import older_message, older_parts, run_from_dict
-
-    _, meta = read_run_config(run_dir)
-    where = f"--resume {run_dir}: config.json"
-    run = (meta.get("extra") or {}).get("run")
-    parts = older_parts(meta) if run is not None else ["run.extra.run"]  # none: written before runs were values
-    if parts:
-        raise Ask4HelpError(older_message(where, parts, run_dir))
-    return run_from_dict(run, where, run_dir), meta
-
-
 __all__ = [
-    "read_run",
-    "CONFIG_FILE",
-    "MODEL_FILE",
-    "TRAINER_STATE_FILE",
     "TRAINER_STATE_KIND",
     "Checkpointable",
     "ResumeWarning",
-    "RunConfigFile",
     "TrainerStateExtra",
-    "checkpoint_dirs",
-    "first_readable",
-    "is_complete_checkpoint",
-    "latest_checkpoint",
-    "latest_complete_checkpoint",
-    "model_is_current",
-    "rank_state_file",
-    "read_run_config",
     "resume",
     "save",
     "state_of",
