@@ -26,7 +26,7 @@ def test_committed_lists_carry_the_default_config_hash_and_load_from_file(task, 
         module.LISTS.folder,
         module.LISTS.splits,
         lambda split, cfg: generated.append(split) or [],
-        module.LISTS.schema,
+        module.LISTS.episode_type,
         config(),
     )
     assert len(lists.load("val", config())) == 300 and generated == []

@@ -30,6 +30,19 @@ ENGINE_HELP = (
 _CHECKED: set[str] = set()
 
 
+def confidence_option():
+    """The ``--confidence`` option of the commands that deploy by target."""
+    import typer
+
+    return typer.Option(
+        None,
+        min=0.5,
+        max=0.999,
+        help="Confidence of the bound for --target-success [default: 0.9] and --max-help [default: none, the "
+        "point estimate].",
+    )
+
+
 def resolve_task(ref: str | Task) -> Task:
     """The task a command runs, resolved once at the edge: a registered name or ``module:attribute``.
     A task that is not built in (a user's) is run once per process through

@@ -11,7 +11,7 @@ from rich.console import Console
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, path_arg, resolve_task
+from ask4help.cli.common import AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, confidence_option, path_arg, resolve_task
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.deploy import DeploymentRule, config_for_target
 from ask4help.evaluation.episodes import select_episodes
@@ -55,13 +55,7 @@ def evaluate(
         "calibrated help whose calibration success has a lower confidence bound "
         "(exact binomial) of at least S.",
     ),
-    confidence: float = typer.Option(
-        None,
-        min=0.5,
-        max=0.999,
-        help="Confidence of the bound for --target-success "
-        "[default: 0.9] and --max-help [default: none, the point estimate].",
-    ),
+    confidence: float = confidence_option(),
     pick_thresholds: bool = typer.Option(
         False,
         "--pick-thresholds/--no-pick-thresholds",

@@ -9,7 +9,7 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg, resolve_task
+from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, confidence_option, path_arg, resolve_task
 from ask4help.errors import Ask4HelpError
 
 human_app = typer.Typer(
@@ -49,13 +49,7 @@ def serve(
         "calibrated help whose calibration success has a lower confidence bound of "
         "at least S [default: 0.9 when no rule is given].",
     ),
-    confidence: float = typer.Option(
-        None,
-        min=0.5,
-        max=0.999,
-        help="Confidence of the bound for --target-success "
-        "[default: 0.9] and --max-help [default: none, the point estimate].",
-    ),
+    confidence: float = confidence_option(),
     db: Path = typer.Option(
         Path("trials.sqlite"),
         parser=path_arg,

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from typing_extensions import TypedDict
 
 from ask4help.config import config_hash
 
@@ -25,14 +26,20 @@ from ask4help.config import config_hash
 @dataclass(frozen=True)
 class EpisodeLists:
     """The fixed lists of one task: its data folder name, its fixed splits, how a split's episodes
-    are generated from a config, and the pydantic schema (a TypedDict) of a list file."""
+    are generated from a config, and the task's episode dataclass (a list file's episodes are
+    checked against it when it is read)."""
 
     folder: str
     splits: Sequence[str]
     generate: Callable[[str, Any], list]
-    schema: Any
+    episode_type: type
     default: Any  # the task's default config (the one its committed lists were made with)
     one_per_line: bool = True  # one episode per line; else json's indent=0 (ObjectNav's files)
+
+    @property
+    def schema(self) -> Any:
+        """The pydantic schema (a TypedDict) of a list file."""
+        return TypedDict("EpisodeFile", {"split": str, "config_hash": str, "episodes": list[self.episode_type]})
 
     def path(self, split: str) -> Path:
         return Path(str(resources.files("ask4help") / "data" / "episodes" / self.folder / f"{split}.json"))

@@ -145,22 +145,15 @@ def findings(results: dict) -> list[str]:
             f"Best Ask4Help success with at most 20% expert proportion: {100 * best['success']:.1f}% "
             f"at {100 * best['expert_proportion']:.1f}% ({_describe(best['param'])})."
         )
-    for row in results.get("deploy", []):
+    for row in [*results.get("deploy", []), *results.get("deploy_other", [])]:
         flag, _, target = row["method"].partition(" ")
         if flag == "--target-success":
             met = "met" if row["success"] >= float(target) else "MISSED"
+            where = f" on {row['split']}" if "split" in row else ""
+            share = f"{100 * row['success']:.1f}% success at {100 * row['expert_proportion']:.1f}% expert proportion"
             out.append(
-                f"--target-success {target}: {_describe(row['param'])} reached {100 * row['success']:.1f}% "
-                f"success at {100 * row['expert_proportion']:.1f}% expert proportion on this split ({met})."
-            )
-    for row in results.get("deploy_other", []):
-        flag, _, target = row["method"].partition(" ")
-        if flag == "--target-success":
-            met = "met" if row["success"] >= float(target) else "MISSED"
-            out.append(
-                f"--target-success {target} on {row['split']}: {_describe(row['param'])} reached "
-                f"{100 * row['success']:.1f}% success at {100 * row['expert_proportion']:.1f}% expert proportion "
-                f"({met})."
+                f"--target-success {target}{where}: {_describe(row['param'])} reached {share}"
+                + (f" ({met})." if where else f" on this split ({met}).")
             )
     for level in (0.8, 0.9):  # over-asking at equal success (sweeps with --agent-noise episode)
         first = {

@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from typing_extensions import TypedDict
 
 from ask4help.config import ObjectNavConfig
 from ask4help.envs.episode_lists import EpisodeLists, per_scene
@@ -36,14 +35,6 @@ class Episode:
     @property
     def category_name(self) -> str:
         return CATEGORIES[self.category]
-
-
-class EpisodeFile(TypedDict):
-    """The schema of a versioned episode list (checked when it is read)."""
-
-    split: str
-    config_hash: str
-    episodes: list[Episode]
 
 
 def tables_for(scene_id: str, cfg: ObjectNavConfig):
@@ -73,6 +64,6 @@ def generate_episodes(split: str, cfg: ObjectNavConfig = ObjectNavConfig()) -> l
     )
 
 
-LISTS = EpisodeLists("objectnav", FIXED_SPLITS, generate_episodes, EpisodeFile, ObjectNavConfig(), one_per_line=False)
+LISTS = EpisodeLists("objectnav", FIXED_SPLITS, generate_episodes, Episode, ObjectNavConfig(), one_per_line=False)
 # a split's versioned list as text, every fixed list rewritten, a split's episodes (see EpisodeLists)
 episode_file, write_fixed_lists, load_episodes = LISTS.text, LISTS.write, LISTS.load

@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from typing_extensions import TypedDict
 
 from ask4help.config import ObjectNav3DConfig
 from ask4help.envs.episode_lists import EpisodeLists, per_scene
@@ -35,14 +34,6 @@ class Episode:
     @property
     def category_name(self) -> str:
         return CATEGORIES[self.category]
-
-
-class EpisodeFile(TypedDict):
-    """The schema of a versioned episode list (checked when it is read)."""
-
-    split: str
-    config_hash: str
-    episodes: list[Episode]
 
 
 def as_episode(episode) -> Episode:
@@ -72,7 +63,7 @@ def generate_episodes(split: str, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) 
     )
 
 
-LISTS = EpisodeLists("objectnav3d", FIXED_SPLITS, generate_episodes, EpisodeFile, ObjectNav3DConfig())
+LISTS = EpisodeLists("objectnav3d", FIXED_SPLITS, generate_episodes, Episode, ObjectNav3DConfig())
 # a split's versioned list as text, every fixed list rewritten, a split's episodes (see EpisodeLists)
 episode_file, write_fixed_lists, load_episodes = LISTS.text, LISTS.write, LISTS.load
 

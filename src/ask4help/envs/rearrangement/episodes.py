@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from typing_extensions import TypedDict
 
 from ask4help.config import RearrangementConfig
 from ask4help.envs.episode_lists import EpisodeLists, per_scene
@@ -49,14 +48,6 @@ class Episode:
     def num_changed(self) -> int:
         moved = sum(s != g for s, g in zip(self.start_cells, self.goal_cells))
         return moved + sum(s != g for s, g in zip(self.start_open, self.goal_open))
-
-
-class EpisodeFile(TypedDict):
-    """The schema of a versioned episode list (checked when it is read)."""
-
-    split: str
-    config_hash: str
-    episodes: list[Episode]
 
 
 def scene_for(scene_id: str, cfg: RearrangementConfig) -> RoomScene:
@@ -168,6 +159,6 @@ def generate_episodes(split: str, cfg: RearrangementConfig = RearrangementConfig
     )
 
 
-LISTS = EpisodeLists("rearrangement", FIXED_SPLITS, generate_episodes, EpisodeFile, RearrangementConfig())
+LISTS = EpisodeLists("rearrangement", FIXED_SPLITS, generate_episodes, Episode, RearrangementConfig())
 # a split's versioned list as text, every fixed list rewritten, a split's episodes (see EpisodeLists)
 episode_file, write_fixed_lists, load_episodes = LISTS.text, LISTS.write, LISTS.load
