@@ -15,6 +15,8 @@ from torch import nn
 from ask4help.agents.base import AgentStep, FrozenAgent
 from ask4help.rl.recurrent import masked_gru
 
+MINIGRID_CHANNELS = (11, 6, 3)  # MiniGrid symbolic encoding ranges: 11 object types, 6 colours, 3 states
+
 
 class GRUActorCritic(FrozenAgent):
     """Subclasses set ``self.cfg`` (an ``AgentConfig``), build their encoder, call
@@ -31,6 +33,16 @@ class GRUActorCritic(FrozenAgent):
                 nn.init.zeros_(p)
         nn.init.orthogonal_(self.actor.weight, gain=0.01)
         nn.init.zeros_(self.actor.bias)
+
+    def build_minigrid_view(self, cfg, num_actions: int, view_size: int, conv_in: int) -> None:
+        """The encoder of a MiniGrid view (the built-in 2D agents): an embedding per symbolic channel
+        (object type, colour, state), a two-layer conv over ``conv_in`` channels and a linear layer to
+        ``cfg.feature_size``, built in this order (the order draws the initial weights)."""
+        self.cfg, self.num_actions, self.belief_size = cfg, num_actions, cfg.hidden_size
+        self.cell_embeds = nn.ModuleList(nn.Embedding(n, cfg.cell_embed) for n in MINIGRID_CHANNELS)
+        c1, c2 = cfg.conv_channels
+        self.conv = nn.Sequential(nn.Conv2d(conv_in, c1, 3, padding=1), nn.ReLU(), nn.Conv2d(c1, c2, 3), nn.ReLU())
+        self.view_fc = nn.Linear(c2 * (view_size - 2) ** 2, cfg.feature_size)
 
     def encode(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         raise NotImplementedError

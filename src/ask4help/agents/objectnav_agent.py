@@ -27,9 +27,6 @@ from torch.nn import functional as F
 from ask4help.agents.gru_actor_critic import GRUActorCritic
 from ask4help.config import AgentConfig
 
-# MiniGrid symbolic encoding ranges: 11 object types, 6 colours, 3 states
-_CHANNEL_SIZES = (11, 6, 3)
-
 
 class ObjectNavAgent(GRUActorCritic):
     def __init__(self, category_codes, num_actions: int = 4, view_size: int = 7, cfg: AgentConfig = AgentConfig()):
@@ -38,19 +35,9 @@ class ObjectNavAgent(GRUActorCritic):
         super().__init__()
         codes = torch.as_tensor(category_codes, dtype=torch.long).reshape(-1, 2)
         num_categories = int(codes.shape[0])
-        self.cfg = cfg
-        self.num_actions = num_actions
-        self.belief_size = cfg.hidden_size
-        e = cfg.cell_embed
-        self.cell_embeds = nn.ModuleList(nn.Embedding(n, e) for n in _CHANNEL_SIZES)
-        c1, c2 = cfg.conv_channels
-        self.conv = nn.Sequential(
-            nn.Conv2d(e + cfg.target_embed + 1, c1, 3, padding=1), nn.ReLU(), nn.Conv2d(c1, c2, 3), nn.ReLU()
-        )
+        self.build_minigrid_view(cfg, num_actions, view_size, cfg.cell_embed + cfg.target_embed + 1)
         # MiniGrid (type, colour) indices of every target category, for the target detector
         self.register_buffer("category_codes", codes, persistent=False)
-        conv_out = c2 * (view_size - 2) ** 2
-        self.view_fc = nn.Linear(conv_out, cfg.feature_size)
         self.target_embed = nn.Embedding(num_categories, cfg.target_embed)
         self.direction_embed = nn.Embedding(4, cfg.direction_embed)
         self.build_core(cfg.feature_size + cfg.direction_embed, cfg.hidden_size, num_actions)

@@ -19,20 +19,11 @@ from torch.nn import functional as F
 from ask4help.agents.gru_actor_critic import GRUActorCritic
 from ask4help.config import AgentConfig
 
-_CHANNEL_SIZES = (11, 6, 3)  # MiniGrid symbolic encoding: 11 object types, 6 colours, 3 states
-
 
 class RearrangementAgent(GRUActorCritic):
     def __init__(self, num_held: int, num_actions: int = 7, view_size: int = 7, cfg: AgentConfig = AgentConfig()):
         super().__init__()
-        self.cfg = cfg
-        self.num_actions = num_actions
-        self.belief_size = cfg.hidden_size
-        e = cfg.cell_embed
-        self.cell_embeds = nn.ModuleList(nn.Embedding(n, e) for n in _CHANNEL_SIZES)
-        c1, c2 = cfg.conv_channels
-        self.conv = nn.Sequential(nn.Conv2d(2 * e + 1, c1, 3, padding=1), nn.ReLU(), nn.Conv2d(c1, c2, 3), nn.ReLU())
-        self.view_fc = nn.Linear(c2 * (view_size - 2) ** 2, cfg.feature_size)
+        self.build_minigrid_view(cfg, num_actions, view_size, 2 * cfg.cell_embed + 1)
         self.held_embed = nn.Embedding(num_held, cfg.target_embed)
         self.direction_embed = nn.Embedding(4, cfg.direction_embed)
         self.build_core(cfg.feature_size + cfg.direction_embed + cfg.target_embed, cfg.hidden_size, num_actions)
