@@ -24,6 +24,8 @@ from dataclasses import asdict
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
 
 from ask4help.envs.metrics import spl
 from ask4help.errors import UnknownChoiceError
@@ -79,6 +81,25 @@ class EpisodicWorld:
     def _set_source_state(self, state: dict) -> None:
         self.np_random.bit_generator.state = state["rng"]
         self._cursor = state["cursor"]
+
+
+def init_minigrid(env, mission_space, grid_size: int, render_mode: str | None, tile_size: int) -> spaces.Box:
+    """``MiniGridEnv.__init__`` of a 2D world (``env.cfg``'s step limit and view size, walls opaque);
+    returns the space of its egocentric view (V x V x 3 symbolic cells)."""
+    from minigrid.minigrid_env import MiniGridEnv
+
+    MiniGridEnv.__init__(
+        env,
+        mission_space=mission_space,
+        grid_size=grid_size,
+        max_steps=env.cfg.max_steps,
+        see_through_walls=False,
+        agent_view_size=env.cfg.view_size,
+        render_mode=render_mode,
+        tile_size=tile_size,
+    )
+    v = env.cfg.view_size
+    return spaces.Box(0, 255, (v, v, 3), dtype=np.uint8)
 
 
 class PoseLatticeNav(EpisodicWorld):

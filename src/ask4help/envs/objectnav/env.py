@@ -27,7 +27,7 @@ from minigrid.core.mission import MissionSpace
 from minigrid.minigrid_env import MiniGridEnv
 
 from ask4help.config import ObjectNavConfig
-from ask4help.envs.episodic import PoseLatticeNav
+from ask4help.envs.episodic import PoseLatticeNav, init_minigrid
 from ask4help.envs.objectnav.categories import CATEGORIES, NUM_CATEGORIES
 from ask4help.envs.objectnav.episodes import Episode, sample_episode, tables_for
 from ask4help.envs.objectnav.pose_tables import PoseTables, compute_pose_tables
@@ -48,22 +48,12 @@ class ObjectNavEnv(PoseLatticeNav, MiniGridEnv):
         tile_size: int = 32,
     ):
         self._init_source(split, config or ObjectNavConfig(), episodes, split_scene_ids)
-        super().__init__(
-            mission_space=MissionSpace(
-                mission_func=lambda category: f"find the {category}", ordered_placeholders=[list(CATEGORIES)]
-            ),
-            grid_size=self.cfg.scene.size,
-            max_steps=self.cfg.max_steps,
-            see_through_walls=False,
-            agent_view_size=self.cfg.view_size,
-            render_mode=render_mode,
-            tile_size=tile_size,
-        )
-        v = self.cfg.view_size
+        mission = MissionSpace(lambda category: f"find the {category}", ordered_placeholders=[list(CATEGORIES)])
+        view = init_minigrid(self, mission, self.cfg.scene.size, render_mode, tile_size)
         self.action_space = spaces.Discrete(NUM_ACTIONS)
         self.observation_space = spaces.Dict(
             {
-                "image": spaces.Box(0, 255, (v, v, 3), dtype=np.uint8),
+                "image": view,
                 "direction": spaces.Discrete(4),
                 "target": spaces.Discrete(NUM_CATEGORIES),
             }

@@ -37,7 +37,7 @@ from minigrid.core.world_object import Ball, Box, Door, Key, Wall
 from minigrid.minigrid_env import MiniGridEnv
 
 from ask4help.config import RearrangementConfig
-from ask4help.envs.episodic import EpisodicWorld
+from ask4help.envs.episodic import EpisodicWorld, init_minigrid
 from ask4help.envs.rearrangement import rules
 from ask4help.envs.rearrangement.episodes import Episode, sample_episode, scene_for
 from ask4help.envs.rearrangement.scenes import (
@@ -102,21 +102,13 @@ class RearrangementEnv(EpisodicWorld, MiniGridEnv):
         tile_size: int = 32,
     ):
         self._init_source(split, config or RearrangementConfig(), episodes, split_scene_ids)
-        super().__init__(
-            mission_space=MissionSpace(mission_func=lambda: "put the room back as it was"),
-            grid_size=self.cfg.room.size,
-            max_steps=self.cfg.max_steps,
-            see_through_walls=False,
-            agent_view_size=self.cfg.view_size,
-            render_mode=render_mode,
-            tile_size=tile_size,
-        )
-        v = self.cfg.view_size
+        mission = MissionSpace(mission_func=lambda: "put the room back as it was")
+        view = init_minigrid(self, mission, self.cfg.room.size, render_mode, tile_size)
         self.action_space = spaces.Discrete(NUM_ACTIONS)
         self.observation_space = spaces.Dict(
             {
-                "image": spaces.Box(0, 255, (v, v, 3), dtype=np.uint8),
-                "goal_image": spaces.Box(0, 255, (v, v, 3), dtype=np.uint8),
+                "image": view,
+                "goal_image": spaces.Box(0, 255, view.shape, dtype=np.uint8),
                 "direction": spaces.Discrete(4),
                 "held": spaces.Discrete(NUM_KINDS + 1),
             }
