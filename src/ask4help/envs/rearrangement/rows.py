@@ -25,33 +25,26 @@ class RowView:
     def episode(self) -> Episode:
         return self._e.current[self._i]
 
-    @property
-    def step_count(self) -> int:
-        return int(self._e.steps[self._i])
+    def _int(name: str):  # a property of row i of the engine's array ``name``, as an int
+        return property(lambda self: int(getattr(self._e, name)[self._i]))
 
-    @property
-    def cell_kind(self) -> np.ndarray:
-        return self._e.cell_kind[self._i]
+    def _row(name: str):  # the same, as the array's row
+        return property(lambda self: getattr(self._e, name)[self._i])
+
+    step_count = _int("steps")  # int: steps taken in this episode
+    agent_dir = _int("d")
+    held = _int("held")  # the kind held, -1: none
+    cell_kind = _row("cell_kind")  # np.ndarray: each cell's kind
+    cells = _row("cells")  # np.ndarray: each object's cell
+    del _int, _row
 
     @property
     def agent_pos(self) -> tuple[int, int]:
         return int(self._e.x[self._i]), int(self._e.y[self._i])
 
     @property
-    def agent_dir(self) -> int:
-        return int(self._e.d[self._i])
-
-    @property
     def goal_cells(self) -> tuple[tuple[int, int], ...]:
         return tuple((int(a), int(b)) for a, b in self._e.goal_cells[self._i])
-
-    @property
-    def held(self) -> int:
-        return int(self._e.held[self._i])
-
-    @property
-    def cells(self) -> np.ndarray:
-        return self._e.cells[self._i]
 
     @property
     def scene(self):
