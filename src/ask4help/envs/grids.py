@@ -50,4 +50,17 @@ def first_actions(dist: np.ndarray, next_pose: np.ndarray) -> np.ndarray:
     return np.where(dist == 0, END, np.argmin(dist[next_pose], axis=1)).astype(np.int64)
 
 
-__all__ = ["END", "UNREACHABLE", "connected", "first_actions", "lattice_distance"]
+def sample_start(poses, categories, rng: np.random.Generator, min_start_distance: int) -> tuple[int, int, int]:
+    """``(category, start pose, its distance)`` of a fresh pose-lattice episode: a target category
+    of ``categories`` and a free pose of ``poses`` (the scene's pose tables: ``distance``,
+    ``free_poses``) at least ``min_start_distance`` actions from every success pose, drawn from
+    ``rng`` in that order."""
+    category = int(categories[int(rng.integers(len(categories)))])
+    dist = poses.distance(category)
+    free = poses.free_poses()
+    free = free[dist[free] >= min_start_distance]
+    p = int(free[int(rng.integers(len(free)))])
+    return category, p, int(dist[p])
+
+
+__all__ = ["END", "UNREACHABLE", "connected", "first_actions", "lattice_distance", "sample_start"]

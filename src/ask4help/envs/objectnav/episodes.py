@@ -15,6 +15,7 @@ import numpy as np
 
 from ask4help.config import ObjectNavConfig
 from ask4help.envs.episode_lists import EpisodeLists, per_scene
+from ask4help.envs.grids import sample_start
 from ask4help.envs.objectnav.categories import CATEGORIES
 from ask4help.envs.objectnav.pose_tables import pose_tables
 from ask4help.envs.objectnav.scenes import load_scene, split_scene_ids
@@ -46,13 +47,9 @@ def sample_episode(scene_id: str, rng: np.random.Generator, cfg: ObjectNavConfig
     pose at least ``min_start_distance`` actions away from every success pose."""
     scene = load_scene(scene_id, cfg.scene, cfg.splits)
     tables = tables_for(scene_id, cfg)
-    category = int(scene.categories[rng.integers(len(scene.categories))])
-    dist = tables.distance(category)
-    poses = tables.free_poses()
-    poses = poses[dist[poses] >= cfg.splits.min_start_distance]
-    p = int(poses[rng.integers(len(poses))])
+    category, p, dist = sample_start(tables, scene.categories, rng, cfg.splits.min_start_distance)
     x, y, d = tables.pose(p)
-    return Episode(episode_id or f"{scene_id}/{p}/{category}", scene_id, x, y, d, category, int(dist[p]) + 1)
+    return Episode(episode_id or f"{scene_id}/{p}/{category}", scene_id, x, y, d, category, dist + 1)
 
 
 def generate_episodes(split: str, cfg: ObjectNavConfig = ObjectNavConfig()) -> list[Episode]:

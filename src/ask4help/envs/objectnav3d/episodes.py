@@ -15,6 +15,7 @@ import numpy as np
 
 from ask4help.config import ObjectNav3DConfig
 from ask4help.envs.episode_lists import EpisodeLists, per_scene
+from ask4help.envs.grids import sample_start
 from ask4help.envs.objectnav3d.categories import CATEGORIES
 from ask4help.envs.objectnav3d.scenes import load_house, scene_graph, split_scene_ids
 
@@ -45,13 +46,9 @@ def sample_episode(scene_id: str, rng: np.random.Generator, cfg: ObjectNav3DConf
     least ``min_start_distance`` actions from every success pose of it."""
     house = load_house(scene_id, cfg)
     graph = scene_graph(scene_id, cfg)
-    category = int(house.categories[int(rng.integers(len(house.categories)))])
-    dist = graph.distance(category)
-    poses = graph.free_poses()
-    poses = poses[dist[poses] >= cfg.splits.min_start_distance]
-    p = int(poses[int(rng.integers(len(poses)))])
+    category, p, dist = sample_start(graph, house.categories, rng, cfg.splits.min_start_distance)
     i, j, h = graph.pose(p)
-    return Episode(episode_id or f"{scene_id}/{p}/{category}", scene_id, i, j, h, category, int(dist[p]) + 1)
+    return Episode(episode_id or f"{scene_id}/{p}/{category}", scene_id, i, j, h, category, dist + 1)
 
 
 def generate_episodes(split: str, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> list[Episode]:
