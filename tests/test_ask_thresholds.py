@@ -260,20 +260,11 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
 
 def test_the_report_draws_thresholded_points_as_their_own_curve(tmp_path):
     from ask4help.evaluation.report import help_needed, write_report
+    from ask4help.help.terms import HELP_METRICS
 
     def row(method, param, success, ep):
         r = {"method": method, "param": param, "episodes": 10}
-        for k in (
-            "success",
-            "spl",
-            "episode_length",
-            "dist_to_target",
-            "expert_proportion",
-            "expert_actions",
-            "asked_at_all",
-            "longest_expert_span",
-            "help_requests",
-        ):
+        for k in HELP_METRICS:
             r[k] = r[k + "_std"] = 0.0
         return {**r, "success": success, "expert_proportion": ep}
 
