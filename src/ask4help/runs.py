@@ -25,7 +25,9 @@ class AgentRun:
 
     task: str  # as given: a registered name or module:attribute
     ppo: PPOConfig
-    agent: AgentConfig = field(default_factory=AgentConfig)
+    # the agent's config as a dict of the task's agent config class (AgentSpec.config; the built-in
+    # tasks': ask4help.config.AgentConfig), rebuilt with that class when the run starts
+    agent: dict[str, Any] = field(default_factory=lambda: to_dict(AgentConfig()))
     init_from: str = ""  # the agent checkpoint whose weights it started from (as recorded); "": a fresh agent
     # the envs it trains on: the task's batched engine or its per-env envs (ask4help.help.train.ENGINES);
     # a new run takes the task's default (Task.default_engine)

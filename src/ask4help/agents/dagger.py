@@ -48,7 +48,7 @@ from torch.nn import functional as F
 
 from ask4help.agents.registry import AGENT_KIND
 from ask4help.checkpoint import atomic_write_bytes, observation_spec, save_checkpoint
-from ask4help.config import AgentConfig, DAggerConfig, to_dict
+from ask4help.config import DAggerConfig, to_dict
 from ask4help.errors import Ask4HelpError
 from ask4help.rl import gru_kernel
 from ask4help.rl.torch_helpers import default_obs_to_tensor, make_adam, seed_everything
@@ -119,9 +119,7 @@ class _DAggerRun:
     shift_gen: torch.Generator | None = None  # the augmentation's own draws (none when off)
 
 
-def _start(
-    task, cfg: DAggerConfig, agent_cfg: AgentConfig, init_from: str | Path | None
-) -> tuple[_DAggerRun, AgentConfig]:
+def _start(task, cfg: DAggerConfig, agent_cfg: Any, init_from: str | Path | None) -> tuple[_DAggerRun, Any]:
     """The run before its first rollout (its envs built, not reset) and the agent's model config
     (``init_from``'s when given)."""
     task.check_split(TRAIN_SPLIT)
@@ -141,6 +139,7 @@ def _start(
         agent = load_agent(init_from, task, envs[0]).requires_grad_(True)  # loaded frozen: train it again
         agent_cfg = agent.cfg
     else:
+        agent_cfg = task.agent_config_class()() if agent_cfg is None else agent_cfg  # the task's own defaults
         agent = task.new_agent(envs[0], agent_cfg)
     to_tensor = task.obs_to_tensor or default_obs_to_tensor
     opt = make_adam(agent.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
@@ -148,7 +147,7 @@ def _start(
     return _DAggerRun(cfg, agent, expert, envs, to_tensor, opt, rng), agent_cfg
 
 
-def _metadata(task, run: _DAggerRun, agent_cfg: AgentConfig, command: str | None, init_from, task_ref) -> dict:
+def _metadata(task, run: _DAggerRun, agent_cfg: Any, command: str | None, init_from, task_ref) -> dict:
     """What every checkpoint of the run records (``steps`` aside)."""
     cfg = run.cfg
     extra = {
@@ -291,7 +290,7 @@ def train_agent_dagger(
     task,
     out_dir: Path,
     cfg: DAggerConfig,
-    agent_cfg: AgentConfig = AgentConfig(),
+    agent_cfg: Any = None,
     command: str | None = None,
     progress: bool = True,
     init_from: str | Path | None = None,

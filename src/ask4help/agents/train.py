@@ -9,7 +9,7 @@ from pathlib import Path
 import gymnasium as gym
 
 from ask4help.agents.registry import AGENT_KIND
-from ask4help.config import ENGINES, to_dict
+from ask4help.config import ENGINES, from_dict, to_dict
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.rl.distributed import DistContext, cleanup, init_distributed, make_trainer
 from ask4help.rl.ppo import PPOTrainer
@@ -48,9 +48,10 @@ def agent_trainer(
     ``run.engine`` (:func:`make_vector_env`); distributed when ``ctx`` is a process group. The run
     (``run.task``: how the task was named, default its name) is stored in every checkpoint and in
     config.json."""
-    ppo, agent_cfg, init_from, engine, ref = run.ppo, run.agent, run.init_from, run.engine, run.task
+    ppo, init_from, engine, ref = run.ppo, run.init_from, run.engine, run.task
     if task.agent is None:
         task.new_agent(None)  # the one-line error: this task has no built-in agent to train
+    agent_cfg = from_dict(task.agent_config_class(), run.agent, "the run's agent config", field="run.agent")
     task.check_split(TRAIN_SPLIT)
     seed_everything(ppo.seed)
     probe = make_vector_env(task, TRAIN_SPLIT, 1)

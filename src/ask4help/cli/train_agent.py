@@ -24,7 +24,7 @@ from ask4help.cli.common import (
     run_directory,
 )
 from ask4help.config import AGENT_PPO as AGENT_DEFAULTS
-from ask4help.config import DAggerConfig
+from ask4help.config import DAggerConfig, to_dict
 
 DAGGER_DEFAULTS = DAggerConfig()
 
@@ -197,6 +197,7 @@ def train_agent_cmd(
         run = AgentRun(
             task=task or "objectnav",
             ppo=replace(ppo, overlap=True) if overlap else ppo,
+            agent=to_dict(task_obj.agent_config_class()()),  # the task's own agent config, its defaults
             init_from=record_path(init_from),
             engine=engine or task_obj.default_engine,
         )

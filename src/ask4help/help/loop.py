@@ -155,7 +155,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         if self.loop.progress_obs and self.horizon is None:  # a per-env env may set its step limit at reset
             self.horizon = int(self.engine.max_steps) or None
             if self.horizon is None:
-                raise ValueError(
+                raise Ask4HelpError(
                     "the help loop's elapsed-time input needs the episode step limit: the env has no "
                     "max_steps or spec.max_episode_steps; set HelpLoopConfig.horizon (or "
                     "progress_obs=False)"
