@@ -180,6 +180,22 @@ def test_replay_writes_a_gif_per_episode_and_an_index(tmp_path, run_cli):
 
 
 @pytest.mark.slow
+def test_replay_deploys_by_target_as_evaluate_does(tmp_path, run_cli):
+    """``replay --target-success S`` plays the configuration ``evaluate --target-success S`` picks."""
+    code, stdout, err = run_cli(
+        "evaluate", "--helper", "ask4help", "--target-success", "0.9", "--episodes", "1", "--json"
+    )
+    assert code == 0, err
+    picked = json.loads(stdout)["reward_config"]
+    out = tmp_path / "by_target"
+    code, _, err = run_cli("replay", "--episodes", "1", "--target-success", "0.9", "--out", str(out))
+    assert code == 0, err
+    assert json.loads((out / "replays.json").read_text())["reward_config"] == picked
+    code, _, err = run_cli("replay", "--helper", "nh", "--p", "0.2", "--target-success", "0.9", "--out", str(out))
+    assert code == 2 and "are for --helper ask4help" in err
+
+
+@pytest.mark.slow
 def test_served_trials_page_and_replay_of_a_recorded_trial(study, tmp_path):
     with LiveServer(study, tmp_path / "trials.sqlite") as live:
         asyncio.run(play(live, "ann"))

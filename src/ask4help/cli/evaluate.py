@@ -22,6 +22,7 @@ from ask4help.help.loading import default_policy_path, load_agent_or_default, lo
 from ask4help.help.problem import HelpProblem
 from ask4help.help.terms import AGENT_NOISE
 from ask4help.help.train import HelpSetup
+from ask4help.tasks import DRAWN_DEFAULT
 
 TABLE_KEYS = ("success", "spl", "expert_proportion", "expert_actions", "episode_length", "help_requests")
 
@@ -96,7 +97,12 @@ def evaluate(
     ),
     scene: str = typer.Option(None, help="Only episodes in this scene id (e.g. val-3)."),
     category: str = typer.Option(None, help="Only episodes with this target category (e.g. 'red ball')."),
-    episodes: int = typer.Option(None, min=1, help="Evaluate only the first N episodes."),
+    episodes: int = typer.Option(
+        None,
+        min=1,
+        help="Evaluate only the first N episodes [default: every fixed episode of the split; a split without a "
+        f"fixed list: {DRAWN_DEFAULT} episodes drawn by seed].",
+    ),
     repeats: int = typer.Option(1, min=1, max=1000, help="Repeat with seeds seed..seed+R-1; adds <key>_std."),
     seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed of the first repeat."),
     envs: int = typer.Option(16, min=1, max=4096, help="Episodes run side by side (batched agent inference)."),

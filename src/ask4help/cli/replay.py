@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg, resolve_task
+from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, confidence_option, path_arg, resolve_task
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.help.loading import load_agent_or_default
 
@@ -22,6 +22,10 @@ def replay(
     success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads."),
     reward_config: int = typer.Option(None, min=0, help="Ask4Help reward configuration i."),
     max_help: float = typer.Option(None, min=0.0, max=1.0, help="Ask4Help: the calibrated configuration for F."),
+    target_success: float = typer.Option(
+        None, min=0.0, max=1.0, help="Ask4Help: the calibrated configuration with the least help for success S."
+    ),
+    confidence: float = confidence_option(),
     p: float = typer.Option(None, min=0.0, max=1.0, help="Naive Helper: probability of expert help per step."),
     eps: float = typer.Option(None, min=0.0, max=1.0, help="Model Confusion: top-2 probability margin."),
     m: int = typer.Option(None, min=0, max=100_000, help="M x N heuristic: agent steps."),
@@ -48,11 +52,12 @@ def replay(
     chosen, _ = study_episodes(task_obj, split, episodes, seed)
     make_helper(helper, p, eps, m, n, None, 0) if helper != "ask4help" else None  # flags checked before the work
     make_expert(expert, expert_eps, seed, task_obj)
-    if helper != "ask4help" and (reward_config is not None or max_help is not None):
-        raise Ask4HelpError("--reward-config and --max-help are for --helper ask4help")
+    if helper != "ask4help" and any(v is not None for v in (reward_config, max_help, target_success, confidence)):
+        raise Ask4HelpError("--reward-config, --max-help, --target-success and --confidence are for --helper ask4help")
     check_output_dir(out)
     if helper == "ask4help":
-        files, rule = ModelFiles(agent, policy, success_predictor), DeploymentRule(reward_config, max_help)
+        files = ModelFiles(agent, policy, success_predictor)
+        rule = DeploymentRule(reward_config, max_help, target_success, confidence)
         loaded = load_ask4help(task_obj, files, rule)
         problem, agent_path, net, config = (
             loaded["problem"],
