@@ -20,18 +20,9 @@ from pathlib import Path
 
 import typer
 
+from ask4help.cli import run_dirs
 from ask4help.cli.app import app
-from ask4help.cli.common import (
-    AGENT_HELP,
-    MAX_SEED,
-    TASK_HELP,
-    command_line,
-    lock_run_directory,
-    new_ppo_config,
-    path_arg,
-    resumed_run,
-    run_directory,
-)
+from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg
 from ask4help.config import ENGINES, HelpLoopConfig, HelpPolicyConfig
 from ask4help.config import HELP_PPO as HELP_DEFAULTS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
@@ -77,12 +68,7 @@ def train_cmd(
     agent: Path = typer.Option(
         None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one; with --resume, the run's]."
     ),
-    out: Path = typer.Option(
-        None,
-        parser=path_arg,
-        help="Run directory: config.json, tb/, checkpoints/, model.safetensors. Must be "
-        "empty or new (see --overwrite).",
-    ),
+    out: Path = run_dirs.out_option(),
     reward_configs: str = typer.Option(
         None,
         help="graded: r_fail = -(1 + m_i), m_i log-spaced 0.02..100, "
@@ -156,14 +142,8 @@ def train_cmd(
     init_from: Path = typer.Option(
         None, parser=path_arg, help="Start from this Ask4Help policy's weights (fine-tuning; same inputs)."
     ),
-    resume: Path = typer.Option(
-        None,
-        parser=path_arg,
-        help="Continue this run directory exactly where it stopped (everything comes from its config.json).",
-    ),
-    overwrite: bool = typer.Option(
-        False, help="Replace the run in a non-empty --out (its config, model, checkpoints and logs are deleted)."
-    ),
+    resume: Path = run_dirs.resume_option(),
+    overwrite: bool = run_dirs.overwrite_option(),
     engine: str = typer.Option(
         None,
         help="The help loop to collect with: batched (the task's batched engine, "
@@ -208,7 +188,7 @@ def train_cmd(
             raise Ask4HelpError(f"{flag} is a cost: a finite number <= 0, got {value}")
     if seq_len is not None and resume is None:  # before any directory is made
         replace(HELP_DEFAULTS, seq_len=seq_len).validate()
-    run_dir = run_directory(out, resume, overwrite, "train")
+    run_dir = run_dirs.run_directory(out, resume, overwrite, "train")
     saved = meta = None
     if resume is not None:  # the saved run; a flag that says otherwise is refused
         given = {
@@ -244,7 +224,7 @@ def train_cmd(
             )
             if shown is not None
         }
-        saved, meta = resumed_run(resume, HelpRun, task, steps, envs, seed, checkpoint_every, given)
+        saved, meta = run_dirs.resumed_run(resume, HelpRun, task, steps, envs, seed, checkpoint_every, given)
         if reward_configs is not None:  # the recipe also names ask costs (per-step and graded share fail costs)
             implied = reward_recipe(reward_configs, None, None, r_init_ask, r_step_ask)
             had = saved.setup.rewards
@@ -261,10 +241,10 @@ def train_cmd(
     if engine is not None:
         task_obj.check_engine(engine)
     # the run directory is checked and locked before anything is loaded or trained
-    lock = lock_run_directory(run_dir, resume is not None, overwrite)
+    lock = run_dirs.lock_run_directory(run_dir, resume is not None, overwrite)
     try:
         if saved is None:
-            ppo = new_ppo_config(HELP_DEFAULTS, steps, envs, seed, checkpoint_every)
+            ppo = run_dirs.new_ppo_config(HELP_DEFAULTS, steps, envs, seed, checkpoint_every)
             if seq_len is not None:
                 ppo = replace(ppo, seq_len=seq_len)
             if overlap is not None or device != "cpu":  # the default overlaps on CPU only
@@ -284,10 +264,10 @@ def train_cmd(
                 feature_cache=feature_cache,
             )
             run, frozen, predictor = _new_run(task, agent, ppo, flags)
-            command = command_line()
+            command = run_dirs.command_line()
         else:
             run, frozen, predictor = _resumed_inputs(resume, saved, agent, success_predictor)
-            command = meta.get("command") or command_line()
+            command = meta.get("command") or run_dirs.command_line()
         from ask4help.help.problem import HelpProblem
 
         problem = HelpProblem(task_obj, run.setup, frozen, success_predictor=predictor)

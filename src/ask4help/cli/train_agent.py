@@ -12,17 +12,9 @@ from pathlib import Path
 
 import typer
 
+from ask4help.cli import run_dirs
 from ask4help.cli.app import app
-from ask4help.cli.common import (
-    MAX_SEED,
-    TASK_HELP,
-    command_line,
-    lock_run_directory,
-    new_ppo_config,
-    path_arg,
-    resumed_run,
-    run_directory,
-)
+from ask4help.cli.common import MAX_SEED, TASK_HELP, path_arg
 from ask4help.config import AGENT_PPO as AGENT_DEFAULTS
 from ask4help.config import DAggerConfig, to_dict
 
@@ -32,12 +24,7 @@ DAGGER_DEFAULTS = DAggerConfig()
 @app.command("train-agent")
 def train_agent_cmd(
     task: str = typer.Option(None, help=TASK_HELP + " [default: objectnav; with --resume, the run's]."),
-    out: Path = typer.Option(
-        None,
-        parser=path_arg,
-        help="Run directory: config.json, tb/ logs, checkpoints/, model.safetensors. "
-        "Must be empty or new (see --overwrite).",
-    ),
+    out: Path = run_dirs.out_option(),
     steps: int = typer.Option(
         None,
         min=1,
@@ -61,14 +48,8 @@ def train_agent_cmd(
         f"at the end [default: {AGENT_DEFAULTS.checkpoint_every:,}; --algo "
         "dagger: the task's DAgger default].",
     ),
-    resume: Path = typer.Option(
-        None,
-        parser=path_arg,
-        help="Continue this run directory exactly where it stopped (everything comes from its config.json).",
-    ),
-    overwrite: bool = typer.Option(
-        False, help="Replace the run in a non-empty --out (its config, model, checkpoints and logs are deleted)."
-    ),
+    resume: Path = run_dirs.resume_option(),
+    overwrite: bool = run_dirs.overwrite_option(),
     progress: bool = typer.Option(True, help="Show a progress bar."),
     overlap: bool = typer.Option(
         None,
@@ -188,12 +169,12 @@ def train_agent_cmd(
             raise Ask4HelpError(f"--{name.replace('_', '-')} is an --algo dagger option")
     if init_from is not None and resume is not None:
         raise Ask4HelpError("--init-from starts a new run; --resume continues one: give one of them")
-    run_dir = run_directory(out, resume, overwrite, "train-agent")
+    run_dir = run_dirs.run_directory(out, resume, overwrite, "train-agent")
     if resume is None:
         task_obj = resolve_task(task or "objectnav")
         if engine is not None:
             task_obj.check_engine(engine)
-        ppo = new_ppo_config(AGENT_DEFAULTS, steps, envs, seed, checkpoint_every)
+        ppo = run_dirs.new_ppo_config(AGENT_DEFAULTS, steps, envs, seed, checkpoint_every)
         run = AgentRun(
             task=task or "objectnav",
             ppo=replace(ppo, overlap=True) if overlap else ppo,
@@ -201,7 +182,7 @@ def train_agent_cmd(
             init_from=record_path(init_from),
             engine=engine or task_obj.default_engine,
         )
-        command = command_line()
+        command = run_dirs.command_line()
     else:  # the saved run, with its own command; a flag that differs is refused
         given = {
             flag: (path, shown, value)
@@ -211,10 +192,10 @@ def train_agent_cmd(
             )
             if shown is not None
         }
-        run, meta = resumed_run(resume, AgentRun, task, steps, envs, seed, checkpoint_every, given)
-        command = meta.get("command") or command_line()
+        run, meta = run_dirs.resumed_run(resume, AgentRun, task, steps, envs, seed, checkpoint_every, given)
+        command = meta.get("command") or run_dirs.command_line()
     task_obj = resolve_task(run.task)  # validates the task (a name or module:attribute, recorded as given)
-    lock = lock_run_directory(run_dir, resume is not None, overwrite)
+    lock = run_dirs.lock_run_directory(run_dir, resume is not None, overwrite)
     try:
         stats = train_agent(run, task_obj, run_dir, resume=resume, progress=progress, command=command)
     finally:
@@ -237,13 +218,19 @@ def _train_dagger(
     check_dagger_task(task_obj)
     if given["teacher"] is not None:
         task_obj.check_teacher(given["teacher"])  # an unknown one is refused before --out is touched
-    run_dir = run_directory(out, None, overwrite, "train-agent")
+    run_dir = run_dirs.run_directory(out, None, overwrite, "train-agent")
     defaults = task_obj.agent.dagger or DAggerConfig()  # the task's own DAgger defaults, if it has them
     cfg = replace(defaults, **{k: v for k, v in given.items() if v is not None})
-    lock = lock_run_directory(run_dir, False, overwrite)
+    lock = run_dirs.lock_run_directory(run_dir, False, overwrite)
     try:
         stats = train_agent_dagger(
-            task_obj, run_dir, cfg, command=command_line(), progress=progress, init_from=init_from, task_ref=task
+            task_obj,
+            run_dir,
+            cfg,
+            command=run_dirs.command_line(),
+            progress=progress,
+            init_from=init_from,
+            task_ref=task,
         )
     finally:
         if lock is not None:
