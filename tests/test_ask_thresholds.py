@@ -179,6 +179,12 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
     labels = [(r["reward_config"], r.get("ask_threshold")) for r in written["configs"]]
     assert len(labels) == 30 * (1 + len(DEFAULT_THRESHOLDS)) and labels[:30] == [(i, None) for i in range(30)]
     assert labels[30 : 30 + len(DEFAULT_THRESHOLDS)] == [(0, t) for t in DEFAULT_THRESHOLDS]
+    # the command shows what it measured: each configuration's success and help, then the file
+    assert "calibrated configurations on 3 calib episodes" in out
+    row13 = written["configs"][13]
+    cells = [[c.strip() for c in line.split("│")[1:-1]] for line in out.splitlines() if line.count("│") == 4]
+    assert ["13", f"{100 * row13['success']:.1f}", f"{100 * row13['expert_proportion']:.1f}"] in cells
+    assert f"and {30 * len(DEFAULT_THRESHOLDS)} operating points at an ask threshold" in out
     # its sampled rows are what a calibration without thresholds measures
     plain = calibrate(problem(setup, agent), policy, CalibrationPlan(episodes=3))
     assert written["configs"][:30] == plain["configs"]

@@ -156,9 +156,25 @@ def calibrate_cmd(
                 problem, episodes, seed, executor=executor, progress=lambda k: bar.advance(traces, 1), split=split
             )
     write_text_atomic(path, json.dumps(result, indent=1) + "\n")
+    _print_configs(result)
     if "oracle" in result:
         _print_oracle_ratios(result)
     typer.echo(f"wrote {path}")
+
+
+def _print_configs(calibration: dict) -> None:
+    """The calibrated configurations (sampled decisions): success and expert proportion."""
+    rows = [r for r in calibration["configs"] if "ask_threshold" not in r]
+    typer.echo(f"calibrated configurations on {calibration['episodes']} {calibration['split']} episodes:")
+    table = Table()
+    for col in ("configuration", "success %", "EP %"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(str(r["reward_config"]), f"{100 * r['success']:.1f}", f"{100 * r['expert_proportion']:.1f}")
+    Console().print(table)
+    thresholded = len(calibration["configs"]) - len(rows)
+    if thresholded:
+        typer.echo(f"and {thresholded} operating points at an ask threshold (in the file)")
 
 
 def _print_oracle_ratios(calibration: dict) -> None:
