@@ -92,7 +92,7 @@ class Point:
 
 def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
     """The mean and std over ``cfg.repeats`` seeded repeats of one point."""
-    base = inputs.problem.with_setup(point.setup or inputs.problem.setup)
+    base = replace(inputs.problem, setup=point.setup or inputs.problem.setup)
     split = point.split or inputs.split
     episodes = inputs.episodes if point.split is None else inputs.deploy_episodes[point.split]
     runs = []

@@ -5,8 +5,8 @@ A command resolves its flags into one :class:`HelpProblem` at the edge (the task
 :func:`ask4help.help.train.make_help_env`, :func:`ask4help.evaluation.evaluate.run_helper`,
 :func:`ask4help.evaluation.calibration.calibrate`, the oracle, the sweep and the episode stepper all
 take it, so none of them looks the task up again by name. It is a plain frozen value: a variant
-(another expert, episode noise, a step limit) is ``dataclasses.replace(problem, ...)`` or one of
-the ``with_*`` methods.
+(another expert, episode noise, a step limit) is ``dataclasses.replace(problem, ...)`` or (a step limit)
+:meth:`HelpProblem.with_step_limit`.
 """
 
 from __future__ import annotations
@@ -48,9 +48,6 @@ class HelpProblem:
         if step_limit is None:
             return self
         return replace(self, setup=replace(self.setup, loop=replace(self.setup.loop, step_limit=step_limit)))
-
-    def with_setup(self, setup: HelpSetup) -> HelpProblem:
-        return replace(self, setup=setup)
 
 
 __all__ = ["HelpProblem"]
