@@ -15,6 +15,7 @@ from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluation_engine, run_helper, run_helper_who
 from ask4help.help.loop import HelpVectorEnv
+from ask4help.help.noise import episode_identity
 from ask4help.help.train import HelpSetup
 from ask4help.tasks import get_task
 
@@ -119,8 +120,9 @@ def test_engine_choice_and_refusals(engineless_task):
         evaluation_engine(get_task("objectnav"), "fast")
 
 
-def test_tapes_outlast_the_engines_step_limit(shipped_objectnav):
-    """An episode longer than the tapes were drawn for goes on with the same stream."""
+def test_episodes_outlast_the_engines_step_limit(shipped_objectnav):
+    """An episode longer than the engine's step limit said goes on with the same draws (and its
+    who-record grows)."""
     agent, _, setup = shipped_objectnav
     task = get_task("objectnav")
     episodes = select_episodes(get_task(task), "val", limit=4)
@@ -134,7 +136,7 @@ def test_tapes_outlast_the_engines_step_limit(shipped_objectnav):
         engine="reference",
     )
     engine = task.batched_engine("val", 4, [[e] for e in episodes])
-    engine.max_steps = 7  # the tapes (and who-records) start 7 rows long and must grow
+    engine.max_steps = 7  # the who-records start 7 rows long and must grow
     loop = HelpVectorEnv(
         engine,
         agent,
@@ -143,6 +145,8 @@ def test_tapes_outlast_the_engines_step_limit(shipped_objectnav):
         obs_to_tensor=task.obs_to_tensor,
         fixed_reward_config=0,
         agent_noise="episode",
+        split="val",
+        episode_ids=tuple((episode_identity(e, i),) for i, e in enumerate(episodes)),
     )
     loop.reset(seed=0)
     ended = {}

@@ -161,7 +161,8 @@ def test_over_ask_is_asking_where_the_agent_alone_would_have_succeeded():
         assert all(r["success"] == 1.0 for r in rows)
         quiet = run_helper(problem(SETUP, Scripted(stop=stop), agent_noise="episode"), NoHelp(), [0, 1], "val")
         assert [r["over_ask"] for r in quiet] == [0.0, 0.0]  # never asked
-    assert "over_ask" not in run_helper(problem(SETUP, Scripted(stop=G)), ExpertOnly(), [0], "val")[0]  # batch noise
+    batch = problem(SETUP, Scripted(stop=G), agent_noise="batch")
+    assert "over_ask" not in run_helper(batch, ExpertOnly(), [0], "val")[0]
 
 
 def test_per_episode_agent_noise_is_the_episodes_own_and_the_oracles():
@@ -182,7 +183,7 @@ def test_per_episode_agent_noise_is_the_episodes_own_and_the_oracles():
     one = run_helper(problem(setup, agent, agent_noise="episode"), NoHelp(), episodes, "val", num_envs=1, seed=5)
     four = run_helper(problem(setup, agent, agent_noise="episode"), NoHelp(), episodes, "val", num_envs=4, seed=5)
     assert [[r[k] for k in keys] for r in one] == [[r[k] for k in keys] for r in four]
-    batch = run_helper(problem(setup, agent), NoHelp(), episodes, "val", num_envs=4, seed=5)
+    batch = run_helper(problem(setup, agent, agent_noise="batch"), NoHelp(), episodes, "val", num_envs=4, seed=5)
     assert [r["episode_length"] for r in batch] != [r["episode_length"] for r in four]  # the noise differs
     for i in (0, 5):
         traced = trace_episode(problem(setup, agent), episodes[i], i, "val", seed=5)

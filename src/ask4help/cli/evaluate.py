@@ -107,10 +107,10 @@ def evaluate(
     seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed of the first repeat."),
     envs: int = typer.Option(16, min=1, max=4096, help="Episodes run side by side (batched agent inference)."),
     agent_noise: str = typer.Option(
-        "batch",
-        help="How the agent's actions are drawn: batch (one generator for all "
-        "envs, as in training) or episode (each episode its own, seeded by its place in "
-        "the list: the same for every helper; adds over_ask).",
+        "episode",
+        help="How the agent's actions are drawn: episode (common random numbers: each episode's "
+        "draws its own, the same for every helper, whatever --envs; adds over_ask) or batch (one "
+        "generator for all envs, as in training).",
     ),
     engine: str = typer.Option("auto", help=ENGINE_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),

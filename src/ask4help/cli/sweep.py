@@ -95,9 +95,9 @@ def sweep(
         1, min=1, max=256, help="Processes evaluating points in parallel (same results as 1)."
     ),
     agent_noise: str = typer.Option(
-        "batch",
-        help="batch (one generator for all envs) or episode (each episode its "
-        "own agent randomness, the same under every helper; adds over_ask, twice the cost).",
+        "episode",
+        help="episode (common random numbers: each episode's draws its own, the same under every "
+        "helper; adds over_ask) or batch (one generator for all envs, as in training).",
     ),
     deploy_on: list[str] = typer.Option(
         None,

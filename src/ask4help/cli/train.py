@@ -270,7 +270,8 @@ def train_cmd(
             command = meta.get("command") or run_dirs.command_line()
         from ask4help.help.problem import HelpProblem
 
-        problem = HelpProblem(task_obj, run.setup, frozen, success_predictor=predictor)
+        # training draws the agent's actions from one generator for the batch (episode keys are for evaluation)
+        problem = HelpProblem(task_obj, run.setup, frozen, success_predictor=predictor, agent_noise="batch")
         stats = _train(problem, run, run_dir, resume, command, progress, device)
     finally:
         if lock is not None:

@@ -52,9 +52,9 @@ class SweepConfig:
     # other splits on which the deployment rows (--max-help / --target-success, chosen on the calibration)
     # are measured too, e.g. ("test",): the report then shows each target on the sweep's split and on these
     deploy_splits: tuple[str, ...] = ()
-    # how the agent's actions are drawn (help/terms.py AGENT_NOISE): "episode" gives every episode its
-    # own randomness, the same under every helper, and adds over_ask (at twice the cost)
-    agent_noise: Literal["batch", "episode"] = "batch"
+    # how the agent's actions are drawn (help/terms.py AGENT_NOISE): "episode", common random numbers
+    # (every episode's draws its own, the same under every helper; adds over_ask), or "batch"
+    agent_noise: Literal["batch", "episode"] = "episode"
     # configurations swept for each ablation policy (None: reward_configs); a subset keeps the
     # paper-size sweep affordable with several ablations
     ablation_configs: tuple[int, ...] | None = (0, 1, 3, 6, 9, 14, 19, 29)

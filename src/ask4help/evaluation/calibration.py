@@ -188,7 +188,7 @@ def calibrate(
     from ask4help.evaluation.evaluate import evaluation_engine
     from ask4help.evaluation.executor import SerialExecutor
 
-    problem = replace(problem, expert=None, agent_noise="batch")
+    problem = replace(problem, expert=None, agent_noise="episode")
     task, setup, seed = problem.task, problem.setup, plan.seed
     split = calibration_split(task, plan.split)
     engine = evaluation_engine(task, plan.engine, None, split)

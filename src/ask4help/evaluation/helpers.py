@@ -8,6 +8,10 @@ code has none of them):
 
 * ``none``: the agent alone; ``expert``: the expert alone.
 * ``nh`` Naive Helper: the expert acts with probability ``p`` at each step.
+
+A helper that draws (Naive Helper, a sampled Ask4Help decision) draws from the episode's own
+stream when the loop gives episode keys (``HelperInputs.noise_keys``, common random numbers:
+:mod:`ask4help.help.noise`), else from its generator seeded at :meth:`Helper.reset`.
 * ``mc`` Model Confusion (Chi et al. 2020): the expert acts when the agent's top two action
   probabilities differ by less than ``eps``.
 * ``mn`` heuristic: ``M`` agent steps, then ``N`` expert steps, then the episode ends.
@@ -25,6 +29,7 @@ import numpy as np
 import torch
 
 from ask4help.errors import Ask4HelpError, InvalidValueError, UnknownChoiceError
+from ask4help.help.noise import STREAM_ASK, STREAM_NAIVE, bernoulli
 from ask4help.help.terms import AGENT, EXPERT
 
 
@@ -34,6 +39,7 @@ class HelperInputs:
 
     agent_logits: torch.Tensor  # (B, A): the frozen agent's action logits for this step
     steps: np.ndarray  # (B,): steps already taken in each env's episode
+    noise_keys: np.ndarray | None = None  # (B,) uint64: each episode's key for its own draws (ask4help.help.noise)
 
     @property
     def num_envs(self) -> int:
@@ -42,7 +48,9 @@ class HelperInputs:
     @classmethod
     def of(cls, loop) -> HelperInputs:
         """The inputs a help loop (``HelpVectorEnv``) provides for its current step."""
-        return cls(agent_logits=loop.agent_logits, steps=loop.episode_steps)
+        return cls(
+            agent_logits=loop.agent_logits, steps=loop.episode_steps, noise_keys=getattr(loop, "noise_keys", None)
+        )
 
 
 class Helper(ABC):
@@ -84,6 +92,8 @@ class NaiveHelper(Helper):
         self.rng = np.random.default_rng(seed)
 
     def decide(self, inputs, obs, episode_start):
+        if inputs.noise_keys is not None:  # the episode's own coin (common random numbers)
+            return bernoulli(self.p, inputs.noise_keys, inputs.steps, STREAM_NAIVE)
         return (self.rng.random(inputs.num_envs) < self.p).astype(np.int64)
 
 
@@ -131,11 +141,14 @@ class Ask4HelpHelper(Helper):
 
     def decide(self, inputs, obs, episode_start):
         tensors = {k: torch.as_tensor(v) for k, v in obs.items()}
+        crn = inputs.noise_keys is not None and not self.deterministic
         ask, p_expert, self.state = self.policy.decide(
-            tensors, self.state, torch.as_tensor(episode_start), self.deterministic, self.gen
+            tensors, self.state, torch.as_tensor(episode_start), self.deterministic or crn, self.gen
         )
         if self.ask_threshold is not None:
             return (p_expert > self.ask_threshold).numpy().astype(np.int64)
+        if crn:  # the decision drawn from the episode's own stream (common random numbers)
+            return bernoulli(p_expert.numpy(), inputs.noise_keys, inputs.steps, STREAM_ASK)
         return ask.numpy().astype(np.int64)
 
 

@@ -1,8 +1,8 @@
 """The oracle frontier: the least help a takeover helper could need, found in hindsight.
 
-For each episode the oracle first watches the agent alone, its randomness fixed per episode (the
-help loop seeded with ``(seed, episode index)``, one env), and keeps the env's state before every
-step. If the agent succeeds the episode costs nothing. If it fails (a wrong End, or the step
+For each episode the oracle first watches the agent alone, with the episode's own draws (common
+random numbers, :mod:`ask4help.help.noise`: the same draws every other method plays it with), and
+keeps the env's state before every step. If the agent succeeds the episode costs nothing. If it fails (a wrong End, or the step
 limit), the oracle looks back at every state ``s_t`` the agent reached (after ``t`` agent steps)
 and runs the task's expert from a copy of it to the end: the expert takes over at the step where
 that is cheapest, by expert proportion ``d / (t + d)`` (``objective="proportion"``, the default)
@@ -26,8 +26,8 @@ expert's steps from ``s_t``; the oracle takes the cheapest ``t`` for each episod
 cheapest episodes for each success level, so no such helper reaches a success level with less
 help. For helpers that hand back (Ask4Help may) it is not a strict bound: a single expert step
 that puts the agent back on track can cost less than a takeover. How often that happens is what
-``handback_success`` measures. Ask4Help and the baselines are evaluated with the help loop's batch
-randomness, so the comparison is on the same episodes and agent, in distribution, not draw for draw.
+``handback_success`` measures. Ask4Help and the baselines play each episode with the same agent
+draws, so the comparison is draw for draw, and the oracle with no rescues is the agent alone.
 
 The task's env must offer ``get_state()`` / ``set_state()`` (through wrappers), as ObjectNav does.
 """
@@ -42,8 +42,9 @@ import numpy as np
 
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation.metrics import aggregate, aggregate_repeats
+from ask4help.help.noise import episode_identity
 from ask4help.help.problem import HelpProblem
-from ask4help.help.terms import BURDEN_METRICS, HELP_METRICS, episode_noise_seed
+from ask4help.help.terms import BURDEN_METRICS, HELP_METRICS
 from ask4help.help.train import make_help_env
 from ask4help.tasks import Task, episode_metrics
 
@@ -134,18 +135,20 @@ def _expert_from(
 def trace_episode(
     problem: HelpProblem, episode, index: int, split: str, seed: int = 0, objective: str = "proportion"
 ) -> OracleEpisode:
-    """The agent alone on one episode (its randomness from ``(seed, index)``), then the cheapest
+    """The agent alone on one episode (``index``: its place in the list; its draws are the
+    episode's own under ``seed``), then the cheapest
     takeover by the problem's expert (None: the task's own)."""
     if objective not in OBJECTIVES:
         raise Ask4HelpError(f"unknown oracle objective {objective!r}; expected one of: {', '.join(OBJECTIVES)}")
     expert = problem.expert or problem.task.make_expert()
-    problem = replace(problem, expert=expert, success_predictor=None, agent_noise="batch")
-    loop = make_help_env(problem, split, 1, episodes=[episode], fixed_reward_config=0)
+    problem = replace(problem, expert=expert, success_predictor=None, agent_noise="episode")
+    ids = [episode_identity(episode, index)]
+    loop = make_help_env(problem, split, 1, episodes=[episode], fixed_reward_config=0, episode_ids=ids)
     keys = (*HELP_METRICS, *BURDEN_METRICS, *loop.metric_keys)
     try:
         env = loop.envs[0]
         get_state, _ = _state_io(env)
-        loop.reset(seed=episode_noise_seed(seed, index))
+        loop.reset(seed=seed)
         states, alone = [], None
         while alone is None:
             states.append(get_state())

@@ -38,12 +38,12 @@ heuristic) restarts it. A time-out is reported as *terminated*: it is a failure 
 r_fail, not a cut-off to bootstrap over. The task's own episode metrics (``Task.metric_keys``) are
 whatever the engine's :class:`~ask4help.rl.batched_engine.BatchStep` carries in ``metrics``.
 
-**Agent noise.** ``batch``: the whole batch's actions in one ``torch.multinomial`` call on one
-seeded generator. ``episode`` (the evaluation option): each episode its own generator, seeded by
-its place in the list (:func:`episode_noise_seed`), with no call per env per step: torch draws one
-sample as ``argmax(probs / q)``, ``q`` exponential draws of the generator, and a generator gives
-the same draws one step at a time or all at once, so an episode's draws are drawn as a
-``(max_steps, actions)`` tape when it starts and each step reads its row.
+**Agent noise.** ``episode`` (the default of every evaluation): common random numbers
+(:mod:`ask4help.help.noise`): each draw of an episode (the agent's action, a sampled help decision,
+Naive Helper's coin, a stochastic expert's seed) is a function of the episode's key (the reset seed,
+the split and the episode's identity: ``LoopOptions.episode_ids``, or its place ``i + k * N``) and
+of the step, so an episode plays the same whatever runs beside it. ``batch`` (training): the whole
+batch's actions in one ``torch.multinomial`` call on one seeded generator.
 
 **Equivalence.** Fed the same episodes, asks and seed, the loop over a task's batched engine gives
 exactly what it gives over the per-env envs, step for step (``tests/test_batched_help_loop.py``).
@@ -64,6 +64,7 @@ from ask4help.agents.base import FrozenAgent
 from ask4help.agents.feature_cache import EncoderFeatureCache, agent_splits_encoder, engine_offers_ids
 from ask4help.config import AskRewardConfig, HelpLoopConfig
 from ask4help.errors import Ask4HelpError
+from ask4help.help.noise import STREAM_EXPERT, episode_key, sample_actions, stream_seed
 from ask4help.help.rewards import ask_rewards
 from ask4help.help.terms import (
     AGENT,
@@ -71,7 +72,6 @@ from ask4help.help.terms import (
     EXPERT,
     LoopOptions,
     _default_obs_to_tensor,
-    episode_noise_seed,
     policy_observation_space,
 )
 from ask4help.rl.batched_engine import BatchedEngine
@@ -141,8 +141,8 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         self._dense = rewards.task_reward_weight != 0.0
         self.metric_keys = tuple(getattr(engine, "metric_keys", ()))
         self.finished_who: dict[int, list[bool]] = {}  # who acted, per episode finished at the last step
-        self._noise_seed = 0  # agent_noise="episode": the seed of the episode draws
-        self._episode_gens = [torch.Generator() for _ in range(self.num_envs)]
+        self._noise_seed = 0  # agent_noise="episode": the seed of the episode keys (the reset seed)
+        self._seed_expert = getattr(engine, "seed_episode", None)  # an engine whose expert draws per episode
         self._new_records()
 
     # ------------------------------------------------------------------ gymnasium API
@@ -239,34 +239,34 @@ class HelpVectorEnv(gym.vector.VectorEnv):
 
     # ------------------------------------------------------------------ internals
     def _new_records(self) -> None:
-        """Empty who-records, episode counts and (under episode noise) noise tapes."""
+        """Empty who-records, episode counts and (under episode noise) episode keys."""
         b = self.num_envs
         self._who = np.zeros((b, max(int(self.engine.max_steps), 1)), dtype=bool)
         self.finished_who = {}
         self._started = np.zeros(b, dtype=np.int64)  # episodes each env has started
-        self._tapes = None
-        if self.agent_noise == "episode" and not self.loop.agent_argmax:
-            self._tapes = torch.empty(b, self._who.shape[1], int(self.engine.num_actions), dtype=torch.float64)
+        self._keys = np.zeros(b, dtype=np.uint64)  # each env's current episode key (episode noise)
+
+    @property
+    def noise_keys(self) -> np.ndarray | None:
+        """(B,) uint64: each env's current episode key, what its draws are functions of (with the step),
+        under episode noise; None under batch noise."""
+        return self._keys.copy() if self.agent_noise == "episode" else None
 
     def _start_episodes(self, idx: np.ndarray) -> None:
-        """Envs ``idx`` start an episode. Under episode noise each one draws its agent noise for
-        every step of it, from its generator seeded by :func:`episode_noise_seed`: the k-th episode
-        of env i is episode ``i + k * N`` of the evaluation (its place in ``episodes[i::N]``)."""
+        """Envs ``idx`` start an episode. Under episode noise each one gets its key: env i's k-th
+        episode is ``LoopOptions.episode_ids[i][k]`` (cycling), or ``#(i + k * N)`` without a list;
+        an engine whose expert draws (``seed_episode``) seeds it from the key."""
+        ids = self.options.episode_ids
         for i in idx.tolist():
-            if self._tapes is not None:
-                index = i + int(self._started[i]) * self.num_envs
-                gen = self._episode_gens[i].manual_seed(episode_noise_seed(self._noise_seed, index))
-                self._tapes[i] = torch.empty(self._tapes.shape[1:], dtype=torch.float64).exponential_(generator=gen)
+            k = int(self._started[i])
             self._started[i] += 1
-
-    def _extend_tapes(self) -> None:
-        """Episodes longer than the tapes (longer than the engine's step limit said): every env's
-        tape goes on from where its generator stands, the same stream."""
-        _, h, a = self._tapes.shape
-        more = torch.stack(
-            [torch.empty(h, a, dtype=torch.float64).exponential_(generator=g) for g in self._episode_gens]
-        )
-        self._tapes = torch.cat([self._tapes, more], dim=1)
+            if self.agent_noise != "episode":
+                continue
+            identity = ids[i][k % len(ids[i])] if ids is not None else f"#{i + k * self.num_envs}"
+            key = episode_key(self._noise_seed, self.options.split, identity)
+            self._keys[i] = key
+            if self._seed_expert is not None:
+                self._seed_expert(i, stream_seed(key, STREAM_EXPERT))
 
     def _draw_configs(self, n: int) -> np.ndarray:
         """``n`` reward configurations drawn from the loop's seeded generator (numpy's bounded integers
@@ -295,11 +295,9 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         self.beliefs = out.beliefs
         if self.loop.agent_argmax:
             action = out.logits.argmax(-1)
-        elif self._tapes is not None:  # each env's draw for this step, read from its episode's tape
-            probs = torch.softmax(out.logits.double(), -1).cpu()
-            while int(self.steps.max()) >= self._tapes.shape[1]:
-                self._extend_tapes()
-            action = (probs / self._tapes[torch.arange(self.num_envs), torch.as_tensor(self.steps)]).argmax(-1)
+        elif self.agent_noise == "episode":  # each env's draw for this step, from its episode's key
+            probs = torch.softmax(out.logits.double(), -1).cpu().numpy()
+            action = torch.from_numpy(sample_actions(probs, self._keys, self.steps))
         else:
             probs = torch.softmax(out.logits.double(), -1)
             action = torch.multinomial(probs, 1, generator=self._torch_gen).squeeze(-1)
@@ -393,6 +391,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
                 "torch_gen": self._torch_gen.get_state().tolist(),
                 "noise_seed": self._noise_seed,
                 "started": self._started.tolist(),
+                "keys": [str(k) for k in self._keys.tolist()],
                 "who": self.who,
             }
         ]
@@ -426,9 +425,8 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             self._who = np.zeros((self.num_envs, width), dtype=bool)
             for i, row in enumerate(s["who"]):
                 self._who[i, : len(row)] = row
-            if self._tapes is not None:  # each episode's tape drawn again from its seed
-                self._started -= 1
-                self._start_episodes(np.arange(self.num_envs))
+            if "keys" in s:
+                self._keys = np.array([int(k) for k in s["keys"]], dtype=np.uint64)
         self.agent_action = np.array(s["agent_action"], dtype=np.int64)
         self.agent_logits = torch.tensor(s["agent_logits"], dtype=torch.float32, device=dev)
         self.beliefs = torch.tensor(s["beliefs"], dtype=torch.float32, device=dev)

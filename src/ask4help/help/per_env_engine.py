@@ -19,6 +19,7 @@ reference that the tasks' own batched engines are tested equal against.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -52,6 +53,7 @@ class PerEnvEngine:
         self.num_envs = len(self.envs)
         self.num_actions = int(space.n)
         self.expert = expert
+        self._experts: list[Expert] | None = None  # per-env copies of an expert with its own randomness
         # env i plays episodes[i] in order (cycling); None: the env picks its own episodes
         self.schedule = None if episodes is None else [list(e) for e in episodes]
         if self.schedule is not None and (len(self.schedule) != self.num_envs or not all(self.schedule)):
@@ -86,9 +88,23 @@ class PerEnvEngine:
         """The expert's action in the envs of ``mask`` (0 elsewhere), asked in env order, only there."""
         actions = np.zeros(self.num_envs, dtype=np.int64)
         rows = range(self.num_envs) if mask is None else np.flatnonzero(mask).tolist()
+        experts = self._experts or [self.expert] * self.num_envs
         for i in rows:
-            actions[i] = self.expert.act(self.envs[i])
+            actions[i] = experts[i].act(self.envs[i])
         return actions
+
+    def seed_episode(self, i: int, seed: int) -> None:
+        """Env ``i`` starts an episode whose expert draws come from ``seed``: an expert that overrides
+        :meth:`Expert.seed` gets a copy per env (with more than one env), re-seeded here; a deterministic
+        one is left as it is."""
+        if type(self.expert).seed is Expert.seed:
+            return
+        if self.num_envs == 1:  # one env: the expert itself (a caller may hold it to read what it did)
+            self.expert.seed(seed)
+            return
+        if self._experts is None:
+            self._experts = [copy.deepcopy(self.expert) for _ in range(self.num_envs)]
+        self._experts[i].seed(seed)
 
     def step(self, actions: np.ndarray) -> BatchStep:
         n = self.num_envs

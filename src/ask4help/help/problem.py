@@ -26,15 +26,16 @@ from ask4help.tasks import Task
 class HelpProblem:
     """``task`` and ``setup`` (whose ``task`` names it), the frozen ``agent``; ``expert`` None: the
     task's own; ``success_predictor``: the frozen predictor where the setup observes it; ``agent_noise``:
-    ``batch`` (one generator for the loop's agent draws) or ``episode`` (each episode its own, seeded
-    by its place in the list); ``device``: where the batched loop runs the agent."""
+    ``episode`` (common random numbers, every evaluation: each episode's draws its own,
+    :mod:`ask4help.help.noise`) or ``batch`` (one generator for the loop's agent draws, training);
+    ``device``: where the batched loop runs the agent."""
 
     task: Task
     setup: HelpSetup
     agent: FrozenAgent
     expert: Expert | None = None
     success_predictor: Any = None
-    agent_noise: str = "batch"
+    agent_noise: str = "episode"
     device: str = "cpu"
 
     def __post_init__(self):

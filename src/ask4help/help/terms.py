@@ -4,7 +4,6 @@ agent's actions are drawn (agent noise and its per-episode seeds), how a loop ru
 
 from __future__ import annotations
 
-import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -31,15 +30,10 @@ HELP_METRICS = (
 # what a person serving the agent bears, per episode: separate help requests (= help_requests), and
 # whether the agent finished the job itself after the expert's last step (a successful hand-back)
 BURDEN_METRICS = ("interruptions", "handback_success")
-# how the agent's actions are drawn: "batch", one generator for all envs (training, and evaluation by
-# default); "episode", one generator per episode, seeded by (seed, the episode's index in the list), so
-# an episode's agent randomness is the same whatever the helper, the batch or the other episodes do
+# how the agent's actions are drawn: "episode", common random numbers (every evaluation: each
+# episode's draws are functions of its key and the step, ask4help.help.noise); "batch", one generator
+# for all envs (training)
 AGENT_NOISE = ("batch", "episode")
-
-
-def episode_noise_seed(seed: int, index: int) -> int:
-    """The agent-noise seed of episode ``index`` of an evaluation list under seed ``seed``."""
-    return zlib.crc32(f"oracle/{seed}/{index}".encode()) & 0x7FFFFFFF
 
 
 @dataclass(frozen=True)
@@ -49,7 +43,8 @@ class LoopOptions:
     episode), whether infos break success and help down per configuration (``log_by_config``), the
     agent noise (:data:`AGENT_NOISE`), the ``device`` the frozen agent runs on, and whether to look
     its encoder features up per observation id (``feature_cache``, where the engine names its
-    observations: :mod:`ask4help.agents.feature_cache`)."""
+    observations: :mod:`ask4help.agents.feature_cache`); under episode noise, the ``split`` and each
+    env's scheduled ``episode_ids`` (:func:`ask4help.help.noise.episode_identity`) key the episodes' draws."""
 
     obs_to_tensor: Callable | None = None
     fixed_reward_config: int | None = None
@@ -57,6 +52,8 @@ class LoopOptions:
     agent_noise: str = "batch"
     device: str | torch.device = "cpu"
     feature_cache: bool = False
+    split: str = ""
+    episode_ids: tuple[tuple[str, ...], ...] | None = None
 
 
 def policy_observation_space(
@@ -104,6 +101,5 @@ __all__ = [
     "EXPERT",
     "HELP_METRICS",
     "LoopOptions",
-    "episode_noise_seed",
     "policy_observation_space",
 ]

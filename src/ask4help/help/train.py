@@ -17,6 +17,7 @@ from ask4help.agents.base import weights_checksum
 from ask4help.config import ENGINES, HelpSetup, to_dict
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.help.loop import HelpVectorEnv
+from ask4help.help.noise import episode_identity
 from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.problem import HelpProblem
@@ -50,6 +51,7 @@ def make_help_env(
     fixed_reward_config: int | None = None,
     engine: str = "reference",
     feature_cache: bool = False,
+    episode_ids: Sequence[str] | None = None,
 ) -> HelpVectorEnv:
     """``num_envs`` envs of ``problem``'s task in the help loop; with ``episodes`` (the split's fixed
     episodes, or drawn seeds: :meth:`Task.episodes`), env i runs episodes i::num_envs in order.
@@ -57,15 +59,24 @@ def make_help_env(
     problem's expert) or ``batched`` (the task's batched engine, with the agent on the problem's
     device; the task's own expert). ``feature_cache`` (batched only): look the agent's encoder
     features up per observation id where the engine names its observations
-    (:mod:`ask4help.agents.feature_cache`)."""
+    (:mod:`ask4help.agents.feature_cache`). ``episode_ids``: what keys each episode's draws under episode
+    noise (default: :func:`~ask4help.help.noise.episode_identity` of each, by its place in ``episodes``)."""
     task, setup, expert = problem.task, problem.setup, problem.expert
-    schedule = None
+    schedule, ids = None, None
     if episodes is not None:
         schedule = [list(episodes[i::num_envs]) for i in range(num_envs)]
+        identities = (
+            list(episode_ids) if episode_ids is not None else [episode_identity(e, k) for k, e in enumerate(episodes)]
+        )
+        ids = tuple(tuple(identities[i::num_envs]) for i in range(num_envs))
     if engine not in ENGINES:
         raise UnknownChoiceError("--engine", engine, ENGINES)
     options = LoopOptions(
-        obs_to_tensor=task.obs_to_tensor, fixed_reward_config=fixed_reward_config, agent_noise=problem.agent_noise
+        obs_to_tensor=task.obs_to_tensor,
+        fixed_reward_config=fixed_reward_config,
+        agent_noise=problem.agent_noise,
+        split=split,
+        episode_ids=ids,
     )
     if engine == "batched":
         if expert is not None:
