@@ -2,12 +2,12 @@
 
 For each episode the oracle first watches the agent alone, with the episode's own draws (common
 random numbers, :mod:`ask4help.help.noise`: the same draws every other method plays it with), and
-keeps the env's state before every step. If the agent succeeds the episode costs nothing. If it fails (a wrong End, or the step
-limit), the oracle looks back at every state ``s_t`` the agent reached (after ``t`` agent steps)
-and runs the task's expert from a copy of it to the end: the expert takes over at the step where
-that is cheapest, by expert proportion ``d / (t + d)`` (``objective="proportion"``, the default)
-or by expert steps ``d`` (``objective="steps"``). An episode the expert cannot finish from any of
-those states stays a failure.
+keeps the env's state before every step. If the agent succeeds the episode costs nothing. If it
+fails (a wrong End, or the step limit), the oracle looks back at every state ``s_t`` the agent
+reached (after ``t`` agent steps) and runs the task's expert from a copy of it to the end: the
+expert takes over at the step where that is cheapest, by expert proportion ``d / (t + d)``
+(``objective="proportion"``, the default) or by expert steps ``d`` (``objective="steps"``). An
+episode the expert cannot finish from any of those states stays a failure.
 
 The curve: rescuing the ``k`` cheapest failing episodes gives success ``(S0 + k) / N`` at expert
 proportion ``(sum of their costs) / N`` (the mean over episodes of each one's proportion, as every
