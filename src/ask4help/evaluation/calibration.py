@@ -28,8 +28,7 @@ from typing_extensions import TypedDict
 
 from ask4help.config import CalibrationPlan
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
-from ask4help.evaluation.evaluate import run_helper
-from ask4help.evaluation.helpers import Ask4HelpHelper
+from ask4help.evaluation.lanes import LANES_PER_LOOP, AskPoint, run_ask_lanes
 from ask4help.evaluation.metrics import aggregate
 from ask4help.evaluation.operating_points import check_threshold, point_label, row_label, sort_key
 from ask4help.evaluation.selection import frontier_order
@@ -211,31 +210,34 @@ def calibrate(
 
     todo = [job for job in jobs if point_label(*job) not in kept]
     measured = {}
-    measure = partial(_measure_row, problem, policy, chosen, split, plan, engine)
-    for row in (executor or SerialExecutor()).map(measure, todo):
-        measured[row_label(row)] = row
-        if progress is not None:
-            progress(row_label(row))
+    # the points as lanes of loops of about LANES_PER_LOOP envs (evaluation/lanes.py); a chunk is a job
+    per_loop = max(1, LANES_PER_LOOP // max(1, min(plan.envs, len(chosen))))
+    chunks = [todo[k : k + per_loop] for k in range(0, len(todo), per_loop)]
+    measure = partial(_measure_rows, problem, policy, chosen, split, plan, engine)
+    for rows in (executor or SerialExecutor()).map(measure, chunks):
+        for row in rows:
+            measured[row_label(row)] = row
+            if progress is not None:
+                progress(row_label(row))
     rows = [kept.get(point_label(*job)) or measured[point_label(*job)] for job in jobs]
     return {"split": split, "episodes": len(chosen), "seed": seed, "engine": engine, "configs": rows}
 
 
-def _measure_row(
-    problem: HelpProblem, policy, episodes: list, split: str, plan: CalibrationPlan, engine: str, job
-) -> dict:
-    """One calibration row: configuration ``i`` of ``policy`` (at ask threshold ``t`` unless None, ``job
-    = (i, t)``) on ``episodes``, with its success count, outcomes and per-episode proportions."""
-    i, t = job
-    per_episode = run_helper(
-        problem,
-        Ask4HelpHelper(policy, i, ask_threshold=t),
-        episodes,
-        split,
-        num_envs=plan.envs,
-        seed=plan.seed,
-        reward_config=i,
-        engine=engine,
+def _measure_rows(
+    problem: HelpProblem, policy, episodes: list, split: str, plan: CalibrationPlan, engine: str, jobs
+) -> list[dict]:
+    """The calibration rows of ``jobs`` (``(i, t)``: configuration ``i`` of ``policy`` at ask threshold
+    ``t``, or sampled where None), measured as lanes of one loop on ``episodes``."""
+    points = [AskPoint(i, t) for i, t in jobs]
+    per_point = run_ask_lanes(
+        problem, policy, points, episodes, split, envs=plan.envs, seed=plan.seed, engine=engine, lanes_per_loop=10**9
     )
+    return [_row(problem, i, t, per_episode) for (i, t), per_episode in zip(jobs, per_point, strict=True)]
+
+
+def _row(problem: HelpProblem, i: int, t: float | None, per_episode: list[dict]) -> dict:
+    """Configuration ``i`` (at ask threshold ``t``)'s row from its per-episode metrics: success count,
+    outcomes and per-episode proportions beside the means."""
     m = aggregate(per_episode)
     ep = np.array([e["expert_proportion"] for e in per_episode])
     return {

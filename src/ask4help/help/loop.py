@@ -119,8 +119,12 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             success_predictor.to(self.device)
         self.fixed_reward_config, self.log_by_config = options.fixed_reward_config, options.log_by_config
         self.num_configs = len(rewards.fail_costs)
-        if self.fixed_reward_config is not None and not 0 <= self.fixed_reward_config < self.num_configs:
-            raise ValueError(f"reward config {self.fixed_reward_config} out of range 0..{self.num_configs - 1}")
+        fixed = self.fixed_reward_config
+        if fixed is not None:  # one configuration for every env, or one per env (lanes of several operating points)
+            lanes = np.asarray(fixed, dtype=np.int64).reshape(-1)
+            if lanes.size not in (1, self.num_envs) or lanes.min() < 0 or lanes.max() >= self.num_configs:
+                raise ValueError(f"reward config {fixed} out of range 0..{self.num_configs - 1} (or not one per env)")
+            self._fixed_configs = np.broadcast_to(lanes, (self.num_envs,)).copy()
         self._obs_to_tensor = options.obs_to_tensor or _default_obs_to_tensor
         # the agent's encoder features looked up per observation id (ask4help.agents.feature_cache):
         # only where the engine names its observations and the agent's encoder is separable
@@ -169,7 +173,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             self.pred_state = self.success_predictor.initial_state(b).to(self.device)
         self.prev_ask = np.zeros(b, dtype=np.int64)
         self.expert_acted = np.zeros(b, dtype=np.int64)
-        self.reward_config = self._draw_configs(b)
+        self.reward_config = self._draw_configs(np.arange(b))
         for k in _COUNTERS:
             setattr(self, k, np.zeros(b, dtype=np.int64))
         self.last_expert = np.zeros(b, dtype=bool)  # the expert acted at the episode's latest step
@@ -223,7 +227,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             self.last_expert = self.last_expert & ~done
             self.task_return[done] = 0.0
             idx = np.flatnonzero(done)
-            self.reward_config[idx] = self._draw_configs(len(idx))
+            self.reward_config[idx] = self._draw_configs(idx)
         self._read_observations(task_obs, done)
         return self._observation(), reward.astype(np.float64), done, np.zeros(self.num_envs, dtype=bool), infos
 
@@ -268,12 +272,12 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             if self._seed_expert is not None:
                 self._seed_expert(i, stream_seed(key, STREAM_EXPERT))
 
-    def _draw_configs(self, n: int) -> np.ndarray:
-        """``n`` reward configurations drawn from the loop's seeded generator (numpy's bounded integers
-        give the same stream as ``n`` single draws)."""
+    def _draw_configs(self, idx: np.ndarray) -> np.ndarray:
+        """The reward configurations of envs ``idx``' new episodes: the fixed one(s), or drawn from the
+        loop's seeded generator (numpy's bounded integers give the same stream as single draws)."""
         if self.fixed_reward_config is not None:
-            return np.full(n, self.fixed_reward_config, dtype=np.int64)
-        return self._rng.integers(self.num_configs, size=n).astype(np.int64)
+            return self._fixed_configs[idx]
+        return self._rng.integers(self.num_configs, size=len(idx)).astype(np.int64)
 
     @torch.no_grad()
     def _read_observations(self, task_obs: dict[str, np.ndarray], episode_start: np.ndarray) -> None:

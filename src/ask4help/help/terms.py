@@ -39,15 +39,17 @@ AGENT_NOISE = ("batch", "episode")
 @dataclass(frozen=True)
 class LoopOptions:
     """How a help loop runs, beside its rewards and :class:`HelpLoopConfig`: the task's
-    ``obs_to_tensor`` (None: every key as a tensor), a ``fixed_reward_config`` (None: drawn per
-    episode), whether infos break success and help down per configuration (``log_by_config``), the
-    agent noise (:data:`AGENT_NOISE`), the ``device`` the frozen agent runs on, and whether to look
-    its encoder features up per observation id (``feature_cache``, where the engine names its
-    observations: :mod:`ask4help.agents.feature_cache`); under episode noise, the ``split`` and each
-    env's scheduled ``episode_ids`` (:func:`ask4help.help.noise.episode_identity`) key the episodes' draws."""
+    ``obs_to_tensor`` (None: every key as a tensor), a ``fixed_reward_config`` (one for every
+    env, or one per env: lanes; None: drawn per episode), whether infos break success and help
+    down per configuration (``log_by_config``), the agent noise (:data:`AGENT_NOISE`), the
+    ``device`` the frozen agent runs on, and whether to look its encoder features up per
+    observation id (``feature_cache``, where the engine names its observations:
+    :mod:`ask4help.agents.feature_cache`); under episode noise, the ``split`` and each env's
+    scheduled ``episode_ids`` (:func:`ask4help.help.noise.episode_identity`) key the episodes'
+    draws."""
 
     obs_to_tensor: Callable | None = None
-    fixed_reward_config: int | None = None
+    fixed_reward_config: int | tuple[int, ...] | None = None
     log_by_config: bool = True
     agent_noise: str = "batch"
     device: str | torch.device = "cpu"

@@ -61,19 +61,51 @@ def make_help_env(
     features up per observation id where the engine names its observations
     (:mod:`ask4help.agents.feature_cache`). ``episode_ids``: what keys each episode's draws under episode
     noise (default: :func:`~ask4help.help.noise.episode_identity` of each, by its place in ``episodes``)."""
+    if episodes is None:
+        lanes = Lanes(None, None, fixed_reward_config)
+        return make_lane_env(problem, split, lanes, engine, feature_cache, num_envs=num_envs)
+    identities = (
+        list(episode_ids) if episode_ids is not None else [episode_identity(e, k) for k, e in enumerate(episodes)]
+    )
+    schedule = [list(episodes[i::num_envs]) for i in range(num_envs)]
+    ids = [identities[i::num_envs] for i in range(num_envs)]
+    return make_lane_env(problem, split, Lanes(schedule, ids, fixed_reward_config), engine, feature_cache)
+
+
+@dataclass(frozen=True)
+class Lanes:
+    """What each env of a help loop plays: ``schedule[i]`` (its episodes, in order; None: the envs
+    pick their own), ``ids[i]`` (what keys those episodes' draws, aligned with ``schedule[i]``) and
+    ``reward_configs`` (one for every env, one per env, or None: drawn per episode). Envs of one loop
+    may so be *lanes* of several operating points, each with its own episodes and configuration."""
+
+    schedule: Sequence[Sequence] | None
+    ids: Sequence[Sequence[str]] | None
+    reward_configs: int | Sequence[int] | None = None
+
+
+def make_lane_env(
+    problem: HelpProblem,
+    split: str,
+    lanes: Lanes,
+    engine: str = "reference",
+    feature_cache: bool = False,
+    num_envs: int | None = None,
+) -> HelpVectorEnv:
+    """The help loop of ``problem`` whose envs play ``lanes`` (``num_envs`` of them where the lanes
+    name no schedule); ``engine`` and ``feature_cache`` as in :func:`make_help_env`."""
     task, setup, expert = problem.task, problem.setup, problem.expert
-    schedule, ids = None, None
-    if episodes is not None:
-        schedule = [list(episodes[i::num_envs]) for i in range(num_envs)]
-        identities = (
-            list(episode_ids) if episode_ids is not None else [episode_identity(e, k) for k, e in enumerate(episodes)]
-        )
-        ids = tuple(tuple(identities[i::num_envs]) for i in range(num_envs))
+    schedule = lanes.schedule
+    num_envs = len(schedule) if schedule is not None else int(num_envs)
+    ids = None if lanes.ids is None else tuple(tuple(i) for i in lanes.ids)
+    configs = lanes.reward_configs
+    if configs is not None and not isinstance(configs, int):
+        configs = tuple(int(c) for c in configs)
     if engine not in ENGINES:
         raise UnknownChoiceError("--engine", engine, ENGINES)
     options = LoopOptions(
         obs_to_tensor=task.obs_to_tensor,
-        fixed_reward_config=fixed_reward_config,
+        fixed_reward_config=configs,
         agent_noise=problem.agent_noise,
         split=split,
         episode_ids=ids,
@@ -201,8 +233,10 @@ __all__ = [
     "POLICY_KIND",
     "HelpProblem",
     "HelpSetup",
+    "Lanes",
     "TrainedFrom",
     "help_policy_trainer",
     "make_help_env",
+    "make_lane_env",
     "setup_from_meta",
 ]

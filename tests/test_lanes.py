@@ -1,0 +1,31 @@
+"""Lanes (evaluation/lanes.py): operating points as envs of one loop give each point's one-point run."""
+
+from __future__ import annotations
+
+import pytest
+
+from ask4help.evaluation.episodes import select_episodes
+from ask4help.evaluation.evaluate import run_helper
+from ask4help.evaluation.helpers import Ask4HelpHelper
+from ask4help.evaluation.lanes import AskPoint, run_ask_lanes
+from ask4help.tasks import get_task
+
+from toy_envs import problem
+
+POINTS = [AskPoint(0), AskPoint(10), AskPoint(22, 0.9), AskPoint(10, 0.5), AskPoint(29)]
+KEYS = ("success", "expert_proportion", "episode_length", "help_requests", "longest_expert_span")
+
+
+@pytest.mark.parametrize("engine", ["batched", "reference"])
+def test_lanes_equal_one_point_runs(shipped_objectnav, engine):
+    agent, policy, setup = shipped_objectnav
+    episodes = select_episodes(get_task("objectnav"), "val", limit=10)
+    prob = problem(setup, agent)
+    # 4 envs per point, 8 lanes per loop: two points per loop, the last loop with one
+    lanes = run_ask_lanes(prob, policy, POINTS, episodes, "val", envs=4, seed=3, engine=engine, lanes_per_loop=8)
+    assert len(lanes) == len(POINTS)
+    for point, rows in zip(POINTS, lanes, strict=True):
+        helper = Ask4HelpHelper(policy, point.reward_config, ask_threshold=point.ask_threshold)
+        one = run_helper(prob, helper, episodes, "val", num_envs=4, seed=3, reward_config=point.reward_config)
+        assert [[r[k] for k in KEYS] for r in rows] == [[r[k] for k in KEYS] for r in one], point
+    assert len({tuple(r["expert_proportion"] for r in rows) for rows in lanes}) > 1  # the points differ
