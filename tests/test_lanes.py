@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 
 from ask4help.evaluation.episodes import select_episodes
-from ask4help.evaluation.evaluate import run_helper
+from ask4help.evaluation.evaluate import run_helper_who
 from ask4help.evaluation.helpers import Ask4HelpHelper
-from ask4help.evaluation.lanes import AskPoint, run_ask_lanes
+from ask4help.evaluation.lanes import AskPoint, LanePlan, run_ask_lanes
 from ask4help.tasks import get_task
 
 from toy_envs import problem
@@ -22,10 +22,39 @@ def test_lanes_equal_one_point_runs(shipped_objectnav, engine):
     episodes = select_episodes(get_task("objectnav"), "val", limit=10)
     prob = problem(setup, agent)
     # 4 envs per point, 8 lanes per loop: two points per loop, the last loop with one
-    lanes = run_ask_lanes(prob, policy, POINTS, episodes, "val", envs=4, seed=3, engine=engine, lanes_per_loop=8)
+    plan = LanePlan(envs=4, seed=3, engine=engine, lanes_per_loop=8)
+    lanes = run_ask_lanes(prob, policy, POINTS, episodes, "val", plan)
     assert len(lanes) == len(POINTS)
-    for point, rows in zip(POINTS, lanes, strict=True):
+    for point, (rows, who) in zip(POINTS, lanes, strict=True):
         helper = Ask4HelpHelper(policy, point.reward_config, ask_threshold=point.ask_threshold)
-        one = run_helper(prob, helper, episodes, "val", num_envs=4, seed=3, reward_config=point.reward_config)
+        one, one_who = run_helper_who(
+            prob, helper, episodes, "val", num_envs=4, seed=3, reward_config=point.reward_config
+        )
         assert [[r[k] for k in KEYS] for r in rows] == [[r[k] for k in KEYS] for r in one], point
-    assert len({tuple(r["expert_proportion"] for r in rows) for rows in lanes}) > 1  # the points differ
+        assert who == one_who
+    assert len({tuple(r["expert_proportion"] for r in rows) for rows, _ in lanes}) > 1  # the points differ
+
+
+def test_a_sweeps_ask4help_points_as_lanes_equal_each_points_own_run(shipped_objectnav):
+    from ask4help.config import SweepConfig
+    from ask4help.evaluation.sweep import Point, SweepInputs, lane_jobs, measure, measure_lanes
+
+    agent, policy, setup = shipped_objectnav
+    episodes = select_episodes(get_task("objectnav"), "val", limit=6)
+    inputs = SweepInputs(problem(setup, agent), policy, episodes, "val")
+    cfg = SweepConfig(envs=3, repeats=2)
+    points = [
+        Point(
+            "points",
+            "ask4help",
+            p,
+            lambda p=p: Ask4HelpHelper(policy, p.reward_config, ask_threshold=p.ask_threshold),
+            reward_config=p.reward_config,
+            lane=(policy, p),
+        )
+        for p in POINTS[:3]
+    ]
+    assert lane_jobs(points, cfg) == [points]  # one loop for the three
+    laned = measure_lanes(inputs, cfg, points)
+    for pt, row in zip(points, laned, strict=True):
+        assert row == measure(inputs, cfg, pt)

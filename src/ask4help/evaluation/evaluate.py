@@ -126,9 +126,14 @@ def run_helper_who(
         from ask4help.evaluation.helpers import NoHelp
 
         alone = rows if isinstance(helper, NoHelp) else agent_alone(problem, episodes, split, num_envs, seed, engine)
-        for r, a in zip(rows, alone, strict=True):
-            r["over_ask"] = float(r["asked_at_all"] == 1.0 and a["success"] == 1.0)
+        mark_over_ask(rows, alone)
     return rows, interleave(who)
+
+
+def mark_over_ask(rows: list[dict[str, float]], alone: list[dict[str, float]]) -> None:
+    """Add ``over_ask`` to each row: the helper asked in an episode the agent alone (same draws) won."""
+    for r, a in zip(rows, alone, strict=True):
+        r["over_ask"] = float(r["asked_at_all"] == 1.0 and a["success"] == 1.0)
 
 
 _ALONE: dict = {}  # agent_alone's rows, most recent last

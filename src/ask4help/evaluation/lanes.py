@@ -21,7 +21,7 @@ per step of the episode (who acted): a few kB per lane, a few MB at the default
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -71,30 +71,44 @@ class Ask4HelpLanes(Helper):
         return ask
 
 
+@dataclass(frozen=True)
+class LanePlan:
+    """How lanes run: ``envs`` per point (each point's own run would have that many), the loop's
+    ``seed``, the ``engine`` (``batched``, ``reference`` or ``cached``) and about how many envs one
+    loop holds."""
+
+    envs: int = 16
+    seed: int = 0
+    engine: str = "batched"
+    lanes_per_loop: int = LANES_PER_LOOP
+
+
+PointRun = tuple[list[dict[str, float]], list[list[bool]]]  # per-episode metrics, and who acted at each step
+
+
 def run_ask_lanes(
     problem: HelpProblem,
     policy,
     points: Sequence[AskPoint],
     episodes: Sequence,
     split: str,
-    envs: int = 16,
-    seed: int = 0,
-    engine: str = "batched",
-    lanes_per_loop: int = LANES_PER_LOOP,
-) -> list[list[dict[str, float]]]:
-    """Per point, its per-episode metrics in the order of ``episodes``: what
-    :func:`~ask4help.evaluation.evaluate.run_helper` gives for each point with ``num_envs=envs``, as
-    lanes of loops of about ``lanes_per_loop`` envs (``engine``: ``batched``, ``reference`` or ``cached``)."""
-    envs = max(1, min(envs, len(episodes)))
-    per_loop = max(1, lanes_per_loop // envs)
-    out: list[list[dict[str, float]]] = []
+    plan: LanePlan = LanePlan(),
+) -> list[PointRun]:
+    """Per point, its per-episode metrics and who-records in the order of ``episodes``: what
+    :func:`~ask4help.evaluation.evaluate.run_helper_who` gives for each point with
+    ``num_envs=plan.envs`` (but ``over_ask``), as lanes of loops of about ``plan.lanes_per_loop`` envs."""
+    envs = max(1, min(plan.envs, len(episodes)))
+    per_loop = max(1, plan.lanes_per_loop // envs)
+    out: list[PointRun] = []
     for start in range(0, len(points), per_loop):
-        out.extend(_run_chunk(problem, policy, points[start : start + per_loop], episodes, split, envs, seed, engine))
+        chunk = points[start : start + per_loop]
+        out.extend(_run_chunk(problem, policy, chunk, episodes, split, replace(plan, envs=envs)))
     return out
 
 
-def _run_chunk(problem, policy, points, episodes, split, envs, seed, engine) -> list[list[dict[str, float]]]:
-    """One loop: ``envs`` lanes per point of ``points``."""
+def _run_chunk(problem, policy, points, episodes, split, plan: LanePlan) -> list[PointRun]:
+    """One loop: ``plan.envs`` lanes per point of ``points``."""
+    envs, engine = plan.envs, plan.engine
     identities = [episode_identity(e, k) for k, e in enumerate(episodes)]
     schedule = [list(episodes[lane::envs]) for _ in points for lane in range(envs)]
     ids = [identities[lane::envs] for _ in points for lane in range(envs)]
@@ -108,19 +122,26 @@ def _run_chunk(problem, policy, points, episodes, split, envs, seed, engine) -> 
         feature_cache=engine == "cached",
     )
     helper = Ask4HelpLanes(policy, np.array(thresholds))
-    helper.reset(loop.num_envs, seed)
+    helper.reset(loop.num_envs, plan.seed)
     keys = (*HELP_METRICS, *BURDEN_METRICS, *loop.metric_keys)
     if problem.setup.rewards.task_reward_weight != 0.0:
         keys = (*keys, "task_return")
+    who: list[list[list[bool]]] = [[] for _ in schedule]
     try:
         per_env = run_episodes(
-            loop, [len(s) for s in schedule], lambda obs, st: helper.decide(HelperInputs.of(loop), obs, st), seed
+            loop,
+            [len(s) for s in schedule],
+            lambda obs, st: helper.decide(HelperInputs.of(loop), obs, st),
+            plan.seed,
+            who=who,
         )
     finally:
         loop.close()
-    return [
-        [{k: m[k] for k in keys} for m in interleave(per_env[j * envs : (j + 1) * envs])] for j in range(len(points))
-    ]
+    runs = []
+    for j in range(len(points)):
+        lanes = slice(j * envs, (j + 1) * envs)
+        runs.append(([{k: m[k] for k in keys} for m in interleave(per_env[lanes])], interleave(who[lanes])))
+    return runs
 
 
-__all__ = ["LANES_PER_LOOP", "Ask4HelpLanes", "AskPoint", "run_ask_lanes"]
+__all__ = ["LANES_PER_LOOP", "Ask4HelpLanes", "AskPoint", "LanePlan", "PointRun", "run_ask_lanes"]

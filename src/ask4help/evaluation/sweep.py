@@ -21,6 +21,7 @@ from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.evaluate import aggregate_with_burden, run_helper_who
 from ask4help.evaluation.executor import make_executor
+from ask4help.evaluation.lanes import AskPoint
 from ask4help.evaluation.metrics import aggregate_repeats
 from ask4help.evaluation.oracle import OracleUnavailable, oracle_points
 from ask4help.evaluation.selection import has_counts
@@ -88,6 +89,7 @@ class Point:
     reward_config: int = 0
     success_predictor: object = None
     split: str | None = None  # None: the inputs' split (a deployment row on another split names it)
+    lane: tuple | None = None  # (policy, AskPoint): an Ask4Help point, measured as lanes with its kind
 
 
 def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
@@ -115,6 +117,62 @@ def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
     return aggregate_repeats(runs)
 
 
+def measure_lanes(inputs: SweepInputs, cfg: SweepConfig, points: list[Point]) -> list[dict]:
+    """:func:`measure` of each of ``points`` (Ask4Help points of one policy, setup, success predictor
+    and split, with the task's expert), as lanes of one loop per repeat (:mod:`ask4help.evaluation.lanes`)."""
+    from ask4help.evaluation.evaluate import agent_alone, evaluation_engine, mark_over_ask
+    from ask4help.evaluation.lanes import LanePlan, run_ask_lanes
+
+    first = points[0]
+    setup = first.setup or inputs.problem.setup
+    base = replace(inputs.problem, setup=setup, expert=None, success_predictor=first.success_predictor)
+    split = first.split or inputs.split
+    episodes = inputs.episodes if first.split is None else inputs.deploy_episodes[first.split]
+    engine = evaluation_engine(base.task, cfg.engine, None, split)
+    runs: list[list[dict]] = [[] for _ in points]
+    for r in range(cfg.repeats):
+        seed = cfg.seed + r
+        plan = LanePlan(envs=cfg.envs, seed=seed, engine=engine, lanes_per_loop=10**9)  # the job is one loop
+        alone = agent_alone(base, episodes, split, cfg.envs, seed, engine)
+        for k, (rows, who) in enumerate(
+            run_ask_lanes(base, first.lane[0], [p.lane[1] for p in points], episodes, split, plan)
+        ):
+            mark_over_ask(rows, alone)
+            runs[k].append(aggregate_with_burden(rows, who, seed))
+    return [aggregate_repeats(point_runs) for point_runs in runs]
+
+
+def lane_jobs(points: list[Point], cfg: SweepConfig) -> list[list[Point]]:
+    """``points`` as jobs, in order of their first point: Ask4Help points that can share a loop (same
+    policy, setup, success predictor and split; the task's expert; common random numbers) in chunks of
+    about :data:`~ask4help.evaluation.lanes.LANES_PER_LOOP` envs, every other point alone."""
+    from ask4help.evaluation.lanes import LANES_PER_LOOP
+
+    per_loop = max(1, LANES_PER_LOOP // max(1, cfg.envs))
+    jobs: list[list[Point]] = []
+    open_jobs: dict[tuple, list[Point]] = {}
+    for pt in points:
+        if pt.lane is None or pt.expert_eps is not None or cfg.agent_noise != "episode":
+            jobs.append([pt])
+            continue
+        key = (id(pt.lane[0]), id(pt.setup), id(pt.success_predictor), pt.split)
+        job = open_jobs.get(key)
+        if job is None or len(job) >= per_loop:
+            job = open_jobs[key] = []
+            jobs.append(job)
+        job.append(pt)
+    return jobs
+
+
+def _measure_job(inputs: SweepInputs, cfg: SweepConfig, job: list[Point]) -> list[dict]:
+    return measure_lanes(inputs, cfg, job) if _laned(job, cfg) else [measure(inputs, cfg, job[0])]
+
+
+def _laned(job: list[Point], cfg: SweepConfig) -> bool:
+    pt = job[0]
+    return pt.lane is not None and pt.expert_eps is None and cfg.agent_noise == "episode"
+
+
 def _chosen(cfg: SweepConfig) -> int:
     return cfg.report_config if cfg.report_config is not None else cfg.reward_configs[len(cfg.reward_configs) // 2]
 
@@ -128,7 +186,8 @@ def plan(inputs: SweepInputs, cfg: SweepConfig) -> list[Point]:
     """Every point that depends on nothing else, in report order."""
     pol, chosen = inputs.policy, _chosen(cfg)
     pts = [
-        Point("points", "ask4help", i, partial(H.Ask4HelpHelper, pol, i), reward_config=i) for i in cfg.reward_configs
+        Point("points", "ask4help", i, partial(H.Ask4HelpHelper, pol, i), reward_config=i, lane=(pol, AskPoint(i)))
+        for i in cfg.reward_configs
     ]
     if inputs.calibration is not None and cfg.threshold_points > 0:
         from ask4help.evaluation.calibration import frontier_points, gap_points
@@ -152,6 +211,7 @@ def plan(inputs: SweepInputs, cfg: SweepConfig) -> list[Point]:
             partial(H.Ask4HelpHelper, pol, chosen),
             setup=_budget_setup(inputs, cfg),
             reward_config=chosen,
+            lane=(pol, AskPoint(chosen)),
         )
     )
     if inputs.budget_policy is not None:
@@ -164,6 +224,7 @@ def plan(inputs: SweepInputs, cfg: SweepConfig) -> list[Point]:
                 partial(H.Ask4HelpHelper, inputs.budget_policy, chosen),
                 setup=bs,
                 reward_config=chosen,
+                lane=(inputs.budget_policy, AskPoint(chosen)),
             )
         )
     pts += [
@@ -175,6 +236,7 @@ def plan(inputs: SweepInputs, cfg: SweepConfig) -> list[Point]:
             setup=ab.setup,
             reward_config=i,
             success_predictor=ab.success_predictor,
+            lane=(ab.policy, AskPoint(i)),
         )
         for ab in inputs.ablations
         for i in _ablation_configs(cfg)
@@ -186,13 +248,15 @@ def _at(policy, label, table: str = "points", split: str | None = None) -> Point
     """The Ask4Help point at an operating point's label (a configuration ``i``, or ``"i@t"``)."""
     from ask4help.evaluation.operating_points import parse_point
 
+    i, t = parse_point(label)
     return Point(
         table,
         "ask4help",
         label,
         partial(H.ask4help_at, policy, label),
-        reward_config=parse_point(label)[0],
+        reward_config=i,
         split=split,
+        lane=(policy, AskPoint(i, t)),
     )
 
 
@@ -270,17 +334,16 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
     }
 
     def execute(points: list[Point]) -> None:
-        for pt, metrics in zip(points, executor.map(partial(measure, inputs, cfg), points)):
-            out[pt.table].append(
-                {
-                    "method": pt.method,
-                    "param": pt.param,
-                    **metrics,
-                    **({} if pt.split is None else {"split": pt.split}),
-                }
-            )
-            if pt.table != "extra":  # extra points are ticked as their deployment rows
-                inputs.progress(f"{pt.table}: {pt.method} {pt.param}")
+        jobs = lane_jobs(points, cfg)  # rows are written in plan order, whatever order jobs end in
+        measured = {}
+        for job, results in zip(jobs, executor.map(partial(_measure_job, inputs, cfg), jobs)):
+            for pt, metrics in zip(job, results, strict=True):
+                measured[id(pt)] = metrics
+                if pt.table != "extra":  # extra points are ticked as their deployment rows
+                    inputs.progress(f"{pt.table}: {pt.method} {pt.param}")
+        for pt in points:
+            extra = {} if pt.split is None else {"split": pt.split}
+            out[pt.table].append({"method": pt.method, "param": pt.param, **measured[id(pt)], **extra})
 
     execute(plan(inputs, cfg))
     if cfg.oracle:
