@@ -33,7 +33,7 @@ from ask4help.help.runner import interleave, run_episodes
 from ask4help.help.terms import BURDEN_METRICS, HELP_METRICS
 from ask4help.help.train import Lanes, make_lane_env
 
-LANES_PER_LOOP = 1024  # envs of one lanes loop: measured fastest per agent step on 2 cores (docs: benchmarks)
+LANES_PER_LOOP = 1024  # envs of one lanes loop (docs/benchmarks.md: lanes)
 
 
 @dataclass(frozen=True)
