@@ -79,13 +79,18 @@ class ExpertOnly(Helper):
         return np.full(inputs.num_envs, EXPERT)
 
 
+def _unit(flag: str, value: float) -> float:
+    """``value`` if it is in [0, 1], else the one-line error naming ``flag``."""
+    if not 0.0 <= value <= 1.0:
+        raise InvalidValueError(f"{flag} must be in [0, 1], got {value}")
+    return value
+
+
 class NaiveHelper(Helper):
     name = "nh"
 
     def __init__(self, p: float):
-        if not 0.0 <= p <= 1.0:
-            raise InvalidValueError(f"--p must be in [0, 1], got {p}")
-        self.p = p
+        self.p = _unit("--p", p)
         self.rng = np.random.default_rng(0)
 
     def reset(self, num_envs, seed):
@@ -101,9 +106,7 @@ class ModelConfusion(Helper):
     name = "mc"
 
     def __init__(self, eps: float):
-        if not 0.0 <= eps <= 1.0:
-            raise InvalidValueError(f"--eps must be in [0, 1], got {eps}")
-        self.eps = eps
+        self.eps = _unit("--eps", eps)
 
     def decide(self, inputs, obs, episode_start):
         probs = torch.softmax(inputs.agent_logits.double(), -1)
