@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import pytest
 
+from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import run_helper_who
 from ask4help.evaluation.helpers import Ask4HelpHelper
-from ask4help.evaluation.lanes import AskPoint, LanePlan, run_ask_lanes
+from ask4help.evaluation.lanes import AskPoint, LanePlan, run_lanes
 from ask4help.tasks import get_task
 
 from toy_envs import problem
@@ -23,7 +26,7 @@ def test_lanes_equal_one_point_runs(shipped_objectnav, engine):
     prob = problem(setup, agent)
     # 4 envs per point, 8 lanes per loop: two points per loop, the last loop with one
     plan = LanePlan(envs=4, seed=3, engine=engine, lanes_per_loop=8)
-    lanes = run_ask_lanes(prob, policy, POINTS, episodes, "val", plan)
+    lanes = run_lanes(prob, policy, POINTS, episodes, "val", plan)
     assert len(lanes) == len(POINTS)
     for point, (rows, who) in zip(POINTS, lanes, strict=True):
         helper = Ask4HelpHelper(policy, point.reward_config, ask_threshold=point.ask_threshold)
@@ -54,7 +57,15 @@ def test_a_sweeps_ask4help_points_as_lanes_equal_each_points_own_run(shipped_obj
         )
         for p in POINTS[:3]
     ]
-    assert lane_jobs(points, cfg) == [points]  # one loop for the three
+    baselines = [
+        Point("points", "nh", 0.3, partial(H.NaiveHelper, 0.3)),
+        Point("points", "mc", 0.2, partial(H.ModelConfusion, 0.2)),
+        Point("mn", "mn", "5x10", partial(H.HeuristicMN, 5, 10)),  # a step limit of its own
+        Point("points", "none", None, H.NoHelp),
+    ]
+    assert lane_jobs(points + baselines, cfg) == [points, baselines]  # one loop for each kind
+    for pt, row in zip(baselines, measure_lanes(inputs, cfg, baselines), strict=True):
+        assert row == measure(inputs, cfg, pt), pt.method
     laned = measure_lanes(inputs, cfg, points)
     for pt, row in zip(points, laned, strict=True):
         assert row == measure(inputs, cfg, pt)

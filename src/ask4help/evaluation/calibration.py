@@ -28,7 +28,7 @@ from typing_extensions import TypedDict
 
 from ask4help.config import CalibrationPlan
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
-from ask4help.evaluation.lanes import LANES_PER_LOOP, AskPoint, LanePlan, run_ask_lanes
+from ask4help.evaluation.lanes import LANES_PER_LOOP, AskPoint, LanePlan, run_lanes
 from ask4help.evaluation.metrics import aggregate
 from ask4help.evaluation.operating_points import check_threshold, point_label, row_label, sort_key
 from ask4help.evaluation.selection import frontier_order
@@ -230,7 +230,7 @@ def _measure_rows(
     ``t``, or sampled where None), measured as lanes of one loop on ``episodes``."""
     points = [AskPoint(i, t) for i, t in jobs]
     lanes = LanePlan(envs=plan.envs, seed=plan.seed, engine=engine, lanes_per_loop=10**9)  # the chunk is one loop
-    per_point = run_ask_lanes(problem, policy, points, episodes, split, lanes)
+    per_point = run_lanes(problem, policy, points, episodes, split, lanes)
     return [_row(problem, i, t, rows) for (i, t), (rows, _) in zip(jobs, per_point, strict=True)]
 
 

@@ -1,10 +1,12 @@
-"""Lanes: many operating points of one Ask4Help policy as the envs of one batched help loop.
+"""Lanes: many operating points as the envs of one batched help loop.
 
-An evaluation of ``P`` operating points (reward configurations, ask thresholds) over the same
-episodes runs, one point at a time, ``P`` loops of ``E`` envs, each step one small forward of the
-agent and of the policy. As lanes it runs loops of ``k * E`` envs: lane ``(p, l)`` is env ``l`` of
-point ``p``'s own run (it plays ``episodes[l::E]`` in order, with point ``p``'s reward configuration
-and ask threshold), so one forward of the agent and one of the policy serve ``k`` points at once.
+An evaluation of ``P`` operating points (an Ask4Help policy's reward configurations and ask
+thresholds, Naive Helper's ``p``, Model Confusion's ``eps``, M x N, the agent or the expert alone)
+over the same episodes runs, one point at a time, ``P`` loops of ``E`` envs, each step one small
+forward of the agent (and of the policy). As lanes it runs loops of ``k * E`` envs: lane ``(p, l)``
+is env ``l`` of point ``p``'s own run (it plays ``episodes[l::E]`` in order, with point ``p``'s
+helper, reward configuration and step limit), so one forward of the agent, and one of each policy,
+serve ``k`` points at once.
 
 **Same numbers.** Under common random numbers (:mod:`ask4help.help.noise`) a lane's episode has the
 same draws as in the one-point run: an episode's draws are functions of its key and the step, not
@@ -20,7 +22,7 @@ per step of the episode (who acted): a few kB per lane, a few MB at the default
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -43,6 +45,15 @@ class AskPoint:
 
     reward_config: int
     ask_threshold: float | None = None
+
+
+@dataclass(frozen=True)
+class HelperPoint:
+    """Any other helper as an operating point: ``make_helper()`` builds it (Naive Helper, Model
+    Confusion, M x N, ...), at reward configuration ``reward_config`` (what the loop observes)."""
+
+    make_helper: Callable[[], Helper]
+    reward_config: int = 0
 
 
 class Ask4HelpLanes(Helper):
@@ -86,15 +97,16 @@ class LanePlan:
 PointRun = tuple[list[dict[str, float]], list[list[bool]]]  # per-episode metrics, and who acted at each step
 
 
-def run_ask_lanes(
+def run_lanes(
     problem: HelpProblem,
     policy,
-    points: Sequence[AskPoint],
+    points: Sequence[AskPoint | HelperPoint],
     episodes: Sequence,
     split: str,
     plan: LanePlan = LanePlan(),
 ) -> list[PointRun]:
-    """Per point, its per-episode metrics and who-records in the order of ``episodes``: what
+    """Per point (an operating point of ``policy``, or another helper), its per-episode metrics and
+    who-records in the order of ``episodes``: what
     :func:`~ask4help.evaluation.evaluate.run_helper_who` gives for each point with
     ``num_envs=plan.envs`` (but ``over_ask``), as lanes of loops of about ``plan.lanes_per_loop`` envs."""
     envs = max(1, min(plan.envs, len(episodes)))
@@ -106,6 +118,44 @@ def run_ask_lanes(
     return out
 
 
+class _Groups(Helper):
+    """The helpers of a loop's lanes, each deciding for its own envs: one :class:`Ask4HelpLanes` over
+    every Ask4Help lane (one policy forward), one helper per other point."""
+
+    def __init__(self, groups: list[tuple[Helper, np.ndarray]]):
+        self.groups = groups
+
+    def reset(self, num_envs, seed):
+        for helper, idx in self.groups:
+            helper.reset(len(idx), seed)
+
+    def decide(self, inputs, obs, episode_start):
+        ask = np.zeros(inputs.num_envs, dtype=np.int64)
+        for helper, idx in self.groups:
+            keys = None if inputs.noise_keys is None else inputs.noise_keys[idx]
+            sub = HelperInputs(agent_logits=inputs.agent_logits[idx], steps=inputs.steps[idx], noise_keys=keys)
+            ask[idx] = helper.decide(sub, {k: v[idx] for k, v in obs.items()}, episode_start[idx])
+        return ask
+
+
+def _helpers(policy, points, envs: int) -> tuple[_Groups, list[int | None]]:
+    """The lanes' helpers and each lane's step limit (``envs`` lanes per point, in order)."""
+    lane = np.arange(len(points) * envs).reshape(len(points), envs)
+    asks = [j for j, p in enumerate(points) if isinstance(p, AskPoint)]
+    groups, limits = [], [None] * lane.size
+    if asks:
+        thresholds = [points[j].ask_threshold for j in asks for _ in range(envs)]
+        thresholds = np.array([np.nan if t is None else t for t in thresholds])
+        groups.append((Ask4HelpLanes(policy, thresholds), lane[asks].reshape(-1)))
+    for j, p in enumerate(points):
+        if isinstance(p, HelperPoint):
+            helper = p.make_helper()
+            groups.append((helper, lane[j]))
+            for b in lane[j]:
+                limits[b] = helper.step_limit
+    return _Groups(groups), limits
+
+
 def _run_chunk(problem, policy, points, episodes, split, plan: LanePlan) -> list[PointRun]:
     """One loop: ``plan.envs`` lanes per point of ``points``."""
     envs, engine = plan.envs, plan.engine
@@ -113,15 +163,14 @@ def _run_chunk(problem, policy, points, episodes, split, plan: LanePlan) -> list
     schedule = [list(episodes[lane::envs]) for _ in points for lane in range(envs)]
     ids = [identities[lane::envs] for _ in points for lane in range(envs)]
     configs = [p.reward_config for p in points for _ in range(envs)]
-    thresholds = [np.nan if p.ask_threshold is None else p.ask_threshold for p in points for _ in range(envs)]
+    helper, limits = _helpers(policy, points, envs)
     loop = make_lane_env(
         problem,
         split,
-        Lanes(schedule, ids, configs),
+        Lanes(schedule, ids, configs, None if all(s is None for s in limits) else limits),
         engine="batched" if engine == "cached" else engine,
         feature_cache=engine == "cached",
     )
-    helper = Ask4HelpLanes(policy, np.array(thresholds))
     helper.reset(loop.num_envs, plan.seed)
     keys = (*HELP_METRICS, *BURDEN_METRICS, *loop.metric_keys)
     if problem.setup.rewards.task_reward_weight != 0.0:
@@ -144,4 +193,4 @@ def _run_chunk(problem, policy, points, episodes, split, plan: LanePlan) -> list
     return runs
 
 
-__all__ = ["LANES_PER_LOOP", "Ask4HelpLanes", "AskPoint", "LanePlan", "PointRun", "run_ask_lanes"]
+__all__ = ["LANES_PER_LOOP", "Ask4HelpLanes", "AskPoint", "HelperPoint", "LanePlan", "PointRun", "run_lanes"]

@@ -21,7 +21,7 @@ from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.evaluate import aggregate_with_burden, run_helper_who
 from ask4help.evaluation.executor import make_executor
-from ask4help.evaluation.lanes import AskPoint
+from ask4help.evaluation.lanes import AskPoint, HelperPoint
 from ask4help.evaluation.metrics import aggregate_repeats
 from ask4help.evaluation.oracle import OracleUnavailable, oracle_points
 from ask4help.evaluation.selection import has_counts
@@ -118,10 +118,11 @@ def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
 
 
 def measure_lanes(inputs: SweepInputs, cfg: SweepConfig, points: list[Point]) -> list[dict]:
-    """:func:`measure` of each of ``points`` (Ask4Help points of one policy, setup, success predictor
-    and split, with the task's expert), as lanes of one loop per repeat (:mod:`ask4help.evaluation.lanes`)."""
+    """:func:`measure` of each of ``points`` (of one setup, success predictor and split, with the
+    task's expert; Ask4Help points of one policy), as lanes of one loop per repeat
+    (:mod:`ask4help.evaluation.lanes`)."""
     from ask4help.evaluation.evaluate import agent_alone, evaluation_engine, mark_over_ask
-    from ask4help.evaluation.lanes import LanePlan, run_ask_lanes
+    from ask4help.evaluation.lanes import LanePlan, run_lanes
 
     first = points[0]
     setup = first.setup or inputs.problem.setup
@@ -129,33 +130,35 @@ def measure_lanes(inputs: SweepInputs, cfg: SweepConfig, points: list[Point]) ->
     split = first.split or inputs.split
     episodes = inputs.episodes if first.split is None else inputs.deploy_episodes[first.split]
     engine = evaluation_engine(base.task, cfg.engine, None, split)
+    policy = next((p.lane[0] for p in points if p.lane is not None), None)
+    lanes = [p.lane[1] if p.lane is not None else HelperPoint(p.make_helper, p.reward_config) for p in points]
     runs: list[list[dict]] = [[] for _ in points]
     for r in range(cfg.repeats):
         seed = cfg.seed + r
         plan = LanePlan(envs=cfg.envs, seed=seed, engine=engine, lanes_per_loop=10**9)  # the job is one loop
         alone = agent_alone(base, episodes, split, cfg.envs, seed, engine)
-        for k, (rows, who) in enumerate(
-            run_ask_lanes(base, first.lane[0], [p.lane[1] for p in points], episodes, split, plan)
-        ):
+        for k, (rows, who) in enumerate(run_lanes(base, policy, lanes, episodes, split, plan)):
             mark_over_ask(rows, alone)
             runs[k].append(aggregate_with_burden(rows, who, seed))
     return [aggregate_repeats(point_runs) for point_runs in runs]
 
 
 def lane_jobs(points: list[Point], cfg: SweepConfig) -> list[list[Point]]:
-    """``points`` as jobs, in order of their first point: Ask4Help points that can share a loop (same
-    policy, setup, success predictor and split; the task's expert; common random numbers) in chunks of
-    about :data:`~ask4help.evaluation.lanes.LANES_PER_LOOP` envs, every other point alone."""
+    """``points`` as jobs, in order of their first point: points that can share a loop (the same
+    setup, success predictor and split, the task's expert, common random numbers; Ask4Help points
+    of one policy, other helpers together) in chunks of about
+    :data:`~ask4help.evaluation.lanes.LANES_PER_LOOP` envs; a point with a corrupted expert alone."""
     from ask4help.evaluation.lanes import LANES_PER_LOOP
 
     per_loop = max(1, LANES_PER_LOOP // max(1, cfg.envs))
     jobs: list[list[Point]] = []
     open_jobs: dict[tuple, list[Point]] = {}
     for pt in points:
-        if pt.lane is None or pt.expert_eps is not None or cfg.agent_noise != "episode":
+        if pt.expert_eps is not None or cfg.agent_noise != "episode":
             jobs.append([pt])
             continue
-        key = (id(pt.lane[0]), id(pt.setup), id(pt.success_predictor), pt.split)
+        policy = None if pt.lane is None else id(pt.lane[0])
+        key = (policy, id(pt.setup), id(pt.success_predictor), pt.split)
         job = open_jobs.get(key)
         if job is None or len(job) >= per_loop:
             job = open_jobs[key] = []
@@ -165,12 +168,8 @@ def lane_jobs(points: list[Point], cfg: SweepConfig) -> list[list[Point]]:
 
 
 def _measure_job(inputs: SweepInputs, cfg: SweepConfig, job: list[Point]) -> list[dict]:
-    return measure_lanes(inputs, cfg, job) if _laned(job, cfg) else [measure(inputs, cfg, job[0])]
-
-
-def _laned(job: list[Point], cfg: SweepConfig) -> bool:
-    pt = job[0]
-    return pt.lane is not None and pt.expert_eps is None and cfg.agent_noise == "episode"
+    laned = job[0].expert_eps is None and cfg.agent_noise == "episode"
+    return measure_lanes(inputs, cfg, job) if laned else [measure(inputs, cfg, job[0])]
 
 
 def _chosen(cfg: SweepConfig) -> int:

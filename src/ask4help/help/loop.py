@@ -147,6 +147,13 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         self.finished_who: dict[int, list[bool]] = {}  # who acted, per episode finished at the last step
         self._noise_seed = 0  # agent_noise="episode": the seed of the episode keys (the reset seed)
         self._seed_expert = getattr(engine, "seed_episode", None)  # an engine whose expert draws per episode
+        self._step_limits = None  # per env: the loop's own step limit (HelpLoopConfig.step_limit, or per lane)
+        if options.step_limits is not None or loop.step_limit is not None:
+            limits = options.step_limits or (loop.step_limit,) * self.num_envs
+            if len(limits) != self.num_envs:
+                raise ValueError(f"step_limits needs one limit per env ({self.num_envs}), got {len(limits)}")
+            none = np.iinfo(np.int64).max
+            self._step_limits = np.array([none if s is None else int(s) for s in limits], dtype=np.int64)
         self._new_records()
 
     # ------------------------------------------------------------------ gymnasium API
@@ -204,8 +211,8 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         self.task_return += out.reward
         ended = out.terminated | out.truncated
         cut = np.zeros_like(ended)
-        if self.loop.step_limit is not None:  # the M x N heuristic: a failure, whatever the task says
-            cut = ~ended & (self.steps >= self.loop.step_limit)
+        if self._step_limits is not None:  # the M x N heuristic: a failure, whatever the task says
+            cut = ~ended & (self.steps >= self._step_limits)
         done = ended | cut
         succeeded = done & ~cut & (out.success == 1.0)
         reward = ask_rewards(

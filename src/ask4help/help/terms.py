@@ -56,6 +56,7 @@ class LoopOptions:
     feature_cache: bool = False
     split: str = ""
     episode_ids: tuple[tuple[str, ...], ...] | None = None
+    step_limits: tuple[int | None, ...] | None = None  # per env (lanes): the loop's own step limit (None: none)
 
 
 def policy_observation_space(

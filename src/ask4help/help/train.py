@@ -82,6 +82,7 @@ class Lanes:
     schedule: Sequence[Sequence] | None
     ids: Sequence[Sequence[str]] | None
     reward_configs: int | Sequence[int] | None = None
+    step_limits: Sequence[int | None] | None = None  # per env: the loop's own step limit (the M x N heuristic)
 
 
 def make_lane_env(
@@ -109,6 +110,7 @@ def make_lane_env(
         agent_noise=problem.agent_noise,
         split=split,
         episode_ids=ids,
+        step_limits=None if lanes.step_limits is None else tuple(lanes.step_limits),
     )
     if engine == "batched":
         if expert is not None:
