@@ -13,7 +13,8 @@ from rich.table import Table
 from ask4help.cli.app import app
 from ask4help.cli.common import AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, confidence_option, path_arg, resolve_task
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
-from ask4help.evaluation.deploy import DeploymentRule, config_for_target
+from ask4help.evaluation.deploy import DeploymentRule, deploy_by_target
+from ask4help.evaluation.drift import ALARM_LEVEL, DriftMonitor, alarm_line, check_level, describe_drift
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import aggregate_with_burden, evaluation_engine, run_helper_who
 from ask4help.evaluation.helpers import HELPERS, make_expert, make_helper
@@ -24,6 +25,7 @@ from ask4help.help.terms import AGENT_NOISE
 from ask4help.help.train import HelpSetup
 from ask4help.tasks import DRAWN_DEFAULT
 
+ALARM_EXIT = 3  # the exit status of a run the drift alarm stopped (evaluate --alarm)
 TABLE_KEYS = ("success", "spl", "expert_proportion", "expert_actions", "episode_length", "help_requests")
 
 
@@ -113,6 +115,21 @@ def evaluate(
         "the list: the same for every helper; adds over_ask).",
     ),
     engine: str = typer.Option("auto", help=ENGINE_HELP),
+    alarm: bool = typer.Option(
+        False,
+        "--alarm/--no-alarm",
+        help="With --target-success / --max-help: stop the run, with a one-line warning on stderr and exit "
+        f"status {ALARM_EXIT}, as soon as the drift alarm rejects the calibration's promise (episodes checked "
+        "in list order as they finish; the results printed are those of the episodes run). Without it the "
+        "drift report is printed after the run.",
+    ),
+    alarm_level: float = typer.Option(
+        ALARM_LEVEL,
+        min=0.001,
+        max=0.5,
+        help="Level A of the drift alarm's anytime-valid confidence sequences of success and help: where the "
+        "promises hold, the alarm fires (at any episode) with probability at most A.",
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
 ) -> None:
     """Evaluate who-acts-when on a split: success, SPL, expert proportion and the other help metrics."""
@@ -132,10 +149,17 @@ def evaluate(
         raise Ask4HelpError("--repeats and --envs must be at least 1")
     if budget is not None and budget < 0:
         raise Ask4HelpError(f"--budget must be >= 0, got {budget}")
+    check_level(alarm_level)
+    if alarm and (helper != "ask4help" or (max_help is None and target_success is None)):
+        raise Ask4HelpError(
+            "--alarm watches a deployment by target: give --helper ask4help and --target-success or --max-help"
+        )
+    if alarm and repeats > 1:
+        raise Ask4HelpError("--alarm watches one run of the episodes: give --repeats 1")
     chosen = select_episodes(task_obj, split, scene=scene, category=category, limit=episodes, seed=seed)
     frozen, agent_path = load_agent_or_default(task_obj, agent, allow_random=helper == "expert")
     task = task_obj.name
-    setup, net, predictor = HelpSetup(task=task), None, None
+    setup, net, predictor, promise = HelpSetup(task=task), None, None, None
     if helper == "ask4help":
         predictor = load_predictor(task_obj, success_predictor, frozen)
         net, setup, _ = load_policy_or_default(task_obj, policy, frozen, predictor)
@@ -153,9 +177,10 @@ def evaluate(
                 )
         if max_help is not None or target_success is not None:
             problem = HelpProblem(task_obj, setup, frozen, success_predictor=predictor)
-            reward_config, ask_threshold = config_for_target(
+            deployed = deploy_by_target(
                 problem, net, policy, max_help, target_success, confidence, pick_thresholds, selection
             )
+            reward_config, ask_threshold, promise = deployed.reward_config, deployed.ask_threshold, deployed.promise
         if reward_config is None:
             raise Ask4HelpError(f"--helper ask4help needs --reward-config I (0..{len(setup.rewards.fail_costs) - 1})")
         if not 0 <= reward_config < len(setup.rewards.fail_costs):
@@ -169,7 +194,7 @@ def evaluate(
     if budget is not None:
         setup = replace(setup, loop=replace(setup.loop, budget=budget))
     problem = HelpProblem(task_obj, setup, frozen, success_predictor=predictor, agent_noise=agent_noise)
-    runs = []
+    runs, monitor = [], None if promise is None else DriftMonitor(promise, alarm_level)
     for r in range(repeats):
         chooser = make_helper(helper, p, eps, m, n, net, reward_config or 0, ask_threshold)
         ex = make_expert(expert, expert_eps, seed + r, task_obj)
@@ -183,6 +208,7 @@ def evaluate(
             seed=seed + r,
             reward_config=reward_config or 0,
             engine=engine,
+            on_episode=None if monitor is None or r > 0 else lambda _, row: monitor.update_row(row) and alarm,
         )
         runs.append(aggregate_with_burden(per_episode, who, seed + r))
     results = aggregate_repeats(runs) if repeats > 1 else runs[0]
@@ -193,15 +219,28 @@ def evaluate(
         results["policy"] = record_path(policy if policy is not None else default_policy_path(task_obj))
         results["reward_config"] = reward_config
         results["ask_threshold"] = ask_threshold  # None: sampled decisions
+    if monitor is not None:  # of the first repeat's episodes, in list order
+        results["drift"] = monitor.report()
+    stopped = alarm and monitor is not None and monitor.rejected
+    if stopped:
+        typer.echo(alarm_line(results["drift"]), err=True)
+    _print_results(results, helper, task, repeats, as_json)
+    if stopped:
+        raise typer.Exit(ALARM_EXIT)
+
+
+def _print_results(results: dict, helper: str, task: str, repeats: int, as_json: bool) -> None:
     if as_json:
         typer.echo(json.dumps(results))
         return
-    table = Table(title=f"{helper} on {task}/{split} ({results['episodes']} episodes x {repeats})")
+    table = Table(title=f"{helper} on {task}/{results['split']} ({results['episodes']} episodes x {repeats})")
     keys = [*TABLE_KEYS, *(k for k in ("handback_success", "over_ask", "idle_share_4") if k in results)]
     for key in keys:
         table.add_column(key)
     table.add_row(*(f"{results[k]:.3f}" for k in keys))
     Console().print(table)
+    if "drift" in results:
+        typer.echo(describe_drift(results["drift"]) + (" (the first repeat)" if repeats > 1 else ""))
 
 
 __all__ = ["evaluate"]

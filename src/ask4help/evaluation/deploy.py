@@ -6,13 +6,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ask4help.errors import Ask4HelpError
+from ask4help.evaluation.drift import Promise
 from ask4help.help.loading import ModelFiles, default_policy_path, load_deployment
 from ask4help.help.problem import HelpProblem
 from ask4help.shipped import record_path
 from ask4help.tasks import Task
 
 
-def config_for_target(
+@dataclass(frozen=True)
+class TargetDeployment:
+    """The operating point ``--max-help`` / ``--target-success`` deployed, and what its calibration
+    promised there (what the drift alarm checks, :mod:`ask4help.evaluation.drift`)."""
+
+    reward_config: int
+    ask_threshold: float | None
+    promise: Promise
+
+
+def deploy_by_target(
     problem: HelpProblem,
     policy,
     policy_path,
@@ -21,10 +32,10 @@ def config_for_target(
     confidence: float | None = None,
     thresholds: bool = False,
     selection: str = "auto",
-) -> tuple[int, float | None]:
+) -> TargetDeployment:
     """The calibrated operating point of ``policy`` (the checkpoint ``policy_path``, None: the task's
     shipped one) for ``--max-help`` or ``--target-success`` (calibrating on the calib scenes if the
-    policy has no calibration file): ``(reward_config, ask_threshold or None)``;
+    policy has no calibration file), with its promise (:func:`calibrated_promise`);
     ``thresholds``: among every calibrated operating point, else (the default) among the
     configurations with sampled decisions (ask_threshold None); ``selection``: how
     (:data:`ask4help.evaluation.selection.SELECTIONS`)."""
@@ -39,12 +50,51 @@ def config_for_target(
     from ask4help.evaluation.operating_points import parse_point
 
     if target_success is not None:
-        return parse_point(
-            select_for_success(
-                calibration, target_success, 0.9 if confidence is None else confidence, thresholds, selection
-            )
+        label = select_for_success(
+            calibration, target_success, 0.9 if confidence is None else confidence, thresholds, selection
         )
-    return parse_point(select_config(calibration, max_help, confidence, thresholds, selection))
+    else:
+        label = select_config(calibration, max_help, confidence, thresholds, selection)
+    reward_config, ask_threshold = parse_point(label)
+    return TargetDeployment(
+        reward_config, ask_threshold, calibrated_promise(calibration, label, max_help, target_success, confidence)
+    )
+
+
+def config_for_target(*args, **kwargs) -> tuple[int, float | None]:
+    """``(reward_config, ask_threshold or None)`` of :func:`deploy_by_target` (the same arguments)."""
+    deployed = deploy_by_target(*args, **kwargs)
+    return deployed.reward_config, deployed.ask_threshold
+
+
+def calibrated_promise(
+    calibration: dict,
+    label,
+    max_help: float | None = None,
+    target_success: float | None = None,
+    confidence: float | None = None,
+) -> Promise:
+    """What deploying the operating point ``label`` of ``calibration`` promises: success at least
+    ``target_success`` (else the point's Clopper-Pearson lower bound at ``confidence``, default 0.9)
+    and help at most ``max_help`` (else the point's empirical-Bernstein upper bound); a bound the
+    calibration cannot give (a file without counts, a point it lacks) is not promised (None)."""
+    from ask4help.evaluation.operating_points import describe, row_label
+    from ask4help.evaluation.selection import help_upper_bound, success_bound
+
+    level = 0.9 if confidence is None else confidence
+    row = next((r for r in calibration["configs"] if row_label(r) == label), None)
+    counted = row is not None and "successes" in row and "expert_proportion_var" in row
+    where = f"{describe(label)}'s calibrated" if row is not None else ""
+    success = target_success
+    success_source = f"--target-success {target_success:g}" if target_success is not None else ""
+    if success is None and counted:
+        success = success_bound(calibration, row, level)
+        success_source = f"{where} lower bound at confidence {level:g}"
+    help_, help_source = max_help, f"--max-help {max_help:g}" if max_help is not None else ""
+    if help_ is None and counted:
+        help_ = help_upper_bound(calibration, row, level)
+        help_source = f"{where} upper bound at confidence {level:g}"
+    return Promise(success, help_, success_source, help_source)
 
 
 @dataclass(frozen=True)
@@ -112,4 +162,11 @@ def load_ask4help(task: Task, files: ModelFiles, rule: DeploymentRule) -> dict:
     }
 
 
-__all__ = ["DeploymentRule", "config_for_target", "load_ask4help"]
+__all__ = [
+    "DeploymentRule",
+    "TargetDeployment",
+    "calibrated_promise",
+    "config_for_target",
+    "deploy_by_target",
+    "load_ask4help",
+]

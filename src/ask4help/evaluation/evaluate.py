@@ -19,7 +19,7 @@ reference envs.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 from ask4help.config import ENGINES
@@ -77,6 +77,7 @@ def run_helper_who(
     seed: int = 0,
     reward_config: int = 0,
     engine: str = "auto",
+    on_episode: Callable[[int, dict[str, float]], bool] | None = None,
 ) -> tuple[list[dict[str, float]], list[list[bool]]]:
     """Per-episode metrics (in the order of ``episodes``: fixed episodes of the task, or drawn
     seeds, see :func:`ask4help.evaluation.episodes.select_episodes`) of ``helper`` on ``problem``,
@@ -86,7 +87,12 @@ def run_helper_who(
     by the episode's place in the list), the same for every helper, so the agent alone is run on the
     same episodes too and ``over_ask`` says whether the helper asked in an episode the agent alone
     (same randomness) would have succeeded. ``engine``: see :func:`evaluation_engine` (the result
-    is the same on either, but for ``cached``: module docstring)."""
+    is the same on either, but for ``cached``: module docstring).
+
+    ``on_episode(position, row)`` sees each episode's row in list order (an episode is held back until
+    those before it in the list have finished) and may stop the run by returning True: the results
+    are then the episodes up to and including that one, the same rows as a run without it gives
+    them (the drift alarm, :mod:`ask4help.evaluation.drift`)."""
     expert = problem.expert
     engine = evaluation_engine(problem.task, engine, expert, split)
     num_envs = max(1, min(num_envs, len(episodes)))
@@ -115,20 +121,52 @@ def run_helper_who(
     if problem.setup.rewards.task_reward_weight != 0.0:  # the episode's summed task reward (its exact return)
         keys = (*keys, "task_return")
     who = [[] for _ in range(num_envs)]
+    in_order = None if on_episode is None else _InListOrder(num_envs, keys, on_episode)
     try:
         per_env = run_episodes(
-            loop, quota, lambda obs, start: helper.decide(HelperInputs.of(loop), obs, start), seed, who=who
+            loop,
+            quota,
+            lambda obs, start: helper.decide(HelperInputs.of(loop), obs, start),
+            seed,
+            who=who,
+            on_episode=in_order,
         )
     finally:
         loop.close()
-    rows = [{k: m[k] for k in keys} for m in interleave(per_env)]
+    rows, who_rows = [{k: m[k] for k in keys} for m in interleave(per_env)], interleave(who)
+    if in_order is not None and in_order.stopped_at is not None:  # the prefix of the list the callback saw
+        n = in_order.stopped_at
+        rows, who_rows, episodes = rows[:n], who_rows[:n], episodes[:n]
     if problem.agent_noise == "episode":
         from ask4help.evaluation.helpers import NoHelp
 
         alone = rows if isinstance(helper, NoHelp) else agent_alone(problem, episodes, split, num_envs, seed, engine)
         for r, a in zip(rows, alone, strict=True):
             r["over_ask"] = float(r["asked_at_all"] == 1.0 and a["success"] == 1.0)
-    return rows, interleave(who)
+    return rows, who_rows
+
+
+class _InListOrder:
+    """An ``on_episode`` of :func:`ask4help.help.runner.run_episodes` that hands the callback each
+    episode's row in list order (env ``i``'s ``k``-th episode is position ``i + k * num_envs``);
+    ``stopped_at``: how many positions it had seen when it asked to stop."""
+
+    def __init__(self, num_envs: int, keys, callback):
+        self.num_envs, self.keys, self.callback = num_envs, keys, callback
+        self.kept = [0] * num_envs
+        self.waiting: dict[int, dict[str, float]] = {}
+        self.next = 0
+        self.stopped_at: int | None = None
+
+    def __call__(self, env: int, metrics: dict[str, float]) -> bool:
+        self.waiting[env + self.kept[env] * self.num_envs] = {k: metrics[k] for k in self.keys}
+        self.kept[env] += 1
+        while self.next in self.waiting:
+            position, self.next = self.next, self.next + 1
+            if self.callback(position, self.waiting.pop(position)):
+                self.stopped_at = self.next
+                return True
+        return False
 
 
 _ALONE: dict = {}  # agent_alone's rows, most recent last

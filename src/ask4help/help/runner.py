@@ -14,6 +14,7 @@ import numpy as np
 
 Decide = Callable[[dict, np.ndarray], np.ndarray]  # (Ask4Help observation, episode starts) -> asks (B,)
 OnStep = Callable[[object, dict, np.ndarray], None]  # (loop, observation, episode starts), before each step
+OnEpisode = Callable[[int, dict[str, float]], bool]  # (env, a kept episode's metrics) -> stop the run now
 
 
 def run_episodes(
@@ -23,12 +24,15 @@ def run_episodes(
     seed: int | None = 0,
     on_step: OnStep | None = None,
     who: list[list[list[bool]]] | None = None,
+    on_episode: OnEpisode | None = None,
 ) -> list[list[dict[str, float]]]:
     """Reset ``loop`` with ``seed`` and step it with ``decide`` until env ``i`` has finished
     ``quota[i]`` episodes. Returns, per env, the metrics of its first ``quota[i]`` episodes in
     order (every key the loop reported for that episode). ``on_step`` sees each observation
     before the decision on it; ``who`` (one list per env), if given, receives each of those
-    episodes' per-step record of who acted (True = the expert)."""
+    episodes' per-step record of who acted (True = the expert). ``on_episode`` sees each kept
+    episode's metrics as it finishes (after ``who``) and may stop the run by returning True: the
+    results then hold the episodes finished so far, the same as a run without it up to there."""
     obs, _ = loop.reset(seed=seed)
     results: list[list[dict[str, float]]] = [[] for _ in range(loop.num_envs)]
     episode_start = np.ones(loop.num_envs, dtype=bool)
@@ -45,6 +49,8 @@ def run_episodes(
                     )
                     if who is not None:
                         who[i].append(list(loop.finished_who[int(i)]))
+                    if on_episode is not None and on_episode(int(i), results[i][-1]):
+                        return results
         episode_start = done
     return results
 
@@ -55,4 +61,4 @@ def interleave(per_env: Sequence[Sequence]) -> list:
     return [r[k] for k in range(longest) for r in per_env if k < len(r)]
 
 
-__all__ = ["interleave", "run_episodes"]
+__all__ = ["OnEpisode", "interleave", "run_episodes"]
