@@ -106,13 +106,13 @@ def simulate(target: float, alpha: float, horizon: int, runs: int, seed: int) ->
         p = target - delta
         x = (rng.random((runs, horizon)) < p).astype(np.float64)
         t = first_rejection(x, target, alpha).astype(float)
-        t[t == 0] = np.inf
+        t[t == 0] = np.inf  # never fired within the horizon
         cp_n = next((m for m in n if cp_power(int(m), p, critical) >= 0.8), None)
         out["shifts"].append(
             {
                 "success": p,
-                "cs_median": float(np.median(t)),
-                "cs_80": float(np.quantile(t, 0.8)),
+                "cs_median": float(np.sort(t)[runs // 2]),
+                "cs_80": float(np.sort(t)[math.ceil(0.8 * runs) - 1]),
                 "cp_80": None if cp_n is None else int(cp_n),
                 "at_n": {
                     str(m): {"cs": float((t <= m).mean()), "cp": cp_power(m, p, critical)}
@@ -122,6 +122,10 @@ def simulate(target: float, alpha: float, horizon: int, runs: int, seed: int) ->
             }
         )
     return out
+
+
+def _episodes(t: float, r: dict) -> str:
+    return f"> {r['horizon']}" if math.isinf(t) else f"{t:.0f}"
 
 
 def print_simulation(r: dict) -> None:
@@ -137,7 +141,8 @@ def print_simulation(r: dict) -> None:
     for row in r["shifts"]:
         c100, c300 = row["at_n"].get("100"), row["at_n"].get("300")
         print(
-            f"| {row['success']:.2f} | {row['cs_median']:.0f} | {row['cs_80']:.0f} | {row['cp_80']} | "
+            f"| {row['success']:.2f} | {_episodes(row['cs_median'], r)} | {_episodes(row['cs_80'], r)} | "
+            f"{row['cp_80']} | "
             f"{c100['cs']:.2f} / {c100['cp']:.2f} | {c300['cs']:.2f} / {c300['cp']:.2f} |"
         )
 

@@ -11,6 +11,7 @@ import typer
 from ask4help.cli.app import app
 from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, confidence_option, path_arg, resolve_task
 from ask4help.errors import Ask4HelpError
+from ask4help.evaluation.drift import ALARM_LEVEL
 
 human_app = typer.Typer(
     help="A person as the expert: a local web page for trials, and their report.",
@@ -142,16 +143,32 @@ def serve(
 @human_app.command("report")
 def report(
     db: Path = typer.Option(..., parser=path_arg, help="The trials SQLite file of ask4help human serve."),
+    target_success: float = typer.Option(
+        None,
+        min=0.0,
+        max=1.0,
+        help="The drift check: the success the study was served for (human serve's banner names its rule) "
+        "[default: each configuration's calibrated lower bound, at least the S it was picked for].",
+    ),
+    confidence: float = confidence_option(),
+    alarm_level: float = typer.Option(
+        ALARM_LEVEL,
+        min=0.001,
+        max=0.5,
+        help="Level A of the drift check's anytime-valid confidence sequences: where the calibration's "
+        "promises hold, it reports a rejection with probability at most A.",
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
 ) -> None:
     """The human row: EP, SR, SPL, EL per participant and overall, the algorithmic expert on the same
-    episodes, and the median response time per help request."""
+    episodes, the median response time per help request, and the drift check of the trials against
+    the deployed configuration's calibration (anytime-valid confidence sequences of success and help)."""
     from ask4help.human.db import TrialDB
     from ask4help.human.report import human_report, render_table
 
     trials = TrialDB(db, create=False)
     try:
-        result = human_report(trials)
+        result = human_report(trials, target_success, confidence, alarm_level)
     finally:
         trials.close()
     if as_json:
