@@ -32,8 +32,9 @@ def _slack(rate: float, runs: int) -> float:
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_on_unshifted_episodes_the_success_alarm_fires_at_most_alpha_over_2(target, seed):
     """Bernoulli episodes at exactly the promised success: over 4000 sequences of 1000 episodes the
-    alarm (checked after every episode) fires in at most alpha / 2 of them (measured: 0.7-1.8%
-    against 2.5%), and the two-sided sequence misses the true mean somewhere in at most alpha."""
+    alarm (checked after every episode) fires in at most alpha / 2 of them (measured: 1.0-1.9%
+    against 2.5%), and the two-sided sequence misses the true mean somewhere in at most alpha
+    (measured: 2.2-3.9% against 5%); the slack is 4 binomial standard deviations."""
     rng = np.random.default_rng(seed)
     x = (rng.random((RUNS, HORIZON)) < target).astype(np.float64)
     below, above = first_rejection(x, target, 0.05), first_rejection(x, target, 0.05, side="above")
@@ -44,7 +45,7 @@ def test_on_unshifted_episodes_the_success_alarm_fires_at_most_alpha_over_2(targ
 @pytest.mark.parametrize("seed", [0, 1])
 def test_on_unshifted_help_proportions_the_help_alarm_fires_at_most_alpha_over_2(seed):
     """Per-episode expert proportions in [0, 1] (a Beta with mean 0.06, ObjectNav's help) against
-    the true mean as the promised bound."""
+    the true mean as the promised bound (measured: 0.6-0.8% against 2.5%)."""
     rng = np.random.default_rng(seed)
     x = rng.beta(0.6, 9.4, size=(RUNS, HORIZON))
     assert (first_rejection(x, 0.06, 0.05, side="above") > 0).mean() <= 0.025 + _slack(0.025, RUNS)
@@ -52,7 +53,7 @@ def test_on_unshifted_help_proportions_the_help_alarm_fires_at_most_alpha_over_2
 
 def test_a_success_0_15_below_the_promise_is_caught_and_an_equal_one_is_not():
     """True success 0.75 against a promise of 0.9: the alarm fires in every one of 2000 runs of 1000
-    episodes, in half of them within 58 episodes (measured: median 58, 80% by 117)."""
+    episodes, in half of them within 80 episodes (measured: median 59, 80% by 119)."""
     rng = np.random.default_rng(5)
     fired = first_rejection((rng.random((2000, HORIZON)) < 0.75).astype(np.float64), 0.9)
     assert (fired > 0).all() and np.median(fired) <= 80 and np.quantile(fired, 0.8) <= 160
