@@ -136,8 +136,10 @@ def print_simulation(r: dict) -> None:
         f"false alarms at p = {s}: CS {fa['cs']:.4f}; CP once at n = {r['horizon']} {fa['cp_once_at_horizon']:.4f}; "
         f"CP after every episode {fa['cp_every_episode']:.4f}"
     )
-    print("| true success | CS: median episodes to alarm | CS: 80% fired by | CP fixed n for 80% power |"
-          " detected by 100: CS / CP | by 300: CS / CP |")
+    print(
+        "| true success | CS: median episodes to alarm | CS: 80% fired by | CP fixed n for 80% power |"
+        " detected by 100: CS / CP | by 300: CS / CP |"
+    )
     for row in r["shifts"]:
         c100, c300 = row["at_n"].get("100"), row["at_n"].get("300")
         print(

@@ -46,7 +46,10 @@ def _row(trials: list[dict], response_s: list[float], aborted: int) -> dict:
 
 
 def trials_drift(
-    trials: list[dict], target_success: float | None = None, confidence: float | None = None, alpha: float = ALARM_LEVEL
+    trials: list[dict],
+    target_success: float | None = None,
+    confidence: float | None = None,
+    alpha: float = ALARM_LEVEL,
 ) -> list[dict]:
     """Per deployed configuration of the complete ``trials`` (task, policy, reward configuration,
     the study's --max-help), the drift report of its trials in the order they started, against the
