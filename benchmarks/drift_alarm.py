@@ -152,6 +152,7 @@ def print_simulation(r: dict) -> None:
 # --------------------------------------------------------------------------- shifts on the real tasks
 SHIFTS = {
     "unshifted": (),
+    "test split": ("--split", "test"),
     "CE-0.2": ("--expert", "corrupted", "--expert-eps", "0.2"),
     "CE-0.5": ("--expert", "corrupted", "--expert-eps", "0.5"),
     "weaker agent": ("--agent", "benchmarks.drift_alarm:weaker_objectnav_agent"),
@@ -161,9 +162,10 @@ SHIFTS = {
 
 def evaluate_command(shift: tuple, seed: int) -> list[str]:
     task = () if "--task" in shift else ("--task", "objectnav")
+    split = () if "--split" in shift else ("--split", "val")
     return [
         sys.executable, "-m", "ask4help", "evaluate", *task, "--helper", "ask4help", "--target-success", "0.9",
-        "--split", "val", "--seed", str(seed), "--alarm", "--json", *shift,
+        *split, "--seed", str(seed), "--alarm", "--json", *shift,
     ]  # fmt: skip
 
 
