@@ -128,9 +128,9 @@ def test_selection_picks_among_thresholded_points_and_the_page_gets_configuratio
         select_for_success(cal, 0.9, thresholds=True, selection="bound") == "2@0.5"
     )  # less help than 2, more success
     assert select_for_success(cal, 0.9) == 2  # the default: configurations only
-    assert select_config(cal, 0.05, thresholds=True, selection="bound") == 1
-    assert select_config(cal, 0.046, thresholds=True, selection="bound") == "1@0.88"
-    assert select_config(cal, 0.046) == 0
+    assert select_config(cal, 0.05, thresholds=True, selection="bound", rule="estimate") == 1
+    assert select_config(cal, 0.046, thresholds=True, selection="bound", rule="estimate") == "1@0.88"
+    assert select_config(cal, 0.046, rule="estimate") == 0
     assert frontier_points(cal) == ["1@0.88", "2@0.5", "2@0.12"]
     assert frontier_points(cal, 2) == ["1@0.88", "2@0.12"]
     with pytest.raises(Ask4HelpError, match="configuration 2 at ask threshold 0.12"):
@@ -228,6 +228,8 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
             str(pol),
             "--max-help",
             "0.05",
+            "--max-help-rule",
+            "estimate",  # the calibration's few episodes bound no point's help below 0.05
             "--episodes",
             "2",
             "--json",
@@ -236,7 +238,7 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
         assert code == 0, err
         picks[extra] = json.loads(out)
     assert picks[()]["ask_threshold"] is None
-    chosen = select_config(written, 0.05, thresholds=True)
+    chosen = select_config(written, 0.05, thresholds=True, rule="estimate")
     assert (
         picks[("--pick-thresholds",)]["reward_config"],
         picks[("--pick-thresholds",)]["ask_threshold"],

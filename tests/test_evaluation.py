@@ -121,26 +121,29 @@ def test_target_success_takes_the_least_help_whose_lower_bound_clears_the_target
     with pytest.raises(Ask4HelpError, match="best lower bound is 0.994"):
         select_for_success(cal, 0.999)
     # --max-help with a bound: the upper bound of the expert proportion must be under the target
-    assert select_config(cal, 0.1) == 3 and select_config(cal, 0.1, confidence=0.9) == 2
+    # (the default rule, at the default confidence 0.9); the point estimate takes 3 (0.09 measured)
+    assert select_config(cal, 0.1) == 2 == select_config(cal, 0.1, confidence=0.9)
+    assert select_config(cal, 0.1, rule="estimate") == 3
     old = {"episodes": n, "configs": [{"reward_config": 0, "expert_proportion": 0.1, "success": 0.5}]}
     with pytest.raises(Ask4HelpError, match="recalibrate"):
         select_for_success(old, 0.9)
 
 
-def test_max_help_selects_largest_calibrated_proportion_not_above_target():
+def test_max_help_rule_estimate_selects_largest_calibrated_proportion_not_above_target():
     cal = {
+        "episodes": 150,
         "configs": [
             {"reward_config": i, "expert_proportion": ep, "success": 0.5}
             for i, ep in enumerate([0.02, 0.05, 0.11, 0.18, 0.25])
-        ]
+        ],
     }
-    assert select_config(cal, 0.2) == 3
-    assert select_config(cal, 0.05) == 1
-    assert select_config(cal, 1.0) == 4
+    assert select_config(cal, 0.2, rule="estimate") == 3
+    assert select_config(cal, 0.05, rule="estimate") == 1
+    assert select_config(cal, 1.0, rule="estimate") == 4
     with pytest.raises(Ask4HelpError, match="least is 0.020"):
-        select_config(cal, 0.01)
+        select_config(cal, 0.01, rule="estimate")
     with pytest.raises(Ask4HelpError):
-        select_config(cal, 1.5)
+        select_config(cal, 1.5, rule="estimate")
 
 
 def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
@@ -158,13 +161,15 @@ def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
         repeats=2,
         ablation_configs=None,
         envs=4,
+        max_help_rule="estimate",  # the rows' plumbing; the bound rule: tests/test_max_help_cap.py
     )
     calibration = {
+        "episodes": 8,
         "configs": [
             {"reward_config": 0, "expert_proportion": 0.04, "success": 0.4},
             {"reward_config": 1, "expert_proportion": 0.5, "success": 0.5},
             {"reward_config": 2, "expert_proportion": 0.09, "success": 0.6},
-        ]
+        ],
     }
     official = replace(setup, loop=HelpLoopConfig(progress_obs=False, action_obs=False))
     official_policy = Ask4HelpPolicy(

@@ -111,8 +111,14 @@ def test_the_default_deployment_rule_is_target_success_0_9():
     assert deployment_rule(None, None, None, 0.95).confidence == 0.95
     given = deployment_rule(None, None, 0.8, None)
     assert not given.default and given.target_success == 0.8 and "default" not in given.describe()
-    assert deployment_rule(None, 0.2, None, None).describe() == "--max-help 0.2 (the calibration's point estimate)"
-    assert deployment_rule(None, 0.2, None, 0.9).describe() == "--max-help 0.2 at confidence 0.9"
+    bound = "--max-help 0.2 (its upper confidence bound, at confidence 0.9)"  # the default rule and confidence
+    assert (
+        deployment_rule(None, 0.2, None, None).describe() == bound == deployment_rule(None, 0.2, None, 0.9).describe()
+    )
+    assert deployment_rule(None, 0.2, None, 0.95).describe() == bound.replace("0.9)", "0.95)")
+    assert deployment_rule(None, 0.2, None, None, "estimate").describe() == (
+        "--max-help 0.2 --max-help-rule estimate (the calibration's point estimate)"
+    )
     assert deployment_rule(22, None, None, None).describe() == "--reward-config 22"
     assert deployment_rule(22, None, None, None).target_success is None
     assert deployment_rule(22, 0.1, None, None).max_help == 0.1  # conflicts are load_ask4help's to refuse

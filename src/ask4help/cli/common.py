@@ -33,9 +33,33 @@ def confidence_option():
         None,
         min=0.5,
         max=0.999,
-        help="Confidence of the bound for --target-success [default: 0.9] and --max-help [default: none, the "
-        "point estimate].",
+        help="Confidence of the bound for --target-success and --max-help (its upper bound) [default: 0.9].",
     )
+
+
+def max_help_rule_option():
+    """The ``--max-help-rule`` option of the commands that offer ``--max-help``."""
+    import typer
+
+    return typer.Option(
+        None,
+        help="How --max-help F picks: bound (the most calibrated help whose upper confidence bound, at "
+        "--confidence, is <= F: a cap if deployment episodes are like the calibration's) or estimate (the "
+        "calibration's point estimate <= F, which deployment may exceed) [default: bound].",
+    )
+
+
+def max_help_rule_of(rule: str | None, max_help: float | None) -> str:
+    """The ``--max-help-rule`` given (refused without ``--max-help``), or ``bound``."""
+    from ask4help.errors import Ask4HelpError
+    from ask4help.evaluation.selection import resolve_max_help_rule
+
+    if rule is None:
+        return "bound"
+    if max_help is None:
+        raise Ask4HelpError("--max-help-rule goes with --max-help")
+    resolve_max_help_rule(rule, None)  # an unknown rule fails before any work
+    return rule
 
 
 def resolve_task(ref: str | Task) -> Task:

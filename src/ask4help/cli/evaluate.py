@@ -11,9 +11,19 @@ from rich.console import Console
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, confidence_option, path_arg, resolve_task
+from ask4help.cli.common import (
+    AGENT_HELP,
+    ENGINE_HELP,
+    MAX_SEED,
+    TASK_HELP,
+    confidence_option,
+    max_help_rule_of,
+    max_help_rule_option,
+    path_arg,
+    resolve_task,
+)
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
-from ask4help.evaluation.deploy import DeploymentRule, config_for_target
+from ask4help.evaluation.deploy import DeploymentRule, pick_for_target
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import aggregate_with_burden, evaluation_engine, run_helper_who
 from ask4help.evaluation.helpers import HELPERS, make_expert, make_helper
@@ -44,10 +54,11 @@ def evaluate(
         None,
         min=0.0,
         max=1.0,
-        help="Ask4Help: pick the configuration whose calibrated "
-        "expert proportion is the largest not above F (with --confidence: "
-        "whose upper confidence bound is not above F).",
+        help="Ask4Help: pick the configuration with the most calibrated help whose "
+        "expert proportion has an upper confidence bound (at --confidence) <= F (--max-help-rule "
+        "estimate: whose calibrated proportion itself is <= F).",
     ),
+    max_help_rule: str = max_help_rule_option(),
     target_success: float = typer.Option(
         None,
         min=0.0,
@@ -126,6 +137,7 @@ def evaluate(
     from ask4help.evaluation.selection import resolve_selection
 
     resolve_selection(selection, pick_thresholds)  # an unknown --selection fails before any work
+    help_rule = max_help_rule_of(max_help_rule, max_help)  # an unknown --max-help-rule fails before any work
     if selection != "auto" and max_help is None and target_success is None:
         raise Ask4HelpError("--selection goes with --max-help or --target-success")
     if repeats < 1 or envs < 1:
@@ -135,11 +147,12 @@ def evaluate(
     chosen = select_episodes(task_obj, split, scene=scene, category=category, limit=episodes, seed=seed)
     frozen, agent_path = load_agent_or_default(task_obj, agent, allow_random=helper == "expert")
     task = task_obj.name
-    setup, net, predictor = HelpSetup(task=task), None, None
+    setup, net, predictor, note = HelpSetup(task=task), None, None, ""
     if helper == "ask4help":
         predictor = load_predictor(task_obj, success_predictor, frozen)
         net, setup, _ = load_policy_or_default(task_obj, policy, frozen, predictor)
-        DeploymentRule(reward_config, max_help, target_success, confidence).check_one()
+        rule = DeploymentRule(reward_config, max_help, target_success, confidence, max_help_rule=help_rule)
+        rule.check()
         if confidence is not None and max_help is None and target_success is None:
             raise Ask4HelpError("--confidence needs --max-help or --target-success")
         if ask_threshold is not None:
@@ -153,18 +166,20 @@ def evaluate(
                 )
         if max_help is not None or target_success is not None:
             problem = HelpProblem(task_obj, setup, frozen, success_predictor=predictor)
-            reward_config, ask_threshold = config_for_target(
-                problem, net, policy, max_help, target_success, confidence, pick_thresholds, selection
-            )
+            picked = pick_for_target(problem, net, policy, rule, pick_thresholds, selection)
+            reward_config, ask_threshold, note = picked.reward_config, picked.ask_threshold, picked.note
         if reward_config is None:
             raise Ask4HelpError(f"--helper ask4help needs --reward-config I (0..{len(setup.rewards.fail_costs) - 1})")
         if not 0 <= reward_config < len(setup.rewards.fail_costs):
             raise Ask4HelpError(
                 f"--reward-config {reward_config} out of range; expected 0..{len(setup.rewards.fail_costs) - 1}"
             )
-    elif any(v is not None for v in (reward_config, max_help, target_success, confidence, ask_threshold)):
+    elif any(
+        v is not None for v in (reward_config, max_help, max_help_rule, target_success, confidence, ask_threshold)
+    ):
         raise Ask4HelpError(
-            "--reward-config, --max-help, --target-success, --confidence and --ask-threshold are for --helper ask4help"
+            "--reward-config, --max-help, --max-help-rule, --target-success, --confidence and --ask-threshold are "
+            "for --helper ask4help"
         )
     if budget is not None:
         setup = replace(setup, loop=replace(setup.loop, budget=budget))
@@ -193,9 +208,13 @@ def evaluate(
         results["policy"] = record_path(policy if policy is not None else default_policy_path(task_obj))
         results["reward_config"] = reward_config
         results["ask_threshold"] = ask_threshold  # None: sampled decisions
+        if note:
+            results["deployment"] = note  # what --max-help / --target-success picked, and its bound
     if as_json:
         typer.echo(json.dumps(results))
         return
+    if note:
+        typer.echo(note)
     table = Table(title=f"{helper} on {task}/{split} ({results['episodes']} episodes x {repeats})")
     keys = [*TABLE_KEYS, *(k for k in ("handback_success", "over_ask", "idle_share_4") if k in results)]
     for key in keys:

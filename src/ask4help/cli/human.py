@@ -9,7 +9,16 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, confidence_option, path_arg, resolve_task
+from ask4help.cli.common import (
+    AGENT_HELP,
+    MAX_SEED,
+    TASK_HELP,
+    confidence_option,
+    max_help_rule_of,
+    max_help_rule_option,
+    path_arg,
+    resolve_task,
+)
 from ask4help.errors import Ask4HelpError
 
 human_app = typer.Typer(
@@ -39,8 +48,10 @@ def serve(
         None,
         min=0.0,
         max=1.0,
-        help="Pick the configuration whose calibrated expert proportion is the largest not above F.",
+        help="Pick the configuration with the most calibrated help whose expert proportion has an upper "
+        "confidence bound <= F (as evaluate; --max-help-rule estimate: the point estimate).",
     ),
+    max_help_rule: str = max_help_rule_option(),
     target_success: float = typer.Option(
         None,
         min=0.0,
@@ -96,7 +107,10 @@ def serve(
     if not host.strip():
         raise Ask4HelpError("--host is empty; expected an address such as 127.0.0.1")
     access = study_access(host, participants, new_participants)
-    rule = deployment_rule(reward_config, max_help, target_success, confidence)
+    rule = deployment_rule(
+        reward_config, max_help, target_success, confidence, max_help_rule_of(max_help_rule, max_help)
+    )
+    rule.check()
     try:
         import starlette  # noqa: F401
         import uvicorn
@@ -123,6 +137,7 @@ def serve(
         f"{len(study.episodes)} {study.task.name}/{split}",
         str(db),
         access,
+        study.deployment,
     ):
         typer.echo(line)
     try:

@@ -7,7 +7,16 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, confidence_option, path_arg, resolve_task
+from ask4help.cli.common import (
+    AGENT_HELP,
+    MAX_SEED,
+    TASK_HELP,
+    confidence_option,
+    max_help_rule_of,
+    max_help_rule_option,
+    path_arg,
+    resolve_task,
+)
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.help.loading import load_agent_or_default
 
@@ -21,7 +30,10 @@ def replay(
     policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy checkpoint [default: the shipped one]."),
     success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads."),
     reward_config: int = typer.Option(None, min=0, help="Ask4Help reward configuration i."),
-    max_help: float = typer.Option(None, min=0.0, max=1.0, help="Ask4Help: the calibrated configuration for F."),
+    max_help: float = typer.Option(
+        None, min=0.0, max=1.0, help="Ask4Help: the calibrated configuration for at most F help (as evaluate)."
+    ),
+    max_help_rule: str = max_help_rule_option(),
     target_success: float = typer.Option(
         None, min=0.0, max=1.0, help="Ask4Help: the calibrated configuration with the least help for success S."
     ),
@@ -52,13 +64,21 @@ def replay(
     chosen, _ = study_episodes(task_obj, split, episodes, seed)
     make_helper(helper, p, eps, m, n, None, 0) if helper != "ask4help" else None  # flags checked before the work
     make_expert(expert, expert_eps, seed, task_obj)
-    if helper != "ask4help" and any(v is not None for v in (reward_config, max_help, target_success, confidence)):
-        raise Ask4HelpError("--reward-config, --max-help, --target-success and --confidence are for --helper ask4help")
+    flags = (reward_config, max_help, max_help_rule, target_success, confidence)
+    if helper != "ask4help" and any(v is not None for v in flags):
+        raise Ask4HelpError(
+            "--reward-config, --max-help, --max-help-rule, --target-success and --confidence are for --helper ask4help"
+        )
+    rule = DeploymentRule(
+        reward_config, max_help, target_success, confidence, max_help_rule=max_help_rule_of(max_help_rule, max_help)
+    )
+    rule.check()
     check_output_dir(out)
     if helper == "ask4help":
         files = ModelFiles(agent, policy, success_predictor)
-        rule = DeploymentRule(reward_config, max_help, target_success, confidence)
         loaded = load_ask4help(task_obj, files, rule)
+        if loaded["deployment"]:
+            typer.echo(loaded["deployment"])
         problem, agent_path, net, config = (
             loaded["problem"],
             loaded["agent_path"],

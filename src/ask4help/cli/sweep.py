@@ -133,6 +133,11 @@ def sweep(
         help="The deployment rows: how they pick (as evaluate --selection): bound, "
         "held-out, or auto (held-out with --pick-thresholds, else bound).",
     ),
+    max_help_rule: str = typer.Option(
+        SweepConfig.max_help_rule,
+        help="The --max-help rows: how they pick (as evaluate --max-help-rule): bound (an upper confidence "
+        "bound of the calibrated help <= F, at SweepConfig.confidence) or estimate (the point estimate).",
+    ),
 ) -> None:
     """The full success-versus-help sweep: Ask4Help configs, NH over p, MC over eps, none, expert."""
     from ask4help.help.terms import AGENT_NOISE
@@ -146,6 +151,9 @@ def sweep(
     from ask4help.evaluation.selection import resolve_selection
 
     resolve_selection(selection, pick_thresholds)
+    from ask4help.evaluation.selection import resolve_max_help_rule
+
+    resolve_max_help_rule(max_help_rule, None)
 
     task_obj = resolve_task(task)
     known = task_obj.splits  # (an unknown split gets its own error below)
@@ -162,6 +170,7 @@ def sweep(
         deploy_thresholds=pick_thresholds,
         deploy_selection=selection,
         deploy_splits=tuple(dict.fromkeys(deploy_on or ())),
+        max_help_rule=max_help_rule,
     )
     files = SweepFiles(agent, policy, predictor_policy, success_predictor, budget_policy, tuple(ablation_policy or ()))
     results = _sweep(task, split, files, out, cfg, episodes, "sweep", workers)

@@ -32,9 +32,12 @@ class SweepConfig:
     mn: tuple[int, ...] = (10, 20, 30, 40)
     budget: int = 20
     report_config: int | None = None  # the Ask4Help configuration used in the extra tables
-    max_help_targets: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2)
+    max_help_targets: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.3)
     success_targets: tuple[float, ...] = (0.9, 0.95)  # --target-success rows (a calibration with counts)
-    confidence: float = 0.9  # of the --target-success bound
+    confidence: float = 0.9  # of the --target-success bound and of the --max-help one
+    # how the --max-help rows pick (evaluation/selection.py MAX_HELP_RULES): "bound" (an upper
+    # confidence bound of the calibrated help <= F) or "estimate" (the calibrated help itself <= F)
+    max_help_rule: Literal["bound", "estimate"] = "bound"
     oracle: bool = True  # the hindsight takeover oracle's curve (evaluation/oracle.py)
     # Ask4Help points at an ask threshold (evaluation/operating_points.py): up to this many of the
     # calibration's thresholded points on its calibrated frontier, spread over success (0: none; a

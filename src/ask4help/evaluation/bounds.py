@@ -10,7 +10,8 @@
   is the empirical Bernstein bound of Maurer & Pontil (2009, Theorem 4): with probability
   ``1 - delta``, ``mean <= m + sqrt(2 V ln(2/delta) / n) + 7 ln(2/delta) / (3 (n - 1))`` with ``V``
   the sample variance. It is tighter than Hoeffding when the values vary little (most episodes ask
-  for nothing or a little).
+  for nothing or a little). A calibration that stored no variance (written before bounds existed)
+  gets Hoeffding's bound, ``mean <= m + sqrt(ln(1/delta) / (2 n))``, which needs only the mean.
 
 Both need only the calibration's counts: ``successes`` and ``episodes``, and the proportion's
 mean and sample variance. The binomial quantiles are computed here by bisection on the exact
@@ -94,4 +95,20 @@ def mean_upper_bound(mean: float, variance: float, n: int, confidence: float = 0
     return min(1.0, bound)
 
 
-__all__ = ["binomial_tail_at_least", "mean_upper_bound", "success_lower_bound", "success_upper_bound"]
+def hoeffding_upper_bound(mean: float, n: int, confidence: float = 0.9) -> float:
+    """Hoeffding's upper bound on the mean of i.i.d. values in [0, 1] from the sample mean and the
+    count alone (for calibrations that stored no variance); at most 1."""
+    if not 0.0 < confidence < 1.0:
+        raise Ask4HelpError(f"--confidence must be in (0, 1), got {confidence}")
+    if n < 1:
+        return 1.0
+    return min(1.0, mean + math.sqrt(math.log(1.0 / (1.0 - confidence)) / (2.0 * n)))
+
+
+__all__ = [
+    "binomial_tail_at_least",
+    "hoeffding_upper_bound",
+    "mean_upper_bound",
+    "success_lower_bound",
+    "success_upper_bound",
+]

@@ -12,45 +12,11 @@ from ask4help.shipped import record_path
 from ask4help.tasks import Task
 
 
-def config_for_target(
-    problem: HelpProblem,
-    policy,
-    policy_path,
-    max_help: float | None = None,
-    target_success: float | None = None,
-    confidence: float | None = None,
-    thresholds: bool = False,
-    selection: str = "auto",
-) -> tuple[int, float | None]:
-    """The calibrated operating point of ``policy`` (the checkpoint ``policy_path``, None: the task's
-    shipped one) for ``--max-help`` or ``--target-success`` (calibrating on the calib scenes if the
-    policy has no calibration file): ``(reward_config, ask_threshold or None)``;
-    ``thresholds``: among every calibrated operating point, else (the default) among the
-    configurations with sampled decisions (ask_threshold None); ``selection``: how
-    (:data:`ask4help.evaluation.selection.SELECTIONS`)."""
-    from ask4help.evaluation.calibration import calibrate, load_calibration
-    from ask4help.evaluation.selection import select_config, select_for_success
-
-    calibration = load_calibration(
-        policy_path or default_policy_path(problem.task), len(problem.setup.rewards.fail_costs)
-    )
-    if calibration is None:
-        calibration = calibrate(problem, policy)
-    from ask4help.evaluation.operating_points import parse_point
-
-    if target_success is not None:
-        return parse_point(
-            select_for_success(
-                calibration, target_success, 0.9 if confidence is None else confidence, thresholds, selection
-            )
-        )
-    return parse_point(select_config(calibration, max_help, confidence, thresholds, selection))
-
-
 @dataclass(frozen=True)
 class DeploymentRule:
     """How a deployment picks its reward configuration: one of ``--reward-config``, ``--max-help``
-    and ``--target-success`` (with ``confidence``; checked by :func:`load_ask4help`); ``default``:
+    and ``--target-success`` (with ``confidence``; ``max_help_rule``: how ``--max-help`` picks,
+    :data:`ask4help.evaluation.selection.MAX_HELP_RULES`; checked by :meth:`check`); ``default``:
     none was given and the command deploys its default."""
 
     reward_config: int | None = None
@@ -58,6 +24,7 @@ class DeploymentRule:
     target_success: float | None = None
     confidence: float | None = None
     default: bool = False
+    max_help_rule: str = "bound"
 
     def check_one(self) -> None:
         """Refuse (one line) more than one of ``--reward-config``, ``--max-help`` and ``--target-success``."""
@@ -68,19 +35,71 @@ class DeploymentRule:
                 f"give one of --reward-config, --max-help and --target-success, not {' and '.join(given)}"
             )
 
+    def check(self) -> None:
+        """:meth:`check_one`, then an unknown ``--max-help-rule`` or ``--confidence`` with the estimate rule."""
+        from ask4help.evaluation.selection import resolve_max_help_rule
+
+        self.check_one()
+        if self.max_help is not None:
+            resolve_max_help_rule(self.max_help_rule, self.confidence)
+
     def describe(self) -> str:
+        from ask4help.evaluation.selection import DEFAULT_CONFIDENCE
+
+        level = DEFAULT_CONFIDENCE if self.confidence is None else self.confidence
         if self.target_success is not None:
-            text = f"--target-success {self.target_success:g} at confidence {self.confidence:g}"
+            text = f"--target-success {self.target_success:g} at confidence {level:g}"
             if self.default:
                 text += " (the default: none of --reward-config, --max-help and --target-success was given)"
             return text
         if self.max_help is not None:
-            return f"--max-help {self.max_help:g}" + (
-                f" at confidence {self.confidence:g}"
-                if self.confidence is not None
-                else " (the calibration's point estimate)"
-            )
+            if self.max_help_rule == "estimate":
+                return f"--max-help {self.max_help:g} --max-help-rule estimate (the calibration's point estimate)"
+            return f"--max-help {self.max_help:g} (its upper confidence bound, at confidence {level:g})"
         return f"--reward-config {self.reward_config}"
+
+
+@dataclass(frozen=True)
+class TargetPick:
+    """The calibrated operating point a rule picked, and one line saying what and by which bound."""
+
+    reward_config: int
+    ask_threshold: float | None
+    note: str
+
+
+def pick_for_target(
+    problem: HelpProblem,
+    policy,
+    policy_path,
+    rule: DeploymentRule,
+    thresholds: bool = False,
+    selection: str = "auto",
+) -> TargetPick:
+    """The calibrated operating point of ``policy`` (the checkpoint ``policy_path``, None: the task's
+    shipped one) for the rule's ``--max-help`` or ``--target-success`` (calibrating on the calib
+    scenes if the policy has no calibration file); ``thresholds``: among every calibrated operating
+    point, else (the default) among the configurations with sampled decisions (ask_threshold None);
+    ``selection``: how (:data:`ask4help.evaluation.selection.SELECTIONS`)."""
+    from ask4help.evaluation.calibration import calibrate, load_calibration
+    from ask4help.evaluation.operating_points import describe, parse_point
+    from ask4help.evaluation.selection import DEFAULT_CONFIDENCE, pick_max_help, select_for_success
+
+    rule.check()
+    calibration = load_calibration(
+        policy_path or default_policy_path(problem.task), len(problem.setup.rewards.fail_costs)
+    )
+    if calibration is None:
+        calibration = calibrate(problem, policy)
+    if rule.target_success is not None:
+        level = DEFAULT_CONFIDENCE if rule.confidence is None else rule.confidence
+        label = select_for_success(calibration, rule.target_success, level, thresholds, selection)
+        note = f"success >= {rule.target_success:g} at {100 * level:g}%: {describe(label)}"
+        return TargetPick(*parse_point(label), note)
+    if rule.max_help is None:
+        raise Ask4HelpError("give --max-help F or --target-success S")
+    pick = pick_max_help(calibration, rule.max_help, rule.confidence, thresholds, selection, rule.max_help_rule)
+    return TargetPick(*parse_point(pick.label), pick.describe())
 
 
 def load_ask4help(task: Task, files: ModelFiles, rule: DeploymentRule) -> dict:
@@ -88,14 +107,14 @@ def load_ask4help(task: Task, files: ModelFiles, rule: DeploymentRule) -> dict:
     the calibrated one for ``--max-help`` / ``--target-success``), as ``ask4help evaluate --helper
     ask4help`` loads them."""
     problem, net, agent_path = load_deployment(task, files)
-    reward_config, max_help, target_success = rule.reward_config, rule.max_help, rule.target_success
-    policy = files.policy
+    reward_config, policy, note = rule.reward_config, files.policy, ""
     frozen, setup, predictor = problem.agent, problem.setup, problem.success_predictor
     n = len(setup.rewards.fail_costs)
-    rule.check_one()
-    if max_help is not None or target_success is not None:
+    rule.check()
+    if rule.max_help is not None or rule.target_success is not None:
         # the page deploys a configuration's sampled decisions (its trials record the configuration)
-        reward_config, _ = config_for_target(problem, net, policy, max_help, target_success, rule.confidence)
+        picked = pick_for_target(problem, net, policy, rule)
+        reward_config, note = picked.reward_config, picked.note
     if reward_config is None:
         raise Ask4HelpError(f"give --reward-config I (0..{n - 1}), --max-help F or --target-success S")
     if not 0 <= reward_config < n:
@@ -109,7 +128,8 @@ def load_ask4help(task: Task, files: ModelFiles, rule: DeploymentRule) -> dict:
         "problem": problem,
         "reward_config": reward_config,
         "policy_path": record_path(policy or default_policy_path(task)),
+        "deployment": note,  # what --max-help / --target-success picked, and its bound ("" otherwise)
     }
 
 
-__all__ = ["DeploymentRule", "config_for_target", "load_ask4help"]
+__all__ = ["DeploymentRule", "TargetPick", "load_ask4help", "pick_for_target"]

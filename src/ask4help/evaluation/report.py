@@ -322,7 +322,7 @@ def write_report(
     lines += _help_needed_table(curve, baselines)
     lines += ["", "## Trade-off points (mean ± std over repeats)", ""]
     lines += _table(points, "param (config i / p / eps)", metrics)
-    lines += _extra_tables(results, metrics, cal_split)
+    lines += _extra_tables(results, metrics, cal_split, _max_help_rule(meta))
     lines += _target_section(results, meta, calibration, cal_split)
     if findings:
         lines += ["", "## Findings", ""] + [f"- {f}" for f in findings]
@@ -331,7 +331,15 @@ def write_report(
     return path
 
 
-def _extra_tables(results: dict, metrics: list[str], cal_split: str) -> list[str]:
+def _max_help_rule(meta: dict) -> str:
+    """How the sweep's ``--max-help`` rows picked, in words (sweeps before the rule was recorded: the estimate)."""
+    sweep = (meta.get("run") or {}).get("sweep") or {}
+    if sweep.get("max_help_rule", "estimate") == "estimate":
+        return "--max-help by the calibration's point estimate"
+    return f"--max-help by an upper bound at confidence {float(sweep.get('confidence', 0.9)):g}"
+
+
+def _extra_tables(results: dict, metrics: list[str], cal_split: str, max_help_rule: str) -> list[str]:
     """The report's tables beyond the trade-off points: CE-eps, M x N, the budget, the ablations and
     the deployment rows (on this split, then on each other split)."""
     sections = (
@@ -341,8 +349,8 @@ def _extra_tables(results: dict, metrics: list[str], cal_split: str) -> list[str
         ("ablation", "Ablations: Ask4Help policies trained with other inputs, same configurations", "config i"),
         (
             "deploy",
-            f"Deployment by target: --max-help / --target-success (calibrated on {cal_split}) against what "
-            "was achieved on this split",
+            f"Deployment by target: --max-help / --target-success (calibrated on {cal_split}; {max_help_rule}) "
+            "against what was achieved on this split",
             "chosen config",
         ),
     )

@@ -5,9 +5,14 @@
   success has an exact (Clopper-Pearson) lower confidence bound >= S: if the calibration
   episodes are a fair sample of the deployment episodes, the chosen configuration's success falls
   below S with probability at most 1 - C (see :mod:`ask4help.evaluation.bounds`).
-- ``--max-help F --confidence C``: the configuration with the most calibrated help whose expert
-  proportion has an empirical-Bernstein upper bound <= F. Without ``--confidence`` the point
-  estimate is used (the largest measured proportion not above F), as before bounds existed.
+- ``--max-help F [--confidence C]`` (``--max-help-rule bound``, the default; C = 0.9 unless
+  given): the configuration with the most calibrated help whose mean expert proportion (a mean of
+  per-episode proportions in [0, 1]) has an upper confidence bound <= F: empirical Bernstein from
+  the stored sample variance, or Hoeffding from the mean alone for a calibration that stored no
+  variance. If the calibration and deployment episodes are i.i.d. draws of one distribution
+  (exchangeable), the chosen configuration's expected help per episode exceeds F with probability
+  at most 1 - C (per candidate, as below). ``--max-help-rule estimate``: the point estimate (the
+  largest measured proportion not above F), which unseen episodes exceed about half the time.
 
 Rows are operating points (:mod:`ask4help.evaluation.operating_points`): every configuration with
 sampled decisions, and, with ``calibrate --thresholds``, every configuration at each ask threshold
@@ -41,11 +46,16 @@ bound to clear 0.95, hence ``calibrate --episodes 400`` by default (KnowNo used 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
-from ask4help.evaluation.bounds import mean_upper_bound, success_lower_bound
-from ask4help.evaluation.operating_points import describe, row_label, sort_key
+from ask4help.evaluation.bounds import hoeffding_upper_bound, mean_upper_bound, success_lower_bound
+from ask4help.evaluation.operating_points import Label, describe, row_label, sort_key
+
+DEFAULT_CONFIDENCE = 0.9  # of the deployment bounds (--target-success, --max-help) without --confidence
+MAX_HELP_RULES = ("bound", "estimate")  # --max-help-rule: an upper confidence bound <= F, or the point estimate
 
 
 def has_counts(calibration: dict) -> bool:
@@ -62,11 +72,54 @@ def _needs_counts(calibration: dict, what: str) -> None:
         )
 
 
+def help_bound_name(row: dict) -> str:
+    """The bound :func:`help_upper_bound` uses for ``row``."""
+    return "empirical Bernstein" if "expert_proportion_var" in row else "Hoeffding"
+
+
 def help_upper_bound(calibration: dict, row: dict, confidence: float) -> float:
-    """The empirical-Bernstein upper bound of a row's expert proportion."""
-    return mean_upper_bound(
-        row["expert_proportion"], row["expert_proportion_var"], calibration["episodes"], confidence
-    )
+    """The upper confidence bound of a row's mean expert proportion: empirical Bernstein from its
+    sample variance, or Hoeffding from the mean alone for a row that stored no variance."""
+    n = calibration["episodes"]
+    if "expert_proportion_var" in row:
+        return mean_upper_bound(row["expert_proportion"], row["expert_proportion_var"], n, confidence)
+    return hoeffding_upper_bound(row["expert_proportion"], n, confidence)
+
+
+def resolve_max_help_rule(rule: str, confidence: float | None) -> float | None:
+    """The confidence a ``--max-help-rule`` bounds the help at (:data:`DEFAULT_CONFIDENCE` unless
+    ``confidence``); None for ``estimate``, which takes no ``--confidence``."""
+    if rule not in MAX_HELP_RULES:
+        raise UnknownChoiceError("--max-help-rule", rule, MAX_HELP_RULES)
+    if rule == "estimate":
+        if confidence is not None:
+            raise Ask4HelpError("--confidence goes with --max-help-rule bound (the estimate rule states no bound)")
+        return None
+    return DEFAULT_CONFIDENCE if confidence is None else confidence
+
+
+@dataclass(frozen=True)
+class HelpPick:
+    """What ``--max-help`` picked: the operating point, the calibrated help the rule read (held
+    out: on the tested half) and, for the bound rule, its upper bound, confidence and episodes."""
+
+    label: Label
+    max_help: float
+    help: float
+    upper: float | None = None  # None: the estimate rule
+    confidence: float | None = None
+    bound: str = ""  # which bound (help_bound_name; held out: on the tested half)
+    episodes: int = 0  # the calibration episodes the help was measured on
+
+    def describe(self) -> str:
+        """One line: ``help <= 0.3 at 90%: configuration 5, calibrated help 0.262 (upper bound 0.287: ...)``."""
+        what = f"{describe(self.label)}, calibrated help {self.help:.3f}"
+        if self.upper is None:
+            return f"help <= {self.max_help:g} by the point estimate (--max-help-rule estimate): {what}"
+        return (
+            f"help <= {self.max_help:g} at {100 * self.confidence:g}%: {what} (upper bound {self.upper:.3f}: "
+            f"{self.bound} over {self.episodes} calibration episodes)"
+        )
 
 
 def success_bound(calibration: dict, row: dict, confidence: float) -> float:
@@ -138,34 +191,76 @@ def select_config(
     confidence: float | None = None,
     thresholds: bool = False,
     selection: str = "auto",
+    rule: str = "bound",
 ):
-    """The operating point (label) with the largest calibrated expert proportion not above
-    ``max_help``; with ``confidence``, whose upper confidence bound is not above it. Among the
+    """The label of :func:`pick_max_help`'s operating point."""
+    return pick_max_help(calibration, max_help, confidence, thresholds, selection, rule).label
+
+
+def pick_max_help(
+    calibration: dict,
+    max_help: float,
+    confidence: float | None = None,
+    thresholds: bool = False,
+    selection: str = "auto",
+    rule: str = "bound",
+) -> HelpPick:
+    """The operating point with the largest calibrated expert proportion whose upper confidence
+    bound (:func:`help_upper_bound`, at ``confidence``, default :data:`DEFAULT_CONFIDENCE`) is not
+    above ``max_help``; ``rule="estimate"``: whose proportion itself is not above it. Among the
     sampled configurations, or with ``thresholds`` among every calibrated operating point;
     ``selection`` as in the module's docstring (held-out: the first half's frontier walked from the
-    least help up, each point's help on the second half, its mean or bound, at most ``max_help``)."""
+    least help up, each point's help on the second half, its bound or mean, at most ``max_help``)."""
     if not 0.0 <= max_help <= 1.0:
         raise Ask4HelpError(f"--max-help must be a fraction in [0, 1], got {max_help}")
+    level = resolve_max_help_rule(rule, confidence)
     rows = _candidates(calibration, thresholds)
     if resolve_selection(selection, thresholds) == "held-out":
-        return _held_out_max_help(calibration, rows, max_help, confidence)
-    if confidence is None:
+        return _held_out_max_help(calibration, rows, max_help, level)
+    if level is None:
         help_of = [r["expert_proportion"] for r in rows]
     else:
-        _needs_counts(calibration, "--max-help")
-        help_of = [help_upper_bound(calibration, r, confidence) for r in rows]
+        help_of = [help_upper_bound(calibration, r, level) for r in rows]
     ok = [k for k, r in enumerate(rows) if help_of[k] <= max_help]
     if not ok:
-        what = "asks for" if confidence is None else f"has a {confidence:g}-confidence upper bound of"
         raise Ask4HelpError(
-            f"no reward configuration {what} at most {max_help:.3f} help (the least is {min(help_of):.3f})"
+            f"no reward configuration {_help_what(level)} at most {max_help:.3f} help (the least is "
+            f"{min(help_of):.3f}){_help_hint(level)}"
         )
     best = max(ok, key=lambda k: (rows[k]["expert_proportion"], tuple(-x for x in sort_key(row_label(rows[k])))))
-    return row_label(rows[best])
+    row = rows[best]
+    if level is None:
+        return HelpPick(row_label(row), max_help, row["expert_proportion"], episodes=calibration["episodes"])
+    return HelpPick(
+        row_label(row),
+        max_help,
+        row["expert_proportion"],
+        help_of[best],
+        level,
+        help_bound_name(row),
+        calibration["episodes"],
+    )
+
+
+def _help_what(level: float | None) -> str:
+    return "asks for" if level is None else f"has a {level:g}-confidence upper bound of"
+
+
+def _help_hint(level: float | None) -> str:
+    if level is None:
+        return ""
+    return (
+        "; raise --max-help, lower --confidence or calibrate on more episodes (--max-help-rule estimate "
+        "picks by the point estimate, with no bound)"
+    )
 
 
 def select_for_success(
-    calibration: dict, target: float, confidence: float = 0.9, thresholds: bool = False, selection: str = "auto"
+    calibration: dict,
+    target: float,
+    confidence: float = DEFAULT_CONFIDENCE,
+    thresholds: bool = False,
+    selection: str = "auto",
 ):
     """The operating point (label) with the least calibrated expert proportion whose success has a
     ``confidence`` lower bound of at least ``target``. Among the sampled configurations, or with
@@ -217,34 +312,45 @@ def _held_out_success(calibration: dict, rows: list[dict], target: float, confid
     return row_label(rows[chosen])
 
 
-def _held_out_max_help(calibration: dict, rows: list[dict], max_help: float, confidence: float | None):
+def _held_out_max_help(calibration: dict, rows: list[dict], max_help: float, level: float | None) -> HelpPick:
     _, props, front = _halves(calibration, rows, "--max-help")
     m = props.shape[1]
 
+    def mean_of(k: int) -> float:
+        return float(props[k].mean())
+
     def help_of(k: int) -> float:
-        mean = float(props[k].mean())
-        if confidence is None:
-            return mean
-        return mean_upper_bound(mean, float(props[k].var(ddof=1)) if m > 1 else 0.0, m, confidence)
+        if level is None:
+            return mean_of(k)
+        return mean_upper_bound(mean_of(k), float(props[k].var(ddof=1)) if m > 1 else 0.0, m, level)
 
     chosen = fixed_sequence(front, lambda k: help_of(k) <= max_help)  # from the least help up
     if chosen is None:
-        what = "asks for" if confidence is None else f"has a {confidence:g}-confidence upper bound of"
         raise Ask4HelpError(
-            f"no operating point {what} at most {max_help:.3f} help on the held-out half of the "
+            f"no operating point {_help_what(level)} at most {max_help:.3f} help on the held-out half of the "
             f"calibration ({m} episodes): the first tested, {describe(row_label(rows[front[0]]))}, "
-            f"gives {help_of(front[0]):.3f}"
+            f"gives {help_of(front[0]):.3f}{_help_hint(level)}"
         )
-    return row_label(rows[chosen])
+    label = row_label(rows[chosen])
+    if level is None:
+        return HelpPick(label, max_help, mean_of(chosen), episodes=m)
+    bound = "empirical Bernstein on the held-out half"
+    return HelpPick(label, max_help, mean_of(chosen), help_of(chosen), level, bound, m)
 
 
 __all__ = [
+    "DEFAULT_CONFIDENCE",
+    "MAX_HELP_RULES",
     "SELECTIONS",
+    "HelpPick",
     "fixed_sequence",
     "frontier_order",
     "has_counts",
     "held_out_halves",
+    "help_bound_name",
     "help_upper_bound",
+    "pick_max_help",
+    "resolve_max_help_rule",
     "resolve_selection",
     "select_config",
     "select_for_success",

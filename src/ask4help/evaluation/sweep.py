@@ -196,57 +196,60 @@ def _at(policy, label, table: str = "points", split: str | None = None) -> Point
     )
 
 
+def deploy_picks(inputs: SweepInputs, cfg: SweepConfig) -> list[tuple[str, float, object]]:
+    """The deployment rows' ``(flag, target, operating point label)``: each ``--max-help`` target
+    (by ``cfg.max_help_rule``) and, for a calibration with counts, each ``--target-success`` one, picked
+    on the calibration; a target no operating point meets (or whose bound none clears) has no row."""
+    if inputs.calibration is None:
+        return []
+    from ask4help.evaluation.selection import select_config, select_for_success
+
+    cal, pick, how = inputs.calibration, cfg.deploy_thresholds, cfg.deploy_selection
+    level = None if cfg.max_help_rule == "estimate" else cfg.confidence
+    wanted = [
+        ("--max-help", t, lambda t: select_config(cal, t, level, pick, how, cfg.max_help_rule))
+        for t in cfg.max_help_targets
+    ]
+    if has_counts(cal):
+        wanted += [
+            ("--target-success", t, lambda t: select_for_success(cal, t, cfg.confidence, pick, how))
+            for t in cfg.success_targets
+        ]
+    deploy = []
+    for flag, target, select in wanted:
+        try:
+            deploy.append((flag, target, select(target)))
+        except Ask4HelpError:  # no configuration asks that little (or reaches that success)
+            continue
+    return deploy
+
+
 def plan_dependent(
     inputs: SweepInputs, cfg: SweepConfig, out: dict
 ) -> tuple[list[Point], list[tuple[str, float, int]]]:
     """The points that depend on the first results: the budget row of the best MC margin, and the
     configurations of deployment targets (``--max-help``, ``--target-success``) that were not
-    swept; with the ``(flag, target, configuration)`` of the deployment rows."""
+    swept; with the ``(flag, target, configuration)`` of the deployment rows (:func:`deploy_picks`)."""
+    from ask4help.evaluation.operating_points import sort_key
+
     mc_eps = best_mc_eps(out["points"])
     pts = [Point("budget", "mc", mc_eps, partial(H.ModelConfusion, mc_eps), setup=_budget_setup(inputs, cfg))]
-    deploy: list[tuple[str, float, object]] = []  # (flag, target, the operating point's label)
-    if inputs.calibration is not None:
-        from ask4help.evaluation.selection import select_config, select_for_success
-
-        swept = {p["param"] for p in out["points"] if p["method"] == "ask4help"}
-        cal, pick, how = inputs.calibration, cfg.deploy_thresholds, cfg.deploy_selection
-        wanted = [
-            ("--max-help", t, lambda t: select_config(cal, t, thresholds=pick, selection=how))
-            for t in cfg.max_help_targets
-        ]
-        if has_counts(inputs.calibration):
-            wanted += [
-                (
-                    "--target-success",
-                    t,
-                    lambda t: select_for_success(cal, t, cfg.confidence, thresholds=pick, selection=how),
-                )
-                for t in cfg.success_targets
-            ]
-        for flag, target, select in wanted:
-            try:
-                i = select(target)
-            except Ask4HelpError:  # no configuration asks that little (or reaches that success)
-                continue
-            deploy.append((flag, target, i))
-            if i not in swept:
-                swept.add(i)
-                pts.append(_at(inputs.policy, i, "extra"))
-        for split in cfg.deploy_splits:
-            from ask4help.evaluation.operating_points import sort_key
-
-            for i in sorted({i for _, _, i in deploy}, key=sort_key):
-                pts.append(_at(inputs.policy, i, "extra", split))
+    deploy = deploy_picks(inputs, cfg)
+    swept = {p["param"] for p in out["points"] if p["method"] == "ask4help"}
+    for _, _, i in deploy:
+        if i not in swept:
+            swept.add(i)
+            pts.append(_at(inputs.policy, i, "extra"))
+    for split in cfg.deploy_splits:
+        for i in sorted({i for _, _, i in deploy}, key=sort_key):
+            pts.append(_at(inputs.policy, i, "extra", split))
     return pts, deploy
 
 
 def count_points(inputs: SweepInputs, cfg: SweepConfig) -> int:
     """How many progress ticks :func:`run_sweep` gives (for a progress bar)."""
     n = len(plan(inputs, cfg)) + 1 + int(cfg.oracle)
-    if inputs.calibration is not None:
-        targets = len(cfg.max_help_targets) + (len(cfg.success_targets) if has_counts(inputs.calibration) else 0)
-        n += targets * (1 + len(cfg.deploy_splits))
-    return n
+    return n + len(deploy_picks(inputs, cfg)) * (1 + len(cfg.deploy_splits))
 
 
 def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:

@@ -7,23 +7,27 @@ from __future__ import annotations
 import socket
 
 from ask4help.evaluation.deploy import DeploymentRule
+from ask4help.evaluation.selection import DEFAULT_CONFIDENCE  # of the bounds (ask4help evaluate's default too)
 from ask4help.human.access import Participants, is_loopback
 
 DEFAULT_TARGET_SUCCESS = 0.9  # the rule of a study page when none of the three is given
-DEFAULT_CONFIDENCE = 0.9  # of the bound for --target-success (ask4help evaluate's default too)
 
 
 def deployment_rule(
-    reward_config: int | None, max_help: float | None, target_success: float | None, confidence: float | None
+    reward_config: int | None,
+    max_help: float | None,
+    target_success: float | None,
+    confidence: float | None,
+    max_help_rule: str = "bound",
 ) -> DeploymentRule:
     """The rule of the flags given, or :data:`DEFAULT_TARGET_SUCCESS` at :data:`DEFAULT_CONFIDENCE`
-    (or ``confidence``) when none of the three is given."""
+    (or ``confidence``) when none of the three is given; ``max_help_rule``: how ``--max-help`` picks."""
     default = reward_config is None and max_help is None and target_success is None
     if default:
         target_success = DEFAULT_TARGET_SUCCESS
     if target_success is not None and confidence is None:
         confidence = DEFAULT_CONFIDENCE
-    return DeploymentRule(reward_config, max_help, target_success, confidence, default)
+    return DeploymentRule(reward_config, max_help, target_success, confidence, default, max_help_rule)
 
 
 def base_url(host: str, port: int) -> str:
@@ -40,12 +44,16 @@ def banner(
     episodes: str,
     db: str,
     participants: Participants | None,
+    picked: str = "",
 ) -> list[str]:
-    """The lines ``human serve`` prints at start (links with tokens only for tokens made at start)."""
+    """The lines ``human serve`` prints at start (links with tokens only for tokens made at start);
+    ``picked``: what the rule's calibrated pick is and its bound (``load_ask4help``'s ``deployment``)."""
     lines = [
         f"serving {url}  ({episodes} episodes per participant; trials in {db}; Ctrl+C stops)",
         f"deployment rule: {rule.describe()}: reward configuration {reward_config}",
     ]
+    if picked:
+        lines.append(f"  {picked}")
     if participants is None:
         lines.append("access: anyone who can reach the page, with any participant id (loopback, no --participants)")
         return lines

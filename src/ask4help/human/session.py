@@ -62,6 +62,7 @@ class Study:
     action_names: tuple[str, ...]
     keys: dict[str, int]
     max_help: float | None = None
+    deployment: str = ""  # what --max-help / --target-success picked, and its bound (load_ask4help)
     success_predictor: Any = None
     seed: int = 0
     step_delay: float = 0.3  # seconds between the agent's own steps on the page

@@ -40,6 +40,7 @@ def build_study(
         action_names=names,
         keys=keys,
         max_help=rule.max_help,
+        deployment=loaded["deployment"],
         success_predictor=loaded["predictor"],
         seed=seed,
         step_delay=step_delay,
