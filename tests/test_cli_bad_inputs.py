@@ -147,6 +147,17 @@ CASES = [
     ("evaluate --seed -1", ["--seed"]),
     ("evaluate --budget -1", ["--budget"]),
     ("evaluate --helper ask4help --max-help 1.5", ["--max-help"]),
+    ("evaluate --helper ask4help --max-help 0.1 --max-help-rule median", ["--max-help-rule 'median'", "bound"]),
+    (
+        "evaluate --helper ask4help --max-help 0.1 --max-help-rule estimate --confidence 0.9",
+        ["--confidence goes with --max-help-rule bound"],
+    ),
+    (
+        "evaluate --helper ask4help --target-success 0.9 --max-help-rule bound",
+        ["--max-help-rule goes with --max-help"],
+    ),
+    ("evaluate --helper ask4help --max-help 0.001", ["upper bound of at most 0.001", "--max-help-rule estimate"]),
+    ("sweep --out {dir}/s4 --max-help-rule median", ["--max-help-rule 'median'"]),
     ("evaluate --helper ask4help --reward-config 30", ["--reward-config 30", "0..29"]),
     ("evaluate --expert corrupted --expert-eps 2", ["--expert-eps"]),
     ("train-success-predictor --out {dir}/sp.safetensors --episodes 1", ["--episodes"]),
@@ -251,6 +262,11 @@ CASES = [
     ("replay --helper nope --out {dir}/rp", ["unknown helper 'nope'"]),
     ("replay --helper nh --out {dir}/rp", ["--helper nh needs --p"]),
     ("replay --helper none --reward-config 3 --out {dir}/rp", ["are for --helper ask4help"]),
+    ("replay --max-help 0.1 --max-help-rule median --out {dir}/rp", ["--max-help-rule 'median'"]),
+    (
+        "human serve --db {dir}/t.sqlite --max-help 0.1 --max-help-rule estimate --confidence 0.9",
+        ["--confidence goes with --max-help-rule bound"],
+    ),
 ]
 
 

@@ -113,11 +113,11 @@ class HelpPick:
 
     def describe(self) -> str:
         """One line: ``help <= 0.3 at 90%: configuration 5, calibrated help 0.262 (upper bound 0.287: ...)``."""
-        what = f"{describe(self.label)}, calibrated help {self.help:.3f}"
+        what = f"{describe(self.label)}, calibrated help {self.help:.4f}"
         if self.upper is None:
             return f"help <= {self.max_help:g} by the point estimate (--max-help-rule estimate): {what}"
         return (
-            f"help <= {self.max_help:g} at {100 * self.confidence:g}%: {what} (upper bound {self.upper:.3f}: "
+            f"help <= {self.max_help:g} at {100 * self.confidence:g}%: {what} (upper bound {self.upper:.4f}: "
             f"{self.bound} over {self.episodes} calibration episodes)"
         )
 
