@@ -321,3 +321,18 @@ def test_human_serve_prints_the_pick_and_its_bound(tmp_path, run_cli, monkeypatc
     )
     assert lines[2] == f"  {pick.describe()}"
     assert served["app"].state.server.study.reward_config == pick.label
+
+
+def test_a_sweep_recorded_before_the_rule_migrates_to_the_estimate(tmp_path, run_cli):
+    """Its --max-help rows were picked by the point estimate: migrate records that, not the new default."""
+    data = json.loads((ROOT / "docs" / "results" / "results.json").read_text())
+    del data["run"]["sweep"]["max_help_rule"]
+    (tmp_path / "results.json").write_text(json.dumps(data, indent=1) + "\n")
+    code, _, err = run_cli("report", str(tmp_path))
+    assert code == 2 and "run.sweep.max_help_rule" in err and "ask4help migrate" in err, err
+    code, out, err = run_cli("migrate", str(tmp_path))
+    assert code == 0 and "lacking run.sweep.max_help_rule" in out, err
+    assert json.loads((tmp_path / "results.json").read_text())["run"]["sweep"]["max_help_rule"] == "estimate"
+    code, _, err = run_cli("report", str(tmp_path))
+    assert code == 0, err
+    assert "--max-help by the calibration's point estimate" in (tmp_path / "report.md").read_text()

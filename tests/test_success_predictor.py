@@ -358,6 +358,8 @@ def test_calibrate_and_max_help_with_a_policy_that_reads_the_predictor(
         "ask4help",
         "--max-help",
         str(target),
+        "--max-help-rule",
+        "estimate",  # 6 calibration episodes bound no configuration's help below the most measured
         "--episodes",
         "4",
         "--json",

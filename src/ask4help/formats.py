@@ -10,7 +10,8 @@ with the meaning the readers gave them before migration existed (:func:`complete
   (``False``) (:data:`HELP_SETUP_ADDED`); any other absent field: its default.
 - a stored run (``extra.run`` of a checkpoint, a run directory's ``config.json``, a sweep's
   ``results.json`` ``run``): an absent field takes its default (``engine`` ``"reference"``,
-  ``feature_cache`` off: what runs recorded before they existed used).
+  ``feature_cache`` off: what runs recorded before they existed used), but a sweep without
+  ``max_help_rule`` picked by the point estimate (``"estimate"``, :data:`RUN_ADDED`).
 - a run directory's ``config.json`` without ``run.extra.run`` (written before runs were values):
   the run rebuilt from its ``ppo`` and metadata; a sweep's ``results.json`` without
   ``plot_metrics``: ``["spl"]`` (:mod:`ask4help.evaluation.migrate`).
@@ -34,6 +35,9 @@ HELP_SETUP_ADDED: dict[str, Any] = {
     "loop.action_obs": False,
     "rewards.scale_by_fail_cost": False,
 }
+# fields a stored run gained whose absence means something other than their default: a sweep
+# recorded before --max-help-rule existed picked its --max-help rows by the point estimate
+RUN_ADDED: dict[str, Any] = {"sweep.max_help_rule": "estimate"}
 
 
 @functools.cache
@@ -128,6 +132,7 @@ def older_message(where: str, parts: list[str], file: Any) -> str:
 
 __all__ = [
     "HELP_SETUP_ADDED",
+    "RUN_ADDED",
     "completed",
     "missing_fields",
     "older_message",

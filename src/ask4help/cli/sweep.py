@@ -43,7 +43,8 @@ def _sweep(
         results = run_sweep(inputs, cfg, workers=workers)
     meta, run = sweep_meta(task_ref, inputs, files, cfg, episodes, agent_path)
     write_results(out, results, {**meta, "run": run})
-    write_report(out, results, meta, findings(results), inputs.calibration)
+    # with the run, as `ask4help report` reads it back (the deployment tables name how they picked)
+    write_report(out, results, {**meta, "run": run}, findings(results), inputs.calibration)
     return results
 
 

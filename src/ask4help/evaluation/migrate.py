@@ -28,7 +28,15 @@ from typing import Any
 from ask4help.checkpoint import META_KEY, atomic_write_bytes, read_checkpoint_meta
 from ask4help.config import AgentConfig, HelpSetup, PPOConfig, from_dict, to_dict
 from ask4help.errors import Ask4HelpError, CheckpointError
-from ask4help.formats import HELP_SETUP_ADDED, completed, missing_fields, older_parts, run_class, run_missing
+from ask4help.formats import (
+    HELP_SETUP_ADDED,
+    RUN_ADDED,
+    completed,
+    missing_fields,
+    older_parts,
+    run_class,
+    run_missing,
+)
 from ask4help.runs import AgentRun, HelpRun, run_to_dict
 
 POLICY_KIND = "ask4help-policy"  # ask4help.help.train.POLICY_KIND (this module sits below help/)
@@ -59,7 +67,7 @@ def upgrade_run(run: Mapping, where: str, error: type[Exception] = Ask4HelpError
     from ask4help.validation import parse
 
     cls = run_class(run)
-    raw = completed(cls, {k: v for k, v in run.items() if k != "kind"})
+    raw = completed(cls, {k: v for k, v in run.items() if k != "kind"}, RUN_ADDED)
     return run_to_dict(parse(cls, raw, where, error, field))
 
 
