@@ -53,6 +53,7 @@ def test_stepping_one_episode_gives_run_helpers_metrics(study):
             seed=7 + k,
             reward_config=REWARD_CONFIG,
         )[0]
+        ref.pop("over_ask")  # run_helper compares with the agent alone too (common random numbers)
         assert stepper.metrics == ref
         assert [r.t for r in records] == list(range(int(ref["episode_length"])))
         assert sum(r.expert_acted for r in records) == ref["expert_actions"] > 0
