@@ -262,8 +262,10 @@ def check_meta(
     if expect_kind is not None and meta.get("kind") != expect_kind:
         raise CheckpointError(f"checkpoint {path} is a {meta.get('kind')!r} checkpoint, expected {expect_kind!r}")
     if expect_task is not None and meta.get("task") != expect_task:
+        ref = (meta.get("extra") or {}).get("task_ref") if isinstance(meta.get("extra"), Mapping) else None
+        given = f" (--task {ref})" if ref and ref != meta.get("task") else ""
         raise CheckpointError(
-            f"checkpoint {path} was made for task {meta.get('task')!r}, expected task {expect_task!r}"
+            f"checkpoint {path} was made for task {meta.get('task')!r}{given}, expected task {expect_task!r}"
         )
     if expect_observation_spec is not None:
         expected = _normalise(expect_observation_spec)

@@ -11,7 +11,16 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, path_arg, resolve_task
+from ask4help.cli.common import (
+    AGENT_HELP,
+    ENGINE_HELP,
+    MAX_SEED,
+    POLICY_AGENT_DEFAULT,
+    TASK_HELP,
+    path_arg,
+    resolve_task,
+)
+from ask4help.cli.output import table_console
 from ask4help.config import CalibrationPlan
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation.calibration import CALIBRATION_EPISODES, calibrate, calibration_path
@@ -24,7 +33,7 @@ from ask4help.shipped import record_path
 @app.command("calibrate")
 def calibrate_cmd(
     task: str = typer.Option("objectnav", help=TASK_HELP + "."),
-    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
+    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + POLICY_AGENT_DEFAULT),
     policy: Path = typer.Option(
         ..., parser=path_arg, help="Ask4Help policy; writes <policy>.calibration.json beside it."
     ),
@@ -171,7 +180,7 @@ def _print_configs(calibration: dict) -> None:
         table.add_column(col)
     for r in rows:
         table.add_row(str(r["reward_config"]), f"{100 * r['success']:.1f}", f"{100 * r['expert_proportion']:.1f}")
-    Console().print(table)
+    table_console().print(table)
     thresholded = len(calibration["configs"]) - len(rows)
     if thresholded:
         typer.echo(f"and {thresholded} operating points at an ask threshold (in the file)")
@@ -191,6 +200,6 @@ def _print_oracle_ratios(calibration: dict) -> None:
             pct(r["oracle"]),
             "n/a" if r["ratio"] is None else f"{r['ratio']:.2f}x",
         )
-    Console().print(table)
+    table_console().print(table)
     lo, hi = largest_success_gap(calibration)
     typer.echo(f"largest success gap between neighbouring operating points: {100 * lo:.1f}% -> {100 * hi:.1f}%")

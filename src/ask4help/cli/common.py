@@ -13,6 +13,7 @@ AGENT_HELP = (
     "Frozen agent: a checkpoint of the task's built-in agent, or module:attribute (a FrozenAgent, or a "
     "function returning one)"
 )
+POLICY_AGENT_DEFAULT = " [default: the agent the --policy checkpoint records, else the task's shipped one]."
 ENGINE_HELP = (
     "The help loop: batched (the task's batched engine), reference (its envs one by one) or auto "
     "(batched where the task has one, the expert is its own and the episodes are the split's fixed "

@@ -2,16 +2,24 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, confidence_option, path_arg, resolve_task
+from ask4help.cli.common import (
+    AGENT_HELP,
+    ENGINE_HELP,
+    MAX_SEED,
+    POLICY_AGENT_DEFAULT,
+    TASK_HELP,
+    confidence_option,
+    path_arg,
+    resolve_task,
+)
+from ask4help.cli.output import emit_json, json_command, json_option, json_out_option, table_console
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.deploy import DeploymentRule, config_for_target
 from ask4help.evaluation.episodes import select_episodes
@@ -28,11 +36,12 @@ TABLE_KEYS = ("success", "spl", "expert_proportion", "expert_actions", "episode_
 
 
 @app.command()
+@json_command
 def evaluate(
     task: str = typer.Option("objectnav", help=TASK_HELP + "."),
     split: str = typer.Option("val", help="Split: train-agent, train-ask, calib, val or test."),
     helper: str = typer.Option("expert", help=f"Who acts: {', '.join(HELPERS)}."),
-    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
+    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + POLICY_AGENT_DEFAULT),
     policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy checkpoint [default: the shipped one]."),
     success_predictor: Path = typer.Option(
         None, parser=path_arg, help="The success predictor the policy reads (if it was trained with one)."
@@ -113,7 +122,8 @@ def evaluate(
         "the list: the same for every helper; adds over_ask).",
     ),
     engine: str = typer.Option("auto", help=ENGINE_HELP),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
+    as_json: bool = json_option(),
+    json_out: Path = json_out_option(),
 ) -> None:
     """Evaluate who-acts-when on a split: success, SPL, expert proportion and the other help metrics."""
     task_obj = resolve_task(task)
@@ -133,7 +143,8 @@ def evaluate(
     if budget is not None and budget < 0:
         raise Ask4HelpError(f"--budget must be >= 0, got {budget}")
     chosen = select_episodes(task_obj, split, scene=scene, category=category, limit=episodes, seed=seed)
-    frozen, agent_path = load_agent_or_default(task_obj, agent, allow_random=helper == "expert")
+    policy_file = policy if helper == "ask4help" else None  # its recorded agent, where --agent is not given
+    frozen, agent_path = load_agent_or_default(task_obj, agent, allow_random=helper == "expert", policy=policy_file)
     task = task_obj.name
     setup, net, predictor = HelpSetup(task=task), None, None
     if helper == "ask4help":
@@ -193,15 +204,15 @@ def evaluate(
         results["policy"] = record_path(policy if policy is not None else default_policy_path(task_obj))
         results["reward_config"] = reward_config
         results["ask_threshold"] = ask_threshold  # None: sampled decisions
+    emit_json(results, as_json, json_out)
     if as_json:
-        typer.echo(json.dumps(results))
         return
     table = Table(title=f"{helper} on {task}/{split} ({results['episodes']} episodes x {repeats})")
     keys = [*TABLE_KEYS, *(k for k in ("handback_success", "over_ask", "idle_share_4") if k in results)]
     for key in keys:
         table.add_column(key)
     table.add_row(*(f"{results[k]:.3f}" for k in keys))
-    Console().print(table)
+    table_console().print(table)
 
 
 __all__ = ["evaluate"]

@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, confidence_option, path_arg, resolve_task
+from ask4help.cli.common import (
+    AGENT_HELP,
+    MAX_SEED,
+    POLICY_AGENT_DEFAULT,
+    TASK_HELP,
+    confidence_option,
+    path_arg,
+    resolve_task,
+)
+from ask4help.cli.output import emit_json, json_command, json_option, json_out_option
 from ask4help.errors import Ask4HelpError
 
 human_app = typer.Typer(
@@ -24,7 +32,7 @@ app.add_typer(human_app, name="human")
 def serve(
     task: str = typer.Option("objectnav", help=TASK_HELP + "."),
     split: str = typer.Option("val", help="Split the episodes come from."),
-    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
+    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + POLICY_AGENT_DEFAULT),
     policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy checkpoint [default: the shipped one]."),
     success_predictor: Path = typer.Option(
         None, parser=path_arg, help="The success predictor the policy reads (if it was trained with one)."
@@ -140,9 +148,11 @@ def serve(
 
 
 @human_app.command("report")
+@json_command
 def report(
     db: Path = typer.Option(..., parser=path_arg, help="The trials SQLite file of ask4help human serve."),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
+    as_json: bool = json_option(),
+    json_out: Path = json_out_option(),
 ) -> None:
     """The human row: EP, SR, SPL, EL per participant and overall, the algorithmic expert on the same
     episodes, and the median response time per help request."""
@@ -154,7 +164,7 @@ def report(
         result = human_report(trials)
     finally:
         trials.close()
-    if as_json:
+    if as_json or json_out is not None:
 
         def clean(x):
             if isinstance(x, float) and math.isnan(x):
@@ -165,8 +175,9 @@ def report(
                 return [clean(v) for v in x]
             return x
 
-        typer.echo(json.dumps(clean(result)))
-        return
+        emit_json(clean(result), as_json, json_out)
+        if as_json:
+            return
     typer.echo(render_table(result))
 
 

@@ -7,7 +7,15 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, confidence_option, path_arg, resolve_task
+from ask4help.cli.common import (
+    AGENT_HELP,
+    MAX_SEED,
+    POLICY_AGENT_DEFAULT,
+    TASK_HELP,
+    confidence_option,
+    path_arg,
+    resolve_task,
+)
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.help.loading import load_agent_or_default
 
@@ -17,7 +25,7 @@ def replay(
     task: str = typer.Option("objectnav", help=TASK_HELP + "."),
     split: str = typer.Option("val", help="Split."),
     helper: str = typer.Option("ask4help", help="Who acts: ask4help, none, expert, nh, mc, mn."),
-    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
+    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + POLICY_AGENT_DEFAULT),
     policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy checkpoint [default: the shipped one]."),
     success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads."),
     reward_config: int = typer.Option(None, min=0, help="Ask4Help reward configuration i."),

@@ -12,7 +12,16 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, ENGINE_HELP, MAX_SEED, TASK_HELP, path_arg, resolve_task
+from ask4help.cli.common import (
+    AGENT_HELP,
+    ENGINE_HELP,
+    MAX_SEED,
+    POLICY_AGENT_DEFAULT,
+    TASK_HELP,
+    path_arg,
+    resolve_task,
+)
+from ask4help.cli.output import table_console
 from ask4help.config import DEMO_SWEEP, SweepConfig
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.plots import metric_label
@@ -60,7 +69,7 @@ def _print_points(results: dict, metrics: list[str]) -> None:
             *(f"{100 * p[m]:.1f}" if m in p else "n/a" for m in metrics),
             f"{p['expert_actions']:.1f}",
         )
-    Console().print(table)
+    table_console().print(table)
     for line in findings(results):
         typer.echo(line)
 
@@ -72,7 +81,7 @@ def sweep(
     out: Path = typer.Option(
         ..., parser=path_arg, help="Output directory for results.json/.csv, plots and report.md."
     ),
-    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
+    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + POLICY_AGENT_DEFAULT),
     policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy [default: shipped]."),
     repeats: int = typer.Option(SweepConfig.repeats, min=1, max=1000, help="Repeats per point (different seeds)."),
     episodes: int = typer.Option(None, min=1, help="Use N episodes spread over the split's scenes [default: all]."),

@@ -9,7 +9,6 @@ checkpoint. Progress goes to stderr, the metrics to stdout.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import shlex
 import sys
@@ -19,6 +18,7 @@ import typer
 
 from ask4help.cli.app import app
 from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg
+from ask4help.cli.output import emit_json, json_command, json_option, json_out_option
 from ask4help.config import SuccessPredictorConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.outputs import check_output_file
@@ -35,6 +35,7 @@ def _round(obj):
 
 
 @app.command("train-success-predictor")
+@json_command
 def train_success_predictor_cmd(
     task: str = typer.Option("objectnav", help=TASK_HELP + "."),
     agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
@@ -53,7 +54,8 @@ def train_success_predictor_cmd(
         None, min=1, help="Measure on this many val episodes, spread over the scenes [default: all]."
     ),
     balance: bool = typer.Option(DEFAULTS.balance_classes, help="Class-balanced BCE (pos_weight)."),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a summary."),
+    as_json: bool = json_option(),
+    json_out: Path = json_out_option(),
 ) -> None:
     """Train the success predictor (P(episode succeeds) from the frozen agent's beliefs)."""
     from ask4help.agents.registry import load_agent
@@ -97,8 +99,8 @@ def train_success_predictor_cmd(
     from ask4help.shipped import record_path
 
     result = _round({"task": task, "out": str(out), "agent": record_path(agent), **report})
+    emit_json(result, as_json, json_out)
     if as_json:
-        typer.echo(json.dumps(result))
         return
     for part in ("val", "holdout"):
         m = result[part]

@@ -52,7 +52,7 @@ def load_sweep_inputs(
 ) -> tuple[SweepInputs, str]:
     """``(inputs, recorded agent path)`` of a sweep of ``task`` on ``split``: ``episodes`` of it (and
     of each deployment split), the policy with its calibration, and the ablation and budget policies."""
-    frozen, agent_path = load_agent_or_default(task, files.agent)
+    frozen, agent_path = load_agent_or_default(task, files.agent, policy=files.policy)
     net, setup, _ = load_policy_or_default(task, files.policy, frozen)
     from ask4help.evaluation.calibration import load_calibration
 

@@ -19,9 +19,11 @@ def load_help_policy(path: str | Path, task: Task, agent: FrozenAgent, success_p
     state, meta = load_checkpoint(path, expect_kind=POLICY_KIND, expect_task=task.name)
     expected = (meta.get("extra") or {}).get("agent_checksum")
     if expected and expected != weights_checksum(agent):
+        recorded = (meta.get("extra") or {}).get("agent")
         raise CheckpointError(
             f"policy {path} was trained for another frozen agent (weights checksum {expected[:12]}..., "
             f"this agent {weights_checksum(agent)[:12]}...); pass the --agent it was trained with"
+            + (f" (it records --agent {recorded})" if recorded else "")
         )
     setup: HelpSetup = setup_from_meta(meta, f"policy {path}")
     uses_predictor = setup.policy.success_prob_repeat > 0
@@ -55,16 +57,40 @@ def default_agent_path(task) -> Path | None:
     return shipped_checkpoint(name) if name else None
 
 
-def load_agent_or_default(task, path: Path | None, allow_random: bool = False):
+def recorded_agent(task: Task, policy: str | Path) -> Path | None:
+    """The frozen agent the Ask4Help policy checkpoint ``policy`` records (``extra.agent``, as
+    ``train`` wrote it: a path as given, ``shipped:NAME`` or ``module:attribute``) as the path or
+    reference to load; None when it records none. The checkpoint is checked first to be a policy of
+    ``task`` (the one line names the task reference it records, to pass as ``--task``)."""
+    from ask4help.checkpoint import check_meta, read_checkpoint_meta
+    from ask4help.shipped import resolve_recorded
+
+    meta = read_checkpoint_meta(policy)
+    check_meta(meta, policy, expect_kind=POLICY_KIND, expect_task=task.name)
+    recorded = str((meta.get("extra") or {}).get("agent") or "")
+    if not recorded or recorded == "untrained":
+        return None
+    path = resolve_recorded(recorded)
+    if ":" in recorded and not recorded.startswith("shipped:") and not path.exists():
+        return path  # module:attribute
+    if not path.exists():
+        raise Ask4HelpError(f"policy {policy} records its agent as {recorded}, which is not here; pass --agent")
+    return path
+
+
+def load_agent_or_default(task, path: Path | None, allow_random: bool = False, policy: Path | None = None):
     """``(frozen agent, path used as recorded in metadata)`` for the :class:`ask4help.Task` ``task``:
-    ``path`` is a checkpoint of the task's built-in agent or ``module:attribute``; the shipped agent
-    when None. With ``allow_random`` (the expert-only helper never executes the agent's actions) a
+    ``path`` is a checkpoint of the task's built-in agent or ``module:attribute``; when None, the
+    agent the Ask4Help policy checkpoint ``policy`` records (:func:`recorded_agent`), else the
+    shipped agent. With ``allow_random`` (the expert-only helper never executes the agent's actions) a
     missing shipped agent falls back to an untrained one."""
     from ask4help.agents.base import freeze
     from ask4help.agents.registry import load_agent
     from ask4help.shipped import record_path
 
     env = task.env("val")
+    if path is None and policy is not None:
+        path = recorded_agent(task, policy)
     if path is None:
         path = default_agent_path(task)
         if path is None or not path.exists():
@@ -112,7 +138,7 @@ def load_deployment(task: Task, files: ModelFiles = ModelFiles()):
     """``(problem, policy, agent path as recorded)``: the frozen agent (``task``'s shipped one when
     None), the success predictor where given, and the Ask4Help policy (the shipped one when None)
     checked against both, resolved once into a :class:`HelpProblem`."""
-    frozen, agent_path = load_agent_or_default(task, files.agent)
+    frozen, agent_path = load_agent_or_default(task, files.agent, policy=files.policy)
     predictor = load_predictor(task, files.success_predictor, frozen)
     net, setup, _ = load_policy_or_default(task, files.policy, frozen, predictor)
     return HelpProblem(task, setup, frozen, success_predictor=predictor), net, agent_path
