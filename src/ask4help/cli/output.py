@@ -43,9 +43,7 @@ def json_out_option():
 
     from ask4help.cli.common import path_arg
 
-    return typer.Option(
-        None, "--json-out", parser=path_arg, help="Also write that JSON object to FILE (atomically)."
-    )
+    return typer.Option(None, "--json-out", parser=path_arg, help="Also write that JSON object to FILE (atomically).")
 
 
 def emit_json(obj, as_json: bool, json_out: Path | None) -> None:

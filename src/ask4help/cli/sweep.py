@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import typer
@@ -27,19 +27,41 @@ from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.plots import metric_label
 from ask4help.evaluation.report import findings, write_report, write_results
 from ask4help.evaluation.sweep import count_points, run_sweep
-from ask4help.evaluation.sweep_inputs import SweepFiles, check_sweep_splits, load_sweep_inputs, sweep_meta
+from ask4help.evaluation.sweep_inputs import (
+    SweepFiles,
+    check_sweep_splits,
+    check_threshold_points,
+    load_sweep_inputs,
+    sweep_meta,
+)
 from ask4help.help.loading import default_policy_path
 from ask4help.outputs import check_output_dir
 from ask4help.tasks import Task
 
 
-def _sweep(
-    task, split: str, files: SweepFiles, out: Path, cfg: SweepConfig, episodes, title: str, workers: int = 1
-) -> dict:
+@dataclass(frozen=True)
+class _How:
+    """How a sweep runs: its progress bar's title, its worker processes, and whether its (reduced)
+    grid is fitted to the policy and the agent first (:func:`ask4help.evaluation.grid_fit.fit_grid`)."""
+
+    title: str
+    workers: int = 1
+    fit: bool = False
+
+
+def _sweep(task, split: str, files: SweepFiles, out: Path, cfg: SweepConfig, episodes, how: _How) -> dict:
     task_ref, task_obj = (task.name, task) if isinstance(task, Task) else (task, resolve_task(task))
+    title, workers = how.title, how.workers
     check_sweep_splits(task_obj, split, cfg)
     check_output_dir(out)  # before the work: a sweep can take half an hour
     inputs, agent_path = load_sweep_inputs(task_obj, split, files, cfg, episodes)
+    if how.fit:
+        from ask4help.evaluation.grid_fit import fit_grid
+
+        typer.echo(f"{title}: fitting the reduced grid to the policy and the agent ...", err=True)
+        fitted = fit_grid(inputs, cfg, workers=workers)
+        cfg = fitted.cfg
+        typer.echo(f"{title}: {fitted.describe()}", err=True)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=Console(stderr=True), transient=False) as bar:
         job = bar.add_task(title, total=count_points(inputs, cfg))
@@ -96,9 +118,9 @@ def sweep(
     ),
     grid: str = typer.Option(
         "paper",
-        help="paper: all 30 configs, 10 p, 10 eps, 4x4 M x N; reduced: configs 0, 1, "
-        "3, 6, 9, 14, 19, 29, 5 p, 5 eps, 2x2 M x N (the demo's grid, but the "
-        "demo picks its 8 configs from the calibration).",
+        help="paper: all 30 configs, 10 p, 10 eps, 4x4 M x N; reduced (the demo's): 8 configs spread over the "
+        "frontier of the policy's calibration (leaving out those that never ask), 5 p, 5 eps and 2x2 M x N "
+        "spread over the help they cost this agent on a few calibration-split episodes.",
     ),
     workers: int = typer.Option(
         1, min=1, max=256, help="Processes evaluating points in parallel (same results as 1)."
@@ -115,12 +137,13 @@ def sweep(
     ),
     engine: str = typer.Option("auto", help=ENGINE_HELP),
     threshold_points: int = typer.Option(
-        SweepConfig.threshold_points,
+        None,
         min=0,
         max=1000,
         help="Also sweep up to N "
         "Ask4Help points at an ask threshold: those on the frontier of the policy's "
-        "calibration (calibrate --thresholds), spread over success; 0: none.",
+        "calibration (calibrate --thresholds), spread over success; 0: none; a policy without them is "
+        f"refused [default: {SweepConfig.threshold_points} where the calibration has them, else none and a warning].",
     ),
     gap_points: int = typer.Option(
         SweepConfig.gap_points,
@@ -157,6 +180,10 @@ def sweep(
     resolve_selection(selection, pick_thresholds)
 
     task_obj = resolve_task(task)
+    note = check_threshold_points(task_obj, task, policy, threshold_points)  # before the work
+    if note:
+        typer.echo(f"warning: {note}", err=True)
+    threshold_points = SweepConfig.threshold_points if threshold_points is None else threshold_points
     known = task_obj.splits  # (an unknown split gets its own error below)
     for s in (split, *(deploy_on or ())):
         evaluation_engine(task_obj, engine, None, s if s in known else None)  # a bad --engine fails before the minutes
@@ -173,7 +200,7 @@ def sweep(
         deploy_splits=tuple(dict.fromkeys(deploy_on or ())),
     )
     files = SweepFiles(agent, policy, predictor_policy, success_predictor, budget_policy, tuple(ablation_policy or ()))
-    results = _sweep(task, split, files, out, cfg, episodes, "sweep", workers)
+    results = _sweep(task, split, files, out, cfg, episodes, _How("sweep", workers, fit=grid == "reduced"))
     _print_points(results, list(task_obj.report.plot_metrics))
     typer.echo(f"wrote {out}/results.json, results.csv, the plots and report.md")
 
@@ -183,14 +210,46 @@ def _ships_policy(task: Task) -> bool:
     return path is not None and path.is_file()
 
 
+def _check_demo_task(ref: str, task: Task, files: SweepFiles, shipping: list[str]):
+    """The deployment rule of the task's replays (:func:`ask4help.evaluation.replay.demo_rule`), or a
+    refusal (one line, before any task runs) of a task the demo cannot run: no policy (none given,
+    none shipped), no val split, or a policy without the calibration the replays deploy from."""
+    from ask4help.evaluation.calibration import calibration_path, load_calibration
+    from ask4help.evaluation.replay import demo_rule
+
+    policy = files.policy or default_policy_path(task)
+    if policy is None or not policy.is_file():
+        raise Ask4HelpError(
+            f"task {task.name!r} ships no Ask4Help policy to demo; pass --policy FILE (ask4help train --task {ref} "
+            f"--agent AGENT --out RUN writes RUN/model.safetensors), or demo one of {', '.join(shipping)}"
+        )
+    task.check_split("val")
+    calibration = load_calibration(policy)
+    if calibration is None:
+        raise Ask4HelpError(
+            f"the demo's replays deploy --target-success from the policy's calibration, and {policy} has none "
+            f"({calibration_path(policy).name}); run `ask4help calibrate --task {ref} --policy {policy}` first"
+        )
+    rule, note = demo_rule(calibration)
+    if note:
+        typer.echo(f"warning: {task.name}: {note}", err=True)
+    return rule
+
+
 @app.command()
 def demo(
     task: list[str] = typer.Option(
         None,
         help="Task(s) to demo [default: every built-in task that ships an Ask4Help "
-        "policy]; repeatable, each into OUT/<task>/.",
+        "policy]; repeatable, each into OUT/<task>/. " + TASK_HELP + ".",
     ),
     out: Path = typer.Option(Path("ask4help-demo"), parser=path_arg, help="Output directory."),
+    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + POLICY_AGENT_DEFAULT + " One --task only."),
+    policy: Path = typer.Option(
+        None,
+        parser=path_arg,
+        help="Ask4Help policy, calibrated (ask4help calibrate) [default: the task's shipped one]. One --task only.",
+    ),
     episodes: int = typer.Option(
         None,
         min=1,
@@ -207,41 +266,31 @@ def demo(
         "at most 8].",
     ),
 ) -> None:
-    """The main job: for each task, a reduced success-versus-help sweep on val with the shipped
-    checkpoints (OUT/<task>/: results, plots, report.md; 8 Ask4Help configurations spread over the
-    frontier of the policy's calibration) and a few replays (GIFs) of the shipped policy at
-    --target-success 0.9."""
+    """The main job: for each task, a reduced success-versus-help sweep on val (OUT/<task>/: results,
+    plots, report.md; the grid of sweep --grid reduced: 8 Ask4Help configurations spread over the
+    frontier of the policy's calibration, baselines spread over what they cost the agent) and a few
+    replays (GIFs) of the policy at --target-success 0.9. The shipped checkpoints, or a user's task's
+    own with --policy (and --agent)."""
     from ask4help.evaluation.replay import demo_replays
+    from ask4help.help.loading import ModelFiles
     from ask4help.tasks import builtin_task_names
 
     shipping = [name for name in builtin_task_names() if _ships_policy(resolve_task(name))]
-    tasks = [resolve_task(name) for name in dict.fromkeys(task or shipping)]
-    for t in tasks:  # every task is checked before the first one runs for minutes
-        if not _ships_policy(t):
-            raise Ask4HelpError(
-                f"task {t.name!r} ships no Ask4Help policy to demo; expected one of "
-                f"{', '.join(shipping)} (or run `ask4help sweep --task {t.name} --policy FILE`)"
-            )
+    refs = list(dict.fromkeys(task or shipping))
+    if (agent is not None or policy is not None) and len(refs) != 1:
+        raise Ask4HelpError(f"--agent and --policy go with one --task, got {len(refs)} tasks")
+    files = SweepFiles(agent, policy)
+    tasks = [(ref, resolve_task(ref)) for ref in refs]
+    rules = {}
+    for ref, t in tasks:  # every task is checked before the first one runs for minutes
+        rules[ref] = _check_demo_task(ref, t, files, shipping)
         check_output_dir(out / t.name)
     cfg = replace(DEMO_SWEEP, repeats=repeats)
     workers = workers or min(8, len(os.sched_getaffinity(0)))
-    for t in tasks:
+    for ref, t in tasks:
         where = out / t.name
-        grid = _demo_grid(t, cfg)
-        results = _sweep(
-            t, "val", SweepFiles(), where, grid, episodes or t.report.demo_episodes, f"demo {t.name}", workers
-        )
+        how = _How(f"demo {t.name}", workers, fit=True)
+        results = _sweep(ref, "val", files, where, cfg, episodes or t.report.demo_episodes, how)
         _print_points(results, list(t.report.plot_metrics))
-        index = demo_replays(where / "replays", t)
+        index = demo_replays(where / "replays", t, files=ModelFiles(agent, policy), rule=rules[ref])
         typer.echo(f"wrote {where}/results.json, results.csv, the plots, report.md, and replays in {index}")
-
-
-def _demo_grid(task, cfg: SweepConfig) -> SweepConfig:
-    """The demo's grid for a task: its Ask4Help configurations spread over the shipped policy's
-    calibrated frontier (calib or train-ask scenes, never val) when it has a calibration, else the grid's own."""
-    from ask4help.evaluation.calibration import load_calibration, spread_configs
-
-    calibration = load_calibration(default_policy_path(task))
-    if calibration is None:
-        return cfg
-    return replace(cfg, reward_configs=spread_configs(calibration, len(cfg.reward_configs)))

@@ -23,6 +23,7 @@ from ask4help.config.base import (  # noqa: F401
 from ask4help.config.evaluation import (  # noqa: F401
     DEMO_SWEEP,
     CalibrationPlan,
+    GridProbe,
     SweepConfig,
 )
 from ask4help.config.learning import (  # noqa: F401
@@ -63,6 +64,7 @@ __all__ = [
     "ENGINES",
     "Finite",
     "Fraction",
+    "GridProbe",
     "HELP_PPO",
     "HelpLoopConfig",
     "HelpPolicyConfig",

@@ -1,5 +1,6 @@
 """The evaluation configs: what a success-versus-help sweep measures (:class:`SweepConfig`), the
-demo's reduced sweep, and what a calibration measures (:class:`CalibrationPlan`)."""
+demo's reduced sweep, how the reduced sweep's grid is fitted to a policy and an agent
+(:class:`GridProbe`), and what a calibration measures (:class:`CalibrationPlan`)."""
 
 from __future__ import annotations
 
@@ -75,3 +76,17 @@ DEMO_SWEEP = SweepConfig(
     ablation_configs=None,
     repeats=2,
 )
+
+
+@dataclass(frozen=True)
+class GridProbe:
+    """How a reduced sweep's grid is fitted (:mod:`ask4help.evaluation.grid_fit`): each candidate
+    baseline parameter (and, for a policy without a calibration, each reward configuration) is
+    measured once on ``episodes`` episodes of the calibration's split (never the sweep's), then the
+    grid takes the parameters spread over the help they cost. M x N's candidates are the fractions
+    ``mn_fractions`` of the agent's mean episode length alone on those episodes."""
+
+    episodes: int = 16
+    nh_p: tuple[float, ...] = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8)
+    mc_eps: tuple[float, ...] = (0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+    mn_fractions: tuple[float, ...] = (0.1, 0.2, 0.35, 0.5, 0.75, 1.0)

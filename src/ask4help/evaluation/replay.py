@@ -177,9 +177,33 @@ DEMO_REPLAYS = 3
 DEMO_TARGET = 0.9  # the replays' deployment: --target-success 0.9 (calibrated, confidence 0.9)
 
 
-def demo_replays(out: Path, task, episodes: int = DEMO_REPLAYS) -> Path:
-    """``ask4help demo``'s replays: the task's shipped policy at the calibrated configuration for
-    ``--target-success 0.9`` on ``episodes`` val episodes spread over the scenes, in ``out``."""
+def demo_rule(calibration: dict):
+    """``(rule, note)``: how the demo's replays deploy a policy with this calibration: at
+    ``--target-success 0.9`` (confidence 0.9); where no configuration reaches it (a weak policy, a
+    small calibration), at the configuration of the most calibrated success (the least help among
+    equals), with the one line ``note`` saying so (else None)."""
+    from ask4help.errors import Ask4HelpError
+    from ask4help.evaluation.deploy import DeploymentRule
+    from ask4help.evaluation.selection import select_for_success
+
+    try:
+        select_for_success(calibration, DEMO_TARGET, 0.9)
+        return DeploymentRule(target_success=DEMO_TARGET, confidence=0.9), None
+    except Ask4HelpError as e:
+        rows = [r for r in calibration["configs"] if "ask_threshold" not in r]
+        best = max(rows, key=lambda r: (r["success"], -r["expert_proportion"], -r["reward_config"]))
+        note = (
+            f"the replays: {e}; they play reward configuration {best['reward_config']} instead "
+            f"(the most calibrated success, {best['success']:.3f})"
+        )
+        return DeploymentRule(reward_config=best["reward_config"]), note
+
+
+def demo_replays(out: Path, task, episodes: int = DEMO_REPLAYS, files=None, rule=None) -> Path:
+    """``ask4help demo``'s replays: the task's policy (``files``: a
+    :class:`ask4help.help.loading.ModelFiles`; None: the shipped agent and policy) at the
+    calibrated configuration for ``--target-success 0.9`` (or as ``rule``, see :func:`demo_rule`)
+    on ``episodes`` val episodes spread over the scenes, in ``out``."""
     from ask4help.evaluation.deploy import DeploymentRule, load_ask4help
     from ask4help.evaluation.episodes import study_episodes
     from ask4help.evaluation.helpers import Ask4HelpHelper, make_expert
@@ -188,9 +212,11 @@ def demo_replays(out: Path, task, episodes: int = DEMO_REPLAYS) -> Path:
 
     task_obj = task
     check_output_dir(out)
-    loaded = load_ask4help(task_obj, ModelFiles(), DeploymentRule(target_success=DEMO_TARGET, confidence=0.9))
+    rule = rule or DeploymentRule(target_success=DEMO_TARGET, confidence=0.9)
+    loaded = load_ask4help(task_obj, files or ModelFiles(), rule)
     chosen, _ = study_episodes(task_obj, "val", episodes, 0)
     config = loaded["reward_config"]
+    how = f"--target-success {DEMO_TARGET}" if rule.target_success is not None else "the most calibrated success"
     play = ReplayPlay(
         "ask4help",
         lambda: Ask4HelpHelper(loaded["policy"], config),
@@ -198,7 +224,7 @@ def demo_replays(out: Path, task, episodes: int = DEMO_REPLAYS) -> Path:
         config,
         0,
         loaded["agent_path"],
-        f"ask4help (reward configuration {config}, --target-success {DEMO_TARGET}) on {task_obj.name}/val",
+        f"ask4help (reward configuration {config}, {how}) on {task_obj.name}/val",
     )
     write_helper_replays(out, replace(loaded["problem"], success_predictor=None), "val", chosen, play)
     return out / "index.html"
@@ -211,6 +237,7 @@ __all__ = [
     "ReplayPlay",
     "TILE",
     "demo_replays",
+    "demo_rule",
     "frame_of",
     "gif_bytes",
     "index_html",

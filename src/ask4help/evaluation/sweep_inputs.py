@@ -47,6 +47,29 @@ def check_sweep_splits(task: Task, split: str, cfg: SweepConfig) -> None:
             raise Ask4HelpError(f"--deploy-on {other} is the sweep's own --split; give another split (e.g. test)")
 
 
+def check_threshold_points(task: Task, task_ref: str, policy: Path | None, points: int | None) -> str | None:
+    """Whether the policy's calibration has the thresholded points ``--threshold-points`` sweeps
+    (``points``; None: not given, the default): given, a policy without them is refused in one line
+    naming the command that measures them (nothing to sweep); by default, the one warning line
+    saying so (None where there are some, or nothing was asked)."""
+    from ask4help.evaluation.calibration import calibration_path, load_calibration
+
+    path = policy or default_policy_path(task)
+    if points == 0 or path is None or not Path(path).is_file():
+        return None  # no policy file: loading it says so
+    calibration = load_calibration(path)
+    if calibration is not None and any("ask_threshold" in r for r in calibration["configs"]):
+        return None
+    has = "no calibration" if calibration is None else "a calibration without ask thresholds"
+    fix = f"ask4help calibrate --task {task_ref} --policy {path} --thresholds"
+    if points is not None:
+        raise Ask4HelpError(
+            f"--threshold-points {points}: policy {path} has {has} ({calibration_path(path).name}), so no "
+            f"thresholded points to sweep; run `{fix}` first, or leave out --threshold-points"
+        )
+    return f"policy {path} has {has}: the sweep adds no thresholded points between its configurations (`{fix}`)"
+
+
 def load_sweep_inputs(
     task: Task, split: str, files: SweepFiles, cfg: SweepConfig, episodes: int | None
 ) -> tuple[SweepInputs, str]:
