@@ -40,7 +40,10 @@ USER_MODULE = textwrap.dedent('''
 
 
     class Corridor(gym.Env):
+        metadata = {"render_modes": ["rgb_array"]}
+
         def __init__(self):
+            self.render_mode = "rgb_array"  # the replays draw its frames
             self.max_steps = 20
             self.observation_space = spaces.Dict({"pos": spaces.Box(0, 1, (N,), np.float32)})
             self.action_space = spaces.Discrete(3)
@@ -53,6 +56,11 @@ USER_MODULE = textwrap.dedent('''
             self.pos, self.t = int(self.np_random.integers(0, N - 2)), 0
             self.start = self.pos
             return self._obs(), {}
+
+        def render(self):
+            frame = np.zeros((16, 16 * N, 3), np.uint8)
+            frame[:, 16 * self.pos : 16 * (self.pos + 1)] = 255
+            return frame
 
         def _obs(self):
             o = np.zeros(N, np.float32)
@@ -222,7 +230,7 @@ def test_demo_runs_a_users_task_with_its_own_policy(trained, in_user_dir, run_cl
     assert {p["method"] for p in results["points"]} >= {"ask4help", "nh", "mc", "none", "expert"}
     replays = json.loads((where / "replays" / "replays.json").read_text())
     assert replays["helper"] == "ask4help" and len(replays["episodes"]) == 3
-    assert "reduced grid fitted on 12 train-ask episodes" in err
+    assert "reduced grid fitted on 16 train-ask episodes" in err
 
 
 def _with_silent_configs(policy: Path, silent: range) -> dict:

@@ -83,10 +83,13 @@ class GridProbe:
     """How a reduced sweep's grid is fitted (:mod:`ask4help.evaluation.grid_fit`): each candidate
     baseline parameter (and, for a policy without a calibration, each reward configuration) is
     measured once on ``episodes`` episodes of the calibration's split (never the sweep's), then the
-    grid takes the parameters spread over the help they cost. M x N's candidates are the fractions
-    ``mn_fractions`` of the agent's mean episode length alone on those episodes."""
+    grid takes the parameters spread over the help they cost; where the help jumps between
+    neighbouring candidates of p or eps, their midpoints are probed too, for up to
+    ``refine_rounds`` rounds. M x N's candidates (for M and for N) are the fractions
+    ``mn_fractions`` of the agent's and of the expert's mean episode lengths on those episodes."""
 
     episodes: int = 16
     nh_p: tuple[float, ...] = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8)
     mc_eps: tuple[float, ...] = (0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
-    mn_fractions: tuple[float, ...] = (0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
+    mn_fractions: tuple[float, ...] = (0.25, 0.5, 1.0)
+    refine_rounds: int = 3

@@ -95,6 +95,37 @@ def _asking_configs(calibration: dict) -> dict:
     return {**calibration, "configs": asking or rows}
 
 
+def _refined(helps: dict, k: int) -> list[float]:
+    """Up to ``k`` new parameters: the midpoints between neighbouring candidates (by value) whose
+    help differs the most, where it jumps by more than ``1 / (k + 1)`` (a grid spread over help
+    needs a point in there)."""
+    ps = sorted(helps)
+    jumps = sorted(((abs(helps[b] - helps[a]), a, b) for a, b in zip(ps, ps[1:])), reverse=True)
+    new = [round((a + b) / 2, 4) for jump, a, b in jumps[:k] if jump > 1 / (k + 1)]
+    return [p for p in dict.fromkeys(new) if p not in helps]
+
+
+def _probe_baselines(cost, probe: GridProbe, cfg: SweepConfig, lengths: tuple[float, float]) -> dict[str, dict]:
+    """The help of every candidate parameter: Naive Helper's p and Model Confusion's eps (refined
+    where the help jumps between candidates), M x N over the fractions of the agent's and the
+    expert's mean episode lengths (``lengths``)."""
+    values = sorted({max(1, round(length * f)) for length in lengths for f in probe.mn_fractions})
+    helps: dict[str, dict] = {"nh": {}, "mc": {}, "mn": {}}
+    make = {"nh": H.NaiveHelper, "mc": H.ModelConfusion}
+    todo = {"nh": list(probe.nh_p), "mc": list(probe.mc_eps)}
+    mn = [Point("points", "mn", (m, n), partial(H.HeuristicMN, m, n)) for m in values for n in values]
+    for round_ in range(probe.refine_rounds + 1):
+        points = [Point("points", k, p, partial(make[k], p)) for k, ps in todo.items() for p in ps]
+        points += mn if round_ == 0 else []
+        for pt, row in zip(points, cost(points)):
+            helps[pt.method][pt.param] = row["expert_proportion"]
+        todo = {"nh": _refined(helps["nh"], len(cfg.nh_p)), "mc": _refined(helps["mc"], len(cfg.mc_eps))}
+        if not any(todo.values()):
+            break
+    helps["mn_values"] = values
+    return helps
+
+
 def fit_grid(inputs: SweepInputs, cfg: SweepConfig, probe: GridProbe = GridProbe(), workers: int = 1) -> FittedGrid:
     """``cfg`` (a reduced grid: its sizes are kept) fitted to ``inputs``' policy and agent (see the
     module docstring), probed on ``probe.episodes`` episodes of the calibration's split."""
@@ -110,39 +141,29 @@ def fit_grid(inputs: SweepInputs, cfg: SweepConfig, probe: GridProbe = GridProbe
     def cost(points: list[Point]) -> list[dict]:
         return list(executor.map(partial(measure, at, once), points))
 
-    alone = cost([Point("points", "none", None, H.NoHelp)])[0]
-    length = max(1.0, alone["episode_length"])
-    values = sorted({max(1, round(length * f)) for f in probe.mn_fractions})
-    pairs = [(m, n) for m in values for n in values]
-    points = [Point("points", "nh", p, partial(H.NaiveHelper, p)) for p in probe.nh_p]
-    points += [Point("points", "mc", e, partial(H.ModelConfusion, e)) for e in probe.mc_eps]
-    points += [Point("points", "mn", f"{m}x{n}", partial(H.HeuristicMN, m, n)) for m, n in pairs]
-    configs = () if cal is not None else tuple(range(len(inputs.problem.setup.rewards.fail_costs)))
-    points += [
-        Point("points", "ask4help", i, partial(H.Ask4HelpHelper, inputs.policy, i), reward_config=i) for i in configs
-    ]
-    rows = cost(points)
-    helps: dict[str, dict] = {"nh": {}, "mc": {}, "mn": {}, "ask4help": {}}
-    probed = []
-    for pt, row in zip(points, rows):
-        helps[pt.method][pt.param] = row["expert_proportion"]
-        if pt.method == "ask4help":
-            probed.append(
-                {
-                    "reward_config": pt.param,
-                    "success": row["success"],
-                    "expert_proportion": helps["ask4help"][pt.param],
-                }
-            )
-    frontier_of = cal if cal is not None else {"configs": probed}
+    ends = cost([Point("points", "none", None, H.NoHelp), Point("points", "expert", None, H.ExpertOnly)])
+    helps = _probe_baselines(cost, probe, cfg, tuple(max(1.0, r["episode_length"]) for r in ends))
+    values = helps.pop("mn_values")
+    if cal is None:  # each configuration once, on the same episodes
+        configs = range(len(inputs.problem.setup.rewards.fail_costs))
+        points = [Point("points", "ask4help", i, partial(H.Ask4HelpHelper, inputs.policy, i), reward_config=i)
+                  for i in configs]  # fmt: skip
+        rows = [
+            {"reward_config": i, "success": r["success"], "expert_proportion": r["expert_proportion"]}
+            for i, r in zip(configs, cost(points))
+        ]
+        helps["ask4help"] = {r["reward_config"]: r["expert_proportion"] for r in rows}
+        cal, how = {"configs": rows}, f"probe of its {len(rows)} configurations"
+    else:
+        how = "calibration"
     fitted = replace(
         cfg,
-        reward_configs=spread_configs(_asking_configs(frontier_of), len(cfg.reward_configs)),
+        reward_configs=spread_configs(_asking_configs(cal), len(cfg.reward_configs)),
         nh_p=spread_by_help(helps["nh"], len(cfg.nh_p)),
         mc_eps=spread_by_help(helps["mc"], len(cfg.mc_eps)),
-        mn=_mn_values({pair: helps["mn"][f"{pair[0]}x{pair[1]}"] for pair in pairs}, values, len(cfg.mn)),
+        mn=_mn_values(helps["mn"], values, len(cfg.mn)),
     )
-    how = "calibration" if cal is not None else f"probe of its {len(configs)} configurations"
+    helps["mn"] = {f"{m}x{n}": h for (m, n), h in helps["mn"].items()}
     return FittedGrid(fitted, split, len(episodes), how, helps)
 
 
