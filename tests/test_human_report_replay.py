@@ -223,9 +223,9 @@ def test_demo_writes_replays_next_to_its_report_for_every_task(tmp_path, run_cli
 
     grids = {}
 
-    def quick_sweep(task, split, files, out, cfg, *rest, **kw):  # the demo hands down the resolved Task
-        swept.append((task.name, split, out.name))
-        grids[task.name] = cfg.reward_configs
+    def quick_sweep(task, split, files, out, cfg, episodes, how):  # the demo hands down the task as given
+        swept.append((task, split, out.name))
+        grids[task] = how.fit
         out.mkdir(parents=True, exist_ok=True)
         return {}
 
@@ -247,13 +247,8 @@ def test_demo_writes_replays_next_to_its_report_for_every_task(tmp_path, run_cli
         )
         assert all((tmp_path / "demo" / task / "replays" / r["file"]).stat().st_size > 1000 for r in meta["episodes"])
     assert out.count("replays in") == 3
-    # each task's Ask4Help points spread over its shipped policy's calibrated frontier (train-ask)
-    from ask4help.evaluation.calibration import load_calibration, spread_configs
-    from ask4help.shipped import shipped_checkpoint
-
-    for task in grids:
-        assert grids[task] == spread_configs(load_calibration(shipped_checkpoint(f"ask4help_{task}.safetensors")), 8)
-    assert grids["objectnav3d"] == (3, 13, 14, 15, 17, 18, 19, 27)
+    # each task's grid fitted to its shipped policy and agent (tests/test_user_frictions.py)
+    assert grids == {"objectnav": True, "rearrangement": True, "objectnav3d": True}
     # a task without a shipped policy is refused before anything runs, nothing written
     code, _, err = run_cli("demo", "--task", "rearrangement-tiny", "--out", str(tmp_path / "none"))
     assert code != 0 and "ships no Ask4Help policy" in err and not (tmp_path / "none").exists()

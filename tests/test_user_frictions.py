@@ -298,3 +298,41 @@ def test_spread_by_help_leaves_out_what_never_asks_or_always_does():
     assert spread_by_help(helps, 3) == (0.2, 0.5, 0.6)  # the least, the middle, the most help inside (0, 1)
     assert spread_by_help(helps, 10) == (0.2, 0.3, 0.5, 0.6)  # one per help level: 0.4 costs what 0.3 does
     assert spread_by_help({0.1: 1.0, 0.2: 1.0}, 5) == (0.1,)  # all expert alone: the cheapest, once
+
+
+@pytest.mark.parametrize("name", ["objectnav", "rearrangement", "objectnav3d"])
+def test_the_fitted_grid_of_a_shipped_policy(name, monkeypatch):
+    """The selection itself, on each shipped policy's calibration, with what each point costs
+    made up (the probe's episodes are the sweep's business above): the Ask4Help configurations
+    spread over the calibrated frontier, as the demo always took them, and the baselines spread
+    over help, none at the expert alone."""
+    import ask4help.evaluation.grid_fit as grid_fit
+    from ask4help.config import DEMO_SWEEP
+    from ask4help.evaluation.calibration import load_calibration, spread_configs
+    from ask4help.evaluation.sweep import SweepInputs
+    from ask4help.help.problem import HelpProblem
+    from ask4help.help.train import HelpSetup
+    from ask4help.shipped import shipped_checkpoint
+    from ask4help.tasks import get_task
+
+    def made_up(inputs, cfg, point):
+        assert inputs.split in ("calib", "train-ask") and cfg.repeats == 1
+        if point.method in ("none", "expert"):
+            return {"expert_proportion": float(point.method == "expert"), "episode_length": 40.0, "success": 0.5}
+        if point.method == "mn":
+            m, n = point.param
+            return {"expert_proportion": n / (m + n) if m < 40 else 0.0}
+        p = point.param
+        return {"expert_proportion": min(1.0, 1.1 * p) if point.method == "nh" else (1.0 if p >= 0.5 else 2 * p)}
+
+    monkeypatch.setattr(grid_fit, "measure", made_up)
+    task = get_task(name)
+    cal = load_calibration(shipped_checkpoint(f"ask4help_{name}.safetensors"))
+    inputs = SweepInputs(HelpProblem(task, HelpSetup(task=name), None), None, [], "val", calibration=cal)
+    fitted = grid_fit.fit_grid(inputs, DEMO_SWEEP)
+    assert fitted.cfg.reward_configs == spread_configs(cal, 8) and fitted.configs_from == "calibration"
+    if name == "objectnav3d":
+        assert fitted.cfg.reward_configs == (3, 13, 14, 15, 17, 18, 19, 27)
+    assert len(fitted.cfg.nh_p) == len(fitted.cfg.mc_eps) == 5 and max(fitted.cfg.mc_eps) < 0.5
+    # M x N over 10, 20 and 40 (fractions of the episodes' 40 steps): M = 40 never asks, so 10 and 20
+    assert fitted.cfg.mn == (10, 20) and fitted.help["mn"]["40x10"] == 0.0
