@@ -66,7 +66,10 @@ def _check_checksum(resume: Path, recorded: str | None, module, what: str, flag:
 def train_cmd(
     task: str = typer.Option(None, help=TASK_HELP + " [default: objectnav; with --resume, the run's]."),
     agent: Path = typer.Option(
-        None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one; with --resume, the run's]."
+        None,
+        parser=path_arg,
+        help=AGENT_HELP
+        + " [default: the one --init-from records, else the task's shipped one; with --resume, the run's].",
     ),
     out: Path = run_dirs.out_option(),
     reward_configs: str = typer.Option(
@@ -332,7 +335,7 @@ def _new_run(task, agent, ppo, flags: _NewRunFlags):
     name = task_obj.name
     if flags.per_config_adv_norm:
         ppo = replace(ppo, adv_norm_key="reward_config")
-    frozen, agent_path = load_agent_or_default(task_obj, agent)
+    frozen, agent_path = load_agent_or_default(task_obj, agent, policy=flags.init_from)  # its agent by default
     predictor = None
     if flags.success_predictor is not None:
         predictor = load_success_predictor(flags.success_predictor, name, frozen.belief_size)

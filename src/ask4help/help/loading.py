@@ -65,6 +65,7 @@ def recorded_agent(task: Task, policy: str | Path) -> Path | None:
     from ask4help.checkpoint import check_meta, read_checkpoint_meta
     from ask4help.shipped import resolve_recorded
 
+    policy = resolve_recorded(str(policy))  # shipped:NAME too (train --init-from)
     meta = read_checkpoint_meta(policy)
     check_meta(meta, policy, expect_kind=POLICY_KIND, expect_task=task.name)
     recorded = str((meta.get("extra") or {}).get("agent") or "")
