@@ -230,7 +230,7 @@ def test_demo_runs_a_users_task_with_its_own_policy(trained, in_user_dir, run_cl
     assert {p["method"] for p in results["points"]} >= {"ask4help", "nh", "mc", "none", "expert"}
     replays = json.loads((where / "replays" / "replays.json").read_text())
     assert replays["helper"] == "ask4help" and len(replays["episodes"]) == 3
-    assert "reduced grid fitted on 16 train-ask episodes" in err
+    assert "reduced grid fitted on 6 train-ask episodes" in err
 
 
 def _with_silent_configs(policy: Path, silent: range) -> dict:
@@ -259,7 +259,7 @@ def test_the_reduced_grid_is_fitted_to_the_policy_and_the_agent(trained, in_user
     (in_user_dir / "silent.calibration.json").write_text((trained.parent / "model.calibration.json").read_text())
     cal = _with_silent_configs(policy, range(10))
     task = get_task("userfrictions:TASK")
-    inputs, _ = load_sweep_inputs(task, "val", SweepFiles(policy=policy), DEMO_SWEEP, 4)
+    inputs, _ = load_sweep_inputs(task, "val", SweepFiles(policy=policy), DEMO_SWEEP, 16)
     fitted = fit_grid(inputs, DEMO_SWEEP)
     cfg = fitted.cfg
     asking = {r["reward_config"] for r in cal["configs"] if r["expert_proportion"] > 0}
@@ -278,10 +278,11 @@ def test_the_reduced_grid_is_fitted_to_the_policy_and_the_agent(trained, in_user
         "sweep", *T, "--policy", str(policy), "--grid", "reduced", "--episodes", "4", "--repeats", "1", "--out", "sw"
     )
     assert code == 0, err
-    assert "reduced grid fitted on 16 train-ask episodes" in err
+    assert "reduced grid fitted on 4 train-ask episodes" in err  # a sweep of 4 episodes probes no more
     assert "no thresholded points" in err and err.count("warning:") == 1  # the calibration has no thresholds: said
     run = json.loads((in_user_dir / "sw" / "results.json").read_text())["run"]["sweep"]
-    assert tuple(run["reward_configs"]) == cfg.reward_configs and tuple(run["mc_eps"]) == cfg.mc_eps
+    assert tuple(run["reward_configs"]) == cfg.reward_configs  # the calibration's, whatever the probe's size
+    assert "Model Confusion eps " + ", ".join(f"{e:g}" for e in run["mc_eps"]) in err
     # asked for thresholded points the calibration does not have: one line before any work
     code, _, err = run_cli(
         "sweep", *T, "--policy", str(policy), "--grid", "reduced", "--threshold-points", "8", "--out", "sw2"

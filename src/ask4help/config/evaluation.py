@@ -82,7 +82,8 @@ DEMO_SWEEP = SweepConfig(
 class GridProbe:
     """How a reduced sweep's grid is fitted (:mod:`ask4help.evaluation.grid_fit`): each candidate
     baseline parameter (and, for a policy without a calibration, each reward configuration) is
-    measured once on ``episodes`` episodes of the calibration's split (never the sweep's), then the
+    measured once on ``episodes`` episodes of the calibration's split (never the sweep's; no more
+    than the sweep has), then the
     grid takes the parameters spread over the help they cost; where the help jumps between
     neighbouring candidates of p or eps, their midpoints are probed too, for up to
     ``refine_rounds`` rounds. M x N's candidates (for M and for N) are the fractions

@@ -128,12 +128,13 @@ def _probe_baselines(cost, probe: GridProbe, cfg: SweepConfig, lengths: tuple[fl
 
 def fit_grid(inputs: SweepInputs, cfg: SweepConfig, probe: GridProbe = GridProbe(), workers: int = 1) -> FittedGrid:
     """``cfg`` (a reduced grid: its sizes are kept) fitted to ``inputs``' policy and agent (see the
-    module docstring), probed on ``probe.episodes`` episodes of the calibration's split."""
+    module docstring), probed on ``probe.episodes`` episodes of the calibration's split (no more than
+    the sweep has of its own: a quick sweep of a few episodes gets a quick probe)."""
     from ask4help.evaluation.calibration import calibration_episodes, calibration_split, spread_configs
 
     task, cal = inputs.problem.task, inputs.calibration
     split = cal["split"] if cal is not None and cal["split"] in task.splits else calibration_split(task)
-    episodes = calibration_episodes(task, probe.episodes, cfg.seed, split)
+    episodes = calibration_episodes(task, min(probe.episodes, max(1, len(inputs.episodes))), cfg.seed, split)
     at = replace(inputs, episodes=episodes, split=split, deploy_episodes={}, progress=lambda label: None)
     once = replace(cfg, repeats=1)
     executor = make_executor(workers)
