@@ -136,8 +136,8 @@ def test_report_prints_the_human_row(tmp_path, run_cli):
     assert overall["algorithmic_expert"] == pytest.approx({"EP": 0.25, "SR": 1.0, "SPL": 0.8, "EL": 12.0})
     every_rt = [r for trials in rows.values() for *_, rts in trials for r in rts]
     assert overall["median_response_s"] == pytest.approx(statistics.median(every_rt))
-    code, out, _ = run_cli("human", "report", "--db", str(path))
-    assert code == 0
+    code, out, _ = run_cli("human", "report", "--db", str(path), "--json-out", str(tmp_path / "report.json"))
+    assert code == 0 and json.loads((tmp_path / "report.json").read_text()) == rep  # the table still printed
     overall_line = next(line for line in out.splitlines() if line.startswith("overall"))
     assert overall_line.split()[1:4] == ["3", "1", "0.200"] and "0.667" in overall_line
 
