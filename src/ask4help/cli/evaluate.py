@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from ask4help.cli.app import app
@@ -15,6 +13,7 @@ from ask4help.cli.common import (
     AGENT_HELP,
     ENGINE_HELP,
     MAX_SEED,
+    POLICY_AGENT_DEFAULT,
     TASK_HELP,
     confidence_option,
     max_help_rule_of,
@@ -22,6 +21,7 @@ from ask4help.cli.common import (
     path_arg,
     resolve_task,
 )
+from ask4help.cli.output import emit_json, json_command, json_option, json_out_option, table_console
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.deploy import DeploymentRule, pick_for_target
 from ask4help.evaluation.drift import ALARM_LEVEL, DriftMonitor, alarm_line, check_level, describe_drift
@@ -40,11 +40,12 @@ TABLE_KEYS = ("success", "spl", "expert_proportion", "expert_actions", "episode_
 
 
 @app.command()
+@json_command
 def evaluate(
     task: str = typer.Option("objectnav", help=TASK_HELP + "."),
     split: str = typer.Option("val", help="Split: train-agent, train-ask, calib, val or test."),
     helper: str = typer.Option("expert", help=f"Who acts: {', '.join(HELPERS)}."),
-    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
+    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + POLICY_AGENT_DEFAULT),
     policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy checkpoint [default: the shipped one]."),
     success_predictor: Path = typer.Option(
         None, parser=path_arg, help="The success predictor the policy reads (if it was trained with one)."
@@ -141,7 +142,8 @@ def evaluate(
         help="Level A of the drift alarm's anytime-valid confidence sequences of success and help: where the "
         "promises hold, the alarm fires (at any episode) with probability at most A.",
     ),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
+    as_json: bool = json_option(),
+    json_out: Path = json_out_option(),
 ) -> None:
     """Evaluate who-acts-when on a split: success, SPL, expert proportion and the other help metrics."""
     task_obj = resolve_task(task)
@@ -169,7 +171,8 @@ def evaluate(
     if alarm and repeats > 1:
         raise Ask4HelpError("--alarm watches one run of the episodes: give --repeats 1")
     chosen = select_episodes(task_obj, split, scene=scene, category=category, limit=episodes, seed=seed)
-    frozen, agent_path = load_agent_or_default(task_obj, agent, allow_random=helper == "expert")
+    policy_file = policy if helper == "ask4help" else None  # its recorded agent, where --agent is not given
+    frozen, agent_path = load_agent_or_default(task_obj, agent, allow_random=helper == "expert", policy=policy_file)
     task = task_obj.name
     setup, net, predictor, promise, note = HelpSetup(task=task), None, None, None, ""
     if helper == "ask4help":
@@ -241,6 +244,7 @@ def evaluate(
     stopped = alarm and monitor is not None and monitor.rejected
     if stopped:
         typer.echo(alarm_line(results["drift"]), err=True)
+    emit_json(results, as_json, json_out)
     _print_results(results, helper, task, repeats, as_json)
     if stopped:
         raise typer.Exit(ALARM_EXIT)
@@ -248,7 +252,6 @@ def evaluate(
 
 def _print_results(results: dict, helper: str, task: str, repeats: int, as_json: bool) -> None:
     if as_json:
-        typer.echo(json.dumps(results))
         return
     if results.get("deployment"):
         typer.echo(results["deployment"])
@@ -257,7 +260,7 @@ def _print_results(results: dict, helper: str, task: str, repeats: int, as_json:
     for key in keys:
         table.add_column(key)
     table.add_row(*(f"{results[k]:.3f}" for k in keys))
-    Console().print(table)
+    table_console().print(table)
     if "drift" in results:
         typer.echo(describe_drift(results["drift"]) + (" (the first repeat)" if repeats > 1 else ""))
 
