@@ -23,12 +23,13 @@ import typer
 from ask4help.cli import run_dirs
 from ask4help.cli.app import app
 from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg
-from ask4help.config import ENGINES, HelpLoopConfig, HelpPolicyConfig
+from ask4help.config import ENGINES, HelpLoopConfig, HelpPolicyConfig, TrainingEvalConfig
 from ask4help.config import HELP_PPO as HELP_DEFAULTS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.help.rewards import REWARD_MODES, reward_recipe
 
 DEVICES = ("cpu", "cuda")
+EVAL_DEFAULTS = TrainingEvalConfig()
 
 
 def _resumed_file(resume: Path, recorded: str, given: Path | None, what: str, flag: str) -> Path:
@@ -165,10 +166,38 @@ def train_cmd(
         help="Where the policy (and, on the batched engine, the frozen agent) runs: "
         "cpu or cuda (cuda:LOCAL_RANK under torchrun).",
     ),
+    eval_every: int = typer.Option(
+        None,
+        min=0,
+        help="Every N frames (and at the run's last update) measure the policy on --eval-episodes held-out "
+        "calib episodes against Naive Helper, M x N and the hindsight oracle (measured once, at the start): "
+        "the help each needs at 80 / 90 / 95% success and Ask4Help / oracle, as TensorBoard eval/* scalars, "
+        "one console line and evaluations.json; the policy with the lowest help at 90% success so far is "
+        "best.safetensors (best.json: its frame count) in the run directory; 0: off [default: 0; with "
+        "--resume, the run's].",
+    ),
+    eval_episodes: int = typer.Option(
+        None,
+        min=1,
+        help=f"Episodes of each --eval-every evaluation [default: {EVAL_DEFAULTS.episodes}; with --resume, the run's].",
+    ),
+    stop_on_plateau: int = typer.Option(
+        None,
+        min=1,
+        help="End the run (checkpointed, with its model) after P --eval-every evaluations in a row that did not "
+        "lower the help at 90% success by more than --plateau-min-delta; the reason is printed and recorded in "
+        "evaluations.json [default: never; with --resume, the run's].",
+    ),
+    plateau_min_delta: float = typer.Option(
+        None,
+        help="The least fall of the help at 90% success (an expert proportion) that counts as improving, "
+        f"for --stop-on-plateau [default: {EVAL_DEFAULTS.min_delta:g}; with --resume, the run's].",
+    ),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Train the Ask4Help policy (DD-PPO under torchrun) on train-ask scenes; the agent stays frozen."""
     from ask4help.cli.common import resolve_task
+    from ask4help.evaluation.eval_callback import META_KEY, eval_config
     from ask4help.runs import HelpRun
 
     if reward_configs is not None and reward_configs not in REWARD_MODES:
@@ -188,6 +217,8 @@ def train_cmd(
             raise Ask4HelpError(f"{flag} is a cost: a finite number <= 0, got {value}")
     if seq_len is not None and resume is None:  # before any directory is made
         replace(HELP_DEFAULTS, seq_len=seq_len).validate()
+    if resume is None:
+        evaluation = eval_config(eval_every, eval_episodes, stop_on_plateau, plateau_min_delta)
     run_dir = run_dirs.run_directory(out, resume, overwrite, "train")
     saved = meta = None
     if resume is not None:  # the saved run; a flag that says otherwise is refused
@@ -225,6 +256,8 @@ def train_cmd(
             if shown is not None
         }
         saved, meta = run_dirs.resumed_run(resume, HelpRun, task, steps, envs, seed, checkpoint_every, given)
+        recorded = (meta.get("extra") or {}).get(META_KEY)
+        evaluation = eval_config(eval_every, eval_episodes, stop_on_plateau, plateau_min_delta, recorded, resume)
         if reward_configs is not None:  # the recipe also names ask costs (per-step and graded share fail costs)
             implied = reward_recipe(reward_configs, None, None, r_init_ask, r_step_ask)
             had = saved.setup.rewards
@@ -271,7 +304,7 @@ def train_cmd(
         from ask4help.help.problem import HelpProblem
 
         problem = HelpProblem(task_obj, run.setup, frozen, success_predictor=predictor)
-        stats = _train(problem, run, run_dir, resume, command, progress, device)
+        stats = _train(problem, run, run_dir, resume, command, progress, device, evaluation)
     finally:
         if lock is not None:
             lock.release()
@@ -388,8 +421,9 @@ def _resumed_inputs(resume: Path, run, agent: Path | None, success_predictor: Pa
 
 
 def _train(
-    problem, run, run_dir: Path, resume: Path | None, command: str, progress: bool, device: str = "cpu"
+    problem, run, run_dir: Path, resume: Path | None, command: str, progress: bool, device: str, evaluation
 ) -> dict:
+    from ask4help.evaluation.eval_callback import eval_callbacks
     from ask4help.help.train import TrainedFrom, help_policy_trainer
     from ask4help.rl.distributed import cleanup, init_distributed, make_trainer
 
@@ -413,9 +447,10 @@ def _train(
             feature_cache=run.feature_cache,
         )
         try:
+            callbacks = eval_callbacks(trainer, problem, evaluation)
             if resume is not None:
                 trainer.resume(resume)
-            stats = trainer.train(progress=progress and ctx.is_main)
+            stats = trainer.train(progress=progress and ctx.is_main, callbacks=callbacks)
         finally:
             trainer.close()
     finally:

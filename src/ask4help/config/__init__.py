@@ -24,6 +24,7 @@ from ask4help.config.evaluation import (  # noqa: F401
     DEMO_SWEEP,
     CalibrationPlan,
     SweepConfig,
+    TrainingEvalConfig,
 )
 from ask4help.config.learning import (  # noqa: F401
     AGENT_PPO,
@@ -86,6 +87,7 @@ __all__ = [
     "SplitConfig",
     "SuccessPredictorConfig",
     "SweepConfig",
+    "TrainingEvalConfig",
     "config_hash",
     "from_dict",
     "graded_fail_costs",

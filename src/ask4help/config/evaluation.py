@@ -1,10 +1,13 @@
 """The evaluation configs: what a success-versus-help sweep measures (:class:`SweepConfig`), the
-demo's reduced sweep, and what a calibration measures (:class:`CalibrationPlan`)."""
+demo's reduced sweep, what a calibration measures (:class:`CalibrationPlan`) and what a training
+run measures of its own progress (:class:`TrainingEvalConfig`, ``train --eval-every``)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Literal
+
+from ask4help.config.base import Fraction, NonNegFloat, NonNegInt, PosInt, Seed
 
 
 @dataclass(frozen=True)
@@ -75,3 +78,27 @@ DEMO_SWEEP = SweepConfig(
     ablation_configs=None,
     repeats=2,
 )
+
+
+@dataclass(frozen=True)
+class TrainingEvalConfig:
+    """What ``train --eval-every`` measures while the policy trains
+    (:mod:`ask4help.evaluation.training_eval`): every ``every`` frames (0: never), ``configs`` of the
+    policy's reward configurations (spread evenly over them; 0: every one) on ``episodes`` held-out
+    episodes of the calibration split, against Naive Helper over ``nh_p``, M x N over ``mn`` x
+    ``mn`` and the hindsight oracle (measured once, at the start), each summarised as the help it
+    needs at each success level of ``levels``. The run's metric is Ask4Help's help at
+    ``metric_level`` success (lower is better); with ``plateau`` > 0 the run ends after that many
+    evaluations in a row that did not lower it by more than ``min_delta``."""
+
+    every: NonNegInt = 0
+    episodes: PosInt = 32
+    plateau: NonNegInt = 0
+    min_delta: NonNegFloat = 0.005
+    configs: NonNegInt = 8
+    levels: tuple[Fraction, ...] = (0.8, 0.9, 0.95)
+    metric_level: Fraction = 0.9
+    nh_p: tuple[Fraction, ...] = SweepConfig.nh_p
+    mn: tuple[PosInt, ...] = SweepConfig.mn
+    seed: Seed = 0
+    envs: PosInt = 16

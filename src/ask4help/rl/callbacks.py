@@ -11,7 +11,8 @@ The shape is Stable-Baselines3's ``BaseCallback``: the trainer hands itself to
                  on_metrics(stats)      the update's stats; a callback may add its own (perf/fps)
                  on_update_end()        the update is recorded (``trainer.state.update``,
                                         ``trainer.state.last_stats``): a checkpoint point
-    on_training_end()                   the loop ended normally
+    on_training_end()                   the loop ended normally (its last update, or one a callback
+                                        stopped it at: ``trainer.stop(reason)`` in ``on_metrics``)
     close()                             always, last (errors too)
 
 :meth:`PPOTrainer.train` always runs :class:`LogCallback` (TensorBoard and the progress bar) and,
@@ -46,7 +47,10 @@ class TrainerCallback:
         return False
 
     def on_metrics(self, stats: dict[str, float]) -> None:
-        """The update's stats (``train/*`` and ``episode/*``), before they become ``last_stats``."""
+        """The update's stats (``train/*`` and ``episode/*``), before they become ``last_stats``;
+        the update is counted (``trainer.update``, ``trainer.global_step``) and no callback's
+        ``on_update_end`` has run yet (a checkpoint of this update holds what this hook did).
+        ``trainer.stop(reason)`` here makes this update the run's last."""
 
     def on_update_end(self) -> None:
         """The update is done and recorded in ``trainer.state``."""
@@ -116,6 +120,7 @@ class LogCallback(TrainerCallback):
             progress=self.progress,
             enabled=tr.is_main,
         )
+        tr.logger = self.logger  # other callbacks log through it (ask4help.evaluation.training_eval)
 
     def on_metrics(self, stats: dict[str, float]) -> None:
         tr, logger, step = self.trainer, self.logger, self.trainer.global_step
@@ -130,20 +135,25 @@ class LogCallback(TrainerCallback):
         if self.logger is not None:
             self.logger.close()
             self.logger = None
+            self.trainer.logger = None
 
 
 class CheckpointCallback(TrainerCallback):
     """The run directory's files: ``config.json`` at the start, a resumable checkpoint
-    (``checkpoints/step_<N>``) every ``cfg.checkpoint_every`` frames and at the last update, and the
-    final model (also when a run killed between its last checkpoint and its model resumes)."""
+    (``checkpoints/step_<N>``) every ``cfg.checkpoint_every`` frames and at the last update (the
+    run's, or the one a callback stopped it at), and the final model (also when a run killed
+    between its last checkpoint and its model resumes)."""
 
     def on_training_start(self, num_updates: int) -> None:
         tr = self.trainer
         tr.write_config()
         self.num_updates, self.last_step, self.wrote_model = num_updates, tr.global_step, False
 
+    def _last(self, update: int) -> bool:
+        return update == self.num_updates or self.trainer.state.stop_reason is not None
+
     def _due(self, update: int) -> bool:
-        return update == self.num_updates or _crossed(
+        return self._last(update) or _crossed(
             self.trainer.cfg.checkpoint_every, self.last_step, self.trainer.global_step
         )
 
@@ -155,7 +165,7 @@ class CheckpointCallback(TrainerCallback):
         if self._due(tr.state.update):
             tr.sync_rollout()  # drained: the checkpoint is the sequential trainer's state
             tr.save_checkpoint(tr.out_dir / "checkpoints" / f"step_{tr.global_step:012d}")
-            if tr.state.update == self.num_updates and tr.is_main:
+            if self._last(tr.state.update) and tr.is_main:
                 tr.save_model(tr.out_dir / MODEL_FILE)
                 self.wrote_model = True
         self.last_step = tr.global_step
@@ -165,7 +175,7 @@ class CheckpointCallback(TrainerCallback):
         # killed after its final checkpoint and before its model: resuming runs no update
         if (
             tr.is_main
-            and tr.state.update >= self.num_updates
+            and (tr.state.update >= self.num_updates or tr.state.stop_reason is not None)
             and not self.wrote_model
             and not model_is_current(tr.out_dir / MODEL_FILE, tr.global_step)
         ):

@@ -33,6 +33,7 @@ env cannot compute itself (e.g. a group key from the env index), wrap the defaul
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
@@ -174,6 +175,11 @@ class RunLogger:
             return
         for k, v in stats.items():
             self.writer.add_scalar(k, float(v), global_step=step)
+
+    def message(self, text: str) -> None:
+        """One line for the console (stderr; above the progress bar while it shows)."""
+        if self.enabled:
+            print(text, file=sys.stderr, flush=True)
 
     def progress(self, step: int, stats: Mapping[str, float]) -> None:
         """Advance the bar to ``step``; shows frames/s, return and success (when known)."""

@@ -167,6 +167,7 @@ class PPOTrainer:
         adapter = AutoresetAdapter(self.envs)
         self.run_metadata.setdefault("observation_spec", observation_spec(self.envs.single_observation_space))
         self._rollout_process: overlap.RolloutProcess | None = None  # kept across train() calls
+        self.logger = None  # the RunLogger of the train() call in progress (LogCallback's; rank 0 writes)
         self.state = TrainerState(
             RolloutState(adapter, generator, self.device), update_generator, EpisodeWindow(cfg.episode_window)
         )
@@ -350,19 +351,21 @@ class PPOTrainer:
         self, progress: bool = True, until_update: int | None = None, callbacks: Iterable[TrainerCallback] = ()
     ) -> dict[str, float]:
         """Train until ``cfg.total_steps`` (or until ``self.update == until_update``, to time-slice a
-        job or simulate a kill). Returns the last stats (losses, ``episode/*``, ``global_step``, ``update``).
-        ``callbacks`` run after the trainer's own (:mod:`ask4help.rl.callbacks`)."""
+        job or simulate a kill), or until a callback stops the run (:meth:`stop`). Returns the last
+        stats (losses, ``episode/*``, ``global_step``, ``update``). ``callbacks`` run after the
+        trainer's own (:mod:`ask4help.rl.callbacks`)."""
         cfg, st = self.cfg, self.state
         num_updates = cfg.num_updates(self.world_size)
         stop = num_updates if until_update is None else min(num_updates, until_update)
         # the rollout process is forked before any callback starts a thread (TensorBoard's writer)
-        actor = self._rollout_actor() if cfg.overlap and st.update < stop else None
+        running = st.update < stop and st.stop_reason is None
+        actor = self._rollout_actor() if cfg.overlap and running else None
         files = [CheckpointCallback()] if self.out_dir is not None else []
         cbs, stats = CallbackList([LogCallback(progress), *files, *callbacks]), dict(st.last_stats)
         try:
             cbs.init_callback(self)
             cbs.on_training_start(num_updates)
-            while st.update < stop:
+            while st.update < stop and st.stop_reason is None:
                 if cfg.anneal_lr:
                     self._set_lr((1.0 - st.update / num_updates) * cfg.lr)
                 buf = self.collect_rollout() if actor is None else self._receive(actor, stop, cbs)
@@ -382,6 +385,13 @@ class PPOTrainer:
         finally:
             cbs.close()
         return stats
+
+    def stop(self, reason: str) -> None:
+        """End the run after this update (a callback calls it from ``on_metrics``): this update is
+        its last, checkpointed with the model like the run's last, and a resumed run stays stopped
+        (``state.stop_reason``). Under overlap the callback must have asked for the state of this
+        update (:meth:`TrainerCallback.wants_state`), so that no next rollout is in flight."""
+        self.state.stop_reason = reason
 
     def _set_lr(self, lr: float) -> None:
         for g in self.optimizer.param_groups:

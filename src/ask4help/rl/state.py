@@ -4,7 +4,7 @@
 optimizer aside): its :class:`RolloutState` (what the rollout side owns and carries from one
 rollout to the next), the update counter, the update's own generator, the episode window and the
 last stats. The trainer owns it (``trainer.state``), :mod:`ask4help.rl.trainer_state` saves and
-loads it, and :mod:`ask4help.rl.overlap` ships the rollout part between processes
+loads it (the callbacks' own state included), and :mod:`ask4help.rl.overlap` ships the rollout part between processes
 (:meth:`RolloutState.snapshot` / :meth:`RolloutState.restore`).
 """
 
@@ -92,13 +92,18 @@ class RolloutState:
 
 @dataclass(eq=False)
 class TrainerState:
-    """The trainer's state: its rollout side plus the update's counters and records."""
+    """The trainer's state: its rollout side plus the update's counters and records, why the run
+    stopped early (``stop_reason``: set by a callback, :meth:`PPOTrainer.stop`), and the callbacks'
+    own JSON-able state (``callbacks``: one entry per callback that keeps one, saved and resumed
+    with the rest)."""
 
     rollout: RolloutState
     update_generator: torch.Generator  # the minibatch orders (the rollout's generator without overlap)
     window: EpisodeWindow
     update: int = 0
     last_stats: dict[str, float] = field(default_factory=dict)
+    stop_reason: str | None = None
+    callbacks: dict[str, Any] = field(default_factory=dict)
 
     @property
     def own_update_generator(self) -> bool:

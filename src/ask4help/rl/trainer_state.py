@@ -8,7 +8,8 @@ A checkpoint directory, ``out_dir/checkpoints/step_<N>/`` of a run directory
                                        recurrent state, episode-start / pending-autoreset flags,
                                        running episode counters; its JSON metadata holds counters,
                                        Adam's param groups, numpy / python RNG states, the episode
-                                       window and the envs' states
+                                       window, the envs' states, why the run stopped early and the
+                                       callbacks' own state
     trainer_state_rank<r>.safetensors  (DD-PPO, r > 0) rank r's own rollout, env and RNG state
 
 Checkpoints are taken at rollout boundaries. Rank 0 writes the directory (to a temporary name,
@@ -81,6 +82,8 @@ class TrainerStateExtra(TypedDict):
     env_states: list[Any] | None
     episode_window: Any
     last_stats: dict[str, float | int | None]
+    stop_reason: NotRequired[str | None]  # why a callback ended the run early (None: it did not)
+    callbacks: NotRequired[dict[str, Any]]  # the callbacks' own state (TrainerState.callbacks)
     rank: Annotated[int, Field(ge=0)]
     world_size: Annotated[int, Field(ge=1)]
 
@@ -171,6 +174,8 @@ def state_of(tr: Checkpointable) -> tuple[dict[str, torch.Tensor], dict]:
             "env_states": ro.adapter.get_state(),
             "episode_window": ts.window.state(),
             "last_stats": ts.last_stats,
+            "stop_reason": ts.stop_reason,
+            "callbacks": ts.callbacks,
             "rank": tr.collective.rank,
             "world_size": tr.collective.world_size,
         },
@@ -178,8 +183,17 @@ def state_of(tr: Checkpointable) -> tuple[dict[str, torch.Tensor], dict]:
     try:
         json.dumps(meta)
     except TypeError as e:
-        raise Ask4HelpError(f"env get_state() must return JSON-able data: {e}") from None
+        where = "a callback's state" if _json_fails(ts.callbacks) else "env get_state()"
+        raise Ask4HelpError(f"{where} must return JSON-able data: {e}") from None
     return tensors, meta
+
+
+def _json_fails(value: Any) -> bool:
+    try:
+        json.dumps(value)
+    except TypeError:
+        return True
+    return False
 
 
 def _write_directory(tr: Checkpointable, path: Path) -> None:
@@ -356,6 +370,8 @@ def _load_rollout(tr: Checkpointable, tensors: dict[str, torch.Tensor], meta: di
     ro.global_step, st.update = int(meta["steps"]), int(extra["update"])
     st.window.load_state(extra["episode_window"])
     st.last_stats = dict(extra.get("last_stats") or {})
+    st.stop_reason = extra.get("stop_reason")
+    st.callbacks = dict(extra.get("callbacks") or {})
     if extra["env_states"] is not None and ro.adapter.can_save_state:
         if extra["obs_is_dict"]:
             ro.next_obs = {
