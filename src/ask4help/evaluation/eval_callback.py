@@ -143,7 +143,7 @@ class EvalCallback(TrainerCallback):
         else:
             plateau["since"] += 1
         if tr.logger is not None:
-            tr.logger.scalars(te.scalars(entry["summary"], value, st["best"]["score"]), frame)
+            tr.logger.scalars(te.scalars(entry["summary"], value, st["best"]["score"], ours), frame)
         self._say(te.summary_line(frame, entry["summary"], st["best"]))
         if cfg.plateau and plateau["since"] >= cfg.plateau and tr.state.update < self.num_updates:
             reason = (

@@ -182,10 +182,11 @@ def summary_line(frames: int, summary: list[dict], best: dict) -> str:
     )
 
 
-def scalars(summary: list[dict], value: float, best: float) -> dict[str, float]:
-    """TensorBoard scalars of one evaluation (a method's help where it reaches the level)."""
+def scalars(summary: list[dict], value: float, best: float, ours: Sequence[dict]) -> dict[str, float]:
+    """TensorBoard scalars of one evaluation: the metric and its best so far, Ask4Help's best success,
+    and each method's help at each level where it reaches it."""
     keys = {OURS: "ask4help", "Naive Helper": "naive_helper", "M x N": "mxn", ORACLE: "oracle"}
-    out = {"eval/score": value, "eval/best_score": best}
+    out = {"eval/score": value, "eval/best_score": best, "eval/ask4help/best_success": max(r["success"] for r in ours)}
     for s in summary:
         at = f"{100 * s['level']:g}"
         for name, key in keys.items():
