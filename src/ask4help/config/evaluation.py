@@ -101,4 +101,4 @@ class TrainingEvalConfig:
     nh_p: tuple[Fraction, ...] = SweepConfig.nh_p
     mn: tuple[PosInt, ...] = SweepConfig.mn
     seed: Seed = 0
-    envs: PosInt = 16
+    envs: PosInt = 32  # envs of each evaluation's help loop: one episode each at the default episodes

@@ -78,6 +78,10 @@ class EvalCallback(TrainerCallback):
         if st is not None and from_dict(TrainingEvalConfig, st["config"], "the run's evaluation state") != self.cfg:
             raise Ask4HelpError("the run's evaluation state was measured with another evaluation config")
         if st is None:
+            self._say(
+                f"eval: every {self.cfg.every:,} frames on {len(self.episodes)} {self.split} episodes; measuring "
+                "Naive Helper, M x N and the oracle on them once"
+            )
             args = (self.problem, self.episodes, self.split, self.cfg)
             baselines = self._on_main(lambda: te.baseline_measurements(*args))
             st = {

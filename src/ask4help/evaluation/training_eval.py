@@ -169,16 +169,17 @@ def _pct(v: float | None) -> str:
 def summary_line(frames: int, summary: list[dict], best: dict) -> str:
     """One console line: the help each method needs at each level, Ask4Help / oracle, the best so far."""
     levels = "/".join(f"{100 * s['level']:g}" for s in summary)
-    names = [OURS, *BASELINE_FAMILIES, ORACLE]
-    parts = []
-    for name in names:
-        if name == ORACLE and all(s["help"][ORACLE] is None for s in summary):
-            continue
-        parts.append(f"{name} " + " / ".join(_pct(s["help"][name]) for s in summary))
-    ratios = " / ".join("-" if s["ratio_to_oracle"] is None else f"{s['ratio_to_oracle']:.2f}x" for s in summary)
+    oracle = any(s["help"][ORACLE] is not None for s in summary)
+    parts = [
+        f"{name} " + " / ".join(_pct(s["help"][name]) for s in summary)
+        for name in (OURS, *BASELINE_FAMILIES, *([ORACLE] if oracle else []))
+    ]
+    if oracle:
+        ratios = " / ".join("-" if s["ratio_to_oracle"] is None else f"{s['ratio_to_oracle']:.2f}x" for s in summary)
+        parts.append(f"Ask4Help / oracle {ratios}")
     return (
-        f"eval @ {frames:,} frames, help at {levels}% success: " + "; ".join(parts) + f"; Ask4Help / oracle {ratios}; "
-        f"best {best['score']:.4f} at {best['frame']:,} frames"
+        f"eval @ {frames:,} frames, help at {levels}% success: " + "; ".join(parts) + f"; best {best['score']:.4f} "
+        f"at {best['frame']:,} frames"
     )
 
 
