@@ -206,3 +206,17 @@ def test_a_plateau_stops_the_run_and_a_resume_keeps_it_stopped(agent, tmp_path, 
     assert "stopped earlier" in err and "eval @" not in err
     assert same_weights(run / "model.safetensors", weights)
     assert read_checkpoint_meta(run / "model.safetensors")["steps"] == 512
+
+
+@pytest.mark.slow
+def test_resume_is_exact_when_the_pipeline_drains_for_the_plateau(agent, tmp_path, run_cli):
+    """With --stop-on-plateau the overlapped rollouts drain before every evaluation (the run may stop
+    there): a resumed run drains at the same updates and ends with the same weights."""
+    full = tmp_path / "full"
+    assert _train(full, agent, *EVAL, "--stop-on-plateau", "10")[0] == 0  # 4 evaluations: never stops
+    assert json.loads((full / "config.json").read_text())["ppo"]["overlap"] is True
+    cut = killed_copy(full, tmp_path / "cut", keep_steps=256)
+    code, _, err = run_cli("train", "--resume", str(cut), "--no-progress")
+    assert code == 0, err
+    assert same_weights(cut / "model.safetensors", full / "model.safetensors")
+    assert _evaluations(cut) == _evaluations(full) and _evaluations(full)["stopped"] is None
