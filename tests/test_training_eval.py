@@ -137,7 +137,8 @@ def test_the_run_measures_logs_and_keeps_the_best_policy(eval_run, agent, run_cl
 
     record = _evaluations(eval_run)
     assert [e["frame"] for e in record["evaluations"]] == [256, 512, 768, 1024]
-    assert {r["family"] for r in record["baselines"]["rows"]} == {"Naive Helper", "M x N", "agent alone", "expert alone"}
+    families = {r["family"] for r in record["baselines"]["rows"]}
+    assert families == {"Naive Helper", "M x N", "agent alone", "expert alone"}
     assert record["baselines"]["oracle"] and record["episodes"] == 8 and record["split"] == "calib"
     assert record["stopped"] is None
     for e in record["evaluations"]:

@@ -7,6 +7,7 @@ checkpoint directory holds is :mod:`ask4help.rl.trainer_state`'s)::
     out_dir/model.safetensors              the final policy
     out_dir/tb/                            TensorBoard scalars
     out_dir/checkpoints/step_<N>/          one resumable checkpoint per ``checkpoint_every`` frames
+    out_dir/evaluations.json, best.*       ``train --eval-every`` (:mod:`ask4help.evaluation.eval_callback`)
 
 This module only finds and reads them: the newest complete checkpoint (a directory half written
 by a killed process is never one), the newest one that reads back, the checked ``config.json``
