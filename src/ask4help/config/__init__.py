@@ -25,6 +25,7 @@ from ask4help.config.evaluation import (  # noqa: F401
     CalibrationPlan,
     GridProbe,
     SweepConfig,
+    TrainingEvalConfig,
 )
 from ask4help.config.learning import (  # noqa: F401
     AGENT_PPO,
@@ -88,6 +89,7 @@ __all__ = [
     "SplitConfig",
     "SuccessPredictorConfig",
     "SweepConfig",
+    "TrainingEvalConfig",
     "config_hash",
     "from_dict",
     "graded_fail_costs",
