@@ -26,6 +26,22 @@ ENGINE_HELP = (
 _CHECKED: set[str] = set()
 
 
+def fraction_option(help: str):
+    """An optional option in [0, 1] (``--max-help F``, ``--target-success S``) with its ``help``."""
+    import typer
+
+    return typer.Option(None, min=0.0, max=1.0, help=help)
+
+
+def alarm_level_option(help: str):
+    """The drift alarm's level A (``evaluate``, ``human report``) with its ``help``."""
+    import typer
+
+    from ask4help.evaluation.drift import ALARM_LEVEL
+
+    return typer.Option(ALARM_LEVEL, min=0.001, max=0.5, help=help)
+
+
 def confidence_option():
     """The ``--confidence`` option of the commands that deploy by target."""
     import typer

@@ -15,7 +15,9 @@ from ask4help.cli.common import (
     MAX_SEED,
     POLICY_AGENT_DEFAULT,
     TASK_HELP,
+    alarm_level_option,
     confidence_option,
+    fraction_option,
     max_help_rule_of,
     max_help_rule_option,
     path_arg,
@@ -24,7 +26,7 @@ from ask4help.cli.common import (
 from ask4help.cli.output import emit_json, json_command, json_option, json_out_option, table_console
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.deploy import DeploymentRule, pick_for_target
-from ask4help.evaluation.drift import ALARM_LEVEL, DriftMonitor, alarm_line, check_level, describe_drift
+from ask4help.evaluation.drift import DriftMonitor, alarm_line, check_level, describe_drift
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import aggregate_with_burden, evaluation_engine, run_helper_who
 from ask4help.evaluation.helpers import HELPERS, make_expert, make_helper
@@ -53,22 +55,16 @@ def evaluate(
     reward_config: int = typer.Option(
         None, min=0, help="Ask4Help reward configuration i (r_fail = -fail_costs[i], stored in the policy)."
     ),
-    max_help: float = typer.Option(
-        None,
-        min=0.0,
-        max=1.0,
-        help="Ask4Help: pick the configuration with the most calibrated help whose "
+    max_help: float = fraction_option(
+        "Ask4Help: pick the configuration with the most calibrated help whose "
         "expert proportion has an upper confidence bound (at --confidence) <= F (--max-help-rule "
-        "estimate: whose calibrated proportion itself is <= F).",
+        "estimate: whose calibrated proportion itself is <= F)."
     ),
     max_help_rule: str = max_help_rule_option(),
-    target_success: float = typer.Option(
-        None,
-        min=0.0,
-        max=1.0,
-        help="Ask4Help: pick the configuration with the least "
+    target_success: float = fraction_option(
+        "Ask4Help: pick the configuration with the least "
         "calibrated help whose calibration success has a lower confidence bound "
-        "(exact binomial) of at least S.",
+        "(exact binomial) of at least S."
     ),
     confidence: float = confidence_option(),
     pick_thresholds: bool = typer.Option(
@@ -135,12 +131,9 @@ def evaluate(
         "in list order as they finish; the results printed are those of the episodes run). Without it the "
         "drift report is printed after the run.",
     ),
-    alarm_level: float = typer.Option(
-        ALARM_LEVEL,
-        min=0.001,
-        max=0.5,
-        help="Level A of the drift alarm's anytime-valid confidence sequences of success and help: where the "
-        "promises hold, the alarm fires (at any episode) with probability at most A.",
+    alarm_level: float = alarm_level_option(
+        "Level A of the drift alarm's anytime-valid confidence sequences of success and help: where the "
+        "promises hold, the alarm fires (at any episode) with probability at most A."
     ),
     as_json: bool = json_option(),
     json_out: Path = json_out_option(),

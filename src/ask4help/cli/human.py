@@ -13,7 +13,9 @@ from ask4help.cli.common import (
     MAX_SEED,
     POLICY_AGENT_DEFAULT,
     TASK_HELP,
+    alarm_level_option,
     confidence_option,
+    fraction_option,
     max_help_rule_of,
     max_help_rule_option,
     path_arg,
@@ -21,7 +23,6 @@ from ask4help.cli.common import (
 )
 from ask4help.cli.output import emit_json, json_command, json_option, json_out_option
 from ask4help.errors import Ask4HelpError
-from ask4help.evaluation.drift import ALARM_LEVEL
 
 human_app = typer.Typer(
     help="A person as the expert: a local web page for trials, and their report.",
@@ -46,21 +47,15 @@ def serve(
         help="Reward configuration i of the policy. With none of "
         "--reward-config, --max-help and --target-success: --target-success 0.9.",
     ),
-    max_help: float = typer.Option(
-        None,
-        min=0.0,
-        max=1.0,
-        help="Pick the configuration with the most calibrated help whose expert proportion has an upper "
-        "confidence bound <= F (as evaluate; --max-help-rule estimate: the point estimate).",
+    max_help: float = fraction_option(
+        "Pick the configuration with the most calibrated help whose expert proportion has an upper "
+        "confidence bound <= F (as evaluate; --max-help-rule estimate: the point estimate)."
     ),
     max_help_rule: str = max_help_rule_option(),
-    target_success: float = typer.Option(
-        None,
-        min=0.0,
-        max=1.0,
-        help="Pick the configuration with the least "
+    target_success: float = fraction_option(
+        "Pick the configuration with the least "
         "calibrated help whose calibration success has a lower confidence bound of "
-        "at least S [default: 0.9 when no rule is given].",
+        "at least S [default: 0.9 when no rule is given]."
     ),
     confidence: float = confidence_option(),
     db: Path = typer.Option(
@@ -160,20 +155,14 @@ def serve(
 @json_command
 def report(
     db: Path = typer.Option(..., parser=path_arg, help="The trials SQLite file of ask4help human serve."),
-    target_success: float = typer.Option(
-        None,
-        min=0.0,
-        max=1.0,
-        help="The drift check: the success the study was served for (human serve's banner names its rule) "
-        "[default: each configuration's calibrated lower bound, at least the S it was picked for].",
+    target_success: float = fraction_option(
+        "The drift check: the success the study was served for (human serve's banner names its rule) "
+        "[default: each configuration's calibrated lower bound, at least the S it was picked for]."
     ),
     confidence: float = confidence_option(),
-    alarm_level: float = typer.Option(
-        ALARM_LEVEL,
-        min=0.001,
-        max=0.5,
-        help="Level A of the drift check's anytime-valid confidence sequences: where the calibration's "
-        "promises hold, it reports a rejection with probability at most A.",
+    alarm_level: float = alarm_level_option(
+        "Level A of the drift check's anytime-valid confidence sequences: where the calibration's "
+        "promises hold, it reports a rejection with probability at most A."
     ),
     as_json: bool = json_option(),
     json_out: Path = json_out_option(),
