@@ -126,7 +126,9 @@ def measure_lanes(inputs: SweepInputs, cfg: SweepConfig, points: list[Point]) ->
 
     first = points[0]
     setup = first.setup or inputs.problem.setup
-    base = replace(inputs.problem, setup=setup, expert=None, success_predictor=first.success_predictor)
+    base = replace(
+        inputs.problem, setup=setup, expert=None, success_predictor=first.success_predictor, agent_noise="episode"
+    )
     split = first.split or inputs.split
     episodes = inputs.episodes if first.split is None else inputs.deploy_episodes[first.split]
     engine = evaluation_engine(base.task, cfg.engine, None, split)
@@ -167,7 +169,7 @@ def lane_jobs(points: list[Point], cfg: SweepConfig) -> list[list[Point]]:
     return jobs
 
 
-def _measure_job(inputs: SweepInputs, cfg: SweepConfig, job: list[Point]) -> list[dict]:
+def measure_job(inputs: SweepInputs, cfg: SweepConfig, job: list[Point]) -> list[dict]:
     laned = job[0].expert_eps is None and cfg.agent_noise == "episode"
     return measure_lanes(inputs, cfg, job) if laned else [measure(inputs, cfg, job[0])]
 
@@ -338,7 +340,7 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
     def execute(points: list[Point]) -> None:
         jobs = lane_jobs(points, cfg)  # rows are written in plan order, whatever order jobs end in
         measured = {}
-        for job, results in zip(jobs, executor.map(partial(_measure_job, inputs, cfg), jobs)):
+        for job, results in zip(jobs, executor.map(partial(measure_job, inputs, cfg), jobs)):
             for pt, metrics in zip(job, results, strict=True):
                 measured[id(pt)] = metrics
                 if pt.table != "extra":  # extra points are ticked as their deployment rows

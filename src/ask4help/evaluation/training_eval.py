@@ -61,14 +61,17 @@ def eval_episodes(problem: HelpProblem, cfg: TrainingEvalConfig) -> tuple[str, l
 
 
 def _sweep(cfg: TrainingEvalConfig) -> SweepConfig:
-    return SweepConfig(repeats=1, seed=cfg.seed, envs=cfg.envs, engine="auto", agent_noise="batch")
+    return SweepConfig(repeats=1, seed=cfg.seed, envs=cfg.envs, engine="auto", agent_noise="episode")
 
 
 def _measure(problem: HelpProblem, policy, episodes: Sequence, split: str, cfg: TrainingEvalConfig, points) -> list:
-    from ask4help.evaluation.sweep import SweepInputs, measure
+    from ask4help.evaluation.sweep import SweepInputs, lane_jobs, measure_job
 
     inputs, sweep = SweepInputs(problem, policy, episodes, split), _sweep(cfg)
-    return [{"method": pt.method, "param": pt.param, **_sep(measure(inputs, sweep, pt))} for pt in points]
+    rows = {}
+    for job in lane_jobs(list(points), sweep):  # the points as lanes of one loop per kind
+        rows.update(zip(map(id, job), measure_job(inputs, sweep, job)))
+    return [{"method": pt.method, "param": pt.param, **_sep(rows[id(pt)])} for pt in points]
 
 
 def chosen_configs(num_configs: int, wanted: int) -> list[int]:
@@ -84,11 +87,17 @@ def chosen_configs(num_configs: int, wanted: int) -> list[int]:
 def policy_rows(problem: HelpProblem, policy, episodes: Sequence, split: str, cfg: TrainingEvalConfig) -> list[dict]:
     """Success and help of ``policy`` (a copy: the helper sets its mode) at its chosen reward
     configurations on ``episodes``."""
+    from ask4help.evaluation.lanes import AskPoint
     from ask4help.evaluation.sweep import Point
 
     policy = copy.deepcopy(policy).cpu()
     configs = chosen_configs(len(problem.setup.rewards.fail_costs), cfg.configs)
-    points = [Point("points", "ask4help", i, partial(H.Ask4HelpHelper, policy, i), reward_config=i) for i in configs]
+    points = [
+        Point(
+            "points", "ask4help", i, partial(H.Ask4HelpHelper, policy, i), reward_config=i, lane=(policy, AskPoint(i))
+        )
+        for i in configs
+    ]
     return [{**r, "family": OURS} for r in _measure(problem, policy, episodes, split, cfg, points)]
 
 
