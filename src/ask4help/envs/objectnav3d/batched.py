@@ -72,9 +72,11 @@ def scene_frames(scene_id: str, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) ->
     return frames
 
 
+@lru_cache(maxsize=1 << 16)
 def episode_of_seed(split: str, seed: int, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> Episode:
     """The episode ``ObjectNav3DEnv(split).reset(seed=seed)`` plays (its scene draw, then
-    ``sample_episode`` with the same generator)."""
+    ``sample_episode`` with the same generator). Drawing one takes tens of ms and lanes of many
+    operating points play the same episodes, so they are kept (episodes and configs are frozen)."""
     from gymnasium.utils.seeding import np_random
 
     rng = np_random(int(seed))[0]

@@ -3,6 +3,8 @@ episode a per-env env plays for a reset seed (what the engine plays for a seed o
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ask4help.config import RearrangementConfig
@@ -58,9 +60,11 @@ class RowView:
         return np.concatenate([pick, rules.openable_energies(e.open[self._i], e.goal_open[self._i])])
 
 
+@functools.lru_cache(maxsize=1 << 16)
 def episode_of_seed(split: str, seed: int, cfg: RearrangementConfig = RearrangementConfig()) -> Episode:
     """The episode ``RearrangementEnv(split).reset(seed=seed)`` plays (its scene draw, then
-    ``sample_episode`` with the same generator)."""
+    ``sample_episode`` with the same generator). Drawing one takes about 25 ms and lanes of many
+    operating points play the same episodes, so they are kept (episodes and configs are frozen)."""
     from gymnasium.utils.seeding import np_random
 
     rng = np_random(int(seed))[0]
