@@ -25,7 +25,8 @@ from itertools import combinations
 from ask4help.config import GridProbe, SweepConfig
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.executor import make_executor
-from ask4help.evaluation.sweep import Point, SweepInputs, measure
+from ask4help.evaluation.lanes import AskPoint
+from ask4help.evaluation.sweep import Point, SweepInputs, lane_jobs, measure_job
 
 
 @dataclass(frozen=True)
@@ -139,16 +140,20 @@ def fit_grid(inputs: SweepInputs, cfg: SweepConfig, probe: GridProbe = GridProbe
     once = replace(cfg, repeats=1)
     executor = make_executor(workers)
 
-    def cost(points: list[Point]) -> list[dict]:
-        return list(executor.map(partial(measure, at, once), points))
+    def cost(points: list[Point]) -> list[dict]:  # the points as lanes of one loop per kind
+        jobs = lane_jobs(points, once)
+        rows = {}
+        for job, got in zip(jobs, executor.map(partial(measure_job, at, once), jobs)):
+            rows.update(zip(map(id, job), got))
+        return [rows[id(pt)] for pt in points]
 
     ends = cost([Point("points", "none", None, H.NoHelp), Point("points", "expert", None, H.ExpertOnly)])
     helps = _probe_baselines(cost, probe, cfg, tuple(max(1.0, r["episode_length"]) for r in ends))
     values = helps.pop("mn_values")
     if cal is None:  # each configuration once, on the same episodes
         configs = range(len(inputs.problem.setup.rewards.fail_costs))
-        points = [Point("points", "ask4help", i, partial(H.Ask4HelpHelper, inputs.policy, i), reward_config=i)
-                  for i in configs]  # fmt: skip
+        points = [Point("points", "ask4help", i, partial(H.Ask4HelpHelper, inputs.policy, i), reward_config=i,
+                        lane=(inputs.policy, AskPoint(i))) for i in configs]  # fmt: skip
         rows = [
             {"reward_config": i, "success": r["success"], "expert_proportion": r["expert_proportion"]}
             for i, r in zip(configs, cost(points))
