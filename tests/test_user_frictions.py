@@ -326,7 +326,7 @@ def test_the_fitted_grid_of_a_shipped_policy(name, monkeypatch):
         p = point.param
         return {"expert_proportion": min(1.0, 1.1 * p) if point.method == "nh" else (1.0 if p >= 0.5 else 2 * p)}
 
-    monkeypatch.setattr(grid_fit, "measure", made_up)
+    monkeypatch.setattr(grid_fit, "measure_job", lambda inputs, cfg, job: [made_up(inputs, cfg, p) for p in job])
     task = get_task(name)
     cal = load_calibration(shipped_checkpoint(f"ask4help_{name}.safetensors"))
     inputs = SweepInputs(HelpProblem(task, HelpSetup(task=name), None), None, [], "val", calibration=cal)

@@ -49,7 +49,8 @@ def gif_bytes(frames: list[np.ndarray], frame_ms: int = FRAME_MS) -> bytes:
 
     if not frames:
         raise ValueError("a replay needs at least one frame")
-    durations = [frame_ms] * (len(frames) - 1) + [frame_ms * 6]
+    # one frame: a scalar duration (Pillow takes a list only for an animation)
+    durations = [frame_ms] * (len(frames) - 1) + [frame_ms * 6] if len(frames) > 1 else frame_ms * 6
     buf = io.BytesIO()
     iio.imwrite(buf, with_progress(frames), extension=".gif", duration=durations, loop=0)
     return buf.getvalue()
