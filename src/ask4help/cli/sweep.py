@@ -300,7 +300,8 @@ def demo(
     for ref, t in tasks:
         where = out / t.name
         how = _How(f"demo {t.name}", workers, fit=True)
-        results = _sweep(ref, "val", files, where, cfg, episodes or t.report.demo_episodes, how)
+        task_cfg = replace(cfg, engine=t.report.demo_engine)
+        results = _sweep(ref, "val", files, where, task_cfg, episodes or t.report.demo_episodes, how)
         _print_points(results, list(t.report.plot_metrics))
         index = demo_replays(where / "replays", t, files=ModelFiles(agent, policy), rule=rules[ref])
         typer.echo(f"wrote {where}/results.json, results.csv, the plots, report.md, and replays in {index}")

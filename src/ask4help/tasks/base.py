@@ -91,11 +91,14 @@ class ReportSpec:
         demo_episodes: how many val episodes ``ask4help demo`` sweeps for the task.
         shipped: names of checkpoints shipped for the task: ``{"agent": ..., "policy": ...}`` (a name
             whose file is missing means none).
+        demo_engine: the evaluation engine ``ask4help demo`` sweeps on (``cached`` where the batched
+            engine names its observations and the agent's encoder is the cost).
     """
 
     plot_metrics: tuple[str, ...] = ("spl",)
     demo_episodes: int = 90
     shipped: dict[str, str] = field(default_factory=dict)
+    demo_engine: str = "auto"
 
 
 @dataclass(frozen=True)

@@ -56,7 +56,7 @@ def objectnav_task(name: str, cfg: ObjectNavConfig, **fields) -> Task:
         cfg,
         make_expert=_expert,
         agent=AgentSpec(build=build_agent, config=AgentConfig),
-        report=ReportSpec(shipped=shipped_for(name)),
+        report=ReportSpec(shipped=shipped_for(name), demo_engine="cached"),
         noise_actions=(0, 1, 2),  # every action but End (paper Sec. 4.3.3)
         **fields,
     )

@@ -41,7 +41,7 @@ def objectnav3d_task(name: str, cfg: ObjectNav3DConfig, dagger: DAggerConfig, **
         teachers={"search": lazy("ask4help.envs.objectnav3d.search_expert:SearchTeacher")},
     )
     # every step renders a frame: the demo sweeps 30 episodes
-    report = ReportSpec(demo_episodes=30, shipped=shipped_for(name))
+    report = ReportSpec(demo_episodes=30, shipped=shipped_for(name), demo_engine="cached")
     return world_task(
         name,
         WORLD,
