@@ -333,7 +333,7 @@ def test_the_fitted_grid_of_a_shipped_policy(name, monkeypatch):
     fitted = grid_fit.fit_grid(inputs, DEMO_SWEEP)
     assert fitted.cfg.reward_configs == spread_configs(cal, 8) and fitted.configs_from == "calibration"
     if name == "objectnav3d":
-        assert fitted.cfg.reward_configs == (3, 13, 14, 15, 17, 18, 19, 27)
+        assert fitted.cfg.reward_configs == (1, 13, 14, 15, 16, 17, 18, 24)  # the shipped calibration's frontier
     assert len(fitted.cfg.nh_p) == len(fitted.cfg.mc_eps) == 5 and max(fitted.cfg.mc_eps) < 0.5
     # M x N over 10, 20 and 40 (fractions of the episodes' 40 steps): M = 40 never asks, so 10 and 20
     assert fitted.cfg.mn == (10, 20) and fitted.help["mn"]["40x10"] == 0.0
