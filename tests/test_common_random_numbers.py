@@ -99,3 +99,18 @@ def test_the_agent_alone_is_the_oracle_with_no_rescues(shipped_objectnav):
     none_rescued = next(r for r in curve if r["param"] == 0.0)
     assert none_rescued["success"] == alone["success"]
     assert none_rescued["expert_proportion"] == 0.0
+
+
+@pytest.mark.parametrize("folder", ["results", "results_rearrangement", "results_objectnav3d"])
+def test_in_every_committed_table_the_agent_alone_is_the_oracle_with_no_rescues(folder):
+    """The committed sweeps were measured under common random numbers: their agent-alone row and the
+    oracle's first point (no episode rescued) are the same episodes with the same draws."""
+    import json
+    from pathlib import Path
+
+    results = json.loads((Path(__file__).parents[1] / "docs" / folder / "results.json").read_text())
+    assert results["run"]["sweep"]["agent_noise"] == "episode"
+    alone = next(p for p in results["points"] if p["method"] == "none")
+    oracle = next(p for p in results["points"] if p["method"] == "oracle" and p["param"] == 0.0)
+    for key in ("success", "episode_length", "spl"):
+        assert oracle[key] == alone[key], key
