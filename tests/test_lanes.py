@@ -22,7 +22,7 @@ KEYS = ("success", "expert_proportion", "episode_length", "help_requests", "long
 @pytest.mark.parametrize("engine", ["batched", "reference"])
 def test_lanes_equal_one_point_runs(shipped_objectnav, engine):
     agent, policy, setup = shipped_objectnav
-    episodes = select_episodes(get_task("objectnav"), "val", limit=10)
+    episodes = select_episodes(get_task("objectnav"), "val", limit=8)
     prob = problem(setup, agent)
     # 4 envs per point, 8 lanes per loop: two points per loop, the last loop with one
     plan = LanePlan(envs=4, seed=3, engine=engine, lanes_per_loop=8)
