@@ -113,4 +113,4 @@ def test_in_every_committed_table_the_agent_alone_is_the_oracle_with_no_rescues(
     alone = next(p for p in results["points"] if p["method"] == "none")
     oracle = next(p for p in results["points"] if p["method"] == "oracle" and p["param"] == 0.0)
     for key in ("success", "episode_length", "spl"):
-        assert oracle[key] == alone[key], key
+        assert oracle[key] == alone[key] or (np.isnan(oracle[key]) and np.isnan(alone[key])), key
