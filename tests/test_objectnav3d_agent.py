@@ -245,7 +245,7 @@ def test_shipped_3d_agent_is_the_default_and_not_inert(run_cli):
 
 def test_shipped_3d_policy_is_calibrated_and_rescues_the_agent(run_cli):
     """The shipped Ask4Help policy on the 3D agent's beliefs is the task's default, its calibration
-    (400 train-ask episodes) holds the counts the bounds need, and at --target-success 0.9 it
+    (400 calib episodes) holds the counts the bounds need, and at --target-success 0.9 it
     turns the agent's ~36% into far more on val. On 20 val episodes that deployment (configuration
     18 of the per-step policy shipped since 2026-12-18) scored 100, 100, 95, 95 and 100% for seeds
     0-4 at 8.7-12.8% expert proportion (the agent alone about 36%); the bar, 70%, is far inside them
@@ -256,7 +256,7 @@ def test_shipped_3d_policy_is_calibrated_and_rescues_the_agent(run_cli):
     from ask4help.shipped import shipped_checkpoint
 
     cal = load_calibration(shipped_checkpoint("ask4help_objectnav3d.safetensors"), 30)
-    assert cal["split"] == "train-ask" and cal["episodes"] == 400 and "oracle" in cal
+    assert cal["split"] == "calib" and cal["episodes"] == 400 and "oracle" in cal
     chosen = select_for_success(cal, 0.9, 0.9)
     assert success_lower_bound(cal["configs"][chosen]["successes"], 400, 0.9) >= 0.9
     code, out, err = run_cli(

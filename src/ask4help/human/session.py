@@ -94,7 +94,7 @@ class Study:
         problem = HelpProblem(
             self.task, self.setup, agent, expert=self.task.make_expert(), success_predictor=predictor
         )
-        return run_helper(
+        row = run_helper(
             problem,
             Ask4HelpHelper(policy, self.reward_config),
             [self.episodes[k]],
@@ -103,6 +103,8 @@ class Study:
             seed=self.seed + k,
             reward_config=self.reward_config,
         )[0]
+        row.pop("over_ask", None)  # the person's trial has no agent-alone run to compare with
+        return row
 
 
 def _episode_id(episode) -> tuple[str, str | None]:
