@@ -117,9 +117,7 @@ def run_helper_who(
         expert.seed(seed)
     helper.reset(num_envs, seed)
     quota = [len(episodes[i::num_envs]) for i in range(num_envs)]
-    keys = (*HELP_METRICS, *BURDEN_METRICS, *loop.metric_keys)
-    if problem.setup.rewards.task_reward_weight != 0.0:  # the episode's summed task reward (its exact return)
-        keys = (*keys, "task_return")
+    keys = row_keys(problem, loop)
     who = [[] for _ in range(num_envs)]
     in_order = None if on_episode is None else _InListOrder(num_envs, keys, on_episode)
     try:
@@ -166,6 +164,13 @@ class _InListOrder:
                 self.stopped_at = self.next
                 return True
         return False
+
+
+def row_keys(problem: HelpProblem, loop) -> tuple[str, ...]:
+    """The metrics of an evaluation's per-episode rows: the help and burden metrics, the task's own,
+    and (with a task reward in the rewards) the episode's summed task reward, its exact return."""
+    keys = (*HELP_METRICS, *BURDEN_METRICS, *loop.metric_keys)
+    return (*keys, "task_return") if problem.setup.rewards.task_reward_weight != 0.0 else keys
 
 
 def mark_over_ask(rows: list[dict[str, float]], alone: list[dict[str, float]]) -> None:

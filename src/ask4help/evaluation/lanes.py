@@ -28,11 +28,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from ask4help.evaluation.evaluate import row_keys
 from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.help.noise import STREAM_ASK, bernoulli, episode_identity
 from ask4help.help.problem import HelpProblem
 from ask4help.help.runner import interleave, run_episodes
-from ask4help.help.terms import BURDEN_METRICS, HELP_METRICS
 from ask4help.help.train import Lanes, make_lane_env
 
 LANES_PER_LOOP = 1024  # envs of one lanes loop (docs/benchmarks.md: lanes)
@@ -172,9 +172,7 @@ def _run_chunk(problem, policy, points, episodes, split, plan: LanePlan) -> list
         feature_cache=engine == "cached",
     )
     helper.reset(loop.num_envs, plan.seed)
-    keys = (*HELP_METRICS, *BURDEN_METRICS, *loop.metric_keys)
-    if problem.setup.rewards.task_reward_weight != 0.0:
-        keys = (*keys, "task_return")
+    keys = row_keys(problem, loop)
     who: list[list[list[bool]]] = [[] for _ in schedule]
     try:
         per_env = run_episodes(
