@@ -75,3 +75,38 @@ def test_the_example_runs_end_to_end(example, run_cli, capsys):
     results = json.loads((sweep / "results.json").read_text())
     assert results["task"] == "lavagap" and (sweep / "success_vs_help.png").stat().st_size > 1000
     assert {"ask4help", "nh", "mc", "none", "expert"} <= {p["method"] for p in results["points"]}
+
+
+@pytest.mark.slow
+def test_improve_learns_from_the_help_on_a_users_task(monkeypatch, tmp_path, run_cli):
+    """``ask4help improve`` on the example's task and agent, both by module:attribute: round 0 trains the
+    asker (the example ships none), round 1 fine-tunes the user's agent, saved as a checkpoint that
+    records its reference and loads back with ``--agent``."""
+    monkeypatch.chdir(EXAMPLE)
+    monkeypatch.syspath_prepend(str(EXAMPLE))
+    try:
+        out = tmp_path / "improve"
+        small = ("--episodes-per-round", "16", "--asker-steps", "2048", "--calibration-episodes", "16")
+        code, _, err = run_cli(
+            "improve", "--task", "lavagap:TASK", "--agent", "lavagap:make_agent", *small, "--measure-episodes", "16",
+            "--target-success", "0.5", "--no-thresholds", "--rounds", "1", "--out", str(out), "--no-progress",
+        )  # fmt: skip
+        assert code == 0, err
+        rounds = json.loads((out / "rounds.json").read_text())
+        assert [r["round"] for r in rounds] == [0, 1] and rounds[1]["labels"] > 0
+        assert rounds[1]["oracle_help_at_95_test"] is None  # LavaGap's env cannot save its state: no oracle
+        measured = json.loads((out / "round_01" / "measure.json").read_text())
+        assert "get_state" in measured["test"]["oracle_unavailable"]
+        from ask4help.checkpoint import read_checkpoint_meta
+
+        assert (
+            read_checkpoint_meta(out / "round_01" / "agent.safetensors")["extra"]["agent_ref"] == "lavagap:make_agent"
+        )
+        code, stdout, err = run_cli(
+            "evaluate", "--task", "lavagap:TASK", "--agent", str(out / "round_01" / "agent.safetensors"),
+            "--helper", "none", "--episodes", "4", "--json",
+        )  # fmt: skip
+        assert code == 0, err
+    finally:
+        for name in ("lavagap", "train_agent"):
+            sys.modules.pop(name, None)

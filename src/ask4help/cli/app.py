@@ -48,6 +48,7 @@ def root(
 # this order is the order of ``ask4help --help`` (sub-apps such as ``human`` are listed last)
 COMMAND_MODULES = (
     "evaluate",
+    "improve",
     "human",
     "migrate",
     "replay",

@@ -27,6 +27,7 @@ from ask4help.config.evaluation import (  # noqa: F401
     SweepConfig,
     TrainingEvalConfig,
 )
+from ask4help.config.improve import FinetuneConfig, ImproveConfig  # noqa: F401
 from ask4help.config.learning import (  # noqa: F401
     AGENT_PPO,
     ENGINES,
@@ -64,6 +65,7 @@ __all__ = [
     "DEMO_SWEEP",
     "ENGINES",
     "Finite",
+    "FinetuneConfig",
     "Fraction",
     "GridProbe",
     "HELP_PPO",
@@ -71,6 +73,7 @@ __all__ = [
     "HelpPolicyConfig",
     "HelpSetup",
     "House3DConfig",
+    "ImproveConfig",
     "Nav3DConfig",
     "NavRewardConfig",
     "NonNegFloat",

@@ -29,7 +29,8 @@ Each step: the agent's action was computed when the observation arrived (one bat
 over all envs; sampled from its distribution, or argmax); where the decision is EXPERT (and the
 budget allows) the engine's expert is asked for its action, only there; the chosen actions
 execute; the agent then reads the new observations and its recurrent state advances, whoever
-acted. Who acted is recorded per step (``finished_who`` gives each finished episode's record), and
+acted. Who acted is recorded per step (``finished_who`` gives each finished episode's record;
+``last_actions`` / ``last_expert_acts`` the latest step's executed actions and whose they were), and
 the help metrics of each episode (expert steps, longest expert span, help requests, whether the
 last step was the expert's) are running counters per env. Episodes end on the task's End or step
 limit; the engine then resets the env itself (SAME_STEP autoreset: the returned observation is the
@@ -196,6 +197,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         expert_acts = want if self.loop.budget is None else want & (self.expert_steps < self.loop.budget)
         first = expert_acts & (self.expert_steps == 0)
         actions = np.where(expert_acts, self.engine.expert_actions(expert_acts), self.agent_action)
+        self.last_actions, self.last_expert_acts = actions, expert_acts  # what this step executed, and whose
         # the episode's help record, as running counters
         self.steps += 1
         self.expert_steps += expert_acts

@@ -1,0 +1,263 @@
+"""``ask4help improve``: the agent learns from the help it gets, round after round
+(:mod:`ask4help.improve`)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import typer
+
+from ask4help.cli import run_dirs
+from ask4help.cli.app import app
+from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg
+from ask4help.config import FinetuneConfig, ImproveConfig
+from ask4help.errors import Ask4HelpError, UnknownChoiceError
+
+D, FT = ImproveConfig(), FinetuneConfig()
+ASKERS = ("ask4help", "nh")
+
+
+def _given(**values) -> dict:
+    return {k: v for k, v in values.items() if v is not None}
+
+
+def _config(improve: dict, finetune: dict) -> ImproveConfig:
+    cfg = replace(D, finetune=replace(FT, **finetune), **improve)
+    if cfg.max_help is not None and "target_success" not in improve:
+        cfg = replace(cfg, target_success=None)
+    return cfg
+
+
+def _resumed(resume: Path, improve: dict, finetune: dict, task: str | None):
+    """The saved run, with ``--rounds`` (the one setting that may change); any other flag that
+    differs from the run is refused in one line."""
+    from ask4help.improve.run import load_run
+
+    cfg, zero = load_run(resume)
+    differing = [
+        f"--{k.replace('_', '-')} {v} (the run's: {getattr(cfg, k)})"
+        for k, v in improve.items()
+        if k != "rounds" and getattr(cfg, k) != v
+    ]
+    differing += [
+        f"--{k.replace('_', '-')} {v} (the run's: {getattr(cfg.finetune, k)})"
+        for k, v in finetune.items()
+        if getattr(cfg.finetune, k) != v
+    ]
+    if task is not None and task != zero.task:
+        differing.append(f"--task {task} (the run's: {zero.task})")
+    if differing:
+        raise Ask4HelpError(
+            f"--resume {resume}: the run was started otherwise: {'; '.join(differing)}; leave these flags out"
+        )
+    if "rounds" in improve:
+        cfg = replace(cfg, rounds=improve["rounds"])
+    return cfg, zero
+
+
+@app.command("improve")
+def improve_cmd(
+    task: str = typer.Option(None, help=TASK_HELP + " [default: objectnav; with --resume, the run's]."),
+    agent: Path = typer.Option(
+        None, parser=path_arg, help=AGENT_HELP + " Round 0's [default: the policy's, else the task's shipped one]."
+    ),
+    policy: Path = typer.Option(
+        None,
+        parser=path_arg,
+        help="Round 0's Ask4Help policy [default: the task's shipped one; none shipped: round 0 trains one].",
+    ),
+    from_trials: Path = typer.Option(
+        None,
+        parser=path_arg,
+        help="Round 1 learns from the people's help in these trials (an ask4help human serve --db file, on a "
+        "training split, with round 0's agent) instead of a deployment.",
+    ),
+    out: Path = run_dirs.out_option(),
+    resume: Path = run_dirs.resume_option(),
+    rounds: int = typer.Option(
+        None, min=1, max=100, help=f"Rounds after round 0 [default: {D.rounds}; may grow on --resume]."
+    ),
+    episodes_per_round: int = typer.Option(
+        None, min=1, max=100_000, help=f"Deployed episodes per round [default: {D.episodes_per_round}]."
+    ),
+    target_success: float = typer.Option(
+        None,
+        min=0.0,
+        max=1.0,
+        help="Deploy each round at the least help whose calibrated success bound reaches S "
+        f"[default: {D.target_success}].",
+    ),
+    max_help: float = typer.Option(
+        None,
+        min=0.0,
+        max=1.0,
+        help="Deploy each round at the most success whose calibrated help bound stays under F "
+        "(instead of --target-success).",
+    ),
+    confidence: float = typer.Option(
+        None, min=0.5, max=0.9999, help=f"Confidence of the deployment rule's bound [default: {D.confidence}]."
+    ),
+    deploy_split: str = typer.Option(
+        None, help=f"The training split deployments come from (never calib, val or test) [default: {D.deploy_split}]."
+    ),
+    asker: str = typer.Option(
+        None,
+        help="Who asks in deployment: ask4help (the round's policy at its pick) or nh (Naive Helper "
+        "with p = the help of the round's pick on val: the baseline loop) [default: ask4help].",
+    ),
+    asker_steps: int = typer.Option(
+        None, min=1, help=f"PPO frames of each round's asker re-fit [default: {D.asker_steps:,}]."
+    ),
+    calibration_episodes: int = typer.Option(
+        None,
+        min=1,
+        max=100_000,
+        help=f"Calib episodes of each round's calibration [default: {D.calibration_episodes}].",
+    ),
+    measure_episodes: int = typer.Option(
+        None, min=1, max=100_000, help="Val and test episodes each round is measured on [default: every one]."
+    ),
+    oracle: bool = typer.Option(None, help="Trace the hindsight oracle on test each round [default: on]."),
+    epochs: int = typer.Option(
+        None, min=1, max=1000, help=f"Fine-tuning epochs over the data [default: {FT.epochs}]."
+    ),
+    lr: float = typer.Option(None, min=1e-7, max=1.0, help=f"Fine-tuning learning rate [default: {FT.lr:g}]."),
+    kl_weight: float = typer.Option(
+        None,
+        min=0.0,
+        help=f"Weight of the KL term to the previous agent on its own steps [default: {FT.kl_weight:g}].",
+    ),
+    pre_request_window: int = typer.Option(
+        None,
+        min=0,
+        help=f"Agent steps before each request left out of the KL term [default: {FT.pre_request_window}].",
+    ),
+    aggregate: bool = typer.Option(
+        None, help="Fine-tune on every round's data so far (else on the round's own) [default: on]."
+    ),
+    freeze_encoder: bool = typer.Option(
+        None, help="Fine-tune only the recurrent core and the actor (built-in agents) [default: off]."
+    ),
+    envs: int = typer.Option(None, min=1, max=4096, help=f"Envs of each help loop [default: {D.envs}]."),
+    seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {D.seed}]."),
+    thresholds: bool = typer.Option(
+        None,
+        help="Calibrate and measure each configuration at the ask thresholds too (as calibrate --thresholds) "
+        "[default: on].",
+    ),
+    progress: bool = typer.Option(True, help="Show a progress bar over the rounds' phases (on stderr)."),
+) -> None:
+    """Rounds of deploy -> record -> fine-tune the agent on the help -> re-fit and re-calibrate the
+    asker -> measure on val and test; writes rounds.json, report.md and help_over_rounds.png."""
+    from ask4help.cli.common import resolve_task
+    from ask4help.improve.run import Hooks, RoundZero, check_config, run_improve
+    from ask4help.shipped import record_path
+
+    if asker is not None and asker not in ASKERS:
+        raise UnknownChoiceError("--asker", asker, ASKERS)
+    if target_success is not None and max_help is not None:
+        raise Ask4HelpError("give one of --target-success and --max-help, not both")
+    improve = _given(
+        rounds=rounds,
+        episodes_per_round=episodes_per_round,
+        target_success=target_success,
+        max_help=max_help,
+        confidence=confidence,
+        deploy_split=deploy_split,
+        asker=asker,
+        asker_steps=asker_steps,
+        calibration_episodes=calibration_episodes,
+        measure_episodes=measure_episodes,
+        oracle=oracle,
+        envs=envs,
+        seed=seed,
+    )
+    if thresholds is not None:
+        improve["thresholds"] = D.thresholds if thresholds else ()
+    finetune = _given(
+        epochs=epochs,
+        lr=lr,
+        kl_weight=kl_weight,
+        pre_request_window=pre_request_window,
+        aggregate=aggregate,
+        freeze_encoder=freeze_encoder,
+    )
+    run_dir = run_dirs.run_directory(out, resume, False, "improve")
+    if resume is not None:
+        if agent is not None or policy is not None or from_trials is not None:
+            raise Ask4HelpError(
+                f"--resume {resume}: round 0's --agent, --policy and --from-trials are the run's; leave them out"
+            )
+        cfg, zero = _resumed(resume, improve, finetune, task)
+    else:
+        task_obj = resolve_task(task or "objectnav")
+        if "deploy_split" not in improve and D.deploy_split not in task_obj.splits:
+            improve["deploy_split"] = "train-ask"  # a task without the agent's own training split
+        cfg = _config(improve, finetune)
+        if from_trials is not None and not Path(from_trials).is_file():
+            raise Ask4HelpError(f"--from-trials {from_trials}: no such file")
+        zero = RoundZero(
+            task=task or "objectnav",
+            agent=record_path(agent),
+            policy=record_path(policy),
+            from_trials=record_path(from_trials),
+        )
+    task_obj = resolve_task(zero.task)
+    check_config(task_obj, cfg)  # before the directory is made
+    if zero.from_trials and resume is None:
+        from ask4help.improve.trials import check_trials
+
+        check_trials(task_obj, zero.from_trials)
+    lock = run_dirs.lock_run_directory(run_dir, resume is not None, False)
+    try:
+        if resume is not None:
+            from ask4help.improve.phases import write_json
+            from ask4help.improve.run import RUN_FILE, _run_record, check_finished
+
+            for r in range(cfg.rounds + 1):  # a changed file of a finished round is refused before any work
+                check_finished(run_dir, r)
+
+            write_json(run_dir / RUN_FILE, _run_record(cfg, zero, run_dirs.command_line()))  # --rounds may grow
+        with _PhaseBar(cfg, progress) as bar:
+            hooks = Hooks(phase=bar)
+            rows = run_improve(task_obj, cfg, zero, run_dir, resume is not None, run_dirs.command_line(), hooks)
+    finally:
+        if lock is not None:
+            lock.release()
+    last = rows[-1]
+    typer.echo(
+        f"round {last['round']}: agent alone {100 * last['agent_success_test']:.1f}% on test; "
+        f"{last['labels']:,} expert labels; report: {run_dir / 'report.md'}"
+    )
+
+
+class _PhaseBar:
+    """One rich progress bar over every phase of every round (on stderr)."""
+
+    def __init__(self, cfg: ImproveConfig, enabled: bool):
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        from ask4help.improve.phases import PHASES
+
+        columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+        self.bar = Progress(*columns, console=Console(stderr=True), disable=not enabled)
+        self.task = self.bar.add_task("improve", total=2 + cfg.rounds * len(PHASES))
+        self.started = False
+
+    def __call__(self, r: int, name: str) -> None:
+        if self.started:
+            self.bar.advance(self.task, 1)
+        self.started = True
+        self.bar.update(self.task, description=f"round {r}: {name}")
+
+    def __enter__(self):
+        self.bar.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.bar.stop()
+
+
+__all__ = ["improve_cmd"]

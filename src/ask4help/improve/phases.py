@@ -1,0 +1,297 @@
+"""The phases of a round of ``ask4help improve``, each a function of its inputs that writes its files.
+
+A round ``r`` (``r >= 1``) deploys round ``r - 1``'s agent and asker, then builds its own:
+
+1. :func:`deploy`: the episodes of a training split at the operating point the previous calibration
+   picks for the target, every step recorded (``data/round_RR.parquet``, :mod:`ask4help.improve.dataset`);
+2. :func:`finetune`: the agent fine-tuned on the help it got (``round_RR/agent.safetensors``);
+3. :func:`refit_asker`: the asker re-fitted for the new agent's beliefs, warm-started from the previous
+   one, by a short PPO run (``round_RR/asker/``, its model copied to ``round_RR/policy.safetensors``);
+4. :func:`calibrate_asker`: re-calibrated on the calib scenes (``round_RR/policy.calibration.json``);
+5. :func:`measure`: the agent alone, the calibrated operating points and the hindsight oracle on val
+   and test (``round_RR/measure.json``).
+
+Every file is written atomically, so a phase killed midway leaves no file and runs again on resume;
+each is seeded, so it writes the same file again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ask4help.agents.base import FrozenAgent, weights_checksum
+from ask4help.config import HELP_PPO, CalibrationPlan, ImproveConfig, to_dict
+from ask4help.errors import Ask4HelpError
+from ask4help.help.problem import HelpProblem
+from ask4help.improve.dataset import Provenance, RecordedEpisode, episodes_table, read_round, write_round
+from ask4help.outputs import write_text_atomic
+
+PHASES = ("deploy", "finetune", "refit", "calibrate", "measure")
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_json(path: Path, value) -> None:
+    write_text_atomic(path, json.dumps(value, indent=1, sort_keys=True, default=str) + "\n")
+
+
+@dataclass(frozen=True)
+class RoundFiles:
+    """Where round ``r``'s files live in the run directory ``out``."""
+
+    out: Path
+    r: int
+
+    @property
+    def dir(self) -> Path:
+        return self.out / f"round_{self.r:02d}"
+
+    @property
+    def data(self) -> Path:
+        return self.out / "data" / f"round_{self.r:02d}.parquet"
+
+    @property
+    def agent(self) -> Path:
+        return self.dir / "agent.safetensors"
+
+    @property
+    def policy(self) -> Path:
+        return self.dir / "policy.safetensors"
+
+    @property
+    def calibration(self) -> Path:
+        return self.dir / "policy.calibration.json"
+
+    @property
+    def finetune(self) -> Path:
+        return self.dir / "finetune.json"
+
+    @property
+    def measure(self) -> Path:
+        return self.dir / "measure.json"
+
+    @property
+    def done(self) -> Path:
+        return self.dir / "round.json"
+
+
+# --------------------------------------------------------------------------- deploy
+def deploy_episodes(task, cfg: ImproveConfig, r: int) -> list:
+    """Round ``r``'s deployment episodes: the ``r``-th block of ``episodes_per_round`` of the deploy
+    split's fixed list (wrapping around), or as many drawn by the round's seed."""
+    n = cfg.episodes_per_round
+    if task.has_fixed_episodes(cfg.deploy_split):
+        pool = task.episodes(cfg.deploy_split)
+        start = (r - 1) * n
+        return [pool[(start + k) % len(pool)] for k in range(n)]
+    return task.episodes(cfg.deploy_split, n, seed=cfg.seed * 1000 + r)
+
+
+def deploy(problem: HelpProblem, helper, cfg: ImproveConfig, r: int, provenance: Provenance, path: Path) -> list:
+    """Round ``r``'s deployment, recorded and written to ``path``; returns its episodes."""
+    from ask4help.evaluation.lanes import LanePlan
+    from ask4help.improve.record import record_episodes
+
+    episodes = deploy_episodes(problem.task, cfg, r)
+    plan = LanePlan(envs=cfg.envs, seed=cfg.seed + r, engine=cfg.engine)
+    recorded = record_episodes(problem, helper, episodes, cfg.deploy_split, plan, r, provenance.source)
+    write_round(path, episodes_table(recorded, problem.task.name, provenance))
+    return recorded
+
+
+def training_data(out: Path, task: str, r: int, aggregate: bool) -> list[RecordedEpisode]:
+    """The episodes round ``r`` fine-tunes on: every round's data so far (aggregate) or its own."""
+    rounds = range(1, r + 1) if aggregate else (r,)
+    return [e for k in rounds for e in read_round(RoundFiles(out, k).data, task)]
+
+
+# --------------------------------------------------------------------------- fine-tune
+def save_agent(agent: FrozenAgent, path: Path, task, meta_extra: dict) -> None:
+    """A fine-tuned agent as an agent checkpoint of ``task`` (``--agent`` loads it): a built-in agent
+    with its model config; a user's agent (``meta_extra["agent_ref"]``: its ``module:attribute``) with
+    its weights, loaded into what the reference builds."""
+    from ask4help.agents.registry import AGENT_KIND
+    from ask4help.checkpoint import observation_spec, save_checkpoint
+
+    env = task.env("val")
+    try:
+        spec = observation_spec(env.observation_space)
+    finally:
+        env.close()
+    meta = {"kind": AGENT_KIND, "task": task.name, "observation_spec": spec, "extra": meta_extra}
+    cfg = getattr(agent, "cfg", None)
+    if cfg is not None and not meta_extra.get("agent_ref"):
+        meta["model_config"] = to_dict(cfg)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(path, agent.state_dict(), meta)
+
+
+def finetune(problem: HelpProblem, out: Path, cfg: ImproveConfig, r: int, agent_ref: str) -> tuple[FrozenAgent, dict]:
+    """Round ``r``'s agent: the previous one fine-tuned on the recorded help; written with its stats."""
+    from ask4help.improve.finetune import finetune_agent
+
+    files = RoundFiles(out, r)
+    data = training_data(out, problem.task.name, r, cfg.finetune.aggregate)
+    agent, stats = finetune_agent(problem.agent, data, cfg.finetune, cfg.seed + r, problem.task.obs_to_tensor)
+    extra = {"improve_round": r, "finetuned_from": weights_checksum(problem.agent), "finetune": stats}
+    if agent_ref:
+        extra["agent_ref"] = agent_ref
+    save_agent(agent, files.agent, problem.task, extra)
+    write_json(files.finetune, stats)
+    return agent, stats
+
+
+# --------------------------------------------------------------------------- the asker
+def refit_asker(problem: HelpProblem, out: Path, cfg: ImproveConfig, r: int, init_from: Path | None, progress: bool):
+    """Round ``r``'s asker for ``problem``'s agent: ``asker_steps`` PPO frames from ``init_from`` (None:
+    a fresh policy, round 0 of a task that ships none), written to the round's ``policy.safetensors``."""
+    from ask4help.help.train import TrainedFrom, help_policy_trainer
+    from ask4help.runs import HelpRun
+
+    files = RoundFiles(out, r)
+    run_dir = files.dir / "asker"
+    if run_dir.exists():  # a refit killed midway: its partial run is redone from the start (seeded: the same)
+        shutil.rmtree(run_dir)
+    run_dir.mkdir(parents=True)
+    ppo = replace(HELP_PPO, total_steps=cfg.asker_steps, seed=cfg.seed + r, checkpoint_every=0)
+    agent = str(files.agent)
+    run = HelpRun(
+        task=problem.task.name,
+        ppo=ppo,
+        setup=problem.setup,
+        agent=agent,
+        agent_checksum=weights_checksum(problem.agent),
+        init_from="" if init_from is None else str(init_from),
+        engine=problem.task.default_engine,
+        feature_cache=True,
+    )
+    files_from = TrainedFrom(agent=agent, init_from=init_from, command=f"ask4help improve (round {r})")
+    trainer = help_policy_trainer(
+        replace(problem, agent_noise="batch"), ppo, run_dir, files_from, run=run, engine=run.engine, feature_cache=True
+    )
+    try:
+        trainer.train(progress=progress)
+    finally:
+        trainer.close()
+    shutil.copyfile(run_dir / "model.safetensors", files.dir / ".policy.tmp")
+    (files.dir / ".policy.tmp").replace(files.policy)
+
+
+def calibrate_asker(problem: HelpProblem, policy, cfg: ImproveConfig, path: Path) -> dict:
+    """The asker's calibration on the calib scenes, written beside it (with the weights' checksums)."""
+    from ask4help.evaluation.calibration import calibrate
+
+    plan = CalibrationPlan(
+        episodes=cfg.calibration_episodes, seed=cfg.seed, envs=cfg.envs, engine=cfg.engine, thresholds=cfg.thresholds
+    )
+    result = calibrate(problem, policy, plan)
+    result.update(policy_checksum=weights_checksum(policy), agent_checksum=weights_checksum(problem.agent))
+    write_json(path, result)
+    return result
+
+
+# --------------------------------------------------------------------------- measure
+def help_at(rows: list[dict], level: float) -> float | None:
+    """The least expert proportion of a row whose success reaches ``level`` (None: none does)."""
+    ok = [r["expert_proportion"] for r in rows if r["success"] >= level - 1e-12]
+    return min(ok) if ok else None
+
+
+def _split_episodes(task, split: str, n: int | None) -> list:
+    pool = task.episodes(split) if task.has_fixed_episodes(split) else task.episodes(split, n or 300, seed=0)
+    return pool if n is None else pool[:: max(1, len(pool) // n)][:n]
+
+
+def measure(problem: HelpProblem, policy, calibration: dict, pick_label, cfg: ImproveConfig) -> dict:
+    """The round's numbers on val and test: the agent alone, every calibrated operating point (the
+    help each success level of ``cfg.levels`` needs), the picked point, and the oracle on test."""
+    from ask4help.evaluation.evaluate import agent_alone
+    from ask4help.evaluation.lanes import AskPoint, LanePlan, run_lanes
+    from ask4help.evaluation.metrics import aggregate
+    from ask4help.evaluation.operating_points import parse_point, point_label, row_label
+
+    labels = [row_label(r) for r in calibration["configs"]]
+    points = [AskPoint(*parse_point(label)) for label in labels]
+    engine = "batched" if cfg.engine == "auto" and problem.task.engine is not None else cfg.engine
+    engine = "reference" if engine == "auto" else engine
+    out: dict = {"pick": pick_label}
+    for split in [s for s in ("val", "test") if s in problem.task.splits]:
+        episodes = _split_episodes(problem.task, split, cfg.measure_episodes)
+        alone = agent_alone(problem, episodes, split, cfg.envs, cfg.seed, engine)
+        runs = run_lanes(problem, policy, points, episodes, split, LanePlan(cfg.envs, cfg.seed, engine))
+        rows = []
+        for p, (per_episode, _) in zip(points, runs):
+            row = aggregate(per_episode)
+            rows.append(
+                {
+                    "point": point_label(p.reward_config, p.ask_threshold),
+                    **{k: row[k] for k in ("success", "expert_proportion")},
+                }
+            )
+        out[split] = {
+            "episodes": len(episodes),
+            "agent_success": float(np.mean([a["success"] for a in alone])),
+            "help_at": {f"{level:g}": help_at(rows, level) for level in cfg.levels},
+            "pick": next(r for r in rows if r["point"] == pick_label),
+            "points": rows,
+        }
+        if cfg.oracle and split == "test":
+            out[split].update(_oracle(problem, episodes, split, cfg))
+    return out
+
+
+def _oracle(problem: HelpProblem, episodes: list, split: str, cfg: ImproveConfig) -> dict:
+    """The hindsight oracle's frontier for the round's agent, and its help at each level (a task whose
+    envs cannot save their state has none: the reason is recorded)."""
+    from ask4help.evaluation.oracle import OracleUnavailable, oracle_points
+
+    try:
+        rows = oracle_points(problem, episodes, split, 1, cfg.seed)
+    except OracleUnavailable as e:
+        return {"oracle_unavailable": str(e)}
+    oracle = [{"success": o["success"], "expert_proportion": o["expert_proportion"]} for o in rows]
+    return {"oracle": oracle, "oracle_help_at": {f"{level:g}": help_at(oracle, level) for level in cfg.levels}}
+
+
+def target_met(cfg: ImproveConfig, row: dict) -> bool:
+    """Whether the picked point's measured row meets the deployment rule."""
+    if cfg.target_success is not None:
+        return row["success"] >= cfg.target_success
+    return row["expert_proportion"] <= cfg.max_help
+
+
+def check_policy_reads_no_predictor(setup) -> None:
+    if setup.policy.success_prob_repeat > 0:
+        raise Ask4HelpError(
+            "ask4help improve re-fits the asker for each round's agent; a policy that reads a success predictor "
+            "would need the predictor re-fitted too, which improve does not do: give a policy without one"
+        )
+
+
+__all__ = [
+    "PHASES",
+    "RoundFiles",
+    "calibrate_asker",
+    "deploy",
+    "deploy_episodes",
+    "finetune",
+    "help_at",
+    "measure",
+    "refit_asker",
+    "save_agent",
+    "sha256_file",
+    "target_met",
+    "training_data",
+]
