@@ -18,8 +18,12 @@ D, FT = ImproveConfig(), FinetuneConfig()
 ASKERS = ("ask4help", "nh")
 
 
-def _given(**values) -> dict:
-    return {k: v for k, v in values.items() if v is not None}
+# the flags that set a field of ImproveConfig / FinetuneConfig of the same name (None: not given)
+IMPROVE_FLAGS = (
+    "rounds", "episodes_per_round", "target_success", "max_help", "confidence", "deploy_split", "asker",
+    "asker_steps", "calibration_episodes", "measure_episodes", "oracle", "envs", "seed",
+)  # fmt: skip
+FINETUNE_FLAGS = ("epochs", "lr", "kl_weight", "pre_request_window", "aggregate", "freeze_encoder")
 
 
 def _config(improve: dict, finetune: dict) -> ImproveConfig:
@@ -146,6 +150,9 @@ def improve_cmd(
         help="Calibrate and measure each configuration at the ask thresholds too (as calibrate --thresholds) "
         "[default: on].",
     ),
+    workers: int = typer.Option(
+        1, min=1, max=256, help="Processes calibrating and measuring each round (the same numbers as 1)."
+    ),
     progress: bool = typer.Option(True, help="Show a progress bar over the rounds' phases (on stderr)."),
 ) -> None:
     """Rounds of deploy -> record -> fine-tune the agent on the help -> re-fit and re-calibrate the
@@ -158,31 +165,11 @@ def improve_cmd(
         raise UnknownChoiceError("--asker", asker, ASKERS)
     if target_success is not None and max_help is not None:
         raise Ask4HelpError("give one of --target-success and --max-help, not both")
-    improve = _given(
-        rounds=rounds,
-        episodes_per_round=episodes_per_round,
-        target_success=target_success,
-        max_help=max_help,
-        confidence=confidence,
-        deploy_split=deploy_split,
-        asker=asker,
-        asker_steps=asker_steps,
-        calibration_episodes=calibration_episodes,
-        measure_episodes=measure_episodes,
-        oracle=oracle,
-        envs=envs,
-        seed=seed,
-    )
+    given = locals()
+    improve = {k: given[k] for k in IMPROVE_FLAGS if given[k] is not None}
     if thresholds is not None:
         improve["thresholds"] = D.thresholds if thresholds else ()
-    finetune = _given(
-        epochs=epochs,
-        lr=lr,
-        kl_weight=kl_weight,
-        pre_request_window=pre_request_window,
-        aggregate=aggregate,
-        freeze_encoder=freeze_encoder,
-    )
+    finetune = {k: given[k] for k in FINETUNE_FLAGS if given[k] is not None}
     run_dir = run_dirs.run_directory(out, resume, False, "improve")
     if resume is not None:
         if agent is not None or policy is not None or from_trials is not None:
@@ -220,7 +207,7 @@ def improve_cmd(
 
             write_json(run_dir / RUN_FILE, _run_record(cfg, zero, run_dirs.command_line()))  # --rounds may grow
         with _PhaseBar(cfg, progress) as bar:
-            hooks = Hooks(phase=bar)
+            hooks = Hooks(phase=bar, workers=workers)
             rows = run_improve(task_obj, cfg, zero, run_dir, resume is not None, run_dirs.command_line(), hooks)
     finally:
         if lock is not None:

@@ -20,7 +20,8 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -47,44 +48,38 @@ def write_json(path: Path, value) -> None:
     write_text_atomic(path, json.dumps(value, indent=1, sort_keys=True, default=str) + "\n")
 
 
+_IN_ROUND = {  # attribute -> file name in the round's folder
+    "agent": "agent.safetensors",
+    "policy": "policy.safetensors",
+    "calibration": "policy.calibration.json",
+    "finetune": "finetune.json",
+    "measure": "measure.json",
+    "done": "round.json",
+}
+
+
 @dataclass(frozen=True)
 class RoundFiles:
-    """Where round ``r``'s files live in the run directory ``out``."""
+    """Where round ``r``'s files live in the run directory ``out``: ``dir`` (``round_RR/``), ``data``
+    (``data/round_RR.parquet``) and, in ``dir``, each of :data:`_IN_ROUND`."""
 
     out: Path
     r: int
+    dir: Path = field(init=False)
+    data: Path = field(init=False)
+    agent: Path = field(init=False)
+    policy: Path = field(init=False)
+    calibration: Path = field(init=False)
+    finetune: Path = field(init=False)
+    measure: Path = field(init=False)
+    done: Path = field(init=False)
 
-    @property
-    def dir(self) -> Path:
-        return self.out / f"round_{self.r:02d}"
-
-    @property
-    def data(self) -> Path:
-        return self.out / "data" / f"round_{self.r:02d}.parquet"
-
-    @property
-    def agent(self) -> Path:
-        return self.dir / "agent.safetensors"
-
-    @property
-    def policy(self) -> Path:
-        return self.dir / "policy.safetensors"
-
-    @property
-    def calibration(self) -> Path:
-        return self.dir / "policy.calibration.json"
-
-    @property
-    def finetune(self) -> Path:
-        return self.dir / "finetune.json"
-
-    @property
-    def measure(self) -> Path:
-        return self.dir / "measure.json"
-
-    @property
-    def done(self) -> Path:
-        return self.dir / "round.json"
+    def __post_init__(self):
+        folder = self.out / f"round_{self.r:02d}"
+        object.__setattr__(self, "dir", folder)
+        object.__setattr__(self, "data", self.out / "data" / f"round_{self.r:02d}.parquet")
+        for name, file in _IN_ROUND.items():
+            object.__setattr__(self, name, folder / file)
 
 
 # --------------------------------------------------------------------------- deploy
@@ -189,14 +184,15 @@ def refit_asker(problem: HelpProblem, out: Path, cfg: ImproveConfig, r: int, ini
     (files.dir / ".policy.tmp").replace(files.policy)
 
 
-def calibrate_asker(problem: HelpProblem, policy, cfg: ImproveConfig, path: Path) -> dict:
-    """The asker's calibration on the calib scenes, written beside it (with the weights' checksums)."""
+def calibrate_asker(problem: HelpProblem, policy, cfg: ImproveConfig, path: Path, executor=None) -> dict:
+    """The asker's calibration on the calib scenes, written beside it (with the weights' checksums);
+    ``executor`` spreads its chunks of lanes over processes (the same file)."""
     from ask4help.evaluation.calibration import calibrate
 
     plan = CalibrationPlan(
         episodes=cfg.calibration_episodes, seed=cfg.seed, envs=cfg.envs, engine=cfg.engine, thresholds=cfg.thresholds
     )
-    result = calibrate(problem, policy, plan)
+    result = calibrate(problem, policy, plan, executor=executor)
     result.update(policy_checksum=weights_checksum(policy), agent_checksum=weights_checksum(problem.agent))
     write_json(path, result)
     return result
@@ -214,11 +210,14 @@ def _split_episodes(task, split: str, n: int | None) -> list:
     return pool if n is None else pool[:: max(1, len(pool) // n)][:n]
 
 
-def measure(problem: HelpProblem, policy, calibration: dict, pick_label, cfg: ImproveConfig) -> dict:
+def measure(problem: HelpProblem, policy, calibration: dict, pick_label, cfg: ImproveConfig, executor=None) -> dict:
     """The round's numbers on val and test: the agent alone, every calibrated operating point (the
-    help each success level of ``cfg.levels`` needs), the picked point, and the oracle on test."""
+    help each success level of ``cfg.levels`` needs), the picked point, and the oracle on test;
+    ``executor`` spreads the points (in as many chunks as it has workers) and the oracle's episodes
+    over processes (the same numbers)."""
     from ask4help.evaluation.evaluate import agent_alone
-    from ask4help.evaluation.lanes import AskPoint, LanePlan, run_lanes
+    from ask4help.evaluation.executor import SerialExecutor
+    from ask4help.evaluation.lanes import AskPoint, LanePlan
     from ask4help.evaluation.metrics import aggregate
     from ask4help.evaluation.operating_points import parse_point, point_label, row_label
 
@@ -230,7 +229,12 @@ def measure(problem: HelpProblem, policy, calibration: dict, pick_label, cfg: Im
     for split in [s for s in ("val", "test") if s in problem.task.splits]:
         episodes = _split_episodes(problem.task, split, cfg.measure_episodes)
         alone = agent_alone(problem, episodes, split, cfg.envs, cfg.seed, engine)
-        runs = run_lanes(problem, policy, points, episodes, split, LanePlan(cfg.envs, cfg.seed, engine))
+        plan = LanePlan(cfg.envs, cfg.seed, engine)
+        executor = executor or SerialExecutor()
+        k = max(1, int(getattr(executor, "workers", 1)))
+        chunks = [points[i::k] for i in range(k) if points[i::k]]
+        measured = list(executor.map(partial(_lanes, problem, policy, episodes, split, plan), chunks))
+        runs = [measured[i % k][i // k] for i in range(len(points))]  # chunk j holds points j, j + k, ...
         rows = []
         for p, (per_episode, _) in zip(points, runs):
             row = aggregate(per_episode)
@@ -248,17 +252,23 @@ def measure(problem: HelpProblem, policy, calibration: dict, pick_label, cfg: Im
             "points": rows,
         }
         if cfg.oracle and split == "test":
-            out[split].update(_oracle(problem, episodes, split, cfg))
+            out[split].update(_oracle(problem, episodes, split, cfg, executor))
     return out
 
 
-def _oracle(problem: HelpProblem, episodes: list, split: str, cfg: ImproveConfig) -> dict:
+def _lanes(problem, policy, episodes, split, plan, points):
+    from ask4help.evaluation.lanes import run_lanes
+
+    return run_lanes(problem, policy, points, episodes, split, plan)
+
+
+def _oracle(problem: HelpProblem, episodes: list, split: str, cfg: ImproveConfig, executor=None) -> dict:
     """The hindsight oracle's frontier for the round's agent, and its help at each level (a task whose
     envs cannot save their state has none: the reason is recorded)."""
     from ask4help.evaluation.oracle import OracleUnavailable, oracle_points
 
     try:
-        rows = oracle_points(problem, episodes, split, 1, cfg.seed)
+        rows = oracle_points(problem, episodes, split, 1, cfg.seed, executor=executor)
     except OracleUnavailable as e:
         return {"oracle_unavailable": str(e)}
     oracle = [{"success": o["success"], "expert_proportion": o["expert_proportion"]} for o in rows]

@@ -52,11 +52,17 @@ class RoundZero:
 
 @dataclass(frozen=True)
 class Hooks:
-    """What a run reports as it goes: ``phase(round, name)`` before each phase, ``progress`` for the
-    bars of the PPO re-fit (True: its own bar)."""
+    """How a run runs (none of it changes a number): ``phase(round, name)`` is called before each
+    phase, ``progress`` shows the PPO re-fit's own bar, ``workers`` processes calibrate and measure."""
 
     phase: object = None
     progress: bool = False
+    workers: int = 1  # processes of the calibration and the measurements (the same numbers as 1)
+
+    def executor(self):
+        from ask4help.evaluation.executor import make_executor
+
+        return make_executor(self.workers)
 
 
 def _run_record(cfg: ImproveConfig, zero: RoundZero, command: str) -> dict:
@@ -245,15 +251,16 @@ def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: 
     if calibration is None:
         _phase(hooks, r, "calibrate")
         t0 = time.time()
-        calibration = phases.calibrate_asker(problem, policy, cfg, files.calibration)
+        calibration = phases.calibrate_asker(problem, policy, cfg, files.calibration, hooks.executor())
         seconds["calibrate"] = round(time.time() - t0, 1)
     if not files.measure.exists():
         _phase(hooks, r, "measure")
         t0 = time.time()
         pick = _pick(problem, policy, files, cfg)
+        label = point_label(pick.reward_config, pick.ask_threshold)
         write_json(
             files.measure,
-            phases.measure(problem, policy, calibration, point_label(pick.reward_config, pick.ask_threshold), cfg),
+            phases.measure(problem, policy, calibration, label, cfg, hooks.executor()),
         )
         seconds["measure"] = round(time.time() - t0, 1)
     return _finish(out, r, record, seconds, zero)
