@@ -16,8 +16,11 @@ theme:
 
 exclude_docs: |
   _hooks/
+  results/improve/data/
+  results/improve/round_*/asker/
 
 not_in_nav: |
+  results/improve/report.md
   results/report.md
   results_rearrangement/report.md
   results_objectnav3d/report.md
@@ -79,6 +82,7 @@ nav:
       - Deploy by target: how-to/deploy.md
       - A person as the expert: how-to/human.md
       - Replays: how-to/replays.md
+      - Learn from the help: how-to/improve.md
   - Internals:
       - Training internals: internals/training.md
       - Evaluation internals: internals/evaluation.md
@@ -87,6 +91,7 @@ nav:
       - ObjectNav: task-results/objectnav.md
       - Rearrangement: task-results/rearrangement.md
       - 3D ObjectNav: task-results/objectnav3d.md
+      - Learning from the help: task-results/improve.md
       - Shipped checkpoints: checkpoints.md
   - Benchmarks: benchmarks.md
   - Findings:
@@ -97,6 +102,7 @@ nav:
       - The 3D agent: findings/objectnav3d-agent.md
       - Rearrangement: findings/rearrangement.md
       - Training speed: findings/training-speed.md
+      - Learning from the help: findings/learning-from-help.md
       - Known limitations: findings/limitations.md
   - Reference:
       - API: reference/api.md

@@ -268,9 +268,12 @@ def test_cli_trains_and_writes(tmp_path, run_cli, tiny_agent, agent_checkpoint):
         "--seed",
         "3",
         "--json",
+        "--json-out",
+        str(tmp_path / "sp.json"),
     )
     assert code == 0, stderr
     result = json.loads(stdout)
+    assert json.loads((tmp_path / "sp.json").read_text()) == result  # --json-out: the same object, in the file
     assert result["val"]["episodes"] == 8 and set(result["val"]) >= {
         "auc_step",
         "auc_episode_last",

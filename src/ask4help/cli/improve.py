@@ -21,7 +21,7 @@ ASKERS = ("ask4help", "nh")
 # the flags that set a field of ImproveConfig / FinetuneConfig of the same name (None: not given)
 IMPROVE_FLAGS = (
     "rounds", "episodes_per_round", "target_success", "max_help", "confidence", "deploy_split", "asker",
-    "asker_steps", "calibration_episodes", "measure_episodes", "oracle", "envs", "seed",
+    "asker_steps", "calibration_episodes", "measure_episodes", "oracle", "engine", "envs", "seed",
 )  # fmt: skip
 FINETUNE_FLAGS = ("epochs", "lr", "kl_weight", "pre_request_window", "aggregate", "freeze_encoder")
 
@@ -143,6 +143,11 @@ def improve_cmd(
     freeze_encoder: bool = typer.Option(
         None, help="Fine-tune only the recurrent core and the actor (built-in agents) [default: off]."
     ),
+    engine: str = typer.Option(
+        None,
+        help="The help loop of the calibrations and measurements: auto, batched, reference or cached (as in "
+        "calibrate; deployments record on auto) [default: auto].",
+    ),
     envs: int = typer.Option(None, min=1, max=4096, help=f"Envs of each help loop [default: {D.envs}]."),
     seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {D.seed}]."),
     thresholds: bool = typer.Option(
@@ -158,9 +163,12 @@ def improve_cmd(
     """Rounds of deploy -> record -> fine-tune the agent on the help -> re-fit and re-calibrate the
     asker -> measure on val and test; writes rounds.json, report.md and help_over_rounds.png."""
     from ask4help.cli.common import resolve_task
+    from ask4help.evaluation.evaluate import EVAL_ENGINES
     from ask4help.improve.run import Hooks, RoundZero, check_config, run_improve
     from ask4help.shipped import record_path
 
+    if engine is not None and engine not in EVAL_ENGINES:
+        raise UnknownChoiceError("--engine", engine, EVAL_ENGINES)
     if asker is not None and asker not in ASKERS:
         raise UnknownChoiceError("--asker", asker, ASKERS)
     if target_success is not None and max_help is not None:
