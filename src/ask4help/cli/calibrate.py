@@ -23,9 +23,9 @@ from ask4help.cli.common import (
 from ask4help.cli.output import table_console
 from ask4help.config import CalibrationPlan
 from ask4help.errors import Ask4HelpError
-from ask4help.evaluation.calibration import CALIBRATION_EPISODES, calibrate, calibration_path
+from ask4help.evaluation.calibration import CALIBRATION_EPISODES, calibration_path
 from ask4help.evaluation.operating_points import DEFAULT_THRESHOLDS
-from ask4help.help.loading import ModelFiles, load_deployment
+from ask4help.help.loading import ModelFiles, load_deployment, resolved_model_files
 from ask4help.outputs import check_output_file, write_text_atomic
 from ask4help.shipped import record_path
 
@@ -95,12 +95,45 @@ def calibrate_cmd(
         "values): the same file one run measuring them all writes. Its episodes, seed, "
         "engine and weights must be this run's.",
     ),
+    executor: str = typer.Option(
+        "local",
+        help="Where the jobs run: local (this machine, in --workers processes) or ray (Ray tasks on a "
+        "Ray cluster, see --ray-address; needs pip install 'ask4help[ray]'). The same file either way.",
+    ),
+    ray_address: str = typer.Option(
+        None,
+        help="With --executor ray: auto (the running Ray cluster), HOST:PORT, or none given (start a "
+        "local Ray instance).",
+    ),
+    resume: bool = typer.Option(
+        False,
+        "--resume/--no-resume",
+        help="Continue an interrupted run: reuse the jobs' results kept in <policy>.calibration.jobs/ "
+        "and compute only the jobs missing (the same file an uninterrupted run writes).",
+    ),
+    lanes_per_job: int = typer.Option(
+        None,
+        min=1,
+        max=1_000_000,
+        help="Envs of one job's loop of lanes (points x envs); smaller: more, smaller jobs for more "
+        "workers (the same file) [default: 1024].",
+    ),
     progress: bool = typer.Option(True, help="Show a progress bar (on stderr)."),
 ) -> None:
     """Measure each reward configuration's success and expert proportion on unseen calib scenes (for
     --max-help and --target-success)."""
-    from ask4help.evaluation.calibration import calibration_split
+    from ask4help.evaluation.calibration import (
+        calibration_episodes,
+        calibration_layout,
+        calibration_oracle,
+        calibration_split,
+        check_extendable,
+        load_calibration,
+        merge_calibration,
+    )
     from ask4help.evaluation.evaluate import evaluation_engine
+    from ask4help.evaluation.executor import make_executor
+    from ask4help.evaluation.jobs import JobStore, calibration_jobs, jobs_folder
     from ask4help.evaluation.operating_points import check_threshold
 
     if threshold:
@@ -108,6 +141,7 @@ def calibrate_cmd(
     else:
         chosen = DEFAULT_THRESHOLDS if thresholds else ()
     path = check_output_file(calibration_path(policy), "--policy")  # beside the policy, before the work
+    _check_executor(executor, ray_address, workers)
     task_obj = resolve_task(task)
     split = calibration_split(task_obj, split)
     resolved = evaluation_engine(task_obj, engine, None, split)  # refuses what it cannot run, first
@@ -115,20 +149,10 @@ def calibrate_cmd(
         from ask4help.evaluation.oracle import require_state_io
 
         require_state_io(task_obj, split)  # before the hours of work, not after them
-    problem, net, _ = load_deployment(task_obj, ModelFiles(agent, policy, success_predictor))
-    frozen, setup, predictor = problem.agent, problem.setup, problem.success_predictor
-    from ask4help.agents.base import weights_checksum
-    from ask4help.evaluation.calibration import (
-        calibration_episodes,
-        calibration_oracle,
-        check_extendable,
-        load_calibration,
-    )
-    from ask4help.evaluation.executor import make_executor
-
-    checksums = {"policy_checksum": weights_checksum(net), "agent_checksum": weights_checksum(frozen)}
-    if predictor is not None:
-        checksums["success_predictor_checksum"] = weights_checksum(predictor)
+    files = resolved_model_files(task_obj, ModelFiles(agent, policy, success_predictor))
+    problem, net, _ = load_deployment(task_obj, files)
+    setup = problem.setup
+    checksums = _checksums(problem, net)
     keep = None
     measured = len(
         calibration_episodes(task_obj, episodes, seed, split)
@@ -138,37 +162,96 @@ def calibrate_cmd(
         if keep is None:
             raise Ask4HelpError(f"--extend: no calibration beside the policy ({path}); run calibrate without --extend")
         check_extendable(keep, episodes=measured, seed=seed, engine=resolved, checksums=checksums, split=split)
-    executor = make_executor(workers)
+    plan = CalibrationPlan(
+        episodes=episodes, seed=seed, engine=engine, thresholds=chosen, split=split, lanes_per_job=lanes_per_job
+    )
+    layout = calibration_layout(problem, plan, keep)
+    jobs = calibration_jobs(task, files, layout, plan)
+    store = JobStore(jobs_folder(path), resume=resume)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=Console(stderr=True), transient=False, disable=not progress) as bar:
-        kept = keep["configs"] if keep else []
-        thresholds_all = set(chosen) | {r["ask_threshold"] for r in kept if "ask_threshold" in r}
-        rows = bar.add_task(
-            "operating points", total=len(setup.rewards.fail_costs) * (1 + len(thresholds_all)) - len(kept)
-        )
+        rows = bar.add_task("operating points", total=sum(len(c) for c in layout.chunks))
         reuse_oracle = bool(keep and "oracle" in keep)
         traces = bar.add_task("oracle traces", total=measured, visible=oracle and not reuse_oracle)
+        done = [0]
 
-        def tick(label):
-            bar.update(rows, description=f"operating points: {label}")
-            bar.advance(rows, 1)
+        def tick(job_rows):
+            done[0] += 1
+            bar.update(rows, description=f"operating points (job {done[0]}/{len(jobs)})")
+            bar.advance(rows, len(job_rows))
 
-        plan = CalibrationPlan(episodes=episodes, seed=seed, engine=engine, thresholds=chosen, split=split)
-        result = calibrate(problem, net, plan, executor=executor, progress=tick, keep=keep)
+        result = merge_calibration(layout, _run(jobs, executor, ray_address, workers, problem, net, store, tick))
         result.update(checksums)
         if success_predictor is not None:
             result["success_predictor"] = record_path(success_predictor)
         if reuse_oracle:
             result["oracle"] = keep["oracle"]  # the same episodes and seed: the same traces
-        elif oracle:
+        elif oracle:  # traced here, on the local executor
             result["oracle"] = calibration_oracle(
-                problem, episodes, seed, executor=executor, progress=lambda k: bar.advance(traces, 1), split=split
+                problem,
+                episodes,
+                seed,
+                executor=make_executor(workers),
+                progress=lambda k: bar.advance(traces, 1),
+                split=split,
             )
     write_text_atomic(path, json.dumps(result, indent=1) + "\n")
+    store.remove()  # the file holds every job's rows now
     _print_configs(result)
     if "oracle" in result:
         _print_oracle_ratios(result)
     typer.echo(f"wrote {path}")
+
+
+EXECUTORS = ("local", "ray")
+
+
+def _check_executor(executor: str, ray_address: str | None, workers: int) -> None:
+    """Refuse (one line) an unknown executor, --ray-address without Ray, --workers with Ray, and
+    --executor ray where Ray is not installed: before any work."""
+    from ask4help.errors import UnknownChoiceError
+
+    if executor not in EXECUTORS:
+        raise UnknownChoiceError("--executor", executor, EXECUTORS)
+    if executor != "ray":
+        if ray_address is not None:
+            raise Ask4HelpError("--ray-address goes with --executor ray")
+        return
+    if workers != 1:
+        raise Ask4HelpError("--workers is for --executor local; with --executor ray the cluster's CPUs run the jobs")
+    from ask4help.evaluation.ray_executor import import_ray
+
+    import_ray()
+
+
+def _checksums(problem, net) -> dict:
+    from ask4help.agents.base import weights_checksum
+
+    checksums = {"policy_checksum": weights_checksum(net), "agent_checksum": weights_checksum(problem.agent)}
+    if problem.success_predictor is not None:
+        checksums["success_predictor_checksum"] = weights_checksum(problem.success_predictor)
+    return checksums
+
+
+def _run(jobs, executor: str, ray_address, workers: int, problem, net, store, tick) -> list:
+    """Every job's rows in the order of ``jobs``: on Ray, :func:`ask4help.evaluation.jobs.run_job` as
+    Ray tasks (each loads the checkpoints it names); locally, the policy loaded here measures each
+    job's points (in forked processes with --workers)."""
+    from ask4help.evaluation.calibration import measure_chunk
+    from ask4help.evaluation.executor import make_executor
+    from ask4help.evaluation.jobs import run_job, run_jobs
+
+    if executor == "local":
+        fn = lambda job: measure_chunk(problem, net, job.plan(), job.points)  # noqa: E731  (forks inherit it)
+        return run_jobs(fn, jobs, make_executor(workers), store, tick)
+    from ask4help.evaluation.ray_executor import RayExecutor, user_module_env
+
+    refs = [jobs[0].task, jobs[0].agent.ref] if jobs else []
+    runner = RayExecutor(ray_address, user_module_env(refs))
+    try:
+        return run_jobs(run_job, jobs, runner, store, tick)
+    finally:
+        runner.close()
 
 
 def _print_configs(calibration: dict) -> None:

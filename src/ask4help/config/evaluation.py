@@ -17,7 +17,8 @@ class CalibrationPlan:
     without calib; :func:`ask4help.evaluation.calibration.calibration_split`) drawn or spread with
     ``seed``, on ``envs`` envs of the help loop ``engine`` (``auto``: the batched engine where the
     task has one), every configuration with sampled decisions and at each ask threshold of
-    ``thresholds``."""
+    ``thresholds``; the points are measured as jobs of about ``lanes_per_job`` envs each (None:
+    ``evaluation.lanes.LANES_PER_LOOP``; the same rows whatever the size)."""
 
     episodes: int = 400
     seed: int = 0
@@ -25,6 +26,7 @@ class CalibrationPlan:
     engine: str = "auto"
     thresholds: tuple[float, ...] = ()
     split: str | None = None
+    lanes_per_job: PosInt | None = None
 
 
 @dataclass(frozen=True)

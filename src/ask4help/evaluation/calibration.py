@@ -17,7 +17,7 @@ How a point is picked from a calibration for a target: :mod:`ask4help.evaluation
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
 from typing import Annotated, Literal, NotRequired
@@ -172,20 +172,56 @@ def calibrate(
     """Expert proportion and success of every reward configuration of ``policy`` on the plan's
     episodes (with the problem's success predictor, which the policy reads if it was trained with
     one), and of every configuration at each ask threshold of the plan. A calibration is measured
-    with the task's own expert and the loop's batch agent noise, whatever the problem's. Each row is
-    its own seeded job, so ``executor`` (:func:`ask4help.evaluation.executor.make_executor`) may
-    spread them over processes with the same result; the plan's ``engine`` is the help loop's (the
-    same result on either, but for ``cached``: :func:`ask4help.evaluation.evaluate.evaluation_engine`),
-    recorded in the result; ``progress(label)`` is called with each row's operating point as it
-    comes back.
+    with the task's own expert and the loop's batch agent noise, whatever the problem's. The points
+    are measured as chunks of lanes, each chunk its own seeded job, so ``executor``
+    (:func:`ask4help.evaluation.executor.make_executor`) may spread them over processes with the
+    same result; the plan's ``engine`` is the help loop's (the same result on either, but for
+    ``cached``: :func:`ask4help.evaluation.evaluate.evaluation_engine`), recorded in the result;
+    ``progress(label)`` is called with each row's operating point as it comes back.
 
     ``keep``: a calibration of the same policy and agent on the same episodes (``calibrate
     --extend``; :func:`check_extendable`): its rows are reused, its thresholds join ``thresholds``
     and only the operating points it lacks are measured. Rows are in a fixed order (the
     configurations, then each configuration's thresholds from the highest), so the result is the
-    file one run measuring every point would write."""
-    from ask4help.evaluation.evaluate import evaluation_engine
+    file one run measuring every point would write.
+
+    The same calibration as jobs that are plain data (checkpoints by path and sha256, the task by
+    reference: what a Ray worker can run): :func:`calibration_layout`, then
+    :func:`ask4help.evaluation.jobs.calibration_jobs` and :func:`merge_calibration`."""
     from ask4help.evaluation.executor import SerialExecutor
+
+    layout = calibration_layout(problem, plan, keep)
+    measure = partial(_measure_rows, layout.problem, policy, layout.episodes, layout.split, plan, layout.engine)
+    measured = []
+    for rows in (executor or SerialExecutor()).map(measure, layout.chunks):
+        measured.append(rows)
+        if progress is not None:
+            for row in rows:
+                progress(row_label(row))
+    return merge_calibration(layout, measured)
+
+
+@dataclass(frozen=True)
+class CalibrationLayout:
+    """What a calibration measures, resolved: the problem as calibrations measure it, the split, the
+    help loop, the episodes, every operating point in the file's order (``points``: ``(i, t)``),
+    the rows kept from ``--extend`` by label, and the points still to measure cut into chunks (one
+    loop of lanes, one job each)."""
+
+    problem: HelpProblem
+    split: str
+    engine: str
+    episodes: list
+    seed: int
+    points: list
+    kept: dict
+    chunks: list
+
+
+def calibration_layout(problem: HelpProblem, plan: CalibrationPlan, keep: dict | None = None) -> CalibrationLayout:
+    """The operating points of a calibration of ``problem``'s setup under ``plan`` and their chunks
+    (see :func:`calibrate`, whose checks of ``keep`` these are)."""
+    from ask4help.evaluation.evaluate import evaluation_engine
 
     problem = replace(problem, expert=None, agent_noise="episode")
     task, setup, seed = problem.task, problem.setup, plan.seed
@@ -207,20 +243,35 @@ def calibrate(
                 f"--extend: the calibration beside the policy has operating points the policy lacks "
                 f"({', '.join(map(str, sorted(unknown, key=sort_key)[:3]))}): recalibrate without --extend"
             )
-
     todo = [job for job in jobs if point_label(*job) not in kept]
-    measured = {}
     # the points as lanes of loops of about LANES_PER_LOOP envs (evaluation/lanes.py); a chunk is a job
-    per_loop = max(1, LANES_PER_LOOP // max(1, min(plan.envs, len(chosen))))
+    lanes = plan.lanes_per_job or LANES_PER_LOOP
+    per_loop = max(1, lanes // max(1, min(plan.envs, len(chosen))))
     chunks = [todo[k : k + per_loop] for k in range(0, len(todo), per_loop)]
-    measure = partial(_measure_rows, problem, policy, chosen, split, plan, engine)
-    for rows in (executor or SerialExecutor()).map(measure, chunks):
-        for row in rows:
-            measured[row_label(row)] = row
-            if progress is not None:
-                progress(row_label(row))
-    rows = [kept.get(point_label(*job)) or measured[point_label(*job)] for job in jobs]
-    return {"split": split, "episodes": len(chosen), "seed": seed, "engine": engine, "configs": rows}
+    return CalibrationLayout(problem, split, engine, chosen, seed, jobs, kept, chunks)
+
+
+def merge_calibration(layout: CalibrationLayout, measured: list[list[dict]]) -> dict:
+    """The calibration file's content from each chunk's rows (in the order of ``layout.chunks``) and
+    the kept rows, in the file's order of points whatever measured which chunk where."""
+    if len(measured) != len(layout.chunks):
+        raise Ask4HelpError(f"a calibration needs the rows of {len(layout.chunks)} jobs, got {len(measured)}")
+    by_label = {row_label(row): row for rows in measured for row in rows}
+    rows = [layout.kept.get(point_label(*p)) or by_label[point_label(*p)] for p in layout.points]
+    return {
+        "split": layout.split,
+        "episodes": len(layout.episodes),
+        "seed": layout.seed,
+        "engine": layout.engine,
+        "configs": rows,
+    }
+
+
+def measure_chunk(problem: HelpProblem, policy, plan: CalibrationPlan, points) -> list[dict]:
+    """The calibration rows of the operating points ``points`` (one chunk of :func:`calibration_layout`)
+    of ``policy`` under ``plan``: what :func:`calibrate` measures for them (a worker's job)."""
+    layout = calibration_layout(problem, replace(plan, thresholds=()))
+    return _measure_rows(layout.problem, policy, layout.episodes, layout.split, plan, layout.engine, list(points))
 
 
 def _measure_rows(

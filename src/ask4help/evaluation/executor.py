@@ -23,6 +23,10 @@ class SerialExecutor:
     def map(self, fn: Callable[[Any], Any], jobs: Sequence) -> Iterator[Any]:
         return (fn(job) for job in jobs)
 
+    def map_unordered(self, fn: Callable[[Any], Any], jobs: Sequence) -> Iterator[tuple[int, Any]]:
+        """``(k, fn(jobs[k]))`` as each job is done (here: in order)."""
+        return ((k, fn(job)) for k, job in enumerate(jobs))
+
 
 class ForkedExecutor:
     """Jobs spread over ``workers`` forked processes (one torch thread each), results in order."""
@@ -48,11 +52,30 @@ class ForkedExecutor:
         finally:
             _FORKED = None
 
+    def map_unordered(self, fn: Callable[[Any], Any], jobs: Sequence) -> Iterator[tuple[int, Any]]:
+        """``(k, fn(jobs[k]))`` as each job is done, in whatever order the workers finish."""
+        global _FORKED
+        if len(jobs) < 2:
+            yield from SerialExecutor().map_unordered(fn, jobs)
+            return
+        import multiprocessing as mp
+
+        _FORKED = (fn, jobs)
+        try:
+            with mp.get_context("fork").Pool(min(self.workers, len(jobs))) as pool:
+                yield from pool.imap_unordered(_run_forked_indexed, range(len(jobs)))
+        finally:
+            _FORKED = None
+
 
 def _run_forked(k: int) -> Any:
     limit_torch_threads(1)
     fn, jobs = _FORKED
     return fn(jobs[k])
+
+
+def _run_forked_indexed(k: int) -> tuple[int, Any]:
+    return k, _run_forked(k)
 
 
 def make_executor(workers: int) -> SerialExecutor | ForkedExecutor:

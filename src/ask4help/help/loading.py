@@ -143,3 +143,18 @@ def load_deployment(task: Task, files: ModelFiles = ModelFiles()):
     predictor = load_predictor(task, files.success_predictor, frozen)
     net, setup, _ = load_policy_or_default(task, files.policy, frozen, predictor)
     return HelpProblem(task, setup, frozen, success_predictor=predictor), net, agent_path
+
+
+def resolved_model_files(task: Task, files: ModelFiles = ModelFiles()) -> ModelFiles:
+    """``files`` with every default resolved as :func:`load_deployment` resolves it: the policy (the
+    task's shipped one when None) and the agent (the one the policy records, else the task's shipped
+    one), as paths or ``module:attribute`` references a worker loads the same deployment from."""
+    policy = files.policy if files.policy is not None else default_policy_path(task)
+    if policy is None:
+        raise Ask4HelpError(f"no shipped Ask4Help policy for task {task.name!r}; pass --policy PATH")
+    agent = files.agent if files.agent is not None else recorded_agent(task, policy)
+    if agent is None:
+        agent = default_agent_path(task)
+    if agent is None:
+        raise Ask4HelpError(f"no shipped agent for task {task.name!r}; pass --agent PATH or --agent module:attribute")
+    return ModelFiles(agent, policy, files.success_predictor)
