@@ -129,7 +129,6 @@ def calibrate_cmd(
         calibration_split,
         check_extendable,
         load_calibration,
-        merge_calibration,
     )
     from ask4help.evaluation.evaluate import evaluation_engine
     from ask4help.evaluation.executor import make_executor
@@ -168,11 +167,43 @@ def calibrate_cmd(
     layout = calibration_layout(problem, plan, keep)
     jobs = calibration_jobs(task, files, layout, plan)
     store = JobStore(jobs_folder(path), resume=resume)
+    trace = None
+    if oracle and not (keep and "oracle" in keep):  # traced here, on the local executor
+
+        def trace(tick):
+            return calibration_oracle(problem, episodes, seed, make_executor(workers), progress=tick, split=split)
+
+    runner, fn = _job_runner(executor, ray_address, workers, problem, net, jobs)
+    try:
+        result = _measure(runner, fn, jobs, layout, store, progress, trace)
+    finally:
+        if hasattr(runner, "close"):
+            runner.close()
+    result.update(checksums)
+    if success_predictor is not None:
+        result["success_predictor"] = record_path(success_predictor)
+    if keep and "oracle" in keep:
+        result["oracle"] = keep["oracle"]  # the same episodes and seed: the same traces
+    elif "oracle" in result:
+        result["oracle"] = result.pop("oracle")  # last, as before
+    write_text_atomic(path, json.dumps(result, indent=1) + "\n")
+    store.remove()  # the file holds every job's rows now
+    _print_configs(result)
+    if "oracle" in result:
+        _print_oracle_ratios(result)
+    typer.echo(f"wrote {path}")
+
+
+def _measure(runner, fn, jobs, layout, store, progress: bool, oracle=None) -> dict:
+    """The calibration of ``layout`` from its ``jobs`` run by ``runner``, and ``oracle(progress)``'s
+    traces where given, under one progress bar per kind of work."""
+    from ask4help.evaluation.calibration import merge_calibration
+    from ask4help.evaluation.jobs import run_jobs
+
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=Console(stderr=True), transient=False, disable=not progress) as bar:
         rows = bar.add_task("operating points", total=sum(len(c) for c in layout.chunks))
-        reuse_oracle = bool(keep and "oracle" in keep)
-        traces = bar.add_task("oracle traces", total=measured, visible=oracle and not reuse_oracle)
+        traces = bar.add_task("oracle traces", total=len(layout.episodes), visible=oracle is not None)
         done = [0]
 
         def tick(job_rows):
@@ -180,27 +211,10 @@ def calibrate_cmd(
             bar.update(rows, description=f"operating points (job {done[0]}/{len(jobs)})")
             bar.advance(rows, len(job_rows))
 
-        result = merge_calibration(layout, _run(jobs, executor, ray_address, workers, problem, net, store, tick))
-        result.update(checksums)
-        if success_predictor is not None:
-            result["success_predictor"] = record_path(success_predictor)
-        if reuse_oracle:
-            result["oracle"] = keep["oracle"]  # the same episodes and seed: the same traces
-        elif oracle:  # traced here, on the local executor
-            result["oracle"] = calibration_oracle(
-                problem,
-                episodes,
-                seed,
-                executor=make_executor(workers),
-                progress=lambda k: bar.advance(traces, 1),
-                split=split,
-            )
-    write_text_atomic(path, json.dumps(result, indent=1) + "\n")
-    store.remove()  # the file holds every job's rows now
-    _print_configs(result)
-    if "oracle" in result:
-        _print_oracle_ratios(result)
-    typer.echo(f"wrote {path}")
+        result = merge_calibration(layout, run_jobs(fn, jobs, runner, store, tick))
+        if oracle is not None:
+            result["oracle"] = oracle(lambda k: bar.advance(traces, 1))
+    return result
 
 
 EXECUTORS = ("local", "ray")
@@ -233,25 +247,20 @@ def _checksums(problem, net) -> dict:
     return checksums
 
 
-def _run(jobs, executor: str, ray_address, workers: int, problem, net, store, tick) -> list:
-    """Every job's rows in the order of ``jobs``: on Ray, :func:`ask4help.evaluation.jobs.run_job` as
-    Ray tasks (each loads the checkpoints it names); locally, the policy loaded here measures each
-    job's points (in forked processes with --workers)."""
+def _job_runner(executor: str, ray_address, workers: int, problem, net, jobs) -> tuple:
+    """``(executor, fn)``: on Ray, :func:`ask4help.evaluation.jobs.run_job` as Ray tasks (each loads
+    the checkpoints its job names; connected here, before any work); locally, the policy loaded here
+    measures each job's points (in forked processes with --workers)."""
     from ask4help.evaluation.calibration import measure_chunk
     from ask4help.evaluation.executor import make_executor
-    from ask4help.evaluation.jobs import run_job, run_jobs
 
     if executor == "local":
-        fn = lambda job: measure_chunk(problem, net, job.plan(), job.points)  # noqa: E731  (forks inherit it)
-        return run_jobs(fn, jobs, make_executor(workers), store, tick)
+        return make_executor(workers), lambda job: measure_chunk(problem, net, job.plan(), job.points)
+    from ask4help.evaluation.jobs import run_job
     from ask4help.evaluation.ray_executor import RayExecutor, user_module_env
 
     refs = [jobs[0].task, jobs[0].agent.ref] if jobs else []
-    runner = RayExecutor(ray_address, user_module_env(refs))
-    try:
-        return run_jobs(run_job, jobs, runner, store, tick)
-    finally:
-        runner.close()
+    return RayExecutor(ray_address, user_module_env(refs)), run_job
 
 
 def _print_configs(calibration: dict) -> None:
