@@ -236,14 +236,17 @@ def run_jobs(
         results[k] = hit
         if on_result is not None:
             on_result(hit)
-    executor = executor or SerialExecutor()
-    for j, result in executor.map_unordered(fn, [jobs[k] for k in todo]):
-        k = todo[j]
-        results[k] = result
-        if store is not None:
-            store.put(jobs[k], result)
-        if on_result is not None:
-            on_result(result)
+    running = (executor or SerialExecutor()).map_unordered(fn, [jobs[k] for k in todo])
+    try:
+        for j, result in running:
+            k = todo[j]
+            results[k] = result
+            if store is not None:
+                store.put(jobs[k], result)
+            if on_result is not None:
+                on_result(result)
+    finally:
+        running.close()  # an error or an interrupt here: the executor stops what it still runs, now
     return results
 
 
