@@ -50,9 +50,10 @@ def reference(tmp_path_factory):
 
     policy = tmp_path_factory.mktemp("local") / "policy.safetensors"
     policy.write_bytes(SHIPPED.read_bytes())
-    with pytest.raises(SystemExit) as e:
+    try:
         main(["calibrate", "--task", "objectnav", "--policy", str(policy), *SMALL])
-    assert e.value.code in (0, None)
+    except SystemExit as e:
+        assert e.code in (0, None)
     return policy.with_name("policy.calibration.json").read_bytes()
 
 

@@ -95,6 +95,24 @@ def user_module_env(refs: Sequence[str]) -> dict | None:
     return env
 
 
+def _uploaded(runtime_env: dict | None) -> dict | None:
+    """``runtime_env`` with its local folders and modules uploaded to the cluster (what ``ray.init``
+    does for a job's own runtime environment; a task's must name packages already uploaded), so
+    that they travel to every node."""
+    if not runtime_env:
+        return None
+    import tempfile
+
+    from ray._private.runtime_env.py_modules import upload_py_modules_if_needed
+    from ray._private.runtime_env.working_dir import upload_working_dir_if_needed
+
+    with tempfile.TemporaryDirectory(prefix="ask4help-ray-") as scratch:
+        env = upload_py_modules_if_needed(dict(runtime_env), include_gitignore=True, scratch_dir=scratch)
+        env = upload_working_dir_if_needed(env, include_gitignore=True, scratch_dir=scratch)
+    env.pop("excludes", None)
+    return env
+
+
 class RayExecutor:
     """Jobs as Ray tasks on the cluster at ``address`` (``auto``: the running one; ``HOST:PORT``;
     None: a local Ray instance started here, or the one this process already connected to).
@@ -113,6 +131,7 @@ class RayExecutor:
                 where = "start a local Ray instance" if address is None else f"connect to Ray at {address}"
                 raise Ask4HelpError(f"--executor ray: cannot {where} ({_first_line(e)})") from None
             self.started = True
+        self.runtime_env = _uploaded(runtime_env)
 
     def close(self) -> None:
         """Shut down the Ray instance this executor started (one it found connected stays)."""
