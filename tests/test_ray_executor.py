@@ -76,7 +76,7 @@ def test_ray_writes_the_local_file(ray_instance, reference, tmp_path, run_cli):
     assert not (tmp_path / "policy.calibration.jobs").exists()  # removed once the file is written
 
 
-STALLING = '''
+STALLING = """
 import os, time
 from pathlib import Path
 from ask4help.tasks import get_task
@@ -95,7 +95,7 @@ def make_task():
             os.rename(MARK.with_name("pid.tmp"), MARK.with_name("pid"))
             time.sleep(300)
     return get_task("objectnav")
-'''
+"""
 
 
 @pytest.mark.slow
@@ -197,7 +197,16 @@ def test_a_users_task_module_travels_to_the_workers(ray_instance, tmp_path, monk
 
     assert ray_instance.get(ray_instance.remote(find_spec).remote("lavagap")) is None
     try:
-        T = ("calibrate", "--task", "lavagap:TASK", "--agent", "lavagap:make_agent", "--episodes", "6", "--no-progress")
+        T = (
+            "calibrate",
+            "--task",
+            "lavagap:TASK",
+            "--agent",
+            "lavagap:make_agent",
+            "--episodes",
+            "6",
+            "--no-progress",
+        )
         files = []
         for executor in ("local", "ray"):
             policy = _lavagap_policy(tmp_path / f"{executor}.safetensors")
@@ -268,4 +277,8 @@ def test_without_ray_the_executor_is_one_line(tmp_path, monkeypatch, run_cli):
     assert code == 2 and err == "error: --executor ray needs Ray: pip install 'ask4help[ray]'\n"
     code, _, err = run_cli("calibrate", "--policy", str(_policy(tmp_path)), "--ray-address", "auto")
     assert code == 2 and err == "error: --ray-address goes with --executor ray\n"
+    code, _, err = run_cli("calibrate", "--policy", str(_policy(tmp_path)), "--executor", "ray", "--workers", "2")
+    assert code == 2 and err.startswith("error: --workers is for --executor local") and err.count("\n") == 1
+    code, _, err = run_cli("calibrate", "--policy", str(_policy(tmp_path)), "--executor", "dask")
+    assert code == 2 and "dask" in err and "local" in err and err.count("\n") == 1
     assert not (tmp_path / "policy.calibration.json").exists()

@@ -254,12 +254,12 @@ def _job_runner(executor: str, ray_address, workers: int, problem, net, jobs) ->
     from ask4help.evaluation.calibration import measure_chunk
     from ask4help.evaluation.executor import make_executor
 
-    if executor == "local":
+    if executor == "local" or not jobs:  # nothing to measure (--extend, --resume): no cluster to start
         return make_executor(workers), lambda job: measure_chunk(problem, net, job.plan(), job.points)
     from ask4help.evaluation.jobs import run_job
     from ask4help.evaluation.ray_executor import RayExecutor, user_module_env
 
-    refs = [jobs[0].task, jobs[0].agent.ref] if jobs else []
+    refs = [jobs[0].task, jobs[0].agent.ref]
     return RayExecutor(ray_address, user_module_env(refs)), run_job
 
 

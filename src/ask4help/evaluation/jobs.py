@@ -67,7 +67,9 @@ class ModelRef:
         try:
             have = file_sha256(self.ref)
         except OSError as e:
-            raise Ask4HelpError(f"job's {what} {self.ref}: cannot read it ({e.strerror or type(e).__name__})") from None
+            raise Ask4HelpError(
+                f"job's {what} {self.ref}: cannot read it ({e.strerror or type(e).__name__})"
+            ) from None
         if have != self.sha256:
             raise Ask4HelpError(
                 f"job's {what} {self.ref} has sha256 {have}, the job was made for {self.sha256}: "
