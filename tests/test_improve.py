@@ -164,7 +164,7 @@ def test_fine_tuned_agent_loads_as_an_agent_checkpoint(tmp_path, objectnav, reco
 # --------------------------------------------------------------------------- the rounds, on a tiny task
 TINY = (
     "--task", "objectnav-tiny", "--episodes-per-round", "24", "--asker-steps", "4096", "--calibration-episodes",
-    "24", "--measure-episodes", "24", "--target-success", "0.5", "--no-thresholds", "--no-progress",
+    "32", "--measure-episodes", "64", "--target-success", "0.3", "--no-thresholds", "--no-progress",
 )  # fmt: skip
 
 

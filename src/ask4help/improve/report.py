@@ -12,7 +12,9 @@
 * ``pick``, ``pick_success_test``, ``pick_help_test``, ``target_met_test``: the operating point the
   deployment rule picks on the round's calibration, measured on test, and whether it met the rule;
 * ``deploy_success``, ``deploy_help``: the round's own deployment (round 0: none), on its training
-  episodes; ``seconds``: each phase's wall time.
+  episodes; ``deploy_drift``: the drift alarm over it against the promise of the calibration it
+  deployed (:func:`ask4help.evaluation.drift.drift_report`; None for Naive Helper or human trials);
+  ``seconds``: each phase's wall time.
 """
 
 from __future__ import annotations
@@ -66,6 +68,7 @@ def round_row(out: Path, r: int, cfg: ImproveConfig, labels: int) -> dict:
         pick_success_test=pick["success"],
         pick_help_test=pick["expert_proportion"],
         target_met_test=met,
+        deploy_drift=done.get("deploy_drift"),
         seconds=done.get("seconds", {}),
     )
     return row
@@ -134,6 +137,16 @@ def report_markdown(rows: list[dict], cfg: ImproveConfig) -> str:
         cells += [f"{r['labels']:,}", str(r["pick"]), f"{_pct(r['pick_success_test'])} / {_pct(r['pick_help_test'])}"]
         cells.append({True: "yes", False: "no", None: "n/a"}[r["target_met_test"]])
         lines.append("| " + " | ".join(cells) + " |")
+    drift = [(r["round"], r["deploy_drift"]) for r in rows if r.get("deploy_drift")]
+    if drift:
+        from ask4help.evaluation.drift import describe_drift
+
+        lines += [
+            "",
+            "The drift alarm over each round's deployment (its training episodes), against the promise of the",
+        ]
+        lines += ["calibration it deployed:", ""]
+        lines += [f"- round {r}: {describe_drift(d)}" for r, d in drift]
     lines += ["", "Wall time per phase (s):", ""]
     phases = ("deploy", "finetune", "refit", "calibrate", "measure")
     lines += ["| round | " + " | ".join(phases) + " |", "|---|" + "---|" * len(phases)]
@@ -145,7 +158,7 @@ def report_markdown(rows: list[dict], cfg: ImproveConfig) -> str:
 def plot_rounds(rows: list[dict], cfg: ImproveConfig) -> bytes:
     """help_over_rounds.png: the help each success level needs on test per round (solid), the oracle's
     for the round's agent (dotted), and the agent alone's success (right axis)."""
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    fig, ax = plt.subplots(figsize=(7, 5))
     x = [r["round"] for r in rows]
     for level, color in zip(cfg.levels, ("tab:blue", "tab:orange", "tab:green", "tab:red")):
         k = _key(level)
@@ -153,6 +166,9 @@ def plot_rounds(rows: list[dict], cfg: ImproveConfig) -> bytes:
         oy = [None if r[f"oracle_help_at_{k}_test"] is None else 100 * r[f"oracle_help_at_{k}_test"] for r in rows]
         ax.plot(x, [float("nan") if y is None else y for y in ys], "o-", color=color, label=f"Ask4Help @ {k}% success")
         ax.plot(x, [float("nan") if y is None else y for y in oy], ":", color=color, label=f"oracle @ {k}%")
+    frozen = rows[0].get("oracle_help_at_95_test") if 0.95 in cfg.levels else None
+    if frozen is not None:  # no method that keeps the agent frozen needs less than its oracle
+        ax.axhline(100 * frozen, color="grey", ls="-.", lw=1, label="frozen agent's oracle @ 95% (round 0)")
     ax.set_xlabel("round")
     ax.set_ylabel("expert proportion needed on test (%)")
     ax.set_xticks(x)
@@ -161,9 +177,9 @@ def plot_rounds(rows: list[dict], cfg: ImproveConfig) -> bytes:
     right.plot(x, alone, "ks--", label="agent alone: success (test)")
     right.set_ylabel("agent alone success on test (%)")
     handles = ax.get_legend_handles_labels()[0] + right.get_legend_handles_labels()[0]
-    ax.legend(handles=handles, fontsize=7, loc="upper right")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
+    fig.legend(handles=handles, fontsize=7, loc="lower center", ncol=3, frameon=False)
+    fig.tight_layout(rect=(0, 0.17, 1, 1))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)

@@ -223,6 +223,20 @@ def _deploy_phase(task, out: Path, r: int, cfg: ImproveConfig, seconds: dict, ze
     return {"problem": problem, "policy": policy, "pick": pick, "calibration": calibration}
 
 
+def _deploy_drift(task, files: RoundFiles, pick) -> dict | None:
+    """The drift alarm (:mod:`ask4help.evaluation.drift`) over the round's deployment, in the order the
+    episodes were listed, against what the calibration it deployed promised there (None without a
+    promise: a calibration without counts)."""
+    from ask4help.evaluation.drift import drift_report
+    from ask4help.improve.dataset import read_round
+
+    if pick.promise is None:
+        return None
+    episodes = read_round(files.data, task.name)
+    success = [float(e.success) for e in episodes]
+    return drift_report(success, [e.labels / max(e.length, 1) for e in episodes], pick.promise)
+
+
 def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: Hooks) -> dict:
     """Run (or finish) round ``r``; returns its record (what round.json holds)."""
     files = RoundFiles(out, r)
@@ -246,6 +260,8 @@ def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: 
             phases.refit_asker(problem, out, cfg, r, RoundFiles(out, r - 1).policy, hooks.progress)
             seconds["refit"] = round(time.time() - t0, 1)
         record["deployed_pick"] = point_label(prev["pick"].reward_config, prev["pick"].ask_threshold)
+        if cfg.asker == "ask4help" and not (r == 1 and zero.from_trials):
+            record["deploy_drift"] = _deploy_drift(task, files, prev["pick"])
     problem, policy, calibration = _load_round(task, out, r)
     phases.check_policy_reads_no_predictor(problem.setup)
     if calibration is None:
