@@ -240,6 +240,10 @@ def test_rounds_write_data_change_the_agent_and_refit_the_asker(reference_run):
             "help_at_95_test", "oracle_help_at_95_test", "labels", "target_met_test"}  # fmt: skip
     assert all(keys <= set(r) for r in rounds)
     assert rounds[0]["labels"] == 0 < rounds[1]["labels"] < rounds[2]["labels"]
+    # the agent alone gets better from the help (the mean of val and test, 64 episodes each): measured
+    # +0.16 to +0.23 over seeds 0-4 with these settings (docs/findings/learning-from-help.md)
+    alone = [(r["agent_success_val"] + r["agent_success_test"]) / 2 for r in rounds]
+    assert alone[2] >= alone[0] + 0.06, alone
     assert (out / "data" / "round_01.parquet").exists() and (out / "data" / "round_02.parquet").exists()
     assert (out / "help_over_rounds.png").stat().st_size > 5000 and "| 2 |" in (out / "report.md").read_text()
     digests = _files(out)
@@ -373,3 +377,24 @@ def test_from_trials_learns_from_simulated_participants(tmp_path, run_cli):
         assert asyncio.run(play(live, "cy"))["finished"]
     code, _, err = run_cli("improve", "--from-trials", str(val_db), *small, "--out", str(tmp_path / "v"))
     assert code != 0 and "trials on val" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_the_naive_helper_loop_deploys_naive_helper_at_the_picks_help(tmp_path, tiny_agent):
+    """``--asker nh``: the same rounds with Naive Helper asking, p = the help of the previous round's pick on val."""
+    out = tmp_path / "nh"
+    assert (
+        _improve(*TINY, "--agent", str(tiny_agent), "--rounds", "1", "--asker", "nh", "--no-oracle", "--out", str(out))
+        == 0
+    )
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(out / "data" / "round_01.parquet")
+    assert set(table.column("source").to_pylist()) == {"nh"} and set(table.column("policy_checksum").to_pylist()) == {
+        ""
+    }
+    p = json.loads((out / "round_00" / "measure.json").read_text())["val"]["pick"]["expert_proportion"]
+    data = read_round(out / "data" / "round_01.parquet", "objectnav-tiny")
+    help_ = sum(e.labels for e in data) / sum(e.length for e in data)
+    assert abs(help_ - p) < 0.1, (help_, p)  # Naive Helper's coin at p, over about a thousand steps
+    assert json.loads((out / "round_01" / "round.json").read_text()).get("deploy_drift") is None
