@@ -222,6 +222,16 @@ def _improve(*args: str) -> int:
     return 0
 
 
+KILLED = ("--rounds", "1", "--no-oracle")  # the kill-and-resume runs: one round, no oracle (cheaper)
+
+
+@pytest.fixture(scope="module")
+def kill_reference(tmp_path_factory, tiny_agent):
+    out = tmp_path_factory.mktemp("improve-kill") / "run"
+    assert _improve(*TINY, *KILLED, "--agent", str(tiny_agent), "--out", str(out)) == 0
+    return out
+
+
 @pytest.fixture(scope="module")
 def reference_run(tmp_path_factory, tiny_agent):
     out = tmp_path_factory.mktemp("improve") / "run"
@@ -276,7 +286,7 @@ def test_rounds_write_data_change_the_agent_and_refit_the_asker(reference_run):
 @pytest.mark.slow
 @pytest.mark.parametrize("phase", ["deploy", "finetune", "refit", "calibrate", "measure"])
 def test_resume_after_a_kill_in_each_phase_gives_the_same_files(
-    tmp_path, reference_run, tiny_agent, phase, monkeypatch
+    tmp_path, kill_reference, tiny_agent, phase, monkeypatch
 ):
     from ask4help.improve import phases
 
@@ -294,11 +304,11 @@ def test_resume_after_a_kill_in_each_phase_gives_the_same_files(
         return real(*args, **kwargs)
 
     monkeypatch.setattr(phases, name, killed)
-    assert _improve(*TINY, "--agent", str(tiny_agent), "--rounds", "2", "--out", str(out)) == 130  # interrupted
+    assert _improve(*TINY, *KILLED, "--agent", str(tiny_agent), "--out", str(out)) == 130  # interrupted
     monkeypatch.setattr(phases, name, real)
     assert not (out / "rounds.json").exists() and not (out / "round_01" / "round.json").exists()
     assert _improve("--resume", str(out), "--no-progress") == 0
-    assert _files(out) == _files(reference_run)
+    assert _files(out) == _files(kill_reference)
 
 
 @pytest.mark.slow
