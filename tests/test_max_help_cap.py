@@ -123,7 +123,8 @@ def test_the_bounds_hold_at_their_confidence_on_iid_episodes():
 
 
 def test_every_shipped_calibration_file_is_read_by_the_bound_rule():
-    """The files written before variances were stored get Hoeffding; each pick's bound clears the cap."""
+    """Every shipped calibration stores variances (empirical Bernstein); a file written before they were
+    stored (the same file without them) gets Hoeffding; each pick's bound clears the cap."""
     files = sorted(shipped_dir().glob("*.calibration.json"))
     assert files
     names = set()
@@ -139,7 +140,13 @@ def test_every_shipped_calibration_file_is_read_by_the_bound_rule():
             names.add(pick.bound)
             has_var = all("expert_proportion_var" in r for r in cal["configs"])
             assert pick.bound == ("empirical Bernstein" if has_var else "Hoeffding"), path.name
-    assert names == {"empirical Bernstein", "Hoeffding"}
+    assert names == {"empirical Bernstein"}  # every shipped file is regenerated with variances
+    old = json.loads((shipped_dir() / "ask4help_objectnav.calibration.json").read_text())
+    for row in old["configs"]:
+        row.pop("expert_proportion_var")
+    for cap in (0.1, 0.2, 0.3):
+        pick = pick_max_help(old, cap)
+        assert pick.bound == "Hoeffding" and pick.help <= pick.upper <= cap
 
 
 # ------------------------------------------------------------------------------- the shipped policies
