@@ -7,7 +7,8 @@
 * ``agent_success_val``, ``agent_success_test``: the agent alone;
 * ``help_at_90_val`` ... ``help_at_99_test``: the least expert proportion of a calibrated operating
   point reaching that success on the split (None: none reaches it);
-* ``oracle_help_at_90_test`` ...: the hindsight takeover oracle's, for the round's agent;
+* ``oracle_help_at_90_test`` ...: the hindsight takeover oracle's, for the round's agent (None where
+  it was not traced: ``oracle_measured`` false);
 * ``labels``: expert labels (steps where the expert acted) in the deployment data so far;
 * ``pick``, ``pick_success_test``, ``pick_help_test``, ``target_met_test``: the operating point the
   deployment rule picks on the round's calibration, measured on test, and whether it met the rule;
@@ -58,6 +59,7 @@ def round_row(out: Path, r: int, cfg: ImproveConfig, labels: int) -> dict:
     for split, m in (("val", val), ("test", test)):
         for level in cfg.levels:
             row[f"help_at_{_key(level)}_{split}"] = m["help_at"].get(f"{level:g}")
+    row["oracle_measured"] = "oracle_help_at" in test
     for level in cfg.levels:
         row[f"oracle_help_at_{_key(level)}_test"] = (test.get("oracle_help_at") or {}).get(f"{level:g}")
     pick = test["pick"]
@@ -133,7 +135,8 @@ def report_markdown(rows: list[dict], cfg: ImproveConfig) -> str:
     for r in rows:
         cells = [str(r["round"]), _pct(r["agent_success_val"]), _pct(r["agent_success_test"])]
         cells += [_help(r[f"help_at_{lv}_val"]) for lv in levels] + [_help(r[f"help_at_{lv}_test"]) for lv in levels]
-        cells += [_help(r[f"oracle_help_at_{lv}_test"]) for lv in levels]
+        oracle = _help if r.get("oracle_measured") else _pct  # n/a where the oracle was not traced
+        cells += [oracle(r[f"oracle_help_at_{lv}_test"]) for lv in levels]
         cells += [f"{r['labels']:,}", str(r["pick"]), f"{_pct(r['pick_success_test'])} / {_pct(r['pick_help_test'])}"]
         cells.append({True: "yes", False: "no", None: "n/a"}[r["target_met_test"]])
         lines.append("| " + " | ".join(cells) + " |")
