@@ -247,6 +247,7 @@ def measure(problem: HelpProblem, policy, calibration: dict, pick_label, cfg: Im
         out[split] = {
             "episodes": len(episodes),
             "agent_success": float(np.mean([a["success"] for a in alone])),
+            "agent_alone": aggregate(alone),  # every metric of the agent alone (the task's own too)
             "help_at": {f"{level:g}": help_at(rows, level) for level in cfg.levels},
             "pick": next(r for r in rows if r["point"] == pick_label),
             "points": rows,
