@@ -39,31 +39,25 @@ class ForkedExecutor:
         self.workers = workers
 
     def map(self, fn: Callable[[Any], Any], jobs: Sequence) -> Iterator[Any]:
-        global _FORKED
         if len(jobs) < 2:
-            yield from SerialExecutor().map(fn, jobs)
-            return
-        import multiprocessing as mp
-
-        _FORKED = (fn, jobs)
-        try:
-            with mp.get_context("fork").Pool(min(self.workers, len(jobs))) as pool:
-                yield from pool.imap(_run_forked, range(len(jobs)))
-        finally:
-            _FORKED = None
+            return SerialExecutor().map(fn, jobs)
+        return self._pool(fn, jobs, "imap", _run_forked)
 
     def map_unordered(self, fn: Callable[[Any], Any], jobs: Sequence) -> Iterator[tuple[int, Any]]:
         """``(k, fn(jobs[k]))`` as each job is done, in whatever order the workers finish."""
-        global _FORKED
         if len(jobs) < 2:
-            yield from SerialExecutor().map_unordered(fn, jobs)
-            return
+            return SerialExecutor().map_unordered(fn, jobs)
+        return self._pool(fn, jobs, "imap_unordered", _run_forked_indexed)
+
+    def _pool(self, fn, jobs: Sequence, method: str, run) -> Iterator[Any]:
+        """The jobs through a pool of forked workers (they read ``fn`` and ``jobs`` from the fork)."""
+        global _FORKED
         import multiprocessing as mp
 
         _FORKED = (fn, jobs)
         try:
             with mp.get_context("fork").Pool(min(self.workers, len(jobs))) as pool:
-                yield from pool.imap_unordered(_run_forked_indexed, range(len(jobs)))
+                yield from getattr(pool, method)(run, range(len(jobs)))
         finally:
             _FORKED = None
 
