@@ -24,6 +24,7 @@ import asyncio
 import copy
 import hmac
 import secrets
+import threading
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
@@ -70,6 +71,10 @@ class Study:
 
     def __post_init__(self):
         self.keys_help = key_help(self.action_names, self.keys)
+        # the algorithmic runs copy these, never the modules the page's own steps run (a module is
+        # copied while no thread calls it: nn.GRU rewrites its flat-weight records on a call)
+        self._pristine = copy.deepcopy((self.agent, self.policy, self.success_predictor))
+        self._copy_lock = threading.Lock()
 
     def problem(self, expert) -> HelpProblem:
         """The study's task, setup and agent with ``expert`` (the person, or the task's own)."""
@@ -90,7 +95,8 @@ class Study:
         thread beside other sessions' (and the page's own steps), on copies of the agent and the
         policy (and predictor): a torch module is not safe to call from two threads at once (``nn.GRU`` rechecks its
         flat weights on every call)."""
-        agent, policy, predictor = copy.deepcopy((self.agent, self.policy, self.success_predictor))
+        with self._copy_lock:
+            agent, policy, predictor = copy.deepcopy(self._pristine)
         problem = HelpProblem(
             self.task, self.setup, agent, expert=self.task.make_expert(), success_predictor=predictor
         )

@@ -53,7 +53,9 @@ def get_task(ref: str | Task) -> Task:
         if ref not in _BY_REF:  # imported once per process
             _BY_REF[ref] = register_task(_load(ref, "--task"))
         return _BY_REF[ref]
-    raise UnknownChoiceError("task", ref, [*task_names(), "module:attribute"])
+    # the built-in tasks first: a process that registered many tasks of its own still shows them
+    registered = sorted(set(_REGISTRY) - set(_BUILTIN))
+    raise UnknownChoiceError("task", ref, [*builtin_task_names(), "module:attribute", *registered])
 
 
 def _load(ref: str, what: str) -> Task:
