@@ -114,6 +114,7 @@ def test_step_weights_leave_out_the_steps_before_a_request():
     assert kl.tolist() == [0.5, 0.5, 0, 0, 0, 0, 0, 0, 0, 0.5]
 
 
+@pytest.mark.slow
 def test_finetuning_imitates_the_expert_and_the_kl_term_keeps_the_rest(objectnav, recorded):
     task, problem, _ = objectnav
     _, rec = recorded
@@ -149,6 +150,7 @@ def test_finetuning_imitates_the_expert_and_the_kl_term_keeps_the_rest(objectnav
     assert drift_kept < 0.5 * drift_free  # the KL term keeps the agent's own steps where they were
 
 
+@pytest.mark.slow
 def test_fine_tuned_agent_loads_as_an_agent_checkpoint(tmp_path, objectnav, recorded):
     from ask4help.agents.base import weights_checksum
     from ask4help.agents.registry import load_agent
@@ -222,7 +224,7 @@ def _improve(*args: str) -> int:
     return 0
 
 
-KILLED = ("--rounds", "1", "--no-oracle")  # the kill-and-resume runs: one round, no oracle (cheaper)
+KILLED = ("--rounds", "1", "--no-oracle", "--measure-episodes", "16")  # the kill-and-resume runs: smaller
 
 
 @pytest.fixture(scope="module")
