@@ -17,7 +17,6 @@ each is seeded, so it writes the same file again.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from dataclasses import dataclass, field, replace
@@ -29,19 +28,12 @@ import numpy as np
 from ask4help.agents.base import FrozenAgent, weights_checksum
 from ask4help.config import HELP_PPO, CalibrationPlan, ImproveConfig, to_dict
 from ask4help.errors import Ask4HelpError
+from ask4help.evaluation.jobs import file_sha256 as sha256_file  # the round files' digests
 from ask4help.help.problem import HelpProblem
 from ask4help.improve.dataset import Provenance, RecordedEpisode, episodes_table, read_round, write_round
 from ask4help.outputs import write_text_atomic
 
 PHASES = ("deploy", "finetune", "refit", "calibrate", "measure")
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def write_json(path: Path, value) -> None:
@@ -215,7 +207,7 @@ def measure(problem: HelpProblem, policy, calibration: dict, pick_label, cfg: Im
     help each success level of ``cfg.levels`` needs), the picked point, and the oracle on test;
     ``executor`` spreads the points (in as many chunks as it has workers) and the oracle's episodes
     over processes (the same numbers)."""
-    from ask4help.evaluation.evaluate import agent_alone
+    from ask4help.evaluation.evaluate import agent_alone, evaluation_engine
     from ask4help.evaluation.executor import SerialExecutor
     from ask4help.evaluation.lanes import AskPoint, LanePlan
     from ask4help.evaluation.metrics import aggregate
@@ -223,11 +215,10 @@ def measure(problem: HelpProblem, policy, calibration: dict, pick_label, cfg: Im
 
     labels = [row_label(r) for r in calibration["configs"]]
     points = [AskPoint(*parse_point(label)) for label in labels]
-    engine = "batched" if cfg.engine == "auto" and problem.task.engine is not None else cfg.engine
-    engine = "reference" if engine == "auto" else engine
     out: dict = {"pick": pick_label}
     for split in [s for s in ("val", "test") if s in problem.task.splits]:
         episodes = _split_episodes(problem.task, split, cfg.measure_episodes)
+        engine = evaluation_engine(problem.task, cfg.engine, None, split)
         alone = agent_alone(problem, episodes, split, cfg.envs, cfg.seed, engine)
         plan = LanePlan(cfg.envs, cfg.seed, engine)
         executor = executor or SerialExecutor()

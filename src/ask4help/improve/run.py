@@ -142,7 +142,7 @@ def _round_zero_models(task, zero: RoundZero, files: RoundFiles, cfg: ImproveCon
     agent, recorded = load_agent_or_default(
         task, Path(zero.agent) if zero.agent else None, policy=_policy0(task, zero)
     )
-    ref = zero.agent if zero.agent and ":" in zero.agent and not Path(zero.agent).exists() else ""
+    ref = _agent_ref(zero)
     if not files.agent.exists():
         phases.save_agent(agent, files.agent, task, {"improve_round": 0, "agent": recorded, "agent_ref": ref})
     if files.policy.exists():
@@ -155,6 +155,11 @@ def _round_zero_models(task, zero: RoundZero, files: RoundFiles, cfg: ImproveCon
     _phase(hooks, 0, "train")
     problem = HelpProblem(task, _fresh_setup(task), _reload_agent(task, files))
     phases.refit_asker(problem, files.out, cfg, 0, None, hooks.progress)
+
+
+def _agent_ref(zero: RoundZero) -> str:
+    """Round 0's agent as ``module:attribute`` (a user's agent, saved with its reference), else ""."""
+    return zero.agent if zero.agent and ":" in zero.agent and not Path(zero.agent).exists() else ""
 
 
 def _policy0(task, zero: RoundZero) -> Path | None:
@@ -250,7 +255,7 @@ def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: 
         if not files.agent.exists():
             _phase(hooks, r, "finetune")
             t0 = time.time()
-            ref = json.loads(RoundFiles(out, 0).done.read_text()).get("agent_ref", "")
+            ref = _agent_ref(zero)
             phases.finetune(prev["problem"], out, cfg, r, ref)
             seconds["finetune"] = round(time.time() - t0, 1)
         if not files.policy.exists():
@@ -279,18 +284,16 @@ def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: 
             phases.measure(problem, policy, calibration, label, cfg, hooks.executor()),
         )
         seconds["measure"] = round(time.time() - t0, 1)
-    return _finish(out, r, record, seconds, zero)
+    return _finish(out, r, record, seconds)
 
 
-def _finish(out: Path, r: int, record: dict, seconds: dict, zero: RoundZero) -> dict:
+def _finish(out: Path, r: int, record: dict, seconds: dict) -> dict:
     files = RoundFiles(out, r)
     names = [files.agent, files.policy, files.calibration, files.measure]
     if r > 0:
         names += [files.data, files.finetune]
     record["sha256"] = {str(p.relative_to(out)): sha256_file(p) for p in names}
     record["seconds"] = seconds
-    if r == 0:
-        record["agent_ref"] = zero.agent if zero.agent and ":" in zero.agent and not Path(zero.agent).exists() else ""
     write_json(files.done, record)
     return record
 
