@@ -26,7 +26,7 @@ from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.metrics import aggregate
 from ask4help.evaluation.operating_points import DEFAULT_THRESHOLDS, describe, parse_point, point_label, sort_key
-from ask4help.evaluation.selection import select_config, select_for_success
+from ask4help.evaluation.selection import pick_max_help, select_for_success
 from ask4help.help.train import make_help_env
 from ask4help.shipped import shipped_checkpoint
 from ask4help.tasks import get_task
@@ -128,9 +128,9 @@ def test_selection_picks_among_thresholded_points_and_the_page_gets_configuratio
         select_for_success(cal, 0.9, thresholds=True, selection="bound") == "2@0.5"
     )  # less help than 2, more success
     assert select_for_success(cal, 0.9) == 2  # the default: configurations only
-    assert select_config(cal, 0.05, thresholds=True, selection="bound", rule="estimate") == 1
-    assert select_config(cal, 0.046, thresholds=True, selection="bound", rule="estimate") == "1@0.88"
-    assert select_config(cal, 0.046, rule="estimate") == 0
+    assert pick_max_help(cal, 0.05, thresholds=True, selection="bound", rule="estimate").label == 1
+    assert pick_max_help(cal, 0.046, thresholds=True, selection="bound", rule="estimate").label == "1@0.88"
+    assert pick_max_help(cal, 0.046, rule="estimate").label == 0
     assert frontier_points(cal) == ["1@0.88", "2@0.5", "2@0.12"]
     assert frontier_points(cal, 2) == ["1@0.88", "2@0.12"]
     with pytest.raises(Ask4HelpError, match="configuration 2 at ask threshold 0.12"):
@@ -238,7 +238,7 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
         assert code == 0, err
         picks[extra] = json.loads(out)
     assert picks[()]["ask_threshold"] is None
-    chosen = select_config(written, 0.05, thresholds=True, rule="estimate")
+    chosen = pick_max_help(written, 0.05, thresholds=True, rule="estimate").label
     assert (
         picks[("--pick-thresholds",)]["reward_config"],
         picks[("--pick-thresholds",)]["ask_threshold"],

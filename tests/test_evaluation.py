@@ -15,7 +15,7 @@ from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluate_helper, run_helper
 from ask4help.evaluation.report import COLUMNS, write_report, write_results
-from ask4help.evaluation.selection import select_config
+from ask4help.evaluation.selection import pick_max_help
 from ask4help.evaluation.sweep import Ablation, SweepInputs, count_points, describe_inputs, run_sweep
 from ask4help.experts.base import Expert
 from ask4help.experts.corrupted import CorruptedExpert
@@ -122,8 +122,8 @@ def test_target_success_takes_the_least_help_whose_lower_bound_clears_the_target
         select_for_success(cal, 0.999)
     # --max-help with a bound: the upper bound of the expert proportion must be under the target
     # (the default rule, at the default confidence 0.9); the point estimate takes 3 (0.09 measured)
-    assert select_config(cal, 0.1) == 2 == select_config(cal, 0.1, confidence=0.9)
-    assert select_config(cal, 0.1, rule="estimate") == 3
+    assert pick_max_help(cal, 0.1).label == 2 == pick_max_help(cal, 0.1, confidence=0.9).label
+    assert pick_max_help(cal, 0.1, rule="estimate").label == 3
     old = {"episodes": n, "configs": [{"reward_config": 0, "expert_proportion": 0.1, "success": 0.5}]}
     with pytest.raises(Ask4HelpError, match="recalibrate"):
         select_for_success(old, 0.9)
@@ -137,13 +137,13 @@ def test_max_help_rule_estimate_selects_largest_calibrated_proportion_not_above_
             for i, ep in enumerate([0.02, 0.05, 0.11, 0.18, 0.25])
         ],
     }
-    assert select_config(cal, 0.2, rule="estimate") == 3
-    assert select_config(cal, 0.05, rule="estimate") == 1
-    assert select_config(cal, 1.0, rule="estimate") == 4
+    assert pick_max_help(cal, 0.2, rule="estimate").label == 3
+    assert pick_max_help(cal, 0.05, rule="estimate").label == 1
+    assert pick_max_help(cal, 1.0, rule="estimate").label == 4
     with pytest.raises(Ask4HelpError, match="least is 0.020"):
-        select_config(cal, 0.01, rule="estimate")
+        pick_max_help(cal, 0.01, rule="estimate")
     with pytest.raises(Ask4HelpError):
-        select_config(cal, 1.5, rule="estimate")
+        pick_max_help(cal, 1.5, rule="estimate")
 
 
 def test_tiny_sweep_writes_every_file(tmp_path, run_cli):

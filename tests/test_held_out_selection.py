@@ -12,7 +12,7 @@ import pytest
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation.coverage import target_misses
 from ask4help.evaluation.operating_points import parse_point
-from ask4help.evaluation.selection import held_out_halves, resolve_selection, select_config, select_for_success
+from ask4help.evaluation.selection import held_out_halves, pick_max_help, resolve_selection, select_for_success
 
 from toy_envs import problem
 
@@ -79,16 +79,20 @@ def test_the_held_out_walk_stops_at_the_first_failure(flattered):
 def test_the_held_out_max_help_walks_from_the_least_help_up(flattered):
     # by the point estimate (--max-help-rule estimate): over all 400 episodes 0@0.5 asks 5.5% (<= 6%),
     # but 7% on the tested half: held out, the walk 0, 1@0.8, 0@0.5 stops there and keeps 1@0.8
-    assert select_config(flattered, 0.06, thresholds=True, selection="bound", rule="estimate") == "0@0.5"
-    assert select_config(flattered, 0.06, thresholds=True, rule="estimate") == "1@0.8"
-    assert select_config(flattered, 0.2, thresholds=True) == 1  # every point passes: the last (most help)
+    assert pick_max_help(flattered, 0.06, thresholds=True, selection="bound", rule="estimate").label == "0@0.5"
+    assert pick_max_help(flattered, 0.06, thresholds=True, rule="estimate").label == "1@0.8"
+    assert pick_max_help(flattered, 0.2, thresholds=True).label == 1  # every point passes: the last (most help)
     # the default rule: an empirical-Bernstein bound on 200 episodes instead of the mean (for a
     # constant proportion it adds 7 ln(20) / (3 * 199) = 0.035): 0 passes (0.055), 1@0.8 does not (0.065)
-    assert select_config(flattered, 0.06, thresholds=True) == 0 == select_config(flattered, 0.06, 0.9, thresholds=True)
+    assert (
+        pick_max_help(flattered, 0.06, thresholds=True).label
+        == 0
+        == pick_max_help(flattered, 0.06, 0.9, thresholds=True).label
+    )
     with pytest.raises(Ask4HelpError, match="held-out half.*configuration 0, gives 0.020"):
-        select_config(flattered, 0.01, thresholds=True, rule="estimate")
+        pick_max_help(flattered, 0.01, thresholds=True, rule="estimate")
     with pytest.raises(Ask4HelpError, match="held-out half.*configuration 0, gives 0.055.*--max-help-rule estimate"):
-        select_config(flattered, 0.05, thresholds=True)
+        pick_max_help(flattered, 0.05, thresholds=True)
 
 
 def test_selection_names_and_old_files_get_one_line_errors(flattered):

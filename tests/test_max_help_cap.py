@@ -21,7 +21,6 @@ from ask4help.evaluation.selection import (
     help_upper_bound,
     pick_max_help,
     resolve_max_help_rule,
-    select_config,
 )
 from ask4help.help.loading import default_policy_path
 from ask4help.shipped import record_path, shipped_dir
@@ -59,7 +58,7 @@ def _eb(mean, var, n, confidence):
 def test_the_bound_rule_takes_the_most_calibrated_help_whose_upper_bound_clears_the_cap():
     # 2 measures 0.095 (<= 0.1, the point estimate's pick) but its bound is 0.095 + 0.029 > 0.1
     cal = _cal([(0, 0.02, 0.001), (1, 0.06, 0.01), (2, 0.095, 0.02), (3, 0.07, 0.003), (4, 0.3, 0.05)])
-    assert select_config(cal, 0.1, rule="estimate") == 2
+    assert pick_max_help(cal, 0.1, rule="estimate").label == 2
     pick = pick_max_help(cal, 0.1)
     assert pick.label == 3 and pick.confidence == DEFAULT_CONFIDENCE == 0.9  # 0.07 + 0.022 <= 0.1
     assert pick.upper == pytest.approx(_eb(0.07, 0.003, 400, 0.9), abs=1e-12) and pick.upper <= 0.1
@@ -67,9 +66,9 @@ def test_the_bound_rule_takes_the_most_calibrated_help_whose_upper_bound_clears_
     # it ranks the allowed ones (0, 1, 3) by calibrated help, as the estimate rule does: 3 (0.07) over 1
     assert _eb(0.06, 0.01, 400, 0.9) <= 0.1 and _eb(0.02, 0.001, 400, 0.9) <= 0.1
     # a higher confidence costs help: at 0.99 only 0 clears 0.1 (1's bound is 0.107, 3's 0.110) ...
-    assert select_config(cal, 0.1, confidence=0.99) == 0
+    assert pick_max_help(cal, 0.1, confidence=0.99).label == 0
     # ... and the bound for 0.3 itself is above 0.3, so the most help allowed is 2
-    assert select_config(cal, 0.3, rule="estimate") == 4 and select_config(cal, 0.3) == 2
+    assert pick_max_help(cal, 0.3, rule="estimate").label == 4 and pick_max_help(cal, 0.3).label == 2
     assert pick.describe() == (
         f"help <= 0.1 at 90%: configuration 3, calibrated help 0.0700 (upper bound {pick.upper:.4f}: "
         "empirical Bernstein over 400 calibration episodes)"
@@ -85,23 +84,23 @@ def test_a_calibration_without_variances_gets_hoeffding():
     assert help_upper_bound(cal, cal["configs"][1], 0.9) == pytest.approx(0.04 + slack)
     pick = pick_max_help(cal, 0.15)
     assert pick.label == 1 and pick.bound == "Hoeffding" and pick.upper == pytest.approx(0.04 + slack)
-    assert select_config(cal, 0.15, rule="estimate") == 2
+    assert pick_max_help(cal, 0.15, rule="estimate").label == 2
     assert hoeffding_upper_bound(0.99, 10, 0.9) == 1.0  # capped at 1
 
 
 def test_refusals_are_one_line_and_name_the_way_out():
     cal = _cal([(0, 0.03, 0.002), (1, 0.1, 0.01)])
     with pytest.raises(Ask4HelpError, match=r"0.9-confidence upper bound of at most 0.030 help \(the least is 0.05"):
-        select_config(cal, 0.03)
+        pick_max_help(cal, 0.03)
     try:
-        select_config(cal, 0.03)
+        pick_max_help(cal, 0.03)
     except Ask4HelpError as e:
         assert "\n" not in str(e) and "--max-help-rule estimate" in str(e) and "lower --confidence" in str(e)
-    assert select_config(cal, 0.03, rule="estimate") == 0
+    assert pick_max_help(cal, 0.03, rule="estimate").label == 0
     with pytest.raises(UnknownChoiceError, match="--max-help-rule 'median'.*bound, estimate"):
-        select_config(cal, 0.1, rule="median")
+        pick_max_help(cal, 0.1, rule="median")
     with pytest.raises(Ask4HelpError, match="--confidence goes with --max-help-rule bound"):
-        select_config(cal, 0.1, confidence=0.9, rule="estimate")
+        pick_max_help(cal, 0.1, confidence=0.9, rule="estimate")
     assert resolve_max_help_rule("bound", None) == 0.9 and resolve_max_help_rule("bound", 0.95) == 0.95
     assert resolve_max_help_rule("estimate", None) is None
 
@@ -264,7 +263,7 @@ def _misses(task: str, cap: float, rule: str, resamples: int = 200) -> tuple[flo
             ],
         }
         try:
-            label = select_config(drawn, cap, rule=rule)
+            label = pick_max_help(drawn, cap, rule=rule).label
         except Ask4HelpError:
             abstained += 1
             continue

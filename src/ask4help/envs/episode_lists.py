@@ -94,4 +94,13 @@ def per_scene(scene_ids: Sequence[str], splits_cfg, sample: Callable[[str, Any, 
     return episodes
 
 
-__all__ = ["EpisodeLists", "per_scene"]
+def scene_split_episodes(split: str, cfg, scene_ids: Callable[[str, Any], Sequence[str]], sample: Callable) -> list:
+    """The deterministic episode list of ``split`` (``episodes_per_scene`` per scene, :func:`per_scene`)
+    over the scenes ``scene_ids(split, cfg.splits)``: episode ``k`` of a scene is
+    ``sample(scene_id, rng, cfg, episode_id=f"{scene_id}/{k}")``."""
+    return per_scene(
+        scene_ids(split, cfg.splits), cfg.splits, lambda s, rng, k: sample(s, rng, cfg, episode_id=f"{s}/{k}")
+    )
+
+
+__all__ = ["EpisodeLists", "per_scene", "scene_split_episodes"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 
@@ -63,4 +64,22 @@ def sample_start(poses, categories, rng: np.random.Generator, min_start_distance
     return category, p, int(dist[p])
 
 
-__all__ = ["END", "UNREACHABLE", "connected", "first_actions", "lattice_distance", "sample_start"]
+def sample_pose_episode(
+    make: Callable, scene_id: str, poses, categories, rng: np.random.Generator, cfg, episode_id: str
+):
+    """``make(episode_id, scene_id, *start pose, category, shortest path length)``: a fresh pose-lattice
+    episode of :func:`sample_start` (at least ``cfg.splits.min_start_distance`` actions from success; the
+    length counts End), its id ``episode_id`` or ``scene/pose/category``."""
+    category, p, dist = sample_start(poses, categories, rng, cfg.splits.min_start_distance)
+    return make(episode_id or f"{scene_id}/{p}/{category}", scene_id, *poses.pose(p), category, dist + 1)
+
+
+__all__ = [
+    "END",
+    "UNREACHABLE",
+    "connected",
+    "first_actions",
+    "lattice_distance",
+    "sample_pose_episode",
+    "sample_start",
+]

@@ -185,18 +185,6 @@ def _candidates(calibration: dict, thresholds: bool) -> list[dict]:
     return [r for r in calibration["configs"] if thresholds or "ask_threshold" not in r]
 
 
-def select_config(
-    calibration: dict,
-    max_help: float,
-    confidence: float | None = None,
-    thresholds: bool = False,
-    selection: str = "auto",
-    rule: str = "bound",
-):
-    """The label of :func:`pick_max_help`'s operating point."""
-    return pick_max_help(calibration, max_help, confidence, thresholds, selection, rule).label
-
-
 def pick_max_help(
     calibration: dict,
     max_help: float,
@@ -352,7 +340,6 @@ __all__ = [
     "pick_max_help",
     "resolve_max_help_rule",
     "resolve_selection",
-    "select_config",
     "select_for_success",
     "success_bound",
 ]

@@ -267,12 +267,12 @@ def deploy_picks(inputs: SweepInputs, cfg: SweepConfig) -> list[tuple[str, float
     on the calibration; a target no operating point meets (or whose bound none clears) has no row."""
     if inputs.calibration is None:
         return []
-    from ask4help.evaluation.selection import select_config, select_for_success
+    from ask4help.evaluation.selection import pick_max_help, select_for_success
 
     cal, pick, how = inputs.calibration, cfg.deploy_thresholds, cfg.deploy_selection
     level = None if cfg.max_help_rule == "estimate" else cfg.confidence
     wanted = [
-        ("--max-help", t, lambda t: select_config(cal, t, level, pick, how, cfg.max_help_rule))
+        ("--max-help", t, lambda t: pick_max_help(cal, t, level, pick, how, cfg.max_help_rule).label)
         for t in cfg.max_help_targets
     ]
     if has_counts(cal):

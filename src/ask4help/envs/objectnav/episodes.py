@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ask4help.config import ObjectNavConfig
-from ask4help.envs.episode_lists import EpisodeLists, per_scene
-from ask4help.envs.grids import sample_start
+from ask4help.envs.episode_lists import EpisodeLists, scene_split_episodes
+from ask4help.envs.grids import sample_pose_episode
 from ask4help.envs.objectnav.categories import CATEGORIES
 from ask4help.envs.objectnav.pose_tables import pose_tables
 from ask4help.envs.objectnav.scenes import load_scene, split_scene_ids
@@ -46,19 +46,12 @@ def sample_episode(scene_id: str, rng: np.random.Generator, cfg: ObjectNavConfig
     """A random episode in ``scene_id``: a target category present in the scene and a free start
     pose at least ``min_start_distance`` actions away from every success pose."""
     scene = load_scene(scene_id, cfg.scene, cfg.splits)
-    tables = tables_for(scene_id, cfg)
-    category, p, dist = sample_start(tables, scene.categories, rng, cfg.splits.min_start_distance)
-    x, y, d = tables.pose(p)
-    return Episode(episode_id or f"{scene_id}/{p}/{category}", scene_id, x, y, d, category, dist + 1)
+    return sample_pose_episode(Episode, scene_id, tables_for(scene_id, cfg), scene.categories, rng, cfg, episode_id)
 
 
 def generate_episodes(split: str, cfg: ObjectNavConfig = ObjectNavConfig()) -> list[Episode]:
     """The deterministic episode list of a split (``episodes_per_scene`` per scene)."""
-    return per_scene(
-        split_scene_ids(split, cfg.splits),
-        cfg.splits,
-        lambda scene_id, rng, k: sample_episode(scene_id, rng, cfg, episode_id=f"{scene_id}/{k}"),
-    )
+    return scene_split_episodes(split, cfg, split_scene_ids, sample_episode)
 
 
 LISTS = EpisodeLists("objectnav", FIXED_SPLITS, generate_episodes, Episode, ObjectNavConfig(), one_per_line=False)

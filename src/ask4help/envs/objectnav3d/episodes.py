@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ask4help.config import ObjectNav3DConfig
-from ask4help.envs.episode_lists import EpisodeLists, per_scene
-from ask4help.envs.grids import sample_start
+from ask4help.envs.episode_lists import EpisodeLists, scene_split_episodes
+from ask4help.envs.grids import sample_pose_episode
 from ask4help.envs.objectnav3d.categories import CATEGORIES
 from ask4help.envs.objectnav3d.scenes import load_house, scene_graph, split_scene_ids
 
@@ -45,19 +45,12 @@ def sample_episode(scene_id: str, rng: np.random.Generator, cfg: ObjectNav3DConf
     """A random episode of ``scene_id``: a category present in the house and a free start pose at
     least ``min_start_distance`` actions from every success pose of it."""
     house = load_house(scene_id, cfg)
-    graph = scene_graph(scene_id, cfg)
-    category, p, dist = sample_start(graph, house.categories, rng, cfg.splits.min_start_distance)
-    i, j, h = graph.pose(p)
-    return Episode(episode_id or f"{scene_id}/{p}/{category}", scene_id, i, j, h, category, dist + 1)
+    return sample_pose_episode(Episode, scene_id, scene_graph(scene_id, cfg), house.categories, rng, cfg, episode_id)
 
 
 def generate_episodes(split: str, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> list[Episode]:
     """The deterministic episode list of a split (``episodes_per_scene`` per scene)."""
-    return per_scene(
-        split_scene_ids(split, cfg.splits),
-        cfg.splits,
-        lambda scene_id, rng, k: sample_episode(scene_id, rng, cfg, episode_id=f"{scene_id}/{k}"),
-    )
+    return scene_split_episodes(split, cfg, split_scene_ids, sample_episode)
 
 
 LISTS = EpisodeLists("objectnav3d", FIXED_SPLITS, generate_episodes, Episode, ObjectNav3DConfig())
