@@ -116,7 +116,6 @@ def main() -> None:
             args.split,
             num_envs=16,
             seed=0,
-            reward_config=i,
         )
 
     check = run_helper(

@@ -89,7 +89,6 @@ def test_lowering_the_threshold_asks_more_and_succeeds_more(shipped_objectnav):
                 H.Ask4HelpHelper(policy, 13, ask_threshold=t),
                 episodes,
                 "train-ask",
-                reward_config=13,
             )
         )
         for t in (0.98, 0.5, 0.02)
@@ -213,7 +212,6 @@ def test_calibrate_with_thresholds_then_evaluate_and_sweep_use_them(tmp_path, ru
             H.Ask4HelpHelper(policy, 13, ask_threshold=0.5),
             select_episodes(get_task("objectnav"), "train-ask", limit=8),
             "train-ask",
-            reward_config=13,
         )
     )
     assert data["success"] == direct["success"] and data["expert_proportion"] == direct["expert_proportion"]

@@ -58,7 +58,7 @@ def test_objectnav_val_rows_and_who_records_equal_the_reference(shipped_objectna
             setup = replace(setup, loop=replace(setup.loop, budget=5))
     else:
         make = HELPERS[name]
-    out = _both(setup, agent, make, episodes, num_envs=7, seed=3, reward_config=13, agent_noise=noise)
+    out = _both(setup, agent, make, episodes, num_envs=7, seed=3, agent_noise=noise)
     (ref, who_r), (fast, who_f) = out["reference"], out["batched"]
     assert len(ref) == len(fast) == 36
     assert ref == fast  # every metric of every episode, bit for bit (over_ask too, under episode noise)
@@ -177,7 +177,6 @@ def test_objectnav3d_rows_equal_the_reference_on_fixed_episodes_and_reset_seeds(
         split=split,
         num_envs=5,
         seed=1,
-        reward_config=12,
         agent_noise="episode",
     )
     (ref, who_r), (fast, who_f) = out["reference"], out["batched"]
@@ -198,7 +197,6 @@ def test_cached_engine_is_the_batched_engine_but_for_rare_rounding(shipped_objec
             "val",
             num_envs=6,
             seed=3,
-            reward_config=13,
             engine=engine,
         )
         for engine in ("batched", "cached")

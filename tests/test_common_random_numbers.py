@@ -70,12 +70,11 @@ def test_results_do_not_depend_on_the_batch_or_the_engine(shipped_objectnav, mak
     agent, policy, setup = shipped_objectnav
     episodes = select_episodes(get_task("objectnav"), "val", limit=12)
     prob = problem(setup, agent)
-    cfg = getattr(make(policy), "reward_config", 0)
-    one = run_helper(prob, make(policy), episodes, "val", num_envs=1, seed=4, reward_config=cfg, engine="batched")
-    five = run_helper(prob, make(policy), episodes, "val", num_envs=5, seed=4, reward_config=cfg, engine="batched")
-    ref = run_helper(prob, make(policy), episodes, "val", num_envs=3, seed=4, reward_config=cfg, engine="reference")
+    one = run_helper(prob, make(policy), episodes, "val", num_envs=1, seed=4, engine="batched")
+    five = run_helper(prob, make(policy), episodes, "val", num_envs=5, seed=4, engine="batched")
+    ref = run_helper(prob, make(policy), episodes, "val", num_envs=3, seed=4, engine="reference")
     assert _rows(one) == _rows(five) == _rows(ref)
-    other_seed = run_helper(prob, make(policy), episodes, "val", num_envs=5, seed=5, reward_config=cfg)
+    other_seed = run_helper(prob, make(policy), episodes, "val", num_envs=5, seed=5)
     assert _rows(other_seed) != _rows(five)  # a repeat is another draw
 
 

@@ -408,9 +408,7 @@ def test_the_agent_alone_is_run_once_per_episode_list_and_reused(monkeypatch):
 
     monkeypatch.setattr(E, "run_helper", counting)
     first = E.run_helper(problem(setup, agent, agent_noise="episode"), ExpertOnly(), episodes, "val", num_envs=2)
-    second = E.run_helper(
-        problem(setup, agent, agent_noise="episode"), NaiveHelper(0.5), episodes, "val", num_envs=3, reward_config=1
-    )
+    second = E.run_helper(problem(setup, agent, agent_noise="episode"), NaiveHelper(0.5), episodes, "val", num_envs=3)
     assert calls.count("NoHelp") == 1  # the second point reused the first one's agent alone
     alone = real(problem(setup, agent, agent_noise="episode"), NoHelp(), episodes, "val", num_envs=5)
     assert [r["over_ask"] for r in first] == [float(a["success"] == 1.0) for a in alone]

@@ -262,10 +262,8 @@ def test_one_policy_serves_two_preferences():
     trainer.train(progress=False)
     trainer.close()
     episodes = select_episodes(get_task(TINY), "val", limit=40)
-    cheap = evaluate_helper(problem(setup, agent), Ask4HelpHelper(trainer.policy, 0), episodes, "val", reward_config=0)
-    costly = evaluate_helper(
-        problem(setup, agent), Ask4HelpHelper(trainer.policy, 1), episodes, "val", reward_config=1
-    )
+    cheap = evaluate_helper(problem(setup, agent), Ask4HelpHelper(trainer.policy, 0), episodes, "val")
+    costly = evaluate_helper(problem(setup, agent), Ask4HelpHelper(trainer.policy, 1), episodes, "val")
     assert cheap["expert_proportion"] < 0.1 and costly["expert_proportion"] > 0.8
     assert costly["success"] > 0.9 > cheap["success"]
 

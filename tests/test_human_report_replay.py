@@ -51,7 +51,6 @@ def test_stepping_one_episode_gives_run_helpers_metrics(study):
             "val",
             num_envs=1,
             seed=7 + k,
-            reward_config=REWARD_CONFIG,
         )[0]
         ref.pop("over_ask")  # run_helper compares with the agent alone too (common random numbers)
         assert stepper.metrics == ref

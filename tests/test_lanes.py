@@ -30,9 +30,7 @@ def test_lanes_equal_one_point_runs(shipped_objectnav, engine):
     assert len(lanes) == len(POINTS)
     for point, (rows, who) in zip(POINTS, lanes, strict=True):
         helper = Ask4HelpHelper(policy, point.reward_config, ask_threshold=point.ask_threshold)
-        one, one_who = run_helper_who(
-            prob, helper, episodes, "val", num_envs=4, seed=3, reward_config=point.reward_config
-        )
+        one, one_who = run_helper_who(prob, helper, episodes, "val", num_envs=4, seed=3)
         assert [[r[k] for k in KEYS] for r in rows] == [[r[k] for k in KEYS] for r in one], point
         assert who == one_who
     assert len({tuple(r["expert_proportion"] for r in rows) for rows, _ in lanes}) > 1  # the points differ

@@ -11,11 +11,13 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 import ask4help
+from ask4help.config import CalibrationPlan
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import jobs as J
 
@@ -78,6 +80,7 @@ def test_ray_writes_the_local_file(ray_instance, reference, tmp_path, run_cli):
 
 STALLING = """
 import os, time
+from dataclasses import replace
 from pathlib import Path
 from ask4help.tasks import get_task
 
@@ -224,7 +227,8 @@ def _job(tmp_path: Path, **change) -> J.CalibrationJob:
 
     files = resolved_model_files(get_task("objectnav"), ModelFiles(policy=_policy(tmp_path)))
     agent, policy = J.ModelRef.of(files.agent), J.ModelRef.of(files.policy)
-    job = J.CalibrationJob("objectnav", agent, policy, None, ((0, None), (3, 0.5)), "calib", 4, 0, 4, "batched")
+    plan = CalibrationPlan(episodes=4, seed=0, envs=4, engine="batched", split="calib")
+    job = J.CalibrationJob("objectnav", agent, policy, None, ((0, None), (3, 0.5)), plan)
     return J.CalibrationJob(**{**job.__dict__, **change})
 
 
@@ -232,7 +236,8 @@ def test_a_job_is_data_with_a_stable_hash(tmp_path):
     job = _job(tmp_path)
     again = J.CalibrationJob.from_json(json.loads(json.dumps(job.to_json())))
     assert again == job and again.key() == job.key()
-    assert _job(tmp_path, seed=1).key() != job.key()
+    assert _job(tmp_path, plan=replace(job.plan, seed=1)).key() != job.key()
+    assert _job(tmp_path, version="0.0.0").key() != job.key()  # a job of another release is measured again
     assert job.agent.sha256 == J.file_sha256(job.agent.ref) and Path(job.policy.ref).is_absolute()
 
 

@@ -255,7 +255,7 @@ def _job_runner(executor: str, ray_address, workers: int, problem, net, jobs) ->
     from ask4help.evaluation.executor import make_executor
 
     if executor == "local" or not jobs:  # nothing to measure (--extend, --resume): no cluster to start
-        return make_executor(workers), lambda job: measure_chunk(problem, net, job.plan(), job.points)
+        return make_executor(workers), lambda job: measure_chunk(problem, net, job.plan, job.points)
     from ask4help.evaluation.jobs import run_job
     from ask4help.evaluation.ray_executor import RayExecutor, user_module_env
 

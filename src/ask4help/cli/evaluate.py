@@ -217,7 +217,6 @@ def evaluate(
             split,
             num_envs=envs,
             seed=seed + r,
-            reward_config=reward_config or 0,
             engine=engine,
             on_episode=None if monitor is None or r > 0 else lambda _, row: monitor.update_row(row) and alarm,
         )

@@ -75,7 +75,6 @@ def run_helper_who(
     split: str,
     num_envs: int = 16,
     seed: int = 0,
-    reward_config: int = 0,
     engine: str = "auto",
     on_episode: Callable[[int, dict[str, float]], bool] | None = None,
 ) -> tuple[list[dict[str, float]], list[list[bool]]]:
@@ -103,7 +102,7 @@ def run_helper_who(
         split,
         num_envs,
         episodes=episodes,
-        fixed_reward_config=reward_config,
+        fixed_reward_config=helper.reward_config,
         engine="batched" if engine == "cached" else engine,
         feature_cache=engine == "cached",
     )

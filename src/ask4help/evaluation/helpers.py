@@ -56,6 +56,7 @@ class HelperInputs:
 class Helper(ABC):
     name: str = "helper"
     step_limit: int | None = None  # a helper may end episodes early (the M x N heuristic)
+    reward_config: int = 0  # the reward configuration the help loop shows the policy (Ask4Help's reads it)
 
     def reset(self, num_envs: int, seed: int) -> None:  # noqa: B027 - optional
         """Start a fresh evaluation over ``num_envs`` envs."""

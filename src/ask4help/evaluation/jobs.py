@@ -4,7 +4,7 @@ one chunk of a calibration's operating points, and nothing it would have to inhe
 A :class:`CalibrationJob` names the task by reference (the ``--task`` string: a registered name or
 ``module:attribute``), each checkpoint by absolute path and the sha256 of its bytes (an agent given
 as ``module:attribute`` has no file: the reference alone, which the worker imports), the chunk's
-operating points and the plan's values. :func:`run_job` resolves and loads what the job names
+operating points, the resolved plan and the ask4help version. :func:`run_job` resolves and loads what the job names
 (cached per worker process, keyed by the digests), refuses a file whose bytes changed in one line,
 and returns the rows :func:`ask4help.evaluation.calibration.calibrate` measures for the chunk.
 
@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from ask4help._version import __version__
 from ask4help.config import CalibrationPlan
 from ask4help.errors import Ask4HelpError
 from ask4help.threads import limit_torch_threads
@@ -80,20 +81,18 @@ class ModelRef:
 @dataclass(frozen=True)
 class CalibrationJob:
     """One chunk of a calibration (one loop of lanes) as plain data: see the module docstring.
-    ``points``: ``(reward_config, ask_threshold or None)`` in the calibration's order; ``episodes``:
-    the plan's count (the episodes are chosen from it and ``seed`` on ``split``); ``engine``: the
-    resolved help loop; ``threads``: torch's intra-op threads on the worker."""
+    ``points``: ``(reward_config, ask_threshold or None)`` in the calibration's order; ``plan``: the
+    resolved plan (its split and engine resolved; the episodes are chosen from its count and seed);
+    ``version``: the ask4help that made the job (in its hash, so ``--resume`` after an upgrade
+    measures again); ``threads``: torch's intra-op threads on the worker."""
 
     task: str
     agent: ModelRef
     policy: ModelRef
     success_predictor: ModelRef | None
     points: tuple[tuple[int, float | None], ...]
-    split: str
-    episodes: int
-    seed: int
-    envs: int
-    engine: str
+    plan: CalibrationPlan
+    version: str = __version__
     threads: int = 1
 
     def to_json(self) -> dict:
@@ -104,17 +103,13 @@ class CalibrationJob:
         data = {k: v for k, v in data.items() if k != "kind"}
         refs = {k: None if data[k] is None else ModelRef(**data[k]) for k in ("agent", "policy", "success_predictor")}
         points = tuple((int(i), None if t is None else float(t)) for i, t in data["points"])
-        return cls(**{**data, **refs, "points": points})
+        plan = CalibrationPlan(**{**data["plan"], "thresholds": tuple(data["plan"]["thresholds"])})
+        return cls(**{**data, **refs, "points": points, "plan": plan})
 
     def key(self) -> str:
         """The job's stable hash: the sha256 of its canonical JSON (the name of its stored result)."""
         text = json.dumps(self.to_json(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
-
-    def plan(self) -> CalibrationPlan:
-        return CalibrationPlan(
-            episodes=self.episodes, seed=self.seed, envs=self.envs, engine=self.engine, split=self.split
-        )
 
 
 def calibration_jobs(task: str, files, layout, plan: CalibrationPlan, threads: int = 1) -> list[CalibrationJob]:
@@ -122,22 +117,10 @@ def calibration_jobs(task: str, files, layout, plan: CalibrationPlan, threads: i
     for the task reference ``task`` and the checkpoints ``files`` (a
     :class:`ask4help.help.loading.ModelFiles` with every path resolved:
     :func:`ask4help.help.loading.resolved_model_files`)."""
-    agent, policy = ModelRef.of(files.agent), ModelRef.of(files.policy)
-    predictor = None if files.success_predictor is None else ModelRef.of(files.success_predictor)
+    refs = [None if f is None else ModelRef.of(f) for f in (files.agent, files.policy, files.success_predictor)]
+    resolved = CalibrationPlan(plan.episodes, plan.seed, plan.envs, layout.engine, split=layout.split)
     return [
-        CalibrationJob(
-            task=task,
-            agent=agent,
-            policy=policy,
-            success_predictor=predictor,
-            points=tuple((int(i), t) for i, t in chunk),
-            split=layout.split,
-            episodes=plan.episodes,
-            seed=plan.seed,
-            envs=plan.envs,
-            engine=layout.engine,
-            threads=threads,
-        )
+        CalibrationJob(task, *refs, tuple((int(i), t) for i, t in chunk), resolved, threads=threads)
         for chunk in layout.chunks
     ]
 
@@ -171,7 +154,7 @@ def run_job(job: CalibrationJob) -> list[dict]:
         if ref is not None:
             ref.check(what)
     problem, policy = _loaded(job)
-    return measure_chunk(problem, policy, job.plan(), job.points)
+    return measure_chunk(problem, policy, job.plan, job.points)
 
 
 _RESULT = re.compile(r"^[0-9a-f]{64}\.json$")

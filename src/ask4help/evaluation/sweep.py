@@ -110,7 +110,6 @@ def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
             split,
             num_envs=cfg.envs,
             seed=seed,
-            reward_config=point.reward_config,
             engine="reference" if expert is not None else cfg.engine,
         )  # CE: per-env experts
         runs.append(aggregate_with_burden(metrics, who, seed))

@@ -107,7 +107,6 @@ class Study:
             self.split,
             num_envs=1,
             seed=self.seed + k,
-            reward_config=self.reward_config,
         )[0]
         row.pop("over_ask", None)  # the person's trial has no agent-alone run to compare with
         return row
