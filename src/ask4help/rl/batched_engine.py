@@ -94,6 +94,22 @@ class ScheduledEngine:
     plays a schedule), ``rngs``, ``cursor`` (each env's place in its schedule), ``_rows`` (every
     env's index), ``_start(idx)`` (envs ``idx`` start their next episode) and ``observations()``."""
 
+    def _init_source(self, episodes, split: str | None, num_envs: int | None, cfg) -> None:
+        """Check what the envs play, in one line naming the engine: ``episodes`` (one non-empty list
+        per env; reset seeds of ``split`` where the engine takes them) or draws from ``split`` on
+        ``num_envs`` envs. Sets ``cfg``, ``max_steps``, ``split`` (None: plays its schedule) and
+        ``num_envs``."""
+        name = type(self).__name__
+        if episodes is None and split is None:
+            raise Ask4HelpError(f"{name} needs either a schedule of episodes or a split to draw them from")
+        if episodes is not None and (not episodes or not all(episodes)):
+            raise Ask4HelpError(f"{name} needs one non-empty episode list per env")
+        if episodes is None and (num_envs is None or num_envs < 1):
+            raise Ask4HelpError(f"{name} drawing from a split needs num_envs >= 1")
+        self.cfg, self.max_steps = cfg, cfg.max_steps
+        self.split = None if episodes is not None else split
+        self.num_envs = len(episodes) if episodes is not None else int(num_envs)
+
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
         """Every env starts the first episode of its schedule; drawing from a split, env i's
         generator is first seeded with ``seed + i`` (when a seed is given)."""

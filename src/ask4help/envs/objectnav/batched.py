@@ -41,7 +41,6 @@ from ask4help.envs.objectnav.categories import NUM_CATEGORIES
 from ask4help.envs.objectnav.episodes import Episode, tables_for
 from ask4help.envs.objectnav.pose_tables import END
 from ask4help.envs.objectnav.scenes import load_scene, split_scene_ids
-from ask4help.errors import Ask4HelpError
 from ask4help.rl.batched_engine import BatchStep, PoseTableEngine
 
 NUM_ACTIONS = END + 1
@@ -66,17 +65,8 @@ class BatchedObjectNav(PoseTableEngine):
         split: str | None = None,
         num_envs: int | None = None,
     ):
-        if (episodes is None) == (split is None):
-            raise Ask4HelpError("BatchedObjectNav needs either a schedule of episodes or a split to draw them from")
-        if episodes is not None and (not episodes or not all(episodes)):
-            raise Ask4HelpError("BatchedObjectNav needs one non-empty episode list per env")
-        if split is not None and (num_envs is None or num_envs < 1):
-            raise Ask4HelpError("BatchedObjectNav drawing from a split needs num_envs >= 1")
-        self.cfg = cfg
-        self.split = split
-        self.num_envs = len(episodes) if episodes is not None else int(num_envs)
-        self.max_steps = cfg.max_steps
-        if split is not None:
+        self._init_source(episodes, split, num_envs, cfg)
+        if self.split is not None:
             scene_ids = split_scene_ids(split, cfg.splits)  # the order ObjectNavEnv draws scenes in
         else:
             scene_ids = sorted({e.scene_id for row in episodes for e in row})

@@ -103,21 +103,13 @@ class BatchedObjectNav3D(PoseTableEngine):
         split: str | None = None,
         num_envs: int | None = None,
     ):
-        if episodes is not None and (not episodes or not all(episodes)):
-            raise Ask4HelpError("BatchedObjectNav3D needs one non-empty episode list per env")
-        if episodes is None and (split is None or num_envs is None or num_envs < 1):
-            raise Ask4HelpError("BatchedObjectNav3D drawing from a split needs the split and num_envs >= 1")
-        self.cfg = cfg
-        self.num_envs = len(episodes) if episodes is not None else int(num_envs)
-        self.max_steps = cfg.max_steps
+        self._init_source(episodes, split, num_envs, cfg)
         rows = None
         if episodes is not None:
             rows = [[self._resolve(e, split) for e in row] for row in episodes]
             scene_ids = sorted({e.scene_id for row in rows for e in row})
-            self.split = None  # plays its schedule
         else:
             scene_ids = split_scene_ids(split, cfg.splits)  # the order ObjectNav3DEnv draws scenes in
-            self.split = split
         self.scene_ids = scene_ids
         self._build_tables(scene_ids)
         self._init_state(self.num_envs)

@@ -108,18 +108,8 @@ class BatchedRearrangement(ScheduledEngine):
     ):
         from ask4help.envs.rearrangement.expert import RearrangementExpert
 
-        if episodes is None and split is None:
-            raise Ask4HelpError(
-                "BatchedRearrangement needs either a schedule of episodes or a split to draw them from"
-            )
-        if episodes is not None and (not episodes or not all(episodes)):
-            raise Ask4HelpError("BatchedRearrangement needs one non-empty episode list per env")
-        if episodes is None and (num_envs is None or num_envs < 1):
-            raise Ask4HelpError("BatchedRearrangement drawing from a split needs num_envs >= 1")
-        self.cfg = cfg
-        self.split = None if episodes is not None else split  # set: draws its episodes from the split
-        self.num_envs = n = len(episodes) if episodes is not None else int(num_envs)
-        self.max_steps = cfg.max_steps
+        self._init_source(episodes, split, num_envs, cfg)
+        n = self.num_envs
         if episodes is None:
             self.scene_ids = split_scene_ids(split, cfg.splits)  # the order RearrangementEnv draws scenes in
             self.schedule = None
