@@ -108,13 +108,9 @@ CALIBRATION_EPISODES = CalibrationPlan.episodes
 def calibration_episodes(task: Task, episodes: int, seed: int, split: str | None = None) -> list:
     """The calibration's episodes on ``split``: ``episodes`` spread over a fixed list (every scene),
     or drawn by seed."""
-    if episodes < 1:
-        raise Ask4HelpError(f"--episodes must be at least 1, got {episodes}")
-    split = calibration_split(task, split)
-    if task.has_fixed_episodes(split):
-        pool = task.episodes(split)
-        return pool[:: max(1, len(pool) // episodes)][:episodes]
-    return task.episodes(split, episodes, seed)
+    from ask4help.evaluation.episodes import strided_episodes
+
+    return strided_episodes(task, calibration_split(task, split), episodes, seed)
 
 
 def calibration_oracle(

@@ -37,6 +37,17 @@ def select_episodes(
     return episodes[:limit] if limit is not None else episodes
 
 
+def strided_episodes(task: Task, split: str, n: int, seed: int = 0) -> list:
+    """``n`` episodes of ``split``: every ``len // n``-th of its fixed list (so every scene; the
+    calibration's choice), or ``n`` drawn by ``seed``."""
+    if n < 1:
+        raise Ask4HelpError(f"--episodes must be at least 1, got {n}")
+    if task.has_fixed_episodes(split):
+        pool = task.episodes(split)
+        return pool[:: max(1, len(pool) // n)][:n]
+    return task.episodes(split, n, seed)
+
+
 def spread(episodes, n: int | None):
     """``n`` episodes spread evenly over the list (so over every scene), or all."""
     if n is None or n >= len(episodes):

@@ -205,17 +205,42 @@ def _spec(schema, path) -> tuple[str, dict]:
     return task, spec
 
 
-def read_round(path: str | Path, task: str | None = None) -> list[RecordedEpisode]:
-    """The episodes of one round's file, in order (``task``: refuse a file recorded for another task)."""
+def _read(path: Path, task: str | None, columns: Sequence[str] | None = None):
+    """``(table, obs spec)`` of a round's file, only ``columns`` read where given (Parquet is by column);
+    refused in one line: an unreadable or foreign file, one of another version or (``task``) task."""
     _, pq = _pa()
-    path = Path(path)
     try:
-        table = pq.read_table(path)
+        schema = pq.read_schema(path)
     except (OSError, ValueError) as e:  # pyarrow's ArrowInvalid is a ValueError
         raise Ask4HelpError(f"{path}: not a readable Parquet file ({' '.join(str(e).split())[:160]})") from None
-    recorded, spec = _spec(table.schema, path)
+    recorded, spec = _spec(schema, path)
     if task is not None and recorded != task:
         raise Ask4HelpError(f"{path}: recorded for task {recorded!r}, not {task!r}")
+    try:
+        return pq.read_table(path, columns=None if columns is None else list(columns)), spec
+    except (OSError, ValueError) as e:
+        raise Ask4HelpError(f"{path}: not a readable Parquet file ({' '.join(str(e).split())[:160]})") from None
+
+
+def _episode_bounds(episode_index: np.ndarray) -> tuple[list[int], list[int]]:
+    ends = np.flatnonzero(np.diff(episode_index.astype(np.int64), append=-1) != 0) + 1
+    return np.concatenate([[0], ends[:-1]]).astype(np.int64).tolist(), ends.tolist()
+
+
+def round_outcomes(path: str | Path, task: str | None = None) -> list[tuple[bool, int, int]]:
+    """Each episode's ``(success, length, expert labels)`` of a round's file, in order, read from its
+    four columns alone (no observations: the report and the drift alarm need no more)."""
+    table, _ = _read(Path(path), task, ("episode_index", "episode_success", "episode_length", "actor"))
+    index = table.column("episode_index").to_numpy()
+    success = table.column("episode_success").to_numpy(zero_copy_only=False)
+    expert = table.column("actor").to_numpy(zero_copy_only=False) == "expert"
+    return [(bool(success[a]), b - a, int(expert[a:b].sum())) for a, b in zip(*_episode_bounds(index), strict=True)]
+
+
+def read_round(path: str | Path, task: str | None = None) -> list[RecordedEpisode]:
+    """The episodes of one round's file, in order (``task``: refuse a file recorded for another task)."""
+    path = Path(path)
+    table, spec = _read(path, task)
     nullable = ("agent_action", "expert_action")
     cols = {
         c: (table.column(c).fill_null(-1) if c in nullable else table.column(c)).to_numpy(zero_copy_only=False)
@@ -226,11 +251,9 @@ def read_round(path: str | Path, task: str | None = None) -> list[RecordedEpisod
         raw = table.column(OBS_PREFIX + k).combine_chunks()
         data = np.frombuffer(raw.buffers()[1], dtype=np.uint8, count=len(raw) * raw.type.byte_width)
         obs[k] = data.view(np.dtype(s["dtype"])).reshape(len(raw), *s["shape"])
-    ends = np.flatnonzero(np.diff(cols["episode_index"].astype(np.int64), append=-1) != 0) + 1
-    starts = np.concatenate([[0], ends[:-1]])
     out = []
     expert = cols["actor"] == "expert"
-    for a, b in zip(starts.tolist(), ends.tolist()):
+    for a, b in zip(*_episode_bounds(cols["episode_index"]), strict=True):
         out.append(
             RecordedEpisode(
                 round=int(cols["round"][a]),
@@ -259,5 +282,6 @@ __all__ = [
     "RecordedEpisode",
     "episodes_table",
     "read_round",
+    "round_outcomes",
     "write_round",
 ]

@@ -198,8 +198,12 @@ def help_at(rows: list[dict], level: float) -> float | None:
 
 
 def _split_episodes(task, split: str, n: int | None) -> list:
-    pool = task.episodes(split) if task.has_fixed_episodes(split) else task.episodes(split, n or 300, seed=0)
-    return pool if n is None else pool[:: max(1, len(pool) // n)][:n]
+    """A measurement's episodes: every one of a fixed list, else ``n`` (300 by default) strided or drawn."""
+    from ask4help.evaluation.episodes import strided_episodes
+
+    if n is None and task.has_fixed_episodes(split):
+        return task.episodes(split)
+    return strided_episodes(task, split, n or 300)
 
 
 def measure(problem: HelpProblem, policy, calibration: dict, pick_label, cfg: ImproveConfig, executor=None) -> dict:

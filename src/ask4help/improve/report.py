@@ -31,7 +31,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from ask4help.config import ImproveConfig  # noqa: E402
 from ask4help.improve import phases  # noqa: E402
-from ask4help.improve.dataset import read_round  # noqa: E402
+from ask4help.improve.dataset import round_outcomes  # noqa: E402
 from ask4help.improve.phases import RoundFiles, write_json  # noqa: E402
 from ask4help.outputs import write_bytes_atomic, write_text_atomic  # noqa: E402
 
@@ -80,10 +80,10 @@ def _deployment(out: Path, r: int, task: str | None) -> tuple[int, float | None,
     """Round ``r``'s expert labels, deployment success and help (0, None, None for round 0)."""
     if r == 0:
         return 0, None, None
-    episodes = read_round(RoundFiles(out, r).data, task)
-    steps = sum(e.length for e in episodes)
-    labels = sum(e.labels for e in episodes)
-    return labels, sum(e.success for e in episodes) / len(episodes), labels / max(steps, 1)
+    episodes = round_outcomes(RoundFiles(out, r).data, task)
+    steps = sum(n for _, n, _ in episodes)
+    labels = sum(k for _, _, k in episodes)
+    return labels, sum(s for s, _, _ in episodes) / len(episodes), labels / max(steps, 1)
 
 
 def collect(out: Path, cfg: ImproveConfig) -> list[dict]:

@@ -233,13 +233,13 @@ def _deploy_drift(task, files: RoundFiles, pick) -> dict | None:
     episodes were listed, against what the calibration it deployed promised there (None without a
     promise: a calibration without counts)."""
     from ask4help.evaluation.drift import drift_report
-    from ask4help.improve.dataset import read_round
+    from ask4help.improve.dataset import round_outcomes
 
     if pick.promise is None:
         return None
-    episodes = read_round(files.data, task.name)
-    success = [float(e.success) for e in episodes]
-    return drift_report(success, [e.labels / max(e.length, 1) for e in episodes], pick.promise)
+    episodes = round_outcomes(files.data, task.name)
+    success = [float(s) for s, _, _ in episodes]
+    return drift_report(success, [k / max(n, 1) for _, n, k in episodes], pick.promise)
 
 
 def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: Hooks) -> dict:
