@@ -21,16 +21,108 @@ ENGINE_HELP = (
     "encoder features looked up per observation (objectnav, objectnav3d), for tasks whose encoder is "
     "the cost: the same numbers but where float rounding flips a rare sample."
 )
+POLICY_HELP = "Ask4Help policy checkpoint [default: the shipped one]."
+SUCCESS_PREDICTOR_HELP = "The success predictor the policy reads (if it was trained with one)."
 
 
 _CHECKED: set[str] = set()
 
 
-def fraction_option(help: str):
-    """An optional option in [0, 1] (``--max-help F``, ``--target-success S``) with its ``help``."""
+# The flags several commands declare, one factory each: a command passes what is its own (the
+# default, the help text or the part of it that differs, a bound), so that a flag that means the same
+# thing in several commands is declared once, here.
+
+
+def _option(default, *decls: str, **kw):
     import typer
 
-    return typer.Option(None, min=0.0, max=1.0, help=help)
+    return typer.Option(default, *decls, **kw)
+
+
+def path_option(help: str, default: Path | None = None):
+    """A path flag, parsed by :func:`path_arg`; ``default=...``: required."""
+    return _option(default, parser=path_arg, help=help)
+
+
+def task_option(suffix: str = ".", default: str | None = "objectnav", prefix: str = ""):
+    """``--task``: :data:`TASK_HELP` between the command's ``prefix`` and ``suffix`` (its default, where it
+    says one)."""
+    return _option(default, help=prefix + TASK_HELP + suffix)
+
+
+def agent_option(suffix: str = POLICY_AGENT_DEFAULT):
+    """``--agent``: the frozen agent (:data:`AGENT_HELP`), then what the command defaults to."""
+    return path_option(AGENT_HELP + suffix)
+
+
+def policy_option(help: str = POLICY_HELP, default: Path | None = None):
+    """``--policy``: the Ask4Help policy checkpoint."""
+    return path_option(help, default)
+
+
+def success_predictor_option(help: str = SUCCESS_PREDICTOR_HELP):
+    """``--success-predictor``: the frozen success predictor a policy reads."""
+    return path_option(help)
+
+
+def seed_option(help: str = "Seed.", default: int | None = 0):
+    """``--seed``: in 0..:data:`MAX_SEED`; ``default=None``: the command's config's, which ``help`` shows."""
+    return _option(default, min=0, max=MAX_SEED, help=help)
+
+
+def config_seed_option(seed: int):
+    """``--seed`` whose default is the command's config's (None: not given), ``seed``."""
+    return seed_option(f"Seed [default: {seed}].", None)
+
+
+def envs_option(help: str, default: int | None = None):
+    """``--envs``: envs run side by side (1..4096)."""
+    return _option(default, min=1, max=4096, help=help)
+
+
+def workers_option(help: str, default: int | None = 1):
+    """``--workers``: processes working in parallel (1..256)."""
+    return _option(default, min=1, max=256, help=help)
+
+
+def episodes_option(help: str, default: int | None = None, min: int = 1, max: int | None = None):
+    """A number of episodes (``--episodes``, ``--calibration-episodes``, ...): at least ``min``."""
+    return _option(default, min=min, max=max, help=help)
+
+
+def split_option(help: str, default: str | None = "val"):
+    """``--split``: where the episodes come from."""
+    return _option(default, help=help)
+
+
+def engine_option(help: str = ENGINE_HELP, default: str | None = "auto"):
+    """``--engine``: the help loop a command runs (:data:`ENGINE_HELP` for the evaluating commands)."""
+    return _option(default, help=help)
+
+
+def progress_option(suffix: str = "."):
+    """``--progress/--no-progress``: "Show a progress bar", then the command's ``suffix``."""
+    return _option(True, help="Show a progress bar" + suffix)
+
+
+def thresholds_option(help: str, default: bool | None = False):
+    """``--thresholds/--no-thresholds``: the operating points at the ask thresholds too."""
+    return _option(default, "--thresholds/--no-thresholds", help=help)
+
+
+def oracle_option(help: str, default: bool | None = False):
+    """``--oracle/--no-oracle``: trace the hindsight takeover oracle too."""
+    return _option(default, "--oracle/--no-oracle", help=help)
+
+
+def reward_config_option(help: str):
+    """``--reward-config I``: the policy's reward configuration i (>= 0)."""
+    return _option(None, min=0, help=help)
+
+
+def fraction_option(help: str):
+    """An optional option in [0, 1] (``--max-help F``, ``--target-success S``) with its ``help``."""
+    return _option(None, min=0.0, max=1.0, help=help)
 
 
 def alarm_level_option(help: str):

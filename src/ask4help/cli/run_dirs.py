@@ -1,6 +1,6 @@
-"""The training commands' run directories (``train``, ``train-agent``): checking and locking
-``--out``, a new run's PPO config from the flags, continuing a saved run (``--resume``), and the
-command line a run records."""
+"""The training commands' run directories (``train``, ``train-agent``): their shared flags,
+checking and locking ``--out``, a new run's PPO config from the flags, continuing a saved run
+(``--resume``), and the command line a run records."""
 
 from __future__ import annotations
 
@@ -9,36 +9,57 @@ import shlex
 import sys
 from pathlib import Path
 
-from ask4help.cli.common import resolve_task
+from ask4help.cli.common import path_option, resolve_task, task_option
 from ask4help.config import PPOConfig
 from ask4help.errors import Ask4HelpError
 
 
-def out_option():
-    """``--out``: the run directory of a training command."""
+def run_task_option():
+    """``--task`` of a command that runs in a run directory (``train``, ``train-agent``, ``improve``)."""
+    return task_option(" [default: objectnav; with --resume, the run's].", default=None)
+
+
+def steps_option(suffix: str):
+    """``--steps``: "Total env steps", then the command's ``suffix`` (its default)."""
     import typer
 
-    from ask4help.cli.common import path_arg
+    return typer.Option(None, min=1, help="Total env steps" + suffix)
+
+
+def checkpoint_every_option(default: str):
+    """``--checkpoint-every``: the checkpoint period, the ``default`` the command's help names."""
+    import typer
 
     return typer.Option(
         None,
-        parser=path_arg,
-        help="Run directory: config.json, tb/ logs, checkpoints/, model.safetensors. Must be empty or new (see "
-        "--overwrite).",
+        min=0,
+        help=f"Write a resumable checkpoint every N env steps; 0: only at the end [default: {default}].",
+    )
+
+
+def overlap_option(help: str):
+    """``--overlap/--no-overlap``: collect the next rollout while the update trains on this one."""
+    import typer
+
+    return typer.Option(None, help=help)
+
+
+def init_from_option(what: str):
+    """``--init-from``: "Start from this ", then ``what`` the command starts a new run from."""
+    return path_option("Start from this " + what)
+
+
+def out_option():
+    """``--out``: the run directory of a training command."""
+    return path_option(
+        "Run directory: config.json, tb/ logs, checkpoints/, model.safetensors. Must be empty or new (see "
+        "--overwrite)."
     )
 
 
 def resume_option():
     """``--resume``: the run directory a training command continues."""
-    import typer
-
-    from ask4help.cli.common import path_arg
-
-    return typer.Option(
-        None,
-        parser=path_arg,
-        help="Continue this run directory exactly where it stopped (everything comes from its config.json).",
-    )
+    return path_option("Continue this run directory exactly where it stopped (everything comes from its config.json).")
 
 
 def overwrite_option():
@@ -131,12 +152,17 @@ def command_line() -> str:
 
 
 __all__ = [
+    "checkpoint_every_option",
     "command_line",
+    "init_from_option",
     "lock_run_directory",
     "new_ppo_config",
     "out_option",
+    "overlap_option",
     "overwrite_option",
     "resume_option",
     "resumed_run",
     "run_directory",
+    "run_task_option",
+    "steps_option",
 ]

@@ -22,7 +22,15 @@ import typer
 
 from ask4help.cli import run_dirs
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg
+from ask4help.cli.common import (
+    agent_option,
+    config_seed_option,
+    engine_option,
+    envs_option,
+    episodes_option,
+    progress_option,
+    success_predictor_option,
+)
 from ask4help.config import ENGINES, HelpLoopConfig, HelpPolicyConfig, TrainingEvalConfig
 from ask4help.config import HELP_PPO as HELP_DEFAULTS
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
@@ -65,12 +73,9 @@ def _check_checksum(resume: Path, recorded: str | None, module, what: str, flag:
 
 @app.command("train")
 def train_cmd(
-    task: str = typer.Option(None, help=TASK_HELP + " [default: objectnav; with --resume, the run's]."),
-    agent: Path = typer.Option(
-        None,
-        parser=path_arg,
-        help=AGENT_HELP
-        + " [default: the one --init-from records, else the task's shipped one; with --resume, the run's].",
+    task: str = run_dirs.run_task_option(),
+    agent: Path = agent_option(
+        " [default: the one --init-from records, else the task's shipped one; with --resume, the run's]."
     ),
     out: Path = run_dirs.out_option(),
     reward_configs: str = typer.Option(
@@ -104,11 +109,9 @@ def train_cmd(
         help="Normalise PPO advantages per reward configuration "
         "(each weighs the same in the gradient) [default: off].",
     ),
-    steps: int = typer.Option(
-        None, min=1, help=f"Total env steps over all ranks [default: {HELP_DEFAULTS.total_steps:,}]."
-    ),
-    envs: int = typer.Option(None, min=1, max=4096, help=f"Envs per rank [default: {HELP_DEFAULTS.num_envs}]."),
-    seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {HELP_DEFAULTS.seed}]."),
+    steps: int = run_dirs.steps_option(f" over all ranks [default: {HELP_DEFAULTS.total_steps:,}]."),
+    envs: int = envs_option(f"Envs per rank [default: {HELP_DEFAULTS.num_envs}]."),
+    seed: int = config_seed_option(HELP_DEFAULTS.seed),
     seq_len: int = typer.Option(
         None,
         min=1,
@@ -119,42 +122,34 @@ def train_cmd(
         f"{HELP_DEFAULTS.num_steps}) [default: "
         f"{HELP_DEFAULTS.seq_len or 'the whole rollout'}].",
     ),
-    overlap: bool = typer.Option(
-        None,
-        help="Collect the next rollout in a second process while the PPO update "
+    overlap: bool = run_dirs.overlap_option(
+        "Collect the next rollout in a second process while the PPO update "
         "trains on this one: both cores busy, the rollout acting with the "
         "weights one update old (APPO's lag; the same run on resume); CPU only "
         f"[default: {'on' if HELP_DEFAULTS.overlap else 'off'} with --device cpu, "
-        "off with cuda; with --resume, the run's].",
+        "off with cuda; with --resume, the run's]."
     ),
-    checkpoint_every: int = typer.Option(
-        None,
-        min=0,
-        help="Write a resumable checkpoint every N env steps; 0: only "
-        f"at the end [default: {HELP_DEFAULTS.checkpoint_every:,}].",
-    ),
+    checkpoint_every: int = run_dirs.checkpoint_every_option(f"{HELP_DEFAULTS.checkpoint_every:,}"),
     budget: int = typer.Option(
         None, min=1, max=100_000, help="Train under a help budget: the expert acts at most K steps per episode."
     ),
-    success_predictor: Path = typer.Option(
-        None, parser=path_arg, help="Feed this frozen success predictor's probability as an input."
+    success_predictor: Path = success_predictor_option(
+        "Feed this frozen success predictor's probability as an input."
     ),
     time_inputs: bool = typer.Option(
         None, help="Feed the elapsed time (and, with --budget, the budget left) [default: on]."
     ),
     action_input: bool = typer.Option(None, help="Feed the action the agent proposes for this step [default: on]."),
-    init_from: Path = typer.Option(
-        None, parser=path_arg, help="Start from this Ask4Help policy's weights (fine-tuning; same inputs)."
-    ),
+    init_from: Path = run_dirs.init_from_option("Ask4Help policy's weights (fine-tuning; same inputs)."),
     resume: Path = run_dirs.resume_option(),
     overwrite: bool = run_dirs.overwrite_option(),
-    engine: str = typer.Option(
-        None,
-        help="The help loop to collect with: batched (the task's batched engine, "
+    engine: str = engine_option(
+        "The help loop to collect with: batched (the task's batched engine, "
         "every env as arrays, exactly the reference loop's episodes, rewards and "
         "metrics) or reference (the task's envs one by one) [default: batched "
         "where the task offers it (objectnav, objectnav-tiny), else reference; "
         "with --resume, the run's].",
+        default=None,
     ),
     feature_cache: bool = typer.Option(
         None,
@@ -179,11 +174,8 @@ def train_cmd(
         "best.safetensors (best.json: its frame count) in the run directory; 0: off [default: 0; with "
         "--resume, the run's].",
     ),
-    eval_episodes: int = typer.Option(
-        None,
-        min=1,
-        help=f"Episodes of each --eval-every evaluation [default: {EVAL_DEFAULTS.episodes}; "
-        "with --resume, the run's].",
+    eval_episodes: int = episodes_option(
+        f"Episodes of each --eval-every evaluation [default: {EVAL_DEFAULTS.episodes}; with --resume, the run's]."
     ),
     stop_on_plateau: int = typer.Option(
         None,
@@ -197,7 +189,7 @@ def train_cmd(
         help="The least fall of the help at 90% success (an expert proportion) that counts as improving, "
         f"for --stop-on-plateau [default: {EVAL_DEFAULTS.min_delta:g}; with --resume, the run's].",
     ),
-    progress: bool = typer.Option(True, help="Show a progress bar."),
+    progress: bool = progress_option(),
 ) -> None:
     """Train the Ask4Help policy (DD-PPO under torchrun) on train-ask scenes; the agent stays frozen."""
     from ask4help.cli.common import resolve_task

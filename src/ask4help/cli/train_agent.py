@@ -14,69 +14,57 @@ import typer
 
 from ask4help.cli import run_dirs
 from ask4help.cli.app import app
-from ask4help.cli.common import MAX_SEED, TASK_HELP, path_arg
+from ask4help.cli.common import config_seed_option, engine_option, envs_option, progress_option
 from ask4help.config import AGENT_PPO as AGENT_DEFAULTS
 from ask4help.config import DAggerConfig, to_dict
 
 DAGGER_DEFAULTS = DAggerConfig()
 
 
+def _dagger_default(value: int) -> str:
+    """What a DAgger flag defaults to: the task's own, ``value`` for the built-in tasks (of ``DAggerConfig``)."""
+    return f"the task's DAgger default, {value:,} for the built-in tasks but objectnav3d-tiny"
+
+
 @app.command("train-agent")
 def train_agent_cmd(
-    task: str = typer.Option(None, help=TASK_HELP + " [default: objectnav; with --resume, the run's]."),
+    task: str = run_dirs.run_task_option(),
     out: Path = run_dirs.out_option(),
-    steps: int = typer.Option(
-        None,
-        min=1,
-        help=f"Total env steps [default: {AGENT_DEFAULTS.total_steps:,}; --algo dagger: "
-        f"the task's DAgger default, {DAGGER_DEFAULTS.total_steps:,} for the built-in "
-        "tasks but objectnav3d-tiny].",
+    steps: int = run_dirs.steps_option(
+        f" [default: {AGENT_DEFAULTS.total_steps:,}; --algo dagger: {_dagger_default(DAGGER_DEFAULTS.total_steps)}]."
     ),
-    envs: int = typer.Option(
-        None,
-        min=1,
-        max=4096,
-        help=f"Parallel envs [default: {AGENT_DEFAULTS.num_envs}; --algo dagger: "
-        f"the task's DAgger default, {DAGGER_DEFAULTS.num_envs} for "
-        "the built-in tasks but objectnav3d-tiny].",
+    envs: int = envs_option(
+        f"Parallel envs [default: {AGENT_DEFAULTS.num_envs}; --algo dagger: "
+        f"{_dagger_default(DAGGER_DEFAULTS.num_envs)}]."
     ),
-    seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {AGENT_DEFAULTS.seed}]."),
-    checkpoint_every: int = typer.Option(
-        None,
-        min=0,
-        help="Write a resumable checkpoint every N env steps; 0: only "
-        f"at the end [default: {AGENT_DEFAULTS.checkpoint_every:,}; --algo "
-        "dagger: the task's DAgger default].",
+    seed: int = config_seed_option(AGENT_DEFAULTS.seed),
+    checkpoint_every: int = run_dirs.checkpoint_every_option(
+        f"{AGENT_DEFAULTS.checkpoint_every:,}; --algo dagger: the task's DAgger default"
     ),
     resume: Path = run_dirs.resume_option(),
     overwrite: bool = run_dirs.overwrite_option(),
-    progress: bool = typer.Option(True, help="Show a progress bar."),
-    overlap: bool = typer.Option(
-        None,
-        help="--algo ppo: collect the next rollout in a second process while the "
+    progress: bool = progress_option(),
+    overlap: bool = run_dirs.overlap_option(
+        "--algo ppo: collect the next rollout in a second process while the "
         "update trains on this one (both cores busy; the rollout acts with the "
-        "weights one update old) [default: off; with --resume, the run's].",
+        "weights one update old) [default: off; with --resume, the run's]."
     ),
     algo: str = typer.Option(
         "ppo",
         help="ppo (recurrent PPO on the task's reward) or dagger (imitation of "
         "the task's expert with DAgger; not resumable).",
     ),
-    init_from: Path = typer.Option(
-        None,
-        parser=path_arg,
-        help="Start from this agent checkpoint's weights (of the same task, "
-        "e.g. a DAgger agent to fine-tune with PPO) instead of a "
-        "fresh agent; a new run.",
+    init_from: Path = run_dirs.init_from_option(
+        "agent checkpoint's weights (of the same task, e.g. a DAgger agent to fine-tune with PPO) instead of a "
+        "fresh agent; a new run."
     ),
     teacher_forcing_steps: int = typer.Option(
         None,
         min=0,
         help="--algo dagger: beta (the probability that the expert's action "
         "is executed) falls from 1 to --final-beta over these env "
-        "steps; 0: it is --final-beta from the start [default: the task's DAgger "
-        f"default, {DAGGER_DEFAULTS.teacher_forcing_steps:,} for "
-        "the built-in tasks but objectnav3d-tiny].",
+        "steps; 0: it is --final-beta from the start [default: "
+        f"{_dagger_default(DAGGER_DEFAULTS.teacher_forcing_steps)}].",
     ),
     teacher: str = typer.Option(
         None,
@@ -104,11 +92,11 @@ def train_agent_cmd(
         "task's DAgger default, "
         f"{DAGGER_DEFAULTS.shift_pixels}].",
     ),
-    engine: str = typer.Option(
-        None,
-        help="The envs to train on: batched (the task's batched engine) or reference "
+    engine: str = engine_option(
+        "The envs to train on: batched (the task's batched engine) or reference "
         "(its envs one by one, in a SyncVectorEnv); the same steps and weights "
         "[default: batched where the task has an engine; with --resume, the run's].",
+        default=None,
     ),
     final_beta: float = typer.Option(
         None,
