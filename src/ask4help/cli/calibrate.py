@@ -12,13 +12,19 @@ from rich.table import Table
 
 from ask4help.cli.app import app
 from ask4help.cli.common import (
-    AGENT_HELP,
-    ENGINE_HELP,
-    MAX_SEED,
-    POLICY_AGENT_DEFAULT,
-    TASK_HELP,
-    path_arg,
+    agent_option,
+    engine_option,
+    episodes_option,
+    oracle_option,
+    policy_option,
+    progress_option,
     resolve_task,
+    seed_option,
+    split_option,
+    success_predictor_option,
+    task_option,
+    thresholds_option,
+    workers_option,
 )
 from ask4help.cli.output import table_console
 from ask4help.config import CalibrationPlan
@@ -32,54 +38,40 @@ from ask4help.shipped import record_path
 
 @app.command("calibrate")
 def calibrate_cmd(
-    task: str = typer.Option("objectnav", help=TASK_HELP + "."),
-    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + POLICY_AGENT_DEFAULT),
-    policy: Path = typer.Option(
-        ..., parser=path_arg, help="Ask4Help policy; writes <policy>.calibration.json beside it."
-    ),
-    success_predictor: Path = typer.Option(
-        None, parser=path_arg, help="The success predictor the policy reads (if it was trained with one)."
-    ),
-    split: str = typer.Option(
-        None,
-        help="Where the calibration episodes come from: calib (unseen scenes no "
+    task: str = task_option(),
+    agent: Path = agent_option(),
+    policy: Path = policy_option("Ask4Help policy; writes <policy>.calibration.json beside it.", ...),
+    success_predictor: Path = success_predictor_option(),
+    split: str = split_option(
+        "Where the calibration episodes come from: calib (unseen scenes no "
         "training sees and no result reports on) or train-ask (the policy's own training "
         "scenes, which flatter it: what calibrations before 2026-12-22 used) [default: calib, "
         "or train-ask for a task without a calib split].",
+        default=None,
     ),
-    episodes: int = typer.Option(
+    episodes: int = episodes_option(
+        "Calibration episodes, spread over the split's scenes (about 400 are needed for a 0.9-confidence bound "
+        "to clear 0.95 success; ObjectNav's calib has 400 fixed episodes, 20 scenes x 20).",
         CALIBRATION_EPISODES,
-        min=1,
         max=100_000,
-        help="Calibration episodes, spread over "
-        "the split's scenes (about 400 are needed for a 0.9-confidence bound to clear 0.95 "
-        "success; ObjectNav's calib has 400 fixed episodes, 20 scenes x 20).",
     ),
-    seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed."),
-    oracle: bool = typer.Option(
-        False,
-        "--oracle/--no-oracle",
-        help="Also trace the hindsight takeover oracle on the "
+    seed: int = seed_option(),
+    oracle: bool = oracle_option(
+        "Also trace the hindsight takeover oracle on the "
         "same episodes and print each success level's calibrated help over the oracle's "
-        "(compares policies without touching val).",
+        "(compares policies without touching val)."
     ),
-    workers: int = typer.Option(
-        1,
-        min=1,
-        max=256,
-        help="Processes measuring the configurations (and tracing the "
-        "oracle's episodes) in parallel (same result as 1).",
+    workers: int = workers_option(
+        "Processes measuring the configurations (and tracing the oracle's episodes) in parallel (same result as 1)."
     ),
-    engine: str = typer.Option("auto", help=ENGINE_HELP),
-    thresholds: bool = typer.Option(
-        False,
-        "--thresholds/--no-thresholds",
-        help="Also measure every configuration "
+    engine: str = engine_option(),
+    thresholds: bool = thresholds_option(
+        "Also measure every configuration "
         "at each ask threshold (ask exactly when P(expert) > t, for t = "
         + ", ".join(f"{t:g}" for t in DEFAULT_THRESHOLDS)
         + "): operating points "
         "between the configurations, which --max-help and --target-success then pick "
-        "from too (10x the work).",
+        "from too (10x the work)."
     ),
     threshold: list[float] = typer.Option(
         None,
@@ -118,7 +110,7 @@ def calibrate_cmd(
         help="Envs of one job's loop of lanes (points x envs); smaller: more, smaller jobs for more "
         "workers (the same file) [default: 1024].",
     ),
-    progress: bool = typer.Option(True, help="Show a progress bar (on stderr)."),
+    progress: bool = progress_option(" (on stderr)."),
 ) -> None:
     """Measure each reward configuration's success and expert proportion on unseen calib scenes (for
     --max-help and --target-success)."""

@@ -120,9 +120,83 @@ def reward_config_option(help: str):
     return _option(None, min=0, help=help)
 
 
+def repeats_option(help: str, default: int = 1):
+    """``--repeats``: runs of the same episodes with other seeds (1..1000)."""
+    return _option(default, min=1, max=1000, help=help)
+
+
+def agent_noise_option(help: str):
+    """``--agent-noise``: how the agent's actions are drawn (episode or batch)."""
+    return _option("episode", help=help)
+
+
+def pick_thresholds_option(help: str):
+    """``--pick-thresholds/--no-pick-thresholds``: a deployment by target may pick thresholded points."""
+    return _option(False, "--pick-thresholds/--no-pick-thresholds", help=help)
+
+
+def selection_option(help: str):
+    """``--selection``: how a deployment by target picks (bound, held-out or auto)."""
+    return _option("auto", help=help)
+
+
+# who acts (evaluate, replay): the helper and the parameters of the baselines and of the expert
+
+
+def helper_option(default: str):
+    """``--helper``: who acts."""
+    from ask4help.evaluation.helpers import HELPERS
+
+    return _option(default, help=f"Who acts: {', '.join(HELPERS)}.")
+
+
+def p_option():
+    return _option(None, min=0.0, max=1.0, help="Naive Helper: probability of expert help per step.")
+
+
+def eps_option():
+    return _option(None, min=0.0, max=1.0, help="Model Confusion: top-2 probability margin.")
+
+
+def m_option():
+    return _option(None, min=0, max=100_000, help="M x N heuristic: agent steps.")
+
+
+def n_option():
+    return _option(None, min=1, max=100_000, help="M x N heuristic: expert steps (then the episode ends).")
+
+
+def expert_option():
+    return _option(
+        "shortest-path",
+        help="Expert: shortest-path (the task's own expert) or corrupted "
+        "(CE-eps: a random action with probability --expert-eps).",
+    )
+
+
+def expert_eps_option():
+    return _option(None, min=0.0, max=1.0, help="Corrupted expert: probability of a random non-End action.")
+
+
 def fraction_option(help: str):
     """An optional option in [0, 1] (``--max-help F``, ``--target-success S``) with its ``help``."""
     return _option(None, min=0.0, max=1.0, help=help)
+
+
+def max_help_option(lead: str = "Ask4Help: pick", suffix: str = "."):
+    """``--max-help F`` of a deployment by target (evaluate, replay, human serve)."""
+    return fraction_option(
+        f"{lead} the configuration with the most calibrated help whose expert proportion has an upper confidence "
+        f"bound (at --confidence) <= F (--max-help-rule estimate: whose calibrated proportion itself is <= F){suffix}"
+    )
+
+
+def target_success_option(lead: str = "Ask4Help: pick", suffix: str = "."):
+    """``--target-success S`` of a deployment by target (evaluate, replay, human serve)."""
+    return fraction_option(
+        f"{lead} the configuration with the least calibrated help whose calibration success has a lower "
+        f"confidence bound (exact binomial) of at least S{suffix}"
+    )
 
 
 def alarm_level_option(help: str):
@@ -156,6 +230,13 @@ def max_help_rule_option():
         "--confidence, is <= F: a cap if deployment episodes are like the calibration's) or estimate (the "
         "calibration's point estimate <= F, which deployment may exceed) [default: bound].",
     )
+
+
+def with_flags(config, **fields):
+    """``config`` (a dataclass) with the ``fields`` whose flags were given (not None)."""
+    import dataclasses
+
+    return dataclasses.replace(config, **{k: v for k, v in fields.items() if v is not None})
 
 
 def max_help_rule_of(rule: str | None, max_help: float | None) -> str:

@@ -10,18 +10,34 @@ from rich.table import Table
 
 from ask4help.cli.app import app
 from ask4help.cli.common import (
-    AGENT_HELP,
-    ENGINE_HELP,
-    MAX_SEED,
-    POLICY_AGENT_DEFAULT,
-    TASK_HELP,
+    agent_noise_option,
+    agent_option,
     alarm_level_option,
     confidence_option,
-    fraction_option,
+    engine_option,
+    envs_option,
+    episodes_option,
+    eps_option,
+    expert_eps_option,
+    expert_option,
+    helper_option,
+    m_option,
+    max_help_option,
     max_help_rule_of,
     max_help_rule_option,
-    path_arg,
+    n_option,
+    p_option,
+    pick_thresholds_option,
+    policy_option,
+    repeats_option,
     resolve_task,
+    reward_config_option,
+    seed_option,
+    selection_option,
+    split_option,
+    success_predictor_option,
+    target_success_option,
+    task_option,
 )
 from ask4help.cli.output import emit_json, json_command, json_option, json_out_option, table_console
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
@@ -44,44 +60,31 @@ TABLE_KEYS = ("success", "spl", "expert_proportion", "expert_actions", "episode_
 @app.command()
 @json_command
 def evaluate(
-    task: str = typer.Option("objectnav", help=TASK_HELP + "."),
-    split: str = typer.Option("val", help="Split: train-agent, train-ask, calib, val or test."),
-    helper: str = typer.Option("expert", help=f"Who acts: {', '.join(HELPERS)}."),
-    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + POLICY_AGENT_DEFAULT),
-    policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy checkpoint [default: the shipped one]."),
-    success_predictor: Path = typer.Option(
-        None, parser=path_arg, help="The success predictor the policy reads (if it was trained with one)."
+    task: str = task_option(),
+    split: str = split_option("Split: train-agent, train-ask, calib, val or test."),
+    helper: str = helper_option("expert"),
+    agent: Path = agent_option(),
+    policy: Path = policy_option(),
+    success_predictor: Path = success_predictor_option(),
+    reward_config: int = reward_config_option(
+        "Ask4Help reward configuration i (r_fail = -fail_costs[i], stored in the policy)."
     ),
-    reward_config: int = typer.Option(
-        None, min=0, help="Ask4Help reward configuration i (r_fail = -fail_costs[i], stored in the policy)."
-    ),
-    max_help: float = fraction_option(
-        "Ask4Help: pick the configuration with the most calibrated help whose "
-        "expert proportion has an upper confidence bound (at --confidence) <= F (--max-help-rule "
-        "estimate: whose calibrated proportion itself is <= F)."
-    ),
+    max_help: float = max_help_option(),
     max_help_rule: str = max_help_rule_option(),
-    target_success: float = fraction_option(
-        "Ask4Help: pick the configuration with the least "
-        "calibrated help whose calibration success has a lower confidence bound "
-        "(exact binomial) of at least S."
-    ),
+    target_success: float = target_success_option(),
     confidence: float = confidence_option(),
-    pick_thresholds: bool = typer.Option(
-        False,
-        "--pick-thresholds/--no-pick-thresholds",
-        help="Let --max-help / --target-success pick operating points at an ask threshold too (a calibration "
+    pick_thresholds: bool = pick_thresholds_option(
+        "Let --max-help / --target-success pick operating points at an ask threshold too (a calibration "
         "written by calibrate --thresholds); off: configurations only. Measured on ObjectNav val, the cheapest of "
         "300 single bounds broke its promise, hence --selection auto picks thresholded points held-out; the "
         "guarantee covers calibration-like episodes only, hence calibrate on the unseen calib scenes (the default; "
-        "on a train-ask calibration the 0.95 pick missed on val and test).",
+        "on a train-ask calibration the 0.95 pick missed on val and test)."
     ),
-    selection: str = typer.Option(
-        "auto",
-        help="How --max-help / --target-success pick: bound (the least help whose own "
+    selection: str = selection_option(
+        "How --max-help / --target-success pick: bound (the least help whose own "
         "bound clears the target), held-out (one half of the calibration episodes orders the "
         "candidates, the other tests them in order: the guarantee holds for the pick however "
-        "many candidates), or auto (held-out with --pick-thresholds, else bound).",
+        "many candidates), or auto (held-out with --pick-thresholds, else bound)."
     ),
     ask_threshold: float = typer.Option(
         None,
@@ -90,39 +93,30 @@ def evaluate(
         "decision [default: sampled, or the calibrated point --max-help / "
         "--target-success chose].",
     ),
-    p: float = typer.Option(None, min=0.0, max=1.0, help="Naive Helper: probability of expert help per step."),
-    eps: float = typer.Option(None, min=0.0, max=1.0, help="Model Confusion: top-2 probability margin."),
-    m: int = typer.Option(None, min=0, max=100_000, help="M x N heuristic: agent steps."),
-    n: int = typer.Option(None, min=1, max=100_000, help="M x N heuristic: expert steps (then the episode ends)."),
+    p: float = p_option(),
+    eps: float = eps_option(),
+    m: int = m_option(),
+    n: int = n_option(),
     budget: int = typer.Option(
         None, min=0, max=100_000, help="The expert is available for at most K steps per episode."
     ),
-    expert: str = typer.Option(
-        "shortest-path",
-        help="Expert: shortest-path (the task's own expert) or corrupted "
-        "(CE-eps: a random action with probability --expert-eps).",
-    ),
-    expert_eps: float = typer.Option(
-        None, min=0.0, max=1.0, help="Corrupted expert: probability of a random non-End action."
-    ),
+    expert: str = expert_option(),
+    expert_eps: float = expert_eps_option(),
     scene: str = typer.Option(None, help="Only episodes in this scene id (e.g. val-3)."),
     category: str = typer.Option(None, help="Only episodes with this target category (e.g. 'red ball')."),
-    episodes: int = typer.Option(
-        None,
-        min=1,
-        help="Evaluate only the first N episodes [default: every fixed episode of the split; a split without a "
-        f"fixed list: {DRAWN_DEFAULT} episodes drawn by seed].",
+    episodes: int = episodes_option(
+        "Evaluate only the first N episodes [default: every fixed episode of the split; a split without a "
+        f"fixed list: {DRAWN_DEFAULT} episodes drawn by seed]."
     ),
-    repeats: int = typer.Option(1, min=1, max=1000, help="Repeat with seeds seed..seed+R-1; adds <key>_std."),
-    seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed of the first repeat."),
-    envs: int = typer.Option(16, min=1, max=4096, help="Episodes run side by side (batched agent inference)."),
-    agent_noise: str = typer.Option(
-        "episode",
-        help="How the agent's actions are drawn: episode (common random numbers: each episode's "
+    repeats: int = repeats_option("Repeat with seeds seed..seed+R-1; adds <key>_std."),
+    seed: int = seed_option("Seed of the first repeat."),
+    envs: int = envs_option("Episodes run side by side (batched agent inference).", 16),
+    agent_noise: str = agent_noise_option(
+        "How the agent's actions are drawn: episode (common random numbers: each episode's "
         "draws its own, the same for every helper, whatever --envs; adds over_ask) or batch (one "
-        "generator for all envs, as in training).",
+        "generator for all envs, as in training)."
     ),
-    engine: str = typer.Option("auto", help=ENGINE_HELP),
+    engine: str = engine_option(),
     alarm: bool = typer.Option(
         False,
         "--alarm/--no-alarm",

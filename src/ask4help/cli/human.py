@@ -9,17 +9,23 @@ import typer
 
 from ask4help.cli.app import app
 from ask4help.cli.common import (
-    AGENT_HELP,
-    MAX_SEED,
-    POLICY_AGENT_DEFAULT,
-    TASK_HELP,
+    agent_option,
     alarm_level_option,
     confidence_option,
+    episodes_option,
     fraction_option,
+    max_help_option,
     max_help_rule_of,
     max_help_rule_option,
-    path_arg,
+    path_option,
+    policy_option,
     resolve_task,
+    reward_config_option,
+    seed_option,
+    split_option,
+    success_predictor_option,
+    target_success_option,
+    task_option,
 )
 from ask4help.cli.output import emit_json, json_command, json_option, json_out_option
 from ask4help.errors import Ask4HelpError
@@ -34,34 +40,21 @@ app.add_typer(human_app, name="human")
 
 @human_app.command("serve")
 def serve(
-    task: str = typer.Option("objectnav", help=TASK_HELP + "."),
-    split: str = typer.Option("val", help="Split the episodes come from."),
-    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + POLICY_AGENT_DEFAULT),
-    policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy checkpoint [default: the shipped one]."),
-    success_predictor: Path = typer.Option(
-        None, parser=path_arg, help="The success predictor the policy reads (if it was trained with one)."
+    task: str = task_option(),
+    split: str = split_option("Split the episodes come from."),
+    agent: Path = agent_option(),
+    policy: Path = policy_option(),
+    success_predictor: Path = success_predictor_option(),
+    reward_config: int = reward_config_option(
+        "Reward configuration i of the policy. With none of --reward-config, --max-help and --target-success: "
+        "--target-success 0.9."
     ),
-    reward_config: int = typer.Option(
-        None,
-        min=0,
-        help="Reward configuration i of the policy. With none of "
-        "--reward-config, --max-help and --target-success: --target-success 0.9.",
-    ),
-    max_help: float = fraction_option(
-        "Pick the configuration with the most calibrated help whose expert proportion has an upper "
-        "confidence bound <= F (as evaluate; --max-help-rule estimate: the point estimate)."
-    ),
+    max_help: float = max_help_option("Pick"),
     max_help_rule: str = max_help_rule_option(),
-    target_success: float = fraction_option(
-        "Pick the configuration with the least "
-        "calibrated help whose calibration success has a lower confidence bound of "
-        "at least S [default: 0.9 when no rule is given]."
-    ),
+    target_success: float = target_success_option("Pick", " [default: 0.9 when no rule is given]."),
     confidence: float = confidence_option(),
-    db: Path = typer.Option(
-        Path("trials.sqlite"),
-        parser=path_arg,
-        help="The SQLite file the trials are recorded in (created; an existing one is continued).",
+    db: Path = path_option(
+        "The SQLite file the trials are recorded in (created; an existing one is continued).", Path("trials.sqlite")
     ),
     host: str = typer.Option(
         "127.0.0.1",
@@ -69,23 +62,17 @@ def serve(
         "address needs each participant's token, by their own link).",
     ),
     port: int = typer.Option(8000, min=1, max=65535, help="Port."),
-    episodes: int = typer.Option(
-        12,
-        min=1,
-        max=10_000,
-        help="Episodes per participant (spread over the split's scenes), the same list for everyone.",
+    episodes: int = episodes_option(
+        "Episodes per participant (spread over the split's scenes), the same list for everyone.", 12, max=10_000
     ),
-    seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Episode k is played with help-loop seed SEED + k."),
+    seed: int = seed_option("Episode k is played with help-loop seed SEED + k."),
     step_delay: float = typer.Option(
         0.3, min=0.0, max=10.0, help="Seconds between the agent's own steps on the page."
     ),
     max_connections: int = typer.Option(32, min=1, max=1000, help="Pages open at once, at most."),
-    participants: Path = typer.Option(
-        None,
-        parser=path_arg,
-        help="Participants file: one 'NAME TOKEN' a line "
-        "(# comments); each plays by their own link http://HOST:PORT/#token=TOKEN. "
-        "Needs tokens on loopback too.",
+    participants: Path = path_option(
+        "Participants file: one 'NAME TOKEN' a line (# comments); each plays by their own link "
+        "http://HOST:PORT/#token=TOKEN. Needs tokens on loopback too."
     ),
     new_participants: int = typer.Option(
         None,
@@ -154,7 +141,7 @@ def serve(
 @human_app.command("report")
 @json_command
 def report(
-    db: Path = typer.Option(..., parser=path_arg, help="The trials SQLite file of ask4help human serve."),
+    db: Path = path_option("The trials SQLite file of ask4help human serve.", ...),
     target_success: float = fraction_option(
         "The drift check: the success the study was served for (human serve's banner names its rule) "
         "[default: each configuration's calibrated lower bound, at least the S it was picked for]."

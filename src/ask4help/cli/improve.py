@@ -10,7 +10,20 @@ import typer
 
 from ask4help.cli import run_dirs
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg
+from ask4help.cli.common import (
+    agent_option,
+    config_seed_option,
+    engine_option,
+    envs_option,
+    episodes_option,
+    fraction_option,
+    oracle_option,
+    path_option,
+    policy_option,
+    progress_option,
+    thresholds_option,
+    workers_option,
+)
 from ask4help.config import FinetuneConfig, ImproveConfig
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 
@@ -62,42 +75,29 @@ def _resumed(resume: Path, improve: dict, finetune: dict, task: str | None):
 
 @app.command("improve")
 def improve_cmd(
-    task: str = typer.Option(None, help=TASK_HELP + " [default: objectnav; with --resume, the run's]."),
-    agent: Path = typer.Option(
-        None, parser=path_arg, help=AGENT_HELP + " Round 0's [default: the policy's, else the task's shipped one]."
+    task: str = run_dirs.run_task_option(),
+    agent: Path = agent_option(" Round 0's [default: the policy's, else the task's shipped one]."),
+    policy: Path = policy_option(
+        "Round 0's Ask4Help policy [default: the task's shipped one; none shipped: round 0 trains one]."
     ),
-    policy: Path = typer.Option(
-        None,
-        parser=path_arg,
-        help="Round 0's Ask4Help policy [default: the task's shipped one; none shipped: round 0 trains one].",
-    ),
-    from_trials: Path = typer.Option(
-        None,
-        parser=path_arg,
-        help="Round 1 learns from the people's help in these trials (an ask4help human serve --db file, on a "
-        "training split, with round 0's agent) instead of a deployment.",
+    from_trials: Path = path_option(
+        "Round 1 learns from the people's help in these trials (an ask4help human serve --db file, on a "
+        "training split, with round 0's agent) instead of a deployment."
     ),
     out: Path = run_dirs.out_option(),
     resume: Path = run_dirs.resume_option(),
     rounds: int = typer.Option(
         None, min=1, max=100, help=f"Rounds after round 0 [default: {D.rounds}; may grow on --resume]."
     ),
-    episodes_per_round: int = typer.Option(
-        None, min=1, max=100_000, help=f"Deployed episodes per round [default: {D.episodes_per_round}]."
+    episodes_per_round: int = episodes_option(
+        f"Deployed episodes per round [default: {D.episodes_per_round}].", max=100_000
     ),
-    target_success: float = typer.Option(
-        None,
-        min=0.0,
-        max=1.0,
-        help="Deploy each round at the least help whose calibrated success bound reaches S "
-        f"[default: {D.target_success}].",
+    target_success: float = fraction_option(
+        f"Deploy each round at the least help whose calibrated success bound reaches S [default: {D.target_success}]."
     ),
-    max_help: float = typer.Option(
-        None,
-        min=0.0,
-        max=1.0,
-        help="Deploy each round at the most success whose calibrated help bound stays under F "
-        "(instead of --target-success).",
+    max_help: float = fraction_option(
+        "Deploy each round at the most success whose calibrated help bound stays under F "
+        "(instead of --target-success)."
     ),
     confidence: float = typer.Option(
         None, min=0.5, max=0.9999, help=f"Confidence of the deployment rule's bound [default: {D.confidence}]."
@@ -113,16 +113,13 @@ def improve_cmd(
     asker_steps: int = typer.Option(
         None, min=1, help=f"PPO frames of each round's asker re-fit [default: {D.asker_steps:,}]."
     ),
-    calibration_episodes: int = typer.Option(
-        None,
-        min=1,
-        max=100_000,
-        help=f"Calib episodes of each round's calibration [default: {D.calibration_episodes}].",
+    calibration_episodes: int = episodes_option(
+        f"Calib episodes of each round's calibration [default: {D.calibration_episodes}].", max=100_000
     ),
-    measure_episodes: int = typer.Option(
-        None, min=1, max=100_000, help="Val and test episodes each round is measured on [default: every one]."
+    measure_episodes: int = episodes_option(
+        "Val and test episodes each round is measured on [default: every one].", max=100_000
     ),
-    oracle: bool = typer.Option(None, help="Trace the hindsight oracle on test each round [default: on]."),
+    oracle: bool = oracle_option("Trace the hindsight oracle on test each round [default: on].", None),
     epochs: int = typer.Option(
         None, min=1, max=1000, help=f"Fine-tuning epochs over the data [default: {FT.epochs}]."
     ),
@@ -143,22 +140,20 @@ def improve_cmd(
     freeze_encoder: bool = typer.Option(
         None, help="Fine-tune only the recurrent core and the actor (built-in agents) [default: off]."
     ),
-    engine: str = typer.Option(
-        None,
-        help="The help loop of the calibrations and measurements: auto, batched, reference or cached (as in "
+    engine: str = engine_option(
+        "The help loop of the calibrations and measurements: auto, batched, reference or cached (as in "
         "calibrate; deployments record on auto) [default: auto].",
+        default=None,
     ),
-    envs: int = typer.Option(None, min=1, max=4096, help=f"Envs of each help loop [default: {D.envs}]."),
-    seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {D.seed}]."),
-    thresholds: bool = typer.Option(
-        None,
-        help="Calibrate and measure each configuration at the ask thresholds too (as calibrate --thresholds) "
+    envs: int = envs_option(f"Envs of each help loop [default: {D.envs}]."),
+    seed: int = config_seed_option(D.seed),
+    thresholds: bool = thresholds_option(
+        "Calibrate and measure each configuration at the ask thresholds too (as calibrate --thresholds) "
         "[default: on].",
+        default=None,
     ),
-    workers: int = typer.Option(
-        1, min=1, max=256, help="Processes calibrating and measuring each round (the same numbers as 1)."
-    ),
-    progress: bool = typer.Option(True, help="Show a progress bar over the rounds' phases (on stderr)."),
+    workers: int = workers_option("Processes calibrating and measuring each round (the same numbers as 1)."),
+    progress: bool = progress_option(" over the rounds' phases (on stderr)."),
 ) -> None:
     """Rounds of deploy -> record -> fine-tune the agent on the help -> re-fit and re-calibrate the
     asker -> measure on val and test; writes rounds.json, report.md and help_over_rounds.png."""

@@ -8,15 +8,28 @@ import typer
 
 from ask4help.cli.app import app
 from ask4help.cli.common import (
-    AGENT_HELP,
-    MAX_SEED,
-    POLICY_AGENT_DEFAULT,
-    TASK_HELP,
+    agent_option,
     confidence_option,
+    episodes_option,
+    eps_option,
+    expert_eps_option,
+    expert_option,
+    helper_option,
+    m_option,
+    max_help_option,
     max_help_rule_of,
     max_help_rule_option,
-    path_arg,
+    n_option,
+    p_option,
+    path_option,
+    policy_option,
     resolve_task,
+    reward_config_option,
+    seed_option,
+    split_option,
+    success_predictor_option,
+    target_success_option,
+    task_option,
 )
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.help.loading import load_agent_or_default
@@ -24,30 +37,26 @@ from ask4help.help.loading import load_agent_or_default
 
 @app.command("replay")
 def replay(
-    task: str = typer.Option("objectnav", help=TASK_HELP + "."),
-    split: str = typer.Option("val", help="Split."),
-    helper: str = typer.Option("ask4help", help="Who acts: ask4help, none, expert, nh, mc, mn."),
-    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + POLICY_AGENT_DEFAULT),
-    policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy checkpoint [default: the shipped one]."),
-    success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor the policy reads."),
-    reward_config: int = typer.Option(None, min=0, help="Ask4Help reward configuration i."),
-    max_help: float = typer.Option(
-        None, min=0.0, max=1.0, help="Ask4Help: the calibrated configuration for at most F help (as evaluate)."
-    ),
+    task: str = task_option(),
+    split: str = split_option("Split."),
+    helper: str = helper_option("ask4help"),
+    agent: Path = agent_option(),
+    policy: Path = policy_option(),
+    success_predictor: Path = success_predictor_option(),
+    reward_config: int = reward_config_option("Ask4Help reward configuration i."),
+    max_help: float = max_help_option(),
     max_help_rule: str = max_help_rule_option(),
-    target_success: float = typer.Option(
-        None, min=0.0, max=1.0, help="Ask4Help: the calibrated configuration with the least help for success S."
-    ),
+    target_success: float = target_success_option(),
     confidence: float = confidence_option(),
-    p: float = typer.Option(None, min=0.0, max=1.0, help="Naive Helper: probability of expert help per step."),
-    eps: float = typer.Option(None, min=0.0, max=1.0, help="Model Confusion: top-2 probability margin."),
-    m: int = typer.Option(None, min=0, max=100_000, help="M x N heuristic: agent steps."),
-    n: int = typer.Option(None, min=1, max=100_000, help="M x N heuristic: expert steps."),
-    expert: str = typer.Option("shortest-path", help="Expert: shortest-path or corrupted."),
-    expert_eps: float = typer.Option(None, min=0.0, max=1.0, help="Corrupted expert: probability of a random action."),
-    episodes: int = typer.Option(5, min=1, max=1000, help="Episodes (spread over the split's scenes)."),
-    seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Episode k is played with seed SEED + k."),
-    out: Path = typer.Option(..., parser=path_arg, help="Output directory (GIFs, index.html, replays.json)."),
+    p: float = p_option(),
+    eps: float = eps_option(),
+    m: int = m_option(),
+    n: int = n_option(),
+    expert: str = expert_option(),
+    expert_eps: float = expert_eps_option(),
+    episodes: int = episodes_option("Episodes (spread over the split's scenes).", 5, max=1000),
+    seed: int = seed_option("Episode k is played with seed SEED + k."),
+    out: Path = path_option("Output directory (GIFs, index.html, replays.json).", ...),
 ) -> None:
     """Write one GIF per episode (egocentric view and map, the expert's steps framed red) and an index.html."""
     from ask4help.evaluation.deploy import DeploymentRule, load_ask4help

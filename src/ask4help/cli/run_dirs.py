@@ -9,7 +9,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from ask4help.cli.common import path_option, resolve_task, task_option
+from ask4help.cli.common import path_option, resolve_task, task_option, with_flags
 from ask4help.config import PPOConfig
 from ask4help.errors import Ask4HelpError
 
@@ -99,19 +99,7 @@ def new_ppo_config(
     defaults: PPOConfig, steps: int | None, envs: int | None, seed: int | None, checkpoint_every: int | None
 ) -> PPOConfig:
     """A new run's PPO config: the flags given, on the defaults."""
-    import dataclasses
-
-    changes = {
-        k: v
-        for k, v in (
-            ("total_steps", steps),
-            ("num_envs", envs),
-            ("seed", seed),
-            ("checkpoint_every", checkpoint_every),
-        )
-        if v is not None
-    }
-    return dataclasses.replace(defaults, **changes)
+    return with_flags(defaults, total_steps=steps, num_envs=envs, seed=seed, checkpoint_every=checkpoint_every)
 
 
 def resumed_run(

@@ -13,13 +13,22 @@ from rich.table import Table
 
 from ask4help.cli.app import app
 from ask4help.cli.common import (
-    AGENT_HELP,
-    ENGINE_HELP,
-    MAX_SEED,
     POLICY_AGENT_DEFAULT,
-    TASK_HELP,
-    path_arg,
+    agent_noise_option,
+    agent_option,
+    engine_option,
+    episodes_option,
+    path_option,
+    pick_thresholds_option,
+    policy_option,
+    repeats_option,
     resolve_task,
+    seed_option,
+    selection_option,
+    split_option,
+    success_predictor_option,
+    task_option,
+    workers_option,
 )
 from ask4help.cli.output import table_console
 from ask4help.config import DEMO_SWEEP, SweepConfig
@@ -99,21 +108,17 @@ def _print_points(results: dict, metrics: list[str]) -> None:
 
 @app.command()
 def sweep(
-    task: str = typer.Option("objectnav", help=TASK_HELP + "."),
-    split: str = typer.Option("val", help="Split to evaluate on."),
-    out: Path = typer.Option(
-        ..., parser=path_arg, help="Output directory for results.json/.csv, plots and report.md."
-    ),
-    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + POLICY_AGENT_DEFAULT),
-    policy: Path = typer.Option(None, parser=path_arg, help="Ask4Help policy [default: shipped]."),
-    repeats: int = typer.Option(SweepConfig.repeats, min=1, max=1000, help="Repeats per point (different seeds)."),
-    episodes: int = typer.Option(None, min=1, help="Use N episodes spread over the split's scenes [default: all]."),
-    seed: int = typer.Option(0, min=0, max=MAX_SEED, help="Seed of the first repeat."),
-    predictor_policy: Path = typer.Option(
-        None, parser=path_arg, help="Ablation: a policy trained with the success predictor."
-    ),
-    success_predictor: Path = typer.Option(None, parser=path_arg, help="The success predictor that policy reads."),
-    budget_policy: Path = typer.Option(None, parser=path_arg, help="A policy trained under the 20-step help budget."),
+    task: str = task_option(),
+    split: str = split_option("Split to evaluate on."),
+    out: Path = path_option("Output directory for results.json/.csv, plots and report.md.", ...),
+    agent: Path = agent_option(),
+    policy: Path = policy_option("Ask4Help policy [default: shipped]."),
+    repeats: int = repeats_option("Repeats per point (different seeds).", SweepConfig.repeats),
+    episodes: int = episodes_option("Use N episodes spread over the split's scenes [default: all]."),
+    seed: int = seed_option("Seed of the first repeat."),
+    predictor_policy: Path = policy_option("Ablation: a policy trained with the success predictor."),
+    success_predictor: Path = success_predictor_option("The success predictor that policy reads."),
+    budget_policy: Path = policy_option("A policy trained under the 20-step help budget."),
     ablation_policy: list[Path] = typer.Option(
         None, help="Ablation: another policy (other inputs) over the same configurations; repeatable."
     ),
@@ -123,20 +128,17 @@ def sweep(
         "frontier of the policy's calibration (leaving out those that never ask), 5 p, 5 eps and 2x2 M x N "
         "spread over the help they cost this agent on a few calibration-split episodes.",
     ),
-    workers: int = typer.Option(
-        1, min=1, max=256, help="Processes evaluating points in parallel (same results as 1)."
-    ),
-    agent_noise: str = typer.Option(
-        "episode",
-        help="episode (common random numbers: each episode's draws its own, the same under every "
-        "helper; adds over_ask) or batch (one generator for all envs, as in training).",
+    workers: int = workers_option("Processes evaluating points in parallel (same results as 1)."),
+    agent_noise: str = agent_noise_option(
+        "episode (common random numbers: each episode's draws its own, the same under every "
+        "helper; adds over_ask) or batch (one generator for all envs, as in training)."
     ),
     deploy_on: list[str] = typer.Option(
         None,
         help="Also measure the deployment rows (--max-help / --target-success, "
         "chosen on the calibration) on this split, e.g. test; repeatable.",
     ),
-    engine: str = typer.Option("auto", help=ENGINE_HELP),
+    engine: str = engine_option(),
     threshold_points: int = typer.Option(
         None,
         min=0,
@@ -154,17 +156,13 @@ def sweep(
         "frontier points, each filling the widest gap of calibrated success left between "
         "the swept points (with --threshold-points > 0).",
     ),
-    pick_thresholds: bool = typer.Option(
-        False,
-        "--pick-thresholds/--no-pick-thresholds",
-        help="The deployment rows: "
-        "let --max-help / --target-success pick thresholded points too (as "
-        "evaluate --pick-thresholds); off: configurations only.",
+    pick_thresholds: bool = pick_thresholds_option(
+        "The deployment rows: let --max-help / --target-success pick thresholded points too (as "
+        "evaluate --pick-thresholds); off: configurations only."
     ),
-    selection: str = typer.Option(
-        "auto",
-        help="The deployment rows: how they pick (as evaluate --selection): bound, "
-        "held-out, or auto (held-out with --pick-thresholds, else bound).",
+    selection: str = selection_option(
+        "The deployment rows: how they pick (as evaluate --selection): bound, "
+        "held-out, or auto (held-out with --pick-thresholds, else bound)."
     ),
     max_help_rule: str = typer.Option(
         SweepConfig.max_help_rule,
@@ -248,32 +246,24 @@ def _check_demo_task(ref: str, task: Task, files: SweepFiles, shipping: list[str
 
 @app.command()
 def demo(
-    task: list[str] = typer.Option(
-        None,
-        help="Task(s) to demo [default: every built-in task that ships an Ask4Help "
-        "policy]; repeatable, each into OUT/<task>/. " + TASK_HELP + ".",
+    task: list[str] = task_option(
+        default=None,
+        prefix="Task(s) to demo [default: every built-in task that ships an Ask4Help policy]; repeatable, each into "
+        "OUT/<task>/. ",
     ),
-    out: Path = typer.Option(Path("ask4help-demo"), parser=path_arg, help="Output directory."),
-    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + POLICY_AGENT_DEFAULT + " One --task only."),
-    policy: Path = typer.Option(
-        None,
-        parser=path_arg,
-        help="Ask4Help policy, calibrated (ask4help calibrate) [default: the task's shipped one]. One --task only.",
+    out: Path = path_option("Output directory.", Path("ask4help-demo")),
+    agent: Path = agent_option(POLICY_AGENT_DEFAULT + " One --task only."),
+    policy: Path = policy_option(
+        "Ask4Help policy, calibrated (ask4help calibrate) [default: the task's shipped one]. One --task only."
     ),
-    episodes: int = typer.Option(
-        None,
-        min=1,
-        help="Val episodes per task, spread over its scenes [default: the "
-        "task's demo size, ReportSpec.demo_episodes].",
+    episodes: int = episodes_option(
+        "Val episodes per task, spread over its scenes [default: the task's demo size, ReportSpec.demo_episodes]."
     ),
-    repeats: int = typer.Option(DEMO_SWEEP.repeats, min=1, max=1000, help="Repeats per point."),
-    workers: int = typer.Option(
-        None,
-        min=1,
-        max=256,
-        help="Processes evaluating points in parallel (same results "
-        "as 1) [default: the CPU cores this process may use, "
+    repeats: int = repeats_option("Repeats per point.", DEMO_SWEEP.repeats),
+    workers: int = workers_option(
+        "Processes evaluating points in parallel (same results as 1) [default: the CPU cores this process may use, "
         "at most 8].",
+        default=None,
     ),
 ) -> None:
     """The main job: for each task, a reduced success-versus-help sweep on val (OUT/<task>/: results,

@@ -14,7 +14,7 @@ import typer
 
 from ask4help.cli import run_dirs
 from ask4help.cli.app import app
-from ask4help.cli.common import config_seed_option, engine_option, envs_option, progress_option
+from ask4help.cli.common import config_seed_option, engine_option, envs_option, progress_option, with_flags
 from ask4help.config import AGENT_PPO as AGENT_DEFAULTS
 from ask4help.config import DAggerConfig, to_dict
 
@@ -197,8 +197,6 @@ def _train_dagger(
     task: str, out: Path | None, overwrite: bool, progress: bool, init_from: Path | None, given: dict
 ) -> None:
     """A DAgger run: the task's DAgger defaults with the ``DAggerConfig`` fields ``given`` (None: default)."""
-    from dataclasses import replace
-
     from ask4help.agents.dagger import DAggerConfig, check_dagger_task, train_agent_dagger
     from ask4help.cli.common import resolve_task
 
@@ -208,7 +206,7 @@ def _train_dagger(
         task_obj.check_teacher(given["teacher"])  # an unknown one is refused before --out is touched
     run_dir = run_dirs.run_directory(out, None, overwrite, "train-agent")
     defaults = task_obj.agent.dagger or DAggerConfig()  # the task's own DAgger defaults, if it has them
-    cfg = replace(defaults, **{k: v for k, v in given.items() if v is not None})
+    cfg = with_flags(defaults, **given)
     lock = run_dirs.lock_run_directory(run_dir, False, overwrite)
     try:
         stats = train_agent_dagger(

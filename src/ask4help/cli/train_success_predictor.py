@@ -8,7 +8,6 @@ checkpoint. Progress goes to stderr, the metrics to stdout.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import shlex
 import sys
@@ -17,7 +16,15 @@ from pathlib import Path
 import typer
 
 from ask4help.cli.app import app
-from ask4help.cli.common import AGENT_HELP, MAX_SEED, TASK_HELP, path_arg
+from ask4help.cli.common import (
+    agent_option,
+    config_seed_option,
+    envs_option,
+    episodes_option,
+    path_option,
+    task_option,
+    with_flags,
+)
 from ask4help.cli.output import emit_json, json_command, json_option, json_out_option
 from ask4help.config import SuccessPredictorConfig
 from ask4help.errors import Ask4HelpError
@@ -37,22 +44,18 @@ def _round(obj):
 @app.command("train-success-predictor")
 @json_command
 def train_success_predictor_cmd(
-    task: str = typer.Option("objectnav", help=TASK_HELP + "."),
-    agent: Path = typer.Option(None, parser=path_arg, help=AGENT_HELP + " [default: the task's shipped one]."),
-    out: Path = typer.Option(None, parser=path_arg, help="Where to write the predictor (FILE.safetensors)."),
-    episodes: int = typer.Option(
-        None, min=2, max=1_000_000, help=f"train-ask episodes to collect [default: {DEFAULTS.episodes}]."
+    task: str = task_option(),
+    agent: Path = agent_option(" [default: the task's shipped one]."),
+    out: Path = path_option("Where to write the predictor (FILE.safetensors)."),
+    episodes: int = episodes_option(
+        f"train-ask episodes to collect [default: {DEFAULTS.episodes}].", min=2, max=1_000_000
     ),
-    seed: int = typer.Option(None, min=0, max=MAX_SEED, help=f"Seed [default: {DEFAULTS.seed}]."),
-    envs: int = typer.Option(
-        None, min=1, max=4096, help=f"Parallel envs for collection [default: {DEFAULTS.num_envs}]."
-    ),
+    seed: int = config_seed_option(DEFAULTS.seed),
+    envs: int = envs_option(f"Parallel envs for collection [default: {DEFAULTS.num_envs}]."),
     epochs: int = typer.Option(
         None, min=1, max=100_000, help=f"At most this many epochs [default: {DEFAULTS.epochs}]."
     ),
-    val_episodes: int = typer.Option(
-        None, min=1, help="Measure on this many val episodes, spread over the scenes [default: all]."
-    ),
+    val_episodes: int = episodes_option("Measure on this many val episodes, spread over the scenes [default: all]."),
     balance: bool = typer.Option(DEFAULTS.balance_classes, help="Class-balanced BCE (pos_weight)."),
     as_json: bool = json_option(),
     json_out: Path = json_out_option(),
@@ -76,18 +79,15 @@ def train_success_predictor_cmd(
                 f"no shipped agent for task {task!r} ({agent}); pass --agent PATH "
                 "(train one with `ask4help train-agent`)"
             )
-    changes = {
-        k: v
-        for k, v in (
-            ("episodes", episodes),
-            ("seed", seed),
-            ("num_envs", envs),
-            ("epochs", epochs),
-            ("val_episodes", val_episodes),
-        )
-        if v is not None
-    }
-    cfg = dataclasses.replace(DEFAULTS, balance_classes=balance, **changes)
+    cfg = with_flags(
+        DEFAULTS,
+        episodes=episodes,
+        seed=seed,
+        num_envs=envs,
+        epochs=epochs,
+        val_episodes=val_episodes,
+        balance_classes=balance,
+    )
 
     probe = task_obj.env("train-ask")
     frozen = load_agent(agent, task_obj, probe)
