@@ -199,13 +199,18 @@ def target_success_option(lead: str = "Ask4Help: pick", suffix: str = "."):
     )
 
 
-def alarm_level_option(help: str):
-    """The drift alarm's level A (``evaluate``, ``human report``) with its ``help``."""
-    import typer
-
+def alarm_level_option(what: str, outcome: str):
+    """The drift alarm's level A (``evaluate``, ``human report``): ``what`` watches, and the ``outcome`` of a
+    rejection."""
     from ask4help.evaluation.drift import ALARM_LEVEL
 
-    return typer.Option(ALARM_LEVEL, min=0.001, max=0.5, help=help)
+    return _option(
+        ALARM_LEVEL,
+        min=0.001,
+        max=0.5,
+        help=f"Level A of the {what}'s anytime-valid confidence sequences of success and help: where the "
+        f"calibration's promises hold, {outcome} with probability at most A.",
+    )
 
 
 def confidence_option():

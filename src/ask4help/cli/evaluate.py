@@ -125,10 +125,7 @@ def evaluate(
         "in list order as they finish; the results printed are those of the episodes run). Without it the "
         "drift report is printed after the run.",
     ),
-    alarm_level: float = alarm_level_option(
-        "Level A of the drift alarm's anytime-valid confidence sequences of success and help: where the "
-        "promises hold, the alarm fires (at any episode) with probability at most A."
-    ),
+    alarm_level: float = alarm_level_option("drift alarm", "the alarm fires (at any episode)"),
     as_json: bool = json_option(),
     json_out: Path = json_out_option(),
 ) -> None:

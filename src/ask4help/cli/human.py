@@ -147,10 +147,7 @@ def report(
         "[default: each configuration's calibrated lower bound, at least the S it was picked for]."
     ),
     confidence: float = confidence_option(),
-    alarm_level: float = alarm_level_option(
-        "Level A of the drift check's anytime-valid confidence sequences: where the calibration's "
-        "promises hold, it reports a rejection with probability at most A."
-    ),
+    alarm_level: float = alarm_level_option("drift check", "it reports a rejection"),
     as_json: bool = json_option(),
     json_out: Path = json_out_option(),
 ) -> None:
