@@ -151,22 +151,27 @@ def helper_option(default: str):
 
 
 def p_option():
+    """``--p``: Naive Helper's probability."""
     return _option(None, min=0.0, max=1.0, help="Naive Helper: probability of expert help per step.")
 
 
 def eps_option():
+    """``--eps``: Model Confusion's margin."""
     return _option(None, min=0.0, max=1.0, help="Model Confusion: top-2 probability margin.")
 
 
 def m_option():
+    """``--m``: the M x N heuristic's agent steps."""
     return _option(None, min=0, max=100_000, help="M x N heuristic: agent steps.")
 
 
 def n_option():
+    """``--n``: the M x N heuristic's expert steps."""
     return _option(None, min=1, max=100_000, help="M x N heuristic: expert steps (then the episode ends).")
 
 
 def expert_option():
+    """``--expert``: the task's own expert or the corrupted one."""
     return _option(
         "shortest-path",
         help="Expert: shortest-path (the task's own expert) or corrupted "
@@ -175,6 +180,7 @@ def expert_option():
 
 
 def expert_eps_option():
+    """``--expert-eps``: the corrupted expert's probability of a random action."""
     return _option(None, min=0.0, max=1.0, help="Corrupted expert: probability of a random non-End action.")
 
 
@@ -183,11 +189,11 @@ def fraction_option(help: str):
     return _option(None, min=0.0, max=1.0, help=help)
 
 
-def max_help_option(lead: str = "Ask4Help: pick", suffix: str = "."):
+def max_help_option(lead: str = "Ask4Help: pick"):
     """``--max-help F`` of a deployment by target (evaluate, replay, human serve)."""
     return fraction_option(
         f"{lead} the configuration with the most calibrated help whose expert proportion has an upper confidence "
-        f"bound (at --confidence) <= F (--max-help-rule estimate: whose calibrated proportion itself is <= F){suffix}"
+        f"bound (at --confidence) <= F (--max-help-rule estimate: whose calibrated proportion itself is <= F)."
     )
 
 

@@ -119,7 +119,7 @@ def improve_cmd(
     measure_episodes: int = episodes_option(
         "Val and test episodes each round is measured on [default: every one].", max=100_000
     ),
-    oracle: bool = oracle_option("Trace the hindsight oracle on test each round [default: on].", None),
+    oracle: bool = oracle_option("Trace the hindsight oracle on test each round [default: on].", default=None),
     epochs: int = typer.Option(
         None, min=1, max=1000, help=f"Fine-tuning epochs over the data [default: {FT.epochs}]."
     ),
