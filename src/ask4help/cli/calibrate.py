@@ -15,9 +15,11 @@ from ask4help.cli.common import (
     agent_option,
     engine_option,
     episodes_option,
+    executor_option,
     oracle_option,
     policy_option,
     progress_option,
+    ray_address_option,
     resolve_task,
     seed_option,
     split_option,
@@ -87,16 +89,8 @@ def calibrate_cmd(
         "values): the same file one run measuring them all writes. Its episodes, seed, "
         "engine and weights must be this run's.",
     ),
-    executor: str = typer.Option(
-        "local",
-        help="Where the jobs run: local (this machine, in --workers processes) or ray (Ray tasks on a "
-        "Ray cluster, see --ray-address; needs pip install 'ask4help[ray]'). The same file either way.",
-    ),
-    ray_address: str = typer.Option(
-        None,
-        help="With --executor ray: auto (the running Ray cluster), HOST:PORT, or none given (start a "
-        "local Ray instance).",
-    ),
+    executor: str = executor_option(),
+    ray_address: str = ray_address_option(),
     resume: bool = typer.Option(
         False,
         "--resume/--no-resume",

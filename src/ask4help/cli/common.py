@@ -85,6 +85,24 @@ def workers_option(help: str, default: int | None = 1):
     return _option(default, min=1, max=256, help=help)
 
 
+def executor_option():
+    """``--executor``: where a command's jobs run (``local`` or ``ray``)."""
+    return _option(
+        "local",
+        help="Where the jobs run: local (this machine, in --workers processes) or ray (Ray tasks on a "
+        "Ray cluster, see --ray-address; needs pip install 'ask4help[ray]'). The same file either way.",
+    )
+
+
+def ray_address_option():
+    """``--ray-address``: the Ray cluster of ``--executor ray``."""
+    return _option(
+        None,
+        help="With --executor ray: auto (the running Ray cluster), HOST:PORT, or none given (start a "
+        "local Ray instance).",
+    )
+
+
 def episodes_option(help: str, default: int | None = None, min: int = 1, max: int | None = None):
     """A number of episodes (``--episodes``, ``--calibration-episodes``, ...): at least ``min``."""
     return _option(default, min=min, max=max, help=help)

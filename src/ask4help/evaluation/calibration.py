@@ -124,7 +124,7 @@ def calibration_oracle(
 
     split = calibration_split(problem.task, split)
     chosen = calibration_episodes(problem.task, episodes, seed, split)
-    rows = oracle_points(problem, chosen, split, 1, seed, executor=executor, progress=progress)
+    rows = oracle_points(problem, chosen, split, seed=seed, executor=executor, progress=progress)
     return [{"success": r["success"], "expert_proportion": r["expert_proportion"]} for r in rows]
 
 

@@ -192,6 +192,7 @@ def oracle_points(
     problem: HelpProblem,
     episodes: Sequence,
     split: str,
+    *,
     repeats: int = 1,
     seed: int = 0,
     objective: str = "proportion",

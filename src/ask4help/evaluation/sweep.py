@@ -352,7 +352,7 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
     if cfg.oracle:
         try:
             out["points"] += oracle_points(
-                inputs.problem, inputs.episodes, inputs.split, cfg.repeats, cfg.seed, executor=executor
+                inputs.problem, inputs.episodes, inputs.split, repeats=cfg.repeats, seed=cfg.seed, executor=executor
             )
             inputs.progress("points: oracle")
         except OracleUnavailable as e:  # a task whose env has no get_state / set_state

@@ -117,7 +117,7 @@ def baseline_measurements(problem: HelpProblem, episodes: Sequence, split: str, 
     rows = [{k: r[k] for k in KEPT} for r in baseline_rows(results)]
     oracle, missing = None, None
     try:
-        found = oracle_points(problem, episodes, split, 1, cfg.seed)
+        found = oracle_points(problem, episodes, split, seed=cfg.seed)
         oracle = [{"method": "oracle", "param": r["param"], "family": ORACLE, **_sep(r)} for r in found]
     except OracleUnavailable as e:
         missing = str(e)

@@ -264,7 +264,7 @@ def _oracle(problem: HelpProblem, episodes: list, split: str, cfg: ImproveConfig
     from ask4help.evaluation.oracle import OracleUnavailable, oracle_points
 
     try:
-        rows = oracle_points(problem, episodes, split, 1, cfg.seed, executor=executor)
+        rows = oracle_points(problem, episodes, split, seed=cfg.seed, executor=executor)
     except OracleUnavailable as e:
         return {"oracle_unavailable": str(e)}
     oracle = [{"success": o["success"], "expert_proportion": o["expert_proportion"]} for o in rows]
