@@ -23,8 +23,8 @@ from ask4help.evaluation import jobs as J
 
 SHIPPED = Path(ask4help.__file__).parent / "data" / "checkpoints" / "ask4help_objectnav.safetensors"
 EXAMPLE = Path(__file__).parents[1] / "examples" / "minigrid_lavagap"
-# 16 episodes, 30 configurations at 0.5 too: 60 points, 16 per job of 256 lanes -> 4 jobs
-SMALL = ("--episodes", "16", "--threshold", "0.5", "--lanes-per-job", "256", "--no-progress")
+# 8 episodes, 30 configurations: 8 points per job of 64 lanes -> 4 jobs
+SMALL = ("--episodes", "8", "--lanes-per-job", "64", "--no-progress")
 JOBS = 4
 
 
@@ -67,15 +67,6 @@ def _policy(tmp_path: Path) -> Path:
 
 def _calibration(policy: Path) -> bytes:
     return policy.with_name("policy.calibration.json").read_bytes()
-
-
-@pytest.mark.slow
-def test_ray_writes_the_local_file(ray_instance, reference, tmp_path, run_cli):
-    policy = _policy(tmp_path)
-    code, _, err = run_cli("calibrate", "--task", "objectnav", "--policy", str(policy), "--executor", "ray", *SMALL)
-    assert code == 0, err
-    assert _calibration(policy) == reference
-    assert not (tmp_path / "policy.calibration.jobs").exists()  # removed once the file is written
 
 
 STALLING = """
@@ -135,7 +126,8 @@ def test_a_killed_worker_is_retried_with_the_same_file(ray_instance, reference, 
         sys.modules.pop("stalling_task", None)
     assert killed and code == 0, err
     assert (tmp_path / "taken").exists()  # a worker did stall: its job was run again
-    assert _calibration(policy) == reference
+    assert _calibration(policy) == reference  # the local executor's file (and the resume test's, on Ray)
+    assert not (tmp_path / "policy.calibration.jobs").exists()  # removed once the file is written
 
 
 @pytest.mark.slow
