@@ -55,6 +55,21 @@ def test_recorded_episodes_are_the_evaluated_ones(objectnav, recorded):
         assert e.obs["image"].shape == (e.length, 7, 7, 3)
 
 
+def test_an_ask4help_deployment_is_recorded_at_its_operating_point(objectnav):
+    """The recorder shows the policy the helper's reward configuration (not one drawn per episode):
+    its episodes are those the evaluation of the same operating point runs."""
+    from ask4help.evaluation.helpers import ask4help_at
+
+    task, problem, policy = objectnav
+    episodes = task.episodes("train-agent")[:8]
+    for label in ("3", "22@0.5"):
+        rec = record_episodes(problem, ask4help_at(policy, label), episodes, "train-agent", LanePlan(envs=4))
+        rows = run_helper(problem, ask4help_at(policy, label), episodes, "train-agent", num_envs=4)
+        assert [(e.success, e.length, e.labels) for e in rec] == [
+            (r["success"] == 1.0, int(r["episode_length"]), int(r["expert_actions"])) for r in rows
+        ], label
+
+
 def test_dataset_round_trip_schema_and_pandas(tmp_path, recorded):
     import pandas as pd
 

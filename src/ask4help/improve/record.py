@@ -1,8 +1,9 @@
 """Record deployed episodes step by step: the help loop of an evaluation, with every step kept.
 
 :func:`record_episodes` runs a helper on a list of episodes exactly as
-:func:`ask4help.evaluation.evaluate.run_helper_who` does (the same loop, episodes, quotas and common
-random numbers, so the recorded episodes are the evaluated ones), and keeps, per step, the observation
+:func:`ask4help.evaluation.evaluate.run_helper_who` does (the same loop, episodes, quotas, common
+random numbers and the helper's reward configuration shown to the policy, so the recorded episodes
+are the evaluated ones), and keeps, per step, the observation
 the agent read, the action it proposed, the executed action and whose it was, and whether the helper
 asked.
 """
@@ -93,7 +94,10 @@ def record_episodes(
     engine = evaluation_engine(problem.task, "auto" if plan.engine == "cached" else plan.engine, problem.expert, split)
     num_envs = max(1, min(plan.envs, len(episodes)))
     identities = [episode_identity(e, k) for k, e in enumerate(episodes)]
-    loop = make_help_env(problem.with_step_limit(helper.step_limit), split, num_envs, episodes=episodes, engine=engine)
+    limited = problem.with_step_limit(helper.step_limit)
+    loop = make_help_env(
+        limited, split, num_envs, episodes=episodes, fixed_reward_config=helper.reward_config, engine=engine
+    )
     helper.reset(num_envs, seed)
     recorder = _Recorder(loop)
     quota = [len(episodes[i::num_envs]) for i in range(num_envs)]
