@@ -19,6 +19,29 @@ def test_kernel_builds_here():
         assert gru_kernel.kernel() is not None
 
 
+@pytest.mark.slow
+def test_a_build_killed_mid_way_does_not_block_the_next(tmp_path):
+    """torch marks a build with a lock file; a process killed while holding it (a Ray worker at
+    shutdown, a killed run) left every later process waiting forever. Here the built folder is
+    copied to another extensions folder with such a lock in it: the next process builds and loads."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    with gru_kernel.use("cpp"):
+        assert gru_kernel.kernel() is not None  # built in the default folder
+    built = gru_kernel.build_directory()
+    env = {**os.environ, "TORCH_EXTENSIONS_DIR": str(tmp_path / "ext"), gru_kernel.ENV_VAR: "cpp"}
+    there = tmp_path / "ext" / built.parent.name / built.name  # build_directory() under TORCH_EXTENSIONS_DIR
+    shutil.copytree(built, there, ignore=shutil.ignore_patterns("lock", "ask4help.flock"))
+    (there / "lock").touch()  # as a process killed mid-build leaves it
+    code = "from ask4help.rl.gru_kernel import build_directory, main; main(); print(build_directory())"
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr
+    assert "compiled masked GRU is built and in use" in done.stdout and done.stdout.split()[-1] == str(there)
+
+
 def _starts(pattern, T, B, gen):
     if pattern == "none":
         return torch.zeros(T, B, dtype=torch.bool)

@@ -15,7 +15,8 @@ product at the end). Measured: 3.8x faster forward + backward at (T=64, B=4), 2x
 
 It is built on first use with ``torch.utils.cpp_extension`` (the system's C++ compiler and the
 ``ninja`` package; about 30 s once per machine, cached in torch's extensions folder, shared by
-every process, rebuilt when the source changes). ``ASK4HELP_GRU_KERNEL`` chooses:
+every process, rebuilt when the source changes; a build killed half-way does not block the next,
+see :func:`_build`). ``ASK4HELP_GRU_KERNEL`` chooses:
 
 - ``auto`` (the default): use it when it builds; if it cannot be built (no compiler), say why
   once on stderr and use the pure-torch path (the same maths; float rounding differs in the 7th
@@ -95,9 +96,31 @@ def acting() -> Iterator[None]:
         _acting -= 1
 
 
+NAME = "ask4help_masked_gru"
+
+
+def build_directory() -> Path:
+    """Where the kernel is built and cached: in torch's extensions folder (``TORCH_EXTENSIONS_DIR``),
+    one folder per Python and torch version."""
+    from torch.utils.cpp_extension import get_default_build_root
+
+    version = f"py{sys.version_info.major}{sys.version_info.minor}_torch{torch.__version__}"
+    return Path(os.environ.get("TORCH_EXTENSIONS_DIR") or get_default_build_root()) / version / NAME
+
+
 def _build():
+    """Build (or load the cached) kernel. torch marks a build with a ``lock`` file that a process
+    killed while holding it leaves behind, and every later process then waits for it forever (every
+    process's first load runs ninja under it, even when nothing is to be built). So a build here first
+    takes an ``flock`` on the folder (the kernel releases it when its holder dies): whoever holds it
+    is the only one inside torch's lock, so a ``lock`` file found then was left by a dead process and
+    is removed."""
+    import fcntl
+
     from torch.utils.cpp_extension import load
 
+    folder = build_directory()
+    folder.mkdir(parents=True, exist_ok=True)
     path = os.environ.get("PATH", "")
     try:  # the ninja of the pip package, found even when the venv is not activated
         import ninja
@@ -106,7 +129,12 @@ def _build():
     except ImportError:
         pass
     try:
-        return load(name="ask4help_masked_gru", sources=[str(SOURCE)], extra_cflags=["-O3"], verbose=False)
+        with open(folder / "ask4help.flock", "a") as held:
+            fcntl.flock(held, fcntl.LOCK_EX)
+            (folder / "lock").unlink(missing_ok=True)  # torch's, left by a process killed mid-build
+            return load(
+                name=NAME, sources=[str(SOURCE)], extra_cflags=["-O3"], build_directory=str(folder), verbose=False
+            )
     finally:
         os.environ["PATH"] = path
 
