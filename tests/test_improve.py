@@ -324,8 +324,11 @@ def test_resume_after_a_kill_in_each_phase_gives_the_same_files(
     assert _improve(*TINY, *KILLED, "--agent", str(tiny_agent), "--out", str(out)) == 130  # interrupted
     monkeypatch.setattr(phases, name, real)
     assert not (out / "rounds.json").exists() and not (out / "round_01" / "round.json").exists()
+    started = json.loads((out / "improve.json").read_text())
     assert _improve("--resume", str(out), "--no-progress") == 0
     assert _files(out) == _files(kill_reference)
+    run = json.loads((out / "improve.json").read_text())  # the command that started it, and the resume
+    assert run["command"] == started["command"] and len(run["resumes"]) == 1 and "resumes" not in started
 
 
 @pytest.mark.slow

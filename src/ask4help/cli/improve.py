@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -208,7 +209,10 @@ def improve_cmd(
             for r in range(cfg.rounds + 1):  # a changed file of a finished round is refused before any work
                 check_finished(run_dir, r)
 
-            write_json(run_dir / RUN_FILE, _run_record(cfg, zero, run_dirs.command_line()))  # --rounds may grow
+            saved = json.loads((run_dir / RUN_FILE).read_text())  # read by load_run above: valid
+            record = _run_record(cfg, zero, saved.get("command", ""))  # the command that started the run
+            record["resumes"] = [*saved.get("resumes", []), run_dirs.command_line()]
+            write_json(run_dir / RUN_FILE, record)  # --rounds may grow
         with _PhaseBar(cfg, progress) as bar:
             hooks = Hooks(phase=bar, workers=workers)
             rows = run_improve(task_obj, cfg, zero, run_dir, resume is not None, run_dirs.command_line(), hooks)
