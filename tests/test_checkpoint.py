@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -156,3 +157,15 @@ def test_save_is_atomic(good, monkeypatch):
     save_checkpoint(good, {"w": torch.zeros(3)}, _meta(steps=99))
     sd, meta = load_checkpoint(good)
     assert meta["steps"] == 99 and list(sd) == ["w"]
+
+
+def test_the_default_command_holds_no_path_of_the_program(tmp_path, monkeypatch):
+    """A checkpoint records the command that wrote it, without this machine's path of the program."""
+    from ask4help.checkpoint import process_command
+
+    monkeypatch.setattr(sys, "argv", ["/some/venv/lib/ask4help/__main__.py", "improve", "--rounds", "3"])
+    assert process_command() == "ask4help improve --rounds 3"
+    meta = save_checkpoint(tmp_path / "a.safetensors", {"x": torch.ones(1)}, {"kind": "agent"})
+    assert meta["command"] == "ask4help improve --rounds 3"
+    monkeypatch.setattr(sys, "argv", ["/home/me/ask4help/benchmarks/finetune_grid.py", "--seed", "1"])
+    assert process_command() == "finetune_grid.py --seed 1"

@@ -113,13 +113,22 @@ def build_meta(meta: Mapping[str, Any]) -> dict:
         "model_config": meta.pop("model_config", {}),
         "steps": meta.pop("steps", None),
         "package_version": __version__,
-        "command": meta.pop("command", " ".join(sys.argv)),
+        "command": meta.pop("command", process_command()),
         "extra": dict(meta.pop("extra", {}) or {}),
     }
     meta.pop("format_version", None)
     meta.pop("package_version", None)
     out["extra"].update(meta)
     return _normalise(out)
+
+
+def process_command() -> str:
+    """This process's command line as typed, without the path of the program (a checkpoint must not
+    hold this machine's paths): ``ask4help ...`` for the CLI, however started (``python -m ask4help``
+    runs ``.../ask4help/__main__.py``), else the program's file name and its arguments."""
+    program = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "python"
+    program = "ask4help" if program in ("ask4help", "__main__.py") else program
+    return " ".join([program, *sys.argv[1:]])
 
 
 def _prepare_tensors(state_dict: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
