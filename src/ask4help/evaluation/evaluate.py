@@ -63,6 +63,30 @@ def evaluation_engine(task: Task, engine: str = "auto", expert: Expert | None = 
     return engine
 
 
+def evaluation_loop(problem: HelpProblem, helper: Helper, episodes: Sequence, split: str, num_envs: int, engine: str):
+    """``(loop, engine)``: the help loop ``helper`` is evaluated (or deployed) on, and the resolved
+    engine (:func:`evaluation_engine`). The loop runs ``problem`` with the helper's step limit, shows
+    the policy the helper's reward configuration, and plays ``episodes`` on ``num_envs`` envs;
+    ``cached`` is the batched engine with the agent's encoder features looked up."""
+    engine = evaluation_engine(problem.task, engine, problem.expert, split)
+    loop = make_help_env(
+        problem.with_step_limit(helper.step_limit),
+        split,
+        num_envs,
+        episodes=episodes,
+        fixed_reward_config=helper.reward_config,
+        engine="batched" if engine == "cached" else engine,
+        feature_cache=engine == "cached",
+    )
+    if engine == "cached" and getattr(loop, "feature_cache", None) is None:
+        loop.close()
+        raise Ask4HelpError(
+            f"--engine cached: task {problem.task.name!r}'s batched engine names no observations, or the "
+            "agent has no separate encoder (FrozenAgent.encode / step_features): use --engine batched"
+        )
+    return loop, engine
+
+
 def run_helper(*args, **kwargs) -> list[dict[str, float]]:
     """Per-episode metrics of a helper: :func:`run_helper_who`'s rows (the same arguments)."""
     return run_helper_who(*args, **kwargs)[0]
@@ -93,25 +117,8 @@ def run_helper_who(
     are then the episodes up to and including that one, the same rows as a run without it gives
     them (the drift alarm, :mod:`ask4help.evaluation.drift`)."""
     expert = problem.expert
-    engine = evaluation_engine(problem.task, engine, expert, split)
     num_envs = max(1, min(num_envs, len(episodes)))
-    # the agent alone (problem) runs without a helper's step limit
-    limited = problem.with_step_limit(helper.step_limit)
-    loop = make_help_env(
-        limited,
-        split,
-        num_envs,
-        episodes=episodes,
-        fixed_reward_config=helper.reward_config,
-        engine="batched" if engine == "cached" else engine,
-        feature_cache=engine == "cached",
-    )
-    if engine == "cached" and getattr(loop, "feature_cache", None) is None:
-        loop.close()
-        raise Ask4HelpError(
-            f"--engine cached: task {problem.task.name!r}'s batched engine names no observations, or the "
-            "agent has no separate encoder (FrozenAgent.encode / step_features): use --engine batched"
-        )
+    loop, engine = evaluation_loop(problem, helper, episodes, split, num_envs, engine)
     if expert is not None:
         expert.seed(seed)
     helper.reset(num_envs, seed)

@@ -118,7 +118,9 @@ def calibration_jobs(task: str, files, layout, plan: CalibrationPlan, threads: i
     :class:`ask4help.help.loading.ModelFiles` with every path resolved:
     :func:`ask4help.help.loading.resolved_model_files`)."""
     refs = [None if f is None else ModelRef.of(f) for f in (files.agent, files.policy, files.success_predictor)]
-    resolved = CalibrationPlan(plan.episodes, plan.seed, plan.envs, layout.engine, split=layout.split)
+    resolved = CalibrationPlan(
+        episodes=plan.episodes, seed=plan.seed, envs=plan.envs, engine=layout.engine, split=layout.split
+    )
     return [
         CalibrationJob(task, *refs, tuple((int(i), t) for i, t in chunk), resolved, threads=threads)
         for chunk in layout.chunks

@@ -209,14 +209,10 @@ def _read(path: Path, task: str | None, columns: Sequence[str] | None = None):
     """``(table, obs spec)`` of a round's file, only ``columns`` read where given (Parquet is by column);
     refused in one line: an unreadable or foreign file, one of another version or (``task``) task."""
     _, pq = _pa()
-    try:
-        schema = pq.read_schema(path)
-    except (OSError, ValueError) as e:  # pyarrow's ArrowInvalid is a ValueError
-        raise Ask4HelpError(f"{path}: not a readable Parquet file ({' '.join(str(e).split())[:160]})") from None
-    recorded, spec = _spec(schema, path)
-    if task is not None and recorded != task:
-        raise Ask4HelpError(f"{path}: recorded for task {recorded!r}, not {task!r}")
-    try:
+    try:  # pyarrow's ArrowInvalid is a ValueError
+        recorded, spec = _spec(pq.read_schema(path), path)
+        if task is not None and recorded != task:
+            raise Ask4HelpError(f"{path}: recorded for task {recorded!r}, not {task!r}")
         return pq.read_table(path, columns=None if columns is None else list(columns)), spec
     except (OSError, ValueError) as e:
         raise Ask4HelpError(f"{path}: not a readable Parquet file ({' '.join(str(e).split())[:160]})") from None
@@ -228,9 +224,9 @@ def _episode_bounds(episode_index: np.ndarray) -> tuple[list[int], list[int]]:
 
 
 def round_outcomes(path: str | Path, task: str | None = None) -> list[tuple[bool, int, int]]:
-    """Each episode's ``(success, length, expert labels)`` of a round's file, in order, read from its
-    four columns alone (no observations: the report and the drift alarm need no more)."""
-    table, _ = _read(Path(path), task, ("episode_index", "episode_success", "episode_length", "actor"))
+    """Each episode's ``(success, length, expert labels)`` of a round's file, in order, read from three
+    of its columns (no observations: the report and the drift alarm need no more)."""
+    table, _ = _read(Path(path), task, ("episode_index", "episode_success", "actor"))
     index = table.column("episode_index").to_numpy()
     success = table.column("episode_success").to_numpy(zero_copy_only=False)
     expert = table.column("actor").to_numpy(zero_copy_only=False) == "expert"

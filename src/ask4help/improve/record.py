@@ -14,13 +14,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ask4help.evaluation.evaluate import evaluation_engine
+from ask4help.evaluation.evaluate import evaluation_loop
 from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.evaluation.lanes import LanePlan
 from ask4help.help.noise import episode_identity
 from ask4help.help.problem import HelpProblem
 from ask4help.help.runner import run_episodes
-from ask4help.help.train import make_help_env
 from ask4help.improve.dataset import RecordedEpisode
 
 
@@ -91,13 +90,10 @@ def record_episodes(
     ``auto``, ``batched`` or ``reference`` (the observations are the engine's: ``cached`` runs as
     ``auto``)."""
     seed = plan.seed
-    engine = evaluation_engine(problem.task, "auto" if plan.engine == "cached" else plan.engine, problem.expert, split)
     num_envs = max(1, min(plan.envs, len(episodes)))
     identities = [episode_identity(e, k) for k, e in enumerate(episodes)]
-    limited = problem.with_step_limit(helper.step_limit)
-    loop = make_help_env(
-        limited, split, num_envs, episodes=episodes, fixed_reward_config=helper.reward_config, engine=engine
-    )
+    engine = "auto" if plan.engine == "cached" else plan.engine  # the observations are the engine's
+    loop, _ = evaluation_loop(problem, helper, episodes, split, num_envs, engine)
     helper.reset(num_envs, seed)
     recorder = _Recorder(loop)
     quota = [len(episodes[i::num_envs]) for i in range(num_envs)]
