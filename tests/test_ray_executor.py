@@ -279,3 +279,86 @@ def test_without_ray_the_executor_is_one_line(tmp_path, monkeypatch, run_cli):
     code, _, err = run_cli("calibrate", "--policy", str(_policy(tmp_path)), "--executor", "dask")
     assert code == 2 and "dask" in err and "local" in err and err.count("\n") == 1
     assert not (tmp_path / "policy.calibration.json").exists()
+
+
+# sweep and demo: their points as jobs of data (evaluation/sweep_jobs.py)
+SWEEP = ("--grid", "reduced", "--episodes", "4", "--repeats", "1", "--deploy-on", "test")
+SWEPT = ("results.json", "results.csv", "report.md")
+
+
+@pytest.fixture(scope="module")
+def local_sweep(tmp_path_factory):
+    """The local executor's files of a small reduced sweep of the shipped ObjectNav policy."""
+    from ask4help.cli.app import main
+
+    out = tmp_path_factory.mktemp("sweep") / "local"
+    try:
+        main(["sweep", "--out", str(out), *SWEEP])
+    except SystemExit as e:
+        assert e.code in (0, None)
+    return {name: (out / name).read_bytes() for name in SWEPT}
+
+
+@pytest.mark.slow
+def test_a_sweep_on_ray_writes_the_files_of_the_local_executor(ray_instance, local_sweep, tmp_path, run_cli):
+    code, _, err = run_cli("sweep", "--out", str(tmp_path / "ray"), *SWEEP, "--executor", "ray")
+    assert code == 0, err
+    assert {name: (tmp_path / "ray" / name).read_bytes() for name in SWEPT} == local_sweep
+    assert json.loads(local_sweep["results.json"])["deploy_other"]  # the dependent stage ran too
+    assert not (tmp_path / "ray" / "jobs").exists()  # removed once results.json is written
+
+
+@pytest.mark.slow
+def test_an_interrupted_sweep_on_ray_resumes_with_only_the_missing_jobs(
+    ray_instance, local_sweep, tmp_path, monkeypatch, run_cli
+):
+    put = J.JobStore.put
+    stored = []
+
+    def put_then_interrupt(self, job, rows):
+        put(self, job, rows)
+        stored.append(job.key())
+        if len(stored) == 3:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(J.JobStore, "put", put_then_interrupt)
+    out = tmp_path / "ray"
+    args = ("sweep", "--out", str(out), *SWEEP, "--executor", "ray")
+    code, _, err = run_cli(*args)
+    assert code == 130, err
+    assert sorted(p.stem for p in (out / "jobs").iterdir()) == sorted(stored)
+    assert not (out / "results.json").exists()
+
+    ran = []
+    monkeypatch.setattr(J.JobStore, "put", lambda self, job, rows: (ran.append(job.key()), put(self, job, rows)))
+    code, _, err = run_cli(*args, "--resume")
+    assert code == 0, err
+    assert ran and not set(ran) & set(stored)  # only the jobs it lacked
+    assert {name: (out / name).read_bytes() for name in SWEPT} == local_sweep
+    assert not (out / "jobs").exists()
+
+
+@pytest.mark.slow
+def test_the_demo_on_ray_writes_the_results_of_the_local_executor(ray_instance, tmp_path, run_cli):
+    T = ("demo", "--task", "objectnav", "--episodes", "4", "--repeats", "1")
+    code, _, err = run_cli(*T, "--out", str(tmp_path / "local"), "--workers", "1")
+    assert code == 0, err
+    code, _, err = run_cli(*T, "--out", str(tmp_path / "ray"), "--executor", "ray")
+    assert code == 0, err
+    for name in SWEPT:
+        assert (tmp_path / "ray" / "objectnav" / name).read_bytes() == (
+            tmp_path / "local" / "objectnav" / name
+        ).read_bytes()
+    assert (tmp_path / "ray" / "objectnav" / "replays" / "index.html").is_file()
+
+
+def test_sweep_and_demo_refuse_ray_flags_in_one_line(tmp_path, monkeypatch, run_cli):
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
+    for command in ("sweep", "demo"):
+        code, _, err = run_cli(command, "--out", str(tmp_path / command), "--executor", "ray")
+        assert code == 2 and err == "error: --executor ray needs Ray: pip install 'ask4help[ray]'\n"
+        code, _, err = run_cli(command, "--out", str(tmp_path / command), "--ray-address", "auto")
+        assert code == 2 and err == "error: --ray-address goes with --executor ray\n"
+        code, _, err = run_cli(command, "--out", str(tmp_path / command), "--executor", "dask")
+        assert code == 2 and "dask" in err and "local" in err and err.count("\n") == 1
+    assert not list(tmp_path.rglob("results.json"))

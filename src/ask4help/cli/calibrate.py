@@ -13,6 +13,7 @@ from rich.table import Table
 from ask4help.cli.app import app
 from ask4help.cli.common import (
     agent_option,
+    check_executor,
     engine_option,
     episodes_option,
     executor_option,
@@ -126,7 +127,7 @@ def calibrate_cmd(
     else:
         chosen = DEFAULT_THRESHOLDS if thresholds else ()
     path = check_output_file(calibration_path(policy), "--policy")  # beside the policy, before the work
-    _check_executor(executor, ray_address, workers)
+    check_executor(executor, ray_address, workers)
     task_obj = resolve_task(task)
     split = calibration_split(task_obj, split)
     resolved = evaluation_engine(task_obj, engine, None, split)  # refuses what it cannot run, first
@@ -192,7 +193,7 @@ def _measure(runner, fn, jobs, layout, store, progress: bool, oracle=None) -> di
         traces = bar.add_task("oracle traces", total=len(layout.episodes), visible=oracle is not None)
         done = [0]
 
-        def tick(job_rows):
+        def tick(k, job_rows):
             done[0] += 1
             bar.update(rows, description=f"operating points (job {done[0]}/{len(jobs)})")
             bar.advance(rows, len(job_rows))
@@ -201,27 +202,6 @@ def _measure(runner, fn, jobs, layout, store, progress: bool, oracle=None) -> di
         if oracle is not None:
             result["oracle"] = oracle(lambda k: bar.advance(traces, 1))
     return result
-
-
-EXECUTORS = ("local", "ray")
-
-
-def _check_executor(executor: str, ray_address: str | None, workers: int) -> None:
-    """Refuse (one line) an unknown executor, --ray-address without Ray, --workers with Ray, and
-    --executor ray where Ray is not installed: before any work."""
-    from ask4help.errors import UnknownChoiceError
-
-    if executor not in EXECUTORS:
-        raise UnknownChoiceError("--executor", executor, EXECUTORS)
-    if executor != "ray":
-        if ray_address is not None:
-            raise Ask4HelpError("--ray-address goes with --executor ray")
-        return
-    if workers != 1:
-        raise Ask4HelpError("--workers is for --executor local; with --executor ray the cluster's CPUs run the jobs")
-    from ask4help.evaluation.ray_executor import import_ray
-
-    import_ray()
 
 
 def _checksums(problem, net) -> dict:

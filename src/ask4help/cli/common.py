@@ -94,6 +94,27 @@ def executor_option():
     )
 
 
+EXECUTORS = ("local", "ray")
+
+
+def check_executor(executor: str, ray_address: str | None, workers: int) -> None:
+    """Refuse (one line) an unknown executor, --ray-address without Ray, --workers with Ray, and
+    --executor ray where Ray is not installed: before any work."""
+    from ask4help.errors import Ask4HelpError, UnknownChoiceError
+
+    if executor not in EXECUTORS:
+        raise UnknownChoiceError("--executor", executor, EXECUTORS)
+    if executor != "ray":
+        if ray_address is not None:
+            raise Ask4HelpError("--ray-address goes with --executor ray")
+        return
+    if workers != 1:
+        raise Ask4HelpError("--workers is for --executor local; with --executor ray the cluster's CPUs run the jobs")
+    from ask4help.evaluation.ray_executor import import_ray
+
+    import_ray()
+
+
 def ray_address_option():
     """``--ray-address``: the Ray cluster of ``--executor ray``."""
     return _option(

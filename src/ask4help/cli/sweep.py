@@ -16,11 +16,14 @@ from ask4help.cli.common import (
     POLICY_AGENT_DEFAULT,
     agent_noise_option,
     agent_option,
+    check_executor,
     engine_option,
     episodes_option,
+    executor_option,
     path_option,
     pick_thresholds_option,
     policy_option,
+    ray_address_option,
     repeats_option,
     resolve_task,
     seed_option,
@@ -50,12 +53,32 @@ from ask4help.tasks import Task
 
 @dataclass(frozen=True)
 class _How:
-    """How a sweep runs: its progress bar's title, its worker processes, and whether its (reduced)
-    grid is fitted to the policy and the agent first (:func:`ask4help.evaluation.grid_fit.fit_grid`)."""
+    """How a sweep runs: its progress bar's title, its worker processes, whether its (reduced)
+    grid is fitted to the policy and the agent first (:func:`ask4help.evaluation.grid_fit.fit_grid`),
+    the Ray executor its jobs run on (None: this machine's ``workers``), and whether it reuses the
+    jobs' results an interrupted run kept (``--resume``)."""
 
     title: str
     workers: int = 1
     fit: bool = False
+    ray: object = None
+    resume: bool = False
+
+
+def _ray_executor(executor: str, ray_address: str | None, task_refs, files: SweepFiles) -> object:
+    """The Ray executor of ``--executor ray`` (connected now, before the work), carrying to the
+    workers the user's modules the sweeps of ``task_refs`` need (each ``--task``, and the agent
+    given or recorded by the policy); None for ``local``."""
+    if executor != "ray":
+        return None
+    from ask4help.evaluation.ray_executor import RayExecutor, user_module_env
+    from ask4help.help.loading import ModelFiles, resolved_model_files
+
+    refs = []
+    for ref in task_refs:
+        agent = resolved_model_files(resolve_task(ref), ModelFiles(files.agent, files.policy)).agent
+        refs += [str(ref), str(agent)]
+    return RayExecutor(ray_address, user_module_env(refs))
 
 
 def _sweep(task, split: str, files: SweepFiles, out: Path, cfg: SweepConfig, episodes, how: _How) -> dict:
@@ -71,6 +94,17 @@ def _sweep(task, split: str, files: SweepFiles, out: Path, cfg: SweepConfig, epi
         fitted = fit_grid(inputs, cfg, workers=workers)
         cfg = fitted.cfg
         typer.echo(f"{title}: {fitted.describe()}", err=True)
+    from ask4help.evaluation.executor import make_executor
+    from ask4help.evaluation.jobs import JobStore
+    from ask4help.evaluation.sweep_jobs import SweepSource, job_measure, local_runner
+
+    # the jobs as data (the same whatever runs them), their results kept in OUT/jobs/ until the end
+    source = SweepSource.of(task_ref, split, episodes, cfg, files)
+    store = JobStore(out / JOBS_FOLDER, resume=how.resume)
+    if how.ray is not None:
+        measure = job_measure(source, how.ray, store)
+    else:
+        measure = job_measure(source, make_executor(workers), store, local_runner(inputs))
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=Console(stderr=True), transient=False) as bar:
         job = bar.add_task(title, total=count_points(inputs, cfg))
@@ -80,12 +114,16 @@ def _sweep(task, split: str, files: SweepFiles, out: Path, cfg: SweepConfig, epi
             bar.advance(job, 1)
 
         inputs.progress = tick
-        results = run_sweep(inputs, cfg, workers=workers)
+        results = run_sweep(inputs, cfg, workers=workers, measure_jobs=measure)
     meta, run = sweep_meta(task_ref, inputs, files, cfg, episodes, agent_path)
     write_results(out, results, {**meta, "run": run})
     # with the run, as `ask4help report` reads it back (the deployment tables name how they picked)
     write_report(out, results, {**meta, "run": run}, findings(results), inputs.calibration)
+    store.remove()  # results.json holds every job's rows now
     return results
+
+
+JOBS_FOLDER = "jobs"  # OUT/jobs/: each job's results while a sweep runs (sweep --resume reads them)
 
 
 def _print_points(results: dict, metrics: list[str]) -> None:
@@ -169,6 +207,14 @@ def sweep(
         help="The --max-help rows: how they pick (as evaluate --max-help-rule): bound (an upper confidence "
         "bound of the calibrated help <= F, at SweepConfig.confidence) or estimate (the point estimate).",
     ),
+    executor: str = executor_option(),
+    ray_address: str = ray_address_option(),
+    resume: bool = typer.Option(
+        False,
+        "--resume",
+        help="Continue an interrupted sweep into the same --out: reuse the jobs' results kept in OUT/jobs/ and "
+        "measure only the jobs missing (the same results.json an uninterrupted run writes).",
+    ),
 ) -> None:
     """The full success-versus-help sweep: Ask4Help configs, NH over p, MC over eps, none, expert."""
     from ask4help.help.terms import AGENT_NOISE
@@ -185,6 +231,7 @@ def sweep(
     from ask4help.evaluation.selection import resolve_max_help_rule
 
     resolve_max_help_rule(max_help_rule, None)
+    check_executor(executor, ray_address, workers)
 
     task_obj = resolve_task(task)
     note = check_threshold_points(task_obj, task, policy, threshold_points)  # before the work
@@ -208,7 +255,13 @@ def sweep(
         max_help_rule=max_help_rule,
     )
     files = SweepFiles(agent, policy, predictor_policy, success_predictor, budget_policy, tuple(ablation_policy or ()))
-    results = _sweep(task, split, files, out, cfg, episodes, _How("sweep", workers, fit=grid == "reduced"))
+    ray = _ray_executor(executor, ray_address, (task,), files)
+    try:
+        how = _How("sweep", workers, fit=grid == "reduced", ray=ray, resume=resume)
+        results = _sweep(task, split, files, out, cfg, episodes, how)
+    finally:
+        if ray is not None:
+            ray.close()
     _print_points(results, list(task_obj.report.plot_metrics))
     typer.echo(f"wrote {out}/results.json, results.csv, the plots and report.md")
 
@@ -262,9 +315,11 @@ def demo(
     repeats: int = repeats_option("Repeats per point.", DEMO_SWEEP.repeats),
     workers: int = workers_option(
         "Processes evaluating points in parallel (same results as 1) [default: the CPU cores this process may use, "
-        "at most 8].",
+        "at most 8; with --executor ray, 1].",
         default=None,
     ),
+    executor: str = executor_option(),
+    ray_address: str = ray_address_option(),
 ) -> None:
     """The main job: for each task, a reduced success-versus-help sweep on val (OUT/<task>/: results,
     plots, report.md; the grid of sweep --grid reduced: 8 Ask4Help configurations spread over the
@@ -279,6 +334,7 @@ def demo(
     refs = list(dict.fromkeys(task or shipping))
     if (agent is not None or policy is not None) and len(refs) != 1:
         raise Ask4HelpError(f"--agent and --policy go with one --task, got {len(refs)} tasks")
+    check_executor(executor, ray_address, 1 if workers is None else workers)
     files = SweepFiles(agent, policy)
     tasks = [(ref, resolve_task(ref)) for ref in refs]
     rules = {}
@@ -286,12 +342,17 @@ def demo(
         rules[ref] = _check_demo_task(ref, t, files, shipping)
         check_output_dir(out / t.name)
     cfg = replace(DEMO_SWEEP, repeats=repeats)
-    workers = workers or min(8, len(os.sched_getaffinity(0)))
-    for ref, t in tasks:
-        where = out / t.name
-        how = _How(f"demo {t.name}", workers, fit=True)
-        task_cfg = replace(cfg, engine=t.report.demo_engine)
-        results = _sweep(ref, "val", files, where, task_cfg, episodes or t.report.demo_episodes, how)
-        _print_points(results, list(t.report.plot_metrics))
-        index = demo_replays(where / "replays", t, files=ModelFiles(agent, policy), rule=rules[ref])
-        typer.echo(f"wrote {where}/results.json, results.csv, the plots, report.md, and replays in {index}")
+    workers = workers or (1 if executor == "ray" else min(8, len(os.sched_getaffinity(0))))
+    ray = _ray_executor(executor, ray_address, refs, files)
+    try:
+        for ref, t in tasks:
+            where = out / t.name
+            how = _How(f"demo {t.name}", workers, fit=True, ray=ray)
+            task_cfg = replace(cfg, engine=t.report.demo_engine)
+            results = _sweep(ref, "val", files, where, task_cfg, episodes or t.report.demo_episodes, how)
+            _print_points(results, list(t.report.plot_metrics))
+            index = demo_replays(where / "replays", t, files=ModelFiles(agent, policy), rule=rules[ref])
+            typer.echo(f"wrote {where}/results.json, results.csv, the plots, report.md, and replays in {index}")
+    finally:
+        if ray is not None:
+            ray.close()

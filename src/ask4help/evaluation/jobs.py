@@ -205,12 +205,12 @@ def run_jobs(
     jobs: Sequence,
     executor=None,
     store: JobStore | None = None,
-    on_result: Callable[[Any], None] | None = None,
+    on_result: Callable[[int, Any], None] | None = None,
 ) -> list:
     """``fn(job)`` of every job, in the order of ``jobs``: those ``store`` holds are read back, the
     others run on ``executor`` (:class:`ask4help.evaluation.executor.SerialExecutor` by default)
-    and stored as each comes back; ``on_result(result)`` is called for every job (the stored ones
-    first), as it comes back."""
+    and stored as each comes back; ``on_result(k, result)`` is called for every job ``jobs[k]``
+    (the stored ones first), as it comes back."""
     from ask4help.evaluation.executor import SerialExecutor
 
     results: list = [None] * len(jobs)
@@ -222,7 +222,7 @@ def run_jobs(
             continue
         results[k] = hit
         if on_result is not None:
-            on_result(hit)
+            on_result(k, hit)
     running = (executor or SerialExecutor()).map_unordered(fn, [jobs[k] for k in todo])
     try:
         for j, result in running:
@@ -231,7 +231,7 @@ def run_jobs(
             if store is not None:
                 store.put(jobs[k], result)
             if on_result is not None:
-                on_result(result)
+                on_result(k, result)
     finally:
         running.close()  # an error or an interrupt here: the executor stops what it still runs, now
     return results

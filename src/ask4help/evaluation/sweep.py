@@ -288,26 +288,34 @@ def deploy_picks(inputs: SweepInputs, cfg: SweepConfig) -> list[tuple[str, float
     return deploy
 
 
-def plan_dependent(
-    inputs: SweepInputs, cfg: SweepConfig, out: dict
-) -> tuple[list[Point], list[tuple[str, float, int]]]:
+def plan_dependent(inputs: SweepInputs, cfg: SweepConfig, out: dict) -> tuple[list[Point], list[tuple], tuple]:
     """The points that depend on the first results: the budget row of the best MC margin, and the
     configurations of deployment targets (``--max-help``, ``--target-success``) that were not
-    swept; with the ``(flag, target, configuration)`` of the deployment rows (:func:`deploy_picks`)."""
+    swept; with the ``(flag, target, configuration)`` of the deployment rows (:func:`deploy_picks`)
+    and the stage that names these points as data (:func:`stage_points` rebuilds them from it)."""
     from ask4help.evaluation.operating_points import sort_key
 
-    mc_eps = best_mc_eps(out["points"])
-    pts = [Point("budget", "mc", mc_eps, partial(H.ModelConfusion, mc_eps), setup=_budget_setup(inputs, cfg))]
     deploy = deploy_picks(inputs, cfg)
     swept = {p["param"] for p in out["points"] if p["method"] == "ask4help"}
-    for _, _, i in deploy:
-        if i not in swept:
-            swept.add(i)
-            pts.append(_at(inputs.policy, i, "extra"))
-    for split in cfg.deploy_splits:
-        for i in sorted({i for _, _, i in deploy}, key=sort_key):
-            pts.append(_at(inputs.policy, i, "extra", split))
-    return pts, deploy
+    new = tuple(dict.fromkeys(i for _, _, i in deploy if i not in swept))
+    on_splits = tuple(sorted({i for _, _, i in deploy}, key=sort_key)) if cfg.deploy_splits else ()
+    stage = ("dependent", best_mc_eps(out["points"]), new, on_splits)
+    return stage_points(inputs, cfg, stage), deploy, stage
+
+
+def stage_points(inputs: SweepInputs, cfg: SweepConfig, stage: tuple) -> list[Point]:
+    """The points of a stage of the sweep, from the stage as data: ``("plan",)``, every point of
+    :func:`plan`; ``("dependent", mc_eps, labels, split_labels)``, the budget row of MC at
+    ``mc_eps``, the Ask4Help points at ``labels`` (deployment targets not swept) and those at
+    ``split_labels`` on each of ``cfg.deploy_splits``. The same inputs give the same points in the
+    same order, so a job names its points by their index here (:mod:`ask4help.evaluation.sweep_jobs`)."""
+    if stage[0] == "plan":
+        return plan(inputs, cfg)
+    _, mc_eps, labels, split_labels = stage
+    pts = [Point("budget", "mc", mc_eps, partial(H.ModelConfusion, mc_eps), setup=_budget_setup(inputs, cfg))]
+    pts += [_at(inputs.policy, i, "extra") for i in labels]
+    pts += [_at(inputs.policy, i, "extra", split) for split in cfg.deploy_splits for i in split_labels]
+    return pts
 
 
 def count_points(inputs: SweepInputs, cfg: SweepConfig) -> int:
@@ -316,14 +324,24 @@ def count_points(inputs: SweepInputs, cfg: SweepConfig) -> int:
     return n + len(deploy_picks(inputs, cfg)) * (1 + len(cfg.deploy_splits))
 
 
-def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
+#: How a sweep's jobs are measured: ``(stage, points, jobs, done)`` -> each job's metrics (one dict
+#: per point), in the order of ``jobs``, calling ``done(k)`` as ``jobs[k]`` comes back; ``jobs`` are
+#: :func:`lane_jobs` of the stage's ``points``.
+MeasureJobs = Callable[[tuple, list[Point], list[list[Point]], Callable[[int], None]], Sequence[list[dict]]]
+
+
+def run_sweep(
+    inputs: SweepInputs, cfg: SweepConfig, workers: int = 1, measure_jobs: MeasureJobs | None = None
+) -> dict:
     """Every point of the report; ``{"points": [...], "ce": [...], "mn": [...], "budget": [...],
     "ablation": [...], "deploy": [...], "deploy_other": [...]}``, each entry ``{"method", "param",
     <metrics>}``; ``deploy_other`` holds the deployment rows measured on ``cfg.deploy_splits``, each
     with its ``split``.
 
     Points are independent and seeded, so ``workers > 1`` measures them in forked processes
-    (:mod:`ask4help.evaluation.executor`) with identical results, in the same order."""
+    (:mod:`ask4help.evaluation.executor`) with identical results, in the same order;
+    ``measure_jobs`` measures the jobs elsewhere instead (e.g. as data on Ray:
+    :func:`ask4help.evaluation.sweep_jobs.job_measure`); the oracle's traces stay here."""
     executor = make_executor(workers)
     out: dict[str, list] = {
         "points": [],
@@ -336,19 +354,30 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
         "extra": [],
     }
 
-    def execute(points: list[Point]) -> None:
+    def local(stage, points, jobs, done) -> list[list[dict]]:
+        results = []
+        for k, metrics in enumerate(executor.map(partial(measure_job, inputs, cfg), jobs)):
+            results.append(metrics)
+            done(k)
+        return results
+
+    def execute(stage: tuple, points: list[Point]) -> None:
         jobs = lane_jobs(points, cfg)  # rows are written in plan order, whatever order jobs end in
-        measured = {}
-        for job, results in zip(jobs, executor.map(partial(measure_job, inputs, cfg), jobs)):
-            for pt, metrics in zip(job, results, strict=True):
-                measured[id(pt)] = metrics
+
+        def done(k: int) -> None:
+            for pt in jobs[k]:
                 if pt.table != "extra":  # extra points are ticked as their deployment rows
                     inputs.progress(f"{pt.table}: {pt.method} {pt.param}")
+
+        measured = {}
+        for job, results in zip(jobs, (measure_jobs or local)(stage, points, jobs, done), strict=True):
+            for pt, metrics in zip(job, results, strict=True):
+                measured[id(pt)] = metrics
         for pt in points:
             extra = {} if pt.split is None else {"split": pt.split}
             out[pt.table].append({"method": pt.method, "param": pt.param, **measured[id(pt)], **extra})
 
-    execute(plan(inputs, cfg))
+    execute(("plan",), plan(inputs, cfg))
     if cfg.oracle:
         try:
             out["points"] += oracle_points(
@@ -357,8 +386,8 @@ def run_sweep(inputs: SweepInputs, cfg: SweepConfig, workers: int = 1) -> dict:
             inputs.progress("points: oracle")
         except OracleUnavailable as e:  # a task whose env has no get_state / set_state
             inputs.progress(f"points: oracle skipped ({e})")
-    dependent, deploy = plan_dependent(inputs, cfg, out)
-    execute(dependent)
+    dependent, deploy, stage = plan_dependent(inputs, cfg, out)
+    execute(stage, dependent)
     extra = out.pop("extra")
     for flag, target, i in deploy:
         row = next(
