@@ -67,3 +67,26 @@ def test_a_sweeps_ask4help_points_as_lanes_equal_each_points_own_run(shipped_obj
     laned = measure_lanes(inputs, cfg, points)
     for pt, row in zip(points, laned, strict=True):
         assert row == measure(inputs, cfg, pt)
+
+
+def test_repeats_as_lanes_equal_each_repeats_own_run(shipped_objectnav):
+    """``evaluate --repeats``: each repeat (another seed of the episodes' draws) as lanes of one loop
+    gives that seed's one-point run, ``over_ask`` included."""
+    from ask4help.evaluation.lanes import HelperPoint, run_repeats
+
+    agent, policy, setup = shipped_objectnav
+    episodes = select_episodes(get_task("objectnav"), "val", limit=8)
+    prob = problem(setup, agent, agent_noise="episode")
+    plan = LanePlan(envs=4, seed=0, engine="batched")
+    seeds = [5, 6, 7]
+    cases = [
+        (AskPoint(10), lambda: Ask4HelpHelper(policy, 10)),
+        (HelperPoint(partial(H.NaiveHelper, 0.3)), partial(H.NaiveHelper, 0.3)),
+    ]
+    for point, make in cases:
+        runs = run_repeats(prob, policy, point, episodes, "val", seeds, plan)
+        assert len(runs) == len(seeds)
+        for seed, (rows, who) in zip(seeds, runs, strict=True):
+            one, one_who = run_helper_who(prob, make(), episodes, "val", num_envs=4, seed=seed)
+            assert rows == one and who == one_who, (point, seed)
+        assert len({tuple(r["expert_proportion"] for r in rows) for rows, _ in runs}) > 1  # the seeds' draws differ

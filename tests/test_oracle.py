@@ -188,3 +188,27 @@ def test_per_episode_agent_noise_is_the_episodes_own_and_the_oracles():
     for i in (0, 5):
         traced = trace_episode(problem(setup, agent), episodes[i], i, "val", seed=5)
         assert [traced.alone[k] for k in keys] == [one[i][k] for k in keys]
+
+
+@pytest.mark.parametrize("noisy_expert", [False, True])
+def test_traces_as_lanes_equal_each_episodes_own_trace(noisy_expert):
+    """The oracle's traces with their agent-alone runs as the lanes of one loop (chunks of 3 here,
+    repeats' seeds mixed in a chunk) are each episode's own trace, takeovers included, with the
+    task's expert and with one that draws (seeded per episode)."""
+    from ask4help.agents.base import freeze
+    from ask4help.evaluation.episodes import select_episodes
+    from ask4help.evaluation.oracle import trace_lanes
+    from ask4help.tasks import get_task
+    from ask4help.tasks.objectnav import build_agent
+
+    task = get_task("objectnav-tiny")
+    torch.manual_seed(3)
+    agent = freeze(build_agent(task.env("val")))  # untrained: most episodes fail and are taken over
+    expert = task.corrupted_expert(0.3, seed=1) if noisy_expert else None
+    prob = problem(HelpSetup(task="objectnav-tiny"), agent, expert=expert)
+    episodes = select_episodes(task, "val", limit=4)
+    jobs = [(s, e, i) for s in (5, 6) for i, e in enumerate(episodes)]
+    laned = trace_lanes(prob, jobs, "val", lanes=3)
+    one = [trace_episode(prob, e, i, "val", seed=s) for s, e, i in jobs]
+    assert json.dumps([t.__dict__ for t in laned]) == json.dumps([t.__dict__ for t in one])
+    assert sum(t.rescued is not None for t in one) >= 2 and len({t.takeover_step for t in one}) > 1

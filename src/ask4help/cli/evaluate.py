@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import typer
@@ -46,6 +47,7 @@ from ask4help.evaluation.drift import DriftMonitor, alarm_line, check_level, des
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import aggregate_with_burden, evaluation_engine, run_helper_who
 from ask4help.evaluation.helpers import HELPERS, make_expert, make_helper
+from ask4help.evaluation.lanes import AskPoint, HelperPoint, LanePlan, run_repeats
 from ask4help.evaluation.metrics import aggregate_repeats
 from ask4help.help.loading import default_policy_path, load_agent_or_default, load_policy_or_default, load_predictor
 from ask4help.help.problem import HelpProblem
@@ -197,7 +199,19 @@ def evaluate(
         setup = replace(setup, loop=replace(setup.loop, budget=budget))
     problem = HelpProblem(task_obj, setup, frozen, success_predictor=predictor, agent_noise=agent_noise)
     runs, monitor = [], None if promise is None else DriftMonitor(promise, alarm_level)
-    for r in range(repeats):
+    if repeats > 1 and agent_noise == "episode" and expert == "shortest-path":  # the repeats as lanes
+        make = partial(make_helper, helper, p, eps, m, n, net, reward_config or 0, ask_threshold)
+        point = (
+            AskPoint(reward_config, ask_threshold) if helper == "ask4help" else HelperPoint(make, make().reward_config)
+        )
+        plan = LanePlan(envs=envs, seed=seed, engine=evaluation_engine(task_obj, engine, None, split))
+        seeds = [seed + r for r in range(repeats)]
+        for r, (rows, who) in enumerate(run_repeats(problem, net, point, chosen, split, seeds, plan)):
+            if monitor is not None and r == 0:  # the first repeat's episodes, in list order (no --alarm here)
+                for row in rows:
+                    monitor.update_row(row)
+            runs.append(aggregate_with_burden(rows, who, seed + r))
+    for r in range(0 if runs else repeats):
         chooser = make_helper(helper, p, eps, m, n, net, reward_config or 0, ask_threshold)
         ex = make_expert(expert, expert_eps, seed + r, task_obj)
         ex = None if expert == "shortest-path" else ex  # the task's own: the batched engine may answer

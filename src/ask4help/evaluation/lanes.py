@@ -15,6 +15,10 @@ product of 1024 rows is not summed like one of 16), so a decision sitting on a t
 ``tests/test_lanes.py`` checks lanes against one-point runs, and the shipped calibrations are
 measured through lanes.
 
+**Repeats as lanes.** A point may carry its own evaluation ``seed`` (:class:`AskPoint`,
+:class:`HelperPoint`): its lanes key their episodes' draws with it (``LoopOptions.noise_seeds``), so
+the repeats of one point (``evaluate --repeats``: :func:`run_repeats`) are lanes of one loop too.
+
 **Memory.** A loop holds per lane the agent's and the policy's recurrent states and one boolean
 per step of the episode (who acted): a few kB per lane, a few MB at the default
 :data:`LANES_PER_LOOP`.
@@ -28,7 +32,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from ask4help.evaluation.evaluate import row_keys
+from ask4help.evaluation.evaluate import agent_alone, mark_over_ask, row_keys
 from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.help.noise import STREAM_ASK, bernoulli, episode_identity
 from ask4help.help.problem import HelpProblem
@@ -41,19 +45,23 @@ LANES_PER_LOOP = 1024  # envs of one lanes loop (docs/benchmarks.md: lanes)
 @dataclass(frozen=True)
 class AskPoint:
     """An operating point of an Ask4Help policy: reward configuration ``reward_config``, decisions
-    sampled (``ask_threshold`` None) or asking exactly when ``P(expert) > ask_threshold``."""
+    sampled (``ask_threshold`` None) or asking exactly when ``P(expert) > ask_threshold``; ``seed``:
+    the evaluation seed of its episodes' draws (a repeat; None: the loop's, ``LanePlan.seed``)."""
 
     reward_config: int
     ask_threshold: float | None = None
+    seed: int | None = None
 
 
 @dataclass(frozen=True)
 class HelperPoint:
     """Any other helper as an operating point: ``make_helper()`` builds it (Naive Helper, Model
-    Confusion, M x N, ...), at reward configuration ``reward_config`` (what the loop observes)."""
+    Confusion, M x N, ...), at reward configuration ``reward_config`` (what the loop observes);
+    ``seed`` as :class:`AskPoint`'s (the helper is reset with it too)."""
 
     make_helper: Callable[[], Helper]
     reward_config: int = 0
+    seed: int | None = None
 
 
 class Ask4HelpLanes(Helper):
@@ -118,20 +126,40 @@ def run_lanes(
     return out
 
 
+def run_repeats(
+    problem: HelpProblem,
+    policy,
+    point: AskPoint | HelperPoint,
+    episodes: Sequence,
+    split: str,
+    seeds: Sequence[int],
+    plan: LanePlan = LanePlan(),
+) -> list[PointRun]:
+    """``point`` once per evaluation seed of ``seeds`` (``evaluate --repeats``: a repeat is another
+    seed of the episodes' draws), as lanes of loops of about ``plan.lanes_per_loop`` envs: per seed,
+    the per-episode metrics (with ``over_ask``) and who-records
+    :func:`~ask4help.evaluation.evaluate.run_helper_who` gives with that seed. ``problem`` runs under
+    episode noise with the task's own expert (a repeat of a corrupted expert is another expert)."""
+    runs = run_lanes(problem, policy, [replace(point, seed=int(s)) for s in seeds], episodes, split, plan)
+    for (rows, _), s in zip(runs, seeds, strict=True):
+        mark_over_ask(rows, agent_alone(problem, episodes, split, plan.envs, int(s), plan.engine))
+    return runs
+
+
 class _Groups(Helper):
     """The helpers of a loop's lanes, each deciding for its own envs: one :class:`Ask4HelpLanes` over
     every Ask4Help lane (one policy forward), one helper per other point."""
 
-    def __init__(self, groups: list[tuple[Helper, np.ndarray]]):
+    def __init__(self, groups: list[tuple[Helper, np.ndarray, int | None]]):
         self.groups = groups
 
     def reset(self, num_envs, seed):
-        for helper, idx in self.groups:
-            helper.reset(len(idx), seed)
+        for helper, idx, own in self.groups:
+            helper.reset(len(idx), seed if own is None else own)
 
     def decide(self, inputs, obs, episode_start):
         ask = np.zeros(inputs.num_envs, dtype=np.int64)
-        for helper, idx in self.groups:
+        for helper, idx, _ in self.groups:
             keys = None if inputs.noise_keys is None else inputs.noise_keys[idx]
             sub = HelperInputs(agent_logits=inputs.agent_logits[idx], steps=inputs.steps[idx], noise_keys=keys)
             ask[idx] = helper.decide(sub, {k: v[idx] for k, v in obs.items()}, episode_start[idx])
@@ -146,11 +174,11 @@ def _helpers(policy, points, envs: int) -> tuple[_Groups, list[int | None]]:
     if asks:
         thresholds = [points[j].ask_threshold for j in asks for _ in range(envs)]
         thresholds = np.array([np.nan if t is None else t for t in thresholds])
-        groups.append((Ask4HelpLanes(policy, thresholds), lane[asks].reshape(-1)))
+        groups.append((Ask4HelpLanes(policy, thresholds), lane[asks].reshape(-1), None))
     for j, p in enumerate(points):
         if isinstance(p, HelperPoint):
             helper = p.make_helper()
-            groups.append((helper, lane[j]))
+            groups.append((helper, lane[j], p.seed))
             for b in lane[j]:
                 limits[b] = helper.step_limit
     return _Groups(groups), limits
@@ -163,11 +191,14 @@ def _run_chunk(problem, policy, points, episodes, split, plan: LanePlan) -> list
     schedule = [list(episodes[lane::envs]) for _ in points for lane in range(envs)]
     ids = [identities[lane::envs] for _ in points for lane in range(envs)]
     configs = [p.reward_config for p in points for _ in range(envs)]
+    seeds = None
+    if any(p.seed is not None for p in points):  # repeats as lanes: each its own episodes' draws
+        seeds = [plan.seed if p.seed is None else p.seed for p in points for _ in range(envs)]
     helper, limits = _helpers(policy, points, envs)
     loop = make_lane_env(
         problem,
         split,
-        Lanes(schedule, ids, configs, None if all(s is None for s in limits) else limits),
+        Lanes(schedule, ids, configs, None if all(s is None for s in limits) else limits, seeds),
         engine="batched" if engine == "cached" else engine,
         feature_cache=engine == "cached",
     )
@@ -191,4 +222,13 @@ def _run_chunk(problem, policy, points, episodes, split, plan: LanePlan) -> list
     return runs
 
 
-__all__ = ["LANES_PER_LOOP", "Ask4HelpLanes", "AskPoint", "HelperPoint", "LanePlan", "PointRun", "run_lanes"]
+__all__ = [
+    "LANES_PER_LOOP",
+    "Ask4HelpLanes",
+    "AskPoint",
+    "HelperPoint",
+    "LanePlan",
+    "PointRun",
+    "run_lanes",
+    "run_repeats",
+]

@@ -158,22 +158,93 @@ def trace_episode(
                 alone = {k: float(block[k][0]) for k in keys if block.get("_" + k, [False])[0]}
         if alone["success"] == 1.0:
             return OracleEpisode(alone, None)
-        # the cheapest takeover, the earliest among equals. Latest states first: their takeovers are
-        # usually the cheapest, and a rollout stops as soon as its cost exceeds the best so far
-        # (exact: a cost only grows with every expert step).
-        best, best_t, best_key = None, None, math.inf
-        for t in range(len(states) - 1, -1, -1):
-            m = _expert_from(env, expert, states[t], t, loop.metric_keys, objective, best_key)
-            if m is None:
-                continue
-            key = _objective(objective, t, int(m["expert_actions"]))
-            if key <= best_key:
-                best, best_t, best_key = m, t, key
-        if best is not None:
-            best = {k: best.get(k, alone.get(k, float("nan"))) for k in keys}
-        return OracleEpisode(alone, best, best_t)
+        return _cheapest_takeover(env, expert, states, alone, keys, loop.metric_keys, objective)
     finally:
         loop.close()
+
+
+def _cheapest_takeover(env, expert, states, alone: dict, keys, metric_keys, objective: str) -> OracleEpisode:
+    """The failing episode's cheapest takeover, the earliest among equals. Latest states first:
+    their takeovers are usually the cheapest, and a rollout stops as soon as its cost exceeds the
+    best so far (exact: a cost only grows with every expert step)."""
+    best, best_t, best_key = None, None, math.inf
+    for t in range(len(states) - 1, -1, -1):
+        m = _expert_from(env, expert, states[t], t, metric_keys, objective, best_key)
+        if m is None:
+            continue
+        key = _objective(objective, t, int(m["expert_actions"]))
+        if key <= best_key:
+            best, best_t, best_key = m, t, key
+    if best is not None:
+        best = {k: best.get(k, alone.get(k, float("nan"))) for k in keys}
+    return OracleEpisode(alone, best, best_t)
+
+
+TRACE_LANES = 64  # episodes whose agent-alone runs share one loop (bounds the states kept per loop)
+
+
+def trace_lanes(
+    problem: HelpProblem,
+    jobs: Sequence[tuple[int, object, int]],
+    split: str,
+    objective: str = "proportion",
+    lanes: int = TRACE_LANES,
+) -> list[OracleEpisode]:
+    """:func:`trace_episode` of each ``(seed, episode, index)`` of ``jobs``, in order, with the
+    agent-alone runs of up to ``lanes`` of them as the envs of one loop: one agent forward serves them
+    all (each env plays its one episode under its own seed's draws: ``Lanes.noise_seeds``), and the
+    expert's takeovers then run from each failing episode's kept states, one episode after another.
+    An episode's draws are its own, so each trace is the one-episode trace (float rounding of the
+    batched forward aside: ``tests/test_oracle.py`` checks they agree)."""
+    from ask4help.help.train import Lanes, make_lane_env
+
+    if objective not in OBJECTIVES:
+        raise Ask4HelpError(f"unknown oracle objective {objective!r}; expected one of: {', '.join(OBJECTIVES)}")
+    base = replace(problem, success_predictor=None, agent_noise="episode")
+    out: list[OracleEpisode] = []
+    for start in range(0, len(jobs), lanes):
+        chunk = jobs[start : start + lanes]
+        spec = Lanes(
+            [[e] for _, e, _ in chunk],
+            [[episode_identity(e, i)] for _, e, i in chunk],
+            0,
+            noise_seeds=[s for s, _, _ in chunk],
+        )
+        loop = make_lane_env(replace(base, expert=problem.expert or problem.task.make_expert()), split, spec)
+        try:
+            out.extend(_trace_chunk(loop, chunk[0][0], objective))
+        finally:
+            loop.close()
+    return out
+
+
+def _trace_chunk(loop, seed: int, objective: str) -> list[OracleEpisode]:
+    """The traces of the loop's envs, one episode each: the agent alone on all at once, keeping each
+    env's state before its every step, then each failing episode's cheapest takeover."""
+    keys = (*HELP_METRICS, *BURDEN_METRICS, *loop.metric_keys)
+    n = loop.num_envs
+    get = [_state_io(env)[0] for env in loop.envs]
+    states: list[list[dict]] = [[] for _ in range(n)]
+    alone: list[dict | None] = [None] * n
+    loop.reset(seed=seed)
+    while any(a is None for a in alone):
+        running = [i for i in range(n) if alone[i] is None]
+        for i in running:
+            states[i].append(get[i]())
+        _, _, _, _, infos = loop.step(np.zeros(n, dtype=np.int64))
+        if infos:
+            block = infos["episode_metrics"]
+            for i in running:
+                if block.get("_success", np.zeros(n, bool))[i]:
+                    alone[i] = {k: float(block[k][i]) for k in keys if block.get("_" + k, np.zeros(n, bool))[i]}
+    traced = []
+    for i in range(n):
+        if alone[i]["success"] == 1.0:
+            traced.append(OracleEpisode(alone[i], None))
+            continue
+        expert = loop.engine.expert_of(i)  # seeded by the episode's key, as trace_episode's one env's
+        traced.append(_cheapest_takeover(loop.envs[i], expert, states[i], alone[i], keys, loop.metric_keys, objective))
+    return traced
 
 
 def frontier(traced: Sequence[OracleEpisode], fractions: Sequence[float] = FRACTIONS) -> list[dict]:
@@ -201,21 +272,23 @@ def oracle_points(
 ) -> list[dict]:
     """The oracle's curve as results rows (method ``"oracle"``, param ``q``), mean and std over ``repeats`` seeds.
 
-    Every (seed, episode) is traced on its own, so an ``executor`` (:mod:`ask4help.evaluation.executor`)
-    spreads them over its workers with the same result as one process; ``progress(k)`` is called
-    as the k-th trace comes back."""
+    Every (seed, episode) is traced on its own draws, in chunks of up to :data:`TRACE_LANES` traces
+    whose agent-alone runs are the lanes of one loop (:func:`trace_lanes`), so an ``executor``
+    (:mod:`ask4help.evaluation.executor`) spreads the chunks over its workers with the same result
+    as one process; ``progress(k)`` is called as the k-th trace comes back."""
     require_state_io(problem.task, split)  # refuse an env without get_state / set_state before any work
-    jobs = [(r, i) for r in range(repeats) for i in range(len(episodes))]
+    jobs = [(seed + r, episodes[i], i) for r in range(repeats) for i in range(len(episodes))]
+    chunks = [jobs[k : k + TRACE_LANES] for k in range(0, len(jobs), TRACE_LANES)]
 
-    def trace(job: tuple[int, int]) -> OracleEpisode:
-        r, i = job
-        return trace_episode(problem, episodes[i], i, split, seed + r, objective)
+    def trace(chunk) -> list[OracleEpisode]:
+        return trace_lanes(problem, chunk, split, objective)
 
-    traced = []
-    for k, t in enumerate((executor.map if executor is not None else map)(trace, jobs)):
-        traced.append(t)
-        if progress is not None:
-            progress(k)
+    traced: list[OracleEpisode] = []
+    for got in (executor.map if executor is not None else map)(trace, chunks):
+        for t in got:
+            traced.append(t)
+            if progress is not None:
+                progress(len(traced) - 1)
     n = len(episodes)
     per_seed = [frontier(traced[r * n : (r + 1) * n]) for r in range(repeats)]
     return [
@@ -227,10 +300,12 @@ def oracle_points(
 __all__ = [
     "FRACTIONS",
     "OBJECTIVES",
+    "TRACE_LANES",
     "OracleEpisode",
     "OracleUnavailable",
     "frontier",
     "oracle_points",
     "require_state_io",
     "trace_episode",
+    "trace_lanes",
 ]

@@ -276,7 +276,8 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             if self.agent_noise != "episode":
                 continue
             identity = ids[i][k % len(ids[i])] if ids is not None else f"#{i + k * self.num_envs}"
-            key = episode_key(self._noise_seed, self.options.split, identity)
+            seeds = self.options.noise_seeds
+            key = episode_key(self._noise_seed if seeds is None else seeds[i], self.options.split, identity)
             self._keys[i] = key
             if self._seed_expert is not None:
                 self._seed_expert(i, stream_seed(key, STREAM_EXPERT))

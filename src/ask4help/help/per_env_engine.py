@@ -93,6 +93,10 @@ class PerEnvEngine:
             actions[i] = experts[i].act(self.envs[i])
         return actions
 
+    def expert_of(self, i: int) -> Expert:
+        """The expert that answers in env ``i`` (its own seeded copy, where the expert draws)."""
+        return self._experts[i] if self._experts is not None else self.expert
+
     def seed_episode(self, i: int, seed: int) -> None:
         """Env ``i`` starts an episode whose expert draws come from ``seed``: an expert that overrides
         :meth:`Expert.seed` gets a copy per env (with more than one env), re-seeded here; a deterministic

@@ -57,6 +57,7 @@ class LoopOptions:
     split: str = ""
     episode_ids: tuple[tuple[str, ...], ...] | None = None
     step_limits: tuple[int | None, ...] | None = None  # per env (lanes): the loop's own step limit (None: none)
+    noise_seeds: tuple[int, ...] | None = None  # per env (lanes): the seed of its episode keys (None: the reset seed)
 
 
 def policy_observation_space(

@@ -83,6 +83,7 @@ class Lanes:
     ids: Sequence[Sequence[str]] | None
     reward_configs: int | Sequence[int] | None = None
     step_limits: Sequence[int | None] | None = None  # per env: the loop's own step limit (the M x N heuristic)
+    noise_seeds: Sequence[int] | None = None  # per env: the seed of its episodes' keys (None: the loop's reset seed)
 
 
 def make_lane_env(
@@ -111,6 +112,7 @@ def make_lane_env(
         split=split,
         episode_ids=ids,
         step_limits=None if lanes.step_limits is None else tuple(lanes.step_limits),
+        noise_seeds=None if lanes.noise_seeds is None else tuple(int(x) for x in lanes.noise_seeds),
     )
     if engine == "batched":
         if expert is not None:
