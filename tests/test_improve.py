@@ -428,3 +428,58 @@ def test_the_naive_helper_loop_deploys_naive_helper_at_the_picks_help(tmp_path, 
     help_ = sum(e.labels for e in data) / sum(e.length for e in data)
     assert abs(help_ - p) < 0.1, (help_, p)  # Naive Helper's coin at p, over about a thousand steps
     assert json.loads((out / "round_01" / "round.json").read_text()).get("deploy_drift") is None
+
+
+@pytest.mark.slow
+def test_a_policy_that_reads_a_success_predictor_has_it_refitted_each_round(tmp_path, tiny_agent, run_cli):
+    """Round 0's predictor is the given one; round 1 re-fits it for the fine-tuned agent with its recipe
+    (on train-ask), then re-fits the asker reading the new one; a missing or needless
+    --success-predictor is one line, before any work."""
+    from safetensors.torch import load_file
+
+    from ask4help.agents.base import weights_checksum
+    from ask4help.checkpoint import read_checkpoint_meta
+    from ask4help.improve.phases import RoundFiles
+    from ask4help.improve.run import _reload_agent
+
+    pred = tmp_path / "predictor.safetensors"
+    code, _, err = run_cli(
+        "train-success-predictor", "--task", "objectnav-tiny", "--agent", str(tiny_agent), "--out", str(pred),
+        "--episodes", "32", "--epochs", "2", "--val-episodes", "8",
+    )  # fmt: skip
+    assert code == 0, err
+    code, _, err = run_cli(
+        "train", "--task", "objectnav-tiny", "--agent", str(tiny_agent), "--success-predictor", str(pred),
+        "--steps", "2048", "--out", str(tmp_path / "asker"), "--no-progress",
+    )  # fmt: skip
+    assert code == 0, err
+    policy = tmp_path / "asker" / "model.safetensors"
+    T = (*TINY, "--agent", str(tiny_agent), "--rounds", "1", "--no-oracle", "--measure-episodes", "16")
+
+    code, _, err = run_cli("improve", *T, "--policy", str(policy), "--out", str(tmp_path / "no"))
+    assert code != 0 and "--success-predictor" in err and len(err.strip().splitlines()) == 1, err
+    code, _, err = run_cli("improve", *T, "--success-predictor", str(pred), "--out", str(tmp_path / "needless"))
+    assert code != 0 and "reads none" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "no").exists() and not (tmp_path / "needless").exists()
+
+    out = tmp_path / "run"
+    assert _improve(*T, "--policy", str(policy), "--success-predictor", str(pred), "--out", str(out)) == 0
+    zero, one = RoundFiles(out, 0), RoundFiles(out, 1)
+    assert zero.predictor.read_bytes() == pred.read_bytes()
+    task = get_task("objectnav-tiny")
+    agent1 = _reload_agent(task, one)
+    meta = read_checkpoint_meta(one.predictor)
+    assert meta["extra"]["agent_checksum"] == weights_checksum(agent1)  # reads the new agent's beliefs
+    assert meta["extra"]["train_config"]["episodes"] == 32 and meta["extra"]["train_config"]["seed"] == 1
+    old, new = load_file(zero.predictor), load_file(one.predictor)
+    assert any(not (old[k] == new[k]).all() for k in old)
+    from ask4help.help.success_predictor import load_success_predictor
+
+    refitted = load_success_predictor(one.predictor, task.name, agent1.belief_size, agent1)
+    asker = read_checkpoint_meta(one.policy)["extra"]
+    assert asker["success_predictor"] == str(one.predictor)  # the re-fitted asker reads the re-fitted predictor
+    assert asker["success_predictor_checksum"] == weights_checksum(refitted)
+    record = json.loads(one.done.read_text())
+    assert "round_01/success_predictor.safetensors" in record["sha256"]
+    assert json.loads(one.calibration.read_text())["agent_checksum"] == weights_checksum(agent1)
+    assert json.loads(one.measure.read_text())["val"]["pick"]

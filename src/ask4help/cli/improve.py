@@ -22,6 +22,7 @@ from ask4help.cli.common import (
     path_option,
     policy_option,
     progress_option,
+    success_predictor_option,
     thresholds_option,
     workers_option,
 )
@@ -80,6 +81,10 @@ def improve_cmd(
     agent: Path = agent_option(" Round 0's [default: the policy's, else the task's shipped one]."),
     policy: Path = policy_option(
         "Round 0's Ask4Help policy [default: the task's shipped one; none shipped: round 0 trains one]."
+    ),
+    success_predictor: Path = success_predictor_option(
+        "The success predictor round 0's policy reads, for a policy trained with one; each round re-fits it "
+        "for its agent (the same recipe, on train-ask episodes) before re-fitting the asker."
     ),
     from_trials: Path = path_option(
         "Round 1 learns from the people's help in these trials (an ask4help human serve --db file, on a "
@@ -160,7 +165,7 @@ def improve_cmd(
     asker -> measure on val and test; writes rounds.json, report.md and help_over_rounds.png."""
     from ask4help.cli.common import resolve_task
     from ask4help.evaluation.evaluate import EVAL_ENGINES
-    from ask4help.improve.run import Hooks, RoundZero, check_config, run_improve
+    from ask4help.improve.run import Hooks, RoundZero, check_config, check_round_zero_predictor, run_improve
     from ask4help.shipped import record_path
 
     if engine is not None and engine not in EVAL_ENGINES:
@@ -176,9 +181,10 @@ def improve_cmd(
     finetune = {k: given[k] for k in FINETUNE_FLAGS if given[k] is not None}
     run_dir = run_dirs.run_directory(out, resume, False, "improve")
     if resume is not None:
-        if agent is not None or policy is not None or from_trials is not None:
+        if any(v is not None for v in (agent, policy, from_trials, success_predictor)):
             raise Ask4HelpError(
-                f"--resume {resume}: round 0's --agent, --policy and --from-trials are the run's; leave them out"
+                f"--resume {resume}: round 0's --agent, --policy, --success-predictor and --from-trials are the "
+                "run's; leave them out"
             )
         cfg, zero = _resumed(resume, improve, finetune, task)
     else:
@@ -193,9 +199,11 @@ def improve_cmd(
             agent=record_path(agent),
             policy=record_path(policy),
             from_trials=record_path(from_trials),
+            success_predictor=record_path(success_predictor),
         )
     task_obj = resolve_task(zero.task)
     check_config(task_obj, cfg)  # before the directory is made
+    check_round_zero_predictor(task_obj, zero)
     if zero.from_trials and resume is None:
         from ask4help.improve.trials import check_trials
 

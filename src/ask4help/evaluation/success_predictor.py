@@ -69,9 +69,11 @@ def train_success_predictor(
     task: Task,
     cfg: SuccessPredictorConfig = SuccessPredictorConfig(),
     log: Callable[[str], None] | None = None,
+    measure_val: bool = True,
 ) -> tuple[SuccessPredictor, dict]:
-    """Collect train-ask episodes with the frozen agent, fit with a holdout, measure on val.
-    Returns the frozen predictor and a report ``{"val": ..., "holdout": ..., "train": ..., ...}``."""
+    """Collect train-ask episodes with the frozen agent, fit with a holdout, measure on val (not with
+    ``measure_val`` False: ``ask4help improve`` keeps val for its own measurements). Returns the
+    frozen predictor and a report ``{"val": ..., "holdout": ..., "train": ..., ...}``."""
     say = log or (lambda s: None)
     say(f"collecting {cfg.episodes} {TRAIN_SPLIT} episodes with the frozen agent")
     data = collect_episodes(
@@ -86,6 +88,16 @@ def train_success_predictor(
     train, holdout = split_holdout(data, cfg.holdout_fraction, cfg.seed, by_scene=cfg.holdout_by_scene)
     say(f"{len(train)} train / {len(holdout)} holdout episodes, success rate {np.mean([e.success for e in data]):.3f}")
     model, history = fit_success_predictor(train, holdout, cfg, log=log)
+    report = {
+        "holdout": evaluate_success_predictor(model, holdout),
+        "train": evaluate_success_predictor(model, train),
+        "best_epoch": history["best_epoch"],
+        "epochs_run": len(history["epochs"]),
+        "updates": history["updates"],
+        "pos_weight": history["pos_weight"],
+    }
+    if not measure_val:
+        return freeze(model), report
     val_eps = val_episode_subset(task, cfg.val_episodes)
     say(f"measuring on {len(val_eps)} {EVAL_SPLIT} episodes")
     val = collect_episodes(
@@ -97,16 +109,7 @@ def train_success_predictor(
         seed=cfg.seed + 1,
         agent_argmax=cfg.agent_argmax,
     )
-    report = {
-        "val": evaluate_success_predictor(model, val),
-        "holdout": evaluate_success_predictor(model, holdout),
-        "train": evaluate_success_predictor(model, train),
-        "best_epoch": history["best_epoch"],
-        "epochs_run": len(history["epochs"]),
-        "updates": history["updates"],
-        "pos_weight": history["pos_weight"],
-    }
-    return freeze(model), report
+    return freeze(model), {"val": evaluate_success_predictor(model, val), **report}
 
 
 __all__ = ["evaluate_success_predictor", "train_success_predictor", "val_episode_subset"]

@@ -27,7 +27,6 @@ import numpy as np
 
 from ask4help.agents.base import FrozenAgent, weights_checksum
 from ask4help.config import HELP_PPO, CalibrationPlan, ImproveConfig, to_dict
-from ask4help.errors import Ask4HelpError
 from ask4help.evaluation.jobs import file_sha256 as sha256_file  # the round files' digests
 from ask4help.help.problem import HelpProblem
 from ask4help.improve.dataset import Provenance, RecordedEpisode, episodes_table, read_round, write_round
@@ -43,6 +42,7 @@ def write_json(path: Path, value) -> None:
 _IN_ROUND = {  # attribute -> file name in the round's folder
     "agent": "agent.safetensors",
     "policy": "policy.safetensors",
+    "predictor": "success_predictor.safetensors",  # where the policy reads a success predictor
     "calibration": "policy.calibration.json",
     "finetune": "finetune.json",
     "measure": "measure.json",
@@ -61,6 +61,7 @@ class RoundFiles:
     data: Path = field(init=False)
     agent: Path = field(init=False)
     policy: Path = field(init=False)
+    predictor: Path = field(init=False)
     calibration: Path = field(init=False)
     finetune: Path = field(init=False)
     measure: Path = field(init=False)
@@ -154,17 +155,25 @@ def refit_asker(problem: HelpProblem, out: Path, cfg: ImproveConfig, r: int, ini
     run_dir.mkdir(parents=True)
     ppo = replace(HELP_PPO, total_steps=cfg.asker_steps, seed=cfg.seed + r, checkpoint_every=0)
     agent = str(files.agent)
+    predictor = problem.success_predictor
     run = HelpRun(
         task=problem.task.name,
         ppo=ppo,
         setup=problem.setup,
         agent=agent,
         agent_checksum=weights_checksum(problem.agent),
+        success_predictor="" if predictor is None else str(files.predictor),
+        success_predictor_checksum=None if predictor is None else weights_checksum(predictor),
         init_from="" if init_from is None else str(init_from),
         engine=problem.task.default_engine,
         feature_cache=True,
     )
-    files_from = TrainedFrom(agent=agent, init_from=init_from, command=f"ask4help improve (round {r})")
+    files_from = TrainedFrom(
+        agent=agent,
+        success_predictor="" if predictor is None else str(files.predictor),
+        init_from=init_from,
+        command=f"ask4help improve (round {r})",
+    )
     trainer = help_policy_trainer(
         replace(problem, agent_noise="batch"), ppo, run_dir, files_from, run=run, engine=run.engine, feature_cache=True
     )
@@ -278,12 +287,33 @@ def target_met(cfg: ImproveConfig, row: dict) -> bool:
     return row["expert_proportion"] <= cfg.max_help
 
 
-def check_policy_reads_no_predictor(setup) -> None:
-    if setup.policy.success_prob_repeat > 0:
-        raise Ask4HelpError(
-            "ask4help improve re-fits the asker for each round's agent; a policy that reads a success predictor "
-            "would need the predictor re-fitted too, which improve does not do: give a policy without one"
-        )
+def reads_predictor(setup) -> bool:
+    """Whether a policy of ``setup`` reads a success predictor (improve re-fits it each round)."""
+    return setup.policy.success_prob_repeat > 0
+
+
+def refit_predictor(agent: FrozenAgent, task, out: Path, cfg: ImproveConfig, r: int) -> None:
+    """Round ``r``'s success predictor for round ``r``'s agent: round ``r - 1``'s recipe (the training
+    config its checkpoint records) at seed ``cfg.seed + r``, fitted on train-ask episodes of the new
+    agent (with the recipe's holdout; never val), written to the round's ``success_predictor.safetensors``."""
+    from ask4help.checkpoint import read_checkpoint_meta
+    from ask4help.config import SuccessPredictorConfig, from_dict
+    from ask4help.evaluation.success_predictor import train_success_predictor
+    from ask4help.help.success_predictor import PredictorRecord, save_success_predictor
+
+    files, prev = RoundFiles(out, r), RoundFiles(out, r - 1)
+    recipe = (read_checkpoint_meta(prev.predictor).get("extra") or {}).get("train_config") or {}
+    pcfg = from_dict(SuccessPredictorConfig, recipe, f"success predictor {prev.predictor}", field="extra.train_config")
+    pcfg = replace(pcfg, seed=cfg.seed + r)
+    model, report = train_success_predictor(agent, task, pcfg, measure_val=False)
+    record = PredictorRecord(
+        agent=agent,
+        agent_path=files.agent,
+        metrics=report,
+        steps=report["updates"],
+        command=f"ask4help improve (round {r})",
+    )
+    save_success_predictor(files.predictor, model, task.name, pcfg, record)  # atomically
 
 
 __all__ = [

@@ -48,6 +48,7 @@ class RoundZero:
     agent: str = ""
     policy: str = ""
     from_trials: str = ""  # round 1's data from these human trials (a study's SQLite file) instead of a deployment
+    success_predictor: str = ""  # the predictor round 0's policy reads (re-fitted each round after)
 
 
 @dataclass(frozen=True)
@@ -113,9 +114,19 @@ def _load_round(task, out: Path, r: int):
         agent = load_agent(files.agent, task, env)
     finally:
         env.close()
-    policy, setup, _ = load_help_policy(files.policy, task, agent)
+    predictor = _predictor(task, files, agent)
+    policy, setup, _ = load_help_policy(files.policy, task, agent, predictor)
     calibration = json.loads(files.calibration.read_text()) if files.calibration.exists() else None
-    return HelpProblem(task, setup, agent), policy, calibration
+    return HelpProblem(task, setup, agent, success_predictor=predictor), policy, calibration
+
+
+def _predictor(task, files: RoundFiles, agent):
+    """Round's success predictor (checked to read this agent's beliefs), or None where it has none."""
+    from ask4help.help.success_predictor import load_success_predictor
+
+    if not files.predictor.exists():
+        return None
+    return load_success_predictor(files.predictor, task.name, agent.belief_size, agent)
 
 
 def _pick(problem, policy, files: RoundFiles, cfg: ImproveConfig):
@@ -145,6 +156,9 @@ def _round_zero_models(task, zero: RoundZero, files: RoundFiles, cfg: ImproveCon
     ref = _agent_ref(zero)
     if not files.agent.exists():
         phases.save_agent(agent, files.agent, task, {"improve_round": 0, "agent": recorded, "agent_ref": ref})
+    if zero.success_predictor and not files.predictor.exists():
+        shutil.copyfile(resolve_recorded(zero.success_predictor), files.dir / ".predictor.tmp")
+        (files.dir / ".predictor.tmp").replace(files.predictor)
     if files.policy.exists():
         return
     source = _policy0(task, zero) or default_policy_path(task)
@@ -261,14 +275,18 @@ def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: 
         if not files.policy.exists():
             _phase(hooks, r, "refit")
             t0 = time.time()
-            problem = HelpProblem(task, prev["problem"].setup, _reload_agent(task, files))
+            agent = _reload_agent(task, files)
+            if phases.reads_predictor(prev["problem"].setup) and not files.predictor.exists():
+                phases.refit_predictor(agent, task, out, cfg, r)  # the new agent's beliefs mean other things
+                seconds["refit_predictor"] = round(time.time() - t0, 1)
+            predictor = _predictor(task, files, agent)
+            problem = HelpProblem(task, prev["problem"].setup, agent, success_predictor=predictor)
             phases.refit_asker(problem, out, cfg, r, RoundFiles(out, r - 1).policy, hooks.progress)
             seconds["refit"] = round(time.time() - t0, 1)
         record["deployed_pick"] = point_label(prev["pick"].reward_config, prev["pick"].ask_threshold)
         if cfg.asker == "ask4help" and not (r == 1 and zero.from_trials):
             record["deploy_drift"] = _deploy_drift(task, files, prev["pick"])
     problem, policy, calibration = _load_round(task, out, r)
-    phases.check_policy_reads_no_predictor(problem.setup)
     if calibration is None:
         _phase(hooks, r, "calibrate")
         t0 = time.time()
@@ -290,6 +308,8 @@ def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: 
 def _finish(out: Path, r: int, record: dict, seconds: dict) -> dict:
     files = RoundFiles(out, r)
     names = [files.agent, files.policy, files.calibration, files.measure]
+    if files.predictor.exists():
+        names.append(files.predictor)
     if r > 0:
         names += [files.data, files.finetune]
     record["sha256"] = {str(p.relative_to(out)): sha256_file(p) for p in names}
@@ -306,6 +326,7 @@ def run_improve(
     from ask4help.improve.report import write_report
 
     check_config(task, cfg)
+    check_round_zero_predictor(task, zero)
     if not resume:
         write_json(out / RUN_FILE, _run_record(cfg, zero, command))
     for r in range(cfg.rounds + 1):
@@ -313,6 +334,28 @@ def run_improve(
             continue
         _round(task, out, r, cfg, zero, hooks)
     return write_report(out, cfg)
+
+
+def check_round_zero_predictor(task, zero: RoundZero) -> None:
+    """Refuse (one line, before any work) a round-0 policy that reads a success predictor without
+    ``--success-predictor``, and a ``--success-predictor`` for a policy that reads none."""
+    from ask4help.checkpoint import read_checkpoint_meta
+    from ask4help.help.loading import default_policy_path
+    from ask4help.help.train import setup_from_meta
+    from ask4help.shipped import resolve_recorded
+
+    source = Path(resolve_recorded(zero.policy)) if zero.policy else default_policy_path(task)
+    if source is None or not source.exists():  # round 0 trains a policy: one that reads no predictor
+        reads = False
+    else:
+        reads = phases.reads_predictor(setup_from_meta(read_checkpoint_meta(source), f"policy {source}"))
+    if reads and not zero.success_predictor:
+        raise Ask4HelpError(
+            f"policy {source} reads a success predictor: pass --success-predictor FILE (the one it was trained "
+            "with); improve re-fits it for each round's agent"
+        )
+    if zero.success_predictor and not reads:
+        raise Ask4HelpError(f"--success-predictor: round 0's policy ({source or 'trained by round 0'}) reads none")
 
 
 def check_config(task, cfg: ImproveConfig) -> None:
@@ -328,4 +371,13 @@ def check_config(task, cfg: ImproveConfig) -> None:
         raise Ask4HelpError("give one of --target-success and --max-help")
 
 
-__all__ = ["RUN_FILE", "Hooks", "RoundZero", "check_config", "check_finished", "load_run", "run_improve"]
+__all__ = [
+    "RUN_FILE",
+    "Hooks",
+    "RoundZero",
+    "check_config",
+    "check_finished",
+    "check_round_zero_predictor",
+    "load_run",
+    "run_improve",
+]
