@@ -104,3 +104,39 @@ def shipped_objectnav():
     agent = load_agent_or_default(task, None)[0]
     policy, setup, _ = load_policy_or_default(task, None, agent, None)
     return agent, policy, setup
+
+
+class JobPuts:
+    """Watches :meth:`ask4help.evaluation.jobs.JobStore.put` (the job results a run keeps for
+    ``--resume``): :meth:`interrupt_after` stops the run (KeyboardInterrupt, as Ctrl-C) once the n-th
+    job is stored, listing their keys in ``stored``; :meth:`record` lists the keys a run stores."""
+
+    def __init__(self, monkeypatch):
+        from ask4help.evaluation import jobs
+
+        self.monkeypatch, self.store, self.put = monkeypatch, jobs.JobStore, jobs.JobStore.put
+        self.stored: list[str] = []
+
+    def interrupt_after(self, n: int) -> None:
+        def put(store, job, rows):
+            self.put(store, job, rows)
+            self.stored.append(job.key())
+            if len(self.stored) == n:
+                raise KeyboardInterrupt
+
+        self.monkeypatch.setattr(self.store, "put", put)
+
+    def record(self) -> list[str]:
+        ran: list[str] = []
+
+        def put(store, job, rows):
+            ran.append(job.key())
+            self.put(store, job, rows)
+
+        self.monkeypatch.setattr(self.store, "put", put)
+        return ran
+
+
+@pytest.fixture
+def job_puts(monkeypatch):
+    return JobPuts(monkeypatch)

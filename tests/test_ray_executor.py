@@ -132,31 +132,21 @@ def test_a_killed_worker_is_retried_with_the_same_file(ray_instance, reference, 
 
 @pytest.mark.slow
 def test_an_interrupted_driver_resumes_with_only_the_missing_jobs(
-    ray_instance, reference, tmp_path, monkeypatch, run_cli
+    ray_instance, reference, tmp_path, job_puts, run_cli
 ):
     policy = _policy(tmp_path)
-    put = J.JobStore.put
-    stored = []
-
-    def put_then_interrupt(self, job, rows):
-        put(self, job, rows)
-        stored.append(job.key())
-        if len(stored) == 2:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(J.JobStore, "put", put_then_interrupt)
+    job_puts.interrupt_after(2)
     args = ("calibrate", "--task", "objectnav", "--policy", str(policy), "--executor", "ray", *SMALL)
     code, _, err = run_cli(*args)
     assert code == 130, err
     folder = tmp_path / "policy.calibration.jobs"
-    assert sorted(p.stem for p in folder.iterdir()) == sorted(stored)
+    assert sorted(p.stem for p in folder.iterdir()) == sorted(job_puts.stored)
     assert not policy.with_name("policy.calibration.json").exists()
 
-    ran = []
-    monkeypatch.setattr(J.JobStore, "put", lambda self, job, rows: (ran.append(job.key()), put(self, job, rows)))
+    ran = job_puts.record()
     code, _, err = run_cli(*args, "--resume")
     assert code == 0, err
-    assert len(ran) == JOBS - 2 and not set(ran) & set(stored)  # only the jobs it lacked
+    assert len(ran) == JOBS - 2 and not set(ran) & set(job_puts.stored)  # only the jobs it lacked
     assert _calibration(policy) == reference
     assert not folder.exists()
 
@@ -310,30 +300,20 @@ def test_a_sweep_on_ray_writes_the_files_of_the_local_executor(ray_instance, loc
 
 @pytest.mark.slow
 def test_an_interrupted_sweep_on_ray_resumes_with_only_the_missing_jobs(
-    ray_instance, local_sweep, tmp_path, monkeypatch, run_cli
+    ray_instance, local_sweep, tmp_path, job_puts, run_cli
 ):
-    put = J.JobStore.put
-    stored = []
-
-    def put_then_interrupt(self, job, rows):
-        put(self, job, rows)
-        stored.append(job.key())
-        if len(stored) == 3:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(J.JobStore, "put", put_then_interrupt)
+    job_puts.interrupt_after(3)
     out = tmp_path / "ray"
     args = ("sweep", "--out", str(out), *SWEEP, "--executor", "ray")
     code, _, err = run_cli(*args)
     assert code == 130, err
-    assert sorted(p.stem for p in (out / "jobs").iterdir()) == sorted(stored)
+    assert sorted(p.stem for p in (out / "jobs").iterdir()) == sorted(job_puts.stored)
     assert not (out / "results.json").exists()
 
-    ran = []
-    monkeypatch.setattr(J.JobStore, "put", lambda self, job, rows: (ran.append(job.key()), put(self, job, rows)))
+    ran = job_puts.record()
     code, _, err = run_cli(*args, "--resume")
     assert code == 0, err
-    assert ran and not set(ran) & set(stored)  # only the jobs it lacked
+    assert ran and not set(ran) & set(job_puts.stored)  # only the jobs it lacked
     assert {name: (out / name).read_bytes() for name in SWEPT} == local_sweep
     assert not (out / "jobs").exists()
 

@@ -63,32 +63,21 @@ def test_a_sweep_job_whose_checkpoint_changed_is_refused_in_one_line():
 
 
 @pytest.mark.slow
-def test_an_interrupted_sweep_resumes_with_only_the_missing_jobs(tmp_path, monkeypatch, run_cli):
+def test_an_interrupted_sweep_resumes_with_only_the_missing_jobs(tmp_path, job_puts, run_cli):
     code, _, err = run_cli("sweep", "--out", str(tmp_path / "whole"), *SWEEP)
     assert code == 0, err
     whole = {name: (tmp_path / "whole" / name).read_bytes() for name in SWEPT}
     assert not (tmp_path / "whole" / "jobs").exists()
 
-    put = J.JobStore.put
-    stored = []
-
-    def put_then_interrupt(self, job, rows):
-        put(self, job, rows)
-        stored.append(job.key())
-        if len(stored) == 2:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(J.JobStore, "put", put_then_interrupt)
+    job_puts.interrupt_after(2)
     out = tmp_path / "cut"
     code, _, err = run_cli("sweep", "--out", str(out), *SWEEP)
     assert code == 130, err
-    assert sorted(p.stem for p in (out / "jobs").iterdir()) == sorted(stored)
+    assert sorted(p.stem for p in (out / "jobs").iterdir()) == sorted(job_puts.stored)
     assert not (out / "results.json").exists()
 
-    ran = []
-    monkeypatch.setattr(J.JobStore, "put", lambda self, job, rows: (ran.append(job.key()), put(self, job, rows)))
+    ran = job_puts.record()
     code, _, err = run_cli("sweep", "--out", str(out), *SWEEP, "--resume")
     assert code == 0, err
-    assert ran and not set(ran) & set(stored)
+    assert ran and not set(ran) & set(job_puts.stored)
     assert {name: (out / name).read_bytes() for name in SWEPT} == whole
-

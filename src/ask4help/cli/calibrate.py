@@ -17,6 +17,7 @@ from ask4help.cli.common import (
     engine_option,
     episodes_option,
     executor_option,
+    jobs_resume_option,
     oracle_option,
     policy_option,
     progress_option,
@@ -92,12 +93,7 @@ def calibrate_cmd(
     ),
     executor: str = executor_option(),
     ray_address: str = ray_address_option(),
-    resume: bool = typer.Option(
-        False,
-        "--resume/--no-resume",
-        help="Continue an interrupted run: reuse the jobs' results kept in <policy>.calibration.jobs/ "
-        "and compute only the jobs missing (the same file an uninterrupted run writes).",
-    ),
+    resume: bool = jobs_resume_option("<policy>.calibration.jobs/", "file"),
     lanes_per_job: int = typer.Option(
         None,
         min=1,

@@ -124,6 +124,16 @@ def ray_address_option():
     )
 
 
+def jobs_resume_option(where: str, writes: str):
+    """``--resume``: reuse the jobs' results an interrupted run kept in ``where``."""
+    return _option(
+        False,
+        "--resume/--no-resume",
+        help=f"Continue an interrupted run: reuse the jobs' results kept in {where} and measure only the jobs "
+        f"missing (the same {writes} an uninterrupted run writes).",
+    )
+
+
 def episodes_option(help: str, default: int | None = None, min: int = 1, max: int | None = None):
     """A number of episodes (``--episodes``, ``--calibration-episodes``, ...): at least ``min``."""
     return _option(default, min=min, max=max, help=help)

@@ -20,6 +20,7 @@ from ask4help.cli.common import (
     engine_option,
     episodes_option,
     executor_option,
+    jobs_resume_option,
     path_option,
     pick_thresholds_option,
     policy_option,
@@ -209,12 +210,7 @@ def sweep(
     ),
     executor: str = executor_option(),
     ray_address: str = ray_address_option(),
-    resume: bool = typer.Option(
-        False,
-        "--resume",
-        help="Continue an interrupted sweep into the same --out: reuse the jobs' results kept in OUT/jobs/ and "
-        "measure only the jobs missing (the same results.json an uninterrupted run writes).",
-    ),
+    resume: bool = jobs_resume_option("OUT/jobs/ (the same --out)", "results.json"),
 ) -> None:
     """The full success-versus-help sweep: Ask4Help configs, NH over p, MC over eps, none, expert."""
     from ask4help.help.terms import AGENT_NOISE
