@@ -205,6 +205,27 @@ def test_state_round_trip_continues_exactly():
     other.close()
 
 
+def test_steps_with_observations_off_keep_the_view_and_move_the_state():
+    """``observations_off()`` (the oracle's takeovers): the same rewards, infos and poses as normal
+    steps, without a new frame; after it, steps draw frames again."""
+    from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
+
+    env, other = ObjectNav3DEnv("val"), ObjectNav3DEnv("val")
+    start = {"episode": scenes_episode("val", 2)}
+    first, _ = env.reset(options=start)
+    other.reset(options=start)
+    with env.observations_off():
+        for action in (1, 0, 1, 0):
+            a, b = env.step(action), other.step(action)
+            assert a[0]["rgb"] is not b[0]["rgb"] and np.array_equal(a[0]["rgb"], first["rgb"])
+            assert a[1:] == b[1:] and env.pose_index == other.pose_index
+    assert not np.array_equal(b[0]["rgb"], first["rgb"])  # the view did change: it was held
+    a, b = env.step(0), other.step(0)
+    assert np.array_equal(a[0]["rgb"], b[0]["rgb"]) and a[1:] == b[1:]
+    env.close()
+    other.close()
+
+
 @pytest.mark.slow
 def test_gymnasium_env_checker_and_render():
     from gymnasium.utils.env_checker import check_env

@@ -14,12 +14,14 @@ sequence), else a fresh episode of one of the split's scenes drawn from ``np_ran
 
 :class:`PoseLatticeNav` (ObjectNav, 3D ObjectNav): ``step`` on a pose lattice (MoveAhead,
 RotateLeft, RotateRight, End), the episode metrics (success, SPL, length, distance to the target)
-and ``get_state``; hook: ``_poses``, the episode's pose tables (``next_pose``, ``is_success``), and
-the world's ``_set_pose``, ``_obs``, ``_info``, ``distance_to_target`` and ``set_state``.
+and ``get_state``, and ``observations_off()`` (steps that keep the last observation, for the
+oracle's takeovers); hook: ``_poses``, the episode's pose tables (``next_pose``, ``is_success``),
+and the world's ``_set_pose``, ``_obs``, ``_info``, ``distance_to_target`` and ``set_state``.
 """
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import asdict
 from typing import Any
 
@@ -110,9 +112,22 @@ class PoseLatticeNav(EpisodicWorld):
     action_names = ("MoveAhead", "RotateLeft", "RotateRight", "End")
     human_keys = {"w": 0, "arrowup": 0, "a": 1, "arrowleft": 1, "d": 2, "arrowright": 2, "e": 3}
 
+    _held_obs = None  # while observations_off() holds: the observation every step returns
+
     @property
     def _poses(self):
         raise NotImplementedError
+
+    @contextmanager
+    def observations_off(self):
+        """Steps inside return the observation of the moment this began instead of making a new one
+        (the rest of a step is the same): for callers that read the state, not the view, such as the
+        oracle's expert takeovers (3D ObjectNav renders a frame per observation)."""
+        self._held_obs = self._obs()
+        try:
+            yield
+        finally:
+            self._held_obs = None
 
     def step(self, action):
         if not self.action_space.contains(action):
@@ -133,7 +148,8 @@ class PoseLatticeNav(EpisodicWorld):
         info = self._info()
         if terminated or truncated:
             info["episode_metrics"] = self.episode_metrics()
-        return self._obs(), float(reward), terminated, truncated, info
+        obs = self._obs() if self._held_obs is None else self._held_obs
+        return obs, float(reward), terminated, truncated, info
 
     def episode_metrics(self) -> dict[str, float]:
         return {

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from contextlib import nullcontext
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -83,6 +84,16 @@ def _state_io(env):
         "the oracle needs get_state() / set_state() on the task's env (to run the expert from "
         "the states the agent reached); this task's env has none"
     )
+
+
+def _observations_off(env):
+    """The env's ``observations_off()`` (found through wrappers) where it has one: its steps keep the
+    last observation, which the expert's takeovers never read; else nothing changes."""
+    try:
+        off = env.get_wrapper_attr("observations_off")
+    except AttributeError:
+        return nullcontext()
+    return off() if callable(off) else nullcontext()
 
 
 def require_state_io(task: Task, split: str) -> None:
@@ -168,13 +179,14 @@ def _cheapest_takeover(env, expert, states, alone: dict, keys, metric_keys, obje
     their takeovers are usually the cheapest, and a rollout stops as soon as its cost exceeds the
     best so far (exact: a cost only grows with every expert step)."""
     best, best_t, best_key = None, None, math.inf
-    for t in range(len(states) - 1, -1, -1):
-        m = _expert_from(env, expert, states[t], t, metric_keys, objective, best_key)
-        if m is None:
-            continue
-        key = _objective(objective, t, int(m["expert_actions"]))
-        if key <= best_key:
-            best, best_t, best_key = m, t, key
+    with _observations_off(env):
+        for t in range(len(states) - 1, -1, -1):
+            m = _expert_from(env, expert, states[t], t, metric_keys, objective, best_key)
+            if m is None:
+                continue
+            key = _objective(objective, t, int(m["expert_actions"]))
+            if key <= best_key:
+                best, best_t, best_key = m, t, key
     if best is not None:
         best = {k: best.get(k, alone.get(k, float("nan"))) for k in keys}
     return OracleEpisode(alone, best, best_t)
