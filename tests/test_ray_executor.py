@@ -1,7 +1,8 @@
-"""Calibration jobs as data on a real Ray instance (``calibrate --executor ray``): the same file as
-``--executor local``, a killed worker retried, an interrupted driver resumed with only the missing
-jobs, a user's task module on the workers, a changed checkpoint refused, and the one line without
-Ray. Ray runs on 127.0.0.1, started once for the module with 2 CPUs; nothing is mocked."""
+"""Jobs as data on a real Ray instance (``calibrate``, ``sweep`` and ``demo --executor ray``): the same
+files as ``--executor local``, a killed worker retried, an interrupted driver resumed with only the
+missing jobs (on Ray and locally), a user's task module on the workers, a changed checkpoint
+refused, and the one line without Ray. Ray runs on 127.0.0.1, started once for the module with 2
+CPUs; nothing is mocked."""
 
 from __future__ import annotations
 
@@ -290,15 +291,6 @@ def local_sweep(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_a_sweep_on_ray_writes_the_files_of_the_local_executor(ray_instance, local_sweep, tmp_path, run_cli):
-    code, _, err = run_cli("sweep", "--out", str(tmp_path / "ray"), *SWEEP, "--executor", "ray")
-    assert code == 0, err
-    assert {name: (tmp_path / "ray" / name).read_bytes() for name in SWEPT} == local_sweep
-    assert json.loads(local_sweep["results.json"])["deploy_other"]  # the dependent stage ran too
-    assert not (tmp_path / "ray" / "jobs").exists()  # removed once results.json is written
-
-
-@pytest.mark.slow
 def test_an_interrupted_sweep_on_ray_resumes_with_only_the_missing_jobs(
     ray_instance, local_sweep, tmp_path, job_puts, run_cli
 ):
@@ -314,8 +306,26 @@ def test_an_interrupted_sweep_on_ray_resumes_with_only_the_missing_jobs(
     code, _, err = run_cli(*args, "--resume")
     assert code == 0, err
     assert ran and not set(ran) & set(job_puts.stored)  # only the jobs it lacked
+    # the files of the local executor (so a sweep on Ray is the local one, resumed or not)
     assert {name: (out / name).read_bytes() for name in SWEPT} == local_sweep
-    assert not (out / "jobs").exists()
+    assert json.loads(local_sweep["results.json"])["deploy_other"]  # the dependent stage ran too
+    assert not (out / "jobs").exists()  # removed once results.json is written
+
+
+@pytest.mark.slow
+def test_an_interrupted_local_sweep_resumes_with_only_the_missing_jobs(local_sweep, tmp_path, job_puts, run_cli):
+    job_puts.interrupt_after(2)
+    out = tmp_path / "cut"
+    code, _, err = run_cli("sweep", "--out", str(out), *SWEEP)
+    assert code == 130, err
+    assert sorted(p.stem for p in (out / "jobs").iterdir()) == sorted(job_puts.stored)
+    assert not (out / "results.json").exists()
+
+    ran = job_puts.record()
+    code, _, err = run_cli("sweep", "--out", str(out), *SWEEP, "--resume")
+    assert code == 0, err
+    assert ran and not set(ran) & set(job_puts.stored)
+    assert {name: (out / name).read_bytes() for name in SWEPT} == local_sweep
 
 
 @pytest.mark.slow

@@ -1,7 +1,7 @@
 """A sweep's points as jobs of plain data (``evaluation/sweep_jobs.py``) on the local executor: a
 job round-trips through JSON with a stable hash, a worker rebuilding the sweep from the job's
-source measures what the sweep measures, a changed checkpoint is refused in one line, and an
-interrupted ``sweep`` resumes with only the jobs it lacks, writing the same files."""
+source measures what the sweep measures, and a changed checkpoint is refused in one line (an
+interrupted ``sweep`` resuming with the jobs it lacks: ``tests/test_ray_executor.py``)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,6 @@ import pytest
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import jobs as J
 from ask4help.evaluation import sweep_jobs as SJ
-
-SWEEP = ("--grid", "reduced", "--episodes", "4", "--repeats", "1")
-SWEPT = ("results.json", "results.csv", "report.md")
 
 
 def _source(**change) -> SJ.SweepSource:
@@ -60,24 +57,3 @@ def test_a_sweep_job_whose_checkpoint_changed_is_refused_in_one_line():
         SJ.run_sweep_job(SJ.SweepJob(stale, ("plan",), (0,)))
     line = str(e.value)
     assert "\n" not in line and line.startswith(f"job's agent {source.agent.ref} has sha256 {source.agent.sha256}")
-
-
-@pytest.mark.slow
-def test_an_interrupted_sweep_resumes_with_only_the_missing_jobs(tmp_path, job_puts, run_cli):
-    code, _, err = run_cli("sweep", "--out", str(tmp_path / "whole"), *SWEEP)
-    assert code == 0, err
-    whole = {name: (tmp_path / "whole" / name).read_bytes() for name in SWEPT}
-    assert not (tmp_path / "whole" / "jobs").exists()
-
-    job_puts.interrupt_after(2)
-    out = tmp_path / "cut"
-    code, _, err = run_cli("sweep", "--out", str(out), *SWEEP)
-    assert code == 130, err
-    assert sorted(p.stem for p in (out / "jobs").iterdir()) == sorted(job_puts.stored)
-    assert not (out / "results.json").exists()
-
-    ran = job_puts.record()
-    code, _, err = run_cli("sweep", "--out", str(out), *SWEEP, "--resume")
-    assert code == 0, err
-    assert ran and not set(ran) & set(job_puts.stored)
-    assert {name: (out / name).read_bytes() for name in SWEPT} == whole
