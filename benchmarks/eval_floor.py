@@ -19,7 +19,6 @@ from __future__ import annotations
 import platform
 import time
 
-import numpy as np
 import torch
 
 from compute_floor import _linear_macs, gemm_gflops
@@ -95,7 +94,6 @@ def main() -> None:
         f"loop / forwards: {forward_rate / (steps / loop_s):.2f}x slower; loop / flop floor: "
         f"{(envs / flop_s) / (steps / loop_s):.2f}x slower"
     )
-    assert np.isfinite(steps)
 
 
 if __name__ == "__main__":

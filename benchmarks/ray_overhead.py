@@ -41,6 +41,10 @@ from ask4help.tasks import get_task
 from ask4help.threads import limit_torch_threads
 
 
+def _pid() -> int:
+    return os.getpid()
+
+
 def packed(times: list[float], cpus: int) -> float:
     """The wall time of jobs of these durations on ``cpus`` CPUs, longest first to the least loaded."""
     loads = [0.0] * cpus
@@ -98,7 +102,8 @@ def main() -> None:
     t0 = time.perf_counter()
     ray.init(address="local", num_cpus=args.workers, include_dashboard=False, logging_level="ERROR")
     executor = RayExecutor()
-    warm = [ray.get(ray.remote(lambda: os.getpid()).options(num_cpus=1).remote()) for _ in range(args.workers)]
+    started = ray.remote(_pid).options(num_cpus=1)
+    ray.get([started.remote() for _ in range(args.workers)])  # the worker processes, started (not loaded)
     t_ray_start = time.perf_counter() - t0
     t0 = time.perf_counter()
     on_ray = run_jobs(run_job, jobs, executor)
@@ -108,7 +113,6 @@ def main() -> None:
     t_ray_warm = time.perf_counter() - t0
     ray.shutdown()
     assert serial == local == on_ray == again, "the executors' rows differ"
-    assert len(warm) == args.workers
 
     rows = len(merged["configs"])
     result = {

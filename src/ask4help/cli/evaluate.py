@@ -211,21 +211,22 @@ def evaluate(
                 for row in rows:
                     monitor.update_row(row)
             runs.append(aggregate_with_burden(rows, who, seed + r))
-    for r in range(0 if runs else repeats):
-        chooser = make_helper(helper, p, eps, m, n, net, reward_config or 0, ask_threshold)
-        ex = make_expert(expert, expert_eps, seed + r, task_obj)
-        ex = None if expert == "shortest-path" else ex  # the task's own: the batched engine may answer
-        per_episode, who = run_helper_who(
-            replace(problem, expert=ex),
-            chooser,
-            chosen,
-            split,
-            num_envs=envs,
-            seed=seed + r,
-            engine=engine,
-            on_episode=None if monitor is None or r > 0 else lambda _, row: monitor.update_row(row) and alarm,
-        )
-        runs.append(aggregate_with_burden(per_episode, who, seed + r))
+    else:
+        for r in range(repeats):
+            chooser = make_helper(helper, p, eps, m, n, net, reward_config or 0, ask_threshold)
+            ex = make_expert(expert, expert_eps, seed + r, task_obj)
+            ex = None if expert == "shortest-path" else ex  # the task's own: the batched engine may answer
+            per_episode, who = run_helper_who(
+                replace(problem, expert=ex),
+                chooser,
+                chosen,
+                split,
+                num_envs=envs,
+                seed=seed + r,
+                engine=engine,
+                on_episode=None if monitor is None or r > 0 else lambda _, row: monitor.update_row(row) and alarm,
+            )
+            runs.append(aggregate_with_burden(per_episode, who, seed + r))
     results = aggregate_repeats(runs) if repeats > 1 else runs[0]
     results = {"task": task, "split": split, "helper": helper, "agent": agent_path, **results}
     if helper == "ask4help":

@@ -46,7 +46,7 @@ from ask4help.evaluation.metrics import aggregate, aggregate_repeats
 from ask4help.help.noise import episode_identity
 from ask4help.help.problem import HelpProblem
 from ask4help.help.terms import BURDEN_METRICS, HELP_METRICS
-from ask4help.help.train import make_help_env
+from ask4help.help.train import Lanes, make_lane_env
 from ask4help.tasks import Task, episode_metrics
 
 OBJECTIVES = ("proportion", "steps")
@@ -147,31 +147,9 @@ def trace_episode(
     problem: HelpProblem, episode, index: int, split: str, seed: int = 0, objective: str = "proportion"
 ) -> OracleEpisode:
     """The agent alone on one episode (``index``: its place in the list; its draws are the
-    episode's own under ``seed``), then the cheapest
-    takeover by the problem's expert (None: the task's own)."""
-    if objective not in OBJECTIVES:
-        raise Ask4HelpError(f"unknown oracle objective {objective!r}; expected one of: {', '.join(OBJECTIVES)}")
-    expert = problem.expert or problem.task.make_expert()
-    problem = replace(problem, expert=expert, success_predictor=None, agent_noise="episode")
-    ids = [episode_identity(episode, index)]
-    loop = make_help_env(problem, split, 1, episodes=[episode], fixed_reward_config=0, episode_ids=ids)
-    keys = (*HELP_METRICS, *BURDEN_METRICS, *loop.metric_keys)
-    try:
-        env = loop.envs[0]
-        get_state, _ = _state_io(env)
-        loop.reset(seed=seed)
-        states, alone = [], None
-        while alone is None:
-            states.append(get_state())
-            _, _, _, _, infos = loop.step(np.zeros(1, dtype=np.int64))
-            if infos:
-                block = infos["episode_metrics"]
-                alone = {k: float(block[k][0]) for k in keys if block.get("_" + k, [False])[0]}
-        if alone["success"] == 1.0:
-            return OracleEpisode(alone, None)
-        return _cheapest_takeover(env, expert, states, alone, keys, loop.metric_keys, objective)
-    finally:
-        loop.close()
+    episode's own under ``seed``), then the cheapest takeover by the problem's expert (None: the
+    task's own): :func:`trace_lanes` of that one episode."""
+    return trace_lanes(problem, [(seed, episode, index)], split, objective)[0]
 
 
 def _cheapest_takeover(env, expert, states, alone: dict, keys, metric_keys, objective: str) -> OracleEpisode:
@@ -208,8 +186,6 @@ def trace_lanes(
     expert's takeovers then run from each failing episode's kept states, one episode after another.
     An episode's draws are its own, so each trace is the one-episode trace (float rounding of the
     batched forward aside: ``tests/test_oracle.py`` checks they agree)."""
-    from ask4help.help.train import Lanes, make_lane_env
-
     if objective not in OBJECTIVES:
         raise Ask4HelpError(f"unknown oracle objective {objective!r}; expected one of: {', '.join(OBJECTIVES)}")
     base = replace(problem, success_predictor=None, agent_noise="episode")
@@ -244,11 +220,12 @@ def _trace_chunk(loop, seed: int, objective: str) -> list[OracleEpisode]:
         for i in running:
             states[i].append(get[i]())
         _, _, _, _, infos = loop.step(np.zeros(n, dtype=np.int64))
-        if infos:
-            block = infos["episode_metrics"]
-            for i in running:
-                if block.get("_success", np.zeros(n, bool))[i]:
-                    alone[i] = {k: float(block[k][i]) for k in keys if block.get("_" + k, np.zeros(n, bool))[i]}
+        if not infos:
+            continue
+        block = infos["episode_metrics"]
+        for i in running:
+            if block["_success"][i]:  # env i's episode ended at this step
+                alone[i] = {k: float(block[k][i]) for k in keys if "_" + k in block and block["_" + k][i]}
     traced = []
     for i in range(n):
         if alone[i]["success"] == 1.0:

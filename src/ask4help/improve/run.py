@@ -19,7 +19,6 @@ is the run's.
 from __future__ import annotations
 
 import json
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -157,18 +156,23 @@ def _round_zero_models(task, zero: RoundZero, files: RoundFiles, cfg: ImproveCon
     if not files.agent.exists():
         phases.save_agent(agent, files.agent, task, {"improve_round": 0, "agent": recorded, "agent_ref": ref})
     if zero.success_predictor and not files.predictor.exists():
-        shutil.copyfile(resolve_recorded(zero.success_predictor), files.dir / ".predictor.tmp")
-        (files.dir / ".predictor.tmp").replace(files.predictor)
+        _copy(resolve_recorded(zero.success_predictor), files.predictor)
     if files.policy.exists():
         return
     source = _policy0(task, zero) or default_policy_path(task)
     if source is not None and Path(resolve_recorded(str(source))).exists():
-        shutil.copyfile(resolve_recorded(str(source)), files.dir / ".policy.tmp")
-        (files.dir / ".policy.tmp").replace(files.policy)
+        _copy(resolve_recorded(str(source)), files.policy)
         return
     _phase(hooks, 0, "train")
     problem = HelpProblem(task, _fresh_setup(task), _reload_agent(task, files))
     phases.refit_asker(problem, files.out, cfg, 0, None, hooks.progress)
+
+
+def _copy(source: Path, path: Path) -> None:
+    """``source``'s bytes to ``path``, atomically (a killed copy leaves no file to resume from)."""
+    from ask4help.checkpoint import atomic_write_bytes
+
+    atomic_write_bytes(path, Path(source).read_bytes())
 
 
 def _agent_ref(zero: RoundZero) -> str:
