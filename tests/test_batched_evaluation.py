@@ -146,7 +146,7 @@ def test_episodes_outlast_the_engines_step_limit(shipped_objectnav):
         fixed_reward_config=0,
         agent_noise="episode",
         split="val",
-        episode_ids=tuple((episode_identity(e, i),) for i, e in enumerate(episodes)),
+        episode_ids=tuple(episode_identity(e, i) for i, e in enumerate(episodes)),
     )
     loop.reset(seed=0)
     ended = {}

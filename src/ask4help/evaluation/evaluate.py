@@ -28,7 +28,7 @@ from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.evaluation.metrics import aggregate
 from ask4help.experts.base import Expert
 from ask4help.help.problem import HelpProblem
-from ask4help.help.runner import interleave, run_episodes
+from ask4help.help.runner import run_tickets
 from ask4help.help.terms import BURDEN_METRICS, HELP_METRICS
 from ask4help.help.train import make_help_env
 from ask4help.tasks import Task
@@ -63,10 +63,19 @@ def evaluation_engine(task: Task, engine: str = "auto", expert: Expert | None = 
     return engine
 
 
-def evaluation_loop(problem: HelpProblem, helper: Helper, episodes: Sequence, split: str, num_envs: int, engine: str):
+def evaluation_loop(
+    problem: HelpProblem,
+    helper: Helper,
+    episodes: Sequence,
+    split: str,
+    num_envs: int,
+    engine: str,
+    shared: bool = False,
+):
     """``(loop, engine)``: the help loop ``helper`` is evaluated (or deployed) on, and the resolved
     engine (:func:`evaluation_engine`). The loop runs ``problem`` with the helper's step limit, shows
-    the policy the helper's reward configuration, and plays ``episodes`` on ``num_envs`` envs;
+    the policy the helper's reward configuration, and plays ``episodes`` on ``num_envs`` envs (env
+    ``i`` episodes ``i::num_envs``, or, ``shared``, the next episode when it finishes one);
     ``cached`` is the batched engine with the agent's encoder features looked up."""
     engine = evaluation_engine(problem.task, engine, problem.expert, split)
     loop = make_help_env(
@@ -77,6 +86,7 @@ def evaluation_loop(problem: HelpProblem, helper: Helper, episodes: Sequence, sp
         fixed_reward_config=helper.reward_config,
         engine="batched" if engine == "cached" else engine,
         feature_cache=engine == "cached",
+        shared=shared,
     )
     if engine == "cached" and getattr(loop, "feature_cache", None) is None:
         loop.close()
@@ -118,29 +128,28 @@ def run_helper_who(
     them (the drift alarm, :mod:`ask4help.evaluation.drift`)."""
     expert = problem.expert
     num_envs = max(1, min(num_envs, len(episodes)))
-    loop, engine = evaluation_loop(problem, helper, episodes, split, num_envs, engine)
+    # under episode noise an episode plays the same on any env at any time: an env that finishes
+    # takes the next episode (no env idles while episodes remain); under batch noise env i plays
+    # episodes i::num_envs, as the draws of the batch depend on it
+    shared = problem.agent_noise == "episode"
+    loop, engine = evaluation_loop(problem, helper, episodes, split, num_envs, engine, shared)
     if expert is not None:
         expert.seed(seed)
     helper.reset(num_envs, seed)
-    quota = [len(episodes[i::num_envs]) for i in range(num_envs)]
     keys = row_keys(problem, loop)
-    who = [[] for _ in range(num_envs)]
-    in_order = None if on_episode is None else _InListOrder(num_envs, keys, on_episode)
+    in_order = None if on_episode is None else _InListOrder(keys, on_episode)
     try:
-        per_env = run_episodes(
+        metrics, who = run_tickets(
             loop,
-            quota,
+            len(episodes),
             lambda obs, start: helper.decide(HelperInputs.of(loop), obs, start),
             seed,
-            who=who,
             on_episode=in_order,
         )
     finally:
         loop.close()
-    rows, who_rows = [{k: m[k] for k in keys} for m in interleave(per_env)], interleave(who)
-    if in_order is not None and in_order.stopped_at is not None:  # the prefix of the list the callback saw
-        n = in_order.stopped_at
-        rows, who_rows, episodes = rows[:n], who_rows[:n], episodes[:n]
+    n = len(episodes) if in_order is None or in_order.stopped_at is None else in_order.stopped_at
+    rows, who_rows, episodes = [{k: m[k] for k in keys} for m in metrics[:n]], who[:n], episodes[:n]
     if problem.agent_noise == "episode":
         from ask4help.evaluation.helpers import NoHelp
 
@@ -150,20 +159,18 @@ def run_helper_who(
 
 
 class _InListOrder:
-    """An ``on_episode`` of :func:`ask4help.help.runner.run_episodes` that hands the callback each
-    episode's row in list order (env ``i``'s ``k``-th episode is position ``i + k * num_envs``);
-    ``stopped_at``: how many positions it had seen when it asked to stop."""
+    """An ``on_episode`` of :func:`ask4help.help.runner.run_tickets` that hands the callback each
+    episode's row in list order (ticket ``t`` is the list's episode ``t``); ``stopped_at``: how many
+    positions it had seen when it asked to stop."""
 
-    def __init__(self, num_envs: int, keys, callback):
-        self.num_envs, self.keys, self.callback = num_envs, keys, callback
-        self.kept = [0] * num_envs
+    def __init__(self, keys, callback):
+        self.keys, self.callback = keys, callback
         self.waiting: dict[int, dict[str, float]] = {}
         self.next = 0
         self.stopped_at: int | None = None
 
-    def __call__(self, env: int, metrics: dict[str, float]) -> bool:
-        self.waiting[env + self.kept[env] * self.num_envs] = {k: metrics[k] for k in self.keys}
-        self.kept[env] += 1
+    def __call__(self, ticket: int, metrics: dict[str, float]) -> bool:
+        self.waiting[ticket] = {k: metrics[k] for k in self.keys}
         while self.next in self.waiting:
             position, self.next = self.next, self.next + 1
             if self.callback(position, self.waiting.pop(position)):

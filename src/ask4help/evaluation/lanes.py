@@ -3,10 +3,12 @@
 An evaluation of ``P`` operating points (an Ask4Help policy's reward configurations and ask
 thresholds, Naive Helper's ``p``, Model Confusion's ``eps``, M x N, the agent or the expert alone)
 over the same episodes runs, one point at a time, ``P`` loops of ``E`` envs, each step one small
-forward of the agent (and of the policy). As lanes it runs loops of ``k * E`` envs: lane ``(p, l)``
-is env ``l`` of point ``p``'s own run (it plays ``episodes[l::E]`` in order, with point ``p``'s
-helper, reward configuration and step limit), so one forward of the agent, and one of each policy,
-serve ``k`` points at once.
+forward of the agent (and of the policy). As lanes it runs loops of ``k * E`` envs over the
+``k * N`` *tickets* of ``k`` points (ticket ``t``: point ``t // N``'s episode ``t % N``, with that
+point's helper, reward configuration, step limit and evaluation seed): an env that finishes an
+episode takes the next ticket (:class:`~ask4help.rl.batched_engine.Deal`), so one forward of the
+agent, and one of each policy, serves ``k`` points at once, and no env idles while tickets remain
+(a loop that dealt each point's episodes to fixed envs idled a third of its env steps).
 
 **Same numbers.** Under common random numbers (:mod:`ask4help.help.noise`) a lane's episode has the
 same draws as in the one-point run: an episode's draws are functions of its key and the step, not
@@ -36,8 +38,9 @@ from ask4help.evaluation.evaluate import agent_alone, mark_over_ask, row_keys
 from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.help.noise import STREAM_ASK, bernoulli, episode_identity
 from ask4help.help.problem import HelpProblem
-from ask4help.help.runner import interleave, run_episodes
+from ask4help.help.runner import run_tickets
 from ask4help.help.train import Lanes, make_lane_env
+from ask4help.rl.batched_engine import Deal
 
 LANES_PER_LOOP = 1024  # envs of one lanes loop (docs/benchmarks.md: lanes)
 
@@ -67,26 +70,38 @@ class HelperPoint:
 class Ask4HelpLanes(Helper):
     """The Ask4Help helper with an operating point per env: ``thresholds[b]`` (NaN: sampled from the
     episode's own stream, as :class:`~ask4help.evaluation.helpers.Ask4HelpHelper` does under common
-    random numbers)."""
+    random numbers). :meth:`decide_lanes` decides for some of the envs only (the others keep their
+    recurrent states)."""
 
     name = "ask4help"
 
     def __init__(self, policy, thresholds: np.ndarray):
         self.policy = policy.eval()
         self.thresholds = np.asarray(thresholds, dtype=np.float64)
-        self.sampled = np.isnan(self.thresholds)
 
     def reset(self, num_envs, seed):
         self.state = self.policy.initial_state(num_envs)
 
     def decide(self, inputs, obs, episode_start):
+        return self.decide_lanes(inputs, obs, episode_start, np.arange(inputs.num_envs), self.thresholds)
+
+    def decide_lanes(self, inputs, obs, episode_start, lanes: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+        """The decisions of envs ``lanes`` (``inputs``, ``obs`` and ``episode_start`` are theirs) at
+        their ``thresholds``."""
+        every = len(lanes) == self.state.shape[1]
+        state = self.state if every else self.state[:, lanes]
         tensors = {k: torch.as_tensor(v) for k, v in obs.items()}
-        _, p_expert, self.state = self.policy.decide(tensors, self.state, torch.as_tensor(episode_start), True)
+        _, p_expert, state = self.policy.decide(tensors, state, torch.as_tensor(episode_start), True)
+        if every:
+            self.state = state
+        else:
+            self.state[:, lanes] = state
         p = p_expert.numpy()
-        ask = (p > np.where(self.sampled, np.inf, self.thresholds)).astype(np.int64)
-        if self.sampled.any():
+        sampled = np.isnan(thresholds)
+        ask = (p > np.where(sampled, np.inf, thresholds)).astype(np.int64)
+        if sampled.any():
             drawn = bernoulli(p, inputs.noise_keys, inputs.steps, STREAM_ASK)
-            ask = np.where(self.sampled, drawn, ask)
+            ask = np.where(sampled, drawn, ask)
         return ask
 
 
@@ -146,80 +161,94 @@ def run_repeats(
     return runs
 
 
-class _Groups(Helper):
-    """The helpers of a loop's lanes, each deciding for its own envs: one :class:`Ask4HelpLanes` over
-    every Ask4Help lane (one policy forward), one helper per other point."""
+class _Dealt:
+    """The helpers of a loop's lanes, each env deciding as the operating point of the ticket it plays
+    now (ticket ``t`` is point ``t // E``'s episode ``t % E``): one :class:`Ask4HelpLanes` over every
+    env playing an Ask4Help point (one policy forward), one helper per other point over the envs
+    playing its tickets."""
 
-    def __init__(self, groups: list[tuple[Helper, np.ndarray, int | None]]):
-        self.groups = groups
+    def __init__(self, policy, points, episodes: int):
+        self.point_of = np.repeat(np.arange(len(points)), episodes)  # per ticket
+        self.is_ask = np.array([isinstance(p, AskPoint) for p in points])
+        threshold = [p.ask_threshold if isinstance(p, AskPoint) else None for p in points]
+        self.threshold = np.array([np.nan if t is None else t for t in threshold], dtype=np.float64)
+        self.asks = Ask4HelpLanes(policy, self.threshold) if self.is_ask.any() else None
+        self.others = [(j, p.make_helper(), p.seed) for j, p in enumerate(points) if isinstance(p, HelperPoint)]
+
+    @property
+    def step_limits(self) -> list[int | None] | None:
+        """Per point, the loop's own step limit its helper sets (None where no helper sets one)."""
+        limits = [None] * len(self.is_ask)
+        for j, helper, _ in self.others:
+            limits[j] = helper.step_limit
+        return None if all(x is None for x in limits) else limits
 
     def reset(self, num_envs, seed):
-        for helper, idx, own in self.groups:
-            helper.reset(len(idx), seed if own is None else own)
+        if self.asks is not None:
+            self.asks.reset(num_envs, seed)
+        for _, helper, own in self.others:
+            helper.reset(num_envs, seed if own is None else own)
 
-    def decide(self, inputs, obs, episode_start):
+    def decide_tickets(self, inputs, obs, episode_start, tickets: np.ndarray) -> np.ndarray:
+        """Every env's decision as the point of its ticket (``tickets``: the loop's, per env)."""
+        point = self.point_of[tickets]
         ask = np.zeros(inputs.num_envs, dtype=np.int64)
-        for helper, idx, _ in self.groups:
-            keys = None if inputs.noise_keys is None else inputs.noise_keys[idx]
-            sub = HelperInputs(agent_logits=inputs.agent_logits[idx], steps=inputs.steps[idx], noise_keys=keys)
-            ask[idx] = helper.decide(sub, {k: v[idx] for k, v in obs.items()}, episode_start[idx])
+        groups = [] if self.asks is None else [(None, np.flatnonzero(self.is_ask[point]))]
+        groups += [(k, np.flatnonzero(point == j)) for k, (j, _, _) in enumerate(self.others)]
+        for k, lanes in groups:
+            if not len(lanes):
+                continue
+            keys = None if inputs.noise_keys is None else inputs.noise_keys[lanes]
+            sub = HelperInputs(agent_logits=inputs.agent_logits[lanes], steps=inputs.steps[lanes], noise_keys=keys)
+            sub_obs, start = {name: v[lanes] for name, v in obs.items()}, episode_start[lanes]
+            if k is None:
+                ask[lanes] = self.asks.decide_lanes(sub, sub_obs, start, lanes, self.threshold[point[lanes]])
+            else:
+                ask[lanes] = self.others[k][1].decide(sub, sub_obs, start)
         return ask
 
 
-def _helpers(policy, points, envs: int) -> tuple[_Groups, list[int | None]]:
-    """The lanes' helpers and each lane's step limit (``envs`` lanes per point, in order)."""
-    lane = np.arange(len(points) * envs).reshape(len(points), envs)
-    asks = [j for j, p in enumerate(points) if isinstance(p, AskPoint)]
-    groups, limits = [], [None] * lane.size
-    if asks:
-        thresholds = [points[j].ask_threshold for j in asks for _ in range(envs)]
-        thresholds = np.array([np.nan if t is None else t for t in thresholds])
-        groups.append((Ask4HelpLanes(policy, thresholds), lane[asks].reshape(-1), None))
-    for j, p in enumerate(points):
-        if isinstance(p, HelperPoint):
-            helper = p.make_helper()
-            groups.append((helper, lane[j], p.seed))
-            for b in lane[j]:
-                limits[b] = helper.step_limit
-    return _Groups(groups), limits
-
-
 def _run_chunk(problem, policy, points, episodes, split, plan: LanePlan) -> list[PointRun]:
-    """One loop: ``plan.envs`` lanes per point of ``points``."""
-    envs, engine = plan.envs, plan.engine
-    identities = [episode_identity(e, k) for k, e in enumerate(episodes)]
-    schedule = [list(episodes[lane::envs]) for _ in points for lane in range(envs)]
-    ids = [identities[lane::envs] for _ in points for lane in range(envs)]
-    configs = [p.reward_config for p in points for _ in range(envs)]
+    """One loop of ``plan.envs`` lanes per point of ``points``, every lane taking the next of the
+    points' episodes (tickets) when it finishes one, so no lane idles while tickets remain."""
+    engine, e = plan.engine, len(episodes)
+    identities = [episode_identity(ep, k) for k, ep in enumerate(episodes)]
+    tickets = len(points) * e
+    deal = Deal.shared(episodes, np.tile(np.arange(e), len(points)), min(plan.envs * len(points), tickets))
+    configs = [p.reward_config for p in points]
     seeds = None
     if any(p.seed is not None for p in points):  # repeats as lanes: each its own episodes' draws
-        seeds = [plan.seed if p.seed is None else p.seed for p in points for _ in range(envs)]
-    helper, limits = _helpers(policy, points, envs)
+        seeds = np.repeat([plan.seed if p.seed is None else p.seed for p in points], e).tolist()
+    helper = _Dealt(policy, points, e)
+    limits = helper.step_limits
     loop = make_lane_env(
         problem,
         split,
-        Lanes(schedule, ids, configs, None if all(s is None for s in limits) else limits, seeds),
+        Lanes(
+            deal,
+            identities * len(points),
+            configs[0] if len(set(configs)) == 1 else np.repeat(configs, e).tolist(),
+            None if limits is None else [limits[j] for j in range(len(points)) for _ in range(e)],
+            seeds,
+        ),
         engine="batched" if engine == "cached" else engine,
         feature_cache=engine == "cached",
     )
     helper.reset(loop.num_envs, plan.seed)
     keys = row_keys(problem, loop)
-    who: list[list[list[bool]]] = [[] for _ in schedule]
     try:
-        per_env = run_episodes(
+        metrics, who = run_tickets(
             loop,
-            [len(s) for s in schedule],
-            lambda obs, st: helper.decide(HelperInputs.of(loop), obs, st),
+            tickets,
+            lambda obs, st: helper.decide_tickets(HelperInputs.of(loop), obs, st, loop.tickets),
             plan.seed,
-            who=who,
         )
     finally:
         loop.close()
-    runs = []
-    for j in range(len(points)):
-        lanes = slice(j * envs, (j + 1) * envs)
-        runs.append(([{k: m[k] for k in keys} for m in interleave(per_env[lanes])], interleave(who[lanes])))
-    return runs
+    return [
+        ([{k: m[k] for k in keys} for m in metrics[j * e : (j + 1) * e]], who[j * e : (j + 1) * e])
+        for j in range(len(points))
+    ]
 
 
 __all__ = [

@@ -47,6 +47,7 @@ from ask4help.help.noise import episode_identity
 from ask4help.help.problem import HelpProblem
 from ask4help.help.terms import BURDEN_METRICS, HELP_METRICS
 from ask4help.help.train import Lanes, make_lane_env
+from ask4help.rl.batched_engine import Deal
 from ask4help.tasks import Task, episode_metrics
 
 OBJECTIVES = ("proportion", "steps")
@@ -193,8 +194,8 @@ def trace_lanes(
     for start in range(0, len(jobs), lanes):
         chunk = jobs[start : start + lanes]
         spec = Lanes(
-            [[e] for _, e, _ in chunk],
-            [[episode_identity(e, i)] for _, e, i in chunk],
+            Deal.strided([e for _, e, _ in chunk], len(chunk)),  # env k plays ticket k, its one episode
+            [episode_identity(e, i) for _, e, i in chunk],
             0,
             noise_seeds=[s for s, _, _ in chunk],
         )

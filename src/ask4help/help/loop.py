@@ -42,7 +42,7 @@ whatever the engine's :class:`~ask4help.rl.batched_engine.BatchStep` carries in 
 **Agent noise.** ``episode`` (the default of every evaluation): common random numbers
 (:mod:`ask4help.help.noise`): each draw of an episode (the agent's action, a sampled help decision,
 Naive Helper's coin, a stochastic expert's seed) is a function of the episode's key (the reset seed,
-the split and the episode's identity: ``LoopOptions.episode_ids``, or its place ``i + k * N``) and
+the split and the episode's identity: its ticket's ``LoopOptions.episode_ids`` entry, or its place ``i + k * N``) and
 of the step, so an episode plays the same whatever runs beside it. ``batch`` (training): the whole
 batch's actions in one ``torch.multinomial`` call on one seeded generator.
 
@@ -120,12 +120,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
             success_predictor.to(self.device)
         self.fixed_reward_config, self.log_by_config = options.fixed_reward_config, options.log_by_config
         self.num_configs = len(rewards.fail_costs)
-        fixed = self.fixed_reward_config
-        if fixed is not None:  # one configuration for every env, or one per env (lanes of several operating points)
-            lanes = np.asarray(fixed, dtype=np.int64).reshape(-1)
-            if lanes.size not in (1, self.num_envs) or lanes.min() < 0 or lanes.max() >= self.num_configs:
-                raise ValueError(f"reward config {fixed} out of range 0..{self.num_configs - 1} (or not one per env)")
-            self._fixed_configs = np.broadcast_to(lanes, (self.num_envs,)).copy()
+        self._ticket_options(engine, options, loop)
         self._obs_to_tensor = options.obs_to_tensor or _default_obs_to_tensor
         # the agent's encoder features looked up per observation id (ask4help.agents.feature_cache):
         # only where the engine names its observations and the agent's encoder is separable
@@ -148,14 +143,34 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         self.finished_who: dict[int, list[bool]] = {}  # who acted, per episode finished at the last step
         self._noise_seed = 0  # agent_noise="episode": the seed of the episode keys (the reset seed)
         self._seed_expert = getattr(engine, "seed_episode", None)  # an engine whose expert draws per episode
-        self._step_limits = None  # per env: the loop's own step limit (HelpLoopConfig.step_limit, or per lane)
-        if options.step_limits is not None or loop.step_limit is not None:
-            limits = options.step_limits or (loop.step_limit,) * self.num_envs
-            if len(limits) != self.num_envs:
-                raise ValueError(f"step_limits needs one limit per env ({self.num_envs}), got {len(limits)}")
-            none = np.iinfo(np.int64).max
-            self._step_limits = np.array([none if s is None else int(s) for s in limits], dtype=np.int64)
         self._new_records()
+
+    def _ticket_options(self, engine, options: LoopOptions, loop: HelpLoopConfig) -> None:
+        """The reward configuration(s) and step limits: one for every episode, or one per ticket of
+        the engine's deal (lanes of several operating points; the engine must name its tickets)."""
+        fixed = options.fixed_reward_config
+        per_ticket = any(
+            x is not None and not isinstance(x, (int, np.integer))
+            for x in (fixed, options.episode_ids, options.step_limits, options.noise_seeds)
+        )
+        if per_ticket and getattr(engine, "ticket", None) is None:
+            raise Ask4HelpError(
+                "per-ticket lane options (reward configs, ids, step limits, seeds) need an engine that plays "
+                "a Deal (ask4help.rl.batched_engine.Deal) and names each env's ticket"
+            )
+        if fixed is not None:
+            self._fixed_configs = np.asarray(fixed, dtype=np.int64).reshape(-1)
+            if self._fixed_configs.min() < 0 or self._fixed_configs.max() >= self.num_configs:
+                raise ValueError(f"reward config {fixed} out of range 0..{self.num_configs - 1}")
+        self._step_limits = None  # per env: the loop's own step limit (HelpLoopConfig.step_limit, or its ticket's)
+        self._ticket_limits = None  # per ticket (lanes)
+        none = np.iinfo(np.int64).max
+        if options.step_limits is not None:
+            limits = [none if s is None else int(s) for s in options.step_limits]
+            self._ticket_limits = np.array(limits, dtype=np.int64)
+            self._step_limits = np.full(self.num_envs, none, dtype=np.int64)
+        elif loop.step_limit is not None:
+            self._step_limits = np.full(self.num_envs, int(loop.step_limit), dtype=np.int64)
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -229,6 +244,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         self.prev_ask = np.where(done, 0, ask)
         self.expert_acted = np.where(done, 0, expert_acts.astype(np.int64))
         self.finished_who = {int(i): self._who[i, : self.steps[i]].tolist() for i in np.flatnonzero(done)}
+        self.finished_ticket = {int(i): int(self._ticket[i]) if self._fresh[i] else -1 for i in np.flatnonzero(done)}
         if done.any():
             self._start_episodes(np.flatnonzero(done))
             for k in _COUNTERS:
@@ -256,7 +272,10 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         b = self.num_envs
         self._who = np.zeros((b, max(int(self.engine.max_steps), 1)), dtype=bool)
         self.finished_who = {}
+        self.finished_ticket: dict[int, int] = {}  # the ticket of each episode finished at the last step (-1: replay)
         self._started = np.zeros(b, dtype=np.int64)  # episodes each env has started
+        self._ticket = np.full(b, -1, dtype=np.int64)  # each env's ticket of the engine's deal (-1: none)
+        self._fresh = np.zeros(b, dtype=bool)  # whether it is the ticket's first deal
         self._keys = np.zeros(b, dtype=np.uint64)  # each env's current episode key (episode noise)
 
     @property
@@ -266,27 +285,42 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         return self._keys.copy() if self.agent_noise == "episode" else None
 
     def _start_episodes(self, idx: np.ndarray) -> None:
-        """Envs ``idx`` start an episode. Under episode noise each one gets its key: env i's k-th
-        episode is ``LoopOptions.episode_ids[i][k]`` (cycling), or ``#(i + k * N)`` without a list;
-        an engine whose expert draws (``seed_episode``) seeds it from the key."""
-        ids = self.options.episode_ids
+        """Envs ``idx`` start an episode: each takes its ticket's reward configuration and step limit
+        (lanes). Under episode noise each one gets its key: its ticket's ``LoopOptions.episode_ids``
+        entry, or ``#(i + k * N)`` for env i's k-th episode without ids; an engine whose expert draws
+        (``seed_episode``) seeds it from the key."""
+        tickets = getattr(self.engine, "ticket", None)
+        if tickets is not None:
+            self._ticket[idx] = tickets[idx]
+            self._fresh[idx] = self.engine.fresh[idx]
+        if self._ticket_limits is not None:
+            self._step_limits[idx] = self._ticket_limits[self._ticket[idx]]
+        ids, seeds = self.options.episode_ids, self.options.noise_seeds
         for i in idx.tolist():
             k = int(self._started[i])
             self._started[i] += 1
             if self.agent_noise != "episode":
                 continue
-            identity = ids[i][k % len(ids[i])] if ids is not None else f"#{i + k * self.num_envs}"
-            seeds = self.options.noise_seeds
-            key = episode_key(self._noise_seed if seeds is None else seeds[i], self.options.split, identity)
+            t = int(self._ticket[i])
+            identity = ids[t] if ids is not None else f"#{i + k * self.num_envs}"
+            key = episode_key(self._noise_seed if seeds is None else seeds[t], self.options.split, identity)
             self._keys[i] = key
             if self._seed_expert is not None:
                 self._seed_expert(i, stream_seed(key, STREAM_EXPERT))
 
+    @property
+    def tickets(self) -> np.ndarray:
+        """(B,) each env's ticket of the engine's deal (-1 where the envs draw their own episodes)."""
+        return self._ticket.copy()
+
     def _draw_configs(self, idx: np.ndarray) -> np.ndarray:
-        """The reward configurations of envs ``idx``' new episodes: the fixed one(s), or drawn from the
-        loop's seeded generator (numpy's bounded integers give the same stream as single draws)."""
+        """The reward configurations of envs ``idx``' new episodes: the fixed one (or their tickets'),
+        or drawn from the loop's seeded generator (numpy's bounded integers give the same stream as
+        single draws)."""
         if self.fixed_reward_config is not None:
-            return self._fixed_configs[idx]
+            if self._fixed_configs.size == 1:
+                return np.full(len(idx), self._fixed_configs[0], dtype=np.int64)
+            return self._fixed_configs[self._ticket[idx]]
         return self._rng.integers(self.num_configs, size=len(idx)).astype(np.int64)
 
     @torch.no_grad()
@@ -406,6 +440,8 @@ class HelpVectorEnv(gym.vector.VectorEnv):
                 "noise_seed": self._noise_seed,
                 "started": self._started.tolist(),
                 "keys": [str(k) for k in self._keys.tolist()],
+                "tickets": self._ticket.tolist(),
+                "fresh": self._fresh.tolist(),
                 "who": self.who,
             }
         ]
@@ -441,6 +477,11 @@ class HelpVectorEnv(gym.vector.VectorEnv):
                 self._who[i, : len(row)] = row
             if "keys" in s:
                 self._keys = np.array([int(k) for k in s["keys"]], dtype=np.uint64)
+        if "tickets" in s:
+            self._ticket = np.array(s["tickets"], dtype=np.int64)
+            self._fresh = np.array(s["fresh"], dtype=bool)
+            if self._ticket_limits is not None:
+                self._step_limits = self._ticket_limits[self._ticket]
         self.agent_action = np.array(s["agent_action"], dtype=np.int64)
         self.agent_logits = torch.tensor(s["agent_logits"], dtype=torch.float32, device=dev)
         self.beliefs = torch.tensor(s["beliefs"], dtype=torch.float32, device=dev)

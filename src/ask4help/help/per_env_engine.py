@@ -7,7 +7,8 @@ asked only where the expert acts. It is the ``reference`` engine: the per-env en
 reference that the tasks' own batched engines are tested equal against.
 
 * with ``episodes``, env i plays ``episodes[i]`` in order through ``env.reset(**reset_kwargs(e))``,
-  cycling; without, each env picks its own episodes (seeded ``seed + i`` by :meth:`reset`);
+  cycling (or the envs take the tickets of a :class:`~ask4help.rl.batched_engine.Deal`); without,
+  each env picks its own episodes (seeded ``seed + i`` by :meth:`reset`);
 * autoreset is SAME_STEP: an env that ends an episode (terminated or truncated) resets at once and
   the step's observation is the next episode's first;
 * the episode metrics are read from the last step's ``info`` through
@@ -29,7 +30,7 @@ from gymnasium import spaces
 
 from ask4help.errors import Ask4HelpError
 from ask4help.experts.base import Expert
-from ask4help.rl.batched_engine import BatchStep
+from ask4help.rl.batched_engine import BatchStep, Dealer, as_deal
 from ask4help.tasks import episode_metrics
 
 
@@ -54,10 +55,12 @@ class PerEnvEngine:
         self.num_actions = int(space.n)
         self.expert = expert
         self._experts: list[Expert] | None = None  # per-env copies of an expert with its own randomness
-        # env i plays episodes[i] in order (cycling); None: the env picks its own episodes
-        self.schedule = None if episodes is None else [list(e) for e in episodes]
-        if self.schedule is not None and (len(self.schedule) != self.num_envs or not all(self.schedule)):
+        # env i plays episodes[i] in order (cycling), or the envs take a Deal's tickets; None: the env
+        # picks its own episodes
+        self.deal = None if episodes is None else as_deal(episodes)
+        if self.deal is not None and self.deal.num_envs != self.num_envs:
             raise ValueError("episodes needs one non-empty episode list per env")
+        self.dealer = None if self.deal is None else Dealer(self.deal)
         self._reset_kwargs = reset_kwargs or (lambda e: {"options": {"episode": e}})
         self.metric_keys = tuple(metric_keys)
         self.cursor = [0] * self.num_envs  # episodes each env has started
@@ -72,8 +75,22 @@ class PerEnvEngine:
         env = self.envs[0]
         return int(getattr(env.unwrapped, "max_steps", None) or (env.spec.max_episode_steps if env.spec else 0) or 0)
 
+    deals = True  # it takes a Deal as its schedule and names each env's ticket
+
+    @property
+    def ticket(self) -> np.ndarray | None:
+        """(N,) each env's ticket of its deal (None when the envs pick their own episodes)."""
+        return None if self.dealer is None else self.dealer.ticket.copy()
+
+    @property
+    def fresh(self) -> np.ndarray | None:
+        """(N,) whether each env's ticket is dealt for the first time (None without a deal)."""
+        return None if self.dealer is None else self.dealer.fresh.copy()
+
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
         self.cursor = [0] * self.num_envs
+        if self.dealer is not None:
+            self.dealer.reset()
         for i, env in enumerate(self.envs):
             self._obs[i], _ = env.reset(**{"seed": None if seed is None else seed + i, **self._next_episode(i)})
         self.steps[:] = 0
@@ -160,6 +177,7 @@ class PerEnvEngine:
             "envs": [_env_method(e, "get_state")() for e in self.envs],
             "cursors": list(self.cursor),
             "steps": self.steps.tolist(),
+            **({} if self.dealer is None else {"deal": self.dealer.get_state()}),
         }
 
     def set_state(self, state: dict) -> None:
@@ -167,6 +185,11 @@ class PerEnvEngine:
             _env_method(env, "set_state")(s)
         self.cursor = [int(c) for c in state["cursors"]]
         self.steps = np.array(state["steps"], dtype=np.int64)
+        if self.dealer is not None:
+            if "deal" in state:
+                self.dealer.set_state(state["deal"])
+            elif self.deal.one_env_per_group:  # a state saved before deals: each env's place in its row
+                self.dealer.resume_rows(np.asarray(self.cursor, dtype=np.int64))
 
     def close(self) -> None:
         for env in self.envs:
@@ -174,12 +197,10 @@ class PerEnvEngine:
 
     def _next_episode(self, i: int) -> dict:
         """The reset kwargs of env i's next scheduled episode ({} when it picks its own)."""
-        c = self.cursor[i]
         self.cursor[i] += 1
-        if self.schedule is None:
+        if self.dealer is None:
             return {}
-        episodes = self.schedule[i]
-        return self._reset_kwargs(episodes[c % len(episodes)])
+        return self._reset_kwargs(self.deal.episodes[int(self.dealer.next([i])[0])])
 
 
 def _env_method(env: gym.Env, name: str):

@@ -1,4 +1,5 @@
-"""The one episode runner: step a help loop until every env has finished its quota of episodes.
+"""The episode runners: step a help loop until every env has finished its quota of episodes
+(:func:`run_episodes`), or until every ticket of its deal has finished (:func:`run_tickets`: lanes).
 
 Used by evaluation (every helper, calibration, sweeps) and by the success predictor's data
 collection, so all of them count, order and cut episodes the same way: env ``i`` contributes
@@ -17,6 +18,22 @@ OnStep = Callable[[object, dict, np.ndarray], None]  # (loop, observation, episo
 OnEpisode = Callable[[int, dict[str, float]], bool]  # (env, a kept episode's metrics) -> stop the run now
 
 
+def _finished(loop, decide: Decide, seed: int | None, on_step: OnStep | None, more: Callable[[], bool]):
+    """Reset ``loop`` with ``seed`` and step it with ``decide`` while ``more()``; yields each finished
+    episode as ``(env, metrics)`` (every key the loop reported for it), in env order at each step."""
+    obs, _ = loop.reset(seed=seed)
+    episode_start = np.ones(loop.num_envs, dtype=bool)
+    while more():
+        if on_step is not None:
+            on_step(loop, obs, episode_start)
+        obs, _, done, _, infos = loop.step(decide(obs, episode_start))
+        if infos:
+            block, mask = infos["episode_metrics"], infos["_episode_metrics"]
+            for i in np.flatnonzero(mask):
+                yield int(i), {k: float(v[i]) for k, v in block.items() if not k.startswith("_") and block["_" + k][i]}
+        episode_start = done
+
+
 def run_episodes(
     loop,
     quota: Sequence[int],
@@ -33,26 +50,42 @@ def run_episodes(
     episodes' per-step record of who acted (True = the expert). ``on_episode`` sees each kept
     episode's metrics as it finishes (after ``who``) and may stop the run by returning True: the
     results then hold the episodes finished so far, the same as a run without it up to there."""
-    obs, _ = loop.reset(seed=seed)
     results: list[list[dict[str, float]]] = [[] for _ in range(loop.num_envs)]
-    episode_start = np.ones(loop.num_envs, dtype=bool)
-    while any(len(r) < q for r, q in zip(results, quota)):
-        if on_step is not None:
-            on_step(loop, obs, episode_start)
-        obs, _, done, _, infos = loop.step(decide(obs, episode_start))
-        if infos:
-            block, mask = infos["episode_metrics"], infos["_episode_metrics"]
-            for i in np.flatnonzero(mask):
-                if len(results[i]) < quota[i]:
-                    results[i].append(
-                        {k: float(v[i]) for k, v in block.items() if not k.startswith("_") and block["_" + k][i]}
-                    )
-                    if who is not None:
-                        who[i].append(list(loop.finished_who[int(i)]))
-                    if on_episode is not None and on_episode(int(i), results[i][-1]):
-                        return results
-        episode_start = done
+    for i, metrics in _finished(loop, decide, seed, on_step, lambda: any(len(r) < q for r, q in zip(results, quota))):
+        if len(results[i]) < quota[i]:
+            results[i].append(metrics)
+            if who is not None:
+                who[i].append(list(loop.finished_who[i]))
+            if on_episode is not None and on_episode(i, metrics):
+                return results
     return results
+
+
+def run_tickets(
+    loop,
+    num_tickets: int,
+    decide: Decide,
+    seed: int | None = 0,
+    on_step: OnStep | None = None,
+    on_episode: OnEpisode | None = None,
+) -> tuple[list[dict[str, float]], list[list[bool]]]:
+    """Reset ``loop`` (whose engine plays a :class:`~ask4help.rl.batched_engine.Deal` of
+    ``num_tickets`` tickets) with ``seed`` and step it with ``decide`` until every ticket has
+    finished once. Returns, per ticket, its episode's metrics and its per-step record of who acted;
+    an env that plays a ticket again after its group has dealt them all (a replay) counts nothing.
+    ``on_episode(ticket, metrics)`` sees each ticket's metrics as it finishes and may stop the run
+    by returning True (the tickets not finished by then are None)."""
+    metrics: list[dict[str, float] | None] = [None] * num_tickets
+    who: list[list[bool] | None] = [None] * num_tickets
+    left = [num_tickets]
+    for i, row in _finished(loop, decide, seed, on_step, lambda: left[0] > 0):
+        t = loop.finished_ticket[i]
+        if t >= 0 and metrics[t] is None:
+            metrics[t], who[t] = row, list(loop.finished_who[i])
+            left[0] -= 1
+            if on_episode is not None and on_episode(t, row):
+                break
+    return metrics, who
 
 
 def interleave(per_env: Sequence[Sequence]) -> list:
@@ -61,4 +94,4 @@ def interleave(per_env: Sequence[Sequence]) -> list:
     return [r[k] for k in range(longest) for r in per_env if k < len(r)]
 
 
-__all__ = ["OnEpisode", "interleave", "run_episodes"]
+__all__ = ["OnEpisode", "interleave", "run_episodes", "run_tickets"]

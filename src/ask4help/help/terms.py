@@ -40,13 +40,13 @@ AGENT_NOISE = ("batch", "episode")
 class LoopOptions:
     """How a help loop runs, beside its rewards and :class:`HelpLoopConfig`: the task's
     ``obs_to_tensor`` (None: every key as a tensor), a ``fixed_reward_config`` (one for every
-    env, or one per env: lanes; None: drawn per episode), whether infos break success and help
-    down per configuration (``log_by_config``), the agent noise (:data:`AGENT_NOISE`), the
-    ``device`` the frozen agent runs on, and whether to look its encoder features up per
-    observation id (``feature_cache``, where the engine names its observations:
-    :mod:`ask4help.agents.feature_cache`); under episode noise, the ``split`` and each env's
-    scheduled ``episode_ids`` (:func:`ask4help.help.noise.episode_identity`) key the episodes'
-    draws."""
+    episode, or one per ticket of the engine's deal: lanes; None: drawn per episode), whether infos
+    break success and help down per configuration (``log_by_config``), the agent noise
+    (:data:`AGENT_NOISE`), the ``device`` the frozen agent runs on, and whether to look its encoder
+    features up per observation id (``feature_cache``, where the engine names its observations:
+    :mod:`ask4help.agents.feature_cache`); under episode noise, the ``split`` and each ticket's
+    ``episode_ids`` entry (:func:`ask4help.help.noise.episode_identity`) key the episodes' draws.
+    The per-ticket options need an engine that plays a :class:`~ask4help.rl.batched_engine.Deal`."""
 
     obs_to_tensor: Callable | None = None
     fixed_reward_config: int | tuple[int, ...] | None = None
@@ -55,9 +55,9 @@ class LoopOptions:
     device: str | torch.device = "cpu"
     feature_cache: bool = False
     split: str = ""
-    episode_ids: tuple[tuple[str, ...], ...] | None = None
-    step_limits: tuple[int | None, ...] | None = None  # per env (lanes): the loop's own step limit (None: none)
-    noise_seeds: tuple[int, ...] | None = None  # per env (lanes): the seed of its episode keys (None: the reset seed)
+    episode_ids: tuple[str, ...] | None = None  # per ticket
+    step_limits: tuple[int | None, ...] | None = None  # per ticket (lanes): the loop's own step limit (None: none)
+    noise_seeds: tuple[int, ...] | None = None  # per ticket (lanes): its episode key's seed (None: the reset seed)
 
 
 def policy_observation_space(

@@ -22,6 +22,7 @@ from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.problem import HelpProblem
 from ask4help.help.terms import LoopOptions
+from ask4help.rl.batched_engine import Deal, RowsDealt
 from ask4help.rl.ppo import PPOConfig, PPOTrainer
 from ask4help.rl.torch_helpers import seed_everything
 from ask4help.shipped import record_path
@@ -52,6 +53,7 @@ def make_help_env(
     engine: str = "reference",
     feature_cache: bool = False,
     episode_ids: Sequence[str] | None = None,
+    shared: bool = False,
 ) -> HelpVectorEnv:
     """``num_envs`` envs of ``problem``'s task in the help loop; with ``episodes`` (the split's fixed
     episodes, or drawn seeds: :meth:`Task.episodes`), env i runs episodes i::num_envs in order.
@@ -60,30 +62,34 @@ def make_help_env(
     device; the task's own expert). ``feature_cache`` (batched only): look the agent's encoder
     features up per observation id where the engine names its observations
     (:mod:`ask4help.agents.feature_cache`). ``episode_ids``: what keys each episode's draws under episode
-    noise (default: :func:`~ask4help.help.noise.episode_identity` of each, by its place in ``episodes``)."""
+    noise (default: :func:`~ask4help.help.noise.episode_identity` of each, by its place in ``episodes``).
+    ``shared``: an env that finishes takes the next of ``episodes`` instead (:meth:`Deal.shared`;
+    the same numbers under episode noise, where an episode's draws are its own)."""
     if episodes is None:
         lanes = Lanes(None, None, fixed_reward_config)
         return make_lane_env(problem, split, lanes, engine, feature_cache, num_envs=num_envs)
     identities = (
         list(episode_ids) if episode_ids is not None else [episode_identity(e, k) for k, e in enumerate(episodes)]
     )
-    schedule = [list(episodes[i::num_envs]) for i in range(num_envs)]
-    ids = [identities[i::num_envs] for i in range(num_envs)]
-    return make_lane_env(problem, split, Lanes(schedule, ids, fixed_reward_config), engine, feature_cache)
+    episodes = list(episodes)
+    deal = Deal.shared(episodes, range(len(episodes)), num_envs) if shared else Deal.strided(episodes, num_envs)
+    return make_lane_env(problem, split, Lanes(deal, identities, fixed_reward_config), engine, feature_cache)
 
 
 @dataclass(frozen=True)
 class Lanes:
-    """What each env of a help loop plays: ``schedule[i]`` (its episodes, in order; None: the envs
-    pick their own), ``ids[i]`` (what keys those episodes' draws, aligned with ``schedule[i]``) and
-    ``reward_configs`` (one for every env, one per env, or None: drawn per episode). Envs of one loop
-    may so be *lanes* of several operating points, each with its own episodes and configuration."""
+    """What the envs of a help loop play: the tickets of ``deal`` (a
+    :class:`~ask4help.rl.batched_engine.Deal`; None: the envs pick their own episodes) and, per
+    ticket, ``ids`` (what keys its draws), ``reward_configs`` (one for every episode, one per ticket,
+    or None: drawn per episode), ``step_limits`` (the loop's own step limit: the M x N heuristic) and
+    ``noise_seeds`` (the seed of its episode key; None: the loop's reset seed). The envs of one loop
+    may so play *lanes* of several operating points, a ticket being one point's episode."""
 
-    schedule: Sequence[Sequence] | None
-    ids: Sequence[Sequence[str]] | None
+    deal: Deal | None
+    ids: Sequence[str] | None
     reward_configs: int | Sequence[int] | None = None
-    step_limits: Sequence[int | None] | None = None  # per env: the loop's own step limit (the M x N heuristic)
-    noise_seeds: Sequence[int] | None = None  # per env: the seed of its episodes' keys (None: the loop's reset seed)
+    step_limits: Sequence[int | None] | None = None
+    noise_seeds: Sequence[int] | None = None
 
 
 def make_lane_env(
@@ -95,11 +101,12 @@ def make_lane_env(
     num_envs: int | None = None,
 ) -> HelpVectorEnv:
     """The help loop of ``problem`` whose envs play ``lanes`` (``num_envs`` of them where the lanes
-    name no schedule); ``engine`` and ``feature_cache`` as in :func:`make_help_env`."""
+    name no deal); ``engine`` and ``feature_cache`` as in :func:`make_help_env`. A task's batched
+    engine that plays only rows of episodes (``EngineSpec.deals`` False) plays the deal's tickets
+    round-robin (:meth:`Deal.as_strided`): each ticket the same episode, with the same numbers."""
     task, setup, expert = problem.task, problem.setup, problem.expert
-    schedule = lanes.schedule
-    num_envs = len(schedule) if schedule is not None else int(num_envs)
-    ids = None if lanes.ids is None else tuple(tuple(i) for i in lanes.ids)
+    deal = lanes.deal
+    num_envs = deal.num_envs if deal is not None else int(num_envs)
     configs = lanes.reward_configs
     if configs is not None and not isinstance(configs, int):
         configs = tuple(int(c) for c in configs)
@@ -110,7 +117,7 @@ def make_lane_env(
         fixed_reward_config=configs,
         agent_noise=problem.agent_noise,
         split=split,
-        episode_ids=ids,
+        episode_ids=None if lanes.ids is None else tuple(lanes.ids),
         step_limits=None if lanes.step_limits is None else tuple(lanes.step_limits),
         noise_seeds=None if lanes.noise_seeds is None else tuple(int(x) for x in lanes.noise_seeds),
     )
@@ -119,7 +126,11 @@ def make_lane_env(
             raise Ask4HelpError(
                 "the batched engine answers with the task's own expert; another expert needs the reference engine"
             )
-        batch = task.batched_engine(split, num_envs, schedule)
+        if deal is None or task.engine.deals:
+            batch = task.batched_engine(split, num_envs, deal)
+        else:
+            rows = deal if deal.one_env_per_group else deal.as_strided()
+            batch = RowsDealt(task.batched_engine(split, rows.num_envs, rows.as_rows()), rows)
         given = tuple(getattr(batch, "metric_keys", ()))
         if set(given) != set(task.metric_keys):
             raise Ask4HelpError(
@@ -132,7 +143,7 @@ def make_lane_env(
         batch = PerEnvEngine(
             [task.env(split, i) for i in range(num_envs)],
             expert or task.make_expert(),
-            schedule,
+            deal,
             task.episode_resetter(split),
             task.metric_keys,
         )

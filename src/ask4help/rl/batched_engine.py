@@ -77,6 +77,198 @@ class BatchedEngine(Protocol):
     def set_state(self, state: dict) -> None: ...
 
 
+@dataclass(frozen=True)
+class Deal:
+    """What the envs of an engine play, as *tickets* dealt to the envs as they start episodes.
+
+    Ticket ``t`` plays ``episodes[ticket_episode[t]]`` (an episode, or a reset seed of the split where
+    the engine takes them). Env ``i`` belongs to group ``env_group[i]``; the envs of a group take the
+    group's tickets (``group_tickets[g]``, in that order) first come, first served: at reset, in env
+    order; afterwards, whichever env of the group starts an episode next (several at one step: in env
+    order). A group that has dealt all its tickets deals them again from its first (a replay:
+    ``Dealer.fresh`` is False), so its envs keep playing while other groups finish.
+
+    * :meth:`rows`: one group per env, env ``i`` playing its row in order (cycling): the schedule of
+      one episode list per env, where the deal does not depend on when envs finish;
+    * :meth:`shared`: one group over every env: an env that finishes takes the next ticket, so no env
+      idles while tickets remain (evaluation lanes: :mod:`ask4help.evaluation.lanes`).
+
+    Written by hand: a first-come-first-served queue per group over a batch's rows, with its state
+    for exact resume, is a few lines no queue library offers in this shape."""
+
+    episodes: tuple
+    ticket_episode: tuple[int, ...]
+    env_group: tuple[int, ...]
+    group_tickets: tuple[tuple[int, ...], ...]
+
+    @property
+    def num_envs(self) -> int:
+        return len(self.env_group)
+
+    @property
+    def num_tickets(self) -> int:
+        return len(self.ticket_episode)
+
+    @property
+    def one_env_per_group(self) -> bool:
+        """Whether every group is one env (the deal then does not depend on when envs finish)."""
+        return len(self.group_tickets) == len(self.env_group)
+
+    @classmethod
+    def rows(cls, rows) -> Deal:
+        """Env ``i`` plays ``rows[i]`` in order, cycling; tickets are numbered row after row."""
+        rows = [list(r) for r in rows]
+        if not rows or not all(rows):
+            raise Ask4HelpError("a schedule needs one non-empty episode list per env")
+        starts = np.concatenate([[0], np.cumsum([len(r) for r in rows])]).tolist()
+        flat = tuple(e for r in rows for e in r)
+        groups = tuple(tuple(range(starts[i], starts[i + 1])) for i in range(len(rows)))
+        return cls(flat, tuple(range(len(flat))), tuple(range(len(rows))), groups)
+
+    @classmethod
+    def strided(cls, episodes, num_envs: int) -> Deal:
+        """Ticket ``t`` plays ``episodes[t]``; env ``i`` plays tickets ``i, i + N, i + 2N, ...`` (its
+        own group: ``episodes[i::N]`` in order, cycling)."""
+        n = len(episodes)
+        if num_envs < 1 or n < num_envs:
+            raise Ask4HelpError(f"a strided deal needs 1 to {n} envs for {n} episodes, got {num_envs}")
+        groups = tuple(tuple(range(i, n, num_envs)) for i in range(num_envs))
+        return cls(tuple(episodes), tuple(range(n)), tuple(range(num_envs)), groups)
+
+    def as_strided(self, num_envs: int | None = None) -> Deal:
+        """The same tickets dealt round-robin, env ``i`` its own group of tickets ``i::N`` (``N``:
+        ``num_envs``, or this deal's): what an engine that plays only fixed rows can play. Each
+        ticket's episode is the same; only which env plays it, and when, differs."""
+        n = self.num_envs if num_envs is None else int(num_envs)
+        n = max(1, min(n, self.num_tickets))
+        groups = tuple(tuple(range(i, self.num_tickets, n)) for i in range(n))
+        return Deal(self.episodes, self.ticket_episode, tuple(range(n)), groups)
+
+    def as_rows(self) -> list[list]:
+        """One episode list per env (a deal of one env per group: what it plays, in order)."""
+        if not self.one_env_per_group:
+            raise Ask4HelpError("only a deal of one env per group is a schedule of rows (Deal.as_strided)")
+        group = {g: i for i, g in enumerate(self.env_group)}
+        rows = [None] * self.num_envs
+        for g, tickets in enumerate(self.group_tickets):
+            rows[group[g]] = [self.episodes[self.ticket_episode[t]] for t in tickets]
+        return rows
+
+    @classmethod
+    def shared(cls, episodes, ticket_episode, num_envs: int) -> Deal:
+        """Every one of ``num_envs`` envs takes the next of the tickets ``ticket_episode`` (indices into
+        ``episodes``) when it starts an episode."""
+        if num_envs < 1 or not len(ticket_episode):
+            raise Ask4HelpError("a shared deal needs at least one env and one ticket")
+        tickets = tuple(int(k) for k in ticket_episode)
+        return cls(tuple(episodes), tickets, (0,) * int(num_envs), (tuple(range(len(tickets))),))
+
+
+class RowsDealt:
+    """An engine that plays only fixed rows (a schedule of one episode list per env: a user task's
+    own batched engine), playing ``deal.as_rows()``, with the tickets of ``deal`` named as a dealing
+    engine names them: a deal of one env per group does not depend on when envs finish, so a
+    :class:`Dealer` beside the engine follows it exactly (at reset, at every episode end, at every
+    restart). Everything else is the engine's."""
+
+    deals = True
+
+    def __init__(self, engine, deal: Deal):
+        if not deal.one_env_per_group:
+            raise Ask4HelpError("an engine that plays rows follows only a deal of one env per group")
+        self._engine, self.deal, self.dealer = engine, deal, Dealer(deal)
+
+    def __getattr__(self, name):
+        return getattr(self._engine, name)
+
+    @property
+    def ticket(self) -> np.ndarray:
+        return self.dealer.ticket.copy()
+
+    @property
+    def fresh(self) -> np.ndarray:
+        return self.dealer.fresh.copy()
+
+    def reset(self, seed: int | None = None):
+        obs = self._engine.reset(seed=seed)
+        self.dealer.reset()
+        self.dealer.next(np.arange(self.deal.num_envs))
+        return obs
+
+    def step(self, actions):
+        out = self._engine.step(actions)
+        done = np.flatnonzero(out.terminated | out.truncated)
+        if len(done):
+            self.dealer.next(done)
+        return out
+
+    def restart(self, idx):
+        self._engine.restart(idx)
+        self.dealer.next(np.asarray(idx, dtype=np.int64))
+
+    def get_state(self) -> dict:
+        return {"engine": self._engine.get_state(), "deal": self.dealer.get_state()}
+
+    def set_state(self, state: dict) -> None:
+        self._engine.set_state(state["engine"])
+        self.dealer.set_state(state["deal"])
+
+
+def as_deal(schedule) -> Deal:
+    """A schedule as a :class:`Deal`: one already, or one episode list per env (:meth:`Deal.rows`)."""
+    return schedule if isinstance(schedule, Deal) else Deal.rows(schedule)
+
+
+class Dealer:
+    """A :class:`Deal` being dealt: :meth:`next` gives the envs that start an episode their tickets."""
+
+    def __init__(self, deal: Deal):
+        self.deal = deal
+        self._group = np.asarray(deal.env_group, dtype=np.int64)
+        lengths = np.array([len(t) for t in deal.group_tickets], dtype=np.int64)
+        self._flat = np.concatenate([np.asarray(t, dtype=np.int64) for t in deal.group_tickets])
+        self._start, self._len = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64), lengths
+        self._episode = np.asarray(deal.ticket_episode, dtype=np.int64)
+        self.position = np.zeros(len(lengths), dtype=np.int64)  # tickets each group has dealt
+        self.ticket = np.full(deal.num_envs, -1, dtype=np.int64)  # each env's current ticket
+        self.fresh = np.zeros(deal.num_envs, dtype=bool)  # whether it is the ticket's first deal
+
+    def reset(self) -> None:
+        self.position[:] = 0
+
+    def next(self, idx: np.ndarray) -> np.ndarray:
+        """Envs ``idx`` (in that order) take their groups' next tickets; returns the episode index
+        (into ``deal.episodes``) each plays."""
+        idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        g = self._group[idx]
+        order = np.argsort(g, kind="stable")  # an env's rank among the envs of its group in idx
+        sorted_g = g[order]
+        first = np.searchsorted(sorted_g, sorted_g, side="left")
+        rank = np.empty(len(idx), dtype=np.int64)
+        rank[order] = np.arange(len(idx)) - first
+        pos = self.position[g] + rank
+        np.add.at(self.position, g, 1)
+        self.ticket[idx] = self._flat[self._start[g] + pos % self._len[g]]
+        self.fresh[idx] = pos < self._len[g]
+        return self._episode[self.ticket[idx]]
+
+    def resume_rows(self, started: np.ndarray) -> None:
+        """A deal of one env per group, each env having started ``started[i]`` episodes."""
+        g = self._group
+        self.position[g] = started
+        last = np.maximum(started - 1, 0)
+        self.ticket[:] = self._flat[self._start[g] + last % self._len[g]]
+        self.fresh[:] = last < self._len[g]
+
+    def get_state(self) -> dict:
+        return {"position": self.position.tolist(), "ticket": self.ticket.tolist(), "fresh": self.fresh.tolist()}
+
+    def set_state(self, state: dict) -> None:
+        self.position = np.array(state["position"], dtype=np.int64)
+        self.ticket = np.array(state["ticket"], dtype=np.int64)
+        self.fresh = np.array(state["fresh"], dtype=bool)
+
+
 def schedule_entry(entry, split: str | None, of_seed, as_episode, engine: str):
     """A schedule's entry as an episode: an int is a reset seed of ``split``, played as the task's
     env's ``reset(seed=entry)`` would (``of_seed(split, seed)``); anything else goes through
@@ -89,35 +281,52 @@ def schedule_entry(entry, split: str | None, of_seed, as_episode, engine: str):
 
 
 class ScheduledEngine:
-    """``reset`` and ``restart`` of an engine whose envs play a schedule (one episode list per env)
-    or draw from a split with one generator per env. The engine provides ``split`` (None when it
-    plays a schedule), ``rngs``, ``cursor`` (each env's place in its schedule), ``_rows`` (every
-    env's index), ``_start(idx)`` (envs ``idx`` start their next episode) and ``observations()``."""
+    """``reset`` and ``restart`` of an engine whose envs play a :class:`Deal` (or a schedule of one
+    episode list per env, :meth:`Deal.rows`) or draw from a split with one generator per env. The
+    engine provides ``split`` (None when it plays a deal), ``rngs``, ``cursor`` (the episodes each
+    env has started), ``_rows`` (every env's index), ``_start(idx)`` (envs ``idx`` start their next
+    episode; an engine playing a deal takes them from ``self.dealer``) and ``observations()``."""
+
+    deals = True  # it takes a Deal as its schedule and names each env's ticket
 
     def _init_source(self, episodes, split: str | None, num_envs: int | None, cfg) -> None:
-        """Check what the envs play, in one line naming the engine: ``episodes`` (one non-empty list
-        per env; reset seeds of ``split`` where the engine takes them) or draws from ``split`` on
-        ``num_envs`` envs. Sets ``cfg``, ``max_steps``, ``split`` (None: plays its schedule) and
-        ``num_envs``."""
+        """Check what the envs play, in one line naming the engine: ``episodes`` (a :class:`Deal`, or
+        one non-empty list per env; reset seeds of ``split`` where the engine takes them) or draws
+        from ``split`` on ``num_envs`` envs. Sets ``cfg``, ``max_steps``, ``split`` (None: plays its
+        deal), ``deal`` and ``dealer`` (None when drawing) and ``num_envs``."""
         name = type(self).__name__
         if episodes is None and split is None:
             raise Ask4HelpError(f"{name} needs either a schedule of episodes or a split to draw them from")
-        if episodes is not None and (not episodes or not all(episodes)):
+        if episodes is not None and not isinstance(episodes, Deal) and (not episodes or not all(episodes)):
             raise Ask4HelpError(f"{name} needs one non-empty episode list per env")
         if episodes is None and (num_envs is None or num_envs < 1):
             raise Ask4HelpError(f"{name} drawing from a split needs num_envs >= 1")
         self.cfg, self.max_steps = cfg, cfg.max_steps
         self.split = None if episodes is not None else split
-        self.num_envs = len(episodes) if episodes is not None else int(num_envs)
+        self.deal = None if episodes is None else as_deal(episodes)
+        self.dealer = None if self.deal is None else Dealer(self.deal)
+        self.num_envs = self.deal.num_envs if self.deal is not None else int(num_envs)
+
+    @property
+    def ticket(self) -> np.ndarray | None:
+        """(N,) each env's ticket of its deal (None when drawing from a split)."""
+        return None if self.dealer is None else self.dealer.ticket.copy()
+
+    @property
+    def fresh(self) -> np.ndarray | None:
+        """(N,) whether each env's ticket is dealt for the first time (None when drawing)."""
+        return None if self.dealer is None else self.dealer.fresh.copy()
 
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
-        """Every env starts the first episode of its schedule; drawing from a split, env i's
+        """Every env starts the first episode of its deal; drawing from a split, env i's
         generator is first seeded with ``seed + i`` (when a seed is given)."""
         if self.split is not None and seed is not None:
             from gymnasium.utils.seeding import np_random
 
             self.rngs = [np_random(seed + i)[0] for i in range(self.num_envs)]
         self.cursor[:] = 0
+        if self.dealer is not None:
+            self.dealer.reset()
         self._start(self._rows)
         return self.observations()
 
@@ -125,6 +334,17 @@ class ScheduledEngine:
         """Envs ``idx`` leave their episode and start their next one (an episode cut from outside,
         e.g. by the help loop's step limit)."""
         self._start(np.asarray(idx, dtype=np.int64))
+
+    def _deal_state(self) -> dict:
+        return {} if self.dealer is None else {"deal": self.dealer.get_state()}
+
+    def _set_deal_state(self, state: dict) -> None:
+        if self.dealer is None:
+            return
+        if "deal" in state:
+            self.dealer.set_state(state["deal"])
+        elif self.deal.one_env_per_group:  # a state saved before deals: each env's cursor is its place in its row
+            self.dealer.resume_rows(np.asarray(self.cursor, dtype=np.int64))
 
 
 class PoseTableEngine(ScheduledEngine):
@@ -143,26 +363,23 @@ class PoseTableEngine(ScheduledEngine):
 
     def _init_state(self, n: int) -> None:
         self.cursor = np.zeros(n, dtype=np.int64)
-        self.episode = np.zeros(n, dtype=np.int64)  # the schedule index of each env's episode
+        self.episode = np.zeros(n, dtype=np.int64)  # each env's episode: its index in the deal's episodes
         self.pose = np.zeros(n, dtype=np.int64)
         self.target = np.zeros(n, dtype=np.int64)
         self.lstar = np.zeros(n, dtype=np.int64)  # the episode's shortest path length (End included)
         self.steps = np.zeros(n, dtype=np.int64)
         self._rows = np.arange(n)
 
-    def _set_schedule(self, rows, start_pose, category, length) -> None:
-        """The episodes of ``rows`` (one list per env) as arrays: global start pose, target and L*
-        of each (the functions of an episode), and each env's row as a range of indices."""
-        flat = [e for row in rows for e in row]
-        self.ep_pose = np.array([start_pose(e) for e in flat], dtype=np.int64)
-        self.ep_cat = np.array([category(e) for e in flat], dtype=np.int64)
-        self.ep_len = np.array([length(e) for e in flat], dtype=np.int64)
-        self._row_start = np.concatenate([[0], np.cumsum([len(r) for r in rows])[:-1]]).astype(np.int64)
-        self._row_len = np.array([len(r) for r in rows], dtype=np.int64)
+    def _set_schedule(self, episodes, start_pose, category, length) -> None:
+        """The episodes of the deal (``episodes``: ``self.deal.episodes``, resolved) as arrays: global
+        start pose, target and L* of each (the functions of an episode)."""
+        self.ep_pose = np.array([start_pose(e) for e in episodes], dtype=np.int64)
+        self.ep_cat = np.array([category(e) for e in episodes], dtype=np.int64)
+        self.ep_len = np.array([length(e) for e in episodes], dtype=np.int64)
 
     def _start(self, idx: np.ndarray) -> None:
         if self.split is None:
-            ep = self._row_start[idx] + self.cursor[idx] % self._row_len[idx]
+            ep = self.dealer.next(idx)
             self.episode[idx] = ep
             self.pose[idx] = self.ep_pose[ep]
             self.target[idx] = self.ep_cat[ep]
@@ -181,7 +398,7 @@ class PoseTableEngine(ScheduledEngine):
 
     def get_state(self) -> dict:
         """The whole batch as JSON-able data (for exact resume)."""
-        state = {k: getattr(self, k).tolist() for k in self._STATE}
+        state = {k: getattr(self, k).tolist() for k in self._STATE} | self._deal_state()
         if self.split is not None:
             state["rngs"] = [r.bit_generator.state for r in self.rngs]
         return state
@@ -194,6 +411,7 @@ class PoseTableEngine(ScheduledEngine):
                     f"batched {self.name} state {k!r} has shape {value.shape}, expected ({self.num_envs},)"
                 )
             setattr(self, k, value.copy())
+        self._set_deal_state(state)
         if self.split is not None:
             for r, s in zip(self.rngs, state["rngs"], strict=True):
                 r.bit_generator.state = s

@@ -102,7 +102,7 @@ def world_task(
         filter_episodes=_filter(world, cfg),
         config=cfg,
         agent=agent,
-        engine=EngineSpec(make=_make_engine(world, cfg), plays_seeds=engine_plays_seeds),
+        engine=EngineSpec(make=_make_engine(world, cfg), plays_seeds=engine_plays_seeds, deals=True),
         report=report,
         **task_fields,
     )

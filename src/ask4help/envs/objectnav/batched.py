@@ -16,7 +16,8 @@ next episode's first observation (gymnasium's SAME_STEP convention, as the help 
 the episodes come from, one of:
 
 * a **schedule**: each env plays its row of a list of episodes in order (cycling), as
-  ``ObjectNavEnv.reset(options={"episode": e})`` does for the fixed val/test lists;
+  ``ObjectNavEnv.reset(options={"episode": e})`` does for the fixed val/test lists, or the envs
+  take the tickets of a :class:`~ask4help.rl.batched_engine.Deal` as they finish episodes;
 * **drawn from a split** (:meth:`BatchedObjectNav.drawn`, training): env i draws its episodes from
   its own generator, seeded by ``reset(seed)`` with ``seed + i``, with exactly the draws of
   :func:`~ask4help.envs.objectnav.episodes.sample_episode` (scene, then category, then start
@@ -25,7 +26,7 @@ the episodes come from, one of:
   generator per env cannot be vectorised), never per step.
 
 :meth:`BatchedObjectNav.get_state` / :meth:`set_state` hold the whole batch (poses, step counts,
-schedule cursors, generators) as JSON, for exact resume.
+the deal's place, generators) as JSON, for exact resume.
 
 The help loop on top of this engine is :mod:`ask4help.help.loop`.
 """
@@ -69,7 +70,7 @@ class BatchedObjectNav(PoseTableEngine):
         if self.split is not None:
             scene_ids = split_scene_ids(split, cfg.splits)  # the order ObjectNavEnv draws scenes in
         else:
-            scene_ids = sorted({e.scene_id for row in episodes for e in row})
+            scene_ids = sorted({e.scene_id for e in self.deal.episodes})
         tables = [tables_for(s, cfg) for s in scene_ids]
         sizes = [len(t.visible_categories) for t in tables]
         offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
@@ -87,7 +88,7 @@ class BatchedObjectNav(PoseTableEngine):
             def start(e):
                 return self._offset[e.scene_id] + self._tables[e.scene_id].index(e.x, e.y, e.direction)
 
-            self._set_schedule(episodes, start, lambda e: e.category, lambda e: e.shortest_path_length)
+            self._set_schedule(self.deal.episodes, start, lambda e: e.category, lambda e: e.shortest_path_length)
         else:
             self._draw_tables(scene_ids, offsets)
             self.rngs = [np.random.default_rng() for _ in range(self.num_envs)]  # reseeded by reset(seed)

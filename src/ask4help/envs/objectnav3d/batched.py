@@ -20,7 +20,8 @@ every val and test scene with ``benchmarks/bench_objectnav3d.py --check-all``).
 
 Where the episodes come from, one of:
 
-* a **schedule**: each env plays its row of a list of episodes in order (cycling). An entry is an
+* a **schedule**: each env plays its row of a list of episodes in order (cycling), or the envs take
+  the tickets of a :class:`~ask4help.rl.batched_engine.Deal` as they finish episodes. An entry is an
   ``Episode`` (the fixed val/test lists) or an int **reset seed** (episodes drawn from a train
   split, as evaluation and calibration draw them): a seed plays the episode
   ``ObjectNav3DEnv.reset(seed=s)`` draws, so the reference envs and this engine play the same ones;
@@ -104,23 +105,23 @@ class BatchedObjectNav3D(PoseTableEngine):
         num_envs: int | None = None,
     ):
         self._init_source(episodes, split, num_envs, cfg)
-        rows = None
+        resolved = None
         if episodes is not None:
-            rows = [[self._resolve(e, split) for e in row] for row in episodes]
-            scene_ids = sorted({e.scene_id for row in rows for e in row})
+            resolved = [self._resolve(e, split) for e in self.deal.episodes]
+            scene_ids = sorted({e.scene_id for e in resolved})
         else:
             scene_ids = split_scene_ids(split, cfg.splits)  # the order ObjectNav3DEnv draws scenes in
         self.scene_ids = scene_ids
         self._build_tables(scene_ids)
         self._init_state(self.num_envs)
-        if rows is not None:
+        if resolved is not None:
             scene_index = {s: k for k, s in enumerate(scene_ids)}
 
             def start(e):
                 k = scene_index[e.scene_id]
                 return k * self._poses + self._graphs[k].index(e.i, e.j, e.heading)
 
-            self._set_schedule(rows, start, lambda e: e.category, lambda e: e.shortest_path_length)
+            self._set_schedule(resolved, start, lambda e: e.category, lambda e: e.shortest_path_length)
         else:
             self._draw_tables()
             self.rngs = [np.random.default_rng() for _ in range(self.num_envs)]  # reseeded by reset(seed)

@@ -39,10 +39,10 @@ help loop asks where the expert acts, as the reference engine queries only there
 is part of :meth:`get_state`, so resume is exact.
 
 Episodes, autoreset and state are as in :class:`~ask4help.envs.objectnav.batched.BatchedObjectNav`:
-a **schedule** (env i plays its list in order, cycling, as ``reset(options={"episode": e})``; an
-entry may be an int **reset seed** of the split given, which plays the episode
-``RearrangementEnv.reset(seed=s)`` draws: :func:`episode_of_seed`, how evaluation and calibration
-draw train-ask episodes), or
+a **schedule** (a :class:`~ask4help.rl.batched_engine.Deal`, or one list per env that env i plays
+in order, cycling, as ``reset(options={"episode": e})``; an entry may be an int **reset seed** of
+the split given, which plays the episode ``RearrangementEnv.reset(seed=s)`` draws:
+:func:`episode_of_seed`, how evaluation and calibration draw train-ask episodes), or
 **drawn from a split** (:meth:`BatchedRearrangement.drawn`): env i's generator is seeded with
 ``seed + i`` and draws exactly what ``RearrangementEnv.reset`` draws (the scene, then
 :func:`~ask4help.envs.rearrangement.episodes.sample_episode`), once per finished episode. The step
@@ -112,10 +112,10 @@ class BatchedRearrangement(ScheduledEngine):
         n = self.num_envs
         if episodes is None:
             self.scene_ids = split_scene_ids(split, cfg.splits)  # the order RearrangementEnv draws scenes in
-            self.schedule = None
+            self.episodes = None
         else:
-            self.schedule = [[self._resolve(e, split) for e in row] for row in episodes]
-            self.scene_ids = sorted({e.scene_id for row in self.schedule for e in row})
+            self.episodes = [self._resolve(e, split) for e in self.deal.episodes]
+            self.scene_ids = sorted({e.scene_id for e in self.episodes})
         self.scenes = [scene_for(s, cfg) for s in self.scene_ids]
         self._scene_index = {s: k for k, s in enumerate(self.scene_ids)}
         self._build_scene_tables()
@@ -267,10 +267,10 @@ class BatchedRearrangement(ScheduledEngine):
         idx = np.asarray(idx, dtype=np.int64)
         if len(idx) == 0:
             return
-        for i in idx.tolist():  # once per finished episode: which episode (a draw when training)
-            if self.schedule is not None:
-                row = self.schedule[i]
-                episode = row[int(self.cursor[i]) % len(row)]
+        dealt = None if self.dealer is None else self.dealer.next(idx).tolist()
+        for k, i in enumerate(idx.tolist()):  # once per finished episode: which episode (a draw when training)
+            if dealt is not None:
+                episode = self.episodes[dealt[k]]
             else:
                 rng = self.rngs[i]
                 scene_id = self.scene_ids[int(rng.integers(len(self.scene_ids)))]
@@ -407,6 +407,7 @@ class BatchedRearrangement(ScheduledEngine):
         state = {k: getattr(self, k).tolist() for k in self._ARRAYS}
         state["episodes"] = [None if e is None else asdict(e) for e in self.current]
         state["expert"] = [self._memory_state(i) for i in range(self.num_envs)]
+        state |= self._deal_state()
         if self.split is not None:
             state["rngs"] = [r.bit_generator.state for r in self.rngs]
         return state
@@ -430,6 +431,7 @@ class BatchedRearrangement(ScheduledEngine):
         self._encode(self._rows, goal=True)
         for i, m in enumerate(state["expert"]):
             self._set_memory_state(i, m)
+        self._set_deal_state(state)
         if self.split is not None:
             for r, s in zip(self.rngs, state["rngs"], strict=True):
                 r.bit_generator.state = s
