@@ -183,3 +183,35 @@ def test_a_dealing_engine_resumes_mid_deal_exactly(shipped_objectnav):
     b.reset(seed=0)
     b.set_state(state)
     assert run(a, 40) == run(b, 40)
+
+
+def test_a_keyed_deal_keeps_an_env_in_its_scene_while_the_scene_has_tickets():
+    deal = Deal.shared(list("abcdef"), range(6), num_envs=2).keyed(["x", "y", "x", "y", "x", "y"])
+    dealer = Dealer(deal)
+    assert dealer.next([0, 1]).tolist() == [0, 1]
+    assert dealer.next([1]).tolist() == [3]  # env 1 was in scene y: the next y, not ticket 2
+    assert dealer.next([1]).tolist() == [5]
+    assert dealer.next([1]).tolist() == [2]  # no y left: the first undealt ticket
+    resumed = Dealer(deal)
+    resumed.set_state(dealer.get_state())
+    assert dealer.next([0, 1]).tolist() == resumed.next([0, 1]).tolist() == [4, 0]
+    assert dealer.fresh.tolist() == [True, False]  # every ticket dealt: env 1 replays the first
+
+
+def test_per_env_envs_deal_by_scene_with_the_batched_engines_rows(shipped_objectnav):
+    """The reference engine's shared deal prefers each env's scene; the rows are the batched engine's."""
+    agent, _, setup = shipped_objectnav
+    from ask4help.evaluation.evaluate import run_helper_who
+    from ask4help.evaluation.helpers import NaiveHelper
+
+    prob = replace(problem(setup, agent), agent_noise="episode")
+    episodes = list(get_task("objectnav").episodes("val"))[::12][:20]
+    assert len({e.scene_id for e in episodes}) > 2
+    loop = make_lane_env(prob, "val", Lanes(Deal.shared(episodes, range(20), 4), None, 0), engine="reference")
+    assert loop.engine.deal.ticket_keys == tuple(e.scene_id for e in episodes)
+    loop.close()
+    rows = {
+        e: run_helper_who(prob, NaiveHelper(0.2), episodes, "val", num_envs=4, engine=e)
+        for e in ("reference", "batched")
+    }
+    assert rows["reference"] == rows["batched"]

@@ -22,7 +22,7 @@ from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.problem import HelpProblem
 from ask4help.help.terms import LoopOptions
-from ask4help.rl.batched_engine import Deal, RowsDealt
+from ask4help.rl.batched_engine import Deal, RowsDealt, as_deal
 from ask4help.rl.ppo import PPOConfig, PPOTrainer
 from ask4help.rl.torch_helpers import seed_everything
 from ask4help.shipped import record_path
@@ -79,13 +79,14 @@ def make_help_env(
 @dataclass(frozen=True)
 class Lanes:
     """What the envs of a help loop play: the tickets of ``deal`` (a
-    :class:`~ask4help.rl.batched_engine.Deal`; None: the envs pick their own episodes) and, per
+    :class:`~ask4help.rl.batched_engine.Deal`, or one episode list per env: :meth:`Deal.rows`; None:
+    the envs pick their own episodes) and, per
     ticket, ``ids`` (what keys its draws), ``reward_configs`` (one for every episode, one per ticket,
     or None: drawn per episode), ``step_limits`` (the loop's own step limit: the M x N heuristic) and
     ``noise_seeds`` (the seed of its episode key; None: the loop's reset seed). The envs of one loop
     may so play *lanes* of several operating points, a ticket being one point's episode."""
 
-    deal: Deal | None
+    deal: Deal | Sequence[Sequence] | None
     ids: Sequence[str] | None
     reward_configs: int | Sequence[int] | None = None
     step_limits: Sequence[int | None] | None = None
@@ -105,7 +106,7 @@ def make_lane_env(
     engine that plays only rows of episodes (``EngineSpec.deals`` False) plays the deal's tickets
     round-robin (:meth:`Deal.as_strided`): each ticket the same episode, with the same numbers."""
     task, setup, expert = problem.task, problem.setup, problem.expert
-    deal = lanes.deal
+    deal = None if lanes.deal is None else as_deal(lanes.deal)
     num_envs = deal.num_envs if deal is not None else int(num_envs)
     configs = lanes.reward_configs
     if configs is not None and not isinstance(configs, int):
@@ -143,11 +144,22 @@ def make_lane_env(
         batch = PerEnvEngine(
             [task.env(split, i) for i in range(num_envs)],
             expert or task.make_expert(),
-            deal,
+            _scene_keyed(deal),
             task.episode_resetter(split),
             task.metric_keys,
         )
     return HelpVectorEnv(batch, problem.agent, setup.rewards, setup.loop, problem.success_predictor, options)
+
+
+def _scene_keyed(deal: Deal | None) -> Deal | None:
+    """A shared deal for per-env envs, each env preferring tickets of the scene it is in (where every
+    episode names its ``scene_id``): a per-env env loads a new scene at a cost (a 3D house: about
+    125 ms), a batched engine holds every scene's tables at once. The numbers do not change (the
+    deal is shared only under episode noise)."""
+    if deal is None or deal.one_env_per_group or deal.ticket_keys is not None:
+        return deal
+    scenes = [getattr(deal.episodes[k], "scene_id", None) for k in deal.ticket_episode]
+    return deal if None in scenes else deal.keyed(scenes)
 
 
 def help_policy_trainer(

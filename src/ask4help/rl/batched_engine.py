@@ -11,7 +11,8 @@ Everything is a NumPy array over the ``num_envs`` envs. A task without one runs 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections import deque
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -93,6 +94,10 @@ class Deal:
     * :meth:`shared`: one group over every env: an env that finishes takes the next ticket, so no env
       idles while tickets remain (evaluation lanes: :mod:`ask4help.evaluation.lanes`).
 
+    With ``ticket_keys`` (:meth:`keyed`) an env takes the group's first undealt ticket whose key is
+    its last ticket's, where one is left, else the group's first undealt ticket: an env whose scene
+    is costly to load (a 3D house) stays in its scene while the scene has tickets.
+
     Written by hand: a first-come-first-served queue per group over a batch's rows, with its state
     for exact resume, is a few lines no queue library offers in this shape."""
 
@@ -100,6 +105,7 @@ class Deal:
     ticket_episode: tuple[int, ...]
     env_group: tuple[int, ...]
     group_tickets: tuple[tuple[int, ...], ...]
+    ticket_keys: tuple | None = None  # per ticket: what an env prefers to play next (e.g. the scene it is in)
 
     @property
     def num_envs(self) -> int:
@@ -135,6 +141,13 @@ class Deal:
         groups = tuple(tuple(range(i, n, num_envs)) for i in range(num_envs))
         return cls(tuple(episodes), tuple(range(n)), tuple(range(num_envs)), groups)
 
+    def keyed(self, keys) -> Deal:
+        """This deal with a key per ticket (``keys[t]``; see the class docstring)."""
+        keys = tuple(keys)
+        if len(keys) != self.num_tickets:
+            raise Ask4HelpError(f"a deal's keys need one per ticket ({self.num_tickets}), got {len(keys)}")
+        return replace(self, ticket_keys=keys)
+
     def as_strided(self, num_envs: int | None = None) -> Deal:
         """The same tickets dealt round-robin, env ``i`` its own group of tickets ``i::N`` (``N``:
         ``num_envs``, or this deal's): what an engine that plays only fixed rows can play. Each
@@ -142,7 +155,7 @@ class Deal:
         n = self.num_envs if num_envs is None else int(num_envs)
         n = max(1, min(n, self.num_tickets))
         groups = tuple(tuple(range(i, self.num_tickets, n)) for i in range(n))
-        return Deal(self.episodes, self.ticket_episode, tuple(range(n)), groups)
+        return Deal(self.episodes, self.ticket_episode, tuple(range(n)), groups, self.ticket_keys)
 
     def as_rows(self) -> list[list]:
         """One episode list per env (a deal of one env per group: what it plays, in order)."""
@@ -232,14 +245,38 @@ class Dealer:
         self.position = np.zeros(len(lengths), dtype=np.int64)  # tickets each group has dealt
         self.ticket = np.full(deal.num_envs, -1, dtype=np.int64)  # each env's current ticket
         self.fresh = np.zeros(deal.num_envs, dtype=bool)  # whether it is the ticket's first deal
+        self._keys = deal.ticket_keys
+        if self._keys is not None:
+            self._dealt = [np.zeros(n, dtype=bool) for n in lengths.tolist()]  # per group, by place
+            self._index_keys()
+
+    def _index_keys(self) -> None:
+        """Per group: each key's undealt places in order, and the first undealt place."""
+        self._by_key: list[dict] = []
+        for g, tickets in enumerate(self.deal.group_tickets):
+            by_key: dict = {}
+            for place, t in enumerate(tickets):
+                if not self._dealt[g][place]:
+                    by_key.setdefault(self._keys[t], deque()).append(place)
+            self._by_key.append(by_key)
+        self._first = [int(np.argmin(d)) if not d.all() else len(d) for d in self._dealt]
 
     def reset(self) -> None:
         self.position[:] = 0
+        self.ticket[:] = -1
+        if self._keys is not None:
+            for d in self._dealt:
+                d[:] = False
+            self._index_keys()
 
     def next(self, idx: np.ndarray) -> np.ndarray:
         """Envs ``idx`` (in that order) take their groups' next tickets; returns the episode index
         (into ``deal.episodes``) each plays."""
         idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        if self._keys is not None:
+            for i in idx.tolist():
+                self._next_keyed(i)
+            return self._episode[self.ticket[idx]]
         g = self._group[idx]
         order = np.argsort(g, kind="stable")  # an env's rank among the envs of its group in idx
         sorted_g = g[order]
@@ -252,6 +289,30 @@ class Dealer:
         self.fresh[idx] = pos < self._len[g]
         return self._episode[self.ticket[idx]]
 
+    def _next_keyed(self, i: int) -> None:
+        """Env ``i`` takes its group's first undealt ticket of its last ticket's key, else the first
+        undealt one; once all are dealt, they are dealt again in order (replays)."""
+        g = int(self._group[i])
+        tickets, dealt, n = self.deal.group_tickets[g], self._dealt[g], int(self._len[g])
+        pos = int(self.position[g])
+        self.position[g] += 1
+        if pos >= n:
+            self.ticket[i], self.fresh[i] = tickets[(pos - n) % n], False
+            return
+        place = None
+        queue = self._by_key[g].get(self._keys[self.ticket[i]]) if self.ticket[i] >= 0 else None
+        while queue:
+            p = queue.popleft()
+            if not dealt[p]:
+                place = p
+                break
+        if place is None:
+            while dealt[self._first[g]]:
+                self._first[g] += 1
+            place = self._first[g]
+        dealt[place] = True
+        self.ticket[i], self.fresh[i] = tickets[place], True
+
     def resume_rows(self, started: np.ndarray) -> None:
         """A deal of one env per group, each env having started ``started[i]`` episodes."""
         g = self._group
@@ -261,12 +322,20 @@ class Dealer:
         self.fresh[:] = last < self._len[g]
 
     def get_state(self) -> dict:
-        return {"position": self.position.tolist(), "ticket": self.ticket.tolist(), "fresh": self.fresh.tolist()}
+        state = {"position": self.position.tolist(), "ticket": self.ticket.tolist(), "fresh": self.fresh.tolist()}
+        if self._keys is not None:
+            state["dealt"] = [np.flatnonzero(d).tolist() for d in self._dealt]
+        return state
 
     def set_state(self, state: dict) -> None:
         self.position = np.array(state["position"], dtype=np.int64)
         self.ticket = np.array(state["ticket"], dtype=np.int64)
         self.fresh = np.array(state["fresh"], dtype=bool)
+        if self._keys is not None:
+            for d, places in zip(self._dealt, state["dealt"], strict=True):
+                d[:] = False
+                d[places] = True
+            self._index_keys()
 
 
 def schedule_entry(entry, split: str | None, of_seed, as_episode, engine: str):
