@@ -273,6 +273,7 @@ def test_the_reduced_grid_is_fitted_to_the_policy_and_the_agent(trained, in_user
     mn = [fitted.help["mn"][f"{m}x{n}"] for m in cfg.mn for n in cfg.mn]
     assert any(0.0 < h < 1.0 for h in mn), (cfg.mn, mn)
     assert max(cfg.mn) <= 20  # the corridor's episodes are at most 20 steps: longer M or N is wasted
+    assert fit_grid(inputs, DEMO_SWEEP, workers=2) == fitted  # the probe's points over two processes
     # the sweep records the fitted grid it ran, and says what it was fitted on
     code, _, err = run_cli(
         "sweep", *T, "--policy", str(policy), "--grid", "reduced", "--episodes", "4", "--repeats", "1", "--out", "sw"

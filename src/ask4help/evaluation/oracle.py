@@ -264,11 +264,14 @@ def oracle_points(
 
     Every (seed, episode) is traced on its own draws, in chunks of up to :data:`TRACE_LANES` traces
     whose agent-alone runs are the lanes of one loop (:func:`trace_lanes`), so an ``executor``
-    (:mod:`ask4help.evaluation.executor`) spreads the chunks over its workers with the same result
-    as one process; ``progress(k)`` is called as the k-th trace comes back."""
+    (:mod:`ask4help.evaluation.executor`) spreads the chunks over its workers (at least one chunk
+    per worker) with the same result as one process; ``progress(k)`` is called as the k-th trace
+    comes back."""
     require_state_io(problem.task, split)  # refuse an env without get_state / set_state before any work
     jobs = [(seed + r, episodes[i], i) for r in range(repeats) for i in range(len(episodes))]
-    chunks = [jobs[k : k + TRACE_LANES] for k in range(0, len(jobs), TRACE_LANES)]
+    workers = max(1, int(getattr(executor, "workers", 1)))
+    size = max(1, min(TRACE_LANES, -(-len(jobs) // workers)))
+    chunks = [jobs[k : k + size] for k in range(0, len(jobs), size)]
 
     def trace(chunk) -> list[OracleEpisode]:
         return trace_lanes(problem, chunk, split, objective)
