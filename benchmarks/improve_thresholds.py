@@ -50,7 +50,7 @@ def main() -> None:
         rows = [{"reward_config": i} for i in configs]
         rows += [{"reward_config": i, "ask_threshold": t} for i in configs for t in cfg.thresholds]
         t0 = time.perf_counter()
-        measured = measure(problem, policy, {"configs": rows}, "0", cfg, executor)
+        measured = measure(problem, policy, {"configs": rows}, 0, cfg, executor)
         seconds = time.perf_counter() - t0
         out[f"round_{r:02d}"] = {
             "points": len(rows),

@@ -1,7 +1,8 @@
 """Evaluation runs on the batched engine and gives exactly what the reference loop gives: the same
 per-episode metrics and who-acted records for every kind of helper, under both agent-noise modes
 (episode noise included: each episode's draws are read from a tape drawn when it starts), with
-step limits and budgets; a corrupted expert and tasks without an engine stay on the reference."""
+step limits and budgets, with a corrupted expert over the task's; another expert and tasks without an
+engine stay on the reference."""
 
 from __future__ import annotations
 
@@ -14,6 +15,8 @@ from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.episodes import select_episodes
 from ask4help.evaluation.evaluate import evaluation_engine, run_helper, run_helper_who
+from ask4help.experts.base import Expert
+from ask4help.experts.corrupted import CorruptedExpert
 from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.noise import episode_identity
 from ask4help.help.train import HelpSetup
@@ -104,16 +107,46 @@ def test_rearrangement_tiny_rows_equal_the_reference_under_episode_noise(split):
     assert set(task.metric_keys) <= set(out["batched"][0][0])
 
 
+class _Planner(Expert):
+    def act(self, env):
+        return 0
+
+
+@pytest.mark.parametrize("noise", ["batch", "episode"])
+@pytest.mark.parametrize("name", ["objectnav", "rearrangement-tiny"])
+def test_a_corrupted_expert_on_the_batched_engine_gives_the_reference_rows(shipped_objectnav, name, noise):
+    """CE-eps over the task's expert: the batched engine draws its corruptions as the per-env
+    corrupted experts do (one generator in env order under batch noise, each episode's own under
+    episode noise), and asks the engine's expert only where it is not corrupted."""
+    task = get_task(name)
+    agent, setup = (shipped_objectnav[0], shipped_objectnav[2]) if name == "objectnav" else (
+        untrained_agent(name), HelpSetup(task=name))  # fmt: skip
+    episodes = select_episodes(task, "val", limit=12)
+    out = {}
+    for engine in ("reference", "batched"):
+        expert = task.corrupted_expert(0.4, seed=5)
+        prob = replace(problem(setup, agent, agent_noise=noise), expert=expert)
+        out[engine] = run_helper_who(prob, H.NaiveHelper(0.4), episodes, "val", num_envs=4, seed=5, engine=engine)
+    (ref, who_r), (fast, who_f) = out["reference"], out["batched"]
+    assert _same_rows(ref, fast) and who_r == who_f
+    clean = run_helper(
+        problem(setup, agent, agent_noise=noise), H.NaiveHelper(0.4), episodes, "val", num_envs=4, seed=5
+    )
+    assert not _same_rows(clean, fast)  # the corruption changed episodes
+
+
 def test_engine_choice_and_refusals(engineless_task):
     assert evaluation_engine(get_task("objectnav")) == "batched"
     assert evaluation_engine(get_task("objectnav"), "reference") == "reference"
     corrupted = get_task("objectnav").corrupted_expert(0.2, seed=0)
-    assert evaluation_engine(get_task("objectnav"), "auto", corrupted) == "reference"
+    assert evaluation_engine(get_task("objectnav"), "auto", corrupted) == "batched"  # CE-eps over its own expert
+    other = CorruptedExpert(_Planner(), 0.2)  # CE-eps over another expert
+    assert evaluation_engine(get_task("objectnav"), "auto", other) == "reference"
     assert evaluation_engine(get_task(engineless_task)) == "reference"  # no batched engine
     assert evaluation_engine(get_task("objectnav3d"), split="train-ask") == "batched"  # its engine plays reset seeds
     assert evaluation_engine(get_task("rearrangement"), split="train-ask") == "batched"  # so does rearrangement's
-    with pytest.raises(Ask4HelpError, match="another expert .* needs --engine reference"):
-        evaluation_engine(get_task("objectnav"), "batched", corrupted)
+    with pytest.raises(Ask4HelpError, match="another expert needs --engine reference"):
+        evaluation_engine(get_task("objectnav"), "batched", other)
     with pytest.raises(Ask4HelpError, match=f"task '{engineless_task}' has no batched engine"):
         evaluation_engine(get_task(engineless_task), "batched")
     with pytest.raises(Ask4HelpError, match="--engine.*'fast'.*auto, batched, reference"):

@@ -27,6 +27,7 @@ from ask4help.errors import Ask4HelpError, UnknownChoiceError
 from ask4help.evaluation.helpers import Helper, HelperInputs
 from ask4help.evaluation.metrics import aggregate
 from ask4help.experts.base import Expert
+from ask4help.help.corrupted_engine import corrupts_engine_expert
 from ask4help.help.problem import HelpProblem
 from ask4help.help.runner import run_tickets
 from ask4help.help.terms import BURDEN_METRICS, HELP_METRICS
@@ -38,7 +39,8 @@ EVAL_ENGINES = ("auto", *ENGINES, "cached")
 
 def evaluation_engine(task: Task, engine: str = "auto", expert: Expert | None = None, split: str | None = None) -> str:
     """The help loop an evaluation runs on: ``batched`` or ``reference``. ``auto``: batched where the
-    task has a batched engine, ``expert`` is None (the task's own expert) and the episodes of
+    task has a batched engine, ``expert`` is None (the task's own expert) or CE-eps over it
+    (:mod:`ask4help.help.corrupted_engine`) and the episodes of
     ``split`` are the task's fixed ones, or reset seeds that the task's engine plays
     (``EngineSpec.plays_seeds``; other tasks' drawn episodes are reset seeds of per-env envs)."""
     if engine not in EVAL_ENGINES:
@@ -46,14 +48,15 @@ def evaluation_engine(task: Task, engine: str = "auto", expert: Expert | None = 
     has_engine = task.engine is not None
     # the engine plays the split's episodes: its fixed ones, or reset seeds where the engine takes them
     fixed = split is None or task.has_fixed_episodes(split) or (has_engine and task.engine.plays_seeds)
+    own = expert is None or corrupts_engine_expert(task, expert)  # the engine's expert, or CE-eps over it
     if engine == "auto":
-        return "batched" if has_engine and expert is None and fixed else "reference"
+        return "batched" if has_engine and own and fixed else "reference"
     if engine in ("batched", "cached"):
         task.check_engine("batched")
-        if expert is not None:
+        if not own:
             raise Ask4HelpError(
-                f"--engine {engine} answers with the task's own expert; another expert (a corrupted "
-                "one) needs --engine reference"
+                f"--engine {engine} answers with the task's own expert or CE-eps over it; another expert "
+                "needs --engine reference"
             )
         if not fixed:
             raise Ask4HelpError(

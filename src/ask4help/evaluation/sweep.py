@@ -110,8 +110,8 @@ def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
             split,
             num_envs=cfg.envs,
             seed=seed,
-            engine="reference" if expert is not None else cfg.engine,
-        )  # CE: per-env experts
+            engine=cfg.engine,
+        )
         runs.append(aggregate_with_burden(metrics, who, seed))
     return aggregate_repeats(runs)
 

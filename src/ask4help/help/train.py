@@ -16,6 +16,7 @@ from pathlib import Path
 from ask4help.agents.base import weights_checksum
 from ask4help.config import ENGINES, HelpSetup, to_dict
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
+from ask4help.help.corrupted_engine import CorruptedEngine, corrupts_engine_expert
 from ask4help.help.loop import HelpVectorEnv
 from ask4help.help.noise import episode_identity
 from ask4help.help.per_env_engine import PerEnvEngine
@@ -123,15 +124,18 @@ def make_lane_env(
         noise_seeds=None if lanes.noise_seeds is None else tuple(int(x) for x in lanes.noise_seeds),
     )
     if engine == "batched":
-        if expert is not None:
+        if expert is not None and not corrupts_engine_expert(task, expert):
             raise Ask4HelpError(
-                "the batched engine answers with the task's own expert; another expert needs the reference engine"
+                "the batched engine answers with the task's own expert (or CE-eps over it); another expert "
+                "needs the reference engine"
             )
         if deal is None or task.engine.deals:
             batch = task.batched_engine(split, num_envs, deal)
         else:
             rows = deal if deal.one_env_per_group else deal.as_strided()
             batch = RowsDealt(task.batched_engine(split, rows.num_envs, rows.as_rows()), rows)
+        if expert is not None:
+            batch = CorruptedEngine(batch, expert)
         given = tuple(getattr(batch, "metric_keys", ()))
         if set(given) != set(task.metric_keys):
             raise Ask4HelpError(
