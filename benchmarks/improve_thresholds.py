@@ -25,10 +25,10 @@ from pathlib import Path
 
 
 def main() -> None:
+    from ask4help.cli.common import resolve_task
     from ask4help.config import ImproveConfig
     from ask4help.improve.phases import measure, write_json
     from ask4help.improve.run import Hooks, _load_round, check_finished, load_run
-    from ask4help.cli.common import resolve_task
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--run", type=Path, required=True, help="a finished (or partly finished) improve run")
