@@ -30,11 +30,11 @@ from gymnasium import spaces
 
 from ask4help.errors import Ask4HelpError
 from ask4help.experts.base import Expert
-from ask4help.rl.batched_engine import BatchStep, Dealer, as_deal
+from ask4help.rl.batched_engine import BatchStep, Dealer, DealsTickets, as_deal
 from ask4help.tasks import episode_metrics
 
 
-class PerEnvEngine:
+class PerEnvEngine(DealsTickets):
     """``envs`` (one gymnasium env each) as a batched engine whose expert is ``expert``."""
 
     def __init__(
@@ -74,18 +74,6 @@ class PerEnvEngine:
         ``max_episode_steps``); 0 when the env names none."""
         env = self.envs[0]
         return int(getattr(env.unwrapped, "max_steps", None) or (env.spec.max_episode_steps if env.spec else 0) or 0)
-
-    deals = True  # it takes a Deal as its schedule and names each env's ticket
-
-    @property
-    def ticket(self) -> np.ndarray | None:
-        """(N,) each env's ticket of its deal (None when the envs pick their own episodes)."""
-        return None if self.dealer is None else self.dealer.ticket.copy()
-
-    @property
-    def fresh(self) -> np.ndarray | None:
-        """(N,) whether each env's ticket is dealt for the first time (None without a deal)."""
-        return None if self.dealer is None else self.dealer.fresh.copy()
 
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
         self.cursor = [0] * self.num_envs

@@ -349,14 +349,29 @@ def schedule_entry(entry, split: str | None, of_seed, as_episode, engine: str):
     return as_episode(entry)
 
 
-class ScheduledEngine:
+class DealsTickets:
+    """What an engine that plays a :class:`Deal` names, from its ``dealer`` (None: the envs draw
+    or pick their own episodes): each env's ticket and whether it is the ticket's first deal."""
+
+    deals = True  # it takes a Deal as its schedule and names each env's ticket
+
+    @property
+    def ticket(self) -> np.ndarray | None:
+        """(N,) each env's ticket of its deal (None without one)."""
+        return None if self.dealer is None else self.dealer.ticket.copy()
+
+    @property
+    def fresh(self) -> np.ndarray | None:
+        """(N,) whether each env's ticket is dealt for the first time (None without a deal)."""
+        return None if self.dealer is None else self.dealer.fresh.copy()
+
+
+class ScheduledEngine(DealsTickets):
     """``reset`` and ``restart`` of an engine whose envs play a :class:`Deal` (or a schedule of one
     episode list per env, :meth:`Deal.rows`) or draw from a split with one generator per env. The
     engine provides ``split`` (None when it plays a deal), ``rngs``, ``cursor`` (the episodes each
     env has started), ``_rows`` (every env's index), ``_start(idx)`` (envs ``idx`` start their next
     episode; an engine playing a deal takes them from ``self.dealer``) and ``observations()``."""
-
-    deals = True  # it takes a Deal as its schedule and names each env's ticket
 
     def _init_source(self, episodes, split: str | None, num_envs: int | None, cfg) -> None:
         """Check what the envs play, in one line naming the engine: ``episodes`` (a :class:`Deal`, or
@@ -375,16 +390,6 @@ class ScheduledEngine:
         self.deal = None if episodes is None else as_deal(episodes)
         self.dealer = None if self.deal is None else Dealer(self.deal)
         self.num_envs = self.deal.num_envs if self.deal is not None else int(num_envs)
-
-    @property
-    def ticket(self) -> np.ndarray | None:
-        """(N,) each env's ticket of its deal (None when drawing from a split)."""
-        return None if self.dealer is None else self.dealer.ticket.copy()
-
-    @property
-    def fresh(self) -> np.ndarray | None:
-        """(N,) whether each env's ticket is dealt for the first time (None when drawing)."""
-        return None if self.dealer is None else self.dealer.fresh.copy()
 
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
         """Every env starts the first episode of its deal; drawing from a split, env i's
