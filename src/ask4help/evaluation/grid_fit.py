@@ -140,8 +140,10 @@ def fit_grid(inputs: SweepInputs, cfg: SweepConfig, probe: GridProbe = GridProbe
     once = replace(cfg, repeats=1)
     executor = make_executor(workers)
 
-    def cost(points: list[Point]) -> list[dict]:  # the points as lanes of a loop per kind and worker
-        jobs = [job[k::workers] for job in lane_jobs(points, once) for k in range(min(workers, len(job)))]
+    # the points as lanes of one loop per kind: a forked worker would run the agent alone on the probe's
+    # episodes again (kept per process), which is most of a probe, so a kind is not split over workers
+    def cost(points: list[Point]) -> list[dict]:
+        jobs = lane_jobs(points, once)
         rows = {}
         for job, got in zip(jobs, executor.map(partial(measure_job, at, once), jobs)):
             rows.update(zip(map(id, job), got))
