@@ -1,10 +1,11 @@
 """The episode runners: step a help loop until every env has finished its quota of episodes
 (:func:`run_episodes`), or until every ticket of its deal has finished (:func:`run_tickets`: lanes).
 
-Used by evaluation (every helper, calibration, sweeps) and by the success predictor's data
-collection, so all of them count, order and cut episodes the same way: env ``i`` contributes
-exactly its first ``quota[i]`` episodes, whatever the other envs are still doing, so long (often
-failing) episodes are never under-sampled and results do not depend on the batch size.
+Evaluation (every helper, calibration, sweeps) runs tickets: each ticket (one point's episode)
+counts once, whichever env plays it and whenever, so long (often failing) episodes are never
+under-sampled and results do not depend on the batch size. The recorder of ``improve`` and the
+success predictor's data collection run per-env quotas: env ``i`` contributes exactly its first
+``quota[i]`` episodes.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 
 Decide = Callable[[dict, np.ndarray], np.ndarray]  # (Ask4Help observation, episode starts) -> asks (B,)
 OnStep = Callable[[object, dict, np.ndarray], None]  # (loop, observation, episode starts), before each step
-OnEpisode = Callable[[int, dict[str, float]], bool]  # (env, a kept episode's metrics) -> stop the run now
+OnEpisode = Callable[[int, dict[str, float]], bool]  # (ticket, its episode's metrics) -> stop the run now
 
 
 def _finished(loop, decide: Decide, seed: int | None, on_step: OnStep | None, more: Callable[[], bool]):
@@ -35,29 +36,16 @@ def _finished(loop, decide: Decide, seed: int | None, on_step: OnStep | None, mo
 
 
 def run_episodes(
-    loop,
-    quota: Sequence[int],
-    decide: Decide,
-    seed: int | None = 0,
-    on_step: OnStep | None = None,
-    who: list[list[list[bool]]] | None = None,
-    on_episode: OnEpisode | None = None,
+    loop, quota: Sequence[int], decide: Decide, seed: int | None = 0, on_step: OnStep | None = None
 ) -> list[list[dict[str, float]]]:
     """Reset ``loop`` with ``seed`` and step it with ``decide`` until env ``i`` has finished
     ``quota[i]`` episodes. Returns, per env, the metrics of its first ``quota[i]`` episodes in
     order (every key the loop reported for that episode). ``on_step`` sees each observation
-    before the decision on it; ``who`` (one list per env), if given, receives each of those
-    episodes' per-step record of who acted (True = the expert). ``on_episode`` sees each kept
-    episode's metrics as it finishes (after ``who``) and may stop the run by returning True: the
-    results then hold the episodes finished so far, the same as a run without it up to there."""
+    before the decision on it."""
     results: list[list[dict[str, float]]] = [[] for _ in range(loop.num_envs)]
     for i, metrics in _finished(loop, decide, seed, on_step, lambda: any(len(r) < q for r, q in zip(results, quota))):
         if len(results[i]) < quota[i]:
             results[i].append(metrics)
-            if who is not None:
-                who[i].append(list(loop.finished_who[i]))
-            if on_episode is not None and on_episode(i, metrics):
-                return results
     return results
 
 

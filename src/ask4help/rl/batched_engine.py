@@ -177,56 +177,6 @@ class Deal:
         return cls(tuple(episodes), tickets, (0,) * int(num_envs), (tuple(range(len(tickets))),))
 
 
-class RowsDealt:
-    """An engine that plays only fixed rows (a schedule of one episode list per env: a user task's
-    own batched engine), playing ``deal.as_rows()``, with the tickets of ``deal`` named as a dealing
-    engine names them: a deal of one env per group does not depend on when envs finish, so a
-    :class:`Dealer` beside the engine follows it exactly (at reset, at every episode end, at every
-    restart). Everything else is the engine's."""
-
-    deals = True
-
-    def __init__(self, engine, deal: Deal):
-        if not deal.one_env_per_group:
-            raise Ask4HelpError("an engine that plays rows follows only a deal of one env per group")
-        self._engine, self.deal, self.dealer = engine, deal, Dealer(deal)
-
-    def __getattr__(self, name):
-        return getattr(self._engine, name)
-
-    @property
-    def ticket(self) -> np.ndarray:
-        return self.dealer.ticket.copy()
-
-    @property
-    def fresh(self) -> np.ndarray:
-        return self.dealer.fresh.copy()
-
-    def reset(self, seed: int | None = None):
-        obs = self._engine.reset(seed=seed)
-        self.dealer.reset()
-        self.dealer.next(np.arange(self.deal.num_envs))
-        return obs
-
-    def step(self, actions):
-        out = self._engine.step(actions)
-        done = np.flatnonzero(out.terminated | out.truncated)
-        if len(done):
-            self.dealer.next(done)
-        return out
-
-    def restart(self, idx):
-        self._engine.restart(idx)
-        self.dealer.next(np.asarray(idx, dtype=np.int64))
-
-    def get_state(self) -> dict:
-        return {"engine": self._engine.get_state(), "deal": self.dealer.get_state()}
-
-    def set_state(self, state: dict) -> None:
-        self._engine.set_state(state["engine"])
-        self.dealer.set_state(state["deal"])
-
-
 def as_deal(schedule) -> Deal:
     """A schedule as a :class:`Deal`: one already, or one episode list per env (:meth:`Deal.rows`)."""
     return schedule if isinstance(schedule, Deal) else Deal.rows(schedule)
@@ -364,6 +314,46 @@ class DealsTickets:
     def fresh(self) -> np.ndarray | None:
         """(N,) whether each env's ticket is dealt for the first time (None without a deal)."""
         return None if self.dealer is None else self.dealer.fresh.copy()
+
+
+class RowsDealt(DealsTickets):
+    """An engine that plays only fixed rows (a schedule of one episode list per env: a user task's
+    own batched engine), playing ``deal.as_rows()``, with the tickets of ``deal`` named as a dealing
+    engine names them: a deal of one env per group does not depend on when envs finish, so a
+    :class:`Dealer` beside the engine follows it exactly (at reset, at every episode end, at every
+    restart). Everything else is the engine's."""
+
+    def __init__(self, engine, deal: Deal):
+        if not deal.one_env_per_group:
+            raise Ask4HelpError("an engine that plays rows follows only a deal of one env per group")
+        self._engine, self.deal, self.dealer = engine, deal, Dealer(deal)
+
+    def __getattr__(self, name):
+        return getattr(self._engine, name)
+
+    def reset(self, seed: int | None = None):
+        obs = self._engine.reset(seed=seed)
+        self.dealer.reset()
+        self.dealer.next(np.arange(self.deal.num_envs))
+        return obs
+
+    def step(self, actions):
+        out = self._engine.step(actions)
+        done = np.flatnonzero(out.terminated | out.truncated)
+        if len(done):
+            self.dealer.next(done)
+        return out
+
+    def restart(self, idx):
+        self._engine.restart(idx)
+        self.dealer.next(np.asarray(idx, dtype=np.int64))
+
+    def get_state(self) -> dict:
+        return {"engine": self._engine.get_state(), "deal": self.dealer.get_state()}
+
+    def set_state(self, state: dict) -> None:
+        self._engine.set_state(state["engine"])
+        self.dealer.set_state(state["deal"])
 
 
 class ScheduledEngine(DealsTickets):
