@@ -229,10 +229,16 @@ def test_demo_writes_replays_next_to_its_report_for_every_task(tmp_path, run_cli
         out.mkdir(parents=True, exist_ok=True)
         return {}
 
+    def quick_fits(tasks, files, cfg, episodes, workers):  # the grids fitted at once, before any sweep
+        assert not swept
+        return {ref: (cfg, f"grid of {ref}") for ref, _ in tasks}
+
     monkeypatch.setattr(sweep_cli, "_sweep", quick_sweep)
+    monkeypatch.setattr(sweep_cli, "_fit_grids", quick_fits)
     monkeypatch.setattr(sweep_cli, "_print_points", lambda results, metrics: None)
     code, out, err = run_cli("demo", "--out", str(tmp_path / "demo"))
     assert code == 0, err
+    swept_tasks = ("objectnav", "rearrangement", "objectnav3d")
     assert swept == [
         ("objectnav", "val", "objectnav"),
         ("rearrangement", "val", "rearrangement"),
@@ -247,8 +253,17 @@ def test_demo_writes_replays_next_to_its_report_for_every_task(tmp_path, run_cli
         )
         assert all((tmp_path / "demo" / task / "replays" / r["file"]).stat().st_size > 1000 for r in meta["episodes"])
     assert out.count("replays in") == 3
-    # each task's grid fitted to its shipped policy and agent (tests/test_user_frictions.py)
-    assert grids == {"objectnav": True, "rearrangement": True, "objectnav3d": True}
+    # written in the background process, the files of an in-process run (rearrangement's: the quickest)
+    from ask4help.cli.common import resolve_task
+    from ask4help.evaluation.replay import demo_replays
+
+    demo_replays(tmp_path / "serial", resolve_task("rearrangement"))
+    background = tmp_path / "demo" / "rearrangement" / "replays"
+    assert sorted(p.name for p in background.iterdir()) == sorted(p.name for p in (tmp_path / "serial").iterdir())
+    for p in (tmp_path / "serial").iterdir():
+        assert (background / p.name).read_bytes() == p.read_bytes(), p.name
+    # each task's sweep takes its fitted grid (the fit itself: tests/test_user_frictions.py)
+    assert {task: fit[1] for task, fit in grids.items()} == {t: f"grid of {t}" for t in swept_tasks}
     # a task without a shipped policy is refused before anything runs, nothing written
     code, _, err = run_cli("demo", "--task", "rearrangement-tiny", "--out", str(tmp_path / "none"))
     assert code != 0 and "ships no Ask4Help policy" in err and not (tmp_path / "none").exists()

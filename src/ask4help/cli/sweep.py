@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 
 import typer
@@ -55,13 +56,14 @@ from ask4help.tasks import Task
 @dataclass(frozen=True)
 class _How:
     """How a sweep runs: its progress bar's title, its worker processes, whether its (reduced)
-    grid is fitted to the policy and the agent first (:func:`ask4help.evaluation.grid_fit.fit_grid`),
-    the Ray executor its jobs run on (None: this machine's ``workers``), and whether it reuses the
-    jobs' results an interrupted run kept (``--resume``)."""
+    grid is fitted to the policy and the agent first (:func:`ask4help.evaluation.grid_fit.fit_grid`;
+    or the grid already fitted: ``(config, description)``), the Ray executor its jobs run on (None:
+    this machine's ``workers``), and whether it reuses the jobs' results an interrupted run kept
+    (``--resume``)."""
 
     title: str
     workers: int = 1
-    fit: bool = False
+    fit: bool | tuple[SweepConfig, str] = False
     ray: object = None
     resume: bool = False
 
@@ -88,13 +90,16 @@ def _sweep(task, split: str, files: SweepFiles, out: Path, cfg: SweepConfig, epi
     check_sweep_splits(task_obj, split, cfg)
     check_output_dir(out)  # before the work: a sweep can take half an hour
     inputs, agent_path = load_sweep_inputs(task_obj, split, files, cfg, episodes)
-    if how.fit:
+    if how.fit is True:
         from ask4help.evaluation.grid_fit import fit_grid
 
         typer.echo(f"{title}: fitting the reduced grid to the policy and the agent ...", err=True)
         fitted = fit_grid(inputs, cfg, workers=workers)
         cfg = fitted.cfg
         typer.echo(f"{title}: {fitted.describe()}", err=True)
+    elif how.fit:
+        cfg, described = how.fit
+        typer.echo(f"{title}: {described}", err=True)
     from ask4help.evaluation.executor import make_executor
     from ask4help.evaluation.jobs import JobStore
     from ask4help.evaluation.sweep_jobs import SweepSource, job_measure, local_runner
@@ -322,7 +327,7 @@ def demo(
     frontier of the policy's calibration, baselines spread over what they cost the agent) and a few
     replays (GIFs) of the policy at --target-success 0.9. The shipped checkpoints, or a user's task's
     own with --policy (and --agent)."""
-    from ask4help.evaluation.replay import demo_replays
+    from ask4help.evaluation.background import Background
     from ask4help.help.loading import ModelFiles
     from ask4help.tasks import builtin_task_names
 
@@ -339,16 +344,54 @@ def demo(
         check_output_dir(out / t.name)
     cfg = replace(DEMO_SWEEP, repeats=repeats)
     workers = workers or (1 if executor == "ray" else min(8, len(os.sched_getaffinity(0))))
-    ray = _ray_executor(executor, ray_address, refs, files)
+    # the replays do not need the sweeps: one low-priority process writes them on the core the
+    # driver leaves idle between sweeps (forked before Ray connects or any thread starts)
+    replays = Background(
+        [(ref, partial(_demo_replays, out / t.name, t, ModelFiles(agent, policy), rules[ref])) for ref, t in tasks]
+    )
+    ray = None
     try:
+        fits = {ref: True for ref, _ in tasks}  # on Ray: each in the driver before its sweep
+        if executor == "local":
+            fits = _fit_grids(tasks, files, cfg, episodes, workers)
+        ray = _ray_executor(executor, ray_address, refs, files)
         for ref, t in tasks:
             where = out / t.name
-            how = _How(f"demo {t.name}", workers, fit=True, ray=ray)
+            how = _How(f"demo {t.name}", workers, fit=fits[ref], ray=ray)
             task_cfg = replace(cfg, engine=t.report.demo_engine)
             results = _sweep(ref, "val", files, where, task_cfg, episodes or t.report.demo_episodes, how)
             _print_points(results, list(t.report.plot_metrics))
-            index = demo_replays(where / "replays", t, files=ModelFiles(agent, policy), rule=rules[ref])
+            index = replays.result(ref)
             typer.echo(f"wrote {where}/results.json, results.csv, the plots, report.md, and replays in {index}")
     finally:
+        replays.close()
         if ray is not None:
             ray.close()
+
+
+def _fit_grids(tasks: list[tuple[str, Task]], files: SweepFiles, cfg: SweepConfig, episodes, workers: int) -> dict:
+    """Each demo task's reduced grid fitted to its policy and agent, ``(config, description)`` by
+    task reference: the fits at once, one task per worker process (a fit itself runs in one
+    process: see :func:`ask4help.evaluation.grid_fit.fit_grid`), the same grids as one by one."""
+    from ask4help.evaluation.executor import make_executor
+
+    typer.echo(f"demo: fitting the reduced grids of {len(tasks)} task(s) to their policies and agents ...", err=True)
+    fitted = make_executor(min(workers, len(tasks))).map(partial(_fit_grid, files, cfg, episodes), tasks)
+    return {ref: fit for (ref, _), fit in zip(tasks, fitted)}
+
+
+def _fit_grid(files: SweepFiles, cfg: SweepConfig, episodes, task: tuple[str, Task]) -> tuple[SweepConfig, str]:
+    from ask4help.evaluation.grid_fit import fit_grid
+
+    _, t = task
+    task_cfg = replace(cfg, engine=t.report.demo_engine)
+    inputs, _ = load_sweep_inputs(t, "val", files, task_cfg, episodes or t.report.demo_episodes)
+    fitted = fit_grid(inputs, task_cfg)
+    return fitted.cfg, fitted.describe()
+
+
+def _demo_replays(where: Path, task: Task, files, rule) -> Path:
+    """A demo task's replays, in ``where/replays`` (run in the background process)."""
+    from ask4help.evaluation.replay import demo_replays
+
+    return demo_replays(where / "replays", task, files=files, rule=rule)
