@@ -14,7 +14,7 @@ from ask4help.evaluation.lanes import AskPoint, HelperPoint, LanePlan, run_lanes
 from ask4help.help.noise import episode_identity
 from ask4help.help.runner import run_tickets
 from ask4help.help.train import Lanes, make_lane_env
-from ask4help.rl.batched_engine import Deal, Dealer
+from ask4help.rl.deals import Deal, Dealer
 from ask4help.tasks import get_task
 
 from toy_envs import problem

@@ -6,7 +6,7 @@ over the same episodes runs, one point at a time, ``P`` loops of ``E`` envs, eac
 forward of the agent (and of the policy). As lanes it runs loops of ``k * E`` envs over the
 ``k * N`` *tickets* of ``k`` points (ticket ``t``: point ``t // N``'s episode ``t % N``, with that
 point's helper, reward configuration, step limit and evaluation seed): an env that finishes an
-episode takes the next ticket (:class:`~ask4help.rl.batched_engine.Deal`), so one forward of the
+episode takes the next ticket (:class:`~ask4help.rl.deals.Deal`), so one forward of the
 agent, and one of each policy, serves ``k`` points at once, and no env idles while tickets remain
 (a loop that dealt each point's episodes to fixed envs idled a third of its env steps).
 
@@ -40,7 +40,7 @@ from ask4help.help.noise import STREAM_ASK, bernoulli, episode_identity
 from ask4help.help.problem import HelpProblem
 from ask4help.help.runner import run_tickets
 from ask4help.help.train import Lanes, make_lane_env
-from ask4help.rl.batched_engine import Deal
+from ask4help.rl.deals import Deal
 
 LANES_PER_LOOP = 1024  # envs of one lanes loop (docs/benchmarks.md: lanes)
 

@@ -47,7 +47,7 @@ from ask4help.help.noise import episode_identity
 from ask4help.help.problem import HelpProblem
 from ask4help.help.terms import BURDEN_METRICS, HELP_METRICS
 from ask4help.help.train import Lanes, make_lane_env
-from ask4help.rl.batched_engine import Deal
+from ask4help.rl.deals import Deal
 from ask4help.tasks import Task, episode_metrics
 
 OBJECTIVES = ("proportion", "steps")

@@ -156,7 +156,7 @@ class HelpVectorEnv(gym.vector.VectorEnv):
         if per_ticket and getattr(engine, "ticket", None) is None:
             raise Ask4HelpError(
                 "per-ticket lane options (reward configs, ids, step limits, seeds) need an engine that plays "
-                "a Deal (ask4help.rl.batched_engine.Deal) and names each env's ticket"
+                "a Deal (ask4help.rl.deals.Deal) and names each env's ticket"
             )
         if fixed is not None:
             self._fixed_configs = np.asarray(fixed, dtype=np.int64).reshape(-1)

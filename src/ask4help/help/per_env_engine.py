@@ -7,7 +7,7 @@ asked only where the expert acts. It is the ``reference`` engine: the per-env en
 reference that the tasks' own batched engines are tested equal against.
 
 * with ``episodes``, env i plays ``episodes[i]`` in order through ``env.reset(**reset_kwargs(e))``,
-  cycling (or the envs take the tickets of a :class:`~ask4help.rl.batched_engine.Deal`); without,
+  cycling (or the envs take the tickets of a :class:`~ask4help.rl.deals.Deal`); without,
   each env picks its own episodes (seeded ``seed + i`` by :meth:`reset`);
 * autoreset is SAME_STEP: an env that ends an episode (terminated or truncated) resets at once and
   the step's observation is the next episode's first;
@@ -30,7 +30,8 @@ from gymnasium import spaces
 
 from ask4help.errors import Ask4HelpError
 from ask4help.experts.base import Expert
-from ask4help.rl.batched_engine import BatchStep, Dealer, DealsTickets, as_deal
+from ask4help.rl.batched_engine import BatchStep
+from ask4help.rl.deals import Dealer, DealsTickets, as_deal
 from ask4help.tasks import episode_metrics
 
 

@@ -57,7 +57,7 @@ def run_tickets(
     on_step: OnStep | None = None,
     on_episode: OnEpisode | None = None,
 ) -> tuple[list[dict[str, float]], list[list[bool]]]:
-    """Reset ``loop`` (whose engine plays a :class:`~ask4help.rl.batched_engine.Deal` of
+    """Reset ``loop`` (whose engine plays a :class:`~ask4help.rl.deals.Deal` of
     ``num_tickets`` tickets) with ``seed`` and step it with ``decide`` until every ticket has
     finished once. Returns, per ticket, its episode's metrics and its per-step record of who acted;
     an env that plays a ticket again after its group has dealt them all (a replay) counts nothing.

@@ -46,7 +46,7 @@ class LoopOptions:
     features up per observation id (``feature_cache``, where the engine names its observations:
     :mod:`ask4help.agents.feature_cache`); under episode noise, the ``split`` and each ticket's
     ``episode_ids`` entry (:func:`ask4help.help.noise.episode_identity`) key the episodes' draws.
-    The per-ticket options need an engine that plays a :class:`~ask4help.rl.batched_engine.Deal`."""
+    The per-ticket options need an engine that plays a :class:`~ask4help.rl.deals.Deal`."""
 
     obs_to_tensor: Callable | None = None
     fixed_reward_config: int | tuple[int, ...] | None = None

@@ -23,7 +23,7 @@ from ask4help.help.per_env_engine import PerEnvEngine
 from ask4help.help.policy import Ask4HelpPolicy
 from ask4help.help.problem import HelpProblem
 from ask4help.help.terms import LoopOptions
-from ask4help.rl.batched_engine import Deal, RowsDealt, as_deal
+from ask4help.rl.deals import Deal, RowsDealt, as_deal
 from ask4help.rl.ppo import PPOConfig, PPOTrainer
 from ask4help.rl.torch_helpers import seed_everything
 from ask4help.shipped import record_path
@@ -80,7 +80,7 @@ def make_help_env(
 @dataclass(frozen=True)
 class Lanes:
     """What the envs of a help loop play: the tickets of ``deal`` (a
-    :class:`~ask4help.rl.batched_engine.Deal`, or one episode list per env: :meth:`Deal.rows`; None:
+    :class:`~ask4help.rl.deals.Deal`, or one episode list per env: :meth:`Deal.rows`; None:
     the envs pick their own episodes) and, per
     ticket, ``ids`` (what keys its draws), ``reward_configs`` (one for every episode, one per ticket,
     or None: drawn per episode), ``step_limits`` (the loop's own step limit: the M x N heuristic) and

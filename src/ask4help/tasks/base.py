@@ -75,7 +75,7 @@ class EngineSpec:
         plays_seeds: whether the engine also takes reset seeds in its schedule (the episodes drawn from
             a split without fixed episodes), playing what ``make_env``'s env plays after
             ``reset(seed=s)``; evaluation and calibration on such a split then run on the engine too.
-        deals: whether the engine also takes a :class:`~ask4help.rl.batched_engine.Deal` as its
+        deals: whether the engine also takes a :class:`~ask4help.rl.deals.Deal` as its
             schedule (its envs take tickets as they finish episodes) and names each env's ``ticket``
             and whether it is ``fresh`` (the built-in engines, on
             :class:`~ask4help.rl.batched_engine.ScheduledEngine`); an engine that plays only rows

@@ -17,7 +17,7 @@ the episodes come from, one of:
 
 * a **schedule**: each env plays its row of a list of episodes in order (cycling), as
   ``ObjectNavEnv.reset(options={"episode": e})`` does for the fixed val/test lists, or the envs
-  take the tickets of a :class:`~ask4help.rl.batched_engine.Deal` as they finish episodes;
+  take the tickets of a :class:`~ask4help.rl.deals.Deal` as they finish episodes;
 * **drawn from a split** (:meth:`BatchedObjectNav.drawn`, training): env i draws its episodes from
   its own generator, seeded by ``reset(seed)`` with ``seed + i``, with exactly the draws of
   :func:`~ask4help.envs.objectnav.episodes.sample_episode` (scene, then category, then start

@@ -21,7 +21,7 @@ every val and test scene with ``benchmarks/bench_objectnav3d.py --check-all``).
 Where the episodes come from, one of:
 
 * a **schedule**: each env plays its row of a list of episodes in order (cycling), or the envs take
-  the tickets of a :class:`~ask4help.rl.batched_engine.Deal` as they finish episodes. An entry is an
+  the tickets of a :class:`~ask4help.rl.deals.Deal` as they finish episodes. An entry is an
   ``Episode`` (the fixed val/test lists) or an int **reset seed** (episodes drawn from a train
   split, as evaluation and calibration draw them): a seed plays the episode
   ``ObjectNav3DEnv.reset(seed=s)`` draws, so the reference envs and this engine play the same ones;

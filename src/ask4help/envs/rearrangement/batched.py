@@ -39,7 +39,7 @@ help loop asks where the expert acts, as the reference engine queries only there
 is part of :meth:`get_state`, so resume is exact.
 
 Episodes, autoreset and state are as in :class:`~ask4help.envs.objectnav.batched.BatchedObjectNav`:
-a **schedule** (a :class:`~ask4help.rl.batched_engine.Deal`, or one list per env that env i plays
+a **schedule** (a :class:`~ask4help.rl.deals.Deal`, or one list per env that env i plays
 in order, cycling, as ``reset(options={"episode": e})``; an entry may be an int **reset seed** of
 the split given, which plays the episode ``RearrangementEnv.reset(seed=s)`` draws:
 :func:`episode_of_seed`, how evaluation and calibration draw train-ask episodes), or
