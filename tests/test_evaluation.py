@@ -204,8 +204,14 @@ def test_tiny_sweep_writes_every_file(tmp_path, run_cli):
         ("ask4help, official inputs", 0),
         ("ask4help, official inputs", 2),
     ]
-    # points are independent and seeded: two forked workers give the same results in the same order
+    # points are independent and seeded: two forked workers give the same results in the same order,
+    # with the agent alone run once per repeat over the workers before the stages fork (warm_agent_alone)
+    from ask4help.evaluation import evaluate as ev
+
+    ev._ALONE.clear()
     assert run_sweep(inputs, replace(cfg, max_help_targets=(0.05, 0.1, 0.6)), workers=2) == results
+    warmed = {key[5] for key in ev._ALONE if key[3] == "val" and key[4] == tuple(episodes)}
+    assert warmed == {cfg.seed + r for r in range(cfg.repeats)}
     meta = {"task": TINY, "split": "val", "plot_metrics": ["spl"]}  # as the sweep records it
     write_results(tmp_path, results, meta)
     write_report(tmp_path, results, meta, ["a finding"])

@@ -308,3 +308,40 @@ def test_forked_workers_render_on_a_fresh_machine(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     counts = json.loads(r.stdout.strip())
     assert len(counts) == 2 and min(counts) > 0
+
+
+def _frames_shape(scene: str) -> tuple:
+    from ask4help.envs.objectnav3d.batched import scene_frames
+
+    return scene_frames(scene, ObjectNav3DConfig.tiny()).shape
+
+
+def _no_render(*args, **kwargs):
+    raise AssertionError("a forked worker rendered a scene the driver had warmed")
+
+
+@pytest.mark.slow
+def test_a_warmed_split_is_rendered_once_and_workers_forked_after_it_look_it_up(monkeypatch):
+    """``warm_split`` (the engine's ``EngineSpec.warm``, before a sweep's or a calibration's workers
+    fork): each scene rendered once over the workers, kept here with the frames a lazy render gives,
+    and a worker forked afterwards renders nothing."""
+    from ask4help.envs.objectnav3d import batched
+    from ask4help.envs.objectnav3d.scenes import split_scene_ids
+    from ask4help.evaluation.executor import ForkedExecutor, SerialExecutor, warm_engine
+    from ask4help.tasks import get_task
+
+    cfg = ObjectNav3DConfig.tiny()
+    scenes = split_scene_ids("val", cfg.splits)
+    monkeypatch.setattr(batched, "_FRAMES", {})
+    task = get_task("objectnav3d-tiny")
+    warm_engine(task, "val", "reference", ForkedExecutor(2))  # not on the batched engine: nothing
+    warm_engine(task, "val", "cached", SerialExecutor())  # one process renders as it goes: nothing
+    assert batched._FRAMES == {}
+    warm_engine(task, "val", "cached", ForkedExecutor(2))
+    assert sorted(s for s, _ in batched._FRAMES) == sorted(scenes)
+    for s in scenes:
+        kept = batched._FRAMES[(s, cfg)]
+        assert not kept.flags.writeable and np.array_equal(kept, batched.render_scene(s, cfg))
+    monkeypatch.setattr(batched, "render_scene", _no_render)
+    shapes = list(ForkedExecutor(2).map(_frames_shape, scenes))
+    assert shapes == [batched._FRAMES[(s, cfg)].shape for s in scenes]

@@ -157,6 +157,10 @@ def calibrate_cmd(
             return calibration_oracle(problem, episodes, seed, make_executor(workers), progress=tick, split=split)
 
     runner, fn = _job_runner(executor, ray_address, workers, problem, net, jobs)
+    if jobs:  # what the engine looks up (3D frames), built once before the jobs' workers fork
+        from ask4help.evaluation.executor import warm_engine
+
+        warm_engine(layout.problem.task, layout.split, layout.engine, runner)
     try:
         result = _measure(runner, fn, jobs, layout, store, progress, trace)
     finally:

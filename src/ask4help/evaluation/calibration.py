@@ -184,9 +184,10 @@ def calibrate(
     The same calibration as jobs that are plain data (checkpoints by path and sha256, the task by
     reference: what a Ray worker can run): :func:`calibration_layout`, then
     :func:`ask4help.evaluation.jobs.calibration_jobs` and :func:`merge_calibration`."""
-    from ask4help.evaluation.executor import SerialExecutor
+    from ask4help.evaluation.executor import SerialExecutor, warm_engine
 
     layout = calibration_layout(problem, plan, keep)
+    warm_engine(layout.problem.task, layout.split, layout.engine, executor)  # before the chunks' workers fork
     measure = partial(_measure_rows, layout.problem, policy, layout.episodes, layout.split, plan, layout.engine)
     measured = []
     for rows in (executor or SerialExecutor()).map(measure, layout.chunks):

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import replace
+from functools import partial
 
 from ask4help.config import ENGINES
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
@@ -209,11 +210,7 @@ def agent_alone(
     agent alone again (it was half a sweep's cost)."""
     from ask4help.evaluation.helpers import NoHelp
 
-    try:
-        key = (problem.task.name, problem.setup, problem.agent, split, tuple(episodes), seed, engine == "cached")
-        hash(key)
-    except TypeError:  # episodes of a user's task that are not hashable: no reuse
-        key = None
+    key = _alone_key(problem, episodes, split, seed, engine)
     if key is not None and key in _ALONE:
         return _ALONE[key]
     alone = replace(problem, expert=None, success_predictor=None, agent_noise="episode")
@@ -227,10 +224,45 @@ def agent_alone(
         engine=engine if engine in ("reference", "cached") else "auto",
     )
     if key is not None:
-        _ALONE[key] = rows
-        while len(_ALONE) > _ALONE_SIZE:
-            _ALONE.pop(next(iter(_ALONE)))
+        _keep_alone(key, rows)
     return rows
+
+
+def _alone_key(problem: HelpProblem, episodes: Sequence, split: str, seed: int, engine: str) -> tuple | None:
+    """What :func:`agent_alone`'s rows depend on (None: episodes of a user's task that are not hashable)."""
+    try:
+        key = (problem.task.name, problem.setup, problem.agent, split, tuple(episodes), seed, engine == "cached")
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
+def _keep_alone(key: tuple, rows: list[dict]) -> None:
+    _ALONE[key] = rows
+    while len(_ALONE) > _ALONE_SIZE:
+        _ALONE.pop(next(iter(_ALONE)))
+
+
+def warm_agent_alone(
+    problem: HelpProblem, episodes: Sequence, split: str, num_envs: int, seeds: Sequence[int], engine: str, executor
+) -> None:
+    """:func:`agent_alone` at each of ``seeds`` not kept yet, one seed per worker of ``executor`` (a
+    forked one; nothing otherwise), kept here: the workers a sweep forks after it reuse the rows
+    instead of each running the agent alone again (every worker of every stage needed them)."""
+    from ask4help.evaluation.executor import ForkedExecutor
+
+    if not isinstance(executor, ForkedExecutor):
+        return
+    keys = {s: _alone_key(problem, episodes, split, s, engine) for s in dict.fromkeys(seeds)}
+    todo = [s for s, key in keys.items() if key is not None and key not in _ALONE]
+    run = partial(_agent_alone_at, problem, episodes, split, num_envs, engine)
+    for s, rows in zip(todo, executor.map(run, todo)):
+        _keep_alone(keys[s], rows)
+
+
+def _agent_alone_at(problem, episodes, split, num_envs, engine, seed):
+    return agent_alone(problem, episodes, split, num_envs, seed, engine)
 
 
 def evaluate_helper(*args, **kwargs) -> dict[str, float]:

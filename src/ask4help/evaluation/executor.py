@@ -72,6 +72,18 @@ def _run_forked_indexed(k: int) -> tuple[int, Any]:
     return k, _run_forked(k)
 
 
+def warm_engine(task, split: str, engine: str, executor) -> None:
+    """Before forking workers for ``split`` on the batched engine (``engine``: ``batched`` or
+    ``cached``), what the task's engine looks up, built once over ``executor``'s workers and kept
+    here (:attr:`ask4help.tasks.base.EngineSpec.warm`), so that every worker forked after it
+    inherits it; nothing for a serial executor (its one process builds what it needs as it goes)."""
+    spec = getattr(task, "engine", None)
+    if not isinstance(executor, ForkedExecutor) or spec is None or spec.warm is None:
+        return
+    if engine in ("batched", "cached"):
+        spec.warm(split, executor)
+
+
 def make_executor(workers: int) -> SerialExecutor | ForkedExecutor:
     """Serial for one worker, forked processes for more (``--workers``)."""
     if workers < 1:

@@ -20,7 +20,7 @@ from ask4help.config import AskRewardConfig, HelpSetup, SweepConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation import helpers as H
 from ask4help.evaluation.evaluate import aggregate_with_burden, run_helper_who
-from ask4help.evaluation.executor import make_executor
+from ask4help.evaluation.executor import make_executor, warm_engine
 from ask4help.evaluation.lanes import AskPoint, HelperPoint
 from ask4help.evaluation.metrics import aggregate_repeats
 from ask4help.evaluation.oracle import OracleUnavailable, oracle_points
@@ -342,17 +342,17 @@ def run_sweep(
     (:mod:`ask4help.evaluation.executor`) with identical results, in the same order;
     ``measure_jobs`` measures the jobs elsewhere instead (e.g. as data on Ray:
     :func:`ask4help.evaluation.sweep_jobs.job_measure`); the oracle's traces stay here."""
+    from ask4help.evaluation.evaluate import evaluation_engine, warm_agent_alone
+
     executor = make_executor(workers)
-    out: dict[str, list] = {
-        "points": [],
-        "ce": [],
-        "mn": [],
-        "budget": [],
-        "ablation": [],
-        "deploy": [],
-        "deploy_other": [],
-        "extra": [],
-    }
+    # what every worker of every stage would build again, built once here before they fork: the
+    # frames the split's engine looks up (3D), and the agent alone at each repeat's seed
+    engine = evaluation_engine(inputs.problem.task, cfg.engine, None, inputs.split)
+    warm_engine(inputs.problem.task, inputs.split, engine, executor)
+    seeds = [cfg.seed + r for r in range(cfg.repeats)]
+    warm_agent_alone(inputs.problem, inputs.episodes, inputs.split, cfg.envs, seeds, engine, executor)
+    tables = ("points", "ce", "mn", "budget", "ablation", "deploy", "deploy_other", "extra")
+    out: dict[str, list] = {table: [] for table in tables}
 
     def local(stage, points, jobs, done) -> list[list[dict]]:
         results = []

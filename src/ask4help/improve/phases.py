@@ -221,7 +221,7 @@ def measure(problem: HelpProblem, policy, calibration: dict, pick_label, cfg: Im
     ``executor`` spreads the points (in as many chunks as it has workers) and the oracle's episodes
     over processes (the same numbers)."""
     from ask4help.evaluation.evaluate import agent_alone, evaluation_engine
-    from ask4help.evaluation.executor import SerialExecutor
+    from ask4help.evaluation.executor import SerialExecutor, warm_engine
     from ask4help.evaluation.lanes import AskPoint, LanePlan
     from ask4help.evaluation.metrics import aggregate
     from ask4help.evaluation.operating_points import parse_point, point_label, row_label
@@ -232,9 +232,10 @@ def measure(problem: HelpProblem, policy, calibration: dict, pick_label, cfg: Im
     for split in [s for s in ("val", "test") if s in problem.task.splits]:
         episodes = _split_episodes(problem.task, split, cfg.measure_episodes)
         engine = evaluation_engine(problem.task, cfg.engine, None, split)
+        executor = executor or SerialExecutor()
+        warm_engine(problem.task, split, engine, executor)  # before the points' workers fork
         alone = agent_alone(problem, episodes, split, cfg.envs, cfg.seed, engine)
         plan = LanePlan(cfg.envs, cfg.seed, engine)
-        executor = executor or SerialExecutor()
         k = max(1, int(getattr(executor, "workers", 1)))
         chunks = [points[i::k] for i in range(k) if points[i::k]]
         measured = list(executor.map(partial(_lanes, problem, policy, episodes, split, plan), chunks))

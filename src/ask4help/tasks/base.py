@@ -80,11 +80,17 @@ class EngineSpec:
             and whether it is ``fresh`` (the built-in engines, on
             :class:`~ask4help.rl.batched_engine.ScheduledEngine`); an engine that plays only rows
             plays lanes' tickets round-robin, with the same numbers.
+        warm: ``(split, executor) -> None`` or None: build, over ``executor``'s worker processes,
+            what the split's engines look up and keep it in this process, so that workers forked
+            after it inherit it instead of each building it again (3D ObjectNav's frames: the
+            scenes rendered once). Called only with a forked executor
+            (:func:`ask4help.evaluation.executor.warm_engine`).
     """
 
     make: Callable[[str, int, Sequence | None], Any]
     plays_seeds: bool = False
     deals: bool = False
+    warm: Callable[[str, Any], None] | None = None
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, partial
 from typing import Any
 
 from ask4help.errors import Ask4HelpError, UnknownChoiceError
@@ -89,6 +89,7 @@ def world_task(
     agent: AgentSpec,
     report: ReportSpec,
     engine_plays_seeds: bool = False,
+    engine_warm: Callable | None = None,
     **task_fields,
 ) -> Task:
     """The built-in task ``name`` on ``world`` with world config ``cfg``: env, episodes, filters and
@@ -102,7 +103,12 @@ def world_task(
         filter_episodes=_filter(world, cfg),
         config=cfg,
         agent=agent,
-        engine=EngineSpec(make=_make_engine(world, cfg), plays_seeds=engine_plays_seeds, deals=True),
+        engine=EngineSpec(
+            make=_make_engine(world, cfg),
+            plays_seeds=engine_plays_seeds,
+            deals=True,
+            warm=None if engine_warm is None else partial(engine_warm, cfg=cfg),
+        ),
         report=report,
         **task_fields,
     )

@@ -50,6 +50,7 @@ def objectnav3d_task(name: str, cfg: ObjectNav3DConfig, dagger: DAggerConfig, **
         agent=agent,
         report=report,
         engine_plays_seeds=True,
+        engine_warm=lazy("ask4help.envs.objectnav3d.batched:warm_split"),  # the scenes rendered once per sweep
         noise_actions=(0, 1, 2),  # every action but End
         **fields,
     )

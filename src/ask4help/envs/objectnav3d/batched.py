@@ -40,7 +40,7 @@ Written by hand: no library batches MiniWorld (its envs render and step one at a
 from __future__ import annotations
 
 from collections.abc import Sequence
-from functools import lru_cache
+from functools import lru_cache, partial
 
 import numpy as np
 
@@ -55,12 +55,32 @@ from ask4help.rl.batched_engine import PoseTableEngine, schedule_entry
 NUM_ACTIONS = END + 1
 
 
-@lru_cache(maxsize=64)
+_FRAMES: dict[tuple[str, ObjectNav3DConfig], np.ndarray] = {}  # this process's scenes, least recently used first
+_KEEP_FRAMES = 64  # scenes kept per process (~8 MB each)
+
+
 def scene_frames(scene_id: str, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> np.ndarray:
     """(F_s, H, W, 3) uint8, read-only: the camera frame at every free pose of the scene, in the
-    order of ``scene_graph(scene_id).free_poses()``, rendered with this process's MiniWorld probe
-    world and kept for the process (64 scenes at most, ~8 MB each), so the many engines of a sweep
-    or a calibration render each scene once, not once per engine."""
+    order of ``scene_graph(scene_id).free_poses()`` (:func:`render_scene`), kept for the process
+    (64 scenes at most), so the many engines of a sweep or a calibration render each scene once,
+    not once per engine; forked workers inherit the scenes kept before the fork (:func:`warm_split`)."""
+    key = (scene_id, cfg)
+    frames = _FRAMES.pop(key, None)
+    if frames is None:
+        frames = render_scene(scene_id, cfg)
+    _keep(key, frames)
+    return frames
+
+
+def _keep(key: tuple[str, ObjectNav3DConfig], frames: np.ndarray) -> None:
+    frames.setflags(write=False)
+    _FRAMES[key] = frames
+    while len(_FRAMES) > _KEEP_FRAMES:
+        _FRAMES.pop(next(iter(_FRAMES)))
+
+
+def render_scene(scene_id: str, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> np.ndarray:
+    """Every free pose's camera frame of the scene, rendered with this process's MiniWorld probe world."""
     g = scene_graph(scene_id, cfg)
     world = probe_world(cfg.nav, cfg.house)
     world.build(load_house(scene_id, cfg))
@@ -69,8 +89,17 @@ def scene_frames(scene_id: str, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) ->
     for k, p in enumerate(poses):
         world.place(*g.pose(p))
         frames[k] = world.render_frame()
-    frames.setflags(write=False)
     return frames
+
+
+def warm_split(split: str, executor, cfg: ObjectNav3DConfig = ObjectNav3DConfig()) -> None:
+    """Render the split's scenes not kept yet in ``executor``'s worker processes (each scene once,
+    in parallel) and keep them here, so that the workers forked after it look them up: without it
+    each forked worker of every stage of a sweep renders every scene it visits again (a val scene
+    takes about 0.9 s on one core)."""
+    todo = [s for s in split_scene_ids(split, cfg.splits) if (s, cfg) not in _FRAMES][:_KEEP_FRAMES]
+    for scene_id, frames in zip(todo, executor.map(partial(render_scene, cfg=cfg), todo)):
+        _keep((scene_id, cfg), frames)
 
 
 @lru_cache(maxsize=1 << 16)
@@ -218,4 +247,4 @@ class BatchedObjectNav3D(PoseTableEngine):
         return self.geodesic[self.target, self.pose // 4]
 
 
-__all__ = ["BatchedObjectNav3D", "episode_of_seed", "scene_frames"]
+__all__ = ["BatchedObjectNav3D", "episode_of_seed", "render_scene", "scene_frames", "warm_split"]
