@@ -483,3 +483,31 @@ def test_a_policy_that_reads_a_success_predictor_has_it_refitted_each_round(tmp_
     assert "round_01/success_predictor.safetensors" in record["sha256"]
     assert json.loads(one.calibration.read_text())["agent_checksum"] == weights_checksum(agent1)
     assert json.loads(one.measure.read_text())["val"]["pick"]
+
+
+@pytest.mark.slow
+def test_a_fresh_asker_refit_starts_from_new_weights_with_the_previous_recipe(
+    tmp_path, tiny_agent, kill_reference, run_cli
+):
+    """``--asker-init fresh``: round 1's agent is the warm run's (the same data and fine-tuning), its
+    asker is trained from scratch (no init_from) with round 0's setup, and differs from the warm one."""
+    from safetensors.torch import load_file
+
+    from ask4help.checkpoint import read_checkpoint_meta
+
+    out = tmp_path / "fresh"
+    assert _improve(*TINY, *KILLED, "--agent", str(tiny_agent), "--asker-init", "fresh", "--out", str(out)) == 0
+    fresh, warm = _files(out), _files(kill_reference)
+    assert fresh["round_01/agent.safetensors"] == warm["round_01/agent.safetensors"]
+    assert fresh["round_01/policy.safetensors"] != warm["round_01/policy.safetensors"]
+    metas = [read_checkpoint_meta(d / "round_01" / "policy.safetensors") for d in (out, kill_reference)]
+    assert metas[0]["extra"]["init_from"] == "" and metas[1]["extra"]["init_from"].endswith(
+        "round_00/policy.safetensors"
+    )
+    assert metas[0]["model_config"]["help_setup"] == metas[1]["model_config"]["help_setup"]
+    assert (
+        load_file(out / "round_01" / "policy.safetensors").keys()
+        == load_file(kill_reference / "round_01" / "policy.safetensors").keys()
+    )
+    code, _, err = run_cli("improve", "--asker-init", "cold", "--out", str(tmp_path / "bad"))
+    assert code != 0 and "--asker-init" in err and "warm, fresh" in err and len(err.strip().splitlines()) == 1

@@ -31,12 +31,13 @@ from ask4help.errors import Ask4HelpError, UnknownChoiceError
 
 D, FT = ImproveConfig(), FinetuneConfig()
 ASKERS = ("ask4help", "nh")
+ASKER_INITS = ("warm", "fresh")
 
 
 # the flags that set a field of ImproveConfig / FinetuneConfig of the same name (None: not given)
 IMPROVE_FLAGS = (
     "rounds", "episodes_per_round", "target_success", "max_help", "confidence", "deploy_split", "asker",
-    "asker_steps", "calibration_episodes", "measure_episodes", "oracle", "engine", "envs", "seed",
+    "asker_steps", "asker_init", "calibration_episodes", "measure_episodes", "oracle", "engine", "envs", "seed",
 )  # fmt: skip
 FINETUNE_FLAGS = ("epochs", "lr", "kl_weight", "pre_request_window", "aggregate", "freeze_encoder")
 
@@ -119,6 +120,11 @@ def improve_cmd(
     asker_steps: int = typer.Option(
         None, min=1, help=f"PPO frames of each round's asker re-fit [default: {D.asker_steps:,}]."
     ),
+    asker_init: str = typer.Option(
+        None,
+        help="Where each round's asker re-fit starts: warm (the previous round's policy) or fresh (new "
+        f"weights, the previous policy's recipe) [default: {D.asker_init}].",
+    ),
     calibration_episodes: int = episodes_option(
         f"Calib episodes of each round's calibration [default: {D.calibration_episodes}].", max=100_000
     ),
@@ -172,6 +178,8 @@ def improve_cmd(
         raise UnknownChoiceError("--engine", engine, EVAL_ENGINES)
     if asker is not None and asker not in ASKERS:
         raise UnknownChoiceError("--asker", asker, ASKERS)
+    if asker_init is not None and asker_init not in ASKER_INITS:
+        raise UnknownChoiceError("--asker-init", asker_init, ASKER_INITS)
     if target_success is not None and max_help is not None:
         raise Ask4HelpError("give one of --target-success and --max-help, not both")
     given = locals()

@@ -37,9 +37,10 @@ class ImproveConfig:
     Each round deploys the previous round's agent and asker on ``episodes_per_round`` episodes of
     ``deploy_split`` (a training split: never calib, val or test), at the operating point its
     calibration picks for ``target_success`` (or ``max_help``) at ``confidence``; records every step;
-    fine-tunes the agent (``finetune``); re-fits the asker from the previous one for ``asker_steps``
-    PPO frames; re-calibrates it on ``calibration_episodes`` calib episodes (its configurations, and
-    each at ``thresholds``); and measures the agent alone and the calibrated points on
+    fine-tunes the agent (``finetune``); re-fits the asker for ``asker_steps`` PPO frames, from the
+    previous one (``asker_init`` ``warm``) or from scratch with the previous one's recipe
+    (``fresh``); re-calibrates it on ``calibration_episodes`` calib episodes (its configurations,
+    and each at ``thresholds``); and measures the agent alone and the calibrated points on
     ``measure_episodes`` val and test episodes (None: all), with the hindsight oracle on test
     (``oracle``)."""
 
@@ -51,6 +52,7 @@ class ImproveConfig:
     deploy_split: str = "train-agent"  # the CLI's default: train-agent where the task has it, else train-ask
     finetune: FinetuneConfig = FinetuneConfig()
     asker_steps: PosInt = 300_000
+    asker_init: Literal["warm", "fresh"] = "warm"
     calibration_episodes: PosInt = 400
     thresholds: tuple[Fraction, ...] = (0.982, 0.953, 0.881, 0.731, 0.5, 0.269, 0.119, 0.047, 0.018)
     measure_episodes: PosInt | None = None

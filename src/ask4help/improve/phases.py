@@ -143,8 +143,9 @@ def finetune(problem: HelpProblem, out: Path, cfg: ImproveConfig, r: int, agent_
 
 # --------------------------------------------------------------------------- the asker
 def refit_asker(problem: HelpProblem, out: Path, cfg: ImproveConfig, r: int, init_from: Path | None, progress: bool):
-    """Round ``r``'s asker for ``problem``'s agent: ``asker_steps`` PPO frames from ``init_from`` (None:
-    a fresh policy, round 0 of a task that ships none), written to the round's ``policy.safetensors``."""
+    """Round ``r``'s asker for ``problem``'s agent (its setup: the previous asker's recipe):
+    ``asker_steps`` PPO frames from ``init_from`` (None: a fresh policy, for round 0 of a task that
+    ships none or ``--asker-init fresh``), written to the round's ``policy.safetensors``."""
     from ask4help.help.train import TrainedFrom, help_policy_trainer
     from ask4help.runs import HelpRun
 

@@ -285,7 +285,8 @@ def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: 
                 seconds["refit_predictor"] = round(time.time() - t0, 1)
             predictor = _predictor(task, files, agent)
             problem = HelpProblem(task, prev["problem"].setup, agent, success_predictor=predictor)
-            phases.refit_asker(problem, out, cfg, r, RoundFiles(out, r - 1).policy, hooks.progress)
+            init_from = RoundFiles(out, r - 1).policy if cfg.asker_init == "warm" else None
+            phases.refit_asker(problem, out, cfg, r, init_from, hooks.progress)
             seconds["refit"] = round(time.time() - t0, 1)
         record["deployed_pick"] = point_label(prev["pick"].reward_config, prev["pick"].ask_threshold)
         if cfg.asker == "ask4help" and not (r == 1 and zero.from_trials):
