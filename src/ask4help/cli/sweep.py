@@ -358,8 +358,7 @@ def demo(
         for ref, t in tasks:
             where = out / t.name
             how = _How(f"demo {t.name}", workers, fit=fits[ref], ray=ray)
-            task_cfg = replace(cfg, engine=t.report.demo_engine)
-            results = _sweep(ref, "val", files, where, task_cfg, episodes or t.report.demo_episodes, how)
+            results = _sweep(ref, "val", files, where, *_demo_sweep(t, cfg, episodes), how)
             _print_points(results, list(t.report.plot_metrics))
             index = replays.result(ref)
             typer.echo(f"wrote {where}/results.json, results.csv, the plots, report.md, and replays in {index}")
@@ -384,10 +383,16 @@ def _fit_grid(files: SweepFiles, cfg: SweepConfig, episodes, task: tuple[str, Ta
     from ask4help.evaluation.grid_fit import fit_grid
 
     _, t = task
-    task_cfg = replace(cfg, engine=t.report.demo_engine)
-    inputs, _ = load_sweep_inputs(t, "val", files, task_cfg, episodes or t.report.demo_episodes)
+    task_cfg, n = _demo_sweep(t, cfg, episodes)
+    inputs, _ = load_sweep_inputs(t, "val", files, task_cfg, n)
     fitted = fit_grid(inputs, task_cfg)
     return fitted.cfg, fitted.describe()
+
+
+def _demo_sweep(task: Task, cfg: SweepConfig, episodes: int | None) -> tuple[SweepConfig, int]:
+    """A demo task's sweep configuration (on its demo engine) and val episodes: what its grid is
+    fitted for and what its sweep runs."""
+    return replace(cfg, engine=task.report.demo_engine), episodes or task.report.demo_episodes
 
 
 def _demo_replays(where: Path, task: Task, files, rule) -> Path:
