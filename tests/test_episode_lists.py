@@ -38,3 +38,18 @@ def test_lists_regenerate_to_the_committed_text(task):
     module = importlib.import_module(f"ask4help.envs.{task}.episodes")
     for split in module.LISTS.splits:
         assert module.LISTS.path(split).read_text() == module.episode_file(split), f"{task}/{split}.json is stale"
+
+
+def test_whether_a_split_is_fixed_is_known_without_generating_its_list(monkeypatch):
+    """ObjectNav generates its training splits' lists (seconds each): asking whether a split has
+    fixed episodes builds none; a world whose training splits are drawn says so as before."""
+    from ask4help.tasks import get_task, kit
+
+    def generated(*args):
+        raise AssertionError(f"a list was built: {args[2]}")
+
+    objectnav, rearrangement = get_task("objectnav"), get_task("rearrangement")
+    monkeypatch.setattr(kit, "_episodes", generated)
+    assert all(objectnav.has_fixed_episodes(s) for s in objectnav.splits)
+    monkeypatch.undo()
+    assert not rearrangement.has_fixed_episodes("train-ask") and rearrangement.has_fixed_episodes("val")

@@ -213,3 +213,20 @@ def test_closed_tab_resumes_the_episode_and_a_stopped_server_aborts_it(study, tm
         assert "restarted" in live.db.trial(crashed)["abort_reason"]
         done = asyncio.run(play(live, "p2"))
         assert done["joined"]["episode_index"] == 2 and done["finished"] and not done["frames"]
+
+
+def test_an_episodes_algorithmic_run_is_made_once_for_the_study(study, monkeypatch):
+    """Every participant's trial of episode k records the expert's run of k: it is computed once,
+    however many trials start at the same time, and each caller gets its own copy."""
+    import dataclasses
+    from concurrent.futures import ThreadPoolExecutor
+
+    fresh = dataclasses.replace(study)  # a study with nothing run yet
+    calls, real = [], type(study)._run_algorithmic
+    monkeypatch.setattr(type(study), "_run_algorithmic", lambda self, k: calls.append(k) or real(self, k))
+    with ThreadPoolExecutor(4) as pool:
+        rows = list(pool.map(fresh.algorithmic, [0, 0, 0, 1]))
+    assert sorted(calls) == [0, 1]
+    assert rows[0] == rows[1] == rows[2] != rows[3] and rows[0] is not rows[1]
+    rows[0]["success"] = -1.0
+    assert fresh.algorithmic(0) == rows[1] and sorted(calls) == [0, 1]

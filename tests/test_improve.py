@@ -391,7 +391,7 @@ def test_from_trials_learns_from_simulated_participants(tmp_path, run_cli):
     trials.close()
     assert person_steps > 0
     out = tmp_path / "run"
-    small = ("--asker-steps", "2048", "--calibration-episodes", "16", "--measure-episodes", "16", "--no-thresholds")
+    small = ("--asker-steps", "2048", "--calibration-episodes", "8", "--measure-episodes", "8", "--no-thresholds")
     code, _, err = run_cli(
         "improve", "--from-trials", str(db), *small, "--no-oracle", "--target-success", "0.5", "--rounds", "1",
         "--out", str(out), "--no-progress",

@@ -33,7 +33,12 @@ FLEETS = (1, 2, 4, 8)
 def simulate_fleet(
     traces: Sequence[Sequence[bool]], agents: int, episodes_per_agent: int = 20, seed: int = 0
 ) -> dict[str, float]:
-    """``{"idle_share", "wait_share", "ticks"}`` for ``agents`` agents replaying ``traces``."""
+    """``{"idle_share", "wait_share", "ticks"}`` for ``agents`` agents replaying ``traces``.
+
+    An agent's episodes follow one another, so its life is one sequence of steps (its planned
+    episodes' records, end to end). Between two events (an agent reaching a step of the expert's,
+    the person's current agent reaching one of its own, an agent finishing) every tick is alike,
+    so those ticks are counted at once; the counts are those of a tick-by-tick replay."""
     traces = [list(t) for t in traces if len(t)]
     if not traces:
         raise Ask4HelpError("the fleet simulation needs at least one episode with a step")
@@ -42,47 +47,52 @@ def simulate_fleet(
     rng = np.random.default_rng(seed)
     # agent a plays its own seeded list of episodes, the first one its own index's (spread)
     plan = [[a % len(traces), *rng.integers(0, len(traces), episodes_per_agent - 1).tolist()] for a in range(agents)]
-    episode = [0] * agents
-    step = [0] * agents
-    done = [False] * agents
+    arrays = [np.concatenate([np.asarray(traces[e], dtype=bool) for e in p]) for p in plan]
+    runs = [_runs(life).tolist() for life in arrays]  # steps from each position to the end of its run of equals
+    lives = [life.tolist() for life in arrays]
+    end = [len(life) for life in lives]
+    pos = [0] * agents
     waiting: deque[int] = deque()
     queued = [False] * agents
     server: int | None = None
     ticks = busy = waits = 0
-
-    def advance(a: int) -> None:
-        step[a] += 1
-        if step[a] == len(traces[plan[a][episode[a]]]):
-            episode[a] += 1
-            step[a] = 0
-            done[a] = episode[a] == len(plan[a])
-
-    def expert_next(a: int) -> bool:
-        return traces[plan[a][episode[a]]][step[a]]
-
-    while not all(done):
-        ticks += 1
-        for a in range(agents):  # who needs the person for their next step
-            if not done[a] and not queued[a] and a != server and expert_next(a):
+    live = set(range(agents))  # agents not done
+    while live:
+        for a in sorted(live):  # who needs the person for their next step
+            if not queued[a] and a != server and lives[a][pos[a]]:
                 queued[a] = True
                 waiting.append(a)
         if server is None and waiting:
             server = waiting.popleft()
             queued[server] = False
-        served = server
-        if served is not None:  # one expert step, and the request stays open until the agent's turn
-            busy += 1
-            advance(served)
-            if done[served] or not expert_next(served):
+        free = [a for a in live if a != server and not queued[a]]
+        # every free agent is at a step of its own: nothing changes for the shortest of the runs
+        # ahead (the free agents' own steps, the served agent's expert steps)
+        spans = [runs[a][pos[a]] for a in free]
+        if server is not None:
+            spans.append(runs[server][pos[server]])
+        span = min(spans)
+        ticks += span
+        waits += span * len(waiting)
+        if server is not None:
+            busy += span
+            pos[server] += span
+            if pos[server] == end[server] or not lives[server][pos[server]]:
                 server = None
-        for a in range(agents):
-            if a == served or done[a]:
-                continue
-            if queued[a]:
-                waits += 1
-            else:
-                advance(a)
+        for a in free:
+            pos[a] += span
+        live = {a for a in live if pos[a] < end[a]}
     return {"idle_share": 1.0 - busy / ticks, "wait_share": waits / (ticks * agents), "ticks": float(ticks)}
+
+
+def _runs(life: np.ndarray) -> np.ndarray:
+    """(N,) for each position, how many steps from it share its value, up to the next change or the end."""
+    n = len(life)
+    change = np.flatnonzero(life[1:] != life[:-1]) + 1  # where a new run starts
+    starts = np.concatenate([[0], change])
+    stops = np.concatenate([change, [n]])
+    which = np.repeat(np.arange(len(starts)), stops - starts)
+    return stops[which] - np.arange(n)
 
 
 def idle_shares(traces: Sequence[Sequence[bool]], fleets: Sequence[int] = FLEETS, seed: int = 0) -> dict[str, float]:

@@ -75,6 +75,8 @@ class Study:
         # copied while no thread calls it: nn.GRU rewrites its flat-weight records on a call)
         self._pristine = copy.deepcopy((self.agent, self.policy, self.success_predictor))
         self._copy_lock = threading.Lock()
+        self._runs: dict[int, dict[str, float]] = {}  # episode k -> the algorithmic run's row
+        self._run_locks: dict[int, threading.Lock] = {}
 
     def problem(self, expert) -> HelpProblem:
         """The study's task, setup and agent with ``expert`` (the person, or the task's own)."""
@@ -91,10 +93,20 @@ class Study:
         )
 
     def algorithmic(self, k: int) -> dict[str, float]:
-        """The task's expert in the person's place on episode ``k``, same seed. It runs in a worker
-        thread beside other sessions' (and the page's own steps), on copies of the agent and the
-        policy (and predictor): a torch module is not safe to call from two threads at once (``nn.GRU`` rechecks its
-        flat weights on every call)."""
+        """The task's expert in the person's place on episode ``k``, same seed: run once per episode
+        for the study (every participant's trial of episode ``k`` records the same row; a second
+        participant waits for the first's run). It runs in a worker thread beside other sessions'
+        (and the page's own steps), on copies of the agent and the policy (and predictor): a torch
+        module is not safe to call from two threads at once (``nn.GRU`` rechecks its flat weights
+        on every call)."""
+        with self._copy_lock:
+            lock = self._run_locks.setdefault(k, threading.Lock())
+        with lock:
+            if k not in self._runs:
+                self._runs[k] = self._run_algorithmic(k)
+        return dict(self._runs[k])
+
+    def _run_algorithmic(self, k: int) -> dict[str, float]:
         with self._copy_lock:
             agent, policy, predictor = copy.deepcopy(self._pristine)
         problem = HelpProblem(

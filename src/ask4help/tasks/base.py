@@ -126,6 +126,8 @@ class Task:
         make_expert: ``() -> ask4help.experts.Expert``.
         splits: the split names; at least ``train-ask`` (Ask4Help training, calibration) and ``val``.
         fixed_episodes: ``split -> list`` of the split's fixed episodes, or None where a split has none.
+        fixed_splits: the splits that have fixed episodes, where that is known without building
+            their lists (a generated list can take seconds); None: ask ``fixed_episodes``.
         episode_reset: ``episode -> env.reset kwargs`` (default: ``options={"episode": e}`` for fixed
             episodes; a drawn episode is a seed, reset with ``seed=e``).
         obs_to_tensor: ``numpy obs batch -> dict of tensors`` for the agent (default: every key of a
@@ -147,6 +149,7 @@ class Task:
     make_expert: Callable[[], Any]
     splits: tuple[str, ...] = ("train-ask", "val")
     fixed_episodes: Callable[[str], Sequence | None] | None = None
+    fixed_splits: tuple[str, ...] | None = None
     episode_reset: Callable[[Any], dict] = _options_reset
     obs_to_tensor: Callable | None = None
     metric_keys: tuple[str, ...] = ()
@@ -184,7 +187,12 @@ class Task:
         return self.make_env(self.check_split(split), seed)
 
     def has_fixed_episodes(self, split: str) -> bool:
-        return self.fixed_episodes is not None and self.fixed_episodes(self.check_split(split)) is not None
+        if self.fixed_episodes is None:
+            return False
+        split = self.check_split(split)
+        if self.fixed_splits is not None:
+            return split in self.fixed_splits
+        return self.fixed_episodes(split) is not None
 
     def episodes(self, split: str, n: int | None = None, seed: int = 0) -> list:
         """The split's fixed episodes (the first ``n``), or ``n`` episodes drawn by ``seed``: reset

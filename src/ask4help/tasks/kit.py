@@ -100,6 +100,7 @@ def world_task(
         make_expert=make_expert,
         splits=world.splits,
         fixed_episodes=lambda split: _episodes(world, cfg, split),  # cached; Task.episodes copies
+        fixed_splits=world.splits if world.every_split_fixed else None,  # known before a list is generated
         filter_episodes=_filter(world, cfg),
         config=cfg,
         agent=agent,
