@@ -79,3 +79,42 @@ def test_bad_actions_and_schedules_are_refused():
         batch.step(np.array([0, 7]))
     with pytest.raises(Ask4HelpError, match="episode list per env"):
         BatchedObjectNav([[], []])
+
+
+def _tables_digest(scene: str) -> tuple:
+    from ask4help.envs.objectnav.batched import scene_tables
+
+    t = scene_tables(scene, ObjectNavConfig.tiny())
+    return t.obs_image.sum(), t.expert_actions(0).tolist()
+
+
+def _no_tables(*args, **kwargs):
+    raise AssertionError("a forked worker computed a scene's tables the driver had warmed")
+
+
+def test_a_warmed_split_is_computed_once_and_workers_forked_after_it_look_it_up(monkeypatch):
+    """``warm_split`` (the engine's ``EngineSpec.warm``, before a sweep's or a calibration's workers
+    fork): each scene's pose tables computed once over the workers, kept here equal to a lazy
+    computation (the categories' expert actions too), and a worker forked afterwards computes none."""
+    from ask4help.envs.objectnav import pose_tables
+    from ask4help.envs.objectnav.scenes import split_scene_ids
+    from ask4help.evaluation.executor import ForkedExecutor, SerialExecutor, warm_engine
+    from ask4help.tasks import get_task
+
+    cfg = ObjectNavConfig.tiny()
+    scenes = split_scene_ids("val", cfg.splits)
+    monkeypatch.setattr(pose_tables, "_TABLES", {})
+    task = get_task("objectnav-tiny")
+    warm_engine(task, "val", "reference", ForkedExecutor(2))  # not on the batched engine: nothing
+    warm_engine(task, "val", "batched", SerialExecutor())  # one process computes as it goes: nothing
+    assert pose_tables._TABLES == {}
+    warm_engine(task, "val", "batched", ForkedExecutor(2))
+    assert sorted(key[0] for key in pose_tables._TABLES) == sorted(scenes)
+    kept = {key[0]: t for key, t in pose_tables._TABLES.items()}
+    for s in scenes:
+        lazy = pose_tables.compute_pose_tables(kept[s].scene, cfg.view_size)
+        assert np.array_equal(kept[s].obs_image, lazy.obs_image) and np.array_equal(kept[s].next_pose, lazy.next_pose)
+        assert np.array_equal(kept[s].expert_actions(0), lazy.expert_actions(0)) and kept[s]._expert  # computed there
+    monkeypatch.setattr(pose_tables, "compute_pose_tables", _no_tables)
+    digests = list(ForkedExecutor(2).map(_tables_digest, scenes))
+    assert digests == [(kept[s].obs_image.sum(), kept[s].expert_actions(0).tolist()) for s in scenes]

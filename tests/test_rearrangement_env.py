@@ -117,3 +117,20 @@ def test_an_episode_cut_by_a_helpers_step_limit_still_reports_the_task_metrics()
     cut = [r for r in rows if r["episode_length"] == 3]
     assert cut and all(r["success"] == 0.0 for r in cut)
     assert all(not math.isnan(r[k]) for r in cut for k in ("fixed_strict", "misplaced", "energy"))
+
+
+def test_steps_with_observations_off_keep_the_view_and_move_the_state():
+    """``observations_off()`` (the oracle's takeovers): the same rewards, infos and state as normal
+    steps, without new views; after it, steps make views again."""
+    episode = get_task("rearrangement").episodes("val")[3]
+    env, other = RearrangementEnv("val"), RearrangementEnv("val")
+    first, _ = env.reset(seed=0, options={"episode": episode})
+    other.reset(seed=0, options={"episode": episode})
+    with env.observations_off():
+        for action in (1, 0, 0, 2, 0, 3):
+            a, b = env.step(action), other.step(action)
+            assert all(np.array_equal(a[0][k], first[k]) for k in first) and a[1:] == b[1:]
+            assert env.get_state() == other.get_state()
+    assert not np.array_equal(b[0]["image"], first["image"])  # the view did change: it was held
+    a, b = env.step(0), other.step(0)
+    assert all(np.array_equal(a[0][k], b[0][k]) for k in b[0]) and a[1:] == b[1:]

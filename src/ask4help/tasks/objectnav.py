@@ -15,7 +15,7 @@ from __future__ import annotations
 from ask4help.config import AgentConfig, AskRewardConfig, ObjectNavConfig
 from ask4help.envs.splits import SPLITS
 from ask4help.tasks.base import AgentSpec, ReportSpec, Task
-from ask4help.tasks.kit import World, shipped_for, world_task
+from ask4help.tasks.kit import World, lazy, shipped_for, world_task
 
 WORLD = World(
     "ask4help.envs.objectnav",
@@ -58,6 +58,7 @@ def objectnav_task(name: str, cfg: ObjectNavConfig, **fields) -> Task:
         agent=AgentSpec(build=build_agent, config=AgentConfig),
         report=ReportSpec(shipped=shipped_for(name), demo_engine="cached"),
         noise_actions=(0, 1, 2),  # every action but End (paper Sec. 4.3.3)
+        engine_warm=lazy("ask4help.envs.objectnav.batched:warm_split"),  # the scenes' tables once per sweep
         **fields,
     )
 

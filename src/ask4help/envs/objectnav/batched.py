@@ -34,17 +34,38 @@ The help loop on top of this engine is :mod:`ask4help.help.loop`.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import partial
 
 import numpy as np
 
 from ask4help.config import ObjectNavConfig
 from ask4help.envs.objectnav.categories import NUM_CATEGORIES
 from ask4help.envs.objectnav.episodes import Episode, tables_for
-from ask4help.envs.objectnav.pose_tables import END
+from ask4help.envs.objectnav.pose_tables import END, PoseTables, has_pose_tables, keep_pose_tables
 from ask4help.envs.objectnav.scenes import load_scene, split_scene_ids
 from ask4help.rl.batched_engine import BatchStep, PoseTableEngine
 
 NUM_ACTIONS = END + 1
+
+
+def scene_tables(scene_id: str, cfg: ObjectNavConfig = ObjectNavConfig()) -> PoseTables:
+    """A scene's pose tables with what the engine reads of them: every category's distance field
+    and expert actions."""
+    tables = tables_for(scene_id, cfg)
+    for c in range(NUM_CATEGORIES):
+        tables.expert_actions(c)
+    return tables
+
+
+def warm_split(split: str, executor, cfg: ObjectNavConfig = ObjectNavConfig()) -> None:
+    """Compute the split's scenes' pose tables not kept yet in ``executor``'s worker processes
+    (each scene once, in parallel) and keep them here, so that the workers forked after it look
+    them up: without it each forked worker of every stage of a sweep computes every scene it plays
+    again (about 0.2 s a scene on one core)."""
+    key = (cfg.scene, cfg.splits, cfg.view_size)
+    todo = [s for s in split_scene_ids(split, cfg.splits) if not has_pose_tables(s, *key)]
+    for scene_id, tables in zip(todo, executor.map(partial(scene_tables, cfg=cfg), todo)):
+        keep_pose_tables(scene_id, *key, tables)
 
 
 class BatchedObjectNav(PoseTableEngine):

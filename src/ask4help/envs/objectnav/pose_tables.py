@@ -14,7 +14,6 @@ with MiniGrid's exact visibility rule as the goal test.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 from minigrid.core.mission import MissionSpace
@@ -129,7 +128,9 @@ def compute_pose_tables(scene: Scene, view_size: int = 7) -> PoseTables:
     return PoseTables(scene, w, h, free, obs, next_pose, visible)
 
 
-@lru_cache(maxsize=256)
+_TABLES: dict[tuple, PoseTables] = {}  # kept for the process: every scene's tables are a few hundred kB
+
+
 def pose_tables(
     scene_id: str,
     scene_cfg: SceneConfig = SceneConfig(),
@@ -137,4 +138,18 @@ def pose_tables(
     view_size: int = 7,
 ) -> PoseTables:
     """The (cached) lookup tables of a scene."""
-    return compute_pose_tables(load_scene(scene_id, scene_cfg, splits), view_size)
+    key = (scene_id, scene_cfg, splits, view_size)
+    if key not in _TABLES:
+        _TABLES[key] = compute_pose_tables(load_scene(scene_id, scene_cfg, splits), view_size)
+    return _TABLES[key]
+
+
+def has_pose_tables(scene_id: str, scene_cfg: SceneConfig, splits: SplitConfig, view_size: int) -> bool:
+    return (scene_id, scene_cfg, splits, view_size) in _TABLES
+
+
+def keep_pose_tables(
+    scene_id: str, scene_cfg: SceneConfig, splits: SplitConfig, view_size: int, tables: PoseTables
+) -> None:
+    """Keep tables computed in another process (:func:`ask4help.envs.objectnav.batched.warm_split`)."""
+    _TABLES[(scene_id, scene_cfg, splits, view_size)] = tables

@@ -102,7 +102,8 @@ def _pose_successors(s: int) -> tuple[list[int], list[int], list[int], list[int]
 
 def pose_bfs_fast(walk: np.ndarray, x0: int, y0: int, d0: int) -> tuple[np.ndarray, np.ndarray]:
     """:func:`pose_bfs`, the same search in the same order (so the same ``dist`` and ``first``),
-    layer by layer over precomputed successor lists: about twice as fast in Python."""
+    layer by layer over precomputed successor lists: about twice as fast in Python. The expert
+    searches with it; :func:`pose_bfs` states the search plainly (the test holds them equal)."""
     s = walk.shape[0]
     free = walk.ravel().tolist()
     move, cell, left, right = _pose_successors(s)
@@ -207,7 +208,7 @@ class RearrangementExpert(Expert):
         task = env.unwrapped
         walk = task.cell_kind == EMPTY
         x0, y0 = task.agent_pos
-        dist, first = pose_bfs(walk, int(x0), int(y0), int(task.agent_dir))
+        dist, first = pose_bfs_fast(walk, int(x0), int(y0), int(task.agent_dir))  # pose_bfs's, faster
         return self.decide(task, walk, dist, first)
 
     def decide(self, task, walk: np.ndarray, dist: np.ndarray, first: np.ndarray) -> int:
