@@ -345,3 +345,55 @@ def test_a_warmed_split_is_rendered_once_and_workers_forked_after_it_look_it_up(
     monkeypatch.setattr(batched, "render_scene", _no_render)
     shapes = list(ForkedExecutor(2).map(_frames_shape, scenes))
     assert shapes == [batched._FRAMES[(s, cfg)].shape for s in scenes]
+
+
+def test_looked_up_observations_are_the_rendered_ones(monkeypatch):
+    """``lookup_observations()`` (the oracle's traces): the same observations, rewards and infos as
+    rendering them, with no render of the env's own; after it, the env renders again."""
+    from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
+
+    cfg = ObjectNav3DConfig.tiny()
+    env, other = ObjectNav3DEnv("val", cfg), ObjectNav3DEnv("val", cfg)
+    with env.lookup_observations():
+        monkeypatch.setattr(env, "render_frame", _no_render)
+        a, b = env.reset(seed=3)[0], other.reset(seed=3)[0]
+        assert np.array_equal(a["rgb"], b["rgb"]) and a["target"] == b["target"]
+        for action in (1, 0, 2, 0, 0, 1, 0, 2, 0):
+            a, b = env.step(action), other.step(action)
+            assert np.array_equal(a[0]["rgb"], b[0]["rgb"]) and a[1:] == b[1:] and a[0]["rgb"].flags.writeable
+    monkeypatch.undo()
+    a, b = env.step(1), other.step(1)
+    assert np.array_equal(a[0]["rgb"], b[0]["rgb"]) and a[1:] == b[1:]
+    env.close()
+    other.close()
+
+
+def test_the_oracles_traces_look_observations_up_and_are_the_rendered_ones(monkeypatch):
+    """The oracle's traces on 3D envs look their observations up (no env renders one) and are the
+    traces of envs that render them."""
+    import json
+
+    import torch
+
+    from ask4help.agents.base import freeze
+    from ask4help.agents.objectnav3d_agent import build_objectnav3d_agent
+    from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
+    from ask4help.evaluation import oracle
+    from ask4help.help.problem import HelpProblem
+    from ask4help.help.train import HelpSetup
+    from ask4help.tasks import get_task
+
+    task = get_task("objectnav3d-tiny")
+    torch.manual_seed(0)
+    agent = freeze(build_objectnav3d_agent(task.env("val")))  # untrained: episodes fail, are taken over
+    prob = HelpProblem(task, HelpSetup(task="objectnav3d-tiny"), agent)
+    jobs = [(0, e, i) for i, e in enumerate(task.episodes("val")[:3])]
+    rendered = []
+    real = ObjectNav3DEnv.render_frame
+    monkeypatch.setattr(ObjectNav3DEnv, "render_frame", lambda self: rendered.append(1) or real(self))
+    looked_up = oracle.trace_lanes(prob, jobs, "val")
+    assert not rendered
+    monkeypatch.setattr(oracle, "_env_context", lambda env, name: oracle.nullcontext())
+    plain = oracle.trace_lanes(prob, jobs, "val")
+    assert rendered and json.dumps([t.__dict__ for t in looked_up]) == json.dumps([t.__dict__ for t in plain])
+    assert any(t.rescued is not None for t in plain)

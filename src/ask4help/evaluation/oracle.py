@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from contextlib import nullcontext
+from contextlib import ExitStack, nullcontext
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -87,14 +87,19 @@ def _state_io(env):
     )
 
 
+def _env_context(env, name: str):
+    """The env's context manager ``name`` (found through wrappers) where it has one, else a no-op."""
+    try:
+        make = env.get_wrapper_attr(name)
+    except AttributeError:
+        return nullcontext()
+    return make() if callable(make) else nullcontext()
+
+
 def _observations_off(env):
     """The env's ``observations_off()`` (found through wrappers) where it has one: its steps keep the
     last observation, which the expert's takeovers never read; else nothing changes."""
-    try:
-        off = env.get_wrapper_attr("observations_off")
-    except AttributeError:
-        return nullcontext()
-    return off() if callable(off) else nullcontext()
+    return _env_context(env, "observations_off")
 
 
 def require_state_io(task: Task, split: str) -> None:
@@ -201,7 +206,10 @@ def trace_lanes(
         )
         loop = make_lane_env(replace(base, expert=problem.expert or problem.task.make_expert()), split, spec)
         try:
-            out.extend(_trace_chunk(loop, chunk[0][0], objective))
+            with ExitStack() as looked_up:  # envs that can look their observations up do (the same values)
+                for env in loop.envs:
+                    looked_up.enter_context(_env_context(env, "lookup_observations"))
+                out.extend(_trace_chunk(loop, chunk[0][0], objective))
         finally:
             loop.close()
     return out

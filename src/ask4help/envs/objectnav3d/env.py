@@ -21,7 +21,8 @@ At episode end ``info["episode_metrics"]`` holds success, spl, episode_length an
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 import numpy as np
 from gymnasium import spaces
@@ -63,6 +64,7 @@ class ObjectNav3DEnv(PoseLatticeNav, HouseWorld):
         self.pose_index = -1
         self.step_count = 0
         self.success = False
+        self._looked_up = False  # lookup_observations
 
     # ------------------------------------------------------------------ gymnasium API
     _episode_from = staticmethod(as_episode)
@@ -90,7 +92,27 @@ class ObjectNav3DEnv(PoseLatticeNav, HouseWorld):
         self.place(*self.graph.pose(p))
 
     def _obs(self) -> dict:
-        return {"rgb": self.render_frame(), "target": int(self.episode.category)}
+        return {"rgb": self._frame(), "target": int(self.episode.category)}
+
+    def _frame(self) -> np.ndarray:
+        if not self._looked_up:
+            return self.render_frame()
+        from ask4help.envs.objectnav3d.batched import scene_frames
+
+        frames = scene_frames(self.episode.scene_id, self.cfg)
+        return frames[int(np.searchsorted(self.graph.free_poses(), self.pose_index))].copy()
+
+    @contextmanager
+    def lookup_observations(self) -> Iterator[None]:
+        """Observations inside are looked up in the scene's frames instead of rendered: every free
+        pose rendered once per process and kept (``objectnav3d.batched.scene_frames``, the batched
+        engine's; the same pixels as a render here, ``tests/test_objectnav3d_batched.py``). For
+        callers that play many episodes of the same scenes on these envs, such as the oracle's traces."""
+        self._looked_up = True
+        try:
+            yield
+        finally:
+            self._looked_up = False
 
     @property
     def distance_to_target(self) -> float:
