@@ -16,7 +16,7 @@ from ask4help.envs.rearrangement import visibility
 from ask4help.envs.rearrangement.batched import BatchedRearrangement
 from ask4help.envs.rearrangement.env import RearrangementEnv
 from ask4help.envs.rearrangement.episodes import load_episodes
-from ask4help.envs.rearrangement.expert import RearrangementExpert, pose_bfs, pose_bfs_fast
+from ask4help.envs.rearrangement.expert import RearrangementExpert, pose_bfs, pose_bfs_fast, pose_search
 from ask4help.errors import Ask4HelpError
 
 KEYS = ("success", "fixed_strict", "misplaced", "energy", "episode_length")
@@ -197,7 +197,8 @@ def test_drawn_training_episodes_tiny():
 
 
 def test_the_layered_search_is_the_reference_search():
-    """pose_bfs_fast (the batched engine's) gives pose_bfs's distances and first actions."""
+    """pose_bfs_fast gives pose_bfs's distances and first actions, and pose_search (the expert's:
+    kept per state) gives them too, the same read-only arrays when a state comes again."""
     rng = np.random.default_rng(0)
     for s in (6, 9, 11):
         for _ in range(60):
@@ -210,6 +211,9 @@ def test_the_layered_search_is_the_reference_search():
             fd, ff = pose_bfs_fast(walk, x, y, d)
             rd, rf = pose_bfs(walk, x, y, d)
             assert np.array_equal(fd, rd) and np.array_equal(ff, rf), (s, x, y, d)
+            kept = pose_search(walk.copy(), x, y, d)
+            assert np.array_equal(kept[0], rd) and np.array_equal(kept[1], rf) and not kept[0].flags.writeable
+            assert all(a is b for a, b in zip(pose_search(walk.copy(), x, y, d), kept))
 
 
 @pytest.mark.parametrize("v", [3, 7, 11])

@@ -317,7 +317,7 @@ class BatchedRearrangement(ScheduledEngine):
         """(N,) the rearrangement expert's action in the envs of ``mask`` (every env when None;
         -1 elsewhere). A query updates the expert's memory of the episode, as
         ``RearrangementExpert.act`` does: ask only where the expert acts."""
-        from ask4help.envs.rearrangement.expert import pose_bfs_fast
+        from ask4help.envs.rearrangement.expert import pose_search
 
         idx = self._rows if mask is None else np.flatnonzero(mask)
         out = np.full(self.num_envs, -1, dtype=np.int64)
@@ -325,7 +325,7 @@ class BatchedRearrangement(ScheduledEngine):
             return out
         walk = self.cell_kind[idx] == EMPTY
         for k, i in enumerate(idx.tolist()):
-            dist, first = pose_bfs_fast(walk[k], int(self.x[i]), int(self.y[i]), int(self.d[i]))
+            dist, first = pose_search(walk[k], int(self.x[i]), int(self.y[i]), int(self.d[i]))
             out[i] = self.expert.decide(self._views[i], walk[k], dist, first)
         return out
 
