@@ -275,3 +275,24 @@ def test_shipped_3d_policy_is_calibrated_and_rescues_the_agent(run_cli):
     data = json.loads(out)
     assert data["policy"] == "shipped:ask4help_objectnav3d.safetensors" and data["reward_config"] == chosen
     assert data["success"] >= 0.7 and 0.0 < data["expert_proportion"] < 1.0
+
+
+def test_dagger_looks_observations_up_and_trains_the_weights_of_rendering(run_cli, tmp_path, monkeypatch):
+    """DAgger's rollouts run under the envs' ``lookup_observations()``: no env renders a frame, and
+    the weights are those of envs that render every one."""
+    from contextlib import nullcontext
+
+    from ask4help.agents import dagger
+    from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
+
+    args = ("train-agent", "--task", "objectnav3d-tiny", "--algo", "dagger", "--steps", "256", "--envs", "4")
+    rendered = []
+    real = ObjectNav3DEnv.render_frame
+    monkeypatch.setattr(ObjectNav3DEnv, "render_frame", lambda self: rendered.append(1) or real(self))
+    code, _, err = run_cli(*args, "--out", str(tmp_path / "looked_up"), "--no-progress")
+    assert code == 0 and not rendered, err
+    monkeypatch.setattr(dagger, "all_envs", lambda envs, name: nullcontext())
+    code, _, err = run_cli(*args, "--out", str(tmp_path / "rendered"), "--no-progress")
+    assert code == 0 and rendered, err
+    a, b = (load_file(str(tmp_path / d / "model.safetensors")) for d in ("looked_up", "rendered"))
+    assert a.keys() == b.keys() and all(bool((a[k] == b[k]).all()) for k in a)

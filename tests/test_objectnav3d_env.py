@@ -372,6 +372,7 @@ def test_the_oracles_traces_look_observations_up_and_are_the_rendered_ones(monke
     """The oracle's traces on 3D envs look their observations up (no env renders one) and are the
     traces of envs that render them."""
     import json
+    from contextlib import nullcontext
 
     import torch
 
@@ -393,7 +394,7 @@ def test_the_oracles_traces_look_observations_up_and_are_the_rendered_ones(monke
     monkeypatch.setattr(ObjectNav3DEnv, "render_frame", lambda self: rendered.append(1) or real(self))
     looked_up = oracle.trace_lanes(prob, jobs, "val")
     assert not rendered
-    monkeypatch.setattr(oracle, "_env_context", lambda env, name: oracle.nullcontext())
+    monkeypatch.setattr(oracle, "all_envs", lambda envs, name: nullcontext())
     plain = oracle.trace_lanes(prob, jobs, "val")
     assert rendered and json.dumps([t.__dict__ for t in looked_up]) == json.dumps([t.__dict__ for t in plain])
     assert any(t.rescued is not None for t in plain)

@@ -49,6 +49,7 @@ from torch.nn import functional as F
 from ask4help.agents.registry import AGENT_KIND
 from ask4help.checkpoint import atomic_write_bytes, observation_spec, save_checkpoint
 from ask4help.config import DAggerConfig, to_dict
+from ask4help.envs.hooks import all_envs
 from ask4help.errors import Ask4HelpError
 from ask4help.rl import gru_kernel
 from ask4help.rl.torch_helpers import default_obs_to_tensor, make_adam, seed_everything
@@ -314,6 +315,17 @@ def train_agent_dagger(
         ).encode(),
     )
     writer = SummaryWriter(log_dir=str(out_dir / "tb"))
+    with all_envs(run.envs, "lookup_observations"):  # envs that can look them up do (the same values)
+        stats = _run(run, cfg, writer, out_dir, progress)
+    _save(run, out_dir / "model.safetensors")
+    writer.close()
+    for env in run.envs:
+        env.close()
+    return stats
+
+
+def _run(run: _DAggerRun, cfg: DAggerConfig, writer, out_dir: Path, progress: bool) -> dict:
+    """Every rollout and its training, checkpoints on the way; the last update's statistics."""
     _reset(run)
     next_ckpt = cfg.checkpoint_every or None
     stats: dict = {}
@@ -330,10 +342,6 @@ def train_agent_dagger(
             _save(run, out_dir / "checkpoints" / f"step_{run.step:012d}" / "model.safetensors")
             while next_ckpt <= run.step:
                 next_ckpt += cfg.checkpoint_every
-    _save(run, out_dir / "model.safetensors")
-    writer.close()
-    for env in run.envs:
-        env.close()
     return stats
 
 

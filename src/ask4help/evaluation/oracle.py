@@ -36,11 +36,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from contextlib import ExitStack, nullcontext
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ask4help.envs.hooks import all_envs, env_context
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation.metrics import aggregate, aggregate_repeats
 from ask4help.help.noise import episode_identity
@@ -85,21 +85,6 @@ def _state_io(env):
         "the oracle needs get_state() / set_state() on the task's env (to run the expert from "
         "the states the agent reached); this task's env has none"
     )
-
-
-def _env_context(env, name: str):
-    """The env's context manager ``name`` (found through wrappers) where it has one, else a no-op."""
-    try:
-        make = env.get_wrapper_attr(name)
-    except AttributeError:
-        return nullcontext()
-    return make() if callable(make) else nullcontext()
-
-
-def _observations_off(env):
-    """The env's ``observations_off()`` (found through wrappers) where it has one: its steps keep the
-    last observation, which the expert's takeovers never read; else nothing changes."""
-    return _env_context(env, "observations_off")
 
 
 def require_state_io(task: Task, split: str) -> None:
@@ -163,7 +148,7 @@ def _cheapest_takeover(env, expert, states, alone: dict, keys, metric_keys, obje
     their takeovers are usually the cheapest, and a rollout stops as soon as its cost exceeds the
     best so far (exact: a cost only grows with every expert step)."""
     best, best_t, best_key = None, None, math.inf
-    with _observations_off(env):
+    with env_context(env, "observations_off"):  # the takeovers read the state only
         for t in range(len(states) - 1, -1, -1):
             m = _expert_from(env, expert, states[t], t, metric_keys, objective, best_key)
             if m is None:
@@ -206,9 +191,7 @@ def trace_lanes(
         )
         loop = make_lane_env(replace(base, expert=problem.expert or problem.task.make_expert()), split, spec)
         try:
-            with ExitStack() as looked_up:  # envs that can look their observations up do (the same values)
-                for env in loop.envs:
-                    looked_up.enter_context(_env_context(env, "lookup_observations"))
+            with all_envs(loop.envs, "lookup_observations"):  # envs that can look them up do (the same values)
                 out.extend(_trace_chunk(loop, chunk[0][0], objective))
         finally:
             loop.close()
