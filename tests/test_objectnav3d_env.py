@@ -327,18 +327,14 @@ def test_a_warmed_split_is_rendered_once_and_workers_forked_after_it_look_it_up(
     and a worker forked afterwards renders nothing."""
     from ask4help.envs.objectnav3d import batched
     from ask4help.envs.objectnav3d.scenes import split_scene_ids
-    from ask4help.evaluation.executor import ForkedExecutor, SerialExecutor, warm_engine
-    from ask4help.tasks import get_task
+    from ask4help.evaluation.executor import ForkedExecutor
+
+    from toy_envs import warmed_cache
 
     cfg = ObjectNav3DConfig.tiny()
     scenes = split_scene_ids("val", cfg.splits)
-    monkeypatch.setattr(batched, "_FRAMES", {})
-    task = get_task("objectnav3d-tiny")
-    warm_engine(task, "val", "reference", ForkedExecutor(2))  # not on the batched engine: nothing
-    warm_engine(task, "val", "cached", SerialExecutor())  # one process renders as it goes: nothing
-    assert batched._FRAMES == {}
-    warm_engine(task, "val", "cached", ForkedExecutor(2))
-    assert sorted(s for s, _ in batched._FRAMES) == sorted(scenes)
+    frames = warmed_cache(monkeypatch, batched, "_FRAMES", "objectnav3d-tiny", "cached")
+    assert sorted(s for s, _ in frames) == sorted(scenes)
     for s in scenes:
         kept = batched._FRAMES[(s, cfg)]
         assert not kept.flags.writeable and np.array_equal(kept, batched.render_scene(s, cfg))

@@ -98,19 +98,16 @@ def test_a_warmed_split_is_computed_once_and_workers_forked_after_it_look_it_up(
     computation (the categories' expert actions too), and a worker forked afterwards computes none."""
     from ask4help.envs.objectnav import pose_tables
     from ask4help.envs.objectnav.scenes import split_scene_ids
-    from ask4help.evaluation.executor import ForkedExecutor, SerialExecutor, warm_engine
-    from ask4help.tasks import get_task
+    from ask4help.evaluation.executor import ForkedExecutor
+
+    from toy_envs import warmed_cache
 
     cfg = ObjectNavConfig.tiny()
     scenes = split_scene_ids("val", cfg.splits)
-    monkeypatch.setattr(pose_tables, "_TABLES", {})
-    task = get_task("objectnav-tiny")
-    warm_engine(task, "val", "reference", ForkedExecutor(2))  # not on the batched engine: nothing
-    warm_engine(task, "val", "batched", SerialExecutor())  # one process computes as it goes: nothing
-    assert pose_tables._TABLES == {}
-    warm_engine(task, "val", "batched", ForkedExecutor(2))
-    assert sorted(key[0] for key in pose_tables._TABLES) == sorted(scenes)
-    kept = {key[0]: t for key, t in pose_tables._TABLES.items()}
+    kept = {
+        key[0]: t for key, t in warmed_cache(monkeypatch, pose_tables, "_TABLES", "objectnav-tiny", "batched").items()
+    }
+    assert sorted(kept) == sorted(scenes)
     for s in scenes:
         lazy = pose_tables.compute_pose_tables(kept[s].scene, cfg.view_size)
         assert np.array_equal(kept[s].obs_image, lazy.obs_image) and np.array_equal(kept[s].next_pose, lazy.next_pose)

@@ -315,3 +315,19 @@ def problem(setup, agent, **kw):
     from ask4help.tasks import get_task
 
     return HelpProblem(get_task(setup.task), setup, agent, **kw)
+
+
+def warmed_cache(monkeypatch, owner, attr: str, task_name: str, engine: str) -> dict:
+    """``owner.attr`` (an engine's per-process cache, emptied first) after ``warm_engine`` of the
+    task's val split: nothing on the reference engine nor with a serial executor (asserted), then
+    filled over two forked workers."""
+    from ask4help.evaluation.executor import ForkedExecutor, SerialExecutor, warm_engine
+    from ask4help.tasks import get_task
+
+    monkeypatch.setattr(owner, attr, {})
+    task = get_task(task_name)
+    warm_engine(task, "val", "reference", ForkedExecutor(2))  # not on the batched engine: nothing
+    warm_engine(task, "val", engine, SerialExecutor())  # one process builds as it goes: nothing
+    assert getattr(owner, attr) == {}
+    warm_engine(task, "val", engine, ForkedExecutor(2))
+    return getattr(owner, attr)
