@@ -47,7 +47,7 @@ def tiny_agent(tmp_path_factory):
 
 
 def test_tiny_3d_task_learns_in_ci_time(run_cli, tiny_agent):
-    """DAgger with the tiny task's defaults (16,384 env steps, about a minute on one busy core) makes
+    """DAgger with the tiny task's defaults (16,384 env steps, under a minute on one busy core) makes
     an agent whose success on 50 of its training split's episodes is far above an untrained one's.
     Measured on one core with these commands, seeds 0-4: 100%, 100%, 100%, 100%, 50%; an untrained
     agent (its actor starts near uniform) 4%. The bar, 25%, is half the worst seed and 6x untrained."""
