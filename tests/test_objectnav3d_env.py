@@ -394,3 +394,25 @@ def test_the_oracles_traces_look_observations_up_and_are_the_rendered_ones(monke
     plain = oracle.trace_lanes(prob, jobs, "val")
     assert rendered and json.dumps([t.__dict__ for t in looked_up]) == json.dumps([t.__dict__ for t in plain])
     assert any(t.rescued is not None for t in plain)
+
+
+def test_env_hooks_are_found_through_wrappers_and_left_however_the_block_ends():
+    """``envs.hooks``: a wrapped env's hook is entered for the block and left after it, an error
+    included; an env without it gets a no-op; an unknown hook name is refused."""
+    import gymnasium as gym
+
+    from ask4help.envs.hooks import all_envs, env_context
+    from ask4help.envs.objectnav3d.env import ObjectNav3DEnv
+
+    env = ObjectNav3DEnv("val", ObjectNav3DConfig.tiny())
+    wrapped = gym.wrappers.RecordEpisodeStatistics(env)
+    wrapped.reset(seed=0)
+    with pytest.raises(RuntimeError), all_envs([wrapped, gym.make("CartPole-v1")], "lookup_observations"):
+        assert env._looked_up
+        raise RuntimeError("the block failed")
+    assert not env._looked_up
+    with env_context(wrapped, "observations_off"):
+        assert env._held_obs is not None
+    with pytest.raises(ValueError, match="unknown env hook"):
+        env_context(env, "render_faster")
+    env.close()

@@ -11,8 +11,8 @@ does to the state:
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-from contextlib import AbstractContextManager, ExitStack, nullcontext
+from collections.abc import Iterable, Iterator
+from contextlib import AbstractContextManager, ExitStack, contextmanager, nullcontext
 
 HOOKS = ("observations_off", "lookup_observations")
 
@@ -28,12 +28,14 @@ def env_context(env, name: str) -> AbstractContextManager:
     return make() if callable(make) else nullcontext()
 
 
-def all_envs(envs: Iterable, name: str) -> ExitStack:
-    """One context over every env's ``name`` (:func:`env_context`)."""
-    stack = ExitStack()
-    for env in envs:
-        stack.enter_context(env_context(env, name))
-    return stack
+@contextmanager
+def all_envs(envs: Iterable, name: str) -> Iterator[None]:
+    """One context over every env's ``name`` (:func:`env_context`); those entered are left again
+    however it ends."""
+    with ExitStack() as stack:
+        for env in envs:
+            stack.enter_context(env_context(env, name))
+        yield
 
 
 __all__ = ["HOOKS", "all_envs", "env_context"]
