@@ -42,6 +42,23 @@ class EpisodicWorld:
     episodes: list | None
     scene_ids: list[str]
     _cursor: int
+    _held_obs = None  # while observations_off() holds: the observation every step returns
+
+    @contextmanager
+    def observations_off(self):
+        """Steps inside return the observation of the moment this began instead of making a new one
+        (the rest of a step is the same): for callers that read the state, not the view, such as the
+        oracle's expert takeovers (3D ObjectNav renders a frame per observation, rearrangement makes
+        two MiniGrid views)."""
+        self._held_obs = self._obs()
+        try:
+            yield
+        finally:
+            self._held_obs = None
+
+    def _step_obs(self):
+        """A step's observation: a new one, or the one ``observations_off()`` holds."""
+        return self._obs() if self._held_obs is None else self._held_obs
 
     def _init_source(self, split: str, cfg: Any, episodes, scene_ids_of) -> None:
         """The world's config, its split (validated: ``scene_ids_of(split, cfg.splits)``) and fixed
@@ -112,22 +129,9 @@ class PoseLatticeNav(EpisodicWorld):
     action_names = ("MoveAhead", "RotateLeft", "RotateRight", "End")
     human_keys = {"w": 0, "arrowup": 0, "a": 1, "arrowleft": 1, "d": 2, "arrowright": 2, "e": 3}
 
-    _held_obs = None  # while observations_off() holds: the observation every step returns
-
     @property
     def _poses(self):
         raise NotImplementedError
-
-    @contextmanager
-    def observations_off(self):
-        """Steps inside return the observation of the moment this began instead of making a new one
-        (the rest of a step is the same): for callers that read the state, not the view, such as the
-        oracle's expert takeovers (3D ObjectNav renders a frame per observation)."""
-        self._held_obs = self._obs()
-        try:
-            yield
-        finally:
-            self._held_obs = None
 
     def step(self, action):
         if not self.action_space.contains(action):
@@ -148,8 +152,7 @@ class PoseLatticeNav(EpisodicWorld):
         info = self._info()
         if terminated or truncated:
             info["episode_metrics"] = self.episode_metrics()
-        obs = self._obs() if self._held_obs is None else self._held_obs
-        return obs, float(reward), terminated, truncated, info
+        return self._step_obs(), float(reward), terminated, truncated, info
 
     def episode_metrics(self) -> dict[str, float]:
         return {

@@ -65,6 +65,7 @@ class ObjectNav3DEnv(PoseLatticeNav, HouseWorld):
         self.step_count = 0
         self.success = False
         self._looked_up = False  # lookup_observations
+        self._free_poses: np.ndarray | None = None  # the scene's, for a looked-up frame's index
 
     # ------------------------------------------------------------------ gymnasium API
     _episode_from = staticmethod(as_episode)
@@ -81,6 +82,7 @@ class ObjectNav3DEnv(PoseLatticeNav, HouseWorld):
         self.build(load_house(episode.scene_id, self.cfg))
         self.episode = episode
         self.graph = scene_graph(episode.scene_id, self.cfg)
+        self._free_poses = None
         self._dist = self.graph.distance(episode.category)
         self.step_count = int(step_count)
         self.success = bool(success)
@@ -99,8 +101,10 @@ class ObjectNav3DEnv(PoseLatticeNav, HouseWorld):
             return self.render_frame()
         from ask4help.envs.objectnav3d.batched import scene_frames
 
+        if self._free_poses is None:
+            self._free_poses = self.graph.free_poses()
         frames = scene_frames(self.episode.scene_id, self.cfg)
-        return frames[int(np.searchsorted(self.graph.free_poses(), self.pose_index))].copy()
+        return frames[int(np.searchsorted(self._free_poses, self.pose_index))].copy()
 
     @contextmanager
     def lookup_observations(self) -> Iterator[None]:

@@ -25,8 +25,7 @@ problem), and the remaining work is what ``energy`` and ``misplaced`` already sa
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import asdict
 from typing import Any
 
@@ -115,7 +114,6 @@ class RearrangementEnv(EpisodicWorld, MiniGridEnv):
             }
         )
         self.episode: Episode | None = None
-        self._held_obs: dict | None = None  # observations_off
         self.scene: RoomScene | None = None
 
     # ------------------------------------------------------------------ gymnasium API
@@ -137,19 +135,7 @@ class RearrangementEnv(EpisodicWorld, MiniGridEnv):
         if terminated or truncated:
             reward -= after
             info["episode_metrics"] = self.episode_metrics()
-        obs = self._obs() if self._held_obs is None else self._held_obs
-        return obs, float(reward), terminated, truncated, info
-
-    @contextmanager
-    def observations_off(self) -> Iterator[None]:
-        """Steps inside return the observation of the moment this began instead of making a new one
-        (the rest of a step is the same): for callers that read the state, not the view, such as the
-        oracle's expert takeovers (an observation is two MiniGrid views, most of a step's time)."""
-        self._held_obs = self._obs()
-        try:
-            yield
-        finally:
-            self._held_obs = None
+        return self._step_obs(), float(reward), terminated, truncated, info
 
     # ------------------------------------------------------------------ rules
     def _act(self, action: int) -> None:
