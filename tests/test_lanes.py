@@ -36,8 +36,11 @@ def test_lanes_equal_one_point_runs(shipped_objectnav, engine):
     assert len({tuple(r["expert_proportion"] for r in rows) for rows, _ in lanes}) > 1  # the points differ
 
 
-def test_a_sweeps_ask4help_points_as_lanes_equal_each_points_own_run(shipped_objectnav):
+def test_a_sweeps_ask4help_points_as_lanes_equal_each_points_own_run(shipped_objectnav, monkeypatch):
+    """A sweep's job (its points and every repeat of them) is one loop of lanes, and each point's
+    row is its own run's, repeat by repeat."""
     from ask4help.config import SweepConfig
+    from ask4help.evaluation import lanes as lanes_module
     from ask4help.evaluation.sweep import Point, SweepInputs, lane_jobs, measure, measure_lanes
 
     agent, policy, setup = shipped_objectnav
@@ -62,9 +65,13 @@ def test_a_sweeps_ask4help_points_as_lanes_equal_each_points_own_run(shipped_obj
         Point("points", "none", None, H.NoHelp),
     ]
     assert lane_jobs(points + baselines, cfg) == [points, baselines]  # one loop for each kind
+    loops = []
+    run_chunk = lanes_module._run_chunk
+    monkeypatch.setattr(lanes_module, "_run_chunk", lambda *a: loops.append(len(a[2])) or run_chunk(*a))
     for pt, row in zip(baselines, measure_lanes(inputs, cfg, baselines), strict=True):
         assert row == measure(inputs, cfg, pt), pt.method
     laned = measure_lanes(inputs, cfg, points)
+    assert loops == [len(baselines) * cfg.repeats, len(points) * cfg.repeats]  # one loop per job
     for pt, row in zip(points, laned, strict=True):
         assert row == measure(inputs, cfg, pt)
 

@@ -23,7 +23,9 @@ the repeats of one point (``evaluate --repeats``: :func:`run_repeats`) are lanes
 
 **Memory.** A loop holds per lane the agent's and the policy's recurrent states and one boolean
 per step of the episode (who acted): a few kB per lane, a few MB at the default
-:data:`LANES_PER_LOOP`.
+:data:`LANES_PER_LOOP`. A sweep's job holds its repeats in one loop (5 x 1,024 envs in the
+committed ObjectNav val sweep) and keeps every ticket's rows: that sweep's workers peaked at 573 MB
+resident each (docs/benchmarks.md).
 """
 
 from __future__ import annotations

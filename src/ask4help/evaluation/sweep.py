@@ -118,8 +118,10 @@ def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
 
 def measure_lanes(inputs: SweepInputs, cfg: SweepConfig, points: list[Point]) -> list[dict]:
     """:func:`measure` of each of ``points`` (of one setup, success predictor and split, with the
-    task's expert; Ask4Help points of one policy), as lanes of one loop per repeat
-    (:mod:`ask4help.evaluation.lanes`)."""
+    task's expert; Ask4Help points of one policy), every repeat of every point a lane of one loop
+    (:mod:`ask4help.evaluation.lanes`): a repeat is its seed's own draws, so its rows are those of
+    its own loop (``tests/test_lanes.py``). A sweep's jobs of 8 points (128 envs per repeat) then
+    step 640 envs at once: 1.7x the agent steps/s of one loop per repeat (docs/benchmarks.md)."""
     from ask4help.evaluation.evaluate import agent_alone, evaluation_engine, mark_over_ask
     from ask4help.evaluation.lanes import LanePlan, run_lanes
 
@@ -133,12 +135,13 @@ def measure_lanes(inputs: SweepInputs, cfg: SweepConfig, points: list[Point]) ->
     engine = evaluation_engine(base.task, cfg.engine, None, split)
     policy = next((p.lane[0] for p in points if p.lane is not None), None)
     lanes = [p.lane[1] if p.lane is not None else HelperPoint(p.make_helper, p.reward_config) for p in points]
+    seeds = [cfg.seed + r for r in range(cfg.repeats)]
+    plan = LanePlan(envs=cfg.envs, seed=seeds[0], engine=engine, lanes_per_loop=10**9)  # the job is one loop
+    every = run_lanes(base, policy, [replace(lane, seed=s) for s in seeds for lane in lanes], episodes, split, plan)
     runs: list[list[dict]] = [[] for _ in points]
-    for r in range(cfg.repeats):
-        seed = cfg.seed + r
-        plan = LanePlan(envs=cfg.envs, seed=seed, engine=engine, lanes_per_loop=10**9)  # the job is one loop
+    for r, seed in enumerate(seeds):
         alone = agent_alone(base, episodes, split, cfg.envs, seed, engine)
-        for k, (rows, who) in enumerate(run_lanes(base, policy, lanes, episodes, split, plan)):
+        for k, (rows, who) in enumerate(every[r * len(points) : (r + 1) * len(points)]):
             mark_over_ask(rows, alone)
             runs[k].append(aggregate_with_burden(rows, who, seed))
     return [aggregate_repeats(point_runs) for point_runs in runs]
@@ -148,7 +151,8 @@ def lane_jobs(points: list[Point], cfg: SweepConfig) -> list[list[Point]]:
     """``points`` as jobs, in order of their first point: points that can share a loop (the same
     setup, success predictor and split, the task's expert, common random numbers; Ask4Help points
     of one policy, other helpers together) in chunks of about
-    :data:`~ask4help.evaluation.lanes.LANES_PER_LOOP` envs; a point with a corrupted expert alone."""
+    :data:`~ask4help.evaluation.lanes.LANES_PER_LOOP` envs per repeat (a job's loop holds every
+    repeat: ``repeats`` times as many envs); a point with a corrupted expert alone."""
     from ask4help.evaluation.lanes import LANES_PER_LOOP
 
     per_loop = max(1, LANES_PER_LOOP // max(1, cfg.envs))
