@@ -22,6 +22,7 @@ exclude_docs: |
 not_in_nav: |
   results/improve/report.md
   results/improve/nh_loop/report.md
+  results/improve_rearrangement_1m/report.md
   results/report.md
   results_rearrangement/report.md
   results_objectnav3d/report.md

@@ -115,7 +115,8 @@ def test_the_docs_site_builds_strict(tmp_path):
     or a hook that fails is an error."""
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), "NO_MKDOCS_2_WARNING": "1"}
     res = subprocess.run(
-        [sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-d", str(tmp_path / "site")],
+        # not -q: it hides the warnings from --strict's count too (a page left out of the nav passed)
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "-d", str(tmp_path / "site")],
         cwd=ROOT,
         env=env,
         capture_output=True,
