@@ -28,7 +28,7 @@ from ask4help.config import CalibrationPlan
 from ask4help.evaluation.calibration import calibration_layout, calibration_oracle
 from ask4help.evaluation.executor import SerialExecutor
 from ask4help.evaluation.jobs import calibration_jobs, run_job
-from ask4help.evaluation.oracle import TRACE_LANES
+from ask4help.evaluation.oracle import trace_chunk_size
 from ask4help.help.loading import ModelFiles, load_deployment, resolved_model_files
 from ask4help.tasks import get_task
 from ask4help.threads import limit_torch_threads
@@ -50,8 +50,8 @@ def shipped_plan(calibration: dict, lanes_per_job: int) -> CalibrationPlan:
 
 
 def oracle_on(cpus: int, seconds: float, traces: int) -> float:
-    """The oracle's traces on ``cpus`` CPUs: chunks of up to TRACE_LANES traces, at least one per CPU."""
-    size = max(1, min(TRACE_LANES, -(-traces // cpus)))
+    """The oracle's traces on ``cpus`` CPUs, chunked as ``calibrate`` chunks them."""
+    size = trace_chunk_size(traces, cpus)
     chunks = -(-traces // size)
     return seconds * math.ceil(chunks / cpus) / chunks
 

@@ -24,8 +24,8 @@ the repeats of one point (``evaluate --repeats``: :func:`run_repeats`) are lanes
 **Memory.** A loop holds per lane the agent's and the policy's recurrent states and one boolean
 per step of the episode (who acted): a few kB per lane, a few MB at the default
 :data:`LANES_PER_LOOP`. A sweep's job holds its repeats in one loop (5 x 1,024 envs in the
-committed ObjectNav val sweep) and keeps every ticket's rows: that sweep's workers peaked at 573 MB
-resident each (docs/benchmarks.md).
+committed ObjectNav val sweep) and keeps every ticket's rows: that sweep's largest process peaked
+at 573 MB resident (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -152,15 +152,35 @@ def run_repeats(
     seeds: Sequence[int],
     plan: LanePlan = LanePlan(),
 ) -> list[PointRun]:
-    """``point`` once per evaluation seed of ``seeds`` (``evaluate --repeats``: a repeat is another
-    seed of the episodes' draws), as lanes of loops of about ``plan.lanes_per_loop`` envs: per seed,
-    the per-episode metrics (with ``over_ask``) and who-records
+    """``point`` once per evaluation seed of ``seeds`` (``evaluate --repeats``): per seed, what
+    :func:`run_points_repeats` gives for it."""
+    return [runs[0] for runs in run_points_repeats(problem, policy, [point], episodes, split, seeds, plan)]
+
+
+def run_points_repeats(
+    problem: HelpProblem,
+    policy,
+    points: Sequence[AskPoint | HelperPoint],
+    episodes: Sequence,
+    split: str,
+    seeds: Sequence[int],
+    plan: LanePlan = LanePlan(),
+) -> list[list[PointRun]]:
+    """Every point of ``points`` once per evaluation seed of ``seeds`` (a repeat is another seed of
+    the episodes' draws), all of them lanes of loops of about ``plan.lanes_per_loop`` envs: per seed,
+    per point, the per-episode metrics (with ``over_ask``) and who-records
     :func:`~ask4help.evaluation.evaluate.run_helper_who` gives with that seed. ``problem`` runs under
     episode noise with the task's own expert (a repeat of a corrupted expert is another expert)."""
-    runs = run_lanes(problem, policy, [replace(point, seed=int(s)) for s in seeds], episodes, split, plan)
-    for (rows, _), s in zip(runs, seeds, strict=True):
-        mark_over_ask(rows, agent_alone(problem, episodes, split, plan.envs, int(s), plan.engine))
-    return runs
+    laned = [replace(point, seed=int(s)) for s in seeds for point in points]
+    every = run_lanes(problem, policy, laned, episodes, split, plan)
+    out = []
+    for r, s in enumerate(seeds):
+        alone = agent_alone(problem, episodes, split, plan.envs, int(s), plan.engine)
+        runs = every[r * len(points) : (r + 1) * len(points)]
+        for rows, _ in runs:
+            mark_over_ask(rows, alone)
+        out.append(runs)
+    return out
 
 
 class _Dealt:
@@ -261,5 +281,6 @@ __all__ = [
     "LanePlan",
     "PointRun",
     "run_lanes",
+    "run_points_repeats",
     "run_repeats",
 ]

@@ -240,6 +240,11 @@ def frontier(traced: Sequence[OracleEpisode], fractions: Sequence[float] = FRACT
     return rows
 
 
+def trace_chunk_size(traces: int, workers: int) -> int:
+    """Traces per chunk of :func:`oracle_points`: up to :data:`TRACE_LANES`, at least one chunk per worker."""
+    return max(1, min(TRACE_LANES, -(-traces // workers)))
+
+
 def oracle_points(
     problem: HelpProblem,
     episodes: Sequence,
@@ -260,8 +265,7 @@ def oracle_points(
     comes back."""
     require_state_io(problem.task, split)  # refuse an env without get_state / set_state before any work
     jobs = [(seed + r, episodes[i], i) for r in range(repeats) for i in range(len(episodes))]
-    workers = max(1, int(getattr(executor, "workers", 1)))
-    size = max(1, min(TRACE_LANES, -(-len(jobs) // workers)))
+    size = trace_chunk_size(len(jobs), max(1, int(getattr(executor, "workers", 1))))
     chunks = [jobs[k : k + size] for k in range(0, len(jobs), size)]
 
     def trace(chunk) -> list[OracleEpisode]:
@@ -290,6 +294,7 @@ __all__ = [
     "frontier",
     "oracle_points",
     "require_state_io",
+    "trace_chunk_size",
     "trace_episode",
     "trace_lanes",
 ]

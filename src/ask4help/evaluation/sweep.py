@@ -119,11 +119,11 @@ def measure(inputs: SweepInputs, cfg: SweepConfig, point: Point) -> dict:
 def measure_lanes(inputs: SweepInputs, cfg: SweepConfig, points: list[Point]) -> list[dict]:
     """:func:`measure` of each of ``points`` (of one setup, success predictor and split, with the
     task's expert; Ask4Help points of one policy), every repeat of every point a lane of one loop
-    (:mod:`ask4help.evaluation.lanes`): a repeat is its seed's own draws, so its rows are those of
-    its own loop (``tests/test_lanes.py``). A sweep's jobs of 8 points (128 envs per repeat) then
-    step 640 envs at once: 1.7x the agent steps/s of one loop per repeat (docs/benchmarks.md)."""
-    from ask4help.evaluation.evaluate import agent_alone, evaluation_engine, mark_over_ask
-    from ask4help.evaluation.lanes import LanePlan, run_lanes
+    (:func:`~ask4help.evaluation.lanes.run_points_repeats`): a repeat is its seed's own draws, so its
+    rows are those of its own loop (``tests/test_lanes.py``), and a job of 8 points steps 5 x 128
+    envs at once rather than 128 five times (the committed val sweep's time: docs/benchmarks.md)."""
+    from ask4help.evaluation.evaluate import evaluation_engine
+    from ask4help.evaluation.lanes import LanePlan, run_points_repeats
 
     first = points[0]
     setup = first.setup or inputs.problem.setup
@@ -137,14 +137,11 @@ def measure_lanes(inputs: SweepInputs, cfg: SweepConfig, points: list[Point]) ->
     lanes = [p.lane[1] if p.lane is not None else HelperPoint(p.make_helper, p.reward_config) for p in points]
     seeds = [cfg.seed + r for r in range(cfg.repeats)]
     plan = LanePlan(envs=cfg.envs, seed=seeds[0], engine=engine, lanes_per_loop=10**9)  # the job is one loop
-    every = run_lanes(base, policy, [replace(lane, seed=s) for s in seeds for lane in lanes], episodes, split, plan)
-    runs: list[list[dict]] = [[] for _ in points]
-    for r, seed in enumerate(seeds):
-        alone = agent_alone(base, episodes, split, cfg.envs, seed, engine)
-        for k, (rows, who) in enumerate(every[r * len(points) : (r + 1) * len(points)]):
-            mark_over_ask(rows, alone)
-            runs[k].append(aggregate_with_burden(rows, who, seed))
-    return [aggregate_repeats(point_runs) for point_runs in runs]
+    per_seed = run_points_repeats(base, policy, lanes, episodes, split, seeds, plan)
+    return [
+        aggregate_repeats([aggregate_with_burden(*runs[k], seed) for runs, seed in zip(per_seed, seeds, strict=True)])
+        for k in range(len(points))
+    ]
 
 
 def lane_jobs(points: list[Point], cfg: SweepConfig) -> list[list[Point]]:
