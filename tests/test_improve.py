@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from ask4help.config import FinetuneConfig
+from ask4help.config import FinetuneConfig, ImproveConfig
 from ask4help.errors import Ask4HelpError
 from ask4help.evaluation.evaluate import run_helper
 from ask4help.evaluation.helpers import NaiveHelper
@@ -188,9 +188,6 @@ TINY = (
 def _files(out: Path) -> dict[str, str]:
     """Every file a finished run's rounds record (checked against the sha256 recorded), each by its
     content: a checkpoint by its tensors (its metadata names the run directory), any other by its bytes."""
-    import hashlib
-
-    from safetensors.torch import load_file
 
     from ask4help.improve.phases import sha256_file
 
@@ -198,15 +195,19 @@ def _files(out: Path) -> dict[str, str]:
     for done in sorted(out.glob("round_*/round.json")):
         recorded.update(json.loads(done.read_text())["sha256"])
     assert recorded and all(sha256_file(out / k) == v for k, v in recorded.items())
-    digests = {}
-    for name, digest in recorded.items():
-        if name.endswith(".safetensors"):
-            h = hashlib.sha256()
-            for k, t in sorted(load_file(out / name).items()):
-                h.update(k.encode() + t.numpy().tobytes())
-            digest = h.hexdigest()
-        digests[name] = digest
-    return digests
+    return {name: _tensor_digest(out / name) if name.endswith(".safetensors") else d for name, d in recorded.items()}
+
+
+def _tensor_digest(path: Path) -> str:
+    """A checkpoint's digest by its tensors (its metadata names the run directory)."""
+    import hashlib
+
+    from safetensors.torch import load_file
+
+    h = hashlib.sha256()
+    for k, t in sorted(load_file(path).items()):
+        h.update(k.encode() + t.numpy().tobytes())
+    return h.hexdigest()
 
 
 @pytest.fixture(scope="module")
@@ -511,3 +512,63 @@ def test_a_fresh_asker_refit_starts_from_new_weights_with_the_previous_recipe(
     )
     code, _, err = run_cli("improve", "--asker-init", "cold", "--out", str(tmp_path / "bad"))
     assert code != 0 and "--asker-init" in err and "warm, fresh" in err and len(err.strip().splitlines()) == 1
+
+
+CANDIDATES = ("--asker-candidates", "2")
+
+
+@pytest.mark.slow
+def test_asker_candidates_keep_the_best_on_calib_and_resume_without_refitting_one(
+    tmp_path, kill_reference, tiny_agent, monkeypatch, run_cli
+):
+    """``--asker-candidates 2``: two re-fits of round 1's asker (seeds 1 and 1001), each calibrated on
+    calib; the round keeps the one whose calibration needs the least help for --target-success.
+    Killed while re-fitting the second, the resumed run keeps the first and re-fits only the second.
+    Candidate 0 is the one-candidate run's re-fit; the kept files are the chosen candidate's."""
+    from ask4help.improve import phases
+
+    real, calls = phases.refit_asker, []
+    out = tmp_path / "run"
+
+    def killed(*args, **kwargs):  # round 0 trains objectnav-tiny's asker, round 1 its two candidates
+        calls.append(kwargs.get("candidate", 0))
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(phases, "refit_asker", killed)
+    assert _improve(*TINY, *KILLED, *CANDIDATES, "--agent", str(tiny_agent), "--out", str(out)) == 130
+    one = out / "round_01"
+    assert calls == [0, 0, 1] and (one / "candidate_0.calibration.json").exists()
+    assert not (one / "policy.safetensors").exists()
+    calls.clear()
+
+    def counted(*args, **kwargs):
+        calls.append(kwargs.get("candidate", 0))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(phases, "refit_asker", counted)
+    assert _improve("--resume", str(out), "--no-progress") == 0
+    assert calls == [1]  # candidate 0 kept, candidate 1 re-fitted from the start
+
+    record = json.loads((one / "candidates.json").read_text())
+    assert [c["seed"] for c in record["candidates"]] == [1, 1001]
+    calibrations = [json.loads((one / f"candidate_{k}.calibration.json").read_text()) for k in (0, 1)]
+    assert [c["help_for_target"] for c in record["candidates"]] == [
+        phases.help_at(c["configs"], 0.3) for c in calibrations
+    ]
+    scores = [phases.candidate_score(c, replace(ImproveConfig(), target_success=0.3)) for c in calibrations]
+    chosen = record["chosen"]
+    assert chosen == min((0, 1), key=lambda k: scores[k])
+    assert (one / "policy.safetensors").read_bytes() == (one / f"candidate_{chosen}.safetensors").read_bytes()
+    assert (one / "policy.calibration.json").read_bytes() == (
+        one / f"candidate_{chosen}.calibration.json"
+    ).read_bytes()
+    digests, single = _files(out), _files(kill_reference)
+    assert json.loads((one / "round.json").read_text())["asker_candidates"] == record
+    assert "round_01/candidates.json" in digests
+    assert digests["round_01/agent.safetensors"] == single["round_01/agent.safetensors"]
+    c0 = _tensor_digest(one / "candidate_0.safetensors")  # the one-candidate run's asker, tensor for tensor
+    assert c0 == single["round_01/policy.safetensors"] != _tensor_digest(one / "candidate_1.safetensors")
+    code, _, err = run_cli("improve", "--asker-candidates", "0", "--out", str(tmp_path / "bad"))
+    assert code != 0 and "--asker-candidates" in err and len(err.strip().splitlines()) == 1

@@ -37,7 +37,8 @@ ASKER_INITS = ("warm", "fresh")
 # the flags that set a field of ImproveConfig / FinetuneConfig of the same name (None: not given)
 IMPROVE_FLAGS = (
     "rounds", "episodes_per_round", "target_success", "max_help", "confidence", "deploy_split", "asker",
-    "asker_steps", "asker_init", "calibration_episodes", "measure_episodes", "oracle", "engine", "envs", "seed",
+    "asker_steps", "asker_init", "asker_candidates", "calibration_episodes", "measure_episodes", "oracle",
+    "engine", "envs", "seed",
 )  # fmt: skip
 FINETUNE_FLAGS = ("epochs", "lr", "kl_weight", "pre_request_window", "aggregate", "freeze_encoder")
 
@@ -124,6 +125,14 @@ def improve_cmd(
         None,
         help="Where each round's asker re-fit starts: warm (the previous round's policy) or fresh (new "
         f"weights, the previous policy's recipe) [default: {D.asker_init}].",
+    ),
+    asker_candidates: int = typer.Option(
+        None,
+        min=1,
+        max=100,
+        help="Asker re-fits per round, each with its own seed and calibrated on calib; the round keeps the "
+        "one whose calibration needs the least help for --target-success (the most success within "
+        f"--max-help) [default: {D.asker_candidates}].",
     ),
     calibration_episodes: int = episodes_option(
         f"Calib episodes of each round's calibration [default: {D.calibration_episodes}].", max=100_000

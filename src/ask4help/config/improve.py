@@ -39,10 +39,11 @@ class ImproveConfig:
     calibration picks for ``target_success`` (or ``max_help``) at ``confidence``; records every step;
     fine-tunes the agent (``finetune``); re-fits the asker for ``asker_steps`` PPO frames, from the
     previous one (``asker_init`` ``warm``) or from scratch with the previous one's recipe
-    (``fresh``); re-calibrates it on ``calibration_episodes`` calib episodes (its configurations,
-    and each at ``thresholds``); and measures the agent alone and the calibrated points on
-    ``measure_episodes`` val and test episodes (None: all), with the hindsight oracle on test
-    (``oracle``)."""
+    (``fresh``), ``asker_candidates`` times with other seeds where it is more than 1, keeping the
+    candidate whose calibration needs the least help for the deployment rule; re-calibrates it on
+    ``calibration_episodes`` calib episodes (its configurations, and each at ``thresholds``); and
+    measures the agent alone and the calibrated points on ``measure_episodes`` val and test episodes
+    (None: all), with the hindsight oracle on test (``oracle``)."""
 
     rounds: PosInt = 3
     episodes_per_round: PosInt = 300
@@ -53,6 +54,7 @@ class ImproveConfig:
     finetune: FinetuneConfig = FinetuneConfig()
     asker_steps: PosInt = 300_000
     asker_init: Literal["warm", "fresh"] = "warm"
+    asker_candidates: PosInt = 1  # re-fits per round, each calibrated; the best on calib is kept
     calibration_episodes: PosInt = 400
     thresholds: tuple[Fraction, ...] = (0.982, 0.953, 0.881, 0.731, 0.5, 0.269, 0.119, 0.047, 0.018)
     measure_episodes: PosInt | None = None

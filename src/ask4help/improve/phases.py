@@ -7,6 +7,9 @@ A round ``r`` (``r >= 1``) deploys round ``r - 1``'s agent and asker, then build
 2. :func:`finetune`: the agent fine-tuned on the help it got (``round_RR/agent.safetensors``);
 3. :func:`refit_asker`: the asker re-fitted for the new agent's beliefs, warm-started from the previous
    one, by a short PPO run (``round_RR/asker/``, its model copied to ``round_RR/policy.safetensors``);
+   with several candidates (:func:`choose_asker`), each re-fitted with its own seed and calibrated
+   (``round_RR/candidate_K.*``), the best on calib for the deployment rule is the round's
+   (``round_RR/candidates.json``);
 4. :func:`calibrate_asker`: re-calibrated on the calib scenes (``round_RR/policy.calibration.json``);
 5. :func:`measure`: the agent alone, the calibrated operating points and the hindsight oracle on val
    and test (``round_RR/measure.json``).
@@ -47,6 +50,7 @@ _IN_ROUND = {  # attribute -> file name in the round's folder
     "finetune": "finetune.json",
     "measure": "measure.json",
     "done": "round.json",
+    "candidates": "candidates.json",  # with asker_candidates > 1: each re-fit's score, and the one kept
 }
 
 
@@ -66,6 +70,7 @@ class RoundFiles:
     finetune: Path = field(init=False)
     measure: Path = field(init=False)
     done: Path = field(init=False)
+    candidates: Path = field(init=False)
 
     def __post_init__(self):
         folder = self.out / f"round_{self.r:02d}"
@@ -142,19 +147,43 @@ def finetune(problem: HelpProblem, out: Path, cfg: ImproveConfig, r: int, agent_
 
 
 # --------------------------------------------------------------------------- the asker
-def refit_asker(problem: HelpProblem, out: Path, cfg: ImproveConfig, r: int, init_from: Path | None, progress: bool):
+CANDIDATE_SEED_STRIDE = 1000  # candidate k of round r re-fits at seed cfg.seed + r + 1000 k
+
+
+def candidate_files(files: RoundFiles, k: int) -> tuple[Path, Path, Path]:
+    """``(run directory, policy, calibration)`` of round ``files.r``'s asker candidate ``k``
+    (candidate 0's run directory is ``asker/``, as a round with one candidate has)."""
+    return (
+        files.dir / ("asker" if k == 0 else f"asker_{k}"),
+        files.dir / f"candidate_{k}.safetensors",
+        files.dir / (f"candidate_{k}.calibration.json"),
+    )
+
+
+def refit_asker(
+    problem: HelpProblem,
+    out: Path,
+    cfg: ImproveConfig,
+    r: int,
+    init_from: Path | None,
+    progress: bool,
+    candidate: int = 0,
+    dest: Path | None = None,
+):
     """Round ``r``'s asker for ``problem``'s agent (its setup: the previous asker's recipe):
     ``asker_steps`` PPO frames from ``init_from`` (None: a fresh policy, for round 0 of a task that
-    ships none or ``--asker-init fresh``), written to the round's ``policy.safetensors``."""
+    ships none or ``--asker-init fresh``), at the seed of ``candidate``, written to ``dest`` (default:
+    the round's ``policy.safetensors``)."""
     from ask4help.help.train import TrainedFrom, help_policy_trainer
     from ask4help.runs import HelpRun
 
     files = RoundFiles(out, r)
-    run_dir = files.dir / "asker"
+    run_dir, dest = candidate_files(files, candidate)[0], dest or files.policy
     if run_dir.exists():  # a refit killed midway: its partial run is redone from the start (seeded: the same)
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True)
-    ppo = replace(HELP_PPO, total_steps=cfg.asker_steps, seed=cfg.seed + r, checkpoint_every=0)
+    seed = cfg.seed + r + CANDIDATE_SEED_STRIDE * candidate
+    ppo = replace(HELP_PPO, total_steps=cfg.asker_steps, seed=seed, checkpoint_every=0)
     agent = str(files.agent)
     predictor = problem.success_predictor
     run = HelpRun(
@@ -183,7 +212,65 @@ def refit_asker(problem: HelpProblem, out: Path, cfg: ImproveConfig, r: int, ini
     finally:
         trainer.close()
     shutil.copyfile(run_dir / "model.safetensors", files.dir / ".policy.tmp")
+    (files.dir / ".policy.tmp").replace(dest)
+
+
+def candidate_score(calibration: dict, cfg: ImproveConfig) -> tuple:
+    """How well a calibration serves the deployment rule (lower is better): with ``target_success``,
+    the least calibrated help of a point that reaches it (a calibration where none does comes after
+    every one where one does, by how far its best success falls short); with ``max_help``, the most
+    success of a point within it."""
+    rows = calibration["configs"]
+    if cfg.target_success is not None:
+        needed = help_at(rows, cfg.target_success)
+        if needed is None:
+            return (1, cfg.target_success - max(row["success"] for row in rows))
+        return (0, needed)
+    within = [row["success"] for row in rows if row["expert_proportion"] <= cfg.max_help + 1e-12]
+    return (0, -max(within)) if within else (1, min(row["expert_proportion"] for row in rows))
+
+
+def _candidate_row(k: int, seed: int, calibration: dict, cfg: ImproveConfig) -> dict:
+    """What candidates.json says of candidate ``k``: its seed, its best calibrated success, and the
+    calibrated help it needs for ``--target-success`` (None: never) or its most success within ``--max-help``."""
+    rows = calibration["configs"]
+    row = {"candidate": k, "seed": seed, "best_success": max(r["success"] for r in rows)}
+    if cfg.target_success is not None:
+        return {**row, "target_success": cfg.target_success, "help_for_target": help_at(rows, cfg.target_success)}
+    within = [r["success"] for r in rows if r["expert_proportion"] <= cfg.max_help + 1e-12]
+    return {**row, "max_help": cfg.max_help, "success_within_max_help": max(within) if within else None}
+
+
+def choose_asker(problem: HelpProblem, out: Path, cfg: ImproveConfig, r: int, refit, executor=None) -> dict:
+    """``cfg.asker_candidates`` re-fits of round ``r``'s asker (``refit(candidate, dest)`` trains one),
+    each calibrated on calib; the best for the deployment rule (:func:`candidate_score`; the first on a
+    tie) becomes the round's policy and calibration. Finished candidates are kept, so a kill resumes
+    with the missing ones. Returns what ``candidates.json`` records."""
+    from ask4help.help.loading import load_help_policy
+
+    files = RoundFiles(out, r)
+    scores, rows = [], []
+    for k in range(cfg.asker_candidates):
+        _, policy_path, calibration_path = candidate_files(files, k)
+        if not policy_path.exists():
+            refit(k, policy_path)
+        if calibration_path.exists():
+            calibration = json.loads(calibration_path.read_text())
+        else:
+            policy, _, _ = load_help_policy(policy_path, problem.task, problem.agent, problem.success_predictor)
+            calibration = calibrate_asker(problem, policy, cfg, calibration_path, executor)
+        scores.append(candidate_score(calibration, cfg))
+        rows.append(_candidate_row(k, cfg.seed + r + CANDIDATE_SEED_STRIDE * k, calibration, cfg))
+    best = min(range(len(scores)), key=lambda k: scores[k])
+    record = {"chosen": best, "candidates": rows}
+    write_json(files.candidates, record)
+    _, policy_path, calibration_path = candidate_files(files, best)
+    # the calibration first: the policy marks the phase done
+    shutil.copyfile(calibration_path, files.dir / ".calibration.tmp")
+    (files.dir / ".calibration.tmp").replace(files.calibration)
+    shutil.copyfile(policy_path, files.dir / ".policy.tmp")
     (files.dir / ".policy.tmp").replace(files.policy)
+    return record
 
 
 def calibrate_asker(problem: HelpProblem, policy, cfg: ImproveConfig, path: Path, executor=None) -> dict:
@@ -322,6 +409,8 @@ __all__ = [
     "PHASES",
     "RoundFiles",
     "calibrate_asker",
+    "candidate_score",
+    "choose_asker",
     "deploy",
     "deploy_episodes",
     "finetune",

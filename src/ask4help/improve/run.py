@@ -286,7 +286,14 @@ def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: 
             predictor = _predictor(task, files, agent)
             problem = HelpProblem(task, prev["problem"].setup, agent, success_predictor=predictor)
             init_from = RoundFiles(out, r - 1).policy if cfg.asker_init == "warm" else None
-            phases.refit_asker(problem, out, cfg, r, init_from, hooks.progress)
+            if cfg.asker_candidates == 1:
+                phases.refit_asker(problem, out, cfg, r, init_from, hooks.progress)
+            else:
+
+                def refit(k: int, dest: Path) -> None:
+                    phases.refit_asker(problem, out, cfg, r, init_from, hooks.progress, candidate=k, dest=dest)
+
+                phases.choose_asker(problem, out, cfg, r, refit, hooks.executor())
             seconds["refit"] = round(time.time() - t0, 1)
         record["deployed_pick"] = point_label(prev["pick"].reward_config, prev["pick"].ask_threshold)
         if cfg.asker == "ask4help" and not (r == 1 and zero.from_trials):
@@ -317,6 +324,9 @@ def _finish(out: Path, r: int, record: dict, seconds: dict) -> dict:
         names.append(files.predictor)
     if r > 0:
         names += [files.data, files.finetune]
+    if files.candidates.exists():
+        names.append(files.candidates)
+        record["asker_candidates"] = json.loads(files.candidates.read_text())
     record["sha256"] = {str(p.relative_to(out)): sha256_file(p) for p in names}
     record["seconds"] = seconds
     write_json(files.done, record)
