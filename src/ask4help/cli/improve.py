@@ -130,8 +130,8 @@ def improve_cmd(
         None,
         min=1,
         max=100,
-        help="Asker re-fits per round, each with its own seed and calibrated on calib; the round keeps the "
-        "one whose calibration needs the least help for --target-success (the most success within "
+        help="Asker re-fits per round (round 1 on), each with its own seed and calibrated on calib; the round "
+        "keeps the one whose calibration needs the least help for --target-success (the most success within "
         f"--max-help) [default: {D.asker_candidates}].",
     ),
     calibration_episodes: int = episodes_option(
