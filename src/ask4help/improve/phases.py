@@ -156,8 +156,19 @@ def candidate_files(files: RoundFiles, k: int) -> tuple[Path, Path, Path]:
     return (
         files.dir / ("asker" if k == 0 else f"asker_{k}"),
         files.dir / f"candidate_{k}.safetensors",
-        files.dir / (f"candidate_{k}.calibration.json"),
+        files.dir / f"candidate_{k}.calibration.json",
     )
+
+
+def candidate_seed(cfg: ImproveConfig, r: int, k: int) -> int:
+    """The PPO seed of round ``r``'s asker candidate ``k`` (candidate 0: the one-candidate re-fit's)."""
+    return cfg.seed + r + CANDIDATE_SEED_STRIDE * k
+
+
+def _copy_atomic(src: Path, dest: Path) -> None:
+    tmp = dest.with_name(f".{dest.name}.tmp")
+    shutil.copyfile(src, tmp)
+    tmp.replace(dest)
 
 
 def refit_asker(
@@ -182,8 +193,7 @@ def refit_asker(
     if run_dir.exists():  # a refit killed midway: its partial run is redone from the start (seeded: the same)
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True)
-    seed = cfg.seed + r + CANDIDATE_SEED_STRIDE * candidate
-    ppo = replace(HELP_PPO, total_steps=cfg.asker_steps, seed=seed, checkpoint_every=0)
+    ppo = replace(HELP_PPO, total_steps=cfg.asker_steps, seed=candidate_seed(cfg, r, candidate), checkpoint_every=0)
     agent = str(files.agent)
     predictor = problem.success_predictor
     run = HelpRun(
@@ -211,8 +221,24 @@ def refit_asker(
         trainer.train(progress=progress)
     finally:
         trainer.close()
-    shutil.copyfile(run_dir / "model.safetensors", files.dir / ".policy.tmp")
-    (files.dir / ".policy.tmp").replace(dest)
+    _copy_atomic(run_dir / "model.safetensors", dest)
+
+
+def _calibrated_summary(calibration: dict, cfg: ImproveConfig) -> dict:
+    """A calibration against the deployment rule: its best success, and the help it needs for
+    ``--target-success`` (None: never) or its most success within ``--max-help`` (None: no point)."""
+    rows = calibration["configs"]
+    summary = {"best_success": max(row["success"] for row in rows)}
+    if cfg.target_success is not None:
+        return {**summary, "target_success": cfg.target_success, "help_for_target": help_at(rows, cfg.target_success)}
+    within = [row["success"] for row in rows if row["expert_proportion"] <= cfg.max_help + 1e-12]
+    least = min(row["expert_proportion"] for row in rows)
+    return {
+        **summary,
+        "max_help": cfg.max_help,
+        "success_within_max_help": max(within) if within else None,
+        "least_help": least,
+    }
 
 
 def candidate_score(calibration: dict, cfg: ImproveConfig) -> tuple:
@@ -220,25 +246,12 @@ def candidate_score(calibration: dict, cfg: ImproveConfig) -> tuple:
     the least calibrated help of a point that reaches it (a calibration where none does comes after
     every one where one does, by how far its best success falls short); with ``max_help``, the most
     success of a point within it."""
-    rows = calibration["configs"]
+    s = _calibrated_summary(calibration, cfg)
     if cfg.target_success is not None:
-        needed = help_at(rows, cfg.target_success)
-        if needed is None:
-            return (1, cfg.target_success - max(row["success"] for row in rows))
-        return (0, needed)
-    within = [row["success"] for row in rows if row["expert_proportion"] <= cfg.max_help + 1e-12]
-    return (0, -max(within)) if within else (1, min(row["expert_proportion"] for row in rows))
-
-
-def _candidate_row(k: int, seed: int, calibration: dict, cfg: ImproveConfig) -> dict:
-    """What candidates.json says of candidate ``k``: its seed, its best calibrated success, and the
-    calibrated help it needs for ``--target-success`` (None: never) or its most success within ``--max-help``."""
-    rows = calibration["configs"]
-    row = {"candidate": k, "seed": seed, "best_success": max(r["success"] for r in rows)}
-    if cfg.target_success is not None:
-        return {**row, "target_success": cfg.target_success, "help_for_target": help_at(rows, cfg.target_success)}
-    within = [r["success"] for r in rows if r["expert_proportion"] <= cfg.max_help + 1e-12]
-    return {**row, "max_help": cfg.max_help, "success_within_max_help": max(within) if within else None}
+        needed = s["help_for_target"]
+        return (1, cfg.target_success - s["best_success"]) if needed is None else (0, needed)
+    within = s["success_within_max_help"]
+    return (1, s["least_help"]) if within is None else (0, -within)
 
 
 def choose_asker(problem: HelpProblem, out: Path, cfg: ImproveConfig, r: int, refit, executor=None) -> dict:
@@ -260,16 +273,13 @@ def choose_asker(problem: HelpProblem, out: Path, cfg: ImproveConfig, r: int, re
             policy, _, _ = load_help_policy(policy_path, problem.task, problem.agent, problem.success_predictor)
             calibration = calibrate_asker(problem, policy, cfg, calibration_path, executor)
         scores.append(candidate_score(calibration, cfg))
-        rows.append(_candidate_row(k, cfg.seed + r + CANDIDATE_SEED_STRIDE * k, calibration, cfg))
+        rows.append({"candidate": k, "seed": candidate_seed(cfg, r, k), **_calibrated_summary(calibration, cfg)})
     best = min(range(len(scores)), key=lambda k: scores[k])
     record = {"chosen": best, "candidates": rows}
     write_json(files.candidates, record)
     _, policy_path, calibration_path = candidate_files(files, best)
-    # the calibration first: the policy marks the phase done
-    shutil.copyfile(calibration_path, files.dir / ".calibration.tmp")
-    (files.dir / ".calibration.tmp").replace(files.calibration)
-    shutil.copyfile(policy_path, files.dir / ".policy.tmp")
-    (files.dir / ".policy.tmp").replace(files.policy)
+    _copy_atomic(calibration_path, files.calibration)  # the calibration first: the policy marks the phase done
+    _copy_atomic(policy_path, files.policy)
     return record
 
 
