@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint format docs bench browser gl clean-venv
+.PHONY: demo test test-durations test-fast lint format docs bench browser gl clean-venv
 
 $(STAMP): requirements-lock.txt pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (Python 3.11 is required)"; exit 2; }
@@ -40,10 +40,17 @@ gl:
 	  else echo "error: MiniWorld's headless rendering needs the Debian packages: $$missing"; exit 2; fi; fi
 
 # Two pytest workers (pytest-xdist), one per core; a test file stays on one worker (its module fixtures
-# are built once). TEST_WORKERS=0 runs the suite in this process.
+# are built once), and the files go out longest first (tests/conftest.py sorts them by
+# tests/durations.json). TEST_WORKERS=0 runs the suite in this process.
 TEST_WORKERS ?= 2
+PYTEST := $(BIN)/python -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 test: $(STAMP) browser gl lint
-	$(BIN)/python -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile
+	$(PYTEST)
+
+# Measures each test file's seconds again into tests/durations.json (a whole `make test` run): commit it
+# when files were added or got slower, so the longest files keep starting first.
+test-durations: $(STAMP) browser gl
+	$(PYTEST) --write-durations tests/durations.json
 
 # ruff (configured in pyproject.toml): the lint rules and the formatting, checked; `make format` applies both.
 LINTED := src tests benchmarks examples docs/_hooks
@@ -63,7 +70,7 @@ docs: $(STAMP)
 # The edit loop: the suite without the tests marked slow (those that train, serve or render). CI runs
 # `make test`, which runs everything. Mesa's EGL (gl) still: the 3D task's test files import pyglet's GL.
 test-fast: $(STAMP) gl
-	$(BIN)/python -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile -m "not slow"
+	$(PYTEST) -m "not slow"
 
 bench: $(STAMP) gl
 	$(BIN)/pip install --quiet stable-baselines3==2.9.2

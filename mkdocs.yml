@@ -23,6 +23,7 @@ not_in_nav: |
   results/improve/report.md
   results/improve/nh_loop/report.md
   results/improve_rearrangement_1m/report.md
+  results/improve_rearrangement_2m_k4/report.md
   results/report.md
   results_rearrangement/report.md
   results_objectnav3d/report.md

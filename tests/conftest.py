@@ -2,9 +2,19 @@
 
 A test that trains (PPO, DAgger or success-predictor updates, a ``train*`` command), serves (a web
 server, a browser) or renders (MiniWorld's 3D world, GIF replays) is marked ``@pytest.mark.slow``:
-``make test-fast`` (``-m "not slow"``) leaves it out, ``make test`` (CI) runs it."""
+``make test-fast`` (``-m "not slow"``) leaves it out, ``make test`` (CI) runs it.
 
+The files start longest first: ``make test`` keeps each file on one worker (``--dist loadfile``) and
+hands them out in collection order (``--no-loadscope-reorder``), so this file sorts the collection by
+each file's seconds in ``tests/durations.json`` (a file not listed goes last, in name order). That
+is the longest-processing-time-first rule: the two workers finish within about one short file of
+each other, where name order left a long file running alone at the end. ``make test-durations``
+measures the seconds again (``--write-durations PATH``: each file's setup, call and teardown time,
+summed over its tests, from one whole run)."""
+
+import json
 import os
+from collections import defaultdict
 from pathlib import Path
 
 import pytest
@@ -12,6 +22,47 @@ import torch
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 torch.set_num_threads(1)
+
+DURATIONS = Path(__file__).with_name("durations.json")
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--write-durations",
+        metavar="PATH",
+        default=None,
+        help="write each test file's seconds (setup + call + teardown, summed) to PATH as JSON",
+    )
+
+
+def _file_of(nodeid: str) -> str:
+    return nodeid.split("::", 1)[0]
+
+
+def pytest_collection_modifyitems(config, items):
+    """Longest files first (see the module docstring); the order is the same on every worker."""
+    try:
+        seconds = json.loads(DURATIONS.read_text())
+    except (OSError, ValueError):
+        return
+    items.sort(key=lambda item: (-float(seconds.get(_file_of(item.nodeid), 0.0)), _file_of(item.nodeid)))
+
+
+_measured: dict[str, float] = defaultdict(float)
+
+
+def pytest_runtest_logreport(report):
+    if report.when in ("setup", "call", "teardown"):
+        _measured[_file_of(report.nodeid)] += report.duration
+
+
+def pytest_sessionfinish(session):
+    path = session.config.getoption("--write-durations")
+    if path and not hasattr(session.config, "workerinput"):  # the controller (or a run without workers)
+        ranked = dict(sorted(((f, round(t, 1)) for f, t in _measured.items()), key=lambda ft: (-ft[1], ft[0])))
+        tmp = Path(path).with_suffix(".tmp")
+        tmp.write_text(json.dumps(ranked, indent=1) + "\n")
+        tmp.replace(path)
 
 
 @pytest.fixture
