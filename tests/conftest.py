@@ -7,10 +7,9 @@ server, a browser) or renders (MiniWorld's 3D world, GIF replays) is marked ``@p
 The files start longest first: ``make test`` keeps each file on one worker (``--dist loadfile``) and
 hands them out in collection order (``--no-loadscope-reorder``), so this file sorts the collection by
 each file's seconds in ``tests/durations.json`` (a file not listed goes last, in name order). That
-is the longest-processing-time-first rule: the two workers finish within about one short file of
-each other, where name order left a long file running alone at the end. ``make test-durations``
-measures the seconds again (``--write-durations PATH``: each file's setup, call and teardown time,
-summed over its tests, from one whole run)."""
+is the longest-processing-time-first rule: no long file starts last, to run alone at the end.
+``make test-durations`` measures the seconds again (``--write-durations PATH``: each file's setup,
+call and teardown time, summed over its tests, from one whole run)."""
 
 import json
 import os
