@@ -324,7 +324,8 @@ def test_resume_after_a_kill_in_each_phase_gives_the_same_files(
     monkeypatch.setattr(phases, name, killed)
     assert _improve(*TINY, *KILLED, "--agent", str(tiny_agent), "--out", str(out)) == 130  # interrupted
     monkeypatch.setattr(phases, name, real)
-    assert not (out / "rounds.json").exists() and not (out / "round_01" / "round.json").exists()
+    assert not (out / "round_01" / "round.json").exists()  # the report has the finished round 0 only
+    assert [row["round"] for row in json.loads((out / "rounds.json").read_text())] == [0]
     started = json.loads((out / "improve.json").read_text())
     assert _improve("--resume", str(out), "--no-progress") == 0
     assert _files(out) == _files(kill_reference)

@@ -8,7 +8,8 @@ The run directory::
     round_RR/                    agent.safetensors, policy.safetensors (+ .calibration.json), measure.json,
                                  finetune.json, asker/ (the re-fit's PPO run) and round.json: written last,
                                  it marks the round finished, with the sha256 of each of its files
-    rounds.json, report.md, help_over_rounds.png    the report (:mod:`ask4help.improve.report`)
+    rounds.json, report.md, help_over_rounds.png    the report (:mod:`ask4help.improve.report`) of the
+                                 finished rounds, written again after each
 
 ``--resume DIR`` checks every finished round's files against their sha256 (a changed file is refused
 in one line), then continues at the first phase whose file is missing: each phase is seeded, so the
@@ -336,8 +337,9 @@ def _finish(out: Path, r: int, record: dict, seconds: dict) -> dict:
 def run_improve(
     task, cfg: ImproveConfig, zero: RoundZero, out: Path, resume: bool, command: str = "", hooks: Hooks = Hooks()
 ) -> list[dict]:
-    """Run rounds 0..``cfg.rounds`` in ``out`` (continuing them with ``resume``); writes the report
-    and returns rounds.json's list."""
+    """Run rounds 0..``cfg.rounds`` in ``out`` (continuing them with ``resume``); the report is
+    written again after every round it finishes, so a run stopped between rounds has the report of
+    the rounds it finished. Returns rounds.json's list."""
     from ask4help.improve.report import write_report
 
     check_config(task, cfg)
@@ -348,6 +350,8 @@ def run_improve(
         if resume and check_finished(out, r) is not None:
             continue
         _round(task, out, r, cfg, zero, hooks)
+        if r < cfg.rounds:
+            write_report(out, cfg)
     return write_report(out, cfg)
 
 
