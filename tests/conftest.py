@@ -58,10 +58,10 @@ def pytest_runtest_logreport(report):
 def pytest_sessionfinish(session):
     path = session.config.getoption("--write-durations")
     if path and not hasattr(session.config, "workerinput"):  # the controller (or a run without workers)
+        from ask4help.outputs import write_text_atomic
+
         ranked = dict(sorted(((f, round(t, 1)) for f, t in _measured.items()), key=lambda ft: (-ft[1], ft[0])))
-        tmp = Path(path).with_suffix(".tmp")
-        tmp.write_text(json.dumps(ranked, indent=1) + "\n")
-        tmp.replace(path)
+        write_text_atomic(path, json.dumps(ranked, indent=1) + "\n")
 
 
 @pytest.fixture
