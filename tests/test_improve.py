@@ -515,6 +515,40 @@ def test_a_fresh_asker_refit_starts_from_new_weights_with_the_previous_recipe(
     assert code != 0 and "--asker-init" in err and "warm, fresh" in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
+def test_no_asker_overlap_refits_on_policy_and_old_runs_resolve_to_overlap(
+    tmp_path, tiny_agent, kill_reference, run_cli
+):
+    """``--no-asker-overlap``: every asker the run trains (round 0's too, on a task that ships none)
+    runs PPO without overlapped rollouts (its run's config says so, otherwise the overlapped run's)
+    and so differs; the run records the setting, a resume that changes it is refused, and a run
+    recorded before the setting existed resolves to the overlap it ran with."""
+    from ask4help.improve.run import RUN_FILE, load_run
+
+    out = tmp_path / "on-policy"
+    assert _improve(*TINY, *KILLED, "--agent", str(tiny_agent), "--no-asker-overlap", "--out", str(out)) == 0
+    on_policy, overlapped = _files(out), _files(kill_reference)
+    for r in (0, 1):
+        assert on_policy[f"round_0{r}/policy.safetensors"] != overlapped[f"round_0{r}/policy.safetensors"]
+        ppo = [
+            json.loads((d / f"round_0{r}" / "asker" / "config.json").read_text())["ppo"] for d in (out, kill_reference)
+        ]
+        assert (ppo[0]["overlap"], ppo[1]["overlap"]) == (False, True)
+        assert {k: v for k, v in ppo[0].items() if k != "overlap"} == {
+            k: v for k, v in ppo[1].items() if k != "overlap"
+        }
+    assert load_run(out)[0].asker_overlap is False and load_run(kill_reference)[0].asker_overlap is True
+
+    code, _, err = run_cli("improve", "--resume", str(out), "--asker-overlap")
+    assert code != 0 and "--asker-overlap True (the run's: False)" in err and len(err.strip().splitlines()) == 1
+    old = tmp_path / "old"
+    old.mkdir()
+    saved = json.loads((out / RUN_FILE).read_text())
+    del saved["config"]["asker_overlap"]
+    (old / RUN_FILE).write_text(json.dumps(saved))
+    assert load_run(old)[0].asker_overlap is True
+
+
 CANDIDATES = ("--asker-candidates", "2")
 
 

@@ -37,8 +37,8 @@ ASKER_INITS = ("warm", "fresh")
 # the flags that set a field of ImproveConfig / FinetuneConfig of the same name (None: not given)
 IMPROVE_FLAGS = (
     "rounds", "episodes_per_round", "target_success", "max_help", "confidence", "deploy_split", "asker",
-    "asker_steps", "asker_init", "asker_candidates", "calibration_episodes", "measure_episodes", "oracle",
-    "engine", "envs", "seed",
+    "asker_steps", "asker_init", "asker_overlap", "asker_candidates", "calibration_episodes", "measure_episodes",
+    "oracle", "engine", "envs", "seed",
 )  # fmt: skip
 FINETUNE_FLAGS = ("epochs", "lr", "kl_weight", "pre_request_window", "aggregate", "freeze_encoder")
 
@@ -125,6 +125,13 @@ def improve_cmd(
         None,
         help="Where each round's asker re-fit starts: warm (the previous round's policy) or fresh (new "
         f"weights, the previous policy's recipe) [default: {D.asker_init}].",
+    ),
+    asker_overlap: bool = typer.Option(
+        None,
+        "--asker-overlap/--no-asker-overlap",
+        help="Each asker re-fit collects its next rollout while it updates on this one (as train on CPU: "
+        "faster, one update of policy lag); off: every rollout from the policy being updated (as train "
+        f"--no-overlap) [default: {'on' if D.asker_overlap else 'off'}].",
     ),
     asker_candidates: int = typer.Option(
         None,

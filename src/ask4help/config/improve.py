@@ -39,11 +39,13 @@ class ImproveConfig:
     calibration picks for ``target_success`` (or ``max_help``) at ``confidence``; records every step;
     fine-tunes the agent (``finetune``); re-fits the asker for ``asker_steps`` PPO frames, from the
     previous one (``asker_init`` ``warm``) or from scratch with the previous one's recipe
-    (``fresh``), ``asker_candidates`` times with other seeds where it is more than 1, keeping the
-    candidate whose calibration needs the least help for the deployment rule; re-calibrates it on
-    ``calibration_episodes`` calib episodes (its configurations, and each at ``thresholds``); and
-    measures the agent alone and the calibrated points on ``measure_episodes`` val and test episodes
-    (None: all), with the hindsight oracle on test (``oracle``)."""
+    (``fresh``), its rollouts overlapping its updates (``asker_overlap``: one update of policy lag,
+    as ``ask4help train`` on CPU) or not, ``asker_candidates`` times with other seeds where it is
+    more than 1, keeping the candidate whose calibration needs the least help for the deployment
+    rule; re-calibrates it on ``calibration_episodes`` calib episodes (its configurations, and each
+    at ``thresholds``); and measures the agent alone and the calibrated points on
+    ``measure_episodes`` val and test episodes (None: all), with the hindsight oracle on test
+    (``oracle``)."""
 
     rounds: PosInt = 3
     episodes_per_round: PosInt = 300
@@ -54,6 +56,7 @@ class ImproveConfig:
     finetune: FinetuneConfig = FinetuneConfig()
     asker_steps: PosInt = 300_000
     asker_init: Literal["warm", "fresh"] = "warm"
+    asker_overlap: bool = True  # False: each rollout from the policy being updated (train --no-overlap)
     asker_candidates: PosInt = 1  # re-fits per round, each calibrated; the best on calib is kept
     calibration_episodes: PosInt = 400
     thresholds: tuple[Fraction, ...] = (0.982, 0.953, 0.881, 0.731, 0.5, 0.269, 0.119, 0.047, 0.018)

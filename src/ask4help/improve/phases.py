@@ -182,9 +182,9 @@ def refit_asker(
     dest: Path | None = None,
 ):
     """Round ``r``'s asker for ``problem``'s agent (its setup: the previous asker's recipe):
-    ``asker_steps`` PPO frames from ``init_from`` (None: a fresh policy, for round 0 of a task that
-    ships none or ``--asker-init fresh``), at the seed of ``candidate``, written to ``dest`` (default:
-    the round's ``policy.safetensors``)."""
+    ``asker_steps`` PPO frames (overlapped where ``asker_overlap``) from ``init_from`` (None: a fresh
+    policy, for round 0 of a task that ships none or ``--asker-init fresh``), at the seed of
+    ``candidate``, written to ``dest`` (default: the round's ``policy.safetensors``)."""
     from ask4help.help.train import TrainedFrom, help_policy_trainer
     from ask4help.runs import HelpRun
 
@@ -193,7 +193,8 @@ def refit_asker(
     if run_dir.exists():  # a refit killed midway: its partial run is redone from the start (seeded: the same)
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True)
-    ppo = replace(HELP_PPO, total_steps=cfg.asker_steps, seed=candidate_seed(cfg, r, candidate), checkpoint_every=0)
+    seed = candidate_seed(cfg, r, candidate)
+    ppo = replace(HELP_PPO, total_steps=cfg.asker_steps, seed=seed, checkpoint_every=0, overlap=cfg.asker_overlap)
     agent = str(files.agent)
     predictor = problem.success_predictor
     run = HelpRun(
