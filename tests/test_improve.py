@@ -274,6 +274,7 @@ def test_rounds_write_data_change_the_agent_and_refit_the_asker(reference_run):
     assert alone[2] >= alone[0] + 0.06, alone
     assert (out / "data" / "round_01.parquet").exists() and (out / "data" / "round_02.parquet").exists()
     assert (out / "help_over_rounds.png").stat().st_size > 5000 and "| 2 |" in (out / "report.md").read_text()
+    assert "\n2 rounds of 24 train-agent episodes" in (out / "report.md").read_text()
     digests = _files(out)
     assert len({digests[f"round_{r:02d}/agent.safetensors"] for r in range(3)}) == 3  # the agent changed each round
     assert len({digests[f"round_{r:02d}/policy.safetensors"] for r in range(3)}) == 3  # and the asker
@@ -326,6 +327,7 @@ def test_resume_after_a_kill_in_each_phase_gives_the_same_files(
     monkeypatch.setattr(phases, name, real)
     assert not (out / "round_01" / "round.json").exists()  # the report has the finished round 0 only
     assert [row["round"] for row in json.loads((out / "rounds.json").read_text())] == [0]
+    assert "\nrounds 0-0 of 1 of 24 train-agent episodes" in (out / "report.md").read_text()
     started = json.loads((out / "improve.json").read_text())
     assert _improve("--resume", str(out), "--no-progress") == 0
     assert _files(out) == _files(kill_reference)
