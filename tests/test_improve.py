@@ -329,8 +329,12 @@ def test_resume_after_a_kill_in_each_phase_gives_the_same_files(
     assert [row["round"] for row in json.loads((out / "rounds.json").read_text())] == [0]
     assert "\nrounds 0-0 of 1 of 24 train-agent episodes" in (out / "report.md").read_text()
     started = json.loads((out / "improve.json").read_text())
+    before = json.loads((out / "round_01" / "seconds.json").read_text()) if phase != "deploy" else {}
     assert _improve("--resume", str(out), "--no-progress") == 0
     assert _files(out) == _files(kill_reference)
+    seconds = json.loads((out / "round_01" / "round.json").read_text())["seconds"]  # both processes' phases
+    assert set(seconds) == {"deploy", "finetune", "refit", "calibrate", "measure"}
+    assert {k: seconds[k] for k in before} == before
     run = json.loads((out / "improve.json").read_text())  # the command that started it, and the resume
     assert run["command"] == started["command"] and len(run["resumes"]) == 1 and "resumes" not in started
 

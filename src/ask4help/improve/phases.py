@@ -51,6 +51,7 @@ _IN_ROUND = {  # attribute -> file name in the round's folder
     "measure": "measure.json",
     "done": "round.json",
     "candidates": "candidates.json",  # with asker_candidates > 1: each re-fit's score, and the one kept
+    "seconds": "seconds.json",  # the wall seconds of each phase finished so far (kept over a resume)
 }
 
 
@@ -71,6 +72,7 @@ class RoundFiles:
     measure: Path = field(init=False)
     done: Path = field(init=False)
     candidates: Path = field(init=False)
+    seconds: Path = field(init=False)
 
     def __post_init__(self):
         folder = self.out / f"round_{self.r:02d}"

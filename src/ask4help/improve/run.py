@@ -214,6 +214,13 @@ def _phase(hooks: Hooks, r: int, name: str) -> None:
 
 
 # --------------------------------------------------------------------------- a round
+def _timed(files: RoundFiles, seconds: dict, phase: str, t0: float) -> None:
+    """Record that ``phase`` took since ``t0``, on disk at once, so that the round's record has the
+    seconds of every phase also where a resumed process finished the round."""
+    seconds[phase] = round(time.time() - t0, 1)
+    write_json(files.seconds, seconds)
+
+
 def _deploy_phase(task, out: Path, r: int, cfg: ImproveConfig, seconds: dict, zero: RoundZero, hooks: Hooks) -> dict:
     """Round ``r``'s deployment (with round ``r - 1``'s models), unless its data file exists; round 1's
     data are the human trials where the run takes them from a study."""
@@ -243,7 +250,7 @@ def _deploy_phase(task, out: Path, r: int, cfg: ImproveConfig, seconds: dict, ze
             calibration_checksum=sha256_file(prev.calibration) if cfg.asker == "ask4help" else "",
         )
         phases.deploy(problem, _helper(policy, pick, cfg, help_level), cfg, r, provenance, files.data)
-        seconds["deploy"] = round(time.time() - t0, 1)
+        _timed(files, seconds, "deploy", t0)
     return {"problem": problem, "policy": policy, "pick": pick, "calibration": calibration}
 
 
@@ -265,7 +272,7 @@ def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: 
     """Run (or finish) round ``r``; returns its record (what round.json holds)."""
     files = RoundFiles(out, r)
     files.dir.mkdir(parents=True, exist_ok=True)
-    seconds: dict = {}
+    seconds: dict = json.loads(files.seconds.read_text()) if files.seconds.exists() else {}
     record: dict = {"round": r}
     if r == 0:
         _round_zero_models(task, zero, files, cfg, hooks)
@@ -276,14 +283,14 @@ def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: 
             t0 = time.time()
             ref = _agent_ref(zero)
             phases.finetune(prev["problem"], out, cfg, r, ref)
-            seconds["finetune"] = round(time.time() - t0, 1)
+            _timed(files, seconds, "finetune", t0)
         if not files.policy.exists():
             _phase(hooks, r, "refit")
             t0 = time.time()
             agent = _reload_agent(task, files)
             if phases.reads_predictor(prev["problem"].setup) and not files.predictor.exists():
                 phases.refit_predictor(agent, task, out, cfg, r)  # the new agent's beliefs mean other things
-                seconds["refit_predictor"] = round(time.time() - t0, 1)
+                _timed(files, seconds, "refit_predictor", t0)
             predictor = _predictor(task, files, agent)
             problem = HelpProblem(task, prev["problem"].setup, agent, success_predictor=predictor)
             init_from = RoundFiles(out, r - 1).policy if cfg.asker_init == "warm" else None
@@ -295,7 +302,7 @@ def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: 
                     phases.refit_asker(problem, out, cfg, r, init_from, hooks.progress, candidate=k, dest=dest)
 
                 phases.choose_asker(problem, out, cfg, r, refit, hooks.executor())
-            seconds["refit"] = round(time.time() - t0, 1)
+            _timed(files, seconds, "refit", t0)
         record["deployed_pick"] = point_label(prev["pick"].reward_config, prev["pick"].ask_threshold)
         if cfg.asker == "ask4help" and not (r == 1 and zero.from_trials):
             record["deploy_drift"] = _deploy_drift(task, files, prev["pick"])
@@ -304,7 +311,7 @@ def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: 
         _phase(hooks, r, "calibrate")
         t0 = time.time()
         calibration = phases.calibrate_asker(problem, policy, cfg, files.calibration, hooks.executor())
-        seconds["calibrate"] = round(time.time() - t0, 1)
+        _timed(files, seconds, "calibrate", t0)
     if not files.measure.exists():
         _phase(hooks, r, "measure")
         t0 = time.time()
@@ -314,7 +321,7 @@ def _round(task, out: Path, r: int, cfg: ImproveConfig, zero: RoundZero, hooks: 
             files.measure,
             phases.measure(problem, policy, calibration, label, cfg, hooks.executor()),
         )
-        seconds["measure"] = round(time.time() - t0, 1)
+        _timed(files, seconds, "measure", t0)
     return _finish(out, r, record, seconds)
 
 
