@@ -25,6 +25,7 @@ not_in_nav: |
   results/improve_rearrangement_1m/report.md
   results/improve_rearrangement_2m_k4/report.md
   results/improve_rearrangement_2m_k4_thr/report.md
+  results/improve_rearrangement_2m_onpolicy/report.md
   results/report.md
   results_rearrangement/report.md
   results_objectnav3d/report.md
