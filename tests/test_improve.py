@@ -327,7 +327,7 @@ def test_resume_after_a_kill_in_each_phase_gives_the_same_files(
     monkeypatch.setattr(phases, name, real)
     assert not (out / "round_01" / "round.json").exists()  # the report has the finished round 0 only
     assert [row["round"] for row in json.loads((out / "rounds.json").read_text())] == [0]
-    assert "\nrounds 0-0 of 1 of 24 train-agent episodes" in (out / "report.md").read_text()
+    assert "\nrounds 0-0 (of 1) of 24 train-agent episodes" in (out / "report.md").read_text()
     started = json.loads((out / "improve.json").read_text())
     before = json.loads((out / "round_01" / "seconds.json").read_text()) if phase != "deploy" else {}
     assert _improve("--resume", str(out), "--no-progress") == 0

@@ -109,9 +109,9 @@ def _help(v) -> str:
 
 
 def _rounds_done(rows: list[dict], cfg: ImproveConfig) -> str:
-    """A finished run's "3 rounds", or "rounds 0-1 of 3" where it stopped (or is still running)."""
+    """A finished run's "3 rounds", or "rounds 0-1 (of 3)" where it stopped (or is still running)."""
     last = rows[-1]["round"]
-    return f"{cfg.rounds} rounds" if last >= cfg.rounds else f"rounds 0-{last} of {cfg.rounds}"
+    return f"{cfg.rounds} rounds" if last >= cfg.rounds else f"rounds 0-{last} (of {cfg.rounds})"
 
 
 def report_markdown(rows: list[dict], cfg: ImproveConfig) -> str:
@@ -126,9 +126,9 @@ def report_markdown(rows: list[dict], cfg: ImproveConfig) -> str:
         "",
         f"{_rounds_done(rows, cfg)} of {cfg.episodes_per_round} {cfg.deploy_split} episodes, deployed at {rule} "
         f"(confidence {cfg.confidence:g}), asker: {cfg.asker}, re-fitted for {cfg.asker_steps:,} PPO frames "
-        f"({cfg.asker_init}, {'overlapped' if cfg.asker_overlap else 'not overlapped'}, best of "
-        f"{cfg.asker_candidates} on calib). Help: the least expert proportion of a calibrated operating point "
-        "that reaches the success level on the split.",
+        f"({cfg.asker_init}, {'overlapped' if cfg.asker_overlap else 'not overlapped'}"
+        f"{f', the best of {cfg.asker_candidates} on calib' if cfg.asker_candidates > 1 else ''}). Help: the least "
+        "expert proportion of a calibrated operating point that reaches the success level on the split.",
         "",
     ]
     head = ["round", "agent alone val", "agent alone test"]
