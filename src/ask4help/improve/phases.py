@@ -248,7 +248,10 @@ def candidate_score(calibration: dict, cfg: ImproveConfig) -> tuple:
     """How well a calibration serves the deployment rule (lower is better): with ``target_success``,
     the least calibrated help of a point that reaches it (a calibration where none does comes after
     every one where one does, by how far its best success falls short); with ``max_help``, the most
-    success of a point within it."""
+    success of a point within it. It compares the calibration's point estimates, the quantity each
+    round's measurement reports; the deployment rule's bound (``evaluation/selection.py``) then picks
+    the kept candidate's operating point. Committed multi-candidate runs chose this way, so their
+    commands reproduce their choices."""
     s = _calibrated_summary(calibration, cfg)
     if cfg.target_success is not None:
         needed = s["help_for_target"]
