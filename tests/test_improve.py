@@ -19,6 +19,7 @@ from ask4help.evaluation.helpers import NaiveHelper
 from ask4help.evaluation.lanes import LanePlan
 from ask4help.improve.dataset import COLUMNS, Provenance, episodes_table, read_round, write_round
 from ask4help.improve.finetune import finetune_agent, sequence_logits, step_weights
+from ask4help.improve.phases import help_at
 from ask4help.improve.record import record_episodes
 from ask4help.tasks import get_task
 
@@ -613,3 +614,35 @@ def test_asker_candidates_keep_the_best_on_calib_and_resume_without_refitting_on
     assert c0 == single["round_01/policy.safetensors"] != _tensor_digest(one / "candidate_1.safetensors")
     code, _, err = run_cli("improve", "--asker-candidates", "0", "--out", str(tmp_path / "bad"))
     assert code != 0 and "--asker-candidates" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_the_thresholds_benchmark_calibrates_an_asker_apart_as_the_loop_does(tmp_path, kill_reference):
+    """``benchmarks/improve_thresholds.py --policy P --calib FILE --calib-only`` calibrates an asker
+    trained apart as the loop calibrates its own (the same file, byte for byte, for the round's own
+    asker), records the help each level needs on calib, reads FILE back when it is that asker's,
+    and refuses, in one line, a FILE of another asker."""
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "improve_thresholds.py"
+    one = kill_reference / "round_01"
+
+    def bench(calib: Path, out: Path):
+        args = ["--run", str(kill_reference), "--rounds", "1", "--policy", str(one / "policy.safetensors")]
+        args += ["--calib", str(calib), "--calib-only", "--workers", "1", "--out", str(out)]
+        return subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=300)
+
+    calib, out = tmp_path / "apart.calibration.json", tmp_path / "apart.measure.json"
+    done = bench(calib, out)
+    assert done.returncode == 0, done.stderr
+    loops = (one / "policy.calibration.json").read_bytes()
+    assert calib.read_bytes() == loops
+    record = json.loads(out.read_text())["round_01"]
+    levels = ImproveConfig().levels
+    expected = {f"{lv:g}": help_at(json.loads(loops)["configs"], lv) for lv in levels}
+    assert record["calib"] == {"episodes": 32, "help_at": expected} and "val" not in record
+    calib.write_bytes((kill_reference / "round_00" / "policy.calibration.json").read_bytes())
+    refused = bench(calib, tmp_path / "other.json")
+    assert refused.returncode != 0 and "another asker or agent" in refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1 and not (tmp_path / "other.json").exists()
